@@ -1,0 +1,68 @@
+"""The dense-grid file: ``.npz`` with the values and a JSON metadata record.
+
+Layout (numpy ``savez_compressed``): ``values`` float32 (nx, ny, nz), NaN = unknown;
+``origin_key`` int64 (3,); ``res`` float64 scalar; ``meta`` a JSON string with ``kind``,
+``frame_id``, ``format`` ("mapqual-grid", version) and the producer's provenance.
+Readable with plain numpy: ``np.load(path)["values"]``.
+"""
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core.errors import FormatError
+from mapqual.core.grid import VoxelGrid
+from mapqual.formats.atomic import atomic_path
+
+FORMAT_NAME = "mapqual-grid"
+FORMAT_VERSION = 1
+
+
+def save_grid_npz(grid: VoxelGrid, path: str | Path) -> Path:
+    path = Path(path)
+    meta = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "kind": grid.kind,
+        "frame_id": grid.frame_id,
+        "res": grid.res,
+        "origin_key": grid.origin_key.tolist(),
+        **grid.metadata,
+    }
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh,
+                values=grid.values.astype(np.float32),
+                origin_key=grid.origin_key.astype(np.int64),
+                res=np.float64(grid.res),
+                meta=np.array(json.dumps(meta, default=str)),
+            )
+    return path
+
+
+def load_grid_npz(path: str | Path) -> VoxelGrid:
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"values", "origin_key", "res", "meta"} - set(z.files)
+            if missing:
+                raise FormatError(f"{path}: not a mapqual grid file (missing {sorted(missing)})")
+            meta = json.loads(str(z["meta"]))
+            values = z["values"]
+            origin_key = z["origin_key"]
+            res = float(z["res"])
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as err:
+        raise FormatError(f"{path}: corrupt or truncated grid file ({err})") from err
+    if meta.get("format") != FORMAT_NAME:
+        raise FormatError(f"{path}: not a mapqual grid file (format={meta.get('format')!r})")
+    kind = meta.pop("kind", "probability")
+    frame = meta.pop("frame_id", "map")
+    for k in ("format", "format_version", "res", "origin_key"):
+        meta.pop(k, None)
+    return VoxelGrid(values, res, origin_key, kind=kind, frame_id=frame, metadata=meta)

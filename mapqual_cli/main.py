@@ -1,0 +1,88 @@
+"""The `mapqual` entry point: a click group whose subcommands load lazily.
+
+Heavy imports live inside the subcommand modules, so ``mapqual --help`` stays fast. This is
+the one place that turns known errors (`MapqualError`) into one red line and exit code 1;
+anything else keeps its traceback (always with ``--verbose``).
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import click
+
+# name -> "module:attribute". Explicit registry (no discovery by scanning the tree).
+COMMANDS: dict[str, str] = {
+    "info": "mapqual_cli.info_cmd:info",
+    "ingest": "mapqual_cli.ingest_cmd:ingest",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
+
+    def get_command(self, ctx: click.Context, name: str):
+        if name in COMMANDS:
+            module, attr = COMMANDS[name].split(":")
+            return getattr(importlib.import_module(module), attr)
+        return super().get_command(ctx, name)
+
+
+def _version() -> str:
+    from mapqual.core._version import __version__
+
+    return __version__
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(version=None, package_name="mapqual", prog_name="mapqual", message="%(prog)s %(version)s")
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug); full tracebacks.")
+@click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors; no progress bars.")
+@click.option("--log-file", type=click.Path(dir_okay=False), help="Also write the log to this file.")
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: bool, log_file: str | None) -> None:
+    """mapqual — 3D-lidar map quality and quality-driven exploration in natural environments.
+
+    Every step reads files and writes files: recordings (ROS1/ROS2 bags, MCAP) become scan
+    logs and occupancy maps; maps are compared with reference grids cuboid by cuboid;
+    viewpoint statistics predict quality without a reference; the planner picks the next
+    best view. Run `mapqual demo` for a tour on generated data.
+    """
+    from mapqual_cli import ui
+
+    ui.configure(verbose=verbose, quiet=quiet, log_file=log_file)
+    ctx.obj = {"verbose": verbose, "quiet": quiet}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    from mapqual.core.errors import MapqualError
+    from mapqual.core.provenance import set_command
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    set_command(["mapqual", *args])
+    verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)
+    try:
+        cli.main(args=args, prog_name="mapqual", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.secho("mapqual: aborted", fg="red", err=True)
+        sys.exit(130)
+    except click.ClickException as err:
+        err.show()
+        sys.exit(err.exit_code)
+    except click.exceptions.Exit as err:
+        sys.exit(err.exit_code)
+    except MapqualError as err:
+        if verbose:
+            logging.getLogger("mapqual").exception("error")
+        click.secho(f"mapqual: error: {err}", fg="red", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        click.secho("mapqual: interrupted", fg="red", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

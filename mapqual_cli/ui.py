@@ -1,0 +1,104 @@
+"""Terminal output shared by all commands: logging set-up, the rich console, progress bars, tables."""
+from __future__ import annotations
+
+import contextlib
+import logging
+from typing import Iterable, Iterator, TypeVar
+
+T = TypeVar("T")
+
+_STATE = {"quiet": False, "verbose": 0}
+_console = None
+
+
+def configure(verbose: int = 0, quiet: bool = False, log_file: str | None = None) -> None:
+    _STATE.update(verbose=verbose, quiet=quiet)
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO if verbose else logging.WARNING)
+    logger = logging.getLogger("mapqual")
+    logger.setLevel(logging.DEBUG if log_file else level)
+    logger.handlers.clear()
+    from rich.logging import RichHandler
+
+    h = RichHandler(console=console(), show_path=False, markup=False)
+    h.setLevel(level)
+    logger.addHandler(h)
+    if log_file:
+        fh = logging.FileHandler(log_file)
+        fh.setLevel(logging.DEBUG)
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logger.addHandler(fh)
+
+
+def console():
+    """The shared rich console (stderr, so stdout stays clean for --json)."""
+    global _console
+    if _console is None:
+        from rich.console import Console
+
+        _console = Console(stderr=True)
+    return _console
+
+
+def quiet() -> bool:
+    return bool(_STATE["quiet"])
+
+
+def track(items: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
+    """Iterate with a rich progress bar (hidden with --quiet or when not a terminal-less run)."""
+    if quiet():
+        yield from items
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    if total is None:
+        try:
+            total = len(items)  # type: ignore[arg-type]
+        except TypeError:
+            total = None
+    with Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console(),
+        transient=False,
+    ) as progress:
+        task = progress.add_task(description, total=total)
+        for item in items:
+            yield item
+            progress.advance(task)
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, total: int | None):
+    """Context manager yielding ``advance(n=1)`` for loops that are not simple iterables."""
+    if quiet():
+        yield lambda n=1: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console(),
+    ) as progress:
+        task = progress.add_task(description, total=total)
+        yield lambda n=1: progress.advance(task, n)
+
+
+def summary_table(title: str, rows: Iterable[tuple], headers: tuple[str, ...] = ("", "")) -> None:
+    """Print a two-or-more column rich table to the console (skipped with --quiet)."""
+    if quiet():
+        return
+    from rich.table import Table
+
+    table = Table(title=title, show_header=any(headers))
+    for h in headers:
+        table.add_column(h)
+    for row in rows:
+        table.add_row(*[str(c) for c in row])
+    console().print(table)
