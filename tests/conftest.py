@@ -1,0 +1,12 @@
+"""Shared pytest set-up: non-interactive plotting, deterministic RNG fixture."""
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
