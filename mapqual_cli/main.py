@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     set_command(["mapqual", *args])
     verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)
     try:
-        cli.main(args=args, prog_name="mapqual", standalone_mode=False)
+        rv = cli.main(args=args, prog_name="mapqual", standalone_mode=False)
     except click.exceptions.Abort:
         click.secho("mapqual: aborted", fg="red", err=True)
         sys.exit(130)
@@ -82,6 +82,8 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.secho("mapqual: interrupted", fg="red", err=True)
         sys.exit(130)
+    # standalone_mode=False returns the exit code of --help/--version, or the command's value
+    sys.exit(rv if isinstance(rv, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,87 @@
+"""The CLI's shared behaviour: version, help, the one place that turns errors into exit 1."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from importlib import metadata
+
+import click
+import pytest
+
+from mapqual.core.errors import FormatError
+from mapqual_cli import main as cli_main
+
+
+def _run(args, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli_main.main(args)
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def test_version_matches_distribution_metadata(capsys):
+    code, out, _ = _run(["--version"], capsys)
+    assert code == 0
+    assert out.strip() == f"mapqual {metadata.version('mapqual')}"
+
+
+def test_known_error_is_one_red_line_and_exit_1(capsys, tmp_path):
+    @click.command("raise-format-error")
+    def boom():
+        raise FormatError(f"{tmp_path / 'x.bag'}: truncated file")
+
+    cli_main.cli.add_command(boom)
+    try:
+        code, out, err = _run(["raise-format-error"], capsys)
+    finally:
+        cli_main.cli.commands.pop("raise-format-error")
+    assert code == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == [f"mapqual: error: {tmp_path / 'x.bag'}: truncated file"]
+    assert "Traceback" not in err
+
+
+def test_unexpected_error_keeps_traceback():
+    @click.command("raise-bug")
+    def bug():
+        raise ZeroDivisionError("a bug")
+
+    cli_main.cli.add_command(bug)
+    try:
+        with pytest.raises(ZeroDivisionError):
+            cli_main.main(["raise-bug"])
+    finally:
+        cli_main.cli.commands.pop("raise-bug")
+
+
+def test_usage_error_exit_code_2(capsys):
+    code, _, err = _run(["no-such-command"], capsys)
+    assert code == 2
+    assert "No such command" in err
+
+
+def test_every_registered_command_loads_and_help_stays_light():
+    """`mapqual --help` imports every command module; none may pull heavy libraries."""
+    code = (
+        "import sys\n"
+        "from click.testing import CliRunner\n"
+        "from mapqual_cli.main import cli, COMMANDS\n"
+        "r = CliRunner().invoke(cli, ['--help'])\n"
+        "assert r.exit_code == 0, r.output\n"
+        "missing = [c for c in COMMANDS if c not in r.output]\n"
+        "assert not missing, missing\n"
+        "heavy = [m for m in ('open3d', 'numba', 'scipy', 'sklearn', 'matplotlib', 'dask', 'rosbags', 'pyoctomap', 'ot') if m in sys.modules]\n"
+        "print(','.join(heavy))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "", f"heavy modules imported by --help: {res.stdout.strip()}"
+
+
+@pytest.mark.parametrize("name", sorted(cli_main.COMMANDS))
+def test_each_command_has_help(name):
+    from click.testing import CliRunner
+
+    r = CliRunner().invoke(cli_main.cli, [name, "--help"])
+    assert r.exit_code == 0, r.output
+    assert "Usage:" in r.output
