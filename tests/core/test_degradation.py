@@ -1,0 +1,169 @@
+"""Degradation models on hand-made cuboids, checked against hand-computed states."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapqual.core.degradation import (
+    MODELS,
+    NEIGHBOUR_OFFSETS,
+    degradation_states,
+    iterations_for,
+    model_rng,
+    parse_models,
+    voxel_permutation,
+)
+from mapqual.core.errors import StudyError
+
+
+def hand_cuboid():
+    """2×2×2 cuboid, flat order i·4 + j·2 + k: voxels 0 and 5 occupied, voxel 3 at 0.25."""
+    gt = np.zeros((2, 2, 2), np.float32)
+    gt[0, 0, 0] = 1.0  # flat 0
+    gt[1, 0, 1] = 1.0  # flat 5
+    gt[0, 1, 1] = 0.25  # flat 3
+    return gt
+
+
+PERM = np.array([5, 3, 6, 0, 1, 2, 4, 7])
+
+
+@pytest.mark.parametrize(
+    "model, expected",
+    [
+        # edit flat voxels 5, 3, 6 in that order; states n = 0..3
+        ("occ", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, 1, 0, 1, 0, 0], [1, 0, 0, 1, 0, 1, 1, 0]]),
+        ("free", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0, 0, 0]]),
+        ("unknown", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, .5, 0, 0], [1, 0, 0, .5, 0, .5, 0, 0], [1, 0, 0, .5, 0, .5, .5, 0]]),
+        ("flip", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 0, 0, 0], [1, 0, 0, .75, 0, 0, 0, 0], [1, 0, 0, .75, 0, 0, 1, 0]]),
+    ],
+)
+def test_deterministic_models_by_hand(model, expected):
+    states = degradation_states(hand_cuboid(), model, PERM, 3)
+    assert states.shape == (4, 2, 2, 2) and states.dtype == np.float32
+    np.testing.assert_array_equal(states.reshape(4, 8), np.array(expected, np.float32))
+
+
+def test_undegraded_state_is_the_reference():
+    gt = hand_cuboid()
+    for m in MODELS:
+        st = degradation_states(gt, m, PERM, 8, np.random.default_rng(0))
+        np.testing.assert_array_equal(st[0], gt)
+        assert st.shape[0] == 9
+
+
+def test_random_model_edits_one_voxel_per_state_with_uniform_values():
+    gt = np.zeros((10, 10, 10), np.float32)
+    perm = np.random.default_rng(1).permutation(1000)
+    st = degradation_states(gt, "random", perm, 1000, np.random.default_rng(2)).reshape(1001, -1)
+    for n in (1, 17, 500, 1000):
+        changed = np.flatnonzero(st[n] != st[n - 1])
+        assert set(changed) <= {perm[n - 1]}
+    final = st[-1]
+    assert np.all((final >= 0) & (final < 1))
+    # 1000 U(0,1) draws: mean 0.5 ± 4σ (σ = 1/sqrt(12000))
+    assert abs(final.mean() - 0.5) < 4 / np.sqrt(12000)
+    # untouched voxels keep their value after a partial run
+    part = degradation_states(gt, "random", perm, 10, np.random.default_rng(2)).reshape(11, -1)
+    untouched = np.setdiff1d(np.arange(1000), perm[:10])
+    assert np.all(part[-1, untouched] == 0)
+
+
+class FixedChoices:
+    """A stand-in generator whose `integers` returns chosen neighbour-offset indices."""
+
+    def __init__(self, choices):
+        self.choices = np.asarray(choices)
+
+    def integers(self, low, high, size):
+        assert (low, high) == (0, 26) and size == len(self.choices)
+        return self.choices
+
+
+def offset_index(d):
+    return int(np.flatnonzero((NEIGHBOUR_OFFSETS == np.array(d)).all(axis=1))[0])
+
+
+def test_shift_by_hand_including_clamping():
+    n = 3
+    gt = (np.arange(27, dtype=np.float32) / 26.0).reshape(n, n, n)  # every voxel distinct
+    perm = np.array([0, 13, 0 + 0 + 2, 26] + [1, 3])  # last two unused
+    choices = [
+        offset_index((-1, -1, -1)),  # corner (0,0,0) outwards on all axes: clamps to itself → no-op
+        offset_index((1, 1, 1)),  # centre (1,1,1) ↔ (2,2,2) = flat 26
+        offset_index((-1, 1, 0)),  # (0,0,2) + (-1,1,0) clamps to (0,1,2) = flat 5
+        offset_index((1, 0, -1)),  # (2,2,2) + (1,0,-1) clamps to (2,2,1) = flat 25
+    ]
+    st = degradation_states(gt, "shift", perm[:4], 4, FixedChoices(choices)).reshape(5, 27)
+    v = gt.reshape(-1).copy()
+    np.testing.assert_array_equal(st[0], v)
+    np.testing.assert_array_equal(st[1], v)  # no-op
+    v[[13, 26]] = v[[26, 13]]
+    np.testing.assert_array_equal(st[2], v)
+    v[[2, 5]] = v[[5, 2]]
+    np.testing.assert_array_equal(st[3], v)
+    # (2,2,2) now holds the centre's old value; it moves on to flat 25
+    v[[26, 25]] = v[[25, 26]]
+    np.testing.assert_array_equal(st[4], v)
+    assert st[4][25] == np.float32(13 / 26)
+
+
+def test_shift_swaps_with_a_26_neighbour():
+    n = 5
+    gt = (np.arange(n**3, dtype=np.float32) / n**3).reshape(n, n, n)
+    perm = np.random.default_rng(3).permutation(n**3)
+    st = degradation_states(gt, "shift", perm, 60, np.random.default_rng(4)).reshape(61, -1)
+    for it in range(1, 61):
+        diff = np.flatnonzero(st[it] != st[it - 1])
+        assert len(diff) in (0, 2)
+        if len(diff) == 2:
+            assert perm[it - 1] in diff
+            a, b = (np.array(np.unravel_index(d, (n, n, n))) for d in diff)
+            assert np.abs(a - b).max() == 1
+        assert sorted(st[it]) == sorted(st[0])  # values are only moved
+
+
+def test_one_permutation_shared_by_all_models():
+    gt = np.zeros((4, 4, 4), np.float32)
+    perm = voxel_permutation(64, study_seed=11, sample=2)
+    np.testing.assert_array_equal(perm, voxel_permutation(64, 11, 2))
+    assert not np.array_equal(perm, voxel_permutation(64, 11, 3))
+    assert sorted(perm) == list(range(64))
+    for m in ("occ", "unknown", "flip", "random"):
+        st = degradation_states(gt, m, perm, 20, model_rng(11, 2, m)).reshape(21, -1)
+        for it in range(1, 21):
+            assert set(np.flatnonzero(st[it] != st[it - 1])) <= {perm[it - 1]}
+    # model draws are keyed by the model name, not by its position in --models
+    a = model_rng(11, 2, "random").random(3)
+    np.testing.assert_array_equal(a, model_rng(11, 2, "random").random(3))
+    assert not np.allclose(a, model_rng(11, 2, "shift").random(3))
+
+
+def test_iterations_and_models_options():
+    assert iterations_for(1000, iterations=200) == 200
+    assert iterations_for(1000, max_fraction=0.2) == 200
+    assert iterations_for(1000, max_fraction=1.0) == 1000
+    assert iterations_for(8, max_fraction=0.01) == 1
+    for bad in ({"iterations": 0}, {"iterations": 1001}, {"max_fraction": 0.0}, {"max_fraction": 1.5}, {}):
+        with pytest.raises(StudyError):
+            iterations_for(1000, **bad)
+    with pytest.raises(StudyError):
+        iterations_for(1000, iterations=10, max_fraction=0.1)
+    assert parse_models("occ, flip") == ("occ", "flip")
+    with pytest.raises(StudyError, match="unknown model"):
+        parse_models("occ,blur")
+    with pytest.raises(StudyError, match="twice"):
+        parse_models("occ,occ")
+
+
+def test_bad_cuboids_and_permutations():
+    with pytest.raises(StudyError, match="shape"):
+        degradation_states(np.zeros((2, 3, 2)), "occ", PERM, 1)
+    with pytest.raises(StudyError, match="probabilities"):
+        degradation_states(np.full((2, 2, 2), np.nan), "occ", PERM, 1)
+    with pytest.raises(StudyError, match="repeated"):
+        degradation_states(hand_cuboid(), "occ", np.array([1, 1, 2]), 2)
+    with pytest.raises(StudyError, match="random generator"):
+        degradation_states(hand_cuboid(), "shift", PERM, 2)
+    with pytest.raises(StudyError, match="unknown degradation model"):
+        degradation_states(hand_cuboid(), "melt", PERM, 2)
