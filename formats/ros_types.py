@@ -109,3 +109,39 @@ def _convert(value, store1):
         else:
             raise TypeError(f"cannot convert {typename} to ROS 1: no field {name!r}")
     return cls(**kwargs)
+
+
+def make_tf_message(transforms, store=None):
+    """``tf2_msgs/msg/TFMessage`` from TransformStamped instances."""
+    store = store or ros2_typestore()
+    return store.types[TF_MESSAGE](transforms=list(transforms))
+
+
+def make_pose_stamped(stamp_ns: int, frame_id: str, translation, quat, store=None):
+    store = store or ros2_typestore()
+    return store.types[POSE_STAMPED](header=make_header(stamp_ns, frame_id, store), pose=make_pose_msg(translation, quat, store))
+
+
+def make_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, translation, quat, store=None):
+    """``nav_msgs/msg/Odometry`` with zero twist and zero covariances."""
+    store = store or ros2_typestore()
+    t = store.types
+    zero6 = np.zeros(36, dtype=np.float64)
+    vec0 = t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    return t[ODOMETRY](
+        header=make_header(stamp_ns, frame_id, store),
+        child_frame_id=str(child_frame_id),
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=make_pose_msg(translation, quat, store), covariance=zero6.copy()),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](linear=vec0, angular=vec0), covariance=zero6.copy()
+        ),
+    )
+
+
+def pose_of(msg) -> tuple[np.ndarray, np.ndarray]:
+    """(translation (3,), quaternion xyzw (4,)) of a geometry_msgs Pose or Transform."""
+    if hasattr(msg, "translation"):
+        p, q = msg.translation, msg.rotation
+    else:
+        p, q = msg.position, msg.orientation
+    return np.array([p.x, p.y, p.z], dtype=np.float64), np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
