@@ -40,12 +40,12 @@ from mapqual.core.errors import FormatError
 _FORMATS: dict[str, tuple[str, str, str | None]] = {
     "pcd": ("mapqual.formats.cloud_pcd", "read_pcd", "write_pcd"),
     "ply": ("mapqual.formats.cloud_ply", "read_ply_cloud", "write_ply_cloud"),
-    "las": ("mapqual.formats.cloud_las_e57", "read_las", "write_las"),
-    "e57": ("mapqual.formats.cloud_las_e57", "read_e57", "write_e57"),
+    "las": ("mapqual.formats.cloud_survey", "read_las", "write_las"),
+    "e57": ("mapqual.formats.cloud_survey", "read_e57", "write_e57"),
     "pts": ("mapqual.formats.cloud_text", "read_pts", "write_pts"),
     "ptx": ("mapqual.formats.cloud_text", "read_ptx", "write_ptx"),
     "xyz": ("mapqual.formats.cloud_text", "read_xyz", "write_xyz"),
-    "kitti": ("mapqual.formats.cloud_text", "read_kitti_bin", "write_kitti_bin"),
+    "kitti": ("mapqual.formats.clouds", "read_kitti_bin", "write_kitti_bin"),
 }
 _SUFFIXES = {
     ".pcd": "pcd", ".ply": "ply", ".las": "las", ".laz": "las", ".e57": "e57", ".pts": "pts",
@@ -138,7 +138,7 @@ def merge_stations(stations: list[Station]) -> Station:
     """All stations in one (fields kept only when every station has them)."""
     if len(stations) == 1:
         return stations[0]
-    names = set.intersection(*(set(s.fields) for s in stations)) if stations else set()
+    names = [k for k in stations[0].fields if all(k in s.fields for s in stations)] if stations else []
     dropped: dict = {}
     for s in stations:
         for k, v in s.dropped.items():
@@ -241,3 +241,27 @@ def lossless_float_dtype(values: np.ndarray) -> np.dtype:
     with np.errstate(over="ignore"):
         same = np.array_equal(values.astype(np.float32).astype(np.float64), values)
     return np.dtype(np.float32) if same else np.dtype(np.float64)
+
+
+def read_kitti_bin(path: Path) -> list[Station]:
+    """KITTI velodyne scan: little-endian float32 records ``x y z intensity``."""
+    raw = np.fromfile(path, dtype="<f4")
+    if raw.size % 4:
+        raise FormatError(
+            f"{path}: KITTI .bin size {raw.size * 4} bytes is not a multiple of 16 (float32 x y z intensity records)"
+        )
+    rec = raw.reshape(-1, 4)
+    return [make_station(rec[:, :3], {"intensity": rec[:, 3].copy()}, None, Path(path).stem)]
+
+
+def write_kitti_bin(path: Path, stations: list[Station], encoding: str | None, prov: dict) -> None:
+    from mapqual.formats.atomic import atomic_path
+
+    st = merge_stations(stations)
+    rec = np.zeros((len(st), 4), dtype="<f4")
+    rec[:, :3] = st.points
+    if "intensity" in st.fields:
+        rec[:, 3] = st.fields["intensity"]
+    with atomic_path(path) as tmp:
+        rec.tofile(tmp)
+    write_sidecar(path, prov)
