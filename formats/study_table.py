@@ -1,0 +1,113 @@
+"""Result tables of studies on disk: Parquet (pyarrow) and CSV, both self-describing.
+
+A table is a dict of equal-length 1D columns. Parquet files carry the provenance as the
+schema metadata key ``mapqual`` (JSON); CSV files start with one comment line
+``# mapqual: {json}`` (read them with ``pandas.read_csv(path, comment="#")`` or
+`read_table_csv`). Both are written atomically.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core.errors import FormatError
+from mapqual.formats.atomic import atomic_path
+
+
+def parquet_available() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _column(v):
+    a = np.asarray(v)
+    if a.dtype.kind == "O":
+        a = a.astype(str)
+    return a
+
+
+def write_table_parquet(table: dict, path: str | Path, meta: dict | None = None, categorical: tuple[str, ...] = ()) -> Path:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError as err:
+        raise FormatError(f"{path}: writing Parquet needs pyarrow (pip install 'mapqual[parquet]'); use CSV") from err
+    arrays, names = [], []
+    for k, v in table.items():
+        a = _column(v)
+        arr = pa.array(a.tolist() if a.dtype.kind == "U" else a)
+        if k in categorical:
+            arr = arr.dictionary_encode()
+        arrays.append(arr)
+        names.append(k)
+    t = pa.Table.from_arrays(arrays, names=names)
+    t = t.replace_schema_metadata({"mapqual": json.dumps(meta or {}, default=str)})
+    with atomic_path(path) as tmp:
+        pq.write_table(t, tmp, compression="zstd")
+    return Path(path)
+
+
+def read_table_parquet(path: str | Path) -> tuple[dict, dict]:
+    try:
+        import pyarrow.parquet as pq
+    except ImportError as err:
+        raise FormatError(f"{path}: reading Parquet needs pyarrow") from err
+    try:
+        t = pq.read_table(path)
+    except (OSError, ValueError) as err:
+        raise FormatError(f"{path}: unreadable Parquet table ({err})") from err
+    meta = json.loads((t.schema.metadata or {}).get(b"mapqual", b"{}"))
+    out = {}
+    for name in t.column_names:
+        col = t.column(name)
+        if str(col.type).startswith("dictionary") or str(col.type) in ("string", "large_string"):
+            out[name] = np.asarray(col.to_pylist(), dtype=str)
+        else:
+            out[name] = col.to_numpy()
+    return out, meta
+
+
+def _fmt(x) -> str:
+    if isinstance(x, (float, np.floating)):
+        return "" if not np.isfinite(x) else repr(float(x))
+    return str(x)
+
+
+def write_table_csv(table: dict, path: str | Path, meta: dict | None = None) -> Path:
+    """CSV with a ``# mapqual: {...}`` first line; NaN written as an empty field."""
+    cols = {k: _column(v) for k, v in table.items()}
+    lengths = {len(v) for v in cols.values()}
+    if len(lengths) > 1:
+        raise FormatError(f"{path}: columns of different lengths {sorted(lengths)}")
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as fh:
+            fh.write("# mapqual: " + json.dumps(meta or {}, default=str) + "\n")
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            for row in zip(*[c.tolist() for c in cols.values()]):
+                w.writerow([_fmt(x) for x in row])
+    return Path(path)
+
+
+def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
+    """Columns as lists of strings (callers convert), and the provenance record."""
+    try:
+        with open(path, newline="") as fh:
+            first = fh.readline()
+            meta = json.loads(first[len("# mapqual: "):]) if first.startswith("# mapqual: ") else {}
+            if not first.startswith("#"):
+                fh.seek(0)
+            rows = list(csv.reader(fh))
+    except (OSError, ValueError) as err:
+        raise FormatError(f"{path}: unreadable CSV table ({err})") from err
+    if not rows:
+        raise FormatError(f"{path}: empty CSV table")
+    head = rows[0]
+    return {h: [r[i] for r in rows[1:]] for i, h in enumerate(head)}, meta
