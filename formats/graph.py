@@ -242,11 +242,19 @@ def node_scan(node: GraphNode, index: int, frame_id: str = "map") -> Scan:
 
 
 class GraphSource:
-    """Scan source over a scan graph; fills ``summary`` as it is iterated."""
+    """Scan source over a scan graph; fills ``summary`` as it is iterated.
+
+    Selection, noise and ``--transform`` go through the shared `ScanPipeline`; nodes outside
+    ``--start/--end`` (nominal times) are not read. Without noise or transform the yielded
+    points and origin are bit-identical to what graph2tree inserts.
+    """
 
     def __init__(self, path: Path, options: IngestOptions | None = None):
+        from mapqual.formats.scan_filters import validate_options
+
         self.path = Path(path)
         self.options = options or IngestOptions()
+        validate_options(self.options)
         self.frame_id = self.options.fixed_frame
         self.graph = read_graph(self.path)
         self.summary = IngestSummary()
@@ -255,30 +263,33 @@ class GraphSource:
         return len(self.graph.nodes)
 
     def __iter__(self) -> Iterator[Scan]:
+        from mapqual.core.transforms import quat_to_matrix
+        from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
+
         opts = self.options
         self.summary = IngestSummary()
-        every = max(1, int(opts.every or 1))
+        pipe = ScanPipeline(opts, self.summary, self.frame_id)
         for i, node in enumerate(self.graph.nodes):
-            t = i * NOMINAL_PERIOD_NS * 1e-9
-            self.summary.scans_read += 1
-            self.summary.points_read += len(node.points)
-            if (opts.start is not None and t < opts.start) or (opts.end is not None and t > opts.end):
-                self.summary.drop_scan("outside start/end")
+            stamp = i * NOMINAL_PERIOD_NS
+            if (opts.start is not None and stamp * 1e-9 < opts.start) or (opts.end is not None and stamp * 1e-9 > opts.end):
                 continue
-            if i % every:
-                self.summary.drop_scan("every")
+            n = len(node.points)
+            pipe.read(n)
+            if not pipe.take_every(n):
                 continue
             scan = node_scan(node, i, self.frame_id)
-            ok = np.isfinite(scan.points).all(axis=1)
-            if not ok.all():
-                self.summary.drop_points("non-finite", int(ok.size - ok.sum()))
-                scan.points = scan.points[ok]
-            if len(scan) == 0:
-                self.summary.drop_scan("empty")
+            T = np.eye(4)
+            T[:3, :3] = quat_to_matrix(scan.orientation)
+            T[:3, 3] = scan.origin
+            if not pipe.accept_pose(stamp, T, n):
                 continue
-            self.summary.scans_kept += 1
-            self.summary.points_kept += len(scan)
-            yield scan
+            ok = np.isfinite(scan.points).all(axis=1)
+            pts = scan.points if ok.all() else scan.points[ok]
+            self.summary.drop_points("non-finite", int(n - len(pts)))
+            if len(pts) == 0:
+                pipe.drop(DROP_EMPTY, 0)
+                continue
+            yield pipe.finish(stamp, T, pts, points_in_fixed=True, extra=scan.extra)
 
 
 def open_graph_source(path: Path, options: IngestOptions) -> GraphSource:
