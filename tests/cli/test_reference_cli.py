@@ -1,0 +1,189 @@
+"""`mapqual build-reference` and `mapqual align` end to end, on files written into tmp_path."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mapqual.core.grid import KEY_OFFSET
+from mapqual.formats.clouds import Station, write_stations
+from mapqual.formats.control_points import write_control_points
+from mapqual.formats.grid_npz import load_grid_npz
+from mapqual.formats.meshes import Mesh, write_mesh
+from mapqual.formats.transform_file import read_transform, write_transform
+from mapqual_cli import main as cli_main
+
+
+def run(args, capsys):
+    code = 0
+    try:
+        cli_main.main(args)
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def error_line(err):
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def box(lo, hi):
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    V = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], float)
+    F = []
+    for a, b, c, d in [(0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)]:
+        F += [[a, b, c], [a, c, d]]
+    return Mesh(V, np.array(F))
+
+
+def occupied(grid):
+    return {tuple(int(v) for v in r) for r in np.argwhere(grid.values > 0.5) + grid.origin_key - KEY_OFFSET}
+
+
+def shell(lo, hi):
+    r = range(lo, hi + 1)
+    return {(i, j, k) for i in r for j in r for k in r if {i, j, k} & {lo, hi}}
+
+
+def pose(yaw, t):
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = t
+    return T
+
+
+def test_mesh_to_npz_with_preview_and_provenance(tmp_path, capsys):
+    write_mesh(tmp_path / "box.obj", box((0, 0, 0), (1, 1, 1)))
+    out, png = tmp_path / "ref.npz", tmp_path / "ref.png"
+    code, _, err = run(["build-reference", str(tmp_path / "box.obj"), "-o", str(out), "--res", "0.25",
+                        "--preview", str(png)], capsys)
+    assert code == 0, err
+    g = load_grid_npz(out)
+    assert g.kind == "binary" and g.res == 0.25 and occupied(g) == shell(0, 4)
+    assert g.metadata["provenance"]["parameters"]["method"] == "exact"
+    assert "build-reference" in g.metadata["provenance"]["command"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "occupied voxels" in err and "98" in err
+
+
+def test_world_folder_with_slices_and_crop(tmp_path, capsys):
+    world = tmp_path / "world"
+    world.mkdir()
+    write_mesh(world / "world.ply", box((0.03, 0.03, 0.03), (0.97, 0.97, 0.97)))
+    (world / "world.json").write_text(json.dumps({"mesh": "world.ply"}))
+    out = tmp_path / "ref.npz"
+    code, _, err = run(["build-reference", str(world), "-o", str(out), "--res", "0.25", "--method", "slices",
+                        "--crop", "0", "0", "0", "0.5", "1", "1"], capsys)
+    assert code == 0, err
+    g = load_grid_npz(out)
+    ring = {(i, j) for i in range(4) for j in range(4) if {i, j} & {0, 3}}
+    assert occupied(g) == {(i, j, k) for k in (1, 2, 3) for (i, j) in ring if i < 2}
+    assert g.shape == (2, 4, 4)
+
+
+def test_two_ply_stations_with_transform_files(tmp_path, capsys, rng):
+    world_a = rng.uniform([0, 0, 0], [2, 1, 1], (200, 3))
+    world_b = rng.uniform([1, 0, 0], [3, 2, 1], (200, 3))
+    Ta, Tb = pose(0.7, [4, -1, 0.2]), pose(-0.3, [-2, 3, 0.5])
+    for name, T, p in (("a", Ta, world_a), ("b", Tb, world_b)):
+        local = (p - T[:3, 3]) @ T[:3, :3]
+        write_stations(tmp_path / f"{name}.ply", [Station(local)])
+        write_transform(tmp_path / f"{name}.txt", T)
+    out = tmp_path / "tls.npz"
+    code, _, err = run(["build-reference", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "-o", str(out),
+                        "--transform", str(tmp_path / "a.txt"), "--transform", str(tmp_path / "b.txt")], capsys)
+    assert code == 0, err
+    expected = {tuple(r) for r in np.floor(np.concatenate([world_a, world_b]) / 0.1).astype(int)}
+    assert occupied(load_grid_npz(out)) == expected
+    # one transform for two stations: refused with one line
+    code, _, err = run(["build-reference", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "-o", str(out),
+                        "--transform", str(tmp_path / "a.txt")], capsys)
+    assert code == 1 and "1 --transform given for 2 stations" in error_line(err)
+
+
+def test_ptx_header_poses_and_override(tmp_path, capsys, rng):
+    world = rng.uniform([0, 0, 0], [1, 1, 1], (150, 3))
+    T_true = pose(0.5, [1.0, 2.0, 0.0])
+    write_stations(tmp_path / "s.ptx", [Station(world, transform=T_true, name="st0")])
+    out = tmp_path / "r.npz"
+    code, _, err = run(["build-reference", str(tmp_path / "s.ptx"), "-o", str(out)], capsys)
+    assert code == 0, err
+    expected = {tuple(r) for r in np.floor(world / 0.1).astype(int)}
+    assert occupied(load_grid_npz(out)) == expected
+    # override the header pose with identity: points stay in the scanner's own frame
+    write_transform(tmp_path / "eye.txt", np.eye(4))
+    code, _, err = run(["build-reference", str(tmp_path / "s.ptx"), "-o", str(out), "--transform",
+                        str(tmp_path / "eye.txt")], capsys)
+    assert code == 0, err
+    local = (world - T_true[:3, 3]) @ T_true[:3, :3]
+    assert occupied(load_grid_npz(out)) == {tuple(r) for r in np.floor(local / 0.1).astype(int)}
+
+
+def test_align_writes_a_transform_build_reference_accepts(tmp_path, capsys, rng):
+    T = pose(1.1, [100.0, -50.0, 2.0])
+    src = rng.uniform(-10, 10, (5, 3))
+    dst = src @ T[:3, :3].T + T[:3, 3]
+    dst[2] += [0.03, 0.0, 0.0]  # one imperfect measurement
+    write_control_points(tmp_path / "cp.csv", [f"P{i}" for i in range(5)], src, dst)
+    code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.txt")], capsys)
+    assert code == 0, err
+    est = read_transform(tmp_path / "T.txt")
+    np.testing.assert_allclose(est[:3, :3], T[:3, :3], atol=5e-3)
+    assert "P0" in err and "P4" in err and "RMS" in err
+    residuals = np.linalg.norm(src @ est[:3, :3].T + est[:3, 3] - dst, axis=1)
+    assert f"{np.sqrt(np.mean(residuals ** 2)):.4f}" in err
+    code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.json")], capsys)
+    data = json.loads((tmp_path / "T.json").read_text())
+    np.testing.assert_allclose(data["residuals"], residuals, atol=1e-9)
+    assert data["control_points"] == [f"P{i}" for i in range(5)]
+    # the mesh, moved by the aligned transform
+    write_mesh(tmp_path / "box.off", box((0, 0, 0), (1, 1, 1)))
+    code, _, err = run(["build-reference", str(tmp_path / "box.off"), "-o", str(tmp_path / "m.npz"),
+                        "--frame-transform", str(tmp_path / "T.txt"), "--res", "0.5"], capsys)
+    assert code == 0, err
+    g = load_grid_npz(tmp_path / "m.npz")
+    assert np.all(g.bbox_min <= est[:3, 3]) and np.all(g.bbox_max >= est[:3, 3])
+
+
+@pytest.mark.parametrize(
+    "rows, message",
+    [
+        ([[0, 0, 0], [1, 0, 0]], "cp.csv: need at least 3 control-point pairs for a rigid transform; got 2"),
+        ([[0, 0, 0], [1, 1, 1], [2, 2, 2], [3, 3, 3]], "collinear"),
+        ([[0, 0, 0], [1, 0, 0], [0, float("nan"), 0]], "not finite"),
+    ],
+)
+def test_align_bad_control_points(tmp_path, capsys, rows, message):
+    src = np.array(rows, float)
+    write_control_points(tmp_path / "cp.csv", [f"P{i}" for i in range(len(src))], src, src + 1)
+    code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.txt")], capsys)
+    assert code == 1 and message in error_line(err)
+    assert not (tmp_path / "T.txt").exists()
+
+
+def test_align_bad_csv_header(tmp_path, capsys):
+    (tmp_path / "cp.csv").write_text("name,x,y,z\nP1,1,2,3\n")
+    code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.txt")], capsys)
+    assert code == 1 and "lacks columns" in error_line(err)
+
+
+def test_build_reference_bad_input(tmp_path, capsys):
+    write_mesh(tmp_path / "box.stl", box((0, 0, 0), (1, 1, 1)))
+    out = tmp_path / "r.npz"
+    code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(out), "--res", "0"], capsys)
+    assert code == 1 and "--res must be a positive" in error_line(err)
+    (tmp_path / "nan.txt").write_text("1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(out), "--frame-transform",
+                        str(tmp_path / "nan.txt")], capsys)
+    assert code == 1 and "NaN or inf" in error_line(err)
+    (tmp_path / "empty.xyz").write_text("# no points\n")
+    code, _, err = run(["build-reference", str(tmp_path / "empty.xyz"), "-o", str(out)], capsys)
+    assert code == 1 and "empty.xyz" in error_line(err)
+    code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(tmp_path / "r.png")], capsys)
+    assert code == 1 and "unknown grid suffix" in error_line(err)
+    assert not out.exists()
