@@ -1,0 +1,282 @@
+"""mapqual's scan log: one MCAP file that standard tools (Foxglove, rosbags, ros2 bag) read.
+
+Layout (format ``mapqual-scanlog`` version 1):
+
+* MCAP profile ``ros2``, ``ros2msg`` schemas, CDR messages, uncompressed chunks;
+* ``/mapqual/cloud`` — ``sensor_msgs/msg/PointCloud2``: the scan's points in the fixed
+  frame (``header.frame_id``), float32 x y z, ``height`` 1, no no-returns;
+* ``/mapqual/sensor_pose`` — ``geometry_msgs/msg/PoseStamped``: the sensor origin and
+  orientation in the fixed frame (the mapping pose, noise included if any);
+  both messages of a scan carry the scan's stamp as header stamp and log time;
+* MCAP metadata record ``mapqual``: ``format``, ``format_version``, ``fixed_frame``,
+  ``scans``, ``points`` and JSON strings ``provenance`` and ``ingest_summary``.
+
+`ScanLogWriter` streams scans into a temporary sibling file renamed on `close` (an aborted
+run leaves nothing). `ScanLog` reads it back as `Scan`s; it is also the ``scanlog`` scan
+source (selection filters, noise and ``--transform`` apply; pose options do not).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from mapqual.core.errors import FormatError
+from mapqual.core.scan import Scan
+from mapqual.formats import ros_types as rt
+from mapqual.formats.sources import IngestOptions, IngestSummary, register_source
+
+FORMAT_NAME = "mapqual-scanlog"
+FORMAT_VERSION = 1
+CLOUD_TOPIC = "/mapqual/cloud"
+POSE_TOPIC = "/mapqual/sensor_pose"
+META_NAME = "mapqual"
+
+
+class ScanLogWriter:
+    """Streaming writer: ``open()``, ``write(scan)`` per scan, ``close(summary)`` (or ``with``)."""
+
+    def __init__(self, path: str | os.PathLike, fixed_frame: str = "map", provenance: dict | None = None,
+                 chunk_size: int = 4 * 1024 * 1024) -> None:
+        self.path = Path(path)
+        self.fixed_frame = fixed_frame
+        self.provenance = provenance
+        self.chunk_size = chunk_size
+        self._writer = None
+        self.scans = 0
+        self.points = 0
+
+    def open(self) -> "ScanLogWriter":
+        from mcap.writer import CompressionType, Writer
+
+        from mapqual.core._version import __version__
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part.mcap", dir=self.path.parent)
+        self._tmp = Path(tmp)
+        self._fh = os.fdopen(fd, "wb")
+        self._writer = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.NONE)
+        self._writer.start(profile="ros2", library=f"mapqual {__version__}")
+        store = rt.ros2_typestore()
+        self._store = store
+        self._chan = {}
+        for topic, msgtype in ((CLOUD_TOPIC, rt.POINTCLOUD2), (POSE_TOPIC, rt.POSE_STAMPED)):
+            msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
+            sid = self._writer.register_schema(msgtype, "ros2msg", msgdef.encode())
+            self._chan[topic] = self._writer.register_channel(topic, "cdr", sid, metadata={"offered_qos_profiles": ""})
+        self._pf = [store.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
+        return self
+
+    def write(self, scan: Scan) -> None:
+        if self._writer is None:
+            raise FormatError(f"{self.path}: scan log writer is not open")
+        st = self._store
+        t = int(scan.stamp_ns)
+        pts = np.ascontiguousarray(scan.points, dtype=np.float32)
+        header = rt.make_header(t, self.fixed_frame, st)
+        pose = st.types[rt.POSE_STAMPED](header=header, pose=rt.make_pose_msg(scan.origin, scan.orientation, st))
+        cloud = st.types[rt.POINTCLOUD2](
+            header=header, height=1, width=int(pts.shape[0]), fields=self._pf, is_bigendian=False,
+            point_step=12, row_step=12 * int(pts.shape[0]), data=pts.view(np.uint8).reshape(-1), is_dense=True,
+        )
+        self._writer.add_message(self._chan[POSE_TOPIC], t, bytes(st.serialize_cdr(pose, rt.POSE_STAMPED)), t, sequence=self.scans)
+        self._writer.add_message(self._chan[CLOUD_TOPIC], t, bytes(st.serialize_cdr(cloud, rt.POINTCLOUD2)), t, sequence=self.scans)
+        self.scans += 1
+        self.points += int(pts.shape[0])
+
+    def close(self, summary: IngestSummary | dict | None = None, **extra) -> Path:
+        if self._writer is None:
+            raise FormatError(f"{self.path}: scan log writer is not open")
+        from mapqual.core.provenance import provenance as make_prov
+
+        summ = summary.as_dict() if isinstance(summary, IngestSummary) else (summary or {})
+        meta = {
+            "format": FORMAT_NAME,
+            "format_version": str(FORMAT_VERSION),
+            "fixed_frame": self.fixed_frame,
+            "scans": str(self.scans),
+            "points": str(self.points),
+            "provenance": json.dumps(self.provenance if self.provenance is not None else make_prov(), default=str),
+            "ingest_summary": json.dumps(summ, default=str),
+        }
+        meta.update({k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in extra.items()})
+        try:
+            self._writer.add_metadata(META_NAME, meta)
+            self._writer.finish()
+            self._fh.close()
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        self._writer = None
+        return self.path
+
+    def abort(self) -> None:
+        self._writer = None
+        try:
+            self._fh.close()
+        except Exception:
+            pass
+        try:
+            self._tmp.unlink()
+        except FileNotFoundError:
+            pass
+
+    def __enter__(self) -> "ScanLogWriter":
+        return self.open()
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            if self._writer is not None:
+                self.close()
+        else:
+            self.abort()
+        return False
+
+
+def read_scanlog_meta(path: str | Path) -> dict:
+    """The ``mapqual`` metadata record (JSON fields decoded); FormatError if not a scan log."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            recs = [m for m in reader.iter_metadata() if m.name == META_NAME]
+            summary = reader.get_summary()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except (McapError, OSError, ValueError, EOFError, AssertionError) as err:
+        raise FormatError(f"{path}: cannot read MCAP file ({err}; truncated or corrupt?)") from err
+    if not recs or recs[-1].metadata.get("format") != FORMAT_NAME:
+        raise FormatError(f"{path}: not a mapqual scan log (no '{META_NAME}' metadata record of format {FORMAT_NAME})")
+    meta = dict(recs[-1].metadata)
+    for k in ("provenance", "ingest_summary", "notes"):
+        if k in meta:
+            try:
+                meta[k] = json.loads(meta[k])
+            except json.JSONDecodeError as err:
+                raise FormatError(f"{path}: metadata field {k!r} is not valid JSON ({err})") from err
+    for k in ("format_version", "scans", "points"):
+        if k in meta:
+            meta[k] = int(meta[k])
+    if meta.get("format_version", 0) > FORMAT_VERSION:
+        raise FormatError(f"{path}: scan log format version {meta['format_version']} is newer than this mapqual ({FORMAT_VERSION})")
+    meta["_channels"] = sorted(ch.topic for ch in summary.channels.values()) if summary else []
+    if summary and summary.statistics:
+        meta["_start_ns"] = int(summary.statistics.message_start_time)
+        meta["_end_ns"] = int(summary.statistics.message_end_time)
+    return meta
+
+
+def is_scanlog(path: str | Path) -> bool:
+    """True when ``path`` is an MCAP file with the ``mapqual`` scan-log metadata (cheap: summary only)."""
+    try:
+        read_scanlog_meta(path)
+        return True
+    except FormatError:
+        return False
+
+
+class ScanLog:
+    """A scan log read as a scan source (``for scan in ScanLog(path): ...``)."""
+
+    def __init__(self, path: str | Path, options: IngestOptions | None = None) -> None:
+        from mapqual.formats.scan_filters import validate_options
+
+        self.path = Path(path)
+        self.meta = read_scanlog_meta(self.path)
+        self.frame_id = self.meta.get("fixed_frame", "map")
+        self.options = options or IngestOptions(fixed_frame=self.frame_id)
+        validate_options(self.options)
+        self.summary = IngestSummary()
+
+    def __len__(self) -> int:
+        return int(self.meta.get("scans", 0))
+
+    def describe(self) -> dict:
+        m = {k: v for k, v in self.meta.items() if not k.startswith("_")}
+        start, end = self.meta.get("_start_ns", 0), self.meta.get("_end_ns", 0)
+        return {"path": str(self.path), "kind": "scanlog", **m, "start_s": start * 1e-9, "end_s": end * 1e-9,
+                "duration_s": (end - start) * 1e-9, "topics": self.meta.get("_channels", [])}
+
+    def _raw_scans(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        """(stamp_ns, 4x4 pose, points in the fixed frame), in time order."""
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        from mapqual.core.transforms import make_pose
+        from mapqual.formats.pointcloud2 import decode_xyz_fast
+
+        store = rt.ros2_typestore()
+        o = self.options
+        t0 = self.meta.get("_start_ns", 0)
+        kw = {}
+        if o.start is not None:
+            kw["starting_at"] = t0 + int(round(o.start * 1e9))
+        if o.end is not None:
+            kw["ending_at"] = t0 + int(round(o.end * 1e9))
+        poses: dict[int, np.ndarray] = {}
+        clouds: dict[int, np.ndarray] = {}
+        try:
+            with open(self.path, "rb") as fh:
+                for _s, ch, m in make_reader(fh).iter_messages(topics=[CLOUD_TOPIC, POSE_TOPIC], **kw):
+                    t = int(m.log_time)
+                    if ch.topic == POSE_TOPIC:
+                        msg = store.deserialize_cdr(m.data, rt.POSE_STAMPED)
+                        p, q = rt.pose_of(msg.pose)
+                        poses[t] = make_pose(p, q)
+                    else:
+                        msg = store.deserialize_cdr(m.data, rt.POINTCLOUD2)
+                        clouds[t] = decode_xyz_fast(msg, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
+                    if t in poses and t in clouds:
+                        yield t, poses.pop(t), clouds.pop(t)
+        except (McapError, OSError, ValueError, EOFError, AssertionError) as err:
+            raise FormatError(f"{self.path}: cannot read scan log messages ({err}; truncated or corrupt?)") from err
+        if clouds:
+            raise FormatError(f"{self.path}: {len(clouds)} clouds have no {POSE_TOPIC} message with the same stamp")
+
+    def __iter__(self) -> Iterator[Scan]:
+        from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
+
+        self.summary = IngestSummary()
+        pipe = ScanPipeline(self.options, self.summary, fixed_frame=self.frame_id)
+        plain = pipe.align is None and pipe.sigma_pos == 0 and pipe.sigma_rot == 0
+        for t, T, pts in self._raw_scans():
+            n = int(pts.shape[0])
+            pipe.read(n)
+            if not pipe.take_every(n):
+                continue
+            if n == 0:
+                pipe.drop(DROP_EMPTY, 0)
+                continue
+            if not pipe.accept_pose(t, T, n):
+                continue
+            if plain:
+                self.summary.scans_kept += 1
+                self.summary.points_kept += n
+                from mapqual.core.transforms import matrix_to_quat
+
+                yield Scan(t, T[:3, 3].copy(), matrix_to_quat(T[:3, :3]), pts, self.frame_id)
+            else:
+                yield pipe.finish(t, T, pts, points_in_fixed=True)
+
+
+def open_scanlog(path: str | Path, options: IngestOptions | None = None) -> ScanLog:
+    return ScanLog(path, options)
+
+
+def write_scanlog(path: str | Path, scans, fixed_frame: str = "map", summary=None, provenance=None) -> Path:
+    """Write an iterable of `Scan` in one call."""
+    with ScanLogWriter(path, fixed_frame, provenance) as w:
+        for s in scans:
+            w.write(s)
+        return w.close(summary)
+
+
+register_source("scanlog", lambda path, options: ScanLog(path, options))
