@@ -50,7 +50,9 @@ def _table(lines: list[str], path: Path, first_line: int, delimiter=None) -> np.
     except ValueError as err:
         msg = str(err)
         m = re.search(r"row (\d+)", msg)
-        where = f"line {first_line + int(m.group(1)) - 1}" if m else f"lines {first_line}-{first_line + len(lines) - 1}"
+        # numpy counts rows from 0 in conversion errors but from 1 in column-count errors
+        base = 0 if "could not convert" in msg else -1
+        where = f"line {first_line + int(m.group(1)) + base}" if m else f"lines {first_line}-{first_line + len(lines) - 1}"
         raise FormatError(f"{path}: {where}: malformed point line: {msg.splitlines()[0]}") from err
 
 
