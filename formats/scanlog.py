@@ -60,7 +60,7 @@ class ScanLogWriter:
         self._tmp = Path(tmp)
         self._fh = os.fdopen(fd, "wb")
         self._writer = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile="ros2", library=f"mapqual {__version__}")
+        self._writer.start(profile="ros2", library=f"{FORMAT_NAME} {FORMAT_VERSION} (mapqual {__version__})")
         store = rt.ros2_typestore()
         self._store = store
         self._chan = {}
@@ -68,8 +68,23 @@ class ScanLogWriter:
             msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
             sid = self._writer.register_schema(msgtype, "ros2msg", msgdef.encode())
             self._chan[topic] = self._writer.register_channel(topic, "cdr", sid, metadata={"offered_qos_profiles": ""})
+        self._writer.add_metadata(META_NAME, self._meta())
         self._pf = [store.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
         return self
+
+    def _meta(self) -> dict:
+        """The metadata record; written at open (so a truncated log still says what it is) and,
+        complete with counts and the ingest summary, at close (readers use the last one)."""
+        from mapqual.core.provenance import provenance as make_prov
+
+        if self.provenance is None:
+            self.provenance = make_prov()
+        return {
+            "format": FORMAT_NAME,
+            "format_version": str(FORMAT_VERSION),
+            "fixed_frame": self.fixed_frame,
+            "provenance": json.dumps(self.provenance, default=str),
+        }
 
     def write(self, scan: Scan) -> None:
         if self._writer is None:
@@ -91,18 +106,9 @@ class ScanLogWriter:
     def close(self, summary: IngestSummary | dict | None = None, **extra) -> Path:
         if self._writer is None:
             raise FormatError(f"{self.path}: scan log writer is not open")
-        from mapqual.core.provenance import provenance as make_prov
-
         summ = summary.as_dict() if isinstance(summary, IngestSummary) else (summary or {})
-        meta = {
-            "format": FORMAT_NAME,
-            "format_version": str(FORMAT_VERSION),
-            "fixed_frame": self.fixed_frame,
-            "scans": str(self.scans),
-            "points": str(self.points),
-            "provenance": json.dumps(self.provenance if self.provenance is not None else make_prov(), default=str),
-            "ingest_summary": json.dumps(summ, default=str),
-        }
+        meta = self._meta()
+        meta.update(scans=str(self.scans), points=str(self.points), ingest_summary=json.dumps(summ, default=str), complete="true")
         meta.update({k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in extra.items()})
         try:
             self._writer.add_metadata(META_NAME, meta)
@@ -175,12 +181,28 @@ def read_scanlog_meta(path: str | Path) -> dict:
 
 
 def is_scanlog(path: str | Path) -> bool:
-    """True when ``path`` is an MCAP file with the ``mapqual`` scan-log metadata (cheap: summary only)."""
+    """True when ``path`` is an MCAP file written as a mapqual scan log.
+
+    Reads only the MCAP header (library ``mapqual-scanlog ...``), so a truncated scan log is
+    still recognised (and then reported as truncated rather than as a strange bag).
+    """
+    import struct
+
     try:
-        read_scanlog_meta(path)
-        return True
-    except FormatError:
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
         return False
+    if len(head) < 21 or head[:8] != b"\x89MCAP0\r\n" or head[8] != 0x01:
+        return False
+    try:
+        (n,) = struct.unpack_from("<I", head, 17)
+        off = 21 + n
+        (m,) = struct.unpack_from("<I", head, off)
+        library = head[off + 4 : off + 4 + m].decode("utf-8", "replace")
+    except struct.error:
+        return False
+    return library.startswith(FORMAT_NAME)
 
 
 class ScanLog:

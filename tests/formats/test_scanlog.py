@@ -1,0 +1,121 @@
+"""Scan log: round trip, readable by rosbags and the mcap package, atomic, self-describing."""
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mapqual.core.errors import FormatError
+from mapqual.core.scan import Scan
+from mapqual.formats.bag_writer import BagWriter
+from mapqual.formats.scanlog import CLOUD_TOPIC, POSE_TOPIC, ScanLog, ScanLogWriter, is_scanlog, read_scanlog_meta, write_scanlog
+from mapqual.formats.sources import IngestOptions, IngestSummary, detect_kind, open_scan_source
+
+S = 1_000_000_000
+
+
+def make_scans(n=6, rng=None):
+    rng = rng or np.random.default_rng(0)
+    out = []
+    for i in range(n):
+        q = Rotation.from_euler("xyz", rng.uniform(-1, 1, 3)).as_quat()
+        out.append(Scan(S * 100 + i * S // 10, rng.uniform(-9, 9, 3), q, rng.uniform(-20, 20, (50 + i, 3)), "world"))
+    return out
+
+
+def test_round_trip_and_metadata(tmp_path):
+    scans = make_scans()
+    summary = IngestSummary(scans_read=7, scans_kept=6, points_read=400, points_kept=340)
+    summary.drop_scan("empty")
+    p = write_scanlog(tmp_path / "log.mcap", scans, fixed_frame="world", summary=summary, provenance={"producer": "test"})
+    log = ScanLog(p)
+    assert len(log) == 6 and log.frame_id == "world"
+    back = list(log)
+    for a, b in zip(scans, back):
+        assert a.stamp_ns == b.stamp_ns and b.frame_id == "world"
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_allclose(b.origin, a.origin, atol=0)
+        np.testing.assert_allclose(Rotation.from_quat(b.orientation).as_matrix(), Rotation.from_quat(a.orientation).as_matrix(), atol=1e-12)
+    meta = read_scanlog_meta(p)
+    assert meta["format"] == "mapqual-scanlog" and meta["format_version"] == 1
+    assert meta["scans"] == 6 and meta["points"] == sum(len(s) for s in scans)
+    assert meta["provenance"] == {"producer": "test"}
+    assert meta["ingest_summary"]["scans_dropped"] == {"empty": 1}
+    assert log.summary.scans_kept == 6 and log.summary.points_kept == meta["points"]
+
+
+def test_standard_tools_read_it(tmp_path):
+    """rosbags (AnyReader) and the mcap package decode the log without mapqual code."""
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    scans = make_scans(3)
+    p = write_scanlog(tmp_path / "log.mcap", scans, fixed_frame="world")
+    with AnyReader([p]) as r:
+        assert {c.topic: c.msgtype for c in r.connections} == {
+            CLOUD_TOPIC: "sensor_msgs/msg/PointCloud2", POSE_TOPIC: "geometry_msgs/msg/PoseStamped"}
+        clouds = [r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages() if c.topic == CLOUD_TOPIC]
+        poses = [r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages() if c.topic == POSE_TOPIC]
+    assert [c.header.frame_id for c in clouds] == ["world"] * 3
+    pts = np.frombuffer(clouds[1].data.tobytes(), np.float32).reshape(-1, 3)
+    np.testing.assert_array_equal(pts, scans[1].points)
+    assert [f.name for f in clouds[1].fields] == ["x", "y", "z"]
+    assert poses[2].pose.position.x == scans[2].origin[0]
+    with open(p, "rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_header().profile == "ros2"
+        rec = [m for m in reader.iter_metadata() if m.name == "mapqual"][-1]
+        assert rec.metadata["complete"] == "true"
+        assert rec.metadata["fixed_frame"] == "world"
+        assert json.loads(rec.metadata["provenance"])["producer"] == "mapqual"
+
+
+def test_detection_and_bag_mcap_is_not_a_scanlog(tmp_path):
+    p = write_scanlog(tmp_path / "log.mcap", make_scans(2))
+    assert is_scanlog(p) and detect_kind(p) == "scanlog"
+    bag = tmp_path / "bag.mcap"
+    with BagWriter(bag) as w:
+        w.write_cloud("/c", S, np.ones((2, 3), np.float32), "l")
+    assert not is_scanlog(bag) and detect_kind(bag) == "bag"
+    with pytest.raises(FormatError, match="bag.mcap: not a mapqual scan log"):
+        ScanLog(bag)
+
+
+def test_writer_abort_leaves_nothing(tmp_path):
+    dest = tmp_path / "log.mcap"
+    dest.write_bytes(b"previous")
+    with pytest.raises(RuntimeError):
+        with ScanLogWriter(dest) as w:
+            w.write(make_scans(1)[0])
+            raise RuntimeError("boom")
+    assert dest.read_bytes() == b"previous"
+    assert [f.name for f in tmp_path.iterdir()] == ["log.mcap"]
+
+
+def test_truncated_scanlog(tmp_path):
+    p = write_scanlog(tmp_path / "log.mcap", make_scans(20))
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) * 2 // 3])
+    assert detect_kind(p) == "scanlog"  # recognised from its header, not mistaken for a bag
+    with pytest.raises(FormatError, match=r"log.mcap: cannot read .*truncated or corrupt"):
+        list(ScanLog(p))
+
+
+def test_scanlog_source_filters_and_transform(tmp_path):
+    scans = make_scans(6)
+    p = write_scanlog(tmp_path / "log.mcap", scans, fixed_frame="world")
+    src = open_scan_source(p, IngestOptions(every=2))
+    got = list(src)
+    assert [s.stamp_ns for s in got] == [s.stamp_ns for s in scans[::2]]
+    assert src.summary.dropped == {"--every": 3}
+    A = np.eye(4)
+    A[:3, :3] = Rotation.from_euler("z", 0.4).as_matrix()
+    A[:3, 3] = [1, 2, 3]
+    f = tmp_path / "A.json"
+    f.write_text(json.dumps({"matrix": A.tolist()}))
+    moved = list(open_scan_source(p, IngestOptions(transform=str(f))))
+    np.testing.assert_allclose(moved[4].points, scans[4].points.astype(float) @ A[:3, :3].T + A[:3, 3], atol=1e-4)
+    np.testing.assert_allclose(moved[4].origin, A[:3, :3] @ scans[4].origin + A[:3, 3], atol=1e-9)
+    # windows are relative to the first scan
+    win = list(open_scan_source(p, IngestOptions(start=0.15, end=0.35)))
+    assert [s.stamp_ns for s in win] == [s.stamp_ns for s in scans[2:4]]
