@@ -61,9 +61,12 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
         header.add_extra_dim(laspy.ExtraBytesParams(name=name, type=val.dtype if val.dtype != bool else np.uint8))
     header.vlrs.append(laspy.VLR(user_id="mapqual", record_id=1, description="provenance", record_data=provenance_line(prov).encode()))
     las = laspy.LasData(header)
-    las.x, las.y, las.z = st.points[:, 0], st.points[:, 1], st.points[:, 2]
-    for name, val in st.fields.items():
-        las[name] = np.asarray(val)
+    try:
+        las.x, las.y, las.z = st.points[:, 0], st.points[:, 1], st.points[:, 2]
+        for name, val in st.fields.items():
+            las[name] = np.asarray(val)
+    except (ValueError, TypeError, OverflowError) as err:
+        raise FormatError(f"{path}: cannot store the cloud in LAS ({err})") from err
     with atomic_path(path) as tmp:
         las.write(str(tmp))
 

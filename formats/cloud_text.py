@@ -44,15 +44,21 @@ def _colour(values: np.ndarray) -> np.ndarray:
     return values
 
 
-def _table(lines: list[str], path: Path, first_line: int, delimiter=None) -> np.ndarray:
+def _table(lines: list[str], path: Path, first_line: int, delimiter=None, line_numbers=None) -> np.ndarray:
+    """Parse point lines; ``line_numbers`` maps each line to its file line (default consecutive)."""
     try:
         return np.loadtxt(lines, dtype=np.float64, ndmin=2, delimiter=delimiter, comments=None)
     except ValueError as err:
         msg = str(err)
         m = re.search(r"row (\d+)", msg)
         # numpy counts rows from 0 in conversion errors but from 1 in column-count errors
-        base = 0 if "could not convert" in msg else -1
-        where = f"line {first_line + int(m.group(1)) + base}" if m else f"lines {first_line}-{first_line + len(lines) - 1}"
+        row = int(m.group(1)) + (0 if "could not convert" in msg else -1) if m else None
+        if row is not None and line_numbers is not None and 0 <= row < len(line_numbers):
+            where = f"line {line_numbers[row]}"
+        elif row is not None:
+            where = f"line {first_line + row}"
+        else:
+            where = f"lines {first_line}-{first_line + len(lines) - 1}"
         raise FormatError(f"{path}: {where}: malformed point line: {msg.splitlines()[0]}") from err
 
 
@@ -183,9 +189,10 @@ def read_xyz(path: Path) -> list[Station]:
         break
     if data_start is None:
         raise FormatError(f"{path}: no point lines (only comments or a header)")
-    body = [ln for ln in lines[data_start:] if ln.strip() and not ln.lstrip().startswith(("#", "//"))]
+    kept = [(no, ln) for no, ln in enumerate(lines[data_start:], start=data_start + 1) if ln.strip() and not ln.lstrip().startswith(("#", "//"))]
+    body = [ln for _, ln in kept]
     sep = "," if "," in lines[data_start] else ";" if ";" in lines[data_start] else None
-    table = _table(body, path, data_start + 1, delimiter=sep)
+    table = _table(body, path, data_start + 1, delimiter=sep, line_numbers=[no for no, _ in kept])
     if table.shape[1] < 3:
         raise FormatError(f"{path}: line {data_start + 1}: point lines need at least x y z; got {table.shape[1]} values")
     if names is not None and len(names) != table.shape[1]:

@@ -150,6 +150,23 @@ def test_pcd_compressed_with_wrong_size_is_refused(tmp_path, rng):
         read_cloud(cut)
 
 
+@pytest.mark.parametrize("encoding", ["ascii", "binary", "binary_compressed"])
+def test_pcd_multi_count_and_integer_fields_round_trip(tmp_path, rng, encoding):
+    pts = _pts(rng, 64)
+    normals = rng.normal(size=(64, 3)).astype(np.float32)
+    label = rng.integers(-5, 5, 64).astype(np.int16)
+    stamp = rng.integers(0, 2**40, 64).astype(np.uint64)
+    f = tmp_path / "m.pcd"
+    write_cloud(f, pts, {"normal": normals, "label": label, "stamp": stamp}, encoding=encoding)
+    head = f.read_bytes()[:1000].decode("ascii", "replace")
+    assert "FIELDS x y z normal label stamp" in head and "COUNT 1 1 1 3 1 1" in head and "TYPE F F F F I U" in head
+    st = read_cloud(f)[0]
+    np.testing.assert_array_equal(st.fields["normal"], normals)
+    np.testing.assert_array_equal(st.fields["label"], label)
+    np.testing.assert_array_equal(st.fields["stamp"], stamp)
+    np.testing.assert_allclose(np.asarray(o3d.io.read_point_cloud(str(f)).points), pts, rtol=1e-8)
+
+
 def test_pcd_bad_headers(tmp_path):
     f = tmp_path / "bad.pcd"
     f.write_text("VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n")

@@ -251,6 +251,9 @@ def test_xyz_separators_and_headers(tmp_path):
     g.write_text("//X Y Z R G B\n# comment\n1 2 3 255 0 7\n\n4 5 6 1 2 3\n")
     st = read_cloud(g)[0]
     np.testing.assert_array_equal(st.fields["blue"], [7, 3])
+    g.write_text("1 2 3\n\n# c\n4 5 six\n")
+    with pytest.raises(FormatError, match=r"b\.txt: line 4: malformed point line: could not convert string 'six'"):
+        read_cloud(g)
     h = tmp_path / "c.xyz"
     h.write_text("1 2 3\n4 5 6 7\n")
     with pytest.raises(FormatError, match=r"c\.xyz: line 2: malformed point line: the number of columns changed"):
