@@ -31,30 +31,36 @@ STAT_NAMES = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r
 # ---------------------------------------------------------------------------------------
 # numba kernels (flat arrays, C order over (nx, ny, nz))
 # ---------------------------------------------------------------------------------------
-@njit(cache=True)
-def _observe(f, cx, cy, cz, ox, oy, oz, n_obs, r_min, r_sum, r_max, sum_u, mask, m):
+# Per-cell record: one cache line of 8 float64 — n_obs, r_min, r_sum, r_max, Σu (3), and the
+# sector bitmask stored bit-for-bit in slot 7 (read through a uint64 view of the same memory).
+N_OBS, R_MIN, R_SUM, R_MAX, UX, UY, UZ, MASK = range(8)
+RECORD = 8
+
+
+@njit(cache=True, inline="always")
+def _observe(f, cx, cy, cz, ox, oy, oz, acc, bits, m):
+    """One observation of cell record ``f`` (centre c) from origin o."""
     dx = ox - cx
     dy = oy - cy
     dz = oz - cz
     r = np.sqrt(dx * dx + dy * dy + dz * dz)
-    n_obs[f] += 1
-    if r < r_min[f]:
-        r_min[f] = r
-    if r > r_max[f]:
-        r_max[f] = r
-    r_sum[f] += r
+    acc[f, 0] += 1.0
+    if r < acc[f, 1]:
+        acc[f, 1] = r
+    acc[f, 2] += r
+    if r > acc[f, 3]:
+        acc[f, 3] = r
     if r > 0.0:
-        sum_u[f, 0] += dx / r
-        sum_u[f, 1] += dy / r
-        sum_u[f, 2] += dz / r
+        acc[f, 4] += dx / r
+        acc[f, 5] += dy / r
+        acc[f, 6] += dz / r
     theta = np.arctan2(dy, dx)
     s = np.int64(np.floor((theta + np.pi) * m / (2.0 * np.pi))) % m
-    mask[f] |= np.uint64(1) << np.uint64(s)
+    bits[f, 7] |= np.uint64(1) << np.uint64(s)
 
 
 @njit(cache=True)
-def _apply_cells(cells, lo, shape, cuboid, z_offset, origin, stamp, scan_id,
-                 n_obs, r_min, r_sum, r_max, sum_u, mask, m):
+def _apply_cells(cells, lo, shape, cuboid, z_offset, origin, stamp, scan_id, acc, bits, m):
     """Update each cell of ``cells`` (K, 3 global indices) at most once for scan ``scan_id``."""
     ny, nz = shape[1], shape[2]
     updated = 0
@@ -71,24 +77,9 @@ def _apply_cells(cells, lo, shape, cuboid, z_offset, origin, stamp, scan_id,
         cx = (cells[k, 0] + 0.5) * cuboid
         cy = (cells[k, 1] + 0.5) * cuboid
         cz = (cells[k, 2] + 0.5) * cuboid + z_offset
-        _observe(f, cx, cy, cz, origin[0], origin[1], origin[2], n_obs, r_min, r_sum, r_max, sum_u, mask, m)
+        _observe(f, cx, cy, cz, origin[0], origin[1], origin[2], acc, bits, m)
         updated += 1
     return updated
-
-
-@njit(cache=True)
-def _apply_hits(cells, lo, shape, hit_stamp, scan_id, n_hits):
-    ny, nz = shape[1], shape[2]
-    for k in range(cells.shape[0]):
-        i = cells[k, 0] - lo[0]
-        j = cells[k, 1] - lo[1]
-        l = cells[k, 2] - lo[2]
-        if i < 0 or j < 0 or l < 0 or i >= shape[0] or j >= ny or l >= nz:
-            continue
-        f = (i * ny + j) * nz + l
-        if hit_stamp[f] != scan_id:
-            hit_stamp[f] = scan_id
-            n_hits[f] += 1
 
 
 @njit(cache=True)
@@ -113,19 +104,16 @@ class StatsGrid:
 
     Cell ``(i, j, k)`` of the arrays is the global cell ``origin_cell + (i, j, k)``; global
     cell ``(ix, iy, iz)`` spans ``[ix·cuboid, (ix+1)·cuboid) × … × [z_offset + iz·cuboid, …)``.
-    Raw accumulators are stored (``r_sum``, ``sum_u``, ``sector_mask``) so that grids can be
-    saved, reloaded and updated further; derived statistics are properties.
+    ``acc`` (nx, ny, nz, 8) float64 holds one record per cell (see ``N_OBS`` … ``MASK``):
+    raw accumulators, so grids can be saved, reloaded and updated further. ``r_min``,
+    ``r_sum``, ``r_max``, ``sum_u`` and ``sector_mask`` are views into it; the statistics
+    (``n_obs``, ``n_omega``, ``sigma_theta``, ``r_mean``) are derived.
     """
 
     cuboid: float
     origin_cell: np.ndarray
-    n_obs: np.ndarray  # int32 (nx, ny, nz)
-    n_hits: np.ndarray  # int32
-    r_min: np.ndarray  # float64, +inf where unobserved
-    r_sum: np.ndarray  # float64
-    r_max: np.ndarray  # float64, 0 where unobserved
-    sum_u: np.ndarray  # float64 (nx, ny, nz, 3)
-    sector_mask: np.ndarray  # uint64
+    acc: np.ndarray  # float64 (nx, ny, nz, 8)
+    n_hits: np.ndarray  # int32 (nx, ny, nz)
     sectors: int = 32
     max_range: float = 20.0
     z_offset: float = 0.0
@@ -133,26 +121,66 @@ class StatsGrid:
     scans: int = 0
     metadata: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self.origin_cell = np.asarray(self.origin_cell, dtype=np.int64).reshape(3)
+        self.acc = np.ascontiguousarray(self.acc, dtype=np.float64)
+        self.n_hits = np.ascontiguousarray(self.n_hits, dtype=np.int32)
+        if self.acc.ndim != 4 or self.acc.shape[3] != RECORD or self.acc.shape[:3] != self.n_hits.shape:
+            raise StatsError(f"stats arrays must be (nx, ny, nz, {RECORD}) and (nx, ny, nz); got {self.acc.shape} and {self.n_hits.shape}")
+
     @classmethod
     def empty(cls, cuboid: float, origin_cell, shape, **kw) -> "StatsGrid":
         shape = tuple(int(s) for s in shape)
-        return cls(
-            cuboid=float(cuboid),
-            origin_cell=np.asarray(origin_cell, dtype=np.int64).reshape(3),
-            n_obs=np.zeros(shape, np.int32),
-            n_hits=np.zeros(shape, np.int32),
-            r_min=np.full(shape, np.inf),
-            r_sum=np.zeros(shape),
-            r_max=np.zeros(shape),
-            sum_u=np.zeros(shape + (3,)),
-            sector_mask=np.zeros(shape, np.uint64),
-            **kw,
-        )
+        acc = np.zeros(shape + (RECORD,), np.float64)
+        acc[..., R_MIN] = np.inf
+        return cls(cuboid=float(cuboid), origin_cell=origin_cell, acc=acc, n_hits=np.zeros(shape, np.int32), **kw)
+
+    @classmethod
+    def from_arrays(cls, cuboid, origin_cell, n_obs, r_min, r_sum, r_max, sum_u, sector_mask, n_hits, **kw) -> "StatsGrid":
+        """Build a grid from the separate accumulator arrays (as stored in files)."""
+        g = cls.empty(cuboid, origin_cell, np.shape(n_obs), **kw)
+        g.acc[..., N_OBS] = n_obs
+        g.acc[..., R_MIN] = r_min
+        g.acc[..., R_SUM] = r_sum
+        g.acc[..., R_MAX] = r_max
+        g.acc[..., UX:UZ + 1] = sum_u
+        g.sector_mask[...] = np.asarray(sector_mask, dtype=np.uint64)
+        g.n_hits[...] = n_hits
+        return g
+
+    # raw accumulators (views) -----------------------------------------------------------
+    @property
+    def bits(self) -> np.ndarray:
+        return self.acc.view(np.uint64)
+
+    @property
+    def n_obs(self) -> np.ndarray:
+        return self.acc[..., N_OBS].astype(np.int32)
+
+    @property
+    def r_min(self) -> np.ndarray:
+        return self.acc[..., R_MIN]
+
+    @property
+    def r_sum(self) -> np.ndarray:
+        return self.acc[..., R_SUM]
+
+    @property
+    def r_max(self) -> np.ndarray:
+        return self.acc[..., R_MAX]
+
+    @property
+    def sum_u(self) -> np.ndarray:
+        return self.acc[..., UX:UZ + 1]
+
+    @property
+    def sector_mask(self) -> np.ndarray:
+        return self.bits[..., MASK]
 
     # geometry -----------------------------------------------------------------------
     @property
     def shape(self) -> tuple[int, int, int]:
-        return tuple(int(s) for s in self.n_obs.shape)  # type: ignore[return-value]
+        return tuple(int(s) for s in self.n_hits.shape)  # type: ignore[return-value]
 
     def cell_of(self, coords: np.ndarray) -> np.ndarray:
         """Global cell indices (int64, last axis ijk) of coordinates in metres."""
@@ -177,7 +205,7 @@ class StatsGrid:
     # derived statistics ---------------------------------------------------------------
     @property
     def n_omega(self) -> np.ndarray:
-        return _popcount64(self.sector_mask.reshape(-1)).reshape(self.shape)
+        return _popcount64(np.ascontiguousarray(self.sector_mask).reshape(-1)).reshape(self.shape)
 
     @property
     def sigma_theta(self) -> np.ndarray:
@@ -202,9 +230,9 @@ class StatsGrid:
         return v
 
     def copy(self) -> "StatsGrid":
-        arrays = {k: getattr(self, k).copy() for k in ("origin_cell", "n_obs", "n_hits", "r_min", "r_sum", "r_max", "sum_u", "sector_mask")}
-        return StatsGrid(cuboid=self.cuboid, sectors=self.sectors, max_range=self.max_range, z_offset=self.z_offset,
-                         frame_id=self.frame_id, scans=self.scans, metadata=dict(self.metadata), **arrays)
+        return StatsGrid(cuboid=self.cuboid, origin_cell=self.origin_cell.copy(), acc=self.acc.copy(), n_hits=self.n_hits.copy(),
+                         sectors=self.sectors, max_range=self.max_range, z_offset=self.z_offset,
+                         frame_id=self.frame_id, scans=self.scans, metadata=dict(self.metadata))
 
     def reframe(self, origin_cell, shape) -> "StatsGrid":
         """A grid over another block of cells, the overlapping values copied (others empty)."""
@@ -216,8 +244,8 @@ class StatsGrid:
         if np.all(hi > lo):
             a = tuple(slice(int(l - self.origin_cell[d]), int(h - self.origin_cell[d])) for d, (l, h) in enumerate(zip(lo, hi)))
             b = tuple(slice(int(l - new.origin_cell[d]), int(h - new.origin_cell[d])) for d, (l, h) in enumerate(zip(lo, hi)))
-            for name in ("n_obs", "n_hits", "r_min", "r_sum", "r_max", "sum_u", "sector_mask"):
-                getattr(new, name)[b] = getattr(self, name)[a]
+            new.acc[b] = self.acc[a]
+            new.n_hits[b] = self.n_hits[a]
         return new
 
     def cropped(self) -> "StatsGrid":
@@ -271,9 +299,10 @@ def add_observation(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray) -> i
     """
     cells = np.unique(np.asarray(cells, dtype=np.int64).reshape(-1, 3), axis=0)
     origin = _check_origin(origin)
-    stamp = np.zeros(int(np.prod(grid.shape)), np.int64)
+    stamp = np.zeros(int(np.prod(grid.shape)), np.int32)
+    acc = grid.acc.reshape(-1, RECORD)
     return int(_apply_cells(cells, grid.origin_cell, np.array(grid.shape, np.int64), grid.cuboid, grid.z_offset,
-                            origin, stamp, np.int64(1), *_flat_views(grid), np.int64(grid.sectors)))
+                            origin, stamp, np.int32(1), acc, acc.view(np.uint64), np.int64(grid.sectors)))
 
 
 def predicted_statistics(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray,
@@ -287,10 +316,11 @@ def predicted_statistics(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray,
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
     origin = _check_origin(origin)
     flat, inside = grid.local(cells)
-    n = np.where(inside, grid.n_obs.reshape(-1)[flat], 0).astype(np.float64)
-    rmin = np.where(inside, grid.r_min.reshape(-1)[flat], np.inf)
-    su = np.where(inside[:, None], grid.sum_u.reshape(-1, 3)[flat], 0.0)
-    mask = np.where(inside, grid.sector_mask.reshape(-1)[flat], np.uint64(0)).astype(np.uint64)
+    rec = grid.acc.reshape(-1, RECORD)[flat]
+    n = np.where(inside, rec[:, N_OBS], 0.0)
+    rmin = np.where(inside, rec[:, R_MIN], np.inf)
+    su = np.where(inside[:, None], rec[:, UX:UZ + 1], 0.0)
+    mask = np.where(inside, rec.view(np.uint64)[:, MASK], np.uint64(0)).astype(np.uint64)
     d = origin[None, :] - grid.centre(cells)
     r = np.linalg.norm(d, axis=1)
     u = np.divide(d, r[:, None], out=np.zeros_like(d), where=r[:, None] > 0)
@@ -330,8 +360,3 @@ def _check_origin(origin) -> np.ndarray:
     if o.shape != (3,) or not np.all(np.isfinite(o)):
         raise StatsError(f"sensor origin must be 3 finite coordinates; got {origin!r}")
     return o
-
-
-def _flat_views(g: StatsGrid):
-    return (g.n_obs.reshape(-1), g.r_min.reshape(-1), g.r_sum.reshape(-1), g.r_max.reshape(-1),
-            g.sum_u.reshape(-1, 3), g.sector_mask.reshape(-1))

@@ -29,6 +29,7 @@ from mapqual.core.errors import StatsError
 from mapqual.core.raytrace import cell_ray_count, cell_ray_into
 from mapqual.core.scan import Scan
 from mapqual.core.stats_grid import (
+    RECORD,
     STAT_NAMES,
     StatsGrid,
     _observe,
@@ -48,8 +49,7 @@ _GROW_MARGIN = 4  # cells added on each side when the block grows
 
 
 @njit(cache=True)
-def _scan_kernel(o, pts, max_range, cuboid, lo, shape, stamp, hit_stamp, scan_id,
-                 n_obs, n_hits, r_min, r_sum, r_max, sum_u, mask, m):
+def _scan_kernel(o, pts, max_range, cuboid, lo, shape, stamp, hit_stamp, scan_id, acc, bits, n_hits, m):
     """Walk every ray of one scan, updating each crossed cell once; returns (rays, cells updated)."""
     inv = 1.0 / cuboid
     ny = shape[1]
@@ -69,10 +69,10 @@ def _scan_kernel(o, pts, max_range, cuboid, lo, shape, stamp, hit_stamp, scan_id
         L = math.sqrt(dx * dx + dy * dy + dz * dz)
         hit = L <= max_range
         if not hit:
-            f = max_range / L
-            px = o[0] + dx * f
-            py = o[1] + dy * f
-            pz = o[2] + dz * f
+            cut = max_range / L
+            px = o[0] + dx * cut
+            py = o[1] + dy * cut
+            pz = o[2] + dz * cut
         cnt = cell_ray_count(o[0], o[1], o[2], px, py, pz, inv)
         if cnt > buf.shape[0]:
             buf = np.empty((2 * cnt, 3), np.int64)
@@ -94,7 +94,7 @@ def _scan_kernel(o, pts, max_range, cuboid, lo, shape, stamp, hit_stamp, scan_id
             cx = (buf[k, 0] + 0.5) * cuboid
             cy = (buf[k, 1] + 0.5) * cuboid
             cz = (buf[k, 2] + 0.5) * cuboid
-            _observe(f, cx, cy, cz, o[0], o[1], o[2], n_obs, r_min, r_sum, r_max, sum_u, mask, m)
+            _observe(f, cx, cy, cz, o[0], o[1], o[2], acc, bits, m)
             updated += 1
     return rays, updated
 
@@ -142,20 +142,23 @@ class ViewpointStats:
 
     def _new_stamps(self) -> None:
         size = int(np.prod(self.grid.shape))
-        self._stamp = np.zeros(size, np.int64)
-        self._hit_stamp = np.zeros(size, np.int64)
+        self._stamp = np.zeros(size, np.int32)
+        self._hit_stamp = np.zeros(size, np.int32)
         self._scan_id = 0
 
     def _ensure(self, lo: np.ndarray, hi: np.ndarray) -> None:
         """Grow the block so that cells lo..hi (inclusive) are inside."""
         g = self.grid
         glo, ghi = g.origin_cell, g.origin_cell + np.array(g.shape)
-        if g.n_obs.size and np.all(lo >= glo) and np.all(hi < ghi):
+        if g.n_hits.size and np.all(lo >= glo) and np.all(hi < ghi):
             return
-        if g.n_obs.size:
-            lo, hi = np.minimum(lo, glo), np.maximum(hi, ghi - 1)
-        lo = lo - _GROW_MARGIN
-        hi = hi + _GROW_MARGIN
+        if g.n_hits.size:
+            # grow geometrically on the sides that overflow (few re-allocations per run)
+            pad = np.maximum(_GROW_MARGIN, np.array(g.shape) // 2)
+            lo = np.where(lo < glo, lo - pad, glo)
+            hi = np.where(hi >= ghi, hi + pad, ghi - 1)
+        else:
+            lo, hi = lo - _GROW_MARGIN, hi + _GROW_MARGIN
         self.grid = g.reframe(lo, hi - lo + 1)
         self._new_stamps()
 
@@ -190,11 +193,14 @@ class ViewpointStats:
             self._ensure(cell_index(lo, self.cuboid) - 1, cell_index(hi, self.cuboid) + 1)
             g = self.grid
         self._scan_id += 1
+        if self._scan_id >= np.iinfo(np.int32).max:
+            self._new_stamps()
+            self._scan_id = 1
+        acc = g.acc.reshape(-1, RECORD)
         rays, updated = _scan_kernel(
             o, pts, self.max_range, self.cuboid, g.origin_cell, np.array(g.shape, np.int64),
-            self._stamp, self._hit_stamp, np.int64(self._scan_id),
-            g.n_obs.reshape(-1), g.n_hits.reshape(-1), g.r_min.reshape(-1), g.r_sum.reshape(-1),
-            g.r_max.reshape(-1), g.sum_u.reshape(-1, 3), g.sector_mask.reshape(-1), np.int64(self.sectors),
+            self._stamp, self._hit_stamp, np.int32(self._scan_id), acc, acc.view(np.uint64),
+            g.n_hits.reshape(-1), np.int64(self.sectors),
         )
         self.rays += int(rays)
         g.scans += 1
