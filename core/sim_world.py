@@ -95,7 +95,11 @@ class World:
             d = np.linalg.norm(xy[:, None, :] - c[None, :, :], axis=2)
             return inside & np.all(d > r[None, :] + robot_radius, axis=1)
         if self.parameters.get("bare_mesh"):
-            return inside & _mesh_clearance(self.mesh, xy, robot_radius)
+            if "_scene" not in self.__dict__:
+                from mapqual.core.sim_lidar import RaycastScene
+
+                self.__dict__["_scene"] = RaycastScene.from_mesh(self.mesh)
+            return inside & _mesh_clearance(self.__dict__["_scene"], xy, robot_radius)
         return inside
 
     def random_free_positions(self, n: int, rng: np.random.Generator, robot_radius: float = 0.5, wall_margin: float = 1.0) -> np.ndarray:
@@ -112,16 +116,15 @@ class World:
         raise SimulationError(f"{self.name}: fewer than {n} free positions found for a robot of radius {robot_radius} m")
 
 
-def _mesh_clearance(mesh: TriMesh, xy: np.ndarray, radius: float) -> np.ndarray:
+def _mesh_clearance(scene, xy: np.ndarray, radius: float) -> np.ndarray:
+    """No surface within ``radius`` of the robot's axis between 0.1 m + radius and its height."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.triangles))
     heights = np.arange(0.1 + radius, ROBOT_HEIGHT + 1e-9, max(radius, 0.1))
     if heights.size == 0:
         heights = np.array([ROBOT_HEIGHT])
     q = np.concatenate([np.column_stack([xy, np.full(len(xy), h)]) for h in heights]).astype(np.float32)
-    d = scene.compute_distance(o3d.core.Tensor(q)).numpy().reshape(len(heights), len(xy))
+    d = scene.scene.compute_distance(o3d.core.Tensor(q)).numpy().reshape(len(heights), len(xy))
     return np.all(d > radius, axis=0)
 
 
@@ -260,11 +263,13 @@ def ground_and_walls(size: float, wall_height: float) -> TriMesh:
     return TriMesh(verts, np.array(tris))
 
 
-def thesis_suite(seed: int = 0, size: float = 60.0, counts=THESIS_COUNTS, progress=None) -> list[World]:
-    """The thesis' 24 worlds: 3 distributions x 4 assets x 2 sparsity levels."""
+def thesis_suite(seed: int = 0, size: float = 60.0, counts=None, progress=None) -> list[World]:
+    """The thesis' 24 worlds: 3 distributions x 4 assets x 2 sparsity levels (`THESIS_COUNTS`).
+
+    The four asset worlds of one (distribution, count) share positions, yaws and scales."""
     worlds = []
     for dist in DISTRIBUTIONS:
-        for count in counts:
+        for count in THESIS_COUNTS if counts is None else counts:
             for asset in ASSET_KINDS:
                 worlds.append(generate_world(asset, count, size, dist, seed))
                 if progress:

@@ -35,6 +35,7 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     """
     from mapqual.core.errors import SimulationError
     from mapqual.core.provenance import provenance
+    from mapqual.core import sim_world
     from mapqual.core.sim_world import generate_world, save_world, thesis_suite
     from mapqual.formats.atomic import write_json
 
@@ -42,7 +43,8 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     if suite is not None:
         if suite != "thesis":
             raise SimulationError(f"--suite {suite!r}; the only suite is 'thesis'")
-        with ui.progress_bar("generating the thesis worlds", 24) as advance:
+        total = len(sim_world.DISTRIBUTIONS) * len(sim_world.THESIS_COUNTS) * len(sim_world.ASSET_KINDS)
+        with ui.progress_bar("generating the thesis worlds", total) as advance:
             worlds = thesis_suite(seed=seed, size=size, progress=advance)
         rows = []
         for w in ui.track(worlds, "writing worlds"):
