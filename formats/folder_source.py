@@ -175,3 +175,43 @@ def open_folder_source(path: Path, options: IngestOptions) -> FolderSource:
 
 
 register_source("folder", open_folder_source)
+
+
+def describe_folder(path: str | Path) -> dict:
+    """What a folder holds: a world folder (its mesh) or per-scan clouds and their trajectory.
+
+    Cheap: the clouds themselves are not read, only listed.
+    """
+    path = Path(path)
+    if (path / "world.json").is_file():
+        import json
+
+        from mapqual.formats.meshes import describe_mesh
+
+        try:
+            meta = json.loads((path / "world.json").read_text())
+        except ValueError as err:
+            raise FormatError(f"{path / 'world.json'}: invalid JSON ({err})") from err
+        desc = describe_mesh(path)
+        return {**desc, "path": str(path), "kind": "world", "world": meta.get("name", path.name), "mesh_file": desc["path"],
+                "placements": meta.get("placements"), "size": meta.get("size")}
+    src = FolderSource(path, IngestOptions())
+    traj = src.trajectory
+    pos = traj.positions
+    suffixes: dict = {}
+    for f in src.files:
+        suffixes[f.suffix.lower()] = suffixes.get(f.suffix.lower(), 0) + 1
+    return {
+        "path": str(path),
+        "kind": "folder",
+        "clouds": len(src.files),
+        "cloud_types": suffixes,
+        "first": src.files[0].name,
+        "last": src.files[-1].name,
+        "trajectory": src.trajectory_spec,
+        "poses": len(traj),
+        "times": "nominal (0.1 s per scan)" if src.nominal_times else "from the trajectory",
+        "duration_s": float((src.stamps_ns[-1] - src.stamps_ns[0]) * 1e-9),
+        "trajectory_length": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0,
+        "extrinsics": None if src.extrinsics is None else src.extrinsics.tolist(),
+    }

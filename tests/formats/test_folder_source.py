@@ -132,3 +132,24 @@ def test_empty_folder_and_nan_points(tmp_path, rng):
     assert len(scans) == 1 and len(scans[0]) == 8
     assert src.summary.points_dropped["non-finite"] == 5
     assert src.summary.dropped == {"empty": 1}
+
+
+def test_describe_folder_scan_and_world(tmp_path, rng):
+    from mapqual.formats.folder_source import describe_folder
+    from mapqual.formats.meshes import Mesh, write_mesh
+
+    _clouds(tmp_path, rng, 3, kind="bin")
+    poses = _poses(rng, 3)
+    _write_tum(tmp_path / "run.tum", ["0", "1.5", "2"], poses)
+    d = describe_folder(tmp_path)
+    assert d["kind"] == "folder" and d["clouds"] == 3 and d["cloud_types"] == {".bin": 3} and d["poses"] == 3
+    assert d["duration_s"] == pytest.approx(2.0)
+    expected = np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3]) + np.linalg.norm(poses[2][:3, 3] - poses[1][:3, 3])
+    assert d["trajectory_length"] == pytest.approx(expected)
+    world = tmp_path / "w"
+    world.mkdir()
+    box = o3d.geometry.TriangleMesh.create_box()
+    write_mesh(world / "world.ply", Mesh(np.asarray(box.vertices), np.asarray(box.triangles)))
+    (world / "world.json").write_text('{"name": "w", "mesh": "world.ply", "placements": "placements.csv"}')
+    d = describe_folder(world)
+    assert d["kind"] == "world" and d["triangles"] == 12 and d["watertight"] is True
