@@ -43,6 +43,18 @@ def _call(module: str, func: str, path, what: str):
     return fn(path)
 
 
+def _tag(kind: str, path, desc: dict) -> dict:
+    """``path`` and ``kind`` first; a reader's own different ``kind`` is kept as ``<kind>_kind``."""
+    desc = dict(desc)
+    own = desc.pop("kind", kind)
+    desc.pop("path", None)
+    out = {"path": str(path), "kind": kind}
+    if own != kind:
+        out[f"{kind}_kind"] = own
+    out.update(desc)
+    return out
+
+
 def describe_path(path) -> dict:
     """A JSON-serialisable description of any file mapqual reads."""
     from pathlib import Path
@@ -58,7 +70,7 @@ def describe_path(path) -> dict:
             from mapqual.formats.bags import describe_bag
 
             return describe_bag(p)
-        return _call("mapqual.formats.folder_source", "describe_folder", p, "a folder of scans")
+        return _tag("folder", p, _call("mapqual.formats.folder_source", "describe_folder", p, "a folder of scans"))
     if suffix == ".mcap":
         from mapqual.formats.scanlog import ScanLog, is_scanlog
 
@@ -75,15 +87,17 @@ def describe_path(path) -> dict:
         from mapqual.formats.grid_npz import load_grid_npz
 
         grid = load_grid_npz(p)
-        return {"path": str(p), "kind": "grid", **grid.describe(), "metadata": grid.metadata}
+        desc = grid.describe()
+        desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
+        return {"path": str(p), "kind": "grid", **desc, "metadata": grid.metadata}
     if suffix in (".bt", ".ot"):
-        return {"path": str(p), "kind": "octomap", **_call("mapqual.formats.octomap_io", "describe_octree", p, "OctoMap files")}
+        return _tag("octomap", p, _call("mapqual.formats.octomap_io", "describe_octree", p, "OctoMap files"))
     if suffix in (".graph", ".log"):
-        return {"path": str(p), "kind": "graph", **_call("mapqual.formats.graph", "describe_graph", p, "scan graphs")}
+        return _tag("graph", p, _call("mapqual.formats.graph", "describe_graph", p, "scan graphs"))
     if suffix in MESH_SUFFIXES or (suffix == ".ply" and _ply_has_faces(p)):
-        return {"path": str(p), "kind": "mesh", **_call("mapqual.formats.meshes", "describe_mesh", p, "meshes")}
+        return _tag("mesh", p, _call("mapqual.formats.meshes", "describe_mesh", p, "meshes"))
     if suffix in CLOUD_SUFFIXES or suffix == ".ply":
-        return {"path": str(p), "kind": "cloud", **_call("mapqual.formats.clouds", "describe_cloud", p, "point clouds")}
+        return _tag("cloud", p, _call("mapqual.formats.clouds", "describe_cloud", p, "point clouds"))
     raise FormatError(
         f"{p}: unknown file type {suffix!r}; mapqual describes bags (.bag/.mcap/.db3/ROS 2 folders), scan logs, "
         "clouds, meshes, OctoMap .bt/.ot, grids .npz and scan graphs .graph/.log"

@@ -1,0 +1,113 @@
+"""`mapqual info`: bags, scan logs, grids, dispatch to the other readers, clear errors."""
+import json
+import sys
+import types
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from mapqual.core.grid import VoxelGrid
+from mapqual.core.scan import Scan
+from mapqual.formats.bag_writer import BagWriter
+from mapqual.formats.grid_npz import save_grid_npz
+from mapqual.formats.pointcloud2 import OUSTER_DTYPE, make_structured
+from mapqual.formats.scanlog import write_scanlog
+from mapqual_cli.main import cli, main
+
+S = 1_000_000_000
+
+
+def info_json(path):
+    r = CliRunner().invoke(cli, ["info", str(path), "--json"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout)
+
+
+@pytest.fixture
+def ros1_bag(tmp_path):
+    p = tmp_path / "site.bag"
+    with BagWriter(p, format="ros1") as w:
+        w.write_tf(S, [("base_link", "os_sensor", [0, 0, 1], [0, 0, 0, 1])], static=True)
+        for k in range(11):
+            t = S + k * S // 10
+            w.write_tf(t, [("odom", "base_link", [k, 0, 0], [0, 0, 0, 1])])
+            if k % 2 == 0:
+                w.write_tf(t, [("map", "odom", [0, 0, 0], [0, 0, 0, 1])])
+            w.write_cloud("/os_cloud_node/points", t, make_structured(np.ones((2, 4, 3), np.float32), OUSTER_DTYPE), "os_sensor")
+    return p
+
+
+def test_info_bag_json(ros1_bag):
+    d = info_json(ros1_bag)
+    assert d["kind"] == "bag" and d["storage"] == "rosbag1"
+    assert d["duration_s"] == pytest.approx(1.0)
+    topics = {t["name"]: t for t in d["topics"]}
+    assert topics["/os_cloud_node/points"]["count"] == 11
+    assert topics["/os_cloud_node/points"]["rate_hz"] == pytest.approx(10.0)
+    assert topics["/tf"]["count"] == 17 and topics["/tf_static"]["count"] == 1
+    cloud = d["clouds"]["/os_cloud_node/points"]
+    assert (cloud["height"], cloud["width"], cloud["point_step"]) == (2, 4, 48)
+    assert [f["name"] for f in cloud["fields"]][:4] == ["x", "y", "z", "intensity"]
+    tree = {f["frame"]: f for f in d["tf_tree"]}
+    assert tree["odom"]["parent"] == "map" and tree["odom"]["rate_hz"] == pytest.approx(5.0)
+    assert tree["base_link"]["parent"] == "odom" and tree["base_link"]["rate_hz"] == pytest.approx(10.0)
+    assert tree["os_sensor"]["static"] is True and tree["map"]["parent"] is None
+
+
+def test_info_bag_human_tables(ros1_bag):
+    r = CliRunner().invoke(cli, ["info", str(ros1_bag)], catch_exceptions=False)
+    assert r.exit_code == 0
+    for text in ("rosbag1", "/os_cloud_node/points", "tf tree", "base_link", "x:f32@0", "ring:u16@26"):
+        assert text in r.stdout
+
+
+def test_info_scanlog_and_grid(tmp_path):
+    scans = [Scan(S + i, [0, 0, 0], [0, 0, 0, 1], np.ones((3, 3)), "map") for i in range(4)]
+    log = write_scanlog(tmp_path / "log.mcap", scans)
+    d = info_json(log)
+    assert d["kind"] == "scanlog" and d["scans"] == 4 and d["points"] == 12 and d["fixed_frame"] == "map"
+    values = np.full((4, 3, 2), np.nan, np.float32)
+    values[0, 0, 0] = 0.9
+    values[1, 1, 1] = 0.2
+    g = save_grid_npz(VoxelGrid(values, 0.1, [32768, 32768, 32768], "probability", "map", {"source": "test"}), tmp_path / "g.npz")
+    d = info_json(g)
+    assert d["kind"] == "grid" and d["grid_kind"] == "probability" and d["shape"] == [4, 3, 2] and d["known"] == 2 and d["occupied"] == 1
+    assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
+
+
+def test_info_dispatches_to_other_readers(tmp_path, monkeypatch):
+    calls = []
+    fake = {
+        "mapqual.formats.clouds": "describe_cloud",
+        "mapqual.formats.meshes": "describe_mesh",
+        "mapqual.formats.octomap_io": "describe_octree",
+        "mapqual.formats.graph": "describe_graph",
+    }
+    for mod, fn in fake.items():
+        monkeypatch.setitem(sys.modules, mod, types.SimpleNamespace(**{fn: lambda p, fn=fn: calls.append(fn) or {"via": fn}}))
+    files = {"a.pcd": "describe_cloud", "b.laz": "describe_cloud", "c.stl": "describe_mesh", "d.bt": "describe_octree",
+             "e.ot": "describe_octree", "f.graph": "describe_graph"}
+    for name, fn in files.items():
+        (tmp_path / name).write_bytes(b"x")
+        assert info_json(tmp_path / name)["via"] == fn
+    (tmp_path / "mesh.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nelement face 1\nend_header\n")
+    (tmp_path / "cloud.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n")
+    assert info_json(tmp_path / "mesh.ply")["kind"] == "mesh"
+    assert info_json(tmp_path / "cloud.ply")["kind"] == "cloud"
+
+
+def test_info_errors(tmp_path, monkeypatch, capsys):
+    (tmp_path / "x.weird").write_text("?")
+    with pytest.raises(SystemExit) as e:
+        main(["info", str(tmp_path / "x.weird")])
+    assert e.value.code == 1 and "x.weird: unknown file type '.weird'" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "mapqual.formats.octomap_io", None)  # reader not installed
+    (tmp_path / "m.bt").write_bytes(b"# Octomap OcTree binary file\n")
+    with pytest.raises(SystemExit) as e:
+        main(["info", str(tmp_path / "m.bt")])
+    assert e.value.code == 1 and "m.bt: describing OctoMap files needs mapqual.formats.octomap_io" in capsys.readouterr().err
+    (tmp_path / "broken.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 10)
+    with pytest.raises(SystemExit) as e:
+        main(["info", str(tmp_path / "broken.bag")])
+    assert e.value.code == 1 and "broken.bag: cannot read bag" in capsys.readouterr().err
