@@ -16,6 +16,9 @@ A reference grid is a binary `VoxelGrid` on OctoMap's key lattice: 1.0 where the
   to its ``k`` nearest neighbours (itself excluded) exceeds ``mean + std_ratio·std`` of
   that quantity over the cloud (population std).
 
+Coordinates are rounded to float32 before keying, as OctoMap's ``point3d`` is float, so
+every vertex / point lies in the voxel pyoctomap's ``coordToKey`` gives it.
+
 The grid box is the key-lattice bounding box of the mesh / points (the voxel of the max
 vertex included), intersected with ``crop`` — the voxels meeting the box
 ``[xmin, xmax) × [ymin, ymax) × [zmin, zmax)`` — and padded by ``pad`` voxels.

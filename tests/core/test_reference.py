@@ -259,6 +259,15 @@ def test_statistical_outlier_mask_matches_brute_force(rng):
     assert g.bbox_max.max() < 2.0
 
 
+def test_statistical_outlier_mask_agrees_with_open3d(rng):
+    o3d = pytest.importorskip("open3d")
+    pts = np.concatenate([rng.normal(0, 0.1, (300, 3)), rng.uniform(-1, 1, (20, 3))])
+    keep = statistical_outlier_mask(pts, 8, 1.0)
+    # open3d counts the point itself among its neighbours: k + 1 (a constant factor on every mean)
+    _, idx = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).remove_statistical_outlier(9, 1.0)
+    assert np.array_equal(np.flatnonzero(keep), np.sort(np.asarray(idx)))
+
+
 def test_bad_clouds():
     with pytest.raises(ReferenceError_, match="empty cloud"):
         reference_from_clouds([(np.zeros((0, 3)), np.eye(4))], 0.1)
