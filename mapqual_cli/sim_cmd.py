@@ -102,8 +102,7 @@ def render_preview(world, path: Path) -> None:
 
     h = height_map(world)
     h = np.ma.masked_where(~(h > 0.02), h)  # the ground (and holes) in a plain colour
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("#efe9dc")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="#efe9dc")
     fig, ax = plt.subplots(figsize=(7, 6.2))
     im = ax.imshow(h, origin="lower", extent=(-world.half, world.half, -world.half, world.half), cmap=cmap, vmin=0,
                    interpolation="nearest")
