@@ -11,22 +11,16 @@ GRID_SUFFIXES = (".npz", ".ot", ".bt")
 
 
 def _save_grid(grid, out: Path) -> None:
+    """``.npz`` dense grid, or an OctoMap tree (occupied = upper clamp, empty = lower clamp)."""
     suffix = out.suffix.lower()
     if suffix == ".npz":
         from mapqual.formats.grid_npz import save_grid_npz
 
         save_grid_npz(grid, out)
         return
-    from mapqual.core.errors import FormatError
+    from mapqual.formats.octomap_io import write_bt, write_ot
 
-    try:
-        from mapqual.formats import octomap_io
-    except ModuleNotFoundError as err:
-        raise FormatError(f"{out}: writing OctoMap {suffix} files is not available here; use a .npz output") from err
-    writer = getattr(octomap_io, "write_grid", None) or getattr(octomap_io, "save_grid", None)
-    if writer is None:
-        raise FormatError(f"{out}: no OctoMap grid writer available; use a .npz output")
-    writer(grid, out)
+    (write_ot if suffix == ".ot" else write_bt)(out, grid, provenance=grid.metadata.get("provenance"))
 
 
 def save_preview(grid, path: Path, title: str) -> None:

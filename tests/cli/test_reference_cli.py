@@ -71,6 +71,32 @@ def test_mesh_to_npz_with_preview_and_provenance(tmp_path, capsys):
     assert "occupied voxels" in err and "98" in err
 
 
+@pytest.mark.parametrize("suffix", [".bt", ".ot"])
+def test_octomap_output_read_by_pyoctomap(tmp_path, capsys, suffix):
+    pyoctomap = pytest.importorskip("pyoctomap")
+    write_mesh(tmp_path / "box.stl", box((0, 0, 0), (1, 1, 1)))
+    out = tmp_path / f"ref{suffix}"
+    code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(out), "--res", "0.25"], capsys)
+    assert code == 0, err
+    if suffix == ".bt":
+        tree = pyoctomap.OcTree(0.25)
+        assert tree.readBinary(str(out))
+    else:
+        tree = pyoctomap.OcTree(0.25).read(str(out))
+    occ, free = set(), 0
+    for leaf in tree.begin_leafs():
+        size = leaf.getSize()
+        n = int(round(size / 0.25))
+        c = np.asarray(leaf.getCoordinate()) - size / 2
+        cells = {tuple(int(v) for v in np.round(c / 0.25).astype(int) + (i, j, k))
+                 for i in range(n) for j in range(n) for k in range(n)}
+        if tree.isNodeOccupied(leaf):
+            occ |= cells
+        else:
+            free += len(cells)
+    assert occ == shell(0, 4) and free == 125 - 98
+
+
 def test_world_folder_with_slices_and_crop(tmp_path, capsys):
     world = tmp_path / "world"
     world.mkdir()
