@@ -132,22 +132,27 @@ def test_two_ply_stations_with_transform_files(tmp_path, capsys, rng):
     assert code == 1 and "1 --transform given for 2 stations" in error_line(err)
 
 
-def test_ptx_header_poses_and_override(tmp_path, capsys, rng):
-    world = rng.uniform([0, 0, 0], [1, 1, 1], (150, 3))
-    T_true = pose(0.5, [1.0, 2.0, 0.0])
-    write_stations(tmp_path / "s.ptx", [Station(world, transform=T_true, name="st0")])
+@pytest.mark.parametrize("suffix", [".ptx", ".e57"])
+def test_tls_header_poses_and_override(tmp_path, capsys, rng, suffix):
+    world_a = rng.uniform([0, 0, 0], [1, 1, 1], (150, 3))
+    world_b = rng.uniform([2, 0, 0], [3, 1, 1], (150, 3))
+    Ta, Tb = pose(0.5, [1.0, 2.0, 0.0]), pose(-2.0, [4.0, -1.0, 0.5])
+    write_stations(tmp_path / f"s{suffix}", [Station(world_a, transform=Ta, name="st0"),
+                                             Station(world_b, transform=Tb, name="st1")])
     out = tmp_path / "r.npz"
-    code, _, err = run(["build-reference", str(tmp_path / "s.ptx"), "-o", str(out)], capsys)
+    code, _, err = run(["build-reference", str(tmp_path / f"s{suffix}"), "-o", str(out)], capsys)
     assert code == 0, err
-    expected = {tuple(r) for r in np.floor(world / 0.1).astype(int)}
+    expected = {tuple(r) for r in np.floor(np.concatenate([world_a, world_b]) / 0.1).astype(int)}
     assert occupied(load_grid_npz(out)) == expected
-    # override the header pose with identity: points stay in the scanner's own frame
+    # replace the header poses: station 0 stays in its scanner frame, station 1 keeps its pose
     write_transform(tmp_path / "eye.txt", np.eye(4))
-    code, _, err = run(["build-reference", str(tmp_path / "s.ptx"), "-o", str(out), "--transform",
-                        str(tmp_path / "eye.txt")], capsys)
+    write_transform(tmp_path / "tb.txt", Tb)
+    code, _, err = run(["build-reference", str(tmp_path / f"s{suffix}"), "-o", str(out), "--transform",
+                        str(tmp_path / "eye.txt"), "--transform", str(tmp_path / "tb.txt")], capsys)
     assert code == 0, err
-    local = (world - T_true[:3, 3]) @ T_true[:3, :3]
-    assert occupied(load_grid_npz(out)) == {tuple(r) for r in np.floor(local / 0.1).astype(int)}
+    local_a = (world_a - Ta[:3, 3]) @ Ta[:3, :3]
+    expected = {tuple(r) for r in np.floor(np.concatenate([local_a, world_b]) / 0.1).astype(int)}
+    assert occupied(load_grid_npz(out)) == expected
 
 
 def test_align_writes_a_transform_build_reference_accepts(tmp_path, capsys, rng):
