@@ -75,6 +75,7 @@ class World:
     seed: int | None = None
     name: str = "world"
     source: Path | None = None  # folder or mesh file it was loaded from
+    _scene: object = field(default=None, repr=False, compare=False)  # ray-casting scene, built on demand
 
     @property
     def half(self) -> float:
@@ -95,11 +96,11 @@ class World:
             d = np.linalg.norm(xy[:, None, :] - c[None, :, :], axis=2)
             return inside & np.all(d > r[None, :] + robot_radius, axis=1)
         if self.parameters.get("bare_mesh"):
-            if "_scene" not in self.__dict__:
+            if self._scene is None:
                 from mapqual.core.sim_lidar import RaycastScene
 
-                self.__dict__["_scene"] = RaycastScene.from_mesh(self.mesh)
-            return inside & _mesh_clearance(self.__dict__["_scene"], xy, robot_radius)
+                self._scene = RaycastScene.from_mesh(self.mesh)
+            return inside & _mesh_clearance(self._scene, xy, robot_radius)
         return inside
 
     def random_free_positions(self, n: int, rng: np.random.Generator, robot_radius: float = 0.5, wall_margin: float = 1.0) -> np.ndarray:
@@ -279,12 +280,16 @@ def thesis_suite(seed: int = 0, size: float = 60.0, counts=None, progress=None) 
 
 # files ----------------------------------------------------------------------------------
 def save_world(world: World, folder: str | Path, provenance: dict | None = None) -> Path:
-    """Write ``world.ply``, ``placements.csv`` and ``world.json`` into ``folder`` atomically."""
+    """Write ``world.ply``, ``placements.csv`` and ``world.json`` into ``folder`` atomically.
+
+    An existing world folder is replaced as a whole; any other non-empty folder is refused."""
     from mapqual.core.provenance import provenance as make_provenance
     from mapqual.formats.atomic import atomic_dir
     from mapqual.formats.meshes import Mesh, write_mesh
 
     folder = Path(folder)
+    if folder.exists() and (not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists())):
+        raise SimulationError(f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)")
     prov = provenance or make_provenance(parameters=world.parameters)
     with atomic_dir(folder) as tmp:
         write_mesh(tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters)

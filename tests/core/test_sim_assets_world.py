@@ -178,6 +178,13 @@ def test_save_load_round_trip_and_independent_reader(tmp_path):
     np.testing.assert_allclose(np.asarray(m.vertices), w.mesh.vertices, atol=1e-6)
     assert len(m.triangles) == w.mesh.n_triangles
     # a bare mesh is a world too (no placements: free space from the mesh itself)
+    W.save_world(w, folder)  # a world folder may be replaced ...
+    other = tmp_path / "data"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep me")
+    with pytest.raises(SimulationError, match="not a world folder; refusing"):
+        W.save_world(w, other)  # ... any other folder is left alone
+    assert (other / "precious.txt").read_text() == "keep me"
     bare = W.load_world(folder / "world.ply")
     p = w.placements[0]
     assert not bare.is_free([[p.x + 0.8 * p.footprint, p.y]]).any()
