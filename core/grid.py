@@ -27,7 +27,12 @@ GRID_KINDS = ("logodds", "probability", "binary")
 
 
 def coord_to_key(coords: np.ndarray, res: float) -> np.ndarray:
-    """OctoMap keys (int64) of coordinates (any shape, last axis xyz), as ``coordToKey``."""
+    """OctoMap keys (int64) of coordinates (any shape, last axis xyz), as ``coordToKey``.
+
+    OctoMap keys float32 ``point3d`` coordinates (promoted to double). To match it on
+    coordinates held as float64, pass them through ``np.float32`` first (e.g. 0.7 keys to
+    index 7 in float64 but to 6 as float32 0.699999988).
+    """
     inv = 1.0 / float(res)
     return np.floor(np.asarray(coords, dtype=np.float64) * inv).astype(np.int64) + KEY_OFFSET
 
