@@ -221,6 +221,11 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     from mapqual.core.sim_world import load_world, save_world
     from mapqual.formats.atomic import write_json
 
+    from mapqual.core.errors import SimulationError
+
+    out = Path(output)
+    if out.is_dir() and any(out.iterdir()) and not (out / "metadata.yaml").exists():
+        raise SimulationError(f"{out}: exists and is not a ROS 2 bag folder; refusing to replace it (choose a new -o)")
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)
@@ -235,7 +240,6 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
         "cloud_topic": cloud_topic,
     }
     exp = Experiment(world, LidarSimulator(world.mesh, model, mount_height), cfg)
-    out = Path(output)
     record = {"producer": "mapqual simulate", "parameters": params, "versions": library_versions()}
     t0 = time.perf_counter()
     with ui.progress_bar(f"simulating {kind} ({model.name})", len(exp)) as advance:

@@ -202,6 +202,12 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
         (["--pose-noise-level", "5"], "--pose-noise-level must be one of"),
         (["--sensor", "hdl-64"], "unknown sensor 'hdl-64'"),
     ]
+    keep = tmp_path / "data"
+    keep.mkdir()
+    (keep / "precious.txt").write_text("keep me")
+    code, err = _run(["simulate", "--world", str(world_dir), "--stops", "1", "-o", str(keep)], capsys)
+    assert code == 1 and "is not a ROS 2 bag folder" in _error_line(err)
+    assert (keep / "precious.txt").exists()
     for extra, message in cases:
         out = tmp_path / "x.mcap"
         code, err = _run(["simulate", "--world", str(world_dir), *extra, "-o", str(out)], capsys)
