@@ -226,6 +226,9 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     out = Path(output)
     if out.is_dir() and any(out.iterdir()) and not (out / "metadata.yaml").exists():
         raise SimulationError(f"{out}: exists and is not a ROS 2 bag folder; refusing to replace it (choose a new -o)")
+    copy = _world_copy_path(out)
+    if copy.exists() and (not copy.is_dir() or (any(copy.iterdir()) and not (copy / "world.json").exists())):
+        raise SimulationError(f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)")
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)
@@ -246,7 +249,7 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
         counts = write_simulation_bag(out, exp, fmt, cloud_topic, record, advance)
     wall = time.perf_counter() - t0
     prov = provenance(parameters=params)
-    world_copy = save_world(world, _world_copy_path(out), prov)
+    world_copy = save_world(world, copy, prov)
     write_json(Path(str(out) + ".json"), {"bag": out.name, "world": world_copy.name, **counts, "provenance": prov})
     ui.summary_table(
         f"simulated {kind} in {world.name}",
