@@ -16,7 +16,8 @@ Usage::
 
 Storage is a dense block that grows as scans reach new cells (or a fixed ``extent``
 ``(xmin, ymin, zmin, xmax, ymax, zmax)`` outside which rays are still walked but nothing is
-recorded). ``z_offset`` shifts the z tiling like eval-metrics' ``--z-offset``.
+recorded). ``z_offset`` shifts the z tiling like eval-metrics' ``--z-offset``; ``z_range``
+drops points (with their rays) whose z lies outside, as the mapper's ``z_range`` does.
 """
 from __future__ import annotations
 
@@ -111,6 +112,7 @@ class ViewpointStats:
         z_offset: float = 0.0,
         frame_id: str = "map",
         grid: StatsGrid | None = None,
+        z_range: tuple[float, float] | None = None,
     ) -> None:
         if grid is not None:
             cuboid, sectors, max_range, z_offset, frame_id = grid.cuboid, grid.sectors, grid.max_range, grid.z_offset, grid.frame_id
@@ -122,6 +124,13 @@ class ViewpointStats:
         self.z_offset = float(z_offset)
         if not math.isfinite(self.z_offset):
             raise StatsError(f"--z-offset must be finite; got {z_offset!r}")
+        if z_range is not None:
+            zr = tuple(float(z) for z in z_range)
+            if len(zr) != 2 or not all(math.isfinite(z) for z in zr) or zr[0] > zr[1]:
+                raise StatsError(f"--z-range must be ZMIN <= ZMAX, finite; got {tuple(z_range)!r}")
+            z_range = zr
+        self.z_range = z_range
+        self.points_outside_z = 0
         self.fixed = extent is not None
         self.rays = 0
         self.points_dropped = 0
@@ -175,6 +184,12 @@ class ViewpointStats:
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise StatsError(f"scan points must have shape (N, 3); got {pts.shape!r}")
         pts = np.ascontiguousarray(pts, dtype=np.float32)
+        if self.z_range is not None:  # the mapper's endpoint z filter: the ray goes with its point
+            z = pts[:, 2]
+            keep = (z >= self.z_range[0]) & (z <= self.z_range[1])
+            if not keep.all():
+                self.points_outside_z += int((~keep).sum())
+                pts = np.ascontiguousarray(pts[keep])
         o = o.copy()
         o[2] -= self.z_offset
         finite = np.isfinite(pts).all(axis=1)
@@ -209,7 +224,9 @@ class ViewpointStats:
     def result(self, metadata: dict | None = None) -> StatsGrid:
         """A cropped copy of the grid (only the block holding observed cells)."""
         out = self.grid.cropped()
-        out.metadata.update({"rays": self.rays, "points_dropped_nonfinite": self.points_dropped})
+        out.metadata.update({"rays": self.rays, "points_dropped_nonfinite": self.points_dropped,
+                             "points_outside_z_range": self.points_outside_z,
+                             "z_range": list(self.z_range) if self.z_range else None})
         if metadata:
             out.metadata.update(metadata)
         return out

@@ -20,6 +20,10 @@ COMMANDS: dict[str, str] = {
     "align": "mapqual_cli.reference_cmd:align",
     "gen-world": "mapqual_cli.sim_cmd:gen_world",
     "simulate": "mapqual_cli.sim_cmd:simulate",
+    "stats": "mapqual_cli.stats_cmd:stats",
+    "test-indicators": "mapqual_cli.stats_cmd:test_indicators",
+    "train-predictor": "mapqual_cli.predictor_cmd:train_predictor",
+    "predict-quality": "mapqual_cli.predictor_cmd:predict_quality",
 }
 
 

@@ -212,3 +212,12 @@ def test_bad_inputs():
         vs.update_points([np.nan, 0, 0], np.zeros((3, 3)))
     vs.update_points([0, 0, 0], np.array([[1.0, 1.0, 1.0], [np.nan, 0, 0], [np.inf, 1, 1]]))
     assert vs.points_dropped == 2 and vs.rays == 1
+
+
+def test_z_range_drops_points_with_their_rays():
+    vs = ViewpointStats(z_range=(0.0, 2.0))
+    vs.update_points([0.5, 0.5, 1.0], np.array([[5.5, 0.5, 1.0], [0.5, 5.5, 3.5]]))
+    t = vs.result().to_table()
+    assert set(t["iy"].tolist()) == {0} and vs.points_outside_z == 1
+    with pytest.raises(StatsError, match="z-range"):
+        ViewpointStats(z_range=(2.0, 1.0))

@@ -1,0 +1,172 @@
+"""CLI: mapqual stats / test-indicators / train-predictor / predict-quality on data built here."""
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.stats import mannwhitneyu
+
+from mapqual.core.scan import Scan
+from mapqual.core.stats_grid import StatsGrid
+from mapqual.formats.scanlog import write_scanlog
+from mapqual.formats.stats_file import load_stats_npz, read_table, save_stats_npz
+from mapqual.formats.study_table import read_table_csv, write_table_csv
+from mapqual_cli.main import cli, main
+
+Q = [0.0, 0.0, 0.0, 1.0]
+
+
+def run(args):
+    r = CliRunner().invoke(cli, ["-q", *args], catch_exceptions=False)
+    return r
+
+
+def run_main(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["-q", *args])
+    return e.value.code, capsys.readouterr().err
+
+
+def test_stats_command_two_viewpoints(tmp_path):
+    target = np.array([[0.5, 0.5, 0.5]], np.float32)
+    scans = [Scan(10**9, [10.5, 0.5, 0.5], Q, target), Scan(2 * 10**9, [0.5, 10.5, 0.5], Q, target)]
+    log = write_scanlog(tmp_path / "log.mcap", scans)
+    out = tmp_path / "res" / "stats.npz"
+    r = run(["stats", str(log), "-o", str(out), "--sectors", "32"])
+    assert r.exit_code == 0, r.output
+    g = load_stats_npz(out)
+    assert g.scans == 2 and g.metadata["provenance"]["parameters"]["sectors"] == 32
+    cols, meta = read_table(out.with_suffix(".csv"))
+    assert meta["provenance"]["producer"] == "mapqual" and meta["cuboid"] == 1.0
+    row = int(np.flatnonzero((cols["ix"] == 0) & (cols["iy"] == 0) & (cols["iz"] == 0))[0])
+    assert cols["n_obs"][row] == 2 and cols["n_omega"][row] == 2 and cols["n_hits"][row] == 2
+    assert cols["sigma_theta"][row] == pytest.approx(1 - math.sqrt(2) / 2)
+    assert cols["r_min"][row] == pytest.approx(10.0)
+    # cells on the ray from (10.5, 0.5, 0.5) only: one observation, one sector
+    row = int(np.flatnonzero((cols["ix"] == 5) & (cols["iy"] == 0))[0])
+    assert cols["n_obs"][row] == 1 and cols["r_min"][row] == pytest.approx(5.0)
+    for name in ("n_obs", "r_min", "n_omega", "sigma_theta"):
+        assert (out.parent / f"stats.{name}.png").stat().st_size > 1000
+    if out.with_suffix(".parquet").exists():
+        pq, _ = read_table(out.with_suffix(".parquet"))
+        np.testing.assert_array_equal(pq["n_obs"], cols["n_obs"])
+
+
+def test_stats_command_errors(tmp_path, capsys):
+    log = write_scanlog(tmp_path / "log.mcap", [Scan(10**9, [0, 0, 0], Q, np.ones((3, 3), np.float32))])
+    code, err = run_main(["stats", str(log), "-o", str(tmp_path / "s.csv")], capsys)
+    assert code == 1 and "*.npz" in err
+    code, err = run_main(["stats", str(log), "-o", str(tmp_path / "s.npz"), "--sectors", "100"], capsys)
+    assert code == 1 and "--sectors" in err and not (tmp_path / "s.npz").exists()
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
+    code, err = run_main(["stats", str(bad), "-o", str(tmp_path / "s.npz")], capsys)
+    assert code == 1 and "bad.mcap" in err and not (tmp_path / "s.npz").exists()
+
+
+# -- experiments: synthetic stats grids and metrics tables -----------------------------------
+
+def _experiment(tmp_path, name, rng, strength=1.0, nx=14, ny=14, nz=3):
+    """A stats grid and a cuboids.csv whose quality depends on n_obs (and r_min)."""
+    shape = (nx, ny, nz)
+    n_obs = rng.integers(1, 40, shape)
+    r_min = rng.uniform(0.5, 15, shape)
+    mask = rng.integers(0, 2**32, shape, dtype=np.uint64)
+    sum_u = rng.normal(0, 1, shape + (3,))
+    sum_u *= (n_obs * rng.uniform(0.3, 1.0, shape) / np.linalg.norm(sum_u, axis=-1))[..., None]
+    g = StatsGrid.from_arrays(1.0, (-7, -7, 0), n_obs, r_min, r_min * n_obs * 1.5, r_min * 2, sum_u, mask,
+                              np.zeros(shape, np.int32))
+    stats_path = save_stats_npz(g, tmp_path / f"{name}.npz", {"producer": "test"})
+    cells = np.argwhere(np.ones(shape, bool)) + g.origin_cell
+    k = cells.shape[0]
+    is_occ = rng.uniform(size=k) < 0.35
+    no = n_obs.reshape(-1).astype(float)
+    rm = r_min.reshape(-1)
+    ahd = np.clip(0.6 - strength * 0.01 * no + 0.01 * rm + rng.normal(0, 0.05, k), 0, None)
+    l1 = np.clip(300 - strength * 5 * no + 5 * rm + rng.normal(0, 10, k), 0, None)
+    observed = rng.uniform(size=k) > 0.1
+    table = {
+        "index": np.arange(k), "ix": cells[:, 0], "iy": cells[:, 1], "iz": cells[:, 2],
+        "x": cells[:, 0] * 1.0, "y": cells[:, 1] * 1.0, "z": cells[:, 2] * 1.0,
+        "set": np.where(is_occ, "occ", "empty"), "observed": observed,
+        "n_gt": np.where(is_occ, 5, 0), "n_rec": np.where(is_occ, 4, 0),
+        "ahd@0.8": np.where(is_occ, ahd, np.nan), "l1": l1,
+    }
+    res = tmp_path / f"{name}_metrics"
+    res.mkdir()
+    write_table_csv(table, res / "cuboids.csv", {"producer": "test", "parameters": {"cuboid": 1.0}})
+    return stats_path, res, table, g
+
+
+def test_test_indicators_matches_scipy(tmp_path, rng):
+    exps = [_experiment(tmp_path, f"e{i}", rng, strength=1.0 if i < 2 else -1.0) for i in range(3)]
+    args = ["test-indicators", "-o", str(tmp_path / "ind")]
+    for s, m, _, _ in exps:
+        args += ["--stats", str(s), "--metrics", str(m)]
+    r = run(args)
+    assert r.exit_code == 0, r.output
+    tests, meta = read_table_csv(tmp_path / "ind" / "tests.csv")
+    assert meta["producer"] == "mapqual" and meta["parameters"]["alpha"] == 0.05
+    # independent: join by hand for experiment e0, U_occ, n_obs
+    s, m, table, g = exps[0]
+    sel = table["observed"] & (table["set"] == "occ")
+    loc = np.column_stack([table["ix"], table["iy"], table["iz"]])[sel] - g.origin_cell
+    n_obs = g.n_obs[tuple(loc.T)].astype(float)
+    q = table["ahd@0.8"][sel]
+    thr = np.median(n_obs)
+    ref = mannwhitneyu(q[n_obs >= thr], q[n_obs < thr], alternative="less")
+    i = [j for j, (e, st, se) in enumerate(zip(tests["experiment"], tests["statistic"], tests["set"]))
+         if e == "e0" and st == "n_obs" and se == "occ"][0]
+    assert float(tests["p_value"][i]) == pytest.approx(ref.pvalue, rel=1e-9)
+    assert float(tests["u_statistic"][i]) == pytest.approx(ref.statistic)
+    md = (tmp_path / "ind" / "ratios.md").read_text()
+    assert "| n_obs | 0.67 (2/3)" in md  # two of three experiments carry the expected trend
+    for f in ("quality_vs_statistic.png", "quality_by_height.png", "report.json", "dataset.csv", "ratios.csv"):
+        assert (tmp_path / "ind" / f).exists()
+
+
+def test_train_and_predict(tmp_path, rng):
+    exps = [_experiment(tmp_path, f"w{i}", rng, nx=16, ny=16) for i in range(2)]
+    model = tmp_path / "model"
+    args = ["train-predictor", "-o", str(model), "--n-estimators", "20", "--repeats", "2", "--seed", "3"]
+    for (s, m, _, _), w in zip(exps, ("RECT", "TREES")):
+        args += ["--stats", str(s), "--metrics", str(m), "--world", w]
+    r = run(args + ["--group-by", "world"])
+    assert r.exit_code == 0, r.output
+    rep = json.loads((model / "report.json").read_text())
+    assert {(x["group"], x["set"]) for x in rep["reports"]} == {("RECT", "occ"), ("RECT", "empty"), ("TREES", "occ"), ("TREES", "empty")}
+    for x in rep["reports"]:
+        assert x["r2_train"] > 0.5 and sum(map(sum, x["confusion"])) == x["n_test"]
+    for f in ("model.skops", "r2.csv", "importance.csv", "spearman.csv", "confusion.csv", "r2.png", "importance.png",
+              "spearman.png", "confusion.png"):
+        assert (model / f).stat().st_size > 0, f
+    # predict on the first experiment's stats with the RECT models
+    out = tmp_path / "pred"
+    r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])
+    assert r.exit_code == 0, r.output
+    pred, _ = read_table(out / "predicted.csv")
+    from mapqual.formats.predictor_file import load_predictor
+
+    b = load_predictor(model / "model.skops")
+    g = exps[0][3]
+    loc = np.column_stack([pred["ix"], pred["iy"], pred["iz"]]).astype(int) - g.origin_cell
+    X = np.column_stack([g.statistic(f)[tuple(loc.T)] for f in b.features])
+    np.testing.assert_allclose(pred["predicted_ahd"], b.predictor("RECT", "occ").predict(X), rtol=1e-12)
+    np.testing.assert_allclose(pred["predicted_l1"], b.predictor("RECT", "empty").predict(X), rtol=1e-12)
+    assert (out / "predicted_ahd.png").exists() and (out / "predicted_l1.png").exists()
+
+
+def test_experiment_errors(tmp_path, rng, capsys):
+    s, m, _, _ = _experiment(tmp_path, "e", rng)
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--stats", str(s),
+                          "--metrics", str(m)], capsys)
+    assert code == 1 and "--metrics" in err
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(tmp_path)], capsys)
+    assert code == 1 and "not an eval-metrics result folder" in err
+    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
+                          "--occ-metric", "cov@0.8@0.05"], capsys)
+    assert code == 1 and "no metric column 'cov@0.8@0.05'" in err
+    code, err = run_main(["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "e.npz" in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()
