@@ -14,6 +14,20 @@ from pathlib import Path
 from typing import Iterator
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(path: Path) -> None:
+    """Give a finished temporary the permissions a plain open()/mkdir() would have had
+    (mkstemp/mkdtemp create them private, 0600/0700)."""
+    base = 0o777 if path.is_dir() else 0o666
+    with contextlib.suppress(OSError):
+        os.chmod(path, base & ~_umask())
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary file path next to ``path``; on success rename it to ``path``.
@@ -30,6 +44,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if tmp_path.exists():
+            _publish_mode(tmp_path)
         if tmp_path.is_dir():
             if dest.exists():
                 shutil.rmtree(dest) if dest.is_dir() else dest.unlink()
@@ -57,6 +73,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     try:
         yield tmp
+        _publish_mode(tmp)
         if dest.exists():
             backup = dest.with_name(f".{dest.name}.old")
             if backup.exists():

@@ -104,3 +104,19 @@ def test_atomic_path_keeps_previous_file_on_failure(tmp_path):
             raise RuntimeError("writer failed")
     assert dest.read_text().strip().startswith("{")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    import os
+
+    from mapqual.formats.atomic import atomic_dir
+
+    mask = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"x": 1})
+        with atomic_dir(tmp_path / "res") as d:
+            (d / "f.txt").write_text("x")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "res").stat().st_mode & 0o777 == 0o755
