@@ -167,3 +167,63 @@ def test_bad_cuboids_and_permutations():
         degradation_states(hand_cuboid(), "shift", PERM, 2)
     with pytest.raises(StudyError, match="unknown degradation model"):
         degradation_states(hand_cuboid(), "melt", PERM, 2)
+
+
+# ------------------------------------------------------------- sampling and world types
+from mapqual.core.degrade_study import ReferenceCuboids, sample_cuboids, split_quotas, world_type_of  # noqa: E402
+
+
+def test_split_quotas_even_with_water_filling():
+    assert split_quotas({"a": 100, "b": 100, "c": 100}, 10) == {"a": 4, "b": 3, "c": 3}
+    assert split_quotas({"a": 2, "b": 100, "c": 100}, 30) == {"a": 2, "b": 14, "c": 14}
+    assert split_quotas({"a": 2, "b": 3}, 30) == {"a": 2, "b": 3}  # fewer available than asked
+    assert sum(split_quotas({"a": 7, "b": 1, "c": 50}, 40).values()) == 40
+    with pytest.raises(StudyError):
+        split_quotas({"a": 1}, 0)
+
+
+def _refs(counts, n=2):
+    out = []
+    for k, (world, c) in enumerate(counts):
+        cub = np.zeros((c, n, n, n), np.float32)
+        cub[:, 0, 0, 0] = 1
+        cub[:, 1, 1, 1] = np.arange(c) / max(c, 1)  # distinct per cuboid
+        out.append(ReferenceCuboids(f"ref{k}.npz", world, cub, np.arange(c * 3, dtype=float).reshape(c, 3), 0.1))
+    return out
+
+
+def test_stratified_sampling_is_deterministic_and_balanced():
+    refs = _refs([("trees", 50), ("rect", 30), ("trees", 20), ("cross", 4)])
+    s = sample_cuboids(refs, 30, seed=5)
+    assert len(s) == 30
+    counts = {w: int((s.world == w).sum()) for w in set(s.world.tolist())}
+    assert counts == {"cross": 4, "rect": 13, "trees": 13}
+    assert s.available == {"trees": 70, "rect": 30, "cross": 4}
+    again = sample_cuboids(list(reversed(refs[:3])) + [refs[3]], 30, seed=5)
+    # the order the references are given in does not matter
+    np.testing.assert_array_equal(again.cuboids, s.cuboids)
+    np.testing.assert_array_equal(again.source, s.source)
+    other = sample_cuboids(refs, 30, seed=6)
+    assert not np.array_equal(other.cuboids, s.cuboids)
+    # no cuboid drawn twice within a world
+    for w in ("rect", "trees"):
+        src = [f"{a}:{tuple(c)}" for a, c in zip(s.source[s.world == w], s.corners[s.world == w])]
+        assert len(set(src)) == len(src)
+    with pytest.raises(StudyError, match="no U_occ"):
+        sample_cuboids(_refs([("a", 0)]), 3, 0)
+    mixed = _refs([("a", 3)]) + [ReferenceCuboids("x", "b", np.zeros((1, 3, 3, 3), np.float32), np.zeros((1, 3)), 0.1)]
+    with pytest.raises(StudyError, match="differ in resolution or cuboid size"):
+        sample_cuboids(mixed, 3, 0)
+
+
+def test_world_type_sources(tmp_path):
+    assert world_type_of(tmp_path / "x.npz", {"world_type": "forest"}) == "forest"
+    assert world_type_of(tmp_path / "x.npz", {"world": {"parameters": {"asset": "cross"}}}) == "cross"
+    folder = tmp_path / "w1"
+    folder.mkdir()
+    (folder / "world.json").write_text('{"parameters": {"asset": "helicoid"}}')
+    assert world_type_of(tmp_path / "ref.npz", {"source": str(folder / "world.ply")}) == "helicoid"
+    assert world_type_of(folder / "ref.npz") == "helicoid"
+    assert world_type_of(tmp_path / "trees_poisson-cluster_50.npz") == "trees"
+    assert world_type_of(tmp_path / "tree03.npz") == "trees"
+    assert world_type_of(tmp_path / "parking_lot_2.npz") == "parking_lot"

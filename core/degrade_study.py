@@ -1,0 +1,177 @@
+"""Assembling a degradation study: reference cuboids, world types, stratified sampling,
+the task list, and the final per-(cuboid, model, state) table.
+
+World type of a reference (the strata of the sampling and the curves' colours), first hit:
+
+1. the grid's metadata: ``world_type``, else ``world.asset`` / ``world.parameters.asset``;
+2. a ``world.json`` (simulator world folder) beside the reference file or beside the
+   reference's recorded ``source`` mesh: its ``parameters.asset``;
+3. the file name: the first asset kind (``rect``, ``cross``, ``helicoid``, ``trees``/``tree``)
+   found in the name, else the name without its extension and trailing digits.
+
+Sampling: ``samples`` cuboids are split as evenly as possible between the world types
+(sorted by name, remainders to the first ones); a world type with fewer ``U_occ`` cuboids
+than its share gives all it has and the shortfall goes to the others. Within a world type
+the cuboids of all its references are pooled (sorted by file name) and drawn without replacement with a
+generator keyed by (seed, "sampling", world type).
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core.errors import StudyError
+from mapqual.core.study_runner import task_seed
+
+ASSET_NAMES = (("helicoid", "helicoid"), ("cross", "cross"), ("rect", "rect"), ("trees", "trees"), ("tree", "trees"))
+
+
+@dataclass
+class ReferenceCuboids:
+    """The ``U_occ`` cuboids of one reference: values (K, n, n, n) in [0, 1] and min corners (K, 3) m."""
+
+    source: str
+    world: str
+    cuboids: np.ndarray
+    corners: np.ndarray
+    res: float
+    metadata: dict = field(default_factory=dict)
+
+
+@dataclass
+class StudySamples:
+    """The sampled cuboids, in sample-id order."""
+
+    cuboids: np.ndarray  # (S, n, n, n) float32
+    world: np.ndarray  # (S,) str
+    source: np.ndarray  # (S,) str
+    corners: np.ndarray  # (S, 3) float64
+    available: dict  # world -> number of U_occ cuboids available
+    res: float
+
+    def __len__(self) -> int:
+        return int(self.cuboids.shape[0])
+
+
+# ----------------------------------------------------------------------------- worlds
+def _from_world_json(path: Path) -> str | None:
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    asset = (meta.get("parameters") or {}).get("asset") or meta.get("world_type")
+    return str(asset) if asset else None
+
+
+def world_type_of(path: str | Path, metadata: dict | None = None) -> str:
+    """The world type of a reference file (see the module docstring for the order)."""
+    path = Path(path)
+    md = metadata or {}
+    if md.get("world_type"):
+        return str(md["world_type"])
+    world = md.get("world")
+    if isinstance(world, dict):
+        asset = world.get("asset") or (world.get("parameters") or {}).get("asset")
+        if asset:
+            return str(asset)
+    candidates = [path.parent / "world.json"]
+    src = md.get("source")
+    if isinstance(src, str) and src:
+        s = Path(src)
+        candidates += [s.parent / "world.json", s / "world.json"]
+    for c in candidates:
+        if c.is_file():
+            w = _from_world_json(c)
+            if w:
+                return w
+    name = path.name.lower()
+    for key, kind in ASSET_NAMES:
+        if key in name:
+            return kind
+    stem = name.split(".")[0]
+    return re.sub(r"[_\-. ]*\d+$", "", stem) or stem
+
+
+# --------------------------------------------------------------------------- sampling
+def split_quotas(available: dict[str, int], total: int) -> dict[str, int]:
+    """Even split of ``total`` over the world types, capped by what each has (water filling)."""
+    if total < 1:
+        raise StudyError(f"--samples must be >= 1; got {total!r}")
+    worlds = sorted(available)
+    quota = {w: 0 for w in worlds}
+    left = min(total, sum(available.values()))
+    open_ = [w for w in worlds if available[w] > 0]
+    while left > 0 and open_:
+        share, extra = divmod(left, len(open_))
+        given = 0
+        for k, w in enumerate(open_):
+            want = share + (1 if k < extra else 0)
+            g = min(want, available[w] - quota[w])
+            quota[w] += g
+            given += g
+        left -= given
+        open_ = [w for w in open_ if quota[w] < available[w]]
+        if given == 0:
+            break
+    return quota
+
+
+def sample_cuboids(refs: list[ReferenceCuboids], samples: int, seed: int) -> StudySamples:
+    """Stratified draw of ``samples`` cuboids over the world types of ``refs``."""
+    if not refs:
+        raise StudyError("no reference given")
+    res = refs[0].res
+    shapes = {r.cuboids.shape[1:] for r in refs if len(r.cuboids)}
+    if len({r.res for r in refs}) > 1 or len(shapes) > 1:
+        detail = ", ".join(f"{r.source}: res {r.res} cuboid {r.cuboids.shape[1:]}" for r in refs)
+        raise StudyError(f"references differ in resolution or cuboid size ({detail}); expected one res and one cuboid size")
+    pools: dict[str, list[ReferenceCuboids]] = {}
+    for r in refs:
+        pools.setdefault(r.world, []).append(r)
+    available = {w: int(sum(len(r.cuboids) for r in rs)) for w, rs in pools.items()}
+    if sum(available.values()) == 0:
+        raise StudyError(f"no U_occ cuboid (with an occupied reference voxel) in {[r.source for r in refs]}")
+    quota = split_quotas(available, samples)
+    cub, wor, src, cor = [], [], [], []
+    for w in sorted(pools):
+        if quota[w] == 0:
+            continue
+        rs = sorted(pools[w], key=lambda r: r.source)  # independent of the order given
+        all_c = np.concatenate([r.cuboids for r in rs])
+        all_k = np.concatenate([r.corners for r in rs])
+        all_s = np.concatenate([np.full(len(r.cuboids), r.source, dtype=object) for r in rs])
+        rng = np.random.default_rng(task_seed(seed, "sampling", w))
+        pick = np.sort(rng.choice(len(all_c), size=quota[w], replace=False))
+        cub.append(all_c[pick])
+        cor.append(all_k[pick])
+        src += all_s[pick].tolist()
+        wor += [w] * quota[w]
+    return StudySamples(
+        np.ascontiguousarray(np.concatenate(cub), dtype=np.float32),
+        np.array(wor, dtype=str),
+        np.array(src, dtype=str),
+        np.concatenate(cor).astype(np.float64),
+        available,
+        float(res),
+    )
+
+
+def study_table(results_table: dict, samples: StudySamples) -> dict:
+    """Add world, source and cuboid corner columns to the concatenated task tables."""
+    s = np.asarray(results_table["sample"], dtype=np.int64)
+    out = {
+        "sample": results_table["sample"],
+        "world": samples.world[s],
+        "source": samples.source[s],
+        "cuboid_x": samples.corners[s, 0],
+        "cuboid_y": samples.corners[s, 1],
+        "cuboid_z": samples.corners[s, 2],
+    }
+    for k, v in results_table.items():
+        if k != "sample":
+            out[k] = v
+    return out
