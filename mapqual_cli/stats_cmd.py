@@ -84,7 +84,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     rows = summary_rows(src.summary) + [
         ("rays walked", vs.rays), ("cells observed", d["observed_cells"]), ("max n_obs", d["max_n_obs"]),
         ("grid (cells)", " × ".join(map(str, d["shape"]))), ("time", f"{elapsed:.1f} s"),
-        ("rays/s", f"{vs.rays / max(elapsed, 1e-9):,.0f}"), ("written", ", ".join(str(p) for p in [output, *tables])),
+        ("rays/s (with reading)", f"{vs.rays / max(elapsed, 1e-9):,.0f}"), ("written", ", ".join(str(p) for p in [output, *tables])),
         ("plots", f"{len(figures)} PNG beside the grid" if figures else "none"),
     ]
     ui.summary_table(f"stats {source} -> {output}", rows, ("", ""))
