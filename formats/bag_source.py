@@ -1,7 +1,6 @@
 """The ``bag`` scan source: PointCloud2 messages of a recording turned into `Scan`s.
 
-Per cloud message (streamed; only the small pose data — /tf, odometry, pose topics,
-trajectory files — is loaded first):
+Per cloud message (streamed, see below):
 
 * the cloud topic is ``--cloud-topic`` or, when the bag has exactly one PointCloud2 topic,
   that one;
@@ -18,10 +17,17 @@ trajectory files — is loaded first):
   ``child_frame_id <- cloud frame``; pose/tum/kitti poses are the sensor's own unless it is
   given;
 * then `ScanPipeline` (every, turning and motion filters, noise, --transform).
+
+One pass over the bag: pose messages (/tf, /tf_static, the odometry or pose topic) are read
+in the same stream as the clouds, and each cloud waits until the stream is
+``--max-pose-gap + TF_LOOKAHEAD_S`` seconds (log time) past it before its pose is looked up,
+so transforms published up to ``TF_LOOKAHEAD_S`` late are still found. Only a few clouds
+are held at a time; nothing else is kept in memory.
 """
 from __future__ import annotations
 
 import logging
+from collections import deque
 from pathlib import Path
 from typing import Iterator
 
@@ -29,14 +35,14 @@ import numpy as np
 
 from mapqual.core.errors import BagError, IngestError, TransformError
 from mapqual.core.scan import Scan
-from mapqual.core.transforms import make_pose
 from mapqual.formats import ros_types as rt
-from mapqual.formats.bags import TF_TOPICS, Bag, load_tf
+from mapqual.formats.bags import TF_TOPICS, TF_TYPES, Bag
 from mapqual.formats.sources import IngestOptions, IngestSummary, register_source
 
 log = logging.getLogger("mapqual.ingest")
 
 POSE_TYPES = (rt.POSE_STAMPED, rt.POSE_COV_STAMPED)
+TF_LOOKAHEAD_S = 1.0  # how late (log time) a transform may arrive after the cloud needing it
 
 
 class BagScanSource:
@@ -51,15 +57,24 @@ class BagScanSource:
         self.summary = IngestSummary()
         self.notes: dict[str, str] = {}
         self.frame_id = self.options.fixed_frame
-        with Bag(self.path) as bag:
-            self.cloud_topic = self._pick_cloud_topic(bag)
-            self._count = bag.topics[self.cloud_topic].count
-            self.bag_start_ns = bag.start_ns
+        self._bag = Bag(self.path)  # kept open for the first iteration
+        try:
+            self.cloud_topic = self._pick_cloud_topic(self._bag)
+        except BaseException:
+            self.close()
+            raise
+        self._count = self._bag.topics[self.cloud_topic].count
+        self.bag_start_ns = self._bag.start_ns
         self._extr = None
         if self.options.extrinsics:
             from mapqual.formats.transform_file import parse_rigid_transform
 
             self._extr = parse_rigid_transform(self.options.extrinsics, "--extrinsics")
+
+    def close(self) -> None:
+        if self._bag is not None:
+            self._bag.close()
+            self._bag = None
 
     def _pick_cloud_topic(self, bag: Bag) -> str:
         if self.options.cloud_topic:
@@ -77,59 +92,79 @@ class BagScanSource:
         return int(self._count)
 
     # pose sources ----------------------------------------------------------------------
-    def _pose_function(self, bag: Bag):
-        """``(fn, by_index)``: ``fn(stamp_ns, cloud_frame, index) -> T_fixed_sensor`` (raises
-        TransformError); ``by_index`` when poses match scans by their index in the bag."""
+    def _pose_setup(self, bag: Bag):
+        """``(pose_at, by_index, feeders)``.
+
+        ``pose_at(stamp_ns, cloud_frame, index) -> T_fixed_sensor`` raises TransformError;
+        ``by_index`` when poses match scans by their index in the bag; ``feeders`` maps the
+        pose topics to ``fn(msg, log_time_ns)`` that the stream feeds.
+        """
+        from mapqual.formats.tf_buffer import TfBuffer
+
         o = self.options
         spec = o.pose.strip()
         kind, _, arg = spec.partition(":")
         fixed = o.fixed_frame
         extr = self._extr
+        tf = TfBuffer(max_pose_gap=o.max_pose_gap, source=str(self.path))
+        self.tf = tf
+        tf_topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
+        feeders = {t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static)) for t in tf_topics}
         if kind == "tf" and not arg:
-            if not any(t in bag.topics for t in TF_TOPICS):
+            if not tf_topics:
                 raise BagError(
                     f"{self.path}: no /tf or /tf_static topic for --pose tf; use --pose odom:TOPIC, pose:TOPIC, "
                     "tum:FILE or kitti:FILE"
                 )
-            tf = load_tf(bag, o.max_pose_gap)
-            self.tf = tf
             if extr is None:
-                return (lambda t, frame, i: tf.lookup(fixed, frame, t)), False
-            base = extr.parent
+                return (lambda t, frame, i: tf.lookup(fixed, frame, t)), False, feeders
 
             def via_base(t, frame, i):
-                b = base or (tf._edges[frame].parent if frame in tf._edges else "base_link")
-                return tf.lookup(fixed, b, t) @ extr.matrix
+                base = extr.parent or tf.parent_of(frame) or "base_link"
+                return tf.lookup(fixed, base, t) @ extr.matrix
 
-            return via_base, False
+            return via_base, False, feeders
         if kind in ("odom", "pose") and arg:
-            want = (rt.ODOMETRY,) if kind == "odom" else POSE_TYPES
-            bag.require_topic(arg, want, f"--pose {kind}")
-            traj, frames = self._read_pose_topic(bag, arg)
-            tf = load_tf(bag, o.max_pose_gap) if any(t in bag.topics for t in TF_TOPICS) else None
-            parent, child = frames
-            if parent != fixed and tf is None:
-                raise BagError(
-                    f"{self.path}: poses on {arg} are in frame {parent!r}, not the fixed frame {fixed!r}, and the bag "
-                    f"has no /tf to relate them; pass --fixed-frame {parent}"
-                )
+            bag.require_topic(arg, (rt.ODOMETRY,) if kind == "odom" else POSE_TYPES, f"--pose {kind}")
+            poses = TfBuffer(max_pose_gap=o.max_pose_gap, source=f"{self.path} {arg}")
+            frames: list[str] = []
+            label = f"<{arg}>"
+
+            def feed_pose(msg, log_t):
+                pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+                p, q = rt.pose_of(pose)
+                parent = str(msg.header.frame_id).lstrip("/") or fixed
+                child = (str(getattr(msg, "child_frame_id", "")).lstrip("/") if kind == "odom" else "") or label
+                if not frames:
+                    frames.extend((parent, child))
+                poses.add_transform(parent, child, rt.stamp_to_ns(msg.header.stamp) or int(log_t), p, q)
+
+            feeders[arg] = feed_pose
 
             def from_topic(t, frame, i):
-                T = traj.interpolate(t, o.max_pose_gap)
+                if not frames:
+                    raise TransformError(f"{self.path}: no message on {arg} before this scan")
+                parent, child = frames
+                T = poses.lookup(parent, child, t)
                 if parent != fixed:
+                    if not tf_topics:
+                        raise TransformError(
+                            f"{self.path}: poses on {arg} are in frame {parent!r}, not the fixed frame {fixed!r}, "
+                            f"and the bag has no /tf to relate them; pass --fixed-frame {parent}"
+                        )
                     T = tf.lookup(fixed, parent, t) @ T
                 if extr is not None:
                     return T @ extr.matrix
-                if kind == "pose" or child == frame or not child:
+                if child == label or child == frame:
                     return T
-                if tf is None:
+                if not tf_topics:
                     raise TransformError(
                         f"{self.path}: no transform from cloud frame {frame!r} to odometry child frame {child!r} "
                         "(the bag has no /tf); give --extrinsics"
                     )
                 return T @ tf.lookup(child, frame, t)
 
-            return from_topic, False
+            return from_topic, False, feeders
         if kind in ("tum", "kitti") and arg:
             from mapqual.formats.trajectory import read_trajectory
 
@@ -141,28 +176,9 @@ class BagScanSource:
                         raise TransformError(f"{traj.source}: no pose for scan {i} (the KITTI file has {len(traj)} poses)")
                     return traj.pose(i) @ E
 
-                return by_index, True
-            return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ E), False
+                return by_index, True, {}
+            return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ E), False, {}
         raise BagError(f"--pose {spec!r}; expected tf, odom:TOPIC, pose:TOPIC, tum:FILE or kitti:FILE")
-
-    def _read_pose_topic(self, bag: Bag, topic: str):
-        from mapqual.formats.trajectory import Trajectory
-
-        stamps, pos, quats, frames = [], [], [], None
-        for _tp, t, msg in bag.read([topic]):
-            pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-            p, q = rt.pose_of(pose)
-            st = rt.stamp_to_ns(msg.header.stamp) or t
-            if frames is None:
-                frames = (str(msg.header.frame_id).lstrip("/"), str(getattr(msg, "child_frame_id", "")).lstrip("/"))
-            stamps.append(st)
-            pos.append(p)
-            quats.append(q / np.linalg.norm(q))
-        if not stamps:
-            raise BagError(f"{self.path}: pose topic {topic!r} has no messages")
-        order = np.argsort(np.asarray(stamps), kind="stable")
-        traj = Trajectory(np.asarray(stamps, np.int64)[order], np.asarray(pos)[order], np.asarray(quats)[order], f"{self.path} {topic}")
-        return traj, frames
 
     # iteration -------------------------------------------------------------------------
     def _note(self, reason: str, message: str) -> None:
@@ -170,47 +186,76 @@ class BagScanSource:
             self.notes[reason] = message
             log.info("%s: %s", reason, message)
 
-    def __iter__(self) -> Iterator[Scan]:
+    def _process(self, pipe, pose_at, log_t: int, index: int, msg):
+        """One selected cloud -> Scan, or None when dropped (reason recorded)."""
         from mapqual.formats.pointcloud2 import decode_xyz_fast
-        from mapqual.formats.scan_filters import DROP_EMPTY, DROP_NO_TRANSFORM, POINTS_NO_RETURN, ScanPipeline
+        from mapqual.formats.scan_filters import DROP_EMPTY, DROP_NO_TRANSFORM, POINTS_NO_RETURN
+
+        stamp = rt.stamp_to_ns(msg.header.stamp) or int(log_t)
+        where = f"{self.path} {self.cloud_topic} at {stamp * 1e-9:.3f} s"
+        pts, n_noret = decode_xyz_fast(msg, where)
+        self.summary.drop_points(POINTS_NO_RETURN, n_noret)
+        if pts.shape[0] == 0:
+            pipe.drop(DROP_EMPTY, 0)
+            self._note(DROP_EMPTY, f"{where}: no valid point")
+            return None
+        try:
+            T = pose_at(stamp, str(msg.header.frame_id).lstrip("/"), index)
+        except TransformError as err:
+            pipe.drop(DROP_NO_TRANSFORM, pts.shape[0])
+            self._note(DROP_NO_TRANSFORM, str(err))
+            return None
+        if not pipe.accept_pose(stamp, T, pts.shape[0]):
+            return None
+        return pipe.finish(stamp, T, pts, inplace=True)
+
+    def __iter__(self) -> Iterator[Scan]:
+        from mapqual.formats.scan_filters import ScanPipeline
 
         o = self.options
         self.summary = IngestSummary()
         self.notes = {}
         pipe = ScanPipeline(o, self.summary)
-        with Bag(self.path) as bag:
-            pose_at, by_index = self._pose_function(bag)
+        bag, self._bag = (self._bag or Bag(self.path)), None
+        try:
+            pose_at, by_index, feeders = self._pose_setup(bag)
             t0 = bag.start_ns
             start = None if o.start is None else t0 + int(round(o.start * 1e9))
             end = None if o.end is None else t0 + int(round(o.end * 1e9))
+            wait = int(round((o.max_pose_gap + TF_LOOKAHEAD_S) * 1e9))
+            # from the bag's start (static transforms come first), to `wait` past the window
+            stop = None if end is None else end + wait
+            cloud_topic = self.cloud_topic
+            pending: deque = deque()
             index = -1
-            for topic, log_t, msgtype, raw in bag.messages([self.cloud_topic], None if by_index else start, None if by_index else end):
-                index += 1
-                if by_index and ((start is not None and log_t < start) or (end is not None and log_t > end)):
-                    continue
-                msg = bag.deserialize(raw, msgtype, topic)
-                n_all = int(msg.height) * int(msg.width)
-                pipe.read(n_all)
-                if not pipe.take_every(n_all):
-                    continue
-                stamp = rt.stamp_to_ns(msg.header.stamp) or int(log_t)
-                where = f"{self.path} {topic} at {stamp * 1e-9:.3f} s"
-                pts, n_noret = decode_xyz_fast(msg, where)
-                self.summary.drop_points(POINTS_NO_RETURN, n_noret)
-                if pts.shape[0] == 0:
-                    pipe.drop(DROP_EMPTY, 0)
-                    self._note(DROP_EMPTY, f"{where}: no valid point")
-                    continue
-                frame = str(msg.header.frame_id).lstrip("/")
-                try:
-                    T = pose_at(stamp, frame, index)
-                except TransformError as err:
-                    pipe.drop(DROP_NO_TRANSFORM, pts.shape[0])
-                    self._note(DROP_NO_TRANSFORM, str(err))
-                    continue
-                if not pipe.accept_pose(stamp, T, pts.shape[0]):
-                    continue
-                yield pipe.finish(stamp, T, pts)
+            for topic, log_t, msgtype, raw in bag.messages([cloud_topic, *feeders], None, stop):
+                if topic == cloud_topic:
+                    index += 1
+                    if (start is not None and log_t < start) or (end is not None and log_t > end):
+                        continue
+                    msg = bag.deserialize(raw, msgtype, topic)
+                    n_all = int(msg.height) * int(msg.width)
+                    pipe.read(n_all)
+                    if not pipe.take_every(n_all):
+                        continue
+                    if not feeders:
+                        scan = self._process(pipe, pose_at, log_t, index, msg)
+                        if scan is not None:
+                            yield scan
+                        continue
+                    pending.append((log_t, index, msg))
+                else:
+                    feeders[topic](bag.deserialize(raw, msgtype, topic), log_t)
+                while pending and log_t >= pending[0][0] + wait:
+                    scan = self._process(pipe, pose_at, *pending.popleft())
+                    if scan is not None:
+                        yield scan
+            while pending:
+                scan = self._process(pipe, pose_at, *pending.popleft())
+                if scan is not None:
+                    yield scan
+        finally:
+            bag.close()
         if self.summary.scans_kept == 0 and self.summary.scans_read > 0:
             why = "; ".join(f"{k}: {v}" for k, v in self.notes.items())
             raise IngestError(f"{self.path}: no scan kept out of {self.summary.scans_read} read" + (f" ({why})" if why else ""))

@@ -220,8 +220,9 @@ class Bag:
             yield ch.topic, m.log_time, self._chan_type[ch.id][0], m.data
 
     def deserialize(self, raw: bytes, msgtype: str, topic: str = ""):
+        """A message object; arrays (e.g. PointCloud2 ``data``) are read-only views into ``raw``."""
         try:
-            return self._deser(raw, msgtype)
+            return self._deser(memoryview(raw), msgtype)
         except self._errors as err:
             raise BagError(f"{self.path}: cannot decode a {msgtype} message on {topic or '?'}: {err}") from err
 

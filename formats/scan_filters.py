@@ -19,11 +19,14 @@ is recorded in the source's `IngestSummary` with its reason.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from mapqual.core.errors import ConfigError
 from mapqual.core.scan import Scan
-from mapqual.core.transforms import euler_to_quat, matrix_to_quat, quat_to_matrix
+from mapqual.core.transforms import euler_to_quat, quat_to_matrix
 
 NOISE_LEVELS = {0: (0.0, 0.0), 1: (0.005, 0.005), 2: (0.05, 0.01)}  # level -> (sigma m, sigma rad)
 
@@ -131,9 +134,11 @@ class ScanPipeline:
         out[:3, 3] = T[:3, 3] + dp
         return out
 
-    def finish(self, stamp_ns: int, T: np.ndarray, points: np.ndarray, points_in_fixed: bool = False, extra=None) -> Scan:
+    def finish(self, stamp_ns: int, T: np.ndarray, points: np.ndarray, points_in_fixed: bool = False, extra=None,
+               inplace: bool = False) -> Scan:
         """Steps 4-5 and the move to the fixed frame. ``points`` are in the sensor frame
-        (or already in the fixed frame through the true pose ``T`` when ``points_in_fixed``)."""
+        (or already in the fixed frame through the true pose ``T`` when ``points_in_fixed``);
+        ``inplace`` lets the caller's float32 array be overwritten (saves a copy)."""
         Tm = self.perturb(T)
         if self.align is not None:
             Tm = self.align @ Tm
@@ -141,10 +146,55 @@ class ScanPipeline:
         if M is None or points.shape[0] == 0:
             pts = np.asarray(points, dtype=np.float32)
         else:
-            pts = (points.astype(np.float64) @ M[:3, :3].T + M[:3, 3]).astype(np.float32)
+            pts = transform_points_f32(points, M, inplace=inplace)
         self.summary.scans_kept += 1
         self.summary.points_kept += int(pts.shape[0])
-        return Scan(int(stamp_ns), Tm[:3, 3].copy(), matrix_to_quat(Tm[:3, :3]), pts, self.fixed_frame, dict(extra or {}))
+        return Scan(int(stamp_ns), Tm[:3, 3].copy(), rotation_to_quat(Tm), pts, self.fixed_frame, dict(extra or {}))
+
+
+@njit(cache=True)
+def _transform_kernel(p, M, out):
+    for i in range(p.shape[0]):
+        x = np.float64(p[i, 0])
+        y = np.float64(p[i, 1])
+        z = np.float64(p[i, 2])
+        out[i, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        out[i, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        out[i, 2] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+
+
+def transform_points_f32(points: np.ndarray, M: np.ndarray, inplace: bool = False) -> np.ndarray:
+    """``M`` (4x4) applied to (N, 3) float32 points in float64 arithmetic; float32 result
+    (in place when ``inplace`` and the input is a writable contiguous float32 array)."""
+    p = np.asarray(points)
+    M = np.ascontiguousarray(M, dtype=np.float64)
+    if p.dtype != np.float32 or not p.flags.c_contiguous:
+        p = np.ascontiguousarray(p, dtype=np.float32)
+    out = p if (inplace and p.flags.writeable) else np.empty_like(p)
+    _transform_kernel(p, M, out)
+    return out
+
+
+def rotation_to_quat(T: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of the rotation block of a 4x4 (or 3x3) matrix;
+    scalar arithmetic (the per-scan hot path), same convention as `core.transforms.matrix_to_quat`."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (tuple(float(v) for v in T[i, :3]) for i in range(3))
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2
+        q = (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2
+        q = ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
+    else:
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2
+        q = ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+    n = math.sqrt(sum(v * v for v in q))
+    sign = 1.0 if q[3] >= 0 else -1.0
+    return np.array([sign * v / n for v in q])
 
 
 def _inv(T: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -37,6 +38,44 @@ POSE_TOPIC = "/mapqual/sensor_pose"
 META_NAME = "mapqual"
 
 
+def _cdr_string(text: str) -> bytes:
+    b = text.encode("utf-8") + b"\0"
+    return struct.pack("<I", len(b)) + b
+
+
+def _stamp(t: int) -> bytes:
+    return struct.pack("<iI", t // 1_000_000_000, t % 1_000_000_000)
+
+
+def _pad(n: int, k: int) -> bytes:
+    """Padding bytes after ``n`` payload bytes (CDR aligns relative to the payload start)."""
+    return b"\0" * ((-n) % k)
+
+
+# the three PointFields x, y, z (FLOAT32, offsets 0/4/8), CDR-encoded, starting 4-aligned
+_XYZ_FIELDS = struct.pack("<I", 3) + b"".join(
+    _cdr_string(c) + _pad(len(_cdr_string(c)), 4) + struct.pack("<IB", 4 * i, 7) + b"\0\0\0" + struct.pack("<I", 1)
+    for i, c in enumerate("xyz")
+)
+
+
+def xyz_cloud_cdr_parts(stamp_ns: int, frame_cdr: bytes, pts: np.ndarray) -> list:
+    """CDR of a ``sensor_msgs/PointCloud2`` (height 1, x y z float32, dense) as byte pieces,
+    the points as a zero-copy memoryview."""
+    n = int(pts.shape[0])
+    head = b"\x00\x01\x00\x00" + _stamp(stamp_ns) + frame_cdr
+    head += _pad(len(head) - 4, 4) + struct.pack("<II", 1, n) + _XYZ_FIELDS + b"\x00"
+    head += _pad(len(head) - 4, 4) + struct.pack("<III", 12, 12 * n, 12 * n)
+    return [head, memoryview(pts.reshape(-1).view(np.uint8)) if n else b"", b"\x01"]
+
+
+def pose_stamped_cdr(stamp_ns: int, frame_cdr: bytes, pose: np.ndarray) -> bytes:
+    """CDR of a ``geometry_msgs/PoseStamped`` (position x y z, orientation x y z w)."""
+    head = b"\x00\x01\x00\x00" + _stamp(stamp_ns) + frame_cdr
+    head += _pad(len(head) - 4, 8)
+    return head + struct.pack("<7d", *(float(v) for v in pose))
+
+
 class ScanLogWriter:
     """Streaming writer: ``open()``, ``write(scan)`` per scan, ``close(summary)`` (or ``with``)."""
 
@@ -51,25 +90,24 @@ class ScanLogWriter:
         self.points = 0
 
     def open(self) -> "ScanLogWriter":
-        from mcap.writer import CompressionType, Writer
-
         from mapqual.core._version import __version__
+        from mapqual.formats.mcap_stream import McapStreamWriter
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part.mcap", dir=self.path.parent)
         self._tmp = Path(tmp)
         self._fh = os.fdopen(fd, "wb")
-        self._writer = Writer(self._fh, chunk_size=self.chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile="ros2", library=f"{FORMAT_NAME} {FORMAT_VERSION} (mapqual {__version__})")
+        self._writer = McapStreamWriter(self._fh, chunk_size=self.chunk_size)
+        self._writer.start("ros2", f"{FORMAT_NAME} {FORMAT_VERSION} (mapqual {__version__})")
         store = rt.ros2_typestore()
-        self._store = store
         self._chan = {}
-        for topic, msgtype in ((CLOUD_TOPIC, rt.POINTCLOUD2), (POSE_TOPIC, rt.POSE_STAMPED)):
+        for i, (topic, msgtype) in enumerate(((CLOUD_TOPIC, rt.POINTCLOUD2), (POSE_TOPIC, rt.POSE_STAMPED)), 1):
             msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
-            sid = self._writer.register_schema(msgtype, "ros2msg", msgdef.encode())
-            self._chan[topic] = self._writer.register_channel(topic, "cdr", sid, metadata={"offered_qos_profiles": ""})
+            self._writer.add_schema(i, msgtype, "ros2msg", msgdef.encode())
+            self._writer.add_channel(i, i, topic, "cdr", {"offered_qos_profiles": ""})
+            self._chan[topic] = i
         self._writer.add_metadata(META_NAME, self._meta())
-        self._pf = [store.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
+        self._frame_cdr = _cdr_string(self.fixed_frame)
         return self
 
     def _meta(self) -> dict:
@@ -87,19 +125,14 @@ class ScanLogWriter:
         }
 
     def write(self, scan: Scan) -> None:
+        """Append one scan (its points are referenced until the chunk is written, not copied)."""
         if self._writer is None:
             raise FormatError(f"{self.path}: scan log writer is not open")
-        st = self._store
         t = int(scan.stamp_ns)
         pts = np.ascontiguousarray(scan.points, dtype=np.float32)
-        header = rt.make_header(t, self.fixed_frame, st)
-        pose = st.types[rt.POSE_STAMPED](header=header, pose=rt.make_pose_msg(scan.origin, scan.orientation, st))
-        cloud = st.types[rt.POINTCLOUD2](
-            header=header, height=1, width=int(pts.shape[0]), fields=self._pf, is_bigendian=False,
-            point_step=12, row_step=12 * int(pts.shape[0]), data=pts.view(np.uint8).reshape(-1), is_dense=True,
-        )
-        self._writer.add_message(self._chan[POSE_TOPIC], t, bytes(st.serialize_cdr(pose, rt.POSE_STAMPED)), t, sequence=self.scans)
-        self._writer.add_message(self._chan[CLOUD_TOPIC], t, bytes(st.serialize_cdr(cloud, rt.POINTCLOUD2)), t, sequence=self.scans)
+        pose = np.concatenate([np.asarray(scan.origin, np.float64), np.asarray(scan.orientation, np.float64)])
+        self._writer.add_message(self._chan[POSE_TOPIC], t, [pose_stamped_cdr(t, self._frame_cdr, pose)], sequence=self.scans)
+        self._writer.add_message(self._chan[CLOUD_TOPIC], t, xyz_cloud_cdr_parts(t, self._frame_cdr, pts), sequence=self.scans)
         self.scans += 1
         self.points += int(pts.shape[0])
 
@@ -227,12 +260,11 @@ class ScanLog:
         return {"path": str(self.path), "kind": "scanlog", **m, "start_s": start * 1e-9, "end_s": end * 1e-9,
                 "duration_s": (end - start) * 1e-9, "topics": self.meta.get("_channels", [])}
 
-    def _raw_scans(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-        """(stamp_ns, 4x4 pose, points in the fixed frame), in time order."""
+    def _raw_scans(self) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """(stamp_ns, origin (3,), quaternion (4,), points in the fixed frame), in time order."""
         from mcap.exceptions import McapError
         from mcap.reader import make_reader
 
-        from mapqual.core.transforms import make_pose
         from mapqual.formats.pointcloud2 import decode_xyz_fast
 
         store = rt.ros2_typestore()
@@ -243,33 +275,35 @@ class ScanLog:
             kw["starting_at"] = t0 + int(round(o.start * 1e9))
         if o.end is not None:
             kw["ending_at"] = t0 + int(round(o.end * 1e9))
-        poses: dict[int, np.ndarray] = {}
+        poses: dict[int, tuple] = {}
         clouds: dict[int, np.ndarray] = {}
         try:
             with open(self.path, "rb") as fh:
                 for _s, ch, m in make_reader(fh).iter_messages(topics=[CLOUD_TOPIC, POSE_TOPIC], **kw):
                     t = int(m.log_time)
                     if ch.topic == POSE_TOPIC:
-                        msg = store.deserialize_cdr(m.data, rt.POSE_STAMPED)
-                        p, q = rt.pose_of(msg.pose)
-                        poses[t] = make_pose(p, q)
+                        msg = store.deserialize_cdr(memoryview(m.data), rt.POSE_STAMPED)
+                        poses[t] = rt.pose_of(msg.pose)
                     else:
-                        msg = store.deserialize_cdr(m.data, rt.POINTCLOUD2)
+                        msg = store.deserialize_cdr(memoryview(m.data), rt.POINTCLOUD2)
                         clouds[t] = decode_xyz_fast(msg, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
                     if t in poses and t in clouds:
-                        yield t, poses.pop(t), clouds.pop(t)
+                        p, q = poses.pop(t)
+                        yield t, p, q, clouds.pop(t)
         except (McapError, OSError, ValueError, EOFError, AssertionError) as err:
             raise FormatError(f"{self.path}: cannot read scan log messages ({err}; truncated or corrupt?)") from err
         if clouds:
             raise FormatError(f"{self.path}: {len(clouds)} clouds have no {POSE_TOPIC} message with the same stamp")
 
     def __iter__(self) -> Iterator[Scan]:
+        from mapqual.core.transforms import make_pose
         from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
 
         self.summary = IngestSummary()
         pipe = ScanPipeline(self.options, self.summary, fixed_frame=self.frame_id)
         plain = pipe.align is None and pipe.sigma_pos == 0 and pipe.sigma_rot == 0
-        for t, T, pts in self._raw_scans():
+        needs_pose = self.options.motion_filter or self.options.max_yaw_rate is not None or not plain
+        for t, p, q, pts in self._raw_scans():
             n = int(pts.shape[0])
             pipe.read(n)
             if not pipe.take_every(n):
@@ -277,16 +311,15 @@ class ScanLog:
             if n == 0:
                 pipe.drop(DROP_EMPTY, 0)
                 continue
-            if not pipe.accept_pose(t, T, n):
+            T = make_pose(p, q) if needs_pose else None
+            if needs_pose and not pipe.accept_pose(t, T, n):
                 continue
             if plain:
                 self.summary.scans_kept += 1
                 self.summary.points_kept += n
-                from mapqual.core.transforms import matrix_to_quat
-
-                yield Scan(t, T[:3, 3].copy(), matrix_to_quat(T[:3, :3]), pts, self.frame_id)
+                yield Scan(t, p, q, pts, self.frame_id)
             else:
-                yield pipe.finish(t, T, pts, points_in_fixed=True)
+                yield pipe.finish(t, T, pts, points_in_fixed=True, inplace=True)
 
 
 def open_scanlog(path: str | Path, options: IngestOptions | None = None) -> ScanLog:

@@ -13,12 +13,12 @@ Failures raise `TransformError` naming the missing link or the offending gap.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import bisect
+import math
 
 import numpy as np
 
 from mapqual.core.errors import TransformError
-from mapqual.core.transforms import make_pose, quat_normalize, quat_slerp
 
 
 def _clean(frame: str) -> str:
@@ -29,32 +29,74 @@ def _fmt_t(ns: int) -> str:
     return f"{ns * 1e-9:.3f} s"
 
 
-@dataclass
+def _unit_quat(q, where: str) -> tuple[float, float, float, float]:
+    x, y, z, w = (float(v) for v in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n == 0.0:
+        raise TransformError(f"{where}: quaternion is not finite or has zero norm: {(x, y, z, w)!r}")
+    return x / n, y / n, z / n, w / n
+
+
+def _matrix(t, q) -> np.ndarray:
+    """4x4 pose of a translation and a unit quaternion (x, y, z, w), scalar arithmetic."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), t[0]],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), t[1]],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), t[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _slerp(q0, q1, a: float):
+    """Shortest-arc slerp of unit quaternions (normalised lerp when nearly parallel)."""
+    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    if d < 0.0:
+        q1, d = tuple(-v for v in q1), -d
+    if d > 0.9995:
+        q = [u + a * (v - u) for u, v in zip(q0, q1)]
+    else:
+        th = math.acos(d)
+        s = math.sin(th)
+        k0, k1 = math.sin((1 - a) * th) / s, math.sin(a * th) / s
+        q = [k0 * u + k1 * v for u, v in zip(q0, q1)]
+    n = math.sqrt(sum(v * v for v in q))
+    return tuple(v / n for v in q)
+
+
 class _Edge:
-    parent: str
-    child: str
-    static: bool = False
-    stamps: list = field(default_factory=list)
-    trans: list = field(default_factory=list)
-    quats: list = field(default_factory=list)
-    _arrays: tuple | None = None
+    """One parent -> child link: timeless (static) or samples kept sorted by stamp."""
 
-    def add(self, stamp_ns: int, t, q) -> None:
-        self.stamps.append(int(stamp_ns))
-        self.trans.append(np.asarray(t, dtype=np.float64))
-        self.quats.append(np.asarray(q, dtype=np.float64))
-        self._arrays = None
+    __slots__ = ("parent", "child", "static", "stamps", "trans", "quats", "_static_matrix")
 
-    def arrays(self):
-        if self._arrays is None:
-            st = np.asarray(self.stamps, dtype=np.int64)
-            order = np.argsort(st, kind="stable")
-            st, tr, qu = st[order], np.asarray(self.trans)[order], np.asarray(self.quats)[order]
-            # duplicate stamps: keep the last one received
-            keep = np.ones(st.size, bool)
-            keep[:-1] = st[1:] != st[:-1]
-            self._arrays = (st[keep], tr[keep], qu[keep])
-        return self._arrays
+    def __init__(self, parent: str, child: str, static: bool) -> None:
+        self.parent, self.child, self.static = parent, child, static
+        self.stamps: list[int] = []
+        self.trans: list[tuple] = []
+        self.quats: list[tuple] = []
+        self._static_matrix = None
+
+    def add(self, stamp_ns: int, t: tuple, q: tuple) -> None:
+        st = self.stamps
+        if not st or stamp_ns > st[-1]:
+            st.append(stamp_ns)
+            self.trans.append(t)
+            self.quats.append(q)
+            return
+        i = bisect.bisect_left(st, stamp_ns)
+        if i < len(st) and st[i] == stamp_ns:  # same stamp again: keep the last one received
+            self.trans[i], self.quats[i] = t, q
+        else:
+            st.insert(i, stamp_ns)
+            self.trans.insert(i, t)
+            self.quats.insert(i, q)
+
+    def set_static(self, t: tuple, q: tuple, stamp_ns: int) -> None:
+        self.static = True
+        self.stamps, self.trans, self.quats = [stamp_ns], [t], [q]
+        self._static_matrix = _matrix(t, q)
 
 
 class TfBuffer:
@@ -66,6 +108,8 @@ class TfBuffer:
         self.max_pose_gap = float(max_pose_gap)
         self.source = source  # file name for error messages
         self._edges: dict[str, _Edge] = {}  # child -> edge
+        self._chains: dict[str, list[str]] = {}  # frame -> [frame, parent, ..., root] (cache)
+        self._frames: set[str] = set()
         self.conflicts: dict[str, set] = {}  # child -> other parents seen
 
     # feeding ---------------------------------------------------------------------------
@@ -73,22 +117,22 @@ class TfBuffer:
         parent, child = _clean(parent), _clean(child)
         if parent == child:
             raise TransformError(f"{self.source}: transform from frame {parent!r} to itself")
-        t = np.asarray(translation, dtype=np.float64)
-        if not np.all(np.isfinite(t)):
+        t = tuple(float(v) for v in translation)
+        if not all(math.isfinite(v) for v in t):
             raise TransformError(f"{self.source}: transform {parent!r} -> {child!r} at {_fmt_t(stamp_ns)} is not finite: {t!r}")
-        q = quat_normalize(quat)
+        q = _unit_quat(quat, f"{self.source}: transform {parent!r} -> {child!r} at {_fmt_t(stamp_ns)}")
         edge = self._edges.get(child)
         if edge is None:
             edge = self._edges[child] = _Edge(parent, child, static)
+            self._frames.update((parent, child))
+            self._chains.clear()
         elif edge.parent != parent:
             self.conflicts.setdefault(child, set()).add(parent)
             return
         if static:
-            edge.static = True
-            edge.stamps, edge.trans, edge.quats, edge._arrays = [], [], [], None
-            edge.add(stamp_ns, t, q)
+            edge.set_static(t, q, int(stamp_ns))
         elif not edge.static:
-            edge.add(stamp_ns, t, q)
+            edge.add(int(stamp_ns), t, q)
 
     def add_tf_message(self, msg, static: bool = False) -> None:
         """Feed a ``tf2_msgs/TFMessage`` (ROS 1 or ROS 2, deserialised by rosbags)."""
@@ -107,12 +151,17 @@ class TfBuffer:
     # queries ---------------------------------------------------------------------------
     @property
     def frame_names(self) -> list[str]:
-        names = set(self._edges)
-        names.update(e.parent for e in self._edges.values())
-        return sorted(names)
+        return sorted(self._frames)
+
+    def parent_of(self, frame: str) -> str | None:
+        e = self._edges.get(_clean(frame))
+        return None if e is None else e.parent
 
     def _chain(self, frame: str) -> list[str]:
-        """[frame, parent, grandparent, ..., root]."""
+        """[frame, parent, grandparent, ..., root] (cached until a new link appears)."""
+        out = self._chains.get(frame)
+        if out is not None:
+            return out
         out = [frame]
         seen = {frame}
         while out[-1] in self._edges:
@@ -121,23 +170,24 @@ class TfBuffer:
                 raise TransformError(f"{self.source}: TF frames form a loop through {p!r}")
             out.append(p)
             seen.add(p)
+        self._chains[frame] = out
         return out
 
     def _edge_at(self, edge: _Edge, t_ns: int) -> np.ndarray:
-        st, tr, qu = edge.arrays()
         if edge.static:
-            return make_pose(tr[0], qu[0])
+            return edge._static_matrix
+        st = edge.stamps
         link = f"{edge.parent!r}->{edge.child!r}"
-        i = int(np.searchsorted(st, t_ns, side="left"))
-        if i < st.size and st[i] == t_ns:
-            return make_pose(tr[i], qu[i])
-        if i == 0 or i == st.size:
+        i = bisect.bisect_left(st, t_ns)
+        if i < len(st) and st[i] == t_ns:
+            return _matrix(edge.trans[i], edge.quats[i])
+        if i == 0 or i == len(st):
             side, ref = ("before the first", st[0]) if i == 0 else ("after the last", st[-1])
             raise TransformError(
                 f"{self.source}: no {link} transform at {_fmt_t(t_ns)}: that is {abs(t_ns - ref) * 1e-9:.3f} s "
                 f"{side} sample ({_fmt_t(int(ref))}); mapqual does not extrapolate"
             )
-        t0, t1 = int(st[i - 1]), int(st[i])
+        t0, t1 = st[i - 1], st[i]
         gap = (t1 - t0) * 1e-9
         if gap > self.max_pose_gap:
             raise TransformError(
@@ -145,16 +195,17 @@ class TfBuffer:
                 f"> --max-pose-gap {self.max_pose_gap:g} (lookup at {_fmt_t(t_ns)})"
             )
         a = (t_ns - t0) / (t1 - t0)
-        return make_pose((1 - a) * tr[i - 1] + a * tr[i], quat_slerp(qu[i - 1], qu[i], a))
+        p0, p1 = edge.trans[i - 1], edge.trans[i]
+        return _matrix([u + a * (v - u) for u, v in zip(p0, p1)], _slerp(edge.quats[i - 1], edge.quats[i], a))
 
     def lookup(self, target: str, source: str, t_ns: int) -> np.ndarray:
         """4x4 ``T_target_source`` at time ``t_ns`` (maps source-frame points into target)."""
         target, source = _clean(target), _clean(source)
         if target == source:
             return np.eye(4)
-        known = self.frame_names
         for f in (target, source):
-            if f not in known:
+            if f not in self._frames:
+                known = self.frame_names
                 raise TransformError(
                     f"{self.source}: frame {f!r} does not appear in /tf or /tf_static "
                     f"(known frames: {', '.join(known) or 'none'})"
@@ -164,7 +215,7 @@ class TfBuffer:
         if common is None:
             # The link that would connect the trees: the deepest frame of the target's tree
             # (e.g. 'odom' under 'map') as parent of the root of the source's tree.
-            tree = [self._chain(f) for f in known]
+            tree = [self._chain(f) for f in self.frame_names]
             tree = [c for c in tree if c[-1] == up_t[-1]]
             deepest = max(tree, key=lambda c: (len(c), c[0] == target, [-ord(ch) for ch in c[0]]))
             raise TransformError(
@@ -199,15 +250,15 @@ class TfBuffer:
             if e is None:
                 rows.append({"frame": name, "parent": None, "static": None, "samples": 0, "rate_hz": None})
                 continue
-            st = e.arrays()[0]
-            span = (st[-1] - st[0]) * 1e-9 if st.size > 1 else 0.0
+            st = e.stamps
+            span = (st[-1] - st[0]) * 1e-9 if len(st) > 1 else 0.0
             rows.append(
                 {
                     "frame": name,
                     "parent": e.parent,
                     "static": bool(e.static),
-                    "samples": int(st.size),
-                    "rate_hz": round((st.size - 1) / span, 3) if span > 0 else None,
+                    "samples": len(st),
+                    "rate_hz": round((len(st) - 1) / span, 3) if span > 0 else None,
                     "first_s": float(st[0] * 1e-9),
                     "last_s": float(st[-1] * 1e-9),
                     **({"conflicting_parents": sorted(self.conflicts[name])} if name in self.conflicts else {}),

@@ -119,3 +119,45 @@ def test_scanlog_source_filters_and_transform(tmp_path):
     # windows are relative to the first scan
     win = list(open_scan_source(p, IngestOptions(start=0.15, end=0.35)))
     assert [s.stamp_ns for s in win] == [s.stamp_ns for s in scans[2:4]]
+
+
+@pytest.mark.parametrize("frame", ["map", "world_x", "ab"])
+@pytest.mark.parametrize("n", [0, 1, 5])
+def test_hand_written_cdr_equals_rosbags_serializer(frame, n):
+    from mapqual.formats import ros_types as rt
+    from mapqual.formats.scanlog import _cdr_string, pose_stamped_cdr, xyz_cloud_cdr_parts
+
+    st = rt.ros2_typestore()
+    pts = np.arange(3 * n, dtype=np.float32).reshape(n, 3)
+    mine = b"".join(bytes(p) for p in xyz_cloud_cdr_parts(1_700_000_000_123_456_789, _cdr_string(frame), pts))
+    pf = [st.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
+    msg = st.types[rt.POINTCLOUD2](header=rt.make_header(1_700_000_000_123_456_789, frame), height=1, width=n, fields=pf,
+                                   is_bigendian=False, point_step=12, row_step=12 * n, data=pts.view(np.uint8).reshape(-1), is_dense=True)
+    assert mine == bytes(st.serialize_cdr(msg, rt.POINTCLOUD2))
+    pose = np.array([1.5, -2, 3, 0, 0, 0.6, 0.8])
+    ref = st.serialize_cdr(rt.make_pose_stamped(5, frame, pose[:3], pose[3:]), rt.POSE_STAMPED)
+    assert pose_stamped_cdr(5, _cdr_string(frame), pose) == bytes(ref)
+
+
+def test_many_chunks_index_readable(tmp_path):
+    """Small chunks: several chunk records and message indexes, still read in time order."""
+    from mcap.reader import make_reader
+
+    scans = make_scans(40)
+    with ScanLogWriter(tmp_path / "c.mcap", chunk_size=2000) as w:
+        for s in scans:
+            w.write(s)
+    with open(tmp_path / "c.mcap", "rb") as fh:
+        r = make_reader(fh)
+        summary = r.get_summary()
+        assert len(summary.chunk_indexes) > 10
+        assert summary.statistics.message_count == 80
+        times = [m.log_time for _s, _c, m in r.iter_messages(topics=[CLOUD_TOPIC])]
+    assert times == [s.stamp_ns for s in scans]
+    back = list(ScanLog(tmp_path / "c.mcap"))
+    assert all(np.array_equal(a.points, b.points) for a, b in zip(scans, back))
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "c.mcap"]) as ar:
+        stamps = [t for c, t, _raw in ar.messages() if c.topic == CLOUD_TOPIC]
+    assert stamps == [s.stamp_ns for s in scans]
