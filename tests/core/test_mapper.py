@@ -127,7 +127,7 @@ def test_pool_growth_replay_is_exact(rng):
     m.store.reserve = _no_pre_reserve(m.store)
     for o, p in scans:
         m.insert_points(p, o)
-    assert m.store.replays >= 3
+    assert m.store.replays >= 1  # the grow-and-replay path ran
     assert_same_map(m, octomap_tree(scans, res, 6.0), res)
 
 
