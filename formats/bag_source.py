@@ -14,8 +14,9 @@ Per cloud message (streamed, see below):
 * ``--extrinsics`` (sensor -> base, a file or ``"x y z qx qy qz qw"``) overrides the sensor
   mounting: with ``tf`` the chain ends at the base frame (the JSON ``parent`` field, else the
   cloud frame's TF parent, else ``base_link``); with odom it replaces the TF lookup
-  ``child_frame_id <- cloud frame``; pose/tum/kitti poses are the sensor's own unless it is
-  given;
+  ``child_frame_id <- cloud frame``; pose/tum/kitti poses are of a body whose frame they do
+  not name: sensor pose = body pose x ``--extrinsics``, else x the cloud frame's *static*
+  TF link to its parent (base_link -> os_sensor), else the poses are the sensor's own;
 * then `ScanPipeline` (every, turning and motion filters, noise, --transform).
 
 One pass over the bag: pose messages (/tf, /tf_static, the odometry or pose topic) are read
@@ -110,6 +111,21 @@ class BagScanSource:
         self.tf = tf
         tf_topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
         feeders = {t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static)) for t in tf_topics}
+        def mount(frame: str) -> np.ndarray:
+            """Body -> sensor for pose sources that give a body pose without a frame name:
+            --extrinsics, else the cloud frame's *static* TF link to its parent (e.g.
+            base_link -> os_sensor), else identity (the poses are the sensor's own)."""
+            if extr is not None:
+                return extr.matrix
+            edge = tf._edges.get(frame)
+            if edge is not None and edge.static:
+                if "pose frame" not in self.notes:
+                    self.notes["pose frame"] = (
+                        f"--pose {spec} taken as the pose of {edge.parent!r}, the static TF parent of {frame!r}"
+                    )
+                return edge._static_matrix
+            return np.eye(4)
+
         if kind == "tf" and not arg:
             if not tf_topics:
                 raise BagError(
@@ -155,7 +171,9 @@ class BagScanSource:
                     T = tf.lookup(fixed, parent, t) @ T
                 if extr is not None:
                     return T @ extr.matrix
-                if child == label or child == frame:
+                if child == label:
+                    return T @ mount(frame)
+                if child == frame:
                     return T
                 if not tf_topics:
                     raise TransformError(
@@ -169,15 +187,14 @@ class BagScanSource:
             from mapqual.formats.trajectory import read_trajectory
 
             traj = read_trajectory(spec)
-            E = extr.matrix if extr is not None else np.eye(4)
             if traj.stamps_ns is None:
                 def by_index(t, frame, i):
                     if i >= len(traj):
                         raise TransformError(f"{traj.source}: no pose for scan {i} (the KITTI file has {len(traj)} poses)")
-                    return traj.pose(i) @ E
+                    return traj.pose(i) @ mount(frame)
 
-                return by_index, True, {}
-            return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ E), False, {}
+                return by_index, True, feeders
+            return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ mount(frame)), False, feeders
         raise BagError(f"--pose {spec!r}; expected tf, odom:TOPIC, pose:TOPIC, tum:FILE or kitti:FILE")
 
     # iteration -------------------------------------------------------------------------

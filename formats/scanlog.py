@@ -249,6 +249,14 @@ class ScanLog:
         self.frame_id = self.meta.get("fixed_frame", "map")
         self.options = options or IngestOptions(fixed_frame=self.frame_id)
         validate_options(self.options)
+        o = self.options
+        ignored = [name for name, on in (("--cloud-topic", o.cloud_topic), ("--pose", o.pose not in ("tf", "")),
+                                         ("--extrinsics", o.extrinsics), ("--max-pose-gap", o.max_pose_gap != 0.1)) if on]
+        if ignored:
+            import logging
+
+            logging.getLogger("mapqual.ingest").warning(
+                "%s: a scan log already holds posed scans in %r; %s ignored", self.path, self.frame_id, ", ".join(ignored))
         self.summary = IngestSummary()
 
     def __len__(self) -> int:

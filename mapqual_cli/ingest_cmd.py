@@ -68,7 +68,7 @@ def summary_rows(summary, notes: dict | None = None) -> list[tuple]:
     rows += [("points read", s.points_read), ("points kept", s.points_kept)]
     rows += [(f"  points dropped: {k}", v) for k, v in sorted(s.points_dropped.items())]
     for k, v in (notes or {}).items():
-        rows.append((f"first '{k}'", v if len(v) < 300 else v[:297] + "..."))
+        rows.append((f"note ({k})", v if len(v) < 300 else v[:297] + "..."))
     return rows
 
 

@@ -171,10 +171,18 @@ def test_pose_topic_tum_and_kitti_sources(tmp_path):
             w.write("/sensor_pose", t, msg)
 
     p = write_bag(tmp_path / "pose.mcap", extra=poses)
-    scans = list(open_scan_source(p, IngestOptions(pose="pose:/sensor_pose")))
+    src = open_scan_source(p, IngestOptions(pose="pose:/sensor_pose"))
+    scans = list(src)
     t = scans[3].stamp_ns
-    B = base_at(t)  # the pose topic is the sensor pose itself
+    # the pose topic gives the body (base_link) pose; the static base_link -> os_sensor mounts the lidar
+    B = base_at(t) @ hom(T_BASE_SENSOR, Q_BASE_SENSOR)
     np.testing.assert_allclose(scans[3].points, SENSOR_PTS @ B[:3, :3].T + B[:3, 3], atol=2e-5)
+    assert "static TF parent of 'os_sensor'" in src.notes["pose frame"]
+    # without a static mount the poses are the sensor's own
+    bare = write_bag(tmp_path / "bare.mcap", static=False, extra=poses)
+    s0 = list(open_scan_source(bare, IngestOptions(pose="pose:/sensor_pose")))[3]
+    B0 = base_at(t)
+    np.testing.assert_allclose(s0.points, SENSOR_PTS @ B0[:3, :3].T + B0[:3, 3], atol=2e-5)
 
     tum = tmp_path / "traj.tum"
     tum.write_text("# t x y z qx qy qz qw\n" + "".join(
@@ -185,7 +193,7 @@ def test_pose_topic_tum_and_kitti_sources(tmp_path):
     kitti = tmp_path / "poses.txt"
     kitti.write_text("".join(" ".join(f"{v:.12e}" for v in hom(*odom_pose(k))[:3].ravel()) + "\n" for k in range(5)))
     by_index = list(open_scan_source(p, IngestOptions(pose=f"kitti:{kitti}")))
-    H = hom(*odom_pose(3))
+    H = hom(*odom_pose(3)) @ hom(T_BASE_SENSOR, Q_BASE_SENSOR)
     np.testing.assert_allclose(by_index[3].points, SENSOR_PTS @ H[:3, :3].T + H[:3, 3], atol=2e-5)
     (tmp_path / "times.txt").write_text("".join(f"{1 + k / 10 + 0.05:.2f}\n" for k in range(5)))
     timed = list(open_scan_source(p, IngestOptions(pose=f"kitti:{kitti}")))  # times.txt beside it
