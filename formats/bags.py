@@ -254,7 +254,7 @@ def open_bag(path: str | Path) -> Bag:
     return Bag(path)
 
 
-def load_tf(bag: Bag, max_pose_gap: float = 0.1, start_ns: int | None = None, end_ns: int | None = None):
+def load_tf(bag: Bag, max_pose_gap: float = 0.1):
     """A `TfBuffer` filled from the bag's ``/tf`` and ``/tf_static`` (one pass over those topics)."""
     from mapqual.formats.tf_buffer import TfBuffer
 
