@@ -291,15 +291,24 @@ def read_octree_leaves(path: str | Path) -> OctreeLeaves:
     return parse_octree_bytes(_read_bytes(path), str(path))
 
 
+def metric_box_keys(bbox, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """Key box [kmin, kmax) of the voxels containing any point of a metric box.
+
+    ``bbox`` is ``(xmin, ymin, zmin, xmax, ymax, zmax)`` or ``((xmin, ymin, zmin), (xmax, ymax, zmax))``.
+    """
+    b = np.asarray(bbox, dtype=np.float64).reshape(-1)
+    if b.shape != (6,) or not np.all(np.isfinite(b)) or np.any(b[:3] > b[3:]):
+        raise FormatError(f"bounding box must be XMIN YMIN ZMIN XMAX YMAX ZMAX with min <= max; got {b.tolist()!r}")
+    kmin = np.floor(b[:3] * (1.0 / res)).astype(np.int64) + KEY_OFFSET
+    kmax = np.floor(b[3:] * (1.0 / res)).astype(np.int64) + KEY_OFFSET + 1
+    return kmin, kmax
+
+
 def read_octree(path: str | Path, bbox: tuple | None = None, frame_id: str = "map") -> VoxelGrid:
     """An OctoMap ``.ot``/``.bt`` file as a dense log-odds `VoxelGrid` (optional metric crop)."""
     path = Path(path)
     lv = read_octree_leaves(path)
-    kmin = kmax = None
-    if bbox is not None:
-        lo, hi = np.asarray(bbox[0], float), np.asarray(bbox[1], float)
-        kmin = np.floor(lo * (1.0 / lv.res)).astype(np.int64) + KEY_OFFSET
-        kmax = np.floor(hi * (1.0 / lv.res)).astype(np.int64) + KEY_OFFSET + 1
+    kmin, kmax = (None, None) if bbox is None else metric_box_keys(bbox, lv.res)
     g = lv.to_grid(kmin, kmax, frame_id=frame_id, name=str(path))
     g.metadata["source"] = str(path)
     return g
@@ -363,6 +372,13 @@ def bt_bytes(source, res: float | None = None, provenance: dict | None = None) -
     out = np.zeros(2 * nodes + 2, np.uint8)
     nbytes = codec.encode_bt(codes, depth, state > 0, out)
     return _header(BT_HEADER, "OcTree", nodes, lv.res, provenance) + out[:nbytes].tobytes()
+
+
+def add_provenance(data: bytes, provenance: dict) -> bytes:
+    """Insert mapqual's provenance comment after the first header line of OctoMap bytes."""
+    nl = data.index(b"\n") + 1
+    line = PROVENANCE_TAG + json.dumps(provenance, default=str, separators=(",", ":")) + "\n"
+    return data[:nl] + line.encode("utf-8") + data[nl:]
 
 
 def _write(path: str | Path, data: bytes) -> Path:

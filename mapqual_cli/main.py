@@ -16,6 +16,8 @@ import click
 COMMANDS: dict[str, str] = {
     "info": "mapqual_cli.info_cmd:info",
     "ingest": "mapqual_cli.ingest_cmd:ingest",
+    "build-map": "mapqual_cli.map_cmd:build_map",
+    "convert": "mapqual_cli.map_cmd:convert",
     "build-reference": "mapqual_cli.reference_cmd:build_reference",
     "align": "mapqual_cli.reference_cmd:align",
     "gen-world": "mapqual_cli.sim_cmd:gen_world",

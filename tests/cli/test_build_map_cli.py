@@ -1,0 +1,194 @@
+"""`mapqual build-map` and `mapqual convert` end to end, checked against the real OctoMap."""
+import json
+
+import numpy as np
+import pytest
+
+from mapqual.core.grid import coord_to_key
+from mapqual.core.scan import Scan
+from mapqual.formats import octomap_io
+from mapqual.formats.grid_npz import load_grid_npz
+from mapqual_cli import main as cli_main
+
+pyoctomap = pytest.importorskip("pyoctomap")
+RES = 0.1
+
+
+def run(args, capsys):
+    try:
+        cli_main.main([str(a) for a in args])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def make_scans(rng, n=4, pts=900):
+    scans = []
+    for i in range(n):
+        o = np.array([0.3 * i, -0.2 * i, 1.0]) + rng.uniform(-0.1, 0.1, 3)
+        d = rng.normal(size=(pts, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        r = rng.uniform(0.5, 6.0, pts)
+        down = d[:, 2] < -0.05
+        r[down] = np.minimum(r[down], o[2] / -d[down, 2])
+        p = (o + d * r[:, None]).astype(np.float32)
+        scans.append(Scan(i * 100_000_000, o, [0, 0, 0, 1], p))
+    return scans
+
+
+@pytest.fixture
+def scanlog(tmp_path, rng):
+    from mapqual.formats.scanlog import write_scanlog
+
+    scans = make_scans(rng)
+    path = write_scanlog(tmp_path / "run.mcap", scans)
+    return path, scans
+
+
+def octomap_of(scans, max_range):
+    t = pyoctomap.OcTree(RES)
+    for s in scans:
+        t.insertPointCloud(s.points.astype(np.float64), s.origin, max_range, True, False)
+    t.updateInnerOccupancy()
+    return t
+
+
+def leaves_of_tree(tree):
+    rows = [(*it.getCoordinate(), it.current_node.getLogOdds()) for it in tree.begin_leafs()]
+    a = np.array(rows, np.float64)
+    k = coord_to_key(a[:, :3], RES)
+    o = np.lexsort(k.T[::-1])
+    return k[o], a[o, 3].astype(np.float32)
+
+
+def read_back_with_octomap(path):
+    t = pyoctomap.OcTree(RES).read(str(path))
+    assert t is not None
+    return leaves_of_tree(t)
+
+
+def test_build_map_ot_equals_octomap(tmp_path, scanlog, capsys):
+    path, scans = scanlog
+    out = tmp_path / "map.ot"
+    code, _, err = run(["build-map", path, "-o", out, "--max-range", 4.0, "--threads", 2], capsys)
+    assert code == 0, err
+    k1, v1 = read_back_with_octomap(out)  # our file, read by OctoMap
+    k2, v2 = leaves_of_tree(octomap_of(scans, 4.0))  # OctoMap on the same scans
+    assert np.array_equal(k1, k2) and np.array_equal(v1.view(np.uint32), v2.view(np.uint32))
+    prov = octomap_io.describe_octree(out)["provenance"]
+    assert prov["parameters"]["max_range"] == 4.0 and prov["parameters"]["engine"] == "native"
+    assert "build-map" in prov["command"]
+
+
+def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
+    path, _ = scanlog
+    for suffix in (".ot", ".bt"):
+        a, b = tmp_path / f"native{suffix}", tmp_path / f"octomap{suffix}"
+        assert run(["build-map", path, "-o", a, "--max-range", 5], capsys)[0] == 0
+        assert run(["build-map", path, "-o", b, "--max-range", 5, "--engine", "octomap"], capsys)[0] == 0
+        head_a, data_a = a.read_bytes().split(b"\ndata\n", 1)
+        head_b, data_b = b.read_bytes().split(b"\ndata\n", 1)
+        assert data_a == data_b  # the tree bytes of OctoMap's own writer
+        keep = lambda h: [ln for ln in h.splitlines() if not ln.startswith(b"# mapqual-provenance")]
+        assert keep(head_a) == keep(head_b)
+    na, nb = tmp_path / "native.npz", tmp_path / "octomap.npz"
+    assert run(["build-map", path, "-o", na, "--max-range", 5, "--preview", tmp_path / "top.png"], capsys)[0] == 0
+    assert run(["build-map", path, "-o", nb, "--max-range", 5, "--engine", "octomap"], capsys)[0] == 0
+    ga, gb = load_grid_npz(na), load_grid_npz(nb)
+    assert ga.kind == "logodds" and np.array_equal(ga.origin_key, gb.origin_key)
+    assert np.array_equal(ga.values, gb.values, equal_nan=True)
+    assert ga.metadata["provenance"]["parameters"]["res"] == RES
+    assert (tmp_path / "top.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_z_range_and_summary(tmp_path, scanlog, capsys):
+    path, scans = scanlog
+    out = tmp_path / "z.ot"
+    code, _, err = run(["build-map", path, "-o", out, "--z-range", 0.2, 1.5, "--max-range", 20], capsys)
+    assert code == 0
+    assert "points inserted" in err and "voxels occupied" in err
+    kept = [Scan(s.stamp_ns, s.origin, s.orientation, s.points[(s.points[:, 2] >= 0.2) & (s.points[:, 2] <= 1.5)]) for s in scans]
+    k1, v1 = read_back_with_octomap(out)
+    k2, v2 = leaves_of_tree(octomap_of(kept, 20.0))
+    assert np.array_equal(k1, k2) and np.array_equal(v1, v2)
+
+
+def test_graph_source(tmp_path, rng, capsys):
+    from mapqual.formats.graph import write_graph
+
+    g = write_graph(tmp_path / "run.graph", make_scans(rng, n=3, pts=500))
+    a, b = tmp_path / "a.ot", tmp_path / "b.ot"
+    assert run(["build-map", g, "-o", a, "--max-range", 5], capsys)[0] == 0
+    assert run(["build-map", g, "-o", b, "--max-range", 5, "--engine", "octomap"], capsys)[0] == 0
+    la, lb = octomap_io.read_octree_leaves(a), octomap_io.read_octree_leaves(b)
+    assert len(la) > 1000 and np.array_equal(la.keys, lb.keys) and np.array_equal(la.values, lb.values)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--res", 0], "--res must be a positive"),
+        (["--res", -0.1], "--res must be a positive"),
+        (["--max-range", 0], "--max-range must be a positive"),
+        (["--prob-hit", 0.2], "--prob-hit"),
+        (["--z-range", 3, 1], "--z-range"),
+    ],
+)
+def test_bad_parameters_exit_1_nothing_written(tmp_path, scanlog, capsys, extra, message):
+    path, _ = scanlog
+    out = tmp_path / "out" / "map.ot"
+    code, _, err = run(["build-map", path, "-o", out, *extra], capsys)
+    assert code == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0] and lines[0].startswith("mapqual: error:")
+    assert not out.exists() and (not out.parent.exists() or not any(out.parent.iterdir()))
+
+
+def test_empty_source_and_bad_suffix(tmp_path, capsys):
+    from mapqual.formats.scanlog import write_scanlog
+
+    empty = write_scanlog(tmp_path / "empty.mcap", [])
+    before = sorted(p.name for p in tmp_path.iterdir())
+    out = tmp_path / "m.ot"
+    code, _, err = run(["build-map", empty, "-o", out], capsys)
+    assert code == 1 and "no scan to map" in err and not out.exists()
+    code, _, err = run(["build-map", empty, "-o", tmp_path / "m.txt"], capsys)
+    assert code == 1 and "unknown map format '.txt'" in err
+    code, _, err = run(["build-map", tmp_path / "missing.mcap", "-o", out], capsys)
+    assert code == 1 and "missing.mcap" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written, no temporaries left
+
+
+def test_convert_round_trips(tmp_path, rng, capsys):
+    t = pyoctomap.OcTree(RES)
+    for s in make_scans(rng, n=3, pts=600):  # lazy_eval=False prunes, as octomap_server
+        t.insertPointCloud(s.points.astype(np.float64), s.origin, 5.0, False, False)
+    src = tmp_path / "server.ot"
+    t.write(str(src))
+    assert octomap_io.describe_octree(src)["pruned_leaves"] > 0
+    npz, ot2, bt = tmp_path / "m.npz", tmp_path / "m2.ot", tmp_path / "m.bt"
+    assert run(["convert", src, npz], capsys)[0] == 0
+    g = load_grid_npz(npz)
+    ref = octomap_io.read_octree(src)
+    assert np.array_equal(g.values, ref.values, equal_nan=True) and np.array_equal(g.origin_key, ref.origin_key)
+    assert json.dumps(g.metadata["provenance"]).count("server.ot") >= 1
+    assert run(["convert", npz, ot2], capsys)[0] == 0  # dense -> tree (unpruned)
+    back = pyoctomap.OcTree(RES).read(str(ot2))
+    k1, v1 = leaves_of_tree(back)
+    idx = k1 - g.origin_key
+    assert len(k1) == int(g.known.sum()) and np.array_equal(g.values[tuple(idx.T)], v1)
+    assert run(["convert", src, bt], capsys)[0] == 0
+    tb = pyoctomap.OcTree(RES)
+    assert tb.readBinary(str(bt)) and tb.getNumLeafNodes() == len(octomap_io.read_octree_leaves(bt))
+    gb = octomap_io.read_octree(bt)  # max-likelihood: occupied iff OctoMap's log-odds >= 0
+    assert np.array_equal(gb.origin_key, g.origin_key) and np.array_equal(gb.known, g.known)
+    assert np.array_equal(gb.occupied(), g.known & (np.nan_to_num(g.values, nan=-1.0) >= 0))
+    # crop
+    crop = tmp_path / "crop.npz"
+    assert run(["convert", src, crop, "--bbox", -1, -1, 0, 1, 1, 1], capsys)[0] == 0
+    gc = load_grid_npz(crop)
+    assert np.all(gc.bbox_min >= -1.0 - 1e-9) and np.all(gc.bbox_max <= 1.1 + 1e-9)
+    code, _, err = run(["convert", src, tmp_path / "x.ply"], capsys)
+    assert code == 1 and "unknown map format" in err
