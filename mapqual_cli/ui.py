@@ -65,9 +65,13 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
         transient=False,
     ) as progress:
         task = progress.add_task(description, total=total)
-        for item in items:
-            yield item
-            progress.advance(task)
+        try:
+            for item in items:
+                yield item
+                progress.advance(task)
+        except BaseException:
+            progress.live.transient = True  # an error leaves one red line, not a half bar
+            raise
 
 
 @contextlib.contextmanager
@@ -87,7 +91,11 @@ def progress_bar(description: str, total: int | None):
         console=console(),
     ) as progress:
         task = progress.add_task(description, total=total)
-        yield lambda n=1: progress.advance(task, n)
+        try:
+            yield lambda n=1: progress.advance(task, n)
+        except BaseException:
+            progress.live.transient = True  # an error leaves one red line, not a half bar
+            raise
 
 
 def summary_table(title: str, rows: Iterable[tuple], headers: tuple[str, ...] = ("", "")) -> None:
