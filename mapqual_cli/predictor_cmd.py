@@ -116,7 +116,7 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder.")
 @click.option("--group", default=None, help="Which model group to use (when trained with --group-by).")
 @click.option("--map", "map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-              help="Occupancy map (.npz grid) deciding per cell which set's prediction applies.")
+              help="Occupancy map (.ot, .bt or .npz) deciding per cell which set's prediction applies.")
 @click.option("--plots/--no-plots", default=True, show_default=True)
 def predict_quality(model, stats_path, output, group, map_path, plots):
     """Predict cuboid quality from viewpoint statistics alone (no reference needed)."""
@@ -175,10 +175,19 @@ def _sets_from_map(map_path: Path, cols: dict, cuboid: float, z_offset: float):
     """'occ' for cells holding at least one occupied map voxel (p > 0.5), else 'empty'."""
     import numpy as np
 
-    from mapqual.core.errors import GridError
-    from mapqual.formats.grid_npz import load_grid_npz
+    from mapqual.core.errors import FormatError, GridError
 
-    grid = load_grid_npz(map_path)
+    suffix = map_path.suffix.lower()
+    if suffix == ".npz":
+        from mapqual.formats.grid_npz import load_grid_npz
+
+        grid = load_grid_npz(map_path)
+    elif suffix in (".ot", ".bt"):
+        from mapqual.formats.octomap_io import read_octree
+
+        grid = read_octree(map_path)
+    else:
+        raise FormatError(f"{map_path}: unknown map type {suffix!r}; expected .npz, .ot or .bt")
     n = cuboid / grid.res
     if abs(n - round(n)) > 1e-6 or round(n) < 1:
         raise GridError(f"{map_path}: voxel size {grid.res} m does not divide the stats cell {cuboid} m")

@@ -155,6 +155,21 @@ def test_train_and_predict(tmp_path, rng):
     np.testing.assert_allclose(pred["predicted_ahd"], b.predictor("RECT", "occ").predict(X), rtol=1e-12)
     np.testing.assert_allclose(pred["predicted_l1"], b.predictor("RECT", "empty").predict(X), rtol=1e-12)
     assert (out / "predicted_ahd.png").exists() and (out / "predicted_l1.png").exists()
+    # with a map: a cell holding an occupied voxel takes the U_occ prediction
+    from mapqual.core.grid import VoxelGrid, coord_to_key
+    from mapqual.formats.grid_npz import save_grid_npz
+
+    vals = np.zeros((20, 20, 10), np.float32)  # 2 m x 2 m x 1 m block from (0, 0, 0), all free
+    vals[15, 5, 3] = 0.9  # one occupied voxel in cell (1, 0, 0)
+    save_grid_npz(VoxelGrid(vals, 0.1, coord_to_key(np.zeros(3), 0.1), "probability"), tmp_path / "map.npz")
+    out2 = tmp_path / "pred2"
+    r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out2), "--group", "RECT",
+             "--map", str(tmp_path / "map.npz"), "--no-plots"])
+    assert r.exit_code == 0, r.output
+    p2, _ = read_table(out2 / "predicted.csv")
+    is_occ = (p2["ix"] == 1) & (p2["iy"] == 0) & (p2["iz"] == 0)
+    assert p2["map_set"][is_occ].tolist() == ["occ"] and set(p2["map_set"][~is_occ].tolist()) == {"empty"}
+    np.testing.assert_array_equal(p2["predicted_quality"], np.where(is_occ, p2["predicted_ahd"], p2["predicted_l1"]))
 
 
 def test_experiment_errors(tmp_path, rng, capsys):
