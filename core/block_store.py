@@ -10,16 +10,20 @@ on the block's first touch in a scan). Blocks are owned by partition
 hash table (block code -> slot) and block pool, so P threads update disjoint memory.
 Only touched blocks exist: memory follows the observed volume.
 
-`BlockStore.apply_scan` takes a scan's rays (`mapqual.core.raytrace.ScanRays`) and applies
-OctoMap's per-scan update (hits first, then misses, each voxel once per scan thanks to the
-stamps, occupied wins) in parallel over partitions. When a partition runs out of blocks
-it stops, the pools grow and the scan is replayed — already stamped voxels are skipped,
-so the replay is idempotent.
+`BlockStore.insert_scan` applies OctoMap's per-scan update (hits first, then misses, each
+voxel once per scan thanks to the masks, occupied wins) in one parallel region per scan:
+every partition's thread walks all rays with the shared OctoMap DDA
+(`mapqual.core.raytrace.octomap_ray_start`/`octomap_ray_next`) and updates only the
+voxels it owns — no key buffers, no locks, one thread-pool round trip per scan. When a
+partition runs out of blocks it stops, the pools grow and the scan is replayed: voxels
+already updated in this scan are skipped, so the replay is idempotent.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+from mapqual.core.raytrace import octomap_key, octomap_point_end, octomap_ray_next, octomap_ray_start
 
 SHIFT = 3
 EDGE = 1 << SHIFT
@@ -78,80 +82,86 @@ def _local_xyz(li):
 
 
 @njit(cache=True)
-def _apply_partition(p, P, end_keys, end_valid, free, offsets, counts, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax):
-    """Apply one scan's updates to the blocks partition p owns: hits first, then misses.
+def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax):
+    """Insert one scan into the blocks partition p owns, as OctoMap's insertPointCloud.
 
-    Per voxel, OctoMap's updateNode + updateNodeLogOdds, at most once per scan. Returns 1
-    when the block pool is full (the caller grows it and replays), else 0. One flat loop:
-    helper calls in this loop cost a factor 2-3 in numba.
+    Pass 0 applies the hits (end keys of points within range), pass 1 walks every ray
+    (`octomap_ray_start`/`octomap_ray_next`) and applies the misses; a voxel already
+    updated in this scan is skipped, so each voxel changes once and occupied wins. Per
+    voxel: OctoMap's updateNode early return at the clamps, then updateNodeLogOdds.
+    Returns 1 when the block pool is full (the caller grows it and replays), else 0.
     """
     pm = P - 1
     nb_cap = vals.shape[1]
+    rf = 1.0 / res
     last = np.int64(-1)
     slot = np.int64(-1)
-    n = end_keys.shape[0]
     for phase in range(2):
         upd = hit if phase == 0 else miss
-        for i in range(n):
+        for i in range(pts.shape[0]):
+            e0, e1, e2, is_hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
             if phase == 0:
-                if not end_valid[i]:
+                if not is_hit:
                     continue
-                j0 = 0
-                j1 = 1
+                kx = octomap_key(e0, rf)
+                ky = octomap_key(e1, rf)
+                kz = octomap_key(e2, rf)
+                if not (0 <= kx < 65536 and 0 <= ky < 65536 and 0 <= kz < 65536):
+                    continue
+                ray = (kx, ky, kz, kx, ky, kz, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             else:
-                j0 = offsets[i]
-                j1 = j0 + counts[i]
-            for j in range(j0, j1):
-                if phase == 0:
-                    kx = np.int64(end_keys[i, 0])
-                    ky = np.int64(end_keys[i, 1])
-                    kz = np.int64(end_keys[i, 2])
-                else:
-                    kx = np.int64(free[j, 0])
-                    ky = np.int64(free[j, 1])
-                    kz = np.int64(free[j, 2])
+                status, ray = octomap_ray_start(o[0], o[1], o[2], e0, e1, e2, res)
+                if status <= 0:
+                    continue
+            more = True
+            while more:
+                kx = ray[0]
+                ky = ray[1]
+                kz = ray[2]
                 bx = kx >> SHIFT
                 by = ky >> SHIFT
                 bz = kz >> SHIFT
-                if ((bx + by + bz) & pm) != p:
-                    continue
-                code = bx | (by << 13) | (bz << 26)
-                if code != last:
-                    slot = _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, nb_cap)
-                    if slot < 0:
-                        return 1
-                    last = code
-                    if bstamp[p, slot] != stamp:  # first touch of this block in this scan
-                        bstamp[p, slot] = stamp
-                        for w in range(VOXELS // 64):
-                            masks[p, slot, w] = 0
-                li = local_index(kx, ky, kz)
-                w = li >> 6
-                bit = np.uint64(1) << np.uint64(li & 63)
-                m = masks[p, slot, w]
-                if m & bit:
-                    continue  # already updated in this scan (occupied wins: hits came first)
-                masks[p, slot, w] = m | bit
-                v = vals[p, slot, li]
-                if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
-                    nv = np.float32(0.0) + upd
+                if ((bx + by + bz) & pm) == p:
+                    code = bx | (by << 13) | (bz << 26)
+                    if code != last:
+                        slot = _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, nb_cap)
+                        if slot < 0:
+                            return 1
+                        last = code
+                        if bstamp[p, slot] != stamp:  # first touch of this block in this scan
+                            bstamp[p, slot] = stamp
+                            for w in range(VOXELS // 64):
+                                masks[p, slot, w] = 0
+                    li = local_index(kx, ky, kz)
+                    w = li >> 6
+                    bit = np.uint64(1) << np.uint64(li & 63)
+                    m = masks[p, slot, w]
+                    if not (m & bit):  # not yet updated in this scan (hits came first)
+                        masks[p, slot, w] = m | bit
+                        v = vals[p, slot, li]
+                        if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
+                            nv = np.float32(0.0) + upd
+                        elif (upd >= 0 and v >= cmax) or (upd <= 0 and v <= cmin):
+                            nv = v  # updateNode's early return at the clamping bounds
+                        else:
+                            nv = v + upd
+                        if nv < cmin:
+                            nv = cmin
+                        elif nv > cmax:
+                            nv = cmax
+                        vals[p, slot, li] = nv
+                if phase == 0:
+                    more = False
                 else:
-                    if (upd >= 0 and v >= cmax) or (upd <= 0 and v <= cmin):
-                        continue  # updateNode's early return at the clamping bounds
-                    nv = v + upd
-                if nv < cmin:
-                    nv = cmin
-                elif nv > cmax:
-                    nv = cmax
-                vals[p, slot, li] = nv
+                    more, ray = octomap_ray_next(ray)
     return 0
 
 
 @njit(cache=True, parallel=True)
-def _apply_scan(P, end_keys, end_valid, free, offsets, counts, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax, status):
+def _map_scan(P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax, status):
     for p in prange(P):
-        status[p] = _apply_partition(p, P, end_keys, end_valid, free, offsets, counts, hkeys, hslot, nblk, bcoord,
-                                     vals, masks, bstamp, stamp, hit, miss, cmin, cmax)
+        status[p] = _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp,
+                                   hit, miss, cmin, cmax)
 
 
 @njit(cache=True)
@@ -267,19 +277,25 @@ class BlockStore:
             _reinsert(self._nblk, self._bcoord, hkeys, hslot, nblk, np.zeros_like(self._bcoord))
             self._hkeys, self._hslot, self._H = hkeys, hslot, H
 
-    def apply_scan(self, rays, hit: np.float32, miss: np.float32, cmin: np.float32, cmax: np.float32) -> None:
-        """One scan's OctoMap update from `ScanRays` (hits, then misses, once per voxel)."""
+    def insert_scan(self, origin, points, res: float, max_range: float | None, hit, miss, cmin, cmax) -> None:
+        """One scan (float32 origin (3,), float32 points (N, 3)) with OctoMap's update rule.
+
+        ``max_range`` None is OctoMap's -1 (unlimited). Log-odds constants are float32.
+        """
+        o = np.ascontiguousarray(origin, np.float32).reshape(3)
+        pts = np.ascontiguousarray(points, np.float32)
+        mr = -1.0 if max_range is None else float(max_range)
+        args = (o, pts, float(res), mr, self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
+                self._bstamp, np.int64(0), np.float32(hit), np.float32(miss), np.float32(cmin), np.float32(cmax))
         self._stamp += 1
         self.reserve(max(64, int(self._nblk.max()) // 4))
         while True:
-            if self.partitions == 1:  # no thread pool round trip for one partition
-                self._status[0] = _apply_partition(0, 1, rays.end_keys, rays.end_valid, rays.free, rays.offsets, rays.counts,
-                                                   self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
-                                                   self._bstamp, np.int64(self._stamp), hit, miss, cmin, cmax)
+            args = args[:4] + (self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
+                               self._bstamp, np.int64(self._stamp)) + args[12:]
+            if self.partitions == 1:  # no thread-pool round trip for one partition
+                self._status[0] = _map_partition(0, 1, *args)
             else:
-                _apply_scan(self.partitions, rays.end_keys, rays.end_valid, rays.free, rays.offsets, rays.counts,
-                            self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks, self._bstamp,
-                            np.int64(self._stamp), hit, miss, cmin, cmax, self._status)
+                _map_scan(self.partitions, *args, self._status)
             if not self._status.any():
                 return
             self.replays += 1

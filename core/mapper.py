@@ -18,9 +18,9 @@ lazy_eval=true, discretize=false)`` voxel for voxel, log-odds bit for bit:
 
 Storage is sparse (`mapqual.core.block_store`): 8×8×8 blocks found through hash tables,
 so memory follows the observed volume, never the bounding box. With ``threads = T`` the
-rays of a scan are traversed in parallel into per-ray buffers, then the updates are applied
-by ``P`` partitions (P the largest power of two ≤ T) that own disjoint blocks: every voxel
-has one writer, no locks, identical maps for any T. OctoMap's tree (depth 16) limits
+updates are applied by ``P`` partitions (P the largest power of two ≤ T) that own disjoint
+blocks; each partition's thread walks the scan's rays and writes only its own voxels:
+every voxel has one writer, no locks, identical maps for any T. OctoMap's tree (depth 16) limits
 coordinates to ±32768·res (±3276.8 m at 0.1 m); rays leaving it are skipped, as OctoMap.
 
 `make_mapper(engine=...)` gives this mapper (``native``) or
@@ -37,7 +37,7 @@ import numpy as np
 from mapqual.core.block_store import BlockStore
 from mapqual.core.errors import MappingError
 from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.core.raytrace import octomap_scan_rays
+from mapqual.core.raytrace import count_truncated
 from mapqual.core.scan import Scan
 
 
@@ -180,7 +180,6 @@ class OccupancyMapper:
         self.threads = check_threads(threads)
         self.stats = MapperStats()
         self.store = BlockStore(partitions=1 << (self.threads.bit_length() - 1))
-        self._buffer: np.ndarray | None = None
 
     @property
     def parameters(self) -> dict:
@@ -211,10 +210,11 @@ class OccupancyMapper:
         pts, o = prepare_points(points, origin, self.z_range, self.stats)
         if pts.shape[0]:
             numba.set_num_threads(self.threads)
-            rays = octomap_scan_rays(o.astype(np.float32), pts, self.res, self.max_range, buffer=self._buffer)
-            self._buffer = rays.free
-            self.stats.rays_truncated += int(rays.truncated.sum())
-            self.store.apply_scan(rays, self.hit_log, self.miss_log, self.clamp_min_log, self.clamp_max_log)
+            o32 = o.astype(np.float32)
+            if self.max_range is not None:
+                self.stats.rays_truncated += count_truncated(o32, pts, self.max_range)
+            self.store.insert_scan(o32, pts, self.res, self.max_range, self.hit_log, self.miss_log,
+                                   self.clamp_min_log, self.clamp_max_log)
         self.stats.seconds += time.perf_counter() - t0
         return int(pts.shape[0])
 

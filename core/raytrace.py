@@ -20,10 +20,16 @@ OctoMap's ``false`` return.
   keys of its ray and its occupied end key; beyond ``max_range`` the free keys of the ray
   cut at ``origin + dir * float32(max_range)`` (float32, as OctoMap) and no end key.
   ``max_range=None`` (OctoMap's ``-1``) means unlimited.
-- njit kernels for other numba code: ``octomap_key(c, res_factor)``,
-  ``octomap_ray_capacity(o..., e..., res)`` (an upper bound of the key count) and
-  ``octomap_ray_keys_into(ox, oy, oz, ex, ey, ez, res, out, start) -> n`` (writes keys into
-  ``out[start:start+n]``; returns -1 when out of range). Coordinates are float32 scalars.
+- ``count_truncated(origin, points, max_range) -> int`` rays cut at ``max_range``.
+- njit kernels for other numba code (coordinates float32 scalars, ``res`` float64):
+  ``octomap_key(c, res_factor)``; ``octomap_point_end(o..., p..., max_range)
+  -> (e0, e1, e2, hit)`` (computeUpdate's per-point branch); the DDA as a walk,
+  ``status, ray = octomap_ray_start(o..., e..., res)`` (status -1 out of range, 0 same
+  voxel, 1 keys follow; ``ray[0:3]`` is the current key, the origin key first) and
+  ``more, ray = octomap_ray_next(ray)`` (the next key; ``more`` False when done), both
+  inlined; ``octomap_ray_capacity(o..., e..., res)`` (an upper bound of the key count) and
+  ``octomap_ray_keys_into(o..., e..., res, out, start) -> n`` (keys written to
+  ``out[start:start+n]``; -1 when out of range).
 
 **General cells** — every cell of edge ``cell_size`` crossed by the segment, *including*
 the end cell, e.g. the 1 m viewpoint-statistics grid or a visibility line of sight. Cell
@@ -83,6 +89,82 @@ def octomap_ray_capacity(ox, oy, oz, ex, ey, ez, res):
     return n + 4
 
 
+@njit(cache=True, inline="always")
+def _axis_start(k, o, d, res):
+    """Step sign, first border crossing tMax and spacing tDelta on one axis (OctoMap's init)."""
+    if d > 0.0:
+        s = 1
+    elif d < 0.0:
+        s = -1
+    else:
+        return 0, _DBL_MAX, _DBL_MAX
+    vb = (np.float64(k - KEY_OFFSET) + 0.5) * res
+    vb += np.float64(np.float32(s * res * 0.5))
+    return s, (vb - np.float64(o)) / np.float64(d), res / abs(np.float64(d))
+
+
+@njit(cache=True, inline="always")
+def octomap_ray_start(ox, oy, oz, ex, ey, ez, res):
+    """Initialise OctoMap's DDA for the float32 segment o -> e.
+
+    Returns ``(status, ray)``: status -1 when origin or end is outside the key range, 0 when
+    they share a voxel (OctoMap adds no key), 1 otherwise; ``ray`` is the walk state, whose
+    first three entries are the current key (the origin key, OctoMap's first ray key).
+    Advance with ``octomap_ray_next``.
+    """
+    rf = 1.0 / res
+    k0 = octomap_key(ox, rf)
+    k1 = octomap_key(oy, rf)
+    k2 = octomap_key(oz, rf)
+    e0 = octomap_key(ex, rf)
+    e1 = octomap_key(ey, rf)
+    e2 = octomap_key(ez, rf)
+    # float32 direction, float32 norm_sq, double sqrt cast to float, float32 normalisation
+    d0 = np.float32(ex - ox)
+    d1 = np.float32(ey - oy)
+    d2 = np.float32(ez - oz)
+    nsq = np.float32(np.float32(np.float32(d0 * d0) + np.float32(d1 * d1)) + np.float32(d2 * d2))
+    length = np.float32(math.sqrt(np.float64(nsq)))
+    status = 1
+    if not (_key_ok(k0) and _key_ok(k1) and _key_ok(k2) and _key_ok(e0) and _key_ok(e1) and _key_ok(e2)):
+        status = -1
+    elif k0 == e0 and k1 == e1 and k2 == e2:
+        status = 0
+    if status == 1:
+        d0 = np.float32(d0 / length)
+        d1 = np.float32(d1 / length)
+        d2 = np.float32(d2 / length)
+    s0, t0, dt0 = _axis_start(k0, ox, d0, res)
+    s1, t1, dt1 = _axis_start(k1, oy, d1, res)
+    s2, t2, dt2 = _axis_start(k2, oz, d2, res)
+    return status, (k0, k1, k2, e0, e1, e2, s0, s1, s2, t0, t1, t2, dt0, dt1, dt2, np.float64(length))
+
+
+@njit(cache=True, inline="always")
+def octomap_ray_next(ray):
+    """One DDA step: ``(more, ray)``; when ``more`` the new current key is ``ray[0:3]``.
+
+    ``more`` is False once the end key is reached (excluded, as OctoMap) or the travelled
+    distance exceeds the ray length (OctoMap's safety break).
+    """
+    k0, k1, k2, e0, e1, e2, s0, s1, s2, t0, t1, t2, dt0, dt1, dt2, length = ray
+    if t0 < t1:
+        dim = 0 if t0 < t2 else 2
+    else:
+        dim = 1 if t1 < t2 else 2
+    if dim == 0:
+        k0 = (k0 + s0) & 0xFFFF  # OctoMap keys are uint16
+        t0 += dt0
+    elif dim == 1:
+        k1 = (k1 + s1) & 0xFFFF
+        t1 += dt1
+    else:
+        k2 = (k2 + s2) & 0xFFFF
+        t2 += dt2
+    more = not (k0 == e0 and k1 == e1 and k2 == e2) and not (min(min(t0, t1), t2) > length)
+    return more, (k0, k1, k2, e0, e1, e2, s0, s1, s2, t0, t1, t2, dt0, dt1, dt2, length)
+
+
 @njit(cache=True)
 def octomap_ray_keys_into(ox, oy, oz, ex, ey, ez, res, out, start):
     """OctoMap ``computeRayKeys``: write the ray's keys to ``out[start:]`` (int32 (M, 3)).
@@ -91,85 +173,43 @@ def octomap_ray_keys_into(ox, oy, oz, ex, ey, ez, res, out, start):
     or -1 when origin or end is outside the key range (OctoMap returns false). Never
     writes beyond ``start + octomap_ray_capacity(...)`` nor beyond ``len(out)``.
     """
-    rf = 1.0 / res
-    o = (np.float32(ox), np.float32(oy), np.float32(oz))
-    e = (np.float32(ex), np.float32(ey), np.float32(ez))
-    k0 = octomap_key(o[0], rf)
-    k1 = octomap_key(o[1], rf)
-    k2 = octomap_key(o[2], rf)
-    e0 = octomap_key(e[0], rf)
-    e1 = octomap_key(e[1], rf)
-    e2 = octomap_key(e[2], rf)
-    if not (_key_ok(k0) and _key_ok(k1) and _key_ok(k2) and _key_ok(e0) and _key_ok(e1) and _key_ok(e2)):
-        return -1
-    if k0 == e0 and k1 == e1 and k2 == e2:
-        return 0
-    cap = min(out.shape[0], start + abs(e0 - k0) + abs(e1 - k1) + abs(e2 - k2) + 4)
+    status, ray = octomap_ray_start(np.float32(ox), np.float32(oy), np.float32(oz),
+                                    np.float32(ex), np.float32(ey), np.float32(ez), res)
+    if status <= 0:
+        return status
+    cap = min(out.shape[0], start + abs(ray[3] - ray[0]) + abs(ray[4] - ray[1]) + abs(ray[5] - ray[2]) + 4)
     n = start
-    out[n, 0] = k0
-    out[n, 1] = k1
-    out[n, 2] = k2
-    n += 1
-
-    # float32 direction, float32 norm_sq, double sqrt cast to float, float32 normalisation
-    d0 = np.float32(e[0] - o[0])
-    d1 = np.float32(e[1] - o[1])
-    d2 = np.float32(e[2] - o[2])
-    nsq = np.float32(np.float32(np.float32(d0 * d0) + np.float32(d1 * d1)) + np.float32(d2 * d2))
-    length = np.float32(math.sqrt(np.float64(nsq)))
-    d0 = np.float32(d0 / length)
-    d1 = np.float32(d1 / length)
-    d2 = np.float32(d2 / length)
-
-    cur0, cur1, cur2 = k0, k1, k2
-    s0 = 1 if d0 > 0.0 else (-1 if d0 < 0.0 else 0)
-    s1 = 1 if d1 > 0.0 else (-1 if d1 < 0.0 else 0)
-    s2 = 1 if d2 > 0.0 else (-1 if d2 < 0.0 else 0)
-    tm0 = tm1 = tm2 = _DBL_MAX
-    td0 = td1 = td2 = _DBL_MAX
-    if s0 != 0:
-        vb = (np.float64(cur0 - KEY_OFFSET) + 0.5) * res
-        vb += np.float64(np.float32(s0 * res * 0.5))
-        tm0 = (vb - np.float64(o[0])) / np.float64(d0)
-        td0 = res / abs(np.float64(d0))
-    if s1 != 0:
-        vb = (np.float64(cur1 - KEY_OFFSET) + 0.5) * res
-        vb += np.float64(np.float32(s1 * res * 0.5))
-        tm1 = (vb - np.float64(o[1])) / np.float64(d1)
-        td1 = res / abs(np.float64(d1))
-    if s2 != 0:
-        vb = (np.float64(cur2 - KEY_OFFSET) + 0.5) * res
-        vb += np.float64(np.float32(s2 * res * 0.5))
-        tm2 = (vb - np.float64(o[2])) / np.float64(d2)
-        td2 = res / abs(np.float64(d2))
-    flen = np.float64(length)
-
-    while True:
-        if tm0 < tm1:
-            dim = 0 if tm0 < tm2 else 2
-        else:
-            dim = 1 if tm1 < tm2 else 2
-        if dim == 0:
-            cur0 = (cur0 + s0) & 0xFFFF  # OctoMap keys are uint16
-            tm0 += td0
-        elif dim == 1:
-            cur1 = (cur1 + s1) & 0xFFFF
-            tm1 += td1
-        else:
-            cur2 = (cur2 + s2) & 0xFFFF
-            tm2 += td2
-        if cur0 == e0 and cur1 == e1 and cur2 == e2:
-            break
-        dist = min(min(tm0, tm1), tm2)
-        if dist > flen:
-            break
-        if n >= cap:  # cannot happen for rays inside the key range; never overrun
-            break
-        out[n, 0] = cur0
-        out[n, 1] = cur1
-        out[n, 2] = cur2
+    more = True
+    while more and n < cap:  # the cap cannot bind for rays inside the key range
+        out[n, 0] = ray[0]
+        out[n, 1] = ray[1]
+        out[n, 2] = ray[2]
         n += 1
+        more, ray = octomap_ray_next(ray)
     return n - start
+
+
+@njit(cache=True, inline="always")
+def octomap_point_end(o0, o1, o2, p0, p1, p2, max_range):
+    """computeUpdate's per-point branch: ``(e0, e1, e2, hit)`` for a float32 point.
+
+    Within ``max_range`` (or when it is negative) the ray ends at the point and ``hit`` is
+    True (its voxel is an occupied candidate); beyond, the end is cut to
+    ``o + normalized(p - o) * float(max_range)`` in float32 and ``hit`` is False.
+    """
+    d0 = np.float32(p0 - o0)
+    d1 = np.float32(p1 - o1)
+    d2 = np.float32(p2 - o2)
+    nsq = np.float32(np.float32(np.float32(d0 * d0) + np.float32(d1 * d1)) + np.float32(d2 * d2))
+    norm = math.sqrt(np.float64(nsq))
+    if max_range < 0.0 or norm <= max_range:
+        return p0, p1, p2, True
+    flen = np.float32(norm)
+    fmr = np.float32(max_range)
+    e0 = np.float32(o0 + np.float32(np.float32(d0 / flen) * fmr))
+    e1 = np.float32(o1 + np.float32(np.float32(d1 / flen) * fmr))
+    e2 = np.float32(o2 + np.float32(np.float32(d2 / flen) * fmr))
+    return e0, e1, e2, False
 
 
 def _as_point3d(v, name: str) -> np.ndarray:
@@ -213,48 +253,40 @@ class ScanRays:
     truncated: np.ndarray  # (N,) bool ray cut at max_range (no occupied key)
 
 
+@njit(cache=True)
+def _count_truncated(o, pts, max_range):
+    n = 0
+    for i in range(pts.shape[0]):
+        hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)[3]
+        n += 0 if hit else 1
+    return n
+
+
+def count_truncated(origin, points, max_range: float) -> int:
+    """How many rays of a scan OctoMap cuts at ``max_range`` (float32 norm test, as computeUpdate)."""
+    o = np.ascontiguousarray(origin, np.float32).reshape(3)
+    return int(_count_truncated(o, np.ascontiguousarray(points, np.float32), float(max_range)))
+
+
 @njit(cache=True, parallel=True)
 def _scan_ends(o, pts, res, max_range, ends, end_keys, end_valid, truncated, caps):
     """computeUpdate's per-point branch: truncated end, occupied key, capacity of the ray."""
-    n = pts.shape[0]
     rf = 1.0 / res
-    fmr = np.float32(max_range)
-    for i in prange(n):
-        p0 = pts[i, 0]
-        p1 = pts[i, 1]
-        p2 = pts[i, 2]
-        d0 = np.float32(p0 - o[0])
-        d1 = np.float32(p1 - o[1])
-        d2 = np.float32(p2 - o[2])
-        nsq = np.float32(np.float32(np.float32(d0 * d0) + np.float32(d1 * d1)) + np.float32(d2 * d2))
-        norm = math.sqrt(np.float64(nsq))
-        if max_range < 0.0 or norm <= max_range:
-            ends[i, 0] = p0
-            ends[i, 1] = p1
-            ends[i, 2] = p2
-            k0 = octomap_key(p0, rf)
-            k1 = octomap_key(p1, rf)
-            k2 = octomap_key(p2, rf)
-            ok = _key_ok(k0) and _key_ok(k1) and _key_ok(k2)
-            end_valid[i] = ok
-            truncated[i] = False
-            end_keys[i, 0] = k0 if ok else 0
-            end_keys[i, 1] = k1 if ok else 0
-            end_keys[i, 2] = k2 if ok else 0
-        else:
-            flen = np.float32(norm)
-            u0 = np.float32(d0 / flen)
-            u1 = np.float32(d1 / flen)
-            u2 = np.float32(d2 / flen)
-            ends[i, 0] = np.float32(o[0] + np.float32(u0 * fmr))
-            ends[i, 1] = np.float32(o[1] + np.float32(u1 * fmr))
-            ends[i, 2] = np.float32(o[2] + np.float32(u2 * fmr))
-            end_valid[i] = False
-            truncated[i] = True
-            end_keys[i, 0] = 0
-            end_keys[i, 1] = 0
-            end_keys[i, 2] = 0
-        c = octomap_ray_capacity(o[0], o[1], o[2], ends[i, 0], ends[i, 1], ends[i, 2], res)
+    for i in prange(pts.shape[0]):
+        e0, e1, e2, hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
+        ends[i, 0] = e0
+        ends[i, 1] = e1
+        ends[i, 2] = e2
+        k0 = octomap_key(e0, rf)
+        k1 = octomap_key(e1, rf)
+        k2 = octomap_key(e2, rf)
+        ok = hit and _key_ok(k0) and _key_ok(k1) and _key_ok(k2)
+        end_valid[i] = ok
+        truncated[i] = not hit
+        end_keys[i, 0] = k0 if ok else 0
+        end_keys[i, 1] = k1 if ok else 0
+        end_keys[i, 2] = k2 if ok else 0
+        c = octomap_ray_capacity(o[0], o[1], o[2], e0, e1, e2, res)
         caps[i] = max(c, 0)
 
 
