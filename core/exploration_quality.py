@@ -18,8 +18,8 @@ policies and worlds compare. ``metric="ahd"`` uses ``1 − AHD/(RES·√3)`` for
 instead (the thesis' own recommendation). The reduction is one numba pass over the box
 (about 25 M voxels for a 60 × 60 × 6 m box at 0.1 m), so it can run after every goal.
 
-These per-cuboid values follow SPEC §6 exactly; they are recomputed here in one fused
-pass for speed rather than through the general eval-metrics tables.
+COV and L1 are reduced here in one fused pass over the box (the general eval-metrics path
+extracts every cuboid first); the optional AHD goes through `mapqual.core.metrics.ahd`.
 """
 from __future__ import annotations
 
@@ -144,7 +144,7 @@ class MapQuality:
         l1 = np.where(observed, psum, 0.5 * N)
         out = {"psum": psum, "hits": hits, "n_gt": gtc, "n_rec": nrec, "observed": observed, "occ": occ, "cov": cov, "l1": l1}
         if self.metric == "ahd":
-            out["ahd"] = self._ahd(rec > occ_thr, occ & observed & (nrec > 0))
+            out["ahd"] = self._ahd(rec, occ & observed & (nrec > 0))
         return out
 
     def evaluate(self, rec: np.ndarray) -> QualityResult:
@@ -182,17 +182,18 @@ class MapQuality:
             near[(Ellipsis, *dst)] |= R[(Ellipsis, *src)]
         return (near & self._blocks(self.gt)).sum(axis=(3, 4, 5))
 
-    def _ahd(self, rec_occ: np.ndarray, where: np.ndarray) -> np.ndarray:
-        from scipy.ndimage import distance_transform_edt
+    def _ahd(self, rec: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """AHD of the cuboids in ``where`` through eval-metrics (`mapqual.core.metrics.ahd`); diagonal elsewhere."""
+        from mapqual.core.metrics import ahd
 
-        diag = self.cuboid * math.sqrt(3.0)
-        out = np.full(self.shape_cells, diag)
-        R, G = self._blocks(rec_occ), self._blocks(self.gt)
-        for c in np.argwhere(where):
-            r, g = R[tuple(c)], G[tuple(c)]
-            d_to_g = distance_transform_edt(~g, sampling=self.res)
-            d_to_r = distance_transform_edt(~r, sampling=self.res)
-            out[tuple(c)] = max(float(d_to_g[r].mean()), float(d_to_r[g].mean()))
+        out = np.full(self.shape_cells, self.cuboid * math.sqrt(3.0))
+        idx = np.argwhere(where)
+        if len(idx):
+            sel = tuple(idx.T)
+            with np.errstate(over="ignore"):
+                p = np.where(np.isnan(rec), np.float32(0.5), 1.0 / (1.0 + np.exp(-rec.astype(np.float64)))).astype(np.float32)
+            out[sel] = ahd(self._blocks(self.gt)[sel].astype(np.float32), self._blocks(p)[sel], self.res, self.p_hat,
+                           observed=True)
         return out
 
 
