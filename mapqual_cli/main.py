@@ -26,6 +26,8 @@ COMMANDS: dict[str, str] = {
     "test-indicators": "mapqual_cli.stats_cmd:test_indicators",
     "train-predictor": "mapqual_cli.predictor_cmd:train_predictor",
     "predict-quality": "mapqual_cli.predictor_cmd:predict_quality",
+    "report": "mapqual_cli.report_cmd:report",
+    "demo": "mapqual_cli.demo_cmd:demo",
 }
 
 

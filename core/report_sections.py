@@ -1,0 +1,378 @@
+"""Facts, tables and figures of each kind of report section (see `core.report`).
+
+`describe(section)` fills a `Section` from its files. Every kind gets the generic part
+(provenance records, embedded pictures, markdown tables, small CSV tables); the kinds the
+report knows add their own facts: voxel counts of grids, cells of stats grids, metric
+distributions over the observed ``U_occ`` cuboids, R² of predictors, indicator ratios.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core import report_files as rf
+from mapqual.core.report import KIND_TITLES, Figure, Section, Step, Table, file_record
+
+INDEX_COLUMNS = {"index", "cuboid", "ix", "iy", "iz", "x", "y", "z", "n_gt", "n_rec", "observed", "set", "i", "j", "k"}
+SUMMARY_JSON = ("summary.json", "report.json", "plan.json", "run.json", "result.json", "goal.json", "decision.json")
+SMALL_TABLE_KINDS = {"nbv", "explore", "degrade", "policies", "study", "other", "indicators", "predictor"}
+MAX_TABLE_ROWS = 15
+MAX_TABLE_COLUMNS = 12
+# tables better seen as the folder's figures, or too long to be useful as a first rows excerpt
+SKIP_TABLES = {"predictor": {"confusion.csv", "spearman.csv"}, "indicators": {"dataset.csv"}}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, (int, np.integer)):
+        return f"{int(v):,}"
+    if isinstance(v, (float, np.floating)):
+        return "nan" if not np.isfinite(v) else f"{float(v):.4g}"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def _name(p: Path) -> str:
+    return p.name
+
+
+def describe(s: Section) -> None:
+    s.title = KIND_TITLES.get(s.kind, s.kind)
+    for f in s.files:
+        if f.is_file():
+            rec = file_record(f)
+            if rec is not None:
+                s.records.append(rec)
+    handler = globals().get(f"_describe_{s.kind}")
+    if handler is not None:
+        try:
+            handler(s)
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as err:  # a damaged file: say so, go on
+            s.notes.append(f"could not read all of {s.where}: {err}")
+    if s.kind in SMALL_TABLE_KINDS:
+        _small_tables(s)
+    _markdown(s)
+    _summary_facts(s)
+    _images(s)
+
+
+# ----------------------------------------------------------------------------- generic parts
+def _images(s: Section) -> None:
+    for f in s.files:
+        if f.suffix.lower() in rf.IMAGE_SUFFIXES:
+            if rf.image_ok(f):
+                s.figures.append(Figure(_caption(f), f, mime=rf.IMAGE_SUFFIXES[f.suffix.lower()]))
+            else:
+                s.notes.append(f"{f.name}: not a readable image; left out")
+
+
+def _caption(f: Path) -> str:
+    stem = f.name[: -len(f.suffix)]
+    parts = stem.split(".")
+    return (parts[-1] if len(parts) > 1 else stem).replace("_", " ")
+
+
+def _markdown(s: Section) -> None:
+    for f in s.files:
+        if f.suffix.lower() == ".md":
+            try:
+                text = f.read_text(errors="replace")
+            except OSError:
+                continue
+            for i, (head, rows) in enumerate(rf.markdown_tables(text)):
+                s.tables.append(Table(f"{f.name}" + (f" ({i + 1})" if i else ""), head, rows, source=f.name))
+
+
+def _small_tables(s: Section) -> None:
+    shown = {t.source for t in s.tables} | SKIP_TABLES.get(s.kind, set())
+    for f in s.files:
+        if f.suffix.lower() != ".csv" or f.name in shown:
+            continue
+        got = rf.read_csv_columns(f, MAX_TABLE_ROWS)
+        if got is None:
+            continue
+        head, rows, total = got
+        notes = [f"first {len(rows)} of {total:,} rows"] if total > len(rows) else []
+        if len(head) > MAX_TABLE_COLUMNS:
+            notes.append(f"{len(head) - MAX_TABLE_COLUMNS} more columns in the file")
+            head, rows = head[:MAX_TABLE_COLUMNS], [r[:MAX_TABLE_COLUMNS] for r in rows]
+        rows = [[_fmt(_number(c)) for c in r] for r in rows]
+        s.tables.append(Table(f.name, head, rows, "; ".join(notes), f.name))
+
+
+def _number(text: str):
+    try:
+        v = float(text)
+    except ValueError:
+        return text
+    return int(v) if v.is_integer() and "." not in text and "e" not in text.lower() else v
+
+
+def _summary_facts(s: Section) -> None:
+    """Top-level scalars of a result folder's summary JSON (goal, policy, counts, ...)."""
+    if s.facts or s.kind in ("world", "recording", "demo"):
+        return
+    for f in s.files:
+        if f.name in SUMMARY_JSON:
+            data = rf.read_json(f) or {}
+            for k, v in data.items():
+                if k in ("provenance", "parameters", "versions") or len(s.facts) >= 20:
+                    continue
+                if isinstance(v, (str, int, float, bool)) or (isinstance(v, list) and len(v) <= 6
+                                                              and all(isinstance(x, (int, float, str)) for x in v)):
+                    s.facts.append((k.replace("_", " "), _fmt(v)))
+            return
+
+
+# ----------------------------------------------------------------------------- kinds
+def _describe_demo(s: Section) -> None:
+    data = rf.read_json(s.path / "demo.json") or {}
+    s.title = "mapqual demo"
+    steps = demo_steps(s.path / "demo.json")
+    total = data.get("seconds")
+    s.facts += [("steps", f"{sum(st.status == 'done' for st in steps)} done of {len(steps)}")]
+    if isinstance(total, (int, float)):
+        s.facts.append(("total time", f"{total:.0f} s"))
+    for k, v in (data.get("parameters") or {}).items():
+        s.facts.append((k.replace("_", " "), _fmt(v)))
+
+
+def demo_steps(path: Path) -> list[Step]:
+    data = rf.read_json(path) or {}
+    out = []
+    for st in data.get("steps", []):
+        if isinstance(st, dict):
+            out.append(Step(str(st.get("name", "")), str(st.get("title", "")), str(st.get("command", "")),
+                            str(st.get("status", "")), st.get("seconds"), [str(o) for o in st.get("outputs", [])],
+                            str(st.get("note", ""))))
+    return out
+
+
+def _describe_world(s: Section) -> None:
+    w = rf.read_json(s.path / "world.json") or {}
+    p = w.get("parameters", {})
+    s.title = f"Simulated world {w.get('name', s.path.name)}"
+    made_by = {r.subcommand for r in s.records}
+    if made_by and "gen-world" not in made_by:
+        s.title += f" (copy written by {', '.join(sorted(made_by))})"
+    for key, label in (("asset", "assets"), ("count", "count"), ("distribution", "placement"), ("seed", "seed")):
+        if key in p:
+            s.facts.append((label, _fmt(p[key])))
+    if "size" in w:
+        s.facts.append(("size", f"{w['size']:g} × {w['size']:g} m"))
+    if "n_triangles" in w:
+        s.facts.append(("triangles", _fmt(w["n_triangles"])))
+
+
+def _describe_recording(s: Section) -> None:
+    main = s.path
+    s.title = f"Recording {main.name}"
+    s.facts.append(("size on disk", rf.human_size(rf.path_size(main))))
+    side = main.with_name(main.name + ".json")
+    data = rf.read_json(side) if side.is_file() else None
+    if data:
+        if side not in s.files:
+            s.files.append(side)
+            rec = file_record(side)
+            if rec:
+                s.records.append(rec)
+        for k in ("scans", "points", "cloud_topic", "world"):
+            if k in data:
+                s.facts.append((k.replace("_", " "), _fmt(data[k])))
+        topics = data.get("topics")
+        if isinstance(topics, dict):
+            s.tables.append(Table("topics", ["topic", "messages"], [[t, _fmt(n)] for t, n in topics.items()]))
+
+
+def _grid_facts(s: Section) -> None:
+    f = s.path
+    s.title = f"{KIND_TITLES[s.kind]} {f.name}"
+    s.facts.append(("file", f"{f.name} ({rf.human_size(rf.path_size(f))})"))
+    if f.suffix.lower() != ".npz":
+        s.facts.append(("format", "OctoMap " + ("full probabilities (.ot)" if f.suffix.lower() == ".ot" else "max-likelihood (.bt)")))
+        return
+    meta = rf.npz_meta(f) or {}
+    values = rf.npz_array(f, "values")
+    key = rf.npz_array(f, "origin_key")
+    res = float(meta.get("res", 0.0))
+    s.facts += [("kind", str(meta.get("kind", "?"))), ("frame", str(meta.get("frame_id", "?"))), ("res", f"{res:g} m")]
+    if values is not None:
+        known = np.isfinite(values)
+        occ = known & (values > 0.5) if meta.get("kind") != "logodds" else known & (values > 0.0)
+        s.facts += [("grid (voxels)", " × ".join(map(str, values.shape))),
+                    ("known voxels", f"{int(known.sum()):,} ({100.0 * known.mean():.1f} %)"),
+                    ("occupied voxels", f"{int(occ.sum()):,}"), ("free voxels", f"{int((known & ~occ).sum()):,}")]
+        if key is not None and res > 0:
+            lo = (np.asarray(key, dtype=np.int64) - 32768) * res
+            hi = lo + np.array(values.shape) * res
+            s.facts.append(("box (m)", f"[{lo[0]:.1f}, {hi[0]:.1f}] × [{lo[1]:.1f}, {hi[1]:.1f}] × [{lo[2]:.1f}, {hi[2]:.1f}]"))
+
+
+_describe_map = _grid_facts
+_describe_reference = _grid_facts
+
+
+def _describe_stats(s: Section) -> None:
+    f = s.path
+    s.title = f"Viewpoint statistics {f.name}"
+    meta = rf.npz_meta(f) or {}
+    n_obs = rf.npz_array(f, "n_obs")
+    for k, label in (("scans", "scans"), ("cuboid", "cell edge (m)"), ("sectors", "azimuth sectors"), ("max_range", "max range (m)")):
+        if k in meta:
+            s.facts.append((label, _fmt(meta[k])))
+    if n_obs is not None:
+        s.facts += [("grid (cells)", " × ".join(map(str, n_obs.shape))), ("observed cells", f"{int((n_obs > 0).sum()):,}"),
+                    ("max n_obs", _fmt(int(n_obs.max()) if n_obs.size else 0))]
+
+
+def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]], dict]:
+    """Per metric column: median, 10 %, 90 % over observed U_occ cuboids (L1: U_empty)."""
+    nums = rf.numeric_columns(head, rows)
+    sets = rf.text_column(head, rows, "set")
+    observed = rf.bool_column(head, rows, "observed")
+    n = len(rows)
+    occ = np.isin(sets, list(rf.SET_OCC)) if sets is not None else np.ones(n, bool)
+    empty = np.isin(sets, list(rf.SET_EMPTY)) if sets is not None else np.zeros(n, bool)
+    obs = observed if observed is not None else np.ones(n, bool)
+    counts = {"cuboids": n, "U_occ": int(occ.sum()), "U_empty": int(empty.sum()), "observed": int(obs.sum())}
+    out, series = [], {}
+    for name, v in nums.items():
+        if name.lower() in INDEX_COLUMNS:
+            continue
+        sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)
+        if not sel.any():
+            continue
+        x = v[sel]
+        series[name] = x
+        out.append([name, "U_empty" if name.lower().startswith("l1") else "U_occ", f"{sel.sum():,}",
+                    _fmt(np.median(x)), _fmt(np.percentile(x, 10)), _fmt(np.percentile(x, 90))])
+    return out, {"counts": counts, "series": series}
+
+
+def _describe_metrics(s: Section) -> None:
+    csv_path = s.path / "cuboids.csv"
+    got = rf.read_csv_columns(csv_path) if csv_path.is_file() else None
+    if got is None:
+        return
+    head, rows, _ = got
+    table, info = metric_rows(head, rows)
+    for k, v in info["counts"].items():
+        s.facts.append((f"{k}", f"{v:,}"))
+    s.tables.append(Table("metrics over the observed cuboids", ["metric", "set", "cuboids", "median", "10 %", "90 %"], table,
+                          "from cuboids.csv; worst-case values of unobserved cuboids left out"))
+    if not any(f.suffix.lower() in rf.IMAGE_SUFFIXES for f in s.files) and info["series"]:
+        from mapqual.core.report_figures import metric_histograms
+
+        s.figures.append(Figure("metric distributions (drawn by the report: the folder had no picture)",
+                                data=metric_histograms(info["series"])))
+
+
+def _describe_indicators(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    ratios = data.get("ratios")
+    if isinstance(ratios, dict):
+        sets = sorted({k for row in ratios.values() if isinstance(row, dict) for k in row})
+        rows = []
+        for stat, row in ratios.items():
+            cells = []
+            for st in sets:
+                c = row.get(st, {}) if isinstance(row, dict) else {}
+                r = c.get("ratio") if isinstance(c, dict) else None
+                cells.append("undefined" if r is None or (isinstance(r, float) and not np.isfinite(r))
+                             else f"{r:.2f} ({c.get('significant', '?')}/{c.get('defined', '?')})")
+            rows.append([stat, *cells])
+        s.tables.append(Table("ratio of experiments with p < α (thesis Table 5.3)", ["statistic", *sets], rows,
+                              source="ratios.csv"))
+
+
+def _describe_predictor(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    reports = data.get("reports") or []
+    rows = []
+    for r in reports:
+        if isinstance(r, dict):
+            rows.append([str(r.get("group", "")), str(r.get("set", "")), str(r.get("target", "")),
+                         _fmt(r.get("n_train")), _fmt(r.get("n_test")), _fmt(r.get("r2_train")), _fmt(r.get("r2_test"))])
+    if rows:
+        s.tables.append(Table("R² of the random forests", ["group", "set", "target", "train", "test", "R² train", "R² test"], rows,
+                              source="r2.csv"))
+
+
+def _describe_prediction(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    if "cells" in data:
+        s.facts.append(("cells predicted", _fmt(data["cells"])))
+    got = rf.read_csv_columns(s.path / "predicted.csv") if (s.path / "predicted.csv").is_file() else None
+    if got is not None:
+        nums = rf.numeric_columns(got[0], got[1])
+        for name, v in nums.items():
+            if name.startswith("predicted") and np.isfinite(v).any():
+                x = v[np.isfinite(v)]
+                s.facts.append((name.replace("_", " "), f"median {_fmt(np.median(x))}, 10–90 % {_fmt(np.percentile(x, 10))}–{_fmt(np.percentile(x, 90))}"))
+
+
+def _describe_explore(s: Section) -> None:
+    if any(f.suffix.lower() in rf.IMAGE_SUFFIXES and "q" in f.stem.lower() for f in s.files):
+        return
+    for f in s.files:
+        if f.suffix.lower() != ".csv":
+            continue
+        got = rf.read_csv_columns(f)
+        if got is None:
+            continue
+        nums = rf.numeric_columns(got[0], got[1])
+        disc = next((k for k in nums if "discovered" in k.lower()), None)
+        q = next((k for k in nums if k.lower() in ("q", "quality", "map_quality")), None)
+        if disc and q and len(nums[disc]) >= 2:
+            from mapqual.core.report_figures import q_curve
+
+            s.figures.append(Figure(f"Q against discovered space (drawn by the report from {f.name})",
+                                    data=q_curve(nums[disc], nums[q])))
+            return
+
+
+def _describe_nbv(s: Section) -> None:
+    for f in s.files:
+        if f.suffix.lower() == ".json":
+            goals = (rf.read_json(f) or {}).get("goals")
+            if isinstance(goals, list) and goals and all(isinstance(g, dict) for g in goals):
+                keys = [k for k in goals[0] if isinstance(goals[0][k], (int, float, str, bool))][:10]
+                s.tables.append(Table(f"goals ({f.name})", keys, [[_fmt(g.get(k)) for k in keys] for g in goals], source=f.name))
+        elif f.suffix.lower() == ".csv" and "candidate" in f.name:
+            got = rf.read_csv_columns(f)
+            if got is None or "utility" not in got[0]:
+                continue
+            head, rows, total = got
+            j = head.index("utility")
+            rows.sort(key=lambda r: -_as_float(r[j] if j < len(r) else ""))
+            best = [[_fmt(_number(c)) for c in r] for r in rows[:10]]
+            s.tables.append(Table(f.name, head, best, f"the best {len(best)} of {total:,} candidates by utility", f.name))
+
+
+def _as_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        return -np.inf
+    return v if np.isfinite(v) else -np.inf
+
+
+def _describe_study(s: Section) -> None:
+    data = rf.read_json(s.path / "study.json") or {}
+    for k in ("tasks", "n_tasks", "seed"):
+        v = data.get(k)
+        if isinstance(v, (int, float, str)):
+            s.facts.append((k.replace("_", " "), _fmt(v)))
+        elif isinstance(v, (list, dict)):
+            s.facts.append((k.replace("_", " "), _fmt(len(v))))
+    done = s.path / "tasks"
+    if done.is_dir():
+        s.facts.append(("task files", _fmt(sum(1 for p in done.iterdir() if p.suffix == ".npz"))))
+
+
+_describe_degrade = _describe_study
+_describe_policies = _describe_study
