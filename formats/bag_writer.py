@@ -13,7 +13,9 @@ Formats (``format``, ``storage``):
 * ``"ros2"`` + ``"sqlite3"``: a ROS 2 bag folder with a ``.db3`` file;
 * ``"ros1"``: a ROS 1 ``.bag`` file (``PATH`` must end in ``.bag``).
 
-Outputs are atomic (written in a hidden sibling folder, renamed on `close`) and
+Outputs are atomic (written in a hidden sibling folder, renamed on `close`): a previous bag
+at the path survives any failure and is replaced only by a complete new one, and a folder
+that is not a ROS 2 bag is never replaced (`BagError` at `open`). Outputs are
 deterministic: the same messages give byte-identical files (the log time of each message is
 its stamp; no wall-clock time is written). ``/tf_static`` is written latched (ROS 1) /
 transient-local (ROS 2), as the TF tools expect.
@@ -70,6 +72,7 @@ class BagWriter:
     def open(self) -> "BagWriter":
         if self._writer is not None:
             raise BagError(f"{self.path}: writer already open")
+        self._check_destination()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent))
         try:
@@ -91,8 +94,20 @@ class BagWriter:
             raise BagError(f"{self.path}: cannot open bag for writing ({err})") from err
         return self
 
+    def _check_destination(self) -> None:
+        """Refuse to replace anything but a bag: a folder without ``metadata.yaml`` that holds
+        files is someone's data, never deleted to make room for a bag."""
+        p = self.path
+        if p.is_dir() and not (p / "metadata.yaml").exists() and any(p.iterdir()):
+            raise BagError(f"{p}: exists and is a folder that is not a ROS 2 bag; refusing to replace it (choose another path)")
+
     def close(self) -> Path:
-        """Finish the bag and move it into place; returns the final path."""
+        """Finish the bag and move it into place; returns the final path.
+
+        A previous bag at the path is replaced only once the new one is complete: a file is
+        replaced atomically; a folder is moved aside, the new bag moved in, then the old one
+        deleted (and restored if the move fails), so a failure never loses the previous bag.
+        """
         if self._writer is None:
             raise BagError(f"{self.path}: writer is not open")
         writer, self._writer = self._writer, None
@@ -101,11 +116,19 @@ class BagWriter:
             src = self._inner
             if self.bare_mcap:
                 src = self._inner / f"{self._inner.name}.mcap"
-            if self.path.is_dir():
-                shutil.rmtree(self.path)
-            elif src.is_dir() and self.path.exists():
-                self.path.unlink()
-            os.replace(src, self.path)  # a file replaces a file atomically
+            self._check_destination()
+            _publish(src)
+            dest = self.path
+            if dest.exists() and (dest.is_dir() or src.is_dir()):
+                backup = self._tmpdir / ".previous"
+                os.replace(dest, backup)
+                try:
+                    os.replace(src, dest)
+                except BaseException:
+                    os.replace(backup, dest)
+                    raise
+            else:
+                os.replace(src, dest)  # a file replaces a file atomically
         finally:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
         return self.path
@@ -182,6 +205,17 @@ class BagWriter:
     def write_pose(self, topic: str, stamp_ns: int, frame_id: str, translation, quat) -> None:
         """Write a ``geometry_msgs/PoseStamped``."""
         self.write(topic, stamp_ns, rt.make_pose_stamped(stamp_ns, frame_id, translation, quat))
+
+
+def _publish(path: Path) -> None:
+    """Plain umask permissions on the finished bag (the private temporary folder is 0700)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in [path, *(path.rglob("*") if path.is_dir() else [])]:
+        try:
+            os.chmod(p, (0o777 if p.is_dir() else 0o666) & ~mask)
+        except OSError:  # pragma: no cover - best effort
+            pass
 
 
 def write_scan_bag(

@@ -157,6 +157,37 @@ def test_write_scan_bag_and_atomic_abort(tmp_path):
         BagWriter(tmp_path / "x.mcap", format="ros1")
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_writer_never_loses_a_previous_output(tmp_path, storage):
+    """A failed write leaves the previous bag folder byte for byte; a complete one replaces
+    it; a folder that is not a bag is refused before anything is written."""
+    one = [("/points", S, encode_pointcloud2(np.ones((2, 3), np.float32), "lidar", S))]
+    two = [("/points", S + i, encode_pointcloud2(np.zeros((1, 3), np.float32), "lidar", S + i)) for i in range(3)]
+    p = write_scan_bag(tmp_path / "run", one, storage=storage)
+    before = {f.name: f.read_bytes() for f in p.iterdir()}
+    with pytest.raises(RuntimeError):
+        with BagWriter(p, storage=storage) as w:
+            w.write(*two[0])
+            raise RuntimeError("simulated crash")
+    assert {f.name: f.read_bytes() for f in p.iterdir()} == before
+    write_scan_bag(p, two, storage=storage)
+    assert describe_bag(p)["topics"][0]["count"] == 3
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["run"]  # no backup or temporary left
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "precious.txt").write_text("keep me")
+    with pytest.raises(BagError, match="not a ROS 2 bag; refusing"):
+        BagWriter(data, storage=storage).open()
+    assert [f.name for f in data.iterdir()] == ["precious.txt"]
+    # permissions follow the umask, not the private temporary folder's 0700
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    assert p.stat().st_mode & 0o777 == 0o777 & ~mask
+    assert all(f.stat().st_mode & 0o777 == 0o666 & ~mask for f in p.iterdir())
+
+
 @pytest.mark.parametrize("kind", ["ros1", "mcap", "ros2-sqlite3"])
 def test_truncated_bag_is_named(tmp_path, kind):
     p = make_bag(tmp_path, kind, clouds(30))
