@@ -28,6 +28,9 @@ COMMANDS: dict[str, str] = {
     "predict-quality": "mapqual_cli.predictor_cmd:predict_quality",
     "report": "mapqual_cli.report_cmd:report",
     "demo": "mapqual_cli.demo_cmd:demo",
+    "plan-nbv": "mapqual_cli.nbv_cmd:plan_nbv",
+    "explore": "mapqual_cli.nbv_cmd:explore",
+    "compare-policies": "mapqual_cli.nbv_cmd:compare_policies",
 }
 
 

@@ -1,0 +1,169 @@
+"""`mapqual explore`, `plan-nbv`, `compare-policies` end to end on a tiny world: files, readers, resuming, bad input."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapqual_cli import main as cli_main
+
+
+def _run(args, capsys):
+    try:
+        cli_main.main(["-q", *args])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def _error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("mapqual: error: ")
+    return lines[0]
+
+
+def _read_bag(path: Path):
+    from rosbags.highlevel import AnyReader
+
+    msgs: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        for conn, stamp, raw in reader.messages():
+            msgs.setdefault(conn.topic, []).append((conn.msgtype, reader.deserialize(raw, conn.msgtype)))
+    return msgs
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    from mapqual.core.sim_world import generate_world, save_world
+
+    return save_world(generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("nbvw") / "rects")
+
+
+@pytest.fixture(scope="module")
+def run_dir(world_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("nbvrun") / "run"
+    try:
+        cli_main.main(["-q", "explore", "--world", str(world_dir), "--policy", "nomega", "--max-goals", "2", "--discovered", "0.99",
+                       "--seed", "1", "--scans-per-stop", "2", "--bag", "-o", str(out)])
+    except SystemExit as exc:
+        assert exc.code == 0
+    return out
+
+
+def test_explore_writes_a_complete_run(run_dir):
+    from mapqual.formats.grid_npz import load_grid_npz
+    from mapqual.formats.octomap_io import read_octree
+    from mapqual.formats.stats_file import load_stats_npz, read_table
+    from mapqual.formats.trajectory import read_tum
+
+    names = {p.name for p in run_dir.iterdir()}
+    assert {"map.ot", "map.npz", "stats.npz", "trajectory.tum", "trajectory_mapping.tum", "stops.txt", "steps.csv",
+            "summary.json", "q_vs_discovered.png", "last_decision.png", "run.mcap"} <= names
+    table, meta = read_table(run_dir / "steps.csv")
+    assert len(table["stop"]) == 3 and "explore" in meta["provenance"]["command"]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "max goals 2 reached" and summary["goals"] == 2 and summary["sweeps"] == 6
+    assert summary["provenance"]["parameters"]["explore"]["policy"] == "nomega"
+    traj = read_tum(run_dir / "trajectory.tum")
+    assert len(traj) == 6
+    np.testing.assert_allclose(traj.positions[::2, 0], table["x"], atol=1e-6)
+    # the OctoMap file and the dense grid hold the same voxels where both are defined
+    ot, npz = read_octree(run_dir / "map.ot"), load_grid_npz(run_dir / "map.npz")
+    lo = np.maximum(ot.origin_key, npz.origin_key)
+    hi = np.minimum(ot.origin_key + ot.shape, npz.origin_key + npz.shape)
+    a = ot.values[tuple(slice(int(l - o), int(h - o)) for l, h, o in zip(lo, hi, ot.origin_key))]
+    b = npz.values[tuple(slice(int(l - o), int(h - o)) for l, h, o in zip(lo, hi, npz.origin_key))]
+    np.testing.assert_array_equal(a, b)
+    assert load_stats_npz(run_dir / "stats.npz").scans == 6
+    msgs = _read_bag(run_dir / "run.mcap")
+    assert len(msgs["/ouster/points"]) == 6 and msgs["/ouster/points"][0][0] == "sensor_msgs/msg/PointCloud2"
+    assert len(msgs["/ground_truth/pose"]) == 6
+
+
+def test_plan_nbv_outputs_and_stops_file_for_simulate(run_dir, world_dir, tmp_path, capsys):
+    from mapqual.core.sim_experiments import read_stops
+    from mapqual.core.sim_world import load_world
+    from mapqual.formats.stats_file import read_table
+
+    table, _ = read_table(run_dir / "steps.csv")
+    x, y = table["x"][-1], table["y"][-1]
+    out = tmp_path / "plan"
+    code, err = _run(["plan-nbv", "--map", str(run_dir / "map.ot"), "--stats", str(run_dir / "stats.npz"),
+                      "--pose", str(x), str(y), "0", "--steps", "3", "--bbox", "-8", "-8", "0", "8", "8", "6", "-o", str(out)], capsys)
+    assert code == 0, err
+    goals = json.loads((out / "goals.json").read_text())["goals"]
+    assert [g["step"] for g in goals] == [0, 1, 2]
+    assert all(abs(g["x"]) <= 7.0 and abs(g["y"]) <= 7.0 for g in goals)  # 1 m inside the box
+    msgs = _read_bag(out / "goals.mcap")["/nbv/goal"]
+    assert [m[0] for m in msgs] == ["geometry_msgs/msg/PoseStamped"] * 3
+    np.testing.assert_allclose([m[1].pose.position.x for m in msgs], [g["x"] for g in goals])
+    poses = read_stops(out / "stops.txt", load_world(world_dir))  # what simulate --experiment stops reads
+    np.testing.assert_allclose([T[0, 3] for T in poses], [g["x"] for g in goals])
+    cand, meta = read_table(out / "candidates_step0.csv")
+    assert {"x", "y", "gain", "cost", "utility", "chosen"} <= set(cand) and cand["chosen"].sum() == 1
+    assert meta["provenance"]["parameters"]["planner"]["policy"] == "nobs"
+    assert (out / "nbv_step0.png").read_bytes()[:4] == b"\x89PNG"
+    sim = tmp_path / "replay.mcap"
+    code, err = _run(["simulate", "--world", str(world_dir), "--experiment", "stops", str(out / "stops.txt"),
+                      "--no-range-noise", "-o", str(sim)], capsys)
+    assert code == 0, err
+    assert len(_read_bag(sim)["/ouster/points"]) == 3
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--policy", "bogus"], "--policy 'bogus'"),
+    (["--policy", "quality"], "needs --model"),
+    (["--alpha", "-1"], "--alpha must be"),
+    (["--steps", "0"], "--steps must be a positive integer"),
+])
+def test_plan_nbv_bad_parameters_are_one_line(run_dir, tmp_path, capsys, args, message):
+    out = tmp_path / "p"
+    code, err = _run(["plan-nbv", "--map", str(run_dir / "map.npz"), "--stats", str(run_dir / "stats.npz"), "--pose", "0", "0", "0",
+                      *args, "-o", str(out)], capsys)
+    assert code == 1 and message in _error_line(err)
+    assert not out.exists()
+
+
+def test_plan_nbv_bad_files_are_one_line(run_dir, tmp_path, capsys):
+    bad = tmp_path / "map.npz"
+    bad.write_bytes(b"not a zip file")
+    code, err = _run(["plan-nbv", "--map", str(bad), "--stats", str(run_dir / "stats.npz"), "--pose", "0", "0", "0",
+                      "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "corrupt or truncated grid file" in _error_line(err)
+    txt = tmp_path / "map.txt"
+    txt.write_text("x")
+    code, err = _run(["plan-nbv", "--map", str(txt), "--stats", str(run_dir / "stats.npz"), "--pose", "0", "0", "0",
+                      "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "--map must be an OctoMap" in _error_line(err)
+    code, err = _run(["plan-nbv", "--map", str(run_dir / "map.npz"), "--stats", str(run_dir / "stats.npz"),
+                      "--pose", "50", "0", "0", "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "outside the ground grid" in _error_line(err)
+
+
+def test_explore_bad_start_is_one_line(world_dir, tmp_path, capsys):
+    code, err = _run(["explore", "--world", str(world_dir), "--start", "4.6", "-0.6", "0", "-o", str(tmp_path / "r")], capsys)
+    assert code == 1 and "is not free" in _error_line(err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
+    out = tmp_path / "study"
+    args = ["compare-policies", "--world", str(world_dir), "--policies", "nobs,closest-frontier", "--noise-levels", "0",
+            "--runs", "1", "--alpha-sweep", "0,1", "--alpha", "1", "--max-goals", "2", "--discovered", "0.99", "--serial",
+            "-o", str(out)]
+    code, err = _run(args, capsys)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 3 and summary["computed"] == 3  # nobs at alpha 0 and 1, closest-frontier once
+    assert summary["best_alpha"] in (0.0, 1.0) and set(summary["mean_auc_per_alpha"]) <= {"0", "1"}
+    for name in ("runs.csv", "curves.csv", "policy_table.csv", "alpha_sweep.csv", "q_vs_discovered.png", "alpha_sweep.png"):
+        assert (out / name).exists(), name
+    code, err = _run(args, capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["reused"] == 3
+    code, err = _run([*args[:-2], "--runs", "2", "-o", str(out)], capsys)
+    assert code == 1 and "different parameters" in _error_line(err)
