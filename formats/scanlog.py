@@ -147,6 +147,9 @@ class ScanLogWriter:
             self._writer.add_metadata(META_NAME, meta)
             self._writer.finish()
             self._fh.close()
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(self._tmp, 0o666 & ~mask)  # mkstemp made it private (0600)
             os.replace(self._tmp, self.path)
         except BaseException:
             self.abort()

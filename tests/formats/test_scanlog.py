@@ -90,6 +90,13 @@ def test_writer_abort_leaves_nothing(tmp_path):
             raise RuntimeError("boom")
     assert dest.read_bytes() == b"previous"
     assert [f.name for f in tmp_path.iterdir()] == ["log.mcap"]
+    # a finished log gets the permissions of a plain open(), not mkstemp's private 0600
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    write_scanlog(dest, make_scans(1))
+    assert dest.stat().st_mode & 0o777 == 0o666 & ~mask
 
 
 def test_truncated_scanlog(tmp_path):
