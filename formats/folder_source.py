@@ -193,8 +193,14 @@ def describe_folder(path: str | Path) -> dict:
         except ValueError as err:
             raise FormatError(f"{path / 'world.json'}: invalid JSON ({err})") from err
         desc = describe_mesh(path)
+        table = path / str(meta.get("placements") or "placements.csv")
+        assets = None
+        if table.is_file():
+            with open(table) as fh:
+                assets = max(sum(1 for line in fh if line.strip()) - 1, 0)  # rows below the header
         return {**desc, "path": str(path), "kind": "world", "world": meta.get("name", path.name), "mesh_file": desc["path"],
-                "placements": meta.get("placements"), "size": meta.get("size")}
+                "placements": meta.get("placements"), "assets": assets, "size": meta.get("size"),
+                "parameters": meta.get("parameters")}
     src = FolderSource(path, IngestOptions())
     traj = src.trajectory
     pos = traj.positions

@@ -105,24 +105,88 @@ def describe_path(path) -> dict:
 
 
 _DT = {1: "i8", 2: "u8", 3: "i16", 4: "u16", 5: "i32", 6: "u32", 7: "f32", 8: "f64"}
+_MAX_TEXT = 200
 
 
-def _fmt(v) -> str:
-    if isinstance(v, list) and v and all(isinstance(x, dict) and "name" in x and "datatype" in x for x in v):
+def _num(x) -> str:
+    """A number for people: integers as such, 6 significant digits, but never an exponent
+    for large values (stamps in seconds since 1970, UTM coordinates keep their decimals)."""
+    if isinstance(x, bool) or not isinstance(x, float):
+        return str(x)
+    if x != x or x in (float("inf"), float("-inf")):
+        return str(x)
+    if x == int(x) and abs(x) < 1e15:
+        return str(int(x))
+    if abs(x) >= 1e5:
+        return f"{x:.3f}".rstrip("0").rstrip(".")
+    return f"{x:.6g}"
+
+
+def _is_numbers(v) -> bool:
+    return isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+
+
+def _is_matrix4(v) -> bool:
+    return isinstance(v, (list, tuple)) and len(v) == 4 and all(_is_numbers(r) and len(r) == 4 for r in v)
+
+
+def _pose(v, with_translation: bool = True) -> str:
+    """A 4x4 rigid transform in one short line: ``identity`` or roll/pitch/yaw (degrees) and t."""
+    import numpy as np
+
+    from mapqual.core.transforms import matrix_to_quat, quat_to_euler
+
+    M = np.asarray(v, dtype=np.float64)
+    if np.allclose(M, np.eye(4), atol=1e-12):
+        return "identity"
+    rpy = np.degrees(quat_to_euler(matrix_to_quat(M[:3, :3])))
+    text = "rpy [" + ", ".join(f"{a:.4g}" for a in rpy) + "]°"
+    if with_translation:
+        text += " t [" + ", ".join(_num(float(x)) for x in M[:3, 3]) + "]"
+    return text
+
+
+def _fmt(v, row: dict | None = None) -> str:
+    """One table cell: compact, readable, never a wall of digits (``--json`` has everything)."""
+    if v is None or (isinstance(v, (list, tuple, dict)) and not v):
+        return "-"
+    if isinstance(v, list) and all(isinstance(x, dict) and "name" in x and "datatype" in x for x in v):
         return " ".join(
             f"{x['name']}:{_DT.get(x['datatype'], x['datatype'])}{'x' + str(x['count']) if x.get('count', 1) > 1 else ''}@{x.get('offset')}"
             for x in v
         )
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    if isinstance(v, (list, tuple)) and len(v) <= 8 and all(isinstance(x, (int, float)) for x in v):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    if isinstance(v, dict):
+    if isinstance(v, (int, float)):
+        return _num(v)
+    if isinstance(v, dict) and v.get("producer") and "command" in v:  # provenance: who made it, when
+        made = ", ".join(x for x in (f"mapqual {v.get('versions', {}).get('mapqual', '?')}", v.get("created")) if x)
+        v = f"{v['command']} ({made})"
+    if _is_matrix4(v):
+        return _pose(v, with_translation=not (row and "origin" in row))
+    if _is_numbers(v):
+        shown = ", ".join(_num(x) for x in v[:8])
+        return f"[{shown}]" if len(v) <= 8 else f"[{shown}, ... ({len(v)} values)]"
+    if isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v):
+        text = ", ".join(v)
+    elif isinstance(v, dict) and set(v) == {"min", "max"} and _is_numbers(v["min"]):
+        text = f"min {_fmt(v['min'])}  max {_fmt(v['max'])}"
+    elif isinstance(v, dict) and all(isinstance(x, (str, int, float, bool)) or x is None or _is_numbers(x) for x in v.values()):
+        text = ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
+    elif isinstance(v, (dict, list, tuple)):
         import json
 
         text = json.dumps(v, default=str)
-        return text if len(text) <= 200 else text[:197] + "..."
-    return "" if v is None else str(v)
+    else:
+        text = str(v)
+    return text if len(text) <= _MAX_TEXT else text[: _MAX_TEXT - 3] + "..."
+
+
+def _summary_rows(summary: dict) -> list[tuple[str, str]]:
+    """An ingest summary (scan logs carry theirs) as the rows ``mapqual ingest`` prints."""
+    rows = [("scans read", summary.get("scans_read")), ("scans kept", summary.get("scans_kept"))]
+    rows += [(f"  scans dropped: {k}", v) for k, v in sorted(summary.get("scans_dropped", {}).items())]
+    rows += [("points read", summary.get("points_read")), ("points kept", summary.get("points_kept"))]
+    rows += [(f"  points dropped: {k}", v) for k, v in sorted(summary.get("points_dropped", {}).items())]
+    return [(k, _fmt(v)) for k, v in rows]
 
 
 def render(desc: dict, console) -> None:
@@ -137,7 +201,9 @@ def render(desc: dict, console) -> None:
     for k, v in desc.items():
         if k in ("path", "kind"):
             continue
-        if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+        if k == "ingest_summary" and isinstance(v, dict):
+            sections.append((k, None))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
             sections.append((k, v))
         elif isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()) and k != "provenance":
             sections.append((k, [{"name": name, **x} for name, x in v.items()]))
@@ -145,6 +211,14 @@ def render(desc: dict, console) -> None:
             kv.add_row(k, _fmt(v))
     console.print(kv)
     for name, rows in sections:
+        if rows is None:  # the ingest summary of a scan log
+            t = Table(title=name.replace("_", " "), show_header=False)
+            t.add_column("count")
+            t.add_column("value", justify="right")
+            for r in _summary_rows(desc[name]):
+                t.add_row(*r)
+            console.print(t)
+            continue
         cols: list[str] = []
         for r in rows:
             cols += [c for c in r if c not in cols]
@@ -152,7 +226,7 @@ def render(desc: dict, console) -> None:
         for c in cols:
             t.add_column(c)
         for r in rows:
-            t.add_row(*[_fmt(r.get(c)) for c in cols])
+            t.add_row(*[_fmt(r.get(c), r) for c in cols])
         console.print(t)
 
 

@@ -62,6 +62,34 @@ def test_info_bag_human_tables(ros1_bag):
         assert text in r.stdout
 
 
+def test_info_human_output_is_compact(tmp_path):
+    """PTX station transforms as roll/pitch/yaw in degrees (hand-computed: yaw 0.3 rad =
+    17.19°), not 4x4 walls of digits; epoch stamps without exponents; a scan log's ingest
+    summary as rows."""
+    from mapqual.core.transforms import euler_to_quat, make_pose
+    from mapqual.formats.clouds import Station, write_stations
+    from mapqual.formats.sources import IngestSummary
+
+    rng = np.random.default_rng(3)
+    poses = [make_pose([1, 2, 0.5], euler_to_quat(0, 0, 0.3)), make_pose([-3, 1, 1], euler_to_quat(0.01, 0.02, -1.2))]
+    write_stations(tmp_path / "site.ptx", [Station(rng.uniform(-5, 5, (20, 3)), {}, T, f"s{i}") for i, T in enumerate(poses)])
+    r = CliRunner().invoke(cli, ["info", str(tmp_path / "site.ptx")], catch_exceptions=False)
+    assert r.exit_code == 0
+    assert "rpy [0, 0, 17.19]°" in r.stdout and "rpy [0.573, 1.146, -68.75]°" in r.stdout
+    assert "[[" not in r.stdout and "0.9553" not in r.stdout  # no nested matrix, no cos(0.3) digits
+    t0 = 1_700_000_000 * S + S // 2
+    with BagWriter(tmp_path / "epoch.mcap") as w:
+        for k in range(3):
+            w.write_tf(t0 + k * S // 10, [("map", "base_link", [k, 0, 0], [0, 0, 0, 1])])
+    r = CliRunner().invoke(cli, ["info", str(tmp_path / "epoch.mcap")], catch_exceptions=False)
+    assert "1700000000.5" in r.stdout and "1700000000.7" in r.stdout and "e+09" not in r.stdout
+    summary = IngestSummary(scans_read=5, scans_kept=3, points_read=50, points_kept=20)
+    summary.drop_scan("motion filter", 2)
+    scans = [Scan(S + i, [0, 0, 0], [0, 0, 0, 1], np.ones((3, 3)), "map") for i in range(3)]
+    r = CliRunner().invoke(cli, ["info", str(write_scanlog(tmp_path / "log.mcap", scans, summary=summary))], catch_exceptions=False)
+    assert "ingest summary" in r.stdout and "scans dropped: motion filter" in r.stdout and '"scans_read"' not in r.stdout
+
+
 def test_info_scanlog_and_grid(tmp_path):
     scans = [Scan(S + i, [0, 0, 0], [0, 0, 0, 1], np.ones((3, 3)), "map") for i in range(4)]
     log = write_scanlog(tmp_path / "log.mcap", scans)

@@ -151,5 +151,7 @@ def test_describe_folder_scan_and_world(tmp_path, rng):
     box = o3d.geometry.TriangleMesh.create_box()
     write_mesh(world / "world.ply", Mesh(np.asarray(box.vertices), np.asarray(box.triangles)))
     (world / "world.json").write_text('{"name": "w", "mesh": "world.ply", "placements": "placements.csv"}')
+    (world / "placements.csv").write_text("asset,model,x,y,z,yaw,sx,sy,sz,footprint\nrect,0,1,2,0,0,1,1,1,1.4\nrect,0,5,2,0,0,1,1,1,1.4\n")
     d = describe_folder(world)
     assert d["kind"] == "world" and d["triangles"] == 12 and d["watertight"] is True
+    assert d["assets"] == 2
