@@ -71,6 +71,12 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
         las.write(str(tmp))
 
 
+def _first_line(err: Exception) -> str:
+    """pye57's exception text appends libE57's multi-line debug report; keep the message."""
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 def _e57_pose(node) -> np.ndarray:
     if not node.isDefined("pose"):
         return np.eye(4)
@@ -92,7 +98,7 @@ def read_e57(path: Path) -> list[Station]:
     try:
         e57 = pye57.E57(str(path))
     except Exception as err:
-        raise FormatError(f"{path}: cannot open E57 file: {err}") from err
+        raise FormatError(f"{path}: cannot open E57 file: {_first_line(err)}") from err
     stations = []
     try:
         for i in range(e57.scan_count):
@@ -102,7 +108,7 @@ def read_e57(path: Path) -> list[Station]:
             try:
                 raw = e57.read_scan_raw(i, ignore_unsupported_fields=True)
             except Exception as err:
-                raise FormatError(f"{path}: scan {i} ({name!r}) cannot be read: {err}") from err
+                raise FormatError(f"{path}: scan {i} ({name!r}) cannot be read: {_first_line(err)}") from err
             if all(k in raw for k in ("cartesianX", "cartesianY", "cartesianZ")):
                 local = np.stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]], axis=1).astype(np.float64)
                 invalid = raw.get("cartesianInvalidState")

@@ -59,7 +59,8 @@ def _table(lines: list[str], path: Path, first_line: int, delimiter=None, line_n
             where = f"line {first_line + row}"
         else:
             where = f"lines {first_line}-{first_line + len(lines) - 1}"
-        raise FormatError(f"{path}: {where}: malformed point line: {msg.splitlines()[0]}") from err
+        text = msg.splitlines()[0].split("; use `usecols`")[0]  # numpy's advice names its own API, not ours
+        raise FormatError(f"{path}: {where}: malformed point line: {text}") from err
 
 
 def _station(table: np.ndarray, names: list[str], transform, name: str, dropped=None) -> Station:

@@ -135,6 +135,14 @@ def test_e57_corrupt_file(tmp_path):
     f.write_bytes(b"ASTM-E57" + b"\x01" * 2000)
     with pytest.raises(FormatError, match=r"junk\.e57: cannot open E57"):
         read_cloud(f)
+    # a truncated real file: pye57's text carries libE57's multi-line debug report; one line stays
+    good = tmp_path / "good.e57"
+    write_stations(good, [Station(np.zeros((5, 3)) + np.arange(5)[:, None], {}, np.eye(4), "s")])
+    data = good.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    with pytest.raises(FormatError, match=r"junk\.e57: cannot open E57 file: size in file header") as e:
+        read_cloud(f)
+    assert "\n" not in str(e.value) and "Debug info" not in str(e.value)
 
 
 # PTX ------------------------------------------------------------------------------------
@@ -256,8 +264,9 @@ def test_xyz_separators_and_headers(tmp_path):
         read_cloud(g)
     h = tmp_path / "c.xyz"
     h.write_text("1 2 3\n4 5 6 7\n")
-    with pytest.raises(FormatError, match=r"c\.xyz: line 2: malformed point line: the number of columns changed"):
+    with pytest.raises(FormatError, match=r"c\.xyz: line 2: malformed point line: the number of columns changed") as e:
         read_cloud(h)
+    assert "usecols" not in str(e.value)  # numpy's advice about its own API is not for our users
     h.write_text("# only a comment\n")
     with pytest.raises(FormatError, match="no point lines"):
         read_cloud(h)
