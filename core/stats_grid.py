@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from mapqual.core.cuboids import cuboid_flat_id
 from mapqual.core.errors import StatsError
 
 STAT_NAMES = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r_max")
@@ -267,13 +268,14 @@ class StatsGrid:
         }
 
     def to_table(self, observed_only: bool = True) -> dict[str, np.ndarray]:
-        """Per-cell columns: ``ix, iy, iz``, min corner ``x, y, z``, and every statistic."""
+        """Per-cell columns: cuboid ``index`` (`mapqual.core.cuboids.cuboid_flat_id`), ``ix, iy, iz``,
+        min corner ``x, y, z``, and every statistic — the layout of eval-metrics' cuboids.csv."""
         sel = (self.n_obs > 0) if observed_only else np.ones(self.shape, bool)
         loc = np.argwhere(sel)
         cells = loc + self.origin_cell
         corner = self.min_corner(cells)
-        cols: dict[str, np.ndarray] = {"ix": cells[:, 0], "iy": cells[:, 1], "iz": cells[:, 2],
-                                       "x": corner[:, 0], "y": corner[:, 1], "z": corner[:, 2]}
+        cols: dict[str, np.ndarray] = {"index": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1],
+                                       "iz": cells[:, 2], "x": corner[:, 0], "y": corner[:, 1], "z": corner[:, 2]}
         for name in STAT_NAMES:
             cols[name] = self.statistic(name)[sel]
         return cols
@@ -282,7 +284,10 @@ class StatsGrid:
 def cell_index(coords: np.ndarray, cuboid: float, z_offset: float = 0.0) -> np.ndarray:
     """Global cell of coordinates: ``floor(c · (1/RES))`` per axis, z measured from ``z_offset``.
 
-    The convention of the shared ray traversal (`mapqual.core.raytrace.cell_index`).
+    The convention of the shared ray traversal (`mapqual.core.raytrace.cell_index`), which
+    assigns the cells rays cross; it is the cuboid index of eval-metrics
+    (`mapqual.core.cuboids.cuboid_cell_index`, ``floor((c − offset) / RES)``) except within
+    one rounding error of a cell boundary when 1/RES is not exact in binary.
     """
     c = np.array(coords, dtype=np.float64)
     c[..., 2] -= z_offset

@@ -70,3 +70,20 @@ def test_corrupt_files(tmp_path, rng):
     np.savez(tmp_path / "other.npz", values=np.zeros(3))
     with pytest.raises(FormatError, match="not a mapqual stats file"):
         load_stats_npz(tmp_path / "other.npz")
+
+
+def test_cells_share_the_cuboid_index_convention(rng):
+    from mapqual.core.cuboids import cuboid_cell_index, cuboid_flat_id
+
+    for cuboid, z_off in ((1.0, 0.0), (0.5, 0.2), (2.0, -1.0)):
+        vs = ViewpointStats(cuboid=cuboid, z_offset=z_off)
+        for o, p in _scans(rng, 2):
+            vs.update_points(o, p)
+        g = vs.result()
+        t = g.to_table()
+        cells = np.column_stack([t["ix"], t["iy"], t["iz"]])
+        np.testing.assert_array_equal(t["index"], cuboid_flat_id(cells))
+        centres = g.centre(cells)
+        np.testing.assert_array_equal(cuboid_cell_index(centres, cuboid, z_off), cells)
+        corners = np.column_stack([t["x"], t["y"], t["z"]])
+        np.testing.assert_array_equal(cuboid_cell_index(corners + 1e-9, cuboid, z_off), cells)
