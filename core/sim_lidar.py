@@ -151,7 +151,10 @@ def load_sensor(spec: str | Path) -> LidarModel:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
-        raise SimulationError(f"{path}: not valid YAML ({err})") from err
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise SimulationError(f"{path}: not valid YAML ({where}{problem})") from err
     return sensor_from_dict(data, str(path))
 
 

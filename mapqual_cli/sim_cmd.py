@@ -205,7 +205,8 @@ def _world_copy_path(bag: Path) -> Path:
 @click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
 @click.option("--range-noise/--no-range-noise", default=True, show_default=True, help="Thesis Table 3.1 range-noise mixture.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed = byte-identical bag).")
-@click.option("--format", "fmt", default="ros2", show_default=True, help="ros2 (MCAP) | ros1 (.bag).")
+@click.option("--format", "fmt", default="ros2", show_default=True, type=click.Choice(["ros2", "ros1"]),
+              help="ros2 (MCAP: NAME.mcap or a bag folder NAME) | ros1 (NAME.bag).")
 @click.option("--cloud-topic", default=None, help="PointCloud2 topic (default per sensor, e.g. /ouster/points).")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Bag: NAME.mcap (bare MCAP), NAME (ROS 2 bag folder) or NAME.bag (ROS 1).")
 def simulate(world_path, sensor, mount_height, experiment, experiment_file, stops, scans_per_stop, speed, yaw_rate, line_length,
@@ -224,6 +225,10 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     from mapqual.core.errors import SimulationError
 
     out = Path(output)
+    if fmt == "ros1" and out.suffix != ".bag":
+        raise SimulationError(f"-o {out}: --format ros1 writes a ROS 1 bag, which must be named *.bag")
+    if fmt == "ros2" and out.suffix == ".bag":
+        raise SimulationError(f"-o {out}: *.bag means a ROS 1 bag; add --format ros1, or name the ROS 2 bag NAME.mcap or NAME (a folder)")
     if out.is_dir() and any(out.iterdir()) and not (out / "metadata.yaml").exists():
         raise SimulationError(f"{out}: exists and is not a ROS 2 bag folder; refusing to replace it (choose a new -o)")
     copy = _world_copy_path(out)

@@ -194,7 +194,11 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
     bad_yaml.write_text("channels: 16\nvertical_fov_deg: [-15, 15]\ncolumns: 512\nmin_range: 0.3\nmax_range: 100\n")
     wp = tmp_path / "wp.txt"
     wp.write_text("0 0\n100 0\n")
+    not_yaml = tmp_path / "broken.yaml"
+    not_yaml.write_text(": bad [\n")
     cases = [
+        (["--sensor", str(not_yaml)], "broken.yaml: not valid YAML (line 1, column 1:"),
+        (["--format", "ros1"], "--format ros1 writes a ROS 1 bag, which must be named *.bag"),
         (["--sensor", str(bad_yaml)], "lacks the field 'rate_hz'"),
         (["--experiment", "waypoints", str(wp)], "is outside the world"),
         (["--experiment", "waypoints"], "needs a FILE"),
@@ -214,3 +218,5 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
         assert code == 1, (extra, err)
         assert message in _error_line(err), extra
         assert not out.exists()
+    code, err = _run(["simulate", "--world", str(world_dir), "-o", str(tmp_path / "x.bag")], capsys)
+    assert code == 1 and "*.bag means a ROS 1 bag; add --format ros1" in _error_line(err)
