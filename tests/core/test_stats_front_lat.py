@@ -3,7 +3,8 @@
 Same duration (so the same number of scans) and the same closest approach: n_obs and
 r_min of the asset's cuboids stay close, while n_Ω and σ_θ are clearly larger for LAT —
 and LAT's map of the asset is better (AHD, computed here independently with SciPy's
-cKDTree from the map and the mesh's reference voxels).
+cKDTree from the map and the mesh's reference voxels, and through eval-metrics' cuboids
+and the stats/metrics join, which must agree).
 """
 import numpy as np
 import pytest
@@ -50,16 +51,15 @@ def front_lat():
     sim = LidarSimulator(world.mesh, "os1-16", mount_height=0.6)
     ref = voxelize_mesh(world.mesh.vertices, world.mesh.triangles, 0.1, bbox=(-3, -3, 0, 3, 3, 3))
     centre, radius = world.asset_centres()[0], world.placements[0].footprint
-    gt = ref.centers(np.argwhere(ref.values > 0.5))
+    gt = ref.centers(np.argwhere(ref.values > 0.5))  # every occupied reference voxel (ground too)
     on_asset = (np.linalg.norm(gt[:, :2] - centre, axis=1) <= radius + 0.05) & (gt[:, 2] > 0.15)
-    gt = gt[on_asset]
-    cells = np.unique(np.floor(gt).astype(np.int64), axis=0)
+    cells = np.unique(np.floor(gt[on_asset]).astype(np.int64), axis=0)
     cells = cells[cells[:, 2] <= 1]  # the layers the 16-beam lidar sees well at these ranges
-    return {k: _run(world, sim, k) for k in ("front", "lat")}, gt, cells
+    return {k: _run(world, sim, k) for k in ("front", "lat")}, gt, cells, ref
 
 
 def test_diversity_statistics_separate_front_and_lat(front_lat):
-    runs, _, cells = front_lat
+    runs, _, cells, _ = front_lat
     assert len(cells) >= 4
     s = {}
     for kind, (_, g) in runs.items():
@@ -77,7 +77,37 @@ def test_diversity_statistics_separate_front_and_lat(front_lat):
 
 
 def test_lat_maps_the_asset_better(front_lat):
-    runs, gt, cells = front_lat
+    runs, gt, cells, _ = front_lat
     ahd = {kind: np.array([_ahd(m, gt, c.astype(float)) for c in cells]) for kind, (m, _) in runs.items()}
     assert np.mean(ahd["lat"]) < 0.6 * np.mean(ahd["front"])
     assert np.median(ahd["lat"]) < np.median(ahd["front"])
+
+
+def test_through_eval_metrics_and_the_join(front_lat):
+    """The same conclusion through eval-metrics' cuboids and the stats/metrics join."""
+    from mapqual.core.cuboids import extract_cuboids
+    from mapqual.core.metrics import evaluate_cuboids
+    from mapqual.core.quality_dataset import join_experiment
+
+    runs, gt, cells, ref = front_lat
+    joined = {}
+    for kind, (m, g) in runs.items():
+        cs = extract_cuboids(m, ref, cuboid=1.0)
+        t = evaluate_cuboids(cs, metrics=("ahd", "l1"))
+        table = {"index": cs.ids, "ix": cs.index[:, 0], "iy": cs.index[:, 1], "iz": cs.index[:, 2],
+                 "set": cs.set_labels, "observed": cs.observed, **t}
+        joined[kind], counts = join_experiment(g.to_table(), table, 1.0, experiment=kind)
+        assert counts["kept_occ"] > 0 and counts["kept_empty"] > 0
+    ahd, n_omega = {}, {}
+    for kind, d in joined.items():
+        key = {(a, b, c): i for i, (a, b, c) in enumerate(zip(d["ix"].tolist(), d["iy"].tolist(), d["iz"].tolist()))}
+        assert all(tuple(c) in key for c in cells.tolist())  # the asset's cuboids: observed, in U_occ
+        rows = [key[tuple(c)] for c in cells.tolist()]
+        assert set(d["set"][rows].tolist()) == {"occ"}
+        ahd[kind], n_omega[kind] = d["quality"][rows], d["n_omega"][rows]
+    assert np.mean(ahd["lat"]) < 0.6 * np.mean(ahd["front"])
+    assert np.median(n_omega["lat"]) >= 3 * np.median(n_omega["front"])
+    # eval-metrics' AHD agrees with the cKDTree computation on these cuboids
+    for kind, (m, _) in runs.items():
+        mine = np.array([_ahd(m, gt, c.astype(float)) for c in cells])
+        np.testing.assert_allclose(ahd[kind], mine, atol=1e-9)
