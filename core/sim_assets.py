@@ -15,6 +15,7 @@ surfaces, and back faces mean "inside"):
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -324,10 +325,25 @@ def grow_tree(seed: int, params: TreeParams = TreeParams()) -> TriMesh:
 
 @functools.lru_cache(maxsize=8)
 def tree_library(count: int = N_TREE_MODELS, seed: int = TREE_LIBRARY_SEED) -> tuple[TriMesh, ...]:
-    """``count`` tree models, deterministic for a seed (cached: growing takes ~0.1 s each)."""
-    if count < 1:
+    """``count`` tree models, deterministic for a seed.
+
+    Growing takes ~0.2-0.4 s per tree, so the library is kept in memory and on disk
+    (`mapqual.core.sim_cache`: ``~/.cache/mapqual``, ``MAPQUAL_CACHE_DIR`` redirects or
+    disables it); the disk entry is keyed by the parameters, the versions and this module's
+    source, so it always equals a fresh growth."""
+    from mapqual.core.sim_cache import cached_meshes
+
+    if isinstance(count, bool) or int(count) != count or count < 1:
         raise SimulationError(f"tree library size must be at least 1; got {count!r}")
-    return tuple(grow_tree(seed * 1000 + i) for i in range(count))
+    count, seed = int(count), int(seed)
+    params = TreeParams()
+
+    def grow() -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(m.vertices, m.triangles) for m in (grow_tree(seed * 1000 + i, params) for i in range(count))]
+
+    parameters = {"count": count, "seed": seed, "tree_params": dataclasses.asdict(params)}
+    meshes = cached_meshes("trees", parameters, grow, source_files=[__file__])
+    return tuple(TriMesh(v, t) for v, t in meshes)
 
 
 def asset_models(asset: str, n_tree_models: int = N_TREE_MODELS, tree_seed: int = TREE_LIBRARY_SEED) -> list[TriMesh]:
