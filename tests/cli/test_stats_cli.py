@@ -124,6 +124,12 @@ def test_test_indicators_matches_scipy(tmp_path, rng):
     assert "| n_obs | 0.67 (2/3)" in md  # two of three experiments carry the expected trend
     for f in ("quality_vs_statistic.png", "quality_by_height.png", "report.json", "dataset.csv", "ratios.csv"):
         assert (tmp_path / "ind" / f).exists()
+    # the same experiments from a --pairs file give the same tests
+    (tmp_path / "pairs.txt").write_text("# stats metrics world\n" + "".join(f"{s.name} {m.name} W\n" for s, m, _, _ in exps))
+    r = run(["test-indicators", "--pairs", str(tmp_path / "pairs.txt"), "-o", str(tmp_path / "ind2"), "--no-plots"])
+    assert r.exit_code == 0, r.output
+    tests2, _ = read_table_csv(tmp_path / "ind2" / "tests.csv")
+    assert tests2["p_value"] == tests["p_value"] and tests2["experiment"] == tests["experiment"]
 
 
 def test_train_and_predict(tmp_path, rng):
@@ -182,6 +188,9 @@ def test_experiment_errors(tmp_path, rng, capsys):
     code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
                           "--occ-metric", "cov@0.8@0.05"], capsys)
     assert code == 1 and "no metric column 'cov@0.8@0.05'" in err
+    (tmp_path / "bad_pairs.txt").write_text(f"{s} {m}\n{s}\n")
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "bad_pairs.txt")], capsys)
+    assert code == 1 and "bad_pairs.txt:2" in err
     code, err = run_main(["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys)
     assert code == 1 and "e.npz" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()
