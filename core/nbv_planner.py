@@ -272,6 +272,7 @@ class NBVPlanner:
         gains = np.zeros(len(cells))
         nvis = vis.sum(axis=1)
         sets = []
+        batch = []  # quality: per-candidate pieces, predicted in one call per set
         for k in range(len(cells)):
             target = np.column_stack([cells[k] + stencil[vis[k], :2], stencil[vis[k], 2]])
             sets.append(target)
@@ -285,7 +286,7 @@ class NBVPlanner:
             flat, inside = G.local(target)
             observed = inside & (n_obs_all[flat] > 0)
             if cfg.policy == "quality":
-                gains[k] = self._quality_gain(G, target, flat, observed, pred, occ_cuboids, rec, sig_all, nom_all)
+                batch.append((k, target, flat, observed, pred))
                 continue
             stat = STAT_POLICIES[cfg.policy]
             if stat == "n_obs":
@@ -297,15 +298,21 @@ class NBVPlanner:
             else:
                 s0 = sig_all[flat]
             gains[k] = float(np.mean(surprisal_gain(stat, s0, pred[stat], observed, geom.sensor_range)))
+        if batch:
+            self._quality_gains(G, batch, occ_cuboids, rec, sig_all, nom_all, gains)
         return gains, nvis, sets
 
-    def _quality_gain(self, G, target, flat, observed, pred, occ_cuboids, rec, sig_all, nom_all) -> float:
-        feats_now = {"n_obs": rec[flat, 0], "r_min": rec[flat, 1], "n_omega": nom_all[flat], "sigma_theta": sig_all[flat],
-                     "z": G.min_corner(target)[:, 2]}
-        feats_new = {"n_obs": pred["n_obs"], "r_min": pred["r_min"], "n_omega": pred["n_omega"],
-                     "sigma_theta": pred["sigma_theta"], "z": feats_now["z"]}
+    def _quality_gains(self, G, batch, occ_cuboids, rec, sig_all, nom_all, gains) -> None:
+        """gains[k] = mean over k's visible cuboids of (normalised quality now − predicted after the view)."""
+        owner = np.concatenate([np.full(len(b[2]), b[0]) for b in batch])
+        flat = np.concatenate([b[2] for b in batch])
+        observed = np.concatenate([b[3] for b in batch])
+        z = np.concatenate([G.min_corner(b[1])[:, 2] for b in batch])
+        feats_new = {f: np.concatenate([b[4][f] for b in batch]) for f in ("n_obs", "r_min", "n_omega", "sigma_theta")}
+        feats_new["z"] = z
+        feats_now = {"n_obs": rec[flat, 0], "r_min": rec[flat, 1], "n_omega": nom_all[flat], "sigma_theta": sig_all[flat], "z": z}
         is_occ = occ_cuboids[flat] if occ_cuboids is not None else np.zeros(len(flat), bool)
-        total = 0.0
+        delta = np.zeros(len(flat))
         for set_name, sel in (("occ", is_occ), ("empty", ~is_occ)):
             if not sel.any():
                 continue
@@ -315,13 +322,15 @@ class NBVPlanner:
                 X0 = np.column_stack([feats_now[f][sel] for f in model.features])
             except KeyError as err:
                 raise ConfigError(f"the quality model uses feature {err.args[0]!r}; the planner knows {sorted(feats_new)}") from None
-            q1 = model.predict_normalized(X1)
-            q0 = np.ones(len(q1))
+            q0 = np.ones(int(sel.sum()))  # unobserved: the worst normalised quality
             obs = observed[sel]
             if obs.any():
                 q0[obs] = model.predict_normalized(X0[obs])
-            total += float(np.sum(q0 - q1))
-        return total / len(flat)
+            delta[sel] = q0 - model.predict_normalized(X1)
+        sums = np.bincount(owner, weights=delta, minlength=len(gains))
+        counts = np.bincount(owner, minlength=len(gains))
+        ks = np.unique(owner)
+        gains[ks] = sums[ks] / counts[ks]
 
     def _apply_expected(self, G: StatsGrid, target: np.ndarray, goal_xy, robot_xy) -> None:
         """The predicted state: one observation of ``target`` from the goal, plus the swept sectors."""

@@ -259,3 +259,55 @@ def test_planner_errors():
     blocked = _ground_from(["#" * 8] * 12)
     with pytest.raises(PlanningError, match="no NBV candidate"):
         NBVPlanner(cfg).plan(grid, stats, (6.5, 4.5, 0.0), ground=blocked)
+
+
+class _Bundle:
+    """The part of a `PredictorBundle` the planner uses."""
+
+    def __init__(self, models):
+        self.models = models
+
+    def predictor(self, group, set_name):
+        return self.models[set_name]
+
+
+def test_quality_gain_is_the_mean_predicted_improvement(rng):
+    from mapqual.core.predictor import QualityPredictor
+    from mapqual.core.stats_grid import predicted_statistics, swept_sector_mask
+
+    ground, grid, stats, cfg = _open_scene()
+    X = np.column_stack([rng.integers(1, 30, 400), rng.uniform(0.5, 10, 400), rng.integers(1, 32, 400), rng.uniform(0, 0.8, 400)])
+    models = {s: QualityPredictor(n_estimators=4, random_state=1).fit(X, w * X[:, 1] - X[:, 0] + rng.normal(0, 0.1, 400))
+              for s, w in (("occ", 0.3), ("empty", 1.0))}
+    for _ in range(30):
+        add_observation(stats, np.unique(rng.integers(0, stats.shape, size=(6, 3)), axis=0), np.array([3.0, 3.0, 0.6]))
+    grid.values[50:52, 30:32, 5] = 0.5  # p = 0.62: occupied (cuboid (5, 3, 0) uses the occ model) but not blocking
+    cfg.policy = "quality"
+    robot = (6.5, 4.5)
+    st = NBVPlanner(cfg, _Bundle(models)).plan(grid, stats, (*robot, 0.0), ground=ground).steps[0]
+    cells = np.column_stack([st.candidates["ix"], st.candidates["iy"]])
+    sten, vis = visible_cuboids(blocking_mask(grid), 0.1, cells, cfg.sensor, 1.0, 0.0, (0, 11, 0, 7, 0, 2))
+    checked_occ = False
+    for i in range(0, len(cells), 15):
+        c = cells[i]
+        t = np.array([(c[0] + o[0], c[1] + o[1], o[2]) for o in sten[vis[i]]])
+        origin = np.array([c[0] + 0.5, c[1] + 0.5, 0.6])
+        pred = predicted_statistics(stats, t, origin, swept_sector_mask(stats.centre(t), robot, origin[:2], 32))
+        is_occ = np.all(t == (5, 3, 0), axis=1)
+        checked_occ |= bool(is_occ.any())
+        x1 = np.column_stack([pred["n_obs"], pred["r_min"], pred["n_omega"], pred["sigma_theta"]])
+        idx = tuple(t.T)
+        n0 = stats.n_obs[idx]
+        x0 = np.column_stack([n0, stats.r_min[idx], stats.n_omega[idx], stats.sigma_theta[idx]])
+        gains = np.empty(len(t))
+        for name, sel in (("occ", is_occ), ("empty", ~is_occ)):
+            if not sel.any():
+                continue
+            m = models[name]
+            q0 = np.ones(sel.sum())  # unobserved: the worst normalised quality
+            obs = n0[sel] > 0
+            if obs.any():
+                q0[obs] = m.predict_normalized(x0[sel][obs])
+            gains[sel] = q0 - m.predict_normalized(x1[sel])
+        assert st.candidates["gain"][i] == pytest.approx(np.mean(gains), rel=1e-9, abs=1e-12)
+    assert checked_occ
