@@ -185,9 +185,10 @@ def file_record(path: Path) -> Record | None:
 def _folder_kind(folder: Path, names: set[str]) -> str | None:
     for sig, kind in SIGNATURES:
         if sig in names:
-            if kind == "study":
-                rec = file_record(folder / sig)
-                kind = COMMAND_KINDS.get(rec.subcommand, "study") if rec else "study"
+            if kind == "study":  # which study: the command in study.json's or summary.json's provenance
+                recs = [file_record(folder / n) for n in (sig, "summary.json") if n in names]
+                cmds = [r.subcommand for r in recs if r is not None and r.subcommand in COMMAND_KINDS]
+                kind = COMMAND_KINDS[cmds[0]] if cmds else "study"
             if kind == "demo" and (rf.read_json(folder / sig) or {}).get("format") != "mapqual-demo":
                 continue
             return kind

@@ -21,7 +21,8 @@ SMALL_TABLE_KINDS = {"nbv", "explore", "degrade", "policies", "study", "other", 
 MAX_TABLE_ROWS = 15
 MAX_TABLE_COLUMNS = 12
 # tables better seen as the folder's figures, or too long to be useful as a first rows excerpt
-SKIP_TABLES = {"predictor": {"confusion.csv", "spearman.csv"}, "indicators": {"dataset.csv"}}
+SKIP_TABLES = {"predictor": {"confusion.csv", "spearman.csv"}, "indicators": {"dataset.csv"},
+               "degrade": {"curves.csv", "precision_recall.csv", "sensitivity.csv"}, "policies": {"runs.csv", "curves.csv"}}
 
 
 def _fmt(v) -> str:
