@@ -227,7 +227,7 @@ class BagScanSource:
         return pipe.finish(stamp, T, pts, inplace=True)
 
     def __iter__(self) -> Iterator[Scan]:
-        from mapqual.formats.scan_filters import ScanPipeline
+        from mapqual.formats.scan_filters import NOTE_WINDOW, ScanPipeline, outside_window_note
 
         o = self.options
         self.summary = IngestSummary()
@@ -245,11 +245,13 @@ class BagScanSource:
             cloud_topic = self.cloud_topic
             pending: deque = deque()
             index = -1
+            in_window = 0
             for topic, log_t, msgtype, raw in bag.messages([cloud_topic, *feeders], None, stop):
                 if topic == cloud_topic:
                     index += 1
                     if (start is not None and log_t < start) or (end is not None and log_t > end):
                         continue
+                    in_window += 1
                     msg = bag.deserialize(raw, msgtype, topic)
                     n_all = int(msg.height) * int(msg.width)
                     pipe.read(n_all)
@@ -271,6 +273,9 @@ class BagScanSource:
                 scan = self._process(pipe, pose_at, *pending.popleft())
                 if scan is not None:
                     yield scan
+            note = outside_window_note(self._count, in_window, o)
+            if note:
+                self._note(NOTE_WINDOW, note)
         finally:
             bag.close()
         if self.summary.scans_kept == 0 and self.summary.scans_read > 0:

@@ -108,6 +108,7 @@ class FolderSource:
         validate_options(self.options)
         self.frame_id = self.options.fixed_frame
         self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}  # reason -> message, printed in the summary
         if not self.path.is_dir():
             raise FormatError(f"{self.path}: not a folder")
         self.files = list_clouds(self.path)
@@ -143,10 +144,11 @@ class FolderSource:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.formats.clouds import merge_stations, read_cloud
-        from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
+        from mapqual.formats.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
 
         opts = self.options
         self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}
         pipe = ScanPipeline(opts, self.summary, self.frame_id)
         t0 = int(self.stamps_ns[0])
         for i, path in enumerate(self.files):
@@ -168,6 +170,9 @@ class FolderSource:
                 pipe.drop(DROP_EMPTY, 0)
                 continue
             yield pipe.finish(stamp, T, station.points, extra={"file": path.name})
+        note = outside_window_note(len(self.files), self.summary.scans_read, opts)
+        if note:
+            self.notes[NOTE_WINDOW] = note
 
 
 def open_folder_source(path: Path, options: IngestOptions) -> FolderSource:

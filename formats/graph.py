@@ -258,16 +258,18 @@ class GraphSource:
         self.frame_id = self.options.fixed_frame
         self.graph = read_graph(self.path)
         self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}  # reason -> message, printed in the summary
 
     def __len__(self) -> int:
         return len(self.graph.nodes)
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.core.transforms import quat_to_matrix
-        from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
+        from mapqual.formats.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
 
         opts = self.options
         self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}
         pipe = ScanPipeline(opts, self.summary, self.frame_id)
         for i, node in enumerate(self.graph.nodes):
             stamp = i * NOMINAL_PERIOD_NS
@@ -290,6 +292,9 @@ class GraphSource:
                 pipe.drop(DROP_EMPTY, 0)
                 continue
             yield pipe.finish(stamp, T, pts, points_in_fixed=True, extra=scan.extra)
+        note = outside_window_note(len(self.graph.nodes), self.summary.scans_read, opts)
+        if note:
+            self.notes[NOTE_WINDOW] = note
 
 
 def open_graph_source(path: Path, options: IngestOptions) -> GraphSource:

@@ -36,6 +36,15 @@ DROP_MOTION = "motion filter"
 DROP_EMPTY = "empty"
 DROP_NO_TRANSFORM = "no transform"
 POINTS_NO_RETURN = "no return"
+NOTE_WINDOW = "outside --start/--end"
+
+
+def outside_window_note(total: int, in_window: int, options) -> str | None:
+    """The summary note for the scans a ``--start/--end`` window skipped (None without one)."""
+    n = int(total) - int(in_window)
+    if (options.start is None and options.end is None) or n <= 0:
+        return None
+    return f"{n} of {int(total)} scans lie outside --start/--end and were not read"
 
 
 def validate_options(options) -> None:

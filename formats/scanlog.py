@@ -261,6 +261,7 @@ class ScanLog:
             logging.getLogger("mapqual.ingest").warning(
                 "%s: a scan log already holds posed scans in %r; %s ignored", self.path, self.frame_id, ", ".join(ignored))
         self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}
 
     def __len__(self) -> int:
         return int(self.meta.get("scans", 0))
@@ -308,9 +309,10 @@ class ScanLog:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.core.transforms import make_pose
-        from mapqual.formats.scan_filters import DROP_EMPTY, ScanPipeline
+        from mapqual.formats.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
 
         self.summary = IngestSummary()
+        self.notes = {}
         pipe = ScanPipeline(self.options, self.summary, fixed_frame=self.frame_id)
         plain = pipe.align is None and pipe.sigma_pos == 0 and pipe.sigma_rot == 0
         needs_pose = self.options.motion_filter or self.options.max_yaw_rate is not None or not plain
@@ -331,6 +333,9 @@ class ScanLog:
                 yield Scan(t, p, q, pts, self.frame_id)
             else:
                 yield pipe.finish(t, T, pts, points_in_fixed=True, inplace=True)
+        note = outside_window_note(len(self), self.summary.scans_read, self.options)
+        if note:
+            self.notes[NOTE_WINDOW] = note
 
 
 def open_scanlog(path: str | Path, options: IngestOptions | None = None) -> ScanLog:

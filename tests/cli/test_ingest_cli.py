@@ -57,6 +57,21 @@ def test_ingest_bag_to_scanlog(tmp_path):
     assert "ingest" in meta["provenance"]["command"] or meta["provenance"]["command"]
 
 
+def test_window_summary_accounts_for_every_scan(tmp_path):
+    """--start/--end: the scans read are those in the window (hand-counted: clouds at
+    1.0 + k/10 s, window [1.25, 1.55] s -> k = 3, 4, 5), the rest are named in a note."""
+    bag = make_bag(tmp_path / "run.mcap")
+    out = tmp_path / "win.mcap"
+    r = run(["ingest", str(bag), "-o", str(out), "--cloud-topic", "/points", "--start", "0.25", "--end", "0.55"])
+    assert r.exit_code == 0, r.output
+    assert [s.stamp_ns for s in ScanLog(out)] == [S + k * S // 10 for k in (3, 4, 5)]
+    text = " ".join(r.output.replace("│", " ").split())  # the table wraps long cells
+    assert "note (outside --start/--end)" in text and "5 of 8 scans lie outside --start/--end and were not read" in text
+    meta = read_scanlog_meta(out)
+    assert meta["ingest_summary"]["scans_read"] == 3
+    assert meta["notes"] == {"outside --start/--end": "5 of 8 scans lie outside --start/--end and were not read"}
+
+
 def test_summary_table_and_noise_options(tmp_path):
     bag = make_bag(tmp_path / "run.mcap")
     out = tmp_path / "noisy.mcap"

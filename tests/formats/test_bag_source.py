@@ -147,6 +147,8 @@ def test_start_end_every(tmp_path):
     window = [S + k * S // 10 + S // 20 for k in range(10) if 1.2 <= 1 + k / 10 + 0.05 <= 1.75]
     assert stamps == window[::2]
     assert src.summary.dropped == {"--every": len(window) - len(window[::2])}
+    assert src.summary.scans_read == len(window)
+    assert src.notes["outside --start/--end"] == f"{10 - len(window)} of 10 scans lie outside --start/--end and were not read"
 
 
 def test_odom_pose_source_chains_child_frame(tmp_path):

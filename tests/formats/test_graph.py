@@ -130,6 +130,7 @@ def test_source_options_every_start_end(tmp_path, rng):
     assert src.summary.scans_read == 6 and src.summary.scans_kept == 3
     src = GraphSource(f, IngestOptions(start=0.15, end=0.45))  # nominal 0.1 s per node
     assert [s.stamp_ns for s in src] == [200_000_000, 300_000_000, 400_000_000]
+    assert src.notes["outside --start/--end"].startswith("3 of 6 scans lie outside")
 
 
 def test_log_parsing_rules_and_errors(tmp_path):

@@ -124,8 +124,10 @@ def test_scanlog_source_filters_and_transform(tmp_path):
     np.testing.assert_allclose(moved[4].points, scans[4].points.astype(float) @ A[:3, :3].T + A[:3, 3], atol=1e-4)
     np.testing.assert_allclose(moved[4].origin, A[:3, :3] @ scans[4].origin + A[:3, 3], atol=1e-9)
     # windows are relative to the first scan
-    win = list(open_scan_source(p, IngestOptions(start=0.15, end=0.35)))
+    src = open_scan_source(p, IngestOptions(start=0.15, end=0.35))
+    win = list(src)
     assert [s.stamp_ns for s in win] == [s.stamp_ns for s in scans[2:4]]
+    assert src.notes == {"outside --start/--end": "4 of 6 scans lie outside --start/--end and were not read"}
 
 
 @pytest.mark.parametrize("frame", ["map", "world_x", "ab"])
