@@ -1,5 +1,7 @@
 """Trajectory text files: TUM (``t x y z qx qy qz qw``) and KITTI (12 numbers per line).
 
+Writers print the shortest text that reads back to the same float64 (lossless round trip).
+
 TUM: one pose per line, time in seconds (parsed exactly to integer nanoseconds, no float
 rounding), position, quaternion x y z w; ``#`` comments and blank lines are skipped.
 KITTI: one row-major 3x4 matrix ``[R | t]`` per line; times come from an optional times file
@@ -184,7 +186,7 @@ def write_tum(path: str | Path, traj: Trajectory, provenance: dict | None = None
             fh.write(f"# {json.dumps(provenance, default=str)}\n")
         fh.write("# timestamp tx ty tz qx qy qz qw\n")
         for t, p, q in zip(traj.stamps_ns, traj.positions, traj.quats):
-            fh.write(format_seconds(t) + " " + " ".join(f"{v:.9g}" for v in (*p, *q)) + "\n")
+            fh.write(format_seconds(t) + " " + " ".join(repr(float(v)) for v in (*p, *q)) + "\n")  # lossless
     return path
 
 
@@ -193,7 +195,7 @@ def write_kitti(path: str | Path, traj: Trajectory, times_path: str | Path | Non
     path = Path(path)
     with atomic_path(path) as tmp, open(tmp, "w") as fh:
         for T in traj.matrices():
-            fh.write(" ".join(f"{v:.9e}" for v in T[:3].ravel()) + "\n")
+            fh.write(" ".join(repr(float(v)) for v in T[:3].ravel()) + "\n")  # shortest lossless text
     if times_path is not None:
         if traj.stamps_ns is None:
             raise FormatError(f"{times_path}: the trajectory has no times to write")

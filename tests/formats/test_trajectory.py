@@ -66,8 +66,8 @@ def test_tum_round_trip(tmp_path, rng):
     tr = Trajectory(st.astype(np.int64), rng.normal(size=(20, 3)) * 100, q)
     back = read_tum(write_tum(tmp_path / "t.txt", tr, provenance={"producer": "test"}))
     assert back.stamps_ns.tolist() == st.tolist()
-    np.testing.assert_allclose(back.positions, tr.positions, rtol=1e-8)
-    np.testing.assert_allclose(np.abs(np.sum(back.quats * q, axis=1)), 1, atol=1e-8)
+    np.testing.assert_array_equal(back.positions, tr.positions)  # lossless text
+    np.testing.assert_allclose(back.quats, q, rtol=0, atol=2e-16)  # unit quaternions, renormalised on reading
 
 
 def test_kitti_read_hand_written_and_times(tmp_path):
@@ -102,7 +102,7 @@ def test_kitti_round_trip(tmp_path):
     tr = Trajectory.from_matrices(mats, [1, 2, 3])
     write_kitti(tmp_path / "p.txt", tr, tmp_path / "times.txt")
     back = read_kitti(tmp_path / "p.txt", tmp_path / "times.txt")
-    np.testing.assert_allclose(back.matrices(), mats, atol=1e-8)
+    np.testing.assert_allclose(back.matrices(), mats, rtol=0, atol=1e-14)  # lossless text; matrix<->quaternion rounding only
     assert back.stamps_ns.tolist() == [1, 2, 3]
     with pytest.raises(FormatError, match="expected tum:FILE or kitti:FILE"):
         read_trajectory("euroc:x.csv")
