@@ -145,9 +145,10 @@ def image_ok(path: Path) -> bool:
     return False
 
 
-def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
-    """Pipe tables of a markdown text: ``[(header, rows)]`` (separator lines dropped)."""
-    tables, block = [], []
+def markdown_tables(text: str) -> tuple[list[tuple[str, list[str], list[list[str]]]], list[str]]:
+    """Pipe tables of a markdown text as ``[(heading above it, header, rows)]`` (separator lines
+    dropped), and the text lines that are neither tables nor headings."""
+    tables, block, prose, heading = [], [], [], ""
     for line in [*text.splitlines(), ""]:
         s = line.strip()
         if s.startswith("|") and s.endswith("|") and len(s) > 1:
@@ -155,9 +156,13 @@ def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
             continue
         if len(block) >= 2:
             body = [r for r in block[1:] if not all(set(c) <= set(":- ") for c in r)]
-            tables.append((block[0], body))
+            tables.append((heading, block[0], body))
         block = []
-    return tables
+        if s.startswith("#"):
+            heading = s.lstrip("#").strip()
+        elif s:
+            prose.append(s)
+    return tables, prose
 
 
 def human_size(n: int) -> str:

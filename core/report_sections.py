@@ -84,8 +84,10 @@ def _markdown(s: Section) -> None:
                 text = f.read_text(errors="replace")
             except OSError:
                 continue
-            for i, (head, rows) in enumerate(rf.markdown_tables(text)):
-                s.tables.append(Table(f"{f.name}" + (f" ({i + 1})" if i else ""), head, rows, source=f.name))
+            tables, prose = rf.markdown_tables(text)
+            for i, (heading, head, rows) in enumerate(tables):
+                note = " ".join(prose)[:600] if i == 0 else ""
+                s.tables.append(Table(f"{f.name} — {heading}" if heading else f.name, head, rows, note, f.name))
 
 
 def _small_tables(s: Section) -> None:
@@ -115,13 +117,14 @@ def _number(text: str):
 
 def _summary_facts(s: Section) -> None:
     """Top-level scalars of a result folder's summary JSON (goal, policy, counts, ...)."""
-    if s.facts or s.kind in ("world", "recording", "demo"):
+    if s.kind in ("world", "recording", "demo", "map", "reference", "stats", "prediction"):
         return
+    known = {k for k, _ in s.facts}
     for f in s.files:
         if f.name in SUMMARY_JSON:
             data = rf.read_json(f) or {}
             for k, v in data.items():
-                if k in ("provenance", "parameters", "versions") or len(s.facts) >= 20:
+                if k in ("provenance", "parameters", "versions", "producer") or k.replace("_", " ") in known or len(s.facts) >= 20:
                     continue
                 if isinstance(v, (str, int, float, bool)) or (isinstance(v, list) and len(v) <= 6
                                                               and all(isinstance(x, (int, float, str)) for x in v)):

@@ -36,6 +36,7 @@ td.num { text-align:right; font-variant-numeric:tabular-nums; }
 .figs { display:flex; flex-wrap:wrap; gap:12px; }
 figure { margin:0; border:1px solid var(--line); border-radius:4px; padding:6px; background:#fff; max-width:100%; }
 figure img { display:block; max-width:min(600px, 100%); height:auto; }
+figure.wide { flex-basis:100%; } figure.wide img { max-width:100%; }
 figcaption { font-size:12px; color:var(--muted); margin-top:4px; }
 pre { background:#f1f3f6; border:1px solid var(--line); border-radius:4px; padding:8px 10px; overflow-x:auto; font-size:12.5px; }
 code, pre { font-family:ui-monospace,Menlo,Consolas,monospace; }
@@ -69,6 +70,26 @@ def _table(headers: list[str], rows: list[list[str]], cls: str = "") -> str:
     return "\n".join(out)
 
 
+WIDE_PX = 1000  # pictures wider than this get the whole width of the page
+
+
+def _png_size(fig) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, or None."""
+    if fig.mime != "image/png":
+        return None
+    try:
+        if fig.data is not None:
+            head = fig.data[:24]
+        else:
+            with open(fig.path, "rb") as fh:
+                head = fh.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
 def _data_uri(fig) -> str | None:
     data = fig.data
     if data is None:
@@ -90,7 +111,10 @@ def _figure(fig, root: Path) -> str:
         except ValueError:
             where = str(fig.path)
     cap = _e(fig.caption) + (f" — <code>{_e(where)}</code>" if where else "")
-    return f'<figure><img alt="{_e(fig.caption)}" src="{uri}"><figcaption>{cap}</figcaption></figure>'
+    size = _png_size(fig)
+    dims = f' width="{size[0]}" height="{size[1]}"' if size else ""
+    wide = ' class="wide"' if size and size[0] > WIDE_PX else ""
+    return f'<figure{wide}><img alt="{_e(fig.caption)}"{dims} src="{uri}"><figcaption>{cap}</figcaption></figure>'
 
 
 def _commands(report) -> str:
