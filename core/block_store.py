@@ -73,6 +73,12 @@ def local_index(kx, ky, kz):
     return _spread3(kx & _M) | (_spread3(ky & _M) << 1) | (_spread3(kz & _M) << 2)
 
 
+_MX = np.array([_spread3.py_func(v) for v in range(EDGE)], np.int64)  # Morton bits of local x
+_MY = _MX << 1
+_MZ = _MX << 2
+WINDOW_MAX = 96  # blocks per axis of the per-scan lookup window (77 m at 0.1 m)
+
+
 @njit(cache=True, inline="always")
 def _local_xyz(li):
     x = (li & 1) | ((li >> 2) & 2) | ((li >> 4) & 4)
@@ -82,13 +88,16 @@ def _local_xyz(li):
 
 
 @njit(cache=True)
-def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax):
+def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax,
+                   wlo, wdim, wslot, wstamp):
     """Insert one scan into the blocks partition p owns, as OctoMap's insertPointCloud.
 
     Pass 0 applies the hits (end keys of points within range), pass 1 walks every ray
     (`octomap_ray_start`/`octomap_ray_next`) and applies the misses; a voxel already
     updated in this scan is skipped, so each voxel changes once and occupied wins. Per
     voxel: OctoMap's updateNode early return at the clamps, then updateNodeLogOdds.
+    Block slots are looked up through a per-scan window (a dense block box around the
+    scan, entries valid when stamped with this scan) before the hash table.
     Returns 1 when the block pool is full (the caller grows it and replays), else 0.
     """
     pm = P - 1
@@ -124,15 +133,26 @@ def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, val
                 if ((bx + by + bz) & pm) == p:
                     code = bx | (by << 13) | (bz << 26)
                     if code != last:
-                        slot = _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, nb_cap)
-                        if slot < 0:
-                            return 1
+                        ix = bx - wlo[0]
+                        iy = by - wlo[1]
+                        iz = bz - wlo[2]
+                        inwin = 0 <= ix < wdim[0] and 0 <= iy < wdim[1] and 0 <= iz < wdim[2]
+                        wi = (ix * wdim[1] + iy) * wdim[2] + iz
+                        if inwin and wstamp[wi] == stamp:
+                            slot = np.int64(wslot[wi])
+                        else:
+                            slot = _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, nb_cap)
+                            if slot < 0:
+                                return 1
+                            if inwin:
+                                wslot[wi] = slot
+                                wstamp[wi] = stamp
+                            if bstamp[p, slot] != stamp:  # first touch of this block in this scan
+                                bstamp[p, slot] = stamp
+                                for w in range(VOXELS // 64):
+                                    masks[p, slot, w] = 0
                         last = code
-                        if bstamp[p, slot] != stamp:  # first touch of this block in this scan
-                            bstamp[p, slot] = stamp
-                            for w in range(VOXELS // 64):
-                                masks[p, slot, w] = 0
-                    li = local_index(kx, ky, kz)
+                    li = _MX[kx & _M] | _MY[ky & _M] | _MZ[kz & _M]
                     w = li >> 6
                     bit = np.uint64(1) << np.uint64(li & 63)
                     m = masks[p, slot, w]
@@ -158,10 +178,11 @@ def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, val
 
 
 @njit(cache=True, parallel=True)
-def _map_scan(P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax, status):
+def _map_scan(P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp, hit, miss, cmin, cmax,
+              wlo, wdim, wslot, wstamp, status):
     for p in prange(P):
         status[p] = _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, bstamp, stamp,
-                                   hit, miss, cmin, cmax)
+                                   hit, miss, cmin, cmax, wlo, wdim, wslot, wstamp)
 
 
 @njit(cache=True)
@@ -246,6 +267,8 @@ class BlockStore:
         self._stamp = 0
         self._status = np.zeros(P, np.int64)
         self.replays = 0  # scans replayed after a pool ran out (diagnostics)
+        self._wslot = np.zeros(0, np.int32)  # per-scan block window (entries valid when stamped)
+        self._wstamp = np.zeros(0, np.int64)
 
     @property
     def num_blocks(self) -> int:
@@ -289,9 +312,10 @@ class BlockStore:
                 self._bstamp, np.int64(0), np.float32(hit), np.float32(miss), np.float32(cmin), np.float32(cmax))
         self._stamp += 1
         self.reserve(max(64, int(self._nblk.max()) // 4))
+        win = self._window(o, pts, res)
         while True:
             args = args[:4] + (self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
-                               self._bstamp, np.int64(self._stamp)) + args[12:]
+                               self._bstamp, np.int64(self._stamp)) + args[12:16] + win
             if self.partitions == 1:  # no thread-pool round trip for one partition
                 self._status[0] = _map_partition(0, 1, *args)
             else:
@@ -300,6 +324,26 @@ class BlockStore:
                 return
             self.replays += 1
             self.reserve(max(1024, self._cap))  # a pool ran out: grow and replay (idempotent)
+
+    def _window(self, o, pts, res):
+        """Block box of the scan (origin and points), at most WINDOW_MAX blocks per axis around the origin."""
+        rf = 1.0 / float(res)
+        ko = (np.floor(o.astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+        if len(pts):
+            lo = (np.floor(pts.min(axis=0).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+            hi = (np.floor(pts.max(axis=0).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+            lo, hi = np.minimum(lo, ko), np.maximum(hi, ko)
+        else:
+            lo = hi = ko
+        half = WINDOW_MAX // 2
+        lo = np.maximum(lo - 1, ko - half)
+        hi = np.minimum(hi + 1, ko + half)
+        dim = (hi - lo + 1).astype(np.int64)
+        n = int(np.prod(dim))
+        if self._wslot.size < n:
+            self._wslot = np.zeros(n, np.int32)
+            self._wstamp = np.zeros(n, np.int64)
+        return (lo.astype(np.int64), dim, self._wslot, self._wstamp)
 
     def counts(self) -> dict:
         """Known voxels, occupied (log-odds > 0, p > 0.5) and free."""

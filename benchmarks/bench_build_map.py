@@ -1,0 +1,190 @@
+"""Benchmark: `mapqual build-map --engine native` vs OctoMap (pyoctomap, lazy_eval) on the same scans.
+
+Scene: a 60 × 60 m world at 0.1 m — ground plane, 4 m walls and 60 bare "trees" (tapered
+trunks with tilted branches) — ray-cast with open3d by an OS1-16-like sensor (16 channels
+over −22.5..+22.5°, 512 columns, 0.3 m min range, 8 mm range noise) 0.6 m above the ground,
+500 scans along a random smooth path; max range 20 m. Both engines insert the same float32
+scans; the maps are compared voxel by voxel (keys and log-odds bits). Also: dense-grid
+export, ``.ot`` write/read times of mapqual vs pyoctomap, and memory.
+
+    python benchmarks/bench_build_map.py [--scans 500] [--threads 2] [--peer-scans N] [--repeat 3]
+
+The native engine runs ``--repeat`` times (median reported, best shown); OctoMap runs once
+on the first ``--peer-scans`` scans (default all): its points/s is per point, so a subset
+still gives a fair ratio, and the identity check then uses those scans. CPU seconds are
+printed beside wall seconds because a shared machine's load distorts wall time.
+"""
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def tree_scene(rng, size=60.0, trees=60, wall=4.0):
+    import open3d as o3d
+
+    meshes = []
+    ground = o3d.geometry.TriangleMesh.create_box(size, size, 0.2)
+    ground.translate((-size / 2, -size / 2, -0.2))
+    meshes.append(ground)
+    for x0, y0, sx, sy in ((-size / 2, -size / 2, size, 0.2), (-size / 2, size / 2 - 0.2, size, 0.2),
+                           (-size / 2, -size / 2, 0.2, size), (size / 2 - 0.2, -size / 2, 0.2, size)):
+        w = o3d.geometry.TriangleMesh.create_box(sx, sy, wall)
+        w.translate((x0, y0, 0))
+        meshes.append(w)
+    for _ in range(trees):
+        c = rng.uniform(-size / 2 + 2, size / 2 - 2, 2)
+        h = rng.uniform(4, 8)
+        r = rng.uniform(0.12, 0.3)
+        trunk = o3d.geometry.TriangleMesh.create_cone(r, h, resolution=10)
+        trunk.translate((c[0], c[1], 0))
+        meshes.append(trunk)
+        for _ in range(rng.integers(3, 7)):
+            branch = o3d.geometry.TriangleMesh.create_cone(r * 0.4, rng.uniform(1.0, 2.5), resolution=6)
+            tilt, yaw = rng.uniform(0.5, 1.2), rng.uniform(0, 2 * np.pi)
+            R = o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)) @ o3d.geometry.get_rotation_matrix_from_xyz((0, tilt, 0))
+            branch.rotate(R, center=(0, 0, 0))
+            branch.translate((c[0], c[1], rng.uniform(1.5, h * 0.8)))
+            meshes.append(branch)
+    scene = o3d.t.geometry.RaycastingScene()
+    for m in meshes:
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+    return scene
+
+
+def os1_16_scans(scene, n_scans, rng, size=60.0, height=0.6, min_range=0.3):
+    """(origin float64 (3,), points float32 (N, 3)) per scan, in the ring-major order of a driver."""
+    import open3d as o3d
+
+    el = np.deg2rad(np.linspace(22.5, -22.5, 16))
+    az = -2 * np.pi * np.arange(512) / 512
+    E, A = np.meshgrid(el, az, indexing="ij")
+    dirs = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
+    pos = np.zeros(2)
+    heading = rng.uniform(0, 2 * np.pi)
+    scans = []
+    for _ in range(n_scans):
+        heading += rng.normal(0, 0.15)
+        if np.any(np.abs(pos + 0.15 * np.array([np.cos(heading), np.sin(heading)])) > size / 2 - 5):
+            heading += np.pi / 2
+        pos = pos + 0.15 * np.array([np.cos(heading), np.sin(heading)])
+        o = np.array([pos[0], pos[1], height])
+        Rz = np.array([[np.cos(heading), -np.sin(heading), 0], [np.sin(heading), np.cos(heading), 0], [0, 0, 1]])
+        d = dirs @ Rz.T
+        rays = np.hstack([np.broadcast_to(o, d.shape), d]).astype(np.float32)
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        ok = np.isfinite(t) & (t > min_range)
+        r = t[ok] + rng.normal(0, 0.008, ok.sum())
+        scans.append((o, (o + d[ok] * r[:, None]).astype(np.float32)))
+    return scans
+
+
+def rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def timed(fn):
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scans", type=int, default=500)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--peer-scans", type=int, default=None, help="time OctoMap on the first N scans only")
+    ap.add_argument("--repeat", type=int, default=3, help="native runs (median reported)")
+    ap.add_argument("--res", type=float, default=0.1)
+    ap.add_argument("--max-range", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=7)
+    args = ap.parse_args()
+
+    import pyoctomap
+
+    from mapqual.core.mapper import OccupancyMapper
+    from mapqual.formats import octomap_io
+
+    rng = np.random.default_rng(args.seed)
+    scans, t_scene, _ = timed(lambda: os1_16_scans(tree_scene(rng), args.scans, rng))
+    npts = sum(len(p) for _, p in scans)
+    print(f"scene: {len(scans)} scans, {npts:,} points ({npts / len(scans):.0f}/scan), ray-cast in {t_scene:.1f} s")
+
+    def build(scan_list, threads):
+        m = OccupancyMapper(res=args.res, max_range=args.max_range, threads=threads)
+        for o, p in scan_list:
+            m.insert_points(p, o)
+        return m
+
+    build(scans[:3], args.threads)  # numba: load the compiled kernels
+    rss0 = rss_mb()
+    runs = [timed(lambda: build(scans, args.threads)) for _ in range(max(1, args.repeat))]
+    m = runs[-1][0]
+    walls = [r[1] for r in runs]
+    t_native = statistics.median(walls)
+    cpu_native = statistics.median(r[2] for r in runs)
+    counts = m.counts()
+    print(f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, {cpu_native:.2f} s CPU), "
+          f"{npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; map structure {m.memory_bytes() / 2**20:.0f} MiB "
+          f"({m.store.num_blocks:,} blocks of 8³), peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})")
+    one, t_one, _ = timed(lambda: build(scans, 1))
+    print(f"native (1 thread): {t_one:.2f} s, {npts / t_one:,.0f} points/s")
+
+    n_peer = len(scans) if args.peer_scans is None else min(args.peer_scans, len(scans))
+    peer_pts = sum(len(p) for _, p in scans[:n_peer])
+
+    def peer():
+        tree = pyoctomap.OcTree(args.res)
+        for o, p in scans[:n_peer]:
+            tree.insertPointCloud(p.astype(np.float64), o, args.max_range, True, False)
+        tree.updateInnerOccupancy()
+        return tree
+
+    rss1 = rss_mb()
+    tree, t_peer, cpu_peer = timed(peer)
+    print(f"pyoctomap (lazy_eval, 1 thread): {n_peer} scans in {t_peer:.2f} s wall ({cpu_peer:.2f} s CPU), "
+          f"{peer_pts / t_peer:,.0f} points/s; tree memoryUsage {tree.memoryUsage() / 2**20:.0f} MiB, "
+          f"peak RSS {rss_mb():.0f} MiB (+{max(rss_mb() - rss1, 0):.0f})")
+    r_wall = (npts / t_native) / (peer_pts / t_peer)
+    r_cpu = (npts / cpu_native) / (peer_pts / cpu_peer)
+    print(f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
+          f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x")
+
+    ref = m if n_peer == len(scans) else build(scans[:n_peer], args.threads)
+    k, v = ref.to_octree_nodes()
+    ot_peer = bytes(tree.write())
+    leaves = octomap_io.parse_octree_bytes(ot_peer, "pyoctomap")
+    a, b = np.lexsort(k.T[::-1]), np.lexsort(leaves.keys.T[::-1])
+    same = len(k) == len(leaves) and np.array_equal(k[a], leaves.keys[b]) and np.array_equal(v[a].view(np.uint32), leaves.values[b].view(np.uint32))
+    print(f"maps identical (keys and log-odds bits, {len(k):,} voxels, {n_peer} scans): {same}")
+
+    g, t_dense, _ = timed(m.to_grid)
+    _, t_dense_peer, _ = timed(lambda: octomap_io.parse_octree_bytes(bytes(tree.write()), "pyoctomap").to_grid())
+    print(f"dense grid export {g.shape} ({g.values.nbytes / 2**20:.0f} MiB): native {t_dense:.2f} s; "
+          f"from OctoMap (write + mapqual parse + expand; pyoctomap has no dense export) {t_dense_peer:.2f} s "
+          f"(RATIO {t_dense_peer / t_dense:.1f}x)")
+
+    with tempfile.TemporaryDirectory() as td:
+        mine, theirs = Path(td) / "mine.ot", Path(td) / "peer.ot"
+        _, t_w, _ = timed(lambda: octomap_io.write_ot(mine, ref.to_octree_nodes(), res=args.res))
+        _, t_wp, _ = timed(lambda: tree.write(str(theirs)))
+        _, t_r, _ = timed(lambda: octomap_io.read_octree_leaves(theirs))
+        _, t_rp, _ = timed(lambda: pyoctomap.OcTree(args.res).read(str(theirs)))
+        identical = mine.read_bytes() == theirs.read_bytes()
+        size = theirs.stat().st_size / 2**20
+    print(f".ot write ({size:.0f} MiB, incl. leaf extraction): mapqual {t_w:.2f} s, pyoctomap {t_wp:.2f} s "
+          f"(RATIO {t_wp / t_w:.1f}x); files byte-identical: {identical}")
+    print(f".ot read: mapqual {t_r:.2f} s, pyoctomap {t_rp:.2f} s (RATIO {t_rp / t_r:.1f}x)")
+    print(f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans vs OctoMap tree "
+          f"{tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; a dense float32 grid of the same box "
+          f"{g.values.nbytes / 2**20:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
