@@ -123,6 +123,35 @@ def npz_array(path: Path, name: str) -> np.ndarray | None:
         return None
 
 
+def mcap_summary(path: Path) -> dict | None:
+    """Topics with message counts, duration and ``mapqual`` metadata (JSON fields decoded) of an MCAP file."""
+    try:
+        from mcap.reader import make_reader
+
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            meta = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "mapqual"]
+    except Exception:  # noqa: BLE001 — any unreadable MCAP is just "no summary" here
+        return None
+    out: dict = {"topics": {}, "metadata": {}}
+    if summary is not None:
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        for cid, ch in summary.channels.items():
+            out["topics"][ch.topic] = int(counts.get(cid, 0))
+        if summary.statistics and summary.statistics.message_count:
+            out["seconds"] = (summary.statistics.message_end_time - summary.statistics.message_start_time) / 1e9
+    if meta:
+        rec = meta[-1]
+        for k, v in rec.items():
+            try:
+                rec[k] = json.loads(v) if isinstance(v, str) and v[:1] in "{[" else v
+            except ValueError:
+                pass
+        out["metadata"] = rec
+    return out
+
+
 def image_ok(path: Path) -> bool:
     """True when the file starts like the image its suffix says (so no broken <img> is embedded)."""
     kind = IMAGE_SUFFIXES.get(path.suffix.lower())

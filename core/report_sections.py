@@ -190,6 +190,28 @@ def _describe_recording(s: Section) -> None:
         topics = data.get("topics")
         if isinstance(topics, dict):
             s.tables.append(Table("topics", ["topic", "messages"], [[t, _fmt(n)] for t, n in topics.items()]))
+        return
+    if main.suffix.lower() != ".mcap":
+        return
+    info = rf.mcap_summary(main)
+    if info is None:
+        s.notes.append(f"{main.name}: unreadable MCAP file (truncated?)")
+        return
+    meta = info["metadata"]
+    if meta.get("format") == "mapqual-scanlog":
+        s.title = f"Scan log {main.name}"
+        for k in ("fixed_frame", "scans", "points"):
+            if k in meta:
+                s.facts.append((k.replace("_", " "), _fmt(_number(str(meta[k])))))
+        from mapqual.core.report import record_of
+
+        rec = record_of(meta, main)
+        if rec is not None:
+            s.records.append(rec)
+    if "seconds" in info:
+        s.facts.append(("duration", f"{info['seconds']:.1f} s"))
+    if info["topics"]:
+        s.tables.append(Table("topics", ["topic", "messages"], [[t, _fmt(n)] for t, n in sorted(info["topics"].items())]))
 
 
 def _grid_facts(s: Section) -> None:

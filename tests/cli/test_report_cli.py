@@ -229,3 +229,20 @@ def test_report_survives_damaged_outputs(tmp_path, capsys):
     text = out.read_text()
     assert "Exploration run" in text and "Q against discovered space (drawn by the report" in text
     assert text.count("<img") == 1
+
+
+def test_report_reads_bags_and_scan_logs(report_run, tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    run = report_run["run"]
+    log = tmp_path / "logs" / "log.mcap"
+    assert mapqual(["ingest", str(run / "rec" / "run.mcap"), "-o", str(log)], capsys)[0] == 0
+    with open(run / "rec" / "run.mcap", "rb") as fh:
+        clouds = sum(1 for _s, ch, _m in make_reader(fh).iter_messages() if ch.topic == "/ouster/points")
+    out = tmp_path / "r.html"
+    code, err = mapqual(["report", str(log.parent), str(run / "rec"), "-o", str(out)], capsys)
+    assert code == 0, err
+    text = out.read_text()
+    assert "Scan log log.mcap" in text and f"<td>scans</td><td class=\"num\">{clouds}</td>" in text
+    assert f"<td>/ouster/points</td><td class=\"num\">{clouds}</td>" in text  # simulate's sidecar topic counts
+    assert f"mapqual -q ingest {run / 'rec' / 'run.mcap'} -o {log}" in text
