@@ -208,18 +208,86 @@ def degradation_task(spec: TaskSpec) -> dict:
     return table
 
 
+WD_NAMES = {"wd": ("occ", "free"), "wd_occ": ("occ",), "wd_free": ("free",)}
+WD_MAX_ITER = 1000  # POT's sinkhorn2 default, as SPEC §6.6
+
+
+def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``--metrics`` → (names for `compute_metrics`, Wasserstein kinds solved here).
+
+    ``wd`` means both WD_occ and WD_free (as in `compute_metrics`); ``wd_occ`` / ``wd_free``
+    select one (the thesis' study uses WD_occ only, which halves the dominant cost).
+    """
+    from mapqual.core.metrics import check_metrics
+
+    items = [m.strip() for m in (metrics.split(",") if isinstance(metrics, str) else metrics) if str(m).strip()]
+    kinds: list[str] = []
+    rest: list[str] = []
+    for m in items:
+        if m in WD_NAMES:
+            kinds += [k for k in WD_NAMES[m] if k not in kinds]
+        else:
+            rest.append(m)
+    if "l1" in rest:
+        raise StudyError("--metrics: l1 is the U_empty metric; the degradation study samples U_occ cuboids only")
+    if not rest and not kinds:
+        raise StudyError(f"--metrics {metrics!r}: no metric selected")
+    try:
+        rest_t = check_metrics(rest) if rest else ()
+    except Exception as err:  # MetricsError: name the option
+        raise StudyError(f"--metrics {metrics!r}: {err}") from err
+    return tuple(rest_t), tuple(kinds)
+
+
+def _changed_rows(flat: np.ndarray) -> np.ndarray:
+    """Indices of the states that differ from the previous one (row 0 always)."""
+    keep = np.ones(len(flat), dtype=bool)
+    keep[1:] = np.any(flat[1:] != flat[:-1], axis=1)
+    return np.flatnonzero(keep)
+
+
 def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dict:
-    """Metrics of every state against the cuboid's reference, in one batched call."""
+    """Metrics of every state against the cuboid's reference, batched.
+
+    Consecutive identical states (``free`` on an empty voxel, a shift between two empty
+    voxels, ...) are evaluated once. Wasserstein distances are solved as one warm-started
+    chain over the states (`sinkhorn_cuboids(chain=..., accelerate=True)`: each state
+    starts from the previous state's scalings; one segment, so the values do not depend on
+    the number of threads), on the distinct histograms only; a state on which the chain
+    exhausts the 1000 iterations is solved again from a cold start with POT's plain
+    iteration, so non-converged values are POT's too. All states count as observed.
+    """
     from mapqual.core.metrics import compute_metrics
+    from mapqual.core.sinkhorn import sinkhorn_cuboids, transport_histograms
 
     k = states.shape[0]
-    gts = np.broadcast_to(gt, states.shape).astype(np.float32)
-    kwargs = {key: options[key] for key in ("occ_thresholds", "reg_dists", "metrics") if key in options}
-    cols = compute_metrics(gts, states, float(options["res"]), observed=np.ones(k, dtype=bool), **kwargs)
-    out = {}
-    for name, col in cols.items():
-        arr = np.asarray(col)
-        if arr.shape != (k,):
-            raise StudyError(f"metric column {name!r} has shape {arr.shape}; expected ({k},)")
-        out[name] = arr.astype(np.float32) if arr.dtype.kind == "f" else arr
+    names, wd_kinds = split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
+    flat = states.reshape(k, -1)
+    out: dict[str, np.ndarray] = {}
+    if names:
+        rows = _changed_rows(flat)
+        owner = np.cumsum(np.isin(np.arange(k), rows)) - 1
+        sub = states[rows]
+        gts = np.broadcast_to(gt, sub.shape)
+        cols = compute_metrics(
+            gts, sub, float(options["res"]), options.get("occ_thresholds", (0.8,)), options.get("reg_dists", (0.05,)),
+            names, observed=True,
+        )
+        for name, col in cols.items():
+            arr = np.asarray(col)[owner]
+            out[name] = arr.astype(np.float32) if arr.dtype.kind == "f" else arr.astype(np.int32)
+    for kind in wd_kinds:
+        hist = transport_histograms(flat, kind)
+        rows = _changed_rows(hist)
+        owner = np.cumsum(np.isin(np.arange(k), rows)) - 1
+        a = hist[rows]
+        b = np.ascontiguousarray(np.broadcast_to(transport_histograms(gt[None], kind), a.shape))
+        reg = float(options.get("wd_reg", 1.0))
+        val, state = sinkhorn_cuboids(a, b, reg=reg, max_iter=WD_MAX_ITER, accelerate=True, chain=len(rows))
+        # where the accelerated chain ran out of iterations (not converged) its iterate is
+        # not POT's: solve those states again exactly as POT does (cold start, plain steps)
+        again = (state.iterations >= WD_MAX_ITER) | state.numerical_error
+        if again.any():
+            val[again], _ = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
+        out[f"wd_{kind}"] = val[owner].astype(np.float32)
     return out

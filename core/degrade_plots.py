@@ -30,8 +30,13 @@ def _figure(analysis: DegradeAnalysis):
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    from matplotlib.ticker import MaxNLocator
+
     rows, cols = len(analysis.metrics), len(analysis.models)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols + 0.8, 2.0 * rows + 0.8), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False, sharex=True)
+    for ax in axes.flat:
+        ax.yaxis.set_major_locator(MaxNLocator(4))
+        ax.xaxis.set_major_locator(MaxNLocator(4))
     for j, d in enumerate(analysis.models):
         axes[0, j].set_title(MODEL_LABELS.get(d, d), fontsize=10)
     for i, m in enumerate(analysis.metrics):
@@ -48,7 +53,9 @@ def _colours(worlds):
 
 def _save(fig, plt, path: Path, footer: str) -> Path:
     fig.text(0.005, 0.003, footer, fontsize=6, color="0.4", ha="left", va="bottom")
-    fig.tight_layout(rect=(0, 0.015, 1, 0.97))
+    # fixed margins: tight_layout costs seconds on 36 panels
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.32, hspace=0.22)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
@@ -110,8 +117,7 @@ def plot_precision_recall(
     if len(worlds) > 1:
         axes[0, -1].legend(fontsize=7, loc="lower left")
     th = analysis.thresholds
-    marks = "; ".join(
-        f"{metric_label(m)}: " + ", ".join(f"{mk} {th[m][k]:.3g}" for k, mk in zip(hl, HIGHLIGHT_MARKERS)) for m in analysis.metrics
-    )
-    fig.suptitle(f"{title}  (good: n ≤ n̂ = {analysis.n_hat})", fontsize=11)
-    return _save(fig, plt, Path(path), (footer + "  |  " if footer else "") + "θ̂ markers: " + marks)
+    parts = [f"{metric_label(m)}: " + ", ".join(f"{mk} {th[m][k]:.3g}" for k, mk in zip(hl, HIGHLIGHT_MARKERS)) for m in analysis.metrics]
+    marks = "\n".join("; ".join(parts[i : i + 3]) for i in range(0, len(parts), 3))
+    fig.suptitle(f"{title}  (precision vs recall; good: n ≤ n̂ = {analysis.n_hat})", fontsize=11)
+    return _save(fig, plt, Path(path), "θ̂ at the markers (o, D, *) — " + marks + ("\n" + footer if footer else ""))

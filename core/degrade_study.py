@@ -175,3 +175,40 @@ def study_table(results_table: dict, samples: StudySamples) -> dict:
         if k != "sample":
             out[k] = v
     return out
+
+
+# ------------------------------------------------------------------------- references
+def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: float = 0.0) -> ReferenceCuboids:
+    """``U_occ`` cuboids of a reference grid (``.npz`` from build-reference, tiled with
+    ``cuboid``/``z_offset``) or of a cuboids file (``.npz`` from extract-cuboids; its own
+    tiling is kept and only its reference side is used)."""
+    from mapqual.core.cuboids import extract_reference_cuboids, is_cuboids_file, load_cuboids
+    from mapqual.core.errors import FormatError
+    from mapqual.formats.grid_npz import load_grid_npz
+
+    path = Path(path)
+    if not path.is_file():
+        raise StudyError(f"{path}: no such reference file")
+    if is_cuboids_file(path):
+        cs = load_cuboids(path)
+        meta = dict(cs.metadata)
+        ref = meta.get("reference") if isinstance(meta.get("reference"), dict) else {}
+        meta.setdefault("source", ref.get("source"))
+        cs = cs.subset(np.flatnonzero(cs.occ))
+        kind = "cuboids"
+    else:
+        try:
+            grid = load_grid_npz(path)
+        except FormatError as err:
+            raise StudyError(f"{path}: neither a reference grid nor a cuboids file ({err})") from err
+        if grid.kind != "binary":
+            raise StudyError(
+                f"{path}: a {grid.kind} grid (a map?); expected a reference grid (kind 'binary', from build-reference)"
+            )
+        cs = extract_reference_cuboids(grid, cuboid, z_offset, occupied_only=True)
+        meta = dict(grid.metadata)
+        kind = "grid"
+    return ReferenceCuboids(
+        str(path), world_type_of(path, meta), cs.gt, cs.min_corner, float(cs.res),
+        {"kind": kind, "cuboid": cs.cuboid, "z_offset": cs.z_offset, "count": len(cs)},
+    )

@@ -335,8 +335,11 @@ def _run_dask(todo, fn, out, digest, scheduler, workers, finished, n_done, n_tot
     own_cluster = own_client = None
     if scheduler is None:
         n = int(workers or os.cpu_count() or 1)
+        # one single-threaded process per core: numba kernels inside tasks stay on one
+        # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1); no dashboard
         own_cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False}, silence_logs=40, env={"NUMBA_NUM_THREADS": "1"},
         )
         client = own_client = Client(own_cluster)
     elif isinstance(scheduler, str):

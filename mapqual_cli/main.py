@@ -19,6 +19,9 @@ COMMANDS: dict[str, str] = {
     "build-map": "mapqual_cli.map_cmd:build_map",
     "convert": "mapqual_cli.map_cmd:convert",
     "build-reference": "mapqual_cli.reference_cmd:build_reference",
+    "eval-metrics": "mapqual_cli.metrics_cmd:eval_metrics",
+    "extract-cuboids": "mapqual_cli.metrics_cmd:extract_cuboids",
+    "show-cuboid": "mapqual_cli.metrics_cmd:show_cuboid",
     "align": "mapqual_cli.reference_cmd:align",
     "gen-world": "mapqual_cli.sim_cmd:gen_world",
     "simulate": "mapqual_cli.sim_cmd:simulate",
@@ -31,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "plan-nbv": "mapqual_cli.nbv_cmd:plan_nbv",
     "explore": "mapqual_cli.nbv_cmd:explore",
     "compare-policies": "mapqual_cli.nbv_cmd:compare_policies",
+    "degrade-study": "mapqual_cli.study_cmd:degrade_study",
 }
 
 

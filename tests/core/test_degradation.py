@@ -227,3 +227,84 @@ def test_world_type_sources(tmp_path):
     assert world_type_of(tmp_path / "trees_poisson-cluster_50.npz") == "trees"
     assert world_type_of(tmp_path / "tree03.npz") == "trees"
     assert world_type_of(tmp_path / "parking_lot_2.npz") == "parking_lot"
+
+
+# ------------------------------------------------------------------- evaluating states
+from mapqual.core.degradation import (  # noqa: E402
+    degradation_task,
+    evaluate_states,
+    make_degradation_tasks,
+    split_metrics,
+)
+
+
+def sparse_cuboid(n=5):
+    gt = np.zeros((n, n, n), np.float32)
+    gt[1, 1, 0:3] = 1
+    gt[3, 2, 2] = 1
+    gt[2, 4, 4] = 1
+    return gt
+
+
+@pytest.mark.parametrize("model", ["occ", "free", "shift", "flip"])
+def test_wd_of_every_state_matches_pot(model):
+    ot = pytest.importorskip("ot")
+    gt = sparse_cuboid()
+    n = gt.shape[0]
+    perm = voxel_permutation(n**3, 3, 0)
+    states = degradation_states(gt, model, perm, 25, model_rng(3, 0, model))
+    cols = evaluate_states(gt, states, {"res": 0.1, "metrics": ("wd_occ",)})
+    assert list(cols) == ["wd_occ"]
+    idx = np.indices((n, n, n)).reshape(3, -1).T.astype(float)
+    M = ((idx[:, None, :] - idx[None, :, :]) ** 2).sum(-1)
+
+    def hist(v):
+        h = np.maximum(2.0 * v.reshape(-1).astype(np.float64) - 1.0, 0.0) + 1e-6
+        return h / h.sum()
+
+    b = hist(gt)
+    for s in (0, 1, 7, 13, 25):
+        ref = ot.sinkhorn2(hist(states[s]), b, M, reg=1.0)
+        assert cols["wd_occ"][s] == pytest.approx(float(ref), rel=1e-6), s
+
+
+def test_deduplicated_states_equal_a_full_batch():
+    from mapqual.core.metrics import compute_metrics
+
+    gt = sparse_cuboid()
+    perm = voxel_permutation(125, 4, 1)
+    for model in ("free", "shift", "unknown"):
+        states = degradation_states(gt, model, perm, 30, model_rng(4, 1, model))
+        names = ("cov", "acc", "ahd", "kap", "dkl")
+        got = evaluate_states(gt, states, {"res": 0.1, "occ_thresholds": (0.7, 0.8), "reg_dists": (0.05, 0.1), "metrics": names})
+        ref = compute_metrics(np.broadcast_to(gt, states.shape), states, 0.1, (0.7, 0.8), (0.05, 0.1), names, observed=True)
+        assert set(got) == set(ref)
+        for k in ref:
+            np.testing.assert_allclose(got[k], ref[k], rtol=1e-6, err_msg=k)
+
+
+def test_degradation_task_table():
+    gt = np.stack([sparse_cuboid(), sparse_cuboid()[::-1]])
+    opts = {"res": 0.1, "metrics": ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")}
+    tasks = make_degradation_tasks(gt, ("occ", "random"), iterations=10, seed=2, metric_options=opts)
+    assert [t.task_id for t in tasks] == ["s00000-occ", "s00000-random", "s00001-occ", "s00001-random"]
+    tab = degradation_task(tasks[2])
+    assert tab["n"].tolist() == list(range(11))
+    assert set(tab["sample"].tolist()) == {1} and set(tab["model"].tolist()) == {"occ"}
+    # undegraded state: perfect scores, zero distances (DKL of a cuboid with itself is 0)
+    assert tab["cov@0.8@0.05"][0] == 1 and tab["acc@0.8@0.05"][0] == 1 and tab["kap@0.8"][0] == 1
+    assert tab["ahd@0.8"][0] == 0 and tab["dkl"][0] == pytest.approx(0.0, abs=1e-6)
+    assert tab["n_gt"][0] == 5
+    # the task is a pure function of its spec
+    again = degradation_task(tasks[2])
+    for k in tab:
+        np.testing.assert_array_equal(tab[k], again[k])
+
+
+def test_metric_selection():
+    assert split_metrics("dkl,wd_occ,cov") == (("dkl", "cov"), ("occ",))
+    assert split_metrics(("wd",)) == ((), ("occ", "free"))
+    with pytest.raises(StudyError, match="U_empty"):
+        split_metrics("l1")
+    with pytest.raises(StudyError, match="unknown metric"):
+        split_metrics("cov,bogus")
