@@ -28,6 +28,21 @@ def _publish_mode(path: Path) -> None:
         os.chmod(path, base & ~_umask())
 
 
+def _swap_in(new: Path, dest: Path) -> None:
+    """Replace an existing ``dest`` by ``new``: the old one is moved aside first and put
+    back if the final rename fails, so no moment exists where both are lost."""
+    backup = dest.with_name(f".{dest.name}.old")
+    if backup.exists():
+        shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
+    os.replace(dest, backup)
+    try:
+        os.replace(new, dest)
+    except BaseException:
+        os.replace(backup, dest)
+        raise
+    shutil.rmtree(backup, ignore_errors=True) if backup.is_dir() else backup.unlink()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary file path next to ``path``; on success rename it to ``path``.
@@ -46,10 +61,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         yield tmp_path
         if tmp_path.exists():
             _publish_mode(tmp_path)
-        if tmp_path.is_dir():
-            if dest.exists():
-                shutil.rmtree(dest) if dest.is_dir() else dest.unlink()
-            os.replace(tmp_path, dest)
+        if tmp_path.is_dir() and dest.exists():
+            _swap_in(tmp_path, dest)
         else:
             os.replace(tmp_path, dest)
     except BaseException:
@@ -75,12 +88,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         _publish_mode(tmp)
         if dest.exists():
-            backup = dest.with_name(f".{dest.name}.old")
-            if backup.exists():
-                shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
-            os.replace(dest, backup)
-            os.replace(tmp, dest)
-            shutil.rmtree(backup, ignore_errors=True) if backup.is_dir() else backup.unlink()
+            _swap_in(tmp, dest)
         else:
             os.replace(tmp, dest)
     except BaseException:
