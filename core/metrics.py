@@ -1,0 +1,516 @@
+"""The per-cuboid metrics of SPEC §6 (thesis §4.2.1), batched over ``(K, n, n, n)`` arrays.
+
+``gt``: 0/1 reference cuboids (``> 0.5`` is occupied); ``rec``: occupancy probabilities,
+unknown = 0.5. ``p̂`` is strict (``p > p̂``) and compared in float64; ``U_rec``/``U_gt`` are
+the voxel centres of ``rec > p̂`` / ``gt > 0.5`` and distances (metres) are searched within
+the cuboid. Distances are exact: squared voxel-index distances are integers, found by a
+brute-force scan of small target sets or a scan of all offsets in increasing distance.
+``d ≤ d_r`` is tested as ``d² ≤ (d_r/res)²·(1 + 1e-9)`` so ``d_r = res`` counts a face
+neighbour despite rounding.
+
+Columns (``p`` = each occupancy threshold, ``d`` = each registration distance, ``%g``):
+``cov@p@d``, ``acc@p@d``, ``fscore@p@d``, ``ahd@p``, ``kap@p``, ``ahd_dkl@p``, ``n_rec@p``,
+``dkl``, ``wd_occ``, ``wd_free``, ``uwd_occ``, ``uwd_free``, ``l1``, ``n_gt``.
+
+Beyond the thesis (its §7.2): ``fscore`` = Tanks-and-Temples F-score at ``d_r``,
+``2·COV·ACC/(COV+ACC)`` (0 when both are 0); ``ahd_dkl`` = ``½·AHD/(RES√3) +
+½·DKL/(N·log((1−m)/m))``, both terms normalised to [0, 1] by their largest possible value
+(0 = perfect); ``uwd`` = unbalanced entropic OT (`sinkhorn_unbalanced_cuboids`) between
+the unnormalised masses ``max(2V−1, 0) + 1e-6`` (resp. free), reg 1, marginal KL penalty
+``reg_m`` 1, linear cost ``⟨γ, M⟩``, as ``ot.unbalanced.sinkhorn_unbalanced2``.
+
+Worst-case values (SPEC §6.8) replace every metric of an unobserved cuboid and any metric
+undefined on a cuboid: COV/ACC/F-score 0 (no U_gt resp. no U_rec), AHD ``RES·√3`` (U_rec
+or U_gt empty), KAP −1, DKL and UWD their value for an all-0.5 cuboid, WD ``3(n−1)²``,
+L1 ``0.5·N``. KAP is 1 when ``N = f_c``. ``n_rec``, ``n_gt`` are always the true counts.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from mapqual.core.cuboids import observed_mask
+from mapqual.core.errors import MetricsError
+from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
+
+DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
+EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
+ALL_METRICS = DEFAULT_METRICS + EXTRA_METRICS
+SATURATION = 1e-12  # DKL saturation m (reference code)
+_DIST_TOL = 1e-9
+_BRUTE_MAX = 48  # scan target lists up to this size instead of offsets
+
+
+def fmt(x: float) -> str:
+    return f"{float(x):g}"
+
+
+def metric_columns(metrics=DEFAULT_METRICS, occ_thresholds=(0.8,), reg_dists=(0.05,)) -> list[str]:
+    """The output column names for a metric selection, in table order."""
+    m = set(check_metrics(metrics))
+    cols: list[str] = []
+    for p in occ_thresholds:
+        for d in reg_dists:
+            cols += [f"{k}@{fmt(p)}@{fmt(d)}" for k in ("cov", "acc", "fscore") if k in m]
+        cols += [f"{k}@{fmt(p)}" for k in ("ahd", "kap", "ahd_dkl") if k in m]
+    cols += [c for k, cs in (("dkl", ["dkl"]), ("wd", ["wd_occ", "wd_free"]), ("uwd", ["uwd_occ", "uwd_free"]), ("l1", ["l1"])) if k in m for c in cs]
+    return cols
+
+
+def check_metrics(metrics) -> tuple[str, ...]:
+    if isinstance(metrics, str):
+        metrics = [s.strip() for s in metrics.split(",") if s.strip()]
+    metrics = tuple(metrics)
+    if metrics == ("all",):
+        return ALL_METRICS
+    bad = [m for m in metrics if m not in ALL_METRICS]
+    if bad or not metrics:
+        raise MetricsError(f"unknown metric(s) {bad or metrics!r}; expected a subset of {', '.join(ALL_METRICS)} (or 'all')")
+    return metrics
+
+
+def _check_thresholds(occ_thresholds, reg_dists) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    ps = tuple(float(p) for p in np.atleast_1d(occ_thresholds))
+    ds = tuple(float(d) for d in np.atleast_1d(reg_dists))
+    if not ps or any(not (0.0 <= p < 1.0) for p in ps):
+        raise MetricsError(f"occupancy thresholds must lie in [0, 1); got {list(ps)}")
+    if not ds or any(not (np.isfinite(d) and d >= 0) for d in ds):
+        raise MetricsError(f"registration distances must be finite and >= 0 m; got {list(ds)}")
+    return ps, ds
+
+
+def _prepare(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Validate and flatten to C-contiguous float32 (K, n³)."""
+    g = np.asarray(gt)
+    if g.ndim != 4 or not (g.shape[1] == g.shape[2] == g.shape[3]) or g.shape[1] < 1:
+        raise MetricsError(f"cuboid arrays must be (K, n, n, n); got gt shape {g.shape}")
+    n = int(g.shape[1])
+    g2 = np.ascontiguousarray(g.reshape(len(g), -1), dtype=np.float32)
+    if rec is None:
+        return g2, None, n
+    r = np.asarray(rec)
+    if r.shape != g.shape:
+        raise MetricsError(f"gt and rec cuboid arrays differ in shape: {g.shape} vs {r.shape}")
+    r2 = np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32)
+    if not np.isfinite(r2).all() or (r2.size and (r2.min() < 0 or r2.max() > 1)):
+        raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
+    return g2, r2, n
+
+
+def _observed(observed, rec2: np.ndarray) -> np.ndarray:
+    if observed is None:
+        return observed_mask(rec2)
+    if observed is True or observed is False:
+        return np.full(len(rec2), bool(observed))
+    obs = np.asarray(observed, dtype=bool).reshape(-1)
+    if obs.shape[0] != len(rec2):
+        raise MetricsError(f"observed mask has {obs.shape[0]} entries for {len(rec2)} cuboids")
+    return obs
+
+
+def worst_case(n: int, res: float) -> dict[str, float]:
+    """Worst-case values of SPEC §6.8 that do not depend on the cuboid's content."""
+    return {"cov": 0.0, "acc": 0.0, "fscore": 0.0, "kap": -1.0, "ahd": n * float(res) * math.sqrt(3.0),
+            "wd_occ": 3.0 * (n - 1) ** 2, "wd_free": 3.0 * (n - 1) ** 2, "l1": 0.5 * n**3}
+
+
+# ------------------------------------------------------------------------- kernels
+def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
+    r = np.arange(-(n - 1), n)
+    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3).astype(np.int64)
+    d2 = (off**2).sum(1)
+    order = np.argsort(d2, kind="stable")
+    return np.ascontiguousarray(off[order]), np.ascontiguousarray(d2[order])
+
+
+@njit(cache=True, parallel=True)
+def _nearest_stats(query, target, n, offsets, off_d2, n_scan, thr_d2, counts, dsum, nq_out, nt_out):
+    """Per cuboid: for each query voxel the squared index distance to the nearest target
+    voxel (only the first ``n_scan`` offsets when capped); counts within each threshold
+    and the sum of distances (voxel units)."""
+    nb, N = query.shape
+    nn = n * n
+    R = thr_d2.shape[0]
+    for c in prange(nb):
+        q = query[c]
+        t = target[c]
+        nt = 0
+        for a in range(N):
+            if t[a]:
+                nt += 1
+        tx = np.empty(nt, np.int64)
+        ty = np.empty(nt, np.int64)
+        tz = np.empty(nt, np.int64)
+        m = 0
+        for a in range(N):
+            if t[a]:
+                tx[m] = a // nn
+                ty[m] = (a // n) % n
+                tz[m] = a % n
+                m += 1
+        brute = nt <= _BRUTE_MAX and nt < n_scan
+        total = 0.0
+        nq = 0
+        for a in range(N):
+            if not q[a]:
+                continue
+            nq += 1
+            if nt == 0:
+                continue
+            x = a // nn
+            y = (a // n) % n
+            z = a % n
+            best = -1
+            if brute:
+                for s in range(nt):
+                    d = (tx[s] - x) ** 2 + (ty[s] - y) ** 2 + (tz[s] - z) ** 2
+                    if best < 0 or d < best:
+                        best = d
+                        if d == 0:
+                            break
+                if best > off_d2[n_scan - 1]:
+                    best = -1
+            else:
+                for s in range(n_scan):
+                    xx = x + offsets[s, 0]
+                    yy = y + offsets[s, 1]
+                    zz = z + offsets[s, 2]
+                    if 0 <= xx < n and 0 <= yy < n and 0 <= zz < n and t[xx * nn + yy * n + zz]:
+                        best = off_d2[s]
+                        break
+            if best >= 0:
+                total += math.sqrt(best)
+                for r in range(R):
+                    if best <= thr_d2[r]:
+                        counts[c, r] += 1
+        dsum[c] = total
+        nq_out[c] = nq
+        nt_out[c] = nt
+
+
+@njit(cache=True, parallel=True)
+def _true_positives(a, b, out):
+    nb, N = a.shape
+    for c in prange(nb):
+        s = 0
+        for k in range(N):
+            if a[c, k] and b[c, k]:
+                s += 1
+        out[c] = s
+
+
+def _surface(query, target, n, reg_vox2, capped: bool):
+    offsets, off_d2 = _offsets(n)
+    thr = np.asarray(reg_vox2, dtype=np.float64) * (1.0 + _DIST_TOL)
+    n_scan = len(offsets)
+    if capped:
+        n_scan = max(1, int(np.searchsorted(off_d2, thr.max(), side="right")))
+    k = len(query)
+    counts = np.zeros((k, len(thr)), np.int64)
+    dsum = np.zeros(k)
+    nq = np.zeros(k, np.int64)
+    nt = np.zeros(k, np.int64)
+    if k:
+        _nearest_stats(query, target, n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
+    return counts, dsum, nq, nt
+
+
+# ------------------------------------------------------------------------- single metrics
+def _masks(gt2, rec2, p):
+    return gt2 > 0.5, rec2 > np.float64(p)
+
+
+def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
+    """COV and ACC (K,) at one ``p̂`` and ``d_r``; worst case (0) when undefined or unobserved."""
+    g2, r2, n = _prepare(gt, rec)
+    (p,), (d,) = _check_thresholds(occ_threshold, reg_dist)
+    gocc, rocc = _masks(g2, r2, p)
+    thr = [(d / float(res)) ** 2]
+    k_cov, _, n_gt, _ = _surface(gocc, rocc, n, thr, capped=True)
+    k_acc, _, n_rec, _ = _surface(rocc, gocc, n, thr, capped=True)
+    obs = _observed(observed, r2)
+    cov = np.where((n_gt > 0) & obs, k_cov[:, 0] / np.maximum(n_gt, 1), 0.0)
+    acc = np.where((n_rec > 0) & obs, k_acc[:, 0] / np.maximum(n_rec, 1), 0.0)
+    return cov, acc
+
+
+def ahd(gt, rec, res, occ_threshold=0.8, observed=None) -> np.ndarray:
+    """Average Hausdorff distance (metres), max of the two directed mean distances."""
+    g2, r2, n = _prepare(gt, rec)
+    (p,), _ = _check_thresholds(occ_threshold, 0.0)
+    gocc, rocc = _masks(g2, r2, p)
+    _, d_ps, n_rec, _ = _surface(rocc, gocc, n, [0.0], capped=False)
+    _, d_sp, n_gt, _ = _surface(gocc, rocc, n, [0.0], capped=False)
+    return _ahd_from(d_ps, n_rec, d_sp, n_gt, _observed(observed, r2), n, res)
+
+
+def _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res):
+    ok = (n_rec > 0) & (n_gt > 0) & obs
+    val = np.maximum(d_ps / np.maximum(n_rec, 1), d_sp / np.maximum(n_gt, 1)) * float(res)
+    return np.where(ok, val, worst_case(n, res)["ahd"])
+
+
+def _kappa_from(tp, n_rec, n_gt, N, obs):
+    fp = n_rec - tp
+    fn = n_gt - tp
+    tn = N - tp - fp - fn
+    chance_n = (tn + fn) * (tn + fp) + (fp + tp) * (fn + tp)  # f_c·N, exact integers
+    f_c = chance_n / N
+    same = chance_n == N * N
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(same, 1.0, (tp + tn - f_c) / np.where(same, 1.0, N - f_c))
+    return np.where(obs, k, -1.0)
+
+
+def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
+    """Cohen's kappa of ``rec > p̂`` against ``gt`` (1 when ``N = f_c``; −1 if unobserved)."""
+    g2, r2, n = _prepare(gt, rec)
+    (p,), _ = _check_thresholds(occ_threshold, 0.0)
+    gocc, rocc = _masks(g2, r2, p)
+    tp = np.zeros(len(g2), np.int64)
+    if len(g2):
+        _true_positives(gocc, rocc, tp)
+    return _kappa_from(tp, rocc.sum(1), gocc.sum(1), n**3, _observed(observed, r2))
+
+
+def _dkl_raw(g2: np.ndarray, r2: np.ndarray, chunk: int = 256) -> np.ndarray:
+    m = SATURATION
+    out = np.empty(len(g2))
+    binary = bool(np.all((g2 == 0) | (g2 == 1)))
+    g_hi = 1.0 - m  # saturated occupied g, and 1 - g_hi as the reference code computes it
+    l_hi, l_1hi = math.log(g_hi), math.log(1.0 - g_hi)
+    l_lo, l_1lo = math.log(m), math.log(1.0 - m)
+    for s in range(0, len(g2), chunk):
+        p = np.clip(r2[s : s + chunk].astype(np.float64), m, 1.0 - m)
+        q = 1.0 - p
+        h = p * np.log(p) + q * np.log(q)
+        if binary:
+            occ = g2[s : s + chunk] > 0.5
+            cross = np.where(occ, p * l_hi + q * l_1hi, p * l_lo + q * l_1lo)
+        else:
+            g = np.clip(g2[s : s + chunk].astype(np.float64), m, 1.0 - m)
+            cross = p * np.log(g) + q * np.log(1.0 - g)
+        out[s : s + chunk] = (h - cross).sum(axis=1)
+    return out
+
+
+def dkl_worst(gt) -> np.ndarray:
+    """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
+    g2, _, _ = _prepare(gt)
+    return _dkl_raw(g2, np.full_like(g2, 0.5))
+
+
+def dkl(gt, rec, observed=None) -> np.ndarray:
+    """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
+    g2, r2, _ = _prepare(gt, rec)
+    obs = _observed(observed, r2)
+    val = _dkl_raw(g2, r2)
+    if not obs.all():
+        val[~obs] = _dkl_raw(g2[~obs], np.full_like(g2[~obs], 0.5))
+    return val
+
+
+def l1(rec, observed=None) -> np.ndarray:
+    """Σ C_rec per cuboid (meaningful on U_empty); ``0.5·N`` if unobserved."""
+    r = np.asarray(rec)
+    _, r2, n = _prepare(np.zeros(r.shape, np.float32), r)
+    obs = _observed(observed, r2)
+    return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3)
+
+
+def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None, observed=None,
+                accelerate: bool = False) -> tuple[np.ndarray, SinkhornState]:
+    """WD_occ / WD_free (K,) = POT's ``sinkhorn2(P_rec, P_gt, M, reg)`` and the scalings.
+
+    Unobserved cuboids are not solved: value ``3(n−1)²``, state kept from ``warm``.
+    """
+    g2, r2, n = _prepare(gt, rec)
+    obs = _observed(observed, r2)
+    a = transport_histograms(r2, kind)
+    b = transport_histograms(g2, kind)
+    val, state = sinkhorn_cuboids(a, b, reg=reg, warm=warm, active=obs, accelerate=accelerate)
+    return np.where(obs, val, 3.0 * (n - 1) ** 2), state
+
+
+def wasserstein_unbalanced(gt, rec, reg=1.0, reg_m=1.0, kind="occ", warm: SinkhornState | None = None,
+                           observed=None) -> tuple[np.ndarray, SinkhornState]:
+    """Unbalanced OT linear cost between unnormalised masses (unobserved: rec taken as 0.5)."""
+    g2, r2, n = _prepare(gt, rec)
+    obs = _observed(observed, r2)
+    r_use = np.where(obs[:, None], r2, np.float32(0.5))
+    a = transport_histograms(r_use, kind, normalise=False)
+    b = transport_histograms(g2, kind, normalise=False)
+    return sinkhorn_unbalanced_cuboids(a, b, reg=reg, reg_m=reg_m, warm=warm)
+
+
+# ------------------------------------------------------------------------- all at once
+class WarmStart:
+    """Sinkhorn scalings carried from one `compute_metrics` call to the next on the same
+    batch of cuboids (the degradation study: consecutive states differ by one voxel).
+
+    ``accelerate`` (default True) adds the over-relaxation of `sinkhorn_cuboids`, which is
+    what makes warm starts pay off; values stay within ~1e-8 relative of POT's.
+    """
+
+    def __init__(self, accelerate: bool = True) -> None:
+        self.accelerate = bool(accelerate)
+        self.states: dict[str, SinkhornState] = {}
+
+    def reset(self) -> None:
+        self.states.clear()
+
+
+def compute_metrics(
+    gt,
+    rec,
+    res: float,
+    occ_thresholds=(0.8,),
+    reg_dists=(0.05,),
+    metrics=DEFAULT_METRICS,
+    observed=None,
+    wd_state: WarmStart | None = None,
+    *,
+    wd_reg: float = 1.0,
+    uwd_reg_m: float = 1.0,
+    wd_chain: bool | int = False,
+) -> dict[str, np.ndarray]:
+    """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
+    ``n_gt`` and ``n_rec@p``. ``observed``: None = SPEC §5 test on ``rec``, True = all,
+    or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
+    ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
+    each Wasserstein solve starts from the previous row's, over-relaxed (see
+    `sinkhorn_cuboids`); True = two parallel segments, an int = segment length."""
+    ms = set(check_metrics(metrics))
+    ps, ds = _check_thresholds(occ_thresholds, reg_dists)
+    g2, r2, n = _prepare(gt, rec)
+    obs = _observed(observed, r2)
+    N = n**3
+    gocc = g2 > 0.5
+    n_gt = gocc.sum(axis=1)
+    out: dict[str, np.ndarray] = {"n_gt": n_gt}
+    vox2 = [(d / float(res)) ** 2 for d in ds]
+    need_dist = bool(ms & {"ahd", "ahd_dkl"})
+    need_match = bool(ms & {"cov", "acc", "fscore"})
+    dk = None
+    if ms & {"dkl", "ahd_dkl"}:
+        dk = _dkl_raw(g2, r2)
+        if not obs.all():
+            dk[~obs] = _dkl_raw(g2[~obs], np.full_like(g2[~obs], 0.5))
+    dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
+    diag = worst_case(n, res)["ahd"]
+    for p in ps:
+        rocc = r2 > np.float64(p)
+        n_rec = rocc.sum(axis=1)
+        out[f"n_rec@{fmt(p)}"] = n_rec
+        if need_dist or need_match:
+            k_acc, d_ps, _, _ = _surface(rocc, gocc, n, vox2, capped=not need_dist)
+            k_cov, d_sp, _, _ = _surface(gocc, rocc, n, vox2, capped=not need_dist)
+            for j, d in enumerate(ds):
+                cov = np.where((n_gt > 0) & obs, k_cov[:, j] / np.maximum(n_gt, 1), 0.0)
+                acc = np.where((n_rec > 0) & obs, k_acc[:, j] / np.maximum(n_rec, 1), 0.0)
+                tag = f"@{fmt(p)}@{fmt(d)}"
+                if "cov" in ms:
+                    out["cov" + tag] = cov
+                if "acc" in ms:
+                    out["acc" + tag] = acc
+                if "fscore" in ms:
+                    s = cov + acc
+                    out["fscore" + tag] = np.where(s > 0, 2.0 * cov * acc / np.where(s > 0, s, 1.0), 0.0)
+            if need_dist:
+                a = _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res)
+                if "ahd" in ms:
+                    out[f"ahd@{fmt(p)}"] = a
+                if "ahd_dkl" in ms:
+                    out[f"ahd_dkl@{fmt(p)}"] = 0.5 * a / diag + 0.5 * dk / dkl_scale
+        if "kap" in ms:
+            tp = np.zeros(len(g2), np.int64)
+            if len(g2):
+                _true_positives(gocc, rocc, tp)
+            out[f"kap@{fmt(p)}"] = _kappa_from(tp, n_rec, n_gt, N, obs)
+    if "dkl" in ms:
+        out["dkl"] = dk
+    if "wd" in ms:
+        for kind in ("occ", "free"):
+            key = f"wd_{kind}"
+            warm = wd_state.states.get(key) if wd_state is not None else None
+            if warm is not None and warm.u.shape != (len(g2), N):
+                warm = None
+            a = transport_histograms(r2, kind)
+            b = transport_histograms(g2, kind)
+            fast = bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
+            val, st = sinkhorn_cuboids(a, b, reg=wd_reg, warm=warm, active=obs, accelerate=fast, chain=wd_chain)
+            out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
+            if wd_state is not None:
+                wd_state.states[key] = st
+    if "uwd" in ms:
+        r_use = np.where(obs[:, None], r2, np.float32(0.5))
+        for kind in ("occ", "free"):
+            key = f"uwd_{kind}"
+            warm = wd_state.states.get(key) if wd_state is not None else None
+            if warm is not None and warm.u.shape != (len(g2), N):
+                warm = None
+            a = transport_histograms(r_use, kind, normalise=False)
+            b = transport_histograms(g2, kind, normalise=False)
+            out[key], st = sinkhorn_unbalanced_cuboids(a, b, reg=wd_reg, reg_m=uwd_reg_m, warm=warm)
+            if wd_state is not None:
+                wd_state.states[key] = st
+    if "l1" in ms:
+        out["l1"] = np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * N)
+    return out
+
+
+def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEFAULT_METRICS,
+                     chunk: int = 512, progress=None, **options) -> dict[str, np.ndarray]:
+    """Algorithm 1 on a `CuboidSet`: the metrics on U_occ, L1 on U_empty, worst case when
+    unobserved. Columns not applicable to a cuboid's set are NaN. ``progress(k)`` is
+    called with the number of cuboids finished after each chunk."""
+    if cset.rec is None:
+        raise MetricsError("the cuboid set has no reconstruction (reference-only); give a map to evaluate")
+    ms = check_metrics(metrics)
+    ps, ds = _check_thresholds(occ_thresholds, reg_dists)
+    k = len(cset)
+    cols = metric_columns(ms, ps, ds)
+    table = {c: np.full(k, np.nan) for c in cols}
+    table["n_gt"] = cset.n_gt
+    flat = cset.rec.reshape(k, -1)
+    for p in ps:
+        table[f"n_rec@{fmt(p)}"] = (flat > np.float64(p)).sum(axis=1)
+    occ_metrics = tuple(m for m in ms if m != "l1")
+    rows = np.flatnonzero(cset.occ)
+    for s in range(0, len(rows), chunk):
+        r = rows[s : s + chunk]
+        if occ_metrics:
+            res = compute_metrics(cset.gt[r], cset.rec[r], cset.res, ps, ds, occ_metrics, cset.observed[r], **options)
+            for c, v in res.items():
+                if c in table and c != "n_gt" and not c.startswith("n_rec@"):
+                    table[c][r] = v
+        if progress is not None:
+            progress(len(r))
+    empty = np.flatnonzero(~cset.occ)
+    if "l1" in ms and len(empty):
+        for s in range(0, len(empty), 8 * chunk):
+            r = empty[s : s + 8 * chunk]
+            table["l1"][r] = l1(cset.rec[r], cset.observed[r])
+            if progress is not None:
+                progress(len(r))
+    elif progress is not None and len(empty):
+        progress(len(empty))
+    return table
+
+
+def summarize(table: dict[str, np.ndarray], occ: np.ndarray, observed: np.ndarray) -> dict[str, dict]:
+    """Statistics per column: over observed U_occ cuboids (L1: observed U_empty)."""
+    out = {}
+    for c, v in table.items():
+        sel = (~occ if c == "l1" else occ) & observed
+        x = np.asarray(v, dtype=np.float64)[sel]
+        x = x[np.isfinite(x)]
+        if not len(x):
+            out[c] = {"count": 0}
+            continue
+        q = np.percentile(x, [10, 50, 90])
+        out[c] = {"count": int(len(x)), "mean": float(x.mean()), "std": float(x.std()), "min": float(x.min()),
+                  "p10": float(q[0]), "median": float(q[1]), "p90": float(q[2]), "max": float(x.max())}
+    return out

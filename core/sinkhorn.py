@@ -1,0 +1,440 @@
+"""Entropic optimal transport between cuboids (WD_occ, WD_free; SPEC §6.6), batched.
+
+The cuboids' histograms live on an ``n×n×n`` voxel grid flattened as ``i·n² + j·n + k``
+and the cost is the squared distance between voxel indices, so the Gibbs kernel
+``K = exp(-M/reg)`` is the Kronecker product ``K1 ⊗ K1 ⊗ K1`` of one ``n×n`` matrix, and
+``M∘K = D1⊗K1⊗K1 + K1⊗D1⊗K1 + K1⊗K1⊗D1`` with ``D1 = (i-i')²·K1``. One product with K
+costs three ``n×n`` passes (3·n⁴ multiply-adds instead of n⁶).
+
+`sinkhorn_cuboids` reproduces POT's ``ot.sinkhorn2(a, b, M, reg)`` (method
+``sinkhorn_knopp``) step by step: start ``u = 1/N``, ``v = 1/N`` (or a warm start), per
+iteration ``v = b / Kᵀu``, ``u = 1 / ((K/a) v)``, revert and stop on numerical errors,
+every 10th iteration (0, 10, 20, ...) stop when ``‖v∘Kᵀu − b‖₂ < stopThr``; the value is
+``⟨diag(u) K diag(v), M⟩``. Each cuboid of a batch stops at its own iteration, exactly as
+one POT call per cuboid would.
+
+`sinkhorn_unbalanced_cuboids` reproduces ``ot.unbalanced.sinkhorn_unbalanced2(a, b, M,
+reg, reg_m)`` (``reg_type="kl"``, reference measure ``c = a bᵀ``, linear cost returned):
+``u = (a / K v)^φ``, ``v = (b / Kᵀ u)^φ`` with ``φ = reg_m / (reg_m + reg)``, stop when the
+mean relative change of u and v falls below ``stopThr`` (POT default 1e-6).
+
+Warm starts: pass the `SinkhornState` of a previous call on the same batch (the
+degradation study, where consecutive states differ by one voxel); the iteration then
+starts from those scalings, as POT's ``warmstart=(log u, log v)``.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from mapqual.core.errors import MetricsError
+
+MASS_EPS = 1e-6  # added to every histogram element (reference code, SPEC §6.6)
+_TUNE_AT = 30  # accelerate: plain iterations before the contraction rate is measured
+
+
+@dataclass
+class SinkhornState:
+    """Scalings after a Sinkhorn run on a batch: ``u``, ``v`` (K, N) and iterations (K,)."""
+
+    u: np.ndarray
+    v: np.ndarray
+    iterations: np.ndarray
+    numerical_error: np.ndarray = field(default=None)  # (K,) bool: stopped on NaN/inf
+
+    def __len__(self) -> int:
+        return int(self.u.shape[0])
+
+
+def cost_matrix(n: int) -> np.ndarray:
+    """Dense (n³, n³) squared voxel-index distance matrix (for peers and tests)."""
+    idx = np.indices((n, n, n)).reshape(3, -1).T.astype(np.float64)
+    return ((idx[:, None, :] - idx[None, :, :]) ** 2).sum(-1)
+
+
+def _axis_kernels(n: int, reg: float) -> tuple[np.ndarray, np.ndarray]:
+    g = np.arange(n, dtype=np.float64)
+    d2 = (g[:, None] - g[None, :]) ** 2
+    k1 = np.exp(d2 / (-reg))
+    return np.ascontiguousarray(k1), np.ascontiguousarray(d2 * k1)
+
+
+def transport_histograms(cuboids: np.ndarray, kind: str = "occ", normalise: bool = True) -> np.ndarray:
+    """(K, N) float64 masses: ``max(2V−1, 0)`` (occ) or ``max(1−2V, 0)`` (free), + 1e-6, / sum."""
+    v = np.asarray(cuboids, dtype=np.float64).reshape(len(cuboids), -1)
+    if kind == "occ":
+        h = np.maximum(2.0 * v - 1.0, 0.0)
+    elif kind == "free":
+        h = np.maximum(1.0 - 2.0 * v, 0.0)
+    else:
+        raise MetricsError(f"Wasserstein kind {kind!r}; expected 'occ' or 'free'")
+    h += MASS_EPS
+    if normalise:
+        h /= h.sum(axis=1, keepdims=True)
+    return h
+
+
+# --------------------------------------------------------------------------- kernels
+@njit(cache=True, fastmath={"contract", "reassoc"})
+def _pass(x, out, p, acc, n):
+    """out[j, k, i] = Σ_i' p[i, i'] x[i', j, k]: one axis product, layout rotated."""
+    nn = n * n
+    for i in range(n):
+        w = p[i, 0]
+        for jk in range(nn):
+            acc[jk] = w * x[jk]
+        for ip in range(1, n):
+            w = p[i, ip]
+            s = ip * nn
+            for jk in range(nn):
+                acc[jk] += w * x[s + jk]
+        for jk in range(nn):
+            out[jk * n + i] = acc[jk]
+
+
+@njit(cache=True)
+def _apply3(x, out, p0, p1, p2, t1, t2, acc, n):
+    """out = (p0 ⊗ p1 ⊗ p2) x for x flattened i·n²+j·n+k (three rotating passes)."""
+    _pass(x, t1, p0, acc, n)
+    _pass(t1, t2, p1, acc, n)
+    _pass(t2, out, p2, acc, n)
+
+
+@njit(cache=True)
+def _transport_cost(u, v, k1, d1, t1, t2, t3, acc, n):
+    """Σ_ab u_a (M∘K)_ab v_b with M∘K = D⊗K⊗K + K⊗D⊗K + K⊗K⊗D."""
+    total = 0.0
+    _apply3(v, t3, d1, k1, k1, t1, t2, acc, n)
+    for q in range(u.size):
+        total += u[q] * t3[q]
+    _apply3(v, t3, k1, d1, k1, t1, t2, acc, n)
+    for q in range(u.size):
+        total += u[q] * t3[q]
+    _apply3(v, t3, k1, k1, d1, t1, t2, acc, n)
+    for q in range(u.size):
+        total += u[q] * t3[q]
+    return total
+
+
+@njit(cache=True)
+def _bad(x):
+    for q in range(x.size):
+        if not np.isfinite(x[q]):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _frac_pow(r, m16):
+    """r ** (m16/16) for m16 in 0..15, by a chain of square roots (cheap, vectorisable)."""
+    out = 1.0
+    s = np.sqrt(r)
+    if m16 & 8:
+        out *= s
+    s = np.sqrt(s)
+    if m16 & 4:
+        out *= s
+    s = np.sqrt(s)
+    if m16 & 2:
+        out *= s
+    s = np.sqrt(s)
+    if m16 & 1:
+        out *= s
+    return out
+
+
+@njit(cache=True)
+def _omega_code(eta, omega_max):
+    """Young's optimal relaxation 2/(1+sqrt(1-eta)) for contraction rate eta, as 16·(ω-1)."""
+    om = 2.0 / (1.0 + np.sqrt(max(1.0 - eta, 0.0)))
+    om = min(om, omega_max)
+    return max(0, min(15, int(np.floor((om - 1.0) * 16.0))))
+
+
+@njit(cache=True)
+def _solve_one(a, b, u, v, k1, d1, n, max_iter, stop_thr, accelerate, omega_max):
+    """One cuboid: u, v updated in place; returns (cost, iterations, numerical error)."""
+    N = a.shape[0]
+    numerr = False
+    ku = np.empty(N)
+    kv = np.empty(N)
+    t1 = np.empty(N)
+    t2 = np.empty(N)
+    acc = np.empty(n * n)
+    uprev = np.empty(N)
+    vprev = np.empty(N)
+    su = u.copy()
+    sv = v.copy()
+    m16 = 0  # relaxation ω = 1 + m16/16 (0: plain Sinkhorn, POT's iteration)
+    tuned = False
+    prev_err = -1.0
+    _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
+    done = 0
+    for ii in range(max_iter):
+        done = ii + 1
+        uprev[:] = u
+        vprev[:] = v
+        zero = False
+        for q in range(N):
+            if ku[q] == 0.0:
+                zero = True
+            v[q] = b[q] / ku[q]
+        if m16 > 0:
+            for q in range(N):
+                v[q] *= _frac_pow(v[q] / vprev[q], m16)
+        _apply3(v, kv, k1, k1, k1, t1, t2, acc, n)
+        for q in range(N):
+            u[q] = 1.0 / (kv[q] / a[q])
+        if m16 > 0:
+            for q in range(N):
+                u[q] *= _frac_pow(u[q] / uprev[q], m16)
+        if zero or _bad(u) or _bad(v):
+            if m16 == 0:  # POT: come back to the previous iterate and stop
+                u[:] = uprev
+                v[:] = vprev
+                numerr = True
+                break
+            u[:] = su  # over-relaxation overshot: back to the last checkpoint
+            v[:] = sv
+            m16 //= 2
+            _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
+            continue
+        _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
+        if ii % 10 == 0:
+            err = 0.0
+            for q in range(N):
+                e = v[q] * ku[q] - b[q]
+                err += e * e
+            err = np.sqrt(err)
+            if err < stop_thr:
+                break
+            if accelerate:
+                if prev_err >= 0.0 and err > prev_err and m16 > 0:
+                    u[:] = su
+                    v[:] = sv
+                    m16 //= 2
+                    _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
+                    err = prev_err
+                elif not tuned and ii >= _TUNE_AT and 0.0 < err < prev_err:
+                    m16 = _omega_code((err / prev_err) ** 0.1, omega_max)
+                    tuned = True
+                su[:] = u
+                sv[:] = v
+                prev_err = err
+    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr
+
+
+@njit(cache=True, parallel=True)
+def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max):
+    numba.literally(n)
+    for c in prange(A.shape[0]):
+        if active[c]:
+            values[c], iters[c], numerr[c] = _solve_one(
+                A[c], B[c], U[c], V[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+
+
+@njit(cache=True, parallel=True)
+def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg):
+    """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings."""
+    numba.literally(n)
+    for s in prange(seg.shape[0] - 1):
+        for c in range(seg[s], seg[s + 1]):
+            if c > seg[s]:
+                U[c] = U[c - 1]
+                V[c] = V[c - 1]
+            if active[c]:
+                values[c], iters[c], numerr[c] = _solve_one(
+                    A[c], B[c], U[c], V[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+
+
+@njit(cache=True, parallel=True)
+def _sinkhorn_unbalanced_batch(A, B, U, V, k1, d1, n, fi, max_iter, stop_thr, active, values, iters, numerr):
+    numba.literally(n)
+    nb, N = A.shape
+    for c in prange(nb):
+        if not active[c]:
+            continue
+        a = A[c]
+        b = B[c]
+        u = U[c]
+        v = V[c]
+        w = np.empty(N)
+        kw = np.empty(N)
+        t1 = np.empty(N)
+        t2 = np.empty(N)
+        acc = np.empty(n * n)
+        uprev = np.empty(N)
+        vprev = np.empty(N)
+        done = 0
+        for ii in range(max_iter):
+            done = ii + 1
+            uprev[:] = u
+            vprev[:] = v
+            # K = K0 ∘ (a bᵀ):  (K v)_i = a_i (K0 (b∘v))_i
+            for q in range(N):
+                w[q] = b[q] * v[q]
+            _apply3(w, kw, k1, k1, k1, t1, t2, acc, n)
+            for q in range(N):
+                u[q] = (a[q] / (a[q] * kw[q])) ** fi
+            for q in range(N):
+                w[q] = a[q] * u[q]
+            _apply3(w, kw, k1, k1, k1, t1, t2, acc, n)
+            zero = False
+            for q in range(N):
+                ktu = b[q] * kw[q]
+                if ktu == 0.0:
+                    zero = True
+                v[q] = (b[q] / ktu) ** fi
+            if zero or _bad(u) or _bad(v):
+                u[:] = uprev
+                v[:] = vprev
+                numerr[c] = True
+                break
+            du = 0.0
+            mu = 1.0
+            dv = 0.0
+            mv = 1.0
+            for q in range(N):
+                du = max(du, abs(u[q] - uprev[q]))
+                mu = max(mu, abs(u[q]), abs(uprev[q]))
+                dv = max(dv, abs(v[q] - vprev[q]))
+                mv = max(mv, abs(v[q]), abs(vprev[q]))
+            if 0.5 * (du / mu + dv / mv) < stop_thr:
+                break
+        iters[c] = done
+        au = np.empty(N)
+        for q in range(N):
+            w[q] = b[q] * v[q]
+            au[q] = a[q] * u[q]
+        values[c] = _transport_cost(au, w, k1, d1, t1, t2, kw, acc, n)
+
+
+# --------------------------------------------------------------------------- wrappers
+def _check_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape != b.shape:
+        raise MetricsError(f"Sinkhorn histograms must be two (K, n³) arrays of one shape; got {a.shape} and {b.shape}")
+    n = int(round(a.shape[1] ** (1.0 / 3.0)))
+    if n**3 != a.shape[1] or n < 1:
+        raise MetricsError(f"Sinkhorn histograms of length {a.shape[1]} are not n³ cuboids")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()) or (a <= 0).any() or (b <= 0).any():
+        raise MetricsError("Sinkhorn histograms must be finite and strictly positive")
+    return a, b, n
+
+
+def _start(warm: SinkhornState | None, shape: tuple[int, int], init: float) -> tuple[np.ndarray, np.ndarray]:
+    if warm is None:
+        return np.full(shape, init), np.full(shape, init)
+    if warm.u.shape != shape or warm.v.shape != shape:
+        raise MetricsError(f"warm start of shape {warm.u.shape} does not match the batch {shape}")
+    return np.array(warm.u, dtype=np.float64, order="C"), np.array(warm.v, dtype=np.float64, order="C")
+
+
+@contextlib.contextmanager
+def _dynamic_schedule():
+    """Hand cuboids to threads one at a time: their iteration counts differ widely."""
+    old = numba.set_parallel_chunksize(1)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(old)
+
+
+def _check_params(reg: float, max_iter: int, stop_thr: float) -> None:
+    if not (np.isfinite(reg) and reg > 0):
+        raise MetricsError(f"Sinkhorn regularisation must be > 0; got {reg!r}")
+    if int(max_iter) < 1 or not (stop_thr > 0):
+        raise MetricsError(f"Sinkhorn needs max_iter >= 1 and stop_thr > 0; got {max_iter!r}, {stop_thr!r}")
+
+
+def sinkhorn_cuboids(
+    a: np.ndarray,
+    b: np.ndarray,
+    reg: float = 1.0,
+    max_iter: int = 1000,
+    stop_thr: float = 1e-9,
+    warm: SinkhornState | None = None,
+    active: np.ndarray | None = None,
+    accelerate: bool = False,
+    omega_max: float = 1.875,
+    chain: bool | int = False,
+) -> tuple[np.ndarray, SinkhornState]:
+    """Entropic OT cost per cuboid, as ``ot.sinkhorn2(a[i], b[i], cost_matrix(n), reg)``.
+
+    ``a``, ``b``: (K, n³) histograms (each row sums to 1, strictly positive). ``active``:
+    optional (K,) mask; inactive rows are skipped (value NaN, state copied from ``warm``).
+
+    ``accelerate=False`` (default) is POT's iteration exactly. ``accelerate=True`` measures
+    the contraction rate η of the plain iteration between the error checks at iterations
+    20 and 30 (after the fast initial transient) and then over-relaxes both scalings, ``u ← u_prev·(u_plain/u_prev)^ω`` with Young's
+    ``ω = 2/(1+√(1−η))`` (capped at ``omega_max``, rounded down to 1/16), backing off to
+    the last checkpoint with half the relaxation whenever the marginal error grows. It
+    stops on the same marginal error, so values agree with POT to ~1e-8 relative with
+    several times fewer iterations; meant for warm-started sequences (degradation study).
+
+    ``chain``: the rows are consecutive states of one sequence (each differs from the
+    previous one by a voxel or so). Each row then starts from the previous row's final
+    scalings; the rows are cut into contiguous segments solved in parallel — ``True``
+    means two segments, an int the segment length. Fixed segments keep the results
+    independent of the number of threads.
+    """
+    a, b, n = _check_batch(a, b)
+    _check_params(reg, max_iter, stop_thr)
+    k = a.shape[0]
+    u, v = _start(warm, a.shape, 1.0 / a.shape[1])
+    act = np.ones(k, dtype=np.bool_) if active is None else np.ascontiguousarray(active, dtype=np.bool_)
+    values = np.full(k, np.nan)
+    iters = np.zeros(k, dtype=np.int64)
+    numerr = np.zeros(k, dtype=np.bool_)
+    k1, d1 = _axis_kernels(n, float(reg))
+    if k and chain:
+        length = -(-k // 2) if chain is True else int(chain)
+        if length < 1:
+            raise MetricsError(f"chain segment length must be >= 1; got {chain!r}")
+        seg = np.append(np.arange(0, k, length, dtype=np.int64), k)
+        with _dynamic_schedule():
+            _sinkhorn_chain(
+                a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
+                bool(accelerate), float(omega_max), seg,
+            )
+    elif k:
+        with _dynamic_schedule():
+            _sinkhorn_batch(
+                a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
+                bool(accelerate), float(omega_max),
+            )
+    return values, SinkhornState(u, v, iters, numerr)
+
+
+def sinkhorn_unbalanced_cuboids(
+    a: np.ndarray,
+    b: np.ndarray,
+    reg: float = 1.0,
+    reg_m: float = 1.0,
+    max_iter: int = 1000,
+    stop_thr: float = 1e-6,
+    warm: SinkhornState | None = None,
+    active: np.ndarray | None = None,
+) -> tuple[np.ndarray, SinkhornState]:
+    """Unbalanced entropic OT linear cost, as ``ot.unbalanced.sinkhorn_unbalanced2(a, b, M, reg, reg_m)``."""
+    a, b, n = _check_batch(a, b)
+    _check_params(reg, max_iter, stop_thr)
+    if not (np.isfinite(reg_m) and reg_m > 0):
+        raise MetricsError(f"unbalanced OT marginal penalty reg_m must be > 0; got {reg_m!r}")
+    k = a.shape[0]
+    u, v = _start(warm, a.shape, 1.0)
+    act = np.ones(k, dtype=np.bool_) if active is None else np.ascontiguousarray(active, dtype=np.bool_)
+    values = np.full(k, np.nan)
+    iters = np.zeros(k, dtype=np.int64)
+    numerr = np.zeros(k, dtype=np.bool_)
+    k1, d1 = _axis_kernels(n, float(reg))
+    fi = float(reg_m) / (float(reg_m) + float(reg))
+    if k:
+        with _dynamic_schedule():
+            _sinkhorn_unbalanced_batch(a, b, u, v, k1, d1, n, fi, int(max_iter), float(stop_thr), act, values, iters, numerr)
+    return values, SinkhornState(u, v, iters, numerr)
