@@ -61,7 +61,7 @@ def test_wd_equals_pot_sinkhorn2(rng, kind):
 def test_wd_n10_equals_pot_and_column_names(rng):
     gt, rec = branches(rng, 1, 10)
     out = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=True)
-    assert sorted(out) == ["n_gt", "wd_free", "wd_occ"]
+    assert sorted(out) == ["n_gt", "n_rec@0.8", "wd_free", "wd_occ"]
     ref = ot.sinkhorn2(pot_histogram(rec[0], "occ"), pot_histogram(gt[0], "occ"), cost_matrix(10), 1.0)
     assert out["wd_occ"][0] == pytest.approx(ref, rel=1e-6)
 
