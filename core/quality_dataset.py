@@ -3,7 +3,7 @@
 An *experiment* is a pair (stats of a run, eval-metrics result of the same run's map). The
 stats per-cell table and eval-metrics' ``cuboids.csv`` are joined on the global cell
 indices ``(ix, iy, iz)`` (both grids are aligned on multiples of RES; when a table lacks
-``ix, iy, iz`` they are decoded from the flat cuboid ``index`` of `mapqual.core.cuboids`, or
+``ix, iy, iz`` they are decoded from the flat ``cuboid_id`` of `mapqual.core.cuboids`, or
 recovered from the min corners ``x, y, z``). The
 quality target is AHD for ``U_occ`` and L1 for ``U_empty`` (SPEC §9).
 
@@ -46,16 +46,17 @@ def pick_metric(columns: dict, wanted: str, where: str) -> str:
 def _cells(cols: dict, cuboid: float, z_offset: float, where: str) -> np.ndarray:
     if all(k in cols for k in ("ix", "iy", "iz")):
         c = np.column_stack([np.asarray(cols[k], dtype=np.float64) for k in ("ix", "iy", "iz")])
-    elif "index" in cols:
+    elif "cuboid_id" in cols or "index" in cols:
         from mapqual.core.cuboids import cuboid_index_from_id
 
-        c = cuboid_index_from_id(np.asarray(cols["index"]).astype(np.int64)).astype(np.float64)
+        ids = np.asarray(cols["cuboid_id"] if "cuboid_id" in cols else cols["index"])
+        c = cuboid_index_from_id(ids.astype(np.int64)).astype(np.float64)
     elif all(k in cols for k in ("x", "y", "z")):
         xyz = np.column_stack([np.asarray(cols[k], dtype=np.float64) for k in ("x", "y", "z")])
         xyz[:, 2] -= z_offset
         c = np.rint(xyz / cuboid)
     else:
-        raise StatsError(f"{where}: the table has neither ix, iy, iz, nor index, nor x, y, z columns to locate cuboids")
+        raise StatsError(f"{where}: the table has neither ix, iy, iz, nor cuboid_id, nor x, y, z columns to locate cuboids")
     if not np.all(np.isfinite(c)):
         raise StatsError(f"{where}: non-finite cuboid coordinates")
     return c.astype(np.int64)
@@ -106,7 +107,7 @@ def join_experiment(
     out = {
         "experiment": np.full(rm.size, experiment, dtype=object).astype(str),
         "world": np.full(rm.size, world, dtype=object).astype(str),
-        "index": cuboid_flat_id(m_cells[rm]), "ix": m_cells[rm, 0], "iy": m_cells[rm, 1], "iz": m_cells[rm, 2],
+        "cuboid_id": cuboid_flat_id(m_cells[rm]), "ix": m_cells[rm, 0], "iy": m_cells[rm, 1], "iz": m_cells[rm, 2],
         "x": m_cells[rm, 0] * cuboid, "y": m_cells[rm, 1] * cuboid, "z": m_cells[rm, 2] * cuboid + z_offset,
         "set": sets[rm], "quality": quality[rm],
     }

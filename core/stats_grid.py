@@ -268,13 +268,13 @@ class StatsGrid:
         }
 
     def to_table(self, observed_only: bool = True) -> dict[str, np.ndarray]:
-        """Per-cell columns: cuboid ``index`` (`mapqual.core.cuboids.cuboid_flat_id`), ``ix, iy, iz``,
+        """Per-cell columns: ``cuboid_id`` (`mapqual.core.cuboids.cuboid_flat_id`), ``ix, iy, iz``,
         min corner ``x, y, z``, and every statistic — the layout of eval-metrics' cuboids.csv."""
         sel = (self.n_obs > 0) if observed_only else np.ones(self.shape, bool)
         loc = np.argwhere(sel)
         cells = loc + self.origin_cell
         corner = self.min_corner(cells)
-        cols: dict[str, np.ndarray] = {"index": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1],
+        cols: dict[str, np.ndarray] = {"cuboid_id": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1],
                                        "iz": cells[:, 2], "x": corner[:, 0], "y": corner[:, 1], "z": corner[:, 2]}
         for name in STAT_NAMES:
             cols[name] = self.statistic(name)[sel]

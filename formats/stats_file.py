@@ -8,10 +8,10 @@ Grid file (numpy ``savez_compressed``, readable with plain numpy):
 raw accumulators are stored so a grid can be reloaded and updated further.
 
 Per-cell table (one row per observed cell; `formats.study_table` layout, the CSV's first
-line a ``# mapqual: {json}`` provenance comment): ``index`` (the flat cuboid id of
+line a ``# mapqual: {json}`` provenance comment): ``cuboid_id`` (the flat cuboid id of
 `mapqual.core.cuboids.cuboid_flat_id`), ``ix, iy, iz`` (global cell indices, the cuboid
 grid's), ``x, y, z`` (min corner, m), ``n_obs, r_min, n_omega, sigma_theta, n_hits, r_mean,
-r_max``. It joins with eval-metrics' ``cuboids.csv`` on ``index`` (or ``ix, iy, iz``).
+r_max``. It joins with eval-metrics' ``cuboids.csv`` on ``cuboid_id`` (or ``ix, iy, iz``).
 """
 from __future__ import annotations
 

@@ -7,6 +7,7 @@ import pytest
 from click.testing import CliRunner
 from scipy.stats import mannwhitneyu
 
+from mapqual.core.cuboids import cuboid_flat_id
 from mapqual.core.scan import Scan
 from mapqual.core.stats_grid import StatsGrid
 from mapqual.formats.scanlog import write_scanlog
@@ -87,7 +88,7 @@ def _experiment(tmp_path, name, rng, strength=1.0, nx=14, ny=14, nz=3):
     l1 = np.clip(300 - strength * 5 * no + 5 * rm + rng.normal(0, 10, k), 0, None)
     observed = rng.uniform(size=k) > 0.1
     table = {
-        "index": np.arange(k), "ix": cells[:, 0], "iy": cells[:, 1], "iz": cells[:, 2],
+        "cuboid_id": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1], "iz": cells[:, 2],
         "x": cells[:, 0] * 1.0, "y": cells[:, 1] * 1.0, "z": cells[:, 2] * 1.0,
         "set": np.where(is_occ, "occ", "empty"), "observed": observed,
         "n_gt": np.where(is_occ, 5, 0), "n_rec": np.where(is_occ, 4, 0),

@@ -94,7 +94,7 @@ def test_through_eval_metrics_and_the_join(front_lat):
     for kind, (m, g) in runs.items():
         cs = extract_cuboids(m, ref, cuboid=1.0)
         t = evaluate_cuboids(cs, metrics=("ahd", "l1"))
-        table = {"index": cs.ids, "ix": cs.index[:, 0], "iy": cs.index[:, 1], "iz": cs.index[:, 2],
+        table = {"cuboid_id": cs.ids, "ix": cs.index[:, 0], "iy": cs.index[:, 1], "iz": cs.index[:, 2],
                  "set": cs.set_labels, "observed": cs.observed, **t}
         joined[kind], counts = join_experiment(g.to_table(), table, 1.0, experiment=kind)
         assert counts["kept_occ"] > 0 and counts["kept_empty"] > 0

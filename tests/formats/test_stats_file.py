@@ -82,7 +82,7 @@ def test_cells_share_the_cuboid_index_convention(rng):
         g = vs.result()
         t = g.to_table()
         cells = np.column_stack([t["ix"], t["iy"], t["iz"]])
-        np.testing.assert_array_equal(t["index"], cuboid_flat_id(cells))
+        np.testing.assert_array_equal(t["cuboid_id"], cuboid_flat_id(cells))
         centres = g.centre(cells)
         np.testing.assert_array_equal(cuboid_cell_index(centres, cuboid, z_off), cells)
         corners = np.column_stack([t["x"], t["y"], t["z"]])
