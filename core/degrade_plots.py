@@ -24,7 +24,7 @@ def metric_label(column: str) -> str:
     return name
 
 
-def _figure(analysis: DegradeAnalysis):
+def _figure(analysis: DegradeAnalysis, sharey):
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -33,10 +33,11 @@ def _figure(analysis: DegradeAnalysis):
     from matplotlib.ticker import MaxNLocator
 
     rows, cols = len(analysis.metrics), len(analysis.models)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False, sharex=True, sharey=sharey)
     for ax in axes.flat:
         ax.yaxis.set_major_locator(MaxNLocator(4))
         ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.label_outer()  # tick labels on the left column and bottom row only (shared scales)
     for j, d in enumerate(analysis.models):
         axes[0, j].set_title(MODEL_LABELS.get(d, d), fontsize=10)
     for i, m in enumerate(analysis.metrics):
@@ -55,7 +56,7 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
     fig.text(0.005, 0.003, footer, fontsize=6, color="0.4", ha="left", va="bottom")
     # fixed margins: tight_layout costs seconds on 36 panels
     w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.32, hspace=0.22)
+    fig.subplots_adjust(left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.1, hspace=0.15)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
@@ -64,7 +65,7 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
 
 def plot_curves(analysis: DegradeAnalysis, path: str | Path, worlds: list[str], title: str, footer: str = "") -> Path:
     """Median and 10–90 % band vs n; several worlds are overlaid, one colour each."""
-    fig, axes, plt = _figure(analysis)
+    fig, axes, plt = _figure(analysis, sharey="row")  # one scale per metric, as θ̂
     colours = _colours(worlds)
     n = analysis.n
     for i, m in enumerate(analysis.metrics):
@@ -92,7 +93,7 @@ def plot_precision_recall(
 ) -> Path:
     """Precision vs recall over the θ̂ grid; circle/diamond/star mark three thresholds; undefined
     points (division by zero) are drawn as grey crosses at (0, 0)."""
-    fig, axes, plt = _figure(analysis)
+    fig, axes, plt = _figure(analysis, sharey=True)
     colours = _colours(worlds)
     hl = highlight_indices(len(next(iter(analysis.thresholds.values()))))
     for i, m in enumerate(analysis.metrics):

@@ -49,9 +49,10 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
 @click.option("--workers", type=int, default=None, help="Worker processes of the local cluster [default: cores].")
 @click.option("--serial", is_flag=True, help="Run in this process without Dask (same results).")
 @click.option("--csv", "write_csv", is_flag=True, help="Also write the per-state table as CSV (large).")
+@click.option("--plots/--no-plots", default=True, show_default=True, help="Draw the curve and precision–recall figures.")
 def degrade_study(more_references, references, output, samples, iterations, max_fraction, models, good_fraction,
                   good_basis, thresholds, seed, cuboid, ground_offset, occ_threshold, reg_dist, metric_names,
-                  scheduler, workers, serial, write_csv):
+                  scheduler, workers, serial, write_csv, plots):
     """Degrade reference cuboids voxel by voxel and evaluate how the metrics follow (thesis §4.2.2).
 
     Outputs in OUTPUT: metrics.parquet (one row per cuboid, model and state n), curves_*.png,
@@ -128,7 +129,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     summary = write_degrade_outputs(
         Path(output), results, picked, study_params,
         analysis_params={"good_fraction": good_fraction, "good_basis": good_basis, "n_hat": n_hat, "thresholds": thresholds},
-        write_csv=write_csv, timing={"tasks_s": t_tasks, "computed": len(results.computed), "reused": len(results.reused)},
+        write_csv=write_csv, plots=plots, timing={"tasks_s": t_tasks, "computed": len(results.computed), "reused": len(results.reused)},
     )
     analysis = summary.pop("_analysis")
     labels = [MODEL_LABELS.get(m, m) for m in analysis.models]
@@ -156,7 +157,7 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "world"
 
 
-def write_degrade_outputs(out, results, picked, study_params, analysis_params, write_csv=False, timing=None) -> dict:
+def write_degrade_outputs(out, results, picked, study_params, analysis_params, write_csv=False, plots=True, timing=None) -> dict:
     """Table, analysis CSV/Markdown, figures and summary.json of a finished study."""
     import numpy as np
 
@@ -203,12 +204,13 @@ def write_degrade_outputs(out, results, picked, study_params, analysis_params, w
 
     footer = f"mapqual {prov['versions'].get('mapqual', '')}: {prov['command']}"[:180]
     worlds = [w for w in analysis.worlds if w != "all"]
-    for w in worlds:
+    for w in worlds if plots else []:
         k = int((picked.world == w).sum())
         files.append(plot_curves(analysis, out / f"curves_{_safe(w)}.png", [w], f"{w}: metric vs degradation ({k} cuboids; median, 10–90 %)", footer))
         files.append(plot_precision_recall(analysis, out / f"pr_{_safe(w)}.png", [w], f"{w}: precision–recall", footer))
-    files.append(plot_curves(analysis, out / "curves_all_worlds.png", worlds, "all world types: metric vs degradation (median, 10–90 %)", footer))
-    files.append(plot_precision_recall(analysis, out / "pr_all_worlds.png", worlds, "all world types: precision–recall", footer))
+    if plots:
+        files.append(plot_curves(analysis, out / "curves_all_worlds.png", worlds, "all world types: metric vs degradation (median, 10–90 %)", footer))
+        files.append(plot_precision_recall(analysis, out / "pr_all_worlds.png", worlds, "all world types: precision–recall", footer))
 
     summary = {
         "producer": "mapqual degrade-study",
