@@ -138,15 +138,15 @@ def _map_partition(p, P, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, val
                         iz = bz - wlo[2]
                         inwin = 0 <= ix < wdim[0] and 0 <= iy < wdim[1] and 0 <= iz < wdim[2]
                         wi = (ix * wdim[1] + iy) * wdim[2] + iz
-                        if inwin and wstamp[wi] == stamp:
-                            slot = np.int64(wslot[wi])
+                        if inwin and wstamp[p, wi] == stamp:
+                            slot = np.int64(wslot[p, wi])
                         else:
                             slot = _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, nb_cap)
                             if slot < 0:
                                 return 1
                             if inwin:
-                                wslot[wi] = slot
-                                wstamp[wi] = stamp
+                                wslot[p, wi] = slot
+                                wstamp[p, wi] = stamp
                             if bstamp[p, slot] != stamp:  # first touch of this block in this scan
                                 bstamp[p, slot] = stamp
                                 for w in range(VOXELS // 64):
@@ -267,8 +267,8 @@ class BlockStore:
         self._stamp = 0
         self._status = np.zeros(P, np.int64)
         self.replays = 0  # scans replayed after a pool ran out (diagnostics)
-        self._wslot = np.zeros(0, np.int32)  # per-scan block window (entries valid when stamped)
-        self._wstamp = np.zeros(0, np.int64)
+        self._wslot = np.zeros((P, 0), np.int32)  # per-scan block windows (entries valid when stamped)
+        self._wstamp = np.zeros((P, 0), np.int64)
 
     @property
     def num_blocks(self) -> int:
@@ -340,9 +340,9 @@ class BlockStore:
         hi = np.minimum(hi + 1, ko + half)
         dim = (hi - lo + 1).astype(np.int64)
         n = int(np.prod(dim))
-        if self._wslot.size < n:
-            self._wslot = np.zeros(n, np.int32)
-            self._wstamp = np.zeros(n, np.int64)
+        if self._wslot.shape[1] < n:  # one window per partition: no false sharing between threads
+            self._wslot = np.zeros((self.partitions, n), np.int32)
+            self._wstamp = np.zeros((self.partitions, n), np.int64)
         return (lo.astype(np.int64), dim, self._wslot, self._wstamp)
 
     def counts(self) -> dict:
