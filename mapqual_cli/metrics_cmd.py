@@ -1,0 +1,333 @@
+"""``mapqual eval-metrics``, ``mapqual extract-cuboids``, ``mapqual show-cuboid`` (thesis ch. 4, SPEC §5–6).
+
+eval-metrics compares a map with a reference cuboid by cuboid (Algorithm 1) and writes a
+result folder; extract-cuboids writes the aligned cuboid arrays for other tools;
+show-cuboid draws one cuboid of a result (or of a cuboids file).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+
+RESULT_FILES = ("cuboids.csv", "cuboids.parquet", "summary.json")
+
+
+# --------------------------------------------------------------------------- loading
+def load_map(path) -> "VoxelGrid":  # noqa: F821
+    """A map: ``.npz`` dense grid, or OctoMap ``.ot``/``.bt``."""
+    from mapqual.core.errors import ConfigError, FormatError
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        from mapqual.core.cuboids import is_cuboids_file
+        from mapqual.formats.grid_npz import load_grid_npz
+
+        if is_cuboids_file(p):
+            raise ConfigError(f"--map {p}: is a cuboids file; pass it as --reference instead")
+        return load_grid_npz(p)
+    if suffix in (".ot", ".bt"):
+        try:
+            from mapqual.formats.octomap_io import read_octree
+        except ImportError as err:  # pragma: no cover - depends on the tree
+            raise FormatError(f"--map {p}: reading OctoMap files needs mapqual.formats.octomap_io ({err})") from err
+        return read_octree(p)
+    raise ConfigError(f"--map {p}: unknown map format {suffix!r}; expected .npz (dense grid), .ot or .bt (OctoMap)")
+
+
+def load_reference(path, res: float | None, method: str = "exact", min_points: int = 1):
+    """A reference grid (``.npz``), a cuboids file (returns a CuboidSet), or a mesh / world
+    folder / point cloud voxelised on the fly at ``res``."""
+    from mapqual.core.errors import ConfigError
+
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        from mapqual.core.cuboids import is_cuboids_file, load_cuboids
+        from mapqual.formats.grid_npz import load_grid_npz
+
+        return load_cuboids(p) if is_cuboids_file(p) else load_grid_npz(p)
+    if res is None:
+        raise ConfigError(f"--reference {p}: building a reference on the fly needs the map's resolution; give --map")
+    try:
+        from mapqual.core.reference import reference_from_path
+    except ImportError as err:  # pragma: no cover - depends on the tree
+        raise ConfigError(f"--reference {p}: on-the-fly references need mapqual.core.reference ({err}); "
+                          "run `mapqual build-reference` first") from err
+    return reference_from_path(p, res, method=method, min_points=min_points)
+
+
+def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1):
+    """The CuboidSet for (MAP, REF) as eval-metrics and extract-cuboids understand them."""
+    from mapqual.core.cuboids import CuboidSet, attach_map, extract_cuboids, extract_reference_cuboids
+    from mapqual.core.errors import ConfigError
+
+    grid = load_map(map_path) if map_path else None
+    ref = load_reference(ref_path, grid.res if grid is not None else None, method, min_points)
+    if isinstance(ref, CuboidSet):
+        if grid is not None:
+            return attach_map(ref, grid)
+        return ref
+    if grid is None:
+        return extract_reference_cuboids(ref, cuboid, z_offset, crop)
+    cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
+    cs.metadata["inputs"] = {"map": str(Path(map_path).resolve()), "reference": str(Path(ref_path).resolve())}
+    if cs.rec is None:  # pragma: no cover
+        raise ConfigError("no reconstruction")
+    return cs
+
+
+def _floats(values, what: str) -> tuple[float, ...]:
+    from mapqual.core.errors import ConfigError
+
+    out = []
+    for v in values:
+        for t in str(v).split(","):
+            if t.strip():
+                try:
+                    out.append(float(t))
+                except ValueError:
+                    raise ConfigError(f"{what} {t!r}: expected a number") from None
+    return tuple(out)
+
+
+def _set_workers(workers: int | None) -> None:
+    if workers is None:
+        return
+    import numba
+
+    from mapqual.core.errors import ConfigError
+
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1; got {workers}")
+    numba.set_num_threads(min(int(workers), numba.config.NUMBA_NUM_THREADS))
+
+
+def cuboid_table(cset, metrics: dict) -> dict:
+    """The cuboids.csv columns: identification, set, observed, counts, then the metrics."""
+    import numpy as np
+
+    corner = cset.min_corner
+    t = {"cuboid_id": cset.ids, "ix": cset.index[:, 0], "iy": cset.index[:, 1], "iz": cset.index[:, 2],
+         "x": corner[:, 0], "y": corner[:, 1], "z": corner[:, 2], "set": cset.set_labels,
+         "observed": cset.observed.astype(bool), "n_gt": np.asarray(metrics["n_gt"])}
+    t.update({k: v for k, v in metrics.items() if k.startswith("n_rec@")})
+    t.update({k: v for k, v in metrics.items() if k != "n_gt" and not k.startswith("n_rec@")})
+    return t
+
+
+# --------------------------------------------------------------------------- eval-metrics
+def _crop_option(f):
+    return click.option("--crop", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+                        help="Keep only whole cuboids inside this box (m).")(f)
+
+
+def _tiling_options(f):
+    f = _crop_option(f)
+    f = click.option("--z-offset", type=float, default=0.0, show_default=True,
+                     help="Height where the cuboid z tiling starts (m, a multiple of res).")(f)
+    f = click.option("--cuboid", type=float, default=1.0, show_default=True, help="Cuboid edge RES (m); RES/res must be an integer >= 2.")(f)
+    f = click.option("--ref-method", type=click.Choice(["exact", "slices"]), default="exact", show_default=True,
+                     help="Mesh voxelisation when REF is a mesh or world folder.")(f)
+    f = click.option("--min-points", type=int, default=1, show_default=True, help="Points per occupied voxel when REF is a cloud.")(f)
+    return f
+
+
+@click.command("eval-metrics")
+@click.option("--map", "map_path", type=click.Path(dir_okay=False), default=None,
+              help="Map: .npz dense grid or OctoMap .ot/.bt (optional when REF is a cuboids file with rec).")
+@click.option("--reference", "ref_path", required=True, type=click.Path(),
+              help="Reference grid .npz, cuboids .npz (extract-cuboids), or a mesh / world folder / TLS cloud.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder.")
+@_tiling_options
+@click.option("--occ-threshold", "occ", multiple=True, default=("0.8",), show_default=True, help="p̂ (strict >); repeat or comma list.")
+@click.option("--reg-dist", "reg", multiple=True, default=("0.05",), show_default=True, help="d_r in metres; repeat or comma list.")
+@click.option("--metrics", "metric_names", default="cov,acc,ahd,kap,dkl,wd,l1", show_default=True,
+              help="Comma list of cov,acc,ahd,kap,dkl,wd,l1 and extras fscore,ahd_dkl,uwd; or 'all'.")
+@click.option("--uwd-reg-m", type=float, default=1.0, show_default=True, help="Marginal KL penalty of the unbalanced WD.")
+@click.option("--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores].")
+@click.option("--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂].")
+@click.option("--save-cuboids", is_flag=True, help="Also store the cuboid arrays (cuboids.npz) in the result.")
+@click.option("--no-plots", is_flag=True, help="Skip the PNG figures and the PLY.")
+def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method, min_points, occ, reg, metric_names,
+                 uwd_reg_m, workers, ply_metric, save_cuboids, no_plots):
+    """Local map quality: every metric per cuboid, map against reference (thesis Algorithm 1).
+
+    Writes OUTPUT/cuboids.csv (+ .parquet), summary.json, cuboids_<metric>.ply and, for the
+    first p̂ / d_r pair, heatmap_<metric>.png, distributions.png and correlation.png.
+    """
+    import numpy as np
+
+    from mapqual.core import metrics as M
+    from mapqual.core.cuboids import save_cuboids
+    from mapqual.core.errors import ConfigError
+    from mapqual.core.provenance import provenance
+    from mapqual.formats.atomic import atomic_dir, write_json
+    from mapqual.formats.study_table import parquet_available, write_table_csv, write_table_parquet
+    from mapqual_cli import ui
+
+    t0 = time.perf_counter()
+    _set_workers(workers)
+    ps, ds = _floats(occ, "--occ-threshold"), _floats(reg, "--reg-dist")
+    ms = M.check_metrics(metric_names)
+    columns = M.metric_columns(ms, ps, ds)
+    if ply_metric is not None and ply_metric not in columns:
+        raise ConfigError(f"--ply-metric {ply_metric!r}: no such column; expected one of {columns}")
+    if map_path is None and not ref_path.lower().endswith(".npz"):
+        raise ConfigError("eval-metrics needs --map (or a cuboids file with the reconstruction as --reference)")
+    cset = make_cuboids(map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points)
+    if cset.rec is None:
+        raise ConfigError(f"--reference {ref_path}: reference-only cuboids; give the map to compare with --map")
+    params = {"map": map_path, "reference": ref_path, "cuboid": cset.cuboid, "z_offset": cset.z_offset, "crop": crop,
+              "occ_thresholds": ps, "reg_dists": ds, "metrics": ms, "uwd_reg_m": uwd_reg_m, "res": cset.res, "n": cset.n}
+    with ui.progress_bar("metrics per cuboid", len(cset)) as advance:
+        table = M.evaluate_cuboids(cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m)
+    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
+    rows = cuboid_table(cset, table)
+    prov = provenance(params)
+    producer = f"mapqual {prov['versions'].get('mapqual', '')} eval-metrics"
+    occ_obs = cset.occ & cset.observed
+    first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
+    counts = {"cuboids": len(cset), "u_occ": int(cset.occ.sum()), "u_empty": int((~cset.occ).sum()),
+              "observed_u_occ": int(occ_obs.sum()), "observed_u_empty": int((~cset.occ & cset.observed).sum()),
+              "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()), "n": cset.n}
+    inputs = {"map": str(Path(map_path).resolve()) if map_path else None, "reference": str(Path(ref_path).resolve())}
+    output = Path(output)
+    files = []
+    with atomic_dir(output) as tmp:
+        write_table_csv(rows, tmp / "cuboids.csv", prov)
+        files.append("cuboids.csv")
+        if parquet_available():
+            write_table_parquet(rows, tmp / "cuboids.parquet", prov, categorical=("set",))
+            files.append("cuboids.parquet")
+        if save_cuboids:
+            save_cuboids(cset, tmp / "cuboids.npz", params)
+            files.append("cuboids.npz")
+        corr = None
+        if not no_plots and len(cset):
+            from mapqual_cli import metrics_plots as P
+
+            tag, tag2 = f"@{M.fmt(ps[0])}", f"@{M.fmt(ps[0])}@{M.fmt(ds[0])}"
+            primary = [c for c in columns if "@" not in c or c.endswith(tag2) or c.endswith(tag) and c.count("@") == 1]
+            occ_cols = [c for c in primary if c != "l1"]
+            files += [p.name for p in P.heatmaps(table, cset.index, primary, tmp, producer)]
+            if occ_cols and occ_obs.any():
+                P.distributions(table, occ_obs, occ_cols, first_nrec, np.asarray(table["n_gt"]), tmp / "distributions.png", producer)
+                corr = P.correlation(table, occ_obs & (first_nrec > 0), occ_cols, tmp / "correlation.png", producer)
+                files += ["distributions.png", "correlation.png"]
+            metric = ply_metric or next((c for c in columns if c.startswith("ahd@")), columns[0])
+            safe = metric.replace("@", "_at_")
+            P.write_metric_ply(tmp / f"cuboids_{safe}.ply", cset.centers, rows[metric], metric, prov)
+            files.append(f"cuboids_{safe}.ply")
+        summary = {"inputs": inputs, "parameters": params, "counts": counts, "statistics": stats,
+                   "statistics_scope": "observed U_occ cuboids (l1: observed U_empty)", "correlation": corr,
+                   "grids": cset.metadata, "files": files + ["summary.json"], "seconds": round(time.perf_counter() - t0, 3),
+                   "provenance": prov}
+        write_json(tmp / "summary.json", summary)
+    ui.summary_table(
+        f"eval-metrics: {counts['cuboids']} cuboids ({counts['observed_u_occ']}/{counts['u_occ']} U_occ and "
+        f"{counts['observed_u_empty']}/{counts['u_empty']} U_empty observed) → {output}",
+        [(c, s.get("count", 0), *(f"{s[k]:.4g}" if k in s else "-" for k in ("mean", "median", "p10", "p90"))) for c, s in stats.items()],
+        ("metric", "cuboids", "mean", "median", "p10", "p90"),
+    )
+
+
+# --------------------------------------------------------------------------- extract-cuboids
+@click.command("extract-cuboids")
+@click.option("--map", "map_path", type=click.Path(dir_okay=False), default=None, help="Map (.npz, .ot, .bt); omit for reference-only cuboids.")
+@click.option("--reference", "ref_path", required=True, type=click.Path(), help="Reference grid .npz, or a mesh / world folder / cloud (needs --map).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Cuboids file (.npz).")
+@_tiling_options
+@click.option("--all", "keep_all", is_flag=True, help="Reference-only: keep U_empty cuboids too (default: U_occ only).")
+def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_method, min_points, keep_all):
+    """Write the aligned cuboid pairs (C_gt, C_rec as (K, n, n, n) arrays) with indices,
+    corners, set and observed flags; with --reference alone, the U_occ reference cuboids."""
+    from mapqual.core.cuboids import CuboidSet, extract_reference_cuboids, save_cuboids
+    from mapqual.core.errors import ConfigError
+    from mapqual_cli import ui
+
+    if output.suffix.lower() != ".npz":
+        raise ConfigError(f"-o {output}: cuboids files end in .npz")
+    if map_path is None and keep_all:
+        ref = load_reference(ref_path, None)
+        if isinstance(ref, CuboidSet):
+            raise ConfigError(f"--reference {ref_path}: already a cuboids file")
+        cset = extract_reference_cuboids(ref, cuboid, z_offset, crop, occupied_only=False)
+    else:
+        cset = make_cuboids(map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points)
+    params = {"map": map_path, "reference": ref_path, "cuboid": cset.cuboid, "z_offset": cset.z_offset, "crop": crop,
+              "reference_only": cset.rec is None, "all": keep_all}
+    save_cuboids(cset, output, params)
+    ui.summary_table(f"extract-cuboids → {output}", [
+        ("cuboids", len(cset)), ("n (voxels per edge)", cset.n), ("U_occ", int(cset.occ.sum())),
+        ("U_empty", int((~cset.occ).sum())), ("observed", int(cset.observed.sum()) if cset.rec is not None else "-"),
+        ("reconstruction", "yes" if cset.rec is not None else "no (reference only)")])
+
+
+# --------------------------------------------------------------------------- show-cuboid
+@click.command("show-cuboid")
+@click.argument("result", type=click.Path(exists=True, path_type=Path))
+@click.option("--at", "at", nargs=3, type=float, required=True, metavar="X Y Z", help="A point inside the cuboid (m).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="PNG to write.")
+@click.option("--map", "map_path", type=click.Path(dir_okay=False), default=None, help="Override the map recorded in RESULT.")
+@click.option("--reference", "ref_path", type=click.Path(), default=None, help="Override the reference recorded in RESULT.")
+@click.option("--occ-threshold", type=float, default=None, help="p̂ of the thresholded row [default: the result's first].")
+def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
+    """Draw one cuboid: gt / rec / thresholded rec slices side by side (thesis Fig. 3.2).
+
+    RESULT is an eval-metrics folder (its grids are re-read from the paths in
+    summary.json, or from --map/--reference) or a cuboids .npz with a reconstruction.
+    """
+    import numpy as np
+
+    from mapqual.core.cuboids import cuboid_cell_index, is_cuboids_file, load_cuboids
+    from mapqual.core.errors import ConfigError
+    from mapqual.core.provenance import provenance
+    from mapqual_cli import metrics_plots as P
+    from mapqual_cli import ui
+
+    summary, row = {}, None
+    if result.is_dir():
+        sp = result / "summary.json"
+        if not sp.is_file():
+            raise ConfigError(f"{result}: not an eval-metrics result folder (no summary.json)")
+        summary = json.loads(sp.read_text())
+        par = summary.get("parameters", {})
+        cuboid, z_off = float(par.get("cuboid", 1.0)), float(par.get("z_offset", 0.0))
+        idx = cuboid_cell_index(np.array(at), cuboid, z_off)
+        if (result / "cuboids.npz").is_file() and not (map_path or ref_path):
+            cset = load_cuboids(result / "cuboids.npz")
+        else:
+            mp = map_path or summary.get("inputs", {}).get("map")
+            rp = ref_path or summary.get("inputs", {}).get("reference")
+            if not mp or not rp:
+                raise ConfigError(f"{result}: summary.json does not name the map and reference; give --map and --reference")
+            lo = idx * cuboid + np.array([0.0, 0.0, z_off])
+            cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)))
+        from mapqual.formats.study_table import read_table_csv
+
+        if (result / "cuboids.csv").is_file():
+            cols, _ = read_table_csv(result / "cuboids.csv")
+            hit = [i for i, (a, b, c) in enumerate(zip(cols["ix"], cols["iy"], cols["iz"])) if (int(a), int(b), int(c)) == tuple(idx.tolist())]
+            row = {k: v[hit[0]] for k, v in cols.items()} if hit else None
+        ps = par.get("occ_thresholds") or [0.8]
+    elif is_cuboids_file(result):
+        cset = load_cuboids(result)
+        ps = [0.8]
+    else:
+        raise ConfigError(f"{result}: expected an eval-metrics result folder or a cuboids .npz file")
+    if cset.rec is None:
+        raise ConfigError(f"{result}: reference-only cuboids; nothing reconstructed to show")
+    r = cset.find(at)
+    p_hat = float(occ_threshold if occ_threshold is not None else ps[0])
+    corner = cset.min_corner[r]
+    title = f"cuboid ({', '.join(str(int(i)) for i in cset.index[r])}) min corner ({', '.join(f'{c:g}' for c in corner)}) m, {cset.set_labels[r]}"
+    if row:
+        keys = [k for k in row if "@" in k or k in ("dkl", "wd_occ", "l1")]
+        title += "\n" + "  ".join(f"{k}={float(row[k]):.3g}" for k in keys[:8] if row[k] != "")
+    prov = provenance({"result": str(result), "at": at, "occ_threshold": p_hat})
+    P.cuboid_slices(cset.gt[r], cset.rec[r], p_hat, output, title, f"mapqual {prov['versions'].get('mapqual', '')} show-cuboid")
+    ui.summary_table(f"show-cuboid → {output}", [("cuboid index", tuple(int(i) for i in cset.index[r])), ("set", cset.set_labels[r]),
+                                                  ("observed", bool(cset.observed[r])), ("n_gt", int(cset.n_gt[r]))])

@@ -1,0 +1,166 @@
+"""eval-metrics, extract-cuboids and show-cuboid end to end on generated grids."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.spatial import cKDTree
+
+from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.grid_npz import save_grid_npz
+from mapqual_cli.main import cli, main
+
+RES = 0.1
+
+
+def read_table(path):
+    """cuboids.csv as typed columns, and the provenance of its '# mapqual: {...}' first line."""
+    import csv
+
+    with open(path, newline="") as fh:
+        first = fh.readline()
+        assert first.startswith("# mapqual: ")
+        rows = list(csv.reader(fh))
+    cols = {}
+    for i, h in enumerate(rows[0]):
+        vals = [r[i] for r in rows[1:]]
+        if set(vals) <= {"True", "False"}:
+            cols[h] = np.array([v == "True" for v in vals])
+        else:
+            try:
+                cols[h] = np.array([float(v) if v else np.nan for v in vals])
+            except ValueError:
+                cols[h] = np.array(vals)
+    return cols, json.loads(first[len("# mapqual: "):])
+
+
+@pytest.fixture
+def grids(tmp_path, rng):
+    """A 3 x 2 x 2 m reference with a few 'branches' (empty beyond x = 2 m), a map over x in [0.5, 3) m."""
+    ref = np.zeros((30, 20, 20), np.float32)
+    for _ in range(6):
+        p = rng.integers(0, 20, 3)
+        for _ in range(25):
+            p = np.clip(p + rng.integers(-1, 2, 3), 0, [29, 19, 19])
+            ref[tuple(p)] = 1
+    ref[20:, :, :] = 0  # x >= 2 m empty (U_empty cuboids)
+    mp = np.full((25, 20, 20), np.nan, np.float32)
+    sub = ref[5:30]
+    seen = rng.random(sub.shape) < 0.8
+    mp[seen] = 0.15
+    hit = (sub > 0) & (rng.random(sub.shape) < 0.85)
+    mp[hit] = 0.95
+    mp[:5, :10, :10] = np.nan  # an unknown cuboid
+    save_grid_npz(VoxelGrid(ref, RES, np.array([KEY_OFFSET] * 3), kind="binary"), tmp_path / "ref.npz")
+    save_grid_npz(VoxelGrid(mp, RES, np.array([KEY_OFFSET + 5, KEY_OFFSET, KEY_OFFSET]), kind="probability"), tmp_path / "map.npz")
+    return tmp_path, ref, mp
+
+
+def run(args):
+    r = CliRunner().invoke(cli, ["-q", *args], catch_exceptions=False)
+    return r
+
+
+def test_eval_metrics_writes_the_result_folder(grids):
+    tmp, ref, mp = grids
+    out = tmp / "res"
+    r = run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(out),
+             "--cuboid", "0.5", "--occ-threshold", "0.7", "--occ-threshold", "0.8", "--reg-dist", "0.05,0.15",
+             "--metrics", "cov,ahd,wd,l1", "--ply-metric", "cov@0.8@0.15", "--save-cuboids"])
+    assert r.exit_code == 0, r.output
+    for f in ("cuboids.csv", "cuboids.parquet", "summary.json", "distributions.png", "correlation.png",
+              "heatmap_ahd_at_0.7.png", "cuboids_cov_at_0.8_at_0.15.ply", "cuboids.npz"):
+        assert (out / f).is_file(), f
+    table, meta = read_table(out / "cuboids.csv")
+    assert meta["parameters"]["occ_thresholds"] == [0.7, 0.8]
+    # intersection x [0.5, 3) y [0, 2) z [0, 2) in 0.5 m cuboids
+    assert len(table["ix"]) == 5 * 4 * 4 and sorted(set(table["ix"].astype(int))) == [1, 2, 3, 4, 5]
+    assert list(table)[:10] == ["cuboid_id", "ix", "iy", "iz", "x", "y", "z", "set", "observed", "n_gt"]
+    assert set(table["set"]) == {"occ", "empty"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["cuboids"] == 80 and summary["inputs"]["map"].endswith("map.npz")
+    assert summary["provenance"]["producer"] == "mapqual"
+    # one U_occ cuboid checked independently with cKDTree on voxel centres
+    occ = np.flatnonzero((table["set"] == "occ") & table["observed"].astype(bool) & (table["n_rec@0.8"] > 0))
+    i = occ[0]
+    x0, y0, z0 = (int(round(table[k][i] / RES)) for k in ("x", "y", "z"))
+    g = ref[x0 : x0 + 5, y0 : y0 + 5, z0 : z0 + 5]
+    m = np.nan_to_num(mp[x0 - 5 : x0, y0 : y0 + 5, z0 : z0 + 5], nan=0.5)  # map array starts at x = 0.5 m
+    G, R = (np.argwhere(g > 0.5) + 0.5) * RES, (np.argwhere(m > 0.8) + 0.5) * RES
+    dsp = cKDTree(R).query(G)[0]
+    assert table["cov@0.8@0.15"][i] == pytest.approx(np.mean(dsp <= 0.15))
+    assert table["ahd@0.8"][i] == pytest.approx(max(dsp.mean(), cKDTree(G).query(R)[0].mean()))
+    assert np.isnan(table["l1"][i])
+    unknown = (table["ix"] == 1) & (table["iy"] == 0) & (table["iz"] == 0)
+    assert not table["observed"][unknown].any()
+    ply = (out / "cuboids_cov_at_0.8_at_0.15.ply").read_bytes()
+    assert b"comment mapqual {" in ply and b"property uchar red" in ply
+
+
+def test_extract_then_eval_and_show(grids):
+    tmp, _, _ = grids
+    c = tmp / "c.npz"
+    assert run(["extract-cuboids", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"),
+                "--cuboid", "0.5", "-o", str(c)]).exit_code == 0
+    with np.load(c) as z:
+        assert z["gt"].shape == (80, 5, 5, 5) and z["rec"].dtype == np.float32
+    refonly = tmp / "refonly.npz"
+    assert run(["extract-cuboids", "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5", "-o", str(refonly)]).exit_code == 0
+    with np.load(refonly) as z:
+        assert "rec" not in z.files and z["occ"].all() and len(z["gt"]) == int(z["gt"].reshape(len(z["gt"]), -1).max(1).sum())
+    out = tmp / "res2"
+    assert run(["eval-metrics", "--reference", str(c), "-o", str(out), "--no-plots"]).exit_code == 0
+    a = read_table(out / "cuboids.csv")[0]
+    out3 = tmp / "res3"  # reference-only cuboids + the map
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(refonly), "-o", str(out3), "--no-plots"]).exit_code == 0
+    b = read_table(out3 / "cuboids.csv")[0]
+    rows = {tuple(v): i for i, v in enumerate(zip(a["ix"], a["iy"], a["iz"]))}
+    inside = b["ix"] >= 1  # cuboids of the reference inside the map's x range [0.5, 3) m
+    assert inside.any() and (~inside).any() and not b["observed"][~inside].any()
+    j = [rows[t] for t in zip(b["ix"][inside], b["iy"][inside], b["iz"][inside])]
+    np.testing.assert_allclose(b["ahd@0.8"][inside], a["ahd@0.8"][j])
+    np.testing.assert_allclose(b["wd_occ"][inside], a["wd_occ"][j])
+    png = tmp / "cub.png"
+    r = run(["show-cuboid", str(tmp / "res2"), "--at", "1.2", "0.3", "0.7", "-o", str(png), "--map", str(tmp / "map.npz"),
+             "--reference", str(tmp / "ref.npz")])
+    assert r.exit_code == 0, r.output
+    assert png.stat().st_size > 1000
+    png2 = tmp / "cub2.png"
+    assert run(["show-cuboid", str(c), "--at", "1.2", "0.3", "0.7", "-o", str(png2)]).exit_code == 0
+
+
+def test_show_cuboid_uses_the_recorded_inputs(grids):
+    tmp, _, _ = grids
+    out = tmp / "res"
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(out),
+                "--cuboid", "0.5", "--no-plots", "--metrics", "ahd,l1"]).exit_code == 0
+    assert run(["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2", "-o", str(tmp / "s.png")]).exit_code == 0
+    assert (tmp / "s.png").is_file()
+
+
+def error_line(capsys, args):
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    return err[0]
+
+
+def test_bad_inputs_give_one_line(grids, capsys):
+    tmp, ref, _ = grids
+    coarse = tmp / "coarse.npz"
+    save_grid_npz(VoxelGrid(ref[::2, ::2, ::2], 0.2, np.array([KEY_OFFSET] * 3), kind="binary"), coarse)
+    far = tmp / "far.npz"
+    save_grid_npz(VoxelGrid(ref, RES, np.array([KEY_OFFSET + 28, KEY_OFFSET, KEY_OFFSET]), kind="binary"), far)
+    base = ["eval-metrics", "--map", str(tmp / "map.npz"), "-o", str(tmp / "bad")]
+    assert "resolutions differ" in error_line(capsys, [*base, "--reference", str(coarse)])
+    assert "less than one whole" in error_line(capsys, [*base, "--reference", str(far)])
+    assert "not a whole number of voxels" in error_line(capsys, [*base, "--reference", str(tmp / "ref.npz"), "--cuboid", "0.25"])
+    assert "unknown metric" in error_line(capsys, [*base, "--reference", str(tmp / "ref.npz"), "--metrics", "cov,foo"])
+    assert "file not found" in error_line(capsys, [*base, "--reference", str(tmp / "nope.npz")])
+    (tmp / "broken.npz").write_bytes(b"PK\x03\x04 not really")
+    assert "corrupt or truncated" in error_line(capsys, [*base, "--reference", str(tmp / "broken.npz")])
+    assert not (tmp / "bad").exists()
+    assert "--ply-metric" in error_line(capsys, [*base, "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5", "--ply-metric", "nope"])
+    assert not (tmp / "bad").exists()
