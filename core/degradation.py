@@ -250,15 +250,16 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     """Metrics of every state against the cuboid's reference, batched.
 
     Consecutive identical states (``free`` on an empty voxel, a shift between two empty
-    voxels, ...) are evaluated once. Wasserstein distances are solved as one warm-started
-    chain over the states (`sinkhorn_cuboids(chain=..., accelerate=True)`: each state
-    starts from the previous state's scalings; one segment, so the values do not depend on
-    the number of threads), on the distinct histograms only; a state on which the chain
-    exhausts the 1000 iterations is solved again from a cold start with POT's plain
-    iteration, so non-converged values are POT's too. All states count as observed.
+    voxels, ...) are evaluated once. Wasserstein distances, on the distinct histograms
+    only: the undegraded state is solved exactly as POT (cold start, plain iteration), the
+    others as one warm-started chain (`sinkhorn_cuboids(chain=..., accelerate=True)`: each
+    state starts from the previous state's scalings; one segment, so the values do not
+    depend on the number of threads); a state on which the chain exhausts the 1000
+    iterations is solved again from a cold start with POT's plain iteration, so
+    non-converged values are POT's too. All states count as observed.
     """
     from mapqual.core.metrics import compute_metrics
-    from mapqual.core.sinkhorn import sinkhorn_cuboids, transport_histograms
+    from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, transport_histograms
 
     k = states.shape[0]
     names, wd_kinds = split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
@@ -283,11 +284,18 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
         a = hist[rows]
         b = np.ascontiguousarray(np.broadcast_to(transport_histograms(gt[None], kind), a.shape))
         reg = float(options.get("wd_reg", 1.0))
-        val, state = sinkhorn_cuboids(a, b, reg=reg, max_iter=WD_MAX_ITER, accelerate=True, chain=len(rows))
-        # where the accelerated chain ran out of iterations (not converged) its iterate is
-        # not POT's: solve those states again exactly as POT does (cold start, plain steps)
-        again = (state.iterations >= WD_MAX_ITER) | state.numerical_error
-        if again.any():
-            val[again], _ = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
+        # the undegraded state exactly as POT (cold start, plain steps) ...
+        val = np.empty(len(rows))
+        val[:1], first = sinkhorn_cuboids(a[:1], b[:1], reg=reg, max_iter=WD_MAX_ITER)
+        if len(rows) > 1:
+            # ... then the chain, each state warm-started from the previous one
+            m = len(rows) - 1
+            warm = SinkhornState(np.repeat(first.u, m, 0), np.repeat(first.v, m, 0), np.zeros(m, np.int64))
+            val[1:], state = sinkhorn_cuboids(a[1:], b[1:], reg=reg, max_iter=WD_MAX_ITER, warm=warm, accelerate=True, chain=m)
+            # where the accelerated chain ran out of iterations (not converged) its iterate
+            # is not POT's: solve those states again as POT does
+            again = np.flatnonzero((state.iterations >= WD_MAX_ITER) | state.numerical_error) + 1
+            if len(again):
+                val[again], _ = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
         out[f"wd_{kind}"] = val[owner].astype(np.float32)
     return out

@@ -83,15 +83,6 @@ def highlight_indices(count: int) -> tuple[int, int, int]:
 
 
 # ------------------------------------------------------------------------ primitives
-def pivot_states(sample: np.ndarray, n: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(K cuboids × S states) matrix of one metric (NaN where a state is missing), and n."""
-    s_u, si = np.unique(sample, return_inverse=True)
-    n_u, ni = np.unique(n, return_inverse=True)
-    m = np.full((len(s_u), len(n_u)), np.nan)
-    m[si, ni] = values
-    return m, n_u
-
-
 def curve_quantiles(matrix: np.ndarray) -> np.ndarray:
     """(3, S): 10 %, 50 %, 90 % quantiles over the cuboids (rows), NaN ignored."""
     with np.errstate(all="ignore"), _quiet_nan_warnings():
@@ -270,10 +261,11 @@ def analyse_degradation(
                 mask &= world_col == w
             if not mask.any():
                 raise StudyError(f"study table has no rows for model {d!r} in world {w!r}")
+            s_u, si = np.unique(sample[mask], return_inverse=True)
+            ni = np.searchsorted(n_all, n_col[mask])
             for m in metrics:
-                mat, n_u = pivot_states(sample[mask], n_col[mask], np.asarray(table[m], dtype=np.float64)[mask])
-                full = np.full((mat.shape[0], len(n_all)), np.nan)
-                full[:, np.searchsorted(n_all, n_u)] = mat
+                full = np.full((len(s_u), len(n_all)), np.nan)
+                full[si, ni] = np.asarray(table[m], dtype=np.float64)[mask]
                 q = curve_quantiles(full)
                 res.curves[(m, d, w)] = q
                 counts = confusion_counts(full, n_all, n_hat, grids[m], kinds[m])
