@@ -231,20 +231,22 @@ def _fill_dense(vals, nblk, bcoord, lo, out):
 
 
 @njit(cache=True)
-def _gather(vals, nblk, bcoord, keys, values):
+def _gather(vals, nblk, bcoord, order_p, order_s, keys, values):
+    """Known voxels of the blocks (order_p[i], order_s[i]) in that order, li (Morton) inside each."""
     n = 0
-    for p in range(vals.shape[0]):
-        for s in range(nblk[p]):
-            for li in range(VOXELS):
-                v = vals[p, s, li]
-                if v != v:
-                    continue
-                x, y, z = _local_xyz(li)
-                keys[n, 0] = bcoord[p, s, 0] * EDGE + x
-                keys[n, 1] = bcoord[p, s, 1] * EDGE + y
-                keys[n, 2] = bcoord[p, s, 2] * EDGE + z
-                values[n] = v
-                n += 1
+    for b in range(order_p.shape[0]):
+        p = order_p[b]
+        s = order_s[b]
+        for li in range(VOXELS):
+            v = vals[p, s, li]
+            if v != v:
+                continue
+            x, y, z = _local_xyz(li)
+            keys[n, 0] = bcoord[p, s, 0] * EDGE + x
+            keys[n, 1] = bcoord[p, s, 1] * EDGE + y
+            keys[n, 2] = bcoord[p, s, 2] * EDGE + z
+            values[n] = v
+            n += 1
     return n
 
 
@@ -363,8 +365,23 @@ class BlockStore:
         _fill_dense(self._vals, self._nblk, self._bcoord, np.asarray(lo, np.int64), out)
 
     def leaves(self) -> tuple[np.ndarray, np.ndarray]:
+        """Known voxels (keys (M, 3) int64, log-odds (M,) float32) in OctoMap's depth-first order.
+
+        Blocks are sorted by the Morton code of their coordinates and voxels inside a block
+        follow the local Morton index, which together is the Morton order of the keys (the
+        order OctoMap's tree is serialised in), without sorting every voxel.
+        """
+        parts = [np.full(int(n), p, np.int64) for p, n in enumerate(self._nblk)]
+        order_p = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        order_s = np.concatenate([np.arange(int(n), dtype=np.int64) for n in self._nblk]) if parts else np.zeros(0, np.int64)
+        bc = self._bcoord[order_p, order_s] if len(order_p) else np.zeros((0, 3), np.int64)
+        code = np.zeros(len(bc), np.uint64)
+        for bit in range(16 - SHIFT):  # Morton code of the block coordinates (x lowest)
+            for a in range(3):
+                code |= ((bc[:, a] >> bit) & 1).astype(np.uint64) << np.uint64(3 * bit + a)
+        o = np.argsort(code, kind="stable")
         total = self.counts()["known"]
         keys = np.empty((total, 3), np.int64)
         values = np.empty(total, np.float32)
-        n = _gather(self._vals, self._nblk, self._bcoord, keys, values)
+        n = _gather(self._vals, self._nblk, self._bcoord, order_p[o], order_s[o], keys, values)
         return keys[:n], values[:n]

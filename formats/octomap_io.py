@@ -332,6 +332,8 @@ def _sorted(lv: OctreeLeaves):
     if len(keys) and (keys.min() < 0 or keys.max() >= 2 * KEY_OFFSET):
         raise FormatError("voxel keys outside OctoMap's key range (±32768 voxels around the origin)")
     codes = codec.morton_codes(np.ascontiguousarray(keys, np.int64))
+    if len(codes) > 1 and np.all(codes[1:] > codes[:-1]):  # already in tree order (e.g. the mapper's)
+        return codes, lv.depth.astype(np.int64), lv.values.astype(np.float32)
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
     if len(codes) > 1 and np.any(codes[1:] == codes[:-1]):
