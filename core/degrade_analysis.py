@@ -275,7 +275,7 @@ def analyse_degradation(
     return res
 
 
-def sensitivity_markdown(analysis: DegradeAnalysis, labels: dict | None = None) -> str:
+def sensitivity_markdown(analysis: DegradeAnalysis, labels: dict | None = None, metric_label=str) -> str:
     """Table 4.5 as Markdown, one table per world type (pooled first)."""
     labels = labels or {}
     r = analysis.rule
@@ -292,6 +292,6 @@ def sensitivity_markdown(analysis: DegradeAnalysis, labels: dict | None = None) 
         out.append("| metric | " + " | ".join(labels.get(d, d) for d in analysis.models) + " |")
         out.append("|---|" + "---|" * len(analysis.models))
         for row in analysis.sensitivity_rows(w):
-            out.append("| " + " | ".join(row) + " |")
+            out.append("| " + " | ".join([metric_label(row[0]), *row[1:]]) + " |")
         out.append("")
     return "\n".join(out)

@@ -30,6 +30,7 @@ import json
 import os
 import re
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -353,7 +354,9 @@ def _run_dask(todo, fn, out, digest, scheduler, workers, finished, n_done, n_tot
         client = scheduler
     futures = []
     try:
-        keys = [f"mapqual-{digest[:12]}-{t.task_id}" for t in todo]
+        # keys unique per run: a scheduler remembers erred/cancelled keys of earlier runs
+        run = uuid.uuid4().hex[:8]
+        keys = [f"mapqual-{digest[:8]}-{run}-{t.task_id}" for t in todo]
         futures = client.map(fn, todo, key=keys, pure=False)
         by_key = {f.key: t.task_id for f, t in zip(futures, todo)}
         for fut, result in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):

@@ -196,7 +196,7 @@ def write_degrade_outputs(out, results, picked, study_params, analysis_params, w
             for m, sym in zip(analysis.models, row[1:]):
                 wide[m].append(sym)
     files.append(write_table_csv(wide, out / "sensitivity.csv", prov))
-    md = sensitivity_markdown(analysis, MODEL_LABELS)
+    md = sensitivity_markdown(analysis, MODEL_LABELS, metric_label)
     md += f"\n<!-- produced by mapqual: {prov['command']} ({prov['created']}) -->\n"
     with atomic_path(out / "sensitivity.md") as tmp:
         tmp.write_text(md)
