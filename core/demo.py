@@ -34,12 +34,14 @@ class DemoConfig:
     size: float = 25.0  # world side (m)
     trees: int = 12
     stops: int = 12  # recorded stops (simulate) or goals (explore)
+    scans_per_stop: int = 3  # sweeps at each stop: voxels need ~2 hits to pass p̂ = 0.8
     seed: int = 7
     res: float = 0.1
     cuboid: float = 1.0
     n_estimators: int = 50
     repeats: int = 5
     nbv_steps: int = 3
+    plots: bool = True  # figures of eval-metrics, stats, indicators, predictor (matplotlib is most of their time)
     quick: bool = False
 
     def check(self) -> "DemoConfig":
@@ -53,7 +55,8 @@ class DemoConfig:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-QUICK = DemoConfig(size=16.0, trees=3, stops=4, n_estimators=20, repeats=2, nbv_steps=1, quick=True)
+QUICK = DemoConfig(size=16.0, trees=3, stops=4, scans_per_stop=2, n_estimators=20, repeats=2, nbv_steps=1, plots=False,
+                   quick=True)
 
 
 @dataclass
@@ -82,21 +85,24 @@ def plan_demo(cfg: DemoConfig, available: set[str]) -> list[DemoStep]:
     """The demo's steps for the commands ``available`` in this installation."""
     cfg.check()
     seed = str(cfg.seed)
+    figs = [] if cfg.plots else ["--no-plots"]
     steps = [DemoStep("world", "generate a tree world",
                       ["gen-world", "--asset", "trees", "--count", str(cfg.trees), "--size", _f(cfg.size), "--seed", seed,
                        "--preview", "world/preview.png", "-o", "world"], ["world/world.json", "world/preview.png"])]
     if "explore" in available:
         bag = "explore/run.mcap"
         steps.append(DemoStep("recording", "explore it (NBV, nobs policy) and record the run as an MCAP bag",
-                              ["explore", "--world", "world", "--policy", "nobs", "--max-goals", str(cfg.stops), "--discovered", "0.99", "--seed", seed,
-                               "--res", _f(cfg.res), "--cuboid", _f(cfg.cuboid), "--bag", "-o", "explore"],
+                              ["explore", "--world", "world", "--policy", "nobs", "--max-goals", str(cfg.stops), "--discovered", "0.99",
+                               "--scans-per-stop", str(cfg.scans_per_stop), "--seed", seed, "--res", _f(cfg.res),
+                               "--cuboid", _f(cfg.cuboid), "--bag", "-o", "explore"],
                               [bag, "explore/summary.json", "explore/trajectory.tum"], ["world"]))
         pose_source = "explore/trajectory.tum"
     else:
         bag = "recording/run.mcap"
         steps.append(DemoStep("recording", "drive it (random stops) and record the run as an MCAP bag",
-                              ["simulate", "--world", "world", "--experiment", "random", "--stops", str(cfg.stops), "--seed", seed,
-                               "-o", bag], [bag, bag + ".json"], ["world"]))
+                              ["simulate", "--world", "world", "--experiment", "random", "--stops", str(cfg.stops),
+                               "--scans-per-stop", str(cfg.scans_per_stop), "--seed", seed, "-o", bag], [bag, bag + ".json"],
+                              ["world"]))
         pose_source = bag
     steps += [
         DemoStep("map", "build the occupancy map from the bag",
@@ -107,20 +113,24 @@ def plan_demo(cfg: DemoConfig, available: set[str]) -> list[DemoStep]:
                   "-o", "reference/reference.npz"], ["reference/reference.npz", "reference/reference.png"], ["world"]),
         DemoStep("metrics", "evaluate every metric per cuboid (map vs reference)",
                  ["eval-metrics", "--map", "map/map.npz", "--reference", "reference/reference.npz", "--cuboid", _f(cfg.cuboid),
-                  "-o", "metrics"], ["metrics/cuboids.csv"], ["map", "reference"]),
+                  *figs, "-o", "metrics"], ["metrics/cuboids.csv"], ["map", "reference"]),
+        DemoStep("cuboid", "draw the best-mapped tree cuboid: reference / map / thresholded map (Fig. 3.2)",
+                 lambda folder: ["show-cuboid", "metrics", "--at", *[f"{v:g}" for v in best_cuboid(folder / "metrics" / "cuboids.csv",
+                                                                                                   cfg.cuboid)],
+                                 "-o", "views/cuboid.png"], ["views/cuboid.png"], ["metrics"], command_name="show-cuboid"),
         DemoStep("stats", "viewpoint statistics of the recording",
-                 ["stats", bag, "--cuboid", _f(cfg.cuboid), "-o", "stats/stats.npz"], ["stats/stats.npz", "stats/stats.csv"],
+                 ["stats", bag, "--cuboid", _f(cfg.cuboid), *figs, "-o", "stats/stats.npz"], ["stats/stats.npz", "stats/stats.csv"],
                  ["recording"]),
         DemoStep("indicators", "test the statistics as quality indicators (Mann–Whitney)",
-                 ["test-indicators", "--stats", "stats/stats.npz", "--metrics", "metrics", "-o", "indicators"],
+                 ["test-indicators", "--stats", "stats/stats.npz", "--metrics", "metrics", *figs, "-o", "indicators"],
                  ["indicators/ratios.md"], ["metrics", "stats"]),
         DemoStep("predictor", "train a small quality predictor on this run",
                  ["train-predictor", "--stats", "stats/stats.npz", "--metrics", "metrics", "--n-estimators",
-                  str(cfg.n_estimators), "--repeats", str(cfg.repeats), "--seed", seed, "-o", "predictor"],
+                  str(cfg.n_estimators), "--repeats", str(cfg.repeats), "--seed", seed, *figs, "-o", "predictor"],
                  ["predictor/model.skops", "predictor/report.json"], ["metrics", "stats"]),
         DemoStep("prediction", "predict the quality of every observed cell without the reference",
                  ["predict-quality", "--model", "predictor", "--stats", "stats/stats.npz", "--map", "map/map.npz",
-                  "-o", "prediction"], ["prediction/predicted.csv"], ["predictor", "map"]),
+                  *figs, "-o", "prediction"], ["prediction/predicted.csv"], ["predictor", "map"]),
         DemoStep("nbv", "plan the next best views from the last pose",
                  lambda folder: ["plan-nbv", "--map", "map/map.npz", "--stats", "stats/stats.npz", "--pose",
                                  *[f"{v:.3f}" for v in last_pose(folder / pose_source)], "--policy", "nobs",
@@ -130,6 +140,22 @@ def plan_demo(cfg: DemoConfig, available: set[str]) -> list[DemoStep]:
                  ["report", ".", "--title", "mapqual demo", "-o", "report.html"], ["report.html"], []),
     ]
     return steps
+
+
+def best_cuboid(table: Path, cuboid: float) -> tuple[float, float, float]:
+    """Centre of the observed U_occ cuboid with the most occupied map voxels (most reference voxels if none)."""
+    from mapqual.formats.stats_file import read_table
+
+    cols, _ = read_table(table)
+    occ = np.asarray(cols["set"]).astype(str) == "occ"
+    if not occ.any():
+        raise ConfigError(f"{table}: no U_occ cuboid to draw")
+    n_rec = next((k for k in cols if k.startswith("n_rec")), None)
+    score = np.asarray(cols[n_rec] if n_rec else cols["n_gt"], dtype=float)
+    observed = np.asarray(cols.get("observed", np.ones(occ.size, bool))).astype(bool)
+    score = np.where(occ & observed, score, -1.0) if (occ & observed).any() else np.where(occ, np.asarray(cols["n_gt"], float), -1.0)
+    i = int(np.argmax(score))
+    return tuple(round(float(cols[k][i]) + 0.5 * cuboid, 3) for k in ("x", "y", "z"))
 
 
 def last_pose(path: Path) -> tuple[float, float, float]:

@@ -63,18 +63,21 @@ def describe(s: Section) -> None:
 
 # ----------------------------------------------------------------------------- generic parts
 def _images(s: Section) -> None:
+    owner = s.path.name[: -len(s.path.suffix)] + "." if s.path.is_file() and s.path.suffix else ""
     for f in s.files:
         if f.suffix.lower() in rf.IMAGE_SUFFIXES:
             if rf.image_ok(f):
-                s.figures.append(Figure(_caption(f), f, mime=rf.IMAGE_SUFFIXES[f.suffix.lower()]))
+                s.figures.append(Figure(_caption(f, owner), f, mime=rf.IMAGE_SUFFIXES[f.suffix.lower()]))
             else:
                 s.notes.append(f"{f.name}: not a readable image; left out")
 
 
-def _caption(f: Path) -> str:
+def _caption(f: Path, owner: str = "") -> str:
+    """``stats.n_obs.png`` of ``stats.npz`` → "n obs"; ``heatmap_ahd_at_0.8.png`` → "heatmap ahd at 0.8"."""
     stem = f.name[: -len(f.suffix)]
-    parts = stem.split(".")
-    return (parts[-1] if len(parts) > 1 else stem).replace("_", " ")
+    if owner and stem.startswith(owner):
+        stem = stem[len(owner):]
+    return stem.replace("_", " ")
 
 
 def _markdown(s: Section) -> None:
@@ -267,7 +270,7 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
     counts = {"cuboids": n, "U_occ": int(occ.sum()), "U_empty": int(empty.sum()), "observed": int(obs.sum())}
     out, series = [], {}
     for name, v in nums.items():
-        if name.lower() in INDEX_COLUMNS:
+        if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
             continue
         sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)
         if not sel.any():

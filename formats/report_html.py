@@ -28,15 +28,16 @@ section.card { background:var(--card); border:1px solid var(--line); border-radi
 h2 { font-size:17px; margin:0 0 10px; }
 h2 .where { font-weight:400; color:var(--muted); font-size:13px; margin-left:8px; font-family:ui-monospace,Menlo,Consolas,monospace; }
 h3 { font-size:14px; margin:14px 0 6px; }
-table { border-collapse:collapse; margin:4px 0 10px; font-size:13px; }
+table { border-collapse:collapse; margin:4px 0 10px; font-size:13px; max-width:100%; }
+.tablewrap { overflow-x:auto; max-width:100%; }
 td, th { border:1px solid var(--line); padding:3px 8px; text-align:left; vertical-align:top; }
 th { background:#eef1f5; font-weight:600; }
 table.facts td:first-child { color:var(--muted); white-space:nowrap; }
 td.num { text-align:right; font-variant-numeric:tabular-nums; }
 .figs { display:flex; flex-wrap:wrap; gap:12px; }
-figure { margin:0; border:1px solid var(--line); border-radius:4px; padding:6px; background:#fff; max-width:100%; }
-figure img { display:block; max-width:min(600px, 100%); height:auto; }
-figure.wide { flex-basis:100%; } figure.wide img { max-width:100%; }
+figure { margin:0; border:1px solid var(--line); border-radius:4px; padding:6px; background:#fff; max-width:100%; min-width:0; }
+figure img { display:block; max-width:100%; height:auto; }
+.figs.many figure { max-width:calc(50% - 6px); }
 figcaption { font-size:12px; color:var(--muted); margin-top:4px; }
 pre { background:#f1f3f6; border:1px solid var(--line); border-radius:4px; padding:8px 10px; overflow-x:auto; font-size:12.5px; }
 code, pre { font-family:ui-monospace,Menlo,Consolas,monospace; }
@@ -68,9 +69,6 @@ def _table(headers: list[str], rows: list[list[str]], cls: str = "") -> str:
         out.append("<tr>" + "".join(f'<td class="num">{_e(c)}</td>' if _is_num(c) else f"<td>{_e(c)}</td>" for c in r) + "</tr>")
     out.append("</table>")
     return "\n".join(out)
-
-
-WIDE_PX = 1000  # pictures wider than this get the whole width of the page
 
 
 def _png_size(fig) -> tuple[int, int] | None:
@@ -111,10 +109,9 @@ def _figure(fig, root: Path) -> str:
         except ValueError:
             where = str(fig.path)
     cap = _e(fig.caption) + (f" — <code>{_e(where)}</code>" if where else "")
-    size = _png_size(fig)
+    size = _png_size(fig)  # shown at its natural size, shrunk to the page width if wider
     dims = f' width="{size[0]}" height="{size[1]}"' if size else ""
-    wide = ' class="wide"' if size and size[0] > WIDE_PX else ""
-    return f'<figure{wide}><img alt="{_e(fig.caption)}"{dims} src="{uri}"><figcaption>{cap}</figcaption></figure>'
+    return f'<figure><img alt="{_e(fig.caption)}"{dims} src="{uri}"><figcaption>{cap}</figcaption></figure>'
 
 
 def _commands(report) -> str:
@@ -146,12 +143,13 @@ def _section(i: int, s) -> str:
     out = [f'<section class="card kind-{_e(s.kind)}" id="s{i}"><h2>{_e(s.title)}<span class="where">{_e(s.where)}</span></h2>']
     if s.facts:
         out.append(_table([], [[k, v] for k, v in s.facts], "facts"))
-    if s.figures:
-        out.append('<div class="figs">' + "\n".join(_figure(f, s.root) for f in s.figures) + "</div>")
     for t in s.tables:
-        out.append(f"<h3>{_e(t.title)}</h3>" + _table(t.headers, t.rows))
+        out.append(f"<h3>{_e(t.title)}</h3><div class=\"tablewrap\">" + _table(t.headers, t.rows) + "</div>")
         if t.note:
             out.append(f'<p class="note">{_e(t.note)}</p>')
+    if s.figures:
+        cls = "figs many" if len(s.figures) >= 4 else "figs"  # two columns when a section has many pictures
+        out.append(f'<div class="{cls}">' + "\n".join(_figure(f, s.root) for f in s.figures) + "</div>")
     for n in s.notes:
         out.append(f'<p class="note">{_e(n)}</p>')
     if s.records:

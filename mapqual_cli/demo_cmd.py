@@ -1,15 +1,18 @@
 """``mapqual demo [-o DIR]``: the whole pipeline on a generated tree world, in a few minutes.
 
-Every step runs through the CLI's own command (in this process, paths relative to DIR), so
-each intermediate file is an ordinary mapqual input and DIR/demo.json, the report and the
-final table give the exact command lines to redo any step by hand (``cd DIR`` first).
-The folder is built beside DIR and moved into place when the run ends; DIR may be a
-previous demo (replaced) or empty; anything else needs ``--force``.
+Every step runs through the CLI's own command (in this process, in DIR, paths relative to
+it), so each intermediate file is an ordinary mapqual input (written atomically by its
+command) and DIR/demo.json, the report and the final table give the exact command lines
+to redo any step by hand (``cd DIR`` first). DIR may be new, empty or a previous demo
+(set aside while the new one runs, deleted at the end, put back if the run is
+interrupted); anything else needs ``--force``. A failed step is recorded (the steps that
+need it are skipped), the report is still written, and the command exits with 1.
 """
 from __future__ import annotations
 
 import os
 import shlex
+import shutil
 import time
 from pathlib import Path
 
@@ -53,6 +56,15 @@ def check_output_folder(out: Path, force: bool) -> str:
         return "forced"
     raise ConfigError(f"-o {out}: exists and is not a previous mapqual demo (no demo.json); "
                       "choose a new folder or add --force to replace it")
+
+
+def _set_aside(dest: Path) -> Path:
+    """Move a previous demo (or a --force'd folder) beside DEST; deleted once the new demo is done."""
+    backup = dest.with_name(f".{dest.name}.previous")
+    if backup.exists():
+        shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
+    os.replace(dest, backup)
+    return backup
 
 
 def run_cli(argv: list[str]) -> None:
@@ -124,7 +136,8 @@ def _write_manifest(folder: Path, cfg, records: list[dict], t0: float, display: 
 @click.command("demo")
 @click.option("-o", "--output", default="mapqual_demo", show_default=True, type=click.Path(path_type=Path),
               help="Demo folder to write.")
-@click.option("--quick", is_flag=True, help="Same steps on a smaller world (16 m, 3 trees, 4 stops): well under a minute.")
+@click.option("--quick", is_flag=True, help="Same steps on a smaller world (16 m, 3 trees, 4 stops), no figures from the "
+              "heavy steps: well under a minute.")
 @click.option("--size", type=float, default=None, help="World side in m [default: 25; --quick: 16].")
 @click.option("--trees", type=int, default=None, help="Number of trees [default: 12; --quick: 3].")
 @click.option("--stops", type=int, default=None, help="Recorded stops / exploration goals [default: 12; --quick: 4].")
@@ -139,7 +152,6 @@ def demo(output, quick, size, trees, stops, seed, force):
     """
     from mapqual.core.demo import plan_demo, quick_config
     from mapqual.core.errors import MapqualError
-    from mapqual.formats.atomic import atomic_dir
 
     cfg = quick_config(quick, size=size, trees=trees, stops=stops, seed=seed)
     state = check_output_folder(output, force)
@@ -149,20 +161,31 @@ def demo(output, quick, size, trees, stops, seed, force):
     records: dict[str, dict] = {}
     t0 = time.perf_counter()
     cwd = os.getcwd()
-    with atomic_dir(dest) as tmp:
-        try:
-            os.chdir(tmp)
-            for i, step in enumerate(steps, 1):
-                if not ui.quiet():
-                    ui.console().rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
-                if step.name == "report":
-                    records[step.name] = {"name": "report", "title": step.title, "status": "writing", "outputs": step.outputs,
-                                          "command": shlex.join(["mapqual", *step.resolve(tmp)]), "note": "this page"}
-                    _write_manifest(tmp, cfg, list(records.values()), t0, str(output))
-                records[step.name] = _run_step(step, tmp, records, available)
-            _write_manifest(tmp, cfg, list(records.values()), t0, str(output))
-        finally:
-            os.chdir(cwd)
+    backup = _set_aside(dest) if state in ("previous demo", "forced") else None
+    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        os.chdir(dest)
+        for i, step in enumerate(steps, 1):
+            if not ui.quiet():
+                ui.console().rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
+            if step.name == "report":
+                records[step.name] = {"name": "report", "title": step.title, "status": "writing", "outputs": step.outputs,
+                                      "command": shlex.join(["mapqual", *step.resolve(dest)]), "note": "this page"}
+                _write_manifest(dest, cfg, list(records.values()), t0, str(output))
+            records[step.name] = _run_step(step, dest, records, available)
+        _write_manifest(dest, cfg, list(records.values()), t0, str(output))
+    except BaseException:  # interrupted (or a bug in the demo itself): leave what was there before
+        os.chdir(cwd)
+        shutil.rmtree(dest, ignore_errors=True)
+        if backup is not None:
+            os.replace(backup, dest)
+        elif state == "empty":
+            dest.mkdir(parents=True, exist_ok=True)
+        raise
+    finally:
+        os.chdir(cwd)
+    if backup is not None:
+        shutil.rmtree(backup, ignore_errors=True)
     elapsed = time.perf_counter() - t0
     rows = []
     for r in records.values():
