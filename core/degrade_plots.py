@@ -24,25 +24,38 @@ def metric_label(column: str) -> str:
     return name
 
 
-def _figure(analysis: DegradeAnalysis, sharey):
+def _figure(analysis: DegradeAnalysis, xlim, ylims):
+    """Grid of panels with the given limits (no shared axes: sharing 36 panels is slow),
+    tick labels on the left column and the bottom row only."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-
     from matplotlib.ticker import MaxNLocator
 
     rows, cols = len(analysis.metrics), len(analysis.models)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False, sharex=True, sharey=sharey)
-    for ax in axes.flat:
-        ax.yaxis.set_major_locator(MaxNLocator(4))
-        ax.xaxis.set_major_locator(MaxNLocator(4))
-        ax.label_outer()  # tick labels on the left column and bottom row only (shared scales)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False)
+    for i in range(rows):
+        for j in range(cols):
+            ax = axes[i, j]
+            ax.set_xlim(*xlim)
+            ax.set_ylim(*ylims[i])
+            ax.set_autoscale_on(False)
+            ax.yaxis.set_major_locator(MaxNLocator(4))
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.tick_params(labelsize=7, labelleft=(j == 0), labelbottom=(i == rows - 1))
     for j, d in enumerate(analysis.models):
         axes[0, j].set_title(MODEL_LABELS.get(d, d), fontsize=10)
     for i, m in enumerate(analysis.metrics):
         axes[i, 0].set_ylabel(metric_label(m), fontsize=9)
     return fig, axes, plt
+
+
+def _padded(lo: float, hi: float) -> tuple[float, float]:
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return (0.0, 1.0)
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
+    return (lo - pad, hi + pad)
 
 
 def _colours(worlds):
@@ -65,9 +78,14 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
 
 def plot_curves(analysis: DegradeAnalysis, path: str | Path, worlds: list[str], title: str, footer: str = "") -> Path:
     """Median and 10–90 % band vs n; several worlds are overlaid, one colour each."""
-    fig, axes, plt = _figure(analysis, sharey="row")  # one scale per metric, as θ̂
-    colours = _colours(worlds)
     n = analysis.n
+    ylims = []
+    for m in analysis.metrics:  # one scale per metric (row), as θ̂
+        qs = np.array([analysis.curves[(m, d, w)] for d in analysis.models for w in worlds])
+        with np.errstate(all="ignore"):
+            ylims.append(_padded(float(np.nanmin(qs)), float(np.nanmax(qs))))
+    fig, axes, plt = _figure(analysis, (float(n.min()), float(n.max())), ylims)
+    colours = _colours(worlds)
     for i, m in enumerate(analysis.metrics):
         for j, d in enumerate(analysis.models):
             ax = axes[i, j]
@@ -78,7 +96,6 @@ def plot_curves(analysis: DegradeAnalysis, path: str | Path, worlds: list[str], 
                 ax.plot(n, med, color=c, linewidth=1.2, label=w)
             sym = analysis.sensitivity[(m, d, "all" if len(worlds) > 1 else worlds[0])][0]
             ax.text(0.97, 0.93, sym, transform=ax.transAxes, ha="right", va="top", fontsize=9, color="0.3")
-            ax.tick_params(labelsize=7)
             if i == len(analysis.metrics) - 1:
                 ax.set_xlabel("n (edited voxels)", fontsize=8)
             ax.axvline(analysis.n_hat, color="0.6", linewidth=0.6, linestyle=":")
@@ -93,7 +110,7 @@ def plot_precision_recall(
 ) -> Path:
     """Precision vs recall over the θ̂ grid; circle/diamond/star mark three thresholds; undefined
     points (division by zero) are drawn as grey crosses at (0, 0)."""
-    fig, axes, plt = _figure(analysis, sharey=True)
+    fig, axes, plt = _figure(analysis, (-0.03, 1.03), [(-0.03, 1.05)] * len(analysis.metrics))
     colours = _colours(worlds)
     hl = highlight_indices(len(next(iter(analysis.thresholds.values()))))
     for i, m in enumerate(analysis.metrics):
@@ -110,9 +127,6 @@ def plot_precision_recall(
                         ax.plot(r[k], p[k], marker=mk, color=c, markersize=6, markerfacecolor="none", linestyle="none")
                 if (~ok).any():
                     ax.plot([0.0], [0.0], marker="x", color="0.5", markersize=5, linestyle="none")
-            ax.set_xlim(-0.03, 1.03)
-            ax.set_ylim(-0.03, 1.05)
-            ax.tick_params(labelsize=7)
             if i == len(analysis.metrics) - 1:
                 ax.set_xlabel("recall", fontsize=8)
     if len(worlds) > 1:
