@@ -19,7 +19,8 @@ From a 3D occupancy map (`VoxelGrid`) the planner works on the ground plane:
   (+inf, the maximum), unknown cells ``COST_UNKNOWN`` (−1, a distinct value), free but
   unreachable cells NaN. The robot's own cell is treated as free.
 * **frontiers**: FREE cells with at least one UNKNOWN 8-neighbour (Yamauchi's frontier
-  points, thesis §2 / Fig. 2.11).
+  points, thesis §2 / Fig. 2.11); unknown pockets smaller than a few cells (inside solid
+  assets) can be ignored so that they do not stay frontiers for ever.
 
 Cells are addressed by global indices ``floor(x · (1/RES))`` (the convention of
 `mapqual.core.raytrace.cell_index`); array cell ``(i, j)`` is global ``origin + (i, j)``.
@@ -320,9 +321,23 @@ def all_neighbours_free(state: np.ndarray) -> np.ndarray:
     return out
 
 
-def frontier_cells(state: np.ndarray) -> np.ndarray:
-    """FREE cells with at least one UNKNOWN 8-neighbour (the grid border does not count as unknown)."""
-    unk = np.pad(state == UNKNOWN, 1, constant_values=False)
+def frontier_cells(state: np.ndarray, min_unknown_cells: int = 1) -> np.ndarray:
+    """FREE cells with at least one UNKNOWN 8-neighbour (the grid border does not count as unknown).
+
+    Only unknown regions (8-connected) of at least ``min_unknown_cells`` cells count: smaller
+    pockets — the inside of a solid asset, a shadow no view reveals — would otherwise stay
+    frontiers for ever and trap the frontier baselines.
+    """
+    unknown = state == UNKNOWN
+    if min_unknown_cells > 1 and unknown.any():
+        from scipy.ndimage import label
+
+        lab, n = label(unknown, structure=np.ones((3, 3), bool))
+        sizes = np.bincount(lab.ravel(), minlength=n + 1)
+        big = sizes >= int(min_unknown_cells)
+        big[0] = False
+        unknown = big[lab]
+    unk = np.pad(unknown, 1, constant_values=False)
     near = np.zeros(state.shape, bool)
     nx, ny = state.shape
     for di, dj in _NEIGHBOURS:

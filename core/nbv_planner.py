@@ -25,7 +25,8 @@ bundle using its features; unobserved cuboids count as the worst quality 1; a cu
 uses the ``occ`` model when the current map holds an occupied voxel in it, else
 ``empty``), and the baselines ``random-frontier`` (uniform over reachable frontier
 cells), ``closest-frontier`` (smallest PATH cost; ties by Euclidean distance, then cell
-order) and ``random-free`` (uniform over the candidates of step 2). Frontier goals obey
+order) — frontiers of unknown regions smaller than ``min_unknown_area`` (6 m²) are ignored,
+they are the inside of solid assets that no view reveals — and ``random-free`` (uniform over the candidates of step 2). Frontier goals obey
 the margin but not the search range. When a policy has no goal of its own kind, the
 decision falls back to a random candidate (``reason`` says so); no candidate at all is a
 `PlanningError`.
@@ -68,6 +69,7 @@ class PlannerConfig:
     bbox: tuple[float, ...] | None = None  # xmin ymin zmin xmax ymax zmax (None: the map's box)
     visibility_threshold: float = VISIBILITY_THRESHOLD
     model_group: str | None = None
+    min_unknown_area: float = 6.0  # m²: smaller unknown pockets make no frontier (inside solid assets)
 
     def check(self) -> None:
         if self.policy not in POLICIES:
@@ -195,7 +197,7 @@ class NBVPlanner:
                 occ_cuboids = _occupied_cuboids(grid, G)
         margin_ok = inside_margin(ground, box[[0, 1, 3, 4]], cfg.margin)
         base_cand = all_neighbours_free(ground.state) & margin_ok
-        frontier = frontier_cells(ground.state) & margin_ok
+        frontier = frontier_cells(ground.state, int(math.ceil(cfg.min_unknown_area / (C * C) - 1e-9))) & margin_ok
         out: list[PlanStep] = []
         centres = ground.centre(np.argwhere(np.ones(ground.shape, bool))).reshape(ground.shape + (2,))
         x, y, yaw = pose

@@ -185,6 +185,7 @@ def explore(world_path, output, start, bag, **kw):
     total = cfg.max_goals + 1
     with ui.progress_bar(f"exploring {world.name} ({cfg.policy})", total) as advance:
         res = run_exploration(world, cfg, model=model, progress=lambda stop, d: advance(1))
+        advance(total - len(res.table["stop"]))  # stopped early: the bar ends full
     save_run(output, world, res, str(world_path), bag)
     t = res.table
     ui.summary_table(f"explore {cfg.policy} in {world.name} -> {output}", [

@@ -157,3 +157,15 @@ def test_ground_grid_rejects_bad_parameters():
         ground_grid(g, (0, 0, -1, 3))
     with pytest.raises(ConfigError, match="--height-band"):
         ground_grid(g, (0, 0, 4, 3), height_band=(1.0, 0.2))
+
+
+def test_frontier_ignores_small_unknown_pockets():
+    state = np.full((6, 9), F, np.uint8)
+    state[2, 2] = U  # a one-cell pocket (the inside of a solid asset)
+    state[1:3, 5:8] = U  # a 6-cell unknown region
+    all_fr = frontier_cells(state)
+    big_only = frontier_cells(state, min_unknown_cells=3)
+    assert all_fr[1, 1] and all_fr[3, 3]  # around the pocket
+    assert not big_only[1:4, 1:4].any()
+    np.testing.assert_array_equal(big_only[:, 4:], all_fr[:, 4:])
+    assert big_only[0, 5] and big_only[3, 8]
