@@ -46,6 +46,17 @@ DISTANCE_BASES = ("dkl", "ahd", "wd", "l1", "combined", "uot")
 NON_METRIC = ("sample", "model", "n", "world", "source", "observed", "cuboid_x", "cuboid_y", "cuboid_z", "index")
 HIGHLIGHT_MARKERS = ("o", "D", "*")  # circle, diamond, star (thesis Fig. 4.3)
 RULE_DEFAULTS = {"sensitive_change": 0.10, "min_spearman": 0.8, "flat_change": 0.02}
+# thesis Table 4.5 (for comparison only, never used to decide): models occ, free, unknown,
+# random, shift, flip
+THESIS_TABLE_4_5 = {
+    "dkl": "X?XX?X",
+    "wd_occ": "X--X-X",
+    "cov": "-XXXXX",
+    "acc": "X--XXX",
+    "ahd": "X??X?X",
+    "kap": "X??X?X",
+}
+_THESIS_MODELS = ("occ", "free", "unknown", "random", "shift", "flip")
 QUANTILES = (0.1, 0.5, 0.9)
 
 
@@ -295,3 +306,23 @@ def sensitivity_markdown(analysis: DegradeAnalysis, labels: dict | None = None, 
             out.append("| " + " | ".join([metric_label(row[0]), *row[1:]]) + " |")
         out.append("")
     return "\n".join(out)
+
+
+def thesis_agreement(analysis: DegradeAnalysis, world: str = "all") -> dict:
+    """Cells of the sensitivity table that equal thesis Table 4.5 (where both have the cell)."""
+    same, total, cells = 0, 0, {}
+    for m in analysis.metrics:
+        key = m.split("@")[0]
+        ref = THESIS_TABLE_4_5.get(key)
+        if ref is None:
+            continue
+        for d in analysis.models:
+            if d not in _THESIS_MODELS:
+                continue
+            want = ref[_THESIS_MODELS.index(d)]
+            got = analysis.sensitivity[(m, d, world)][0]
+            total += 1
+            same += got == want
+            if got != want:
+                cells[f"{m}/{d}"] = {"mapqual": got, "thesis": want}
+    return {"equal": same, "cells": total, "differences": cells}

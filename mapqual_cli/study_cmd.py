@@ -146,6 +146,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
             ("cuboids", f"{len(picked)} ({', '.join(f'{w}: {int((picked.world == w).sum())}' for w in sorted(set(picked.world.tolist())))})"),
             ("states per cuboid", f"{n_iter + 1} (n̂ = {n_hat})"),
             ("tasks", f"{len(tasks)} ({len(results.computed)} computed, {len(results.reused)} resumed)"),
+            ("same as thesis Table 4.5", "{equal}/{cells} cells".format(**summary["thesis_table_4_5_agreement"])),
             ("time", f"{time.perf_counter() - t0:.1f} s"),
         ],
     )
@@ -161,7 +162,7 @@ def write_degrade_outputs(out, results, picked, study_params, analysis_params, w
     """Table, analysis CSV/Markdown, figures and summary.json of a finished study."""
     import numpy as np
 
-    from mapqual.core.degrade_analysis import analyse_degradation, metric_kind, sensitivity_markdown
+    from mapqual.core.degrade_analysis import analyse_degradation, metric_kind, sensitivity_markdown, thesis_agreement
     from mapqual.core.degrade_plots import metric_label, plot_curves, plot_precision_recall
     from mapqual.core.degrade_study import study_table
     from mapqual.core.degradation import MODEL_LABELS
@@ -224,6 +225,7 @@ def write_degrade_outputs(out, results, picked, study_params, analysis_params, w
             "n": int(picked.cuboids.shape[1]),
         },
         "sensitivity": {w: {metric_label(r[0]): dict(zip(analysis.models, r[1:])) for r in analysis.sensitivity_rows(w)} for w in analysis.worlds},
+        "thesis_table_4_5_agreement": thesis_agreement(analysis),
         "rows": int(len(table["n"])),
         "timing": timing or {},
         "files": [p.name for p in files] + ["tasks/", "study.json"],

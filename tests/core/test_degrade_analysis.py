@@ -155,3 +155,17 @@ def test_bad_analysis_inputs(rng):
         analyse_degradation(table, n_hat=3, thresholds=1)
     with pytest.raises(StudyError, match="lacks the column"):
         analyse_degradation({"model": table["model"]}, n_hat=3)
+
+
+def test_thesis_agreement_counts_cells(rng):
+    from mapqual.core.degrade_analysis import thesis_agreement
+
+    a = analyse_degradation(synthetic_table(rng), n_hat=6)
+    agg = thesis_agreement(a)
+    # two thesis metrics (AHD, COV) × two models; thesis: AHD occ X, flip X; COV occ -, flip X
+    assert agg["cells"] == 4
+    expected = sum(
+        a.sensitivity[(m, d, "all")][0] == want
+        for (m, d), want in {("ahd@0.8", "occ"): "X", ("ahd@0.8", "flip"): "X", ("cov@0.8@0.05", "occ"): "-", ("cov@0.8@0.05", "flip"): "X"}.items()
+    )
+    assert agg["equal"] == expected and len(agg["differences"]) == 4 - expected
