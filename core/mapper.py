@@ -18,9 +18,9 @@ lazy_eval=true, discretize=false)`` voxel for voxel, log-odds bit for bit:
 
 Storage is sparse (`mapqual.core.block_store`): 8×8×8 blocks found through hash tables,
 so memory follows the observed volume, never the bounding box. With ``threads = T`` the
-updates are applied by ``P`` partitions (P the largest power of two ≤ T) that own disjoint
-blocks; each partition's thread walks the scan's rays and writes only its own voxels:
-every voxel has one writer, no locks, identical maps for any T. OctoMap's tree (depth 16) limits
+scan's rays are walked by T threads in dynamic chunks; a voxel is updated by whichever
+thread claims it first in the scan (an atomic bit), so each voxel has one writer per scan,
+there are no locks and the map is identical for any T. OctoMap's tree (depth 16) limits
 coordinates to ±32768·res (±3276.8 m at 0.1 m); rays leaving it are skipped, as OctoMap.
 
 `make_mapper(engine=...)` gives this mapper (``native``) or
@@ -179,7 +179,7 @@ class OccupancyMapper:
         self.clamp_max_log = octomap_logodds(self.clamp_max)
         self.threads = check_threads(threads)
         self.stats = MapperStats()
-        self.store = BlockStore(partitions=1 << (self.threads.bit_length() - 1))
+        self.store = BlockStore(threads=self.threads)
 
     @property
     def parameters(self) -> dict:

@@ -123,22 +123,12 @@ def test_pool_growth_replay_is_exact(rng):
     res = 0.1
     scans = scene_scans(rng, n_scans=3, n_points=1000)
     m = OccupancyMapper(res=res, max_range=6.0, threads=2)
-    m.store = BlockStore(partitions=m.store.partitions, blocks=1, table=4)
-    m.store.reserve = _no_pre_reserve(m.store)
+    m.store = BlockStore(threads=m.store.threads, blocks=1, table=4)
+    m.store.prereserve = False
     for o, p in scans:
         m.insert_points(p, o)
     assert m.store.replays >= 1  # the grow-and-replay path ran
     assert_same_map(m, octomap_tree(scans, res, 6.0), res)
-
-
-def _no_pre_reserve(store):
-    orig = store.reserve
-
-    def reserve(n):
-        if n >= 1024:  # only the grow-after-failure call
-            orig(n)
-
-    return reserve
 
 
 def test_nonfinite_and_z_range_filters(rng):
