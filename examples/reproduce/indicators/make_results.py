@@ -1,0 +1,190 @@
+#!/usr/bin/env python3
+"""Write indicators/RESULTS.md from out/ (mapqual test-indicators) beside thesis Table 5.3.
+
+Ratios, p-values and population sizes are read from the test-indicators outputs; the
+thesis values are the constants below, transcribed from the thesis text.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from results_util import commands_section, copy_figure, fmt, md_table, num, read_csv, read_json, timing_section  # noqa: E402
+
+STATS = ["n_obs", "r_min", "n_omega", "sigma_theta"]
+LABEL = {"n_obs": "n_obs", "r_min": "r_min", "n_omega": "n_Ω", "sigma_theta": "σ_θ"}
+# Thesis Table 5.3: "Ratio of the experiments for which the p-value of the test is smaller
+# than 0.05" over 18 WAYPOINTS experiments (3 TREES + 3 RECT worlds x 3 noise levels).
+THESIS_TABLE_5_3 = {"occ": {"n_obs": 0.83, "r_min": 0.62, "n_omega": 0.67, "sigma_theta": 0.81},
+                    "empty": {"n_obs": 1.0, "r_min": 1.0, "n_omega": 1.0, "sigma_theta": 1.0}}
+# Thesis Table 5.2: cuboid populations per experiment (mean ± std) in 60 m x 60 m worlds.
+THESIS_TABLE_5_2 = {"trees": {"occ": "1492 ± 347", "empty": "6008 ± 1069"},
+                    "rect": {"occ": "705 ± 132", "empty": "4364 ± 801"}}
+
+
+def ratios(folder: Path) -> dict:
+    """{(statistic, set): (ratio, significant, defined)} from ratios.csv."""
+    return {(r["statistic"], r["set"]): (num(r["ratio"]), int(num(r["significant"])), int(num(r["defined"])))
+            for r in read_csv(folder / "ratios.csv")}
+
+
+def cell(v) -> str:
+    ratio, sig, n = v
+    return f"{fmt(ratio)} ({sig}/{n})"
+
+
+def experiment_type(name: str) -> str:
+    for t in ("waypoints", "random", "front", "lat"):
+        if f"_{t}_" in f"_{name}_":
+            return t
+    return "other"
+
+
+def main() -> int:
+    out = HERE / "out"
+    runs_out = HERE.parent / "runs" / "out"
+    wp, alls = ratios(out / "waypoints"), ratios(out / "all")
+    n_wp = max(v[2] for v in wp.values())
+    n_all = max(v[2] for v in alls.values())
+
+    rows, diffs = [], []
+    for s in STATS:
+        rows.append([LABEL[s], cell(wp[(s, "occ")]), cell(alls[(s, "occ")]), fmt(THESIS_TABLE_5_3["occ"][s]),
+                     cell(wp[(s, "empty")]), cell(alls[(s, "empty")]), fmt(THESIS_TABLE_5_3["empty"][s])])
+        for st in ("occ", "empty"):
+            diffs.append(abs(wp[(s, st)][0] - THESIS_TABLE_5_3[st][s]))
+
+    tests = read_csv(out / "all" / "tests.csv")
+    by_exp: dict = {}
+    for t in tests:
+        by_exp.setdefault(t["experiment"], {})[(t["statistic"], t["set"])] = t
+    exp_rows = []
+    for e in sorted(by_exp, key=lambda e: (experiment_type(e), e)):
+        cells = []
+        for st in ("occ", "empty"):
+            for s in STATS:
+                t = by_exp[e].get((s, st))
+                if t is None or math.isnan(num(t["p_value"])):
+                    cells.append("—")
+                else:
+                    p = num(t["p_value"])
+                    cells.append(("**" if t["significant"] == "True" else "") + f"{p:.1e}" + ("**" if t["significant"] == "True" else ""))
+        exp_rows.append([e] + cells)
+
+    # direction of the effect: median quality of the "better" half vs the other, U_occ
+    direction_rows = []
+    for s in STATS:
+        better = worse = 0
+        for e in by_exp:
+            t = by_exp[e].get((s, "occ"))
+            if t is None:
+                continue
+            mb, mw = num(t["median_quality_better"]), num(t["median_quality_worse"])
+            if mb < mw:
+                better += 1
+            elif mb > mw:
+                worse += 1
+        direction_rows.append([LABEL[s], better, worse])
+
+    report = read_json(out / "all" / "report.json")
+    pops: dict = {}
+    for info in report["provenance"].get("experiments", []):
+        w = info.get("world", "all")
+        pops.setdefault(w, []).append((info.get("kept_occ", 0), info.get("kept_empty", 0)))
+    pop_rows = []
+    for w in sorted(pops):
+        occ = [a for a, _ in pops[w]]
+        emp = [b for _, b in pops[w]]
+        mean = lambda v: sum(v) / len(v)
+        sd = lambda v: (sum((x - mean(v)) ** 2 for x in v) / max(len(v) - 1, 1)) ** 0.5
+        th = THESIS_TABLE_5_2.get(w, {})
+        pop_rows.append([w, f"{mean(occ):.0f} ± {sd(occ):.0f}", th.get("occ", "—"), f"{mean(emp):.0f} ± {sd(emp):.0f}", th.get("empty", "—"), len(occ)])
+
+    figures = []
+    for src, name, caption in [
+        (out / "all" / "quality_vs_statistic.png", "fig_quality_vs_statistic.png", "quality against each statistic (cf. thesis Fig. 5.2)"),
+        (out / "all" / "quality_by_height.png", "fig_quality_by_height.png", "quality by cuboid height (cf. thesis Fig. 5.3)"),
+    ]:
+        got = copy_figure(src, HERE / name)
+        if got:
+            figures.append(f"![{caption}]({got})\n\n*{caption}*")
+
+    mean_abs = sum(diffs) / len(diffs)
+    text = f"""# Viewpoint statistics as quality indicators — thesis Table 5.3
+
+Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of
+`../runs/make_runs.sh` (this file is written by `make_results.py` from the files in `out/`).
+
+## Set-up
+
+| | this run | thesis |
+|---|---|---|
+| worlds | RECT and TREES, 30 m × 30 m, 15 assets, same asset positions | 3 RECT + 3 TREES, 60 m × 60 m |
+| experiments for Table 5.3 | {n_wp} WAYPOINTS runs (2 worlds × noise levels 0/1/2, one 16 m tour driven at 1 m/s) | 18 WAYPOINTS runs |
+| extra experiments | RANDOM (20 stops), FRONT, LAT (8 m lines), noise 0, in both worlds: {n_all} runs in all | — |
+| quality | AHD (p̂ = 0.8) in U_occ, L1 in U_empty; observed cuboids only | the same |
+| test | one-sided Mann–Whitney U, split at the median of the statistic, p < 0.05 | the same |
+
+The cuboid tiling starts 0.1 m above the ground (`--z-offset 0.1` in eval-metrics and stats),
+so the ground voxel layer is in no cuboid; see the notes below.
+
+## Table 5.3 side by side: ratio of experiments with p < 0.05 (significant/defined)
+
+{md_table(["statistic", "U_occ ours (WAYPOINTS)", "U_occ ours (all)", "U_occ thesis", "U_empty ours (WAYPOINTS)", "U_empty ours (all)", "U_empty thesis"], rows)}
+
+Mean absolute difference to the thesis over the 8 cells (WAYPOINTS runs): {mean_abs:.2f}.
+
+## Per experiment: p-values (bold: p < 0.05)
+
+{md_table(["experiment"] + [f"{LABEL[s]} occ" for s in STATS] + [f"{LABEL[s]} empty" for s in STATS], exp_rows)}
+
+Direction in U_occ (all runs): number of runs where the median AHD of the cuboids on the
+"better" side of the split (many / diverse / close observations) is lower (as hypothesised)
+or higher than on the other side.
+
+{md_table(["statistic", "as hypothesised", "opposite"], direction_rows)}
+
+## Cuboid populations (cf. thesis Table 5.2; our worlds have a quarter of the area)
+
+{md_table(["world", "U_occ ours", "U_occ thesis", "U_empty ours", "U_empty thesis", "runs"], pop_rows)}
+
+## Figures
+
+{(chr(10) * 2).join(figures) if figures else '(no figure found)'}
+
+## What was reproduced, what was not
+
+- Reproduced: the test design of Table 5.3 (per-run median split, one-sided Mann–Whitney U,
+  AHD/L1, ratio of runs with p < 0.05) on {n_wp} WAYPOINTS runs instead of 18, in one RECT
+  and one TREES world instead of three each, a quarter of the thesis' area, a 16 m tour.
+- With so few runs a ratio moves in steps of 1/{n_wp}; it is an estimate with a wide margin.
+- Not reproduced: the thesis' exact waypoints and Gazebo worlds.
+- Thesis scale: `WORLD_SIZE=60 WORLD_COUNT=50 TOUR_LENGTH=120 ./run.sh` with three world
+  seeds per asset type (edit ASSETS/seeds in ../runs/make_runs.sh).
+
+## Cost
+
+Shared runs (`../runs/make_runs.sh`):
+
+{timing_section(runs_out)}
+
+This experiment's own commands:
+
+{timing_section(out)}
+
+## Commands
+
+{commands_section(runs_out, limit=8)}
+
+{commands_section(out)}
+"""
+    (HERE / "RESULTS.md").write_text(text)
+    print(f"wrote {HERE / 'RESULTS.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

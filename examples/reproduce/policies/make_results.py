@@ -1,0 +1,156 @@
+#!/usr/bin/env python3
+"""Write policies/RESULTS.md from out/study (mapqual compare-policies) beside thesis Fig. 6.2.
+
+Fig. 6.2 is a plot without printed values: the thesis' two claims are compared with
+numbers read from the study's runs.csv, curves.csv and policy_table.csv.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from results_util import commands_section, copy_figure, fmt, md_table, num, read_csv, read_json, timing_section  # noqa: E402
+
+STAT_POLICIES = ["nobs", "rmin", "nomega", "sigma"]
+BASELINES = ["random-frontier", "closest-frontier", "random-free"]
+ORDER = STAT_POLICIES + BASELINES
+DIFFICULTY = ["rect", "cross", "helicoid", "trees"]  # the thesis' order of increasing difficulty
+THESIS_CLAIMS = (
+    "\"our methods consistently exhibit higher curves compared to the others\"",
+    "\"This difference becomes more pronounced as the difficulty in the assets increase\"",
+)
+
+
+def mean(v) -> float:
+    v = [x for x in v if not math.isnan(x)]
+    return sum(v) / len(v) if v else math.nan
+
+
+def main() -> int:
+    out = HERE / "out"
+    study = out / "study"
+    runs = read_csv(study / "runs.csv")
+    curves: dict = {}
+    for r in read_csv(study / "curves.csv"):
+        curves.setdefault(r["task"], []).append((num(r["discovered"]), num(r["Q"])))
+    types = sorted({r["type"] for r in runs}, key=lambda t: (DIFFICULTY.index(t) if t in DIFFICULTY else 99, t))
+
+    # Q at equal discovered space: per world type, the discovered range every run covers
+    equal_rows, gaps, verdict_rows = [], {}, []
+    for t in types:
+        rs = [r for r in runs if r["type"] == t]
+        first = {r["task"]: min(d for d, q in curves[r["task"]] if not math.isnan(q)) for r in rs}
+        last = {r["task"]: num(r["final_discovered"]) for r in rs}
+        lo, hi = max(first.values()), min(last.values())
+        per_policy = {}
+        for p in ORDER:
+            vals = []
+            for r in rs:
+                if r["policy"] != p:
+                    continue
+                pts = [q for d, q in curves[r["task"]] if lo - 1e-9 <= d <= hi + 1e-9 and not math.isnan(q)]
+                vals.append(mean(pts))
+            per_policy[p] = mean(vals)
+        stat_mean = mean(per_policy[p] for p in STAT_POLICIES)
+        base_mean = mean(per_policy[p] for p in BASELINES)
+        best_base = max((per_policy[p] for p in BASELINES if not math.isnan(per_policy[p])), default=math.nan)
+        n_above = sum(per_policy[p] > best_base for p in STAT_POLICIES if not math.isnan(per_policy[p]))
+        gaps[t] = stat_mean - base_mean
+        equal_rows.append([t, f"{lo:.2f}–{hi:.2f}"] + [fmt(per_policy[p], 4) for p in ORDER] + [fmt(stat_mean - base_mean, 4)])
+        verdict_rows.append([t, fmt(stat_mean, 4), fmt(base_mean, 4), f"{n_above}/4", "yes" if stat_mean > base_mean else "no"])
+
+    table = read_csv(study / "policy_table.csv")
+    pol_rows = []
+    for r in table:
+        if r["type"] == "all" and len(types) > 1:
+            continue
+        pol_rows.append([r["type"], r["policy"], r["runs"], fmt(r["Q@30"], 4), fmt(r["Q@50"], 4), fmt(r["Q@70"], 4), fmt(r["auc"], 4),
+                         fmt(r["goals"], 1), fmt(r["path_length"], 0), fmt(r["final_discovered"], 2), fmt(r["decision_seconds"], 2)])
+    stop_rows = [[r["type"], r["policy"], r["goals"], fmt(r["final_discovered"], 2), r["stop_reason"]] for r in
+                 sorted(runs, key=lambda r: (r["type"], ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))]
+
+    claim1 = all(g > 0 for g in gaps.values())
+    ordered = [gaps[t] for t in types if t in DIFFICULTY]
+    claim2 = len(ordered) >= 2 and all(b > a for a, b in zip(ordered, ordered[1:]))
+
+    figures = []
+    got = copy_figure(study / "q_vs_discovered.png", HERE / "fig_q_vs_discovered.png")
+    if got:
+        figures.append(f"![Q against discovered space]({got})\n\n*Q against the discovered ratio, mean and min–max band per policy (cf. thesis Fig. 6.2)*")
+
+    s = read_json(study / "summary.json")
+    params = s["provenance"]["parameters"]
+    ex = params["explore"]
+    text = f"""# Next-best-view policies: map quality against discovered space — thesis Fig. 6.2
+
+Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
+`make_results.py` from the files in `out/`).
+
+## Set-up
+
+| | this run | thesis |
+|---|---|---|
+| worlds | {', '.join(types)}: {len(types)} generated worlds, poisson-cluster, thesis size (see run.sh) | 4 worlds of one distribution in Fig. 6.2 (12 in the study) |
+| policies | {', '.join(params['policies'])} | the same seven |
+| noise levels × runs | {params['noise_levels']} × {params['runs']} | Fig. 6.2: perfect localisation × 3 runs |
+| stop | discovered ≥ {ex['discovered']} or {ex['max_goals']} goals | 70 % or 100 goals |
+| α (cost weight) | {params['default_alpha']} | not stated |
+| Q | eq. 6.5 with {ex['q_metric'].upper()} for U_occ, fixed bounds | eq. 6.5 (COV) |
+
+## Q at equal discovered space
+
+Mean Q of each policy over the discovered range that every run of the world reached
+(statistics policies first, then the baselines; last column: mean of the four statistics
+policies minus mean of the three baselines):
+
+{md_table(["world", "range"] + ORDER + ["stats − baselines"], equal_rows)}
+
+## The thesis' claims, checked on these numbers
+
+{md_table(["world", "mean Q, statistics policies", "mean Q, baselines", "statistics policies above the best baseline", "statistics policies higher"], verdict_rows)}
+
+1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (mean over the four statistics policies vs mean over the baselines, in every world).
+2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (gap {', '.join(f'{t} {gaps[t]:+.4f}' for t in types)}).
+
+## Per policy (compare-policies' table)
+
+Q@x: Q when the run first reached x of the ground plane discovered (— if it never did);
+AUC: mean Q over 30–70 % discovered (the part reached).
+
+{md_table(["world", "policy", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path (m)", "final discovered", "decision (s)"], pol_rows)}
+
+Why each run stopped:
+
+{md_table(["world", "policy", "goals", "final discovered", "stop reason"], stop_rows)}
+
+## Figures
+
+{(chr(10) * 2).join(figures) if figures else '(no figure found)'}
+
+## What was reproduced, what was not
+
+- Reproduced: TELEPORT explorations with the four viewpoint-statistics policies and the
+  three baselines, Q (eq. 6.5) against the discovered ratio, mean and min–max band.
+- Reduced: {len(types)} worlds instead of 4 (12), {params['runs']} run(s) instead of 3, at most
+  {ex['max_goals']} goals instead of 100; with one run per policy there is no band and no
+  estimate of the run-to-run spread, so a small difference between policies is not evidence.
+- Not reproduced: the noise levels 1 and 2 (the thesis shows they do not change the trend).
+
+## Cost
+
+{timing_section(out)}
+
+## Commands
+
+{commands_section(out)}
+"""
+    (HERE / "RESULTS.md").write_text(text)
+    print(f"wrote {HERE / 'RESULTS.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
