@@ -87,92 +87,31 @@ def _slot_of(bx, by, bz, hkeys, hslot, nblk, bcoord, cap):
             return -1
 
 
-@njit(cache=True, inline="always")
-def _update(vals, masks, slot, li, upd, cmin, cmax):
-    """Claim voxel (slot, li) for this scan; if claimed, OctoMap's updateNode on it.
+@njit(cache=True)  # not inlined into the parfor: numba's parfor analysis trips over the DDA tuples
+def _update_rays(phase, t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, stamp, upd, cmin, cmax,
+                 wlo, wdim, wslot, wstamp, touched, ntouched, fail):
+    """Points i0..i1-1 on thread t: phase 0 gives their end voxels a hit (points within
+    range), phase 1 gives every voxel of their rays a miss. A voxel is updated by the
+    thread that sets its mask bit (once per scan; run phase 0 for the whole scan first).
 
-    Written with a single exit: numba's inlining of early returns costs a factor 2 here.
+    One flat loop on purpose: in numba, calls taking arrays cost reference-count updates
+    (atomic, shared between threads) per call — per key they made this loop 3x slower;
+    scalar helpers such as the DDA walk are free.
     """
-    w = li >> 6
-    bit = np.uint64(1) << np.uint64(li & 63)
-    if not (masks[slot, w] & bit):
-        if not (atomic_or(masks, (slot, w), bit) & bit):  # else another thread got there first
-            v = vals[slot, li]
-            if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
-                nv = np.float32(0.0) + upd
-            elif (upd >= 0 and v >= cmax) or (upd <= 0 and v <= cmin):
-                nv = v  # updateNode's early return at the clamping bounds
-            else:
-                nv = v + upd
-            if nv < cmin:
-                nv = cmin
-            elif nv > cmax:
-                nv = cmax
-            vals[slot, li] = nv
-
-
-@njit(cache=True, inline="always")
-def _block(t, bx, by, bz, stamp, wlo, wdim, wslot, wstamp, touched, ntouched, hkeys, hslot, nblk, bcoord, cap):
-    """Slot of a block through thread t's window, recording first touches for the mask reset."""
-    ix = bx - wlo[0]
-    iy = by - wlo[1]
-    iz = bz - wlo[2]
-    inwin = 0 <= ix < wdim[0] and 0 <= iy < wdim[1] and 0 <= iz < wdim[2]
-    wi = (ix * wdim[1] + iy) * wdim[2] + iz
-    if inwin and wstamp[t, wi] == stamp:
-        slot = np.int64(wslot[t, wi])
-    else:
-        slot = _slot_of(bx, by, bz, hkeys, hslot, nblk, bcoord, cap)
-        if slot >= 0:
-            if inwin:
-                wslot[t, wi] = slot
-                wstamp[t, wi] = stamp
-            n = ntouched[t]
-            if n < touched.shape[1]:
-                touched[t, n] = slot
-            ntouched[t] = n + 1  # > capacity means: clear every mask after the scan
-    return slot
-
-
-@njit(cache=True)
-def _hits(o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, stamp, hit, cmin, cmax,
-          wlo, wdim, wslot, wstamp, touched, ntouched):
-    """Pass 1 (serial): the end voxel of every point within range gets a hit. 0 ok, 1 pool full."""
+    cap = vals.shape[0]
     rf = 1.0 / res
-    cap = vals.shape[0]
-    for i in range(pts.shape[0]):
-        e0, e1, e2, is_hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
-        if not is_hit:
-            continue
-        kx = octomap_key(e0, rf)
-        ky = octomap_key(e1, rf)
-        kz = octomap_key(e2, rf)
-        if not (0 <= kx < 65536 and 0 <= ky < 65536 and 0 <= kz < 65536):
-            continue
-        slot = _block(0, kx >> SHIFT, ky >> SHIFT, kz >> SHIFT, stamp, wlo, wdim, wslot, wstamp, touched, ntouched,
-                      hkeys, hslot, nblk, bcoord, cap)
-        if slot < 0:
-            return 1
-        _update(vals, masks, slot, _MX[kx & _M] | _MY[ky & _M] | _MZ[kz & _M], hit, cmin, cmax)
-    return 0
-
-
-@njit(cache=True)  # not inlined: numba's parfor analysis trips over the inlined DDA tuples
-def _miss_rays(t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, stamp, miss, cmin, cmax,
-               wlo, wdim, wslot, wstamp, touched, ntouched, fail):
-    """Pass 2 for rays i0..i1-1 on thread t: every key of each ray gets a miss (once per scan).
-
-    The body repeats `_block` and `_update` inline by hand: in numba, calls taking arrays
-    cost reference-count updates (atomic, shared between threads) per call — per key
-    here they made the loop 3x slower; scalar helpers (the DDA) are free.
-    """
-    cap = vals.shape[0]
     for i in range(i0, i1):
         if atomic_load(fail, (0,)):
             return
-        e0, e1, e2, _ = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
+        e0, e1, e2, is_hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
         status, ray = octomap_ray_start(o[0], o[1], o[2], e0, e1, e2, res)
         more = status > 0
+        if phase == 0:  # only the end key
+            kx = octomap_key(e0, rf)
+            ky = octomap_key(e1, rf)
+            kz = octomap_key(e2, rf)
+            more = is_hit and 0 <= kx < 65536 and 0 <= ky < 65536 and 0 <= kz < 65536
+            ray = (kx, ky, kz) + ray[3:]
         last = np.int64(-1)
         slot = np.int64(-1)
         while more:
@@ -208,20 +147,23 @@ def _miss_rays(t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, va
             w = li >> 6
             bit = np.uint64(1) << np.uint64(li & 63)
             if not (masks[slot, w] & bit):
-                if not (atomic_or(masks, (slot, w), bit) & bit):
+                if not (atomic_or(masks, (slot, w), bit) & bit):  # else another thread has it
                     v = vals[slot, li]
-                    if v != v:
-                        nv = np.float32(0.0) + miss
-                    elif (miss >= 0 and v >= cmax) or (miss <= 0 and v <= cmin):
+                    if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
+                        nv = np.float32(0.0) + upd
+                    elif (upd >= 0 and v >= cmax) or (upd <= 0 and v <= cmin):
                         nv = v  # updateNode's early return at the clamping bounds
                     else:
-                        nv = v + miss
+                        nv = v + upd  # updateNodeLogOdds: add, then clamp
                     if nv < cmin:
                         nv = cmin
                     elif nv > cmax:
                         nv = cmax
                     vals[slot, li] = nv
-            more, ray = octomap_ray_next(ray)
+            if phase == 0:
+                more = False
+            else:
+                more, ray = octomap_ray_next(ray)
 
 
 @njit(cache=True, parallel=True)
@@ -230,8 +172,8 @@ def _misses_parallel(o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, m
     """Pass 2 over all rays, chunks of CHUNK rays scheduled dynamically (set parallel_chunksize(1))."""
     n = pts.shape[0]
     for c in prange((n + CHUNK - 1) // CHUNK):
-        _miss_rays(numba.get_thread_id(), c * CHUNK, min(n, (c + 1) * CHUNK), o, pts, res, max_range, hkeys, hslot, nblk,
-                   bcoord, vals, masks, stamp, miss, cmin, cmax, wlo, wdim, wslot, wstamp, touched, ntouched, fail)
+        _update_rays(1, numba.get_thread_id(), c * CHUNK, min(n, (c + 1) * CHUNK), o, pts, res, max_range, hkeys, hslot,
+                     nblk, bcoord, vals, masks, stamp, miss, cmin, cmax, wlo, wdim, wslot, wstamp, touched, ntouched, fail)
 
 
 @njit(cache=True)
@@ -404,15 +346,13 @@ class BlockStore:
         if self.prereserve:
             self.reserve(max(1024, 2 * self._new_blocks))
         win = self._window(o, pts, res)
-        while _hits(o, pts, float(res), mr, self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
-                    stamp, hit, cmin, cmax, *win):
-            self._recover()
+        self._pass(0, o, pts, res, mr, stamp, hit, cmin, cmax, win, False)  # hits first, serially
         threads_before = numba.get_num_threads()
         parallel = self.threads > 1 and threads_before > 1
         if threads_before > self.threads:  # thread ids must index our per-thread windows
             numba.set_num_threads(self.threads)
         try:
-            self._misses(o, pts, res, mr, stamp, miss, cmin, cmax, win, parallel)
+            self._pass(1, o, pts, res, mr, stamp, miss, cmin, cmax, win, parallel)
         finally:
             if numba.get_num_threads() != threads_before:
                 numba.set_num_threads(threads_before)
@@ -424,16 +364,17 @@ class BlockStore:
             _clear_masks(self._masks, self._touched, self._ntouched)
         self._new_blocks = self.num_blocks - before
 
-    def _misses(self, o, pts, res, mr, stamp, miss, cmin, cmax, win, parallel) -> None:
+    def _pass(self, phase, o, pts, res, mr, stamp, upd, cmin, cmax, win, parallel) -> None:
+        """Run one update pass to completion, growing the pool and replaying if it runs out."""
         while True:
             self._fail[0] = 0
             args = (o, pts, float(res), mr, self._hkeys, self._hslot, self._nblk, self._bcoord, self._vals, self._masks,
-                    stamp, miss, cmin, cmax, *win, self._fail)
+                    stamp, upd, cmin, cmax, *win, self._fail)
             if parallel:
                 with numba.parallel_chunksize(1):
                     _misses_parallel(*args)
             else:
-                _miss_rays(0, 0, pts.shape[0], *args)
+                _update_rays(phase, 0, 0, pts.shape[0], *args)
             if not self._fail[0]:
                 return
             self._recover()
