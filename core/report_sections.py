@@ -370,7 +370,8 @@ def _describe_nbv(s: Section) -> None:
             goals = (rf.read_json(f) or {}).get("goals")
             if isinstance(goals, list) and goals and all(isinstance(g, dict) for g in goals):
                 keys = [k for k in goals[0] if isinstance(goals[0][k], (int, float, str, bool))][:10]
-                s.tables.append(Table(f"goals ({f.name})", keys, [[_fmt(g.get(k)) for k in keys] for g in goals], source=f.name))
+                s.tables.insert(0, Table(f"goals ({f.name})", keys, [[_fmt(g.get(k)) for k in keys] for g in goals],
+                                         source=f.name))
         elif f.suffix.lower() == ".csv" and "candidate" in f.name:
             got = rf.read_csv_columns(f)
             if got is None or "utility" not in got[0]:

@@ -125,6 +125,13 @@ def test_quick_demo_report_loads_in_chromium(quick_demo, tmp_path):
     for rec in steps.values():
         if rec["status"] == "done" and rec["name"] != "report":
             assert shlex.split(rec["command"])[1] in text
+    titles = {"metrics": "Map quality per cuboid", "predictor": "Quality predictor", "nbv": "Next-best-view decision",
+              "stats": "Viewpoint statistics", "indicators": "Indicator tests", "prediction": "Predicted quality"}
+    for name, title in titles.items():
+        assert (title in text) == (steps[name]["status"] == "done"), name
+    if steps["nbv"]["status"] == "done":
+        for g in json.loads((out / "nbv" / "goals.json").read_text())["goals"]:
+            assert f'<td class="num">{g["x"]:.4g}</td><td class="num">{g["y"]:.4g}</td>' in text
 
 
 def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
