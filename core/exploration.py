@@ -23,6 +23,12 @@ choice and why, decision time — and the travelled distance so far.
 The map is read through a fixed dense view of the exploration box that is refilled from
 the mapper's blocks (known voxels never become unknown, so no clearing is needed), and Q
 can be evaluated every ``q_stride`` stops (always at the last one).
+
+``skip_missed`` (beyond the thesis, off by default): after the scans at a goal, the
+cuboids the planner predicted visible from it but that received no observation — sky
+above the crowns returns no echo, so no ray ever crosses it — are left out of later
+visible sets; without it the statistics policies keep chasing such unobservable cuboids
+(a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain).
 """
 from __future__ import annotations
 
@@ -80,6 +86,7 @@ class ExploreConfig:
     height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
     threads: int | None = 1
     keep_frames: bool = False  # keep every sweep (to write the run as a bag)
+    skip_missed: bool = False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
 
     def check(self) -> None:
         if not 0.0 < self.discovered <= 1.0:
@@ -189,8 +196,13 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
     travelled, sweep, goals = 0.0, 0, 0
     stop_reason, last_plan, q = "", None, None
     stop = 0
+    missed = np.zeros(int(np.prod(stats.grid.shape)), bool)  # over the fixed statistics block
+    predicted, n_before = None, None
     while True:
         ts = time.perf_counter()
+        if predicted is not None:
+            p_flat, p_in = stats.grid.local(predicted)
+            n_before = stats.grid.acc.reshape(-1, 8)[p_flat, 0].copy()
         T = make_pose([pose[0], pose[1], 0.0], euler_to_quat(0.0, 0.0, pose[2]))
         for _ in range(cfg.scans_per_stop):
             sw = sim.scan(T, noise, range_rng)
@@ -207,13 +219,16 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
                 frames.append(SimFrame(sweep, stamp, stop, T, Tm, sw))
             sweep += 1
         scan_s = time.perf_counter() - ts
+        if predicted is not None and cfg.skip_missed:
+            seen = stats.grid.acc.reshape(-1, 8)[p_flat, 0] > n_before
+            missed[p_flat[p_in & ~seen]] = True
         grid = view.refresh()
         ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, pconf.height_band, 0.0)
         disc = discovered_ratio(ground.masks, box[[0, 1, 3, 4]])
         done = disc >= cfg.discovered or goals >= cfg.max_goals
         row = {"stop": stop, "x": pose[0], "y": pose[1], "yaw": pose[2], "sweeps": sweep, "discovered": disc,
                "Q": math.nan, "Q_occ": math.nan, "Q_empty": math.nan, "observed_cuboids": -1, "travelled": travelled,
-               "scan_seconds": scan_s}
+               "missed_cuboids": int(missed.sum()), "scan_seconds": scan_s}
         if stop % cfg.q_stride == 0 or done:
             q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
             row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
@@ -226,13 +241,17 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
             stop_reason = f"max goals {cfg.max_goals} reached"
         else:
             try:
-                last_plan = planner.plan(grid, stats.grid, pose, rng=plan_rng, ground=ground)
+                exclude = None
+                if cfg.skip_missed and missed.any():
+                    exclude = np.argwhere(missed.reshape(stats.grid.shape)) + stats.grid.origin_cell
+                last_plan = planner.plan(grid, stats.grid, pose, rng=plan_rng, ground=ground, exclude=exclude)
             except PlanningError as err:
                 stop_reason = f"no goal: {err}"
                 q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
                 row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
             else:
                 st = last_plan.steps[0]
+                predicted = st.visible_cells
                 decision.update(goal_x=st.goal[0], goal_y=st.goal[1], goal_yaw=st.goal[2], gain=st.gain, cost=st.cost,
                                 utility=st.utility, path_length=st.path_length, n_candidates=len(st.candidates["x"]),
                                 n_visible=st.n_visible, random_choice=st.random_choice, reason=st.reason,

@@ -129,6 +129,7 @@ class PlanStep:
     candidates: dict  # columns x, y, ix, iy, path_cost, cost, gain, utility, n_visible, chosen
     costmap: object
     seconds: float = 0.0
+    visible_cells: np.ndarray | None = None  # (M, 3) global cuboids the goal is predicted to see
 
     def row(self) -> dict:
         return {"step": self.step, "x": self.goal[0], "y": self.goal[1], "yaw": self.goal[2], "gain": self.gain, "cost": self.cost,
@@ -167,8 +168,13 @@ class NBVPlanner:
         return np.r_[grid.bbox_min[:2], max(stats.z_offset, grid.bbox_min[2]), grid.bbox_max]
 
     def plan(self, grid: VoxelGrid, stats: StatsGrid, pose, steps: int = 1, rng: np.random.Generator | None = None,
-             ground: GroundGrid | None = None) -> Plan:
-        """``steps`` greedy decisions from ``pose`` = (x, y, yaw); ``stats`` is not modified."""
+             ground: GroundGrid | None = None, exclude: np.ndarray | None = None) -> Plan:
+        """``steps`` greedy decisions from ``pose`` = (x, y, yaw); ``stats`` is not modified.
+
+        ``exclude`` (optional, (K, 3) global cuboid cells) are left out of every visible set —
+        the exploration loop passes the cuboids that a scan from a viewpoint predicted to
+        see them did not observe (``--skip-missed``).
+        """
         t0 = time.perf_counter()
         cfg = self.config
         if int(steps) != steps or steps < 1:
@@ -191,6 +197,10 @@ class NBVPlanner:
         blocking = stencil = occ_cuboids = None
         if needs_gain:
             G = stats.reframe(np.array([cell_box[0], cell_box[2], iz_lo]), (ground.shape[0], ground.shape[1], iz_hi - iz_lo + 1))
+            self._excluded = np.zeros(int(np.prod(G.shape)), bool)
+            if exclude is not None and len(exclude):
+                flat, inside = G.local(np.asarray(exclude, dtype=np.int64).reshape(-1, 3))
+                self._excluded[flat[inside]] = True
             blocking = blocking_mask(grid, cfg.visibility_threshold)
             stencil = offset_stencil(geom, C, stats.z_offset, (iz_lo, iz_hi))
             if cfg.policy == "quality":
@@ -255,7 +265,8 @@ class NBVPlanner:
                      "path_cost": pc, "cost": cost, "gain": gain, "utility": util, "n_visible": nvis, "chosen": chosen}
             step = PlanStep(k, (x, y, yaw), (float(gx), float(gy), float(heading)), (int(cells[pick, 0]), int(cells[pick, 1])),
                             float(gain[pick]), float(cost[pick]), float(util[pick]), float(pc[pick]),
-                            cm.path_length(ij[pick], C), int(nvis[pick]), random_choice, reason, table, cm)
+                            cm.path_length(ij[pick], C), int(nvis[pick]), random_choice, reason, table, cm,
+                            visible_cells=None if vis_sets is None else vis_sets[pick])
             if G is not None and k + 1 < steps and vis_sets is not None:
                 self._apply_expected(G, vis_sets[pick], (gx, gy), (x, y))
             step.seconds = time.perf_counter() - ts
@@ -272,12 +283,16 @@ class NBVPlanner:
         sig_all = G.sigma_theta.reshape(-1) if cfg.policy in ("sigma", "quality") else None
         nom_all = G.n_omega.reshape(-1).astype(np.float64) if cfg.policy in ("nomega", "quality") else None
         gains = np.zeros(len(cells))
-        nvis = vis.sum(axis=1)
+        nvis = np.zeros(len(cells), np.int64)
         sets = []
         batch = []  # quality: per-candidate pieces, predicted in one call per set
         for k in range(len(cells)):
             target = np.column_stack([cells[k] + stencil[vis[k], :2], stencil[vis[k], 2]])
+            if self._excluded.any():
+                fl, ins = G.local(target)
+                target = target[~(ins & self._excluded[fl])]
             sets.append(target)
+            nvis[k] = len(target)
             if not len(target):
                 continue
             origin = np.array([(cells[k, 0] + 0.5) * G.cuboid, (cells[k, 1] + 0.5) * G.cuboid, geom.sensor_z])

@@ -152,6 +152,8 @@ def explore_options(fn):
         click.option("--q-stride", type=int, default=1, show_default=True, help="Evaluate Q every N stops (and at the last)."),
         click.option("--bbox", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
                      help="Exploration box (default: the world square, z from 0 to the wall height)."),
+        click.option("--skip-missed/--no-skip-missed", default=False, show_default=True,
+                     help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them did not observe (sky)."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)

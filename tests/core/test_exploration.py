@@ -145,3 +145,13 @@ def test_explore_config_errors(tiny_world):
         run_exploration(tiny_world, ExploreConfig(discovered=1.5))
     with pytest.raises(ConfigError, match="not free"):
         run_exploration(tiny_world, ExploreConfig(start=(4.6, -0.6, 0.0)))  # on an asset
+
+
+def test_skip_missed_remembers_cuboids_a_scan_did_not_observe(tiny_world):
+    res = run_exploration(tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2, skip_missed=True))
+    m = res.table["missed_cuboids"]
+    assert m[0] == 0 and np.all(np.diff(m) >= 0) and m[-1] > 0  # sky above the 6 m walls never echoes
+    off = run_exploration(tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2))
+    assert np.all(off.table["missed_cuboids"] == 0)
+    # the same seed and start: the runs agree until the first decision that sees a missed cuboid
+    assert res.table["x"][0] == off.table["x"][0] and res.table["goal_x"][0] == off.table["goal_x"][0]

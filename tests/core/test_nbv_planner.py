@@ -311,3 +311,20 @@ def test_quality_gain_is_the_mean_predicted_improvement(rng):
             gains[sel] = q0 - m.predict_normalized(x1[sel])
         assert st.candidates["gain"][i] == pytest.approx(np.mean(gains), rel=1e-9, abs=1e-12)
     assert checked_occ
+
+
+def test_excluded_cuboids_leave_the_visible_sets():
+    ground, grid, stats, cfg = _open_scene()
+    add_observation(stats, np.argwhere(np.ones(stats.shape, bool))[::3], np.array([6.0, 4.0, 0.6]))
+    excl = np.argwhere(np.ones(stats.shape, bool))
+    excl = excl[excl[:, 2] == 0]  # every ground-layer cuboid
+    st = NBVPlanner(cfg).plan(grid, stats, (6.5, 4.5, 0.0), ground=ground, exclude=excl).steps[0]
+    cells = np.column_stack([st.candidates["ix"], st.candidates["iy"]])
+    sten, vis = visible_cuboids(blocking_mask(grid), 0.1, cells, cfg.sensor, 1.0, 0.0, (0, 11, 0, 7, 0, 2))
+    n0 = stats.n_obs
+    for i, c in enumerate(cells):
+        t = [(c[0] + o[0], c[1] + o[1], o[2]) for o in sten[vis[i]] if o[2] != 0]
+        assert st.candidates["n_visible"][i] == len(t)
+        g = [math.log((n0[x] + 1) / n0[x]) if n0[x] else LOG1000 for x in t]
+        assert st.candidates["gain"][i] == pytest.approx(np.mean(g), rel=1e-12)
+    assert len(st.visible_cells) == st.n_visible and np.all(st.visible_cells[:, 2] != 0)
