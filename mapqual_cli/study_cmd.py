@@ -101,7 +101,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     tasks = make_degradation_tasks(picked.cuboids, model_list, iterations=n_iter, seed=seed, metric_options=metric_options)
     study_params = {
         "study": "degrade-study",
-        "references": [str(Path(p).resolve()) for p in refs_in],
+        "references": sorted(str(Path(p).resolve()) for p in refs_in),  # order does not matter
         "samples": samples,
         "iterations": n_iter,
         "models": list(model_list),

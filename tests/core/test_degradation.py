@@ -308,3 +308,26 @@ def test_metric_selection():
         split_metrics("l1")
     with pytest.raises(StudyError, match="unknown metric"):
         split_metrics("cov,bogus")
+
+
+def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
+    from mapqual.core.cuboids import extract_reference_cuboids, save_cuboids
+    from mapqual.core.degrade_study import load_reference_cuboids
+    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.formats.grid_npz import save_grid_npz
+
+    v = np.zeros((8, 8, 4), np.float32)
+    v[1, 2, 3] = v[6, 6, 0] = v[5, 1, 1] = 1  # three occupied voxels in three 4×4×4 cuboids
+    grid = VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"world_type": "forest"})
+    save_grid_npz(grid, tmp_path / "g.npz")
+    a = load_reference_cuboids(tmp_path / "g.npz", cuboid=0.4)
+    assert a.world == "forest" and len(a.cuboids) == 3
+    np.testing.assert_allclose(sorted(map(tuple, a.corners)), [(0.0, 0.0, 0.0), (0.4, 0.0, 0.0), (0.4, 0.4, 0.0)])
+    save_cuboids(extract_reference_cuboids(grid, 0.4, occupied_only=False), tmp_path / "c_trees.npz")
+    b = load_reference_cuboids(tmp_path / "c_trees.npz")
+    assert b.world == "trees"  # no world metadata in the cuboids file: from the file name
+    np.testing.assert_array_equal(a.cuboids, b.cuboids)  # U_empty cuboids of the file are left out
+    np.testing.assert_array_equal(a.corners, b.corners)
+    with pytest.raises(StudyError, match="a logodds grid"):
+        save_grid_npz(VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="logodds"), tmp_path / "m.npz")
+        load_reference_cuboids(tmp_path / "m.npz", cuboid=0.4)
