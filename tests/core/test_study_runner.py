@@ -123,6 +123,15 @@ def test_serial_and_distributed_tables_identical(tmp_path, dask_client):
         np.testing.assert_array_equal(z["col:x"], serial.tables["walk-004"]["x"])
 
 
+def test_scheduler_address_submits_to_an_existing_cluster(tmp_path, dask_client):
+    address = dask_client.scheduler.address  # "tcp://127.0.0.1:PORT", as --scheduler
+    assert address.startswith("tcp://")
+    res = run_tasks(make_tasks(n=6), random_walk_task, tmp_path / "remote", scheduler=address)
+    ref = run_tasks(make_tasks(n=6), random_walk_task, tmp_path / "ref", serial=True)
+    np.testing.assert_array_equal(res.concat()["x"], ref.concat()["x"])
+    assert dask_client.status == "running"  # the runner closed only its own client
+
+
 # ------------------------------------------------------------------------------ resume
 def test_resume_after_failure_serial_no_recomputation(tmp_path):
     log = tmp_path / "calls"
