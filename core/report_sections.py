@@ -1,13 +1,14 @@
 """Facts, tables and figures of each kind of report section (see `core.report`).
 
 `describe(section)` fills a `Section` from its files. Every kind gets the generic part
-(provenance records, embedded pictures, markdown tables, small CSV tables); the kinds the
-report knows add their own facts: voxel counts of grids, cells of stats grids, metric
-distributions over the observed ``U_occ`` cuboids, R² of predictors, indicator ratios.
+(provenance records, embedded pictures, markdown tables, small CSV tables); the inputs
+add their own facts here (worlds, recordings and scan logs, voxel counts of grids, cells
+of stats grids, the demo's steps), result folders in `core.report_results` (metric
+distributions over the observed ``U_occ`` cuboids, R² of predictors, indicator ratios,
+NBV goals and candidates, studies).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ SKIP_TABLES = {"predictor": {"confusion.csv", "spearman.csv"}, "indicators": {"d
                "degrade": {"curves.csv", "precision_recall.csv", "sensitivity.csv"}, "policies": {"runs.csv", "curves.csv"}}
 
 
-def _fmt(v) -> str:
+def fmt_value(v) -> str:
     if isinstance(v, bool) or v is None:
         return str(v)
     if isinstance(v, (int, np.integer)):
@@ -33,12 +34,14 @@ def _fmt(v) -> str:
     if isinstance(v, (float, np.floating)):
         return "nan" if not np.isfinite(v) else f"{float(v):.4g}"
     if isinstance(v, (list, tuple)):
-        return ", ".join(_fmt(x) for x in v)
+        return ", ".join(fmt_value(x) for x in v)
     return str(v)
 
 
-def _name(p: Path) -> str:
-    return p.name
+def _handler(kind: str):
+    from mapqual.core import report_results
+
+    return globals().get(f"_describe_{kind}") or getattr(report_results, f"describe_{kind}", None)
 
 
 def describe(s: Section) -> None:
@@ -48,7 +51,7 @@ def describe(s: Section) -> None:
             rec = file_record(f)
             if rec is not None:
                 s.records.append(rec)
-    handler = globals().get(f"_describe_{s.kind}")
+    handler = _handler(s.kind)
     if handler is not None:
         try:
             handler(s)
@@ -106,11 +109,11 @@ def _small_tables(s: Section) -> None:
         if len(head) > MAX_TABLE_COLUMNS:
             notes.append(f"{len(head) - MAX_TABLE_COLUMNS} more columns in the file")
             head, rows = head[:MAX_TABLE_COLUMNS], [r[:MAX_TABLE_COLUMNS] for r in rows]
-        rows = [[_fmt(_number(c)) for c in r] for r in rows]
+        rows = [[fmt_value(parse_number(c)) for c in r] for r in rows]
         s.tables.append(Table(f.name, head, rows, "; ".join(notes), f.name))
 
 
-def _number(text: str):
+def parse_number(text: str):
     try:
         v = float(text)
     except ValueError:
@@ -131,7 +134,7 @@ def _summary_facts(s: Section) -> None:
                     continue
                 if isinstance(v, (str, int, float, bool)) or (isinstance(v, list) and len(v) <= 6
                                                               and all(isinstance(x, (int, float, str)) for x in v)):
-                    s.facts.append((k.replace("_", " "), _fmt(v)))
+                    s.facts.append((k.replace("_", " "), fmt_value(v)))
             return
 
 
@@ -145,7 +148,7 @@ def _describe_demo(s: Section) -> None:
     if isinstance(total, (int, float)):
         s.facts.append(("total time", f"{total:.0f} s"))
     for k, v in (data.get("parameters") or {}).items():
-        s.facts.append((k.replace("_", " "), _fmt(v)))
+        s.facts.append((k.replace("_", " "), fmt_value(v)))
 
 
 def demo_steps(path: Path) -> list[Step]:
@@ -168,11 +171,11 @@ def _describe_world(s: Section) -> None:
         s.title += f" (copy written by {', '.join(sorted(made_by))})"
     for key, label in (("asset", "assets"), ("count", "count"), ("distribution", "placement"), ("seed", "seed")):
         if key in p:
-            s.facts.append((label, _fmt(p[key])))
+            s.facts.append((label, fmt_value(p[key])))
     if "size" in w:
         s.facts.append(("size", f"{w['size']:g} × {w['size']:g} m"))
     if "n_triangles" in w:
-        s.facts.append(("triangles", _fmt(w["n_triangles"])))
+        s.facts.append(("triangles", fmt_value(w["n_triangles"])))
 
 
 def _describe_recording(s: Section) -> None:
@@ -189,10 +192,10 @@ def _describe_recording(s: Section) -> None:
                 s.records.append(rec)
         for k in ("scans", "points", "cloud_topic", "world"):
             if k in data:
-                s.facts.append((k.replace("_", " "), _fmt(data[k])))
+                s.facts.append((k.replace("_", " "), fmt_value(data[k])))
         topics = data.get("topics")
         if isinstance(topics, dict):
-            s.tables.append(Table("topics", ["topic", "messages"], [[t, _fmt(n)] for t, n in topics.items()]))
+            s.tables.append(Table("topics", ["topic", "messages"], [[t, fmt_value(n)] for t, n in topics.items()]))
         return
     if main.suffix.lower() != ".mcap":
         return
@@ -205,7 +208,7 @@ def _describe_recording(s: Section) -> None:
         s.title = f"Scan log {main.name}"
         for k in ("fixed_frame", "scans", "points"):
             if k in meta:
-                s.facts.append((k.replace("_", " "), _fmt(_number(str(meta[k])))))
+                s.facts.append((k.replace("_", " "), fmt_value(parse_number(str(meta[k])))))
         from mapqual.core.report import record_of
 
         rec = record_of(meta, main)
@@ -214,7 +217,7 @@ def _describe_recording(s: Section) -> None:
     if "seconds" in info:
         s.facts.append(("duration", f"{info['seconds']:.1f} s"))
     if info["topics"]:
-        s.tables.append(Table("topics", ["topic", "messages"], [[t, _fmt(n)] for t, n in sorted(info["topics"].items())]))
+        s.tables.append(Table("topics", ["topic", "messages"], [[t, fmt_value(n)] for t, n in sorted(info["topics"].items())]))
 
 
 def _grid_facts(s: Section) -> None:
@@ -252,157 +255,7 @@ def _describe_stats(s: Section) -> None:
     n_obs = rf.npz_array(f, "n_obs")
     for k, label in (("scans", "scans"), ("cuboid", "cell edge (m)"), ("sectors", "azimuth sectors"), ("max_range", "max range (m)")):
         if k in meta:
-            s.facts.append((label, _fmt(meta[k])))
+            s.facts.append((label, fmt_value(meta[k])))
     if n_obs is not None:
         s.facts += [("grid (cells)", " × ".join(map(str, n_obs.shape))), ("observed cells", f"{int((n_obs > 0).sum()):,}"),
-                    ("max n_obs", _fmt(int(n_obs.max()) if n_obs.size else 0))]
-
-
-def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]], dict]:
-    """Per metric column: median, 10 %, 90 % over observed U_occ cuboids (L1: U_empty)."""
-    nums = rf.numeric_columns(head, rows)
-    sets = rf.text_column(head, rows, "set")
-    observed = rf.bool_column(head, rows, "observed")
-    n = len(rows)
-    occ = np.isin(sets, list(rf.SET_OCC)) if sets is not None else np.ones(n, bool)
-    empty = np.isin(sets, list(rf.SET_EMPTY)) if sets is not None else np.zeros(n, bool)
-    obs = observed if observed is not None else np.ones(n, bool)
-    counts = {"cuboids": n, "U_occ": int(occ.sum()), "U_empty": int(empty.sum()), "observed": int(obs.sum())}
-    out, series = [], {}
-    for name, v in nums.items():
-        if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
-            continue
-        sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)
-        if not sel.any():
-            continue
-        x = v[sel]
-        series[name] = x
-        out.append([name, "U_empty" if name.lower().startswith("l1") else "U_occ", f"{sel.sum():,}",
-                    _fmt(np.median(x)), _fmt(np.percentile(x, 10)), _fmt(np.percentile(x, 90))])
-    return out, {"counts": counts, "series": series}
-
-
-def _describe_metrics(s: Section) -> None:
-    csv_path = s.path / "cuboids.csv"
-    got = rf.read_csv_columns(csv_path) if csv_path.is_file() else None
-    if got is None:
-        return
-    head, rows, _ = got
-    table, info = metric_rows(head, rows)
-    for k, v in info["counts"].items():
-        s.facts.append((f"{k}", f"{v:,}"))
-    s.tables.append(Table("metrics over the observed cuboids", ["metric", "set", "cuboids", "median", "10 %", "90 %"], table,
-                          "from cuboids.csv; worst-case values of unobserved cuboids left out"))
-    if not any(f.suffix.lower() in rf.IMAGE_SUFFIXES for f in s.files) and info["series"]:
-        from mapqual.core.report_figures import metric_histograms
-
-        s.figures.append(Figure("metric distributions (drawn by the report: the folder had no picture)",
-                                data=metric_histograms(info["series"])))
-
-
-def _describe_indicators(s: Section) -> None:
-    data = rf.read_json(s.path / "report.json") or {}
-    ratios = data.get("ratios")
-    if isinstance(ratios, dict):
-        sets = sorted({k for row in ratios.values() if isinstance(row, dict) for k in row})
-        rows = []
-        for stat, row in ratios.items():
-            cells = []
-            for st in sets:
-                c = row.get(st, {}) if isinstance(row, dict) else {}
-                r = c.get("ratio") if isinstance(c, dict) else None
-                cells.append("undefined" if r is None or (isinstance(r, float) and not np.isfinite(r))
-                             else f"{r:.2f} ({c.get('significant', '?')}/{c.get('defined', '?')})")
-            rows.append([stat, *cells])
-        s.tables.append(Table("ratio of experiments with p < α (thesis Table 5.3)", ["statistic", *sets], rows,
-                              source="ratios.csv"))
-
-
-def _describe_predictor(s: Section) -> None:
-    data = rf.read_json(s.path / "report.json") or {}
-    reports = data.get("reports") or []
-    rows = []
-    for r in reports:
-        if isinstance(r, dict):
-            rows.append([str(r.get("group", "")), str(r.get("set", "")), str(r.get("target", "")),
-                         _fmt(r.get("n_train")), _fmt(r.get("n_test")), _fmt(r.get("r2_train")), _fmt(r.get("r2_test"))])
-    if rows:
-        s.tables.append(Table("R² of the random forests", ["group", "set", "target", "train", "test", "R² train", "R² test"], rows,
-                              source="r2.csv"))
-
-
-def _describe_prediction(s: Section) -> None:
-    data = rf.read_json(s.path / "report.json") or {}
-    if "cells" in data:
-        s.facts.append(("cells predicted", _fmt(data["cells"])))
-    got = rf.read_csv_columns(s.path / "predicted.csv") if (s.path / "predicted.csv").is_file() else None
-    if got is not None:
-        nums = rf.numeric_columns(got[0], got[1])
-        for name, v in nums.items():
-            if name.startswith("predicted") and np.isfinite(v).any():
-                x = v[np.isfinite(v)]
-                s.facts.append((name.replace("_", " "), f"median {_fmt(np.median(x))}, 10–90 % {_fmt(np.percentile(x, 10))}–{_fmt(np.percentile(x, 90))}"))
-
-
-def _describe_explore(s: Section) -> None:
-    if any(f.suffix.lower() in rf.IMAGE_SUFFIXES and "q" in f.stem.lower() for f in s.files):
-        return
-    for f in s.files:
-        if f.suffix.lower() != ".csv":
-            continue
-        got = rf.read_csv_columns(f)
-        if got is None:
-            continue
-        nums = rf.numeric_columns(got[0], got[1])
-        disc = next((k for k in nums if "discovered" in k.lower()), None)
-        q = next((k for k in nums if k.lower() in ("q", "quality", "map_quality")), None)
-        if disc and q and len(nums[disc]) >= 2:
-            from mapqual.core.report_figures import q_curve
-
-            s.figures.append(Figure(f"Q against discovered space (drawn by the report from {f.name})",
-                                    data=q_curve(nums[disc], nums[q])))
-            return
-
-
-def _describe_nbv(s: Section) -> None:
-    for f in s.files:
-        if f.suffix.lower() == ".json":
-            goals = (rf.read_json(f) or {}).get("goals")
-            if isinstance(goals, list) and goals and all(isinstance(g, dict) for g in goals):
-                keys = [k for k in goals[0] if isinstance(goals[0][k], (int, float, str, bool))][:10]
-                s.tables.insert(0, Table(f"goals ({f.name})", keys, [[_fmt(g.get(k)) for k in keys] for g in goals],
-                                         source=f.name))
-        elif f.suffix.lower() == ".csv" and "candidate" in f.name:
-            got = rf.read_csv_columns(f)
-            if got is None or "utility" not in got[0]:
-                continue
-            head, rows, total = got
-            j = head.index("utility")
-            rows.sort(key=lambda r: -_as_float(r[j] if j < len(r) else ""))
-            best = [[_fmt(_number(c)) for c in r] for r in rows[:10]]
-            s.tables.append(Table(f.name, head, best, f"the best {len(best)} of {total:,} candidates by utility", f.name))
-
-
-def _as_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        return -np.inf
-    return v if np.isfinite(v) else -np.inf
-
-
-def _describe_study(s: Section) -> None:
-    data = rf.read_json(s.path / "study.json") or {}
-    for k in ("tasks", "n_tasks", "seed"):
-        v = data.get(k)
-        if isinstance(v, (int, float, str)):
-            s.facts.append((k.replace("_", " "), _fmt(v)))
-        elif isinstance(v, (list, dict)):
-            s.facts.append((k.replace("_", " "), _fmt(len(v))))
-    done = s.path / "tasks"
-    if done.is_dir():
-        s.facts.append(("task files", _fmt(sum(1 for p in done.iterdir() if p.suffix == ".npz"))))
-
-
-_describe_degrade = _describe_study
-_describe_policies = _describe_study
+                    ("max n_obs", fmt_value(int(n_obs.max()) if n_obs.size else 0))]
