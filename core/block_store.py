@@ -88,11 +88,12 @@ def _slot_of(bx, by, bz, hkeys, hslot, nblk, bcoord, cap):
 
 
 @njit(cache=True)  # not inlined into the parfor: numba's parfor analysis trips over the DDA tuples
-def _update_rays(phase, t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, stamp, upd, cmin, cmax,
+def _update_rays(phase, atomic, t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, masks, stamp, upd, cmin, cmax,
                  wlo, wdim, wslot, wstamp, touched, ntouched, fail):
     """Points i0..i1-1 on thread t: phase 0 gives their end voxels a hit (points within
     range), phase 1 gives every voxel of their rays a miss. A voxel is updated by the
-    thread that sets its mask bit (once per scan; run phase 0 for the whole scan first).
+    thread that sets its mask bit (once per scan; run phase 0 for the whole scan first);
+    ``atomic`` False is the single-thread variant (plain bit updates, no atomics).
 
     One flat loop on purpose: in numba, calls taking arrays cost reference-count updates
     (atomic, shared between threads) per call — per key they made this loop 3x slower;
@@ -101,7 +102,7 @@ def _update_rays(phase, t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, b
     cap = vals.shape[0]
     rf = 1.0 / res
     for i in range(i0, i1):
-        if atomic_load(fail, (0,)):
+        if fail[0] if not atomic else atomic_load(fail, (0,)):
             return
         e0, e1, e2, is_hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
         status, ray = octomap_ray_start(o[0], o[1], o[2], e0, e1, e2, res)
@@ -146,8 +147,14 @@ def _update_rays(phase, t, i0, i1, o, pts, res, max_range, hkeys, hslot, nblk, b
             li = _MX[kx & _M] | _MY[ky & _M] | _MZ[kz & _M]  # --- _update
             w = li >> 6
             bit = np.uint64(1) << np.uint64(li & 63)
-            if not (masks[slot, w] & bit):
-                if not (atomic_or(masks, (slot, w), bit) & bit):  # else another thread has it
+            m = masks[slot, w]
+            if not (m & bit):
+                if atomic:
+                    claimed = not (atomic_or(masks, (slot, w), bit) & bit)  # else another thread has it
+                else:
+                    masks[slot, w] = m | bit
+                    claimed = True
+                if claimed:
                     v = vals[slot, li]
                     if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
                         nv = np.float32(0.0) + upd
@@ -172,7 +179,7 @@ def _misses_parallel(o, pts, res, max_range, hkeys, hslot, nblk, bcoord, vals, m
     """Pass 2 over all rays, chunks of CHUNK rays scheduled dynamically (set parallel_chunksize(1))."""
     n = pts.shape[0]
     for c in prange((n + CHUNK - 1) // CHUNK):
-        _update_rays(1, numba.get_thread_id(), c * CHUNK, min(n, (c + 1) * CHUNK), o, pts, res, max_range, hkeys, hslot,
+        _update_rays(1, True, numba.get_thread_id(), c * CHUNK, min(n, (c + 1) * CHUNK), o, pts, res, max_range, hkeys, hslot,
                      nblk, bcoord, vals, masks, stamp, miss, cmin, cmax, wlo, wdim, wslot, wstamp, touched, ntouched, fail)
 
 
@@ -374,7 +381,7 @@ class BlockStore:
                 with numba.parallel_chunksize(1):
                     _misses_parallel(*args)
             else:
-                _update_rays(phase, 0, 0, pts.shape[0], *args)
+                _update_rays(phase, False, 0, 0, pts.shape[0], *args)
             if not self._fail[0]:
                 return
             self._recover()
