@@ -26,6 +26,7 @@ L1 ``0.5·N``. KAP is 1 when ``N = f_c``. ``n_rec``, ``n_gt`` are always the tru
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -40,7 +41,7 @@ EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
 ALL_METRICS = DEFAULT_METRICS + EXTRA_METRICS
 SATURATION = 1e-12  # DKL saturation m (reference code)
 _DIST_TOL = 1e-9
-_BRUTE_MAX = 48  # scan target lists up to this size instead of offsets
+_BRUTE_MAX = 160  # scan target lists up to this size instead of offsets
 
 
 def fmt(x: float) -> str:
@@ -117,6 +118,7 @@ def worst_case(n: int, res: float) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------- kernels
+@functools.lru_cache(maxsize=8)
 def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
     r = np.arange(-(n - 1), n)
     off = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3).astype(np.int64)
@@ -125,111 +127,141 @@ def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(off[order]), np.ascontiguousarray(d2[order])
 
 
+@njit(cache=True, fastmath=True)
+def _brute_min(tx, ty, tz, x, y, z, start):
+    """Smallest squared distance from (x, y, z) to the listed voxels (exact small integers)."""
+    best = start
+    for s in range(tx.shape[0]):
+        dx = tx[s] - x
+        dy = ty[s] - y
+        dz = tz[s] - z
+        best = min(best, dx * dx + dy * dy + dz * dz)
+    return best
+
+
 @njit(cache=True, parallel=True)
-def _nearest_stats(query, target, n, offsets, off_d2, n_scan, thr_d2, counts, dsum, nq_out, nt_out):
-    """Per cuboid: for each query voxel the squared index distance to the nearest target
-    voxel (only the first ``n_scan`` offsets when capped); counts within each threshold
-    and the sum of distances (voxel units)."""
-    nb, N = query.shape
+def _nearest_stats(qv, q_thr, tv, t_thr, n, offsets, off_d2, n_scan, thr_d2, counts, dsum, nq_out, nt_out):
+    """Per cuboid: query voxels ``qv > q_thr``, target voxels ``tv > t_thr`` (float64
+    comparisons). For each query voxel the squared index distance to the nearest target
+    (only the first ``n_scan`` offsets when capped); counts within each threshold and the
+    sum of distances (voxel units). Voxel a = x·n² + y·n + z, walked by nested loops."""
+    nb, N = qv.shape
     nn = n * n
     R = thr_d2.shape[0]
+    cap = off_d2[n_scan - 1]
     for c in prange(nb):
-        q = query[c]
-        t = target[c]
+        q = qv[c]
+        t = tv[c]
         nt = 0
         for a in range(N):
-            if t[a]:
+            if t[a] > t_thr:
                 nt += 1
-        tx = np.empty(nt, np.int64)
-        ty = np.empty(nt, np.int64)
-        tz = np.empty(nt, np.int64)
-        m = 0
-        for a in range(N):
-            if t[a]:
-                tx[m] = a // nn
-                ty[m] = (a // n) % n
-                tz[m] = a % n
-                m += 1
         brute = nt <= _BRUTE_MAX and nt < n_scan
+        m = nt if brute else 0
+        tx = np.empty(m)
+        ty = np.empty(m)
+        tz = np.empty(m)
+        if brute:
+            m = 0
+            a = 0
+            for x in range(n):
+                for y in range(n):
+                    for z in range(n):
+                        if t[a] > t_thr:
+                            tx[m] = x
+                            ty[m] = y
+                            tz[m] = z
+                            m += 1
+                        a += 1
         total = 0.0
         nq = 0
-        for a in range(N):
-            if not q[a]:
-                continue
-            nq += 1
-            if nt == 0:
-                continue
-            x = a // nn
-            y = (a // n) % n
-            z = a % n
-            best = -1
-            if brute:
-                for s in range(nt):
-                    d = (tx[s] - x) ** 2 + (ty[s] - y) ** 2 + (tz[s] - z) ** 2
-                    if best < 0 or d < best:
-                        best = d
-                        if d == 0:
-                            break
-                if best > off_d2[n_scan - 1]:
+        a = -1
+        for x in range(n):
+            for y in range(n):
+                for z in range(n):
+                    a += 1
+                    if not q[a] > q_thr:
+                        continue
+                    nq += 1
+                    if nt == 0:
+                        continue
                     best = -1
-            else:
-                for s in range(n_scan):
-                    xx = x + offsets[s, 0]
-                    yy = y + offsets[s, 1]
-                    zz = z + offsets[s, 2]
-                    if 0 <= xx < n and 0 <= yy < n and 0 <= zz < n and t[xx * nn + yy * n + zz]:
-                        best = off_d2[s]
-                        break
-            if best >= 0:
-                total += math.sqrt(best)
-                for r in range(R):
-                    if best <= thr_d2[r]:
-                        counts[c, r] += 1
+                    if n_scan == 1:
+                        if t[a] > t_thr:
+                            best = 0
+                    elif brute:
+                        best = int(_brute_min(tx, ty, tz, float(x), float(y), float(z), 3.0 * nn))
+                        if best > cap:
+                            best = -1
+                    else:
+                        for s in range(n_scan):
+                            xx = x + offsets[s, 0]
+                            yy = y + offsets[s, 1]
+                            zz = z + offsets[s, 2]
+                            if 0 <= xx < n and 0 <= yy < n and 0 <= zz < n and t[xx * nn + yy * n + zz] > t_thr:
+                                best = off_d2[s]
+                                break
+                    if best >= 0:
+                        total += math.sqrt(best)
+                        for r in range(R):
+                            if best <= thr_d2[r]:
+                                counts[c, r] += 1
         dsum[c] = total
         nq_out[c] = nq
         nt_out[c] = nt
 
 
 @njit(cache=True, parallel=True)
-def _true_positives(a, b, out):
-    nb, N = a.shape
+def _confusion(gv, rv, p, tp_out, nrec_out, ngt_out):
+    """Per cuboid: TP = |gt > 0.5 ∧ rec > p|, n_rec = |rec > p|, n_gt = |gt > 0.5|."""
+    nb, N = gv.shape
     for c in prange(nb):
-        s = 0
+        tp = 0
+        nr = 0
+        ng = 0
         for k in range(N):
-            if a[c, k] and b[c, k]:
-                s += 1
-        out[c] = s
+            o = gv[c, k] > 0.5
+            r = rv[c, k] > p
+            ng += o
+            nr += r
+            tp += o and r
+        tp_out[c] = tp
+        nrec_out[c] = nr
+        ngt_out[c] = ng
 
 
-def _surface(query, target, n, reg_vox2, capped: bool):
+def _confusion_counts(g2, r2, p):
+    k = len(g2)
+    tp, nr, ng = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
+    if k:
+        _confusion(g2, r2, float(p), tp, nr, ng)
+    return tp, nr, ng
+
+
+def _surface(qv, q_thr, tv, t_thr, n, reg_vox2, capped: bool):
     offsets, off_d2 = _offsets(n)
     thr = np.asarray(reg_vox2, dtype=np.float64) * (1.0 + _DIST_TOL)
     n_scan = len(offsets)
     if capped:
         n_scan = max(1, int(np.searchsorted(off_d2, thr.max(), side="right")))
-    k = len(query)
+    k = len(qv)
     counts = np.zeros((k, len(thr)), np.int64)
     dsum = np.zeros(k)
     nq = np.zeros(k, np.int64)
     nt = np.zeros(k, np.int64)
     if k:
-        _nearest_stats(query, target, n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
+        _nearest_stats(qv, float(q_thr), tv, float(t_thr), n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
     return counts, dsum, nq, nt
 
 
 # ------------------------------------------------------------------------- single metrics
-def _masks(gt2, rec2, p):
-    return gt2 > 0.5, rec2 > np.float64(p)
-
-
 def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
     """COV and ACC (K,) at one ``p̂`` and ``d_r``; worst case (0) when undefined or unobserved."""
     g2, r2, n = _prepare(gt, rec)
     (p,), (d,) = _check_thresholds(occ_threshold, reg_dist)
-    gocc, rocc = _masks(g2, r2, p)
     thr = [(d / float(res)) ** 2]
-    k_cov, _, n_gt, _ = _surface(gocc, rocc, n, thr, capped=True)
-    k_acc, _, n_rec, _ = _surface(rocc, gocc, n, thr, capped=True)
+    k_cov, _, n_gt, _ = _surface(g2, 0.5, r2, p, n, thr, capped=True)
+    k_acc, _, n_rec, _ = _surface(r2, p, g2, 0.5, n, thr, capped=True)
     obs = _observed(observed, r2)
     cov = np.where((n_gt > 0) & obs, k_cov[:, 0] / np.maximum(n_gt, 1), 0.0)
     acc = np.where((n_rec > 0) & obs, k_acc[:, 0] / np.maximum(n_rec, 1), 0.0)
@@ -240,9 +272,8 @@ def ahd(gt, rec, res, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Average Hausdorff distance (metres), max of the two directed mean distances."""
     g2, r2, n = _prepare(gt, rec)
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    gocc, rocc = _masks(g2, r2, p)
-    _, d_ps, n_rec, _ = _surface(rocc, gocc, n, [0.0], capped=False)
-    _, d_sp, n_gt, _ = _surface(gocc, rocc, n, [0.0], capped=False)
+    _, d_ps, n_rec, _ = _surface(r2, p, g2, 0.5, n, [0.0], capped=False)
+    _, d_sp, n_gt, _ = _surface(g2, 0.5, r2, p, n, [0.0], capped=False)
     return _ahd_from(d_ps, n_rec, d_sp, n_gt, _observed(observed, r2), n, res)
 
 
@@ -268,32 +299,53 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Cohen's kappa of ``rec > p̂`` against ``gt`` (1 when ``N = f_c``; −1 if unobserved)."""
     g2, r2, n = _prepare(gt, rec)
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    gocc, rocc = _masks(g2, r2, p)
-    tp = np.zeros(len(g2), np.int64)
-    if len(g2):
-        _true_positives(gocc, rocc, tp)
-    return _kappa_from(tp, rocc.sum(1), gocc.sum(1), n**3, _observed(observed, r2))
+    tp, n_rec, n_gt = _confusion_counts(g2, r2, p)
+    return _kappa_from(tp, n_rec, n_gt, n**3, _observed(observed, r2))
+
+
+def _dkl_chunk(g2: np.ndarray, r2: np.ndarray, binary: bool) -> np.ndarray:
+    m = SATURATION
+    p = np.clip(r2.astype(np.float64), m, 1.0 - m)
+    q = 1.0 - p
+    lp = np.log(p)
+    lp *= p
+    lq = np.log(q)
+    lq *= q
+    lp += lq
+    ent = lp.sum(axis=1)  # Σ p log p + (1-p) log(1-p)
+    if binary:
+        # Σ p log g + (1-p) log(1-g) is linear in p for g ∈ {m, 1-m}: sums per class suffice
+        g_hi = 1.0 - m  # saturated occupied g, and 1 - g_hi as the reference code computes it
+        l_hi, l_1hi = math.log(g_hi), math.log(1.0 - g_hi)
+        l_lo, l_1lo = math.log(m), math.log(1.0 - m)
+        occ = g2 > 0.5
+        s_occ = np.where(occ, p, 0.0).sum(axis=1)
+        q_occ = np.where(occ, q, 0.0).sum(axis=1)
+        s_all = p.sum(axis=1)
+        q_all = q.sum(axis=1)
+        cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
+    else:
+        g = np.clip(g2.astype(np.float64), m, 1.0 - m)
+        cross = (p * np.log(g) + q * np.log(1.0 - g)).sum(axis=1)
+    return ent - cross
 
 
 def _dkl_raw(g2: np.ndarray, r2: np.ndarray, chunk: int = 256) -> np.ndarray:
-    m = SATURATION
-    out = np.empty(len(g2))
+    """Σ_k KL per cuboid; chunks run on the numba thread count (numpy releases the GIL)."""
+    import numba
+
     binary = bool(np.all((g2 == 0) | (g2 == 1)))
-    g_hi = 1.0 - m  # saturated occupied g, and 1 - g_hi as the reference code computes it
-    l_hi, l_1hi = math.log(g_hi), math.log(1.0 - g_hi)
-    l_lo, l_1lo = math.log(m), math.log(1.0 - m)
-    for s in range(0, len(g2), chunk):
-        p = np.clip(r2[s : s + chunk].astype(np.float64), m, 1.0 - m)
-        q = 1.0 - p
-        h = p * np.log(p) + q * np.log(q)
-        if binary:
-            occ = g2[s : s + chunk] > 0.5
-            cross = np.where(occ, p * l_hi + q * l_1hi, p * l_lo + q * l_1lo)
-        else:
-            g = np.clip(g2[s : s + chunk].astype(np.float64), m, 1.0 - m)
-            cross = p * np.log(g) + q * np.log(1.0 - g)
-        out[s : s + chunk] = (h - cross).sum(axis=1)
-    return out
+    starts = range(0, len(g2), chunk)
+    work = lambda s: _dkl_chunk(g2[s : s + chunk], r2[s : s + chunk], binary)  # noqa: E731
+    threads = min(numba.get_num_threads(), len(starts))
+    if threads <= 1:
+        parts = [work(s) for s in starts]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads) as pool:
+            parts = list(pool.map(work, starts))
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def dkl_worst(gt) -> np.ndarray:
@@ -387,9 +439,7 @@ def compute_metrics(
     g2, r2, n = _prepare(gt, rec)
     obs = _observed(observed, r2)
     N = n**3
-    gocc = g2 > 0.5
-    n_gt = gocc.sum(axis=1)
-    out: dict[str, np.ndarray] = {"n_gt": n_gt}
+    out: dict[str, np.ndarray] = {}
     vox2 = [(d / float(res)) ** 2 for d in ds]
     need_dist = bool(ms & {"ahd", "ahd_dkl"})
     need_match = bool(ms & {"cov", "acc", "fscore"})
@@ -401,12 +451,12 @@ def compute_metrics(
     dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
     diag = worst_case(n, res)["ahd"]
     for p in ps:
-        rocc = r2 > np.float64(p)
-        n_rec = rocc.sum(axis=1)
+        tp, n_rec, n_gt = _confusion_counts(g2, r2, p)
+        out["n_gt"] = n_gt
         out[f"n_rec@{fmt(p)}"] = n_rec
         if need_dist or need_match:
-            k_acc, d_ps, _, _ = _surface(rocc, gocc, n, vox2, capped=not need_dist)
-            k_cov, d_sp, _, _ = _surface(gocc, rocc, n, vox2, capped=not need_dist)
+            k_acc, d_ps, _, _ = _surface(r2, p, g2, 0.5, n, vox2, capped=not need_dist)
+            k_cov, d_sp, _, _ = _surface(g2, 0.5, r2, p, n, vox2, capped=not need_dist)
             for j, d in enumerate(ds):
                 cov = np.where((n_gt > 0) & obs, k_cov[:, j] / np.maximum(n_gt, 1), 0.0)
                 acc = np.where((n_rec > 0) & obs, k_acc[:, j] / np.maximum(n_rec, 1), 0.0)
@@ -425,9 +475,6 @@ def compute_metrics(
                 if "ahd_dkl" in ms:
                     out[f"ahd_dkl@{fmt(p)}"] = 0.5 * a / diag + 0.5 * dk / dkl_scale
         if "kap" in ms:
-            tp = np.zeros(len(g2), np.int64)
-            if len(g2):
-                _true_positives(gocc, rocc, tp)
             out[f"kap@{fmt(p)}"] = _kappa_from(tp, n_rec, n_gt, N, obs)
     if "dkl" in ms:
         out["dkl"] = dk

@@ -81,19 +81,17 @@ def transport_histograms(cuboids: np.ndarray, kind: str = "occ", normalise: bool
 # --------------------------------------------------------------------------- kernels
 @njit(cache=True, fastmath={"contract", "reassoc"})
 def _pass(x, out, p, acc, n):
-    """out[j, k, i] = Σ_i' p[i, i'] x[i', j, k]: one axis product, layout rotated."""
+    """out[j, k, i] = Σ_i' p[i, i'] x[i', j, k]: one axis product, layout rotated.
+
+    The reduction over i' runs in registers; three passes return to the original layout.
+    ``acc`` is unused (kept for the call signature)."""
     nn = n * n
     for i in range(n):
-        w = p[i, 0]
         for jk in range(nn):
-            acc[jk] = w * x[jk]
-        for ip in range(1, n):
-            w = p[i, ip]
-            s = ip * nn
-            for jk in range(nn):
-                acc[jk] += w * x[s + jk]
-        for jk in range(nn):
-            out[jk * n + i] = acc[jk]
+            s = 0.0
+            for ip in range(n):
+                s += p[i, ip] * x[ip * nn + jk]
+            out[jk * n + i] = s
 
 
 @njit(cache=True)
@@ -130,79 +128,75 @@ def _bad(x):
 
 @njit(cache=True)
 def _frac_pow(r, m16):
-    """r ** (m16/16) for m16 in 0..15, by a chain of square roots (cheap, vectorisable)."""
-    out = 1.0
+    """r ** (m16/16) for m16 in {4, 8, 12}, by one or two square roots (cheap)."""
     s = np.sqrt(r)
-    if m16 & 8:
-        out *= s
-    s = np.sqrt(s)
-    if m16 & 4:
-        out *= s
-    s = np.sqrt(s)
-    if m16 & 2:
-        out *= s
-    s = np.sqrt(s)
-    if m16 & 1:
-        out *= s
-    return out
+    if m16 == 8:
+        return s
+    q = np.sqrt(s)
+    if m16 == 4:
+        return q
+    return s * q
 
 
 @njit(cache=True)
 def _omega_code(eta, omega_max):
-    """Young's optimal relaxation 2/(1+sqrt(1-eta)) for contraction rate eta, as 16·(ω-1)."""
+    """Young's optimal relaxation 2/(1+sqrt(1-eta)) for contraction rate eta, rounded down
+    to a quarter, as 16·(ω-1) ∈ {0, 4, 8, 12}."""
     om = 2.0 / (1.0 + np.sqrt(max(1.0 - eta, 0.0)))
     om = min(om, omega_max)
-    return max(0, min(15, int(np.floor((om - 1.0) * 16.0))))
+    return 4 * max(0, min(3, int(np.floor((om - 1.0) * 4.0))))
 
 
 @njit(cache=True)
-def _solve_one(a, b, u, v, k1, d1, n, max_iter, stop_thr, accelerate, omega_max):
-    """One cuboid: u, v updated in place; returns (cost, iterations, numerical error)."""
+def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max):
+    """One cuboid from scalings (u_io, v_io), which receive the result; returns
+    (cost, iterations, numerical error). Double-buffered: a failed step keeps the last
+    good iterate, as POT's revert."""
     N = a.shape[0]
-    numerr = False
+    u = u_io.copy()
+    v = v_io.copy()
+    un = np.empty(N)
+    vn = np.empty(N)
     ku = np.empty(N)
     kv = np.empty(N)
     t1 = np.empty(N)
     t2 = np.empty(N)
-    acc = np.empty(n * n)
-    uprev = np.empty(N)
-    vprev = np.empty(N)
+    acc = np.empty(1)
     su = u.copy()
     sv = v.copy()
-    m16 = 0  # relaxation ω = 1 + m16/16 (0: plain Sinkhorn, POT's iteration)
+    numerr = False
+    m16 = 0  # relaxation ω = 1 + m16/16 ∈ {1, 1.25, 1.5, 1.75} (0: plain Sinkhorn, POT's iteration)
     tuned = False
     prev_err = -1.0
     _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
     done = 0
     for ii in range(max_iter):
         done = ii + 1
-        uprev[:] = u
-        vprev[:] = v
-        zero = False
+        bad = False
         for q in range(N):
             if ku[q] == 0.0:
-                zero = True
-            v[q] = b[q] / ku[q]
+                bad = True
+            vn[q] = b[q] / ku[q]
         if m16 > 0:
             for q in range(N):
-                v[q] *= _frac_pow(v[q] / vprev[q], m16)
-        _apply3(v, kv, k1, k1, k1, t1, t2, acc, n)
+                vn[q] *= _frac_pow(vn[q] / v[q], m16)
+        _apply3(vn, kv, k1, k1, k1, t1, t2, acc, n)
         for q in range(N):
-            u[q] = 1.0 / (kv[q] / a[q])
+            un[q] = 1.0 / (kv[q] / a[q])
         if m16 > 0:
             for q in range(N):
-                u[q] *= _frac_pow(u[q] / uprev[q], m16)
-        if zero or _bad(u) or _bad(v):
-            if m16 == 0:  # POT: come back to the previous iterate and stop
-                u[:] = uprev
-                v[:] = vprev
+                un[q] *= _frac_pow(un[q] / u[q], m16)
+        if bad or _bad(un) or _bad(vn):
+            if m16 == 0:  # POT: keep the previous iterate and stop
                 numerr = True
                 break
             u[:] = su  # over-relaxation overshot: back to the last checkpoint
             v[:] = sv
-            m16 //= 2
+            m16 = 4 * (m16 // 8)
             _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
             continue
+        u, un = un, u
+        v, vn = vn, v
         _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
         if ii % 10 == 0:
             err = 0.0
@@ -216,7 +210,7 @@ def _solve_one(a, b, u, v, k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
                 if prev_err >= 0.0 and err > prev_err and m16 > 0:
                     u[:] = su
                     v[:] = sv
-                    m16 //= 2
+                    m16 = 4 * (m16 // 8)
                     _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
                     err = prev_err
                 elif not tuned and ii >= _TUNE_AT and 0.0 < err < prev_err:
@@ -225,6 +219,8 @@ def _solve_one(a, b, u, v, k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
                 su[:] = u
                 sv[:] = v
                 prev_err = err
+    u_io[:] = u
+    v_io[:] = v
     return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr
 
 
@@ -234,7 +230,7 @@ def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
     for c in prange(A.shape[0]):
         if active[c]:
             values[c], iters[c], numerr[c] = _solve_one(
-                A[c], B[c], U[c], V[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
 
 
 @njit(cache=True, parallel=True)
@@ -248,7 +244,7 @@ def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
                 V[c] = V[c - 1]
             if active[c]:
                 values[c], iters[c], numerr[c] = _solve_one(
-                    A[c], B[c], U[c], V[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
 
 
 @njit(cache=True, parallel=True)
@@ -361,7 +357,7 @@ def sinkhorn_cuboids(
     warm: SinkhornState | None = None,
     active: np.ndarray | None = None,
     accelerate: bool = False,
-    omega_max: float = 1.875,
+    omega_max: float = 1.75,
     chain: bool | int = False,
 ) -> tuple[np.ndarray, SinkhornState]:
     """Entropic OT cost per cuboid, as ``ot.sinkhorn2(a[i], b[i], cost_matrix(n), reg)``.
@@ -372,8 +368,8 @@ def sinkhorn_cuboids(
     ``accelerate=False`` (default) is POT's iteration exactly. ``accelerate=True`` measures
     the contraction rate η of the plain iteration between the error checks at iterations
     20 and 30 (after the fast initial transient) and then over-relaxes both scalings, ``u ← u_prev·(u_plain/u_prev)^ω`` with Young's
-    ``ω = 2/(1+√(1−η))`` (capped at ``omega_max``, rounded down to 1/16), backing off to
-    the last checkpoint with half the relaxation whenever the marginal error grows. It
+    ``ω = 2/(1+√(1−η))`` (capped at ``omega_max``, rounded down to a quarter), backing off
+    to the last checkpoint with less relaxation whenever the marginal error grows. It
     stops on the same marginal error, so values agree with POT to ~1e-8 relative with
     several times fewer iterations; meant for warm-started sequences (degradation study).
 

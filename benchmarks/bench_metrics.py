@@ -1,0 +1,189 @@
+"""Metric kernels vs their peers, measured in the same run (issue 5).
+
+1. WD_occ on 1,000 random U_occ cuboids (n = 10) of a tree world: mapqual's batched
+   separable Sinkhorn vs POT's ``ot.sinkhorn2`` per cuboid (timed on a subset), equal values.
+2. WD_occ on consecutive one-voxel-different states (degradation study): chained, warm-started,
+   over-relaxed solves vs POT cold per state.
+3. DKL, COV, ACC, AHD, KAP per cuboid vs the thesis' Table 4.7 timings.
+4. A whole 60 x 60 x 6 m map at 0.1 m, 1 m cuboids (21,600), all default metrics: extraction +
+   Algorithm 1 wall time (target < 30 s).
+
+World: the simulator's tree world (core.sim_world + mesh voxelisation) when available, else
+random-walk 'trees'. The map is the reference degraded (missed hits, unknown space, one-voxel
+blur, clutter). Run: ``.venv/bin/python benchmarks/bench_metrics.py [--quick]``.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+THESIS_US = {"dkl": 12.0, "cov": 230.0, "acc": 11.0, "ahd": 241.0, "kap": 5.0, "wd_occ": 137_000.0}
+
+
+def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
+    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+
+    try:
+        from mapqual.core.reference import voxelize_mesh
+        from mapqual.core.sim_world import generate_world
+
+        t = time.perf_counter()
+        w = generate_world("trees", 100, size, seed=seed)
+        g = voxelize_mesh(w.mesh.vertices, w.mesh.triangles, res, bbox=(-size / 2, -size / 2, 0.0, size / 2, size / 2, height))
+        print(f"reference: simulator tree world (100 trees), voxelised in {time.perf_counter() - t:.1f} s, grid {g.shape}")
+        return g
+    except Exception as err:  # pragma: no cover - fallback when the simulator is absent
+        print(f"reference: random-walk trees (simulator unavailable: {err})")
+    rng = np.random.default_rng(seed)
+    nx, nz = int(size / res), int(height / res)
+    v = np.zeros((nx, nx, nz), np.float32)
+    v[:, :, 0] = 1
+    for _ in range(100):
+        p = np.array([rng.integers(0, nx), rng.integers(0, nx), 0])
+        for _ in range(2000):
+            p = np.clip(p + rng.integers(-1, 2, 3) + np.array([0, 0, rng.random() < 0.3]), 0, [nx - 1, nx - 1, nz - 1])
+            v[tuple(p)] = 1
+    return VoxelGrid(v, res, np.array([KEY_OFFSET - nx // 2, KEY_OFFSET - nx // 2, KEY_OFFSET]), kind="binary")
+
+
+def degraded_map(ref, seed=1):
+    from mapqual.core.grid import VoxelGrid
+
+    rng = np.random.default_rng(seed)
+    occ = ref.values > 0.5
+    p = np.full(ref.shape, np.nan, np.float32)
+    p[rng.random(ref.shape) < 0.7] = 0.12
+    blur = np.roll(occ, 1, axis=int(rng.integers(0, 3))) & (rng.random(ref.shape) < 0.2)
+    p[blur] = 0.7
+    hit = occ & (rng.random(ref.shape) < 0.75)
+    p[hit] = 0.97
+    p[rng.random(ref.shape) < 0.001] = 0.85
+    return VoxelGrid(p, ref.res, ref.origin_key, kind="probability")
+
+
+def timed(f, *a, repeat=1, **k):
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f(*a, **k)
+        best = min(best, time.perf_counter() - t)
+    return out, best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cuboids", type=int, default=1000)
+    ap.add_argument("--pot-subset", type=int, default=12, help="cuboids timed with POT (per-cuboid time extrapolated)")
+    ap.add_argument("--chains", type=int, default=20, help="cuboids of the warm-start chain test (40 states each)")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes for a smoke run")
+    args = ap.parse_args()
+    if args.quick:
+        args.cuboids, args.pot_subset, args.chains = 200, 4, 5
+
+    import numba
+    import ot
+
+    from mapqual.core import metrics as M
+    from mapqual.core.cuboids import extract_cuboids
+    from mapqual.core.sinkhorn import cost_matrix, sinkhorn_cuboids, transport_histograms
+
+    print(f"numba threads: {numba.get_num_threads()}")
+    ref = tree_reference()
+    mp = degraded_map(ref)
+    (cs, t_extract) = timed(extract_cuboids, mp, ref, 1.0)
+    rng = np.random.default_rng(2)
+    pool = np.flatnonzero(cs.occ & cs.observed & (cs.index[:, 2] >= 1))  # above the ground layer: trees (and walls)
+    rows = rng.choice(pool, min(args.cuboids, len(pool)), replace=False)
+    gt, rec = cs.gt[rows], cs.rec[rows]
+    print(f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids above the ground, "
+          f"n_gt median {int(np.median(cs.n_gt[rows]))}")
+    M.compute_metrics(gt[:4], rec[:4], 0.1, metrics="all")  # compile / load the kernels
+
+    # 1. WD_occ vs POT -------------------------------------------------------------
+    (vals, state), t_wd = timed(M.wasserstein, gt, rec, observed=True)
+    Mc = cost_matrix(10)
+    sub = np.arange(min(args.pot_subset, len(rows)))
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref_vals = np.array([ot.sinkhorn2(transport_histograms(rec[i:i + 1], "occ")[0], transport_histograms(gt[i:i + 1], "occ")[0], Mc, 1.0)
+                             for i in sub])
+    t_pot = (time.perf_counter() - t) / len(sub)
+    rel = np.max(np.abs(vals[sub] - ref_vals) / ref_vals)
+    per = t_wd / len(rows)
+    print("\n== WD_occ, cold (exact POT iteration)")
+    print(f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
+          f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}")
+    print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
+
+    # 2. warm-started chains ----------------------------------------------------
+    states, gts = [], []
+    for c in range(min(args.chains, len(rows))):
+        s = rec[c].reshape(-1).copy()
+        perm = rng.permutation(s.size)
+        seq = [s.copy()]
+        for i in range(40):
+            s[perm[i]] = 1.0
+            seq.append(s.copy())
+        states.append(np.array(seq))
+        gts.append(np.broadcast_to(gt[c].reshape(-1), (41, s.size)))
+    t_chain = t_plain = 0.0
+    it_chain = it_plain = 0
+    chain_vals, plain_vals = [], []
+    for st, g in zip(states, gts):
+        a, b = transport_histograms(st, "occ"), transport_histograms(g, "occ")
+        (v, s1), dt = timed(sinkhorn_cuboids, a, b, chain=True, accelerate=True)
+        t_chain += dt
+        it_chain += s1.iterations.sum()
+        chain_vals.append(v)
+        (v0, s0), dt = timed(sinkhorn_cuboids, a, b)
+        t_plain += dt
+        it_plain += s0.iterations.sum()
+        plain_vals.append(v0)
+    n_states = sum(len(s) for s in states)
+    a0 = transport_histograms(states[0][::10], "occ")
+    b0 = transport_histograms(gts[0][::10], "occ")
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pot_chain = np.array([ot.sinkhorn2(a0[i], b0[i], Mc, 1.0) for i in range(len(a0))])
+    t_pot_state = (time.perf_counter() - t) / len(a0)
+    relc = np.max(np.abs(chain_vals[0][::10] - pot_chain) / pot_chain)
+    print("\n== WD_occ on consecutive one-voxel-different states (degradation study)")
+    print(f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
+          f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)")
+    print(f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
+          f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}")
+
+    # 3. the other metrics -------------------------------------------------------
+    print("\n== other metrics, per cuboid, batch of", len(rows))
+    fns = {
+        "dkl": lambda: M.dkl(gt, rec, observed=True),
+        "cov": lambda: M.cov_acc(gt, rec, 0.1, 0.8, 0.05, observed=True),
+        "acc": lambda: M.cov_acc(gt, rec, 0.1, 0.8, 0.05, observed=True),
+        "ahd": lambda: M.ahd(gt, rec, 0.1, 0.8, observed=True),
+        "kap": lambda: M.kappa(gt, rec, 0.8, observed=True),
+    }
+    for name, f in fns.items():
+        _, dt = timed(f, repeat=5)
+        us = dt / len(rows) * 1e6
+        note = " (COV and ACC come from one call)" if name in ("cov", "acc") else ""
+        print(f"{name.upper():4s} {us:8.2f} us/cuboid; thesis {THESIS_US[name]:6.0f} us; ratio {THESIS_US[name] / us:7.1f}x (target >= 10x){note}")
+    _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=3)
+    print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid")
+
+    # 4. the whole map ------------------------------------------------------------
+    t = time.perf_counter()
+    cs_all = extract_cuboids(mp, ref, 1.0)
+    table = M.evaluate_cuboids(cs_all)
+    t_map = time.perf_counter() - t
+    print(f"\n== whole map {ref.shape} voxels, {len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), default metrics")
+    print(f"extraction + Algorithm 1: {t_map:.1f} s (target < 30 s; ratio to target {30.0 / t_map:.2f}x); "
+          f"median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, median WD_occ {np.nanmedian(table['wd_occ']):.2f}")
+
+
+if __name__ == "__main__":
+    main()
