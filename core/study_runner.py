@@ -18,7 +18,9 @@ numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_t
 Determinism: a task must depend only on its spec. Draw randomness from seeds derived with
 `task_seed(study_seed, *key)` (a `numpy.random.SeedSequence` keyed by the study seed and
 the task's own key, not by its position or its worker), so results are identical whatever
-the number of workers, the completion order or the resume history.
+the number of workers, the completion order or the resume history. (Numba compiles for
+the CPU it runs on: on a cluster mixing CPU types, fastmath kernels may differ in the last
+bits between machines.)
 
 Task file layout (plain numpy): ``col:<name>`` arrays and ``__meta__`` (a JSON string with
 the task id, its metadata and the study digest).
