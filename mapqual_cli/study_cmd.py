@@ -68,7 +68,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     from mapqual_cli import ui
 
     t0 = time.perf_counter()
-    refs_in = list(references) + list(more_references)
+    refs_in = list(dict.fromkeys(str(Path(p).resolve()) for p in (*references, *more_references)))  # each file once
     if not refs_in:
         raise ConfigError("degrade-study needs at least one --reference REF")
     if serial and scheduler:
@@ -101,7 +101,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     tasks = make_degradation_tasks(picked.cuboids, model_list, iterations=n_iter, seed=seed, metric_options=metric_options)
     study_params = {
         "study": "degrade-study",
-        "references": sorted(str(Path(p).resolve()) for p in refs_in),  # order does not matter
+        "references": sorted(refs_in),  # order does not matter
         "samples": samples,
         "iterations": n_iter,
         "models": list(model_list),

@@ -48,7 +48,7 @@ def table(folder):
 
 def test_serial_and_distributed_studies_identical(tmp_path, refs):
     a, b = tmp_path / "serial", tmp_path / "dist"
-    assert run(["degrade-study", "--reference", *refs, "-o", str(a), "--serial", *PLOTS])[0] == 0
+    assert run(["degrade-study", "--reference", *refs, "-o", str(a), "--serial", *COMMON])[0] == 0
     assert run(["degrade-study", "-r", refs[0], "-r", refs[1], "-o", str(b), "--workers", "2", *COMMON])[0] == 0
     ta, tb = table(a), table(b)
     assert ta.keys() == tb.keys()
@@ -59,9 +59,9 @@ def test_serial_and_distributed_studies_identical(tmp_path, refs):
     assert sorted(set(ta["world"])) == ["rect", "trees"] and ta["world"].count("rect") == 2 * 6 * 13
     n0 = [i for i, n in enumerate(ta["n"]) if n == 0]
     assert len(n0) == 24 and all(ta["cov@0.8@0.05"][i] == 1.0 for i in n0) and all(ta["ahd@0.8"][i] == 0 for i in n0)
-    for name in ("curves_rect.png", "curves_trees.png", "curves_all_worlds.png", "pr_rect.png", "pr_trees.png",
-                 "pr_all_worlds.png", "sensitivity.csv", "sensitivity.md", "curves.csv", "precision_recall.csv"):
+    for name in ("sensitivity.csv", "sensitivity.md", "curves.csv", "precision_recall.csv", "sensitivity_rule.csv"):
         assert (a / name).stat().st_size > 0, name
+    assert not list(a.glob("*.png"))  # --no-plots
     summary = json.loads((a / "summary.json").read_text())
     assert summary["provenance"]["producer"] == "mapqual"
     assert summary["analysis"]["n_hat"] == 2  # 0.2 × 12 iterations
@@ -77,7 +77,16 @@ def test_precision_recall_output_matches_sklearn(tmp_path, refs):
     from sklearn.metrics import precision_score, recall_score
 
     out = tmp_path / "s"
-    assert run(["degrade-study", *refs, "-r", refs[0], "-o", str(out), "--serial", "--models", "occ,flip", *COMMON])[0] == 0
+    assert run(["degrade-study", *refs, "-r", refs[0], "-o", str(out), "--serial", "--models", "occ,flip", *PLOTS])[0] == 0
+    # refs[0] given twice counts once: U_occ = 4×4×4 blocks of the 8³ grid with an occupied voxel
+    def u_occ(path):
+        v = np.load(path)["values"].reshape(2, 4, 2, 4, 2, 4)
+        return int((v.max(axis=(1, 3, 5)) > 0.5).sum())
+
+    available = json.loads((out / "summary.json").read_text())["cuboids"]["available_u_occ"]
+    assert available == {"rect": u_occ(refs[0]), "trees": u_occ(refs[1])}
+    for name in ("curves_rect.png", "curves_trees.png", "curves_all_worlds.png", "pr_rect.png", "pr_trees.png", "pr_all_worlds.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     t = table(out)
     rows = [ln.split(",") for ln in (out / "precision_recall.csv").read_text().splitlines()[1:]]
     head, rows = rows[0], rows[1:]
