@@ -1,5 +1,9 @@
 """Metric kernels vs their peers, measured in the same run (issue 5).
 
+POT runs with single-threaded BLAS (one cuboid per core, its natural use); mapqual runs
+its kernels on all numba threads. Wall times on a shared machine are noisy: the CPU
+times printed next to them tell how much work was done.
+
 1. WD_occ on 1,000 random U_occ cuboids (n = 10) of a tree world: mapqual's batched
    separable Sinkhorn vs POT's ``ot.sinkhorn2`` per cuboid (timed on a subset), equal values.
 2. WD_occ on consecutive one-voxel-different states (degradation study): chained, warm-started,
@@ -85,6 +89,7 @@ def main() -> None:
 
     import numba
     import ot
+    from threadpoolctl import threadpool_limits
 
     from mapqual.core import metrics as M
     from mapqual.core.cuboids import extract_cuboids
@@ -107,7 +112,7 @@ def main() -> None:
     Mc = cost_matrix(10)
     sub = np.arange(min(args.pot_subset, len(rows)))
     t = time.perf_counter()
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), threadpool_limits(1):
         warnings.simplefilter("ignore")
         ref_vals = np.array([ot.sinkhorn2(transport_histograms(rec[i:i + 1], "occ")[0], transport_histograms(gt[i:i + 1], "occ")[0], Mc, 1.0)
                              for i in sub])
@@ -147,7 +152,7 @@ def main() -> None:
     a0 = transport_histograms(states[0][::10], "occ")
     b0 = transport_histograms(gts[0][::10], "occ")
     t = time.perf_counter()
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), threadpool_limits(1):
         warnings.simplefilter("ignore")
         pot_chain = np.array([ot.sinkhorn2(a0[i], b0[i], Mc, 1.0) for i in range(len(a0))])
     t_pot_state = (time.perf_counter() - t) / len(a0)
@@ -160,29 +165,24 @@ def main() -> None:
 
     # 3. the other metrics -------------------------------------------------------
     print("\n== other metrics, per cuboid, batch of", len(rows))
-    fns = {
-        "dkl": lambda: M.dkl(gt, rec, observed=True),
-        "cov": lambda: M.cov_acc(gt, rec, 0.1, 0.8, 0.05, observed=True),
-        "acc": lambda: M.cov_acc(gt, rec, 0.1, 0.8, 0.05, observed=True),
-        "ahd": lambda: M.ahd(gt, rec, 0.1, 0.8, observed=True),
-        "kap": lambda: M.kappa(gt, rec, 0.8, observed=True),
-    }
-    for name, f in fns.items():
-        _, dt = timed(f, repeat=5)
+    for name in ("dkl", "cov", "acc", "ahd", "kap"):  # one metric per call, input checks included
+        _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=7)
         us = dt / len(rows) * 1e6
-        note = " (COV and ACC come from one call)" if name in ("cov", "acc") else ""
-        print(f"{name.upper():4s} {us:8.2f} us/cuboid; thesis {THESIS_US[name]:6.0f} us; ratio {THESIS_US[name] / us:7.1f}x (target >= 10x){note}")
+        print(f"{name.upper():4s} {us:8.2f} us/cuboid; thesis {THESIS_US[name]:6.0f} us; ratio {THESIS_US[name] / us:7.1f}x (target >= 10x)")
     _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=3)
     print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid")
 
     # 4. the whole map ------------------------------------------------------------
-    t = time.perf_counter()
-    cs_all = extract_cuboids(mp, ref, 1.0)
-    table = M.evaluate_cuboids(cs_all)
-    t_map = time.perf_counter() - t
-    print(f"\n== whole map {ref.shape} voxels, {len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), default metrics")
-    print(f"extraction + Algorithm 1: {t_map:.1f} s (target < 30 s; ratio to target {30.0 / t_map:.2f}x); "
-          f"median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, median WD_occ {np.nanmedian(table['wd_occ']):.2f}")
+    print(f"\n== whole map {ref.shape} voxels, 1 m cuboids, default metrics (cov,acc,ahd,kap,dkl,wd,l1)")
+    for accel in (False, True):
+        t, c = time.perf_counter(), time.process_time()
+        cs_all = extract_cuboids(mp, ref, 1.0)
+        table = M.evaluate_cuboids(cs_all, wd_accelerate=accel)
+        t_map, c_map = time.perf_counter() - t, time.process_time() - c
+        label = "--wd-accelerate" if accel else "exact POT iteration"
+        print(f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
+              f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
+              f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}")
 
 
 if __name__ == "__main__":

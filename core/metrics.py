@@ -95,9 +95,21 @@ def _prepare(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     if r.shape != g.shape:
         raise MetricsError(f"gt and rec cuboid arrays differ in shape: {g.shape} vs {r.shape}")
     r2 = np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32)
-    if not np.isfinite(r2).all() or (r2.size and (r2.min() < 0 or r2.max() > 1)):
+    if r2.size and _count_invalid(r2):
         raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
     return g2, r2, n
+
+
+@njit(cache=True, parallel=True)
+def _count_invalid(r2):
+    """Entries outside [0, 1] or NaN, in one pass."""
+    bad = np.zeros(r2.shape[0], np.int64)
+    for c in prange(r2.shape[0]):
+        for k in range(r2.shape[1]):
+            x = r2[c, k]
+            if not (x >= 0.0 and x <= 1.0):
+                bad[c] += 1
+    return bad.sum()
 
 
 def _observed(observed, rec2: np.ndarray) -> np.ndarray:
@@ -427,13 +439,17 @@ def compute_metrics(
     wd_reg: float = 1.0,
     uwd_reg_m: float = 1.0,
     wd_chain: bool | int = False,
+    wd_accelerate: bool = False,
 ) -> dict[str, np.ndarray]:
     """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
     ``n_gt`` and ``n_rec@p``. ``observed``: None = SPEC §5 test on ``rec``, True = all,
     or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
-    `sinkhorn_cuboids`); True = two parallel segments, an int = segment length."""
+    `sinkhorn_cuboids`); True = two parallel segments, an int = segment length.
+    ``wd_accelerate``: over-relaxed Sinkhorn on every solve (several times fewer
+    iterations; equals POT to ~1e-8 where POT converges, but not where POT stops at 1000
+    iterations unconverged)."""
     ms = set(check_metrics(metrics))
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
     g2, r2, n = _prepare(gt, rec)
@@ -442,7 +458,8 @@ def compute_metrics(
     out: dict[str, np.ndarray] = {}
     vox2 = [(d / float(res)) ** 2 for d in ds]
     need_dist = bool(ms & {"ahd", "ahd_dkl"})
-    need_match = bool(ms & {"cov", "acc", "fscore"})
+    need_sp = need_dist or bool(ms & {"cov", "fscore"})  # from U_gt to U_rec
+    need_ps = need_dist or bool(ms & {"acc", "fscore"})  # from U_rec to U_gt
     dk = None
     if ms & {"dkl", "ahd_dkl"}:
         dk = _dkl_raw(g2, r2)
@@ -454,9 +471,10 @@ def compute_metrics(
         tp, n_rec, n_gt = _confusion_counts(g2, r2, p)
         out["n_gt"] = n_gt
         out[f"n_rec@{fmt(p)}"] = n_rec
-        if need_dist or need_match:
-            k_acc, d_ps, _, _ = _surface(r2, p, g2, 0.5, n, vox2, capped=not need_dist)
-            k_cov, d_sp, _, _ = _surface(g2, 0.5, r2, p, n, vox2, capped=not need_dist)
+        if need_sp or need_ps:
+            zero = (np.zeros((len(g2), len(ds)), np.int64), np.zeros(len(g2)), None, None)
+            k_acc, d_ps, _, _ = _surface(r2, p, g2, 0.5, n, vox2, capped=not need_dist) if need_ps else zero
+            k_cov, d_sp, _, _ = _surface(g2, 0.5, r2, p, n, vox2, capped=not need_dist) if need_sp else zero
             for j, d in enumerate(ds):
                 cov = np.where((n_gt > 0) & obs, k_cov[:, j] / np.maximum(n_gt, 1), 0.0)
                 acc = np.where((n_rec > 0) & obs, k_acc[:, j] / np.maximum(n_rec, 1), 0.0)
@@ -486,7 +504,7 @@ def compute_metrics(
                 warm = None
             a = transport_histograms(r2, kind)
             b = transport_histograms(g2, kind)
-            fast = bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
+            fast = bool(wd_accelerate) or bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
             val, st = sinkhorn_cuboids(a, b, reg=wd_reg, warm=warm, active=obs, accelerate=fast, chain=wd_chain)
             out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
             if wd_state is not None:

@@ -147,12 +147,15 @@ def _tiling_options(f):
 @click.option("--metrics", "metric_names", default="cov,acc,ahd,kap,dkl,wd,l1", show_default=True,
               help="Comma list of cov,acc,ahd,kap,dkl,wd,l1 and extras fscore,ahd_dkl,uwd; or 'all'.")
 @click.option("--uwd-reg-m", type=float, default=1.0, show_default=True, help="Marginal KL penalty of the unbalanced WD.")
+@click.option("--wd-accelerate", is_flag=True,
+              help="Over-relaxed Sinkhorn: several times faster, converged values; differs from POT's sinkhorn2 "
+                   "where POT stops unconverged after 1000 iterations.")
 @click.option("--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores].")
 @click.option("--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂].")
 @click.option("--save-cuboids", is_flag=True, help="Also store the cuboid arrays (cuboids.npz) in the result.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG figures and the PLY.")
 def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method, min_points, occ, reg, metric_names,
-                 uwd_reg_m, workers, ply_metric, save_cuboids, no_plots):
+                 uwd_reg_m, wd_accelerate, workers, ply_metric, save_cuboids, no_plots):
     """Local map quality: every metric per cuboid, map against reference (thesis Algorithm 1).
 
     Writes OUTPUT/cuboids.csv (+ .parquet), summary.json, cuboids_<metric>.ply and, for the
@@ -181,9 +184,10 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     if cset.rec is None:
         raise ConfigError(f"--reference {ref_path}: reference-only cuboids; give the map to compare with --map")
     params = {"map": map_path, "reference": ref_path, "cuboid": cset.cuboid, "z_offset": cset.z_offset, "crop": crop,
-              "occ_thresholds": ps, "reg_dists": ds, "metrics": ms, "uwd_reg_m": uwd_reg_m, "res": cset.res, "n": cset.n}
+              "occ_thresholds": ps, "reg_dists": ds, "metrics": ms, "uwd_reg_m": uwd_reg_m, "wd_accelerate": wd_accelerate,
+              "res": cset.res, "n": cset.n}
     with ui.progress_bar("metrics per cuboid", len(cset)) as advance:
-        table = M.evaluate_cuboids(cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m)
+        table = M.evaluate_cuboids(cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate)
     stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
     rows = cuboid_table(cset, table)
     prov = provenance(params)
@@ -302,7 +306,7 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
         else:
             mp = map_path or summary.get("inputs", {}).get("map")
             rp = ref_path or summary.get("inputs", {}).get("reference")
-            if not mp or not rp:
+            if not rp or not (mp or is_cuboids_file(rp)):
                 raise ConfigError(f"{result}: summary.json does not name the map and reference; give --map and --reference")
             lo = idx * cuboid + np.array([0.0, 0.0, z_off])
             cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)))

@@ -164,3 +164,15 @@ def test_bad_inputs_give_one_line(grids, capsys):
     assert not (tmp / "bad").exists()
     assert "--ply-metric" in error_line(capsys, [*base, "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5", "--ply-metric", "nope"])
     assert not (tmp / "bad").exists()
+
+
+def test_show_cuboid_of_a_result_built_from_a_cuboids_file(grids):
+    tmp, _, _ = grids
+    c = tmp / "c.npz"
+    assert run(["extract-cuboids", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"),
+                "--cuboid", "0.5", "-o", str(c)]).exit_code == 0
+    out = tmp / "r"
+    assert run(["eval-metrics", "--reference", str(c), "-o", str(out), "--no-plots", "--metrics", "ahd"]).exit_code == 0
+    r = run(["show-cuboid", str(out), "--at", "1.2", "0.3", "0.7", "-o", str(tmp / "x.png")])
+    assert r.exit_code == 0, r.output
+    assert (tmp / "x.png").is_file()

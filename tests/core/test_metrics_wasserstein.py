@@ -164,3 +164,13 @@ def test_bad_inputs_raise():
         sinkhorn_cuboids(np.ones((1, 7)) / 7, np.ones((1, 7)) / 7)
     with pytest.raises(MetricsError, match="regularisation"):
         sinkhorn_cuboids(np.ones((1, 8)) / 8, np.ones((1, 8)) / 8, reg=0.0)
+
+
+def test_accelerated_cold_solves_agree_when_pot_converges(rng):
+    gt, rec = branches(rng, 12, 5)
+    a, b = transport_histograms(rec, "occ"), transport_histograms(gt, "occ")
+    exact, st = sinkhorn_cuboids(a, b)
+    fast = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=True, wd_accelerate=True)["wd_occ"]
+    ok = st.iterations < 1000
+    assert ok.sum() >= 6
+    np.testing.assert_allclose(fast[ok], exact[ok], rtol=1e-6)
