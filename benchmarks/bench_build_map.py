@@ -120,6 +120,7 @@ def main() -> None:
         m = OccupancyMapper(res=args.res, max_range=args.max_range, threads=threads)
         for o, p in scan_list:
             m.insert_points(p, o)
+        m.flush()
         return m
 
     build(scans[:3], args.threads)  # numba: load the compiled kernels

@@ -10,7 +10,7 @@ lazy_eval=true, discretize=false)`` voxel for voxel, log-odds bit for bit:
   free keys of the ray and the occupied end key; beyond, free keys up to the float32 cut
   point and no occupied key (insertPointCloud does not free the cut end voxel; note that
   octomap_server's own insertScan additionally frees it);
-* each key is updated once per scan and occupied wins (per-voxel scan stamps);
+* each key is updated once per scan and occupied wins (a per-scan bit per voxel; hits first);
 * update as ``updateNode``/``updateNodeLogOdds``: a new voxel starts at 0; an update is
   skipped when a hit meets a voxel already at the upper clamp (or a miss one at the lower);
   otherwise ``v += update`` in float32 then clamped. The constants are OctoMap's
@@ -217,6 +217,12 @@ class OccupancyMapper:
                                    self.clamp_min_log, self.clamp_max_log)
         self.stats.seconds += time.perf_counter() - t0
         return int(pts.shape[0])
+
+    def flush(self) -> None:
+        """Apply the scans still queued (read-outs do it anyway; this also times it)."""
+        t0 = time.perf_counter()
+        self.store.flush()
+        self.stats.seconds += time.perf_counter() - t0
 
     # ---------------------------------------------------------------- read-out
     def memory_bytes(self) -> int:

@@ -60,6 +60,9 @@ class OctoMapLibraryMapper:
         self.stats.seconds += time.perf_counter() - t0
         return int(pts.shape[0])
 
+    def flush(self) -> None:
+        """Nothing is queued; present for the mapper interface."""
+
     def finish(self) -> None:
         if not self._finished:
             t0 = time.perf_counter()

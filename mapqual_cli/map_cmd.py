@@ -71,6 +71,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     t0 = time.perf_counter()
     for scan in ui.track(src, f"mapping ({engine})", len(src)):
         mapper.insert_scan(scan)
+    mapper.flush()
     elapsed = time.perf_counter() - t0
     st = mapper.stats
     if st.scans == 0:

@@ -127,6 +127,7 @@ def test_pool_growth_replay_is_exact(rng):
     m.store.prereserve = False
     for o, p in scans:
         m.insert_points(p, o)
+    m.flush()
     assert m.store.replays >= 1  # the grow-and-replay path ran
     assert_same_map(m, octomap_tree(scans, res, 6.0), res)
 
