@@ -134,8 +134,8 @@ def main() -> None:
     print(f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, {cpu_native:.2f} s CPU), "
           f"{npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; map structure {m.memory_bytes() / 2**20:.0f} MiB "
           f"({m.store.num_blocks:,} blocks of 8³), peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})")
-    one, t_one, _ = timed(lambda: build(scans, 1))
-    print(f"native (1 thread): {t_one:.2f} s, {npts / t_one:,.0f} points/s")
+    one, t_one, cpu_one = timed(lambda: build(scans, 1))
+    print(f"native (1 thread): {t_one:.2f} s wall ({cpu_one:.2f} s CPU), {npts / t_one:,.0f} points/s")
 
     n_peer = len(scans) if args.peer_scans is None else min(args.peer_scans, len(scans))
     peer_pts = sum(len(p) for _, p in scans[:n_peer])
@@ -155,7 +155,10 @@ def main() -> None:
     r_wall = (npts / t_native) / (peer_pts / t_peer)
     r_cpu = (npts / cpu_native) / (peer_pts / cpu_peer)
     print(f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
-          f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x")
+          f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x "
+          f"({args.threads} threads), {(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)")
+    print(f"machine load during the run: {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())} (1/5/15 min) on "
+          f"{__import__('os').cpu_count()} CPUs — wall-clock ratios need an otherwise idle machine")
 
     ref = m if n_peer == len(scans) else build(scans[:n_peer], args.threads)
     k, v = ref.to_octree_nodes()
