@@ -53,7 +53,12 @@ BASELINES = ("random-frontier", "closest-frontier", "random-free")
 POLICIES = tuple(STAT_POLICIES) + ("quality",) + BASELINES
 S0_FLOOR = 1e-3  # s0 of unobserved (and zero-valued) n_obs, n_Omega, sigma_theta (reference code's clamp)
 UNIFORM_TOLERANCE = 0.05
-DEFAULT_ALPHA = 0.5  # justified by `mapqual compare-policies --alpha-sweep` (README)
+# From `mapqual compare-policies --alpha-sweep 0,0.1,0.5,1` (two 60 m worlds, trees and rect, 50
+# assets): the mean AUC of the four statistics policies was highest at alpha = 0 both with and
+# without --skip-missed (0.353 / 0.331 / 0.319 / 0.290; with it 0.3813 / 0.3811 / 0.3785 /
+# 0.3685); alpha >= 0.5 keeps the robot next to its position. The reference code's sum over
+# cuboids made the cost term irrelevant too.
+DEFAULT_ALPHA = 0.0
 
 
 @dataclass

@@ -17,7 +17,7 @@ def planner_options(fn, with_policy: bool = True):
     opts = [
         click.option("--model", type=click.Path(exists=True), default=None, help="quality policy: model file from train-predictor."),
         click.option("--model-group", default=None, help="quality policy: group of the model file to use (if it has several)."),
-        click.option("--alpha", type=float, default=None, help="Weight of the normalised path cost in E[I] - alpha*cost [default: 0.5]."),
+        click.option("--alpha", type=float, default=None, help="Weight of the normalised path cost in E[I] - alpha*cost [default: 0, from the alpha sweep]."),
         click.option("--search-range", type=float, default=10.0, show_default=True, help="Candidates within this distance of the robot (m)."),
         click.option("--sensor-range", type=float, default=10.0, show_default=True, help="Cuboids visible up to this distance (m)."),
         click.option("--robot-radius", type=float, default=0.5, show_default=True, help="Obstacle inflation (m)."),
