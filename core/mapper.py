@@ -18,9 +18,10 @@ lazy_eval=true, discretize=false)`` voxel for voxel, log-odds bit for bit:
 
 Storage is sparse (`mapqual.core.block_store`): 8×8×8 blocks found through hash tables,
 so memory follows the observed volume, never the bounding box. With ``threads = T`` the
-scan's rays are walked by T threads in dynamic chunks; a voxel is updated by whichever
-thread claims it first in the scan (an atomic bit), so each voxel has one writer per scan,
-there are no locks and the map is identical for any T. OctoMap's tree (depth 16) limits
+blocks are split into P partitions (P the largest power of two ≤ T), one per thread; scans
+are queued and applied in batches of 16, each thread applying every scan, in order, to the
+voxels it owns: one writer per voxel, no locks, no barrier per scan, and the same map for
+any T. Queued scans are applied before any read-out (or by `flush`). OctoMap's tree (depth 16) limits
 coordinates to ±32768·res (±3276.8 m at 0.1 m); rays leaving it are skipped, as OctoMap.
 
 `make_mapper(engine=...)` gives this mapper (``native``) or
