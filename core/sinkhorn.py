@@ -94,12 +94,28 @@ def _pass(x, out, p, acc, n):
             out[jk * n + i] = s
 
 
+@njit(cache=True, fastmath={"contract", "reassoc"})
+def _pass10(x, out, p):
+    """`_pass` for n = 10 (1 m cuboids of 0.1 m voxels) with constant trip counts."""
+    for i in range(10):
+        for jk in range(100):
+            s = 0.0
+            for ip in range(10):
+                s += p[i, ip] * x[ip * 100 + jk]
+            out[jk * 10 + i] = s
+
+
 @njit(cache=True)
 def _apply3(x, out, p0, p1, p2, t1, t2, acc, n):
     """out = (p0 ⊗ p1 ⊗ p2) x for x flattened i·n²+j·n+k (three rotating passes)."""
-    _pass(x, t1, p0, acc, n)
-    _pass(t1, t2, p1, acc, n)
-    _pass(t2, out, p2, acc, n)
+    if n == 10:
+        _pass10(x, t1, p0)
+        _pass10(t1, t2, p1)
+        _pass10(t2, out, p2)
+    else:
+        _pass(x, t1, p0, acc, n)
+        _pass(t1, t2, p1, acc, n)
+        _pass(t2, out, p2, acc, n)
 
 
 @njit(cache=True)
@@ -116,6 +132,15 @@ def _transport_cost(u, v, k1, d1, t1, t2, t3, acc, n):
     for q in range(u.size):
         total += u[q] * t3[q]
     return total
+
+
+@njit(cache=True)
+def _finite(x):
+    """All entries finite (x - x is 0 only for finite x); a branch-free reduction."""
+    acc = 0.0
+    for q in range(x.size):
+        acc += x[q] - x[q]
+    return acc == 0.0
 
 
 @njit(cache=True)
@@ -172,21 +197,20 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
     done = 0
     for ii in range(max_iter):
         done = ii + 1
-        bad = False
+        zeros = 0
         for q in range(N):
-            if ku[q] == 0.0:
-                bad = True
+            zeros += ku[q] == 0.0
             vn[q] = b[q] / ku[q]
         if m16 > 0:
             for q in range(N):
                 vn[q] *= _frac_pow(vn[q] / v[q], m16)
         _apply3(vn, kv, k1, k1, k1, t1, t2, acc, n)
         for q in range(N):
-            un[q] = 1.0 / (kv[q] / a[q])
+            un[q] = a[q] / kv[q]  # POT: 1 / ((K/a) v); one division instead of two
         if m16 > 0:
             for q in range(N):
                 un[q] *= _frac_pow(un[q] / u[q], m16)
-        if bad or _bad(un) or _bad(vn):
+        if zeros or not (_finite(un) and _finite(vn)):
             if m16 == 0:  # POT: keep the previous iterate and stop
                 numerr = True
                 break
@@ -226,7 +250,6 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
 
 @njit(cache=True, parallel=True)
 def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max):
-    numba.literally(n)
     for c in prange(A.shape[0]):
         if active[c]:
             values[c], iters[c], numerr[c] = _solve_one(
@@ -236,7 +259,6 @@ def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
 @njit(cache=True, parallel=True)
 def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg):
     """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings."""
-    numba.literally(n)
     for s in prange(seg.shape[0] - 1):
         for c in range(seg[s], seg[s + 1]):
             if c > seg[s]:
@@ -249,7 +271,6 @@ def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
 
 @njit(cache=True, parallel=True)
 def _sinkhorn_unbalanced_batch(A, B, U, V, k1, d1, n, fi, max_iter, stop_thr, active, values, iters, numerr):
-    numba.literally(n)
     nb, N = A.shape
     for c in prange(nb):
         if not active[c]:
