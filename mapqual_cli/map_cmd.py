@@ -44,7 +44,8 @@ def _check_map_path(path: Path, flag: str) -> str:
 @click.option("--clamp-max", type=float, default=0.971, show_default=True, help="Upper clamping probability.")
 @click.option("--engine", type=click.Choice(["native", "octomap"]), default="native", show_default=True,
               help="native: mapqual's parallel mapper; octomap: the real OctoMap library (pyoctomap), same result.")
-@click.option("--threads", type=int, default=None, help="Threads of the native engine (default: all).")
+@click.option("--threads", type=int, default=None,
+              help="Threads of the native engine (default: all; used in powers of two). OctoMap runs on one.")
 @click.option("--preview", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="PNG",
               help="Also write a top-down picture of the map.")
 @ingest_options
@@ -80,6 +81,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
     prov = provenance(parameters={**mapper.parameters, "ingest": options.__dict__}, source=str(source),
                       ingest=src.summary.as_dict(), mapping=st.as_dict())
+    preview_grid = mapper.to_grid() if preview is not None else None  # before .bt turns OctoMap's tree max-likelihood
     t1 = time.perf_counter()
     counts = write_map(mapper, output, suffix, prov)
     t_write = time.perf_counter() - t1
@@ -87,7 +89,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     if preview is not None:
         from mapqual_cli.map_preview import write_preview
 
-        write_preview(mapper.to_grid(), preview, f"{Path(source).name} — {engine}, res {res:g} m", prov)
+        write_preview(preview_grid, preview, f"{Path(source).name} — {engine}, res {res:g} m", prov)
         written.append(str(preview))
     rows = summary_rows(src.summary, getattr(src, "notes", {})) + [
         ("engine", f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})"),
