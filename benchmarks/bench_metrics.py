@@ -165,10 +165,17 @@ def main() -> None:
 
     # 3. the other metrics -------------------------------------------------------
     print("\n== other metrics, per cuboid, batch of", len(rows))
+    threads = numba.get_num_threads()
     for name in ("dkl", "cov", "acc", "ahd", "kap"):  # one metric per call, input checks included
-        _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=7)
-        us = dt / len(rows) * 1e6
-        print(f"{name.upper():4s} {us:8.2f} us/cuboid; thesis {THESIS_US[name]:6.0f} us; ratio {THESIS_US[name] / us:7.1f}x (target >= 10x)")
+        per = {}
+        for th in (1, threads):
+            numba.set_num_threads(th)
+            _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=9)
+            per[th] = dt / len(rows) * 1e6
+        numba.set_num_threads(threads)
+        print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
+              f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
+              f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
     _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=3)
     print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid")
 

@@ -38,9 +38,9 @@ def load_map(path) -> "VoxelGrid":  # noqa: F821
     raise ConfigError(f"--map {p}: unknown map format {suffix!r}; expected .npz (dense grid), .ot or .bt (OctoMap)")
 
 
-def load_reference(path, res: float | None, method: str = "exact", min_points: int = 1):
+def load_reference(path, res: float | None, method: str = "exact", min_points: int = 1, bbox=None):
     """A reference grid (``.npz``), a cuboids file (returns a CuboidSet), or a mesh / world
-    folder / point cloud voxelised on the fly at ``res``."""
+    folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box)."""
     from mapqual.core.errors import ConfigError
 
     p = Path(path)
@@ -56,7 +56,26 @@ def load_reference(path, res: float | None, method: str = "exact", min_points: i
     except ImportError as err:  # pragma: no cover - depends on the tree
         raise ConfigError(f"--reference {p}: on-the-fly references need mapqual.core.reference ({err}); "
                           "run `mapqual build-reference` first") from err
-    return reference_from_path(p, res, method=method, min_points=min_points)
+    from mapqual.core.reference import source_kind
+
+    ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
+    if bbox is not None and source_kind(p) in ("mesh", "world"):
+        ref = _pad_to_box(ref, bbox)  # a mesh describes all space: off the surface is empty
+    return ref
+
+
+def _pad_to_box(grid, bbox):
+    """The grid enlarged with empty (0) voxels to cover ``bbox`` (voxel boundaries)."""
+    import numpy as np
+
+    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+
+    lo = np.minimum(np.round(np.asarray(bbox[:3]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key)
+    hi = np.maximum(np.round(np.asarray(bbox[3:]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key + grid.shape)
+    v = np.zeros(tuple(hi - lo), np.float32)
+    o = grid.origin_key - lo
+    v[o[0] : o[0] + grid.shape[0], o[1] : o[1] + grid.shape[1], o[2] : o[2] + grid.shape[2]] = np.nan_to_num(grid.values)
+    return VoxelGrid(v, grid.res, lo, "binary", grid.frame_id, dict(grid.metadata) | {"padded_to": list(map(float, bbox))})
 
 
 def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1):
@@ -65,7 +84,8 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
     from mapqual.core.errors import ConfigError
 
     grid = load_map(map_path) if map_path else None
-    ref = load_reference(ref_path, grid.res if grid is not None else None, method, min_points)
+    box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
+    ref = load_reference(ref_path, grid.res if grid is not None else None, method, min_points, box)
     if isinstance(ref, CuboidSet):
         if grid is not None:
             return attach_map(ref, grid)

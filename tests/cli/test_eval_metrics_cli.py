@@ -176,3 +176,22 @@ def test_show_cuboid_of_a_result_built_from_a_cuboids_file(grids):
     r = run(["show-cuboid", str(out), "--at", "1.2", "0.3", "0.7", "-o", str(tmp / "x.png")])
     assert r.exit_code == 0, r.output
     assert (tmp / "x.png").is_file()
+
+
+def test_mesh_reference_is_voxelised_on_the_fly(grids):
+    """An OBJ box face at x = 1.25 m: the reference voxels on it are occupied, the ones inside empty."""
+    tmp, _, _ = grids
+    lo, hi = (1.25, 0.25, 0.25), (1.75, 1.55, 1.45)
+    corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    faces = [(1, 2, 4, 3), (5, 7, 8, 6), (1, 5, 6, 2), (3, 4, 8, 7), (1, 3, 7, 5), (2, 6, 8, 4)]
+    obj = tmp / "box.obj"
+    obj.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in corners) + "".join("f " + " ".join(map(str, f)) + "\n" for f in faces))
+    c = tmp / "box_cuboids.npz"
+    r = run(["extract-cuboids", "--map", str(tmp / "map.npz"), "--reference", str(obj), "--cuboid", "0.5", "-o", str(c)])
+    assert r.exit_code == 0, r.output
+    from mapqual.core.cuboids import load_cuboids
+
+    cs = load_cuboids(c)
+    face = cs.gt[cs.find((1.3, 0.8, 0.8))]  # cuboid [1.0, 1.5) x [0.5, 1.0) x [0.5, 1.0)
+    assert face[2].all()  # voxel layer x in [1.2, 1.3): the face x = 1.25
+    assert not face[3:].any() and not face[:2].any()
