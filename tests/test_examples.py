@@ -182,6 +182,10 @@ def test_results_helpers_read_commented_csv(tmp_path):
     assert [r["a"] for r in rows] == ["1", "2"]
     assert mod.fmt(rows[0]["b"]) == "—" and mod.fmt("0.125", 2) == "0.12"
     assert mod.md_table(["x", "y"], [[1, 2]]).splitlines() == ["| x | y |", "|---|---|", "| 1 | 2 |"]
-    (tmp_path / "commands.tsv").write_text("2026-01-01T00:00:00Z\t1.500\tmapqual stats a -o b\n"
-                                           "2026-01-01T00:00:01Z\t2.000\t/x/python waypoints.py\n")
-    assert mod.command_log(tmp_path) == [(1.5, "mapqual stats a -o b"), (2.0, "/x/python waypoints.py")]
+    (tmp_path / "commands.tsv").write_text("2026-01-01T00:00:00Z\t1.500\t3.25\tmapqual stats a -o b\n"
+                                           "2026-01-01T00:00:01Z\t2.000\t/x/python waypoints.py -o t\n")
+    log = mod.command_log(tmp_path)
+    assert log[0] == (1.5, 3.25, "mapqual stats a -o b")
+    assert log[1][0] == 2.0 and log[1][2] == "/x/python waypoints.py -o t"
+    assert [mod.command_name(c) for _, _, c in log] == ["stats", "waypoints.py"]
+    assert "**0.1 min** (2 commands" in mod.timing_section(tmp_path)

@@ -3,7 +3,7 @@
 # - finds `mapqual` (on PATH, else the repository's .venv) and a Python to write RESULTS.md;
 # - `step OUTPUT mapqual CMD ...` runs one command unless OUTPUT already exists (so an
 #   interrupted script resumes where it stopped), echoes the exact command line and appends
-#   "date <TAB> seconds <TAB> command" to $LOG (out/commands.tsv);
+#   "date <TAB> seconds <TAB> 1-min load average <TAB> command" to $LOG (out/commands.tsv);
 # - FRESH=1 removes the experiment's out/ folder first.
 set -euo pipefail
 
@@ -32,20 +32,38 @@ start_experiment() {
     LOAD_START=$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || echo unknown)
 }
 
+# shell_line ARGS...: the arguments as a command line to copy (quoted only where needed)
+shell_line() {
+    local a out=""
+    for a in "$@"; do
+        if [[ -z $a ]]; then
+            out+="'' "
+        elif [[ $a =~ ^[A-Za-z0-9_./,:=@%+-]+$ ]]; then
+            out+="$a "
+        else
+            out+="'${a//\'/\'\\\'\'}' "
+        fi
+    done
+    printf '%s' "${out% }"
+}
+
 # step OUTPUT COMMAND...: run COMMAND unless OUTPUT exists; log its wall time
 step() {
     local out=$1
     shift
+    local line
+    line=$(shell_line "$@")
     if [ -e "$out" ]; then
-        echo "  [already done] $*"
+        echo "  [already done] $line"
         return 0
     fi
-    echo "+ $*"
+    echo "+ $line"
     local t0 t1
     t0=$(date +%s%N)
     "$@"
     t1=$(date +%s%N)
-    printf '%s\t%d.%03d\t%s\n' "$(date -u +%Y-%m-%dT%H:%M:%SZ)" $(((t1 - t0) / 1000000000)) $((((t1 - t0) / 1000000) % 1000)) "$*" >>"$LOG"
+    printf '%s\t%d.%03d\t%s\t%s\n' "$(date -u +%Y-%m-%dT%H:%M:%SZ)" $(((t1 - t0) / 1000000000)) $((((t1 - t0) / 1000000) % 1000)) \
+        "$(cut -d' ' -f1 /proc/loadavg 2>/dev/null || echo nan)" "$line" >>"$LOG"
 }
 
 # finish_experiment: write out/timing.json (wall time of this invocation)

@@ -46,35 +46,46 @@ def md_table(headers: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
-def command_log(out: str | Path) -> list[tuple[float, str]]:
-    """[(seconds, command line)] of every step logged in OUT/commands.tsv."""
+def command_log(out: str | Path) -> list[tuple[float, float, str]]:
+    """[(seconds, load average at its end, command line)] of every step logged in OUT/commands.tsv."""
     path = Path(out) / "commands.tsv"
     if not path.is_file():
         return []
     rows = []
     for line in path.read_text().splitlines():
-        parts = line.split("\t", 2)
-        if len(parts) == 3:
-            rows.append((num(parts[1]), parts[2]))
+        parts = line.split("\t", 3)
+        if len(parts) == 4:
+            rows.append((num(parts[1]), num(parts[2]), parts[3]))
+        elif len(parts) == 3:  # older logs without the load column
+            rows.append((num(parts[1]), math.nan, parts[2]))
     return rows
+
+
+def command_name(cmd: str) -> str:
+    """'build-map' for 'mapqual build-map ...', 'waypoints.py' for '/x/python waypoints.py ...'."""
+    words = cmd.split()
+    for i, w in enumerate(words[:-1]):
+        if Path(w).name == "mapqual":
+            return words[i + 1]
+    if len(words) > 1 and Path(words[0]).name.startswith("python"):
+        return Path(words[1]).name
+    return Path(words[0]).name if words else "?"
 
 
 def timing_section(out: str | Path, extra_note: str = "") -> str:
     """Markdown: the cost of the experiment from its command log and out/timing.json."""
     out = Path(out)
     log = command_log(out)
-    total = sum(s for s, _ in log)
+    total = sum(s for s, _, _ in log)
+    loads = [ld for _, ld, _ in log if not math.isnan(ld)]
     per: dict[str, list[float]] = {}
-    for s, cmd in log:
-        words = cmd.split()
-        name = next((words[i + 1] for i, w in enumerate(words[:-1]) if w.endswith("mapqual")), words[0] if words else "?")
-        per.setdefault(name, []).append(s)
-    t = read_json(out / "timing.json") if (out / "timing.json").is_file() else {}
+    for s, _, cmd in log:
+        per.setdefault(command_name(cmd), []).append(s)
+    load = f"; 1-min load average on the {read_json(out / 'timing.json').get('cores', '?') if (out / 'timing.json').is_file() else '?'} cores " \
+           f"during the steps: mean {sum(loads) / len(loads):.1f}, max {max(loads):.1f}" if loads else ""
     lines = [
         f"Sum of the logged command times (the cost of a fresh run): **{total / 60:.1f} min** "
-        f"({len(log)} commands); this invocation took {num(t.get('invocation_seconds')) / 60:.1f} min "
-        f"on {t.get('cores', '?')} cores, load average at the start {t.get('load_start', '?')}, at the end "
-        f"{t.get('load_average', '?')} (the machine was shared with other jobs).",
+        f"({len(log)} commands{load}; the machine was shared with other jobs).",
         "",
         md_table(["command", "calls", "seconds"], [[k, len(v), f"{sum(v):.0f}"] for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1]))]),
     ]
@@ -86,7 +97,7 @@ def timing_section(out: str | Path, extra_note: str = "") -> str:
 def commands_section(out: str | Path, limit: int = 12) -> str:
     """Markdown code block with the (first) command lines the experiment ran."""
     log = command_log(out)
-    shown = [cmd for _, cmd in log[:limit]]
+    shown = [cmd for _, _, cmd in log[:limit]]
     more = f"\n# ... {len(log) - limit} more (see out/commands.tsv)" if len(log) > limit else ""
     return "```bash\n" + "\n".join(shown) + more + "\n```"
 

@@ -112,6 +112,34 @@ def main() -> int:
         if got:
             figures.append(f"![{caption}]({got})\n\n*{caption}*")
 
+    # ablation: ground voxel layer inside the cuboids (z tiling from 0) vs from 0.1 m
+    ablation_rows = []
+    gfolder = out / "ground_layer" / "tests"
+    if (gfolder / "tests.csv").is_file():
+        ground = {(t["experiment"], t["statistic"], t["set"]): t for t in read_csv(gfolder / "tests.csv")}
+        gpop = {i["experiment"]: i for i in read_json(gfolder / "report.json")["provenance"].get("experiments", [])}
+        apop = {i["experiment"]: i for i in report["provenance"].get("experiments", [])}
+        for e in sorted(gpop):
+            for label, tests_of, pop in (("from 0.1 m (main)", lambda s_, e=e: by_exp.get(e, {}).get((s_, "occ")), apop.get(e, {})),
+                                         ("from 0 (ground layer in)", lambda s_, e=e: ground.get((e, s_, "occ")), gpop[e])):
+                cells = []
+                for s_ in STATS:
+                    t = tests_of(s_)
+                    cells.append("—" if t is None else (("**" if t["significant"] == "True" else "") + f"{num(t['p_value']):.1e}"
+                                                        + ("**" if t["significant"] == "True" else "")))
+                ablation_rows.append([e, label, pop.get("kept_occ", "—")] + cells)
+
+    # where the non-significant U_occ tests are (the thesis saw no trend by asset or noise level)
+    fails: dict = {}
+    for e, tt in by_exp.items():
+        for s_ in STATS:
+            t = tt.get((s_, "occ"))
+            if t is not None and t["significant"] != "True":
+                key = (e.split("_")[0], experiment_type(e))
+                fails[key] = fails.get(key, 0) + 1
+    n_fail = sum(fails.values())
+    fail_text = (", ".join(f"{w} {x}: {c}" for (w, x), c in sorted(fails.items())) if fails else "none")
+
     mean_abs = sum(diffs) / len(diffs)
     text = f"""# Viewpoint statistics as quality indicators — thesis Table 5.3
 
@@ -129,7 +157,7 @@ Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of
 | test | one-sided Mann–Whitney U, split at the median of the statistic, p < 0.05 | the same |
 
 The cuboid tiling starts 0.1 m above the ground (`--z-offset 0.1` in eval-metrics and stats),
-so the ground voxel layer is in no cuboid; see the notes below.
+so the ground voxel layer is in no cuboid; see the ablation below.
 
 ## Table 5.3 side by side: ratio of experiments with p < 0.05 (significant/defined)
 
@@ -141,11 +169,22 @@ Mean absolute difference to the thesis over the 8 cells (WAYPOINTS runs): {mean_
 
 {md_table(["experiment"] + [f"{LABEL[s]} occ" for s in STATS] + [f"{LABEL[s]} empty" for s in STATS], exp_rows)}
 
+Non-significant U_occ tests (p ≥ 0.05), {n_fail} of {4 * len(by_exp)}, by world and experiment: {fail_text}.
+The thesis found no trend in its non-significant tests across asset types and noise levels.
+
 Direction in U_occ (all runs): number of runs where the median AHD of the cuboids on the
 "better" side of the split (many / diverse / close observations) is lower (as hypothesised)
 or higher than on the other side.
 
 {md_table(["statistic", "as hypothesised", "opposite"], direction_rows)}
+
+## Ablation: the ground voxel layer inside the cuboids
+
+The same WAYPOINTS recordings (noise 0) evaluated with the cuboid tiling from z = 0, so the
+first layer holds the ground voxels [0, 0.1) m and every ground cuboid is in U_occ. U_occ
+p-values (bold: p < 0.05) and the number of observed U_occ cuboids:
+
+{md_table(["experiment", "cuboid tiling", "U_occ cuboids"] + [f"{LABEL[s]} occ" for s in STATS], ablation_rows) if ablation_rows else '(not run)'}
 
 ## Cuboid populations (cf. thesis Table 5.2; our worlds have a quarter of the area)
 

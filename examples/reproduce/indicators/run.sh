@@ -5,7 +5,8 @@
 # levels 0/1/2 plus RANDOM, FRONT and LAT), then one-sided Mann-Whitney U tests per run and
 # statistic (U_occ judged by AHD, U_empty by L1, split at the statistic's median), and the
 # ratio of runs with p < 0.05, once on the WAYPOINTS runs (the thesis' 18-run set-up,
-# reduced) and once on all runs. make_results.py compares the ratios with Table 5.3.
+# reduced) and once on all runs; plus an ablation with the ground voxel layer inside the
+# cuboids. make_results.py compares the ratios with Table 5.3.
 # FRESH=1 starts over, the shared runs included (RUNS_FRESH=0 keeps them).
 source "$(dirname "$0")/../common.sh"
 start_experiment "$(dirname "$0")"
@@ -17,6 +18,25 @@ step out/waypoints/ratios.csv \
     mapqual test-indicators --pairs $RUNS/pairs_waypoints.txt --occ-metric ahd@0.8 --empty-metric l1 --alpha 0.05 -o out/waypoints
 step out/all/ratios.csv \
     mapqual test-indicators --pairs $RUNS/pairs.txt --occ-metric ahd@0.8 --empty-metric l1 --alpha 0.05 -o out/all
+
+# ablation: the same WAYPOINTS recordings (noise 0) with the cuboid tiling from z = 0, so the
+# ground voxel layer [0, 0.1) m is inside the first cuboid layer and every ground cuboid is U_occ
+GROUND_PAIRS=out/ground_layer/pairs.txt
+mkdir -p out/ground_layer
+: >$GROUND_PAIRS.part
+for asset in rect trees; do
+    g=out/ground_layer/${asset}_waypoints_n0
+    step $g/metrics/cuboids.csv \
+        mapqual eval-metrics --map $RUNS/runs/${asset}_waypoints_n0/map.npz --reference $RUNS/references/$asset.npz --cuboid 1.0 \
+            --z-offset 0 --metrics ahd,l1 --occ-threshold 0.8 --no-plots -o $g/metrics
+    step $g/${asset}_waypoints_n0.npz \
+        mapqual stats $RUNS/bags/${asset}_waypoints.mcap --cuboid 1.0 --z-offset 0 --max-range 20 --pose-noise-level 0 --seed 1 \
+            --no-plots -o $g/${asset}_waypoints_n0.npz
+    echo "${asset}_waypoints_n0/${asset}_waypoints_n0.npz ${asset}_waypoints_n0/metrics $asset" >>$GROUND_PAIRS.part
+done
+mv $GROUND_PAIRS.part $GROUND_PAIRS
+step out/ground_layer/tests/ratios.csv \
+    mapqual test-indicators --pairs $GROUND_PAIRS --occ-metric ahd@0.8 --empty-metric l1 --alpha 0.05 --no-plots -o out/ground_layer/tests
 
 finish_experiment
 "$PYTHON" make_results.py

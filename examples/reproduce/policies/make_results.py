@@ -38,29 +38,38 @@ def main() -> int:
         curves.setdefault(r["task"], []).append((num(r["discovered"]), num(r["Q"])))
     types = sorted({r["type"] for r in runs}, key=lambda t: (DIFFICULTY.index(t) if t in DIFFICULTY else 99, t))
 
-    # Q at equal discovered space: per world type, the discovered range every run covers
+    # Q at equal discovered space, per world type and discovered ratio d (0.01 grid):
+    # S(d) = mean Q of the statistics policies that reached d, B(d) = the same for the baselines
     equal_rows, gaps, verdict_rows = [], {}, []
     for t in types:
         rs = [r for r in runs if r["type"] == t]
-        first = {r["task"]: min(d for d, q in curves[r["task"]] if not math.isnan(q)) for r in rs}
-        last = {r["task"]: num(r["final_discovered"]) for r in rs}
-        lo, hi = max(first.values()), min(last.values())
-        per_policy = {}
-        for p in ORDER:
-            vals = []
-            for r in rs:
-                if r["policy"] != p:
-                    continue
-                pts = [q for d, q in curves[r["task"]] if lo - 1e-9 <= d <= hi + 1e-9 and not math.isnan(q)]
-                vals.append(mean(pts))
-            per_policy[p] = mean(vals)
-        stat_mean = mean(per_policy[p] for p in STAT_POLICIES)
-        base_mean = mean(per_policy[p] for p in BASELINES)
-        best_base = max((per_policy[p] for p in BASELINES if not math.isnan(per_policy[p])), default=math.nan)
-        n_above = sum(per_policy[p] > best_base for p in STAT_POLICIES if not math.isnan(per_policy[p]))
-        gaps[t] = stat_mean - base_mean
-        equal_rows.append([t, f"{lo:.2f}–{hi:.2f}"] + [fmt(per_policy[p], 4) for p in ORDER] + [fmt(stat_mean - base_mean, 4)])
-        verdict_rows.append([t, fmt(stat_mean, 4), fmt(base_mean, 4), f"{n_above}/4", "yes" if stat_mean > base_mean else "no"])
+        at: dict = {}  # d -> policy -> [Q]
+        for r in rs:
+            for d, q in curves[r["task"]]:
+                if not math.isnan(q):
+                    at.setdefault(round(d, 2), {}).setdefault(r["policy"], []).append(q)
+        diffs, wins, per_policy = [], 0, {p: [] for p in ORDER}
+        for d in sorted(at):
+            sq = [mean(at[d][p]) for p in STAT_POLICIES if p in at[d]]
+            bq = [mean(at[d][p]) for p in BASELINES if p in at[d]]
+            if sq and bq:
+                diffs.append(mean(sq) - mean(bq))
+                wins += mean(sq) > mean(bq)
+                for p in ORDER:
+                    if p in at[d]:
+                        per_policy[p].append(mean(at[d][p]))
+        both = [d for d in sorted(at) if any(p in at[d] for p in STAT_POLICIES) and any(p in at[d] for p in BASELINES)]
+        gaps[t] = mean(diffs)
+        # the stricter comparison: only the d that every run of the world reached
+        lo = max(min(d for d, q in curves[r["task"]] if not math.isnan(q)) for r in rs)
+        hi = min(num(r["final_discovered"]) for r in rs)
+        strict = [mean([mean(at[d][p]) for p in STAT_POLICIES if p in at[d]]) - mean([mean(at[d][p]) for p in BASELINES if p in at[d]])
+                  for d in sorted(at) if lo - 1e-9 <= d <= hi + 1e-9 and all(p in at[d] for p in {r["policy"] for r in rs})]
+        rng = f"{both[0]:.2f}–{both[-1]:.2f}" if both else "—"
+        equal_rows.append([t, rng, len(diffs)] + [fmt(mean(per_policy[p]), 4) for p in ORDER])
+        verdict_rows.append([t, rng, f"{gaps[t]:+.4f}" if diffs else "—", f"{wins}/{len(diffs)}",
+                             "yes" if diffs and gaps[t] > 0 else "no",
+                             f"{lo:.2f}–{hi:.2f}: {mean(strict):+.4f}" if strict else f"{lo:.2f}–{hi:.2f}: —"])
 
     table = read_csv(study / "policy_table.csv")
     pol_rows = []
@@ -102,18 +111,21 @@ Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
 
 ## Q at equal discovered space
 
-Mean Q of each policy over the discovered range that every run of the world reached
-(statistics policies first, then the baselines; last column: mean of the four statistics
-policies minus mean of the three baselines):
+At every discovered ratio d (steps of 0.01) that at least one statistics policy and one
+baseline reached, S(d) is the mean Q of the statistics policies there and B(d) that of the
+baselines. Mean Q of each policy over those d (a policy counts only where it has a value):
 
-{md_table(["world", "range"] + ORDER + ["stats − baselines"], equal_rows)}
+{md_table(["world", "d range", "points"] + ORDER, equal_rows)}
 
 ## The thesis' claims, checked on these numbers
 
-{md_table(["world", "mean Q, statistics policies", "mean Q, baselines", "statistics policies above the best baseline", "statistics policies higher"], verdict_rows)}
+{md_table(["world", "d range", "mean S(d) − B(d)", "d where S > B", "statistics policies higher", "only the d every run reached: range, mean S − B"], verdict_rows)}
 
-1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (mean over the four statistics policies vs mean over the baselines, in every world).
-2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (gap {', '.join(f'{t} {gaps[t]:+.4f}' for t in types)}).
+1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (mean S(d) − B(d) > 0 in every world).
+2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (mean S(d) − B(d): {', '.join(f'{t} {gaps[t]:+.4f}' for t in types)}, in the thesis' order of difficulty).
+
+The differences are in the third decimal: Q averages over every cuboid of the world box,
+most of them empty and far from any goal, so a few goals move it little.
 
 ## Per policy (compare-policies' table)
 

@@ -118,6 +118,9 @@ def main() -> int:
     occ_wp = next((r for r in r2_rows(wp) if r["set"] == "occ"), None)
     headline = (f"U_occ R² train {fmt(occ_wp['r2_train'])} / test {fmt(occ_wp['r2_test'])} here vs "
                 f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f} in the thesis") if occ_wp else "no U_occ model"
+    smallest = min(r2_rows(world), key=lambda r: num(r["n_test"]), default=None)
+    small_note = (f"The smallest test set here is {smallest['group']} U_{smallest['set']} with {smallest['n_test']} cuboids "
+                  f"(test R² {fmt(smallest['r2_test'])}).") if smallest else ""
     report = read_json(wp / "report.json")
     hp = report["reports"][0].get("hyperparameters", {}) if report.get("reports") else {}
 
@@ -169,7 +172,10 @@ All runs (WAYPOINTS + RANDOM + FRONT + LAT):
   hyper-parameters, R², permutation importance, Spearman matrix, confusion matrix) on far
   fewer examples (see the train/test counts) from smaller worlds.
 - Test R² on a few hundred cuboids varies strongly with the split (`--seed`); a single
-  split is shown, as in the thesis.
+  split is shown, as in the thesis. {small_note}
+- The three noise levels of one WAYPOINTS tour map the same cuboids from the same
+  viewpoints, so near-duplicate examples fall on both sides of the random 90/10 split and
+  the test R² is optimistic; the thesis' 18 runs (6 tours × 3 noise levels) share this design.
 - Not reproduced: the thesis' grid search (its best parameters are used directly).
 
 ## Cost

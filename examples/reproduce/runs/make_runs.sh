@@ -8,7 +8,8 @@
 #              asset nearest the centre), mapped without noise;
 # per map: build-map -> eval-metrics (AHD for U_occ, L1 for U_empty) -> stats.
 # The cuboid tiling starts at z = 0.1 m (--z-offset) in eval-metrics and stats alike, so
-# the ground voxel layer is not a cuboid (see README: with it, ground cuboids dominate U_occ).
+# the ground voxel layer is in no cuboid (with it, every ground cuboid joins U_occ: about half
+# of U_occ here; indicators/ runs that ablation).
 #
 # Writes out/pairs.txt (all runs) and out/pairs_waypoints.txt ("STATS METRICS WORLD" lines)
 # for `mapqual test-indicators --pairs` / `mapqual train-predictor --pairs`.
