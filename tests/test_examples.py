@@ -105,11 +105,19 @@ def test_python_compiles(path, tmp_path):
     py_compile.compile(str(path), cfile=str(tmp_path / "x.pyc"), doraise=True)
 
 
+def markdown_code(text: str) -> str:
+    """The fenced code blocks and the inline code spans of a markdown text, one per line."""
+    blocks = re.findall(r"^```[^\n]*\n(.*?)^```", text, flags=re.S | re.M)
+    spans = re.findall(r"`([^`\n]+)`", re.sub(r"^```.*?^```", "", text, flags=re.S | re.M))
+    return "\n".join(blocks + spans)
+
+
 def _all_invocations():
     out = []
     for p in SHELL_SCRIPTS + [EXAMPLES / "README.md"]:
         if p.is_file():
-            for cmd, opts in mapqual_invocations(p.read_text()):
+            text = markdown_code(p.read_text()) if p.suffix == ".md" else p.read_text()
+            for cmd, opts in mapqual_invocations(text):
                 out.append((p.relative_to(EXAMPLES).as_posix(), cmd, opts))
     return out
 
@@ -142,6 +150,12 @@ def test_parser_sees_multiline_options_and_catches_unknown_ones():
     text = help_text("build-map")
     assert option_listed("--res", text) and not option_listed("--no-such-flag", text)
     assert not option_listed("--max", text)  # a prefix of --max-range is not an option
+
+
+def test_markdown_code_only_reads_code():
+    md = "Use mapqual installed here.\n\n```bash\nmapqual stats a --cuboid 1 -o s.npz\n```\nthen `mapqual eval-metrics --bogus` once\n"
+    inv = mapqual_invocations(markdown_code(md))
+    assert inv == [("stats", ["--cuboid", "-o"]), ("eval-metrics", ["--bogus"])]
 
 
 def _load(path: Path, name: str):
