@@ -2,10 +2,11 @@
 
 1. In a 60 x 60 m tree world (50 trees, Poisson cluster) at res 0.1 m, a map and a
    statistics grid are built from a few OS1-16 scans around a robot pose, so that about
-   300 NBV candidates lie within the 10 m search range. The planner's decision time (one
-   core: numba threads = 1) is measured for every policy — target under 1 s — and put in
-   ratio to the time of simulating the scan it plans for (one OS1-16 sweep at the goal:
-   ray casting + range noise), and to that sweep plus its map and statistics update.
+   300 NBV candidates lie within the search range (11.5 m here; 10 m gives about 240 in
+   this world). The planner's decision time (one core: numba threads = 1) is measured
+   for every policy — target under 1 s — and put in ratio to the time of simulating the
+   scan it plans for (one OS1-16 sweep at the goal: ray casting + range noise), and to
+   that sweep plus its map and statistics update.
 2. One `run_exploration` of 100 goals (the discovered-ratio rule switched off) with the
    nobs policy — target under 3 minutes here — with its time split into scanning and
    mapping, planning and Q.
@@ -25,6 +26,8 @@ def main() -> None:
     ap.add_argument("--goals", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--count", type=int, default=50)
+    ap.add_argument("--search-range", type=float, default=11.5,
+                    help="11.5 m gives about 300 candidates in the 50-tree world (10 m, the default, about 240)")
     args = ap.parse_args()
 
     import numba
@@ -52,8 +55,8 @@ def main() -> None:
     cand = world.random_free_positions(200, rng, 0.5, wall_margin=12.0)
     c = world.asset_centres()
     robot = cand[np.argmax(np.min(np.linalg.norm(cand[:, None] - c[None], axis=2), axis=1))]
-    ring = [robot] + [robot + r * np.array([np.cos(a), np.sin(a)]) for r in (4.0, 8.0)
-                      for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+    ring = [robot] + [robot + r * np.array([np.cos(a), np.sin(a)]) for r in (3.0, 6.0, 9.0)
+                      for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
     ring = [p for p in ring if world.is_free(p, 0.5)[0]]
     noise = RangeNoise()
     for p in ring:
@@ -69,7 +72,8 @@ def main() -> None:
     print(f"{'policy':18s} {'candidates':>10s} {'wall s':>8s} {'cpu s':>8s}")
     results = {}
     for policy in ("nobs", "rmin", "nomega", "sigma", "random-frontier", "closest-frontier", "random-free"):
-        cfg = PlannerConfig(policy=policy, bbox=box, sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6))
+        cfg = PlannerConfig(policy=policy, bbox=box, search_range=args.search_range,
+                            sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6))
         planner = NBVPlanner(cfg)
         planner.plan(grid, stats.grid, pose)  # warm-up (JIT cache load)
         times, cpu = [], []
@@ -97,8 +101,10 @@ def main() -> None:
         ViewpointStats(cuboid=1.0, max_range=20.0, extent=box).update(s)
         sims.append(t1 - t)
         upd.append(time.perf_counter() - t)
+    n_pts = len(s)
     d = results["nobs"][0]
-    print(f"\nOS1-16 sweep at the goal: simulate {np.median(sims):.3f} s, simulate + map + stats {np.median(upd):.3f} s")
+    print(f"\nOS1-16 sweep at the goal ({n_pts} points): simulate {np.median(sims):.4f} s, "
+          f"simulate + map + stats {np.median(upd):.4f} s")
     print(f"ratio decision / simulated scan            = {d / np.median(sims):.1f}")
     print(f"ratio decision / (scan + map + stats)      = {d / np.median(upd):.1f}")
     print(f"ratio decision / sensor period (0.1 s)     = {d / 0.1:.1f}")
