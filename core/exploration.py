@@ -128,6 +128,7 @@ class MapView:
         self.values = np.full(tuple(int(s) for s in shape), np.nan, np.float32)
 
     def refresh(self) -> VoxelGrid:
+        self.mapper.flush()  # queued scans first
         self.mapper.store.fill_dense(self.key_lo, self.values)
         return VoxelGrid(self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id)
 
