@@ -26,6 +26,7 @@ L1 ``0.5·N``. KAP is 1 when ``N = f_c``. ``n_rec``, ``n_gt`` are always the tru
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 
@@ -95,7 +96,9 @@ def _prepare(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     if r.shape != g.shape:
         raise MetricsError(f"gt and rec cuboid arrays differ in shape: {g.shape} vs {r.shape}")
     r2 = np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32)
-    if r2.size and _count_invalid(r2):
+    with _threads_for(len(r2)):
+        invalid = _count_invalid(r2) if r2.size else 0
+    if invalid:
         raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
     return g2, r2, n
 
@@ -242,11 +245,32 @@ def _confusion(gv, rv, p, tp_out, nrec_out, ngt_out):
         ngt_out[c] = ng
 
 
+_PARALLEL_MIN = 4096  # cuboids; below this the cheap kernels run on one thread
+
+
+@contextlib.contextmanager
+def _threads_for(k: int):
+    """One thread for small batches of the cheap kernels: a parallel region costs a thread
+    wake-up (milliseconds on a busy machine) that a few microseconds per cuboid do not repay."""
+    import numba
+
+    if k >= _PARALLEL_MIN or numba.get_num_threads() == 1:
+        yield
+        return
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
 def _confusion_counts(g2, r2, p):
     k = len(g2)
     tp, nr, ng = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
     if k:
-        _confusion(g2, r2, float(p), tp, nr, ng)
+        with _threads_for(k):
+            _confusion(g2, r2, float(p), tp, nr, ng)
     return tp, nr, ng
 
 
@@ -262,7 +286,8 @@ def _surface(qv, q_thr, tv, t_thr, n, reg_vox2, capped: bool):
     nq = np.zeros(k, np.int64)
     nt = np.zeros(k, np.int64)
     if k:
-        _nearest_stats(qv, float(q_thr), tv, float(t_thr), n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
+        with _threads_for(k):
+            _nearest_stats(qv, float(q_thr), tv, float(t_thr), n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
     return counts, dsum, nq, nt
 
 
@@ -317,24 +342,21 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
 
 def _dkl_chunk(g2: np.ndarray, r2: np.ndarray, binary: bool) -> np.ndarray:
     m = SATURATION
-    p = np.clip(r2.astype(np.float64), m, 1.0 - m)
+    p = r2.astype(np.float64)
+    np.clip(p, m, 1.0 - m, out=p)
     q = 1.0 - p
-    lp = np.log(p)
-    lp *= p
-    lq = np.log(q)
-    lq *= q
-    lp += lq
-    ent = lp.sum(axis=1)  # Σ p log p + (1-p) log(1-p)
+    ent = np.einsum("ij,ij->i", p, np.log(p)) + np.einsum("ij,ij->i", q, np.log(q))  # Σ p log p + (1-p) log(1-p)
     if binary:
         # Σ p log g + (1-p) log(1-g) is linear in p for g ∈ {m, 1-m}: sums per class suffice
         g_hi = 1.0 - m  # saturated occupied g, and 1 - g_hi as the reference code computes it
         l_hi, l_1hi = math.log(g_hi), math.log(1.0 - g_hi)
         l_lo, l_1lo = math.log(m), math.log(1.0 - m)
-        occ = g2 > 0.5
-        s_occ = np.where(occ, p, 0.0).sum(axis=1)
-        q_occ = np.where(occ, q, 0.0).sum(axis=1)
+        n_occ = (g2 > 0.5).sum(axis=1)
+        n_all = g2.shape[1]
+        s_occ = np.einsum("ij,ij->i", p, g2.astype(np.float64))
         s_all = p.sum(axis=1)
-        q_all = q.sum(axis=1)
+        q_occ = n_occ - s_occ
+        q_all = n_all - s_all
         cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
     else:
         g = np.clip(g2.astype(np.float64), m, 1.0 - m)
@@ -343,13 +365,13 @@ def _dkl_chunk(g2: np.ndarray, r2: np.ndarray, binary: bool) -> np.ndarray:
 
 
 def _dkl_raw(g2: np.ndarray, r2: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """Σ_k KL per cuboid; chunks run on the numba thread count (numpy releases the GIL)."""
+    """Σ_k KL per cuboid; large batches run on the numba thread count (numpy releases the GIL)."""
     import numba
 
     binary = bool(np.all((g2 == 0) | (g2 == 1)))
     starts = range(0, len(g2), chunk)
     work = lambda s: _dkl_chunk(g2[s : s + chunk], r2[s : s + chunk], binary)  # noqa: E731
-    threads = min(numba.get_num_threads(), len(starts))
+    threads = min(numba.get_num_threads(), len(starts)) if len(g2) >= _PARALLEL_MIN else 1
     if threads <= 1:
         parts = [work(s) for s in starts]
     else:

@@ -134,9 +134,10 @@ def _transport_cost(u, v, k1, d1, t1, t2, t3, acc, n):
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc"})
 def _finite(x):
-    """All entries finite (x - x is 0 only for finite x); a branch-free reduction."""
+    """All entries finite (x - x is 0 only for finite x); a branch-free, vectorised
+    reduction (reassociation only: no finite-math assumption that would fold x - x)."""
     acc = 0.0
     for q in range(x.size):
         acc += x[q] - x[q]
