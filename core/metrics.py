@@ -167,6 +167,22 @@ def _nearest_stats(qv, q_thr, tv, t_thr, n, offsets, off_d2, n_scan, thr_d2, cou
     for c in prange(nb):
         q = qv[c]
         t = tv[c]
+        if n_scan == 1:  # d_r < res: a query voxel registers only on a target voxel itself
+            nq = 0
+            nt = 0
+            hit = 0
+            for a in range(N):
+                qa = q[a] > q_thr
+                ta = t[a] > t_thr
+                nq += qa
+                nt += ta
+                hit += qa and ta
+            for r in range(R):
+                counts[c, r] = hit if thr_d2[r] >= 0 else 0
+            dsum[c] = 0.0
+            nq_out[c] = nq
+            nt_out[c] = nt
+            continue
         nt = 0
         for a in range(N):
             if t[a] > t_thr:
@@ -201,10 +217,7 @@ def _nearest_stats(qv, q_thr, tv, t_thr, n, offsets, off_d2, n_scan, thr_d2, cou
                     if nt == 0:
                         continue
                     best = -1
-                    if n_scan == 1:
-                        if t[a] > t_thr:
-                            best = 0
-                    elif brute:
+                    if brute:
                         best = int(_brute_min(tx, ty, tz, float(x), float(y), float(z), 3.0 * nn))
                         if best > cap:
                             best = -1
