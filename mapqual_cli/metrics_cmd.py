@@ -169,7 +169,7 @@ def _tiling_options(f):
 @click.option("--uwd-reg-m", type=float, default=1.0, show_default=True, help="Marginal KL penalty of the unbalanced WD.")
 @click.option("--wd-accelerate", is_flag=True,
               help="Over-relaxed Sinkhorn: fewer iterations where the plain one converges slowly but steadily "
-                   "(measured 0-25 %% less time on a tree world); converged values, which differ from POT's "
+                   "(measured 0-25 % less time on a tree world); converged values, which differ from POT's "
                    "sinkhorn2 where POT stops unconverged after 1000 iterations.")
 @click.option("--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores].")
 @click.option("--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂].")
