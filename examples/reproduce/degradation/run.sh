@@ -14,7 +14,7 @@ source "$(dirname "$0")/../common.sh"
 start_experiment "$(dirname "$0")"
 
 ASSETS=${ASSETS:-"rect cross helicoid trees"}
-SAMPLES=${SAMPLES:-40}          # cuboids, split evenly between the world types
+SAMPLES=${SAMPLES:-80}          # cuboids, split evenly between the world types
 ITERATIONS=${ITERATIONS:-200}  # voxel edits per cuboid: states n = 0..ITERATIONS (thesis: 200)
 WORLD_SIZE=${WORLD_SIZE:-30}    # m (thesis: 60)
 WORLD_COUNT=${WORLD_COUNT:-15}  # assets per world (thesis: 50 or 100)

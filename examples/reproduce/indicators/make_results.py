@@ -141,6 +141,14 @@ def main() -> int:
     fail_text = (", ".join(f"{w} {x}: {c}" for (w, x), c in sorted(fails.items())) if fails else "none")
 
     mean_abs = sum(diffs) / len(diffs)
+    cfg = read_json(runs_out / "config.json")
+    types, seeds, levels = cfg["assets"].split(), cfg["world_seeds"].split(), cfg["noise_levels"].split()
+    worlds_txt = (f"{' and '.join(t.upper() for t in types)}, {len(seeds)} world(s) each (seeds {', '.join(seeds)}), "
+                  f"{cfg['world_size']:g} m × {cfg['world_size']:g} m, {cfg['world_count']} assets")
+    wp_txt = (f"{n_wp} WAYPOINTS runs ({len(types) * len(seeds)} worlds × noise levels {'/'.join(levels)}; one "
+              f"{cfg['tour_length']:g} m tour per seed driven at {cfg['speed']:g} m/s)")
+    extra_txt = (f"RANDOM ({cfg['random_stops']} stops), FRONT, LAT ({cfg['line_length']:g} m lines), noise 0, "
+                 f"in every world: {n_all} runs in all")
     text = f"""# Viewpoint statistics as quality indicators — thesis Table 5.3
 
 Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of
@@ -150,9 +158,9 @@ Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of
 
 | | this run | thesis |
 |---|---|---|
-| worlds | RECT and TREES, 30 m × 30 m, 15 assets, same asset positions | 3 RECT + 3 TREES, 60 m × 60 m |
-| experiments for Table 5.3 | {n_wp} WAYPOINTS runs (2 worlds × noise levels 0/1/2, one 16 m tour driven at 1 m/s) | 18 WAYPOINTS runs |
-| extra experiments | RANDOM (20 stops), FRONT, LAT (8 m lines), noise 0, in both worlds: {n_all} runs in all | — |
+| worlds | {worlds_txt} | 3 RECT + 3 TREES, 60 m × 60 m |
+| experiments for Table 5.3 | {wp_txt} | 18 WAYPOINTS runs |
+| extra experiments | {extra_txt} | — |
 | quality | AHD (p̂ = 0.8) in U_occ, L1 in U_empty; observed cuboids only | the same |
 | test | one-sided Mann–Whitney U, split at the median of the statistic, p < 0.05 | the same |
 
@@ -180,13 +188,13 @@ or higher than on the other side.
 
 ## Ablation: the ground voxel layer inside the cuboids
 
-The same WAYPOINTS recordings (noise 0) evaluated with the cuboid tiling from z = 0, so the
+The WAYPOINTS recordings of the first world of each type (noise 0) evaluated with the cuboid tiling from z = 0, so the
 first layer holds the ground voxels [0, 0.1) m and every ground cuboid is in U_occ. U_occ
 p-values (bold: p < 0.05) and the number of observed U_occ cuboids:
 
 {md_table(["experiment", "cuboid tiling", "U_occ cuboids"] + [f"{LABEL[s]} occ" for s in STATS], ablation_rows) if ablation_rows else '(not run)'}
 
-## Cuboid populations (cf. thesis Table 5.2; our worlds have a quarter of the area)
+## Cuboid populations (cf. thesis Table 5.2, 60 m × 60 m worlds)
 
 {md_table(["world", "U_occ ours", "U_occ thesis", "U_empty ours", "U_empty thesis", "runs"], pop_rows)}
 
@@ -197,12 +205,11 @@ p-values (bold: p < 0.05) and the number of observed U_occ cuboids:
 ## What was reproduced, what was not
 
 - Reproduced: the test design of Table 5.3 (per-run median split, one-sided Mann–Whitney U,
-  AHD/L1, ratio of runs with p < 0.05) on {n_wp} WAYPOINTS runs instead of 18, in one RECT
-  and one TREES world instead of three each, a quarter of the thesis' area, a 16 m tour.
+  AHD/L1, ratio of runs with p < 0.05) on {n_wp} WAYPOINTS runs instead of 18, in
+  {len(seeds)} world(s) per type instead of three, {cfg['world_size']:g} m worlds instead of 60 m, a {cfg['tour_length']:g} m tour.
 - With so few runs a ratio moves in steps of 1/{n_wp}; it is an estimate with a wide margin.
 - Not reproduced: the thesis' exact waypoints and Gazebo worlds.
-- Thesis scale: `WORLD_SIZE=60 WORLD_COUNT=50 TOUR_LENGTH=120 ./run.sh` with three world
-  seeds per asset type (edit ASSETS/seeds in ../runs/make_runs.sh).
+- Thesis scale: `WORLD_SIZE=60 WORLD_COUNT=50 WORLD_SEEDS="1 2 3" TOUR_LENGTH=120 ./run.sh`.
 
 ## Cost
 

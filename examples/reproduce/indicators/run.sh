@@ -24,15 +24,17 @@ step out/all/ratios.csv \
 GROUND_PAIRS=out/ground_layer/pairs.txt
 mkdir -p out/ground_layer
 : >$GROUND_PAIRS.part
-for asset in rect trees; do
-    g=out/ground_layer/${asset}_waypoints_n0
+FIRST_SEED=$(echo ${WORLD_SEEDS:-1 2} | cut -d" " -f1)
+for asset in ${ASSETS:-rect trees}; do   # the first world of each type of ../runs/make_runs.sh
+    w=${asset}_s$FIRST_SEED
+    g=out/ground_layer/${w}_waypoints_n0
     step $g/metrics/cuboids.csv \
-        mapqual eval-metrics --map $RUNS/runs/${asset}_waypoints_n0/map.npz --reference $RUNS/references/$asset.npz --cuboid 1.0 \
+        mapqual eval-metrics --map $RUNS/runs/${w}_waypoints_n0/map.npz --reference $RUNS/references/$w.npz --cuboid 1.0 \
             --z-offset 0 --metrics ahd,l1 --occ-threshold 0.8 --no-plots -o $g/metrics
-    step $g/${asset}_waypoints_n0.npz \
-        mapqual stats $RUNS/bags/${asset}_waypoints.mcap --cuboid 1.0 --z-offset 0 --max-range 20 --pose-noise-level 0 --seed 1 \
-            --no-plots -o $g/${asset}_waypoints_n0.npz
-    echo "${asset}_waypoints_n0/${asset}_waypoints_n0.npz ${asset}_waypoints_n0/metrics $asset" >>$GROUND_PAIRS.part
+    step $g/${w}_waypoints_n0.npz \
+        mapqual stats $RUNS/bags/${w}_waypoints.mcap --cuboid 1.0 --z-offset 0 --max-range 20 --pose-noise-level 0 --seed 1 \
+            --no-plots -o $g/${w}_waypoints_n0.npz
+    echo "${w}_waypoints_n0/${w}_waypoints_n0.npz ${w}_waypoints_n0/metrics $asset" >>$GROUND_PAIRS.part
 done
 mv $GROUND_PAIRS.part $GROUND_PAIRS
 step out/ground_layer/tests/ratios.csv \

@@ -73,14 +73,35 @@ def main() -> int:
 
     table = read_csv(study / "policy_table.csv")
     pol_rows = []
+    table = sorted(table, key=lambda r: (types.index(r["type"]) if r["type"] in types else 99,
+                                         ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))
     for r in table:
         if r["type"] == "all" and len(types) > 1:
             continue
         pol_rows.append([r["type"], r["policy"], r["runs"], fmt(r["Q@30"], 4), fmt(r["Q@50"], 4), fmt(r["Q@70"], 4), fmt(r["auc"], 4),
                          fmt(r["goals"], 1), fmt(r["path_length"], 0), fmt(r["final_discovered"], 2), fmt(r["decision_seconds"], 2)])
     stop_rows = [[r["type"], r["policy"], r["goals"], fmt(r["final_discovered"], 2), r["stop_reason"]] for r in
-                 sorted(runs, key=lambda r: (r["type"], ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))]
+                 sorted(runs, key=lambda r: (types.index(r["type"]), ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))]
 
+    # run-to-run spread: mean over d of (max - min) Q between the runs of one (world, policy)
+    spreads = []
+    for t in types:
+        for p in ORDER:
+            tasks = [r["task"] for r in runs if r["type"] == t and r["policy"] == p]
+            if len(tasks) < 2:
+                continue
+            by_d: dict = {}
+            for task in tasks:
+                for d, q in curves[task]:
+                    if not math.isnan(q):
+                        by_d.setdefault(round(d, 2), []).append(q)
+            spreads += [max(v) - min(v) for v in by_d.values() if len(v) == len(tasks)]
+    gap_abs = [abs(g) for g in gaps.values() if not math.isnan(g)]
+    spread_txt = (f"the min–max band between the runs of one policy is {mean(spreads):.4f} wide on average, larger than "
+                  f"{sum(g < mean(spreads) for g in gap_abs)} of the {len(gap_abs)} mean gaps S − B above: with so few runs "
+                  f"these gaps are not evidence either way." if spreads else
+                  "with one run per policy there is no band and no estimate of the run-to-run spread, so a small "
+                  "difference between policies is not evidence.")
     claim1 = all(g > 0 for g in gaps.values())
     ordered = [gaps[t] for t in types if t in DIFFICULTY]
     claim2 = len(ordered) >= 2 and all(b > a for a, b in zip(ordered, ordered[1:]))
@@ -102,7 +123,7 @@ Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
 
 | | this run | thesis |
 |---|---|---|
-| worlds | {', '.join(types)}: {len(types)} generated worlds, poisson-cluster, thesis size (see run.sh) | 4 worlds of one distribution in Fig. 6.2 (12 in the study) |
+| worlds | {', '.join(types)}: {len(types)} generated worlds, poisson-cluster, 60 m, 50 assets (see run.sh) | 4 worlds of one distribution in Fig. 6.2 (12 in the study) |
 | policies | {', '.join(params['policies'])} | the same seven |
 | noise levels × runs | {params['noise_levels']} × {params['runs']} | Fig. 6.2: perfect localisation × 3 runs |
 | stop | discovered ≥ {ex['discovered']} or {ex['max_goals']} goals | 70 % or 100 goals |
@@ -121,8 +142,8 @@ baselines. Mean Q of each policy over those d (a policy counts only where it has
 
 {md_table(["world", "d range", "mean S(d) − B(d)", "d where S > B", "statistics policies higher", "only the d every run reached: range, mean S − B"], verdict_rows)}
 
-1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (mean S(d) − B(d) > 0 in every world).
-2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (mean S(d) − B(d): {', '.join(f'{t} {gaps[t]:+.4f}' for t in types)}, in the thesis' order of difficulty).
+1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (criterion: mean S(d) − B(d) > 0 in every world).
+2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (criterion: mean S(d) − B(d) increases from each world to the next harder one; here {', '.join(f'{t} {gaps[t]:+.5f}' for t in types)}, in the thesis' order of difficulty).
 
 The differences are in the third decimal: Q averages over every cuboid of the world box,
 most of them empty and far from any goal, so a few goals move it little.
@@ -146,9 +167,9 @@ Why each run stopped:
 
 - Reproduced: TELEPORT explorations with the four viewpoint-statistics policies and the
   three baselines, Q (eq. 6.5) against the discovered ratio, mean and min–max band.
-- Reduced: {len(types)} worlds instead of 4 (12), {params['runs']} run(s) instead of 3, at most
-  {ex['max_goals']} goals instead of 100; with one run per policy there is no band and no
-  estimate of the run-to-run spread, so a small difference between policies is not evidence.
+- Reduced: {len(types)} world(s) (thesis Fig. 6.2: 4, its study: 12), {params['runs']} run(s) instead of 3, at most
+  {ex['max_goals']} goals instead of 100, so the slow statistics policies often stop before 70 %;
+  {spread_txt}
 - Not reproduced: the noise levels 1 and 2 (the thesis shows they do not change the trend).
 
 ## Cost

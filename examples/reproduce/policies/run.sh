@@ -2,21 +2,22 @@
 # Thesis §6.3 — next-best-view policies compared by map quality Q against discovered space (Fig. 6.2).
 #
 # TELEPORT explorations (scan, map, plan, teleport) in generated worlds of the thesis' size
-# (60 m × 60 m, 50 assets, poisson-cluster), the easiest (RECT) and the hardest (TREES) of
-# Fig. 6.2, with the four viewpoint-statistics policies and the three baselines, perfect
-# localisation, until 70 % of the ground plane is discovered or after MAX_GOALS goals.
+# (60 m × 60 m, 50 assets, poisson-cluster), one per asset type as in Fig. 6.2 (RECT, CROSS,
+# HELICOID, TREES: increasing difficulty), with the four viewpoint-statistics policies and
+# the three baselines, perfect localisation, RUNS runs each (different start poses), until
+# 70 % of the ground plane is discovered or after MAX_GOALS goals.
 # `mapqual compare-policies` writes the Q-vs-discovered bands (Fig. 6.2) and a per-policy
 # table (Q at 30/50/70 % discovered, area under the curve); make_results.py writes RESULTS.md.
 #
 # Scale (environment): thesis = 12 worlds x 3 noise levels x 3 runs x 7 policies, 100 goals:
-#   ASSETS="rect cross helicoid trees" RUNS=3 NOISE_LEVELS=0,1,2 MAX_GOALS=100 ./run.sh
+#   RUNS=3 NOISE_LEVELS=0,1,2 MAX_GOALS=100 ./run.sh   (x3 distributions for the 756 runs)
 source "$(dirname "$0")/../common.sh"
 start_experiment "$(dirname "$0")"
 
-ASSETS=${ASSETS:-"rect trees"}
+ASSETS=${ASSETS:-"rect cross helicoid trees"}
 WORLD_SIZE=${WORLD_SIZE:-60}
 WORLD_COUNT=${WORLD_COUNT:-50}
-RUNS=${RUNS:-1}
+RUNS=${RUNS:-2}
 NOISE_LEVELS=${NOISE_LEVELS:-0}
 MAX_GOALS=${MAX_GOALS:-20}
 WORKERS=${WORKERS:-2}

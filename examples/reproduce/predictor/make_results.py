@@ -80,8 +80,8 @@ def main() -> int:
     if ("trees", "occ") in imp:
         v = imp[("trees", "occ")]
         spread = min(v.values()) / max(v.values()) if max(v.values()) > 0 else 0.0
-        claims.append(f"- Fig. 5.5, U_occ TREES: \"all viewpoint statistics are important\" — least/most important "
-                      f"importance ratio here {spread:.2f} (1 = all equal).")
+        claims.append(f"- Fig. 5.5, U_occ TREES: \"all viewpoint statistics are important\" — here {ranking(v)}; "
+                      f"least/most important ratio {spread:.2f} (1 = all equal).")
     for w in ("rect", "trees"):
         if (w, "empty") in imp:
             top = max(imp[(w, "empty")], key=imp[(w, "empty")].get)
@@ -124,6 +124,10 @@ def main() -> int:
     report = read_json(wp / "report.json")
     hp = report["reports"][0].get("hyperparameters", {}) if report.get("reports") else {}
 
+    cfg = read_json(runs_out / "config.json")
+    n_wp_runs = sum(1 for ln in (runs_out / "pairs_waypoints.txt").read_text().splitlines() if ln.strip() and not ln.startswith("#"))
+    runs_txt = (f"WAYPOINTS in {' and '.join(t.upper() for t in cfg['assets'].split())} ({len(cfg['world_seeds'].split())} world(s) each, "
+                f"{cfg['world_size']:g} m) × noise {'/'.join(cfg['noise_levels'].split())}: {n_wp_runs} runs; `out/all` adds RANDOM, FRONT, LAT")
     text = f"""# Predicting map quality from viewpoint statistics — thesis Fig. 5.4–5.7
 
 Reproduced with `mapqual train-predictor` by `run.sh` on the simulated runs of
@@ -135,7 +139,7 @@ Reproduced with `mapqual train-predictor` by `run.sh` on the simulated runs of
 
 | | this run | thesis |
 |---|---|---|
-| runs | WAYPOINTS in RECT and TREES × noise 0/1/2 (6 runs; `out/all` adds RANDOM, FRONT, LAT) | 18 WAYPOINTS runs |
+| runs | {runs_txt} | 18 WAYPOINTS runs |
 | cuboids | the layer at the lidar's height (min corner z = 0.1 m, lidar at 0.6 m) | the z = 0 layer: D_occ {THESIS_DATASET['occ']}, D_empty {THESIS_DATASET['empty']} examples |
 | model | random forest {', '.join(f'{k}={v}' for k, v in hp.items())} | n_estimators=200, max_depth=None, max_features=3, min_samples_leaf=1, min_samples_split=2 |
 | split | 90/10 random, min–max normalisation fitted on the training set | the same |
