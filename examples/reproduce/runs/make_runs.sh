@@ -28,9 +28,10 @@ TOUR_LENGTH=${TOUR_LENGTH:-24}   # m of waypoint tour, driven at SPEED
 SPEED=${SPEED:-1.0}              # m/s (one sweep every 0.1 m at 10 Hz)
 RANDOM_STOPS=${RANDOM_STOPS:-30}
 LINE_LENGTH=${LINE_LENGTH:-8}    # m, front/lat
-# build-map threads: 1 is several times faster than "all cores" when the machine is
-# oversubscribed (measured here: 20 s vs 84 s per run at load 14 on 2 cores); set
-# MAP_THREADS=0 for build-map's default (all cores) on an idle machine.
+# build-map threads (the maps are the same either way): with the mapper of 2026-12-13 16:00,
+# 1 thread took 20 s and all (2) threads 84 s for one run at load 14 on 2 cores; with the
+# lock-free mapper (commit edb9b31) on an idle machine 2 threads map 1.4x faster than 1.
+# MAP_THREADS=0 gives build-map's default (all cores).
 MAP_THREADS=${MAP_THREADS:-1}
 
 # the parameters, for make_results.py of indicators/ and predictor/
