@@ -134,16 +134,6 @@ def _transport_cost(u, v, k1, d1, t1, t2, t3, acc, n):
     return total
 
 
-@njit(cache=True, fastmath={"reassoc"})
-def _finite(x):
-    """All entries finite (x - x is 0 only for finite x); a branch-free, vectorised
-    reduction (reassociation only: no finite-math assumption that would fold x - x)."""
-    acc = 0.0
-    for q in range(x.size):
-        acc += x[q] - x[q]
-    return acc == 0.0
-
-
 @njit(cache=True)
 def _bad(x):
     for q in range(x.size):
@@ -152,32 +142,68 @@ def _bad(x):
     return False
 
 
-@njit(cache=True)
-def _frac_pow(r, m16):
-    """r ** (m16/16) for m16 in {4, 8, 12}, by one or two square roots (cheap)."""
-    s = np.sqrt(r)
-    if m16 == 8:
-        return s
-    q = np.sqrt(s)
-    if m16 == 4:
-        return q
-    return s * q
+@njit(cache=True, fastmath={"contract", "reassoc"}, error_model="numpy")
+def _scale(num, kx, x, out, alpha):
+    """One Sinkhorn half-step ``out = num / kx`` (alpha = 0: POT's step), or over-relaxed.
+
+    Over-relaxed (alpha = ω − 1 > 0): with the plain ratio ``r = num / (kx·x)`` the new
+    scaling is ``x·r·g(r)`` where ``g(r) = ((1+α) r + 1−α) / (1+α + (1−α) r)`` is the (1,1)
+    Padé approximant of ``r^α`` at r = 1 — same fixed point, same linearisation (hence the
+    same asymptotic rate as the geometric ``x·r^ω``), bounded steps far from it, and one
+    division per entry like the plain step (no powers or roots).
+
+    Returns Σ (out − out), which is 0 only when every entry is finite (vectorised check;
+    reassociation alone cannot fold x − x). One branch per call, none per entry."""
+    f = 0.0
+    N = num.shape[0]
+    if alpha == 0.0:
+        for q in range(N):
+            t = num[q] / kx[q]
+            out[q] = t
+            f += t - t
+    else:
+        c1 = 1.0 + alpha
+        c0 = 1.0 - alpha
+        for q in range(N):
+            h = num[q]
+            d = kx[q] * x[q]
+            t = (h * (c1 * h + c0 * d)) / (kx[q] * (c1 * d + c0 * h))
+            out[q] = t
+            f += t - t
+    return f
+
+
+@njit(cache=True, fastmath={"contract", "reassoc"})
+def _marginal_error(v, ku, b):
+    err = 0.0
+    for q in range(v.shape[0]):
+        e = v[q] * ku[q] - b[q]
+        err += e * e
+    return np.sqrt(err)
 
 
 @njit(cache=True)
-def _omega_code(eta, omega_max):
-    """Young's optimal relaxation 2/(1+sqrt(1-eta)) for contraction rate eta, rounded down
-    to a quarter, as 16·(ω-1) ∈ {0, 4, 8, 12}."""
+def _relaxation(eta, omega_max):
+    """α = ω − 1 for Young's optimal relaxation ω = 2/(1+√(1−η)) at contraction rate η,
+    capped at ``omega_max``."""
     om = 2.0 / (1.0 + np.sqrt(max(1.0 - eta, 0.0)))
-    om = min(om, omega_max)
-    return 4 * max(0, min(3, int(np.floor((om - 1.0) * 4.0))))
+    return max(0.0, min(om, omega_max) - 1.0)
 
 
 @njit(cache=True)
-def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max):
+def _back_off(alpha):
+    """Less relaxation after an overshoot: halve α, down to the plain step."""
+    return 0.0 if alpha < 0.2 else 0.5 * alpha
+
+
+@njit(cache=True)
+def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0):
     """One cuboid from scalings (u_io, v_io), which receive the result; returns
     (cost, iterations, numerical error). Double-buffered: a failed step keeps the last
-    good iterate, as POT's revert."""
+    good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
+    so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
+    over-relaxed with α = ω − 1 as tuned on the previous state of a chain (no re-tuning).
+    Returns (cost, iterations, numerical error, α in use at the end).""" 
     N = a.shape[0]
     u = u_io.copy()
     v = v_io.copy()
@@ -191,83 +217,74 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
     su = u.copy()
     sv = v.copy()
     numerr = False
-    m16 = 0  # relaxation ω = 1 + m16/16 ∈ {1, 1.25, 1.5, 1.75} (0: plain Sinkhorn, POT's iteration)
+    alpha = 0.0  # relaxation ω = 1 + α (0: plain Sinkhorn, POT's iteration)
     tuned = False
+    if accelerate and alpha_init > 0.0:
+        alpha = alpha_init
+        tuned = True
     prev_err = -1.0
     _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
     done = 0
     for ii in range(max_iter):
         done = ii + 1
-        zeros = 0
-        for q in range(N):
-            zeros += ku[q] == 0.0
-            vn[q] = b[q] / ku[q]
-        if m16 > 0:
-            for q in range(N):
-                vn[q] *= _frac_pow(vn[q] / v[q], m16)
+        fv = _scale(b, ku, v, vn, alpha)
         _apply3(vn, kv, k1, k1, k1, t1, t2, acc, n)
-        for q in range(N):
-            un[q] = a[q] / kv[q]  # POT: 1 / ((K/a) v); one division instead of two
-        if m16 > 0:
-            for q in range(N):
-                un[q] *= _frac_pow(un[q] / u[q], m16)
-        if zeros or not (_finite(un) and _finite(vn)):
-            if m16 == 0:  # POT: keep the previous iterate and stop
+        fu = _scale(a, kv, u, un, alpha)  # POT: 1 / ((K/a) v); one division instead of two
+        if not (fu == 0.0 and fv == 0.0):
+            if alpha == 0.0:  # POT: keep the previous iterate and stop
                 numerr = True
                 break
             u[:] = su  # over-relaxation overshot: back to the last checkpoint
             v[:] = sv
-            m16 = 4 * (m16 // 8)
+            alpha = _back_off(alpha)
             _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
             continue
         u, un = un, u
         v, vn = vn, v
         _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
         if ii % 10 == 0:
-            err = 0.0
-            for q in range(N):
-                e = v[q] * ku[q] - b[q]
-                err += e * e
-            err = np.sqrt(err)
+            err = _marginal_error(v, ku, b)
             if err < stop_thr:
                 break
             if accelerate:
-                if prev_err >= 0.0 and err > prev_err and m16 > 0:
+                if prev_err >= 0.0 and err > prev_err and alpha > 0.0:
                     u[:] = su
                     v[:] = sv
-                    m16 = 4 * (m16 // 8)
+                    alpha = _back_off(alpha)
                     _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
                     err = prev_err
                 elif not tuned and ii >= _TUNE_AT and 0.0 < err < prev_err:
-                    m16 = _omega_code((err / prev_err) ** 0.1, omega_max)
+                    alpha = _relaxation((err / prev_err) ** 0.1, omega_max)
                     tuned = True
                 su[:] = u
                 sv[:] = v
                 prev_err = err
     u_io[:] = u
     v_io[:] = v
-    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr
+    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr, alpha
 
 
 @njit(cache=True, parallel=True)
 def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max):
     for c in prange(A.shape[0]):
         if active[c]:
-            values[c], iters[c], numerr[c] = _solve_one(
-                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+            values[c], iters[c], numerr[c], _ = _solve_one(
+                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, 0.0)
 
 
 @njit(cache=True, parallel=True)
 def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg):
-    """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings."""
+    """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings
+    (and, accelerated, from the relaxation the previous row ended with)."""
     for s in prange(seg.shape[0] - 1):
+        alpha = 0.0
         for c in range(seg[s], seg[s + 1]):
             if c > seg[s]:
                 U[c] = U[c - 1]
                 V[c] = V[c - 1]
             if active[c]:
-                values[c], iters[c], numerr[c] = _solve_one(
-                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max)
+                values[c], iters[c], numerr[c], alpha = _solve_one(
+                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha)
 
 
 @njit(cache=True, parallel=True)
@@ -389,9 +406,12 @@ def sinkhorn_cuboids(
 
     ``accelerate=False`` (default) is POT's iteration exactly. ``accelerate=True`` measures
     the contraction rate η of the plain iteration between the error checks at iterations
-    20 and 30 (after the fast initial transient) and then over-relaxes both scalings, ``u ← u_prev·(u_plain/u_prev)^ω`` with Young's
-    ``ω = 2/(1+√(1−η))`` (capped at ``omega_max``, rounded down to a quarter), backing off
-    to the last checkpoint with less relaxation whenever the marginal error grows. It
+    20 and 30 (after the fast initial transient) and then over-relaxes both scalings,
+    ``u ← u_prev·r·g(r)`` with ``r = u_plain/u_prev`` and ``g`` the (1,1) Padé form of
+    ``r^(ω−1)`` (one division per entry, same rate as ``u_prev·r^ω``), with Young's
+    ``ω = 2/(1+√(1−η))`` capped at ``omega_max``, backing off (halving ω − 1) to the last
+    checkpoint whenever the marginal error grows or a step is not finite. In a chain
+    the next state starts with the relaxation the previous one ended with. It
     stops on the same marginal error, so values agree with POT to ~1e-8 relative with
     several times fewer iterations; meant for warm-started sequences (degradation study).
 
