@@ -32,7 +32,7 @@ import numpy as np
 
 from mapqual.core.cuboids import observed_mask
 from mapqual.core.errors import MetricsError
-from mapqual.core.metric_kernels import _PARALLEL_MIN, _confusion_counts, _count_invalid, _surface, _threads_for
+from mapqual.core.metric_kernels import _confusion_counts, _count_invalid, _surface, _threads_for, dkl_sums
 from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
 
 DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
@@ -165,46 +165,9 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
     return _kappa_from(tp, n_rec, n_gt, n**3, _observed(observed, r2))
 
 
-def _dkl_chunk(g2: np.ndarray, r2: np.ndarray, binary: bool) -> np.ndarray:
-    m = SATURATION
-    p = r2.astype(np.float64)
-    np.clip(p, m, 1.0 - m, out=p)
-    q = 1.0 - p
-    ent = np.einsum("ij,ij->i", p, np.log(p)) + np.einsum("ij,ij->i", q, np.log(q))  # Σ p log p + (1-p) log(1-p)
-    if binary:
-        # Σ p log g + (1-p) log(1-g) is linear in p for g ∈ {m, 1-m}: sums per class suffice
-        g_hi = 1.0 - m  # saturated occupied g, and 1 - g_hi as the reference code computes it
-        l_hi, l_1hi = math.log(g_hi), math.log(1.0 - g_hi)
-        l_lo, l_1lo = math.log(m), math.log(1.0 - m)
-        n_occ = (g2 > 0.5).sum(axis=1)
-        n_all = g2.shape[1]
-        s_occ = np.einsum("ij,ij->i", p, g2.astype(np.float64))
-        s_all = p.sum(axis=1)
-        q_occ = n_occ - s_occ
-        q_all = n_all - s_all
-        cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
-    else:
-        g = np.clip(g2.astype(np.float64), m, 1.0 - m)
-        cross = (p * np.log(g) + q * np.log(1.0 - g)).sum(axis=1)
-    return ent - cross
-
-
-def _dkl_raw(g2: np.ndarray, r2: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """Σ_k KL per cuboid; large batches run on the numba thread count (numpy releases the GIL)."""
-    import numba
-
-    binary = bool(np.all((g2 == 0) | (g2 == 1)))
-    starts = range(0, len(g2), chunk)
-    work = lambda s: _dkl_chunk(g2[s : s + chunk], r2[s : s + chunk], binary)  # noqa: E731
-    threads = min(numba.get_num_threads(), len(starts)) if len(g2) >= _PARALLEL_MIN else 1
-    if threads <= 1:
-        parts = [work(s) for s in starts]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(threads) as pool:
-            parts = list(pool.map(work, starts))
-    return np.concatenate(parts) if parts else np.zeros(0)
+def _dkl_raw(g2: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Σ_k KL per cuboid (compiled, logs memoised by value: `metric_kernels.dkl_sums`)."""
+    return dkl_sums(g2, r2, SATURATION)
 
 
 def dkl_worst(gt) -> np.ndarray:

@@ -96,13 +96,28 @@ def _pass(x, out, p, acc, n):
 
 @njit(cache=True, fastmath={"contract", "reassoc"})
 def _pass10(x, out, p):
-    """`_pass` for n = 10 (1 m cuboids of 0.1 m voxels) with constant trip counts."""
-    for i in range(10):
+    """`_pass` for n = 10 (1 m cuboids of 0.1 m voxels): constant trip counts, five output
+    rows per sweep (each x value loaded once feeds five accumulators; vectorised over jk)."""
+    for i0 in range(0, 10, 5):
         for jk in range(100):
-            s = 0.0
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            s4 = 0.0
             for ip in range(10):
-                s += p[i, ip] * x[ip * 100 + jk]
-            out[jk * 10 + i] = s
+                xv = x[ip * 100 + jk]
+                s0 += p[i0, ip] * xv
+                s1 += p[i0 + 1, ip] * xv
+                s2 += p[i0 + 2, ip] * xv
+                s3 += p[i0 + 3, ip] * xv
+                s4 += p[i0 + 4, ip] * xv
+            o = jk * 10 + i0
+            out[o] = s0
+            out[o + 1] = s1
+            out[o + 2] = s2
+            out[o + 3] = s3
+            out[o + 4] = s4
 
 
 @njit(cache=True)
