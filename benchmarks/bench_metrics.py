@@ -176,6 +176,22 @@ def main() -> None:
         print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
               f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
               f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
+    # DKL's formula in vectorised numpy (SciPy's rel_entr twice), same cuboids: the in-run peer
+    from scipy.special import rel_entr
+
+    def numpy_dkl():
+        m = M.SATURATION
+        p = np.clip(rec.reshape(len(rec), -1).astype(np.float64), m, 1 - m)
+        g = np.clip(gt.reshape(len(gt), -1).astype(np.float64), m, 1 - m)
+        return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
+
+    numba.set_num_threads(1)
+    v_np, dt_np = timed(numpy_dkl, repeat=5)
+    v_mq, dt_mq = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("dkl",), observed=True)["dkl"], repeat=5)
+    numba.set_num_threads(threads)
+    print(f"DKL vs its formula in numpy/SciPy (rel_entr): {dt_np / len(rows) * 1e6:.2f} us/cuboid; mapqual "
+          f"{dt_mq / len(rows) * 1e6:.2f} on 1 thread, ratio {dt_np / dt_mq:.1f}x; max rel. diff "
+          f"{np.max(np.abs(v_mq - v_np) / np.maximum(np.abs(v_np), 1e-300)):.1e}")
     _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=3)
     print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid")
 

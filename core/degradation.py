@@ -254,9 +254,10 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     only: the undegraded state is solved exactly as POT (cold start, plain iteration), the
     others as one warm-started chain (`sinkhorn_cuboids(chain=..., accelerate=True)`: each
     state starts from the previous state's scalings; one segment, so the values do not
-    depend on the number of threads); a state on which the chain exhausts the 1000
-    iterations is solved again from a cold start with POT's plain iteration, so
-    non-converged values are POT's too. All states count as observed.
+    depend on the number of threads); a state on which the chain does not converge
+    (exhausts the 1000 iterations, or is abandoned once its error, extrapolated, cannot
+    reach the threshold in time) is solved again from a cold start with POT's plain
+    iteration, so non-converged values are POT's too. All states count as observed.
     """
     from mapqual.core.metrics import compute_metrics
     from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, transport_histograms
@@ -291,10 +292,13 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
             # ... then the chain, each state warm-started from the previous one
             m = len(rows) - 1
             warm = SinkhornState(np.repeat(first.u, m, 0), np.repeat(first.v, m, 0), np.zeros(m, np.int64))
-            val[1:], state = sinkhorn_cuboids(a[1:], b[1:], reg=reg, max_iter=WD_MAX_ITER, warm=warm, accelerate=True, chain=m)
-            # where the accelerated chain ran out of iterations (not converged) its iterate
-            # is not POT's: solve those states again as POT does
-            again = np.flatnonzero((state.iterations >= WD_MAX_ITER) | state.numerical_error) + 1
+            val[1:], state = sinkhorn_cuboids(
+                a[1:], b[1:], reg=reg, max_iter=WD_MAX_ITER, warm=warm, accelerate=True, chain=m, give_up=True,
+            )
+            # where the accelerated chain did not converge (ran out of iterations, or gave up
+            # on a state stagnating above the stop threshold) its iterate is not POT's:
+            # solve those states again as POT does
+            again = np.flatnonzero((state.iterations >= WD_MAX_ITER) | state.numerical_error | state.stalled) + 1
             if len(again):
                 val[again], _ = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
         out[f"wd_{kind}"] = val[owner].astype(np.float32)

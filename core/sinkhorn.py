@@ -35,6 +35,7 @@ from mapqual.core.errors import MetricsError
 
 MASS_EPS = 1e-6  # added to every histogram element (reference code, SPEC §6.6)
 _TUNE_AT = 30  # accelerate: plain iterations before the contraction rate is measured
+_GIVE_UP_AT = 150  # give_up: earliest iteration at which a stagnating solve is abandoned
 
 
 @dataclass
@@ -45,6 +46,7 @@ class SinkhornState:
     v: np.ndarray
     iterations: np.ndarray
     numerical_error: np.ndarray = field(default=None)  # (K,) bool: stopped on NaN/inf
+    stalled: np.ndarray = field(default=None)  # (K,) bool: given up, projected not to converge
 
     def __len__(self) -> int:
         return int(self.u.shape[0])
@@ -212,13 +214,19 @@ def _back_off(alpha):
 
 
 @njit(cache=True)
-def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0):
+def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False):
     """One cuboid from scalings (u_io, v_io), which receive the result; returns
     (cost, iterations, numerical error). Double-buffered: a failed step keeps the last
     good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
     so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
     over-relaxed with α = ω − 1 as tuned on the previous state of a chain (no re-tuning).
-    Returns (cost, iterations, numerical error, α in use at the end).""" 
+
+    Accelerated, the stop test runs after every iteration (it costs 1/60 of one) and the
+    relaxation is re-checked every 10. ``give_up`` (accelerate only): from iteration
+    ``_GIVE_UP_AT`` on, stop when the error's decrease over the last 100 iterations,
+    extrapolated, would not reach ``stop_thr`` within ``max_iter`` (some cuboids stagnate
+    at an error floor above 1e-9 whatever the method; their caller solves them again as POT).
+    Returns (cost, iterations, numerical error, α in use at the end, gave up)."""
     N = a.shape[0]
     u = u_io.copy()
     v = v_io.copy()
@@ -238,6 +246,9 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
         alpha = alpha_init
         tuned = True
     prev_err = -1.0
+    hist = np.empty(11)  # errors at the last 11 checkpoints (100 iterations apart, ends)
+    nh = 0
+    stalled = False
     _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
     done = 0
     for ii in range(max_iter):
@@ -274,21 +285,33 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
                 su[:] = u
                 sv[:] = v
                 prev_err = err
+                if give_up:
+                    hist[nh % 11] = err
+                    nh += 1
+                    if nh >= 11 and ii >= _GIVE_UP_AT:
+                        rate = err / hist[nh % 11]  # over the last 100 iterations
+                        if rate >= 1.0 or ii + 100.0 * np.log(err / stop_thr) / np.log(1.0 / rate) > max_iter:
+                            stalled = True
+                            break
+        elif accelerate and _marginal_error(v, ku, b) < stop_thr:
+            break
     u_io[:] = u
     v_io[:] = v
-    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr, alpha
+    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr, alpha, stalled
 
 
 @njit(cache=True, parallel=True)
-def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max):
+def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max,
+                    give_up, stalled):
     for c in prange(A.shape[0]):
         if active[c]:
-            values[c], iters[c], numerr[c], _ = _solve_one(
-                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, 0.0)
+            values[c], iters[c], numerr[c], _, stalled[c] = _solve_one(
+                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, 0.0, give_up)
 
 
 @njit(cache=True, parallel=True)
-def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg):
+def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg,
+                    give_up, stalled):
     """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings
     (and, accelerated, from the relaxation the previous row ended with)."""
     for s in prange(seg.shape[0] - 1):
@@ -298,8 +321,8 @@ def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
                 U[c] = U[c - 1]
                 V[c] = V[c - 1]
             if active[c]:
-                values[c], iters[c], numerr[c], alpha = _solve_one(
-                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha)
+                values[c], iters[c], numerr[c], alpha, stalled[c] = _solve_one(
+                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha, give_up)
 
 
 @njit(cache=True, parallel=True)
@@ -413,6 +436,7 @@ def sinkhorn_cuboids(
     accelerate: bool = False,
     omega_max: float = 1.75,
     chain: bool | int = False,
+    give_up: bool = False,
 ) -> tuple[np.ndarray, SinkhornState]:
     """Entropic OT cost per cuboid, as ``ot.sinkhorn2(a[i], b[i], cost_matrix(n), reg)``.
 
@@ -435,6 +459,11 @@ def sinkhorn_cuboids(
     scalings; the rows are cut into contiguous segments solved in parallel — ``True``
     means two segments, an int the segment length. Fixed segments keep the results
     independent of the number of threads.
+
+    ``give_up`` (with ``accelerate``): stop a solve early when its error, extrapolated
+    from the last 100 iterations, would not reach ``stop_thr`` within ``max_iter``; such
+    rows are marked in ``state.stalled`` (their value is the unconverged iterate's) for the
+    caller to solve again as POT does.
     """
     a, b, n = _check_batch(a, b)
     _check_params(reg, max_iter, stop_thr)
@@ -444,6 +473,7 @@ def sinkhorn_cuboids(
     values = np.full(k, np.nan)
     iters = np.zeros(k, dtype=np.int64)
     numerr = np.zeros(k, dtype=np.bool_)
+    stalled = np.zeros(k, dtype=np.bool_)
     k1, d1 = _axis_kernels(n, float(reg))
     if k and chain:
         length = -(-k // 2) if chain is True else int(chain)
@@ -453,15 +483,15 @@ def sinkhorn_cuboids(
         with _dynamic_schedule():
             _sinkhorn_chain(
                 a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
-                bool(accelerate), float(omega_max), seg,
+                bool(accelerate), float(omega_max), seg, bool(give_up and accelerate), stalled,
             )
     elif k:
         with _dynamic_schedule():
             _sinkhorn_batch(
                 a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
-                bool(accelerate), float(omega_max),
+                bool(accelerate), float(omega_max), bool(give_up and accelerate), stalled,
             )
-    return values, SinkhornState(u, v, iters, numerr)
+    return values, SinkhornState(u, v, iters, numerr, stalled)
 
 
 def sinkhorn_unbalanced_cuboids(

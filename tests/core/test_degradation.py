@@ -331,3 +331,34 @@ def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
     with pytest.raises(StudyError, match="a logodds grid"):
         save_grid_npz(VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="logodds"), tmp_path / "m.npz")
         load_reference_cuboids(tmp_path / "m.npz", cuboid=0.4)
+
+
+def test_stagnating_states_are_given_up_early_and_solved_as_pot():
+    """Sparse cuboids on which Sinkhorn stalls above 1e-9: the accelerated chain abandons
+    them long before 1000 iterations, and the study reports POT's own value for them."""
+    import warnings
+
+    ot = pytest.importorskip("ot")
+    from mapqual.core.sinkhorn import SinkhornState, cost_matrix, sinkhorn_cuboids, transport_histograms
+
+    rng = np.random.default_rng(0)
+    gt = np.zeros((10, 10, 10), np.float32)
+    gt.flat[rng.choice(1000, 6, replace=False)] = 1
+    states = degradation_states(gt, "flip", rng.permutation(1000), 12)
+    a = transport_histograms(states.reshape(13, -1), "occ")
+    b = np.repeat(transport_histograms(gt[None], "occ"), 13, 0)
+    _, first = sinkhorn_cuboids(a[:1], b[:1])
+    warm = SinkhornState(np.repeat(first.u, 12, 0), np.repeat(first.v, 12, 0), np.zeros(12, np.int64))
+    _, st = sinkhorn_cuboids(a[1:], b[1:], warm=warm, accelerate=True, chain=12, give_up=True)
+    assert st.stalled.any() and not st.stalled.all()
+    assert np.all(st.iterations[st.stalled] < 500)
+    vals = evaluate_states(gt, states, {"res": 0.1, "metrics": ("wd_occ",)})["wd_occ"]
+    M = cost_matrix(10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for s in range(13):
+            ref, log = ot.sinkhorn2(a[s], b[s], M, 1.0, log=True)
+            if s == 0 or st.stalled[s - 1]:  # solved exactly as POT (cold, plain)
+                assert vals[s] == pytest.approx(ref, rel=1e-6), s  # float32 column
+            elif log["niter"] < 999:  # POT converged: both meet the same tolerance
+                assert vals[s] == pytest.approx(ref, rel=1e-6), s
