@@ -168,6 +168,14 @@ def main() -> None:
     same = len(k) == len(leaves) and np.array_equal(k[a], leaves.keys[b]) and np.array_equal(v[a].view(np.uint32), leaves.values[b].view(np.uint32))
     print(f"maps identical (keys and log-odds bits, {len(k):,} voxels, {n_peer} scans): {same}")
 
+    # warm-up: load the compiled export/IO kernels (numba cache) once, so the timings below
+    # measure the work and not the first call's loading
+    lo = m.key_bbox()[0]
+    m.to_grid(key_min=lo, key_max=lo + 1)
+    with tempfile.TemporaryDirectory() as td0:
+        tiny = (np.array([[32768, 32768, 32768]], np.int64), np.zeros(1, np.float32))
+        octomap_io.write_ot(Path(td0) / "w.ot", tiny, res=args.res)
+        octomap_io.read_octree_leaves(Path(td0) / "w.ot")
     g, t_dense, _ = timed(m.to_grid)
     _, t_dense_peer, _ = timed(lambda: octomap_io.parse_octree_bytes(bytes(tree.write()), "pyoctomap").to_grid())
     print(f"dense grid export {g.shape} ({g.values.nbytes / 2**20:.0f} MiB): native {t_dense:.2f} s; "
