@@ -10,7 +10,7 @@ SciPy KD-trees for COV/ACC/AHD, numpy for KAP/DKL), and the thesis' own per-cubo
 (Table 4.7: DKL 12 µs, WD 137 ms, COV 230 µs, ACC 11 µs, AHD 241 µs, KAP 5 µs ⇒ ≈ 69
 CPU-hours for the whole study).
 
-    python benchmarks/bench_degrade.py [--per-world 4] [--workers 2] [--peer-states 6] [--ground-offset 0]
+    python benchmarks/bench_degrade.py [--per-world 8] [--workers 2] [--peer-states 6] [--ground-offset 0]
 
 CPU seconds are the basis of the projection because a shared machine's load distorts
 wall time; the projected wall time assumes the workers scale (they are independent
@@ -103,7 +103,7 @@ def peer_state_seconds(gt: np.ndarray, states: np.ndarray, res: float = 0.1) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--per-world", type=int, default=4, help="cuboids per world type in the timed subset")
+    ap.add_argument("--per-world", type=int, default=8, help="cuboids per world type in the timed subset")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--peer-states", type=int, default=6, help="states evaluated by the POT/SciPy peer")
     ap.add_argument("--ground-offset", type=float, default=0.0, help="cuboid z tiling start (0.1 leaves the ground plane out)")

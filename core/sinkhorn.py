@@ -226,7 +226,10 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
     ``_GIVE_UP_AT`` on, stop when the error's decrease over the last 100 iterations,
     extrapolated, would not reach ``stop_thr`` within ``max_iter`` (some cuboids stagnate
     at an error floor above 1e-9 whatever the method; their caller solves them again as POT).
-    Returns (cost, iterations, numerical error, α in use at the end, gave up)."""
+    Returns (cost, iterations, numerical error, α as tuned, gave up): the tuned α, not the
+    one left after back-offs, is what the next state of a chain starts with (an overshoot
+    on one state says little about the next; carrying the halved α made chains ~25 %
+    slower)."""
     N = a.shape[0]
     u = u_io.copy()
     v = v_io.copy()
@@ -242,8 +245,10 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
     numerr = False
     alpha = 0.0  # relaxation ω = 1 + α (0: plain Sinkhorn, POT's iteration)
     tuned = False
+    alpha_tuned = 0.0
     if accelerate and alpha_init > 0.0:
         alpha = alpha_init
+        alpha_tuned = alpha_init
         tuned = True
     prev_err = -1.0
     hist = np.empty(11)  # errors at the last 11 checkpoints (100 iterations apart, ends)
@@ -281,6 +286,7 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
                     err = prev_err
                 elif not tuned and ii >= _TUNE_AT and 0.0 < err < prev_err:
                     alpha = _relaxation((err / prev_err) ** 0.1, omega_max)
+                    alpha_tuned = alpha
                     tuned = True
                 su[:] = u
                 sv[:] = v
@@ -297,7 +303,7 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
             break
     u_io[:] = u
     v_io[:] = v
-    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr, alpha, stalled
+    return _transport_cost(u, v, k1, d1, t1, t2, kv, acc, n), done, numerr, alpha_tuned, stalled
 
 
 @njit(cache=True, parallel=True)
@@ -313,7 +319,7 @@ def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
 def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg,
                     give_up, stalled):
     """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings
-    (and, accelerated, from the relaxation the previous row ended with)."""
+    (and, accelerated, from the relaxation tuned on the previous rows)."""
     for s in prange(seg.shape[0] - 1):
         alpha = 0.0
         for c in range(seg[s], seg[s + 1]):
@@ -450,7 +456,7 @@ def sinkhorn_cuboids(
     ``r^(ω−1)`` (one division per entry, same rate as ``u_prev·r^ω``), with Young's
     ``ω = 2/(1+√(1−η))`` capped at ``omega_max``, backing off (halving ω − 1) to the last
     checkpoint whenever the marginal error grows or a step is not finite. In a chain
-    the next state starts with the relaxation the previous one ended with. It
+    the next state starts with the relaxation the previous one was tuned with. It
     stops on the same marginal error, so values agree with POT to ~1e-8 relative with
     several times fewer iterations; meant for warm-started sequences (degradation study).
 
