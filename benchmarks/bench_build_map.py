@@ -108,6 +108,7 @@ def main() -> None:
 
     import pyoctomap
 
+    from mapqual.core.grid import KEY_OFFSET
     from mapqual.core.mapper import OccupancyMapper
     from mapqual.formats import octomap_io
 
@@ -173,7 +174,7 @@ def main() -> None:
     lo = m.key_bbox()[0]
     m.to_grid(key_min=lo, key_max=lo + 1)
     with tempfile.TemporaryDirectory() as td0:
-        tiny = (np.array([[32768, 32768, 32768]], np.int64), np.zeros(1, np.float32))
+        tiny = (np.full((1, 3), KEY_OFFSET, np.int64), np.zeros(1, np.float32))
         octomap_io.write_ot(Path(td0) / "w.ot", tiny, res=args.res)
         octomap_io.read_octree_leaves(Path(td0) / "w.ot")
     g, t_dense, _ = timed(m.to_grid)

@@ -12,7 +12,9 @@ import functools
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
+
+from mapqual.core.errors import MetricsError
 
 _DIST_TOL = 1e-9  # d <= d_r tested as d² <= (d_r/res)²·(1 + 1e-9)
 _BRUTE_MAX = 160  # scan target lists up to this size instead of offsets
@@ -129,9 +131,7 @@ def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float) -> np.ndarray:
     out = np.zeros(k)
     if k:
         with _threads_for(k):
-            import numba
-
-            block = max(1, min(256, -(-k // (4 * numba.get_num_threads()))))
+            block = max(1, min(256, -(-k // (4 * get_num_threads()))))
             _dkl_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), float(saturation), out, block)
     return out
 
@@ -285,7 +285,7 @@ def _threads_for(k: int):
 
 def _confusion_counts(g2, r2, p):
     if g2.shape[1] >= 1 << 24:
-        raise ValueError(f"cuboids of {g2.shape[1]} voxels: at most 2**24 - 1 supported")
+        raise MetricsError(f"cuboids of {g2.shape[1]} voxels: at most 2**24 - 1 voxels per cuboid are supported")
     k = len(g2)
     tp, nr, ng = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
     if k:

@@ -165,24 +165,19 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
     return _kappa_from(tp, n_rec, n_gt, n**3, _observed(observed, r2))
 
 
-def _dkl_raw(g2: np.ndarray, r2: np.ndarray) -> np.ndarray:
-    """Σ_k KL per cuboid (compiled, logs memoised by value: `metric_kernels.dkl_sums`)."""
-    return dkl_sums(g2, r2, SATURATION)
-
-
 def dkl_worst(gt) -> np.ndarray:
     """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
     g2, _, _ = _prepare(gt)
-    return _dkl_raw(g2, np.full_like(g2, 0.5))
+    return dkl_sums(g2, np.full_like(g2, 0.5), SATURATION)
 
 
 def dkl(gt, rec, observed=None) -> np.ndarray:
     """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
     g2, r2, _ = _prepare(gt, rec)
     obs = _observed(observed, r2)
-    val = _dkl_raw(g2, r2)
+    val = dkl_sums(g2, r2, SATURATION)
     if not obs.all():
-        val[~obs] = _dkl_raw(g2[~obs], np.full_like(g2[~obs], 0.5))
+        val[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
     return val
 
 
@@ -272,9 +267,9 @@ def compute_metrics(
     need_ps = need_dist or bool(ms & {"acc", "fscore"})  # from U_rec to U_gt
     dk = None
     if ms & {"dkl", "ahd_dkl"}:
-        dk = _dkl_raw(g2, r2)
+        dk = dkl_sums(g2, r2, SATURATION)
         if not obs.all():
-            dk[~obs] = _dkl_raw(g2[~obs], np.full_like(g2[~obs], 0.5))
+            dk[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
     dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
     diag = worst_case(n, res)["ahd"]
     for p in ps:

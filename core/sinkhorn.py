@@ -215,8 +215,7 @@ def _back_off(alpha):
 
 @njit(cache=True)
 def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False):
-    """One cuboid from scalings (u_io, v_io), which receive the result; returns
-    (cost, iterations, numerical error). Double-buffered: a failed step keeps the last
+    """One cuboid from scalings (u_io, v_io), which receive the result. Double-buffered: a failed step keeps the last
     good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
     so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
     over-relaxed with α = ω − 1 as tuned on the previous state of a chain (no re-tuning).

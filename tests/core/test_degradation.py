@@ -358,7 +358,7 @@ def test_stagnating_states_are_given_up_early_and_solved_as_pot():
         warnings.simplefilter("ignore")
         for s in range(13):
             ref, log = ot.sinkhorn2(a[s], b[s], M, 1.0, log=True)
-            if s == 0 or st.stalled[s - 1]:  # solved exactly as POT (cold, plain)
-                assert vals[s] == pytest.approx(ref, rel=1e-6), s  # float32 column
-            elif log["niter"] < 999:  # POT converged: both meet the same tolerance
+            # solved exactly as POT (state 0, stalled states), or POT converged and the chain
+            # met the same tolerance; rel 1e-6 because the study's column is float32
+            if s == 0 or st.stalled[s - 1] or log["niter"] < 999:
                 assert vals[s] == pytest.approx(ref, rel=1e-6), s
