@@ -1,13 +1,19 @@
-"""Compiled kernels behind `mapqual.core.metrics`: nearest-voxel statistics (COV, ACC, AHD),
-confusion counts (KAP, n_rec, n_gt) and the input check, batched over (K, n³) cuboids.
+"""Compiled kernels behind `mapqual.core.metrics`, batched over (K, n³) float32 cuboids.
 
-Distances are exact squared voxel-index distances (small integers): a brute-force scan of
-the target list when it is short, else a scan of all offsets in increasing distance until
-the first target voxel. Comparisons with thresholds are done in float64.
+- `screen`: one pass per cuboid for the input check (NaN / outside [0, 1]), the observed
+  test (SPEC §5) and the confusion counts (TP, n_rec per threshold, n_gt) behind KAP and,
+  for ``d_r < res``, COV/ACC.
+- `nearest_counts`: nearest-voxel statistics in both directions (COV, ACC, AHD): exact
+  squared voxel-index distances (small integers) by a vectorised brute-force scan of the
+  other set's voxel list, or for large sets a scan of all offsets in increasing distance.
+- `dkl_sums`: DKL per cuboid, summed per distinct probability value where the batch holds
+  few of them (maps: free/occupied clamping, unknown 0.5), per voxel otherwise.
+
+Comparisons of float32 probabilities with float64 thresholds are exact: ``r > p`` is
+evaluated as ``r > t`` with ``t`` the largest float32 ``<= p`` (see `f32_below`).
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 
@@ -17,125 +23,164 @@ from numba import get_num_threads, njit, prange
 from mapqual.core.errors import MetricsError
 
 _DIST_TOL = 1e-9  # d <= d_r tested as d² <= (d_r/res)²·(1 + 1e-9)
-_BRUTE_MAX = 160  # scan target lists up to this size instead of offsets
-_PARALLEL_MIN = 4096  # cuboids; below this the cheap kernels run on one thread
+_BRUTE_MAX = 256  # targets scanned as a list up to this size, else offsets in distance order
+_MAX_VOXELS = 1 << 24  # counts are accumulated in float32 lanes (exact below 2**24)
 
 
-@njit(cache=True, parallel=True)
-def _count_invalid(r2):
-    """Entries outside [0, 1] or NaN, in one branch-free pass."""
-    bad = np.zeros(r2.shape[0], np.int64)
-    for c in prange(r2.shape[0]):
-        nb = 0
-        for k in range(r2.shape[1]):
-            x = r2[c, k]
-            nb += np.int64(not (x >= 0.0 and x <= 1.0))
-        bad[c] = nb
-    return bad.sum()
+def f32_below(x: float) -> np.float32:
+    """The largest float32 ``<= x``: for float32 ``r``, ``r > x ⟺ r > t`` and ``r <= x ⟺ r <= t``."""
+    t = np.float32(x)
+    if float(t) > x:
+        t = np.nextafter(t, np.float32(-np.inf))
+    return np.float32(t)
 
 
-_LOG_CACHE = 4096  # entries of the per-thread value → log cache of the DKL kernel
+def f32_above(x: float) -> np.float32:
+    """The smallest float32 ``>= x``: for float32 ``r``, ``r >= x ⟺ r >= t``."""
+    t = np.float32(x)
+    if float(t) < x:
+        t = np.nextafter(t, np.float32(np.inf))
+    return np.float32(t)
 
 
-@njit(cache=True)
-def _slot(bits):
-    return (bits ^ (bits >> 12) ^ (bits >> 24)) & (_LOG_CACHE - 1)
+def _check_size(n_vox: int) -> None:
+    if n_vox >= _MAX_VOXELS:
+        raise MetricsError(f"cuboids of {n_vox} voxels: at most 2**24 - 1 voxels per cuboid are supported")
 
 
-@njit(cache=True)
-def _entropy_sum(row_bits, row, m, pk, ph):
-    """Σ p log p + (1−p) log(1−p) over one cuboid, p saturated to [m, 1−m]; logs memoised by
-    the float32 bit pattern."""
-    total = 0.0
-    for k in range(row_bits.shape[0]):
-        rb = row_bits[k]
-        sp = _slot(rb)
-        if pk[sp] != rb:
-            p = min(max(np.float64(row[k]), m), 1.0 - m)
-            q = 1.0 - p
-            pk[sp] = rb
-            ph[sp] = p * math.log(p) + q * math.log(q)
-        total += ph[sp]
-    return total
-
-
-@njit(cache=True, fastmath={"contract", "reassoc"})
-def _binary_sums(g, r, m):
-    """For a 0/1 reference row: (is binary, n_occ, Σ_{g=1} p, Σ p) with p saturated."""
-    nonbin = 0
-    n_occ = 0.0
-    s_occ = 0.0
-    s_all = 0.0
+# ------------------------------------------------------------------------- screen
+@njit(cache=True, fastmath={"reassoc"})
+def _screen_one(g, r, thr, lo, hi, o, tp, nrec, c):
+    """One cuboid, one pass (float32 lanes, exact counts; no NaN assumptions): TP/n_rec at
+    ``thr[0]`` (row ``c`` of ``tp``/``nrec``), and returned: n_gt, entries NaN or outside
+    [0, 1], entries ``<= lo`` or ``>= hi``, gt entries neither 0 nor 1. ``o`` receives the
+    0/1 occupancy of gt; further thresholds take one more pass each over the cached cuboid."""
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    half = np.float32(0.5)
+    t0 = thr[0]
+    s_g = zero
+    s_r = zero
+    s_tp = zero
+    s_bad = zero
+    s_obs = zero
+    s_nb = zero
     for k in range(g.shape[0]):
         gk = g[k]
-        nonbin += np.int64((gk != 0.0) & (gk != 1.0))
-        o = 1.0 if gk > 0.5 else 0.0
-        p = min(max(np.float64(r[k]), m), 1.0 - m)
-        n_occ += o
-        s_occ += o * p
-        s_all += p
-    return nonbin == 0, n_occ, s_occ, s_all
+        rk = r[k]
+        ok = one if gk > half else zero
+        x = one if rk > t0 else zero
+        o[k] = ok
+        s_g += ok
+        s_r += x
+        s_tp += ok * x
+        s_bad += zero if (rk >= zero) & (rk <= one) else one
+        s_obs += one if (rk <= lo) | (rk >= hi) else zero
+        s_nb += zero if (gk == zero) | (gk == one) else one
+    nrec[c, 0] = np.int64(s_r)
+    tp[c, 0] = np.int64(s_tp)
+    for j in range(1, thr.shape[0]):
+        tj = thr[j]
+        s_r = zero
+        s_tp = zero
+        for k in range(g.shape[0]):
+            x = one if r[k] > tj else zero
+            s_r += x
+            s_tp += o[k] * x
+        nrec[c, j] = np.int64(s_r)
+        tp[c, j] = np.int64(s_tp)
+    return s_g, s_bad, s_obs, s_nb
 
 
 @njit(cache=True, parallel=True)
-def _dkl_kernel(gv, rv, gbits, rbits, m, out, block):
-    """Σ_k (1−p) log((1−p)/(1−g)) + p log(p/g) per cuboid, p and g saturated to [m, 1−m].
-
-    Maps and studies hold few distinct probabilities (0, 1, 0.5, OctoMap's clamped log-odds
-    steps), so the entropy part ``p·log p + (1−p)·log(1−p)`` is memoised per thread in a
-    direct-mapped cache keyed by the float32 bit pattern (``gbits``/``rbits``: the inputs
-    viewed as int32). With a 0/1 reference the cross part ``p·log g + (1−p)·log(1−g)`` is
-    linear in p per class (one vectorised pass); otherwise it is summed per voxel with the
-    logs of g memoised the same way. Every value is computed in float64 from the same
-    formula whatever the cache does."""
+def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_dkl, keys, key_p, key_h, m, block,
+                   tp, nrec, ngt, nbad, nobs, dkl):
+    """`_screen_one` per cuboid and, with ``want_dkl``, `_dkl_one` on the same (now cached)
+    cuboid for those without invalid entries."""
     nb, N = gv.shape
-    g_hi = 1.0 - m
-    l_hi = math.log(g_hi)
-    l_1hi = math.log(1.0 - g_hi)  # as the reference code: 1 − (1 − m), not m
-    l_lo = math.log(m)
-    l_1lo = math.log(1.0 - m)
     nblk = (nb + block - 1) // block
+    L = _LOG_CACHE if want_dkl else 1
     for bi in prange(nblk):
-        pk = np.full(_LOG_CACHE, -1, np.int32)
-        ph = np.empty(_LOG_CACHE)
-        gk = np.full(_LOG_CACHE, -1, np.int32)
-        gl = np.empty(_LOG_CACHE)
-        gl1 = np.empty(_LOG_CACHE)
+        o = np.empty(N, np.float32)
+        o2 = np.empty(N if want_dkl else 1, np.float32)
+        pk = np.full(L, -1, np.int32)
+        ph = np.empty(L)
+        gk = np.full(L, -1, np.int32)
+        gl = np.empty(L)
+        gl1 = np.empty(L)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
-            ent = _entropy_sum(rbits[c], rv[c], m, pk, ph)
-            binary, n_occ, s_occ, s_all = _binary_sums(gv[c], rv[c], m)
-            if binary:
-                q_occ = n_occ - s_occ
-                q_all = N - s_all
-                cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
-            else:
-                cross = 0.0
-                for k in range(N):
-                    gb = gbits[c, k]
-                    sg = _slot(gb)
-                    if gk[sg] != gb:
-                        g = min(max(np.float64(gv[c, k]), m), 1.0 - m)
-                        gk[sg] = gb
-                        gl[sg] = math.log(g)
-                        gl1[sg] = math.log(1.0 - g)
-                    p = min(max(np.float64(rv[c, k]), m), 1.0 - m)
-                    cross += p * gl[sg] + (1.0 - p) * gl1[sg]
-            out[c] = ent - cross
+            s_g, s_bad, s_obs, s_nb = _screen_one(gv[c], rv[c], thr, lo, hi, o, tp, nrec, c)
+            ngt[c] = np.int64(s_g)
+            nbad[c] = np.int64(s_bad)
+            nobs[c] = np.int64(s_obs)
+            if want_dkl and s_bad == 0:
+                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, s_g, s_nb, keys, key_p, key_h, m,
+                                  o2, pk, ph, gk, gl, gl1)
 
 
-def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float) -> np.ndarray:
-    """DKL per cuboid of (K, N) float32 probability arrays (see `_dkl_kernel`)."""
-    g2 = np.ascontiguousarray(g2, dtype=np.float32)
-    r2 = np.ascontiguousarray(r2, dtype=np.float32)
+class Screen:
+    """What `screen` found: ``tp``/``n_rec`` (K, P) per threshold, ``n_gt``, ``n_bad``
+    (entries NaN or outside [0, 1]), ``observed`` (SPEC §5) and, if asked, ``dkl`` per cuboid."""
+
+    __slots__ = ("tp", "n_rec", "n_gt", "n_bad", "observed", "dkl")
+
+    def __init__(self, tp, n_rec, n_gt, n_bad, observed, dkl=None):
+        self.tp, self.n_rec, self.n_gt, self.n_bad, self.observed, self.dkl = tp, n_rec, n_gt, n_bad, observed, dkl
+
+
+def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float, obs_high: float,
+           dkl_saturation: float | None = None) -> Screen:
+    """One pass over (K, N) float32 gt/rec: see `_screen_one`. The observed test is
+    ``r <= obs_low or r >= obs_high`` (float64 bounds, evaluated exactly). With
+    ``dkl_saturation`` also the DKL of every valid cuboid (``Screen.dkl``, see `dkl_sums`)
+    while the cuboid is in cache."""
+    _check_size(g2.shape[1])
     k = len(g2)
-    out = np.zeros(k)
+    thr = np.array([f32_below(p) for p in thresholds], np.float32)
+    tp = np.zeros((k, len(thr)), np.int64)
+    nrec = np.zeros((k, len(thr)), np.int64)
+    ngt, nbad, nobs = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
+    want = dkl_saturation is not None
+    dkl = np.zeros(k if want else 0)
     if k:
-        with _threads_for(k):
-            block = max(1, min(256, -(-k // (4 * get_num_threads()))))
-            _dkl_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), float(saturation), out, block)
+        keys, key_p, key_h = _dictionary(r2, dkl_saturation) if want else _NO_KEYS
+        _screen_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), thr, f32_below(obs_low), f32_above(obs_high), want,
+                       keys, key_p, key_h, float(dkl_saturation or 0.0), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
+    return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
+
+
+def _block(k: int) -> int:
+    """Cuboids per parallel task: at most 256, at least 4 tasks per thread."""
+    return max(1, min(256, -(-k // (4 * get_num_threads()))))
+
+
+@njit(cache=True)
+def _kappa_kernel(tp, n_rec, n_gt, N, obs, out):
+    for c in range(tp.shape[0]):
+        if not obs[c]:
+            out[c] = -1.0
+            continue
+        t = tp[c]
+        fp = n_rec[c] - t
+        fn = n_gt[c] - t
+        tn = N - t - fp - fn
+        chance_n = (tn + fn) * (tn + fp) + (fp + t) * (fn + t)  # f_c·N, exact integers
+        if chance_n == N * N:
+            out[c] = 1.0
+        else:
+            f_c = chance_n / N
+            out[c] = (t + tn - f_c) / (N - f_c)
+
+
+def kappa_from_counts(tp, n_rec, n_gt, N: int, obs) -> np.ndarray:
+    """Cohen's kappa (eq. 4.8–4.9) from confusion counts; 1 when ``N = f_c``, −1 where not observed."""
+    out = np.empty(len(tp))
+    _kappa_kernel(np.ascontiguousarray(tp, np.int64), np.ascontiguousarray(n_rec, np.int64),
+                  np.ascontiguousarray(n_gt, np.int64), int(N), np.ascontiguousarray(obs, np.bool_), out)
     return out
 
 
+# ------------------------------------------------------------------------- nearest voxels
 @functools.lru_cache(maxsize=8)
 def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
     r = np.arange(-(n - 1), n)
@@ -146,10 +191,11 @@ def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, fastmath=True)
-def _brute_min(tx, ty, tz, x, y, z, start):
-    """Smallest squared distance from (x, y, z) to the listed voxels (exact small integers)."""
-    best = start
-    for s in range(tx.shape[0]):
+def _brute_min(tx, ty, tz, m, x, y, z):
+    """Smallest squared distance from (x, y, z) to the first ``m`` listed voxels; float32
+    lanes hold the exact small integers (no NaN, no rounding), so the scan vectorises."""
+    best = np.float32(3.0e7)
+    for s in range(m):
         dx = tx[s] - x
         dy = ty[s] - y
         dz = tz[s] - z
@@ -157,155 +203,343 @@ def _brute_min(tx, ty, tz, x, y, z, start):
     return best
 
 
-@njit(cache=True, parallel=True)
-def _nearest_stats(qv, q_thr, tv, t_thr, n, offsets, off_d2, n_scan, thr_d2, counts, dsum, nq_out, nt_out):
-    """Per cuboid: query voxels ``qv > q_thr``, target voxels ``tv > t_thr`` (float64
-    comparisons). For each query voxel the squared index distance to the nearest target
-    (only the first ``n_scan`` offsets when capped); counts within each threshold and the
-    sum of distances (voxel units). Voxel a = x·n² + y·n + z, walked by nested loops."""
-    nb, N = qv.shape
+@njit(cache=True)
+def _directed(qx, qy, qz, qa, mq, tx, ty, tz, mt, tmask, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, counts, c, want_dist):
+    """For each query voxel, the squared distance to the nearest target: 0 when the voxel
+    itself is a target, else a list scan (``mt <= _BRUTE_MAX``) or an offset scan (first
+    ``n_scan`` offsets). Adds the counts within each threshold; returns the distance sum."""
     nn = n * n
     R = thr_d2.shape[0]
     cap = off_d2[n_scan - 1]
-    for c in prange(nb):
-        q = qv[c]
-        t = tv[c]
-        if n_scan == 1:  # d_r < res: a query voxel registers only on a target voxel itself
-            nq = 0
-            nt = 0
-            hit = 0
-            for a in range(N):
-                qa = q[a] > q_thr
-                ta = t[a] > t_thr
-                nq += qa
-                nt += ta
-                hit += qa and ta
+    total = 0.0
+    brute = mt <= _BRUTE_MAX
+    for i in range(mq):
+        a = qa[i]
+        if tmask[a]:
+            best = 0
+        elif brute:
+            best = int(_brute_min(tx, ty, tz, mt, qx[i], qy[i], qz[i]))
+            if best > cap:
+                best = -1
+        else:
+            x = int(qx[i])
+            y = int(qy[i])
+            z = int(qz[i])
+            best = -1
+            for s in range(1, n_scan):
+                xx = x + offsets[s, 0]
+                yy = y + offsets[s, 1]
+                zz = z + offsets[s, 2]
+                if 0 <= xx < n and 0 <= yy < n and 0 <= zz < n and tmask[xx * nn + yy * n + zz]:
+                    best = off_d2[s]
+                    break
+        if best >= 0:
+            if want_dist:
+                total += sqrt_tab[best]
             for r in range(R):
-                counts[c, r] = hit if thr_d2[r] >= 0 else 0
-            dsum[c] = 0.0
-            nq_out[c] = nq
-            nt_out[c] = nt
-            continue
-        nt = 0
-        for a in range(N):
-            if t[a] > t_thr:
-                nt += 1
-        brute = nt <= _BRUTE_MAX and nt < n_scan
-        m = nt if brute else 0
-        tx = np.empty(m)
-        ty = np.empty(m)
-        tz = np.empty(m)
-        if brute:
-            m = 0
+                if best <= thr_d2[r]:
+                    counts[c, r] += 1
+    return total
+
+
+@njit(cache=True, parallel=True)
+def _nearest_kernel(gv, rv, t_rec, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, want_dist, block,
+                    cnt_sp, cnt_ps, d_sp, d_ps):
+    """Per cuboid: U_gt = ``gt > 0.5``, U_rec = ``rec > t_rec``; for every voxel of each set
+    the nearest voxel of the other (``sp``: gt → rec, ``ps``: rec → gt)."""
+    nb, N = gv.shape
+    half = np.float32(0.5)
+    nblk = (nb + block - 1) // block
+    for bi in prange(nblk):
+        gx = np.empty(N, np.float32)
+        gy = np.empty(N, np.float32)
+        gz = np.empty(N, np.float32)
+        ga = np.empty(N, np.int64)
+        rx = np.empty(N, np.float32)
+        ry = np.empty(N, np.float32)
+        rz = np.empty(N, np.float32)
+        ra = np.empty(N, np.int64)
+        gm = np.empty(N, np.bool_)
+        rm = np.empty(N, np.bool_)
+        for c in range(bi * block, min(nb, (bi + 1) * block)):
+            g = gv[c]
+            r = rv[c]
+            mg = 0
+            mr = 0
             a = 0
             for x in range(n):
                 for y in range(n):
                     for z in range(n):
-                        if t[a] > t_thr:
-                            tx[m] = x
-                            ty[m] = y
-                            tz[m] = z
-                            m += 1
+                        og = g[a] > half
+                        orr = r[a] > t_rec
+                        gm[a] = og
+                        rm[a] = orr
+                        gx[mg] = x
+                        gy[mg] = y
+                        gz[mg] = z
+                        ga[mg] = a
+                        rx[mr] = x
+                        ry[mr] = y
+                        rz[mr] = z
+                        ra[mr] = a
+                        mg += og
+                        mr += orr
                         a += 1
-        total = 0.0
-        nq = 0
-        a = -1
-        for x in range(n):
-            for y in range(n):
-                for z in range(n):
-                    a += 1
-                    if not q[a] > q_thr:
-                        continue
-                    nq += 1
-                    if nt == 0:
-                        continue
-                    best = -1
-                    if brute:
-                        best = int(_brute_min(tx, ty, tz, float(x), float(y), float(z), 3.0 * nn))
-                        if best > cap:
-                            best = -1
-                    else:
-                        for s in range(n_scan):
-                            xx = x + offsets[s, 0]
-                            yy = y + offsets[s, 1]
-                            zz = z + offsets[s, 2]
-                            if 0 <= xx < n and 0 <= yy < n and 0 <= zz < n and t[xx * nn + yy * n + zz] > t_thr:
-                                best = off_d2[s]
-                                break
-                    if best >= 0:
-                        total += math.sqrt(best)
-                        for r in range(R):
-                            if best <= thr_d2[r]:
-                                counts[c, r] += 1
-        dsum[c] = total
-        nq_out[c] = nq
-        nt_out[c] = nt
+            if mg == 0 or mr == 0:
+                continue
+            d_sp[c] = _directed(gx, gy, gz, ga, mg, rx, ry, rz, mr, rm, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2,
+                                cnt_sp, c, want_dist)
+            d_ps[c] = _directed(rx, ry, rz, ra, mr, gx, gy, gz, mg, gm, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2,
+                                cnt_ps, c, want_dist)
 
 
-@njit(cache=True, parallel=True, fastmath=True)
-def _confusion(gv, rv, p, tp_out, nrec_out, ngt_out):
-    """Per cuboid: TP = |gt > 0.5 ∧ rec > p|, n_rec = |rec > p|, n_gt = |gt > 0.5|.
-
-    Counted in float32 lanes (exact below 2²⁴ voxels per cuboid, checked by the caller)
-    so that the loop vectorises."""
-    nb, N = gv.shape
-    for c in prange(nb):
-        g = gv[c]
-        r = rv[c]
-        tp = np.float32(0.0)
-        nr = np.float32(0.0)
-        ng = np.float32(0.0)
-        for k in range(N):
-            o = np.float32(1.0) if g[k] > np.float32(0.5) else np.float32(0.0)
-            x = np.float32(1.0) if np.float64(r[k]) > p else np.float32(0.0)
-            ng += o
-            nr += x
-            tp += o * x
-        tp_out[c] = np.int64(tp)
-        nrec_out[c] = np.int64(nr)
-        ngt_out[c] = np.int64(ng)
-
-
-@contextlib.contextmanager
-def _threads_for(k: int):
-    """One thread for small batches of the cheap kernels: a parallel region costs a thread
-    wake-up (milliseconds on a busy machine) that a few microseconds per cuboid do not repay."""
-    import numba
-
-    if k >= _PARALLEL_MIN or numba.get_num_threads() == 1:
-        yield
-        return
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(old)
-
-
-def _confusion_counts(g2, r2, p):
-    if g2.shape[1] >= 1 << 24:
-        raise MetricsError(f"cuboids of {g2.shape[1]} voxels: at most 2**24 - 1 voxels per cuboid are supported")
-    k = len(g2)
-    tp, nr, ng = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
-    if k:
-        with _threads_for(k):
-            _confusion(g2, r2, float(p), tp, nr, ng)
-    return tp, nr, ng
-
-
-def _surface(qv, q_thr, tv, t_thr, n, reg_vox2, capped: bool):
+def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
+    """Both directed nearest-voxel statistics per cuboid: counts of U_gt voxels with a U_rec
+    voxel within each ``sqrt(reg_vox2)`` (voxel units) and vice versa, and the sums of the
+    nearest distances (voxel units; only with ``want_dist``, else the search stops at the
+    largest threshold). Cuboids with an empty U_gt or U_rec get zeros."""
     offsets, off_d2 = _offsets(n)
     thr = np.asarray(reg_vox2, dtype=np.float64) * (1.0 + _DIST_TOL)
     n_scan = len(offsets)
-    if capped:
+    if not want_dist:
         n_scan = max(1, int(np.searchsorted(off_d2, thr.max(), side="right")))
-    k = len(qv)
-    counts = np.zeros((k, len(thr)), np.int64)
-    dsum = np.zeros(k)
-    nq = np.zeros(k, np.int64)
-    nt = np.zeros(k, np.int64)
+    sqrt_tab = np.sqrt(np.arange(3 * (n - 1) ** 2 + 1, dtype=np.float64))
+    k = len(g2)
+    cnt_sp = np.zeros((k, len(thr)), np.int64)
+    cnt_ps = np.zeros((k, len(thr)), np.int64)
+    d_sp, d_ps = np.zeros(k), np.zeros(k)
     if k:
-        with _threads_for(k):
-            _nearest_stats(qv, float(q_thr), tv, float(t_thr), n, offsets, off_d2, n_scan, thr, counts, dsum, nq, nt)
-    return counts, dsum, nq, nt
+        block = max(1, min(64, -(-k // (4 * get_num_threads()))))
+        _nearest_kernel(g2, r2, f32_below(p), n, offsets, off_d2, n_scan, sqrt_tab, thr, bool(want_dist), block,
+                        cnt_sp, cnt_ps, d_sp, d_ps)
+    return cnt_sp, cnt_ps, d_sp, d_ps
+
+
+# ------------------------------------------------------------------------- DKL
+_LOG_CACHE = 4096  # entries of the per-thread value → log cache (voxels outside the dictionary)
+_MAX_KEYS = 8  # dictionary of common values counted per cuboid
+_KEY_SAMPLE = 16384  # voxels sampled to choose the dictionary
+_KEY_COVER = 0.9  # ... and the dictionary is used only if it covers this share
+
+
+@njit(cache=True)
+def _slot(bits):
+    return (bits ^ (bits >> 12) ^ (bits >> 24)) & (_LOG_CACHE - 1)
+
+
+@njit(cache=True)
+def _sat(x, m):
+    return min(max(np.float64(x), m), 1.0 - m)
+
+
+@njit(cache=True)
+def _entropy(p):
+    q = 1.0 - p
+    return p * math.log(p) + q * math.log(q)
+
+
+@njit(cache=True)
+def _count_values(bits, step, table_k, table_n):
+    """Counts of distinct bit patterns in ``bits[::step]`` (open addressing); returns the
+    number of sampled entries."""
+    size = table_k.shape[0]
+    used = 0
+    for i in range(0, bits.shape[0], step):
+        b = bits[i]
+        h = (b ^ (b >> 11) ^ (b >> 22)) & (size - 1)
+        while True:
+            if table_n[h] == 0:
+                if used >= size // 2:  # table half full: stop sampling
+                    return i // step
+                table_k[h] = b
+                table_n[h] = 1
+                used += 1
+                break
+            if table_k[h] == b:
+                table_n[h] += 1
+                break
+            h = (h + 1) & (size - 1)
+    return (bits.shape[0] + step - 1) // step
+
+
+def common_values(r2: np.ndarray) -> np.ndarray:
+    """The few float32 values (as int32 bit patterns) that make up most of a batch, sampled
+    from whole cuboids spread over the batch; empty when no small set covers 90 %."""
+    k, N = r2.shape
+    if not k or not N:
+        return np.zeros(0, np.int32)
+    take = max(1, min(k, _KEY_SAMPLE // N))
+    rows = np.unique(np.linspace(0, k - 1, take).astype(np.int64))
+    bits = np.ascontiguousarray(r2[rows]).view(np.int32).ravel()
+    table_k = np.zeros(4096, np.int32)
+    table_n = np.zeros(4096, np.int64)
+    seen = _count_values(bits, 1, table_k, table_n)
+    used = table_n > 0
+    keys, counts = table_k[used], table_n[used]
+    vals = keys.view(np.float32)
+    ok = (vals >= 0.0) & (vals <= 1.0)  # invalid inputs are rejected elsewhere, never counted here
+    keys, counts = keys[ok], counts[ok]
+    order = np.argsort(-counts, kind="stable")[:_MAX_KEYS]
+    keys, counts = keys[order], counts[order]
+    if counts.sum() < _KEY_COVER * seen:
+        return np.zeros(0, np.int32)
+    return np.ascontiguousarray(keys, np.int32)
+
+
+@njit(cache=True)
+def _dkl_general(g, r, gb, rb, m, pk, ph, gk, gl, gl1):
+    """Σ_k (1−p) log((1−p)/(1−g)) + p log(p/g) voxel by voxel, logs memoised per thread by
+    float32 bit pattern (direct-mapped caches ``pk/ph`` for p, ``gk/gl/gl1`` for g)."""
+    total = 0.0
+    for k in range(g.shape[0]):
+        b = rb[k]
+        sp = _slot(b)
+        if pk[sp] != b:
+            pk[sp] = b
+            ph[sp] = _entropy(_sat(r[k], m))
+        bg = gb[k]
+        sg = _slot(bg)
+        if gk[sg] != bg:
+            x = _sat(g[k], m)
+            gk[sg] = bg
+            gl[sg] = math.log(x)
+            gl1[sg] = math.log(1.0 - x)
+        p = _sat(r[k], m)
+        total += ph[sp] - (p * gl[sg] + (1.0 - p) * gl1[sg])
+    return total
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, o2, pk, ph, gk, gl, gl1):
+    """DKL of one cuboid (see `dkl_sums`); ``o`` = 0/1 occupancy of ``g``, ``n_occ`` its sum,
+    ``nonbin`` the count of gt entries neither 0 nor 1; ``o2`` scratch; log caches."""
+    if nonbin > 0:
+        return _dkl_general(g, r, gb, rb, m, pk, ph, gk, gl, gl1)
+    N = g.shape[0]
+    D = keys.shape[0]
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    ent = 0.0
+    s_all = 0.0
+    s_occ = 0.0
+    matched = 0.0
+    for j in range(0, D, 2):  # one vectorised pass per two dictionary values
+        k0 = keys[j]
+        k1 = keys[j + 1] if j + 1 < D else keys[j]
+        a0 = zero
+        b0 = zero
+        a1 = zero
+        b1 = zero
+        for k in range(N):
+            x = rb[k]
+            ok = o[k]
+            e0 = one if x == k0 else zero
+            e1 = one if x == k1 else zero
+            a0 += e0
+            b0 += e0 * ok
+            a1 += e1
+            b1 += e1 * ok
+        matched += a0
+        ent += a0 * key_h[j]
+        s_all += a0 * key_p[j]
+        s_occ += b0 * key_p[j]
+        if j + 1 < D:
+            matched += a1
+            ent += a1 * key_h[j + 1]
+            s_all += a1 * key_p[j + 1]
+            s_occ += b1 * key_p[j + 1]
+    if matched < N:  # voxels outside the dictionary, one by one
+        for k in range(N):
+            o2[k] = zero
+        for j in range(D):
+            key = keys[j]
+            for k in range(N):
+                o2[k] += one if rb[k] == key else zero
+        for k in range(N):
+            if o2[k] == zero:
+                b = rb[k]
+                sp = _slot(b)
+                if pk[sp] != b:
+                    pk[sp] = b
+                    ph[sp] = _entropy(_sat(r[k], m))
+                p = _sat(r[k], m)
+                ent += ph[sp]
+                s_all += p
+                s_occ += o[k] * p
+    l_hi = math.log(1.0 - m)
+    l_1hi = math.log(1.0 - (1.0 - m))  # as the reference code: 1 − (1 − m), not m
+    l_lo = math.log(m)
+    l_1lo = math.log(1.0 - m)
+    q_occ = n_occ - s_occ
+    q_all = N - s_all
+    cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
+    return ent - cross
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def _occupancy(g, o):
+    """0/1 occupancy of gt into ``o``; returns (n_occ, entries neither 0 nor 1)."""
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    half = np.float32(0.5)
+    n_occ = zero
+    nonbin = zero
+    for k in range(g.shape[0]):
+        gk_ = g[k]
+        ok = one if gk_ > half else zero
+        o[k] = ok
+        n_occ += ok
+        nonbin += zero if (gk_ == zero) | (gk_ == one) else one
+    return n_occ, nonbin
+
+
+@njit(cache=True, parallel=True)
+def _dkl_kernel(gv, rv, gbits, rbits, keys, key_p, key_h, m, block, out):
+    """`_dkl_one` per cuboid."""
+    nb, N = gv.shape
+    nblk = (nb + block - 1) // block
+    for bi in prange(nblk):
+        o = np.empty(N, np.float32)
+        o2 = np.empty(N, np.float32)
+        pk = np.full(_LOG_CACHE, -1, np.int32)
+        ph = np.empty(_LOG_CACHE)
+        gk = np.full(_LOG_CACHE, -1, np.int32)
+        gl = np.empty(_LOG_CACHE)
+        gl1 = np.empty(_LOG_CACHE)
+        for c in range(bi * block, min(nb, (bi + 1) * block)):
+            n_occ, nonbin = _occupancy(gv[c], o)
+            out[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, n_occ, nonbin, keys, key_p, key_h, m,
+                              o2, pk, ph, gk, gl, gl1)
+
+
+def _dictionary(r2: np.ndarray, saturation: float, keys: np.ndarray | None = None):
+    """(keys, saturated values, entropy terms) of the DKL dictionary."""
+    keys = common_values(r2) if keys is None else np.ascontiguousarray(keys, np.int32)
+    key_p = np.clip(keys.view(np.float32).astype(np.float64), saturation, 1.0 - saturation)
+    key_h = key_p * np.log(key_p) + (1.0 - key_p) * np.log(1.0 - key_p)
+    return keys, key_p, key_h
+
+
+_NO_KEYS = (np.zeros(0, np.int32), np.zeros(0), np.zeros(0))
+
+
+def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float, keys: np.ndarray | None = None) -> np.ndarray:
+    """DKL per cuboid of (K, N) float32 probability arrays, ``p`` (rec) and ``g`` (gt)
+    saturated to [m, 1−m]: Σ_k p log(p/g) + (1−p) log((1−p)/(1−g)).
+
+    With a 0/1 reference the cross part ``p·log g + (1−p)·log(1−g)`` is linear in p per
+    class, so a cuboid needs only ``Σ p``, ``Σ_{g=1} p`` and the entropy part
+    ``Σ p log p + (1−p) log(1−p)``. Maps and studies hold few distinct probabilities
+    (0, 1, 0.5, OctoMap's clamped values): the entropy part is counted per value of a small
+    dictionary (``keys``, int32 bit patterns; by default `common_values` of the batch) in
+    one vectorised pass per value, the remaining voxels one by one with memoised logs.
+    Non-binary references are summed voxel by voxel. Same formula, float64, either way."""
+    g2 = np.ascontiguousarray(g2, dtype=np.float32)
+    r2 = np.ascontiguousarray(r2, dtype=np.float32)
+    _check_size(g2.shape[1])
+    k = len(g2)
+    out = np.zeros(k)
+    if k:
+        _dkl_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), *_dictionary(r2, saturation, keys), float(saturation),
+                    _block(k), out)
+    return out

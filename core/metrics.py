@@ -30,9 +30,9 @@ import math
 
 import numpy as np
 
-from mapqual.core.cuboids import observed_mask
+from mapqual.core.cuboids import _OBS_TOL, OBSERVED_HIGH, OBSERVED_LOW
 from mapqual.core.errors import MetricsError
-from mapqual.core.metric_kernels import _confusion_counts, _count_invalid, _surface, _threads_for, dkl_sums
+from mapqual.core.metric_kernels import Screen, dkl_sums, kappa_from_counts, nearest_counts, screen
 from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
 
 DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
@@ -79,8 +79,8 @@ def _check_thresholds(occ_thresholds, reg_dists) -> tuple[tuple[float, ...], tup
     return ps, ds
 
 
-def _prepare(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """Validate and flatten to C-contiguous float32 (K, n³)."""
+def _flatten(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """C-contiguous float32 (K, n³) views of (K, n, n, n) arrays, shapes checked."""
     g = np.asarray(gt)
     if g.ndim != 4 or not (g.shape[1] == g.shape[2] == g.shape[3]) or g.shape[1] < 1:
         raise MetricsError(f"cuboid arrays must be (K, n, n, n); got gt shape {g.shape}")
@@ -91,23 +91,34 @@ def _prepare(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     r = np.asarray(rec)
     if r.shape != g.shape:
         raise MetricsError(f"gt and rec cuboid arrays differ in shape: {g.shape} vs {r.shape}")
-    r2 = np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32)
-    with _threads_for(len(r2)):
-        invalid = _count_invalid(r2) if r2.size else 0
-    if invalid:
+    return g2, np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32), n
+
+
+def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False) -> tuple[np.ndarray, np.ndarray, int, Screen]:
+    """Flatten, then one `screen` pass: the input check (probabilities in [0, 1], no NaN),
+    the observed test, the confusion counts at each threshold and, with ``dkl``, DKL."""
+    g2, r2, n = _flatten(gt, rec)
+    scr = screen(g2, r2, thresholds, OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL, SATURATION if dkl else None)
+    if scr.n_bad.any():
         raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
-    return g2, r2, n
+    return g2, r2, n, scr
 
 
-def _observed(observed, rec2: np.ndarray) -> np.ndarray:
+def _observed(observed, scr: Screen) -> np.ndarray:
     if observed is None:
-        return observed_mask(rec2)
+        return scr.observed
+    k = len(scr.observed)
     if observed is True or observed is False:
-        return np.full(len(rec2), bool(observed))
+        return np.full(k, bool(observed))
     obs = np.asarray(observed, dtype=bool).reshape(-1)
-    if obs.shape[0] != len(rec2):
-        raise MetricsError(f"observed mask has {obs.shape[0]} entries for {len(rec2)} cuboids")
+    if obs.shape[0] != k:
+        raise MetricsError(f"observed mask has {obs.shape[0]} entries for {k} cuboids")
     return obs
+
+
+def _within(d_vox2: float) -> bool:
+    """True when ``d_r`` registers only a voxel on itself (``d_r < res``)."""
+    return d_vox2 * (1.0 + 1e-9) < 1.0
 
 
 def worst_case(n: int, res: float) -> dict[str, float]:
@@ -117,14 +128,23 @@ def worst_case(n: int, res: float) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------- single metrics
+def _surface_counts(g2, r2, scr: Screen, i: int, p: float, n: int, vox2, want_dist: bool):
+    """(cnt_sp, cnt_ps, d_sp, d_ps) at threshold ``p`` (column ``i`` of the screen): from the
+    confusion counts when every ``d_r < res`` and no distances are needed, else searched."""
+    if not want_dist and all(_within(v) for v in vox2):
+        tp = np.repeat(scr.tp[:, i : i + 1], len(vox2), axis=1)
+        z = np.zeros(len(g2))
+        return tp, tp, z, z
+    return nearest_counts(g2, r2, p, n, vox2 if vox2 else [0.0], want_dist)
+
+
 def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
     """COV and ACC (K,) at one ``p̂`` and ``d_r``; worst case (0) when undefined or unobserved."""
-    g2, r2, n = _prepare(gt, rec)
     (p,), (d,) = _check_thresholds(occ_threshold, reg_dist)
-    thr = [(d / float(res)) ** 2]
-    k_cov, _, n_gt, _ = _surface(g2, 0.5, r2, p, n, thr, capped=True)
-    k_acc, _, n_rec, _ = _surface(r2, p, g2, 0.5, n, thr, capped=True)
-    obs = _observed(observed, r2)
+    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    k_cov, k_acc, _, _ = _surface_counts(g2, r2, scr, 0, p, n, [(d / float(res)) ** 2], False)
+    obs = _observed(observed, scr)
+    n_gt, n_rec = scr.n_gt, scr.n_rec[:, 0]
     cov = np.where((n_gt > 0) & obs, k_cov[:, 0] / np.maximum(n_gt, 1), 0.0)
     acc = np.where((n_rec > 0) & obs, k_acc[:, 0] / np.maximum(n_rec, 1), 0.0)
     return cov, acc
@@ -132,11 +152,10 @@ def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tu
 
 def ahd(gt, rec, res, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Average Hausdorff distance (metres), max of the two directed mean distances."""
-    g2, r2, n = _prepare(gt, rec)
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    _, d_ps, n_rec, _ = _surface(r2, p, g2, 0.5, n, [0.0], capped=False)
-    _, d_sp, n_gt, _ = _surface(g2, 0.5, r2, p, n, [0.0], capped=False)
-    return _ahd_from(d_ps, n_rec, d_sp, n_gt, _observed(observed, r2), n, res)
+    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    _, _, d_sp, d_ps = nearest_counts(g2, r2, p, n, [0.0], True)
+    return _ahd_from(d_ps, scr.n_rec[:, 0], d_sp, scr.n_gt, _observed(observed, scr), n, res)
 
 
 def _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res):
@@ -145,37 +164,24 @@ def _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res):
     return np.where(ok, val, worst_case(n, res)["ahd"])
 
 
-def _kappa_from(tp, n_rec, n_gt, N, obs):
-    fp = n_rec - tp
-    fn = n_gt - tp
-    tn = N - tp - fp - fn
-    chance_n = (tn + fn) * (tn + fp) + (fp + tp) * (fn + tp)  # f_c·N, exact integers
-    f_c = chance_n / N
-    same = chance_n == N * N
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.where(same, 1.0, (tp + tn - f_c) / np.where(same, 1.0, N - f_c))
-    return np.where(obs, k, -1.0)
-
-
 def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Cohen's kappa of ``rec > p̂`` against ``gt`` (1 when ``N = f_c``; −1 if unobserved)."""
-    g2, r2, n = _prepare(gt, rec)
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    tp, n_rec, n_gt = _confusion_counts(g2, r2, p)
-    return _kappa_from(tp, n_rec, n_gt, n**3, _observed(observed, r2))
+    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    return kappa_from_counts(scr.tp[:, 0], scr.n_rec[:, 0], scr.n_gt, n**3, _observed(observed, scr))
 
 
 def dkl_worst(gt) -> np.ndarray:
     """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
-    g2, _, _ = _prepare(gt)
+    g2, _, _ = _flatten(gt)
     return dkl_sums(g2, np.full_like(g2, 0.5), SATURATION)
 
 
 def dkl(gt, rec, observed=None) -> np.ndarray:
     """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
-    g2, r2, _ = _prepare(gt, rec)
-    obs = _observed(observed, r2)
-    val = dkl_sums(g2, r2, SATURATION)
+    g2, r2, _, scr = _prepare(gt, rec, dkl=True)
+    obs = _observed(observed, scr)
+    val = scr.dkl
     if not obs.all():
         val[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
     return val
@@ -184,8 +190,8 @@ def dkl(gt, rec, observed=None) -> np.ndarray:
 def l1(rec, observed=None) -> np.ndarray:
     """Σ C_rec per cuboid (meaningful on U_empty); ``0.5·N`` if unobserved."""
     r = np.asarray(rec)
-    _, r2, n = _prepare(np.zeros(r.shape, np.float32), r)
-    obs = _observed(observed, r2)
+    _, r2, n, scr = _prepare(np.zeros(r.shape, np.float32), r)
+    obs = _observed(observed, scr)
     return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3)
 
 
@@ -195,8 +201,8 @@ def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None,
 
     Unobserved cuboids are not solved: value ``3(n−1)²``, state kept from ``warm``.
     """
-    g2, r2, n = _prepare(gt, rec)
-    obs = _observed(observed, r2)
+    g2, r2, n, scr = _prepare(gt, rec)
+    obs = _observed(observed, scr)
     a = transport_histograms(r2, kind)
     b = transport_histograms(g2, kind)
     val, state = sinkhorn_cuboids(a, b, reg=reg, warm=warm, active=obs, accelerate=accelerate)
@@ -206,8 +212,8 @@ def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None,
 def wasserstein_unbalanced(gt, rec, reg=1.0, reg_m=1.0, kind="occ", warm: SinkhornState | None = None,
                            observed=None) -> tuple[np.ndarray, SinkhornState]:
     """Unbalanced OT linear cost between unnormalised masses (unobserved: rec taken as 0.5)."""
-    g2, r2, n = _prepare(gt, rec)
-    obs = _observed(observed, r2)
+    g2, r2, n, scr = _prepare(gt, rec)
+    obs = _observed(observed, scr)
     r_use = np.where(obs[:, None], r2, np.float32(0.5))
     a = transport_histograms(r_use, kind, normalise=False)
     b = transport_histograms(g2, kind, normalise=False)
@@ -257,8 +263,8 @@ def compute_metrics(
     iterations unconverged)."""
     ms = set(check_metrics(metrics))
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
-    g2, r2, n = _prepare(gt, rec)
-    obs = _observed(observed, r2)
+    g2, r2, n, scr = _prepare(gt, rec, ps, dkl=bool(ms & {"dkl", "ahd_dkl"}))
+    obs = _observed(observed, scr)
     N = n**3
     out: dict[str, np.ndarray] = {}
     vox2 = [(d / float(res)) ** 2 for d in ds]
@@ -267,19 +273,17 @@ def compute_metrics(
     need_ps = need_dist or bool(ms & {"acc", "fscore"})  # from U_rec to U_gt
     dk = None
     if ms & {"dkl", "ahd_dkl"}:
-        dk = dkl_sums(g2, r2, SATURATION)
+        dk = scr.dkl
         if not obs.all():
             dk[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
     dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
     diag = worst_case(n, res)["ahd"]
-    for p in ps:
-        tp, n_rec, n_gt = _confusion_counts(g2, r2, p)
+    for i, p in enumerate(ps):
+        n_gt, n_rec = scr.n_gt, scr.n_rec[:, i]
         out["n_gt"] = n_gt
         out[f"n_rec@{fmt(p)}"] = n_rec
         if need_sp or need_ps:
-            zero = (np.zeros((len(g2), len(ds)), np.int64), np.zeros(len(g2)), None, None)
-            k_acc, d_ps, _, _ = _surface(r2, p, g2, 0.5, n, vox2, capped=not need_dist) if need_ps else zero
-            k_cov, d_sp, _, _ = _surface(g2, 0.5, r2, p, n, vox2, capped=not need_dist) if need_sp else zero
+            k_cov, k_acc, d_sp, d_ps = _surface_counts(g2, r2, scr, i, p, n, vox2, need_dist)
             for j, d in enumerate(ds):
                 cov = np.where((n_gt > 0) & obs, k_cov[:, j] / np.maximum(n_gt, 1), 0.0)
                 acc = np.where((n_rec > 0) & obs, k_acc[:, j] / np.maximum(n_rec, 1), 0.0)
@@ -298,7 +302,7 @@ def compute_metrics(
                 if "ahd_dkl" in ms:
                     out[f"ahd_dkl@{fmt(p)}"] = 0.5 * a / diag + 0.5 * dk / dkl_scale
         if "kap" in ms:
-            out[f"kap@{fmt(p)}"] = _kappa_from(tp, n_rec, n_gt, N, obs)
+            out[f"kap@{fmt(p)}"] = kappa_from_counts(scr.tp[:, i], n_rec, n_gt, N, obs)
     if "dkl" in ms:
         out["dkl"] = dk
     if "wd" in ms:

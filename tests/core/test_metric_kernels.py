@@ -1,0 +1,105 @@
+"""The compiled screen (input check, observed test, confusion counts), the DKL dictionary
+path and the nearest-voxel kernel against plain numpy / SciPy computations."""
+import numpy as np
+import pytest
+from scipy.special import rel_entr
+
+from mapqual.core import metric_kernels as MK
+from mapqual.core import metrics as M
+from mapqual.core.cuboids import observed_mask
+from mapqual.core.errors import MetricsError
+
+
+def _ref_dkl(gt, rec, m=M.SATURATION):
+    p = np.clip(rec.reshape(len(rec), -1).astype(np.float64), m, 1 - m)
+    g = np.clip(gt.reshape(len(gt), -1).astype(np.float64), m, 1 - m)
+    return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
+
+
+@pytest.mark.parametrize("p", [0.8, 0.7, 0.5, 0.1])
+def test_thresholds_on_float32_neighbours_match_float64_comparison(rng, p):
+    t = np.float32(p)
+    near = np.array([np.nextafter(t, np.float32(0)), t, np.nextafter(t, np.float32(1)), 0.0, 1.0, 0.5], np.float32)
+    n = 6
+    rec = rng.choice(near, (20, n, n, n)).astype(np.float32)
+    gt = (rng.random((20, n, n, n)) < 0.3).astype(np.float32)
+    g2, r2 = gt.reshape(20, -1), rec.reshape(20, -1)
+    scr = MK.screen(g2, r2, (p, 0.9), 0.4 + 1e-6, 0.6 - 1e-6)
+    above = r2.astype(np.float64) > p
+    np.testing.assert_array_equal(scr.n_rec[:, 0], above.sum(1))
+    np.testing.assert_array_equal(scr.tp[:, 0], (above & (g2 > 0.5)).sum(1))
+    np.testing.assert_array_equal(scr.n_rec[:, 1], (r2.astype(np.float64) > 0.9).sum(1))
+    np.testing.assert_array_equal(scr.n_gt, (g2 > 0.5).sum(1))
+    np.testing.assert_array_equal(scr.observed, observed_mask(rec))
+
+
+def test_screen_counts_invalid_entries_and_observed_edges():
+    n = 4
+    rec = np.full((5, n, n, n), 0.5, np.float32)
+    rec[0, 0, 0, 0] = np.nan
+    rec[1, 1, 1, 1] = 1.0000001
+    rec[2, 2, 2, 2] = -0.0  # valid
+    rec[3, 0, 0, 1] = np.float32(0.4)  # exactly 0.4 in float32 counts as observed
+    rec[4, 0, 0, 1] = np.float32(0.41)
+    g2 = np.zeros((5, n**3), np.float32)
+    scr = MK.screen(g2, rec.reshape(5, -1), (0.8,), 0.4 + 1e-6, 0.6 - 1e-6)
+    assert scr.n_bad.tolist() == [1, 1, 0, 0, 0]
+    assert scr.observed.tolist()[2:] == [True, True, False]
+    with pytest.raises(MetricsError, match=r"\[0, 1\]"):
+        M.kappa(np.zeros_like(rec), rec)
+
+
+def test_dkl_dictionary_path_matches_scipy_with_rare_and_distinct_values(rng):
+    n, k = 10, 60
+    gt = (rng.random((k, n, n, n)) < 0.05).astype(np.float32)
+    levels = np.array([0.12, 0.5, 0.97, 0.7], np.float32)
+    rec = rng.choice(levels, (k, n, n, n), p=[0.6, 0.3, 0.07, 0.03]).astype(np.float32)
+    rec[rng.random(rec.shape) < 0.001] = 0.85  # rare value: in the dictionary or not, same result
+    rec[5] = rng.random((n, n, n))  # one cuboid of all-distinct values (outside any dictionary)
+    rec[6, :2] = 0.0
+    rec[6, 2:4] = 1.0  # saturation at both ends
+    g2, r2 = gt.reshape(k, -1), rec.reshape(k, -1)
+    ref = _ref_dkl(gt, rec)
+    keys = MK.common_values(r2)
+    assert 3 <= len(keys) <= MK._MAX_KEYS
+    for kk in (None, keys[:2], np.zeros(0, np.int32)):
+        got = MK.dkl_sums(g2, r2, M.SATURATION, keys=kk)
+        np.testing.assert_allclose(got, ref, rtol=1e-11)
+    fused = MK.screen(g2, r2, (0.8,), 0.4 + 1e-6, 0.6 - 1e-6, dkl_saturation=M.SATURATION).dkl
+    np.testing.assert_allclose(fused, ref, rtol=1e-11)
+
+
+def test_dkl_non_binary_reference_is_summed_per_voxel(rng):
+    n, k = 6, 8
+    gt = rng.random((k, n, n, n)).astype(np.float32)
+    gt[0] = (gt[0] > 0.5).astype(np.float32)
+    rec = rng.choice(np.array([0.1, 0.5, 0.9], np.float32), (k, n, n, n)).astype(np.float32)
+    np.testing.assert_allclose(M.dkl(gt, rec, observed=True), _ref_dkl(gt, rec), rtol=1e-11)
+
+
+def test_common_values_gives_up_on_many_distinct_values(rng):
+    r2 = rng.random((50, 1000)).astype(np.float32)
+    assert len(MK.common_values(r2)) == 0
+    r2[:, :950] = 0.5
+    assert MK.common_values(r2).view(np.float32).tolist()[0] == 0.5
+
+
+def test_nearest_counts_large_sets_use_offsets_and_agree_with_brute_force(rng):
+    from scipy.spatial import cKDTree
+
+    n, k = 10, 12
+    gt = (rng.random((k, n, n, n)) < 0.5).astype(np.float32)  # > _BRUTE_MAX targets
+    rec = np.where(rng.random((k, n, n, n)) < 0.4, 0.9, 0.1).astype(np.float32)
+    rec[0] = 0.1
+    rec[0, 9, 9, 9] = 0.9  # one far query voxel
+    gt[0] = 0
+    gt[0, 0, 0, 0] = 1
+    g2, r2 = gt.reshape(k, -1), rec.reshape(k, -1)
+    cnt_sp, cnt_ps, d_sp, d_ps = MK.nearest_counts(g2, r2, 0.8, n, [1.0, 3.0], True)
+    for c in range(k):
+        G, R = np.argwhere(gt[c] > 0.5), np.argwhere(rec[c] > 0.8)
+        dsp, dps = cKDTree(R).query(G)[0], cKDTree(G).query(R)[0]
+        assert d_sp[c] == pytest.approx(dsp.sum(), rel=1e-12)
+        assert d_ps[c] == pytest.approx(dps.sum(), rel=1e-12)
+        assert cnt_sp[c].tolist() == [(dsp <= 1.0 + 1e-9).sum(), (dsp <= np.sqrt(3.0) + 1e-9).sum()]
+        assert cnt_ps[c].tolist() == [(dps <= 1.0 + 1e-9).sum(), (dps <= np.sqrt(3.0) + 1e-9).sum()]
