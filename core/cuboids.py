@@ -95,9 +95,10 @@ def observed_mask(rec: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------- the set
 @dataclass
 class CuboidSet:
-    """Aligned cuboid pairs: ``gt``/``rec`` float32 (K, n, n, n), one row per cuboid.
+    """Aligned cuboid pairs ``gt``/``rec`` (K, n, n, n), one row per cuboid.
 
-    ``gt`` is 0/1; ``rec`` is the occupancy probability with unknown = 0.5, or ``None``
+    ``gt`` is uint8 0/1 (anything else is binarised at ``> 0.5``; one byte per voxel keeps
+    the metric kernels' memory traffic low); ``rec`` float32 is the occupancy probability with unknown = 0.5, or ``None``
     for reference-only sets (degradation studies start from ``gt``). ``index`` (K, 3)
     int64 cuboid indices, ``min_corner`` (K, 3) metres, ``occ`` (K,) True for U_occ,
     ``observed`` (K,) the SPEC §5 test (all True for reference-only sets).
@@ -115,7 +116,10 @@ class CuboidSet:
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.gt = np.ascontiguousarray(self.gt, dtype=np.float32)
+        g = np.asarray(self.gt)
+        if g.dtype != np.uint8 or (g.size and g.max() > 1):
+            g = g > 0.5
+        self.gt = np.ascontiguousarray(g, dtype=np.uint8)
         if self.gt.ndim != 4 or len(set(self.gt.shape[1:])) != 1:
             raise GridError(f"cuboid arrays must be (K, n, n, n); got gt shape {self.gt.shape}")
         if self.rec is not None:
@@ -374,7 +378,7 @@ def load_cuboids(path) -> CuboidSet:
         raise FormatError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as err:
         raise FormatError(f"{path}: corrupt or truncated cuboids file ({err})") from err
-    gt = data["gt"].astype(np.float32)
+    gt = data["gt"]
     rec = data.get("rec")
     if gt.ndim != 4 or (rec is not None and rec.shape != gt.shape) or data["index"].shape != (len(gt), 3):
         raise FormatError(f"{path}: inconsistent cuboid arrays (gt {gt.shape}, index {data['index'].shape})")

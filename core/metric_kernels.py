@@ -27,6 +27,7 @@ _BRUTE_MAX = 256  # targets scanned as a list up to this size, else offsets in d
 _MAX_VOXELS = 1 << 24  # counts are accumulated in float32 lanes (exact below 2**24)
 
 
+@functools.lru_cache(maxsize=256)
 def f32_below(x: float) -> np.float32:
     """The largest float32 ``<= x``: for float32 ``r``, ``r > x ⟺ r > t`` and ``r <= x ⟺ r <= t``."""
     t = np.float32(x)
@@ -35,6 +36,7 @@ def f32_below(x: float) -> np.float32:
     return np.float32(t)
 
 
+@functools.lru_cache(maxsize=256)
 def f32_above(x: float) -> np.float32:
     """The smallest float32 ``>= x``: for float32 ``r``, ``r >= x ⟺ r >= t``."""
     t = np.float32(x)
@@ -48,35 +50,63 @@ def _check_size(n_vox: int) -> None:
         raise MetricsError(f"cuboids of {n_vox} voxels: at most 2**24 - 1 voxels per cuboid are supported")
 
 
+def as_gt(g2: np.ndarray) -> np.ndarray:
+    """gt cuboids as the kernels take them: bool/uint8 as C-contiguous uint8 (1 byte per
+    voxel instead of 4), anything else as float32. uint8 gt is binary for every metric:
+    a non-zero voxel is occupied (``g > 0.5`` for integers) and, saturated to
+    ``[m, 1−m]`` as DKL does, every non-zero value is ``1 − m``; WD takes the raw values
+    either way."""
+    g2 = np.asarray(g2)
+    if g2.dtype == np.bool_:
+        return np.ascontiguousarray(g2).view(np.uint8)
+    if g2.dtype == np.uint8:
+        return np.ascontiguousarray(g2)
+    return np.ascontiguousarray(g2, dtype=np.float32)
+
+
+def _gt_consts(g2: np.ndarray):
+    """(threshold, 0, 1) in the dtype of ``g2``: a voxel is occupied when ``g > threshold``
+    (uint8: ``g > 0``, float32: ``g > 0.5``). A voxel counts as binary for DKL unless
+    ``0 < g < 1``: saturated to [m, 1−m], ``g <= 0`` is m and ``g >= 1`` is 1 − m exactly
+    as 0 and 1 are (so uint8 gt is always binary)."""
+    if g2.dtype == np.uint8:
+        return np.uint8(0), np.uint8(0), np.uint8(1)
+    return np.float32(0.5), np.float32(0.0), np.float32(1.0)
+
+
+def _gbits(g2: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """float32 gt as int32 bit patterns (log-cache keys). uint8 gt is binary and needs none:
+    the (same-shaped) rec bits stand in, never read."""
+    if g2.dtype == np.float32:
+        return g2.view(np.int32)
+    return r2.view(np.int32)
+
+
 # ------------------------------------------------------------------------- screen
-@njit(cache=True, fastmath={"reassoc"})
-def _screen_one(g, r, thr, lo, hi, o, tp, nrec, c):
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _screen_one(g, r, thr, lo, hi, ghalf, tp, nrec, c):
     """One cuboid, one pass (float32 lanes, exact counts; no NaN assumptions): TP/n_rec at
     ``thr[0]`` (row ``c`` of ``tp``/``nrec``), and returned: n_gt, entries NaN or outside
-    [0, 1], entries ``<= lo`` or ``>= hi``, gt entries neither 0 nor 1. ``o`` receives the
-    0/1 occupancy of gt; further thresholds take one more pass each over the cached cuboid."""
+    [0, 1], entries ``<= lo`` or ``>= hi``. Further thresholds take one more pass each
+    over the (cached) cuboid."""
     one = np.float32(1.0)
     zero = np.float32(0.0)
-    half = np.float32(0.5)
     t0 = thr[0]
     s_g = zero
     s_r = zero
     s_tp = zero
     s_bad = zero
     s_obs = zero
-    s_nb = zero
     for k in range(g.shape[0]):
         gk = g[k]
         rk = r[k]
-        ok = one if gk > half else zero
+        ok = one if gk > ghalf else zero
         x = one if rk > t0 else zero
-        o[k] = ok
         s_g += ok
         s_r += x
         s_tp += ok * x
         s_bad += zero if (rk >= zero) & (rk <= one) else one
         s_obs += one if (rk <= lo) | (rk >= hi) else zero
-        s_nb += zero if (gk == zero) | (gk == one) else one
     nrec[c, 0] = np.int64(s_r)
     tp[c, 0] = np.int64(s_tp)
     for j in range(1, thr.shape[0]):
@@ -84,38 +114,41 @@ def _screen_one(g, r, thr, lo, hi, o, tp, nrec, c):
         s_r = zero
         s_tp = zero
         for k in range(g.shape[0]):
+            ok = one if g[k] > ghalf else zero
             x = one if r[k] > tj else zero
             s_r += x
-            s_tp += o[k] * x
+            s_tp += ok * x
         nrec[c, j] = np.int64(s_r)
         tp[c, j] = np.int64(s_tp)
-    return s_g, s_bad, s_obs, s_nb
+    return s_g, s_bad, s_obs
 
 
 @njit(cache=True, parallel=True)
-def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_dkl, keys, key_p, key_h, m, block,
+def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, ghalf, gzero, gone, want_dkl, keys, key_p, key_h, m, logs, block,
                    tp, nrec, ngt, nbad, nobs, dkl):
     """`_screen_one` per cuboid and, with ``want_dkl``, `_dkl_one` on the same (now cached)
     cuboid for those without invalid entries."""
     nb, N = gv.shape
     nblk = (nb + block - 1) // block
     L = _LOG_CACHE if want_dkl else 1
+    M = N if want_dkl else 1
     for bi in prange(nblk):
-        o = np.empty(N, np.float32)
-        o2 = np.empty(N if want_dkl else 1, np.float32)
+        o = np.empty(M, np.float32)
+        o2 = np.empty(M, np.float32)
         pk = np.full(L, -1, np.int32)
         ph = np.empty(L)
         gk = np.full(L, -1, np.int32)
         gl = np.empty(L)
         gl1 = np.empty(L)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
-            s_g, s_bad, s_obs, s_nb = _screen_one(gv[c], rv[c], thr, lo, hi, o, tp, nrec, c)
+            s_g, s_bad, s_obs = _screen_one(gv[c], rv[c], thr, lo, hi, ghalf, tp, nrec, c)
             ngt[c] = np.int64(s_g)
             nbad[c] = np.int64(s_bad)
             nobs[c] = np.int64(s_obs)
             if want_dkl and s_bad == 0:
-                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, s_g, s_nb, keys, key_p, key_h, m,
-                                  o2, pk, ph, gk, gl, gl1)
+                n_occ, nonbin = _occupancy(gv[c], o, ghalf, gzero, gone)
+                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, n_occ, nonbin, keys, key_p, key_h, m,
+                                  logs, o2, pk, ph, gk, gl, gl1)
 
 
 class Screen:
@@ -136,16 +169,18 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float, obs_high:
     while the cuboid is in cache."""
     _check_size(g2.shape[1])
     k = len(g2)
-    thr = np.array([f32_below(p) for p in thresholds], np.float32)
-    tp = np.zeros((k, len(thr)), np.int64)
-    nrec = np.zeros((k, len(thr)), np.int64)
-    ngt, nbad, nobs = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, np.int64)
+    thr = np.array([f32_below(float(p)) for p in thresholds], np.float32)
+    P = len(thr)
+    counts = np.zeros((2 * P + 3, k), np.int64)
+    tp, nrec = counts[:P].T, counts[P : 2 * P].T
+    ngt, nbad, nobs = counts[2 * P], counts[2 * P + 1], counts[2 * P + 2]
     want = dkl_saturation is not None
     dkl = np.zeros(k if want else 0)
     if k:
         keys, key_p, key_h = _dictionary(r2, dkl_saturation) if want else _NO_KEYS
-        _screen_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), thr, f32_below(obs_low), f32_above(obs_high), want,
-                       keys, key_p, key_h, float(dkl_saturation or 0.0), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
+        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, f32_below(float(obs_low)), f32_above(float(obs_high)), *_gt_consts(g2), want,
+                       keys, key_p, key_h, float(dkl_saturation or 0.0),
+                       _cross_logs(float(dkl_saturation or 0.5)), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
     return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
 
 
@@ -243,12 +278,11 @@ def _directed(qx, qy, qz, qa, mq, tx, ty, tz, mt, tmask, n, offsets, off_d2, n_s
 
 
 @njit(cache=True, parallel=True)
-def _nearest_kernel(gv, rv, t_rec, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, want_dist, block,
+def _nearest_kernel(gv, rv, t_rec, ghalf, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, want_dist, block,
                     cnt_sp, cnt_ps, d_sp, d_ps):
     """Per cuboid: U_gt = ``gt > 0.5``, U_rec = ``rec > t_rec``; for every voxel of each set
     the nearest voxel of the other (``sp``: gt → rec, ``ps``: rec → gt)."""
     nb, N = gv.shape
-    half = np.float32(0.5)
     nblk = (nb + block - 1) // block
     for bi in prange(nblk):
         gx = np.empty(N, np.float32)
@@ -270,7 +304,7 @@ def _nearest_kernel(gv, rv, t_rec, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2,
             for x in range(n):
                 for y in range(n):
                     for z in range(n):
-                        og = g[a] > half
+                        og = g[a] > ghalf
                         orr = r[a] > t_rec
                         gm[a] = og
                         rm[a] = orr
@@ -310,7 +344,7 @@ def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
     d_sp, d_ps = np.zeros(k), np.zeros(k)
     if k:
         block = max(1, min(64, -(-k // (4 * get_num_threads()))))
-        _nearest_kernel(g2, r2, f32_below(p), n, offsets, off_d2, n_scan, sqrt_tab, thr, bool(want_dist), block,
+        _nearest_kernel(g2, r2, f32_below(float(p)), _gt_consts(g2)[0], n, offsets, off_d2, n_scan, sqrt_tab, thr, bool(want_dist), block,
                         cnt_sp, cnt_ps, d_sp, d_ps)
     return cnt_sp, cnt_ps, d_sp, d_ps
 
@@ -318,7 +352,8 @@ def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
 # ------------------------------------------------------------------------- DKL
 _LOG_CACHE = 4096  # entries of the per-thread value → log cache (voxels outside the dictionary)
 _MAX_KEYS = 8  # dictionary of common values counted per cuboid
-_KEY_SAMPLE = 16384  # voxels sampled to choose the dictionary
+_KEY_ROWS = 16  # cuboids spread over the batch whose voxels choose the dictionary ...
+_KEY_SAMPLE = 4096  # ... about this many of them (a regular stride)
 _KEY_COVER = 0.9  # ... and the dictionary is used only if it covers this share
 
 
@@ -368,12 +403,11 @@ def common_values(r2: np.ndarray) -> np.ndarray:
     k, N = r2.shape
     if not k or not N:
         return np.zeros(0, np.int32)
-    take = max(1, min(k, _KEY_SAMPLE // N))
-    rows = np.unique(np.linspace(0, k - 1, take).astype(np.int64))
+    rows = np.unique(np.linspace(0, k - 1, min(k, _KEY_ROWS)).astype(np.int64))
     bits = np.ascontiguousarray(r2[rows]).view(np.int32).ravel()
     table_k = np.zeros(4096, np.int32)
     table_n = np.zeros(4096, np.int64)
-    seen = _count_values(bits, 1, table_k, table_n)
+    seen = _count_values(bits, max(1, len(bits) // _KEY_SAMPLE), table_k, table_n)
     used = table_n > 0
     keys, counts = table_k[used], table_n[used]
     vals = keys.view(np.float32)
@@ -409,10 +443,11 @@ def _dkl_general(g, r, gb, rb, m, pk, ph, gk, gl, gl1):
     return total
 
 
-@njit(cache=True, fastmath={"reassoc"})
-def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, o2, pk, ph, gk, gl, gl1):
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, logs, o2, pk, ph, gk, gl, gl1):
     """DKL of one cuboid (see `dkl_sums`); ``o`` = 0/1 occupancy of ``g``, ``n_occ`` its sum,
-    ``nonbin`` the count of gt entries neither 0 nor 1; ``o2`` scratch; log caches."""
+    ``nonbin`` the count of gt entries strictly between 0 and 1; ``logs`` = `_cross_logs`;
+    ``o2`` scratch; log caches."""
     if nonbin > 0:
         return _dkl_general(g, r, gb, rb, m, pk, ph, gk, gl, gl1)
     N = g.shape[0]
@@ -466,10 +501,7 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, o2, pk, ph, 
                 ent += ph[sp]
                 s_all += p
                 s_occ += o[k] * p
-    l_hi = math.log(1.0 - m)
-    l_1hi = math.log(1.0 - (1.0 - m))  # as the reference code: 1 − (1 − m), not m
-    l_lo = math.log(m)
-    l_1lo = math.log(1.0 - m)
+    l_hi, l_1hi, l_lo, l_1lo = logs[0], logs[1], logs[2], logs[3]
     q_occ = n_occ - s_occ
     q_all = N - s_all
     cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
@@ -477,24 +509,23 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, o2, pk, ph, 
 
 
 @njit(cache=True, fastmath={"reassoc"})
-def _occupancy(g, o):
-    """0/1 occupancy of gt into ``o``; returns (n_occ, entries neither 0 nor 1)."""
+def _occupancy(g, o, ghalf, gzero, gone):
+    """0/1 occupancy of gt into ``o``; returns (n_occ, entries strictly between 0 and 1)."""
     one = np.float32(1.0)
     zero = np.float32(0.0)
-    half = np.float32(0.5)
     n_occ = zero
     nonbin = zero
     for k in range(g.shape[0]):
         gk_ = g[k]
-        ok = one if gk_ > half else zero
+        ok = one if gk_ > ghalf else zero
         o[k] = ok
         n_occ += ok
-        nonbin += zero if (gk_ == zero) | (gk_ == one) else one
+        nonbin += one if (gk_ > gzero) & (gk_ < gone) else zero
     return n_occ, nonbin
 
 
 @njit(cache=True, parallel=True)
-def _dkl_kernel(gv, rv, gbits, rbits, keys, key_p, key_h, m, block, out):
+def _dkl_kernel(gv, rv, gbits, rbits, ghalf, gzero, gone, keys, key_p, key_h, m, logs, block, out):
     """`_dkl_one` per cuboid."""
     nb, N = gv.shape
     nblk = (nb + block - 1) // block
@@ -507,9 +538,14 @@ def _dkl_kernel(gv, rv, gbits, rbits, keys, key_p, key_h, m, block, out):
         gl = np.empty(_LOG_CACHE)
         gl1 = np.empty(_LOG_CACHE)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
-            n_occ, nonbin = _occupancy(gv[c], o)
+            n_occ, nonbin = _occupancy(gv[c], o, ghalf, gzero, gone)
             out[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, n_occ, nonbin, keys, key_p, key_h, m,
-                              o2, pk, ph, gk, gl, gl1)
+                              logs, o2, pk, ph, gk, gl, gl1)
+
+
+def _cross_logs(m: float) -> np.ndarray:
+    """log(1−m), log(1−(1−m)) (as the reference code: 1 − (1 − m), not m), log m, log(1−m)."""
+    return np.array([math.log(1.0 - m), math.log(1.0 - (1.0 - m)), math.log(m), math.log(1.0 - m)])
 
 
 def _dictionary(r2: np.ndarray, saturation: float, keys: np.ndarray | None = None):
@@ -534,12 +570,12 @@ def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float, keys: np.ndarray
     dictionary (``keys``, int32 bit patterns; by default `common_values` of the batch) in
     one vectorised pass per value, the remaining voxels one by one with memoised logs.
     Non-binary references are summed voxel by voxel. Same formula, float64, either way."""
-    g2 = np.ascontiguousarray(g2, dtype=np.float32)
+    g2 = as_gt(g2)
     r2 = np.ascontiguousarray(r2, dtype=np.float32)
     _check_size(g2.shape[1])
     k = len(g2)
     out = np.zeros(k)
     if k:
-        _dkl_kernel(g2, r2, g2.view(np.int32), r2.view(np.int32), *_dictionary(r2, saturation, keys), float(saturation),
-                    _block(k), out)
+        _dkl_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), *_gt_consts(g2), *_dictionary(r2, saturation, keys), float(saturation),
+                    _cross_logs(float(saturation)), _block(k), out)
     return out

@@ -32,7 +32,7 @@ import numpy as np
 
 from mapqual.core.cuboids import _OBS_TOL, OBSERVED_HIGH, OBSERVED_LOW
 from mapqual.core.errors import MetricsError
-from mapqual.core.metric_kernels import Screen, dkl_sums, kappa_from_counts, nearest_counts, screen
+from mapqual.core.metric_kernels import Screen, as_gt, dkl_sums, kappa_from_counts, nearest_counts, screen
 from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
 
 DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
@@ -69,23 +69,30 @@ def check_metrics(metrics) -> tuple[str, ...]:
     return metrics
 
 
+def _floats(x) -> tuple[float, ...]:
+    if isinstance(x, (int, float)):
+        return (float(x),)
+    return tuple(float(v) for v in np.atleast_1d(x))
+
+
 def _check_thresholds(occ_thresholds, reg_dists) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    ps = tuple(float(p) for p in np.atleast_1d(occ_thresholds))
-    ds = tuple(float(d) for d in np.atleast_1d(reg_dists))
+    ps = _floats(occ_thresholds)
+    ds = _floats(reg_dists)
     if not ps or any(not (0.0 <= p < 1.0) for p in ps):
         raise MetricsError(f"occupancy thresholds must lie in [0, 1); got {list(ps)}")
-    if not ds or any(not (np.isfinite(d) and d >= 0) for d in ds):
+    if not ds or any(not (math.isfinite(d) and d >= 0) for d in ds):
         raise MetricsError(f"registration distances must be finite and >= 0 m; got {list(ds)}")
     return ps, ds
 
 
 def _flatten(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
-    """C-contiguous float32 (K, n³) views of (K, n, n, n) arrays, shapes checked."""
+    """C-contiguous (K, n³) views of (K, n, n, n) arrays, shapes checked: rec float32, gt
+    uint8 when 0/1 (else float32, see `as_gt`)."""
     g = np.asarray(gt)
     if g.ndim != 4 or not (g.shape[1] == g.shape[2] == g.shape[3]) or g.shape[1] < 1:
         raise MetricsError(f"cuboid arrays must be (K, n, n, n); got gt shape {g.shape}")
     n = int(g.shape[1])
-    g2 = np.ascontiguousarray(g.reshape(len(g), -1), dtype=np.float32)
+    g2 = as_gt(g.reshape(len(g), -1))
     if rec is None:
         return g2, None, n
     r = np.asarray(rec)
@@ -174,7 +181,7 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
 def dkl_worst(gt) -> np.ndarray:
     """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
     g2, _, _ = _flatten(gt)
-    return dkl_sums(g2, np.full_like(g2, 0.5), SATURATION)
+    return dkl_sums(g2, np.full(g2.shape, 0.5, np.float32), SATURATION)
 
 
 def dkl(gt, rec, observed=None) -> np.ndarray:
@@ -183,14 +190,14 @@ def dkl(gt, rec, observed=None) -> np.ndarray:
     obs = _observed(observed, scr)
     val = scr.dkl
     if not obs.all():
-        val[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
+        val[~obs] = dkl_sums(g2[~obs], np.full(g2[~obs].shape, 0.5, np.float32), SATURATION)
     return val
 
 
 def l1(rec, observed=None) -> np.ndarray:
     """Σ C_rec per cuboid (meaningful on U_empty); ``0.5·N`` if unobserved."""
     r = np.asarray(rec)
-    _, r2, n, scr = _prepare(np.zeros(r.shape, np.float32), r)
+    _, r2, n, scr = _prepare(np.zeros(r.shape, np.uint8), r)
     obs = _observed(observed, scr)
     return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3)
 
@@ -275,7 +282,7 @@ def compute_metrics(
     if ms & {"dkl", "ahd_dkl"}:
         dk = scr.dkl
         if not obs.all():
-            dk[~obs] = dkl_sums(g2[~obs], np.full_like(g2[~obs], 0.5), SATURATION)
+            dk[~obs] = dkl_sums(g2[~obs], np.full(g2[~obs].shape, 0.5, np.float32), SATURATION)
     dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
     diag = worst_case(n, res)["ahd"]
     for i, p in enumerate(ps):

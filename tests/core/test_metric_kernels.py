@@ -103,3 +103,24 @@ def test_nearest_counts_large_sets_use_offsets_and_agree_with_brute_force(rng):
         assert d_ps[c] == pytest.approx(dps.sum(), rel=1e-12)
         assert cnt_sp[c].tolist() == [(dsp <= 1.0 + 1e-9).sum(), (dsp <= np.sqrt(3.0) + 1e-9).sum()]
         assert cnt_ps[c].tolist() == [(dps <= 1.0 + 1e-9).sum(), (dps <= np.sqrt(3.0) + 1e-9).sum()]
+
+
+def test_uint8_and_float32_references_give_identical_metrics(rng):
+    n, k = 10, 30
+    gt = (rng.random((k, n, n, n)) < 0.1).astype(np.float32)
+    rec = rng.choice(np.array([0.12, 0.5, 0.7, 0.97], np.float32), (k, n, n, n)).astype(np.float32)
+    rec[3] = rng.random((n, n, n))
+    a = M.compute_metrics(gt, rec, 0.1, (0.7, 0.8), (0.05, 0.15), metrics="all")
+    for g in (gt.astype(np.uint8), gt > 0.5):
+        b = M.compute_metrics(g, rec, 0.1, (0.7, 0.8), (0.05, 0.15), metrics="all")
+        assert a.keys() == b.keys()
+        for c in a:
+            np.testing.assert_array_equal(a[c], b[c], err_msg=c)
+    assert MK.as_gt(gt.astype(np.uint8)).dtype == np.uint8
+    # any non-zero uint8 is occupied and saturates to 1 - m in DKL, as 2.0 does in float32
+    two = (gt * 2).astype(np.uint8)
+    for m in ("kap", "dkl", "cov"):
+        x = M.compute_metrics(two, rec, 0.1, metrics=(m,))
+        y = M.compute_metrics(two.astype(np.float32), rec, 0.1, metrics=(m,))
+        for c in x:
+            np.testing.assert_allclose(x[c], y[c], rtol=1e-12, err_msg=c)
