@@ -164,19 +164,22 @@ def main() -> None:
           f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}")
 
     # 3. the other metrics -------------------------------------------------------
-    print("\n== other metrics, per cuboid, batch of", len(rows))
+    print("\n== other metrics, per cuboid, batch of", len(rows), "(one metric per call, input check and observed test included;")
+    print("   best of 25 calls per thread count: the machine's speed drifts by up to 2x within minutes)")
     threads = numba.get_num_threads()
-    for name in ("dkl", "cov", "acc", "ahd", "kap"):  # one metric per call, input checks included
+    for name in ("dkl", "cov", "acc", "ahd", "kap"):
         per = {}
         for th in (1, threads):
             numba.set_num_threads(th)
-            _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=9)
+            _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=25)
             per[th] = dt / len(rows) * 1e6
         numba.set_num_threads(threads)
         print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
               f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
               f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
-    # DKL's formula in vectorised numpy (SciPy's rel_entr twice), same cuboids: the in-run peer
+    # in-run peers on the same cuboids, one thread: DKL's formula in vectorised numpy (SciPy's
+    # rel_entr twice), KAP's counts in vectorised numpy, AHD with scipy's cKDTree (100 cuboids)
+    from scipy.spatial import cKDTree
     from scipy.special import rel_entr
 
     def numpy_dkl():
@@ -185,15 +188,44 @@ def main() -> None:
         g = np.clip(gt.reshape(len(gt), -1).astype(np.float64), m, 1 - m)
         return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
 
+    def numpy_kap():
+        o = gt.reshape(len(gt), -1) > 0.5
+        x = rec.reshape(len(rec), -1).astype(np.float64) > 0.8
+        N = o.shape[1]
+        tp = (o & x).sum(1)
+        fp = x.sum(1) - tp
+        fn = o.sum(1) - tp
+        tn = N - tp - fp - fn
+        f_c = ((tn + fn) * (tn + fp) + (fp + tp) * (fn + tp)) / N
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(f_c == N, 1.0, (tp + tn - f_c) / (N - f_c))
+
+    few = slice(0, min(100, len(rows)))
+
+    def kdtree_ahd():
+        out = []
+        for g, r in zip(gt[few], rec[few]):
+            G, R = np.argwhere(g > 0.5) * 0.1, np.argwhere(r.astype(np.float64) > 0.8) * 0.1
+            if len(G) and len(R):
+                out.append(max(cKDTree(G).query(R)[0].mean(), cKDTree(R).query(G)[0].mean()))
+            else:
+                out.append(np.nan)
+        return np.array(out)
+
     numba.set_num_threads(1)
-    v_np, dt_np = timed(numpy_dkl, repeat=5)
-    v_mq, dt_mq = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("dkl",), observed=True)["dkl"], repeat=5)
+    for name, peer, sel, rep in (("dkl", numpy_dkl, slice(None), 5), ("kap", numpy_kap, slice(None), 5), ("ahd", kdtree_ahd, few, 3)):
+        v_pe, dt_pe = timed(peer, repeat=rep)
+        col = {"dkl": "dkl", "kap": "kap@0.8", "ahd": "ahd@0.8"}[name]
+        v_mq, dt_mq = timed(lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col], repeat=25)
+        ok = np.isfinite(v_pe)
+        diff = np.max(np.abs(v_mq[ok] - v_pe[ok]) / np.maximum(np.abs(v_pe[ok]), 1e-300))
+        label = {"dkl": "numpy/SciPy rel_entr", "kap": "numpy counts", "ahd": "scipy cKDTree"}[name]
+        print(f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
+              f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}")
     numba.set_num_threads(threads)
-    print(f"DKL vs its formula in numpy/SciPy (rel_entr): {dt_np / len(rows) * 1e6:.2f} us/cuboid; mapqual "
-          f"{dt_mq / len(rows) * 1e6:.2f} on 1 thread, ratio {dt_np / dt_mq:.1f}x; max rel. diff "
-          f"{np.max(np.abs(v_mq - v_np) / np.maximum(np.abs(v_np), 1e-300)):.1e}")
-    _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=3)
-    print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid")
+    _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=5)
+    print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
+          f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)")
 
     # 4. the whole map ------------------------------------------------------------
     print(f"\n== whole map {ref.shape} voxels, 1 m cuboids, default metrics (cov,acc,ahd,kap,dkl,wd,l1)")

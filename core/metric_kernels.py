@@ -84,11 +84,11 @@ def _gbits(g2: np.ndarray, r2: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------- screen
 @njit(cache=True, fastmath={"reassoc", "contract"})
-def _screen_one(g, r, thr, lo, hi, ghalf, tp, nrec, c):
+def _screen_one(g, r, thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, store_o):
     """One cuboid, one pass (float32 lanes, exact counts; no NaN assumptions): TP/n_rec at
     ``thr[0]`` (row ``c`` of ``tp``/``nrec``), and returned: n_gt, entries NaN or outside
-    [0, 1], entries ``<= lo`` or ``>= hi``. Further thresholds take one more pass each
-    over the (cached) cuboid."""
+    [0, 1], entries ``<= lo`` or ``>= hi`` (only ``want_obs``). With ``store_o`` the 0/1 gt occupancy goes to
+    ``o`` (for DKL). Further thresholds take one more pass each over the (cached) cuboid."""
     one = np.float32(1.0)
     zero = np.float32(0.0)
     t0 = thr[0]
@@ -102,11 +102,14 @@ def _screen_one(g, r, thr, lo, hi, ghalf, tp, nrec, c):
         rk = r[k]
         ok = one if gk > ghalf else zero
         x = one if rk > t0 else zero
+        if store_o:
+            o[k] = ok
         s_g += ok
         s_r += x
         s_tp += ok * x
         s_bad += zero if (rk >= zero) & (rk <= one) else one
-        s_obs += one if (rk <= lo) | (rk >= hi) else zero
+        if want_obs:
+            s_obs += one if (rk <= lo) | (rk >= hi) else zero
     nrec[c, 0] = np.int64(s_r)
     tp[c, 0] = np.int64(s_tp)
     for j in range(1, thr.shape[0]):
@@ -124,7 +127,7 @@ def _screen_one(g, r, thr, lo, hi, ghalf, tp, nrec, c):
 
 
 @njit(cache=True, parallel=True)
-def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, ghalf, gzero, gone, want_dkl, keys, key_p, key_h, m, logs, block,
+def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, gone, check_bin, want_dkl, keys, key_p, key_h, m, logs, block,
                    tp, nrec, ngt, nbad, nobs, dkl):
     """`_screen_one` per cuboid and, with ``want_dkl``, `_dkl_one` on the same (now cached)
     cuboid for those without invalid entries."""
@@ -141,13 +144,13 @@ def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, ghalf, gzero, gone, want_d
         gl = np.empty(L)
         gl1 = np.empty(L)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
-            s_g, s_bad, s_obs = _screen_one(gv[c], rv[c], thr, lo, hi, ghalf, tp, nrec, c)
+            s_g, s_bad, s_obs = _screen_one(gv[c], rv[c], thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, want_dkl)
             ngt[c] = np.int64(s_g)
             nbad[c] = np.int64(s_bad)
             nobs[c] = np.int64(s_obs)
             if want_dkl and s_bad == 0:
-                n_occ, nonbin = _occupancy(gv[c], o, ghalf, gzero, gone)
-                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, n_occ, nonbin, keys, key_p, key_h, m,
+                nonbin = _non_binary(gv[c], gzero, gone) if check_bin else 0.0
+                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, s_g, nonbin, keys, key_p, key_h, m,
                                   logs, o2, pk, ph, gk, gl, gl1)
 
 
@@ -161,10 +164,11 @@ class Screen:
         self.tp, self.n_rec, self.n_gt, self.n_bad, self.observed, self.dkl = tp, n_rec, n_gt, n_bad, observed, dkl
 
 
-def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float, obs_high: float,
+def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, obs_high: float | None,
            dkl_saturation: float | None = None) -> Screen:
-    """One pass over (K, N) float32 gt/rec: see `_screen_one`. The observed test is
-    ``r <= obs_low or r >= obs_high`` (float64 bounds, evaluated exactly). With
+    """One pass over (K, N) gt (`as_gt`) / float32 rec: see `_screen_one`. The observed test
+    is ``r <= obs_low or r >= obs_high`` (float64 bounds, evaluated exactly); skipped when
+    they are None (the caller knows; ``observed`` is then all False). With
     ``dkl_saturation`` also the DKL of every valid cuboid (``Screen.dkl``, see `dkl_sums`)
     while the cuboid is in cache."""
     _check_size(g2.shape[1])
@@ -178,10 +182,16 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float, obs_high:
     dkl = np.zeros(k if want else 0)
     if k:
         keys, key_p, key_h = _dictionary(r2, dkl_saturation) if want else _NO_KEYS
-        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, f32_below(float(obs_low)), f32_above(float(obs_high)), *_gt_consts(g2), want,
+        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, *_obs_bounds(obs_low, obs_high), *_gt_consts(g2), g2.dtype != np.uint8, want,
                        keys, key_p, key_h, float(dkl_saturation or 0.0),
                        _cross_logs(float(dkl_saturation or 0.5)), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
     return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
+
+
+def _obs_bounds(lo, hi):
+    if lo is None or hi is None:
+        return np.float32(0.0), np.float32(0.0), False
+    return f32_below(float(lo)), f32_above(float(hi)), True
 
 
 def _block(k: int) -> int:
@@ -522,6 +532,18 @@ def _occupancy(g, o, ghalf, gzero, gone):
         n_occ += ok
         nonbin += one if (gk_ > gzero) & (gk_ < gone) else zero
     return n_occ, nonbin
+
+
+@njit(cache=True, fastmath={"reassoc"})
+def _non_binary(g, gzero, gone):
+    """Entries strictly between 0 and 1 (they need the per-voxel DKL)."""
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    nonbin = zero
+    for k in range(g.shape[0]):
+        gk_ = g[k]
+        nonbin += one if (gk_ > gzero) & (gk_ < gone) else zero
+    return nonbin
 
 
 @njit(cache=True, parallel=True)

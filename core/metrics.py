@@ -101,11 +101,13 @@ def _flatten(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     return g2, np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32), n
 
 
-def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False) -> tuple[np.ndarray, np.ndarray, int, Screen]:
+def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None) -> tuple[np.ndarray, np.ndarray, int, Screen]:
     """Flatten, then one `screen` pass: the input check (probabilities in [0, 1], no NaN),
-    the observed test, the confusion counts at each threshold and, with ``dkl``, DKL."""
+    the observed test (unless ``observed`` is given), the confusion counts at each
+    threshold and, with ``dkl``, DKL."""
     g2, r2, n = _flatten(gt, rec)
-    scr = screen(g2, r2, thresholds, OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL, SATURATION if dkl else None)
+    lo, hi = (OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL) if observed is None else (None, None)
+    scr = screen(g2, r2, thresholds, lo, hi, SATURATION if dkl else None)
     if scr.n_bad.any():
         raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
     return g2, r2, n, scr
@@ -148,7 +150,7 @@ def _surface_counts(g2, r2, scr: Screen, i: int, p: float, n: int, vox2, want_di
 def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
     """COV and ACC (K,) at one ``p̂`` and ``d_r``; worst case (0) when undefined or unobserved."""
     (p,), (d,) = _check_thresholds(occ_threshold, reg_dist)
-    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    g2, r2, n, scr = _prepare(gt, rec, (p,), observed=observed)
     k_cov, k_acc, _, _ = _surface_counts(g2, r2, scr, 0, p, n, [(d / float(res)) ** 2], False)
     obs = _observed(observed, scr)
     n_gt, n_rec = scr.n_gt, scr.n_rec[:, 0]
@@ -160,7 +162,7 @@ def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tu
 def ahd(gt, rec, res, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Average Hausdorff distance (metres), max of the two directed mean distances."""
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    g2, r2, n, scr = _prepare(gt, rec, (p,), observed=observed)
     _, _, d_sp, d_ps = nearest_counts(g2, r2, p, n, [0.0], True)
     return _ahd_from(d_ps, scr.n_rec[:, 0], d_sp, scr.n_gt, _observed(observed, scr), n, res)
 
@@ -174,7 +176,7 @@ def _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res):
 def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
     """Cohen's kappa of ``rec > p̂`` against ``gt`` (1 when ``N = f_c``; −1 if unobserved)."""
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
-    g2, r2, n, scr = _prepare(gt, rec, (p,))
+    g2, r2, n, scr = _prepare(gt, rec, (p,), observed=observed)
     return kappa_from_counts(scr.tp[:, 0], scr.n_rec[:, 0], scr.n_gt, n**3, _observed(observed, scr))
 
 
@@ -186,7 +188,7 @@ def dkl_worst(gt) -> np.ndarray:
 
 def dkl(gt, rec, observed=None) -> np.ndarray:
     """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
-    g2, r2, _, scr = _prepare(gt, rec, dkl=True)
+    g2, r2, _, scr = _prepare(gt, rec, dkl=True, observed=observed)
     obs = _observed(observed, scr)
     val = scr.dkl
     if not obs.all():
@@ -197,7 +199,7 @@ def dkl(gt, rec, observed=None) -> np.ndarray:
 def l1(rec, observed=None) -> np.ndarray:
     """Σ C_rec per cuboid (meaningful on U_empty); ``0.5·N`` if unobserved."""
     r = np.asarray(rec)
-    _, r2, n, scr = _prepare(np.zeros(r.shape, np.uint8), r)
+    _, r2, n, scr = _prepare(np.zeros(r.shape, np.uint8), r, observed=observed)
     obs = _observed(observed, scr)
     return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3)
 
@@ -208,7 +210,7 @@ def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None,
 
     Unobserved cuboids are not solved: value ``3(n−1)²``, state kept from ``warm``.
     """
-    g2, r2, n, scr = _prepare(gt, rec)
+    g2, r2, n, scr = _prepare(gt, rec, observed=observed)
     obs = _observed(observed, scr)
     a = transport_histograms(r2, kind)
     b = transport_histograms(g2, kind)
@@ -219,7 +221,7 @@ def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None,
 def wasserstein_unbalanced(gt, rec, reg=1.0, reg_m=1.0, kind="occ", warm: SinkhornState | None = None,
                            observed=None) -> tuple[np.ndarray, SinkhornState]:
     """Unbalanced OT linear cost between unnormalised masses (unobserved: rec taken as 0.5)."""
-    g2, r2, n, scr = _prepare(gt, rec)
+    g2, r2, n, scr = _prepare(gt, rec, observed=observed)
     obs = _observed(observed, scr)
     r_use = np.where(obs[:, None], r2, np.float32(0.5))
     a = transport_histograms(r_use, kind, normalise=False)
@@ -270,7 +272,7 @@ def compute_metrics(
     iterations unconverged)."""
     ms = set(check_metrics(metrics))
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
-    g2, r2, n, scr = _prepare(gt, rec, ps, dkl=bool(ms & {"dkl", "ahd_dkl"}))
+    g2, r2, n, scr = _prepare(gt, rec, ps, dkl=bool(ms & {"dkl", "ahd_dkl"}), observed=observed)
     obs = _observed(observed, scr)
     N = n**3
     out: dict[str, np.ndarray] = {}
