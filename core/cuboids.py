@@ -209,8 +209,8 @@ def _grid_index(c_lo: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def reference_occupancy(ref: VoxelGrid) -> np.ndarray:
-    """0/1 float32 values of a reference grid (p > 0.5 occupied; unknown counts as empty)."""
-    return (ref.probability(unknown=0.0) > 0.5).astype(np.float32)
+    """0/1 uint8 values of a reference grid (p > 0.5 occupied; unknown counts as empty)."""
+    return (ref.probability(unknown=0.0) > 0.5).view(np.uint8)
 
 
 def _tile(grids: list[VoxelGrid], cuboid: float, z_offset: float, crop) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:

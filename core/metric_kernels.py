@@ -468,9 +468,9 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, logs, o2, pk
     s_all = 0.0
     s_occ = 0.0
     matched = 0.0
-    for j in range(0, D, 2):  # one vectorised pass per two dictionary values
+    for j in range(0, D - 1, 2):  # one vectorised pass per two dictionary values
         k0 = keys[j]
-        k1 = keys[j + 1] if j + 1 < D else keys[j]
+        k1 = keys[j + 1]
         a0 = zero
         b0 = zero
         a1 = zero
@@ -484,15 +484,22 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, logs, o2, pk
             b0 += e0 * ok
             a1 += e1
             b1 += e1 * ok
+        matched += a0 + a1
+        ent += a0 * key_h[j] + a1 * key_h[j + 1]
+        s_all += a0 * key_p[j] + a1 * key_p[j + 1]
+        s_occ += b0 * key_p[j] + b1 * key_p[j + 1]
+    if D % 2:  # the last value alone
+        k0 = keys[D - 1]
+        a0 = zero
+        b0 = zero
+        for k in range(N):
+            e0 = one if rb[k] == k0 else zero
+            a0 += e0
+            b0 += e0 * o[k]
         matched += a0
-        ent += a0 * key_h[j]
-        s_all += a0 * key_p[j]
-        s_occ += b0 * key_p[j]
-        if j + 1 < D:
-            matched += a1
-            ent += a1 * key_h[j + 1]
-            s_all += a1 * key_p[j + 1]
-            s_occ += b1 * key_p[j + 1]
+        ent += a0 * key_h[D - 1]
+        s_all += a0 * key_p[D - 1]
+        s_occ += b0 * key_p[D - 1]
     if matched < N:  # voxels outside the dictionary, one by one
         for k in range(N):
             o2[k] = zero

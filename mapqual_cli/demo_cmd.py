@@ -18,6 +18,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli import ui
 
 STATUS_STYLE = {"done": "green", "failed": "bold red", "skipped": "yellow", "writing": "cyan"}
@@ -133,7 +135,7 @@ def _write_manifest(folder: Path, cfg, records: list[dict], t0: float, display: 
     })
 
 
-@click.command("demo")
+@click.command("demo", context_settings=CONTEXT_SETTINGS)
 @click.option("-o", "--output", default="mapqual_demo", show_default=True, type=click.Path(path_type=Path),
               help="Demo folder to write.")
 @click.option("--quick", is_flag=True, help="Same steps on a smaller world (16 m, 3 trees, 4 stops), no figures from the "

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 CLOUD_SUFFIXES = (".pcd", ".las", ".laz", ".e57", ".pts", ".ptx", ".xyz", ".txt", ".bin", ".csv")
 MESH_SUFFIXES = (".stl", ".obj", ".off")
 
@@ -230,7 +232,7 @@ def render(desc: dict, console) -> None:
         console.print(t)
 
 
-@click.command()
+@click.command(context_settings=CONTEXT_SETTINGS)
 @click.argument("path", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print the description as JSON on stdout.")
 def info(path: str, as_json: bool) -> None:

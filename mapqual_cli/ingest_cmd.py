@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 INGEST_KEYS = (
     "cloud_topic", "fixed_frame", "pose", "extrinsics", "start", "end", "every", "max_pose_gap",
     "motion_filter", "min_translation", "min_rotation", "max_yaw_rate", "pose_noise_level",
@@ -121,7 +123,7 @@ def ingest_to_scanlog(source_path, output, options, progress=None):
     return write_source_to_scanlog(src, output, options, progress), src
 
 
-@click.command()
+@click.command(context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Scan log to write (.mcap).")
 @ingest_options

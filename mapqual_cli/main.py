@@ -12,6 +12,8 @@ import sys
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 # name -> "module:attribute". Explicit registry (no discovery by scanning the tree).
 COMMANDS: dict[str, str] = {
     "info": "mapqual_cli.info_cmd:info",
@@ -55,7 +57,7 @@ def _version() -> str:
     return __version__
 
 
-@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=LazyGroup, context_settings=CONTEXT_SETTINGS)
 @click.version_option(version=None, package_name="mapqual", prog_name="mapqual", message="%(prog)s %(version)s")
 @click.option("-v", "--verbose", count=True, help="More log output (-vv for debug); full tracebacks.")
 @click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors; no progress bars.")

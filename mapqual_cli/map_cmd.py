@@ -13,6 +13,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli.ingest_cmd import ingest_options, options_from_kwargs, summary_rows
 
 MAP_SUFFIXES = (".ot", ".bt", ".npz")
@@ -28,7 +30,7 @@ def _check_map_path(path: Path, flag: str) -> str:
     return suffix
 
 
-@click.command("build-map")
+@click.command("build-map", context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid).")
@@ -133,7 +135,7 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
     return mapper.counts()
 
 
-@click.command("convert")
+@click.command("convert", context_settings=CONTEXT_SETTINGS)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
 @click.argument("output", metavar="OUT", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--bbox", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 RESULT_FILES = ("cuboids.csv", "cuboids.parquet", "summary.json")
 
 
@@ -155,7 +157,7 @@ def _tiling_options(f):
     return f
 
 
-@click.command("eval-metrics")
+@click.command("eval-metrics", context_settings=CONTEXT_SETTINGS)
 @click.option("--map", "map_path", type=click.Path(dir_okay=False), default=None,
               help="Map: .npz dense grid or OctoMap .ot/.bt (optional when REF is a cuboids file with rec).")
 @click.option("--reference", "ref_path", required=True, type=click.Path(),
@@ -260,7 +262,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
 
 
 # --------------------------------------------------------------------------- extract-cuboids
-@click.command("extract-cuboids")
+@click.command("extract-cuboids", context_settings=CONTEXT_SETTINGS)
 @click.option("--map", "map_path", type=click.Path(dir_okay=False), default=None, help="Map (.npz, .ot, .bt); omit for reference-only cuboids.")
 @click.option("--reference", "ref_path", required=True, type=click.Path(), help="Reference grid .npz, or a mesh / world folder / cloud (needs --map).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Cuboids file (.npz).")
@@ -292,7 +294,7 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
 
 
 # --------------------------------------------------------------------------- show-cuboid
-@click.command("show-cuboid")
+@click.command("show-cuboid", context_settings=CONTEXT_SETTINGS)
 @click.argument("result", type=click.Path(exists=True, path_type=Path))
 @click.option("--at", "at", nargs=3, type=float, required=True, metavar="X Y Z", help="A point inside the cuboid (m).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="PNG to write.")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli import ui
 
 POLICY_HELP = "nobs | rmin | nomega | sigma | quality | random-frontier | closest-frontier | random-free."
@@ -83,7 +85,7 @@ def write_goals(folder: Path, steps, frame_id: str, ground_z: float, prov: dict,
 
 
 # ------------------------------------------------------------------------------ plan-nbv
-@click.command("plan-nbv")
+@click.command("plan-nbv", context_settings=CONTEXT_SETTINGS)
 @click.option("--map", "map_path", required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Occupancy map: OctoMap .ot/.bt or mapqual .npz grid.")
 @click.option("--stats", "stats_path", required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -160,7 +162,7 @@ def explore_options(fn):
     return fn
 
 
-@click.command("explore")
+@click.command("explore", context_settings=CONTEXT_SETTINGS)
 @click.option("--world", "world_path", required=True, type=click.Path(exists=True, path_type=Path), help="World folder (gen-world) or mesh.")
 @planner_options
 @explore_options
@@ -273,7 +275,7 @@ def _floats(text: str, what: str) -> list[float]:
         raise ConfigError(f"{what} must be a comma-separated list of numbers; got {text!r}") from None
 
 
-@click.command("compare-policies")
+@click.command("compare-policies", context_settings=CONTEXT_SETTINGS)
 @click.option("--world", "worlds", multiple=True, type=click.Path(exists=True), help="A world folder or mesh (repeatable).")
 @click.option("--suite", default=None, help="Generated worlds: 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets).")
 @click.option("--count", type=int, default=50, show_default=True, help="Suite: assets per world (the thesis' sparse worlds).")

@@ -17,12 +17,14 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli.stats_cmd import _experiment_options, _filter_layer, _stats_table, load_experiments
 
 _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
 
 
-@click.command("train-predictor")
+@click.command("train-predictor", context_settings=CONTEXT_SETTINGS)
 @_experiment_options
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Model folder to write.")
 @click.option("--with-z/--without-z", default=False, show_default=True, help="Add the cuboid height z to the features.")
@@ -109,7 +111,7 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
                      ("group", "set", "target", "train", "test", "R² train", "R² test", "most important"))
 
 
-@click.command("predict-quality")
+@click.command("predict-quality", context_settings=CONTEXT_SETTINGS)
 @click.option("--model", required=True, type=click.Path(exists=True, path_type=Path), help="model.skops or its folder.")
 @click.option("--stats", "stats_path", required=True, type=click.Path(exists=True, path_type=Path),
               help="Stats grid (.npz) or per-cell table.")

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 GRID_SUFFIXES = (".npz", ".ot", ".bt")
 
 
@@ -51,7 +53,7 @@ def save_preview(grid, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-@click.command("build-reference")
+@click.command("build-reference", context_settings=CONTEXT_SETTINGS)
 @click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Reference grid to write: .npz (dense grid with metadata), or .ot/.bt.")
@@ -134,7 +136,7 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     ui.summary_table("build-reference", rows, ("", ""))
 
 
-@click.command("align")
+@click.command("align", context_settings=CONTEXT_SETTINGS)
 @click.argument("control", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Transform file to write (4x4 text; .json keeps residuals too).")

@@ -5,8 +5,10 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
 
-@click.command("report")
+
+@click.command("report", context_settings=CONTEXT_SETTINGS)
 @click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="HTML page to write (.html).")

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli import ui
 
 BASE_FRAME = "base_link"
@@ -17,7 +19,7 @@ DEFAULT_TOPICS = {"os1-16": "/ouster/points", "os1-64": "/ouster/points", "vlp-1
 
 
 # gen-world --------------------------------------------------------------------------------
-@click.command("gen-world")
+@click.command("gen-world", context_settings=CONTEXT_SETTINGS)
 @click.option("--asset", default="trees", show_default=True, help="rect | cross | helicoid | trees | mixed.")
 @click.option("--count", default=50, show_default=True, type=int, help="Number of assets (sparsity; the thesis used 50 and 100).")
 @click.option("--size", default=60.0, show_default=True, type=float, help="Side of the square world (m).")
@@ -187,7 +189,7 @@ def _world_copy_path(bag: Path) -> Path:
     return bag.with_name(f"{stem}_world")
 
 
-@click.command("simulate")
+@click.command("simulate", context_settings=CONTEXT_SETTINGS)
 @click.option("--world", "world_path", required=True, type=click.Path(exists=True), help="World folder (gen-world) or mesh file.")
 @click.option("--sensor", default="os1-16", show_default=True, help="os1-16 | os1-64 | vlp-16 | bpearl | FILE.yaml.")
 @click.option("--mount-height", default=0.6, show_default=True, type=float, help="Lidar height above the base frame (m).")

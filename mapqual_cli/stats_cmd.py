@@ -18,13 +18,15 @@ from pathlib import Path
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 from mapqual_cli.ingest_cmd import ingest_options, options_from_kwargs, summary_rows
 
 STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r_max")
 
 
 # --------------------------------------------------------------------------- mapqual stats
-@click.command("stats")
+@click.command("stats", context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Stats grid to write (.npz); the per-cell table and the plots are written beside it.")
@@ -180,7 +182,7 @@ def load_experiments(stats_paths, metrics_paths, pairs_file, worlds, occ_metric,
 
 
 # --------------------------------------------------------------------------- test-indicators
-@click.command("test-indicators")
+@click.command("test-indicators", context_settings=CONTEXT_SETTINGS)
 @_experiment_options
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder.")
 @click.option("--alpha", type=float, default=0.05, show_default=True, help="Significance level of the ratio table.")

@@ -9,6 +9,8 @@ import time
 
 import click
 
+from mapqual_cli import CONTEXT_SETTINGS
+
 DEFAULT_MODELS = "occ,free,unknown,random,shift,flip"
 DEFAULT_METRICS = "dkl,wd_occ,cov,acc,ahd,kap"
 
@@ -25,7 +27,7 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
     return vals
 
 
-@click.command("degrade-study")
+@click.command("degrade-study", context_settings=CONTEXT_SETTINGS)
 @click.argument("more_references", nargs=-1, type=click.Path(dir_okay=False), metavar="[REF]...")
 @click.option("-r", "--reference", "references", multiple=True, type=click.Path(dir_okay=False),
               help="Reference grid (.npz from build-reference) or cuboids file (.npz from extract-cuboids). "
