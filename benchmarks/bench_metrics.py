@@ -14,7 +14,8 @@ times printed next to them tell how much work was done.
 
 World: the simulator's tree world (core.sim_world + mesh voxelisation) when available, else
 random-walk 'trees'. The map is the reference degraded (missed hits, unknown space, one-voxel
-blur, clutter). Run: ``.venv/bin/python benchmarks/bench_metrics.py [--quick]``.
+blur, clutter). Run: ``.venv/bin/python benchmarks/bench_metrics.py [--quick] [--parts 3]``
+(``--parts``: the sections to run, default 1234).
 """
 from __future__ import annotations
 
@@ -83,6 +84,7 @@ def main() -> None:
     ap.add_argument("--pot-subset", type=int, default=12, help="cuboids timed with POT (per-cuboid time extrapolated)")
     ap.add_argument("--chains", type=int, default=20, help="cuboids of the warm-start chain test (40 states each)")
     ap.add_argument("--quick", action="store_true", help="smaller sizes for a smoke run")
+    ap.add_argument("--parts", default="1234", help="which sections to run (digits 1-4, default all)")
     args = ap.parse_args()
     if args.quick:
         args.cuboids, args.pot_subset, args.chains = 200, 4, 5
@@ -108,136 +110,146 @@ def main() -> None:
     M.compute_metrics(gt[:4], rec[:4], 0.1, metrics="all")  # compile / load the kernels
 
     # 1. WD_occ vs POT -------------------------------------------------------------
-    (vals, state), t_wd = timed(M.wasserstein, gt, rec, observed=True)
-    Mc = cost_matrix(10)
-    sub = np.arange(min(args.pot_subset, len(rows)))
-    t = time.perf_counter()
-    with warnings.catch_warnings(), threadpool_limits(1):
-        warnings.simplefilter("ignore")
-        ref_vals = np.array([ot.sinkhorn2(transport_histograms(rec[i:i + 1], "occ")[0], transport_histograms(gt[i:i + 1], "occ")[0], Mc, 1.0)
-                             for i in sub])
-    t_pot = (time.perf_counter() - t) / len(sub)
-    rel = np.max(np.abs(vals[sub] - ref_vals) / ref_vals)
-    per = t_wd / len(rows)
-    print("\n== WD_occ, cold (exact POT iteration)")
-    print(f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
-          f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}")
-    print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
+    if "1" in args.parts:
+        (vals, state), t_wd = timed(M.wasserstein, gt, rec, observed=True)
+        Mc = cost_matrix(10)
+        sub = np.arange(min(args.pot_subset, len(rows)))
+        t = time.perf_counter()
+        with warnings.catch_warnings(), threadpool_limits(1):
+            warnings.simplefilter("ignore")
+            ref_vals = np.array([ot.sinkhorn2(transport_histograms(rec[i:i + 1], "occ")[0], transport_histograms(gt[i:i + 1], "occ")[0], Mc, 1.0)
+                                 for i in sub])
+        t_pot = (time.perf_counter() - t) / len(sub)
+        rel = np.max(np.abs(vals[sub] - ref_vals) / ref_vals)
+        per = t_wd / len(rows)
+        print("\n== WD_occ, cold (exact POT iteration)")
+        print(f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
+              f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}")
+        print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
 
     # 2. warm-started chains ----------------------------------------------------
-    states, gts = [], []
-    for c in range(min(args.chains, len(rows))):
-        s = rec[c].reshape(-1).copy()
-        perm = rng.permutation(s.size)
-        seq = [s.copy()]
-        for i in range(40):
-            s[perm[i]] = 1.0
-            seq.append(s.copy())
-        states.append(np.array(seq))
-        gts.append(np.broadcast_to(gt[c].reshape(-1), (41, s.size)))
-    t_chain = t_plain = 0.0
-    it_chain = it_plain = 0
-    chain_vals, plain_vals = [], []
-    for st, g in zip(states, gts):
-        a, b = transport_histograms(st, "occ"), transport_histograms(g, "occ")
-        (v, s1), dt = timed(sinkhorn_cuboids, a, b, chain=True, accelerate=True)
-        t_chain += dt
-        it_chain += s1.iterations.sum()
-        chain_vals.append(v)
-        (v0, s0), dt = timed(sinkhorn_cuboids, a, b)
-        t_plain += dt
-        it_plain += s0.iterations.sum()
-        plain_vals.append(v0)
-    n_states = sum(len(s) for s in states)
-    a0 = transport_histograms(states[0][::10], "occ")
-    b0 = transport_histograms(gts[0][::10], "occ")
-    t = time.perf_counter()
-    with warnings.catch_warnings(), threadpool_limits(1):
-        warnings.simplefilter("ignore")
-        pot_chain = np.array([ot.sinkhorn2(a0[i], b0[i], Mc, 1.0) for i in range(len(a0))])
-    t_pot_state = (time.perf_counter() - t) / len(a0)
-    relc = np.max(np.abs(chain_vals[0][::10] - pot_chain) / pot_chain)
-    print("\n== WD_occ on consecutive one-voxel-different states (degradation study)")
-    print(f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
-          f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)")
-    print(f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
-          f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}")
+    if "2" in args.parts:
+        states, gts = [], []
+        for c in range(min(args.chains, len(rows))):
+            s = rec[c].reshape(-1).copy()
+            perm = rng.permutation(s.size)
+            seq = [s.copy()]
+            for i in range(40):
+                s[perm[i]] = 1.0
+                seq.append(s.copy())
+            states.append(np.array(seq))
+            gts.append(np.broadcast_to(gt[c].reshape(-1), (41, s.size)))
+        t_chain = t_plain = 0.0
+        it_chain = it_plain = 0
+        chain_vals, plain_vals = [], []
+        for st, g in zip(states, gts):
+            a, b = transport_histograms(st, "occ"), transport_histograms(g, "occ")
+            (v, s1), dt = timed(sinkhorn_cuboids, a, b, chain=True, accelerate=True)
+            t_chain += dt
+            it_chain += s1.iterations.sum()
+            chain_vals.append(v)
+            (v0, s0), dt = timed(sinkhorn_cuboids, a, b)
+            t_plain += dt
+            it_plain += s0.iterations.sum()
+            plain_vals.append(v0)
+        n_states = sum(len(s) for s in states)
+        a0 = transport_histograms(states[0][::10], "occ")
+        b0 = transport_histograms(gts[0][::10], "occ")
+        t = time.perf_counter()
+        with warnings.catch_warnings(), threadpool_limits(1):
+            warnings.simplefilter("ignore")
+            pot_chain = np.array([ot.sinkhorn2(a0[i], b0[i], Mc, 1.0) for i in range(len(a0))])
+        t_pot_state = (time.perf_counter() - t) / len(a0)
+        relc = np.max(np.abs(chain_vals[0][::10] - pot_chain) / pot_chain)
+        print("\n== WD_occ on consecutive one-voxel-different states (degradation study)")
+        print(f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
+              f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)")
+        print(f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
+              f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}")
 
     # 3. the other metrics -------------------------------------------------------
-    print("\n== other metrics, per cuboid, batch of", len(rows), "(one metric per call, input check and observed test included;")
-    print("   best of 25 calls per thread count: the machine's speed drifts by up to 2x within minutes)")
-    threads = numba.get_num_threads()
-    for name in ("dkl", "cov", "acc", "ahd", "kap"):
-        per = {}
-        for th in (1, threads):
-            numba.set_num_threads(th)
-            _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=(name,), observed=True), repeat=25)
-            per[th] = dt / len(rows) * 1e6
+    if "3" in args.parts:
+        print("\n== other metrics, per cuboid, batch of", len(rows), "(one metric per call, input check included;")
+        print("   best of 25 rounds, each round timing every metric on 1 and on all threads: the machine's speed")
+        print("   drifts by up to 2x within minutes, interleaving keeps the comparisons fair)")
+        threads = numba.get_num_threads()
+        names = ("dkl", "cov", "acc", "ahd", "kap")
+        best = {(nm, th): np.inf for nm in names for th in (1, threads)}
+        for _ in range(25):
+            for th in (1, threads):
+                numba.set_num_threads(th)
+                for nm in names:
+                    t = time.perf_counter()
+                    M.compute_metrics(gt, rec, 0.1, metrics=(nm,), observed=True)
+                    best[nm, th] = min(best[nm, th], time.perf_counter() - t)
         numba.set_num_threads(threads)
-        print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
-              f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
-              f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
-    # in-run peers on the same cuboids, one thread: DKL's formula in vectorised numpy (SciPy's
-    # rel_entr twice), KAP's counts in vectorised numpy, AHD with scipy's cKDTree (100 cuboids)
-    from scipy.spatial import cKDTree
-    from scipy.special import rel_entr
+        for name in names:
+            per = {th: best[name, th] / len(rows) * 1e6 for th in (1, threads)}
+            print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
+                  f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
+                  f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
+        # in-run peers on the same cuboids, one thread: DKL's formula in vectorised numpy (SciPy's
+        # rel_entr twice), KAP's counts in vectorised numpy, AHD with scipy's cKDTree (100 cuboids)
+        from scipy.spatial import cKDTree
+        from scipy.special import rel_entr
 
-    def numpy_dkl():
-        m = M.SATURATION
-        p = np.clip(rec.reshape(len(rec), -1).astype(np.float64), m, 1 - m)
-        g = np.clip(gt.reshape(len(gt), -1).astype(np.float64), m, 1 - m)
-        return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
+        def numpy_dkl():
+            m = M.SATURATION
+            p = np.clip(rec.reshape(len(rec), -1).astype(np.float64), m, 1 - m)
+            g = np.clip(gt.reshape(len(gt), -1).astype(np.float64), m, 1 - m)
+            return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
 
-    def numpy_kap():
-        o = gt.reshape(len(gt), -1) > 0.5
-        x = rec.reshape(len(rec), -1).astype(np.float64) > 0.8
-        N = o.shape[1]
-        tp = (o & x).sum(1)
-        fp = x.sum(1) - tp
-        fn = o.sum(1) - tp
-        tn = N - tp - fp - fn
-        f_c = ((tn + fn) * (tn + fp) + (fp + tp) * (fn + tp)) / N
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(f_c == N, 1.0, (tp + tn - f_c) / (N - f_c))
+        def numpy_kap():
+            o = gt.reshape(len(gt), -1) > 0.5
+            x = rec.reshape(len(rec), -1).astype(np.float64) > 0.8
+            N = o.shape[1]
+            tp = (o & x).sum(1)
+            fp = x.sum(1) - tp
+            fn = o.sum(1) - tp
+            tn = N - tp - fp - fn
+            f_c = ((tn + fn) * (tn + fp) + (fp + tp) * (fn + tp)) / N
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return np.where(f_c == N, 1.0, (tp + tn - f_c) / (N - f_c))
 
-    few = slice(0, min(100, len(rows)))
+        few = slice(0, min(100, len(rows)))
 
-    def kdtree_ahd():
-        out = []
-        for g, r in zip(gt[few], rec[few]):
-            G, R = np.argwhere(g > 0.5) * 0.1, np.argwhere(r.astype(np.float64) > 0.8) * 0.1
-            if len(G) and len(R):
-                out.append(max(cKDTree(G).query(R)[0].mean(), cKDTree(R).query(G)[0].mean()))
-            else:
-                out.append(np.nan)
-        return np.array(out)
+        def kdtree_ahd():
+            out = []
+            for g, r in zip(gt[few], rec[few]):
+                G, R = np.argwhere(g > 0.5) * 0.1, np.argwhere(r.astype(np.float64) > 0.8) * 0.1
+                if len(G) and len(R):
+                    out.append(max(cKDTree(G).query(R)[0].mean(), cKDTree(R).query(G)[0].mean()))
+                else:
+                    out.append(np.nan)
+            return np.array(out)
 
-    numba.set_num_threads(1)
-    for name, peer, sel, rep in (("dkl", numpy_dkl, slice(None), 5), ("kap", numpy_kap, slice(None), 5), ("ahd", kdtree_ahd, few, 3)):
-        v_pe, dt_pe = timed(peer, repeat=rep)
-        col = {"dkl": "dkl", "kap": "kap@0.8", "ahd": "ahd@0.8"}[name]
-        v_mq, dt_mq = timed(lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col], repeat=25)
-        ok = np.isfinite(v_pe)
-        diff = np.max(np.abs(v_mq[ok] - v_pe[ok]) / np.maximum(np.abs(v_pe[ok]), 1e-300))
-        label = {"dkl": "numpy/SciPy rel_entr", "kap": "numpy counts", "ahd": "scipy cKDTree"}[name]
-        print(f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
-              f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}")
-    numba.set_num_threads(threads)
-    _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=5)
-    print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
-          f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)")
+        numba.set_num_threads(1)
+        for name, peer, sel, rep in (("dkl", numpy_dkl, slice(None), 5), ("kap", numpy_kap, slice(None), 5), ("ahd", kdtree_ahd, few, 3)):
+            v_pe, dt_pe = timed(peer, repeat=rep)
+            col = {"dkl": "dkl", "kap": "kap@0.8", "ahd": "ahd@0.8"}[name]
+            v_mq, dt_mq = timed(lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col], repeat=25)
+            ok = np.isfinite(v_pe)
+            diff = np.max(np.abs(v_mq[ok] - v_pe[ok]) / np.maximum(np.abs(v_pe[ok]), 1e-300))
+            label = {"dkl": "numpy/SciPy rel_entr", "kap": "numpy counts", "ahd": "scipy cKDTree"}[name]
+            print(f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
+                  f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}")
+        numba.set_num_threads(threads)
+        _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=5)
+        print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
+              f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)")
 
     # 4. the whole map ------------------------------------------------------------
-    print(f"\n== whole map {ref.shape} voxels, 1 m cuboids, default metrics (cov,acc,ahd,kap,dkl,wd,l1)")
-    for accel in (False, True):
-        t, c = time.perf_counter(), time.process_time()
-        cs_all = extract_cuboids(mp, ref, 1.0)
-        table = M.evaluate_cuboids(cs_all, wd_accelerate=accel)
-        t_map, c_map = time.perf_counter() - t, time.process_time() - c
-        label = "--wd-accelerate" if accel else "exact POT iteration"
-        print(f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
-              f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
-              f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}")
+    if "4" in args.parts:
+        print(f"\n== whole map {ref.shape} voxels, 1 m cuboids, default metrics (cov,acc,ahd,kap,dkl,wd,l1)")
+        for accel in (False, True):
+            t, c = time.perf_counter(), time.process_time()
+            cs_all = extract_cuboids(mp, ref, 1.0)
+            table = M.evaluate_cuboids(cs_all, wd_accelerate=accel)
+            t_map, c_map = time.perf_counter() - t, time.process_time() - c
+            label = "--wd-accelerate" if accel else "exact POT iteration"
+            print(f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
+                  f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
+                  f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}")
 
 
 if __name__ == "__main__":
