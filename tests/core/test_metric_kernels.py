@@ -124,3 +124,12 @@ def test_uint8_and_float32_references_give_identical_metrics(rng):
         y = M.compute_metrics(two.astype(np.float32), rec, 0.1, metrics=(m,))
         for c in x:
             np.testing.assert_allclose(x[c], y[c], rtol=1e-12, err_msg=c)
+
+
+def test_oversize_cuboids_are_refused_before_any_pass():
+    n = 256  # 2**24 voxels: counts in float32 lanes would no longer be exact
+    gt = np.zeros((1, n, n, n), np.uint8)
+    rec = np.zeros((1, n, n, n), np.float32)
+    for call in (lambda: M.kappa(gt, rec), lambda: M.dkl(gt, rec), lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12)):
+        with pytest.raises(MetricsError, match=r"2\*\*24"):
+            call()
