@@ -87,18 +87,18 @@ def _check_thresholds(occ_thresholds, reg_dists) -> tuple[tuple[float, ...], tup
 
 def _flatten(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     """C-contiguous (K, n³) views of (K, n, n, n) arrays, shapes checked: rec float32, gt
-    uint8 when 0/1 (else float32, see `as_gt`)."""
+    uint8 for bool/uint8 input, else float32 (see `as_gt`). K = 0 is allowed."""
     g = np.asarray(gt)
     if g.ndim != 4 or not (g.shape[1] == g.shape[2] == g.shape[3]) or g.shape[1] < 1:
         raise MetricsError(f"cuboid arrays must be (K, n, n, n); got gt shape {g.shape}")
     n = int(g.shape[1])
-    g2 = as_gt(g.reshape(len(g), -1))
+    g2 = as_gt(g.reshape(len(g), n**3))
     if rec is None:
         return g2, None, n
     r = np.asarray(rec)
     if r.shape != g.shape:
         raise MetricsError(f"gt and rec cuboid arrays differ in shape: {g.shape} vs {r.shape}")
-    return g2, np.ascontiguousarray(r.reshape(len(r), -1), dtype=np.float32), n
+    return g2, np.ascontiguousarray(r.reshape(len(r), n**3), dtype=np.float32), n
 
 
 def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None) -> tuple[np.ndarray, np.ndarray, int, Screen]:

@@ -67,7 +67,8 @@ def _axis_kernels(n: int, reg: float) -> tuple[np.ndarray, np.ndarray]:
 
 def transport_histograms(cuboids: np.ndarray, kind: str = "occ", normalise: bool = True) -> np.ndarray:
     """(K, N) float64 masses: ``max(2V−1, 0)`` (occ) or ``max(1−2V, 0)`` (free), + 1e-6, / sum."""
-    v = np.asarray(cuboids, dtype=np.float64).reshape(len(cuboids), -1)
+    c = np.asarray(cuboids, dtype=np.float64)
+    v = c.reshape(len(c), int(np.prod(c.shape[1:], dtype=np.int64)))
     if kind == "occ":
         h = np.maximum(2.0 * v - 1.0, 0.0)
     elif kind == "free":

@@ -133,3 +133,10 @@ def test_oversize_cuboids_are_refused_before_any_pass():
     for call in (lambda: M.kappa(gt, rec), lambda: M.dkl(gt, rec), lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12)):
         with pytest.raises(MetricsError, match=r"2\*\*24"):
             call()
+
+
+def test_empty_batches_give_empty_columns():
+    gt = np.zeros((0, 4, 4, 4), np.uint8)
+    rec = np.zeros((0, 4, 4, 4), np.float32)
+    out = M.compute_metrics(gt, rec, 0.1, metrics="all")
+    assert set(out) >= set(M.metric_columns(M.ALL_METRICS)) and all(v.shape == (0,) for v in out.values())
