@@ -173,7 +173,7 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
     while the cuboid is in cache."""
     _check_size(g2.shape[1])
     k = len(g2)
-    thr = np.array([f32_below(float(p)) for p in thresholds], np.float32)
+    thr = _f32_thresholds(tuple(float(p) for p in thresholds))
     P = len(thr)
     counts = np.zeros((2 * P + 3, k), np.int64)
     tp, nrec = counts[:P].T, counts[P : 2 * P].T
@@ -186,6 +186,13 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
                        keys, key_p, key_h, float(dkl_saturation or 0.0),
                        _cross_logs(float(dkl_saturation or 0.5)), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
     return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
+
+
+@functools.lru_cache(maxsize=64)
+def _f32_thresholds(ps: tuple[float, ...]) -> np.ndarray:
+    t = np.array([f32_below(p) for p in ps], np.float32)
+    t.flags.writeable = False
+    return t
 
 
 def _obs_bounds(lo, hi):

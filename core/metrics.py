@@ -72,6 +72,8 @@ def check_metrics(metrics) -> tuple[str, ...]:
 def _floats(x) -> tuple[float, ...]:
     if isinstance(x, (int, float)):
         return (float(x),)
+    if isinstance(x, (tuple, list)) and all(isinstance(v, (int, float)) for v in x):
+        return tuple(float(v) for v in x)
     return tuple(float(v) for v in np.atleast_1d(x))
 
 
