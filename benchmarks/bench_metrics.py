@@ -175,10 +175,10 @@ def main() -> None:
         threads = numba.get_num_threads()
         names = ("dkl", "cov", "acc", "ahd", "kap")
         best = {(nm, th): np.inf for nm in names for th in (1, threads)}
-        for _ in range(25):
+        for rnd in range(25):
             for th in (1, threads):
                 numba.set_num_threads(th)
-                for nm in names:
+                for nm in names[rnd % 5 :] + names[: rnd % 5]:  # rotated: no metric always follows AHD
                     t = time.perf_counter()
                     M.compute_metrics(gt, rec, 0.1, metrics=(nm,), observed=True)
                     best[nm, th] = min(best[nm, th], time.perf_counter() - t)
