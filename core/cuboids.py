@@ -21,6 +21,7 @@ Inside a cuboid, arrays are ``[i, j, k]`` = local ``(x, y, z)`` voxel indices, f
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -297,7 +298,7 @@ CUBOIDS_FORMAT = "mapqual-cuboids"
 CUBOIDS_FORMAT_VERSION = 1
 
 
-def save_cuboids(cset: CuboidSet, path, parameters: dict | None = None) -> "Path":
+def save_cuboids(cset: CuboidSet, path, parameters: dict | None = None) -> Path:
     """Write a cuboid set as ``.npz`` (atomically), with provenance.
 
     Arrays (plain numpy, ``np.load(path)``): ``gt`` uint8 (K, n, n, n) 0/1; ``rec`` float32
@@ -307,7 +308,6 @@ def save_cuboids(cset: CuboidSet, path, parameters: dict | None = None) -> "Path
     ``meta`` a JSON string (format, frame_id, sources, provenance).
     """
     import json
-    from pathlib import Path
 
     from mapqual.core.provenance import provenance
     from mapqual.formats.atomic import atomic_path
@@ -359,7 +359,6 @@ def load_cuboids(path) -> CuboidSet:
     """Read a file written by `save_cuboids`; FormatError if it is not one or is damaged."""
     import json
     import zipfile
-    from pathlib import Path
 
     from mapqual.core.errors import FormatError
 

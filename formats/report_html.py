@@ -193,7 +193,7 @@ def render_report_html(report, provenance: dict) -> str:
         body.append('<section class="card" id="versions"><h2>Library versions</h2>'
                     + _table(["library", "version"], [[k, v] for k, v in versions.items()]) + "</section>")
     prov_json = json.dumps(provenance, default=str).replace("</", "<\\/")
-    body += ["</main>", f"<footer>mapqual report · self-contained page: pictures embedded, no external resource.</footer>",
+    body += ["</main>", "<footer>mapqual report · self-contained page: pictures embedded, no external resource.</footer>",
              f'<script type="application/json" id="mapqual-provenance">{prov_json}</script>', "</body></html>"]
     return "\n".join(body) + "\n"
 

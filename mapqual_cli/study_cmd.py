@@ -162,8 +162,6 @@ def _safe(name: str) -> str:
 
 def write_degrade_outputs(out, results, picked, study_params, analysis_params, write_csv=False, plots=True, timing=None) -> dict:
     """Table, analysis CSV/Markdown, figures and summary.json of a finished study."""
-    import numpy as np
-
     from mapqual.core.degrade_analysis import analyse_degradation, metric_kind, sensitivity_markdown, thesis_agreement
     from mapqual.core.degrade_plots import metric_label, plot_curves, plot_precision_recall
     from mapqual.core.degrade_study import study_table

@@ -135,6 +135,7 @@ def test_skops_round_trip_and_version_warning(rng, tmp_path, monkeypatch):
     d = _dataset(rng)
     models, _ = train_quality_models(d, n_estimators=15, n_repeats=2)
     path = pf.save_predictor(models, tmp_path / "model.skops", {"producer": "test", "parameters": {"seed": 0}})
+    assert path == tmp_path / "model.skops"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # same versions: no warning
         b = pf.load_predictor(tmp_path)  # a folder resolves to folder/model.skops
