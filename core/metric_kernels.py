@@ -127,8 +127,8 @@ def _screen_one(g, r, thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, store_o):
 
 
 @njit(cache=True, parallel=True)
-def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, gone, check_bin, want_dkl, keys, key_p, key_h, m, logs, block,
-                   tp, nrec, ngt, nbad, nobs, dkl):
+def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, gone, check_bin, want_dkl,
+                   keys, key_p, key_h, m, logs, block, tp, nrec, ngt, nbad, nobs, dkl):
     """`_screen_one` per cuboid and, with ``want_dkl``, `_dkl_one` on the same (now cached)
     cuboid for those without invalid entries."""
     nb, N = gv.shape
@@ -165,12 +165,12 @@ class Screen:
 
 
 def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, obs_high: float | None,
-           dkl_saturation: float | None = None) -> Screen:
+           dkl_saturation: float | None = None, dkl_keys: np.ndarray | None = None) -> Screen:
     """One pass over (K, N) gt (`as_gt`) / float32 rec: see `_screen_one`. The observed test
     is ``r <= obs_low or r >= obs_high`` (float64 bounds, evaluated exactly); skipped when
     they are None (the caller knows; ``observed`` is then all False). With
-    ``dkl_saturation`` also the DKL of every valid cuboid (``Screen.dkl``, see `dkl_sums`)
-    while the cuboid is in cache."""
+    ``dkl_saturation`` also the DKL of every valid cuboid (``Screen.dkl``, see `dkl_sums`;
+    ``dkl_keys``: its dictionary, default `common_values`) while the cuboid is in cache."""
     _check_size(g2.shape[1])
     k = len(g2)
     thr = _f32_thresholds(tuple(float(p) for p in thresholds))
@@ -181,10 +181,11 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
     want = dkl_saturation is not None
     dkl = np.zeros(k if want else 0)
     if k:
-        keys, key_p, key_h = _dictionary(r2, dkl_saturation) if want else _NO_KEYS
-        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, *_obs_bounds(obs_low, obs_high), *_gt_consts(g2), g2.dtype != np.uint8, want,
-                       keys, key_p, key_h, float(dkl_saturation or 0.0),
-                       _cross_logs(float(dkl_saturation or 0.5)), _block(k), tp, nrec, ngt, nbad, nobs, dkl)
+        keys, key_p, key_h = _dictionary(r2, dkl_saturation, dkl_keys) if want else _NO_KEYS
+        m = float(dkl_saturation) if want else 0.5
+        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, *_obs_bounds(obs_low, obs_high), *_gt_consts(g2),
+                       g2.dtype != np.uint8, want, keys, key_p, key_h, m, _cross_logs(m), _block(k),
+                       tp, nrec, ngt, nbad, nobs, dkl)
     return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
 
 
@@ -201,9 +202,9 @@ def _obs_bounds(lo, hi):
     return f32_below(float(lo)), f32_above(float(hi)), True
 
 
-def _block(k: int) -> int:
-    """Cuboids per parallel task: at most 256, at least 4 tasks per thread."""
-    return max(1, min(256, -(-k // (4 * get_num_threads()))))
+def _block(k: int, cap: int = 256) -> int:
+    """Cuboids per parallel task: at most ``cap``, at least 4 tasks per thread."""
+    return max(1, min(cap, -(-k // (4 * get_num_threads()))))
 
 
 @njit(cache=True)
@@ -360,9 +361,8 @@ def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
     cnt_ps = np.zeros((k, len(thr)), np.int64)
     d_sp, d_ps = np.zeros(k), np.zeros(k)
     if k:
-        block = max(1, min(64, -(-k // (4 * get_num_threads()))))
-        _nearest_kernel(g2, r2, f32_below(float(p)), _gt_consts(g2)[0], n, offsets, off_d2, n_scan, sqrt_tab, thr, bool(want_dist), block,
-                        cnt_sp, cnt_ps, d_sp, d_ps)
+        _nearest_kernel(g2, r2, f32_below(float(p)), _gt_consts(g2)[0], n, offsets, off_d2, n_scan, sqrt_tab, thr,
+                        bool(want_dist), _block(k, 64), cnt_sp, cnt_ps, d_sp, d_ps)
     return cnt_sp, cnt_ps, d_sp, d_ps
 
 
@@ -533,22 +533,6 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, logs, o2, pk
 
 
 @njit(cache=True, fastmath={"reassoc"})
-def _occupancy(g, o, ghalf, gzero, gone):
-    """0/1 occupancy of gt into ``o``; returns (n_occ, entries strictly between 0 and 1)."""
-    one = np.float32(1.0)
-    zero = np.float32(0.0)
-    n_occ = zero
-    nonbin = zero
-    for k in range(g.shape[0]):
-        gk_ = g[k]
-        ok = one if gk_ > ghalf else zero
-        o[k] = ok
-        n_occ += ok
-        nonbin += one if (gk_ > gzero) & (gk_ < gone) else zero
-    return n_occ, nonbin
-
-
-@njit(cache=True, fastmath={"reassoc"})
 def _non_binary(g, gzero, gone):
     """Entries strictly between 0 and 1 (they need the per-voxel DKL)."""
     one = np.float32(1.0)
@@ -558,25 +542,6 @@ def _non_binary(g, gzero, gone):
         gk_ = g[k]
         nonbin += one if (gk_ > gzero) & (gk_ < gone) else zero
     return nonbin
-
-
-@njit(cache=True, parallel=True)
-def _dkl_kernel(gv, rv, gbits, rbits, ghalf, gzero, gone, keys, key_p, key_h, m, logs, block, out):
-    """`_dkl_one` per cuboid."""
-    nb, N = gv.shape
-    nblk = (nb + block - 1) // block
-    for bi in prange(nblk):
-        o = np.empty(N, np.float32)
-        o2 = np.empty(N, np.float32)
-        pk = np.full(_LOG_CACHE, -1, np.int32)
-        ph = np.empty(_LOG_CACHE)
-        gk = np.full(_LOG_CACHE, -1, np.int32)
-        gl = np.empty(_LOG_CACHE)
-        gl1 = np.empty(_LOG_CACHE)
-        for c in range(bi * block, min(nb, (bi + 1) * block)):
-            n_occ, nonbin = _occupancy(gv[c], o, ghalf, gzero, gone)
-            out[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, n_occ, nonbin, keys, key_p, key_h, m,
-                              logs, o2, pk, ph, gk, gl, gl1)
 
 
 def _cross_logs(m: float) -> np.ndarray:
@@ -605,13 +570,11 @@ def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float, keys: np.ndarray
     (0, 1, 0.5, OctoMap's clamped values): the entropy part is counted per value of a small
     dictionary (``keys``, int32 bit patterns; by default `common_values` of the batch) in
     one vectorised pass per value, the remaining voxels one by one with memoised logs.
-    Non-binary references are summed voxel by voxel. Same formula, float64, either way."""
+    Non-binary references are summed voxel by voxel. Same formula, float64, either way.
+    Runs as `screen` with DKL (the counts it also makes are cheap); invalid rec is refused."""
     g2 = as_gt(g2)
     r2 = np.ascontiguousarray(r2, dtype=np.float32)
-    _check_size(g2.shape[1])
-    k = len(g2)
-    out = np.zeros(k)
-    if k:
-        _dkl_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), *_gt_consts(g2), *_dictionary(r2, saturation, keys), float(saturation),
-                    _cross_logs(float(saturation)), _block(k), out)
-    return out
+    scr = screen(g2, r2, (0.5,), None, None, float(saturation), keys)
+    if scr.n_bad.any():
+        raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
+    return scr.dkl

@@ -130,7 +130,9 @@ def test_oversize_cuboids_are_refused_before_any_pass():
     n = 256  # 2**24 voxels: counts in float32 lanes would no longer be exact
     gt = np.zeros((1, n, n, n), np.uint8)
     rec = np.zeros((1, n, n, n), np.float32)
-    for call in (lambda: M.kappa(gt, rec), lambda: M.dkl(gt, rec), lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12)):
+    calls = (lambda: M.kappa(gt, rec), lambda: M.dkl(gt, rec),
+             lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12))
+    for call in calls:
         with pytest.raises(MetricsError, match=r"2\*\*24"):
             call()
 
@@ -140,3 +142,11 @@ def test_empty_batches_give_empty_columns():
     rec = np.zeros((0, 4, 4, 4), np.float32)
     out = M.compute_metrics(gt, rec, 0.1, metrics="all")
     assert set(out) >= set(M.metric_columns(M.ALL_METRICS)) and all(v.shape == (0,) for v in out.values())
+
+
+def test_dkl_sums_refuses_invalid_probabilities():
+    g2 = np.zeros((2, 64), np.uint8)
+    r2 = np.full((2, 64), 0.5, np.float32)
+    r2[1, 3] = np.nan
+    with pytest.raises(MetricsError, match=r"\[0, 1\]"):
+        MK.dkl_sums(g2, r2, M.SATURATION)
