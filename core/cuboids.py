@@ -31,6 +31,7 @@ from mapqual.core.grid import KEY_OFFSET, VoxelGrid
 OBSERVED_LOW = 0.4  # a voxel with p <= 0.4 or p >= 0.6 makes its cuboid "observed" (SPEC §5)
 OBSERVED_HIGH = 0.6
 _OBS_TOL = 1e-6  # float32 probabilities of exactly 0.4 / 0.6 count as observed
+OBSERVED_BOUNDS = (OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL)  # observed: p <= lo or p >= hi
 _ID_BITS = 21
 _ID_OFFSET = 1 << (_ID_BITS - 1)
 _ID_MASK = (1 << _ID_BITS) - 1
@@ -88,8 +89,7 @@ def cuboid_index_from_id(ids: np.ndarray) -> np.ndarray:
 def observed_mask(rec: np.ndarray) -> np.ndarray:
     """(K,) bool: some voxel of the cuboid has ``p <= 0.4`` or ``p >= 0.6``."""
     r = np.asarray(rec).reshape(len(rec), -1)
-    lo = np.float64(OBSERVED_LOW + _OBS_TOL)
-    hi = np.float64(OBSERVED_HIGH - _OBS_TOL)
+    lo, hi = (np.float64(b) for b in OBSERVED_BOUNDS)
     return ((r <= lo) | (r >= hi)).any(axis=1)
 
 

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from mapqual.core.cuboids import _OBS_TOL, OBSERVED_HIGH, OBSERVED_LOW
+from mapqual.core.cuboids import OBSERVED_BOUNDS
 from mapqual.core.errors import MetricsError
 from mapqual.core.metric_kernels import Screen, as_gt, dkl_sums, kappa_from_counts, nearest_counts, screen
 from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
@@ -108,7 +108,7 @@ def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None) -> tu
     the observed test (unless ``observed`` is given), the confusion counts at each
     threshold and, with ``dkl``, DKL."""
     g2, r2, n = _flatten(gt, rec)
-    lo, hi = (OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL) if observed is None else (None, None)
+    lo, hi = OBSERVED_BOUNDS if observed is None else (None, None)
     scr = screen(g2, r2, thresholds, lo, hi, SATURATION if dkl else None)
     if scr.n_bad.any():
         raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
@@ -146,7 +146,7 @@ def _surface_counts(g2, r2, scr: Screen, i: int, p: float, n: int, vox2, want_di
         tp = np.repeat(scr.tp[:, i : i + 1], len(vox2), axis=1)
         z = np.zeros(len(g2))
         return tp, tp, z, z
-    return nearest_counts(g2, r2, p, n, vox2 if vox2 else [0.0], want_dist)
+    return nearest_counts(g2, r2, p, n, vox2, want_dist)
 
 
 def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
@@ -191,7 +191,11 @@ def dkl_worst(gt) -> np.ndarray:
 def dkl(gt, rec, observed=None) -> np.ndarray:
     """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
     g2, r2, _, scr = _prepare(gt, rec, dkl=True, observed=observed)
-    obs = _observed(observed, scr)
+    return _dkl_observed(g2, scr, _observed(observed, scr))
+
+
+def _dkl_observed(g2, scr: Screen, obs) -> np.ndarray:
+    """The screen's DKL, with the all-0.5 worst case where a cuboid is not observed."""
     val = scr.dkl
     if not obs.all():
         val[~obs] = dkl_sums(g2[~obs], np.full(g2[~obs].shape, 0.5, np.float32), SATURATION)
@@ -284,9 +288,7 @@ def compute_metrics(
     need_ps = need_dist or bool(ms & {"acc", "fscore"})  # from U_rec to U_gt
     dk = None
     if ms & {"dkl", "ahd_dkl"}:
-        dk = scr.dkl
-        if not obs.all():
-            dk[~obs] = dkl_sums(g2[~obs], np.full(g2[~obs].shape, 0.5, np.float32), SATURATION)
+        dk = _dkl_observed(g2, scr, obs)
     dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
     diag = worst_case(n, res)["ahd"]
     for i, p in enumerate(ps):
