@@ -126,6 +126,9 @@ def main() -> None:
         print(f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
               f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}")
         print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
+        capped = state.iterations >= 1000
+        print(f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} of these cuboids: "
+              f"{state.iterations[capped].sum() / state.iterations.sum():.0%} of the iterations")
 
     # 2. warm-started chains ----------------------------------------------------
     if "2" in args.parts:
