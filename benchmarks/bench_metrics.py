@@ -253,6 +253,12 @@ def main() -> None:
             print(f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
                   f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
                   f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}")
+            sel = cs_all.occ & cs_all.observed
+            for kind in ("occ", "free"):
+                it = table[f"wd_{kind}_iter"][sel]
+                print(f"   WD_{kind}: {it.mean():.0f} Sinkhorn iterations per observed U_occ cuboid, {int(it.sum())} in all; "
+                      f"{int((it >= M.WD_MAX_ITER).sum())} of {int(sel.sum())} cuboids ({(it >= M.WD_MAX_ITER).mean():.0%}) "
+                      f"at the {M.WD_MAX_ITER}-iteration cap ({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@ neighbour despite rounding.
 
 Columns (``p`` = each occupancy threshold, ``d`` = each registration distance, ``%g``):
 ``cov@p@d``, ``acc@p@d``, ``fscore@p@d``, ``ahd@p``, ``kap@p``, ``ahd_dkl@p``, ``n_rec@p``,
-``dkl``, ``wd_occ``, ``wd_free``, ``uwd_occ``, ``uwd_free``, ``l1``, ``n_gt``.
+``dkl``, ``wd_occ``, ``wd_free``, ``uwd_occ``, ``uwd_free``, ``l1``, ``n_gt``; with WD also
+``wd_occ_iter``, ``wd_free_iter``: the Sinkhorn iterations run (POT's ``log['niter']`` + 1;
+`WD_MAX_ITER` = POT's cap reached, the value is its unconverged iterate's; 0 when unobserved).
 
 Beyond the thesis (its §7.2): ``fscore`` = Tanks-and-Temples F-score at ``d_r``,
 ``2·COV·ACC/(COV+ACC)`` (0 when both are 0); ``ahd_dkl`` = ``½·AHD/(RES√3) +
@@ -39,6 +41,8 @@ DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
 EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
 ALL_METRICS = DEFAULT_METRICS + EXTRA_METRICS
 SATURATION = 1e-12  # DKL saturation m (reference code)
+WD_MAX_ITER = 1000  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
+WD_ITER_COLUMNS = ("wd_occ_iter", "wd_free_iter")
 
 
 def fmt(x: float) -> str:
@@ -268,7 +272,7 @@ def compute_metrics(
     wd_accelerate: bool = False,
 ) -> dict[str, np.ndarray]:
     """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
-    ``n_gt`` and ``n_rec@p``. ``observed``: None = SPEC §5 test on ``rec``, True = all,
+    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``: None = SPEC §5 test on ``rec``, True = all,
     or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
@@ -327,8 +331,10 @@ def compute_metrics(
             a = transport_histograms(r2, kind)
             b = transport_histograms(g2, kind)
             fast = bool(wd_accelerate) or bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
-            val, st = sinkhorn_cuboids(a, b, reg=wd_reg, warm=warm, active=obs, accelerate=fast, chain=wd_chain)
+            val, st = sinkhorn_cuboids(a, b, reg=wd_reg, max_iter=WD_MAX_ITER, warm=warm, active=obs, accelerate=fast,
+                                       chain=wd_chain)
             out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
+            out[key + "_iter"] = np.where(obs, st.iterations, 0).astype(np.int64)
             if wd_state is not None:
                 wd_state.states[key] = st
     if "uwd" in ms:
@@ -361,6 +367,8 @@ def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEF
     cols = metric_columns(ms, ps, ds)
     table = {c: np.full(k, np.nan) for c in cols}
     table["n_gt"] = cset.n_gt
+    if "wd" in ms:
+        table.update({c: np.zeros(k, np.int64) for c in WD_ITER_COLUMNS})
     flat = cset.rec.reshape(k, -1)
     for p in ps:
         table[f"n_rec@{fmt(p)}"] = (flat > np.float64(p)).sum(axis=1)

@@ -171,8 +171,8 @@ def _tiling_options(f):
 @click.option("--uwd-reg-m", type=float, default=1.0, show_default=True, help="Marginal KL penalty of the unbalanced WD.")
 @click.option("--wd-accelerate", is_flag=True,
               help="Over-relaxed Sinkhorn: fewer iterations where the plain one converges slowly but steadily "
-                   "(measured 0-25 % less time on a tree world); converged values, which differ from POT's "
-                   "sinkhorn2 where POT stops unconverged after 1000 iterations.")
+                   "(about half the time on benchmarks/bench_metrics.py's tree map); converged values, which "
+                   "differ from POT's sinkhorn2 where POT stops unconverged after 1000 iterations.")
 @click.option("--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores].")
 @click.option("--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂].")
 @click.option("--save-cuboids", is_flag=True, help="Also store the cuboid arrays (cuboids.npz) in the result.")
@@ -220,6 +220,8 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     counts = {"cuboids": len(cset), "u_occ": int(cset.occ.sum()), "u_empty": int((~cset.occ).sum()),
               "observed_u_occ": int(occ_obs.sum()), "observed_u_empty": int((~cset.occ & cset.observed).sum()),
               "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()), "n": cset.n}
+    capped = {c: int((occ_obs & (np.asarray(table[c]) >= M.WD_MAX_ITER)).sum()) for c in M.WD_ITER_COLUMNS if c in table}
+    counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
     inputs = {"map": str(Path(map_path).resolve()) if map_path else None, "reference": str(Path(ref_path).resolve())}
     output = Path(output)
     files = []
@@ -259,6 +261,10 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
         [(c, s.get("count", 0), *(f"{s[k]:.4g}" if k in s else "-" for k in ("mean", "median", "p10", "p90"))) for c, s in stats.items()],
         ("metric", "cuboids", "mean", "median", "p10", "p90"),
     )
+    for c, v in capped.items():
+        if v:
+            ui.note(f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids stopped at Sinkhorn's "
+                    f"{M.WD_MAX_ITER}-iteration cap (unconverged, as POT's sinkhorn2); column {c} in cuboids.csv")
 
 
 # --------------------------------------------------------------------------- extract-cuboids

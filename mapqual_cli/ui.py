@@ -98,6 +98,12 @@ def progress_bar(description: str, total: int | None):
             raise
 
 
+def note(text: str) -> None:
+    """One line of information after a result (skipped with --quiet)."""
+    if not quiet():
+        console().print(text, markup=False, highlight=False)
+
+
 def summary_table(title: str, rows: Iterable[tuple], headers: tuple[str, ...] = ("", "")) -> None:
     """Print a two-or-more column rich table to the console (skipped with --quiet)."""
     if quiet():

@@ -80,6 +80,9 @@ def test_eval_metrics_writes_the_result_folder(grids):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["cuboids"] == 80 and summary["inputs"]["map"].endswith("map.npz")
     assert summary["provenance"]["producer"] == "mapqual"
+    occ_obs = (table["set"] == "occ") & table["observed"].astype(bool)
+    assert (table["wd_occ_iter"][occ_obs] >= 1).all() and (table["wd_occ_iter"][~occ_obs] == 0).all()
+    assert summary["counts"]["observed_u_occ_wd_occ_at_iteration_cap"] == int((table["wd_occ_iter"][occ_obs] >= 1000).sum())
     # one U_occ cuboid checked independently with cKDTree on voxel centres
     occ = np.flatnonzero((table["set"] == "occ") & table["observed"].astype(bool) & (table["n_rec@0.8"] > 0))
     i = occ[0]

@@ -34,7 +34,7 @@ def test_columns_and_independent_values(rng):
     ps, ds = (0.7, 0.8), (0.05, 0.15)
     out = M.compute_metrics(gt, rec, RES, ps, ds, metrics="all", observed=True)
     cols = M.metric_columns("all", ps, ds)
-    assert set(out) == set(cols) | {"n_gt", "n_rec@0.7", "n_rec@0.8"}
+    assert set(out) == set(cols) | {"n_gt", "n_rec@0.7", "n_rec@0.8", "wd_occ_iter", "wd_free_iter"}
     assert "cov@0.7@0.15" in cols and "ahd@0.8" in cols and "kap@0.7" in cols and "wd_free" in cols
     for c in range(len(gt)):
         G = (np.argwhere(gt[c] > 0.5) + 0.5) * RES

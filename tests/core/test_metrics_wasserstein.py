@@ -61,7 +61,7 @@ def test_wd_equals_pot_sinkhorn2(rng, kind):
 def test_wd_n10_equals_pot_and_column_names(rng):
     gt, rec = branches(rng, 1, 10)
     out = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=True)
-    assert sorted(out) == ["n_gt", "n_rec@0.8", "wd_free", "wd_occ"]
+    assert sorted(out) == ["n_gt", "n_rec@0.8", "wd_free", "wd_free_iter", "wd_occ", "wd_occ_iter"]
     ref = ot.sinkhorn2(pot_histogram(rec[0], "occ"), pot_histogram(gt[0], "occ"), cost_matrix(10), 1.0)
     assert out["wd_occ"][0] == pytest.approx(ref, rel=1e-6)
 
@@ -174,3 +174,28 @@ def test_accelerated_cold_solves_agree_when_pot_converges(rng):
     ok = st.iterations < 1000
     assert ok.sum() >= 6
     np.testing.assert_allclose(fast[ok], exact[ok], rtol=1e-6)
+
+
+def test_iteration_columns_are_pots_and_flag_its_cap():
+    """wd_*_iter = POT's log['niter'] + 1; a sparse corner cuboid where POT's iteration runs
+    to its 1000 cap (the value is then its unconverged iterate's, still equal to POT's);
+    unobserved cuboids get 0."""
+    gt = np.zeros((3, 10, 10, 10), np.uint8)
+    rec = np.full((3, 10, 10, 10), 0.12, np.float32)
+    for p in [(8, 2, 9), (9, 1, 8), (9, 1, 9), (9, 2, 8), (9, 2, 9)]:  # found on a tree-world map
+        gt[0][p] = 1
+        rec[0][p] = 0.97
+    rec[0][9, 3, 8] = 0.7
+    gt[1, 2, 2, 2] = 1
+    rec[1, 7, 7, 7] = 0.97
+    obs = np.array([True, True, False])
+    out = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=obs)
+    for kind in ("occ", "free"):
+        for c in range(2):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # POT warns when it stops unconverged
+                val, log = ot.sinkhorn2(pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), cost_matrix(10), 1.0, log=True)
+            assert out[f"wd_{kind}_iter"][c] == log["niter"] + 1
+            assert out[f"wd_{kind}"][c] == pytest.approx(val, rel=1e-6)
+        assert out[f"wd_{kind}_iter"][2] == 0
+    assert out["wd_occ_iter"][0] == M.WD_MAX_ITER and out["wd_occ_iter"][1] < M.WD_MAX_ITER
