@@ -12,6 +12,14 @@ optional grouping (e.g. per world type), a seeded 90/10 random split per (group,
 predictor per (group, set) fitted on the training part, and a `SetReport` with R² on train
 and test, permutation importance on the test part, the Spearman matrix of the features and
 the 10-class confusion matrix (equal-width classes of the normalised target).
+
+Beyond the thesis, ``split`` chooses how the test part is held out: ``random`` (the
+thesis: cuboids at random), ``experiment`` (whole experiments) or ``block`` (whole
+``block_size`` × ``block_size`` m squares of one experiment). Neighbouring cuboids of one
+map share viewpoints and errors, so a random split scores the forest on near-copies of its
+training cuboids; the grouped splits measure how it does on places (or runs) it has not
+seen. They use scikit-learn's ``GroupShuffleSplit``: ``test_size`` is then the share of
+groups held out (at least one).
 """
 from __future__ import annotations
 
@@ -236,6 +244,49 @@ def split_indices(n: int, test_size: float, seed: int) -> tuple[np.ndarray, np.n
     return np.sort(perm[n_test:]), np.sort(perm[:n_test])
 
 
+SPLITS = ("random", "experiment", "block")
+
+
+def split_groups(columns: dict[str, np.ndarray], split: str, block_size: float) -> np.ndarray | None:
+    """Group label per row for a grouped split (None for ``random``): the experiment, or
+    the experiment and the ``block_size`` square of the cuboid's (x, y) corner."""
+    if split not in SPLITS:
+        raise PredictorError(f"--split {split!r}; expected one of {', '.join(SPLITS)}")
+    if split == "random":
+        return None
+    if "experiment" not in columns:
+        raise PredictorError(f"--split {split}: the dataset has no 'experiment' column")
+    exp = np.asarray(columns["experiment"]).astype(str)
+    if split == "experiment":
+        return exp
+    if not (np.isfinite(block_size) and block_size > 0):
+        raise PredictorError(f"--block-size must be > 0 m; got {block_size!r}")
+    missing = [c for c in ("x", "y") if c not in columns]
+    if missing:
+        raise PredictorError(f"--split block: the dataset lacks columns {missing}")
+    bx = np.floor(np.asarray(columns["x"], dtype=np.float64) / block_size + 1e-9).astype(np.int64)
+    by = np.floor(np.asarray(columns["y"], dtype=np.float64) / block_size + 1e-9).astype(np.int64)
+    return np.array([f"{e}|{i}|{j}" for e, i, j in zip(exp, bx, by)], dtype=object)
+
+
+def grouped_split_indices(groups: np.ndarray, test_size: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded split that keeps every group on one side (scikit-learn's GroupShuffleSplit;
+    ``test_size`` = share of the groups, at least one)."""
+    from sklearn.model_selection import GroupShuffleSplit
+
+    if not (0.0 < test_size < 1.0):
+        raise PredictorError(f"--test-size must lie in (0, 1); got {test_size!r}")
+    n_groups = len(set(groups.tolist()))
+    if n_groups < 2:
+        raise PredictorError(f"a grouped split needs at least 2 groups; this dataset has {n_groups}")
+    n_test = min(n_groups - 1, max(1, int(round(n_groups * test_size))))
+    gss = GroupShuffleSplit(n_splits=1, test_size=n_test, random_state=seed)
+    tr, te = next(gss.split(np.zeros((len(groups), 1)), groups=groups))
+    if tr.size < 2:
+        raise PredictorError(f"{len(groups)} samples in {n_groups} groups are too few for a grouped split")
+    return np.sort(tr), np.sort(te)
+
+
 def evaluate(pred: QualityPredictor, X_tr, y_tr, X_te, y_te, n_repeats: int, seed: int) -> dict:
     from scipy.stats import spearmanr
     from sklearn.inspection import permutation_importance
@@ -269,9 +320,12 @@ def train_quality_models(
     group_by: str | None = None,
     n_repeats: int = 10,
     progress=None,
+    split: str = "random",
+    block_size: float = 5.0,
     **predictor_kwargs,
 ) -> tuple[dict[str, dict[str, QualityPredictor]], list[SetReport]]:
     """Train one predictor per (group, set) on a joined dataset; see the module docstring."""
+    split_by = split_groups(columns, split, block_size)
     need = ["set", "quality", *features] + (["z"] if z_layer is not None else []) + ([group_by] if group_by else [])
     missing = [c for c in need if c not in columns]
     if missing:
@@ -294,7 +348,13 @@ def train_quality_models(
             if rows.size < 3:
                 warnings.warn(f"group {group!r} set {set_name!r}: only {rows.size} cuboids; no model trained", stacklevel=2)
                 continue
-            tr, te = split_indices(rows.size, test_size, seed)
+            if split_by is None:
+                tr, te = split_indices(rows.size, test_size, seed)
+            else:
+                try:
+                    tr, te = grouped_split_indices(split_by[rows], test_size, seed)
+                except PredictorError as err:
+                    raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
             pred = QualityPredictor(features=features, target=TARGETS.get(set_name, "quality"), random_state=seed, **predictor_kwargs)
             pred.fit(X_full[rows[tr]], y_full[rows[tr]])
             ev = evaluate(pred, X_full[rows[tr]], y_full[rows[tr]], X_full[rows[te]], y_full[rows[te]], n_repeats, seed)

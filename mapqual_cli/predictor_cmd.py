@@ -33,7 +33,12 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
               help="Train one model per world type (--world) or per experiment.")
 @click.option("--grid-search/--no-grid-search", default=False, show_default=True,
               help="Choose the hyper-parameters by 5-fold cross-validated grid search on the training set.")
-@click.option("--test-size", type=float, default=0.1, show_default=True, help="Share of each dataset held out for testing.")
+@click.option("--test-size", type=float, default=0.1, show_default=True,
+              help="Share of each dataset held out for testing (with a grouped --split: share of the groups).")
+@click.option("--split", "split", type=click.Choice(["random", "experiment", "block"]), default="random", show_default=True,
+              help="Hold out random cuboids (thesis), whole experiments, or whole --block-size squares of a map "
+                   "(neighbouring cuboids are alike: the grouped splits test on unseen places).")
+@click.option("--block-size", type=float, default=5.0, show_default=True, help="Edge of the --split block squares (m, in x/y).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the split, the forests and the permutations.")
 @click.option("--n-estimators", type=int, default=200, show_default=True)
 @click.option("--max-depth", type=int, default=None, help="Tree depth limit (default: none).")
@@ -44,7 +49,7 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
 @click.option("--jobs", type=int, default=1, show_default=True, help="Parallel jobs of the forests.")
 @click.option("--plots/--no-plots", default=True, show_default=True)
 def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric, output, with_z, z_layer,
-                    group_by, grid_search, test_size, seed, n_estimators, max_depth, max_features, min_samples_leaf,
+                    group_by, grid_search, test_size, split, block_size, seed, n_estimators, max_depth, max_features, min_samples_leaf,
                     min_samples_split, repeats, jobs, plots):
     """Learn cuboid quality from viewpoint statistics: one random forest per set (U_occ → AHD, U_empty → L1)."""
     import numpy as np
@@ -62,12 +67,13 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     hyper = {"n_estimators": n_estimators, "max_depth": max_depth, "max_features": max_features,
              "min_samples_leaf": min_samples_leaf, "min_samples_split": min_samples_split}
     params = {**hyper, "features": list(features), "z_layer": z_layer, "group_by": group_by, "grid_search": grid_search,
-              "test_size": test_size, "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
+              "test_size": test_size, "split": split, "block_size": block_size if split == "block" else None, "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
     groups = None if group_by == "none" else group_by
     n_models = (len(set(data[groups].tolist())) if groups else 1) * 2
     with ui.progress_bar("training predictors", n_models) as advance:
         models, reports = train_quality_models(data, features=features, test_size=test_size, seed=seed, group_by=groups,
-                                               n_repeats=repeats, progress=advance, grid_search=grid_search,
+                                               n_repeats=repeats, progress=advance, split=split, block_size=block_size,
+                                               grid_search=grid_search,
                                                n_jobs=jobs, **hyper)
     prov = provenance(parameters=params, experiments=info)
     with atomic_dir(output) as tmp:

@@ -133,7 +133,7 @@ def test_test_indicators_matches_scipy(tmp_path, rng):
     assert tests2["p_value"] == tests["p_value"] and tests2["experiment"] == tests["experiment"]
 
 
-def test_train_and_predict(tmp_path, rng):
+def test_train_and_predict(tmp_path, rng, capsys):
     exps = [_experiment(tmp_path, f"w{i}", rng, nx=16, ny=16) for i in range(2)]
     model = tmp_path / "model"
     args = ["train-predictor", "-o", str(model), "--n-estimators", "20", "--repeats", "2", "--seed", "3"]
@@ -148,6 +148,20 @@ def test_train_and_predict(tmp_path, rng):
     for f in ("model.skops", "r2.csv", "importance.csv", "spearman.csv", "confusion.csv", "r2.png", "importance.png",
               "spearman.png", "confusion.png"):
         assert (model / f).stat().st_size > 0, f
+    # the grouped splits: hold out a whole experiment, or whole 1 m blocks
+    r = run(args + ["-o", str(tmp_path / "m_exp"), "--split", "experiment", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    rep_e = json.loads((tmp_path / "m_exp" / "report.json").read_text())
+    assert rep_e["provenance"]["parameters"]["split"] == "experiment"
+    kept = rep_e["provenance"]["experiments"]
+    for x in rep_e["reports"]:  # one of the two experiments is the test part, the other the training part
+        sizes = sorted(int(e[f"kept_{x['set']}"]) for e in kept)
+        assert sorted([x["n_train"], x["n_test"]]) == sizes
+    r = run(args + ["-o", str(tmp_path / "m_blk"), "--split", "block", "--block-size", "1", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    # with --group-by world every group holds one experiment: nothing to hold out
+    code, err = run_main(args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--group-by", "world"], capsys)
+    assert code == 1 and "at least 2 groups" in err and not (tmp_path / "m_bad").exists()
     # predict on the first experiment's stats with the RECT models
     out = tmp_path / "pred"
     r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])

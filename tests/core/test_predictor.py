@@ -7,7 +7,8 @@ from sklearn.ensemble import RandomForestRegressor
 from sklearn.metrics import r2_score
 
 from mapqual.core.errors import PredictorError
-from mapqual.core.predictor import FEATURES, QualityPredictor, quality_classes, split_indices, train_quality_models
+from mapqual.core.predictor import (FEATURES, QualityPredictor, grouped_split_indices, quality_classes, split_groups,
+                                    split_indices, train_quality_models)
 
 
 def _dataset(rng, n=240, worlds=("RECT",)):
@@ -125,6 +126,65 @@ def test_with_z_feature_and_grid_search(rng):
         )
     assert reports[0].hyperparameters["n_estimators"] in (5, 10)
     assert len(reports[0].importance_mean) == 5
+
+
+# -- grouped splits ---------------------------------------------------------------------
+
+def _per_experiment_dataset(rng, n_exp=10, per=40):
+    """Quality = an offset of each experiment (unrelated to the viewpoints) + noise; r_min
+    names the experiment (a constant per experiment): a forest can memorise it."""
+    exp = np.repeat([f"e{i}" for i in range(n_exp)], per)
+    offset = np.repeat(rng.normal(0, 1, n_exp), per)
+    n = exp.size
+    return {
+        "experiment": exp, "set": np.full(n, "occ"), "quality": offset + rng.normal(0, 0.05, n),
+        "n_obs": rng.integers(1, 60, n).astype(float), "r_min": np.repeat(rng.permutation(n_exp) * 2.0 + 1.0, per),
+        "n_omega": rng.integers(1, 33, n).astype(float), "sigma_theta": rng.uniform(0, 0.6, n),
+        "x": np.tile(np.arange(per) % 8 * 1.0, n_exp), "y": np.tile(np.arange(per) // 8 * 1.0, n_exp),
+    }
+
+
+def test_grouped_split_keeps_groups_apart_and_follows_sklearn(rng):
+    from sklearn.model_selection import GroupShuffleSplit
+
+    d = _per_experiment_dataset(rng)
+    g = split_groups(d, "experiment", 5.0)
+    tr, te = grouped_split_indices(g, 0.2, seed=4)
+    assert not set(g[tr]) & set(g[te]) and len(set(g[te])) == 2 and tr.size + te.size == g.size
+    ref_tr, ref_te = next(GroupShuffleSplit(n_splits=1, test_size=2, random_state=4).split(g, groups=g))
+    np.testing.assert_array_equal(te, np.sort(ref_te))
+    np.testing.assert_array_equal(tr, grouped_split_indices(g, 0.2, seed=4)[0])  # seeded
+    # blocks: (experiment, floor(x / B), floor(y / B)); 8 x 5 cuboids of 1 m -> 2 x 2 blocks of 4 m per experiment
+    b = split_groups(d, "block", 4.0)
+    assert len(set(b.tolist())) == 10 * 2 * 2
+    i = np.flatnonzero((d["experiment"] == "e3") & (d["x"] == 5.0) & (d["y"] == 3.0))[0]
+    assert b[i] == "e3|1|0"
+    assert split_groups(d, "random", 4.0) is None
+
+
+def test_grouped_split_reveals_what_a_random_split_hides(rng):
+    """A random split scores the forest on experiments it has seen (memorised offsets: high
+    R²); holding out whole experiments shows it cannot predict an unseen one."""
+    d = _per_experiment_dataset(rng)
+    _, rep_random = train_quality_models(d, sets=("occ",), seed=1, n_estimators=30, n_repeats=2)
+    _, rep_exp = train_quality_models(d, sets=("occ",), seed=1, n_estimators=30, n_repeats=2, split="experiment",
+                                      test_size=0.3)
+    assert rep_random[0].r2_test > 0.95
+    assert rep_exp[0].r2_test < 0.5
+    g = d["experiment"]
+    assert not set(g[rep_exp[0].train_index]) & set(g[rep_exp[0].test_index])
+
+
+def test_grouped_split_errors(rng):
+    d = _per_experiment_dataset(rng, n_exp=1)
+    with pytest.raises(PredictorError, match="at least 2 groups"):
+        train_quality_models(d, sets=("occ",), split="experiment", n_estimators=5)
+    with pytest.raises(PredictorError, match="--split"):
+        split_groups(d, "spatial", 5.0)
+    with pytest.raises(PredictorError, match="block-size"):
+        split_groups(d, "block", 0.0)
+    with pytest.raises(PredictorError, match="experiment"):
+        split_groups({"set": np.array(["occ"])}, "experiment", 5.0)
 
 
 # -- persistence ------------------------------------------------------------------------
