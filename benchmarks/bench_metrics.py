@@ -129,6 +129,13 @@ def main() -> None:
         capped = state.iterations >= 1000
         print(f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} of these cuboids: "
               f"{state.iterations[capped].sum() / state.iterations.sum():.0%} of the iterations")
+        fast, t_fast = timed(M.compute_metrics, gt, rec, 0.1, metrics=("wd",), observed=True, wd_accelerate=True)
+        d = np.abs(fast["wd_occ"] - vals) / vals
+        off = d > 1e-6
+        print(f"--wd-accelerate (WD_occ and WD_free: {t_fast / len(rows) * 1e3:.3f} ms/cuboid): max rel. diff to POT's "
+              f"iteration {d[~capped].max():.1e} where POT converges; {int(off.sum())} cuboids differ by > 1e-6, "
+              f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped and the accelerated "
+              f"solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT")
 
     # 2. warm-started chains ----------------------------------------------------
     if "2" in args.parts:

@@ -11,8 +11,9 @@ neighbour despite rounding.
 Columns (``p`` = each occupancy threshold, ``d`` = each registration distance, ``%g``):
 ``cov@p@d``, ``acc@p@d``, ``fscore@p@d``, ``ahd@p``, ``kap@p``, ``ahd_dkl@p``, ``n_rec@p``,
 ``dkl``, ``wd_occ``, ``wd_free``, ``uwd_occ``, ``uwd_free``, ``l1``, ``n_gt``; with WD also
-``wd_occ_iter``, ``wd_free_iter``: the Sinkhorn iterations run (POT's ``log['niter']`` + 1;
-`WD_MAX_ITER` = POT's cap reached, the value is its unconverged iterate's; 0 when unobserved).
+``wd_occ_iter``, ``wd_free_iter``: the iterations of the Sinkhorn solve that gave the value
+(POT's ``log['niter']`` + 1; `WD_MAX_ITER` = POT's cap reached, the value is its unconverged
+iterate's; 0 when unobserved).
 
 Beyond the thesis (its §7.2): ``fscore`` = Tanks-and-Temples F-score at ``d_r``,
 ``2·COV·ACC/(COV+ACC)`` (0 when both are 0); ``ahd_dkl`` = ``½·AHD/(RES√3) +
@@ -277,9 +278,11 @@ def compute_metrics(
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
     `sinkhorn_cuboids`); True = two parallel segments, an int = segment length.
-    ``wd_accelerate``: over-relaxed Sinkhorn on every solve (several times fewer
-    iterations; equals POT to ~1e-8 where POT converges, but not where POT stops at 1000
-    iterations unconverged)."""
+    ``wd_accelerate``: over-relaxed Sinkhorn on every solve (fewer iterations; equals POT
+    to ~1e-7 where POT converges). A solve that does not converge (1000 iterations, or
+    abandoned once its error, extrapolated, cannot reach 1e-9 in time) is solved again as
+    POT, so the only values that differ from POT's are converged ones where POT stops at
+    1000 iterations unconverged. Chains and ``wd_state`` solves are accelerated too."""
     ms = set(check_metrics(metrics))
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
     g2, r2, n, scr = _prepare(gt, rec, ps, dkl=bool(ms & {"dkl", "ahd_dkl"}), observed=observed)
@@ -332,7 +335,9 @@ def compute_metrics(
             b = transport_histograms(g2, kind)
             fast = bool(wd_accelerate) or bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
             val, st = sinkhorn_cuboids(a, b, reg=wd_reg, max_iter=WD_MAX_ITER, warm=warm, active=obs, accelerate=fast,
-                                       chain=wd_chain)
+                                       chain=wd_chain, give_up=fast)
+            if fast:
+                _pot_where_unconverged(a, b, wd_reg, obs, val, st)
             out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
             out[key + "_iter"] = np.where(obs, st.iterations, 0).astype(np.int64)
             if wd_state is not None:
@@ -352,6 +357,18 @@ def compute_metrics(
     if "l1" in ms:
         out["l1"] = np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * N)
     return out
+
+
+def _pot_where_unconverged(a, b, reg: float, active, val: np.ndarray, st: SinkhornState) -> None:
+    """After an accelerated solve: the rows that did not converge (1000 iterations, a failed
+    step, or abandoned as stagnating) solved again as POT does (cold start, plain
+    iteration), values and state in place, so an unconverged value is always POT's."""
+    again = np.flatnonzero(np.asarray(active, bool) & ((st.iterations >= WD_MAX_ITER) | st.numerical_error | st.stalled))
+    if len(again):
+        v2, s2 = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
+        val[again] = v2
+        st.u[again], st.v[again], st.iterations[again] = s2.u, s2.v, s2.iterations
+        st.numerical_error[again], st.stalled[again] = s2.numerical_error, False
 
 
 def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEFAULT_METRICS,

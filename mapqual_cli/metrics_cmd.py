@@ -171,8 +171,9 @@ def _tiling_options(f):
 @click.option("--uwd-reg-m", type=float, default=1.0, show_default=True, help="Marginal KL penalty of the unbalanced WD.")
 @click.option("--wd-accelerate", is_flag=True,
               help="Over-relaxed Sinkhorn: fewer iterations where the plain one converges slowly but steadily "
-                   "(about half the time on benchmarks/bench_metrics.py's tree map); converged values, which "
-                   "differ from POT's sinkhorn2 where POT stops unconverged after 1000 iterations.")
+                   "(about half the time on benchmarks/bench_metrics.py's tree map). Solves that do not converge "
+                   "are redone as POT; values differ from POT's sinkhorn2 only where POT stops unconverged after "
+                   "1000 iterations and the accelerated solve converged.")
 @click.option("--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores].")
 @click.option("--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂].")
 @click.option("--save-cuboids", is_flag=True, help="Also store the cuboid arrays (cuboids.npz) in the result.")

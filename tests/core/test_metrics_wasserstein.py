@@ -199,3 +199,32 @@ def test_iteration_columns_are_pots_and_flag_its_cap():
             assert out[f"wd_{kind}"][c] == pytest.approx(val, rel=1e-6)
         assert out[f"wd_{kind}_iter"][2] == 0
     assert out["wd_occ_iter"][0] == M.WD_MAX_ITER and out["wd_occ_iter"][1] < M.WD_MAX_ITER
+
+
+def test_accelerated_values_are_pots_unless_pot_is_unconverged(rng):
+    """--wd-accelerate: every value equals POT's sinkhorn2 (1e-6) except where POT stops at
+    its cap unconverged and the accelerated solve converged; a solve that does not converge
+    accelerated is redone as POT (the corner cuboid: POT's unconverged value and count)."""
+    gt, rec = branches(rng, 10, 10)
+    corner_gt = np.zeros((1, 10, 10, 10), np.float32)
+    corner_rec = np.full((1, 10, 10, 10), 0.12, np.float32)
+    for p in [(8, 2, 9), (9, 1, 8), (9, 1, 9), (9, 2, 8), (9, 2, 9)]:
+        corner_gt[0][p] = 1
+        corner_rec[0][p] = 0.97
+    corner_rec[0][9, 3, 8] = 0.7
+    gt, rec = np.concatenate([gt, corner_gt]), np.concatenate([rec, corner_rec])
+    fast = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=True, wd_accelerate=True)
+    for c in range(len(gt)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            val, log = ot.sinkhorn2(pot_histogram(rec[c], "occ"), pot_histogram(gt[c], "occ"), cost_matrix(10), 1.0, log=True)
+        pot_capped = log["niter"] + 1 >= M.WD_MAX_ITER
+        if fast["wd_occ_iter"][c] >= M.WD_MAX_ITER:  # not converged accelerated: POT's own solve
+            assert fast["wd_occ"][c] == pytest.approx(val, rel=1e-9) and pot_capped
+        elif not pot_capped:
+            assert fast["wd_occ"][c] == pytest.approx(val, rel=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        val, log = ot.sinkhorn2(pot_histogram(rec[-1], "occ"), pot_histogram(gt[-1], "occ"), cost_matrix(10), 1.0, log=True)
+    assert fast["wd_occ_iter"][-1] == log["niter"] + 1 == M.WD_MAX_ITER  # stagnates accelerated too
+    assert fast["wd_occ"][-1] == pytest.approx(val, rel=1e-9)
