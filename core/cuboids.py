@@ -381,6 +381,13 @@ def load_cuboids(path) -> CuboidSet:
     rec = data.get("rec")
     if gt.ndim != 4 or (rec is not None and rec.shape != gt.shape) or data["index"].shape != (len(gt), 3):
         raise FormatError(f"{path}: inconsistent cuboid arrays (gt {gt.shape}, index {data['index'].shape})")
+    if rec is not None and rec.size:
+        r = np.asarray(rec, dtype=np.float32)
+        bad = ~((r >= 0) & (r <= 1))  # NaN too: unknown is stored as 0.5 in cuboids files
+        if bad.any():
+            c = int(np.argwhere(bad)[0][0])
+            raise FormatError(f"{path}: {int(bad.sum())} rec value(s) NaN or outside [0, 1] (first in cuboid {c}); "
+                              "rec holds occupancy probabilities, unknown = 0.5")
     md = dict(meta.get("metadata", {}))
     md["loaded_from"] = str(path)
     md["provenance"] = meta.get("provenance")

@@ -63,6 +63,22 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
         raise FormatError(f"{path}: not a mapqual grid file (format={meta.get('format')!r})")
     kind = meta.pop("kind", "probability")
     frame = meta.pop("frame_id", "map")
+    if kind in ("probability", "binary"):
+        _check_unit_range(path, kind, values)
     for k in ("format", "format_version", "res", "origin_key"):
         meta.pop(k, None)
     return VoxelGrid(values, res, origin_key, kind=kind, frame_id=frame, metadata=meta)
+
+
+def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:
+    """Probability and binary grids hold values in [0, 1] or NaN (unknown): anything else
+    (negative, > 1, ±inf) means a wrong or damaged file."""
+    v = np.asarray(values)
+    if v.dtype.kind != "f" or not v.size:
+        return
+    with np.errstate(invalid="ignore"):
+        bad = (v < 0) | (v > 1)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise FormatError(f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first {float(v[idx])!r} "
+                          f"at index {idx}); values must be probabilities (NaN = unknown)")

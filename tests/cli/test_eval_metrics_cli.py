@@ -165,6 +165,11 @@ def test_bad_inputs_give_one_line(grids, capsys):
     (tmp / "broken.npz").write_bytes(b"PK\x03\x04 not really")
     assert "corrupt or truncated" in error_line(capsys, [*base, "--reference", str(tmp / "broken.npz")])
     assert not (tmp / "bad").exists()
+    wrong = np.nan_to_num(ref.copy()) * 255.0  # a 0/255 image saved as a probability grid
+    save_grid_npz(VoxelGrid(wrong, RES, np.array([KEY_OFFSET] * 3), kind="probability"), tmp / "wrong.npz")
+    line = error_line(capsys, [*base, "--reference", str(tmp / "wrong.npz")])
+    assert "wrong.npz" in line and "outside [0, 1]" in line
+    assert not (tmp / "bad").exists()
     assert "--ply-metric" in error_line(capsys, [*base, "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5", "--ply-metric", "nope"])
     assert not (tmp / "bad").exists()
 

@@ -208,3 +208,11 @@ def test_save_load_round_trip_and_bad_files(tmp_path, rng):
         load_cuboids(tmp_path / "grid.npz")
     with pytest.raises(FormatError, match="not found"):
         load_cuboids(tmp_path / "missing.npz")
+    # rec edited outside mapqual: NaN or out-of-range probabilities name the file and the cuboid
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["rec"] = arrays["rec"].copy()
+    arrays["rec"][2, 0, 0, 0] = np.nan
+    np.savez(tmp_path / "edited.npz", **arrays)
+    with pytest.raises(FormatError, match=r"edited.npz: 1 rec value\(s\) NaN or outside \[0, 1\] \(first in cuboid 2\)"):
+        load_cuboids(tmp_path / "edited.npz")

@@ -93,6 +93,15 @@ def test_grid_npz_round_trip_and_corrupt_file(tmp_path):
     (tmp_path / "t.npz").write_bytes(raw[: len(raw) // 2])
     with pytest.raises(FormatError, match="t.npz"):
         load_grid_npz(tmp_path / "t.npz")
+    # probabilities outside [0, 1] (or ±inf) name the file and the first bad voxel; log-odds may be anything
+    for bad in (1.5, -0.25, np.inf):
+        w = v.copy()
+        w[2, 3, 4] = bad
+        save_grid_npz(VoxelGrid(w, 0.2, [0, 0, 0], kind="probability"), tmp_path / "bad.npz")
+        with pytest.raises(FormatError, match=r"bad.npz: 1 voxel value\(s\) outside \[0, 1\].*index \(2, 3, 4\)"):
+            load_grid_npz(tmp_path / "bad.npz")
+    save_grid_npz(VoxelGrid(np.full((2, 2, 2), 3.5, np.float32), 0.2, [0, 0, 0], kind="logodds"), tmp_path / "lo.npz")
+    assert load_grid_npz(tmp_path / "lo.npz").kind == "logodds"
 
 
 def test_atomic_path_keeps_previous_file_on_failure(tmp_path):
