@@ -15,11 +15,13 @@ the 10-class confusion matrix (equal-width classes of the normalised target).
 
 Beyond the thesis, ``split`` chooses how the test part is held out: ``random`` (the
 thesis: cuboids at random), ``experiment`` (whole experiments) or ``block`` (whole
-``block_size`` × ``block_size`` m squares of one experiment). Neighbouring cuboids of one
-map share viewpoints and errors, so a random split scores the forest on near-copies of its
-training cuboids; the grouped splits measure how it does on places (or runs) it has not
-seen. They use scikit-learn's ``GroupShuffleSplit``: ``test_size`` is then the share of
-groups held out (at least one).
+``block_size`` × ``block_size`` m squares of the x/y plane, the same squares in every
+experiment). Neighbouring cuboids of one map share viewpoints and errors, and runs of one
+world (a tour at several noise levels, other trajectories) map the same cuboids, so a
+random split scores the forest on near-copies of its training cuboids; ``block`` measures
+it on places no experiment showed it, ``experiment`` on runs it has not seen (other runs of
+the same world stay in training). Both use scikit-learn's ``GroupShuffleSplit``:
+``test_size`` is then the share of groups held out (at least one).
 """
 from __future__ import annotations
 
@@ -249,16 +251,15 @@ SPLITS = ("random", "experiment", "block")
 
 def split_groups(columns: dict[str, np.ndarray], split: str, block_size: float) -> np.ndarray | None:
     """Group label per row for a grouped split (None for ``random``): the experiment, or
-    the experiment and the ``block_size`` square of the cuboid's (x, y) corner."""
+    the ``block_size`` square of the cuboid's (x, y) corner (in whichever experiment)."""
     if split not in SPLITS:
         raise PredictorError(f"--split {split!r}; expected one of {', '.join(SPLITS)}")
     if split == "random":
         return None
-    if "experiment" not in columns:
-        raise PredictorError(f"--split {split}: the dataset has no 'experiment' column")
-    exp = np.asarray(columns["experiment"]).astype(str)
     if split == "experiment":
-        return exp
+        if "experiment" not in columns:
+            raise PredictorError("--split experiment: the dataset has no 'experiment' column")
+        return np.asarray(columns["experiment"]).astype(str)
     if not (np.isfinite(block_size) and block_size > 0):
         raise PredictorError(f"--block-size must be > 0 m; got {block_size!r}")
     missing = [c for c in ("x", "y") if c not in columns]
@@ -266,7 +267,7 @@ def split_groups(columns: dict[str, np.ndarray], split: str, block_size: float) 
         raise PredictorError(f"--split block: the dataset lacks columns {missing}")
     bx = np.floor(np.asarray(columns["x"], dtype=np.float64) / block_size + 1e-9).astype(np.int64)
     by = np.floor(np.asarray(columns["y"], dtype=np.float64) / block_size + 1e-9).astype(np.int64)
-    return np.array([f"{e}|{i}|{j}" for e, i, j in zip(exp, bx, by)], dtype=object)
+    return np.array([f"{i}|{j}" for i, j in zip(bx, by)], dtype=object)
 
 
 def grouped_split_indices(groups: np.ndarray, test_size: float, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -36,8 +36,9 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
 @click.option("--test-size", type=float, default=0.1, show_default=True,
               help="Share of each dataset held out for testing (with a grouped --split: share of the groups).")
 @click.option("--split", "split", type=click.Choice(["random", "experiment", "block"]), default="random", show_default=True,
-              help="Hold out random cuboids (thesis), whole experiments, or whole --block-size squares of a map "
-                   "(neighbouring cuboids are alike: the grouped splits test on unseen places).")
+              help="Hold out random cuboids (thesis), whole experiments, or whole --block-size squares of the "
+                   "x/y plane in every experiment (neighbouring cuboids and runs of one world are alike: block "
+                   "tests on unseen places).")
 @click.option("--block-size", type=float, default=5.0, show_default=True, help="Edge of the --split block squares (m, in x/y).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the split, the forests and the permutations.")
 @click.option("--n-estimators", type=int, default=200, show_default=True)

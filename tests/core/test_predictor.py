@@ -154,11 +154,13 @@ def test_grouped_split_keeps_groups_apart_and_follows_sklearn(rng):
     ref_tr, ref_te = next(GroupShuffleSplit(n_splits=1, test_size=2, random_state=4).split(g, groups=g))
     np.testing.assert_array_equal(te, np.sort(ref_te))
     np.testing.assert_array_equal(tr, grouped_split_indices(g, 0.2, seed=4)[0])  # seeded
-    # blocks: (experiment, floor(x / B), floor(y / B)); 8 x 5 cuboids of 1 m -> 2 x 2 blocks of 4 m per experiment
+    # blocks: (floor(x / B), floor(y / B)) in every experiment; 8 x 5 cuboids of 1 m -> 2 x 2 squares of 4 m
     b = split_groups(d, "block", 4.0)
-    assert len(set(b.tolist())) == 10 * 2 * 2
+    assert len(set(b.tolist())) == 2 * 2
     i = np.flatnonzero((d["experiment"] == "e3") & (d["x"] == 5.0) & (d["y"] == 3.0))[0]
-    assert b[i] == "e3|1|0"
+    assert b[i] == "1|0"
+    tr, te = grouped_split_indices(b, 0.25, seed=0)  # one square out, in all ten experiments
+    assert len(set(b[te])) == 1 and len(set(d["experiment"][te])) == 10 and not set(b[tr]) & set(b[te])
     assert split_groups(d, "random", 4.0) is None
 
 
@@ -185,6 +187,8 @@ def test_grouped_split_errors(rng):
         split_groups(d, "block", 0.0)
     with pytest.raises(PredictorError, match="experiment"):
         split_groups({"set": np.array(["occ"])}, "experiment", 5.0)
+    with pytest.raises(PredictorError, match=r"lacks columns \['x', 'y'\]"):
+        split_groups({"set": np.array(["occ"])}, "block", 5.0)
 
 
 # -- persistence ------------------------------------------------------------------------
