@@ -115,6 +115,29 @@ def main() -> int:
         if got:
             figures.append(f"![{caption}]({got})\n\n*{caption}*")
 
+    # --- beyond the thesis: the same models tested on held-out places / runs
+    split_rows = []
+    for folder, label in ((wp, "random 10 % of the cuboids (thesis)"),
+                          (out / "waypoints_block", "5 m squares of the plane, held out in every run (`--split block`)"),
+                          (out / "waypoints_experiment", "whole runs, 25 % of them (`--split experiment`)")):
+        if (folder / "r2.csv").is_file():
+            for r in r2_rows(folder):
+                split_rows.append([label, r["set"], r["n_train"], r["n_test"], fmt(r["r2_train"]), fmt(r["r2_test"])])
+    split_table = md_table(["test part", "set", "train", "test", "R² train", "R² test"], split_rows) if split_rows else "(not run)"
+    r2_test = {}
+    for folder in (wp, out / "waypoints_block", out / "waypoints_experiment"):
+        if (folder / "r2.csv").is_file():
+            r2_test.update({(folder.name, r["set"]): num(r["r2_test"]) for r in r2_rows(folder)})
+    split_note = ""
+    if all((f, "occ") in r2_test for f in ("waypoints", "waypoints_block", "waypoints_experiment")):
+        a, b, c = (r2_test[(f, "occ")] for f in ("waypoints", "waypoints_block", "waypoints_experiment"))
+        split_note = (f"U_occ test R²: random {a:.2f}, held-out squares {b:.2f}, held-out runs {c:.2f}. "
+                      + ("Unseen places score lower than the random split: part of its R² is near-duplicates "
+                         "(one split each; test R² on a few hundred cuboids varies with `--seed`). "
+                         if b < a else "Unseen places score no lower than the random split here (one split each). ")
+                      + ("Held-out runs score no lower: their tour's other noise levels stay in training."
+                         if c >= a else "Held-out runs score lower than the random split."))
+
     occ_wp = next((r for r in r2_rows(wp) if r["set"] == "occ"), None)
     headline = (f"U_occ R² train {fmt(occ_wp['r2_train'])} / test {fmt(occ_wp['r2_test'])} here vs "
                 f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f} in the thesis") if occ_wp else "no U_occ model"
@@ -158,6 +181,18 @@ All runs (WAYPOINTS + RANDOM + FRONT + LAT):
 
 {r2_table(alls, True)}
 
+### Beyond the thesis: how much of the test R² is near-duplicates
+
+The WAYPOINTS models of the first table, trained and tested again with the test part held
+out by place or by run instead of at random (`train-predictor --split`). The three noise
+levels of a tour map the same cuboids, and neighbouring cuboids share viewpoints: a random
+split tests on near-copies of training examples; held-out squares are places no run showed
+the forest; a held-out run still has its tour's other noise levels in training.
+
+{split_table}
+
+{split_note}
+
 ## Permutation importance on the test sets (Fig. 5.5), mean over repeats
 
 {md_table(["runs", "group", "set", "ranking (importance)"], imp_rows)}
@@ -179,7 +214,8 @@ All runs (WAYPOINTS + RANDOM + FRONT + LAT):
   split is shown, as in the thesis. {small_note}
 - The three noise levels of one WAYPOINTS tour map the same cuboids from the same
   viewpoints, so near-duplicate examples fall on both sides of the random 90/10 split and
-  the test R² is optimistic; the thesis' 18 runs (6 tours × 3 noise levels) share this design.
+  the test R² is optimistic; the thesis' 18 runs (6 tours × 3 noise levels) share this design
+  (the table "how much of the test R² is near-duplicates" measures it).
 - Not reproduced: the thesis' grid search (its best parameters are used directly).
 
 ## Cost

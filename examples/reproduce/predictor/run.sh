@@ -9,6 +9,10 @@
 #   out/waypoints       WAYPOINTS runs, one model per set (the thesis' R² 0.92 / 0.42)
 #   out/waypoints_world WAYPOINTS runs, one model per world type (Fig. 5.4, 5.5)
 #   out/all             every run (WAYPOINTS, RANDOM, FRONT, LAT), one model per set
+#   out/waypoints_block, out/waypoints_experiment  beyond the thesis: the same WAYPOINTS models
+#                       tested on held-out 5 m squares of the plane (in every run) and on
+#                       held-out runs, for how much of the random split's test R² is
+#                       near-duplicates (--split, train-predictor)
 source "$(dirname "$0")/../common.sh"
 start_experiment "$(dirname "$0")"
 
@@ -25,6 +29,14 @@ step out/waypoints_world/report.json \
 step out/all/report.json \
     mapqual train-predictor --pairs $RUNS/pairs.txt --occ-metric ahd@0.8 --empty-metric l1 --z-layer 0.1 \
         --n-estimators 200 --max-features 3 --test-size 0.1 --seed 0 --jobs 2 -o out/all
+step out/waypoints_block/report.json \
+    mapqual train-predictor --pairs $RUNS/pairs_waypoints.txt --occ-metric ahd@0.8 --empty-metric l1 --z-layer 0.1 \
+        --n-estimators 200 --max-features 3 --split block --block-size 5 --test-size 0.1 --seed 0 --jobs 2 --no-plots \
+        -o out/waypoints_block
+step out/waypoints_experiment/report.json \
+    mapqual train-predictor --pairs $RUNS/pairs_waypoints.txt --occ-metric ahd@0.8 --empty-metric l1 --z-layer 0.1 \
+        --n-estimators 200 --max-features 3 --split experiment --test-size 0.25 --seed 0 --jobs 2 --no-plots \
+        -o out/waypoints_experiment
 
 finish_experiment
 "$PYTHON" make_results.py
