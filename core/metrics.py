@@ -273,8 +273,8 @@ def compute_metrics(
     wd_accelerate: bool = False,
 ) -> dict[str, np.ndarray]:
     """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
-    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``: None = SPEC §5 test on ``rec``, True = all,
-    or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
+    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``: None =
+    SPEC §5 test on ``rec``, True = all, or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
     `sinkhorn_cuboids`); True = two parallel segments, an int = segment length.

@@ -50,8 +50,8 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
 @click.option("--jobs", type=int, default=1, show_default=True, help="Parallel jobs of the forests.")
 @click.option("--plots/--no-plots", default=True, show_default=True)
 def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric, output, with_z, z_layer,
-                    group_by, grid_search, test_size, split, block_size, seed, n_estimators, max_depth, max_features, min_samples_leaf,
-                    min_samples_split, repeats, jobs, plots):
+                    group_by, grid_search, test_size, split, block_size, seed, n_estimators, max_depth, max_features,
+                    min_samples_leaf, min_samples_split, repeats, jobs, plots):
     """Learn cuboid quality from viewpoint statistics: one random forest per set (U_occ → AHD, U_empty → L1)."""
     import numpy as np
 
@@ -68,7 +68,8 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     hyper = {"n_estimators": n_estimators, "max_depth": max_depth, "max_features": max_features,
              "min_samples_leaf": min_samples_leaf, "min_samples_split": min_samples_split}
     params = {**hyper, "features": list(features), "z_layer": z_layer, "group_by": group_by, "grid_search": grid_search,
-              "test_size": test_size, "split": split, "block_size": block_size if split == "block" else None, "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
+              "test_size": test_size, "split": split, "block_size": block_size if split == "block" else None,
+              "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
     groups = None if group_by == "none" else group_by
     n_models = (len(set(data[groups].tolist())) if groups else 1) * 2
     with ui.progress_bar("training predictors", n_models) as advance:
