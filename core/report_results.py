@@ -26,6 +26,9 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
     counts = {"cuboids": n, "U_occ": int(occ.sum()), "U_empty": int(empty.sum()), "observed": int(obs.sum())}
     out, series = [], {}
     for name, v in nums.items():
+        if name.lower().endswith("_iter"):  # Sinkhorn iterations (eval-metrics): a count, not a metric
+            counts[f"{name[:-5]} at the 1000-iteration cap"] = int((occ & obs & (v >= 1000)).sum())
+            continue
         if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
             continue
         sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)

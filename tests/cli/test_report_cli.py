@@ -55,7 +55,7 @@ def _metrics_folder(folder: Path, stats_csv: Path) -> dict:
     observed = g.random(k) < 0.8
     table = {c: np.array(cols[c], dtype=float) for c in ("ix", "iy", "iz", "x", "y", "z")}
     table.update({"set": sets, "observed": observed, "ahd@0.8": g.uniform(0, 1.7, k), "cov@0.8@0.05": g.uniform(0, 1, k),
-                  "l1": g.uniform(0, 500, k)})
+                  "l1": g.uniform(0, 500, k), "wd_occ_iter": np.where(sets == "occ", g.choice([350, 1000], k), 0)})
     prov = {"producer": "mapqual", "command": "mapqual eval-metrics --map m.npz --reference r.npz -o metrics",
             "created": "2000-01-01T00:00:00+00:00", "parameters": {"cuboid": 1.0}}
     write_table_csv(table, folder / "cuboids.csv", {"provenance": prov, "cuboid": 1.0})
@@ -166,6 +166,10 @@ def test_report_facts_match_the_files(report_run):
     med = np.median(t["ahd@0.8"][sel])
     assert (f"<td>ahd@0.8</td><td>U_occ</td><td class=\"num\">{int(sel.sum()):,}</td>"
             f"<td class=\"num\">{med:.4g}</td>") in text
+    capped = int((sel & (t["wd_occ_iter"] >= 1000)).sum())  # iterations: a fact, not a metric row
+    assert capped > 0
+    assert f"<td>wd_occ at the 1000-iteration cap</td><td class=\"num\">{capped:,}</td>" in text
+    assert "<td>wd_occ_iter</td>" not in text
     sel = (t["set"] == "empty") & t["observed"]
     assert f"<td>l1</td><td>U_empty</td><td class=\"num\">{int(sel.sum()):,}</td><td class=\"num\">{np.median(t['l1'][sel]):.4g}</td>" in text
     rep = json.loads((run / "predictor" / "report.json").read_text())["reports"]
