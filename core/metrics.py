@@ -246,7 +246,8 @@ class WarmStart:
     batch of cuboids (the degradation study: consecutive states differ by one voxel).
 
     ``accelerate`` (default True) adds the over-relaxation of `sinkhorn_cuboids`, which is
-    what makes warm starts pay off; values stay within ~1e-8 relative of POT's.
+    what makes warm starts pay off; values stay within ~1e-7 relative of POT's where POT
+    converges, and solves that do not converge are redone as POT (see `compute_metrics`).
     """
 
     def __init__(self, accelerate: bool = True) -> None:

@@ -457,8 +457,9 @@ def sinkhorn_cuboids(
     ``ω = 2/(1+√(1−η))`` capped at ``omega_max``, backing off (halving ω − 1) to the last
     checkpoint whenever the marginal error grows or a step is not finite. In a chain
     the next state starts with the relaxation the previous one was tuned with. It
-    stops on the same marginal error, so values agree with POT to ~1e-8 relative with
-    several times fewer iterations; meant for warm-started sequences (degradation study).
+    stops on the same marginal error, so where POT converges values agree with it to ~1e-7
+    relative (1.2e-7 at most on bench_metrics' tree cuboids) with fewer iterations — several
+    times fewer on warm-started sequences (degradation study).
 
     ``chain``: the rows are consecutive states of one sequence (each differs from the
     previous one by a voxel or so). Each row then starts from the previous row's final
