@@ -209,7 +209,6 @@ def degradation_task(spec: TaskSpec) -> dict:
 
 
 WD_NAMES = {"wd": ("occ", "free"), "wd_occ": ("occ",), "wd_free": ("free",)}
-WD_MAX_ITER = 1000  # POT's sinkhorn2 default, as SPEC §6.6
 
 
 def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -260,7 +259,8 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     iteration, so non-converged values are POT's too. All states count as observed.
     """
     from mapqual.core.metrics import compute_metrics
-    from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, transport_histograms
+    from mapqual.core.sinkhorn import (POT_MAX_ITER, SinkhornState, redo_unconverged_as_pot, sinkhorn_cuboids,
+                                       transport_histograms)
 
     k = states.shape[0]
     names, wd_kinds = split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
@@ -287,19 +287,17 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
         reg = float(options.get("wd_reg", 1.0))
         # the undegraded state exactly as POT (cold start, plain steps) ...
         val = np.empty(len(rows))
-        val[:1], first = sinkhorn_cuboids(a[:1], b[:1], reg=reg, max_iter=WD_MAX_ITER)
+        val[:1], first = sinkhorn_cuboids(a[:1], b[:1], reg=reg, max_iter=POT_MAX_ITER)
         if len(rows) > 1:
             # ... then the chain, each state warm-started from the previous one
             m = len(rows) - 1
             warm = SinkhornState(np.repeat(first.u, m, 0), np.repeat(first.v, m, 0), np.zeros(m, np.int64))
             val[1:], state = sinkhorn_cuboids(
-                a[1:], b[1:], reg=reg, max_iter=WD_MAX_ITER, warm=warm, accelerate=True, chain=m, give_up=True,
+                a[1:], b[1:], reg=reg, max_iter=POT_MAX_ITER, warm=warm, accelerate=True, chain=m, give_up=True,
             )
             # where the accelerated chain did not converge (ran out of iterations, or gave up
             # on a state stagnating above the stop threshold) its iterate is not POT's:
             # solve those states again as POT does
-            again = np.flatnonzero((state.iterations >= WD_MAX_ITER) | state.numerical_error | state.stalled) + 1
-            if len(again):
-                val[again], _ = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
+            redo_unconverged_as_pot(a[1:], b[1:], val[1:], state, reg)
         out[f"wd_{kind}"] = val[owner].astype(np.float32)
     return out

@@ -154,6 +154,16 @@ def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, go
                                   logs, o2, pk, ph, gk, gl, gl1)
 
 
+_INVALID_REC = "rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)"
+
+
+def refuse_invalid(scr: "Screen") -> "Screen":
+    """MetricsError if the screen found rec entries NaN or outside [0, 1]; else ``scr``."""
+    if scr.n_bad.any():
+        raise MetricsError(_INVALID_REC)
+    return scr
+
+
 class Screen:
     """What `screen` found: ``tp``/``n_rec`` (K, P) per threshold, ``n_gt``, ``n_bad``
     (entries NaN or outside [0, 1]), ``observed`` (SPEC §5) and, if asked, ``dkl`` per cuboid."""
@@ -544,9 +554,12 @@ def _non_binary(g, gzero, gone):
     return nonbin
 
 
+@functools.lru_cache(maxsize=16)
 def _cross_logs(m: float) -> np.ndarray:
     """log(1−m), log(1−(1−m)) (as the reference code: 1 − (1 − m), not m), log m, log(1−m)."""
-    return np.array([math.log(1.0 - m), math.log(1.0 - (1.0 - m)), math.log(m), math.log(1.0 - m)])
+    t = np.array([math.log(1.0 - m), math.log(1.0 - (1.0 - m)), math.log(m), math.log(1.0 - m)])
+    t.flags.writeable = False
+    return t
 
 
 def _dictionary(r2: np.ndarray, saturation: float, keys: np.ndarray | None = None):
@@ -568,13 +581,10 @@ def dkl_sums(g2: np.ndarray, r2: np.ndarray, saturation: float, keys: np.ndarray
     class, so a cuboid needs only ``Σ p``, ``Σ_{g=1} p`` and the entropy part
     ``Σ p log p + (1−p) log(1−p)``. Maps and studies hold few distinct probabilities
     (0, 1, 0.5, OctoMap's clamped values): the entropy part is counted per value of a small
-    dictionary (``keys``, int32 bit patterns; by default `common_values` of the batch) in
-    one vectorised pass per value, the remaining voxels one by one with memoised logs.
+    dictionary (``keys``, int32 bit patterns; by default `common_values` of the batch), two
+    values per vectorised pass, the remaining voxels one by one with memoised logs.
     Non-binary references are summed voxel by voxel. Same formula, float64, either way.
     Runs as `screen` with DKL (the counts it also makes are cheap); invalid rec is refused."""
     g2 = as_gt(g2)
     r2 = np.ascontiguousarray(r2, dtype=np.float32)
-    scr = screen(g2, r2, (0.5,), None, None, float(saturation), keys)
-    if scr.n_bad.any():
-        raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
-    return scr.dkl
+    return refuse_invalid(screen(g2, r2, (0.5,), None, None, float(saturation), keys)).dkl

@@ -35,14 +35,16 @@ import numpy as np
 
 from mapqual.core.cuboids import OBSERVED_BOUNDS
 from mapqual.core.errors import MetricsError
-from mapqual.core.metric_kernels import Screen, as_gt, dkl_sums, kappa_from_counts, nearest_counts, screen
-from mapqual.core.sinkhorn import SinkhornState, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
+from mapqual.core.metric_kernels import (Screen, as_gt, dkl_sums, kappa_from_counts, nearest_counts, refuse_invalid,
+                                         screen)
+from mapqual.core.sinkhorn import (POT_MAX_ITER, SinkhornState, redo_unconverged_as_pot, sinkhorn_cuboids,
+                                   sinkhorn_unbalanced_cuboids, transport_histograms)
 
 DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
 EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
 ALL_METRICS = DEFAULT_METRICS + EXTRA_METRICS
 SATURATION = 1e-12  # DKL saturation m (reference code)
-WD_MAX_ITER = 1000  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
+WD_MAX_ITER = POT_MAX_ITER  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
 WD_ITER_COLUMNS = ("wd_occ_iter", "wd_free_iter")
 
 
@@ -114,9 +116,7 @@ def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None) -> tu
     threshold and, with ``dkl``, DKL."""
     g2, r2, n = _flatten(gt, rec)
     lo, hi = OBSERVED_BOUNDS if observed is None else (None, None)
-    scr = screen(g2, r2, thresholds, lo, hi, SATURATION if dkl else None)
-    if scr.n_bad.any():
-        raise MetricsError("rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)")
+    scr = refuse_invalid(screen(g2, r2, thresholds, lo, hi, SATURATION if dkl else None))
     return g2, r2, n, scr
 
 
@@ -189,7 +189,10 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
 
 def dkl_worst(gt) -> np.ndarray:
     """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
-    g2, _, _ = _flatten(gt)
+    return _dkl_unknown(_flatten(gt)[0])
+
+
+def _dkl_unknown(g2: np.ndarray) -> np.ndarray:
     return dkl_sums(g2, np.full(g2.shape, 0.5, np.float32), SATURATION)
 
 
@@ -203,16 +206,21 @@ def _dkl_observed(g2, scr: Screen, obs) -> np.ndarray:
     """The screen's DKL, with the all-0.5 worst case where a cuboid is not observed."""
     val = scr.dkl
     if not obs.all():
-        val[~obs] = dkl_sums(g2[~obs], np.full(g2[~obs].shape, 0.5, np.float32), SATURATION)
+        val[~obs] = _dkl_unknown(g2[~obs])
     return val
 
 
 def l1(rec, observed=None) -> np.ndarray:
     """Σ C_rec per cuboid (meaningful on U_empty); ``0.5·N`` if unobserved."""
+    return _l1_screen(rec, observed)[0]
+
+
+def _l1_screen(rec, observed, thresholds=(0.5,)) -> tuple[np.ndarray, Screen]:
+    """L1 per cuboid and the screen that checked ``rec`` (its n_rec at ``thresholds``)."""
     r = np.asarray(rec)
-    _, r2, n, scr = _prepare(np.zeros(r.shape, np.uint8), r, observed=observed)
+    _, r2, n, scr = _prepare(np.zeros(r.shape, np.uint8), r, thresholds, observed=observed)
     obs = _observed(observed, scr)
-    return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3)
+    return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3), scr
 
 
 def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None, observed=None,
@@ -274,8 +282,9 @@ def compute_metrics(
     wd_accelerate: bool = False,
 ) -> dict[str, np.ndarray]:
     """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
-    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``: None =
-    SPEC §5 test on ``rec``, True = all, or a (K,) mask. ``wd_state``: a `WarmStart` reused across calls on one batch.
+    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``:
+    None = SPEC §5 test on ``rec``, True = all, or a (K,) mask. ``wd_state``: a `WarmStart`
+    reused across calls on one batch.
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
     `sinkhorn_cuboids`); True = two parallel segments, an int = segment length.
@@ -338,7 +347,7 @@ def compute_metrics(
             val, st = sinkhorn_cuboids(a, b, reg=wd_reg, max_iter=WD_MAX_ITER, warm=warm, active=obs, accelerate=fast,
                                        chain=wd_chain, give_up=fast)
             if fast:
-                _pot_where_unconverged(a, b, wd_reg, obs, val, st)
+                redo_unconverged_as_pot(a, b, val, st, wd_reg, active=obs)
             out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
             out[key + "_iter"] = np.where(obs, st.iterations, 0).astype(np.int64)
             if wd_state is not None:
@@ -360,18 +369,6 @@ def compute_metrics(
     return out
 
 
-def _pot_where_unconverged(a, b, reg: float, active, val: np.ndarray, st: SinkhornState) -> None:
-    """After an accelerated solve: the rows that did not converge (1000 iterations, a failed
-    step, or abandoned as stagnating) solved again as POT does (cold start, plain
-    iteration), values and state in place, so an unconverged value is always POT's."""
-    again = np.flatnonzero(np.asarray(active, bool) & ((st.iterations >= WD_MAX_ITER) | st.numerical_error | st.stalled))
-    if len(again):
-        v2, s2 = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=WD_MAX_ITER)
-        val[again] = v2
-        st.u[again], st.v[again], st.iterations[again] = s2.u, s2.v, s2.iterations
-        st.numerical_error[again], st.stalled[again] = s2.numerical_error, False
-
-
 def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEFAULT_METRICS,
                      chunk: int = 512, progress=None, **options) -> dict[str, np.ndarray]:
     """Algorithm 1 on a `CuboidSet`: the metrics on U_occ, L1 on U_empty, worst case when
@@ -387,29 +384,33 @@ def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEF
     table["n_gt"] = cset.n_gt
     if "wd" in ms:
         table.update({c: np.zeros(k, np.int64) for c in WD_ITER_COLUMNS})
-    flat = cset.rec.reshape(k, -1)
-    for p in ps:
-        table[f"n_rec@{fmt(p)}"] = (flat > np.float64(p)).sum(axis=1)
+    n_rec = {p: f"n_rec@{fmt(p)}" for p in ps}
+    table.update({c: np.zeros(k, np.int64) for c in n_rec.values()})
     occ_metrics = tuple(m for m in ms if m != "l1")
     rows = np.flatnonzero(cset.occ)
-    for s in range(0, len(rows), chunk):
+    for s in range(0, len(rows), chunk):  # U_occ: the metrics (their screen also counts n_rec)
         r = rows[s : s + chunk]
         if occ_metrics:
             res = compute_metrics(cset.gt[r], cset.rec[r], cset.res, ps, ds, occ_metrics, cset.observed[r], **options)
             for c, v in res.items():
-                if c in table and c != "n_gt" and not c.startswith("n_rec@"):
+                if c in table and c != "n_gt":
                     table[c][r] = v
+        else:
+            _, scr = _l1_screen(cset.rec[r], cset.observed[r], ps)
+            for i, p in enumerate(ps):
+                table[n_rec[p]][r] = scr.n_rec[:, i]
         if progress is not None:
             progress(len(r))
     empty = np.flatnonzero(~cset.occ)
-    if "l1" in ms and len(empty):
-        for s in range(0, len(empty), 8 * chunk):
-            r = empty[s : s + 8 * chunk]
-            table["l1"][r] = l1(cset.rec[r], cset.observed[r])
-            if progress is not None:
-                progress(len(r))
-    elif progress is not None and len(empty):
-        progress(len(empty))
+    for s in range(0, len(empty), 8 * chunk):  # U_empty: L1 (and n_rec from its input check)
+        r = empty[s : s + 8 * chunk]
+        val, scr = _l1_screen(cset.rec[r], cset.observed[r], ps)
+        if "l1" in ms:
+            table["l1"][r] = val
+        for i, p in enumerate(ps):
+            table[n_rec[p]][r] = scr.n_rec[:, i]
+        if progress is not None:
+            progress(len(r))
     return table
 
 

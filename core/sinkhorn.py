@@ -34,6 +34,7 @@ from numba import njit, prange
 from mapqual.core.errors import MetricsError
 
 MASS_EPS = 1e-6  # added to every histogram element (reference code, SPEC §6.6)
+POT_MAX_ITER = 1000  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
 _TUNE_AT = 30  # accelerate: plain iterations before the contraction rate is measured
 _GIVE_UP_AT = 150  # give_up: earliest iteration at which a stagnating solve is abandoned
 
@@ -216,8 +217,8 @@ def _back_off(alpha):
 
 @njit(cache=True)
 def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False):
-    """One cuboid from scalings (u_io, v_io), which receive the result. Double-buffered: a failed step keeps the last
-    good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
+    """One cuboid from scalings (u_io, v_io), which receive the result. Double-buffered: a
+    failed step keeps the last good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
     so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
     over-relaxed with α = ω − 1 as tuned on the previous state of a chain (no re-tuning).
 
@@ -435,7 +436,7 @@ def sinkhorn_cuboids(
     a: np.ndarray,
     b: np.ndarray,
     reg: float = 1.0,
-    max_iter: int = 1000,
+    max_iter: int = POT_MAX_ITER,
     stop_thr: float = 1e-9,
     warm: SinkhornState | None = None,
     active: np.ndarray | None = None,
@@ -499,6 +500,24 @@ def sinkhorn_cuboids(
                 bool(accelerate), float(omega_max), bool(give_up and accelerate), stalled,
             )
     return values, SinkhornState(u, v, iters, numerr, stalled)
+
+
+def redo_unconverged_as_pot(a: np.ndarray, b: np.ndarray, values: np.ndarray, state: SinkhornState, reg: float = 1.0,
+                            active: np.ndarray | None = None) -> np.ndarray:
+    """After an accelerated solve: the rows that did not converge (`POT_MAX_ITER` iterations,
+    a failed step, or abandoned as stagnating) solved again as POT does (cold start, plain
+    iteration), ``values`` and ``state`` updated in place, so an unconverged value is always
+    POT's. ``active``: only these rows (default all). Returns the rows solved again."""
+    bad = (state.iterations >= POT_MAX_ITER) | state.numerical_error | state.stalled
+    if active is not None:
+        bad &= np.asarray(active, bool)
+    again = np.flatnonzero(bad)
+    if len(again):
+        v2, s2 = sinkhorn_cuboids(a[again], b[again], reg=reg, max_iter=POT_MAX_ITER)
+        values[again] = v2
+        state.u[again], state.v[again], state.iterations[again] = s2.u, s2.v, s2.iterations
+        state.numerical_error[again], state.stalled[again] = s2.numerical_error, False
+    return again
 
 
 def sinkhorn_unbalanced_cuboids(
