@@ -70,8 +70,16 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
                 yield item
                 progress.advance(task)
         except BaseException:
-            progress.live.transient = True  # an error leaves one red line, not a half bar
+            _drop(progress)
             raise
+
+
+def _drop(progress) -> None:
+    """On an error: remove the bar (one red line follows, not a half bar) and skip the empty
+    line rich's Progress prints on leaving when the console is not interactive."""
+    progress.live.transient = True
+    progress.live.stop()
+    progress.disable = True
 
 
 @contextlib.contextmanager
@@ -94,7 +102,7 @@ def progress_bar(description: str, total: int | None):
         try:
             yield lambda n=1: progress.advance(task, n)
         except BaseException:
-            progress.live.transient = True  # an error leaves one red line, not a half bar
+            _drop(progress)
             raise
 
 

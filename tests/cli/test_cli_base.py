@@ -41,6 +41,24 @@ def test_known_error_is_one_red_line_and_exit_1(capsys, tmp_path):
     assert "Traceback" not in err
 
 
+def test_error_inside_a_progress_bar_is_still_one_line(capsys):
+    @click.command("fail-in-bar")
+    def fail():
+        from mapqual_cli import ui
+
+        with ui.progress_bar("working", 10) as advance:
+            advance(3)
+            raise FormatError("x.npz: broken")
+
+    cli_main.cli.add_command(fail)
+    try:
+        code, _, err = _run(["fail-in-bar"], capsys)  # not -q: the bar is shown
+    finally:
+        cli_main.cli.commands.pop("fail-in-bar")
+    assert code == 1
+    assert err.splitlines() == ["mapqual: error: x.npz: broken"]
+
+
 def test_unexpected_error_keeps_traceback():
     @click.command("raise-bug")
     def bug():
