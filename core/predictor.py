@@ -21,7 +21,9 @@ world (a tour at several noise levels, other trajectories) map the same cuboids,
 random split scores the forest on near-copies of its training cuboids; ``block`` measures
 it on places no experiment showed it, ``experiment`` on runs it has not seen (other runs of
 the same world stay in training). Both use scikit-learn's ``GroupShuffleSplit``:
-``test_size`` is then the share of groups held out (at least one).
+``test_size`` is then the share of groups held out (at least one). The grid search (if
+any) then cross-validates on folds of the same groups (``GroupKFold``); with ``random`` on
+``KFold``'s contiguous chunks of the training rows, as scikit-learn does by default.
 """
 from __future__ import annotations
 
@@ -124,7 +126,10 @@ class QualityPredictor:
             raise PredictorError(f"non-finite feature values in {bad} (unobserved cells must be filtered out)")
         return X
 
-    def fit(self, X, y) -> "QualityPredictor":
+    def fit(self, X, y, groups=None) -> "QualityPredictor":
+        """Fit on (X, y). ``groups`` (one label per row) makes the grid search's folds
+        grouped (scikit-learn's ``GroupKFold``: no group in both the fitting and the
+        scoring part of a fold); without it the folds are ``KFold``'s contiguous chunks."""
         from sklearn.ensemble import RandomForestRegressor
 
         X = self._check_X(X)
@@ -149,10 +154,23 @@ class QualityPredictor:
             grid = dict(self.param_grid or DEFAULT_PARAM_GRID)
             if "max_features" in grid:
                 grid["max_features"] = sorted({min(int(v), X.shape[1]) if isinstance(v, int) else v for v in grid["max_features"]}, key=str)
-            search = GridSearchCV(forest, grid, cv=min(self.cv, X.shape[0]), scoring="r2", n_jobs=self.n_jobs)
-            search.fit(Xn, yn)
+            if groups is None:
+                folds, self.cv_folds_ = min(self.cv, X.shape[0]), "KFold"
+            else:
+                from sklearn.model_selection import GroupKFold
+
+                groups = np.asarray(groups).reshape(-1)
+                if groups.shape[0] != X.shape[0]:
+                    raise PredictorError(f"{groups.shape[0]} group labels for {X.shape[0]} samples")
+                n_groups = len(set(groups.tolist()))
+                if n_groups < 2:
+                    raise PredictorError(f"a grouped grid search needs at least 2 groups in the training part; it has {n_groups}")
+                folds, self.cv_folds_ = GroupKFold(n_splits=min(self.cv, n_groups)), "GroupKFold"
+            search = GridSearchCV(forest, grid, cv=folds, scoring="r2", n_jobs=self.n_jobs)
+            search.fit(Xn, yn, groups=groups)
             forest = search.best_estimator_
             self.best_params_ = {k: forest.get_params()[k] for k in params}
+            self.cv_r2_ = float(search.best_score_)
         else:
             forest.fit(Xn, yn)
         self.forest_ = forest
@@ -227,12 +245,19 @@ class SetReport:
     spearman: list[list[float]]
     confusion: list[list[int]]
     hyperparameters: dict
+    grid_search: dict | None = None  # folds and best mean cross-validated R² (with --grid-search)
     train_index: np.ndarray = field(repr=False, default=None)
     test_index: np.ndarray = field(repr=False, default=None)
 
     def as_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k not in ("train_index", "test_index")}
         return d
+
+
+def _search_summary(pred: QualityPredictor) -> dict | None:
+    if not getattr(pred, "grid_search", False) or not hasattr(pred, "cv_r2_"):
+        return None
+    return {"folds": pred.cv_folds_, "cv_r2": pred.cv_r2_}
 
 
 def split_indices(n: int, test_size: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -357,12 +382,16 @@ def train_quality_models(
                 except PredictorError as err:
                     raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
             pred = QualityPredictor(features=features, target=TARGETS.get(set_name, "quality"), random_state=seed, **predictor_kwargs)
-            pred.fit(X_full[rows[tr]], y_full[rows[tr]])
+            try:
+                pred.fit(X_full[rows[tr]], y_full[rows[tr]], groups=None if split_by is None else split_by[rows[tr]])
+            except PredictorError as err:
+                raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
             ev = evaluate(pred, X_full[rows[tr]], y_full[rows[tr]], X_full[rows[te]], y_full[rows[te]], n_repeats, seed)
             models.setdefault(group, {})[set_name] = pred
             reports.append(
                 SetReport(group=group, set=set_name, target=pred.target, features=list(features), n_train=int(tr.size),
-                          n_test=int(te.size), hyperparameters=dict(pred.best_params_), train_index=rows[tr],
+                          n_test=int(te.size), hyperparameters=dict(pred.best_params_),
+                          grid_search=_search_summary(pred), train_index=rows[tr],
                           test_index=rows[te], **ev)
             )
             if progress is not None:

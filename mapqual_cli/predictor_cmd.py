@@ -32,7 +32,8 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
 @click.option("--group-by", type=click.Choice(["none", "world", "experiment"]), default="none", show_default=True,
               help="Train one model per world type (--world) or per experiment.")
 @click.option("--grid-search/--no-grid-search", default=False, show_default=True,
-              help="Choose the hyper-parameters by 5-fold cross-validated grid search on the training set.")
+              help="Choose the hyper-parameters by 5-fold cross-validated grid search on the training set "
+                   "(folds grouped like --split experiment/block; contiguous chunks with --split random).")
 @click.option("--test-size", type=float, default=0.1, show_default=True,
               help="Share of each dataset held out for testing (with a grouped --split: share of the groups).")
 @click.option("--split", "split", type=click.Choice(["random", "experiment", "block"]), default="random", show_default=True,
@@ -114,9 +115,11 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
             sp_.plot_spearman(reports, tmp / "spearman.png", foot)
             sp_.plot_confusion(reports, tmp / "confusion.png", foot)
     rows = [(r.group, r.set, r.target, r.n_train, r.n_test, f"{r.r2_train:.2f}", f"{r.r2_test:.2f}",
+             *((f"{r.grid_search['cv_r2']:.2f}",) if grid_search else ()),
              r.features[int(np.argmax(r.importance_mean))]) for r in reports]
     ui.summary_table(f"train-predictor -> {output}", rows,
-                     ("group", "set", "target", "train", "test", "R² train", "R² test", "most important"))
+                     ("group", "set", "target", "train", "test", "R² train", "R² test",
+                      *(("R² CV",) if grid_search else ()), "most important"))
 
 
 @click.command("predict-quality", context_settings=CONTEXT_SETTINGS)

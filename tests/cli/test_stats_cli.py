@@ -162,6 +162,10 @@ def test_train_and_predict(tmp_path, rng, capsys):
     # with --group-by world every group holds one experiment: nothing to hold out
     code, err = run_main(args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--group-by", "world"], capsys)
     assert code == 1 and "at least 2 groups" in err and not (tmp_path / "m_bad").exists()
+    # a grouped grid search needs two groups in the training part (two experiments: one trains)
+    code, err = run_main(args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--grid-search"], capsys)
+    assert code == 1 and "grid search needs at least 2 groups in the training part" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "m_bad").exists()
     # predict on the first experiment's stats with the RECT models
     out = tmp_path / "pred"
     r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])

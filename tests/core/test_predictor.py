@@ -177,6 +177,42 @@ def test_grouped_split_reveals_what_a_random_split_hides(rng):
     assert not set(g[rep_exp[0].train_index]) & set(g[rep_exp[0].test_index])
 
 
+def test_grid_search_folds_follow_the_grouped_split(rng):
+    """With a grouped split the grid search's folds are grouped too (GroupKFold): on data
+    whose quality is a per-block offset named by a feature, ungrouped folds score the
+    memorised offsets (high CV R²), grouped folds do not; the score equals scikit-learn's."""
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    n_blk, per = 12, 30
+    blk = np.repeat(np.arange(n_blk), per)
+    X = np.column_stack([rng.integers(1, 60, blk.size), np.repeat(rng.permutation(n_blk) * 2.0 + 1.0, per),
+                         rng.integers(1, 33, blk.size), rng.uniform(0, 0.6, blk.size)]).astype(float)
+    y = np.repeat(rng.normal(0, 1, n_blk), per) + rng.normal(0, 0.05, blk.size)
+    order = rng.permutation(blk.size)  # rows shuffled: KFold's contiguous chunks mix the blocks
+    X, y, blk = X[order], y[order], blk[order]
+    grid = {"n_estimators": [10], "max_features": [2, 3]}
+    kw = dict(grid_search=True, param_grid=grid, cv=4, random_state=2)
+    grouped = QualityPredictor(**kw).fit(X, y, groups=blk)
+    plain = QualityPredictor(**kw).fit(X, y)
+    assert grouped.cv_folds_ == "GroupKFold" and plain.cv_folds_ == "KFold"
+    assert plain.cv_r2_ > 0.9 and grouped.cv_r2_ < 0.5
+    Xn = (X - X.min(0)) / (X.max(0) - X.min(0))
+    yn = (y - y.min()) / (y.max() - y.min())
+    ref = GridSearchCV(RandomForestRegressor(random_state=2, max_features=3), grid, cv=GroupKFold(n_splits=4),
+                       scoring="r2").fit(Xn, yn, groups=blk)
+    assert grouped.cv_r2_ == pytest.approx(ref.best_score_, abs=1e-12)
+    assert grouped.best_params_["max_features"] == ref.best_params_["max_features"]
+    with pytest.raises(PredictorError, match="at least 2 groups in the training part"):
+        QualityPredictor(**kw).fit(X, y, groups=np.zeros(blk.size))
+    # train_quality_models hands the split's groups to the search
+    d = _per_experiment_dataset(rng)
+    kw.pop("random_state")
+    _, rep = train_quality_models(d, sets=("occ",), split="experiment", test_size=0.3, n_repeats=2, **kw)
+    assert rep[0].grid_search["folds"] == "GroupKFold" and rep[0].grid_search["cv_r2"] < 0.5
+    _, rep = train_quality_models(d, sets=("occ",), n_repeats=2, **kw)
+    assert rep[0].grid_search["folds"] == "KFold"
+
+
 def test_grouped_split_errors(rng):
     d = _per_experiment_dataset(rng, n_exp=1)
     with pytest.raises(PredictorError, match="at least 2 groups"):
