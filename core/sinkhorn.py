@@ -29,7 +29,11 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.core.errors import TypingError
+from numba.extending import intrinsic
 
 from mapqual.core.errors import MetricsError
 
@@ -63,7 +67,7 @@ def _axis_kernels(n: int, reg: float) -> tuple[np.ndarray, np.ndarray]:
     g = np.arange(n, dtype=np.float64)
     d2 = (g[:, None] - g[None, :]) ** 2
     k1 = np.exp(d2 / (-reg))
-    return np.ascontiguousarray(k1), np.ascontiguousarray(d2 * k1)
+    return np.ascontiguousarray(k1), np.ascontiguousarray(d2 * k1)  # symmetric, as `_pass10` needs
 
 
 def transport_histograms(cuboids: np.ndarray, kind: str = "occ", normalise: bool = True) -> np.ndarray:
@@ -98,30 +102,101 @@ def _pass(x, out, p, acc, n):
             out[jk * n + i] = s
 
 
-@njit(cache=True, fastmath={"contract", "reassoc"})
-def _pass10(x, out, p):
-    """`_pass` for n = 10 (1 m cuboids of 0.1 m voxels): constant trip counts, five output
-    rows per sweep (each x value loaded once feeds five accumulators; vectorised over jk)."""
-    for i0 in range(0, 10, 5):
-        for jk in range(100):
-            s0 = 0.0
-            s1 = 0.0
-            s2 = 0.0
-            s3 = 0.0
-            s4 = 0.0
-            for ip in range(10):
-                xv = x[ip * 100 + jk]
-                s0 += p[i0, ip] * xv
-                s1 += p[i0 + 1, ip] * xv
-                s2 += p[i0 + 2, ip] * xv
-                s3 += p[i0 + 3, ip] * xv
-                s4 += p[i0 + 4, ip] * xv
-            o = jk * 10 + i0
-            out[o] = s0
-            out[o + 1] = s1
-            out[o + 2] = s2
-            out[o + 3] = s3
-            out[o + 4] = s4
+def _check_f64c(name, *arrays):
+    for a in arrays:
+        if not (isinstance(a, types.Array) and a.dtype == types.float64 and a.layout == "C"):
+            raise TypingError(f"{name} takes C-contiguous float64 arrays, got {a}")
+
+
+def _codegen_pass10(builder, xs, os_, ps, num=None, den=None):
+    """LLVM IR of `_pass10` (see there); with ``num``/``den`` the input is produced on the
+    fly as ``x = num / den`` (stored to ``xs``) and the Σ (x − x) of `_scale` is returned."""
+    f64 = ir.DoubleType()
+    v4, v2 = ir.VectorType(f64, 4), ir.VectorType(f64, 2)
+    i64, i32 = ir.IntType(64), ir.IntType(32)
+    mad = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4, v4, v4]), "llvm.fmuladd.v4f64")
+    undef4, undef2 = ir.Constant(v4, ir.Undefined), ir.Constant(v2, ir.Undefined)
+
+    def c64(v):
+        return ir.Constant(i64, v)
+
+    def mask(*lanes):
+        return ir.Constant(ir.VectorType(i32, len(lanes)), list(lanes))
+
+    def at(ptr, idx, ty):
+        return builder.bitcast(builder.gep(ptr, [idx]), ty.as_pointer())
+
+    cols = []
+    for ip in range(10):
+        tail = builder.load(at(ps, c64(ip * 10 + 8), v2), align=8)
+        cols.append((builder.load(at(ps, c64(ip * 10), v4), align=8), builder.load(at(ps, c64(ip * 10 + 4), v4), align=8),
+                     builder.shuffle_vector(tail, undef2, mask(0, 1, 0, 1))))
+    zero = ir.Constant(v4, [0.0] * 4)
+    check = cgutils.alloca_once_value(builder, ir.Constant(v2, [0.0, 0.0])) if num is not None else None
+    with cgutils.for_range(builder, c64(50)) as loop:
+        jk = builder.mul(loop.index, c64(2))
+        a0 = a1 = b0 = b1 = t = zero
+        for ip in range(10):
+            idx = builder.add(jk, c64(ip * 100))
+            if num is None:
+                xab = builder.load(at(xs, idx, v2), align=8)
+            else:  # x = num / den, two at a time (IEEE division, as `_scale`)
+                xab = builder.fdiv(builder.load(at(num, idx, v2), align=8), builder.load(at(den, idx, v2), align=8))
+                builder.store(xab, at(xs, idx, v2), align=8)
+                builder.store(builder.fadd(builder.load(check), builder.fsub(xab, xab)), check)
+            va = builder.shuffle_vector(xab, undef2, mask(0, 0, 0, 0))
+            vb = builder.shuffle_vector(xab, undef2, mask(1, 1, 1, 1))
+            vab = builder.shuffle_vector(xab, undef2, mask(0, 0, 1, 1))
+            c0, c1, c2 = cols[ip]
+            a0 = builder.call(mad, [c0, va, a0])
+            a1 = builder.call(mad, [c1, va, a1])
+            b0 = builder.call(mad, [c0, vb, b0])
+            b1 = builder.call(mad, [c1, vb, b1])
+            t = builder.call(mad, [c2, vab, t])
+        base = builder.mul(jk, c64(10))
+        builder.store(a0, at(os_, base, v4), align=8)
+        builder.store(a1, at(os_, builder.add(base, c64(4)), v4), align=8)
+        builder.store(builder.shuffle_vector(t, undef4, mask(0, 1)), at(os_, builder.add(base, c64(8)), v2), align=8)
+        builder.store(b0, at(os_, builder.add(base, c64(10)), v4), align=8)
+        builder.store(b1, at(os_, builder.add(base, c64(14)), v4), align=8)
+        builder.store(builder.shuffle_vector(t, undef4, mask(2, 3)), at(os_, builder.add(base, c64(18)), v2), align=8)
+    if check is None:
+        return None
+    ch = builder.load(check)
+    return builder.fadd(builder.extract_element(ch, ir.Constant(i32, 0)), builder.extract_element(ch, ir.Constant(i32, 1)))
+
+
+@intrinsic
+def _pass10(typingctx, x, out, p):
+    """`_pass` for n = 10 (1 m cuboids of 0.1 m voxels), for SYMMETRIC ``p`` (K1 and D1
+    are): ``out[jk·10 + i] = Σ_i' p[i', i]·x[i'·100 + jk]``, written as explicit 4-wide
+    vector code (LLVM IR; numba's auto-vectoriser picks the jk axis and scatters the
+    stores). Two jk per step: per i' one 2-wide load of x and five multiply-adds (outputs
+    0–3 and 4–7 of each jk, and 8–9 of both jk in one vector) with the columns of ``p``
+    (= its rows) held in registers; contiguous stores. Each output sums i' = 0..9 in
+    order, as `_pass` does. Arrays: float64, C-contiguous (checked when compiled)."""
+    _check_f64c("_pass10", x, out, p)
+
+    def codegen(context, builder, signature, args):
+        xs, os_, ps = (context.make_array(t)(context, builder, a).data for t, a in zip(signature.args, args))
+        _codegen_pass10(builder, xs, os_, ps)
+        return context.get_dummy_value()
+
+    return types.void(x, out, p), codegen
+
+
+@intrinsic
+def _scale_pass10(typingctx, num, den, x, out, p):
+    """``x = num / den`` (POT's plain half-step, `_scale` with α = 0) fused into the first
+    `_pass10` of the product that follows: the divisions run while the multiply-adds do.
+    Returns `_scale`'s finiteness check Σ (x − x)."""
+    _check_f64c("_scale_pass10", num, den, x, out, p)
+
+    def codegen(context, builder, signature, args):
+        ns, ds, xs, os_, ps = (context.make_array(t)(context, builder, a).data for t, a in zip(signature.args, args))
+        return _codegen_pass10(builder, xs, os_, ps, ns, ds)
+
+    return types.float64(num, den, x, out, p), codegen
 
 
 @njit(cache=True)
@@ -192,6 +267,21 @@ def _scale(num, kx, x, out, alpha):
     return f
 
 
+@njit(cache=True)
+def _scale_apply(num, den, x_prev, x, out, k1, t1, t2, acc, n, alpha):
+    """``x`` = `_scale` (num / den, or over-relaxed from ``x_prev``), then ``out = K x``;
+    returns `_scale`'s check. For n = 10 and the plain step the division is fused into the
+    first pass (`_scale_pass10`): same values."""
+    if n == 10 and alpha == 0.0:
+        f = _scale_pass10(num, den, x, t1, k1)
+        _pass10(t1, t2, k1)
+        _pass10(t2, out, k1)
+        return f
+    f = _scale(num, den, x_prev, x, alpha)
+    _apply3(x, out, k1, k1, k1, t1, t2, acc, n)
+    return f
+
+
 @njit(cache=True, fastmath={"contract", "reassoc"})
 def _marginal_error(v, ku, b):
     err = 0.0
@@ -259,9 +349,9 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
     done = 0
     for ii in range(max_iter):
         done = ii + 1
-        fv = _scale(b, ku, v, vn, alpha)
-        _apply3(vn, kv, k1, k1, k1, t1, t2, acc, n)
-        fu = _scale(a, kv, u, un, alpha)  # POT: 1 / ((K/a) v); one division instead of two
+        fv = _scale_apply(b, ku, v, vn, kv, k1, t1, t2, acc, n, alpha)  # vn = b / Kᵀu; kv = K vn
+        # un = a / kv (POT: 1 / ((K/a) v); one division instead of two); ku = K un (Kᵀ = K)
+        fu = _scale_apply(a, kv, u, un, ku, k1, t1, t2, acc, n, alpha)
         if not (fu == 0.0 and fv == 0.0):
             if alpha == 0.0:  # POT: keep the previous iterate and stop
                 numerr = True
@@ -273,7 +363,6 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
             continue
         u, un = un, u
         v, vn = vn, v
-        _apply3(u, ku, k1, k1, k1, t1, t2, acc, n)
         if ii % 10 == 0:
             err = _marginal_error(v, ku, b)
             if err < stop_thr:

@@ -66,6 +66,54 @@ def test_wd_n10_equals_pot_and_column_names(rng):
     assert out["wd_occ"][0] == pytest.approx(ref, rel=1e-6)
 
 
+def test_n10_vector_passes_equal_numpy(rng):
+    """The hand-vectorised n = 10 pass (and the one with the division fused in) against
+    numpy's tensordot: one axis product with the layout rotated, for symmetric kernels."""
+    from numba import njit
+    from numba.core.errors import TypingError
+
+    from mapqual.core.sinkhorn import _axis_kernels, _pass10, _scale_pass10
+
+    @njit
+    def run(x, out, p):
+        _pass10(x, out, p)
+
+    @njit
+    def run_scaled(num, den, x, out, p):
+        return _scale_pass10(num, den, x, out, p)
+
+    k1, d1 = _axis_kernels(10, 1.0)
+    for p in (k1, d1, (lambda s: s + s.T)(rng.random((10, 10)))):
+        x = rng.random(1000) * 10.0 ** rng.integers(-8, 3, 1000)
+        out = np.empty(1000)
+        run(x, out, p)
+        ref = np.tensordot(p, x.reshape(10, 10, 10), axes=(1, 0)).transpose(1, 2, 0).ravel()  # out[j, k, i]
+        np.testing.assert_allclose(out, ref, rtol=1e-13)
+        num, den = rng.random(1000), rng.random(1000) + 0.5
+        xs, out2 = np.empty(1000), np.empty(1000)
+        assert run_scaled(num, den, xs, out2, p) == 0.0
+        np.testing.assert_array_equal(xs, num / den)  # IEEE division, as _scale
+        run(num / den, out, p)
+        np.testing.assert_array_equal(out2, out)
+        den[123] = 0.0  # division by zero: the finiteness check sees it, as _scale's does
+        assert np.isnan(run_scaled(num, den, xs, out2, p)) and np.isinf(xs[123])
+    with pytest.raises(TypingError, match="C-contiguous float64"):
+        run(np.zeros(2000)[::2], np.empty(1000), k1)
+
+
+def test_n10_cuboids_equal_pot_with_its_iteration_counts(rng):
+    gt, rec = branches(rng, 3, 10, steps=(20, 80))
+    out = M.compute_metrics(gt, rec, 0.1, metrics=("wd",), observed=True)
+    M10 = cost_matrix(10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for kind in ("occ", "free"):
+            for c in range(len(gt)):
+                val, log = ot.sinkhorn2(pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), M10, 1.0, log=True)
+                assert out[f"wd_{kind}"][c] == pytest.approx(val, rel=1e-9)
+                assert out[f"wd_{kind}_iter"][c] == log["niter"] + 1
+
+
 def test_warm_start_equals_pot_warmstart(rng):
     gt, rec = branches(rng, 6, 5)
     M5 = pot_cost(5)
