@@ -108,9 +108,10 @@ def _check_f64c(name, *arrays):
             raise TypingError(f"{name} takes C-contiguous float64 arrays, got {a}")
 
 
-def _codegen_pass10(builder, xs, os_, ps, num=None, den=None):
+def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=None):
     """LLVM IR of `_pass10` (see there); with ``num``/``den`` the input is produced on the
-    fly as ``x = num / den`` (stored to ``xs``) and the Σ (x − x) of `_scale` is returned."""
+    fly as `_scale` does — ``x = num / den``, or with ``prev``/``alpha`` the over-relaxed
+    step — stored to ``xs``, and the Σ (x − x) of `_scale` is returned."""
     f64 = ir.DoubleType()
     v4, v2 = ir.VectorType(f64, 4), ir.VectorType(f64, 2)
     i64, i32 = ir.IntType(64), ir.IntType(32)
@@ -133,6 +134,12 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None):
                      builder.shuffle_vector(tail, undef2, mask(0, 1, 0, 1))))
     zero = ir.Constant(v4, [0.0] * 4)
     check = cgutils.alloca_once_value(builder, ir.Constant(v2, [0.0, 0.0])) if num is not None else None
+    if alpha is not None:  # w1 = 1 + α, w0 = 1 − α (`_scale`'s c1, c0) in both lanes
+        one = ir.Constant(f64, 1.0)
+        w1 = builder.shuffle_vector(builder.insert_element(undef2, builder.fadd(one, alpha), ir.Constant(i32, 0)), undef2,
+                                    mask(0, 0))
+        w0 = builder.shuffle_vector(builder.insert_element(undef2, builder.fsub(one, alpha), ir.Constant(i32, 0)), undef2,
+                                    mask(0, 0))
     with cgutils.for_range(builder, c64(50)) as loop:
         jk = builder.mul(loop.index, c64(2))
         a0 = a1 = b0 = b1 = t = zero
@@ -140,8 +147,14 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None):
             idx = builder.add(jk, c64(ip * 100))
             if num is None:
                 xab = builder.load(at(xs, idx, v2), align=8)
-            else:  # x = num / den, two at a time (IEEE division, as `_scale`)
-                xab = builder.fdiv(builder.load(at(num, idx, v2), align=8), builder.load(at(den, idx, v2), align=8))
+            else:  # x = num / den (IEEE division, as `_scale`) or over-relaxed, two at a time
+                h, kx = builder.load(at(num, idx, v2), align=8), builder.load(at(den, idx, v2), align=8)
+                if alpha is None:
+                    xab = builder.fdiv(h, kx)
+                else:  # (h (w1 h + w0 d)) / (kx (w1 d + w0 h)), d = kx·prev
+                    d = builder.fmul(kx, builder.load(at(prev, idx, v2), align=8))
+                    top = builder.fmul(h, builder.fadd(builder.fmul(w1, h), builder.fmul(w0, d)))
+                    xab = builder.fdiv(top, builder.fmul(kx, builder.fadd(builder.fmul(w1, d), builder.fmul(w0, h))))
                 builder.store(xab, at(xs, idx, v2), align=8)
                 builder.store(builder.fadd(builder.load(check), builder.fsub(xab, xab)), check)
             va = builder.shuffle_vector(xab, undef2, mask(0, 0, 0, 0))
@@ -267,13 +280,31 @@ def _scale(num, kx, x, out, alpha):
     return f
 
 
+@intrinsic
+def _relaxed_scale_pass10(typingctx, num, den, prev, x, out, p, alpha):
+    """`_scale_pass10` for the over-relaxed step of `_scale` (α > 0, from ``prev``)."""
+    _check_f64c("_relaxed_scale_pass10", num, den, prev, x, out, p)
+    if alpha != types.float64:
+        raise TypingError(f"_relaxed_scale_pass10: alpha must be float64, got {alpha}")
+
+    def codegen(context, builder, signature, args):
+        ns, ds, ps_, xs, os_, ps = (context.make_array(t)(context, builder, a).data
+                                    for t, a in zip(signature.args[:6], args[:6]))
+        return _codegen_pass10(builder, xs, os_, ps, ns, ds, ps_, args[6])
+
+    return types.float64(num, den, prev, x, out, p, alpha), codegen
+
+
 @njit(cache=True)
 def _scale_apply(num, den, x_prev, x, out, k1, t1, t2, acc, n, alpha):
     """``x`` = `_scale` (num / den, or over-relaxed from ``x_prev``), then ``out = K x``;
-    returns `_scale`'s check. For n = 10 and the plain step the division is fused into the
-    first pass (`_scale_pass10`): same values."""
-    if n == 10 and alpha == 0.0:
-        f = _scale_pass10(num, den, x, t1, k1)
+    returns `_scale`'s check. For n = 10 the half-step is fused into the first pass
+    (`_scale_pass10`, `_relaxed_scale_pass10`): the same formulas."""
+    if n == 10:
+        if alpha == 0.0:
+            f = _scale_pass10(num, den, x, t1, k1)
+        else:
+            f = _relaxed_scale_pass10(num, den, x_prev, x, t1, k1, alpha)
         _pass10(t1, t2, k1)
         _pass10(t2, out, k1)
         return f
