@@ -291,7 +291,7 @@ def save_world(world: World, folder: str | Path, provenance: dict | None = None)
     if folder.exists() and (not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists())):
         raise SimulationError(f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)")
     prov = provenance or make_provenance(parameters=world.parameters)
-    with atomic_dir(folder) as tmp:
+    with atomic_dir(folder, result=False) as tmp:  # its own rule above: world folders only
         write_mesh(tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters)
         with open(tmp / "placements.csv", "w", newline="") as fh:
             w = csv.writer(fh)

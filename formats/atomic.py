@@ -13,6 +13,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from mapqual.core.errors import FormatError
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -74,18 +76,56 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
+RESULT_MANIFEST = ".mapqual-result.json"  # in every result folder: what the command wrote there
+
+
+def check_result_dir(path: str | os.PathLike) -> None:
+    """Refuse (FormatError) an output folder whose replacement would lose something: a file,
+    or a non-empty folder that is not a mapqual result folder (no `RESULT_MANIFEST`) or
+    holds entries its manifest does not list (added by someone else). Commands call it
+    before they compute; `atomic_dir` checks again before it replaces."""
+    dest = Path(path)
+    if not dest.exists():
+        return
+    if not dest.is_dir():
+        raise FormatError(f"{dest}: exists and is not a folder; refusing to replace it (choose another -o)")
+    entries = sorted(p.name for p in dest.iterdir())
+    if not entries:
+        return
+    try:
+        listed = set(json.loads((dest / RESULT_MANIFEST).read_text())["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise FormatError(f"{dest}: exists and is not a mapqual result folder (holds {shown}); refusing to replace "
+                          "it: choose another -o or empty it") from None
+    extra = [e for e in entries if e != RESULT_MANIFEST and e not in listed]
+    if extra:
+        shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
+        raise FormatError(f"{dest}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous run did "
+                          f"not write ({shown}); refusing to replace the folder: move them or choose another -o")
+
+
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike, result: bool = True) -> Iterator[Path]:
     """Yield a temporary directory next to ``path``; on success it replaces ``path``.
 
-    For result folders written in one go. Studies that resume write into their folder
-    directly, one atomic file per finished task, instead.
+    For result folders written in one go. With ``result`` (default) an existing ``path`` is
+    replaced only if `check_result_dir` allows it, and the new folder gets the manifest of
+    its entries; callers with their own rule for what they may replace (world folders) pass
+    False. Studies that resume write into their folder directly, one atomic file per
+    finished task, instead.
     """
     dest = Path(path)
+    if result:
+        check_result_dir(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     try:
         yield tmp
+        if result:
+            check_result_dir(dest)  # again: the folder may have changed while the command ran
+            names = sorted(p.name for p in tmp.iterdir() if p.name != RESULT_MANIFEST)
+            (tmp / RESULT_MANIFEST).write_text(json.dumps({"files": names}, indent=1) + "\n")
         _publish_mode(tmp)
         if dest.exists():
             _swap_in(tmp, dest)

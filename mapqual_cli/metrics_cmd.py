@@ -185,6 +185,9 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     Writes OUTPUT/cuboids.csv (+ .parquet), summary.json, cuboids_<metric>.ply and, for the
     first p̂ / d_r pair, heatmap_<metric>.png, distributions.png and correlation.png.
     """
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     import numpy as np
 
     from mapqual.core import metrics as M

@@ -107,6 +107,9 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     `mapqual simulate --experiment stops`), candidates_stepK.csv (gain, cost, utility per
     candidate) and nbv_stepK.png (thesis Fig. 6.1).
     """
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     import numpy as np
 
     from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig
@@ -179,6 +182,9 @@ def explore(world_path, output, start, bag, **kw):
     trajectory_mapping.tum (noisy mapping poses), stops.txt (visited poses, for simulate),
     steps.csv, summary.json, q_vs_discovered.png, last_decision.png and, with --bag, run.mcap.
     """
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     from mapqual.core.exploration import ExploreConfig, run_exploration
     from mapqual.core.sim_world import load_world
 

@@ -54,6 +54,9 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
                     group_by, grid_search, test_size, split, block_size, seed, n_estimators, max_depth, max_features,
                     min_samples_leaf, min_samples_split, repeats, jobs, plots):
     """Learn cuboid quality from viewpoint statistics: one random forest per set (U_occ → AHD, U_empty → L1)."""
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     import numpy as np
 
     from mapqual.core.predictor import FEATURES, train_quality_models
@@ -133,6 +136,9 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
 @click.option("--plots/--no-plots", default=True, show_default=True)
 def predict_quality(model, stats_path, output, group, map_path, plots):
     """Predict cuboid quality from viewpoint statistics alone (no reference needed)."""
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     import numpy as np
 
     from mapqual.core.errors import PredictorError

@@ -195,6 +195,9 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     median of the statistic: better quality expected above it (n_obs, n_Ω, σ_θ) or below it
     (r_min); U_occ judged by AHD, U_empty by L1.
     """
+    from mapqual.formats.atomic import check_result_dir
+
+    check_result_dir(output)  # before any work: never replace a folder holding other files
     import numpy as np
 
     from mapqual.core.indicators import STATISTICS, experiment_tests, ratio_table, ratio_table_markdown

@@ -203,3 +203,29 @@ def test_mesh_reference_is_voxelised_on_the_fly(grids):
     face = cs.gt[cs.find((1.3, 0.8, 0.8))]  # cuboid [1.0, 1.5) x [0.5, 1.0) x [0.5, 1.0)
     assert face[2].all()  # voxel layer x in [1.2, 1.3): the face x = 1.25
     assert not face[3:].any() and not face[:2].any()
+
+
+def test_an_output_folder_holding_other_files_is_never_replaced(grids, capsys):
+    """-o into a folder with the user's files: refused before any work, nothing lost; a
+    previous result folder of mapqual is replaced (rerun), unless files were added to it."""
+    tmp, _, _ = grids
+    out = tmp / "mine"
+    (out / "sub").mkdir(parents=True)
+    (out / "notes.txt").write_text("precious")
+    base = ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5",
+            "--metrics", "cov", "--no-plots"]
+    line = error_line(capsys, [*base, "-o", str(out)])
+    assert "mine" in line and "not a mapqual result folder" in line
+    assert (out / "notes.txt").read_text() == "precious" and (out / "sub").is_dir()
+    size = (tmp / "map.npz").stat().st_size
+    r = CliRunner().invoke(cli, ["-q", *base, "-o", str(tmp / "map.npz")])  # a file: click refuses it
+    assert r.exit_code == 2 and "is a file" in r.output and (tmp / "map.npz").stat().st_size == size
+    res = tmp / "res"
+    assert run([*base, "-o", str(res)]).exit_code == 0
+    first = (res / "summary.json").read_text()
+    assert run([*base, "-o", str(res)]).exit_code == 0  # a rerun replaces its own result
+    assert (res / "summary.json").exists() and json.loads(first)["counts"] == json.loads((res / "summary.json").read_text())["counts"]
+    (res / "my_plot.png").write_bytes(b"mine")
+    line = error_line(capsys, [*base, "-o", str(res)])
+    assert "my_plot.png" in line and "did not write" in line and (res / "my_plot.png").read_bytes() == b"mine"
+    assert sorted(p.name for p in tmp.iterdir() if p.name.startswith(".")) == []  # no temporaries left
