@@ -6,6 +6,7 @@ anything else keeps its traceback (always with ``--verbose``).
 """
 from __future__ import annotations
 
+import errno
 import importlib
 import logging
 import sys
@@ -103,6 +104,21 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.secho("mapqual: interrupted", fg="red", err=True)
         sys.exit(130)
+    except OSError as err:  # the environment, not mapqual: an unwritable or missing path, a full disk
+        if err.filename is None and err.errno != errno.ENOSPC:
+            raise  # no file named: a bug, keep the traceback
+        if verbose:
+            logging.getLogger("mapqual").exception("error")
+        where = f"{err.filename}: " if err.filename is not None else ""
+        click.secho(f"mapqual: error: {where}{err.strerror or err}", fg="red", err=True)
+        sys.exit(1)
+    except MemoryError as err:
+        if verbose:
+            logging.getLogger("mapqual").exception("error")
+        detail = f" ({err})" if str(err) else ""
+        click.secho(f"mapqual: error: not enough memory{detail}; is the resolution or cell size too fine for the "
+                    "extent?", fg="red", err=True)
+        sys.exit(1)
     # standalone_mode=False returns the exit code of --help/--version, or the command's value
     sys.exit(rv if isinstance(rv, int) else 0)
 

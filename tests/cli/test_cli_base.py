@@ -59,6 +59,41 @@ def test_error_inside_a_progress_bar_is_still_one_line(capsys):
     assert err.splitlines() == ["mapqual: error: x.npz: broken"]
 
 
+def test_environment_errors_are_one_line_naming_the_path(capsys, tmp_path):
+    """An unwritable output path (OSError naming its file) and an allocation too large for
+    the machine (MemoryError) are the user's to fix: one line, exit 1. An OSError naming
+    no file stays a traceback (a bug)."""
+    import numpy as np
+
+    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.formats.grid_npz import save_grid_npz
+
+    src = tmp_path / "g.npz"
+    save_grid_npz(VoxelGrid(np.zeros((4, 4, 4), np.float32), 0.1, np.array([KEY_OFFSET] * 3), kind="binary"), src)
+    (tmp_path / "plain").write_text("a file, not a folder")
+    code, _, err = _run(["-q", "convert", str(src), str(tmp_path / "plain" / "out.npz")], capsys)
+    assert code == 1 and len(err.splitlines()) == 1 and f"{tmp_path / 'plain'}" in err and "Traceback" not in err, err
+
+    @click.command("alloc-too-much")
+    def alloc():
+        np.empty((1 << 34, 1 << 10))  # 128 TiB
+
+    @click.command("oserror-no-file")
+    def oserr():
+        raise OSError("no file named")
+
+    cli_main.cli.add_command(alloc)
+    cli_main.cli.add_command(oserr)
+    try:
+        code, _, err = _run(["alloc-too-much"], capsys)
+        assert code == 1 and len(err.splitlines()) == 1 and "not enough memory" in err and "Traceback" not in err
+        with pytest.raises(OSError, match="no file named"):
+            cli_main.main(["oserror-no-file"])
+    finally:
+        cli_main.cli.commands.pop("alloc-too-much")
+        cli_main.cli.commands.pop("oserror-no-file")
+
+
 def test_unexpected_error_keeps_traceback():
     @click.command("raise-bug")
     def bug():
