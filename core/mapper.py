@@ -111,8 +111,28 @@ def check_z_range(z_range) -> tuple[float, float] | None:
     return zmin, zmax
 
 
-def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats") -> tuple[np.ndarray, np.ndarray]:
-    """Validate one scan, drop non-finite points and (octomap_server style) endpoints outside z_range."""
+def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float) -> int:
+    """Points of a scan whose ray OctoMap skips for leaving its key range (the origin's or the
+    point's key outside [0, 65536) in some axis: ``floor(c / res) + 32768``)."""
+    f = 1.0 / res
+    lim_lo, lim_hi = -KEY_OFFSET, KEY_OFFSET  # floor(f·c) must lie in [-32768, 32768)
+    ko = np.floor(f * o)
+    if (ko < lim_lo).any() or (ko >= lim_hi).any():
+        return int(pts.shape[0])
+    if not pts.shape[0]:
+        return 0
+    lo, hi = np.floor(f * pts.min(axis=0).astype(np.float64)), np.floor(f * pts.max(axis=0).astype(np.float64))
+    if (lo >= lim_lo).all() and (hi < lim_hi).all():
+        return 0  # the common case: the scan's bounding box is inside
+    k = np.floor(f * pts.astype(np.float64))
+    return int(((k < lim_lo) | (k >= lim_hi)).any(axis=1).sum())
+
+
+def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Validate one scan, drop non-finite points and (octomap_server style) endpoints outside
+    z_range; with ``res``, count the points whose ray leaves OctoMap's key range (kept: the
+    engine skips them as OctoMap does)."""
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise MappingError(f"points must have shape (N, 3); got {pts.shape!r}")
@@ -132,6 +152,8 @@ def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats") ->
             stats.points_outside_z += int((~keep).sum())
             pts = pts[keep]
     stats.points_inserted += int(pts.shape[0])
+    if res is not None:
+        stats.points_outside_keys += _outside_keys(pts, o, float(res))
     return np.ascontiguousarray(pts), o
 
 
@@ -142,6 +164,7 @@ class MapperStats:
     points_inserted: int = 0  # points whose ray was traced (finite, inside z_range)
     points_nonfinite: int = 0
     points_outside_z: int = 0
+    points_outside_keys: int = 0  # of points_inserted: ray skipped, beyond OctoMap's key range (±32768·res)
     rays_truncated: int = 0  # rays cut at max_range (free space only)
     seconds: float = 0.0  # time spent inserting
 
@@ -208,7 +231,7 @@ class OccupancyMapper:
         import numba
 
         t0 = time.perf_counter()
-        pts, o = prepare_points(points, origin, self.z_range, self.stats)
+        pts, o = prepare_points(points, origin, self.z_range, self.stats, self.res)
         if pts.shape[0]:
             numba.set_num_threads(self.threads)
             o32 = o.astype(np.float32)

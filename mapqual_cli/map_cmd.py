@@ -58,12 +58,15 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     clear space up to it; log-odds as OctoMap (float32, same constants, same clamping).
     """
     from mapqual.core.errors import ConfigError, MappingError
+    from mapqual.core.grid import KEY_OFFSET
     from mapqual.core.mapper import make_mapper
     from mapqual.core.provenance import provenance
     from mapqual.formats.sources import open_scan_source
     from mapqual_cli import ui
 
     suffix = _check_map_path(output, "-o")
+    if preview is not None:
+        ui.check_picture_path(preview, "--preview")
     if Path(source).exists() and output.exists() and output.resolve() == Path(source).resolve():
         raise ConfigError(f"-o {output}: the output would overwrite the source")
     options = options_from_kwargs(kwargs)
@@ -81,6 +84,14 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         raise MappingError(f"{source}: no scan to map (empty source or every scan filtered out); nothing written")
     if st.points_inserted == 0:
         raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
+    if st.points_outside_keys:
+        span = KEY_OFFSET * mapper.res
+        what = (f"{source}: {st.points_outside_keys:,} of {st.points_inserted:,} points lie beyond OctoMap's key range "
+                f"at --res {mapper.res:g} m (coordinates within ±{span:g} m of the frame's origin); their rays are "
+                "skipped, as OctoMap does")
+        if 2 * st.points_outside_keys > st.points_inserted:
+            raise MappingError(f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written")
+        ui.warn(what)
     prov = provenance(parameters={**mapper.parameters, "ingest": options.__dict__}, source=str(source),
                       ingest=src.summary.as_dict(), mapping=st.as_dict())
     preview_grid = mapper.to_grid() if preview is not None else None  # before .bt turns OctoMap's tree max-likelihood
@@ -99,6 +110,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         ("points inserted", f"{st.points_inserted:,}"),
         ("  dropped: not finite", st.points_nonfinite),
         ("  dropped: outside --z-range", st.points_outside_z),
+        ("  skipped: beyond the key range", st.points_outside_keys),
         ("  rays cut at --max-range", f"{st.rays_truncated:,}"),
         ("voxels known", f"{counts['known']:,}"),
         ("voxels occupied (p > 0.5)", f"{counts['occupied']:,}"),

@@ -325,6 +325,13 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
     from mapqual_cli import metrics_plots as P
     from mapqual_cli import ui
 
+    ui.check_picture_path(output, "-o")
+    if not np.all(np.isfinite(at)):
+        raise ConfigError(f"--at {' '.join(map(str, at))}: the point must be finite (m)")
+    if occ_threshold is not None:
+        from mapqual.core.metrics import _check_thresholds
+
+        _check_thresholds((occ_threshold,), (0.05,))  # 0 < p̂ < 1, as eval-metrics
     summary, row = {}, None
     if result.is_dir():
         sp = result / "summary.json"

@@ -87,6 +87,8 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
 
     if output.suffix.lower() not in GRID_SUFFIXES:
         raise ConfigError(f"-o {output}: unknown grid suffix {output.suffix!r}; expected one of {GRID_SUFFIXES}")
+    if preview:
+        ui.check_picture_path(preview, "--preview")
     Ts = [read_transform(p) for p in transforms]
     F_T = read_transform(frame_transform) if frame_transform else None
     t0 = time.perf_counter()

@@ -41,7 +41,11 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     from mapqual.core.sim_world import generate_world, save_world, thesis_suite
     from mapqual.formats.atomic import write_json
 
+    from mapqual_cli import ui
+
     out = Path(output)
+    if preview:
+        ui.check_picture_path(out / Path(preview).name if suite is not None else preview, "--preview")
     if suite is not None:
         if suite != "thesis":
             raise SimulationError(f"--suite {suite!r}; the only suite is 'thesis'")

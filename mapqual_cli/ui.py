@@ -106,6 +106,38 @@ def progress_bar(description: str, total: int | None):
             raise
 
 
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+
+def check_picture_path(path, option: str) -> None:
+    """ConfigError unless ``path`` names a picture format matplotlib writes and a folder that
+    exists or can be made (made now). Commands call it before their work so a picture
+    cannot fail after the main output is written."""
+    import os
+    from pathlib import Path
+
+    from mapqual.core.errors import ConfigError
+
+    p = Path(path)
+    if p.suffix.lower() not in PICTURE_SUFFIXES:
+        raise ConfigError(f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
+                          f"{', '.join(PICTURE_SUFFIXES)}")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"{option} {p}: cannot make its folder ({err.strerror or err})") from None
+    if not os.access(p.parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {p}: {p.parent} is not a writable folder")
+
+
+def warn(text: str) -> None:
+    """One yellow ``mapqual: warning: ...`` line on stderr (also with --quiet), logged too."""
+    import click
+
+    logging.getLogger("mapqual").debug("warning: %s", text)
+    click.secho(f"mapqual: warning: {text}", fg="yellow", err=True)
+
+
 def note(text: str) -> None:
     """One line of information after a result (skipped with --quiet)."""
     if not quiet():

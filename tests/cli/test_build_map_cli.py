@@ -82,6 +82,42 @@ def test_build_map_ot_equals_octomap(tmp_path, scanlog, capsys):
     assert "build-map" in prov["command"]
 
 
+def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_path, rng, capsys):
+    """At 0.1 m OctoMap's keys span ±3276.8 m: one scan of four 3300 m away (a UTM-like
+    frame) loses its rays exactly as in OctoMap - a warning, and the map equals OctoMap's;
+    when most points are beyond, nothing is written."""
+    from mapqual.formats.scanlog import write_scanlog
+
+    scans = make_scans(rng)
+    far = Scan(scans[3].stamp_ns, scans[3].origin + [3300.0, 0, 0], scans[3].orientation,
+               (scans[3].points + np.float32([3300.0, 0, 0])).astype(np.float32))
+    part = [*scans[:3], far]
+    out = tmp_path / "map.ot"
+    code, _, err = run(["build-map", write_scanlog(tmp_path / "part.mcap", part), "-o", out, "--max-range", 4.0], capsys)
+    assert code == 0, err
+    assert f"{len(far.points):,} of {sum(len(s.points) for s in part):,} points lie beyond OctoMap's key range" in err
+    k1, v1 = read_back_with_octomap(out)
+    k2, v2 = leaves_of_tree(octomap_of(part, 4.0))  # OctoMap skips the far scan's rays too
+    assert np.array_equal(k1, k2) and np.array_equal(v1.view(np.uint32), v2.view(np.uint32))
+    utm = [Scan(s.stamp_ns, s.origin + [3300.0, 0, 0], s.orientation, (s.points + np.float32([3300.0, 0, 0])))
+           for s in scans]
+    bad = tmp_path / "utm.ot"
+    code, _, err = run(["build-map", write_scanlog(tmp_path / "utm.mcap", utm), "-o", bad], capsys)
+    assert code == 1 and not bad.exists()
+    assert "beyond OctoMap's key range at --res 0.1 m (coordinates within ±3276.8 m" in err and "nothing written" in err
+
+
+def test_a_bad_preview_is_refused_before_the_map_is_written(tmp_path, scanlog, capsys):
+    path, _ = scanlog
+    out = tmp_path / "map.npz"
+    code, _, err = run(["build-map", path, "-o", out, "--preview", tmp_path / "p.txt"], capsys)
+    assert code == 1 and "unsupported picture suffix '.txt'" in err and not out.exists()
+    (tmp_path / "plain").write_text("x")
+    code, _, err = run(["build-map", path, "-o", out, "--preview", tmp_path / "plain" / "p.png"], capsys)
+    assert code == 1 and "cannot make its folder" in err and not out.exists()
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
     path, _ = scanlog
     for suffix in (".ot", ".bt"):

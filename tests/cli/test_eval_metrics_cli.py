@@ -229,3 +229,17 @@ def test_an_output_folder_holding_other_files_is_never_replaced(grids, capsys):
     line = error_line(capsys, [*base, "-o", str(res)])
     assert "my_plot.png" in line and "did not write" in line and (res / "my_plot.png").read_bytes() == b"mine"
     assert sorted(p.name for p in tmp.iterdir() if p.name.startswith(".")) == []  # no temporaries left
+
+
+def test_show_cuboid_refuses_bad_parameters_before_drawing(grids, capsys):
+    tmp, _, _ = grids
+    out = tmp / "res"
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(out),
+                "--cuboid", "0.5", "--no-plots", "--metrics", "ahd"]).exit_code == 0
+    base = ["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2"]
+    assert "thresholds must lie in" in error_line(capsys, [*base, "--occ-threshold", "1.5", "-o", str(tmp / "s.png")])
+    assert "must be finite" in error_line(capsys, ["show-cuboid", str(out), "--at", "nan", "0", "0", "-o", str(tmp / "s.png")])
+    assert "unsupported picture suffix '.txt'" in error_line(capsys, [*base, "-o", str(tmp / "s.txt")])
+    (tmp / "plain").write_text("x")
+    assert "cannot make its folder" in error_line(capsys, [*base, "-o", str(tmp / "plain" / "s.png")])
+    assert not (tmp / "s.png").exists() and not (tmp / "s.txt").exists()
