@@ -42,13 +42,13 @@ _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
                    "tests on unseen places).")
 @click.option("--block-size", type=float, default=5.0, show_default=True, help="Edge of the --split block squares (m, in x/y).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the split, the forests and the permutations.")
-@click.option("--n-estimators", type=int, default=200, show_default=True)
-@click.option("--max-depth", type=int, default=None, help="Tree depth limit (default: none).")
-@click.option("--max-features", type=int, default=3, show_default=True)
-@click.option("--min-samples-leaf", type=int, default=1, show_default=True)
-@click.option("--min-samples-split", type=int, default=2, show_default=True)
-@click.option("--repeats", type=int, default=10, show_default=True, help="Permutations per feature (importance).")
-@click.option("--jobs", type=int, default=1, show_default=True, help="Parallel jobs of the forests.")
+@click.option("--n-estimators", type=click.IntRange(min=1), default=200, show_default=True)
+@click.option("--max-depth", type=click.IntRange(min=1), default=None, help="Tree depth limit (default: none).")
+@click.option("--max-features", type=click.IntRange(min=1), default=3, show_default=True)
+@click.option("--min-samples-leaf", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--min-samples-split", type=click.IntRange(min=2), default=2, show_default=True)
+@click.option("--repeats", type=click.IntRange(min=1), default=10, show_default=True, help="Permutations per feature (importance).")
+@click.option("--jobs", type=int, default=1, show_default=True, help="Parallel jobs of the forests (-1: all cores).")
 @click.option("--plots/--no-plots", default=True, show_default=True)
 def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric, output, with_z, z_layer,
                     group_by, grid_search, test_size, split, block_size, seed, n_estimators, max_depth, max_features,
@@ -57,6 +57,10 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     from mapqual.formats.atomic import check_result_dir
 
     check_result_dir(output)  # before any work: never replace a folder holding other files
+    if jobs == 0 or jobs < -1:
+        from mapqual.core.errors import ConfigError
+
+        raise ConfigError(f"--jobs {jobs}: expected a positive number of jobs, or -1 for all cores")
     import numpy as np
 
     from mapqual.core.predictor import FEATURES, train_quality_models
@@ -149,6 +153,10 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
     from mapqual_cli import ui
 
     bundle = load_predictor(model)
+    if group is not None and group not in bundle.groups:
+        raise PredictorError(f"{model}: no group {group!r} in the model; groups: {sorted(bundle.groups)}")
+    if group is None and len(bundle.groups) != 1:
+        raise PredictorError(f"{model}: the model has groups {sorted(bundle.groups)}; choose one with --group")
     cols, cuboid, z_offset = _stats_table(stats_path)
     missing = [f for f in bundle.features if f not in cols]
     if missing:

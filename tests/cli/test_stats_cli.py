@@ -168,6 +168,11 @@ def test_train_and_predict(tmp_path, rng, capsys):
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "m_bad").exists()
     # predict on the first experiment's stats with the RECT models
     out = tmp_path / "pred"
+    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out),
+                          "--group", "nope"], capsys)
+    assert code == 1 and "no group 'nope'" in err and not out.exists()
+    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out)], capsys)
+    assert code == 1 and "choose one with --group" in err and not out.exists()
     r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])
     assert r.exit_code == 0, r.output
     pred, _ = read_table(out / "predicted.csv")
@@ -213,3 +218,11 @@ def test_experiment_errors(tmp_path, rng, capsys):
     code, err = run_main(["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys)
     assert code == 1 and "e.npz" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()
+    for opt, val in (("--n-estimators", "0"), ("--max-depth", "0"), ("--min-samples-split", "1"), ("--repeats", "0")):
+        r = CliRunner().invoke(cli, ["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
+                                     opt, val])
+        assert r.exit_code == 2 and opt in r.output, (opt, r.output)
+    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
+                          "--jobs", "0"], capsys)
+    assert code == 1 and "--jobs 0" in err
+    assert not (tmp_path / "o").exists()
