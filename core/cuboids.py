@@ -350,7 +350,10 @@ def is_cuboids_file(path) -> bool:
 
     try:
         with np.load(path, allow_pickle=False) as z:
-            return "meta" in z.files and json.loads(str(z["meta"])).get("format") == CUBOIDS_FORMAT
+            if "meta" not in z.files:
+                return False
+            meta = json.loads(str(z["meta"]))
+            return isinstance(meta, dict) and meta.get("format") == CUBOIDS_FORMAT
     except (OSError, ValueError, zipfile.BadZipFile, EOFError):
         return False
 
@@ -370,8 +373,9 @@ def load_cuboids(path) -> CuboidSet:
             if missing:
                 raise FormatError(f"{path}: not a mapqual cuboids file (missing {sorted(missing)})")
             meta = json.loads(str(z["meta"]))
-            if meta.get("format") != CUBOIDS_FORMAT:
-                raise FormatError(f"{path}: not a mapqual cuboids file (format={meta.get('format')!r})")
+            if not isinstance(meta, dict) or meta.get("format") != CUBOIDS_FORMAT:
+                fmt = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+                raise FormatError(f"{path}: not a mapqual cuboids file (format={fmt!r})")
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise FormatError(f"{path}: file not found") from None
@@ -396,5 +400,5 @@ def load_cuboids(path) -> CuboidSet:
             gt, rec, data["index"], float(data["res"]), float(data["cuboid"]), float(data["z_offset"]),
             meta.get("frame_id", "map"), data["occ"], data["observed"], md,
         )
-    except (GridError, ConfigError) as err:
+    except (GridError, ConfigError, ValueError, TypeError) as err:  # CuboidSet's checks; misshaped arrays
         raise FormatError(f"{path}: {err}") from err

@@ -70,7 +70,9 @@ def _read_rows(path: Path) -> list[tuple[int, list[float]]]:
     if not Path(path).exists():
         raise SimulationError(f"{path}: no such file")
     rows = []
-    for i, line in enumerate(Path(path).read_text().splitlines(), start=1):
+    from mapqual.formats.text_file import read_text_file
+
+    for i, line in enumerate(read_text_file(path, "waypoint/stops file", SimulationError).splitlines(), start=1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue

@@ -54,6 +54,30 @@ def _mcap_profile(path: Path) -> str | None:
     return head[21 : 21 + n].decode("utf-8", "replace")
 
 
+def _read_metadata_yaml(path: Path) -> dict:
+    """A ROS 2 bag folder's metadata.yaml as a mapping; BagError naming it if it does not parse."""
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise BagError(f"{path}: not a UTF-8 text file, so not ROS 2 bag metadata") from err
+    except OSError as err:
+        raise BagError(f"{path}: cannot read ({err.strerror or err})") from err
+    try:
+        meta = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise BagError(f"{path}: not valid YAML{where} ({problem}); the bag's metadata is damaged") from err
+    if meta is None:
+        raise BagError(f"{path}: empty file; expected the ROS 2 bag's description (rosbag2_bagfile_information)")
+    if not isinstance(meta, dict):
+        raise BagError(f"{path}: not ROS 2 bag metadata (expected a YAML mapping; got a {type(meta).__name__})")
+    return meta
+
+
 class Bag:
     """An open recording. Use as a context manager or call `close()`."""
 
@@ -78,10 +102,10 @@ class Bag:
         if p.is_dir():
             if not (p / "metadata.yaml").exists():
                 raise BagError(f"{p}: a folder but not a ROS 2 bag (no metadata.yaml)")
-            import yaml
-
-            meta = yaml.safe_load((p / "metadata.yaml").read_text()) or {}
-            info = meta.get("rosbag2_bagfile_information", {})
+            meta = _read_metadata_yaml(p / "metadata.yaml")
+            info = meta.get("rosbag2_bagfile_information")
+            if not isinstance(info, dict):
+                raise BagError(f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' mapping)")
             self.storage = f"rosbag2 ({info.get('storage_identifier', '?')})"
             self.ros_version = 2
             self._open_rosbags()

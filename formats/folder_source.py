@@ -189,19 +189,15 @@ def describe_folder(path: str | Path) -> dict:
     """
     path = Path(path)
     if (path / "world.json").is_file():
-        import json
-
         from mapqual.formats.meshes import describe_mesh
+        from mapqual.formats.text_file import read_json_file
 
-        try:
-            meta = json.loads((path / "world.json").read_text())
-        except ValueError as err:
-            raise FormatError(f"{path / 'world.json'}: invalid JSON ({err})") from err
+        meta = read_json_file(path / "world.json", "world description")
         desc = describe_mesh(path)
         table = path / str(meta.get("placements") or "placements.csv")
         assets = None
         if table.is_file():
-            with open(table) as fh:
+            with open(table, errors="replace") as fh:
                 assets = max(sum(1 for line in fh if line.strip()) - 1, 0)  # rows below the header
         return {**desc, "path": str(path), "kind": "world", "world": meta.get("name", path.name), "mesh_file": desc["path"],
                 "placements": meta.get("placements"), "assets": assets, "size": meta.get("size"),

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapqual.core.errors import FormatError
-from mapqual.core.grid import VoxelGrid
+from mapqual.core.errors import ConfigError, FormatError, GridError
+from mapqual.core.grid import KEY_OFFSET, VoxelGrid
 from mapqual.formats.atomic import atomic_path
 
 FORMAT_NAME = "mapqual-grid"
@@ -51,23 +51,79 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
             missing = {"values", "origin_key", "res", "meta"} - set(z.files)
             if missing:
                 raise FormatError(f"{path}: not a mapqual grid file (missing {sorted(missing)})")
-            meta = json.loads(str(z["meta"]))
+            meta_text = z["meta"]
             values = z["values"]
             origin_key = z["origin_key"]
-            res = float(z["res"])
+            res = z["res"]
     except FileNotFoundError:
         raise FormatError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as err:
         raise FormatError(f"{path}: corrupt or truncated grid file ({err})") from err
+    meta = _parse_meta(path, meta_text)
     if meta.get("format") != FORMAT_NAME:
         raise FormatError(f"{path}: not a mapqual grid file (format={meta.get('format')!r})")
     kind = meta.pop("kind", "probability")
     frame = meta.pop("frame_id", "map")
+    if not isinstance(kind, str):
+        raise FormatError(f"{path}: grid kind must be a string; got {kind!r}")
+    values = _check_values(path, values)
+    origin_key = _check_origin_key(path, origin_key, values.shape)
+    res = _check_res(path, res)
     if kind in ("probability", "binary"):
         _check_unit_range(path, kind, values)
     for k in ("format", "format_version", "res", "origin_key"):
         meta.pop(k, None)
-    return VoxelGrid(values, res, origin_key, kind=kind, frame_id=frame, metadata=meta)
+    try:
+        return VoxelGrid(values, res, origin_key, kind=kind, frame_id=str(frame), metadata=meta)
+    except (GridError, ConfigError) as err:  # VoxelGrid's own validation (kind, res, shape)
+        raise FormatError(f"{path}: {err}") from err
+
+
+def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
+    """The ``meta`` entry: a JSON object (string scalar)."""
+    if meta_text.dtype.kind not in "US" or meta_text.size != 1:
+        raise FormatError(f"{path}: grid metadata 'meta' must be a JSON string; got an array of dtype "
+                          f"{meta_text.dtype} and shape {meta_text.shape}")
+    try:
+        meta = json.loads(str(meta_text.reshape(())))
+    except ValueError as err:
+        raise FormatError(f"{path}: grid metadata 'meta' is not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: grid metadata 'meta' must be a JSON object; got a {type(meta).__name__}")
+    return meta
+
+
+def _check_values(path: Path, values: np.ndarray) -> np.ndarray:
+    if values.dtype.kind not in "biuf":
+        raise FormatError(f"{path}: grid 'values' must be a numeric array; got dtype {values.dtype}")
+    if values.ndim != 3:
+        raise FormatError(f"{path}: grid values must be 3D (nx, ny, nz); got shape {values.shape}")
+    return values
+
+
+def _check_origin_key(path: Path, origin_key: np.ndarray, shape: tuple) -> np.ndarray:
+    """Three integer OctoMap keys, the whole block inside OctoMap's 16-bit key range."""
+    if origin_key.shape != (3,) or origin_key.dtype.kind not in "iuf":
+        raise FormatError(f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got an array of dtype "
+                          f"{origin_key.dtype} and shape {origin_key.shape}")
+    if origin_key.dtype.kind == "f":
+        if not np.all(np.isfinite(origin_key)) or np.any(origin_key != np.round(origin_key)):
+            raise FormatError(f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got {origin_key.tolist()}")
+    key = origin_key.astype(np.int64)
+    hi = key + np.asarray(shape, dtype=np.int64)
+    if np.any(key < 0) or np.any(hi > 2 * KEY_OFFSET):
+        raise FormatError(f"{path}: voxel keys outside OctoMap's key range: origin_key {key.tolist()} + shape "
+                          f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the origin)")
+    return key
+
+
+def _check_res(path: Path, res: np.ndarray) -> float:
+    if res.size != 1 or res.dtype.kind not in "iuf":
+        raise FormatError(f"{path}: grid 'res' must be one number (metres); got an array of dtype {res.dtype} and shape {res.shape}")
+    r = float(res.reshape(()))
+    if not np.isfinite(r) or r <= 0:
+        raise FormatError(f"{path}: grid resolution must be a positive finite length in metres; got {r!r}")
+    return r
 
 
 def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:

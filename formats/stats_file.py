@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapqual.core.errors import FormatError
+from mapqual.core.errors import ConfigError, FormatError, GridError, StatsError
 from mapqual.core.stats_grid import StatsGrid
 from mapqual.formats.atomic import atomic_path
 from mapqual.formats.study_table import (
@@ -66,26 +66,95 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
             missing = {"meta", "origin_cell", "cuboid", *_ARRAYS} - set(z.files)
             if missing:
                 raise FormatError(f"{path}: not a mapqual stats file (missing {sorted(missing)})")
-            meta = json.loads(str(z["meta"]))
+            meta_text = z["meta"]
             arrays = {k: z[k] for k in _ARRAYS}
-            origin_cell, cuboid = z["origin_cell"], float(z["cuboid"])
+            origin_cell, cuboid = z["origin_cell"], z["cuboid"]
     except FileNotFoundError:
         raise FormatError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, json.JSONDecodeError) as err:
         raise FormatError(f"{path}: corrupt or truncated stats file ({err})") from err
+    meta = _parse_meta(path, meta_text)
     if meta.get("format") != FORMAT_NAME:
         raise FormatError(f"{path}: not a mapqual stats file (format={meta.get('format')!r})")
+    not_numeric = [k for k, v in arrays.items() if v.dtype.kind not in "biuf"]
+    if not_numeric:
+        raise FormatError(f"{path}: non-numeric arrays {not_numeric} (dtypes "
+                          f"{[str(arrays[k].dtype) for k in not_numeric]})")
     shape = arrays["n_obs"].shape
     bad = [k for k, v in arrays.items() if v.shape[:3] != shape or (k == "sum_u") != (v.ndim == 4)]
+    if arrays["sum_u"].ndim == 4 and arrays["sum_u"].shape[3] != 3 and "sum_u" not in bad:
+        bad.append("sum_u")
     if len(shape) != 3 or bad:
         raise FormatError(f"{path}: inconsistent array shapes in {bad or ['n_obs']}")
-    md = dict(meta.get("metadata", {}))
+    if origin_cell.shape != (3,) or origin_cell.dtype.kind not in "iu":
+        raise FormatError(f"{path}: 'origin_cell' must be 3 integer cell indices; got an array of dtype "
+                          f"{origin_cell.dtype} and shape {origin_cell.shape}")
+    cub = _positive(path, "cuboid", cuboid)
+    try:
+        sectors = meta["sectors"]
+        max_range = float(meta["max_range"])
+        z_offset = float(meta.get("z_offset", 0.0))
+        scans = meta.get("scans", 0)
+        md = meta.get("metadata", {})
+        md = dict(md if isinstance(md, dict) else {})
+    except KeyError as err:
+        raise FormatError(f"{path}: stats metadata lacks {err.args[0]!r}") from err
+    except (TypeError, ValueError) as err:
+        raise FormatError(f"{path}: bad value in the stats metadata ({err})") from err
+    sectors = _int_field(path, "sectors", sectors, 1, 64)
+    scans = _int_field(path, "scans", scans, 0, None)
+    if not np.isfinite(max_range) or max_range <= 0:
+        raise FormatError(f"{path}: stats metadata 'max_range' must be a positive finite length in metres; got {max_range!r}")
+    if not np.isfinite(z_offset):
+        raise FormatError(f"{path}: stats metadata 'z_offset' must be finite; got {z_offset!r}")
     md["provenance"] = meta.get("provenance", {})
-    return StatsGrid.from_arrays(
-        cuboid, origin_cell, **arrays, sectors=int(meta["sectors"]), max_range=float(meta["max_range"]),
-        z_offset=float(meta.get("z_offset", 0.0)), frame_id=str(meta.get("frame_id", "map")),
-        scans=int(meta.get("scans", 0)), metadata=md,
-    )
+    try:
+        return StatsGrid.from_arrays(
+            cub, origin_cell, **arrays, sectors=sectors, max_range=max_range,
+            z_offset=z_offset, frame_id=str(meta.get("frame_id", "map")), scans=scans, metadata=md,
+        )
+    except (StatsError, GridError, ConfigError) as err:  # StatsGrid's own validation
+        raise FormatError(f"{path}: {err}") from err
+
+
+def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
+    """The ``meta`` entry: a JSON object (string scalar)."""
+    if meta_text.dtype.kind not in "US" or meta_text.size != 1:
+        raise FormatError(f"{path}: stats metadata 'meta' must be a JSON string; got an array of dtype "
+                          f"{meta_text.dtype} and shape {meta_text.shape}")
+    try:
+        meta = json.loads(str(meta_text.reshape(())))
+    except ValueError as err:
+        raise FormatError(f"{path}: stats metadata 'meta' is not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: stats metadata 'meta' must be a JSON object; got a {type(meta).__name__}")
+    return meta
+
+
+def _int_field(path: Path, name: str, value, lo: int, hi: int | None) -> int:
+    """An integer metadata field (also written as "5" or 5.0 by older producers) within [lo, hi]."""
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        n = int(value)
+        if isinstance(value, float) and n != value:
+            raise ValueError
+    except (TypeError, ValueError):
+        n = None
+    if n is None or n < lo or (hi is not None and n > hi):
+        want = f"an integer in [{lo}, {hi}]" if hi is not None else f"an integer >= {lo}"
+        raise FormatError(f"{path}: stats metadata {name!r} must be {want}; got {value!r}")
+    return n
+
+
+def _positive(path: Path, name: str, value: np.ndarray) -> float:
+    if value.size != 1 or value.dtype.kind not in "iuf":
+        raise FormatError(f"{path}: {name!r} must be one number (metres); got an array of dtype {value.dtype} "
+                          f"and shape {value.shape}")
+    v = float(value.reshape(()))
+    if not np.isfinite(v) or v <= 0:
+        raise FormatError(f"{path}: {name!r} must be a positive finite length in metres; got {v!r}")
+    return v
 
 
 def write_stats_table(grid: StatsGrid, path: str | Path, provenance: dict | None = None,

@@ -63,7 +63,12 @@ def read_table_parquet(path: str | Path) -> tuple[dict, dict]:
         t = pq.read_table(path)
     except (OSError, ValueError) as err:
         raise FormatError(f"{path}: unreadable Parquet table ({err})") from err
-    meta = json.loads((t.schema.metadata or {}).get(b"mapqual", b"{}"))
+    try:
+        meta = json.loads((t.schema.metadata or {}).get(b"mapqual", b"{}"))
+    except ValueError as err:
+        raise FormatError(f"{path}: the 'mapqual' schema metadata is not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: the 'mapqual' schema metadata must be a JSON object; got a {type(meta).__name__}")
     out = {}
     for name in t.column_names:
         col = t.column(name)
@@ -97,17 +102,55 @@ def write_table_csv(table: dict, path: str | Path, meta: dict | None = None) -> 
 
 
 def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
-    """Columns as lists of strings (callers convert), and the provenance record."""
+    """Columns as lists of strings (callers convert), and the provenance record.
+
+    Every row must have as many fields as the header (blank lines are skipped); a table
+    written by mapqual (``# mapqual:`` first line) must also end with a newline — both
+    catch a file cut short mid-line.
+    """
+    path = Path(path)
     try:
-        with open(path, newline="") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             first = fh.readline()
-            meta = json.loads(first[len("# mapqual: "):]) if first.startswith("# mapqual: ") else {}
-            if not first.startswith("#"):
+            tagged = first.startswith("# mapqual: ")
+            meta = _csv_meta(path, first) if tagged else {}
+            skipped = 1 if first.startswith("#") else 0
+            if not skipped:
                 fh.seek(0)
-            rows = list(csv.reader(fh))
-    except (OSError, ValueError) as err:
+            reader = csv.reader(fh)
+            rows, line_of = [], []
+            start = 1 + skipped  # file line number where the next row begins
+            for row in reader:
+                if row or not rows:  # blank lines below the header are skipped
+                    rows.append(row)
+                    line_of.append(start)
+                start = reader.line_num + 1 + skipped
+        with open(path, "rb") as fb:
+            fb.seek(0, 2)
+            if fb.tell():
+                fb.seek(-1, 2)
+            last_char = fb.read(1).decode("latin-1")
+    except UnicodeDecodeError as err:
+        raise FormatError(f"{path}: not a UTF-8 text file, so not a CSV table") from err
+    except (OSError, ValueError, csv.Error) as err:
         raise FormatError(f"{path}: unreadable CSV table ({err})") from err
     if not rows:
         raise FormatError(f"{path}: empty CSV table")
     head = rows[0]
+    for row, line in zip(rows[1:], line_of[1:]):
+        if len(row) != len(head):
+            raise FormatError(f"{path}: line {line} has {len(row)} fields, the header has {len(head)} (truncated file?)")
+    if tagged and last_char not in ("\n", "\r"):
+        raise FormatError(f"{path}: line {line_of[-1]} does not end with a newline; mapqual tables always do "
+                          "(truncated file?)")
     return {h: [r[i] for r in rows[1:]] for i, h in enumerate(head)}, meta
+
+
+def _csv_meta(path: Path, first: str) -> dict:
+    try:
+        meta = json.loads(first[len("# mapqual: "):])
+    except ValueError as err:
+        raise FormatError(f"{path}: the '# mapqual:' metadata on line 1 is not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: the '# mapqual:' metadata on line 1 must be a JSON object; got a {type(meta).__name__}")
+    return meta

@@ -320,7 +320,7 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
     import numpy as np
 
     from mapqual.core.cuboids import cuboid_cell_index, is_cuboids_file, load_cuboids
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.errors import ConfigError, FormatError
     from mapqual.core.provenance import provenance
     from mapqual_cli import metrics_plots as P
     from mapqual_cli import ui
@@ -337,9 +337,14 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
         sp = result / "summary.json"
         if not sp.is_file():
             raise ConfigError(f"{result}: not an eval-metrics result folder (no summary.json)")
-        summary = json.loads(sp.read_text())
+        from mapqual.formats.text_file import read_json_file
+
+        summary = read_json_file(sp, "eval-metrics summary")
         par = summary.get("parameters", {})
-        cuboid, z_off = float(par.get("cuboid", 1.0)), float(par.get("z_offset", 0.0))
+        try:
+            cuboid, z_off = float(par.get("cuboid", 1.0)), float(par.get("z_offset", 0.0))
+        except (AttributeError, TypeError, ValueError):
+            raise FormatError(f"{sp}: 'parameters' lacks a numeric cuboid / z_offset (damaged summary?)") from None
         idx = cuboid_cell_index(np.array(at), cuboid, z_off)
         if (result / "cuboids.npz").is_file() and not (map_path or ref_path):
             cset = load_cuboids(result / "cuboids.npz")

@@ -121,7 +121,9 @@ def _pairs(stats_paths, metrics_paths, pairs_file, worlds) -> list[tuple[Path, P
         raise ConfigError(f"--world given {len(worlds)} times for {len(stats_paths)} experiments")
     out = [(Path(s), Path(m), worlds[i] if worlds else "all") for i, (s, m) in enumerate(zip(stats_paths, metrics_paths))]
     if pairs_file:
-        for n, line in enumerate(Path(pairs_file).read_text().splitlines(), 1):
+        from mapqual.formats.text_file import read_text_file
+
+        for n, line in enumerate(read_text_file(pairs_file, "--pairs list", ConfigError).splitlines(), 1):
             parts = line.split("#")[0].split()
             if not parts:
                 continue

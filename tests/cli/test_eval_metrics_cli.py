@@ -243,3 +243,16 @@ def test_show_cuboid_refuses_bad_parameters_before_drawing(grids, capsys):
     (tmp / "plain").write_text("x")
     assert "cannot make its folder" in error_line(capsys, [*base, "-o", str(tmp / "plain" / "s.png")])
     assert not (tmp / "s.png").exists() and not (tmp / "s.txt").exists()
+
+
+def test_show_cuboid_with_a_damaged_summary_names_it(grids, capsys):
+    tmp, _, _ = grids
+    out = tmp / "res"
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(out),
+                "--cuboid", "0.5", "--no-plots", "--metrics", "ahd"]).exit_code == 0
+    (out / "summary.json").write_text("garbage")
+    line = error_line(capsys, ["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2", "-o", str(tmp / "s.png")])
+    assert "summary.json: not valid JSON" in line
+    (out / "summary.json").write_text('{"parameters": {"cuboid": "big"}}')
+    line = error_line(capsys, ["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2", "-o", str(tmp / "s.png")])
+    assert "summary.json" in line and "numeric cuboid" in line

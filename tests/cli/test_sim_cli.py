@@ -196,6 +196,9 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
     wp.write_text("0 0\n100 0\n")
     not_yaml = tmp_path / "broken.yaml"
     not_yaml.write_text(": bad [\n")
+    binary, binary_yaml = tmp_path / "bin.txt", tmp_path / "bin.yaml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    binary_yaml.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     cases = [
         (["--sensor", str(not_yaml)], "broken.yaml: not valid YAML (line 1, column 1:"),
         (["--format", "ros1"], "--format ros1 writes a ROS 1 bag, which must be named *.bag"),
@@ -205,6 +208,8 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
         (["--experiment", "random", str(wp)], "takes no FILE"),
         (["--pose-noise-level", "5"], "--pose-noise-level must be one of"),
         (["--sensor", "hdl-64"], "unknown sensor 'hdl-64'"),
+        (["--experiment", "stops", str(binary)], "bin.txt: not a UTF-8 text file"),
+        (["--sensor", str(binary_yaml)], "bin.yaml: not a UTF-8 text file"),
     ]
     keep = tmp_path / "data"
     keep.mkdir()

@@ -215,6 +215,9 @@ def test_experiment_errors(tmp_path, rng, capsys):
     (tmp_path / "bad_pairs.txt").write_text(f"{s} {m}\n{s}\n")
     code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "bad_pairs.txt")], capsys)
     assert code == 1 and "bad_pairs.txt:2" in err
+    (tmp_path / "pairs.bin").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "pairs.bin")], capsys)
+    assert code == 1 and "pairs.bin: not a UTF-8 text file" in err
     code, err = run_main(["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys)
     assert code == 1 and "e.npz" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()

@@ -1,0 +1,41 @@
+"""Reading small text and JSON files (lists of pairs, waypoints, summaries) with one clear
+error line naming the file when it is missing, a folder, binary or not valid JSON.
+
+``error`` lets a caller raise its own `MapqualError` subclass (``SimulationError`` for a
+waypoint file, ``ConfigError`` for a ``--pairs`` list); the default is `FormatError`.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mapqual.core.errors import FormatError, MapqualError
+
+
+def read_text_file(path: str | Path, what: str = "text file", error: type[MapqualError] = FormatError) -> str:
+    """The whole file as text (UTF-8, a leading BOM dropped)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder; expected a {what}") from None
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: not a UTF-8 text file; expected a {what}") from err
+    except OSError as err:
+        raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
+
+
+def read_json_file(path: str | Path, what: str = "JSON file", error: type[MapqualError] = FormatError) -> dict:
+    """A JSON object from a file; anything else (bad JSON, a list, binary) is ``error``."""
+    path = Path(path)
+    text = read_text_file(path, what, error)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        hint = " (empty or truncated file?)" if not text.strip() or err.pos >= len(text.rstrip()) else ""
+        raise error(f"{path}: not valid JSON at line {err.lineno}, column {err.colno}: {err.msg}{hint}") from err
+    if not isinstance(data, dict):
+        raise error(f"{path}: expected a JSON object in this {what}; got a {type(data).__name__}")
+    return data
