@@ -18,6 +18,7 @@ generator keyed by (seed, "sampling", world type).
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -175,6 +176,50 @@ def study_table(results_table: dict, samples: StudySamples) -> dict:
         if k != "sample":
             out[k] = v
     return out
+
+
+# ------------------------------------------------------------------------------ checks
+def check_metric_options(options) -> None:
+    """The checks `degradation_task` runs on its metric options, up front: the metric
+    names (``degradation.split_metrics``: ``--metrics``) and p̂ / d_r
+    (``metrics._check_thresholds``: ``--occ-threshold`` / ``--reg-dist``)."""
+    from mapqual.core.degradation import split_metrics
+    from mapqual.core.errors import ConfigError, MetricsError
+    from mapqual.core.metrics import _check_thresholds
+
+    split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
+    occ, reg = options.get("occ_thresholds", (0.8,)), options.get("reg_dists", (0.05,))
+    for name, args in (("--occ-threshold", (occ, 0.0)), ("--reg-dist", (0.5, reg))):
+        try:
+            _check_thresholds(*args)
+        except (MetricsError, TypeError, ValueError) as err:
+            raise ConfigError(f"{name}: {err}") from err
+    if "res" in options:
+        res = float(options["res"])
+        if not (math.isfinite(res) and res > 0):
+            raise ConfigError(f"the cuboids' voxel size must be a positive number of metres; got {options['res']!r}")
+
+
+def check_degradation_tasks(tasks) -> None:
+    """Everything `degradation_task` checks before its real work, for every task, so that a
+    bad parameter fails before the study folder is written: the cuboid (``_check_cuboid``),
+    the model, the number of iterations (``iterations_for``) and the metric options."""
+    from mapqual.core.degradation import MODELS, _check_cuboid, iterations_for
+
+    seen_gt: set[int] = set()
+    seen_options: list = []
+    for t in tasks:
+        p = t.params
+        if p["model"] not in MODELS:
+            raise StudyError(f"unknown degradation model {p['model']!r}; expected one of {MODELS}")
+        if int(p["sample"]) not in seen_gt:
+            seen_gt.add(int(p["sample"]))
+            gt = _check_cuboid(p["gt"])
+            iterations_for(gt.size, int(p["iterations"]))
+        opts = p["metric_options"]
+        if opts not in seen_options:
+            check_metric_options(opts)
+            seen_options.append(opts)
 
 
 # ------------------------------------------------------------------------- references

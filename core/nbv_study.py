@@ -7,7 +7,9 @@ varies for the statistics policies (``--alpha-sweep``; the baselines ignore it) 
 (`sim_world.generate_world` is deterministic), so remote workers need no shared files;
 given world folders travel as paths (they must be readable by the workers). Seeds come
 from `study_runner.task_seed(seed, world, noise, run)`: every policy of one (world,
-noise, run) starts from the same pose with the same noise streams.
+noise, run) starts from the same pose with the same noise streams. `policy_tasks` ends with
+`check_policy_tasks`: every world is loaded and every parameter goes through the checks
+a task makes before exploring, so a bad one fails before the study folder is written.
 
 Summaries:
 
@@ -42,8 +44,12 @@ def _alpha_tag(a: float) -> str:
 
 
 def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, default_alpha: float, explore: dict,
-                 seed: int = 0) -> list[TaskSpec]:
-    """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}`` or ``{"name", "type", "path"}``."""
+                 seed: int = 0, check: bool = True) -> list[TaskSpec]:
+    """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}`` or ``{"name", "type", "path"}``.
+
+    ``check`` (default): `check_policy_tasks` on the result — every world is loaded and
+    every parameter checked as the tasks would, so a bad one fails here, before a study
+    folder is written, and not inside the first task."""
     for p in policies:
         if p not in POLICIES:
             raise StudyError(f"--policies: unknown policy {p!r}; expected some of {', '.join(POLICIES)}")
@@ -62,6 +68,8 @@ def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, 
                         params = {"world": w, "noise": int(lvl), "run": r, "policy": p,
                                   "alpha": default_alpha if a is None else a, "seed": run_seed, "explore": dict(explore)}
                         tasks.append(TaskSpec(tid, params))
+    if check:
+        check_policy_tasks(tasks)
     return tasks
 
 
@@ -73,21 +81,34 @@ def _world_of(spec: dict):
     return load_world(spec["path"])
 
 
+def _task_config(p: dict):
+    """(`ExploreConfig`, model file or None) of a task's parameters, as `exploration_task` uses them."""
+    from mapqual.core.exploration import ExploreConfig
+
+    explore = dict(p["explore"])
+    model_path = explore.pop("model", None)
+    try:
+        cfg = ExploreConfig(**{**explore, "policy": p["policy"], "alpha": p["alpha"], "seed": p["seed"],
+                               "pose_noise_level": p["noise"], "threads": 1})
+    except TypeError as err:  # an option ExploreConfig does not know
+        raise StudyError(f"exploration parameters: {err}") from err
+    return cfg, (model_path if model_path and p["policy"] == "quality" else None)
+
+
+def _load_model(path):
+    from mapqual.formats.predictor_file import load_predictor
+
+    return load_predictor(path)
+
+
 def exploration_task(task: TaskSpec) -> TaskOutput:
     """One exploration run of a study (top-level so Dask workers can import it)."""
-    from mapqual.core.exploration import ExploreConfig, run_exploration
+    from mapqual.core.exploration import run_exploration
 
     p = task.params
     world = _world_of(p["world"])
-    explore = dict(p["explore"])
-    model_path = explore.pop("model", None)
-    model = None
-    if model_path and p["policy"] == "quality":
-        from mapqual.formats.predictor_file import load_predictor
-
-        model = load_predictor(model_path)
-    cfg = ExploreConfig(**{**explore, "policy": p["policy"], "alpha": p["alpha"], "seed": p["seed"],
-                           "pose_noise_level": p["noise"], "threads": 1})
+    cfg, model_path = _task_config(p)
+    model = _load_model(model_path) if model_path else None
     res = run_exploration(world, cfg, model=model)
     t = res.table
     table = {k: np.asarray(v) for k, v in t.items() if k != "reason"}
@@ -96,6 +117,71 @@ def exploration_task(task: TaskSpec) -> TaskOutput:
             "noise": p["noise"], "run": p["run"], "seed": p["seed"], "stop_reason": res.stop_reason,
             "seconds": res.seconds, "goals": int(len(t["stop"]) - 1)}
     return TaskOutput(table, meta)
+
+
+# ------------------------------------------------------------------------------- checks
+def check_exploration_setup(world, cfg, model=None) -> None:
+    """The checks `exploration.run_exploration` makes on its world and configuration,
+    without exploring (no reference voxelisation, no scan): the same functions and
+    constructors, on a one-cuboid stand-in where they need a map — ``ExploreConfig.check``
+    (--discovered, --max-goals, --scans-per-stop, --q-stride), the pose noise level, the
+    sensor (``load_sensor``), the exploration box (--bbox), the mapper (--res,
+    --max-range), the viewpoint statistics (--cuboid, --max-range), Q (`MapQuality`:
+    --cuboid as a multiple of --res, --q-metric, p̂, d_r), the planner (`NBVPlanner`:
+    policy, --alpha, --search-range, --sensor-range, --mount-height, the quality model),
+    the ground grid (--robot-radius, --height-band) and the costmap (--step-cost)."""
+    from mapqual.core.exploration import exploration_box
+    from mapqual.core.exploration_quality import MapQuality
+    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.core.mapper import OccupancyMapper
+    from mapqual.core.nbv_grids import costmap_bfs, ground_grid
+    from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig
+    from mapqual.core.nbv_visibility import SensorGeometry
+    from mapqual.core.sim_lidar import load_sensor
+    from mapqual.core.sim_noise import pose_noise_sigmas
+    from mapqual.core.viewpoint_stats import ViewpointStats
+
+    cfg.check()
+    pose_noise_sigmas(cfg.pose_noise_level)
+    model_l = load_sensor(cfg.sensor)
+    box = exploration_box(world, cfg.bbox)
+    OccupancyMapper(res=cfg.res, max_range=cfg.max_range, threads=1)
+    C = ViewpointStats(cuboid=cfg.cuboid, sectors=cfg.sectors, max_range=cfg.max_range).cuboid  # a positive number
+    one_cell = (0.0, 0.0, 0.0, C, C, C)
+    stand_in = VoxelGrid(np.zeros((1, 1, 1), np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="binary")
+    MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
+    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
+    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
+                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
+                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
+    if cfg.alpha is not None:
+        pconf.alpha = float(cfg.alpha)
+    NBVPlanner(pconf, model)
+    empty_map = VoxelGrid(np.full((1, 1, 1), np.nan, np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="logodds")
+    ground = ground_grid(empty_map, one_cell, C, cfg.robot_radius, pconf.height_band, 0.0)
+    costmap_bfs(ground, (0, 0), pconf.step_cost)
+
+
+def check_policy_tasks(tasks: list[TaskSpec]) -> None:
+    """Before a study folder is written: load every world of ``tasks`` (a missing or
+    truncated mesh fails here), load the quality model if a task uses it, and run
+    `check_exploration_setup` for every distinct (world, policy, α, noise level), with
+    the configuration each task builds (`_task_config`)."""
+    world_key, world = None, None
+    models: dict = {}
+    seen: set = set()
+    for t in tasks:
+        p = t.params
+        key = (p["world"]["name"], p["policy"], p["alpha"], p["noise"])
+        if key in seen:
+            continue
+        seen.add(key)
+        if world_key != p["world"]["name"]:  # the tasks come world by world: one in memory
+            world_key, world = p["world"]["name"], _world_of(p["world"])
+        cfg, model_path = _task_config(p)
+        if model_path and model_path not in models:
+            models[model_path] = _load_model(model_path)
+        check_exploration_setup(world, cfg, models.get(model_path))
 
 
 # ---------------------------------------------------------------------------- summaries

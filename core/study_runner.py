@@ -12,6 +12,12 @@ numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_t
   (the client writes, so remote workers need no shared file system);
 * records the study in ``out_dir/study.json`` (parameters + a digest of every task spec)
   and refuses, with a `StudyError`, to resume a folder that holds a different study;
+  nothing is written before that check and before the scheduler is connected, and a new
+  study that fails before its first task is saved is removed again (the folder if this
+  run created it, else the ``study.json`` and ``tasks/`` it added), so a corrected rerun
+  into the same folder starts afresh. Callers should still check their parameters before
+  calling `run_tasks` (see `degrade_study.check_degradation_tasks`,
+  `nbv_study.check_policy_tasks`): a bad parameter is then one plain error line;
 * on a rerun skips every task whose file exists: finished work is never recomputed nor
   lost, whichever way the previous run ended (exception, Ctrl-C, killed worker or client).
 
@@ -27,6 +33,7 @@ the task id, its metadata and the study digest).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -209,7 +216,9 @@ def concat_tables(tables: Iterable[Table]) -> Table:
 
 
 # ---------------------------------------------------------------------------- manifest
-def _check_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) -> dict:
+def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
+    """The manifest of the study already in ``out_dir`` (None if there is none); a
+    `StudyError` if it is not this study. Writes nothing."""
     path = out_dir / MANIFEST_NAME
     if path.exists():
         try:
@@ -233,6 +242,10 @@ def _check_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) 
                 "use another output folder or delete this one"
             )
         return old
+    return None
+
+
+def _write_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) -> dict:
     manifest = {
         "format": MANIFEST_FORMAT,
         "format_version": MANIFEST_VERSION,
@@ -241,15 +254,54 @@ def _check_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) 
         "n_tasks": n_tasks,
         "provenance": provenance(parameters),
     }
-    write_json(path, manifest)
+    write_json(out_dir / MANIFEST_NAME, manifest)
     return manifest
 
 
+class _Written:
+    """What this run adds to the output folder, so that a run that fails before saving
+    any task leaves the folder as it found it (a corrected rerun then starts afresh
+    instead of being refused as "a study run with different parameters")."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        # the output folder and the parents it needs, outermost first, if they are new
+        self.new_dirs = [d for d in reversed((out, *out.parents)) if not d.exists()]
+        self.new_tasks_dir = not (out / "tasks").exists()
+        self.manifest = False  # set once this run wrote study.json
+
+    def undo(self) -> None:
+        """Remove what this run created; only call it when no task result was saved."""
+        import shutil
+
+        tasks = self.out / "tasks"
+        if tasks.is_dir() and any(tasks.glob("*.npz")):  # never lose a result
+            return
+        if self.new_dirs:  # the folder is this run's: all of it goes, then its new (empty) parents
+            shutil.rmtree(self.out, ignore_errors=True)
+            for d in reversed(self.new_dirs[:-1]):
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+            return
+        if self.manifest:
+            (self.out / MANIFEST_NAME).unlink(missing_ok=True)
+        if self.new_tasks_dir and tasks.is_dir():
+            shutil.rmtree(tasks, ignore_errors=True)
+
+
 # ------------------------------------------------------------------------------ runner
-def _task_failed(out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int):
+def _saved_note(n_done: int, n_total: int, discarded: bool) -> str:
+    if discarded and n_done == 0:
+        return "no task was saved; the study folder was not kept"
+    return f"{n_done}/{n_total} tasks are saved; rerun to resume"
+
+
+def _task_failed(out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False):
     if isinstance(err, MapqualError):
         raise StudyError(
-            f"{out_dir}: task {task_id} failed: {err} ({n_done}/{n_total} tasks are saved; rerun to resume)"
+            f"{out_dir}: task {task_id} failed: {err} ({_saved_note(n_done, n_total, discarded)})"
         ) from err
     raise err
 
@@ -272,6 +324,12 @@ def run_tasks(
     cores), a ``"tcp://HOST:PORT"`` address, or a `distributed.Client`. ``progress(done,
     total)`` is called once at the start (tasks already on disk) and after every task.
     ``load=False`` skips reading the tables back (``tables``/``meta`` stay empty).
+
+    Nothing is written before the folder's manifest is known to match and the scheduler
+    is connected (or the local cluster started). A new study whose run fails before any
+    task is saved leaves nothing behind: what this run created (the folder, or
+    ``study.json`` and ``tasks/`` in a folder that existed) is removed again, so a rerun
+    with corrected parameters into the same folder is not refused.
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -289,16 +347,15 @@ def run_tasks(
         raise StudyError(f"{out}: exists and is not a directory")
 
     digest = tasks_digest(tasks)
-    manifest = _check_manifest(out, _normalised(parameters or {}), digest, len(tasks))
-    (out / "tasks").mkdir(parents=True, exist_ok=True)
+    params = _normalised(parameters or {})
+    manifest = _read_manifest(out, params, digest)  # refuses a foreign study; writes nothing
     done = {i for i in ids if task_path(out, i).exists()}
     todo = [t for t in tasks if t.task_id not in done]
     reused = [i for i in ids if i in done]
     n_total = len(tasks)
     n_done = len(done)
-    if progress:
-        progress(n_done, n_total)
-
+    written = _Written(out)
+    fresh = manifest is None and not reused  # a new study: undone if it fails before its first task
     computed: list[str] = []
 
     def finished(task_id: str, result) -> None:
@@ -309,16 +366,33 @@ def run_tasks(
         if progress:
             progress(n_done, n_total)
 
-    if todo:
-        if serial:
-            for t in todo:
-                try:
-                    result = fn(t)
-                except Exception as err:
-                    _task_failed(out, t.task_id, err, n_done, n_total)
-                finished(t.task_id, result)
-        else:
-            _run_dask(todo, fn, out, digest, scheduler, workers, finished, lambda: n_done, n_total)
+    def failed(task_id: str, err: BaseException):
+        _task_failed(out, task_id, err, n_done, n_total, discarded=fresh and not computed)
+
+    try:
+        with contextlib.ExitStack() as stack:
+            client = _open_client(scheduler, workers, stack) if todo and not serial else None
+            if manifest is None:
+                manifest = _write_manifest(out, params, digest, n_total)
+                written.manifest = True
+            (out / "tasks").mkdir(parents=True, exist_ok=True)
+            if progress:
+                progress(n_done, n_total)
+            if todo:
+                if serial:
+                    for t in todo:
+                        try:
+                            result = fn(t)
+                        except Exception as err:
+                            failed(t.task_id, err)
+                        finished(t.task_id, result)
+                else:
+                    _run_dask(todo, fn, out, digest, client, finished, failed, lambda: n_done, n_total,
+                              discarded=lambda: fresh and not computed)
+    except BaseException:
+        if fresh and not computed:
+            written.undo()
+        raise
 
     tables: dict[str, Table] = {}
     meta: dict[str, dict] = {}
@@ -329,31 +403,40 @@ def run_tasks(
     return StudyResults(tables, meta, computed, reused, manifest, time.perf_counter() - t0)
 
 
-def _run_dask(todo, fn, out, digest, scheduler, workers, finished, n_done, n_total) -> None:
+def _open_client(scheduler, workers, stack: contextlib.ExitStack):
+    """The Dask client the tasks go to; what this opens is closed when ``stack`` exits."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster
     except ImportError as err:  # pragma: no cover - dask[distributed] is a dependency
         raise StudyError(f"dask.distributed is not available ({err}); use serial mode") from err
 
-    own_cluster = own_client = None
     if scheduler is None:
         n = int(workers or os.cpu_count() or 1)
         # one single-threaded process per core: numba kernels inside tasks stay on one
         # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1); no dashboard
-        own_cluster = LocalCluster(
+        cluster = LocalCluster(
             n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
             scheduler_kwargs={"dashboard": False}, silence_logs=40, env={"NUMBA_NUM_THREADS": "1"},
         )
-        client = own_client = Client(own_cluster)
-    elif isinstance(scheduler, str):
+        stack.callback(cluster.close)
+        client = Client(cluster)
+        stack.callback(client.close)  # closed before the cluster
+        return client
+    if isinstance(scheduler, str):
         if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://", scheduler):
             raise StudyError(f"--scheduler {scheduler!r}; expected an address like tcp://HOST:PORT")
         try:
-            client = own_client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout="20s")
         except (OSError, TimeoutError) as err:
             raise StudyError(f"--scheduler {scheduler}: cannot connect ({err})") from err
-    else:
-        client = scheduler
+        stack.callback(client.close)  # only the runner's own client; the cluster stays up
+        return client
+    return scheduler
+
+
+def _run_dask(todo, fn, out, digest, client, finished, failed, n_done, n_total, discarded=lambda: False) -> None:
+    from distributed import as_completed
+
     futures = []
     try:
         # keys unique per run: a scheduler remembers erred/cancelled keys of earlier runs
@@ -369,9 +452,9 @@ def _run_dask(todo, fn, out, digest, scheduler, workers, finished, n_done, n_tot
                 if type(err).__name__ == "KilledWorker":
                     raise StudyError(
                         f"{out}: task {task_id} killed its worker repeatedly ({err}); "
-                        f"{n_done()}/{n_total} tasks are saved; rerun to resume"
+                        f"{_saved_note(n_done(), n_total, discarded())}"
                     ) from err
-                _task_failed(out, task_id, err, n_done(), n_total)
+                failed(task_id, err)
             finished(task_id, result)
             fut.release()
     except BaseException:
@@ -381,8 +464,3 @@ def _run_dask(todo, fn, out, digest, scheduler, workers, finished, n_done, n_tot
             except Exception:  # noqa: BLE001 - best effort while unwinding
                 pass
         raise
-    finally:
-        if own_client is not None:
-            own_client.close()
-        if own_cluster is not None:
-            own_cluster.close()

@@ -64,7 +64,8 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     from pathlib import Path
 
     from mapqual.core.degradation import MODEL_LABELS, iterations_for, make_degradation_tasks, parse_models
-    from mapqual.core.degrade_study import load_reference_cuboids, sample_cuboids
+    from mapqual.core.degrade_study import (check_degradation_tasks, check_metric_options, load_reference_cuboids,
+                                            sample_cuboids)
     from mapqual.core.errors import ConfigError, StudyError
     from mapqual.core.study_runner import run_tasks
     from mapqual_cli import ui
@@ -85,6 +86,9 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     occ_t = _floats(occ_threshold, "--occ-threshold")
     reg_d = _floats(reg_dist, "--reg-dist")
     metric_list = tuple(m.strip() for m in metric_names.split(",") if m.strip())
+    # every parameter is checked before the study folder is written (run_tasks creates it):
+    # a bad one is one error line and a corrected rerun into the same folder just works
+    check_metric_options({"occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metric_names})
     if iterations is None and max_fraction is None:
         iterations = 200
 
@@ -101,6 +105,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
         )
     metric_options = {"res": picked.res, "occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metric_list}
     tasks = make_degradation_tasks(picked.cuboids, model_list, iterations=n_iter, seed=seed, metric_options=metric_options)
+    check_degradation_tasks(tasks)
     study_params = {
         "study": "degrade-study",
         "references": sorted(refs_in),  # order does not matter

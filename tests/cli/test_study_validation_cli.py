@@ -1,0 +1,164 @@
+"""Studies check every parameter before their folder exists: one error line, no study.json, no tasks/,
+and a corrected rerun into the same -o folder works (degrade-study, compare-policies)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.grid_npz import save_grid_npz
+from mapqual_cli import main as cli_main
+
+DEGRADE = ["--samples", "2", "--iterations", "5", "--cuboid", "0.4", "--models", "occ", "--metrics", "cov", "--serial", "--no-plots"]
+POLICIES = ["--policies", "nobs", "--noise-levels", "0", "--runs", "1", "--alpha-sweep", "0", "--max-goals", "1",
+            "--discovered", "0.99", "--serial"]
+
+
+def run(args, capsys):
+    """main() returns on success and raises SystemExit(code) on error."""
+    try:
+        cli_main.main(["-q", *args])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip() and "NumbaWarning" not in ln and "warnings.warn" not in ln]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("mapqual: error: "), err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ref") / "rect_a.npz"
+    rng = np.random.default_rng(1)
+    v = np.zeros((8, 8, 8), np.float32)
+    v[:, :, 0] = 1
+    v[rng.random(v.shape) < 0.04] = 1
+    save_grid_npz(VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"source": str(path)}), path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    from mapqual.core.sim_world import generate_world, save_world
+
+    return save_world(generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("w") / "rects")
+
+
+# ------------------------------------------------------------------------ degrade-study
+@pytest.mark.parametrize("extra, message", [
+    (["--occ-threshold", "1.5"], "--occ-threshold: occupancy thresholds must lie in [0, 1); got [1.5]"),
+    (["--metrics", "nope"], "--metrics 'nope': unknown metric(s) ['nope']"),
+    (["--reg-dist", "-1"], "--reg-dist: registration distances must be finite and >= 0 m; got [-1.0]"),
+])
+def test_degrade_study_bad_parameter_writes_nothing_and_rerun_works(reference, tmp_path, capsys, extra, message):
+    out = tmp_path / "study"
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE, *extra], capsys)
+    line = error_line(err)
+    assert code == 1 and message in line and "failed:" not in line, line
+    assert not out.exists()
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE], capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["timing"]["computed"] == 2
+
+
+def test_degrade_study_connects_to_the_scheduler_before_writing(reference, tmp_path, capsys, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+
+    def refused(*args, **kwargs):
+        raise OSError("connection refused")
+
+    monkeypatch.setattr(distributed, "Client", refused)
+    out = tmp_path / "study"
+    args = [a for a in DEGRADE if a != "--serial"]
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *args, "--scheduler", "tcp://127.0.0.1:1"], capsys)
+    assert code == 1 and "--scheduler tcp://127.0.0.1:1: cannot connect" in error_line(err)
+    assert not out.exists()
+
+
+def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path, capsys, monkeypatch):
+    """The runner's safety net: a task error before any task was saved removes what the run created."""
+    import mapqual.core.degradation as deg
+    from mapqual.core.errors import MetricsError
+
+    real = deg.degradation_task
+    calls = []
+
+    def failing(spec):
+        calls.append(spec.task_id)
+        if len(calls) == 1:
+            raise MetricsError("planned failure")
+        return real(spec)
+
+    monkeypatch.setattr(deg, "degradation_task", failing)
+    out = tmp_path / "new" / "study"  # parents created by the run go too
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE], capsys)
+    line = error_line(err)
+    assert code == 1 and "planned failure" in line and "no task was saved" in line, line
+    assert not (tmp_path / "new").exists()
+    # a folder that existed before the run stays, without what the run added
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    calls.clear()
+    code, err = run(["degrade-study", "-r", reference, "-o", str(kept), *DEGRADE], capsys)
+    assert code == 1 and "no task was saved" in error_line(err)
+    assert sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
+    # once a task is saved the study stays, to be resumed
+    def second_fails(spec):
+        calls.append(spec.task_id)
+        if len(calls) == 2:
+            raise MetricsError("late failure")
+        return real(spec)
+
+    monkeypatch.setattr(deg, "degradation_task", second_fails)
+    calls.clear()
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE], capsys)
+    assert code == 1 and "1/2 tasks are saved; rerun to resume" in error_line(err)
+    assert (out / "study.json").exists() and len(list((out / "tasks").glob("*.npz"))) == 1
+    monkeypatch.setattr(deg, "degradation_task", real)
+    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE], capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["timing"]["reused"] == 1
+
+
+# --------------------------------------------------------------------- compare-policies
+@pytest.mark.parametrize("extra, message", [
+    (["--noise-levels", "5"], "--pose-noise-level must be one of [0, 1, 2]; got 5"),
+    (["--alpha-sweep", "-1"], "--alpha must be a finite number >= 0; got -1.0"),
+    (["--discovered", "2"], "--discovered must be a ratio in (0, 1]; got 2.0"),
+    (["--cuboid", "0.05"], "--cuboid 0.05 m must be an integer multiple (>= 2) of --res 0.1 m"),
+    (["--sensor", "nope"], "unknown sensor 'nope'"),
+    (["--step-cost", "0"], "--step-cost must be a positive number"),
+])
+def test_compare_policies_bad_parameter_writes_nothing(world_dir, tmp_path, capsys, extra, message):
+    out = tmp_path / "study"
+    code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, *extra, "-o", str(out)], capsys)
+    line = error_line(err)
+    # checked before the study folder was made, not by a task (whose failure would be cleaned up too)
+    assert code == 1 and message in line and "failed:" not in line, line
+    assert not out.exists()
+
+
+def test_compare_policies_truncated_world_then_corrected_rerun(world_dir, tmp_path, capsys):
+    bad = tmp_path / "rects"
+    bad.mkdir()
+    for name in ("world.json", "placements.csv"):
+        (bad / name).write_bytes((world_dir / name).read_bytes())
+    (bad / "world.ply").write_bytes((world_dir / "world.ply").read_bytes()[:600])
+    out = tmp_path / "study"
+    code, err = run(["compare-policies", "--world", str(bad), *POLICIES, "-o", str(out)], capsys)
+    line = error_line(err)
+    assert code == 1 and "world.ply" in line and "truncated" in line and "failed:" not in line, line
+    assert not out.exists()
+    code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, "--noise-levels", "5", "-o", str(out)], capsys)
+    assert code == 1 and not out.exists()
+    code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, "-o", str(out)], capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["computed"] == 1
