@@ -83,7 +83,7 @@ def _pad_to_box(grid, bbox):
 def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1):
     """The CuboidSet for (MAP, REF) as eval-metrics and extract-cuboids understand them."""
     from mapqual.core.cuboids import CuboidSet, attach_map, extract_cuboids, extract_reference_cuboids
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.errors import ConfigError, GridError
 
     grid = load_map(map_path) if map_path else None
     box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
@@ -94,7 +94,14 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
         return ref
     if grid is None:
         return extract_reference_cuboids(ref, cuboid, z_offset, crop)
-    cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
+    try:
+        cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
+    except GridError as err:  # name the files and their extents (non-overlap, resolution)
+        def span(g):
+            return " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(g.bbox_min, g.bbox_max))
+
+        raise GridError(f"--map {map_path} (x y z {span(grid)} m) vs --reference {ref_path} (x y z {span(ref)} m): "
+                        f"{err}") from None
     cs.metadata["inputs"] = {"map": str(Path(map_path).resolve()), "reference": str(Path(ref_path).resolve())}
     if cs.rec is None:  # pragma: no cover
         raise ConfigError("no reconstruction")
