@@ -122,6 +122,15 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
     grid = _load_map(map_path)
     stats = load_stats_npz(stats_path)
+    s_lo = stats.origin_cell * stats.cuboid + np.array([0.0, 0.0, stats.z_offset])
+    s_hi = s_lo + np.array(stats.shape) * stats.cuboid
+    if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
+        from mapqual.core.errors import GridError
+
+        span = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(grid.bbox_min, grid.bbox_max))
+        sspan = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(s_lo, s_hi))
+        raise GridError(f"--stats {stats_path} (x y z {sspan} m) does not overlap --map {map_path} (x y z {span} m); "
+                        "statistics of another run or frame?")
     cfg = PlannerConfig(policy=policy, search_range=search_range, step_cost=step_cost, robot_radius=robot_radius,
                         height_band=tuple(height_band), bbox=tuple(bbox) if bbox else None, model_group=model_group,
                         sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z))

@@ -218,6 +218,14 @@ def _sets_from_map(map_path: Path, cols: dict, cuboid: float, z_offset: float):
     n = cuboid / grid.res
     if abs(n - round(n)) > 1e-6 or round(n) < 1:
         raise GridError(f"{map_path}: voxel size {grid.res} m does not divide the stats cell {cuboid} m")
+    ix, iy, iz = (np.asarray(cols[k]).astype(np.int64) for k in ("ix", "iy", "iz"))
+    c_lo = np.array([ix.min(), iy.min(), iz.min()]) * cuboid + np.array([0.0, 0.0, z_offset])
+    c_hi = (np.array([ix.max(), iy.max(), iz.max()]) + 1) * cuboid + np.array([0.0, 0.0, z_offset])
+    if np.any(grid.bbox_max <= c_lo) or np.any(grid.bbox_min >= c_hi):
+        span = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(grid.bbox_min, grid.bbox_max))
+        cspan = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(c_lo, c_hi))
+        raise GridError(f"{map_path}: the map (x y z {span} m) does not overlap the observed stats cells "
+                        f"(x y z {cspan} m); a map of another run or frame?")
     occ = np.argwhere(grid.occupied(0.5))
     centres = grid.centers(occ)
     centres[:, 2] -= z_offset

@@ -142,6 +142,15 @@ def test_plan_nbv_bad_files_are_one_line(run_dir, tmp_path, capsys):
     code, err = _run(["plan-nbv", "--map", str(run_dir / "map.npz"), "--stats", str(run_dir / "stats.npz"),
                       "--pose", "50", "0", "0", "-o", str(tmp_path / "p")], capsys)
     assert code == 1 and "outside the ground grid" in _error_line(err)
+    # statistics of another frame (moved 500 m): refused, not planned on
+    from mapqual.formats.stats_file import load_stats_npz, save_stats_npz
+
+    st = load_stats_npz(run_dir / "stats.npz")
+    st.origin_cell = st.origin_cell + np.array([500, 0, 0])
+    save_stats_npz(st, tmp_path / "far_stats.npz")
+    code, err = _run(["plan-nbv", "--map", str(run_dir / "map.npz"), "--stats", str(tmp_path / "far_stats.npz"),
+                      "--pose", "0", "0", "0", "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "does not overlap --map" in _error_line(err) and not (tmp_path / "p").exists()
 
 
 def test_explore_bad_start_is_one_line(world_dir, tmp_path, capsys):

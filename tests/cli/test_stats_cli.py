@@ -200,6 +200,10 @@ def test_train_and_predict(tmp_path, rng, capsys):
     is_occ = (p2["ix"] == 1) & (p2["iy"] == 0) & (p2["iz"] == 0)
     assert p2["map_set"][is_occ].tolist() == ["occ"] and set(p2["map_set"][~is_occ].tolist()) == {"empty"}
     np.testing.assert_array_equal(p2["predicted_quality"], np.where(is_occ, p2["predicted_ahd"], p2["predicted_l1"]))
+    save_grid_npz(VoxelGrid(vals, 0.1, coord_to_key(np.array([500.0, 0, 0]), 0.1), "probability"), tmp_path / "far.npz")
+    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(tmp_path / "p3"),
+                          "--group", "RECT", "--map", str(tmp_path / "far.npz"), "--no-plots"], capsys)
+    assert code == 1 and "far.npz: the map" in err and "does not overlap" in err and not (tmp_path / "p3").exists()
 
 
 def test_experiment_errors(tmp_path, rng, capsys):
