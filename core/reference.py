@@ -250,6 +250,9 @@ def reference_from_clouds(
     cells, counts = np.unique(lin, return_counts=True)
     occ = np.zeros(int(np.prod(shape)), dtype=np.uint8)
     occ[cells[counts >= min_points]] = 1
+    if min_points > 1 and not occ.any():
+        raise ReferenceError_(f"{source}: no voxel holds --min-points {min_points} points (the fullest holds "
+                              f"{int(counts.max())}); nothing written")
     occ = occ.reshape(tuple(int(s) for s in shape))
     info = {
         "source": source,

@@ -188,12 +188,18 @@ def convert(input_path, output, bbox):
             box = octomap_io.metric_box_keys(bbox, res) if bbox else (None, None)
             grid = src.to_grid(*box, name=str(input_path))
         grid.metadata = {**grid.metadata, "provenance": prov}
-        save_grid_npz(grid, output)
         counts = grid.counts()
+        if bbox and counts["known"] == 0:
+            raise ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox)}: holds no known voxel of {input_path}; "
+                              "nothing written")
+        save_grid_npz(grid, output)
     else:
         if s_in != ".npz" and bbox:
             box = octomap_io.metric_box_keys(bbox, res)
             src = octomap_io.OctreeLeaves.from_grid(src.to_grid(*box, name=str(input_path)))
+        if bbox and (len(src.keys) == 0 if isinstance(src, octomap_io.OctreeLeaves) else src.counts()["known"] == 0):
+            raise ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox)}: holds no known voxel of {input_path}; "
+                              "nothing written")
         writer = octomap_io.write_ot if s_out == ".ot" else octomap_io.write_bt
         writer(output, src, res=res, provenance=prov)
         counts = octomap_io.describe_octree(output)

@@ -226,5 +226,7 @@ def test_convert_round_trips(tmp_path, rng, capsys):
     assert run(["convert", src, crop, "--bbox", -1, -1, 0, 1, 1, 1], capsys)[0] == 0
     gc = load_grid_npz(crop)
     assert np.all(gc.bbox_min >= -1.0 - 1e-9) and np.all(gc.bbox_max <= 1.1 + 1e-9)
+    code, _, err = run(["convert", src, tmp_path / "far.npz", "--bbox", 500, 500, 0, 501, 501, 1], capsys)
+    assert code == 1 and "holds no known voxel" in err and not (tmp_path / "far.npz").exists()
     code, _, err = run(["convert", src, tmp_path / "x.ply"], capsys)
     assert code == 1 and "unknown map format" in err

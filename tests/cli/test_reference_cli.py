@@ -217,4 +217,10 @@ def test_build_reference_bad_input(tmp_path, capsys):
     assert code == 1 and "empty.xyz" in error_line(err)
     code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(tmp_path / "r.png")], capsys)
     assert code == 1 and "unknown grid suffix" in error_line(err)
+    (tmp_path / "few.xyz").write_text("0.01 0.01 0.01\n0.02 0.02 0.02\n1.5 1.5 1.5\n")
+    code, _, err = run(["build-reference", str(tmp_path / "few.xyz"), "-o", str(out), "--min-points", "5"], capsys)
+    assert code == 1 and "no voxel holds --min-points 5 points (the fullest holds 2)" in error_line(err)
+    code, _, err = run(["build-reference", str(tmp_path / "box.stl"), "-o", str(out), "--preview", str(tmp_path / "p.txt")],
+                       capsys)
+    assert code == 1 and "unsupported picture suffix" in error_line(err)
     assert not out.exists()

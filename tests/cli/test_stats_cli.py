@@ -64,6 +64,9 @@ def test_stats_command_errors(tmp_path, capsys):
     bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
     code, err = run_main(["stats", str(bad), "-o", str(tmp_path / "s.npz")], capsys)
     assert code == 1 and "bad.mcap" in err and not (tmp_path / "s.npz").exists()
+    code, err = run_main(["stats", str(log), "-o", str(tmp_path / "s.npz"), "--extent", "100", "100", "100", "101", "101",
+                          "101"], capsys)
+    assert code == 1 and "no cell inside --extent" in err and not (tmp_path / "s.npz").exists()
 
 
 # -- experiments: synthetic stats grids and metrics tables -----------------------------------
