@@ -81,7 +81,29 @@ def estimate_rigid_transform(src, dst) -> tuple[np.ndarray, np.ndarray, float]:
     return T, residuals, rms
 
 
+_UNIT_HINTS = ((1000.0, "mm vs m"), (100.0, "cm vs m"), (3.28084, "ft vs m"), (0.3048, "m vs ft"), (0.01, "m vs cm"),
+               (0.001, "m vs mm"))
+
+
+def _check_units(src: np.ndarray, dst: np.ndarray) -> None:
+    """A rigid transform keeps distances: refuse point sets whose spreads (RMS distance to
+    the centroid) differ by more than 25 % — different units, not a rigid motion."""
+    s = float(np.sqrt(np.mean(np.sum((src - src.mean(0)) ** 2, axis=1))))
+    d = float(np.sqrt(np.mean(np.sum((dst - dst.mean(0)) ** 2, axis=1))))
+    if s <= 0 or d <= 0:
+        return  # degenerate sets are refused by the spread check
+    ratio = d / s
+    if 0.8 <= ratio <= 1.25:
+        return
+    hint = min(_UNIT_HINTS, key=lambda h: abs(np.log(ratio / h[0])))
+    guess = f"; {hint[1]}?" if abs(np.log(ratio / hint[0])) < np.log(1.05) else ""
+    raise ReferenceError_(f"the destination points spread {ratio:.4g}x as far as the source points; a rigid transform "
+                          f"keeps distances: different units{guess} (convert one side first)")
+
+
 def align_control_points(names, src, dst) -> Alignment:
-    """`estimate_rigid_transform` with the pairs' names kept for reporting."""
-    T, res, rms = estimate_rigid_transform(src, dst)
+    """`estimate_rigid_transform` with the pairs' names kept for reporting; point sets in
+    different units (spreads differing by > 25 %) are refused."""
+    T, res, rms = estimate_rigid_transform(src, dst)  # checks shapes, finiteness, spread first
+    _check_units(np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64))
     return Alignment(T, res, rms, [str(n) for n in names])

@@ -197,6 +197,17 @@ def test_align_bad_control_points(tmp_path, capsys, rows, message):
     assert not (tmp_path / "T.txt").exists()
 
 
+def test_align_refuses_points_in_different_units(tmp_path, capsys, rng):
+    """Destination in millimetres, source in metres: no rigid transform explains them."""
+    src = rng.uniform(-5, 5, (6, 3))
+    write_control_points(tmp_path / "cp.csv", [f"P{i}" for i in range(6)], src, (src + [10.0, 0, 0]) * 1000.0)
+    code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.txt")], capsys)
+    assert code == 1 and "spread 1000x" in error_line(err) and "mm vs m?" in err and not (tmp_path / "T.txt").exists()
+    write_control_points(tmp_path / "ok.csv", [f"P{i}" for i in range(6)], src,
+                         src + rng.normal(0, 0.01, src.shape))  # survey noise: accepted
+    assert run(["align", str(tmp_path / "ok.csv"), "-o", str(tmp_path / "T.txt")], capsys)[0] == 0
+
+
 def test_align_bad_csv_header(tmp_path, capsys):
     (tmp_path / "cp.csv").write_text("name,x,y,z\nP1,1,2,3\n")
     code, _, err = run(["align", str(tmp_path / "cp.csv"), "-o", str(tmp_path / "T.txt")], capsys)
