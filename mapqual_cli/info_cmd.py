@@ -88,6 +88,22 @@ def describe_path(path) -> dict:
     if suffix == ".npz":
         from mapqual.formats.grid_npz import load_grid_npz
 
+        fmt = _npz_format(p)
+        if fmt == "mapqual-stats":
+            from mapqual.formats.stats_file import load_stats_npz
+
+            g = load_stats_npz(p)
+            n_obs = g.statistic("n_obs")
+            return {"path": str(p), "kind": "stats grid", "cuboid": g.cuboid, "shape": list(g.shape),
+                    "origin_cell": g.origin_cell.tolist(), "z_offset": g.z_offset, "scans": g.scans,
+                    "cells_observed": int((n_obs > 0).sum()), "metadata": g.metadata}
+        if fmt == "mapqual-cuboids":
+            from mapqual.core.cuboids import load_cuboids
+
+            cs = load_cuboids(p)
+            return {"path": str(p), "kind": "cuboids", "cuboids": len(cs), "n": int(cs.gt.shape[1]), "res": cs.res,
+                    "cuboid": cs.cuboid, "with_reconstruction": cs.rec is not None, "u_occ": int(cs.occ.sum()),
+                    "observed": int(cs.observed.sum()), "metadata": cs.metadata}
         grid = load_grid_npz(p)
         desc = grid.describe()
         desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
@@ -247,3 +263,18 @@ def info(path: str, as_json: bool) -> None:
     from rich.console import Console
 
     render(desc, Console(file=sys.stdout, width=120))
+
+
+def _npz_format(p):
+    """The ``format`` named in an .npz's ``meta`` (None when absent or unreadable: the grid
+    loader then reports the problem)."""
+    import json
+
+    import numpy as np
+
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+    except Exception:  # noqa: BLE001 - any damage is reported by the loader that follows
+        return None
+    return meta.get("format") if isinstance(meta, dict) else None

@@ -102,6 +102,20 @@ def test_info_scanlog_and_grid(tmp_path):
     d = info_json(g)
     assert d["kind"] == "grid" and d["grid_kind"] == "probability" and d["shape"] == [4, 3, 2] and d["known"] == 2 and d["occupied"] == 1
     assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
+    # mapqual's other .npz files: a stats grid and a cuboids file
+    from mapqual.core.cuboids import extract_cuboids, save_cuboids
+    from mapqual.core.stats_grid import StatsGrid
+    from mapqual.formats.stats_file import save_stats_npz
+
+    st = StatsGrid.empty(1.0, [-2, -2, 0], (4, 4, 2), sectors=8)
+    st.acc[1, 1, 0, 0] = 3  # n_obs of one cell
+    d = info_json(save_stats_npz(st, tmp_path / "stats.npz"))
+    assert d["kind"] == "stats grid" and d["shape"] == [4, 4, 2] and d["cells_observed"] == 1 and d["cuboid"] == 1.0
+    ref = VoxelGrid(np.zeros((10, 10, 10), np.float32), 0.1, [32768] * 3, "binary")
+    ref.values[2:4, 2:4, 2:4] = 1
+    cs = extract_cuboids(VoxelGrid(np.full((10, 10, 10), 0.3, np.float32), 0.1, [32768] * 3, "probability"), ref, 0.5)
+    d = info_json(save_cuboids(cs, tmp_path / "c.npz"))
+    assert d["kind"] == "cuboids" and d["cuboids"] == 8 and d["n"] == 5 and d["u_occ"] == 1 and d["with_reconstruction"]
 
 
 def test_info_dispatches_to_other_readers(tmp_path, monkeypatch):
