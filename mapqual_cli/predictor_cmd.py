@@ -80,11 +80,16 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
               "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
     groups = None if group_by == "none" else group_by
     n_models = (len(set(data[groups].tolist())) if groups else 1) * 2
-    with ui.progress_bar("training predictors", n_models) as advance:
+    import warnings
+
+    with ui.progress_bar("training predictors", n_models) as advance, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
         models, reports = train_quality_models(data, features=features, test_size=test_size, seed=seed, group_by=groups,
                                                n_repeats=repeats, progress=advance, split=split, block_size=block_size,
                                                grid_search=grid_search,
                                                n_jobs=jobs, **hyper)
+    for text in dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)):
+        ui.warn(text)  # one yellow line each (e.g. a set with too few cuboids), not Python's warning format
     prov = provenance(parameters=params, experiments=info)
     with atomic_dir(output) as tmp:
         save_predictor(models, tmp / "model.skops", prov)
