@@ -265,7 +265,7 @@ class GraphSource:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.core.transforms import quat_to_matrix
-        from mapqual.formats.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.scan_filters import DROP_BAD_POSE, DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
 
         opts = self.options
         self.summary = IngestSummary()
@@ -283,6 +283,9 @@ class GraphSource:
             T = np.eye(4)
             T[:3, :3] = quat_to_matrix(scan.orientation)
             T[:3, 3] = scan.origin
+            if not np.isfinite(T).all():  # a NaN/inf node pose: its points would all turn non-finite
+                pipe.drop(DROP_BAD_POSE, n)
+                continue
             if not pipe.accept_pose(stamp, T, n):
                 continue
             ok = np.isfinite(scan.points).all(axis=1)

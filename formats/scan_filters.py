@@ -35,6 +35,7 @@ DROP_TURNING = "turning filter"
 DROP_MOTION = "motion filter"
 DROP_EMPTY = "empty"
 DROP_NO_TRANSFORM = "no transform"
+DROP_BAD_POSE = "pose not finite"
 POINTS_NO_RETURN = "no return"
 NOTE_WINDOW = "outside --start/--end"
 

@@ -58,6 +58,13 @@ class IngestSummary:
         if n:
             self.points_dropped[reason] = self.points_dropped.get(reason, 0) + int(n)
 
+    def why_none(self) -> str:
+        """`` (of N read; dropped: reason: n, ...)`` for a "no scan kept" message; '' if none were read."""
+        if not self.scans_read:
+            return ""
+        reasons = "; ".join(f"{k}: {v}" for k, v in self.dropped.items())
+        return f" (of {self.scans_read} read" + (f"; dropped: {reasons}" if reasons else "") + ")"
+
     def as_dict(self) -> dict:
         return {
             "scans_read": self.scans_read,

@@ -105,7 +105,7 @@ def write_source_to_scanlog(src, output, options, progress=None):
                 progress(src.summary.scans_read - last)
                 last = src.summary.scans_read
         if src.summary.scans_kept == 0:
-            raise IngestError(f"{src.path}: no scan kept; nothing written")
+            raise IngestError(f"{src.path}: no scan kept{src.summary.why_none()}; nothing written")
         if progress is not None:  # the rest: scans outside --start/--end complete the bar
             progress(max(src.summary.scans_read, len(src)) - last)
         return writer.close(src.summary, source=str(src.path), notes=getattr(src, "notes", {}))

@@ -81,7 +81,8 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     elapsed = time.perf_counter() - t0
     st = mapper.stats
     if st.scans == 0:
-        raise MappingError(f"{source}: no scan to map (empty source or every scan filtered out); nothing written")
+        raise MappingError(f"{source}: no scan to map (empty source or every scan filtered out{src.summary.why_none()}); "
+                           "nothing written")
     if st.points_inserted == 0:
         raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
     if st.points_outside_keys:

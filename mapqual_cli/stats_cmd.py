@@ -64,7 +64,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
         vs.update(scan)
     elapsed = time.perf_counter() - t0
     if vs.grid.scans == 0:
-        raise StatsError(f"{source}: no scan kept; nothing written")
+        raise StatsError(f"{source}: no scan kept{src.summary.why_none()}; nothing written")
     if 0 in vs.grid.shape or not (vs.grid.statistic("n_obs") > 0).any():
         where = f" inside --extent {' '.join(f'{v:g}' for v in extent)}" if extent else ""
         raise StatsError(f"{source}: no cell{where} was observed ({vs.grid.scans} scans); nothing written")

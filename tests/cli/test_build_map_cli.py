@@ -160,6 +160,9 @@ def test_graph_source(tmp_path, rng, capsys):
     assert run(["build-map", g, "-o", b, "--max-range", 5, "--engine", "octomap"], capsys)[0] == 0
     la, lb = octomap_io.read_octree_leaves(a), octomap_io.read_octree_leaves(b)
     assert len(la) > 1000 and np.array_equal(la.keys, lb.keys) and np.array_equal(la.values, lb.values)
+    (tmp_path / "nan.log").write_text("NODE 0 0 nan 0 0 0\n1 1 1\n2 2 2\n")  # the only node's pose is NaN
+    code, _, err = run(["build-map", tmp_path / "nan.log", "-o", tmp_path / "n.npz"], capsys)
+    assert code == 1 and "(of 1 read; dropped: pose not finite: 1)" in err and not (tmp_path / "n.npz").exists()
 
 
 @pytest.mark.parametrize(
