@@ -298,7 +298,8 @@ def costmap_bfs(ground: GroundGrid, start_ij, step_cost: float = 1.0) -> Costmap
     si, sj = int(start_ij[0]), int(start_ij[1])
     if not ground.inside((si, sj)):
         x0, x1, y0, y1 = ground.extent()
-        raise PlanningError(f"the robot's cell {(si, sj)} is outside the ground grid (x {x0:g}..{x1:g}, y {y0:g}..{y1:g} m)")
+        raise PlanningError(f"the robot's position (ground-grid cell index {(si, sj)}) is outside the ground grid, which "
+                            f"spans x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m")
     state = ground.state.copy()
     state[si, sj] = FREE
     cost = np.full(state.shape, np.nan)

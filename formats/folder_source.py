@@ -113,6 +113,9 @@ class FolderSource:
             raise FormatError(f"{self.path}: not a folder")
         self.files = list_clouds(self.path)
         if not self.files:
+            if any(self.path.glob("*.db3")) or any(self.path.glob("*.mcap")):
+                raise FormatError(f"{self.path}: looks like a ROS 2 bag folder but has no metadata.yaml (restore it, or "
+                                  "`ros2 bag reindex` the folder)")
             raise FormatError(f"{self.path}: folder holds no cloud file ({', '.join(CLOUD_FILE_SUFFIXES)})")
         self.trajectory_spec = find_trajectory(self.path, self.options.pose)
         self.trajectory = read_trajectory(self.trajectory_spec)

@@ -173,7 +173,10 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
     X = np.column_stack([np.asarray(out[f], dtype=np.float64) for f in bundle.features])
     sets = [s for s in ("occ", "empty") if s in bundle.groups.get(group or next(iter(bundle.groups)), {})]
     for s in sets:
-        out[_PREDICTED[s]] = bundle.predictor(group, s).predict(X)
+        try:
+            out[_PREDICTED[s]] = bundle.predictor(group, s).predict(X)
+        except PredictorError as err:  # e.g. non-finite features: name the stats file
+            raise PredictorError(f"{stats_path}: {err}") from None
     if map_path is not None:
         out["map_set"] = _sets_from_map(map_path, out, cuboid, z_offset)
         out["predicted_quality"] = np.where(out["map_set"] == "occ", out.get("predicted_ahd", np.nan),

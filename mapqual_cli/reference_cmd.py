@@ -80,7 +80,7 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     point-cloud files (TLS / total-station stations: LAS/LAZ, E57, PTS, PTX, PCD, PLY, XYZ).
     Voxels follow OctoMap's keys, so the grid lines up with `mapqual build-map` maps.
     """
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.errors import ConfigError, ReferenceError_
     from mapqual.core.reference import reference_from_path
     from mapqual.formats.transform_file import read_transform
     from mapqual_cli import ui
@@ -101,10 +101,16 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
             state["advance"](done - state["done"])
             state["done"] = done
 
-        grid = reference_from_path(
-            list(sources), res, method=method, transforms=Ts, frame_transform=F_T, min_points=min_points,
-            crop=crop, outlier_removal=outlier_removal, pad=pad, frame_id=frame_id, progress=progress,
-        )
+        try:
+            grid = reference_from_path(
+                list(sources), res, method=method, transforms=Ts, frame_transform=F_T, min_points=min_points,
+                crop=crop, outlier_removal=outlier_removal, pad=pad, frame_id=frame_id, progress=progress,
+            )
+        except ReferenceError_ as err:  # name the source(s) when the message does not
+            names = ", ".join(str(s) for s in sources)
+            if not any(str(s) in str(err) for s in sources):
+                raise ReferenceError_(f"{names}: {err}") from err
+            raise
     elapsed = time.perf_counter() - t0
     grid.metadata["provenance"]["parameters"].update(
         sources=[str(s) for s in sources], transforms=[str(p) for p in transforms],

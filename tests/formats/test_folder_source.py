@@ -122,6 +122,13 @@ def test_count_mismatch_and_missing_trajectory(tmp_path, rng):
 def test_empty_folder_and_nan_points(tmp_path, rng):
     with pytest.raises(FormatError, match="holds no cloud file"):
         open_scan_source(tmp_path)
+    bagdir = tmp_path / "run2"
+    bagdir.mkdir()
+    (bagdir / "run2_0.db3").write_bytes(b"SQLite format 3\x00")  # a ROS 2 bag folder that lost its metadata.yaml
+    with pytest.raises(FormatError, match="looks like a ROS 2 bag folder but has no metadata.yaml"):
+        open_scan_source(bagdir)
+    (bagdir / "run2_0.db3").unlink()
+    bagdir.rmdir()
     rec = rng.normal(size=(10, 4)).astype(np.float32)
     rec[[2, 5], 1] = np.nan
     rec.tofile(tmp_path / "0.bin")
