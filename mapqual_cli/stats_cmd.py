@@ -55,6 +55,10 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
 
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: the stats grid is an .npz file; name it *.npz")
+    for side in (output, output.with_suffix(".csv"), output.with_suffix(".parquet"),
+                 *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS)):
+        if side.is_dir():  # checked up front: the files are written one after another
+            raise ConfigError(f"-o {output}: {side} is a folder where stats writes a file; choose another -o")
     options = options_from_kwargs(kwargs)
     vs = ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
                         z_offset=z_offset, z_range=z_range or None, frame_id=options.fixed_frame)

@@ -60,6 +60,10 @@ def test_stats_command_errors(tmp_path, capsys):
     assert code == 1 and "*.npz" in err
     code, err = run_main(["stats", str(log), "-o", str(tmp_path / "s.npz"), "--sectors", "100"], capsys)
     assert code == 1 and "--sectors" in err and not (tmp_path / "s.npz").exists()
+    (tmp_path / "k.npz").write_bytes(b"KEEP")
+    (tmp_path / "k.csv").mkdir()  # where the side table goes: refused before anything is replaced
+    code, err = run_main(["stats", str(log), "-o", str(tmp_path / "k.npz")], capsys)
+    assert code == 1 and "k.csv is a folder" in err and (tmp_path / "k.npz").read_bytes() == b"KEEP"
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
     code, err = run_main(["stats", str(bad), "-o", str(tmp_path / "s.npz")], capsys)
