@@ -240,6 +240,8 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     copy = _world_copy_path(out)
     if copy.exists() and (not copy.is_dir() or (any(copy.iterdir()) and not (copy / "world.json").exists())):
         raise SimulationError(f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)")
+    if Path(str(out) + ".json").is_dir():  # checked up front: bag, world copy and sidecar are written in turn
+        raise SimulationError(f"-o {out}: {out}.json is a folder where simulate writes the bag's sidecar; choose a new -o")
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)
