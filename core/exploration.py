@@ -142,6 +142,9 @@ def exploration_box(world, bbox=None) -> np.ndarray:
         b = np.r_[b[:2], 0.0, b[2:], float(world.wall_height)]
     if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
         raise ConfigError(f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}")
+    h = float(world.half)
+    if b[3] <= -h or b[0] >= h or b[4] <= -h or b[1] >= h:
+        raise ConfigError(f"--bbox {b.tolist()} does not overlap the world (x and y from {-h:g} to {h:g} m)")
     return b
 
 
