@@ -236,7 +236,8 @@ def _grid_facts(s: Section) -> None:
         known = np.isfinite(values)
         occ = known & (values > 0.5) if meta.get("kind") != "logodds" else known & (values > 0.0)
         s.facts += [("grid (voxels)", " × ".join(map(str, values.shape))),
-                    ("known voxels", f"{int(known.sum()):,} ({100.0 * known.mean():.1f} %)"),
+                    ("known voxels", f"{int(known.sum()):,} ({100.0 * known.mean():.1f} %)" if known.size
+                     else "0 (empty grid)"),
                     ("occupied voxels", f"{int(occ.sum()):,}"), ("free voxels", f"{int((known & ~occ).sum()):,}")]
         if key is not None and res > 0:
             lo = (np.asarray(key, dtype=np.int64) - 32768) * res
