@@ -94,6 +94,11 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
         return ref
     if grid is None:
         return extract_reference_cuboids(ref, cuboid, z_offset, crop)
+    if getattr(ref, "frame_id", None) and grid.frame_id != ref.frame_id:
+        from mapqual_cli import ui
+
+        ui.warn(f"--map {map_path} is in frame {grid.frame_id!r}, --reference {ref_path} in {ref.frame_id!r}; "
+                "compared as if they were the same frame")
     try:
         cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
     except GridError as err:  # name the files and their extents (non-overlap, resolution)

@@ -256,3 +256,16 @@ def test_show_cuboid_with_a_damaged_summary_names_it(grids, capsys):
     (out / "summary.json").write_text('{"parameters": {"cuboid": "big"}}')
     line = error_line(capsys, ["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2", "-o", str(tmp / "s.png")])
     assert "summary.json" in line and "numeric cuboid" in line
+
+
+def test_frames_that_differ_are_named_in_a_warning(grids, capsys):
+    tmp, _, mp = grids
+    save_grid_npz(VoxelGrid(mp, RES, np.array([KEY_OFFSET + 5, KEY_OFFSET, KEY_OFFSET]), kind="probability",
+                            frame_id="odom"), tmp / "odom.npz")
+    main_args = ["-q", "eval-metrics", "--map", str(tmp / "odom.npz"), "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5",
+                 "--metrics", "cov", "--no-plots", "-o", str(tmp / "o")]
+    with pytest.raises(SystemExit) as e:
+        main(main_args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 0 and err == [f"mapqual: warning: --map {tmp / 'odom.npz'} is in frame 'odom', --reference "
+                                         f"{tmp / 'ref.npz'} in 'map'; compared as if they were the same frame"]
