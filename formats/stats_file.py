@@ -86,6 +86,12 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
         bad.append("sum_u")
     if len(shape) != 3 or bad:
         raise FormatError(f"{path}: inconsistent array shapes in {bad or ['n_obs']}")
+    seen = arrays["n_obs"] > 0
+    for k, v in arrays.items():  # observed cells carry finite statistics (r_min, r_sum, ... of real rays)
+        vals = v[seen]
+        if vals.dtype.kind == "f" and not np.isfinite(vals).all():
+            raise FormatError(f"{path}: {int((~np.isfinite(vals)).any(axis=tuple(range(1, vals.ndim))).sum())} observed "
+                              f"cell(s) with a non-finite '{k}' (damaged file?)")
     if origin_cell.shape != (3,) or origin_cell.dtype.kind not in "iu":
         raise FormatError(f"{path}: 'origin_cell' must be 3 integer cell indices; got an array of dtype "
                           f"{origin_cell.dtype} and shape {origin_cell.shape}")

@@ -70,6 +70,13 @@ def test_corrupt_files(tmp_path, rng):
     np.savez(tmp_path / "other.npz", values=np.zeros(3))
     with pytest.raises(FormatError, match="not a mapqual stats file"):
         load_stats_npz(tmp_path / "other.npz")
+    with np.load(p) as z:
+        d = {k: z[k] for k in z.files}
+    assert (d["n_obs"] > 0).any()
+    d["r_min"] = np.where(d["n_obs"] > 0, np.nan, d["r_min"])  # observed cells without a finite r_min
+    np.savez(tmp_path / "nan.npz", **d)
+    with pytest.raises(FormatError, match=r"nan.npz: \d+ observed cell\(s\) with a non-finite 'r_min'"):
+        load_stats_npz(tmp_path / "nan.npz")
 
 
 def test_cells_share_the_cuboid_index_convention(rng):
