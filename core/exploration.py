@@ -148,6 +148,18 @@ def exploration_box(world, bbox=None) -> np.ndarray:
     return b
 
 
+def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
+    """The planner's configuration of an exploration run (sensor: the lidar's vertical
+    field of view unless ``cfg.vfov``)."""
+    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
+    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
+                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
+                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
+    if cfg.alpha is not None:
+        pconf.alpha = float(cfg.alpha)
+    return pconf
+
+
 def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = None, model=None, progress=None) -> ExplorationResult:
     """Explore ``world`` (a `sim_world.World`) with ``config``; ``progress(stop, discovered)`` per stop."""
     from mapqual.core.reference import voxelize_mesh
@@ -174,12 +186,7 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
                            extent=tuple(np.r_[cells[:3] * C, cells[3:] * C]))
     key_lo = quality.voxel_lo - np.array([0, 0, GROUND_PAD_VOXELS])
     view = MapView(mapper, key_lo, np.array(quality.voxel_shape) + np.array([0, 0, GROUND_PAD_VOXELS]))
-    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
-    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
-                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
-                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
-    if cfg.alpha is not None:
-        pconf.alpha = float(cfg.alpha)
+    pconf = planner_config(cfg, model_l, box)
     planner = NBVPlanner(pconf, model)
     range_rng, pose_rng = sim_stream(cfg.seed, 1), sim_stream(cfg.seed, 2)
     start_rng, plan_rng = sim_stream(cfg.seed, 10), sim_stream(cfg.seed, 11)

@@ -130,13 +130,12 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     --cuboid as a multiple of --res, --q-metric, p̂, d_r), the planner (`NBVPlanner`:
     policy, --alpha, --search-range, --sensor-range, --mount-height, the quality model),
     the ground grid (--robot-radius, --height-band) and the costmap (--step-cost)."""
-    from mapqual.core.exploration import exploration_box
+    from mapqual.core.exploration import exploration_box, planner_config
     from mapqual.core.exploration_quality import MapQuality
     from mapqual.core.grid import KEY_OFFSET, VoxelGrid
     from mapqual.core.mapper import OccupancyMapper
     from mapqual.core.nbv_grids import costmap_bfs, ground_grid
-    from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig
-    from mapqual.core.nbv_visibility import SensorGeometry
+    from mapqual.core.nbv_planner import NBVPlanner
     from mapqual.core.sim_lidar import load_sensor
     from mapqual.core.sim_noise import pose_noise_sigmas
     from mapqual.core.viewpoint_stats import ViewpointStats
@@ -150,12 +149,7 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     one_cell = (0.0, 0.0, 0.0, C, C, C)
     stand_in = VoxelGrid(np.zeros((1, 1, 1), np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="binary")
     MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
-    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
-    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
-                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
-                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
-    if cfg.alpha is not None:
-        pconf.alpha = float(cfg.alpha)
+    pconf = planner_config(cfg, model_l, box)
     NBVPlanner(pconf, model)
     empty_map = VoxelGrid(np.full((1, 1, 1), np.nan, np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="logodds")
     ground = ground_grid(empty_map, one_cell, C, cfg.robot_radius, pconf.height_band, 0.0)

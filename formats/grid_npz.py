@@ -16,6 +16,7 @@ import numpy as np
 from mapqual.core.errors import ConfigError, FormatError, GridError
 from mapqual.core.grid import KEY_OFFSET, VoxelGrid
 from mapqual.formats.atomic import atomic_path
+from mapqual.formats.text_file import parse_npz_meta
 
 FORMAT_NAME = "mapqual-grid"
 FORMAT_VERSION = 1
@@ -80,17 +81,7 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
 
 
 def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
-    """The ``meta`` entry: a JSON object (string scalar)."""
-    if meta_text.dtype.kind not in "US" or meta_text.size != 1:
-        raise FormatError(f"{path}: grid metadata 'meta' must be a JSON string; got an array of dtype "
-                          f"{meta_text.dtype} and shape {meta_text.shape}")
-    try:
-        meta = json.loads(str(meta_text.reshape(())))
-    except ValueError as err:
-        raise FormatError(f"{path}: grid metadata 'meta' is not valid JSON ({err})") from err
-    if not isinstance(meta, dict):
-        raise FormatError(f"{path}: grid metadata 'meta' must be a JSON object; got a {type(meta).__name__}")
-    return meta
+    return parse_npz_meta(path, meta_text, "grid metadata")
 
 
 def _check_values(path: Path, values: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 from mapqual.core.errors import ConfigError, FormatError, GridError, StatsError
 from mapqual.core.stats_grid import StatsGrid
 from mapqual.formats.atomic import atomic_path
+from mapqual.formats.text_file import parse_npz_meta
 from mapqual.formats.study_table import (
     parquet_available,
     read_table_csv,
@@ -124,17 +125,7 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
 
 
 def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
-    """The ``meta`` entry: a JSON object (string scalar)."""
-    if meta_text.dtype.kind not in "US" or meta_text.size != 1:
-        raise FormatError(f"{path}: stats metadata 'meta' must be a JSON string; got an array of dtype "
-                          f"{meta_text.dtype} and shape {meta_text.shape}")
-    try:
-        meta = json.loads(str(meta_text.reshape(())))
-    except ValueError as err:
-        raise FormatError(f"{path}: stats metadata 'meta' is not valid JSON ({err})") from err
-    if not isinstance(meta, dict):
-        raise FormatError(f"{path}: stats metadata 'meta' must be a JSON object; got a {type(meta).__name__}")
-    return meta
+    return parse_npz_meta(path, meta_text, "stats metadata")
 
 
 def _int_field(path: Path, name: str, value, lo: int, hi: int | None) -> int:

@@ -39,3 +39,18 @@ def read_json_file(path: str | Path, what: str = "JSON file", error: type[Mapqua
     if not isinstance(data, dict):
         raise error(f"{path}: expected a JSON object in this {what}; got a {type(data).__name__}")
     return data
+
+
+def parse_npz_meta(path: str | Path, meta_text, what: str) -> dict:
+    """An .npz's ``meta`` entry (a JSON object in a string scalar) as a dict; FormatError
+    naming ``path`` and ``what`` (e.g. "grid metadata") otherwise."""
+    if meta_text.dtype.kind not in "US" or meta_text.size != 1:
+        raise FormatError(f"{path}: {what} 'meta' must be a JSON string; got an array of dtype "
+                          f"{meta_text.dtype} and shape {meta_text.shape}")
+    try:
+        meta = json.loads(str(meta_text.reshape(())))
+    except ValueError as err:
+        raise FormatError(f"{path}: {what} 'meta' is not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise FormatError(f"{path}: {what} 'meta' must be a JSON object; got a {type(meta).__name__}")
+    return meta
