@@ -104,13 +104,15 @@ def test_info_scanlog_and_grid(tmp_path):
     assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
     # mapqual's other .npz files: a stats grid and a cuboids file
     from mapqual.core.cuboids import extract_cuboids, save_cuboids
-    from mapqual.core.stats_grid import StatsGrid
+    from mapqual.core.viewpoint_stats import ViewpointStats
     from mapqual.formats.stats_file import save_stats_npz
 
-    st = StatsGrid.empty(1.0, [-2, -2, 0], (4, 4, 2), sectors=8)
-    st.acc[1, 1, 0, 0] = 3  # n_obs of one cell
+    vs = ViewpointStats(cuboid=1.0, sectors=8, max_range=10.0)
+    vs.update_points([0.5, 0.5, 0.5], np.array([[2.5, 0.5, 0.5]]))  # one ray along x through three cells
+    st = vs.result()
     d = info_json(save_stats_npz(st, tmp_path / "stats.npz"))
-    assert d["kind"] == "stats grid" and d["shape"] == [4, 4, 2] and d["cells_observed"] == 1 and d["cuboid"] == 1.0
+    assert d["kind"] == "stats grid" and d["cuboid"] == 1.0 and d["shape"] == list(st.shape)
+    assert d["cells_observed"] == int((st.statistic("n_obs") > 0).sum()) >= 2
     ref = VoxelGrid(np.zeros((10, 10, 10), np.float32), 0.1, [32768] * 3, "binary")
     ref.values[2:4, 2:4, 2:4] = 1
     cs = extract_cuboids(VoxelGrid(np.full((10, 10, 10), 0.3, np.float32), 0.1, [32768] * 3, "probability"), ref, 0.5)
