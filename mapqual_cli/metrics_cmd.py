@@ -6,7 +6,6 @@ show-cuboid draws one cuboid of a result (or of a cuboids file).
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
