@@ -10,6 +10,7 @@ import errno
 import importlib
 import logging
 import sys
+import warnings
 
 import click
 
@@ -85,6 +86,8 @@ def main(argv: list[str] | None = None) -> None:
 
     args = list(sys.argv[1:] if argv is None else argv)
     set_command(["mapqual", *args])
+    # numba probes TBB when open3d has loaded an older libtbb; it falls back to OpenMP by itself
+    warnings.filterwarnings("ignore", message=r"The TBB threading layer requires TBB version")
     verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)
     try:
         rv = cli.main(args=args, prog_name="mapqual", standalone_mode=False)
