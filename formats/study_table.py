@@ -86,14 +86,16 @@ def _fmt(x) -> str:
 
 
 def write_table_csv(table: dict, path: str | Path, meta: dict | None = None) -> Path:
-    """CSV with a ``# mapqual: {...}`` first line; NaN written as an empty field."""
+    """CSV with a ``# mapqual: {...}`` first line (``meta`` plus ``table_rows``, the row
+    count, so that a file cut at a line end is still detected); NaN written as an empty field."""
     cols = {k: _column(v) for k, v in table.items()}
     lengths = {len(v) for v in cols.values()}
     if len(lengths) > 1:
         raise FormatError(f"{path}: columns of different lengths {sorted(lengths)}")
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as fh:
-            fh.write("# mapqual: " + json.dumps(meta or {}, default=str) + "\n")
+            n_rows = next(iter(lengths)) if lengths else 0
+            fh.write("# mapqual: " + json.dumps({**(meta or {}), "table_rows": int(n_rows)}, default=str) + "\n")
             w = csv.writer(fh)
             w.writerow(list(cols))
             for row in zip(*[c.tolist() for c in cols.values()]):
@@ -140,6 +142,9 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
     for row, line in zip(rows[1:], line_of[1:]):
         if len(row) != len(head):
             raise FormatError(f"{path}: line {line} has {len(row)} fields, the header has {len(head)} (truncated file?)")
+    announced = meta.get("table_rows")
+    if isinstance(announced, int) and not isinstance(announced, bool) and announced != len(rows) - 1:
+        raise FormatError(f"{path}: {len(rows) - 1} rows, the header announces {announced} (truncated file?)")
     if tagged and last_char not in ("\n", "\r"):
         raise FormatError(f"{path}: line {line_of[-1]} does not end with a newline; mapqual tables always do "
                           "(truncated file?)")

@@ -268,3 +268,15 @@ def test_world_folder_with_a_json_list(tmp_path):
     (tmp_path / "world.json").write_bytes(PNG)
     with pytest.raises(MapqualError, match=r"world\.json: not a UTF-8 text file"):
         describe_folder(tmp_path)
+
+
+def test_csv_cut_at_a_line_end_is_caught_by_its_row_count(tmp_path):
+    """A table cut exactly after a row still has whole rows and a final newline; the row
+    count in the `# mapqual:` header tells it apart."""
+    path = write_table_csv({"a": np.arange(10.0), "b": np.arange(10)}, tmp_path / "t.csv", {"producer": "test"})
+    cols, meta = read_table_csv(path)
+    assert len(cols["a"]) == 10 and meta["table_rows"] == 10 and meta["producer"] == "test"
+    lines = path.read_text().splitlines(keepends=True)
+    (tmp_path / "cut.csv").write_text("".join(lines[:7]))  # header line, column names, 5 rows
+    with pytest.raises(FormatError, match=r"cut.csv: 5 rows, the header announces 10 \(truncated file\?\)"):
+        read_table_csv(tmp_path / "cut.csv")
