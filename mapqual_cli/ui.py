@@ -122,6 +122,21 @@ def check_picture_path(path, option: str) -> None:
     if p.suffix.lower() not in PICTURE_SUFFIXES:
         raise ConfigError(f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
                           f"{', '.join(PICTURE_SUFFIXES)}")
+    check_output_place(p, option)
+
+
+def check_output_place(path, option: str) -> None:
+    """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
+    and is writable, and ``path`` is not a folder: checked before a command's work, so a long
+    build does not end in "cannot write"."""
+    import os
+    from pathlib import Path
+
+    from mapqual.core.errors import ConfigError
+
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{option} {p}: is a folder; expected a file name")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:

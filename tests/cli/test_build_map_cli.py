@@ -116,6 +116,8 @@ def test_a_bad_preview_is_refused_before_the_map_is_written(tmp_path, scanlog, c
     code, _, err = run(["build-map", path, "-o", out, "--preview", tmp_path / "plain" / "p.png"], capsys)
     assert code == 1 and "cannot make its folder" in err and not out.exists()
     assert len(err.strip().splitlines()) == 1
+    code, _, err = run(["build-map", path, "-o", tmp_path / "plain" / "map.npz"], capsys)  # before mapping
+    assert code == 1 and "-o" in err and "cannot make its folder" in err and "mapping" not in err
 
 
 def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
