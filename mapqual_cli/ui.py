@@ -113,7 +113,6 @@ def check_picture_path(path, option: str) -> None:
     """ConfigError unless ``path`` names a picture format matplotlib writes and a folder that
     exists or can be made (made now). Commands call it before their work so a picture
     cannot fail after the main output is written."""
-    import os
     from pathlib import Path
 
     from mapqual.core.errors import ConfigError
