@@ -52,11 +52,11 @@ def voxels_per_cuboid(cuboid: float, res: float) -> int:
     return n
 
 
-def _z_offset_voxels(z_offset: float, res: float) -> int:
+def _z_offset_voxels(z_offset: float, res: float, option: str = "--z-offset") -> int:
     ratio = float(z_offset) / float(res)
     k = int(round(ratio))
     if not np.isfinite(ratio) or abs(ratio - k) > 1e-6 * max(1.0, abs(ratio)):
-        raise ConfigError(f"--z-offset {z_offset!r} m is not a multiple of the voxel size res={res!r} m")
+        raise ConfigError(f"{option} {z_offset!r} m is not a multiple of the voxel size res={res!r} m")
     return k
 
 

@@ -227,8 +227,8 @@ def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: floa
     """``U_occ`` cuboids of a reference grid (``.npz`` from build-reference, tiled with
     ``cuboid``/``z_offset``) or of a cuboids file (``.npz`` from extract-cuboids; its own
     tiling is kept and only its reference side is used)."""
-    from mapqual.core.cuboids import extract_reference_cuboids, is_cuboids_file, load_cuboids
-    from mapqual.core.errors import FormatError
+    from mapqual.core.cuboids import _z_offset_voxels, extract_reference_cuboids, is_cuboids_file, load_cuboids
+    from mapqual.core.errors import ConfigError, FormatError
     from mapqual.formats.grid_npz import load_grid_npz
 
     path = Path(path)
@@ -250,6 +250,10 @@ def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: floa
             raise StudyError(
                 f"{path}: a {grid.kind} grid (a map?); expected a reference grid (kind 'binary', from build-reference)"
             )
+        try:
+            _z_offset_voxels(z_offset, grid.res, "--ground-offset")  # the study's name for the tiling's z origin
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None
         cs = extract_reference_cuboids(grid, cuboid, z_offset, occupied_only=True)
         meta = dict(grid.metadata)
         kind = "grid"

@@ -92,10 +92,7 @@ def degrade_study(more_references, references, output, samples, iterations, max_
     if iterations is None and max_fraction is None:
         iterations = 200
 
-    try:
-        refs = [load_reference_cuboids(p, cuboid, ground_offset) for p in ui.track(refs_in, "reading references")]
-    except ConfigError as err:  # the cuboid tiling names its z origin --z-offset; here it is --ground-offset
-        raise ConfigError(str(err).replace("--z-offset", "--ground-offset")) from None
+    refs = [load_reference_cuboids(p, cuboid, ground_offset) for p in ui.track(refs_in, "reading references")]
     picked = sample_cuboids(refs, samples, seed)
     n = picked.cuboids.shape[1]
     n_iter = iterations_for(n**3, iterations, max_fraction)
