@@ -16,7 +16,7 @@ import numpy as np
 from mapqual.core.errors import ConfigError, FormatError, GridError
 from mapqual.core.grid import KEY_OFFSET, VoxelGrid
 from mapqual.formats.atomic import atomic_path
-from mapqual.formats.text_file import parse_npz_meta
+from mapqual.formats.text_file import npz_positive_length, parse_npz_meta
 
 FORMAT_NAME = "mapqual-grid"
 FORMAT_VERSION = 1
@@ -60,7 +60,7 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
         raise FormatError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as err:
         raise FormatError(f"{path}: corrupt or truncated grid file ({err})") from err
-    meta = _parse_meta(path, meta_text)
+    meta = parse_npz_meta(path, meta_text, "grid metadata")
     if meta.get("format") != FORMAT_NAME:
         raise FormatError(f"{path}: not a mapqual grid file (format={meta.get('format')!r})")
     kind = meta.pop("kind", "probability")
@@ -69,7 +69,7 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
         raise FormatError(f"{path}: grid kind must be a string; got {kind!r}")
     values = _check_values(path, values)
     origin_key = _check_origin_key(path, origin_key, values.shape)
-    res = _check_res(path, res)
+    res = npz_positive_length(path, res, "grid 'res'", "grid resolution")
     if kind in ("probability", "binary"):
         _check_unit_range(path, kind, values)
     for k in ("format", "format_version", "res", "origin_key"):
@@ -78,10 +78,6 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
         return VoxelGrid(values, res, origin_key, kind=kind, frame_id=str(frame), metadata=meta)
     except (GridError, ConfigError) as err:  # VoxelGrid's own validation (kind, res, shape)
         raise FormatError(f"{path}: {err}") from err
-
-
-def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
-    return parse_npz_meta(path, meta_text, "grid metadata")
 
 
 def _check_values(path: Path, values: np.ndarray) -> np.ndarray:
@@ -106,15 +102,6 @@ def _check_origin_key(path: Path, origin_key: np.ndarray, shape: tuple) -> np.nd
         raise FormatError(f"{path}: voxel keys outside OctoMap's key range: origin_key {key.tolist()} + shape "
                           f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the origin)")
     return key
-
-
-def _check_res(path: Path, res: np.ndarray) -> float:
-    if res.size != 1 or res.dtype.kind not in "iuf":
-        raise FormatError(f"{path}: grid 'res' must be one number (metres); got an array of dtype {res.dtype} and shape {res.shape}")
-    r = float(res.reshape(()))
-    if not np.isfinite(r) or r <= 0:
-        raise FormatError(f"{path}: grid resolution must be a positive finite length in metres; got {r!r}")
-    return r
 
 
 def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 from mapqual.core.errors import ConfigError, FormatError, GridError, StatsError
 from mapqual.core.stats_grid import StatsGrid
 from mapqual.formats.atomic import atomic_path
-from mapqual.formats.text_file import parse_npz_meta
+from mapqual.formats.text_file import npz_positive_length, parse_npz_meta
 from mapqual.formats.study_table import (
     parquet_available,
     read_table_csv,
@@ -74,7 +74,7 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
         raise FormatError(f"{path}: file not found") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, json.JSONDecodeError) as err:
         raise FormatError(f"{path}: corrupt or truncated stats file ({err})") from err
-    meta = _parse_meta(path, meta_text)
+    meta = parse_npz_meta(path, meta_text, "stats metadata")
     if meta.get("format") != FORMAT_NAME:
         raise FormatError(f"{path}: not a mapqual stats file (format={meta.get('format')!r})")
     not_numeric = [k for k, v in arrays.items() if v.dtype.kind not in "biuf"]
@@ -96,7 +96,7 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
     if origin_cell.shape != (3,) or origin_cell.dtype.kind not in "iu":
         raise FormatError(f"{path}: 'origin_cell' must be 3 integer cell indices; got an array of dtype "
                           f"{origin_cell.dtype} and shape {origin_cell.shape}")
-    cub = _positive(path, "cuboid", cuboid)
+    cub = npz_positive_length(path, cuboid, "'cuboid'")
     try:
         sectors = meta["sectors"]
         max_range = float(meta["max_range"])
@@ -124,10 +124,6 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
         raise FormatError(f"{path}: {err}") from err
 
 
-def _parse_meta(path: Path, meta_text: np.ndarray) -> dict:
-    return parse_npz_meta(path, meta_text, "stats metadata")
-
-
 def _int_field(path: Path, name: str, value, lo: int, hi: int | None) -> int:
     """An integer metadata field (also written as "5" or 5.0 by older producers) within [lo, hi]."""
     try:
@@ -142,16 +138,6 @@ def _int_field(path: Path, name: str, value, lo: int, hi: int | None) -> int:
         want = f"an integer in [{lo}, {hi}]" if hi is not None else f"an integer >= {lo}"
         raise FormatError(f"{path}: stats metadata {name!r} must be {want}; got {value!r}")
     return n
-
-
-def _positive(path: Path, name: str, value: np.ndarray) -> float:
-    if value.size != 1 or value.dtype.kind not in "iuf":
-        raise FormatError(f"{path}: {name!r} must be one number (metres); got an array of dtype {value.dtype} "
-                          f"and shape {value.shape}")
-    v = float(value.reshape(()))
-    if not np.isfinite(v) or v <= 0:
-        raise FormatError(f"{path}: {name!r} must be a positive finite length in metres; got {v!r}")
-    return v
 
 
 def write_stats_table(grid: StatsGrid, path: str | Path, provenance: dict | None = None,

@@ -1,5 +1,6 @@
-"""Reading small text and JSON files (lists of pairs, waypoints, summaries) with one clear
-error line naming the file when it is missing, a folder, binary or not valid JSON.
+"""Reading small text and JSON files (lists of pairs, waypoints, summaries) and the metadata
+fields of mapqual's .npz files, with one clear error line naming the file when it is
+missing, a folder, binary, not valid JSON or a field is malformed.
 
 ``error`` lets a caller raise its own `MapqualError` subclass (``SimulationError`` for a
 waypoint file, ``ConfigError`` for a ``--pairs`` list); the default is `FormatError`.
@@ -54,3 +55,15 @@ def parse_npz_meta(path: str | Path, meta_text, what: str) -> dict:
     if not isinstance(meta, dict):
         raise FormatError(f"{path}: {what} 'meta' must be a JSON object; got a {type(meta).__name__}")
     return meta
+
+
+def npz_positive_length(path: str | Path, value, field: str, quantity: str | None = None) -> float:
+    """An .npz field holding one positive finite length in metres (a grid's ``res``, a stats
+    grid's ``cuboid``); ``field`` names the entry, ``quantity`` (default ``field``) its value."""
+    if value.size != 1 or value.dtype.kind not in "iuf":
+        raise FormatError(f"{path}: {field} must be one number (metres); got an array of dtype {value.dtype} "
+                          f"and shape {value.shape}")
+    v = float(value.reshape(()))
+    if not v > 0 or v == float("inf"):
+        raise FormatError(f"{path}: {quantity or field} must be a positive finite length in metres; got {v!r}")
+    return v
