@@ -148,10 +148,11 @@ def load_sensor(spec: str | Path) -> LidarModel:
         raise SimulationError(f"unknown sensor {str(spec)!r}; expected one of {', '.join(PRESETS)} or an existing .yaml file")
     import yaml
 
+    from mapqual.formats.text_file import read_text_file
+
+    text = read_text_file(path, "sensor YAML", SimulationError)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise SimulationError(f"{path}: not a UTF-8 text file, so not a sensor YAML") from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""

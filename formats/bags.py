@@ -58,12 +58,9 @@ def _read_metadata_yaml(path: Path) -> dict:
     """A ROS 2 bag folder's metadata.yaml as a mapping; BagError naming it if it does not parse."""
     import yaml
 
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as err:
-        raise BagError(f"{path}: not a UTF-8 text file, so not ROS 2 bag metadata") from err
-    except OSError as err:
-        raise BagError(f"{path}: cannot read ({err.strerror or err})") from err
+    from mapqual.formats.text_file import read_text_file
+
+    text = read_text_file(path, "ROS 2 bag metadata file", BagError)
     try:
         meta = yaml.safe_load(text)
     except yaml.YAMLError as err:
