@@ -345,17 +345,9 @@ def save_cuboids(cset: CuboidSet, path, parameters: dict | None = None) -> Path:
 
 def is_cuboids_file(path) -> bool:
     """True if ``path`` is an ``.npz`` written by `save_cuboids` (cheap: reads ``meta`` only)."""
-    import json
-    import zipfile
+    from mapqual.formats.text_file import npz_format
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "meta" not in z.files:
-                return False
-            meta = json.loads(str(z["meta"]))
-            return isinstance(meta, dict) and meta.get("format") == CUBOIDS_FORMAT
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
-        return False
+    return npz_format(path) == CUBOIDS_FORMAT
 
 
 def load_cuboids(path) -> CuboidSet:

@@ -67,3 +67,19 @@ def npz_positive_length(path: str | Path, value, field: str, quantity: str | Non
     if not v > 0 or v == float("inf"):
         raise FormatError(f"{path}: {quantity or field} must be a positive finite length in metres; got {v!r}")
     return v
+
+
+def npz_format(path: str | Path) -> str | None:
+    """The ``format`` an .npz's ``meta`` names ("mapqual-grid", "mapqual-stats",
+    "mapqual-cuboids"); None when the file is unreadable or names none (cheap: reads
+    ``meta`` only; the loader that follows reports any damage)."""
+    import zipfile
+
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        return None
+    return meta.get("format") if isinstance(meta, dict) else None

@@ -88,7 +88,9 @@ def describe_path(path) -> dict:
     if suffix == ".npz":
         from mapqual.formats.grid_npz import load_grid_npz
 
-        fmt = _npz_format(p)
+        from mapqual.formats.text_file import npz_format
+
+        fmt = npz_format(p)
         if fmt == "mapqual-stats":
             from mapqual.formats.stats_file import load_stats_npz
 
@@ -263,18 +265,3 @@ def info(path: str, as_json: bool) -> None:
     from rich.console import Console
 
     render(desc, Console(file=sys.stdout, width=120))
-
-
-def _npz_format(p):
-    """The ``format`` named in an .npz's ``meta`` (None when absent or unreadable: the grid
-    loader then reports the problem)."""
-    import json
-
-    import numpy as np
-
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
-    except Exception:  # noqa: BLE001 - any damage is reported by the loader that follows
-        return None
-    return meta.get("format") if isinstance(meta, dict) else None

@@ -184,6 +184,8 @@ def convert(input_path, output, bbox):
         res = src.res
     prov = provenance(parameters={"input": str(input_path), "bbox": list(bbox) if bbox else None},
                       source=str(input_path), source_provenance=source_prov)
+    empty_crop = ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox or ())}: holds no known voxel of {input_path}; "
+                             "nothing written")
     if s_out == ".npz":
         if s_in == ".npz":
             grid = src
@@ -193,16 +195,14 @@ def convert(input_path, output, bbox):
         grid.metadata = {**grid.metadata, "provenance": prov}
         counts = grid.counts()
         if bbox and counts["known"] == 0:
-            raise ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox)}: holds no known voxel of {input_path}; "
-                              "nothing written")
+            raise empty_crop
         save_grid_npz(grid, output)
     else:
         if s_in != ".npz" and bbox:
             box = octomap_io.metric_box_keys(bbox, res)
             src = octomap_io.OctreeLeaves.from_grid(src.to_grid(*box, name=str(input_path)))
         if bbox and (len(src.keys) == 0 if isinstance(src, octomap_io.OctreeLeaves) else src.counts()["known"] == 0):
-            raise ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox)}: holds no known voxel of {input_path}; "
-                              "nothing written")
+            raise empty_crop
         writer = octomap_io.write_ot if s_out == ".ot" else octomap_io.write_bt
         writer(output, src, res=res, provenance=prov)
         counts = octomap_io.describe_octree(output)
