@@ -101,11 +101,10 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
     try:
         cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
     except GridError as err:  # name the files and their extents (non-overlap, resolution)
-        def span(g):
-            return " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(g.bbox_min, g.bbox_max))
+        from mapqual_cli.ui import span
 
-        raise GridError(f"--map {map_path} (x y z {span(grid)} m) vs --reference {ref_path} (x y z {span(ref)} m): "
-                        f"{err}") from None
+        raise GridError(f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
+                        f"({span(ref.bbox_min, ref.bbox_max)}): {err}") from None
     cs.metadata["inputs"] = {"map": str(Path(map_path).resolve()), "reference": str(Path(ref_path).resolve())}
     if cs.rec is None:  # pragma: no cover
         raise ConfigError("no reconstruction")

@@ -126,11 +126,10 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     s_hi = s_lo + np.array(stats.shape) * stats.cuboid
     if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
         from mapqual.core.errors import GridError
+        from mapqual_cli.ui import span
 
-        span = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(grid.bbox_min, grid.bbox_max))
-        sspan = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(s_lo, s_hi))
-        raise GridError(f"--stats {stats_path} (x y z {sspan} m) does not overlap --map {map_path} (x y z {span} m); "
-                        "statistics of another run or frame?")
+        raise GridError(f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
+                        f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?")
     cfg = PlannerConfig(policy=policy, search_range=search_range, step_cost=step_cost, robot_radius=robot_radius,
                         height_band=tuple(height_band), bbox=tuple(bbox) if bbox else None, model_group=model_group,
                         sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z))

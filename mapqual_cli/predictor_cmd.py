@@ -230,10 +230,10 @@ def _sets_from_map(map_path: Path, cols: dict, cuboid: float, z_offset: float):
     c_lo = np.array([ix.min(), iy.min(), iz.min()]) * cuboid + np.array([0.0, 0.0, z_offset])
     c_hi = (np.array([ix.max(), iy.max(), iz.max()]) + 1) * cuboid + np.array([0.0, 0.0, z_offset])
     if np.any(grid.bbox_max <= c_lo) or np.any(grid.bbox_min >= c_hi):
-        span = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(grid.bbox_min, grid.bbox_max))
-        cspan = " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(c_lo, c_hi))
-        raise GridError(f"{map_path}: the map (x y z {span} m) does not overlap the observed stats cells "
-                        f"(x y z {cspan} m); a map of another run or frame?")
+        from mapqual_cli.ui import span
+
+        raise GridError(f"{map_path}: the map ({span(grid.bbox_min, grid.bbox_max)}) does not overlap the observed "
+                        f"stats cells ({span(c_lo, c_hi)}); a map of another run or frame?")
     occ = np.argwhere(grid.occupied(0.5))
     centres = grid.centers(occ)
     centres[:, 2] -= z_offset

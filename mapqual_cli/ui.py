@@ -144,6 +144,11 @@ def check_output_place(path, option: str) -> None:
         raise ConfigError(f"{option} {p}: {p.parent} is not a writable folder")
 
 
+def span(lo, hi) -> str:
+    """``"x y z a..b c..d e..f m"``: a box's extent for messages (metres, one decimal)."""
+    return "x y z " + " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(lo, hi)) + " m"
+
+
 def warn(text: str) -> None:
     """One yellow ``mapqual: warning: ...`` line on stderr (also with --quiet), logged too."""
     import click
