@@ -324,11 +324,13 @@ class BlockStore:
             self._H = H
 
     # ---------------------------------------------------------------- insertion
-    def insert_scan(self, origin, points, res: float, max_range: float | None, hit, miss, cmin, cmax) -> None:
+    def insert_scan(self, origin, points, res: float, max_range: float | None, hit, miss, cmin, cmax,
+                    bounds=None) -> None:
         """Queue one scan (float32 origin (3,), float32 points (N, 3)); OctoMap's update rule.
 
         ``max_range`` None is OctoMap's -1 (unlimited). Log-odds constants are float32 and
-        must stay the same for every scan of a store.
+        must stay the same for every scan of a store. ``bounds``: the points' (min, max) per
+        axis if the caller has them (else computed here).
         """
         o = np.array(origin, np.float32).reshape(3)
         pts = np.array(points, np.float32, order="C")  # a copy: the scan waits in the queue
@@ -338,18 +340,19 @@ class BlockStore:
         if self._params is not None and params != self._params:
             self.flush()
         self._params = params
-        self._queue.append((o, pts, *self._window(o, pts, params[0])))
+        self._queue.append((o, pts, *self._window(o, pts, params[0], bounds)))
         self._queued_points += pts.shape[0]
         if len(self._queue) >= BATCH_SCANS or self._queued_points >= BATCH_POINTS:
             self.flush()
 
     @staticmethod
-    def _window(o, pts, res):
+    def _window(o, pts, res, bounds=None):
         """Block box of the scan (origin and points), at most WINDOW_MAX blocks per axis around the origin."""
         rf = 1.0 / res
+        pmin, pmax = bounds if bounds is not None else (pts.min(axis=0), pts.max(axis=0))
         ko = (np.floor(o.astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
-        lo = (np.floor(pts.min(axis=0).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
-        hi = (np.floor(pts.max(axis=0).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+        lo = (np.floor(np.asarray(pmin).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+        hi = (np.floor(np.asarray(pmax).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
         half = WINDOW_MAX // 2
         lo = np.maximum(np.minimum(lo, ko) - 1, ko - half)
         hi = np.minimum(np.maximum(hi, ko) + 1, ko + half)

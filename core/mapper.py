@@ -111,9 +111,10 @@ def check_z_range(z_range) -> tuple[float, float] | None:
     return zmin, zmax
 
 
-def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float) -> int:
+def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float, bounds) -> int:
     """Points of a scan whose ray OctoMap skips for leaving its key range (the origin's or the
-    point's key outside [0, 65536) in some axis: ``floor(c / res) + 32768``)."""
+    point's key outside [0, 65536) in some axis: ``floor(c / res) + 32768``); ``bounds`` =
+    the points' (min, max) per axis."""
     f = 1.0 / res
     lim_lo, lim_hi = -KEY_OFFSET, KEY_OFFSET  # floor(f·c) must lie in [-32768, 32768)
     ko = np.floor(f * o)
@@ -121,18 +122,19 @@ def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float) -> int:
         return int(pts.shape[0])
     if not pts.shape[0]:
         return 0
-    lo, hi = np.floor(f * pts.min(axis=0).astype(np.float64)), np.floor(f * pts.max(axis=0).astype(np.float64))
+    lo, hi = np.floor(f * bounds[0].astype(np.float64)), np.floor(f * bounds[1].astype(np.float64))
     if (lo >= lim_lo).all() and (hi < lim_hi).all():
         return 0  # the common case: the scan's bounding box is inside
     k = np.floor(f * pts.astype(np.float64))
     return int(((k < lim_lo) | (k >= lim_hi)).any(axis=1).sum())
 
 
-def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float
+                   ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """Validate one scan, drop non-finite points and (octomap_server style) endpoints outside
-    z_range; with ``res``, count the points whose ray leaves OctoMap's key range (kept: the
-    engine skips them as OctoMap does)."""
+    z_range, and count the points whose ray leaves OctoMap's key range at ``res`` (kept: the
+    engine skips them as OctoMap does). Returns (points, origin, (min, max) of the points or
+    None when there are none) — the bounds serve the block store's window too."""
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise MappingError(f"points must have shape (N, 3); got {pts.shape!r}")
@@ -152,9 +154,9 @@ def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", re
             stats.points_outside_z += int((~keep).sum())
             pts = pts[keep]
     stats.points_inserted += int(pts.shape[0])
-    if res is not None:
-        stats.points_outside_keys += _outside_keys(pts, o, float(res))
-    return np.ascontiguousarray(pts), o
+    bounds = (pts.min(axis=0), pts.max(axis=0)) if pts.shape[0] else None
+    stats.points_outside_keys += _outside_keys(pts, o, float(res), bounds)
+    return np.ascontiguousarray(pts), o, bounds
 
 
 @dataclass
@@ -231,14 +233,14 @@ class OccupancyMapper:
         import numba
 
         t0 = time.perf_counter()
-        pts, o = prepare_points(points, origin, self.z_range, self.stats, self.res)
+        pts, o, bounds = prepare_points(points, origin, self.z_range, self.stats, self.res)
         if pts.shape[0]:
             numba.set_num_threads(self.threads)
             o32 = o.astype(np.float32)
             if self.max_range is not None:
                 self.stats.rays_truncated += count_truncated(o32, pts, self.max_range)
             self.store.insert_scan(o32, pts, self.res, self.max_range, self.hit_log, self.miss_log,
-                                   self.clamp_min_log, self.clamp_max_log)
+                                   self.clamp_min_log, self.clamp_max_log, bounds=bounds)
         self.stats.seconds += time.perf_counter() - t0
         return int(pts.shape[0])
 
