@@ -251,6 +251,11 @@ def main() -> None:
     # 4. the whole map ------------------------------------------------------------
     if "4" in args.parts:
         print(f"\n== whole map {ref.shape} voxels, 1 m cuboids, default metrics (cov,acc,ahd,kap,dkl,wd,l1)")
+        t = time.perf_counter()
+        cs_all = extract_cuboids(mp, ref, 1.0)
+        t_ext = time.perf_counter() - t
+        _, t_rest = timed(M.evaluate_cuboids, cs_all, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"))
+        print(f"of which: cuboid extraction {t_ext:.1f} s, every metric but WD {t_rest:.1f} s (the rest is the Sinkhorn solves)")
         for accel in (False, True):
             t, c = time.perf_counter(), time.process_time()
             cs_all = extract_cuboids(mp, ref, 1.0)
