@@ -187,7 +187,9 @@ def _pass10(typingctx, x, out, p):
     stores). Two jk per step: per i' one 2-wide load of x and five multiply-adds (outputs
     0–3 and 4–7 of each jk, and 8–9 of both jk in one vector) with the columns of ``p``
     (= its rows) held in registers; contiguous stores. Each output sums i' = 0..9 in
-    order, as `_pass` does. Arrays: float64, C-contiguous (checked when compiled)."""
+    order, as `_pass` does. Arrays: float64, C-contiguous (checked when compiled); sizes are
+    not checked — x and out hold 1000 values, p is 10×10 (only `_apply3` and `_scale_apply`
+    call it, for n = 10)."""
     _check_f64c("_pass10", x, out, p)
 
     def codegen(context, builder, signature, args):

@@ -124,8 +124,10 @@ def atomic_dir(path: str | os.PathLike, result: bool = True) -> Iterator[Path]:
         yield tmp
         if result:
             check_result_dir(dest)  # again: the folder may have changed while the command ran
+            from mapqual.core.provenance import provenance
+
             names = sorted(p.name for p in tmp.iterdir() if p.name != RESULT_MANIFEST)
-            (tmp / RESULT_MANIFEST).write_text(json.dumps({"files": names}, indent=1) + "\n")
+            (tmp / RESULT_MANIFEST).write_text(json.dumps({"files": names, "provenance": provenance()}, indent=1) + "\n")
         _publish_mode(tmp)
         if dest.exists():
             _swap_in(tmp, dest)

@@ -12,7 +12,9 @@ def test_result_folders_carry_a_manifest_and_replace_only_themselves(tmp_path):
     with atomic_dir(out) as tmp:
         (tmp / "a.csv").write_text("1")
         (tmp / "plots").mkdir()
-    assert json.loads((out / RESULT_MANIFEST).read_text()) == {"files": ["a.csv", "plots"]}
+    manifest = json.loads((out / RESULT_MANIFEST).read_text())
+    assert manifest["files"] == ["a.csv", "plots"] and manifest["provenance"]["producer"] == "mapqual"
+    assert "command" in manifest["provenance"] and "versions" in manifest["provenance"]
     with atomic_dir(out) as tmp:  # a rerun: replaced
         (tmp / "b.csv").write_text("2")
     assert sorted(p.name for p in out.iterdir()) == [RESULT_MANIFEST, "b.csv"]
