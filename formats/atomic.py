@@ -138,6 +138,59 @@ def atomic_dir(path: str | os.PathLike, result: bool = True) -> Iterator[Path]:
         raise
 
 
+class Staging:
+    """Where the files of one `atomic_set` are written before they are published: one hidden
+    folder per destination folder; ``stage(path)`` returns ``path``'s stand-in in it."""
+
+    def __init__(self) -> None:
+        self.dirs: dict[Path, tuple[Path, Path]] = {}  # resolved destination folder -> (folder, staging folder)
+        self.order: list[tuple[Path, str]] = []  # the paths asked for, in order
+
+    def __call__(self, path: str | os.PathLike) -> Path:
+        dest = Path(path)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        key = dest.parent.resolve()
+        if key not in self.dirs:
+            self.dirs[key] = (dest.parent, Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".set", dir=dest.parent)))
+        self.order.append((key, dest.name))
+        return self.dirs[key][1] / dest.name
+
+    def publish(self) -> list[Path]:
+        """Move every staged entry to its place; the paths asked for first are moved last
+        (the main output after its side files). Returns the published paths."""
+        asked = {(k, n): i for i, (k, n) in enumerate(self.order)}
+        entries = [(k, e) for k, (_, stage) in self.dirs.items() for e in stage.iterdir()]
+        entries.sort(key=lambda ke: -asked.get((ke[0], ke[1].name), len(asked)))
+        done = []
+        for key, e in entries:
+            target = self.dirs[key][0] / e.name
+            if target.exists() and (target.is_dir() or e.is_dir()):
+                _swap_in(e, target)
+            else:
+                os.replace(e, target)
+            done.append(target)
+        return done
+
+
+@contextlib.contextmanager
+def atomic_set() -> Iterator[Staging]:
+    """Write several outputs as a set: nothing of it is published unless all of it was written.
+
+    Yields a `Staging`; write each output (and the files derived from its name, e.g. a
+    table's ``.parquet`` beside its ``.csv``) to ``stage(path)``, with the usual writers
+    (which may themselves be atomic). When the block ends without error every entry staged
+    is moved to its place — files renamed, folders swapped in (`_swap_in`); if the block
+    raises, the staging folders are removed and whatever was at the destinations is
+    untouched. (The moves themselves are renames in the same folder, done last.)"""
+    st = Staging()
+    try:
+        yield st
+        st.publish()
+    finally:
+        for _, stage in st.dirs.values():
+            shutil.rmtree(stage, ignore_errors=True)
+
+
 def write_json(path: str | os.PathLike, data: dict) -> None:
     """Write JSON atomically (indent 2, sorted keys off to keep the author's order)."""
     with atomic_path(path) as tmp:

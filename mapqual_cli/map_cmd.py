@@ -61,6 +61,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     from mapqual.core.grid import KEY_OFFSET
     from mapqual.core.mapper import make_mapper
     from mapqual.core.provenance import provenance
+    from mapqual.formats.atomic import atomic_set
     from mapqual.formats.sources import open_scan_source
     from mapqual_cli import ui
 
@@ -98,14 +99,15 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
                       ingest=src.summary.as_dict(), mapping=st.as_dict())
     preview_grid = mapper.to_grid() if preview is not None else None  # before .bt turns OctoMap's tree max-likelihood
     t1 = time.perf_counter()
-    counts = write_map(mapper, output, suffix, prov)
-    t_write = time.perf_counter() - t1
-    written = [str(output)]
-    if preview is not None:
-        from mapqual_cli.map_preview import write_preview
+    with atomic_set() as stage:  # the map and its preview: both published, or neither
+        counts = write_map(mapper, stage(output), suffix, prov)
+        t_write = time.perf_counter() - t1
+        written = [str(output)]
+        if preview is not None:
+            from mapqual_cli.map_preview import write_preview
 
-        write_preview(preview_grid, preview, f"{Path(source).name} — {engine}, res {res:g} m", prov)
-        written.append(str(preview))
+            write_preview(preview_grid, stage(preview), f"{Path(source).name} — {engine}, res {res:g} m", prov)
+            written.append(str(preview))
     rows = summary_rows(src.summary, getattr(src, "notes", {})) + [
         ("engine", f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})"),
         ("scans mapped", st.scans),

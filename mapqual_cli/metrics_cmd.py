@@ -297,6 +297,7 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
 
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: cuboids files end in .npz")
+    ui.check_output_place(output, "-o")
     if map_path is None and keep_all:
         ref = load_reference(ref_path, None)
         if isinstance(ref, CuboidSet):

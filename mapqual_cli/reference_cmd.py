@@ -117,9 +117,12 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
         sources=[str(s) for s in sources], transforms=[str(p) for p in transforms],
         frame_transform=None if frame_transform is None else str(frame_transform),
     )
-    _save_grid(grid, output)
-    if preview:
-        save_preview(grid, preview, f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res} m")
+    from mapqual.formats.atomic import atomic_set
+
+    with atomic_set() as stage:  # the grid and its preview: both published, or neither
+        _save_grid(grid, stage(output))
+        if preview:
+            save_preview(grid, stage(preview), f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res} m")
     info = grid.metadata["reference"]
     d = grid.describe()
     rows = [

@@ -226,7 +226,7 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     from mapqual.core.sim_experiments import Experiment, ExperimentConfig
     from mapqual.core.sim_lidar import LidarSimulator, load_sensor
     from mapqual.core.sim_world import load_world, save_world
-    from mapqual.formats.atomic import write_json
+    from mapqual.formats.atomic import atomic_set, write_json
 
     from mapqual.core.errors import SimulationError
 
@@ -240,8 +240,9 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     copy = _world_copy_path(out)
     if copy.exists() and (not copy.is_dir() or (any(copy.iterdir()) and not (copy / "world.json").exists())):
         raise SimulationError(f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)")
-    if Path(str(out) + ".json").is_dir():  # checked up front: bag, world copy and sidecar are written in turn
+    if Path(str(out) + ".json").is_dir():  # checked up front: bag, world copy and sidecar are published together
         raise SimulationError(f"-o {out}: {out}.json is a folder where simulate writes the bag's sidecar; choose a new -o")
+    ui.check_output_place(Path(str(out) + ".json"), "-o", out)  # its folder exists or can be made, and is writable
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)
@@ -258,12 +259,14 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     exp = Experiment(world, LidarSimulator(world.mesh, model, mount_height), cfg)
     record = {"producer": "mapqual simulate", "parameters": params, "versions": library_versions()}
     t0 = time.perf_counter()
-    with ui.progress_bar(f"simulating {kind} ({model.name})", len(exp)) as advance:
-        counts = write_simulation_bag(out, exp, fmt, cloud_topic, record, advance)
-    wall = time.perf_counter() - t0
-    prov = provenance(parameters=params)
-    world_copy = save_world(world, copy, prov)
-    write_json(Path(str(out) + ".json"), {"bag": out.name, "world": world_copy.name, **counts, "provenance": prov})
+    with atomic_set() as stage:  # bag, world copy and sidecar: all published, or none
+        with ui.progress_bar(f"simulating {kind} ({model.name})", len(exp)) as advance:
+            counts = write_simulation_bag(stage(out), exp, fmt, cloud_topic, record, advance)
+        wall = time.perf_counter() - t0
+        prov = provenance(parameters=params)
+        save_world(world, stage(copy), prov)
+        write_json(stage(Path(str(out) + ".json")), {"bag": out.name, "world": copy.name, **counts, "provenance": prov})
+    world_copy = copy
     ui.summary_table(
         f"simulated {kind} in {world.name}",
         [("bag", out), ("format", fmt), ("scans", counts["scans"]), ("points", counts["points"]),

@@ -49,6 +49,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     from mapqual.core.errors import ConfigError, StatsError
     from mapqual.core.provenance import provenance
     from mapqual.core.viewpoint_stats import ViewpointStats
+    from mapqual.formats.atomic import atomic_set
     from mapqual.formats.sources import open_scan_source
     from mapqual.formats.stats_file import save_stats_npz, write_stats_table
     from mapqual_cli import ui
@@ -78,18 +79,20 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
               "ingest": options.__dict__}
     prov = provenance(parameters=params, source=str(source), ingest=src.summary.as_dict())
     grid = vs.result()
-    save_stats_npz(grid, output, prov)
-    tables = write_stats_table(grid, output.with_suffix(".csv"), prov)
     figures = []
-    if plots:
-        from mapqual_cli.stats_plots import plot_layers
+    with atomic_set() as stage:  # grid, table and plots: all published, or none
+        staged = stage(output)
+        save_stats_npz(grid, staged, prov)
+        tables = [output.with_name(p.name) for p in write_stats_table(grid, staged.with_suffix(".csv"), prov)]
+        if plots:
+            from mapqual_cli.stats_plots import plot_layers
 
-        cols = grid.to_table()
-        for name in STAT_PLOTS:
-            f = plot_layers(cols, cols[name], name, output.with_name(f"{output.stem}.{name}.png"), grid.cuboid,
-                            f"mapqual stats {Path(source).name}", f"{name} per cell — {Path(source).name}")
-            if f:
-                figures.append(f)
+            cols = grid.to_table()
+            for name in STAT_PLOTS:
+                f = plot_layers(cols, cols[name], name, staged.with_name(f"{output.stem}.{name}.png"), grid.cuboid,
+                                f"mapqual stats {Path(source).name}", f"{name} per cell — {Path(source).name}")
+                if f:
+                    figures.append(f)
     d = grid.describe()
     rows = summary_rows(src.summary) + [
         ("rays walked", vs.rays), ("cells observed", d["observed_cells"]), ("max n_obs", d["max_n_obs"]),

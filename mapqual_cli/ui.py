@@ -124,24 +124,26 @@ def check_picture_path(path, option: str) -> None:
     check_output_place(p, option)
 
 
-def check_output_place(path, option: str) -> None:
+def check_output_place(path, option: str, shown=None) -> None:
     """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long
-    build does not end in "cannot write"."""
+    build does not end in "cannot write". ``shown``: the name the messages give (default
+    ``path``), e.g. a bag whose folder is checked through a file written beside it."""
     import os
     from pathlib import Path
 
     from mapqual.core.errors import ConfigError
 
     p = Path(path)
+    name = p if shown is None else shown
     if p.is_dir():
-        raise ConfigError(f"{option} {p}: is a folder; expected a file name")
+        raise ConfigError(f"{option} {name}: is a folder; expected a file name")
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise ConfigError(f"{option} {p}: cannot make its folder ({err.strerror or err})") from None
+        raise ConfigError(f"{option} {name}: cannot make its folder ({err.strerror or err})") from None
     if not os.access(p.parent, os.W_OK | os.X_OK):
-        raise ConfigError(f"{option} {p}: {p.parent} is not a writable folder")
+        raise ConfigError(f"{option} {name}: {p.parent} is not a writable folder")
 
 
 def span(lo, hi) -> str:

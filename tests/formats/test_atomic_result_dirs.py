@@ -43,3 +43,45 @@ def test_a_folder_changed_while_the_command_ran_is_not_replaced(tmp_path):
             out.mkdir()
             (out / "late.txt").write_text("mine")
     assert (out / "late.txt").read_text() == "mine"
+
+
+def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
+    from mapqual.formats import atomic
+
+    main, side, world, pic = tmp_path / "g.npz", tmp_path / "g.csv", tmp_path / "g_world", tmp_path / "pics" / "p.png"
+    main.write_text("old main")
+    side.write_text("old side")
+    world.mkdir()
+    (world / "a").write_text("old a")
+
+    def listing():
+        return sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+
+    before = listing()
+    with pytest.raises(OSError, match="No space"):
+        with atomic.atomic_set() as stage:
+            stage(main).write_text("new main")
+            stage(main).with_suffix(".csv").write_text("new side")  # a side file derived from the staged name
+            stage(world).mkdir()
+            stage(pic).write_text("png")
+            raise OSError(28, "No space left on device")
+    assert listing() == before + ["pics"]  # the picture's folder was made; nothing else changed
+    assert main.read_text() == "old main" and side.read_text() == "old side" and (world / "a").read_text() == "old a"
+
+    moved = []
+    real = atomic.os.replace
+    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (moved.append(str(b)), real(a, b))[1])
+    with atomic.atomic_set() as stage:
+        with atomic.atomic_path(stage(main)) as tmp:  # writers may be atomic themselves
+            tmp.write_text("new main")
+        stage(main).with_suffix(".csv").write_text("new side")
+        w = stage(world)
+        w.mkdir()
+        (w / "b").write_text("new b")
+        stage(pic).write_text("png")
+        assert not pic.exists() and main.read_text() == "old main"  # nothing published before the end
+    assert main.read_text() == "new main" and side.read_text() == "new side" and pic.read_text() == "png"
+    assert sorted(p.name for p in world.iterdir()) == ["b"]  # the folder replaced as a whole
+    assert listing() == sorted(["g.npz", "g.csv", "g_world", "g_world/b", "pics", "pics/p.png"])  # no staging left
+    in_main_folder = [m for m in moved if m in (str(main), str(side), str(world))]  # not the moves inside the staging
+    assert in_main_folder and in_main_folder[-1] == str(main), moved  # the main output last, after its side files

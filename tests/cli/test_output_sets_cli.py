@@ -1,0 +1,151 @@
+"""Commands that write several files outside a result folder (stats, simulate, build-map with
+--preview) publish them as a set: a failure while writing any of them leaves every file of
+the previous run as it was. Commands that read a long input check their output's folder first."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapqual.core.scan import Scan
+from mapqual.formats.scanlog import write_scanlog
+from mapqual_cli import main as cli_main
+
+
+def run(args, capsys):
+    try:
+        cli_main.main(["-q", *map(str, args)])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def snapshot(folder):
+    """Every file under ``folder`` (relative path -> bytes); hidden names included."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def disk_full(path):
+    return OSError(28, "No space left on device", str(path))
+
+
+@pytest.fixture
+def scanlog(tmp_path):
+    rng = np.random.default_rng(4)
+    scans = []
+    for i in range(3):
+        o = np.array([0.4 * i, 0.0, 1.0])
+        d = rng.normal(size=(600, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        scans.append(Scan(i * 10**8, o, [0, 0, 0, 1], (o + d * rng.uniform(1.0, 5.0, (600, 1))).astype(np.float32)))
+    return write_scanlog(tmp_path / "in" / "run.mcap", scans)
+
+
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("w") / "rects"
+    try:
+        cli_main.main(["-q", "gen-world", "--asset", "rect", "--count", "3", "--size", "20", "--seed", "1", "-o", str(out)])
+    except SystemExit as exc:
+        assert exc.code == 0
+    return out
+
+
+def test_stats_grid_table_and_plots_are_published_together(tmp_path, scanlog, capsys, monkeypatch):
+    out = tmp_path / "res" / "stats.npz"
+    code, err = run(["stats", scanlog, "-o", out, "--sectors", "16"], capsys)
+    assert code == 0, err
+    before = snapshot(out.parent)
+    assert {"stats.npz", "stats.csv"} <= set(before) and any(n.endswith(".png") for n in before)
+
+    from mapqual_cli import stats_plots
+
+    real, calls = stats_plots.plot_layers, []
+
+    def failing(cols, values, name, path, *a, **k):  # the third plot hits a full disk
+        calls.append(path)
+        if len(calls) == 3:
+            raise disk_full(path)
+        return real(cols, values, name, path, *a, **k)
+
+    monkeypatch.setattr(stats_plots, "plot_layers", failing)
+    code, err = run(["stats", scanlog, "-o", out, "--sectors", "32"], capsys)
+    assert code == 1 and "No space left on device" in error_line(err)
+    assert len(calls) == 3
+    assert snapshot(out.parent) == before  # the grid and table of the first run, no leftovers
+
+
+def test_simulate_bag_world_copy_and_sidecar_are_published_together(tmp_path, world_dir, capsys, monkeypatch):
+    out = tmp_path / "sim" / "run.mcap"
+    code, err = run(["simulate", "--world", world_dir, "--stops", "1", "--seed", "1", "-o", out], capsys)
+    assert code == 0, err
+    before = snapshot(out.parent)
+    assert {"run.mcap", "run.mcap.json", "run_world/world.json"} <= set(before)
+
+    from mapqual.formats import atomic
+
+    def failing(path, data):
+        raise disk_full(path)
+
+    monkeypatch.setattr(atomic, "write_json", failing)  # the sidecar, written after the bag and the world copy
+    code, err = run(["simulate", "--world", world_dir, "--stops", "2", "--seed", "2", "-o", out], capsys)
+    assert code == 1 and "No space left on device" in error_line(err)
+    assert snapshot(out.parent) == before
+
+
+def test_build_map_and_its_preview_are_published_together(tmp_path, scanlog, capsys, monkeypatch):
+    out, pic = tmp_path / "maps" / "map.npz", tmp_path / "pics" / "top.png"
+    code, err = run(["build-map", scanlog, "-o", out, "--preview", pic], capsys)
+    assert code == 0, err
+    maps, pics = snapshot(out.parent), snapshot(pic.parent)
+
+    from mapqual_cli import map_preview
+
+    def failing(grid, path, *a, **k):
+        raise disk_full(path)
+
+    monkeypatch.setattr(map_preview, "write_preview", failing)
+    code, err = run(["build-map", scanlog, "-o", out, "--preview", pic, "--res", "0.2"], capsys)
+    assert code == 1 and "No space left on device" in error_line(err)
+    assert snapshot(out.parent) == maps and snapshot(pic.parent) == pics
+
+
+@pytest.mark.parametrize("command", ["ingest", "extract-cuboids", "simulate"])
+def test_an_output_folder_that_cannot_be_made_is_refused_first(tmp_path, scanlog, world_dir, capsys, command):
+    blocker = tmp_path / "plain"
+    blocker.write_text("a file, not a folder")
+    out = {"ingest": blocker / "log.mcap", "extract-cuboids": blocker / "c.npz", "simulate": blocker / "run.mcap"}[command]
+    args = {"ingest": ["ingest", scanlog, "-o", out],
+            # inputs that do not exist: the output's folder is checked before any of them is read
+            "extract-cuboids": ["extract-cuboids", "--map", tmp_path / "absent.npz", "--reference", tmp_path / "absent_ref.npz",
+                                "-o", out],
+            "simulate": ["simulate", "--world", world_dir, "--stops", "1", "-o", out]}[command]
+    code, err = run(args, capsys)
+    assert code == 1
+    line = error_line(err)
+    assert f"-o {out}: cannot make its folder" in line, line
+    assert blocker.read_text() == "a file, not a folder"
+
+
+def test_build_reference_and_its_preview_are_published_together(tmp_path, world_dir, capsys, monkeypatch):
+    out, pic = tmp_path / "ref" / "ref.npz", tmp_path / "ref" / "ref.png"
+    code, err = run(["build-reference", world_dir, "-o", out, "--res", "0.25", "--preview", pic], capsys)
+    assert code == 0, err
+    before = snapshot(out.parent)
+    assert set(before) == {"ref.npz", "ref.png"}
+
+    from mapqual_cli import reference_cmd
+
+    def failing(grid, path, title):
+        raise disk_full(path)
+
+    monkeypatch.setattr(reference_cmd, "save_preview", failing)
+    code, err = run(["build-reference", world_dir, "-o", out, "--res", "0.5", "--preview", pic], capsys)
+    assert code == 1 and "No space left on device" in error_line(err)
+    assert snapshot(out.parent) == before
