@@ -18,7 +18,11 @@ import functools
 import math
 
 import numpy as np
-from numba import get_num_threads, njit, prange
+from llvmlite import ir
+from numba import get_num_threads, njit, prange, types
+from numba.core import cgutils
+from numba.core.errors import TypingError
+from numba.extending import intrinsic
 
 from mapqual.core.errors import MetricsError
 
@@ -83,6 +87,165 @@ def _gbits(g2: np.ndarray, r2: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- screen
+_LANES = 8  # `_count8`: voxels per step
+_ONE_BITS = 0x3F800000  # float32 1.0: for entries >= +0, bit patterns order as the values
+_ONE_BITS_I32 = np.int32(_ONE_BITS)
+_NEG_ZERO_I32 = np.int32(-(2**31))  # bits of −0.0
+
+
+@intrinsic
+def _count8(typingctx, g, r, t, lo, hi, out):
+    """Counts of one cuboid for `screen`, written as explicit 8-wide vector code (LLVM IR):
+    out[0] = n_gt (``g != 0``), out[1] = n_rec (``r > t``), out[2] = TP, out[3] = 1 unless
+    every ``r`` lies in [+0, 1] (unsigned maximum of the bit patterns ``<= 1.0``'s: NaN, negative
+    values and −0.0 fail), out[4] = 1 if some ``r <= lo`` or ``r >= hi`` (from the minimum and
+    maximum). Per step: one 8-wide load of ``r``, one of ``g``, two compares to masks,
+    three masked vector increments and an unsigned min/max — about half the instructions of
+    numba's own vectorisation of `_screen_one`, whose float32 lane sums it replaces.
+
+    ``g``: uint8, ``r``: float32, ``out``: int64, 1-D C-contiguous (checked when compiled);
+    float32 ``g`` compiles to ``out[3] = 1`` (not handled: the caller's exact loop runs).
+    Sizes are not checked: ``r.size`` must be a multiple of 8, ``g.size >= r.size``, ``out.size >= 5``."""
+    for name, a, dt in (("g", g, None), ("r", r, types.float32), ("out", out, types.int64)):
+        if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)):
+            raise TypingError(f"_count8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}")
+    for name, x in (("t", t), ("lo", lo), ("hi", hi)):
+        if x != types.float32:
+            raise TypingError(f"_count8: {name} must be float32, got {x}")
+    handled = g.dtype == types.uint8
+
+    def codegen(context, builder, sig, args):
+        ga, ra, oa = (context.make_array(sig.args[k])(context, builder, args[k]) for k in (0, 1, 5))
+        i64, i32, i8, i1 = ir.IntType(64), ir.IntType(32), ir.IntType(8), ir.IntType(1)
+        W = _LANES
+        vf, vi, vb = ir.VectorType(ir.FloatType(), W), ir.VectorType(i32, W), ir.VectorType(i8, W)
+
+        def put(k, v):
+            builder.store(v, builder.gep(oa.data, [ir.Constant(i64, k)]))
+
+        if not handled:
+            put(3, ir.Constant(i64, 1))
+            return context.get_dummy_value()
+
+        def splat(x):
+            v = builder.insert_element(ir.Constant(vf, ir.Undefined), x, ir.Constant(i32, 0))
+            return builder.shuffle_vector(v, ir.Constant(vf, ir.Undefined), ir.Constant(vi, [0] * W))
+
+        tv = splat(args[2])
+        zero_b, one_i = ir.Constant(vb, [0] * W), ir.Constant(vi, [1] * W)
+        accs = [cgutils.alloca_once_value(builder, ir.Constant(vi, [0] * W)) for _ in range(3)]
+        vmax = cgutils.alloca_once_value(builder, ir.Constant(vi, [0] * W))
+        vmin = cgutils.alloca_once_value(builder, ir.Constant(vi, [-1] * W))
+        steps = builder.udiv(builder.extract_value(ra.shape, 0), ir.Constant(i64, W))
+        with cgutils.for_range(builder, steps) as loop:
+            off = builder.mul(loop.index, ir.Constant(i64, W))
+            rv = builder.load(builder.bitcast(builder.gep(ra.data, [off]), vf.as_pointer()), align=4)
+            gv = builder.load(builder.bitcast(builder.gep(ga.data, [off]), vb.as_pointer()), align=1)
+            mg = builder.icmp_unsigned("!=", gv, zero_b)
+            mr = builder.fcmp_ordered(">", rv, tv)
+            for acc, m in zip(accs, (mg, mr, builder.and_(mg, mr))):  # masked increments
+                x = builder.load(acc)
+                builder.store(builder.select(m, builder.add(x, one_i), x), acc)
+            bits = builder.bitcast(rv, vi)
+            mx, mn = builder.load(vmax), builder.load(vmin)
+            builder.store(builder.select(builder.icmp_unsigned(">", bits, mx), bits, mx), vmax)
+            builder.store(builder.select(builder.icmp_unsigned("<", bits, mn), bits, mn), vmin)
+
+        def reduce(v, op):
+            out_ = builder.extract_element(v, ir.Constant(i32, 0))
+            for k in range(1, W):
+                e = builder.extract_element(v, ir.Constant(i32, k))
+                out_ = builder.add(out_, e) if op == "+" else builder.select(builder.icmp_unsigned(op, e, out_), e, out_)
+            return out_
+
+        for k, acc in enumerate(accs):
+            put(k, builder.zext(reduce(builder.load(acc), "+"), i64))
+        umax, umin = reduce(builder.load(vmax), ">"), reduce(builder.load(vmin), "<")
+        put(3, builder.zext(builder.icmp_unsigned(">", umax, ir.Constant(i32, _ONE_BITS)), i64))
+        f32 = ir.FloatType()
+        obs = builder.or_(builder.fcmp_ordered("<=", builder.bitcast(umin, f32), args[3]),
+                          builder.fcmp_ordered(">=", builder.bitcast(umax, f32), args[4]))
+        put(4, builder.zext(obs, i64))
+        assert obs.type == i1
+        return context.get_dummy_value()
+
+    return types.void(g, r, t, lo, hi, out), codegen
+
+
+@intrinsic
+def _keys8(typingctx, g, rb, keys, out):
+    """DKL's dictionary counts of one cuboid, as explicit 8-wide vector code (LLVM IR): for
+    each of the ``D = keys.size`` (1 to `_MAX_KEYS`, distinct) int32 bit patterns, out[2j] =
+    entries of ``rb`` equal to ``keys[j]`` and out[2j+1] = those with ``g != 0`` (for the
+    last key: the voxels with ``g != 0`` not counted at the others — exact when out[2D], the
+    entries equal to no key, is 0). Per step one compare per key on all entries and one on
+    those with ``g != 0`` (the others replaced by a NaN pattern, which no key has), summed as
+    −1/0 lanes; one specialised loop per D. ``g``: uint8 (other dtypes compile to out[2D] =
+    ``rb.size``), ``rb``, ``keys``: int32, ``out``: int64, 1-D C-contiguous (checked when
+    compiled); sizes are not checked (``rb.size`` a
+    multiple of 8, ``g.size >= rb.size``, ``out.size >= 2D + 1``)."""
+    for name, a, dt in (("g", g, None), ("rb", rb, types.int32), ("keys", keys, types.int32), ("out", out, types.int64)):
+        if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)):
+            raise TypingError(f"_keys8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}")
+    handled = g.dtype == types.uint8
+
+    def codegen(context, builder, sig, args):
+        ga, ra, ka, oa = (context.make_array(t)(context, builder, a) for t, a in zip(sig.args, args))
+        i64, i32, i8 = ir.IntType(64), ir.IntType(32), ir.IntType(8)
+        W = _LANES
+        vi, vb = ir.VectorType(i32, W), ir.VectorType(i8, W)
+        n = builder.extract_value(ra.shape, 0)
+        n_keys = builder.extract_value(ka.shape, 0)
+        if not handled:  # float32 g: "no entry matched" (`_screen_kernel` never gets here: `_count8` declines first)
+            builder.store(n, builder.gep(oa.data, [builder.mul(n_keys, ir.Constant(i64, 2))]))
+            return context.get_dummy_value()
+        steps = builder.udiv(n, ir.Constant(i64, W))
+        zero_b, zero_i, all_i = ir.Constant(vb, [0] * W), ir.Constant(vi, [0] * W), ir.Constant(vi, [-1] * W)
+
+        def put(k, v):
+            builder.store(v, builder.gep(oa.data, [ir.Constant(i64, k)]))
+
+        def reduce(v):
+            tot = builder.extract_element(v, ir.Constant(i32, 0))
+            for k in range(1, W):
+                tot = builder.add(tot, builder.extract_element(v, ir.Constant(i32, k)))
+            return builder.neg(builder.sext(tot, i64))
+
+        for d in range(1, _MAX_KEYS + 1):
+            with builder.if_then(builder.icmp_unsigned("==", n_keys, ir.Constant(i64, d))):
+                kv = []
+                for j in range(d):
+                    x = builder.load(builder.gep(ka.data, [ir.Constant(i64, j)]))
+                    v = builder.insert_element(ir.Constant(vi, ir.Undefined), x, ir.Constant(i32, 0))
+                    kv.append(builder.shuffle_vector(v, ir.Constant(vi, ir.Undefined), ir.Constant(vi, [0] * W)))
+                acc = [cgutils.alloca_once_value(builder, zero_i) for _ in range(2 * d)]  # [2d - 1]: all g != 0
+                with cgutils.for_range(builder, steps) as loop:
+                    off = builder.mul(loop.index, ir.Constant(i64, W))
+                    bits = builder.load(builder.bitcast(builder.gep(ra.data, [off]), vi.as_pointer()), align=4)
+                    gm = builder.sext(builder.icmp_unsigned(
+                        "!=", builder.load(builder.bitcast(builder.gep(ga.data, [off]), vb.as_pointer()), align=1), zero_b), vi)
+                    bits_g = builder.or_(bits, builder.xor(gm, all_i))  # the bits where g != 0, else a NaN pattern
+                    pairs = [(acc[2 * j], bits, kv[j]) for j in range(d)] + [(acc[2 * j + 1], bits_g, kv[j]) for j in range(d - 1)]
+                    for a, x, key in pairs:
+                        builder.store(builder.add(builder.load(a), builder.sext(builder.icmp_signed("==", x, key), vi)), a)
+                    builder.store(builder.add(builder.load(acc[2 * d - 1]), gm), acc[2 * d - 1])
+                matched = ir.Constant(i64, 0)
+                occ_rest = reduce(builder.load(acc[2 * d - 1]))
+                for j in range(d):
+                    v = reduce(builder.load(acc[2 * j]))
+                    put(2 * j, v)
+                    matched = builder.add(matched, v)
+                    if j < d - 1:
+                        w = reduce(builder.load(acc[2 * j + 1]))
+                        put(2 * j + 1, w)
+                        occ_rest = builder.sub(occ_rest, w)
+                put(2 * d - 1, occ_rest)
+                put(2 * d, builder.sub(n, matched))  # the keys are distinct
+        return context.get_dummy_value()
+
+    return types.void(g, rb, keys, out), codegen
+
+
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def _screen_one(g, r, thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, store_o):
     """One cuboid, one pass (float32 lanes, exact counts; no NaN assumptions): TP/n_rec at
@@ -135,6 +298,10 @@ def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, go
     nblk = (nb + block - 1) // block
     L = _LOG_CACHE if want_dkl else 1
     M = N if want_dkl else 1
+    fast = N % _LANES == 0  # float32 gt: `_count8` declines (cnt[3] = 1)
+    D = keys.shape[0]
+    key_f = keys.view(np.float32)
+    P = thr.shape[0]
     for bi in prange(nblk):
         o = np.empty(M, np.float32)
         o2 = np.empty(M, np.float32)
@@ -143,7 +310,34 @@ def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, go
         gk = np.full(L, -1, np.int32)
         gl = np.empty(L)
         gl1 = np.empty(L)
+        cnt = np.zeros(5, np.int64)
+        kc = np.zeros(2 * D + 1, np.int64)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
+            if fast and want_dkl and D > 0 and not check_bin:  # uint8 gt (float32: `_keys8` declines)
+                _keys8(gv[c], rbits[c], keys, kc)
+                if kc[2 * D] == 0:  # every voxel holds a dictionary value: all counts follow from the keys'
+                    _from_key_counts(kc, D, key_f, thr, lo, hi, want_obs, c, tp, nrec, ngt, nbad, nobs)
+                    dkl[c] = _dkl_counted(kc, D, N, np.float32(ngt[c]), key_p, key_h, logs)
+                    continue
+            if fast:
+                _count8(gv[c], rv[c], thr[0], lo, hi, cnt)
+                if cnt[3] == 0:  # every entry in [+0, 1]; else the exact loop below counts them
+                    ngt[c] = cnt[0]
+                    nrec[c, 0] = cnt[1]
+                    tp[c, 0] = cnt[2]
+                    nbad[c] = 0
+                    nobs[c] = cnt[4] if want_obs else 0
+                    for j in range(1, P):
+                        _count8(gv[c], rv[c], thr[j], lo, hi, cnt)
+                        nrec[c, j] = cnt[1]
+                        tp[c, j] = cnt[2]
+                    if not want_dkl:
+                        continue
+                    for k in range(N):  # else the voxel loop of `_dkl_one` (uint8 gt: binary)
+                        o[k] = np.float32(1.0) if gv[c, k] != 0 else np.float32(0.0)
+                    dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, np.float32(cnt[0]), 0.0, keys, key_p, key_h, m,
+                                      logs, o2, pk, ph, gk, gl, gl1)
+                    continue
             s_g, s_bad, s_obs = _screen_one(gv[c], rv[c], thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, want_dkl)
             ngt[c] = np.int64(s_g)
             nbad[c] = np.int64(s_bad)
@@ -406,8 +600,13 @@ def _count_values(bits, step, table_k, table_n):
     number of sampled entries."""
     size = table_k.shape[0]
     used = 0
+    last_b = np.int32(0)
+    last_h = -1
     for i in range(0, bits.shape[0], step):
         b = bits[i]
+        if b == last_b and last_h >= 0:  # runs of one value (most of a map) skip the hashing
+            table_n[last_h] += 1
+            continue
         h = (b ^ (b >> 11) ^ (b >> 22)) & (size - 1)
         while True:
             if table_n[h] == 0:
@@ -421,7 +620,47 @@ def _count_values(bits, step, table_k, table_n):
                 table_n[h] += 1
                 break
             h = (h + 1) & (size - 1)
+        last_b = b
+        last_h = h
     return (bits.shape[0] + step - 1) // step
+
+
+@njit(cache=True)
+def _common_values_kernel(rb, table_k, table_n, max_keys, cover):
+    """`common_values` on ``rb`` (int32 bits): sample `_KEY_ROWS` rows spread evenly (as
+    ``linspace(0, K − 1)``), count, keep the ``max_keys`` most frequent values in [0, 1] (ties:
+    table order), or none if they cover less than ``cover`` of the sample."""
+    K, N = rb.shape
+    R = min(K, _KEY_ROWS)
+    step = (K - 1) / (R - 1) if R > 1 else 0.0
+    bits = np.empty(R * N, np.int32)
+    for i in range(R):
+        row = K - 1 if i == R - 1 else int(i * step)
+        bits[i * N:(i + 1) * N] = rb[row]
+    seen = _count_values(bits, max(1, bits.shape[0] // _KEY_SAMPLE), table_k, table_n)
+    slots = np.flatnonzero(table_n > 0)
+    valid = np.zeros(slots.shape[0], np.bool_)
+    for i in range(slots.shape[0]):
+        v = np.int32(table_k[slots[i]])
+        valid[i] = (0 <= v <= _ONE_BITS_I32) or v == _NEG_ZERO_I32  # −0.0, +0.0 .. 1.0 (as floats in [0, 1])
+    keys = np.empty(max_keys, np.int32)
+    n_keys = 0
+    total = 0
+    taken = np.zeros(slots.shape[0], np.bool_)
+    for _ in range(max_keys):
+        best = -1
+        for i in range(slots.shape[0]):
+            if valid[i] and not taken[i] and (best < 0 or table_n[slots[i]] > table_n[slots[best]]):
+                best = i
+        if best < 0:
+            break
+        taken[best] = True
+        keys[n_keys] = table_k[slots[best]]
+        total += table_n[slots[best]]
+        n_keys += 1
+    if total < cover * seen:
+        return keys[:0].copy()
+    return keys[:n_keys].copy()
 
 
 def common_values(r2: np.ndarray) -> np.ndarray:
@@ -430,21 +669,9 @@ def common_values(r2: np.ndarray) -> np.ndarray:
     k, N = r2.shape
     if not k or not N:
         return np.zeros(0, np.int32)
-    rows = np.unique(np.linspace(0, k - 1, min(k, _KEY_ROWS)).astype(np.int64))
-    bits = np.ascontiguousarray(r2[rows]).view(np.int32).ravel()
     table_k = np.zeros(4096, np.int32)
     table_n = np.zeros(4096, np.int64)
-    seen = _count_values(bits, max(1, len(bits) // _KEY_SAMPLE), table_k, table_n)
-    used = table_n > 0
-    keys, counts = table_k[used], table_n[used]
-    vals = keys.view(np.float32)
-    ok = (vals >= 0.0) & (vals <= 1.0)  # invalid inputs are rejected elsewhere, never counted here
-    keys, counts = keys[ok], counts[ok]
-    order = np.argsort(-counts, kind="stable")[:_MAX_KEYS]
-    keys, counts = keys[order], counts[order]
-    if counts.sum() < _KEY_COVER * seen:
-        return np.zeros(0, np.int32)
-    return np.ascontiguousarray(keys, np.int32)
+    return _common_values_kernel(np.ascontiguousarray(r2).view(np.int32), table_k, table_n, _MAX_KEYS, _KEY_COVER)
 
 
 @njit(cache=True)
@@ -535,6 +762,61 @@ def _dkl_one(g, r, gb, rb, o, n_occ, nonbin, keys, key_p, key_h, m, logs, o2, pk
                 ent += ph[sp]
                 s_all += p
                 s_occ += o[k] * p
+    l_hi, l_1hi, l_lo, l_1lo = logs[0], logs[1], logs[2], logs[3]
+    q_occ = n_occ - s_occ
+    q_all = N - s_all
+    cross = s_occ * l_hi + q_occ * l_1hi + (s_all - s_occ) * l_lo + (q_all - q_occ) * l_1lo
+    return ent - cross
+
+
+@njit(cache=True)
+def _from_key_counts(kc, D, key_f, thr, lo, hi, want_obs, c, tp, nrec, ngt, nbad, nobs):
+    """`screen`'s counts of cuboid ``c`` from its `_keys8` counts, when every voxel holds one
+    of the keys (values in [0, 1], checked when the dictionary was made): per threshold the
+    keys above it, the observed test from the keys present."""
+    n_occ = 0
+    for j in range(D):
+        n_occ += kc[2 * j + 1]
+    ngt[c] = n_occ
+    nbad[c] = 0
+    seen = 0
+    for j in range(D):
+        if kc[2 * j] > 0 and (key_f[j] <= lo or key_f[j] >= hi):
+            seen = 1
+    nobs[c] = seen if want_obs else 0
+    for i in range(thr.shape[0]):
+        a = 0
+        b = 0
+        for j in range(D):
+            if key_f[j] > thr[i]:
+                a += kc[2 * j]
+                b += kc[2 * j + 1]
+        nrec[c, i] = a
+        tp[c, i] = b
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _dkl_counted(kc, D, N, n_occ, key_p, key_h, logs):
+    """`_dkl_one`'s result from `_keys8` counts, when every voxel holds a dictionary value
+    (binary gt): the same sums in the same order (float32 counts, two values at a time), so
+    uint8 and float32 references give identical values."""
+    ent = 0.0
+    s_all = 0.0
+    s_occ = 0.0
+    for j in range(0, D - 1, 2):
+        a0 = np.float32(kc[2 * j])
+        b0 = np.float32(kc[2 * j + 1])
+        a1 = np.float32(kc[2 * j + 2])
+        b1 = np.float32(kc[2 * j + 3])
+        ent += a0 * key_h[j] + a1 * key_h[j + 1]
+        s_all += a0 * key_p[j] + a1 * key_p[j + 1]
+        s_occ += b0 * key_p[j] + b1 * key_p[j + 1]
+    if D % 2:
+        a0 = np.float32(kc[2 * D - 2])
+        b0 = np.float32(kc[2 * D - 1])
+        ent += a0 * key_h[D - 1]
+        s_all += a0 * key_p[D - 1]
+        s_occ += b0 * key_p[D - 1]
     l_hi, l_1hi, l_lo, l_1lo = logs[0], logs[1], logs[2], logs[3]
     q_occ = n_occ - s_occ
     q_all = N - s_all

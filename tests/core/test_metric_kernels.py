@@ -16,42 +16,78 @@ def _ref_dkl(gt, rec, m=M.SATURATION):
     return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
 
 
+GT_KINDS = [np.float32, np.uint8]  # uint8 gt with n even takes the 8-wide vector kernels (`_count8`, `_keys8`)
+
+
+@pytest.mark.parametrize("gt_dtype", GT_KINDS)
+@pytest.mark.parametrize("n", [6, 5])  # 216 voxels: vector kernels; 125: the scalar loop
 @pytest.mark.parametrize("p", [0.8, 0.7, 0.5, 0.1])
-def test_thresholds_on_float32_neighbours_match_float64_comparison(rng, p):
+def test_thresholds_on_float32_neighbours_match_float64_comparison(rng, p, n, gt_dtype):
     t = np.float32(p)
     near = np.array([np.nextafter(t, np.float32(0)), t, np.nextafter(t, np.float32(1)), 0.0, 1.0, 0.5], np.float32)
-    n = 6
     rec = rng.choice(near, (20, n, n, n)).astype(np.float32)
-    gt = (rng.random((20, n, n, n)) < 0.3).astype(np.float32)
+    rec[3] = 0.5  # unobserved
+    gt = (rng.random((20, n, n, n)) < 0.3).astype(gt_dtype)
     g2, r2 = gt.reshape(20, -1), rec.reshape(20, -1)
-    scr = MK.screen(g2, r2, (p, 0.9), 0.4 + 1e-6, 0.6 - 1e-6)
-    above = r2.astype(np.float64) > p
-    np.testing.assert_array_equal(scr.n_rec[:, 0], above.sum(1))
-    np.testing.assert_array_equal(scr.tp[:, 0], (above & (g2 > 0.5)).sum(1))
-    np.testing.assert_array_equal(scr.n_rec[:, 1], (r2.astype(np.float64) > 0.9).sum(1))
-    np.testing.assert_array_equal(scr.n_gt, (g2 > 0.5).sum(1))
-    np.testing.assert_array_equal(scr.observed, observed_mask(rec))
+    keys = np.unique(near).view(np.int32)
+    for dkl in (None, M.SATURATION):  # with DKL and a dictionary of every value, the counts come from the keys
+        scr = MK.screen(g2, r2, (p, 0.9), 0.4 + 1e-6, 0.6 - 1e-6, dkl_saturation=dkl, dkl_keys=keys)
+        above = r2.astype(np.float64) > p
+        np.testing.assert_array_equal(scr.n_rec[:, 0], above.sum(1))
+        np.testing.assert_array_equal(scr.tp[:, 0], (above & (g2 > 0.5)).sum(1))
+        np.testing.assert_array_equal(scr.n_rec[:, 1], (r2.astype(np.float64) > 0.9).sum(1))
+        np.testing.assert_array_equal(scr.n_gt, (g2 > 0.5).sum(1))
+        np.testing.assert_array_equal(scr.observed, observed_mask(rec))
+        assert not scr.n_bad.any()
+        if dkl:
+            np.testing.assert_allclose(scr.dkl, _ref_dkl(gt, rec), rtol=1e-11)
 
 
-def test_screen_counts_invalid_entries_and_observed_edges():
-    n = 4
-    rec = np.full((5, n, n, n), 0.5, np.float32)
+@pytest.mark.parametrize("gt_dtype", GT_KINDS)
+@pytest.mark.parametrize("n", [4, 3])
+def test_screen_counts_invalid_entries_and_observed_edges(n, gt_dtype):
+    rec = np.full((6, n, n, n), 0.5, np.float32)
     rec[0, 0, 0, 0] = np.nan
     rec[1, 1, 1, 1] = 1.0000001
     rec[2, 2, 2, 2] = -0.0  # valid
     rec[3, 0, 0, 1] = np.float32(0.4)  # exactly 0.4 in float32 counts as observed
     rec[4, 0, 0, 1] = np.float32(0.41)
-    g2 = np.zeros((5, n**3), np.float32)
-    scr = MK.screen(g2, rec.reshape(5, -1), (0.8,), 0.4 + 1e-6, 0.6 - 1e-6)
-    assert scr.n_bad.tolist() == [1, 1, 0, 0, 0]
-    assert scr.observed.tolist()[2:] == [True, True, False]
+    rec[5, 0, 1, 0] = -1e-30  # negative: invalid
+    g2 = np.zeros((6, n**3), gt_dtype)
+    g2[:, 5] = 1
+    scr = MK.screen(g2, rec.reshape(6, -1), (0.8,), 0.4 + 1e-6, 0.6 - 1e-6)
+    assert scr.n_bad.tolist() == [1, 1, 0, 0, 0, 1]
+    assert scr.observed.tolist()[2:5] == [True, True, False]
+    assert scr.n_gt.tolist()[2:5] == [1, 1, 1] and scr.n_rec[2:5, 0].tolist() == [0, 0, 0]
     with pytest.raises(MetricsError, match=r"\[0, 1\]"):
-        M.kappa(np.zeros_like(rec), rec)
+        M.kappa(np.zeros_like(rec, dtype=gt_dtype), rec)
+    with pytest.raises(MetricsError, match=r"\[0, 1\]"):
+        M.dkl(np.zeros_like(rec, dtype=gt_dtype), rec)
 
 
-def test_dkl_dictionary_path_matches_scipy_with_rare_and_distinct_values(rng):
+@pytest.mark.parametrize("n_keys", range(1, MK._MAX_KEYS + 1))
+def test_key_counting_kernel_against_numpy(rng, n_keys):
+    """`_keys8` (through `screen` with DKL, uint8 gt): every dictionary size, cuboids fully
+    covered (counts from the keys) and with strays (the voxel loop), equal to SciPy's DKL."""
+    n, k = 8, 40
+    levels = np.sort(rng.choice(np.arange(1, 100), 8, replace=False) / 100.0).astype(np.float32)
+    keys = levels[:n_keys]
+    rec = rng.choice(keys, (k, n, n, n)).astype(np.float32)
+    rec[::3, 0, 0, 0] = levels[-1] if n_keys < 8 else 0.0  # strays outside the dictionary
+    gt = (rng.random((k, n, n, n)) < 0.2).astype(np.uint8)
+    g2, r2 = gt.reshape(k, -1), rec.reshape(k, -1)
+    scr = MK.screen(g2, r2, (0.5, float(keys[0])), 0.3, 0.7, dkl_saturation=M.SATURATION, dkl_keys=keys.view(np.int32))
+    plain = MK.screen(g2, r2, (0.5, float(keys[0])), 0.3, 0.7)
+    for a in ("tp", "n_rec", "n_gt", "n_bad", "observed"):
+        np.testing.assert_array_equal(getattr(scr, a), getattr(plain, a), err_msg=a)
+    np.testing.assert_array_equal(plain.n_rec[:, 1], (r2 > keys[0]).sum(1))
+    np.testing.assert_allclose(scr.dkl, _ref_dkl(gt, rec), rtol=1e-11)
+
+
+@pytest.mark.parametrize("gt_dtype", GT_KINDS)
+def test_dkl_dictionary_path_matches_scipy_with_rare_and_distinct_values(rng, gt_dtype):
     n, k = 10, 60
-    gt = (rng.random((k, n, n, n)) < 0.05).astype(np.float32)
+    gt = (rng.random((k, n, n, n)) < 0.05).astype(gt_dtype)
     levels = np.array([0.12, 0.5, 0.97, 0.7], np.float32)
     rec = rng.choice(levels, (k, n, n, n), p=[0.6, 0.3, 0.07, 0.03]).astype(np.float32)
     rec[rng.random(rec.shape) < 0.001] = 0.85  # rare value: in the dictionary or not, same result
