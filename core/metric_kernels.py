@@ -2,7 +2,9 @@
 
 - `screen`: one pass per cuboid for the input check (NaN / outside [0, 1]), the observed
   test (SPEC §5) and the confusion counts (TP, n_rec per threshold, n_gt) behind KAP and,
-  for ``d_r < res``, COV/ACC.
+  for ``d_r < res``, COV/ACC. For uint8 references and cuboids of a multiple of 8 voxels
+  (n even) the pass is explicit 8-wide vector code (`_count8`, `_keys8`: numba intrinsics
+  emitting LLVM IR); otherwise, and to count invalid entries, numba's loop.
 - `nearest_counts`: nearest-voxel statistics in both directions (COV, ACC, AHD): exact
   squared voxel-index distances (small integers) by a vectorised brute-force scan of the
   other set's voxel list, or for large sets a scan of all offsets in increasing distance.
