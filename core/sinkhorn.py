@@ -111,7 +111,7 @@ def _check_f64c(name, *arrays):
 def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=None):
     """LLVM IR of `_pass10` (see there); with ``num``/``den`` the input is produced on the
     fly as `_scale` does — ``x = num / den``, or with ``prev``/``alpha`` the over-relaxed
-    step — stored to ``xs``, and the Σ (x − x) of `_scale` is returned."""
+    step — and stored to ``xs`` (the finiteness check is the caller's, see `_scale_apply`)."""
     f64 = ir.DoubleType()
     v4, v2 = ir.VectorType(f64, 4), ir.VectorType(f64, 2)
     i64, i32 = ir.IntType(64), ir.IntType(32)
@@ -133,7 +133,6 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
         cols.append((builder.load(at(ps, c64(ip * 10), v4), align=8), builder.load(at(ps, c64(ip * 10 + 4), v4), align=8),
                      builder.shuffle_vector(tail, undef2, mask(0, 1, 0, 1))))
     zero = ir.Constant(v4, [0.0] * 4)
-    check = cgutils.alloca_once_value(builder, ir.Constant(v2, [0.0, 0.0])) if num is not None else None
     if alpha is not None:  # w1 = 1 + α, w0 = 1 − α (`_scale`'s c1, c0) in both lanes
         one = ir.Constant(f64, 1.0)
         w1 = builder.shuffle_vector(builder.insert_element(undef2, builder.fadd(one, alpha), ir.Constant(i32, 0)), undef2,
@@ -156,7 +155,6 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
                     top = builder.fmul(h, builder.fadd(builder.fmul(w1, h), builder.fmul(w0, d)))
                     xab = builder.fdiv(top, builder.fmul(kx, builder.fadd(builder.fmul(w1, d), builder.fmul(w0, h))))
                 builder.store(xab, at(xs, idx, v2), align=8)
-                builder.store(builder.fadd(builder.load(check), builder.fsub(xab, xab)), check)
             va = builder.shuffle_vector(xab, undef2, mask(0, 0, 0, 0))
             vb = builder.shuffle_vector(xab, undef2, mask(1, 1, 1, 1))
             vab = builder.shuffle_vector(xab, undef2, mask(0, 0, 1, 1))
@@ -173,10 +171,6 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
         builder.store(b0, at(os_, builder.add(base, c64(10)), v4), align=8)
         builder.store(b1, at(os_, builder.add(base, c64(14)), v4), align=8)
         builder.store(builder.shuffle_vector(t, undef4, mask(2, 3)), at(os_, builder.add(base, c64(18)), v2), align=8)
-    if check is None:
-        return None
-    ch = builder.load(check)
-    return builder.fadd(builder.extract_element(ch, ir.Constant(i32, 0)), builder.extract_element(ch, ir.Constant(i32, 1)))
 
 
 @intrinsic
@@ -203,15 +197,15 @@ def _pass10(typingctx, x, out, p):
 @intrinsic
 def _scale_pass10(typingctx, num, den, x, out, p):
     """``x = num / den`` (POT's plain half-step, `_scale` with α = 0) fused into the first
-    `_pass10` of the product that follows: the divisions run while the multiply-adds do.
-    Returns `_scale`'s finiteness check Σ (x − x)."""
+    `_pass10` of the product that follows: the divisions run while the multiply-adds do."""
     _check_f64c("_scale_pass10", num, den, x, out, p)
 
     def codegen(context, builder, signature, args):
         ns, ds, xs, os_, ps = (context.make_array(t)(context, builder, a).data for t, a in zip(signature.args, args))
-        return _codegen_pass10(builder, xs, os_, ps, ns, ds)
+        _codegen_pass10(builder, xs, os_, ps, ns, ds)
+        return context.get_dummy_value()
 
-    return types.float64(num, den, x, out, p), codegen
+    return types.void(num, den, x, out, p), codegen
 
 
 @njit(cache=True)
@@ -292,24 +286,31 @@ def _relaxed_scale_pass10(typingctx, num, den, prev, x, out, p, alpha):
     def codegen(context, builder, signature, args):
         ns, ds, ps_, xs, os_, ps = (context.make_array(t)(context, builder, a).data
                                     for t, a in zip(signature.args[:6], args[:6]))
-        return _codegen_pass10(builder, xs, os_, ps, ns, ds, ps_, args[6])
+        _codegen_pass10(builder, xs, os_, ps, ns, ds, ps_, args[6])
+        return context.get_dummy_value()
 
-    return types.float64(num, den, prev, x, out, p, alpha), codegen
+    return types.void(num, den, prev, x, out, p, alpha), codegen
 
 
 @njit(cache=True)
 def _scale_apply(num, den, x_prev, x, out, k1, t1, t2, acc, n, alpha):
     """``x`` = `_scale` (num / den, or over-relaxed from ``x_prev``), then ``out = K x``;
-    returns `_scale`'s check. For n = 10 the half-step is fused into the first pass
-    (`_scale_pass10`, `_relaxed_scale_pass10`): the same formulas."""
+    returns 0.0 when every entry of ``x`` is finite, else NaN (`_scale`'s check). For n = 10
+    the half-step is fused into the first pass (`_scale_pass10`, `_relaxed_scale_pass10`):
+    the same formulas; the check is then ``out[0] − out[0]``: every entry of ``K x`` sums
+    every entry of ``x`` (the three passes run over all of each line, without fast-math
+    flags), so one infinite or NaN entry makes each of them infinite or NaN (inf · 0 is NaN
+    too) — one subtraction instead of two operations per entry. (A finite ``x`` so large
+    that ``K x`` overflows would count as not finite as well: POT's next step fails there.)"""
     if n == 10:
         if alpha == 0.0:
-            f = _scale_pass10(num, den, x, t1, k1)
+            _scale_pass10(num, den, x, t1, k1)
         else:
-            f = _relaxed_scale_pass10(num, den, x_prev, x, t1, k1, alpha)
+            _relaxed_scale_pass10(num, den, x_prev, x, t1, k1, alpha)
         _pass10(t1, t2, k1)
         _pass10(t2, out, k1)
-        return f
+        f = out[0]
+        return f - f
     f = _scale(num, den, x_prev, x, alpha)
     _apply3(x, out, k1, k1, k1, t1, t2, acc, n)
     return f

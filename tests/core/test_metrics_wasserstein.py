@@ -72,7 +72,7 @@ def test_n10_vector_passes_equal_numpy(rng):
     from numba import njit
     from numba.core.errors import TypingError
 
-    from mapqual.core.sinkhorn import _axis_kernels, _pass10, _scale_pass10
+    from mapqual.core.sinkhorn import _axis_kernels, _pass10, _scale_apply, _scale_pass10
 
     @njit
     def run(x, out, p):
@@ -80,7 +80,12 @@ def test_n10_vector_passes_equal_numpy(rng):
 
     @njit
     def run_scaled(num, den, x, out, p):
-        return _scale_pass10(num, den, x, out, p)
+        _scale_pass10(num, den, x, out, p)
+
+    @njit
+    def half_step(num, den, x, out, p, alpha):  # x = num / den (or over-relaxed), out = K x; the check
+        t1, t2, acc = np.empty(1000), np.empty(1000), np.empty(1)
+        return _scale_apply(num, den, x.copy(), x, out, p, t1, t2, acc, 10, alpha)
 
     k1, d1 = _axis_kernels(10, 1.0)
     for p in (k1, d1, (lambda s: s + s.T)(rng.random((10, 10)))):
@@ -91,12 +96,22 @@ def test_n10_vector_passes_equal_numpy(rng):
         np.testing.assert_allclose(out, ref, rtol=1e-13)
         num, den = rng.random(1000), rng.random(1000) + 0.5
         xs, out2 = np.empty(1000), np.empty(1000)
-        assert run_scaled(num, den, xs, out2, p) == 0.0
+        run_scaled(num, den, xs, out2, p)
         np.testing.assert_array_equal(xs, num / den)  # IEEE division, as _scale
         run(num / den, out, p)
         np.testing.assert_array_equal(out2, out)
-        den[123] = 0.0  # division by zero: the finiteness check sees it, as _scale's does
-        assert np.isnan(run_scaled(num, den, xs, out2, p)) and np.isinf(xs[123])
+    # the finiteness check of a half-step (out[0] of K x): one infinite or NaN entry anywhere is seen
+    num, den = rng.random(1000), rng.random(1000) + 0.5
+    for alpha in (0.0, 0.6):
+        x, out = np.full(1000, 1e-3), np.empty(1000)
+        assert half_step(num, den, x, out, k1, alpha) == 0.0 and np.isfinite(out).all()
+        for q in (0, 999, 123, 501, 90, 909):
+            for bad_den, bad_num in ((0.0, num[q]), (den[q], np.nan), (np.inf, np.inf)):
+                d2, n2 = den.copy(), num.copy()
+                d2[q], n2[q] = bad_den, bad_num
+                x = np.full(1000, 1e-3)
+                assert np.isnan(half_step(n2, d2, x, out, k1, alpha)), (alpha, q, bad_den, bad_num)
+                assert not np.isfinite(x[q]) and not np.isfinite(out).any()
     with pytest.raises(TypingError, match="C-contiguous float64"):
         run(np.zeros(2000)[::2], np.empty(1000), k1)
 
