@@ -378,6 +378,7 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
     ``dkl_saturation`` also the DKL of every valid cuboid (``Screen.dkl``, see `dkl_sums`;
     ``dkl_keys``: its dictionary, default `common_values`) while the cuboid is in cache."""
     _check_size(g2.shape[1])
+    g2, r2 = as_gt(g2), np.ascontiguousarray(r2, dtype=np.float32)  # the kernels take C-contiguous rows
     k = len(g2)
     thr = _f32_thresholds(tuple(float(p) for p in thresholds))
     P = len(thr)
