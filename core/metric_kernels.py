@@ -118,7 +118,7 @@ def _count8(typingctx, g, r, t, lo, hi, out):
 
     def codegen(context, builder, sig, args):
         ga, ra, oa = (context.make_array(sig.args[k])(context, builder, args[k]) for k in (0, 1, 5))
-        i64, i32, i8, i1 = ir.IntType(64), ir.IntType(32), ir.IntType(8), ir.IntType(1)
+        i64, i32, i8 = ir.IntType(64), ir.IntType(32), ir.IntType(8)
         W = _LANES
         vf, vi, vb = ir.VectorType(ir.FloatType(), W), ir.VectorType(i32, W), ir.VectorType(i8, W)
 
@@ -168,7 +168,6 @@ def _count8(typingctx, g, r, t, lo, hi, out):
         obs = builder.or_(builder.fcmp_ordered("<=", builder.bitcast(umin, f32), args[3]),
                           builder.fcmp_ordered(">=", builder.bitcast(umax, f32), args[4]))
         put(4, builder.zext(obs, i64))
-        assert obs.type == i1
         return context.get_dummy_value()
 
     return types.void(g, r, t, lo, hi, out), codegen
@@ -603,13 +602,8 @@ def _count_values(bits, step, table_k, table_n):
     number of sampled entries."""
     size = table_k.shape[0]
     used = 0
-    last_b = np.int32(0)
-    last_h = -1
     for i in range(0, bits.shape[0], step):
         b = bits[i]
-        if b == last_b and last_h >= 0:  # runs of one value (most of a map) skip the hashing
-            table_n[last_h] += 1
-            continue
         h = (b ^ (b >> 11) ^ (b >> 22)) & (size - 1)
         while True:
             if table_n[h] == 0:
@@ -623,8 +617,6 @@ def _count_values(bits, step, table_k, table_n):
                 table_n[h] += 1
                 break
             h = (h + 1) & (size - 1)
-        last_b = b
-        last_h = h
     return (bits.shape[0] + step - 1) // step
 
 
@@ -848,8 +840,16 @@ def _cross_logs(m: float) -> np.ndarray:
 
 
 def _dictionary(r2: np.ndarray, saturation: float, keys: np.ndarray | None = None):
-    """(keys, saturated values, entropy terms) of the DKL dictionary."""
-    keys = common_values(r2) if keys is None else np.ascontiguousarray(keys, np.int32)
+    """(keys, saturated values, entropy terms) of the DKL dictionary. Keys given by the caller
+    keep only distinct values in [0, 1] (first occurrences, at most `_MAX_KEYS`): a cuboid made
+    only of keys skips the input check, and the key counting assumes distinct keys."""
+    if keys is None:
+        keys = common_values(r2)
+    else:
+        keys = np.asarray(keys, np.int32).reshape(-1)
+        vals = keys.view(np.float32)
+        keys = keys[(vals >= 0.0) & (vals <= 1.0)]
+        keys = np.ascontiguousarray(keys[np.sort(np.unique(keys, return_index=True)[1])][:_MAX_KEYS])
     key_p = np.clip(keys.view(np.float32).astype(np.float64), saturation, 1.0 - saturation)
     key_h = key_p * np.log(key_p) + (1.0 - key_p) * np.log(1.0 - key_p)
     return keys, key_p, key_h

@@ -186,3 +186,18 @@ def test_dkl_sums_refuses_invalid_probabilities():
     r2[1, 3] = np.nan
     with pytest.raises(MetricsError, match=r"\[0, 1\]"):
         MK.dkl_sums(g2, r2, M.SATURATION)
+
+
+def test_dkl_keys_given_by_the_caller_are_checked_and_deduplicated(rng):
+    """Keys outside [0, 1] (or repeated) must not let a cuboid made of them skip the input
+    check or be counted twice."""
+    n, k = 4, 6
+    gt = (rng.random((k, n, n, n)) < 0.3).astype(np.uint8)
+    rec = rng.choice(np.array([0.2, 0.9], np.float32), (k, n, n, n)).astype(np.float32)
+    g2, r2 = gt.reshape(k, -1), rec.reshape(k, -1)
+    keys = np.array([0.2, 0.9, 0.2, 1.5, np.nan], np.float32).view(np.int32)
+    np.testing.assert_allclose(MK.dkl_sums(g2, r2, M.SATURATION, keys=keys), _ref_dkl(gt, rec), rtol=1e-11)
+    bad = r2.copy()
+    bad[2] = 1.5
+    with pytest.raises(MetricsError, match=r"\[0, 1\]"):
+        MK.dkl_sums(g2, bad, M.SATURATION, keys=keys)
