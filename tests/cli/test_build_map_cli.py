@@ -8,20 +8,14 @@ from mapqual.core.grid import coord_to_key
 from mapqual.core.scan import Scan
 from mapqual.formats import octomap_io
 from mapqual.formats.grid_npz import load_grid_npz
-from mapqual_cli import main as cli_main
+from cli_helpers import run_cli
 
 pyoctomap = pytest.importorskip("pyoctomap")
 RES = 0.1
 
 
 def run(args, capsys):
-    try:
-        cli_main.main([str(a) for a in args])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return run_cli(args, capsys, quiet=False)
 
 
 def make_scans(rng, n=4, pts=900):

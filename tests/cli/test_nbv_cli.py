@@ -7,23 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_helpers import error_line as _error_line
+from cli_helpers import run_quiet as _run
 from mapqual_cli import main as cli_main
 
 
-def _run(args, capsys):
-    try:
-        cli_main.main(["-q", *args])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
-def _error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    assert lines[0].startswith("mapqual: error: ")
-    return lines[0]
 
 
 def _read_bag(path: Path):

@@ -8,22 +8,9 @@ import pytest
 
 from mapqual.core.scan import Scan
 from mapqual.formats.scanlog import write_scanlog
+from cli_helpers import error_line
+from cli_helpers import run_quiet as run
 from mapqual_cli import main as cli_main
-
-
-def run(args, capsys):
-    try:
-        cli_main.main(["-q", *map(str, args)])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
-def error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 def snapshot(folder):

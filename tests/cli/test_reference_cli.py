@@ -12,23 +12,16 @@ from mapqual.formats.control_points import write_control_points
 from mapqual.formats.grid_npz import load_grid_npz
 from mapqual.formats.meshes import Mesh, write_mesh
 from mapqual.formats.transform_file import read_transform, write_transform
-from mapqual_cli import main as cli_main
+import cli_helpers
+from cli_helpers import run_cli
 
 
 def run(args, capsys):
-    code = 0
-    try:
-        cli_main.main(args)
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return run_cli(args, capsys, quiet=False)
 
 
 def error_line(err):
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, lines
-    return lines[0]
+    return cli_helpers.error_line(err, prefix=False)
 
 
 def box(lo, hi):

@@ -9,28 +9,16 @@ import pytest
 
 from mapqual.core.grid import KEY_OFFSET, VoxelGrid
 from mapqual.formats.grid_npz import save_grid_npz
-from mapqual_cli import main as cli_main
+import cli_helpers
+from cli_helpers import run_quiet as run
 
 DEGRADE = ["--samples", "2", "--iterations", "5", "--cuboid", "0.4", "--models", "occ", "--metrics", "cov", "--serial", "--no-plots"]
 POLICIES = ["--policies", "nobs", "--noise-levels", "0", "--runs", "1", "--alpha-sweep", "0", "--max-goals", "1",
             "--discovered", "0.99", "--serial"]
 
 
-def run(args, capsys):
-    """main() returns on success and raises SystemExit(code) on error."""
-    try:
-        cli_main.main(["-q", *args])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
-
-
 def error_line(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip() and "NumbaWarning" not in ln and "warnings.warn" not in ln]
-    assert len(lines) == 1, err
-    assert lines[0].startswith("mapqual: error: "), err
-    return lines[0]
+    return cli_helpers.error_line(err, ignore=("NumbaWarning", "warnings.warn"))
 
 
 @pytest.fixture(scope="module")
