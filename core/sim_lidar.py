@@ -146,19 +146,9 @@ def load_sensor(spec: str | Path) -> LidarModel:
     path = Path(spec)
     if path.suffix.lower() not in (".yaml", ".yml") or not path.exists():
         raise SimulationError(f"unknown sensor {str(spec)!r}; expected one of {', '.join(PRESETS)} or an existing .yaml file")
-    import yaml
+    from mapqual.formats.text_file import read_yaml_file
 
-    from mapqual.formats.text_file import read_text_file
-
-    text = read_text_file(path, "sensor YAML", SimulationError)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise SimulationError(f"{path}: not valid YAML ({where}{problem})") from err
-    return sensor_from_dict(data, str(path))
+    return sensor_from_dict(read_yaml_file(path, "sensor YAML", SimulationError), str(path))
 
 
 # ray casting ------------------------------------------------------------------------------

@@ -56,18 +56,9 @@ def _mcap_profile(path: Path) -> str | None:
 
 def _read_metadata_yaml(path: Path) -> dict:
     """A ROS 2 bag folder's metadata.yaml as a mapping; BagError naming it if it does not parse."""
-    import yaml
+    from mapqual.formats.text_file import read_yaml_file
 
-    from mapqual.formats.text_file import read_text_file
-
-    text = read_text_file(path, "ROS 2 bag metadata file", BagError)
-    try:
-        meta = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise BagError(f"{path}: not valid YAML{where} ({problem}); the bag's metadata is damaged") from err
+    meta = read_yaml_file(path, "ROS 2 bag metadata file", BagError, "; the bag's metadata is damaged")
     if meta is None:
         raise BagError(f"{path}: empty file; expected the ROS 2 bag's description (rosbag2_bagfile_information)")
     if not isinstance(meta, dict):

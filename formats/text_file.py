@@ -28,6 +28,22 @@ def read_text_file(path: str | Path, what: str = "text file", error: type[Mapqua
         raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
 
 
+def read_yaml_file(path: str | Path, what: str = "YAML file", error: type[MapqualError] = FormatError, hint: str = ""):
+    """The parsed YAML document of a file (any type; None if empty). Bad YAML is ``error``
+    naming the line and column, then ``hint`` (e.g. ``"; the bag's metadata is damaged"``)."""
+    import yaml
+
+    path = Path(path)
+    text = read_text_file(path, what, error)
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise error(f"{path}: not valid YAML{where}: {problem}{hint}") from err
+
+
 def read_json_file(path: str | Path, what: str = "JSON file", error: type[MapqualError] = FormatError) -> dict:
     """A JSON object from a file; anything else (bad JSON, a list, binary) is ``error``."""
     path = Path(path)

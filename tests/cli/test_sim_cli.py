@@ -187,7 +187,7 @@ def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     binary_yaml.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     cases = [
-        (["--sensor", str(not_yaml)], "broken.yaml: not valid YAML (line 1, column 1:"),
+        (["--sensor", str(not_yaml)], "broken.yaml: not valid YAML at line 1, column 1:"),
         (["--format", "ros1"], "--format ros1 writes a ROS 1 bag, which must be named *.bag"),
         (["--sensor", str(bad_yaml)], "lacks the field 'rate_hz'"),
         (["--experiment", "waypoints", str(wp)], "is outside the world"),
