@@ -38,7 +38,7 @@ import numpy as np
 from mapqual.core.block_store import BlockStore
 from mapqual.core.errors import MappingError
 from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.core.raytrace import count_truncated
+from mapqual.core.raytrace import count_end_outside_keys, count_truncated
 from mapqual.core.scan import Scan
 
 
@@ -111,10 +111,10 @@ def check_z_range(z_range) -> tuple[float, float] | None:
     return zmin, zmax
 
 
-def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float, bounds) -> int:
-    """Points of a scan whose ray OctoMap skips for leaving its key range (the origin's or the
-    point's key outside [0, 65536) in some axis: ``floor(c / res) + 32768``); ``bounds`` =
-    the points' (min, max) per axis."""
+def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float, max_range: float | None, bounds) -> int:
+    """Points of a scan whose ray OctoMap skips for leaving its key range (the origin's key, or
+    that of the ray's end — the point, or where ``max_range`` cuts the ray — outside [0, 65536)
+    in some axis: ``floor(c / res) + 32768``); ``bounds`` = the points' (min, max) per axis."""
     f = 1.0 / res
     lim_lo, lim_hi = -KEY_OFFSET, KEY_OFFSET  # floor(f·c) must lie in [-32768, 32768)
     ko = np.floor(f * o)
@@ -124,12 +124,11 @@ def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float, bounds) -> int:
         return 0
     lo, hi = np.floor(f * bounds[0].astype(np.float64)), np.floor(f * bounds[1].astype(np.float64))
     if (lo >= lim_lo).all() and (hi < lim_hi).all():
-        return 0  # the common case: the scan's bounding box is inside
-    k = np.floor(f * pts.astype(np.float64))
-    return int(((k < lim_lo) | (k >= lim_hi)).any(axis=1).sum())
+        return 0  # the common case: the scan's bounding box is inside (and so is every ray's end)
+    return count_end_outside_keys(o, pts, res, max_range)
 
 
-def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float
+def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float, max_range: float | None = None
                    ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """Validate one scan, drop non-finite points and (octomap_server style) endpoints outside
     z_range, and count the points whose ray leaves OctoMap's key range at ``res`` (kept: the
@@ -155,7 +154,7 @@ def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", re
             pts = pts[keep]
     stats.points_inserted += int(pts.shape[0])
     bounds = (pts.min(axis=0), pts.max(axis=0)) if pts.shape[0] else None
-    stats.points_outside_keys += _outside_keys(pts, o, float(res), bounds)
+    stats.points_outside_keys += _outside_keys(pts, o, float(res), max_range, bounds)
     return np.ascontiguousarray(pts), o, bounds
 
 
@@ -233,7 +232,7 @@ class OccupancyMapper:
         import numba
 
         t0 = time.perf_counter()
-        pts, o, bounds = prepare_points(points, origin, self.z_range, self.stats, self.res)
+        pts, o, bounds = prepare_points(points, origin, self.z_range, self.stats, self.res, self.max_range)
         if pts.shape[0]:
             numba.set_num_threads(self.threads)
             o32 = o.astype(np.float32)

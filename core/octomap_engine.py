@@ -52,7 +52,7 @@ class OctoMapLibraryMapper:
 
     def insert_points(self, points, origin) -> int:
         t0 = time.perf_counter()
-        pts, o, _ = prepare_points(points, origin, self.z_range, self.stats, self.res)
+        pts, o, _ = prepare_points(points, origin, self.z_range, self.stats, self.res, self.max_range)
         if pts.shape[0]:
             mr = -1.0 if self.max_range is None else self.max_range
             self.tree.insertPointCloud(pts.astype(np.float64), o, mr, True, False)

@@ -268,6 +268,24 @@ def count_truncated(origin, points, max_range: float) -> int:
     return int(_count_truncated(o, np.ascontiguousarray(points, np.float32), float(max_range)))
 
 
+@njit(cache=True)
+def _count_end_outside(o, pts, rf, max_range):
+    n = 0
+    for i in range(pts.shape[0]):
+        e0, e1, e2, _ = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
+        if not (_key_ok(octomap_key(e0, rf)) and _key_ok(octomap_key(e1, rf)) and _key_ok(octomap_key(e2, rf))):
+            n += 1
+    return n
+
+
+def count_end_outside_keys(origin, points, res: float, max_range: float | None) -> int:
+    """How many rays of a scan end — at the point, or where ``max_range`` cuts them, as
+    computeUpdate does — outside OctoMap's key range at ``res`` (OctoMap skips those rays)."""
+    o = np.ascontiguousarray(origin, np.float32).reshape(3)
+    mr = -1.0 if max_range is None else float(max_range)
+    return int(_count_end_outside(o, np.ascontiguousarray(points, np.float32), 1.0 / float(res), mr))
+
+
 @njit(cache=True, parallel=True)
 def _scan_ends(o, pts, res, max_range, ends, end_keys, end_valid, truncated, caps):
     """computeUpdate's per-point branch: truncated end, occupied key, capacity of the ray."""

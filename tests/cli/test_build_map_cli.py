@@ -101,6 +101,25 @@ def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_
     assert "beyond OctoMap's key range at --res 0.1 m (coordinates within ±3276.8 m" in err and "nothing written" in err
 
 
+def test_far_points_cut_at_max_range_inside_the_key_range_are_not_skipped(tmp_path, rng, capsys):
+    """A return 4 km away (outside ±3276.8 m) from an origin near 0 still leaves a free-space
+    ray when --max-range cuts it: OctoMap keeps it, and build-map neither counts nor warns."""
+    from mapqual.formats.scanlog import write_scanlog
+
+    scans = make_scans(rng)
+    s = scans[0]
+    far = s.points.copy()
+    far[:5] = s.origin.astype(np.float32) + np.float32([4000.0, 0.0, 0.0])
+    part = [Scan(s.stamp_ns, s.origin, s.orientation, far), *scans[1:]]
+    out = tmp_path / "map.ot"
+    code, _, err = run(["build-map", write_scanlog(tmp_path / "far.mcap", part), "-o", out, "--max-range", 4.0], capsys)
+    assert code == 0, err
+    assert "lie beyond OctoMap's key range" not in err  # no warning: nothing was skipped
+    k1, v1 = read_back_with_octomap(out)
+    k2, v2 = leaves_of_tree(octomap_of(part, 4.0))
+    assert np.array_equal(k1, k2) and np.array_equal(v1.view(np.uint32), v2.view(np.uint32))
+
+
 def test_a_bad_preview_is_refused_before_the_map_is_written(tmp_path, scanlog, capsys):
     path, _ = scanlog
     out = tmp_path / "map.npz"
