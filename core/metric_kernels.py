@@ -381,6 +381,8 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
     k = len(g2)
     thr = _f32_thresholds(tuple(float(p) for p in thresholds))
     P = len(thr)
+    if not P:  # the kernels count at thr[0]
+        raise MetricsError("screen needs at least one occupancy threshold")
     counts = np.zeros((2 * P + 3, k), np.int64)
     tp, nrec = counts[:P].T, counts[P : 2 * P].T
     ngt, nbad, nobs = counts[2 * P], counts[2 * P + 1], counts[2 * P + 2]

@@ -63,6 +63,8 @@ def test_screen_counts_invalid_entries_and_observed_edges(n, gt_dtype):
         M.kappa(np.zeros_like(rec, dtype=gt_dtype), rec)
     with pytest.raises(MetricsError, match=r"\[0, 1\]"):
         M.dkl(np.zeros_like(rec, dtype=gt_dtype), rec)
+    with pytest.raises(MetricsError, match="at least one occupancy threshold"):
+        MK.screen(g2, rec.reshape(6, -1), (), 0.4, 0.6)
 
 
 @pytest.mark.parametrize("n_keys", range(1, MK._MAX_KEYS + 1))
