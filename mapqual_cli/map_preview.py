@@ -28,7 +28,7 @@ def write_preview(grid, path: str | Path, title: str, provenance: dict | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mapqual.formats.atomic import atomic_path
+    from mapqual_cli import ui
 
     path = Path(path)
     height, known = column_heights(grid)
@@ -43,10 +43,6 @@ def write_preview(grid, path: str | Path, title: str, provenance: dict | None = 
     ax.set_ylabel("y (m)")
     ax.set_title(title + "\ngrey: observed free, white: unknown", fontsize=9)
     ax.set_aspect("equal")
-    meta = {"Software": "mapqual"}
-    if provenance:
-        meta["Description"] = json.dumps(provenance, default=str)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, metadata=meta, bbox_inches="tight")
+    ui.save_picture(fig, path, "mapqual", json.dumps(provenance, default=str) if provenance else None, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -21,11 +21,10 @@ def _plt():
 
 
 def _save(fig, path: Path, producer: str) -> Path:
-    from mapqual.formats.atomic import atomic_path
+    from mapqual_cli import ui
 
     fig.text(0.995, 0.005, producer, ha="right", va="bottom", fontsize=6, color="0.4")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+    ui.save_picture(fig, path, producer, dpi=110)
     _plt().close(fig)
     return path
 

@@ -33,7 +33,7 @@ def save_preview(grid, path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from mapqual.formats.atomic import atomic_path
+    from mapqual_cli import ui
 
     occ = grid.values > 0.5
     nz = occ.shape[2]
@@ -48,8 +48,7 @@ def save_preview(grid, path: Path, title: str) -> None:
     ax.set_title(title, fontsize=9)
     fig.text(0.01, 0.01, "mapqual build-reference", fontsize=7, color="grey")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
+    ui.save_picture(fig, path, "mapqual build-reference", dpi=120)
     plt.close(fig)
 
 

@@ -102,8 +102,6 @@ def render_preview(world, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mapqual.formats.atomic import atomic_path
-
     import numpy as np
 
     h = height_map(world)
@@ -119,8 +117,7 @@ def render_preview(world, path: Path) -> None:
     ax.set_ylabel("y (m)")
     ax.set_title(f"{world.name}: {len(world.placements)} assets, seed {world.seed}", fontsize=9)
     fig.text(0.01, 0.01, "mapqual gen-world", fontsize=6, color="gray")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png", metadata={"Software": "mapqual gen-world"})
+    ui.save_picture(fig, path, "mapqual gen-world", dpi=120)
     plt.close(fig)
 
 

@@ -124,6 +124,30 @@ def check_picture_path(path, option: str) -> None:
     check_output_place(p, option)
 
 
+_PICTURE_META = {".png": ("Software", "Description"), ".pdf": ("Creator", "Subject"), ".svg": ("Creator", "Description")}
+
+
+def save_picture(fig, path, software: str = "mapqual", description: str | None = None, **savefig_kw):
+    """Write a matplotlib figure atomically in the format its suffix names (one of
+    `PICTURE_SUFFIXES`), saying what produced it in that format's metadata fields (JPEG has
+    none: the figure's own text must say it). Returns ``path``."""
+    from pathlib import Path
+
+    from mapqual.formats.atomic import atomic_path
+
+    path = Path(path)
+    sfx = path.suffix.lower()
+    keys = _PICTURE_META.get(sfx)
+    meta = None
+    if keys:
+        meta = {keys[0]: software}
+        if description:
+            meta[keys[1]] = description
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=sfx.lstrip(".").replace("jpeg", "jpg"), metadata=meta, **savefig_kw)
+    return path
+
+
 def check_output_place(path, option: str, shown=None) -> None:
     """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long

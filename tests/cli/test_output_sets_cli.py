@@ -136,3 +136,21 @@ def test_build_reference_and_its_preview_are_published_together(tmp_path, world_
     code, err = run(["build-reference", world_dir, "-o", out, "--res", "0.5", "--preview", pic], capsys)
     assert code == 1 and "No space left on device" in error_line(err)
     assert snapshot(out.parent) == before
+
+
+MAGIC = {".png": b"\x89PNG", ".pdf": b"%PDF", ".svg": b"<?xml", ".jpg": b"\xff\xd8\xff"}
+
+
+@pytest.mark.parametrize("suffix", list(MAGIC))
+def test_pictures_are_written_in_the_format_their_suffix_names(tmp_path, scanlog, world_dir, capsys, suffix):
+    """Every --preview accepts the picture suffixes `check_picture_path` allows, and writes that format."""
+    runs = {"build-map": ["build-map", scanlog, "-o", tmp_path / "m.npz", "--preview", tmp_path / f"map{suffix}"],
+            "build-reference": ["build-reference", world_dir, "-o", tmp_path / "r.npz", "--res", "0.5",
+                                "--preview", tmp_path / f"ref{suffix}"],
+            "gen-world": ["gen-world", "--asset", "rect", "--count", "2", "--size", "20", "-o", tmp_path / "w",
+                          "--preview", tmp_path / f"world{suffix}"]}
+    for name, args in runs.items():
+        code, err = run(args, capsys)
+        assert code == 0, (name, err)
+        pic = args[-1]
+        assert pic.read_bytes()[:len(MAGIC[suffix])] == MAGIC[suffix], (name, pic.read_bytes()[:16])
