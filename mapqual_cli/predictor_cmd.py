@@ -90,6 +90,9 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
                                                n_jobs=jobs, **hyper)
     for text in dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)):
         ui.warn(text)  # one yellow line each (e.g. a set with too few cuboids), not Python's warning format
+    for w in caught:  # recording caught every category: the others go out as they would have
+        if not issubclass(w.category, UserWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     prov = provenance(parameters=params, experiments=info)
     with atomic_dir(output) as tmp:
         save_predictor(models, tmp / "model.skops", prov)

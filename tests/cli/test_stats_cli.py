@@ -13,6 +13,7 @@ from mapqual.core.stats_grid import StatsGrid
 from mapqual.formats.scanlog import write_scanlog
 from mapqual.formats.stats_file import load_stats_npz, read_table, save_stats_npz
 from mapqual.formats.study_table import read_table_csv, write_table_csv
+from cli_helpers import run_quiet
 from mapqual_cli.main import cli, main
 
 Q = [0.0, 0.0, 0.0, 1.0]
@@ -240,3 +241,24 @@ def test_experiment_errors(tmp_path, rng, capsys):
                           "--jobs", "0"], capsys)
     assert code == 1 and "--jobs 0" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_path, rng, capsys, monkeypatch):
+    import warnings
+
+    from mapqual.core import predictor
+
+    s, m, _, _ = _experiment(tmp_path, "e", rng, nx=16, ny=16)
+    real = predictor.train_quality_models
+
+    def noisy(*a, **k):
+        warnings.warn("a set with few cuboids", UserWarning)
+        warnings.warn("overflow in a feature", RuntimeWarning)
+        return real(*a, **k)
+
+    monkeypatch.setattr(predictor, "train_quality_models", noisy)
+    with pytest.warns(RuntimeWarning, match="overflow in a feature"):  # passed on, not swallowed
+        code, err = run_quiet(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
+                               "--n-estimators", "10", "--repeats", "1", "--no-plots"], capsys)
+    assert code == 0, err
+    assert "mapqual: warning: a set with few cuboids" in err
