@@ -352,10 +352,10 @@ def is_cuboids_file(path) -> bool:
 
 def load_cuboids(path) -> CuboidSet:
     """Read a file written by `save_cuboids`; FormatError if it is not one or is damaged."""
-    import json
     import zipfile
 
     from mapqual.core.errors import FormatError
+    from mapqual.formats.text_file import npz_positive_length, parse_npz_meta
 
     path = Path(path)
     need = {"gt", "index", "occ", "observed", "res", "cuboid", "z_offset", "meta"}
@@ -364,10 +364,9 @@ def load_cuboids(path) -> CuboidSet:
             missing = need - set(z.files)
             if missing:
                 raise FormatError(f"{path}: not a mapqual cuboids file (missing {sorted(missing)})")
-            meta = json.loads(str(z["meta"]))
-            if not isinstance(meta, dict) or meta.get("format") != CUBOIDS_FORMAT:
-                fmt = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-                raise FormatError(f"{path}: not a mapqual cuboids file (format={fmt!r})")
+            meta = parse_npz_meta(path, z["meta"], "cuboids file")
+            if meta.get("format") != CUBOIDS_FORMAT:
+                raise FormatError(f"{path}: not a mapqual cuboids file (format={meta.get('format')!r})")
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise FormatError(f"{path}: file not found") from None
@@ -384,12 +383,15 @@ def load_cuboids(path) -> CuboidSet:
             c = int(np.argwhere(bad)[0][0])
             raise FormatError(f"{path}: {int(bad.sum())} rec value(s) NaN or outside [0, 1] (first in cuboid {c}); "
                               "rec holds occupancy probabilities, unknown = 0.5")
-    md = dict(meta.get("metadata", {}))
-    md["loaded_from"] = str(path)
+    md = meta.get("metadata") or {}
+    if not isinstance(md, dict):
+        raise FormatError(f"{path}: cuboids file 'meta' field 'metadata' must be a JSON object; got a {type(md).__name__}")
+    md = {**md, "loaded_from": str(path)}
     md["provenance"] = meta.get("provenance")
     try:
         return CuboidSet(
-            gt, rec, data["index"], float(data["res"]), float(data["cuboid"]), float(data["z_offset"]),
+            gt, rec, data["index"], npz_positive_length(path, data["res"], "res", "the voxel size res"),
+            npz_positive_length(path, data["cuboid"], "cuboid", "the cuboid edge"), float(data["z_offset"]),
             meta.get("frame_id", "map"), data["occ"], data["observed"], md,
         )
     except (GridError, ConfigError, ValueError, TypeError) as err:  # CuboidSet's checks; misshaped arrays

@@ -216,3 +216,15 @@ def test_save_load_round_trip_and_bad_files(tmp_path, rng):
     np.savez(tmp_path / "edited.npz", **arrays)
     with pytest.raises(FormatError, match=r"edited.npz: 1 rec value\(s\) NaN or outside \[0, 1\] \(first in cuboid 2\)"):
         load_cuboids(tmp_path / "edited.npz")
+    # a damaged 'meta' or a non-positive res/cuboid: one FormatError naming the file, not a traceback
+    import json
+
+    meta = json.loads(str(arrays["meta"]))
+    arrays["rec"][2, 0, 0, 0] = 0.5
+    for field, value, message in (("meta", json.dumps({**meta, "metadata": [1, 2]}), "'metadata' must be a JSON object"),
+                                  ("meta", "[1, 2]", "'meta' must be a JSON object"),
+                                  ("res", np.float64(-0.1), "the voxel size res must be a positive finite length"),
+                                  ("cuboid", np.float64(np.nan), "the cuboid edge must be a positive finite length")):
+        np.savez(tmp_path / "edited.npz", **{**arrays, field: np.array(value)})
+        with pytest.raises(FormatError, match=r"edited\.npz: .*" + message):
+            load_cuboids(tmp_path / "edited.npz")
