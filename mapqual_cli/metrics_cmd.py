@@ -340,9 +340,13 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
     if not np.all(np.isfinite(at)):
         raise ConfigError(f"--at {' '.join(map(str, at))}: the point must be finite (m)")
     if occ_threshold is not None:
+        from mapqual.core.errors import MetricsError
         from mapqual.core.metrics import _check_thresholds
 
-        _check_thresholds((occ_threshold,), (0.05,))  # 0 < p̂ < 1, as eval-metrics
+        try:
+            _check_thresholds((occ_threshold,), (0.05,))  # 0 < p̂ < 1, as eval-metrics
+        except MetricsError as err:
+            raise ConfigError(f"--occ-threshold: {err}") from err
     summary, row = {}, None
     if result.is_dir():
         sp = result / "summary.json"

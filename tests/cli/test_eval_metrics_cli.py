@@ -237,7 +237,7 @@ def test_show_cuboid_refuses_bad_parameters_before_drawing(grids, capsys):
     assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(out),
                 "--cuboid", "0.5", "--no-plots", "--metrics", "ahd"]).exit_code == 0
     base = ["show-cuboid", str(out), "--at", "0.7", "0.2", "0.2"]
-    assert "thresholds must lie in" in error_line(capsys, [*base, "--occ-threshold", "1.5", "-o", str(tmp / "s.png")])
+    assert "--occ-threshold: occupancy thresholds must lie in" in error_line(capsys, [*base, "--occ-threshold", "1.5", "-o", str(tmp / "s.png")])
     assert "must be finite" in error_line(capsys, ["show-cuboid", str(out), "--at", "nan", "0", "0", "-o", str(tmp / "s.png")])
     assert "unsupported picture suffix '.txt'" in error_line(capsys, [*base, "-o", str(tmp / "s.txt")])
     (tmp / "plain").write_text("x")
