@@ -8,12 +8,14 @@ schema metadata key ``mapqual`` (JSON); CSV files start with one comment line
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from mapqual.core.errors import FormatError
+from mapqual.formats.text_file import read_text_file
 from mapqual.formats.atomic import atomic_path
 
 
@@ -111,31 +113,23 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
     catch a file cut short mid-line.
     """
     path = Path(path)
+    text = read_text_file(path, "CSV table")  # one read: missing, folder, binary and I/O errors name the file
+    first = text.splitlines(keepends=True)[0] if text else ""
+    tagged = first.startswith("# mapqual: ")
+    meta = _csv_meta(path, first) if tagged else {}
+    skipped = 1 if first.startswith("#") else 0
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            first = fh.readline()
-            tagged = first.startswith("# mapqual: ")
-            meta = _csv_meta(path, first) if tagged else {}
-            skipped = 1 if first.startswith("#") else 0
-            if not skipped:
-                fh.seek(0)
-            reader = csv.reader(fh)
-            rows, line_of = [], []
-            start = 1 + skipped  # file line number where the next row begins
-            for row in reader:
-                if row or not rows:  # blank lines below the header are skipped
-                    rows.append(row)
-                    line_of.append(start)
-                start = reader.line_num + 1 + skipped
-        with open(path, "rb") as fb:
-            fb.seek(0, 2)
-            if fb.tell():
-                fb.seek(-1, 2)
-            last_char = fb.read(1).decode("latin-1")
-    except UnicodeDecodeError as err:
-        raise FormatError(f"{path}: not a UTF-8 text file, so not a CSV table") from err
-    except (OSError, ValueError, csv.Error) as err:
+        reader = csv.reader(io.StringIO(text[len(first):] if skipped else text, newline=""))
+        rows, line_of = [], []
+        start = 1 + skipped  # file line number where the next row begins
+        for row in reader:
+            if row or not rows:  # blank lines below the header are skipped
+                rows.append(row)
+                line_of.append(start)
+            start = reader.line_num + 1 + skipped
+    except csv.Error as err:
         raise FormatError(f"{path}: unreadable CSV table ({err})") from err
+    last_char = text[-1:]
     if not rows:
         raise FormatError(f"{path}: empty CSV table")
     head = rows[0]
