@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.errors import FormatError
-from mapqual.formats.text_file import read_text_file
+from mapqual.formats.text_file import parse_json_object, read_text_file
 from mapqual.formats.atomic import atomic_path
 
 
@@ -65,12 +65,7 @@ def read_table_parquet(path: str | Path) -> tuple[dict, dict]:
         t = pq.read_table(path)
     except (OSError, ValueError) as err:
         raise FormatError(f"{path}: unreadable Parquet table ({err})") from err
-    try:
-        meta = json.loads((t.schema.metadata or {}).get(b"mapqual", b"{}"))
-    except ValueError as err:
-        raise FormatError(f"{path}: the 'mapqual' schema metadata is not valid JSON ({err})") from err
-    if not isinstance(meta, dict):
-        raise FormatError(f"{path}: the 'mapqual' schema metadata must be a JSON object; got a {type(meta).__name__}")
+    meta = parse_json_object(path, (t.schema.metadata or {}).get(b"mapqual", b"{}"), "the 'mapqual' schema metadata")
     out = {}
     for name in t.column_names:
         col = t.column(name)
@@ -146,10 +141,4 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
 
 
 def _csv_meta(path: Path, first: str) -> dict:
-    try:
-        meta = json.loads(first[len("# mapqual: "):])
-    except ValueError as err:
-        raise FormatError(f"{path}: the '# mapqual:' metadata on line 1 is not valid JSON ({err})") from err
-    if not isinstance(meta, dict):
-        raise FormatError(f"{path}: the '# mapqual:' metadata on line 1 must be a JSON object; got a {type(meta).__name__}")
-    return meta
+    return parse_json_object(path, first[len("# mapqual: "):], "the '# mapqual:' metadata on line 1")

@@ -58,19 +58,25 @@ def read_json_file(path: str | Path, what: str = "JSON file", error: type[Mapqua
     return data
 
 
+def parse_json_object(path: str | Path, text, what: str) -> dict:
+    """``text`` (str or bytes) as a JSON object; FormatError naming ``path`` and ``what``
+    (e.g. "the '# mapqual:' metadata on line 1") otherwise."""
+    try:
+        data = json.loads(text)
+    except ValueError as err:
+        raise FormatError(f"{path}: {what} is not valid JSON ({err})") from err
+    if not isinstance(data, dict):
+        raise FormatError(f"{path}: {what} must be a JSON object; got a {type(data).__name__}")
+    return data
+
+
 def parse_npz_meta(path: str | Path, meta_text, what: str) -> dict:
     """An .npz's ``meta`` entry (a JSON object in a string scalar) as a dict; FormatError
     naming ``path`` and ``what`` (e.g. "grid metadata") otherwise."""
     if meta_text.dtype.kind not in "US" or meta_text.size != 1:
         raise FormatError(f"{path}: {what} 'meta' must be a JSON string; got an array of dtype "
                           f"{meta_text.dtype} and shape {meta_text.shape}")
-    try:
-        meta = json.loads(str(meta_text.reshape(())))
-    except ValueError as err:
-        raise FormatError(f"{path}: {what} 'meta' is not valid JSON ({err})") from err
-    if not isinstance(meta, dict):
-        raise FormatError(f"{path}: {what} 'meta' must be a JSON object; got a {type(meta).__name__}")
-    return meta
+    return parse_json_object(path, str(meta_text.reshape(())), f"{what} 'meta'")
 
 
 def npz_positive_length(path: str | Path, value, field: str, quantity: str | None = None) -> float:
