@@ -90,16 +90,16 @@ def describe_path(path) -> dict:
 
         from mapqual.formats.text_file import npz_format
 
+        from mapqual.core.cuboids import CUBOIDS_FORMAT
+        from mapqual.formats.stats_file import FORMAT_NAME as STATS_FORMAT
+
         fmt = npz_format(p)
-        if fmt == "mapqual-stats":
+        if fmt == STATS_FORMAT:
             from mapqual.formats.stats_file import load_stats_npz
 
             g = load_stats_npz(p)
-            n_obs = g.statistic("n_obs")
-            return {"path": str(p), "kind": "stats grid", "cuboid": g.cuboid, "shape": list(g.shape),
-                    "origin_cell": g.origin_cell.tolist(), "z_offset": g.z_offset, "scans": g.scans,
-                    "cells_observed": int((n_obs > 0).sum()), "metadata": g.metadata}
-        if fmt == "mapqual-cuboids":
+            return {"path": str(p), "kind": "stats grid", **g.describe(), "metadata": g.metadata}
+        if fmt == CUBOIDS_FORMAT:
             from mapqual.core.cuboids import load_cuboids
 
             cs = load_cuboids(p)

@@ -112,7 +112,7 @@ def test_info_scanlog_and_grid(tmp_path):
     st = vs.result()
     d = info_json(save_stats_npz(st, tmp_path / "stats.npz"))
     assert d["kind"] == "stats grid" and d["cuboid"] == 1.0 and d["shape"] == list(st.shape)
-    assert d["cells_observed"] == int((st.statistic("n_obs") > 0).sum()) >= 2
+    assert d["observed_cells"] == int((st.statistic("n_obs") > 0).sum()) >= 2
     ref = VoxelGrid(np.zeros((10, 10, 10), np.float32), 0.1, [32768] * 3, "binary")
     ref.values[2:4, 2:4, 2:4] = 1
     cs = extract_cuboids(VoxelGrid(np.full((10, 10, 10), 0.3, np.float32), 0.1, [32768] * 3, "probability"), ref, 0.5)
