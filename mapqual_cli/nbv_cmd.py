@@ -122,8 +122,8 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
     grid = _load_map(map_path)
     stats = load_stats_npz(stats_path)
-    s_lo = stats.origin_cell * stats.cuboid + np.array([0.0, 0.0, stats.z_offset])
-    s_hi = s_lo + np.array(stats.shape) * stats.cuboid
+    s_lo = stats.min_corner(stats.origin_cell)
+    s_hi = stats.min_corner(stats.origin_cell + np.array(stats.shape))
     if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
         from mapqual.core.errors import GridError
         from mapqual_cli.ui import span

@@ -241,6 +241,5 @@ def _sets_from_map(map_path: Path, cols: dict, cuboid: float, z_offset: float):
     centres = grid.centers(occ)
     centres[:, 2] -= z_offset
     cells = {tuple(c) for c in np.floor(centres * (1.0 / cuboid)).astype(np.int64).tolist()}
-    keys = zip(np.asarray(cols["ix"]).astype(int).tolist(), np.asarray(cols["iy"]).astype(int).tolist(),
-               np.asarray(cols["iz"]).astype(int).tolist())
+    keys = zip(ix.tolist(), iy.tolist(), iz.tolist())
     return np.array(["occ" if k in cells else "empty" for k in keys])
