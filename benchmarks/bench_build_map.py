@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 
 def tree_scene(rng, size=60.0, trees=60, wall=4.0):
     import open3d as o3d
@@ -105,6 +107,7 @@ def main() -> None:
     ap.add_argument("--max-range", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
+    print_machine()
 
     import pyoctomap
 

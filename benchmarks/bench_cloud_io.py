@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 
 def best_of(fn, repeat=3):
     best = float("inf")
@@ -28,6 +30,7 @@ def best_of(fn, repeat=3):
 
 
 def main(n: int = 1_000_000) -> None:
+    print_machine()
     import open3d as o3d
     import pyoctomap
 

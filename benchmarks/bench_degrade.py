@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 THESIS_MS = {"dkl": 0.012, "wd_occ": 137.0, "cov": 0.230, "acc": 0.011, "ahd": 0.241, "kap": 0.005}
 FULL = {"cuboids": 1500, "models": 6, "states": 201}
 METRICS = ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")
@@ -109,6 +111,7 @@ def main() -> None:
     ap.add_argument("--ground-offset", type=float, default=0.0, help="cuboid z tiling start (0.1 leaves the ground plane out)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    print_machine()
 
     from mapqual.core.degradation import MODELS, degradation_states, make_degradation_tasks, model_rng, voxel_permutation
     from mapqual.core.degrade_study import sample_cuboids

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 H, W = 16, 512
 S = 1_000_000_000
 
@@ -85,6 +87,7 @@ def main() -> None:
     ap.add_argument("--scans", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
+    print_machine()
     tmp = Path(tempfile.mkdtemp(prefix="mapqual_bench_ingest_"))
     try:
         bag = tmp / "ouster.mcap"

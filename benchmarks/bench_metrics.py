@@ -25,6 +25,8 @@ import warnings
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 THESIS_US = {"dkl": 12.0, "cov": 230.0, "acc": 11.0, "ahd": 241.0, "kap": 5.0, "wd_occ": 137_000.0}
 
 
@@ -86,6 +88,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller sizes for a smoke run")
     ap.add_argument("--parts", default="1234", help="which sections to run (digits 1-4, default all)")
     args = ap.parse_args()
+    print_machine()
     if args.quick:
         args.cuboids, args.pot_subset, args.chains = 200, 4, 5
 
@@ -108,11 +111,11 @@ def main() -> None:
     print(f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids above the ground, "
           f"n_gt median {int(np.median(cs.n_gt[rows]))}")
     M.compute_metrics(gt[:4], rec[:4], 0.1, metrics="all")  # compile / load the kernels
+    Mc = cost_matrix(10)
 
     # 1. WD_occ vs POT -------------------------------------------------------------
     if "1" in args.parts:
         (vals, state), t_wd = timed(M.wasserstein, gt, rec, observed=True)
-        Mc = cost_matrix(10)
         sub = np.arange(min(args.pot_subset, len(rows)))
         t = time.perf_counter()
         with warnings.catch_warnings(), threadpool_limits(1):
@@ -152,6 +155,9 @@ def main() -> None:
         t_chain = t_plain = 0.0
         it_chain = it_plain = 0
         chain_vals, plain_vals = [], []
+        # compile / load the chained kernel outside the timing (a fresh machine has no numba cache yet)
+        sinkhorn_cuboids(transport_histograms(states[0][:2], "occ"), transport_histograms(gts[0][:2], "occ"),
+                         chain=True, accelerate=True)
         for st, g in zip(states, gts):
             a, b = transport_histograms(st, "occ"), transport_histograms(g, "occ")
             (v, s1), dt = timed(sinkhorn_cuboids, a, b, chain=True, accelerate=True)

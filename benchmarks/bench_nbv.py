@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
@@ -29,6 +31,7 @@ def main() -> None:
     ap.add_argument("--search-range", type=float, default=11.5,
                     help="11.5 m gives about 300 candidates in the 50-tree world (10 m, the default, about 240)")
     args = ap.parse_args()
+    print_machine()
 
     import numba
 

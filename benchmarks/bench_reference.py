@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 
 def timed(fn, repeat=2):
     best_wall, best_cpu, out = np.inf, np.inf, None
@@ -46,6 +48,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=2_000_000, help="points sampled for the cloud benchmark")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    print_machine()
 
     import open3d as o3d
 

@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from machine import print_machine  # benchmarks/machine.py
+
 REALTIME_POINTS_PER_S = 82_000  # Ouster OS1-16: 16 x 512 x 10 Hz
 
 
@@ -79,6 +81,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    print_machine()
 
     import numba
 

@@ -245,6 +245,19 @@ def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
     return None
 
 
+def unsaved_tasks(tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None) -> list[TaskSpec]:
+    """The tasks of ``tasks`` that `run_tasks` would still compute in ``out_dir``: all of
+    them for a new folder, those without a task file when the folder holds this study; a
+    `StudyError` (as `run_tasks` gives) when it holds another. Writes nothing. Callers
+    check only these before a resume, so a finished part is not re-checked (its inputs,
+    such as a world, need not even be readable any more)."""
+    tasks = list(tasks)
+    out = Path(out_dir)
+    if _read_manifest(out, _normalised(parameters or {}), tasks_digest(tasks)) is None:
+        return tasks
+    return [t for t in tasks if not task_path(out, t.task_id).exists()]
+
+
 def _write_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) -> dict:
     manifest = {
         "format": MANIFEST_FORMAT,

@@ -315,8 +315,8 @@ def compare_policies(worlds, suite, count, size, world_seed, policies, noise_lev
     """
     from mapqual.core.errors import ConfigError
     from mapqual.core.nbv_planner import DEFAULT_ALPHA
-    from mapqual.core.nbv_study import exploration_task, policy_tasks, world_entries
-    from mapqual.core.study_runner import run_tasks
+    from mapqual.core.nbv_study import check_policy_tasks, exploration_task, policy_tasks, world_entries
+    from mapqual.core.study_runner import run_tasks, unsaved_tasks
 
     pols = [p.strip() for p in policies.split(",") if p.strip()]
     model = kw.pop("model")
@@ -332,9 +332,10 @@ def compare_policies(worlds, suite, count, size, world_seed, policies, noise_lev
     if model is not None:
         explore["model"] = str(Path(model).resolve())
     entries = world_entries(worlds, suite, count, size, world_seed)
-    tasks = policy_tasks(entries, pols, levels, runs, alphas, default_alpha, explore, seed)
+    tasks = policy_tasks(entries, pols, levels, runs, alphas, default_alpha, explore, seed, check=False)
     params = {"worlds": entries, "policies": pols, "noise_levels": levels, "runs": runs, "alphas": alphas,
               "default_alpha": default_alpha, "explore": explore, "seed": seed}
+    check_policy_tasks(unsaved_tasks(tasks, output, params))  # a resume checks (and loads the worlds of) what is left
     with ui.progress_bar(f"compare-policies: {len(tasks)} runs", len(tasks)) as advance:
         state = {"done": None}
 

@@ -12,8 +12,6 @@ from cli_helpers import run_quiet as _run
 from mapqual_cli import main as cli_main
 
 
-
-
 def _read_bag(path: Path):
     from rosbags.highlevel import AnyReader
 
@@ -148,8 +146,11 @@ def test_explore_bad_start_is_one_line(world_dir, tmp_path, capsys):
 
 
 def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
+    import shutil
+
+    world = shutil.copytree(world_dir, tmp_path / "rects")  # spoiled below
     out = tmp_path / "study"
-    args = ["compare-policies", "--world", str(world_dir), "--policies", "nobs,closest-frontier", "--noise-levels", "0",
+    args = ["compare-policies", "--world", str(world), "--policies", "nobs,closest-frontier", "--noise-levels", "0",
             "--runs", "1", "--alpha-sweep", "0,1", "--alpha", "1", "--max-goals", "2", "--discovered", "0.99", "--serial",
             "-o", str(out)]
     code, err = _run(args, capsys)
@@ -159,8 +160,15 @@ def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
     assert summary["best_alpha"] in (0.0, 1.0) and set(summary["mean_auc_per_alpha"]) <= {"0", "1"}
     for name in ("runs.csv", "curves.csv", "policy_table.csv", "alpha_sweep.csv", "q_vs_discovered.png", "alpha_sweep.png"):
         assert (out / name).exists(), name
+    mesh = world / "world.ply"
+    mesh.write_bytes(mesh.read_bytes()[:200])  # truncated: only a run that still has to explore reads it
     code, err = _run(args, capsys)
     assert code == 0, err
     assert json.loads((out / "summary.json").read_text())["reused"] == 3
+    saved = sorted((out / "tasks").glob("*.npz"))
+    saved[0].unlink()
+    code, err = _run(args, capsys)
+    assert code == 1 and "world.ply" in _error_line(err), err
+    assert sorted((out / "tasks").glob("*.npz")) == saved[1:]  # the saved runs are kept
     code, err = _run([*args[:-2], "--runs", "2", "-o", str(out)], capsys)
     assert code == 1 and "different parameters" in _error_line(err)

@@ -1,0 +1,40 @@
+"""One line naming the machine a benchmark ran on, printed first by every script.
+
+The absolute figures (seconds, the thesis' microseconds) differ several-fold between the
+machines this project is measured on; the ratios to a peer timed in the same run travel
+better. Printing the processor with every run ties each figure to its machine.
+"""
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown processor"
+
+
+def _llvm_cpu() -> str:
+    try:
+        import llvmlite.binding as llvm
+        return llvm.get_host_cpu_name()
+    except Exception:  # noqa: BLE001 - only a label
+        return "?"
+
+
+def describe() -> str:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return f"machine: {_cpu_model()} ({_llvm_cpu()}), {cores} cores usable, Python {platform.python_version()}, {now}"
+
+
+def print_machine() -> None:
+    print(describe(), flush=True)
