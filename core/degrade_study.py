@@ -3,7 +3,8 @@ the task list, and the final per-(cuboid, model, state) table.
 
 World type of a reference (the strata of the sampling and the curves' colours), first hit:
 
-1. the grid's metadata: ``world_type``, else ``world.asset`` / ``world.parameters.asset``;
+1. the grid's metadata: ``world_type`` (build-reference records it when its sources are
+   simulator worlds), else ``world.asset`` / ``world.parameters.asset``;
 2. a ``world.json`` (simulator world folder) beside the reference file or beside the
    reference's recorded ``source`` mesh: its ``parameters.asset``;
 3. the file name: the first asset kind (``rect``, ``cross``, ``helicoid``, ``trees``/``tree``)
@@ -17,7 +18,6 @@ generator keyed by (seed, "sampling", world type).
 """
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -59,15 +59,6 @@ class StudySamples:
 
 
 # ----------------------------------------------------------------------------- worlds
-def _from_world_json(path: Path) -> str | None:
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    asset = (meta.get("parameters") or {}).get("asset") or meta.get("world_type")
-    return str(asset) if asset else None
-
-
 def world_type_of(path: str | Path, metadata: dict | None = None) -> str:
     """The world type of a reference file (see the module docstring for the order)."""
     path = Path(path)
@@ -79,16 +70,16 @@ def world_type_of(path: str | Path, metadata: dict | None = None) -> str:
         asset = world.get("asset") or (world.get("parameters") or {}).get("asset")
         if asset:
             return str(asset)
-    candidates = [path.parent / "world.json"]
+    from mapqual.core.sim_world import world_asset
+
+    candidates = [path]  # a world.json beside the reference file
     src = md.get("source")
     if isinstance(src, str) and src:
-        s = Path(src)
-        candidates += [s.parent / "world.json", s / "world.json"]
+        candidates.append(Path(src))  # as recorded: relative to the folder build-reference ran in
     for c in candidates:
-        if c.is_file():
-            w = _from_world_json(c)
-            if w:
-                return w
+        w = world_asset(c)
+        if w:
+            return w
     name = path.name.lower()
     for key, kind in ASSET_NAMES:
         if key in name:

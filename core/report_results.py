@@ -6,13 +6,13 @@ pictures, markdown and small CSV tables, provenance — come from `core.report_s
 """
 from __future__ import annotations
 
-
 import numpy as np
 
 from mapqual.core import report_files as rf
 from mapqual.core.report import Figure, Section, Table
 from mapqual.core.report_sections import INDEX_COLUMNS, fmt_value, parse_number
 
+SINKHORN_CAP = 1000  # `sinkhorn.POT_MAX_ITER`, not imported here (it loads numba); a test keeps them equal
 
 def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]], dict]:
     """Per metric column: median, 10 %, 90 % over observed U_occ cuboids (L1: U_empty)."""
@@ -27,7 +27,7 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
     out, series = [], {}
     for name, v in nums.items():
         if name.lower().endswith("_iter"):  # Sinkhorn iterations (eval-metrics): a count, not a metric
-            counts[f"{name[:-5]} at the 1000-iteration cap"] = int((occ & obs & (v >= 1000)).sum())
+            counts[f"{name[:-5]} at the {SINKHORN_CAP}-iteration cap"] = int((occ & obs & (v >= SINKHORN_CAP)).sum())
             continue
         if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
             continue

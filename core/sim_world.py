@@ -307,6 +307,22 @@ def save_world(world: World, folder: str | Path, provenance: dict | None = None)
     return folder
 
 
+def world_asset(path: str | Path) -> str | None:
+    """The asset (world type) of the simulator world at ``path`` — a world folder, or a file
+    inside one such as its ``world.ply`` — from its ``world.json``; None when there is none
+    or it does not say."""
+    path = Path(path)
+    desc = path / "world.json" if path.is_dir() else path.parent / "world.json"
+    try:
+        meta = json.loads(desc.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict):
+        return None
+    asset = (meta.get("parameters") or {}).get("asset") or meta.get("world_type")
+    return str(asset) if asset else None
+
+
 def load_world(path: str | Path) -> World:
     """A world folder written by `save_world`, or a bare mesh file (PLY/STL/OBJ/OFF)."""
     from mapqual.core.errors import FormatError

@@ -201,7 +201,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     import numpy as np
 
     from mapqual.core import metrics as M
-    from mapqual.core.cuboids import save_cuboids
+    from mapqual.core.cuboids import save_cuboids as write_cuboids_file  # not the flag's name
     from mapqual.core.errors import ConfigError
     from mapqual.core.provenance import provenance
     from mapqual.formats.atomic import atomic_dir, write_json
@@ -246,7 +246,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
             write_table_parquet(rows, tmp / "cuboids.parquet", prov, categorical=("set",))
             files.append("cuboids.parquet")
         if save_cuboids:
-            save_cuboids(cset, tmp / "cuboids.npz", params)
+            write_cuboids_file(cset, tmp / "cuboids.npz", params)
             files.append("cuboids.npz")
         corr = None
         if not no_plots and len(cset):

@@ -112,6 +112,11 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
                 raise ReferenceError_(f"{names}: {err}") from err
             raise
     elapsed = time.perf_counter() - t0
+    from mapqual.core.sim_world import world_asset
+
+    kinds = {world_asset(s) for s in sources}
+    if len(kinds) == 1 and None not in kinds:  # simulator worlds of one type: the type travels with the grid
+        grid.metadata["world_type"] = kinds.pop()
     grid.metadata["provenance"]["parameters"].update(
         sources=[str(s) for s in sources], transforms=[str(p) for p in transforms],
         frame_transform=None if frame_transform is None else str(frame_transform),

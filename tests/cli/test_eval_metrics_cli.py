@@ -114,6 +114,8 @@ def test_extract_then_eval_and_show(grids):
     out = tmp / "res2"
     assert run(["eval-metrics", "--reference", str(c), "-o", str(out), "--no-plots"]).exit_code == 0
     a = read_table(out / "cuboids.csv")[0]
+    assert not (out / "cuboids.npz").exists()  # only with --save-cuboids
+    assert "cuboids.npz" not in json.loads((out / "summary.json").read_text())["files"]
     out3 = tmp / "res3"  # reference-only cuboids + the map
     assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(refonly), "-o", str(out3), "--no-plots"]).exit_code == 0
     b = read_table(out3 / "cuboids.csv")[0]

@@ -105,6 +105,33 @@ def test_world_folder_with_slices_and_crop(tmp_path, capsys):
     assert g.shape == (2, 4, 4)
 
 
+def test_world_type_travels_with_the_grid(tmp_path, capsys, monkeypatch):
+    from mapqual.core.degrade_study import load_reference_cuboids
+
+    world = tmp_path / "w"
+    world.mkdir()
+    write_mesh(world / "world.ply", box((0.03, 0.03, 0.03), (1.97, 1.97, 1.97)))
+    (world / "world.json").write_text(json.dumps({"mesh": "world.ply", "parameters": {"asset": "cross"}}))
+    monkeypatch.chdir(tmp_path)
+    for src, name in (("w", "a.npz"), ("w/world.ply", "b.npz")):  # relative, as a user types them
+        code, _, err = run(["build-reference", src, "-o", name, "--res", "0.25"], capsys)
+        assert code == 0, err
+        assert load_grid_npz(tmp_path / name).metadata["world_type"] == "cross"
+    other = tmp_path / "w2"
+    other.mkdir()
+    write_mesh(other / "world.ply", box((0.03, 0.03, 0.03), (0.97, 0.97, 0.97)))
+    (other / "world.json").write_text(json.dumps({"mesh": "world.ply", "parameters": {"asset": "rect"}}))
+    code, _, err = run(["build-reference", "w", "w2", "-o", "c.npz", "--res", "0.25"], capsys)
+    assert code == 0, err
+    assert "world_type" not in load_grid_npz(tmp_path / "c.npz").metadata  # two types: none recorded
+    (world / "world.json").unlink()
+    code, _, err = run(["build-reference", "w/world.ply", "-o", "d.npz", "--res", "0.25"], capsys)  # a bare mesh
+    assert code == 0, err
+    assert "world_type" not in load_grid_npz(tmp_path / "d.npz").metadata
+    monkeypatch.chdir(world)  # elsewhere the recorded relative source no longer leads to world.json
+    assert load_reference_cuboids(tmp_path / "a.npz", cuboid=1.0).world == "cross"
+
+
 def test_two_ply_stations_with_transform_files(tmp_path, capsys, rng):
     world_a = rng.uniform([0, 0, 0], [2, 1, 1], (200, 3))
     world_b = rng.uniform([1, 0, 0], [3, 2, 1], (200, 3))

@@ -166,6 +166,10 @@ def test_report_facts_match_the_files(report_run):
     med = np.median(t["ahd@0.8"][sel])
     assert (f"<td>ahd@0.8</td><td>U_occ</td><td class=\"num\">{int(sel.sum()):,}</td>"
             f"<td class=\"num\">{med:.4g}</td>") in text
+    from mapqual.core.report_results import SINKHORN_CAP
+    from mapqual.core.sinkhorn import POT_MAX_ITER
+
+    assert SINKHORN_CAP == POT_MAX_ITER == 1000  # the report's copy of the cap is the solver's
     capped = int((sel & (t["wd_occ_iter"] >= 1000)).sum())  # iterations: a fact, not a metric row
     assert capped > 0
     assert f"<td>wd_occ at the 1000-iteration cap</td><td class=\"num\">{capped:,}</td>" in text
