@@ -18,8 +18,10 @@ Summaries:
   last stop);
 * `curve_bands`: per (world type, policy) the mean, min and max over runs (Fig. 6.2);
 * `policy_summary`: per (world type or ``all``, policy, α) the mean Q at 30/50/70 %
-  discovered, the area under the Q–discovered curve between 0.3 and 0.7 divided by 0.4
-  (the mean Q there; runs that stop before 0.7 contribute the part they reached), goals
+  discovered (a run's Q at a ratio is that of its first stop that reached it — for ratios
+  below its first stop, the first stop's; runs that never reach a ratio are left out of
+  that mean), the area under the Q–discovered curve between 0.3 and 0.7 divided by 0.4
+  (the mean Q there, on the same curve; the part a run never reached counts 0), goals
   and travelled path length, and the number of runs;
 * `best_alpha`: the α with the highest mean AUC over the statistics policies.
 """
@@ -195,11 +197,26 @@ def resample_curve(discovered: np.ndarray, q: np.ndarray, grid: np.ndarray = D_G
     return out
 
 
+def reached_curve(curve: np.ndarray) -> np.ndarray:
+    """``curve`` (from `resample_curve`) with the ratios below the run's first stop given that
+    stop's Q: its map had already reached them (the plotted curve leaves them NaN, as no map of
+    the run was that small). Beyond the last stop it stays NaN."""
+    c = np.array(curve, dtype=np.float64)
+    finite = np.isfinite(c)
+    if finite.any():
+        first = int(np.argmax(finite))
+        c[:first] = c[first]
+    return c
+
+
 def _auc(curve: np.ndarray, grid: np.ndarray = D_GRID, lo: float = AUC_RANGE[0], hi: float = AUC_RANGE[1]) -> float:
-    sel = (grid >= lo - 1e-9) & (grid <= hi + 1e-9) & np.isfinite(curve)
-    if sel.sum() < 2:
+    """Mean Q over discovered ratios ``lo``..``hi`` (trapezoids on ``grid``) of a `reached_curve`:
+    the ratios the run never reached count 0; NaN only for a run without any finite Q."""
+    c = np.asarray(curve, dtype=np.float64)
+    if not np.isfinite(c).any():
         return math.nan
-    return float(np.trapezoid(curve[sel], grid[sel]) / (hi - lo))
+    sel = (grid >= lo - 1e-9) & (grid <= hi + 1e-9)
+    return float(np.trapezoid(np.nan_to_num(c[sel], nan=0.0), grid[sel]) / (hi - lo))
 
 
 def run_rows(results) -> list[dict]:
@@ -208,12 +225,13 @@ def run_rows(results) -> list[dict]:
     for tid, table in results.tables.items():
         m = results.meta[tid]
         curve = resample_curve(table["discovered"], table["Q"])
+        reached = reached_curve(curve)
         rec = {"task": tid, **{k: m[k] for k in ("world", "type", "policy", "alpha", "noise", "run", "goals", "stop_reason")},
                "final_discovered": float(np.max(table["discovered"])), "final_Q": float(table["Q"][-1]),
-               "path_length": float(table["travelled"][-1]), "auc": _auc(curve), "curve": curve,
+               "path_length": float(table["travelled"][-1]), "auc": _auc(reached), "curve": curve,
                "decision_seconds": float(np.nanmean(table["decision_seconds"])) if np.isfinite(table["decision_seconds"]).any() else math.nan}
         for lv in Q_LEVELS:
-            rec[f"Q@{int(lv * 100)}"] = float(curve[int(round(lv * 100))])
+            rec[f"Q@{int(lv * 100)}"] = float(reached[int(round(lv * 100))])  # NaN: never reached
         rows.append(rec)
     return rows
 
