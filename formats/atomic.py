@@ -11,7 +11,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 from mapqual.core.errors import FormatError
 
@@ -79,10 +79,19 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
 RESULT_MANIFEST = ".mapqual-result.json"  # in every result folder: what the command wrote there
 
 
-def check_result_dir(path: str | os.PathLike) -> None:
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+        return True
+    except ValueError:
+        return False
+
+
+def check_result_dir(path: str | os.PathLike, command: str | None = None, inputs: Iterable = ()) -> None:
     """Refuse (FormatError) an output folder whose replacement would lose something: a file,
-    or a non-empty folder that is not a mapqual result folder (no `RESULT_MANIFEST`) or
-    holds entries its manifest does not list (added by someone else). Commands call it
+    or a non-empty folder that is not a mapqual result folder (no `RESULT_MANIFEST`), holds
+    entries its manifest does not list (added by someone else), holds one of this run's
+    ``inputs``, or (with ``command``) is the result of another command. Commands call it
     before they compute; `atomic_dir` checks again before it replaces."""
     dest = Path(path)
     if not dest.exists():
@@ -92,12 +101,21 @@ def check_result_dir(path: str | os.PathLike) -> None:
     entries = sorted(p.name for p in dest.iterdir())
     if not entries:
         return
+    for item in inputs:
+        if item is not None and _inside(Path(item), dest):
+            raise FormatError(f"{item}: an input of this run lies inside the output folder {dest}, which the run "
+                              "would replace; choose another -o")
     try:
-        listed = set(json.loads((dest / RESULT_MANIFEST).read_text())["files"])
+        manifest = json.loads((dest / RESULT_MANIFEST).read_text())
+        listed = set(manifest["files"])
     except (OSError, ValueError, KeyError, TypeError):
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
         raise FormatError(f"{dest}: exists and is not a mapqual result folder (holds {shown}); refusing to replace "
                           "it: choose another -o or empty it") from None
+    if command is not None and manifest.get("command") != command:
+        made_by = f"`mapqual {manifest['command']}`" if isinstance(manifest.get("command"), str) else "an unnamed command"
+        raise FormatError(f"{dest}: holds a result of {made_by}, not of {command}; refusing to replace it: choose "
+                          "another -o")
     extra = [e for e in entries if e != RESULT_MANIFEST and e not in listed]
     if extra:
         shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
@@ -106,28 +124,32 @@ def check_result_dir(path: str | os.PathLike) -> None:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike, result: bool = True) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike, result: bool = True, command: str | None = None, inputs: Iterable = (),
+               parameters: dict | None = None) -> Iterator[Path]:
     """Yield a temporary directory next to ``path``; on success it replaces ``path``.
 
     For result folders written in one go. With ``result`` (default) an existing ``path`` is
-    replaced only if `check_result_dir` allows it, and the new folder gets the manifest of
-    its entries; callers with their own rule for what they may replace (world folders) pass
-    False. Studies that resume write into their folder directly, one atomic file per
+    replaced only if `check_result_dir` (with ``command`` and ``inputs``) allows it, and
+    the new folder gets the manifest of its entries (with ``command`` and the provenance of
+    ``parameters``); callers with their own rule for what they may replace (world folders)
+    pass False. Studies that resume write into their folder directly, one atomic file per
     finished task, instead.
     """
     dest = Path(path)
+    inputs = list(inputs)
     if result:
-        check_result_dir(dest)
+        check_result_dir(dest, command, inputs)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     try:
         yield tmp
         if result:
-            check_result_dir(dest)  # again: the folder may have changed while the command ran
+            check_result_dir(dest, command, inputs)  # again: the folder may have changed while the command ran
             from mapqual.core.provenance import provenance
 
             names = sorted(p.name for p in tmp.iterdir() if p.name != RESULT_MANIFEST)
-            (tmp / RESULT_MANIFEST).write_text(json.dumps({"files": names, "provenance": provenance()}, indent=1) + "\n")
+            manifest = {"files": names, "command": command, "provenance": provenance(parameters=parameters)}
+            (tmp / RESULT_MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
         _publish_mode(tmp)
         if dest.exists():
             _swap_in(tmp, dest)

@@ -197,7 +197,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     """
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    check_result_dir(output, "eval-metrics", [map_path, ref_path])  # before any work: never lose a file
     import numpy as np
 
     from mapqual.core import metrics as M
@@ -239,7 +239,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
     inputs = {"map": str(Path(map_path).resolve()) if map_path else None, "reference": str(Path(ref_path).resolve())}
     output = Path(output)
     files = []
-    with atomic_dir(output) as tmp:
+    with atomic_dir(output, command="eval-metrics", inputs=[map_path, ref_path], parameters=params) as tmp:
         write_table_csv(rows, tmp / "cuboids.csv", prov)
         files.append("cuboids.csv")
         if parquet_available():

@@ -109,7 +109,7 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     """
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    check_result_dir(output, "plan-nbv", [map_path, stats_path, model])  # before any work: never lose a file
     import numpy as np
 
     from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig
@@ -139,7 +139,7 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     plan = planner.plan(grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed))
     params = {"map": str(map_path), "stats": str(stats_path), "pose": list(pose), "seed": seed, "model": model, **plan.parameters}
     prov = provenance(parameters=params)
-    with atomic_dir(output) as tmp:
+    with atomic_dir(output, command="plan-nbv", inputs=[map_path, stats_path, model], parameters=params) as tmp:
         write_goals(tmp, plan.steps, grid.frame_id, ground_z, prov, {"decision_seconds": plan.seconds})
         for s in plan.steps:
             write_table_csv(s.candidates, tmp / f"candidates_step{s.step}.csv", {"step": s.step, "provenance": prov})
@@ -192,7 +192,7 @@ def explore(world_path, output, start, bag, **kw):
     """
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    check_result_dir(output, "explore", [world_path, kw.get("model")])  # before any work: never lose a file
     from mapqual.core.exploration import ExploreConfig, run_exploration
     from mapqual.core.sim_world import load_world
 
@@ -235,7 +235,7 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
     params = {"world_source": world_source, **res.parameters}
     prov = provenance(parameters=params)
     t = res.table
-    with atomic_dir(output) as tmp:
+    with atomic_dir(output, command="explore", inputs=[world_source, res.parameters.get("model")], parameters=params) as tmp:
         grid = res.map_grid
         grid.metadata["provenance"] = prov
         save_grid_npz(grid, tmp / "map.npz")

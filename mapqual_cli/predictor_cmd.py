@@ -56,7 +56,8 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     """Learn cuboid quality from viewpoint statistics: one random forest per set (U_occ → AHD, U_empty → L1)."""
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    inputs = [*stats_paths, *metrics_paths, pairs]
+    check_result_dir(output, "train-predictor", inputs)  # before any work: never lose a file
     if jobs == 0 or jobs < -1:
         from mapqual.core.errors import ConfigError
 
@@ -94,7 +95,7 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
         if not issubclass(w.category, UserWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     prov = provenance(parameters=params, experiments=info)
-    with atomic_dir(output) as tmp:
+    with atomic_dir(output, command="train-predictor", inputs=inputs, parameters=params) as tmp:
         save_predictor(models, tmp / "model.skops", prov)
         rep = [r.as_dict() for r in reports]
         write_json(tmp / "report.json", {"provenance": prov, "reports": rep})
@@ -150,7 +151,7 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
     """Predict cuboid quality from viewpoint statistics alone (no reference needed)."""
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    check_result_dir(output, "predict-quality", [model, stats_path, map_path])  # before any work: never lose a file
     import numpy as np
 
     from mapqual.core.errors import PredictorError
@@ -184,9 +185,9 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
         out["map_set"] = _sets_from_map(map_path, out, cuboid, z_offset)
         out["predicted_quality"] = np.where(out["map_set"] == "occ", out.get("predicted_ahd", np.nan),
                                             out.get("predicted_l1", np.nan))
-    prov = provenance(parameters={"model": str(model), "group": group, "map": str(map_path) if map_path else None},
-                      stats=str(stats_path), model_provenance=bundle.provenance, model_versions=bundle.versions)
-    with atomic_dir(output) as tmp:
+    params = {"model": str(model), "group": group, "map": str(map_path) if map_path else None, "stats": str(stats_path)}
+    prov = provenance(parameters=params, model_provenance=bundle.provenance, model_versions=bundle.versions)
+    with atomic_dir(output, command="predict-quality", inputs=[model, stats_path, map_path], parameters=params) as tmp:
         write_table_csv(out, tmp / "predicted.csv", prov)
         if parquet_available():
             write_table_parquet(out, tmp / "predicted.parquet", prov)

@@ -210,7 +210,8 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     """
     from mapqual.formats.atomic import check_result_dir
 
-    check_result_dir(output)  # before any work: never replace a folder holding other files
+    inputs = [*stats_paths, *metrics_paths, pairs]
+    check_result_dir(output, "test-indicators", inputs)  # before any work: never lose a file
     import numpy as np
 
     from mapqual.core.indicators import STATISTICS, experiment_tests, ratio_table, ratio_table_markdown
@@ -229,7 +230,7 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     table = ratio_table(tests, alpha)
     params = {"alpha": alpha, "occ_metric": occ_metric, "empty_metric": empty_metric, "z_layer": z_layer}
     prov = provenance(parameters=params, experiments=info)
-    with atomic_dir(output) as tmp:
+    with atomic_dir(output, command="test-indicators", inputs=inputs, parameters=params) as tmp:
         cols = {k: np.array([t.as_dict()[k] for t in tests]) for k in tests[0].as_dict()}
         cols["significant"] = np.array([t.significant(alpha) for t in tests])
         write_table_csv(cols, tmp / "tests.csv", prov)

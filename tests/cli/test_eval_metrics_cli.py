@@ -231,6 +231,21 @@ def test_an_output_folder_holding_other_files_is_never_replaced(grids, capsys):
     line = error_line(capsys, [*base, "-o", str(res)])
     assert "my_plot.png" in line and "did not write" in line and (res / "my_plot.png").read_bytes() == b"mine"
     assert sorted(p.name for p in tmp.iterdir() if p.name.startswith(".")) == []  # no temporaries left
+    # another command's result folder, holding the very map evaluated: refused, nothing lost
+    import shutil
+
+    from mapqual.formats.atomic import atomic_dir
+
+    run_dir = tmp / "explore_run"
+    with atomic_dir(run_dir, command="explore") as d:
+        shutil.copy(tmp / "map.npz", d / "map.npz")
+        (d / "run.mcap").write_bytes(b"the bag")
+    inside = [*base[:2], str(run_dir / "map.npz"), *base[3:]]
+    line = error_line(capsys, [*inside, "-o", str(run_dir)])
+    assert "map.npz: an input of this run lies inside the output folder" in line
+    line = error_line(capsys, [*base, "-o", str(run_dir)])
+    assert "holds a result of `mapqual explore`, not of eval-metrics" in line
+    assert (run_dir / "run.mcap").read_bytes() == b"the bag" and (run_dir / "map.npz").stat().st_size == size
 
 
 def test_show_cuboid_refuses_bad_parameters_before_drawing(grids, capsys):

@@ -85,3 +85,25 @@ def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
     assert listing() == sorted(["g.npz", "g.csv", "g_world", "g_world/b", "pics", "pics/p.png"])  # no staging left
     in_main_folder = [m for m in moved if m in (str(main), str(side), str(world))]  # not the moves inside the staging
     assert in_main_folder and in_main_folder[-1] == str(main), moved  # the main output last, after its side files
+
+
+def test_a_result_of_another_command_or_holding_an_input_is_not_replaced(tmp_path):
+    out = tmp_path / "run"
+    with atomic_dir(out, command="explore", parameters={"seed": 3}) as tmp:
+        (tmp / "map.ot").write_text("the map")
+        (tmp / "run.mcap").write_text("the bag")
+    manifest = json.loads((out / RESULT_MANIFEST).read_text())
+    assert manifest["command"] == "explore" and manifest["provenance"]["parameters"] == {"seed": 3}
+    with pytest.raises(FormatError, match=r"map\.ot: an input of this run lies inside the output folder"):
+        check_result_dir(out, "eval-metrics", [out / "map.ot", tmp_path / "ref.npz"])
+    with pytest.raises(FormatError, match=r"holds a result of `mapqual explore`, not of eval-metrics"):
+        with atomic_dir(out, command="eval-metrics", inputs=[tmp_path / "map.npz"]) as tmp:
+            (tmp / "cuboids.csv").write_text("x")
+    assert sorted(p.name for p in out.iterdir()) == [RESULT_MANIFEST, "map.ot", "run.mcap"]
+    with atomic_dir(out, command="explore", inputs=[tmp_path / "world"]) as tmp:  # the same command: a rerun
+        (tmp / "map.ot").write_text("new map")
+    assert (out / "map.ot").read_text() == "new map" and not (out / "run.mcap").exists()
+    (out / RESULT_MANIFEST).write_text(json.dumps({"files": ["map.ot"]}))  # a manifest without its command
+    with pytest.raises(FormatError, match="an unnamed command"):
+        check_result_dir(out, "explore")
+    check_result_dir(tmp_path / "new", "explore", [out / "map.ot"])  # nothing to lose in a folder still to make

@@ -150,8 +150,9 @@ most of them empty and far from any goal, so a few goals move it little.
 
 ## Per policy (compare-policies' table)
 
-Q@x: Q when the run first reached x of the ground plane discovered (— if it never did);
-AUC: mean Q over 30–70 % discovered (the part reached).
+Q@x: Q when the run first reached x of the ground plane discovered (its first stop's Q when
+that stop was already beyond x; — if no run ever reached x); AUC: mean Q over 30–70 %
+discovered, the part a run never reached counting 0.
 
 {md_table(["world", "policy", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path (m)", "final discovered", "decision (s)"], pol_rows)}
 
