@@ -52,10 +52,21 @@ def voxels_per_cuboid(cuboid: float, res: float) -> int:
     return n
 
 
+RES_RTOL = 1e-6  # resolutions this close are one (a res stored as float32 is 1.5e-8 off its float64)
+
+
 def _z_offset_voxels(z_offset: float, res: float, option: str = "--z-offset") -> int:
-    ratio = float(z_offset) / float(res)
+    try:
+        ratio = float(z_offset) / float(res)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{option} {z_offset!r}: expected a height in metres") from None
+    if not np.isfinite(ratio):
+        raise ConfigError(f"{option} {z_offset!r}: expected a finite height in metres")
+    if abs(ratio) >= KEY_OFFSET:
+        raise ConfigError(f"{option} {z_offset!r} m is beyond the ±{KEY_OFFSET * float(res):g} m that grids at res "
+                          f"{res!r} m can address")
     k = int(round(ratio))
-    if not np.isfinite(ratio) or abs(ratio - k) > 1e-6 * max(1.0, abs(ratio)):
+    if abs(ratio - k) > 1e-6 * max(1.0, abs(ratio)):
         raise ConfigError(f"{option} {z_offset!r} m is not a multiple of the voxel size res={res!r} m")
     return k
 
@@ -240,7 +251,7 @@ def extract_cuboids(
     crop=None,
 ) -> CuboidSet:
     """Algorithm 1: whole RES-aligned cuboids of the bounding-box intersection of map and reference."""
-    if not np.isclose(map_grid.res, ref_grid.res, rtol=1e-9, atol=0.0):
+    if not np.isclose(map_grid.res, ref_grid.res, rtol=RES_RTOL, atol=0.0):
         raise GridError(f"map and reference resolutions differ: map res={map_grid.res!r} m, reference res={ref_grid.res!r} m; rebuild one at the other's resolution")
     n, q_lo, counts, off = _tile([map_grid, ref_grid], cuboid, z_offset, crop)
     start_vox = q_lo * n + off
@@ -273,22 +284,24 @@ def extract_reference_cuboids(
 
 
 def attach_map(cset: CuboidSet, map_grid: VoxelGrid) -> CuboidSet:
-    """Fill ``rec`` of a (reference-only) set from a map; voxels outside the map are unknown (0.5)."""
-    if not np.isclose(map_grid.res, cset.res, rtol=1e-9, atol=0.0):
+    """Fill ``rec`` of a (reference-only) set from a map. As `extract_cuboids` tiles only the
+    intersection of the two grids, only the cuboids lying wholly inside the map's grid are
+    kept (a `GridError` if there is none); unknown voxels of the map are 0.5."""
+    if not np.isclose(map_grid.res, cset.res, rtol=RES_RTOL, atol=0.0):
         raise GridError(f"map res={map_grid.res!r} m differs from the cuboids' res={cset.res!r} m")
     n = cset.n
     zoff = _z_offset_voxels(cset.z_offset, cset.res)
     start = cset.index * n + np.array([0, 0, zoff]) - (map_grid.origin_key - KEY_OFFSET)  # (K, 3) array index
     p = map_grid.probability(unknown=0.5)
-    shape = np.array(p.shape)
-    rec = np.full(cset.gt.shape, 0.5, dtype=np.float32)
-    lo = np.maximum(start, 0)
-    hi = np.minimum(start + n, shape)
-    for r in np.flatnonzero(np.all(hi > lo, axis=1)):
-        a, b = lo[r], hi[r]
-        d = a - start[r]
-        e = d + (b - a)
-        rec[r, d[0] : e[0], d[1] : e[1], d[2] : e[2]] = p[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+    inside = np.flatnonzero(np.all((start >= 0) & (start + n <= np.array(p.shape)), axis=1))
+    if not inside.size:
+        raise GridError(f"the map covers none of the {len(cset)} cuboids wholly (less than one whole cuboid of "
+                        f"{cset.cuboid:g} m in common)")
+    cset = cset.subset(inside)
+    start = start[inside]
+    rec = np.empty(cset.gt.shape, dtype=np.float32)
+    for r, (a0, a1, a2) in enumerate(start):
+        rec[r] = p[a0 : a0 + n, a1 : a1 + n, a2 : a2 + n]
     meta = dict(cset.metadata) | {"map": map_grid.describe() | {"source": map_grid.metadata.get("source")}, "reference_only": False}
     return CuboidSet(cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, None, meta)
 

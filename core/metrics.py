@@ -87,8 +87,8 @@ def _floats(x) -> tuple[float, ...]:
 def _check_thresholds(occ_thresholds, reg_dists) -> tuple[tuple[float, ...], tuple[float, ...]]:
     ps = _floats(occ_thresholds)
     ds = _floats(reg_dists)
-    if not ps or any(not (0.0 <= p < 1.0) for p in ps):
-        raise MetricsError(f"occupancy thresholds must lie in [0, 1); got {list(ps)}")
+    if not ps or any(not (0.0 < p < 1.0) for p in ps):  # p̂ = 0 would count free voxels as occupied
+        raise MetricsError(f"occupancy thresholds must lie in (0, 1); got {list(ps)}")
     if not ds or any(not (math.isfinite(d) and d >= 0) for d in ds):
         raise MetricsError(f"registration distances must be finite and >= 0 m; got {list(ds)}")
     return ps, ds

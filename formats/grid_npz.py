@@ -105,8 +105,9 @@ def _check_origin_key(path: Path, origin_key: np.ndarray, shape: tuple) -> np.nd
 
 
 def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:
-    """Probability and binary grids hold values in [0, 1] or NaN (unknown): anything else
-    (negative, > 1, ±inf) means a wrong or damaged file."""
+    """Probability and binary grids hold values in [0, 1] or NaN (unknown), binary ones only
+    0 and 1: anything else (negative, > 1, ±inf, 0.3 in a binary grid) means a wrong or
+    damaged file."""
     v = np.asarray(values)
     if v.dtype.kind != "f" or not v.size:
         return
@@ -116,3 +117,9 @@ def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise FormatError(f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first {float(v[idx])!r} "
                           f"at index {idx}); values must be probabilities (NaN = unknown)")
+    if kind == "binary":
+        frac = (v != 0) & (v != 1) & ~np.isnan(v)
+        if frac.any():
+            idx = tuple(int(i) for i in np.argwhere(frac)[0])
+            raise FormatError(f"{path}: {int(frac.sum())} voxel value(s) neither 0 nor 1 in a binary grid (first "
+                              f"{float(v[idx])!r} at index {idx}); save it as kind 'probability' if it holds probabilities")

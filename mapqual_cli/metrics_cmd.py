@@ -59,7 +59,17 @@ def load_reference(path, res: float | None, method: str = "exact", min_points: i
                           "run `mapqual build-reference` first") from err
     from mapqual.core.reference import source_kind
 
-    ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
+    from mapqual.core.errors import ReferenceError_
+
+    try:
+        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
+    except ReferenceError_ as err:
+        if bbox is None or not str(err).startswith("--crop "):
+            raise
+        from mapqual_cli.ui import span
+
+        raise ReferenceError_(f"--reference {p}: nothing of it lies in the map's box ({span(bbox[:3], bbox[3:])}): "
+                              "not the same frame, or not the same units (metres)?") from None
     if bbox is not None and source_kind(p) in ("mesh", "world"):
         ref = _pad_to_box(ref, bbox)  # a mesh describes all space: off the surface is empty
     return ref
@@ -88,9 +98,26 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
     box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
     ref = load_reference(ref_path, grid.res if grid is not None else None, method, min_points, box)
     if isinstance(ref, CuboidSet):
-        if grid is not None:
+        _check_cuboids_file_options(ref_path, ref, cuboid, z_offset)
+        if not len(ref):
+            raise ConfigError(f"--reference {ref_path}: the cuboids file holds no cuboid")
+        if grid is None:
+            return ref
+        try:
             return attach_map(ref, grid)
-        return ref
+        except GridError as err:  # name the files and their extents
+            from mapqual_cli.ui import span
+
+            lo = ref.min_corner.min(axis=0)
+            hi = ref.min_corner.max(axis=0) + ref.cuboid
+            raise GridError(f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
+                            f"({span(lo, hi)}): {err}") from None
+    if ref.kind in ("probability", "logodds"):
+        from mapqual_cli import ui
+
+        ui.warn(f"--reference {ref_path} is an occupancy map (kind {ref.kind!r}), not a reference grid (binary, from "
+                "build-reference): its voxels above 0.5 count as the reference's occupied ones"
+                + ("" if grid is None else "; --map and --reference swapped?"))
     if grid is None:
         return extract_reference_cuboids(ref, cuboid, z_offset, crop)
     if getattr(ref, "frame_id", None) and grid.frame_id != ref.frame_id:
@@ -109,6 +136,32 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
     if cs.rec is None:  # pragma: no cover
         raise ConfigError("no reconstruction")
     return cs
+
+
+def _check_cuboids_file_options(ref_path, ref, cuboid: float, z_offset: float) -> None:
+    """A cuboids file brings its own tiling: options that would change it (or build a
+    reference) cannot apply; refuse those given on the command line, unless they agree."""
+    import math
+
+    from mapqual.core.errors import ConfigError
+
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return
+
+    def given(name: str) -> bool:
+        src = ctx.get_parameter_source(name)
+        return src is not None and src.name not in ("DEFAULT", "DEFAULT_MAP")
+
+    bad = [f"--{n.replace('_', '-')}" for n in ("crop", "ref_method", "min_points") if n in ctx.params and given(n)]
+    if "cuboid" in ctx.params and given("cuboid") and not math.isclose(float(cuboid), ref.cuboid, rel_tol=1e-9):
+        bad.insert(0, f"--cuboid {cuboid:g}")
+    if "z_offset" in ctx.params and given("z_offset") and not math.isclose(float(z_offset), ref.z_offset, abs_tol=1e-9):
+        bad.insert(1 if bad and bad[0].startswith("--cuboid") else 0, f"--z-offset {z_offset:g}")
+    if bad:
+        raise ConfigError(f"--reference {ref_path}: a cuboids file keeps its own tiling (cuboid {ref.cuboid:g} m, "
+                          f"z offset {ref.z_offset:g} m); {', '.join(bad)} cannot apply: leave "
+                          f"{'it' if len(bad) == 1 else 'them'} out, or extract the cuboids again with them")
 
 
 def _floats(values, what: str) -> tuple[float, ...]:
@@ -291,22 +344,25 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
 def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_method, min_points, keep_all):
     """Write the aligned cuboid pairs (C_gt, C_rec as (K, n, n, n) arrays) with indices,
     corners, set and observed flags; with --reference alone, the U_occ reference cuboids."""
-    from mapqual.core.cuboids import CuboidSet, extract_reference_cuboids, save_cuboids
+    from mapqual.core.cuboids import extract_reference_cuboids, is_cuboids_file, save_cuboids
     from mapqual.core.errors import ConfigError
     from mapqual_cli import ui
 
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: cuboids files end in .npz")
     ui.check_output_place(output, "-o")
+    if map_path is None and str(ref_path).lower().endswith(".npz") and is_cuboids_file(Path(ref_path)):
+        raise ConfigError(f"--reference {ref_path}: already a cuboids file (give --map to pair it with a map)")
     if map_path is None and keep_all:
         ref = load_reference(ref_path, None)
-        if isinstance(ref, CuboidSet):
-            raise ConfigError(f"--reference {ref_path}: already a cuboids file")
         cset = extract_reference_cuboids(ref, cuboid, z_offset, crop, occupied_only=False)
     else:
         cset = make_cuboids(map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points)
+    if not len(cset):
+        raise ConfigError(f"--reference {ref_path}: no U_occ cuboid (no occupied reference voxel) in "
+                          f"{'the --crop box' if crop else 'the tiled box'}; nothing written")
     params = {"map": map_path, "reference": ref_path, "cuboid": cset.cuboid, "z_offset": cset.z_offset, "crop": crop,
-              "reference_only": cset.rec is None, "all": keep_all}
+              "reference_only": cset.rec is None, "all": keep_all, "ref_method": ref_method, "min_points": min_points}
     save_cuboids(cset, output, params)
     ui.summary_table(f"extract-cuboids → {output}", [
         ("cuboids", len(cset)), ("n (voxels per edge)", cset.n), ("U_occ", int(cset.occ.sum())),

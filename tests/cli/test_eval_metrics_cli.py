@@ -120,11 +120,12 @@ def test_extract_then_eval_and_show(grids):
     assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(refonly), "-o", str(out3), "--no-plots"]).exit_code == 0
     b = read_table(out3 / "cuboids.csv")[0]
     rows = {tuple(v): i for i, v in enumerate(zip(a["ix"], a["iy"], a["iz"]))}
-    inside = b["ix"] >= 1  # cuboids of the reference inside the map's x range [0.5, 3) m
-    assert inside.any() and (~inside).any() and not b["observed"][~inside].any()
-    j = [rows[t] for t in zip(b["ix"][inside], b["iy"][inside], b["iz"][inside])]
-    np.testing.assert_allclose(b["ahd@0.8"][inside], a["ahd@0.8"][j])
-    np.testing.assert_allclose(b["wd_occ"][inside], a["wd_occ"][j])
+    # as with the grids: only the cuboids wholly inside the map's x range [0.5, 3) m, i.e. the U_occ ones of `a`
+    assert (b["ix"] >= 1).all() and sorted(zip(b["ix"], b["iy"], b["iz"])) == sorted(
+        t for t, s_ in zip(zip(a["ix"], a["iy"], a["iz"]), a["set"]) if s_ == "occ")
+    j = [rows[t] for t in zip(b["ix"], b["iy"], b["iz"])]
+    for col in ("ahd@0.8", "wd_occ", "observed", "n_gt", "n_rec@0.8"):
+        np.testing.assert_allclose(b[col].astype(float), a[col][j].astype(float))
     png = tmp / "cub.png"
     r = run(["show-cuboid", str(tmp / "res2"), "--at", "1.2", "0.3", "0.7", "-o", str(png), "--map", str(tmp / "map.npz"),
              "--reference", str(tmp / "ref.npz")])
@@ -205,6 +206,55 @@ def test_mesh_reference_is_voxelised_on_the_fly(grids):
     face = cs.gt[cs.find((1.3, 0.8, 0.8))]  # cuboid [1.0, 1.5) x [0.5, 1.0) x [0.5, 1.0)
     assert face[2].all()  # voxel layer x in [1.2, 1.3): the face x = 1.25
     assert not face[3:].any() and not face[:2].any()
+
+
+def test_an_on_the_fly_reference_off_the_map_names_the_map_box(grids, capsys):
+    tmp, _, _ = grids
+    xyz = tmp / "tls_mm.xyz"  # a cloud in millimetres: nowhere near the map's 3 m box
+    xyz.write_text("".join(f"{1000.0 * x} {1000.0 * y} 2500.0\n" for x in (10, 11) for y in (10, 11)))
+    line = error_line(capsys, ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(xyz), "-o", str(tmp / "bad")])
+    assert "tls_mm.xyz" in line and "nothing of it lies in the map's box" in line and "units" in line
+    assert "--crop" not in line and not (tmp / "bad").exists()
+
+
+def test_cuboids_files_and_tiling_options_give_one_line(grids, capsys):
+    tmp, ref, mp = grids
+    base = ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(tmp / "bad")]
+    assert "must lie in (0, 1); got [0.0]" in error_line(capsys, [*base, "--occ-threshold", "0"])  # free would count
+    for z in ("nan", "inf", "1e9"):
+        line = error_line(capsys, [*base, "--z-offset", z])
+        assert line.startswith("mapqual: error: --z-offset") and ("finite" in line or "beyond" in line), line
+        assert error_line(capsys, ["extract-cuboids", "--reference", str(tmp / "ref.npz"), "--z-offset", z,
+                                   "-o", str(tmp / "z.npz")]).startswith("mapqual: error: --z-offset")
+    refonly = tmp / "refonly.npz"
+    assert run(["extract-cuboids", "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5", "-o", str(refonly)]).exit_code == 0
+    line = error_line(capsys, ["extract-cuboids", "--reference", str(refonly), "-o", str(tmp / "again.npz")])
+    assert "already a cuboids file" in line and not (tmp / "again.npz").exists()
+    line = error_line(capsys, ["extract-cuboids", "--reference", str(tmp / "ref.npz"), "--cuboid", "0.5",
+                               "--crop", "2", "0", "0", "3", "2", "2", "-o", str(tmp / "none.npz")])
+    assert "no U_occ cuboid" in line and not (tmp / "none.npz").exists()  # x >= 2 m is empty
+    with_file = ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(refonly), "-o", str(tmp / "bad")]
+    line = error_line(capsys, [*with_file, "--cuboid", "1.0", "--crop", "0", "0", "0", "2", "2", "2"])
+    assert "keeps its own tiling (cuboid 0.5 m" in line and "--cuboid 1, --crop cannot apply" in line
+    assert run([*with_file, "--cuboid", "0.5", "--no-plots"]).exit_code == 0  # agreeing: fine
+    far = tmp / "far_map.npz"
+    save_grid_npz(VoxelGrid(mp, RES, np.array([KEY_OFFSET + 3000, KEY_OFFSET, KEY_OFFSET]), kind="probability"), far)
+    line = error_line(capsys, ["eval-metrics", "--map", str(far), "--reference", str(refonly), "-o", str(tmp / "bad2")])
+    assert "far_map.npz" in line and "covers none of the" in line and not (tmp / "bad2").exists()
+    # swapped arguments: the map as reference is named in a warning; a "binary" grid of probabilities is refused
+    from cli_helpers import run_cli
+
+    code, _, err = run_cli(["eval-metrics", "--map", tmp / "map.npz", "--reference", tmp / "map.npz", "--cuboid", "0.5",
+                            "--metrics", "cov", "--no-plots", "-o", tmp / "swapped"], capsys)
+    assert code == 0 and "is an occupancy map (kind 'probability')" in err and "swapped?" in err
+    save_grid_npz(VoxelGrid(np.where(ref > 0, 1.0, 0.3).astype(np.float32), RES, np.array([KEY_OFFSET] * 3),
+                            kind="binary"), tmp / "notbinary.npz")
+    line = error_line(capsys, [*base[:4], str(tmp / "notbinary.npz"), *base[5:]])
+    assert "notbinary.npz" in line and "neither 0 nor 1 in a binary grid (first 0.3" in line
+    # a resolution stored as float32 is the same resolution
+    save_grid_npz(VoxelGrid(ref, float(np.float32(RES)), np.array([KEY_OFFSET] * 3), kind="binary"), tmp / "ref32.npz")
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref32.npz"), "--cuboid", "0.5",
+                "--metrics", "cov", "--no-plots", "-o", str(tmp / "r32")]).exit_code == 0
 
 
 def test_an_output_folder_holding_other_files_is_never_replaced(grids, capsys):

@@ -41,7 +41,7 @@ def world_dir(tmp_path_factory):
 
 # ------------------------------------------------------------------------ degrade-study
 @pytest.mark.parametrize("extra, message", [
-    (["--occ-threshold", "1.5"], "--occ-threshold: occupancy thresholds must lie in [0, 1); got [1.5]"),
+    (["--occ-threshold", "1.5"], "--occ-threshold: occupancy thresholds must lie in (0, 1); got [1.5]"),
     (["--metrics", "nope"], "--metrics 'nope': unknown metric(s) ['nope']"),
     (["--reg-dist", "-1"], "--reg-dist: registration distances must be finite and >= 0 m; got [-1.0]"),
     (["--ground-offset", "0.05"], "rect_a.npz: --ground-offset 0.05 m is not a multiple of the voxel size res=0.1 m"),

@@ -169,16 +169,18 @@ def test_reference_only_and_attach_map(rng):
     assert occ.rec is None and occ.observed.all() and occ.occ.all()
     assert len(full) == 9 * 9 * 8 and len(occ) == int(full.occ.sum()) == 9 * 9 * 4
     pair = extract_cuboids(mp, ref, 0.5)
-    att = attach_map(occ, mp)
+    att = attach_map(occ, mp)  # as extract_cuboids: only the cuboids wholly inside the map
     ids = {tuple(i): r for r, i in enumerate(pair.index)}
-    inside = [r for r, i in enumerate(att.index) if tuple(i) in ids]
-    assert inside and len(inside) < len(att)
-    for r in inside:
+    assert sorted(map(tuple, att.index)) == sorted(map(tuple, pair.index[pair.occ])) and len(att) < len(occ)
+    for r in range(len(att)):
         np.testing.assert_array_equal(att.rec[r], pair.rec[ids[tuple(att.index[r])]])
-    outside = [r for r in range(len(att)) if r not in inside]
-    c = voxel_centres(att, outside[0])
+        np.testing.assert_array_equal(att.gt[r], pair.gt[ids[tuple(att.index[r])]])
+    c = voxel_centres(att, 0)
     expect = lookup(mp, c, 0.5)
-    np.testing.assert_array_equal(att.rec[outside[0]], np.where(np.isnan(expect), 0.5, expect))
+    np.testing.assert_array_equal(att.rec[0], np.where(np.isnan(expect), 0.5, expect))
+    far = grid(mp.values, (200, 0, 0))
+    with pytest.raises(GridError, match="covers none of the"):
+        attach_map(occ, far)
 
 
 def test_save_load_round_trip_and_bad_files(tmp_path, rng):
