@@ -402,10 +402,35 @@ def load_cuboids(path) -> CuboidSet:
     md = {**md, "loaded_from": str(path)}
     md["provenance"] = meta.get("provenance")
     try:
-        return CuboidSet(
+        cs = CuboidSet(
             gt, rec, data["index"], npz_positive_length(path, data["res"], "res", "the voxel size res"),
             npz_positive_length(path, data["cuboid"], "cuboid", "the cuboid edge"), float(data["z_offset"]),
             meta.get("frame_id", "map"), data["occ"], data["observed"], md,
         )
     except (GridError, ConfigError, ValueError, TypeError) as err:  # CuboidSet's checks; misshaped arrays
         raise FormatError(f"{path}: {err}") from err
+    _check_consistent(path, cs, data.get("min_corner"))
+    return cs
+
+
+def _check_consistent(path: Path, cs: CuboidSet, min_corner) -> None:
+    """The flags and corners a cuboids file stores are what its arrays say (FormatError
+    otherwise: an edited or damaged file would give wrong metrics without a word)."""
+    from mapqual.core.errors import FormatError
+
+    if len(np.unique(cs.ids)) != len(cs):
+        raise FormatError(f"{path}: the same cuboid index appears more than once")
+    k = len(cs)
+    checks = [("occ", cs.occ, (cs.gt.reshape(k, -1) > 0).any(axis=1), "its gt arrays (U_occ: some occupied voxel)")]
+    if cs.rec is not None:
+        checks.append(("observed", cs.observed, observed_mask(cs.rec), "its rec arrays (the observed test)"))
+    for name, stored, derived, what in checks:
+        off = np.flatnonzero(stored != derived)
+        if off.size:
+            raise FormatError(f"{path}: the '{name}' flags of {off.size} cuboid(s) (first {int(off[0])}) disagree with "
+                              f"{what}; edited or damaged file")
+    if min_corner is not None:
+        mc = np.asarray(min_corner, dtype=np.float64)
+        if mc.shape != (k, 3) or not np.allclose(mc, cs.min_corner, rtol=0.0, atol=1e-6 * max(1.0, cs.cuboid)):
+            raise FormatError(f"{path}: 'min_corner' disagrees with 'index' × cuboid {cs.cuboid:g} m (+ z offset "
+                              f"{cs.z_offset:g} m); edited or damaged file")

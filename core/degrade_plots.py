@@ -9,7 +9,7 @@ import numpy as np
 
 from mapqual.core.degrade_analysis import HIGHLIGHT_MARKERS, DegradeAnalysis, highlight_indices
 from mapqual.core.degradation import MODEL_LABELS
-from mapqual.formats.atomic import atomic_path
+from mapqual.formats.pictures import save_figure
 
 
 def metric_label(column: str) -> str:
@@ -70,8 +70,7 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
     # fixed margins: tight_layout costs seconds on 36 panels
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.1, hspace=0.15)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=90)
+    save_figure(fig, path, "mapqual degrade-study", dpi=90)
     plt.close(fig)
     return Path(path)
 

@@ -164,6 +164,16 @@ def _check_cuboids_file_options(ref_path, ref, cuboid: float, z_offset: float) -
                           f"{'it' if len(bad) == 1 else 'them'} out, or extract the cuboids again with them")
 
 
+def input_fingerprint(path) -> dict | None:
+    """Size and modification time of an input file (None for a folder or a missing path):
+    recorded in summary.json so show-cuboid can tell when a file changed since."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    st = p.stat()
+    return {"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
+
+
 def _floats(values, what: str) -> tuple[float, ...]:
     from mapqual.core.errors import ConfigError
 
@@ -275,7 +285,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
         raise ConfigError(f"--reference {ref_path}: reference-only cuboids; give the map to compare with --map")
     params = {"map": map_path, "reference": ref_path, "cuboid": cset.cuboid, "z_offset": cset.z_offset, "crop": crop,
               "occ_thresholds": ps, "reg_dists": ds, "metrics": ms, "uwd_reg_m": uwd_reg_m, "wd_accelerate": wd_accelerate,
-              "res": cset.res, "n": cset.n}
+              "res": cset.res, "n": cset.n, "ref_method": ref_method, "min_points": min_points, "workers": workers}
     with ui.progress_bar("metrics per cuboid", len(cset)) as advance:
         table = M.evaluate_cuboids(cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate)
     stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
@@ -289,7 +299,8 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
               "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()), "n": cset.n}
     capped = {c: int((occ_obs & (np.asarray(table[c]) >= M.WD_MAX_ITER)).sum()) for c in M.WD_ITER_COLUMNS if c in table}
     counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
-    inputs = {"map": str(Path(map_path).resolve()) if map_path else None, "reference": str(Path(ref_path).resolve())}
+    inputs = {"map": str(Path(map_path).resolve()) if map_path else None, "reference": str(Path(ref_path).resolve()),
+              "fingerprints": {k: input_fingerprint(v) for k, v in (("map", map_path), ("reference", ref_path)) if v}}
     output = Path(output)
     files = []
     with atomic_dir(output, command="eval-metrics", inputs=[map_path, ref_path], parameters=params) as tmp:
@@ -417,21 +428,35 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
         except (AttributeError, TypeError, ValueError):
             raise FormatError(f"{sp}: 'parameters' lacks a numeric cuboid / z_offset (damaged summary?)") from None
         idx = cuboid_cell_index(np.array(at), cuboid, z_off)
-        if (result / "cuboids.npz").is_file() and not (map_path or ref_path):
-            cset = load_cuboids(result / "cuboids.npz")
-        else:
-            mp = map_path or summary.get("inputs", {}).get("map")
-            rp = ref_path or summary.get("inputs", {}).get("reference")
-            if not rp or not (mp or is_cuboids_file(rp)):
-                raise ConfigError(f"{result}: summary.json does not name the map and reference; give --map and --reference")
-            lo = idx * cuboid + np.array([0.0, 0.0, z_off])
-            cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)))
         from mapqual.formats.study_table import read_table_csv
 
         if (result / "cuboids.csv").is_file():
             cols, _ = read_table_csv(result / "cuboids.csv")
             hit = [i for i, (a, b, c) in enumerate(zip(cols["ix"], cols["iy"], cols["iz"])) if (int(a), int(b), int(c)) == tuple(idx.tolist())]
-            row = {k: v[hit[0]] for k, v in cols.items()} if hit else None
+            if not hit:
+                ix = np.array([cols[k] for k in ("ix", "iy", "iz")], dtype=np.int64).T
+                lo_m = ix.min(axis=0) * cuboid + np.array([0.0, 0.0, z_off])
+                hi_m = (ix.max(axis=0) + 1) * cuboid + np.array([0.0, 0.0, z_off])
+                raise ConfigError(f"--at {' '.join(f'{v:g}' for v in at)}: no cuboid of {result} holds this point (its "
+                                  f"{len(ix)} cuboids span {ui.span(lo_m, hi_m)})")
+            row = {k: v[hit[0]] for k, v in cols.items()}
+        if (result / "cuboids.npz").is_file() and not (map_path or ref_path):
+            cset = load_cuboids(result / "cuboids.npz")
+        else:
+            inputs = summary.get("inputs", {}) if isinstance(summary.get("inputs"), dict) else {}
+            mp = map_path or inputs.get("map")
+            rp = ref_path or inputs.get("reference")
+            if not rp or not (mp or is_cuboids_file(rp)):
+                raise ConfigError(f"{result}: summary.json does not name the map and reference; give --map and --reference")
+            prints = inputs.get("fingerprints") if isinstance(inputs.get("fingerprints"), dict) else {}
+            for key, given, path in (("map", map_path, mp), ("reference", ref_path, rp)):
+                if not given and path and prints.get(key) and prints[key] != input_fingerprint(path):
+                    raise ConfigError(f"{path}: the {key} of {result} changed since eval-metrics ran (size or modification "
+                                      f"time differ); rerun eval-metrics, or pass --{key} to draw with this file anyway")
+            lo = idx * cuboid + np.array([0.0, 0.0, z_off])
+            method = par.get("ref_method") if par.get("ref_method") in ("exact", "slices") else "exact"
+            min_pts = par.get("min_points") if isinstance(par.get("min_points"), int) else 1
+            cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)), method, min_pts)
         ps = par.get("occ_thresholds") or [0.8]
     elif is_cuboids_file(result):
         cset = load_cuboids(result)

@@ -19,11 +19,10 @@ def _plt():
 
 
 def _save(fig, path: Path, producer: str) -> None:
-    from mapqual.formats.atomic import atomic_path
+    from mapqual.formats.pictures import save_figure
 
     fig.text(0.01, 0.005, producer, fontsize=6, color="gray")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png", metadata={"Software": producer})
+    save_figure(fig, path, producer, dpi=120)
     _plt().close(fig)
 
 

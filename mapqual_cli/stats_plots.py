@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mapqual.core.indicators import SET_TITLES, SYMBOLS  # noqa: E402
-from mapqual.formats.atomic import atomic_path  # noqa: E402
+from mapqual.formats.pictures import save_figure  # noqa: E402
 
 MAX_LAYERS = 12
 SET_COLOURS = {"occ": "tab:blue", "empty": "tab:orange"}
@@ -26,8 +26,7 @@ SET_COLOURS = {"occ": "tab:blue", "empty": "tab:orange"}
 
 def _save(fig, path: Path, footer: str) -> Path:
     fig.text(0.005, 0.005, footer, fontsize=7, color="grey")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    save_figure(fig, path, "mapqual", dpi=110)
     plt.close(fig)
     return Path(path)
 

@@ -124,28 +124,14 @@ def check_picture_path(path, option: str) -> None:
     check_output_place(p, option)
 
 
-_PICTURE_META = {".png": ("Software", "Description"), ".pdf": ("Creator", "Subject"), ".svg": ("Creator", "Description")}
-
-
 def save_picture(fig, path, software: str = "mapqual", description: str | None = None, **savefig_kw):
     """Write a matplotlib figure atomically in the format its suffix names (one of
-    `PICTURE_SUFFIXES`), saying what produced it in that format's metadata fields (JPEG has
-    none: the figure's own text must say it). Returns ``path``."""
-    from pathlib import Path
+    `PICTURE_SUFFIXES`), saying what produced it in that format's metadata fields
+    (`mapqual.formats.pictures.save_figure`: by default the running command's provenance).
+    Returns ``path``."""
+    from mapqual.formats.pictures import save_figure
 
-    from mapqual.formats.atomic import atomic_path
-
-    path = Path(path)
-    sfx = path.suffix.lower()
-    keys = _PICTURE_META.get(sfx)
-    meta = None
-    if keys:
-        meta = {keys[0]: software}
-        if description:
-            meta[keys[1]] = description
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=sfx.lstrip(".").replace("jpeg", "jpg"), metadata=meta, **savefig_kw)
-    return path
+    return save_figure(fig, path, software, description, **savefig_kw)
 
 
 def check_output_place(path, option: str, shown=None) -> None:

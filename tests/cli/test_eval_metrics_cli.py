@@ -144,6 +144,36 @@ def test_show_cuboid_uses_the_recorded_inputs(grids):
     assert (tmp / "s.png").is_file()
 
 
+def test_show_cuboid_rebuilds_with_the_recorded_options_and_checks_its_inputs(grids, capsys):
+    import re
+
+    from cli_helpers import run_cli
+
+    tmp, _, _ = grids
+    pts = [(1.05 + 0.1 * i, 0.55 + 0.1 * j, 0.55) for i in range(5) for j in range(5)]
+    pts += [(x + 0.01, y, z) for k, (x, y, z) in enumerate(pts) if k % 2 == 0]  # 13 voxels hold two points
+    pts += [(1.01, 0.51, 0.51), (1.49, 0.99, 0.99)]  # the cloud spans one whole 0.5 m cuboid
+    cloud = tmp / "tls.xyz"
+    cloud.write_text("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in pts))
+    out = tmp / "res_cloud"
+    assert run(["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(cloud), "--min-points", "2",
+                "--cuboid", "0.5", "--metrics", "cov", "--no-plots", "-o", str(out)]).exit_code == 0
+    table, _ = read_table(out / "cuboids.csv")
+    assert list(table["n_gt"]) == [13]
+    code, _, err = run_cli(["show-cuboid", out, "--at", "1.2", "0.7", "0.6", "-o", tmp / "c.png"], capsys, quiet=False)
+    assert code == 0, err
+    assert re.search(r"n_gt\s*\S\s*13\b", err), err  # --min-points 2 as recorded, not the default 1 (27); rich on stderr
+    line = error_line(capsys, ["show-cuboid", str(out), "--at", "2.2", "0.7", "0.6", "-o", str(tmp / "c2.png")])
+    assert "--at 2.2 0.7 0.6: no cuboid of" in line and "its 1 cuboids span" in line
+    with cloud.open("a") as fh:  # the reference changed since
+        fh.write("1.3 0.8 0.8\n")
+    line = error_line(capsys, ["show-cuboid", str(out), "--at", "1.2", "0.7", "0.6", "-o", str(tmp / "c3.png")])
+    assert "tls.xyz: the reference of" in line and "changed since eval-metrics ran" in line
+    assert not (tmp / "c2.png").exists() and not (tmp / "c3.png").exists()
+    assert run(["show-cuboid", str(out), "--at", "1.2", "0.7", "0.6", "--reference", str(cloud), "-o",
+                str(tmp / "c4.png")]).exit_code == 0  # given explicitly: drawn with it
+
+
 def error_line(capsys, args):
     with pytest.raises(SystemExit) as e:
         main(args)

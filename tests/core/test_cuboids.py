@@ -230,3 +230,18 @@ def test_save_load_round_trip_and_bad_files(tmp_path, rng):
         np.savez(tmp_path / "edited.npz", **{**arrays, field: np.array(value)})
         with pytest.raises(FormatError, match=r"edited\.npz: .*" + message):
             load_cuboids(tmp_path / "edited.npz")
+    # flags and corners edited apart from the arrays: refused, naming what disagrees
+    flipped_occ = ~arrays["occ"]
+    flipped_obs = ~arrays["observed"]
+    shifted = arrays["min_corner"] + np.array([0.05, 0.0, 0.0])
+    dup = arrays["index"].copy()
+    dup[1] = dup[0]
+    for field, value, message in (("occ", flipped_occ, r"the 'occ' flags of \d+ cuboid\(s\) \(first 0\) disagree with its gt"),
+                                  ("observed", flipped_obs, "the 'observed' flags of"),
+                                  ("min_corner", shifted, "'min_corner' disagrees with 'index'"),
+                                  ("index", dup, "the same cuboid index appears more than once")):
+        np.savez(tmp_path / "edited.npz", **{**arrays, field: value})
+        with pytest.raises(FormatError, match=r"edited\.npz: " + message):
+            load_cuboids(tmp_path / "edited.npz")
+    np.savez(tmp_path / "edited.npz", **arrays)
+    assert len(load_cuboids(tmp_path / "edited.npz")) == len(cs)  # the untouched arrays load

@@ -1,0 +1,30 @@
+"""Pictures carry what produced them: producer and the running command's provenance."""
+import json
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from mapqual.core import provenance as prov_mod  # noqa: E402
+from mapqual.formats.pictures import save_figure  # noqa: E402
+
+
+def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
+    monkeypatch.setattr(prov_mod, "_CURRENT_COMMAND", ["mapqual", "eval-metrics", "--cuboid", "0.5"])
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    png = save_figure(fig, tmp_path / "a.png", "mapqual eval-metrics", dpi=50)
+    text = Image.open(png).text
+    assert text["Software"] == "mapqual eval-metrics"
+    desc = json.loads(text["Description"])
+    assert desc["command"] == "mapqual eval-metrics --cuboid 0.5" and "numpy" in desc["versions"]
+    save_figure(fig, tmp_path / "b.png", description="given")
+    assert Image.open(tmp_path / "b.png").text["Description"] == "given"
+    svg = save_figure(fig, tmp_path / "c.svg").read_text()
+    assert "eval-metrics --cuboid 0.5" in svg
+    pdf = save_figure(fig, tmp_path / "d.pdf").read_bytes()
+    assert b"/Subject" in pdf and b"eval-metrics --cuboid 0.5" in pdf
+    plt.close(fig)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "c.svg", "d.pdf"]  # no temporaries
