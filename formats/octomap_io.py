@@ -311,6 +311,8 @@ def read_octree(path: str | Path, bbox: tuple | None = None, frame_id: str = "ma
     kmin, kmax = (None, None) if bbox is None else metric_box_keys(bbox, lv.res)
     g = lv.to_grid(kmin, kmax, frame_id=frame_id, name=str(path))
     g.metadata["source"] = str(path)
+    if getattr(lv, "_trailing", 0):
+        g.metadata["trailing_bytes"] = int(lv._trailing)  # after the tree: ignored, as OctoMap does
     return g
 
 

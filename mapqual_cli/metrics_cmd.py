@@ -35,7 +35,13 @@ def load_map(path) -> "VoxelGrid":  # noqa: F821
             from mapqual.formats.octomap_io import read_octree
         except ImportError as err:  # pragma: no cover - depends on the tree
             raise FormatError(f"--map {p}: reading OctoMap files needs mapqual.formats.octomap_io ({err})") from err
-        return read_octree(p)
+        grid = read_octree(p)
+        if grid.metadata.get("trailing_bytes"):
+            from mapqual_cli import ui
+
+            ui.warn(f"--map {p}: {grid.metadata['trailing_bytes']} bytes after the OctoMap tree ignored "
+                    "(a damaged file, or several trees in one file?)")
+        return grid
     raise ConfigError(f"--map {p}: unknown map format {suffix!r}; expected .npz (dense grid), .ot or .bt (OctoMap)")
 
 
@@ -319,7 +325,7 @@ def eval_metrics(map_path, ref_path, output, cuboid, z_offset, crop, ref_method,
             tag, tag2 = f"@{M.fmt(ps[0])}", f"@{M.fmt(ps[0])}@{M.fmt(ds[0])}"
             primary = [c for c in columns if "@" not in c or c.endswith(tag2) or c.endswith(tag) and c.count("@") == 1]
             occ_cols = [c for c in primary if c != "l1"]
-            files += [p.name for p in P.heatmaps(table, cset.index, primary, tmp, producer)]
+            files += [p.name for p in P.heatmaps(table, cset.index, primary, tmp, producer, cset.cuboid, cset.z_offset)]
             if occ_cols and occ_obs.any():
                 P.distributions(table, occ_obs, occ_cols, first_nrec, np.asarray(table["n_gt"]), tmp / "distributions.png", producer)
                 corr = P.correlation(table, occ_obs & (first_nrec > 0), occ_cols, tmp / "correlation.png", producer)

@@ -29,8 +29,10 @@ def _save(fig, path: Path, producer: str) -> Path:
     return path
 
 
-def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, producer: str) -> list[Path]:
-    """One PNG per column: top-down (x right, y up) maps of the value, one panel per z layer."""
+def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, producer: str,
+             cuboid: float | None = None, z_offset: float = 0.0) -> list[Path]:
+    """One PNG per column: top-down (x right, y up) maps of the value, one panel per z layer
+    (titled with its height range in metres when ``cuboid`` is given)."""
     plt = _plt()
     out = []
     lo = index.min(axis=0)
@@ -56,7 +58,8 @@ def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, p
             img[index[sel, 1] - lo[1], index[sel, 0] - lo[0]] = v[sel]
             im = ax.imshow(img, origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest",
                            extent=(lo[0] - 0.5, hi[0] + 0.5, lo[1] - 0.5, hi[1] + 0.5))
-            ax.set_title(f"layer iz = {iz}", fontsize=9)
+            height = "" if cuboid is None else f", z {iz * cuboid + z_offset:g}..{(iz + 1) * cuboid + z_offset:g} m"
+            ax.set_title(f"layer iz = {iz}{height}", fontsize=9)
             ax.set_xlabel("ix", fontsize=8)
             ax.set_ylabel("iy", fontsize=8)
             ax.tick_params(labelsize=7)

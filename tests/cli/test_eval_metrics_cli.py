@@ -247,6 +247,25 @@ def test_an_on_the_fly_reference_off_the_map_names_the_map_box(grids, capsys):
     assert "--crop" not in line and not (tmp / "bad").exists()
 
 
+def test_an_octomap_with_bytes_after_its_tree_is_named_in_a_warning(grids, capsys):
+    from cli_helpers import run_cli
+
+    from mapqual.formats.grid_npz import load_grid_npz
+    from mapqual.formats.octomap_io import write_ot
+
+    tmp, _, _ = grids
+    ot = tmp / "map.ot"
+    write_ot(ot, load_grid_npz(tmp / "map.npz"))
+    args = ["eval-metrics", "--map", ot, "--reference", tmp / "ref.npz", "--cuboid", "0.5", "--metrics", "cov", "--no-plots"]
+    code, _, err = run_cli([*args, "-o", tmp / "r1"], capsys)
+    assert code == 0 and "bytes after the OctoMap tree" not in err
+    with ot.open("ab") as fh:
+        fh.write(b"garbage!")
+    code, _, err = run_cli([*args, "-o", tmp / "r2"], capsys)
+    assert code == 0 and "map.ot: 8 bytes after the OctoMap tree ignored" in err
+    assert (tmp / "r1" / "cuboids.csv").read_text().splitlines()[1:] == (tmp / "r2" / "cuboids.csv").read_text().splitlines()[1:]
+
+
 def test_cuboids_files_and_tiling_options_give_one_line(grids, capsys):
     tmp, ref, mp = grids
     base = ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(tmp / "bad")]
