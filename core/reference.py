@@ -157,7 +157,8 @@ def voxelize_mesh(
         kernel(S, F, out, lo, start, stop)
         if progress is not None:
             progress(stop, total)
-    info = {"source": source, "kind": "mesh", "method": method, "triangles": total, "vertices": int(V.shape[0])}
+    info = {"source": source, "kind": "mesh", "method": method, "triangles": total, "vertices": int(V.shape[0]),
+            "source_bbox": [V[used].min(axis=0).tolist(), V[used].max(axis=0).tolist()]}  # before any crop
     params = {"res": res, "method": method, "crop": None if bbox is None else list(map(float, np.ravel(bbox))), "pad": pad}
     return _grid(out, lo, res, frame_id, info, params)
 
@@ -229,6 +230,7 @@ def reference_from_clouds(
         raise ReferenceError_("point coordinates exceed the float32 range OctoMap keys with")
     idx = np.floor(scaled).astype(np.int64)
     n_in = pts.shape[0]
+    source_bbox = [pts.min(axis=0).tolist(), pts.max(axis=0).tolist()]  # before any crop
     c = _check_crop(crop)
     if c is not None:
         clo = np.floor(c[:3] * inv).astype(np.int64)
@@ -257,6 +259,7 @@ def reference_from_clouds(
     info = {
         "source": source,
         "kind": "clouds",
+        "source_bbox": source_bbox,
         "stations": per_station,
         "points_used": int(pts.shape[0]),
         "points_cropped": int(n_in - (pts.shape[0] + n_outliers)),

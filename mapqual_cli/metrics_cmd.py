@@ -76,9 +76,31 @@ def load_reference(path, res: float | None, method: str = "exact", min_points: i
 
         raise ReferenceError_(f"--reference {p}: nothing of it lies in the map's box ({span(bbox[:3], bbox[3:])}): "
                               "not the same frame, or not the same units (metres)?") from None
+    if bbox is not None:
+        _warn_on_scale(p, ref.metadata.get("reference", {}).get("source_bbox"), bbox)
     if bbox is not None and source_kind(p) in ("mesh", "world"):
         ref = _pad_to_box(ref, bbox)  # a mesh describes all space: off the surface is empty
     return ref
+
+
+UNITS_RATIO = 100.0  # a source this many times larger (or smaller) than the map: mm vs m?
+
+
+def _warn_on_scale(path, source_bbox, bbox) -> None:
+    """Warn when an on-the-fly reference source and the map differ in size by more than
+    `UNITS_RATIO` (largest extent): most likely different units (mm, cm, ft vs m)."""
+    import numpy as np
+
+    if not source_bbox:
+        return
+    src = float(np.max(np.subtract(source_bbox[1], source_bbox[0])))
+    box = np.asarray(bbox, dtype=np.float64)
+    mp = float(np.max(box[3:] - box[:3]))
+    if src > 0 and mp > 0 and not (1.0 / UNITS_RATIO <= src / mp <= UNITS_RATIO):
+        from mapqual_cli import ui
+
+        ui.warn(f"--reference {path} spans {src:.4g} m, the map {mp:.4g} m ({src / mp:.3g}x): different units "
+                "(mm, cm, ft vs m)? Only the part inside the map's box is compared")
 
 
 def _pad_to_box(grid, bbox):

@@ -266,6 +266,25 @@ def test_an_octomap_with_bytes_after_its_tree_is_named_in_a_warning(grids, capsy
     assert (tmp / "r1" / "cuboids.csv").read_text().splitlines()[1:] == (tmp / "r2" / "cuboids.csv").read_text().splitlines()[1:]
 
 
+def test_a_reference_in_millimetres_is_named_in_a_warning(grids, capsys):
+    from cli_helpers import run_cli
+
+    tmp, _, _ = grids
+    # a ground quad and a 0.5 m box, written in millimetres: only the ground (z = 0) meets the map's box
+    quad = [(0, 0, 0.0), (3000, 0, 0.0), (3000, 2000, 0.0), (0, 2000, 0.0)]
+    box = [(x, y, z) for x in (1250, 1750) for y in (250, 1550) for z in (250, 1450)]
+    faces = [(1, 2, 3), (1, 3, 4)] + [tuple(4 + i for i in f) for f in ((1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6))]
+    obj = tmp / "scan_mm.obj"
+    obj.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in quad + box) + "".join(f"f {a} {b} {c}\n" for a, b, c in faces))
+    code, _, err = run_cli(["eval-metrics", "--map", tmp / "map.npz", "--reference", obj, "--cuboid", "0.5",
+                            "--metrics", "cov", "--no-plots", "-o", tmp / "mm"], capsys)
+    assert code == 0, err
+    assert "scan_mm.obj spans 3000 m, the map 2.5 m (1.2e+03x): different units" in err
+    code, _, err = run_cli(["eval-metrics", "--map", tmp / "map.npz", "--reference", tmp / "ref.npz", "--cuboid", "0.5",
+                            "--metrics", "cov", "--no-plots", "-o", tmp / "m"], capsys)
+    assert code == 0 and "different units" not in err
+
+
 def test_cuboids_files_and_tiling_options_give_one_line(grids, capsys):
     tmp, ref, mp = grids
     base = ["eval-metrics", "--map", str(tmp / "map.npz"), "--reference", str(tmp / "ref.npz"), "-o", str(tmp / "bad")]
