@@ -86,7 +86,7 @@ def check_output(source_path, output) -> None:
         raise ConfigError(f"-o {output}: a scan log is an MCAP file; name it *.mcap")
     from mapqual_cli import ui
 
-    ui.check_output_place(out_p, "-o")  # before reading the recording, not after
+    ui.check_output_place(out_p, "-o", inputs=[src_p])  # before reading the recording, not after
 
 
 def write_source_to_scanlog(src, output, options, progress=None):

@@ -66,7 +66,7 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     from mapqual_cli import ui
 
     suffix = _check_map_path(output, "-o")
-    ui.check_output_place(output, "-o")
+    ui.check_output_place(output, "-o", inputs=[source])
     if preview is not None:
         ui.check_picture_path(preview, "--preview")
     if Path(source).exists() and output.exists() and output.resolve() == Path(source).resolve():
@@ -170,7 +170,7 @@ def convert(input_path, output, bbox):
 
     s_in = _check_map_path(input_path, "IN")
     s_out = _check_map_path(output, "OUT")
-    ui.check_output_place(output, "OUT")
+    ui.check_output_place(output, "OUT", inputs=[input_path])
     if output.exists() and input_path.exists() and output.resolve() == input_path.resolve():
         raise ConfigError(f"OUT {output}: the output would overwrite the input")
     t0 = time.perf_counter()

@@ -239,7 +239,9 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
         raise SimulationError(f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)")
     if Path(str(out) + ".json").is_dir():  # checked up front: bag, world copy and sidecar are published together
         raise SimulationError(f"-o {out}: {out}.json is a folder where simulate writes the bag's sidecar; choose a new -o")
-    ui.check_output_place(Path(str(out) + ".json"), "-o", out)  # its folder exists or can be made, and is writable
+    ins = [world_path, experiment_file,
+           sensor if str(sensor).lower().endswith((".yaml", ".yml")) else None]
+    ui.check_output_place(Path(str(out) + ".json"), "-o", out, inputs=ins)  # its folder exists or can be made, and is writable
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)

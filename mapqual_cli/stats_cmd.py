@@ -56,7 +56,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
 
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: the stats grid is an .npz file; name it *.npz")
-    ui.check_output_place(output, "-o")
+    ui.check_output_place(output, "-o", inputs=[source])
     for side in (output.with_suffix(".csv"), output.with_suffix(".parquet"),  # -o itself: check_output_place
                  *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS)):
         if side.is_dir():  # checked up front: the files are written one after another

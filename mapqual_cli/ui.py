@@ -134,18 +134,40 @@ def save_picture(fig, path, software: str = "mapqual", description: str | None =
     return save_figure(fig, path, software, description, **savefig_kw)
 
 
-def check_output_place(path, option: str, shown=None) -> None:
+def check_output_place(path, option: str, shown=None, inputs=()) -> None:
     """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long
-    build does not end in "cannot write". ``shown``: the name the messages give (default
-    ``path``), e.g. a bag whose folder is checked through a file written beside it."""
+    build does not end in "cannot write". Also refused: an output that is one of the run's
+    ``inputs`` (or lies inside an input folder, or holds one), and an output inside another
+    command's result folder (it would be lost when that folder is replaced, and would spoil
+    it). ``shown``: the name the messages give (default ``path``), e.g. a bag whose folder is
+    checked through a file written beside it."""
+    import json
     import os
     from pathlib import Path
 
     from mapqual.core.errors import ConfigError
+    from mapqual.formats.atomic import RESULT_MANIFEST
 
     p = Path(path)
     name = p if shown is None else shown
+    target = Path(name).resolve()
+    for item in inputs:
+        if item is None:
+            continue
+        q = Path(item).resolve()
+        if target == q or q in target.parents or target in q.parents:
+            raise ConfigError(f"{option} {name}: {'is' if target == q else 'overlaps'} an input of this run ({item}); "
+                              "choose another output")
+    for folder in [target.parent, *target.parent.parents]:
+        manifest = folder / RESULT_MANIFEST
+        if manifest.is_file():
+            try:
+                cmd = json.loads(manifest.read_text()).get("command")
+            except (OSError, ValueError, AttributeError):
+                cmd = None
+            raise ConfigError(f"{option} {name}: lies inside {folder}, a result folder of "
+                              f"{f'`mapqual {cmd}`' if isinstance(cmd, str) else 'mapqual'}; write it elsewhere")
     if p.is_dir():
         raise ConfigError(f"{option} {name}: is a folder; expected a file name")
     try:

@@ -154,3 +154,28 @@ def test_pictures_are_written_in_the_format_their_suffix_names(tmp_path, scanlog
         assert code == 0, (name, err)
         pic = args[-1]
         assert pic.read_bytes()[:len(MAGIC[suffix])] == MAGIC[suffix], (name, pic.read_bytes()[:16])
+
+
+def test_outputs_never_land_on_an_input_or_inside_a_result_folder(tmp_path, scanlog, world_dir, capsys):
+    import shutil
+
+    from mapqual.formats.atomic import atomic_dir
+
+    world = shutil.copytree(world_dir, tmp_path / "w")
+    before = snapshot(world)
+    code, err = run(["simulate", "--world", world, "--stops", "2", "-o", world / "world.ply"], capsys)
+    assert code == 1 and "overlaps an input of this run" in error_line(err)
+    code, err = run(["stats", scanlog, "-o", scanlog.parent / "run" / "s.npz"], capsys)  # beside, not on, the input
+    assert code == 0, err
+    code, err = run(["build-reference", world, "-o", world / "ref.npz"], capsys)
+    assert code == 1 and "overlaps an input of this run" in error_line(err)
+    assert snapshot(world) == before
+    result = tmp_path / "metrics"
+    with atomic_dir(result, command="eval-metrics") as d:
+        (d / "cuboids.csv").write_text("the table")
+    kept = snapshot(result)
+    for args in (["stats", scanlog, "-o", result / "cuboids.npz"], ["build-map", scanlog, "-o", result / "map.ot"],
+                 ["simulate", "--world", world, "--stops", "2", "-o", result / "sub" / "run.mcap"]):
+        code, err = run(args, capsys)
+        assert code == 1 and "a result folder of `mapqual eval-metrics`; write it elsewhere" in error_line(err), err
+    assert snapshot(result) == kept
