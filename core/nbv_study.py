@@ -52,9 +52,19 @@ def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, 
     ``check`` (default): `check_policy_tasks` on the result — every world is loaded and
     every parameter checked as the tasks would, so a bad one fails here, before a study
     folder is written, and not inside the first task."""
+    if not list(policies):
+        raise StudyError(f"--policies: give at least one of {', '.join(POLICIES)}")
+    if not list(noise_levels):
+        raise StudyError("--noise-levels: give at least one localisation noise level (0 = perfect)")
     for p in policies:
         if p not in POLICIES:
             raise StudyError(f"--policies: unknown policy {p!r}; expected some of {', '.join(POLICIES)}")
+    from mapqual.core.sim_noise import POSE_NOISE_LEVELS
+
+    for lvl in noise_levels:
+        if isinstance(lvl, bool) or lvl not in POSE_NOISE_LEVELS:
+            raise StudyError(f"--noise-levels: {lvl!r} is not a localisation noise level; expected some of "
+                             f"{sorted(POSE_NOISE_LEVELS)}")
     if int(runs) != runs or runs < 1:
         raise StudyError(f"--runs must be a positive integer; got {runs!r}")
     alphas = sorted({float(a) for a in alphas} | {float(default_alpha)})

@@ -245,6 +245,19 @@ def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
     return None
 
 
+def _check_study_folder(out: Path) -> None:
+    """A study goes into a new or empty folder, or one holding a study (its manifest): any
+    other folder — a result of another command, an input's folder, the user's files — is
+    refused before anything is written."""
+    if not out.is_dir():
+        return
+    entries = sorted(p.name for p in out.iterdir())
+    if entries and MANIFEST_NAME not in entries:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise StudyError(f"{out}: exists and holds no study (it holds {shown}); a study needs a new or empty folder, "
+                         "or its own folder to resume: choose another -o")
+
+
 def unsaved_tasks(tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None) -> list[TaskSpec]:
     """The tasks of ``tasks`` that `run_tasks` would still compute in ``out_dir``: all of
     them for a new folder, those without a task file when the folder holds this study; a
@@ -253,6 +266,9 @@ def unsaved_tasks(tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, paramet
     such as a world, need not even be readable any more)."""
     tasks = list(tasks)
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"{out}: exists and is not a directory")
+    _check_study_folder(out)
     if _read_manifest(out, _normalised(parameters or {}), tasks_digest(tasks)) is None:
         return tasks
     return [t for t in tasks if not task_path(out, t.task_id).exists()]
@@ -356,8 +372,11 @@ def run_tasks(
         raise StudyError(f"duplicate task ids {dup}")
     if workers is not None and (int(workers) != workers or workers < 1):
         raise StudyError(f"--workers must be a positive integer; got {workers!r}")
+    if not tasks:
+        raise StudyError("the study has no task (an empty list of policies, noise levels, samples...?)")
     if out.exists() and not out.is_dir():
         raise StudyError(f"{out}: exists and is not a directory")
+    _check_study_folder(out)
 
     digest = tasks_digest(tasks)
     params = _normalised(parameters or {})

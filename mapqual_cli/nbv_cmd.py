@@ -325,7 +325,7 @@ def compare_policies(worlds, suite, count, size, world_seed, policies, noise_lev
         raise ConfigError("--policies includes 'quality': give --model")
     alpha = kw.pop("alpha")
     default_alpha = DEFAULT_ALPHA if alpha is None else alpha
-    levels = [int(v) for v in _floats(noise_levels, "--noise-levels")]
+    levels = [int(v) if float(v).is_integer() else v for v in _floats(noise_levels, "--noise-levels")]
     alphas = _floats(alpha_sweep, "--alpha-sweep") if alpha_sweep.strip() else []
     seed = kw.pop("seed")
     explore = {k: (list(v) if isinstance(v, tuple) else v) for k, v in kw.items()}

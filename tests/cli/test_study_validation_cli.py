@@ -91,14 +91,13 @@ def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path,
     line = error_line(err)
     assert code == 1 and "planned failure" in line and "no task was saved" in line, line
     assert not (tmp_path / "new").exists()
-    # a folder that existed before the run stays, without what the run added
+    # an (empty) folder that existed before the run stays, without what the run added
     kept = tmp_path / "kept"
     kept.mkdir()
-    (kept / "notes.txt").write_text("mine")
     calls.clear()
     code, err = run(["degrade-study", "-r", reference, "-o", str(kept), *DEGRADE], capsys)
     assert code == 1 and "no task was saved" in error_line(err)
-    assert sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
+    assert kept.is_dir() and not any(kept.iterdir())
     # once a task is saved the study stays, to be resumed
     def second_fails(spec):
         calls.append(spec.task_id)
@@ -119,7 +118,9 @@ def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path,
 
 # --------------------------------------------------------------------- compare-policies
 @pytest.mark.parametrize("extra, message", [
-    (["--noise-levels", "5"], "--pose-noise-level must be one of [0, 1, 2]; got 5"),
+    (["--noise-levels", "5"], "--noise-levels: 5 is not a localisation noise level; expected some of [0, 1, 2]"),
+    (["--noise-levels", ""], "--noise-levels: give at least one localisation noise level"),
+    (["--policies", ""], "--policies: give at least one of nobs"),
     (["--alpha-sweep", "-1"], "--alpha must be a finite number >= 0; got -1.0"),
     (["--discovered", "2"], "--discovered must be a ratio in (0, 1]; got 2.0"),
     (["--cuboid", "0.05"], "--cuboid 0.05 m must be an integer multiple (>= 2) of --res 0.1 m"),
@@ -151,3 +152,26 @@ def test_compare_policies_truncated_world_then_corrected_rerun(world_dir, tmp_pa
     code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, "-o", str(out)], capsys)
     assert code == 0, err
     assert json.loads((out / "summary.json").read_text())["computed"] == 1
+
+
+def test_studies_refuse_a_folder_that_holds_no_study(reference, world_dir, tmp_path, capsys):
+    """-o into the user's folder, another command's result or an input's folder: refused, untouched."""
+    import shutil
+
+    from mapqual.formats.atomic import atomic_dir
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("precious")
+    result = tmp_path / "explore_run"
+    with atomic_dir(result, command="explore") as d:
+        (d / "summary.json").write_text("{}")
+    world = shutil.copytree(world_dir, tmp_path / "w")
+    for out in (mine, result, world):
+        before = sorted(p.name for p in out.iterdir())
+        for args in (["degrade-study", "-r", reference, "-o", out, *DEGRADE],
+                     ["compare-policies", "--world", world, *POLICIES, "-o", out]):
+            code, err = run(args, capsys)
+            assert code == 1 and "holds no study" in error_line(err), err
+        assert sorted(p.name for p in out.iterdir()) == before
+    assert (mine / "notes.txt").read_text() == "precious" and (result / "summary.json").read_text() == "{}"
