@@ -279,17 +279,40 @@ def thesis_suite(seed: int = 0, size: float = 60.0, counts=None, progress=None) 
 
 
 # files ----------------------------------------------------------------------------------
-def save_world(world: World, folder: str | Path, provenance: dict | None = None) -> Path:
+WORLD_FILES = ("world.json", "world.ply", "placements.csv")
+
+
+def _check_world_folder(folder: Path) -> None:
+    """A world folder is replaced only when it holds nothing but what a previous `save_world`
+    wrote there (``world.json`` lists it); any other non-empty folder is refused."""
+    if not folder.exists():
+        return
+    if not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists()):
+        raise SimulationError(f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)")
+    try:
+        listed = json.loads((folder / "world.json").read_text()).get("files")
+    except (OSError, ValueError, AttributeError):
+        listed = None
+    own = set(listed) if isinstance(listed, list) else set(WORLD_FILES)
+    extra = sorted(p.name for p in folder.iterdir() if p.name not in own and p.name != "world.json")
+    if extra:
+        shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
+        raise SimulationError(f"{folder}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous "
+                              f"world did not write ({shown}); refusing to replace the folder: move them or choose a new -o")
+
+
+def save_world(world: World, folder: str | Path, provenance: dict | None = None, extra_files=()) -> Path:
     """Write ``world.ply``, ``placements.csv`` and ``world.json`` into ``folder`` atomically.
 
-    An existing world folder is replaced as a whole; any other non-empty folder is refused."""
+    An existing world folder is replaced as a whole if it holds only a previous world's
+    files; any other non-empty folder is refused. ``extra_files``: names the caller writes
+    into the folder afterwards (a preview), listed in ``world.json`` as the world's own."""
     from mapqual.core.provenance import provenance as make_provenance
     from mapqual.formats.atomic import atomic_dir
     from mapqual.formats.meshes import Mesh, write_mesh
 
     folder = Path(folder)
-    if folder.exists() and (not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists())):
-        raise SimulationError(f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)")
+    _check_world_folder(folder)
     prov = provenance or make_provenance(parameters=world.parameters)
     with atomic_dir(folder, result=False) as tmp:  # its own rule above: world folders only
         write_mesh(tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters)
@@ -301,7 +324,7 @@ def save_world(world: World, folder: str | Path, provenance: dict | None = None)
         desc = {
             "name": world.name, "mesh": "world.ply", "placements": "placements.csv", "size": world.size,
             "wall_height": world.wall_height, "n_triangles": world.mesh.n_triangles, "parameters": world.parameters,
-            "seed": world.seed, "provenance": prov,
+            "seed": world.seed, "provenance": prov, "files": sorted({*WORLD_FILES, *map(str, extra_files)}),
         }
         (tmp / "world.json").write_text(json.dumps(desc, indent=2) + "\n")
     return folder

@@ -52,7 +52,15 @@ def check_output_folder(out: Path, force: bool) -> str:
         raise ConfigError(f"-o {out}: exists and is a file; the demo writes a folder (choose another -o)")
     if not any(out.iterdir()):
         return "empty"
-    if (read_json(out / "demo.json") or {}).get("format") == "mapqual-demo":
+    manifest = read_json(out / "demo.json") or {}
+    if manifest.get("format") == "mapqual-demo":
+        listed = manifest.get("files")
+        extra = [] if force or not isinstance(listed, list) else sorted(
+            p.name for p in out.iterdir() if p.name not in listed and p.name != "demo.json")
+        if extra:
+            shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
+            raise ConfigError(f"-o {out}: a previous demo, but it holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
+                              f"the demo did not write ({shown}); move them, choose a new folder or add --force")
         return "previous demo"
     if force:
         return "forced"
@@ -132,6 +140,7 @@ def _write_manifest(folder: Path, cfg, records: list[dict], t0: float, display: 
         "format": DEMO_FORMAT, "format_version": DEMO_VERSION, "producer": "mapqual demo", "folder": display,
         "seconds": round(time.perf_counter() - t0, 1), "parameters": cfg.as_dict(), "steps": records,
         "provenance": provenance(parameters=cfg.as_dict()),
+        "files": sorted({p.name for p in folder.iterdir()} | {"demo.json"}),  # what a rerun may replace
     })
 
 

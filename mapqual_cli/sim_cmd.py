@@ -54,7 +54,8 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
             worlds = thesis_suite(seed=seed, size=size, progress=advance)
         rows = []
         for w in ui.track(worlds, "writing worlds"):
-            folder = save_world(w, out / w.name, provenance(parameters=w.parameters))
+            folder = save_world(w, out / w.name, provenance(parameters=w.parameters),
+                                [Path(preview).name] if preview else ())
             if preview:
                 render_preview(w, folder / Path(preview).name)
             rows.append((w.name, len(w.placements), w.mesh.n_triangles))
@@ -62,7 +63,8 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
         ui.summary_table(f"thesis suite in {out}", rows, ("world", "assets", "triangles"))
         return
     world = generate_world(asset, count, size, distribution, seed, wall_height)
-    save_world(world, out, provenance(parameters=world.parameters))
+    inside = bool(preview) and Path(preview).resolve().parent == out.resolve()
+    save_world(world, out, provenance(parameters=world.parameters), [Path(preview).name] if inside else ())
     if preview:
         render_preview(world, Path(preview))
     ui.summary_table(

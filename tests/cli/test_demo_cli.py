@@ -156,6 +156,15 @@ def test_output_folder_states(tmp_path):
     prev.mkdir()
     (prev / "demo.json").write_text(json.dumps({"format": "mapqual-demo"}))
     assert check_output_folder(prev, False) == "previous demo"
+    (prev / "demo.json").write_text(json.dumps({"format": "mapqual-demo", "files": ["demo.json", "map"]}))
+    (prev / "map").mkdir()
+    assert check_output_folder(prev, False) == "previous demo"
+    (prev / "mine.txt").write_text("notes")  # added by the user: a rerun would delete it
+    from mapqual.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"holds 1 entry the demo did not write \(mine\.txt\)"):
+        check_output_folder(prev, False)
+    assert check_output_folder(prev, True) == "previous demo"
     other = tmp_path / "other"
     other.mkdir()
     (other / "demo.json").write_text(json.dumps({"format": "something else"}))

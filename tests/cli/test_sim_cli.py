@@ -38,6 +38,17 @@ def test_gen_world_writes_a_world_folder(tmp_path, capsys):
     rows = (out / "placements.csv").read_text().splitlines()
     assert rows[0] == "asset,model,x,y,z,yaw,sx,sy,sz,footprint" and len(rows) == 6
     assert (tmp_path / "w.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a rerun replaces the world (and a preview it wrote inside), never a file the user added
+    again = ["gen-world", "--asset", "cross", "--count", "5", "--size", "30", "--seed", "2", "-o", str(out)]
+    code, err = _run([*again, "--preview", str(out / "preview.png")], capsys)
+    assert code == 0, err
+    assert json.loads((out / "world.json").read_text())["files"] == ["placements.csv", "preview.png", "world.json", "world.ply"]
+    code, err = _run(again, capsys)
+    assert code == 0, err
+    (out / "mynotes.txt").write_text("precious")
+    code, err = _run(again, capsys)
+    assert code == 1 and "holds 1 entry the previous world did not write (mynotes.txt)" in err
+    assert (out / "mynotes.txt").read_text() == "precious"
 
 
 def test_gen_world_thesis_suite(tmp_path, capsys, monkeypatch):
