@@ -87,6 +87,9 @@ def check_output(source_path, output) -> None:
     from mapqual_cli import ui
 
     ui.check_output_place(out_p, "-o", inputs=[src_p])  # before reading the recording, not after
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(out_p, "-o", "mapqual-scanlog")  # never someone's recording
 
 
 def write_source_to_scanlog(src, output, options, progress=None):

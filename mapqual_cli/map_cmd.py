@@ -67,6 +67,9 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
 
     suffix = _check_map_path(output, "-o")
     ui.check_output_place(output, "-o", inputs=[source])
+    from mapqual.formats.ownership import check_replaceable_map
+
+    check_replaceable_map(output, "-o")
     if preview is not None:
         ui.check_picture_path(preview, "--preview")
     if Path(source).exists() and output.exists() and output.resolve() == Path(source).resolve():
@@ -171,6 +174,9 @@ def convert(input_path, output, bbox):
     s_in = _check_map_path(input_path, "IN")
     s_out = _check_map_path(output, "OUT")
     ui.check_output_place(output, "OUT", inputs=[input_path])
+    from mapqual.formats.ownership import check_replaceable_map
+
+    check_replaceable_map(output, "OUT")
     if output.exists() and input_path.exists() and output.resolve() == input_path.resolve():
         raise ConfigError(f"OUT {output}: the output would overwrite the input")
     t0 = time.perf_counter()

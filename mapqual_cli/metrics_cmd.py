@@ -390,6 +390,9 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: cuboids files end in .npz")
     ui.check_output_place(output, "-o", inputs=[map_path, ref_path])
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(output, "-o", "mapqual-cuboids")
     if map_path is None and str(ref_path).lower().endswith(".npz") and is_cuboids_file(Path(ref_path)):
         raise ConfigError(f"--reference {ref_path}: already a cuboids file (give --map to pair it with a map)")
     if map_path is None and keep_all:

@@ -87,6 +87,9 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     if output.suffix.lower() not in GRID_SUFFIXES:
         raise ConfigError(f"-o {output}: unknown grid suffix {output.suffix!r}; expected one of {GRID_SUFFIXES}")
     ui.check_output_place(output, "-o", inputs=[*sources, *transforms, frame_transform])
+    from mapqual.formats.ownership import check_replaceable_map
+
+    check_replaceable_map(output, "-o")
     if preview:
         ui.check_picture_path(preview, "--preview")
     Ts = [read_transform(p) for p in transforms]

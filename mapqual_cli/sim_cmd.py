@@ -244,6 +244,9 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     ins = [world_path, experiment_file,
            sensor if str(sensor).lower().endswith((".yaml", ".yml")) else None]
     ui.check_output_place(Path(str(out) + ".json"), "-o", out, inputs=ins)  # its folder exists or can be made, and is writable
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(out, "-o", "mapqual-bag")  # never someone's recording
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)

@@ -61,6 +61,12 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
                  *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS)):
         if side.is_dir():  # checked up front: the files are written one after another
             raise ConfigError(f"-o {output}: {side} is a folder where stats writes a file; choose another -o")
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(output, "-o", "mapqual-stats")
+    for side, kind in ((output.with_suffix(".csv"), "mapqual-table"), (output.with_suffix(".parquet"), "mapqual-table"),
+                       *((output.with_name(f"{output.stem}.{n}.png"), "mapqual-picture") for n in STAT_PLOTS)):
+        check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
     vs = ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
                         z_offset=z_offset, z_range=z_range or None, frame_id=options.fixed_frame)
@@ -93,6 +99,11 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
                                 f"mapqual stats {Path(source).name}", f"{name} per cell — {Path(source).name}")
                 if f:
                     figures.append(f)
+    made = {Path(output.with_name(Path(f).name)) for f in figures}
+    for name in STAT_PLOTS:  # a previous run's plots this run did not redo (--no-plots, a skipped plot): stale
+        old = output.with_name(f"{output.stem}.{name}.png")
+        if old not in made and old.is_file():
+            old.unlink()  # checked above: a mapqual picture
     d = grid.describe()
     rows = summary_rows(src.summary) + [
         ("rays walked", vs.rays), ("cells observed", d["observed_cells"]), ("max n_obs", d["max_n_obs"]),

@@ -122,6 +122,9 @@ def check_picture_path(path, option: str) -> None:
         raise ConfigError(f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
                           f"{', '.join(PICTURE_SUFFIXES)}")
     check_output_place(p, option)
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(p, option, "mapqual-picture")
 
 
 def save_picture(fig, path, software: str = "mapqual", description: str | None = None, **savefig_kw):

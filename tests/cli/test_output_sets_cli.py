@@ -179,3 +179,25 @@ def test_outputs_never_land_on_an_input_or_inside_a_result_folder(tmp_path, scan
         code, err = run(args, capsys)
         assert code == 1 and "a result folder of `mapqual eval-metrics`; write it elsewhere" in error_line(err), err
     assert snapshot(result) == kept
+
+
+def test_an_existing_file_is_replaced_only_by_its_own_kind(tmp_path, scanlog, capsys):
+    foreign = tmp_path / "recording.mcap"
+    foreign.write_bytes(b"\x89MCAP0\r\n" + b"someone's data" * 10)
+    code, err = run(["ingest", scanlog, "-o", foreign], capsys)
+    assert code == 1 and "recording.mcap: exists and was not written by mapqual" in error_line(err)
+    assert foreign.read_bytes().endswith(b"someone's data")
+    grid = tmp_path / "map.npz"
+    assert run(["build-map", scanlog, "-o", grid], capsys)[0] == 0
+    kept = grid.read_bytes()
+    code, err = run(["stats", scanlog, "-o", grid], capsys)
+    assert code == 1 and "map.npz: exists and is a mapqual-grid file; refusing to replace it with a mapqual-stats" in error_line(err)
+    assert grid.read_bytes() == kept
+    assert run(["build-map", scanlog, "-o", grid], capsys)[0] == 0  # its own kind: a rerun
+    # stats: a rerun without plots leaves no plot of the previous run behind
+    out = tmp_path / "s" / "stats.npz"
+    assert run(["stats", scanlog, "-o", out, "--sectors", "16"], capsys)[0] == 0
+    assert any(p.suffix == ".png" for p in out.parent.iterdir())
+    assert run(["stats", scanlog, "-o", out, "--sectors", "16", "--no-plots"], capsys)[0] == 0
+    assert sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz"] or \
+        sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz", "stats.parquet"]
