@@ -348,6 +348,7 @@ def train_quality_models(
     progress=None,
     split: str = "random",
     block_size: float = 5.0,
+    targets: dict[str, str] | None = None,
     **predictor_kwargs,
 ) -> tuple[dict[str, dict[str, QualityPredictor]], list[SetReport]]:
     """Train one predictor per (group, set) on a joined dataset; see the module docstring."""
@@ -381,7 +382,8 @@ def train_quality_models(
                     tr, te = grouped_split_indices(split_by[rows], test_size, seed)
                 except PredictorError as err:
                     raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
-            pred = QualityPredictor(features=features, target=TARGETS.get(set_name, "quality"), random_state=seed, **predictor_kwargs)
+            pred = QualityPredictor(features=features, target=(targets or TARGETS).get(set_name, "quality"),
+                                    random_state=seed, **predictor_kwargs)
             try:
                 pred.fit(X_full[rows[tr]], y_full[rows[tr]], groups=None if split_by is None else split_by[rows[tr]])
             except PredictorError as err:

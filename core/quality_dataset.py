@@ -29,6 +29,9 @@ def normalise_sets(values: np.ndarray) -> np.ndarray:
     return np.array([SET_ALIASES.get(str(v).strip().lower(), str(v)) for v in values], dtype=object).astype(str)
 
 
+SCORE_METRICS = frozenset({"cov", "acc", "kap", "fscore"})  # higher is better: not a quality error
+
+
 def pick_metric(columns: dict, wanted: str, where: str) -> str:
     """The metric column ``wanted``; else the only column named like it (``ahd`` → ``ahd@0.8``)."""
     if wanted in columns:
@@ -78,6 +81,11 @@ def join_experiment(
         raise StatsError(f"{metrics_name}: no 'set' column (U_occ / U_empty membership)")
     occ_col = pick_metric(metrics, occ_metric, metrics_name)
     empty_col = pick_metric(metrics, empty_metric, metrics_name)
+    for option, col in (("--occ-metric", occ_col), ("--empty-metric", empty_col)):
+        if col.split("@")[0].lower() in SCORE_METRICS:
+            raise StatsError(f"{option} {col}: a score (higher is better); the indicator tests and the predictors "
+                             "take an error metric, lower is better (ahd, dkl, wd_occ, wd_free, uwd_*, ahd_dkl; l1 "
+                             "for U_empty)")
     sets = normalise_sets(metrics["set"])
     m_cells = _cells(metrics, cuboid, z_offset, metrics_name)
     s_cells = _cells(stats, cuboid, z_offset, "stats")

@@ -146,7 +146,7 @@ def write_stats_table(grid: StatsGrid, path: str | Path, provenance: dict | None
     path = Path(path)
     table = grid.to_table()
     meta = {"format": "mapqual-stats-table", "cuboid": grid.cuboid, "sectors": grid.sectors,
-            "z_offset": grid.z_offset, "provenance": provenance or {}}
+            "max_range": grid.max_range, "z_offset": grid.z_offset, "provenance": provenance or {}}
     out = [write_table_csv(table, path, meta)]
     if parquet is None:
         parquet = parquet_available()

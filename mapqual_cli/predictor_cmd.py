@@ -19,9 +19,15 @@ import click
 
 from mapqual_cli import CONTEXT_SETTINGS
 
-from mapqual_cli.stats_cmd import _experiment_options, _filter_layer, _stats_table, load_experiments
+from mapqual_cli.stats_cmd import _experiment_options, _filter_layer, check_same_settings, load_experiments, stats_table_settings
 
-_PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}
+_PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}  # models whose target is not a metric column
+
+
+def _predicted_column(predictor, set_name: str) -> str:
+    """``predicted_<metric>`` of the model's target (``ahd@0.8`` → ``predicted_ahd``)."""
+    base = str(getattr(predictor, "target", "")).split("@")[0].lower()
+    return f"predicted_{base}" if base and base != "quality" else _PREDICTED[set_name]
 
 
 @click.command("train-predictor", context_settings=CONTEXT_SETTINGS)
@@ -78,7 +84,8 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
              "min_samples_leaf": min_samples_leaf, "min_samples_split": min_samples_split}
     params = {**hyper, "features": list(features), "z_layer": z_layer, "group_by": group_by, "grid_search": grid_search,
               "test_size": test_size, "split": split, "block_size": block_size if split == "block" else None,
-              "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric}
+              "seed": seed, "repeats": repeats, "occ_metric": occ_metric, "empty_metric": empty_metric,
+              "stats_settings": info[0]["stats_settings"]}  # the same for every experiment (load_experiments)
     groups = None if group_by == "none" else group_by
     n_models = (len(set(data[groups].tolist())) if groups else 1) * 2
     import warnings
@@ -88,6 +95,7 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
         models, reports = train_quality_models(data, features=features, test_size=test_size, seed=seed, group_by=groups,
                                                n_repeats=repeats, progress=advance, split=split, block_size=block_size,
                                                grid_search=grid_search,
+                                               targets={"occ": info[0]["occ_metric"], "empty": info[0]["empty_metric"]},
                                                n_jobs=jobs, **hyper)
     for text in dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)):
         ui.warn(text)  # one yellow line each (e.g. a set with too few cuboids), not Python's warning format
@@ -154,7 +162,7 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
     check_result_dir(output, "predict-quality", [model, stats_path, map_path])  # before any work: never lose a file
     import numpy as np
 
-    from mapqual.core.errors import PredictorError
+    from mapqual.core.errors import PredictorError, StatsError
     from mapqual.core.provenance import provenance
     from mapqual.formats.atomic import atomic_dir, write_json
     from mapqual.formats.predictor_file import load_predictor
@@ -166,7 +174,14 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
         raise PredictorError(f"{model}: no group {group!r} in the model; groups: {sorted(bundle.groups)}")
     if group is None and len(bundle.groups) != 1:
         raise PredictorError(f"{model}: the model has groups {sorted(bundle.groups)}; choose one with --group")
-    cols, cuboid, z_offset = _stats_table(stats_path)
+    cols, settings = stats_table_settings(Path(stats_path))
+    cuboid, z_offset = settings["cuboid"], settings["z_offset"]
+    trained = ((bundle.provenance or {}).get("parameters") or {}).get("stats_settings")
+    if isinstance(trained, dict):
+        try:
+            check_same_settings(trained, settings, f"{model} (the statistics it was trained on)", str(stats_path))
+        except StatsError as err:
+            raise PredictorError(str(err)) from None
     missing = [f for f in bundle.features if f not in cols]
     if missing:
         raise PredictorError(f"{stats_path}: the model needs features {missing} that the stats table lacks")
@@ -176,15 +191,16 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
         raise PredictorError(f"{stats_path}: no observed cell to predict")
     X = np.column_stack([np.asarray(out[f], dtype=np.float64) for f in bundle.features])
     sets = [s for s in ("occ", "empty") if s in bundle.groups.get(group or next(iter(bundle.groups)), {})]
+    names = {s: _predicted_column(bundle.predictor(group, s), s) for s in sets}
     for s in sets:
         try:
-            out[_PREDICTED[s]] = bundle.predictor(group, s).predict(X)
+            out[names[s]] = bundle.predictor(group, s).predict(X)
         except PredictorError as err:  # e.g. non-finite features: name the stats file
             raise PredictorError(f"{stats_path}: {err}") from None
     if map_path is not None:
         out["map_set"] = _sets_from_map(map_path, out, cuboid, z_offset)
-        out["predicted_quality"] = np.where(out["map_set"] == "occ", out.get("predicted_ahd", np.nan),
-                                            out.get("predicted_l1", np.nan))
+        out["predicted_quality"] = np.where(out["map_set"] == "occ", out.get(names.get("occ"), np.nan),
+                                            out.get(names.get("empty"), np.nan))
     params = {"model": str(model), "group": group, "map": str(map_path) if map_path else None, "stats": str(stats_path)}
     prov = provenance(parameters=params, model_provenance=bundle.provenance, model_versions=bundle.versions)
     with atomic_dir(output, command="predict-quality", inputs=[model, stats_path, map_path], parameters=params) as tmp:
@@ -196,17 +212,18 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
             from mapqual_cli.stats_plots import plot_layers
 
             for s in sets:
-                name = _PREDICTED[s]
+                name = names[s]
                 plot_layers(out, out[name], name.replace("_", " "), tmp / f"{name}.png", cuboid,
                             "mapqual predict-quality", f"{name} from {Path(stats_path).name} (lower is better)",
                             cmap="viridis_r")
             if map_path is not None:
                 plot_layers(out, out["predicted_quality"], "predicted quality", tmp / "predicted_quality.png", cuboid,
-                            "mapqual predict-quality", "predicted AHD (U_occ) / L1 (U_empty) per the map", cmap="viridis_r")
+                            "mapqual predict-quality", f"predicted {' (U_occ) / '.join(names[s][10:] for s in sets)}"
+                            f"{' (U_empty)' if len(sets) > 1 else ''} per the map", cmap="viridis_r")
     rows = [("cells predicted", int(obs.sum())), ("features", ", ".join(bundle.features))]
     for s in sets:
-        v = out[_PREDICTED[s]]
-        rows.append((_PREDICTED[s], f"median {np.median(v):.3g}, 10–90% {np.percentile(v, 10):.3g}–{np.percentile(v, 90):.3g}"))
+        v = out[names[s]]
+        rows.append((names[s], f"median {np.median(v):.3g}, 10–90% {np.percentile(v, 10):.3g}–{np.percentile(v, 90):.3g}"))
     ui.summary_table(f"predict-quality {stats_path} -> {output}", rows, ("", ""))
 
 

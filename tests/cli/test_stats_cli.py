@@ -262,3 +262,44 @@ def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_p
                                "--n-estimators", "10", "--repeats", "1", "--no-plots"], capsys)
     assert code == 0, err
     assert "mapqual: warning: a set with few cuboids" in err
+
+
+def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
+    from mapqual_cli.stats_cmd import load_experiments
+
+    s, m, table, g = _experiment(tmp_path, "a", rng)
+    # metrics tiled from another height than the statistics' cells
+    shifted = tmp_path / "shifted_metrics"
+    shifted.mkdir()
+    write_table_csv(table, shifted / "cuboids.csv", {"producer": "test", "parameters": {"cuboid": 1.0, "z_offset": 0.5}})
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(shifted)], capsys)
+    assert code == 1 and "use the same --z-offset for stats and eval-metrics" in err
+    # a score is not a quality error
+    scored = tmp_path / "scored_metrics"
+    scored.mkdir()
+    write_table_csv({**table, "kap@0.8": np.where(table["set"] == "occ", 0.5, np.nan)}, scored / "cuboids.csv",
+                    {"producer": "test", "parameters": {"cuboid": 1.0}})
+    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(scored),
+                          "--occ-metric", "kap@0.8"], capsys)
+    assert code == 1 and "--occ-metric kap@0.8: a score (higher is better)" in err
+    # experiments whose stats files share a name stay apart
+    paths = []
+    for d in ("x/r2", "y/r2", "z/r2"):
+        (tmp_path / d).mkdir(parents=True)
+        paths.append(save_stats_npz(g, tmp_path / d / "stats.npz", {"producer": "test"}))
+    _, info = load_experiments([str(p) for p in paths], [str(m)] * 3, None, (), "ahd@0.8", "l1")
+    assert [i["experiment"] for i in info] == ["stats", "r2/stats", "r2/stats#2"]
+    # statistics made with other settings than the model's, or than each other
+    model = tmp_path / "model"
+    r = run(["train-predictor", "-o", str(model), "--stats", str(s), "--metrics", str(m), "--n-estimators", "5",
+             "--repeats", "1", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    other = StatsGrid.from_arrays(1.0, tuple(g.origin_cell), g.statistic("n_obs"), g.statistic("r_min"),
+                                  g.acc[..., 2], g.statistic("r_max"), g.acc[..., 4:7], g.sector_mask, g.acc[..., 3],
+                                  sectors=16)
+    s16 = save_stats_npz(other, tmp_path / "s16.npz", {"producer": "test"})
+    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(s16), "-o", str(tmp_path / "p")], capsys)
+    assert code == 1 and "different viewpoint-statistics settings (sectors 32 vs 16)" in err and not (tmp_path / "p").exists()
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
+                          "--stats", str(s16), "--metrics", str(m)], capsys)
+    assert code == 1 and "sectors 32 vs 16" in err and not (tmp_path / "o").exists()
