@@ -214,9 +214,28 @@ def atomic_set() -> Iterator[Staging]:
 
 
 def write_json(path: str | os.PathLike, data: dict) -> None:
-    """Write JSON atomically (indent 2, sorted keys off to keep the author's order)."""
+    """Write JSON atomically (indent 2, sorted keys off to keep the author's order). NaN and
+    ±inf become ``null``: the file is standard JSON that every parser reads."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=_default) + "\n")
+        tmp.write_text(json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
+
+
+def json_safe(o):
+    """``o`` with numpy arrays and scalars as Python lists and numbers, paths as strings and
+    non-finite floats as None (JSON has no NaN)."""
+    import math
+
+    if isinstance(o, dict):
+        return {(k if isinstance(k, str) else str(k)): json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, (str, int, bool)) or o is None:
+        return o
+    if hasattr(o, "tolist"):  # numpy arrays and scalars
+        return json_safe(o.tolist())
+    return json_safe(_default(o))
 
 
 def _default(o):

@@ -200,6 +200,9 @@ def explore(world_path, output, start, bag, **kw):
     model = _load_model(kw.pop("model"))
     kw.pop("model_group")
     cfg = ExploreConfig(start=tuple(start) if start else None, keep_frames=bag, **kw)
+    from mapqual.core.nbv_study import check_exploration_setup
+
+    check_exploration_setup(world, cfg, model)  # every parameter, as compare-policies checks them, before exploring
     total = cfg.max_goals + 1
     with ui.progress_bar(f"exploring {world.name} ({cfg.policy})", total) as advance:
         res = run_exploration(world, cfg, model=model, progress=lambda stop, d: advance(1))

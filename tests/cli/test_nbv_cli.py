@@ -145,6 +145,27 @@ def test_explore_bad_start_is_one_line(world_dir, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--cuboid", "0"], "--cuboid must be a positive finite number; got 0.0"),
+    (["--cuboid", "nan"], "--cuboid must be a positive finite number; got nan"),
+    (["--step-cost", "-1"], "--step-cost must be a positive number; got -1.0"),
+    (["--step-cost", "nan"], "--step-cost must be a positive number; got nan"),
+])
+def test_explore_checks_its_parameters_as_compare_policies_does(world_dir, tmp_path, capsys, args, message):
+    code, err = _run(["explore", "--world", str(world_dir), *args, "--max-goals", "1", "-o", str(tmp_path / "r")], capsys)
+    assert code == 1 and message in _error_line(err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_summaries_are_standard_json(tmp_path):
+    from mapqual.formats.atomic import write_json
+
+    write_json(tmp_path / "s.json", {"mean_decision_seconds": float("nan"), "a": np.array([1.0, np.inf]), "n": np.int64(3)})
+    text = (tmp_path / "s.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"mean_decision_seconds": None, "a": [1.0, None], "n": 3}
+
+
 def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
     import shutil
 
