@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 from typing import Iterable, Iterator, TypeVar
 
 T = TypeVar("T")
@@ -23,10 +24,33 @@ def configure(verbose: int = 0, quiet: bool = False, log_file: str | None = None
     h.setLevel(level)
     logger.addHandler(h)
     if log_file:
+        _check_log_file(log_file)
         fh = logging.FileHandler(log_file)
         fh.setLevel(logging.DEBUG)
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logger.addHandler(fh)
+
+
+_LOG_LINE = re.compile(rb"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} (DEBUG|INFO|WARNING|ERROR|CRITICAL) mapqual")
+
+
+def _check_log_file(path) -> None:
+    """--log-file appends: only to a new or empty file, or to a log mapqual wrote (its first
+    line says so), never to someone's data."""
+    from pathlib import Path
+
+    from mapqual.core.errors import ConfigError
+
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"--log-file {p}: is a folder; expected a file name")
+    if not p.is_file() or p.stat().st_size == 0:
+        return
+    with open(p, "rb") as fh:
+        head = fh.read(200)
+    if not _LOG_LINE.match(head):
+        raise ConfigError(f"--log-file {p}: exists and is not a mapqual log; refusing to append to it "
+                          "(choose another file)")
 
 
 def console():

@@ -138,3 +138,20 @@ def test_each_command_has_help(name):
     r = CliRunner().invoke(cli_main.cli, [name, "--help"])
     assert r.exit_code == 0, r.output
     assert "Usage:" in r.output
+
+
+def test_log_file_appends_only_to_a_mapqual_log(tmp_path, capsys):
+    from cli_helpers import run_cli
+
+    data = tmp_path / "recording.mcap"
+    data.write_bytes(b"\x89MCAP0\r\nsomeone's data")
+    code, _, err = run_cli(["--log-file", data, "info", data], capsys, quiet=False)
+    assert code == 1 and "recording.mcap: exists and is not a mapqual log; refusing to append" in err
+    assert data.read_bytes() == b"\x89MCAP0\r\nsomeone's data"
+    log = tmp_path / "run.log"
+    for _ in range(2):  # a new log, then appended to
+        code, _, err = run_cli(["--log-file", log, "-vv", "info", tmp_path / "nope.npz"], capsys, quiet=False)
+        assert code == 1
+    lines = log.read_text().splitlines()
+    assert lines and all(" mapqual" in ln for ln in lines if ln[:4].isdigit())
+    assert sum("nope.npz" in ln for ln in lines) >= 2
