@@ -54,6 +54,10 @@ class OctoMapLibraryMapper:
         t0 = time.perf_counter()
         pts, o, _ = prepare_points(points, origin, self.z_range, self.stats, self.res, self.max_range)
         if pts.shape[0]:
+            if self.max_range is not None:  # the same count as the native engine's (OctoMap keeps none)
+                from mapqual.core.raytrace import count_truncated
+
+                self.stats.rays_truncated += count_truncated(o.astype(np.float32), pts, self.max_range)
             mr = -1.0 if self.max_range is None else self.max_range
             self.tree.insertPointCloud(pts.astype(np.float64), o, mr, True, False)
             self._finished = False

@@ -98,6 +98,9 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         if 2 * st.points_outside_keys > st.points_inserted:
             raise MappingError(f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written")
         ui.warn(what)
+    if mapper.max_range is not None and st.rays_truncated > 0.9 * st.points_inserted:
+        ui.warn(f"{source}: {st.rays_truncated / st.points_inserted:.0%} of the rays are longer than --max-range "
+                f"{mapper.max_range:g} m and mark no occupied voxel: points in millimetres, or --max-range too short?")
     prov = provenance(parameters={**mapper.parameters, "ingest": options.__dict__}, source=str(source),
                       ingest=src.summary.as_dict(), mapping=st.as_dict())
     preview_grid = mapper.to_grid() if preview is not None else None  # before .bt turns OctoMap's tree max-likelihood
@@ -139,7 +142,13 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
     from mapqual.formats.grid_npz import save_grid_npz
 
     if suffix == ".npz":
-        grid = mapper.to_grid(metadata={"provenance": prov})
+        try:
+            grid = mapper.to_grid(metadata={"provenance": prov})
+        except MemoryError as err:
+            from mapqual.core.errors import MappingError
+
+            raise MappingError(f"-o {output.name}: the map's dense .npz grid does not fit in memory ({err}); write .ot or "
+                               ".bt (sparse) instead, or use a coarser --res or a --z-range") from None
         save_grid_npz(grid, output)
         return grid.counts()
     if hasattr(mapper, "tree"):  # --engine octomap: OctoMap's own serialisers

@@ -152,6 +152,19 @@ def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
     assert np.array_equal(ga.values, gb.values, equal_nan=True)
     assert ga.metadata["provenance"]["parameters"]["res"] == RES
     assert (tmp_path / "top.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cut = [g.metadata["provenance"]["mapping"]["rays_truncated"] for g in (ga, gb)]
+    assert cut[0] == cut[1] > 0  # both engines count the rays cut at --max-range
+
+
+def test_points_in_millimetres_are_named_in_a_warning(tmp_path, rng, capsys):
+    from mapqual.formats.scanlog import write_scanlog
+
+    scans = [Scan(s.stamp_ns, s.origin * 1000.0, s.orientation, s.points * np.float32(1000.0)) for s in make_scans(rng)]
+    path = write_scanlog(tmp_path / "mm.mcap", scans)
+    code, _, err = run(["build-map", path, "-o", tmp_path / "mm.ot", "--max-range", 20], capsys)
+    assert code == 0 and "of the rays are longer than --max-range 20 m" in err and "millimetres" in err
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m.ot", "--max-range", 20000, "--res", 100], capsys)
+    assert code == 0 and "rays are longer than" not in err
 
 
 def test_z_range_and_summary(tmp_path, scanlog, capsys):
