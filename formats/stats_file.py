@@ -38,6 +38,26 @@ FORMAT_VERSION = 1
 _ARRAYS = ("n_obs", "n_hits", "r_min", "r_sum", "r_max", "sum_u", "sector_mask")
 
 
+def _check_stat_arrays(path: Path, arrays: dict) -> None:
+    """The accumulators of a stats file hold what a scan can leave (FormatError otherwise)."""
+    n_obs = np.asarray(arrays["n_obs"], dtype=np.float64)
+    seen = n_obs > 0
+    problems = []
+    for name in ("n_obs", "n_hits"):
+        v = np.asarray(arrays[name], dtype=np.float64)
+        if (~np.isfinite(v) | (v < 0) | (v != np.round(v))).any():
+            problems.append(f"{name} must hold whole numbers >= 0")
+    for name in ("r_min", "r_sum", "r_max"):
+        v = np.asarray(arrays[name], dtype=np.float64)[seen]
+        if (~np.isfinite(v) | (v < 0)).any():
+            problems.append(f"{name} must be finite and >= 0 in observed cells")
+    u = np.linalg.norm(np.asarray(arrays["sum_u"], dtype=np.float64), axis=-1)
+    if (~np.isfinite(u) | (u > n_obs * (1 + 1e-6) + 1e-6)).any():
+        problems.append("|sum_u| must not exceed n_obs (a sum of unit vectors)")
+    if problems:
+        raise FormatError(f"{path}: impossible statistics ({'; '.join(problems)}); a damaged or edited stats file")
+
+
 def save_stats_npz(grid: StatsGrid, path: str | Path, provenance: dict | None = None) -> Path:
     path = Path(path)
     meta = {
@@ -115,6 +135,7 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
     if not np.isfinite(z_offset):
         raise FormatError(f"{path}: stats metadata 'z_offset' must be finite; got {z_offset!r}")
     md["provenance"] = meta.get("provenance", {})
+    _check_stat_arrays(path, arrays)
     try:
         return StatsGrid.from_arrays(
             cub, origin_cell, **arrays, sectors=sectors, max_range=max_range,
@@ -164,6 +185,37 @@ def _convert(values: list[str]) -> np.ndarray:
         return np.array([float(v) if v.strip() != "" else np.nan for v in values], dtype=np.float64)
     except ValueError:
         return np.array(values, dtype=str)
+
+
+_STAT_RANGES = {  # column: (lowest, highest, whole numbers) of a statistic in a stats table
+    "n_obs": (1, None, True), "r_min": (0.0, None, False), "n_omega": (0, 64, True), "sigma_theta": (0.0, 1.0, False),
+    "n_hits": (0, None, True), "r_mean": (0.0, None, False), "r_max": (0.0, None, False),
+}
+
+
+def check_stat_columns(path: str | Path, cols: dict) -> None:
+    """FormatError naming the file, column and first bad row when a statistic of a stats
+    table is missing a value (NaN, empty), or lies outside what the statistic can be
+    (n_obs ≥ 1 in an observed cell, σ_θ in [0, 1], counts whole numbers, distances ≥ 0)."""
+    for name, (lo, hi, whole) in _STAT_RANGES.items():
+        if name not in cols:
+            continue
+        try:
+            v = np.asarray(cols[name], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise FormatError(f"{path}: column {name!r} holds values that are not numbers") from None
+        bad = ~np.isfinite(v)
+        with np.errstate(invalid="ignore"):
+            bad |= v < lo
+            if hi is not None:
+                bad |= v > hi
+            if whole:
+                bad |= v != np.round(v)
+        if bad.any():
+            r = int(np.flatnonzero(bad)[0])
+            allowed = (f"[{lo:g}, {hi:g}]" if hi is not None else f">= {lo:g}") + (", whole numbers" if whole else "")
+            raise FormatError(f"{path}: {int(bad.sum())} value(s) of {name!r} missing or not {allowed} (first "
+                              f"row {r + 1}: {float(v[r])!r}); a damaged or edited stats table")
 
 
 def read_table(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:

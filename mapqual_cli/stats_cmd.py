@@ -179,6 +179,9 @@ def stats_table_settings(path: Path) -> tuple[dict, dict]:
     cols, meta = read_table(path)
     if "cuboid" not in meta:
         raise StatsError(f"{path}: not a mapqual stats table (no cuboid size in its metadata)")
+    from mapqual.formats.stats_file import check_stat_columns
+
+    check_stat_columns(path, cols)
     try:
         return cols, {"cuboid": float(meta["cuboid"]), "sectors": None if meta.get("sectors") is None else int(meta["sectors"]),
                       "max_range": None if meta.get("max_range") is None else float(meta["max_range"]),

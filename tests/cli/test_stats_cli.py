@@ -303,3 +303,31 @@ def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
     code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
                           "--stats", str(s16), "--metrics", str(m)], capsys)
     assert code == 1 and "sectors 32 vs 16" in err and not (tmp_path / "o").exists()
+
+
+def test_damaged_stats_files_are_refused(tmp_path, rng, capsys):
+    from mapqual.core.errors import FormatError
+    from mapqual.formats.stats_file import check_stat_columns, load_stats_npz
+
+    s, m, _, g = _experiment(tmp_path, "d", rng)
+    with np.load(s) as z:
+        arrays = {k: z[k] for k in z.files}
+    bad = dict(arrays, n_obs=arrays["n_obs"].copy())
+    bad["n_obs"].flat[0] = -3
+    np.savez(tmp_path / "neg.npz", **bad)
+    with pytest.raises(FormatError, match=r"neg\.npz: impossible statistics \(n_obs must hold whole numbers >= 0"):
+        load_stats_npz(tmp_path / "neg.npz")
+    cols = g.to_table()
+    cols["sigma_theta"] = cols["sigma_theta"].copy()
+    cols["sigma_theta"][4] = np.nan
+    with pytest.raises(FormatError, match=r"t\.csv: 1 value\(s\) of 'sigma_theta' missing .* \(first row 5: nan\)"):
+        check_stat_columns(tmp_path / "t.csv", cols)
+    cols["sigma_theta"][4] = 7.5
+    with pytest.raises(FormatError, match=r"not \[0, 1\] \(first row 5: 7.5\)"):
+        check_stat_columns(tmp_path / "t.csv", cols)
+    # through the command: a table with a missing value names the file
+    table = tmp_path / "stats_table.csv"
+    cols["sigma_theta"][4] = np.nan
+    write_table_csv(cols, table, {"format": "mapqual-stats-table", "cuboid": 1.0, "sectors": 32, "z_offset": 0.0})
+    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(table), "--metrics", str(m)], capsys)
+    assert code == 1 and "stats_table.csv" in err and "'sigma_theta' missing" in err
