@@ -58,6 +58,17 @@ class IngestSummary:
         if n:
             self.points_dropped[reason] = self.points_dropped.get(reason, 0) + int(n)
 
+    def loss_note(self, share: float = 0.1) -> str | None:
+        """A sentence when more than ``share`` of the scans read were dropped for a problem of
+        the recording (no transform, a pose not finite, an empty cloud) rather than by a
+        filter asked for; None otherwise."""
+        problems = {k: v for k, v in self.dropped.items() if k in ("no transform", "pose not finite", "empty")}
+        lost = sum(problems.values())
+        if not self.scans_read or lost <= share * self.scans_read:
+            return None
+        reasons = ", ".join(f"{k}: {v}" for k, v in problems.items())
+        return f"{lost} of {self.scans_read} scans dropped ({reasons}); the output holds the other {self.scans_kept}"
+
     def why_none(self) -> str:
         """`` (of N read; dropped: reason: n, ...)`` for a "no scan kept" message; '' if none were read."""
         if not self.scans_read:

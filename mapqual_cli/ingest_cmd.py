@@ -147,4 +147,6 @@ def ingest(source: str, output: str, **kwargs) -> None:
     src = open_scan_source(source, options)
     with ui.progress_bar("ingest", len(src)) as advance:
         out = write_source_to_scanlog(src, output, options, progress=advance)
+    if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
+        ui.warn(f"{source}: {src.summary.loss_note()}")
     ui.summary_table(f"ingest {source} -> {out}", summary_rows(src.summary, getattr(src, "notes", {})), ("", ""))

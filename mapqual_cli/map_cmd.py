@@ -114,6 +114,8 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
 
             write_preview(preview_grid, stage(preview), f"{Path(source).name} — {engine}, res {res:g} m", prov)
             written.append(str(preview))
+    if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
+        ui.warn(f"{source}: {src.summary.loss_note()}")
     rows = summary_rows(src.summary, getattr(src, "notes", {})) + [
         ("engine", f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})"),
         ("scans mapped", st.scans),

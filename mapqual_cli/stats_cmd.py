@@ -105,6 +105,8 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
         if old not in made and old.is_file():
             old.unlink()  # checked above: a mapqual picture
     d = grid.describe()
+    if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
+        ui.warn(f"{source}: {src.summary.loss_note()}")
     rows = summary_rows(src.summary) + [
         ("rays walked", vs.rays), ("cells observed", d["observed_cells"]), ("max n_obs", d["max_n_obs"]),
         ("grid (cells)", " × ".join(map(str, d["shape"]))), ("time", f"{elapsed:.1f} s"),
