@@ -350,9 +350,11 @@ class BlockStore:
         """Block box of the scan (origin and points), at most WINDOW_MAX blocks per axis around the origin."""
         rf = 1.0 / res
         pmin, pmax = bounds if bounds is not None else (pts.min(axis=0), pts.max(axis=0))
-        ko = (np.floor(o.astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
-        lo = (np.floor(np.asarray(pmin).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
-        hi = (np.floor(np.asarray(pmax).astype(np.float64) * rf).astype(np.int64) + 32768) >> SHIFT
+
+        def block(x):  # clipped first: a far point (1e30 m) must not overflow the integer cast
+            return (np.floor(np.clip(np.asarray(x).astype(np.float64) * rf, -2.0**40, 2.0**40)).astype(np.int64) + 32768) >> SHIFT
+
+        ko, lo, hi = block(o), block(pmin), block(pmax)
         half = WINDOW_MAX // 2
         lo = np.maximum(np.minimum(lo, ko) - 1, ko - half)
         hi = np.minimum(np.maximum(hi, ko) + 1, ko + half)

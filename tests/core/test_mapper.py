@@ -211,3 +211,14 @@ def test_bad_parameters():
     m = OccupancyMapper()
     with pytest.raises(MappingError, match="origin"):
         m.insert_points(np.zeros((3, 3), np.float32), [0, np.nan, 0])
+
+
+def test_a_point_a_quintillion_metres_away_is_cut_at_max_range_quietly(recwarn):
+    from mapqual.core.mapper import OccupancyMapper
+
+    pts = np.array([[1e30, 0.0, 0.0], [3e38, 1.0, 1.0], [2.0, 0.0, 0.0]], np.float32)
+    m = OccupancyMapper(res=0.1, max_range=5.0, threads=1)
+    m.insert_points(pts, np.zeros(3))
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+    assert m.stats.rays_truncated == 2 and m.stats.points_outside_keys == 0
+    assert m.counts()["occupied"] == 1
