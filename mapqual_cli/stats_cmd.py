@@ -311,7 +311,10 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
                 for k, v in (("statistic", stat), ("set", set_name), *c.items()):
                     flat[k].append(v)
         write_table_csv(flat, tmp / "ratios.csv", prov)
-        (tmp / "ratios.md").write_text(ratio_table_markdown(table, alpha))
+        import json
+
+        (tmp / "ratios.md").write_text(ratio_table_markdown(table, alpha)  # what produced it, invisible when rendered
+                                       + f"\n<!-- mapqual: {json.dumps(prov, default=str)} -->\n")
         write_table_csv(data, tmp / "dataset.csv", prov)
         write_json(tmp / "report.json", {"provenance": prov, "ratios": table, "tests": [t.as_dict() for t in tests]})
         if plots:

@@ -131,6 +131,8 @@ def test_test_indicators_matches_scipy(tmp_path, rng):
     assert float(tests["u_statistic"][i]) == pytest.approx(ref.statistic)
     md = (tmp_path / "ind" / "ratios.md").read_text()
     assert "| n_obs | 0.67 (2/3)" in md  # two of three experiments carry the expected trend
+    last = md.strip().splitlines()[-1]
+    assert last.startswith("<!-- mapqual: ") and json.loads(last[len("<!-- mapqual: "):-len(" -->")])["producer"] == "mapqual"
     for f in ("quality_vs_statistic.png", "quality_by_height.png", "report.json", "dataset.csv", "ratios.csv"):
         assert (tmp_path / "ind" / f).exists()
     # the same experiments from a --pairs file give the same tests
