@@ -122,6 +122,20 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
     grid = _load_map(map_path)
     stats = load_stats_npz(stats_path)
+    from mapqual_cli import ui
+
+    if grid.kind == "binary":
+        ui.warn(f"--map {map_path} is a binary reference grid (build-reference), not an occupancy map: its 0 voxels "
+                "count as observed free space")
+    def _source(meta: dict) -> str:  # the recording (build-map, stats) or world (explore) a file came from
+        prov = meta.get("provenance") if isinstance(meta.get("provenance"), dict) else {}
+        par = prov.get("parameters") if isinstance(prov.get("parameters"), dict) else {}
+        src = prov.get("source") or par.get("world_source") or ""
+        return src if isinstance(src, str) else ""
+
+    src_map, src_stats = _source(grid.metadata), _source(stats.metadata)
+    if src_map and src_stats and Path(src_map).resolve() != Path(src_stats).resolve():
+        ui.warn(f"--map {map_path} was built from {src_map}, --stats {stats_path} from {src_stats}: the same run?")
     s_lo = stats.min_corner(stats.origin_cell)
     s_hi = stats.min_corner(stats.origin_cell + np.array(stats.shape))
     if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):

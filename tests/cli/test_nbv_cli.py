@@ -81,6 +81,7 @@ def test_plan_nbv_outputs_and_stops_file_for_simulate(run_dir, world_dir, tmp_pa
     code, err = _run(["plan-nbv", "--map", str(run_dir / "map.ot"), "--stats", str(run_dir / "stats.npz"),
                       "--pose", str(x), str(y), "0", "--steps", "3", "--bbox", "-8", "-8", "0", "8", "8", "6", "-o", str(out)], capsys)
     assert code == 0, err
+    assert "warning" not in err  # the map and stats of one run
     goals = json.loads((out / "goals.json").read_text())["goals"]
     assert [g["step"] for g in goals] == [0, 1, 2]
     assert all(abs(g["x"]) <= 7.0 and abs(g["y"]) <= 7.0 for g in goals)  # 1 m inside the box
@@ -193,3 +194,18 @@ def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
     assert sorted((out / "tasks").glob("*.npz")) == saved[1:]  # the saved runs are kept
     code, err = _run([*args[:-2], "--runs", "2", "-o", str(out)], capsys)
     assert code == 1 and "different parameters" in _error_line(err)
+
+
+def test_plan_nbv_names_a_map_and_stats_of_different_runs(run_dir, tmp_path, capsys):
+    from mapqual.formats.grid_npz import load_grid_npz, save_grid_npz
+
+    g = load_grid_npz(run_dir / "map.npz")
+    g.metadata["provenance"] = {**(g.metadata.get("provenance") or {}), "source": str(tmp_path / "other_run.mcap")}
+    save_grid_npz(g, tmp_path / "other_map.npz")
+    from mapqual.formats.stats_file import load_stats_npz
+
+    table = load_stats_npz(run_dir / "stats.npz")
+    x, y = (float(v) for v in table.min_corner(table.origin_cell + np.array(table.shape) // 2)[:2])
+    code, err = _run(["plan-nbv", "--map", str(tmp_path / "other_map.npz"), "--stats", str(run_dir / "stats.npz"),
+                      "--pose", str(x), str(y), "0", "-o", str(tmp_path / "plan")], capsys)
+    assert "other_run.mcap" in err and "the same run?" in err
