@@ -245,11 +245,13 @@ def lossless_float_dtype(values: np.ndarray) -> np.dtype:
 
 def read_kitti_bin(path: Path) -> list[Station]:
     """KITTI velodyne scan: little-endian float32 records ``x y z intensity``."""
-    raw = np.fromfile(path, dtype="<f4")
-    if raw.size % 4:
+    size = Path(path).stat().st_size  # fromfile would drop a partial float silently
+    if size % 16:
         raise FormatError(
-            f"{path}: KITTI .bin size {raw.size * 4} bytes is not a multiple of 16 (float32 x y z intensity records)"
+            f"{path}: KITTI .bin size {size} bytes is not a multiple of 16 (float32 x y z intensity records); "
+            "a truncated file?"
         )
+    raw = np.fromfile(path, dtype="<f4")
     rec = raw.reshape(-1, 4)
     return [make_station(rec[:, :3], {"intensity": rec[:, 3].copy()}, None, Path(path).stem)]
 

@@ -291,6 +291,7 @@ def test_kitti_bin(tmp_path, rng):
     np.testing.assert_array_equal(st.points, np.delete(rec[:, :3], 5, axis=0).astype(np.float64))
     np.testing.assert_array_equal(st.fields["intensity"], np.delete(rec[:, 3], 5))
     assert st.dropped == {"non_finite": 1}
-    f.write_bytes(rec.tobytes()[:-4])
-    with pytest.raises(FormatError, match="not a multiple of 16"):
-        read_cloud(f)
+    for cut in (4, 3, 1):  # a whole float, or part of one, missing
+        f.write_bytes(rec.tobytes()[:-cut])
+        with pytest.raises(FormatError, match="not a multiple of 16"):
+            read_cloud(f)
