@@ -254,7 +254,8 @@ class ScanLog:
         validate_options(self.options)
         o = self.options
         ignored = [name for name, on in (("--cloud-topic", o.cloud_topic), ("--pose", o.pose not in ("tf", "")),
-                                         ("--extrinsics", o.extrinsics), ("--max-pose-gap", o.max_pose_gap != 0.1)) if on]
+                                         ("--extrinsics", o.extrinsics), ("--max-pose-gap", o.max_pose_gap != 0.1),
+                                         ("--fixed-frame", o.fixed_frame not in (self.frame_id, "map"))) if on]
         if ignored:
             import logging
 

@@ -75,10 +75,10 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     if Path(source).exists() and output.exists() and output.resolve() == Path(source).resolve():
         raise ConfigError(f"-o {output}: the output would overwrite the source")
     options = options_from_kwargs(kwargs)
+    src = open_scan_source(source, options)
     mapper = make_mapper(engine, res=res, max_range=max_range, prob_hit=prob_hit, prob_miss=prob_miss,
                          clamp_min=clamp_min, clamp_max=clamp_max, z_range=z_range or None, threads=threads,
-                         frame_id=options.fixed_frame)
-    src = open_scan_source(source, options)
+                         frame_id=getattr(src, "frame_id", None) or options.fixed_frame)  # a scan log keeps its frame
     t0 = time.perf_counter()
     for scan in ui.track(src, f"mapping ({engine})", len(src)):
         mapper.insert_scan(scan)

@@ -261,3 +261,18 @@ def test_convert_round_trips(tmp_path, rng, capsys):
     assert code == 1 and "holds no known voxel" in err and not (tmp_path / "far.npz").exists()
     code, _, err = run(["convert", src, tmp_path / "x.ply"], capsys)
     assert code == 1 and "unknown map format" in err
+
+
+def test_a_scan_log_keeps_its_frame(tmp_path, rng, capsys):
+    from mapqual.formats.grid_npz import load_grid_npz
+    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.stats_file import load_stats_npz
+
+    path = write_scanlog(tmp_path / "odom.mcap", make_scans(rng), fixed_frame="odom")
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m.npz"], capsys)
+    assert code == 0, err
+    assert load_grid_npz(tmp_path / "m.npz").frame_id == "odom"
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m2.npz", "--fixed-frame", "world"], capsys)
+    assert code == 0 and "--fixed-frame ignored" in err and load_grid_npz(tmp_path / "m2.npz").frame_id == "odom"
+    code, _, err = run(["stats", path, "-o", tmp_path / "s.npz", "--no-plots"], capsys)
+    assert code == 0 and load_stats_npz(tmp_path / "s.npz").frame_id == "odom"
