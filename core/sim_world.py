@@ -218,7 +218,7 @@ def generate_world(
     if not np.isfinite(size) or size <= 0:
         raise SimulationError(f"--size must be a positive length in metres; got {size!r}")
     if not np.isfinite(wall_height) or wall_height <= 0:
-        raise SimulationError(f"wall height must be positive; got {wall_height!r}")
+        raise SimulationError(f"--wall-height must be a positive height in metres; got {wall_height!r}")
     pos_rng, model_rng = _streams(seed, distribution, count, size)
     xy = sample_positions(count, size, distribution, pos_rng)
     yaw = pos_rng.uniform(0, 2 * np.pi, size=count)

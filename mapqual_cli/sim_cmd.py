@@ -49,6 +49,12 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     if suite is not None:
         if suite != "thesis":
             raise SimulationError(f"--suite {suite!r}; the only suite is 'thesis'")
+        ctx = click.get_current_context()
+        given = [f"--{n.replace('_', '-')}" for n in ("asset", "count", "distribution", "wall_height")
+                 if ctx.get_parameter_source(n) is not None and ctx.get_parameter_source(n).name == "COMMANDLINE"]
+        if given:
+            raise SimulationError(f"--suite thesis sets the assets, counts and distributions itself; {', '.join(given)} "
+                                  "cannot apply: leave " + ("it" if len(given) == 1 else "them") + " out")
         total = len(sim_world.DISTRIBUTIONS) * len(sim_world.THESIS_COUNTS) * len(sim_world.ASSET_KINDS)
         with ui.progress_bar("generating the thesis worlds", total) as advance:
             worlds = thesis_suite(seed=seed, size=size, progress=advance)

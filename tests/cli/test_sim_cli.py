@@ -70,6 +70,8 @@ def test_gen_world_thesis_suite(tmp_path, capsys, monkeypatch):
         (["--asset", "pyramid"], "unknown asset 'pyramid'"),
         (["--count", "-2"], "non-negative integer"),
         (["--asset", "rect", "--count", "60", "--size", "25"], "world too small"),
+        (["--wall-height", "0"], "--wall-height must be a positive height in metres; got 0.0"),
+        (["--suite", "thesis", "--count", "-1"], "--suite thesis sets the assets, counts and distributions itself; --count"),
     ],
 )
 def test_gen_world_bad_input_is_one_line(tmp_path, capsys, args, message):
