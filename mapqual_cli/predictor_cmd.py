@@ -102,6 +102,12 @@ def train_predictor(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     for w in caught:  # recording caught every category: the others go out as they would have
         if not issubclass(w.category, UserWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if split != "random":  # whole groups are held out: the share can be far from --test-size
+        for r in reports:
+            share = r.n_test / max(r.n_train + r.n_test, 1)
+            if share > 1.5 * test_size:
+                ui.warn(f"--split {split}: {r.set} ({r.group}) holds out {share:.0%} of its cuboids for testing, "
+                        f"--test-size asks {test_size:.0%}: at least one whole {split} goes to the test part")
     prov = provenance(parameters=params, experiments=info)
     with atomic_dir(output, command="train-predictor", inputs=inputs, parameters=params) as tmp:
         save_predictor(models, tmp / "model.skops", prov)

@@ -159,8 +159,11 @@ def test_train_and_predict(tmp_path, rng, capsys):
               "spearman.png", "confusion.png"):
         assert (model / f).stat().st_size > 0, f
     # the grouped splits: hold out a whole experiment, or whole 1 m blocks
-    r = run(args + ["-o", str(tmp_path / "m_exp"), "--split", "experiment", "--no-plots"])
-    assert r.exit_code == 0, r.output
+    from cli_helpers import run_cli
+
+    code, _, err = run_cli(args + ["-o", str(tmp_path / "m_exp"), "--split", "experiment", "--no-plots"], capsys)
+    assert code == 0, err
+    assert "--split experiment: occ (all) holds out" in err and "--test-size asks 10%" in err  # 1 of 2 experiments
     rep_e = json.loads((tmp_path / "m_exp" / "report.json").read_text())
     assert rep_e["provenance"]["parameters"]["split"] == "experiment"
     kept = rep_e["provenance"]["experiments"]
