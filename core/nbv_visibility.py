@@ -50,6 +50,8 @@ class SensorGeometry:
             raise ConfigError(f"--vfov must be LOW HIGH degrees with -90 <= LOW < HIGH <= 90; got {tuple(self.vfov)!r}")
         if not math.isfinite(self.mount_height):
             raise ConfigError(f"--mount-height must be finite; got {self.mount_height!r}")
+        if not math.isfinite(float(self.ground_z)):
+            raise ConfigError(f"--ground-z must be a finite height in metres; got {self.ground_z!r}")
 
     @property
     def sensor_z(self) -> float:

@@ -144,6 +144,18 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
         raise GridError(f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
                         f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?")
+    if bbox:
+        from mapqual.core.errors import ConfigError
+        from mapqual_cli.ui import span
+
+        b = np.asarray(bbox, dtype=np.float64)
+        if not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
+            raise ConfigError(f"--bbox needs XMIN YMIN ZMIN XMAX YMAX ZMAX with max > min; got {b.tolist()}")
+        if np.any(grid.bbox_max <= b[:3]) or np.any(grid.bbox_min >= b[3:]):
+            raise ConfigError(f"--bbox ({span(b[:3], b[3:])}) does not overlap --map {map_path} "
+                              f"({span(grid.bbox_min, grid.bbox_max)})")
+        if not (b[0] <= pose[0] <= b[3] and b[1] <= pose[1] <= b[4]):
+            raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({span(b[:3], b[3:])})")
     cfg = PlannerConfig(policy=policy, search_range=search_range, step_cost=step_cost, robot_radius=robot_radius,
                         height_band=tuple(height_band), bbox=tuple(bbox) if bbox else None, model_group=model_group,
                         sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z))
