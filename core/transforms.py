@@ -10,7 +10,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if not np.all(np.isfinite(q)) or np.any(n == 0):
-        raise TransformError(f"quaternion is not finite or has zero norm: {q!r}")
+        raise TransformError(f"quaternion is not finite or has zero norm: {np.round(q, 6).tolist()}")
     return q / n
 
 

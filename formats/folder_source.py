@@ -133,7 +133,7 @@ class FolderSource:
         if self.options.extrinsics:
             from mapqual.formats.transform_file import parse_rigid_transform
 
-            return parse_rigid_transform(self.options.extrinsics).matrix
+            return parse_rigid_transform(self.options.extrinsics, "--extrinsics").matrix
         if self.trajectory_spec.startswith("kitti:"):
             return read_kitti_calib_tr(self.path / "calib.txt")
         return None

@@ -72,7 +72,7 @@ class IngestSummary:
     def why_none(self) -> str:
         """`` (of N read; dropped: reason: n, ...)`` for a "no scan kept" message; '' if none were read."""
         if not self.scans_read:
-            return ""
+            return " (none read: the --start/--end window, or the topic, holds no scan?)"
         reasons = "; ".join(f"{k}: {v}" for k, v in self.dropped.items())
         return f" (of {self.scans_read} read" + (f"; dropped: {reasons}" if reasons else "") + ")"
 

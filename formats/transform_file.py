@@ -129,6 +129,8 @@ def parse_rigid_transform(spec: str, what: str = "--extrinsics") -> RigidTransfo
     if not np.all(np.isfinite(vals)):
         raise TransformError(f"{what} {spec!r}: values must be finite")
     if len(vals) == 7:
+        if not any(vals[3:]):
+            raise TransformError(f"{what} {spec!r}: the quaternion qx qy qz qw is zero (identity is 0 0 0 1)")
         return RigidTransform(make_pose(vals[:3], quat_normalize(vals[3:])))
     if len(vals) == 6:
         return RigidTransform(make_pose(vals[:3], euler_to_quat(*vals[3:])))

@@ -100,6 +100,12 @@ def test_bad_inputs_one_red_line(tmp_path, capsys):
     assert code == 1 and "--every must be >= 1" in err
     code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.txt"), "--cloud-topic", "/points"], capsys)
     assert code == 1 and "name it *.mcap" in err
+    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points",
+                          "--extrinsics", "0 0 0 0 0 0 0"], capsys)
+    assert code == 1 and "--extrinsics '0 0 0 0 0 0 0': the quaternion qx qy qz qw is zero" in err
+    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points",
+                          "--start", "1000"], capsys)
+    assert code == 1 and "none read: the --start/--end window" in err
     assert not (tmp_path / "x.mcap").exists()  # nothing half-written
     trunc = tmp_path / "trunc.mcap"
     trunc.write_bytes(bag.read_bytes()[:5000])
