@@ -176,6 +176,8 @@ def file_record(path: Path) -> Record | None:
         data = rf.csv_meta(path)
     elif suffix == ".npz":
         data = rf.npz_meta(path)
+    elif suffix == ".png":  # mapqual's pictures: the command that drew them (show-cuboid, previews, plots)
+        data = rf.png_description(path)
     else:
         return None
     return record_of(data, path) if data else None

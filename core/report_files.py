@@ -29,6 +29,31 @@ def read_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
+def png_description(path: Path) -> dict | None:
+    """The JSON of a PNG's ``Description`` text chunk (where mapqual's pictures keep their
+    provenance), read chunk by chunk up to the image data; None when absent or unreadable."""
+    import struct
+
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(8) != PNG_MAGIC:
+                return None
+            while True:
+                head = fh.read(8)
+                if len(head) < 8:
+                    return None
+                n, kind = struct.unpack(">I4s", head)
+                if kind in (b"IDAT", b"IEND") or n > 1 << 24:
+                    return None
+                data = fh.read(n)
+                fh.seek(4, 1)  # CRC
+                if kind == b"tEXt" and data.startswith(b"Description\x00"):
+                    out = json.loads(data.split(b"\x00", 1)[1].decode("latin-1"))
+                    return out if isinstance(out, dict) else None
+    except (OSError, ValueError, struct.error):
+        return None
+
+
 def find_provenance(record) -> dict | None:
     """The outermost mapqual provenance record (a dict with ``producer`` and ``command``) inside ``record``."""
     queue = [record]

@@ -20,6 +20,9 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     assert text["Software"] == "mapqual eval-metrics"
     desc = json.loads(text["Description"])
     assert desc["command"] == "mapqual eval-metrics --cuboid 0.5" and "numpy" in desc["versions"]
+    from mapqual.core.report import file_record
+
+    assert file_record(png).command == "mapqual eval-metrics --cuboid 0.5"  # the report lists the picture's command
     save_figure(fig, tmp_path / "b.png", description="given")
     assert Image.open(tmp_path / "b.png").text["Description"] == "given"
     svg = save_figure(fig, tmp_path / "c.svg").read_text()
