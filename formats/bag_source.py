@@ -227,7 +227,7 @@ class BagScanSource:
         return pipe.finish(stamp, T, pts, inplace=True)
 
     def __iter__(self) -> Iterator[Scan]:
-        from mapqual.formats.scan_filters import NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.scan_filters import DROP_UNREADABLE, NOTE_WINDOW, ScanPipeline, outside_window_note
 
         o = self.options
         self.summary = IngestSummary()
@@ -276,6 +276,11 @@ class BagScanSource:
             note = outside_window_note(self._count, in_window, o)
             if note:
                 self._note(NOTE_WINDOW, note)
+            missing = int(self._count) - (index + 1)
+            if stop is None and missing > 0:  # the file's summary lists clouds the reader never returned
+                self.summary.drop_scan(DROP_UNREADABLE, missing)
+                self._note(DROP_UNREADABLE, f"{self.path}: the file lists {self._count} messages on {cloud_topic} but "
+                                            f"{index + 1} could be read (a damaged file?)")
         finally:
             bag.close()
         if self.summary.scans_kept == 0 and self.summary.scans_read > 0:

@@ -36,6 +36,7 @@ DROP_MOTION = "motion filter"
 DROP_EMPTY = "empty"
 DROP_NO_TRANSFORM = "no transform"
 DROP_BAD_POSE = "pose not finite"
+DROP_UNREADABLE = "unreadable"  # listed in the file's summary, never returned by the reader
 POINTS_NO_RETURN = "no return"
 NOTE_WINDOW = "outside --start/--end"
 

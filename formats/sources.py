@@ -62,12 +62,15 @@ class IngestSummary:
         """A sentence when more than ``share`` of the scans read were dropped for a problem of
         the recording (no transform, a pose not finite, an empty cloud) rather than by a
         filter asked for; None otherwise."""
-        problems = {k: v for k, v in self.dropped.items() if k in ("no transform", "pose not finite", "empty")}
+        problems = {k: v for k, v in self.dropped.items() if k in ("no transform", "pose not finite", "empty", "unreadable")}
         lost = sum(problems.values())
-        if not self.scans_read or lost <= share * self.scans_read:
+        if problems.get("unreadable"):  # any message lost to a damaged file is worth a word
+            share = 0.0
+        total = self.scans_read + problems.get("unreadable", 0)  # unreadable ones were never read
+        if not total or lost <= share * total:
             return None
         reasons = ", ".join(f"{k}: {v}" for k, v in problems.items())
-        return f"{lost} of {self.scans_read} scans dropped ({reasons}); the output holds the other {self.scans_kept}"
+        return f"{lost} of {total} scans dropped ({reasons}); the output holds {self.scans_kept}"
 
     def why_none(self) -> str:
         """`` (of N read; dropped: reason: n, ...)`` for a "no scan kept" message; '' if none were read."""

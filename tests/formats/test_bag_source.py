@@ -138,7 +138,7 @@ def test_partial_tf_drops_and_counts(tmp_path):
     assert src.summary.points_dropped == {"no transform": 4}
     assert "does not extrapolate" in src.notes["no transform"]
     # 1 of 5 scans lost to a problem of the recording: over 10 %, named in a warning (ingest, build-map, stats)
-    assert src.summary.loss_note() == "1 of 5 scans dropped (no transform: 1); the output holds the other 4"
+    assert src.summary.loss_note() == "1 of 5 scans dropped (no transform: 1); the output holds 4"
     assert src.summary.loss_note(share=0.25) is None
 
 
@@ -273,3 +273,27 @@ def test_transform_file_applied(tmp_path):
     s = list(open_scan_source(p, IngestOptions(transform=str(f))))[0]
     _, pts = expected_points(s.stamp_ns)
     np.testing.assert_allclose(s.points, pts @ A[:3, :3].T + A[:3, 3], atol=1e-4)
+
+
+def test_clouds_the_reader_never_returns_are_counted(tmp_path, monkeypatch):
+    """A damaged chunk can hide a message from the reader: the file's own count says so."""
+    from mapqual.formats import bag_source
+
+    p = write_bag(tmp_path / "ok.mcap")
+    real = bag_source.Bag.messages
+
+    def losing(self, topics, *a, **k):
+        seen = 0
+        for item in real(self, topics, *a, **k):
+            if item[0] == topics[0]:
+                seen += 1
+                if seen == 2:
+                    continue  # the second cloud is lost
+            yield item
+
+    monkeypatch.setattr(bag_source.Bag, "messages", losing)
+    src = open_scan_source(p, IngestOptions())
+    assert len(list(src)) == 4
+    assert src.summary.dropped == {"unreadable": 1}
+    assert "lists 5 messages on" in src.notes["unreadable"] and "4 could be read" in src.notes["unreadable"]
+    assert src.summary.loss_note() == "1 of 5 scans dropped (unreadable: 1); the output holds 4"
