@@ -55,7 +55,10 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
     sfx = dest.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=f".part{sfx}", dir=dest.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=f".part{sfx}", dir=dest.parent)
+    except OSError as err:
+        raise FormatError(f"{dest}: cannot write in {dest.parent} ({err.strerror or err})") from None
     os.close(fd)
     os.unlink(tmp)  # let the writer create it (some refuse to overwrite)
     tmp_path = Path(tmp)
@@ -140,7 +143,10 @@ def atomic_dir(path: str | os.PathLike, result: bool = True, command: str | None
     if result:
         check_result_dir(dest, command, inputs)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
+    except OSError as err:
+        raise FormatError(f"{dest}: cannot write in {dest.parent} ({err.strerror or err})") from None
     try:
         yield tmp
         if result:
@@ -173,7 +179,11 @@ class Staging:
         dest.parent.mkdir(parents=True, exist_ok=True)
         key = dest.parent.resolve()
         if key not in self.dirs:
-            self.dirs[key] = (dest.parent, Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".set", dir=dest.parent)))
+            try:
+                staging = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".set", dir=dest.parent))
+            except OSError as err:
+                raise FormatError(f"{dest}: cannot write in {dest.parent} ({err.strerror or err})") from None
+            self.dirs[key] = (dest.parent, staging)
         self.order.append((key, dest.name))
         return self.dirs[key][1] / dest.name
 

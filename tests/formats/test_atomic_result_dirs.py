@@ -107,3 +107,20 @@ def test_a_result_of_another_command_or_holding_an_input_is_not_replaced(tmp_pat
     with pytest.raises(FormatError, match="an unnamed command"):
         check_result_dir(out, "explore")
     check_result_dir(tmp_path / "new", "explore", [out / "map.ot"])  # nothing to lose in a folder still to make
+
+
+def test_an_unwritable_place_names_the_output_not_the_staging(tmp_path, monkeypatch):
+    from mapqual.formats import atomic
+
+    def refused(*a, **k):
+        raise OSError(2, "No such file or directory")
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", refused)
+    monkeypatch.setattr(atomic.tempfile, "mkdtemp", refused)
+    for opener in (lambda: atomic.atomic_path(tmp_path / "x.npz"), lambda: atomic.atomic_dir(tmp_path / "res")):
+        with pytest.raises(FormatError, match=r"(x\.npz|res): cannot write in .* \(No such file or directory\)"):
+            with opener():
+                pass
+    with pytest.raises(FormatError, match=r"g\.npz: cannot write in"):
+        with atomic.atomic_set() as stage:
+            stage(tmp_path / "g.npz")
