@@ -79,6 +79,27 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, log_file: str | None) -> 
     ctx.obj = {"verbose": verbose, "quiet": quiet}
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a cluster's job killer, ``kill``): unwinds like Ctrl-C, so every atomic
+    write removes its temporary and staging files and nothing is left half-written."""
+
+
+def _terminate_as_interrupt() -> None:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return  # signal handlers can only be set from the main thread (e.g. an embedding program)
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # pragma: no cover - platforms without SIGTERM
+        pass
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
     from mapqual.core.errors import MapqualError
@@ -89,9 +110,13 @@ def main(argv: list[str] | None = None) -> None:
     # numba probes TBB when open3d has loaded an older libtbb; it falls back to OpenMP by itself
     warnings.filterwarnings("ignore", message=r"The TBB threading layer requires TBB version")
     verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)
+    _terminate_as_interrupt()
     try:
         rv = cli.main(args=args, prog_name="mapqual", standalone_mode=False)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as err:  # click turns KeyboardInterrupt (and our Terminated) into Abort
+        if isinstance(err.__cause__, Terminated) or isinstance(err.__context__, Terminated):
+            click.secho("mapqual: terminated (SIGTERM); nothing half-written is left", fg="red", err=True)
+            sys.exit(143)
         click.secho("mapqual: aborted", fg="red", err=True)
         sys.exit(130)
     except click.ClickException as err:
@@ -104,6 +129,9 @@ def main(argv: list[str] | None = None) -> None:
             logging.getLogger("mapqual").exception("error")
         click.secho(f"mapqual: error: {err}", fg="red", err=True)
         sys.exit(1)
+    except Terminated:
+        click.secho("mapqual: terminated (SIGTERM); nothing half-written is left", fg="red", err=True)
+        sys.exit(143)
     except KeyboardInterrupt:
         click.secho("mapqual: interrupted", fg="red", err=True)
         sys.exit(130)

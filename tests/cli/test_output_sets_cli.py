@@ -201,3 +201,28 @@ def test_an_existing_file_is_replaced_only_by_its_own_kind(tmp_path, scanlog, ca
     assert run(["stats", scanlog, "-o", out, "--sectors", "16", "--no-plots"], capsys)[0] == 0
     assert sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz"] or \
         sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz", "stats.parquet"]
+
+
+def test_sigterm_leaves_no_staging_behind(tmp_path, world_dir):
+    """A killed run (SIGTERM) unwinds like Ctrl-C: no hidden .set/.part files, nothing published."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "bags" / "run.mcap"
+    out.parent.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "mapqual_cli.main", "-q", "simulate", "--world", str(world_dir),
+                             "--stops", "100000", "-o", str(out)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(p.name.endswith(".set") for p in out.parent.iterdir()):  # simulating into its staging
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "no staging folder appeared"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 143 and "terminated (SIGTERM)" in err, err
+    assert list(out.parent.iterdir()) == []
