@@ -294,7 +294,12 @@ def describe_bag(path: str | Path) -> dict:
                     "fields": cloud_fields(msg),
                 }
                 break
-        tf = load_tf(bag)
+        from mapqual.core.errors import TransformError
+
+        try:
+            tf_tree, tf_problem = load_tf(bag).frames(), None
+        except TransformError as err:  # described, not fatal: info says what ingest would refuse
+            tf_tree, tf_problem = None, str(err)
         dur = bag.duration_s
         return {
             "path": str(bag.path),
@@ -311,5 +316,6 @@ def describe_bag(path: str | Path) -> dict:
                 for t in bag.topics.values()
             ],
             "clouds": clouds,
-            "tf_tree": tf.frames(),
+            "tf_tree": tf_tree,
+            **({"tf_problem": tf_problem} if tf_problem else {}),
         }

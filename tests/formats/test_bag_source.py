@@ -297,3 +297,15 @@ def test_clouds_the_reader_never_returns_are_counted(tmp_path, monkeypatch):
     assert src.summary.dropped == {"unreadable": 1}
     assert "lists 5 messages on" in src.notes["unreadable"] and "4 could be read" in src.notes["unreadable"]
     assert src.summary.loss_note() == "1 of 5 scans dropped (unreadable: 1); the output holds 4"
+
+
+def test_info_describes_a_bag_with_a_bad_transform(tmp_path):
+    from mapqual.formats.bags import describe_bag
+
+    def extra(w):
+        w.write_tf(S + 3 * S // 10 + 5, [("odom", "base_link", np.array([np.nan, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))])
+
+    d = describe_bag(write_bag(tmp_path / "nan_tf.mcap", extra=extra))
+    assert d["tf_tree"] is None and "'odom' -> 'base_link' at 1.300 s is not finite" in d["tf_problem"]
+    assert {t["name"] for t in d["topics"]} >= {"/tf", "/os_cloud"} and d["clouds"]["/os_cloud"]["width"] == 4
+    assert "tf_problem" not in describe_bag(write_bag(tmp_path / "ok.mcap"))
