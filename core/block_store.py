@@ -32,6 +32,7 @@ SHIFT = 3
 EDGE = 1 << SHIFT
 VOXELS = EDGE**3
 WORDS = VOXELS // 64
+BLOCK_BYTES = VOXELS * 4 + WORDS * 8 + 3 * 8  # one block in the pools: float32 values, known mask, coordinate
 _M = EDGE - 1
 WINDOW_MAX = 96  # blocks per axis of the per-scan lookup window (77 m at 0.1 m)
 BATCH_SCANS = 16  # scans applied per parallel region
@@ -262,6 +263,28 @@ def _gather(vals, bcoord, blocks, keys, values):
     return n
 
 
+
+def _available_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (None where there is none)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _check_room(extra: int, blocks: int) -> None:
+    """MemoryError, before allocating, when new block pools of ``extra`` bytes would not fit
+    in the memory the machine has left (the kernel would kill the process instead, with no
+    message): a resolution too fine for the recording."""
+    avail = _available_bytes()
+    if avail is not None and extra > avail:
+        raise MemoryError(f"the map would grow to {blocks:,} blocks of 8x8x8 voxels, {extra / 2**30:.1f} GiB, and the "
+                          f"machine has {avail / 2**30:.1f} GiB available")
+
 class BlockStore:
     """Sparse log-odds voxels in 8³ blocks, one partition per thread (module docstring).
 
@@ -308,6 +331,7 @@ class BlockStore:
         need = int(self._nblk.max()) + int(free_blocks)
         if need > self._cap:
             cap = max(need, 2 * self._cap)
+            _check_room(P * cap * BLOCK_BYTES, P * cap)  # the new pools, while the old ones still hold their memory
             for name, fill, dt, tail in (("_vals", np.nan, np.float32, (VOXELS,)), ("_masks", 0, np.uint64, (WORDS,)),
                                          ("_bcoord", 0, np.int64, (3,))):
                 new = np.full((P, cap) + tail, fill, dt)

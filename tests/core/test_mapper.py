@@ -222,3 +222,21 @@ def test_a_point_a_quintillion_metres_away_is_cut_at_max_range_quietly(recwarn):
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
     assert m.stats.rays_truncated == 2 and m.stats.points_outside_keys == 0
     assert m.counts()["occupied"] == 1
+
+
+def test_pools_that_would_not_fit_in_memory_are_refused_before_allocating(monkeypatch):
+    from mapqual.core import block_store
+    from mapqual.core.mapper import OccupancyMapper
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(3000, 3))
+    pts = (d / np.linalg.norm(d, axis=1, keepdims=True) * 4.0).astype(np.float32)
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: 2**20)  # 1 MiB left on the machine
+    m = OccupancyMapper(res=0.01, max_range=5.0, threads=1)
+    with pytest.raises(MemoryError, match=r"the map would grow to [\d,]+ blocks of 8x8x8 voxels, .* GiB, and the machine has 0.0 GiB"):
+        m.insert_points(pts, np.zeros(3))
+        m.counts()  # the queued scan is applied here at the latest
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: None)  # no /proc/meminfo: no check
+    m = OccupancyMapper(res=0.01, max_range=5.0, threads=1)
+    m.insert_points(pts, np.zeros(3))
+    assert m.counts()["occupied"] > 0
