@@ -176,6 +176,16 @@ def _describe_world(s: Section) -> None:
         s.facts.append(("size", f"{w['size']:g} × {w['size']:g} m"))
     if "n_triangles" in w:
         s.facts.append(("triangles", fmt_value(w["n_triangles"])))
+    mesh = s.path / str(w.get("mesh", "world.ply"))
+    try:  # the mesh itself, not only what world.json says of it: a damaged world must not look healthy
+        from mapqual.formats.meshes import read_mesh
+
+        n = read_mesh(mesh).n_triangles
+    except Exception as err:  # noqa: BLE001 - any reader failure is reported, never raised
+        s.notes.append(f"{mesh.name}: unreadable ({err}); commands that load this world will refuse it")
+        return
+    if "n_triangles" in w and int(w["n_triangles"]) != n:
+        s.notes.append(f"{mesh.name} holds {n:,} triangles, world.json says {int(w['n_triangles']):,}: edited or damaged")
 
 
 def _describe_recording(s: Section) -> None:

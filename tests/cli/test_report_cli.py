@@ -237,6 +237,15 @@ def test_report_survives_damaged_outputs(tmp_path, capsys):
     text = out.read_text()
     assert "Exploration run" in text and "Q against discovered space (drawn by the report" in text
     assert text.count("<img") == 1
+    # a world whose mesh was cut short is not shown as healthy
+    from mapqual.core.sim_world import generate_world, save_world
+
+    world = save_world(generate_world("rect", 2, 20.0, "uniform", 1), run / "world")
+    mesh = world / "world.ply"
+    mesh.write_bytes(mesh.read_bytes()[: mesh.stat().st_size // 2])
+    code, err = mapqual(["report", str(run), "-o", str(tmp_path / "r2.html")], capsys)
+    assert code == 0, err
+    assert "world.ply: unreadable" in (tmp_path / "r2.html").read_text()
 
 
 def test_report_reads_bags_and_scan_logs(report_run, tmp_path, capsys):
