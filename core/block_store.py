@@ -265,15 +265,39 @@ def _gather(vals, bcoord, blocks, keys, values):
 
 
 def _available_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (None where there is none)."""
+    """Memory this process may still take: MemAvailable of /proc/meminfo, capped by a cgroup v2
+    limit (a container's or a job's memory.max minus memory.current); None where neither exists."""
+    avail = None
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    avail = int(line.split()[1]) * 1024
+                    break
     except (OSError, ValueError, IndexError):
-        return None
-    return None
+        pass
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        if limit != "max":
+            with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+                left = int(limit) - int(fh.read().strip())
+            avail = left if avail is None else min(avail, left)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def _grown_capacity(cap: int, need: int, partitions: int) -> int:
+    """The pools' next capacity (blocks per partition): doubled when that fits in the memory
+    left, else 1.25x, else exactly what is needed; MemoryError (`_check_room`) when not even
+    that fits. The new pools are allocated while the old ones still hold their memory."""
+    avail = _available_bytes()
+    for c in (max(need, 2 * cap), max(need, cap + cap // 4), need):
+        if avail is None or partitions * c * BLOCK_BYTES <= avail:
+            return c
+    _check_room(partitions * need * BLOCK_BYTES, partitions * need)
+    return need
 
 
 def _check_room(extra: int, blocks: int) -> None:
@@ -330,8 +354,7 @@ class BlockStore:
         P = self.partitions
         need = int(self._nblk.max()) + int(free_blocks)
         if need > self._cap:
-            cap = max(need, 2 * self._cap)
-            _check_room(P * cap * BLOCK_BYTES, P * cap)  # the new pools, while the old ones still hold their memory
+            cap = _grown_capacity(self._cap, need, P)
             for name, fill, dt, tail in (("_vals", np.nan, np.float32, (VOXELS,)), ("_masks", 0, np.uint64, (WORDS,)),
                                          ("_bcoord", 0, np.int64, (3,))):
                 new = np.full((P, cap) + tail, fill, dt)

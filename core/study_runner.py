@@ -150,7 +150,11 @@ def tasks_digest(tasks: Sequence[TaskSpec]) -> str:
 
 
 def _normalised(parameters: Mapping) -> dict:
-    return json.loads(json.dumps(parameters, sort_keys=True, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    """The parameters as `study.json` stores them (`write_json`: NaN/inf as null), so that a
+    resume compares like with like."""
+    from mapqual.formats.atomic import json_safe
+
+    return json.loads(json.dumps(json_safe(dict(parameters)), sort_keys=True))
 
 
 # -------------------------------------------------------------------------- task files

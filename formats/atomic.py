@@ -115,8 +115,12 @@ def check_result_dir(path: str | os.PathLike, command: str | None = None, inputs
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
         raise FormatError(f"{dest}: exists and is not a mapqual result folder (holds {shown}); refusing to replace "
                           "it: choose another -o or empty it") from None
-    if command is not None and manifest.get("command") != command:
-        made_by = f"`mapqual {manifest['command']}`" if isinstance(manifest.get("command"), str) else "an unnamed command"
+    recorded = manifest.get("command")
+    if recorded is None:  # written before manifests named their command: its provenance's command line does
+        line = (manifest.get("provenance") or {}).get("command") if isinstance(manifest.get("provenance"), dict) else None
+        recorded = command if isinstance(line, str) and command in line.split() else None
+    if command is not None and recorded != command:
+        made_by = f"`mapqual {recorded}`" if isinstance(recorded, str) else "an unnamed command"
         raise FormatError(f"{dest}: holds a result of {made_by}, not of {command}; refusing to replace it: choose "
                           "another -o")
     extra = [e for e in entries if e != RESULT_MANIFEST and e not in listed]

@@ -40,6 +40,25 @@ def _head_tail(path: Path) -> bytes:
         return b""
 
 
+def _parquet_footer(path: Path) -> bytes:
+    """A Parquet file's footer (its schema and key/value metadata): its length is in the 4
+    bytes before the closing ``PAR1``."""
+    try:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size < 12:
+                return b""
+            fh.seek(size - 8)
+            tail = fh.read(8)
+            if tail[4:] != b"PAR1":
+                return b""
+            n = int.from_bytes(tail[:4], "little")
+            fh.seek(max(0, size - 8 - n))
+            return fh.read(min(n, size - 8))
+    except OSError:
+        return b""
+
+
 def _bag_sidecar(path: Path) -> str | None:
     side = Path(str(path) + ".json")
     try:
@@ -78,7 +97,7 @@ def file_kind(path: str | os.PathLike) -> str | None:
     if sfx == ".csv":
         return "mapqual-table" if _head_tail(p)[:11] == b"# mapqual: " else None
     if sfx == ".parquet":
-        return "mapqual-table" if b"mapqual" in _head_tail(p)[-_PROBE:] else None
+        return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
     if sfx in PICTURE_SUFFIXES:
         return "mapqual-picture" if b"mapqual" in _head_tail(p) else None
     return None

@@ -4,7 +4,7 @@
 suffix, and the format's metadata fields carry the producer (``Software`` / ``Creator``) and
 the provenance of the command that runs (``Description`` / ``Subject``: JSON with the
 command line — every parameter the user gave —, library versions and time), unless the
-caller passes its own description. JPEG has no such fields: its figure's text must say it.
+caller passes its own description. JPEG has no such fields: a comment segment carries it.
 """
 from __future__ import annotations
 
@@ -23,13 +23,13 @@ def save_figure(fig, path: str | os.PathLike, software: str = "mapqual", descrip
     path = Path(path)
     sfx = path.suffix.lower()
     keys = PICTURE_META.get(sfx)
-    meta = None
-    if keys:
-        if description is None:
-            from mapqual.core.provenance import provenance
+    if description is None:
+        from mapqual.core.provenance import provenance
 
-            description = json.dumps(provenance(), default=str)
-        meta = {keys[0]: software, keys[1]: description}
+        description = json.dumps(provenance(), default=str)
+    meta = {keys[0]: software, keys[1]: description} if keys else None
+    if sfx in (".jpg", ".jpeg"):  # no metadata fields: a JPEG comment segment carries the same text
+        savefig_kw = {**savefig_kw, "pil_kwargs": {"comment": f"{software} {description}".encode("utf-8")}}
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=sfx.lstrip(".").replace("jpeg", "jpg") or "png", metadata=meta, **savefig_kw)
     return path

@@ -92,6 +92,7 @@ def _terminate_as_interrupt() -> None:
         return  # signal handlers can only be set from the main thread (e.g. an embedding program)
 
     def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not interrupt the clean-up
         raise Terminated()
 
     try:

@@ -481,6 +481,9 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
                 raise ConfigError(f"{result}: summary.json does not name the map and reference; give --map and --reference")
             prints = inputs.get("fingerprints") if isinstance(inputs.get("fingerprints"), dict) else {}
             for key, given, path in (("map", map_path, mp), ("reference", ref_path, rp)):
+                if not given and path and not Path(path).exists():
+                    raise ConfigError(f"{path}: the {key} of {result} no longer exists (moved or deleted?); pass "
+                                      f"--{key} with its new place")
                 if not given and path and prints.get(key) and prints[key] != input_fingerprint(path):
                     raise ConfigError(f"{path}: the {key} of {result} changed since eval-metrics ran (size or modification "
                                       f"time differ); rerun eval-metrics, or pass --{key} to draw with this file anyway")

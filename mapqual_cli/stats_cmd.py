@@ -64,8 +64,10 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     from mapqual.formats.ownership import check_replaceable
 
     check_replaceable(output, "-o", "mapqual-stats")
-    for side, kind in ((output.with_suffix(".csv"), "mapqual-table"), (output.with_suffix(".parquet"), "mapqual-table"),
-                       *((output.with_name(f"{output.stem}.{n}.png"), "mapqual-picture") for n in STAT_PLOTS)):
+    sides = [(output.with_suffix(".csv"), "mapqual-table"), (output.with_suffix(".parquet"), "mapqual-table")]
+    if not output.is_file():  # beside a previous stats grid its plots are its own (older ones carry no provenance)
+        sides += [(output.with_name(f"{output.stem}.{n}.png"), "mapqual-picture") for n in STAT_PLOTS]
+    for side, kind in sides:
         check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
     ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
@@ -106,7 +108,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     for name in STAT_PLOTS:  # a previous run's plots this run did not redo (--no-plots, a skipped plot): stale
         old = output.with_name(f"{output.stem}.{name}.png")
         if old not in made and old.is_file():
-            old.unlink()  # checked above: a mapqual picture
+            old.unlink()  # checked above: a mapqual picture, or a plot beside the previous stats grid
     d = grid.describe()
     if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {src.summary.loss_note()}")

@@ -161,6 +161,20 @@ def save_picture(fig, path, software: str = "mapqual", description: str | None =
     return save_figure(fig, path, software, description, **savefig_kw)
 
 
+def _read_by_folder_input(folder, target) -> bool:
+    """Whether a file written at ``target`` inside the input folder ``folder`` would change
+    what the folder holds as an input: anything in a ROS 2 bag folder or a world folder's own
+    files, a cloud file in a folder of clouds."""
+    from pathlib import Path
+
+    folder, target = Path(folder), Path(target)
+    if (folder / "metadata.yaml").is_file():
+        return True
+    if (folder / "world.json").is_file():
+        return target.parent == folder and target.name in ("world.json", "world.ply", "placements.csv")
+    return target.suffix.lower() in (".pcd", ".ply", ".bin", ".tum", ".txt")
+
+
 def check_output_place(path, option: str, shown=None, inputs=()) -> None:
     """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long
@@ -183,7 +197,7 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
         if item is None:
             continue
         q = Path(item).resolve()
-        if target == q or q in target.parents or target in q.parents:
+        if target == q or target in q.parents or (q in target.parents and _read_by_folder_input(q, target)):
             raise ConfigError(f"{option} {name}: {'is' if target == q else 'overlaps'} an input of this run ({item}); "
                               "choose another output")
     for folder in [target.parent, *target.parent.parents]:

@@ -172,6 +172,9 @@ def test_show_cuboid_rebuilds_with_the_recorded_options_and_checks_its_inputs(gr
     assert not (tmp / "c2.png").exists() and not (tmp / "c3.png").exists()
     assert run(["show-cuboid", str(out), "--at", "1.2", "0.7", "0.6", "--reference", str(cloud), "-o",
                 str(tmp / "c4.png")]).exit_code == 0  # given explicitly: drawn with it
+    cloud.rename(tmp / "moved.xyz")
+    line = error_line(capsys, ["show-cuboid", str(out), "--at", "1.2", "0.7", "0.6", "-o", str(tmp / "c5.png")])
+    assert "tls.xyz: the reference of" in line and "no longer exists" in line
 
 
 def error_line(capsys, args):

@@ -167,9 +167,16 @@ def test_outputs_never_land_on_an_input_or_inside_a_result_folder(tmp_path, scan
     assert code == 1 and "overlaps an input of this run" in error_line(err)
     code, err = run(["stats", scanlog, "-o", scanlog.parent / "run" / "s.npz"], capsys)  # beside, not on, the input
     assert code == 0, err
-    code, err = run(["build-reference", world, "-o", world / "ref.npz"], capsys)
-    assert code == 1 and "overlaps an input of this run" in error_line(err)
     assert snapshot(world) == before
+    code, err = run(["build-reference", world, "-o", world / "ref.npz"], capsys)  # beside the world's files: harmless
+    assert code == 0, err
+    from mapqual_cli.ui import _read_by_folder_input
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    assert not _read_by_folder_input(scans, scans / "map.npz")  # a map beside the clouds: not read back
+    assert _read_by_folder_input(scans, scans / "more.pcd")  # a cloud there would join the input
+    assert _read_by_folder_input(world, world / "world.ply") and not _read_by_folder_input(world, world / "ref.npz")
     result = tmp_path / "metrics"
     with atomic_dir(result, command="eval-metrics") as d:
         (d / "cuboids.csv").write_text("the table")
@@ -198,7 +205,16 @@ def test_an_existing_file_is_replaced_only_by_its_own_kind(tmp_path, scanlog, ca
     out = tmp_path / "s" / "stats.npz"
     assert run(["stats", scanlog, "-o", out, "--sectors", "16"], capsys)[0] == 0
     assert any(p.suffix == ".png" for p in out.parent.iterdir())
-    assert run(["stats", scanlog, "-o", out, "--sectors", "16", "--no-plots"], capsys)[0] == 0
+    plot = next(p for p in out.parent.iterdir() if p.suffix == ".png")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    fig.savefig(plot, format="png", metadata={"Software": None})  # a plot as older versions saved it: no provenance
+    plt.close(fig)
+    assert run(["stats", scanlog, "-o", out, "--sectors", "16", "--no-plots"], capsys)[0] == 0  # beside its grid: its own
     assert sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz"] or \
         sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz", "stats.parquet"]
 

@@ -124,3 +124,16 @@ def test_an_unwritable_place_names_the_output_not_the_staging(tmp_path, monkeypa
     with pytest.raises(FormatError, match=r"g\.npz: cannot write in"):
         with atomic.atomic_set() as stage:
             stage(tmp_path / "g.npz")
+
+
+def test_a_result_written_before_manifests_named_their_command_is_rerun(tmp_path):
+    out = tmp_path / "metrics"
+    with atomic_dir(out, command="eval-metrics") as d:
+        (d / "cuboids.csv").write_text("x")
+    m = json.loads((out / RESULT_MANIFEST).read_text())
+    del m["command"]
+    m["provenance"]["command"] = "mapqual -q eval-metrics --map m.npz --reference r.npz -o metrics"
+    (out / RESULT_MANIFEST).write_text(json.dumps(m))
+    check_result_dir(out, "eval-metrics")  # its command line names the command
+    with pytest.raises(FormatError, match="not of explore"):
+        check_result_dir(out, "explore")

@@ -36,3 +36,26 @@ def test_kinds_of_files_and_what_may_replace_them(tmp_path):
                     (tmp_path / "rec.mcap", "mapqual-scanlog"), (tmp_path / "photo.png", "mapqual-picture")):
         with pytest.raises(ConfigError, match="exists and was not written by mapqual; refusing to replace it"):
             check_replaceable(p, "-o", kind)
+
+
+def test_a_parquet_table_with_a_large_footer_is_recognised(tmp_path):
+    pytest.importorskip("pyarrow")
+    from mapqual.formats.study_table import write_table_parquet
+
+    big = {"producer": "mapqual", "command": "mapqual stats", "notes": "x" * 400_000}  # a footer beyond 64 KiB
+    p = write_table_parquet({"a": np.arange(3.0)}, tmp_path / "t.parquet", big)
+    assert file_kind(p) == "mapqual-table"
+    (tmp_path / "other.parquet").write_bytes(b"PAR1" + b"\x00" * 100 + b"PAR1")
+    assert file_kind(tmp_path / "other.parquet") is None
+
+
+def test_pools_grow_less_when_doubling_would_not_fit(monkeypatch):
+    from mapqual.core import block_store
+
+    bb = block_store.BLOCK_BYTES
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: 1000 * bb)
+    assert block_store._grown_capacity(400, 401, 1) == 800  # doubling fits
+    assert block_store._grown_capacity(700, 701, 1) == 875  # 1.25x fits, doubling does not
+    assert block_store._grown_capacity(900, 990, 1) == 990  # only what is needed
+    with pytest.raises(MemoryError, match="the map would grow to 1,200 blocks"):
+        block_store._grown_capacity(900, 1200, 1)

@@ -29,5 +29,9 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     assert "eval-metrics --cuboid 0.5" in svg
     pdf = save_figure(fig, tmp_path / "d.pdf").read_bytes()
     assert b"/Subject" in pdf and b"eval-metrics --cuboid 0.5" in pdf
+    from mapqual.formats.ownership import file_kind
+
+    jpg = save_figure(fig, tmp_path / "e.jpg")  # no metadata fields: a comment segment
+    assert b"eval-metrics --cuboid 0.5" in jpg.read_bytes()[:4096] and file_kind(jpg) == "mapqual-picture"
     plt.close(fig)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "c.svg", "d.pdf"]  # no temporaries
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "c.svg", "d.pdf", "e.jpg"]  # no temporaries
