@@ -14,7 +14,8 @@ preview does not replace a photograph). The kinds are read cheaply from the file
   (``mapqual-bag``);
 * ``.csv``/``.parquet`` tables: the ``# mapqual:`` first line / footer metadata
   (``mapqual-table``);
-* pictures: ``mapqual`` in their metadata (``mapqual-picture``).
+* pictures: ``mapqual`` in their metadata (``mapqual-picture``);
+* reports (``.html``): the ``mapqual-provenance`` block (``mapqual-report``).
 """
 from __future__ import annotations
 
@@ -100,6 +101,8 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
     if sfx in PICTURE_SUFFIXES:
         return "mapqual-picture" if b"mapqual" in _head_tail(p) else None
+    if sfx in (".html", ".htm"):  # `mapqual report`: its provenance block closes the page
+        return "mapqual-report" if b'id="mapqual-provenance"' in _head_tail(p) else None
     return None
 
 

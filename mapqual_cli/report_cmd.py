@@ -34,6 +34,9 @@ def report(runs, output, title):
     for r in runs:
         if not r.exists():
             raise ReportError(f"{r}: no such run folder or file")
+    from mapqual.formats.ownership import check_replaceable
+
+    check_replaceable(output, "-o", "mapqual-report")  # a previous report, never someone's page
     rep = collect_report(list(runs), title)
     prov = provenance(parameters={"runs": [str(r) for r in runs], "title": title})
     write_report_html(rep, output, prov)

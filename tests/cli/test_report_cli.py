@@ -219,6 +219,7 @@ def test_report_bad_input_one_line_and_nothing_written(tmp_path, capsys):
     out.write_text("previous")
     code, err = mapqual(["report", str(empty), "-o", str(out)], capsys)
     assert code == 1 and out.read_text() == "previous"
+    assert "r.html: exists and was not written by mapqual" in err  # someone's page is never replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "r.html"]
 
 
