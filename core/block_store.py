@@ -263,7 +263,6 @@ def _gather(vals, bcoord, blocks, keys, values):
     return n
 
 
-
 def _available_bytes() -> int | None:
     """Memory this process may still take: MemAvailable of /proc/meminfo, capped by a cgroup v2
     limit (a container's or a job's memory.max minus memory.current); None where neither exists."""
@@ -290,24 +289,18 @@ def _available_bytes() -> int | None:
 
 def _grown_capacity(cap: int, need: int, partitions: int) -> int:
     """The pools' next capacity (blocks per partition): doubled when that fits in the memory
-    left, else 1.25x, else exactly what is needed; MemoryError (`_check_room`) when not even
-    that fits. The new pools are allocated while the old ones still hold their memory."""
+    left, else 1.25x, else exactly what is needed. The new pools are allocated while the old
+    ones still hold their memory, so when not even ``need`` fits: MemoryError, before
+    allocating (the kernel would kill the process instead, with no message) — a resolution
+    too fine for the recording."""
     avail = _available_bytes()
     for c in (max(need, 2 * cap), max(need, cap + cap // 4), need):
         if avail is None or partitions * c * BLOCK_BYTES <= avail:
             return c
-    _check_room(partitions * need * BLOCK_BYTES, partitions * need)
-    return need
+    nbytes = partitions * need * BLOCK_BYTES
+    raise MemoryError(f"the map would grow to {partitions * need:,} blocks of 8x8x8 voxels, {nbytes / 2**30:.1f} GiB, "
+                      f"and the machine has {avail / 2**30:.1f} GiB available")
 
-
-def _check_room(extra: int, blocks: int) -> None:
-    """MemoryError, before allocating, when new block pools of ``extra`` bytes would not fit
-    in the memory the machine has left (the kernel would kill the process instead, with no
-    message): a resolution too fine for the recording."""
-    avail = _available_bytes()
-    if avail is not None and extra > avail:
-        raise MemoryError(f"the map would grow to {blocks:,} blocks of 8x8x8 voxels, {extra / 2**30:.1f} GiB, and the "
-                          f"machine has {avail / 2**30:.1f} GiB available")
 
 class BlockStore:
     """Sparse log-odds voxels in 8³ blocks, one partition per thread (module docstring).

@@ -25,8 +25,15 @@ from pathlib import Path
 
 from mapqual.core.errors import ConfigError
 
-PICTURE_SUFFIXES = (".png", ".svg", ".pdf", ".jpg", ".jpeg")
 _PROBE = 1 << 16
+
+
+def _head(path: Path) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(_PROBE)
+    except OSError:
+        return b""
 
 
 def _head_tail(path: Path) -> bytes:
@@ -88,7 +95,7 @@ def file_kind(path: str | os.PathLike) -> str | None:
     if sfx in (".ot", ".bt"):
         from mapqual.formats.octomap_io import PROVENANCE_TAG
 
-        return "mapqual-octomap" if PROVENANCE_TAG.encode() in _head_tail(p)[:_PROBE] else None
+        return "mapqual-octomap" if PROVENANCE_TAG.encode() in _head(p) else None
     if sfx == ".mcap":
         from mapqual.formats.scanlog import is_scanlog
 
@@ -96,9 +103,11 @@ def file_kind(path: str | os.PathLike) -> str | None:
     if sfx == ".bag":
         return _bag_sidecar(p)
     if sfx == ".csv":
-        return "mapqual-table" if _head_tail(p)[:11] == b"# mapqual: " else None
+        return "mapqual-table" if _head(p)[:11] == b"# mapqual: " else None
     if sfx == ".parquet":
         return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
+    from mapqual.formats.pictures import PICTURE_SUFFIXES
+
     if sfx in PICTURE_SUFFIXES:
         return "mapqual-picture" if b"mapqual" in _head_tail(p) else None
     if sfx in (".html", ".htm"):  # `mapqual report`: its provenance block closes the page

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from mapqual.formats.atomic import atomic_path
 
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # what matplotlib writes and mapqual accepts
 PICTURE_META = {".png": ("Software", "Description"), ".pdf": ("Creator", "Subject"), ".svg": ("Creator", "Description")}
 
 

@@ -70,12 +70,10 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     for side, kind in sides:
         check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
-    ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
-                   z_offset=z_offset, z_range=z_range or None)  # the parameters, checked before the source is read
-    src = open_scan_source(source, options)
     vs = ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
-                        z_offset=z_offset, z_range=z_range or None,
-                        frame_id=getattr(src, "frame_id", None) or options.fixed_frame)  # a scan log keeps its frame
+                        z_offset=z_offset, z_range=z_range or None)  # the parameters, checked before the source is read
+    src = open_scan_source(source, options)
+    vs.grid.frame_id = getattr(src, "frame_id", None) or options.fixed_frame  # a scan log keeps its frame
     t0 = time.perf_counter()
     for scan in ui.track(src, "viewpoint statistics", len(src)):
         vs.update(scan)

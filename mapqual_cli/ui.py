@@ -6,6 +6,8 @@ import logging
 import re
 from typing import Iterable, Iterator, TypeVar
 
+from mapqual.formats.pictures import PICTURE_SUFFIXES  # one list, shared with the writer and the ownership check
+
 T = TypeVar("T")
 
 _STATE = {"quiet": False, "verbose": 0}
@@ -130,9 +132,6 @@ def progress_bar(description: str, total: int | None):
             raise
 
 
-PICTURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
-
-
 def check_picture_path(path, option: str) -> None:
     """ConfigError unless ``path`` names a picture format matplotlib writes and a folder that
     exists or can be made (made now). Commands call it before their work so a picture
@@ -167,20 +166,23 @@ def _read_by_folder_input(folder, target) -> bool:
     files, a cloud file in a folder of clouds."""
     from pathlib import Path
 
+    from mapqual.core.sim_world import WORLD_FILES
+    from mapqual.formats.folder_source import CLOUD_FILE_SUFFIXES
+
     folder, target = Path(folder), Path(target)
     if (folder / "metadata.yaml").is_file():
         return True
     if (folder / "world.json").is_file():
-        return target.parent == folder and target.name in ("world.json", "world.ply", "placements.csv")
-    return target.suffix.lower() in (".pcd", ".ply", ".bin", ".tum", ".txt")
+        return target.parent == folder and target.name in WORLD_FILES
+    return target.suffix.lower() in (*CLOUD_FILE_SUFFIXES, ".tum", ".txt")  # clouds, and their poses
 
 
 def check_output_place(path, option: str, shown=None, inputs=()) -> None:
     """ConfigError unless the folder of output file ``path`` exists or can be made (made now)
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long
     build does not end in "cannot write". Also refused: an output that is one of the run's
-    ``inputs`` (or lies inside an input folder, or holds one), and an output inside another
-    command's result folder (it would be lost when that folder is replaced, and would spoil
+    ``inputs`` (or holds one, or lies inside an input folder where that input would read it:
+    `_read_by_folder_input`), and an output inside another command's result folder (it would be lost when that folder is replaced, and would spoil
     it). ``shown``: the name the messages give (default ``path``), e.g. a bag whose folder is
     checked through a file written beside it."""
     import json
