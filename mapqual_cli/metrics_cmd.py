@@ -463,14 +463,14 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
 
         if (result / "cuboids.csv").is_file():
             cols, _ = read_table_csv(result / "cuboids.csv")
-            hit = [i for i, (a, b, c) in enumerate(zip(cols["ix"], cols["iy"], cols["iz"])) if (int(a), int(b), int(c)) == tuple(idx.tolist())]
-            if not hit:
-                ix = np.array([cols[k] for k in ("ix", "iy", "iz")], dtype=np.int64).T
+            ix = np.array([cols[k] for k in ("ix", "iy", "iz")], dtype=np.int64).T.reshape(-1, 3)
+            hit = np.flatnonzero((ix == idx).all(axis=1))
+            if not hit.size:
                 lo_m = ix.min(axis=0) * cuboid + np.array([0.0, 0.0, z_off])
                 hi_m = (ix.max(axis=0) + 1) * cuboid + np.array([0.0, 0.0, z_off])
                 raise ConfigError(f"--at {' '.join(f'{v:g}' for v in at)}: no cuboid of {result} holds this point (its "
                                   f"{len(ix)} cuboids span {ui.span(lo_m, hi_m)})")
-            row = {k: v[hit[0]] for k, v in cols.items()}
+            row = {k: v[int(hit[0])] for k, v in cols.items()}
         if (result / "cuboids.npz").is_file() and not (map_path or ref_path):
             cset = load_cuboids(result / "cuboids.npz")
         else:
