@@ -144,18 +144,17 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
         raise GridError(f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
                         f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?")
-    if bbox:
+    if bbox:  # named here: the planner would only see a robot off its ground grid
         from mapqual.core.errors import ConfigError
-        from mapqual_cli.ui import span
+        from mapqual.core.nbv_grids import check_bbox_xy
 
-        b = np.asarray(bbox, dtype=np.float64)
-        if not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
-            raise ConfigError(f"--bbox needs XMIN YMIN ZMIN XMAX YMAX ZMAX with max > min; got {b.tolist()}")
-        if np.any(grid.bbox_max <= b[:3]) or np.any(grid.bbox_min >= b[3:]):
-            raise ConfigError(f"--bbox ({span(b[:3], b[3:])}) does not overlap --map {map_path} "
-                              f"({span(grid.bbox_min, grid.bbox_max)})")
-        if not (b[0] <= pose[0] <= b[3] and b[1] <= pose[1] <= b[4]):
-            raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({span(b[:3], b[3:])})")
+        x0, y0, x1, y1 = check_bbox_xy(bbox)
+        where = f"x {x0:g}..{x1:g} y {y0:g}..{y1:g} m"
+        if grid.bbox_max[0] <= x0 or grid.bbox_min[0] >= x1 or grid.bbox_max[1] <= y0 or grid.bbox_min[1] >= y1:
+            raise ConfigError(f"--bbox ({where}) does not overlap --map {map_path} "
+                              f"(x {grid.bbox_min[0]:g}..{grid.bbox_max[0]:g} y {grid.bbox_min[1]:g}..{grid.bbox_max[1]:g} m)")
+        if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
+            raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
     cfg = PlannerConfig(policy=policy, search_range=search_range, step_cost=step_cost, robot_radius=robot_radius,
                         height_band=tuple(height_band), bbox=tuple(bbox) if bbox else None, model_group=model_group,
                         sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z))

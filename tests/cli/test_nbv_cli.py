@@ -107,7 +107,7 @@ def test_plan_nbv_outputs_and_stops_file_for_simulate(run_dir, world_dir, tmp_pa
     (["--alpha", "-1"], "--alpha must be"),
     (["--steps", "0"], "--steps must be a positive integer"),
     (["--ground-z", "nan"], "--ground-z must be a finite height in metres; got nan"),
-    (["--bbox", "500", "500", "0", "510", "510", "5"], "--bbox (x y z 500.0..510.0 500.0..510.0 0.0..5.0 m) does not overlap --map"),
+    (["--bbox", "500", "500", "0", "510", "510", "5"], "--bbox (x 500..510 y 500..510 m) does not overlap --map"),
     (["--bbox", "2", "2", "0", "4", "4", "5"], "--pose 0 0: outside --bbox"),
 ])
 def test_plan_nbv_bad_parameters_are_one_line(run_dir, tmp_path, capsys, args, message):
