@@ -111,9 +111,9 @@ def main() -> None:
 
     import pyoctomap
 
-    from mapqual.core.grid import KEY_OFFSET
-    from mapqual.core.mapper import OccupancyMapper
-    from mapqual.formats import octomap_io
+    from mapqual.core.base.grid import KEY_OFFSET
+    from mapqual.core.mapping.mapper import OccupancyMapper
+    from mapqual.formats.octomap import tree_files as octomap_io
 
     rng = np.random.default_rng(args.seed)
     scans, t_scene, _ = timed(lambda: os1_16_scans(tree_scene(rng), args.scans, rng))

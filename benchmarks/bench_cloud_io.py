@@ -1,6 +1,6 @@
 """Cloud and scan-graph I/O: mapqual's readers against their peers, in the same run.
 
-* PCD ascii / binary / binary_compressed and binary PLY: ``mapqual.formats.clouds.read_cloud``
+* PCD ascii / binary / binary_compressed and binary PLY: ``mapqual.formats.clouds.reader.read_cloud``
   vs ``open3d.io.read_point_cloud`` on the same file (written by open3d);
 * scan-graph node transform: mapqual's float32 octomath (numpy) vs OctoMap's own
   ``Pointcloud.transform`` through pyoctomap (the cloud is built before the clock starts).
@@ -34,8 +34,8 @@ def main(n: int = 1_000_000) -> None:
     import open3d as o3d
     import pyoctomap
 
-    from mapqual.formats.clouds import read_cloud
-    from mapqual.formats.octomap_pose import Pose6D
+    from mapqual.formats.clouds.reader import read_cloud
+    from mapqual.formats.octomap.pose import Pose6D
 
     rng = np.random.default_rng(0)
     pts = rng.normal(scale=20.0, size=(n, 3)).astype(np.float32).astype(np.float64)

@@ -34,8 +34,8 @@ METRICS = ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")
 
 def timed_task(spec):
     """The study task, with its CPU time (runs on the workers)."""
-    from mapqual.core.degradation import degradation_task
-    from mapqual.core.study_runner import TaskOutput
+    from mapqual.core.degradation.degrade import degradation_task
+    from mapqual.core.runner import TaskOutput
 
     c0 = time.process_time()
     table = degradation_task(spec)
@@ -43,10 +43,10 @@ def timed_task(spec):
 
 
 def world_cuboids(seed: int, ground_offset: float):
-    from mapqual.core.cuboids import extract_reference_cuboids
-    from mapqual.core.degrade_study import ReferenceCuboids
-    from mapqual.core.reference import voxelize_mesh
-    from mapqual.core.sim_world import generate_world
+    from mapqual.core.quality.cuboids import extract_reference_cuboids
+    from mapqual.core.degradation.study import ReferenceCuboids
+    from mapqual.core.reference.reference_grid import voxelize_mesh
+    from mapqual.core.sim.world import generate_world
 
     refs = []
     for asset in ("rect", "cross", "helicoid", "trees"):
@@ -113,9 +113,9 @@ def main() -> None:
     args = ap.parse_args()
     print_machine()
 
-    from mapqual.core.degradation import MODELS, degradation_states, make_degradation_tasks, model_rng, voxel_permutation
-    from mapqual.core.degrade_study import sample_cuboids
-    from mapqual.core.study_runner import run_tasks
+    from mapqual.core.degradation.degrade import MODELS, degradation_states, make_degradation_tasks, model_rng, voxel_permutation
+    from mapqual.core.degradation.study import sample_cuboids
+    from mapqual.core.runner import run_tasks
 
     t0 = time.perf_counter()
     refs = world_cuboids(args.seed, args.ground_offset)

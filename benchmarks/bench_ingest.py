@@ -30,8 +30,8 @@ S = 1_000_000_000
 def make_bag(path: Path, n_scans: int) -> None:
     from scipy.spatial.transform import Rotation
 
-    from mapqual.formats.bag_writer import BagWriter
-    from mapqual.formats.pointcloud2 import OUSTER_DTYPE, make_structured
+    from mapqual.formats.recordings.bag_writer import BagWriter
+    from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
 
     rng = np.random.default_rng(0)
     elev = np.deg2rad(np.linspace(-22.5, 22.5, H))[:, None]
@@ -72,8 +72,8 @@ def floor(path: Path) -> tuple[float, int, int]:
 
 
 def mapqual_ingest(path: Path, out: Path) -> tuple[float, int, int]:
-    from mapqual.formats.sources import IngestOptions
-    from mapqual_cli.ingest_cmd import ingest_to_scanlog
+    from mapqual.formats.sources.registry import IngestOptions
+    from mapqual_cli.commands.ingest import ingest_to_scanlog
 
     if out.exists():
         out.unlink()

@@ -31,11 +31,11 @@ THESIS_US = {"dkl": 12.0, "cov": 230.0, "acc": 11.0, "ahd": 241.0, "kap": 5.0, "
 
 
 def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
-    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 
     try:
-        from mapqual.core.reference import voxelize_mesh
-        from mapqual.core.sim_world import generate_world
+        from mapqual.core.reference.reference_grid import voxelize_mesh
+        from mapqual.core.sim.world import generate_world
 
         t = time.perf_counter()
         w = generate_world("trees", 100, size, seed=seed)
@@ -57,7 +57,7 @@ def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
 
 
 def degraded_map(ref, seed=1):
-    from mapqual.core.grid import VoxelGrid
+    from mapqual.core.base.grid import VoxelGrid
 
     rng = np.random.default_rng(seed)
     occ = ref.values > 0.5
@@ -96,9 +96,9 @@ def main() -> None:
     import ot
     from threadpoolctl import threadpool_limits
 
-    from mapqual.core import metrics as M
-    from mapqual.core.cuboids import extract_cuboids
-    from mapqual.core.sinkhorn import cost_matrix, sinkhorn_cuboids, transport_histograms
+    from mapqual.core.quality import metrics as M
+    from mapqual.core.quality.cuboids import extract_cuboids
+    from mapqual.core.quality.sinkhorn import cost_matrix, sinkhorn_cuboids, transport_histograms
 
     print(f"numba threads: {numba.get_num_threads()}")
     ref = tree_reference()

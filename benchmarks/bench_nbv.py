@@ -36,15 +36,15 @@ def main() -> None:
     import numba
 
     numba.set_num_threads(1)
-    from mapqual.core.exploration import ExploreConfig, MapView, run_exploration
-    from mapqual.core.mapper import OccupancyMapper
-    from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig
-    from mapqual.core.nbv_visibility import SensorGeometry
-    from mapqual.core.sim_lidar import LidarSimulator
-    from mapqual.core.sim_noise import RangeNoise
-    from mapqual.core.sim_world import generate_world
-    from mapqual.core.transforms import euler_to_quat, make_pose
-    from mapqual.core.viewpoint_stats import ViewpointStats
+    from mapqual.core.nbv.exploration import ExploreConfig, MapView, run_exploration
+    from mapqual.core.mapping.mapper import OccupancyMapper
+    from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
+    from mapqual.core.nbv.visibility import SensorGeometry
+    from mapqual.core.sim.lidar import LidarSimulator
+    from mapqual.core.sim.noise import RangeNoise
+    from mapqual.core.sim.world import generate_world
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
+    from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
     t0 = time.perf_counter()
     world = generate_world("trees", args.count, 60.0, "poisson-cluster", 0)

@@ -52,9 +52,9 @@ def main() -> None:
 
     import open3d as o3d
 
-    from mapqual.core.grid import KEY_OFFSET
-    from mapqual.core.reference import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
-    from mapqual.core.sim_world import generate_world
+    from mapqual.core.base.grid import KEY_OFFSET
+    from mapqual.core.reference.reference_grid import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
+    from mapqual.core.sim.world import generate_world
 
     t = time.perf_counter()
     world = generate_world("trees", args.count, seed=args.seed)

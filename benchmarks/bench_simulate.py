@@ -35,12 +35,12 @@ def main() -> None:
 
     import open3d as o3d
 
-    from mapqual.core.sim_experiments import Experiment, ExperimentConfig
-    from mapqual.core.sim_lidar import LidarSimulator
-    from mapqual.core.sim_noise import RangeNoise
-    from mapqual.core.sim_world import generate_world
-    from mapqual.core.transforms import euler_to_quat, make_pose
-    from mapqual_cli.sim_cmd import write_simulation_bag
+    from mapqual.core.sim.experiments import Experiment, ExperimentConfig
+    from mapqual.core.sim.lidar import LidarSimulator
+    from mapqual.core.sim.noise import RangeNoise
+    from mapqual.core.sim.world import generate_world
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
+    from mapqual_cli.commands.sim import write_simulation_bag
 
     t0 = time.perf_counter()
     world = generate_world("trees", args.count, seed=args.seed)

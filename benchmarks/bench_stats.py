@@ -21,8 +21,8 @@ REALTIME_POINTS_PER_S = 82_000  # Ouster OS1-16: 16 x 512 x 10 Hz
 
 
 def make_scans(n: int, asset: str, count: int, seed: int):
-    from mapqual.core.sim_lidar import LidarSimulator
-    from mapqual.core.sim_world import generate_world
+    from mapqual.core.sim.lidar import LidarSimulator
+    from mapqual.core.sim.world import generate_world
 
     world = generate_world(asset, count, size=60.0, seed=seed)
     sim = LidarSimulator(world.mesh, "os1-16", mount_height=0.6)
@@ -44,7 +44,7 @@ def _clock():
 
 
 def time_stats(scans, repeat: int) -> float:
-    from mapqual.core.viewpoint_stats import ViewpointStats
+    from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
     warm = ViewpointStats()
     warm.update(scans[0])  # JIT compile (cached after the first run)
@@ -59,7 +59,7 @@ def time_stats(scans, repeat: int) -> float:
 
 
 def time_mapper(scans, threads: int, repeat: int) -> float:
-    from mapqual.core.mapper import OccupancyMapper
+    from mapqual.core.mapping.mapper import OccupancyMapper
 
     OccupancyMapper(res=0.1, max_range=20.0, threads=threads).insert_scan(scans[0])
     best = np.inf

@@ -18,27 +18,27 @@ from mapqual_cli import CONTEXT_SETTINGS
 
 # name -> "module:attribute". Explicit registry (no discovery by scanning the tree).
 COMMANDS: dict[str, str] = {
-    "info": "mapqual_cli.info_cmd:info",
-    "ingest": "mapqual_cli.ingest_cmd:ingest",
-    "build-map": "mapqual_cli.map_cmd:build_map",
-    "convert": "mapqual_cli.map_cmd:convert",
-    "build-reference": "mapqual_cli.reference_cmd:build_reference",
-    "eval-metrics": "mapqual_cli.metrics_cmd:eval_metrics",
-    "extract-cuboids": "mapqual_cli.metrics_cmd:extract_cuboids",
-    "show-cuboid": "mapqual_cli.metrics_cmd:show_cuboid",
-    "align": "mapqual_cli.reference_cmd:align",
-    "gen-world": "mapqual_cli.sim_cmd:gen_world",
-    "simulate": "mapqual_cli.sim_cmd:simulate",
-    "stats": "mapqual_cli.stats_cmd:stats",
-    "test-indicators": "mapqual_cli.stats_cmd:test_indicators",
-    "train-predictor": "mapqual_cli.predictor_cmd:train_predictor",
-    "predict-quality": "mapqual_cli.predictor_cmd:predict_quality",
-    "report": "mapqual_cli.report_cmd:report",
-    "demo": "mapqual_cli.demo_cmd:demo",
-    "plan-nbv": "mapqual_cli.nbv_cmd:plan_nbv",
-    "explore": "mapqual_cli.nbv_cmd:explore",
-    "compare-policies": "mapqual_cli.nbv_cmd:compare_policies",
-    "degrade-study": "mapqual_cli.study_cmd:degrade_study",
+    "info": "mapqual_cli.commands.info:info",
+    "ingest": "mapqual_cli.commands.ingest:ingest",
+    "build-map": "mapqual_cli.commands.maps:build_map",
+    "convert": "mapqual_cli.commands.maps:convert",
+    "build-reference": "mapqual_cli.commands.reference:build_reference",
+    "eval-metrics": "mapqual_cli.commands.metrics:eval_metrics",
+    "extract-cuboids": "mapqual_cli.commands.metrics:extract_cuboids",
+    "show-cuboid": "mapqual_cli.commands.metrics:show_cuboid",
+    "align": "mapqual_cli.commands.reference:align",
+    "gen-world": "mapqual_cli.commands.sim:gen_world",
+    "simulate": "mapqual_cli.commands.sim:simulate",
+    "stats": "mapqual_cli.commands.stats:stats",
+    "test-indicators": "mapqual_cli.commands.stats:test_indicators",
+    "train-predictor": "mapqual_cli.commands.predictor:train_predictor",
+    "predict-quality": "mapqual_cli.commands.predictor:predict_quality",
+    "report": "mapqual_cli.commands.report:report",
+    "demo": "mapqual_cli.commands.demo:demo",
+    "plan-nbv": "mapqual_cli.commands.nbv:plan_nbv",
+    "explore": "mapqual_cli.commands.nbv:explore",
+    "compare-policies": "mapqual_cli.commands.nbv:compare_policies",
+    "degrade-study": "mapqual_cli.commands.study:degrade_study",
 }
 
 
@@ -103,8 +103,8 @@ def _terminate_as_interrupt() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
-    from mapqual.core.errors import MapqualError
-    from mapqual.core.provenance import set_command
+    from mapqual.core.base.errors import MapqualError
+    from mapqual.core.base.provenance import set_command
 
     args = list(sys.argv[1:] if argv is None else argv)
     set_command(["mapqual", *args])

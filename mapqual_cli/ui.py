@@ -6,7 +6,7 @@ import logging
 import re
 from typing import Iterable, Iterator, TypeVar
 
-from mapqual.formats.pictures import PICTURE_SUFFIXES  # one list, shared with the writer and the ownership check
+from mapqual.formats.files.pictures import PICTURE_SUFFIXES  # one list, shared with the writer and the ownership check
 
 T = TypeVar("T")
 
@@ -41,7 +41,7 @@ def _check_log_file(path) -> None:
     line says so), never to someone's data."""
     from pathlib import Path
 
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.base.errors import ConfigError
 
     p = Path(path)
     if p.is_dir():
@@ -138,14 +138,14 @@ def check_picture_path(path, option: str) -> None:
     cannot fail after the main output is written."""
     from pathlib import Path
 
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.base.errors import ConfigError
 
     p = Path(path)
     if p.suffix.lower() not in PICTURE_SUFFIXES:
         raise ConfigError(f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
                           f"{', '.join(PICTURE_SUFFIXES)}")
     check_output_place(p, option)
-    from mapqual.formats.ownership import check_replaceable
+    from mapqual.formats.files.ownership import check_replaceable
 
     check_replaceable(p, option, "mapqual-picture")
 
@@ -153,9 +153,9 @@ def check_picture_path(path, option: str) -> None:
 def save_picture(fig, path, software: str = "mapqual", description: str | None = None, **savefig_kw):
     """Write a matplotlib figure atomically in the format its suffix names (one of
     `PICTURE_SUFFIXES`), saying what produced it in that format's metadata fields
-    (`mapqual.formats.pictures.save_figure`: by default the running command's provenance).
+    (`mapqual.formats.files.pictures.save_figure`: by default the running command's provenance).
     Returns ``path``."""
-    from mapqual.formats.pictures import save_figure
+    from mapqual.formats.files.pictures import save_figure
 
     return save_figure(fig, path, software, description, **savefig_kw)
 
@@ -166,8 +166,8 @@ def _read_by_folder_input(folder, target) -> bool:
     files, a cloud file in a folder of clouds."""
     from pathlib import Path
 
-    from mapqual.core.sim_world import WORLD_FILES
-    from mapqual.formats.folder_source import CLOUD_FILE_SUFFIXES
+    from mapqual.core.sim.world import WORLD_FILES
+    from mapqual.formats.sources.folder_source import CLOUD_FILE_SUFFIXES
 
     folder, target = Path(folder), Path(target)
     if (folder / "metadata.yaml").is_file():
@@ -189,8 +189,8 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
     import os
     from pathlib import Path
 
-    from mapqual.core.errors import ConfigError
-    from mapqual.formats.atomic import RESULT_MANIFEST
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.formats.files.atomic import RESULT_MANIFEST
 
     p = Path(path)
     name = p if shown is None else shown

@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.grid import coord_to_key
-from mapqual.core.scan import Scan
-from mapqual.formats import octomap_io
-from mapqual.formats.grid_npz import load_grid_npz
+from mapqual.core.base.grid import coord_to_key
+from mapqual.core.base.scan import Scan
+from mapqual.formats.octomap import tree_files as octomap_io
+from mapqual.formats.products.grid_npz import load_grid_npz
 from cli_helpers import run_cli
 
 pyoctomap = pytest.importorskip("pyoctomap")
@@ -34,7 +34,7 @@ def make_scans(rng, n=4, pts=900):
 
 @pytest.fixture
 def scanlog(tmp_path, rng):
-    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     scans = make_scans(rng)
     path = write_scanlog(tmp_path / "run.mcap", scans)
@@ -80,7 +80,7 @@ def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_
     """At 0.1 m OctoMap's keys span ±3276.8 m: one scan of four 3300 m away (a UTM-like
     frame) loses its rays exactly as in OctoMap - a warning, and the map equals OctoMap's;
     when most points are beyond, nothing is written."""
-    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     scans = make_scans(rng)
     far = Scan(scans[3].stamp_ns, scans[3].origin + [3300.0, 0, 0], scans[3].orientation,
@@ -104,7 +104,7 @@ def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_
 def test_far_points_cut_at_max_range_inside_the_key_range_are_not_skipped(tmp_path, rng, capsys):
     """A return 4 km away (outside ±3276.8 m) from an origin near 0 still leaves a free-space
     ray when --max-range cuts it: OctoMap keeps it, and build-map neither counts nor warns."""
-    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     scans = make_scans(rng)
     s = scans[0]
@@ -157,7 +157,7 @@ def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
 
 
 def test_points_in_millimetres_are_named_in_a_warning(tmp_path, rng, capsys):
-    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     scans = [Scan(s.stamp_ns, s.origin * 1000.0, s.orientation, s.points * np.float32(1000.0)) for s in make_scans(rng)]
     path = write_scanlog(tmp_path / "mm.mcap", scans)
@@ -180,7 +180,7 @@ def test_z_range_and_summary(tmp_path, scanlog, capsys):
 
 
 def test_graph_source(tmp_path, rng, capsys):
-    from mapqual.formats.graph import write_graph
+    from mapqual.formats.octomap.graph import write_graph
 
     g = write_graph(tmp_path / "run.graph", make_scans(rng, n=3, pts=500))
     a, b = tmp_path / "a.ot", tmp_path / "b.ot"
@@ -214,7 +214,7 @@ def test_bad_parameters_exit_1_nothing_written(tmp_path, scanlog, capsys, extra,
 
 
 def test_empty_source_and_bad_suffix(tmp_path, capsys):
-    from mapqual.formats.scanlog import write_scanlog
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     empty = write_scanlog(tmp_path / "empty.mcap", [])
     before = sorted(p.name for p in tmp_path.iterdir())
@@ -264,9 +264,9 @@ def test_convert_round_trips(tmp_path, rng, capsys):
 
 
 def test_a_scan_log_keeps_its_frame(tmp_path, rng, capsys):
-    from mapqual.formats.grid_npz import load_grid_npz
-    from mapqual.formats.scanlog import write_scanlog
-    from mapqual.formats.stats_file import load_stats_npz
+    from mapqual.formats.products.grid_npz import load_grid_npz
+    from mapqual.formats.recordings.scanlog import write_scanlog
+    from mapqual.formats.products.stats_file import load_stats_npz
 
     path = write_scanlog(tmp_path / "odom.mcap", make_scans(rng), fixed_frame="odom")
     code, _, err = run(["build-map", path, "-o", tmp_path / "m.npz"], capsys)

@@ -8,7 +8,7 @@ from importlib import metadata
 import click
 import pytest
 
-from mapqual.core.errors import FormatError
+from mapqual.core.base.errors import FormatError
 from mapqual_cli import main as cli_main
 
 
@@ -65,8 +65,8 @@ def test_environment_errors_are_one_line_naming_the_path(capsys, tmp_path):
     no file stays a traceback (a bug)."""
     import numpy as np
 
-    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-    from mapqual.formats.grid_npz import save_grid_npz
+    from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.formats.products.grid_npz import save_grid_npz
 
     src = tmp_path / "g.npz"
     save_grid_npz(VoxelGrid(np.zeros((4, 4, 4), np.float32), 0.1, np.array([KEY_OFFSET] * 3), kind="binary"), src)

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.grid_npz import save_grid_npz
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.products.grid_npz import save_grid_npz
 from mapqual_cli import main as cli_main
 
 pq = pytest.importorskip("pyarrow.parquet")
@@ -106,7 +106,7 @@ def test_precision_recall_output_matches_sklearn(tmp_path, refs):
 
 
 def test_interrupted_study_resumes_without_recomputing(tmp_path, refs, monkeypatch, capsys):
-    import mapqual.core.degradation as deg
+    import mapqual.core.degradation.degrade as deg
 
     real = deg.degradation_task
     calls = []

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapqual.core.demo import DemoConfig, DemoStep, plan_demo
-from mapqual_cli.demo_cmd import available_commands, check_output_folder
+from mapqual_cli.demo_plan import DemoConfig, DemoStep, plan_demo
+from mapqual_cli.commands.demo import available_commands, check_output_folder
 from mapqual_cli.main import main
 
 _spec = importlib.util.spec_from_file_location("mapqual_browser_check", Path(__file__).with_name("browser_check.py"))
@@ -63,8 +63,8 @@ def test_quick_demo_runs_every_available_step(quick_demo):
 def test_quick_demo_outputs_are_mapqual_inputs(quick_demo, capsys):
     from mcap.reader import make_reader
 
-    from mapqual.formats.grid_npz import load_grid_npz
-    from mapqual.formats.stats_file import load_stats_npz
+    from mapqual.formats.products.grid_npz import load_grid_npz
+    from mapqual.formats.products.stats_file import load_stats_npz
 
     out, manifest, steps = quick_demo
     bag = next(out / o for o in steps["recording"]["outputs"] if o.endswith(".mcap"))
@@ -89,7 +89,7 @@ def test_quick_demo_outputs_are_mapqual_inputs(quick_demo, capsys):
         lines = [ln for ln in (out / "metrics" / "cuboids.csv").read_text().splitlines() if ln and not ln.startswith("#")]
         assert len(lines) > 10
     if steps["predictor"]["status"] == "done":
-        from mapqual.formats.predictor_file import load_predictor
+        from mapqual.formats.products.predictor_file import load_predictor
 
         assert load_predictor(out / "predictor").features
     if steps["nbv"]["status"] == "done":
@@ -160,7 +160,7 @@ def test_output_folder_states(tmp_path):
     (prev / "map").mkdir()
     assert check_output_folder(prev, False) == "previous demo"
     (prev / "mine.txt").write_text("notes")  # added by the user: a rerun would delete it
-    from mapqual.core.errors import ConfigError
+    from mapqual.core.base.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"holds 1 entry the demo did not write \(mine\.txt\)"):
         check_output_folder(prev, False)
@@ -172,7 +172,7 @@ def test_output_folder_states(tmp_path):
 
 
 def test_demo_records_a_failed_step_and_still_reports(tmp_path, capsys, monkeypatch):
-    import mapqual.core.demo as demo_mod
+    import mapqual_cli.demo_plan as demo_mod
 
     def fake_plan(cfg, available):
         return [

@@ -6,8 +6,8 @@ import pytest
 from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.grid_npz import save_grid_npz
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.products.grid_npz import save_grid_npz
 from mapqual_cli.main import cli, main
 
 RES = 0.1
@@ -233,7 +233,7 @@ def test_mesh_reference_is_voxelised_on_the_fly(grids):
     c = tmp / "box_cuboids.npz"
     r = run(["extract-cuboids", "--map", str(tmp / "map.npz"), "--reference", str(obj), "--cuboid", "0.5", "-o", str(c)])
     assert r.exit_code == 0, r.output
-    from mapqual.core.cuboids import load_cuboids
+    from mapqual.core.quality.cuboids import load_cuboids
 
     cs = load_cuboids(c)
     face = cs.gt[cs.find((1.3, 0.8, 0.8))]  # cuboid [1.0, 1.5) x [0.5, 1.0) x [0.5, 1.0)
@@ -253,8 +253,8 @@ def test_an_on_the_fly_reference_off_the_map_names_the_map_box(grids, capsys):
 def test_an_octomap_with_bytes_after_its_tree_is_named_in_a_warning(grids, capsys):
     from cli_helpers import run_cli
 
-    from mapqual.formats.grid_npz import load_grid_npz
-    from mapqual.formats.octomap_io import write_ot
+    from mapqual.formats.products.grid_npz import load_grid_npz
+    from mapqual.formats.octomap.tree_files import write_ot
 
     tmp, _, _ = grids
     ot = tmp / "map.ot"
@@ -355,7 +355,7 @@ def test_an_output_folder_holding_other_files_is_never_replaced(grids, capsys):
     # another command's result folder, holding the very map evaluated: refused, nothing lost
     import shutil
 
-    from mapqual.formats.atomic import atomic_dir
+    from mapqual.formats.files.atomic import atomic_dir
 
     run_dir = tmp / "explore_run"
     with atomic_dir(run_dir, command="explore") as d:

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from mapqual.core.grid import VoxelGrid
-from mapqual.core.scan import Scan
-from mapqual.formats.bag_writer import BagWriter
-from mapqual.formats.grid_npz import save_grid_npz
-from mapqual.formats.pointcloud2 import OUSTER_DTYPE, make_structured
-from mapqual.formats.scanlog import write_scanlog
+from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.base.scan import Scan
+from mapqual.formats.recordings.bag_writer import BagWriter
+from mapqual.formats.products.grid_npz import save_grid_npz
+from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
+from mapqual.formats.recordings.scanlog import write_scanlog
 from mapqual_cli.main import cli, main
 
 S = 1_000_000_000
@@ -66,9 +66,9 @@ def test_info_human_output_is_compact(tmp_path):
     """PTX station transforms as roll/pitch/yaw in degrees (hand-computed: yaw 0.3 rad =
     17.19°), not 4x4 walls of digits; epoch stamps without exponents; a scan log's ingest
     summary as rows."""
-    from mapqual.core.transforms import euler_to_quat, make_pose
-    from mapqual.formats.clouds import Station, write_stations
-    from mapqual.formats.sources import IngestSummary
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
+    from mapqual.formats.clouds.reader import Station, write_stations
+    from mapqual.formats.sources.registry import IngestSummary
 
     rng = np.random.default_rng(3)
     poses = [make_pose([1, 2, 0.5], euler_to_quat(0, 0, 0.3)), make_pose([-3, 1, 1], euler_to_quat(0.01, 0.02, -1.2))]
@@ -103,9 +103,9 @@ def test_info_scanlog_and_grid(tmp_path):
     assert d["kind"] == "grid" and d["grid_kind"] == "probability" and d["shape"] == [4, 3, 2] and d["known"] == 2 and d["occupied"] == 1
     assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
     # mapqual's other .npz files: a stats grid and a cuboids file
-    from mapqual.core.cuboids import extract_cuboids, save_cuboids
-    from mapqual.core.viewpoint_stats import ViewpointStats
-    from mapqual.formats.stats_file import save_stats_npz
+    from mapqual.core.quality.cuboids import extract_cuboids, save_cuboids
+    from mapqual.core.stats.viewpoint_stats import ViewpointStats
+    from mapqual.formats.products.stats_file import save_stats_npz
 
     vs = ViewpointStats(cuboid=1.0, sectors=8, max_range=10.0)
     vs.update_points([0.5, 0.5, 0.5], np.array([[2.5, 0.5, 0.5]]))  # one ray along x through three cells
@@ -123,10 +123,10 @@ def test_info_scanlog_and_grid(tmp_path):
 def test_info_dispatches_to_other_readers(tmp_path, monkeypatch):
     calls = []
     fake = {
-        "mapqual.formats.clouds": "describe_cloud",
-        "mapqual.formats.meshes": "describe_mesh",
-        "mapqual.formats.octomap_io": "describe_octree",
-        "mapqual.formats.graph": "describe_graph",
+        "mapqual.formats.clouds.reader": "describe_cloud",
+        "mapqual.formats.clouds.meshes": "describe_mesh",
+        "mapqual.formats.octomap.tree_files": "describe_octree",
+        "mapqual.formats.octomap.graph": "describe_graph",
     }
     for mod, fn in fake.items():
         monkeypatch.setitem(sys.modules, mod, types.SimpleNamespace(**{fn: lambda p, fn=fn: calls.append(fn) or {"via": fn}}))
@@ -146,11 +146,11 @@ def test_info_errors(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "x.weird")])
     assert e.value.code == 1 and "x.weird: unknown file type '.weird'" in capsys.readouterr().err
-    monkeypatch.setitem(sys.modules, "mapqual.formats.octomap_io", None)  # reader not installed
+    monkeypatch.setitem(sys.modules, "mapqual.formats.octomap.tree_files", None)  # reader not installed
     (tmp_path / "m.bt").write_bytes(b"# Octomap OcTree binary file\n")
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "m.bt")])
-    assert e.value.code == 1 and "m.bt: describing OctoMap files needs mapqual.formats.octomap_io" in capsys.readouterr().err
+    assert e.value.code == 1 and "m.bt: describing OctoMap files needs mapqual.formats.octomap.tree_files" in capsys.readouterr().err
     (tmp_path / "broken.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 10)
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "broken.bag")])

@@ -5,9 +5,9 @@ import pytest
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
-from mapqual.formats.bag_writer import BagWriter
-from mapqual.formats.scanlog import ScanLog, read_scanlog_meta
-from mapqual_cli.ingest_cmd import ingest_options, options_from_kwargs
+from mapqual.formats.recordings.bag_writer import BagWriter
+from mapqual.formats.recordings.scanlog import ScanLog, read_scanlog_meta
+from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs
 from mapqual_cli.main import cli, main
 
 S = 1_000_000_000

@@ -24,7 +24,7 @@ def _read_bag(path: Path):
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
-    from mapqual.core.sim_world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world, save_world
 
     return save_world(generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("nbvw") / "rects")
 
@@ -41,10 +41,10 @@ def run_dir(world_dir, tmp_path_factory):
 
 
 def test_explore_writes_a_complete_run(run_dir):
-    from mapqual.formats.grid_npz import load_grid_npz
-    from mapqual.formats.octomap_io import read_octree
-    from mapqual.formats.stats_file import load_stats_npz, read_table
-    from mapqual.formats.trajectory import read_tum
+    from mapqual.formats.products.grid_npz import load_grid_npz
+    from mapqual.formats.octomap.tree_files import read_octree
+    from mapqual.formats.products.stats_file import load_stats_npz, read_table
+    from mapqual.formats.products.trajectory import read_tum
 
     names = {p.name for p in run_dir.iterdir()}
     assert {"map.ot", "map.npz", "stats.npz", "trajectory.tum", "trajectory_mapping.tum", "stops.txt", "steps.csv",
@@ -71,9 +71,9 @@ def test_explore_writes_a_complete_run(run_dir):
 
 
 def test_plan_nbv_outputs_and_stops_file_for_simulate(run_dir, world_dir, tmp_path, capsys):
-    from mapqual.core.sim_experiments import read_stops
-    from mapqual.core.sim_world import load_world
-    from mapqual.formats.stats_file import read_table
+    from mapqual.core.sim.experiments import read_stops
+    from mapqual.core.sim.world import load_world
+    from mapqual.formats.products.stats_file import read_table
 
     table, _ = read_table(run_dir / "steps.csv")
     x, y = table["x"][-1], table["y"][-1]
@@ -133,7 +133,7 @@ def test_plan_nbv_bad_files_are_one_line(run_dir, tmp_path, capsys):
                       "--pose", "50", "0", "0", "-o", str(tmp_path / "p")], capsys)
     assert code == 1 and "outside the ground grid" in _error_line(err)
     # statistics of another frame (moved 500 m): refused, not planned on
-    from mapqual.formats.stats_file import load_stats_npz, save_stats_npz
+    from mapqual.formats.products.stats_file import load_stats_npz, save_stats_npz
 
     st = load_stats_npz(run_dir / "stats.npz")
     st.origin_cell = st.origin_cell + np.array([500, 0, 0])
@@ -162,7 +162,7 @@ def test_explore_checks_its_parameters_as_compare_policies_does(world_dir, tmp_p
 
 
 def test_summaries_are_standard_json(tmp_path):
-    from mapqual.formats.atomic import write_json
+    from mapqual.formats.files.atomic import write_json
 
     write_json(tmp_path / "s.json", {"mean_decision_seconds": float("nan"), "a": np.array([1.0, np.inf]), "n": np.int64(3)})
     text = (tmp_path / "s.json").read_text()
@@ -200,12 +200,12 @@ def test_compare_policies_small_study_resumes(world_dir, tmp_path, capsys):
 
 
 def test_plan_nbv_names_a_map_and_stats_of_different_runs(run_dir, tmp_path, capsys):
-    from mapqual.formats.grid_npz import load_grid_npz, save_grid_npz
+    from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
 
     g = load_grid_npz(run_dir / "map.npz")
     g.metadata["provenance"] = {**(g.metadata.get("provenance") or {}), "source": str(tmp_path / "other_run.mcap")}
     save_grid_npz(g, tmp_path / "other_map.npz")
-    from mapqual.formats.stats_file import load_stats_npz
+    from mapqual.formats.products.stats_file import load_stats_npz
 
     table = load_stats_npz(run_dir / "stats.npz")
     x, y = (float(v) for v in table.min_corner(table.origin_cell + np.array(table.shape) // 2)[:2])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapqual.core.scan import Scan
-from mapqual.formats.scanlog import write_scanlog
+from mapqual.core.base.scan import Scan
+from mapqual.formats.recordings.scanlog import write_scanlog
 from cli_helpers import error_line
 from cli_helpers import run_quiet as run
 from mapqual_cli import main as cli_main
@@ -51,7 +51,7 @@ def test_stats_grid_table_and_plots_are_published_together(tmp_path, scanlog, ca
     before = snapshot(out.parent)
     assert {"stats.npz", "stats.csv"} <= set(before) and any(n.endswith(".png") for n in before)
 
-    from mapqual_cli import stats_plots
+    from mapqual_cli.plots import stats as stats_plots
 
     real, calls = stats_plots.plot_layers, []
 
@@ -75,7 +75,7 @@ def test_simulate_bag_world_copy_and_sidecar_are_published_together(tmp_path, wo
     before = snapshot(out.parent)
     assert {"run.mcap", "run.mcap.json", "run_world/world.json"} <= set(before)
 
-    from mapqual.formats import atomic
+    from mapqual.formats.files import atomic
 
     def failing(path, data):
         raise disk_full(path)
@@ -92,7 +92,7 @@ def test_build_map_and_its_preview_are_published_together(tmp_path, scanlog, cap
     assert code == 0, err
     maps, pics = snapshot(out.parent), snapshot(pic.parent)
 
-    from mapqual_cli import map_preview
+    from mapqual_cli.plots import map_preview
 
     def failing(grid, path, *a, **k):
         raise disk_full(path)
@@ -127,7 +127,7 @@ def test_build_reference_and_its_preview_are_published_together(tmp_path, world_
     before = snapshot(out.parent)
     assert set(before) == {"ref.npz", "ref.png"}
 
-    from mapqual_cli import reference_cmd
+    from mapqual_cli.commands import reference as reference_cmd
 
     def failing(grid, path, title):
         raise disk_full(path)
@@ -159,7 +159,7 @@ def test_pictures_are_written_in_the_format_their_suffix_names(tmp_path, scanlog
 def test_outputs_never_land_on_an_input_or_inside_a_result_folder(tmp_path, scanlog, world_dir, capsys):
     import shutil
 
-    from mapqual.formats.atomic import atomic_dir
+    from mapqual.formats.files.atomic import atomic_dir
 
     world = shutil.copytree(world_dir, tmp_path / "w")
     before = snapshot(world)

@@ -28,7 +28,7 @@ def test_commands_invoked_directly_keep_the_short_help_option():
     scripts) must not lose `-h` or change the README reference afterwards."""
     from click.testing import CliRunner
 
-    from mapqual_cli.metrics_cmd import eval_metrics
+    from mapqual_cli.commands.metrics import eval_metrics
 
     result = CliRunner().invoke(eval_metrics, ["-h"])
     assert result.exit_code == 0 and "-h, --help" in result.output

@@ -6,12 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.grid import KEY_OFFSET
-from mapqual.formats.clouds import Station, write_stations
-from mapqual.formats.control_points import write_control_points
-from mapqual.formats.grid_npz import load_grid_npz
-from mapqual.formats.meshes import Mesh, write_mesh
-from mapqual.formats.transform_file import read_transform, write_transform
+from mapqual.core.base.grid import KEY_OFFSET
+from mapqual.formats.clouds.reader import Station, write_stations
+from mapqual.formats.products.control_points import write_control_points
+from mapqual.formats.products.grid_npz import load_grid_npz
+from mapqual.formats.clouds.meshes import Mesh, write_mesh
+from mapqual.formats.products.transform_file import read_transform, write_transform
 import cli_helpers
 from cli_helpers import run_cli
 
@@ -106,7 +106,7 @@ def test_world_folder_with_slices_and_crop(tmp_path, capsys):
 
 
 def test_world_type_travels_with_the_grid(tmp_path, capsys, monkeypatch):
-    from mapqual.core.degrade_study import load_reference_cuboids
+    from mapqual.core.degradation.study import load_reference_cuboids
 
     world = tmp_path / "w"
     world.mkdir()

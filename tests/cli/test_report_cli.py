@@ -46,7 +46,7 @@ def mapqual(args, capsys=None):
 
 def _metrics_folder(folder: Path, stats_csv: Path) -> dict:
     """A hand-made eval-metrics result: one row per stats cell, seeded values, no picture."""
-    from mapqual.formats.study_table import read_table_csv, write_table_csv
+    from mapqual.formats.products.study_table import read_table_csv, write_table_csv
 
     cols, _ = read_table_csv(stats_csv)
     k = len(cols["ix"])
@@ -166,8 +166,8 @@ def test_report_facts_match_the_files(report_run):
     med = np.median(t["ahd@0.8"][sel])
     assert (f"<td>ahd@0.8</td><td>U_occ</td><td class=\"num\">{int(sel.sum()):,}</td>"
             f"<td class=\"num\">{med:.4g}</td>") in text
-    from mapqual.core.report_results import SINKHORN_CAP
-    from mapqual.core.sinkhorn import POT_MAX_ITER
+    from mapqual_cli.report.results import SINKHORN_CAP
+    from mapqual.core.quality.sinkhorn import POT_MAX_ITER
 
     assert SINKHORN_CAP == POT_MAX_ITER == 1000  # the report's copy of the cap is the solver's
     capped = int((sel & (t["wd_occ_iter"] >= 1000)).sum())  # iterations: a fact, not a metric row
@@ -239,7 +239,7 @@ def test_report_survives_damaged_outputs(tmp_path, capsys):
     assert "Exploration run" in text and "Q against discovered space (drawn by the report" in text
     assert text.count("<img") == 1
     # a world whose mesh was cut short is not shown as healthy
-    from mapqual.core.sim_world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world, save_world
 
     world = save_world(generate_world("rect", 2, 20.0, "uniform", 1), run / "world")
     mesh = world / "world.ply"

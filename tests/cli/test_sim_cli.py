@@ -52,7 +52,7 @@ def test_gen_world_writes_a_world_folder(tmp_path, capsys):
 
 
 def test_gen_world_thesis_suite(tmp_path, capsys, monkeypatch):
-    from mapqual.core import sim_world
+    from mapqual.core.sim import world as sim_world
 
     monkeypatch.setattr(sim_world, "THESIS_COUNTS", (2, 3))  # the layout, not the 50/100 sizes
     code, err = _run(["gen-world", "--suite", "thesis", "-o", str(tmp_path / "suite")], capsys)
@@ -132,10 +132,10 @@ def test_round_trip_simulate_then_ingest(world_dir, tmp_path, capsys, fmt, name)
     float32), and every point lies on the world mesh (open3d distance, independent)."""
     import open3d as o3d
 
-    from mapqual.core.sim_experiments import Experiment, ExperimentConfig
-    from mapqual.core.sim_lidar import LidarSimulator
-    from mapqual.core.sim_world import load_world
-    from mapqual.formats.sources import open_scan_source
+    from mapqual.core.sim.experiments import Experiment, ExperimentConfig
+    from mapqual.core.sim.lidar import LidarSimulator
+    from mapqual.core.sim.world import load_world
+    from mapqual.formats.sources.registry import open_scan_source
 
     bag = tmp_path / name
     code, err = _run(["simulate", "--world", str(world_dir), "--stops", "4", "--no-range-noise", "--seed", "3",

@@ -7,12 +7,12 @@ import pytest
 from click.testing import CliRunner
 from scipy.stats import mannwhitneyu
 
-from mapqual.core.cuboids import cuboid_flat_id
-from mapqual.core.scan import Scan
-from mapqual.core.stats_grid import StatsGrid
-from mapqual.formats.scanlog import write_scanlog
-from mapqual.formats.stats_file import load_stats_npz, read_table, save_stats_npz
-from mapqual.formats.study_table import read_table_csv, write_table_csv
+from mapqual.core.quality.cuboids import cuboid_flat_id
+from mapqual.core.base.scan import Scan
+from mapqual.core.stats.grid import StatsGrid
+from mapqual.formats.recordings.scanlog import write_scanlog
+from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz
+from mapqual.formats.products.study_table import read_table_csv, write_table_csv
 from cli_helpers import run_quiet
 from mapqual_cli.main import cli, main
 
@@ -189,7 +189,7 @@ def test_train_and_predict(tmp_path, rng, capsys):
     r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])
     assert r.exit_code == 0, r.output
     pred, _ = read_table(out / "predicted.csv")
-    from mapqual.formats.predictor_file import load_predictor
+    from mapqual.formats.products.predictor_file import load_predictor
 
     b = load_predictor(model / "model.skops")
     g = exps[0][3]
@@ -199,8 +199,8 @@ def test_train_and_predict(tmp_path, rng, capsys):
     np.testing.assert_allclose(pred["predicted_l1"], b.predictor("RECT", "empty").predict(X), rtol=1e-12)
     assert (out / "predicted_ahd.png").exists() and (out / "predicted_l1.png").exists()
     # with a map: a cell holding an occupied voxel takes the U_occ prediction
-    from mapqual.core.grid import VoxelGrid, coord_to_key
-    from mapqual.formats.grid_npz import save_grid_npz
+    from mapqual.core.base.grid import VoxelGrid, coord_to_key
+    from mapqual.formats.products.grid_npz import save_grid_npz
 
     vals = np.zeros((20, 20, 10), np.float32)  # 2 m x 2 m x 1 m block from (0, 0, 0), all free
     vals[15, 5, 3] = 0.9  # one occupied voxel in cell (1, 0, 0)
@@ -251,7 +251,7 @@ def test_experiment_errors(tmp_path, rng, capsys):
 def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_path, rng, capsys, monkeypatch):
     import warnings
 
-    from mapqual.core import predictor
+    from mapqual.core.stats import predictor
 
     s, m, _, _ = _experiment(tmp_path, "e", rng, nx=16, ny=16)
     real = predictor.train_quality_models
@@ -270,7 +270,7 @@ def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_p
 
 
 def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
-    from mapqual_cli.stats_cmd import load_experiments
+    from mapqual_cli.commands.stats import load_experiments
 
     s, m, table, g = _experiment(tmp_path, "a", rng)
     # metrics tiled from another height than the statistics' cells
@@ -311,8 +311,8 @@ def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
 
 
 def test_damaged_stats_files_are_refused(tmp_path, rng, capsys):
-    from mapqual.core.errors import FormatError
-    from mapqual.formats.stats_file import check_stat_columns, load_stats_npz
+    from mapqual.core.base.errors import FormatError
+    from mapqual.formats.products.stats_file import check_stat_columns, load_stats_npz
 
     s, m, _, g = _experiment(tmp_path, "d", rng)
     with np.load(s) as z:

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.grid_npz import save_grid_npz
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.products.grid_npz import save_grid_npz
 import cli_helpers
 from cli_helpers import run_quiet as run
 
@@ -34,7 +34,7 @@ def reference(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
-    from mapqual.core.sim_world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world, save_world
 
     return save_world(generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("w") / "rects")
 
@@ -73,8 +73,8 @@ def test_degrade_study_connects_to_the_scheduler_before_writing(reference, tmp_p
 
 def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path, capsys, monkeypatch):
     """The runner's safety net: a task error before any task was saved removes what the run created."""
-    import mapqual.core.degradation as deg
-    from mapqual.core.errors import MetricsError
+    import mapqual.core.degradation.degrade as deg
+    from mapqual.core.base.errors import MetricsError
 
     real = deg.degradation_task
     calls = []
@@ -158,7 +158,7 @@ def test_studies_refuse_a_folder_that_holds_no_study(reference, world_dir, tmp_p
     """-o into the user's folder, another command's result or an input's folder: refused, untouched."""
     import shutil
 
-    from mapqual.formats.atomic import atomic_dir
+    from mapqual.formats.files.atomic import atomic_dir
 
     mine = tmp_path / "mine"
     mine.mkdir()

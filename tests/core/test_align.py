@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.align import align_control_points, estimate_rigid_transform
-from mapqual.core.errors import ReferenceError_
+from mapqual.core.reference.align import align_control_points, estimate_rigid_transform
+from mapqual.core.base.errors import ReferenceError_
 
 
 def test_recovers_a_known_transform_exactly(rng):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mapqual.core.cuboids import (
+from mapqual.core.quality.cuboids import (
     CuboidSet,
     attach_map,
     cuboid_cell_index,
@@ -15,9 +15,9 @@ from mapqual.core.cuboids import (
     observed_mask,
     save_cuboids,
 )
-from mapqual.core.errors import ConfigError, FormatError, GridError
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid, coord_to_key
-from mapqual.formats.grid_npz import save_grid_npz
+from mapqual.core.base.errors import ConfigError, FormatError, GridError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid, coord_to_key
+from mapqual.formats.products.grid_npz import save_grid_npz
 
 RES = 0.1
 

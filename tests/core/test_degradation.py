@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapqual.core.degradation import (
+from mapqual.core.degradation.degrade import (
     MODELS,
     NEIGHBOUR_OFFSETS,
     degradation_states,
@@ -13,7 +13,7 @@ from mapqual.core.degradation import (
     parse_models,
     voxel_permutation,
 )
-from mapqual.core.errors import StudyError
+from mapqual.core.base.errors import StudyError
 
 
 def hand_cuboid():
@@ -170,7 +170,7 @@ def test_bad_cuboids_and_permutations():
 
 
 # ------------------------------------------------------------- sampling and world types
-from mapqual.core.degrade_study import ReferenceCuboids, sample_cuboids, split_quotas, world_type_of  # noqa: E402
+from mapqual.core.degradation.study import ReferenceCuboids, sample_cuboids, split_quotas, world_type_of  # noqa: E402
 
 
 def test_split_quotas_even_with_water_filling():
@@ -230,7 +230,7 @@ def test_world_type_sources(tmp_path):
 
 
 # ------------------------------------------------------------------- evaluating states
-from mapqual.core.degradation import (  # noqa: E402
+from mapqual.core.degradation.degrade import (  # noqa: E402
     degradation_task,
     evaluate_states,
     make_degradation_tasks,
@@ -269,7 +269,7 @@ def test_wd_of_every_state_matches_pot(model):
 
 
 def test_deduplicated_states_equal_a_full_batch():
-    from mapqual.core.metrics import compute_metrics
+    from mapqual.core.quality.metrics import compute_metrics
 
     gt = sparse_cuboid()
     perm = voxel_permutation(125, 4, 1)
@@ -311,10 +311,10 @@ def test_metric_selection():
 
 
 def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
-    from mapqual.core.cuboids import extract_reference_cuboids, save_cuboids
-    from mapqual.core.degrade_study import load_reference_cuboids
-    from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-    from mapqual.formats.grid_npz import save_grid_npz
+    from mapqual.core.quality.cuboids import extract_reference_cuboids, save_cuboids
+    from mapqual.core.degradation.study import load_reference_cuboids
+    from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.formats.products.grid_npz import save_grid_npz
 
     v = np.zeros((8, 8, 4), np.float32)
     v[1, 2, 3] = v[6, 6, 0] = v[5, 1, 1] = 1  # three occupied voxels in three 4×4×4 cuboids
@@ -339,7 +339,7 @@ def test_stagnating_states_are_given_up_early_and_solved_as_pot():
     import warnings
 
     ot = pytest.importorskip("ot")
-    from mapqual.core.sinkhorn import SinkhornState, cost_matrix, sinkhorn_cuboids, transport_histograms
+    from mapqual.core.quality.sinkhorn import SinkhornState, cost_matrix, sinkhorn_cuboids, transport_histograms
 
     rng = np.random.default_rng(0)
     gt = np.zeros((10, 10, 10), np.float32)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import precision_score, recall_score
 
-from mapqual.core.degrade_analysis import (
+from mapqual.core.degradation.analysis import (
     analyse_degradation,
     confusion_counts,
     highlight_indices,
@@ -16,7 +16,7 @@ from mapqual.core.degrade_analysis import (
     sensitivity_markdown,
     sensitivity_symbol,
 )
-from mapqual.core.errors import StudyError
+from mapqual.core.base.errors import StudyError
 
 
 def synthetic_table(rng, k=9, s=31, worlds=("rect", "trees")):
@@ -158,7 +158,7 @@ def test_bad_analysis_inputs(rng):
 
 
 def test_thesis_agreement_counts_cells(rng):
-    from mapqual.core.degrade_analysis import thesis_agreement
+    from mapqual.core.degradation.analysis import thesis_agreement
 
     a = analyse_degradation(synthetic_table(rng), n_hat=6)
     agg = thesis_agreement(a)

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from mapqual.core.errors import ConfigError
-from mapqual.core.exploration import ExploreConfig, MapView, run_exploration
-from mapqual.core.exploration_quality import MapQuality
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.base.errors import ConfigError
+from mapqual.core.nbv.exploration import ExploreConfig, MapView, run_exploration
+from mapqual.core.nbv.map_quality import MapQuality
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 
 
 @pytest.fixture(scope="module")
 def tiny_world():
-    from mapqual.core.sim_world import generate_world
+    from mapqual.core.sim.world import generate_world
 
     return generate_world("rect", 3, 16.0, "uniform", 5)
 
@@ -116,8 +116,8 @@ def test_closed_loop_stops_at_the_discovered_ratio(tiny_world):
 
 def test_exploration_noise_streams_match_the_simulator(tiny_world, tmp_path):
     """Replaying the visited poses with the simulator's stops experiment gives the same sweeps and poses."""
-    from mapqual.core.sim_experiments import Experiment, ExperimentConfig
-    from mapqual.core.sim_lidar import LidarSimulator
+    from mapqual.core.sim.experiments import Experiment, ExperimentConfig
+    from mapqual.core.sim.lidar import LidarSimulator
 
     res = run_exploration(tiny_world, ExploreConfig(policy="random-free", max_goals=2, discovered=0.99, seed=4,
                                                     pose_noise_level=2, scans_per_stop=2, keep_frames=True))

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu
 
-from mapqual.core.errors import StatsError
-from mapqual.core.indicators import experiment_tests, indicator_test, ratio_table, ratio_table_markdown
+from mapqual.core.base.errors import StatsError
+from mapqual.core.stats.indicators import experiment_tests, indicator_test, ratio_table, ratio_table_markdown
 
 
 def test_higher_is_better_statistic_matches_scipy(rng):

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from mapqual.core.block_store import BlockStore
-from mapqual.core.errors import MappingError
-from mapqual.core.grid import coord_to_key
-from mapqual.core.mapper import OccupancyMapper, make_mapper, octomap_logodds
-from mapqual.core.scan import Scan
+from mapqual.core.mapping.block_store import BlockStore
+from mapqual.core.base.errors import MappingError
+from mapqual.core.base.grid import coord_to_key
+from mapqual.core.mapping.mapper import OccupancyMapper, make_mapper, octomap_logodds
+from mapqual.core.base.scan import Scan
 
 pyoctomap = pytest.importorskip("pyoctomap")
 
@@ -214,7 +214,7 @@ def test_bad_parameters():
 
 
 def test_a_point_a_quintillion_metres_away_is_cut_at_max_range_quietly(recwarn):
-    from mapqual.core.mapper import OccupancyMapper
+    from mapqual.core.mapping.mapper import OccupancyMapper
 
     pts = np.array([[1e30, 0.0, 0.0], [3e38, 1.0, 1.0], [2.0, 0.0, 0.0]], np.float32)
     m = OccupancyMapper(res=0.1, max_range=5.0, threads=1)
@@ -225,8 +225,8 @@ def test_a_point_a_quintillion_metres_away_is_cut_at_max_range_quietly(recwarn):
 
 
 def test_pools_that_would_not_fit_in_memory_are_refused_before_allocating(monkeypatch):
-    from mapqual.core import block_store
-    from mapqual.core.mapper import OccupancyMapper
+    from mapqual.core.mapping import block_store
+    from mapqual.core.mapping.mapper import OccupancyMapper
 
     rng = np.random.default_rng(3)
     d = rng.normal(size=(3000, 3))

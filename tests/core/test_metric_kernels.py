@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.special import rel_entr
 
-from mapqual.core import metric_kernels as MK
-from mapqual.core import metrics as M
-from mapqual.core.cuboids import observed_mask
-from mapqual.core.errors import MetricsError
+from mapqual.core.quality import metric_kernels as MK
+from mapqual.core.quality import metrics as M
+from mapqual.core.quality.cuboids import observed_mask
+from mapqual.core.base.errors import MetricsError
 
 
 def _ref_dkl(gt, rec, m=M.SATURATION):

@@ -7,9 +7,9 @@ from scipy.spatial import cKDTree
 from scipy.special import rel_entr
 from sklearn.metrics import cohen_kappa_score
 
-from mapqual.core import metrics as M
-from mapqual.core.cuboids import CuboidSet
-from mapqual.core.errors import MetricsError
+from mapqual.core.quality import metrics as M
+from mapqual.core.quality.cuboids import CuboidSet
+from mapqual.core.base.errors import MetricsError
 
 RES = 0.1
 N10 = 1000

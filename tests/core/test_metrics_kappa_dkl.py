@@ -7,7 +7,7 @@ import pytest
 from scipy.special import kl_div, rel_entr
 from sklearn.metrics import cohen_kappa_score
 
-from mapqual.core import metrics as M
+from mapqual.core.quality import metrics as M
 
 M_SAT = 1e-12
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from mapqual.core import metrics as M
+from mapqual.core.quality import metrics as M
 
 RES = 0.1
 

@@ -6,9 +6,9 @@ import ot
 import pytest
 from scipy.stats import spearmanr
 
-from mapqual.core import metrics as M
-from mapqual.core.errors import MetricsError
-from mapqual.core.sinkhorn import cost_matrix, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
+from mapqual.core.quality import metrics as M
+from mapqual.core.base.errors import MetricsError
+from mapqual.core.quality.sinkhorn import cost_matrix, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
 
 
 def pot_histogram(c, kind):
@@ -72,7 +72,7 @@ def test_n10_vector_passes_equal_numpy(rng):
     from numba import njit
     from numba.core.errors import TypingError
 
-    from mapqual.core.sinkhorn import _axis_kernels, _pass10, _scale_apply, _scale_pass10
+    from mapqual.core.quality.sinkhorn import _axis_kernels, _pass10, _scale_apply, _scale_pass10
 
     @njit
     def run(x, out, p):

@@ -6,9 +6,9 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-from mapqual.core.errors import ConfigError, PlanningError
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.core.nbv_grids import (
+from mapqual.core.base.errors import ConfigError, PlanningError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.nbv.grids import (
     COST_LETHAL, COST_UNKNOWN, FREE, OBSTACLE, UNKNOWN, GroundGrid, all_neighbours_free, costmap_bfs, discovered_ratio,
     frontier_cells, ground_grid, ground_masks,
 )

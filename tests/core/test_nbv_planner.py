@@ -8,12 +8,12 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-from mapqual.core.errors import ConfigError, PlanningError
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.core.nbv_grids import FREE, OBSTACLE, UNKNOWN, GroundGrid
-from mapqual.core.nbv_planner import NBVPlanner, PlannerConfig, surprisal_gain
-from mapqual.core.nbv_visibility import SensorGeometry, blocking_mask, visible_cuboids
-from mapqual.core.stats_grid import StatsGrid, add_observation
+from mapqual.core.base.errors import ConfigError, PlanningError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.nbv.grids import FREE, OBSTACLE, UNKNOWN, GroundGrid
+from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig, surprisal_gain
+from mapqual.core.nbv.visibility import SensorGeometry, blocking_mask, visible_cuboids
+from mapqual.core.stats.grid import StatsGrid, add_observation
 
 LOG1000 = math.log(1.0 / 1e-3)
 
@@ -119,7 +119,7 @@ def test_closest_frontier_is_nearest_by_path_not_euclid():
     ground = _ground_from(rows)
     robot = (1, 5)
     hops = _hops(ground.state, robot)
-    from mapqual.core.nbv_grids import frontier_cells
+    from mapqual.core.nbv.grids import frontier_cells
 
     fr = np.argwhere(frontier_cells(ground.state))
     eu = np.hypot(fr[:, 0] - robot[0], fr[:, 1] - robot[1])
@@ -272,8 +272,8 @@ class _Bundle:
 
 
 def test_quality_gain_is_the_mean_predicted_improvement(rng):
-    from mapqual.core.predictor import QualityPredictor
-    from mapqual.core.stats_grid import predicted_statistics, swept_sector_mask
+    from mapqual.core.stats.predictor import QualityPredictor
+    from mapqual.core.stats.grid import predicted_statistics, swept_sector_mask
 
     ground, grid, stats, cfg = _open_scene()
     X = np.column_stack([rng.integers(1, 30, 400), rng.uniform(0.5, 10, 400), rng.integers(1, 32, 400), rng.uniform(0, 0.8, 400)])

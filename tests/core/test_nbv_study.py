@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mapqual.core.nbv_study import D_GRID, _auc, policy_summary, reached_curve, resample_curve, run_rows
+from mapqual.core.nbv.study import D_GRID, _auc, policy_summary, reached_curve, resample_curve, run_rows
 
 
 def _at(curve, d):

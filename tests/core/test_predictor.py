@@ -6,8 +6,8 @@ import pytest
 from sklearn.ensemble import RandomForestRegressor
 from sklearn.metrics import r2_score
 
-from mapqual.core.errors import PredictorError
-from mapqual.core.predictor import (FEATURES, QualityPredictor, grouped_split_indices, quality_classes, split_groups,
+from mapqual.core.base.errors import PredictorError
+from mapqual.core.stats.predictor import (FEATURES, QualityPredictor, grouped_split_indices, quality_classes, split_groups,
                                     split_indices, train_quality_models)
 
 
@@ -230,7 +230,7 @@ def test_grouped_split_errors(rng):
 # -- persistence ------------------------------------------------------------------------
 
 def test_skops_round_trip_and_version_warning(rng, tmp_path, monkeypatch):
-    from mapqual.formats import predictor_file as pf
+    from mapqual.formats.products import predictor_file as pf
 
     d = _dataset(rng)
     models, _ = train_quality_models(d, n_estimators=15, n_repeats=2)
@@ -261,7 +261,7 @@ class _Sneaky:
 def test_untrusted_and_corrupt_files_are_refused(tmp_path):
     import skops.io as sio
 
-    from mapqual.formats.predictor_file import load_predictor
+    from mapqual.formats.products.predictor_file import load_predictor
 
     bad = tmp_path / "bad.skops"
     sio.dump({"format": "mapqual-quality-predictor", "obj": _Sneaky()}, bad)

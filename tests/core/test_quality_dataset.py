@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from mapqual.core.cuboids import cuboid_flat_id
-from mapqual.core.errors import StatsError
-from mapqual.core.quality_dataset import concat, join_experiment
+from mapqual.core.quality.cuboids import cuboid_flat_id
+from mapqual.core.base.errors import StatsError
+from mapqual.core.stats.dataset import concat, join_experiment
 
 
 def _tables():

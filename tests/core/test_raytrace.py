@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from mapqual.core import raytrace as rt
-from mapqual.core.errors import MappingError
-from mapqual.core.grid import coord_to_key
+from mapqual.core.base import raytrace as rt
+from mapqual.core.base.errors import MappingError
+from mapqual.core.base.grid import coord_to_key
 
 pyoctomap = pytest.importorskip("pyoctomap")
 

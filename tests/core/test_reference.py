@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from mapqual.core.errors import MapqualError, ReferenceError_
-from mapqual.core.grid import KEY_OFFSET
-from mapqual.core.reference import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
+from mapqual.core.base.errors import MapqualError, ReferenceError_
+from mapqual.core.base.grid import KEY_OFFSET
+from mapqual.core.reference.reference_grid import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
 
 
 def box_mesh(lo, hi):
@@ -114,7 +114,7 @@ def test_random_tilted_triangles_match_lp_feasibility(rng):
 
 def test_sat_kernel_alone_matches_lp_feasibility(rng):
     """The triangle-box kernel on its own (no candidate clipping) against the LP oracle."""
-    from mapqual.core.mesh_voxels import tri_overlaps_unit_voxel
+    from mapqual.core.reference.mesh_voxels import tri_overlaps_unit_voxel
 
     delta, n_in, n_out = 1e-7, 0, 0
     for _ in range(400):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from mapqual.core.errors import SimulationError
-from mapqual.core import sim_assets as A
-from mapqual.core import sim_world as W
+from mapqual.core.base.errors import SimulationError
+from mapqual.core.sim import assets as A
+from mapqual.core.sim import world as W
 
 
 def _closed_oriented(mesh: A.TriMesh) -> bool:
@@ -42,7 +42,7 @@ def test_helicoid_occludes_in_xy_and_z():
     r = np.hypot(v[:, 0], v[:, 1])
     assert r[v[:, 2] > 2.0].max() < 0.5 < r[v[:, 2] < 0.3].max()
     # a vertical line at radius 0.6 crosses the ramp several times (vertical occlusion)
-    from mapqual.core.sim_lidar import RaycastScene
+    from mapqual.core.sim.lidar import RaycastScene
 
     scene = RaycastScene.from_mesh(h)
     t, _ = scene.cast(np.array([[0.6, 0.0, 5.0]]), np.array([[0.0, 0.0, -1.0]]))

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from mapqual.core.errors import SimulationError
-from mapqual.core.sim_experiments import Experiment, ExperimentConfig, plan_trajectory, pose_xyyaw
-from mapqual.core.sim_lidar import LidarSimulator, sensor_from_dict
-from mapqual.core.sim_world import generate_world
+from mapqual.core.base.errors import SimulationError
+from mapqual.core.sim.experiments import Experiment, ExperimentConfig, plan_trajectory, pose_xyyaw
+from mapqual.core.sim.lidar import LidarSimulator, sensor_from_dict
+from mapqual.core.sim.world import generate_world
 
 RATE = 10.0
 

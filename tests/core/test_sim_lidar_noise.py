@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mapqual.core.errors import SimulationError
-from mapqual.core.sim_assets import TriMesh, make_rect
-from mapqual.core.sim_lidar import PRESETS, LidarSimulator, load_sensor, sensor_from_dict
-from mapqual.core.sim_noise import POSE_NOISE_LEVELS, RangeNoise, apply_range_noise, perturb_pose
-from mapqual.core.transforms import euler_to_quat, make_pose, quat_to_euler, matrix_to_quat
+from mapqual.core.base.errors import SimulationError
+from mapqual.core.sim.assets import TriMesh, make_rect
+from mapqual.core.sim.lidar import PRESETS, LidarSimulator, load_sensor, sensor_from_dict
+from mapqual.core.sim.noise import POSE_NOISE_LEVELS, RangeNoise, apply_range_noise, perturb_pose
+from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler, matrix_to_quat
 
 
 def _plane(half=50.0):

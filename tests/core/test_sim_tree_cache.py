@@ -3,8 +3,8 @@ corrupt entries regrown, MAPQUAL_CACHE_DIR redirects and disables it."""
 import numpy as np
 import pytest
 
-from mapqual.core import sim_assets as A
-from mapqual.core import sim_cache as C
+from mapqual.core.sim import assets as A
+from mapqual.core.sim import cache as C
 
 SEED = 5  # a small library of 2 trees keeps the test fast
 

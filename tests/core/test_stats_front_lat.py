@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from mapqual.core.mapper import OccupancyMapper
-from mapqual.core.reference import voxelize_mesh
-from mapqual.core.scan import Scan
-from mapqual.core.sim_experiments import Experiment, ExperimentConfig
-from mapqual.core.sim_lidar import LidarSimulator
-from mapqual.core.sim_world import generate_world
-from mapqual.core.transforms import matrix_to_quat
-from mapqual.core.viewpoint_stats import ViewpointStats
+from mapqual.core.mapping.mapper import OccupancyMapper
+from mapqual.core.reference.reference_grid import voxelize_mesh
+from mapqual.core.base.scan import Scan
+from mapqual.core.sim.experiments import Experiment, ExperimentConfig
+from mapqual.core.sim.lidar import LidarSimulator
+from mapqual.core.sim.world import generate_world
+from mapqual.core.base.transforms import matrix_to_quat
+from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
 MAX_RANGE = 10.0
 
@@ -85,9 +85,9 @@ def test_lat_maps_the_asset_better(front_lat):
 
 def test_through_eval_metrics_and_the_join(front_lat):
     """The same conclusion through eval-metrics' cuboids and the stats/metrics join."""
-    from mapqual.core.cuboids import extract_cuboids
-    from mapqual.core.metrics import evaluate_cuboids
-    from mapqual.core.quality_dataset import join_experiment
+    from mapqual.core.quality.cuboids import extract_cuboids
+    from mapqual.core.quality.metrics import evaluate_cuboids
+    from mapqual.core.stats.dataset import join_experiment
 
     runs, gt, cells, ref = front_lat
     joined = {}

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapqual.core.errors import MapqualError, StudyError
-from mapqual.core.study_runner import (
+from mapqual.core.base.errors import MapqualError, StudyError
+from mapqual.core.runner import (
     TaskOutput,
     TaskSpec,
     concat_tables,

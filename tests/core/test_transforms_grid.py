@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from mapqual.core import transforms as tf
-from mapqual.core.errors import FormatError, GridError, TransformError
-from mapqual.core.grid import VoxelGrid, coord_to_key, key_to_coord
-from mapqual.formats.atomic import atomic_path, write_json
-from mapqual.formats.grid_npz import load_grid_npz, save_grid_npz
+from mapqual.core.base import transforms as tf
+from mapqual.core.base.errors import FormatError, GridError, TransformError
+from mapqual.core.base.grid import VoxelGrid, coord_to_key, key_to_coord
+from mapqual.formats.files.atomic import atomic_path, write_json
+from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
 
 
 def test_quaternion_matrix_round_trip_matches_scipy(rng):
@@ -118,7 +118,7 @@ def test_atomic_path_keeps_previous_file_on_failure(tmp_path):
 def test_atomic_outputs_get_ordinary_permissions(tmp_path):
     import os
 
-    from mapqual.formats.atomic import atomic_dir
+    from mapqual.formats.files.atomic import atomic_dir
 
     mask = os.umask(0o022)
     try:

@@ -5,10 +5,10 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from mapqual.core.errors import StatsError
-from mapqual.core.raytrace import traverse_cells_batch
-from mapqual.core.scan import Scan
-from mapqual.core.viewpoint_stats import (
+from mapqual.core.base.errors import StatsError
+from mapqual.core.base.raytrace import traverse_cells_batch
+from mapqual.core.base.scan import Scan
+from mapqual.core.stats.viewpoint_stats import (
     ViewpointStats,
     add_observation,
     predicted_statistics,

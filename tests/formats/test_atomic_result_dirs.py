@@ -3,8 +3,8 @@ import json
 
 import pytest
 
-from mapqual.core.errors import FormatError
-from mapqual.formats.atomic import RESULT_MANIFEST, atomic_dir, check_result_dir
+from mapqual.core.base.errors import FormatError
+from mapqual.formats.files.atomic import RESULT_MANIFEST, atomic_dir, check_result_dir
 
 
 def test_result_folders_carry_a_manifest_and_replace_only_themselves(tmp_path):
@@ -46,7 +46,7 @@ def test_a_folder_changed_while_the_command_ran_is_not_replaced(tmp_path):
 
 
 def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
-    from mapqual.formats import atomic
+    from mapqual.formats.files import atomic
 
     main, side, world, pic = tmp_path / "g.npz", tmp_path / "g.csv", tmp_path / "g_world", tmp_path / "pics" / "p.png"
     main.write_text("old main")
@@ -110,7 +110,7 @@ def test_a_result_of_another_command_or_holding_an_input_is_not_replaced(tmp_pat
 
 
 def test_an_unwritable_place_names_the_output_not_the_staging(tmp_path, monkeypatch):
-    from mapqual.formats import atomic
+    from mapqual.formats.files import atomic
 
     def refused(*a, **k):
         raise OSError(2, "No such file or directory")

@@ -5,13 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.errors import BagError, ConfigError, FormatError, MapqualError
-from mapqual.core.grid import VoxelGrid
-from mapqual.core.viewpoint_stats import ViewpointStats
-from mapqual.formats.grid_npz import load_grid_npz, save_grid_npz
-from mapqual.formats.stats_file import load_stats_npz, read_table, save_stats_npz
-from mapqual.formats.study_table import read_table_csv, write_table_csv
-from mapqual.formats.text_file import read_json_file, read_text_file
+from mapqual.core.base.errors import BagError, ConfigError, FormatError, MapqualError
+from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.stats.viewpoint_stats import ViewpointStats
+from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
+from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz
+from mapqual.formats.products.study_table import read_table_csv, write_table_csv
+from mapqual.formats.files.text_file import read_json_file, read_text_file
 
 PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x02\x00\x00\x00\x90wS\xde\xff\xfe"
 
@@ -200,7 +200,7 @@ def test_csv_binary_file_and_bad_metadata_line(tmp_path):
 def test_parquet_with_damaged_metadata(tmp_path):
     pa = pytest.importorskip("pyarrow")
     pq = pytest.importorskip("pyarrow.parquet")
-    from mapqual.formats.study_table import read_table_parquet
+    from mapqual.formats.products.study_table import read_table_parquet
 
     t = pa.table({"a": [1, 2]}).replace_schema_metadata({"mapqual": "{not json"})
     pq.write_table(t, tmp_path / "t.parquet")
@@ -217,8 +217,8 @@ def test_parquet_with_damaged_metadata(tmp_path):
     (PNG, r"not a UTF-8 text file"),
 ])
 def test_ros2_bag_folder_with_damaged_metadata(tmp_path, content, problem):
-    from mapqual.formats.bags import describe_bag, open_bag
-    from mapqual.formats.sources import IngestOptions, open_scan_source
+    from mapqual.formats.recordings.bags import describe_bag, open_bag
+    from mapqual.formats.sources.registry import IngestOptions, open_scan_source
 
     bag = tmp_path / "run"
     bag.mkdir()
@@ -260,7 +260,7 @@ def test_read_text_and_json_file_errors(tmp_path):
 
 
 def test_world_folder_with_a_json_list(tmp_path):
-    from mapqual.formats.folder_source import describe_folder
+    from mapqual.formats.sources.folder_source import describe_folder
 
     (tmp_path / "world.json").write_text("[1, 2]")
     with pytest.raises(FormatError, match=r"world\.json: expected a JSON object"):

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from mapqual.core.errors import ConfigError, IngestError
-from mapqual.formats import ros_types as rt
-from mapqual.formats.bag_writer import BagWriter
-from mapqual.formats.pointcloud2 import OUSTER_DTYPE, make_structured
-from mapqual.formats.scan_filters import ScanPipeline
-from mapqual.formats.sources import IngestOptions, IngestSummary, open_scan_source
+from mapqual.core.base.errors import ConfigError, IngestError
+from mapqual.formats.recordings import ros_types as rt
+from mapqual.formats.recordings.bag_writer import BagWriter
+from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
+from mapqual.formats.sources.scan_filters import ScanPipeline
+from mapqual.formats.sources.registry import IngestOptions, IngestSummary, open_scan_source
 
 S = 1_000_000_000
 Q_MAP_ODOM = Rotation.from_euler("z", 90, degrees=True).as_quat()
@@ -277,7 +277,7 @@ def test_transform_file_applied(tmp_path):
 
 def test_clouds_the_reader_never_returns_are_counted(tmp_path, monkeypatch):
     """A damaged chunk can hide a message from the reader: the file's own count says so."""
-    from mapqual.formats import bag_source
+    from mapqual.formats.sources import bag_source
 
     p = write_bag(tmp_path / "ok.mcap")
     real = bag_source.Bag.messages
@@ -300,7 +300,7 @@ def test_clouds_the_reader_never_returns_are_counted(tmp_path, monkeypatch):
 
 
 def test_info_describes_a_bag_with_a_bad_transform(tmp_path):
-    from mapqual.formats.bags import describe_bag
+    from mapqual.formats.recordings.bags import describe_bag
 
     def extra(w):
         w.write_tf(S + 3 * S // 10 + 5, [("odom", "base_link", np.array([np.nan, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))])

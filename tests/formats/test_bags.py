@@ -4,12 +4,12 @@ import hashlib
 import numpy as np
 import pytest
 
-from mapqual.core.errors import BagError
-from mapqual.formats import ros_types as rt
-from mapqual.formats.bag_writer import BagWriter, write_scan_bag
-from mapqual.formats.bags import describe_bag, load_tf, open_bag
-from mapqual.formats.pointcloud2 import decode_xyz_fast, encode_pointcloud2
-from mapqual.formats.sources import IngestOptions, open_scan_source
+from mapqual.core.base.errors import BagError
+from mapqual.formats.recordings import ros_types as rt
+from mapqual.formats.recordings.bag_writer import BagWriter, write_scan_bag
+from mapqual.formats.recordings.bags import describe_bag, load_tf, open_bag
+from mapqual.formats.recordings.pointcloud2 import decode_xyz_fast, encode_pointcloud2
+from mapqual.formats.sources.registry import IngestOptions, open_scan_source
 
 S = 1_000_000_000
 

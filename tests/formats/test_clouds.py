@@ -9,10 +9,10 @@ import struct
 import numpy as np
 import pytest
 
-from mapqual.core.errors import FormatError
-from mapqual.formats.cloud_ply import read_ply
-from mapqual.formats.clouds import Station, describe_cloud, read_cloud, read_points, write_cloud, write_stations
-from mapqual.formats.lzf import lzf_compress, lzf_decompress
+from mapqual.core.base.errors import FormatError
+from mapqual.formats.clouds.ply import read_ply
+from mapqual.formats.clouds.reader import Station, describe_cloud, read_cloud, read_points, write_cloud, write_stations
+from mapqual.formats.clouds.lzf import lzf_compress, lzf_decompress
 
 o3d = pytest.importorskip("open3d")
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.errors import FormatError
-from mapqual.formats.clouds import Station, read_cloud, write_cloud, write_stations
+from mapqual.core.base.errors import FormatError
+from mapqual.formats.clouds.reader import Station, read_cloud, write_cloud, write_stations
 
 laspy = pytest.importorskip("laspy")
 pye57 = pytest.importorskip("pye57")
@@ -112,7 +112,7 @@ def test_e57_written_by_mapqual_is_read_by_pye57(tmp_path, rng):
         # pye57 stores single precision local coordinates: float32 rounding of the local values
         np.testing.assert_allclose(np.stack([lib["cartesianX"], lib["cartesianY"], lib["cartesianZ"]], axis=1), st.points, atol=1e-5)
     ref.close()
-    from mapqual.formats.cloud_survey import e57_provenance
+    from mapqual.formats.clouds.survey import e57_provenance
 
     assert json.loads(e57_provenance(f))["producer"] == "mapqual"
 

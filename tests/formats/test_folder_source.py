@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.errors import ConfigError, FormatError
-from mapqual.formats.folder_source import FolderSource, natural_key
-from mapqual.formats.sources import IngestOptions, detect_kind, open_scan_source
+from mapqual.core.base.errors import ConfigError, FormatError
+from mapqual.formats.sources.folder_source import FolderSource, natural_key
+from mapqual.formats.sources.registry import IngestOptions, detect_kind, open_scan_source
 
 o3d = pytest.importorskip("open3d")
 
@@ -142,8 +142,8 @@ def test_empty_folder_and_nan_points(tmp_path, rng):
 
 
 def test_describe_folder_scan_and_world(tmp_path, rng):
-    from mapqual.formats.folder_source import describe_folder
-    from mapqual.formats.meshes import Mesh, write_mesh
+    from mapqual.formats.sources.folder_source import describe_folder
+    from mapqual.formats.clouds.meshes import Mesh, write_mesh
 
     _clouds(tmp_path, rng, 3, kind="bin")
     poses = _poses(rng, 3)

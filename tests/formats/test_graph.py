@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.errors import FormatError
-from mapqual.core.scan import Scan
-from mapqual.formats.graph import GraphSource, describe_graph, read_graph, write_graph
-from mapqual.formats.octomap_pose import Pose6D
-from mapqual.formats.sources import IngestOptions, detect_kind, open_scan_source
+from mapqual.core.base.errors import FormatError
+from mapqual.core.base.scan import Scan
+from mapqual.formats.octomap.graph import GraphSource, describe_graph, read_graph, write_graph
+from mapqual.formats.octomap.pose import Pose6D
+from mapqual.formats.sources.registry import IngestOptions, detect_kind, open_scan_source
 
 pyoctomap = pytest.importorskip("pyoctomap")
 

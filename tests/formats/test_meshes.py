@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.errors import FormatError
-from mapqual.formats.meshes import Mesh, describe_mesh, read_mesh, resolve_world_mesh, write_mesh
+from mapqual.core.base.errors import FormatError
+from mapqual.formats.clouds.meshes import Mesh, describe_mesh, read_mesh, resolve_world_mesh, write_mesh
 
 o3d = pytest.importorskip("open3d")
 

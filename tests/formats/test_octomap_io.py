@@ -4,9 +4,9 @@ import struct
 import numpy as np
 import pytest
 
-from mapqual.core.errors import FormatError
-from mapqual.core.grid import VoxelGrid, coord_to_key
-from mapqual.formats import octomap_io as io
+from mapqual.core.base.errors import FormatError
+from mapqual.core.base.grid import VoxelGrid, coord_to_key
+from mapqual.formats.octomap import tree_files as io
 
 pyoctomap = pytest.importorskip("pyoctomap")
 RES = 0.1

@@ -4,11 +4,11 @@ import json
 import numpy as np
 import pytest
 
-from mapqual.core.errors import ConfigError
-from mapqual.core.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.grid_npz import save_grid_npz
-from mapqual.formats.octomap_io import write_ot
-from mapqual.formats.ownership import check_replaceable, check_replaceable_map, file_kind
+from mapqual.core.base.errors import ConfigError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.formats.products.grid_npz import save_grid_npz
+from mapqual.formats.octomap.tree_files import write_ot
+from mapqual.formats.files.ownership import check_replaceable, check_replaceable_map, file_kind
 
 
 def test_kinds_of_files_and_what_may_replace_them(tmp_path):
@@ -40,7 +40,7 @@ def test_kinds_of_files_and_what_may_replace_them(tmp_path):
 
 def test_a_parquet_table_with_a_large_footer_is_recognised(tmp_path):
     pytest.importorskip("pyarrow")
-    from mapqual.formats.study_table import write_table_parquet
+    from mapqual.formats.products.study_table import write_table_parquet
 
     big = {"producer": "mapqual", "command": "mapqual stats", "notes": "x" * 400_000}  # a footer beyond 64 KiB
     p = write_table_parquet({"a": np.arange(3.0)}, tmp_path / "t.parquet", big)
@@ -50,7 +50,7 @@ def test_a_parquet_table_with_a_large_footer_is_recognised(tmp_path):
 
 
 def test_pools_grow_less_when_doubling_would_not_fit(monkeypatch):
-    from mapqual.core import block_store
+    from mapqual.core.mapping import block_store
 
     bb = block_store.BLOCK_BYTES
     monkeypatch.setattr(block_store, "_available_bytes", lambda: 1000 * bb)

@@ -7,8 +7,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from mapqual.core import provenance as prov_mod  # noqa: E402
-from mapqual.formats.pictures import save_figure  # noqa: E402
+from mapqual.core.base import provenance as prov_mod  # noqa: E402
+from mapqual.formats.files.pictures import save_figure  # noqa: E402
 
 
 def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
@@ -20,7 +20,7 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     assert text["Software"] == "mapqual eval-metrics"
     desc = json.loads(text["Description"])
     assert desc["command"] == "mapqual eval-metrics --cuboid 0.5" and "numpy" in desc["versions"]
-    from mapqual.core.report import file_record
+    from mapqual_cli.report.gather import file_record
 
     assert file_record(png).command == "mapqual eval-metrics --cuboid 0.5"  # the report lists the picture's command
     save_figure(fig, tmp_path / "b.png", description="given")
@@ -29,7 +29,7 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     assert "eval-metrics --cuboid 0.5" in svg
     pdf = save_figure(fig, tmp_path / "d.pdf").read_bytes()
     assert b"/Subject" in pdf and b"eval-metrics --cuboid 0.5" in pdf
-    from mapqual.formats.ownership import file_kind
+    from mapqual.formats.files.ownership import file_kind
 
     jpg = save_figure(fig, tmp_path / "e.jpg")  # no metadata fields: a comment segment
     assert b"eval-metrics --cuboid 0.5" in jpg.read_bytes()[:4096] and file_kind(jpg) == "mapqual-picture"

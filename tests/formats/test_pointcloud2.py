@@ -5,15 +5,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mapqual.core.errors import PointCloudError
-from mapqual.formats.pointcloud2 import (
+from mapqual.core.base.errors import PointCloudError
+from mapqual.formats.recordings.pointcloud2 import (
     OUSTER_DTYPE,
     decode_pointcloud2,
     decode_xyz_fast,
     encode_pointcloud2,
     make_structured,
 )
-from mapqual.formats.ros_types import POINTCLOUD2, ros2_typestore
+from mapqual.formats.recordings.ros_types import POINTCLOUD2, ros2_typestore
 
 
 def field(name, offset, datatype, count=1):

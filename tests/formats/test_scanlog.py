@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.errors import FormatError
-from mapqual.core.scan import Scan
-from mapqual.formats.bag_writer import BagWriter
-from mapqual.formats.scanlog import CLOUD_TOPIC, POSE_TOPIC, ScanLog, ScanLogWriter, is_scanlog, read_scanlog_meta, write_scanlog
-from mapqual.formats.sources import IngestOptions, IngestSummary, detect_kind, open_scan_source
+from mapqual.core.base.errors import FormatError
+from mapqual.core.base.scan import Scan
+from mapqual.formats.recordings.bag_writer import BagWriter
+from mapqual.formats.recordings.scanlog import CLOUD_TOPIC, POSE_TOPIC, ScanLog, ScanLogWriter, is_scanlog, read_scanlog_meta, write_scanlog
+from mapqual.formats.sources.registry import IngestOptions, IngestSummary, detect_kind, open_scan_source
 
 S = 1_000_000_000
 
@@ -133,8 +133,8 @@ def test_scanlog_source_filters_and_transform(tmp_path):
 @pytest.mark.parametrize("frame", ["map", "world_x", "ab"])
 @pytest.mark.parametrize("n", [0, 1, 5])
 def test_hand_written_cdr_equals_rosbags_serializer(frame, n):
-    from mapqual.formats import ros_types as rt
-    from mapqual.formats.scanlog import _cdr_string, pose_stamped_cdr, xyz_cloud_cdr_parts
+    from mapqual.formats.recordings import ros_types as rt
+    from mapqual.formats.recordings.scanlog import _cdr_string, pose_stamped_cdr, xyz_cloud_cdr_parts
 
     st = rt.ros2_typestore()
     pts = np.arange(3 * n, dtype=np.float32).reshape(n, 3)

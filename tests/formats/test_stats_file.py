@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from mapqual.core.errors import FormatError
-from mapqual.core.viewpoint_stats import ViewpointStats
-from mapqual.formats.stats_file import load_stats_npz, read_table, save_stats_npz, write_stats_table
+from mapqual.core.base.errors import FormatError
+from mapqual.core.stats.viewpoint_stats import ViewpointStats
+from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz, write_stats_table
 
 
 def _scans(rng, n=6):
@@ -80,7 +80,7 @@ def test_corrupt_files(tmp_path, rng):
 
 
 def test_cells_share_the_cuboid_index_convention(rng):
-    from mapqual.core.cuboids import cuboid_cell_index, cuboid_flat_id
+    from mapqual.core.quality.cuboids import cuboid_cell_index, cuboid_flat_id
 
     for cuboid, z_off in ((1.0, 0.0), (0.5, 0.2), (2.0, -1.0)):
         vs = ViewpointStats(cuboid=cuboid, z_offset=z_off)

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from mapqual.core.errors import TransformError
-from mapqual.formats.ros_types import make_tf_message, make_transform_stamped
-from mapqual.formats.tf_buffer import TfBuffer
+from mapqual.core.base.errors import TransformError
+from mapqual.formats.recordings.ros_types import make_tf_message, make_transform_stamped
+from mapqual.formats.recordings.tf_buffer import TfBuffer
 
 S = 1_000_000_000
 

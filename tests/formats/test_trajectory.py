@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from mapqual.core.errors import FormatError, TransformError
-from mapqual.formats.trajectory import (
+from mapqual.core.base.errors import FormatError, TransformError
+from mapqual.formats.products.trajectory import (
     Trajectory,
     parse_seconds_ns,
     read_kitti,
@@ -15,7 +15,7 @@ from mapqual.formats.trajectory import (
     write_kitti,
     write_tum,
 )
-from mapqual.formats.transform_file import parse_rigid_transform, read_transform, read_transform_file, write_transform
+from mapqual.formats.products.transform_file import parse_rigid_transform, read_transform, read_transform_file, write_transform
 
 
 def test_seconds_parse_exactly():

@@ -1,0 +1,286 @@
+"""The closed exploration loop of the thesis' NBV experiments (TELEPORT, §6.3.1, SPEC §10).
+
+`run_exploration(world, config)`: from a start pose (given, or a seeded random free pose),
+repeat — ``scans_per_stop`` sweeps of the in-process simulator at the current pose
+(`mapqual.core.sim.lidar`, range noise of Table 3.1 and localisation noise of Table 3.2 on
+the mapping pose), insert them in the occupancy map (`OccupancyMapper`) and the
+viewpoint statistics (`ViewpointStats`), measure the discovered ratio of the ground plane
+and Q against the world's reference grid (`mapqual.core.nbv.map_quality`), choose the
+next goal (`NBVPlanner`) and teleport there — until the discovered ratio reaches
+``discovered`` (0.7) or ``max_goals`` (100) goals were reached, or no goal is left.
+
+Seeds follow the simulator: the range noise and the localisation noise come from the same
+streams as `mapqual simulate` (``SeedSequence([seed, 31337, 1|2])``, one draw per sweep
+in order), so replaying the visited poses with ``mapqual simulate --experiment stops
+goals.txt --seed S`` reproduces the same scans; the start pose and the planner's random
+choices use streams 10 and 11 of the same seed.
+
+One row per stop (the table of `ExplorationResult.table`): the stop and the pose scanned,
+the discovered ratio and Q after its scans, then the decision taken there — goal, gain,
+cost, utility, path length (BFS path, m), number of candidates, whether it was a random
+choice and why, decision time — and the travelled distance so far.
+
+The map is read through a fixed dense view of the exploration box that is refilled from
+the mapper's blocks (known voxels never become unknown, so no clearing is needed), and Q
+can be evaluated every ``q_stride`` stops (always at the last one).
+
+``skip_missed`` (beyond the thesis, off by default): after the scans at a goal, the
+cuboids the planner predicted visible from it but that received no observation — sky
+above the crowns returns no echo, so no ray ever crosses it — are left out of later
+visible sets; without it the statistics policies keep chasing such unobservable cuboids
+(a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapqual.core.base.errors import ConfigError, PlanningError
+from mapqual.core.nbv.map_quality import MapQuality
+from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.mapping.mapper import OccupancyMapper
+from mapqual.core.nbv.grids import DEFAULT_HEIGHT_BAND, discovered_ratio, ground_grid
+from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
+from mapqual.core.nbv.visibility import SensorGeometry
+from mapqual.core.stats.viewpoint_stats import ViewpointStats
+
+GROUND_PAD_VOXELS = 2  # map voxel layers kept below the first cuboid layer (ground returns)
+
+
+def sim_stream(seed: int, stream: int) -> np.random.Generator:
+    """The simulator's random streams (`mapqual.core.sim.experiments`): 1 range noise, 2 pose noise."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), 31337, int(stream)]))
+
+
+@dataclass
+class ExploreConfig:
+    policy: str = "nobs"
+    start: tuple[float, float, float] | None = None
+    scans_per_stop: int = 1
+    discovered: float = 0.7
+    max_goals: int = 100
+    pose_noise_level: int = 0
+    noise_all_axes: bool = False
+    range_noise: bool = True
+    seed: int = 0
+    sensor: str = "os1-16"
+    mount_height: float = 0.6
+    res: float = 0.1
+    cuboid: float = 1.0
+    max_range: float = 20.0
+    sectors: int = 32
+    bbox: tuple[float, ...] | None = None  # xmin ymin zmin xmax ymax zmax; default: the world square, z 0..wall height
+    q_stride: int = 1
+    q_metric: str = "cov"
+    p_hat: float = 0.8
+    d_r: float = 0.05
+    alpha: float | None = None
+    search_range: float = 10.0
+    sensor_range: float = 10.0
+    vfov: tuple[float, float] | None = None  # default: the sensor's beams
+    step_cost: float = 1.0
+    robot_radius: float = 0.5
+    height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
+    threads: int | None = 1
+    keep_frames: bool = False  # keep every sweep (to write the run as a bag)
+    skip_missed: bool = False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
+
+    def check(self) -> None:
+        if not 0.0 < self.discovered <= 1.0:
+            raise ConfigError(f"--discovered must be a ratio in (0, 1]; got {self.discovered!r}")
+        if int(self.max_goals) != self.max_goals or self.max_goals < 0:
+            raise ConfigError(f"--max-goals must be a non-negative integer; got {self.max_goals!r}")
+        if int(self.scans_per_stop) != self.scans_per_stop or self.scans_per_stop < 1:
+            raise ConfigError(f"--scans-per-stop must be a positive integer; got {self.scans_per_stop!r}")
+        if int(self.q_stride) != self.q_stride or self.q_stride < 1:
+            raise ConfigError(f"--q-stride must be a positive integer; got {self.q_stride!r}")
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class ExplorationResult:
+    table: dict  # one row per stop (module docstring)
+    stop_reason: str
+    mapper: OccupancyMapper
+    stats: ViewpointStats
+    map_grid: VoxelGrid  # the final map over the exploration box (log-odds)
+    true_poses: list  # 4x4 per sweep
+    mapping_poses: list
+    stamps_ns: list
+    frames: list = field(default_factory=list)  # SimFrame per sweep when keep_frames
+    last_plan: object = None
+    quality: object = None
+    parameters: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+class MapView:
+    """A dense log-odds view of the mapper over a fixed key box, refilled in place."""
+
+    def __init__(self, mapper: OccupancyMapper, key_lo, shape) -> None:
+        self.mapper = mapper
+        self.key_lo = np.asarray(key_lo, np.int64)
+        self.values = np.full(tuple(int(s) for s in shape), np.nan, np.float32)
+
+    def refresh(self) -> VoxelGrid:
+        self.mapper.flush()  # queued scans first
+        self.mapper.store.fill_dense(self.key_lo, self.values)
+        return VoxelGrid(self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id)
+
+
+def exploration_box(world, bbox=None) -> np.ndarray:
+    if bbox is None:
+        h = world.half
+        return np.array([-h, -h, 0.0, h, h, float(world.wall_height)])
+    b = np.asarray(bbox, dtype=np.float64).reshape(-1)
+    if b.size == 4:
+        b = np.r_[b[:2], 0.0, b[2:], float(world.wall_height)]
+    if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
+        raise ConfigError(f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}")
+    h = float(world.half)
+    if b[3] <= -h or b[0] >= h or b[4] <= -h or b[1] >= h:
+        raise ConfigError(f"--bbox {b.tolist()} does not overlap the world (x and y from {-h:g} to {h:g} m)")
+    return b
+
+
+def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
+    """The planner's configuration of an exploration run (sensor: the lidar's vertical
+    field of view unless ``cfg.vfov``)."""
+    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
+    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
+                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
+                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
+    if cfg.alpha is not None:
+        pconf.alpha = float(cfg.alpha)
+    return pconf
+
+
+def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = None, model=None, progress=None) -> ExplorationResult:
+    """Explore ``world`` (a `sim_world.World`) with ``config``; ``progress(stop, discovered)`` per stop."""
+    from mapqual.core.reference.reference_grid import voxelize_mesh
+    from mapqual.core.sim.experiments import SimFrame
+    from mapqual.core.sim.lidar import LidarSimulator, load_sensor
+    from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
+
+    t_start = time.perf_counter()
+    cfg = config
+    cfg.check()
+    pose_noise_sigmas(cfg.pose_noise_level)
+    model_l = load_sensor(cfg.sensor)
+    sim = LidarSimulator(world.mesh, model_l, cfg.mount_height)
+    box = exploration_box(world, cfg.bbox)
+    C = float(cfg.cuboid)
+    cells = np.r_[np.floor(box[:3] / C + 1e-9), np.ceil(box[3:] / C - 1e-9)].astype(np.int64)
+    if reference is None:
+        reference = voxelize_mesh(world.mesh.vertices, world.mesh.triangles, cfg.res,
+                                  bbox=tuple(np.r_[cells[:3] * C, cells[3:] * C]), source=world.name)
+    quality = MapQuality(reference, cells, C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
+    mapper = OccupancyMapper(res=cfg.res, max_range=cfg.max_range, threads=cfg.threads)
+    stats = ViewpointStats(cuboid=C, sectors=cfg.sectors, max_range=cfg.max_range,
+                           extent=tuple(np.r_[cells[:3] * C, cells[3:] * C]))
+    key_lo = quality.voxel_lo - np.array([0, 0, GROUND_PAD_VOXELS])
+    view = MapView(mapper, key_lo, np.array(quality.voxel_shape) + np.array([0, 0, GROUND_PAD_VOXELS]))
+    pconf = planner_config(cfg, model_l, box)
+    planner = NBVPlanner(pconf, model)
+    range_rng, pose_rng = sim_stream(cfg.seed, 1), sim_stream(cfg.seed, 2)
+    start_rng, plan_rng = sim_stream(cfg.seed, 10), sim_stream(cfg.seed, 11)
+    noise = RangeNoise() if cfg.range_noise else None
+    if cfg.start is None:
+        xy = world.random_free_positions(1, start_rng, cfg.robot_radius, wall_margin=pconf.margin + 0.5)[0]
+        pose = (float(xy[0]), float(xy[1]), float(start_rng.uniform(-math.pi, math.pi)))
+    else:
+        pose = tuple(float(v) for v in cfg.start)
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise ConfigError(f"--start must be three finite numbers x y yaw; got {cfg.start!r}")
+        if not world.is_free(np.array(pose[:2]), cfg.robot_radius)[0]:
+            raise ConfigError(f"--start ({pose[0]:g}, {pose[1]:g}) is not free for a {cfg.robot_radius} m robot in {world.name}")
+    period = model_l.period_ns
+    start_ns = 1_000_000_000
+    rows: list[dict] = []
+    true_poses, mapping_poses, stamps, frames = [], [], [], []
+    travelled, sweep, goals = 0.0, 0, 0
+    stop_reason, last_plan, q = "", None, None
+    stop = 0
+    missed = np.zeros(int(np.prod(stats.grid.shape)), bool)  # over the fixed statistics block
+    predicted, n_before = None, None
+    while True:
+        ts = time.perf_counter()
+        if predicted is not None:
+            p_flat, p_in = stats.grid.local(predicted)
+            n_before = stats.grid.acc.reshape(-1, 8)[p_flat, 0].copy()
+        T = make_pose([pose[0], pose[1], 0.0], euler_to_quat(0.0, 0.0, pose[2]))
+        for _ in range(cfg.scans_per_stop):
+            sw = sim.scan(T, noise, range_rng)
+            Tm = perturb_pose(T, cfg.pose_noise_level, pose_rng, cfg.noise_all_axes)
+            L = sim.lidar_pose(Tm)
+            pts = (sw.valid_points().astype(np.float64) @ L[:3, :3].T + L[:3, 3]).astype(np.float32)
+            stamp = start_ns + sweep * period
+            mapper.insert_points(pts, L[:3, 3])
+            stats.update_points(L[:3, 3], pts)
+            true_poses.append(T)
+            mapping_poses.append(Tm)
+            stamps.append(stamp)
+            if cfg.keep_frames:
+                frames.append(SimFrame(sweep, stamp, stop, T, Tm, sw))
+            sweep += 1
+        scan_s = time.perf_counter() - ts
+        if predicted is not None and cfg.skip_missed:
+            seen = stats.grid.acc.reshape(-1, 8)[p_flat, 0] > n_before
+            missed[p_flat[p_in & ~seen]] = True
+        grid = view.refresh()
+        ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, pconf.height_band, 0.0)
+        disc = discovered_ratio(ground.masks, box[[0, 1, 3, 4]])
+        done = disc >= cfg.discovered or goals >= cfg.max_goals
+        row = {"stop": stop, "x": pose[0], "y": pose[1], "yaw": pose[2], "sweeps": sweep, "discovered": disc,
+               "Q": math.nan, "Q_occ": math.nan, "Q_empty": math.nan, "observed_cuboids": -1, "travelled": travelled,
+               "missed_cuboids": int(missed.sum()), "scan_seconds": scan_s}
+        if stop % cfg.q_stride == 0 or done:
+            q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
+            row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
+        decision = {"goal_x": math.nan, "goal_y": math.nan, "goal_yaw": math.nan, "gain": math.nan, "cost": math.nan,
+                    "utility": math.nan, "path_length": math.nan, "n_candidates": 0, "n_visible": 0,
+                    "random_choice": False, "reason": "", "decision_seconds": math.nan}
+        if disc >= cfg.discovered:
+            stop_reason = f"discovered {disc:.3f} >= {cfg.discovered:g}"
+        elif goals >= cfg.max_goals:
+            stop_reason = f"max goals {cfg.max_goals} reached"
+        else:
+            try:
+                exclude = None
+                if cfg.skip_missed and missed.any():
+                    exclude = np.argwhere(missed.reshape(stats.grid.shape)) + stats.grid.origin_cell
+                last_plan = planner.plan(grid, stats.grid, pose, rng=plan_rng, ground=ground, exclude=exclude)
+            except PlanningError as err:
+                stop_reason = f"no goal: {err}"
+                q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
+                row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
+            else:
+                st = last_plan.steps[0]
+                predicted = st.visible_cells
+                decision.update(goal_x=st.goal[0], goal_y=st.goal[1], goal_yaw=st.goal[2], gain=st.gain, cost=st.cost,
+                                utility=st.utility, path_length=st.path_length, n_candidates=len(st.candidates["x"]),
+                                n_visible=st.n_visible, random_choice=st.random_choice, reason=st.reason,
+                                decision_seconds=last_plan.seconds)
+        row.update(decision)
+        rows.append(row)
+        if progress:
+            progress(stop, disc)
+        if stop_reason:
+            break
+        travelled += decision["path_length"]
+        pose = (decision["goal_x"], decision["goal_y"], decision["goal_yaw"])
+        goals += 1
+        stop += 1
+    table = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    params = {"explore": cfg.as_dict(), "planner": pconf.as_dict(), "box": box.tolist(), "world": world.name,
+              "world_parameters": world.parameters, "sensor": model_l.as_dict()}
+    final = VoxelGrid(view.values.copy(), cfg.res, key_lo, kind="logodds", frame_id=mapper.frame_id,
+                      metadata={"engine": "native", "parameters": mapper.parameters, "stats": mapper.stats.as_dict()})
+    return ExplorationResult(table, stop_reason, mapper, stats, final, true_poses, mapping_poses, stamps, frames, last_plan,
+                             q, params, time.perf_counter() - t_start)

@@ -1,0 +1,378 @@
+"""Next-best-view selection from viewpoint statistics (thesis §6.2, SPEC §10).
+
+`NBVPlanner.plan(grid, stats, pose)` makes one decision — or ``steps`` greedy decisions,
+each assuming the expected observations of the previous goals:
+
+1. ground grid and BFS costmap from the robot's cell (`mapqual.core.nbv.grids`);
+2. candidates ``T``: reachable free cells within ``search_range`` of the robot (cell
+   centre distance), not the robot's cell, all 8 neighbours free, centre at least
+   ``margin`` (1 m) inside the exploration box; ``cost = path cost / (step_cost ·
+   search_range / RES)`` — the path cost in units of "one search range", so α means the
+   same at every step and in every world;
+3. visible cuboids per candidate (`mapqual.core.nbv.visibility`);
+4. predicted statistics Ĝ: one more observation of every visible cuboid from T
+   (`mapqual.core.stats.grid.predicted_statistics`), for ``n_Ω`` also every sector swept
+   by the move R → T as seen from the cuboid (shorter arc, `swept_sector_mask`);
+5. gain per cuboid, the surprisal of eq. 6.1 (`surprisal_gain`), ``E[I]`` = MEAN over the
+   visible cuboids (eq. 6.2; 0 when none is visible);
+6. utility ``E[I] − α·cost`` and NBV = argmax (eq. 6.3–6.4); when all gains lie within
+   5 % of each other (``max − min ≤ 0.05·max``, all-zero included) a random candidate
+   is chosen instead (seeded), as the reference code does.
+
+Policies: ``nobs``, ``rmin``, ``nomega``, ``sigma`` (one statistic each), ``quality``
+(gain = predicted improvement of normalised quality from a trained `QualityPredictor`
+bundle using its features; unobserved cuboids count as the worst quality 1; a cuboid
+uses the ``occ`` model when the current map holds an occupied voxel in it, else
+``empty``), and the baselines ``random-frontier`` (uniform over reachable frontier
+cells), ``closest-frontier`` (smallest PATH cost; ties by Euclidean distance, then cell
+order) — frontiers of unknown regions smaller than ``min_unknown_area`` (6 m²) are ignored,
+they are the inside of solid assets that no view reveals — and ``random-free`` (uniform over the candidates of step 2). Frontier goals obey
+the margin but not the search range. When a policy has no goal of its own kind, the
+decision falls back to a random candidate (``reason`` says so); no candidate at all is a
+`PlanningError`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapqual.core.base.errors import ConfigError, PlanningError
+from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.nbv.grids import (
+    DEFAULT_HEIGHT_BAND, GroundGrid, all_neighbours_free, costmap_bfs, frontier_cells, ground_grid,
+    inside_margin,
+)
+from mapqual.core.nbv.visibility import VISIBILITY_THRESHOLD, SensorGeometry, blocking_mask, offset_stencil, visible_cuboids
+from mapqual.core.stats.grid import RECORD, StatsGrid, add_observation, predicted_statistics, swept_sector_mask
+
+STAT_POLICIES = {"nobs": "n_obs", "rmin": "r_min", "nomega": "n_omega", "sigma": "sigma_theta"}
+BASELINES = ("random-frontier", "closest-frontier", "random-free")
+POLICIES = tuple(STAT_POLICIES) + ("quality",) + BASELINES
+S0_FLOOR = 1e-3  # s0 of unobserved (and zero-valued) n_obs, n_Omega, sigma_theta (reference code's clamp)
+UNIFORM_TOLERANCE = 0.05
+# From `mapqual compare-policies --alpha-sweep 0,0.1,0.5,1` (two 60 m worlds, trees and rect, 50
+# assets): the mean AUC of the four statistics policies was highest at alpha = 0 both with and
+# without --skip-missed (0.353 / 0.331 / 0.319 / 0.290; with it 0.3813 / 0.3811 / 0.3785 /
+# 0.3685); alpha >= 0.5 keeps the robot next to its position. The reference code's sum over
+# cuboids made the cost term irrelevant too.
+DEFAULT_ALPHA = 0.0
+
+
+@dataclass
+class PlannerConfig:
+    policy: str = "nobs"
+    alpha: float = DEFAULT_ALPHA
+    search_range: float = 10.0
+    step_cost: float = 1.0
+    margin: float = 1.0
+    robot_radius: float = 0.5
+    height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
+    sensor: SensorGeometry = field(default_factory=SensorGeometry)
+    bbox: tuple[float, ...] | None = None  # xmin ymin zmin xmax ymax zmax (None: the map's box)
+    visibility_threshold: float = VISIBILITY_THRESHOLD
+    model_group: str | None = None
+    min_unknown_area: float = 6.0  # m²: smaller unknown pockets make no frontier (inside solid assets)
+
+    def check(self) -> None:
+        if self.policy not in POLICIES:
+            raise ConfigError(f"--policy {self.policy!r}; expected one of {', '.join(POLICIES)}")
+        if not (math.isfinite(self.alpha) and self.alpha >= 0):
+            raise ConfigError(f"--alpha must be a finite number >= 0; got {self.alpha!r}")
+        if not (math.isfinite(self.search_range) and self.search_range > 0):
+            raise ConfigError(f"--search-range must be a positive distance in metres; got {self.search_range!r}")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ConfigError(f"bbox margin must be >= 0 m; got {self.margin!r}")
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "sensor"}
+        d["sensor"] = dict(self.sensor.__dict__)
+        return d
+
+
+def surprisal_gain(stat: str, s0: np.ndarray, s_hat: np.ndarray, observed: np.ndarray, sensor_range: float) -> np.ndarray:
+    """Eq. 6.1 per cuboid: ``log ŝ − log s₀`` where ŝ > s₀ (``|log ŝ − log s₀|`` where ŝ < s₀ for r_min).
+
+    Unobserved cuboids use ``s₀ = 1e−3`` (``n_obs, n_omega, sigma_theta``, also the floor of
+    any zero value) or ``s₀ = sensor_range`` (``r_min``).
+    """
+    s0 = np.asarray(s0, dtype=np.float64)
+    s_hat = np.asarray(s_hat, dtype=np.float64)
+    observed = np.asarray(observed, dtype=bool)
+    if stat == "r_min":
+        base = np.where(observed, s0, float(sensor_range))
+        sh = np.maximum(s_hat, S0_FLOOR)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.abs(np.log(sh) - np.log(base))
+        return np.where(sh < base, g, 0.0)
+    if stat not in ("n_obs", "n_omega", "sigma_theta"):
+        raise ConfigError(f"no surprisal gain for statistic {stat!r}")
+    base = np.maximum(np.where(observed, s0, S0_FLOOR), S0_FLOOR)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.log(np.maximum(s_hat, S0_FLOOR)) - np.log(base)
+    return np.where(s_hat > base, g, 0.0)
+
+
+@dataclass
+class PlanStep:
+    """One decision: the goal, its scores, and the table of every candidate considered."""
+
+    step: int
+    start: tuple[float, float, float]  # x, y, yaw of the robot
+    goal: tuple[float, float, float]  # x, y, yaw (heading of the move)
+    goal_cell: tuple[int, int]  # global ground cell
+    gain: float
+    cost: float
+    utility: float
+    path_cost: float
+    path_length: float
+    n_visible: int
+    random_choice: bool
+    reason: str
+    candidates: dict  # columns x, y, ix, iy, path_cost, cost, gain, utility, n_visible, chosen
+    costmap: object
+    seconds: float = 0.0
+    visible_cells: np.ndarray | None = None  # (M, 3) global cuboids the goal is predicted to see
+
+    def row(self) -> dict:
+        return {"step": self.step, "x": self.goal[0], "y": self.goal[1], "yaw": self.goal[2], "gain": self.gain, "cost": self.cost,
+                "utility": self.utility, "path_cost": self.path_cost, "path_length": self.path_length,
+                "n_candidates": int(len(self.candidates["x"])), "n_visible": self.n_visible,
+                "random_choice": self.random_choice, "reason": self.reason, "decision_seconds": self.seconds}
+
+
+@dataclass
+class Plan:
+    steps: list[PlanStep]
+    ground: GroundGrid
+    parameters: dict
+    seconds: float
+
+
+class NBVPlanner:
+    """Greedy next-best-view planner (see the module docstring)."""
+
+    def __init__(self, config: PlannerConfig | None = None, model=None) -> None:
+        self.config = config or PlannerConfig()
+        self.config.check()
+        self.model = model
+        if self.config.policy == "quality" and model is None:
+            raise ConfigError("--policy quality needs --model (a model file from train-predictor)")
+
+    # ------------------------------------------------------------------ geometry
+    def _box(self, grid: VoxelGrid, stats: StatsGrid) -> np.ndarray:
+        if self.config.bbox is not None:
+            b = np.asarray(self.config.bbox, dtype=np.float64).reshape(-1)
+            if b.size == 4:
+                b = np.r_[b[:2], stats.z_offset, b[2:], grid.bbox_max[2]]
+            if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
+                raise ConfigError(f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {b.tolist()!r}")
+            return b
+        return np.r_[grid.bbox_min[:2], max(stats.z_offset, grid.bbox_min[2]), grid.bbox_max]
+
+    def plan(self, grid: VoxelGrid, stats: StatsGrid, pose, steps: int = 1, rng: np.random.Generator | None = None,
+             ground: GroundGrid | None = None, exclude: np.ndarray | None = None) -> Plan:
+        """``steps`` greedy decisions from ``pose`` = (x, y, yaw); ``stats`` is not modified.
+
+        ``exclude`` (optional, (K, 3) global cuboid cells) are left out of every visible set —
+        the exploration loop passes the cuboids that a scan from a viewpoint predicted to
+        see them did not observe (``--skip-missed``).
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        if int(steps) != steps or steps < 1:
+            raise ConfigError(f"--steps must be a positive integer; got {steps!r}")
+        pose = tuple(float(v) for v in pose)
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise ConfigError(f"--pose must be three finite numbers x y yaw; got {pose!r}")
+        rng = rng if rng is not None else np.random.default_rng(0)
+        box = self._box(grid, stats)
+        C = stats.cuboid
+        if ground is None:
+            ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, cfg.height_band, cfg.sensor.ground_z)
+        geom = cfg.sensor
+        iz_lo = int(math.floor((box[2] - stats.z_offset) / C + 1e-9))
+        iz_hi = int(math.ceil((box[5] - stats.z_offset) / C - 1e-9)) - 1
+        cell_box = np.r_[ground.origin[0], ground.origin[0] + ground.shape[0] - 1,
+                         ground.origin[1], ground.origin[1] + ground.shape[1] - 1, iz_lo, iz_hi]
+        needs_gain = cfg.policy in STAT_POLICIES or cfg.policy == "quality"
+        G = None
+        blocking = stencil = occ_cuboids = None
+        if needs_gain:
+            G = stats.reframe(np.array([cell_box[0], cell_box[2], iz_lo]), (ground.shape[0], ground.shape[1], iz_hi - iz_lo + 1))
+            self._excluded = np.zeros(int(np.prod(G.shape)), bool)
+            if exclude is not None and len(exclude):
+                flat, inside = G.local(np.asarray(exclude, dtype=np.int64).reshape(-1, 3))
+                self._excluded[flat[inside]] = True
+            blocking = blocking_mask(grid, cfg.visibility_threshold)
+            stencil = offset_stencil(geom, C, stats.z_offset, (iz_lo, iz_hi))
+            if cfg.policy == "quality":
+                occ_cuboids = _occupied_cuboids(grid, G)
+        margin_ok = inside_margin(ground, box[[0, 1, 3, 4]], cfg.margin)
+        base_cand = all_neighbours_free(ground.state) & margin_ok
+        frontier = frontier_cells(ground.state, int(math.ceil(cfg.min_unknown_area / (C * C) - 1e-9))) & margin_ok
+        out: list[PlanStep] = []
+        centres = ground.centre(np.argwhere(np.ones(ground.shape, bool))).reshape(ground.shape + (2,))
+        x, y, yaw = pose
+        for k in range(int(steps)):
+            ts = time.perf_counter()
+            start = ground.cell_of((x, y))
+            cm = costmap_bfs(ground, start, cfg.step_cost)
+            reach = cm.reachable
+            dist = np.hypot(centres[..., 0] - x, centres[..., 1] - y)
+            not_robot = np.ones(ground.shape, bool)
+            not_robot[start[0], start[1]] = False
+            cand_mask = base_cand & reach & (dist <= cfg.search_range) & not_robot
+            if cfg.policy in ("random-frontier", "closest-frontier"):
+                pool = frontier & reach & not_robot
+            else:
+                pool = cand_mask
+            reason = None
+            if not pool.any():
+                reason = f"no {'frontier' if cfg.policy.endswith('frontier') else 'candidate'}: random candidate"
+                pool = cand_mask
+                if not pool.any():
+                    raise PlanningError(
+                        f"no NBV candidate around ({x:.2f}, {y:.2f}): no reachable free cell within --search-range "
+                        f"{cfg.search_range:g} m with all 8 neighbours free, {cfg.margin:g} m inside the box")
+            ij = np.argwhere(pool)
+            pc = cm.cost[ij[:, 0], ij[:, 1]]
+            cost = pc / (cfg.step_cost * cfg.search_range / C)
+            cells = ij + ground.origin
+            gain = np.full(len(ij), np.nan)
+            nvis = np.zeros(len(ij), np.int64)
+            vis_sets = None
+            if needs_gain and reason is None:
+                _, vis = visible_cuboids(blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil)
+                gain, nvis, vis_sets = self._gains(G, cells, vis, stencil, (x, y), occ_cuboids)
+            util = gain - cfg.alpha * cost
+            random_choice = False
+            if reason is not None or cfg.policy in ("random-free", "random-frontier"):
+                pick = int(rng.integers(len(ij)))
+                random_choice = True
+                reason = reason or "random"
+            elif cfg.policy == "closest-frontier":
+                order = np.lexsort((np.arange(len(ij)), dist[ij[:, 0], ij[:, 1]], pc))
+                pick, reason = int(order[0]), "closest by path cost"
+            else:
+                gmax, gmin = float(np.max(gain)), float(np.min(gain))
+                if gmax - gmin <= UNIFORM_TOLERANCE * abs(gmax):
+                    pick, random_choice, reason = int(rng.integers(len(ij))), True, "gains within 5 %: random"
+                else:
+                    pick, reason = int(np.argmax(util)), "argmax utility"
+            gx, gy = ground.centre(ij[pick])
+            heading = math.atan2(gy - y, gx - x) if (gx, gy) != (x, y) else yaw
+            chosen = np.zeros(len(ij), bool)
+            chosen[pick] = True
+            table = {"x": ground.centre(ij)[:, 0], "y": ground.centre(ij)[:, 1], "ix": cells[:, 0], "iy": cells[:, 1],
+                     "path_cost": pc, "cost": cost, "gain": gain, "utility": util, "n_visible": nvis, "chosen": chosen}
+            step = PlanStep(k, (x, y, yaw), (float(gx), float(gy), float(heading)), (int(cells[pick, 0]), int(cells[pick, 1])),
+                            float(gain[pick]), float(cost[pick]), float(util[pick]), float(pc[pick]),
+                            cm.path_length(ij[pick], C), int(nvis[pick]), random_choice, reason, table, cm,
+                            visible_cells=None if vis_sets is None else vis_sets[pick])
+            if G is not None and k + 1 < steps and vis_sets is not None:
+                self._apply_expected(G, vis_sets[pick], (gx, gy), (x, y))
+            step.seconds = time.perf_counter() - ts
+            out.append(step)
+            x, y, yaw = float(gx), float(gy), float(heading)
+        return Plan(out, ground, {"planner": cfg.as_dict(), "bbox": box.tolist(), "steps": int(steps)}, time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ gains
+    def _gains(self, G: StatsGrid, cells, vis, stencil, robot_xy, occ_cuboids):
+        cfg = self.config
+        geom = cfg.sensor
+        rec = G.acc.reshape(-1, RECORD)
+        n_obs_all = rec[:, 0]
+        sig_all = G.sigma_theta.reshape(-1) if cfg.policy in ("sigma", "quality") else None
+        nom_all = G.n_omega.reshape(-1).astype(np.float64) if cfg.policy in ("nomega", "quality") else None
+        gains = np.zeros(len(cells))
+        nvis = np.zeros(len(cells), np.int64)
+        sets = []
+        batch = []  # quality: per-candidate pieces, predicted in one call per set
+        for k in range(len(cells)):
+            target = np.column_stack([cells[k] + stencil[vis[k], :2], stencil[vis[k], 2]])
+            if self._excluded.any():
+                fl, ins = G.local(target)
+                target = target[~(ins & self._excluded[fl])]
+            sets.append(target)
+            nvis[k] = len(target)
+            if not len(target):
+                continue
+            origin = np.array([(cells[k, 0] + 0.5) * G.cuboid, (cells[k, 1] + 0.5) * G.cuboid, geom.sensor_z])
+            extra = None
+            if cfg.policy in ("nomega", "quality"):
+                extra = swept_sector_mask(G.centre(target), robot_xy, origin[:2], G.sectors)
+            pred = predicted_statistics(G, target, origin, extra)
+            flat, inside = G.local(target)
+            observed = inside & (n_obs_all[flat] > 0)
+            if cfg.policy == "quality":
+                batch.append((k, target, flat, observed, pred))
+                continue
+            stat = STAT_POLICIES[cfg.policy]
+            if stat == "n_obs":
+                s0 = n_obs_all[flat]
+            elif stat == "r_min":
+                s0 = rec[flat, 1]
+            elif stat == "n_omega":
+                s0 = nom_all[flat]
+            else:
+                s0 = sig_all[flat]
+            gains[k] = float(np.mean(surprisal_gain(stat, s0, pred[stat], observed, geom.sensor_range)))
+        if batch:
+            self._quality_gains(G, batch, occ_cuboids, rec, sig_all, nom_all, gains)
+        return gains, nvis, sets
+
+    def _quality_gains(self, G, batch, occ_cuboids, rec, sig_all, nom_all, gains) -> None:
+        """gains[k] = mean over k's visible cuboids of (normalised quality now − predicted after the view)."""
+        owner = np.concatenate([np.full(len(b[2]), b[0]) for b in batch])
+        flat = np.concatenate([b[2] for b in batch])
+        observed = np.concatenate([b[3] for b in batch])
+        z = np.concatenate([G.min_corner(b[1])[:, 2] for b in batch])
+        feats_new = {f: np.concatenate([b[4][f] for b in batch]) for f in ("n_obs", "r_min", "n_omega", "sigma_theta")}
+        feats_new["z"] = z
+        feats_now = {"n_obs": rec[flat, 0], "r_min": rec[flat, 1], "n_omega": nom_all[flat], "sigma_theta": sig_all[flat], "z": z}
+        is_occ = occ_cuboids[flat] if occ_cuboids is not None else np.zeros(len(flat), bool)
+        delta = np.zeros(len(flat))
+        for set_name, sel in (("occ", is_occ), ("empty", ~is_occ)):
+            if not sel.any():
+                continue
+            model = self.model.predictor(self.config.model_group, set_name)
+            try:
+                X1 = np.column_stack([feats_new[f][sel] for f in model.features])
+                X0 = np.column_stack([feats_now[f][sel] for f in model.features])
+            except KeyError as err:
+                raise ConfigError(f"the quality model uses feature {err.args[0]!r}; the planner knows {sorted(feats_new)}") from None
+            q0 = np.ones(int(sel.sum()))  # unobserved: the worst normalised quality
+            obs = observed[sel]
+            if obs.any():
+                q0[obs] = model.predict_normalized(X0[obs])
+            delta[sel] = q0 - model.predict_normalized(X1)
+        sums = np.bincount(owner, weights=delta, minlength=len(gains))
+        counts = np.bincount(owner, minlength=len(gains))
+        ks = np.unique(owner)
+        gains[ks] = sums[ks] / counts[ks]
+
+    def _apply_expected(self, G: StatsGrid, target: np.ndarray, goal_xy, robot_xy) -> None:
+        """The predicted state: one observation of ``target`` from the goal, plus the swept sectors."""
+        if not len(target):
+            return
+        origin = np.array([goal_xy[0], goal_xy[1], self.config.sensor.sensor_z])
+        add_observation(G, target, origin)
+        flat, inside = G.local(target)
+        swept = swept_sector_mask(G.centre(target), robot_xy, goal_xy, G.sectors)
+        bits = G.acc.reshape(-1, RECORD).view(np.uint64)
+        bits[flat[inside], 7] |= swept[inside]
+
+
+def _occupied_cuboids(grid: VoxelGrid, G: StatsGrid) -> np.ndarray:
+    """Flat (over G's block) mask of cuboids holding an occupied voxel (p > 0.5) of the map."""
+    occ = grid.occupied(0.5)
+    idx = np.argwhere(occ)
+    out = np.zeros(int(np.prod(G.shape)), bool)
+    if len(idx):
+        centres = grid.centers(idx)
+        flat, inside = G.local(G.cell_of(centres))
+        out[flat[inside]] = True
+    return out

@@ -1,0 +1,502 @@
+"""The engine shared by every study: many independent, deterministic tasks, resumable.
+
+A study is a list of `TaskSpec` (an id and JSON-like parameters, numpy arrays allowed)
+and one task function ``fn(spec) -> table`` where a table is a dict of equal-length 1D
+numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_tasks`:
+
+* runs the tasks on Dask (`dask.distributed`): by default a `LocalCluster` with one
+  single-threaded worker process per core; ``scheduler="tcp://HOST:PORT"`` submits to an
+  existing cluster (its workers must have mapqual installed); a `distributed.Client`
+  may be passed too; ``serial=True`` runs in this process without Dask (tests, debugging);
+* writes each result as soon as it arrives, atomically, to ``out_dir/tasks/<id>.npz``
+  (the client writes, so remote workers need no shared file system);
+* records the study in ``out_dir/study.json`` (parameters + a digest of every task spec)
+  and refuses, with a `StudyError`, to resume a folder that holds a different study;
+  nothing is written before that check and before the scheduler is connected, and a new
+  study that fails before its first task is saved is removed again (the folder if this
+  run created it, else the ``study.json`` and ``tasks/`` it added), so a corrected rerun
+  into the same folder starts afresh. Callers should still check their parameters before
+  calling `run_tasks` (see `degrade_study.check_degradation_tasks`,
+  `nbv_study.check_policy_tasks`): a bad parameter is then one plain error line;
+* on a rerun skips every task whose file exists: finished work is never recomputed nor
+  lost, whichever way the previous run ended (exception, Ctrl-C, killed worker or client).
+
+Determinism: a task must depend only on its spec. Draw randomness from seeds derived with
+`task_seed(study_seed, *key)` (a `numpy.random.SeedSequence` keyed by the study seed and
+the task's own key, not by its position or its worker), so results are identical whatever
+the number of workers, the completion order or the resume history. (Numba compiles for
+the CPU it runs on: on a cluster mixing CPU types, fastmath kernels may differ in the last
+bits between machines.)
+
+Task file layout (plain numpy): ``col:<name>`` arrays and ``__meta__`` (a JSON string with
+the task id, its metadata and the study digest).
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import re
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from mapqual.core.base.errors import MapqualError, StudyError
+from mapqual.core.base.provenance import provenance
+from mapqual.formats.files.atomic import atomic_path, write_json
+
+MANIFEST_NAME = "study.json"
+MANIFEST_FORMAT = "mapqual-study"
+MANIFEST_VERSION = 1
+_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}$")
+
+Table = dict  # dict[str, np.ndarray], equal-length 1D columns
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One unit of work: a file-name-safe id and the parameters the task function reads."""
+
+    task_id: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class TaskOutput:
+    """What a task function may return: a table plus JSON-serialisable metadata."""
+
+    table: Table
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass
+class StudyResults:
+    """Results of `run_tasks`, in task order."""
+
+    tables: dict[str, Table]
+    meta: dict[str, dict]
+    computed: list[str]  # ids computed in this run
+    reused: list[str]  # ids found on disk
+    manifest: dict
+    seconds: float = 0.0
+
+    def concat(self, ids: Sequence[str] | None = None) -> Table:
+        return concat_tables(self.tables[i] for i in (ids or list(self.tables)))
+
+
+# ---------------------------------------------------------------------------- seeds
+def _key_word(part) -> tuple[int, ...]:
+    if isinstance(part, (bool, np.bool_)):
+        part = int(part)
+    if isinstance(part, (int, np.integer)):
+        if part < 0:
+            raise StudyError(f"seed key parts must be non-negative integers or strings; got {part!r}")
+        return (int(part) & 0xFFFFFFFF, int(part) >> 32)
+    if isinstance(part, str):
+        h = hashlib.blake2b(part.encode(), digest_size=8).digest()
+        return (int.from_bytes(h[:4], "little"), int.from_bytes(h[4:], "little"))
+    raise StudyError(f"seed key parts must be non-negative integers or strings; got {part!r}")
+
+
+def task_seed(study_seed: int, *key) -> np.random.SeedSequence:
+    """A `SeedSequence` determined by the study seed and a key (ints and strings only)."""
+    if isinstance(study_seed, bool) or not isinstance(study_seed, (int, np.integer)) or study_seed < 0:
+        raise StudyError(f"study seed must be a non-negative integer; got {study_seed!r}")
+    words: list[int] = []
+    for part in key:
+        words.extend(_key_word(part))
+    return np.random.SeedSequence(int(study_seed), spawn_key=tuple(words))
+
+
+# --------------------------------------------------------------------------- digests
+def _feed(h, value) -> None:
+    if isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        h.update(f"nd:{a.dtype.str}:{a.shape}:".encode())
+        h.update(a.tobytes())
+    elif isinstance(value, Mapping):
+        h.update(b"{")
+        for k in sorted(value, key=str):
+            h.update(f"{k!s}=".encode())
+            _feed(h, value[k])
+            h.update(b";")
+        h.update(b"}")
+    elif isinstance(value, (list, tuple)):
+        h.update(b"[")
+        for v in value:
+            _feed(h, v)
+            h.update(b",")
+        h.update(b"]")
+    elif isinstance(value, np.generic):
+        _feed(h, value.item())
+    else:
+        h.update(json.dumps(value, sort_keys=True, default=str).encode())
+
+
+def tasks_digest(tasks: Sequence[TaskSpec]) -> str:
+    """SHA-256 over every task id and its parameters (arrays by dtype, shape and bytes)."""
+    h = hashlib.sha256()
+    for t in tasks:
+        h.update(t.task_id.encode() + b"\0")
+        _feed(h, t.params)
+        h.update(b"\n")
+    return h.hexdigest()
+
+
+def _normalised(parameters: Mapping) -> dict:
+    """The parameters as `study.json` stores them (`write_json`: NaN/inf as null), so that a
+    resume compares like with like."""
+    from mapqual.formats.files.atomic import json_safe
+
+    return json.loads(json.dumps(json_safe(dict(parameters)), sort_keys=True))
+
+
+# -------------------------------------------------------------------------- task files
+def task_path(out_dir: str | os.PathLike, task_id: str) -> Path:
+    return Path(out_dir) / "tasks" / f"{task_id}.npz"
+
+
+def _as_output(task_id: str, result) -> TaskOutput:
+    if isinstance(result, TaskOutput):
+        out = result
+    elif isinstance(result, Mapping):
+        out = TaskOutput(dict(result))
+    else:
+        raise StudyError(f"task {task_id}: the task function returned {type(result).__name__}; expected a dict of columns or TaskOutput")
+    lengths = set()
+    for name, col in out.table.items():
+        arr = np.asarray(col)
+        if arr.ndim != 1:
+            raise StudyError(f"task {task_id}: column {name!r} has shape {arr.shape}; expected 1D")
+        if arr.dtype == object:
+            raise StudyError(f"task {task_id}: column {name!r} has dtype object; use numbers or fixed-width strings")
+        lengths.add(arr.shape[0])
+    if len(lengths) > 1:
+        raise StudyError(f"task {task_id}: columns have different lengths {sorted(lengths)}")
+    return out
+
+
+def save_task(out_dir: str | os.PathLike, task_id: str, output: TaskOutput, digest: str = "") -> Path:
+    path = task_path(out_dir, task_id)
+    arrays = {f"col:{k}": np.asarray(v) for k, v in output.table.items()}
+    meta = {"task_id": task_id, "study_digest": digest, "meta": output.meta}
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, __meta__=np.array(json.dumps(meta, default=str)), **arrays)
+    return path
+
+
+def load_task(out_dir: str | os.PathLike, task_id: str) -> TaskOutput:
+    path = task_path(out_dir, task_id)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["__meta__"]))
+            table = {k[4:]: z[k] for k in z.files if k.startswith("col:")}
+    except FileNotFoundError:
+        raise StudyError(f"{path}: task result missing") from None
+    except Exception as err:  # zip/EOF/JSON/key errors: a damaged file
+        raise StudyError(f"{path}: unreadable task result ({err}); delete it and rerun to recompute it") from err
+    if meta.get("task_id") != task_id:
+        raise StudyError(f"{path}: holds task {meta.get('task_id')!r}; expected {task_id!r}")
+    return TaskOutput(table, meta.get("meta", {}))
+
+
+def concat_tables(tables: Iterable[Table]) -> Table:
+    """Concatenate tables column-wise (all must have the same columns)."""
+    tables = list(tables)
+    if not tables:
+        return {}
+    names = list(tables[0])
+    for t in tables[1:]:
+        if list(t) != names:
+            raise StudyError(f"task tables have different columns: {names} vs {list(t)}")
+    return {k: np.concatenate([np.asarray(t[k]) for t in tables]) for k in names}
+
+
+# ---------------------------------------------------------------------------- manifest
+def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
+    """The manifest of the study already in ``out_dir`` (None if there is none); a
+    `StudyError` if it is not this study. Writes nothing."""
+    path = out_dir / MANIFEST_NAME
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise StudyError(f"{path}: unreadable study manifest ({err})") from err
+        if old.get("format") != MANIFEST_FORMAT:
+            raise StudyError(f"{path}: not a mapqual study manifest (format={old.get('format')!r})")
+        old_par = old.get("parameters", {})
+        if old_par != parameters:
+            keys = sorted(set(old_par) | set(parameters))
+            diff = [f"{k}: {old_par.get(k)!r} != {parameters.get(k)!r}" for k in keys if old_par.get(k) != parameters.get(k)]
+            raise StudyError(
+                f"{out_dir}: holds a study run with different parameters ({'; '.join(diff[:5])}); "
+                "use another output folder or delete this one"
+            )
+        if old.get("tasks_digest") != digest:
+            raise StudyError(
+                f"{out_dir}: holds a study with the same parameters but different tasks "
+                f"(digest {str(old.get('tasks_digest'))[:12]} != {digest[:12]}; inputs changed?); "
+                "use another output folder or delete this one"
+            )
+        return old
+    return None
+
+
+def _check_study_folder(out: Path) -> None:
+    """A study goes into a new or empty folder, or one holding a study (its manifest): any
+    other folder — a result of another command, an input's folder, the user's files — is
+    refused before anything is written."""
+    if not out.is_dir():
+        return
+    entries = sorted(p.name for p in out.iterdir())
+    if entries and MANIFEST_NAME not in entries:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise StudyError(f"{out}: exists and holds no study (it holds {shown}); a study needs a new or empty folder, "
+                         "or its own folder to resume: choose another -o")
+
+
+def unsaved_tasks(tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None) -> list[TaskSpec]:
+    """The tasks of ``tasks`` that `run_tasks` would still compute in ``out_dir``: all of
+    them for a new folder, those without a task file when the folder holds this study; a
+    `StudyError` (as `run_tasks` gives) when it holds another. Writes nothing. Callers
+    check only these before a resume, so a finished part is not re-checked (its inputs,
+    such as a world, need not even be readable any more)."""
+    tasks = list(tasks)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"{out}: exists and is not a directory")
+    _check_study_folder(out)
+    if _read_manifest(out, _normalised(parameters or {}), tasks_digest(tasks)) is None:
+        return tasks
+    return [t for t in tasks if not task_path(out, t.task_id).exists()]
+
+
+def _write_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) -> dict:
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "format_version": MANIFEST_VERSION,
+        "parameters": parameters,
+        "tasks_digest": digest,
+        "n_tasks": n_tasks,
+        "provenance": provenance(parameters),
+    }
+    write_json(out_dir / MANIFEST_NAME, manifest)
+    return manifest
+
+
+class _Written:
+    """What this run adds to the output folder, so that a run that fails before saving
+    any task leaves the folder as it found it (a corrected rerun then starts afresh
+    instead of being refused as "a study run with different parameters")."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        # the output folder and the parents it needs, outermost first, if they are new
+        self.new_dirs = [d for d in reversed((out, *out.parents)) if not d.exists()]
+        self.new_tasks_dir = not (out / "tasks").exists()
+        self.manifest = False  # set once this run wrote study.json
+
+    def undo(self) -> None:
+        """Remove what this run created; only call it when no task result was saved."""
+        import shutil
+
+        tasks = self.out / "tasks"
+        if tasks.is_dir() and any(tasks.glob("*.npz")):  # never lose a result
+            return
+        if self.new_dirs:  # the folder is this run's: all of it goes, then its new (empty) parents
+            shutil.rmtree(self.out, ignore_errors=True)
+            for d in reversed(self.new_dirs[:-1]):
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+            return
+        if self.manifest:
+            (self.out / MANIFEST_NAME).unlink(missing_ok=True)
+        if self.new_tasks_dir and tasks.is_dir():
+            shutil.rmtree(tasks, ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------ runner
+def _saved_note(n_done: int, n_total: int, discarded: bool) -> str:
+    if discarded and n_done == 0:
+        return "no task was saved; the study folder was not kept"
+    return f"{n_done}/{n_total} tasks are saved; rerun to resume"
+
+
+def _task_failed(out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False):
+    if isinstance(err, MapqualError):
+        raise StudyError(
+            f"{out_dir}: task {task_id} failed: {err} ({_saved_note(n_done, n_total, discarded)})"
+        ) from err
+    raise err
+
+
+def run_tasks(
+    tasks: Sequence[TaskSpec],
+    fn: Callable[[TaskSpec], Table | TaskOutput],
+    out_dir: str | os.PathLike,
+    *,
+    parameters: Mapping | None = None,
+    scheduler=None,
+    workers: int | None = None,
+    serial: bool = False,
+    progress: ProgressFn | None = None,
+    load: bool = True,
+) -> StudyResults:
+    """Run (or resume) a study; see the module docstring. Returns the results in task order.
+
+    ``scheduler``: None (a new LocalCluster of ``workers`` processes, default the number of
+    cores), a ``"tcp://HOST:PORT"`` address, or a `distributed.Client`. ``progress(done,
+    total)`` is called once at the start (tasks already on disk) and after every task.
+    ``load=False`` skips reading the tables back (``tables``/``meta`` stay empty).
+
+    Nothing is written before the folder's manifest is known to match and the scheduler
+    is connected (or the local cluster started). A new study whose run fails before any
+    task is saved leaves nothing behind: what this run created (the folder, or
+    ``study.json`` and ``tasks/`` in a folder that existed) is removed again, so a rerun
+    with corrected parameters into the same folder is not refused.
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    tasks = list(tasks)
+    ids = [t.task_id for t in tasks]
+    for t in tasks:
+        if not isinstance(t, TaskSpec) or not isinstance(t.task_id, str) or not _ID_RE.match(t.task_id):
+            raise StudyError(f"bad task id {getattr(t, 'task_id', t)!r}; expected letters, digits, '.', '_', '-'")
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})[:5]
+        raise StudyError(f"duplicate task ids {dup}")
+    if workers is not None and (int(workers) != workers or workers < 1):
+        raise StudyError(f"--workers must be a positive integer; got {workers!r}")
+    if not tasks:
+        raise StudyError("the study has no task (an empty list of policies, noise levels, samples...?)")
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"{out}: exists and is not a directory")
+    _check_study_folder(out)
+
+    digest = tasks_digest(tasks)
+    params = _normalised(parameters or {})
+    manifest = _read_manifest(out, params, digest)  # refuses a foreign study; writes nothing
+    done = {i for i in ids if task_path(out, i).exists()}
+    todo = [t for t in tasks if t.task_id not in done]
+    reused = [i for i in ids if i in done]
+    n_total = len(tasks)
+    n_done = len(done)
+    written = _Written(out)
+    fresh = manifest is None and not reused  # a new study: undone if it fails before its first task
+    computed: list[str] = []
+
+    def finished(task_id: str, result) -> None:
+        nonlocal n_done
+        save_task(out, task_id, _as_output(task_id, result), digest)
+        computed.append(task_id)
+        n_done += 1
+        if progress:
+            progress(n_done, n_total)
+
+    def failed(task_id: str, err: BaseException):
+        _task_failed(out, task_id, err, n_done, n_total, discarded=fresh and not computed)
+
+    try:
+        with contextlib.ExitStack() as stack:
+            client = _open_client(scheduler, workers, stack) if todo and not serial else None
+            if manifest is None:
+                manifest = _write_manifest(out, params, digest, n_total)
+                written.manifest = True
+            (out / "tasks").mkdir(parents=True, exist_ok=True)
+            if progress:
+                progress(n_done, n_total)
+            if todo:
+                if serial:
+                    for t in todo:
+                        try:
+                            result = fn(t)
+                        except Exception as err:
+                            failed(t.task_id, err)
+                        finished(t.task_id, result)
+                else:
+                    _run_dask(todo, fn, out, digest, client, finished, failed, lambda: n_done, n_total,
+                              discarded=lambda: fresh and not computed)
+    except BaseException:
+        if fresh and not computed:
+            written.undo()
+        raise
+
+    tables: dict[str, Table] = {}
+    meta: dict[str, dict] = {}
+    if load:
+        for i in ids:
+            o = load_task(out, i)
+            tables[i], meta[i] = o.table, o.meta
+    return StudyResults(tables, meta, computed, reused, manifest, time.perf_counter() - t0)
+
+
+def _open_client(scheduler, workers, stack: contextlib.ExitStack):
+    """The Dask client the tasks go to; what this opens is closed when ``stack`` exits."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as err:  # pragma: no cover - dask[distributed] is a dependency
+        raise StudyError(f"dask.distributed is not available ({err}); use serial mode") from err
+
+    if scheduler is None:
+        n = int(workers or os.cpu_count() or 1)
+        # one single-threaded process per core: numba kernels inside tasks stay on one
+        # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1); no dashboard
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False}, silence_logs=40, env={"NUMBA_NUM_THREADS": "1"},
+        )
+        stack.callback(cluster.close)
+        client = Client(cluster)
+        stack.callback(client.close)  # closed before the cluster
+        return client
+    if isinstance(scheduler, str):
+        if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://", scheduler):
+            raise StudyError(f"--scheduler {scheduler!r}; expected an address like tcp://HOST:PORT")
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as err:
+            raise StudyError(f"--scheduler {scheduler}: cannot connect ({err})") from err
+        stack.callback(client.close)  # only the runner's own client; the cluster stays up
+        return client
+    return scheduler
+
+
+def _run_dask(todo, fn, out, digest, client, finished, failed, n_done, n_total, discarded=lambda: False) -> None:
+    from distributed import as_completed
+
+    futures = []
+    try:
+        # keys unique per run: a scheduler remembers erred/cancelled keys of earlier runs
+        run = uuid.uuid4().hex[:8]
+        keys = [f"mapqual-{digest[:8]}-{run}-{t.task_id}" for t in todo]
+        futures = client.map(fn, todo, key=keys, pure=False)
+        by_key = {f.key: t.task_id for f, t in zip(futures, todo)}
+        for fut, result in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
+            task_id = by_key[fut.key]
+            if fut.status != "finished":
+                err = fut.exception() if fut.status == "error" else StudyError(f"task {task_id} {fut.status}")
+                client.cancel(futures)
+                if type(err).__name__ == "KilledWorker":
+                    raise StudyError(
+                        f"{out}: task {task_id} killed its worker repeatedly ({err}); "
+                        f"{_saved_note(n_done(), n_total, discarded())}"
+                    ) from err
+                failed(task_id, err)
+            finished(task_id, result)
+            fut.release()
+    except BaseException:
+        if futures:
+            try:
+                client.cancel(futures)
+            except Exception:  # noqa: BLE001 - best effort while unwinding
+                pass
+        raise

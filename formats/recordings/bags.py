@@ -1,0 +1,321 @@
+"""Reading recordings without ROS: ROS 1 ``.bag``, ROS 2 bag folders (sqlite3, mcap), ``.db3``
+and bare ``.mcap`` files in ros2 (CDR) or ros1 encoding.
+
+`open_bag(path)` returns a `Bag`: topics with types and counts, time range, a streaming
+``messages(topics)`` iterator of raw payloads and ``deserialize``. rosbags reads everything
+it can (its MCAP reader wants the ``ros2`` profile); bare MCAP files with another profile or
+ros1-encoded channels are read with the ``mcap`` package, their types built from the
+schemas they embed. Bags without embedded definitions (old ROS 2 sqlite3 bags) fall back to
+the built-in typestores. Every failure becomes a `BagError` naming the file.
+"""
+from __future__ import annotations
+
+import sqlite3
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from mapqual.core.base.errors import BagError
+from mapqual.formats.recordings import ros_types as rt
+
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
+TF_TOPICS = ("/tf", "/tf_static")
+
+
+@dataclass
+class TopicInfo:
+    name: str
+    msgtype: str
+    count: int
+
+
+def _read_errors():
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as R1
+    from rosbags.rosbag2 import ReaderError as R2
+    from rosbags.serde import SerdeError
+
+    try:
+        from mcap.exceptions import McapError
+    except ImportError:  # pragma: no cover
+        McapError = ValueError
+    return (AnyReaderError, R1, R2, SerdeError, McapError, struct.error, EOFError, sqlite3.DatabaseError,
+            OSError, ValueError, KeyError, IndexError, AssertionError, UnicodeDecodeError)
+
+
+def _mcap_profile(path: Path) -> str | None:
+    """The MCAP header profile, or None if the file does not start like an MCAP file."""
+    with open(path, "rb") as fh:
+        head = fh.read(8 + 1 + 8 + 4 + 64)
+    if len(head) < 21 or head[:8] != b"\x89MCAP0\r\n" or head[8] != 0x01:
+        return None
+    (n,) = struct.unpack_from("<I", head, 17)
+    return head[21 : 21 + n].decode("utf-8", "replace")
+
+
+def _read_metadata_yaml(path: Path) -> dict:
+    """A ROS 2 bag folder's metadata.yaml as a mapping; BagError naming it if it does not parse."""
+    from mapqual.formats.files.text_file import read_yaml_file
+
+    meta = read_yaml_file(path, "ROS 2 bag metadata file", BagError, "; the bag's metadata is damaged")
+    if meta is None:
+        raise BagError(f"{path}: empty file; expected the ROS 2 bag's description (rosbag2_bagfile_information)")
+    if not isinstance(meta, dict):
+        raise BagError(f"{path}: not ROS 2 bag metadata (expected a YAML mapping; got a {type(meta).__name__})")
+    return meta
+
+
+class Bag:
+    """An open recording. Use as a context manager or call `close()`."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f"{self.path}: no such file or folder")
+        self._errors = _read_errors()
+        self._mcap = None
+        self._reader = None
+        try:
+            self._open()
+        except BagError:
+            raise
+        except self._errors as err:
+            self.close()
+            raise BagError(f"{self.path}: cannot read bag: {err} (truncated or corrupt?)") from err
+
+    # opening ---------------------------------------------------------------------------
+    def _open(self) -> None:
+        p = self.path
+        if p.is_dir():
+            if not (p / "metadata.yaml").exists():
+                raise BagError(f"{p}: a folder but not a ROS 2 bag (no metadata.yaml)")
+            meta = _read_metadata_yaml(p / "metadata.yaml")
+            info = meta.get("rosbag2_bagfile_information")
+            if not isinstance(info, dict):
+                raise BagError(f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' mapping)")
+            self.storage = f"rosbag2 ({info.get('storage_identifier', '?')})"
+            self.ros_version = 2
+            self._open_rosbags()
+        elif p.suffix == ".bag":
+            self.storage, self.ros_version = "rosbag1", 1
+            self._open_rosbags()
+        elif p.suffix == ".db3":
+            self.storage, self.ros_version = "rosbag2 (sqlite3)", 2
+            self._open_rosbags()
+        elif p.suffix == ".mcap":
+            profile = _mcap_profile(p)
+            if profile is None:
+                raise BagError(f"{p}: not an MCAP file (bad magic or header)")
+            if profile == "ros2":
+                self.storage, self.ros_version = "mcap (ros2)", 2
+                self._open_rosbags()
+            else:
+                self._open_mcap(profile)
+        else:
+            raise BagError(f"{p}: unknown recording type {p.suffix!r}; expected .bag, .mcap, .db3 or a ROS 2 bag folder")
+
+    def _open_rosbags(self) -> None:
+        from rosbags.highlevel import AnyReader
+
+        default = rt.ros1_typestore() if self.ros_version == 1 else rt.ros2_typestore()
+        self._reader = AnyReader([self.path], default_typestore=default)
+        self._reader.open()
+        self._conns = {}
+        topics: dict[str, TopicInfo] = {}
+        for c in self._reader.connections:
+            self._conns.setdefault(c.topic, []).append(c)
+            ti = topics.get(c.topic)
+            topics[c.topic] = TopicInfo(c.topic, c.msgtype, c.msgcount + (ti.count if ti else 0))
+        self.topics = dict(sorted(topics.items()))
+        n = self._reader.message_count
+        self.message_count = int(n)
+        self.start_ns = int(self._reader.start_time) if n else 0
+        self.end_ns = int(self._reader.end_time) - 1 if n else 0
+        if self.ros_version == 1:
+            self._deser = self._reader.typestore.deserialize_ros1
+        else:
+            self._deser = self._reader.typestore.deserialize_cdr
+
+    def _open_mcap(self, profile: str) -> None:
+        from mcap.reader import make_reader
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        self._fh = open(self.path, "rb")
+        self._mcap = make_reader(self._fh)
+        summary = self._mcap.get_summary()
+        if summary is None:
+            raise BagError(f"{self.path}: MCAP file has no summary section (unfinished recording?)")
+        encodings = {ch.message_encoding for ch in summary.channels.values()}
+        unsupported = encodings - {"ros1", "cdr"}
+        if unsupported:
+            raise BagError(f"{self.path}: MCAP message encoding(s) {sorted(unsupported)} are not ROS (expected ros1 or cdr)")
+        self.ros_version = 1 if encodings == {"ros1"} else 2
+        self.storage = f"mcap ({profile or 'no profile'}, {'/'.join(sorted(encodings))})"
+        store = get_typestore(Stores.EMPTY)
+        typs = {}
+        self._chan_type: dict[int, tuple[str, str]] = {}
+        for cid, ch in summary.channels.items():
+            schema = summary.schemas.get(ch.schema_id)
+            if schema is None:
+                raise BagError(f"{self.path}: channel {ch.topic!r} has no schema")
+            if schema.encoding not in ("ros1msg", "ros2msg"):
+                raise BagError(f"{self.path}: schema encoding {schema.encoding!r} of {ch.topic!r} is not supported")
+            found = get_types_from_msg(schema.data.decode(), schema.name)
+            typs.update(found)
+            msgtype = next(iter(found))  # the first type is the schema's own
+            self._chan_type[cid] = (msgtype, ch.message_encoding)
+        store.register(typs)
+        self._store = store
+        stats = summary.statistics
+        counts = dict(stats.channel_message_counts) if stats else {}
+        topics: dict[str, TopicInfo] = {}
+        for cid, ch in summary.channels.items():
+            ti = topics.get(ch.topic)
+            topics[ch.topic] = TopicInfo(ch.topic, self._chan_type[cid][0], counts.get(cid, 0) + (ti.count if ti else 0))
+        self.topics = dict(sorted(topics.items()))
+        self.message_count = int(stats.message_count) if stats else sum(t.count for t in topics.values())
+        self.start_ns = int(stats.message_start_time) if stats else 0
+        self.end_ns = int(stats.message_end_time) if stats else 0
+        enc = {self._chan_type[c][1] for c in self._chan_type}
+        self._deser = store.deserialize_ros1 if enc == {"ros1"} else store.deserialize_cdr
+
+    # access ----------------------------------------------------------------------------
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) * 1e-9 if self.message_count else 0.0
+
+    def topic_names(self) -> list[str]:
+        return list(self.topics)
+
+    def topics_of_type(self, *msgtypes: str) -> list[str]:
+        return [t.name for t in self.topics.values() if t.msgtype in msgtypes]
+
+    def require_topic(self, topic: str, msgtypes: Iterable[str], role: str = "topic") -> str:
+        """The type of ``topic``; BagError if absent (listing the topics) or of another type."""
+        msgtypes = tuple(msgtypes)
+        info = self.topics.get(topic)
+        if info is None:
+            listing = ", ".join(f"{t.name} ({t.msgtype})" for t in self.topics.values()) or "none"
+            raise BagError(f"{self.path}: no topic {topic!r} for the {role}; available topics: {listing}")
+        if msgtypes and info.msgtype not in msgtypes:
+            raise BagError(
+                f"{self.path}: {role} topic {topic!r} has type {info.msgtype}; expected {' or '.join(msgtypes)}"
+            )
+        return info.msgtype
+
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[str, int, str, bytes]]:
+        """Stream ``(topic, log_time_ns, msgtype, raw)`` in log-time order, ``start <= t <= end``."""
+        topics = list(self.topics) if topics is None else list(topics)
+        try:
+            if self._mcap is not None:
+                yield from self._mcap_messages(topics, start_ns, end_ns)
+                return
+            conns = [c for t in topics for c in self._conns.get(t, [])]
+            if not conns:
+                return
+            stop = None if end_ns is None else int(end_ns) + 1
+            for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop):
+                yield conn.topic, t, conn.msgtype, raw
+        except BagError:
+            raise
+        except self._errors as err:
+            raise BagError(f"{self.path}: cannot read messages: {err} (truncated or corrupt bag?)") from err
+
+    def _mcap_messages(self, topics, start_ns, end_ns):
+        kw = {}
+        if start_ns is not None:
+            kw["starting_at"] = int(start_ns)
+        if end_ns is not None:
+            kw["ending_at"] = int(end_ns)
+        for _schema, ch, m in self._mcap.iter_messages(topics=topics, **kw):
+            yield ch.topic, m.log_time, self._chan_type[ch.id][0], m.data
+
+    def deserialize(self, raw: bytes, msgtype: str, topic: str = ""):
+        """A message object; arrays (e.g. PointCloud2 ``data``) are read-only views into ``raw``."""
+        try:
+            return self._deser(memoryview(raw), msgtype)
+        except self._errors as err:
+            raise BagError(f"{self.path}: cannot decode a {msgtype} message on {topic or '?'}: {err}") from err
+
+    def read(self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None):
+        """Stream ``(topic, log_time_ns, message)``, deserialised."""
+        for topic, t, msgtype, raw in self.messages(topics, start_ns, end_ns):
+            yield topic, t, self.deserialize(raw, msgtype, topic)
+
+    def close(self) -> None:
+        if self._reader is not None:
+            try:
+                self._reader.close()
+            except Exception:
+                pass
+            self._reader = None
+        if self._mcap is not None:
+            self._fh.close()
+            self._mcap = None
+
+    def __enter__(self) -> "Bag":
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
+
+
+def open_bag(path: str | Path) -> Bag:
+    return Bag(path)
+
+
+def load_tf(bag: Bag, max_pose_gap: float = 0.1):
+    """A `TfBuffer` filled from the bag's ``/tf`` and ``/tf_static`` (one pass over those topics)."""
+    from mapqual.formats.recordings.tf_buffer import TfBuffer
+
+    buf = TfBuffer(max_pose_gap=max_pose_gap, source=str(bag.path))
+    topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
+    for topic, _t, msg in bag.read(topics):
+        buf.add_tf_message(msg, static=topic == "/tf_static")
+    return buf
+
+
+def describe_bag(path: str | Path) -> dict:
+    """What `mapqual info` prints for a recording: storage, times, topics, clouds, TF tree."""
+    from mapqual.formats.recordings.pointcloud2 import cloud_fields
+
+    with open_bag(path) as bag:
+        clouds = {}
+        for topic in bag.topics_of_type(rt.POINTCLOUD2):
+            for _t, _ts, msg in bag.read([topic]):
+                clouds[topic] = {
+                    "frame_id": str(msg.header.frame_id),
+                    "height": int(msg.height),
+                    "width": int(msg.width),
+                    "point_step": int(msg.point_step),
+                    "is_bigendian": bool(msg.is_bigendian),
+                    "fields": cloud_fields(msg),
+                }
+                break
+        from mapqual.core.base.errors import TransformError
+
+        try:
+            tf_tree, tf_problem = load_tf(bag).frames(), None
+        except TransformError as err:  # described, not fatal: info says what ingest would refuse
+            tf_tree, tf_problem = None, str(err)
+        dur = bag.duration_s
+        return {
+            "path": str(bag.path),
+            "kind": "bag",
+            "storage": bag.storage,
+            "ros_version": bag.ros_version,
+            "message_count": bag.message_count,
+            "start_s": bag.start_ns * 1e-9,
+            "end_s": bag.end_ns * 1e-9,
+            "duration_s": dur,
+            "topics": [
+                {"name": t.name, "type": t.msgtype, "count": t.count,
+                 "rate_hz": round((t.count - 1) / dur, 3) if dur > 0 and t.count > 1 else None}
+                for t in bag.topics.values()
+            ],
+            "clouds": clouds,
+            "tf_tree": tf_tree,
+            **({"tf_problem": tf_problem} if tf_problem else {}),
+        }

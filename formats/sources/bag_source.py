@@ -1,0 +1,295 @@
+"""The ``bag`` scan source: PointCloud2 messages of a recording turned into `Scan`s.
+
+Per cloud message (streamed, see below):
+
+* the cloud topic is ``--cloud-topic`` or, when the bag has exactly one PointCloud2 topic,
+  that one;
+* the scan time is the cloud's header stamp (its log time if the stamp is zero);
+* the sensor pose ``T_fixed_sensor`` comes from ``--pose``:
+  ``tf`` — the TF chain ``fixed_frame <- cloud frame_id`` at the scan time;
+  ``odom:TOPIC`` — nav_msgs/Odometry poses of ``child_frame_id`` in ``header.frame_id``;
+  ``pose:TOPIC`` — PoseStamped / PoseWithCovarianceStamped;
+  ``tum:FILE`` / ``kitti:FILE[,TIMES]`` — trajectory files (KITTI without times: by index);
+  poses are interpolated (linear + slerp) within ``--max-pose-gap``;
+* ``--extrinsics`` (sensor -> base, a file or ``"x y z qx qy qz qw"``) overrides the sensor
+  mounting: with ``tf`` the chain ends at the base frame (the JSON ``parent`` field, else the
+  cloud frame's TF parent, else ``base_link``); with odom it replaces the TF lookup
+  ``child_frame_id <- cloud frame``; pose/tum/kitti poses are of a body whose frame they do
+  not name: sensor pose = body pose x ``--extrinsics``, else x the cloud frame's *static*
+  TF link to its parent (base_link -> os_sensor), else the poses are the sensor's own;
+* then `ScanPipeline` (every, turning and motion filters, noise, --transform).
+
+One pass over the bag: pose messages (/tf, /tf_static, the odometry or pose topic) are read
+in the same stream as the clouds, and each cloud waits until the stream is
+``--max-pose-gap + TF_LOOKAHEAD_S`` seconds (log time) past it before its pose is looked up,
+so transforms published up to ``TF_LOOKAHEAD_S`` late are still found. Only a few clouds
+are held at a time; nothing else is kept in memory.
+"""
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from mapqual.core.base.errors import BagError, IngestError, TransformError
+from mapqual.core.base.scan import Scan
+from mapqual.formats.recordings import ros_types as rt
+from mapqual.formats.recordings.bags import TF_TOPICS, TF_TYPES, Bag
+from mapqual.formats.sources.registry import IngestOptions, IngestSummary, register_source
+
+log = logging.getLogger("mapqual.ingest")
+
+POSE_TYPES = (rt.POSE_STAMPED, rt.POSE_COV_STAMPED)
+TF_LOOKAHEAD_S = 1.0  # how late (log time) a transform may arrive after the cloud needing it
+
+
+class BagScanSource:
+    """Iterable of `Scan`; fills ``summary`` and ``notes`` (reason -> first message)."""
+
+    def __init__(self, path: str | Path, options: IngestOptions | None = None) -> None:
+        from mapqual.formats.sources.scan_filters import validate_options
+
+        self.path = Path(path)
+        self.options = options or IngestOptions()
+        validate_options(self.options)
+        self.summary = IngestSummary()
+        self.notes: dict[str, str] = {}
+        self.frame_id = self.options.fixed_frame
+        self._bag = Bag(self.path)  # kept open for the first iteration
+        try:
+            self.cloud_topic = self._pick_cloud_topic(self._bag)
+        except BaseException:
+            self.close()
+            raise
+        self._count = self._bag.topics[self.cloud_topic].count
+        self.bag_start_ns = self._bag.start_ns
+        self._extr = None
+        if self.options.extrinsics:
+            from mapqual.formats.products.transform_file import parse_rigid_transform
+
+            self._extr = parse_rigid_transform(self.options.extrinsics, "--extrinsics")
+
+    def close(self) -> None:
+        if self._bag is not None:
+            self._bag.close()
+            self._bag = None
+
+    def _pick_cloud_topic(self, bag: Bag) -> str:
+        if self.options.cloud_topic:
+            bag.require_topic(self.options.cloud_topic, [rt.POINTCLOUD2], "cloud")
+            return self.options.cloud_topic
+        clouds = bag.topics_of_type(rt.POINTCLOUD2)
+        if len(clouds) == 1:
+            return clouds[0]
+        listing = ", ".join(f"{t.name} ({t.msgtype})" for t in bag.topics.values()) or "none"
+        if not clouds:
+            raise BagError(f"{self.path}: no sensor_msgs/PointCloud2 topic; topics: {listing}")
+        raise BagError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with --cloud-topic")
+
+    def __len__(self) -> int:
+        return int(self._count)
+
+    # pose sources ----------------------------------------------------------------------
+    def _pose_setup(self, bag: Bag):
+        """``(pose_at, by_index, feeders)``.
+
+        ``pose_at(stamp_ns, cloud_frame, index) -> T_fixed_sensor`` raises TransformError;
+        ``by_index`` when poses match scans by their index in the bag; ``feeders`` maps the
+        pose topics to ``fn(msg, log_time_ns)`` that the stream feeds.
+        """
+        from mapqual.formats.recordings.tf_buffer import TfBuffer
+
+        o = self.options
+        spec = o.pose.strip()
+        kind, _, arg = spec.partition(":")
+        fixed = o.fixed_frame
+        extr = self._extr
+        tf = TfBuffer(max_pose_gap=o.max_pose_gap, source=str(self.path))
+        self.tf = tf
+        tf_topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
+        feeders = {t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static)) for t in tf_topics}
+        def mount(frame: str) -> np.ndarray:
+            """Body -> sensor for pose sources that give a body pose without a frame name:
+            --extrinsics, else the cloud frame's *static* TF link to its parent (e.g.
+            base_link -> os_sensor), else identity (the poses are the sensor's own)."""
+            if extr is not None:
+                return extr.matrix
+            edge = tf._edges.get(frame)
+            if edge is not None and edge.static:
+                if "pose frame" not in self.notes:
+                    self.notes["pose frame"] = (
+                        f"--pose {spec} taken as the pose of {edge.parent!r}, the static TF parent of {frame!r}"
+                    )
+                return edge._static_matrix
+            return np.eye(4)
+
+        if kind == "tf" and not arg:
+            if not tf_topics:
+                raise BagError(
+                    f"{self.path}: no /tf or /tf_static topic for --pose tf; use --pose odom:TOPIC, pose:TOPIC, "
+                    "tum:FILE or kitti:FILE"
+                )
+            if extr is None:
+                return (lambda t, frame, i: tf.lookup(fixed, frame, t)), False, feeders
+
+            def via_base(t, frame, i):
+                base = extr.parent or tf.parent_of(frame) or "base_link"
+                return tf.lookup(fixed, base, t) @ extr.matrix
+
+            return via_base, False, feeders
+        if kind in ("odom", "pose") and arg:
+            bag.require_topic(arg, (rt.ODOMETRY,) if kind == "odom" else POSE_TYPES, f"--pose {kind}")
+            poses = TfBuffer(max_pose_gap=o.max_pose_gap, source=f"{self.path} {arg}")
+            frames: list[str] = []
+            label = f"<{arg}>"
+
+            def feed_pose(msg, log_t):
+                pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+                p, q = rt.pose_of(pose)
+                parent = str(msg.header.frame_id).lstrip("/") or fixed
+                child = (str(getattr(msg, "child_frame_id", "")).lstrip("/") if kind == "odom" else "") or label
+                if not frames:
+                    frames.extend((parent, child))
+                poses.add_transform(parent, child, rt.stamp_to_ns(msg.header.stamp) or int(log_t), p, q)
+
+            feeders[arg] = feed_pose
+
+            def from_topic(t, frame, i):
+                if not frames:
+                    raise TransformError(f"{self.path}: no message on {arg} before this scan")
+                parent, child = frames
+                T = poses.lookup(parent, child, t)
+                if parent != fixed:
+                    if not tf_topics:
+                        raise TransformError(
+                            f"{self.path}: poses on {arg} are in frame {parent!r}, not the fixed frame {fixed!r}, "
+                            f"and the bag has no /tf to relate them; pass --fixed-frame {parent}"
+                        )
+                    T = tf.lookup(fixed, parent, t) @ T
+                if extr is not None:
+                    return T @ extr.matrix
+                if child == label:
+                    return T @ mount(frame)
+                if child == frame:
+                    return T
+                if not tf_topics:
+                    raise TransformError(
+                        f"{self.path}: no transform from cloud frame {frame!r} to odometry child frame {child!r} "
+                        "(the bag has no /tf); give --extrinsics"
+                    )
+                return T @ tf.lookup(child, frame, t)
+
+            return from_topic, False, feeders
+        if kind in ("tum", "kitti") and arg:
+            from mapqual.formats.products.trajectory import read_trajectory
+
+            traj = read_trajectory(spec)
+            if traj.stamps_ns is None:
+                def by_index(t, frame, i):
+                    if i >= len(traj):
+                        raise TransformError(f"{traj.source}: no pose for scan {i} (the KITTI file has {len(traj)} poses)")
+                    return traj.pose(i) @ mount(frame)
+
+                return by_index, True, feeders
+            return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ mount(frame)), False, feeders
+        raise BagError(f"--pose {spec!r}; expected tf, odom:TOPIC, pose:TOPIC, tum:FILE or kitti:FILE")
+
+    # iteration -------------------------------------------------------------------------
+    def _note(self, reason: str, message: str) -> None:
+        if reason not in self.notes:
+            self.notes[reason] = message
+            log.info("%s: %s", reason, message)
+
+    def _process(self, pipe, pose_at, log_t: int, index: int, msg):
+        """One selected cloud -> Scan, or None when dropped (reason recorded)."""
+        from mapqual.formats.recordings.pointcloud2 import decode_xyz_fast
+        from mapqual.formats.sources.scan_filters import DROP_EMPTY, DROP_NO_TRANSFORM, POINTS_NO_RETURN
+
+        stamp = rt.stamp_to_ns(msg.header.stamp) or int(log_t)
+        where = f"{self.path} {self.cloud_topic} at {stamp * 1e-9:.3f} s"
+        pts, n_noret = decode_xyz_fast(msg, where)
+        self.summary.drop_points(POINTS_NO_RETURN, n_noret)
+        if pts.shape[0] == 0:
+            pipe.drop(DROP_EMPTY, 0)
+            self._note(DROP_EMPTY, f"{where}: no valid point")
+            return None
+        try:
+            T = pose_at(stamp, str(msg.header.frame_id).lstrip("/"), index)
+        except TransformError as err:
+            pipe.drop(DROP_NO_TRANSFORM, pts.shape[0])
+            self._note(DROP_NO_TRANSFORM, str(err))
+            return None
+        if not pipe.accept_pose(stamp, T, pts.shape[0]):
+            return None
+        return pipe.finish(stamp, T, pts, inplace=True)
+
+    def __iter__(self) -> Iterator[Scan]:
+        from mapqual.formats.sources.scan_filters import DROP_UNREADABLE, NOTE_WINDOW, ScanPipeline, outside_window_note
+
+        o = self.options
+        self.summary = IngestSummary()
+        self.notes = {}
+        pipe = ScanPipeline(o, self.summary)
+        bag, self._bag = (self._bag or Bag(self.path)), None
+        try:
+            pose_at, by_index, feeders = self._pose_setup(bag)
+            t0 = bag.start_ns
+            start = None if o.start is None else t0 + int(round(o.start * 1e9))
+            end = None if o.end is None else t0 + int(round(o.end * 1e9))
+            wait = int(round((o.max_pose_gap + TF_LOOKAHEAD_S) * 1e9))
+            # from the bag's start (static transforms come first), to `wait` past the window
+            stop = None if end is None else end + wait
+            cloud_topic = self.cloud_topic
+            pending: deque = deque()
+            index = -1
+            in_window = 0
+            for topic, log_t, msgtype, raw in bag.messages([cloud_topic, *feeders], None, stop):
+                if topic == cloud_topic:
+                    index += 1
+                    if (start is not None and log_t < start) or (end is not None and log_t > end):
+                        continue
+                    in_window += 1
+                    msg = bag.deserialize(raw, msgtype, topic)
+                    n_all = int(msg.height) * int(msg.width)
+                    pipe.read(n_all)
+                    if not pipe.take_every(n_all):
+                        continue
+                    if not feeders:
+                        scan = self._process(pipe, pose_at, log_t, index, msg)
+                        if scan is not None:
+                            yield scan
+                        continue
+                    pending.append((log_t, index, msg))
+                else:
+                    feeders[topic](bag.deserialize(raw, msgtype, topic), log_t)
+                while pending and log_t >= pending[0][0] + wait:
+                    scan = self._process(pipe, pose_at, *pending.popleft())
+                    if scan is not None:
+                        yield scan
+            while pending:
+                scan = self._process(pipe, pose_at, *pending.popleft())
+                if scan is not None:
+                    yield scan
+            note = outside_window_note(self._count, in_window, o)
+            if note:
+                self._note(NOTE_WINDOW, note)
+            missing = int(self._count) - (index + 1)
+            if stop is None and missing > 0:  # the file's summary lists clouds the reader never returned
+                self.summary.drop_scan(DROP_UNREADABLE, missing)
+                self._note(DROP_UNREADABLE, f"{self.path}: the file lists {self._count} messages on {cloud_topic} but "
+                                            f"{index + 1} could be read (a damaged file?)")
+        finally:
+            bag.close()
+        if self.summary.scans_kept == 0 and self.summary.scans_read > 0:
+            why = "; ".join(f"{k}: {v}" for k, v in self.notes.items())
+            raise IngestError(f"{self.path}: no scan kept out of {self.summary.scans_read} read" + (f" ({why})" if why else ""))
+
+
+def open_bag_source(path: Path, options: IngestOptions) -> BagScanSource:
+    return BagScanSource(path, options)
+
+
+register_source("bag", open_bag_source)

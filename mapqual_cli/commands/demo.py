@@ -1,0 +1,213 @@
+"""``mapqual demo [-o DIR]``: the whole pipeline on a generated tree world, in a few minutes.
+
+Every step runs through the CLI's own command (in this process, in DIR, paths relative to
+it), so each intermediate file is an ordinary mapqual input (written atomically by its
+command) and DIR/demo.json, the report and the final table give the exact command lines
+to redo any step by hand (``cd DIR`` first). DIR may be new, empty or a previous demo
+(set aside while the new one runs, deleted at the end, put back if the run is
+interrupted); anything else needs ``--force``. A failed step is recorded (the steps that
+need it are skipped), the report is still written, and the command exits with 1.
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import time
+from pathlib import Path
+
+import click
+
+from mapqual_cli import CONTEXT_SETTINGS
+
+from mapqual_cli import ui
+
+STATUS_STYLE = {"done": "green", "failed": "bold red", "skipped": "yellow", "writing": "cyan"}
+
+
+def available_commands() -> set[str]:
+    """Subcommands of this installation whose module can be imported."""
+    import importlib.util
+
+    from mapqual_cli.main import COMMANDS
+
+    out = set()
+    for name, target in COMMANDS.items():
+        try:
+            if importlib.util.find_spec(target.split(":")[0]) is not None:
+                out.add(name)
+        except (ImportError, ValueError):
+            continue
+    return out
+
+
+def check_output_folder(out: Path, force: bool) -> str:
+    """'new', 'empty', 'previous demo' or 'forced'; raises on anything else."""
+    from mapqual.core.base.errors import ConfigError
+    from mapqual_cli.report.files import read_json
+
+    if not out.exists():
+        return "new"
+    if not out.is_dir():
+        raise ConfigError(f"-o {out}: exists and is a file; the demo writes a folder (choose another -o)")
+    if not any(out.iterdir()):
+        return "empty"
+    manifest = read_json(out / "demo.json") or {}
+    if manifest.get("format") == "mapqual-demo":
+        listed = manifest.get("files")
+        extra = [] if force or not isinstance(listed, list) else sorted(
+            p.name for p in out.iterdir() if p.name not in listed and p.name != "demo.json")
+        if extra:
+            shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
+            raise ConfigError(f"-o {out}: a previous demo, but it holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
+                              f"the demo did not write ({shown}); move them, choose a new folder or add --force")
+        return "previous demo"
+    if force:
+        return "forced"
+    raise ConfigError(f"-o {out}: exists and is not a previous mapqual demo (no demo.json); "
+                      "choose a new folder or add --force to replace it")
+
+
+def _set_aside(dest: Path) -> Path:
+    """Move a previous demo (or a --force'd folder) beside DEST; deleted once the new demo is done."""
+    backup = dest.with_name(f".{dest.name}.previous")
+    if backup.exists():
+        shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
+    os.replace(dest, backup)
+    return backup
+
+
+def run_cli(argv: list[str]) -> None:
+    """Run one mapqual subcommand in this process, as ``mapqual ARGV...`` would."""
+    from mapqual.core.base import provenance as prov_mod
+    from mapqual_cli.main import cli
+
+    cmd = cli.get_command(click.Context(cli), argv[0])
+    previous = prov_mod._CURRENT_COMMAND
+    prov_mod.set_command(["mapqual", *argv])
+    try:
+        cmd.main(args=list(argv[1:]), prog_name=f"mapqual {argv[0]}", standalone_mode=False)
+    except click.exceptions.Exit as err:
+        if err.exit_code:
+            raise
+    finally:
+        prov_mod._CURRENT_COMMAND = previous
+
+
+def _run_step(step, folder: Path, records: dict, available: set[str]) -> dict:
+    import logging
+    import traceback
+
+    from mapqual.core.base.errors import MapqualError
+
+    rec = {"name": step.name, "title": step.title, "command": "", "status": "skipped", "seconds": None,
+           "outputs": step.outputs, "note": ""}
+    if step.command not in available:
+        rec["note"] = f"`mapqual {step.command}` is not available in this installation"
+        return rec
+    missing = [n for n in step.needs if records.get(n, {}).get("status") != "done"]
+    if missing:
+        rec["note"] = f"needs the step(s) {', '.join(missing)}"
+        return rec
+    t0 = time.perf_counter()
+    try:
+        argv = step.resolve(folder)
+        rec["command"] = shlex.join(["mapqual", *argv])
+        if not ui.quiet():
+            ui.console().print(f"[dim]$ {rec['command']}[/]")
+        run_cli(argv)
+        absent = [o for o in step.outputs if not (folder / o).exists()]
+        rec["status"] = "failed" if absent else "done"
+        if absent:
+            rec["note"] = f"did not write {', '.join(absent)}"
+    except MapqualError as err:
+        rec.update(status="failed", note=f"{type(err).__name__}: {err}", error_type=type(err).__name__)
+    except click.ClickException as err:
+        rec.update(status="failed", note=f"usage: {err.format_message()}")
+    except Exception as err:  # a bug in a step must not lose the other steps' results
+        logging.getLogger("mapqual").debug("demo step %s", step.name, exc_info=True)
+        rec.update(status="failed", note=f"internal error {type(err).__name__}: {err}", traceback=traceback.format_exc())
+    rec["seconds"] = round(time.perf_counter() - t0, 2)
+    return rec
+
+
+def _write_manifest(folder: Path, cfg, records: list[dict], t0: float, display: str) -> None:
+    from mapqual_cli.demo_plan import DEMO_FORMAT, DEMO_VERSION
+    from mapqual.core.base.provenance import provenance
+    from mapqual.formats.files.atomic import write_json
+
+    write_json(folder / "demo.json", {
+        "format": DEMO_FORMAT, "format_version": DEMO_VERSION, "producer": "mapqual demo", "folder": display,
+        "seconds": round(time.perf_counter() - t0, 1), "parameters": cfg.as_dict(), "steps": records,
+        "provenance": provenance(parameters=cfg.as_dict()),
+        "files": sorted({p.name for p in folder.iterdir()} | {"demo.json"}),  # what a rerun may replace
+    })
+
+
+@click.command("demo", context_settings=CONTEXT_SETTINGS)
+@click.option("-o", "--output", default="mapqual_demo", show_default=True, type=click.Path(path_type=Path),
+              help="Demo folder to write.")
+@click.option("--quick", is_flag=True, help="Same steps on a smaller world (16 m, 3 trees, 4 stops), no figures from the "
+              "heavy steps: well under a minute.")
+@click.option("--size", type=float, default=None, help="World side in m [default: 25; --quick: 16].")
+@click.option("--trees", type=int, default=None, help="Number of trees [default: 12; --quick: 3].")
+@click.option("--stops", type=int, default=None, help="Recorded stops / exploration goals [default: 12; --quick: 4].")
+@click.option("--seed", type=int, default=None, help="Seed of the world, the run and the predictor [default: 7].")
+@click.option("--force", is_flag=True, help="Replace OUTPUT even if it is not a previous demo.")
+def demo(output, quick, size, trees, stops, seed, force):
+    """A tour of mapqual on generated data: world → bag → map → reference → metrics →
+    statistics → predictor → next best view → HTML report, all in OUTPUT.
+
+    No download and no ROS needed. Each step is an ordinary mapqual command (listed at the
+    end, in OUTPUT/demo.json and in OUTPUT/report.html); rerun any of them by hand in OUTPUT.
+    """
+    from mapqual_cli.demo_plan import plan_demo, quick_config
+    from mapqual.core.base.errors import MapqualError
+
+    cfg = quick_config(quick, size=size, trees=trees, stops=stops, seed=seed)
+    state = check_output_folder(output, force)
+    dest = output.resolve()
+    available = available_commands()
+    steps = plan_demo(cfg, available)
+    records: dict[str, dict] = {}
+    t0 = time.perf_counter()
+    cwd = os.getcwd()
+    backup = _set_aside(dest) if state in ("previous demo", "forced") else None
+    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        os.chdir(dest)
+        for i, step in enumerate(steps, 1):
+            if not ui.quiet():
+                ui.console().rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
+            if step.name == "report":
+                records[step.name] = {"name": "report", "title": step.title, "status": "writing", "outputs": step.outputs,
+                                      "command": shlex.join(["mapqual", *step.resolve(dest)]), "note": "this page"}
+                _write_manifest(dest, cfg, list(records.values()), t0, str(output))
+            records[step.name] = _run_step(step, dest, records, available)
+        _write_manifest(dest, cfg, list(records.values()), t0, str(output))
+    except BaseException:  # interrupted (or a bug in the demo itself): leave what was there before
+        os.chdir(cwd)
+        shutil.rmtree(dest, ignore_errors=True)
+        if backup is not None:
+            os.replace(backup, dest)
+        elif state == "empty":
+            dest.mkdir(parents=True, exist_ok=True)
+        raise
+    finally:
+        os.chdir(cwd)
+    if backup is not None:
+        shutil.rmtree(backup, ignore_errors=True)
+    elapsed = time.perf_counter() - t0
+    rows = []
+    for r in records.values():
+        style = STATUS_STYLE.get(r["status"], "")
+        where = ", ".join(r["outputs"][:2]) if r["status"] == "done" else r["note"]
+        rows.append((r["name"], f"[{style}]{r['status']}[/]" if style else r["status"],
+                     "" if r["seconds"] is None else f"{r['seconds']:.1f} s", where))
+    ui.summary_table(f"mapqual demo in {output} ({elapsed:.0f} s; state before: {state}) — open {output / 'report.html'}",
+                     rows, ("step", "status", "time", "outputs (in the demo folder)"))
+    failed = [r for r in records.values() if r["status"] == "failed"]
+    if failed:
+        first = failed[0]
+        raise MapqualError(f"demo: {len(failed)} step(s) failed; first {first['name']!r}: {first['note']} "
+                           f"(command: {first['command']}; everything else is in {output})")

@@ -1,0 +1,167 @@
+"""Facts and tables of result folders in the report: eval-metrics, test-indicators,
+train-predictor, predict-quality, plan-nbv, explore and studies (see `core.report`).
+
+Each ``describe_<kind>(section)`` adds what the folder's files say (the generic parts —
+pictures, markdown and small CSV tables, provenance — come from `core.report_sections`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mapqual_cli.report import files as rf
+from mapqual_cli.report.gather import Figure, Section, Table
+from mapqual_cli.report.sections import INDEX_COLUMNS, fmt_value, parse_number
+
+SINKHORN_CAP = 1000  # `sinkhorn.POT_MAX_ITER`, not imported here (it loads numba); a test keeps them equal
+
+def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]], dict]:
+    """Per metric column: median, 10 %, 90 % over observed U_occ cuboids (L1: U_empty)."""
+    nums = rf.numeric_columns(head, rows)
+    sets = rf.text_column(head, rows, "set")
+    observed = rf.bool_column(head, rows, "observed")
+    n = len(rows)
+    occ = np.isin(sets, list(rf.SET_OCC)) if sets is not None else np.ones(n, bool)
+    empty = np.isin(sets, list(rf.SET_EMPTY)) if sets is not None else np.zeros(n, bool)
+    obs = observed if observed is not None else np.ones(n, bool)
+    counts = {"cuboids": n, "U_occ": int(occ.sum()), "U_empty": int(empty.sum()), "observed": int(obs.sum())}
+    out, series = [], {}
+    for name, v in nums.items():
+        if name.lower().endswith("_iter"):  # Sinkhorn iterations (eval-metrics): a count, not a metric
+            counts[f"{name[:-5]} at the {SINKHORN_CAP}-iteration cap"] = int((occ & obs & (v >= SINKHORN_CAP)).sum())
+            continue
+        if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
+            continue
+        sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)
+        if not sel.any():
+            continue
+        x = v[sel]
+        series[name] = x
+        out.append([name, "U_empty" if name.lower().startswith("l1") else "U_occ", f"{sel.sum():,}",
+                    fmt_value(np.median(x)), fmt_value(np.percentile(x, 10)), fmt_value(np.percentile(x, 90))])
+    return out, {"counts": counts, "series": series}
+
+
+def describe_metrics(s: Section) -> None:
+    csv_path = s.path / "cuboids.csv"
+    got = rf.read_csv_columns(csv_path) if csv_path.is_file() else None
+    if got is None:
+        return
+    head, rows, _ = got
+    table, info = metric_rows(head, rows)
+    for k, v in info["counts"].items():
+        s.facts.append((f"{k}", f"{v:,}"))
+    s.tables.append(Table("metrics over the observed cuboids", ["metric", "set", "cuboids", "median", "10 %", "90 %"], table,
+                          "from cuboids.csv; worst-case values of unobserved cuboids left out"))
+    if not any(f.suffix.lower() in rf.IMAGE_SUFFIXES for f in s.files) and info["series"]:
+        from mapqual_cli.report.figures import metric_histograms
+
+        s.figures.append(Figure("metric distributions (drawn by the report: the folder had no picture)",
+                                data=metric_histograms(info["series"])))
+
+
+def describe_indicators(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    ratios = data.get("ratios")
+    if isinstance(ratios, dict):
+        sets = sorted({k for row in ratios.values() if isinstance(row, dict) for k in row})
+        rows = []
+        for stat, row in ratios.items():
+            cells = []
+            for st in sets:
+                c = row.get(st, {}) if isinstance(row, dict) else {}
+                r = c.get("ratio") if isinstance(c, dict) else None
+                cells.append("undefined" if r is None or (isinstance(r, float) and not np.isfinite(r))
+                             else f"{r:.2f} ({c.get('significant', '?')}/{c.get('defined', '?')})")
+            rows.append([stat, *cells])
+        s.tables.append(Table("ratio of experiments with p < α (thesis Table 5.3)", ["statistic", *sets], rows,
+                              source="ratios.csv"))
+
+
+def describe_predictor(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    reports = data.get("reports") or []
+    rows = []
+    for r in reports:
+        if isinstance(r, dict):
+            rows.append([str(r.get("group", "")), str(r.get("set", "")), str(r.get("target", "")),
+                         fmt_value(r.get("n_train")), fmt_value(r.get("n_test")), fmt_value(r.get("r2_train")), fmt_value(r.get("r2_test"))])
+    if rows:
+        s.tables.append(Table("R² of the random forests", ["group", "set", "target", "train", "test", "R² train", "R² test"], rows,
+                              source="r2.csv"))
+
+
+def describe_prediction(s: Section) -> None:
+    data = rf.read_json(s.path / "report.json") or {}
+    if "cells" in data:
+        s.facts.append(("cells predicted", fmt_value(data["cells"])))
+    got = rf.read_csv_columns(s.path / "predicted.csv") if (s.path / "predicted.csv").is_file() else None
+    if got is not None:
+        nums = rf.numeric_columns(got[0], got[1])
+        for name, v in nums.items():
+            if name.startswith("predicted") and np.isfinite(v).any():
+                x = v[np.isfinite(v)]
+                s.facts.append((name.replace("_", " "), f"median {fmt_value(np.median(x))}, 10–90 % {fmt_value(np.percentile(x, 10))}–{fmt_value(np.percentile(x, 90))}"))
+
+
+def describe_explore(s: Section) -> None:
+    if any(f.suffix.lower() in rf.IMAGE_SUFFIXES and "q" in f.stem.lower() for f in s.files):
+        return
+    for f in s.files:
+        if f.suffix.lower() != ".csv":
+            continue
+        got = rf.read_csv_columns(f)
+        if got is None:
+            continue
+        nums = rf.numeric_columns(got[0], got[1])
+        disc = next((k for k in nums if "discovered" in k.lower()), None)
+        q = next((k for k in nums if k.lower() in ("q", "quality", "map_quality")), None)
+        if disc and q and len(nums[disc]) >= 2:
+            from mapqual_cli.report.figures import q_curve
+
+            s.figures.append(Figure(f"Q against discovered space (drawn by the report from {f.name})",
+                                    data=q_curve(nums[disc], nums[q])))
+            return
+
+
+def describe_nbv(s: Section) -> None:
+    for f in s.files:
+        if f.suffix.lower() == ".json":
+            goals = (rf.read_json(f) or {}).get("goals")
+            if isinstance(goals, list) and goals and all(isinstance(g, dict) for g in goals):
+                keys = [k for k in goals[0] if isinstance(goals[0][k], (int, float, str, bool))][:10]
+                s.tables.insert(0, Table(f"goals ({f.name})", keys, [[fmt_value(g.get(k)) for k in keys] for g in goals],
+                                         source=f.name))
+        elif f.suffix.lower() == ".csv" and "candidate" in f.name:
+            got = rf.read_csv_columns(f)
+            if got is None or "utility" not in got[0]:
+                continue
+            head, rows, total = got
+            j = head.index("utility")
+            rows.sort(key=lambda r: -_as_float(r[j] if j < len(r) else ""))
+            best = [[fmt_value(parse_number(c)) for c in r] for r in rows[:10]]
+            s.tables.append(Table(f.name, head, best, f"the best {len(best)} of {total:,} candidates by utility", f.name))
+
+
+def _as_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        return -np.inf
+    return v if np.isfinite(v) else -np.inf
+
+
+def describe_study(s: Section) -> None:
+    data = rf.read_json(s.path / "study.json") or {}
+    for k in ("tasks", "n_tasks", "seed"):
+        v = data.get(k)
+        if isinstance(v, (int, float, str)):
+            s.facts.append((k.replace("_", " "), fmt_value(v)))
+        elif isinstance(v, (list, dict)):
+            s.facts.append((k.replace("_", " "), fmt_value(len(v))))
+    done = s.path / "tasks"
+    if done.is_dir():
+        s.facts.append(("task files", fmt_value(sum(1 for p in done.iterdir() if p.suffix == ".npz"))))
+
+
+describe_degrade = describe_study
+describe_policies = describe_study
