@@ -14,6 +14,7 @@ on the first ``--peer-scans`` scans (default all): its points/s is per point, so
 still gives a fair ratio, and the identity check then uses those scans. CPU seconds are
 printed beside wall seconds because a shared machine's load distorts wall time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 
@@ -35,8 +35,12 @@ def tree_scene(rng, size=60.0, trees=60, wall=4.0):
     ground = o3d.geometry.TriangleMesh.create_box(size, size, 0.2)
     ground.translate((-size / 2, -size / 2, -0.2))
     meshes.append(ground)
-    for x0, y0, sx, sy in ((-size / 2, -size / 2, size, 0.2), (-size / 2, size / 2 - 0.2, size, 0.2),
-                           (-size / 2, -size / 2, 0.2, size), (size / 2 - 0.2, -size / 2, 0.2, size)):
+    for x0, y0, sx, sy in (
+        (-size / 2, -size / 2, size, 0.2),
+        (-size / 2, size / 2 - 0.2, size, 0.2),
+        (-size / 2, -size / 2, 0.2, size),
+        (size / 2 - 0.2, -size / 2, 0.2, size),
+    ):
         w = o3d.geometry.TriangleMesh.create_box(sx, sy, wall)
         w.translate((x0, y0, 0))
         meshes.append(w)
@@ -50,7 +54,9 @@ def tree_scene(rng, size=60.0, trees=60, wall=4.0):
         for _ in range(rng.integers(3, 7)):
             branch = o3d.geometry.TriangleMesh.create_cone(r * 0.4, rng.uniform(1.0, 2.5), resolution=6)
             tilt, yaw = rng.uniform(0.5, 1.2), rng.uniform(0, 2 * np.pi)
-            R = o3d.geometry.get_rotation_matrix_from_xyz((0, 0, yaw)) @ o3d.geometry.get_rotation_matrix_from_xyz((0, tilt, 0))
+            R = o3d.geometry.get_rotation_matrix_from_xyz(
+                (0, 0, yaw)
+            ) @ o3d.geometry.get_rotation_matrix_from_xyz((0, tilt, 0))
             branch.rotate(R, center=(0, 0, 0))
             branch.translate((c[0], c[1], rng.uniform(1.5, h * 0.8)))
             meshes.append(branch)
@@ -77,7 +83,9 @@ def os1_16_scans(scene, n_scans, rng, size=60.0, height=0.6, min_range=0.3):
             heading += np.pi / 2
         pos = pos + 0.15 * np.array([np.cos(heading), np.sin(heading)])
         o = np.array([pos[0], pos[1], height])
-        Rz = np.array([[np.cos(heading), -np.sin(heading), 0], [np.sin(heading), np.cos(heading), 0], [0, 0, 1]])
+        Rz = np.array(
+            [[np.cos(heading), -np.sin(heading), 0], [np.sin(heading), np.cos(heading), 0], [0, 0, 1]]
+        )
         d = dirs @ Rz.T
         rays = np.hstack([np.broadcast_to(o, d.shape), d]).astype(np.float32)
         t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
@@ -118,7 +126,9 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     scans, t_scene, _ = timed(lambda: os1_16_scans(tree_scene(rng), args.scans, rng))
     npts = sum(len(p) for _, p in scans)
-    print(f"scene: {len(scans)} scans, {npts:,} points ({npts / len(scans):.0f}/scan), ray-cast in {t_scene:.1f} s")
+    print(
+        f"scene: {len(scans)} scans, {npts:,} points ({npts / len(scans):.0f}/scan), ray-cast in {t_scene:.1f} s"
+    )
 
     def build(scan_list, threads):
         m = OccupancyMapper(res=args.res, max_range=args.max_range, threads=threads)
@@ -135,9 +145,11 @@ def main() -> None:
     t_native = statistics.median(walls)
     cpu_native = statistics.median(r[2] for r in runs)
     counts = m.counts()
-    print(f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, {cpu_native:.2f} s CPU), "
-          f"{npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; map structure {m.memory_bytes() / 2**20:.0f} MiB "
-          f"({m.store.num_blocks:,} blocks of 8³), peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})")
+    print(
+        f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, {cpu_native:.2f} s CPU), "
+        f"{npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; map structure {m.memory_bytes() / 2**20:.0f} MiB "
+        f"({m.store.num_blocks:,} blocks of 8³), peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})"
+    )
     one, t_one, cpu_one = timed(lambda: build(scans, 1))
     print(f"native (1 thread): {t_one:.2f} s wall ({cpu_one:.2f} s CPU), {npts / t_one:,.0f} points/s")
 
@@ -153,23 +165,33 @@ def main() -> None:
 
     rss1 = rss_mb()
     tree, t_peer, cpu_peer = timed(peer)
-    print(f"pyoctomap (lazy_eval, 1 thread): {n_peer} scans in {t_peer:.2f} s wall ({cpu_peer:.2f} s CPU), "
-          f"{peer_pts / t_peer:,.0f} points/s; tree memoryUsage {tree.memoryUsage() / 2**20:.0f} MiB, "
-          f"peak RSS {rss_mb():.0f} MiB (+{max(rss_mb() - rss1, 0):.0f})")
+    print(
+        f"pyoctomap (lazy_eval, 1 thread): {n_peer} scans in {t_peer:.2f} s wall ({cpu_peer:.2f} s CPU), "
+        f"{peer_pts / t_peer:,.0f} points/s; tree memoryUsage {tree.memoryUsage() / 2**20:.0f} MiB, "
+        f"peak RSS {rss_mb():.0f} MiB (+{max(rss_mb() - rss1, 0):.0f})"
+    )
     r_wall = (npts / t_native) / (peer_pts / t_peer)
     r_cpu = (npts / cpu_native) / (peer_pts / cpu_peer)
-    print(f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
-          f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x "
-          f"({args.threads} threads), {(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)")
-    print(f"machine load during the run: {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())} (1/5/15 min) on "
-          f"{__import__('os').cpu_count()} CPUs — wall-clock ratios need an otherwise idle machine")
+    print(
+        f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
+        f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x "
+        f"({args.threads} threads), {(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)"
+    )
+    print(
+        f"machine load during the run: {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())} (1/5/15 min) on "
+        f"{__import__('os').cpu_count()} CPUs — wall-clock ratios need an otherwise idle machine"
+    )
 
     ref = m if n_peer == len(scans) else build(scans[:n_peer], args.threads)
     k, v = ref.to_octree_nodes()
     ot_peer = bytes(tree.write())
     leaves = octomap_io.parse_octree_bytes(ot_peer, "pyoctomap")
     a, b = np.lexsort(k.T[::-1]), np.lexsort(leaves.keys.T[::-1])
-    same = len(k) == len(leaves) and np.array_equal(k[a], leaves.keys[b]) and np.array_equal(v[a].view(np.uint32), leaves.values[b].view(np.uint32))
+    same = (
+        len(k) == len(leaves)
+        and np.array_equal(k[a], leaves.keys[b])
+        and np.array_equal(v[a].view(np.uint32), leaves.values[b].view(np.uint32))
+    )
     print(f"maps identical (keys and log-odds bits, {len(k):,} voxels, {n_peer} scans): {same}")
 
     # warm-up: load the compiled export/IO kernels (numba cache) once, so the timings below
@@ -181,10 +203,14 @@ def main() -> None:
         octomap_io.write_ot(Path(td0) / "w.ot", tiny, res=args.res)
         octomap_io.read_octree_leaves(Path(td0) / "w.ot")
     g, t_dense, _ = timed(m.to_grid)
-    _, t_dense_peer, _ = timed(lambda: octomap_io.parse_octree_bytes(bytes(tree.write()), "pyoctomap").to_grid())
-    print(f"dense grid export {g.shape} ({g.values.nbytes / 2**20:.0f} MiB): native {t_dense:.2f} s; "
-          f"from OctoMap (write + mapqual parse + expand; pyoctomap has no dense export) {t_dense_peer:.2f} s "
-          f"(RATIO {t_dense_peer / t_dense:.1f}x)")
+    _, t_dense_peer, _ = timed(
+        lambda: octomap_io.parse_octree_bytes(bytes(tree.write()), "pyoctomap").to_grid()
+    )
+    print(
+        f"dense grid export {g.shape} ({g.values.nbytes / 2**20:.0f} MiB): native {t_dense:.2f} s; "
+        f"from OctoMap (write + mapqual parse + expand; pyoctomap has no dense export) {t_dense_peer:.2f} s "
+        f"(RATIO {t_dense_peer / t_dense:.1f}x)"
+    )
 
     with tempfile.TemporaryDirectory() as td:
         mine, theirs = Path(td) / "mine.ot", Path(td) / "peer.ot"
@@ -194,12 +220,16 @@ def main() -> None:
         _, t_rp, _ = timed(lambda: pyoctomap.OcTree(args.res).read(str(theirs)))
         identical = mine.read_bytes() == theirs.read_bytes()
         size = theirs.stat().st_size / 2**20
-    print(f".ot write ({size:.0f} MiB, incl. leaf extraction): mapqual {t_w:.2f} s, pyoctomap {t_wp:.2f} s "
-          f"(RATIO {t_wp / t_w:.1f}x); files byte-identical: {identical}")
+    print(
+        f".ot write ({size:.0f} MiB, incl. leaf extraction): mapqual {t_w:.2f} s, pyoctomap {t_wp:.2f} s "
+        f"(RATIO {t_wp / t_w:.1f}x); files byte-identical: {identical}"
+    )
     print(f".ot read: mapqual {t_r:.2f} s, pyoctomap {t_rp:.2f} s (RATIO {t_rp / t_r:.1f}x)")
-    print(f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans vs OctoMap tree "
-          f"{tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; a dense float32 grid of the same box "
-          f"{g.values.nbytes / 2**20:.0f} MiB")
+    print(
+        f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans vs OctoMap tree "
+        f"{tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; a dense float32 grid of the same box "
+        f"{g.values.nbytes / 2**20:.0f} MiB"
+    )
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@
 Prints seconds and the ratio mapqual / peer (below 1 = mapqual faster). A few seconds.
 Usage: python benchmarks/bench_cloud_io.py [n_points]
 """
+
 from __future__ import annotations
 
 import sys
@@ -16,7 +17,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 
@@ -43,8 +43,12 @@ def main(n: int = 1_000_000) -> None:
     pc.colors = o3d.utility.Vector3dVector(rng.random((n, 3)))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [("pcd ascii", "a.pcd", dict(write_ascii=True)), ("pcd binary", "b.pcd", {}),
-                 ("pcd binary_compressed", "c.pcd", dict(compressed=True)), ("ply binary", "d.ply", {})]
+        cases = [
+            ("pcd ascii", "a.pcd", dict(write_ascii=True)),
+            ("pcd binary", "b.pcd", {}),
+            ("pcd binary_compressed", "c.pcd", dict(compressed=True)),
+            ("ply binary", "d.ply", {}),
+        ]
         for label, name, kw in cases:
             f = Path(tmp) / name
             o3d.io.write_point_cloud(str(f), pc, **kw)

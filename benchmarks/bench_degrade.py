@@ -16,6 +16,7 @@ CPU seconds are the basis of the projection because a shared machine's load dist
 wall time; the projected wall time assumes the workers scale (they are independent
 processes). Target: the full study under 15 minutes on a 2-core machine.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 THESIS_MS = {"dkl": 0.012, "wd_occ": 137.0, "cov": 0.230, "acc": 0.011, "ahd": 0.241, "kap": 0.005}
@@ -43,8 +43,8 @@ def timed_task(spec):
 
 
 def world_cuboids(seed: int, ground_offset: float):
-    from mapqual.core.quality.cuboids import extract_reference_cuboids
     from mapqual.core.degradation.study import ReferenceCuboids
+    from mapqual.core.quality.cuboids import extract_reference_cuboids
     from mapqual.core.reference.reference_grid import voxelize_mesh
     from mapqual.core.sim.world import generate_world
 
@@ -108,24 +108,41 @@ def main() -> None:
     ap.add_argument("--per-world", type=int, default=8, help="cuboids per world type in the timed subset")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--peer-states", type=int, default=6, help="states evaluated by the POT/SciPy peer")
-    ap.add_argument("--ground-offset", type=float, default=0.0, help="cuboid z tiling start (0.1 leaves the ground plane out)")
+    ap.add_argument(
+        "--ground-offset",
+        type=float,
+        default=0.0,
+        help="cuboid z tiling start (0.1 leaves the ground plane out)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     print_machine()
 
-    from mapqual.core.degradation.degrade import MODELS, degradation_states, make_degradation_tasks, model_rng, voxel_permutation
+    from mapqual.core.degradation.degrade import (
+        MODELS,
+        degradation_states,
+        make_degradation_tasks,
+        model_rng,
+        voxel_permutation,
+    )
     from mapqual.core.degradation.study import sample_cuboids
     from mapqual.core.runner import run_tasks
 
     t0 = time.perf_counter()
     refs = world_cuboids(args.seed, args.ground_offset)
     picked = sample_cuboids(refs, 4 * args.per_world, args.seed)
-    print(f"references: {', '.join(f'{r.world} {len(r.cuboids)} U_occ cuboids' for r in refs)} ({time.perf_counter() - t0:.1f} s)")
+    print(
+        f"references: {', '.join(f'{r.world} {len(r.cuboids)} U_occ cuboids' for r in refs)} ({time.perf_counter() - t0:.1f} s)"
+    )
     ngt = (picked.cuboids.reshape(len(picked), -1) > 0.5).sum(1)
     flat = int(np.sum([np.all(c[:, :, 0] > 0.5) and c.sum() == 100 for c in picked.cuboids]))
-    print(f"subset: {len(picked)} cuboids ({flat} are bare ground planes), n_gt median {np.median(ngt):.0f} (10–90 %: {np.percentile(ngt, 10):.0f}–{np.percentile(ngt, 90):.0f})")
+    print(
+        f"subset: {len(picked)} cuboids ({flat} are bare ground planes), n_gt median {np.median(ngt):.0f} (10–90 %: {np.percentile(ngt, 10):.0f}–{np.percentile(ngt, 90):.0f})"
+    )
     opts = {"res": 0.1, "occ_thresholds": (0.8,), "reg_dists": (0.05,), "metrics": METRICS}
-    tasks = make_degradation_tasks(picked.cuboids, MODELS, iterations=200, seed=args.seed, metric_options=opts)
+    tasks = make_degradation_tasks(
+        picked.cuboids, MODELS, iterations=200, seed=args.seed, metric_options=opts
+    )
 
     with tempfile.TemporaryDirectory() as tmp:
         # warm-up: numba compiles (or loads its cache) once per worker process
@@ -142,8 +159,12 @@ def main() -> None:
     full_wall_meas = wall / len(tasks) * FULL["cuboids"] * FULL["models"]
     print(f"\nmapqual: {len(tasks)} tasks in {wall:.1f} s wall on {args.workers} workers")
     for m, v in cpu.items():
-        print(f"  {m:8s} {1e3 * np.mean(v):8.1f} ms CPU per (cuboid, model) task of 201 states (max {1e3 * np.max(v):.0f})")
-    print(f"  per cuboid (6 models): {per_cuboid_cpu:.2f} CPU-s = {1e3 * per_cuboid_cpu / (6 * 201):.2f} ms per state, all 6 metrics")
+        print(
+            f"  {m:8s} {1e3 * np.mean(v):8.1f} ms CPU per (cuboid, model) task of 201 states (max {1e3 * np.max(v):.0f})"
+        )
+    print(
+        f"  per cuboid (6 models): {per_cuboid_cpu:.2f} CPU-s = {1e3 * per_cuboid_cpu / (6 * 201):.2f} ms per state, all 6 metrics"
+    )
 
     # the peers, on states of the first cuboids
     k = max(1, args.peer_states)
@@ -164,15 +185,21 @@ def main() -> None:
     peer_state = sum(peer.values())
     thesis_state = sum(THESIS_MS.values()) / 1e3
     states_total = FULL["cuboids"] * FULL["models"] * FULL["states"]
-    print(f"\npeer (POT sinkhorn2 + SciPy, this machine): {1e3 * peer_state:.1f} ms CPU per state "
-          f"(WD {1e3 * peer['wd_occ']:.1f} ms) over {len(gts)} states")
+    print(
+        f"\npeer (POT sinkhorn2 + SciPy, this machine): {1e3 * peer_state:.1f} ms CPU per state "
+        f"(WD {1e3 * peer['wd_occ']:.1f} ms) over {len(gts)} states"
+    )
     print(f"thesis Table 4.7: {1e3 * thesis_state:.1f} ms per state")
     print("\nfull thesis-scale study (1,500 cuboids × 6 models × 201 states × 6 metrics):")
     print(f"  thesis reference:  {thesis_state * states_total / 3600:8.1f} CPU-h")
     print(f"  POT/SciPy peer:    {peer_state * states_total / 3600:8.1f} CPU-h (projected)")
-    print(f"  mapqual:           {full_cpu / 3600:8.2f} CPU-h = {full_wall_cpu / 60:.1f} min on {args.workers} workers "
-          f"(from CPU time; from the measured wall time: {full_wall_meas / 60:.1f} min)")
-    print(f"  ratio thesis / mapqual: {thesis_state * states_total / full_cpu:.0f}x;  peer / mapqual: {peer_state * states_total / full_cpu:.0f}x")
+    print(
+        f"  mapqual:           {full_cpu / 3600:8.2f} CPU-h = {full_wall_cpu / 60:.1f} min on {args.workers} workers "
+        f"(from CPU time; from the measured wall time: {full_wall_meas / 60:.1f} min)"
+    )
+    print(
+        f"  ratio thesis / mapqual: {thesis_state * states_total / full_cpu:.0f}x;  peer / mapqual: {peer_state * states_total / full_cpu:.0f}x"
+    )
     verdict = "meets" if full_wall_cpu <= 15 * 60 else "MISSES"
     print(f"  target 15 min on 2 cores: {verdict} ({full_wall_cpu / 60:.1f} min projected)")
 

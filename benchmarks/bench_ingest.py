@@ -11,6 +11,7 @@ one ``/tf`` (odom -> base_link) per scan, static map -> odom and base_link -> os
 Prints scans/s, points/s and the ratio mapqual / floor time (target: <= 2).
 Usage: python benchmarks/bench_ingest.py [--scans 1000]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 H, W = 16, 512
@@ -36,11 +36,17 @@ def make_bag(path: Path, n_scans: int) -> None:
     rng = np.random.default_rng(0)
     elev = np.deg2rad(np.linspace(-22.5, 22.5, H))[:, None]
     azim = np.linspace(-np.pi, np.pi, W, endpoint=False)[None, :]
-    dirs = np.stack([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev) * np.ones_like(azim)], -1)
+    dirs = np.stack(
+        [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev) * np.ones_like(azim)], -1
+    )
     ring = np.repeat(np.arange(H, dtype=np.uint16)[:, None], W, axis=1)
     tcol = np.tile((np.arange(W) * (100_000_000 // W)).astype(np.uint32), (H, 1))
     with BagWriter(path) as w:
-        w.write_tf(0, [("map", "odom", [1, 2, 0], [0, 0, 0, 1]), ("base_link", "os_sensor", [0, 0, 0.8], [0, 0, 0, 1])], static=True)
+        w.write_tf(
+            0,
+            [("map", "odom", [1, 2, 0], [0, 0, 0, 1]), ("base_link", "os_sensor", [0, 0, 0.8], [0, 0, 0, 1])],
+            static=True,
+        )
         for k in range(n_scans + 1):
             t = S + k * S // 10
             q = Rotation.from_euler("z", 0.01 * k).as_quat()
@@ -50,7 +56,9 @@ def make_bag(path: Path, n_scans: int) -> None:
             r = rng.uniform(1.0, 30.0, (H, W, 1))
             xyz = (dirs * r).astype(np.float32)
             xyz[rng.random((H, W)) < 0.3] = np.nan
-            cloud = make_structured(xyz, OUSTER_DTYPE, ring=ring, t=tcol, range=(r[..., 0] * 1000).astype(np.uint32))
+            cloud = make_structured(
+                xyz, OUSTER_DTYPE, ring=ring, t=tcol, range=(r[..., 0] * 1000).astype(np.uint32)
+            )
             w.write_cloud("/os_cloud_node/points", t + S // 20, cloud, "os_sensor")
 
 
@@ -94,7 +102,9 @@ def main() -> None:
         t0 = time.perf_counter()
         make_bag(bag, args.scans)
         size = bag.stat().st_size / 1e6
-        print(f"bag: {args.scans} scans of {H}x{W}, {size:.0f} MB, generated in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"bag: {args.scans} scans of {H}x{W}, {size:.0f} MB, generated in {time.perf_counter() - t0:.1f} s"
+        )
         mapqual_ingest(bag, tmp / "warm.mcap")  # numba/rosbags code generation, page cache
         floor(bag)
         best_f = best_m = float("inf")
@@ -104,8 +114,12 @@ def main() -> None:
             best_f, best_m = min(best_f, tf), min(best_m, tm)
         assert nf == nm and pf == pm, (nf, nm, pf, pm)
         read = args.scans * H * W
-        print(f"floor   (rosbags + numpy xyz): {best_f:6.2f} s  {nf / best_f:8.1f} scans/s  {read / best_f / 1e6:6.2f} M points/s")
-        print(f"mapqual ingest -> scan log   : {best_m:6.2f} s  {nm / best_m:8.1f} scans/s  {read / best_m / 1e6:6.2f} M points/s")
+        print(
+            f"floor   (rosbags + numpy xyz): {best_f:6.2f} s  {nf / best_f:8.1f} scans/s  {read / best_f / 1e6:6.2f} M points/s"
+        )
+        print(
+            f"mapqual ingest -> scan log   : {best_m:6.2f} s  {nm / best_m:8.1f} scans/s  {read / best_m / 1e6:6.2f} M points/s"
+        )
         print(f"kept points {pm} of {read}; scan log {(tmp / 'log.mcap').stat().st_size / 1e6:.0f} MB")
         print(f"ratio mapqual / floor: {best_m / best_f:.2f}  (target <= 2)")
     finally:

@@ -17,6 +17,7 @@ random-walk 'trees'. The map is the reference degraded (missed hits, unknown spa
 blur, clutter). Run: ``.venv/bin/python benchmarks/bench_metrics.py [--quick] [--parts 3]``
 (``--parts``: the sections to run, default 1234).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,6 @@ import time
 import warnings
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 THESIS_US = {"dkl": 12.0, "cov": 230.0, "acc": 11.0, "ahd": 241.0, "kap": 5.0, "wd_occ": 137_000.0}
@@ -39,8 +39,15 @@ def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
 
         t = time.perf_counter()
         w = generate_world("trees", 100, size, seed=seed)
-        g = voxelize_mesh(w.mesh.vertices, w.mesh.triangles, res, bbox=(-size / 2, -size / 2, 0.0, size / 2, size / 2, height))
-        print(f"reference: simulator tree world (100 trees), voxelised in {time.perf_counter() - t:.1f} s, grid {g.shape}")
+        g = voxelize_mesh(
+            w.mesh.vertices,
+            w.mesh.triangles,
+            res,
+            bbox=(-size / 2, -size / 2, 0.0, size / 2, size / 2, height),
+        )
+        print(
+            f"reference: simulator tree world (100 trees), voxelised in {time.perf_counter() - t:.1f} s, grid {g.shape}"
+        )
         return g
     except Exception as err:  # pragma: no cover - fallback when the simulator is absent
         print(f"reference: random-walk trees (simulator unavailable: {err})")
@@ -51,9 +58,13 @@ def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
     for _ in range(100):
         p = np.array([rng.integers(0, nx), rng.integers(0, nx), 0])
         for _ in range(2000):
-            p = np.clip(p + rng.integers(-1, 2, 3) + np.array([0, 0, rng.random() < 0.3]), 0, [nx - 1, nx - 1, nz - 1])
+            p = np.clip(
+                p + rng.integers(-1, 2, 3) + np.array([0, 0, rng.random() < 0.3]), 0, [nx - 1, nx - 1, nz - 1]
+            )
             v[tuple(p)] = 1
-    return VoxelGrid(v, res, np.array([KEY_OFFSET - nx // 2, KEY_OFFSET - nx // 2, KEY_OFFSET]), kind="binary")
+    return VoxelGrid(
+        v, res, np.array([KEY_OFFSET - nx // 2, KEY_OFFSET - nx // 2, KEY_OFFSET]), kind="binary"
+    )
 
 
 def degraded_map(ref, seed=1):
@@ -83,8 +94,12 @@ def timed(f, *a, repeat=1, **k):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cuboids", type=int, default=1000)
-    ap.add_argument("--pot-subset", type=int, default=12, help="cuboids timed with POT (per-cuboid time extrapolated)")
-    ap.add_argument("--chains", type=int, default=20, help="cuboids of the warm-start chain test (40 states each)")
+    ap.add_argument(
+        "--pot-subset", type=int, default=12, help="cuboids timed with POT (per-cuboid time extrapolated)"
+    )
+    ap.add_argument(
+        "--chains", type=int, default=20, help="cuboids of the warm-start chain test (40 states each)"
+    )
     ap.add_argument("--quick", action="store_true", help="smaller sizes for a smoke run")
     ap.add_argument("--parts", default="1234", help="which sections to run (digits 1-4, default all)")
     args = ap.parse_args()
@@ -105,11 +120,15 @@ def main() -> None:
     mp = degraded_map(ref)
     (cs, t_extract) = timed(extract_cuboids, mp, ref, 1.0)
     rng = np.random.default_rng(2)
-    pool = np.flatnonzero(cs.occ & cs.observed & (cs.index[:, 2] >= 1))  # above the ground layer: trees (and walls)
+    pool = np.flatnonzero(
+        cs.occ & cs.observed & (cs.index[:, 2] >= 1)
+    )  # above the ground layer: trees (and walls)
     rows = rng.choice(pool, min(args.cuboids, len(pool)), replace=False)
     gt, rec = cs.gt[rows], cs.rec[rows]
-    print(f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids above the ground, "
-          f"n_gt median {int(np.median(cs.n_gt[rows]))}")
+    print(
+        f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids above the ground, "
+        f"n_gt median {int(np.median(cs.n_gt[rows]))}"
+    )
     M.compute_metrics(gt[:4], rec[:4], 0.1, metrics="all")  # compile / load the kernels
     Mc = cost_matrix(10)
 
@@ -120,25 +139,42 @@ def main() -> None:
         t = time.perf_counter()
         with warnings.catch_warnings(), threadpool_limits(1):
             warnings.simplefilter("ignore")
-            ref_vals = np.array([ot.sinkhorn2(transport_histograms(rec[i:i + 1], "occ")[0], transport_histograms(gt[i:i + 1], "occ")[0], Mc, 1.0)
-                                 for i in sub])
+            ref_vals = np.array(
+                [
+                    ot.sinkhorn2(
+                        transport_histograms(rec[i : i + 1], "occ")[0],
+                        transport_histograms(gt[i : i + 1], "occ")[0],
+                        Mc,
+                        1.0,
+                    )
+                    for i in sub
+                ]
+            )
         t_pot = (time.perf_counter() - t) / len(sub)
         rel = np.max(np.abs(vals[sub] - ref_vals) / ref_vals)
         per = t_wd / len(rows)
         print("\n== WD_occ, cold (exact POT iteration)")
-        print(f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
-              f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}")
+        print(
+            f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
+            f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}"
+        )
         print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
         capped = state.iterations >= 1000
-        print(f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} of these cuboids: "
-              f"{state.iterations[capped].sum() / state.iterations.sum():.0%} of the iterations")
-        fast, t_fast = timed(M.compute_metrics, gt, rec, 0.1, metrics=("wd",), observed=True, wd_accelerate=True)
+        print(
+            f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} of these cuboids: "
+            f"{state.iterations[capped].sum() / state.iterations.sum():.0%} of the iterations"
+        )
+        fast, t_fast = timed(
+            M.compute_metrics, gt, rec, 0.1, metrics=("wd",), observed=True, wd_accelerate=True
+        )
         d = np.abs(fast["wd_occ"] - vals) / vals
         off = d > 1e-6
-        print(f"--wd-accelerate (WD_occ and WD_free: {t_fast / len(rows) * 1e3:.3f} ms/cuboid): max rel. diff to POT's "
-              f"iteration {d[~capped].max():.1e} where POT converges; {int(off.sum())} cuboids differ by > 1e-6, "
-              f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped and the accelerated "
-              f"solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT")
+        print(
+            f"--wd-accelerate (WD_occ and WD_free: {t_fast / len(rows) * 1e3:.3f} ms/cuboid): max rel. diff to POT's "
+            f"iteration {d[~capped].max():.1e} where POT converges; {int(off.sum())} cuboids differ by > 1e-6, "
+            f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped and the accelerated "
+            f"solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT"
+        )
 
     # 2. warm-started chains ----------------------------------------------------
     if "2" in args.parts:
@@ -156,8 +192,12 @@ def main() -> None:
         it_chain = it_plain = 0
         chain_vals, plain_vals = [], []
         # compile / load the chained kernel outside the timing (a fresh machine has no numba cache yet)
-        sinkhorn_cuboids(transport_histograms(states[0][:2], "occ"), transport_histograms(gts[0][:2], "occ"),
-                         chain=True, accelerate=True)
+        sinkhorn_cuboids(
+            transport_histograms(states[0][:2], "occ"),
+            transport_histograms(gts[0][:2], "occ"),
+            chain=True,
+            accelerate=True,
+        )
         for st, g in zip(states, gts):
             a, b = transport_histograms(st, "occ"), transport_histograms(g, "occ")
             (v, s1), dt = timed(sinkhorn_cuboids, a, b, chain=True, accelerate=True)
@@ -178,15 +218,25 @@ def main() -> None:
         t_pot_state = (time.perf_counter() - t) / len(a0)
         relc = np.max(np.abs(chain_vals[0][::10] - pot_chain) / pot_chain)
         print("\n== WD_occ on consecutive one-voxel-different states (degradation study)")
-        print(f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
-              f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)")
-        print(f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
-              f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}")
+        print(
+            f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
+            f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)"
+        )
+        print(
+            f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
+            f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}"
+        )
 
     # 3. the other metrics -------------------------------------------------------
     if "3" in args.parts:
-        print("\n== other metrics, per cuboid, batch of", len(rows), "(one metric per call, input check included;")
-        print("   best of 25 rounds, each round timing every metric on 1 and on all threads: the machine's speed")
+        print(
+            "\n== other metrics, per cuboid, batch of",
+            len(rows),
+            "(one metric per call, input check included;",
+        )
+        print(
+            "   best of 25 rounds, each round timing every metric on 1 and on all threads: the machine's speed"
+        )
         print("   drifts by up to 2x within minutes, interleaving keeps the comparisons fair)")
         threads = numba.get_num_threads()
         names = ("dkl", "cov", "acc", "ahd", "kap")
@@ -201,9 +251,11 @@ def main() -> None:
         numba.set_num_threads(threads)
         for name in names:
             per = {th: best[name, th] / len(rows) * 1e6 for th in (1, threads)}
-            print(f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
-                  f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
-                  f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)")
+            print(
+                f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
+                f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
+                f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)"
+            )
         # in-run peers on the same cuboids, one thread: DKL's formula in vectorised numpy (SciPy's
         # rel_entr twice), KAP's counts in vectorised numpy, AHD with scipy's cKDTree (100 cuboids)
         from scipy.spatial import cKDTree
@@ -240,19 +292,35 @@ def main() -> None:
             return np.array(out)
 
         numba.set_num_threads(1)
-        for name, peer, sel, rep in (("dkl", numpy_dkl, slice(None), 5), ("kap", numpy_kap, slice(None), 5), ("ahd", kdtree_ahd, few, 3)):
+        for name, peer, sel, rep in (
+            ("dkl", numpy_dkl, slice(None), 5),
+            ("kap", numpy_kap, slice(None), 5),
+            ("ahd", kdtree_ahd, few, 3),
+        ):
             v_pe, dt_pe = timed(peer, repeat=rep)
             col = {"dkl": "dkl", "kap": "kap@0.8", "ahd": "ahd@0.8"}[name]
-            v_mq, dt_mq = timed(lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col], repeat=25)
+            v_mq, dt_mq = timed(
+                lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col],
+                repeat=25,
+            )
             ok = np.isfinite(v_pe)
             diff = np.max(np.abs(v_mq[ok] - v_pe[ok]) / np.maximum(np.abs(v_pe[ok]), 1e-300))
             label = {"dkl": "numpy/SciPy rel_entr", "kap": "numpy counts", "ahd": "scipy cKDTree"}[name]
-            print(f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
-                  f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}")
+            print(
+                f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
+                f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}"
+            )
         numba.set_num_threads(threads)
-        _, dt = timed(lambda: M.compute_metrics(gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True), repeat=5)
-        print(f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
-              f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)")
+        _, dt = timed(
+            lambda: M.compute_metrics(
+                gt, rec, 0.1, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"), observed=True
+            ),
+            repeat=5,
+        )
+        print(
+            f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
+            f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)"
+        )
 
     # 4. the whole map ------------------------------------------------------------
     if "4" in args.parts:
@@ -261,22 +329,28 @@ def main() -> None:
         cs_all = extract_cuboids(mp, ref, 1.0)
         t_ext = time.perf_counter() - t
         _, t_rest = timed(M.evaluate_cuboids, cs_all, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"))
-        print(f"of which: cuboid extraction {t_ext:.1f} s, every metric but WD {t_rest:.1f} s (the rest is the Sinkhorn solves)")
+        print(
+            f"of which: cuboid extraction {t_ext:.1f} s, every metric but WD {t_rest:.1f} s (the rest is the Sinkhorn solves)"
+        )
         for accel in (False, True):
             t, c = time.perf_counter(), time.process_time()
             cs_all = extract_cuboids(mp, ref, 1.0)
             table = M.evaluate_cuboids(cs_all, wd_accelerate=accel)
             t_map, c_map = time.perf_counter() - t, time.process_time() - c
             label = "--wd-accelerate" if accel else "exact POT iteration"
-            print(f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
-                  f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
-                  f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}")
+            print(
+                f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
+                f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
+                f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}"
+            )
             sel = cs_all.occ & cs_all.observed
             for kind in ("occ", "free"):
                 it = table[f"wd_{kind}_iter"][sel]
-                print(f"   WD_{kind}: {it.mean():.0f} Sinkhorn iterations per observed U_occ cuboid, {int(it.sum())} in all; "
-                      f"{int((it >= M.WD_MAX_ITER).sum())} of {int(sel.sum())} cuboids ({(it >= M.WD_MAX_ITER).mean():.0%}) "
-                      f"at the {M.WD_MAX_ITER}-iteration cap ({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)")
+                print(
+                    f"   WD_{kind}: {it.mean():.0f} Sinkhorn iterations per observed U_occ cuboid, {int(it.sum())} in all; "
+                    f"{int((it >= M.WD_MAX_ITER).sum())} of {int(sel.sum())} cuboids ({(it >= M.WD_MAX_ITER).mean():.0%}) "
+                    f"at the {M.WD_MAX_ITER}-iteration cap ({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)"
+                )
 
 
 if __name__ == "__main__":

@@ -13,13 +13,13 @@
 
 Run: ``.venv/bin/python benchmarks/bench_nbv.py [--goals 100] [--repeats 5]``.
 """
+
 from __future__ import annotations
 
 import argparse
 import time
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 
@@ -28,22 +28,26 @@ def main() -> None:
     ap.add_argument("--goals", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--count", type=int, default=50)
-    ap.add_argument("--search-range", type=float, default=11.5,
-                    help="11.5 m gives about 300 candidates in the 50-tree world (10 m, the default, about 240)")
+    ap.add_argument(
+        "--search-range",
+        type=float,
+        default=11.5,
+        help="11.5 m gives about 300 candidates in the 50-tree world (10 m, the default, about 240)",
+    )
     args = ap.parse_args()
     print_machine()
 
     import numba
 
     numba.set_num_threads(1)
-    from mapqual.core.nbv.exploration import ExploreConfig, MapView, run_exploration
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
     from mapqual.core.mapping.mapper import OccupancyMapper
+    from mapqual.core.nbv.exploration import ExploreConfig, MapView, run_exploration
     from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
     from mapqual.core.nbv.visibility import SensorGeometry
     from mapqual.core.sim.lidar import LidarSimulator
     from mapqual.core.sim.noise import RangeNoise
     from mapqual.core.sim.world import generate_world
-    from mapqual.core.base.transforms import euler_to_quat, make_pose
     from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
     t0 = time.perf_counter()
@@ -58,8 +62,11 @@ def main() -> None:
     cand = world.random_free_positions(200, rng, 0.5, wall_margin=12.0)
     c = world.asset_centres()
     robot = cand[np.argmax(np.min(np.linalg.norm(cand[:, None] - c[None], axis=2), axis=1))]
-    ring = [robot] + [robot + r * np.array([np.cos(a), np.sin(a)]) for r in (3.0, 6.0, 9.0)
-                      for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+    ring = [robot] + [
+        robot + r * np.array([np.cos(a), np.sin(a)])
+        for r in (3.0, 6.0, 9.0)
+        for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    ]
     ring = [p for p in ring if world.is_free(p, 0.5)[0]]
     noise = RangeNoise()
     for p in ring:
@@ -75,8 +82,12 @@ def main() -> None:
     print(f"{'policy':18s} {'candidates':>10s} {'wall s':>8s} {'cpu s':>8s}")
     results = {}
     for policy in ("nobs", "rmin", "nomega", "sigma", "random-frontier", "closest-frontier", "random-free"):
-        cfg = PlannerConfig(policy=policy, bbox=box, search_range=args.search_range,
-                            sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6))
+        cfg = PlannerConfig(
+            policy=policy,
+            bbox=box,
+            search_range=args.search_range,
+            sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6),
+        )
         planner = NBVPlanner(cfg)
         planner.plan(grid, stats.grid, pose)  # warm-up (JIT cache load)
         times, cpu = [], []
@@ -106,25 +117,35 @@ def main() -> None:
         upd.append(time.perf_counter() - t)
     n_pts = len(s)
     d = results["nobs"][0]
-    print(f"\nOS1-16 sweep at the goal ({n_pts} points): simulate {np.median(sims):.4f} s, "
-          f"simulate + map + stats {np.median(upd):.4f} s")
+    print(
+        f"\nOS1-16 sweep at the goal ({n_pts} points): simulate {np.median(sims):.4f} s, "
+        f"simulate + map + stats {np.median(upd):.4f} s"
+    )
     print(f"ratio decision / simulated scan            = {d / np.median(sims):.1f}")
     print(f"ratio decision / (scan + map + stats)      = {d / np.median(upd):.1f}")
     print(f"ratio decision / sensor period (0.1 s)     = {d / 0.1:.1f}")
-    print(f"target: decision < 1 s with ~300 candidates -> {'met' if d < 1.0 else 'NOT met'} "
-          f"({len(results['nobs'][1].candidates['x'])} candidates, {d:.3f} s)")
+    print(
+        f"target: decision < 1 s with ~300 candidates -> {'met' if d < 1.0 else 'NOT met'} "
+        f"({len(results['nobs'][1].candidates['x'])} candidates, {d:.3f} s)"
+    )
 
     print(f"\n2) one {args.goals}-goal exploration run (nobs, discovered rule off)")
     t = time.perf_counter()
-    res = run_exploration(world, ExploreConfig(policy="nobs", max_goals=args.goals, discovered=1.0, seed=0, threads=1))
+    res = run_exploration(
+        world, ExploreConfig(policy="nobs", max_goals=args.goals, discovered=1.0, seed=0, threads=1)
+    )
     wall = time.perf_counter() - t
     tb = res.table
     n = len(tb["stop"]) - 1
-    print(f"goals {n}, stop: {res.stop_reason}; final discovered {tb['discovered'][-1]:.3f}, Q {tb['Q'][-1]:.4f}")
-    print(f"wall {wall:.1f} s: scanning+mapping {np.sum(tb['scan_seconds']):.1f} s, planning "
-          f"{np.nansum(tb['decision_seconds']):.1f} s (mean {np.nanmean(tb['decision_seconds']):.3f} s, "
-          f"{np.mean(tb['n_candidates'][:-1]):.0f} candidates), rest (view, ground grid, Q) "
-          f"{wall - np.sum(tb['scan_seconds']) - np.nansum(tb['decision_seconds']):.1f} s")
+    print(
+        f"goals {n}, stop: {res.stop_reason}; final discovered {tb['discovered'][-1]:.3f}, Q {tb['Q'][-1]:.4f}"
+    )
+    print(
+        f"wall {wall:.1f} s: scanning+mapping {np.sum(tb['scan_seconds']):.1f} s, planning "
+        f"{np.nansum(tb['decision_seconds']):.1f} s (mean {np.nanmean(tb['decision_seconds']):.3f} s, "
+        f"{np.mean(tb['n_candidates'][:-1]):.0f} candidates), rest (view, ground grid, Q) "
+        f"{wall - np.sum(tb['scan_seconds']) - np.nansum(tb['decision_seconds']):.1f} s"
+    )
     print(f"target: {args.goals} goals < 180 s -> {'met' if wall < 180 else 'NOT met'}")
 
 

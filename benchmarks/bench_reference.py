@@ -13,13 +13,13 @@ Measures, in the same run and on the same data:
 Run: ``.venv/bin/python benchmarks/bench_reference.py [--count 100] [--points 2000000]``.
 Prints CPU and wall seconds and the ratio open3d / mapqual (> 1: mapqual faster).
 """
+
 from __future__ import annotations
 
 import argparse
 import time
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 
@@ -53,13 +53,19 @@ def main() -> None:
     import open3d as o3d
 
     from mapqual.core.base.grid import KEY_OFFSET
-    from mapqual.core.reference.reference_grid import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
+    from mapqual.core.reference.reference_grid import (
+        reference_from_clouds,
+        statistical_outlier_mask,
+        voxelize_mesh,
+    )
     from mapqual.core.sim.world import generate_world
 
     t = time.perf_counter()
     world = generate_world("trees", args.count, seed=args.seed)
     V, F = world.mesh.vertices, world.mesh.triangles.astype(np.int64)
-    print(f"world: {args.count} trees, {len(F):,} triangles, generated in {time.perf_counter() - t:.1f} s; res {args.res} m")
+    print(
+        f"world: {args.count} trees, {len(F):,} triangles, generated in {time.perf_counter() - t:.1f} s; res {args.res} m"
+    )
     voxelize_mesh(V[:3], np.array([[0, 1, 2]]), args.res)  # JIT warm-up (cached after the first run)
     voxelize_mesh(V[:3], np.array([[0, 1, 2]]), args.res, method="slices")
 
@@ -68,15 +74,23 @@ def main() -> None:
     line("mapqual exact", w_ex, c_ex, f"{int(g.values.sum()):,} voxels, grid {g.shape}")
     gs, w_sl, c_sl = timed(lambda: voxelize_mesh(V, F, args.res, method="slices"))
     line("mapqual slices", w_sl, c_sl, f"{int(gs.values.sum()):,} voxels")
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32)))
-    vg, w_o3, c_o3 = timed(
-        lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(mesh, args.res, g.bbox_min, g.bbox_max)
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32))
     )
-    o3_idx = np.array([v.grid_index for v in vg.get_voxels()]) + np.round(np.asarray(vg.origin) / args.res).astype(int)
+    vg, w_o3, c_o3 = timed(
+        lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(
+            mesh, args.res, g.bbox_min, g.bbox_max
+        )
+    )
+    o3_idx = np.array([v.grid_index for v in vg.get_voxels()]) + np.round(
+        np.asarray(vg.origin) / args.res
+    ).astype(int)
     line("open3d create_from_triangle_mesh", w_o3, c_o3, f"{len(o3_idx):,} voxels")
     mine = keyset(np.argwhere(g.values > 0.5) + g.origin_key - KEY_OFFSET)
     theirs = keyset(o3_idx)
-    print(f"  agreement: both {len(mine & theirs):,}, only mapqual {len(mine - theirs):,}, only open3d {len(theirs - mine):,}")
+    print(
+        f"  agreement: both {len(mine & theirs):,}, only mapqual {len(mine - theirs):,}, only open3d {len(theirs - mine):,}"
+    )
     print(f"  ratio open3d/mapqual exact: wall {w_o3 / w_ex:.2f}x, cpu {c_o3 / c_ex:.2f}x")
 
     print(f"cloud gridding ({args.points:,} points sampled on the mesh)")
@@ -86,7 +100,9 @@ def main() -> None:
     gc, w_c, c_c = timed(lambda: reference_from_clouds([(pts, np.eye(4))], args.res))
     line("mapqual reference_from_clouds", w_c, c_c, f"{int(gc.values.sum()):,} voxels")
     vc, w_oc, c_oc = timed(
-        lambda: o3d.geometry.VoxelGrid.create_from_point_cloud_within_bounds(pcd, args.res, gc.bbox_min, gc.bbox_max)
+        lambda: o3d.geometry.VoxelGrid.create_from_point_cloud_within_bounds(
+            pcd, args.res, gc.bbox_min, gc.bbox_max
+        )
     )
     line("open3d create_from_point_cloud", w_oc, c_oc, f"{len(vc.get_voxels()):,} voxels")
     print(f"  ratio open3d/mapqual: wall {w_oc / w_c:.2f}x, cpu {c_oc / c_c:.2f}x")

@@ -11,6 +11,7 @@ In one run, on the same world and the same rays:
 
     python benchmarks/bench_simulate.py [--count 100] [--scans 300] [--stops 100] [--scans-per-stop 10]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 
@@ -35,11 +35,11 @@ def main() -> None:
 
     import open3d as o3d
 
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
     from mapqual.core.sim.experiments import Experiment, ExperimentConfig
     from mapqual.core.sim.lidar import LidarSimulator
     from mapqual.core.sim.noise import RangeNoise
     from mapqual.core.sim.world import generate_world
-    from mapqual.core.base.transforms import euler_to_quat, make_pose
     from mapqual_cli.commands.sim import write_simulation_bag
 
     t0 = time.perf_counter()
@@ -49,12 +49,17 @@ def main() -> None:
     sim = LidarSimulator(world.mesh, "os1-16", mount_height=0.6)
     sim.scan(np.eye(4))  # open3d builds its BVH on the first cast: keep that out of the rates
     t_scene = time.perf_counter() - t0
-    print(f"world: {args.count} trees, {world.mesh.n_triangles} triangles, generated in {t_world:.2f} s, "
-          f"ray-casting scene built in {t_scene:.2f} s")
+    print(
+        f"world: {args.count} trees, {world.mesh.n_triangles} triangles, generated in {t_world:.2f} s, "
+        f"ray-casting scene built in {t_scene:.2f} s"
+    )
 
     rng = np.random.default_rng(args.seed)
     xy = world.random_free_positions(args.scans, rng)
-    poses = [make_pose([x, y, 0.0], euler_to_quat(0, 0, th)) for (x, y), th in zip(xy, rng.uniform(-np.pi, np.pi, args.scans))]
+    poses = [
+        make_pose([x, y, 0.0], euler_to_quat(0, 0, th))
+        for (x, y), th in zip(xy, rng.uniform(-np.pi, np.pi, args.scans))
+    ]
     dirs = sim.sensor.directions().reshape(-1, 3)
     rays = []
     for T in poses:
@@ -81,9 +86,13 @@ def main() -> None:
     for T in poses:
         sim.scan(T, noise, rng)
     t_sim = time.perf_counter() - t0
-    print(f"bare RaycastingScene, one call per sweep: {n_rays / t_bare / 1e6:6.2f} M rays/s  ({args.scans / t_bare:7.1f} sweeps/s)")
+    print(
+        f"bare RaycastingScene, one call per sweep: {n_rays / t_bare / 1e6:6.2f} M rays/s  ({args.scans / t_bare:7.1f} sweeps/s)"
+    )
     print(f"bare RaycastingScene, one batch:          {n_rays / t_big / 1e6:6.2f} M rays/s")
-    print(f"mapqual LidarSimulator.scan (with noise): {n_rays / t_sim / 1e6:6.2f} M rays/s  ({args.scans / t_sim:7.1f} sweeps/s)")
+    print(
+        f"mapqual LidarSimulator.scan (with noise): {n_rays / t_sim / 1e6:6.2f} M rays/s  ({args.scans / t_sim:7.1f} sweeps/s)"
+    )
     print(f"ratio mapqual / floor (per-sweep calls):  {t_bare / t_sim:.2f}")
     print(f"ratio mapqual / floor (one batch):        {t_big / t_sim:.2f}")
     print(f"real time: the OS1-16 makes 10 sweeps/s -> {args.scans / t_sim / 10:.0f}x real time")
@@ -99,9 +108,11 @@ def main() -> None:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         size = bag.stat().st_size
     verdict = "OK" if wall < 60 else "TOO SLOW"
-    print(f"random experiment: {args.stops} stops x {args.scans_per_stop} sweeps = {counts['scans']} sweeps, "
-          f"{counts['points']} points, bag {size / 1e6:.0f} MB: {wall:.1f} s wall, {cpu:.1f} s CPU "
-          f"({counts['scans'] / wall:.0f} sweeps/s) -> {verdict} (target < 60 s)")
+    print(
+        f"random experiment: {args.stops} stops x {args.scans_per_stop} sweeps = {counts['scans']} sweeps, "
+        f"{counts['points']} points, bag {size / 1e6:.0f} MB: {wall:.1f} s wall, {cpu:.1f} s CPU "
+        f"({counts['scans'] / wall:.0f} sweeps/s) -> {verdict} (target < 60 s)"
+    )
 
 
 if __name__ == "__main__":

@@ -8,13 +8,13 @@ thread and on all threads.
 
     python benchmarks/bench_stats.py [--scans 60] [--asset trees] [--count 50]
 """
+
 from __future__ import annotations
 
 import argparse
 import time
 
 import numpy as np
-
 from machine import print_machine  # benchmarks/machine.py
 
 REALTIME_POINTS_PER_S = 82_000  # Ouster OS1-16: 16 x 512 x 10 Hz
@@ -89,11 +89,15 @@ def main() -> None:
     t0 = time.perf_counter()
     scans = make_scans(args.scans, args.asset, args.count, args.seed)
     rays = sum(len(s) for s in scans)
-    print(f"{len(scans)} OS1-16 scans, {rays} returns ({rays / len(scans):.0f} per scan), "
-          f"simulated in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"{len(scans)} OS1-16 scans, {rays} returns ({rays / len(scans):.0f} per scan), "
+        f"simulated in {time.perf_counter() - t0:.1f} s"
+    )
     ranges = np.concatenate([np.linalg.norm(s.points - s.origin.astype(np.float32), axis=1) for s in scans])
-    print(f"ranges: median {np.median(ranges):.1f} m, 90% {np.percentile(ranges, 90):.1f} m, "
-          f"beyond 20 m {np.mean(ranges > 20) * 100:.0f}%")
+    print(
+        f"ranges: median {np.median(ranges):.1f} m, 90% {np.percentile(ranges, 90):.1f} m, "
+        f"beyond 20 m {np.mean(ranges > 20) * 100:.0f}%"
+    )
 
     t_stats = time_stats(scans, args.repeat)
     t_map1 = time_mapper(scans, 1, args.repeat)
@@ -101,10 +105,16 @@ def main() -> None:
     t_mapn = time_mapper(scans, numba.config.NUMBA_NUM_THREADS, args.repeat)
 
     rs = rays / t_stats
-    print(f"stats update (1 core):          {rs / 1e6:6.2f} M rays/s = {rs / REALTIME_POINTS_PER_S:5.1f}x real time "
-          f"({t_stats / len(scans) * 1e3:.2f} ms/scan; target >= 20x)")
-    print(f"map update, 1 thread:           {rays / t_map1 / 1e6:6.2f} M rays/s = {rays / t_map1 / REALTIME_POINTS_PER_S:5.1f}x real time")
-    print(f"map update, {numba.config.NUMBA_NUM_THREADS} threads:          {rays / t_mapn / 1e6:6.2f} M rays/s")
+    print(
+        f"stats update (1 core):          {rs / 1e6:6.2f} M rays/s = {rs / REALTIME_POINTS_PER_S:5.1f}x real time "
+        f"({t_stats / len(scans) * 1e3:.2f} ms/scan; target >= 20x)"
+    )
+    print(
+        f"map update, 1 thread:           {rays / t_map1 / 1e6:6.2f} M rays/s = {rays / t_map1 / REALTIME_POINTS_PER_S:5.1f}x real time"
+    )
+    print(
+        f"map update, {numba.config.NUMBA_NUM_THREADS} threads:          {rays / t_mapn / 1e6:6.2f} M rays/s"
+    )
     print(f"ratio stats / map (1 thread):   {t_map1 / t_stats:6.1f}x faster")
     print(f"ratio stats / map (all threads): {t_mapn / t_stats:5.1f}x faster")
 

@@ -4,6 +4,7 @@ The absolute figures (seconds, the thesis' microseconds) differ several-fold bet
 machines this project is measured on; the ratios to a peer timed in the same run travel
 better. Printing the processor with every run ties each figure to its machine.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -25,8 +26,9 @@ def _cpu_model() -> str:
 def _llvm_cpu() -> str:
     try:
         import llvmlite.binding as llvm
+
         return llvm.get_host_cpu_name()
-    except Exception:  # noqa: BLE001 - only a label
+    except Exception:
         return "?"
 
 

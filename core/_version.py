@@ -1,4 +1,5 @@
 """Package version, read from the installed distribution's metadata."""
+
 from importlib import metadata
 
 try:

@@ -31,6 +31,7 @@ bits between machines.)
 Task file layout (plain numpy): ``col:<name>`` arrays and ``__meta__`` (a JSON string with
 the task id, its metadata and the study digest).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,9 +41,10 @@ import os
 import re
 import time
 import uuid
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -168,14 +170,18 @@ def _as_output(task_id: str, result) -> TaskOutput:
     elif isinstance(result, Mapping):
         out = TaskOutput(dict(result))
     else:
-        raise StudyError(f"task {task_id}: the task function returned {type(result).__name__}; expected a dict of columns or TaskOutput")
+        raise StudyError(
+            f"task {task_id}: the task function returned {type(result).__name__}; expected a dict of columns or TaskOutput"
+        )
     lengths = set()
     for name, col in out.table.items():
         arr = np.asarray(col)
         if arr.ndim != 1:
             raise StudyError(f"task {task_id}: column {name!r} has shape {arr.shape}; expected 1D")
         if arr.dtype == object:
-            raise StudyError(f"task {task_id}: column {name!r} has dtype object; use numbers or fixed-width strings")
+            raise StudyError(
+                f"task {task_id}: column {name!r} has dtype object; use numbers or fixed-width strings"
+            )
         lengths.add(arr.shape[0])
     if len(lengths) > 1:
         raise StudyError(f"task {task_id}: columns have different lengths {sorted(lengths)}")
@@ -201,7 +207,9 @@ def load_task(out_dir: str | os.PathLike, task_id: str) -> TaskOutput:
     except FileNotFoundError:
         raise StudyError(f"{path}: task result missing") from None
     except Exception as err:  # zip/EOF/JSON/key errors: a damaged file
-        raise StudyError(f"{path}: unreadable task result ({err}); delete it and rerun to recompute it") from err
+        raise StudyError(
+            f"{path}: unreadable task result ({err}); delete it and rerun to recompute it"
+        ) from err
     if meta.get("task_id") != task_id:
         raise StudyError(f"{path}: holds task {meta.get('task_id')!r}; expected {task_id!r}")
     return TaskOutput(table, meta.get("meta", {}))
@@ -234,7 +242,11 @@ def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
         old_par = old.get("parameters", {})
         if old_par != parameters:
             keys = sorted(set(old_par) | set(parameters))
-            diff = [f"{k}: {old_par.get(k)!r} != {parameters.get(k)!r}" for k in keys if old_par.get(k) != parameters.get(k)]
+            diff = [
+                f"{k}: {old_par.get(k)!r} != {parameters.get(k)!r}"
+                for k in keys
+                if old_par.get(k) != parameters.get(k)
+            ]
             raise StudyError(
                 f"{out_dir}: holds a study run with different parameters ({'; '.join(diff[:5])}); "
                 "use another output folder or delete this one"
@@ -258,11 +270,15 @@ def _check_study_folder(out: Path) -> None:
     entries = sorted(p.name for p in out.iterdir())
     if entries and MANIFEST_NAME not in entries:
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
-        raise StudyError(f"{out}: exists and holds no study (it holds {shown}); a study needs a new or empty folder, "
-                         "or its own folder to resume: choose another -o")
+        raise StudyError(
+            f"{out}: exists and holds no study (it holds {shown}); a study needs a new or empty folder, "
+            "or its own folder to resume: choose another -o"
+        )
 
 
-def unsaved_tasks(tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None) -> list[TaskSpec]:
+def unsaved_tasks(
+    tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None
+) -> list[TaskSpec]:
     """The tasks of ``tasks`` that `run_tasks` would still compute in ``out_dir``: all of
     them for a new folder, those without a task file when the folder holds this study; a
     `StudyError` (as `run_tasks` gives) when it holds another. Writes nothing. Callers
@@ -331,7 +347,9 @@ def _saved_note(n_done: int, n_total: int, discarded: bool) -> str:
     return f"{n_done}/{n_total} tasks are saved; rerun to resume"
 
 
-def _task_failed(out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False):
+def _task_failed(
+    out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False
+):
     if isinstance(err, MapqualError):
         raise StudyError(
             f"{out_dir}: task {task_id} failed: {err} ({_saved_note(n_done, n_total, discarded)})"
@@ -370,7 +388,9 @@ def run_tasks(
     ids = [t.task_id for t in tasks]
     for t in tasks:
         if not isinstance(t, TaskSpec) or not isinstance(t.task_id, str) or not _ID_RE.match(t.task_id):
-            raise StudyError(f"bad task id {getattr(t, 'task_id', t)!r}; expected letters, digits, '.', '_', '-'")
+            raise StudyError(
+                f"bad task id {getattr(t, 'task_id', t)!r}; expected letters, digits, '.', '_', '-'"
+            )
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})[:5]
         raise StudyError(f"duplicate task ids {dup}")
@@ -423,8 +443,18 @@ def run_tasks(
                             failed(t.task_id, err)
                         finished(t.task_id, result)
                 else:
-                    _run_dask(todo, fn, out, digest, client, finished, failed, lambda: n_done, n_total,
-                              discarded=lambda: fresh and not computed)
+                    _run_dask(
+                        todo,
+                        fn,
+                        out,
+                        digest,
+                        client,
+                        finished,
+                        failed,
+                        lambda: n_done,
+                        n_total,
+                        discarded=lambda: fresh and not computed,
+                    )
     except BaseException:
         if fresh and not computed:
             written.undo()
@@ -451,8 +481,13 @@ def _open_client(scheduler, workers, stack: contextlib.ExitStack):
         # one single-threaded process per core: numba kernels inside tasks stay on one
         # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1); no dashboard
         cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-            scheduler_kwargs={"dashboard": False}, silence_logs=40, env={"NUMBA_NUM_THREADS": "1"},
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            scheduler_kwargs={"dashboard": False},
+            silence_logs=40,
+            env={"NUMBA_NUM_THREADS": "1"},
         )
         stack.callback(cluster.close)
         client = Client(cluster)
@@ -470,7 +505,9 @@ def _open_client(scheduler, workers, stack: contextlib.ExitStack):
     return scheduler
 
 
-def _run_dask(todo, fn, out, digest, client, finished, failed, n_done, n_total, discarded=lambda: False) -> None:
+def _run_dask(
+    todo, fn, out, digest, client, finished, failed, n_done, n_total, discarded=lambda: False
+) -> None:
     from distributed import as_completed
 
     futures = []
@@ -497,6 +534,6 @@ def _run_dask(todo, fn, out, digest, client, finished, failed, n_done, n_total, 
         if futures:
             try:
                 client.cancel(futures)
-            except Exception:  # noqa: BLE001 - best effort while unwinding
+            except Exception:
                 pass
         raise

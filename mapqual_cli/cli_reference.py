@@ -4,6 +4,7 @@
 ``<!-- cli-reference:start -->`` and ``<!-- cli-reference:end -->`` markers; a test checks
 that the README matches, so the reference never drifts from the code.
 """
+
 from __future__ import annotations
 
 import sys

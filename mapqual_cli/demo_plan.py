@@ -13,11 +13,12 @@ recorded as a real MCAP bag (``explore --bag`` when that command exists, else ``
 (test-indicators, train-predictor, predict-quality) → the next best view from the last
 pose (plan-nbv) → the HTML report (report).
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -41,29 +42,44 @@ class DemoConfig:
     n_estimators: int = 50
     repeats: int = 5
     nbv_steps: int = 3
-    plots: bool = True  # figures of eval-metrics, stats, indicators, predictor (matplotlib is most of their time)
+    plots: bool = (
+        True  # figures of eval-metrics, stats, indicators, predictor (matplotlib is most of their time)
+    )
     quick: bool = False
 
-    def check(self) -> "DemoConfig":
+    def check(self) -> DemoConfig:
         if not (self.size >= 12.0):
             raise ConfigError(f"demo --size {self.size!r}: the world must be at least 12 m wide")
         if self.trees < 1 or self.stops < 2:
-            raise ConfigError(f"demo: --trees {self.trees!r} and --stops {self.stops!r}; expected ≥ 1 tree and ≥ 2 stops")
+            raise ConfigError(
+                f"demo: --trees {self.trees!r} and --stops {self.stops!r}; expected ≥ 1 tree and ≥ 2 stops"
+            )
         return self
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-QUICK = DemoConfig(size=16.0, trees=3, stops=4, scans_per_stop=2, n_estimators=20, repeats=2, nbv_steps=1, plots=False,
-                   quick=True)
+QUICK = DemoConfig(
+    size=16.0,
+    trees=3,
+    stops=4,
+    scans_per_stop=2,
+    n_estimators=20,
+    repeats=2,
+    nbv_steps=1,
+    plots=False,
+    quick=True,
+)
 
 
 @dataclass
 class DemoStep:
     name: str
     title: str
-    argv: list[str] | Callable[[Path], list[str]]  # a callable is resolved when the step runs (in the demo folder)
+    argv: (
+        list[str] | Callable[[Path], list[str]]
+    )  # a callable is resolved when the step runs (in the demo folder)
     outputs: list[str]
     needs: list[str] = field(default_factory=list)
     command_name: str = ""  # the subcommand, when argv is resolved later
@@ -86,58 +102,238 @@ def plan_demo(cfg: DemoConfig, available: set[str]) -> list[DemoStep]:
     cfg.check()
     seed = str(cfg.seed)
     figs = [] if cfg.plots else ["--no-plots"]
-    steps = [DemoStep("world", "generate a tree world",
-                      ["gen-world", "--asset", "trees", "--count", str(cfg.trees), "--size", _f(cfg.size), "--seed", seed,
-                       "--preview", "world/preview.png", "-o", "world"], ["world/world.json", "world/preview.png"])]
+    steps = [
+        DemoStep(
+            "world",
+            "generate a tree world",
+            [
+                "gen-world",
+                "--asset",
+                "trees",
+                "--count",
+                str(cfg.trees),
+                "--size",
+                _f(cfg.size),
+                "--seed",
+                seed,
+                "--preview",
+                "world/preview.png",
+                "-o",
+                "world",
+            ],
+            ["world/world.json", "world/preview.png"],
+        )
+    ]
     if "explore" in available:
         bag = "explore/run.mcap"
-        steps.append(DemoStep("recording", "explore it (NBV, nobs policy) and record the run as an MCAP bag",
-                              ["explore", "--world", "world", "--policy", "nobs", "--max-goals", str(cfg.stops), "--discovered", "0.99",
-                               "--scans-per-stop", str(cfg.scans_per_stop), "--seed", seed, "--res", _f(cfg.res),
-                               "--cuboid", _f(cfg.cuboid), "--bag", "-o", "explore"],
-                              [bag, "explore/summary.json", "explore/trajectory.tum"], ["world"]))
+        steps.append(
+            DemoStep(
+                "recording",
+                "explore it (NBV, nobs policy) and record the run as an MCAP bag",
+                [
+                    "explore",
+                    "--world",
+                    "world",
+                    "--policy",
+                    "nobs",
+                    "--max-goals",
+                    str(cfg.stops),
+                    "--discovered",
+                    "0.99",
+                    "--scans-per-stop",
+                    str(cfg.scans_per_stop),
+                    "--seed",
+                    seed,
+                    "--res",
+                    _f(cfg.res),
+                    "--cuboid",
+                    _f(cfg.cuboid),
+                    "--bag",
+                    "-o",
+                    "explore",
+                ],
+                [bag, "explore/summary.json", "explore/trajectory.tum"],
+                ["world"],
+            )
+        )
         pose_source = "explore/trajectory.tum"
     else:
         bag = "recording/run.mcap"
-        steps.append(DemoStep("recording", "drive it (random stops) and record the run as an MCAP bag",
-                              ["simulate", "--world", "world", "--experiment", "random", "--stops", str(cfg.stops),
-                               "--scans-per-stop", str(cfg.scans_per_stop), "--seed", seed, "-o", bag], [bag, bag + ".json"],
-                              ["world"]))
+        steps.append(
+            DemoStep(
+                "recording",
+                "drive it (random stops) and record the run as an MCAP bag",
+                [
+                    "simulate",
+                    "--world",
+                    "world",
+                    "--experiment",
+                    "random",
+                    "--stops",
+                    str(cfg.stops),
+                    "--scans-per-stop",
+                    str(cfg.scans_per_stop),
+                    "--seed",
+                    seed,
+                    "-o",
+                    bag,
+                ],
+                [bag, bag + ".json"],
+                ["world"],
+            )
+        )
         pose_source = bag
     steps += [
-        DemoStep("map", "build the occupancy map from the bag",
-                 ["build-map", bag, "--res", _f(cfg.res), "--preview", "map/map.png", "-o", "map/map.npz"],
-                 ["map/map.npz", "map/map.png"], ["recording"]),
-        DemoStep("reference", "voxelise the world mesh into the reference grid",
-                 ["build-reference", "world", "--res", _f(cfg.res), "--preview", "reference/reference.png",
-                  "-o", "reference/reference.npz"], ["reference/reference.npz", "reference/reference.png"], ["world"]),
-        DemoStep("metrics", "evaluate every metric per cuboid (map vs reference)",
-                 ["eval-metrics", "--map", "map/map.npz", "--reference", "reference/reference.npz", "--cuboid", _f(cfg.cuboid),
-                  *figs, "-o", "metrics"], ["metrics/cuboids.csv"], ["map", "reference"]),
-        DemoStep("cuboid", "draw the best-mapped tree cuboid: reference / map / thresholded map (Fig. 3.2)",
-                 lambda folder: ["show-cuboid", "metrics", "--at", *[f"{v:g}" for v in best_cuboid(folder / "metrics" / "cuboids.csv",
-                                                                                                   cfg.cuboid)],
-                                 "-o", "views/cuboid.png"], ["views/cuboid.png"], ["metrics"], command_name="show-cuboid"),
-        DemoStep("stats", "viewpoint statistics of the recording",
-                 ["stats", bag, "--cuboid", _f(cfg.cuboid), *figs, "-o", "stats/stats.npz"], ["stats/stats.npz", "stats/stats.csv"],
-                 ["recording"]),
-        DemoStep("indicators", "test the statistics as quality indicators (Mann–Whitney)",
-                 ["test-indicators", "--stats", "stats/stats.npz", "--metrics", "metrics", *figs, "-o", "indicators"],
-                 ["indicators/ratios.md"], ["metrics", "stats"]),
-        DemoStep("predictor", "train a small quality predictor on this run",
-                 ["train-predictor", "--stats", "stats/stats.npz", "--metrics", "metrics", "--n-estimators",
-                  str(cfg.n_estimators), "--repeats", str(cfg.repeats), "--seed", seed, *figs, "-o", "predictor"],
-                 ["predictor/model.skops", "predictor/report.json"], ["metrics", "stats"]),
-        DemoStep("prediction", "predict the quality of every observed cell without the reference",
-                 ["predict-quality", "--model", "predictor", "--stats", "stats/stats.npz", "--map", "map/map.npz",
-                  *figs, "-o", "prediction"], ["prediction/predicted.csv"], ["predictor", "map"]),
-        DemoStep("nbv", "plan the next best views from the last pose",
-                 lambda folder: ["plan-nbv", "--map", "map/map.npz", "--stats", "stats/stats.npz", "--pose",
-                                 *[f"{v:.3f}" for v in last_pose(folder / pose_source)], "--policy", "nobs",
-                                 "--steps", str(cfg.nbv_steps), "--seed", seed, "-o", "nbv"],
-                 ["nbv/goals.json"], ["map", "stats"], command_name="plan-nbv"),
-        DemoStep("report", "gather everything into one HTML page",
-                 ["report", ".", "--title", "mapqual demo", "-o", "report.html"], ["report.html"], []),
+        DemoStep(
+            "map",
+            "build the occupancy map from the bag",
+            ["build-map", bag, "--res", _f(cfg.res), "--preview", "map/map.png", "-o", "map/map.npz"],
+            ["map/map.npz", "map/map.png"],
+            ["recording"],
+        ),
+        DemoStep(
+            "reference",
+            "voxelise the world mesh into the reference grid",
+            [
+                "build-reference",
+                "world",
+                "--res",
+                _f(cfg.res),
+                "--preview",
+                "reference/reference.png",
+                "-o",
+                "reference/reference.npz",
+            ],
+            ["reference/reference.npz", "reference/reference.png"],
+            ["world"],
+        ),
+        DemoStep(
+            "metrics",
+            "evaluate every metric per cuboid (map vs reference)",
+            [
+                "eval-metrics",
+                "--map",
+                "map/map.npz",
+                "--reference",
+                "reference/reference.npz",
+                "--cuboid",
+                _f(cfg.cuboid),
+                *figs,
+                "-o",
+                "metrics",
+            ],
+            ["metrics/cuboids.csv"],
+            ["map", "reference"],
+        ),
+        DemoStep(
+            "cuboid",
+            "draw the best-mapped tree cuboid: reference / map / thresholded map (Fig. 3.2)",
+            lambda folder: [
+                "show-cuboid",
+                "metrics",
+                "--at",
+                *[f"{v:g}" for v in best_cuboid(folder / "metrics" / "cuboids.csv", cfg.cuboid)],
+                "-o",
+                "views/cuboid.png",
+            ],
+            ["views/cuboid.png"],
+            ["metrics"],
+            command_name="show-cuboid",
+        ),
+        DemoStep(
+            "stats",
+            "viewpoint statistics of the recording",
+            ["stats", bag, "--cuboid", _f(cfg.cuboid), *figs, "-o", "stats/stats.npz"],
+            ["stats/stats.npz", "stats/stats.csv"],
+            ["recording"],
+        ),
+        DemoStep(
+            "indicators",
+            "test the statistics as quality indicators (Mann–Whitney)",
+            [
+                "test-indicators",
+                "--stats",
+                "stats/stats.npz",
+                "--metrics",
+                "metrics",
+                *figs,
+                "-o",
+                "indicators",
+            ],
+            ["indicators/ratios.md"],
+            ["metrics", "stats"],
+        ),
+        DemoStep(
+            "predictor",
+            "train a small quality predictor on this run",
+            [
+                "train-predictor",
+                "--stats",
+                "stats/stats.npz",
+                "--metrics",
+                "metrics",
+                "--n-estimators",
+                str(cfg.n_estimators),
+                "--repeats",
+                str(cfg.repeats),
+                "--seed",
+                seed,
+                *figs,
+                "-o",
+                "predictor",
+            ],
+            ["predictor/model.skops", "predictor/report.json"],
+            ["metrics", "stats"],
+        ),
+        DemoStep(
+            "prediction",
+            "predict the quality of every observed cell without the reference",
+            [
+                "predict-quality",
+                "--model",
+                "predictor",
+                "--stats",
+                "stats/stats.npz",
+                "--map",
+                "map/map.npz",
+                *figs,
+                "-o",
+                "prediction",
+            ],
+            ["prediction/predicted.csv"],
+            ["predictor", "map"],
+        ),
+        DemoStep(
+            "nbv",
+            "plan the next best views from the last pose",
+            lambda folder: [
+                "plan-nbv",
+                "--map",
+                "map/map.npz",
+                "--stats",
+                "stats/stats.npz",
+                "--pose",
+                *[f"{v:.3f}" for v in last_pose(folder / pose_source)],
+                "--policy",
+                "nobs",
+                "--steps",
+                str(cfg.nbv_steps),
+                "--seed",
+                seed,
+                "-o",
+                "nbv",
+            ],
+            ["nbv/goals.json"],
+            ["map", "stats"],
+            command_name="plan-nbv",
+        ),
+        DemoStep(
+            "report",
+            "gather everything into one HTML page",
+            ["report", ".", "--title", "mapqual demo", "-o", "report.html"],
+            ["report.html"],
+            [],
+        ),
     ]
     return steps
 
@@ -153,7 +349,11 @@ def best_cuboid(table: Path, cuboid: float) -> tuple[float, float, float]:
     n_rec = next((k for k in cols if k.startswith("n_rec")), None)
     score = np.asarray(cols[n_rec] if n_rec else cols["n_gt"], dtype=float)
     observed = np.asarray(cols.get("observed", np.ones(occ.size, bool))).astype(bool)
-    score = np.where(occ & observed, score, -1.0) if (occ & observed).any() else np.where(occ, np.asarray(cols["n_gt"], float), -1.0)
+    score = (
+        np.where(occ & observed, score, -1.0)
+        if (occ & observed).any()
+        else np.where(occ, np.asarray(cols["n_gt"], float), -1.0)
+    )
     i = int(np.argmax(score))
     return tuple(round(float(cols[k][i]) + 0.5 * cuboid, 3) for k in ("x", "y", "z"))
 
@@ -169,7 +369,11 @@ def last_pose(path: Path) -> tuple[float, float, float]:
         traj = read_tum(path)
         if len(traj) == 0:
             raise ConfigError(f"{path}: empty trajectory; cannot find the robot's last pose")
-        return float(traj.positions[-1, 0]), float(traj.positions[-1, 1]), float(quat_to_euler(traj.quats[-1])[2])
+        return (
+            float(traj.positions[-1, 0]),
+            float(traj.positions[-1, 1]),
+            float(quat_to_euler(traj.quats[-1])[2]),
+        )
     from mapqual.formats.sources.registry import IngestOptions, open_scan_source
 
     last = None

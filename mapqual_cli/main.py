@@ -4,6 +4,7 @@ Heavy imports live inside the subcommand modules, so ``mapqual --help`` stays fa
 the one place that turns known errors (`MapqualError`) into one red line and exit code 1;
 anything else keeps its traceback (always with ``--verbose``).
 """
+
 from __future__ import annotations
 
 import errno
@@ -60,7 +61,9 @@ def _version() -> str:
 
 
 @click.group(cls=LazyGroup, context_settings=CONTEXT_SETTINGS)
-@click.version_option(version=None, package_name="mapqual", prog_name="mapqual", message="%(prog)s %(version)s")
+@click.version_option(
+    version=None, package_name="mapqual", prog_name="mapqual", message="%(prog)s %(version)s"
+)
 @click.option("-v", "--verbose", count=True, help="More log output (-vv for debug); full tracebacks.")
 @click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors; no progress bars.")
 @click.option("--log-file", type=click.Path(dir_okay=False), help="Also write the log to this file.")
@@ -148,8 +151,12 @@ def main(argv: list[str] | None = None) -> None:
         if verbose:
             logging.getLogger("mapqual").exception("error")
         detail = f" ({err})" if str(err) else ""
-        click.secho(f"mapqual: error: not enough memory{detail}; is the resolution or cell size too fine for the "
-                    "extent?", fg="red", err=True)
+        click.secho(
+            f"mapqual: error: not enough memory{detail}; is the resolution or cell size too fine for the "
+            "extent?",
+            fg="red",
+            err=True,
+        )
         sys.exit(1)
     # standalone_mode=False returns the exit code of --help/--version, or the command's value
     sys.exit(rv if isinstance(rv, int) else 0)

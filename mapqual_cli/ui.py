@@ -1,12 +1,16 @@
 """Terminal output shared by all commands: logging set-up, the rich console, progress bars, tables."""
+
 from __future__ import annotations
 
 import contextlib
 import logging
 import re
-from typing import Iterable, Iterator, TypeVar
+from collections.abc import Iterable, Iterator
+from typing import TypeVar
 
-from mapqual.formats.files.pictures import PICTURE_SUFFIXES  # one list, shared with the writer and the ownership check
+from mapqual.formats.files.pictures import (
+    PICTURE_SUFFIXES,
+)  # one list, shared with the writer and the ownership check
 
 T = TypeVar("T")
 
@@ -16,7 +20,11 @@ _console = None
 
 def configure(verbose: int = 0, quiet: bool = False, log_file: str | None = None) -> None:
     _STATE.update(verbose=verbose, quiet=quiet)
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO if verbose else logging.WARNING)
+    level = (
+        logging.WARNING
+        if quiet
+        else (logging.DEBUG if verbose >= 2 else logging.INFO if verbose else logging.WARNING)
+    )
     logger = logging.getLogger("mapqual")
     logger.setLevel(logging.DEBUG if log_file else level)
     logger.handlers.clear()
@@ -51,8 +59,9 @@ def _check_log_file(path) -> None:
     with open(p, "rb") as fh:
         head = fh.read(200)
     if not _LOG_LINE.match(head):
-        raise ConfigError(f"--log-file {p}: exists and is not a mapqual log; refusing to append to it "
-                          "(choose another file)")
+        raise ConfigError(
+            f"--log-file {p}: exists and is not a mapqual log; refusing to append to it (choose another file)"
+        )
 
 
 def console():
@@ -74,7 +83,14 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
     if quiet():
         yield from items
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     if total is None:
         try:
@@ -114,7 +130,14 @@ def progress_bar(description: str, total: int | None):
     if quiet():
         yield lambda n=1: None
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     with Progress(
         TextColumn("[progress.description]{task.description}"),
@@ -142,8 +165,10 @@ def check_picture_path(path, option: str) -> None:
 
     p = Path(path)
     if p.suffix.lower() not in PICTURE_SUFFIXES:
-        raise ConfigError(f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
-                          f"{', '.join(PICTURE_SUFFIXES)}")
+        raise ConfigError(
+            f"{option} {p}: unsupported picture suffix {p.suffix or '(none)'!r}; expected one of "
+            f"{', '.join(PICTURE_SUFFIXES)}"
+        )
     check_output_place(p, option)
     from mapqual.formats.files.ownership import check_replaceable
 
@@ -200,8 +225,10 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
             continue
         q = Path(item).resolve()
         if target == q or target in q.parents or (q in target.parents and _read_by_folder_input(q, target)):
-            raise ConfigError(f"{option} {name}: {'is' if target == q else 'overlaps'} an input of this run ({item}); "
-                              "choose another output")
+            raise ConfigError(
+                f"{option} {name}: {'is' if target == q else 'overlaps'} an input of this run ({item}); "
+                "choose another output"
+            )
     for folder in [target.parent, *target.parent.parents]:
         manifest = folder / RESULT_MANIFEST
         if manifest.is_file():
@@ -209,8 +236,10 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
                 cmd = json.loads(manifest.read_text()).get("command")
             except (OSError, ValueError, AttributeError):
                 cmd = None
-            raise ConfigError(f"{option} {name}: lies inside {folder}, a result folder of "
-                              f"{f'`mapqual {cmd}`' if isinstance(cmd, str) else 'mapqual'}; write it elsewhere")
+            raise ConfigError(
+                f"{option} {name}: lies inside {folder}, a result folder of "
+                f"{f'`mapqual {cmd}`' if isinstance(cmd, str) else 'mapqual'}; write it elsewhere"
+            )
     if p.is_dir():
         raise ConfigError(f"{option} {name}: is a folder; expected a file name")
     try:

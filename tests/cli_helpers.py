@@ -1,5 +1,6 @@
 """Helpers shared by the CLI tests (importable as ``cli_helpers``: pytest's ``pythonpath``
 holds tests/): run mapqual's entry point in-process and read its one error line."""
+
 from __future__ import annotations
 
 from mapqual_cli import main as cli_main

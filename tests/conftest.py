@@ -1,4 +1,5 @@
 """Shared pytest set-up: non-interactive plotting, deterministic RNG fixture."""
+
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")

@@ -7,6 +7,7 @@
   with an independent distance computation), and the results helpers read mapqual's
   commented CSV tables.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -16,7 +17,7 @@ import shlex
 import shutil
 import subprocess
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -63,7 +64,7 @@ def mapqual_invocations(text: str) -> list[tuple[str, list[str]]]:
             if j >= len(words) or not re.fullmatch(r"[a-z][a-z0-9-]*", words[j]):
                 continue
             opts = []
-            for tok in words[j + 1:]:
+            for tok in words[j + 1 :]:
                 if tok in SHELL_END or tok == "mapqual":
                     break
                 if re.fullmatch(r"--?[A-Za-z][\w-]*(=.*)?", tok):
@@ -72,7 +73,7 @@ def mapqual_invocations(text: str) -> list[tuple[str, list[str]]]:
     return found
 
 
-@lru_cache(maxsize=None)
+@cache
 def help_text(command: str) -> str:
     from mapqual_cli.main import cli
 
@@ -124,7 +125,14 @@ def _all_invocations():
 
 def test_scripts_use_mapqual():
     cmds = {cmd for _, cmd, _ in _all_invocations()}
-    for expected in ("degrade-study", "test-indicators", "train-predictor", "compare-policies", "simulate", "build-map"):
+    for expected in (
+        "degrade-study",
+        "test-indicators",
+        "train-predictor",
+        "compare-policies",
+        "simulate",
+        "build-map",
+    ):
         assert expected in cmds
 
 
@@ -142,8 +150,10 @@ def test_every_command_and_option_exists():
 
 
 def test_parser_sees_multiline_options_and_catches_unknown_ones():
-    script = ('step out/x \\\n    mapqual build-map a.mcap --res 0.1 "${T[@]}" \\\n        --no-such-flag -o out/x.npz  # --comment\n'
-              'echo mapqual stats is not a command line; mapqual -q stats b.mcap --cuboid=1 -o s.npz | tee log\n')
+    script = (
+        'step out/x \\\n    mapqual build-map a.mcap --res 0.1 "${T[@]}" \\\n        --no-such-flag -o out/x.npz  # --comment\n'
+        'echo mapqual stats is not a command line; mapqual -q stats b.mcap --cuboid=1 -o s.npz | tee log\n'
+    )
     inv = mapqual_invocations(script)
     assert inv[0] == ("build-map", ["--res", "--no-such-flag", "-o"])
     assert ("stats", ["--cuboid", "-o"]) in inv
@@ -173,8 +183,10 @@ def test_waypoint_tour_is_clear_of_assets(tmp_path):
     xy = rng.uniform(-10, 10, size=(12, 2))
     radius = rng.uniform(0.2, 1.5, size=12)
     placements = tmp_path / "placements.csv"
-    placements.write_text("asset,model,x,y,z,yaw,sx,sy,sz,footprint\n"
-                          + "".join(f"rect,0,{x},{y},0,0,1,1,1,{r}\n" for (x, y), r in zip(xy, radius)))
+    placements.write_text(
+        "asset,model,x,y,z,yaw,sx,sy,sz,footprint\n"
+        + "".join(f"rect,0,{x},{y},0,0,1,1,1,{r}\n" for (x, y), r in zip(xy, radius))
+    )
     mod = _load(EXAMPLES / "reproduce" / "runs" / "waypoints.py", "example_waypoints")
     out = tmp_path / "tour.txt"
     assert mod.main(["--size", "24", "--length", "15", "--seed", "2", "-o", str(out), str(placements)]) == 0
@@ -196,8 +208,10 @@ def test_results_helpers_read_commented_csv(tmp_path):
     assert [r["a"] for r in rows] == ["1", "2"]
     assert mod.fmt(rows[0]["b"]) == "—" and mod.fmt("0.125", 2) == "0.12"
     assert mod.md_table(["x", "y"], [[1, 2]]).splitlines() == ["| x | y |", "|---|---|", "| 1 | 2 |"]
-    (tmp_path / "commands.tsv").write_text("2026-01-01T00:00:00Z\t1.500\t3.25\tmapqual stats a -o b\n"
-                                           "2026-01-01T00:00:01Z\t2.000\t/x/python waypoints.py -o t\n")
+    (tmp_path / "commands.tsv").write_text(
+        "2026-01-01T00:00:00Z\t1.500\t3.25\tmapqual stats a -o b\n"
+        "2026-01-01T00:00:01Z\t2.000\t/x/python waypoints.py -o t\n"
+    )
     log = mod.command_log(tmp_path)
     assert log[0] == (1.5, 3.25, "mapqual stats a -o b")
     assert log[1][0] == 2.0 and log[1][2] == "/x/python waypoints.py -o t"

@@ -4,6 +4,7 @@ Built from this source tree and installed into an empty target folder, then impo
 fresh interpreter from a neutral working directory: no generic top-level `core` or
 `formats` import name may exist.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -17,7 +18,18 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_wheel_layout_and_imports(tmp_path):
     wheel_dir = tmp_path / "wheels"
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheel_dir), str(ROOT)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheel_dir),
+            str(ROOT),
+        ],
         check=True,
         capture_output=True,
         timeout=300,
@@ -44,6 +56,8 @@ def test_wheel_layout_and_imports(tmp_path):
         "print('ok')\n"
     )
     env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"}
-    res = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "ok"

@@ -3,6 +3,7 @@
 The CLI turns these (and only these) into one red line and exit code 1; anything else is
 a bug and keeps its traceback. Messages name the file, the field and what was expected.
 """
+
 from __future__ import annotations
 
 

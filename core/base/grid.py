@@ -14,6 +14,7 @@ A grid stores one float32 value per voxel; ``kind`` says what the value is:
 Unknown (never updated) voxels are NaN in every kind. `probability(unknown=0.5)` gives
 what the cuboid code needs (thesis §3.1.2: unknown becomes 0.5).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -137,7 +138,7 @@ class VoxelGrid:
             **self.counts(),
         }
 
-    def crop_keys(self, kmin: np.ndarray, kmax: np.ndarray) -> "VoxelGrid":
+    def crop_keys(self, kmin: np.ndarray, kmax: np.ndarray) -> VoxelGrid:
         """Sub-grid over keys [kmin, kmax) (clipped to this grid), values copied."""
         lo = np.maximum(np.asarray(kmin) - self.origin_key, 0)
         hi = np.minimum(np.asarray(kmax) - self.origin_key, self.shape)

@@ -3,6 +3,7 @@
 Every output of mapqual embeds ``provenance(...)`` (JSON metadata, PLY comments, MCAP
 metadata records, npz ``meta`` entries) so a file always says where it came from.
 """
+
 from __future__ import annotations
 
 import datetime as _dt

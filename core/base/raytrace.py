@@ -48,6 +48,7 @@ corner crossing x steps before y before z).
   ``cell_ray_into(ox, oy, oz, ex, ey, ez, inv_cell, cell_size, out, start, include_end) -> n``.
 - ``cell_index(coords, cell_size) -> int64`` the cell containing coordinates.
 """
+
 from __future__ import annotations
 
 import math
@@ -173,8 +174,9 @@ def octomap_ray_keys_into(ox, oy, oz, ex, ey, ez, res, out, start):
     or -1 when origin or end is outside the key range (OctoMap returns false). Never
     writes beyond ``start + octomap_ray_capacity(...)`` nor beyond ``len(out)``.
     """
-    status, ray = octomap_ray_start(np.float32(ox), np.float32(oy), np.float32(oz),
-                                    np.float32(ex), np.float32(ey), np.float32(ez), res)
+    status, ray = octomap_ray_start(
+        np.float32(ox), np.float32(oy), np.float32(oz), np.float32(ex), np.float32(ey), np.float32(ez), res
+    )
     if status <= 0:
         return status
     cap = min(out.shape[0], start + abs(ray[3] - ray[0]) + abs(ray[4] - ray[1]) + abs(ray[5] - ray[2]) + 4)
@@ -273,7 +275,9 @@ def _count_end_outside(o, pts, rf, max_range):
     n = 0
     for i in range(pts.shape[0]):
         e0, e1, e2, _ = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
-        if not (_key_ok(octomap_key(e0, rf)) and _key_ok(octomap_key(e1, rf)) and _key_ok(octomap_key(e2, rf))):
+        if not (
+            _key_ok(octomap_key(e0, rf)) and _key_ok(octomap_key(e1, rf)) and _key_ok(octomap_key(e2, rf))
+        ):
             n += 1
     return n
 
@@ -316,7 +320,9 @@ def _scan_fill(o, ends, res, offsets, free, counts):
         counts[i] = c if c > 0 else 0
 
 
-def octomap_scan_rays(origin, points, res: float, max_range: float | None = None, buffer: np.ndarray | None = None) -> ScanRays:
+def octomap_scan_rays(
+    origin, points, res: float, max_range: float | None = None, buffer: np.ndarray | None = None
+) -> ScanRays:
     """Per-point keys of OctoMap's ``computeUpdate`` for one scan (see the module docstring).
 
     ``points`` (N, 3) are cast to float32 and must be finite (drop NaN first). ``buffer``
@@ -457,7 +463,9 @@ class CellRays:
 @njit(cache=True, parallel=True)
 def _cells_batch(o, ends, inv, cell, offsets, out, include_end):
     for i in prange(ends.shape[0]):
-        cell_ray_into(o[0], o[1], o[2], ends[i, 0], ends[i, 1], ends[i, 2], inv, cell, out, offsets[i], include_end)
+        cell_ray_into(
+            o[0], o[1], o[2], ends[i, 0], ends[i, 1], ends[i, 2], inv, cell, out, offsets[i], include_end
+        )
 
 
 @njit(cache=True, parallel=True)
@@ -474,7 +482,9 @@ def _origin64(origin) -> np.ndarray:
     return o
 
 
-def traverse_cells_batch(origin, ends, cell_size: float, include_end: bool = True, max_range: float | None = None) -> CellRays:
+def traverse_cells_batch(
+    origin, ends, cell_size: float, include_end: bool = True, max_range: float | None = None
+) -> CellRays:
     """Cells crossed by the segments ``origin -> ends[i]`` (see the module docstring)."""
     o = _origin64(origin)
     e = np.ascontiguousarray(ends, dtype=np.float64)
@@ -497,7 +507,9 @@ def traverse_cells_batch(origin, ends, cell_size: float, include_end: bool = Tru
     return CellRays(out, offsets, reached)
 
 
-def traverse_cells(origin, end, cell_size: float, include_end: bool = True, max_range: float | None = None) -> np.ndarray:
+def traverse_cells(
+    origin, end, cell_size: float, include_end: bool = True, max_range: float | None = None
+) -> np.ndarray:
     """Cells (K, 3) int64 crossed by one segment, origin cell first (module docstring)."""
     e = np.asarray(end, dtype=np.float64).reshape(1, 3)
     return traverse_cells_batch(origin, e, cell_size, include_end, max_range).cells

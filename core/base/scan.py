@@ -1,4 +1,5 @@
 """`Scan`: one lidar sweep in the fixed frame — the unit every pipeline step consumes."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

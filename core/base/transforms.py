@@ -1,4 +1,5 @@
 """Rigid-transform helpers shared by every module: quaternions (x, y, z, w), matrices, slerp."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -33,6 +33,7 @@ Sensitivity rule (Table 4.5), per (metric, model, world), on the curves above
     ``S = 0`` (a metric constant over the whole study) gives ``-`` everywhere. The
     thresholds are keyword arguments of `analyse_degradation` and are recorded in its output.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -43,7 +44,18 @@ from mapqual.core.base.errors import StudyError
 
 SCORE_BASES = ("cov", "acc", "kap", "fscore", "f")
 DISTANCE_BASES = ("dkl", "ahd", "wd", "l1", "combined", "uot")
-NON_METRIC = ("sample", "model", "n", "world", "source", "observed", "cuboid_x", "cuboid_y", "cuboid_z", "index")
+NON_METRIC = (
+    "sample",
+    "model",
+    "n",
+    "world",
+    "source",
+    "observed",
+    "cuboid_x",
+    "cuboid_y",
+    "cuboid_z",
+    "index",
+)
 HIGHLIGHT_MARKERS = ("o", "D", "*")  # circle, diamond, star (thesis Fig. 4.3)
 RULE_DEFAULTS = {"sensitive_change": 0.10, "min_spearman": 0.8, "flat_change": 0.02}
 # thesis Table 4.5 (for comparison only, never used to decide): models occ, free, unknown,
@@ -71,7 +83,9 @@ def metric_kind(column: str) -> str:
         return "score"
     if base in DISTANCE_BASES:
         return "distance"
-    raise StudyError(f"metric column {column!r}: unknown metric; expected one of {SCORE_BASES + DISTANCE_BASES}")
+    raise StudyError(
+        f"metric column {column!r}: unknown metric; expected one of {SCORE_BASES + DISTANCE_BASES}"
+    )
 
 
 def metric_columns(table: dict) -> list[str]:
@@ -137,7 +151,9 @@ def precision_recall(counts: dict) -> tuple[np.ndarray, np.ndarray]:
     return precision, recall
 
 
-def sensitivity_symbol(n: np.ndarray, q: np.ndarray, scale: float, rule: dict | None = None) -> tuple[str, dict]:
+def sensitivity_symbol(
+    n: np.ndarray, q: np.ndarray, scale: float, rule: dict | None = None
+) -> tuple[str, dict]:
     """Apply the documented rule to one curve ``q`` = (3, S) quantiles; returns symbol, numbers."""
     from scipy.stats import spearmanr
 
@@ -210,12 +226,34 @@ class DegradeAnalysis:
         return cols
 
     def pr_records(self) -> dict:
-        names = ("metric", "model", "world", "threshold_index", "theta", "tp", "fp", "tn", "fn", "precision", "recall")
+        names = (
+            "metric",
+            "model",
+            "world",
+            "threshold_index",
+            "theta",
+            "tp",
+            "fp",
+            "tn",
+            "fn",
+            "precision",
+            "recall",
+        )
         cols = {k: [] for k in names}
         for (m, d, w), res in self.pr.items():
             th = self.thresholds[m]
             for j in range(len(th)):
-                for k, v in zip(names, (m, d, w, j, th[j], *(res[c][j] for c in ("tp", "fp", "tn", "fn", "precision", "recall")))):
+                for k, v in zip(
+                    names,
+                    (
+                        m,
+                        d,
+                        w,
+                        j,
+                        th[j],
+                        *(res[c][j] for c in ("tp", "fp", "tn", "fn", "precision", "recall")),
+                    ),
+                ):
                     cols[k].append(v.item() if hasattr(v, "item") else v)
         return cols
 
@@ -264,7 +302,9 @@ def analyse_degradation(
         grids[m] = theta_grid(v, thresholds)
         fin = v[np.isfinite(v)]
         scales[m] = float(fin.max() - fin.min()) if fin.size else 0.0
-    res = DegradeAnalysis(metrics, models, worlds, int(n_hat), n_all, grids, scales, {**RULE_DEFAULTS, **(rule or {})})
+    res = DegradeAnalysis(
+        metrics, models, worlds, int(n_hat), n_all, grids, scales, {**RULE_DEFAULTS, **(rule or {})}
+    )
     for d in models:
         for w in worlds:
             mask = model_col == d

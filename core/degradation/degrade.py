@@ -27,10 +27,11 @@ not depend on which models are run, in which order, or on how many workers.
 `degradation_task` is the study task: one (cuboid, model) pair, all states evaluated in
 one batched call of `mapqual.core.quality.metrics.compute_metrics`.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -55,10 +56,14 @@ NEIGHBOUR_OFFSETS = np.array(
 
 def parse_models(text: str | list | tuple) -> tuple[str, ...]:
     """``"occ,free"`` or a list → validated tuple in the given order (no duplicates)."""
-    items = [m.strip().lower() for m in (text.split(",") if isinstance(text, str) else text) if str(m).strip()]
+    items = [
+        m.strip().lower() for m in (text.split(",") if isinstance(text, str) else text) if str(m).strip()
+    ]
     bad = [m for m in items if m not in MODELS]
     if bad or not items:
-        raise StudyError(f"--models {text!r}: unknown model(s) {bad}; expected a comma list of {','.join(MODELS)}")
+        raise StudyError(
+            f"--models {text!r}: unknown model(s) {bad}; expected a comma list of {','.join(MODELS)}"
+        )
     if len(set(items)) != len(items):
         raise StudyError(f"--models {text!r}: a model is listed twice")
     return tuple(items)
@@ -115,7 +120,9 @@ def degradation_states(
         raise StudyError(f"unknown degradation model {model!r}; expected one of {MODELS}")
     perm = np.asarray(perm, dtype=np.int64)
     if perm.ndim != 1 or perm.shape[0] < iterations or iterations < 0 or iterations > N:
-        raise StudyError(f"need a permutation of at least {iterations} of the {N} voxels; got shape {perm.shape}")
+        raise StudyError(
+            f"need a permutation of at least {iterations} of the {N} voxels; got shape {perm.shape}"
+        )
     if np.any(perm < 0) or np.any(perm >= N) or np.unique(perm[:iterations]).size != iterations:
         raise StudyError("the voxel permutation has out-of-range or repeated indices")
     if model in ("random", "shift") and rng is None:
@@ -219,7 +226,9 @@ def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """
     from mapqual.core.quality.metrics import check_metrics
 
-    items = [m.strip() for m in (metrics.split(",") if isinstance(metrics, str) else metrics) if str(m).strip()]
+    items = [
+        m.strip() for m in (metrics.split(",") if isinstance(metrics, str) else metrics) if str(m).strip()
+    ]
     kinds: list[str] = []
     rest: list[str] = []
     for m in items:
@@ -228,7 +237,9 @@ def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
         else:
             rest.append(m)
     if "l1" in rest:
-        raise StudyError("--metrics: l1 is the U_empty metric; the degradation study samples U_occ cuboids only")
+        raise StudyError(
+            "--metrics: l1 is the U_empty metric; the degradation study samples U_occ cuboids only"
+        )
     if not rest and not kinds:
         raise StudyError(f"--metrics {metrics!r}: no metric selected")
     try:
@@ -259,8 +270,13 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     iteration, so non-converged values are POT's too. All states count as observed.
     """
     from mapqual.core.quality.metrics import compute_metrics
-    from mapqual.core.quality.sinkhorn import (POT_MAX_ITER, SinkhornState, redo_unconverged_as_pot, sinkhorn_cuboids,
-                                       transport_histograms)
+    from mapqual.core.quality.sinkhorn import (
+        POT_MAX_ITER,
+        SinkhornState,
+        redo_unconverged_as_pot,
+        sinkhorn_cuboids,
+        transport_histograms,
+    )
 
     k = states.shape[0]
     names, wd_kinds = split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
@@ -272,8 +288,13 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
         sub = states[rows]
         gts = np.broadcast_to(gt, sub.shape)
         cols = compute_metrics(
-            gts, sub, float(options["res"]), options.get("occ_thresholds", (0.8,)), options.get("reg_dists", (0.05,)),
-            names, observed=True,
+            gts,
+            sub,
+            float(options["res"]),
+            options.get("occ_thresholds", (0.8,)),
+            options.get("reg_dists", (0.05,)),
+            names,
+            observed=True,
         )
         for name, col in cols.items():
             arr = np.asarray(col)[owner]
@@ -293,7 +314,14 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
             m = len(rows) - 1
             warm = SinkhornState(np.repeat(first.u, m, 0), np.repeat(first.v, m, 0), np.zeros(m, np.int64))
             val[1:], state = sinkhorn_cuboids(
-                a[1:], b[1:], reg=reg, max_iter=POT_MAX_ITER, warm=warm, accelerate=True, chain=m, give_up=True,
+                a[1:],
+                b[1:],
+                reg=reg,
+                max_iter=POT_MAX_ITER,
+                warm=warm,
+                accelerate=True,
+                chain=m,
+                give_up=True,
             )
             # where the accelerated chain did not converge (ran out of iterations, or gave up
             # on a state stagnating above the stop threshold) its iterate is not POT's:

@@ -16,6 +16,7 @@ than its share gives all it has and the shortfall goes to the others. Within a w
 the cuboids of all its references are pooled (sorted by file name) and drawn without replacement with a
 generator keyed by (seed, "sampling", world type).
 """
+
 from __future__ import annotations
 
 import math
@@ -28,7 +29,13 @@ import numpy as np
 from mapqual.core.base.errors import StudyError
 from mapqual.core.runner import task_seed
 
-ASSET_NAMES = (("helicoid", "helicoid"), ("cross", "cross"), ("rect", "rect"), ("trees", "trees"), ("tree", "trees"))
+ASSET_NAMES = (
+    ("helicoid", "helicoid"),
+    ("cross", "cross"),
+    ("rect", "rect"),
+    ("trees", "trees"),
+    ("tree", "trees"),
+)
 
 
 @dataclass
@@ -120,7 +127,9 @@ def sample_cuboids(refs: list[ReferenceCuboids], samples: int, seed: int) -> Stu
     shapes = {r.cuboids.shape[1:] for r in refs if len(r.cuboids)}
     if len({r.res for r in refs}) > 1 or len(shapes) > 1:
         detail = ", ".join(f"{r.source}: res {r.res} cuboid {r.cuboids.shape[1:]}" for r in refs)
-        raise StudyError(f"references differ in resolution or cuboid size ({detail}); expected one res and one cuboid size")
+        raise StudyError(
+            f"references differ in resolution or cuboid size ({detail}); expected one res and one cuboid size"
+        )
     pools: dict[str, list[ReferenceCuboids]] = {}
     for r in refs:
         pools.setdefault(r.world, []).append(r)
@@ -174,8 +183,8 @@ def check_metric_options(options) -> None:
     """The checks `degradation_task` runs on its metric options, up front: the metric
     names (``degradation.split_metrics``: ``--metrics``) and p̂ / d_r
     (``metrics._check_thresholds``: ``--occ-threshold`` / ``--reg-dist``)."""
-    from mapqual.core.degradation.degrade import split_metrics
     from mapqual.core.base.errors import ConfigError, MetricsError
+    from mapqual.core.degradation.degrade import split_metrics
     from mapqual.core.quality.metrics import _check_thresholds
 
     split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
@@ -188,7 +197,9 @@ def check_metric_options(options) -> None:
     if "res" in options:
         res = float(options["res"])
         if not (math.isfinite(res) and res > 0):
-            raise ConfigError(f"the cuboids' voxel size must be a positive number of metres; got {options['res']!r}")
+            raise ConfigError(
+                f"the cuboids' voxel size must be a positive number of metres; got {options['res']!r}"
+            )
 
 
 def check_degradation_tasks(tasks) -> None:
@@ -218,8 +229,13 @@ def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: floa
     """``U_occ`` cuboids of a reference grid (``.npz`` from build-reference, tiled with
     ``cuboid``/``z_offset``) or of a cuboids file (``.npz`` from extract-cuboids; its own
     tiling is kept and only its reference side is used)."""
-    from mapqual.core.quality.cuboids import _z_offset_voxels, extract_reference_cuboids, is_cuboids_file, load_cuboids
     from mapqual.core.base.errors import ConfigError, FormatError
+    from mapqual.core.quality.cuboids import (
+        _z_offset_voxels,
+        extract_reference_cuboids,
+        is_cuboids_file,
+        load_cuboids,
+    )
     from mapqual.formats.products.grid_npz import load_grid_npz
 
     path = Path(path)
@@ -242,13 +258,19 @@ def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: floa
                 f"{path}: a {grid.kind} grid (a map?); expected a reference grid (kind 'binary', from build-reference)"
             )
         try:
-            _z_offset_voxels(z_offset, grid.res, "--ground-offset")  # the study's name for the tiling's z origin
+            _z_offset_voxels(
+                z_offset, grid.res, "--ground-offset"
+            )  # the study's name for the tiling's z origin
         except ConfigError as err:
             raise ConfigError(f"{path}: {err}") from None
         cs = extract_reference_cuboids(grid, cuboid, z_offset, occupied_only=True)
         meta = dict(grid.metadata)
         kind = "grid"
     return ReferenceCuboids(
-        str(path), world_type_of(path, meta), cs.gt, cs.min_corner, float(cs.res),
+        str(path),
+        world_type_of(path, meta),
+        cs.gt,
+        cs.min_corner,
+        float(cs.res),
         {"kind": kind, "cuboid": cs.cuboid, "z_offset": cs.z_offset, "count": len(cs)},
     )

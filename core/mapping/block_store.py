@@ -20,6 +20,7 @@ count and threads drift freely across the batch (robust on a busy machine). When
 runs out, that partition stops at its scan, the pools grow and it resumes there
 (already-updated voxels of that scan are skipped, so the resume is idempotent).
 """
+
 from __future__ import annotations
 
 import numba
@@ -85,8 +86,32 @@ def _find_or_add(p, bx, by, bz, hkeys, hslot, nblk, bcoord, cap):
 
 
 @njit(cache=True)
-def _apply_scan(p, P, s, o, pts, res, max_range, stamp, hit, miss, cmin, cmax, hkeys, hslot, nblk, bcoord, vals, masks,
-                wlo, wdim, wslot, wstamp, touched, ntouched):
+def _apply_scan(
+    p,
+    P,
+    s,
+    o,
+    pts,
+    res,
+    max_range,
+    stamp,
+    hit,
+    miss,
+    cmin,
+    cmax,
+    hkeys,
+    hslot,
+    nblk,
+    bcoord,
+    vals,
+    masks,
+    wlo,
+    wdim,
+    wslot,
+    wstamp,
+    touched,
+    ntouched,
+):
     """Scan s on partition p: hits, then misses, on the voxels p owns. 0 done, 1 pool full.
 
     One flat loop on purpose: in numba, calls taking arrays cost reference-count updates
@@ -99,7 +124,9 @@ def _apply_scan(p, P, s, o, pts, res, max_range, stamp, hit, miss, cmin, cmax, h
     for phase in range(2):
         upd = hit if phase == 0 else miss
         for i in range(pts.shape[0]):
-            e0, e1, e2, is_hit = octomap_point_end(o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range)
+            e0, e1, e2, is_hit = octomap_point_end(
+                o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range
+            )
             status, ray = octomap_ray_start(o[0], o[1], o[2], e0, e1, e2, res)
             more = status > 0
             if phase == 0:  # only the end key
@@ -178,24 +205,122 @@ def _reset_masks(p, masks, nblk, touched, ntouched):
 
 
 @njit(cache=True)
-def _run_partition(p, P, first, origins, pts, offs, stamps, res, max_range, hit, miss, cmin, cmax, hkeys, hslot, nblk,
-                   bcoord, vals, masks, wlo, wdim, wslot, wstamp, touched, ntouched):
+def _run_partition(
+    p,
+    P,
+    first,
+    origins,
+    pts,
+    offs,
+    stamps,
+    res,
+    max_range,
+    hit,
+    miss,
+    cmin,
+    cmax,
+    hkeys,
+    hslot,
+    nblk,
+    bcoord,
+    vals,
+    masks,
+    wlo,
+    wdim,
+    wslot,
+    wstamp,
+    touched,
+    ntouched,
+):
     """Scans first..K-1 of the batch on partition p; returns the scan it stopped at (K when done)."""
     K = origins.shape[0]
     for s in range(first, K):
-        if _apply_scan(p, P, s, origins[s], pts[offs[s]: offs[s + 1]], res, max_range, stamps[s], hit, miss, cmin, cmax,
-                       hkeys, hslot, nblk, bcoord, vals, masks, wlo, wdim, wslot, wstamp, touched, ntouched):
+        if _apply_scan(
+            p,
+            P,
+            s,
+            origins[s],
+            pts[offs[s] : offs[s + 1]],
+            res,
+            max_range,
+            stamps[s],
+            hit,
+            miss,
+            cmin,
+            cmax,
+            hkeys,
+            hslot,
+            nblk,
+            bcoord,
+            vals,
+            masks,
+            wlo,
+            wdim,
+            wslot,
+            wstamp,
+            touched,
+            ntouched,
+        ):
             return s
         _reset_masks(p, masks, nblk, touched, ntouched)
     return K
 
 
 @njit(cache=True, parallel=True)
-def _run_batch(P, first, origins, pts, offs, stamps, res, max_range, hit, miss, cmin, cmax, hkeys, hslot, nblk, bcoord,
-               vals, masks, wlo, wdim, wslot, wstamp, touched, ntouched):
+def _run_batch(
+    P,
+    first,
+    origins,
+    pts,
+    offs,
+    stamps,
+    res,
+    max_range,
+    hit,
+    miss,
+    cmin,
+    cmax,
+    hkeys,
+    hslot,
+    nblk,
+    bcoord,
+    vals,
+    masks,
+    wlo,
+    wdim,
+    wslot,
+    wstamp,
+    touched,
+    ntouched,
+):
     for p in prange(P):
-        first[p] = _run_partition(p, P, first[p], origins, pts, offs, stamps, res, max_range, hit, miss, cmin, cmax, hkeys,
-                                  hslot, nblk, bcoord, vals, masks, wlo, wdim, wslot, wstamp, touched, ntouched)
+        first[p] = _run_partition(
+            p,
+            P,
+            first[p],
+            origins,
+            pts,
+            offs,
+            stamps,
+            res,
+            max_range,
+            hit,
+            miss,
+            cmin,
+            cmax,
+            hkeys,
+            hslot,
+            nblk,
+            bcoord,
+            vals,
+            masks,
+            wlo,
+            wdim,
+            wslot,
+            wstamp,
+            touched,
+            ntouched,
+        )
 
 
 @njit(cache=True)
@@ -298,8 +423,10 @@ def _grown_capacity(cap: int, need: int, partitions: int) -> int:
         if avail is None or partitions * c * BLOCK_BYTES <= avail:
             return c
     nbytes = partitions * need * BLOCK_BYTES
-    raise MemoryError(f"the map would grow to {partitions * need:,} blocks of 8x8x8 voxels, {nbytes / 2**30:.1f} GiB, "
-                      f"and the machine has {avail / 2**30:.1f} GiB available")
+    raise MemoryError(
+        f"the map would grow to {partitions * need:,} blocks of 8x8x8 voxels, {nbytes / 2**30:.1f} GiB, "
+        f"and the machine has {avail / 2**30:.1f} GiB available"
+    )
 
 
 class BlockStore:
@@ -339,7 +466,16 @@ class BlockStore:
         return int(self._nblk.sum())
 
     def nbytes(self) -> int:
-        arrays = (self._vals, self._masks, self._bcoord, self._hkeys, self._hslot, self._wslot, self._wstamp, self._touched)
+        arrays = (
+            self._vals,
+            self._masks,
+            self._bcoord,
+            self._hkeys,
+            self._hslot,
+            self._wslot,
+            self._wstamp,
+            self._touched,
+        )
         return int(sum(a.nbytes for a in arrays))
 
     def reserve(self, free_blocks: int) -> None:
@@ -348,8 +484,11 @@ class BlockStore:
         need = int(self._nblk.max()) + int(free_blocks)
         if need > self._cap:
             cap = _grown_capacity(self._cap, need, P)
-            for name, fill, dt, tail in (("_vals", np.nan, np.float32, (VOXELS,)), ("_masks", 0, np.uint64, (WORDS,)),
-                                         ("_bcoord", 0, np.int64, (3,))):
+            for name, fill, dt, tail in (
+                ("_vals", np.nan, np.float32, (VOXELS,)),
+                ("_masks", 0, np.uint64, (WORDS,)),
+                ("_bcoord", 0, np.int64, (3,)),
+            ):
                 new = np.full((P, cap) + tail, fill, dt)
                 new[:, : self._cap] = getattr(self, name)
                 setattr(self, name, new)
@@ -364,8 +503,9 @@ class BlockStore:
             self._H = H
 
     # ---------------------------------------------------------------- insertion
-    def insert_scan(self, origin, points, res: float, max_range: float | None, hit, miss, cmin, cmax,
-                    bounds=None) -> None:
+    def insert_scan(
+        self, origin, points, res: float, max_range: float | None, hit, miss, cmin, cmax, bounds=None
+    ) -> None:
         """Queue one scan (float32 origin (3,), float32 points (N, 3)); OctoMap's update rule.
 
         ``max_range`` None is OctoMap's -1 (unlimited). Log-odds constants are float32 and
@@ -376,7 +516,11 @@ class BlockStore:
         pts = np.array(points, np.float32, order="C")  # a copy: the scan waits in the queue
         if pts.shape[0] == 0:
             return
-        params = (float(res), -1.0 if max_range is None else float(max_range), *(np.float32(x) for x in (hit, miss, cmin, cmax)))
+        params = (
+            float(res),
+            -1.0 if max_range is None else float(max_range),
+            *(np.float32(x) for x in (hit, miss, cmin, cmax)),
+        )
         if self._params is not None and params != self._params:
             self.flush()
         self._params = params
@@ -392,7 +536,10 @@ class BlockStore:
         pmin, pmax = bounds if bounds is not None else (pts.min(axis=0), pts.max(axis=0))
 
         def block(x):  # clipped first: a far point (1e30 m) must not overflow the integer cast
-            return (np.floor(np.clip(np.asarray(x).astype(np.float64) * rf, -2.0**40, 2.0**40)).astype(np.int64) + 32768) >> SHIFT
+            return (
+                np.floor(np.clip(np.asarray(x).astype(np.float64) * rf, -(2.0**40), 2.0**40)).astype(np.int64)
+                + 32768
+            ) >> SHIFT
 
         ko, lo, hi = block(o), block(pmin), block(pmax)
         half = WINDOW_MAX // 2
@@ -424,9 +571,31 @@ class BlockStore:
             self.reserve(max(1024, 2 * self._new_blocks))
         first = np.zeros(self.partitions, np.int64)
         while True:
-            args = (first, origins, pts, offs, stamps, res, mr, hit, miss, cmin, cmax, self._hkeys, self._hslot, self._nblk,
-                    self._bcoord, self._vals, self._masks, wlo, wdim, self._wslot, self._wstamp, self._touched,
-                    self._ntouched)
+            args = (
+                first,
+                origins,
+                pts,
+                offs,
+                stamps,
+                res,
+                mr,
+                hit,
+                miss,
+                cmin,
+                cmax,
+                self._hkeys,
+                self._hslot,
+                self._nblk,
+                self._bcoord,
+                self._vals,
+                self._masks,
+                wlo,
+                wdim,
+                self._wslot,
+                self._wstamp,
+                self._touched,
+                self._ntouched,
+            )
             if self.partitions == 1:
                 first[0] = _run_partition(0, 1, first[0], *args[1:])
             else:

@@ -27,6 +27,7 @@ coordinates to ±32768·res (±3276.8 m at 0.1 m); rays leaving it are skipped, 
 `make_mapper(engine=...)` gives this mapper (``native``) or
 `mapqual.core.mapping.octomap_engine.OctoMapLibraryMapper` (``octomap``, the real library).
 """
+
 from __future__ import annotations
 
 import math
@@ -35,11 +36,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapqual.core.mapping.block_store import BlockStore
 from mapqual.core.base.errors import MappingError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.core.base.raytrace import count_end_outside_keys, count_truncated
 from mapqual.core.base.scan import Scan
+from mapqual.core.mapping.block_store import BlockStore
 
 
 def octomap_logodds(p: float) -> np.float32:
@@ -89,7 +90,12 @@ def check_threads(threads) -> int:
 
 def check_sensor_model(prob_hit: float, prob_miss: float, clamp_min: float, clamp_max: float) -> None:
     """OctoMap's constraints: hit log-odds >= 0, miss log-odds <= 0, clamps ordered, all in (0, 1)."""
-    for name, p in (("--prob-hit", prob_hit), ("--prob-miss", prob_miss), ("--clamp-min", clamp_min), ("--clamp-max", clamp_max)):
+    for name, p in (
+        ("--prob-hit", prob_hit),
+        ("--prob-miss", prob_miss),
+        ("--clamp-min", clamp_min),
+        ("--clamp-max", clamp_max),
+    ):
         _check_prob(name, p)
     if float(prob_hit) < 0.5:
         raise MappingError(f"--prob-hit must be >= 0.5 (a hit raises occupancy); got {prob_hit!r}")
@@ -128,8 +134,9 @@ def _outside_keys(pts: np.ndarray, o: np.ndarray, res: float, max_range: float |
     return count_end_outside_keys(o, pts, res, max_range)
 
 
-def prepare_points(points: np.ndarray, origin, z_range, stats: "MapperStats", res: float, max_range: float | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+def prepare_points(
+    points: np.ndarray, origin, z_range, stats: MapperStats, res: float, max_range: float | None = None
+) -> tuple[np.ndarray, np.ndarray, tuple | None]:
     """Validate one scan, drop non-finite points and (octomap_server style) endpoints outside
     z_range, and count the points whose ray leaves OctoMap's key range at ``res`` (kept: the
     engine skips them as OctoMap does). Returns (points, origin, (min, max) of the points or
@@ -238,8 +245,17 @@ class OccupancyMapper:
             o32 = o.astype(np.float32)
             if self.max_range is not None:
                 self.stats.rays_truncated += count_truncated(o32, pts, self.max_range)
-            self.store.insert_scan(o32, pts, self.res, self.max_range, self.hit_log, self.miss_log,
-                                   self.clamp_min_log, self.clamp_max_log, bounds=bounds)
+            self.store.insert_scan(
+                o32,
+                pts,
+                self.res,
+                self.max_range,
+                self.hit_log,
+                self.miss_log,
+                self.clamp_min_log,
+                self.clamp_max_log,
+                bounds=bounds,
+            )
         self.stats.seconds += time.perf_counter() - t0
         return int(pts.shape[0])
 

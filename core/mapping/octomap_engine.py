@@ -1,4 +1,5 @@
 """The real OctoMap (pyoctomap) behind the mapper interface: ``mapqual build-map --engine octomap``."""
+
 from __future__ import annotations
 
 import time
@@ -7,8 +8,15 @@ import numpy as np
 
 from mapqual.core.base.errors import MappingError
 from mapqual.core.base.grid import VoxelGrid
-from mapqual.core.mapping.mapper import MapperStats, check_max_range, check_res, check_sensor_model, check_z_range, prepare_points
 from mapqual.core.base.scan import Scan
+from mapqual.core.mapping.mapper import (
+    MapperStats,
+    check_max_range,
+    check_res,
+    check_sensor_model,
+    check_z_range,
+    prepare_points,
+)
 
 
 class OctoMapLibraryMapper:
@@ -21,7 +29,18 @@ class OctoMapLibraryMapper:
     turns the tree in memory into max-likelihood and prunes it (call it last).
     """
 
-    def __init__(self, res=0.1, max_range=20.0, prob_hit=0.7, prob_miss=0.4, clamp_min=0.1192, clamp_max=0.971, z_range=None, threads=None, frame_id="map"):
+    def __init__(
+        self,
+        res=0.1,
+        max_range=20.0,
+        prob_hit=0.7,
+        prob_miss=0.4,
+        clamp_min=0.1192,
+        clamp_max=0.971,
+        z_range=None,
+        threads=None,
+        frame_id="map",
+    ):
         try:
             import pyoctomap
         except ImportError as err:  # pragma: no cover - pyoctomap is a dependency
@@ -34,7 +53,12 @@ class OctoMapLibraryMapper:
         self.frame_id = frame_id
         self.threads = 1
         self.stats = MapperStats()
-        self._params = dict(prob_hit=float(prob_hit), prob_miss=float(prob_miss), clamp_min=float(clamp_min), clamp_max=float(clamp_max))
+        self._params = dict(
+            prob_hit=float(prob_hit),
+            prob_miss=float(prob_miss),
+            clamp_min=float(clamp_min),
+            clamp_max=float(clamp_max),
+        )
         self.tree = pyoctomap.OcTree(res)
         self.tree.setProbHit(float(prob_hit))
         self.tree.setProbMiss(float(prob_miss))
@@ -44,8 +68,14 @@ class OctoMapLibraryMapper:
 
     @property
     def parameters(self) -> dict:
-        return {"engine": "octomap", "res": self.res, "max_range": self.max_range, **self._params,
-                "z_range": list(self.z_range) if self.z_range else None, "threads": 1}
+        return {
+            "engine": "octomap",
+            "res": self.res,
+            "max_range": self.max_range,
+            **self._params,
+            "z_range": list(self.z_range) if self.z_range else None,
+            "threads": 1,
+        }
 
     def insert_scan(self, scan: Scan) -> int:
         return self.insert_points(scan.points, scan.origin)

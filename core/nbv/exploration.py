@@ -30,6 +30,7 @@ above the crowns returns no echo, so no ray ever crosses it — are left out of 
 visible sets; without it the statistics policies keep chasing such unobservable cuboids
 (a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain).
 """
+
 from __future__ import annotations
 
 import math
@@ -39,10 +40,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapqual.core.base.errors import ConfigError, PlanningError
-from mapqual.core.nbv.map_quality import MapQuality
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.mapping.mapper import OccupancyMapper
 from mapqual.core.nbv.grids import DEFAULT_HEIGHT_BAND, discovered_ratio, ground_grid
+from mapqual.core.nbv.map_quality import MapQuality
 from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
 from mapqual.core.nbv.visibility import SensorGeometry
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
@@ -72,7 +73,9 @@ class ExploreConfig:
     cuboid: float = 1.0
     max_range: float = 20.0
     sectors: int = 32
-    bbox: tuple[float, ...] | None = None  # xmin ymin zmin xmax ymax zmax; default: the world square, z 0..wall height
+    bbox: tuple[float, ...] | None = (
+        None  # xmin ymin zmin xmax ymax zmax; default: the world square, z 0..wall height
+    )
     q_stride: int = 1
     q_metric: str = "cov"
     p_hat: float = 0.8
@@ -86,7 +89,9 @@ class ExploreConfig:
     height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
     threads: int | None = 1
     keep_frames: bool = False  # keep every sweep (to write the run as a bag)
-    skip_missed: bool = False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
+    skip_missed: bool = (
+        False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
+    )
 
     def check(self) -> None:
         if not 0.0 < self.discovered <= 1.0:
@@ -130,7 +135,9 @@ class MapView:
     def refresh(self) -> VoxelGrid:
         self.mapper.flush()  # queued scans first
         self.mapper.store.fill_dense(self.key_lo, self.values)
-        return VoxelGrid(self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id)
+        return VoxelGrid(
+            self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id
+        )
 
 
 def exploration_box(world, bbox=None) -> np.ndarray:
@@ -141,7 +148,9 @@ def exploration_box(world, bbox=None) -> np.ndarray:
     if b.size == 4:
         b = np.r_[b[:2], 0.0, b[2:], float(world.wall_height)]
     if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
-        raise ConfigError(f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}")
+        raise ConfigError(
+            f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}"
+        )
     h = float(world.half)
     if b[3] <= -h or b[0] >= h or b[4] <= -h or b[1] >= h:
         raise ConfigError(f"--bbox {b.tolist()} does not overlap the world (x and y from {-h:g} to {h:g} m)")
@@ -151,22 +160,33 @@ def exploration_box(world, bbox=None) -> np.ndarray:
 def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
     """The planner's configuration of an exploration run (sensor: the lidar's vertical
     field of view unless ``cfg.vfov``)."""
-    vfov = cfg.vfov or (float(np.degrees(min(model_l.elevations))), float(np.degrees(max(model_l.elevations))))
-    pconf = PlannerConfig(policy=cfg.policy, search_range=cfg.search_range, step_cost=cfg.step_cost,
-                          robot_radius=cfg.robot_radius, bbox=tuple(box), height_band=tuple(cfg.height_band),
-                          sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0))
+    vfov = cfg.vfov or (
+        float(np.degrees(min(model_l.elevations))),
+        float(np.degrees(max(model_l.elevations))),
+    )
+    pconf = PlannerConfig(
+        policy=cfg.policy,
+        search_range=cfg.search_range,
+        step_cost=cfg.step_cost,
+        robot_radius=cfg.robot_radius,
+        bbox=tuple(box),
+        height_band=tuple(cfg.height_band),
+        sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0),
+    )
     if cfg.alpha is not None:
         pconf.alpha = float(cfg.alpha)
     return pconf
 
 
-def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = None, model=None, progress=None) -> ExplorationResult:
+def run_exploration(
+    world, config: ExploreConfig, reference: VoxelGrid | None = None, model=None, progress=None
+) -> ExplorationResult:
     """Explore ``world`` (a `sim_world.World`) with ``config``; ``progress(stop, discovered)`` per stop."""
+    from mapqual.core.base.transforms import euler_to_quat, make_pose
     from mapqual.core.reference.reference_grid import voxelize_mesh
     from mapqual.core.sim.experiments import SimFrame
     from mapqual.core.sim.lidar import LidarSimulator, load_sensor
     from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
-    from mapqual.core.base.transforms import euler_to_quat, make_pose
 
     t_start = time.perf_counter()
     cfg = config
@@ -178,12 +198,21 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
     C = float(cfg.cuboid)
     cells = np.r_[np.floor(box[:3] / C + 1e-9), np.ceil(box[3:] / C - 1e-9)].astype(np.int64)
     if reference is None:
-        reference = voxelize_mesh(world.mesh.vertices, world.mesh.triangles, cfg.res,
-                                  bbox=tuple(np.r_[cells[:3] * C, cells[3:] * C]), source=world.name)
+        reference = voxelize_mesh(
+            world.mesh.vertices,
+            world.mesh.triangles,
+            cfg.res,
+            bbox=tuple(np.r_[cells[:3] * C, cells[3:] * C]),
+            source=world.name,
+        )
     quality = MapQuality(reference, cells, C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
     mapper = OccupancyMapper(res=cfg.res, max_range=cfg.max_range, threads=cfg.threads)
-    stats = ViewpointStats(cuboid=C, sectors=cfg.sectors, max_range=cfg.max_range,
-                           extent=tuple(np.r_[cells[:3] * C, cells[3:] * C]))
+    stats = ViewpointStats(
+        cuboid=C,
+        sectors=cfg.sectors,
+        max_range=cfg.max_range,
+        extent=tuple(np.r_[cells[:3] * C, cells[3:] * C]),
+    )
     key_lo = quality.voxel_lo - np.array([0, 0, GROUND_PAD_VOXELS])
     view = MapView(mapper, key_lo, np.array(quality.voxel_shape) + np.array([0, 0, GROUND_PAD_VOXELS]))
     pconf = planner_config(cfg, model_l, box)
@@ -199,7 +228,9 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
         if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
             raise ConfigError(f"--start must be three finite numbers x y yaw; got {cfg.start!r}")
         if not world.is_free(np.array(pose[:2]), cfg.robot_radius)[0]:
-            raise ConfigError(f"--start ({pose[0]:g}, {pose[1]:g}) is not free for a {cfg.robot_radius} m robot in {world.name}")
+            raise ConfigError(
+                f"--start ({pose[0]:g}, {pose[1]:g}) is not free for a {cfg.robot_radius} m robot in {world.name}"
+            )
     period = model_l.period_ns
     start_ns = 1_000_000_000
     rows: list[dict] = []
@@ -237,15 +268,38 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
         ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, pconf.height_band, 0.0)
         disc = discovered_ratio(ground.masks, box[[0, 1, 3, 4]])
         done = disc >= cfg.discovered or goals >= cfg.max_goals
-        row = {"stop": stop, "x": pose[0], "y": pose[1], "yaw": pose[2], "sweeps": sweep, "discovered": disc,
-               "Q": math.nan, "Q_occ": math.nan, "Q_empty": math.nan, "observed_cuboids": -1, "travelled": travelled,
-               "missed_cuboids": int(missed.sum()), "scan_seconds": scan_s}
+        row = {
+            "stop": stop,
+            "x": pose[0],
+            "y": pose[1],
+            "yaw": pose[2],
+            "sweeps": sweep,
+            "discovered": disc,
+            "Q": math.nan,
+            "Q_occ": math.nan,
+            "Q_empty": math.nan,
+            "observed_cuboids": -1,
+            "travelled": travelled,
+            "missed_cuboids": int(missed.sum()),
+            "scan_seconds": scan_s,
+        }
         if stop % cfg.q_stride == 0 or done:
             q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
             row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
-        decision = {"goal_x": math.nan, "goal_y": math.nan, "goal_yaw": math.nan, "gain": math.nan, "cost": math.nan,
-                    "utility": math.nan, "path_length": math.nan, "n_candidates": 0, "n_visible": 0,
-                    "random_choice": False, "reason": "", "decision_seconds": math.nan}
+        decision = {
+            "goal_x": math.nan,
+            "goal_y": math.nan,
+            "goal_yaw": math.nan,
+            "gain": math.nan,
+            "cost": math.nan,
+            "utility": math.nan,
+            "path_length": math.nan,
+            "n_candidates": 0,
+            "n_visible": 0,
+            "random_choice": False,
+            "reason": "",
+            "decision_seconds": math.nan,
+        }
         if disc >= cfg.discovered:
             stop_reason = f"discovered {disc:.3f} >= {cfg.discovered:g}"
         elif goals >= cfg.max_goals:
@@ -263,10 +317,20 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
             else:
                 st = last_plan.steps[0]
                 predicted = st.visible_cells
-                decision.update(goal_x=st.goal[0], goal_y=st.goal[1], goal_yaw=st.goal[2], gain=st.gain, cost=st.cost,
-                                utility=st.utility, path_length=st.path_length, n_candidates=len(st.candidates["x"]),
-                                n_visible=st.n_visible, random_choice=st.random_choice, reason=st.reason,
-                                decision_seconds=last_plan.seconds)
+                decision.update(
+                    goal_x=st.goal[0],
+                    goal_y=st.goal[1],
+                    goal_yaw=st.goal[2],
+                    gain=st.gain,
+                    cost=st.cost,
+                    utility=st.utility,
+                    path_length=st.path_length,
+                    n_candidates=len(st.candidates["x"]),
+                    n_visible=st.n_visible,
+                    random_choice=st.random_choice,
+                    reason=st.reason,
+                    decision_seconds=last_plan.seconds,
+                )
         row.update(decision)
         rows.append(row)
         if progress:
@@ -278,9 +342,34 @@ def run_exploration(world, config: ExploreConfig, reference: VoxelGrid | None = 
         goals += 1
         stop += 1
     table = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    params = {"explore": cfg.as_dict(), "planner": pconf.as_dict(), "box": box.tolist(), "world": world.name,
-              "world_parameters": world.parameters, "sensor": model_l.as_dict()}
-    final = VoxelGrid(view.values.copy(), cfg.res, key_lo, kind="logodds", frame_id=mapper.frame_id,
-                      metadata={"engine": "native", "parameters": mapper.parameters, "stats": mapper.stats.as_dict()})
-    return ExplorationResult(table, stop_reason, mapper, stats, final, true_poses, mapping_poses, stamps, frames, last_plan,
-                             q, params, time.perf_counter() - t_start)
+    params = {
+        "explore": cfg.as_dict(),
+        "planner": pconf.as_dict(),
+        "box": box.tolist(),
+        "world": world.name,
+        "world_parameters": world.parameters,
+        "sensor": model_l.as_dict(),
+    }
+    final = VoxelGrid(
+        view.values.copy(),
+        cfg.res,
+        key_lo,
+        kind="logodds",
+        frame_id=mapper.frame_id,
+        metadata={"engine": "native", "parameters": mapper.parameters, "stats": mapper.stats.as_dict()},
+    )
+    return ExplorationResult(
+        table,
+        stop_reason,
+        mapper,
+        stats,
+        final,
+        true_poses,
+        mapping_poses,
+        stamps,
+        frames,
+        last_plan,
+        q,
+        params,
+        time.perf_counter() - t_start,
+    )

@@ -25,6 +25,7 @@ From a 3D occupancy map (`VoxelGrid`) the planner works on the ground plane:
 Cells are addressed by global indices ``floor(x · (1/RES))`` (the convention of
 `mapqual.core.base.raytrace.cell_index`); array cell ``(i, j)`` is global ``origin + (i, j)``.
 """
+
 from __future__ import annotations
 
 import math
@@ -49,7 +50,9 @@ def check_bbox_xy(bbox) -> np.ndarray:
     if b.size == 6:
         b = b[[0, 1, 3, 4]]
     if b.size != 4 or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
-        raise ConfigError(f"--bbox must be XMIN YMIN XMAX YMAX (or with ZMIN/ZMAX), max > min; got {np.ravel(bbox).tolist()!r}")
+        raise ConfigError(
+            f"--bbox must be XMIN YMIN XMAX YMAX (or with ZMIN/ZMAX), max > min; got {np.ravel(bbox).tolist()!r}"
+        )
     return b
 
 
@@ -66,7 +69,9 @@ class GroundMasks:
         return np.floor(np.asarray(xy, dtype=np.float64) * (1.0 / self.res)).astype(np.int64) - self.origin
 
 
-def ground_masks(grid: VoxelGrid, bbox_xy, ground_z: float = 0.0, height_band=DEFAULT_HEIGHT_BAND) -> GroundMasks:
+def ground_masks(
+    grid: VoxelGrid, bbox_xy, ground_z: float = 0.0, height_band=DEFAULT_HEIGHT_BAND
+) -> GroundMasks:
     """Known / obstacle pixel masks of the map over the box ``bbox_xy`` (outside the map: unknown)."""
     b = check_bbox_xy(bbox_xy)
     inv = 1.0 / grid.res
@@ -75,11 +80,15 @@ def ground_masks(grid: VoxelGrid, bbox_xy, ground_z: float = 0.0, height_band=DE
     return ground_masks_pixels(grid, lo, hi, ground_z, height_band)
 
 
-def ground_masks_pixels(grid: VoxelGrid, lo, hi, ground_z: float = 0.0, height_band=DEFAULT_HEIGHT_BAND) -> GroundMasks:
+def ground_masks_pixels(
+    grid: VoxelGrid, lo, hi, ground_z: float = 0.0, height_band=DEFAULT_HEIGHT_BAND
+) -> GroundMasks:
     """`ground_masks` over the global pixel columns ``[lo, hi)`` (int (2,) each)."""
     lo_b, hi_b = float(height_band[0]), float(height_band[1])
     if not (math.isfinite(lo_b) and math.isfinite(hi_b)) or hi_b <= lo_b:
-        raise ConfigError(f"--height-band must be LOW HIGH (m above the ground) with HIGH > LOW; got {tuple(height_band)!r}")
+        raise ConfigError(
+            f"--height-band must be LOW HIGH (m above the ground) with HIGH > LOW; got {tuple(height_band)!r}"
+        )
     res = grid.res
     lo = np.asarray(lo, np.int64).reshape(2)
     hi = np.asarray(hi, np.int64).reshape(2)
@@ -93,8 +102,17 @@ def ground_masks_pixels(grid: VoxelGrid, lo, hi, ground_z: float = 0.0, height_b
     a1 = np.minimum(hi, g_lo[:2] + np.array(grid.shape[:2]))
     if np.all(a1 > a0) and col.any():
         thr = 0.0 if grid.kind == "logodds" else 0.5
-        _column_masks(grid.values, (a0 - g_lo[:2]).astype(np.int64), (a1 - g_lo[:2]).astype(np.int64),
-                      (a0 - lo).astype(np.int64), col, band, np.float32(thr), known, obstacle)
+        _column_masks(
+            grid.values,
+            (a0 - g_lo[:2]).astype(np.int64),
+            (a1 - g_lo[:2]).astype(np.int64),
+            (a0 - lo).astype(np.int64),
+            col,
+            band,
+            np.float32(thr),
+            known,
+            obstacle,
+        )
     return GroundMasks(res, lo, known, obstacle)
 
 
@@ -204,8 +222,13 @@ def ground_grid(
     state = np.full(shape, UNKNOWN, np.uint8)
     state[frac >= known_fraction - 1e-9] = FREE
     state[obst] = OBSTACLE
-    params = {"cell": cell, "robot_radius": float(robot_radius), "height_band": [float(h) for h in height_band],
-              "ground_z": float(ground_z), "known_fraction": float(known_fraction)}
+    params = {
+        "cell": cell,
+        "robot_radius": float(robot_radius),
+        "height_band": [float(h) for h in height_band],
+        "ground_z": float(ground_z),
+        "known_fraction": float(known_fraction),
+    }
     return GroundGrid(cell, c_lo, state, frac, masks, params)
 
 
@@ -298,8 +321,10 @@ def costmap_bfs(ground: GroundGrid, start_ij, step_cost: float = 1.0) -> Costmap
     si, sj = int(start_ij[0]), int(start_ij[1])
     if not ground.inside((si, sj)):
         x0, x1, y0, y1 = ground.extent()
-        raise PlanningError(f"the robot's position (ground-grid cell index {(si, sj)}) is outside the ground grid, which "
-                            f"spans x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m")
+        raise PlanningError(
+            f"the robot's position (ground-grid cell index {(si, sj)}) is outside the ground grid, which "
+            f"spans x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m"
+        )
     state = ground.state.copy()
     state[si, sj] = FREE
     cost = np.full(state.shape, np.nan)
@@ -351,5 +376,9 @@ def inside_margin(ground: GroundGrid, bbox_xy, margin: float = 1.0) -> np.ndarra
     b = check_bbox_xy(bbox_xy)
     ii, jj = np.meshgrid(np.arange(ground.shape[0]), np.arange(ground.shape[1]), indexing="ij")
     c = ground.centre(np.stack([ii, jj], axis=-1))
-    return ((c[..., 0] >= b[0] + margin) & (c[..., 0] <= b[2] - margin)
-            & (c[..., 1] >= b[1] + margin) & (c[..., 1] <= b[3] - margin))
+    return (
+        (c[..., 0] >= b[0] + margin)
+        & (c[..., 0] <= b[2] - margin)
+        & (c[..., 1] >= b[1] + margin)
+        & (c[..., 1] <= b[3] - margin)
+    )

@@ -21,6 +21,7 @@ instead (the thesis' own recommendation). The reduction is one numba pass over t
 COV and L1 are reduced here in one fused pass over the box (the general eval-metrics path
 extracts every cuboid first); the optional AHD goes through `mapqual.core.quality.metrics.ahd`.
 """
+
 from __future__ import annotations
 
 import math
@@ -94,8 +95,16 @@ class MapQuality:
     `voxel_lo` (keys) and `voxel_shape` give the voxel box a map view must cover.
     """
 
-    def __init__(self, reference: VoxelGrid, box_cells, cuboid: float = 1.0, z_offset: float = 0.0,
-                 p_hat: float = 0.8, d_r: float = 0.05, metric: str = "cov") -> None:
+    def __init__(
+        self,
+        reference: VoxelGrid,
+        box_cells,
+        cuboid: float = 1.0,
+        z_offset: float = 0.0,
+        p_hat: float = 0.8,
+        d_r: float = 0.05,
+        metric: str = "cov",
+    ) -> None:
         if metric not in Q_METRICS:
             raise ConfigError(f"--q-metric {metric!r}; expected one of {Q_METRICS}")
         res = reference.res
@@ -138,11 +147,20 @@ class MapQuality:
         _reduce(rec, self.gt, self.n, occ_thr, LOGIT_04, LOGIT_06, psum, hits, gtc, observed, nrec)
         if len(self._offsets) > 1:
             hits = self._hits_dilated(rec > occ_thr)
-        N = self.n ** 3
+        N = self.n**3
         occ = gtc > 0
         cov = np.where(occ & observed, hits / np.maximum(gtc, 1), 0.0)
         l1 = np.where(observed, psum, 0.5 * N)
-        out = {"psum": psum, "hits": hits, "n_gt": gtc, "n_rec": nrec, "observed": observed, "occ": occ, "cov": cov, "l1": l1}
+        out = {
+            "psum": psum,
+            "hits": hits,
+            "n_gt": gtc,
+            "n_rec": nrec,
+            "observed": observed,
+            "occ": occ,
+            "cov": cov,
+            "l1": l1,
+        }
         if self.metric == "ahd":
             out["ahd"] = self._ahd(rec, occ & observed & (nrec > 0))
         return out
@@ -150,7 +168,7 @@ class MapQuality:
     def evaluate(self, rec: np.ndarray) -> QualityResult:
         t = self.cuboid_table(rec)
         self.last_cuboids = t
-        N = self.n ** 3
+        N = self.n**3
         occ = t["occ"]
         if self.metric == "ahd":
             term_occ = np.clip(1.0 - t["ahd"] / (self.cuboid * math.sqrt(3.0)), 0.0, 1.0)
@@ -161,9 +179,15 @@ class MapQuality:
         q_emp = term_empty[~occ]
         total = q_occ.sum() + q_emp.sum()
         count = q_occ.size + q_emp.size
-        return QualityResult(float(total / count), float(q_occ.mean()) if q_occ.size else math.nan,
-                             float(q_emp.mean()) if q_emp.size else math.nan, int(q_occ.size), int(q_emp.size),
-                             int(t["observed"].sum()), self.metric)
+        return QualityResult(
+            float(total / count),
+            float(q_occ.mean()) if q_occ.size else math.nan,
+            float(q_emp.mean()) if q_emp.size else math.nan,
+            int(q_occ.size),
+            int(q_emp.size),
+            int(t["observed"].sum()),
+            self.metric,
+        )
 
     # ------------------------------------------------------------------ d_r >= res, AHD
     def _blocks(self, a: np.ndarray) -> np.ndarray:
@@ -191,9 +215,16 @@ class MapQuality:
         if len(idx):
             sel = tuple(idx.T)
             with np.errstate(over="ignore"):
-                p = np.where(np.isnan(rec), np.float32(0.5), 1.0 / (1.0 + np.exp(-rec.astype(np.float64)))).astype(np.float32)
-            out[sel] = ahd(self._blocks(self.gt)[sel].astype(np.float32), self._blocks(p)[sel], self.res, self.p_hat,
-                           observed=True)
+                p = np.where(
+                    np.isnan(rec), np.float32(0.5), 1.0 / (1.0 + np.exp(-rec.astype(np.float64)))
+                ).astype(np.float32)
+            out[sel] = ahd(
+                self._blocks(self.gt)[sel].astype(np.float32),
+                self._blocks(p)[sel],
+                self.res,
+                self.p_hat,
+                observed=True,
+            )
         return out
 
 

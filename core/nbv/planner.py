@@ -31,6 +31,7 @@ the margin but not the search range. When a policy has no goal of its own kind, 
 decision falls back to a random candidate (``reason`` says so); no candidate at all is a
 `PlanningError`.
 """
+
 from __future__ import annotations
 
 import math
@@ -42,11 +43,28 @@ import numpy as np
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.nbv.grids import (
-    DEFAULT_HEIGHT_BAND, GroundGrid, all_neighbours_free, costmap_bfs, frontier_cells, ground_grid,
+    DEFAULT_HEIGHT_BAND,
+    GroundGrid,
+    all_neighbours_free,
+    costmap_bfs,
+    frontier_cells,
+    ground_grid,
     inside_margin,
 )
-from mapqual.core.nbv.visibility import VISIBILITY_THRESHOLD, SensorGeometry, blocking_mask, offset_stencil, visible_cuboids
-from mapqual.core.stats.grid import RECORD, StatsGrid, add_observation, predicted_statistics, swept_sector_mask
+from mapqual.core.nbv.visibility import (
+    VISIBILITY_THRESHOLD,
+    SensorGeometry,
+    blocking_mask,
+    offset_stencil,
+    visible_cuboids,
+)
+from mapqual.core.stats.grid import (
+    RECORD,
+    StatsGrid,
+    add_observation,
+    predicted_statistics,
+    swept_sector_mask,
+)
 
 STAT_POLICIES = {"nobs": "n_obs", "rmin": "r_min", "nomega": "n_omega", "sigma": "sigma_theta"}
 BASELINES = ("random-frontier", "closest-frontier", "random-free")
@@ -82,7 +100,9 @@ class PlannerConfig:
         if not (math.isfinite(self.alpha) and self.alpha >= 0):
             raise ConfigError(f"--alpha must be a finite number >= 0; got {self.alpha!r}")
         if not (math.isfinite(self.search_range) and self.search_range > 0):
-            raise ConfigError(f"--search-range must be a positive distance in metres; got {self.search_range!r}")
+            raise ConfigError(
+                f"--search-range must be a positive distance in metres; got {self.search_range!r}"
+            )
         if not (math.isfinite(self.margin) and self.margin >= 0):
             raise ConfigError(f"bbox margin must be >= 0 m; got {self.margin!r}")
 
@@ -92,7 +112,9 @@ class PlannerConfig:
         return d
 
 
-def surprisal_gain(stat: str, s0: np.ndarray, s_hat: np.ndarray, observed: np.ndarray, sensor_range: float) -> np.ndarray:
+def surprisal_gain(
+    stat: str, s0: np.ndarray, s_hat: np.ndarray, observed: np.ndarray, sensor_range: float
+) -> np.ndarray:
     """Eq. 6.1 per cuboid: ``log ŝ − log s₀`` where ŝ > s₀ (``|log ŝ − log s₀|`` where ŝ < s₀ for r_min).
 
     Unobserved cuboids use ``s₀ = 1e−3`` (``n_obs, n_omega, sigma_theta``, also the floor of
@@ -137,10 +159,22 @@ class PlanStep:
     visible_cells: np.ndarray | None = None  # (M, 3) global cuboids the goal is predicted to see
 
     def row(self) -> dict:
-        return {"step": self.step, "x": self.goal[0], "y": self.goal[1], "yaw": self.goal[2], "gain": self.gain, "cost": self.cost,
-                "utility": self.utility, "path_cost": self.path_cost, "path_length": self.path_length,
-                "n_candidates": int(len(self.candidates["x"])), "n_visible": self.n_visible,
-                "random_choice": self.random_choice, "reason": self.reason, "decision_seconds": self.seconds}
+        return {
+            "step": self.step,
+            "x": self.goal[0],
+            "y": self.goal[1],
+            "yaw": self.goal[2],
+            "gain": self.gain,
+            "cost": self.cost,
+            "utility": self.utility,
+            "path_cost": self.path_cost,
+            "path_length": self.path_length,
+            "n_candidates": int(len(self.candidates["x"])),
+            "n_visible": self.n_visible,
+            "random_choice": self.random_choice,
+            "reason": self.reason,
+            "decision_seconds": self.seconds,
+        }
 
 
 @dataclass
@@ -168,12 +202,22 @@ class NBVPlanner:
             if b.size == 4:
                 b = np.r_[b[:2], stats.z_offset, b[2:], grid.bbox_max[2]]
             if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
-                raise ConfigError(f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {b.tolist()!r}")
+                raise ConfigError(
+                    f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {b.tolist()!r}"
+                )
             return b
         return np.r_[grid.bbox_min[:2], max(stats.z_offset, grid.bbox_min[2]), grid.bbox_max]
 
-    def plan(self, grid: VoxelGrid, stats: StatsGrid, pose, steps: int = 1, rng: np.random.Generator | None = None,
-             ground: GroundGrid | None = None, exclude: np.ndarray | None = None) -> Plan:
+    def plan(
+        self,
+        grid: VoxelGrid,
+        stats: StatsGrid,
+        pose,
+        steps: int = 1,
+        rng: np.random.Generator | None = None,
+        ground: GroundGrid | None = None,
+        exclude: np.ndarray | None = None,
+    ) -> Plan:
         """``steps`` greedy decisions from ``pose`` = (x, y, yaw); ``stats`` is not modified.
 
         ``exclude`` (optional, (K, 3) global cuboid cells) are left out of every visible set —
@@ -191,17 +235,28 @@ class NBVPlanner:
         box = self._box(grid, stats)
         C = stats.cuboid
         if ground is None:
-            ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, cfg.height_band, cfg.sensor.ground_z)
+            ground = ground_grid(
+                grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, cfg.height_band, cfg.sensor.ground_z
+            )
         geom = cfg.sensor
         iz_lo = int(math.floor((box[2] - stats.z_offset) / C + 1e-9))
         iz_hi = int(math.ceil((box[5] - stats.z_offset) / C - 1e-9)) - 1
-        cell_box = np.r_[ground.origin[0], ground.origin[0] + ground.shape[0] - 1,
-                         ground.origin[1], ground.origin[1] + ground.shape[1] - 1, iz_lo, iz_hi]
+        cell_box = np.r_[
+            ground.origin[0],
+            ground.origin[0] + ground.shape[0] - 1,
+            ground.origin[1],
+            ground.origin[1] + ground.shape[1] - 1,
+            iz_lo,
+            iz_hi,
+        ]
         needs_gain = cfg.policy in STAT_POLICIES or cfg.policy == "quality"
         G = None
         blocking = stencil = occ_cuboids = None
         if needs_gain:
-            G = stats.reframe(np.array([cell_box[0], cell_box[2], iz_lo]), (ground.shape[0], ground.shape[1], iz_hi - iz_lo + 1))
+            G = stats.reframe(
+                np.array([cell_box[0], cell_box[2], iz_lo]),
+                (ground.shape[0], ground.shape[1], iz_hi - iz_lo + 1),
+            )
             self._excluded = np.zeros(int(np.prod(G.shape)), bool)
             if exclude is not None and len(exclude):
                 flat, inside = G.local(np.asarray(exclude, dtype=np.int64).reshape(-1, 3))
@@ -212,7 +267,9 @@ class NBVPlanner:
                 occ_cuboids = _occupied_cuboids(grid, G)
         margin_ok = inside_margin(ground, box[[0, 1, 3, 4]], cfg.margin)
         base_cand = all_neighbours_free(ground.state) & margin_ok
-        frontier = frontier_cells(ground.state, int(math.ceil(cfg.min_unknown_area / (C * C) - 1e-9))) & margin_ok
+        frontier = (
+            frontier_cells(ground.state, int(math.ceil(cfg.min_unknown_area / (C * C) - 1e-9))) & margin_ok
+        )
         out: list[PlanStep] = []
         centres = ground.centre(np.argwhere(np.ones(ground.shape, bool))).reshape(ground.shape + (2,))
         x, y, yaw = pose
@@ -231,12 +288,15 @@ class NBVPlanner:
                 pool = cand_mask
             reason = None
             if not pool.any():
-                reason = f"no {'frontier' if cfg.policy.endswith('frontier') else 'candidate'}: random candidate"
+                reason = (
+                    f"no {'frontier' if cfg.policy.endswith('frontier') else 'candidate'}: random candidate"
+                )
                 pool = cand_mask
                 if not pool.any():
                     raise PlanningError(
                         f"no NBV candidate around ({x:.2f}, {y:.2f}): no reachable free cell within --search-range "
-                        f"{cfg.search_range:g} m with all 8 neighbours free, {cfg.margin:g} m inside the box")
+                        f"{cfg.search_range:g} m with all 8 neighbours free, {cfg.margin:g} m inside the box"
+                    )
             ij = np.argwhere(pool)
             pc = cm.cost[ij[:, 0], ij[:, 1]]
             cost = pc / (cfg.step_cost * cfg.search_range / C)
@@ -245,7 +305,9 @@ class NBVPlanner:
             nvis = np.zeros(len(ij), np.int64)
             vis_sets = None
             if needs_gain and reason is None:
-                _, vis = visible_cuboids(blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil)
+                _, vis = visible_cuboids(
+                    blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil
+                )
                 gain, nvis, vis_sets = self._gains(G, cells, vis, stencil, (x, y), occ_cuboids)
             util = gain - cfg.alpha * cost
             random_choice = False
@@ -266,18 +328,46 @@ class NBVPlanner:
             heading = math.atan2(gy - y, gx - x) if (gx, gy) != (x, y) else yaw
             chosen = np.zeros(len(ij), bool)
             chosen[pick] = True
-            table = {"x": ground.centre(ij)[:, 0], "y": ground.centre(ij)[:, 1], "ix": cells[:, 0], "iy": cells[:, 1],
-                     "path_cost": pc, "cost": cost, "gain": gain, "utility": util, "n_visible": nvis, "chosen": chosen}
-            step = PlanStep(k, (x, y, yaw), (float(gx), float(gy), float(heading)), (int(cells[pick, 0]), int(cells[pick, 1])),
-                            float(gain[pick]), float(cost[pick]), float(util[pick]), float(pc[pick]),
-                            cm.path_length(ij[pick], C), int(nvis[pick]), random_choice, reason, table, cm,
-                            visible_cells=None if vis_sets is None else vis_sets[pick])
+            table = {
+                "x": ground.centre(ij)[:, 0],
+                "y": ground.centre(ij)[:, 1],
+                "ix": cells[:, 0],
+                "iy": cells[:, 1],
+                "path_cost": pc,
+                "cost": cost,
+                "gain": gain,
+                "utility": util,
+                "n_visible": nvis,
+                "chosen": chosen,
+            }
+            step = PlanStep(
+                k,
+                (x, y, yaw),
+                (float(gx), float(gy), float(heading)),
+                (int(cells[pick, 0]), int(cells[pick, 1])),
+                float(gain[pick]),
+                float(cost[pick]),
+                float(util[pick]),
+                float(pc[pick]),
+                cm.path_length(ij[pick], C),
+                int(nvis[pick]),
+                random_choice,
+                reason,
+                table,
+                cm,
+                visible_cells=None if vis_sets is None else vis_sets[pick],
+            )
             if G is not None and k + 1 < steps and vis_sets is not None:
                 self._apply_expected(G, vis_sets[pick], (gx, gy), (x, y))
             step.seconds = time.perf_counter() - ts
             out.append(step)
             x, y, yaw = float(gx), float(gy), float(heading)
-        return Plan(out, ground, {"planner": cfg.as_dict(), "bbox": box.tolist(), "steps": int(steps)}, time.perf_counter() - t0)
+        return Plan(
+            out,
+            ground,
+            {"planner": cfg.as_dict(), "bbox": box.tolist(), "steps": int(steps)},
+            time.perf_counter() - t0,
+        )
 
     # ------------------------------------------------------------------ gains
     def _gains(self, G: StatsGrid, cells, vis, stencil, robot_xy, occ_cuboids):
@@ -330,9 +420,17 @@ class NBVPlanner:
         flat = np.concatenate([b[2] for b in batch])
         observed = np.concatenate([b[3] for b in batch])
         z = np.concatenate([G.min_corner(b[1])[:, 2] for b in batch])
-        feats_new = {f: np.concatenate([b[4][f] for b in batch]) for f in ("n_obs", "r_min", "n_omega", "sigma_theta")}
+        feats_new = {
+            f: np.concatenate([b[4][f] for b in batch]) for f in ("n_obs", "r_min", "n_omega", "sigma_theta")
+        }
         feats_new["z"] = z
-        feats_now = {"n_obs": rec[flat, 0], "r_min": rec[flat, 1], "n_omega": nom_all[flat], "sigma_theta": sig_all[flat], "z": z}
+        feats_now = {
+            "n_obs": rec[flat, 0],
+            "r_min": rec[flat, 1],
+            "n_omega": nom_all[flat],
+            "sigma_theta": sig_all[flat],
+            "z": z,
+        }
         is_occ = occ_cuboids[flat] if occ_cuboids is not None else np.zeros(len(flat), bool)
         delta = np.zeros(len(flat))
         for set_name, sel in (("occ", is_occ), ("empty", ~is_occ)):
@@ -343,7 +441,9 @@ class NBVPlanner:
                 X1 = np.column_stack([feats_new[f][sel] for f in model.features])
                 X0 = np.column_stack([feats_now[f][sel] for f in model.features])
             except KeyError as err:
-                raise ConfigError(f"the quality model uses feature {err.args[0]!r}; the planner knows {sorted(feats_new)}") from None
+                raise ConfigError(
+                    f"the quality model uses feature {err.args[0]!r}; the planner knows {sorted(feats_new)}"
+                ) from None
             q0 = np.ones(int(sel.sum()))  # unobserved: the worst normalised quality
             obs = observed[sel]
             if obs.any():

@@ -25,6 +25,7 @@ Summaries:
   and travelled path length, and the number of runs;
 * `best_alpha`: the α with the highest mean AUC over the statistics policies.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,8 +46,17 @@ def _alpha_tag(a: float) -> str:
     return f"{a:g}".replace(".", "p").replace("-", "m")
 
 
-def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, default_alpha: float, explore: dict,
-                 seed: int = 0, check: bool = True) -> list[TaskSpec]:
+def policy_tasks(
+    worlds: list[dict],
+    policies,
+    noise_levels,
+    runs: int,
+    alphas,
+    default_alpha: float,
+    explore: dict,
+    seed: int = 0,
+    check: bool = True,
+) -> list[TaskSpec]:
     """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}`` or ``{"name", "type", "path"}``.
 
     ``check`` (default): `check_policy_tasks` on the result — every world is loaded and
@@ -63,8 +73,10 @@ def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, 
 
     for lvl in noise_levels:
         if isinstance(lvl, bool) or lvl not in POSE_NOISE_LEVELS:
-            raise StudyError(f"--noise-levels: {lvl!r} is not a localisation noise level; expected some of "
-                             f"{sorted(POSE_NOISE_LEVELS)}")
+            raise StudyError(
+                f"--noise-levels: {lvl!r} is not a localisation noise level; expected some of "
+                f"{sorted(POSE_NOISE_LEVELS)}"
+            )
     if int(runs) != runs or runs < 1:
         raise StudyError(f"--runs must be a positive integer; got {runs!r}")
     alphas = sorted({float(a) for a in alphas} | {float(default_alpha)})
@@ -75,10 +87,17 @@ def policy_tasks(worlds: list[dict], policies, noise_levels, runs: int, alphas, 
                 ss = task_seed(int(seed), w["name"], int(lvl), r)
                 run_seed = int(ss.generate_state(1)[0])
                 for p in policies:
-                    for a in (alphas if p in STAT_POLICIES else [None]):
+                    for a in alphas if p in STAT_POLICIES else [None]:
                         tid = f"{w['name']}-n{lvl}-r{r}-{p}" + ("" if a is None else f"-a{_alpha_tag(a)}")
-                        params = {"world": w, "noise": int(lvl), "run": r, "policy": p,
-                                  "alpha": default_alpha if a is None else a, "seed": run_seed, "explore": dict(explore)}
+                        params = {
+                            "world": w,
+                            "noise": int(lvl),
+                            "run": r,
+                            "policy": p,
+                            "alpha": default_alpha if a is None else a,
+                            "seed": run_seed,
+                            "explore": dict(explore),
+                        }
                         tasks.append(TaskSpec(tid, params))
     if check:
         check_policy_tasks(tasks)
@@ -100,8 +119,16 @@ def _task_config(p: dict):
     explore = dict(p["explore"])
     model_path = explore.pop("model", None)
     try:
-        cfg = ExploreConfig(**{**explore, "policy": p["policy"], "alpha": p["alpha"], "seed": p["seed"],
-                               "pose_noise_level": p["noise"], "threads": 1})
+        cfg = ExploreConfig(
+            **{
+                **explore,
+                "policy": p["policy"],
+                "alpha": p["alpha"],
+                "seed": p["seed"],
+                "pose_noise_level": p["noise"],
+                "threads": 1,
+            }
+        )
     except TypeError as err:  # an option ExploreConfig does not know
         raise StudyError(f"exploration parameters: {err}") from err
     return cfg, (model_path if model_path and p["policy"] == "quality" else None)
@@ -125,9 +152,18 @@ def exploration_task(task: TaskSpec) -> TaskOutput:
     t = res.table
     table = {k: np.asarray(v) for k, v in t.items() if k != "reason"}
     table["reason"] = np.asarray(t["reason"]).astype(str)
-    meta = {"world": p["world"]["name"], "type": p["world"]["type"], "policy": p["policy"], "alpha": p["alpha"],
-            "noise": p["noise"], "run": p["run"], "seed": p["seed"], "stop_reason": res.stop_reason,
-            "seconds": res.seconds, "goals": int(len(t["stop"]) - 1)}
+    meta = {
+        "world": p["world"]["name"],
+        "type": p["world"]["type"],
+        "policy": p["policy"],
+        "alpha": p["alpha"],
+        "noise": p["noise"],
+        "run": p["run"],
+        "seed": p["seed"],
+        "stop_reason": res.stop_reason,
+        "seconds": res.seconds,
+        "goals": int(len(t["stop"]) - 1),
+    }
     return TaskOutput(table, meta)
 
 
@@ -142,11 +178,11 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     --cuboid as a multiple of --res, --q-metric, p̂, d_r), the planner (`NBVPlanner`:
     policy, --alpha, --search-range, --sensor-range, --mount-height, the quality model),
     the ground grid (--robot-radius, --height-band) and the costmap (--step-cost)."""
-    from mapqual.core.nbv.exploration import exploration_box, planner_config
-    from mapqual.core.nbv.map_quality import MapQuality
     from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
     from mapqual.core.mapping.mapper import OccupancyMapper
+    from mapqual.core.nbv.exploration import exploration_box, planner_config
     from mapqual.core.nbv.grids import costmap_bfs, ground_grid
+    from mapqual.core.nbv.map_quality import MapQuality
     from mapqual.core.nbv.planner import NBVPlanner
     from mapqual.core.sim.lidar import load_sensor
     from mapqual.core.sim.noise import pose_noise_sigmas
@@ -157,13 +193,17 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     model_l = load_sensor(cfg.sensor)
     box = exploration_box(world, cfg.bbox)
     OccupancyMapper(res=cfg.res, max_range=cfg.max_range, threads=1)
-    C = ViewpointStats(cuboid=cfg.cuboid, sectors=cfg.sectors, max_range=cfg.max_range).cuboid  # a positive number
+    C = ViewpointStats(
+        cuboid=cfg.cuboid, sectors=cfg.sectors, max_range=cfg.max_range
+    ).cuboid  # a positive number
     one_cell = (0.0, 0.0, 0.0, C, C, C)
     stand_in = VoxelGrid(np.zeros((1, 1, 1), np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="binary")
     MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
     pconf = planner_config(cfg, model_l, box)
     NBVPlanner(pconf, model)
-    empty_map = VoxelGrid(np.full((1, 1, 1), np.nan, np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="logodds")
+    empty_map = VoxelGrid(
+        np.full((1, 1, 1), np.nan, np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="logodds"
+    )
     ground = ground_grid(empty_map, one_cell, C, cfg.robot_radius, pconf.height_band, 0.0)
     costmap_bfs(ground, (0, 0), pconf.step_cost)
 
@@ -219,7 +259,9 @@ def reached_curve(curve: np.ndarray) -> np.ndarray:
     return c
 
 
-def _auc(curve: np.ndarray, grid: np.ndarray = D_GRID, lo: float = AUC_RANGE[0], hi: float = AUC_RANGE[1]) -> float:
+def _auc(
+    curve: np.ndarray, grid: np.ndarray = D_GRID, lo: float = AUC_RANGE[0], hi: float = AUC_RANGE[1]
+) -> float:
     """Mean Q over discovered ratios ``lo``..``hi`` (trapezoids on ``grid``) of a `reached_curve`:
     the ratios the run never reached count 0; NaN only for a run without any finite Q."""
     c = np.asarray(curve, dtype=np.float64)
@@ -236,10 +278,18 @@ def run_rows(results) -> list[dict]:
         m = results.meta[tid]
         curve = resample_curve(table["discovered"], table["Q"])
         reached = reached_curve(curve)
-        rec = {"task": tid, **{k: m[k] for k in ("world", "type", "policy", "alpha", "noise", "run", "goals", "stop_reason")},
-               "final_discovered": float(np.max(table["discovered"])), "final_Q": float(table["Q"][-1]),
-               "path_length": float(table["travelled"][-1]), "auc": _auc(reached), "curve": curve,
-               "decision_seconds": float(np.nanmean(table["decision_seconds"])) if np.isfinite(table["decision_seconds"]).any() else math.nan}
+        rec = {
+            "task": tid,
+            **{k: m[k] for k in ("world", "type", "policy", "alpha", "noise", "run", "goals", "stop_reason")},
+            "final_discovered": float(np.max(table["discovered"])),
+            "final_Q": float(table["Q"][-1]),
+            "path_length": float(table["travelled"][-1]),
+            "auc": _auc(reached),
+            "curve": curve,
+            "decision_seconds": float(np.nanmean(table["decision_seconds"]))
+            if np.isfinite(table["decision_seconds"]).any()
+            else math.nan,
+        }
         for lv in Q_LEVELS:
             rec[f"Q@{int(lv * 100)}"] = float(reached[int(round(lv * 100))])  # NaN: never reached
         rows.append(rec)
@@ -275,12 +325,19 @@ def policy_summary(rows: list[dict], by_type: bool = True) -> list[dict]:
     groups: dict = {}
     for r in rows:
         a = r["alpha"] if r["policy"] in STAT_POLICIES else math.nan
-        for t in ((r["type"], "all") if by_type else ("all",)):
+        for t in (r["type"], "all") if by_type else ("all",):
             groups.setdefault((t, r["policy"], a), []).append(r)
     out = []
     order = {p: i for i, p in enumerate(POLICIES)}
-    for (t, p, a), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] == "all", kv[0][0], order[kv[0][1]],
-                                                                 -1 if math.isnan(kv[0][2]) else kv[0][2])):
+    for (t, p, a), rs in sorted(
+        groups.items(),
+        key=lambda kv: (
+            kv[0][0] == "all",
+            kv[0][0],
+            order[kv[0][1]],
+            -1 if math.isnan(kv[0][2]) else kv[0][2],
+        ),
+    ):
         rec = {"type": t, "policy": p, "alpha": a, "runs": len(rs)}
         for lv in Q_LEVELS:
             k = f"Q@{int(lv * 100)}"
@@ -323,13 +380,28 @@ def world_entries(world_paths, suite: str | None, count: int, size: float, seed:
         elif suite == "small":
             dists, assets = DISTRIBUTIONS[:1], [a for a in ASSETS if a != "mixed"]
         else:
-            raise StudyError(f"--suite {suite!r}; expected 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets)")
+            raise StudyError(
+                f"--suite {suite!r}; expected 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets)"
+            )
         for d in dists:
             for a in assets:
-                out.append({"name": f"{a}_{d}_{count}", "type": a,
-                            "generate": {"asset": a, "count": int(count), "size": float(size), "distribution": d, "seed": int(seed)}})
+                out.append(
+                    {
+                        "name": f"{a}_{d}_{count}",
+                        "type": a,
+                        "generate": {
+                            "asset": a,
+                            "count": int(count),
+                            "size": float(size),
+                            "distribution": d,
+                            "seed": int(seed),
+                        },
+                    }
+                )
     if not out:
-        raise StudyError("compare-policies needs worlds: --world FOLDER (repeatable) and/or --suite thesis|small")
+        raise StudyError(
+            "compare-policies needs worlds: --world FOLDER (repeatable) and/or --suite thesis|small"
+        )
     names = [w["name"] for w in out]
     if len(set(names)) != len(names):
         raise StudyError(f"world names must be unique; got {names}")

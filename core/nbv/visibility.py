@@ -18,6 +18,7 @@ between the candidate's cell and the cuboid: they are evaluated once for a stenc
 offsets, then the numba kernel walks the lines of sight of every (candidate, offset) pair
 inside the cuboid box ``cell_box``.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,10 +45,14 @@ class SensorGeometry:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sensor_range) and self.sensor_range > 0):
-            raise ConfigError(f"--sensor-range must be a positive distance in metres; got {self.sensor_range!r}")
+            raise ConfigError(
+                f"--sensor-range must be a positive distance in metres; got {self.sensor_range!r}"
+            )
         lo, hi = (float(v) for v in self.vfov)
         if not (-90.0 <= lo < hi <= 90.0):
-            raise ConfigError(f"--vfov must be LOW HIGH degrees with -90 <= LOW < HIGH <= 90; got {tuple(self.vfov)!r}")
+            raise ConfigError(
+                f"--vfov must be LOW HIGH degrees with -90 <= LOW < HIGH <= 90; got {tuple(self.vfov)!r}"
+            )
         if not math.isfinite(self.mount_height):
             raise ConfigError(f"--mount-height must be finite; got {self.mount_height!r}")
         if not math.isfinite(float(self.ground_z)):
@@ -79,7 +84,9 @@ def offset_stencil(geom: SensorGeometry, cuboid: float, z_offset: float, z_layer
 
 
 @njit(cache=True, parallel=True)
-def _visible_kernel(occ, occ_lo, res, cuboid, n, z_off_vox, z_offset, sensor_z, cand_cells, offsets, box, cap, out):
+def _visible_kernel(
+    occ, occ_lo, res, cuboid, n, z_off_vox, z_offset, sensor_z, cand_cells, offsets, box, cap, out
+):
     inv_res = 1.0 / res
     nx, ny, nz = occ.shape
     for k in prange(cand_cells.shape[0]):
@@ -151,7 +158,9 @@ def visible_cuboids(
     n = cuboid / res
     zv = z_offset / res
     if abs(n - round(n)) > 1e-6 or round(n) < 1 or abs(zv - round(zv)) > 1e-6:
-        raise ConfigError(f"the cuboid edge ({cuboid} m) and z offset ({z_offset} m) must be multiples of the map resolution {res} m")
+        raise ConfigError(
+            f"the cuboid edge ({cuboid} m) and z offset ({z_offset} m) must be multiples of the map resolution {res} m"
+        )
     box = np.asarray(cell_box, dtype=np.int64).reshape(6)
     if stencil is None:
         stencil = offset_stencil(geom, cuboid, z_offset, (box[4], box[5]))
@@ -159,6 +168,19 @@ def visible_cuboids(
     out = np.zeros((cells.shape[0], stencil.shape[0]), np.uint8)
     if cells.shape[0] and stencil.shape[0]:
         cap = 3 * int(math.ceil((geom.sensor_range + 2 * cuboid) / res)) + 8
-        _visible_kernel(occ, occ_lo, float(res), float(cuboid), np.int64(round(n)), np.int64(round(zv)), float(z_offset),
-                        geom.sensor_z, cells, stencil, box, cap, out)
+        _visible_kernel(
+            occ,
+            occ_lo,
+            float(res),
+            float(cuboid),
+            np.int64(round(n)),
+            np.int64(round(zv)),
+            float(z_offset),
+            geom.sensor_z,
+            cells,
+            stencil,
+            box,
+            cap,
+            out,
+        )
     return stencil, out.astype(bool)

@@ -18,6 +18,7 @@ one int64 (21 bits each, offset by 2²⁰; indices must lie in [-2²⁰, 2²⁰)
 Inside a cuboid, arrays are ``[i, j, k]`` = local ``(x, y, z)`` voxel indices, flattened
 ``i·n² + j·n + k`` where a flat vector is needed (the Wasserstein histograms).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -46,7 +47,9 @@ def voxels_per_cuboid(cuboid: float, res: float) -> int:
     ratio = cuboid / float(res)
     n = int(round(ratio))
     if abs(ratio - n) > 1e-6 * max(1.0, ratio):
-        raise ConfigError(f"cuboid edge RES={cuboid!r} m is not a whole number of voxels of res={res!r} m (RES/res={ratio:.6g}); expected an integer >= 2")
+        raise ConfigError(
+            f"cuboid edge RES={cuboid!r} m is not a whole number of voxels of res={res!r} m (RES/res={ratio:.6g}); expected an integer >= 2"
+        )
     if n < 2:
         raise ConfigError(f"cuboid edge RES={cuboid!r} m gives RES/res={n}; expected an integer >= 2")
     return n
@@ -63,8 +66,10 @@ def _z_offset_voxels(z_offset: float, res: float, option: str = "--z-offset") ->
     if not np.isfinite(ratio):
         raise ConfigError(f"{option} {z_offset!r}: expected a finite height in metres")
     if abs(ratio) >= KEY_OFFSET:
-        raise ConfigError(f"{option} {z_offset!r} m is beyond the ±{KEY_OFFSET * float(res):g} m that grids at res "
-                          f"{res!r} m can address")
+        raise ConfigError(
+            f"{option} {z_offset!r} m is beyond the ±{KEY_OFFSET * float(res):g} m that grids at res "
+            f"{res!r} m can address"
+        )
     k = int(round(ratio))
     if abs(ratio - k) > 1e-6 * max(1.0, abs(ratio)):
         raise ConfigError(f"{option} {z_offset!r} m is not a multiple of the voxel size res={res!r} m")
@@ -86,7 +91,9 @@ def cuboid_flat_id(index: np.ndarray) -> np.ndarray:
     if idx.shape[-1] != 3:
         raise GridError(f"cuboid indices must have 3 components; got shape {idx.shape}")
     if idx.size and (idx.min() < -_ID_OFFSET or idx.max() >= _ID_OFFSET):
-        raise GridError(f"cuboid index outside [-{_ID_OFFSET}, {_ID_OFFSET}); got range [{idx.min()}, {idx.max()}]")
+        raise GridError(
+            f"cuboid index outside [-{_ID_OFFSET}, {_ID_OFFSET}); got range [{idx.min()}, {idx.max()}]"
+        )
     s = idx + _ID_OFFSET
     return (s[..., 0] << (2 * _ID_BITS)) | (s[..., 1] << _ID_BITS) | s[..., 2]
 
@@ -94,7 +101,10 @@ def cuboid_flat_id(index: np.ndarray) -> np.ndarray:
 def cuboid_index_from_id(ids: np.ndarray) -> np.ndarray:
     """Inverse of `cuboid_flat_id`: (..., 3) int64 indices."""
     i = np.asarray(ids, dtype=np.int64)
-    return np.stack([(i >> (2 * _ID_BITS)) & _ID_MASK, (i >> _ID_BITS) & _ID_MASK, i & _ID_MASK], axis=-1) - _ID_OFFSET
+    return (
+        np.stack([(i >> (2 * _ID_BITS)) & _ID_MASK, (i >> _ID_BITS) & _ID_MASK, i & _ID_MASK], axis=-1)
+        - _ID_OFFSET
+    )
 
 
 def observed_mask(rec: np.ndarray) -> np.ndarray:
@@ -137,7 +147,9 @@ class CuboidSet:
         if self.rec is not None:
             self.rec = np.ascontiguousarray(self.rec, dtype=np.float32)
             if self.rec.shape != self.gt.shape:
-                raise GridError(f"gt and rec cuboid arrays differ in shape: {self.gt.shape} vs {self.rec.shape}")
+                raise GridError(
+                    f"gt and rec cuboid arrays differ in shape: {self.gt.shape} vs {self.rec.shape}"
+                )
         k = self.gt.shape[0]
         self.index = np.asarray(self.index, dtype=np.int64).reshape(k, 3)
         if self.occ is None:
@@ -147,7 +159,9 @@ class CuboidSet:
             self.observed = observed_mask(self.rec) if self.rec is not None else np.ones(k, bool)
         self.observed = np.asarray(self.observed, dtype=bool).reshape(k)
         if voxels_per_cuboid(self.cuboid, self.res) != self.n:
-            raise GridError(f"cuboid arrays of edge {self.n} voxels do not match RES={self.cuboid} m / res={self.res} m")
+            raise GridError(
+                f"cuboid arrays of edge {self.n} voxels do not match RES={self.cuboid} m / res={self.res} m"
+            )
 
     def __len__(self) -> int:
         return int(self.gt.shape[0])
@@ -176,11 +190,19 @@ class CuboidSet:
     def n_gt(self) -> np.ndarray:
         return (self.gt.reshape(len(self), -1) > 0.5).sum(axis=1)
 
-    def subset(self, rows) -> "CuboidSet":
+    def subset(self, rows) -> CuboidSet:
         rows = np.asarray(rows)
         return CuboidSet(
-            self.gt[rows], None if self.rec is None else self.rec[rows], self.index[rows], self.res,
-            self.cuboid, self.z_offset, self.frame_id, self.occ[rows], self.observed[rows], dict(self.metadata),
+            self.gt[rows],
+            None if self.rec is None else self.rec[rows],
+            self.index[rows],
+            self.res,
+            self.cuboid,
+            self.z_offset,
+            self.frame_id,
+            self.occ[rows],
+            self.observed[rows],
+            dict(self.metadata),
         )
 
     def find(self, xyz) -> int:
@@ -188,7 +210,9 @@ class CuboidSet:
         want = cuboid_cell_index(np.asarray(xyz, dtype=np.float64).reshape(3), self.cuboid, self.z_offset)
         hit = np.flatnonzero((self.index == want).all(axis=1))
         if not len(hit):
-            raise GridError(f"no cuboid contains {tuple(float(c) for c in np.ravel(xyz))} (cuboid index {tuple(want.tolist())})")
+            raise GridError(
+                f"no cuboid contains {tuple(float(c) for c in np.ravel(xyz))} (cuboid index {tuple(want.tolist())})"
+            )
         return int(hit[0])
 
 
@@ -212,7 +236,9 @@ def _blocks(values: np.ndarray, start: np.ndarray, counts: np.ndarray, n: int) -
     """(K, n, n, n) blocks of ``values`` starting at array index ``start``."""
     cx, cy, cz = (int(c) for c in counts)
     sub = values[start[0] : start[0] + cx * n, start[1] : start[1] + cy * n, start[2] : start[2] + cz * n]
-    return np.ascontiguousarray(sub.reshape(cx, n, cy, n, cz, n).transpose(0, 2, 4, 1, 3, 5).reshape(-1, n, n, n))
+    return np.ascontiguousarray(
+        sub.reshape(cx, n, cy, n, cz, n).transpose(0, 2, 4, 1, 3, 5).reshape(-1, n, n, n)
+    )
 
 
 def _grid_index(c_lo: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -225,7 +251,9 @@ def reference_occupancy(ref: VoxelGrid) -> np.ndarray:
     return (ref.probability(unknown=0.0) > 0.5).view(np.uint8)
 
 
-def _tile(grids: list[VoxelGrid], cuboid: float, z_offset: float, crop) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+def _tile(
+    grids: list[VoxelGrid], cuboid: float, z_offset: float, crop
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     res = grids[0].res
     n = voxels_per_cuboid(cuboid, res)
     zoff = _z_offset_voxels(z_offset, res)
@@ -238,8 +266,14 @@ def _tile(grids: list[VoxelGrid], cuboid: float, z_offset: float, crop) -> tuple
     counts = q_hi - q_lo
     if np.any(hi <= lo) or np.any(counts <= 0):
         what = "the grids' bounding boxes" + (" and the crop box" if crop is not None else "")
-        ext = ", ".join(f"[{a * res:.3f}, {b * res:.3f}]" for a, b in zip(lo, hi)) if np.all(hi > lo) else "empty"
-        raise GridError(f"{what} overlap by less than one whole {cuboid} m cuboid (overlap x/y/z: {ext}); nothing to compare")
+        ext = (
+            ", ".join(f"[{a * res:.3f}, {b * res:.3f}]" for a, b in zip(lo, hi))
+            if np.all(hi > lo)
+            else "empty"
+        )
+        raise GridError(
+            f"{what} overlap by less than one whole {cuboid} m cuboid (overlap x/y/z: {ext}); nothing to compare"
+        )
     return n, q_lo, counts, np.array([0, 0, zoff], dtype=np.int64)
 
 
@@ -252,10 +286,14 @@ def extract_cuboids(
 ) -> CuboidSet:
     """Algorithm 1: whole RES-aligned cuboids of the bounding-box intersection of map and reference."""
     if not np.isclose(map_grid.res, ref_grid.res, rtol=RES_RTOL, atol=0.0):
-        raise GridError(f"map and reference resolutions differ: map res={map_grid.res!r} m, reference res={ref_grid.res!r} m; rebuild one at the other's resolution")
+        raise GridError(
+            f"map and reference resolutions differ: map res={map_grid.res!r} m, reference res={ref_grid.res!r} m; rebuild one at the other's resolution"
+        )
     n, q_lo, counts, off = _tile([map_grid, ref_grid], cuboid, z_offset, crop)
     start_vox = q_lo * n + off
-    rec = _blocks(map_grid.probability(unknown=0.5), start_vox - (map_grid.origin_key - KEY_OFFSET), counts, n)
+    rec = _blocks(
+        map_grid.probability(unknown=0.5), start_vox - (map_grid.origin_key - KEY_OFFSET), counts, n
+    )
     gt = _blocks(reference_occupancy(ref_grid), start_vox - (ref_grid.origin_key - KEY_OFFSET), counts, n)
     meta = {
         "map": map_grid.describe() | {"source": map_grid.metadata.get("source")},
@@ -263,8 +301,19 @@ def extract_cuboids(
         "grid_cuboids": counts.tolist(),
     }
     if map_grid.frame_id != ref_grid.frame_id:
-        meta["frame_warning"] = f"map frame {map_grid.frame_id!r} differs from reference frame {ref_grid.frame_id!r}"
-    return CuboidSet(gt, rec, _grid_index(q_lo, counts), map_grid.res, float(cuboid), float(z_offset), ref_grid.frame_id, metadata=meta)
+        meta["frame_warning"] = (
+            f"map frame {map_grid.frame_id!r} differs from reference frame {ref_grid.frame_id!r}"
+        )
+    return CuboidSet(
+        gt,
+        rec,
+        _grid_index(q_lo, counts),
+        map_grid.res,
+        float(cuboid),
+        float(z_offset),
+        ref_grid.frame_id,
+        metadata=meta,
+    )
 
 
 def extract_reference_cuboids(
@@ -276,10 +325,17 @@ def extract_reference_cuboids(
 ) -> CuboidSet:
     """Reference-only cuboids (``rec = None``); by default only U_occ (``n_gt > 0``)."""
     n, q_lo, counts, off = _tile([ref_grid], cuboid, z_offset, crop)
-    gt = _blocks(reference_occupancy(ref_grid), q_lo * n + off - (ref_grid.origin_key - KEY_OFFSET), counts, n)
+    gt = _blocks(
+        reference_occupancy(ref_grid), q_lo * n + off - (ref_grid.origin_key - KEY_OFFSET), counts, n
+    )
     index = _grid_index(q_lo, counts)
-    meta = {"reference": ref_grid.describe() | {"source": ref_grid.metadata.get("source")}, "reference_only": True}
-    cs = CuboidSet(gt, None, index, ref_grid.res, float(cuboid), float(z_offset), ref_grid.frame_id, metadata=meta)
+    meta = {
+        "reference": ref_grid.describe() | {"source": ref_grid.metadata.get("source")},
+        "reference_only": True,
+    }
+    cs = CuboidSet(
+        gt, None, index, ref_grid.res, float(cuboid), float(z_offset), ref_grid.frame_id, metadata=meta
+    )
     return cs.subset(np.flatnonzero(cs.occ)) if occupied_only else cs
 
 
@@ -295,15 +351,22 @@ def attach_map(cset: CuboidSet, map_grid: VoxelGrid) -> CuboidSet:
     p = map_grid.probability(unknown=0.5)
     inside = np.flatnonzero(np.all((start >= 0) & (start + n <= np.array(p.shape)), axis=1))
     if not inside.size:
-        raise GridError(f"the map covers none of the {len(cset)} cuboids wholly (less than one whole cuboid of "
-                        f"{cset.cuboid:g} m in common)")
+        raise GridError(
+            f"the map covers none of the {len(cset)} cuboids wholly (less than one whole cuboid of "
+            f"{cset.cuboid:g} m in common)"
+        )
     cset = cset.subset(inside)
     start = start[inside]
     rec = np.empty(cset.gt.shape, dtype=np.float32)
     for r, (a0, a1, a2) in enumerate(start):
         rec[r] = p[a0 : a0 + n, a1 : a1 + n, a2 : a2 + n]
-    meta = dict(cset.metadata) | {"map": map_grid.describe() | {"source": map_grid.metadata.get("source")}, "reference_only": False}
-    return CuboidSet(cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, None, meta)
+    meta = dict(cset.metadata) | {
+        "map": map_grid.describe() | {"source": map_grid.metadata.get("source")},
+        "reference_only": False,
+    }
+    return CuboidSet(
+        cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, None, meta
+    )
 
 
 # ------------------------------------------------------------------------- the file
@@ -394,18 +457,29 @@ def load_cuboids(path) -> CuboidSet:
         bad = ~((r >= 0) & (r <= 1))  # NaN too: unknown is stored as 0.5 in cuboids files
         if bad.any():
             c = int(np.argwhere(bad)[0][0])
-            raise FormatError(f"{path}: {int(bad.sum())} rec value(s) NaN or outside [0, 1] (first in cuboid {c}); "
-                              "rec holds occupancy probabilities, unknown = 0.5")
+            raise FormatError(
+                f"{path}: {int(bad.sum())} rec value(s) NaN or outside [0, 1] (first in cuboid {c}); "
+                "rec holds occupancy probabilities, unknown = 0.5"
+            )
     md = meta.get("metadata") or {}
     if not isinstance(md, dict):
-        raise FormatError(f"{path}: cuboids file 'meta' field 'metadata' must be a JSON object; got a {type(md).__name__}")
+        raise FormatError(
+            f"{path}: cuboids file 'meta' field 'metadata' must be a JSON object; got a {type(md).__name__}"
+        )
     md = {**md, "loaded_from": str(path)}
     md["provenance"] = meta.get("provenance")
     try:
         cs = CuboidSet(
-            gt, rec, data["index"], npz_positive_length(path, data["res"], "res", "the voxel size res"),
-            npz_positive_length(path, data["cuboid"], "cuboid", "the cuboid edge"), float(data["z_offset"]),
-            meta.get("frame_id", "map"), data["occ"], data["observed"], md,
+            gt,
+            rec,
+            data["index"],
+            npz_positive_length(path, data["res"], "res", "the voxel size res"),
+            npz_positive_length(path, data["cuboid"], "cuboid", "the cuboid edge"),
+            float(data["z_offset"]),
+            meta.get("frame_id", "map"),
+            data["occ"],
+            data["observed"],
+            md,
         )
     except (GridError, ConfigError, ValueError, TypeError) as err:  # CuboidSet's checks; misshaped arrays
         raise FormatError(f"{path}: {err}") from err
@@ -421,16 +495,24 @@ def _check_consistent(path: Path, cs: CuboidSet, min_corner) -> None:
     if len(np.unique(cs.ids)) != len(cs):
         raise FormatError(f"{path}: the same cuboid index appears more than once")
     k = len(cs)
-    checks = [("occ", cs.occ, (cs.gt.reshape(k, -1) > 0).any(axis=1), "its gt arrays (U_occ: some occupied voxel)")]
+    checks = [
+        ("occ", cs.occ, (cs.gt.reshape(k, -1) > 0).any(axis=1), "its gt arrays (U_occ: some occupied voxel)")
+    ]
     if cs.rec is not None:
         checks.append(("observed", cs.observed, observed_mask(cs.rec), "its rec arrays (the observed test)"))
     for name, stored, derived, what in checks:
         off = np.flatnonzero(stored != derived)
         if off.size:
-            raise FormatError(f"{path}: the '{name}' flags of {off.size} cuboid(s) (first {int(off[0])}) disagree with "
-                              f"{what}; edited or damaged file")
+            raise FormatError(
+                f"{path}: the '{name}' flags of {off.size} cuboid(s) (first {int(off[0])}) disagree with "
+                f"{what}; edited or damaged file"
+            )
     if min_corner is not None:
         mc = np.asarray(min_corner, dtype=np.float64)
-        if mc.shape != (k, 3) or not np.allclose(mc, cs.min_corner, rtol=0.0, atol=1e-6 * max(1.0, cs.cuboid)):
-            raise FormatError(f"{path}: 'min_corner' disagrees with 'index' × cuboid {cs.cuboid:g} m (+ z offset "
-                              f"{cs.z_offset:g} m); edited or damaged file")
+        if mc.shape != (k, 3) or not np.allclose(
+            mc, cs.min_corner, rtol=0.0, atol=1e-6 * max(1.0, cs.cuboid)
+        ):
+            raise FormatError(
+                f"{path}: 'min_corner' disagrees with 'index' × cuboid {cs.cuboid:g} m (+ z offset "
+                f"{cs.z_offset:g} m); edited or damaged file"
+            )

@@ -14,6 +14,7 @@
 Comparisons of float32 probabilities with float64 thresholds are exact: ``r > p`` is
 evaluated as ``r > t`` with ``t`` the largest float32 ``<= p`` (see `f32_below`).
 """
+
 from __future__ import annotations
 
 import functools
@@ -109,8 +110,12 @@ def _count8(typingctx, g, r, t, lo, hi, out):
     float32 ``g`` compiles to ``out[3] = 1`` (not handled: the caller's exact loop runs).
     Sizes are not checked: ``r.size`` must be a multiple of 8, ``g.size >= r.size``, ``out.size >= 5``."""
     for name, a, dt in (("g", g, None), ("r", r, types.float32), ("out", out, types.int64)):
-        if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)):
-            raise TypingError(f"_count8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}")
+        if not (
+            isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)
+        ):
+            raise TypingError(
+                f"_count8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}"
+            )
     for name, x in (("t", t), ("lo", lo), ("hi", hi)):
         if x != types.float32:
             raise TypingError(f"_count8: {name} must be float32, got {x}")
@@ -157,7 +162,11 @@ def _count8(typingctx, g, r, t, lo, hi, out):
             out_ = builder.extract_element(v, ir.Constant(i32, 0))
             for k in range(1, W):
                 e = builder.extract_element(v, ir.Constant(i32, k))
-                out_ = builder.add(out_, e) if op == "+" else builder.select(builder.icmp_unsigned(op, e, out_), e, out_)
+                out_ = (
+                    builder.add(out_, e)
+                    if op == "+"
+                    else builder.select(builder.icmp_unsigned(op, e, out_), e, out_)
+                )
             return out_
 
         for k, acc in enumerate(accs):
@@ -165,8 +174,10 @@ def _count8(typingctx, g, r, t, lo, hi, out):
         umax, umin = reduce(builder.load(vmax), ">"), reduce(builder.load(vmin), "<")
         put(3, builder.zext(builder.icmp_unsigned(">", umax, ir.Constant(i32, _ONE_BITS)), i64))
         f32 = ir.FloatType()
-        obs = builder.or_(builder.fcmp_ordered("<=", builder.bitcast(umin, f32), args[3]),
-                          builder.fcmp_ordered(">=", builder.bitcast(umax, f32), args[4]))
+        obs = builder.or_(
+            builder.fcmp_ordered("<=", builder.bitcast(umin, f32), args[3]),
+            builder.fcmp_ordered(">=", builder.bitcast(umax, f32), args[4]),
+        )
         put(4, builder.zext(obs, i64))
         return context.get_dummy_value()
 
@@ -185,9 +196,18 @@ def _keys8(typingctx, g, rb, keys, out):
     ``rb.size``), ``rb``, ``keys``: int32, ``out``: int64, 1-D C-contiguous (checked when
     compiled); sizes are not checked (``rb.size`` a
     multiple of 8, ``g.size >= rb.size``, ``out.size >= 2D + 1``)."""
-    for name, a, dt in (("g", g, None), ("rb", rb, types.int32), ("keys", keys, types.int32), ("out", out, types.int64)):
-        if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)):
-            raise TypingError(f"_keys8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}")
+    for name, a, dt in (
+        ("g", g, None),
+        ("rb", rb, types.int32),
+        ("keys", keys, types.int32),
+        ("out", out, types.int64),
+    ):
+        if not (
+            isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)
+        ):
+            raise TypingError(
+                f"_keys8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}"
+            )
     handled = g.dtype == types.uint8
 
     def codegen(context, builder, sig, args):
@@ -197,7 +217,9 @@ def _keys8(typingctx, g, rb, keys, out):
         vi, vb = ir.VectorType(i32, W), ir.VectorType(i8, W)
         n = builder.extract_value(ra.shape, 0)
         n_keys = builder.extract_value(ka.shape, 0)
-        if not handled:  # float32 g: "no entry matched" (`_screen_kernel` never gets here: `_count8` declines first)
+        if (
+            not handled
+        ):  # float32 g: "no entry matched" (`_screen_kernel` never gets here: `_count8` declines first)
             builder.store(n, builder.gep(oa.data, [builder.mul(n_keys, ir.Constant(i64, 2))]))
             return context.get_dummy_value()
         steps = builder.udiv(n, ir.Constant(i64, W))
@@ -218,17 +240,38 @@ def _keys8(typingctx, g, rb, keys, out):
                 for j in range(d):
                     x = builder.load(builder.gep(ka.data, [ir.Constant(i64, j)]))
                     v = builder.insert_element(ir.Constant(vi, ir.Undefined), x, ir.Constant(i32, 0))
-                    kv.append(builder.shuffle_vector(v, ir.Constant(vi, ir.Undefined), ir.Constant(vi, [0] * W)))
-                acc = [cgutils.alloca_once_value(builder, zero_i) for _ in range(2 * d)]  # [2d - 1]: all g != 0
+                    kv.append(
+                        builder.shuffle_vector(v, ir.Constant(vi, ir.Undefined), ir.Constant(vi, [0] * W))
+                    )
+                acc = [
+                    cgutils.alloca_once_value(builder, zero_i) for _ in range(2 * d)
+                ]  # [2d - 1]: all g != 0
                 with cgutils.for_range(builder, steps) as loop:
                     off = builder.mul(loop.index, ir.Constant(i64, W))
-                    bits = builder.load(builder.bitcast(builder.gep(ra.data, [off]), vi.as_pointer()), align=4)
-                    gm = builder.sext(builder.icmp_unsigned(
-                        "!=", builder.load(builder.bitcast(builder.gep(ga.data, [off]), vb.as_pointer()), align=1), zero_b), vi)
-                    bits_g = builder.or_(bits, builder.xor(gm, all_i))  # the bits where g != 0, else a NaN pattern
-                    pairs = [(acc[2 * j], bits, kv[j]) for j in range(d)] + [(acc[2 * j + 1], bits_g, kv[j]) for j in range(d - 1)]
+                    bits = builder.load(
+                        builder.bitcast(builder.gep(ra.data, [off]), vi.as_pointer()), align=4
+                    )
+                    gm = builder.sext(
+                        builder.icmp_unsigned(
+                            "!=",
+                            builder.load(
+                                builder.bitcast(builder.gep(ga.data, [off]), vb.as_pointer()), align=1
+                            ),
+                            zero_b,
+                        ),
+                        vi,
+                    )
+                    bits_g = builder.or_(
+                        bits, builder.xor(gm, all_i)
+                    )  # the bits where g != 0, else a NaN pattern
+                    pairs = [(acc[2 * j], bits, kv[j]) for j in range(d)] + [
+                        (acc[2 * j + 1], bits_g, kv[j]) for j in range(d - 1)
+                    ]
                     for a, x, key in pairs:
-                        builder.store(builder.add(builder.load(a), builder.sext(builder.icmp_signed("==", x, key), vi)), a)
+                        builder.store(
+                            builder.add(builder.load(a), builder.sext(builder.icmp_signed("==", x, key), vi)),
+                            a,
+                        )
                     builder.store(builder.add(builder.load(acc[2 * d - 1]), gm), acc[2 * d - 1])
                 matched = ir.Constant(i64, 0)
                 occ_rest = reduce(builder.load(acc[2 * d - 1]))
@@ -291,8 +334,33 @@ def _screen_one(g, r, thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, store_o):
 
 
 @njit(cache=True, parallel=True)
-def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, gone, check_bin, want_dkl,
-                   keys, key_p, key_h, m, logs, block, tp, nrec, ngt, nbad, nobs, dkl):
+def _screen_kernel(
+    gv,
+    rv,
+    gbits,
+    rbits,
+    thr,
+    lo,
+    hi,
+    want_obs,
+    ghalf,
+    gzero,
+    gone,
+    check_bin,
+    want_dkl,
+    keys,
+    key_p,
+    key_h,
+    m,
+    logs,
+    block,
+    tp,
+    nrec,
+    ngt,
+    nbad,
+    nobs,
+    dkl,
+):
     """`_screen_one` per cuboid and, with ``want_dkl``, `_dkl_one` on the same (now cached)
     cuboid for those without invalid entries."""
     nb, N = gv.shape
@@ -336,23 +404,61 @@ def _screen_kernel(gv, rv, gbits, rbits, thr, lo, hi, want_obs, ghalf, gzero, go
                         continue
                     for k in range(N):  # else the voxel loop of `_dkl_one` (uint8 gt: binary)
                         o[k] = np.float32(1.0) if gv[c, k] != 0 else np.float32(0.0)
-                    dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, np.float32(cnt[0]), 0.0, keys, key_p, key_h, m,
-                                      logs, o2, pk, ph, gk, gl, gl1)
+                    dkl[c] = _dkl_one(
+                        gv[c],
+                        rv[c],
+                        gbits[c],
+                        rbits[c],
+                        o,
+                        np.float32(cnt[0]),
+                        0.0,
+                        keys,
+                        key_p,
+                        key_h,
+                        m,
+                        logs,
+                        o2,
+                        pk,
+                        ph,
+                        gk,
+                        gl,
+                        gl1,
+                    )
                     continue
-            s_g, s_bad, s_obs = _screen_one(gv[c], rv[c], thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, want_dkl)
+            s_g, s_bad, s_obs = _screen_one(
+                gv[c], rv[c], thr, lo, hi, want_obs, ghalf, tp, nrec, c, o, want_dkl
+            )
             ngt[c] = np.int64(s_g)
             nbad[c] = np.int64(s_bad)
             nobs[c] = np.int64(s_obs)
             if want_dkl and s_bad == 0:
                 nonbin = _non_binary(gv[c], gzero, gone) if check_bin else 0.0
-                dkl[c] = _dkl_one(gv[c], rv[c], gbits[c], rbits[c], o, s_g, nonbin, keys, key_p, key_h, m,
-                                  logs, o2, pk, ph, gk, gl, gl1)
+                dkl[c] = _dkl_one(
+                    gv[c],
+                    rv[c],
+                    gbits[c],
+                    rbits[c],
+                    o,
+                    s_g,
+                    nonbin,
+                    keys,
+                    key_p,
+                    key_h,
+                    m,
+                    logs,
+                    o2,
+                    pk,
+                    ph,
+                    gk,
+                    gl,
+                    gl1,
+                )
 
 
 _INVALID_REC = "rec cuboids must hold probabilities in [0, 1] (unknown = 0.5, no NaN)"
 
 
-def refuse_invalid(scr: "Screen") -> "Screen":
+def refuse_invalid(scr: Screen) -> Screen:
     """MetricsError if the screen found rec entries NaN or outside [0, 1]; else ``scr``."""
     if scr.n_bad.any():
         raise MetricsError(_INVALID_REC)
@@ -366,11 +472,25 @@ class Screen:
     __slots__ = ("tp", "n_rec", "n_gt", "n_bad", "observed", "dkl")
 
     def __init__(self, tp, n_rec, n_gt, n_bad, observed, dkl=None):
-        self.tp, self.n_rec, self.n_gt, self.n_bad, self.observed, self.dkl = tp, n_rec, n_gt, n_bad, observed, dkl
+        self.tp, self.n_rec, self.n_gt, self.n_bad, self.observed, self.dkl = (
+            tp,
+            n_rec,
+            n_gt,
+            n_bad,
+            observed,
+            dkl,
+        )
 
 
-def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, obs_high: float | None,
-           dkl_saturation: float | None = None, dkl_keys: np.ndarray | None = None) -> Screen:
+def screen(
+    g2: np.ndarray,
+    r2: np.ndarray,
+    thresholds,
+    obs_low: float | None,
+    obs_high: float | None,
+    dkl_saturation: float | None = None,
+    dkl_keys: np.ndarray | None = None,
+) -> Screen:
     """One pass over (K, N) gt (`as_gt`) / float32 rec: see `_screen_one`. The observed test
     is ``r <= obs_low or r >= obs_high`` (float64 bounds, evaluated exactly); skipped when
     they are None (the caller knows; ``observed`` is then all False). With
@@ -391,9 +511,29 @@ def screen(g2: np.ndarray, r2: np.ndarray, thresholds, obs_low: float | None, ob
     if k:
         keys, key_p, key_h = _dictionary(r2, dkl_saturation, dkl_keys) if want else _NO_KEYS
         m = float(dkl_saturation) if want else 0.5
-        _screen_kernel(g2, r2, _gbits(g2, r2), r2.view(np.int32), thr, *_obs_bounds(obs_low, obs_high), *_gt_consts(g2),
-                       g2.dtype != np.uint8, want, keys, key_p, key_h, m, _cross_logs(m), _block(k),
-                       tp, nrec, ngt, nbad, nobs, dkl)
+        _screen_kernel(
+            g2,
+            r2,
+            _gbits(g2, r2),
+            r2.view(np.int32),
+            thr,
+            *_obs_bounds(obs_low, obs_high),
+            *_gt_consts(g2),
+            g2.dtype != np.uint8,
+            want,
+            keys,
+            key_p,
+            key_h,
+            m,
+            _cross_logs(m),
+            _block(k),
+            tp,
+            nrec,
+            ngt,
+            nbad,
+            nobs,
+            dkl,
+        )
     return Screen(tp, nrec, ngt, nbad, nobs > 0, dkl if want else None)
 
 
@@ -436,8 +576,14 @@ def _kappa_kernel(tp, n_rec, n_gt, N, obs, out):
 def kappa_from_counts(tp, n_rec, n_gt, N: int, obs) -> np.ndarray:
     """Cohen's kappa (eq. 4.8–4.9) from confusion counts; 1 when ``N = f_c``, −1 where not observed."""
     out = np.empty(len(tp))
-    _kappa_kernel(np.ascontiguousarray(tp, np.int64), np.ascontiguousarray(n_rec, np.int64),
-                  np.ascontiguousarray(n_gt, np.int64), int(N), np.ascontiguousarray(obs, np.bool_), out)
+    _kappa_kernel(
+        np.ascontiguousarray(tp, np.int64),
+        np.ascontiguousarray(n_rec, np.int64),
+        np.ascontiguousarray(n_gt, np.int64),
+        int(N),
+        np.ascontiguousarray(obs, np.bool_),
+        out,
+    )
     return out
 
 
@@ -465,7 +611,27 @@ def _brute_min(tx, ty, tz, m, x, y, z):
 
 
 @njit(cache=True)
-def _directed(qx, qy, qz, qa, mq, tx, ty, tz, mt, tmask, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, counts, c, want_dist):
+def _directed(
+    qx,
+    qy,
+    qz,
+    qa,
+    mq,
+    tx,
+    ty,
+    tz,
+    mt,
+    tmask,
+    n,
+    offsets,
+    off_d2,
+    n_scan,
+    sqrt_tab,
+    thr_d2,
+    counts,
+    c,
+    want_dist,
+):
     """For each query voxel, the squared distance to the nearest target: 0 when the voxel
     itself is a target, else a list scan (``mt <= _BRUTE_MAX``) or an offset scan (first
     ``n_scan`` offsets). Adds the counts within each threshold; returns the distance sum."""
@@ -504,8 +670,24 @@ def _directed(qx, qy, qz, qa, mq, tx, ty, tz, mt, tmask, n, offsets, off_d2, n_s
 
 
 @njit(cache=True, parallel=True)
-def _nearest_kernel(gv, rv, t_rec, ghalf, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2, want_dist, block,
-                    cnt_sp, cnt_ps, d_sp, d_ps):
+def _nearest_kernel(
+    gv,
+    rv,
+    t_rec,
+    ghalf,
+    n,
+    offsets,
+    off_d2,
+    n_scan,
+    sqrt_tab,
+    thr_d2,
+    want_dist,
+    block,
+    cnt_sp,
+    cnt_ps,
+    d_sp,
+    d_ps,
+):
     """Per cuboid: U_gt = ``gt > 0.5``, U_rec = ``rec > t_rec``; for every voxel of each set
     the nearest voxel of the other (``sp``: gt → rec, ``ps``: rec → gt)."""
     nb, N = gv.shape
@@ -547,10 +729,48 @@ def _nearest_kernel(gv, rv, t_rec, ghalf, n, offsets, off_d2, n_scan, sqrt_tab, 
                         a += 1
             if mg == 0 or mr == 0:
                 continue
-            d_sp[c] = _directed(gx, gy, gz, ga, mg, rx, ry, rz, mr, rm, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2,
-                                cnt_sp, c, want_dist)
-            d_ps[c] = _directed(rx, ry, rz, ra, mr, gx, gy, gz, mg, gm, n, offsets, off_d2, n_scan, sqrt_tab, thr_d2,
-                                cnt_ps, c, want_dist)
+            d_sp[c] = _directed(
+                gx,
+                gy,
+                gz,
+                ga,
+                mg,
+                rx,
+                ry,
+                rz,
+                mr,
+                rm,
+                n,
+                offsets,
+                off_d2,
+                n_scan,
+                sqrt_tab,
+                thr_d2,
+                cnt_sp,
+                c,
+                want_dist,
+            )
+            d_ps[c] = _directed(
+                rx,
+                ry,
+                rz,
+                ra,
+                mr,
+                gx,
+                gy,
+                gz,
+                mg,
+                gm,
+                n,
+                offsets,
+                off_d2,
+                n_scan,
+                sqrt_tab,
+                thr_d2,
+                cnt_ps,
+                c,
+                want_dist,
+            )
 
 
 def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
@@ -569,8 +789,24 @@ def nearest_counts(g2, r2, p: float, n: int, reg_vox2, want_dist: bool):
     cnt_ps = np.zeros((k, len(thr)), np.int64)
     d_sp, d_ps = np.zeros(k), np.zeros(k)
     if k:
-        _nearest_kernel(g2, r2, f32_below(float(p)), _gt_consts(g2)[0], n, offsets, off_d2, n_scan, sqrt_tab, thr,
-                        bool(want_dist), _block(k, 64), cnt_sp, cnt_ps, d_sp, d_ps)
+        _nearest_kernel(
+            g2,
+            r2,
+            f32_below(float(p)),
+            _gt_consts(g2)[0],
+            n,
+            offsets,
+            off_d2,
+            n_scan,
+            sqrt_tab,
+            thr,
+            bool(want_dist),
+            _block(k, 64),
+            cnt_sp,
+            cnt_ps,
+            d_sp,
+            d_ps,
+        )
     return cnt_sp, cnt_ps, d_sp, d_ps
 
 
@@ -633,7 +869,7 @@ def _common_values_kernel(rb, table_k, table_n, max_keys, cover):
     bits = np.empty(R * N, np.int32)
     for i in range(R):
         row = K - 1 if i == R - 1 else int(i * step)
-        bits[i * N:(i + 1) * N] = rb[row]
+        bits[i * N : (i + 1) * N] = rb[row]
     seen = _count_values(bits, max(1, bits.shape[0] // _KEY_SAMPLE), table_k, table_n)
     slots = np.flatnonzero(table_n > 0)
     valid = np.zeros(slots.shape[0], np.bool_)
@@ -668,7 +904,9 @@ def common_values(r2: np.ndarray) -> np.ndarray:
         return np.zeros(0, np.int32)
     table_k = np.zeros(4096, np.int32)
     table_n = np.zeros(4096, np.int64)
-    return _common_values_kernel(np.ascontiguousarray(r2).view(np.int32), table_k, table_n, _MAX_KEYS, _KEY_COVER)
+    return _common_values_kernel(
+        np.ascontiguousarray(r2).view(np.int32), table_k, table_n, _MAX_KEYS, _KEY_COVER
+    )
 
 
 @njit(cache=True)

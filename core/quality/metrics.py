@@ -27,18 +27,32 @@ undefined on a cuboid: COV/ACC/F-score 0 (no U_gt resp. no U_rec), AHD ``RES·�
 or U_gt empty), KAP −1, DKL and UWD their value for an all-0.5 cuboid, WD ``3(n−1)²``,
 L1 ``0.5·N``. KAP is 1 when ``N = f_c``. ``n_rec``, ``n_gt`` are always the true counts.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-from mapqual.core.quality.cuboids import OBSERVED_BOUNDS
 from mapqual.core.base.errors import MetricsError
-from mapqual.core.quality.metric_kernels import (Screen, as_gt, dkl_sums, kappa_from_counts, nearest_counts, refuse_invalid,
-                                         screen)
-from mapqual.core.quality.sinkhorn import (POT_MAX_ITER, SinkhornState, redo_unconverged_as_pot, sinkhorn_cuboids,
-                                   sinkhorn_unbalanced_cuboids, transport_histograms)
+from mapqual.core.quality.cuboids import OBSERVED_BOUNDS
+from mapqual.core.quality.metric_kernels import (
+    Screen,
+    as_gt,
+    dkl_sums,
+    kappa_from_counts,
+    nearest_counts,
+    refuse_invalid,
+    screen,
+)
+from mapqual.core.quality.sinkhorn import (
+    POT_MAX_ITER,
+    SinkhornState,
+    redo_unconverged_as_pot,
+    sinkhorn_cuboids,
+    sinkhorn_unbalanced_cuboids,
+    transport_histograms,
+)
 
 DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
 EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
@@ -60,7 +74,17 @@ def metric_columns(metrics=DEFAULT_METRICS, occ_thresholds=(0.8,), reg_dists=(0.
         for d in reg_dists:
             cols += [f"{k}@{fmt(p)}@{fmt(d)}" for k in ("cov", "acc", "fscore") if k in m]
         cols += [f"{k}@{fmt(p)}" for k in ("ahd", "kap", "ahd_dkl") if k in m]
-    cols += [c for k, cs in (("dkl", ["dkl"]), ("wd", ["wd_occ", "wd_free"]), ("uwd", ["uwd_occ", "uwd_free"]), ("l1", ["l1"])) if k in m for c in cs]
+    cols += [
+        c
+        for k, cs in (
+            ("dkl", ["dkl"]),
+            ("wd", ["wd_occ", "wd_free"]),
+            ("uwd", ["uwd_occ", "uwd_free"]),
+            ("l1", ["l1"]),
+        )
+        if k in m
+        for c in cs
+    ]
     return cols
 
 
@@ -72,7 +96,9 @@ def check_metrics(metrics) -> tuple[str, ...]:
         return ALL_METRICS
     bad = [m for m in metrics if m not in ALL_METRICS]
     if bad or not metrics:
-        raise MetricsError(f"unknown metric(s) {bad or metrics!r}; expected a subset of {', '.join(ALL_METRICS)} (or 'all')")
+        raise MetricsError(
+            f"unknown metric(s) {bad or metrics!r}; expected a subset of {', '.join(ALL_METRICS)} (or 'all')"
+        )
     return metrics
 
 
@@ -110,7 +136,9 @@ def _flatten(gt, rec=None) -> tuple[np.ndarray, np.ndarray | None, int]:
     return g2, np.ascontiguousarray(r.reshape(len(r), n**3), dtype=np.float32), n
 
 
-def _prepare(gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None) -> tuple[np.ndarray, np.ndarray, int, Screen]:
+def _prepare(
+    gt, rec, thresholds=(0.5,), dkl: bool = False, observed=None
+) -> tuple[np.ndarray, np.ndarray, int, Screen]:
     """Flatten, then one `screen` pass: the input check (probabilities in [0, 1], no NaN),
     the observed test (unless ``observed`` is given), the confusion counts at each
     threshold and, with ``dkl``, DKL."""
@@ -139,8 +167,16 @@ def _within(d_vox2: float) -> bool:
 
 def worst_case(n: int, res: float) -> dict[str, float]:
     """Worst-case values of SPEC §6.8 that do not depend on the cuboid's content."""
-    return {"cov": 0.0, "acc": 0.0, "fscore": 0.0, "kap": -1.0, "ahd": n * float(res) * math.sqrt(3.0),
-            "wd_occ": 3.0 * (n - 1) ** 2, "wd_free": 3.0 * (n - 1) ** 2, "l1": 0.5 * n**3}
+    return {
+        "cov": 0.0,
+        "acc": 0.0,
+        "fscore": 0.0,
+        "kap": -1.0,
+        "ahd": n * float(res) * math.sqrt(3.0),
+        "wd_occ": 3.0 * (n - 1) ** 2,
+        "wd_free": 3.0 * (n - 1) ** 2,
+        "l1": 0.5 * n**3,
+    }
 
 
 # ------------------------------------------------------------------------- single metrics
@@ -223,8 +259,9 @@ def _l1_screen(rec, observed, thresholds=(0.5,)) -> tuple[np.ndarray, Screen]:
     return np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * n**3), scr
 
 
-def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None, observed=None,
-                accelerate: bool = False) -> tuple[np.ndarray, SinkhornState]:
+def wasserstein(
+    gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None, observed=None, accelerate: bool = False
+) -> tuple[np.ndarray, SinkhornState]:
     """WD_occ / WD_free (K,) = POT's ``sinkhorn2(P_rec, P_gt, M, reg)`` and the scalings.
 
     Unobserved cuboids are not solved: value ``3(n−1)²``, state kept from ``warm``.
@@ -237,8 +274,9 @@ def wasserstein(gt, rec, reg=1.0, kind="occ", warm: SinkhornState | None = None,
     return np.where(obs, val, 3.0 * (n - 1) ** 2), state
 
 
-def wasserstein_unbalanced(gt, rec, reg=1.0, reg_m=1.0, kind="occ", warm: SinkhornState | None = None,
-                           observed=None) -> tuple[np.ndarray, SinkhornState]:
+def wasserstein_unbalanced(
+    gt, rec, reg=1.0, reg_m=1.0, kind="occ", warm: SinkhornState | None = None, observed=None
+) -> tuple[np.ndarray, SinkhornState]:
     """Unbalanced OT linear cost between unnormalised masses (unobserved: rec taken as 0.5)."""
     g2, r2, n, scr = _prepare(gt, rec, observed=observed)
     obs = _observed(observed, scr)
@@ -344,8 +382,17 @@ def compute_metrics(
             a = transport_histograms(r2, kind)
             b = transport_histograms(g2, kind)
             fast = bool(wd_accelerate) or bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
-            val, st = sinkhorn_cuboids(a, b, reg=wd_reg, max_iter=WD_MAX_ITER, warm=warm, active=obs, accelerate=fast,
-                                       chain=wd_chain, give_up=fast)
+            val, st = sinkhorn_cuboids(
+                a,
+                b,
+                reg=wd_reg,
+                max_iter=WD_MAX_ITER,
+                warm=warm,
+                active=obs,
+                accelerate=fast,
+                chain=wd_chain,
+                give_up=fast,
+            )
             if fast:
                 redo_unconverged_as_pot(a, b, val, st, wd_reg, active=obs)
             out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
@@ -369,8 +416,15 @@ def compute_metrics(
     return out
 
 
-def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEFAULT_METRICS,
-                     chunk: int = 512, progress=None, **options) -> dict[str, np.ndarray]:
+def evaluate_cuboids(
+    cset,
+    occ_thresholds=(0.8,),
+    reg_dists=(0.05,),
+    metrics=DEFAULT_METRICS,
+    chunk: int = 512,
+    progress=None,
+    **options,
+) -> dict[str, np.ndarray]:
     """Algorithm 1 on a `CuboidSet`: the metrics on U_occ, L1 on U_empty, worst case when
     unobserved. Columns not applicable to a cuboid's set are NaN. ``progress(k)`` is
     called with the number of cuboids finished after each chunk."""
@@ -391,7 +445,9 @@ def evaluate_cuboids(cset, occ_thresholds=(0.8,), reg_dists=(0.05,), metrics=DEF
     for s in range(0, len(rows), chunk):  # U_occ: the metrics (their screen also counts n_rec)
         r = rows[s : s + chunk]
         if occ_metrics:
-            res = compute_metrics(cset.gt[r], cset.rec[r], cset.res, ps, ds, occ_metrics, cset.observed[r], **options)
+            res = compute_metrics(
+                cset.gt[r], cset.rec[r], cset.res, ps, ds, occ_metrics, cset.observed[r], **options
+            )
             for c, v in res.items():
                 if c in table and c != "n_gt":
                     table[c][r] = v
@@ -425,6 +481,14 @@ def summarize(table: dict[str, np.ndarray], occ: np.ndarray, observed: np.ndarra
             out[c] = {"count": 0}
             continue
         q = np.percentile(x, [10, 50, 90])
-        out[c] = {"count": int(len(x)), "mean": float(x.mean()), "std": float(x.std()), "min": float(x.min()),
-                  "p10": float(q[0]), "median": float(q[1]), "p90": float(q[2]), "max": float(x.max())}
+        out[c] = {
+            "count": int(len(x)),
+            "mean": float(x.mean()),
+            "std": float(x.std()),
+            "min": float(x.min()),
+            "p10": float(q[0]),
+            "median": float(q[1]),
+            "p90": float(q[2]),
+            "max": float(x.max()),
+        }
     return out

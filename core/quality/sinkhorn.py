@@ -22,6 +22,7 @@ Warm starts: pass the `SinkhornState` of a previous call on the same batch (the
 degradation study, where consecutive states differ by one voxel); the iteration then
 starts from those scalings, as POT's ``warmstart=(log u, log v)``.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -115,7 +116,9 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
     f64 = ir.DoubleType()
     v4, v2 = ir.VectorType(f64, 4), ir.VectorType(f64, 2)
     i64, i32 = ir.IntType(64), ir.IntType(32)
-    mad = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4, v4, v4]), "llvm.fmuladd.v4f64")
+    mad = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(v4, [v4, v4, v4]), "llvm.fmuladd.v4f64"
+    )
     undef4, undef2 = ir.Constant(v4, ir.Undefined), ir.Constant(v2, ir.Undefined)
 
     def c64(v):
@@ -130,15 +133,22 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
     cols = []
     for ip in range(10):
         tail = builder.load(at(ps, c64(ip * 10 + 8), v2), align=8)
-        cols.append((builder.load(at(ps, c64(ip * 10), v4), align=8), builder.load(at(ps, c64(ip * 10 + 4), v4), align=8),
-                     builder.shuffle_vector(tail, undef2, mask(0, 1, 0, 1))))
+        cols.append(
+            (
+                builder.load(at(ps, c64(ip * 10), v4), align=8),
+                builder.load(at(ps, c64(ip * 10 + 4), v4), align=8),
+                builder.shuffle_vector(tail, undef2, mask(0, 1, 0, 1)),
+            )
+        )
     zero = ir.Constant(v4, [0.0] * 4)
     if alpha is not None:  # w1 = 1 + α, w0 = 1 − α (`_scale`'s c1, c0) in both lanes
         one = ir.Constant(f64, 1.0)
-        w1 = builder.shuffle_vector(builder.insert_element(undef2, builder.fadd(one, alpha), ir.Constant(i32, 0)), undef2,
-                                    mask(0, 0))
-        w0 = builder.shuffle_vector(builder.insert_element(undef2, builder.fsub(one, alpha), ir.Constant(i32, 0)), undef2,
-                                    mask(0, 0))
+        w1 = builder.shuffle_vector(
+            builder.insert_element(undef2, builder.fadd(one, alpha), ir.Constant(i32, 0)), undef2, mask(0, 0)
+        )
+        w0 = builder.shuffle_vector(
+            builder.insert_element(undef2, builder.fsub(one, alpha), ir.Constant(i32, 0)), undef2, mask(0, 0)
+        )
     with cgutils.for_range(builder, c64(50)) as loop:
         jk = builder.mul(loop.index, c64(2))
         a0 = a1 = b0 = b1 = t = zero
@@ -153,7 +163,9 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
                 else:  # (h (w1 h + w0 d)) / (kx (w1 d + w0 h)), d = kx·prev
                     d = builder.fmul(kx, builder.load(at(prev, idx, v2), align=8))
                     top = builder.fmul(h, builder.fadd(builder.fmul(w1, h), builder.fmul(w0, d)))
-                    xab = builder.fdiv(top, builder.fmul(kx, builder.fadd(builder.fmul(w1, d), builder.fmul(w0, h))))
+                    xab = builder.fdiv(
+                        top, builder.fmul(kx, builder.fadd(builder.fmul(w1, d), builder.fmul(w0, h)))
+                    )
                 builder.store(xab, at(xs, idx, v2), align=8)
             va = builder.shuffle_vector(xab, undef2, mask(0, 0, 0, 0))
             vb = builder.shuffle_vector(xab, undef2, mask(1, 1, 1, 1))
@@ -167,10 +179,14 @@ def _codegen_pass10(builder, xs, os_, ps, num=None, den=None, prev=None, alpha=N
         base = builder.mul(jk, c64(10))
         builder.store(a0, at(os_, base, v4), align=8)
         builder.store(a1, at(os_, builder.add(base, c64(4)), v4), align=8)
-        builder.store(builder.shuffle_vector(t, undef4, mask(0, 1)), at(os_, builder.add(base, c64(8)), v2), align=8)
+        builder.store(
+            builder.shuffle_vector(t, undef4, mask(0, 1)), at(os_, builder.add(base, c64(8)), v2), align=8
+        )
         builder.store(b0, at(os_, builder.add(base, c64(10)), v4), align=8)
         builder.store(b1, at(os_, builder.add(base, c64(14)), v4), align=8)
-        builder.store(builder.shuffle_vector(t, undef4, mask(2, 3)), at(os_, builder.add(base, c64(18)), v2), align=8)
+        builder.store(
+            builder.shuffle_vector(t, undef4, mask(2, 3)), at(os_, builder.add(base, c64(18)), v2), align=8
+        )
 
 
 @intrinsic
@@ -201,7 +217,9 @@ def _scale_pass10(typingctx, num, den, x, out, p):
     _check_f64c("_scale_pass10", num, den, x, out, p)
 
     def codegen(context, builder, signature, args):
-        ns, ds, xs, os_, ps = (context.make_array(t)(context, builder, a).data for t, a in zip(signature.args, args))
+        ns, ds, xs, os_, ps = (
+            context.make_array(t)(context, builder, a).data for t, a in zip(signature.args, args)
+        )
         _codegen_pass10(builder, xs, os_, ps, ns, ds)
         return context.get_dummy_value()
 
@@ -284,8 +302,9 @@ def _relaxed_scale_pass10(typingctx, num, den, prev, x, out, p, alpha):
         raise TypingError(f"_relaxed_scale_pass10: alpha must be float64, got {alpha}")
 
     def codegen(context, builder, signature, args):
-        ns, ds, ps_, xs, os_, ps = (context.make_array(t)(context, builder, a).data
-                                    for t, a in zip(signature.args[:6], args[:6]))
+        ns, ds, ps_, xs, os_, ps = (
+            context.make_array(t)(context, builder, a).data for t, a in zip(signature.args[:6], args[:6])
+        )
         _codegen_pass10(builder, xs, os_, ps, ns, ds, ps_, args[6])
         return context.get_dummy_value()
 
@@ -340,7 +359,9 @@ def _back_off(alpha):
 
 
 @njit(cache=True)
-def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False):
+def _solve_one(
+    u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False
+):
     """One cuboid from scalings (u_io, v_io), which receive the result. Double-buffered: a
     failed step keeps the last good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
     so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
@@ -431,17 +452,53 @@ def _solve_one(u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omeg
 
 
 @njit(cache=True, parallel=True)
-def _sinkhorn_batch(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max,
-                    give_up, stalled):
+def _sinkhorn_batch(
+    A,
+    B,
+    U,
+    V,
+    k1,
+    d1,
+    n,
+    max_iter,
+    stop_thr,
+    active,
+    values,
+    iters,
+    numerr,
+    accelerate,
+    omega_max,
+    give_up,
+    stalled,
+):
     for c in prange(A.shape[0]):
         if active[c]:
             values[c], iters[c], numerr[c], _, stalled[c] = _solve_one(
-                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, 0.0, give_up)
+                U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, 0.0, give_up
+            )
 
 
 @njit(cache=True, parallel=True)
-def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, iters, numerr, accelerate, omega_max, seg,
-                    give_up, stalled):
+def _sinkhorn_chain(
+    A,
+    B,
+    U,
+    V,
+    k1,
+    d1,
+    n,
+    max_iter,
+    stop_thr,
+    active,
+    values,
+    iters,
+    numerr,
+    accelerate,
+    omega_max,
+    seg,
+    give_up,
+    stalled,
+):
     """Rows seg[s]..seg[s+1]-1 form a chain: each row starts from the previous row's scalings
     (and, accelerated, from the relaxation tuned on the previous rows)."""
     for s in prange(seg.shape[0] - 1):
@@ -452,7 +509,20 @@ def _sinkhorn_chain(A, B, U, V, k1, d1, n, max_iter, stop_thr, active, values, i
                 V[c] = V[c - 1]
             if active[c]:
                 values[c], iters[c], numerr[c], alpha, stalled[c] = _solve_one(
-                    U[c], V[c], A[c], B[c], k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha, give_up)
+                    U[c],
+                    V[c],
+                    A[c],
+                    B[c],
+                    k1,
+                    d1,
+                    n,
+                    max_iter,
+                    stop_thr,
+                    accelerate,
+                    omega_max,
+                    alpha,
+                    give_up,
+                )
 
 
 @njit(cache=True, parallel=True)
@@ -521,7 +591,9 @@ def _check_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     a = np.ascontiguousarray(a, dtype=np.float64)
     b = np.ascontiguousarray(b, dtype=np.float64)
     if a.ndim != 2 or a.shape != b.shape:
-        raise MetricsError(f"Sinkhorn histograms must be two (K, n³) arrays of one shape; got {a.shape} and {b.shape}")
+        raise MetricsError(
+            f"Sinkhorn histograms must be two (K, n³) arrays of one shape; got {a.shape} and {b.shape}"
+        )
     n = int(round(a.shape[1] ** (1.0 / 3.0)))
     if n**3 != a.shape[1] or n < 1:
         raise MetricsError(f"Sinkhorn histograms of length {a.shape[1]} are not n³ cuboids")
@@ -613,20 +685,57 @@ def sinkhorn_cuboids(
         seg = np.append(np.arange(0, k, length, dtype=np.int64), k)
         with _dynamic_schedule():
             _sinkhorn_chain(
-                a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
-                bool(accelerate), float(omega_max), seg, bool(give_up and accelerate), stalled,
+                a,
+                b,
+                u,
+                v,
+                k1,
+                d1,
+                n,
+                int(max_iter),
+                float(stop_thr),
+                act,
+                values,
+                iters,
+                numerr,
+                bool(accelerate),
+                float(omega_max),
+                seg,
+                bool(give_up and accelerate),
+                stalled,
             )
     elif k:
         with _dynamic_schedule():
             _sinkhorn_batch(
-                a, b, u, v, k1, d1, n, int(max_iter), float(stop_thr), act, values, iters, numerr,
-                bool(accelerate), float(omega_max), bool(give_up and accelerate), stalled,
+                a,
+                b,
+                u,
+                v,
+                k1,
+                d1,
+                n,
+                int(max_iter),
+                float(stop_thr),
+                act,
+                values,
+                iters,
+                numerr,
+                bool(accelerate),
+                float(omega_max),
+                bool(give_up and accelerate),
+                stalled,
             )
     return values, SinkhornState(u, v, iters, numerr, stalled)
 
 
-def redo_unconverged_as_pot(a: np.ndarray, b: np.ndarray, values: np.ndarray, state: SinkhornState, reg: float = 1.0,
-                            active: np.ndarray | None = None) -> np.ndarray:
+def redo_unconverged_as_pot(
+    a: np.ndarray,
+    b: np.ndarray,
+    values: np.ndarray,
+    state: SinkhornState,
+    reg: float = 1.0,
+    active: np.ndarray | None = None,
+) -> np.ndarray:
     """After an accelerated solve: the rows that did not converge (`POT_MAX_ITER` iterations,
     a failed step, or abandoned as stagnating) solved again as POT does (cold start, plain
     iteration), ``values`` and ``state`` updated in place, so an unconverged value is always
@@ -668,5 +777,7 @@ def sinkhorn_unbalanced_cuboids(
     fi = float(reg_m) / (float(reg_m) + float(reg))
     if k:
         with _dynamic_schedule():
-            _sinkhorn_unbalanced_batch(a, b, u, v, k1, d1, n, fi, int(max_iter), float(stop_thr), act, values, iters, numerr)
+            _sinkhorn_unbalanced_batch(
+                a, b, u, v, k1, d1, n, fi, int(max_iter), float(stop_thr), act, values, iters, numerr
+            )
     return values, SinkhornState(u, v, iters, numerr)

@@ -6,6 +6,7 @@ transform from the robot's (RTK-GPS) frame to the total-station frame from those
 sum of squared distances, ``det R = +1`` (a reflection is never returned), the residual
 distance of each pair and their RMS.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,7 +42,9 @@ def _check_points(a: np.ndarray, what: str) -> np.ndarray:
         raise ReferenceError_(f"{what} control points must have shape (N, 3); got {a.shape!r}")
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
-        raise ReferenceError_(f"{what} control points: rows {np.flatnonzero(bad).tolist()} are not finite (NaN or inf)")
+        raise ReferenceError_(
+            f"{what} control points: rows {np.flatnonzero(bad).tolist()} are not finite (NaN or inf)"
+        )
     return a
 
 
@@ -63,9 +66,13 @@ def estimate_rigid_transform(src, dst) -> tuple[np.ndarray, np.ndarray, float]:
     src = _check_points(src, "source")
     dst = _check_points(dst, "destination")
     if src.shape != dst.shape:
-        raise ReferenceError_(f"source and destination control points differ in number: {len(src)} vs {len(dst)}")
+        raise ReferenceError_(
+            f"source and destination control points differ in number: {len(src)} vs {len(dst)}"
+        )
     if src.shape[0] < MIN_PAIRS:
-        raise ReferenceError_(f"need at least {MIN_PAIRS} control-point pairs for a rigid transform; got {src.shape[0]}")
+        raise ReferenceError_(
+            f"need at least {MIN_PAIRS} control-point pairs for a rigid transform; got {src.shape[0]}"
+        )
     _check_spread(src, "source")
     _check_spread(dst, "destination")
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
@@ -81,8 +88,14 @@ def estimate_rigid_transform(src, dst) -> tuple[np.ndarray, np.ndarray, float]:
     return T, residuals, rms
 
 
-_UNIT_HINTS = ((1000.0, "mm vs m"), (100.0, "cm vs m"), (3.28084, "ft vs m"), (0.3048, "m vs ft"), (0.01, "m vs cm"),
-               (0.001, "m vs mm"))
+_UNIT_HINTS = (
+    (1000.0, "mm vs m"),
+    (100.0, "cm vs m"),
+    (3.28084, "ft vs m"),
+    (0.3048, "m vs ft"),
+    (0.01, "m vs cm"),
+    (0.001, "m vs mm"),
+)
 
 
 def _check_units(src: np.ndarray, dst: np.ndarray) -> None:
@@ -97,8 +110,10 @@ def _check_units(src: np.ndarray, dst: np.ndarray) -> None:
         return
     hint = min(_UNIT_HINTS, key=lambda h: abs(np.log(ratio / h[0])))
     guess = f"; {hint[1]}?" if abs(np.log(ratio / hint[0])) < np.log(1.05) else ""
-    raise ReferenceError_(f"the destination points spread {ratio:.4g}x as far as the source points; a rigid transform "
-                          f"keeps distances: different units{guess} (convert one side first)")
+    raise ReferenceError_(
+        f"the destination points spread {ratio:.4g}x as far as the source points; a rigid transform "
+        f"keeps distances: different units{guess} (convert one side first)"
+    )
 
 
 def align_control_points(names, src, dst) -> Alignment:

@@ -25,6 +25,7 @@ box; for larger ones the candidates come from clipping the triangle to each x sl
 each y column (Sutherland–Hodgman, 1e-6 voxel margin), so a large oblique triangle costs
 its area, not its bounding box.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -158,9 +159,15 @@ def _mark_triangle(tri, out, off, klo, khi, A, buf_a, buf_b, buf_c):
     bx, by, bz = float(i0 + off[0]), float(j0 + off[1]), float(k0 + off[2])
     prepare_axes(
         A,
-        tri[0, 0] - bx, tri[0, 1] - by, tri[0, 2] - bz,
-        tri[1, 0] - bx, tri[1, 1] - by, tri[1, 2] - bz,
-        tri[2, 0] - bx, tri[2, 1] - by, tri[2, 2] - bz,
+        tri[0, 0] - bx,
+        tri[0, 1] - by,
+        tri[0, 2] - bz,
+        tri[1, 0] - bx,
+        tri[1, 1] - by,
+        tri[1, 2] - bz,
+        tri[2, 0] - bx,
+        tri[2, 1] - by,
+        tri[2, 2] - bz,
     )
     added = 0
     if (i1 - i0 + 1) * (j1 - j0 + 1) * (k1 - k0 + 1) <= _SMALL_BOX:

@@ -23,10 +23,11 @@ The grid box is the key-lattice bounding box of the mesh / points (the voxel of 
 vertex included), intersected with ``crop`` — the voxels meeting the box
 ``[xmin, xmax) × [ymin, ymax) × [zmin, zmax)`` — and padded by ``pad`` voxels.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -47,7 +48,9 @@ def _check_crop(crop) -> np.ndarray | None:
         return None
     c = np.asarray(crop, dtype=np.float64).reshape(-1)
     if c.size != 6 or not np.all(np.isfinite(c)):
-        raise ConfigError(f"--crop needs 6 finite numbers XMIN YMIN ZMIN XMAX YMAX ZMAX; got {list(np.ravel(crop))!r}")
+        raise ConfigError(
+            f"--crop needs 6 finite numbers XMIN YMIN ZMIN XMAX YMAX ZMAX; got {list(np.ravel(crop))!r}"
+        )
     if np.any(c[3:] <= c[:3]):
         raise ConfigError(f"--crop max corner must exceed the min corner on every axis; got {c.tolist()!r}")
     return c
@@ -60,7 +63,9 @@ def _scaled(coords: np.ndarray, res: float) -> np.ndarray:
     return c32.astype(np.float64) * (1.0 / res)
 
 
-def grid_box(lo_idx: np.ndarray, hi_idx: np.ndarray, res: float, crop=None, pad: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def grid_box(
+    lo_idx: np.ndarray, hi_idx: np.ndarray, res: float, crop=None, pad: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Voxel index range [lo, hi] (inclusive, key - 32768) of the grid, after crop and pad."""
     lo = np.asarray(lo_idx, dtype=np.int64).copy()
     hi = np.asarray(hi_idx, dtype=np.int64).copy()
@@ -91,10 +96,14 @@ def grid_box(lo_idx: np.ndarray, hi_idx: np.ndarray, res: float, crop=None, pad:
     return lo, hi
 
 
-def _grid(occ: np.ndarray, lo: np.ndarray, res: float, frame_id: str, info: dict, parameters: dict) -> VoxelGrid:
+def _grid(
+    occ: np.ndarray, lo: np.ndarray, res: float, frame_id: str, info: dict, parameters: dict
+) -> VoxelGrid:
     info = {**info, "occupied_voxels": int(np.count_nonzero(occ))}
     meta = {"source": info.get("source"), "reference": info, "provenance": provenance(parameters=parameters)}
-    return VoxelGrid(occ.astype(np.float32), res, lo + KEY_OFFSET, kind="binary", frame_id=frame_id, metadata=meta)
+    return VoxelGrid(
+        occ.astype(np.float32), res, lo + KEY_OFFSET, kind="binary", frame_id=frame_id, metadata=meta
+    )
 
 
 # --------------------------------------------------------------------------- meshes
@@ -126,16 +135,22 @@ def voxelize_mesh(
     if V.ndim != 2 or V.shape[1] != 3:
         raise ReferenceError_(f"{where}: vertices must have shape (V, 3); got {V.shape!r}")
     if F.ndim != 2 or F.shape[1] != 3 or (F.size and not np.issubdtype(F.dtype, np.integer)):
-        raise ReferenceError_(f"{where}: triangles must be an integer array of shape (F, 3); got {F.shape!r} {F.dtype}")
+        raise ReferenceError_(
+            f"{where}: triangles must be an integer array of shape (F, 3); got {F.shape!r} {F.dtype}"
+        )
     if F.shape[0] == 0:
         raise ReferenceError_(f"{where}: the mesh has no triangle")
     F = F.astype(np.int64)
     if F.min() < 0 or F.max() >= V.shape[0]:
-        raise ReferenceError_(f"{where}: triangle indices must lie in [0, {V.shape[0]}); got [{F.min()}, {F.max()}]")
+        raise ReferenceError_(
+            f"{where}: triangle indices must lie in [0, {V.shape[0]}); got [{F.min()}, {F.max()}]"
+        )
     used = np.zeros(V.shape[0], dtype=bool)
     used[F.ravel()] = True
     if not np.all(np.isfinite(V[used])):
-        raise ReferenceError_(f"{where}: {int((~np.isfinite(V[used]).all(axis=1)).sum())} mesh vertices are not finite")
+        raise ReferenceError_(
+            f"{where}: {int((~np.isfinite(V[used]).all(axis=1)).sum())} mesh vertices are not finite"
+        )
     S = _scaled(V, res)
     if not np.all(np.isfinite(S[used])):
         raise ReferenceError_(f"{where}: mesh coordinates exceed the float32 range OctoMap keys with")
@@ -157,9 +172,20 @@ def voxelize_mesh(
         kernel(S, F, out, lo, start, stop)
         if progress is not None:
             progress(stop, total)
-    info = {"source": source, "kind": "mesh", "method": method, "triangles": total, "vertices": int(V.shape[0]),
-            "source_bbox": [V[used].min(axis=0).tolist(), V[used].max(axis=0).tolist()]}  # before any crop
-    params = {"res": res, "method": method, "crop": None if bbox is None else list(map(float, np.ravel(bbox))), "pad": pad}
+    info = {
+        "source": source,
+        "kind": "mesh",
+        "method": method,
+        "triangles": total,
+        "vertices": int(V.shape[0]),
+        "source_bbox": [V[used].min(axis=0).tolist(), V[used].max(axis=0).tolist()],
+    }  # before any crop
+    params = {
+        "res": res,
+        "method": method,
+        "crop": None if bbox is None else list(map(float, np.ravel(bbox))),
+        "pad": pad,
+    }
     return _grid(out, lo, res, frame_id, info, params)
 
 
@@ -253,8 +279,10 @@ def reference_from_clouds(
     occ = np.zeros(int(np.prod(shape)), dtype=np.uint8)
     occ[cells[counts >= min_points]] = 1
     if min_points > 1 and not occ.any():
-        raise ReferenceError_(f"{source}: no voxel holds --min-points {min_points} points (the fullest holds "
-                              f"{int(counts.max())}); nothing written")
+        raise ReferenceError_(
+            f"{source}: no voxel holds --min-points {min_points} points (the fullest holds "
+            f"{int(counts.max())}); nothing written"
+        )
     occ = occ.reshape(tuple(int(s) for s in shape))
     info = {
         "source": source,
@@ -346,14 +374,18 @@ def reference_from_path(
     kinds = [source_kind(p) for p in paths]
     is_mesh = [k in ("mesh", "world") for k in kinds]
     if any(is_mesh) and not all(is_mesh):
-        raise ConfigError(f"cannot mix meshes/worlds and point clouds in one reference: {[str(p) for p in paths]}")
+        raise ConfigError(
+            f"cannot mix meshes/worlds and point clouds in one reference: {[str(p) for p in paths]}"
+        )
     F_T = None if frame_transform is None else check_transform(frame_transform, "--frame-transform")
     source = ", ".join(str(p) for p in paths)
     if all(is_mesh):
         from mapqual.formats.clouds.meshes import read_mesh, resolve_world_mesh
 
         if transforms is not None and len(transforms) not in (0, len(paths)):
-            raise ConfigError(f"{len(transforms)} --transform given for {len(paths)} mesh sources; give one per mesh or none")
+            raise ConfigError(
+                f"{len(transforms)} --transform given for {len(paths)} mesh sources; give one per mesh or none"
+            )
         verts, tris, offset = [], [], 0
         for i, (p, kind) in enumerate(zip(paths, kinds)):
             mesh = read_mesh(resolve_world_mesh(p) if kind == "world" else p)
@@ -386,7 +418,9 @@ def reference_from_path(
             # points arrive in the file's common frame: undo the header pose, apply the given one
             from mapqual.core.base.transforms import invert_pose
 
-            T = check_transform(transforms[i], f"--transform #{i + 1}") @ invert_pose(check_transform(s.transform, names[i]))
+            T = check_transform(transforms[i], f"--transform #{i + 1}") @ invert_pose(
+                check_transform(s.transform, names[i])
+            )
         else:
             T = np.eye(4)
         if F_T is not None:

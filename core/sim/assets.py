@@ -13,6 +13,7 @@ surfaces, and back faces mean "inside"):
   crown envelope, branch radii from the pipe model (``r_parent^e = sum r_child^e``, tips
   1.5 cm), branches meshed as tapered tubes; a seeded library of 15 models.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -53,11 +54,13 @@ class TriMesh:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
-    def transformed(self, yaw: float = 0.0, scale=(1.0, 1.0, 1.0), translation=(0.0, 0.0, 0.0)) -> "TriMesh":
+    def transformed(self, yaw: float = 0.0, scale=(1.0, 1.0, 1.0), translation=(0.0, 0.0, 0.0)) -> TriMesh:
         """Scale about the origin, rotate by ``yaw`` about z, then translate."""
         c, s = np.cos(yaw), np.sin(yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        v = (self.vertices * np.asarray(scale, dtype=np.float64)) @ R.T + np.asarray(translation, dtype=np.float64)
+        v = (self.vertices * np.asarray(scale, dtype=np.float64)) @ R.T + np.asarray(
+            translation, dtype=np.float64
+        )
         return TriMesh(v, self.triangles.copy())
 
     def signed_volume(self) -> float:
@@ -123,7 +126,20 @@ def make_rect(size: float = 2.0, height: float = 2.0) -> TriMesh:
 def make_cross(size: float = 2.0, arm_width: float = 0.6, height: float = 2.0) -> TriMesh:
     s, a = size / 2, arm_width / 2
     poly = np.array(
-        [[s, -a], [s, a], [a, a], [a, s], [-a, s], [-a, a], [-s, a], [-s, -a], [-a, -a], [-a, -s], [a, -s], [a, -a]]
+        [
+            [s, -a],
+            [s, a],
+            [a, a],
+            [a, s],
+            [-a, s],
+            [-a, a],
+            [-s, a],
+            [-s, -a],
+            [-a, -a],
+            [-a, -s],
+            [a, -s],
+            [a, -a],
+        ]
     )
     return extrude_polygon(poly, height)
 
@@ -346,7 +362,9 @@ def tree_library(count: int = N_TREE_MODELS, seed: int = TREE_LIBRARY_SEED) -> t
     return tuple(TriMesh(v, t) for v, t in meshes)
 
 
-def asset_models(asset: str, n_tree_models: int = N_TREE_MODELS, tree_seed: int = TREE_LIBRARY_SEED) -> list[TriMesh]:
+def asset_models(
+    asset: str, n_tree_models: int = N_TREE_MODELS, tree_seed: int = TREE_LIBRARY_SEED
+) -> list[TriMesh]:
     """The models of one asset kind (one for the shapes, the tree library for ``trees``)."""
     if asset == "rect":
         return [make_rect()]

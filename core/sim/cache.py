@@ -15,14 +15,15 @@ in one ``.npz`` per parameter set:
   worst grow the same library twice; an unreadable or inconsistent entry is ignored and
   rewritten; a cache that cannot be written (read-only home) is silently skipped.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import logging
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -49,7 +50,13 @@ def cache_key(name: str, parameters: dict, source_files: Sequence[str | os.PathL
     from mapqual.core._version import __version__
 
     h = hashlib.sha256()
-    meta = {"name": name, "parameters": parameters, "mapqual": __version__, "numpy": np.__version__, "scipy": scipy.__version__}
+    meta = {
+        "name": name,
+        "parameters": parameters,
+        "mapqual": __version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+    }
     h.update(json.dumps(meta, sort_keys=True, default=str).encode())
     for f in source_files:
         h.update(Path(f).read_bytes())
@@ -86,7 +93,10 @@ def _store(path: Path, key: str, meshes: list[tuple[np.ndarray, np.ndarray]]) ->
 
 
 def cached_meshes(
-    name: str, parameters: dict, build: Callable[[], list[tuple[np.ndarray, np.ndarray]]], source_files: Sequence = ()
+    name: str,
+    parameters: dict,
+    build: Callable[[], list[tuple[np.ndarray, np.ndarray]]],
+    source_files: Sequence = (),
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """``build()`` (a list of (vertices, triangles)) through the disk cache."""
     folder = cache_dir()

@@ -16,19 +16,20 @@ base pose, the noisy mapping pose (SPEC §3 levels, per sweep) and the organized
 Seeds: the trajectory, the range noise and the pose noise draw from separate streams, so
 switching one noise off leaves the rest identical.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from mapqual.core.base.errors import SimulationError
+from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler
 from mapqual.core.sim.lidar import LidarScan, LidarSimulator
 from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
 from mapqual.core.sim.world import World
-from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler
 
 EXPERIMENTS = ("random", "waypoints", "front", "lat", "stops")
 
@@ -72,7 +73,9 @@ def _read_rows(path: Path) -> list[tuple[int, list[float]]]:
     rows = []
     from mapqual.formats.files.text_file import read_text_file
 
-    for i, line in enumerate(read_text_file(path, "waypoint/stops file", SimulationError).splitlines(), start=1):
+    for i, line in enumerate(
+        read_text_file(path, "waypoint/stops file", SimulationError).splitlines(), start=1
+    ):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
@@ -96,11 +99,15 @@ def _check_free(world: World, xy: np.ndarray, radius: float, what: str) -> None:
     out = np.any(np.abs(xy) > lim, axis=1)
     if out.any():
         p = xy[np.argmax(out)]
-        raise SimulationError(f"{what}: ({p[0]:.3f}, {p[1]:.3f}) is outside the world (|x|, |y| <= {lim:g} m for a {radius} m robot)")
+        raise SimulationError(
+            f"{what}: ({p[0]:.3f}, {p[1]:.3f}) is outside the world (|x|, |y| <= {lim:g} m for a {radius} m robot)"
+        )
     free = world.is_free(xy, radius)
     if not free.all():
         p = xy[np.argmin(free)]
-        raise SimulationError(f"{what}: ({p[0]:.3f}, {p[1]:.3f}) collides with an asset (robot radius {radius} m)")
+        raise SimulationError(
+            f"{what}: ({p[0]:.3f}, {p[1]:.3f}) collides with an asset (robot radius {radius} m)"
+        )
 
 
 def read_waypoints(path: str | Path, world: World, robot_radius: float = 0.5) -> np.ndarray:
@@ -126,7 +133,9 @@ def read_stops(path: str | Path, world: World, robot_radius: float = 0.5) -> lis
         elif len(v) == 8:
             T = make_pose(v[1:4], v[4:8])
         else:
-            raise SimulationError(f"{path}:{line}: expected 'x y yaw' or TUM 't x y z qx qy qz qw'; got {len(v)} values")
+            raise SimulationError(
+                f"{path}:{line}: expected 'x y yaw' or TUM 't x y z qx qy qz qw'; got {len(v)} values"
+            )
         _check_free(world, T[:2, 3], robot_radius, f"{path}:{line}: stop")
         poses.append(T)
     return poses
@@ -136,7 +145,9 @@ def _base_pose(x: float, y: float, yaw: float) -> np.ndarray:
     return make_pose([x, y, 0.0], euler_to_quat(0.0, 0.0, yaw))
 
 
-def _drive(keys: list[tuple[float, float, float, float]], rate_hz: float) -> list[tuple[int, np.ndarray, int]]:
+def _drive(
+    keys: list[tuple[float, float, float, float]], rate_hz: float
+) -> list[tuple[int, np.ndarray, int]]:
     """Sample keyframes (t, x, y, yaw) at the sensor rate: [(k, pose, segment index)]."""
     t = np.array([k[0] for k in keys])
     xyz = np.array([k[1:] for k in keys])
@@ -177,7 +188,9 @@ def _path_points(a: np.ndarray, b: np.ndarray, step: float = 0.1) -> np.ndarray:
 def straight_line(world: World, cfg: ExperimentConfig) -> tuple[np.ndarray, np.ndarray]:
     """Start and end (x, y) of the FRONT or LAT line around the target asset."""
     if not world.placements:
-        raise SimulationError(f"{world.name}: front/lat experiments need a world with placed assets (a world folder)")
+        raise SimulationError(
+            f"{world.name}: front/lat experiments need a world with placed assets (a world folder)"
+        )
     c = world.asset_centres()
     idx = int(np.argmin(np.linalg.norm(c, axis=1))) if cfg.target is None else int(cfg.target)
     if not 0 <= idx < len(c):
@@ -192,7 +205,10 @@ def straight_line(world: World, cfg: ExperimentConfig) -> tuple[np.ndarray, np.n
         front = (c[idx] + (d_min + L) * u, c[idx] + d_min * u)
         lat = (c[idx] + d_min * u - 0.5 * L * v, c[idx] + d_min * u + 0.5 * L * v)
         pts = np.concatenate([_path_points(*front), _path_points(*lat)])
-        if np.all(np.abs(pts) <= world.half - cfg.robot_radius) and world.is_free(pts, cfg.robot_radius).all():
+        if (
+            np.all(np.abs(pts) <= world.half - cfg.robot_radius)
+            and world.is_free(pts, cfg.robot_radius).all()
+        ):
             return front if cfg.kind == "front" else lat
     raise SimulationError(
         f"{world.name}: no free straight line of {L} m toward/alongside asset {idx} at ({c[idx, 0]:.1f}, {c[idx, 1]:.1f}); "
@@ -221,7 +237,9 @@ def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list
             if cfg.file is None:
                 raise SimulationError("the stops experiment needs a poses FILE")
             poses = read_stops(cfg.file, world, cfg.robot_radius)
-        return [(i * cfg.scans_per_stop + j, T, i) for i, T in enumerate(poses) for j in range(cfg.scans_per_stop)]
+        return [
+            (i * cfg.scans_per_stop + j, T, i) for i, T in enumerate(poses) for j in range(cfg.scans_per_stop)
+        ]
     if cfg.kind == "waypoints":
         if cfg.file is None:
             raise SimulationError("the waypoints experiment needs a waypoints FILE")
@@ -243,7 +261,13 @@ def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list
 class Experiment:
     """An experiment ready to run: ``len()`` sweeps, iterating yields `SimFrame`s."""
 
-    def __init__(self, world: World, simulator: LidarSimulator, config: ExperimentConfig, noise: RangeNoise | None = None) -> None:
+    def __init__(
+        self,
+        world: World,
+        simulator: LidarSimulator,
+        config: ExperimentConfig,
+        noise: RangeNoise | None = None,
+    ) -> None:
         pose_noise_sigmas(config.pose_noise_level)  # validate early
         self.world, self.simulator, self.config = world, simulator, config
         self.noise = (noise or RangeNoise()) if config.range_noise else None

@@ -21,6 +21,7 @@ Custom sensors come from YAML: ``columns``, ``rate_hz``, ``min_range``, ``max_ra
 either ``elevations_deg`` (row order) or ``channels`` + ``vertical_fov_deg: [low, high]``;
 optional ``name``, ``frame_id``, ``preset`` (start from a preset and override fields).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -30,8 +31,8 @@ import numpy as np
 
 from mapqual.core.base.errors import SimulationError
 from mapqual.core.base.scan import Scan
-from mapqual.core.sim.noise import RangeNoise, apply_range_noise
 from mapqual.core.base.transforms import matrix_to_quat
+from mapqual.core.sim.noise import RangeNoise, apply_range_noise
 
 
 @dataclass(frozen=True)
@@ -63,14 +64,21 @@ class LidarModel:
         if "d" not in self._dirs:
             el = np.asarray(self.elevations)[:, None]
             az = self.azimuths()[None, :]
-            d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1)
+            d = np.stack(
+                [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)], axis=-1
+            )
             self._dirs["d"] = d
         return self._dirs["d"]
 
     def as_dict(self) -> dict:
         return {
-            "name": self.name, "elevations_deg": [float(np.degrees(e)) for e in self.elevations], "columns": self.columns,
-            "rate_hz": self.rate_hz, "min_range": self.min_range, "max_range": self.max_range, "frame_id": self.frame_id,
+            "name": self.name,
+            "elevations_deg": [float(np.degrees(e)) for e in self.elevations],
+            "columns": self.columns,
+            "rate_hz": self.rate_hz,
+            "min_range": self.min_range,
+            "max_range": self.max_range,
+            "frame_id": self.frame_id,
         }
 
 
@@ -90,7 +98,9 @@ PRESETS: dict[str, LidarModel] = {
 def sensor_from_dict(spec: dict, where: str = "sensor") -> LidarModel:
     """A `LidarModel` from a mapping (the YAML schema above); errors name the missing field."""
     if not isinstance(spec, dict):
-        raise SimulationError(f"{where}: a sensor description must be a mapping of fields; got {type(spec).__name__}")
+        raise SimulationError(
+            f"{where}: a sensor description must be a mapping of fields; got {type(spec).__name__}"
+        )
     spec = dict(spec)
     if "preset" in spec:
         base = PRESETS.get(str(spec.pop("preset")).lower())
@@ -108,15 +118,24 @@ def sensor_from_dict(spec: dict, where: str = "sensor") -> LidarModel:
         if "elevations_deg" in spec:
             el = np.radians(np.asarray(spec["elevations_deg"], dtype=np.float64).reshape(-1))
         elif "channels" not in spec:
-            raise SimulationError(f"{where}: sensor description lacks the field 'elevations_deg' (or 'channels' + 'vertical_fov_deg')")
+            raise SimulationError(
+                f"{where}: sensor description lacks the field 'elevations_deg' (or 'channels' + 'vertical_fov_deg')"
+            )
         elif "vertical_fov_deg" not in spec:
-            raise SimulationError(f"{where}: sensor description lacks the field 'vertical_fov_deg' (needed with 'channels')")
+            raise SimulationError(
+                f"{where}: sensor description lacks the field 'vertical_fov_deg' (needed with 'channels')"
+            )
         else:
             lo, hi = (float(v) for v in spec["vertical_fov_deg"])
             el = np.radians(np.linspace(hi, lo, int(spec["channels"])))
         model = LidarModel(
-            str(spec.get("name", "custom")), tuple(float(e) for e in el), int(spec["columns"]), float(spec["rate_hz"]),
-            float(spec["min_range"]), float(spec["max_range"]), str(spec.get("frame_id", "lidar")),
+            str(spec.get("name", "custom")),
+            tuple(float(e) for e in el),
+            int(spec["columns"]),
+            float(spec["rate_hz"]),
+            float(spec["min_range"]),
+            float(spec["max_range"]),
+            str(spec.get("frame_id", "lidar")),
         )
     except (TypeError, ValueError) as err:
         raise SimulationError(f"{where}: bad sensor field value ({err})") from err
@@ -127,7 +146,9 @@ def sensor_from_dict(spec: dict, where: str = "sensor") -> LidarModel:
 def _check(m: LidarModel, where: str) -> None:
     problems = []
     if m.channels < 1 or not np.all(np.abs(m.elevations) <= np.pi / 2):
-        problems.append(f"elevations must be 1 or more angles within ±90°; got {np.degrees(m.elevations).round(3).tolist()}")
+        problems.append(
+            f"elevations must be 1 or more angles within ±90°; got {np.degrees(m.elevations).round(3).tolist()}"
+        )
     if m.columns < 1:
         problems.append(f"columns must be >= 1; got {m.columns}")
     if not m.rate_hz > 0:
@@ -145,7 +166,9 @@ def load_sensor(spec: str | Path) -> LidarModel:
         return PRESETS[key]
     path = Path(spec)
     if path.suffix.lower() not in (".yaml", ".yml") or not path.exists():
-        raise SimulationError(f"unknown sensor {str(spec)!r}; expected one of {', '.join(PRESETS)} or an existing .yaml file")
+        raise SimulationError(
+            f"unknown sensor {str(spec)!r}; expected one of {', '.join(PRESETS)} or an existing .yaml file"
+        )
     from mapqual.formats.files.text_file import read_yaml_file
 
     return sensor_from_dict(read_yaml_file(path, "sensor YAML", SimulationError), str(path))
@@ -166,7 +189,7 @@ class RaycastScene:
         )
 
     @classmethod
-    def from_mesh(cls, mesh) -> "RaycastScene":
+    def from_mesh(cls, mesh) -> RaycastScene:
         return cls(mesh.vertices, mesh.triangles)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +223,13 @@ class LidarSimulator:
     straight above the base origin, axes aligned.
     """
 
-    def __init__(self, mesh, sensor: LidarModel | str = "os1-16", mount_height: float = 0.6, mount: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        mesh,
+        sensor: LidarModel | str = "os1-16",
+        mount_height: float = 0.6,
+        mount: np.ndarray | None = None,
+    ) -> None:
         self.sensor = load_sensor(sensor) if isinstance(sensor, (str, Path)) else sensor
         if mount is None:
             if not np.isfinite(mount_height):
@@ -216,7 +245,9 @@ class LidarSimulator:
     def lidar_pose(self, base_pose: np.ndarray) -> np.ndarray:
         return np.asarray(base_pose, dtype=np.float64) @ self.mount
 
-    def scan(self, base_pose: np.ndarray, noise: RangeNoise | None = None, rng: np.random.Generator | None = None) -> LidarScan:
+    def scan(
+        self, base_pose: np.ndarray, noise: RangeNoise | None = None, rng: np.random.Generator | None = None
+    ) -> LidarScan:
         """Sweep at the true base pose (4x4 in the world frame); ``noise`` needs ``rng``."""
         T = self.lidar_pose(base_pose)
         s = self.sensor

@@ -12,6 +12,7 @@ each axis and orientation σ on yaw (default, as the reference code) or on roll,
 All draws come from a caller-supplied ``numpy.random.Generator`` in a fixed order, so a
 seed reproduces the noise exactly.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,7 +45,9 @@ class RangeNoise:
             raise SimulationError("range-noise spreads must be non-negative")
 
 
-def apply_range_noise(r0: np.ndarray, r_min: float, rng: np.random.Generator, model: RangeNoise = RangeNoise()) -> np.ndarray:
+def apply_range_noise(
+    r0: np.ndarray, r_min: float, rng: np.random.Generator, model: RangeNoise = RangeNoise()
+) -> np.ndarray:
     """Noisy ranges (float64) for perfect ranges ``r0``; NaN where ``r <= r_min`` (dropped).
 
     Non-finite inputs (no return) stay NaN and consume their random draws too, so the noise

@@ -17,6 +17,7 @@ Choices where the thesis is silent (documented in the README):
   radius of the largest shape at scale 1.3); tree crowns may interleave above the trunks;
 * assets stay inside the walls: centres at least ``MAX_ASSET_EXTENT·1.3`` from a wall.
 """
+
 from __future__ import annotations
 
 import csv
@@ -103,18 +104,24 @@ class World:
             return inside & _mesh_clearance(self._scene, xy, robot_radius)
         return inside
 
-    def random_free_positions(self, n: int, rng: np.random.Generator, robot_radius: float = 0.5, wall_margin: float = 1.0) -> np.ndarray:
+    def random_free_positions(
+        self, n: int, rng: np.random.Generator, robot_radius: float = 0.5, wall_margin: float = 1.0
+    ) -> np.ndarray:
         """``n`` uniform random free positions (x, y) at least ``wall_margin`` inside the walls."""
         lim = self.half - max(wall_margin, robot_radius)
         if lim <= 0:
-            raise SimulationError(f"world of size {self.size} m has no room inside a {wall_margin} m wall margin")
+            raise SimulationError(
+                f"world of size {self.size} m has no room inside a {wall_margin} m wall margin"
+            )
         out = np.empty((0, 2))
         for _ in range(200):
             cand = rng.uniform(-lim, lim, size=(max(4 * n, 64), 2))
             out = np.concatenate([out, cand[self.is_free(cand, robot_radius)]])
             if len(out) >= n:
                 return out[:n]
-        raise SimulationError(f"{self.name}: fewer than {n} free positions found for a robot of radius {robot_radius} m")
+        raise SimulationError(
+            f"{self.name}: fewer than {n} free positions found for a robot of radius {robot_radius} m"
+        )
 
 
 def _mesh_clearance(scene, xy: np.ndarray, radius: float) -> np.ndarray:
@@ -169,7 +176,9 @@ def sample_positions(count: int, size: float, distribution: str, rng: np.random.
         parents = rng.uniform(-lim, lim, size=(n_parents, 2))
         radius = 3 * (size / 2) / n_parents
     elif distribution != "uniform":
-        raise SimulationError(f"unknown distribution {distribution!r}; expected one of {', '.join(DISTRIBUTIONS)}")
+        raise SimulationError(
+            f"unknown distribution {distribution!r}; expected one of {', '.join(DISTRIBUTIONS)}"
+        )
     pts = np.empty((count, 2))
     n = misses = 0
     for _ in range(2000 * count):
@@ -211,7 +220,9 @@ def generate_world(
     if asset not in ASSETS:
         raise SimulationError(f"unknown asset {asset!r}; expected one of {', '.join(ASSETS)}")
     if distribution not in DISTRIBUTIONS:
-        raise SimulationError(f"unknown distribution {distribution!r}; expected one of {', '.join(DISTRIBUTIONS)}")
+        raise SimulationError(
+            f"unknown distribution {distribution!r}; expected one of {', '.join(DISTRIBUTIONS)}"
+        )
     if isinstance(count, bool) or int(count) != count or count < 0:
         raise SimulationError(f"--count must be a non-negative integer; got {count!r}")
     count = int(count)
@@ -224,7 +235,11 @@ def generate_world(
     yaw = pos_rng.uniform(0, 2 * np.pi, size=count)
     hs = pos_rng.uniform(*SCALE_RANGE, size=count)
     vs = pos_rng.uniform(*SCALE_RANGE, size=count)
-    kinds = [asset] * count if asset != "mixed" else [ASSET_KINDS[i] for i in model_rng.integers(len(ASSET_KINDS), size=count)]
+    kinds = (
+        [asset] * count
+        if asset != "mixed"
+        else [ASSET_KINDS[i] for i in model_rng.integers(len(ASSET_KINDS), size=count)]
+    )
     library = {k: asset_models(k, n_tree_models, tree_seed) for k in set(kinds)}
     placements, pieces = [], []
     for i, kind in enumerate(kinds):
@@ -232,15 +247,32 @@ def generate_world(
         m = int(model_rng.integers(len(models))) if len(models) > 1 else 0
         mesh = models[m]
         placements.append(
-            Placement(kind, m, float(xy[i, 0]), float(xy[i, 1]), 0.0, float(yaw[i]), float(hs[i]), float(hs[i]), float(vs[i]),
-                      float(base_radius(mesh, ROBOT_HEIGHT / vs[i]) * hs[i]))
+            Placement(
+                kind,
+                m,
+                float(xy[i, 0]),
+                float(xy[i, 1]),
+                0.0,
+                float(yaw[i]),
+                float(hs[i]),
+                float(hs[i]),
+                float(vs[i]),
+                float(base_radius(mesh, ROBOT_HEIGHT / vs[i]) * hs[i]),
+            )
         )
         pieces.append(mesh.transformed(yaw[i], (hs[i], hs[i], vs[i]), (xy[i, 0], xy[i, 1], 0.0)))
     mesh = _exact32(merge_meshes([ground_and_walls(size, wall_height), *pieces]))
     params = {
-        "asset": asset, "count": count, "size": float(size), "distribution": distribution, "seed": int(seed),
-        "wall_height": float(wall_height), "n_tree_models": int(n_tree_models), "tree_seed": int(tree_seed),
-        "scale_range": list(SCALE_RANGE), "exclusion_radius": EXCLUSION_RADIUS,
+        "asset": asset,
+        "count": count,
+        "size": float(size),
+        "distribution": distribution,
+        "seed": int(seed),
+        "wall_height": float(wall_height),
+        "n_tree_models": int(n_tree_models),
+        "tree_seed": int(tree_seed),
+        "scale_range": list(SCALE_RANGE),
+        "exclusion_radius": EXCLUSION_RADIUS,
     }
     name = f"{asset}_{distribution}_{count}"
     return World(mesh, placements, float(size), float(wall_height), params, int(seed), name)
@@ -288,7 +320,9 @@ def _check_world_folder(folder: Path) -> None:
     if not folder.exists():
         return
     if not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists()):
-        raise SimulationError(f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)")
+        raise SimulationError(
+            f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)"
+        )
     try:
         listed = json.loads((folder / "world.json").read_text()).get("files")
     except (OSError, ValueError, AttributeError):
@@ -297,8 +331,10 @@ def _check_world_folder(folder: Path) -> None:
     extra = sorted(p.name for p in folder.iterdir() if p.name not in own and p.name != "world.json")
     if extra:
         shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
-        raise SimulationError(f"{folder}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous "
-                              f"world did not write ({shown}); refusing to replace the folder: move them or choose a new -o")
+        raise SimulationError(
+            f"{folder}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous "
+            f"world did not write ({shown}); refusing to replace the folder: move them or choose a new -o"
+        )
 
 
 def save_world(world: World, folder: str | Path, provenance: dict | None = None, extra_files=()) -> Path:
@@ -308,23 +344,32 @@ def save_world(world: World, folder: str | Path, provenance: dict | None = None,
     files; any other non-empty folder is refused. ``extra_files``: names the caller writes
     into the folder afterwards (a preview), listed in ``world.json`` as the world's own."""
     from mapqual.core.base.provenance import provenance as make_provenance
-    from mapqual.formats.files.atomic import atomic_dir
     from mapqual.formats.clouds.meshes import Mesh, write_mesh
+    from mapqual.formats.files.atomic import atomic_dir
 
     folder = Path(folder)
     _check_world_folder(folder)
     prov = provenance or make_provenance(parameters=world.parameters)
     with atomic_dir(folder, result=False) as tmp:  # its own rule above: world folders only
-        write_mesh(tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters)
+        write_mesh(
+            tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters
+        )
         with open(tmp / "placements.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(PLACEMENT_COLUMNS)
             for p in world.placements:
                 w.writerow([p.asset, p.model] + [repr(float(getattr(p, c))) for c in PLACEMENT_COLUMNS[2:]])
         desc = {
-            "name": world.name, "mesh": "world.ply", "placements": "placements.csv", "size": world.size,
-            "wall_height": world.wall_height, "n_triangles": world.mesh.n_triangles, "parameters": world.parameters,
-            "seed": world.seed, "provenance": prov, "files": sorted({*WORLD_FILES, *map(str, extra_files)}),
+            "name": world.name,
+            "mesh": "world.ply",
+            "placements": "placements.csv",
+            "size": world.size,
+            "wall_height": world.wall_height,
+            "n_triangles": world.mesh.n_triangles,
+            "parameters": world.parameters,
+            "seed": world.seed,
+            "provenance": prov,
+            "files": sorted({*WORLD_FILES, *map(str, extra_files)}),
         }
         (tmp / "world.json").write_text(json.dumps(desc, indent=2) + "\n")
     return folder
@@ -367,7 +412,16 @@ def load_world(path: str | Path) -> World:
         except (ValueError, KeyError, TypeError) as err:
             raise SimulationError(f"{meta_path}: unreadable world description ({err})") from err
         placements = _read_placements(path / meta.get("placements", "placements.csv"))
-        return World(mesh, placements, size, wall, meta.get("parameters", {}), meta.get("seed"), meta.get("name", path.name), path)
+        return World(
+            mesh,
+            placements,
+            size,
+            wall,
+            meta.get("parameters", {}),
+            meta.get("seed"),
+            meta.get("name", path.name),
+            path,
+        )
     lo, hi = mesh.bounds()
     size = float(2 * max(np.abs(lo[:2]).max(), np.abs(hi[:2]).max()))
     return World(mesh, [], size, float(hi[2] - lo[2]), {"bare_mesh": str(path)}, None, path.stem, path)
@@ -381,10 +435,16 @@ def _read_placements(path: Path) -> list[Placement]:
         reader = csv.DictReader(fh)
         missing = [c for c in PLACEMENT_COLUMNS if c not in (reader.fieldnames or [])]
         if missing:
-            raise SimulationError(f"{path}: placement table lacks columns {missing}; expected {list(PLACEMENT_COLUMNS)}")
+            raise SimulationError(
+                f"{path}: placement table lacks columns {missing}; expected {list(PLACEMENT_COLUMNS)}"
+            )
         for i, row in enumerate(reader, start=2):
             try:
-                out.append(Placement(row["asset"], int(row["model"]), *(float(row[c]) for c in PLACEMENT_COLUMNS[2:])))
+                out.append(
+                    Placement(
+                        row["asset"], int(row["model"]), *(float(row[c]) for c in PLACEMENT_COLUMNS[2:])
+                    )
+                )
             except ValueError as err:
                 raise SimulationError(f"{path}:{i}: bad placement row {row!r} ({err})") from err
     return out

@@ -11,22 +11,32 @@ Kept rows: cuboids whose metrics say ``observed`` (thesis: quality is measured o
 sufficiently observed cuboids) and that G observed at least once (``n_obs ≥ 1``); the
 counts of dropped rows are returned so commands can report them.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from mapqual.core.quality.cuboids import cuboid_flat_id
 from mapqual.core.base.errors import StatsError
+from mapqual.core.quality.cuboids import cuboid_flat_id
 from mapqual.core.stats.grid import STAT_NAMES
 
-SET_ALIASES = {"occ": "occ", "u_occ": "occ", "occupied": "occ", "empty": "empty", "u_empty": "empty", "free": "empty"}
+SET_ALIASES = {
+    "occ": "occ",
+    "u_occ": "occ",
+    "occupied": "occ",
+    "empty": "empty",
+    "u_empty": "empty",
+    "free": "empty",
+}
 DEFAULT_METRICS = {"occ": "ahd@0.8", "empty": "l1"}
 
 
 def normalise_sets(values: np.ndarray) -> np.ndarray:
-    return np.array([SET_ALIASES.get(str(v).strip().lower(), str(v)) for v in values], dtype=object).astype(str)
+    return np.array([SET_ALIASES.get(str(v).strip().lower(), str(v)) for v in values], dtype=object).astype(
+        str
+    )
 
 
 SCORE_METRICS = frozenset({"cov", "acc", "kap", "fscore"})  # higher is better: not a quality error
@@ -41,7 +51,8 @@ def pick_metric(columns: dict, wanted: str, where: str) -> str:
     if len(cands) == 1:
         return cands[0]
     raise StatsError(
-        f"{where}: no metric column {wanted!r}" + (f" (candidates: {cands})" if cands else "")
+        f"{where}: no metric column {wanted!r}"
+        + (f" (candidates: {cands})" if cands else "")
         + f"; columns: {sorted(columns)}"
     )
 
@@ -59,7 +70,9 @@ def _cells(cols: dict, cuboid: float, z_offset: float, where: str) -> np.ndarray
         xyz[:, 2] -= z_offset
         c = np.rint(xyz / cuboid)
     else:
-        raise StatsError(f"{where}: the table has neither ix, iy, iz, nor cuboid_id, nor x, y, z columns to locate cuboids")
+        raise StatsError(
+            f"{where}: the table has neither ix, iy, iz, nor cuboid_id, nor x, y, z columns to locate cuboids"
+        )
     if not np.all(np.isfinite(c)):
         raise StatsError(f"{where}: non-finite cuboid coordinates")
     return c.astype(np.int64)
@@ -83,18 +96,29 @@ def join_experiment(
     empty_col = pick_metric(metrics, empty_metric, metrics_name)
     for option, col in (("--occ-metric", occ_col), ("--empty-metric", empty_col)):
         if col.split("@")[0].lower() in SCORE_METRICS:
-            raise StatsError(f"{option} {col}: a score (higher is better); the indicator tests and the predictors "
-                             "take an error metric, lower is better (ahd, dkl, wd_occ, wd_free, uwd_*, ahd_dkl; l1 "
-                             "for U_empty)")
+            raise StatsError(
+                f"{option} {col}: a score (higher is better); the indicator tests and the predictors "
+                "take an error metric, lower is better (ahd, dkl, wd_occ, wd_free, uwd_*, ahd_dkl; l1 "
+                "for U_empty)"
+            )
     sets = normalise_sets(metrics["set"])
     m_cells = _cells(metrics, cuboid, z_offset, metrics_name)
     s_cells = _cells(stats, cuboid, z_offset, "stats")
     lookup = {tuple(c): i for i, c in enumerate(s_cells.tolist())}
     observed = np.asarray(metrics.get("observed", np.ones(len(sets), bool))).astype(bool)
-    quality = np.where(sets == "occ", np.asarray(metrics[occ_col], dtype=np.float64),
-                       np.asarray(metrics[empty_col], dtype=np.float64))
+    quality = np.where(
+        sets == "occ",
+        np.asarray(metrics[occ_col], dtype=np.float64),
+        np.asarray(metrics[empty_col], dtype=np.float64),
+    )
     rows_m, rows_s = [], []
-    counts = {"cuboids": int(len(sets)), "unobserved_by_map": 0, "unobserved_by_stats": 0, "other_set": 0, "no_quality": 0}
+    counts = {
+        "cuboids": int(len(sets)),
+        "unobserved_by_map": 0,
+        "unobserved_by_stats": 0,
+        "other_set": 0,
+        "no_quality": 0,
+    }
     for i, c in enumerate(m_cells.tolist()):
         if sets[i] not in ("occ", "empty"):
             counts["other_set"] += 1
@@ -115,9 +139,15 @@ def join_experiment(
     out = {
         "experiment": np.full(rm.size, experiment, dtype=object).astype(str),
         "world": np.full(rm.size, world, dtype=object).astype(str),
-        "cuboid_id": cuboid_flat_id(m_cells[rm]), "ix": m_cells[rm, 0], "iy": m_cells[rm, 1], "iz": m_cells[rm, 2],
-        "x": m_cells[rm, 0] * cuboid, "y": m_cells[rm, 1] * cuboid, "z": m_cells[rm, 2] * cuboid + z_offset,
-        "set": sets[rm], "quality": quality[rm],
+        "cuboid_id": cuboid_flat_id(m_cells[rm]),
+        "ix": m_cells[rm, 0],
+        "iy": m_cells[rm, 1],
+        "iz": m_cells[rm, 2],
+        "x": m_cells[rm, 0] * cuboid,
+        "y": m_cells[rm, 1] * cuboid,
+        "z": m_cells[rm, 2] * cuboid + z_offset,
+        "set": sets[rm],
+        "quality": quality[rm],
     }
     for name in STAT_NAMES:
         if name in stats:

@@ -16,6 +16,7 @@ once-per-scan stamping). The pure functions `add_observation` and `predicted_sta
 let the NBV planner apply or predict one more observation from a candidate viewpoint
 (on a `StatsGrid.copy()`), and `swept_sector_mask` gives the sectors a move sweeps.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -23,8 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from mapqual.core.quality.cuboids import cuboid_flat_id
 from mapqual.core.base.errors import StatsError
+from mapqual.core.quality.cuboids import cuboid_flat_id
 
 STAT_NAMES = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r_max")
 
@@ -127,24 +128,30 @@ class StatsGrid:
         self.acc = np.ascontiguousarray(self.acc, dtype=np.float64)
         self.n_hits = np.ascontiguousarray(self.n_hits, dtype=np.int32)
         if self.acc.ndim != 4 or self.acc.shape[3] != RECORD or self.acc.shape[:3] != self.n_hits.shape:
-            raise StatsError(f"stats arrays must be (nx, ny, nz, {RECORD}) and (nx, ny, nz); got {self.acc.shape} and {self.n_hits.shape}")
+            raise StatsError(
+                f"stats arrays must be (nx, ny, nz, {RECORD}) and (nx, ny, nz); got {self.acc.shape} and {self.n_hits.shape}"
+            )
 
     @classmethod
-    def empty(cls, cuboid: float, origin_cell, shape, **kw) -> "StatsGrid":
+    def empty(cls, cuboid: float, origin_cell, shape, **kw) -> StatsGrid:
         shape = tuple(int(s) for s in shape)
         acc = np.zeros(shape + (RECORD,), np.float64)
         acc[..., R_MIN] = np.inf
-        return cls(cuboid=float(cuboid), origin_cell=origin_cell, acc=acc, n_hits=np.zeros(shape, np.int32), **kw)
+        return cls(
+            cuboid=float(cuboid), origin_cell=origin_cell, acc=acc, n_hits=np.zeros(shape, np.int32), **kw
+        )
 
     @classmethod
-    def from_arrays(cls, cuboid, origin_cell, n_obs, r_min, r_sum, r_max, sum_u, sector_mask, n_hits, **kw) -> "StatsGrid":
+    def from_arrays(
+        cls, cuboid, origin_cell, n_obs, r_min, r_sum, r_max, sum_u, sector_mask, n_hits, **kw
+    ) -> StatsGrid:
         """Build a grid from the separate accumulator arrays (as stored in files)."""
         g = cls.empty(cuboid, origin_cell, np.shape(n_obs), **kw)
         g.acc[..., N_OBS] = n_obs
         g.acc[..., R_MIN] = r_min
         g.acc[..., R_SUM] = r_sum
         g.acc[..., R_MAX] = r_max
-        g.acc[..., UX:UZ + 1] = sum_u
+        g.acc[..., UX : UZ + 1] = sum_u
         g.sector_mask[...] = np.asarray(sector_mask, dtype=np.uint64)
         g.n_hits[...] = n_hits
         return g
@@ -172,7 +179,7 @@ class StatsGrid:
 
     @property
     def sum_u(self) -> np.ndarray:
-        return self.acc[..., UX:UZ + 1]
+        return self.acc[..., UX : UZ + 1]
 
     @property
     def sector_mask(self) -> np.ndarray:
@@ -230,26 +237,49 @@ class StatsGrid:
             v[self.n_obs == 0] = np.nan
         return v
 
-    def copy(self) -> "StatsGrid":
-        return StatsGrid(cuboid=self.cuboid, origin_cell=self.origin_cell.copy(), acc=self.acc.copy(), n_hits=self.n_hits.copy(),
-                         sectors=self.sectors, max_range=self.max_range, z_offset=self.z_offset,
-                         frame_id=self.frame_id, scans=self.scans, metadata=dict(self.metadata))
+    def copy(self) -> StatsGrid:
+        return StatsGrid(
+            cuboid=self.cuboid,
+            origin_cell=self.origin_cell.copy(),
+            acc=self.acc.copy(),
+            n_hits=self.n_hits.copy(),
+            sectors=self.sectors,
+            max_range=self.max_range,
+            z_offset=self.z_offset,
+            frame_id=self.frame_id,
+            scans=self.scans,
+            metadata=dict(self.metadata),
+        )
 
-    def reframe(self, origin_cell, shape) -> "StatsGrid":
+    def reframe(self, origin_cell, shape) -> StatsGrid:
         """A grid over another block of cells, the overlapping values copied (others empty)."""
-        new = StatsGrid.empty(self.cuboid, origin_cell, shape, sectors=self.sectors, max_range=self.max_range,
-                              z_offset=self.z_offset, frame_id=self.frame_id, scans=self.scans,
-                              metadata=dict(self.metadata))
+        new = StatsGrid.empty(
+            self.cuboid,
+            origin_cell,
+            shape,
+            sectors=self.sectors,
+            max_range=self.max_range,
+            z_offset=self.z_offset,
+            frame_id=self.frame_id,
+            scans=self.scans,
+            metadata=dict(self.metadata),
+        )
         lo = np.maximum(new.origin_cell, self.origin_cell)
         hi = np.minimum(new.origin_cell + np.array(new.shape), self.origin_cell + np.array(self.shape))
         if np.all(hi > lo):
-            a = tuple(slice(int(l - self.origin_cell[d]), int(h - self.origin_cell[d])) for d, (l, h) in enumerate(zip(lo, hi)))
-            b = tuple(slice(int(l - new.origin_cell[d]), int(h - new.origin_cell[d])) for d, (l, h) in enumerate(zip(lo, hi)))
+            a = tuple(
+                slice(int(l - self.origin_cell[d]), int(h - self.origin_cell[d]))
+                for d, (l, h) in enumerate(zip(lo, hi))
+            )
+            b = tuple(
+                slice(int(l - new.origin_cell[d]), int(h - new.origin_cell[d]))
+                for d, (l, h) in enumerate(zip(lo, hi))
+            )
             new.acc[b] = self.acc[a]
             new.n_hits[b] = self.n_hits[a]
         return new
 
-    def cropped(self) -> "StatsGrid":
+    def cropped(self) -> StatsGrid:
         """The smallest block holding every observed or hit cell (a copy)."""
         seen = (self.n_obs > 0) | (self.n_hits > 0)
         if not seen.any():
@@ -261,9 +291,15 @@ class StatsGrid:
     def describe(self) -> dict:
         obs = self.n_obs > 0
         return {
-            "cuboid": self.cuboid, "sectors": self.sectors, "max_range": self.max_range, "z_offset": self.z_offset,
-            "frame_id": self.frame_id, "scans": self.scans, "shape": list(self.shape),
-            "origin_cell": self.origin_cell.tolist(), "observed_cells": int(obs.sum()),
+            "cuboid": self.cuboid,
+            "sectors": self.sectors,
+            "max_range": self.max_range,
+            "z_offset": self.z_offset,
+            "frame_id": self.frame_id,
+            "scans": self.scans,
+            "shape": list(self.shape),
+            "origin_cell": self.origin_cell.tolist(),
+            "observed_cells": int(obs.sum()),
             "max_n_obs": int(self.n_obs.max()) if obs.any() else 0,
         }
 
@@ -274,8 +310,15 @@ class StatsGrid:
         loc = np.argwhere(sel)
         cells = loc + self.origin_cell
         corner = self.min_corner(cells)
-        cols: dict[str, np.ndarray] = {"cuboid_id": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1],
-                                       "iz": cells[:, 2], "x": corner[:, 0], "y": corner[:, 1], "z": corner[:, 2]}
+        cols: dict[str, np.ndarray] = {
+            "cuboid_id": cuboid_flat_id(cells),
+            "ix": cells[:, 0],
+            "iy": cells[:, 1],
+            "iz": cells[:, 2],
+            "x": corner[:, 0],
+            "y": corner[:, 1],
+            "z": corner[:, 2],
+        }
         for name in STAT_NAMES:
             cols[name] = self.statistic(name)[sel]
         return cols
@@ -306,12 +349,26 @@ def add_observation(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray) -> i
     origin = _check_origin(origin)
     stamp = np.zeros(int(np.prod(grid.shape)), np.int32)
     acc = grid.acc.reshape(-1, RECORD)
-    return int(_apply_cells(cells, grid.origin_cell, np.array(grid.shape, np.int64), grid.cuboid, grid.z_offset,
-                            origin, stamp, np.int32(1), acc, acc.view(np.uint64), np.int64(grid.sectors)))
+    return int(
+        _apply_cells(
+            cells,
+            grid.origin_cell,
+            np.array(grid.shape, np.int64),
+            grid.cuboid,
+            grid.z_offset,
+            origin,
+            stamp,
+            np.int32(1),
+            acc,
+            acc.view(np.uint64),
+            np.int64(grid.sectors),
+        )
+    )
 
 
-def predicted_statistics(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray,
-                         extra_sector_mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
+def predicted_statistics(
+    grid: StatsGrid, cells: np.ndarray, origin: np.ndarray, extra_sector_mask: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Statistics of ``cells`` (K, 3) after one more observation from ``origin``; grid untouched.
 
     Returns ``n_obs, r_min, n_omega, sigma_theta`` (K,) for the cells in the given order,
@@ -324,7 +381,7 @@ def predicted_statistics(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray,
     rec = grid.acc.reshape(-1, RECORD)[flat]
     n = np.where(inside, rec[:, N_OBS], 0.0)
     rmin = np.where(inside, rec[:, R_MIN], np.inf)
-    su = np.where(inside[:, None], rec[:, UX:UZ + 1], 0.0)
+    su = np.where(inside[:, None], rec[:, UX : UZ + 1], 0.0)
     mask = np.where(inside, rec.view(np.uint64)[:, MASK], np.uint64(0)).astype(np.uint64)
     d = origin[None, :] - grid.centre(cells)
     r = np.linalg.norm(d, axis=1)
@@ -335,8 +392,13 @@ def predicted_statistics(grid: StatsGrid, cells: np.ndarray, origin: np.ndarray,
         mask = mask | np.asarray(extra_sector_mask, dtype=np.uint64)
     n1 = n + 1.0
     sig = np.where(n1 > 1, 1.0 - np.linalg.norm(su + u, axis=1) / n1, 0.0)
-    return {"n_obs": n1, "r_min": np.minimum(rmin, r), "n_omega": _popcount64(mask).astype(np.float64),
-            "sigma_theta": np.clip(sig, 0.0, 1.0), "inside": inside}
+    return {
+        "n_obs": n1,
+        "r_min": np.minimum(rmin, r),
+        "n_omega": _popcount64(mask).astype(np.float64),
+        "sigma_theta": np.clip(sig, 0.0, 1.0),
+        "inside": inside,
+    }
 
 
 def sector_index(dx: np.ndarray, dy: np.ndarray, sectors: int) -> np.ndarray:

@@ -14,6 +14,7 @@ Table 5.3: rows = statistics, columns = sets). A test is *undefined* (p = NaN) w
 is empty (e.g. every cuboid has the median value); undefined tests are reported as such
 and excluded from the ratio's denominator (the count of defined tests is reported beside it).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -127,7 +128,11 @@ def experiment_tests(
         for stat in statistics:
             out.append(
                 indicator_test(
-                    np.asarray(columns[stat])[sel], np.asarray(columns["quality"])[sel], stat, set_name, experiment
+                    np.asarray(columns[stat])[sel],
+                    np.asarray(columns["quality"])[sel],
+                    stat,
+                    set_name,
+                    experiment,
                 )
             )
     return out

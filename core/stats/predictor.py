@@ -25,6 +25,7 @@ the same world stay in training). Both use scikit-learn's ``GroupShuffleSplit``:
 any) then cross-validates on folds of the same groups (``GroupKFold``); with ``random`` on
 ``KFold``'s contiguous chunks of the training rows, as scikit-learn does by default.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -123,10 +124,12 @@ class QualityPredictor:
             )
         if not np.all(np.isfinite(X)):
             bad = sorted({self.features[j] for j in np.where(~np.isfinite(X))[1]})
-            raise PredictorError(f"non-finite feature values in {bad} (unobserved cells must be filtered out)")
+            raise PredictorError(
+                f"non-finite feature values in {bad} (unobserved cells must be filtered out)"
+            )
         return X
 
-    def fit(self, X, y, groups=None) -> "QualityPredictor":
+    def fit(self, X, y, groups=None) -> QualityPredictor:
         """Fit on (X, y). ``groups`` (one label per row) makes the grid search's folds
         grouped (scikit-learn's ``GroupKFold``: no group in both the fitting and the
         scoring part of a fold); without it the folds are ``KFold``'s contiguous chunks."""
@@ -135,7 +138,9 @@ class QualityPredictor:
         X = self._check_X(X)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if y.shape[0] != X.shape[0] or not np.all(np.isfinite(y)):
-            raise PredictorError(f"target must be {X.shape[0]} finite values; got {y.shape[0]} (finite: {np.isfinite(y).sum()})")
+            raise PredictorError(
+                f"target must be {X.shape[0]} finite values; got {y.shape[0]} (finite: {np.isfinite(y).sum()})"
+            )
         if X.shape[0] < 2:
             raise PredictorError(f"cannot train a predictor on {X.shape[0]} sample(s); need at least 2")
         self.x_min_, self.x_max_ = _bounds(X)
@@ -144,7 +149,10 @@ class QualityPredictor:
         Xn, yn = self.normalize_X(X), self.normalize_y(y)
         params = self.hyperparameters()
         if isinstance(params["max_features"], int) and params["max_features"] > X.shape[1]:
-            warnings.warn(f"max_features={params['max_features']} > {X.shape[1]} features; using {X.shape[1]}", stacklevel=2)
+            warnings.warn(
+                f"max_features={params['max_features']} > {X.shape[1]} features; using {X.shape[1]}",
+                stacklevel=2,
+            )
             params["max_features"] = X.shape[1]
         forest = RandomForestRegressor(random_state=self.random_state, n_jobs=self.n_jobs, **params)
         self.best_params_ = dict(params)
@@ -153,7 +161,10 @@ class QualityPredictor:
 
             grid = dict(self.param_grid or DEFAULT_PARAM_GRID)
             if "max_features" in grid:
-                grid["max_features"] = sorted({min(int(v), X.shape[1]) if isinstance(v, int) else v for v in grid["max_features"]}, key=str)
+                grid["max_features"] = sorted(
+                    {min(int(v), X.shape[1]) if isinstance(v, int) else v for v in grid["max_features"]},
+                    key=str,
+                )
             if groups is None:
                 folds, self.cv_folds_ = min(self.cv, X.shape[0]), "KFold"
             else:
@@ -164,7 +175,9 @@ class QualityPredictor:
                     raise PredictorError(f"{groups.shape[0]} group labels for {X.shape[0]} samples")
                 n_groups = len(set(groups.tolist()))
                 if n_groups < 2:
-                    raise PredictorError(f"a grouped grid search needs at least 2 groups in the training part; it has {n_groups}")
+                    raise PredictorError(
+                        f"a grouped grid search needs at least 2 groups in the training part; it has {n_groups}"
+                    )
                 folds, self.cv_folds_ = GroupKFold(n_splits=min(self.cv, n_groups)), "GroupKFold"
             search = GridSearchCV(forest, grid, cv=folds, scoring="r2", n_jobs=self.n_jobs)
             search.fit(Xn, yn, groups=groups)
@@ -211,7 +224,7 @@ class QualityPredictor:
         }
 
     @classmethod
-    def from_state(cls, st: dict) -> "QualityPredictor":
+    def from_state(cls, st: dict) -> QualityPredictor:
         hp = dict(st["hyperparameters"])
         p = cls(features=tuple(st["features"]), target=st["target"], random_state=st["random_state"], **hp)
         p.best_params_ = hp
@@ -319,13 +332,17 @@ def evaluate(pred: QualityPredictor, X_tr, y_tr, X_te, y_te, n_repeats: int, see
     from sklearn.metrics import confusion_matrix
 
     Xn_te, yn_te = pred.normalize_X(X_te), pred.normalize_y(y_te)
-    imp = permutation_importance(pred.forest_, Xn_te, yn_te, n_repeats=n_repeats, random_state=seed, scoring="r2")
+    imp = permutation_importance(
+        pred.forest_, Xn_te, yn_te, n_repeats=n_repeats, random_state=seed, scoring="r2"
+    )
     X_all = np.vstack([X_tr, X_te])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # constant columns give NaN correlations; reported as such
         rho = spearmanr(X_all).statistic if X_all.shape[1] > 1 else np.ones((1, 1))
     rho = np.atleast_2d(np.asarray(rho, dtype=np.float64))
-    cm = confusion_matrix(quality_classes(yn_te), quality_classes(pred.predict_normalized(X_te)), labels=np.arange(N_CLASSES))
+    cm = confusion_matrix(
+        quality_classes(yn_te), quality_classes(pred.predict_normalized(X_te)), labels=np.arange(N_CLASSES)
+    )
     return {
         "r2_train": pred.score(X_tr, y_tr),
         "r2_test": pred.score(X_te, y_te),
@@ -353,7 +370,11 @@ def train_quality_models(
 ) -> tuple[dict[str, dict[str, QualityPredictor]], list[SetReport]]:
     """Train one predictor per (group, set) on a joined dataset; see the module docstring."""
     split_by = split_groups(columns, split, block_size)
-    need = ["set", "quality", *features] + (["z"] if z_layer is not None else []) + ([group_by] if group_by else [])
+    need = (
+        ["set", "quality", *features]
+        + (["z"] if z_layer is not None else [])
+        + ([group_by] if group_by else [])
+    )
     missing = [c for c in need if c not in columns]
     if missing:
         raise PredictorError(f"dataset lacks columns {missing}; has {sorted(columns)}")
@@ -363,7 +384,9 @@ def train_quality_models(
         if not keep.any():
             layers = sorted({round(float(v), 6) for v in columns["z"]})
             raise PredictorError(f"--z-layer {z_layer!r}: no cuboid at that height; layers present: {layers}")
-    groups = np.asarray(columns[group_by]).astype(str).astype(object) if group_by else np.full(keep.shape, "all")
+    groups = (
+        np.asarray(columns[group_by]).astype(str).astype(object) if group_by else np.full(keep.shape, "all")
+    )
     set_col = np.asarray(columns["set"]).astype(str)
     X_full = np.column_stack([np.asarray(columns[f], dtype=np.float64) for f in features])
     y_full = np.asarray(columns["quality"], dtype=np.float64)
@@ -373,7 +396,10 @@ def train_quality_models(
         for set_name in sets:
             rows = np.flatnonzero(keep & (groups == group) & (set_col == set_name))
             if rows.size < 3:
-                warnings.warn(f"group {group!r} set {set_name!r}: only {rows.size} cuboids; no model trained", stacklevel=2)
+                warnings.warn(
+                    f"group {group!r} set {set_name!r}: only {rows.size} cuboids; no model trained",
+                    stacklevel=2,
+                )
                 continue
             if split_by is None:
                 tr, te = split_indices(rows.size, test_size, seed)
@@ -381,20 +407,41 @@ def train_quality_models(
                 try:
                     tr, te = grouped_split_indices(split_by[rows], test_size, seed)
                 except PredictorError as err:
-                    raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
-            pred = QualityPredictor(features=features, target=(targets or TARGETS).get(set_name, "quality"),
-                                    random_state=seed, **predictor_kwargs)
+                    raise PredictorError(
+                        f"group {group!r} set {set_name!r}, --split {split}: {err}"
+                    ) from None
+            pred = QualityPredictor(
+                features=features,
+                target=(targets or TARGETS).get(set_name, "quality"),
+                random_state=seed,
+                **predictor_kwargs,
+            )
             try:
-                pred.fit(X_full[rows[tr]], y_full[rows[tr]], groups=None if split_by is None else split_by[rows[tr]])
+                pred.fit(
+                    X_full[rows[tr]],
+                    y_full[rows[tr]],
+                    groups=None if split_by is None else split_by[rows[tr]],
+                )
             except PredictorError as err:
                 raise PredictorError(f"group {group!r} set {set_name!r}, --split {split}: {err}") from None
-            ev = evaluate(pred, X_full[rows[tr]], y_full[rows[tr]], X_full[rows[te]], y_full[rows[te]], n_repeats, seed)
+            ev = evaluate(
+                pred, X_full[rows[tr]], y_full[rows[tr]], X_full[rows[te]], y_full[rows[te]], n_repeats, seed
+            )
             models.setdefault(group, {})[set_name] = pred
             reports.append(
-                SetReport(group=group, set=set_name, target=pred.target, features=list(features), n_train=int(tr.size),
-                          n_test=int(te.size), hyperparameters=dict(pred.best_params_),
-                          grid_search=_search_summary(pred), train_index=rows[tr],
-                          test_index=rows[te], **ev)
+                SetReport(
+                    group=group,
+                    set=set_name,
+                    target=pred.target,
+                    features=list(features),
+                    n_train=int(tr.size),
+                    n_test=int(te.size),
+                    hyperparameters=dict(pred.best_params_),
+                    grid_search=_search_summary(pred),
+                    train_index=rows[tr],
+                    test_index=rows[te],
+                    **ev,
+                )
             )
             if progress is not None:
                 progress(1)

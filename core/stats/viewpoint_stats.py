@@ -19,6 +19,7 @@ Storage is a dense block that grows as scans reach new cells (or a fixed ``exten
 recorded). ``z_offset`` shifts the z tiling like eval-metrics' ``--z-offset``; ``z_range``
 drops points (with their rays) whose z lies outside, as the mapper's ``z_range`` does.
 """
+
 from __future__ import annotations
 
 import math
@@ -42,8 +43,14 @@ from mapqual.core.stats.grid import (
 )
 
 __all__ = [
-    "ViewpointStats", "StatsGrid", "STAT_NAMES", "add_observation", "predicted_statistics",
-    "sector_index", "swept_sector_mask", "cell_index",
+    "ViewpointStats",
+    "StatsGrid",
+    "STAT_NAMES",
+    "add_observation",
+    "predicted_statistics",
+    "sector_index",
+    "swept_sector_mask",
+    "cell_index",
 ]
 
 _GROW_MARGIN = 4  # cells added on each side when the block grows
@@ -115,7 +122,13 @@ class ViewpointStats:
         z_range: tuple[float, float] | None = None,
     ) -> None:
         if grid is not None:
-            cuboid, sectors, max_range, z_offset, frame_id = grid.cuboid, grid.sectors, grid.max_range, grid.z_offset, grid.frame_id
+            cuboid, sectors, max_range, z_offset, frame_id = (
+                grid.cuboid,
+                grid.sectors,
+                grid.max_range,
+                grid.z_offset,
+                grid.frame_id,
+            )
         self.cuboid = _positive(cuboid, "--cuboid")
         self.max_range = _positive(max_range, "--max-range")
         if not isinstance(sectors, (int, np.integer)) or not (1 <= int(sectors) <= 64):
@@ -139,14 +152,30 @@ class ViewpointStats:
         elif extent is not None:
             e = np.asarray(extent, dtype=np.float64).reshape(-1)
             if e.shape != (6,) or not np.all(np.isfinite(e)) or np.any(e[3:] <= e[:3]):
-                raise StatsError(f"extent must be xmin ymin zmin xmax ymax zmax with max > min; got {extent!r}")
+                raise StatsError(
+                    f"extent must be xmin ymin zmin xmax ymax zmax with max > min; got {extent!r}"
+                )
             lo = cell_index(e[:3], self.cuboid, self.z_offset)
             hi = cell_index(np.nextafter(e[3:], -np.inf), self.cuboid, self.z_offset) + 1
-            self.grid = StatsGrid.empty(self.cuboid, lo, hi - lo, sectors=self.sectors, max_range=self.max_range,
-                                        z_offset=self.z_offset, frame_id=frame_id)
+            self.grid = StatsGrid.empty(
+                self.cuboid,
+                lo,
+                hi - lo,
+                sectors=self.sectors,
+                max_range=self.max_range,
+                z_offset=self.z_offset,
+                frame_id=frame_id,
+            )
         else:
-            self.grid = StatsGrid.empty(self.cuboid, (0, 0, 0), (0, 0, 0), sectors=self.sectors,
-                                        max_range=self.max_range, z_offset=self.z_offset, frame_id=frame_id)
+            self.grid = StatsGrid.empty(
+                self.cuboid,
+                (0, 0, 0),
+                (0, 0, 0),
+                sectors=self.sectors,
+                max_range=self.max_range,
+                z_offset=self.z_offset,
+                frame_id=frame_id,
+            )
         self._new_stamps()
 
     def _new_stamps(self) -> None:
@@ -213,9 +242,19 @@ class ViewpointStats:
             self._scan_id = 1
         acc = g.acc.reshape(-1, RECORD)
         rays, updated = _scan_kernel(
-            o, pts, self.max_range, self.cuboid, g.origin_cell, np.array(g.shape, np.int64),
-            self._stamp, self._hit_stamp, np.int32(self._scan_id), acc, acc.view(np.uint64),
-            g.n_hits.reshape(-1), np.int64(self.sectors),
+            o,
+            pts,
+            self.max_range,
+            self.cuboid,
+            g.origin_cell,
+            np.array(g.shape, np.int64),
+            self._stamp,
+            self._hit_stamp,
+            np.int32(self._scan_id),
+            acc,
+            acc.view(np.uint64),
+            g.n_hits.reshape(-1),
+            np.int64(self.sectors),
         )
         self.rays += int(rays)
         g.scans += 1
@@ -224,9 +263,14 @@ class ViewpointStats:
     def result(self, metadata: dict | None = None) -> StatsGrid:
         """A cropped copy of the grid (only the block holding observed cells)."""
         out = self.grid.cropped()
-        out.metadata.update({"rays": self.rays, "points_dropped_nonfinite": self.points_dropped,
-                             "points_outside_z_range": self.points_outside_z,
-                             "z_range": list(self.z_range) if self.z_range else None})
+        out.metadata.update(
+            {
+                "rays": self.rays,
+                "points_dropped_nonfinite": self.points_dropped,
+                "points_outside_z_range": self.points_outside_z,
+                "z_range": list(self.z_range) if self.z_range else None,
+            }
+        )
         if metadata:
             out.metadata.update(metadata)
         return out

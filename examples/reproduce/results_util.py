@@ -4,6 +4,7 @@ Every RESULTS.md is written from the files the experiment produced: these helper
 mapqual's CSV tables (skipping the ``# mapqual: {provenance}`` header lines), the JSON
 summaries and the experiment's command log, and format markdown tables.
 """
+
 from __future__ import annotations
 
 import csv
@@ -81,13 +82,20 @@ def timing_section(out: str | Path, extra_note: str = "") -> str:
     per: dict[str, list[float]] = {}
     for s, _, cmd in log:
         per.setdefault(command_name(cmd), []).append(s)
-    load = f"; 1-min load average on the {read_json(out / 'timing.json').get('cores', '?') if (out / 'timing.json').is_file() else '?'} cores " \
-           f"during the steps: mean {sum(loads) / len(loads):.1f}, max {max(loads):.1f}" if loads else ""
+    load = (
+        f"; 1-min load average on the {read_json(out / 'timing.json').get('cores', '?') if (out / 'timing.json').is_file() else '?'} cores "
+        f"during the steps: mean {sum(loads) / len(loads):.1f}, max {max(loads):.1f}"
+        if loads
+        else ""
+    )
     lines = [
         f"Sum of the logged command times (the cost of a fresh run): **{total / 60:.1f} min** "
         f"({len(log)} commands{load}; the machine was shared with other jobs).",
         "",
-        md_table(["command", "calls", "seconds"], [[k, len(v), f"{sum(v):.0f}"] for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1]))]),
+        md_table(
+            ["command", "calls", "seconds"],
+            [[k, len(v), f"{sum(v):.0f}"] for k, v in sorted(per.items(), key=lambda kv: -sum(kv[1]))],
+        ),
     ]
     if extra_note:
         lines += ["", extra_note]

@@ -11,6 +11,7 @@ The LZF stream is a sequence of runs, each introduced by a control byte ``c``:
 `lzf_compress` is a small greedy hash-chain compressor producing valid LZF (used for
 writing ``binary_compressed`` PCD files and for tests).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -87,7 +88,12 @@ def _compress_kernel(src, dst):
             table[h] = ip
             if ref >= 0:
                 off = ip - ref - 1
-                if off < _MAX_OFFSET and src[ref] == src[ip] and src[ref + 1] == src[ip + 1] and src[ref + 2] == src[ip + 2]:
+                if (
+                    off < _MAX_OFFSET
+                    and src[ref] == src[ip]
+                    and src[ref + 1] == src[ip + 1]
+                    and src[ref + 2] == src[ip + 2]
+                ):
                     max_len = min(_MAX_MATCH, n - ip)
                     length = 3
                     while length < max_len and src[ref + length] == src[ip + length]:
@@ -146,7 +152,11 @@ def lzf_decompress(data: bytes | np.ndarray, size: int, where: str = "LZF stream
 
 def lzf_compress(data: bytes | np.ndarray) -> bytes:
     """Compress bytes with LZF (never fails: incompressible data grows by 1 byte per 32)."""
-    src = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else np.ascontiguousarray(data).view(np.uint8).ravel()
+    src = (
+        np.frombuffer(data, dtype=np.uint8)
+        if not isinstance(data, np.ndarray)
+        else np.ascontiguousarray(data).view(np.uint8).ravel()
+    )
     if src.size == 0:
         return b""
     dst = np.empty(src.size + src.size // 32 + 16, dtype=np.uint8)

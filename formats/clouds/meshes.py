@@ -11,6 +11,7 @@ key names the mesh file relative to the folder (``"world.ply"``) beside
 the mesh path, and `read_mesh` accepts one, so every command that takes a mesh also takes
 a world folder.
 """
+
 from __future__ import annotations
 
 import json
@@ -76,7 +77,9 @@ def _check(mesh: Mesh, path: Path) -> Mesh:
     bad = (mesh.triangles < 0) | (mesh.triangles >= len(mesh.vertices))
     if bad.any():
         t = int(np.nonzero(bad.any(axis=1))[0][0])
-        raise FormatError(f"{path}: triangle {t} refers to vertex {mesh.triangles[t].tolist()}; the mesh has {len(mesh.vertices)} vertices")
+        raise FormatError(
+            f"{path}: triangle {t} refers to vertex {mesh.triangles[t].tolist()}; the mesh has {len(mesh.vertices)} vertices"
+        )
     return mesh
 
 
@@ -90,11 +93,15 @@ def _read_stl(path: Path) -> Mesh:
     if len(raw) >= 84:
         (n,) = struct.unpack_from("<I", raw, 80)
         if len(raw) == 84 + 50 * n:
-            rec = np.frombuffer(raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n, offset=84)
+            rec = np.frombuffer(
+                raw, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=n, offset=84
+            )
             return _weld(rec["v"].astype(np.float64))
     text = raw.decode("ascii", errors="replace")
     if not text.lstrip().lower().startswith("solid"):
-        raise FormatError(f"{path}: not an STL file (binary size {len(raw)} does not match its triangle count, and no 'solid' header)")
+        raise FormatError(
+            f"{path}: not an STL file (binary size {len(raw)} does not match its triangle count, and no 'solid' header)"
+        )
     corners = []
     for line_no, line in enumerate(text.splitlines(), 1):
         words = line.split()
@@ -104,7 +111,9 @@ def _read_stl(path: Path) -> Mesh:
             except ValueError as err:
                 raise FormatError(f"{path}: line {line_no}: bad STL vertex {line.strip()!r}") from err
             if len(corners[-1]) != 3:
-                raise FormatError(f"{path}: line {line_no}: STL vertex needs 3 coordinates; got {line.strip()!r}")
+                raise FormatError(
+                    f"{path}: line {line_no}: STL vertex needs 3 coordinates; got {line.strip()!r}"
+                )
     if len(corners) % 3:
         raise FormatError(f"{path}: ascii STL has {len(corners)} vertices, not a multiple of 3 (truncated?)")
     return _weld(np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3))
@@ -123,10 +132,16 @@ def _read_obj(path: Path) -> Mesh:
                     raise ValueError("a vertex needs 3 coordinates")
             elif words[0] == "f":
                 idx = [int(w.split("/")[0]) for w in words[1:]]
-                faces.append([i - 1 if i > 0 else len(verts) + i for i in idx])  # OBJ: 1-based, negative = relative
+                faces.append(
+                    [i - 1 if i > 0 else len(verts) + i for i in idx]
+                )  # OBJ: 1-based, negative = relative
         except ValueError as err:
-            raise FormatError(f"{path}: line {line_no}: bad OBJ {words[0]!r} line {line.strip()!r} ({err})") from err
-    return Mesh(np.asarray(verts, dtype=np.float64).reshape(-1, 3), _polygons_to_triangles(faces, path, len(verts)))
+            raise FormatError(
+                f"{path}: line {line_no}: bad OBJ {words[0]!r} line {line.strip()!r} ({err})"
+            ) from err
+    return Mesh(
+        np.asarray(verts, dtype=np.float64).reshape(-1, 3), _polygons_to_triangles(faces, path, len(verts))
+    )
 
 
 def _read_off(path: Path) -> Mesh:
@@ -142,9 +157,13 @@ def _read_off(path: Path) -> Mesh:
     try:
         nv, nf = int(head[0]), int(head[1])
     except (IndexError, ValueError) as err:
-        raise FormatError(f"{path}: OFF counts line must be 'n_vertices n_faces n_edges'; got {' '.join(head)!r}") from err
+        raise FormatError(
+            f"{path}: OFF counts line must be 'n_vertices n_faces n_edges'; got {' '.join(head)!r}"
+        ) from err
     if len(body) < nv + nf:
-        raise FormatError(f"{path}: OFF announces {nv} vertices and {nf} faces but has only {len(body)} data lines")
+        raise FormatError(
+            f"{path}: OFF announces {nv} vertices and {nf} faces but has only {len(body)} data lines"
+        )
     try:
         verts = np.array([[float(w) for w in r[1][:3]] for r in body[:nv]], dtype=np.float64).reshape(-1, 3)
     except ValueError as err:
@@ -157,7 +176,9 @@ def _read_off(path: Path) -> Mesh:
         except (ValueError, IndexError) as err:
             raise FormatError(f"{path}: line {line_no}: bad OFF face {' '.join(words)!r}") from err
         if len(face) != k:
-            raise FormatError(f"{path}: line {line_no}: OFF face announces {k} vertices but lists {len(face)}")
+            raise FormatError(
+                f"{path}: line {line_no}: OFF face announces {k} vertices but lists {len(face)}"
+            )
         faces.append(face)
     return Mesh(verts, _polygons_to_triangles(faces, path, nv))
 
@@ -170,7 +191,9 @@ def _read_ply_mesh(path: Path) -> Mesh:
     if vertex is None or not all(a in vertex for a in "xyz"):
         raise FormatError(f"{path}: PLY mesh has no vertex element with x, y, z")
     if face is None or not ({"vertex_indices", "vertex_index"} & set(face)):
-        raise FormatError(f"{path}: PLY file has no face element with vertex_indices (a point cloud, not a mesh?)")
+        raise FormatError(
+            f"{path}: PLY file has no face element with vertex_indices (a point cloud, not a mesh?)"
+        )
     idx = face.get("vertex_indices", face.get("vertex_index"))
     verts = np.stack([vertex[a].astype(np.float64) for a in "xyz"], axis=1)
     if isinstance(idx, np.ndarray) and idx.ndim == 2 and idx.shape[1] == 3:
@@ -186,7 +209,9 @@ def read_mesh(path: str | Path) -> Mesh:
     path = resolve_world_mesh(path)
     suffix = path.suffix.lower()
     if suffix not in _READERS:
-        raise FormatError(f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)} or a world folder")
+        raise FormatError(
+            f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)} or a world folder"
+        )
     if not path.is_file():
         raise FormatError(f"{path}: no such file")
     if path.stat().st_size == 0:
@@ -194,7 +219,9 @@ def read_mesh(path: str | Path) -> Mesh:
     return _check(_READERS[suffix](path), path)
 
 
-def write_mesh(path: str | Path, mesh: Mesh, encoding: str | None = None, parameters: dict | None = None) -> Path:
+def write_mesh(
+    path: str | Path, mesh: Mesh, encoding: str | None = None, parameters: dict | None = None
+) -> Path:
     """Write a mesh atomically; format from the suffix. STL: ``encoding`` binary (default) or
     ascii; PLY: binary_little_endian (default), binary_big_endian or ascii. Provenance goes in
     a comment (OBJ, OFF, PLY) or, for STL, a sidecar ``<file>.json``."""
@@ -204,7 +231,9 @@ def write_mesh(path: str | Path, mesh: Mesh, encoding: str | None = None, parame
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in _READERS:
-        raise FormatError(f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}")
+        raise FormatError(
+            f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}"
+        )
     mesh = _check(Mesh(mesh.vertices, mesh.triangles), path)
     prov = provenance(parameters=parameters or {}, format=suffix[1:])
     line = provenance_line(prov)
@@ -213,7 +242,12 @@ def write_mesh(path: str | Path, mesh: Mesh, encoding: str | None = None, parame
         from mapqual.formats.clouds.ply import write_ply
 
         vertex = {"x": v[:, 0], "y": v[:, 1], "z": v[:, 2]}
-        write_ply(path, {"vertex": vertex, "face": {"vertex_indices": t.astype(np.int32)}}, encoding, [f"mapqual provenance {line}"])
+        write_ply(
+            path,
+            {"vertex": vertex, "face": {"vertex_indices": t.astype(np.int32)}},
+            encoding,
+            [f"mapqual provenance {line}"],
+        )
         return path
     with atomic_path(path) as tmp:
         if suffix == ".stl" and (encoding or "binary") == "binary":
@@ -229,14 +263,22 @@ def write_mesh(path: str | Path, mesh: Mesh, encoding: str | None = None, parame
             corners = v[t]
             out = ["solid mapqual"]
             for c in corners:
-                out += ["facet normal 0 0 0", "outer loop", *(f"vertex {p[0]!r} {p[1]!r} {p[2]!r}" for p in c.tolist()), "endloop", "endfacet"]
+                out += [
+                    "facet normal 0 0 0",
+                    "outer loop",
+                    *(f"vertex {p[0]!r} {p[1]!r} {p[2]!r}" for p in c.tolist()),
+                    "endloop",
+                    "endfacet",
+                ]
             tmp.write_text("\n".join(out + ["endsolid mapqual"]) + "\n")
         elif suffix == ".obj":
             lines = [f"# mapqual provenance {line}"] + [f"v {a!r} {b!r} {c!r}" for a, b, c in v.tolist()]
             lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in t.tolist()]
             tmp.write_text("\n".join(lines) + "\n")
         else:
-            lines = ["OFF", f"# mapqual provenance {line}", f"{len(v)} {len(t)} 0"] + [f"{a!r} {b!r} {c!r}" for a, b, c in v.tolist()]
+            lines = ["OFF", f"# mapqual provenance {line}", f"{len(v)} {len(t)} 0"] + [
+                f"{a!r} {b!r} {c!r}" for a, b, c in v.tolist()
+            ]
             lines += [f"3 {a} {b} {c}" for a, b, c in t.tolist()]
             tmp.write_text("\n".join(lines) + "\n")
     if suffix == ".stl":
@@ -251,7 +293,7 @@ def mesh_topology(mesh: Mesh) -> dict:
     welded = _weld(mesh.vertices[mesh.triangles])
     t = welded.triangles
     directed = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-    degenerate = (directed[:, 0] == directed[:, 1])
+    degenerate = directed[:, 0] == directed[:, 1]
     directed = directed[~degenerate]
     undirected = np.sort(directed, axis=1)
     _, counts = np.unique(undirected, axis=0, return_counts=True)

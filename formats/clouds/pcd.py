@@ -8,6 +8,7 @@ Padding fields named ``_`` are skipped. A packed ``rgb``/``rgba`` field becomes 
 ``red``, ``green``, ``blue``; writing turns those three back into a packed float ``rgb``
 (what PCL and open3d read as colour).
 """
+
 from __future__ import annotations
 
 import io
@@ -17,9 +18,15 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat
-from mapqual.formats.files.atomic import atomic_path
-from mapqual.formats.clouds.reader import Station, lossless_float_dtype, make_station, merge_stations, provenance_line
 from mapqual.formats.clouds.lzf import lzf_compress, lzf_decompress
+from mapqual.formats.clouds.reader import (
+    Station,
+    lossless_float_dtype,
+    make_station,
+    merge_stations,
+    provenance_line,
+)
+from mapqual.formats.files.atomic import atomic_path
 
 _ENCODINGS = ("ascii", "binary", "binary_compressed")
 _KNOWN_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
@@ -66,7 +73,9 @@ def _layout(header: dict, path: Path) -> tuple[list[str], list[np.dtype], list[i
         height = int(header.get("HEIGHT", ["1"])[0])
         points = int(header.get("POINTS", [width * height])[0])
     except (ValueError, IndexError) as err:
-        raise FormatError(f"{path}: PCD header has a non-integer SIZE/COUNT/WIDTH/HEIGHT/POINTS: {err}") from err
+        raise FormatError(
+            f"{path}: PCD header has a non-integer SIZE/COUNT/WIDTH/HEIGHT/POINTS: {err}"
+        ) from err
     types = header["TYPE"]
     if not (len(names) == len(sizes) == len(types) == len(counts)):
         raise FormatError(
@@ -88,7 +97,9 @@ def _viewpoint(header: dict, path: Path) -> np.ndarray:
     try:
         tx, ty, tz, qw, qx, qy, qz = (float(v) for v in header["VIEWPOINT"])
     except ValueError as err:
-        raise FormatError(f"{path}: PCD VIEWPOINT must be 7 numbers 'tx ty tz qw qx qy qz'; got {header['VIEWPOINT']!r}") from err
+        raise FormatError(
+            f"{path}: PCD VIEWPOINT must be 7 numbers 'tx ty tz qw qx qy qz'; got {header['VIEWPOINT']!r}"
+        ) from err
     return make_pose([tx, ty, tz], [qx, qy, qz, qw])
 
 
@@ -114,11 +125,17 @@ def read_pcd(path: Path) -> list[Station]:
         width = sum(counts)
         text = body.decode("ascii", errors="replace")
         try:
-            table = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2) if text.strip() else np.zeros((0, width))
+            table = (
+                np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2)
+                if text.strip()
+                else np.zeros((0, width))
+            )
         except ValueError as err:
             raise FormatError(f"{path}: PCD ascii data is malformed: {err}") from err
         if table.shape[0] != n or (n and table.shape[1] != width):
-            raise FormatError(f"{path}: PCD ascii data has {table.shape[0]} rows of {table.shape[1]} values; header announces {n} points of {width}")
+            raise FormatError(
+                f"{path}: PCD ascii data has {table.shape[0]} rows of {table.shape[1]} values; header announces {n} points of {width}"
+            )
         col = 0
         for name, dt, c in zip(names, dtypes, counts):
             block = table[:, col : col + c]
@@ -129,21 +146,33 @@ def read_pcd(path: Path) -> list[Station]:
         rec = np.dtype([(f"f{i}", dt, (c,)) for i, (dt, c) in enumerate(zip(dtypes, counts))])
         need = n * rec.itemsize
         if len(body) < need:
-            raise FormatError(f"{path}: PCD binary data is truncated: {len(body)} bytes for {n} points of {rec.itemsize} bytes ({need} expected)")
+            raise FormatError(
+                f"{path}: PCD binary data is truncated: {len(body)} bytes for {n} points of {rec.itemsize} bytes ({need} expected)"
+            )
         arr = np.frombuffer(body, dtype=rec, count=n)
         for i, (name, c) in enumerate(zip(names, counts)):
             if name != "_":
                 columns[name] = arr[f"f{i}"][:, 0].copy() if c == 1 else arr[f"f{i}"].copy()
     elif encoding == "binary_compressed":
         if len(body) < 8:
-            raise FormatError(f"{path}: PCD binary_compressed data is truncated: no size words after the header")
+            raise FormatError(
+                f"{path}: PCD binary_compressed data is truncated: no size words after the header"
+            )
         comp_size, raw_size = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
         point_size = sum(dt.itemsize * c for dt, c in zip(dtypes, counts))
         if raw_size != n * point_size:
-            raise FormatError(f"{path}: PCD binary_compressed uncompressed size {raw_size} does not match {n} points of {point_size} bytes ({n * point_size} expected)")
+            raise FormatError(
+                f"{path}: PCD binary_compressed uncompressed size {raw_size} does not match {n} points of {point_size} bytes ({n * point_size} expected)"
+            )
         if len(body) - 8 < comp_size:
-            raise FormatError(f"{path}: PCD binary_compressed data is truncated: {len(body) - 8} of {comp_size} compressed bytes present")
-        data = lzf_decompress(body[8 : 8 + comp_size], raw_size, where=f"{path}: PCD binary_compressed") if raw_size else b""
+            raise FormatError(
+                f"{path}: PCD binary_compressed data is truncated: {len(body) - 8} of {comp_size} compressed bytes present"
+            )
+        data = (
+            lzf_decompress(body[8 : 8 + comp_size], raw_size, where=f"{path}: PCD binary_compressed")
+            if raw_size
+            else b""
+        )
         offset = 0
         for name, dt, c in zip(names, dtypes, counts):
             nbytes = n * c * dt.itemsize
@@ -206,18 +235,29 @@ def write_pcd(path: Path, stations: list[Station], encoding: str | None, prov: d
             for (_, v), c in zip(columns, counts):
                 f = "%.9g" if v.dtype == np.float32 else "%.17g" if v.dtype.kind == "f" else "%d"
                 fmts += [f] * c
-            table = np.concatenate([b.astype(np.float64) for b in flat], axis=1) if n else np.zeros((0, sum(counts)))
+            table = (
+                np.concatenate([b.astype(np.float64) for b in flat], axis=1)
+                if n
+                else np.zeros((0, sum(counts)))
+            )
             buf = io.StringIO()
             np.savetxt(buf, table, fmt=fmts, delimiter=" ")
             fh.write(buf.getvalue().encode("ascii"))
         elif encoding == "binary":
-            rec = np.dtype([(f"f{i}", v.dtype.newbyteorder("<"), (c,)) for i, ((_, v), c) in enumerate(zip(columns, counts))])
+            rec = np.dtype(
+                [
+                    (f"f{i}", v.dtype.newbyteorder("<"), (c,))
+                    for i, ((_, v), c) in enumerate(zip(columns, counts))
+                ]
+            )
             arr = np.empty(n, dtype=rec)
             for i, (_, v) in enumerate(columns):
                 arr[f"f{i}"] = v.reshape(n, -1)
             fh.write(arr.tobytes())
         else:
-            raw = b"".join(np.ascontiguousarray(v, dtype=v.dtype.newbyteorder("<")).tobytes() for _, v in columns)
+            raw = b"".join(
+                np.ascontiguousarray(v, dtype=v.dtype.newbyteorder("<")).tobytes() for _, v in columns
+            )
             comp = lzf_compress(raw)
             fh.write(np.array([len(comp), len(raw)], dtype="<u4").tobytes())
             fh.write(comp)

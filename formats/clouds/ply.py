@@ -6,6 +6,7 @@ Our own parser, because open3d drops properties it does not know. ``read_ply`` r
 Clouds use the ``vertex`` element (x, y, z + every other property as a field); meshes use
 ``vertex`` and ``face`` (``vertex_indices`` or ``vertex_index``).
 """
+
 from __future__ import annotations
 
 import io
@@ -14,15 +15,43 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.base.errors import FormatError
+from mapqual.formats.clouds.reader import (
+    Station,
+    lossless_float_dtype,
+    make_station,
+    merge_stations,
+    provenance_line,
+)
 from mapqual.formats.files.atomic import atomic_path
-from mapqual.formats.clouds.reader import Station, lossless_float_dtype, make_station, merge_stations, provenance_line
 
 _TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
-_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
+_NAMES = {
+    "i1": "char",
+    "u1": "uchar",
+    "i2": "short",
+    "u2": "ushort",
+    "i4": "int",
+    "u4": "uint",
+    "f4": "float",
+    "f8": "double",
+}
 _ENCODINGS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 
 
@@ -75,7 +104,9 @@ def _read_ascii(body: bytes, elements, path: Path) -> dict:
     for name, count, props in elements:
         chunk = lines[row : row + count]
         if len(chunk) < count:
-            raise FormatError(f"{path}: PLY element {name!r} announces {count} rows but the file ends after {len(chunk)}")
+            raise FormatError(
+                f"{path}: PLY element {name!r} announces {count} rows but the file ends after {len(chunk)}"
+            )
         row += count
         if all(p[2] is None for p in props):
             try:
@@ -83,7 +114,9 @@ def _read_ascii(body: bytes, elements, path: Path) -> dict:
             except ValueError as err:
                 raise FormatError(f"{path}: PLY element {name!r} has a non-numeric value: {err}") from err
             if table.size != count * len(props):
-                raise FormatError(f"{path}: PLY element {name!r} has {table.size} values; expected {count} rows of {len(props)}")
+                raise FormatError(
+                    f"{path}: PLY element {name!r} has {table.size} values; expected {count} rows of {len(props)}"
+                )
             table = table.reshape(count, len(props))
             out[name] = {p[0]: table[:, i].astype(p[1]) for i, p in enumerate(props)}
             continue
@@ -103,7 +136,9 @@ def _read_ascii(body: bytes, elements, path: Path) -> dict:
                             raise IndexError
                         k += 1 + m
             except (IndexError, ValueError) as err:
-                raise FormatError(f"{path}: PLY element {name!r} row {i} is malformed: {text.strip()!r}") from err
+                raise FormatError(
+                    f"{path}: PLY element {name!r} row {i} is malformed: {text.strip()!r}"
+                ) from err
         out[name] = {p[0]: _pack(cols[p[0]], p) for p in props}
     return out
 
@@ -124,7 +159,9 @@ def _read_binary(body: bytes, elements, order: str, path: Path) -> dict:
             dt = np.dtype([(p[0], order + p[1]) for p in props])
             need = count * dt.itemsize
             if len(body) - pos < need:
-                raise FormatError(f"{path}: PLY element {name!r} is truncated: {len(body) - pos} of {need} bytes present")
+                raise FormatError(
+                    f"{path}: PLY element {name!r} is truncated: {len(body) - pos} of {need} bytes present"
+                )
             arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
             pos += need
             out[name] = {p[0]: arr[p[0]].astype(p[1]) for p in props}
@@ -132,7 +169,9 @@ def _read_binary(body: bytes, elements, order: str, path: Path) -> dict:
         arr = _fixed_list_rows(body, pos, count, props, order) if count else None
         if arr is not None:
             pos += arr.nbytes
-            out[name] = {p[0]: (arr[p[0]].astype(p[1]) if p[2] is None else arr[p[0]].astype(p[2])) for p in props}
+            out[name] = {
+                p[0]: (arr[p[0]].astype(p[1]) if p[2] is None else arr[p[0]].astype(p[2])) for p in props
+            }
             continue
         cols: dict = {p[0]: [] for p in props}
         for _ in range(count):  # lists of varying length: row by row
@@ -148,7 +187,9 @@ def _read_binary(body: bytes, elements, order: str, path: Path) -> dict:
                     isz = np.dtype(itype).itemsize * int(val)
                     if pos + isz > len(body):
                         raise FormatError(f"{path}: PLY element {name!r} is truncated")
-                    cols[pname].append(np.frombuffer(body, dtype=order + itype, count=int(val), offset=pos).astype(itype))
+                    cols[pname].append(
+                        np.frombuffer(body, dtype=order + itype, count=int(val), offset=pos).astype(itype)
+                    )
                     pos += isz
         out[name] = {p[0]: _pack(cols[p[0]], p) for p in props}
     return out
@@ -215,7 +256,9 @@ def write_ply(path: str | Path, elements: dict, encoding: str | None = None, com
             val = np.asarray(val)
             key = val.dtype.str[1:] if val.dtype != bool else "u1"
             if key not in _NAMES:
-                raise FormatError(f"{path}: property {pname!r} of type {val.dtype} cannot be stored in a PLY file")
+                raise FormatError(
+                    f"{path}: property {pname!r} of type {val.dtype} cannot be stored in a PLY file"
+                )
             if val.ndim == 2:
                 head.append(f"property list uchar {_NAMES[key]} {pname}")
                 fields += [(f"__n_{pname}", "u1"), (pname, order + key, (val.shape[1],))]
@@ -236,7 +279,10 @@ def write_ply(path: str | Path, elements: dict, encoding: str | None = None, com
                 fh.write(arr.tobytes())
                 continue
             if all(arr.dtype[n].shape == () for n in arr.dtype.names):
-                fmts = ["%.9g" if arr.dtype[n] == np.float32 else "%.17g" if arr.dtype[n].kind == "f" else "%d" for n in arr.dtype.names]
+                fmts = [
+                    "%.9g" if arr.dtype[n] == np.float32 else "%.17g" if arr.dtype[n].kind == "f" else "%d"
+                    for n in arr.dtype.names
+                ]
                 table = np.stack([arr[n].astype(np.float64) for n in arr.dtype.names], axis=1)
                 buf = io.StringIO()
                 np.savetxt(buf, table.reshape(len(arr), -1), fmt=fmts, delimiter=" ")
@@ -246,7 +292,13 @@ def write_ply(path: str | Path, elements: dict, encoding: str | None = None, com
             cols = []
             for name in arr.dtype.names:
                 col = arr[name]
-                fmt = "%.9g" if col.dtype.kind == "f" and col.dtype.itemsize == 4 else "%.17g" if col.dtype.kind == "f" else "%d"
+                fmt = (
+                    "%.9g"
+                    if col.dtype.kind == "f" and col.dtype.itemsize == 4
+                    else "%.17g"
+                    if col.dtype.kind == "f"
+                    else "%d"
+                )
                 cols.append((col.reshape(len(arr), -1), fmt))
             for i in range(len(arr)):
                 lines.append(" ".join(fmt % v for col, fmt in cols for v in col[i]))
@@ -259,6 +311,8 @@ def write_ply_cloud(path: Path, stations: list[Station], encoding: str | None, p
     vertex = {a: st.points[:, i].astype(dt) for i, a in enumerate("xyz")}
     for name, val in st.fields.items():
         if np.ndim(val) != 1:
-            raise FormatError(f"{path}: field {name!r} has several values per point; PLY vertex properties are scalar")
+            raise FormatError(
+                f"{path}: field {name!r} has several values per point; PLY vertex properties are scalar"
+            )
         vertex[name] = np.asarray(val)
     write_ply(path, {"vertex": vertex}, encoding, [f"mapqual provenance {provenance_line(prov)}"])

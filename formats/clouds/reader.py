@@ -25,6 +25,7 @@ Writers (``write_cloud`` / ``write_stations``) are atomic and embed provenance: 
 comment, a LAS VLR, an E57 extension string, a ``#`` comment line in XYZ, and a sidecar
 ``<file>.json`` for PTS, PTX and KITTI ``.bin`` (those formats have no comment syntax).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -48,8 +49,18 @@ _FORMATS: dict[str, tuple[str, str, str | None]] = {
     "kitti": ("mapqual.formats.clouds.reader", "read_kitti_bin", "write_kitti_bin"),
 }
 _SUFFIXES = {
-    ".pcd": "pcd", ".ply": "ply", ".las": "las", ".laz": "las", ".e57": "e57", ".pts": "pts",
-    ".ptx": "ptx", ".xyz": "xyz", ".txt": "xyz", ".csv": "xyz", ".asc": "xyz", ".bin": "kitti",
+    ".pcd": "pcd",
+    ".ply": "ply",
+    ".las": "las",
+    ".laz": "las",
+    ".e57": "e57",
+    ".pts": "pts",
+    ".ptx": "ptx",
+    ".xyz": "xyz",
+    ".txt": "xyz",
+    ".csv": "xyz",
+    ".asc": "xyz",
+    ".bin": "kitti",
 }
 CLOUD_SUFFIXES = tuple(_SUFFIXES)
 
@@ -102,7 +113,9 @@ def cloud_format(path: str | Path, format: str | None = None) -> str:
         fmt = format.lower().lstrip(".")
         fmt = _SUFFIXES.get("." + fmt, fmt)
         if fmt not in _FORMATS:
-            raise FormatError(f"{path}: unknown point-cloud format {format!r}; expected one of {sorted(_FORMATS)}")
+            raise FormatError(
+                f"{path}: unknown point-cloud format {format!r}; expected one of {sorted(_FORMATS)}"
+            )
         return fmt
     suffix = Path(path).suffix.lower()
     if suffix not in _SUFFIXES:
@@ -219,7 +232,9 @@ def describe_cloud(path: str | Path, format: str | None = None) -> dict:
     fields = {}
     for s in stations:
         for k, v in s.fields.items():
-            fields.setdefault(k, str(np.asarray(v).dtype) + ("" if np.ndim(v) == 1 else f"[{np.shape(v)[1]}]"))
+            fields.setdefault(
+                k, str(np.asarray(v).dtype) + ("" if np.ndim(v) == 1 else f"[{np.shape(v)[1]}]")
+            )
     return {
         "path": str(path),
         "kind": "cloud",

@@ -12,6 +12,7 @@ whose points are transformed into the common frame; invalid points
 (``cartesianInvalidState != 0``) are dropped and counted. pye57 writes coordinates as
 float32 (E57 single precision), so written local coordinates are rounded to float32.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -20,11 +21,18 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat, transform_points
-from mapqual.formats.files.atomic import atomic_path
 from mapqual.formats.clouds.reader import Station, make_station, merge_stations, provenance_line
+from mapqual.formats.files.atomic import atomic_path
 
 _LAS_SKIP = {"X", "Y", "Z", "x", "y", "z"}
-_E57_FIELDS = {"intensity": "intensity", "colorRed": "red", "colorGreen": "green", "colorBlue": "blue", "rowIndex": "row", "columnIndex": "column"}
+_E57_FIELDS = {
+    "intensity": "intensity",
+    "colorRed": "red",
+    "colorGreen": "green",
+    "colorBlue": "blue",
+    "rowIndex": "row",
+    "columnIndex": "column",
+}
 
 
 def read_las(path: Path) -> list[Station]:
@@ -34,7 +42,14 @@ def read_las(path: Path) -> list[Station]:
         las = laspy.read(str(path))
     except Exception as err:  # laspy raises several unrelated types for corrupt files
         raise FormatError(f"{path}: cannot read LAS/LAZ file: {err}") from err
-    xyz = np.stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64), np.asarray(las.z, dtype=np.float64)], axis=1)
+    xyz = np.stack(
+        [
+            np.asarray(las.x, dtype=np.float64),
+            np.asarray(las.y, dtype=np.float64),
+            np.asarray(las.z, dtype=np.float64),
+        ],
+        axis=1,
+    )
     fields = {}
     for name in las.point_format.dimension_names:
         if name in _LAS_SKIP:
@@ -57,9 +72,20 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
     for name in extra:
         val = np.asarray(st.fields[name])
         if val.ndim != 1 or val.dtype.kind not in "fiub":
-            raise FormatError(f"{path}: field {name!r} ({val.dtype}, {val.ndim}-D) cannot be stored as a LAS extra dimension")
-        header.add_extra_dim(laspy.ExtraBytesParams(name=name, type=val.dtype if val.dtype != bool else np.uint8))
-    header.vlrs.append(laspy.VLR(user_id="mapqual", record_id=1, description="provenance", record_data=provenance_line(prov).encode()))
+            raise FormatError(
+                f"{path}: field {name!r} ({val.dtype}, {val.ndim}-D) cannot be stored as a LAS extra dimension"
+            )
+        header.add_extra_dim(
+            laspy.ExtraBytesParams(name=name, type=val.dtype if val.dtype != bool else np.uint8)
+        )
+    header.vlrs.append(
+        laspy.VLR(
+            user_id="mapqual",
+            record_id=1,
+            description="provenance",
+            record_data=provenance_line(prov).encode(),
+        )
+    )
     las = laspy.LasData(header)
     try:
         las.x, las.y, las.z = st.points[:, 0], st.points[:, 1], st.points[:, 2]
@@ -110,14 +136,23 @@ def read_e57(path: Path) -> list[Station]:
             except Exception as err:
                 raise FormatError(f"{path}: scan {i} ({name!r}) cannot be read: {_first_line(err)}") from err
             if all(k in raw for k in ("cartesianX", "cartesianY", "cartesianZ")):
-                local = np.stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]], axis=1).astype(np.float64)
+                local = np.stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]], axis=1).astype(
+                    np.float64
+                )
                 invalid = raw.get("cartesianInvalidState")
             elif all(k in raw for k in ("sphericalRange", "sphericalAzimuth", "sphericalElevation")):
-                r, az, el = (raw[k].astype(np.float64) for k in ("sphericalRange", "sphericalAzimuth", "sphericalElevation"))
-                local = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], axis=1)
+                r, az, el = (
+                    raw[k].astype(np.float64)
+                    for k in ("sphericalRange", "sphericalAzimuth", "sphericalElevation")
+                )
+                local = np.stack(
+                    [r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], axis=1
+                )
                 invalid = raw.get("sphericalInvalidState")
             else:
-                raise FormatError(f"{path}: scan {i} ({name!r}) has neither cartesian nor spherical coordinates; fields {sorted(raw)}")
+                raise FormatError(
+                    f"{path}: scan {i} ({name!r}) has neither cartesian nor spherical coordinates; fields {sorted(raw)}"
+                )
             fields = {_E57_FIELDS[k]: v for k, v in raw.items() if k in _E57_FIELDS}
             dropped = {}
             if invalid is not None:
@@ -156,7 +191,10 @@ def write_e57(path: Path, stations: list[Station], encoding: str | None, prov: d
                         data[dst] = np.asarray(st.fields[src], dtype=np.uint8)
                 q = matrix_to_quat(st.transform[:3, :3])
                 e57.write_scan_raw(
-                    data, name=st.name or f"scan{i}", rotation=np.array([q[3], q[0], q[1], q[2]]), translation=st.transform[:3, 3].copy()
+                    data,
+                    name=st.name or f"scan{i}",
+                    rotation=np.array([q[3], q[0], q[1], q[2]]),
+                    translation=st.transform[:3, 3].copy(),
                 )
         finally:
             e57.close()

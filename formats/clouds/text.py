@@ -14,6 +14,7 @@
   extra columns are read like PTS (4: intensity; 6: r g b; 7: intensity r g b; else
   ``col3``, ``col4``, ...).
 """
+
 from __future__ import annotations
 
 import io
@@ -24,10 +25,25 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError, TransformError
 from mapqual.core.base.transforms import check_transform, invert_pose, transform_points
+from mapqual.formats.clouds.reader import (
+    Station,
+    make_station,
+    merge_stations,
+    provenance_line,
+    write_sidecar,
+)
 from mapqual.formats.files.atomic import atomic_path
-from mapqual.formats.clouds.reader import Station, make_station, merge_stations, provenance_line, write_sidecar
 
-_ALIASES = {"r": "red", "g": "green", "b": "blue", "i": "intensity", "red": "red", "green": "green", "blue": "blue", "intensity": "intensity"}
+_ALIASES = {
+    "r": "red",
+    "g": "green",
+    "b": "blue",
+    "i": "intensity",
+    "red": "red",
+    "green": "green",
+    "blue": "blue",
+    "intensity": "intensity",
+}
 
 
 def _default_names(k: int) -> list[str]:
@@ -88,17 +104,25 @@ def read_pts(path: Path) -> list[Station]:
             try:
                 count = int(words[0])
             except ValueError as err:
-                raise FormatError(f"{path}: line {i + 1}: expected a point count, got {lines[i].strip()!r}") from err
+                raise FormatError(
+                    f"{path}: line {i + 1}: expected a point count, got {lines[i].strip()!r}"
+                ) from err
             start = i + 1
         else:  # no count line: the rest of the file is one block
             count, start = None, i
         chunk = lines[start:] if count is None else lines[start : start + count]
         if count is not None and len(chunk) < count:
-            raise FormatError(f"{path}: line {i + 1}: block announces {count} points but the file ends after {len(chunk)}")
+            raise FormatError(
+                f"{path}: line {i + 1}: block announces {count} points but the file ends after {len(chunk)}"
+            )
         table = _table(chunk, path, start + 1) if chunk else np.zeros((0, 3))
         if table.shape[1] < 3:
-            raise FormatError(f"{path}: line {start + 1}: PTS point lines need at least x y z; got {table.shape[1]} values")
-        stations.append(_station(table, _default_names(table.shape[1]), None, f"{Path(path).stem}_{len(stations)}"))
+            raise FormatError(
+                f"{path}: line {start + 1}: PTS point lines need at least x y z; got {table.shape[1]} values"
+            )
+        stations.append(
+            _station(table, _default_names(table.shape[1]), None, f"{Path(path).stem}_{len(stations)}")
+        )
         i = start + len(chunk)
     return stations
 
@@ -110,7 +134,9 @@ def _ptx_numbers(line: str, n: int, what: str, path: Path, line_no: int, integer
     except ValueError:
         vals = None
     if vals is None or len(words) != n or not np.all(np.isfinite(vals)):
-        raise FormatError(f"{path}: line {line_no}: PTX header expects {what} ({n} {'integer' if integer else 'number'}{'s' if n > 1 else ''}); got {line.strip()!r}")
+        raise FormatError(
+            f"{path}: line {line_no}: PTX header expects {what} ({n} {'integer' if integer else 'number'}{'s' if n > 1 else ''}); got {line.strip()!r}"
+        )
     return vals
 
 
@@ -122,15 +148,24 @@ def read_ptx(path: Path) -> list[Station]:
             i += 1
             continue
         if len(lines) - i < 10:
-            raise FormatError(f"{path}: line {i + 1}: PTX scan header needs 10 lines; only {len(lines) - i} left")
+            raise FormatError(
+                f"{path}: line {i + 1}: PTX scan header needs 10 lines; only {len(lines) - i} left"
+            )
         cols = int(_ptx_numbers(lines[i], 1, "the number of columns", path, i + 1, integer=True)[0])
         rows = int(_ptx_numbers(lines[i + 1], 1, "the number of rows", path, i + 2, integer=True)[0])
         if cols <= 0 or rows <= 0:
-            raise FormatError(f"{path}: line {i + 1}: PTX columns and rows must be positive; got {cols} x {rows}")
+            raise FormatError(
+                f"{path}: line {i + 1}: PTX columns and rows must be positive; got {cols} x {rows}"
+            )
         _ptx_numbers(lines[i + 2], 3, "the scanner position x y z", path, i + 3)
         for k, axis in enumerate("XYZ"):
             _ptx_numbers(lines[i + 3 + k], 3, f"the scanner {axis} axis", path, i + 4 + k)
-        matrix = np.stack([_ptx_numbers(lines[i + 6 + k], 4, f"row {k + 1} of the 4x4 transform", path, i + 7 + k) for k in range(4)])
+        matrix = np.stack(
+            [
+                _ptx_numbers(lines[i + 6 + k], 4, f"row {k + 1} of the 4x4 transform", path, i + 7 + k)
+                for k in range(4)
+            ]
+        )
         T = matrix.T
         try:
             check_transform(T, where="PTX transform")
@@ -140,17 +175,23 @@ def read_ptx(path: Path) -> list[Station]:
         start = i + 10
         chunk = lines[start : start + n]
         if len(chunk) < n:
-            raise FormatError(f"{path}: line {start + 1}: PTX scan announces {cols} x {rows} = {n} points but the file ends after {len(chunk)}")
+            raise FormatError(
+                f"{path}: line {start + 1}: PTX scan announces {cols} x {rows} = {n} points but the file ends after {len(chunk)}"
+            )
         table = _table(chunk, path, start + 1)
         if table.shape[1] not in (4, 7):
-            raise FormatError(f"{path}: line {start + 1}: PTX point lines are 'x y z intensity [r g b]'; got {table.shape[1]} values")
+            raise FormatError(
+                f"{path}: line {start + 1}: PTX point lines are 'x y z intensity [r g b]'; got {table.shape[1]} values"
+            )
         missing = np.all(table[:, :3] == 0.0, axis=1)
         dropped = {}
         if missing.any():
             dropped["no_return"] = int(np.count_nonzero(missing))
             table = table[~missing]
         table[:, :3] = transform_points(T, table[:, :3])
-        stations.append(_station(table, _default_names(table.shape[1]), T, f"{Path(path).stem}_{len(stations)}", dropped))
+        stations.append(
+            _station(table, _default_names(table.shape[1]), T, f"{Path(path).stem}_{len(stations)}", dropped)
+        )
         i = start + n
     return stations
 
@@ -190,14 +231,22 @@ def read_xyz(path: Path) -> list[Station]:
         break
     if data_start is None:
         raise FormatError(f"{path}: no point lines (only comments or a header)")
-    kept = [(no, ln) for no, ln in enumerate(lines[data_start:], start=data_start + 1) if ln.strip() and not ln.lstrip().startswith(("#", "//"))]
+    kept = [
+        (no, ln)
+        for no, ln in enumerate(lines[data_start:], start=data_start + 1)
+        if ln.strip() and not ln.lstrip().startswith(("#", "//"))
+    ]
     body = [ln for _, ln in kept]
     sep = "," if "," in lines[data_start] else ";" if ";" in lines[data_start] else None
     table = _table(body, path, data_start + 1, delimiter=sep, line_numbers=[no for no, _ in kept])
     if table.shape[1] < 3:
-        raise FormatError(f"{path}: line {data_start + 1}: point lines need at least x y z; got {table.shape[1]} values")
+        raise FormatError(
+            f"{path}: line {data_start + 1}: point lines need at least x y z; got {table.shape[1]} values"
+        )
     if names is not None and len(names) != table.shape[1]:
-        raise FormatError(f"{path}: the header names {len(names)} columns ({' '.join(names)}) but the point lines have {table.shape[1]}")
+        raise FormatError(
+            f"{path}: the header names {len(names)} columns ({' '.join(names)}) but the point lines have {table.shape[1]}"
+        )
     return [_station(table, names or _default_names(table.shape[1]), None, Path(path).stem)]
 
 
@@ -255,7 +304,9 @@ def write_ptx(path: Path, stations: list[Station], encoding: str | None, prov: d
 def write_xyz(path: Path, stations: list[Station], encoding: str | None, prov: dict) -> None:
     """Columns ``x y z`` + every scalar field; ``encoding='csv'`` separates with commas."""
     st = merge_stations(stations)
-    delimiter = "," if (encoding == "csv" or (encoding is None and Path(path).suffix.lower() == ".csv")) else " "
+    delimiter = (
+        "," if (encoding == "csv" or (encoding is None and Path(path).suffix.lower() == ".csv")) else " "
+    )
     table, names, fmts = _columns(st, list(st.fields))
     with atomic_path(path) as tmp, open(tmp, "w") as fh:
         fh.write(f"# mapqual provenance {provenance_line(prov)}\n")

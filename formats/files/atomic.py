@@ -3,6 +3,7 @@
 Nothing is half-written and nothing already written is lost: if the writer raises, the
 temporary is removed and any previous file at the destination is untouched.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -10,8 +11,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from mapqual.core.base.errors import FormatError
 
@@ -106,33 +107,50 @@ def check_result_dir(path: str | os.PathLike, command: str | None = None, inputs
         return
     for item in inputs:
         if item is not None and _inside(Path(item), dest):
-            raise FormatError(f"{item}: an input of this run lies inside the output folder {dest}, which the run "
-                              "would replace; choose another -o")
+            raise FormatError(
+                f"{item}: an input of this run lies inside the output folder {dest}, which the run "
+                "would replace; choose another -o"
+            )
     try:
         manifest = json.loads((dest / RESULT_MANIFEST).read_text())
         listed = set(manifest["files"])
     except (OSError, ValueError, KeyError, TypeError):
         shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
-        raise FormatError(f"{dest}: exists and is not a mapqual result folder (holds {shown}); refusing to replace "
-                          "it: choose another -o or empty it") from None
+        raise FormatError(
+            f"{dest}: exists and is not a mapqual result folder (holds {shown}); refusing to replace "
+            "it: choose another -o or empty it"
+        ) from None
     recorded = manifest.get("command")
     if recorded is None:  # written before manifests named their command: its provenance's command line does
-        line = (manifest.get("provenance") or {}).get("command") if isinstance(manifest.get("provenance"), dict) else None
+        line = (
+            (manifest.get("provenance") or {}).get("command")
+            if isinstance(manifest.get("provenance"), dict)
+            else None
+        )
         recorded = command if isinstance(line, str) and command in line.split() else None
     if command is not None and recorded != command:
         made_by = f"`mapqual {recorded}`" if isinstance(recorded, str) else "an unnamed command"
-        raise FormatError(f"{dest}: holds a result of {made_by}, not of {command}; refusing to replace it: choose "
-                          "another -o")
+        raise FormatError(
+            f"{dest}: holds a result of {made_by}, not of {command}; refusing to replace it: choose "
+            "another -o"
+        )
     extra = [e for e in entries if e != RESULT_MANIFEST and e not in listed]
     if extra:
         shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
-        raise FormatError(f"{dest}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous run did "
-                          f"not write ({shown}); refusing to replace the folder: move them or choose another -o")
+        raise FormatError(
+            f"{dest}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous run did "
+            f"not write ({shown}); refusing to replace the folder: move them or choose another -o"
+        )
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike, result: bool = True, command: str | None = None, inputs: Iterable = (),
-               parameters: dict | None = None) -> Iterator[Path]:
+def atomic_dir(
+    path: str | os.PathLike,
+    result: bool = True,
+    command: str | None = None,
+    inputs: Iterable = (),
+    parameters: dict | None = None,
+) -> Iterator[Path]:
     """Yield a temporary directory next to ``path``; on success it replaces ``path``.
 
     For result folders written in one go. With ``result`` (default) an existing ``path`` is
@@ -154,7 +172,9 @@ def atomic_dir(path: str | os.PathLike, result: bool = True, command: str | None
     try:
         yield tmp
         if result:
-            check_result_dir(dest, command, inputs)  # again: the folder may have changed while the command ran
+            check_result_dir(
+                dest, command, inputs
+            )  # again: the folder may have changed while the command ran
             from mapqual.core.base.provenance import provenance
 
             names = sorted(p.name for p in tmp.iterdir() if p.name != RESULT_MANIFEST)
@@ -175,7 +195,9 @@ class Staging:
     folder per destination folder; ``stage(path)`` returns ``path``'s stand-in in it."""
 
     def __init__(self) -> None:
-        self.dirs: dict[Path, tuple[Path, Path]] = {}  # resolved destination folder -> (folder, staging folder)
+        self.dirs: dict[
+            Path, tuple[Path, Path]
+        ] = {}  # resolved destination folder -> (folder, staging folder)
         self.order: list[tuple[Path, str]] = []  # the paths asked for, in order
 
     def __call__(self, path: str | os.PathLike) -> Path:

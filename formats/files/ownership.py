@@ -17,6 +17,7 @@ preview does not replace a photograph). The kinds are read cheaply from the file
 * pictures: ``mapqual`` in their metadata (``mapqual-picture``);
 * reports (``.html``): the ``mapqual-provenance`` block (``mapqual-report``).
 """
+
 from __future__ import annotations
 
 import json
@@ -125,8 +126,10 @@ def check_replaceable(path: str | os.PathLike, option: str, kinds: str | tuple[s
     if found in kinds:
         return
     what = "was not written by mapqual" if found is None else f"is a {found} file"
-    raise ConfigError(f"{option} {p}: exists and {what}; refusing to replace it with a {kinds[0]} file "
-                      "(delete it first or choose another name)")
+    raise ConfigError(
+        f"{option} {p}: exists and {what}; refusing to replace it with a {kinds[0]} file "
+        "(delete it first or choose another name)"
+    )
 
 
 MAP_KINDS = {".npz": "mapqual-grid", ".ot": "mapqual-octomap", ".bt": "mapqual-octomap"}

@@ -6,6 +6,7 @@ the provenance of the command that runs (``Description`` / ``Subject``: JSON wit
 command line — every parameter the user gave —, library versions and time), unless the
 caller passes its own description. JPEG has no such fields: a comment segment carries it.
 """
+
 from __future__ import annotations
 
 import json
@@ -15,11 +16,16 @@ from pathlib import Path
 from mapqual.formats.files.atomic import atomic_path
 
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # what matplotlib writes and mapqual accepts
-PICTURE_META = {".png": ("Software", "Description"), ".pdf": ("Creator", "Subject"), ".svg": ("Creator", "Description")}
+PICTURE_META = {
+    ".png": ("Software", "Description"),
+    ".pdf": ("Creator", "Subject"),
+    ".svg": ("Creator", "Description"),
+}
 
 
-def save_figure(fig, path: str | os.PathLike, software: str = "mapqual", description: str | None = None,
-                **savefig_kw) -> Path:
+def save_figure(
+    fig, path: str | os.PathLike, software: str = "mapqual", description: str | None = None, **savefig_kw
+) -> Path:
     """Write ``fig`` to ``path`` (format by suffix) with its metadata; returns the path."""
     path = Path(path)
     sfx = path.suffix.lower()
@@ -30,7 +36,7 @@ def save_figure(fig, path: str | os.PathLike, software: str = "mapqual", descrip
         description = json.dumps(provenance(), default=str)
     meta = {keys[0]: software, keys[1]: description} if keys else None
     if sfx in (".jpg", ".jpeg"):  # no metadata fields: a JPEG comment segment carries the same text
-        savefig_kw = {**savefig_kw, "pil_kwargs": {"comment": f"{software} {description}".encode("utf-8")}}
+        savefig_kw = {**savefig_kw, "pil_kwargs": {"comment": f"{software} {description}".encode()}}
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=sfx.lstrip(".").replace("jpeg", "jpg") or "png", metadata=meta, **savefig_kw)
     return path

@@ -5,6 +5,7 @@ missing, a folder, binary, not valid JSON or a field is malformed.
 ``error`` lets a caller raise its own `MapqualError` subclass (``SimulationError`` for a
 waypoint file, ``ConfigError`` for a ``--pairs`` list); the default is `FormatError`.
 """
+
 from __future__ import annotations
 
 import json
@@ -28,7 +29,9 @@ def read_text_file(path: str | Path, what: str = "text file", error: type[Mapqua
         raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
 
 
-def read_yaml_file(path: str | Path, what: str = "YAML file", error: type[MapqualError] = FormatError, hint: str = ""):
+def read_yaml_file(
+    path: str | Path, what: str = "YAML file", error: type[MapqualError] = FormatError, hint: str = ""
+):
     """The parsed YAML document of a file (any type; None if empty). Bad YAML is ``error``
     naming the line and column, then ``hint`` (e.g. ``"; the bag's metadata is damaged"``)."""
     import yaml
@@ -44,7 +47,9 @@ def read_yaml_file(path: str | Path, what: str = "YAML file", error: type[Mapqua
         raise error(f"{path}: not valid YAML{where}: {problem}{hint}") from err
 
 
-def read_json_file(path: str | Path, what: str = "JSON file", error: type[MapqualError] = FormatError) -> dict:
+def read_json_file(
+    path: str | Path, what: str = "JSON file", error: type[MapqualError] = FormatError
+) -> dict:
     """A JSON object from a file; anything else (bad JSON, a list, binary) is ``error``."""
     path = Path(path)
     text = read_text_file(path, what, error)
@@ -52,7 +57,9 @@ def read_json_file(path: str | Path, what: str = "JSON file", error: type[Mapqua
         data = json.loads(text)
     except json.JSONDecodeError as err:
         hint = " (empty or truncated file?)" if not text.strip() or err.pos >= len(text.rstrip()) else ""
-        raise error(f"{path}: not valid JSON at line {err.lineno}, column {err.colno}: {err.msg}{hint}") from err
+        raise error(
+            f"{path}: not valid JSON at line {err.lineno}, column {err.colno}: {err.msg}{hint}"
+        ) from err
     if not isinstance(data, dict):
         raise error(f"{path}: expected a JSON object in this {what}; got a {type(data).__name__}")
     return data
@@ -74,8 +81,10 @@ def parse_npz_meta(path: str | Path, meta_text, what: str) -> dict:
     """An .npz's ``meta`` entry (a JSON object in a string scalar) as a dict; FormatError
     naming ``path`` and ``what`` (e.g. "grid metadata") otherwise."""
     if meta_text.dtype.kind not in "US" or meta_text.size != 1:
-        raise FormatError(f"{path}: {what} 'meta' must be a JSON string; got an array of dtype "
-                          f"{meta_text.dtype} and shape {meta_text.shape}")
+        raise FormatError(
+            f"{path}: {what} 'meta' must be a JSON string; got an array of dtype "
+            f"{meta_text.dtype} and shape {meta_text.shape}"
+        )
     return parse_json_object(path, str(meta_text.reshape(())), f"{what} 'meta'")
 
 
@@ -83,11 +92,15 @@ def npz_positive_length(path: str | Path, value, field: str, quantity: str | Non
     """An .npz field holding one positive finite length in metres (a grid's ``res``, a stats
     grid's ``cuboid``); ``field`` names the entry, ``quantity`` (default ``field``) its value."""
     if value.size != 1 or value.dtype.kind not in "iuf":
-        raise FormatError(f"{path}: {field} must be one number (metres); got an array of dtype {value.dtype} "
-                          f"and shape {value.shape}")
+        raise FormatError(
+            f"{path}: {field} must be one number (metres); got an array of dtype {value.dtype} "
+            f"and shape {value.shape}"
+        )
     v = float(value.reshape(()))
     if not v > 0 or v == float("inf"):
-        raise FormatError(f"{path}: {quantity or field} must be a positive finite length in metres; got {v!r}")
+        raise FormatError(
+            f"{path}: {quantity or field} must be a positive finite length in metres; got {v!r}"
+        )
     return v
 
 

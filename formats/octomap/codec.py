@@ -17,6 +17,7 @@ Streams (OctoMap ``writeNodesRecurs`` / ``writeBinaryNode``):
 Kernels return negative codes on malformed data; `mapqual.formats.octomap.tree_files` turns them
 into `FormatError`s naming the file.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -45,7 +46,11 @@ def morton_codes(keys):
     n = keys.shape[0]
     out = np.empty(n, np.uint64)
     for i in range(n):
-        out[i] = _spread(keys[i, 0]) | (_spread(keys[i, 1]) << np.uint64(1)) | (_spread(keys[i, 2]) << np.uint64(2))
+        out[i] = (
+            _spread(keys[i, 0])
+            | (_spread(keys[i, 1]) << np.uint64(1))
+            | (_spread(keys[i, 2]) << np.uint64(2))
+        )
     return out
 
 
@@ -170,10 +175,16 @@ def prune_equal(codes, depth, values):
                 ok = True
                 v = values[i]
                 for j in range(1, 8):
-                    if depth[i + j] != child_depth or _digit(codes[i + j], parent_depth) != j or values[i + j] != v:
+                    if (
+                        depth[i + j] != child_depth
+                        or _digit(codes[i + j], parent_depth) != j
+                        or values[i + j] != v
+                    ):
                         ok = False
                         break
-                    if (codes[i + j] >> np.uint64(3 * (DEPTH - parent_depth))) != (codes[i] >> np.uint64(3 * (DEPTH - parent_depth))):
+                    if (codes[i + j] >> np.uint64(3 * (DEPTH - parent_depth))) != (
+                        codes[i] >> np.uint64(3 * (DEPTH - parent_depth))
+                    ):
                         ok = False
                         break
             if ok:

@@ -22,12 +22,13 @@ frame and whose origin is computed exactly as ``graph2tree`` does before
 mapqual from the yielded scans can be compared bit for bit with OctoMap on the same file.
 Scan graphs carry no time: stamps are nominal, node index x 0.1 s.
 """
+
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -71,14 +72,18 @@ class ScanGraph:
 
 def _need(raw: bytes, pos: int, n: int, path: Path, what: str) -> None:
     if pos + n > len(raw):
-        raise FormatError(f"{path}: scan graph is truncated while reading {what} (byte {pos}, {n} bytes needed, {len(raw) - pos} left)")
+        raise FormatError(
+            f"{path}: scan graph is truncated while reading {what} (byte {pos}, {n} bytes needed, {len(raw) - pos} left)"
+        )
 
 
 def _read_pose(raw: bytes, pos: int, path: Path, what: str) -> tuple[Pose6D, int]:
     _need(raw, pos, _POSE.size, path, what)
     n3, x, y, z, n4, u, qx, qy, qz = _POSE.unpack_from(raw, pos)
     if n3 != 3 or n4 != 4:
-        raise FormatError(f"{path}: {what} at byte {pos} is corrupt: vector sizes {n3}, {n4}; expected 3 and 4")
+        raise FormatError(
+            f"{path}: {what} at byte {pos} is corrupt: vector sizes {n3}, {n4}; expected 3 and 4"
+        )
     return Pose6D((x, y, z), (u, qx, qy, qz)), pos + _POSE.size
 
 
@@ -95,7 +100,9 @@ def read_graph_binary(path: Path) -> ScanGraph:
         _need(raw, pos, n_pts * _POINT.itemsize, path, f"node {i} points ({n_pts} announced)")
         rec = np.frombuffer(raw, dtype=_POINT, count=n_pts, offset=pos)
         if n_pts and not np.all(rec["n"] == 3):
-            raise FormatError(f"{path}: node {i} points are corrupt (a point vector does not have 3 components)")
+            raise FormatError(
+                f"{path}: node {i} points are corrupt (a point vector does not have 3 components)"
+            )
         pos += n_pts * _POINT.itemsize
         pose, pos = _read_pose(raw, pos, path, f"node {i} pose")
         _need(raw, pos, 4, path, f"node {i} id")
@@ -113,14 +120,18 @@ def read_graph_binary(path: Path) -> ScanGraph:
         first, second = _EDGE_HEAD.unpack_from(raw, pos)
         pos += _EDGE_HEAD.size
         if first not in ids or second not in ids:
-            raise FormatError(f"{path}: edge {i} links nodes {first} -> {second}, but the graph has no node {first if first not in ids else second}")
+            raise FormatError(
+                f"{path}: edge {i} links nodes {first} -> {second}, but the graph has no node {first if first not in ids else second}"
+            )
         constraint, pos = _read_pose(raw, pos, path, f"edge {i} constraint")
         _need(raw, pos, 8, path, f"edge {i} weight")
         (weight,) = _F64.unpack_from(raw, pos)
         pos += 8
         graph.edges.append(GraphEdge(first, second, constraint, weight))
     if pos != len(raw):
-        raise FormatError(f"{path}: {len(raw) - pos} unexpected bytes after the last edge (not a scan graph?)")
+        raise FormatError(
+            f"{path}: {len(raw) - pos} unexpected bytes after the last edge (not a scan graph?)"
+        )
     return graph
 
 
@@ -156,7 +167,9 @@ def read_graph_log(path: Path) -> ScanGraph:
             if line.startswith("NODE"):
                 if pose is not None:
                     close_node()
-                x, y, z, roll, pitch, yaw = _parse_floats(words[1:], 6, path, line_no, "'NODE x y z roll pitch yaw'")
+                x, y, z, roll, pitch, yaw = _parse_floats(
+                    words[1:], 6, path, line_no, "'NODE x y z roll pitch yaw'"
+                )
                 pose = Pose6D.from_euler(x, y, z, roll, pitch, yaw)
                 points = []
             else:
@@ -200,7 +213,9 @@ def _as_node(item, index: int) -> GraphNode:
     raise TypeError(f"write_graph takes Scan or GraphNode items; got {type(item).__name__}")
 
 
-def write_graph(path: str | Path, scans: Iterable, edges: str = "chain", parameters: dict | None = None) -> Path:
+def write_graph(
+    path: str | Path, scans: Iterable, edges: str = "chain", parameters: dict | None = None
+) -> Path:
     """Write a binary ``.graph`` as ``ScanGraph::writeBinary`` (atomic, sidecar provenance).
 
     ``scans``: `Scan` (map-frame points, moved into the sensor frame of their pose) or
@@ -215,7 +230,11 @@ def write_graph(path: str | Path, scans: Iterable, edges: str = "chain", paramet
     nodes = [_as_node(s, i) for i, s in enumerate(scans)]
     if edges not in ("chain", "none"):
         raise FormatError(f"{path}: edges must be 'chain' or 'none'; got {edges!r}")
-    links = [GraphEdge(a.id, b.id, a.pose.inv() * b.pose) for a, b in zip(nodes, nodes[1:])] if edges == "chain" else []
+    links = (
+        [GraphEdge(a.id, b.id, a.pose.inv() * b.pose) for a, b in zip(nodes, nodes[1:])]
+        if edges == "chain"
+        else []
+    )
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(_U32.pack(len(nodes)))
         for node in nodes:
@@ -230,7 +249,10 @@ def write_graph(path: str | Path, scans: Iterable, edges: str = "chain", paramet
         fh.write(_U32.pack(len(links)))
         for e in links:
             fh.write(_EDGE_HEAD.pack(e.first, e.second) + _pose_bytes(e.constraint) + _F64.pack(e.weight))
-    write_json(Path(str(path) + ".json"), provenance(parameters=parameters or {}, format="octomap-scan-graph", nodes=len(nodes)))
+    write_json(
+        Path(str(path) + ".json"),
+        provenance(parameters=parameters or {}, format="octomap-scan-graph", nodes=len(nodes)),
+    )
     return path
 
 
@@ -238,7 +260,14 @@ def node_scan(node: GraphNode, index: int, frame_id: str = "map") -> Scan:
     """The node as a `Scan` in the map frame, exactly as graph2tree inserts it."""
     points, origin = graph2tree_scan(node.pose, node.points)
     u, x, y, z = (float(c) for c in node.pose.q)
-    return Scan(index * NOMINAL_PERIOD_NS, origin.astype(np.float64), np.array([x, y, z, u]), points, frame_id, {"node_id": node.id})
+    return Scan(
+        index * NOMINAL_PERIOD_NS,
+        origin.astype(np.float64),
+        np.array([x, y, z, u]),
+        points,
+        frame_id,
+        {"node_id": node.id},
+    )
 
 
 class GraphSource:
@@ -265,7 +294,13 @@ class GraphSource:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.core.base.transforms import quat_to_matrix
-        from mapqual.formats.sources.scan_filters import DROP_BAD_POSE, DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.sources.scan_filters import (
+            DROP_BAD_POSE,
+            DROP_EMPTY,
+            NOTE_WINDOW,
+            ScanPipeline,
+            outside_window_note,
+        )
 
         opts = self.options
         self.summary = IngestSummary()
@@ -273,7 +308,9 @@ class GraphSource:
         pipe = ScanPipeline(opts, self.summary, self.frame_id)
         for i, node in enumerate(self.graph.nodes):
             stamp = i * NOMINAL_PERIOD_NS
-            if (opts.start is not None and stamp * 1e-9 < opts.start) or (opts.end is not None and stamp * 1e-9 > opts.end):
+            if (opts.start is not None and stamp * 1e-9 < opts.start) or (
+                opts.end is not None and stamp * 1e-9 > opts.end
+            ):
                 continue
             n = len(node.points)
             pipe.read(n)
@@ -321,7 +358,9 @@ def describe_graph(path: str | Path) -> dict:
             lo = pts.min(axis=0) if lo is None else np.minimum(lo, pts.min(axis=0))
             hi = pts.max(axis=0) if hi is None else np.maximum(hi, pts.max(axis=0))
     origins_arr = np.array(origins).reshape(-1, 3)
-    length = float(np.linalg.norm(np.diff(origins_arr, axis=0), axis=1).sum()) if len(origins_arr) > 1 else 0.0
+    length = (
+        float(np.linalg.norm(np.diff(origins_arr, axis=0), axis=1).sum()) if len(origins_arr) > 1 else 0.0
+    )
     return {
         "path": str(path),
         "kind": "graph",
@@ -329,7 +368,9 @@ def describe_graph(path: str | Path) -> dict:
         "nodes": len(graph.nodes),
         "edges": len(graph.edges),
         "points": int(sum(counts)),
-        "points_per_node": {"min": min(counts), "mean": float(np.mean(counts)), "max": max(counts)} if counts else None,
+        "points_per_node": {"min": min(counts), "mean": float(np.mean(counts)), "max": max(counts)}
+        if counts
+        else None,
         "bbox": None if lo is None else {"min": lo.astype(float).tolist(), "max": hi.astype(float).tolist()},
         "trajectory_length": length,
     }

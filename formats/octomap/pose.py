@@ -8,6 +8,7 @@ double). Reproducing that order is what makes the points of a scan graph come ou
 as OctoMap's ``graph2tree`` inserts them (checked against pyoctomap's
 ``Pointcloud.transform``). Vectors may be arrays: every operation broadcasts.
 """
+
 from __future__ import annotations
 
 import math
@@ -80,7 +81,7 @@ class Pose6D:
         self.q = tuple(f32(c) for c in q)
 
     @classmethod
-    def from_euler(cls, x, y, z, roll, pitch, yaw) -> "Pose6D":
+    def from_euler(cls, x, y, z, roll, pitch, yaw) -> Pose6D:
         """``Pose6D(float x, float y, float z, double roll, double pitch, double yaw)``."""
         return cls((x, y, z), quat_from_euler(float(roll), float(pitch), float(yaw)))
 
@@ -95,13 +96,13 @@ class Pose6D:
         out = self.transform((p[:, 0], p[:, 1], p[:, 2]))
         return np.stack(out, axis=1).astype(np.float32, copy=False)
 
-    def inv(self) -> "Pose6D":
+    def inv(self) -> Pose6D:
         """``Pose6D::inv``: normalised conjugate, translation rotated back."""
         q = quat_normalized(quat_inv(self.q))
         t = quat_rotate(q, (-self.t[0], -self.t[1], -self.t[2]))
         return Pose6D(t, q)
 
-    def __mul__(self, other: "Pose6D") -> "Pose6D":
+    def __mul__(self, other: Pose6D) -> Pose6D:
         """``Pose6D::operator*``: compose, normalising the rotation."""
         q = quat_mul(self.q, other.q)
         r = quat_rotate(self.q, other.t)

@@ -32,6 +32,7 @@ Only occupancy trees of type ``OcTree`` are read from ``.ot`` (the node layout d
 the type: ColorOcTree and OcTreeStamped add bytes per node) — anything else is a
 `FormatError` naming the type. ``.bt`` data is the same for every occupancy tree type.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,8 +45,8 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.octomap import codec
 from mapqual.formats.files.atomic import atomic_path
+from mapqual.formats.octomap import codec
 
 OT_HEADER = "# Octomap OcTree file"
 BT_HEADER = "# Octomap OcTree binary file"
@@ -70,12 +71,18 @@ class OctreeLeaves:
     provenance: dict | None = None
 
     @classmethod
-    def from_voxels(cls, keys, values, res: float, **kw) -> "OctreeLeaves":
+    def from_voxels(cls, keys, values, res: float, **kw) -> OctreeLeaves:
         keys = np.asarray(keys, np.int64).reshape(-1, 3)
-        return cls(keys, np.full(len(keys), codec.DEPTH, np.int64), np.asarray(values, np.float32).reshape(-1), float(res), **kw)
+        return cls(
+            keys,
+            np.full(len(keys), codec.DEPTH, np.int64),
+            np.asarray(values, np.float32).reshape(-1),
+            float(res),
+            **kw,
+        )
 
     @classmethod
-    def from_grid(cls, grid: VoxelGrid) -> "OctreeLeaves":
+    def from_grid(cls, grid: VoxelGrid) -> OctreeLeaves:
         """Known voxels of a grid as depth-16 leaves (probability/binary -> log-odds)."""
         idx = np.argwhere(grid.known)
         v = grid.values[tuple(idx.T)].astype(np.float64)
@@ -105,7 +112,7 @@ class OctreeLeaves:
         occ = self.values > 0
         return {"known": int(vox.sum()), "occupied": int(vox[occ].sum()), "free": int(vox[~occ].sum())}
 
-    def expanded(self) -> "OctreeLeaves":
+    def expanded(self) -> OctreeLeaves:
         """Every pruned leaf split into its depth-16 voxels."""
         if np.all(self.depth == codec.DEPTH):
             return self
@@ -116,13 +123,24 @@ class OctreeLeaves:
         for d in np.unique(self.depth):  # vectorised per distinct depth
             sel = np.flatnonzero(self.depth == d)
             e = 1 << (codec.DEPTH - int(d))
-            off = np.stack(np.meshgrid(np.arange(e), np.arange(e), np.arange(e), indexing="ij"), -1).reshape(-1, 3)
+            off = np.stack(np.meshgrid(np.arange(e), np.arange(e), np.arange(e), indexing="ij"), -1).reshape(
+                -1, 3
+            )
             k = (self.keys[sel][:, None, :] + off[None]).reshape(-1, 3)
             n = k.shape[0]
             keys[pos : pos + n] = k
             vals[pos : pos + n] = np.repeat(self.values[sel], e**3)
             pos += n
-        return OctreeLeaves(keys, np.full(total, codec.DEPTH, np.int64), vals, self.res, self.tree_type, self.binary, self.nodes, self.provenance)
+        return OctreeLeaves(
+            keys,
+            np.full(total, codec.DEPTH, np.int64),
+            vals,
+            self.res,
+            self.tree_type,
+            self.binary,
+            self.nodes,
+            self.provenance,
+        )
 
     def to_grid(self, key_min=None, key_max=None, frame_id: str = "map", name: str = "tree") -> VoxelGrid:
         """Dense log-odds `VoxelGrid` over the leaves' box (or the crop [key_min, key_max))."""
@@ -165,9 +183,18 @@ def _parse_header(data: bytes, name: str) -> dict:
         res, size = struct.unpack_from("<dI", data, 4)
         if not res > 0:
             raise FormatError(f"{name}: invalid tree resolution {res!r} in legacy binary header")
-        return {"format": "bt-legacy", "id": "OcTree", "size": size, "res": res, "data_start": 16, "provenance": None}
+        return {
+            "format": "bt-legacy",
+            "id": "OcTree",
+            "size": size,
+            "res": res,
+            "data_start": 16,
+            "provenance": None,
+        }
     else:
-        raise FormatError(f"{name}: not an OctoMap file (first line {first[:40]!r}; expected {OT_HEADER!r} or {BT_HEADER!r})")
+        raise FormatError(
+            f"{name}: not an OctoMap file (first line {first[:40]!r}; expected {OT_HEADER!r} or {BT_HEADER!r})"
+        )
     pos = nl + 1
     n = len(data)
     tid, size, res, prov = "", 0, 0.0, None
@@ -229,7 +256,9 @@ def _parse_header(data: bytes, name: str) -> dict:
 
 
 # ------------------------------------------------------------------------------ reading
-def parse_octree_bytes(data: bytes, name: str = "<bytes>", clamp_log: tuple[float, float] | None = None) -> OctreeLeaves:
+def parse_octree_bytes(
+    data: bytes, name: str = "<bytes>", clamp_log: tuple[float, float] | None = None
+) -> OctreeLeaves:
     """Leaves of an OctoMap ``.ot``/``.bt`` byte string (see the module docstring)."""
     hdr = _parse_header(data, name)
     buf = np.frombuffer(data, np.uint8)
@@ -237,11 +266,26 @@ def parse_octree_bytes(data: bytes, name: str = "<bytes>", clamp_log: tuple[floa
     size = hdr["size"]
     binary = hdr["format"] != "ot"
     if not binary and hdr["id"] != "OcTree":
-        raise FormatError(f"{name}: tree type {hdr['id']!r} is not supported; mapqual reads OcTree .ot files (and any .bt)")
-    cmin, cmax = (CLAMP_MIN_LOG, CLAMP_MAX_LOG) if clamp_log is None else (np.float32(clamp_log[0]), np.float32(clamp_log[1]))
+        raise FormatError(
+            f"{name}: tree type {hdr['id']!r} is not supported; mapqual reads OcTree .ot files (and any .bt)"
+        )
+    cmin, cmax = (
+        (CLAMP_MIN_LOG, CLAMP_MAX_LOG)
+        if clamp_log is None
+        else (np.float32(clamp_log[0]), np.float32(clamp_log[1]))
+    )
     if size == 0:
         empty = np.empty((0, 3), np.int64)
-        return OctreeLeaves(empty, np.empty(0, np.int64), np.empty(0, np.float32), hdr["res"], hdr["id"], binary, 0, hdr["provenance"])
+        return OctreeLeaves(
+            empty,
+            np.empty(0, np.int64),
+            np.empty(0, np.float32),
+            hdr["res"],
+            hdr["id"],
+            binary,
+            0,
+            hdr["provenance"],
+        )
     body = buf[start:]
     if binary:
         recs = body[: (len(body) // 2) * 2].reshape(-1, 2)
@@ -267,7 +311,9 @@ def parse_octree_bytes(data: bytes, name: str = "<bytes>", clamp_log: tuple[floa
     codes, depth = codes[:nleaf], depth[:nleaf]
     if binary:
         o = occ[:nleaf]
-        vals = np.where(o == 1, cmax, np.where(o == 0, cmin, np.float32(-3.4028234663852886e38))).astype(np.float32)
+        vals = np.where(o == 1, cmax, np.where(o == 0, cmin, np.float32(-3.4028234663852886e38))).astype(
+            np.float32
+        )
     else:
         vals = vals[:nleaf].copy()
     keys = codec.codes_to_keys(codes)
@@ -298,7 +344,9 @@ def metric_box_keys(bbox, res: float) -> tuple[np.ndarray, np.ndarray]:
     """
     b = np.asarray(bbox, dtype=np.float64).reshape(-1)
     if b.shape != (6,) or not np.all(np.isfinite(b)) or np.any(b[:3] > b[3:]):
-        raise FormatError(f"bounding box must be XMIN YMIN ZMIN XMAX YMAX ZMAX with min <= max; got {b.tolist()!r}")
+        raise FormatError(
+            f"bounding box must be XMIN YMIN ZMIN XMAX YMAX ZMAX with min <= max; got {b.tolist()!r}"
+        )
     kmin = np.floor(b[:3] * (1.0 / res)).astype(np.int64) + KEY_OFFSET
     kmax = np.floor(b[3:] * (1.0 / res)).astype(np.int64) + KEY_OFFSET + 1
     return kmin, kmax

@@ -10,6 +10,7 @@ the frame it maps *to* (e.g. the total-station frame). Blank lines and lines sta
 with ``#`` are skipped; the delimiter is a comma (a semicolon or tab is accepted when the
 header uses it).
 """
+
 from __future__ import annotations
 
 import csv
@@ -31,7 +32,11 @@ def read_control_points(path: str | Path) -> tuple[list[str], np.ndarray, np.nda
         raise FormatError(f"{path}: control-point file not found") from None
     except (OSError, UnicodeDecodeError) as err:
         raise FormatError(f"{path}: cannot read control-point file ({err})") from err
-    lines = [(no, ln) for no, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
+    lines = [
+        (no, ln)
+        for no, ln in enumerate(text.splitlines(), 1)
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise FormatError(f"{path}: control-point file is empty; expected a header {','.join(COLUMNS)}")
     header_no, header_line = lines[0]
@@ -61,7 +66,11 @@ def read_control_points(path: str | Path) -> tuple[list[str], np.ndarray, np.nda
         names.append(name)
         src.append(vals[:3])
         dst.append(vals[3:])
-    return names, np.asarray(src, dtype=np.float64).reshape(-1, 3), np.asarray(dst, dtype=np.float64).reshape(-1, 3)
+    return (
+        names,
+        np.asarray(src, dtype=np.float64).reshape(-1, 3),
+        np.asarray(dst, dtype=np.float64).reshape(-1, 3),
+    )
 
 
 def write_control_points(path: str | Path, names, src, dst) -> Path:

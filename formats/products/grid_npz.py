@@ -5,6 +5,7 @@ Layout (numpy ``savez_compressed``): ``values`` float32 (nx, ny, nz), NaN = unkn
 ``frame_id``, ``format`` ("mapqual-grid", version) and the producer's provenance.
 Readable with plain numpy: ``np.load(path)["values"]``.
 """
+
 from __future__ import annotations
 
 import json
@@ -91,16 +92,22 @@ def _check_values(path: Path, values: np.ndarray) -> np.ndarray:
 def _check_origin_key(path: Path, origin_key: np.ndarray, shape: tuple) -> np.ndarray:
     """Three integer OctoMap keys, the whole block inside OctoMap's 16-bit key range."""
     if origin_key.shape != (3,) or origin_key.dtype.kind not in "iuf":
-        raise FormatError(f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got an array of dtype "
-                          f"{origin_key.dtype} and shape {origin_key.shape}")
+        raise FormatError(
+            f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got an array of dtype "
+            f"{origin_key.dtype} and shape {origin_key.shape}"
+        )
     if origin_key.dtype.kind == "f":
         if not np.all(np.isfinite(origin_key)) or np.any(origin_key != np.round(origin_key)):
-            raise FormatError(f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got {origin_key.tolist()}")
+            raise FormatError(
+                f"{path}: grid 'origin_key' must be 3 integer OctoMap keys; got {origin_key.tolist()}"
+            )
     key = origin_key.astype(np.int64)
     hi = key + np.asarray(shape, dtype=np.int64)
     if np.any(key < 0) or np.any(hi > 2 * KEY_OFFSET):
-        raise FormatError(f"{path}: voxel keys outside OctoMap's key range: origin_key {key.tolist()} + shape "
-                          f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the origin)")
+        raise FormatError(
+            f"{path}: voxel keys outside OctoMap's key range: origin_key {key.tolist()} + shape "
+            f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the origin)"
+        )
     return key
 
 
@@ -115,11 +122,15 @@ def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:
         bad = (v < 0) | (v > 1)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise FormatError(f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first {float(v[idx])!r} "
-                          f"at index {idx}); values must be probabilities (NaN = unknown)")
+        raise FormatError(
+            f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first {float(v[idx])!r} "
+            f"at index {idx}); values must be probabilities (NaN = unknown)"
+        )
     if kind == "binary":
         frac = (v != 0) & (v != 1) & ~np.isnan(v)
         if frac.any():
             idx = tuple(int(i) for i in np.argwhere(frac)[0])
-            raise FormatError(f"{path}: {int(frac.sum())} voxel value(s) neither 0 nor 1 in a binary grid (first "
-                              f"{float(v[idx])!r} at index {idx}); save it as kind 'probability' if it holds probabilities")
+            raise FormatError(
+                f"{path}: {int(frac.sum())} voxel value(s) neither 0 nor 1 in a binary grid (first "
+                f"{float(v[idx])!r} at index {idx}); save it as kind 'probability' if it holds probabilities"
+            )

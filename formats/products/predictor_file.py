@@ -13,6 +13,7 @@ bounds of inputs and target, the training size and the fitted ``RandomForestRegr
 Loading under other library versions than the training ones emits a
 `PredictorVersionWarning` (forests usually load, predictions may differ slightly).
 """
+
 from __future__ import annotations
 
 import json
@@ -63,16 +64,24 @@ class PredictorBundle:
     def predictor(self, group: str | None, set_name: str) -> QualityPredictor:
         if group is None:
             if len(self.groups) != 1:
-                raise PredictorError(f"{self.path}: the model has groups {sorted(self.groups)}; choose one with --group")
+                raise PredictorError(
+                    f"{self.path}: the model has groups {sorted(self.groups)}; choose one with --group"
+                )
             group = next(iter(self.groups))
         if group not in self.groups:
-            raise PredictorError(f"{self.path}: no group {group!r} in the model; groups: {sorted(self.groups)}")
+            raise PredictorError(
+                f"{self.path}: no group {group!r} in the model; groups: {sorted(self.groups)}"
+            )
         if set_name not in self.groups[group]:
-            raise PredictorError(f"{self.path}: group {group!r} has no {set_name!r} predictor; has {sorted(self.groups[group])}")
+            raise PredictorError(
+                f"{self.path}: group {group!r} has no {set_name!r} predictor; has {sorted(self.groups[group])}"
+            )
         return self.groups[group][set_name]
 
 
-def save_predictor(groups: dict[str, dict[str, QualityPredictor]], path: str | Path, provenance: dict) -> Path:
+def save_predictor(
+    groups: dict[str, dict[str, QualityPredictor]], path: str | Path, provenance: dict
+) -> Path:
     """Write the trained predictors atomically to ``path`` (``.skops``)."""
     import skops.io as sio
 
@@ -120,14 +129,22 @@ def load_predictor(path: str | Path) -> PredictorBundle:
         fmt = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
         raise PredictorError(f"{path}: not a mapqual quality-predictor file (format={fmt!r})")
     if int(obj.get("format_version", 0)) > FORMAT_VERSION:
-        raise PredictorError(f"{path}: format version {obj['format_version']} is newer than this mapqual reads ({FORMAT_VERSION})")
+        raise PredictorError(
+            f"{path}: format version {obj['format_version']} is newer than this mapqual reads ({FORMAT_VERSION})"
+        )
     stored = dict(obj.get("versions", {}))
     now = _versions()
     diff = {k: (stored.get(k), now[k]) for k in _VERSIONED if stored.get(k) != now[k]}
     if diff:
         text = ", ".join(f"{k} {a} (now {b})" for k, (a, b) in diff.items())
-        warnings.warn(f"{path}: model written with {text}; predictions may differ", PredictorVersionWarning, stacklevel=2)
-    groups = {g: {s: QualityPredictor.from_state(st) for s, st in sets.items()} for g, sets in obj["groups"].items()}
+        warnings.warn(
+            f"{path}: model written with {text}; predictions may differ",
+            PredictorVersionWarning,
+            stacklevel=2,
+        )
+    groups = {
+        g: {s: QualityPredictor.from_state(st) for s, st in sets.items()} for g, sets in obj["groups"].items()
+    }
     return PredictorBundle(
         path=path,
         features=tuple(obj["features"]),

@@ -13,6 +13,7 @@ line a ``# mapqual: {json}`` provenance comment): ``cuboid_id`` (the flat cuboid
 grid's), ``x, y, z`` (min corner, m), ``n_obs, r_min, n_omega, sigma_theta, n_hits, r_mean,
 r_max``. It joins with eval-metrics' ``cuboids.csv`` on ``cuboid_id`` (or ``ix, iy, iz``).
 """
+
 from __future__ import annotations
 
 import json
@@ -55,7 +56,9 @@ def _check_stat_arrays(path: Path, arrays: dict) -> None:
     if (~np.isfinite(u) | (u > n_obs * (1 + 1e-6) + 1e-6)).any():
         problems.append("|sum_u| must not exceed n_obs (a sum of unit vectors)")
     if problems:
-        raise FormatError(f"{path}: impossible statistics ({'; '.join(problems)}); a damaged or edited stats file")
+        raise FormatError(
+            f"{path}: impossible statistics ({'; '.join(problems)}); a damaged or edited stats file"
+        )
 
 
 def save_stats_npz(grid: StatsGrid, path: str | Path, provenance: dict | None = None) -> Path:
@@ -75,8 +78,13 @@ def save_stats_npz(grid: StatsGrid, path: str | Path, provenance: dict | None = 
     arrays = {name: np.ascontiguousarray(getattr(grid, name)) for name in _ARRAYS}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, origin_cell=grid.origin_cell, cuboid=np.float64(grid.cuboid),
-                                meta=np.array(json.dumps(meta, default=str)), **arrays)
+            np.savez_compressed(
+                fh,
+                origin_cell=grid.origin_cell,
+                cuboid=np.float64(grid.cuboid),
+                meta=np.array(json.dumps(meta, default=str)),
+                **arrays,
+            )
     return path
 
 
@@ -99,8 +107,9 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
         raise FormatError(f"{path}: not a mapqual stats file (format={meta.get('format')!r})")
     not_numeric = [k for k, v in arrays.items() if v.dtype.kind not in "biuf"]
     if not_numeric:
-        raise FormatError(f"{path}: non-numeric arrays {not_numeric} (dtypes "
-                          f"{[str(arrays[k].dtype) for k in not_numeric]})")
+        raise FormatError(
+            f"{path}: non-numeric arrays {not_numeric} (dtypes {[str(arrays[k].dtype) for k in not_numeric]})"
+        )
     shape = arrays["n_obs"].shape
     bad = [k for k, v in arrays.items() if v.shape[:3] != shape or (k == "sum_u") != (v.ndim == 4)]
     if arrays["sum_u"].ndim == 4 and arrays["sum_u"].shape[3] != 3 and "sum_u" not in bad:
@@ -111,11 +120,15 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
     for k, v in arrays.items():  # observed cells carry finite statistics (r_min, r_sum, ... of real rays)
         vals = v[seen]
         if vals.dtype.kind == "f" and not np.isfinite(vals).all():
-            raise FormatError(f"{path}: {int((~np.isfinite(vals)).any(axis=tuple(range(1, vals.ndim))).sum())} observed "
-                              f"cell(s) with a non-finite '{k}' (damaged file?)")
+            raise FormatError(
+                f"{path}: {int((~np.isfinite(vals)).any(axis=tuple(range(1, vals.ndim))).sum())} observed "
+                f"cell(s) with a non-finite '{k}' (damaged file?)"
+            )
     if origin_cell.shape != (3,) or origin_cell.dtype.kind not in "iu":
-        raise FormatError(f"{path}: 'origin_cell' must be 3 integer cell indices; got an array of dtype "
-                          f"{origin_cell.dtype} and shape {origin_cell.shape}")
+        raise FormatError(
+            f"{path}: 'origin_cell' must be 3 integer cell indices; got an array of dtype "
+            f"{origin_cell.dtype} and shape {origin_cell.shape}"
+        )
     cub = npz_positive_length(path, cuboid, "'cuboid'")
     try:
         sectors = meta["sectors"]
@@ -131,15 +144,24 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
     sectors = _int_field(path, "sectors", sectors, 1, 64)
     scans = _int_field(path, "scans", scans, 0, None)
     if not np.isfinite(max_range) or max_range <= 0:
-        raise FormatError(f"{path}: stats metadata 'max_range' must be a positive finite length in metres; got {max_range!r}")
+        raise FormatError(
+            f"{path}: stats metadata 'max_range' must be a positive finite length in metres; got {max_range!r}"
+        )
     if not np.isfinite(z_offset):
         raise FormatError(f"{path}: stats metadata 'z_offset' must be finite; got {z_offset!r}")
     md["provenance"] = meta.get("provenance", {})
     _check_stat_arrays(path, arrays)
     try:
         return StatsGrid.from_arrays(
-            cub, origin_cell, **arrays, sectors=sectors, max_range=max_range,
-            z_offset=z_offset, frame_id=str(meta.get("frame_id", "map")), scans=scans, metadata=md,
+            cub,
+            origin_cell,
+            **arrays,
+            sectors=sectors,
+            max_range=max_range,
+            z_offset=z_offset,
+            frame_id=str(meta.get("frame_id", "map")),
+            scans=scans,
+            metadata=md,
         )
     except (StatsError, GridError, ConfigError) as err:  # StatsGrid's own validation
         raise FormatError(f"{path}: {err}") from err
@@ -161,13 +183,20 @@ def _int_field(path: Path, name: str, value, lo: int, hi: int | None) -> int:
     return n
 
 
-def write_stats_table(grid: StatsGrid, path: str | Path, provenance: dict | None = None,
-                      parquet: bool | None = None) -> list[Path]:
+def write_stats_table(
+    grid: StatsGrid, path: str | Path, provenance: dict | None = None, parquet: bool | None = None
+) -> list[Path]:
     """Per-cell table as CSV at ``path`` and, when pyarrow is present, Parquet beside it."""
     path = Path(path)
     table = grid.to_table()
-    meta = {"format": "mapqual-stats-table", "cuboid": grid.cuboid, "sectors": grid.sectors,
-            "max_range": grid.max_range, "z_offset": grid.z_offset, "provenance": provenance or {}}
+    meta = {
+        "format": "mapqual-stats-table",
+        "cuboid": grid.cuboid,
+        "sectors": grid.sectors,
+        "max_range": grid.max_range,
+        "z_offset": grid.z_offset,
+        "provenance": provenance or {},
+    }
     out = [write_table_csv(table, path, meta)]
     if parquet is None:
         parquet = parquet_available()
@@ -188,8 +217,13 @@ def _convert(values: list[str]) -> np.ndarray:
 
 
 _STAT_RANGES = {  # column: (lowest, highest, whole numbers) of a statistic in a stats table
-    "n_obs": (1, None, True), "r_min": (0.0, None, False), "n_omega": (0, 64, True), "sigma_theta": (0.0, 1.0, False),
-    "n_hits": (0, None, True), "r_mean": (0.0, None, False), "r_max": (0.0, None, False),
+    "n_obs": (1, None, True),
+    "r_min": (0.0, None, False),
+    "n_omega": (0, 64, True),
+    "sigma_theta": (0.0, 1.0, False),
+    "n_hits": (0, None, True),
+    "r_mean": (0.0, None, False),
+    "r_max": (0.0, None, False),
 }
 
 
@@ -213,9 +247,13 @@ def check_stat_columns(path: str | Path, cols: dict) -> None:
                 bad |= v != np.round(v)
         if bad.any():
             r = int(np.flatnonzero(bad)[0])
-            allowed = (f"[{lo:g}, {hi:g}]" if hi is not None else f">= {lo:g}") + (", whole numbers" if whole else "")
-            raise FormatError(f"{path}: {int(bad.sum())} value(s) of {name!r} missing or not {allowed} (first "
-                              f"row {r + 1}: {float(v[r])!r}); a damaged or edited stats table")
+            allowed = (f"[{lo:g}, {hi:g}]" if hi is not None else f">= {lo:g}") + (
+                ", whole numbers" if whole else ""
+            )
+            raise FormatError(
+                f"{path}: {int(bad.sum())} value(s) of {name!r} missing or not {allowed} (first "
+                f"row {r + 1}: {float(v[r])!r}); a damaged or edited stats table"
+            )
 
 
 def read_table(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:

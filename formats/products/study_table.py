@@ -5,6 +5,7 @@ schema metadata key ``mapqual`` (JSON); CSV files start with one comment line
 ``# mapqual: {json}`` (read them with ``pandas.read_csv(path, comment="#")`` or
 `read_table_csv`). Both are written atomically.
 """
+
 from __future__ import annotations
 
 import csv
@@ -15,13 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.base.errors import FormatError
-from mapqual.formats.files.text_file import parse_json_object, read_text_file
 from mapqual.formats.files.atomic import atomic_path
+from mapqual.formats.files.text_file import parse_json_object, read_text_file
 
 
 def parquet_available() -> bool:
     try:
-        import pyarrow  # noqa: F401
+        import pyarrow
         import pyarrow.parquet  # noqa: F401
     except ImportError:
         return False
@@ -35,12 +36,16 @@ def _column(v):
     return a
 
 
-def write_table_parquet(table: dict, path: str | Path, meta: dict | None = None, categorical: tuple[str, ...] = ()) -> Path:
+def write_table_parquet(
+    table: dict, path: str | Path, meta: dict | None = None, categorical: tuple[str, ...] = ()
+) -> Path:
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError as err:
-        raise FormatError(f"{path}: writing Parquet needs pyarrow (pip install 'mapqual[parquet]'); use CSV") from err
+        raise FormatError(
+            f"{path}: writing Parquet needs pyarrow (pip install 'mapqual[parquet]'); use CSV"
+        ) from err
     arrays, names = [], []
     for k, v in table.items():
         a = _column(v)
@@ -65,7 +70,9 @@ def read_table_parquet(path: str | Path) -> tuple[dict, dict]:
         t = pq.read_table(path)
     except (OSError, ValueError) as err:
         raise FormatError(f"{path}: unreadable Parquet table ({err})") from err
-    meta = parse_json_object(path, (t.schema.metadata or {}).get(b"mapqual", b"{}"), "the 'mapqual' schema metadata")
+    meta = parse_json_object(
+        path, (t.schema.metadata or {}).get(b"mapqual", b"{}"), "the 'mapqual' schema metadata"
+    )
     out = {}
     for name in t.column_names:
         col = t.column(name)
@@ -92,7 +99,9 @@ def write_table_csv(table: dict, path: str | Path, meta: dict | None = None) -> 
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as fh:
             n_rows = next(iter(lengths)) if lengths else 0
-            fh.write("# mapqual: " + json.dumps({**(meta or {}), "table_rows": int(n_rows)}, default=str) + "\n")
+            fh.write(
+                "# mapqual: " + json.dumps({**(meta or {}), "table_rows": int(n_rows)}, default=str) + "\n"
+            )
             w = csv.writer(fh)
             w.writerow(list(cols))
             for row in zip(*[c.tolist() for c in cols.values()]):
@@ -114,7 +123,7 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
     meta = _csv_meta(path, first) if tagged else {}
     skipped = 1 if first.startswith("#") else 0
     try:
-        reader = csv.reader(io.StringIO(text[len(first):] if skipped else text, newline=""))
+        reader = csv.reader(io.StringIO(text[len(first) :] if skipped else text, newline=""))
         rows, line_of = [], []
         start = 1 + skipped  # file line number where the next row begins
         for row in reader:
@@ -130,15 +139,19 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
     head = rows[0]
     for row, line in zip(rows[1:], line_of[1:]):
         if len(row) != len(head):
-            raise FormatError(f"{path}: line {line} has {len(row)} fields, the header has {len(head)} (truncated file?)")
+            raise FormatError(
+                f"{path}: line {line} has {len(row)} fields, the header has {len(head)} (truncated file?)"
+            )
     announced = meta.get("table_rows")
     if isinstance(announced, int) and not isinstance(announced, bool) and announced != len(rows) - 1:
         raise FormatError(f"{path}: {len(rows) - 1} rows, the header announces {announced} (truncated file?)")
     if tagged and last_char not in ("\n", "\r"):
-        raise FormatError(f"{path}: line {line_of[-1]} does not end with a newline; mapqual tables always do "
-                          "(truncated file?)")
+        raise FormatError(
+            f"{path}: line {line_of[-1]} does not end with a newline; mapqual tables always do "
+            "(truncated file?)"
+        )
     return {h: [r[i] for r in rows[1:]] for i, h in enumerate(head)}, meta
 
 
 def _csv_meta(path: Path, first: str) -> dict:
-    return parse_json_object(path, first[len("# mapqual: "):], "the '# mapqual:' metadata on line 1")
+    return parse_json_object(path, first[len("# mapqual: ") :], "the '# mapqual:' metadata on line 1")

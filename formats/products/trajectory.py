@@ -10,6 +10,7 @@ trajectory has ``stamps_ns = None`` and is matched to scans by index.
 
 Errors name the file and the line number.
 """
+
 from __future__ import annotations
 
 import json
@@ -60,7 +61,11 @@ class Trajectory:
         return int(self.positions.shape[0])
 
     def matrices(self) -> np.ndarray:
-        return np.stack([make_pose(p, q) for p, q in zip(self.positions, self.quats)]) if len(self) else np.empty((0, 4, 4))
+        return (
+            np.stack([make_pose(p, q) for p, q in zip(self.positions, self.quats)])
+            if len(self)
+            else np.empty((0, 4, 4))
+        )
 
     def pose(self, i: int) -> np.ndarray:
         return make_pose(self.positions[i], self.quats[i])
@@ -68,7 +73,9 @@ class Trajectory:
     def interpolate(self, t_ns: int, max_gap: float) -> np.ndarray:
         """4x4 pose at ``t_ns``: linear + slerp between neighbours at most ``max_gap`` s apart."""
         if self.stamps_ns is None:
-            raise TransformError(f"{self.source}: trajectory has no times; it can only be matched to scans by index")
+            raise TransformError(
+                f"{self.source}: trajectory has no times; it can only be matched to scans by index"
+            )
         st = self.stamps_ns
         i = int(np.searchsorted(st, t_ns, side="left"))
         if i < st.size and st[i] == t_ns:
@@ -86,10 +93,13 @@ class Trajectory:
                 f"{gap:.3g} s apart > --max-pose-gap {max_gap:g}"
             )
         a = (t_ns - t0) / (t1 - t0)
-        return make_pose((1 - a) * self.positions[i - 1] + a * self.positions[i], quat_slerp(self.quats[i - 1], self.quats[i], a))
+        return make_pose(
+            (1 - a) * self.positions[i - 1] + a * self.positions[i],
+            quat_slerp(self.quats[i - 1], self.quats[i], a),
+        )
 
     @classmethod
-    def from_matrices(cls, mats: np.ndarray, stamps_ns=None, source: str = "") -> "Trajectory":
+    def from_matrices(cls, mats: np.ndarray, stamps_ns=None, source: str = "") -> Trajectory:
         mats = np.asarray(mats, dtype=np.float64)
         pos = mats[:, :3, 3].copy()
         quats = np.array([matrix_to_quat(m[:3, :3]) for m in mats]).reshape(-1, 4)
@@ -115,7 +125,9 @@ def read_tum(path: str | Path) -> Trajectory:
     stamps, pos, quats = [], [], []
     for no, parts in _lines(path):
         if len(parts) != 8:
-            raise FormatError(f"{path}:{no}: TUM line has {len(parts)} values; expected 8 (t x y z qx qy qz qw)")
+            raise FormatError(
+                f"{path}:{no}: TUM line has {len(parts)} values; expected 8 (t x y z qx qy qz qw)"
+            )
         try:
             stamps.append(parse_seconds_ns(parts[0]))
             vals = [float(v) for v in parts[1:]]
@@ -134,7 +146,9 @@ def read_tum(path: str | Path) -> Trajectory:
     st = np.asarray(stamps, dtype=np.int64)
     bad = np.nonzero(np.diff(st) <= 0)[0]
     if bad.size:
-        raise FormatError(f"{path}: TUM times must increase; pose {bad[0] + 2} is not after pose {bad[0] + 1}")
+        raise FormatError(
+            f"{path}: TUM times must increase; pose {bad[0] + 2} is not after pose {bad[0] + 1}"
+        )
     return Trajectory(st, np.asarray(pos, float), np.asarray(quats, float), str(path))
 
 
@@ -156,13 +170,19 @@ def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
     mats = []
     for no, parts in _lines(path):
         if len(parts) != 12:
-            raise FormatError(f"{path}:{no}: KITTI line has {len(parts)} values; expected 12 (3x4 matrix, row-major)")
+            raise FormatError(
+                f"{path}:{no}: KITTI line has {len(parts)} values; expected 12 (3x4 matrix, row-major)"
+            )
         try:
             m = np.array([float(v) for v in parts]).reshape(3, 4)
         except ValueError as err:
             raise FormatError(f"{path}:{no}: not a number in KITTI line ({err})") from err
         R = m[:, :3]
-        if not np.all(np.isfinite(m)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        if (
+            not np.all(np.isfinite(m))
+            or not np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+            or np.linalg.det(R) < 0
+        ):
             raise FormatError(f"{path}:{no}: KITTI pose is not a finite rigid transform")
         T = np.eye(4)
         T[:3] = m

@@ -10,6 +10,7 @@ File forms, chosen by content:
 provenance), else the text form with provenance in a comment line. The matrix must be a
 proper rigid transform (orthonormal rotation, last row ``0 0 0 1``).
 """
+
 from __future__ import annotations
 
 import json
@@ -83,8 +84,15 @@ def read_transform(path: str | Path) -> np.ndarray:
     return read_transform_file(path).matrix
 
 
-def write_transform(path: str | Path, T: np.ndarray, residuals=None, parent: str | None = None,
-                    child: str | None = None, provenance: dict | None = None, **extra) -> Path:
+def write_transform(
+    path: str | Path,
+    T: np.ndarray,
+    residuals=None,
+    parent: str | None = None,
+    child: str | None = None,
+    provenance: dict | None = None,
+    **extra,
+) -> Path:
     path = Path(path)
     T = check_transform(np.asarray(T, dtype=np.float64), "transform to write")
     if provenance is None:
@@ -99,7 +107,9 @@ def write_transform(path: str | Path, T: np.ndarray, residuals=None, parent: str
             if child is not None:
                 data["child"] = child
             if residuals is not None:
-                data["residuals"] = np.asarray(residuals).tolist() if hasattr(residuals, "tolist") else residuals
+                data["residuals"] = (
+                    np.asarray(residuals).tolist() if hasattr(residuals, "tolist") else residuals
+                )
             data.update(extra)
             data["provenance"] = provenance
             tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
@@ -124,7 +134,9 @@ def parse_rigid_transform(spec: str, what: str = "--extrinsics") -> RigidTransfo
         vals = None
     if vals is None or len(parts) == 1:
         if not Path(spec).exists():
-            raise FormatError(f"{what} {spec!r}: not a file, nor 'x y z qx qy qz qw', nor 'x y z roll pitch yaw'")
+            raise FormatError(
+                f"{what} {spec!r}: not a file, nor 'x y z qx qy qz qw', nor 'x y z roll pitch yaw'"
+            )
         return read_transform_file(spec)
     if not np.all(np.isfinite(vals)):
         raise TransformError(f"{what} {spec!r}: values must be finite")
@@ -134,4 +146,6 @@ def parse_rigid_transform(spec: str, what: str = "--extrinsics") -> RigidTransfo
         return RigidTransform(make_pose(vals[:3], quat_normalize(vals[3:])))
     if len(vals) == 6:
         return RigidTransform(make_pose(vals[:3], euler_to_quat(*vals[3:])))
-    raise FormatError(f"{what} {spec!r}: {len(vals)} numbers; expected 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)")
+    raise FormatError(
+        f"{what} {spec!r}: {len(vals)} numbers; expected 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)"
+    )

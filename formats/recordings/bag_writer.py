@@ -20,13 +20,14 @@ deterministic: the same messages give byte-identical files (the log time of each
 its stamp; no wall-clock time is written). ``/tf_static`` is written latched (ROS 1) /
 transient-local (ROS 2), as the TF tools expect.
 """
+
 from __future__ import annotations
 
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from mapqual.core.base.errors import BagError
 from mapqual.formats.recordings import ros_types as rt
@@ -40,15 +41,26 @@ def _static_qos():
 
     zero = QosTime(0, 0)
     return [
-        Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
-            QosLiveliness.AUTOMATIC, zero, False)
+        Qos(
+            QosHistory.KEEP_LAST,
+            1,
+            QosReliability.RELIABLE,
+            QosDurability.TRANSIENT_LOCAL,
+            zero,
+            zero,
+            QosLiveliness.AUTOMATIC,
+            zero,
+            False,
+        )
     ]
 
 
 class BagWriter:
     """Streaming bag writer: ``open()``, any number of ``write*()``, ``close()`` (or ``with``)."""
 
-    def __init__(self, path: str | os.PathLike, format: str = "ros2", storage: str = "mcap", version: int = 9) -> None:
+    def __init__(
+        self, path: str | os.PathLike, format: str = "ros2", storage: str = "mcap", version: int = 9
+    ) -> None:
         self.path = Path(path)
         if format not in FORMATS:
             raise BagError(f"{self.path}: bag format {format!r}; expected one of {FORMATS}")
@@ -69,12 +81,14 @@ class BagWriter:
         self.counts: dict[str, int] = {}
 
     # lifecycle -------------------------------------------------------------------------
-    def open(self) -> "BagWriter":
+    def open(self) -> BagWriter:
         if self._writer is not None:
             raise BagError(f"{self.path}: writer already open")
         self._check_destination()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent))
+        self._tmpdir = Path(
+            tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        )
         try:
             if self.format == "ros1":
                 from rosbags.rosbag1 import Writer as Writer1
@@ -82,7 +96,8 @@ class BagWriter:
                 self._inner = self._tmpdir / self.path.name
                 self._writer = Writer1(self._inner)
             else:
-                from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+                from rosbags.rosbag2 import StoragePlugin
+                from rosbags.rosbag2 import Writer as Writer2
 
                 plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
                 self._inner = self._tmpdir / (self.path.stem if self.bare_mcap else self.path.name)
@@ -99,7 +114,9 @@ class BagWriter:
         files is someone's data, never deleted to make room for a bag."""
         p = self.path
         if p.is_dir() and not (p / "metadata.yaml").exists() and any(p.iterdir()):
-            raise BagError(f"{p}: exists and is a folder that is not a ROS 2 bag; refusing to replace it (choose another path)")
+            raise BagError(
+                f"{p}: exists and is a folder that is not a ROS 2 bag; refusing to replace it (choose another path)"
+            )
 
     def close(self) -> Path:
         """Finish the bag and move it into place; returns the final path.
@@ -144,7 +161,7 @@ class BagWriter:
         if self._tmpdir is not None:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         return self.open()
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -163,10 +180,15 @@ class BagWriter:
                 raise BagError(f"{self.path}: topic {topic!r} already has another message type")
             static = topic == "/tf_static"
             if self.format == "ros1":
-                conn = self._writer.add_connection(topic, msgtype, typestore=rt.ros1_typestore(), latching=1 if static else None)
+                conn = self._writer.add_connection(
+                    topic, msgtype, typestore=rt.ros1_typestore(), latching=1 if static else None
+                )
             else:
                 conn = self._writer.add_connection(
-                    topic, msgtype, typestore=rt.ros2_typestore(), offered_qos_profiles=_static_qos() if static else ()
+                    topic,
+                    msgtype,
+                    typestore=rt.ros2_typestore(),
+                    offered_qos_profiles=_static_qos() if static else (),
                 )
             self._connections[key] = conn
         return conn
@@ -184,11 +206,19 @@ class BagWriter:
         self._writer.write(conn, int(stamp_ns if log_time_ns is None else log_time_ns), data)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
-    def write_cloud(self, topic: str, stamp_ns: int, points, frame_id: str, fields=None, shape=None, is_bigendian=False) -> None:
+    def write_cloud(
+        self, topic: str, stamp_ns: int, points, frame_id: str, fields=None, shape=None, is_bigendian=False
+    ) -> None:
         """Encode and write a ``sensor_msgs/PointCloud2`` (see `encode_pointcloud2`)."""
         from mapqual.formats.recordings.pointcloud2 import encode_pointcloud2
 
-        self.write(topic, stamp_ns, encode_pointcloud2(points, frame_id, stamp_ns, fields=fields, shape=shape, is_bigendian=is_bigendian))
+        self.write(
+            topic,
+            stamp_ns,
+            encode_pointcloud2(
+                points, frame_id, stamp_ns, fields=fields, shape=shape, is_bigendian=is_bigendian
+            ),
+        )
 
     def write_tf(self, stamp_ns: int, transforms: Iterable[tuple], static: bool = False) -> None:
         """Write one ``tf2_msgs/TFMessage`` on ``/tf`` (or ``/tf_static``).
@@ -199,7 +229,9 @@ class BagWriter:
         items = [rt.make_transform_stamped(stamp_ns, p, c, t, q) for p, c, t, q in transforms]
         self.write("/tf_static" if static else "/tf", stamp_ns, rt.make_tf_message(items))
 
-    def write_odometry(self, topic: str, stamp_ns: int, frame_id: str, child_frame_id: str, translation, quat) -> None:
+    def write_odometry(
+        self, topic: str, stamp_ns: int, frame_id: str, child_frame_id: str, translation, quat
+    ) -> None:
         self.write(topic, stamp_ns, rt.make_odometry(stamp_ns, frame_id, child_frame_id, translation, quat))
 
     def write_pose(self, topic: str, stamp_ns: int, frame_id: str, translation, quat) -> None:

@@ -8,13 +8,14 @@ ros1-encoded channels are read with the ``mcap`` package, their types built from
 schemas they embed. Bags without embedded definitions (old ROS 2 sqlite3 bags) fall back to
 the built-in typestores. Every failure becomes a `BagError` naming the file.
 """
+
 from __future__ import annotations
 
 import sqlite3
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from mapqual.core.base.errors import BagError
 from mapqual.formats.recordings import ros_types as rt
@@ -40,8 +41,22 @@ def _read_errors():
         from mcap.exceptions import McapError
     except ImportError:  # pragma: no cover
         McapError = ValueError
-    return (AnyReaderError, R1, R2, SerdeError, McapError, struct.error, EOFError, sqlite3.DatabaseError,
-            OSError, ValueError, KeyError, IndexError, AssertionError, UnicodeDecodeError)
+    return (
+        AnyReaderError,
+        R1,
+        R2,
+        SerdeError,
+        McapError,
+        struct.error,
+        EOFError,
+        sqlite3.DatabaseError,
+        OSError,
+        ValueError,
+        KeyError,
+        IndexError,
+        AssertionError,
+        UnicodeDecodeError,
+    )
 
 
 def _mcap_profile(path: Path) -> str | None:
@@ -60,9 +75,13 @@ def _read_metadata_yaml(path: Path) -> dict:
 
     meta = read_yaml_file(path, "ROS 2 bag metadata file", BagError, "; the bag's metadata is damaged")
     if meta is None:
-        raise BagError(f"{path}: empty file; expected the ROS 2 bag's description (rosbag2_bagfile_information)")
+        raise BagError(
+            f"{path}: empty file; expected the ROS 2 bag's description (rosbag2_bagfile_information)"
+        )
     if not isinstance(meta, dict):
-        raise BagError(f"{path}: not ROS 2 bag metadata (expected a YAML mapping; got a {type(meta).__name__})")
+        raise BagError(
+            f"{path}: not ROS 2 bag metadata (expected a YAML mapping; got a {type(meta).__name__})"
+        )
     return meta
 
 
@@ -93,7 +112,9 @@ class Bag:
             meta = _read_metadata_yaml(p / "metadata.yaml")
             info = meta.get("rosbag2_bagfile_information")
             if not isinstance(info, dict):
-                raise BagError(f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' mapping)")
+                raise BagError(
+                    f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' mapping)"
+                )
             self.storage = f"rosbag2 ({info.get('storage_identifier', '?')})"
             self.ros_version = 2
             self._open_rosbags()
@@ -113,7 +134,9 @@ class Bag:
             else:
                 self._open_mcap(profile)
         else:
-            raise BagError(f"{p}: unknown recording type {p.suffix!r}; expected .bag, .mcap, .db3 or a ROS 2 bag folder")
+            raise BagError(
+                f"{p}: unknown recording type {p.suffix!r}; expected .bag, .mcap, .db3 or a ROS 2 bag folder"
+            )
 
     def _open_rosbags(self) -> None:
         from rosbags.highlevel import AnyReader
@@ -149,7 +172,9 @@ class Bag:
         encodings = {ch.message_encoding for ch in summary.channels.values()}
         unsupported = encodings - {"ros1", "cdr"}
         if unsupported:
-            raise BagError(f"{self.path}: MCAP message encoding(s) {sorted(unsupported)} are not ROS (expected ros1 or cdr)")
+            raise BagError(
+                f"{self.path}: MCAP message encoding(s) {sorted(unsupported)} are not ROS (expected ros1 or cdr)"
+            )
         self.ros_version = 1 if encodings == {"ros1"} else 2
         self.storage = f"mcap ({profile or 'no profile'}, {'/'.join(sorted(encodings))})"
         store = get_typestore(Stores.EMPTY)
@@ -160,7 +185,9 @@ class Bag:
             if schema is None:
                 raise BagError(f"{self.path}: channel {ch.topic!r} has no schema")
             if schema.encoding not in ("ros1msg", "ros2msg"):
-                raise BagError(f"{self.path}: schema encoding {schema.encoding!r} of {ch.topic!r} is not supported")
+                raise BagError(
+                    f"{self.path}: schema encoding {schema.encoding!r} of {ch.topic!r} is not supported"
+                )
             found = get_types_from_msg(schema.data.decode(), schema.name)
             typs.update(found)
             msgtype = next(iter(found))  # the first type is the schema's own
@@ -172,7 +199,9 @@ class Bag:
         topics: dict[str, TopicInfo] = {}
         for cid, ch in summary.channels.items():
             ti = topics.get(ch.topic)
-            topics[ch.topic] = TopicInfo(ch.topic, self._chan_type[cid][0], counts.get(cid, 0) + (ti.count if ti else 0))
+            topics[ch.topic] = TopicInfo(
+                ch.topic, self._chan_type[cid][0], counts.get(cid, 0) + (ti.count if ti else 0)
+            )
         self.topics = dict(sorted(topics.items()))
         self.message_count = int(stats.message_count) if stats else sum(t.count for t in topics.values())
         self.start_ns = int(stats.message_start_time) if stats else 0
@@ -204,7 +233,9 @@ class Bag:
             )
         return info.msgtype
 
-    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[str, int, str, bytes]]:
+    def messages(
+        self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, str, bytes]]:
         """Stream ``(topic, log_time_ns, msgtype, raw)`` in log-time order, ``start <= t <= end``."""
         topics = list(self.topics) if topics is None else list(topics)
         try:
@@ -236,9 +267,13 @@ class Bag:
         try:
             return self._deser(memoryview(raw), msgtype)
         except self._errors as err:
-            raise BagError(f"{self.path}: cannot decode a {msgtype} message on {topic or '?'}: {err}") from err
+            raise BagError(
+                f"{self.path}: cannot decode a {msgtype} message on {topic or '?'}: {err}"
+            ) from err
 
-    def read(self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None):
+    def read(
+        self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ):
         """Stream ``(topic, log_time_ns, message)``, deserialised."""
         for topic, t, msgtype, raw in self.messages(topics, start_ns, end_ns):
             yield topic, t, self.deserialize(raw, msgtype, topic)
@@ -254,7 +289,7 @@ class Bag:
             self._fh.close()
             self._mcap = None
 
-    def __enter__(self) -> "Bag":
+    def __enter__(self) -> Bag:
         return self
 
     def __exit__(self, *exc) -> bool:
@@ -311,8 +346,12 @@ def describe_bag(path: str | Path) -> dict:
             "end_s": bag.end_ns * 1e-9,
             "duration_s": dur,
             "topics": [
-                {"name": t.name, "type": t.msgtype, "count": t.count,
-                 "rate_hz": round((t.count - 1) / dur, 3) if dur > 0 and t.count > 1 else None}
+                {
+                    "name": t.name,
+                    "type": t.msgtype,
+                    "count": t.count,
+                    "rate_hz": round((t.count - 1) / dur, 3) if dur > 0 and t.count > 1 else None,
+                }
                 for t in bag.topics.values()
             ],
             "clouds": clouds,

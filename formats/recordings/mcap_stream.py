@@ -12,10 +12,12 @@ summary section (schemas, channels, statistics, chunk and metadata indexes, summ
 CRCs are written as 0 ("not computed"), which the specification allows. Read it with the
 ``mcap`` package, rosbags, Foxglove or the ``mcap`` CLI.
 """
+
 from __future__ import annotations
 
 import struct
-from typing import BinaryIO, Sequence
+from collections.abc import Sequence
+from typing import BinaryIO
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -69,24 +71,50 @@ class McapStreamWriter:
         self.f.write(_record(OP_HEADER, _string(profile) + _string(library)))
 
     def add_schema(self, schema_id: int, name: str, encoding: str, data: bytes) -> None:
-        rec = _record(OP_SCHEMA, struct.pack("<H", schema_id) + _string(name) + _string(encoding) + struct.pack("<I", len(data)) + data)
+        rec = _record(
+            OP_SCHEMA,
+            struct.pack("<H", schema_id)
+            + _string(name)
+            + _string(encoding)
+            + struct.pack("<I", len(data))
+            + data,
+        )
         self.schemas.append(rec)
         self.f.write(rec)
 
-    def add_channel(self, channel_id: int, schema_id: int, topic: str, message_encoding: str, metadata: dict | None = None) -> None:
+    def add_channel(
+        self, channel_id: int, schema_id: int, topic: str, message_encoding: str, metadata: dict | None = None
+    ) -> None:
         rec = _record(
             OP_CHANNEL,
-            struct.pack("<HH", channel_id, schema_id) + _string(topic) + _string(message_encoding) + _map_ss(metadata or {}),
+            struct.pack("<HH", channel_id, schema_id)
+            + _string(topic)
+            + _string(message_encoding)
+            + _map_ss(metadata or {}),
         )
         self.channels.append(rec)
         self.counts[channel_id] = 0
         self.f.write(rec)
 
-    def add_message(self, channel_id: int, log_time: int, parts: Sequence, sequence: int = 0, publish_time: int | None = None) -> None:
+    def add_message(
+        self,
+        channel_id: int,
+        log_time: int,
+        parts: Sequence,
+        sequence: int = 0,
+        publish_time: int | None = None,
+    ) -> None:
         """One message whose data is the concatenation of ``parts`` (bytes / memoryviews, kept by reference)."""
         size = sum(len(p) if not isinstance(p, memoryview) else p.nbytes for p in parts)
         t = int(log_time)
-        head = _MSG.pack(OP_MESSAGE, 2 + 4 + 8 + 8 + size, channel_id, sequence, t, t if publish_time is None else int(publish_time))
+        head = _MSG.pack(
+            OP_MESSAGE,
+            2 + 4 + 8 + 8 + size,
+            channel_id,
+            sequence,
+            t,
+            t if publish_time is None else int(publish_time),
+        )
         self._index.setdefault(channel_id, []).append((t, self._size))
         self._parts.append(head)
         self._parts.extend(parts)
@@ -105,7 +133,11 @@ class McapStreamWriter:
             return
         f = self.f
         start = self._tell()
-        body_head = struct.pack("<QQQI", self._c_min, self._c_max, self._size, 0) + _string("") + struct.pack("<Q", self._size)
+        body_head = (
+            struct.pack("<QQQI", self._c_min, self._c_max, self._size, 0)
+            + _string("")
+            + struct.pack("<Q", self._size)
+        )
         f.write(_REC.pack(OP_CHUNK, len(body_head) + self._size))
         f.write(body_head)
         for p in self._parts:
@@ -118,12 +150,17 @@ class McapStreamWriter:
             f.write(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, len(arr)) + arr))
         idx_len = self._tell() - end
         offs = b"".join(struct.pack("<HQ", c, o) for c, o in offsets.items())
-        self.chunk_indexes.append(_record(
-            OP_CHUNK_INDEX,
-            struct.pack("<QQQQ", self._c_min, self._c_max, start, end - start)
-            + struct.pack("<I", len(offs)) + offs
-            + struct.pack("<Q", idx_len) + _string("") + struct.pack("<QQ", self._size, self._size),
-        ))
+        self.chunk_indexes.append(
+            _record(
+                OP_CHUNK_INDEX,
+                struct.pack("<QQQQ", self._c_min, self._c_max, start, end - start)
+                + struct.pack("<I", len(offs))
+                + offs
+                + struct.pack("<Q", idx_len)
+                + _string("")
+                + struct.pack("<QQ", self._size, self._size),
+            )
+        )
         self._reset_chunk()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -131,7 +168,9 @@ class McapStreamWriter:
         off = self._tell()
         rec = _record(OP_METADATA, _string(name) + _map_ss(data))
         self.f.write(rec)
-        self.metadata_index.append(_record(OP_METADATA_INDEX, struct.pack("<QQ", off, len(rec)) + _string(name)))
+        self.metadata_index.append(
+            _record(OP_METADATA_INDEX, struct.pack("<QQ", off, len(rec)) + _string(name))
+        )
 
     def finish(self) -> None:
         f = self.f
@@ -152,8 +191,18 @@ class McapStreamWriter:
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in sorted(self.counts.items()))
         stats = _record(
             OP_STATISTICS,
-            struct.pack("<QHIIII", self.n_messages, len(self.schemas), len(self.channels), 0, len(self.metadata_index), len(self.chunk_indexes))
-            + struct.pack("<QQ", self.t_min or 0, self.t_max or 0) + struct.pack("<I", len(counts)) + counts,
+            struct.pack(
+                "<QHIIII",
+                self.n_messages,
+                len(self.schemas),
+                len(self.channels),
+                0,
+                len(self.metadata_index),
+                len(self.chunk_indexes),
+            )
+            + struct.pack("<QQ", self.t_min or 0, self.t_max or 0)
+            + struct.pack("<I", len(counts))
+            + counts,
         )
         group(OP_STATISTICS, [stats])
         group(OP_CHUNK_INDEX, self.chunk_indexes)

@@ -11,6 +11,7 @@ Encoding builds the rosbags ROS 2 ``sensor_msgs/msg/PointCloud2`` instance from 
 ``(N, 3)`` array, an organized ``(H, W, 3)`` array, or a structured array (any layout, with
 padding, e.g. `OUSTER_DTYPE`, the ouster_ros ``PointOS`` layout).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,7 +51,11 @@ _NATIVE_LITTLE = np.little_endian
 def _buffer(msg) -> np.ndarray:
     data = msg.data
     if isinstance(data, np.ndarray):
-        return data.view(np.uint8).reshape(-1) if data.dtype == np.uint8 else np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+        return (
+            data.view(np.uint8).reshape(-1)
+            if data.dtype == np.uint8
+            else np.ascontiguousarray(data).view(np.uint8).reshape(-1)
+        )
     if isinstance(data, (bytes, bytearray, memoryview)):
         return np.frombuffer(data, dtype=np.uint8)
     return np.asarray(data, dtype=np.uint8)
@@ -111,7 +116,9 @@ def _xyz_layout(fields: dict, where: str) -> list[tuple[int, np.dtype]]:
     for c in "xyz":
         off, dt, count = fields[c]
         if dt.kind != "f" or count != 1:
-            raise PointCloudError(f"{where}: field {c!r} must be one FLOAT32 or FLOAT64; got {count} x {dt.name}")
+            raise PointCloudError(
+                f"{where}: field {c!r} must be one FLOAT32 or FLOAT64; got {count} x {dt.name}"
+            )
         out.append((off, dt))
     return out
 
@@ -128,7 +135,12 @@ def _extract_xyz(raw: np.ndarray, n: int, step: int, xyz: list, bigendian: bool)
         return np.stack([cols[:, o // 4] for o in offs], axis=1)
     order = ">" if bigendian else "<"
     dt = np.dtype(
-        {"names": ["x", "y", "z"], "formats": [d.newbyteorder(order) for _, d in xyz], "offsets": offs, "itemsize": step}
+        {
+            "names": ["x", "y", "z"],
+            "formats": [d.newbyteorder(order) for _, d in xyz],
+            "offsets": offs,
+            "itemsize": step,
+        }
     )
     rec = raw.view(dt)
     out = np.empty((n, 3), dtype=np.float32)
@@ -201,7 +213,10 @@ def decode_pointcloud2(msg, where: str = "PointCloud2") -> tuple[np.ndarray, dic
     xyz = _xyz_layout(fields, where)
     extra_names = [k for k in fields if k not in ("x", "y", "z")]
     if n == 0:
-        empty = {k: np.empty((0,) + ((fields[k][2],) if fields[k][2] > 1 else ()), fields[k][1]) for k in extra_names}
+        empty = {
+            k: np.empty((0,) + ((fields[k][2],) if fields[k][2] > 1 else ()), fields[k][1])
+            for k in extra_names
+        }
         return np.empty((0, 3), np.float32), empty, 0
     big = bool(msg.is_bigendian)
     pts = _extract_xyz(raw, n, step, xyz, big)
@@ -218,7 +233,9 @@ def decode_pointcloud2(msg, where: str = "PointCloud2") -> tuple[np.ndarray, dic
             {
                 "names": extra_names,
                 "formats": [
-                    (fields[k][1].newbyteorder(order), (fields[k][2],)) if fields[k][2] > 1 else fields[k][1].newbyteorder(order)
+                    (fields[k][1].newbyteorder(order), (fields[k][2],))
+                    if fields[k][2] > 1
+                    else fields[k][1].newbyteorder(order)
                     for k in extra_names
                 ],
                 "offsets": [fields[k][0] for k in extra_names],
@@ -235,7 +252,8 @@ def decode_pointcloud2(msg, where: str = "PointCloud2") -> tuple[np.ndarray, dic
 def cloud_fields(msg) -> list[dict]:
     """The field list of a PointCloud2 as plain dicts (for `mapqual info`)."""
     return [
-        {"name": str(f.name), "offset": int(f.offset), "datatype": int(f.datatype), "count": int(f.count)} for f in msg.fields
+        {"name": str(f.name), "offset": int(f.offset), "datatype": int(f.datatype), "count": int(f.count)}
+        for f in msg.fields
     ]
 
 
@@ -271,7 +289,9 @@ def _packed_dtype(extra: dict[str, np.ndarray], n: int) -> np.dtype:
         offsets.append(off)
         off += size * int(np.prod(v.shape[1:]))
         align = max(align, min(size, 8))
-    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": -(-off // align) * align})
+    return np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": -(-off // align) * align}
+    )
 
 
 def make_structured(xyz: np.ndarray, dtype: np.dtype = OUSTER_DTYPE, **fields) -> np.ndarray:
@@ -320,7 +340,9 @@ def encode_pointcloud2(
             shape = shape or arr.shape[:2]
             arr = arr.reshape(-1, 3)
         if arr.ndim != 2 or arr.shape[1] != 3:
-            raise PointCloudError(f"points must be (N, 3), (H, W, 3) or a structured array; got shape {arr.shape}")
+            raise PointCloudError(
+                f"points must be (N, 3), (H, W, 3) or a structured array; got shape {arr.shape}"
+            )
         n_in = arr.shape[0]
         extra = {}
         for k, v in (fields or {}).items():
@@ -357,8 +379,12 @@ def encode_pointcloud2(
     target = np.dtype(
         {
             "names": names,
-            "formats": [dt.fields[k][0].newbyteorder(order) if dt.fields[k][0].subdtype is None else
-                        (dt.fields[k][0].subdtype[0].newbyteorder(order), dt.fields[k][0].subdtype[1]) for k in names],
+            "formats": [
+                dt.fields[k][0].newbyteorder(order)
+                if dt.fields[k][0].subdtype is None
+                else (dt.fields[k][0].subdtype[0].newbyteorder(order), dt.fields[k][0].subdtype[1])
+                for k in names
+            ],
             "offsets": [dt.fields[k][1] for k in names],
             "itemsize": dt.itemsize,
         }

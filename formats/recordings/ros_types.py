@@ -7,6 +7,7 @@
 * `to_ros1(msg)` — converts a ROS 2 message instance into the matching ROS 1 class
   (the only structural difference for our types is ``Header.seq``).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,14 +25,14 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ros2_typestore():
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ros1_typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -49,7 +50,9 @@ def stamp_to_ns(stamp) -> int:
 def make_time(stamp_ns: int, store=None):
     store = store or ros2_typestore()
     stamp_ns = int(stamp_ns)
-    return store.types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    return store.types["builtin_interfaces/msg/Time"](
+        sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+    )
 
 
 def make_header(stamp_ns: int, frame_id: str, store=None):
@@ -79,7 +82,9 @@ def make_transform_stamped(stamp_ns: int, parent: str, child: str, translation, 
         translation=store.types["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
         rotation=store.types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
     )
-    return store.types[TRANSFORM_STAMPED](header=make_header(stamp_ns, parent, store), child_frame_id=str(child), transform=tr)
+    return store.types[TRANSFORM_STAMPED](
+        header=make_header(stamp_ns, parent, store), child_frame_id=str(child), transform=tr
+    )
 
 
 def to_ros1(msg, store1=None):
@@ -119,7 +124,9 @@ def make_tf_message(transforms, store=None):
 
 def make_pose_stamped(stamp_ns: int, frame_id: str, translation, quat, store=None):
     store = store or ros2_typestore()
-    return store.types[POSE_STAMPED](header=make_header(stamp_ns, frame_id, store), pose=make_pose_msg(translation, quat, store))
+    return store.types[POSE_STAMPED](
+        header=make_header(stamp_ns, frame_id, store), pose=make_pose_msg(translation, quat, store)
+    )
 
 
 def make_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, translation, quat, store=None):
@@ -131,7 +138,9 @@ def make_odometry(stamp_ns: int, frame_id: str, child_frame_id: str, translation
     return t[ODOMETRY](
         header=make_header(stamp_ns, frame_id, store),
         child_frame_id=str(child_frame_id),
-        pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=make_pose_msg(translation, quat, store), covariance=zero6.copy()),
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=make_pose_msg(translation, quat, store), covariance=zero6.copy()
+        ),
         twist=t["geometry_msgs/msg/TwistWithCovariance"](
             twist=t["geometry_msgs/msg/Twist"](linear=vec0, angular=vec0), covariance=zero6.copy()
         ),

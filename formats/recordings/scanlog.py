@@ -15,14 +15,15 @@ Layout (format ``mapqual-scanlog`` version 1):
 run leaves nothing). `ScanLog` reads it back as `Scan`s; it is also the ``scanlog`` scan
 source (selection filters, noise and ``--transform`` apply; pose options do not).
 """
+
 from __future__ import annotations
 
 import json
 import os
 import struct
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -54,7 +55,11 @@ def _pad(n: int, k: int) -> bytes:
 
 # the three PointFields x, y, z (FLOAT32, offsets 0/4/8), CDR-encoded, starting 4-aligned
 _XYZ_FIELDS = struct.pack("<I", 3) + b"".join(
-    _cdr_string(c) + _pad(len(_cdr_string(c)), 4) + struct.pack("<IB", 4 * i, 7) + b"\0\0\0" + struct.pack("<I", 1)
+    _cdr_string(c)
+    + _pad(len(_cdr_string(c)), 4)
+    + struct.pack("<IB", 4 * i, 7)
+    + b"\0\0\0"
+    + struct.pack("<I", 1)
     for i, c in enumerate("xyz")
 )
 
@@ -79,8 +84,13 @@ def pose_stamped_cdr(stamp_ns: int, frame_cdr: bytes, pose: np.ndarray) -> bytes
 class ScanLogWriter:
     """Streaming writer: ``open()``, ``write(scan)`` per scan, ``close(summary)`` (or ``with``)."""
 
-    def __init__(self, path: str | os.PathLike, fixed_frame: str = "map", provenance: dict | None = None,
-                 chunk_size: int = 4 * 1024 * 1024) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        fixed_frame: str = "map",
+        provenance: dict | None = None,
+        chunk_size: int = 4 * 1024 * 1024,
+    ) -> None:
         self.path = Path(path)
         self.fixed_frame = fixed_frame
         self.provenance = provenance
@@ -89,7 +99,7 @@ class ScanLogWriter:
         self.scans = 0
         self.points = 0
 
-    def open(self) -> "ScanLogWriter":
+    def open(self) -> ScanLogWriter:
         from mapqual.core._version import __version__
         from mapqual.formats.recordings.mcap_stream import McapStreamWriter
 
@@ -101,7 +111,9 @@ class ScanLogWriter:
         self._writer.start("ros2", f"{FORMAT_NAME} {FORMAT_VERSION} (mapqual {__version__})")
         store = rt.ros2_typestore()
         self._chan = {}
-        for i, (topic, msgtype) in enumerate(((CLOUD_TOPIC, rt.POINTCLOUD2), (POSE_TOPIC, rt.POSE_STAMPED)), 1):
+        for i, (topic, msgtype) in enumerate(
+            ((CLOUD_TOPIC, rt.POINTCLOUD2), (POSE_TOPIC, rt.POSE_STAMPED)), 1
+        ):
             msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
             self._writer.add_schema(i, msgtype, "ros2msg", msgdef.encode())
             self._writer.add_channel(i, i, topic, "cdr", {"offered_qos_profiles": ""})
@@ -131,8 +143,12 @@ class ScanLogWriter:
         t = int(scan.stamp_ns)
         pts = np.ascontiguousarray(scan.points, dtype=np.float32)
         pose = np.concatenate([np.asarray(scan.origin, np.float64), np.asarray(scan.orientation, np.float64)])
-        self._writer.add_message(self._chan[POSE_TOPIC], t, [pose_stamped_cdr(t, self._frame_cdr, pose)], sequence=self.scans)
-        self._writer.add_message(self._chan[CLOUD_TOPIC], t, xyz_cloud_cdr_parts(t, self._frame_cdr, pts), sequence=self.scans)
+        self._writer.add_message(
+            self._chan[POSE_TOPIC], t, [pose_stamped_cdr(t, self._frame_cdr, pose)], sequence=self.scans
+        )
+        self._writer.add_message(
+            self._chan[CLOUD_TOPIC], t, xyz_cloud_cdr_parts(t, self._frame_cdr, pts), sequence=self.scans
+        )
         self.scans += 1
         self.points += int(pts.shape[0])
 
@@ -141,7 +157,12 @@ class ScanLogWriter:
             raise FormatError(f"{self.path}: scan log writer is not open")
         summ = summary.as_dict() if isinstance(summary, IngestSummary) else (summary or {})
         meta = self._meta()
-        meta.update(scans=str(self.scans), points=str(self.points), ingest_summary=json.dumps(summ, default=str), complete="true")
+        meta.update(
+            scans=str(self.scans),
+            points=str(self.points),
+            ingest_summary=json.dumps(summ, default=str),
+            complete="true",
+        )
         meta.update({k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in extra.items()})
         try:
             self._writer.add_metadata(META_NAME, meta)
@@ -168,7 +189,7 @@ class ScanLogWriter:
         except FileNotFoundError:
             pass
 
-    def __enter__(self) -> "ScanLogWriter":
+    def __enter__(self) -> ScanLogWriter:
         return self.open()
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -196,7 +217,9 @@ def read_scanlog_meta(path: str | Path) -> dict:
     except (McapError, OSError, ValueError, EOFError, AssertionError) as err:
         raise FormatError(f"{path}: cannot read MCAP file ({err}; truncated or corrupt?)") from err
     if not recs or recs[-1].metadata.get("format") != FORMAT_NAME:
-        raise FormatError(f"{path}: not a mapqual scan log (no '{META_NAME}' metadata record of format {FORMAT_NAME})")
+        raise FormatError(
+            f"{path}: not a mapqual scan log (no '{META_NAME}' metadata record of format {FORMAT_NAME})"
+        )
     meta = dict(recs[-1].metadata)
     for k in ("provenance", "ingest_summary", "notes"):
         if k in meta:
@@ -208,7 +231,9 @@ def read_scanlog_meta(path: str | Path) -> dict:
         if k in meta:
             meta[k] = int(meta[k])
     if meta.get("format_version", 0) > FORMAT_VERSION:
-        raise FormatError(f"{path}: scan log format version {meta['format_version']} is newer than this mapqual ({FORMAT_VERSION})")
+        raise FormatError(
+            f"{path}: scan log format version {meta['format_version']} is newer than this mapqual ({FORMAT_VERSION})"
+        )
     meta["_channels"] = sorted(ch.topic for ch in summary.channels.values()) if summary else []
     if summary and summary.statistics:
         meta["_start_ns"] = int(summary.statistics.message_start_time)
@@ -253,14 +278,26 @@ class ScanLog:
         self.options = options or IngestOptions(fixed_frame=self.frame_id)
         validate_options(self.options)
         o = self.options
-        ignored = [name for name, on in (("--cloud-topic", o.cloud_topic), ("--pose", o.pose not in ("tf", "")),
-                                         ("--extrinsics", o.extrinsics), ("--max-pose-gap", o.max_pose_gap != 0.1),
-                                         ("--fixed-frame", o.fixed_frame not in (self.frame_id, "map"))) if on]
+        ignored = [
+            name
+            for name, on in (
+                ("--cloud-topic", o.cloud_topic),
+                ("--pose", o.pose not in ("tf", "")),
+                ("--extrinsics", o.extrinsics),
+                ("--max-pose-gap", o.max_pose_gap != 0.1),
+                ("--fixed-frame", o.fixed_frame not in (self.frame_id, "map")),
+            )
+            if on
+        ]
         if ignored:
             import logging
 
             logging.getLogger("mapqual.ingest").warning(
-                "%s: a scan log already holds posed scans in %r; %s ignored", self.path, self.frame_id, ", ".join(ignored))
+                "%s: a scan log already holds posed scans in %r; %s ignored",
+                self.path,
+                self.frame_id,
+                ", ".join(ignored),
+            )
         self.summary = IngestSummary()
         self.notes: dict[str, str] = {}
 
@@ -270,8 +307,15 @@ class ScanLog:
     def describe(self) -> dict:
         m = {k: v for k, v in self.meta.items() if not k.startswith("_")}
         start, end = self.meta.get("_start_ns", 0), self.meta.get("_end_ns", 0)
-        return {"path": str(self.path), "kind": "scanlog", **m, "start_s": start * 1e-9, "end_s": end * 1e-9,
-                "duration_s": (end - start) * 1e-9, "topics": self.meta.get("_channels", [])}
+        return {
+            "path": str(self.path),
+            "kind": "scanlog",
+            **m,
+            "start_s": start * 1e-9,
+            "end_s": end * 1e-9,
+            "duration_s": (end - start) * 1e-9,
+            "topics": self.meta.get("_channels", []),
+        }
 
     def _raw_scans(self) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
         """(stamp_ns, origin (3,), quaternion (4,), points in the fixed frame), in time order."""
@@ -304,13 +348,22 @@ class ScanLog:
                         p, q = poses.pop(t)
                         yield t, p, q, clouds.pop(t)
         except (McapError, OSError, ValueError, EOFError, AssertionError) as err:
-            raise FormatError(f"{self.path}: cannot read scan log messages ({err}; truncated or corrupt?)") from err
+            raise FormatError(
+                f"{self.path}: cannot read scan log messages ({err}; truncated or corrupt?)"
+            ) from err
         if clouds:
-            raise FormatError(f"{self.path}: {len(clouds)} clouds have no {POSE_TOPIC} message with the same stamp")
+            raise FormatError(
+                f"{self.path}: {len(clouds)} clouds have no {POSE_TOPIC} message with the same stamp"
+            )
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.core.base.transforms import make_pose
-        from mapqual.formats.sources.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.sources.scan_filters import (
+            DROP_EMPTY,
+            NOTE_WINDOW,
+            ScanPipeline,
+            outside_window_note,
+        )
 
         self.summary = IngestSummary()
         self.notes = {}

@@ -11,6 +11,7 @@ names are dropped, as tf2 does.
 expressed in ``source`` into ``target`` (tf2's ``lookupTransform(target, source, t)``).
 Failures raise `TransformError` naming the missing link or the offending gap.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -104,7 +105,9 @@ class TfBuffer:
 
     def __init__(self, max_pose_gap: float = 0.1, source: str = "") -> None:
         if not np.isfinite(max_pose_gap) or max_pose_gap < 0:
-            raise TransformError(f"--max-pose-gap must be a non-negative number of seconds; got {max_pose_gap!r}")
+            raise TransformError(
+                f"--max-pose-gap must be a non-negative number of seconds; got {max_pose_gap!r}"
+            )
         self.max_pose_gap = float(max_pose_gap)
         self.source = source  # file name for error messages
         self._edges: dict[str, _Edge] = {}  # child -> edge
@@ -113,13 +116,17 @@ class TfBuffer:
         self.conflicts: dict[str, set] = {}  # child -> other parents seen
 
     # feeding ---------------------------------------------------------------------------
-    def add_transform(self, parent: str, child: str, stamp_ns: int, translation, quat, static: bool = False) -> None:
+    def add_transform(
+        self, parent: str, child: str, stamp_ns: int, translation, quat, static: bool = False
+    ) -> None:
         parent, child = _clean(parent), _clean(child)
         if parent == child:
             raise TransformError(f"{self.source}: transform from frame {parent!r} to itself")
         t = tuple(float(v) for v in translation)
         if not all(math.isfinite(v) for v in t):
-            raise TransformError(f"{self.source}: transform {parent!r} -> {child!r} at {_fmt_t(stamp_ns)} is not finite: {t!r}")
+            raise TransformError(
+                f"{self.source}: transform {parent!r} -> {child!r} at {_fmt_t(stamp_ns)} is not finite: {t!r}"
+            )
         q = _unit_quat(quat, f"{self.source}: transform {parent!r} -> {child!r} at {_fmt_t(stamp_ns)}")
         edge = self._edges.get(child)
         if edge is None:
@@ -261,7 +268,11 @@ class TfBuffer:
                     "rate_hz": round((len(st) - 1) / span, 3) if span > 0 else None,
                     "first_s": float(st[0] * 1e-9),
                     "last_s": float(st[-1] * 1e-9),
-                    **({"conflicting_parents": sorted(self.conflicts[name])} if name in self.conflicts else {}),
+                    **(
+                        {"conflicting_parents": sorted(self.conflicts[name])}
+                        if name in self.conflicts
+                        else {}
+                    ),
                 }
             )
         return rows

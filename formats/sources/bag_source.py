@@ -25,12 +25,13 @@ in the same stream as the clouds, and each cloud waits until the stream is
 so transforms published up to ``TF_LOOKAHEAD_S`` late are still found. Only a few clouds
 are held at a time; nothing else is kept in memory.
 """
+
 from __future__ import annotations
 
 import logging
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -87,7 +88,9 @@ class BagScanSource:
         listing = ", ".join(f"{t.name} ({t.msgtype})" for t in bag.topics.values()) or "none"
         if not clouds:
             raise BagError(f"{self.path}: no sensor_msgs/PointCloud2 topic; topics: {listing}")
-        raise BagError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with --cloud-topic")
+        raise BagError(
+            f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); choose one with --cloud-topic"
+        )
 
     def __len__(self) -> int:
         return int(self._count)
@@ -110,7 +113,11 @@ class BagScanSource:
         tf = TfBuffer(max_pose_gap=o.max_pose_gap, source=str(self.path))
         self.tf = tf
         tf_topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
-        feeders = {t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static)) for t in tf_topics}
+        feeders = {
+            t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static))
+            for t in tf_topics
+        }
+
         def mount(frame: str) -> np.ndarray:
             """Body -> sensor for pose sources that give a body pose without a frame name:
             --extrinsics, else the cloud frame's *static* TF link to its parent (e.g.
@@ -150,7 +157,9 @@ class BagScanSource:
                 pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
                 p, q = rt.pose_of(pose)
                 parent = str(msg.header.frame_id).lstrip("/") or fixed
-                child = (str(getattr(msg, "child_frame_id", "")).lstrip("/") if kind == "odom" else "") or label
+                child = (
+                    str(getattr(msg, "child_frame_id", "")).lstrip("/") if kind == "odom" else ""
+                ) or label
                 if not frames:
                     frames.extend((parent, child))
                 poses.add_transform(parent, child, rt.stamp_to_ns(msg.header.stamp) or int(log_t), p, q)
@@ -188,9 +197,12 @@ class BagScanSource:
 
             traj = read_trajectory(spec)
             if traj.stamps_ns is None:
+
                 def by_index(t, frame, i):
                     if i >= len(traj):
-                        raise TransformError(f"{traj.source}: no pose for scan {i} (the KITTI file has {len(traj)} poses)")
+                        raise TransformError(
+                            f"{traj.source}: no pose for scan {i} (the KITTI file has {len(traj)} poses)"
+                        )
                     return traj.pose(i) @ mount(frame)
 
                 return by_index, True, feeders
@@ -227,7 +239,12 @@ class BagScanSource:
         return pipe.finish(stamp, T, pts, inplace=True)
 
     def __iter__(self) -> Iterator[Scan]:
-        from mapqual.formats.sources.scan_filters import DROP_UNREADABLE, NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.sources.scan_filters import (
+            DROP_UNREADABLE,
+            NOTE_WINDOW,
+            ScanPipeline,
+            outside_window_note,
+        )
 
         o = self.options
         self.summary = IngestSummary()
@@ -279,13 +296,19 @@ class BagScanSource:
             missing = int(self._count) - (index + 1)
             if stop is None and missing > 0:  # the file's summary lists clouds the reader never returned
                 self.summary.drop_scan(DROP_UNREADABLE, missing)
-                self._note(DROP_UNREADABLE, f"{self.path}: the file lists {self._count} messages on {cloud_topic} but "
-                                            f"{index + 1} could be read (a damaged file?)")
+                self._note(
+                    DROP_UNREADABLE,
+                    f"{self.path}: the file lists {self._count} messages on {cloud_topic} but "
+                    f"{index + 1} could be read (a damaged file?)",
+                )
         finally:
             bag.close()
         if self.summary.scans_kept == 0 and self.summary.scans_read > 0:
             why = "; ".join(f"{k}: {v}" for k, v in self.notes.items())
-            raise IngestError(f"{self.path}: no scan kept out of {self.summary.scans_read} read" + (f" ({why})" if why else ""))
+            raise IngestError(
+                f"{self.path}: no scan kept out of {self.summary.scans_read} read"
+                + (f" ({why})" if why else "")
+            )
 
 
 def open_bag_source(path: Path, options: IngestOptions) -> BagScanSource:

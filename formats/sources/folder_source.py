@@ -19,11 +19,12 @@ A PCD's VIEWPOINT is ignored (the trajectory is the pose). Selection, noise and
 ``--transform`` go through the shared `ScanPipeline`; scans outside ``--start/--end`` are
 not read.
 """
+
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -41,7 +42,11 @@ def natural_key(name: str) -> list:
 
 
 def list_clouds(folder: Path) -> list[Path]:
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in CLOUD_FILE_SUFFIXES and not p.name.startswith(".")]
+    files = [
+        p
+        for p in folder.iterdir()
+        if p.is_file() and p.suffix.lower() in CLOUD_FILE_SUFFIXES and not p.name.startswith(".")
+    ]
     return sorted(files, key=lambda p: natural_key(p.name))
 
 
@@ -58,15 +63,21 @@ def find_trajectory(folder: Path, pose: str | None) -> str:
     if pose and pose.split(":", 1)[0] in ("tum", "kitti"):
         return pose
     if pose and pose != "tf":
-        raise ConfigError(f"{folder}: --pose {pose!r} does not apply to a folder of clouds; use tum:FILE or kitti:FILE")
-    candidates = sorted(folder.glob("*.tum")) + [folder / n for n in ("poses.txt", "trajectory.txt") if (folder / n).is_file()]
+        raise ConfigError(
+            f"{folder}: --pose {pose!r} does not apply to a folder of clouds; use tum:FILE or kitti:FILE"
+        )
+    candidates = sorted(folder.glob("*.tum")) + [
+        folder / n for n in ("poses.txt", "trajectory.txt") if (folder / n).is_file()
+    ]
     if not candidates:
         raise FormatError(
             f"{folder}: no trajectory found for this folder of clouds; add poses.txt (KITTI or TUM) or a .tum file, "
             "or give --pose tum:FILE / kitti:FILE"
         )
     if len(candidates) > 1:
-        raise FormatError(f"{folder}: several trajectory files ({', '.join(p.name for p in candidates)}); choose one with --pose tum:FILE or kitti:FILE")
+        raise FormatError(
+            f"{folder}: several trajectory files ({', '.join(p.name for p in candidates)}); choose one with --pose tum:FILE or kitti:FILE"
+        )
     path = candidates[0]
     if path.suffix == ".tum":
         return f"tum:{path}"
@@ -89,7 +100,9 @@ def read_kitti_calib_tr(path: Path) -> np.ndarray | None:
             except ValueError as err:
                 raise FormatError(f"{path}: line {line_no}: Tr is not numeric ({err})") from err
             if vals.size != 12:
-                raise FormatError(f"{path}: line {line_no}: Tr has {vals.size} values; expected 12 (3x4 matrix)")
+                raise FormatError(
+                    f"{path}: line {line_no}: Tr has {vals.size} values; expected 12 (3x4 matrix)"
+                )
             T = np.eye(4)
             T[:3] = vals.reshape(3, 4)
             return T
@@ -100,8 +113,8 @@ class FolderSource:
     """Scan source over a folder of per-scan clouds and its trajectory."""
 
     def __init__(self, path: Path, options: IngestOptions | None = None):
-        from mapqual.formats.sources.scan_filters import validate_options
         from mapqual.formats.products.trajectory import read_trajectory
+        from mapqual.formats.sources.scan_filters import validate_options
 
         self.path = Path(path)
         self.options = options or IngestOptions()
@@ -114,8 +127,10 @@ class FolderSource:
         self.files = list_clouds(self.path)
         if not self.files:
             if any(self.path.glob("*.db3")) or any(self.path.glob("*.mcap")):
-                raise FormatError(f"{self.path}: looks like a ROS 2 bag folder but has no metadata.yaml (restore it, or "
-                                  "`ros2 bag reindex` the folder)")
+                raise FormatError(
+                    f"{self.path}: looks like a ROS 2 bag folder but has no metadata.yaml (restore it, or "
+                    "`ros2 bag reindex` the folder)"
+                )
             raise FormatError(f"{self.path}: folder holds no cloud file ({', '.join(CLOUD_FILE_SUFFIXES)})")
         self.trajectory_spec = find_trajectory(self.path, self.options.pose)
         self.trajectory = read_trajectory(self.trajectory_spec)
@@ -126,7 +141,11 @@ class FolderSource:
             )
         self.extrinsics = self._extrinsics()
         st = self.trajectory.stamps_ns
-        self.stamps_ns = np.asarray(st, dtype=np.int64) if st is not None else np.arange(len(self.files), dtype=np.int64) * NOMINAL_PERIOD_NS
+        self.stamps_ns = (
+            np.asarray(st, dtype=np.int64)
+            if st is not None
+            else np.arange(len(self.files), dtype=np.int64) * NOMINAL_PERIOD_NS
+        )
         self.nominal_times = st is None
 
     def _extrinsics(self) -> np.ndarray | None:
@@ -147,7 +166,12 @@ class FolderSource:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.formats.clouds.reader import merge_stations, read_cloud
-        from mapqual.formats.sources.scan_filters import DROP_EMPTY, NOTE_WINDOW, ScanPipeline, outside_window_note
+        from mapqual.formats.sources.scan_filters import (
+            DROP_EMPTY,
+            NOTE_WINDOW,
+            ScanPipeline,
+            outside_window_note,
+        )
 
         opts = self.options
         self.summary = IngestSummary()
@@ -202,9 +226,17 @@ def describe_folder(path: str | Path) -> dict:
         if table.is_file():
             with open(table, errors="replace") as fh:
                 assets = max(sum(1 for line in fh if line.strip()) - 1, 0)  # rows below the header
-        return {**desc, "path": str(path), "kind": "world", "world": meta.get("name", path.name), "mesh_file": desc["path"],
-                "placements": meta.get("placements"), "assets": assets, "size": meta.get("size"),
-                "parameters": meta.get("parameters")}
+        return {
+            **desc,
+            "path": str(path),
+            "kind": "world",
+            "world": meta.get("name", path.name),
+            "mesh_file": desc["path"],
+            "placements": meta.get("placements"),
+            "assets": assets,
+            "size": meta.get("size"),
+            "parameters": meta.get("parameters"),
+        }
     src = FolderSource(path, IngestOptions())
     traj = src.trajectory
     pos = traj.positions
@@ -222,6 +254,8 @@ def describe_folder(path: str | Path) -> dict:
         "poses": len(traj),
         "times": "nominal (0.1 s per scan)" if src.nominal_times else "from the trajectory",
         "duration_s": float((src.stamps_ns[-1] - src.stamps_ns[0]) * 1e-9),
-        "trajectory_length": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0,
+        "trajectory_length": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
+        if len(pos) > 1
+        else 0.0,
         "extrinsics": None if src.extrinsics is None else src.extrinsics.tolist(),
     }

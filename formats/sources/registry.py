@@ -8,11 +8,13 @@ Kinds (``detect_kind``): ``scanlog`` (mapqual's MCAP scan log), ``bag`` (ROS1 .b
 bag folder, bare .mcap), ``graph`` (OctoMap .graph / .log scan graph), ``folder`` (a
 folder of per-scan clouds plus a trajectory file). Each kind registers an opener here.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Protocol
+from typing import Protocol
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
@@ -62,7 +64,11 @@ class IngestSummary:
         """A sentence when more than ``share`` of the scans read were dropped for a problem of
         the recording (no transform, a pose not finite, an empty cloud) rather than by a
         filter asked for; None otherwise."""
-        problems = {k: v for k, v in self.dropped.items() if k in ("no transform", "pose not finite", "empty", "unreadable")}
+        problems = {
+            k: v
+            for k, v in self.dropped.items()
+            if k in ("no transform", "pose not finite", "empty", "unreadable")
+        }
         lost = sum(problems.values())
         if problems.get("unreadable"):  # any message lost to a damaged file is worth a word
             share = 0.0
@@ -137,7 +143,12 @@ def _load_openers() -> None:
     # Importing each module registers its opener; explicit list, no discovery.
     import importlib
 
-    for mod in ("mapqual.formats.recordings.scanlog", "mapqual.formats.sources.bag_source", "mapqual.formats.octomap.graph", "mapqual.formats.sources.folder_source"):
+    for mod in (
+        "mapqual.formats.recordings.scanlog",
+        "mapqual.formats.sources.bag_source",
+        "mapqual.formats.octomap.graph",
+        "mapqual.formats.sources.folder_source",
+    ):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as err:

@@ -17,6 +17,7 @@
 Points are then moved into the fixed frame (float64 arithmetic, float32 result). Every drop
 is recorded in the source's `IngestSummary` with its reason.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,7 +60,9 @@ def validate_options(options) -> None:
         v = getattr(options, name)
         if not np.isfinite(v) or v < 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a non-negative number; got {v!r}")
-    if options.max_yaw_rate is not None and (not np.isfinite(options.max_yaw_rate) or options.max_yaw_rate <= 0):
+    if options.max_yaw_rate is not None and (
+        not np.isfinite(options.max_yaw_rate) or options.max_yaw_rate <= 0
+    ):
         raise ConfigError(f"--max-yaw-rate must be a positive number (rad/s); got {options.max_yaw_rate!r}")
     if options.start is not None and options.end is not None and options.end < options.start:
         raise ConfigError(f"--end {options.end} is before --start {options.start}")
@@ -145,8 +148,15 @@ class ScanPipeline:
         out[:3, 3] = T[:3, 3] + dp
         return out
 
-    def finish(self, stamp_ns: int, T: np.ndarray, points: np.ndarray, points_in_fixed: bool = False, extra=None,
-               inplace: bool = False) -> Scan:
+    def finish(
+        self,
+        stamp_ns: int,
+        T: np.ndarray,
+        points: np.ndarray,
+        points_in_fixed: bool = False,
+        extra=None,
+        inplace: bool = False,
+    ) -> Scan:
         """Steps 4-5 and the move to the fixed frame. ``points`` are in the sensor frame
         (or already in the fixed frame through the true pose ``T`` when ``points_in_fixed``);
         ``inplace`` lets the caller's float32 array be overwritten (saves a copy)."""
@@ -160,7 +170,9 @@ class ScanPipeline:
             pts = transform_points_f32(points, M, inplace=inplace)
         self.summary.scans_kept += 1
         self.summary.points_kept += int(pts.shape[0])
-        return Scan(int(stamp_ns), Tm[:3, 3].copy(), rotation_to_quat(Tm), pts, self.fixed_frame, dict(extra or {}))
+        return Scan(
+            int(stamp_ns), Tm[:3, 3].copy(), rotation_to_quat(Tm), pts, self.fixed_frame, dict(extra or {})
+        )
 
 
 @njit(cache=True)

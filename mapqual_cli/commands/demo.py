@@ -8,6 +8,7 @@ to redo any step by hand (``cd DIR`` first). DIR may be new, empty or a previous
 interrupted); anything else needs ``--force``. A failed step is recorded (the steps that
 need it are skipped), the report is still written, and the command exits with 1.
 """
+
 from __future__ import annotations
 
 import os
@@ -18,9 +19,7 @@ from pathlib import Path
 
 import click
 
-from mapqual_cli import CONTEXT_SETTINGS
-
-from mapqual_cli import ui
+from mapqual_cli import CONTEXT_SETTINGS, ui
 
 STATUS_STYLE = {"done": "green", "failed": "bold red", "skipped": "yellow", "writing": "cyan"}
 
@@ -55,17 +54,24 @@ def check_output_folder(out: Path, force: bool) -> str:
     manifest = read_json(out / "demo.json") or {}
     if manifest.get("format") == "mapqual-demo":
         listed = manifest.get("files")
-        extra = [] if force or not isinstance(listed, list) else sorted(
-            p.name for p in out.iterdir() if p.name not in listed and p.name != "demo.json")
+        extra = (
+            []
+            if force or not isinstance(listed, list)
+            else sorted(p.name for p in out.iterdir() if p.name not in listed and p.name != "demo.json")
+        )
         if extra:
             shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
-            raise ConfigError(f"-o {out}: a previous demo, but it holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
-                              f"the demo did not write ({shown}); move them, choose a new folder or add --force")
+            raise ConfigError(
+                f"-o {out}: a previous demo, but it holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
+                f"the demo did not write ({shown}); move them, choose a new folder or add --force"
+            )
         return "previous demo"
     if force:
         return "forced"
-    raise ConfigError(f"-o {out}: exists and is not a previous mapqual demo (no demo.json); "
-                      "choose a new folder or add --force to replace it")
+    raise ConfigError(
+        f"-o {out}: exists and is not a previous mapqual demo (no demo.json); "
+        "choose a new folder or add --force to replace it"
+    )
 
 
 def _set_aside(dest: Path) -> Path:
@@ -100,8 +106,15 @@ def _run_step(step, folder: Path, records: dict, available: set[str]) -> dict:
 
     from mapqual.core.base.errors import MapqualError
 
-    rec = {"name": step.name, "title": step.title, "command": "", "status": "skipped", "seconds": None,
-           "outputs": step.outputs, "note": ""}
+    rec = {
+        "name": step.name,
+        "title": step.title,
+        "command": "",
+        "status": "skipped",
+        "seconds": None,
+        "outputs": step.outputs,
+        "note": "",
+    }
     if step.command not in available:
         rec["note"] = f"`mapqual {step.command}` is not available in this installation"
         return rec
@@ -126,33 +139,59 @@ def _run_step(step, folder: Path, records: dict, available: set[str]) -> dict:
         rec.update(status="failed", note=f"usage: {err.format_message()}")
     except Exception as err:  # a bug in a step must not lose the other steps' results
         logging.getLogger("mapqual").debug("demo step %s", step.name, exc_info=True)
-        rec.update(status="failed", note=f"internal error {type(err).__name__}: {err}", traceback=traceback.format_exc())
+        rec.update(
+            status="failed",
+            note=f"internal error {type(err).__name__}: {err}",
+            traceback=traceback.format_exc(),
+        )
     rec["seconds"] = round(time.perf_counter() - t0, 2)
     return rec
 
 
 def _write_manifest(folder: Path, cfg, records: list[dict], t0: float, display: str) -> None:
-    from mapqual_cli.demo_plan import DEMO_FORMAT, DEMO_VERSION
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.files.atomic import write_json
+    from mapqual_cli.demo_plan import DEMO_FORMAT, DEMO_VERSION
 
-    write_json(folder / "demo.json", {
-        "format": DEMO_FORMAT, "format_version": DEMO_VERSION, "producer": "mapqual demo", "folder": display,
-        "seconds": round(time.perf_counter() - t0, 1), "parameters": cfg.as_dict(), "steps": records,
-        "provenance": provenance(parameters=cfg.as_dict()),
-        "files": sorted({p.name for p in folder.iterdir()} | {"demo.json"}),  # what a rerun may replace
-    })
+    write_json(
+        folder / "demo.json",
+        {
+            "format": DEMO_FORMAT,
+            "format_version": DEMO_VERSION,
+            "producer": "mapqual demo",
+            "folder": display,
+            "seconds": round(time.perf_counter() - t0, 1),
+            "parameters": cfg.as_dict(),
+            "steps": records,
+            "provenance": provenance(parameters=cfg.as_dict()),
+            "files": sorted({p.name for p in folder.iterdir()} | {"demo.json"}),  # what a rerun may replace
+        },
+    )
 
 
 @click.command("demo", context_settings=CONTEXT_SETTINGS)
-@click.option("-o", "--output", default="mapqual_demo", show_default=True, type=click.Path(path_type=Path),
-              help="Demo folder to write.")
-@click.option("--quick", is_flag=True, help="Same steps on a smaller world (16 m, 3 trees, 4 stops), no figures from the "
-              "heavy steps: well under a minute.")
+@click.option(
+    "-o",
+    "--output",
+    default="mapqual_demo",
+    show_default=True,
+    type=click.Path(path_type=Path),
+    help="Demo folder to write.",
+)
+@click.option(
+    "--quick",
+    is_flag=True,
+    help="Same steps on a smaller world (16 m, 3 trees, 4 stops), no figures from the "
+    "heavy steps: well under a minute.",
+)
 @click.option("--size", type=float, default=None, help="World side in m [default: 25; --quick: 16].")
 @click.option("--trees", type=int, default=None, help="Number of trees [default: 12; --quick: 3].")
-@click.option("--stops", type=int, default=None, help="Recorded stops / exploration goals [default: 12; --quick: 4].")
-@click.option("--seed", type=int, default=None, help="Seed of the world, the run and the predictor [default: 7].")
+@click.option(
+    "--stops", type=int, default=None, help="Recorded stops / exploration goals [default: 12; --quick: 4]."
+)
+@click.option(
+    "--seed", type=int, default=None, help="Seed of the world, the run and the predictor [default: 7]."
+)
 @click.option("--force", is_flag=True, help="Replace OUTPUT even if it is not a previous demo.")
 def demo(output, quick, size, trees, stops, seed, force):
     """A tour of mapqual on generated data: world → bag → map → reference → metrics →
@@ -161,8 +200,8 @@ def demo(output, quick, size, trees, stops, seed, force):
     No download and no ROS needed. Each step is an ordinary mapqual command (listed at the
     end, in OUTPUT/demo.json and in OUTPUT/report.html); rerun any of them by hand in OUTPUT.
     """
-    from mapqual_cli.demo_plan import plan_demo, quick_config
     from mapqual.core.base.errors import MapqualError
+    from mapqual_cli.demo_plan import plan_demo, quick_config
 
     cfg = quick_config(quick, size=size, trees=trees, stops=stops, seed=seed)
     state = check_output_folder(output, force)
@@ -180,8 +219,14 @@ def demo(output, quick, size, trees, stops, seed, force):
             if not ui.quiet():
                 ui.console().rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
             if step.name == "report":
-                records[step.name] = {"name": "report", "title": step.title, "status": "writing", "outputs": step.outputs,
-                                      "command": shlex.join(["mapqual", *step.resolve(dest)]), "note": "this page"}
+                records[step.name] = {
+                    "name": "report",
+                    "title": step.title,
+                    "status": "writing",
+                    "outputs": step.outputs,
+                    "command": shlex.join(["mapqual", *step.resolve(dest)]),
+                    "note": "this page",
+                }
                 _write_manifest(dest, cfg, list(records.values()), t0, str(output))
             records[step.name] = _run_step(step, dest, records, available)
         _write_manifest(dest, cfg, list(records.values()), t0, str(output))
@@ -202,12 +247,23 @@ def demo(output, quick, size, trees, stops, seed, force):
     for r in records.values():
         style = STATUS_STYLE.get(r["status"], "")
         where = ", ".join(r["outputs"][:2]) if r["status"] == "done" else r["note"]
-        rows.append((r["name"], f"[{style}]{r['status']}[/]" if style else r["status"],
-                     "" if r["seconds"] is None else f"{r['seconds']:.1f} s", where))
-    ui.summary_table(f"mapqual demo in {output} ({elapsed:.0f} s; state before: {state}) — open {output / 'report.html'}",
-                     rows, ("step", "status", "time", "outputs (in the demo folder)"))
+        rows.append(
+            (
+                r["name"],
+                f"[{style}]{r['status']}[/]" if style else r["status"],
+                "" if r["seconds"] is None else f"{r['seconds']:.1f} s",
+                where,
+            )
+        )
+    ui.summary_table(
+        f"mapqual demo in {output} ({elapsed:.0f} s; state before: {state}) — open {output / 'report.html'}",
+        rows,
+        ("step", "status", "time", "outputs (in the demo folder)"),
+    )
     failed = [r for r in records.values() if r["status"] == "failed"]
     if failed:
         first = failed[0]
-        raise MapqualError(f"demo: {len(failed)} step(s) failed; first {first['name']!r}: {first['note']} "
-                           f"(command: {first['command']}; everything else is in {output})")
+        raise MapqualError(
+            f"demo: {len(failed)} step(s) failed; first {first['name']!r}: {first['note']} "
+            f"(command: {first['command']}; everything else is in {output})"
+        )

@@ -6,6 +6,7 @@ Dispatch by kind: bags and MCAP recordings (`describe_bag`), scan logs, point cl
 (`VoxelGrid.describe`) and OctoMap scan graphs (`formats.graph.describe_graph`).
 Readers of other modules are imported lazily; a missing one is a clear `FormatError`.
 """
+
 from __future__ import annotations
 
 import click
@@ -37,7 +38,9 @@ def _call(module: str, func: str, path, what: str):
         mod = importlib.import_module(module)
     except ModuleNotFoundError as err:
         if err.name == module:
-            raise FormatError(f"{path}: describing {what} needs {module}, which is not available in this installation") from err
+            raise FormatError(
+                f"{path}: describing {what} needs {module}, which is not available in this installation"
+            ) from err
         raise
     fn = getattr(mod, func, None)
     if fn is None:
@@ -72,7 +75,11 @@ def describe_path(path) -> dict:
             from mapqual.formats.recordings.bags import describe_bag
 
             return describe_bag(p)
-        return _tag("folder", p, _call("mapqual.formats.sources.folder_source", "describe_folder", p, "a folder of scans"))
+        return _tag(
+            "folder",
+            p,
+            _call("mapqual.formats.sources.folder_source", "describe_folder", p, "a folder of scans"),
+        )
     if suffix == ".mcap":
         from mapqual.formats.recordings.scanlog import ScanLog, is_scanlog
 
@@ -86,11 +93,9 @@ def describe_path(path) -> dict:
 
         return describe_bag(p)
     if suffix == ".npz":
-        from mapqual.formats.products.grid_npz import load_grid_npz
-
-        from mapqual.formats.files.text_file import npz_format
-
         from mapqual.core.quality.cuboids import CUBOIDS_FORMAT
+        from mapqual.formats.files.text_file import npz_format
+        from mapqual.formats.products.grid_npz import load_grid_npz
         from mapqual.formats.products.stats_file import FORMAT_NAME as STATS_FORMAT
 
         fmt = npz_format(p)
@@ -103,15 +108,26 @@ def describe_path(path) -> dict:
             from mapqual.core.quality.cuboids import load_cuboids
 
             cs = load_cuboids(p)
-            return {"path": str(p), "kind": "cuboids", "cuboids": len(cs), "n": int(cs.gt.shape[1]), "res": cs.res,
-                    "cuboid": cs.cuboid, "with_reconstruction": cs.rec is not None, "u_occ": int(cs.occ.sum()),
-                    "observed": int(cs.observed.sum()), "metadata": cs.metadata}
+            return {
+                "path": str(p),
+                "kind": "cuboids",
+                "cuboids": len(cs),
+                "n": int(cs.gt.shape[1]),
+                "res": cs.res,
+                "cuboid": cs.cuboid,
+                "with_reconstruction": cs.rec is not None,
+                "u_occ": int(cs.occ.sum()),
+                "observed": int(cs.observed.sum()),
+                "metadata": cs.metadata,
+            }
         grid = load_grid_npz(p)
         desc = grid.describe()
         desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
         return {"path": str(p), "kind": "grid", **desc, "metadata": grid.metadata}
     if suffix in (".bt", ".ot"):
-        return _tag("octomap", p, _call("mapqual.formats.octomap.tree_files", "describe_octree", p, "OctoMap files"))
+        return _tag(
+            "octomap", p, _call("mapqual.formats.octomap.tree_files", "describe_octree", p, "OctoMap files")
+        )
     if suffix in (".graph", ".log"):
         return _tag("graph", p, _call("mapqual.formats.octomap.graph", "describe_graph", p, "scan graphs"))
     if suffix in MESH_SUFFIXES or (suffix == ".ply" and _ply_has_faces(p)):
@@ -143,7 +159,9 @@ def _num(x) -> str:
 
 
 def _is_numbers(v) -> bool:
-    return isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    return isinstance(v, (list, tuple)) and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v
+    )
 
 
 def _is_matrix4(v) -> bool:
@@ -178,7 +196,9 @@ def _fmt(v, row: dict | None = None) -> str:
     if isinstance(v, (int, float)):
         return _num(v)
     if isinstance(v, dict) and v.get("producer") and "command" in v:  # provenance: who made it, when
-        made = ", ".join(x for x in (f"mapqual {v.get('versions', {}).get('mapqual', '?')}", v.get("created")) if x)
+        made = ", ".join(
+            x for x in (f"mapqual {v.get('versions', {}).get('mapqual', '?')}", v.get("created")) if x
+        )
         v = f"{v['command']} ({made})"
     if _is_matrix4(v):
         return _pose(v, with_translation=not (row and "origin" in row))
@@ -189,7 +209,9 @@ def _fmt(v, row: dict | None = None) -> str:
         text = ", ".join(v)
     elif isinstance(v, dict) and set(v) == {"min", "max"} and _is_numbers(v["min"]):
         text = f"min {_fmt(v['min'])}  max {_fmt(v['max'])}"
-    elif isinstance(v, dict) and all(isinstance(x, (str, int, float, bool)) or x is None or _is_numbers(x) for x in v.values()):
+    elif isinstance(v, dict) and all(
+        isinstance(x, (str, int, float, bool)) or x is None or _is_numbers(x) for x in v.values()
+    ):
         text = ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
     elif isinstance(v, (dict, list, tuple)):
         import json

@@ -4,6 +4,7 @@ Also the shared ingest options: commands that read scans on the fly (build-map, 
 decorate themselves with `ingest_options` and call `options_from_kwargs(kwargs)` so that
 every command accepts exactly the same flags with the same meaning.
 """
+
 from __future__ import annotations
 
 import click
@@ -11,42 +12,126 @@ import click
 from mapqual_cli import CONTEXT_SETTINGS
 
 INGEST_KEYS = (
-    "cloud_topic", "fixed_frame", "pose", "extrinsics", "start", "end", "every", "max_pose_gap",
-    "motion_filter", "min_translation", "min_rotation", "max_yaw_rate", "pose_noise_level",
-    "noise_axes", "seed", "transform",
+    "cloud_topic",
+    "fixed_frame",
+    "pose",
+    "extrinsics",
+    "start",
+    "end",
+    "every",
+    "max_pose_gap",
+    "motion_filter",
+    "min_translation",
+    "min_rotation",
+    "max_yaw_rate",
+    "pose_noise_level",
+    "noise_axes",
+    "seed",
+    "transform",
 )
 
 
 def ingest_options(fn):
     """Click decorator adding the ingest options (SPEC §3, issue 2) to a command."""
     opts = [
-        click.option("--cloud-topic", default=None, metavar="TOPIC",
-                     help="PointCloud2 topic (default: the bag's only PointCloud2 topic)."),
-        click.option("--fixed-frame", default="map", show_default=True, help="Frame the scans are expressed in."),
-        click.option("--pose", default="tf", show_default=True, metavar="SOURCE",
-                     help="Sensor pose source: tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE[,TIMES]."),
-        click.option("--extrinsics", default=None, metavar="T",
-                     help="Sensor->base override: a transform file, 'x y z qx qy qz qw' or 'x y z roll pitch yaw'."),
-        click.option("--start", type=float, default=None, metavar="S", help="Skip scans before S seconds from the first message."),
-        click.option("--end", type=float, default=None, metavar="S", help="Stop after S seconds from the first message."),
+        click.option(
+            "--cloud-topic",
+            default=None,
+            metavar="TOPIC",
+            help="PointCloud2 topic (default: the bag's only PointCloud2 topic).",
+        ),
+        click.option(
+            "--fixed-frame", default="map", show_default=True, help="Frame the scans are expressed in."
+        ),
+        click.option(
+            "--pose",
+            default="tf",
+            show_default=True,
+            metavar="SOURCE",
+            help="Sensor pose source: tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE[,TIMES].",
+        ),
+        click.option(
+            "--extrinsics",
+            default=None,
+            metavar="T",
+            help="Sensor->base override: a transform file, 'x y z qx qy qz qw' or 'x y z roll pitch yaw'.",
+        ),
+        click.option(
+            "--start",
+            type=float,
+            default=None,
+            metavar="S",
+            help="Skip scans before S seconds from the first message.",
+        ),
+        click.option(
+            "--end",
+            type=float,
+            default=None,
+            metavar="S",
+            help="Stop after S seconds from the first message.",
+        ),
         click.option("--every", type=int, default=1, show_default=True, help="Keep one scan in N."),
-        click.option("--max-pose-gap", type=float, default=0.1, show_default=True, metavar="S",
-                     help="Largest gap between the two poses a scan's pose is interpolated from."),
-        click.option("--motion-filter/--no-motion-filter", default=False, show_default=True,
-                     help="Keep a scan only if the sensor moved or turned enough since the last kept one."),
-        click.option("--min-translation", type=float, default=0.005, show_default=True, metavar="M",
-                     help="Motion filter: minimum translation (m)."),
-        click.option("--min-rotation", type=float, default=0.0043, show_default=True, metavar="RAD",
-                     help="Motion filter: minimum rotation (rad)."),
-        click.option("--max-yaw-rate", type=float, default=None, metavar="RAD/S",
-                     help="Turning filter: drop scans whose yaw rate exceeds this."),
-        click.option("--pose-noise-level", type=click.IntRange(0, 2), default=0, show_default=True,
-                     help="Localisation noise (thesis Table 3.2): 0 none, 1 = 5 mm/0.005 rad, 2 = 5 cm/0.01 rad."),
-        click.option("--noise-axes", type=click.Choice(["yaw", "rpy"]), default="yaw", show_default=True,
-                     help="Orientation noise on yaw only (reference code) or roll, pitch and yaw."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the localisation noise."),
-        click.option("--transform", type=click.Path(dir_okay=False), default=None, metavar="FILE",
-                     help="Rigid transform (4x4 text or JSON, e.g. from mapqual align) applied to poses and points."),
+        click.option(
+            "--max-pose-gap",
+            type=float,
+            default=0.1,
+            show_default=True,
+            metavar="S",
+            help="Largest gap between the two poses a scan's pose is interpolated from.",
+        ),
+        click.option(
+            "--motion-filter/--no-motion-filter",
+            default=False,
+            show_default=True,
+            help="Keep a scan only if the sensor moved or turned enough since the last kept one.",
+        ),
+        click.option(
+            "--min-translation",
+            type=float,
+            default=0.005,
+            show_default=True,
+            metavar="M",
+            help="Motion filter: minimum translation (m).",
+        ),
+        click.option(
+            "--min-rotation",
+            type=float,
+            default=0.0043,
+            show_default=True,
+            metavar="RAD",
+            help="Motion filter: minimum rotation (rad).",
+        ),
+        click.option(
+            "--max-yaw-rate",
+            type=float,
+            default=None,
+            metavar="RAD/S",
+            help="Turning filter: drop scans whose yaw rate exceeds this.",
+        ),
+        click.option(
+            "--pose-noise-level",
+            type=click.IntRange(0, 2),
+            default=0,
+            show_default=True,
+            help="Localisation noise (thesis Table 3.2): 0 none, 1 = 5 mm/0.005 rad, 2 = 5 cm/0.01 rad.",
+        ),
+        click.option(
+            "--noise-axes",
+            type=click.Choice(["yaw", "rpy"]),
+            default="yaw",
+            show_default=True,
+            help="Orientation noise on yaw only (reference code) or roll, pitch and yaw.",
+        ),
+        click.option(
+            "--seed", type=int, default=0, show_default=True, help="Seed of the localisation noise."
+        ),
+        click.option(
+            "--transform",
+            type=click.Path(dir_okay=False),
+            default=None,
+            metavar="FILE",
+            help="Rigid transform (4x4 text or JSON, e.g. from mapqual align) applied to poses and points.",
+        ),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -131,7 +216,9 @@ def ingest_to_scanlog(source_path, output, options, progress=None):
 
 @click.command(context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Scan log to write (.mcap).")
+@click.option(
+    "-o", "--output", required=True, type=click.Path(dir_okay=False), help="Scan log to write (.mcap)."
+)
 @ingest_options
 def ingest(source: str, output: str, **kwargs) -> None:
     """Turn a recording (ROS1/ROS2 bag, MCAP, scan graph, cloud folder) into a scan log.
@@ -149,4 +236,6 @@ def ingest(source: str, output: str, **kwargs) -> None:
         out = write_source_to_scanlog(src, output, options, progress=advance)
     if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {src.summary.loss_note()}")
-    ui.summary_table(f"ingest {source} -> {out}", summary_rows(src.summary, getattr(src, "notes", {})), ("", ""))
+    ui.summary_table(
+        f"ingest {source} -> {out}", summary_rows(src.summary, getattr(src, "notes", {})), ("", "")
+    )

@@ -6,6 +6,7 @@ the ingest options, OctoMap ``.graph``), inserts every scan with OctoMap's exact
 and writes ``.ot`` (log-odds tree), ``.bt`` (max-likelihood tree) or ``.npz`` (dense grid),
 chosen by the output's suffix. convert turns any of the three into another.
 """
+
 from __future__ import annotations
 
 import time
@@ -14,7 +15,6 @@ from pathlib import Path
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS
-
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
 
 MAP_SUFFIXES = (".ot", ".bt", ".npz")
@@ -25,33 +25,85 @@ def _check_map_path(path: Path, flag: str) -> str:
 
     suffix = path.suffix.lower()
     if suffix not in MAP_SUFFIXES:
-        raise ConfigError(f"{flag} {path}: unknown map format {suffix!r}; expected .ot (OctoMap log-odds), "
-                          ".bt (OctoMap binary) or .npz (dense grid)")
+        raise ConfigError(
+            f"{flag} {path}: unknown map format {suffix!r}; expected .ot (OctoMap log-odds), "
+            ".bt (OctoMap binary) or .npz (dense grid)"
+        )
     return suffix
 
 
 @click.command("build-map", context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid).",
+)
 @click.option("--res", type=float, default=0.1, show_default=True, help="Voxel edge (m).")
-@click.option("--max-range", type=float, default=20.0, show_default=True,
-              help="Rays longer than this only clear space up to it (m); 20 in simulation, 10 on the real robot.")
-@click.option("--z-range", nargs=2, type=float, default=None, metavar="ZMIN ZMAX",
-              help="Drop points (with their rays) whose z in the fixed frame is outside [ZMIN, ZMAX], "
-                   "as octomap_server's pointcloud_min_z/max_z.")
-@click.option("--prob-hit", type=float, default=0.7, show_default=True, help="Sensor model: P(occupied | hit).")
-@click.option("--prob-miss", type=float, default=0.4, show_default=True, help="Sensor model: P(occupied | miss).")
-@click.option("--clamp-min", type=float, default=0.1192, show_default=True, help="Lower clamping probability.")
+@click.option(
+    "--max-range",
+    type=float,
+    default=20.0,
+    show_default=True,
+    help="Rays longer than this only clear space up to it (m); 20 in simulation, 10 on the real robot.",
+)
+@click.option(
+    "--z-range",
+    nargs=2,
+    type=float,
+    default=None,
+    metavar="ZMIN ZMAX",
+    help="Drop points (with their rays) whose z in the fixed frame is outside [ZMIN, ZMAX], "
+    "as octomap_server's pointcloud_min_z/max_z.",
+)
+@click.option(
+    "--prob-hit", type=float, default=0.7, show_default=True, help="Sensor model: P(occupied | hit)."
+)
+@click.option(
+    "--prob-miss", type=float, default=0.4, show_default=True, help="Sensor model: P(occupied | miss)."
+)
+@click.option(
+    "--clamp-min", type=float, default=0.1192, show_default=True, help="Lower clamping probability."
+)
 @click.option("--clamp-max", type=float, default=0.971, show_default=True, help="Upper clamping probability.")
-@click.option("--engine", type=click.Choice(["native", "octomap"]), default="native", show_default=True,
-              help="native: mapqual's parallel mapper; octomap: the real OctoMap library (pyoctomap), same result.")
-@click.option("--threads", type=int, default=None,
-              help="Threads of the native engine (default: all; used in powers of two). OctoMap runs on one.")
-@click.option("--preview", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="PNG",
-              help="Also write a top-down picture of the map.")
+@click.option(
+    "--engine",
+    type=click.Choice(["native", "octomap"]),
+    default="native",
+    show_default=True,
+    help="native: mapqual's parallel mapper; octomap: the real OctoMap library (pyoctomap), same result.",
+)
+@click.option(
+    "--threads",
+    type=int,
+    default=None,
+    help="Threads of the native engine (default: all; used in powers of two). OctoMap runs on one.",
+)
+@click.option(
+    "--preview",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="PNG",
+    help="Also write a top-down picture of the map.",
+)
 @ingest_options
-def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clamp_min, clamp_max, engine, threads, preview, **kwargs):
+def build_map(
+    source,
+    output,
+    res,
+    max_range,
+    z_range,
+    prob_hit,
+    prob_miss,
+    clamp_min,
+    clamp_max,
+    engine,
+    threads,
+    preview,
+    **kwargs,
+):
     """Build an occupancy map from every scan of SOURCE, exactly as OctoMap's insertPointCloud.
 
     Per scan: each voxel updated once, occupied wins over free, rays beyond --max-range
@@ -59,8 +111,8 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     """
     from mapqual.core.base.errors import ConfigError, MappingError
     from mapqual.core.base.grid import KEY_OFFSET
-    from mapqual.core.mapping.mapper import make_mapper
     from mapqual.core.base.provenance import provenance
+    from mapqual.core.mapping.mapper import make_mapper
     from mapqual.formats.files.atomic import atomic_set
     from mapqual.formats.sources.registry import open_scan_source
     from mapqual_cli import ui
@@ -76,9 +128,18 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         raise ConfigError(f"-o {output}: the output would overwrite the source")
     options = options_from_kwargs(kwargs)
     src = open_scan_source(source, options)
-    mapper = make_mapper(engine, res=res, max_range=max_range, prob_hit=prob_hit, prob_miss=prob_miss,
-                         clamp_min=clamp_min, clamp_max=clamp_max, z_range=z_range or None, threads=threads,
-                         frame_id=getattr(src, "frame_id", None) or options.fixed_frame)  # a scan log keeps its frame
+    mapper = make_mapper(
+        engine,
+        res=res,
+        max_range=max_range,
+        prob_hit=prob_hit,
+        prob_miss=prob_miss,
+        clamp_min=clamp_min,
+        clamp_max=clamp_max,
+        z_range=z_range or None,
+        threads=threads,
+        frame_id=getattr(src, "frame_id", None) or options.fixed_frame,
+    )  # a scan log keeps its frame
     t0 = time.perf_counter()
     for scan in ui.track(src, f"mapping ({engine})", len(src)):
         mapper.insert_scan(scan)
@@ -86,24 +147,38 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
     elapsed = time.perf_counter() - t0
     st = mapper.stats
     if st.scans == 0:
-        raise MappingError(f"{source}: no scan to map (empty source or every scan filtered out{src.summary.why_none()}); "
-                           "nothing written")
+        raise MappingError(
+            f"{source}: no scan to map (empty source or every scan filtered out{src.summary.why_none()}); "
+            "nothing written"
+        )
     if st.points_inserted == 0:
         raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
     if st.points_outside_keys:
         span = KEY_OFFSET * mapper.res
-        what = (f"{source}: {st.points_outside_keys:,} of {st.points_inserted:,} points lie beyond OctoMap's key range "
-                f"at --res {mapper.res:g} m (coordinates within ±{span:g} m of the frame's origin); their rays are "
-                "skipped, as OctoMap does")
+        what = (
+            f"{source}: {st.points_outside_keys:,} of {st.points_inserted:,} points lie beyond OctoMap's key range "
+            f"at --res {mapper.res:g} m (coordinates within ±{span:g} m of the frame's origin); their rays are "
+            "skipped, as OctoMap does"
+        )
         if 2 * st.points_outside_keys > st.points_inserted:
-            raise MappingError(f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written")
+            raise MappingError(
+                f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written"
+            )
         ui.warn(what)
     if mapper.max_range is not None and st.rays_truncated > 0.9 * st.points_inserted:
-        ui.warn(f"{source}: {st.rays_truncated / st.points_inserted:.0%} of the rays are longer than --max-range "
-                f"{mapper.max_range:g} m and mark no occupied voxel: points in millimetres, or --max-range too short?")
-    prov = provenance(parameters={**mapper.parameters, "ingest": options.__dict__}, source=str(source),
-                      ingest=src.summary.as_dict(), mapping=st.as_dict())
-    preview_grid = mapper.to_grid() if preview is not None else None  # before .bt turns OctoMap's tree max-likelihood
+        ui.warn(
+            f"{source}: {st.rays_truncated / st.points_inserted:.0%} of the rays are longer than --max-range "
+            f"{mapper.max_range:g} m and mark no occupied voxel: points in millimetres, or --max-range too short?"
+        )
+    prov = provenance(
+        parameters={**mapper.parameters, "ingest": options.__dict__},
+        source=str(source),
+        ingest=src.summary.as_dict(),
+        mapping=st.as_dict(),
+    )
+    preview_grid = (
+        mapper.to_grid() if preview is not None else None
+    )  # before .bt turns OctoMap's tree max-likelihood
     t1 = time.perf_counter()
     with atomic_set() as stage:  # the map and its preview: both published, or neither
         counts = write_map(mapper, stage(output), suffix, prov)
@@ -112,7 +187,9 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
         if preview is not None:
             from mapqual_cli.plots.map_preview import write_preview
 
-            write_preview(preview_grid, stage(preview), f"{Path(source).name} — {engine}, res {res:g} m", prov)
+            write_preview(
+                preview_grid, stage(preview), f"{Path(source).name} — {engine}, res {res:g} m", prov
+            )
             written.append(str(preview))
     if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {src.summary.loss_note()}")
@@ -139,8 +216,8 @@ def build_map(source, output, res, max_range, z_range, prob_hit, prob_miss, clam
 
 def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
     """Write the mapper's map by suffix; returns its voxel counts."""
-    from mapqual.formats.octomap import tree_files as octomap_io
     from mapqual.formats.files.atomic import atomic_path
+    from mapqual.formats.octomap import tree_files as octomap_io
     from mapqual.formats.products.grid_npz import save_grid_npz
 
     if suffix == ".npz":
@@ -149,8 +226,10 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
         except MemoryError as err:
             from mapqual.core.base.errors import MappingError
 
-            raise MappingError(f"-o {output.name}: the map's dense .npz grid does not fit in memory ({err}); write .ot or "
-                               ".bt (sparse) instead, or use a coarser --res or a --z-range") from None
+            raise MappingError(
+                f"-o {output.name}: the map's dense .npz grid does not fit in memory ({err}); write .ot or "
+                ".bt (sparse) instead, or use a coarser --res or a --z-range"
+            ) from None
         save_grid_npz(grid, output)
         return grid.counts()
     if hasattr(mapper, "tree"):  # --engine octomap: OctoMap's own serialisers
@@ -168,8 +247,14 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
 @click.command("convert", context_settings=CONTEXT_SETTINGS)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
 @click.argument("output", metavar="OUT", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--bbox", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-              help="Keep only voxels inside this box (m); needed for dense grids of huge pruned trees.")
+@click.option(
+    "--bbox",
+    nargs=6,
+    type=float,
+    default=None,
+    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+    help="Keep only voxels inside this box (m); needed for dense grids of huge pruned trees.",
+)
 def convert(input_path, output, bbox):
     """Convert a map between .ot, .bt and .npz (also OctoMap files from octomap_server).
 
@@ -201,10 +286,15 @@ def convert(input_path, output, bbox):
         src = octomap_io.read_octree_leaves(input_path)
         source_prov = src.provenance
         res = src.res
-    prov = provenance(parameters={"input": str(input_path), "bbox": list(bbox) if bbox else None},
-                      source=str(input_path), source_provenance=source_prov)
-    empty_crop = ConfigError(f"--bbox {' '.join(f'{v:g}' for v in bbox or ())}: holds no known voxel of {input_path}; "
-                             "nothing written")
+    prov = provenance(
+        parameters={"input": str(input_path), "bbox": list(bbox) if bbox else None},
+        source=str(input_path),
+        source_provenance=source_prov,
+    )
+    empty_crop = ConfigError(
+        f"--bbox {' '.join(f'{v:g}' for v in bbox or ())}: holds no known voxel of {input_path}; "
+        "nothing written"
+    )
     if s_out == ".npz":
         if s_in == ".npz":
             grid = src
@@ -220,15 +310,23 @@ def convert(input_path, output, bbox):
         if s_in != ".npz" and bbox:
             box = octomap_io.metric_box_keys(bbox, res)
             src = octomap_io.OctreeLeaves.from_grid(src.to_grid(*box, name=str(input_path)))
-        if bbox and (len(src.keys) == 0 if isinstance(src, octomap_io.OctreeLeaves) else src.counts()["known"] == 0):
+        if bbox and (
+            len(src.keys) == 0 if isinstance(src, octomap_io.OctreeLeaves) else src.counts()["known"] == 0
+        ):
             raise empty_crop
         writer = octomap_io.write_ot if s_out == ".ot" else octomap_io.write_bt
         writer(output, src, res=res, provenance=prov)
         counts = octomap_io.describe_octree(output)
         counts = {k: counts[f"voxels_{k}"] for k in ("known", "occupied", "free")}
-    rows = [("input", str(input_path)), ("output", str(output)), ("resolution", f"{res:g} m"),
-            ("voxels known", f"{counts['known']:,}"), ("voxels occupied", f"{counts['occupied']:,}"),
-            ("voxels free", f"{counts['free']:,}"), ("time", f"{time.perf_counter() - t0:.2f} s")]
+    rows = [
+        ("input", str(input_path)),
+        ("output", str(output)),
+        ("resolution", f"{res:g} m"),
+        ("voxels known", f"{counts['known']:,}"),
+        ("voxels occupied", f"{counts['occupied']:,}"),
+        ("voxels free", f"{counts['free']:,}"),
+        ("time", f"{time.perf_counter() - t0:.2f} s"),
+    ]
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 
 

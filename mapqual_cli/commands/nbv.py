@@ -1,4 +1,5 @@
 """`mapqual plan-nbv`, `mapqual explore`, `mapqual compare-policies`: next-best-view exploration (thesis ch. 6)."""
+
 from __future__ import annotations
 
 import json
@@ -6,9 +7,7 @@ from pathlib import Path
 
 import click
 
-from mapqual_cli import CONTEXT_SETTINGS
-
-from mapqual_cli import ui
+from mapqual_cli import CONTEXT_SETTINGS, ui
 
 POLICY_HELP = "nobs | rmin | nomega | sigma | quality | random-frontier | closest-frontier | random-free."
 GOAL_TOPIC = "/nbv/goal"
@@ -17,17 +16,70 @@ GOAL_TOPIC = "/nbv/goal"
 def planner_options(fn, with_policy: bool = True):
     """Options shared by plan-nbv, explore and compare-policies (the planner's parameters)."""
     opts = [
-        click.option("--model", type=click.Path(exists=True), default=None, help="quality policy: model file from train-predictor."),
-        click.option("--model-group", default=None, help="quality policy: group of the model file to use (if it has several)."),
-        click.option("--alpha", type=float, default=None, help="Weight of the normalised path cost in E[I] - alpha*cost [default: 0, from the alpha sweep]."),
-        click.option("--search-range", type=float, default=10.0, show_default=True, help="Candidates within this distance of the robot (m)."),
-        click.option("--sensor-range", type=float, default=10.0, show_default=True, help="Cuboids visible up to this distance (m)."),
-        click.option("--robot-radius", type=float, default=0.5, show_default=True, help="Obstacle inflation (m)."),
-        click.option("--step-cost", type=float, default=1.0, show_default=True, help="BFS cost of one move to a neighbour cell."),
-        click.option("--height-band", nargs=2, type=float, default=(0.2, 1.0), show_default=True, metavar="LOW HIGH",
-                     help="Heights above the ground where occupied voxels are obstacles (m)."),
-        click.option("--mount-height", type=float, default=0.6, show_default=True, help="Lidar height above the ground (m)."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random choices (and of the run)."),
+        click.option(
+            "--model",
+            type=click.Path(exists=True),
+            default=None,
+            help="quality policy: model file from train-predictor.",
+        ),
+        click.option(
+            "--model-group",
+            default=None,
+            help="quality policy: group of the model file to use (if it has several).",
+        ),
+        click.option(
+            "--alpha",
+            type=float,
+            default=None,
+            help="Weight of the normalised path cost in E[I] - alpha*cost [default: 0, from the alpha sweep].",
+        ),
+        click.option(
+            "--search-range",
+            type=float,
+            default=10.0,
+            show_default=True,
+            help="Candidates within this distance of the robot (m).",
+        ),
+        click.option(
+            "--sensor-range",
+            type=float,
+            default=10.0,
+            show_default=True,
+            help="Cuboids visible up to this distance (m).",
+        ),
+        click.option(
+            "--robot-radius", type=float, default=0.5, show_default=True, help="Obstacle inflation (m)."
+        ),
+        click.option(
+            "--step-cost",
+            type=float,
+            default=1.0,
+            show_default=True,
+            help="BFS cost of one move to a neighbour cell.",
+        ),
+        click.option(
+            "--height-band",
+            nargs=2,
+            type=float,
+            default=(0.2, 1.0),
+            show_default=True,
+            metavar="LOW HIGH",
+            help="Heights above the ground where occupied voxels are obstacles (m).",
+        ),
+        click.option(
+            "--mount-height",
+            type=float,
+            default=0.6,
+            show_default=True,
+            help="Lidar height above the ground (m).",
+        ),
+        click.option(
+            "--seed",
+            type=int,
+            default=0,
+            show_default=True,
+            help="Seed of the random choices (and of the run).",
+        ),
     ]
     if with_policy:
         opts.insert(0, click.option("--policy", default="nobs", show_default=True, help=POLICY_HELP))
@@ -60,10 +112,14 @@ def _load_map(path: Path):
         from mapqual.formats.products.grid_npz import load_grid_npz
 
         return load_grid_npz(path)
-    raise FormatError(f"{path}: --map must be an OctoMap .ot/.bt file or a mapqual .npz grid; got suffix {suffix!r}")
+    raise FormatError(
+        f"{path}: --map must be an OctoMap .ot/.bt file or a mapqual .npz grid; got suffix {suffix!r}"
+    )
 
 
-def write_goals(folder: Path, steps, frame_id: str, ground_z: float, prov: dict, extra: dict | None = None) -> None:
+def write_goals(
+    folder: Path, steps, frame_id: str, ground_z: float, prov: dict, extra: dict | None = None
+) -> None:
     """goals.json, goals.mcap (PoseStamped on /nbv/goal) and stops.txt (for simulate --experiment stops)."""
     import math
 
@@ -72,35 +128,101 @@ def write_goals(folder: Path, steps, frame_id: str, ground_z: float, prov: dict,
     from mapqual.formats.recordings.bag_writer import BagWriter
 
     rows = [s.row() for s in steps]
-    write_json(folder / "goals.json", {"goals": rows, "frame_id": frame_id, **(extra or {}), "provenance": prov})
+    write_json(
+        folder / "goals.json", {"goals": rows, "frame_id": frame_id, **(extra or {}), "provenance": prov}
+    )
     writer = BagWriter(folder / "goals.mcap", format="ros2")
     with writer:
         for i, s in enumerate(steps):
-            writer.write_pose(GOAL_TOPIC, 1_000_000_000 * (i + 1), frame_id, [s.goal[0], s.goal[1], ground_z],
-                              euler_to_quat(0.0, 0.0, s.goal[2]))
+            writer.write_pose(
+                GOAL_TOPIC,
+                1_000_000_000 * (i + 1),
+                frame_id,
+                [s.goal[0], s.goal[1], ground_z],
+                euler_to_quat(0.0, 0.0, s.goal[2]),
+            )
     with atomic_path(folder / "stops.txt") as tmp:
-        lines = [f"# mapqual NBV goals: {json.dumps({'command': prov.get('command'), 'frame_id': frame_id})}", "# x y yaw"]
-        lines += [f"{s.goal[0]:.6f} {s.goal[1]:.6f} {s.goal[2]:.6f}" for s in steps if math.isfinite(s.goal[0])]
+        lines = [
+            f"# mapqual NBV goals: {json.dumps({'command': prov.get('command'), 'frame_id': frame_id})}",
+            "# x y yaw",
+        ]
+        lines += [
+            f"{s.goal[0]:.6f} {s.goal[1]:.6f} {s.goal[2]:.6f}" for s in steps if math.isfinite(s.goal[0])
+        ]
         tmp.write_text("\n".join(lines) + "\n")
 
 
 # ------------------------------------------------------------------------------ plan-nbv
 @click.command("plan-nbv", context_settings=CONTEXT_SETTINGS)
-@click.option("--map", "map_path", required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Occupancy map: OctoMap .ot/.bt or mapqual .npz grid.")
-@click.option("--stats", "stats_path", required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Viewpoint-statistics grid (.npz from mapqual stats).")
-@click.option("--pose", nargs=3, type=float, required=True, metavar="X Y YAW", help="Robot pose in the map frame.")
+@click.option(
+    "--map",
+    "map_path",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Occupancy map: OctoMap .ot/.bt or mapqual .npz grid.",
+)
+@click.option(
+    "--stats",
+    "stats_path",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Viewpoint-statistics grid (.npz from mapqual stats).",
+)
+@click.option(
+    "--pose", nargs=3, type=float, required=True, metavar="X Y YAW", help="Robot pose in the map frame."
+)
 @planner_options
-@click.option("--steps", type=int, default=1, show_default=True, help="Plan K goals greedily (each assumes the previous ones observed).")
-@click.option("--vfov", nargs=2, type=float, default=(-22.5, 22.5), show_default=True, metavar="LOW HIGH",
-              help="Vertical field of view of the lidar (degrees).")
-@click.option("--bbox", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-              help="Exploration box (default: the map's box; goals stay 1 m inside).")
-@click.option("--ground-z", type=float, default=0.0, show_default=True, help="Height of the ground plane (m).")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="PLAN folder.")
-def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, search_range, sensor_range, robot_radius,
-             step_cost, height_band, mount_height, seed, steps, vfov, bbox, ground_z, output):
+@click.option(
+    "--steps",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Plan K goals greedily (each assumes the previous ones observed).",
+)
+@click.option(
+    "--vfov",
+    nargs=2,
+    type=float,
+    default=(-22.5, 22.5),
+    show_default=True,
+    metavar="LOW HIGH",
+    help="Vertical field of view of the lidar (degrees).",
+)
+@click.option(
+    "--bbox",
+    nargs=6,
+    type=float,
+    default=None,
+    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+    help="Exploration box (default: the map's box; goals stay 1 m inside).",
+)
+@click.option(
+    "--ground-z", type=float, default=0.0, show_default=True, help="Height of the ground plane (m)."
+)
+@click.option(
+    "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="PLAN folder."
+)
+def plan_nbv(
+    map_path,
+    stats_path,
+    pose,
+    policy,
+    model,
+    model_group,
+    alpha,
+    search_range,
+    sensor_range,
+    robot_radius,
+    step_cost,
+    height_band,
+    mount_height,
+    seed,
+    steps,
+    vfov,
+    bbox,
+    ground_z,
+    output,
+):
     """Choose the next best view(s) from a map and its viewpoint statistics.
 
     Writes PLAN/goals.json, goals.mcap (geometry_msgs/PoseStamped), stops.txt (for
@@ -112,9 +234,9 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     check_result_dir(output, "plan-nbv", [map_path, stats_path, model])  # before any work: never lose a file
     import numpy as np
 
+    from mapqual.core.base.provenance import provenance
     from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
     from mapqual.core.nbv.visibility import SensorGeometry
-    from mapqual.core.base.provenance import provenance
     from mapqual.formats.files.atomic import atomic_dir
     from mapqual.formats.products.stats_file import load_stats_npz
     from mapqual.formats.products.study_table import write_table_csv
@@ -125,8 +247,11 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
     from mapqual_cli import ui
 
     if grid.kind == "binary":
-        ui.warn(f"--map {map_path} is a binary reference grid (build-reference), not an occupancy map: its 0 voxels "
-                "count as observed free space")
+        ui.warn(
+            f"--map {map_path} is a binary reference grid (build-reference), not an occupancy map: its 0 voxels "
+            "count as observed free space"
+        )
+
     def _source(meta: dict) -> str:  # the recording (build-map, stats) or world (explore) a file came from
         prov = meta.get("provenance") if isinstance(meta.get("provenance"), dict) else {}
         par = prov.get("parameters") if isinstance(prov.get("parameters"), dict) else {}
@@ -135,63 +260,145 @@ def plan_nbv(map_path, stats_path, pose, policy, model, model_group, alpha, sear
 
     src_map, src_stats = _source(grid.metadata), _source(stats.metadata)
     if src_map and src_stats and Path(src_map).resolve() != Path(src_stats).resolve():
-        ui.warn(f"--map {map_path} was built from {src_map}, --stats {stats_path} from {src_stats}: the same run?")
+        ui.warn(
+            f"--map {map_path} was built from {src_map}, --stats {stats_path} from {src_stats}: the same run?"
+        )
     s_lo = stats.min_corner(stats.origin_cell)
     s_hi = stats.min_corner(stats.origin_cell + np.array(stats.shape))
     if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
         from mapqual.core.base.errors import GridError
         from mapqual_cli.ui import span
 
-        raise GridError(f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
-                        f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?")
+        raise GridError(
+            f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
+            f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?"
+        )
     if bbox:  # named here: the planner would only see a robot off its ground grid
         from mapqual.core.base.errors import ConfigError
         from mapqual.core.nbv.grids import check_bbox_xy
 
         x0, y0, x1, y1 = check_bbox_xy(bbox)
         where = f"x {x0:g}..{x1:g} y {y0:g}..{y1:g} m"
-        if grid.bbox_max[0] <= x0 or grid.bbox_min[0] >= x1 or grid.bbox_max[1] <= y0 or grid.bbox_min[1] >= y1:
-            raise ConfigError(f"--bbox ({where}) does not overlap --map {map_path} "
-                              f"(x {grid.bbox_min[0]:g}..{grid.bbox_max[0]:g} y {grid.bbox_min[1]:g}..{grid.bbox_max[1]:g} m)")
+        if (
+            grid.bbox_max[0] <= x0
+            or grid.bbox_min[0] >= x1
+            or grid.bbox_max[1] <= y0
+            or grid.bbox_min[1] >= y1
+        ):
+            raise ConfigError(
+                f"--bbox ({where}) does not overlap --map {map_path} "
+                f"(x {grid.bbox_min[0]:g}..{grid.bbox_max[0]:g} y {grid.bbox_min[1]:g}..{grid.bbox_max[1]:g} m)"
+            )
         if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
             raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
-    cfg = PlannerConfig(policy=policy, search_range=search_range, step_cost=step_cost, robot_radius=robot_radius,
-                        height_band=tuple(height_band), bbox=tuple(bbox) if bbox else None, model_group=model_group,
-                        sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z))
+    cfg = PlannerConfig(
+        policy=policy,
+        search_range=search_range,
+        step_cost=step_cost,
+        robot_radius=robot_radius,
+        height_band=tuple(height_band),
+        bbox=tuple(bbox) if bbox else None,
+        model_group=model_group,
+        sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z),
+    )
     if alpha is not None:
         cfg.alpha = alpha
     planner = NBVPlanner(cfg, _load_model(model))
     plan = planner.plan(grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed))
-    params = {"map": str(map_path), "stats": str(stats_path), "pose": list(pose), "seed": seed, "model": model, **plan.parameters}
+    params = {
+        "map": str(map_path),
+        "stats": str(stats_path),
+        "pose": list(pose),
+        "seed": seed,
+        "model": model,
+        **plan.parameters,
+    }
     prov = provenance(parameters=params)
-    with atomic_dir(output, command="plan-nbv", inputs=[map_path, stats_path, model], parameters=params) as tmp:
+    with atomic_dir(
+        output, command="plan-nbv", inputs=[map_path, stats_path, model], parameters=params
+    ) as tmp:
         write_goals(tmp, plan.steps, grid.frame_id, ground_z, prov, {"decision_seconds": plan.seconds})
         for s in plan.steps:
-            write_table_csv(s.candidates, tmp / f"candidates_step{s.step}.csv", {"step": s.step, "provenance": prov})
+            write_table_csv(
+                s.candidates, tmp / f"candidates_step{s.step}.csv", {"step": s.step, "provenance": prov}
+            )
             plot_decision(tmp / f"nbv_step{s.step}.png", plan.ground, s, f"{policy}: {map_path.name}")
-    rows = [(s.step, f"({s.goal[0]:.1f}, {s.goal[1]:.1f})", f"{s.gain:.4g}", f"{s.cost:.3g}", f"{s.utility:.4g}",
-             f"{s.path_length:.1f}", len(s.candidates["x"]), s.reason) for s in plan.steps]
-    ui.summary_table(f"plan-nbv {policy} -> {output} ({plan.seconds:.2f} s)", rows,
-                     ("step", "goal", "gain", "cost", "utility", "path m", "candidates", "choice"))
+    rows = [
+        (
+            s.step,
+            f"({s.goal[0]:.1f}, {s.goal[1]:.1f})",
+            f"{s.gain:.4g}",
+            f"{s.cost:.3g}",
+            f"{s.utility:.4g}",
+            f"{s.path_length:.1f}",
+            len(s.candidates["x"]),
+            s.reason,
+        )
+        for s in plan.steps
+    ]
+    ui.summary_table(
+        f"plan-nbv {policy} -> {output} ({plan.seconds:.2f} s)",
+        rows,
+        ("step", "goal", "gain", "cost", "utility", "path m", "candidates", "choice"),
+    )
 
 
 # ------------------------------------------------------------------------------- explore
 def explore_options(fn):
     opts = [
         click.option("--scans-per-stop", type=int, default=1, show_default=True, help="Sweeps at each stop."),
-        click.option("--discovered", type=float, default=0.7, show_default=True, help="Stop when this ratio of the ground plane is known."),
-        click.option("--max-goals", type=int, default=100, show_default=True, help="Stop after this many goals."),
-        click.option("--sensor", default="os1-16", show_default=True, help="Lidar preset or YAML file (as simulate)."),
+        click.option(
+            "--discovered",
+            type=float,
+            default=0.7,
+            show_default=True,
+            help="Stop when this ratio of the ground plane is known.",
+        ),
+        click.option(
+            "--max-goals", type=int, default=100, show_default=True, help="Stop after this many goals."
+        ),
+        click.option(
+            "--sensor", default="os1-16", show_default=True, help="Lidar preset or YAML file (as simulate)."
+        ),
         click.option("--res", type=float, default=0.1, show_default=True, help="Map voxel edge (m)."),
-        click.option("--cuboid", type=float, default=1.0, show_default=True, help="Cuboid / statistics cell edge RES (m)."),
-        click.option("--max-range", type=float, default=20.0, show_default=True, help="Mapping max range (m)."),
-        click.option("--q-metric", type=click.Choice(["cov", "ahd"]), default="cov", show_default=True,
-                     help="Occupied-cuboid term of Q: COV (thesis) or 1 - AHD/diagonal."),
-        click.option("--q-stride", type=int, default=1, show_default=True, help="Evaluate Q every N stops (and at the last)."),
-        click.option("--bbox", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-                     help="Exploration box (default: the world square, z from 0 to the wall height)."),
-        click.option("--skip-missed/--no-skip-missed", default=False, show_default=True,
-                     help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them did not observe (sky)."),
+        click.option(
+            "--cuboid",
+            type=float,
+            default=1.0,
+            show_default=True,
+            help="Cuboid / statistics cell edge RES (m).",
+        ),
+        click.option(
+            "--max-range", type=float, default=20.0, show_default=True, help="Mapping max range (m)."
+        ),
+        click.option(
+            "--q-metric",
+            type=click.Choice(["cov", "ahd"]),
+            default="cov",
+            show_default=True,
+            help="Occupied-cuboid term of Q: COV (thesis) or 1 - AHD/diagonal.",
+        ),
+        click.option(
+            "--q-stride",
+            type=int,
+            default=1,
+            show_default=True,
+            help="Evaluate Q every N stops (and at the last).",
+        ),
+        click.option(
+            "--bbox",
+            nargs=6,
+            type=float,
+            default=None,
+            metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+            help="Exploration box (default: the world square, z from 0 to the wall height).",
+        ),
+        click.option(
+            "--skip-missed/--no-skip-missed",
+            default=False,
+            show_default=True,
+            help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them did not observe (sky).",
+        ),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -199,15 +406,38 @@ def explore_options(fn):
 
 
 @click.command("explore", context_settings=CONTEXT_SETTINGS)
-@click.option("--world", "world_path", required=True, type=click.Path(exists=True, path_type=Path), help="World folder (gen-world) or mesh.")
+@click.option(
+    "--world",
+    "world_path",
+    required=True,
+    type=click.Path(exists=True, path_type=Path),
+    help="World folder (gen-world) or mesh.",
+)
 @planner_options
 @explore_options
-@click.option("--start", nargs=3, type=float, default=None, metavar="X Y YAW", help="Start pose (default: a seeded random free pose).")
-@click.option("--pose-noise-level", type=click.IntRange(0, 2), default=0, show_default=True, help="Localisation noise level (SPEC §3).")
+@click.option(
+    "--start",
+    nargs=3,
+    type=float,
+    default=None,
+    metavar="X Y YAW",
+    help="Start pose (default: a seeded random free pose).",
+)
+@click.option(
+    "--pose-noise-level",
+    type=click.IntRange(0, 2),
+    default=0,
+    show_default=True,
+    help="Localisation noise level (SPEC §3).",
+)
 @click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
-@click.option("--range-noise/--no-range-noise", default=True, show_default=True, help="Thesis Table 3.1 range noise.")
+@click.option(
+    "--range-noise/--no-range-noise", default=True, show_default=True, help="Thesis Table 3.1 range noise."
+)
 @click.option("--bag", is_flag=True, help="Also write the whole run as a ROS 2 bag (RUN/run.mcap).")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="RUN folder.")
+@click.option(
+    "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="RUN folder."
+)
 def explore(world_path, output, start, bag, **kw):
     """Explore a simulated world in a closed loop: scan, map, plan, teleport (thesis TELEPORT).
 
@@ -227,17 +457,27 @@ def explore(world_path, output, start, bag, **kw):
     cfg = ExploreConfig(start=tuple(start) if start else None, keep_frames=bag, **kw)
     from mapqual.core.nbv.study import check_exploration_setup
 
-    check_exploration_setup(world, cfg, model)  # every parameter, as compare-policies checks them, before exploring
+    check_exploration_setup(
+        world, cfg, model
+    )  # every parameter, as compare-policies checks them, before exploring
     total = cfg.max_goals + 1
     with ui.progress_bar(f"exploring {world.name} ({cfg.policy})", total) as advance:
         res = run_exploration(world, cfg, model=model, progress=lambda stop, d: advance(1))
         advance(total - len(res.table["stop"]))  # stopped early: the bar ends full
     save_run(output, world, res, str(world_path), bag)
     t = res.table
-    ui.summary_table(f"explore {cfg.policy} in {world.name} -> {output}", [
-        ("stop reason", res.stop_reason), ("goals", len(t["stop"]) - 1), ("discovered", f"{t['discovered'][-1]:.3f}"),
-        ("Q", f"{t['Q'][-1]:.4f}"), ("path length", f"{t['travelled'][-1]:.1f} m"),
-        ("mean decision", f"{_nanmean(t['decision_seconds']):.3f} s"), ("wall time", f"{res.seconds:.1f} s")])
+    ui.summary_table(
+        f"explore {cfg.policy} in {world.name} -> {output}",
+        [
+            ("stop reason", res.stop_reason),
+            ("goals", len(t["stop"]) - 1),
+            ("discovered", f"{t['discovered'][-1]:.3f}"),
+            ("Q", f"{t['Q'][-1]:.4f}"),
+            ("path length", f"{t['travelled'][-1]:.1f} m"),
+            ("mean decision", f"{_nanmean(t['decision_seconds']):.3f} s"),
+            ("wall time", f"{res.seconds:.1f} s"),
+        ],
+    )
 
 
 def _nanmean(v) -> float:
@@ -253,8 +493,8 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
 
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.files.atomic import atomic_dir, atomic_path, write_json
-    from mapqual.formats.products.grid_npz import save_grid_npz
     from mapqual.formats.octomap.tree_files import write_ot
+    from mapqual.formats.products.grid_npz import save_grid_npz
     from mapqual.formats.products.stats_file import save_stats_npz
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual.formats.products.trajectory import Trajectory, write_tum
@@ -263,35 +503,64 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
     params = {"world_source": world_source, **res.parameters}
     prov = provenance(parameters=params)
     t = res.table
-    with atomic_dir(output, command="explore", inputs=[world_source, res.parameters.get("model")], parameters=params) as tmp:
+    with atomic_dir(
+        output, command="explore", inputs=[world_source, res.parameters.get("model")], parameters=params
+    ) as tmp:
         grid = res.map_grid
         grid.metadata["provenance"] = prov
         save_grid_npz(grid, tmp / "map.npz")
         write_ot(tmp / "map.ot", res.mapper.to_octree_nodes(), res=res.mapper.res, provenance=prov)
         save_stats_npz(res.stats.result(), tmp / "stats.npz", prov)
         st = np.array(res.stamps_ns, dtype=np.int64)
-        write_tum(tmp / "trajectory.tum", Trajectory.from_matrices(np.stack(res.true_poses), st, "explore"), prov)
-        write_tum(tmp / "trajectory_mapping.tum", Trajectory.from_matrices(np.stack(res.mapping_poses), st, "explore"), prov)
+        write_tum(
+            tmp / "trajectory.tum", Trajectory.from_matrices(np.stack(res.true_poses), st, "explore"), prov
+        )
+        write_tum(
+            tmp / "trajectory_mapping.tum",
+            Trajectory.from_matrices(np.stack(res.mapping_poses), st, "explore"),
+            prov,
+        )
         with atomic_path(tmp / "stops.txt") as f:
-            f.write_text("# mapqual explore: visited poses (x y yaw), replay with simulate --experiment stops\n"
-                         + "".join(f"{x:.6f} {y:.6f} {yaw:.6f}\n" for x, y, yaw in zip(t["x"], t["y"], t["yaw"])))
+            f.write_text(
+                "# mapqual explore: visited poses (x y yaw), replay with simulate --experiment stops\n"
+                + "".join(f"{x:.6f} {y:.6f} {yaw:.6f}\n" for x, y, yaw in zip(t["x"], t["y"], t["yaw"]))
+            )
         write_table_csv(t, tmp / "steps.csv", {"provenance": prov})
-        summary = {"stop_reason": res.stop_reason, "goals": int(len(t["stop"]) - 1), "final_discovered": float(t["discovered"][-1]),
-                   "final_Q": float(t["Q"][-1]), "quality": res.quality.as_dict() if res.quality else None,
-                   "path_length": float(t["travelled"][-1]), "mean_decision_seconds": _nanmean(t["decision_seconds"]),
-                   "seconds": res.seconds, "sweeps": len(res.stamps_ns), "provenance": prov}
+        summary = {
+            "stop_reason": res.stop_reason,
+            "goals": int(len(t["stop"]) - 1),
+            "final_discovered": float(t["discovered"][-1]),
+            "final_Q": float(t["Q"][-1]),
+            "quality": res.quality.as_dict() if res.quality else None,
+            "path_length": float(t["travelled"][-1]),
+            "mean_decision_seconds": _nanmean(t["decision_seconds"]),
+            "seconds": res.seconds,
+            "sweeps": len(res.stamps_ns),
+            "provenance": prov,
+        }
         write_json(tmp / "summary.json", summary)
-        plot_q_vs_discovered(tmp / "q_vs_discovered.png", t, f"{res.parameters['explore']['policy']} in {world.name}")
+        plot_q_vs_discovered(
+            tmp / "q_vs_discovered.png", t, f"{res.parameters['explore']['policy']} in {world.name}"
+        )
         if res.last_plan is not None:
-            plot_decision(tmp / "last_decision.png", res.last_plan.ground, res.last_plan.steps[0],
-                          f"{res.parameters['explore']['policy']} in {world.name}", "mapqual explore")
+            plot_decision(
+                tmp / "last_decision.png",
+                res.last_plan.ground,
+                res.last_plan.steps[0],
+                f"{res.parameters['explore']['policy']} in {world.name}",
+                "mapqual explore",
+            )
         if bag:
             from mapqual.core.sim.lidar import LidarSimulator
             from mapqual_cli.commands.sim import write_simulation_bag
 
-            sim = LidarSimulator(world.mesh, res.parameters["explore"]["sensor"], res.parameters["explore"]["mount_height"])
+            sim = LidarSimulator(
+                world.mesh, res.parameters["explore"]["sensor"], res.parameters["explore"]["mount_height"]
+            )
             run = _RecordedRun(sim, res.frames)
-            write_simulation_bag(tmp / "run.mcap", run, "ros2", None, {"producer": "mapqual explore", "provenance": prov})
+            write_simulation_bag(
+                tmp / "run.mcap", run, "ros2", None, {"producer": "mapqual explore", "provenance": prov}
+            )
 
 
 class _RecordedRun:
@@ -318,24 +587,73 @@ def _floats(text: str, what: str) -> list[float]:
 
 
 @click.command("compare-policies", context_settings=CONTEXT_SETTINGS)
-@click.option("--world", "worlds", multiple=True, type=click.Path(exists=True), help="A world folder or mesh (repeatable).")
-@click.option("--suite", default=None, help="Generated worlds: 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets).")
-@click.option("--count", type=int, default=50, show_default=True, help="Suite: assets per world (the thesis' sparse worlds).")
+@click.option(
+    "--world",
+    "worlds",
+    multiple=True,
+    type=click.Path(exists=True),
+    help="A world folder or mesh (repeatable).",
+)
+@click.option(
+    "--suite",
+    default=None,
+    help="Generated worlds: 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets).",
+)
+@click.option(
+    "--count",
+    type=int,
+    default=50,
+    show_default=True,
+    help="Suite: assets per world (the thesis' sparse worlds).",
+)
 @click.option("--size", type=float, default=60.0, show_default=True, help="Suite: world side (m).")
 @click.option("--world-seed", type=int, default=0, show_default=True, help="Suite: world generation seed.")
-@click.option("--policies", default="nobs,rmin,nomega,sigma,random-frontier,closest-frontier,random-free", show_default=True,
-              help="Comma-separated policies (add 'quality' with --model).")
+@click.option(
+    "--policies",
+    default="nobs,rmin,nomega,sigma,random-frontier,closest-frontier,random-free",
+    show_default=True,
+    help="Comma-separated policies (add 'quality' with --model).",
+)
 @click.option("--noise-levels", default="0,1,2", show_default=True, help="Localisation noise levels.")
 @click.option("--runs", type=int, default=3, show_default=True, help="Runs per (world, noise level, policy).")
-@click.option("--alpha-sweep", default="0,0.1,0.5,1", show_default=True, help="alpha values tried for the statistics policies.")
+@click.option(
+    "--alpha-sweep",
+    default="0,0.1,0.5,1",
+    show_default=True,
+    help="alpha values tried for the statistics policies.",
+)
 @study_planner_options
 @explore_options
-@click.option("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (default: a local cluster).")
-@click.option("--workers", type=int, default=None, help="Local cluster worker processes (default: one per core).")
+@click.option(
+    "--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (default: a local cluster)."
+)
+@click.option(
+    "--workers", type=int, default=None, help="Local cluster worker processes (default: one per core)."
+)
 @click.option("--serial", is_flag=True, help="Run in this process, without Dask.")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="STUDY folder (resumable).")
-def compare_policies(worlds, suite, count, size, world_seed, policies, noise_levels, runs, alpha_sweep, scheduler, workers,
-                     serial, output, **kw):
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="STUDY folder (resumable).",
+)
+def compare_policies(
+    worlds,
+    suite,
+    count,
+    size,
+    world_seed,
+    policies,
+    noise_levels,
+    runs,
+    alpha_sweep,
+    scheduler,
+    workers,
+    serial,
+    output,
+    **kw,
+):
     """Compare exploration policies: Q against discovered space (thesis Fig. 6.2), resumable.
 
     Writes STUDY/study.json and tasks/ (the runner), runs.csv, curves.csv,
@@ -361,9 +679,19 @@ def compare_policies(worlds, suite, count, size, world_seed, policies, noise_lev
         explore["model"] = str(Path(model).resolve())
     entries = world_entries(worlds, suite, count, size, world_seed)
     tasks = policy_tasks(entries, pols, levels, runs, alphas, default_alpha, explore, seed, check=False)
-    params = {"worlds": entries, "policies": pols, "noise_levels": levels, "runs": runs, "alphas": alphas,
-              "default_alpha": default_alpha, "explore": explore, "seed": seed}
-    check_policy_tasks(unsaved_tasks(tasks, output, params))  # a resume checks (and loads the worlds of) what is left
+    params = {
+        "worlds": entries,
+        "policies": pols,
+        "noise_levels": levels,
+        "runs": runs,
+        "alphas": alphas,
+        "default_alpha": default_alpha,
+        "explore": explore,
+        "seed": seed,
+    }
+    check_policy_tasks(
+        unsaved_tasks(tasks, output, params)
+    )  # a resume checks (and loads the worlds of) what is left
     with ui.progress_bar(f"compare-policies: {len(tasks)} runs", len(tasks)) as advance:
         state = {"done": None}
 
@@ -374,16 +702,24 @@ def compare_policies(worlds, suite, count, size, world_seed, policies, noise_lev
                 advance(done - state["done"])
             state["done"] = done
 
-        results = run_tasks(tasks, exploration_task, output, parameters=params, scheduler=scheduler, workers=workers,
-                            serial=serial, progress=progress)
+        results = run_tasks(
+            tasks,
+            exploration_task,
+            output,
+            parameters=params,
+            scheduler=scheduler,
+            workers=workers,
+            serial=serial,
+            progress=progress,
+        )
     write_study_outputs(output, results, default_alpha, params)
 
 
 def write_study_outputs(output: Path, results, default_alpha: float, params: dict) -> None:
     import numpy as np
 
-    from mapqual.core.nbv.study import D_GRID, best_alpha, curve_bands, policy_summary, run_rows
     from mapqual.core.base.provenance import provenance
+    from mapqual.core.nbv.study import D_GRID, best_alpha, curve_bands, policy_summary, run_rows
     from mapqual.formats.files.atomic import write_json
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli.plots.nbv import plot_alpha_sweep, plot_policy_bands
@@ -391,27 +727,63 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
     prov = provenance(parameters=params)
     rows = run_rows(results)
     scalar = [k for k in rows[0] if k != "curve"]
-    write_table_csv({k: np.array([r[k] for r in rows]) for k in scalar}, output / "runs.csv", {"provenance": prov})
-    curves = {"task": np.repeat([r["task"] for r in rows], len(D_GRID)), "discovered": np.tile(D_GRID, len(rows)),
-              "Q": np.concatenate([r["curve"] for r in rows])}
+    write_table_csv(
+        {k: np.array([r[k] for r in rows]) for k in scalar}, output / "runs.csv", {"provenance": prov}
+    )
+    curves = {
+        "task": np.repeat([r["task"] for r in rows], len(D_GRID)),
+        "discovered": np.tile(D_GRID, len(rows)),
+        "Q": np.concatenate([r["curve"] for r in rows]),
+    }
     write_table_csv(curves, output / "curves.csv", {"provenance": prov})
     summary = policy_summary(rows)
-    main = [r for r in summary if r["policy"] not in ("nobs", "rmin", "nomega", "sigma") or np.isclose(r["alpha"], default_alpha)]
+    main = [
+        r
+        for r in summary
+        if r["policy"] not in ("nobs", "rmin", "nomega", "sigma") or np.isclose(r["alpha"], default_alpha)
+    ]
     cols = list(summary[0])
-    write_table_csv({k: np.array([r[k] for r in main]) for k in cols}, output / "policy_table.csv", {"provenance": prov})
+    write_table_csv(
+        {k: np.array([r[k] for r in main]) for k in cols}, output / "policy_table.csv", {"provenance": prov}
+    )
     sweep = [r for r in summary if r["policy"] in ("nobs", "rmin", "nomega", "sigma")]
     if sweep:
-        write_table_csv({k: np.array([r[k] for r in sweep]) for k in cols}, output / "alpha_sweep.csv", {"provenance": prov})
+        write_table_csv(
+            {k: np.array([r[k] for r in sweep]) for k in cols},
+            output / "alpha_sweep.csv",
+            {"provenance": prov},
+        )
         plot_alpha_sweep(output / "alpha_sweep.png", summary)
     bands = curve_bands(rows, default_alpha)
     plot_policy_bands(output / "q_vs_discovered.png", bands, D_GRID)
     best, per_alpha = best_alpha(summary)
-    write_json(output / "summary.json", {"runs": len(rows), "default_alpha": default_alpha, "best_alpha": best,
-                                         "mean_auc_per_alpha": {f"{a:g}": v for a, v in sorted(per_alpha.items())},
-                                         "computed": len(results.computed), "reused": len(results.reused),
-                                         "table": main, "provenance": prov})
-    ui.summary_table(f"compare-policies -> {output} (best alpha {best})",
-                     [(r["type"], r["policy"], "" if np.isnan(r["alpha"]) else f"{r['alpha']:g}", r["runs"],
-                       *(f"{r[k]:.4f}" for k in ("Q@30", "Q@50", "Q@70", "auc")), f"{r['goals']:.1f}", f"{r['path_length']:.0f}")
-                      for r in main if r["type"] == "all"],
-                     ("type", "policy", "alpha", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path m"))
+    write_json(
+        output / "summary.json",
+        {
+            "runs": len(rows),
+            "default_alpha": default_alpha,
+            "best_alpha": best,
+            "mean_auc_per_alpha": {f"{a:g}": v for a, v in sorted(per_alpha.items())},
+            "computed": len(results.computed),
+            "reused": len(results.reused),
+            "table": main,
+            "provenance": prov,
+        },
+    )
+    ui.summary_table(
+        f"compare-policies -> {output} (best alpha {best})",
+        [
+            (
+                r["type"],
+                r["policy"],
+                "" if np.isnan(r["alpha"]) else f"{r['alpha']:g}",
+                r["runs"],
+                *(f"{r[k]:.4f}" for k in ("Q@30", "Q@50", "Q@70", "auc")),
+                f"{r['goals']:.1f}",
+                f"{r['path_length']:.0f}",
+            )
+            for r in main
+            if r["type"] == "all"
+        ],
+        ("type", "policy", "alpha", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path m"),
+    )

@@ -1,4 +1,5 @@
 """``mapqual build-reference`` (mesh / world / TLS clouds -> binary grid) and ``mapqual align``."""
+
 from __future__ import annotations
 
 import contextlib
@@ -41,7 +42,9 @@ def save_preview(grid, path: Path, title: str) -> None:
     z = np.where(top >= 0, grid.bbox_min[2] + (top + 0.5) * grid.res, np.nan)
     lo, hi = grid.bbox_min, grid.bbox_max
     fig, ax = plt.subplots(figsize=(7, 6))
-    im = ax.imshow(z.T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="viridis", interpolation="nearest")
+    im = ax.imshow(
+        z.T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="viridis", interpolation="nearest"
+    )
     fig.colorbar(im, ax=ax, label="centre height of the highest occupied voxel (m)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -54,25 +57,73 @@ def save_preview(grid, path: Path, title: str) -> None:
 
 @click.command("build-reference", context_settings=CONTEXT_SETTINGS)
 @click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Reference grid to write: .npz (dense grid with metadata), or .ot/.bt.")
-@click.option("--method", type=click.Choice(["exact", "slices"]), default="exact", show_default=True,
-              help="Meshes: exact surface voxelisation, or the thesis' horizontal slices.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Reference grid to write: .npz (dense grid with metadata), or .ot/.bt.",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["exact", "slices"]),
+    default="exact",
+    show_default=True,
+    help="Meshes: exact surface voxelisation, or the thesis' horizontal slices.",
+)
 @click.option("--res", type=float, default=0.1, show_default=True, help="Voxel edge (m).")
-@click.option("--transform", "transforms", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Rigid transform file per station (clouds, in file order) or per mesh; replaces PTX/E57 poses.")
-@click.option("--frame-transform", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="One transform applied to everything afterwards (e.g. written by `mapqual align`).")
-@click.option("--min-points", type=int, default=1, show_default=True, help="Clouds: points needed to occupy a voxel.")
-@click.option("--crop", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-              help="Keep the voxels meeting this box (m).")
-@click.option("--outlier-removal", nargs=2, type=(int, float), default=None, metavar="K STD",
-              help="Clouds: drop points whose mean distance to K neighbours exceeds mean + STD*std.")
+@click.option(
+    "--transform",
+    "transforms",
+    multiple=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Rigid transform file per station (clouds, in file order) or per mesh; replaces PTX/E57 poses.",
+)
+@click.option(
+    "--frame-transform",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="One transform applied to everything afterwards (e.g. written by `mapqual align`).",
+)
+@click.option(
+    "--min-points", type=int, default=1, show_default=True, help="Clouds: points needed to occupy a voxel."
+)
+@click.option(
+    "--crop",
+    nargs=6,
+    type=float,
+    default=None,
+    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+    help="Keep the voxels meeting this box (m).",
+)
+@click.option(
+    "--outlier-removal",
+    nargs=2,
+    type=(int, float),
+    default=None,
+    metavar="K STD",
+    help="Clouds: drop points whose mean distance to K neighbours exceeds mean + STD*std.",
+)
 @click.option("--pad", type=int, default=0, show_default=True, help="Empty voxels added around the grid box.")
-@click.option("--frame-id", default="map", show_default=True, help="Name of the reference frame stored in the grid.")
-@click.option("--preview", type=click.Path(dir_okay=False, path_type=Path), help="Write a top-down PNG picture.")
-def build_reference(sources, output, method, res, transforms, frame_transform, min_points, crop, outlier_removal,
-                    pad, frame_id, preview):
+@click.option(
+    "--frame-id", default="map", show_default=True, help="Name of the reference frame stored in the grid."
+)
+@click.option(
+    "--preview", type=click.Path(dir_okay=False, path_type=Path), help="Write a top-down PNG picture."
+)
+def build_reference(
+    sources,
+    output,
+    method,
+    res,
+    transforms,
+    frame_transform,
+    min_points,
+    crop,
+    outlier_removal,
+    pad,
+    frame_id,
+    preview,
+):
     """Build a binary reference grid (1 occupied, 0 empty) from SOURCE...
 
     SOURCE is a mesh (STL/OBJ/PLY/OFF), a simulated world folder, or one or several
@@ -85,7 +136,9 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     from mapqual_cli import ui
 
     if output.suffix.lower() not in GRID_SUFFIXES:
-        raise ConfigError(f"-o {output}: unknown grid suffix {output.suffix!r}; expected one of {GRID_SUFFIXES}")
+        raise ConfigError(
+            f"-o {output}: unknown grid suffix {output.suffix!r}; expected one of {GRID_SUFFIXES}"
+        )
     ui.check_output_place(output, "-o", inputs=[*sources, *transforms, frame_transform])
     from mapqual.formats.files.ownership import check_replaceable_map
 
@@ -106,8 +159,17 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
 
         try:
             grid = reference_from_path(
-                list(sources), res, method=method, transforms=Ts, frame_transform=F_T, min_points=min_points,
-                crop=crop, outlier_removal=outlier_removal, pad=pad, frame_id=frame_id, progress=progress,
+                list(sources),
+                res,
+                method=method,
+                transforms=Ts,
+                frame_transform=F_T,
+                min_points=min_points,
+                crop=crop,
+                outlier_removal=outlier_removal,
+                pad=pad,
+                frame_id=frame_id,
+                progress=progress,
             )
         except ReferenceError_ as err:  # name the source(s) when the message does not
             names = ", ".join(str(s) for s in sources)
@@ -121,7 +183,8 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     if len(kinds) == 1 and None not in kinds:  # simulator worlds of one type: the type travels with the grid
         grid.metadata["world_type"] = kinds.pop()
     grid.metadata["provenance"]["parameters"].update(
-        sources=[str(s) for s in sources], transforms=[str(p) for p in transforms],
+        sources=[str(s) for s in sources],
+        transforms=[str(p) for p in transforms],
         frame_transform=None if frame_transform is None else str(frame_transform),
     )
     from mapqual.formats.files.atomic import atomic_set
@@ -129,7 +192,11 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
     with atomic_set() as stage:  # the grid and its preview: both published, or neither
         _save_grid(grid, stage(output))
         if preview:
-            save_preview(grid, stage(preview), f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res} m")
+            save_preview(
+                grid,
+                stage(preview),
+                f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res} m",
+            )
     info = grid.metadata["reference"]
     d = grid.describe()
     rows = [
@@ -157,8 +224,13 @@ def build_reference(sources, output, method, res, transforms, frame_transform, m
 
 @click.command("align", context_settings=CONTEXT_SETTINGS)
 @click.argument("control", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Transform file to write (4x4 text; .json keeps residuals too).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Transform file to write (4x4 text; .json keeps residuals too).",
+)
 @click.option("--parent", default=None, help="Name of the destination frame, stored in the file.")
 @click.option("--child", default=None, help="Name of the source frame, stored in the file.")
 def align(control, output, parent, child):
@@ -171,10 +243,10 @@ def align(control, output, parent, child):
     import numpy as np
     from rich.table import Table
 
-    from mapqual.core.reference.align import align_control_points
     from mapqual.core.base.errors import ReferenceError_
     from mapqual.core.base.provenance import provenance
     from mapqual.core.base.transforms import matrix_to_quat, quat_to_euler
+    from mapqual.core.reference.align import align_control_points
     from mapqual.formats.products.control_points import read_control_points
     from mapqual.formats.products.transform_file import write_transform
     from mapqual_cli import ui
@@ -185,8 +257,16 @@ def align(control, output, parent, child):
     except ReferenceError_ as err:
         raise ReferenceError_(f"{control}: {err}") from err
     prov = provenance(parameters={"control": str(control)}, rms=al.rms)
-    write_transform(output, al.transform, residuals=al.residuals.tolist(), parent=parent, child=child,
-                    provenance=prov, rms=al.rms, control_points=al.names)
+    write_transform(
+        output,
+        al.transform,
+        residuals=al.residuals.tolist(),
+        parent=parent,
+        child=child,
+        provenance=prov,
+        rms=al.rms,
+        control_points=al.names,
+    )
     if ui.quiet():
         return
     table = Table(title=f"align {control.name}: residual per control point")
@@ -195,16 +275,24 @@ def align(control, output, parent, child):
     worst = int(np.argmax(al.residuals))
     for i, n in enumerate(al.names):
         r = f"{al.residuals[i]:.4f}"
-        table.add_row(n, " ".join(f"{v:.3f}" for v in src[i]), " ".join(f"{v:.3f}" for v in dst[i]),
-                      f"[bold red]{r}[/]" if i == worst and len(names) > 3 else r)
+        table.add_row(
+            n,
+            " ".join(f"{v:.3f}" for v in src[i]),
+            " ".join(f"{v:.3f}" for v in dst[i]),
+            f"[bold red]{r}[/]" if i == worst and len(names) > 3 else r,
+        )
     table.add_row("[bold]RMS[/]", "", "", f"[bold]{al.rms:.4f}[/]")
     ui.console().print(table)
     roll, pitch, yaw = quat_to_euler(matrix_to_quat(al.transform[:3, :3]))
     t = al.transform[:3, 3]
-    ui.summary_table("transform", [
-        ("translation (m)", " ".join(f"{v:.4f}" for v in t)),
-        ("roll pitch yaw (deg)", " ".join(f"{np.degrees(v):.4f}" for v in (roll, pitch, yaw))),
-        ("pairs", str(len(names))),
-        ("RMS (m)", f"{al.rms:.4f}"),
-        ("output", str(output)),
-    ], ("", ""))
+    ui.summary_table(
+        "transform",
+        [
+            ("translation (m)", " ".join(f"{v:.4f}" for v in t)),
+            ("roll pitch yaw (deg)", " ".join(f"{np.degrees(v):.4f}" for v in (roll, pitch, yaw))),
+            ("pairs", str(len(names))),
+            ("RMS (m)", f"{al.rms:.4f}"),
+            ("output", str(output)),
+        ],
+        ("", ""),
+    )

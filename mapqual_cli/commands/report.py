@@ -1,4 +1,5 @@
 """``mapqual report RUN... -o report.html``: one self-contained page of what runs produced."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,8 +11,13 @@ from mapqual_cli import CONTEXT_SETTINGS
 
 @click.command("report", context_settings=CONTEXT_SETTINGS)
 @click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="HTML page to write (.html).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="HTML page to write (.html).",
+)
 @click.option("--title", default=None, help="Page title (default: the run folders' names).")
 def report(runs, output, title):
     """Gather what one or several RUN folders produced into one HTML page.
@@ -25,9 +31,9 @@ def report(runs, output, title):
     """
     from mapqual.core.base.errors import ReportError
     from mapqual.core.base.provenance import provenance
+    from mapqual_cli import ui
     from mapqual_cli.report.gather import collect_report
     from mapqual_cli.report.html import write_report_html
-    from mapqual_cli import ui
 
     if output.suffix.lower() not in (".html", ".htm"):
         raise ReportError(f"-o {output}: the report is an HTML page; name it *.html")
@@ -44,10 +50,15 @@ def report(runs, output, title):
     for s in rep.sections:
         counts[s.kind] = counts.get(s.kind, 0) + 1
     figures = sum(len(s.figures) for s in rep.sections)
-    rows = [("runs", ", ".join(str(r) for r in runs)), ("sections", len(rep.sections)),
-            ("kinds", ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items())), ("figures", figures),
-            ("commands", len(rep.steps) or len(rep.commands())),
-            ("size", f"{output.stat().st_size / 1e6:.1f} MB"), ("written", str(output))]
+    rows = [
+        ("runs", ", ".join(str(r) for r in runs)),
+        ("sections", len(rep.sections)),
+        ("kinds", ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items())),
+        ("figures", figures),
+        ("commands", len(rep.steps) or len(rep.commands())),
+        ("size", f"{output.stat().st_size / 1e6:.1f} MB"),
+        ("written", str(output)),
+    ]
     notes = [n for s in rep.sections for n in s.notes]
     if notes:
         rows.append(("notes", "; ".join(notes[:5]) + (" ..." if len(notes) > 5 else "")))

@@ -1,4 +1,5 @@
 """`mapqual gen-world` and `mapqual simulate`: simulated worlds and lidar runs written as real bags."""
+
 from __future__ import annotations
 
 import json
@@ -7,28 +8,56 @@ from pathlib import Path
 
 import click
 
-from mapqual_cli import CONTEXT_SETTINGS
-
-from mapqual_cli import ui
+from mapqual_cli import CONTEXT_SETTINGS, ui
 
 BASE_FRAME = "base_link"
 MAP_FRAME = "map"
 GROUND_TRUTH_TOPIC = "/ground_truth/pose"
 PROVENANCE_TOPIC = "/mapqual/provenance"
-DEFAULT_TOPICS = {"os1-16": "/ouster/points", "os1-64": "/ouster/points", "vlp-16": "/velodyne_points", "bpearl": "/rslidar_points"}
+DEFAULT_TOPICS = {
+    "os1-16": "/ouster/points",
+    "os1-64": "/ouster/points",
+    "vlp-16": "/velodyne_points",
+    "bpearl": "/rslidar_points",
+}
 
 
 # gen-world --------------------------------------------------------------------------------
 @click.command("gen-world", context_settings=CONTEXT_SETTINGS)
 @click.option("--asset", default="trees", show_default=True, help="rect | cross | helicoid | trees | mixed.")
-@click.option("--count", default=50, show_default=True, type=int, help="Number of assets (sparsity; the thesis used 50 and 100).")
+@click.option(
+    "--count",
+    default=50,
+    show_default=True,
+    type=int,
+    help="Number of assets (sparsity; the thesis used 50 and 100).",
+)
 @click.option("--size", default=60.0, show_default=True, type=float, help="Side of the square world (m).")
-@click.option("--distribution", default="poisson-cluster", show_default=True, help="poisson-cluster | uniform | grid.")
+@click.option(
+    "--distribution", default="poisson-cluster", show_default=True, help="poisson-cluster | uniform | grid."
+)
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed = same world).")
-@click.option("--wall-height", default=6.0, show_default=True, type=float, help="Height of the enclosing walls (m).")
-@click.option("--suite", default=None, help="'thesis': the 24 worlds (3 distributions x 4 assets x 50/100 assets) in -o/<name>/.")
-@click.option("--preview", type=click.Path(dir_okay=False), default=None, help="Top-down picture (PNG); with --suite, this file name inside every world folder.")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="World folder (or the parent folder with --suite).")
+@click.option(
+    "--wall-height", default=6.0, show_default=True, type=float, help="Height of the enclosing walls (m)."
+)
+@click.option(
+    "--suite",
+    default=None,
+    help="'thesis': the 24 worlds (3 distributions x 4 assets x 50/100 assets) in -o/<name>/.",
+)
+@click.option(
+    "--preview",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Top-down picture (PNG); with --suite, this file name inside every world folder.",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="World folder (or the parent folder with --suite).",
+)
 def gen_world(asset, count, size, distribution, seed, wall_height, suite, preview, output):
     """Generate a simulation world: ground, walls and assets placed by a point process.
 
@@ -40,7 +69,6 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     from mapqual.core.sim import world as sim_world
     from mapqual.core.sim.world import generate_world, save_world, thesis_suite
     from mapqual.formats.files.atomic import write_json
-
     from mapqual_cli import ui
 
     out = Path(output)
@@ -50,22 +78,35 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
         if suite != "thesis":
             raise SimulationError(f"--suite {suite!r}; the only suite is 'thesis'")
         ctx = click.get_current_context()
-        given = [f"--{n.replace('_', '-')}" for n in ("asset", "count", "distribution", "wall_height")
-                 if ctx.get_parameter_source(n) is not None and ctx.get_parameter_source(n).name == "COMMANDLINE"]
+        given = [
+            f"--{n.replace('_', '-')}"
+            for n in ("asset", "count", "distribution", "wall_height")
+            if ctx.get_parameter_source(n) is not None and ctx.get_parameter_source(n).name == "COMMANDLINE"
+        ]
         if given:
-            raise SimulationError(f"--suite thesis sets the assets, counts and distributions itself; {', '.join(given)} "
-                                  "cannot apply: leave " + ("it" if len(given) == 1 else "them") + " out")
+            raise SimulationError(
+                f"--suite thesis sets the assets, counts and distributions itself; {', '.join(given)} "
+                "cannot apply: leave " + ("it" if len(given) == 1 else "them") + " out"
+            )
         total = len(sim_world.DISTRIBUTIONS) * len(sim_world.THESIS_COUNTS) * len(sim_world.ASSET_KINDS)
         with ui.progress_bar("generating the thesis worlds", total) as advance:
             worlds = thesis_suite(seed=seed, size=size, progress=advance)
         rows = []
         for w in ui.track(worlds, "writing worlds"):
-            folder = save_world(w, out / w.name, provenance(parameters=w.parameters),
-                                [Path(preview).name] if preview else ())
+            folder = save_world(
+                w, out / w.name, provenance(parameters=w.parameters), [Path(preview).name] if preview else ()
+            )
             if preview:
                 render_preview(w, folder / Path(preview).name)
             rows.append((w.name, len(w.placements), w.mesh.n_triangles))
-        write_json(out / "suite.json", {"suite": "thesis", "worlds": [r[0] for r in rows], "provenance": provenance(parameters={"seed": seed, "size": size})})
+        write_json(
+            out / "suite.json",
+            {
+                "suite": "thesis",
+                "worlds": [r[0] for r in rows],
+                "provenance": provenance(parameters={"seed": seed, "size": size}),
+            },
+        )
         ui.summary_table(f"thesis suite in {out}", rows, ("world", "assets", "triangles"))
         return
     world = generate_world(asset, count, size, distribution, seed, wall_height)
@@ -75,8 +116,13 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
         render_preview(world, Path(preview))
     ui.summary_table(
         f"world {world.name}",
-        [("folder", out), ("assets", len(world.placements)), ("triangles", world.mesh.n_triangles), ("size", f"{size:g} m"),
-         ("preview", preview or "-")],
+        [
+            ("folder", out),
+            ("assets", len(world.placements)),
+            ("triangles", world.mesh.n_triangles),
+            ("size", f"{size:g} m"),
+            ("preview", preview or "-"),
+        ],
     )
 
 
@@ -109,15 +155,20 @@ def render_preview(world, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     import numpy as np
 
     h = height_map(world)
     h = np.ma.masked_where(~(h > 0.02), h)  # the ground (and holes) in a plain colour
     cmap = plt.get_cmap("viridis").with_extremes(bad="#efe9dc")
     fig, ax = plt.subplots(figsize=(7, 6.2))
-    im = ax.imshow(h, origin="lower", extent=(-world.half, world.half, -world.half, world.half), cmap=cmap, vmin=0,
-                   interpolation="nearest")
+    im = ax.imshow(
+        h,
+        origin="lower",
+        extent=(-world.half, world.half, -world.half, world.half),
+        cmap=cmap,
+        vmin=0,
+        interpolation="nearest",
+    )
     fig.colorbar(im, ax=ax, label="height (m)")
     for i, p in enumerate(world.placements):
         ax.annotate(str(i), (p.x, p.y), color="black", fontsize=6, ha="center", va="center")
@@ -136,14 +187,22 @@ def _parse_experiment(experiment: str, file: str | None):
     kind, _, inline = experiment.partition(":")
     path = inline or file
     if kind in ("waypoints", "stops") and not path:
-        raise SimulationError(f"--experiment {kind} needs a FILE: '--experiment {kind} FILE' or '--experiment {kind}:FILE'")
+        raise SimulationError(
+            f"--experiment {kind} needs a FILE: '--experiment {kind} FILE' or '--experiment {kind}:FILE'"
+        )
     if kind not in ("waypoints", "stops") and path:
         raise SimulationError(f"--experiment {kind} takes no FILE; got {path!r}")
     return kind, (Path(path) if path else None)
 
 
-def write_simulation_bag(path, experiment, fmt: str = "ros2", cloud_topic: str | None = None, record: dict | None = None,
-                         progress=None) -> dict:
+def write_simulation_bag(
+    path,
+    experiment,
+    fmt: str = "ros2",
+    cloud_topic: str | None = None,
+    record: dict | None = None,
+    progress=None,
+) -> dict:
     """Run ``experiment`` (a `sim_experiments.Experiment`) into a bag; returns counts.
 
     Topics: the organized PointCloud2 (Ouster point layout, lidar frame, NaN = no return),
@@ -160,16 +219,24 @@ def write_simulation_bag(path, experiment, fmt: str = "ros2", cloud_topic: str |
     sensor = experiment.simulator.sensor
     topic = cloud_topic or DEFAULT_TOPICS.get(sensor.name, "/points")
     mount = experiment.simulator.mount
-    rows = np.broadcast_to(np.arange(sensor.channels, dtype=np.uint16)[:, None], (sensor.channels, sensor.columns))
+    rows = np.broadcast_to(
+        np.arange(sensor.channels, dtype=np.uint16)[:, None], (sensor.channels, sensor.columns)
+    )
     n_points = n_scans = 0
     first = True
     with BagWriter(path, format=fmt) as bag:
         for frame in experiment:
             stamp = frame.stamp_ns
             if first:
-                bag.write_tf(stamp, [(BASE_FRAME, sensor.frame_id, mount[:3, 3], matrix_to_quat(mount[:3, :3]))], static=True)
+                bag.write_tf(
+                    stamp,
+                    [(BASE_FRAME, sensor.frame_id, mount[:3, 3], matrix_to_quat(mount[:3, :3]))],
+                    static=True,
+                )
                 if record is not None:
-                    msg = ros2_typestore().types["std_msgs/msg/String"](data=json.dumps(record, sort_keys=True))
+                    msg = ros2_typestore().types["std_msgs/msg/String"](
+                        data=json.dumps(record, sort_keys=True)
+                    )
                     bag.write(PROVENANCE_TOPIC, stamp, msg)
                 first = False
             Tm, Tt = frame.mapping_pose, frame.true_pose
@@ -179,7 +246,8 @@ def write_simulation_bag(path, experiment, fmt: str = "ros2", cloud_topic: str |
             valid = np.isfinite(sw.ranges)
             cosi = np.where(valid, sw.cos_incidence, 0.0)
             cloud = make_structured(
-                sw.points, OUSTER_DTYPE,
+                sw.points,
+                OUSTER_DTYPE,
                 intensity=(1000.0 * cosi).astype(np.float32),
                 reflectivity=np.round(255 * cosi).astype(np.uint16),
                 ring=rows,
@@ -199,57 +267,159 @@ def _world_copy_path(bag: Path) -> Path:
 
 
 @click.command("simulate", context_settings=CONTEXT_SETTINGS)
-@click.option("--world", "world_path", required=True, type=click.Path(exists=True), help="World folder (gen-world) or mesh file.")
-@click.option("--sensor", default="os1-16", show_default=True, help="os1-16 | os1-64 | vlp-16 | bpearl | FILE.yaml.")
-@click.option("--mount-height", default=0.6, show_default=True, type=float, help="Lidar height above the base frame (m).")
-@click.option("--experiment", default="random", show_default=True, help="random | waypoints FILE | front | lat | stops FILE.")
+@click.option(
+    "--world",
+    "world_path",
+    required=True,
+    type=click.Path(exists=True),
+    help="World folder (gen-world) or mesh file.",
+)
+@click.option(
+    "--sensor", default="os1-16", show_default=True, help="os1-16 | os1-64 | vlp-16 | bpearl | FILE.yaml."
+)
+@click.option(
+    "--mount-height",
+    default=0.6,
+    show_default=True,
+    type=float,
+    help="Lidar height above the base frame (m).",
+)
+@click.option(
+    "--experiment",
+    default="random",
+    show_default=True,
+    help="random | waypoints FILE | front | lat | stops FILE.",
+)
 @click.argument("experiment_file", required=False)
 @click.option("--stops", default=100, show_default=True, type=int, help="random: number of teleport stops.")
-@click.option("--scans-per-stop", default=1, show_default=True, type=int, help="random/stops: sweeps at each stop.")
-@click.option("--speed", default=0.5, show_default=True, type=float, help="waypoints/front/lat: driving speed (m/s).")
-@click.option("--yaw-rate", default=1.0, show_default=True, type=float, help="waypoints: turning rate in place (rad/s).")
-@click.option("--line-length", default=10.0, show_default=True, type=float, help="front/lat: length of the straight line (m).")
-@click.option("--clearance", default=1.5, show_default=True, type=float, help="front/lat: closest distance to the asset footprint (m).")
-@click.option("--target", default=None, type=int, help="front/lat: asset index (default: the one nearest the centre).")
-@click.option("--robot-radius", default=0.5, show_default=True, type=float, help="Robot radius for free-space checks (m).")
-@click.option("--pose-noise-level", default=0, show_default=True, type=int, help="Localisation noise level 0, 1 or 2 (SPEC §3).")
+@click.option(
+    "--scans-per-stop", default=1, show_default=True, type=int, help="random/stops: sweeps at each stop."
+)
+@click.option(
+    "--speed", default=0.5, show_default=True, type=float, help="waypoints/front/lat: driving speed (m/s)."
+)
+@click.option(
+    "--yaw-rate", default=1.0, show_default=True, type=float, help="waypoints: turning rate in place (rad/s)."
+)
+@click.option(
+    "--line-length",
+    default=10.0,
+    show_default=True,
+    type=float,
+    help="front/lat: length of the straight line (m).",
+)
+@click.option(
+    "--clearance",
+    default=1.5,
+    show_default=True,
+    type=float,
+    help="front/lat: closest distance to the asset footprint (m).",
+)
+@click.option(
+    "--target", default=None, type=int, help="front/lat: asset index (default: the one nearest the centre)."
+)
+@click.option(
+    "--robot-radius",
+    default=0.5,
+    show_default=True,
+    type=float,
+    help="Robot radius for free-space checks (m).",
+)
+@click.option(
+    "--pose-noise-level",
+    default=0,
+    show_default=True,
+    type=int,
+    help="Localisation noise level 0, 1 or 2 (SPEC §3).",
+)
 @click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
-@click.option("--range-noise/--no-range-noise", default=True, show_default=True, help="Thesis Table 3.1 range-noise mixture.")
-@click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed = byte-identical bag).")
-@click.option("--format", "fmt", default="ros2", show_default=True, type=click.Choice(["ros2", "ros1"]),
-              help="ros2 (MCAP: NAME.mcap or a bag folder NAME) | ros1 (NAME.bag).")
-@click.option("--cloud-topic", default=None, help="PointCloud2 topic (default per sensor, e.g. /ouster/points).")
-@click.option("-o", "--output", required=True, type=click.Path(), help="Bag: NAME.mcap (bare MCAP), NAME (ROS 2 bag folder) or NAME.bag (ROS 1).")
-def simulate(world_path, sensor, mount_height, experiment, experiment_file, stops, scans_per_stop, speed, yaw_rate, line_length,
-             clearance, target, robot_radius, pose_noise_level, noise_all_axes, range_noise, seed, fmt, cloud_topic, output):
+@click.option(
+    "--range-noise/--no-range-noise",
+    default=True,
+    show_default=True,
+    help="Thesis Table 3.1 range-noise mixture.",
+)
+@click.option(
+    "--seed", default=0, show_default=True, type=int, help="Random seed (same seed = byte-identical bag)."
+)
+@click.option(
+    "--format",
+    "fmt",
+    default="ros2",
+    show_default=True,
+    type=click.Choice(["ros2", "ros1"]),
+    help="ros2 (MCAP: NAME.mcap or a bag folder NAME) | ros1 (NAME.bag).",
+)
+@click.option(
+    "--cloud-topic", default=None, help="PointCloud2 topic (default per sensor, e.g. /ouster/points)."
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(),
+    help="Bag: NAME.mcap (bare MCAP), NAME (ROS 2 bag folder) or NAME.bag (ROS 1).",
+)
+def simulate(
+    world_path,
+    sensor,
+    mount_height,
+    experiment,
+    experiment_file,
+    stops,
+    scans_per_stop,
+    speed,
+    yaw_rate,
+    line_length,
+    clearance,
+    target,
+    robot_radius,
+    pose_noise_level,
+    noise_all_axes,
+    range_noise,
+    seed,
+    fmt,
+    cloud_topic,
+    output,
+):
     """Simulate a lidar experiment in a world and write it as a real ROS bag.
 
     Beside the bag: NAME_world/ (the world, for reference grids) and BAG.json (provenance
     and counts).
     """
+    from mapqual.core.base.errors import SimulationError
     from mapqual.core.base.provenance import library_versions, provenance
     from mapqual.core.sim.experiments import Experiment, ExperimentConfig
     from mapqual.core.sim.lidar import LidarSimulator, load_sensor
     from mapqual.core.sim.world import load_world, save_world
     from mapqual.formats.files.atomic import atomic_set, write_json
 
-    from mapqual.core.base.errors import SimulationError
-
     out = Path(output)
     if fmt == "ros1" and out.suffix != ".bag":
         raise SimulationError(f"-o {out}: --format ros1 writes a ROS 1 bag, which must be named *.bag")
     if fmt == "ros2" and out.suffix == ".bag":
-        raise SimulationError(f"-o {out}: *.bag means a ROS 1 bag; add --format ros1, or name the ROS 2 bag NAME.mcap or NAME (a folder)")
+        raise SimulationError(
+            f"-o {out}: *.bag means a ROS 1 bag; add --format ros1, or name the ROS 2 bag NAME.mcap or NAME (a folder)"
+        )
     if out.is_dir() and any(out.iterdir()) and not (out / "metadata.yaml").exists():
-        raise SimulationError(f"{out}: exists and is not a ROS 2 bag folder; refusing to replace it (choose a new -o)")
+        raise SimulationError(
+            f"{out}: exists and is not a ROS 2 bag folder; refusing to replace it (choose a new -o)"
+        )
     copy = _world_copy_path(out)
     if copy.exists() and (not copy.is_dir() or (any(copy.iterdir()) and not (copy / "world.json").exists())):
-        raise SimulationError(f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)")
-    if Path(str(out) + ".json").is_dir():  # checked up front: bag, world copy and sidecar are published together
-        raise SimulationError(f"-o {out}: {out}.json is a folder where simulate writes the bag's sidecar; choose a new -o")
-    ins = [world_path, experiment_file,
-           sensor if str(sensor).lower().endswith((".yaml", ".yml")) else None]
-    ui.check_output_place(Path(str(out) + ".json"), "-o", out, inputs=ins)  # its folder exists or can be made, and is writable
+        raise SimulationError(
+            f"{copy}: the world copy would replace a folder that is not a world folder (choose a new -o)"
+        )
+    if Path(
+        str(out) + ".json"
+    ).is_dir():  # checked up front: bag, world copy and sidecar are published together
+        raise SimulationError(
+            f"-o {out}: {out}.json is a folder where simulate writes the bag's sidecar; choose a new -o"
+        )
+    ins = [world_path, experiment_file, sensor if str(sensor).lower().endswith((".yaml", ".yml")) else None]
+    ui.check_output_place(
+        Path(str(out) + ".json"), "-o", out, inputs=ins
+    )  # its folder exists or can be made, and is writable
     from mapqual.formats.files.ownership import check_replaceable
 
     check_replaceable(out, "-o", "mapqual-bag")  # never someone's recording
@@ -257,13 +427,28 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
     world = load_world(world_path)
     model = load_sensor(sensor)
     cfg = ExperimentConfig(
-        kind=kind, file=file, stops=stops, scans_per_stop=scans_per_stop, speed=speed, yaw_rate=yaw_rate, line_length=line_length,
-        clearance=clearance, target=target, robot_radius=robot_radius, pose_noise_level=pose_noise_level,
-        noise_all_axes=noise_all_axes, range_noise=range_noise, seed=seed,
+        kind=kind,
+        file=file,
+        stops=stops,
+        scans_per_stop=scans_per_stop,
+        speed=speed,
+        yaw_rate=yaw_rate,
+        line_length=line_length,
+        clearance=clearance,
+        target=target,
+        robot_radius=robot_radius,
+        pose_noise_level=pose_noise_level,
+        noise_all_axes=noise_all_axes,
+        range_noise=range_noise,
+        seed=seed,
     )
     params = {
-        "world": str(world_path), "world_name": world.name, "sensor": model.as_dict(), "mount_height": mount_height,
-        "experiment": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}, "format": fmt,
+        "world": str(world_path),
+        "world_name": world.name,
+        "sensor": model.as_dict(),
+        "mount_height": mount_height,
+        "experiment": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
+        "format": fmt,
         "cloud_topic": cloud_topic,
     }
     exp = Experiment(world, LidarSimulator(world.mesh, model, mount_height), cfg)
@@ -275,11 +460,21 @@ def simulate(world_path, sensor, mount_height, experiment, experiment_file, stop
         wall = time.perf_counter() - t0
         prov = provenance(parameters=params)
         save_world(world, stage(copy), prov)
-        write_json(stage(Path(str(out) + ".json")), {"bag": out.name, "world": copy.name, **counts, "provenance": prov})
+        write_json(
+            stage(Path(str(out) + ".json")),
+            {"bag": out.name, "world": copy.name, **counts, "provenance": prov},
+        )
     world_copy = copy
     ui.summary_table(
         f"simulated {kind} in {world.name}",
-        [("bag", out), ("format", fmt), ("scans", counts["scans"]), ("points", counts["points"]),
-         ("cloud topic", counts["cloud_topic"]), ("sim duration", f"{len(exp) / model.rate_hz:.1f} s"),
-         ("wall time", f"{wall:.1f} s ({counts['scans'] / max(wall, 1e-9):.0f} scans/s)"), ("world copy", world_copy)],
+        [
+            ("bag", out),
+            ("format", fmt),
+            ("scans", counts["scans"]),
+            ("points", counts["points"]),
+            ("cloud topic", counts["cloud_topic"]),
+            ("sim duration", f"{len(exp) / model.rate_hz:.1f} s"),
+            ("wall time", f"{wall:.1f} s ({counts['scans'] / max(wall, 1e-9):.0f} scans/s)"),
+            ("world copy", world_copy),
+        ],
     )

@@ -11,6 +11,7 @@ An experiment is a pair ``--stats S --metrics M`` (repeat the pair per experimen
 M an eval-metrics result folder or its cuboids.csv), or one line ``STATS METRICS [WORLD]``
 of a ``--pairs`` file.
 """
+
 from __future__ import annotations
 
 import time
@@ -19,7 +20,6 @@ from pathlib import Path
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS
-
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
 
 STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r_max")
@@ -28,16 +28,53 @@ STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r
 # --------------------------------------------------------------------------- mapqual stats
 @click.command("stats", context_settings=CONTEXT_SETTINGS)
 @click.argument("source", type=click.Path())
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Stats grid to write (.npz); the per-cell table and the plots are written beside it.")
-@click.option("--cuboid", type=float, default=1.0, show_default=True, help="Cell edge RES of G (m), as eval-metrics' --cuboid.")
-@click.option("--sectors", type=int, default=32, show_default=True, help="Azimuth sectors m of n_Ω (at most 64).")
-@click.option("--max-range", type=float, default=20.0, show_default=True, help="Rays are cut at this range, as the map's (m).")
-@click.option("--z-offset", type=float, default=0.0, show_default=True, help="Height where the z tiling starts (eval-metrics' --z-offset).")
-@click.option("--z-range", nargs=2, type=float, default=None, metavar="ZMIN ZMAX",
-              help="Drop points (with their rays) outside this height band, as build-map's --z-range.")
-@click.option("--extent", nargs=6, type=float, default=None, metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-              help="Record statistics only inside this box (default: wherever rays go).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Stats grid to write (.npz); the per-cell table and the plots are written beside it.",
+)
+@click.option(
+    "--cuboid",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Cell edge RES of G (m), as eval-metrics' --cuboid.",
+)
+@click.option(
+    "--sectors", type=int, default=32, show_default=True, help="Azimuth sectors m of n_Ω (at most 64)."
+)
+@click.option(
+    "--max-range",
+    type=float,
+    default=20.0,
+    show_default=True,
+    help="Rays are cut at this range, as the map's (m).",
+)
+@click.option(
+    "--z-offset",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Height where the z tiling starts (eval-metrics' --z-offset).",
+)
+@click.option(
+    "--z-range",
+    nargs=2,
+    type=float,
+    default=None,
+    metavar="ZMIN ZMAX",
+    help="Drop points (with their rays) outside this height band, as build-map's --z-range.",
+)
+@click.option(
+    "--extent",
+    nargs=6,
+    type=float,
+    default=None,
+    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
+    help="Record statistics only inside this box (default: wherever rays go).",
+)
 @click.option("--plots/--no-plots", default=True, show_default=True, help="Write the top-down maps.")
 @ingest_options
 def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent, plots, **kwargs):
@@ -50,28 +87,39 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     from mapqual.core.base.provenance import provenance
     from mapqual.core.stats.viewpoint_stats import ViewpointStats
     from mapqual.formats.files.atomic import atomic_set
-    from mapqual.formats.sources.registry import open_scan_source
     from mapqual.formats.products.stats_file import save_stats_npz, write_stats_table
+    from mapqual.formats.sources.registry import open_scan_source
     from mapqual_cli import ui
 
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"-o {output}: the stats grid is an .npz file; name it *.npz")
     ui.check_output_place(output, "-o", inputs=[source])
-    for side in (output.with_suffix(".csv"), output.with_suffix(".parquet"),  # -o itself: check_output_place
-                 *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS)):
+    for side in (
+        output.with_suffix(".csv"),
+        output.with_suffix(".parquet"),  # -o itself: check_output_place
+        *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS),
+    ):
         if side.is_dir():  # checked up front: the files are written one after another
             raise ConfigError(f"-o {output}: {side} is a folder where stats writes a file; choose another -o")
     from mapqual.formats.files.ownership import check_replaceable
 
     check_replaceable(output, "-o", "mapqual-stats")
     sides = [(output.with_suffix(".csv"), "mapqual-table"), (output.with_suffix(".parquet"), "mapqual-table")]
-    if not output.is_file():  # beside a previous stats grid its plots are its own (older ones carry no provenance)
+    if (
+        not output.is_file()
+    ):  # beside a previous stats grid its plots are its own (older ones carry no provenance)
         sides += [(output.with_name(f"{output.stem}.{n}.png"), "mapqual-picture") for n in STAT_PLOTS]
     for side, kind in sides:
         check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
-    vs = ViewpointStats(cuboid=cuboid, sectors=sectors, max_range=max_range, extent=extent or None,
-                        z_offset=z_offset, z_range=z_range or None)  # the parameters, checked before the source is read
+    vs = ViewpointStats(
+        cuboid=cuboid,
+        sectors=sectors,
+        max_range=max_range,
+        extent=extent or None,
+        z_offset=z_offset,
+        z_range=z_range or None,
+    )  # the parameters, checked before the source is read
     src = open_scan_source(source, options)
     vs.grid.frame_id = getattr(src, "frame_id", None) or options.fixed_frame  # a scan log keeps its frame
     t0 = time.perf_counter()
@@ -83,9 +131,15 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     if 0 in vs.grid.shape or not (vs.grid.statistic("n_obs") > 0).any():
         where = f" inside --extent {' '.join(f'{v:g}' for v in extent)}" if extent else ""
         raise StatsError(f"{source}: no cell{where} was observed ({vs.grid.scans} scans); nothing written")
-    params = {"cuboid": cuboid, "sectors": sectors, "max_range": max_range, "z_offset": z_offset,
-              "z_range": list(z_range) if z_range else None, "extent": list(extent) if extent else None,
-              "ingest": options.__dict__}
+    params = {
+        "cuboid": cuboid,
+        "sectors": sectors,
+        "max_range": max_range,
+        "z_offset": z_offset,
+        "z_range": list(z_range) if z_range else None,
+        "extent": list(extent) if extent else None,
+        "ingest": options.__dict__,
+    }
     prov = provenance(parameters=params, source=str(source), ingest=src.summary.as_dict())
     grid = vs.result()
     figures = []
@@ -98,12 +152,21 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
 
             cols = grid.to_table()
             for name in STAT_PLOTS:
-                f = plot_layers(cols, cols[name], name, staged.with_name(f"{output.stem}.{name}.png"), grid.cuboid,
-                                f"mapqual stats {Path(source).name}", f"{name} per cell — {Path(source).name}")
+                f = plot_layers(
+                    cols,
+                    cols[name],
+                    name,
+                    staged.with_name(f"{output.stem}.{name}.png"),
+                    grid.cuboid,
+                    f"mapqual stats {Path(source).name}",
+                    f"{name} per cell — {Path(source).name}",
+                )
                 if f:
                     figures.append(f)
     made = {Path(output.with_name(Path(f).name)) for f in figures}
-    for name in STAT_PLOTS:  # a previous run's plots this run did not redo (--no-plots, a skipped plot): stale
+    for (
+        name
+    ) in STAT_PLOTS:  # a previous run's plots this run did not redo (--no-plots, a skipped plot): stale
         old = output.with_name(f"{output.stem}.{name}.png")
         if old not in made and old.is_file():
             old.unlink()  # checked above: a mapqual picture, or a plot beside the previous stats grid
@@ -111,9 +174,13 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {src.summary.loss_note()}")
     rows = summary_rows(src.summary) + [
-        ("rays walked", vs.rays), ("cells observed", d["observed_cells"]), ("max n_obs", d["max_n_obs"]),
-        ("grid (cells)", " × ".join(map(str, d["shape"]))), ("time", f"{elapsed:.1f} s"),
-        ("rays/s (with reading)", f"{vs.rays / max(elapsed, 1e-9):,.0f}"), ("written", ", ".join(str(p) for p in [output, *tables])),
+        ("rays walked", vs.rays),
+        ("cells observed", d["observed_cells"]),
+        ("max n_obs", d["max_n_obs"]),
+        ("grid (cells)", " × ".join(map(str, d["shape"]))),
+        ("time", f"{elapsed:.1f} s"),
+        ("rays/s (with reading)", f"{vs.rays / max(elapsed, 1e-9):,.0f}"),
+        ("written", ", ".join(str(p) for p in [output, *tables])),
         ("plots", f"{len(figures)} PNG beside the grid" if figures else "none"),
     ]
     ui.summary_table(f"stats {source} -> {output}", rows, ("", ""))
@@ -122,16 +189,37 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
 # --------------------------------------------------------------------------- experiments
 def _experiment_options(fn):
     opts = [
-        click.option("--stats", "stats_paths", multiple=True, type=click.Path(path_type=Path),
-                     help="Stats grid (.npz) or per-cell table of one experiment; repeat per experiment."),
-        click.option("--metrics", "metrics_paths", multiple=True, type=click.Path(path_type=Path),
-                     help="eval-metrics result folder (or its cuboids.csv) of the same experiment; repeat, same order."),
-        click.option("--pairs", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                     help="Text file, one experiment per line: STATS METRICS [WORLD] (# comments)."),
-        click.option("--world", "worlds", multiple=True,
-                     help="World type of each --stats/--metrics pair (same order), for --group-by world."),
-        click.option("--occ-metric", default="ahd@0.8", show_default=True, help="Quality column of U_occ cuboids."),
-        click.option("--empty-metric", default="l1", show_default=True, help="Quality column of U_empty cuboids."),
+        click.option(
+            "--stats",
+            "stats_paths",
+            multiple=True,
+            type=click.Path(path_type=Path),
+            help="Stats grid (.npz) or per-cell table of one experiment; repeat per experiment.",
+        ),
+        click.option(
+            "--metrics",
+            "metrics_paths",
+            multiple=True,
+            type=click.Path(path_type=Path),
+            help="eval-metrics result folder (or its cuboids.csv) of the same experiment; repeat, same order.",
+        ),
+        click.option(
+            "--pairs",
+            type=click.Path(exists=True, dir_okay=False, path_type=Path),
+            help="Text file, one experiment per line: STATS METRICS [WORLD] (# comments).",
+        ),
+        click.option(
+            "--world",
+            "worlds",
+            multiple=True,
+            help="World type of each --stats/--metrics pair (same order), for --group-by world.",
+        ),
+        click.option(
+            "--occ-metric", default="ahd@0.8", show_default=True, help="Quality column of U_occ cuboids."
+        ),
+        click.option(
+            "--empty-metric", default="l1", show_default=True, help="Quality column of U_empty cuboids."
+        ),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -142,11 +230,16 @@ def _pairs(stats_paths, metrics_paths, pairs_file, worlds) -> list[tuple[Path, P
     from mapqual.core.base.errors import ConfigError
 
     if len(stats_paths) != len(metrics_paths):
-        raise ConfigError(f"--stats given {len(stats_paths)} times but --metrics {len(metrics_paths)} times; "
-                          "give one --metrics per --stats, in the same order")
+        raise ConfigError(
+            f"--stats given {len(stats_paths)} times but --metrics {len(metrics_paths)} times; "
+            "give one --metrics per --stats, in the same order"
+        )
     if worlds and len(worlds) != len(stats_paths):
         raise ConfigError(f"--world given {len(worlds)} times for {len(stats_paths)} experiments")
-    out = [(Path(s), Path(m), worlds[i] if worlds else "all") for i, (s, m) in enumerate(zip(stats_paths, metrics_paths))]
+    out = [
+        (Path(s), Path(m), worlds[i] if worlds else "all")
+        for i, (s, m) in enumerate(zip(stats_paths, metrics_paths))
+    ]
     if pairs_file:
         from mapqual.formats.files.text_file import read_text_file
 
@@ -179,8 +272,12 @@ def stats_table_settings(path: Path) -> tuple[dict, dict]:
 
     if path.suffix.lower() == ".npz":
         g = load_stats_npz(path)
-        return g.to_table(), {"cuboid": float(g.cuboid), "sectors": int(g.sectors), "max_range": float(g.max_range),
-                              "z_offset": float(g.z_offset)}
+        return g.to_table(), {
+            "cuboid": float(g.cuboid),
+            "sectors": int(g.sectors),
+            "max_range": float(g.max_range),
+            "z_offset": float(g.z_offset),
+        }
     cols, meta = read_table(path)
     if "cuboid" not in meta:
         raise StatsError(f"{path}: not a mapqual stats table (no cuboid size in its metadata)")
@@ -188,11 +285,16 @@ def stats_table_settings(path: Path) -> tuple[dict, dict]:
 
     check_stat_columns(path, cols)
     try:
-        return cols, {"cuboid": float(meta["cuboid"]), "sectors": None if meta.get("sectors") is None else int(meta["sectors"]),
-                      "max_range": None if meta.get("max_range") is None else float(meta["max_range"]),
-                      "z_offset": float(meta.get("z_offset", 0.0))}
+        return cols, {
+            "cuboid": float(meta["cuboid"]),
+            "sectors": None if meta.get("sectors") is None else int(meta["sectors"]),
+            "max_range": None if meta.get("max_range") is None else float(meta["max_range"]),
+            "z_offset": float(meta.get("z_offset", 0.0)),
+        }
     except (TypeError, ValueError):
-        raise StatsError(f"{path}: damaged stats table metadata (cuboid, sectors, max_range, z_offset)") from None
+        raise StatsError(
+            f"{path}: damaged stats table metadata (cuboid, sectors, max_range, z_offset)"
+        ) from None
 
 
 def check_same_settings(a: dict, b: dict, what_a: str, what_b: str) -> None:
@@ -201,13 +303,20 @@ def check_same_settings(a: dict, b: dict, what_a: str, what_b: str) -> None:
 
     from mapqual.core.base.errors import StatsError
 
-    off = [k for k in SETTING_NAMES if a.get(k) is not None and b.get(k) is not None
-           and not math.isclose(float(a[k]), float(b[k]), rel_tol=1e-9, abs_tol=1e-9)]
+    off = [
+        k
+        for k in SETTING_NAMES
+        if a.get(k) is not None
+        and b.get(k) is not None
+        and not math.isclose(float(a[k]), float(b[k]), rel_tol=1e-9, abs_tol=1e-9)
+    ]
     if off:
         diff = ", ".join(f"{k} {a[k]:g} vs {b[k]:g}" for k in off)
-        raise StatsError(f"{what_a} and {what_b} have different viewpoint-statistics settings ({diff}); "
-                         "the statistics are not comparable: recompute one with the other's --cuboid / --sectors / "
-                         "--max-range / --z-offset")
+        raise StatsError(
+            f"{what_a} and {what_b} have different viewpoint-statistics settings ({diff}); "
+            "the statistics are not comparable: recompute one with the other's --cuboid / --sectors / "
+            "--max-range / --z-offset"
+        )
 
 
 def _metrics_param(meta: dict, keys=("cuboid", "RES", "cuboid_size")) -> float | None:
@@ -251,31 +360,55 @@ def load_experiments(stats_paths, metrics_paths, pairs_file, worlds, occ_metric,
         m_cols, m_meta = read_table(m_file)
         mc = _metrics_param(m_meta)
         if mc is not None and abs(mc - cuboid) > 1e-9:
-            raise StatsError(f"{m_file}: cuboids of {mc} m but {s_path} has cells of {cuboid} m; use the same --cuboid")
+            raise StatsError(
+                f"{m_file}: cuboids of {mc} m but {s_path} has cells of {cuboid} m; use the same --cuboid"
+            )
         mz = _metrics_param(m_meta, ("z_offset",))
         if mz is not None and abs(mz - z_off) > 1e-9:
-            raise StatsError(f"{m_file}: cuboids tiled from z = {mz:g} m but {s_path} has cells from z = {z_off:g} m; "
-                             "use the same --z-offset for stats and eval-metrics")
+            raise StatsError(
+                f"{m_file}: cuboids tiled from z = {mz:g} m but {s_path} has cells from z = {z_off:g} m; "
+                "use the same --z-offset for stats and eval-metrics"
+            )
         name = _unique_name(s_path, names)
         names.add(name)
-        t, counts = join_experiment(stats_cols, m_cols, cuboid, z_off, name, world, occ_metric, empty_metric, str(m_file))
+        t, counts = join_experiment(
+            stats_cols, m_cols, cuboid, z_off, name, world, occ_metric, empty_metric, str(m_file)
+        )
         if counts["kept"] == 0:
-            raise StatsError(f"{s_path} + {m_file}: no cuboid is both observed by the map and by the stats; "
-                             "are they from the same run and frame?")
+            raise StatsError(
+                f"{s_path} + {m_file}: no cuboid is both observed by the map and by the stats; "
+                "are they from the same run and frame?"
+            )
         tables.append(t)
-        info.append({"experiment": name, "world": world, "stats": str(s_path), "metrics": str(m_file),
-                     "stats_settings": settings, **counts})
+        info.append(
+            {
+                "experiment": name,
+                "world": world,
+                "stats": str(s_path),
+                "metrics": str(m_file),
+                "stats_settings": settings,
+                **counts,
+            }
+        )
     return concat(tables), info
 
 
 # --------------------------------------------------------------------------- test-indicators
 @click.command("test-indicators", context_settings=CONTEXT_SETTINGS)
 @_experiment_options
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder.")
-@click.option("--alpha", type=float, default=0.05, show_default=True, help="Significance level of the ratio table.")
-@click.option("--z-layer", type=float, default=None, help="Keep only the cuboids whose min corner is at this height.")
+@click.option(
+    "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder."
+)
+@click.option(
+    "--alpha", type=float, default=0.05, show_default=True, help="Significance level of the ratio table."
+)
+@click.option(
+    "--z-layer", type=float, default=None, help="Keep only the cuboids whose min corner is at this height."
+)
 @click.option("--plots/--no-plots", default=True, show_default=True)
-def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric, output, alpha, z_layer, plots):
+def test_indicators(
+    stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric, output, alpha, z_layer, plots
+):
     """Are the viewpoint statistics indicators of map quality? (thesis §5.2.2, Table 5.3)
 
     Per experiment and statistic, a one-sided Mann–Whitney U test splits the cuboids at the
@@ -288,8 +421,8 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
     check_result_dir(output, "test-indicators", inputs)  # before any work: never lose a file
     import numpy as np
 
-    from mapqual.core.stats.indicators import STATISTICS, experiment_tests, ratio_table, ratio_table_markdown
     from mapqual.core.base.provenance import provenance
+    from mapqual.core.stats.indicators import STATISTICS, experiment_tests, ratio_table, ratio_table_markdown
     from mapqual.formats.files.atomic import atomic_dir, write_json
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli import ui
@@ -316,19 +449,36 @@ def test_indicators(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty
         write_table_csv(flat, tmp / "ratios.csv", prov)
         import json
 
-        (tmp / "ratios.md").write_text(ratio_table_markdown(table, alpha)  # what produced it, invisible when rendered
-                                       + f"\n<!-- mapqual: {json.dumps(prov, default=str)} -->\n")
+        (tmp / "ratios.md").write_text(
+            ratio_table_markdown(table, alpha)  # what produced it, invisible when rendered
+            + f"\n<!-- mapqual: {json.dumps(prov, default=str)} -->\n"
+        )
         write_table_csv(data, tmp / "dataset.csv", prov)
-        write_json(tmp / "report.json", {"provenance": prov, "ratios": table, "tests": [t.as_dict() for t in tests]})
+        write_json(
+            tmp / "report.json", {"provenance": prov, "ratios": table, "tests": [t.as_dict() for t in tests]}
+        )
         if plots:
             from mapqual_cli.plots.stats import plot_quality_by_height, plot_quality_vs_statistic
 
             plot_quality_vs_statistic(data, tmp / "quality_vs_statistic.png", "mapqual test-indicators")
             plot_quality_by_height(data, tmp / "quality_by_height.png", "mapqual test-indicators")
-    rows = [(s, *[f"{c['ratio']:.2f} ({c['significant']}/{c['defined']})" if np.isfinite(c["ratio"]) else "undefined"
-                  for c in table[s].values()]) for s in STATISTICS]
-    ui.summary_table(f"ratio of experiments with p < {alpha:g} ({len(info)} experiments) -> {output}", rows,
-                     ("statistic", "U_occ", "U_empty"))
+    rows = [
+        (
+            s,
+            *[
+                f"{c['ratio']:.2f} ({c['significant']}/{c['defined']})"
+                if np.isfinite(c["ratio"])
+                else "undefined"
+                for c in table[s].values()
+            ],
+        )
+        for s in STATISTICS
+    ]
+    ui.summary_table(
+        f"ratio of experiments with p < {alpha:g} ({len(info)} experiments) -> {output}",
+        rows,
+        ("statistic", "U_occ", "U_empty"),
+    )
 
 
 def _filter_layer(data: dict, z_layer: float | None) -> dict:
@@ -340,5 +490,7 @@ def _filter_layer(data: dict, z_layer: float | None) -> dict:
         return data
     keep = np.isclose(data["z"], z_layer, atol=1e-6)
     if not keep.any():
-        raise StatsError(f"--z-layer {z_layer!r}: no cuboid at that height; layers: {sorted(set(np.round(data['z'], 6).tolist()))}")
+        raise StatsError(
+            f"--z-layer {z_layer!r}: no cuboid at that height; layers: {sorted(set(np.round(data['z'], 6).tolist()))}"
+        )
     return {k: v[keep] for k, v in data.items()}

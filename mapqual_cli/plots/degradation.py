@@ -1,6 +1,7 @@
 """Figures of a degradation study: metric curves (thesis Fig. 4.2 / A.1) and precision–recall
 curves (Fig. 4.3 / A.2), one panel per (metric row, model column). Matplotlib, Agg backend.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -69,13 +70,17 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
     fig.text(0.005, 0.003, footer, fontsize=6, color="0.4", ha="left", va="bottom")
     # fixed margins: tight_layout costs seconds on 36 panels
     w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.1, hspace=0.15)
+    fig.subplots_adjust(
+        left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.1, hspace=0.15
+    )
     save_figure(fig, path, "mapqual degrade-study", dpi=90)
     plt.close(fig)
     return Path(path)
 
 
-def plot_curves(analysis: DegradeAnalysis, path: str | Path, worlds: list[str], title: str, footer: str = "") -> Path:
+def plot_curves(
+    analysis: DegradeAnalysis, path: str | Path, worlds: list[str], title: str, footer: str = ""
+) -> Path:
     """Median and 10–90 % band vs n; several worlds are overlaid, one colour each."""
     n = analysis.n
     ylims = []
@@ -123,7 +128,15 @@ def plot_precision_recall(
                 ax.plot(r[ok], p[ok], color=c, linewidth=1.0, marker=".", markersize=3, label=w)
                 for k, mk in zip(hl, HIGHLIGHT_MARKERS):
                     if ok[k]:
-                        ax.plot(r[k], p[k], marker=mk, color=c, markersize=6, markerfacecolor="none", linestyle="none")
+                        ax.plot(
+                            r[k],
+                            p[k],
+                            marker=mk,
+                            color=c,
+                            markersize=6,
+                            markerfacecolor="none",
+                            linestyle="none",
+                        )
                 if (~ok).any():
                     ax.plot([0.0], [0.0], marker="x", color="0.5", markersize=5, linestyle="none")
             if i == len(analysis.metrics) - 1:
@@ -131,7 +144,12 @@ def plot_precision_recall(
     if len(worlds) > 1:
         axes[0, -1].legend(fontsize=7, loc="lower left")
     th = analysis.thresholds
-    parts = [f"{metric_label(m)}: " + ", ".join(f"{mk} {th[m][k]:.3g}" for k, mk in zip(hl, HIGHLIGHT_MARKERS)) for m in analysis.metrics]
+    parts = [
+        f"{metric_label(m)}: " + ", ".join(f"{mk} {th[m][k]:.3g}" for k, mk in zip(hl, HIGHLIGHT_MARKERS))
+        for m in analysis.metrics
+    ]
     marks = "\n".join("; ".join(parts[i : i + 3]) for i in range(0, len(parts), 3))
     fig.suptitle(f"{title}  (precision vs recall; good: n ≤ n̂ = {analysis.n_hat})", fontsize=11)
-    return _save(fig, plt, Path(path), "θ̂ at the markers (o, D, *) — " + marks + ("\n" + footer if footer else ""))
+    return _save(
+        fig, plt, Path(path), "θ̂ at the markers (o, D, *) — " + marks + ("\n" + footer if footer else "")
+    )

@@ -3,6 +3,7 @@
 Each (x, y) column is coloured by the height of its highest occupied voxel (p > 0.5);
 columns that are known but free are light grey, never-observed columns white.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,12 +38,16 @@ def write_preview(grid, path: str | Path, title: str, provenance: dict | None = 
     fig, ax = plt.subplots(figsize=(8, 8 * max(grid.shape[1], 1) / max(grid.shape[0], 1) + 0.8), dpi=120)
     base = np.where(known, 0.85, 1.0).T
     ax.imshow(base, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
-    im = ax.imshow(np.ma.masked_invalid(height).T, origin="lower", extent=extent, cmap="viridis", interpolation="nearest")
+    im = ax.imshow(
+        np.ma.masked_invalid(height).T, origin="lower", extent=extent, cmap="viridis", interpolation="nearest"
+    )
     fig.colorbar(im, ax=ax, shrink=0.8, label="height of the highest occupied voxel (m)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title + "\ngrey: observed free, white: unknown", fontsize=9)
     ax.set_aspect("equal")
-    ui.save_picture(fig, path, "mapqual", json.dumps(provenance, default=str) if provenance else None, bbox_inches="tight")
+    ui.save_picture(
+        fig, path, "mapqual", json.dumps(provenance, default=str) if provenance else None, bbox_inches="tight"
+    )
     plt.close(fig)
     return path

@@ -4,6 +4,7 @@ cuboid's gt / rec / thresholded slices (Fig. 3.2), and the coloured PLY of cuboi
 
 Imported only by the commands (matplotlib loads inside the functions).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,8 +30,15 @@ def _save(fig, path: Path, producer: str) -> Path:
     return path
 
 
-def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, producer: str,
-             cuboid: float | None = None, z_offset: float = 0.0) -> list[Path]:
+def heatmaps(
+    table: dict,
+    index: np.ndarray,
+    columns: list[str],
+    folder: Path,
+    producer: str,
+    cuboid: float | None = None,
+    z_offset: float = 0.0,
+) -> list[Path]:
     """One PNG per column: top-down (x right, y up) maps of the value, one panel per z layer
     (titled with its height range in metres when ``cuboid`` is given)."""
     plt = _plt()
@@ -49,16 +57,27 @@ def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, p
             continue
         vmin, vmax = float(fin.min()), float(fin.max())
         fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 0.8, 3.0 * rows + 0.6), squeeze=False)
-        for ax in axes.ravel()[len(layers):]:
+        for ax in axes.ravel()[len(layers) :]:
             ax.axis("off")
         im = None
         for ax, iz in zip(axes.ravel(), layers):
             img = np.full((ny, nx), np.nan)
             sel = index[:, 2] == iz
             img[index[sel, 1] - lo[1], index[sel, 0] - lo[0]] = v[sel]
-            im = ax.imshow(img, origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest",
-                           extent=(lo[0] - 0.5, hi[0] + 0.5, lo[1] - 0.5, hi[1] + 0.5))
-            height = "" if cuboid is None else f", z {iz * cuboid + z_offset:g}..{(iz + 1) * cuboid + z_offset:g} m"
+            im = ax.imshow(
+                img,
+                origin="lower",
+                cmap=cmap,
+                vmin=vmin,
+                vmax=vmax,
+                interpolation="nearest",
+                extent=(lo[0] - 0.5, hi[0] + 0.5, lo[1] - 0.5, hi[1] + 0.5),
+            )
+            height = (
+                ""
+                if cuboid is None
+                else f", z {iz * cuboid + z_offset:g}..{(iz + 1) * cuboid + z_offset:g} m"
+            )
             ax.set_title(f"layer iz = {iz}{height}", fontsize=9)
             ax.set_xlabel("ix", fontsize=8)
             ax.set_ylabel("iy", fontsize=8)
@@ -70,11 +89,21 @@ def heatmaps(table: dict, index: np.ndarray, columns: list[str], folder: Path, p
     return out
 
 
-def distributions(table: dict, sel: np.ndarray, columns: list[str], n_rec: np.ndarray, n_gt: np.ndarray,
-                  path: Path, producer: str) -> Path:
+def distributions(
+    table: dict,
+    sel: np.ndarray,
+    columns: list[str],
+    n_rec: np.ndarray,
+    n_gt: np.ndarray,
+    path: Path,
+    producer: str,
+) -> Path:
     """Histograms over the selected (observed U_occ) cuboids; n_rec = 0 in blue (Fig. 4.4)."""
     plt = _plt()
-    items = [(c, np.asarray(table[c], dtype=np.float64)) for c in columns] + [("n_rec", n_rec), ("n_gt", n_gt)]
+    items = [(c, np.asarray(table[c], dtype=np.float64)) for c in columns] + [
+        ("n_rec", n_rec),
+        ("n_gt", n_gt),
+    ]
     cols = min(len(items), 4)
     rows = -(-len(items) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.6 * rows), squeeze=False)
@@ -87,10 +116,16 @@ def distributions(table: dict, sel: np.ndarray, columns: list[str], n_rec: np.nd
         if both.size:
             lo, hi = float(both.min()), float(both.max())
             bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 21)
-            ax.hist([a, b], bins=bins, stacked=True, color=["tab:blue", "tab:orange"], label=["n_rec = 0", "n_rec > 0"])
+            ax.hist(
+                [a, b],
+                bins=bins,
+                stacked=True,
+                color=["tab:blue", "tab:orange"],
+                label=["n_rec = 0", "n_rec > 0"],
+            )
         ax.set_title(name, fontsize=9)
         ax.tick_params(labelsize=7)
-    for ax in axes.ravel()[len(items):]:
+    for ax in axes.ravel()[len(items) :]:
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=7)
     fig.suptitle(f"metric distributions over observed U_occ cuboids ({int(sel.sum())})", fontsize=11)
@@ -101,7 +136,11 @@ def distributions(table: dict, sel: np.ndarray, columns: list[str], n_rec: np.nd
 def correlation(table: dict, sel: np.ndarray, columns: list[str], path: Path, producer: str) -> dict:
     """Pearson correlation of the metrics over the selected cuboids (Fig. 4.5); returns it."""
     plt = _plt()
-    X = np.column_stack([np.asarray(table[c], dtype=np.float64)[sel] for c in columns]) if columns else np.empty((0, 0))
+    X = (
+        np.column_stack([np.asarray(table[c], dtype=np.float64)[sel] for c in columns])
+        if columns
+        else np.empty((0, 0))
+    )
     ok = np.isfinite(X).all(axis=1) if X.size else np.zeros(0, bool)
     X = X[ok]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -119,10 +158,16 @@ def correlation(table: dict, sel: np.ndarray, columns: list[str], path: Path, pr
     ax.set_title(f"correlation over {X.shape[0]} observed U_occ cuboids with n_rec > 0", fontsize=9)
     fig.tight_layout()
     _save(fig, path, producer)
-    return {"columns": columns, "cuboids": int(X.shape[0]), "pearson": np.where(np.isfinite(C), C, np.nan).tolist()}
+    return {
+        "columns": columns,
+        "cuboids": int(X.shape[0]),
+        "pearson": np.where(np.isfinite(C), C, np.nan).tolist(),
+    }
 
 
-def cuboid_slices(gt: np.ndarray, rec: np.ndarray, p_hat: float, path: Path, title: str, producer: str) -> Path:
+def cuboid_slices(
+    gt: np.ndarray, rec: np.ndarray, p_hat: float, path: Path, title: str, producer: str
+) -> Path:
     """Rows gt / rec / rec > p̂, one column per z slice (thesis Fig. 3.2); black free, white occupied."""
     plt = _plt()
     n = gt.shape[0]
@@ -132,7 +177,9 @@ def cuboid_slices(gt: np.ndarray, rec: np.ndarray, p_hat: float, path: Path, tit
     for r, (name, arr) in enumerate(rows):
         for k in range(n):
             ax = axes[r, k]
-            im = ax.imshow(arr[:, :, k].T, origin="lower", cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest")
+            im = ax.imshow(
+                arr[:, :, k].T, origin="lower", cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest"
+            )
             ax.set_xticks([])
             ax.set_yticks([])
             if r == 0:
@@ -156,10 +203,23 @@ def write_metric_ply(path: Path, centers: np.ndarray, values: np.ndarray, metric
     c, v = centers[keep], v[keep]
     span = (v.max() - v.min()) if v.size else 0.0
     t = (v - v.min()) / span if span > 0 else np.zeros_like(v)
-    rgb = (matplotlib.colormaps["viridis"](t)[:, :3] * 255).round().astype(np.uint8) if v.size else np.zeros((0, 3), np.uint8)
-    vertex = {"x": c[:, 0].astype(np.float32), "y": c[:, 1].astype(np.float32), "z": c[:, 2].astype(np.float32),
-              "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2], "value": v.astype(np.float32)}
-    comments = [f"mapqual cuboid centres coloured by {metric} (viridis, min {v.min() if v.size else 0:g} max {v.max() if v.size else 0:g})",
-                "mapqual " + provenance_line(prov)]
+    rgb = (
+        (matplotlib.colormaps["viridis"](t)[:, :3] * 255).round().astype(np.uint8)
+        if v.size
+        else np.zeros((0, 3), np.uint8)
+    )
+    vertex = {
+        "x": c[:, 0].astype(np.float32),
+        "y": c[:, 1].astype(np.float32),
+        "z": c[:, 2].astype(np.float32),
+        "red": rgb[:, 0],
+        "green": rgb[:, 1],
+        "blue": rgb[:, 2],
+        "value": v.astype(np.float32),
+    }
+    comments = [
+        f"mapqual cuboid centres coloured by {metric} (viridis, min {v.min() if v.size else 0:g} max {v.max() if v.size else 0:g})",
+        "mapqual " + provenance_line(prov),
+    ]
     write_ply(path, {"vertex": vertex}, comments=comments)
     return int(keep.sum())

@@ -3,6 +3,7 @@
 Matplotlib with the Agg backend, imported inside the functions; every figure names what
 produced it and is written atomically.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,12 +60,27 @@ def plot_decision(path, ground, step, title: str = "", producer: str = "mapqual 
         alpha = np.full(len(gain), 0.5)
     colours = np.tile(np.array(to_rgba("#00a000")), (len(gain), 1))
     colours[:, 3] = alpha
-    ax.scatter(t["x"], t["y"], marker="s", s=18, c=colours, edgecolors="none", label="candidates (opacity = gain)")
+    ax.scatter(
+        t["x"], t["y"], marker="s", s=18, c=colours, edgecolors="none", label="candidates (opacity = gain)"
+    )
     ax.scatter([step.start[0]], [step.start[1]], marker="s", s=60, c="red", label="robot")
-    ax.scatter([step.goal[0]], [step.goal[1]], marker="o", s=110, c="yellow", edgecolors="black", linewidths=0.8, label="goal")
+    ax.scatter(
+        [step.goal[0]],
+        [step.goal[1]],
+        marker="o",
+        s=110,
+        c="yellow",
+        edgecolors="black",
+        linewidths=0.8,
+        label="goal",
+    )
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    info = f"gain {step.gain:.3g}, cost {step.cost:.3g}, utility {step.utility:.3g}" if math.isfinite(step.gain) else step.reason
+    info = (
+        f"gain {step.gain:.3g}, cost {step.cost:.3g}, utility {step.utility:.3g}"
+        if math.isfinite(step.gain)
+        else step.reason
+    )
     ax.set_title(f"{title}\nstep {step.step}: {info}", fontsize=9)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     _save(fig, Path(path), producer)

@@ -7,6 +7,7 @@
 
 Every figure carries a grey footer naming the command that produced it.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,11 +15,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from mapqual.core.stats.indicators import SET_TITLES, SYMBOLS  # noqa: E402
-from mapqual.formats.files.pictures import save_figure  # noqa: E402
+from mapqual.core.stats.indicators import SET_TITLES, SYMBOLS
+from mapqual.formats.files.pictures import save_figure
 
 MAX_LAYERS = 12
 SET_COLOURS = {"occ": "tab:blue", "empty": "tab:orange"}
@@ -31,8 +32,16 @@ def _save(fig, path: Path, footer: str) -> Path:
     return Path(path)
 
 
-def plot_layers(cols: dict, value: np.ndarray, label: str, path: Path, cuboid: float, footer: str,
-                title: str = "", cmap: str = "viridis") -> Path | None:
+def plot_layers(
+    cols: dict,
+    value: np.ndarray,
+    label: str,
+    path: Path,
+    cuboid: float,
+    footer: str,
+    title: str = "",
+    cmap: str = "viridis",
+) -> Path | None:
     """Top-down maps of ``value`` per cell (rows of ``cols`` with ix, iy, iz, z), one panel per layer."""
     ix, iy, iz = (np.asarray(cols[k], dtype=np.int64) for k in ("ix", "iy", "iz"))
     v = np.asarray(value, dtype=np.float64)
@@ -53,8 +62,15 @@ def plot_layers(cols: dict, value: np.ndarray, label: str, path: Path, cuboid: f
         img = np.full((x1 - x0, y1 - y0), np.nan)
         sel = iz == layer
         img[ix[sel] - x0, iy[sel] - y0] = v[sel]
-        im = a.imshow(img.T, origin="lower", extent=(x0 * cuboid, x1 * cuboid, y0 * cuboid, y1 * cuboid),
-                      cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
+        im = a.imshow(
+            img.T,
+            origin="lower",
+            extent=(x0 * cuboid, x1 * cuboid, y0 * cuboid, y1 * cuboid),
+            cmap=cmap,
+            vmin=vmin,
+            vmax=vmax,
+            interpolation="nearest",
+        )
         z = np.asarray(cols["z"])[sel][0]
         a.set_title(f"z = {z:g} m", fontsize=9)
         a.tick_params(labelsize=7)
@@ -69,7 +85,9 @@ def plot_layers(cols: dict, value: np.ndarray, label: str, path: Path, cuboid: f
 def _binned(s: np.ndarray, q: np.ndarray, bins: int = 20):
     """Bins of the statistic (its distinct values when few, else quantiles): centre, median, q25, q75."""
     u = np.unique(s)
-    edges = np.append(u, u[-1] + 1) if u.size <= bins else np.unique(np.quantile(s, np.linspace(0, 1, bins + 1)))
+    edges = (
+        np.append(u, u[-1] + 1) if u.size <= bins else np.unique(np.quantile(s, np.linspace(0, 1, bins + 1)))
+    )
     idx = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, len(edges) - 2)
     out = []
     for b in range(len(edges) - 1):
@@ -79,13 +97,22 @@ def _binned(s: np.ndarray, q: np.ndarray, bins: int = 20):
     return np.array(out).reshape(-1, 4)
 
 
-def plot_quality_vs_statistic(data: dict, path: Path, footer: str, statistics=("sigma_theta", "n_obs", "n_omega", "r_min"),
-                              metric_names: dict | None = None) -> Path:
+def plot_quality_vs_statistic(
+    data: dict,
+    path: Path,
+    footer: str,
+    statistics=("sigma_theta", "n_obs", "n_omega", "r_min"),
+    metric_names: dict | None = None,
+) -> Path:
     """Thesis Fig. 5.2: rows U_occ / U_empty, one column per statistic; median line and IQR band."""
     metric_names = metric_names or {"occ": "AHD (m)", "empty": "L1"}
     sets = [s for s in ("occ", "empty") if np.any(data["set"] == s)]
-    fig, axes = plt.subplots(max(len(sets), 1), len(statistics), figsize=(3.3 * len(statistics), 2.9 * max(len(sets), 1)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        max(len(sets), 1),
+        len(statistics),
+        figsize=(3.3 * len(statistics), 2.9 * max(len(sets), 1)),
+        squeeze=False,
+    )
     for r, set_name in enumerate(sets):
         sel = data["set"] == set_name
         for c, stat in enumerate(statistics):
@@ -136,8 +163,13 @@ def plot_r2(reports, path: Path, footer: str) -> Path:
         for k, set_name in enumerate(("occ", "empty")):
             rs = [r for r in reports if r.set == set_name]
             xs = np.arange(len(rs)) + (k - 0.5) * 0.38
-            a.bar(xs, [getattr(r, f"r2_{split}") for r in rs], width=0.36, color=SET_COLOURS[set_name],
-                  label=SET_TITLES[set_name])
+            a.bar(
+                xs,
+                [getattr(r, f"r2_{split}") for r in rs],
+                width=0.36,
+                color=SET_COLOURS[set_name],
+                label=SET_TITLES[set_name],
+            )
         groups = sorted({r.group for r in reports})
         a.set_xticks(range(len(groups)), groups)
         a.set_title(f"R² ({split})", fontsize=10)
@@ -151,7 +183,12 @@ def plot_importance(reports, path: Path, footer: str) -> Path:
     """Thesis Fig. 5.5: permutation importance on the test set (mean ± std)."""
     fig, axes = plt.subplots(1, len(reports), figsize=(3.3 * len(reports) + 0.5, 3.2), squeeze=False)
     for a, r in zip(axes[0], reports):
-        a.bar(range(len(r.features)), r.importance_mean, yerr=r.importance_std, color=SET_COLOURS.get(r.set, "grey"))
+        a.bar(
+            range(len(r.features)),
+            r.importance_mean,
+            yerr=r.importance_std,
+            color=SET_COLOURS.get(r.set, "grey"),
+        )
         a.set_xticks(range(len(r.features)), [SYMBOLS.get(f, f) for f in r.features], fontsize=8)
         a.set_title(f"{r.group} · {SET_TITLES.get(r.set, r.set)}", fontsize=9)
     axes[0, 0].set_ylabel("decrease of R² when permuted")

@@ -3,6 +3,7 @@
 Each function returns PNG bytes (matplotlib, Agg backend), embedded in the page directly:
 the report never writes anything into the run folders it reads.
 """
+
 from __future__ import annotations
 
 import io
@@ -34,7 +35,7 @@ def metric_histograms(series: dict[str, np.ndarray], max_panels: int = 12) -> by
     cols = min(4, max(len(names), 1))
     rows = max(1, -(-len(names) // cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
-    for ax in axes.ravel()[len(names):]:
+    for ax in axes.ravel()[len(names) :]:
         ax.axis("off")
     for ax, name in zip(axes.ravel(), names):
         v = np.asarray(series[name], dtype=float)

@@ -5,6 +5,7 @@ member of ``.npz`` files and the first rows of small tables. Every reader is tol
 file it cannot read yields ``None`` and a note, never an exception), because a report must
 be written from folders that contain only some outputs, or outputs of other versions.
 """
+
 from __future__ import annotations
 
 import csv
@@ -77,14 +78,16 @@ def csv_meta(path: Path) -> dict:
         return {}
     if first.startswith("# mapqual: "):
         try:
-            data = json.loads(first[len("# mapqual: "):])
+            data = json.loads(first[len("# mapqual: ") :])
             return data if isinstance(data, dict) else {}
         except ValueError:
             return {}
     return {}
 
 
-def read_csv_columns(path: Path, max_rows: int | None = None) -> tuple[list[str], list[list[str]], int] | None:
+def read_csv_columns(
+    path: Path, max_rows: int | None = None
+) -> tuple[list[str], list[list[str]], int] | None:
     """Header, up to ``max_rows`` rows (all when None) and the total row count; comment lines skipped."""
     try:
         with open(path, newline="", errors="replace") as fh:
@@ -157,7 +160,7 @@ def mcap_summary(path: Path) -> dict | None:
             reader = make_reader(fh)
             summary = reader.get_summary()
             meta = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "mapqual"]
-    except Exception:  # noqa: BLE001 — any unreadable MCAP is just "no summary" here
+    except Exception:
         return None
     out: dict = {"topics": {}, "metadata": {}}
     if summary is not None:
@@ -165,7 +168,9 @@ def mcap_summary(path: Path) -> dict | None:
         for cid, ch in summary.channels.items():
             out["topics"][ch.topic] = int(counts.get(cid, 0))
         if summary.statistics and summary.statistics.message_count:
-            out["seconds"] = (summary.statistics.message_end_time - summary.statistics.message_start_time) / 1e9
+            out["seconds"] = (
+                summary.statistics.message_end_time - summary.statistics.message_start_time
+            ) / 1e9
     if meta:
         rec = meta[-1]
         for k, v in rec.items():

@@ -18,39 +18,93 @@ Each section carries facts, figures, tables and the provenance records (command 
 parameters, versions) of its files; `RunReport.commands` lists the distinct command lines
 in the order they ran.
 """
+
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mapqual_cli.report import files as rf
 from mapqual.core.base.errors import ReportError
+from mapqual_cli.report import files as rf
 
-KIND_ORDER = ("demo", "world", "recording", "explore", "map", "reference", "metrics", "stats", "indicators",
-              "predictor", "prediction", "nbv", "policies", "degrade", "study", "other")
+KIND_ORDER = (
+    "demo",
+    "world",
+    "recording",
+    "explore",
+    "map",
+    "reference",
+    "metrics",
+    "stats",
+    "indicators",
+    "predictor",
+    "prediction",
+    "nbv",
+    "policies",
+    "degrade",
+    "study",
+    "other",
+)
 KIND_TITLES = {
-    "demo": "Demo run", "world": "Simulated world", "recording": "Recording", "explore": "Exploration run",
-    "map": "Occupancy map", "reference": "Reference grid", "metrics": "Map quality per cuboid",
-    "stats": "Viewpoint statistics", "indicators": "Indicator tests", "predictor": "Quality predictor",
-    "prediction": "Predicted quality", "nbv": "Next-best-view decision", "degrade": "Degradation study",
+    "demo": "Demo run",
+    "world": "Simulated world",
+    "recording": "Recording",
+    "explore": "Exploration run",
+    "map": "Occupancy map",
+    "reference": "Reference grid",
+    "metrics": "Map quality per cuboid",
+    "stats": "Viewpoint statistics",
+    "indicators": "Indicator tests",
+    "predictor": "Quality predictor",
+    "prediction": "Predicted quality",
+    "nbv": "Next-best-view decision",
+    "degrade": "Degradation study",
     "policies": "Policy comparison",
-    "study": "Study", "other": "Other outputs",
+    "study": "Study",
+    "other": "Other outputs",
 }
 # the command recorded in a folder's provenance -> the section kind
 COMMAND_KINDS = {
-    "demo": "demo", "gen-world": "world", "simulate": "recording", "ingest": "recording", "explore": "explore",
-    "build-map": "map", "convert": "map", "build-reference": "reference", "eval-metrics": "metrics",
-    "extract-cuboids": "metrics", "stats": "stats", "test-indicators": "indicators",
-    "train-predictor": "predictor", "predict-quality": "prediction", "plan-nbv": "nbv",
-    "degrade-study": "degrade", "compare-policies": "policies",
+    "demo": "demo",
+    "gen-world": "world",
+    "simulate": "recording",
+    "ingest": "recording",
+    "explore": "explore",
+    "build-map": "map",
+    "convert": "map",
+    "build-reference": "reference",
+    "eval-metrics": "metrics",
+    "extract-cuboids": "metrics",
+    "stats": "stats",
+    "test-indicators": "indicators",
+    "train-predictor": "predictor",
+    "predict-quality": "prediction",
+    "plan-nbv": "nbv",
+    "degrade-study": "degrade",
+    "compare-policies": "policies",
 }
 # commands whose output is a folder (the others write files, with sidecars that must not claim their folder)
-FOLDER_COMMANDS = {"explore", "eval-metrics", "test-indicators", "train-predictor", "predict-quality", "plan-nbv",
-                   "degrade-study", "compare-policies"}
-SIGNATURES = (("demo.json", "demo"), ("world.json", "world"), ("metadata.yaml", "recording"),
-              ("study.json", "study"), ("cuboids.csv", "metrics"), ("model.skops", "predictor"),
-              ("predicted.csv", "prediction"), ("ratios.csv", "indicators"))
+FOLDER_COMMANDS = {
+    "explore",
+    "eval-metrics",
+    "test-indicators",
+    "train-predictor",
+    "predict-quality",
+    "plan-nbv",
+    "degrade-study",
+    "compare-policies",
+}
+SIGNATURES = (
+    ("demo.json", "demo"),
+    ("world.json", "world"),
+    ("metadata.yaml", "recording"),
+    ("study.json", "study"),
+    ("cuboids.csv", "metrics"),
+    ("model.skops", "predictor"),
+    ("predicted.csv", "prediction"),
+    ("ratios.csv", "indicators"),
+)
 SKIP_DIRS = {"tasks", "__pycache__", ".git"}
 BAG_SUFFIXES = (".mcap", ".bag", ".db3")
 MAX_FILES = 20000
@@ -140,14 +194,18 @@ class RunReport:
     def commands(self) -> list[Record]:
         """Distinct command lines of all sections, oldest first (the order they ran)."""
         seen, out = set(), []
-        for rec in sorted((r for s in self.sections for r in s.records), key=lambda r: (r.created, r.mtime_ns, r.command)):
+        for rec in sorted(
+            (r for s in self.sections for r in s.records), key=lambda r: (r.created, r.mtime_ns, r.command)
+        ):
             if rec.command not in seen:
                 seen.add(rec.command)
                 out.append(rec)
         return out
 
     def versions(self) -> dict:
-        for rec in sorted((r for s in self.sections for r in s.records), key=lambda r: r.created, reverse=True):
+        for rec in sorted(
+            (r for s in self.sections for r in s.records), key=lambda r: r.created, reverse=True
+        ):
             if rec.versions:
                 return rec.versions
         return {}
@@ -223,19 +281,28 @@ def _file_kind(path: Path) -> str | None:
 
 def _companions(path: Path, names: list[str]) -> list[str]:
     stem = path.name[: -len(path.suffix)] if path.suffix else path.name
-    return [n for n in names if n != path.name and (n.startswith(stem + ".") or n.startswith(stem + "_"))
-            and not (path.parent / n).is_dir()]
+    return [
+        n
+        for n in names
+        if n != path.name
+        and (n.startswith(stem + ".") or n.startswith(stem + "_"))
+        and not (path.parent / n).is_dir()
+    ]
 
 
 def _walk(root: Path):
     count = 0
     for dirpath, dirnames, filenames in os.walk(root):
         d = Path(dirpath)
-        dirnames[:] = sorted(n for n in dirnames if not n.startswith(".") and not n.endswith(".part") and n not in SKIP_DIRS)
+        dirnames[:] = sorted(
+            n for n in dirnames if not n.startswith(".") and not n.endswith(".part") and n not in SKIP_DIRS
+        )
         files = sorted(n for n in filenames if not n.startswith(".") and ".part" not in n)
         count += len(files)
         if count > MAX_FILES:
-            raise ReportError(f"{root}: more than {MAX_FILES} files below it; point mapqual report at the run folders")
+            raise ReportError(
+                f"{root}: more than {MAX_FILES} files below it; point mapqual report at the run folders"
+            )
         yield d, dirnames, files
 
 
@@ -250,7 +317,9 @@ def collect_run(root: Path) -> list[Section]:
     if root.is_file():
         kind = _file_kind(root) or ("other" if root.suffix.lower() in rf.IMAGE_SUFFIXES else None)
         if kind is None:
-            raise ReportError(f"{root}: not a mapqual output mapqual report knows (a run folder, grid, stats grid or bag)")
+            raise ReportError(
+                f"{root}: not a mapqual output mapqual report knows (a run folder, grid, stats grid or bag)"
+            )
         names = sorted(p.name for p in root.parent.iterdir())
         files = [root, *(root.parent / n for n in _companions(root, names))]
         sections.append(Section(kind, root, root.parent, files))
@@ -275,7 +344,11 @@ def collect_run(root: Path) -> list[Section]:
                 comp = [c for c in _companions(folder / n, names) if c not in claimed]
                 claimed.update([n, *comp])
                 sections.append(Section(fk, folder / n, root, [folder / n, *(folder / c for c in comp)]))
-            rest = [folder / n for n in names if n not in claimed and (folder / n).suffix.lower() in rf.IMAGE_SUFFIXES]
+            rest = [
+                folder / n
+                for n in names
+                if n not in claimed and (folder / n).suffix.lower() in rf.IMAGE_SUFFIXES
+            ]
             if rest:
                 sections.append(Section("other", folder, root, rest))
     for s in sections:
@@ -295,7 +368,9 @@ def collect_report(runs: list[Path], title: str | None = None) -> RunReport:
     for i, run in enumerate(runs):
         found = collect_run(Path(run))
         if not found:
-            raise ReportError(f"{run}: no mapqual output found in it (no grid, stats, bag, result folder or figure)")
+            raise ReportError(
+                f"{run}: no mapqual output found in it (no grid, stats, bag, result folder or figure)"
+            )
         sections += found
         for s in found:
             s.run_index = i
@@ -305,5 +380,10 @@ def collect_report(runs: list[Path], title: str | None = None) -> RunReport:
     order = {k: i for i, k in enumerate(KIND_ORDER)}
     sections.sort(key=lambda s: (s.run_index, order.get(s.kind, len(order)), str(s.path)))
     names = ", ".join(Path(r).resolve().name or str(r) for r in runs)
-    return RunReport(title or f"mapqual report — {names}", [Path(r) for r in runs], sections, steps,
-                     workdir=str(workdir) if workdir else None)
+    return RunReport(
+        title or f"mapqual report — {names}",
+        [Path(r) for r in runs],
+        sections,
+        steps,
+        workdir=str(workdir) if workdir else None,
+    )

@@ -5,6 +5,7 @@ the page opens offline, by e-mail or from a USB stick. The report's own provenan
 JSON data block ``<script type="application/json" id="mapqual-provenance">`` (a data
 block, never executed). Written atomically.
 """
+
 from __future__ import annotations
 
 import base64
@@ -66,7 +67,11 @@ def _table(headers: list[str], rows: list[list[str]], cls: str = "") -> str:
     if any(headers):
         out.append("<tr>" + "".join(f"<th>{_e(h)}</th>" for h in headers) + "</tr>")
     for r in rows:
-        out.append("<tr>" + "".join(f'<td class="num">{_e(c)}</td>' if _is_num(c) else f"<td>{_e(c)}</td>" for c in r) + "</tr>")
+        out.append(
+            "<tr>"
+            + "".join(f'<td class="num">{_e(c)}</td>' if _is_num(c) else f"<td>{_e(c)}</td>" for c in r)
+            + "</tr>"
+        )
     out.append("</table>")
     return "\n".join(out)
 
@@ -117,13 +122,22 @@ def _figure(fig, root: Path) -> str:
 def _commands(report) -> str:
     out = ['<section class="card" id="commands"><h2>How this was produced</h2>']
     if report.steps:
-        rows = [[str(i + 1), st.title or st.name, "this page" if st.status == "writing" else st.status,
-                 "" if st.seconds is None else f"{st.seconds:.1f} s", "" if st.status == "writing" else st.note]
-                for i, st in enumerate(report.steps)]
+        rows = [
+            [
+                str(i + 1),
+                st.title or st.name,
+                "this page" if st.status == "writing" else st.status,
+                "" if st.seconds is None else f"{st.seconds:.1f} s",
+                "" if st.status == "writing" else st.note,
+            ]
+            for i, st in enumerate(report.steps)
+        ]
         out.append("<table><tr><th>#</th><th>step</th><th>status</th><th>time</th><th>note</th></tr>")
         for r in rows:
-            out.append(f'<tr><td class="num">{_e(r[0])}</td><td>{_e(r[1])}</td><td class="status-{_e(r[2].split()[0])}">{_e(r[2])}</td>'
-                       f'<td class="num">{_e(r[3])}</td><td>{_e(r[4])}</td></tr>')
+            out.append(
+                f'<tr><td class="num">{_e(r[0])}</td><td>{_e(r[1])}</td><td class="status-{_e(r[2].split()[0])}">{_e(r[2])}</td>'
+                f'<td class="num">{_e(r[3])}</td><td>{_e(r[4])}</td></tr>'
+            )
         out.append("</table>")
         lines = [st.command for st in report.steps if st.command]
         intro = "Run these in the demo folder to redo each step by hand:"
@@ -140,7 +154,9 @@ def _commands(report) -> str:
 
 
 def _section(i: int, s) -> str:
-    out = [f'<section class="card kind-{_e(s.kind)}" id="s{i}"><h2>{_e(s.title)}<span class="where">{_e(s.where)}</span></h2>']
+    out = [
+        f'<section class="card kind-{_e(s.kind)}" id="s{i}"><h2>{_e(s.title)}<span class="where">{_e(s.where)}</span></h2>'
+    ]
     if s.facts:
         out.append(_table([], [[k, v] for k, v in s.facts], "facts"))
     for t in s.tables:
@@ -155,7 +171,9 @@ def _section(i: int, s) -> str:
     if s.records:
         out.append("<details><summary>commands and parameters</summary>")
         for r in s.records:
-            out.append(f"<p><code>{_e(r.command)}</code> <span class=\"note\">({_e(r.file.name)}, {_e(r.created)})</span></p>")
+            out.append(
+                f"<p><code>{_e(r.command)}</code> <span class=\"note\">({_e(r.file.name)}, {_e(r.created)})</span></p>"
+            )
             if r.parameters:
                 out.append("<pre>" + _e(json.dumps(r.parameters, indent=1, default=str)[:6000]) + "</pre>")
         out.append("</details>")
@@ -175,26 +193,42 @@ def _section(i: int, s) -> str:
 def render_report_html(report, provenance: dict) -> str:
     """The whole page as a string."""
     runs = ", ".join(str(r) for r in report.runs)
-    nav = ['<a href="#commands">commands</a>'] + [f'<a href="#s{i}">{_e(s.title)}</a>' for i, s in enumerate(report.sections)]
+    nav = ['<a href="#commands">commands</a>'] + [
+        f'<a href="#s{i}">{_e(s.title)}</a>' for i, s in enumerate(report.sections)
+    ]
     versions = report.versions() or provenance.get("versions", {})
     body = [
-        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f'<meta name="generator" content="mapqual report {_e(provenance.get("versions", {}).get("mapqual", ""))}">',
         f"<title>{_e(report.title)}</title><style>{CSS}</style></head><body>",
         f"<header><h1>{_e(report.title)}</h1><p>{len(report.sections)} sections from {_e(runs)} · "
         f"written {_e(provenance.get('created', ''))} by <code>{_e(provenance.get('command', 'mapqual report'))}</code></p></header>",
-        "<nav>" + " ".join(nav) + "</nav>", "<main>", _commands(report),
+        "<nav>" + " ".join(nav) + "</nav>",
+        "<main>",
+        _commands(report),
     ]
     if report.notes:
-        body.append('<section class="card"><h2>Notes</h2>' + "".join(f'<p class="note">{_e(n)}</p>' for n in report.notes) + "</section>")
+        body.append(
+            '<section class="card"><h2>Notes</h2>'
+            + "".join(f'<p class="note">{_e(n)}</p>' for n in report.notes)
+            + "</section>"
+        )
     body += [_section(i, s) for i, s in enumerate(report.sections)]
     if versions:
-        body.append('<section class="card" id="versions"><h2>Library versions</h2>'
-                    + _table(["library", "version"], [[k, v] for k, v in versions.items()]) + "</section>")
+        body.append(
+            '<section class="card" id="versions"><h2>Library versions</h2>'
+            + _table(["library", "version"], [[k, v] for k, v in versions.items()])
+            + "</section>"
+        )
     prov_json = json.dumps(provenance, default=str).replace("</", "<\\/")
-    body += ["</main>", "<footer>mapqual report · self-contained page: pictures embedded, no external resource.</footer>",
-             f'<script type="application/json" id="mapqual-provenance">{prov_json}</script>', "</body></html>"]
+    body += [
+        "</main>",
+        "<footer>mapqual report · self-contained page: pictures embedded, no external resource.</footer>",
+        f'<script type="application/json" id="mapqual-provenance">{prov_json}</script>',
+        "</body></html>",
+    ]
     return "\n".join(body) + "\n"
 
 

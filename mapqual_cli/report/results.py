@@ -4,6 +4,7 @@ train-predictor, predict-quality, plan-nbv, explore and studies (see `core.repor
 Each ``describe_<kind>(section)`` adds what the folder's files say (the generic parts —
 pictures, markdown and small CSV tables, provenance — come from `core.report_sections`).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,6 +14,7 @@ from mapqual_cli.report.gather import Figure, Section, Table
 from mapqual_cli.report.sections import INDEX_COLUMNS, fmt_value, parse_number
 
 SINKHORN_CAP = 1000  # `sinkhorn.POT_MAX_ITER`, not imported here (it loads numba); a test keeps them equal
+
 
 def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]], dict]:
     """Per metric column: median, 10 %, 90 % over observed U_occ cuboids (L1: U_empty)."""
@@ -27,7 +29,9 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
     out, series = [], {}
     for name, v in nums.items():
         if name.lower().endswith("_iter"):  # Sinkhorn iterations (eval-metrics): a count, not a metric
-            counts[f"{name[:-5]} at the {SINKHORN_CAP}-iteration cap"] = int((occ & obs & (v >= SINKHORN_CAP)).sum())
+            counts[f"{name[:-5]} at the {SINKHORN_CAP}-iteration cap"] = int(
+                (occ & obs & (v >= SINKHORN_CAP)).sum()
+            )
             continue
         if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
             continue
@@ -36,8 +40,16 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
             continue
         x = v[sel]
         series[name] = x
-        out.append([name, "U_empty" if name.lower().startswith("l1") else "U_occ", f"{sel.sum():,}",
-                    fmt_value(np.median(x)), fmt_value(np.percentile(x, 10)), fmt_value(np.percentile(x, 90))])
+        out.append(
+            [
+                name,
+                "U_empty" if name.lower().startswith("l1") else "U_occ",
+                f"{sel.sum():,}",
+                fmt_value(np.median(x)),
+                fmt_value(np.percentile(x, 10)),
+                fmt_value(np.percentile(x, 90)),
+            ]
+        )
     return out, {"counts": counts, "series": series}
 
 
@@ -50,13 +62,23 @@ def describe_metrics(s: Section) -> None:
     table, info = metric_rows(head, rows)
     for k, v in info["counts"].items():
         s.facts.append((f"{k}", f"{v:,}"))
-    s.tables.append(Table("metrics over the observed cuboids", ["metric", "set", "cuboids", "median", "10 %", "90 %"], table,
-                          "from cuboids.csv; worst-case values of unobserved cuboids left out"))
+    s.tables.append(
+        Table(
+            "metrics over the observed cuboids",
+            ["metric", "set", "cuboids", "median", "10 %", "90 %"],
+            table,
+            "from cuboids.csv; worst-case values of unobserved cuboids left out",
+        )
+    )
     if not any(f.suffix.lower() in rf.IMAGE_SUFFIXES for f in s.files) and info["series"]:
         from mapqual_cli.report.figures import metric_histograms
 
-        s.figures.append(Figure("metric distributions (drawn by the report: the folder had no picture)",
-                                data=metric_histograms(info["series"])))
+        s.figures.append(
+            Figure(
+                "metric distributions (drawn by the report: the folder had no picture)",
+                data=metric_histograms(info["series"]),
+            )
+        )
 
 
 def describe_indicators(s: Section) -> None:
@@ -70,11 +92,20 @@ def describe_indicators(s: Section) -> None:
             for st in sets:
                 c = row.get(st, {}) if isinstance(row, dict) else {}
                 r = c.get("ratio") if isinstance(c, dict) else None
-                cells.append("undefined" if r is None or (isinstance(r, float) and not np.isfinite(r))
-                             else f"{r:.2f} ({c.get('significant', '?')}/{c.get('defined', '?')})")
+                cells.append(
+                    "undefined"
+                    if r is None or (isinstance(r, float) and not np.isfinite(r))
+                    else f"{r:.2f} ({c.get('significant', '?')}/{c.get('defined', '?')})"
+                )
             rows.append([stat, *cells])
-        s.tables.append(Table("ratio of experiments with p < α (thesis Table 5.3)", ["statistic", *sets], rows,
-                              source="ratios.csv"))
+        s.tables.append(
+            Table(
+                "ratio of experiments with p < α (thesis Table 5.3)",
+                ["statistic", *sets],
+                rows,
+                source="ratios.csv",
+            )
+        )
 
 
 def describe_predictor(s: Section) -> None:
@@ -83,11 +114,26 @@ def describe_predictor(s: Section) -> None:
     rows = []
     for r in reports:
         if isinstance(r, dict):
-            rows.append([str(r.get("group", "")), str(r.get("set", "")), str(r.get("target", "")),
-                         fmt_value(r.get("n_train")), fmt_value(r.get("n_test")), fmt_value(r.get("r2_train")), fmt_value(r.get("r2_test"))])
+            rows.append(
+                [
+                    str(r.get("group", "")),
+                    str(r.get("set", "")),
+                    str(r.get("target", "")),
+                    fmt_value(r.get("n_train")),
+                    fmt_value(r.get("n_test")),
+                    fmt_value(r.get("r2_train")),
+                    fmt_value(r.get("r2_test")),
+                ]
+            )
     if rows:
-        s.tables.append(Table("R² of the random forests", ["group", "set", "target", "train", "test", "R² train", "R² test"], rows,
-                              source="r2.csv"))
+        s.tables.append(
+            Table(
+                "R² of the random forests",
+                ["group", "set", "target", "train", "test", "R² train", "R² test"],
+                rows,
+                source="r2.csv",
+            )
+        )
 
 
 def describe_prediction(s: Section) -> None:
@@ -100,7 +146,12 @@ def describe_prediction(s: Section) -> None:
         for name, v in nums.items():
             if name.startswith("predicted") and np.isfinite(v).any():
                 x = v[np.isfinite(v)]
-                s.facts.append((name.replace("_", " "), f"median {fmt_value(np.median(x))}, 10–90 % {fmt_value(np.percentile(x, 10))}–{fmt_value(np.percentile(x, 90))}"))
+                s.facts.append(
+                    (
+                        name.replace("_", " "),
+                        f"median {fmt_value(np.median(x))}, 10–90 % {fmt_value(np.percentile(x, 10))}–{fmt_value(np.percentile(x, 90))}",
+                    )
+                )
 
 
 def describe_explore(s: Section) -> None:
@@ -118,8 +169,12 @@ def describe_explore(s: Section) -> None:
         if disc and q and len(nums[disc]) >= 2:
             from mapqual_cli.report.figures import q_curve
 
-            s.figures.append(Figure(f"Q against discovered space (drawn by the report from {f.name})",
-                                    data=q_curve(nums[disc], nums[q])))
+            s.figures.append(
+                Figure(
+                    f"Q against discovered space (drawn by the report from {f.name})",
+                    data=q_curve(nums[disc], nums[q]),
+                )
+            )
             return
 
 
@@ -129,8 +184,15 @@ def describe_nbv(s: Section) -> None:
             goals = (rf.read_json(f) or {}).get("goals")
             if isinstance(goals, list) and goals and all(isinstance(g, dict) for g in goals):
                 keys = [k for k in goals[0] if isinstance(goals[0][k], (int, float, str, bool))][:10]
-                s.tables.insert(0, Table(f"goals ({f.name})", keys, [[fmt_value(g.get(k)) for k in keys] for g in goals],
-                                         source=f.name))
+                s.tables.insert(
+                    0,
+                    Table(
+                        f"goals ({f.name})",
+                        keys,
+                        [[fmt_value(g.get(k)) for k in keys] for g in goals],
+                        source=f.name,
+                    ),
+                )
         elif f.suffix.lower() == ".csv" and "candidate" in f.name:
             got = rf.read_csv_columns(f)
             if got is None or "utility" not in got[0]:
@@ -139,7 +201,9 @@ def describe_nbv(s: Section) -> None:
             j = head.index("utility")
             rows.sort(key=lambda r: -_as_float(r[j] if j < len(r) else ""))
             best = [[fmt_value(parse_number(c)) for c in r] for r in rows[:10]]
-            s.tables.append(Table(f.name, head, best, f"the best {len(best)} of {total:,} candidates by utility", f.name))
+            s.tables.append(
+                Table(f.name, head, best, f"the best {len(best)} of {total:,} candidates by utility", f.name)
+            )
 
 
 def _as_float(text: str) -> float:

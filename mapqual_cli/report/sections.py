@@ -7,6 +7,7 @@ of stats grids, the demo's steps), result folders in `core.report_results` (metr
 distributions over the observed ``U_occ`` cuboids, R² of predictors, indicator ratios,
 NBV goals and candidates, studies).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,14 +17,42 @@ import numpy as np
 from mapqual_cli.report import files as rf
 from mapqual_cli.report.gather import KIND_TITLES, Figure, Section, Step, Table, file_record
 
-INDEX_COLUMNS = {"index", "cuboid", "ix", "iy", "iz", "x", "y", "z", "n_gt", "n_rec", "observed", "set", "i", "j", "k"}
-SUMMARY_JSON = ("summary.json", "report.json", "plan.json", "run.json", "result.json", "goal.json", "decision.json")
+INDEX_COLUMNS = {
+    "index",
+    "cuboid",
+    "ix",
+    "iy",
+    "iz",
+    "x",
+    "y",
+    "z",
+    "n_gt",
+    "n_rec",
+    "observed",
+    "set",
+    "i",
+    "j",
+    "k",
+}
+SUMMARY_JSON = (
+    "summary.json",
+    "report.json",
+    "plan.json",
+    "run.json",
+    "result.json",
+    "goal.json",
+    "decision.json",
+)
 SMALL_TABLE_KINDS = {"nbv", "explore", "degrade", "policies", "study", "other", "indicators", "predictor"}
 MAX_TABLE_ROWS = 15
 MAX_TABLE_COLUMNS = 12
 # tables better seen as the folder's figures, or too long to be useful as a first rows excerpt
-SKIP_TABLES = {"predictor": {"confusion.csv", "spearman.csv"}, "indicators": {"dataset.csv"},
-               "degrade": {"curves.csv", "precision_recall.csv", "sensitivity.csv"}, "policies": {"runs.csv", "curves.csv"}}
+SKIP_TABLES = {
+    "predictor": {"confusion.csv", "spearman.csv"},
+    "indicators": {"dataset.csv"},
+    "degrade": {"curves.csv", "precision_recall.csv", "sensitivity.csv"},
+    "policies": {"runs.csv", "curves.csv"},
+}
 
 
 def fmt_value(v) -> str:
@@ -79,7 +108,7 @@ def _caption(f: Path, owner: str = "") -> str:
     """``stats.n_obs.png`` of ``stats.npz`` → "n obs"; ``heatmap_ahd_at_0.8.png`` → "heatmap ahd at 0.8"."""
     stem = f.name[: -len(f.suffix)]
     if owner and stem.startswith(owner):
-        stem = stem[len(owner):]
+        stem = stem[len(owner) :]
     return stem.replace("_", " ")
 
 
@@ -93,7 +122,9 @@ def _markdown(s: Section) -> None:
             tables, prose = rf.markdown_tables(text)
             for i, (heading, head, rows) in enumerate(tables):
                 note = " ".join(prose)[:600] if i == 0 else ""
-                s.tables.append(Table(f"{f.name} — {heading}" if heading else f.name, head, rows, note, f.name))
+                s.tables.append(
+                    Table(f"{f.name} — {heading}" if heading else f.name, head, rows, note, f.name)
+                )
 
 
 def _small_tables(s: Section) -> None:
@@ -130,10 +161,15 @@ def _summary_facts(s: Section) -> None:
         if f.name in SUMMARY_JSON:
             data = rf.read_json(f) or {}
             for k, v in data.items():
-                if k in ("provenance", "parameters", "versions", "producer") or k.replace("_", " ") in known or len(s.facts) >= 20:
+                if (
+                    k in ("provenance", "parameters", "versions", "producer")
+                    or k.replace("_", " ") in known
+                    or len(s.facts) >= 20
+                ):
                     continue
-                if isinstance(v, (str, int, float, bool)) or (isinstance(v, list) and len(v) <= 6
-                                                              and all(isinstance(x, (int, float, str)) for x in v)):
+                if isinstance(v, (str, int, float, bool)) or (
+                    isinstance(v, list) and len(v) <= 6 and all(isinstance(x, (int, float, str)) for x in v)
+                ):
                     s.facts.append((k.replace("_", " "), fmt_value(v)))
             return
 
@@ -156,9 +192,17 @@ def demo_steps(path: Path) -> list[Step]:
     out = []
     for st in data.get("steps", []):
         if isinstance(st, dict):
-            out.append(Step(str(st.get("name", "")), str(st.get("title", "")), str(st.get("command", "")),
-                            str(st.get("status", "")), st.get("seconds"), [str(o) for o in st.get("outputs", [])],
-                            str(st.get("note", ""))))
+            out.append(
+                Step(
+                    str(st.get("name", "")),
+                    str(st.get("title", "")),
+                    str(st.get("command", "")),
+                    str(st.get("status", "")),
+                    st.get("seconds"),
+                    [str(o) for o in st.get("outputs", [])],
+                    str(st.get("note", "")),
+                )
+            )
     return out
 
 
@@ -169,7 +213,12 @@ def _describe_world(s: Section) -> None:
     made_by = {r.subcommand for r in s.records}
     if made_by and "gen-world" not in made_by:
         s.title += f" (copy written by {', '.join(sorted(made_by))})"
-    for key, label in (("asset", "assets"), ("count", "count"), ("distribution", "placement"), ("seed", "seed")):
+    for key, label in (
+        ("asset", "assets"),
+        ("count", "count"),
+        ("distribution", "placement"),
+        ("seed", "seed"),
+    ):
         if key in p:
             s.facts.append((label, fmt_value(p[key])))
     if "size" in w:
@@ -181,11 +230,13 @@ def _describe_world(s: Section) -> None:
         from mapqual.formats.clouds.meshes import read_mesh
 
         n = read_mesh(mesh).n_triangles
-    except Exception as err:  # noqa: BLE001 - any reader failure is reported, never raised
+    except Exception as err:
         s.notes.append(f"{mesh.name}: unreadable ({err}); commands that load this world will refuse it")
         return
     if "n_triangles" in w and int(w["n_triangles"]) != n:
-        s.notes.append(f"{mesh.name} holds {n:,} triangles, world.json says {int(w['n_triangles']):,}: edited or damaged")
+        s.notes.append(
+            f"{mesh.name} holds {n:,} triangles, world.json says {int(w['n_triangles']):,}: edited or damaged"
+        )
 
 
 def _describe_recording(s: Section) -> None:
@@ -205,7 +256,9 @@ def _describe_recording(s: Section) -> None:
                 s.facts.append((k.replace("_", " "), fmt_value(data[k])))
         topics = data.get("topics")
         if isinstance(topics, dict):
-            s.tables.append(Table("topics", ["topic", "messages"], [[t, fmt_value(n)] for t, n in topics.items()]))
+            s.tables.append(
+                Table("topics", ["topic", "messages"], [[t, fmt_value(n)] for t, n in topics.items()])
+            )
         return
     if main.suffix.lower() != ".mcap":
         return
@@ -227,7 +280,13 @@ def _describe_recording(s: Section) -> None:
     if "seconds" in info:
         s.facts.append(("duration", f"{info['seconds']:.1f} s"))
     if info["topics"]:
-        s.tables.append(Table("topics", ["topic", "messages"], [[t, fmt_value(n)] for t, n in sorted(info["topics"].items())]))
+        s.tables.append(
+            Table(
+                "topics",
+                ["topic", "messages"],
+                [[t, fmt_value(n)] for t, n in sorted(info["topics"].items())],
+            )
+        )
 
 
 def _grid_facts(s: Section) -> None:
@@ -235,24 +294,44 @@ def _grid_facts(s: Section) -> None:
     s.title = f"{KIND_TITLES[s.kind]} {f.name}"
     s.facts.append(("file", f"{f.name} ({rf.human_size(rf.path_size(f))})"))
     if f.suffix.lower() != ".npz":
-        s.facts.append(("format", "OctoMap " + ("full probabilities (.ot)" if f.suffix.lower() == ".ot" else "max-likelihood (.bt)")))
+        s.facts.append(
+            (
+                "format",
+                "OctoMap "
+                + ("full probabilities (.ot)" if f.suffix.lower() == ".ot" else "max-likelihood (.bt)"),
+            )
+        )
         return
     meta = rf.npz_meta(f) or {}
     values = rf.npz_array(f, "values")
     key = rf.npz_array(f, "origin_key")
     res = float(meta.get("res", 0.0))
-    s.facts += [("kind", str(meta.get("kind", "?"))), ("frame", str(meta.get("frame_id", "?"))), ("res", f"{res:g} m")]
+    s.facts += [
+        ("kind", str(meta.get("kind", "?"))),
+        ("frame", str(meta.get("frame_id", "?"))),
+        ("res", f"{res:g} m"),
+    ]
     if values is not None:
         known = np.isfinite(values)
         occ = known & (values > 0.5) if meta.get("kind") != "logodds" else known & (values > 0.0)
-        s.facts += [("grid (voxels)", " × ".join(map(str, values.shape))),
-                    ("known voxels", f"{int(known.sum()):,} ({100.0 * known.mean():.1f} %)" if known.size
-                     else "0 (empty grid)"),
-                    ("occupied voxels", f"{int(occ.sum()):,}"), ("free voxels", f"{int((known & ~occ).sum()):,}")]
+        s.facts += [
+            ("grid (voxels)", " × ".join(map(str, values.shape))),
+            (
+                "known voxels",
+                f"{int(known.sum()):,} ({100.0 * known.mean():.1f} %)" if known.size else "0 (empty grid)",
+            ),
+            ("occupied voxels", f"{int(occ.sum()):,}"),
+            ("free voxels", f"{int((known & ~occ).sum()):,}"),
+        ]
         if key is not None and res > 0:
             lo = (np.asarray(key, dtype=np.int64) - 32768) * res
             hi = lo + np.array(values.shape) * res
-            s.facts.append(("box (m)", f"[{lo[0]:.1f}, {hi[0]:.1f}] × [{lo[1]:.1f}, {hi[1]:.1f}] × [{lo[2]:.1f}, {hi[2]:.1f}]"))
+            s.facts.append(
+                (
+                    "box (m)",
+                    f"[{lo[0]:.1f}, {hi[0]:.1f}] × [{lo[1]:.1f}, {hi[1]:.1f}] × [{lo[2]:.1f}, {hi[2]:.1f}]",
+                )
+            )
 
 
 _describe_map = _grid_facts
@@ -264,9 +343,17 @@ def _describe_stats(s: Section) -> None:
     s.title = f"Viewpoint statistics {f.name}"
     meta = rf.npz_meta(f) or {}
     n_obs = rf.npz_array(f, "n_obs")
-    for k, label in (("scans", "scans"), ("cuboid", "cell edge (m)"), ("sectors", "azimuth sectors"), ("max_range", "max range (m)")):
+    for k, label in (
+        ("scans", "scans"),
+        ("cuboid", "cell edge (m)"),
+        ("sectors", "azimuth sectors"),
+        ("max_range", "max range (m)"),
+    ):
         if k in meta:
             s.facts.append((label, fmt_value(meta[k])))
     if n_obs is not None:
-        s.facts += [("grid (cells)", " × ".join(map(str, n_obs.shape))), ("observed cells", f"{int((n_obs > 0).sum()):,}"),
-                    ("max n_obs", fmt_value(int(n_obs.max()) if n_obs.size else 0))]
+        s.facts += [
+            ("grid (cells)", " × ".join(map(str, n_obs.shape))),
+            ("observed cells", f"{int((n_obs > 0).sum()):,}"),
+            ("max n_obs", fmt_value(int(n_obs.max()) if n_obs.size else 0)),
+        ]

@@ -5,6 +5,7 @@ checker script injected at the top of <head>: it records script errors on the ro
 element and, on ``load``, appends ``<div id="mapqual-check" data-images=N data-broken=[...]>``
 listing the images that are not ``complete && naturalWidth > 0``; ``--dump-dom`` reads it back.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,9 +42,18 @@ def find_chromium() -> str | None:
 
 
 def _base(chromium: str, profile: Path) -> list[str]:
-    return [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            f"--user-data-dir={profile}"]
+    return [
+        chromium,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+    ]
 
 
 def check_page(page: Path, work: Path, height: int = 2400) -> dict:
@@ -56,13 +66,21 @@ def check_page(page: Path, work: Path, height: int = 2400) -> dict:
     checked = work / f"checked_{page.name}"
     checked.write_text(text.replace("<head>", "<head>" + CHECKER, 1), encoding="utf-8")
     base = _base(chromium, work / "profile")
-    dom = subprocess.run([*base, "--virtual-time-budget=15000", "--dump-dom", checked.as_uri()],
-                         capture_output=True, text=True, timeout=120).stdout
+    dom = subprocess.run(
+        [*base, "--virtual-time-budget=15000", "--dump-dom", checked.as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout
     marker = re.search(r'<div id="mapqual-check" data-images="(\d+)" data-broken="([^"]*)"', dom)
     errors = re.search(r'<html[^>]*data-script-errors="([^"]*)"', dom)
     shot = work / f"{page.stem}.png"
-    subprocess.run([*base, f"--window-size=1280,{height}", f"--screenshot={shot}", checked.as_uri()],
-                   capture_output=True, text=True, timeout=120)
+    subprocess.run(
+        [*base, f"--window-size=1280,{height}", f"--screenshot={shot}", checked.as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     return {
         "found": marker is not None,
         "images": int(marker.group(1)) if marker else -1,

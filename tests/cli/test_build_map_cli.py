@@ -1,14 +1,15 @@
 """`mapqual build-map` and `mapqual convert` end to end, checked against the real OctoMap."""
+
 import json
 
 import numpy as np
 import pytest
+from cli_helpers import run_cli
 
 from mapqual.core.base.grid import coord_to_key
 from mapqual.core.base.scan import Scan
 from mapqual.formats.octomap import tree_files as octomap_io
 from mapqual.formats.products.grid_npz import load_grid_npz
-from cli_helpers import run_cli
 
 pyoctomap = pytest.importorskip("pyoctomap")
 RES = 0.1
@@ -83,22 +84,36 @@ def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_
     from mapqual.formats.recordings.scanlog import write_scanlog
 
     scans = make_scans(rng)
-    far = Scan(scans[3].stamp_ns, scans[3].origin + [3300.0, 0, 0], scans[3].orientation,
-               (scans[3].points + np.float32([3300.0, 0, 0])).astype(np.float32))
+    far = Scan(
+        scans[3].stamp_ns,
+        scans[3].origin + [3300.0, 0, 0],
+        scans[3].orientation,
+        (scans[3].points + np.float32([3300.0, 0, 0])).astype(np.float32),
+    )
     part = [*scans[:3], far]
     out = tmp_path / "map.ot"
-    code, _, err = run(["build-map", write_scanlog(tmp_path / "part.mcap", part), "-o", out, "--max-range", 4.0], capsys)
+    code, _, err = run(
+        ["build-map", write_scanlog(tmp_path / "part.mcap", part), "-o", out, "--max-range", 4.0], capsys
+    )
     assert code == 0, err
-    assert f"{len(far.points):,} of {sum(len(s.points) for s in part):,} points lie beyond OctoMap's key range" in err
+    assert (
+        f"{len(far.points):,} of {sum(len(s.points) for s in part):,} points lie beyond OctoMap's key range"
+        in err
+    )
     k1, v1 = read_back_with_octomap(out)
     k2, v2 = leaves_of_tree(octomap_of(part, 4.0))  # OctoMap skips the far scan's rays too
     assert np.array_equal(k1, k2) and np.array_equal(v1.view(np.uint32), v2.view(np.uint32))
-    utm = [Scan(s.stamp_ns, s.origin + [3300.0, 0, 0], s.orientation, (s.points + np.float32([3300.0, 0, 0])))
-           for s in scans]
+    utm = [
+        Scan(s.stamp_ns, s.origin + [3300.0, 0, 0], s.orientation, (s.points + np.float32([3300.0, 0, 0])))
+        for s in scans
+    ]
     bad = tmp_path / "utm.ot"
     code, _, err = run(["build-map", write_scanlog(tmp_path / "utm.mcap", utm), "-o", bad], capsys)
     assert code == 1 and not bad.exists()
-    assert "beyond OctoMap's key range at --res 0.1 m (coordinates within ±3276.8 m" in err and "nothing written" in err
+    assert (
+        "beyond OctoMap's key range at --res 0.1 m (coordinates within ±3276.8 m" in err
+        and "nothing written" in err
+    )
 
 
 def test_far_points_cut_at_max_range_inside_the_key_range_are_not_skipped(tmp_path, rng, capsys):
@@ -112,7 +127,9 @@ def test_far_points_cut_at_max_range_inside_the_key_range_are_not_skipped(tmp_pa
     far[:5] = s.origin.astype(np.float32) + np.float32([4000.0, 0.0, 0.0])
     part = [Scan(s.stamp_ns, s.origin, s.orientation, far), *scans[1:]]
     out = tmp_path / "map.ot"
-    code, _, err = run(["build-map", write_scanlog(tmp_path / "far.mcap", part), "-o", out, "--max-range", 4.0], capsys)
+    code, _, err = run(
+        ["build-map", write_scanlog(tmp_path / "far.mcap", part), "-o", out, "--max-range", 4.0], capsys
+    )
     assert code == 0, err
     assert "lie beyond OctoMap's key range" not in err  # no warning: nothing was skipped
     k1, v1 = read_back_with_octomap(out)
@@ -145,7 +162,10 @@ def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
         keep = lambda h: [ln for ln in h.splitlines() if not ln.startswith(b"# mapqual-provenance")]
         assert keep(head_a) == keep(head_b)
     na, nb = tmp_path / "native.npz", tmp_path / "octomap.npz"
-    assert run(["build-map", path, "-o", na, "--max-range", 5, "--preview", tmp_path / "top.png"], capsys)[0] == 0
+    assert (
+        run(["build-map", path, "-o", na, "--max-range", 5, "--preview", tmp_path / "top.png"], capsys)[0]
+        == 0
+    )
     assert run(["build-map", path, "-o", nb, "--max-range", 5, "--engine", "octomap"], capsys)[0] == 0
     ga, gb = load_grid_npz(na), load_grid_npz(nb)
     assert ga.kind == "logodds" and np.array_equal(ga.origin_key, gb.origin_key)
@@ -159,11 +179,16 @@ def test_engines_write_the_same_files(tmp_path, scanlog, capsys):
 def test_points_in_millimetres_are_named_in_a_warning(tmp_path, rng, capsys):
     from mapqual.formats.recordings.scanlog import write_scanlog
 
-    scans = [Scan(s.stamp_ns, s.origin * 1000.0, s.orientation, s.points * np.float32(1000.0)) for s in make_scans(rng)]
+    scans = [
+        Scan(s.stamp_ns, s.origin * 1000.0, s.orientation, s.points * np.float32(1000.0))
+        for s in make_scans(rng)
+    ]
     path = write_scanlog(tmp_path / "mm.mcap", scans)
     code, _, err = run(["build-map", path, "-o", tmp_path / "mm.ot", "--max-range", 20], capsys)
     assert code == 0 and "of the rays are longer than --max-range 20 m" in err and "millimetres" in err
-    code, _, err = run(["build-map", path, "-o", tmp_path / "m.ot", "--max-range", 20000, "--res", 100], capsys)
+    code, _, err = run(
+        ["build-map", path, "-o", tmp_path / "m.ot", "--max-range", 20000, "--res", 100], capsys
+    )
     assert code == 0 and "rays are longer than" not in err
 
 
@@ -173,7 +198,10 @@ def test_z_range_and_summary(tmp_path, scanlog, capsys):
     code, _, err = run(["build-map", path, "-o", out, "--z-range", 0.2, 1.5, "--max-range", 20], capsys)
     assert code == 0
     assert "points inserted" in err and "voxels occupied" in err
-    kept = [Scan(s.stamp_ns, s.origin, s.orientation, s.points[(s.points[:, 2] >= 0.2) & (s.points[:, 2] <= 1.5)]) for s in scans]
+    kept = [
+        Scan(s.stamp_ns, s.origin, s.orientation, s.points[(s.points[:, 2] >= 0.2) & (s.points[:, 2] <= 1.5)])
+        for s in scans
+    ]
     k1, v1 = read_back_with_octomap(out)
     k2, v2 = leaves_of_tree(octomap_of(kept, 20.0))
     assert np.array_equal(k1, k2) and np.array_equal(v1, v2)
@@ -190,7 +218,9 @@ def test_graph_source(tmp_path, rng, capsys):
     assert len(la) > 1000 and np.array_equal(la.keys, lb.keys) and np.array_equal(la.values, lb.values)
     (tmp_path / "nan.log").write_text("NODE 0 0 nan 0 0 0\n1 1 1\n2 2 2\n")  # the only node's pose is NaN
     code, _, err = run(["build-map", tmp_path / "nan.log", "-o", tmp_path / "n.npz"], capsys)
-    assert code == 1 and "(of 1 read; dropped: pose not finite: 1)" in err and not (tmp_path / "n.npz").exists()
+    assert (
+        code == 1 and "(of 1 read; dropped: pose not finite: 1)" in err and not (tmp_path / "n.npz").exists()
+    )
 
 
 @pytest.mark.parametrize(
@@ -239,7 +269,9 @@ def test_convert_round_trips(tmp_path, rng, capsys):
     assert run(["convert", src, npz], capsys)[0] == 0
     g = load_grid_npz(npz)
     ref = octomap_io.read_octree(src)
-    assert np.array_equal(g.values, ref.values, equal_nan=True) and np.array_equal(g.origin_key, ref.origin_key)
+    assert np.array_equal(g.values, ref.values, equal_nan=True) and np.array_equal(
+        g.origin_key, ref.origin_key
+    )
     assert json.dumps(g.metadata["provenance"]).count("server.ot") >= 1
     assert run(["convert", npz, ot2], capsys)[0] == 0  # dense -> tree (unpruned)
     back = pyoctomap.OcTree(RES).read(str(ot2))
@@ -265,14 +297,16 @@ def test_convert_round_trips(tmp_path, rng, capsys):
 
 def test_a_scan_log_keeps_its_frame(tmp_path, rng, capsys):
     from mapqual.formats.products.grid_npz import load_grid_npz
-    from mapqual.formats.recordings.scanlog import write_scanlog
     from mapqual.formats.products.stats_file import load_stats_npz
+    from mapqual.formats.recordings.scanlog import write_scanlog
 
     path = write_scanlog(tmp_path / "odom.mcap", make_scans(rng), fixed_frame="odom")
     code, _, err = run(["build-map", path, "-o", tmp_path / "m.npz"], capsys)
     assert code == 0, err
     assert load_grid_npz(tmp_path / "m.npz").frame_id == "odom"
     code, _, err = run(["build-map", path, "-o", tmp_path / "m2.npz", "--fixed-frame", "world"], capsys)
-    assert code == 0 and "--fixed-frame ignored" in err and load_grid_npz(tmp_path / "m2.npz").frame_id == "odom"
+    assert (
+        code == 0 and "--fixed-frame ignored" in err and load_grid_npz(tmp_path / "m2.npz").frame_id == "odom"
+    )
     code, _, err = run(["stats", path, "-o", tmp_path / "s.npz", "--no-plots"], capsys)
     assert code == 0 and load_stats_npz(tmp_path / "s.npz").frame_id == "odom"

@@ -1,4 +1,5 @@
 """The CLI's shared behaviour: version, help, the one place that turns errors into exit 1."""
+
 from __future__ import annotations
 
 import subprocess
@@ -69,10 +70,14 @@ def test_environment_errors_are_one_line_naming_the_path(capsys, tmp_path):
     from mapqual.formats.products.grid_npz import save_grid_npz
 
     src = tmp_path / "g.npz"
-    save_grid_npz(VoxelGrid(np.zeros((4, 4, 4), np.float32), 0.1, np.array([KEY_OFFSET] * 3), kind="binary"), src)
+    save_grid_npz(
+        VoxelGrid(np.zeros((4, 4, 4), np.float32), 0.1, np.array([KEY_OFFSET] * 3), kind="binary"), src
+    )
     (tmp_path / "plain").write_text("a file, not a folder")
     code, _, err = _run(["-q", "convert", str(src), str(tmp_path / "plain" / "out.npz")], capsys)
-    assert code == 1 and len(err.splitlines()) == 1 and f"{tmp_path / 'plain'}" in err and "Traceback" not in err, err
+    assert (
+        code == 1 and len(err.splitlines()) == 1 and f"{tmp_path / 'plain'}" in err and "Traceback" not in err
+    ), err
 
     @click.command("alloc-too-much")
     def alloc():
@@ -86,7 +91,9 @@ def test_environment_errors_are_one_line_naming_the_path(capsys, tmp_path):
     cli_main.cli.add_command(oserr)
     try:
         code, _, err = _run(["alloc-too-much"], capsys)
-        assert code == 1 and len(err.splitlines()) == 1 and "not enough memory" in err and "Traceback" not in err
+        assert (
+            code == 1 and len(err.splitlines()) == 1 and "not enough memory" in err and "Traceback" not in err
+        )
         with pytest.raises(OSError, match="no file named"):
             cli_main.main(["oserror-no-file"])
     finally:

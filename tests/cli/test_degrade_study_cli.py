@@ -1,4 +1,5 @@
 """`mapqual degrade-study` end to end on tiny reference grids (4×4×4-voxel cuboids)."""
+
 from __future__ import annotations
 
 import json
@@ -49,7 +50,9 @@ def table(folder):
 def test_serial_and_distributed_studies_identical(tmp_path, refs):
     a, b = tmp_path / "serial", tmp_path / "dist"
     assert run(["degrade-study", "--reference", *refs, "-o", str(a), "--serial", *COMMON])[0] == 0
-    assert run(["degrade-study", "-r", refs[0], "-r", refs[1], "-o", str(b), "--workers", "2", *COMMON])[0] == 0
+    assert (
+        run(["degrade-study", "-r", refs[0], "-r", refs[1], "-o", str(b), "--workers", "2", *COMMON])[0] == 0
+    )
     ta, tb = table(a), table(b)
     assert ta.keys() == tb.keys()
     for k in ta:
@@ -58,15 +61,32 @@ def test_serial_and_distributed_studies_identical(tmp_path, refs):
     assert len(ta["n"]) == 4 * 6 * 13
     assert sorted(set(ta["world"])) == ["rect", "trees"] and ta["world"].count("rect") == 2 * 6 * 13
     n0 = [i for i, n in enumerate(ta["n"]) if n == 0]
-    assert len(n0) == 24 and all(ta["cov@0.8@0.05"][i] == 1.0 for i in n0) and all(ta["ahd@0.8"][i] == 0 for i in n0)
-    for name in ("sensitivity.csv", "sensitivity.md", "curves.csv", "precision_recall.csv", "sensitivity_rule.csv"):
+    assert (
+        len(n0) == 24
+        and all(ta["cov@0.8@0.05"][i] == 1.0 for i in n0)
+        and all(ta["ahd@0.8"][i] == 0 for i in n0)
+    )
+    for name in (
+        "sensitivity.csv",
+        "sensitivity.md",
+        "curves.csv",
+        "precision_recall.csv",
+        "sensitivity_rule.csv",
+    ):
         assert (a / name).stat().st_size > 0, name
     assert not list(a.glob("*.png"))  # --no-plots
     summary = json.loads((a / "summary.json").read_text())
     assert summary["provenance"]["producer"] == "mapqual"
     assert summary["analysis"]["n_hat"] == 2  # 0.2 × 12 iterations
     assert summary["cuboids"]["sampled"] == {"rect": 2, "trees": 2}
-    assert set(summary["sensitivity"]["all"]) == {"DKL", "WD_occ", "COV p̂=0.8 d_r=0.05", "ACC p̂=0.8 d_r=0.05", "AHD p̂=0.8", "KAP p̂=0.8"}
+    assert set(summary["sensitivity"]["all"]) == {
+        "DKL",
+        "WD_occ",
+        "COV p̂=0.8 d_r=0.05",
+        "ACC p̂=0.8 d_r=0.05",
+        "AHD p̂=0.8",
+        "KAP p̂=0.8",
+    }
     md = (a / "sensitivity.md").read_text()
     assert "| metric | N_occ | N_free | N_unknown | N_random | N_shift | N_flip |" in md
     meta = json.loads(pq.read_schema(a / "metrics.parquet").metadata[b"mapqual"])
@@ -77,7 +97,24 @@ def test_precision_recall_output_matches_sklearn(tmp_path, refs):
     from sklearn.metrics import precision_score, recall_score
 
     out = tmp_path / "s"
-    assert run(["degrade-study", *refs, "-r", refs[0], "-o", str(out), "--serial", "--models", "occ,flip", *PLOTS])[0] == 0
+    assert (
+        run(
+            [
+                "degrade-study",
+                *refs,
+                "-r",
+                refs[0],
+                "-o",
+                str(out),
+                "--serial",
+                "--models",
+                "occ,flip",
+                *PLOTS,
+            ]
+        )[0]
+        == 0
+    )
+
     # refs[0] given twice counts once: U_occ = 4×4×4 blocks of the 8³ grid with an occupied voxel
     def u_occ(path):
         v = np.load(path)["values"].reshape(2, 4, 2, 4, 2, 4)
@@ -85,13 +122,24 @@ def test_precision_recall_output_matches_sklearn(tmp_path, refs):
 
     available = json.loads((out / "summary.json").read_text())["cuboids"]["available_u_occ"]
     assert available == {"rect": u_occ(refs[0]), "trees": u_occ(refs[1])}
-    for name in ("curves_rect.png", "curves_trees.png", "curves_all_worlds.png", "pr_rect.png", "pr_trees.png", "pr_all_worlds.png"):
+    for name in (
+        "curves_rect.png",
+        "curves_trees.png",
+        "curves_all_worlds.png",
+        "pr_rect.png",
+        "pr_trees.png",
+        "pr_all_worlds.png",
+    ):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     t = table(out)
     rows = [ln.split(",") for ln in (out / "precision_recall.csv").read_text().splitlines()[1:]]
     head, rows = rows[0], rows[1:]
     col = {h: i for i, h in enumerate(head)}
-    sel = [r for r in rows if r[col["metric"]] == "ahd@0.8" and r[col["model"]] == "flip" and r[col["world"]] == "trees"]
+    sel = [
+        r
+        for r in rows
+        if r[col["metric"]] == "ahd@0.8" and r[col["model"]] == "flip" and r[col["world"]] == "trees"
+    ]
     assert len(sel) == 10
     mask = [(m == "flip" and w == "trees") for m, w in zip(t["model"], t["world"])]
     v = np.array(t["ahd@0.8"])[mask]
@@ -133,17 +181,39 @@ def test_interrupted_study_resumes_without_recomputing(tmp_path, refs, monkeypat
 
     monkeypatch.setattr(deg, "degradation_task", real)
     fresh = tmp_path / "fresh"
-    assert run(["degrade-study", *refs, "-o", str(fresh), "--serial", "--models", "occ,shift,flip", *COMMON])[0] == 0
+    assert (
+        run(["degrade-study", *refs, "-o", str(fresh), "--serial", "--models", "occ,shift,flip", *COMMON])[0]
+        == 0
+    )
     assert table(out) == table(fresh)
 
 
 def test_resume_with_other_parameters_is_refused(tmp_path, refs, capsys):
     out = tmp_path / "study"
-    assert run(["degrade-study", refs[0], "-o", str(out), "--serial", "--models", "occ", *COMMON], capsys)[0] == 0
-    code, err = run(["degrade-study", refs[0], "-o", str(out), "--serial", "--models", "free", *COMMON], capsys)
+    assert (
+        run(["degrade-study", refs[0], "-o", str(out), "--serial", "--models", "occ", *COMMON], capsys)[0]
+        == 0
+    )
+    code, err = run(
+        ["degrade-study", refs[0], "-o", str(out), "--serial", "--models", "free", *COMMON], capsys
+    )
     assert code == 1 and "different parameters" in err and "models" in err
     # analysis-only options reuse every finished task
-    code, _ = run(["degrade-study", refs[0], "-o", str(out), "--serial", "--models", "occ", "--good-fraction", "0.5", *COMMON], capsys)
+    code, _ = run(
+        [
+            "degrade-study",
+            refs[0],
+            "-o",
+            str(out),
+            "--serial",
+            "--models",
+            "occ",
+            "--good-fraction",
+            "0.5",
+            *COMMON,
+        ],
+        capsys,
+    )
     assert code == 0 and json.loads((out / "summary.json").read_text())["analysis"]["n_hat"] == 6
 
 
@@ -158,7 +228,9 @@ def test_resume_with_other_parameters_is_refused(tmp_path, refs, capsys):
     ],
 )
 def test_bad_options_one_line_errors(tmp_path, refs, capsys, extra, message):
-    code, err = run(["degrade-study", refs[0], "-o", str(tmp_path / "x"), "--serial", *COMMON, *extra], capsys)
+    code, err = run(
+        ["degrade-study", refs[0], "-o", str(tmp_path / "x"), "--serial", *COMMON, *extra], capsys
+    )
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert code == 1 and len(lines) == 1 and message in lines[0], err
 
@@ -173,6 +245,8 @@ def test_bad_references(tmp_path, capsys):
     code, err = run(["degrade-study", str(tmp_path / "junk.npz"), "-o", str(tmp_path / "x"), *COMMON], capsys)
     assert code == 1 and "junk.npz" in err
     empty = tmp_path / "empty.npz"
-    save_grid_npz(VoxelGrid(np.zeros((8, 8, 8), np.float32), 0.1, np.full(3, KEY_OFFSET), kind="binary"), empty)
+    save_grid_npz(
+        VoxelGrid(np.zeros((8, 8, 8), np.float32), 0.1, np.full(3, KEY_OFFSET), kind="binary"), empty
+    )
     code, err = run(["degrade-study", str(empty), "-o", str(tmp_path / "x"), *COMMON], capsys)
     assert code == 1 and "no U_occ cuboid" in err

@@ -4,6 +4,7 @@ References: the MCAP file read with the `mcap` library itself (message counts), 
 with plain numpy, the demo's own command lines re-run by hand in the demo folder (they must
 rebuild the same map), and Chromium loading every picture of the demo's report.
 """
+
 import importlib.util
 import json
 import shlex
@@ -12,11 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mapqual_cli.demo_plan import DemoConfig, DemoStep, plan_demo
 from mapqual_cli.commands.demo import available_commands, check_output_folder
+from mapqual_cli.demo_plan import DemoConfig, DemoStep, plan_demo
 from mapqual_cli.main import main
 
-_spec = importlib.util.spec_from_file_location("mapqual_browser_check", Path(__file__).with_name("browser_check.py"))
+_spec = importlib.util.spec_from_file_location(
+    "mapqual_browser_check", Path(__file__).with_name("browser_check.py")
+)
 browser = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(browser)
 
@@ -86,7 +89,11 @@ def test_quick_demo_outputs_are_mapqual_inputs(quick_demo, capsys):
     assert set(np.unique(ref).tolist()) == {0.0, 1.0}
     assert load_stats_npz(out / "stats" / "stats.npz").scans == clouds  # one stats update per recorded sweep
     if steps["metrics"]["status"] == "done":
-        lines = [ln for ln in (out / "metrics" / "cuboids.csv").read_text().splitlines() if ln and not ln.startswith("#")]
+        lines = [
+            ln
+            for ln in (out / "metrics" / "cuboids.csv").read_text().splitlines()
+            if ln and not ln.startswith("#")
+        ]
         assert len(lines) > 10
     if steps["predictor"]["status"] == "done":
         from mapqual.formats.products.predictor_file import load_predictor
@@ -104,7 +111,7 @@ def test_quick_demo_command_lines_rerun_by_hand(quick_demo, capsys, monkeypatch)
     i = argv.index("-o")
     argv[i + 1] = "map/again.npz"
     j = argv.index("--preview")
-    del argv[j:j + 2]
+    del argv[j : j + 2]
     monkeypatch.chdir(out)
     code, text = mapqual(["-q", *argv[1:]], capsys)
     assert code == 0, text
@@ -114,7 +121,10 @@ def test_quick_demo_command_lines_rerun_by_hand(quick_demo, capsys, monkeypatch)
     (out / "map" / "again.npz").unlink()
 
 
-@pytest.mark.skipif(browser.find_chromium() is None, reason="Chromium not installed (Debian: apt-get install chromium); CI installs it")
+@pytest.mark.skipif(
+    browser.find_chromium() is None,
+    reason="Chromium not installed (Debian: apt-get install chromium); CI installs it",
+)
 def test_quick_demo_report_loads_in_chromium(quick_demo, tmp_path):
     out, _, steps = quick_demo
     res = browser.check_page(out / "report.html", tmp_path)
@@ -125,8 +135,14 @@ def test_quick_demo_report_loads_in_chromium(quick_demo, tmp_path):
     for rec in steps.values():
         if rec["status"] == "done" and rec["name"] != "report":
             assert shlex.split(rec["command"])[1] in text
-    titles = {"metrics": "Map quality per cuboid", "predictor": "Quality predictor", "nbv": "Next-best-view decision",
-              "stats": "Viewpoint statistics", "indicators": "Indicator tests", "prediction": "Predicted quality"}
+    titles = {
+        "metrics": "Map quality per cuboid",
+        "predictor": "Quality predictor",
+        "nbv": "Next-best-view decision",
+        "stats": "Viewpoint statistics",
+        "indicators": "Indicator tests",
+        "prediction": "Predicted quality",
+    }
     for name, title in titles.items():
         assert (title in text) == (steps[name]["status"] == "done"), name
     if steps["nbv"]["status"] == "done":
@@ -140,7 +156,9 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     (folder / "thesis.tex").write_text("precious")
     code, text = mapqual(["demo", "--quick", "-o", str(folder)], capsys)
     assert code == 1 and "not a previous mapqual demo" in text and "--force" in text
-    assert (folder / "thesis.tex").read_text() == "precious" and sorted(p.name for p in tmp_path.iterdir()) == ["mine"]
+    assert (folder / "thesis.tex").read_text() == "precious" and sorted(
+        p.name for p in tmp_path.iterdir()
+    ) == ["mine"]
     (tmp_path / "file").write_text("x")
     code, text = mapqual(["demo", "-o", str(tmp_path / "file")], capsys)
     assert code == 1 and "is a file" in text
@@ -176,26 +194,50 @@ def test_demo_records_a_failed_step_and_still_reports(tmp_path, capsys, monkeypa
 
     def fake_plan(cfg, available):
         return [
-            DemoStep("stats", "stats of a missing bag", ["stats", "missing.mcap", "-o", "stats/stats.npz"], ["stats/stats.npz"]),
-            DemoStep("predictor", "needs stats", ["train-predictor", "--stats", "stats/stats.npz", "--metrics", "m", "-o", "p"],
-                     ["p/model.skops"], ["stats"]),
-            DemoStep("report", "report", ["report", ".", "--title", "mapqual demo", "-o", "report.html"], ["report.html"]),
+            DemoStep(
+                "stats",
+                "stats of a missing bag",
+                ["stats", "missing.mcap", "-o", "stats/stats.npz"],
+                ["stats/stats.npz"],
+            ),
+            DemoStep(
+                "predictor",
+                "needs stats",
+                ["train-predictor", "--stats", "stats/stats.npz", "--metrics", "m", "-o", "p"],
+                ["p/model.skops"],
+                ["stats"],
+            ),
+            DemoStep(
+                "report",
+                "report",
+                ["report", ".", "--title", "mapqual demo", "-o", "report.html"],
+                ["report.html"],
+            ),
         ]
 
     monkeypatch.setattr(demo_mod, "plan_demo", fake_plan)
     out = tmp_path / "d"
     code, text = mapqual(["-q", "demo", "--quick", "-o", str(out)], capsys)
     assert code == 1
-    assert "1 step(s) failed; first 'stats'" in text and "mapqual stats missing.mcap -o stats/stats.npz" in text
+    assert (
+        "1 step(s) failed; first 'stats'" in text and "mapqual stats missing.mcap -o stats/stats.npz" in text
+    )
     steps = {s["name"]: s for s in json.loads((out / "demo.json").read_text())["steps"]}
     assert steps["stats"]["status"] == "failed" and "missing.mcap" in steps["stats"]["note"]
-    assert steps["predictor"]["status"] == "skipped" and "needs the step(s) stats" in steps["predictor"]["note"]
+    assert (
+        steps["predictor"]["status"] == "skipped" and "needs the step(s) stats" in steps["predictor"]["note"]
+    )
     assert steps["report"]["status"] == "done"
     page = (out / "report.html").read_text()
     assert "status-failed" in page and "status-skipped" in page
     # a previous demo is replaced without --force
     code, text = mapqual(["-q", "demo", "--quick", "-o", str(out)], capsys)
-    assert code == 1 and "1 step(s) failed" in text and "not a previous" not in text and (out / "demo.json").exists()
+    assert (
+        code == 1
+        and "1 step(s) failed" in text
+        and "not a previous" not in text
+        and (out / "demo.json").exists()
+    )
 
 
 def test_plan_falls_back_to_random_stops_without_explore():

@@ -1,4 +1,5 @@
 """`mapqual info`: bags, scan logs, grids, dispatch to the other readers, clear errors."""
+
 import json
 import sys
 import types
@@ -9,8 +10,8 @@ from click.testing import CliRunner
 
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.base.scan import Scan
-from mapqual.formats.recordings.bag_writer import BagWriter
 from mapqual.formats.products.grid_npz import save_grid_npz
+from mapqual.formats.recordings.bag_writer import BagWriter
 from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
 from mapqual.formats.recordings.scanlog import write_scanlog
 from mapqual_cli.main import cli, main
@@ -34,7 +35,12 @@ def ros1_bag(tmp_path):
             w.write_tf(t, [("odom", "base_link", [k, 0, 0], [0, 0, 0, 1])])
             if k % 2 == 0:
                 w.write_tf(t, [("map", "odom", [0, 0, 0], [0, 0, 0, 1])])
-            w.write_cloud("/os_cloud_node/points", t, make_structured(np.ones((2, 4, 3), np.float32), OUSTER_DTYPE), "os_sensor")
+            w.write_cloud(
+                "/os_cloud_node/points",
+                t,
+                make_structured(np.ones((2, 4, 3), np.float32), OUSTER_DTYPE),
+                "os_sensor",
+            )
     return p
 
 
@@ -71,8 +77,14 @@ def test_info_human_output_is_compact(tmp_path):
     from mapqual.formats.sources.registry import IngestSummary
 
     rng = np.random.default_rng(3)
-    poses = [make_pose([1, 2, 0.5], euler_to_quat(0, 0, 0.3)), make_pose([-3, 1, 1], euler_to_quat(0.01, 0.02, -1.2))]
-    write_stations(tmp_path / "site.ptx", [Station(rng.uniform(-5, 5, (20, 3)), {}, T, f"s{i}") for i, T in enumerate(poses)])
+    poses = [
+        make_pose([1, 2, 0.5], euler_to_quat(0, 0, 0.3)),
+        make_pose([-3, 1, 1], euler_to_quat(0.01, 0.02, -1.2)),
+    ]
+    write_stations(
+        tmp_path / "site.ptx",
+        [Station(rng.uniform(-5, 5, (20, 3)), {}, T, f"s{i}") for i, T in enumerate(poses)],
+    )
     r = CliRunner().invoke(cli, ["info", str(tmp_path / "site.ptx")], catch_exceptions=False)
     assert r.exit_code == 0
     assert "rpy [0, 0, 17.19]°" in r.stdout and "rpy [0.573, 1.146, -68.75]°" in r.stdout
@@ -86,8 +98,16 @@ def test_info_human_output_is_compact(tmp_path):
     summary = IngestSummary(scans_read=5, scans_kept=3, points_read=50, points_kept=20)
     summary.drop_scan("motion filter", 2)
     scans = [Scan(S + i, [0, 0, 0], [0, 0, 0, 1], np.ones((3, 3)), "map") for i in range(3)]
-    r = CliRunner().invoke(cli, ["info", str(write_scanlog(tmp_path / "log.mcap", scans, summary=summary))], catch_exceptions=False)
-    assert "ingest summary" in r.stdout and "scans dropped: motion filter" in r.stdout and '"scans_read"' not in r.stdout
+    r = CliRunner().invoke(
+        cli,
+        ["info", str(write_scanlog(tmp_path / "log.mcap", scans, summary=summary))],
+        catch_exceptions=False,
+    )
+    assert (
+        "ingest summary" in r.stdout
+        and "scans dropped: motion filter" in r.stdout
+        and '"scans_read"' not in r.stdout
+    )
 
 
 def test_info_scanlog_and_grid(tmp_path):
@@ -98,9 +118,18 @@ def test_info_scanlog_and_grid(tmp_path):
     values = np.full((4, 3, 2), np.nan, np.float32)
     values[0, 0, 0] = 0.9
     values[1, 1, 1] = 0.2
-    g = save_grid_npz(VoxelGrid(values, 0.1, [32768, 32768, 32768], "probability", "map", {"source": "test"}), tmp_path / "g.npz")
+    g = save_grid_npz(
+        VoxelGrid(values, 0.1, [32768, 32768, 32768], "probability", "map", {"source": "test"}),
+        tmp_path / "g.npz",
+    )
     d = info_json(g)
-    assert d["kind"] == "grid" and d["grid_kind"] == "probability" and d["shape"] == [4, 3, 2] and d["known"] == 2 and d["occupied"] == 1
+    assert (
+        d["kind"] == "grid"
+        and d["grid_kind"] == "probability"
+        and d["shape"] == [4, 3, 2]
+        and d["known"] == 2
+        and d["occupied"] == 1
+    )
     assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
     # mapqual's other .npz files: a stats grid and a cuboids file
     from mapqual.core.quality.cuboids import extract_cuboids, save_cuboids
@@ -115,9 +144,17 @@ def test_info_scanlog_and_grid(tmp_path):
     assert d["observed_cells"] == int((st.statistic("n_obs") > 0).sum()) >= 2
     ref = VoxelGrid(np.zeros((10, 10, 10), np.float32), 0.1, [32768] * 3, "binary")
     ref.values[2:4, 2:4, 2:4] = 1
-    cs = extract_cuboids(VoxelGrid(np.full((10, 10, 10), 0.3, np.float32), 0.1, [32768] * 3, "probability"), ref, 0.5)
+    cs = extract_cuboids(
+        VoxelGrid(np.full((10, 10, 10), 0.3, np.float32), 0.1, [32768] * 3, "probability"), ref, 0.5
+    )
     d = info_json(save_cuboids(cs, tmp_path / "c.npz"))
-    assert d["kind"] == "cuboids" and d["cuboids"] == 8 and d["n"] == 5 and d["u_occ"] == 1 and d["with_reconstruction"]
+    assert (
+        d["kind"] == "cuboids"
+        and d["cuboids"] == 8
+        and d["n"] == 5
+        and d["u_occ"] == 1
+        and d["with_reconstruction"]
+    )
 
 
 def test_info_dispatches_to_other_readers(tmp_path, monkeypatch):
@@ -129,14 +166,26 @@ def test_info_dispatches_to_other_readers(tmp_path, monkeypatch):
         "mapqual.formats.octomap.graph": "describe_graph",
     }
     for mod, fn in fake.items():
-        monkeypatch.setitem(sys.modules, mod, types.SimpleNamespace(**{fn: lambda p, fn=fn: calls.append(fn) or {"via": fn}}))
-    files = {"a.pcd": "describe_cloud", "b.laz": "describe_cloud", "c.stl": "describe_mesh", "d.bt": "describe_octree",
-             "e.ot": "describe_octree", "f.graph": "describe_graph"}
+        monkeypatch.setitem(
+            sys.modules, mod, types.SimpleNamespace(**{fn: lambda p, fn=fn: calls.append(fn) or {"via": fn}})
+        )
+    files = {
+        "a.pcd": "describe_cloud",
+        "b.laz": "describe_cloud",
+        "c.stl": "describe_mesh",
+        "d.bt": "describe_octree",
+        "e.ot": "describe_octree",
+        "f.graph": "describe_graph",
+    }
     for name, fn in files.items():
         (tmp_path / name).write_bytes(b"x")
         assert info_json(tmp_path / name)["via"] == fn
-    (tmp_path / "mesh.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nelement face 1\nend_header\n")
-    (tmp_path / "cloud.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n")
+    (tmp_path / "mesh.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nelement face 1\nend_header\n"
+    )
+    (tmp_path / "cloud.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n"
+    )
     assert info_json(tmp_path / "mesh.ply")["kind"] == "mesh"
     assert info_json(tmp_path / "cloud.ply")["kind"] == "cloud"
 
@@ -150,7 +199,11 @@ def test_info_errors(tmp_path, monkeypatch, capsys):
     (tmp_path / "m.bt").write_bytes(b"# Octomap OcTree binary file\n")
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "m.bt")])
-    assert e.value.code == 1 and "m.bt: describing OctoMap files needs mapqual.formats.octomap.tree_files" in capsys.readouterr().err
+    assert (
+        e.value.code == 1
+        and "m.bt: describing OctoMap files needs mapqual.formats.octomap.tree_files"
+        in capsys.readouterr().err
+    )
     (tmp_path / "broken.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 10)
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "broken.bag")])

@@ -1,4 +1,5 @@
 """`mapqual ingest` end to end: bag -> scan log, options, summary, one-line errors."""
+
 import click
 import numpy as np
 import pytest
@@ -20,7 +21,9 @@ def make_bag(path, n=8, fmt="ros2", tf=True):
         for k in range(n + 1):
             t = S + k * S // 10
             if tf:
-                w.write_tf(t, [("map", "base_link", [k * 0.5, 0, 0], Rotation.from_euler("z", 0.05 * k).as_quat())])
+                w.write_tf(
+                    t, [("map", "base_link", [k * 0.5, 0, 0], Rotation.from_euler("z", 0.05 * k).as_quat())]
+                )
             if k < n:
                 w.write_cloud("/points", t, PTS, "lidar")
                 w.write_cloud("/other", t, PTS, "lidar")
@@ -62,26 +65,54 @@ def test_window_summary_accounts_for_every_scan(tmp_path):
     1.0 + k/10 s, window [1.25, 1.55] s -> k = 3, 4, 5), the rest are named in a note."""
     bag = make_bag(tmp_path / "run.mcap")
     out = tmp_path / "win.mcap"
-    r = run(["ingest", str(bag), "-o", str(out), "--cloud-topic", "/points", "--start", "0.25", "--end", "0.55"])
+    r = run(
+        ["ingest", str(bag), "-o", str(out), "--cloud-topic", "/points", "--start", "0.25", "--end", "0.55"]
+    )
     assert r.exit_code == 0, r.output
     assert [s.stamp_ns for s in ScanLog(out)] == [S + k * S // 10 for k in (3, 4, 5)]
     text = " ".join(r.output.replace("│", " ").split())  # the table wraps long cells
-    assert "note (outside --start/--end)" in text and "5 of 8 scans lie outside --start/--end and were not read" in text
+    assert (
+        "note (outside --start/--end)" in text
+        and "5 of 8 scans lie outside --start/--end and were not read" in text
+    )
     meta = read_scanlog_meta(out)
     assert meta["ingest_summary"]["scans_read"] == 3
-    assert meta["notes"] == {"outside --start/--end": "5 of 8 scans lie outside --start/--end and were not read"}
+    assert meta["notes"] == {
+        "outside --start/--end": "5 of 8 scans lie outside --start/--end and were not read"
+    }
 
 
 def test_summary_table_and_noise_options(tmp_path):
     bag = make_bag(tmp_path / "run.mcap")
     out = tmp_path / "noisy.mcap"
-    r = CliRunner().invoke(cli, ["ingest", str(bag), "-o", str(out), "--cloud-topic", "/points",
-                                 "--pose-noise-level", "2", "--noise-axes", "rpy", "--seed", "3", "--motion-filter"])
+    r = CliRunner().invoke(
+        cli,
+        [
+            "ingest",
+            str(bag),
+            "-o",
+            str(out),
+            "--cloud-topic",
+            "/points",
+            "--pose-noise-level",
+            "2",
+            "--noise-axes",
+            "rpy",
+            "--seed",
+            "3",
+            "--motion-filter",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "scans read" in r.output and "points dropped: no return" in r.output
     meta = read_scanlog_meta(out)
     p = meta["provenance"]["parameters"]
-    assert p["pose_noise_level"] == 2 and p["noise_all_axes"] is True and p["seed"] == 3 and p["motion_filter"] is True
+    assert (
+        p["pose_noise_level"] == 2
+        and p["noise_all_axes"] is True
+        and p["seed"] == 3
+        and p["motion_filter"] is True
+    )
 
 
 def test_bad_inputs_one_red_line(tmp_path, capsys):
@@ -93,18 +124,41 @@ def test_bad_inputs_one_red_line(tmp_path, capsys):
     code, err = run_main(["ingest", str(tmp_path / "missing.bag"), "-o", str(tmp_path / "x.mcap")], capsys)
     assert code == 1 and "missing.bag: no such file" in err
     nolink = make_bag(tmp_path / "nolink.mcap", tf=False)
-    code, err = run_main(["ingest", str(nolink), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points"], capsys)
-    assert code == 1 and "frame 'map' does not appear in /tf or /tf_static (known frames: base_link, lidar)" in err
+    code, err = run_main(
+        ["ingest", str(nolink), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points"], capsys
+    )
+    assert (
+        code == 1
+        and "frame 'map' does not appear in /tf or /tf_static (known frames: base_link, lidar)" in err
+    )
     assert [line for line in err.splitlines() if "error" in line] == [err.splitlines()[-1]]  # one error line
-    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points", "--every", "0"], capsys)
+    code, err = run_main(
+        ["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points", "--every", "0"],
+        capsys,
+    )
     assert code == 1 and "--every must be >= 1" in err
-    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.txt"), "--cloud-topic", "/points"], capsys)
+    code, err = run_main(
+        ["ingest", str(bag), "-o", str(tmp_path / "x.txt"), "--cloud-topic", "/points"], capsys
+    )
     assert code == 1 and "name it *.mcap" in err
-    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points",
-                          "--extrinsics", "0 0 0 0 0 0 0"], capsys)
+    code, err = run_main(
+        [
+            "ingest",
+            str(bag),
+            "-o",
+            str(tmp_path / "x.mcap"),
+            "--cloud-topic",
+            "/points",
+            "--extrinsics",
+            "0 0 0 0 0 0 0",
+        ],
+        capsys,
+    )
     assert code == 1 and "--extrinsics '0 0 0 0 0 0 0': the quaternion qx qy qz qw is zero" in err
-    code, err = run_main(["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points",
-                          "--start", "1000"], capsys)
+    code, err = run_main(
+        ["ingest", str(bag), "-o", str(tmp_path / "x.mcap"), "--cloud-topic", "/points", "--start", "1000"],
+        capsys,
+    )
     assert code == 1 and "none read: the --start/--end window" in err
     assert not (tmp_path / "x.mcap").exists()  # nothing half-written
     trunc = tmp_path / "trunc.mcap"
@@ -124,9 +178,31 @@ def test_ingest_options_are_reusable():
         seen["opts"] = options_from_kwargs(kwargs)
         seen["rest"] = dict(kwargs, res=res)
 
-    r = CliRunner().invoke(build, ["--res", "0.2", "--pose", "odom:/odom", "--max-yaw-rate", "0.5", "--noise-axes", "rpy",
-                                   "--start", "2", "--fixed-frame", "odom"])
+    r = CliRunner().invoke(
+        build,
+        [
+            "--res",
+            "0.2",
+            "--pose",
+            "odom:/odom",
+            "--max-yaw-rate",
+            "0.5",
+            "--noise-axes",
+            "rpy",
+            "--start",
+            "2",
+            "--fixed-frame",
+            "odom",
+        ],
+    )
     assert r.exit_code == 0, r.output
     o = seen["opts"]
-    assert (o.pose, o.max_yaw_rate, o.noise_all_axes, o.start, o.fixed_frame, o.every) == ("odom:/odom", 0.5, True, 2.0, "odom", 1)
+    assert (o.pose, o.max_yaw_rate, o.noise_all_axes, o.start, o.fixed_frame, o.every) == (
+        "odom:/odom",
+        0.5,
+        True,
+        2.0,
+        "odom",
+        1,
+    )
     assert seen["rest"] == {"res": 0.2}

@@ -1,5 +1,6 @@
 """The README's command reference is exactly what the CLI prints (regenerate with
 `python -m mapqual_cli.cli_reference --write README.md`)."""
+
 from pathlib import Path
 
 from mapqual_cli.cli_reference import END, START, render_reference

@@ -7,6 +7,7 @@ markdown table and a figure, a truncated PNG). References: Chromium's own image 
 cell counts computed with plain numpy from the files, medians computed with numpy from the
 table written here, and the command lines as typed.
 """
+
 import base64
 import importlib.util
 import json
@@ -20,21 +21,50 @@ import pytest
 
 from mapqual_cli.main import main
 
-_spec = importlib.util.spec_from_file_location("mapqual_browser_check", Path(__file__).with_name("browser_check.py"))
+_spec = importlib.util.spec_from_file_location(
+    "mapqual_browser_check", Path(__file__).with_name("browser_check.py")
+)
 browser = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(browser)
 
-needs_chromium = pytest.mark.skipif(browser.find_chromium() is None,
-                                    reason="Chromium not installed (Debian: apt-get install chromium); CI installs it")
+needs_chromium = pytest.mark.skipif(
+    browser.find_chromium() is None,
+    reason="Chromium not installed (Debian: apt-get install chromium); CI installs it",
+)
 
 COMMANDS = [
-    ["gen-world", "--asset", "trees", "--count", "1", "--size", "12", "--seed", "3", "--preview", "world/preview.png", "-o", "world"],
+    [
+        "gen-world",
+        "--asset",
+        "trees",
+        "--count",
+        "1",
+        "--size",
+        "12",
+        "--seed",
+        "3",
+        "--preview",
+        "world/preview.png",
+        "-o",
+        "world",
+    ],
     ["simulate", "--world", "world", "--stops", "2", "--seed", "3", "-o", "rec/run.mcap"],
     ["build-reference", "world", "--preview", "reference/reference.png", "-o", "reference/reference.npz"],
     ["stats", "rec/run.mcap", "-o", "stats/stats.npz"],
 ]
-TRAIN = ["train-predictor", "--stats", "stats/stats.npz", "--metrics", "metrics", "--n-estimators", "5", "--repeats", "1",
-         "-o", "predictor"]
+TRAIN = [
+    "train-predictor",
+    "--stats",
+    "stats/stats.npz",
+    "--metrics",
+    "metrics",
+    "--n-estimators",
+    "5",
+    "--repeats",
+    "1",
+    "-o",
+    "predictor",
+]
 
 
 def mapqual(args, capsys=None):
@@ -54,10 +84,22 @@ def _metrics_folder(folder: Path, stats_csv: Path) -> dict:
     sets = np.where(g.random(k) < 0.5, "occ", "empty")
     observed = g.random(k) < 0.8
     table = {c: np.array(cols[c], dtype=float) for c in ("ix", "iy", "iz", "x", "y", "z")}
-    table.update({"set": sets, "observed": observed, "ahd@0.8": g.uniform(0, 1.7, k), "cov@0.8@0.05": g.uniform(0, 1, k),
-                  "l1": g.uniform(0, 500, k), "wd_occ_iter": np.where(sets == "occ", g.choice([350, 1000], k), 0)})
-    prov = {"producer": "mapqual", "command": "mapqual eval-metrics --map m.npz --reference r.npz -o metrics",
-            "created": "2000-01-01T00:00:00+00:00", "parameters": {"cuboid": 1.0}}
+    table.update(
+        {
+            "set": sets,
+            "observed": observed,
+            "ahd@0.8": g.uniform(0, 1.7, k),
+            "cov@0.8@0.05": g.uniform(0, 1, k),
+            "l1": g.uniform(0, 500, k),
+            "wd_occ_iter": np.where(sets == "occ", g.choice([350, 1000], k), 0),
+        }
+    )
+    prov = {
+        "producer": "mapqual",
+        "command": "mapqual eval-metrics --map m.npz --reference r.npz -o metrics",
+        "created": "2000-01-01T00:00:00+00:00",
+        "parameters": {"cuboid": 1.0},
+    }
     write_table_csv(table, folder / "cuboids.csv", {"provenance": prov, "cuboid": 1.0})
     (folder / "summary.json").write_text(json.dumps({"provenance": prov}))
     return table
@@ -74,9 +116,22 @@ def _study_folder(folder: Path) -> None:
     ax.plot([0, 1, 2], [0, 1, 4])
     fig.savefig(folder / "curves.png")
     plt.close(fig)
-    (folder / "sensitivity.md").write_text("# Table 4.5\n\n| metric | occ | free |\n|---|---|---|\n| AHD | X | - |\n| KAP | ? | X |\n")
-    (folder / "summary.json").write_text(json.dumps({"samples": 12, "models": ["occ", "free"], "provenance": {
-        "producer": "mapqual", "command": "mapqual degrade-study --samples 12 -o study", "created": "2000-01-02T00:00:00+00:00"}}))
+    (folder / "sensitivity.md").write_text(
+        "# Table 4.5\n\n| metric | occ | free |\n|---|---|---|\n| AHD | X | - |\n| KAP | ? | X |\n"
+    )
+    (folder / "summary.json").write_text(
+        json.dumps(
+            {
+                "samples": 12,
+                "models": ["occ", "free"],
+                "provenance": {
+                    "producer": "mapqual",
+                    "command": "mapqual degrade-study --samples 12 -o study",
+                    "created": "2000-01-02T00:00:00+00:00",
+                },
+            }
+        )
+    )
 
 
 @pytest.fixture(scope="module")
@@ -164,10 +219,12 @@ def test_report_facts_match_the_files(report_run):
     t = report_run["metrics"]
     sel = (t["set"] == "occ") & t["observed"]
     med = np.median(t["ahd@0.8"][sel])
-    assert (f"<td>ahd@0.8</td><td>U_occ</td><td class=\"num\">{int(sel.sum()):,}</td>"
-            f"<td class=\"num\">{med:.4g}</td>") in text
-    from mapqual_cli.report.results import SINKHORN_CAP
+    assert (
+        f"<td>ahd@0.8</td><td>U_occ</td><td class=\"num\">{int(sel.sum()):,}</td>"
+        f"<td class=\"num\">{med:.4g}</td>"
+    ) in text
     from mapqual.core.quality.sinkhorn import POT_MAX_ITER
+    from mapqual_cli.report.results import SINKHORN_CAP
 
     assert SINKHORN_CAP == POT_MAX_ITER == 1000  # the report's copy of the cap is the solver's
     capped = int((sel & (t["wd_occ_iter"] >= 1000)).sum())  # iterations: a fact, not a metric row
@@ -175,7 +232,10 @@ def test_report_facts_match_the_files(report_run):
     assert f"<td>wd_occ at the 1000-iteration cap</td><td class=\"num\">{capped:,}</td>" in text
     assert "<td>wd_occ_iter</td>" not in text
     sel = (t["set"] == "empty") & t["observed"]
-    assert f"<td>l1</td><td>U_empty</td><td class=\"num\">{int(sel.sum()):,}</td><td class=\"num\">{np.median(t['l1'][sel]):.4g}</td>" in text
+    assert (
+        f"<td>l1</td><td>U_empty</td><td class=\"num\">{int(sel.sum()):,}</td><td class=\"num\">{np.median(t['l1'][sel]):.4g}</td>"
+        in text
+    )
     rep = json.loads((run / "predictor" / "report.json").read_text())["reports"]
     for r in rep:
         assert f"<td class=\"num\">{r['r2_test']:.4g}</td>" in text
@@ -187,7 +247,10 @@ def test_report_lists_the_commands_in_the_order_they_ran(report_run):
     text = report_run["text"]
     pre = re.search(r"in the order they ran.*?<pre>(.*?)</pre>", text, re.S).group(1)
     lines = [ln.replace("&#x27;", "'") for ln in pre.splitlines()]
-    expected = ["mapqual eval-metrics --map m.npz --reference r.npz -o metrics", "mapqual degrade-study --samples 12 -o study"]
+    expected = [
+        "mapqual eval-metrics --map m.npz --reference r.npz -o metrics",
+        "mapqual degrade-study --samples 12 -o study",
+    ]
     expected += ["mapqual -q " + " ".join(a) for a in [*COMMANDS, TRAIN]]
     assert lines == expected
 
@@ -195,8 +258,18 @@ def test_report_lists_the_commands_in_the_order_they_ran(report_run):
 def test_report_on_files_and_several_runs(report_run, tmp_path, capsys):
     run = report_run["run"]
     out = tmp_path / "two.html"
-    code, _ = mapqual(["report", str(run / "stats" / "stats.npz"), str(run / "world"), "-o", str(out), "--title", "two runs"],
-                      capsys)
+    code, _ = mapqual(
+        [
+            "report",
+            str(run / "stats" / "stats.npz"),
+            str(run / "world"),
+            "-o",
+            str(out),
+            "--title",
+            "two runs",
+        ],
+        capsys,
+    )
     assert code == 0
     text = out.read_text()
     assert "<title>two runs</title>" in text
@@ -229,9 +302,21 @@ def test_report_survives_damaged_outputs(tmp_path, capsys):
     (run / "metrics" / "cuboids.csv").write_text("")  # empty table
     (run / "grid.npz").write_bytes(b"PK\x03\x04 truncated")
     (run / "explore").mkdir()
-    (run / "explore" / "summary.json").write_text(json.dumps({"goals": 3, "provenance": {
-        "producer": "mapqual", "command": "mapqual explore --world w -o explore", "created": "x"}}))
-    (run / "explore" / "steps.csv").write_text("# mapqual: {}\nstep,discovered,Q\n0,0.2,0.1\n1,0.4,0.3\n2,0.5,0.35\n")
+    (run / "explore" / "summary.json").write_text(
+        json.dumps(
+            {
+                "goals": 3,
+                "provenance": {
+                    "producer": "mapqual",
+                    "command": "mapqual explore --world w -o explore",
+                    "created": "x",
+                },
+            }
+        )
+    )
+    (run / "explore" / "steps.csv").write_text(
+        "# mapqual: {}\nstep,discovered,Q\n0,0.2,0.1\n1,0.4,0.3\n2,0.5,0.35\n"
+    )
     out = tmp_path / "r.html"
     code, err = mapqual(["report", str(run), "-o", str(out)], capsys)
     assert code == 0, err
@@ -262,5 +347,7 @@ def test_report_reads_bags_and_scan_logs(report_run, tmp_path, capsys):
     assert code == 0, err
     text = out.read_text()
     assert "Scan log log.mcap" in text and f"<td>scans</td><td class=\"num\">{clouds}</td>" in text
-    assert f"<td>/ouster/points</td><td class=\"num\">{clouds}</td>" in text  # simulate's sidecar topic counts
+    assert (
+        f"<td>/ouster/points</td><td class=\"num\">{clouds}</td>" in text
+    )  # simulate's sidecar topic counts
     assert f"mapqual -q ingest {run / 'rec' / 'run.mcap'} -o {log}" in text

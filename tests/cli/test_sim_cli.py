@@ -1,5 +1,6 @@
 """`mapqual gen-world` and `mapqual simulate` end to end: world folders, real bags read back
 by rosbags' AnyReader and by `mapqual ingest`'s scan source, determinism, bad input."""
+
 from __future__ import annotations
 
 import json
@@ -7,20 +8,34 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from cli_helpers import error_line as _error_line
 from cli_helpers import run_quiet as _run
+
 from mapqual_cli import main as cli_main
-
-
 
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("w") / "rects"
     try:
-        cli_main.main(["-q", "gen-world", "--asset", "rect", "--count", "4", "--size", "30", "--distribution", "uniform",
-                       "--seed", "2", "-o", str(out)])
+        cli_main.main(
+            [
+                "-q",
+                "gen-world",
+                "--asset",
+                "rect",
+                "--count",
+                "4",
+                "--size",
+                "30",
+                "--distribution",
+                "uniform",
+                "--seed",
+                "2",
+                "-o",
+                str(out),
+            ]
+        )
     except SystemExit as exc:
         assert exc.code == 0
     return out
@@ -28,8 +43,24 @@ def world_dir(tmp_path_factory):
 
 def test_gen_world_writes_a_world_folder(tmp_path, capsys):
     out = tmp_path / "w"
-    code, err = _run(["gen-world", "--asset", "cross", "--count", "5", "--size", "30", "--seed", "1", "-o", str(out),
-                      "--preview", str(tmp_path / "w.png")], capsys)
+    code, err = _run(
+        [
+            "gen-world",
+            "--asset",
+            "cross",
+            "--count",
+            "5",
+            "--size",
+            "30",
+            "--seed",
+            "1",
+            "-o",
+            str(out),
+            "--preview",
+            str(tmp_path / "w.png"),
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert {p.name for p in out.iterdir()} == {"world.ply", "placements.csv", "world.json"}
     meta = json.loads((out / "world.json").read_text())
@@ -42,7 +73,12 @@ def test_gen_world_writes_a_world_folder(tmp_path, capsys):
     again = ["gen-world", "--asset", "cross", "--count", "5", "--size", "30", "--seed", "2", "-o", str(out)]
     code, err = _run([*again, "--preview", str(out / "preview.png")], capsys)
     assert code == 0, err
-    assert json.loads((out / "world.json").read_text())["files"] == ["placements.csv", "preview.png", "world.json", "world.ply"]
+    assert json.loads((out / "world.json").read_text())["files"] == [
+        "placements.csv",
+        "preview.png",
+        "world.json",
+        "world.ply",
+    ]
     code, err = _run(again, capsys)
     assert code == 0, err
     (out / "mynotes.txt").write_text("precious")
@@ -71,7 +107,10 @@ def test_gen_world_thesis_suite(tmp_path, capsys, monkeypatch):
         (["--count", "-2"], "non-negative integer"),
         (["--asset", "rect", "--count", "60", "--size", "25"], "world too small"),
         (["--wall-height", "0"], "--wall-height must be a positive height in metres; got 0.0"),
-        (["--suite", "thesis", "--count", "-1"], "--suite thesis sets the assets, counts and distributions itself; --count"),
+        (
+            ["--suite", "thesis", "--count", "-1"],
+            "--suite thesis sets the assets, counts and distributions itself; --count",
+        ),
     ],
 )
 def test_gen_world_bad_input_is_one_line(tmp_path, capsys, args, message):
@@ -95,8 +134,23 @@ def _read_bag(path: Path):
 
 def test_simulate_bag_is_a_real_ouster_like_bag(world_dir, tmp_path, capsys):
     bag = tmp_path / "run.mcap"
-    code, err = _run(["simulate", "--world", str(world_dir), "--stops", "3", "--scans-per-stop", "2", "--no-range-noise",
-                      "--seed", "5", "-o", str(bag)], capsys)
+    code, err = _run(
+        [
+            "simulate",
+            "--world",
+            str(world_dir),
+            "--stops",
+            "3",
+            "--scans-per-stop",
+            "2",
+            "--no-range-noise",
+            "--seed",
+            "5",
+            "-o",
+            str(bag),
+        ],
+        capsys,
+    )
     assert code == 0, err
     types, msgs = _read_bag(bag)
     assert types["/ouster/points"] == "sensor_msgs/msg/PointCloud2"
@@ -106,16 +160,43 @@ def test_simulate_bag_is_a_real_ouster_like_bag(world_dir, tmp_path, capsys):
     assert len(clouds) == 6 and len(msgs["/tf"]) == 6 and len(msgs["/ground_truth/pose"]) == 6
     cloud = clouds[0][1]
     assert (cloud.height, cloud.width, cloud.point_step, cloud.header.frame_id) == (16, 512, 48, "os_sensor")
-    assert [f.name for f in cloud.fields] == ["x", "y", "z", "intensity", "t", "reflectivity", "ring", "ambient", "range"]
+    assert [f.name for f in cloud.fields] == [
+        "x",
+        "y",
+        "z",
+        "intensity",
+        "t",
+        "reflectivity",
+        "ring",
+        "ambient",
+        "range",
+    ]
     assert [f.offset for f in cloud.fields] == [0, 4, 8, 16, 20, 24, 26, 28, 32]
-    rec = np.frombuffer(bytes(cloud.data), dtype=np.dtype({"names": ["x", "ring", "range"], "formats": ["<f4", "<u2", "<u4"],
-                                                            "offsets": [0, 26, 32], "itemsize": 48})).reshape(16, 512)
+    rec = np.frombuffer(
+        bytes(cloud.data),
+        dtype=np.dtype(
+            {
+                "names": ["x", "ring", "range"],
+                "formats": ["<f4", "<u2", "<u4"],
+                "offsets": [0, 26, 32],
+                "itemsize": 48,
+            }
+        ),
+    ).reshape(16, 512)
     assert (rec["ring"] == np.arange(16)[:, None]).all()
     noret = np.isnan(rec["x"])
-    assert noret.any() and (~noret).any() and (rec["range"][noret] == 0).all() and (rec["range"][~noret] > 300).all()
+    assert (
+        noret.any()
+        and (~noret).any()
+        and (rec["range"][noret] == 0).all()
+        and (rec["range"][~noret] > 300).all()
+    )
     (static,) = msgs["/tf_static"]
     tr = static[1].transforms[0]
-    assert (tr.header.frame_id, tr.child_frame_id) == ("base_link", "os_sensor") and tr.transform.translation.z == 0.6
+    assert (tr.header.frame_id, tr.child_frame_id) == (
+        "base_link",
+        "os_sensor",
+    ) and tr.transform.translation.z == 0.6
     tf = msgs["/tf"][0][1].transforms[0]
     gt = msgs["/ground_truth/pose"][0][1]
     assert (tf.header.frame_id, tf.child_frame_id, gt.header.frame_id) == ("map", "base_link", "map")
@@ -138,8 +219,23 @@ def test_round_trip_simulate_then_ingest(world_dir, tmp_path, capsys, fmt, name)
     from mapqual.formats.sources.registry import open_scan_source
 
     bag = tmp_path / name
-    code, err = _run(["simulate", "--world", str(world_dir), "--stops", "4", "--no-range-noise", "--seed", "3",
-                      "--format", fmt, "-o", str(bag)], capsys)
+    code, err = _run(
+        [
+            "simulate",
+            "--world",
+            str(world_dir),
+            "--stops",
+            "4",
+            "--no-range-noise",
+            "--seed",
+            "3",
+            "--format",
+            fmt,
+            "-o",
+            str(bag),
+        ],
+        capsys,
+    )
     assert code == 0, err
     scans = list(open_scan_source(bag))
     world = load_world(world_dir)
@@ -147,7 +243,9 @@ def test_round_trip_simulate_then_ingest(world_dir, tmp_path, capsys, fmt, name)
     frames = list(Experiment(world, sim, ExperimentConfig("random", stops=4, range_noise=False, seed=3)))
     assert len(scans) == len(frames) == 4
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o3d.io.read_triangle_mesh(str(world_dir / "world.ply"))))
+    scene.add_triangles(
+        o3d.t.geometry.TriangleMesh.from_legacy(o3d.io.read_triangle_mesh(str(world_dir / "world.ply")))
+    )
     for scan, frame in zip(scans, frames):
         assert scan.stamp_ns == frame.stamp_ns
         T = sim.lidar_pose(frame.true_pose)
@@ -162,7 +260,19 @@ def test_round_trip_simulate_then_ingest(world_dir, tmp_path, capsys, fmt, name)
 def test_same_seed_byte_identical_bags(world_dir, tmp_path, capsys):
     """Same command (same bag name, other folder) -> the same bytes. ROS 2 bags record their
     own file name in their metadata, so the name is kept equal."""
-    args = ["simulate", "--world", str(world_dir), "--stops", "2", "--scans-per-stop", "2", "--pose-noise-level", "2", "--seed", "9"]
+    args = [
+        "simulate",
+        "--world",
+        str(world_dir),
+        "--stops",
+        "2",
+        "--scans-per-stop",
+        "2",
+        "--pose-noise-level",
+        "2",
+        "--seed",
+        "9",
+    ]
     for run in ("a", "b"):
         for name, fmt in (("run.mcap", "ros2"), ("run.bag", "ros1"), ("run", "ros2")):
             assert _run([*args, "--format", fmt, "-o", str(tmp_path / run / name)], capsys)[0] == 0
@@ -174,10 +284,32 @@ def test_same_seed_byte_identical_bags(world_dir, tmp_path, capsys):
 
 def test_pose_noise_level_2_perturbs_tf_not_ground_truth(world_dir, tmp_path, capsys):
     bag = tmp_path / "noisy.mcap"
-    assert _run(["simulate", "--world", str(world_dir), "--stops", "30", "--pose-noise-level", "2", "--sensor",
-                 str(_tiny_sensor(tmp_path)), "-o", str(bag)], capsys)[0] == 0
+    assert (
+        _run(
+            [
+                "simulate",
+                "--world",
+                str(world_dir),
+                "--stops",
+                "30",
+                "--pose-noise-level",
+                "2",
+                "--sensor",
+                str(_tiny_sensor(tmp_path)),
+                "-o",
+                str(bag),
+            ],
+            capsys,
+        )[0]
+        == 0
+    )
     _, msgs = _read_bag(bag)
-    tf = np.array([[m.transforms[0].transform.translation.x, m.transforms[0].transform.translation.y] for _, m in msgs["/tf"]])
+    tf = np.array(
+        [
+            [m.transforms[0].transform.translation.x, m.transforms[0].transform.translation.y]
+            for _, m in msgs["/tf"]
+        ]
+    )
     gt = np.array([[m.pose.position.x, m.pose.position.y] for _, m in msgs["/ground_truth/pose"]])
     err = tf - gt
     assert 0.02 < err.std() < 0.09  # sigma 0.05 m per axis (level 2)
@@ -185,13 +317,17 @@ def test_pose_noise_level_2_perturbs_tf_not_ground_truth(world_dir, tmp_path, ca
 
 def _tiny_sensor(tmp_path: Path) -> Path:
     f = tmp_path / "tiny.yaml"
-    f.write_text("name: tiny\nchannels: 2\nvertical_fov_deg: [-10, 0]\ncolumns: 16\nrate_hz: 10\nmin_range: 0.3\nmax_range: 50\n")
+    f.write_text(
+        "name: tiny\nchannels: 2\nvertical_fov_deg: [-10, 0]\ncolumns: 16\nrate_hz: 10\nmin_range: 0.3\nmax_range: 50\n"
+    )
     return f
 
 
 def test_simulate_bad_input_is_one_line(world_dir, tmp_path, capsys):
     bad_yaml = tmp_path / "bad.yaml"
-    bad_yaml.write_text("channels: 16\nvertical_fov_deg: [-15, 15]\ncolumns: 512\nmin_range: 0.3\nmax_range: 100\n")
+    bad_yaml.write_text(
+        "channels: 16\nvertical_fov_deg: [-15, 15]\ncolumns: 512\nmin_range: 0.3\nmax_range: 100\n"
+    )
     wp = tmp_path / "wp.txt"
     wp.write_text("0 0\n100 0\n")
     not_yaml = tmp_path / "broken.yaml"

@@ -1,19 +1,20 @@
 """CLI: mapqual stats / test-indicators / train-predictor / predict-quality on data built here."""
+
 import json
 import math
 
 import numpy as np
 import pytest
+from cli_helpers import run_quiet
 from click.testing import CliRunner
 from scipy.stats import mannwhitneyu
 
-from mapqual.core.quality.cuboids import cuboid_flat_id
 from mapqual.core.base.scan import Scan
+from mapqual.core.quality.cuboids import cuboid_flat_id
 from mapqual.core.stats.grid import StatsGrid
-from mapqual.formats.recordings.scanlog import write_scanlog
 from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz
 from mapqual.formats.products.study_table import read_table_csv, write_table_csv
-from cli_helpers import run_quiet
+from mapqual.formats.recordings.scanlog import write_scanlog
 from mapqual_cli.main import cli, main
 
 Q = [0.0, 0.0, 0.0, 1.0]
@@ -69,12 +70,27 @@ def test_stats_command_errors(tmp_path, capsys):
     bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
     code, err = run_main(["stats", str(bad), "-o", str(tmp_path / "s.npz")], capsys)
     assert code == 1 and "bad.mcap" in err and not (tmp_path / "s.npz").exists()
-    code, err = run_main(["stats", str(log), "-o", str(tmp_path / "s.npz"), "--extent", "100", "100", "100", "101", "101",
-                          "101"], capsys)
+    code, err = run_main(
+        [
+            "stats",
+            str(log),
+            "-o",
+            str(tmp_path / "s.npz"),
+            "--extent",
+            "100",
+            "100",
+            "100",
+            "101",
+            "101",
+            "101",
+        ],
+        capsys,
+    )
     assert code == 1 and "no cell inside --extent" in err and not (tmp_path / "s.npz").exists()
 
 
 # -- experiments: synthetic stats grids and metrics tables -----------------------------------
+
 
 def _experiment(tmp_path, name, rng, strength=1.0, nx=14, ny=14, nz=3):
     """A stats grid and a cuboids.csv whose quality depends on n_obs (and r_min)."""
@@ -84,8 +100,9 @@ def _experiment(tmp_path, name, rng, strength=1.0, nx=14, ny=14, nz=3):
     mask = rng.integers(0, 2**32, shape, dtype=np.uint64)
     sum_u = rng.normal(0, 1, shape + (3,))
     sum_u *= (n_obs * rng.uniform(0.3, 1.0, shape) / np.linalg.norm(sum_u, axis=-1))[..., None]
-    g = StatsGrid.from_arrays(1.0, (-7, -7, 0), n_obs, r_min, r_min * n_obs * 1.5, r_min * 2, sum_u, mask,
-                              np.zeros(shape, np.int32))
+    g = StatsGrid.from_arrays(
+        1.0, (-7, -7, 0), n_obs, r_min, r_min * n_obs * 1.5, r_min * 2, sum_u, mask, np.zeros(shape, np.int32)
+    )
     stats_path = save_stats_npz(g, tmp_path / f"{name}.npz", {"producer": "test"})
     cells = np.argwhere(np.ones(shape, bool)) + g.origin_cell
     k = cells.shape[0]
@@ -96,11 +113,19 @@ def _experiment(tmp_path, name, rng, strength=1.0, nx=14, ny=14, nz=3):
     l1 = np.clip(300 - strength * 5 * no + 5 * rm + rng.normal(0, 10, k), 0, None)
     observed = rng.uniform(size=k) > 0.1
     table = {
-        "cuboid_id": cuboid_flat_id(cells), "ix": cells[:, 0], "iy": cells[:, 1], "iz": cells[:, 2],
-        "x": cells[:, 0] * 1.0, "y": cells[:, 1] * 1.0, "z": cells[:, 2] * 1.0,
-        "set": np.where(is_occ, "occ", "empty"), "observed": observed,
-        "n_gt": np.where(is_occ, 5, 0), "n_rec": np.where(is_occ, 4, 0),
-        "ahd@0.8": np.where(is_occ, ahd, np.nan), "l1": l1,
+        "cuboid_id": cuboid_flat_id(cells),
+        "ix": cells[:, 0],
+        "iy": cells[:, 1],
+        "iz": cells[:, 2],
+        "x": cells[:, 0] * 1.0,
+        "y": cells[:, 1] * 1.0,
+        "z": cells[:, 2] * 1.0,
+        "set": np.where(is_occ, "occ", "empty"),
+        "observed": observed,
+        "n_gt": np.where(is_occ, 5, 0),
+        "n_rec": np.where(is_occ, 4, 0),
+        "ahd@0.8": np.where(is_occ, ahd, np.nan),
+        "l1": l1,
     }
     res = tmp_path / f"{name}_metrics"
     res.mkdir()
@@ -125,19 +150,42 @@ def test_test_indicators_matches_scipy(tmp_path, rng):
     q = table["ahd@0.8"][sel]
     thr = np.median(n_obs)
     ref = mannwhitneyu(q[n_obs >= thr], q[n_obs < thr], alternative="less")
-    i = [j for j, (e, st, se) in enumerate(zip(tests["experiment"], tests["statistic"], tests["set"]))
-         if e == "e0" and st == "n_obs" and se == "occ"][0]
+    i = [
+        j
+        for j, (e, st, se) in enumerate(zip(tests["experiment"], tests["statistic"], tests["set"]))
+        if e == "e0" and st == "n_obs" and se == "occ"
+    ][0]
     assert float(tests["p_value"][i]) == pytest.approx(ref.pvalue, rel=1e-9)
     assert float(tests["u_statistic"][i]) == pytest.approx(ref.statistic)
     md = (tmp_path / "ind" / "ratios.md").read_text()
     assert "| n_obs | 0.67 (2/3)" in md  # two of three experiments carry the expected trend
     last = md.strip().splitlines()[-1]
-    assert last.startswith("<!-- mapqual: ") and json.loads(last[len("<!-- mapqual: "):-len(" -->")])["producer"] == "mapqual"
-    for f in ("quality_vs_statistic.png", "quality_by_height.png", "report.json", "dataset.csv", "ratios.csv"):
+    assert (
+        last.startswith("<!-- mapqual: ")
+        and json.loads(last[len("<!-- mapqual: ") : -len(" -->")])["producer"] == "mapqual"
+    )
+    for f in (
+        "quality_vs_statistic.png",
+        "quality_by_height.png",
+        "report.json",
+        "dataset.csv",
+        "ratios.csv",
+    ):
         assert (tmp_path / "ind" / f).exists()
     # the same experiments from a --pairs file give the same tests
-    (tmp_path / "pairs.txt").write_text("# stats metrics world\n" + "".join(f"{s.name} {m.name} W\n" for s, m, _, _ in exps))
-    r = run(["test-indicators", "--pairs", str(tmp_path / "pairs.txt"), "-o", str(tmp_path / "ind2"), "--no-plots"])
+    (tmp_path / "pairs.txt").write_text(
+        "# stats metrics world\n" + "".join(f"{s.name} {m.name} W\n" for s, m, _, _ in exps)
+    )
+    r = run(
+        [
+            "test-indicators",
+            "--pairs",
+            str(tmp_path / "pairs.txt"),
+            "-o",
+            str(tmp_path / "ind2"),
+            "--no-plots",
+        ]
+    )
     assert r.exit_code == 0, r.output
     tests2, _ = read_table_csv(tmp_path / "ind2" / "tests.csv")
     assert tests2["p_value"] == tests["p_value"] and tests2["experiment"] == tests["experiment"]
@@ -152,18 +200,36 @@ def test_train_and_predict(tmp_path, rng, capsys):
     r = run(args + ["--group-by", "world"])
     assert r.exit_code == 0, r.output
     rep = json.loads((model / "report.json").read_text())
-    assert {(x["group"], x["set"]) for x in rep["reports"]} == {("RECT", "occ"), ("RECT", "empty"), ("TREES", "occ"), ("TREES", "empty")}
+    assert {(x["group"], x["set"]) for x in rep["reports"]} == {
+        ("RECT", "occ"),
+        ("RECT", "empty"),
+        ("TREES", "occ"),
+        ("TREES", "empty"),
+    }
     for x in rep["reports"]:
         assert x["r2_train"] > 0.5 and sum(map(sum, x["confusion"])) == x["n_test"]
-    for f in ("model.skops", "r2.csv", "importance.csv", "spearman.csv", "confusion.csv", "r2.png", "importance.png",
-              "spearman.png", "confusion.png"):
+    for f in (
+        "model.skops",
+        "r2.csv",
+        "importance.csv",
+        "spearman.csv",
+        "confusion.csv",
+        "r2.png",
+        "importance.png",
+        "spearman.png",
+        "confusion.png",
+    ):
         assert (model / f).stat().st_size > 0, f
     # the grouped splits: hold out a whole experiment, or whole 1 m blocks
     from cli_helpers import run_cli
 
-    code, _, err = run_cli(args + ["-o", str(tmp_path / "m_exp"), "--split", "experiment", "--no-plots"], capsys)
+    code, _, err = run_cli(
+        args + ["-o", str(tmp_path / "m_exp"), "--split", "experiment", "--no-plots"], capsys
+    )
     assert code == 0, err
-    assert "--split experiment: occ (all) holds out" in err and "--test-size asks 10%" in err  # 1 of 2 experiments
+    assert (
+        "--split experiment: occ (all) holds out" in err and "--test-size asks 10%" in err
+    )  # 1 of 2 experiments
     rep_e = json.loads((tmp_path / "m_exp" / "report.json").read_text())
     assert rep_e["provenance"]["parameters"]["split"] == "experiment"
     kept = rep_e["provenance"]["experiments"]
@@ -173,20 +239,50 @@ def test_train_and_predict(tmp_path, rng, capsys):
     r = run(args + ["-o", str(tmp_path / "m_blk"), "--split", "block", "--block-size", "1", "--no-plots"])
     assert r.exit_code == 0, r.output
     # with --group-by world every group holds one experiment: nothing to hold out
-    code, err = run_main(args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--group-by", "world"], capsys)
+    code, err = run_main(
+        args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--group-by", "world"], capsys
+    )
     assert code == 1 and "at least 2 groups" in err and not (tmp_path / "m_bad").exists()
     # a grouped grid search needs two groups in the training part (two experiments: one trains)
-    code, err = run_main(args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--grid-search"], capsys)
+    code, err = run_main(
+        args + ["-o", str(tmp_path / "m_bad"), "--split", "experiment", "--grid-search"], capsys
+    )
     assert code == 1 and "grid search needs at least 2 groups in the training part" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "m_bad").exists()
     # predict on the first experiment's stats with the RECT models
     out = tmp_path / "pred"
-    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out),
-                          "--group", "nope"], capsys)
+    code, err = run_main(
+        [
+            "predict-quality",
+            "--model",
+            str(model),
+            "--stats",
+            str(exps[0][0]),
+            "-o",
+            str(out),
+            "--group",
+            "nope",
+        ],
+        capsys,
+    )
     assert code == 1 and "no group 'nope'" in err and not out.exists()
-    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out)], capsys)
+    code, err = run_main(
+        ["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out)], capsys
+    )
     assert code == 1 and "choose one with --group" in err and not out.exists()
-    r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out), "--group", "RECT"])
+    r = run(
+        [
+            "predict-quality",
+            "--model",
+            str(model),
+            "--stats",
+            str(exps[0][0]),
+            "-o",
+            str(out),
+            "--group",
+            "RECT",
+        ]
+    )
     assert r.exit_code == 0, r.output
     pred, _ = read_table(out / "predicted.csv")
     from mapqual.formats.products.predictor_file import load_predictor
@@ -206,49 +302,130 @@ def test_train_and_predict(tmp_path, rng, capsys):
     vals[15, 5, 3] = 0.9  # one occupied voxel in cell (1, 0, 0)
     save_grid_npz(VoxelGrid(vals, 0.1, coord_to_key(np.zeros(3), 0.1), "probability"), tmp_path / "map.npz")
     out2 = tmp_path / "pred2"
-    r = run(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(out2), "--group", "RECT",
-             "--map", str(tmp_path / "map.npz"), "--no-plots"])
+    r = run(
+        [
+            "predict-quality",
+            "--model",
+            str(model),
+            "--stats",
+            str(exps[0][0]),
+            "-o",
+            str(out2),
+            "--group",
+            "RECT",
+            "--map",
+            str(tmp_path / "map.npz"),
+            "--no-plots",
+        ]
+    )
     assert r.exit_code == 0, r.output
     p2, _ = read_table(out2 / "predicted.csv")
     is_occ = (p2["ix"] == 1) & (p2["iy"] == 0) & (p2["iz"] == 0)
     assert p2["map_set"][is_occ].tolist() == ["occ"] and set(p2["map_set"][~is_occ].tolist()) == {"empty"}
-    np.testing.assert_array_equal(p2["predicted_quality"], np.where(is_occ, p2["predicted_ahd"], p2["predicted_l1"]))
-    save_grid_npz(VoxelGrid(vals, 0.1, coord_to_key(np.array([500.0, 0, 0]), 0.1), "probability"), tmp_path / "far.npz")
-    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(exps[0][0]), "-o", str(tmp_path / "p3"),
-                          "--group", "RECT", "--map", str(tmp_path / "far.npz"), "--no-plots"], capsys)
-    assert code == 1 and "far.npz: the map" in err and "does not overlap" in err and not (tmp_path / "p3").exists()
+    np.testing.assert_array_equal(
+        p2["predicted_quality"], np.where(is_occ, p2["predicted_ahd"], p2["predicted_l1"])
+    )
+    save_grid_npz(
+        VoxelGrid(vals, 0.1, coord_to_key(np.array([500.0, 0, 0]), 0.1), "probability"), tmp_path / "far.npz"
+    )
+    code, err = run_main(
+        [
+            "predict-quality",
+            "--model",
+            str(model),
+            "--stats",
+            str(exps[0][0]),
+            "-o",
+            str(tmp_path / "p3"),
+            "--group",
+            "RECT",
+            "--map",
+            str(tmp_path / "far.npz"),
+            "--no-plots",
+        ],
+        capsys,
+    )
+    assert (
+        code == 1
+        and "far.npz: the map" in err
+        and "does not overlap" in err
+        and not (tmp_path / "p3").exists()
+    )
 
 
 def test_experiment_errors(tmp_path, rng, capsys):
     s, m, _, _ = _experiment(tmp_path, "e", rng)
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--stats", str(s),
-                          "--metrics", str(m)], capsys)
+    code, err = run_main(
+        [
+            "test-indicators",
+            "-o",
+            str(tmp_path / "o"),
+            "--stats",
+            str(s),
+            "--stats",
+            str(s),
+            "--metrics",
+            str(m),
+        ],
+        capsys,
+    )
     assert code == 1 and "--metrics" in err
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(tmp_path)], capsys)
+    code, err = run_main(
+        ["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(tmp_path)], capsys
+    )
     assert code == 1 and "not an eval-metrics result folder" in err
-    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
-                          "--occ-metric", "cov@0.8@0.05"], capsys)
+    code, err = run_main(
+        [
+            "train-predictor",
+            "-o",
+            str(tmp_path / "o"),
+            "--stats",
+            str(s),
+            "--metrics",
+            str(m),
+            "--occ-metric",
+            "cov@0.8@0.05",
+        ],
+        capsys,
+    )
     assert code == 1 and "no metric column 'cov@0.8@0.05'" in err
     (tmp_path / "bad_pairs.txt").write_text(f"{s} {m}\n{s}\n")
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "bad_pairs.txt")], capsys)
+    code, err = run_main(
+        ["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "bad_pairs.txt")], capsys
+    )
     assert code == 1 and "bad_pairs.txt:2" in err
     (tmp_path / "pairs.bin").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "pairs.bin")], capsys)
+    code, err = run_main(
+        ["test-indicators", "-o", str(tmp_path / "o"), "--pairs", str(tmp_path / "pairs.bin")], capsys
+    )
     assert code == 1 and "pairs.bin: not a UTF-8 text file" in err
-    code, err = run_main(["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys)
+    code, err = run_main(
+        ["predict-quality", "--model", str(s), "--stats", str(s), "-o", str(tmp_path / "p")], capsys
+    )
     assert code == 1 and "e.npz" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "p").exists()
-    for opt, val in (("--n-estimators", "0"), ("--max-depth", "0"), ("--min-samples-split", "1"), ("--repeats", "0")):
-        r = CliRunner().invoke(cli, ["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
-                                     opt, val])
+    for opt, val in (
+        ("--n-estimators", "0"),
+        ("--max-depth", "0"),
+        ("--min-samples-split", "1"),
+        ("--repeats", "0"),
+    ):
+        r = CliRunner().invoke(
+            cli,
+            ["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m), opt, val],
+        )
         assert r.exit_code == 2 and opt in r.output, (opt, r.output)
-    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
-                          "--jobs", "0"], capsys)
+    code, err = run_main(
+        ["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m), "--jobs", "0"],
+        capsys,
+    )
     assert code == 1 and "--jobs 0" in err
     assert not (tmp_path / "o").exists()
 
 
-def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_path, rng, capsys, monkeypatch):
+def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(
+    tmp_path, rng, capsys, monkeypatch
+):
     import warnings
 
     from mapqual.core.stats import predictor
@@ -263,8 +440,23 @@ def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(tmp_p
 
     monkeypatch.setattr(predictor, "train_quality_models", noisy)
     with pytest.warns(RuntimeWarning, match="overflow in a feature"):  # passed on, not swallowed
-        code, err = run_quiet(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
-                               "--n-estimators", "10", "--repeats", "1", "--no-plots"], capsys)
+        code, err = run_quiet(
+            [
+                "train-predictor",
+                "-o",
+                str(tmp_path / "o"),
+                "--stats",
+                str(s),
+                "--metrics",
+                str(m),
+                "--n-estimators",
+                "10",
+                "--repeats",
+                "1",
+                "--no-plots",
+            ],
+            capsys,
+        )
     assert code == 0, err
     assert "mapqual: warning: a set with few cuboids" in err
 
@@ -276,16 +468,35 @@ def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
     # metrics tiled from another height than the statistics' cells
     shifted = tmp_path / "shifted_metrics"
     shifted.mkdir()
-    write_table_csv(table, shifted / "cuboids.csv", {"producer": "test", "parameters": {"cuboid": 1.0, "z_offset": 0.5}})
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(shifted)], capsys)
+    write_table_csv(
+        table, shifted / "cuboids.csv", {"producer": "test", "parameters": {"cuboid": 1.0, "z_offset": 0.5}}
+    )
+    code, err = run_main(
+        ["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(shifted)], capsys
+    )
     assert code == 1 and "use the same --z-offset for stats and eval-metrics" in err
     # a score is not a quality error
     scored = tmp_path / "scored_metrics"
     scored.mkdir()
-    write_table_csv({**table, "kap@0.8": np.where(table["set"] == "occ", 0.5, np.nan)}, scored / "cuboids.csv",
-                    {"producer": "test", "parameters": {"cuboid": 1.0}})
-    code, err = run_main(["train-predictor", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(scored),
-                          "--occ-metric", "kap@0.8"], capsys)
+    write_table_csv(
+        {**table, "kap@0.8": np.where(table["set"] == "occ", 0.5, np.nan)},
+        scored / "cuboids.csv",
+        {"producer": "test", "parameters": {"cuboid": 1.0}},
+    )
+    code, err = run_main(
+        [
+            "train-predictor",
+            "-o",
+            str(tmp_path / "o"),
+            "--stats",
+            str(s),
+            "--metrics",
+            str(scored),
+            "--occ-metric",
+            "kap@0.8",
+        ],
+        capsys,
+    )
     assert code == 1 and "--occ-metric kap@0.8: a score (higher is better)" in err
     # experiments whose stats files share a name stay apart
     paths = []
@@ -296,17 +507,60 @@ def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
     assert [i["experiment"] for i in info] == ["stats", "r2/stats", "r2/stats#2"]
     # statistics made with other settings than the model's, or than each other
     model = tmp_path / "model"
-    r = run(["train-predictor", "-o", str(model), "--stats", str(s), "--metrics", str(m), "--n-estimators", "5",
-             "--repeats", "1", "--no-plots"])
+    r = run(
+        [
+            "train-predictor",
+            "-o",
+            str(model),
+            "--stats",
+            str(s),
+            "--metrics",
+            str(m),
+            "--n-estimators",
+            "5",
+            "--repeats",
+            "1",
+            "--no-plots",
+        ]
+    )
     assert r.exit_code == 0, r.output
-    other = StatsGrid.from_arrays(1.0, tuple(g.origin_cell), g.statistic("n_obs"), g.statistic("r_min"),
-                                  g.acc[..., 2], g.statistic("r_max"), g.acc[..., 4:7], g.sector_mask, g.acc[..., 3],
-                                  sectors=16)
+    other = StatsGrid.from_arrays(
+        1.0,
+        tuple(g.origin_cell),
+        g.statistic("n_obs"),
+        g.statistic("r_min"),
+        g.acc[..., 2],
+        g.statistic("r_max"),
+        g.acc[..., 4:7],
+        g.sector_mask,
+        g.acc[..., 3],
+        sectors=16,
+    )
     s16 = save_stats_npz(other, tmp_path / "s16.npz", {"producer": "test"})
-    code, err = run_main(["predict-quality", "--model", str(model), "--stats", str(s16), "-o", str(tmp_path / "p")], capsys)
-    assert code == 1 and "different viewpoint-statistics settings (sectors 32 vs 16)" in err and not (tmp_path / "p").exists()
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(s), "--metrics", str(m),
-                          "--stats", str(s16), "--metrics", str(m)], capsys)
+    code, err = run_main(
+        ["predict-quality", "--model", str(model), "--stats", str(s16), "-o", str(tmp_path / "p")], capsys
+    )
+    assert (
+        code == 1
+        and "different viewpoint-statistics settings (sectors 32 vs 16)" in err
+        and not (tmp_path / "p").exists()
+    )
+    code, err = run_main(
+        [
+            "test-indicators",
+            "-o",
+            str(tmp_path / "o"),
+            "--stats",
+            str(s),
+            "--metrics",
+            str(m),
+            "--stats",
+            str(s16),
+            "--metrics",
+            str(m),
+        ],
+        capsys,
+    )
     assert code == 1 and "sectors 32 vs 16" in err and not (tmp_path / "o").exists()
 
 
@@ -320,12 +574,16 @@ def test_damaged_stats_files_are_refused(tmp_path, rng, capsys):
     bad = dict(arrays, n_obs=arrays["n_obs"].copy())
     bad["n_obs"].flat[0] = -3
     np.savez(tmp_path / "neg.npz", **bad)
-    with pytest.raises(FormatError, match=r"neg\.npz: impossible statistics \(n_obs must hold whole numbers >= 0"):
+    with pytest.raises(
+        FormatError, match=r"neg\.npz: impossible statistics \(n_obs must hold whole numbers >= 0"
+    ):
         load_stats_npz(tmp_path / "neg.npz")
     cols = g.to_table()
     cols["sigma_theta"] = cols["sigma_theta"].copy()
     cols["sigma_theta"][4] = np.nan
-    with pytest.raises(FormatError, match=r"t\.csv: 1 value\(s\) of 'sigma_theta' missing .* \(first row 5: nan\)"):
+    with pytest.raises(
+        FormatError, match=r"t\.csv: 1 value\(s\) of 'sigma_theta' missing .* \(first row 5: nan\)"
+    ):
         check_stat_columns(tmp_path / "t.csv", cols)
     cols["sigma_theta"][4] = 7.5
     with pytest.raises(FormatError, match=r"not \[0, 1\] \(first row 5: 7.5\)"):
@@ -333,6 +591,10 @@ def test_damaged_stats_files_are_refused(tmp_path, rng, capsys):
     # through the command: a table with a missing value names the file
     table = tmp_path / "stats_table.csv"
     cols["sigma_theta"][4] = np.nan
-    write_table_csv(cols, table, {"format": "mapqual-stats-table", "cuboid": 1.0, "sectors": 32, "z_offset": 0.0})
-    code, err = run_main(["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(table), "--metrics", str(m)], capsys)
+    write_table_csv(
+        cols, table, {"format": "mapqual-stats-table", "cuboid": 1.0, "sectors": 32, "z_offset": 0.0}
+    )
+    code, err = run_main(
+        ["test-indicators", "-o", str(tmp_path / "o"), "--stats", str(table), "--metrics", str(m)], capsys
+    )
     assert code == 1 and "stats_table.csv" in err and "'sigma_theta' missing" in err

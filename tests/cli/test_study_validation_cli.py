@@ -1,20 +1,47 @@
 """Studies check every parameter before their folder exists: one error line, no study.json, no tasks/,
 and a corrected rerun into the same -o folder works (degrade-study, compare-policies)."""
+
 from __future__ import annotations
 
 import json
 
+import cli_helpers
 import numpy as np
 import pytest
+from cli_helpers import run_quiet as run
 
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.formats.products.grid_npz import save_grid_npz
-import cli_helpers
-from cli_helpers import run_quiet as run
 
-DEGRADE = ["--samples", "2", "--iterations", "5", "--cuboid", "0.4", "--models", "occ", "--metrics", "cov", "--serial", "--no-plots"]
-POLICIES = ["--policies", "nobs", "--noise-levels", "0", "--runs", "1", "--alpha-sweep", "0", "--max-goals", "1",
-            "--discovered", "0.99", "--serial"]
+DEGRADE = [
+    "--samples",
+    "2",
+    "--iterations",
+    "5",
+    "--cuboid",
+    "0.4",
+    "--models",
+    "occ",
+    "--metrics",
+    "cov",
+    "--serial",
+    "--no-plots",
+]
+POLICIES = [
+    "--policies",
+    "nobs",
+    "--noise-levels",
+    "0",
+    "--runs",
+    "1",
+    "--alpha-sweep",
+    "0",
+    "--max-goals",
+    "1",
+    "--discovered",
+    "0.99",
+    "--serial",
+]
 
 
 def error_line(err: str) -> str:
@@ -28,7 +55,9 @@ def reference(tmp_path_factory):
     v = np.zeros((8, 8, 8), np.float32)
     v[:, :, 0] = 1
     v[rng.random(v.shape) < 0.04] = 1
-    save_grid_npz(VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"source": str(path)}), path)
+    save_grid_npz(
+        VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"source": str(path)}), path
+    )
     return str(path)
 
 
@@ -40,13 +69,21 @@ def world_dir(tmp_path_factory):
 
 
 # ------------------------------------------------------------------------ degrade-study
-@pytest.mark.parametrize("extra, message", [
-    (["--occ-threshold", "1.5"], "--occ-threshold: occupancy thresholds must lie in (0, 1); got [1.5]"),
-    (["--metrics", "nope"], "--metrics 'nope': unknown metric(s) ['nope']"),
-    (["--reg-dist", "-1"], "--reg-dist: registration distances must be finite and >= 0 m; got [-1.0]"),
-    (["--ground-offset", "0.05"], "rect_a.npz: --ground-offset 0.05 m is not a multiple of the voxel size res=0.1 m"),
-])
-def test_degrade_study_bad_parameter_writes_nothing_and_rerun_works(reference, tmp_path, capsys, extra, message):
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--occ-threshold", "1.5"], "--occ-threshold: occupancy thresholds must lie in (0, 1); got [1.5]"),
+        (["--metrics", "nope"], "--metrics 'nope': unknown metric(s) ['nope']"),
+        (["--reg-dist", "-1"], "--reg-dist: registration distances must be finite and >= 0 m; got [-1.0]"),
+        (
+            ["--ground-offset", "0.05"],
+            "rect_a.npz: --ground-offset 0.05 m is not a multiple of the voxel size res=0.1 m",
+        ),
+    ],
+)
+def test_degrade_study_bad_parameter_writes_nothing_and_rerun_works(
+    reference, tmp_path, capsys, extra, message
+):
     out = tmp_path / "study"
     code, err = run(["degrade-study", "-r", reference, "-o", str(out), *DEGRADE, *extra], capsys)
     line = error_line(err)
@@ -66,7 +103,9 @@ def test_degrade_study_connects_to_the_scheduler_before_writing(reference, tmp_p
     monkeypatch.setattr(distributed, "Client", refused)
     out = tmp_path / "study"
     args = [a for a in DEGRADE if a != "--serial"]
-    code, err = run(["degrade-study", "-r", reference, "-o", str(out), *args, "--scheduler", "tcp://127.0.0.1:1"], capsys)
+    code, err = run(
+        ["degrade-study", "-r", reference, "-o", str(out), *args, "--scheduler", "tcp://127.0.0.1:1"], capsys
+    )
     assert code == 1 and "--scheduler tcp://127.0.0.1:1: cannot connect" in error_line(err)
     assert not out.exists()
 
@@ -98,6 +137,7 @@ def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path,
     code, err = run(["degrade-study", "-r", reference, "-o", str(kept), *DEGRADE], capsys)
     assert code == 1 and "no task was saved" in error_line(err)
     assert kept.is_dir() and not any(kept.iterdir())
+
     # once a task is saved the study stays, to be resumed
     def second_fails(spec):
         calls.append(spec.task_id)
@@ -117,19 +157,27 @@ def test_failure_before_the_first_saved_task_leaves_nothing(reference, tmp_path,
 
 
 # --------------------------------------------------------------------- compare-policies
-@pytest.mark.parametrize("extra, message", [
-    (["--noise-levels", "5"], "--noise-levels: 5 is not a localisation noise level; expected some of [0, 1, 2]"),
-    (["--noise-levels", ""], "--noise-levels: give at least one localisation noise level"),
-    (["--policies", ""], "--policies: give at least one of nobs"),
-    (["--alpha-sweep", "-1"], "--alpha must be a finite number >= 0; got -1.0"),
-    (["--discovered", "2"], "--discovered must be a ratio in (0, 1]; got 2.0"),
-    (["--cuboid", "0.05"], "--cuboid 0.05 m must be an integer multiple (>= 2) of --res 0.1 m"),
-    (["--sensor", "nope"], "unknown sensor 'nope'"),
-    (["--step-cost", "0"], "--step-cost must be a positive number"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (
+            ["--noise-levels", "5"],
+            "--noise-levels: 5 is not a localisation noise level; expected some of [0, 1, 2]",
+        ),
+        (["--noise-levels", ""], "--noise-levels: give at least one localisation noise level"),
+        (["--policies", ""], "--policies: give at least one of nobs"),
+        (["--alpha-sweep", "-1"], "--alpha must be a finite number >= 0; got -1.0"),
+        (["--discovered", "2"], "--discovered must be a ratio in (0, 1]; got 2.0"),
+        (["--cuboid", "0.05"], "--cuboid 0.05 m must be an integer multiple (>= 2) of --res 0.1 m"),
+        (["--sensor", "nope"], "unknown sensor 'nope'"),
+        (["--step-cost", "0"], "--step-cost must be a positive number"),
+    ],
+)
 def test_compare_policies_bad_parameter_writes_nothing(world_dir, tmp_path, capsys, extra, message):
     out = tmp_path / "study"
-    code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, *extra, "-o", str(out)], capsys)
+    code, err = run(
+        ["compare-policies", "--world", str(world_dir), *POLICIES, *extra, "-o", str(out)], capsys
+    )
     line = error_line(err)
     # checked before the study folder was made, not by a task (whose failure would be cleaned up too)
     assert code == 1 and message in line and "failed:" not in line, line
@@ -147,7 +195,10 @@ def test_compare_policies_truncated_world_then_corrected_rerun(world_dir, tmp_pa
     line = error_line(err)
     assert code == 1 and "world.ply" in line and "truncated" in line and "failed:" not in line, line
     assert not out.exists()
-    code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, "--noise-levels", "5", "-o", str(out)], capsys)
+    code, err = run(
+        ["compare-policies", "--world", str(world_dir), *POLICIES, "--noise-levels", "5", "-o", str(out)],
+        capsys,
+    )
     assert code == 1 and not out.exists()
     code, err = run(["compare-policies", "--world", str(world_dir), *POLICIES, "-o", str(out)], capsys)
     assert code == 0, err
@@ -169,8 +220,10 @@ def test_studies_refuse_a_folder_that_holds_no_study(reference, world_dir, tmp_p
     world = shutil.copytree(world_dir, tmp_path / "w")
     for out in (mine, result, world):
         before = sorted(p.name for p in out.iterdir())
-        for args in (["degrade-study", "-r", reference, "-o", out, *DEGRADE],
-                     ["compare-policies", "--world", world, *POLICIES, "-o", out]):
+        for args in (
+            ["degrade-study", "-r", reference, "-o", out, *DEGRADE],
+            ["compare-policies", "--world", world, *POLICIES, "-o", out],
+        ):
             code, err = run(args, capsys)
             assert code == 1 and "holds no study" in error_line(err), err
         assert sorted(p.name for p in out.iterdir()) == before

@@ -1,10 +1,11 @@
 """Rigid alignment from control points, against SciPy's Wahba solver and hand-built cases."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mapqual.core.reference.align import align_control_points, estimate_rigid_transform
 from mapqual.core.base.errors import ReferenceError_
+from mapqual.core.reference.align import align_control_points, estimate_rigid_transform
 
 
 def test_recovers_a_known_transform_exactly(rng):

@@ -1,7 +1,10 @@
 """Cuboid extraction (Algorithm 1), the cuboid-index convention and the cuboids file."""
+
 import numpy as np
 import pytest
 
+from mapqual.core.base.errors import ConfigError, FormatError, GridError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid, coord_to_key
 from mapqual.core.quality.cuboids import (
     CuboidSet,
     attach_map,
@@ -15,8 +18,6 @@ from mapqual.core.quality.cuboids import (
     observed_mask,
     save_cuboids,
 )
-from mapqual.core.base.errors import ConfigError, FormatError, GridError
-from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid, coord_to_key
 from mapqual.formats.products.grid_npz import save_grid_npz
 
 RES = 0.1
@@ -54,7 +55,9 @@ def test_blocks_match_the_grids_voxel_by_voxel(rng, ref_bigger):
     if ref_bigger:
         mp, ref = make_pair(rng)
     else:  # map larger than the reference
-        mp, ref = make_pair(rng, map_lo=(-12, -12, -5), map_shape=(50, 48, 40), ref_lo=(-7, -3, 0), ref_shape=(34, 27, 25))
+        mp, ref = make_pair(
+            rng, map_lo=(-12, -12, -5), map_shape=(50, 48, 40), ref_lo=(-7, -3, 0), ref_shape=(34, 27, 25)
+        )
     cs = extract_cuboids(mp, ref, cuboid=0.5)
     # intersection in voxels: x [-7, 27), y [-3, 24), z [0, 25) -> whole 5-voxel cuboids
     assert sorted(set(cs.index[:, 0])) == [-1, 0, 1, 2, 3, 4]
@@ -72,7 +75,9 @@ def test_blocks_match_the_grids_voxel_by_voxel(rng, ref_bigger):
 def test_logodds_map_becomes_probability_with_unknown_half():
     v = np.full((10, 10, 10), np.nan, np.float32)
     v[0, 0, 0] = np.float32(np.log(0.7 / 0.3))
-    cs = extract_cuboids(grid(v, (0, 0, 0), "logodds"), grid(np.zeros((10, 10, 10)), (0, 0, 0), "binary"), 1.0)
+    cs = extract_cuboids(
+        grid(v, (0, 0, 0), "logodds"), grid(np.zeros((10, 10, 10)), (0, 0, 0), "binary"), 1.0
+    )
     assert cs.rec[0, 0, 0, 0] == pytest.approx(0.7, abs=1e-6)
     assert cs.rec[0, 1, 1, 1] == 0.5
 
@@ -216,17 +221,21 @@ def test_save_load_round_trip_and_bad_files(tmp_path, rng):
     arrays["rec"] = arrays["rec"].copy()
     arrays["rec"][2, 0, 0, 0] = np.nan
     np.savez(tmp_path / "edited.npz", **arrays)
-    with pytest.raises(FormatError, match=r"edited.npz: 1 rec value\(s\) NaN or outside \[0, 1\] \(first in cuboid 2\)"):
+    with pytest.raises(
+        FormatError, match=r"edited.npz: 1 rec value\(s\) NaN or outside \[0, 1\] \(first in cuboid 2\)"
+    ):
         load_cuboids(tmp_path / "edited.npz")
     # a damaged 'meta' or a non-positive res/cuboid: one FormatError naming the file, not a traceback
     import json
 
     meta = json.loads(str(arrays["meta"]))
     arrays["rec"][2, 0, 0, 0] = 0.5
-    for field, value, message in (("meta", json.dumps({**meta, "metadata": [1, 2]}), "'metadata' must be a JSON object"),
-                                  ("meta", "[1, 2]", "'meta' must be a JSON object"),
-                                  ("res", np.float64(-0.1), "the voxel size res must be a positive finite length"),
-                                  ("cuboid", np.float64(np.nan), "the cuboid edge must be a positive finite length")):
+    for field, value, message in (
+        ("meta", json.dumps({**meta, "metadata": [1, 2]}), "'metadata' must be a JSON object"),
+        ("meta", "[1, 2]", "'meta' must be a JSON object"),
+        ("res", np.float64(-0.1), "the voxel size res must be a positive finite length"),
+        ("cuboid", np.float64(np.nan), "the cuboid edge must be a positive finite length"),
+    ):
         np.savez(tmp_path / "edited.npz", **{**arrays, field: np.array(value)})
         with pytest.raises(FormatError, match=r"edited\.npz: .*" + message):
             load_cuboids(tmp_path / "edited.npz")
@@ -236,10 +245,12 @@ def test_save_load_round_trip_and_bad_files(tmp_path, rng):
     shifted = arrays["min_corner"] + np.array([0.05, 0.0, 0.0])
     dup = arrays["index"].copy()
     dup[1] = dup[0]
-    for field, value, message in (("occ", flipped_occ, r"the 'occ' flags of \d+ cuboid\(s\) \(first 0\) disagree with its gt"),
-                                  ("observed", flipped_obs, "the 'observed' flags of"),
-                                  ("min_corner", shifted, "'min_corner' disagrees with 'index'"),
-                                  ("index", dup, "the same cuboid index appears more than once")):
+    for field, value, message in (
+        ("occ", flipped_occ, r"the 'occ' flags of \d+ cuboid\(s\) \(first 0\) disagree with its gt"),
+        ("observed", flipped_obs, "the 'observed' flags of"),
+        ("min_corner", shifted, "'min_corner' disagrees with 'index'"),
+        ("index", dup, "the same cuboid index appears more than once"),
+    ):
         np.savez(tmp_path / "edited.npz", **{**arrays, field: value})
         with pytest.raises(FormatError, match=r"edited\.npz: " + message):
             load_cuboids(tmp_path / "edited.npz")

@@ -1,9 +1,11 @@
 """Degradation models on hand-made cuboids, checked against hand-computed states."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from mapqual.core.base.errors import StudyError
 from mapqual.core.degradation.degrade import (
     MODELS,
     NEIGHBOUR_OFFSETS,
@@ -13,7 +15,6 @@ from mapqual.core.degradation.degrade import (
     parse_models,
     voxel_permutation,
 )
-from mapqual.core.base.errors import StudyError
 
 
 def hand_cuboid():
@@ -32,10 +33,42 @@ PERM = np.array([5, 3, 6, 0, 1, 2, 4, 7])
     "model, expected",
     [
         # edit flat voxels 5, 3, 6 in that order; states n = 0..3
-        ("occ", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, 1, 0, 1, 0, 0], [1, 0, 0, 1, 0, 1, 1, 0]]),
-        ("free", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0, 0, 0], [1, 0, 0, 0, 0, 0, 0, 0]]),
-        ("unknown", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, .5, 0, 0], [1, 0, 0, .5, 0, .5, 0, 0], [1, 0, 0, .5, 0, .5, .5, 0]]),
-        ("flip", [[1, 0, 0, .25, 0, 1, 0, 0], [1, 0, 0, .25, 0, 0, 0, 0], [1, 0, 0, .75, 0, 0, 0, 0], [1, 0, 0, .75, 0, 0, 1, 0]]),
+        (
+            "occ",
+            [
+                [1, 0, 0, 0.25, 0, 1, 0, 0],
+                [1, 0, 0, 0.25, 0, 1, 0, 0],
+                [1, 0, 0, 1, 0, 1, 0, 0],
+                [1, 0, 0, 1, 0, 1, 1, 0],
+            ],
+        ),
+        (
+            "free",
+            [
+                [1, 0, 0, 0.25, 0, 1, 0, 0],
+                [1, 0, 0, 0.25, 0, 0, 0, 0],
+                [1, 0, 0, 0, 0, 0, 0, 0],
+                [1, 0, 0, 0, 0, 0, 0, 0],
+            ],
+        ),
+        (
+            "unknown",
+            [
+                [1, 0, 0, 0.25, 0, 1, 0, 0],
+                [1, 0, 0, 0.25, 0, 0.5, 0, 0],
+                [1, 0, 0, 0.5, 0, 0.5, 0, 0],
+                [1, 0, 0, 0.5, 0, 0.5, 0.5, 0],
+            ],
+        ),
+        (
+            "flip",
+            [
+                [1, 0, 0, 0.25, 0, 1, 0, 0],
+                [1, 0, 0, 0.25, 0, 0, 0, 0],
+                [1, 0, 0, 0.75, 0, 0, 0, 0],
+                [1, 0, 0, 0.75, 0, 0, 1, 0],
+            ],
+        ),
     ],
 )
 def test_deterministic_models_by_hand(model, expected):
@@ -188,7 +221,9 @@ def _refs(counts, n=2):
         cub = np.zeros((c, n, n, n), np.float32)
         cub[:, 0, 0, 0] = 1
         cub[:, 1, 1, 1] = np.arange(c) / max(c, 1)  # distinct per cuboid
-        out.append(ReferenceCuboids(f"ref{k}.npz", world, cub, np.arange(c * 3, dtype=float).reshape(c, 3), 0.1))
+        out.append(
+            ReferenceCuboids(f"ref{k}.npz", world, cub, np.arange(c * 3, dtype=float).reshape(c, 3), 0.1)
+        )
     return out
 
 
@@ -211,7 +246,9 @@ def test_stratified_sampling_is_deterministic_and_balanced():
         assert len(set(src)) == len(src)
     with pytest.raises(StudyError, match="no U_occ"):
         sample_cuboids(_refs([("a", 0)]), 3, 0)
-    mixed = _refs([("a", 3)]) + [ReferenceCuboids("x", "b", np.zeros((1, 3, 3, 3), np.float32), np.zeros((1, 3)), 0.1)]
+    mixed = _refs([("a", 3)]) + [
+        ReferenceCuboids("x", "b", np.zeros((1, 3, 3, 3), np.float32), np.zeros((1, 3)), 0.1)
+    ]
     with pytest.raises(StudyError, match="differ in resolution or cuboid size"):
         sample_cuboids(mixed, 3, 0)
 
@@ -276,8 +313,12 @@ def test_deduplicated_states_equal_a_full_batch():
     for model in ("free", "shift", "unknown"):
         states = degradation_states(gt, model, perm, 30, model_rng(4, 1, model))
         names = ("cov", "acc", "ahd", "kap", "dkl")
-        got = evaluate_states(gt, states, {"res": 0.1, "occ_thresholds": (0.7, 0.8), "reg_dists": (0.05, 0.1), "metrics": names})
-        ref = compute_metrics(np.broadcast_to(gt, states.shape), states, 0.1, (0.7, 0.8), (0.05, 0.1), names, observed=True)
+        got = evaluate_states(
+            gt, states, {"res": 0.1, "occ_thresholds": (0.7, 0.8), "reg_dists": (0.05, 0.1), "metrics": names}
+        )
+        ref = compute_metrics(
+            np.broadcast_to(gt, states.shape), states, 0.1, (0.7, 0.8), (0.05, 0.1), names, observed=True
+        )
         assert set(got) == set(ref)
         for k in ref:
             np.testing.assert_allclose(got[k], ref[k], rtol=1e-6, err_msg=k)
@@ -311,9 +352,9 @@ def test_metric_selection():
 
 
 def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
-    from mapqual.core.quality.cuboids import extract_reference_cuboids, save_cuboids
-    from mapqual.core.degradation.study import load_reference_cuboids
     from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.core.degradation.study import load_reference_cuboids
+    from mapqual.core.quality.cuboids import extract_reference_cuboids, save_cuboids
     from mapqual.formats.products.grid_npz import save_grid_npz
 
     v = np.zeros((8, 8, 4), np.float32)
@@ -322,7 +363,9 @@ def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
     save_grid_npz(grid, tmp_path / "g.npz")
     a = load_reference_cuboids(tmp_path / "g.npz", cuboid=0.4)
     assert a.world == "forest" and len(a.cuboids) == 3
-    np.testing.assert_allclose(sorted(map(tuple, a.corners)), [(0.0, 0.0, 0.0), (0.4, 0.0, 0.0), (0.4, 0.4, 0.0)])
+    np.testing.assert_allclose(
+        sorted(map(tuple, a.corners)), [(0.0, 0.0, 0.0), (0.4, 0.0, 0.0), (0.4, 0.4, 0.0)]
+    )
     save_cuboids(extract_reference_cuboids(grid, 0.4, occupied_only=False), tmp_path / "c_trees.npz")
     b = load_reference_cuboids(tmp_path / "c_trees.npz")
     assert b.world == "trees"  # no world metadata in the cuboids file: from the file name
@@ -339,7 +382,12 @@ def test_stagnating_states_are_given_up_early_and_solved_as_pot():
     import warnings
 
     ot = pytest.importorskip("ot")
-    from mapqual.core.quality.sinkhorn import SinkhornState, cost_matrix, sinkhorn_cuboids, transport_histograms
+    from mapqual.core.quality.sinkhorn import (
+        SinkhornState,
+        cost_matrix,
+        sinkhorn_cuboids,
+        transport_histograms,
+    )
 
     rng = np.random.default_rng(0)
     gt = np.zeros((10, 10, 10), np.float32)

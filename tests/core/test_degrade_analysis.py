@@ -1,11 +1,13 @@
 """Degradation-study analysis: precision/recall vs scikit-learn, quantiles vs hand values,
 the documented sensitivity rule on constructed curves."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from sklearn.metrics import precision_score, recall_score
 
+from mapqual.core.base.errors import StudyError
 from mapqual.core.degradation.analysis import (
     analyse_degradation,
     confusion_counts,
@@ -16,7 +18,6 @@ from mapqual.core.degradation.analysis import (
     sensitivity_markdown,
     sensitivity_symbol,
 )
-from mapqual.core.base.errors import StudyError
 
 
 def synthetic_table(rng, k=9, s=31, worlds=("rect", "trees")):
@@ -70,7 +71,9 @@ def test_precision_recall_matches_sklearn(rng, kind):
         assert recall[-1] == 1.0  # θ̂ = max: every state is said good
     else:
         assert np.isnan(precision[-1]) and recall[-1] == 0.0  # θ > max never holds: undefined
-    assert counts["tp"].sum() + counts["fp"].sum() + counts["tn"].sum() + counts["fn"].sum() == values.size * 10
+    assert (
+        counts["tp"].sum() + counts["fp"].sum() + counts["tn"].sum() + counts["fn"].sum() == values.size * 10
+    )
 
 
 def test_analysis_precision_recall_vs_sklearn_per_world(rng):
@@ -88,7 +91,9 @@ def test_analysis_precision_recall_vs_sklearn_per_world(rng):
             for j in range(10):
                 y_pred = v <= th[j] if kind == "distance" else v > th[j]
                 ref = precision_score(y_true, y_pred, zero_division=np.nan)
-                assert (np.isnan(ref) and np.isnan(res["precision"][j])) or res["precision"][j] == pytest.approx(ref)
+                assert (np.isnan(ref) and np.isnan(res["precision"][j])) or res["precision"][
+                    j
+                ] == pytest.approx(ref)
                 assert res["recall"][j] == pytest.approx(recall_score(y_true, y_pred, zero_division=np.nan))
 
 
@@ -166,6 +171,11 @@ def test_thesis_agreement_counts_cells(rng):
     assert agg["cells"] == 4
     expected = sum(
         a.sensitivity[(m, d, "all")][0] == want
-        for (m, d), want in {("ahd@0.8", "occ"): "X", ("ahd@0.8", "flip"): "X", ("cov@0.8@0.05", "occ"): "-", ("cov@0.8@0.05", "flip"): "X"}.items()
+        for (m, d), want in {
+            ("ahd@0.8", "occ"): "X",
+            ("ahd@0.8", "flip"): "X",
+            ("cov@0.8@0.05", "occ"): "-",
+            ("cov@0.8@0.05", "flip"): "X",
+        }.items()
     )
     assert agg["equal"] == expected and len(agg["differences"]) == 4 - expected

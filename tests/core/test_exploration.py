@@ -1,4 +1,5 @@
 """Exploration loop and its map quality Q: closed-loop runs on a tiny world, Q against brute-force references."""
+
 from __future__ import annotations
 
 import math
@@ -8,9 +9,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from mapqual.core.base.errors import ConfigError
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.core.nbv.exploration import ExploreConfig, MapView, run_exploration
 from mapqual.core.nbv.map_quality import MapQuality
-from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def _brute_force_q(rec_lo, gt, n, res, p_hat, d_r, metric):
     for i in range(NX):
         for j in range(NY):
             for k in range(NZ):
-                sl = np.s_[i * n:(i + 1) * n, j * n:(j + 1) * n, k * n:(k + 1) * n]
+                sl = np.s_[i * n : (i + 1) * n, j * n : (j + 1) * n, k * n : (k + 1) * n]
                 c_gt, c_p = gt[sl], p[sl]
                 observed = bool(np.any((c_p <= 0.4) | (c_p >= 0.6)))
                 if c_gt.any():
@@ -64,12 +65,12 @@ def test_map_quality_matches_brute_force(rng, d_r, metric):
     shape = (3 * n, 2 * n, 2 * n)
     gt = rng.random(shape) < 0.06
     gt[:, :, 2 * n - 1] = False
-    gt[n:2 * n, 0:n, n:2 * n] = False  # one empty cuboid that stays ...
+    gt[n : 2 * n, 0:n, n : 2 * n] = False  # one empty cuboid that stays ...
     rec = rng.normal(0.0, 1.5, shape).astype(np.float32)
     rec[rng.random(shape) < 0.3] = np.nan
-    rec[n:2 * n, 0:n, n:2 * n] = np.nan  # ... unobserved: L1 = 0.5 N
-    rec[0:n, n:2 * n, 0:n] = np.float32(0.1)  # an occupied cuboid inside 0.5 +- 0.1: unobserved, COV 0
-    gt[0:n, n:2 * n, 0:n][0, 0, 0] = True
+    rec[n : 2 * n, 0:n, n : 2 * n] = np.nan  # ... unobserved: L1 = 0.5 N
+    rec[0:n, n : 2 * n, 0:n] = np.float32(0.1)  # an occupied cuboid inside 0.5 +- 0.1: unobserved, COV 0
+    gt[0:n, n : 2 * n, 0:n][0, 0, 0] = True
     ref = VoxelGrid(gt.astype(np.float32), res, np.array([KEY_OFFSET] * 3), kind="binary")
     q = MapQuality(ref, (0, 0, 0, 3, 2, 2), cuboid=n * res, p_hat=0.8, d_r=d_r, metric=metric)
     got = q.evaluate(rec)
@@ -108,7 +109,9 @@ def test_closed_loop_deterministic_and_ends_by_its_rule(tiny_world):
 
 
 def test_closed_loop_stops_at_the_discovered_ratio(tiny_world):
-    res = run_exploration(tiny_world, ExploreConfig(policy="closest-frontier", discovered=0.85, max_goals=30, seed=1))
+    res = run_exploration(
+        tiny_world, ExploreConfig(policy="closest-frontier", discovered=0.85, max_goals=30, seed=1)
+    )
     d = res.table["discovered"]
     assert res.stop_reason.startswith("discovered") and d[-1] >= 0.85 and np.all(d[:-1] < 0.85)
     assert len(d) - 1 < 30
@@ -119,12 +122,27 @@ def test_exploration_noise_streams_match_the_simulator(tiny_world, tmp_path):
     from mapqual.core.sim.experiments import Experiment, ExperimentConfig
     from mapqual.core.sim.lidar import LidarSimulator
 
-    res = run_exploration(tiny_world, ExploreConfig(policy="random-free", max_goals=2, discovered=0.99, seed=4,
-                                                    pose_noise_level=2, scans_per_stop=2, keep_frames=True))
+    res = run_exploration(
+        tiny_world,
+        ExploreConfig(
+            policy="random-free",
+            max_goals=2,
+            discovered=0.99,
+            seed=4,
+            pose_noise_level=2,
+            scans_per_stop=2,
+            keep_frames=True,
+        ),
+    )
     stops = tmp_path / "stops.txt"
-    stops.write_text("".join(f"{x} {y} {yaw}\n" for x, y, yaw in zip(res.table["x"], res.table["y"], res.table["yaw"])))
-    exp = Experiment(tiny_world, LidarSimulator(tiny_world.mesh, "os1-16", 0.6),
-                     ExperimentConfig(kind="stops", file=stops, scans_per_stop=2, pose_noise_level=2, seed=4))
+    stops.write_text(
+        "".join(f"{x} {y} {yaw}\n" for x, y, yaw in zip(res.table["x"], res.table["y"], res.table["yaw"]))
+    )
+    exp = Experiment(
+        tiny_world,
+        LidarSimulator(tiny_world.mesh, "os1-16", 0.6),
+        ExperimentConfig(kind="stops", file=stops, scans_per_stop=2, pose_noise_level=2, seed=4),
+    )
     frames = list(exp)
     assert len(frames) == len(res.frames) == 6
     for f, g in zip(frames, res.frames):
@@ -134,7 +152,9 @@ def test_exploration_noise_streams_match_the_simulator(tiny_world, tmp_path):
 
 
 def test_map_view_equals_the_mapper_grid(tiny_world):
-    res = run_exploration(tiny_world, ExploreConfig(policy="random-free", max_goals=1, discovered=0.99, seed=0))
+    res = run_exploration(
+        tiny_world, ExploreConfig(policy="random-free", max_goals=1, discovered=0.99, seed=0)
+    )
     full = res.mapper.to_grid()
     view = MapView(res.mapper, full.origin_key + [3, 5, 2], (40, 30, 20)).refresh()
     np.testing.assert_array_equal(view.values, full.values[3:43, 5:35, 2:22])
@@ -148,7 +168,9 @@ def test_explore_config_errors(tiny_world):
 
 
 def test_skip_missed_remembers_cuboids_a_scan_did_not_observe(tiny_world):
-    res = run_exploration(tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2, skip_missed=True))
+    res = run_exploration(
+        tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2, skip_missed=True)
+    )
     m = res.table["missed_cuboids"]
     assert m[0] == 0 and np.all(np.diff(m) >= 0) and m[-1] > 0  # sky above the 6 m walls never echoes
     off = run_exploration(tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2))

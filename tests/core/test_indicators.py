@@ -1,4 +1,5 @@
 """Mann–Whitney indicator tests: agree with scipy called directly and with hand counts."""
+
 import numpy as np
 import pytest
 from scipy.stats import mannwhitneyu

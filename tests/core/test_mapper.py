@@ -1,12 +1,13 @@
 """The native mapper against the real OctoMap (pyoctomap): every voxel, every log-odds bit."""
+
 import numpy as np
 import pytest
 
-from mapqual.core.mapping.block_store import BlockStore
 from mapqual.core.base.errors import MappingError
 from mapqual.core.base.grid import coord_to_key
-from mapqual.core.mapping.mapper import OccupancyMapper, make_mapper, octomap_logodds
 from mapqual.core.base.scan import Scan
+from mapqual.core.mapping.block_store import BlockStore
+from mapqual.core.mapping.mapper import OccupancyMapper, make_mapper, octomap_logodds
 
 pyoctomap = pytest.importorskip("pyoctomap")
 
@@ -35,7 +36,13 @@ def octomap_tree(scans, res, max_range, prob_hit=0.7, prob_miss=0.4, clamp_min=0
     t.setClampingThresMin(clamp_min)
     t.setClampingThresMax(clamp_max)
     for o, p in scans:
-        t.insertPointCloud(np.asarray(p, np.float32).astype(np.float64), np.asarray(o, np.float64), -1.0 if max_range is None else max_range, True, False)
+        t.insertPointCloud(
+            np.asarray(p, np.float32).astype(np.float64),
+            np.asarray(o, np.float64),
+            -1.0 if max_range is None else max_range,
+            True,
+            False,
+        )
     return t
 
 
@@ -233,7 +240,10 @@ def test_pools_that_would_not_fit_in_memory_are_refused_before_allocating(monkey
     pts = (d / np.linalg.norm(d, axis=1, keepdims=True) * 4.0).astype(np.float32)
     monkeypatch.setattr(block_store, "_available_bytes", lambda: 2**20)  # 1 MiB left on the machine
     m = OccupancyMapper(res=0.01, max_range=5.0, threads=1)
-    with pytest.raises(MemoryError, match=r"the map would grow to [\d,]+ blocks of 8x8x8 voxels, .* GiB, and the machine has 0.0 GiB"):
+    with pytest.raises(
+        MemoryError,
+        match=r"the map would grow to [\d,]+ blocks of 8x8x8 voxels, .* GiB, and the machine has 0.0 GiB",
+    ):
         m.insert_points(pts, np.zeros(3))
         m.counts()  # the queued scan is applied here at the latest
     monkeypatch.setattr(block_store, "_available_bytes", lambda: None)  # no /proc/meminfo: no check

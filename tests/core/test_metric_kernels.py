@@ -1,13 +1,14 @@
 """The compiled screen (input check, observed test, confusion counts), the DKL dictionary
 path and the nearest-voxel kernel against plain numpy / SciPy computations."""
+
 import numpy as np
 import pytest
 from scipy.special import rel_entr
 
+from mapqual.core.base.errors import MetricsError
 from mapqual.core.quality import metric_kernels as MK
 from mapqual.core.quality import metrics as M
 from mapqual.core.quality.cuboids import observed_mask
-from mapqual.core.base.errors import MetricsError
 
 
 def _ref_dkl(gt, rec, m=M.SATURATION):
@@ -16,7 +17,10 @@ def _ref_dkl(gt, rec, m=M.SATURATION):
     return (rel_entr(p, g) + rel_entr(1 - p, 1 - g)).sum(axis=1)
 
 
-GT_KINDS = [np.float32, np.uint8]  # uint8 gt with n even takes the 8-wide vector kernels (`_count8`, `_keys8`)
+GT_KINDS = [
+    np.float32,
+    np.uint8,
+]  # uint8 gt with n even takes the 8-wide vector kernels (`_count8`, `_keys8`)
 
 
 @pytest.mark.parametrize("gt_dtype", GT_KINDS)
@@ -24,13 +28,18 @@ GT_KINDS = [np.float32, np.uint8]  # uint8 gt with n even takes the 8-wide vecto
 @pytest.mark.parametrize("p", [0.8, 0.7, 0.5, 0.1])
 def test_thresholds_on_float32_neighbours_match_float64_comparison(rng, p, n, gt_dtype):
     t = np.float32(p)
-    near = np.array([np.nextafter(t, np.float32(0)), t, np.nextafter(t, np.float32(1)), 0.0, 1.0, 0.5], np.float32)
+    near = np.array(
+        [np.nextafter(t, np.float32(0)), t, np.nextafter(t, np.float32(1)), 0.0, 1.0, 0.5], np.float32
+    )
     rec = rng.choice(near, (20, n, n, n)).astype(np.float32)
     rec[3] = 0.5  # unobserved
     gt = (rng.random((20, n, n, n)) < 0.3).astype(gt_dtype)
     g2, r2 = gt.reshape(20, -1), rec.reshape(20, -1)
     keys = np.unique(near).view(np.int32)
-    for dkl in (None, M.SATURATION):  # with DKL and a dictionary of every value, the counts come from the keys
+    for dkl in (
+        None,
+        M.SATURATION,
+    ):  # with DKL and a dictionary of every value, the counts come from the keys
         scr = MK.screen(g2, r2, (p, 0.9), 0.4 + 1e-6, 0.6 - 1e-6, dkl_saturation=dkl, dkl_keys=keys)
         above = r2.astype(np.float64) > p
         np.testing.assert_array_equal(scr.n_rec[:, 0], above.sum(1))
@@ -78,7 +87,9 @@ def test_key_counting_kernel_against_numpy(rng, n_keys):
     rec[::3, 0, 0, 0] = levels[-1] if n_keys < 8 else 0.0  # strays outside the dictionary
     gt = (rng.random((k, n, n, n)) < 0.2).astype(np.uint8)
     g2, r2 = gt.reshape(k, -1), rec.reshape(k, -1)
-    scr = MK.screen(g2, r2, (0.5, float(keys[0])), 0.3, 0.7, dkl_saturation=M.SATURATION, dkl_keys=keys.view(np.int32))
+    scr = MK.screen(
+        g2, r2, (0.5, float(keys[0])), 0.3, 0.7, dkl_saturation=M.SATURATION, dkl_keys=keys.view(np.int32)
+    )
     plain = MK.screen(g2, r2, (0.5, float(keys[0])), 0.3, 0.7)
     for a in ("tp", "n_rec", "n_gt", "n_bad", "observed"):
         np.testing.assert_array_equal(getattr(scr, a), getattr(plain, a), err_msg=a)
@@ -168,8 +179,11 @@ def test_oversize_cuboids_are_refused_before_any_pass():
     n = 256  # 2**24 voxels: counts in float32 lanes would no longer be exact
     gt = np.zeros((1, n, n, n), np.uint8)
     rec = np.zeros((1, n, n, n), np.float32)
-    calls = (lambda: M.kappa(gt, rec), lambda: M.dkl(gt, rec),
-             lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12))
+    calls = (
+        lambda: M.kappa(gt, rec),
+        lambda: M.dkl(gt, rec),
+        lambda: MK.dkl_sums(gt.reshape(1, -1), rec.reshape(1, -1), 1e-12),
+    )
     for call in calls:
         with pytest.raises(MetricsError, match=r"2\*\*24"):
             call()

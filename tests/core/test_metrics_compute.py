@@ -1,4 +1,5 @@
 """compute_metrics (all columns, worst cases, hand-made cuboids) and evaluate_cuboids (Algorithm 1)."""
+
 import math
 
 import numpy as np
@@ -7,9 +8,9 @@ from scipy.spatial import cKDTree
 from scipy.special import rel_entr
 from sklearn.metrics import cohen_kappa_score
 
+from mapqual.core.base.errors import MetricsError
 from mapqual.core.quality import metrics as M
 from mapqual.core.quality.cuboids import CuboidSet
-from mapqual.core.base.errors import MetricsError
 
 RES = 0.1
 N10 = 1000
@@ -75,12 +76,23 @@ def test_all_unknown_cuboid_gets_every_worst_case(rng):
     out = M.compute_metrics(gt, rec, RES, metrics="all")
     g = np.clip(gt[0].astype(np.float64), 1e-12, 1 - 1e-12)
     dkl_worst = np.sum(0.5 * np.log(0.5 / g) + 0.5 * np.log(0.5 / (1 - g)))
-    expected = {"cov@0.8@0.05": 0.0, "acc@0.8@0.05": 0.0, "fscore@0.8@0.05": 0.0, "ahd@0.8": DIAG, "kap@0.8": -1.0,
-                "dkl": dkl_worst, "wd_occ": 243.0, "wd_free": 243.0, "l1": 500.0}
+    expected = {
+        "cov@0.8@0.05": 0.0,
+        "acc@0.8@0.05": 0.0,
+        "fscore@0.8@0.05": 0.0,
+        "ahd@0.8": DIAG,
+        "kap@0.8": -1.0,
+        "dkl": dkl_worst,
+        "wd_occ": 243.0,
+        "wd_free": 243.0,
+        "l1": 500.0,
+    }
     for k, v in expected.items():
         assert out[k][0] == pytest.approx(v, rel=1e-12), k
     assert out["n_gt"][0] == (gt[0] > 0).sum() and out["n_rec@0.8"][0] == 0
-    forced = M.compute_metrics(gt, rec, RES, metrics=("kap", "l1"), observed=True)  # observed forced: true values
+    forced = M.compute_metrics(
+        gt, rec, RES, metrics=("kap", "l1"), observed=True
+    )  # observed forced: true values
     assert forced["kap@0.8"][0] == 0.0 and forced["l1"][0] == 500.0
 
 
@@ -126,8 +138,12 @@ def test_evaluate_cuboids_follows_algorithm_1(rng):
     assert sum(done) == 6
     assert np.isnan(table["l1"][:4]).all() and np.isfinite(table["l1"][4:]).all()
     assert np.isnan(table["ahd@0.8"][4:]).all() and np.isfinite(table["ahd@0.8"][:4]).all()
-    assert table["ahd@0.8"][3] == pytest.approx(DIAG) and table["kap@0.8"][3] == -1 and table["wd_occ"][3] == 243
-    assert table["l1"][5] == 500.0 and table["l1"][4] == pytest.approx(rec[4].astype(np.float64).sum(), rel=1e-9)
+    assert (
+        table["ahd@0.8"][3] == pytest.approx(DIAG) and table["kap@0.8"][3] == -1 and table["wd_occ"][3] == 243
+    )
+    assert table["l1"][5] == 500.0 and table["l1"][4] == pytest.approx(
+        rec[4].astype(np.float64).sum(), rel=1e-9
+    )
     assert table["n_rec@0.8"].tolist() == [(r.astype(np.float64) > 0.8).sum() for r in rec]
     stats = M.summarize({"ahd@0.8": table["ahd@0.8"], "l1": table["l1"]}, cs.occ, cs.observed)
     assert stats["ahd@0.8"]["count"] == 3 and stats["l1"]["count"] == 1

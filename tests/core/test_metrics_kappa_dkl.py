@@ -1,4 +1,5 @@
 """KAP against scikit-learn's cohen_kappa_score, DKL against scipy.special, L1 by hand."""
+
 import math
 import warnings
 
@@ -26,7 +27,9 @@ def test_kappa_matches_sklearn(rng):
     gt, rec = cuboids(rng)
     for p in (0.7, 0.8):
         got = M.kappa(gt, rec, p, observed=True)
-        ref = [cohen_kappa_score((g > 0.5).ravel(), (r.astype(np.float64) > p).ravel()) for g, r in zip(gt, rec)]
+        ref = [
+            cohen_kappa_score((g > 0.5).ravel(), (r.astype(np.float64) > p).ravel()) for g, r in zip(gt, rec)
+        ]
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
     assert got[1] == pytest.approx(1.0)
 

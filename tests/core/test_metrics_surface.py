@@ -1,4 +1,5 @@
 """COV, ACC, AHD and F-score against brute-force nearest neighbours from scipy's cKDTree."""
+
 import math
 
 import numpy as np

@@ -1,4 +1,5 @@
 """WD_occ / WD_free against POT (ot.sinkhorn2, ot.emd2, ot.unbalanced), warm starts, chains."""
+
 import warnings
 
 import numpy as np
@@ -6,9 +7,14 @@ import ot
 import pytest
 from scipy.stats import spearmanr
 
-from mapqual.core.quality import metrics as M
 from mapqual.core.base.errors import MetricsError
-from mapqual.core.quality.sinkhorn import cost_matrix, sinkhorn_cuboids, sinkhorn_unbalanced_cuboids, transport_histograms
+from mapqual.core.quality import metrics as M
+from mapqual.core.quality.sinkhorn import (
+    cost_matrix,
+    sinkhorn_cuboids,
+    sinkhorn_unbalanced_cuboids,
+    transport_histograms,
+)
 
 
 def pot_histogram(c, kind):
@@ -52,7 +58,9 @@ def test_wd_equals_pot_sinkhorn2(rng, kind):
     got, state = M.wasserstein(gt, rec, kind=kind, observed=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # POT warns when it hits 1000 iterations; so do we, silently
-        ref = np.array([ot.sinkhorn2(pot_histogram(r, kind), pot_histogram(g, kind), M5, 1.0) for g, r in zip(gt, rec)])
+        ref = np.array(
+            [ot.sinkhorn2(pot_histogram(r, kind), pot_histogram(g, kind), M5, 1.0) for g, r in zip(gt, rec)]
+        )
     np.testing.assert_allclose(got, ref, rtol=1e-6)
     assert np.max(np.abs(got - ref) / ref) < 1e-9  # in practice, same iterates
     assert (state.iterations >= 1).all() and (state.iterations <= 1000).all()
@@ -124,7 +132,9 @@ def test_n10_cuboids_equal_pot_with_its_iteration_counts(rng):
         warnings.simplefilter("ignore")
         for kind in ("occ", "free"):
             for c in range(len(gt)):
-                val, log = ot.sinkhorn2(pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), M10, 1.0, log=True)
+                val, log = ot.sinkhorn2(
+                    pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), M10, 1.0, log=True
+                )
                 assert out[f"wd_{kind}"][c] == pytest.approx(val, rel=1e-9)
                 assert out[f"wd_{kind}_iter"][c] == log["niter"] + 1
 
@@ -137,8 +147,13 @@ def test_warm_start_equals_pot_warmstart(rng):
     rec2[:, 1, 2, 3] = 1.0
     got, st2 = M.wasserstein(gt, rec2, warm=st, observed=True)
     for i in range(len(gt)):
-        ref = ot.sinkhorn2(pot_histogram(rec2[i], "occ"), pot_histogram(gt[i], "occ"), M5, 1.0,
-                           warmstart=(np.log(st.u[i]), np.log(st.v[i])))
+        ref = ot.sinkhorn2(
+            pot_histogram(rec2[i], "occ"),
+            pot_histogram(gt[i], "occ"),
+            M5,
+            1.0,
+            warmstart=(np.log(st.u[i]), np.log(st.v[i])),
+        )
         assert got[i] == pytest.approx(ref, rel=1e-9)
 
 
@@ -160,7 +175,9 @@ def test_accelerated_chain_agrees_with_pot_and_needs_fewer_iterations(rng):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for i in (0, 7, 19, 30):
-            ref, log = ot.sinkhorn2(pot_histogram(states[i], "occ"), pot_histogram(gt[0], "occ"), Mn, 1.0, log=True)
+            ref, log = ot.sinkhorn2(
+                pot_histogram(states[i], "occ"), pot_histogram(gt[0], "occ"), Mn, 1.0, log=True
+            )
             assert plain["wd_occ"][i] == pytest.approx(ref, rel=1e-9)
             if log["niter"] < 999:  # POT converged: both meet the same marginal tolerance
                 assert fast["wd_occ"][i] == pytest.approx(ref, rel=1e-6)
@@ -216,8 +233,11 @@ def test_unbalanced_matches_pot(rng):
             assert got[i] == pytest.approx(float(ref), rel=1e-6)
     a = transport_histograms(rec, "occ", normalise=False)
     b = transport_histograms(gt, "occ", normalise=False)
-    assert np.allclose(sinkhorn_unbalanced_cuboids(a, b, reg_m=5.0)[0],
-                       [ot.unbalanced.sinkhorn_unbalanced2(a[i], b[i], M5, 1.0, 5.0) for i in range(len(a))], rtol=1e-6)
+    assert np.allclose(
+        sinkhorn_unbalanced_cuboids(a, b, reg_m=5.0)[0],
+        [ot.unbalanced.sinkhorn_unbalanced2(a[i], b[i], M5, 1.0, 5.0) for i in range(len(a))],
+        rtol=1e-6,
+    )
 
 
 def test_bad_inputs_raise():
@@ -257,7 +277,9 @@ def test_iteration_columns_are_pots_and_flag_its_cap():
         for c in range(2):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # POT warns when it stops unconverged
-                val, log = ot.sinkhorn2(pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), cost_matrix(10), 1.0, log=True)
+                val, log = ot.sinkhorn2(
+                    pot_histogram(rec[c], kind), pot_histogram(gt[c], kind), cost_matrix(10), 1.0, log=True
+                )
             assert out[f"wd_{kind}_iter"][c] == log["niter"] + 1
             assert out[f"wd_{kind}"][c] == pytest.approx(val, rel=1e-6)
         assert out[f"wd_{kind}_iter"][2] == 0
@@ -280,7 +302,9 @@ def test_accelerated_values_are_pots_unless_pot_is_unconverged(rng):
     for c in range(len(gt)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            val, log = ot.sinkhorn2(pot_histogram(rec[c], "occ"), pot_histogram(gt[c], "occ"), cost_matrix(10), 1.0, log=True)
+            val, log = ot.sinkhorn2(
+                pot_histogram(rec[c], "occ"), pot_histogram(gt[c], "occ"), cost_matrix(10), 1.0, log=True
+            )
         pot_capped = log["niter"] + 1 >= M.WD_MAX_ITER
         if fast["wd_occ_iter"][c] >= M.WD_MAX_ITER:  # not converged accelerated: POT's own solve
             assert fast["wd_occ"][c] == pytest.approx(val, rel=1e-9) and pot_capped
@@ -288,6 +312,8 @@ def test_accelerated_values_are_pots_unless_pot_is_unconverged(rng):
             assert fast["wd_occ"][c] == pytest.approx(val, rel=1e-6)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        val, log = ot.sinkhorn2(pot_histogram(rec[-1], "occ"), pot_histogram(gt[-1], "occ"), cost_matrix(10), 1.0, log=True)
+        val, log = ot.sinkhorn2(
+            pot_histogram(rec[-1], "occ"), pot_histogram(gt[-1], "occ"), cost_matrix(10), 1.0, log=True
+        )
     assert fast["wd_occ_iter"][-1] == log["niter"] + 1 == M.WD_MAX_ITER  # stagnates accelerated too
     assert fast["wd_occ"][-1] == pytest.approx(val, rel=1e-9)

@@ -1,4 +1,5 @@
 """Ground grids, BFS costmap and frontiers of the NBV planner on hand-built grids."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +10,18 @@ from scipy.sparse.csgraph import shortest_path
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.core.nbv.grids import (
-    COST_LETHAL, COST_UNKNOWN, FREE, OBSTACLE, UNKNOWN, GroundGrid, all_neighbours_free, costmap_bfs, discovered_ratio,
-    frontier_cells, ground_grid, ground_masks,
+    COST_LETHAL,
+    COST_UNKNOWN,
+    FREE,
+    OBSTACLE,
+    UNKNOWN,
+    GroundGrid,
+    all_neighbours_free,
+    costmap_bfs,
+    discovered_ratio,
+    frontier_cells,
+    ground_grid,
+    ground_masks,
 )
 
 F, O, U = FREE, OBSTACLE, UNKNOWN
@@ -84,18 +95,24 @@ def test_bfs_start_outside_grid_is_a_planning_error():
 
 
 def test_frontier_cells_known_grid():
-    state = np.array([
-        [F, F, F, U],
-        [F, O, F, U],
-        [F, F, F, F],
-        [U, F, O, F],
-    ], np.uint8)
-    expected = np.array([
-        [0, 0, 1, 0],
-        [0, 0, 1, 0],
-        [1, 1, 1, 1],
-        [0, 1, 0, 0],
-    ], bool)
+    state = np.array(
+        [
+            [F, F, F, U],
+            [F, O, F, U],
+            [F, F, F, F],
+            [U, F, O, F],
+        ],
+        np.uint8,
+    )
+    expected = np.array(
+        [
+            [0, 0, 1, 0],
+            [0, 0, 1, 0],
+            [1, 1, 1, 1],
+            [0, 1, 0, 0],
+        ],
+        bool,
+    )
     np.testing.assert_array_equal(frontier_cells(state), expected)
 
 

@@ -1,4 +1,5 @@
 """NBV planner: visibility, candidates, surprisal gains, policies — hand-built cases with known answers."""
+
 from __future__ import annotations
 
 import math
@@ -20,8 +21,12 @@ LOG1000 = math.log(1.0 / 1e-3)
 
 def _map(nx=60, ny=30, nz=32, z0=-2) -> VoxelGrid:
     """Unknown log-odds grid over x [0, nx/10), y [0, ny/10), z [z0/10, ...)."""
-    return VoxelGrid(np.full((nx, ny, nz), np.nan, np.float32), 0.1, np.array([KEY_OFFSET, KEY_OFFSET, KEY_OFFSET + z0]),
-                     kind="logodds")
+    return VoxelGrid(
+        np.full((nx, ny, nz), np.nan, np.float32),
+        0.1,
+        np.array([KEY_OFFSET, KEY_OFFSET, KEY_OFFSET + z0]),
+        kind="logodds",
+    )
 
 
 def _visible(grid, cand, target, geom, box=(0, 5, 0, 2, 0, 2)):
@@ -58,22 +63,27 @@ def test_visibility_wall_range_and_vertical_fov():
 def test_visibility_rejects_misaligned_cuboids():
     g = _map()
     with pytest.raises(ConfigError, match="multiples of the map resolution"):
-        visible_cuboids(blocking_mask(g), 0.1, np.array([[0, 1]]), SensorGeometry(), 1.05, 0.0, (0, 5, 0, 2, 0, 2))
+        visible_cuboids(
+            blocking_mask(g), 0.1, np.array([[0, 1]]), SensorGeometry(), 1.05, 0.0, (0, 5, 0, 2, 0, 2)
+        )
 
 
-@pytest.mark.parametrize("stat,s0,s_hat,observed,expected", [
-    ("n_obs", 3, 4, True, math.log(4 / 3)),
-    ("n_obs", 0, 1, False, LOG1000),
-    ("n_omega", 2, 2, True, 0.0),
-    ("n_omega", 2, 5, True, math.log(5 / 2)),
-    ("n_omega", 0, 1, False, LOG1000),
-    ("sigma_theta", 0.0, 0.2, True, math.log(0.2 / 1e-3)),  # a zero value is floored at 1e-3
-    ("sigma_theta", 0.3, 0.25, True, 0.0),
-    ("sigma_theta", 0.0, 0.0, False, 0.0),  # first observation: sigma stays 0, no gain
-    ("r_min", 5.0, 2.0, True, abs(math.log(2.0) - math.log(5.0))),
-    ("r_min", 5.0, 6.0, True, 0.0),
-    ("r_min", np.inf, 4.0, False, math.log(10.0 / 4.0)),  # unobserved: s0 = the sensor range (10 m)
-])
+@pytest.mark.parametrize(
+    "stat,s0,s_hat,observed,expected",
+    [
+        ("n_obs", 3, 4, True, math.log(4 / 3)),
+        ("n_obs", 0, 1, False, LOG1000),
+        ("n_omega", 2, 2, True, 0.0),
+        ("n_omega", 2, 5, True, math.log(5 / 2)),
+        ("n_omega", 0, 1, False, LOG1000),
+        ("sigma_theta", 0.0, 0.2, True, math.log(0.2 / 1e-3)),  # a zero value is floored at 1e-3
+        ("sigma_theta", 0.3, 0.25, True, 0.0),
+        ("sigma_theta", 0.0, 0.0, False, 0.0),  # first observation: sigma stays 0, no gain
+        ("r_min", 5.0, 2.0, True, abs(math.log(2.0) - math.log(5.0))),
+        ("r_min", 5.0, 6.0, True, 0.0),
+        ("r_min", np.inf, 4.0, False, math.log(10.0 / 4.0)),  # unobserved: s0 = the sensor range (10 m)
+    ],
+)
 def test_surprisal_gain_hand_computed(stat, s0, s_hat, observed, expected):
     g = surprisal_gain(stat, np.array([s0]), np.array([s_hat]), np.array([observed]), 10.0)
     assert g[0] == pytest.approx(expected, rel=1e-12, abs=1e-15)
@@ -108,14 +118,16 @@ def _empty_inputs(shape):
 
 
 def test_closest_frontier_is_nearest_by_path_not_euclid():
-    rows = ["............UU",
-            "............UU",
-            "............UU",
-            "##########..UU",
-            "..#UUUUUU#..UU",
-            "..#UUUUUU#..UU",
-            "............UU",
-            "............UU"]
+    rows = [
+        "............UU",
+        "............UU",
+        "............UU",
+        "##########..UU",
+        "..#UUUUUU#..UU",
+        "..#UUUUUU#..UU",
+        "............UU",
+        "............UU",
+    ]
     ground = _ground_from(rows)
     robot = (1, 5)
     hops = _hops(ground.state, robot)
@@ -137,23 +149,28 @@ def test_closest_frontier_is_nearest_by_path_not_euclid():
 
 
 def test_candidates_filtering_hand_computed():
-    rows = ["...............",
-            "...............",
-            "....#..........",
-            "...............",
-            ".......U.......",
-            "...............",
-            "..........###..",
-            "..........#.#..",
-            "..........###..",
-            "...............",
-            "..............."]
+    rows = [
+        "...............",
+        "...............",
+        "....#..........",
+        "...............",
+        ".......U.......",
+        "...............",
+        "..........###..",
+        "..........#.#..",
+        "..........###..",
+        "...............",
+        "...............",
+    ]
     ground = _ground_from(rows)
     robot = (5, 4)  # all its neighbours are free: only the "not the robot's cell" rule excludes it
     grid, stats = _empty_inputs(ground.shape)
     cfg = PlannerConfig(policy="random-free", bbox=(0, 0, 0, 11, 15, 3), search_range=5.0, margin=1.0)
-    st = NBVPlanner(cfg).plan(grid, stats, (robot[0] + 0.5, robot[1] + 0.5, 0.0), rng=np.random.default_rng(3),
-                              ground=ground).steps[0]
+    st = (
+        NBVPlanner(cfg)
+        .plan(grid, stats, (robot[0] + 0.5, robot[1] + 0.5, 0.0), rng=np.random.default_rng(3), ground=ground)
+        .steps[0]
+    )
     got = set(zip(st.candidates["ix"].tolist(), st.candidates["iy"].tolist()))
     hops = _hops(ground.state, robot)
     s = ground.state
@@ -176,8 +193,11 @@ def test_candidates_filtering_hand_computed():
     np.testing.assert_allclose(st.candidates["cost"], st.candidates["path_cost"] / 5.0)
     assert st.random_choice and st.goal_cell in got
     # the same seed gives the same random choice
-    again = NBVPlanner(cfg).plan(grid, stats, (robot[0] + 0.5, robot[1] + 0.5, 0.0), rng=np.random.default_rng(3),
-                                 ground=ground).steps[0]
+    again = (
+        NBVPlanner(cfg)
+        .plan(grid, stats, (robot[0] + 0.5, robot[1] + 0.5, 0.0), rng=np.random.default_rng(3), ground=ground)
+        .steps[0]
+    )
     assert again.goal_cell == st.goal_cell
 
 
@@ -186,8 +206,13 @@ def _open_scene():
     ground = _ground_from(["." * 8] * 12)
     grid = _map(120, 80, 40)
     stats = StatsGrid.empty(1.0, (0, 0, 0), (12, 8, 3))
-    cfg = PlannerConfig(policy="nobs", bbox=(0, 0, 0, 12, 8, 3), search_range=4.0, alpha=0.3,
-                        sensor=SensorGeometry(sensor_range=4.0, vfov=(-30.0, 30.0), mount_height=0.6))
+    cfg = PlannerConfig(
+        policy="nobs",
+        bbox=(0, 0, 0, 12, 8, 3),
+        search_range=4.0,
+        alpha=0.3,
+        sensor=SensorGeometry(sensor_range=4.0, vfov=(-30.0, 30.0), mount_height=0.6),
+    )
     return ground, grid, stats, cfg
 
 
@@ -195,7 +220,11 @@ def test_uniform_gains_give_a_seeded_random_choice():
     ground, grid, stats, cfg = _open_scene()
     cfg.bbox = (-20, -20, 0, 32, 28, 3)  # every candidate sees the same number of unobserved cuboids
     stats = StatsGrid.empty(1.0, (-20, -20, 0), (52, 48, 3))
-    st = NBVPlanner(cfg).plan(grid, stats, (6.5, 4.5, 0.0), ground=ground, rng=np.random.default_rng(7)).steps[0]
+    st = (
+        NBVPlanner(cfg)
+        .plan(grid, stats, (6.5, 4.5, 0.0), ground=ground, rng=np.random.default_rng(7))
+        .steps[0]
+    )
     np.testing.assert_allclose(st.candidates["gain"], LOG1000)  # all unobserved: log(1 / 1e-3) each
     assert st.random_choice and st.reason.startswith("gains within 5 %")
 
@@ -209,13 +238,17 @@ def test_nobs_gain_is_the_mean_surprisal_over_visible_cuboids():
         c = np.unique(c, axis=0)
         add_observation(stats, c, np.array([6.0, 4.0, 0.6]))
         n0[tuple(c.T)] += 1
-    plan = NBVPlanner(cfg).plan(grid, stats, (6.5, 4.5, 0.0), ground=ground, steps=2, rng=np.random.default_rng(1))
+    plan = NBVPlanner(cfg).plan(
+        grid, stats, (6.5, 4.5, 0.0), ground=ground, steps=2, rng=np.random.default_rng(1)
+    )
     geom = cfg.sensor
     for k, st in enumerate(plan.steps):
         n_now = n0.copy()
         if k == 1:  # the predicted state: the first goal's visible cuboids got one more observation
             g1 = np.array(plan.steps[0].goal_cell)
-            sten, vis = visible_cuboids(blocking_mask(grid), 0.1, g1[None], geom, 1.0, 0.0, (0, 11, 0, 7, 0, 2))
+            sten, vis = visible_cuboids(
+                blocking_mask(grid), 0.1, g1[None], geom, 1.0, 0.0, (0, 11, 0, 7, 0, 2)
+            )
             for o in sten[vis[0]]:
                 n_now[g1[0] + o[0], g1[1] + o[1], o[2]] += 1
         cells = np.column_stack([st.candidates["ix"], st.candidates["iy"]])
@@ -272,16 +305,31 @@ class _Bundle:
 
 
 def test_quality_gain_is_the_mean_predicted_improvement(rng):
-    from mapqual.core.stats.predictor import QualityPredictor
     from mapqual.core.stats.grid import predicted_statistics, swept_sector_mask
+    from mapqual.core.stats.predictor import QualityPredictor
 
     ground, grid, stats, cfg = _open_scene()
-    X = np.column_stack([rng.integers(1, 30, 400), rng.uniform(0.5, 10, 400), rng.integers(1, 32, 400), rng.uniform(0, 0.8, 400)])
-    models = {s: QualityPredictor(n_estimators=4, random_state=1).fit(X, w * X[:, 1] - X[:, 0] + rng.normal(0, 0.1, 400))
-              for s, w in (("occ", 0.3), ("empty", 1.0))}
+    X = np.column_stack(
+        [
+            rng.integers(1, 30, 400),
+            rng.uniform(0.5, 10, 400),
+            rng.integers(1, 32, 400),
+            rng.uniform(0, 0.8, 400),
+        ]
+    )
+    models = {
+        s: QualityPredictor(n_estimators=4, random_state=1).fit(
+            X, w * X[:, 1] - X[:, 0] + rng.normal(0, 0.1, 400)
+        )
+        for s, w in (("occ", 0.3), ("empty", 1.0))
+    }
     for _ in range(30):
-        add_observation(stats, np.unique(rng.integers(0, stats.shape, size=(6, 3)), axis=0), np.array([3.0, 3.0, 0.6]))
-    grid.values[50:52, 30:32, 5] = 0.5  # p = 0.62: occupied (cuboid (5, 3, 0) uses the occ model) but not blocking
+        add_observation(
+            stats, np.unique(rng.integers(0, stats.shape, size=(6, 3)), axis=0), np.array([3.0, 3.0, 0.6])
+        )
+    grid.values[50:52, 30:32, 5] = (
+        0.5  # p = 0.62: occupied (cuboid (5, 3, 0) uses the occ model) but not blocking
+    )
     cfg.policy = "quality"
     robot = (6.5, 4.5)
     st = NBVPlanner(cfg, _Bundle(models)).plan(grid, stats, (*robot, 0.0), ground=ground).steps[0]
@@ -292,7 +340,9 @@ def test_quality_gain_is_the_mean_predicted_improvement(rng):
         c = cells[i]
         t = np.array([(c[0] + o[0], c[1] + o[1], o[2]) for o in sten[vis[i]]])
         origin = np.array([c[0] + 0.5, c[1] + 0.5, 0.6])
-        pred = predicted_statistics(stats, t, origin, swept_sector_mask(stats.centre(t), robot, origin[:2], 32))
+        pred = predicted_statistics(
+            stats, t, origin, swept_sector_mask(stats.centre(t), robot, origin[:2], 32)
+        )
         is_occ = np.all(t == (5, 3, 0), axis=1)
         checked_occ |= bool(is_occ.any())
         x1 = np.column_stack([pred["n_obs"], pred["r_min"], pred["n_omega"], pred["sigma_theta"]])

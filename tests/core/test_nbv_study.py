@@ -1,4 +1,5 @@
 """Policy-comparison summaries (`core.nbv_study`): Q against discovered, hand-computed cases."""
+
 from __future__ import annotations
 
 import math
@@ -38,19 +39,36 @@ def test_auc_holds_the_first_stop_and_counts_unreached_ratios_zero():
 
 def test_run_rows_and_policy_summary():
     tables, meta = {}, {}
-    for tid, disc, q, pol in (("a", [0.5, 0.8], [1.0, 1.0], "nobs"), ("b", [0.1, 0.5], [0.2, 0.6], "nobs"),
-                              ("c", [0.1, 0.2], [0.5, 0.5], "closest-frontier")):
+    for tid, disc, q, pol in (
+        ("a", [0.5, 0.8], [1.0, 1.0], "nobs"),
+        ("b", [0.1, 0.5], [0.2, 0.6], "nobs"),
+        ("c", [0.1, 0.2], [0.5, 0.5], "closest-frontier"),
+    ):
         n = len(disc)
-        tables[tid] = {"discovered": np.array(disc), "Q": np.array(q), "travelled": np.arange(n, dtype=float),
-                       "decision_seconds": np.full(n, 0.1)}
-        meta[tid] = {"world": "w", "type": "trees", "policy": pol, "alpha": 0.5, "noise": 0, "run": 0,
-                     "goals": n - 1, "stop_reason": "max goals"}
+        tables[tid] = {
+            "discovered": np.array(disc),
+            "Q": np.array(q),
+            "travelled": np.arange(n, dtype=float),
+            "decision_seconds": np.full(n, 0.1),
+        }
+        meta[tid] = {
+            "world": "w",
+            "type": "trees",
+            "policy": pol,
+            "alpha": 0.5,
+            "noise": 0,
+            "run": 0,
+            "goals": n - 1,
+            "stop_reason": "max goals",
+        }
     rows = {r["task"]: r for r in run_rows(SimpleNamespace(tables=tables, meta=meta))}
     assert rows["a"]["Q@30"] == 1.0 and rows["a"]["Q@70"] == 1.0 and rows["a"]["auc"] == pytest.approx(1.0)
     assert rows["b"]["Q@30"] == 0.6 and math.isnan(rows["b"]["Q@70"])
     assert rows["c"]["auc"] == 0.0 and math.isnan(rows["c"]["Q@30"])
     assert len(rows["a"]["curve"]) == len(D_GRID)
-    nobs = next(r for r in policy_summary(list(rows.values())) if r["type"] == "all" and r["policy"] == "nobs")
+    nobs = next(
+        r for r in policy_summary(list(rows.values())) if r["type"] == "all" and r["policy"] == "nobs"
+    )
     assert nobs["runs"] == 2 and nobs["Q@30"] == pytest.approx(0.8)
     assert nobs["Q@70"] == 1.0  # run b never reached 70 %: left out of that mean
     assert nobs["auc"] == pytest.approx((1.0 + 0.3075) / 2)

@@ -1,4 +1,5 @@
 """Quality predictor: no test-data leakage, agreement with scikit-learn, skops round trip."""
+
 import warnings
 
 import numpy as np
@@ -7,8 +8,15 @@ from sklearn.ensemble import RandomForestRegressor
 from sklearn.metrics import r2_score
 
 from mapqual.core.base.errors import PredictorError
-from mapqual.core.stats.predictor import (FEATURES, QualityPredictor, grouped_split_indices, quality_classes, split_groups,
-                                    split_indices, train_quality_models)
+from mapqual.core.stats.predictor import (
+    FEATURES,
+    QualityPredictor,
+    grouped_split_indices,
+    quality_classes,
+    split_groups,
+    split_indices,
+    train_quality_models,
+)
 
 
 def _dataset(rng, n=240, worlds=("RECT",)):
@@ -95,7 +103,9 @@ def test_quality_classes_by_hand():
 
 def test_z_layer_and_group_by(rng):
     d = _dataset(rng, n=300, worlds=("RECT", "TREES"))
-    models, reports = train_quality_models(d, seed=0, z_layer=0.0, group_by="world", n_estimators=10, n_repeats=2)
+    models, reports = train_quality_models(
+        d, seed=0, z_layer=0.0, group_by="world", n_estimators=10, n_repeats=2
+    )
     assert set(models) == {"RECT", "TREES"}
     n_layer0_rect_occ = int(np.sum((d["z"] == 0) & (d["world"] == "RECT") & (d["set"] == "occ")))
     rep = [r for r in reports if r.group == "RECT" and r.set == "occ"][0]
@@ -121,14 +131,20 @@ def test_with_z_feature_and_grid_search(rng):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         models, reports = train_quality_models(
-            d, features=feats, sets=("occ",), grid_search=True, cv=2,
-            param_grid={"n_estimators": [5, 10], "max_features": [2, 3]}, n_repeats=2,
+            d,
+            features=feats,
+            sets=("occ",),
+            grid_search=True,
+            cv=2,
+            param_grid={"n_estimators": [5, 10], "max_features": [2, 3]},
+            n_repeats=2,
         )
     assert reports[0].hyperparameters["n_estimators"] in (5, 10)
     assert len(reports[0].importance_mean) == 5
 
 
 # -- grouped splits ---------------------------------------------------------------------
+
 
 def _per_experiment_dataset(rng, n_exp=10, per=40):
     """Quality = an offset of each experiment (unrelated to the viewpoints) + noise; r_min
@@ -137,10 +153,15 @@ def _per_experiment_dataset(rng, n_exp=10, per=40):
     offset = np.repeat(rng.normal(0, 1, n_exp), per)
     n = exp.size
     return {
-        "experiment": exp, "set": np.full(n, "occ"), "quality": offset + rng.normal(0, 0.05, n),
-        "n_obs": rng.integers(1, 60, n).astype(float), "r_min": np.repeat(rng.permutation(n_exp) * 2.0 + 1.0, per),
-        "n_omega": rng.integers(1, 33, n).astype(float), "sigma_theta": rng.uniform(0, 0.6, n),
-        "x": np.tile(np.arange(per) % 8 * 1.0, n_exp), "y": np.tile(np.arange(per) // 8 * 1.0, n_exp),
+        "experiment": exp,
+        "set": np.full(n, "occ"),
+        "quality": offset + rng.normal(0, 0.05, n),
+        "n_obs": rng.integers(1, 60, n).astype(float),
+        "r_min": np.repeat(rng.permutation(n_exp) * 2.0 + 1.0, per),
+        "n_omega": rng.integers(1, 33, n).astype(float),
+        "sigma_theta": rng.uniform(0, 0.6, n),
+        "x": np.tile(np.arange(per) % 8 * 1.0, n_exp),
+        "y": np.tile(np.arange(per) // 8 * 1.0, n_exp),
     }
 
 
@@ -169,8 +190,9 @@ def test_grouped_split_reveals_what_a_random_split_hides(rng):
     R²); holding out whole experiments shows it cannot predict an unseen one."""
     d = _per_experiment_dataset(rng)
     _, rep_random = train_quality_models(d, sets=("occ",), seed=1, n_estimators=30, n_repeats=2)
-    _, rep_exp = train_quality_models(d, sets=("occ",), seed=1, n_estimators=30, n_repeats=2, split="experiment",
-                                      test_size=0.3)
+    _, rep_exp = train_quality_models(
+        d, sets=("occ",), seed=1, n_estimators=30, n_repeats=2, split="experiment", test_size=0.3
+    )
     assert rep_random[0].r2_test > 0.95
     assert rep_exp[0].r2_test < 0.5
     g = d["experiment"]
@@ -185,8 +207,14 @@ def test_grid_search_folds_follow_the_grouped_split(rng):
 
     n_blk, per = 12, 30
     blk = np.repeat(np.arange(n_blk), per)
-    X = np.column_stack([rng.integers(1, 60, blk.size), np.repeat(rng.permutation(n_blk) * 2.0 + 1.0, per),
-                         rng.integers(1, 33, blk.size), rng.uniform(0, 0.6, blk.size)]).astype(float)
+    X = np.column_stack(
+        [
+            rng.integers(1, 60, blk.size),
+            np.repeat(rng.permutation(n_blk) * 2.0 + 1.0, per),
+            rng.integers(1, 33, blk.size),
+            rng.uniform(0, 0.6, blk.size),
+        ]
+    ).astype(float)
     y = np.repeat(rng.normal(0, 1, n_blk), per) + rng.normal(0, 0.05, blk.size)
     order = rng.permutation(blk.size)  # rows shuffled: KFold's contiguous chunks mix the blocks
     X, y, blk = X[order], y[order], blk[order]
@@ -198,8 +226,9 @@ def test_grid_search_folds_follow_the_grouped_split(rng):
     assert plain.cv_r2_ > 0.9 and grouped.cv_r2_ < 0.5
     Xn = (X - X.min(0)) / (X.max(0) - X.min(0))
     yn = (y - y.min()) / (y.max() - y.min())
-    ref = GridSearchCV(RandomForestRegressor(random_state=2, max_features=3), grid, cv=GroupKFold(n_splits=4),
-                       scoring="r2").fit(Xn, yn, groups=blk)
+    ref = GridSearchCV(
+        RandomForestRegressor(random_state=2, max_features=3), grid, cv=GroupKFold(n_splits=4), scoring="r2"
+    ).fit(Xn, yn, groups=blk)
     assert grouped.cv_r2_ == pytest.approx(ref.best_score_, abs=1e-12)
     assert grouped.best_params_["max_features"] == ref.best_params_["max_features"]
     with pytest.raises(PredictorError, match="at least 2 groups in the training part"):
@@ -229,12 +258,15 @@ def test_grouped_split_errors(rng):
 
 # -- persistence ------------------------------------------------------------------------
 
+
 def test_skops_round_trip_and_version_warning(rng, tmp_path, monkeypatch):
     from mapqual.formats.products import predictor_file as pf
 
     d = _dataset(rng)
     models, _ = train_quality_models(d, n_estimators=15, n_repeats=2)
-    path = pf.save_predictor(models, tmp_path / "model.skops", {"producer": "test", "parameters": {"seed": 0}})
+    path = pf.save_predictor(
+        models, tmp_path / "model.skops", {"producer": "test", "parameters": {"seed": 0}}
+    )
     assert path == tmp_path / "model.skops"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # same versions: no warning
@@ -246,7 +278,9 @@ def test_skops_round_trip_and_version_warning(rng, tmp_path, monkeypatch):
         assert b.predictor("all", s).y_max_ == models["all"][s].y_max_
     with pytest.raises(PredictorError, match="no group"):
         b.predictor("TREES", "occ")
-    monkeypatch.setattr(pf, "_versions", lambda: {"scikit-learn": "0.1", "numpy": "1.0", "skops": "0.0", "mapqual": "0"})
+    monkeypatch.setattr(
+        pf, "_versions", lambda: {"scikit-learn": "0.1", "numpy": "1.0", "skops": "0.0", "mapqual": "0"}
+    )
     old = pf.save_predictor(models, tmp_path / "old.skops", {})
     monkeypatch.undo()
     with pytest.warns(pf.PredictorVersionWarning, match="scikit-learn 0.1"):

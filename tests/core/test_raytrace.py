@@ -1,4 +1,5 @@
 """Ray traversal: OctoMap-exact keys against the real OctoMap, general cells against brute force."""
+
 import ctypes
 import glob
 import os
@@ -83,11 +84,18 @@ def test_boundary_axis_diagonal_and_degenerate_rays_equal_octomap(rng):
     ref = OctoMapRays(res)
     grid = (np.arange(-30, 31) * np.float32(0.1)).astype(np.float32)  # exact voxel borders (float32)
     cases = [
-        ([0, 0, 0], [1, 0, 0]), ([0, 0, 0], [-1, 0, 0]), ([0.05, 0.05, 0.05], [0.05, 0.05, 2.0]),
-        ([0, 0, 0], [1, 1, 1]), ([0, 0, 0], [-1, -1, -1]), ([0.3, 0.3, 0.3], [-0.3, 0.3, -0.3]),
-        ([0.1, 0.2, 0.3], [0.1, 0.2, 0.3]), ([0.01, 0.01, 0.01], [0.09, 0.02, 0.05]),  # same voxel
-        ([0.0, 0.0, 0.0], [0.1, 0.0, 0.0]), ([-0.1, -0.1, -0.1], [0.0, 0.0, 0.0]),
-        ([1.25, -3.5, 0.7], [1.25, -3.5, -0.7]), ([2.0, 2.0, 0.0], [-2.0, -2.0, 0.0]),
+        ([0, 0, 0], [1, 0, 0]),
+        ([0, 0, 0], [-1, 0, 0]),
+        ([0.05, 0.05, 0.05], [0.05, 0.05, 2.0]),
+        ([0, 0, 0], [1, 1, 1]),
+        ([0, 0, 0], [-1, -1, -1]),
+        ([0.3, 0.3, 0.3], [-0.3, 0.3, -0.3]),
+        ([0.1, 0.2, 0.3], [0.1, 0.2, 0.3]),
+        ([0.01, 0.01, 0.01], [0.09, 0.02, 0.05]),  # same voxel
+        ([0.0, 0.0, 0.0], [0.1, 0.0, 0.0]),
+        ([-0.1, -0.1, -0.1], [0.0, 0.0, 0.0]),
+        ([1.25, -3.5, 0.7], [1.25, -3.5, -0.7]),
+        ([2.0, 2.0, 0.0], [-2.0, -2.0, 0.0]),
     ]
     for _ in range(800):
         o = rng.choice(grid, 3)
@@ -154,7 +162,9 @@ def _brute_cells(o, e, cell):
     """Cells whose box the segment crosses (slab test on every cell of the bounding box)."""
     lo = np.floor(np.minimum(o, e) / cell).astype(int) - 1
     hi = np.floor(np.maximum(o, e) / cell).astype(int) + 1
-    idx = np.stack(np.meshgrid(*[np.arange(lo[a], hi[a] + 1) for a in range(3)], indexing="ij"), -1).reshape(-1, 3)
+    idx = np.stack(np.meshgrid(*[np.arange(lo[a], hi[a] + 1) for a in range(3)], indexing="ij"), -1).reshape(
+        -1, 3
+    )
     bmin, bmax = idx * cell, (idx + 1) * cell
     d = e - o
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -3,13 +3,18 @@
 Answers come from hand counts, a linear-programming feasibility test (SciPy, an algorithm
 unrelated to the separating-axis kernel), dense surface sampling and pyoctomap's keys.
 """
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 
 from mapqual.core.base.errors import MapqualError, ReferenceError_
 from mapqual.core.base.grid import KEY_OFFSET
-from mapqual.core.reference.reference_grid import reference_from_clouds, statistical_outlier_mask, voxelize_mesh
+from mapqual.core.reference.reference_grid import (
+    reference_from_clouds,
+    statistical_outlier_mask,
+    voxelize_mesh,
+)
 
 
 def box_mesh(lo, hi):
@@ -85,7 +90,9 @@ def _lp_meets(tri, lo, hi):
     A_eq = np.ones((1, 3))
     A_ub = np.vstack([tri.T, -tri.T])
     b_ub = np.concatenate([hi, -lo])
-    r = linprog(np.zeros(3), A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[1.0], bounds=[(0, None)] * 3, method="highs")
+    r = linprog(
+        np.zeros(3), A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[1.0], bounds=[(0, None)] * 3, method="highs"
+    )
     return r.status == 0
 
 
@@ -146,7 +153,9 @@ def test_crop_and_pad():
     V, F = box_mesh((0, 0, 0), (1, 1, 1))
     g = voxelize_mesh(V, F, 0.25, bbox=(0, 0, 0, 0.5, 0.5, 0.5))
     assert g.shape == (2, 2, 2)
-    assert occupied_indices(g) == {(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1) if 0 in (i, j, k)}
+    assert occupied_indices(g) == {
+        (i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1) if 0 in (i, j, k)
+    }
     g = voxelize_mesh(V, F, 0.25, pad=2)
     assert g.shape == (9, 9, 9) and g.values.sum() == 98 and g.origin_key[0] == KEY_OFFSET - 2
 

@@ -1,5 +1,6 @@
 """Simulation assets and worlds: closed meshes with hand-computed volumes, placement rules,
 determinism, free-space queries, files read back by an independent reader (open3d)."""
+
 import json
 from collections import Counter
 
@@ -69,7 +70,9 @@ def test_tree_library_is_seeded_varied_and_thin():
         assert m.n_triangles < 12000  # a 100-tree world must stay cheap to ray cast
     # thinnest branches are a few centimetres thick: the tip ring radius (1.5 cm)
     tree = lib[0]
-    pos, par = A._colonise(np.random.default_rng(np.random.SeedSequence([A.TREE_LIBRARY_SEED * 1000, 77])), A.TreeParams())
+    pos, par = A._colonise(
+        np.random.default_rng(np.random.SeedSequence([A.TREE_LIBRARY_SEED * 1000, 77])), A.TreeParams()
+    )
     radii = A._pipe_radii(par, A.TreeParams())
     assert radii.min() == pytest.approx(0.015) and 0.05 < radii.max() < 0.4
     assert (np.bincount(par[par >= 0], minlength=len(par)) >= 2).sum() > 20  # it branches
@@ -96,6 +99,7 @@ def test_poisson_cluster_world_rules():
 def test_clustered_worlds_are_more_clustered_than_uniform():
     """Quadrat counts (NumPy histogram): the index of dispersion var/mean is far higher for
     the Poisson cluster process than for uniform hard-core placement."""
+
     def dispersion(dist):
         vals = []
         for seed in range(4):

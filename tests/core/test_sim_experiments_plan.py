@@ -1,4 +1,5 @@
 """Simulated experiments: trajectories (hand-checked geometry), input files, seeds and noise streams."""
+
 import numpy as np
 import pytest
 
@@ -17,8 +18,17 @@ def world():
 
 @pytest.fixture(scope="module")
 def small_sim(world):
-    sensor = sensor_from_dict({"name": "tiny", "channels": 4, "vertical_fov_deg": [-20, 10], "columns": 64,
-                               "rate_hz": RATE, "min_range": 0.3, "max_range": 60})
+    sensor = sensor_from_dict(
+        {
+            "name": "tiny",
+            "channels": 4,
+            "vertical_fov_deg": [-20, 10],
+            "columns": 64,
+            "rate_hz": RATE,
+            "min_range": 0.3,
+            "max_range": 60,
+        }
+    )
     return LidarSimulator(world.mesh, sensor, mount_height=0.6)
 
 
@@ -38,7 +48,12 @@ def test_waypoints_drive_at_speed_and_turn_in_place(world, tmp_path):
     # a free L-shaped path: 4 m along +x, then 3 m along +y
     f = tmp_path / "wp.csv"
     pts = world.random_free_positions(400, np.random.default_rng(0))
-    a = next(p for p in pts if world.is_free(np.linspace(p, p + [4, 0], 50)).all() and world.is_free(np.linspace(p + [4, 0], p + [4, 3], 40)).all())
+    a = next(
+        p
+        for p in pts
+        if world.is_free(np.linspace(p, p + [4, 0], 50)).all()
+        and world.is_free(np.linspace(p + [4, 0], p + [4, 3], 40)).all()
+    )
     f.write_text(f"x,y\n{a[0]},{a[1]}\n{a[0] + 4},{a[1]}\n{a[0] + 4},{a[1] + 3}\n")
     plan = plan_trajectory(world, ExperimentConfig("waypoints", file=f, speed=0.5, yaw_rate=1.0), RATE)
     poses = np.array([pose_xyyaw(T) for _, T, _ in plan])
@@ -69,7 +84,9 @@ def test_waypoints_outside_world_or_through_assets(world, tmp_path):
     with pytest.raises(SimulationError, match="from waypoint 1 to 2 hits an asset"):
         plan_trajectory(one, ExperimentConfig("waypoints", file=g), RATE)
     g.write_text("-5 0\n0 0.5\n")
-    with pytest.raises(SimulationError, match=r"through.txt:2: waypoint: \(0.000, 0.500\) collides with an asset"):
+    with pytest.raises(
+        SimulationError, match=r"through.txt:2: waypoint: \(0.000, 0.500\) collides with an asset"
+    ):
         plan_trajectory(one, ExperimentConfig("waypoints", file=g), RATE)
     h = tmp_path / "one.txt"
     h.write_text(f"{p[0]} {p[1]}\n")

@@ -1,14 +1,15 @@
 """Lidar ray casting against analytic hits, sensor presets and YAML, range-noise mixture
 statistics (SciPy distributions) and localisation noise."""
+
 import numpy as np
 import pytest
 from scipy import stats
 
 from mapqual.core.base.errors import SimulationError
+from mapqual.core.base.transforms import euler_to_quat, make_pose, matrix_to_quat, quat_to_euler
 from mapqual.core.sim.assets import TriMesh, make_rect
 from mapqual.core.sim.lidar import PRESETS, LidarSimulator, load_sensor, sensor_from_dict
 from mapqual.core.sim.noise import POSE_NOISE_LEVELS, RangeNoise, apply_range_noise, perturb_pose
-from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler, matrix_to_quat
 
 
 def _plane(half=50.0):
@@ -18,7 +19,13 @@ def _plane(half=50.0):
 
 def test_presets_match_data_sheets():
     os1 = PRESETS["os1-16"]
-    assert (os1.channels, os1.columns, os1.rate_hz, os1.min_range, os1.max_range) == (16, 512, 10.0, 0.3, 120.0)
+    assert (os1.channels, os1.columns, os1.rate_hz, os1.min_range, os1.max_range) == (
+        16,
+        512,
+        10.0,
+        0.3,
+        120.0,
+    )
     np.testing.assert_allclose(np.degrees(os1.elevations), np.linspace(22.5, -22.5, 16))  # row 0 = top beam
     assert os1.channels * os1.columns * os1.rate_hz == 81920  # thesis: 82e3 points/s
     vlp = PRESETS["vlp-16"]
@@ -41,7 +48,9 @@ def test_plane_hits_match_analytic_ranges():
     el = np.asarray(sim.sensor.elevations)
     down = el < 0
     expected = h / np.sin(-el[down])
-    np.testing.assert_allclose(sweep.ranges[down], np.broadcast_to(expected[:, None], sweep.ranges[down].shape), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        sweep.ranges[down], np.broadcast_to(expected[:, None], sweep.ranges[down].shape), rtol=0, atol=1e-6
+    )
     assert np.isnan(sweep.ranges[~down]).all()  # upward beams: no return, NaN
     assert np.isnan(sweep.points[~down]).all()
     # points in the lidar frame are range x direction; in the world they lie on the plane
@@ -53,7 +62,9 @@ def test_plane_hits_match_analytic_ranges():
 
 def test_box_hits_match_analytic_ranges():
     """Lidar inside a closed 4 x 6 x 3 m box: range = min over axes of distance / |d_i|."""
-    box = make_rect(size=1.0, height=1.0).transformed(0.0, (4.0, 6.0, 3.0), (0.0, 0.0, -1.5))  # x ±2, y ±3, z ±1.5
+    box = make_rect(size=1.0, height=1.0).transformed(
+        0.0, (4.0, 6.0, 3.0), (0.0, 0.0, -1.5)
+    )  # x ±2, y ±3, z ±1.5
     sim = LidarSimulator(box, "os1-16", mount=np.eye(4))
     origin = np.array([0.3, -0.4, 0.2])
     sweep = sim.scan(make_pose(origin, [0, 0, 0, 1]))
@@ -74,7 +85,9 @@ def test_min_and_max_range_give_no_return():
     assert np.isnan(sweep.ranges[:, 0]).all()  # the wall at 2 m along +x is too close
     far = sensor_from_dict({"preset": "os1-16", "max_range": 2.5})
     sweep = LidarSimulator(box, far, mount=np.eye(4)).scan(np.eye(4))
-    assert np.isfinite(sweep.ranges[:, 0]).all() and np.isnan(sweep.ranges[:, 64]).all()  # 2 m ok, 2.83 m at 45° not
+    assert (
+        np.isfinite(sweep.ranges[:, 0]).all() and np.isnan(sweep.ranges[:, 64]).all()
+    )  # 2 m ok, 2.83 m at 45° not
 
 
 def test_simulate_scan_gives_world_points_at_the_mapping_pose():
@@ -92,7 +105,9 @@ def test_simulate_scan_gives_world_points_at_the_mapping_pose():
 
 def test_sensor_yaml_and_missing_fields(tmp_path):
     good = tmp_path / "lidar.yaml"
-    good.write_text("name: toy\nchannels: 4\nvertical_fov_deg: [-10, 10]\ncolumns: 90\nrate_hz: 5\nmin_range: 0.2\nmax_range: 40\n")
+    good.write_text(
+        "name: toy\nchannels: 4\nvertical_fov_deg: [-10, 10]\ncolumns: 90\nrate_hz: 5\nmin_range: 0.2\nmax_range: 40\n"
+    )
     m = load_sensor(good)
     assert (m.name, m.channels, m.columns, m.period_ns) == ("toy", 4, 90, 200_000_000)
     np.testing.assert_allclose(np.degrees(m.elevations), [10, 10 / 3, -10 / 3, -10])
@@ -134,13 +149,23 @@ def test_mixture_proportions_on_a_million_points():
     k = np.count_nonzero(r < r0 - 0.6)
     assert abs(k - n * p_far) < 5 * np.sqrt(n * p_far)
     # more than 5 cm short: short returns beyond 0.5 sigma plus uniform returns there
-    p_short = 0.039 * 2 * stats.norm.sf(0.05 / 0.1) + 0.001 * (r0 - 0.05 - rmin) / (r0 + 0.03 - rmin) + 0.96 * stats.norm.cdf(-0.05 / 0.008)
+    p_short = (
+        0.039 * 2 * stats.norm.sf(0.05 / 0.1)
+        + 0.001 * (r0 - 0.05 - rmin) / (r0 + 0.03 - rmin)
+        + 0.96 * stats.norm.cdf(-0.05 / 0.008)
+    )
     k = np.count_nonzero(r < r0 - 0.05)
     assert abs(k - n * p_short) < 5 * np.sqrt(n * p_short)
+
     # the whole distribution against the analytic mixture CDF
     def cdf(x):
-        return (0.96 * stats.norm.cdf(x, r0, 0.008) + 0.039 * 2 * stats.norm.sf(r0 - x, 0, 0.1) * (x <= r0)
-                + 0.039 * (x > r0) + 0.001 * stats.uniform.cdf(x, rmin, r0 + 0.03 - rmin))
+        return (
+            0.96 * stats.norm.cdf(x, r0, 0.008)
+            + 0.039 * 2 * stats.norm.sf(r0 - x, 0, 0.1) * (x <= r0)
+            + 0.039 * (x > r0)
+            + 0.001 * stats.uniform.cdf(x, rmin, r0 + 0.03 - rmin)
+        )
+
     assert stats.kstest(r[:200_000], cdf).pvalue > 1e-3
 
 
@@ -179,7 +204,12 @@ def test_pose_noise_levels_statistics(level):
         assert lo * sp < dp[:, k].std(ddof=1) < hi * sp
     assert lo * so < (eul[:, 2] - 0.4).std(ddof=1) < hi * so
     np.testing.assert_allclose(eul[:, :2], 0.0, atol=1e-12)  # yaw only by default
-    rpy = np.array([quat_to_euler(matrix_to_quat(perturb_pose(T, level, rng, all_axes=True)[:3, :3])) for _ in range(1500)])
+    rpy = np.array(
+        [
+            quat_to_euler(matrix_to_quat(perturb_pose(T, level, rng, all_axes=True)[:3, :3]))
+            for _ in range(1500)
+        ]
+    )
     assert 0.8 * so < rpy[:, 0].std() < 1.2 * so
 
 

@@ -1,5 +1,6 @@
 """The on-disk tree-library cache: equal to a fresh growth, read instead of regrowing,
 corrupt entries regrown, MAPQUAL_CACHE_DIR redirects and disables it."""
+
 import numpy as np
 import pytest
 

@@ -6,17 +6,18 @@ and LAT's map of the asset is better (AHD, computed here independently with SciP
 cKDTree from the map and the mesh's reference voxels, and through eval-metrics' cuboids
 and the stats/metrics join, which must agree).
 """
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from mapqual.core.base.scan import Scan
+from mapqual.core.base.transforms import matrix_to_quat
 from mapqual.core.mapping.mapper import OccupancyMapper
 from mapqual.core.reference.reference_grid import voxelize_mesh
-from mapqual.core.base.scan import Scan
 from mapqual.core.sim.experiments import Experiment, ExperimentConfig
 from mapqual.core.sim.lidar import LidarSimulator
 from mapqual.core.sim.world import generate_world
-from mapqual.core.base.transforms import matrix_to_quat
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
 MAX_RANGE = 10.0
@@ -94,13 +95,23 @@ def test_through_eval_metrics_and_the_join(front_lat):
     for kind, (m, g) in runs.items():
         cs = extract_cuboids(m, ref, cuboid=1.0)
         t = evaluate_cuboids(cs, metrics=("ahd", "l1"))
-        table = {"cuboid_id": cs.ids, "ix": cs.index[:, 0], "iy": cs.index[:, 1], "iz": cs.index[:, 2],
-                 "set": cs.set_labels, "observed": cs.observed, **t}
+        table = {
+            "cuboid_id": cs.ids,
+            "ix": cs.index[:, 0],
+            "iy": cs.index[:, 1],
+            "iz": cs.index[:, 2],
+            "set": cs.set_labels,
+            "observed": cs.observed,
+            **t,
+        }
         joined[kind], counts = join_experiment(g.to_table(), table, 1.0, experiment=kind)
         assert counts["kept_occ"] > 0 and counts["kept_empty"] > 0
     ahd, n_omega = {}, {}
     for kind, d in joined.items():
-        key = {(a, b, c): i for i, (a, b, c) in enumerate(zip(d["ix"].tolist(), d["iy"].tolist(), d["iz"].tolist()))}
+        key = {
+            (a, b, c): i
+            for i, (a, b, c) in enumerate(zip(d["ix"].tolist(), d["iy"].tolist(), d["iz"].tolist()))
+        }
         assert all(tuple(c) in key for c in cells.tolist())  # the asset's cuboids: observed, in U_occ
         rows = [key[tuple(c)] for c in cells.tolist()]
         assert set(d["set"][rows].tolist()) == {"occ"}

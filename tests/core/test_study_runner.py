@@ -1,4 +1,5 @@
 """The study runner: serial = distributed, resume without recomputation, refusal of foreign studies."""
+
 from __future__ import annotations
 
 import json
@@ -45,7 +46,11 @@ def random_walk_task(spec: TaskSpec):
     rng = np.random.default_rng(task_seed(p["seed"], "walk", p["i"]))
     steps = rng.normal(size=p["length"])
     return TaskOutput(
-        {"i": np.full(p["length"], p["i"], dtype=np.int32), "t": np.arange(p["length"]), "x": np.cumsum(steps)},
+        {
+            "i": np.full(p["length"], p["i"], dtype=np.int32),
+            "t": np.arange(p["length"]),
+            "x": np.cumsum(steps),
+        },
         {"final": float(np.cumsum(steps)[-1])},
     )
 
@@ -66,8 +71,12 @@ def dask_client():
     # the test module is not importable on the workers: ship its functions by value
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-        scheduler_kwargs={"dashboard": False}, silence_logs=50
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        scheduler_kwargs={"dashboard": False},
+        silence_logs=50,
     )
     client = distributed.Client(cluster)
     yield client
@@ -100,7 +109,11 @@ def test_serial_results_independent_of_task_order(tmp_path):
     for t in tasks:
         np.testing.assert_array_equal(r1.tables[t.task_id]["x"], r2.tables[t.task_id]["x"])
     # the walk is what numpy gives for that seed, computed here independently
-    ref = np.cumsum(np.random.default_rng(np.random.SeedSequence(7, spawn_key=task_seed(7, "walk", 3).spawn_key)).normal(size=5))
+    ref = np.cumsum(
+        np.random.default_rng(np.random.SeedSequence(7, spawn_key=task_seed(7, "walk", 3).spawn_key)).normal(
+            size=5
+        )
+    )
     np.testing.assert_array_equal(r1.tables["walk-003"]["x"], ref)
     assert r1.meta["walk-003"]["final"] == pytest.approx(ref[-1])
     assert list(r1.tables) == [t.task_id for t in tasks]
@@ -111,7 +124,13 @@ def test_serial_and_distributed_tables_identical(tmp_path, dask_client):
     tasks = make_tasks(n=16)
     seen = []
     serial = run_tasks(tasks, random_walk_task, tmp_path / "serial", serial=True)
-    dist = run_tasks(tasks, random_walk_task, tmp_path / "dist", scheduler=dask_client, progress=lambda d, t: seen.append((d, t)))
+    dist = run_tasks(
+        tasks,
+        random_walk_task,
+        tmp_path / "dist",
+        scheduler=dask_client,
+        progress=lambda d, t: seen.append((d, t)),
+    )
     a, b = serial.concat(), dist.concat()
     assert a.keys() == b.keys()
     for k in a:
@@ -225,7 +244,9 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(StudyError, match="expected 1D"):
         run_tasks([TaskSpec("a")], lambda s: {"x": np.zeros((2, 2))}, tmp_path / "z", serial=True)
     with pytest.raises(StudyError, match="different lengths"):
-        run_tasks([TaskSpec("a")], lambda s: {"x": np.zeros(2), "y": np.zeros(3)}, tmp_path / "w", serial=True)
+        run_tasks(
+            [TaskSpec("a")], lambda s: {"x": np.zeros(2), "y": np.zeros(3)}, tmp_path / "w", serial=True
+        )
     # a non-mapqual exception is a bug: it keeps its type and traceback
     with pytest.raises(ZeroDivisionError):
         run_tasks([TaskSpec("a")], lambda s: 1 / 0, tmp_path / "v", serial=True)

@@ -1,4 +1,5 @@
 """Shared foundations: quaternion helpers vs SciPy, OctoMap key convention, grid files, atomic writes."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -82,7 +83,9 @@ def test_grid_geometry_and_probability():
 def test_grid_npz_round_trip_and_corrupt_file(tmp_path):
     v = np.random.default_rng(0).random((3, 4, 5)).astype(np.float32)
     v[0, 0, 0] = np.nan
-    g = VoxelGrid(v, 0.2, [32760, 32761, 32762], kind="probability", frame_id="odom", metadata={"source": "test"})
+    g = VoxelGrid(
+        v, 0.2, [32760, 32761, 32762], kind="probability", frame_id="odom", metadata={"source": "test"}
+    )
     path = save_grid_npz(g, tmp_path / "g.npz")
     h = load_grid_npz(path)
     np.testing.assert_array_equal(h.values, g.values)
@@ -98,9 +101,13 @@ def test_grid_npz_round_trip_and_corrupt_file(tmp_path):
         w = v.copy()
         w[2, 3, 4] = bad
         save_grid_npz(VoxelGrid(w, 0.2, [0, 0, 0], kind="probability"), tmp_path / "bad.npz")
-        with pytest.raises(FormatError, match=r"bad.npz: 1 voxel value\(s\) outside \[0, 1\].*index \(2, 3, 4\)"):
+        with pytest.raises(
+            FormatError, match=r"bad.npz: 1 voxel value\(s\) outside \[0, 1\].*index \(2, 3, 4\)"
+        ):
             load_grid_npz(tmp_path / "bad.npz")
-    save_grid_npz(VoxelGrid(np.full((2, 2, 2), 3.5, np.float32), 0.2, [0, 0, 0], kind="logodds"), tmp_path / "lo.npz")
+    save_grid_npz(
+        VoxelGrid(np.full((2, 2, 2), 3.5, np.float32), 0.2, [0, 0, 0], kind="logodds"), tmp_path / "lo.npz"
+    )
     assert load_grid_npz(tmp_path / "lo.npz").kind == "logodds"
 
 

@@ -1,4 +1,5 @@
 """Viewpoint statistics on hand-built scans with known answers, and against a brute-force reference."""
+
 import math
 from collections import defaultdict
 
@@ -105,7 +106,9 @@ def _brute_force(scans, cuboid, max_range, sectors):
             a["n"] += 1
             a["r"].append(r)
             a["u"] += d / r
-            a["sec"].add(int(math.floor((math.atan2(d[1], d[0]) + math.pi) * sectors / (2 * math.pi))) % sectors)
+            a["sec"].add(
+                int(math.floor((math.atan2(d[1], d[0]) + math.pi) * sectors / (2 * math.pi))) % sectors
+            )
         near = np.linalg.norm(pts - o, axis=1) <= max_range
         for c in {tuple(c) for c in np.floor(pts[near] / cuboid).astype(int).tolist()}:
             acc[c]["hits"] += 1
@@ -140,7 +143,9 @@ def test_against_brute_force_definition(rng):
 
 
 def test_growth_matches_a_fixed_extent(rng):
-    scans = [(np.array([x, 0.0, 1.0]), np.array([x, 0.0, 1.0]) + rng.normal(0, 3, (200, 3))) for x in (-20, 0, 25)]
+    scans = [
+        (np.array([x, 0.0, 1.0]), np.array([x, 0.0, 1.0]) + rng.normal(0, 3, (200, 3))) for x in (-20, 0, 25)
+    ]
     grown = ViewpointStats(max_range=8.0)
     fixed = ViewpointStats(max_range=8.0, extent=(-40, -20, -20, 40, 20, 20))
     for o, p in scans:
@@ -190,7 +195,12 @@ def test_prediction_equals_applying_the_observation(rng):
 
 def test_sectors_and_swept_arcs():
     # sector of direction angle theta: floor((theta + pi) * m / 2pi) mod m
-    assert sector_index(np.array([1.0, 0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0, -1.0]), 4).tolist() == [2, 3, 0, 1]
+    assert sector_index(np.array([1.0, 0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0, -1.0]), 4).tolist() == [
+        2,
+        3,
+        0,
+        1,
+    ]
     c = np.array([[0.0, 0.0, 0.0]])
     # from east (sector 2) to north (sector 3): shorter arc 2 -> 3
     assert int(swept_sector_mask(c, (5.0, 0.1), (-0.1, 5.0), 4)[0]) == 0b1100

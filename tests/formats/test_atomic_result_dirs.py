@@ -1,4 +1,5 @@
 """Result folders: replaced only when they hold nothing but a previous result."""
+
 import json
 
 import pytest
@@ -48,7 +49,12 @@ def test_a_folder_changed_while_the_command_ran_is_not_replaced(tmp_path):
 def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
     from mapqual.formats.files import atomic
 
-    main, side, world, pic = tmp_path / "g.npz", tmp_path / "g.csv", tmp_path / "g_world", tmp_path / "pics" / "p.png"
+    main, side, world, pic = (
+        tmp_path / "g.npz",
+        tmp_path / "g.csv",
+        tmp_path / "g_world",
+        tmp_path / "pics" / "p.png",
+    )
     main.write_text("old main")
     side.write_text("old side")
     world.mkdir()
@@ -66,7 +72,11 @@ def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
             stage(pic).write_text("png")
             raise OSError(28, "No space left on device")
     assert listing() == before + ["pics"]  # the picture's folder was made; nothing else changed
-    assert main.read_text() == "old main" and side.read_text() == "old side" and (world / "a").read_text() == "old a"
+    assert (
+        main.read_text() == "old main"
+        and side.read_text() == "old side"
+        and (world / "a").read_text() == "old a"
+    )
 
     moved = []
     real = atomic.os.replace
@@ -82,9 +92,15 @@ def test_atomic_set_publishes_everything_or_nothing(tmp_path, monkeypatch):
         assert not pic.exists() and main.read_text() == "old main"  # nothing published before the end
     assert main.read_text() == "new main" and side.read_text() == "new side" and pic.read_text() == "png"
     assert sorted(p.name for p in world.iterdir()) == ["b"]  # the folder replaced as a whole
-    assert listing() == sorted(["g.npz", "g.csv", "g_world", "g_world/b", "pics", "pics/p.png"])  # no staging left
-    in_main_folder = [m for m in moved if m in (str(main), str(side), str(world))]  # not the moves inside the staging
-    assert in_main_folder and in_main_folder[-1] == str(main), moved  # the main output last, after its side files
+    assert listing() == sorted(
+        ["g.npz", "g.csv", "g_world", "g_world/b", "pics", "pics/p.png"]
+    )  # no staging left
+    in_main_folder = [
+        m for m in moved if m in (str(main), str(side), str(world))
+    ]  # not the moves inside the staging
+    assert in_main_folder and in_main_folder[-1] == str(main), (
+        moved
+    )  # the main output last, after its side files
 
 
 def test_a_result_of_another_command_or_holding_an_input_is_not_replaced(tmp_path):
@@ -106,7 +122,9 @@ def test_a_result_of_another_command_or_holding_an_input_is_not_replaced(tmp_pat
     (out / RESULT_MANIFEST).write_text(json.dumps({"files": ["map.ot"]}))  # a manifest without its command
     with pytest.raises(FormatError, match="an unnamed command"):
         check_result_dir(out, "explore")
-    check_result_dir(tmp_path / "new", "explore", [out / "map.ot"])  # nothing to lose in a folder still to make
+    check_result_dir(
+        tmp_path / "new", "explore", [out / "map.ot"]
+    )  # nothing to lose in a folder still to make
 
 
 def test_an_unwritable_place_names_the_output_not_the_staging(tmp_path, monkeypatch):
@@ -117,8 +135,13 @@ def test_an_unwritable_place_names_the_output_not_the_staging(tmp_path, monkeypa
 
     monkeypatch.setattr(atomic.tempfile, "mkstemp", refused)
     monkeypatch.setattr(atomic.tempfile, "mkdtemp", refused)
-    for opener in (lambda: atomic.atomic_path(tmp_path / "x.npz"), lambda: atomic.atomic_dir(tmp_path / "res")):
-        with pytest.raises(FormatError, match=r"(x\.npz|res): cannot write in .* \(No such file or directory\)"):
+    for opener in (
+        lambda: atomic.atomic_path(tmp_path / "x.npz"),
+        lambda: atomic.atomic_dir(tmp_path / "res"),
+    ):
+        with pytest.raises(
+            FormatError, match=r"(x\.npz|res): cannot write in .* \(No such file or directory\)"
+        ):
             with opener():
                 pass
     with pytest.raises(FormatError, match=r"g\.npz: cannot write in"):

@@ -1,5 +1,6 @@
 """Bad input to the file loaders: one `MapqualError` naming the file and the problem, never
 a Python exception (ValueError, AttributeError, IndexError, UnicodeDecodeError, YAML errors)."""
+
 import json
 
 import numpy as np
@@ -8,10 +9,10 @@ import pytest
 from mapqual.core.base.errors import BagError, ConfigError, FormatError, MapqualError
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
+from mapqual.formats.files.text_file import read_json_file, read_text_file
 from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
 from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz
 from mapqual.formats.products.study_table import read_table_csv, write_table_csv
-from mapqual.formats.files.text_file import read_json_file, read_text_file
 
 PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x02\x00\x00\x00\x90wS\xde\xff\xfe"
 
@@ -44,24 +45,39 @@ def _meta(arrays, **changes):
     return np.array(json.dumps(m))
 
 
-@pytest.mark.parametrize("changes, problem", [
-    ({"origin_key": np.array([1, 2])}, r"grid 'origin_key' must be 3 integer OctoMap keys.*shape \(2,\)"),
-    ({"origin_key": np.array([[32760, 32761, 32762]])}, r"grid 'origin_key' must be 3 integer OctoMap keys.*shape \(1, 3\)"),
-    ({"origin_key": np.array([32760.5, 32761, 32762])}, r"grid 'origin_key' must be 3 integer OctoMap keys"),
-    ({"origin_key": np.array(["a", "b", "c"])}, r"grid 'origin_key' must be 3 integer OctoMap keys"),
-    ({"meta": np.array("[1, 2]")}, r"grid metadata 'meta' must be a JSON object; got a list"),
-    ({"meta": np.array("not json{")}, r"grid metadata 'meta' is not valid JSON"),
-    ({"meta": np.array([1.0, 2.0])}, r"grid metadata 'meta' must be a JSON string"),
-    ({"values": np.zeros((162, 162), np.float32)}, r"grid values must be 3D \(nx, ny, nz\); got shape \(162, 162\)"),
-    ({"values": np.array([["a"]])}, r"grid 'values' must be a numeric array"),
-    ({"res": np.float64(0)}, r"grid resolution must be a positive finite length in metres; got 0\.0"),
-    ({"res": np.float64(-0.1)}, r"grid resolution must be a positive finite length in metres; got -0\.1"),
-    ({"res": np.float64(np.nan)}, r"grid resolution must be a positive finite length in metres; got nan"),
-    ({"res": np.array([0.1, 0.2])}, r"grid 'res' must be one number"),
-    ({"res": np.array("0.1")}, r"grid 'res' must be one number"),
-    ({"origin_key": np.array([-100000, 0, 0])}, r"voxel keys outside OctoMap's key range"),
-    ({"origin_key": np.array([65534, 0, 0])}, r"voxel keys outside OctoMap's key range.*shape \[4, 5, 6\]"),
-])
+@pytest.mark.parametrize(
+    "changes, problem",
+    [
+        ({"origin_key": np.array([1, 2])}, r"grid 'origin_key' must be 3 integer OctoMap keys.*shape \(2,\)"),
+        (
+            {"origin_key": np.array([[32760, 32761, 32762]])},
+            r"grid 'origin_key' must be 3 integer OctoMap keys.*shape \(1, 3\)",
+        ),
+        (
+            {"origin_key": np.array([32760.5, 32761, 32762])},
+            r"grid 'origin_key' must be 3 integer OctoMap keys",
+        ),
+        ({"origin_key": np.array(["a", "b", "c"])}, r"grid 'origin_key' must be 3 integer OctoMap keys"),
+        ({"meta": np.array("[1, 2]")}, r"grid metadata 'meta' must be a JSON object; got a list"),
+        ({"meta": np.array("not json{")}, r"grid metadata 'meta' is not valid JSON"),
+        ({"meta": np.array([1.0, 2.0])}, r"grid metadata 'meta' must be a JSON string"),
+        (
+            {"values": np.zeros((162, 162), np.float32)},
+            r"grid values must be 3D \(nx, ny, nz\); got shape \(162, 162\)",
+        ),
+        ({"values": np.array([["a"]])}, r"grid 'values' must be a numeric array"),
+        ({"res": np.float64(0)}, r"grid resolution must be a positive finite length in metres; got 0\.0"),
+        ({"res": np.float64(-0.1)}, r"grid resolution must be a positive finite length in metres; got -0\.1"),
+        ({"res": np.float64(np.nan)}, r"grid resolution must be a positive finite length in metres; got nan"),
+        ({"res": np.array([0.1, 0.2])}, r"grid 'res' must be one number"),
+        ({"res": np.array("0.1")}, r"grid 'res' must be one number"),
+        ({"origin_key": np.array([-100000, 0, 0])}, r"voxel keys outside OctoMap's key range"),
+        (
+            {"origin_key": np.array([65534, 0, 0])},
+            r"voxel keys outside OctoMap's key range.*shape \[4, 5, 6\]",
+        ),
+    ],
+)
 def test_malformed_grid_names_file_and_problem(tmp_path, grid_arrays, changes, problem):
     path = _write_grid(tmp_path, grid_arrays, **changes)
     with pytest.raises(FormatError, match=r"bad\.npz: " + problem):
@@ -117,21 +133,42 @@ def _stats_meta(arrays, drop=(), **changes):
     return np.array(json.dumps(m))
 
 
-@pytest.mark.parametrize("make, problem", [
-    (lambda a: {"origin_cell": np.array([1, 2])}, r"'origin_cell' must be 3 integer cell indices.*shape \(2,\)"),
-    (lambda a: {"meta": np.array("[1, 2]")}, r"stats metadata 'meta' must be a JSON object; got a list"),
-    (lambda a: {"meta": np.array("{oops")}, r"stats metadata 'meta' is not valid JSON"),
-    (lambda a: {"cuboid": np.float64(0)}, r"'cuboid' must be a positive finite length in metres; got 0\.0"),
-    (lambda a: {"cuboid": np.array([0.5, 0.5])}, r"'cuboid' must be one number"),
-    (lambda a: {"meta": _stats_meta(a, drop=("sectors",))}, r"stats metadata lacks 'sectors'"),
-    (lambda a: {"meta": _stats_meta(a, sectors=100)}, r"stats metadata 'sectors' must be an integer in \[1, 64\]; got 100"),
-    (lambda a: {"meta": _stats_meta(a, sectors="many")}, r"stats metadata 'sectors' must be an integer in \[1, 64\]"),
-    (lambda a: {"meta": _stats_meta(a, max_range="far")}, r"bad value in the stats metadata"),
-    (lambda a: {"meta": _stats_meta(a, max_range=-1)}, r"stats metadata 'max_range' must be a positive finite length"),
-    (lambda a: {"meta": _stats_meta(a, scans=-2)}, r"stats metadata 'scans' must be an integer >= 0; got -2"),
-    (lambda a: {"sum_u": a["sum_u"][..., :2]}, r"inconsistent array shapes in \['sum_u'\]"),
-    (lambda a: {"r_min": a["r_min"].astype(str)}, r"non-numeric arrays \['r_min'\]"),
-])
+@pytest.mark.parametrize(
+    "make, problem",
+    [
+        (
+            lambda a: {"origin_cell": np.array([1, 2])},
+            r"'origin_cell' must be 3 integer cell indices.*shape \(2,\)",
+        ),
+        (lambda a: {"meta": np.array("[1, 2]")}, r"stats metadata 'meta' must be a JSON object; got a list"),
+        (lambda a: {"meta": np.array("{oops")}, r"stats metadata 'meta' is not valid JSON"),
+        (
+            lambda a: {"cuboid": np.float64(0)},
+            r"'cuboid' must be a positive finite length in metres; got 0\.0",
+        ),
+        (lambda a: {"cuboid": np.array([0.5, 0.5])}, r"'cuboid' must be one number"),
+        (lambda a: {"meta": _stats_meta(a, drop=("sectors",))}, r"stats metadata lacks 'sectors'"),
+        (
+            lambda a: {"meta": _stats_meta(a, sectors=100)},
+            r"stats metadata 'sectors' must be an integer in \[1, 64\]; got 100",
+        ),
+        (
+            lambda a: {"meta": _stats_meta(a, sectors="many")},
+            r"stats metadata 'sectors' must be an integer in \[1, 64\]",
+        ),
+        (lambda a: {"meta": _stats_meta(a, max_range="far")}, r"bad value in the stats metadata"),
+        (
+            lambda a: {"meta": _stats_meta(a, max_range=-1)},
+            r"stats metadata 'max_range' must be a positive finite length",
+        ),
+        (
+            lambda a: {"meta": _stats_meta(a, scans=-2)},
+            r"stats metadata 'scans' must be an integer >= 0; got -2",
+        ),
+        (lambda a: {"sum_u": a["sum_u"][..., :2]}, r"inconsistent array shapes in \['sum_u'\]"),
+        (lambda a: {"r_min": a["r_min"].astype(str)}, r"non-numeric arrays \['r_min'\]"),
+    ],
+)
 def test_malformed_stats_file_names_file_and_problem(tmp_path, stats_arrays, make, problem):
     path = tmp_path / "bad_stats.npz"
     np.savez_compressed(path, **{**stats_arrays, **make(stats_arrays)})
@@ -148,7 +185,11 @@ def test_stats_loader_accepts_integers_written_as_strings(tmp_path, stats_arrays
 
 # ------------------------------------------------------------------------------ CSV tables
 def _table(tmp_path, n=50):
-    cols = {"cuboid_id": np.arange(n), "x": np.linspace(0, 1, n), "name": np.array([f"c{i}" for i in range(n)])}
+    cols = {
+        "cuboid_id": np.arange(n),
+        "x": np.linspace(0, 1, n),
+        "name": np.array([f"c{i}" for i in range(n)]),
+    }
     return write_table_csv(cols, tmp_path / "cuboids.csv", {"format": "test", "cuboid": 1.0})
 
 
@@ -158,7 +199,9 @@ def test_csv_cut_mid_line_names_file_and_line(tmp_path):
     # keep the comment, the header and 10 rows, then the start of the 11th row (file line 13)
     assert lines[12].startswith(b"10,")
     path.write_bytes(b"".join(lines[:12]) + lines[12][:1])
-    with pytest.raises(FormatError, match=r"cuboids\.csv: line 13 has 1 fields, the header has 3 \(truncated file\?\)"):
+    with pytest.raises(
+        FormatError, match=r"cuboids\.csv: line 13 has 1 fields, the header has 3 \(truncated file\?\)"
+    ):
         read_table_csv(path)
     with pytest.raises(FormatError, match=r"cuboids\.csv: line 13 has 1 fields"):
         read_table(path)  # the typed reader used by test-indicators / train-predictor
@@ -168,7 +211,9 @@ def test_csv_cut_inside_the_last_field_is_caught_by_the_missing_newline(tmp_path
     path = _table(tmp_path)
     raw = path.read_bytes()
     path.write_bytes(raw[: raw.rindex(b"c49") + 2])  # "...,c4" - right field count, wrong value
-    with pytest.raises(FormatError, match=r"cuboids\.csv: line 52 does not end with a newline.*truncated file"):
+    with pytest.raises(
+        FormatError, match=r"cuboids\.csv: line 52 does not end with a newline.*truncated file"
+    ):
         read_table_csv(path)
 
 
@@ -190,10 +235,14 @@ def test_csv_binary_file_and_bad_metadata_line(tmp_path):
     with pytest.raises(FormatError, match=r"image\.csv: not a UTF-8 text file"):
         read_table_csv(p)
     p.write_text('# mapqual: [1, 2]\na\n1\n')
-    with pytest.raises(FormatError, match=r"image\.csv: the '# mapqual:' metadata on line 1 must be a JSON object"):
+    with pytest.raises(
+        FormatError, match=r"image\.csv: the '# mapqual:' metadata on line 1 must be a JSON object"
+    ):
         read_table_csv(p)
     p.write_text('# mapqual: {"a": \na\n1\n')
-    with pytest.raises(FormatError, match=r"image\.csv: the '# mapqual:' metadata on line 1 is not valid JSON"):
+    with pytest.raises(
+        FormatError, match=r"image\.csv: the '# mapqual:' metadata on line 1 is not valid JSON"
+    ):
         read_table_csv(p)
 
 
@@ -209,13 +258,16 @@ def test_parquet_with_damaged_metadata(tmp_path):
 
 
 # ------------------------------------------------------------------------------ ROS 2 bag folders
-@pytest.mark.parametrize("content, problem", [
-    (b"garbage: [\n", r"not valid YAML at line 2, column 1"),
-    (b"- 1\n- 2\n", r"not ROS 2 bag metadata \(expected a YAML mapping; got a list\)"),
-    (b"", r"empty file"),
-    (b"foo: 1\n", r"not ROS 2 bag metadata \(no 'rosbag2_bagfile_information' mapping\)"),
-    (PNG, r"not a UTF-8 text file"),
-])
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        (b"garbage: [\n", r"not valid YAML at line 2, column 1"),
+        (b"- 1\n- 2\n", r"not ROS 2 bag metadata \(expected a YAML mapping; got a list\)"),
+        (b"", r"empty file"),
+        (b"foo: 1\n", r"not ROS 2 bag metadata \(no 'rosbag2_bagfile_information' mapping\)"),
+        (PNG, r"not a UTF-8 text file"),
+    ],
+)
 def test_ros2_bag_folder_with_damaged_metadata(tmp_path, content, problem):
     from mapqual.formats.recordings.bags import describe_bag, open_bag
     from mapqual.formats.sources.registry import IngestOptions, open_scan_source
@@ -248,10 +300,12 @@ def test_read_text_and_json_file_errors(tmp_path):
     (tmp_path / "ok.txt").write_bytes(b"\xef\xbb\xbfa b\n")
     assert read_text_file(tmp_path / "ok.txt") == "a b\n"
     s = tmp_path / "summary.json"
-    for text, problem in (("", r"not valid JSON at line 1, column 1.*\(empty or truncated file\?\)"),
-                          ('{"a": [1, 2', r"not valid JSON.*\(empty or truncated file\?\)"),
-                          ("{'a': 1}", r"not valid JSON at line 1, column 2"),
-                          ("[1]", r"expected a JSON object in this eval-metrics summary; got a list")):
+    for text, problem in (
+        ("", r"not valid JSON at line 1, column 1.*\(empty or truncated file\?\)"),
+        ('{"a": [1, 2', r"not valid JSON.*\(empty or truncated file\?\)"),
+        ("{'a': 1}", r"not valid JSON at line 1, column 2"),
+        ("[1]", r"expected a JSON object in this eval-metrics summary; got a list"),
+    ):
         s.write_text(text)
         with pytest.raises(FormatError, match=r"summary\.json: " + problem):
             read_json_file(s, "eval-metrics summary")
@@ -273,7 +327,9 @@ def test_world_folder_with_a_json_list(tmp_path):
 def test_csv_cut_at_a_line_end_is_caught_by_its_row_count(tmp_path):
     """A table cut exactly after a row still has whole rows and a final newline; the row
     count in the `# mapqual:` header tells it apart."""
-    path = write_table_csv({"a": np.arange(10.0), "b": np.arange(10)}, tmp_path / "t.csv", {"producer": "test"})
+    path = write_table_csv(
+        {"a": np.arange(10.0), "b": np.arange(10)}, tmp_path / "t.csv", {"producer": "test"}
+    )
     cols, meta = read_table_csv(path)
     assert len(cols["a"]) == 10 and meta["table_rows"] == 10 and meta["producer"] == "test"
     lines = path.read_text().splitlines(keepends=True)

@@ -1,4 +1,5 @@
 """The bag scan source against hand-composed poses (SciPy rotations, numpy), per pose source."""
+
 import json
 
 import numpy as np
@@ -9,8 +10,8 @@ from mapqual.core.base.errors import ConfigError, IngestError
 from mapqual.formats.recordings import ros_types as rt
 from mapqual.formats.recordings.bag_writer import BagWriter
 from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
-from mapqual.formats.sources.scan_filters import ScanPipeline
 from mapqual.formats.sources.registry import IngestOptions, IngestSummary, open_scan_source
+from mapqual.formats.sources.scan_filters import ScanPipeline
 
 S = 1_000_000_000
 Q_MAP_ODOM = Rotation.from_euler("z", 90, degrees=True).as_quat()
@@ -44,10 +45,19 @@ def base_at(t_ns):
 SENSOR_PTS = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.5], [3.0, -1.0, 2.0], [-4.0, 0.25, -0.5]], np.float32)
 
 
-def write_bag(path, n_scans=5, scan_offset=S // 20, tf=True, static=True, skip_tf=(), cloud=None, extra=None, fmt="ros2"):
+def write_bag(
+    path, n_scans=5, scan_offset=S // 20, tf=True, static=True, skip_tf=(), cloud=None, extra=None, fmt="ros2"
+):
     with BagWriter(path, format=fmt) as w:
         if static:
-            w.write_tf(0, [("map", "odom", T_MAP_ODOM, Q_MAP_ODOM), ("base_link", "os_sensor", T_BASE_SENSOR, Q_BASE_SENSOR)], static=True)
+            w.write_tf(
+                0,
+                [
+                    ("map", "odom", T_MAP_ODOM, Q_MAP_ODOM),
+                    ("base_link", "os_sensor", T_BASE_SENSOR, Q_BASE_SENSOR),
+                ],
+                static=True,
+            )
         for k in range(n_scans + 1):
             t = S + k * S // 10
             p, q = odom_pose(k)
@@ -63,7 +73,11 @@ def write_bag(path, n_scans=5, scan_offset=S // 20, tf=True, static=True, skip_t
 
 
 def expected_points(t_ns, base=None):
-    T = hom(T_MAP_ODOM, Q_MAP_ODOM) @ (base_at(t_ns) if base is None else base) @ hom(T_BASE_SENSOR, Q_BASE_SENSOR)
+    T = (
+        hom(T_MAP_ODOM, Q_MAP_ODOM)
+        @ (base_at(t_ns) if base is None else base)
+        @ hom(T_BASE_SENSOR, Q_BASE_SENSOR)
+    )
     return T, SENSOR_PTS.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
@@ -80,8 +94,14 @@ def test_tf_chain_interpolated_at_cloud_stamp(tmp_path, fmt):
         np.testing.assert_allclose(s.points, pts, atol=2e-5)
         np.testing.assert_allclose(s.origin, T[:3, 3], atol=1e-9)
         np.testing.assert_allclose(Rotation.from_quat(s.orientation).as_matrix(), T[:3, :3], atol=1e-9)
-    assert src.summary.as_dict() == {"scans_read": 5, "scans_kept": 5, "points_read": 20, "points_kept": 20,
-                                     "scans_dropped": {}, "points_dropped": {}}
+    assert src.summary.as_dict() == {
+        "scans_read": 5,
+        "scans_kept": 5,
+        "points_read": 20,
+        "points_kept": 20,
+        "scans_dropped": {},
+        "points_dropped": {},
+    }
 
 
 def test_organized_ouster_noreturns_and_empty_clouds(tmp_path):
@@ -122,7 +142,9 @@ def test_missing_link_and_gap_become_clear_errors(tmp_path):
     # odom->base_link at 1.0 s and 1.5 s only: every scan falls in a 0.5 s gap
     p2 = write_bag(tmp_path / "gap.mcap", skip_tf=(1, 2, 3, 4))
     src = open_scan_source(p2, IngestOptions())
-    with pytest.raises(IngestError, match=r"samples at 1.000 s and 1.500 s are 0.5 s apart > --max-pose-gap 0.1"):
+    with pytest.raises(
+        IngestError, match=r"samples at 1.000 s and 1.500 s are 0.5 s apart > --max-pose-gap 0.1"
+    ):
         list(src)
     ok = list(open_scan_source(p2, IngestOptions(max_pose_gap=0.6)))
     assert len(ok) == 5
@@ -151,7 +173,10 @@ def test_start_end_every(tmp_path):
     assert stamps == window[::2]
     assert src.summary.dropped == {"--every": len(window) - len(window[::2])}
     assert src.summary.scans_read == len(window)
-    assert src.notes["outside --start/--end"] == f"{10 - len(window)} of 10 scans lie outside --start/--end and were not read"
+    assert (
+        src.notes["outside --start/--end"]
+        == f"{10 - len(window)} of 10 scans lie outside --start/--end and were not read"
+    )
 
 
 def test_odom_pose_source_chains_child_frame(tmp_path):
@@ -171,8 +196,12 @@ def test_pose_topic_tum_and_kitti_sources(tmp_path):
         for k in range(6):
             t = S + k * S // 10
             p, q = odom_pose(k)
-            msg = cls[rt.POSE_COV_STAMPED](header=rt.make_header(t, "map"), pose=cls["geometry_msgs/msg/PoseWithCovariance"](
-                pose=rt.make_pose_msg(p, q), covariance=np.zeros(36)))
+            msg = cls[rt.POSE_COV_STAMPED](
+                header=rt.make_header(t, "map"),
+                pose=cls["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=rt.make_pose_msg(p, q), covariance=np.zeros(36)
+                ),
+            )
             w.write("/sensor_pose", t, msg)
 
     p = write_bag(tmp_path / "pose.mcap", extra=poses)
@@ -190,13 +219,20 @@ def test_pose_topic_tum_and_kitti_sources(tmp_path):
     np.testing.assert_allclose(s0.points, SENSOR_PTS @ B0[:3, :3].T + B0[:3, 3], atol=2e-5)
 
     tum = tmp_path / "traj.tum"
-    tum.write_text("# t x y z qx qy qz qw\n" + "".join(
-        f"{1 + k / 10:.9f} " + " ".join(f"{v:.12f}" for v in (*odom_pose(k)[0], *odom_pose(k)[1])) + "\n" for k in range(6)))
+    tum.write_text(
+        "# t x y z qx qy qz qw\n"
+        + "".join(
+            f"{1 + k / 10:.9f} " + " ".join(f"{v:.12f}" for v in (*odom_pose(k)[0], *odom_pose(k)[1])) + "\n"
+            for k in range(6)
+        )
+    )
     scans_tum = list(open_scan_source(p, IngestOptions(pose=f"tum:{tum}")))
     np.testing.assert_allclose(scans_tum[3].points, scans[3].points, atol=1e-5)
 
     kitti = tmp_path / "poses.txt"
-    kitti.write_text("".join(" ".join(f"{v:.12e}" for v in hom(*odom_pose(k))[:3].ravel()) + "\n" for k in range(5)))
+    kitti.write_text(
+        "".join(" ".join(f"{v:.12e}" for v in hom(*odom_pose(k))[:3].ravel()) + "\n" for k in range(5))
+    )
     by_index = list(open_scan_source(p, IngestOptions(pose=f"kitti:{kitti}")))
     H = hom(*odom_pose(3)) @ hom(T_BASE_SENSOR, Q_BASE_SENSOR)
     np.testing.assert_allclose(by_index[3].points, SENSOR_PTS @ H[:3, :3].T + H[:3, 3], atol=2e-5)
@@ -209,7 +245,9 @@ def test_extrinsics_override(tmp_path):
     p = write_bag(tmp_path / "ex.mcap")
     q = Rotation.from_euler("z", -0.5).as_quat()
     ext = tmp_path / "ext.json"
-    ext.write_text(json.dumps({"matrix": hom([0, 0, 2.0], q).tolist(), "parent": "base_link", "child": "os_sensor"}))
+    ext.write_text(
+        json.dumps({"matrix": hom([0, 0, 2.0], q).tolist(), "parent": "base_link", "child": "os_sensor"})
+    )
     for spec in (str(ext), f"0 0 2 {q[0]} {q[1]} {q[2]} {q[3]}", "0 0 2 0 0 -0.5"):
         s = list(open_scan_source(p, IngestOptions(extrinsics=spec)))[1]
         T = hom(T_MAP_ODOM, Q_MAP_ODOM) @ base_at(s.stamp_ns) @ hom([0, 0, 2.0], q)
@@ -303,7 +341,10 @@ def test_info_describes_a_bag_with_a_bad_transform(tmp_path):
     from mapqual.formats.recordings.bags import describe_bag
 
     def extra(w):
-        w.write_tf(S + 3 * S // 10 + 5, [("odom", "base_link", np.array([np.nan, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))])
+        w.write_tf(
+            S + 3 * S // 10 + 5,
+            [("odom", "base_link", np.array([np.nan, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))],
+        )
 
     d = describe_bag(write_bag(tmp_path / "nan_tf.mcap", extra=extra))
     assert d["tf_tree"] is None and "'odom' -> 'base_link' at 1.300 s is not finite" in d["tf_problem"]

@@ -1,4 +1,5 @@
 """Bag reading/writing: every storage, determinism, corrupt input, topic errors."""
+
 import hashlib
 
 import numpy as np
@@ -44,8 +45,14 @@ def write_ros1_mcap(path, pts):
         for i, p in enumerate(pts):
             t = S + i * S // 10
             cloud = rt.to_ros1(encode_pointcloud2(p, "os_sensor", t))
-            w.add_message(chans["/points"], t, bytes(s1.serialize_ros1(cloud, "sensor_msgs/msg/PointCloud2")), t)
-            tf = rt.to_ros1(rt.make_tf_message([rt.make_transform_stamped(t, "map", "os_sensor", [i, 0, 0], [0, 0, 0, 1])]))
+            w.add_message(
+                chans["/points"], t, bytes(s1.serialize_ros1(cloud, "sensor_msgs/msg/PointCloud2")), t
+            )
+            tf = rt.to_ros1(
+                rt.make_tf_message(
+                    [rt.make_transform_stamped(t, "map", "os_sensor", [i, 0, 0], [0, 0, 0, 1])]
+                )
+            )
             w.add_message(chans["/tf"], t, bytes(s1.serialize_ros1(tf, "tf2_msgs/msg/TFMessage")), t)
         w.finish()
 
@@ -113,18 +120,31 @@ def test_bag_written_by_plain_rosbags(tmp_path):
     pts = np.array([[1, 2, 3], [4, 5, 6]], np.float32)
     with Writer(p, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
         c = w.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=store)
-        fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate("xyz")]
+        fields = [
+            T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1)
+            for i, n in enumerate("xyz")
+        ]
         msg = T["sensor_msgs/msg/PointCloud2"](
-            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=0), frame_id="velodyne"),
-            height=1, width=2, fields=fields, is_bigendian=False, point_step=12, row_step=24,
-            data=pts.view(np.uint8).ravel(), is_dense=True,
+            header=T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=0), frame_id="velodyne"
+            ),
+            height=1,
+            width=2,
+            fields=fields,
+            is_bigendian=False,
+            point_step=12,
+            row_step=24,
+            data=pts.view(np.uint8).ravel(),
+            is_dense=True,
         )
         w.write(c, 5 * S, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
     d = describe_bag(p)
     assert d["storage"] == "rosbag2 (sqlite3)"
-    assert d["topics"] == [{"name": "/velodyne_points", "type": "sensor_msgs/msg/PointCloud2", "count": 1, "rate_hz": None}]
+    assert d["topics"] == [
+        {"name": "/velodyne_points", "type": "sensor_msgs/msg/PointCloud2", "count": 1, "rate_hz": None}
+    ]
     with open_bag(p) as bag:
-        (_, _, m), = list(bag.read())
+        ((_, _, m),) = list(bag.read())
     np.testing.assert_array_equal(decode_xyz_fast(m)[0], pts)
 
 
@@ -162,7 +182,9 @@ def test_writer_never_loses_a_previous_output(tmp_path, storage):
     """A failed write leaves the previous bag folder byte for byte; a complete one replaces
     it; a folder that is not a bag is refused before anything is written."""
     one = [("/points", S, encode_pointcloud2(np.ones((2, 3), np.float32), "lidar", S))]
-    two = [("/points", S + i, encode_pointcloud2(np.zeros((1, 3), np.float32), "lidar", S + i)) for i in range(3)]
+    two = [
+        ("/points", S + i, encode_pointcloud2(np.zeros((1, 3), np.float32), "lidar", S + i)) for i in range(3)
+    ]
     p = write_scan_bag(tmp_path / "run", one, storage=storage)
     before = {f.name: f.read_bytes() for f in p.iterdir()}
     with pytest.raises(RuntimeError):
@@ -211,12 +233,21 @@ def test_not_a_bag(tmp_path):
 
 def test_unknown_and_wrong_type_topics(tmp_path):
     p = make_bag(tmp_path, "mcap", clouds())
-    with pytest.raises(BagError, match=r"no topic '/nope' for the cloud; available topics: /odom \(nav_msgs/msg/Odometry\), /points"):
+    with pytest.raises(
+        BagError,
+        match=r"no topic '/nope' for the cloud; available topics: /odom \(nav_msgs/msg/Odometry\), /points",
+    ):
         open_scan_source(p, IngestOptions(cloud_topic="/nope"))
-    with pytest.raises(BagError, match=r"cloud topic '/odom' has type nav_msgs/msg/Odometry; expected sensor_msgs/msg/PointCloud2"):
+    with pytest.raises(
+        BagError,
+        match=r"cloud topic '/odom' has type nav_msgs/msg/Odometry; expected sensor_msgs/msg/PointCloud2",
+    ):
         open_scan_source(p, IngestOptions(cloud_topic="/odom"))
     src = open_scan_source(p, IngestOptions(pose="odom:/points"))
-    with pytest.raises(BagError, match=r"--pose odom topic '/points' has type sensor_msgs/msg/PointCloud2; expected nav_msgs/msg/Odometry"):
+    with pytest.raises(
+        BagError,
+        match=r"--pose odom topic '/points' has type sensor_msgs/msg/PointCloud2; expected nav_msgs/msg/Odometry",
+    ):
         list(src)
 
 
@@ -225,7 +256,9 @@ def test_several_cloud_topics_need_a_choice(tmp_path):
     with BagWriter(p) as w:
         w.write_cloud("/a", S, np.ones((1, 3), np.float32), "l")
         w.write_cloud("/b", S, np.ones((1, 3), np.float32), "l")
-    with pytest.raises(BagError, match=r"several PointCloud2 topics \(/a, /b\); choose one with --cloud-topic"):
+    with pytest.raises(
+        BagError, match=r"several PointCloud2 topics \(/a, /b\); choose one with --cloud-topic"
+    ):
         open_scan_source(p, IngestOptions())
 
 

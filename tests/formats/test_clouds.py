@@ -3,6 +3,7 @@
 References: open3d (reads our files, writes files we read), hand-built byte layouts and
 hand-written headers with hand-computed answers.
 """
+
 import json
 import struct
 
@@ -10,9 +11,16 @@ import numpy as np
 import pytest
 
 from mapqual.core.base.errors import FormatError
-from mapqual.formats.clouds.ply import read_ply
-from mapqual.formats.clouds.reader import Station, describe_cloud, read_cloud, read_points, write_cloud, write_stations
 from mapqual.formats.clouds.lzf import lzf_compress, lzf_decompress
+from mapqual.formats.clouds.ply import read_ply
+from mapqual.formats.clouds.reader import (
+    Station,
+    describe_cloud,
+    read_cloud,
+    read_points,
+    write_cloud,
+    write_stations,
+)
 
 o3d = pytest.importorskip("open3d")
 
@@ -43,7 +51,12 @@ def test_lzf_rejects_corrupt_streams():
 
 
 def test_lzf_round_trip_compresses_repetitive_data(rng):
-    for data in (b"x", rng.integers(0, 3, 20000).astype(np.uint8).tobytes(), np.arange(5000, dtype=np.float32).tobytes(), rng.bytes(3000)):
+    for data in (
+        b"x",
+        rng.integers(0, 3, 20000).astype(np.uint8).tobytes(),
+        np.arange(5000, dtype=np.float32).tobytes(),
+        rng.bytes(3000),
+    ):
         comp = lzf_compress(data)
         assert lzf_decompress(comp, len(data)) == data
     assert len(lzf_compress(b"abcd" * 1000)) < 100
@@ -55,7 +68,12 @@ def test_pcd_written_by_mapqual_is_read_by_open3d(tmp_path, rng, encoding):
     pts = _pts(rng)
     col = rng.integers(0, 256, (len(pts), 3)).astype(np.uint8)
     f = tmp_path / f"c_{encoding}.pcd"
-    fields = {"intensity": rng.random(len(pts)).astype(np.float32), "red": col[:, 0], "green": col[:, 1], "blue": col[:, 2]}
+    fields = {
+        "intensity": rng.random(len(pts)).astype(np.float32),
+        "red": col[:, 0],
+        "green": col[:, 1],
+        "blue": col[:, 2],
+    }
     write_cloud(f, pts, fields, encoding=encoding)
     pc = o3d.io.read_point_cloud(str(f))
     # open3d parses ascii float32 columns as double, without rounding them to float32
@@ -75,7 +93,9 @@ def test_pcd_written_by_open3d_is_read(tmp_path, rng, encoding):
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pc.colors = o3d.utility.Vector3dVector(col / 255.0)
     f = tmp_path / "o.pcd"
-    o3d.io.write_point_cloud(str(f), pc, write_ascii=encoding == "ascii", compressed=encoding == "binary_compressed")
+    o3d.io.write_point_cloud(
+        str(f), pc, write_ascii=encoding == "ascii", compressed=encoding == "binary_compressed"
+    )
     assert f"DATA {encoding}".encode() in f.read_bytes()[:400]
     st = read_cloud(f)[0]
     np.testing.assert_allclose(st.points, pts, rtol=0, atol=1e-6 if encoding == "ascii" else 0)
@@ -98,11 +118,16 @@ def test_pcd_ascii_header_fields_counts_viewpoint_and_nan(tmp_path):
     np.testing.assert_array_equal(st.fields["label"], [7, 9, 10])
     assert st.fields["label"].dtype == np.uint16 and "_" not in st.fields
     # VIEWPOINT tx ty tz qw qx qy qz with q = (w=0, x=0, y=0, z=1): rotation of pi about z
-    np.testing.assert_allclose(st.transform, [[-1, 0, 0, 1], [0, -1, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(
+        st.transform, [[-1, 0, 0, 1], [0, -1, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]], atol=1e-12
+    )
 
 
 def _binary_pcd(n, rng):
-    rec = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("ring", "<u2"), ("pad", "u1", (2,)), ("t", "<f8")])
+    rec = np.zeros(
+        n,
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("ring", "<u2"), ("pad", "u1", (2,)), ("t", "<f8")],
+    )
     for a in "xyz":
         rec[a] = rng.normal(size=n)
     rec["ring"] = rng.integers(0, 16, n)
@@ -159,7 +184,11 @@ def test_pcd_multi_count_and_integer_fields_round_trip(tmp_path, rng, encoding):
     f = tmp_path / "m.pcd"
     write_cloud(f, pts, {"normal": normals, "label": label, "stamp": stamp}, encoding=encoding)
     head = f.read_bytes()[:1000].decode("ascii", "replace")
-    assert "FIELDS x y z normal label stamp" in head and "COUNT 1 1 1 3 1 1" in head and "TYPE F F F F I U" in head
+    assert (
+        "FIELDS x y z normal label stamp" in head
+        and "COUNT 1 1 1 3 1 1" in head
+        and "TYPE F F F F I U" in head
+    )
     st = read_cloud(f)[0]
     np.testing.assert_array_equal(st.fields["normal"], normals)
     np.testing.assert_array_equal(st.fields["label"], label)
@@ -169,7 +198,9 @@ def test_pcd_multi_count_and_integer_fields_round_trip(tmp_path, rng, encoding):
 
 def test_pcd_bad_headers(tmp_path):
     f = tmp_path / "bad.pcd"
-    f.write_text("VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n")
+    f.write_text(
+        "VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n"
+    )
     with pytest.raises(FormatError, match="no 'z' field"):
         read_cloud(f)
     f.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2 3\n")
@@ -187,7 +218,10 @@ def test_pcd_bad_headers(tmp_path):
 @pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian", "binary_big_endian"])
 def test_ply_cloud_round_trip_with_open3d_cross_check(tmp_path, rng, encoding):
     pts = rng.normal(size=(300, 3))  # float64 values: written as double, exactly
-    fields = {"intensity": rng.random(300).astype(np.float32), "ring": rng.integers(0, 64, 300).astype(np.uint16)}
+    fields = {
+        "intensity": rng.random(300).astype(np.float32),
+        "ring": rng.integers(0, 64, 300).astype(np.uint16),
+    }
     f = tmp_path / f"p_{encoding}.ply"
     write_cloud(f, pts, fields, encoding=encoding)
     np.testing.assert_array_equal(np.asarray(o3d.io.read_point_cloud(str(f)).points), pts)
@@ -201,7 +235,10 @@ def test_ply_cloud_round_trip_with_open3d_cross_check(tmp_path, rng, encoding):
 
 
 def test_ply_big_endian_hand_built_with_faces(tmp_path):
-    v = np.array([(0, 0, 0, 7), (1, 0, 0, 8), (0, 1, 0, 9), (0, 0, 1, 10)], dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("c", ">i2")])
+    v = np.array(
+        [(0, 0, 0, 7), (1, 0, 0, 8), (0, 1, 0, 9), (0, 0, 1, 10)],
+        dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("c", ">i2")],
+    )
     faces = [(0, 1, 2), (0, 1, 3), (0, 2, 3, 1)]  # lists of varying length
     body = v.tobytes() + b"".join(struct.pack(">B", len(f)) + struct.pack(f">{len(f)}i", *f) for f in faces)
     head = (
@@ -220,13 +257,20 @@ def test_ply_big_endian_hand_built_with_faces(tmp_path):
 
 def test_ply_errors(tmp_path):
     f = tmp_path / "t.ply"
-    f.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n")
+    f.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n"
+    )
     with pytest.raises(FormatError, match="announces 3 rows but the file ends after 2"):
         read_cloud(f)
-    f.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 20)
+    f.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+        + b"\0" * 20
+    )
     with pytest.raises(FormatError, match="truncated: 20 of 36 bytes"):
         read_cloud(f)
-    f.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float q\nend_header\n1 2\n")
+    f.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float q\nend_header\n1 2\n"
+    )
     with pytest.raises(FormatError, match="no vertex element with x, y, z"):
         read_cloud(f)
     f.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n1\n")

@@ -3,6 +3,7 @@
 References: the formats' own libraries as writers and readers (laspy, pye57), SciPy
 rotations, and hand-written text files with hand-computed answers.
 """
+
 import json
 
 import numpy as np
@@ -80,7 +81,17 @@ def test_e57_two_scans_with_poses_written_by_pye57(tmp_path, rng):
     scans = _e57_scans(rng)
     e = pye57.E57(str(f), mode="w")
     for i, (local, q, t, inten) in enumerate(scans):
-        e.write_scan_raw({"cartesianX": local[:, 0], "cartesianY": local[:, 1], "cartesianZ": local[:, 2], "intensity": inten}, name=f"station{i}", rotation=q, translation=t)
+        e.write_scan_raw(
+            {
+                "cartesianX": local[:, 0],
+                "cartesianY": local[:, 1],
+                "cartesianZ": local[:, 2],
+                "intensity": inten,
+            },
+            name=f"station{i}",
+            rotation=q,
+            translation=t,
+        )
     e.close()
     stations = read_cloud(f)
     assert [s.name for s in stations] == ["station0", "station1"]
@@ -88,8 +99,12 @@ def test_e57_two_scans_with_poses_written_by_pye57(tmp_path, rng):
     for i, (st, (local, q, t, inten)) in enumerate(zip(stations, scans)):
         R = Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()
         np.testing.assert_allclose(st.points, local @ R.T + t, atol=1e-9)
-        lib = ref.read_scan(i, intensity=True, ignore_missing_fields=True)  # pye57's own transform into the common frame
-        np.testing.assert_allclose(st.points, np.stack([lib["cartesianX"], lib["cartesianY"], lib["cartesianZ"]], axis=1), atol=1e-9)
+        lib = ref.read_scan(
+            i, intensity=True, ignore_missing_fields=True
+        )  # pye57's own transform into the common frame
+        np.testing.assert_allclose(
+            st.points, np.stack([lib["cartesianX"], lib["cartesianY"], lib["cartesianZ"]], axis=1), atol=1e-9
+        )
         np.testing.assert_allclose(st.transform[:3, :3], R, atol=1e-12)
         np.testing.assert_allclose(st.origin, t)
         np.testing.assert_array_equal(st.fields["intensity"], inten)
@@ -110,7 +125,9 @@ def test_e57_written_by_mapqual_is_read_by_pye57(tmp_path, rng):
     for i, st in enumerate(stations):
         lib = ref.read_scan(i, ignore_missing_fields=True)
         # pye57 stores single precision local coordinates: float32 rounding of the local values
-        np.testing.assert_allclose(np.stack([lib["cartesianX"], lib["cartesianY"], lib["cartesianZ"]], axis=1), st.points, atol=1e-5)
+        np.testing.assert_allclose(
+            np.stack([lib["cartesianX"], lib["cartesianY"], lib["cartesianZ"]], axis=1), st.points, atol=1e-5
+        )
     ref.close()
     from mapqual.formats.clouds.survey import e57_provenance
 
@@ -123,7 +140,14 @@ def test_e57_invalid_points_are_dropped(tmp_path, rng):
     state = np.zeros(20, dtype=np.int8)
     state[[3, 7]] = 1
     e = pye57.E57(str(f), mode="w")
-    e.write_scan_raw({"cartesianX": local[:, 0], "cartesianY": local[:, 1], "cartesianZ": local[:, 2], "cartesianInvalidState": state})
+    e.write_scan_raw(
+        {
+            "cartesianX": local[:, 0],
+            "cartesianY": local[:, 1],
+            "cartesianZ": local[:, 2],
+            "cartesianInvalidState": state,
+        }
+    )
     e.close()
     st = read_cloud(f)[0]
     assert len(st) == 18 and st.dropped == {"invalid": 2}
@@ -192,7 +216,9 @@ def test_ptx_written_by_mapqual_round_trips(tmp_path, rng):
     T[:3, 3] = [1, 2, 3]
     pts = rng.normal(size=(40, 3)) @ T[:3, :3].T + T[:3, 3]
     f = tmp_path / "w.ptx"
-    write_stations(f, [Station(pts, {"intensity": rng.random(40)}, T, "a"), Station(pts[:5] + 1, {}, np.eye(4), "b")])
+    write_stations(
+        f, [Station(pts, {"intensity": rng.random(40)}, T, "a"), Station(pts[:5] + 1, {}, np.eye(4), "b")]
+    )
     back = read_cloud(f)
     np.testing.assert_allclose(back[0].points, pts, atol=1e-12)
     np.testing.assert_allclose(back[0].transform, T, atol=1e-15)
@@ -225,7 +251,10 @@ def test_ptx_truncated(tmp_path):
     text = _ptx_scan(np.eye(4), np.ones((4, 3)), rows=2)
     f = tmp_path / "short.ptx"
     f.write_text("\n".join(text.splitlines()[:-1]) + "\n")
-    with pytest.raises(FormatError, match=r"short\.ptx: line 11: PTX scan announces 2 x 2 = 4 points but the file ends after 3"):
+    with pytest.raises(
+        FormatError,
+        match=r"short\.ptx: line 11: PTX scan announces 2 x 2 = 4 points but the file ends after 3",
+    ):
         read_cloud(f)
     f.write_text("\n".join(text.splitlines()[:6]) + "\n")
     with pytest.raises(FormatError, match="header needs 10 lines"):
@@ -235,7 +264,9 @@ def test_ptx_truncated(tmp_path):
 # PTS / XYZ / KITTI ---------------------------------------------------------------------
 def test_pts_blocks_columns_and_nan(tmp_path):
     f = tmp_path / "a.pts"
-    f.write_text("3\n1 2 3 -100 10 20 30\n4 5 6 50 40 50 60\nnan 0 0 1 1 1 1\n2\n7 8 9 0 255 0 0\n1 1 1 2 0 0 255\n")
+    f.write_text(
+        "3\n1 2 3 -100 10 20 30\n4 5 6 50 40 50 60\nnan 0 0 1 1 1 1\n2\n7 8 9 0 255 0 0\n1 1 1 2 0 0 255\n"
+    )
     a, b = read_cloud(f)
     np.testing.assert_array_equal(a.points, [[1, 2, 3], [4, 5, 6]])
     assert a.dropped == {"non_finite": 1}
@@ -260,11 +291,15 @@ def test_xyz_separators_and_headers(tmp_path):
     st = read_cloud(g)[0]
     np.testing.assert_array_equal(st.fields["blue"], [7, 3])
     g.write_text("1 2 3\n\n# c\n4 5 six\n")
-    with pytest.raises(FormatError, match=r"b\.txt: line 4: malformed point line: could not convert string 'six'"):
+    with pytest.raises(
+        FormatError, match=r"b\.txt: line 4: malformed point line: could not convert string 'six'"
+    ):
         read_cloud(g)
     h = tmp_path / "c.xyz"
     h.write_text("1 2 3\n4 5 6 7\n")
-    with pytest.raises(FormatError, match=r"c\.xyz: line 2: malformed point line: the number of columns changed") as e:
+    with pytest.raises(
+        FormatError, match=r"c\.xyz: line 2: malformed point line: the number of columns changed"
+    ) as e:
         read_cloud(h)
     assert "usecols" not in str(e.value)  # numpy's advice about its own API is not for our users
     h.write_text("# only a comment\n")

@@ -3,6 +3,7 @@
 References: poses and expected map-frame points computed with SciPy rotations; trajectory
 files and KITTI calib written by hand (text), clouds written with open3d / numpy.
 """
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -47,7 +48,10 @@ def _clouds(folder, rng, n, kind="pcd", names=None):
             rec = np.concatenate([local, np.ones((25, 1), np.float32)], axis=1)
             rec.tofile(folder / name)
         else:
-            o3d.io.write_point_cloud(str(folder / name), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(local.astype(np.float64))))
+            o3d.io.write_point_cloud(
+                str(folder / name),
+                o3d.geometry.PointCloud(o3d.utility.Vector3dVector(local.astype(np.float64))),
+            )
         out.append(local.astype(np.float64))
     return out
 
@@ -79,7 +83,9 @@ def test_kitti_folder_with_times_and_calib(tmp_path, rng):
     Tr = np.eye(4)
     Tr[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     Tr[:3, 3] = [0.1, -0.2, 0.3]
-    (tmp_path / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(repr(float(v)) for v in Tr[:3].ravel()) + "\n")
+    (tmp_path / "calib.txt").write_text(
+        "P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(repr(float(v)) for v in Tr[:3].ravel()) + "\n"
+    )
     scans = list(open_scan_source(tmp_path))
     assert [s.stamp_ns for s in scans] == [0, 100_000_000, 200_000_000, 300_000_000]
     for scan, pts, T in zip(scans, local, poses):
@@ -124,7 +130,9 @@ def test_empty_folder_and_nan_points(tmp_path, rng):
         open_scan_source(tmp_path)
     bagdir = tmp_path / "run2"
     bagdir.mkdir()
-    (bagdir / "run2_0.db3").write_bytes(b"SQLite format 3\x00")  # a ROS 2 bag folder that lost its metadata.yaml
+    (bagdir / "run2_0.db3").write_bytes(
+        b"SQLite format 3\x00"
+    )  # a ROS 2 bag folder that lost its metadata.yaml
     with pytest.raises(FormatError, match="looks like a ROS 2 bag folder but has no metadata.yaml"):
         open_scan_source(bagdir)
     (bagdir / "run2_0.db3").unlink()
@@ -142,8 +150,8 @@ def test_empty_folder_and_nan_points(tmp_path, rng):
 
 
 def test_describe_folder_scan_and_world(tmp_path, rng):
-    from mapqual.formats.sources.folder_source import describe_folder
     from mapqual.formats.clouds.meshes import Mesh, write_mesh
+    from mapqual.formats.sources.folder_source import describe_folder
 
     _clouds(tmp_path, rng, 3, kind="bin")
     poses = _poses(rng, 3)
@@ -151,14 +159,18 @@ def test_describe_folder_scan_and_world(tmp_path, rng):
     d = describe_folder(tmp_path)
     assert d["kind"] == "folder" and d["clouds"] == 3 and d["cloud_types"] == {".bin": 3} and d["poses"] == 3
     assert d["duration_s"] == pytest.approx(2.0)
-    expected = np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3]) + np.linalg.norm(poses[2][:3, 3] - poses[1][:3, 3])
+    expected = np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3]) + np.linalg.norm(
+        poses[2][:3, 3] - poses[1][:3, 3]
+    )
     assert d["trajectory_length"] == pytest.approx(expected)
     world = tmp_path / "w"
     world.mkdir()
     box = o3d.geometry.TriangleMesh.create_box()
     write_mesh(world / "world.ply", Mesh(np.asarray(box.vertices), np.asarray(box.triangles)))
     (world / "world.json").write_text('{"name": "w", "mesh": "world.ply", "placements": "placements.csv"}')
-    (world / "placements.csv").write_text("asset,model,x,y,z,yaw,sx,sy,sz,footprint\nrect,0,1,2,0,0,1,1,1,1.4\nrect,0,5,2,0,0,1,1,1,1.4\n")
+    (world / "placements.csv").write_text(
+        "asset,model,x,y,z,yaw,sx,sy,sz,footprint\nrect,0,1,2,0,0,1,1,1,1.4\nrect,0,5,2,0,0,1,1,1,1.4\n"
+    )
     d = describe_folder(world)
     assert d["kind"] == "world" and d["triangles"] == 12 and d["watertight"] is True
     assert d["assets"] == 2

@@ -4,6 +4,7 @@ References: pyoctomap (the real OctoMap): ``Pointcloud.writeBinary``/``readBinar
 point block layout and ``Pointcloud.transform(x, y, z, roll, pitch, yaw)`` — the very call
 graph2tree makes per node — for bit-exact map-frame points; hand-computed byte offsets.
 """
+
 import struct
 
 import numpy as np
@@ -135,7 +136,9 @@ def test_source_options_every_start_end(tmp_path, rng):
 
 def test_log_parsing_rules_and_errors(tmp_path):
     f = tmp_path / "a.log"
-    f.write_text("# comment\n\nNODE 0 0 0 0 0 0\n1 2 3\n skipped because it starts with a space\nNODE 1 0 0 0 0 1.5707963\n1 0 0\n4 5 6")
+    f.write_text(
+        "# comment\n\nNODE 0 0 0 0 0 0\n1 2 3\n skipped because it starts with a space\nNODE 1 0 0 0 0 1.5707963\n1 0 0\n4 5 6"
+    )
     g = read_graph(f)
     assert [len(n.points) for n in g.nodes] == [1, 2] and len(g.edges) == 1
     f.write_text("1 2 3\nNODE 0 0 0 0 0 0\n")

@@ -3,6 +3,7 @@
 References: open3d (writes files we read, reads files we write, its own watertightness and
 edge-manifold tests and surface area) and hand-written files.
 """
+
 import json
 
 import numpy as np
@@ -15,13 +16,18 @@ o3d = pytest.importorskip("open3d")
 
 
 def _o3d_mesh(kind="sphere"):
-    m = o3d.geometry.TriangleMesh.create_sphere(radius=2.0, resolution=8) if kind == "sphere" else o3d.geometry.TriangleMesh.create_box(1, 2, 3)
+    m = (
+        o3d.geometry.TriangleMesh.create_sphere(radius=2.0, resolution=8)
+        if kind == "sphere"
+        else o3d.geometry.TriangleMesh.create_box(1, 2, 3)
+    )
     m.compute_triangle_normals()
     return m
 
 
 def _same_surface(a_vertices, a_tris, b_vertices, b_tris, atol=0.0):
     """Same set of triangles (as corner coordinates), whatever the vertex numbering."""
+
     def canon(v, t):
         c = np.round(np.asarray(v)[np.asarray(t)], 5)
         c = np.array([sorted(map(tuple, tri)) for tri in c])
@@ -46,7 +52,17 @@ def test_files_written_by_open3d_are_read(tmp_path, suffix):
         assert d["vertices"] == len(m.vertices)
 
 
-@pytest.mark.parametrize("suffix, encoding", [(".stl", "binary"), (".stl", "ascii"), (".obj", None), (".ply", None), (".ply", "ascii"), (".off", None)])
+@pytest.mark.parametrize(
+    "suffix, encoding",
+    [
+        (".stl", "binary"),
+        (".stl", "ascii"),
+        (".obj", None),
+        (".ply", None),
+        (".ply", "ascii"),
+        (".off", None),
+    ],
+)
 def test_files_written_by_mapqual_are_read_by_open3d(tmp_path, suffix, encoding):
     m = _o3d_mesh("box")
     mesh = Mesh(np.asarray(m.vertices), np.asarray(m.triangles))
@@ -57,7 +73,11 @@ def test_files_written_by_mapqual_are_read_by_open3d(tmp_path, suffix, encoding)
     _same_surface(np.asarray(back.vertices), np.asarray(back.triangles), mesh.vertices, mesh.triangles)
     ours = read_mesh(f)
     _same_surface(ours.vertices, ours.triangles, mesh.vertices, mesh.triangles)
-    text = (tmp_path / f"box{suffix}.json").read_text() if suffix == ".stl" else f.read_bytes()[:4000].decode("ascii", "replace")
+    text = (
+        (tmp_path / f"box{suffix}.json").read_text()
+        if suffix == ".stl"
+        else f.read_bytes()[:4000].decode("ascii", "replace")
+    )
     assert "mapqual" in text and "provenance" in text or json.loads(text)["producer"] == "mapqual"
 
 
@@ -93,7 +113,9 @@ def test_off_polygons_and_obj_negative_indices(tmp_path):
 def test_mesh_errors(tmp_path):
     f = tmp_path / "bad.obj"
     f.write_text("v 0 0 0\nv 1 0 0\nf 1 2 5\n")
-    with pytest.raises(FormatError, match=r"bad\.obj: triangle 0 refers to vertex \[0, 1, 4\]; the mesh has 2 vertices"):
+    with pytest.raises(
+        FormatError, match=r"bad\.obj: triangle 0 refers to vertex \[0, 1, 4\]; the mesh has 2 vertices"
+    ):
         read_mesh(f)
     f.write_text("v 0 0 x\n")
     with pytest.raises(FormatError, match=r"line 1: bad OBJ 'v' line"):
@@ -109,7 +131,9 @@ def test_mesh_errors(tmp_path):
     with pytest.raises(FormatError, match="file is empty"):
         read_mesh(e)
     c = tmp_path / "cloud.ply"
-    c.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n")
+    c.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+    )
     with pytest.raises(FormatError, match="no face element"):
         read_mesh(c)
     o = tmp_path / "short.off"
@@ -126,7 +150,9 @@ def test_world_folder_resolves_to_its_mesh(tmp_path):
     m = _o3d_mesh("box")
     write_mesh(world / "world.ply", Mesh(np.asarray(m.vertices), np.asarray(m.triangles)))
     (world / "placements.csv").write_text("asset,model\n")
-    (world / "world.json").write_text(json.dumps({"name": "w1", "mesh": "world.ply", "placements": "placements.csv"}))
+    (world / "world.json").write_text(
+        json.dumps({"name": "w1", "mesh": "world.ply", "placements": "placements.csv"})
+    )
     assert resolve_world_mesh(world) == world / "world.ply"
     assert resolve_world_mesh(world / "world.json") == world / "world.ply"
     assert read_mesh(world).n_triangles == 12

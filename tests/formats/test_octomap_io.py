@@ -1,4 +1,5 @@
 """OctoMap .ot/.bt files: mapqual <-> the real OctoMap (pyoctomap), both directions."""
+
 import struct
 
 import numpy as np

@@ -1,4 +1,5 @@
 """An output replaces only a file mapqual wrote as the same kind of output."""
+
 import json
 
 import numpy as np
@@ -6,9 +7,9 @@ import pytest
 
 from mapqual.core.base.errors import ConfigError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.products.grid_npz import save_grid_npz
-from mapqual.formats.octomap.tree_files import write_ot
 from mapqual.formats.files.ownership import check_replaceable, check_replaceable_map, file_kind
+from mapqual.formats.octomap.tree_files import write_ot
+from mapqual.formats.products.grid_npz import save_grid_npz
 
 
 def test_kinds_of_files_and_what_may_replace_them(tmp_path):
@@ -23,18 +24,37 @@ def test_kinds_of_files_and_what_may_replace_them(tmp_path):
     bag = tmp_path / "sim.mcap"
     bag.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
     (tmp_path / "sim.mcap.json").write_text(json.dumps({"producer": "mapqual simulate"}))
-    assert [file_kind(p) for p in (grid, ot, plain_ot, tmp_path / "user.npz", tmp_path / "rec.mcap",
-                                   tmp_path / "photo.png", tmp_path / "t.csv", bag)] == [
-        "mapqual-grid", "mapqual-octomap", None, None, None, None, "mapqual-table", "mapqual-bag"]
+    assert [
+        file_kind(p)
+        for p in (
+            grid,
+            ot,
+            plain_ot,
+            tmp_path / "user.npz",
+            tmp_path / "rec.mcap",
+            tmp_path / "photo.png",
+            tmp_path / "t.csv",
+            bag,
+        )
+    ] == ["mapqual-grid", "mapqual-octomap", None, None, None, None, "mapqual-table", "mapqual-bag"]
     check_replaceable_map(grid, "-o")
     check_replaceable_map(ot, "-o")
     check_replaceable(tmp_path / "absent.npz", "-o", "mapqual-stats")
     check_replaceable(bag, "-o", "mapqual-bag")
-    with pytest.raises(ConfigError, match=r"g\.npz: exists and is a mapqual-grid file; refusing to replace it with a mapqual-stats"):
+    with pytest.raises(
+        ConfigError,
+        match=r"g\.npz: exists and is a mapqual-grid file; refusing to replace it with a mapqual-stats",
+    ):
         check_replaceable(grid, "-o", "mapqual-stats")
-    for p, kind in ((plain_ot, "mapqual-octomap"), (tmp_path / "user.npz", "mapqual-grid"),
-                    (tmp_path / "rec.mcap", "mapqual-scanlog"), (tmp_path / "photo.png", "mapqual-picture")):
-        with pytest.raises(ConfigError, match="exists and was not written by mapqual; refusing to replace it"):
+    for p, kind in (
+        (plain_ot, "mapqual-octomap"),
+        (tmp_path / "user.npz", "mapqual-grid"),
+        (tmp_path / "rec.mcap", "mapqual-scanlog"),
+        (tmp_path / "photo.png", "mapqual-picture"),
+    ):
+        with pytest.raises(
+            ConfigError, match="exists and was not written by mapqual; refusing to replace it"
+        ):
             check_replaceable(p, "-o", kind)
 
 
@@ -42,7 +62,11 @@ def test_a_parquet_table_with_a_large_footer_is_recognised(tmp_path):
     pytest.importorskip("pyarrow")
     from mapqual.formats.products.study_table import write_table_parquet
 
-    big = {"producer": "mapqual", "command": "mapqual stats", "notes": "x" * 400_000}  # a footer beyond 64 KiB
+    big = {
+        "producer": "mapqual",
+        "command": "mapqual stats",
+        "notes": "x" * 400_000,
+    }  # a footer beyond 64 KiB
     p = write_table_parquet({"a": np.arange(3.0)}, tmp_path / "t.parquet", big)
     assert file_kind(p) == "mapqual-table"
     (tmp_path / "other.parquet").write_bytes(b"PAR1" + b"\x00" * 100 + b"PAR1")

@@ -1,14 +1,15 @@
 """Pictures carry what produced them: producer and the running command's provenance."""
+
 import json
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from PIL import Image  # noqa: E402
+import matplotlib.pyplot as plt
+from PIL import Image
 
-from mapqual.core.base import provenance as prov_mod  # noqa: E402
-from mapqual.formats.files.pictures import save_figure  # noqa: E402
+from mapqual.core.base import provenance as prov_mod
+from mapqual.formats.files.pictures import save_figure
 
 
 def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
@@ -22,7 +23,9 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     assert desc["command"] == "mapqual eval-metrics --cuboid 0.5" and "numpy" in desc["versions"]
     from mapqual_cli.report.gather import file_record
 
-    assert file_record(png).command == "mapqual eval-metrics --cuboid 0.5"  # the report lists the picture's command
+    assert (
+        file_record(png).command == "mapqual eval-metrics --cuboid 0.5"
+    )  # the report lists the picture's command
     save_figure(fig, tmp_path / "b.png", description="given")
     assert Image.open(tmp_path / "b.png").text["Description"] == "given"
     svg = save_figure(fig, tmp_path / "c.svg").read_text()
@@ -34,4 +37,10 @@ def test_png_pdf_svg_name_the_command_and_versions(tmp_path, monkeypatch):
     jpg = save_figure(fig, tmp_path / "e.jpg")  # no metadata fields: a comment segment
     assert b"eval-metrics --cuboid 0.5" in jpg.read_bytes()[:4096] and file_kind(jpg) == "mapqual-picture"
     plt.close(fig)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png", "c.svg", "d.pdf", "e.jpg"]  # no temporaries
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.png",
+        "b.png",
+        "c.svg",
+        "d.pdf",
+        "e.jpg",
+    ]  # no temporaries

@@ -1,4 +1,5 @@
 """PointCloud2 decoding/encoding against hand-built byte layouts (struct/numpy, not our encoder)."""
+
 import struct
 from types import SimpleNamespace
 
@@ -36,7 +37,9 @@ def raw_msg(fields, data, height, width, point_step, row_step=None, big=False):
 def test_big_endian_packed_by_struct():
     pts = [(1.5, -2.25, 3.0), (0.125, 4.0, -8.5)]
     data = b"".join(struct.pack(">fffH", *p, 7 + i) + b"\x00\x00" for i, p in enumerate(pts))
-    msg = raw_msg([field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("ring", 12, 4)], data, 1, 2, 16, big=True)
+    msg = raw_msg(
+        [field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("ring", 12, 4)], data, 1, 2, 16, big=True
+    )
     out, extra, nr = decode_pointcloud2(msg)
     assert nr == 0
     np.testing.assert_array_equal(out, np.array(pts, np.float32))
@@ -49,7 +52,9 @@ def test_float64_xyz_with_padding_and_uint8_field():
     # point_step 32: x y z float64 at 0, 8, 16; intensity uint8 at 24; 7 pad bytes
     pts = np.array([[10.123456789, 0.5, -1.0], [2.0, 3.0, 4.0], [np.nan, 1.0, 1.0]])
     data = b"".join(struct.pack("<dddB7x", *p, 200 + i) for i, p in enumerate(pts))
-    msg = raw_msg([field("x", 0, 8), field("y", 8, 8), field("z", 16, 8), field("intensity", 24, 2)], data, 1, 3, 32)
+    msg = raw_msg(
+        [field("x", 0, 8), field("y", 8, 8), field("z", 16, 8), field("intensity", 24, 2)], data, 1, 3, 32
+    )
     out, extra, nr = decode_pointcloud2(msg)
     assert nr == 1
     assert out.dtype == np.float32
@@ -85,7 +90,9 @@ def test_inf_nan_points_dropped_and_counted(rng):
 
 def test_array_field_count_gt_one():
     data = b"".join(struct.pack("<fff3H2x", 1.0 * i, 2.0, 3.0, i, i + 1, i + 2) for i in range(1, 4))
-    msg = raw_msg([field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("rgb3", 12, 4, 3)], data, 1, 3, 20)
+    msg = raw_msg(
+        [field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("rgb3", 12, 4, 3)], data, 1, 3, 20
+    )
     out, extra, nr = decode_pointcloud2(msg)
     assert extra["rgb3"].shape == (3, 3)
     assert extra["rgb3"][1].tolist() == [2, 3, 4]
@@ -93,7 +100,9 @@ def test_array_field_count_gt_one():
 
 @pytest.mark.parametrize("dtc", [0, 9, 17])
 def test_unsupported_datatype_names_field(dtc):
-    msg = raw_msg([field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("weird", 12, dtc)], bytes(16), 1, 1, 16)
+    msg = raw_msg(
+        [field("x", 0, 7), field("y", 4, 7), field("z", 8, 7), field("weird", 12, dtc)], bytes(16), 1, 1, 16
+    )
     with pytest.raises(PointCloudError, match=rf"'weird'.*datatype {dtc}"):
         decode_pointcloud2(msg)
 
@@ -110,7 +119,9 @@ def test_missing_z_and_truncated_and_bad_offset():
 
 
 def test_empty_cloud():
-    out, extra, nr = decode_pointcloud2(raw_msg([field("x", 0, 7), field("y", 4, 7), field("z", 8, 7)], b"", 1, 0, 12))
+    out, extra, nr = decode_pointcloud2(
+        raw_msg([field("x", 0, 7), field("y", 4, 7), field("z", 8, 7)], b"", 1, 0, 12)
+    )
     assert out.shape == (0, 3) and nr == 0
 
 
@@ -124,13 +135,30 @@ def test_encode_ouster_organized_matches_numpy_layout(rng):
     msg = encode_pointcloud2(cloud, "os_sensor", 1_700_000_000_123_456_789)
     assert (msg.height, msg.width, msg.point_step, msg.row_step) == (16, 512, 48, 512 * 48)
     assert [(f.name, f.offset, f.datatype) for f in msg.fields] == [
-        ("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("t", 20, 6),
-        ("reflectivity", 24, 4), ("ring", 26, 4), ("ambient", 28, 4), ("range", 32, 6),
+        ("x", 0, 7),
+        ("y", 4, 7),
+        ("z", 8, 7),
+        ("intensity", 16, 7),
+        ("t", 20, 6),
+        ("reflectivity", 24, 4),
+        ("ring", 26, 4),
+        ("ambient", 28, 4),
+        ("range", 32, 6),
     ]
     assert msg.header.stamp.sec == 1_700_000_000 and msg.header.stamp.nanosec == 123_456_789
     assert msg.is_dense is False
     # bytes read back with an independent numpy view of the ouster_ros layout
-    raw = np.frombuffer(bytes(msg.data), dtype=np.dtype({"names": ["x", "ring", "t"], "formats": ["<f4", "<u2", "<u4"], "offsets": [0, 26, 20], "itemsize": 48}))
+    raw = np.frombuffer(
+        bytes(msg.data),
+        dtype=np.dtype(
+            {
+                "names": ["x", "ring", "t"],
+                "formats": ["<f4", "<u2", "<u4"],
+                "offsets": [0, 26, 20],
+                "itemsize": 48,
+            }
+        ),
+    )
     assert raw.shape == (16 * 512,)
     np.testing.assert_array_equal(raw["ring"], ring.ravel())
     np.testing.assert_array_equal(raw["t"], t.ravel())
@@ -150,7 +178,17 @@ def test_encode_plain_xyz_with_extra_fields_and_big_endian(rng):
     ring = np.arange(10, dtype=np.uint16)
     msg = encode_pointcloud2(pts, "lidar", 5, fields={"intensity": inten, "ring": ring}, is_bigendian=True)
     assert msg.point_step == 20 and msg.is_bigendian
-    raw = np.frombuffer(bytes(msg.data), dtype=np.dtype({"names": ["x", "y", "z", "intensity", "ring"], "formats": [">f4"] * 4 + [">u2"], "offsets": [0, 4, 8, 12, 16], "itemsize": 20}))
+    raw = np.frombuffer(
+        bytes(msg.data),
+        dtype=np.dtype(
+            {
+                "names": ["x", "y", "z", "intensity", "ring"],
+                "formats": [">f4"] * 4 + [">u2"],
+                "offsets": [0, 4, 8, 12, 16],
+                "itemsize": 20,
+            }
+        ),
+    )
     np.testing.assert_array_equal(raw["y"], pts[:, 1])
     np.testing.assert_array_equal(raw["ring"], ring)
     out, extra, nr = decode_pointcloud2(msg)

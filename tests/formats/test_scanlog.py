@@ -1,4 +1,5 @@
 """Scan log: round trip, readable by rosbags and the mcap package, atomic, self-describing."""
+
 import json
 
 import numpy as np
@@ -8,7 +9,15 @@ from scipy.spatial.transform import Rotation
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
 from mapqual.formats.recordings.bag_writer import BagWriter
-from mapqual.formats.recordings.scanlog import CLOUD_TOPIC, POSE_TOPIC, ScanLog, ScanLogWriter, is_scanlog, read_scanlog_meta, write_scanlog
+from mapqual.formats.recordings.scanlog import (
+    CLOUD_TOPIC,
+    POSE_TOPIC,
+    ScanLog,
+    ScanLogWriter,
+    is_scanlog,
+    read_scanlog_meta,
+    write_scanlog,
+)
 from mapqual.formats.sources.registry import IngestOptions, IngestSummary, detect_kind, open_scan_source
 
 S = 1_000_000_000
@@ -19,7 +28,9 @@ def make_scans(n=6, rng=None):
     out = []
     for i in range(n):
         q = Rotation.from_euler("xyz", rng.uniform(-1, 1, 3)).as_quat()
-        out.append(Scan(S * 100 + i * S // 10, rng.uniform(-9, 9, 3), q, rng.uniform(-20, 20, (50 + i, 3)), "world"))
+        out.append(
+            Scan(S * 100 + i * S // 10, rng.uniform(-9, 9, 3), q, rng.uniform(-20, 20, (50 + i, 3)), "world")
+        )
     return out
 
 
@@ -27,7 +38,9 @@ def test_round_trip_and_metadata(tmp_path):
     scans = make_scans()
     summary = IngestSummary(scans_read=7, scans_kept=6, points_read=400, points_kept=340)
     summary.drop_scan("empty")
-    p = write_scanlog(tmp_path / "log.mcap", scans, fixed_frame="world", summary=summary, provenance={"producer": "test"})
+    p = write_scanlog(
+        tmp_path / "log.mcap", scans, fixed_frame="world", summary=summary, provenance={"producer": "test"}
+    )
     log = ScanLog(p)
     assert len(log) == 6 and log.frame_id == "world"
     back = list(log)
@@ -35,7 +48,11 @@ def test_round_trip_and_metadata(tmp_path):
         assert a.stamp_ns == b.stamp_ns and b.frame_id == "world"
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_allclose(b.origin, a.origin, atol=0)
-        np.testing.assert_allclose(Rotation.from_quat(b.orientation).as_matrix(), Rotation.from_quat(a.orientation).as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(
+            Rotation.from_quat(b.orientation).as_matrix(),
+            Rotation.from_quat(a.orientation).as_matrix(),
+            atol=1e-12,
+        )
     meta = read_scanlog_meta(p)
     assert meta["format"] == "mapqual-scanlog" and meta["format_version"] == 1
     assert meta["scans"] == 6 and meta["points"] == sum(len(s) for s in scans)
@@ -53,7 +70,9 @@ def test_standard_tools_read_it(tmp_path):
     p = write_scanlog(tmp_path / "log.mcap", scans, fixed_frame="world")
     with AnyReader([p]) as r:
         assert {c.topic: c.msgtype for c in r.connections} == {
-            CLOUD_TOPIC: "sensor_msgs/msg/PointCloud2", POSE_TOPIC: "geometry_msgs/msg/PoseStamped"}
+            CLOUD_TOPIC: "sensor_msgs/msg/PointCloud2",
+            POSE_TOPIC: "geometry_msgs/msg/PoseStamped",
+        }
         clouds = [r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages() if c.topic == CLOUD_TOPIC]
         poses = [r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages() if c.topic == POSE_TOPIC]
     assert [c.header.frame_id for c in clouds] == ["world"] * 3
@@ -121,7 +140,9 @@ def test_scanlog_source_filters_and_transform(tmp_path):
     f = tmp_path / "A.json"
     f.write_text(json.dumps({"matrix": A.tolist()}))
     moved = list(open_scan_source(p, IngestOptions(transform=str(f))))
-    np.testing.assert_allclose(moved[4].points, scans[4].points.astype(float) @ A[:3, :3].T + A[:3, 3], atol=1e-4)
+    np.testing.assert_allclose(
+        moved[4].points, scans[4].points.astype(float) @ A[:3, :3].T + A[:3, 3], atol=1e-4
+    )
     np.testing.assert_allclose(moved[4].origin, A[:3, :3] @ scans[4].origin + A[:3, 3], atol=1e-9)
     # windows are relative to the first scan
     src = open_scan_source(p, IngestOptions(start=0.15, end=0.35))
@@ -139,9 +160,21 @@ def test_hand_written_cdr_equals_rosbags_serializer(frame, n):
     st = rt.ros2_typestore()
     pts = np.arange(3 * n, dtype=np.float32).reshape(n, 3)
     mine = b"".join(bytes(p) for p in xyz_cloud_cdr_parts(1_700_000_000_123_456_789, _cdr_string(frame), pts))
-    pf = [st.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
-    msg = st.types[rt.POINTCLOUD2](header=rt.make_header(1_700_000_000_123_456_789, frame), height=1, width=n, fields=pf,
-                                   is_bigendian=False, point_step=12, row_step=12 * n, data=pts.view(np.uint8).reshape(-1), is_dense=True)
+    pf = [
+        st.types["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1)
+        for i, c in enumerate("xyz")
+    ]
+    msg = st.types[rt.POINTCLOUD2](
+        header=rt.make_header(1_700_000_000_123_456_789, frame),
+        height=1,
+        width=n,
+        fields=pf,
+        is_bigendian=False,
+        point_step=12,
+        row_step=12 * n,
+        data=pts.view(np.uint8).reshape(-1),
+        is_dense=True,
+    )
     assert mine == bytes(st.serialize_cdr(msg, rt.POINTCLOUD2))
     pose = np.array([1.5, -2, 3, 0, 0, 0.6, 0.8])
     ref = st.serialize_cdr(rt.make_pose_stamped(5, frame, pose[:3], pose[3:]), rt.POSE_STAMPED)

@@ -1,4 +1,5 @@
 """Stats grid file and per-cell table: round trips, resumed updates, corrupt files."""
+
 import numpy as np
 import pytest
 
@@ -25,7 +26,13 @@ def test_round_trip_and_resume(tmp_path, rng):
         first.update_points(o, p)
     path = save_stats_npz(first.result(), tmp_path / "half.npz", {"producer": "test"})
     loaded = load_stats_npz(path)
-    assert (loaded.cuboid, loaded.sectors, loaded.max_range, loaded.z_offset, loaded.scans) == (0.5, 16, 9.0, 0.25, 3)
+    assert (loaded.cuboid, loaded.sectors, loaded.max_range, loaded.z_offset, loaded.scans) == (
+        0.5,
+        16,
+        9.0,
+        0.25,
+        3,
+    )
     assert loaded.metadata["provenance"] == {"producer": "test"}
     np.testing.assert_array_equal(loaded.acc, first.result().acc)
     resumed = ViewpointStats(grid=loaded)

@@ -1,4 +1,5 @@
 """TF buffer lookups against SciPy rotations / Slerp and hand-composed chains."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
@@ -45,7 +46,9 @@ def test_chain_at_sample_times(chain):
     expect = hom(t1, q1) @ hom(t2, q2) @ T_base_sensor
     np.testing.assert_allclose(buf.lookup("map", "os_sensor", st), expect, atol=1e-12)
     np.testing.assert_allclose(buf.lookup("os_sensor", "map", st), np.linalg.inv(expect), atol=1e-12)
-    np.testing.assert_allclose(buf.lookup("/base_link", "os_sensor", 123), T_base_sensor, atol=1e-12)  # static: timeless
+    np.testing.assert_allclose(
+        buf.lookup("/base_link", "os_sensor", 123), T_base_sensor, atol=1e-12
+    )  # static: timeless
     np.testing.assert_allclose(buf.lookup("map", "map", st), np.eye(4))
 
 
@@ -67,7 +70,9 @@ def test_interpolation_linear_and_slerp(chain):
 def test_sibling_frames_share_an_ancestor():
     buf = TfBuffer()
     buf.add_transform("base_link", "left", 0, [0, 1, 0], [0, 0, 0, 1], static=True)
-    buf.add_transform("base_link", "right", 0, [0, -1, 0], Rotation.from_euler("z", np.pi).as_quat(), static=True)
+    buf.add_transform(
+        "base_link", "right", 0, [0, -1, 0], Rotation.from_euler("z", np.pi).as_quat(), static=True
+    )
     T = buf.lookup("left", "right", 5)
     # a point at the origin of 'right' is 2 m to the -y of 'left'
     np.testing.assert_allclose(T @ [0, 0, 0, 1], [0, -2, 0, 1], atol=1e-12)
@@ -78,9 +83,13 @@ def test_missing_link_is_named():
     buf = TfBuffer(source="run.bag")
     buf.add_transform("map", "odom", 0, [0, 0, 0], [0, 0, 0, 1], static=True)
     buf.add_transform("base_link", "os_sensor", 0, [0, 0, 1], [0, 0, 0, 1], static=True)
-    with pytest.raises(TransformError, match=r"no transform from 'os_sensor' to 'map': missing link 'odom' -> 'base_link'"):
+    with pytest.raises(
+        TransformError, match=r"no transform from 'os_sensor' to 'map': missing link 'odom' -> 'base_link'"
+    ):
         buf.lookup("map", "os_sensor", 0)
-    with pytest.raises(TransformError, match=r"frame 'camera' does not appear.*known frames: base_link, map, odom, os_sensor"):
+    with pytest.raises(
+        TransformError, match=r"frame 'camera' does not appear.*known frames: base_link, map, odom, os_sensor"
+    ):
         buf.lookup("map", "camera", 0)
 
 
@@ -88,7 +97,10 @@ def test_gap_and_extrapolation_errors():
     buf = TfBuffer(max_pose_gap=0.1, source="run.bag")
     buf.add_transform("odom", "base_link", 12_300_000_000, [0, 0, 0], [0, 0, 0, 1])
     buf.add_transform("odom", "base_link", 13_100_000_000, [1, 0, 0], [0, 0, 0, 1])
-    with pytest.raises(TransformError, match=r"nearest 'odom'->'base_link' samples at 12.300 s and 13.100 s are 0.8 s apart > --max-pose-gap 0.1"):
+    with pytest.raises(
+        TransformError,
+        match=r"nearest 'odom'->'base_link' samples at 12.300 s and 13.100 s are 0.8 s apart > --max-pose-gap 0.1",
+    ):
         buf.lookup("odom", "base_link", 12_500_000_000)
     with pytest.raises(TransformError, match=r"0.200 s after the last sample"):
         buf.lookup("odom", "base_link", 13_300_000_000)
@@ -105,7 +117,9 @@ def test_tf_messages_and_frames_table():
     static = make_tf_message([make_transform_stamped(0, "base_link", "os_sensor", [0, 0, 1], [0, 0, 0, 1])])
     buf.add_tf_message(static, static=True)
     for i in range(21):
-        msg = make_tf_message([make_transform_stamped(5 * S + i * S // 20, "map", "base_link", [i, 0, 0], [0, 0, 0, 1])])
+        msg = make_tf_message(
+            [make_transform_stamped(5 * S + i * S // 20, "map", "base_link", [i, 0, 0], [0, 0, 0, 1])]
+        )
         buf.add_tf_message(msg)
     buf.add_transform("other_parent", "base_link", 5 * S, [0, 0, 0], [0, 0, 0, 1])
     rows = {r["frame"]: r for r in buf.frames()}

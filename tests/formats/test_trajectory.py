@@ -1,4 +1,5 @@
 """TUM / KITTI trajectories and rigid-transform files against hand-written text and SciPy."""
+
 import json
 
 import numpy as np
@@ -15,7 +16,12 @@ from mapqual.formats.products.trajectory import (
     write_kitti,
     write_tum,
 )
-from mapqual.formats.products.transform_file import parse_rigid_transform, read_transform, read_transform_file, write_transform
+from mapqual.formats.products.transform_file import (
+    parse_rigid_transform,
+    read_transform,
+    read_transform_file,
+    write_transform,
+)
 
 
 def test_seconds_parse_exactly():
@@ -28,7 +34,9 @@ def test_seconds_parse_exactly():
 
 def test_tum_read_hand_written(tmp_path):
     f = tmp_path / "gt.tum"
-    f.write_text("# timestamp tx ty tz qx qy qz qw\n\n1700000000.100000000 1 2 3 0 0 0 2\n1700000000.2 4 5 6 0 0 0.7071067811865476 0.7071067811865476\n")
+    f.write_text(
+        "# timestamp tx ty tz qx qy qz qw\n\n1700000000.100000000 1 2 3 0 0 0 2\n1700000000.2 4 5 6 0 0 0.7071067811865476 0.7071067811865476\n"
+    )
     tr = read_tum(f)
     assert tr.stamps_ns.tolist() == [1_700_000_000_100_000_000, 1_700_000_000_200_000_000]
     np.testing.assert_array_equal(tr.positions, [[1, 2, 3], [4, 5, 6]])
@@ -73,7 +81,11 @@ def test_tum_round_trip(tmp_path, rng):
 def test_kitti_read_hand_written_and_times(tmp_path):
     R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
     f = tmp_path / "00.txt"
-    f.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" + " ".join(f"{v:.16g}" for v in np.hstack([R, [[1], [2], [3]]]).ravel()) + "\n")
+    f.write_text(
+        "1 0 0 0 0 1 0 0 0 0 1 0\n"
+        + " ".join(f"{v:.16g}" for v in np.hstack([R, [[1], [2], [3]]]).ravel())
+        + "\n"
+    )
     tr = read_kitti(f)
     assert tr.stamps_ns is None and len(tr) == 2
     np.testing.assert_allclose(tr.pose(1)[:3, :3], R, atol=1e-12)
@@ -102,7 +114,9 @@ def test_kitti_round_trip(tmp_path):
     tr = Trajectory.from_matrices(mats, [1, 2, 3])
     write_kitti(tmp_path / "p.txt", tr, tmp_path / "times.txt")
     back = read_kitti(tmp_path / "p.txt", tmp_path / "times.txt")
-    np.testing.assert_allclose(back.matrices(), mats, rtol=0, atol=1e-14)  # lossless text; matrix<->quaternion rounding only
+    np.testing.assert_allclose(
+        back.matrices(), mats, rtol=0, atol=1e-14
+    )  # lossless text; matrix<->quaternion rounding only
     assert back.stamps_ns.tolist() == [1, 2, 3]
     with pytest.raises(FormatError, match="expected tum:FILE or kitti:FILE"):
         read_trajectory("euroc:x.csv")

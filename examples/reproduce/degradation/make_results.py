@@ -4,6 +4,7 @@
 Every number and symbol of "ours" is read from the study's files; the thesis' values are
 the constants below, transcribed from the thesis text.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,11 +13,26 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import (commands_section, copy_figure, fmt, md_table, num, read_csv, read_json,  # noqa: E402
-                          timing_section)
+from results_util import (
+    commands_section,
+    copy_figure,
+    fmt,
+    md_table,
+    num,
+    read_csv,
+    read_json,
+    timing_section,
+)
 
 MODELS = ["occ", "free", "unknown", "random", "shift", "flip"]
-MODEL_LABEL = {"occ": "N_occ", "free": "N_free", "unknown": "N_unknown", "random": "N_random", "shift": "N_shift", "flip": "N_flip"}
+MODEL_LABEL = {
+    "occ": "N_occ",
+    "free": "N_free",
+    "unknown": "N_unknown",
+    "random": "N_random",
+    "shift": "N_shift",
+    "flip": "N_flip",
+}
 METRICS = ["dkl", "wd_occ", "cov", "acc", "ahd", "kap"]
 METRIC_LABEL = {"dkl": "DKL", "wd_occ": "WD_occ", "cov": "COV", "acc": "ACC", "ahd": "AHD", "kap": "KAP"}
 
@@ -95,12 +111,19 @@ def main() -> int:
         rows.append([METRIC_LABEL[m]] + cells)
     n_cells = len(METRICS) * len(MODELS)
     # cells where the thesis was sure (X or -) and we say the opposite: the real disagreements
-    contradictions = [s for s in diffs if ("thesis X" in s and "ours -" in s) or ("thesis -" in s and "ours X" in s)]
+    contradictions = [
+        s for s in diffs if ("thesis X" in s and "ours -" in s) or ("thesis -" in s and "ours X" in s)
+    ]
 
     per_world = []
     for w in worlds:
-        per_world.append(f"**{w}**\n\n" + md_table(["metric"] + [MODEL_LABEL[d] for d in MODELS],
-                                                   [[METRIC_LABEL[m]] + [sens[w][m][d] for d in MODELS] for m in METRICS]))
+        per_world.append(
+            f"**{w}**\n\n"
+            + md_table(
+                ["metric"] + [MODEL_LABEL[d] for d in MODELS],
+                [[METRIC_LABEL[m]] + [sens[w][m][d] for d in MODELS] for m in METRICS],
+            )
+        )
 
     bands = band_widths(study)
     band_rows, widest = [], {}
@@ -111,14 +134,32 @@ def main() -> int:
         widest[m] = max(finite, key=finite.get) if finite else "—"
 
     f1 = best_f1(study)
-    f1_rows = [[METRIC_LABEL[m]] + [(f"{f1[(m, d)][0]:.2f} ({f1[(m, d)][1]:.2f}/{f1[(m, d)][2]:.2f})" if (m, d) in f1 else "undefined")
-                                    for d in MODELS] for m in METRICS]
+    f1_rows = [
+        [METRIC_LABEL[m]]
+        + [
+            (
+                f"{f1[(m, d)][0]:.2f} ({f1[(m, d)][1]:.2f}/{f1[(m, d)][2]:.2f})"
+                if (m, d) in f1
+                else "undefined"
+            )
+            for d in MODELS
+        ]
+        for m in METRICS
+    ]
 
     figures = []
     for src, name, caption in [
-        (study / "curves_cross.png", "fig_curves_cross.png", "metric vs n, CROSS worlds (cf. thesis Fig. 4.2 top)"),
+        (
+            study / "curves_cross.png",
+            "fig_curves_cross.png",
+            "metric vs n, CROSS worlds (cf. thesis Fig. 4.2 top)",
+        ),
         (study / "curves_all_worlds.png", "fig_curves_all_worlds.png", "metric vs n, every world type"),
-        (study / "pr_cross.png", "fig_pr_cross.png", "precision-recall, CROSS worlds (cf. thesis Fig. 4.3 left)"),
+        (
+            study / "pr_cross.png",
+            "fig_pr_cross.png",
+            "precision-recall, CROSS worlds (cf. thesis Fig. 4.3 left)",
+        ),
     ]:
         got = copy_figure(src, HERE / name)
         if got:
@@ -126,7 +167,9 @@ def main() -> int:
 
     cub = summary.get("cuboids", {})
     n_cuboids = sum(cub.get("sampled", {}).values())
-    rule_line = next((ln for ln in (study / "sensitivity.md").read_text().splitlines() if ln.startswith("X:")), "")
+    rule_line = next(
+        (ln for ln in (study / "sensitivity.md").read_text().splitlines() if ln.startswith("X:")), ""
+    )
     text = f"""# Metric sensitivity to degradation — thesis Table 4.5, Fig. 4.2–4.3
 
 Reproduced with `mapqual degrade-study` by `run.sh` (this file is written by `make_results.py`

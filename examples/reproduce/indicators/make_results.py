@@ -4,6 +4,7 @@
 Ratios, p-values and population sizes are read from the test-indicators outputs; the
 thesis values are the constants below, transcribed from the thesis text.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,23 +13,38 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import commands_section, copy_figure, fmt, md_table, num, read_csv, read_json, timing_section  # noqa: E402
+from results_util import (
+    commands_section,
+    copy_figure,
+    fmt,
+    md_table,
+    num,
+    read_csv,
+    read_json,
+    timing_section,
+)
 
 STATS = ["n_obs", "r_min", "n_omega", "sigma_theta"]
 LABEL = {"n_obs": "n_obs", "r_min": "r_min", "n_omega": "n_Ω", "sigma_theta": "σ_θ"}
 # Thesis Table 5.3: "Ratio of the experiments for which the p-value of the test is smaller
 # than 0.05" over 18 WAYPOINTS experiments (3 TREES + 3 RECT worlds x 3 noise levels).
-THESIS_TABLE_5_3 = {"occ": {"n_obs": 0.83, "r_min": 0.62, "n_omega": 0.67, "sigma_theta": 0.81},
-                    "empty": {"n_obs": 1.0, "r_min": 1.0, "n_omega": 1.0, "sigma_theta": 1.0}}
+THESIS_TABLE_5_3 = {
+    "occ": {"n_obs": 0.83, "r_min": 0.62, "n_omega": 0.67, "sigma_theta": 0.81},
+    "empty": {"n_obs": 1.0, "r_min": 1.0, "n_omega": 1.0, "sigma_theta": 1.0},
+}
 # Thesis Table 5.2: cuboid populations per experiment (mean ± std) in 60 m x 60 m worlds.
-THESIS_TABLE_5_2 = {"trees": {"occ": "1492 ± 347", "empty": "6008 ± 1069"},
-                    "rect": {"occ": "705 ± 132", "empty": "4364 ± 801"}}
+THESIS_TABLE_5_2 = {
+    "trees": {"occ": "1492 ± 347", "empty": "6008 ± 1069"},
+    "rect": {"occ": "705 ± 132", "empty": "4364 ± 801"},
+}
 
 
 def ratios(folder: Path) -> dict:
     """{(statistic, set): (ratio, significant, defined)} from ratios.csv."""
-    return {(r["statistic"], r["set"]): (num(r["ratio"]), int(num(r["significant"])), int(num(r["defined"])))
-            for r in read_csv(folder / "ratios.csv")}
+    return {
+        (r["statistic"], r["set"]): (num(r["ratio"]), int(num(r["significant"])), int(num(r["defined"])))
+        for r in read_csv(folder / "ratios.csv")
+    }
 
 
 def cell(v) -> str:
@@ -52,8 +68,17 @@ def main() -> int:
 
     rows, diffs = [], []
     for s in STATS:
-        rows.append([LABEL[s], cell(wp[(s, "occ")]), cell(alls[(s, "occ")]), fmt(THESIS_TABLE_5_3["occ"][s]),
-                     cell(wp[(s, "empty")]), cell(alls[(s, "empty")]), fmt(THESIS_TABLE_5_3["empty"][s])])
+        rows.append(
+            [
+                LABEL[s],
+                cell(wp[(s, "occ")]),
+                cell(alls[(s, "occ")]),
+                fmt(THESIS_TABLE_5_3["occ"][s]),
+                cell(wp[(s, "empty")]),
+                cell(alls[(s, "empty")]),
+                fmt(THESIS_TABLE_5_3["empty"][s]),
+            ]
+        )
         for st in ("occ", "empty"):
             diffs.append(abs(wp[(s, st)][0] - THESIS_TABLE_5_3[st][s]))
 
@@ -71,7 +96,11 @@ def main() -> int:
                     cells.append("—")
                 else:
                     p = num(t["p_value"])
-                    cells.append(("**" if t["significant"] == "True" else "") + f"{p:.1e}" + ("**" if t["significant"] == "True" else ""))
+                    cells.append(
+                        ("**" if t["significant"] == "True" else "")
+                        + f"{p:.1e}"
+                        + ("**" if t["significant"] == "True" else "")
+                    )
         exp_rows.append([e] + cells)
 
     # direction of the effect: median quality of the "better" half vs the other, U_occ
@@ -101,12 +130,29 @@ def main() -> int:
         mean = lambda v: sum(v) / len(v)
         sd = lambda v: (sum((x - mean(v)) ** 2 for x in v) / max(len(v) - 1, 1)) ** 0.5
         th = THESIS_TABLE_5_2.get(w, {})
-        pop_rows.append([w, f"{mean(occ):.0f} ± {sd(occ):.0f}", th.get("occ", "—"), f"{mean(emp):.0f} ± {sd(emp):.0f}", th.get("empty", "—"), len(occ)])
+        pop_rows.append(
+            [
+                w,
+                f"{mean(occ):.0f} ± {sd(occ):.0f}",
+                th.get("occ", "—"),
+                f"{mean(emp):.0f} ± {sd(emp):.0f}",
+                th.get("empty", "—"),
+                len(occ),
+            ]
+        )
 
     figures = []
     for src, name, caption in [
-        (out / "all" / "quality_vs_statistic.png", "fig_quality_vs_statistic.png", "quality against each statistic (cf. thesis Fig. 5.2)"),
-        (out / "all" / "quality_by_height.png", "fig_quality_by_height.png", "quality by cuboid height (cf. thesis Fig. 5.3)"),
+        (
+            out / "all" / "quality_vs_statistic.png",
+            "fig_quality_vs_statistic.png",
+            "quality against each statistic (cf. thesis Fig. 5.2)",
+        ),
+        (
+            out / "all" / "quality_by_height.png",
+            "fig_quality_by_height.png",
+            "quality by cuboid height (cf. thesis Fig. 5.3)",
+        ),
     ]:
         got = copy_figure(src, HERE / name)
         if got:
@@ -117,16 +163,28 @@ def main() -> int:
     gfolder = out / "ground_layer" / "tests"
     if (gfolder / "tests.csv").is_file():
         ground = {(t["experiment"], t["statistic"], t["set"]): t for t in read_csv(gfolder / "tests.csv")}
-        gpop = {i["experiment"]: i for i in read_json(gfolder / "report.json")["provenance"].get("experiments", [])}
+        gpop = {
+            i["experiment"]: i
+            for i in read_json(gfolder / "report.json")["provenance"].get("experiments", [])
+        }
         apop = {i["experiment"]: i for i in report["provenance"].get("experiments", [])}
         for e in sorted(gpop):
-            for label, tests_of, pop in (("from 0.1 m (main)", lambda s_, e=e: by_exp.get(e, {}).get((s_, "occ")), apop.get(e, {})),
-                                         ("from 0 (ground layer in)", lambda s_, e=e: ground.get((e, s_, "occ")), gpop[e])):
+            for label, tests_of, pop in (
+                ("from 0.1 m (main)", lambda s_, e=e: by_exp.get(e, {}).get((s_, "occ")), apop.get(e, {})),
+                ("from 0 (ground layer in)", lambda s_, e=e: ground.get((e, s_, "occ")), gpop[e]),
+            ):
                 cells = []
                 for s_ in STATS:
                     t = tests_of(s_)
-                    cells.append("—" if t is None else (("**" if t["significant"] == "True" else "") + f"{num(t['p_value']):.1e}"
-                                                        + ("**" if t["significant"] == "True" else "")))
+                    cells.append(
+                        "—"
+                        if t is None
+                        else (
+                            ("**" if t["significant"] == "True" else "")
+                            + f"{num(t['p_value']):.1e}"
+                            + ("**" if t["significant"] == "True" else "")
+                        )
+                    )
                 ablation_rows.append([e, label, pop.get("kept_occ", "—")] + cells)
 
     # where the non-significant U_occ tests are (the thesis saw no trend by asset or noise level)
@@ -138,17 +196,23 @@ def main() -> int:
                 key = (e.split("_")[0], experiment_type(e))
                 fails[key] = fails.get(key, 0) + 1
     n_fail = sum(fails.values())
-    fail_text = (", ".join(f"{w} {x}: {c}" for (w, x), c in sorted(fails.items())) if fails else "none")
+    fail_text = ", ".join(f"{w} {x}: {c}" for (w, x), c in sorted(fails.items())) if fails else "none"
 
     mean_abs = sum(diffs) / len(diffs)
     cfg = read_json(runs_out / "config.json")
     types, seeds, levels = cfg["assets"].split(), cfg["world_seeds"].split(), cfg["noise_levels"].split()
-    worlds_txt = (f"{' and '.join(t.upper() for t in types)}, {len(seeds)} world(s) each (seeds {', '.join(seeds)}), "
-                  f"{cfg['world_size']:g} m × {cfg['world_size']:g} m, {cfg['world_count']} assets")
-    wp_txt = (f"{n_wp} WAYPOINTS runs ({len(types) * len(seeds)} worlds × noise levels {'/'.join(levels)}; one "
-              f"{cfg['tour_length']:g} m tour per seed driven at {cfg['speed']:g} m/s)")
-    extra_txt = (f"RANDOM ({cfg['random_stops']} stops), FRONT, LAT ({cfg['line_length']:g} m lines), noise 0, "
-                 f"in every world: {n_all} runs in all")
+    worlds_txt = (
+        f"{' and '.join(t.upper() for t in types)}, {len(seeds)} world(s) each (seeds {', '.join(seeds)}), "
+        f"{cfg['world_size']:g} m × {cfg['world_size']:g} m, {cfg['world_count']} assets"
+    )
+    wp_txt = (
+        f"{n_wp} WAYPOINTS runs ({len(types) * len(seeds)} worlds × noise levels {'/'.join(levels)}; one "
+        f"{cfg['tour_length']:g} m tour per seed driven at {cfg['speed']:g} m/s)"
+    )
+    extra_txt = (
+        f"RANDOM ({cfg['random_stops']} stops), FRONT, LAT ({cfg['line_length']:g} m lines), noise 0, "
+        f"in every world: {n_all} runs in all"
+    )
     text = f"""# Viewpoint statistics as quality indicators — thesis Table 5.3
 
 Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of

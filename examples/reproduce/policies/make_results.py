@@ -4,6 +4,7 @@
 Fig. 6.2 is a plot without printed values: the thesis' two claims are compared with
 numbers read from the study's runs.csv, curves.csv and policy_table.csv.
 """
+
 from __future__ import annotations
 
 import math
@@ -12,7 +13,16 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import commands_section, copy_figure, fmt, md_table, num, read_csv, read_json, timing_section  # noqa: E402
+from results_util import (
+    commands_section,
+    copy_figure,
+    fmt,
+    md_table,
+    num,
+    read_csv,
+    read_json,
+    timing_section,
+)
 
 STAT_POLICIES = ["nobs", "rmin", "nomega", "sigma"]
 BASELINES = ["random-frontier", "closest-frontier", "random-free"]
@@ -36,7 +46,9 @@ def main() -> int:
     curves: dict = {}
     for r in read_csv(study / "curves.csv"):
         curves.setdefault(r["task"], []).append((num(r["discovered"]), num(r["Q"])))
-    types = sorted({r["type"] for r in runs}, key=lambda t: (DIFFICULTY.index(t) if t in DIFFICULTY else 99, t))
+    types = sorted(
+        {r["type"] for r in runs}, key=lambda t: (DIFFICULTY.index(t) if t in DIFFICULTY else 99, t)
+    )
 
     # Q at equal discovered space, per world type and discovered ratio d (0.01 grid):
     # S(d) = mean Q of the statistics policies that reached d, B(d) = the same for the baselines
@@ -58,30 +70,68 @@ def main() -> int:
                 for p in ORDER:
                     if p in at[d]:
                         per_policy[p].append(mean(at[d][p]))
-        both = [d for d in sorted(at) if any(p in at[d] for p in STAT_POLICIES) and any(p in at[d] for p in BASELINES)]
+        both = [
+            d
+            for d in sorted(at)
+            if any(p in at[d] for p in STAT_POLICIES) and any(p in at[d] for p in BASELINES)
+        ]
         gaps[t] = mean(diffs)
         # the stricter comparison: only the d that every run of the world reached
         lo = max(min(d for d, q in curves[r["task"]] if not math.isnan(q)) for r in rs)
         hi = min(num(r["final_discovered"]) for r in rs)
-        strict = [mean([mean(at[d][p]) for p in STAT_POLICIES if p in at[d]]) - mean([mean(at[d][p]) for p in BASELINES if p in at[d]])
-                  for d in sorted(at) if lo - 1e-9 <= d <= hi + 1e-9 and all(p in at[d] for p in {r["policy"] for r in rs})]
+        strict = [
+            mean([mean(at[d][p]) for p in STAT_POLICIES if p in at[d]])
+            - mean([mean(at[d][p]) for p in BASELINES if p in at[d]])
+            for d in sorted(at)
+            if lo - 1e-9 <= d <= hi + 1e-9 and all(p in at[d] for p in {r["policy"] for r in rs})
+        ]
         rng = f"{both[0]:.2f}–{both[-1]:.2f}" if both else "—"
         equal_rows.append([t, rng, len(diffs)] + [fmt(mean(per_policy[p]), 4) for p in ORDER])
-        verdict_rows.append([t, rng, f"{gaps[t]:+.4f}" if diffs else "—", f"{wins}/{len(diffs)}",
-                             "yes" if diffs and gaps[t] > 0 else "no",
-                             f"{lo:.2f}–{hi:.2f}: {mean(strict):+.4f}" if strict else f"{lo:.2f}–{hi:.2f}: —"])
+        verdict_rows.append(
+            [
+                t,
+                rng,
+                f"{gaps[t]:+.4f}" if diffs else "—",
+                f"{wins}/{len(diffs)}",
+                "yes" if diffs and gaps[t] > 0 else "no",
+                f"{lo:.2f}–{hi:.2f}: {mean(strict):+.4f}" if strict else f"{lo:.2f}–{hi:.2f}: —",
+            ]
+        )
 
     table = read_csv(study / "policy_table.csv")
     pol_rows = []
-    table = sorted(table, key=lambda r: (types.index(r["type"]) if r["type"] in types else 99,
-                                         ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))
+    table = sorted(
+        table,
+        key=lambda r: (
+            types.index(r["type"]) if r["type"] in types else 99,
+            ORDER.index(r["policy"]) if r["policy"] in ORDER else 99,
+        ),
+    )
     for r in table:
         if r["type"] == "all" and len(types) > 1:
             continue
-        pol_rows.append([r["type"], r["policy"], r["runs"], fmt(r["Q@30"], 4), fmt(r["Q@50"], 4), fmt(r["Q@70"], 4), fmt(r["auc"], 4),
-                         fmt(r["goals"], 1), fmt(r["path_length"], 0), fmt(r["final_discovered"], 2), fmt(r["decision_seconds"], 2)])
-    stop_rows = [[r["type"], r["policy"], r["goals"], fmt(r["final_discovered"], 2), r["stop_reason"]] for r in
-                 sorted(runs, key=lambda r: (types.index(r["type"]), ORDER.index(r["policy"]) if r["policy"] in ORDER else 99))]
+        pol_rows.append(
+            [
+                r["type"],
+                r["policy"],
+                r["runs"],
+                fmt(r["Q@30"], 4),
+                fmt(r["Q@50"], 4),
+                fmt(r["Q@70"], 4),
+                fmt(r["auc"], 4),
+                fmt(r["goals"], 1),
+                fmt(r["path_length"], 0),
+                fmt(r["final_discovered"], 2),
+                fmt(r["decision_seconds"], 2),
+            ]
+        )
+    stop_rows = [
+        [r["type"], r["policy"], r["goals"], fmt(r["final_discovered"], 2), r["stop_reason"]]
+        for r in sorted(
+            runs,
+            key=lambda r: (types.index(r["type"]), ORDER.index(r["policy"]) if r["policy"] in ORDER else 99),
+        )
+    ]
 
     # run-to-run spread: mean over d of (max - min) Q between the runs of one (world, policy)
     spreads = []
@@ -97,11 +147,14 @@ def main() -> int:
                         by_d.setdefault(round(d, 2), []).append(q)
             spreads += [max(v) - min(v) for v in by_d.values() if len(v) == len(tasks)]
     gap_abs = [abs(g) for g in gaps.values() if not math.isnan(g)]
-    spread_txt = (f"the min–max band between the runs of one policy is {mean(spreads):.4f} wide on average, larger than "
-                  f"{sum(g < mean(spreads) for g in gap_abs)} of the {len(gap_abs)} mean gaps S − B above: with so few runs "
-                  f"these gaps are not evidence either way." if spreads else
-                  "with one run per policy there is no band and no estimate of the run-to-run spread, so a small "
-                  "difference between policies is not evidence.")
+    spread_txt = (
+        f"the min–max band between the runs of one policy is {mean(spreads):.4f} wide on average, larger than "
+        f"{sum(g < mean(spreads) for g in gap_abs)} of the {len(gap_abs)} mean gaps S − B above: with so few runs "
+        f"these gaps are not evidence either way."
+        if spreads
+        else "with one run per policy there is no band and no estimate of the run-to-run spread, so a small "
+        "difference between policies is not evidence."
+    )
     claim1 = all(g > 0 for g in gaps.values())
     ordered = [gaps[t] for t in types if t in DIFFICULTY]
     claim2 = len(ordered) >= 2 and all(b > a for a, b in zip(ordered, ordered[1:]))
@@ -109,7 +162,9 @@ def main() -> int:
     figures = []
     got = copy_figure(study / "q_vs_discovered.png", HERE / "fig_q_vs_discovered.png")
     if got:
-        figures.append(f"![Q against discovered space]({got})\n\n*Q against the discovered ratio, mean and min–max band per policy (cf. thesis Fig. 6.2)*")
+        figures.append(
+            f"![Q against discovered space]({got})\n\n*Q against the discovered ratio, mean and min–max band per policy (cf. thesis Fig. 6.2)*"
+        )
 
     s = read_json(study / "summary.json")
     params = s["provenance"]["parameters"]

@@ -5,6 +5,7 @@ R², importances and correlations are read from the train-predictor outputs; the
 numbers and claims are the constants below, transcribed from the thesis text (Fig. 5.4-5.6
 are bar charts without printed values: only the claims of the text are compared).
 """
+
 from __future__ import annotations
 
 import sys
@@ -12,7 +13,16 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import commands_section, copy_figure, fmt, md_table, num, read_csv, read_json, timing_section  # noqa: E402
+from results_util import (
+    commands_section,
+    copy_figure,
+    fmt,
+    md_table,
+    num,
+    read_csv,
+    read_json,
+    timing_section,
+)
 
 FEATURES = ["n_obs", "r_min", "n_omega", "sigma_theta"]
 LABEL = {"n_obs": "n_obs", "r_min": "r_min", "n_omega": "n_Ω", "sigma_theta": "σ_θ"}
@@ -59,10 +69,28 @@ def main() -> int:
     def r2_table(folder: Path, thesis: bool) -> str:
         rows = []
         for r in r2_rows(folder):
-            t = (f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f}" if r["set"] == "occ" and r["group"] == "all" else "—")
-            rows.append([r["group"], r["set"], r["target"], r["n_train"], r["n_test"], fmt(r["r2_train"]), fmt(r["r2_test"])]
-                        + ([t] if thesis else []))
-        return md_table(["group", "set", "target", "train", "test", "R² train", "R² test"] + (["thesis R² train / test"] if thesis else []), rows)
+            t = (
+                f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f}"
+                if r["set"] == "occ" and r["group"] == "all"
+                else "—"
+            )
+            rows.append(
+                [
+                    r["group"],
+                    r["set"],
+                    r["target"],
+                    r["n_train"],
+                    r["n_test"],
+                    fmt(r["r2_train"]),
+                    fmt(r["r2_test"]),
+                ]
+                + ([t] if thesis else [])
+            )
+        return md_table(
+            ["group", "set", "target", "train", "test", "R² train", "R² test"]
+            + (["thesis R² train / test"] if thesis else []),
+            rows,
+        )
 
     # --- Fig. 5.4 claim: better generalisation in RECT than TREES, in both sets
     r2w = {(r["group"], r["set"]): (num(r["r2_train"]), num(r["r2_test"])) for r in r2_rows(world)}
@@ -70,22 +98,30 @@ def main() -> int:
     for st in ("occ", "empty"):
         if ("rect", st) in r2w and ("trees", st) in r2w:
             ok = r2w[("rect", st)][1] > r2w[("trees", st)][1]
-            claims.append(f"- Fig. 5.4, U_{st}: \"generalises better in RECT than in TREES\" — test R² RECT "
-                          f"{r2w[('rect', st)][1]:.2f} vs TREES {r2w[('trees', st)][1]:.2f}: {holds(ok)}.")
+            claims.append(
+                f"- Fig. 5.4, U_{st}: \"generalises better in RECT than in TREES\" — test R² RECT "
+                f"{r2w[('rect', st)][1]:.2f} vs TREES {r2w[('trees', st)][1]:.2f}: {holds(ok)}."
+            )
     # --- Fig. 5.5 claims
     imp = importances(world)
     if ("rect", "occ") in imp:
         top = max(imp[("rect", "occ")], key=imp[("rect", "occ")].get)
-        claims.append(f"- Fig. 5.5, U_occ RECT: \"n_obs is by far the most important\" — most important here: {LABEL[top]}: {holds(top == 'n_obs')}.")
+        claims.append(
+            f"- Fig. 5.5, U_occ RECT: \"n_obs is by far the most important\" — most important here: {LABEL[top]}: {holds(top == 'n_obs')}."
+        )
     if ("trees", "occ") in imp:
         v = imp[("trees", "occ")]
         spread = min(v.values()) / max(v.values()) if max(v.values()) > 0 else 0.0
-        claims.append(f"- Fig. 5.5, U_occ TREES: \"all viewpoint statistics are important\" — here {ranking(v)}; "
-                      f"least/most important ratio {spread:.2f} (1 = all equal).")
+        claims.append(
+            f"- Fig. 5.5, U_occ TREES: \"all viewpoint statistics are important\" — here {ranking(v)}; "
+            f"least/most important ratio {spread:.2f} (1 = all equal)."
+        )
     for w in ("rect", "trees"):
         if (w, "empty") in imp:
             top = max(imp[(w, "empty")], key=imp[(w, "empty")].get)
-            claims.append(f"- Fig. 5.5, U_empty {w.upper()}: \"r_min remains the most important\" — most important here: {LABEL[top]}: {holds(top == 'r_min')}.")
+            claims.append(
+                f"- Fig. 5.5, U_empty {w.upper()}: \"r_min remains the most important\" — most important here: {LABEL[top]}: {holds(top == 'r_min')}."
+            )
     # --- Fig. 5.6 claim: n_Ω and σ_θ positively correlated with n_obs, r_min negatively with the others
     sp = spearman(wp)
     for st in ("occ", "empty"):
@@ -95,9 +131,11 @@ def main() -> int:
         pos = m[("n_omega", "n_obs")] > 0 and m[("sigma_theta", "n_obs")] > 0
         neg = all(m[("r_min", f)] < 0 for f in ("n_obs", "n_omega", "sigma_theta"))
         r_min_rho = ", ".join(f"{m[('r_min', f)]:.2f}" for f in ("n_obs", "n_omega", "sigma_theta"))
-        claims.append(f"- Fig. 5.6, U_{st}: \"n_Ω and σ_θ positively correlated with n_obs, r_min negatively with the others\" — "
-                      f"ρ(n_Ω, n_obs) {m[('n_omega', 'n_obs')]:.2f}, ρ(σ_θ, n_obs) {m[('sigma_theta', 'n_obs')]:.2f}, "
-                      f"ρ(r_min, n_obs / n_Ω / σ_θ) {r_min_rho}: {holds(pos and neg)}.")
+        claims.append(
+            f"- Fig. 5.6, U_{st}: \"n_Ω and σ_θ positively correlated with n_obs, r_min negatively with the others\" — "
+            f"ρ(n_Ω, n_obs) {m[('n_omega', 'n_obs')]:.2f}, ρ(σ_θ, n_obs) {m[('sigma_theta', 'n_obs')]:.2f}, "
+            f"ρ(r_min, n_obs / n_Ω / σ_θ) {r_min_rho}: {holds(pos and neg)}."
+        )
 
     imp_rows = []
     for folder in (wp, world, alls):
@@ -107,9 +145,21 @@ def main() -> int:
     figures = []
     for src, name, caption in [
         (world / "r2.png", "fig_r2_by_world.png", "R² train/test per world type (cf. thesis Fig. 5.4)"),
-        (world / "importance.png", "fig_importance_by_world.png", "permutation importance on the test sets (cf. thesis Fig. 5.5)"),
-        (wp / "spearman.png", "fig_spearman.png", "Spearman correlation of the statistics (cf. thesis Fig. 5.6)"),
-        (wp / "confusion.png", "fig_confusion.png", "10-class confusion matrix on the test set (cf. thesis Fig. 5.7)"),
+        (
+            world / "importance.png",
+            "fig_importance_by_world.png",
+            "permutation importance on the test sets (cf. thesis Fig. 5.5)",
+        ),
+        (
+            wp / "spearman.png",
+            "fig_spearman.png",
+            "Spearman correlation of the statistics (cf. thesis Fig. 5.6)",
+        ),
+        (
+            wp / "confusion.png",
+            "fig_confusion.png",
+            "10-class confusion matrix on the test set (cf. thesis Fig. 5.7)",
+        ),
     ]:
         got = copy_figure(src, HERE / name)
         if got:
@@ -117,13 +167,21 @@ def main() -> int:
 
     # --- beyond the thesis: the same models tested on held-out places / runs
     split_rows = []
-    for folder, label in ((wp, "random 10 % of the cuboids (thesis)"),
-                          (out / "waypoints_block", "5 m squares of the plane, held out in every run (`--split block`)"),
-                          (out / "waypoints_experiment", "whole runs, 25 % of them (`--split experiment`)")):
+    for folder, label in (
+        (wp, "random 10 % of the cuboids (thesis)"),
+        (out / "waypoints_block", "5 m squares of the plane, held out in every run (`--split block`)"),
+        (out / "waypoints_experiment", "whole runs, 25 % of them (`--split experiment`)"),
+    ):
         if (folder / "r2.csv").is_file():
             for r in r2_rows(folder):
-                split_rows.append([label, r["set"], r["n_train"], r["n_test"], fmt(r["r2_train"]), fmt(r["r2_test"])])
-    split_table = md_table(["test part", "set", "train", "test", "R² train", "R² test"], split_rows) if split_rows else "(not run)"
+                split_rows.append(
+                    [label, r["set"], r["n_train"], r["n_test"], fmt(r["r2_train"]), fmt(r["r2_test"])]
+                )
+    split_table = (
+        md_table(["test part", "set", "train", "test", "R² train", "R² test"], split_rows)
+        if split_rows
+        else "(not run)"
+    )
     r2_test = {}
     for folder in (wp, out / "waypoints_block", out / "waypoints_experiment"):
         if (folder / "r2.csv").is_file():
@@ -131,26 +189,52 @@ def main() -> int:
     split_note = ""
     if all((f, "occ") in r2_test for f in ("waypoints", "waypoints_block", "waypoints_experiment")):
         a, b, c = (r2_test[(f, "occ")] for f in ("waypoints", "waypoints_block", "waypoints_experiment"))
-        split_note = (f"U_occ test R²: random {a:.2f}, held-out squares {b:.2f}, held-out runs {c:.2f}. "
-                      + ("Unseen places score lower than the random split: part of its R² is near-duplicates "
-                         "(one split each; test R² on a few hundred cuboids varies with `--seed`). "
-                         if b < a else "Unseen places score no lower than the random split here (one split each). ")
-                      + ("Held-out runs score no lower: their tour's other noise levels stay in training."
-                         if c >= a else "Held-out runs score lower than the random split."))
+        split_note = (
+            f"U_occ test R²: random {a:.2f}, held-out squares {b:.2f}, held-out runs {c:.2f}. "
+            + (
+                "Unseen places score lower than the random split: part of its R² is near-duplicates "
+                "(one split each; test R² on a few hundred cuboids varies with `--seed`). "
+                if b < a
+                else "Unseen places score no lower than the random split here (one split each). "
+            )
+            + (
+                "Held-out runs score no lower: their tour's other noise levels stay in training."
+                if c >= a
+                else "Held-out runs score lower than the random split."
+            )
+        )
 
     occ_wp = next((r for r in r2_rows(wp) if r["set"] == "occ"), None)
-    headline = (f"U_occ R² train {fmt(occ_wp['r2_train'])} / test {fmt(occ_wp['r2_test'])} here vs "
-                f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f} in the thesis") if occ_wp else "no U_occ model"
+    headline = (
+        (
+            f"U_occ R² train {fmt(occ_wp['r2_train'])} / test {fmt(occ_wp['r2_test'])} here vs "
+            f"{THESIS_R2_OCC['train']:.2f} / {THESIS_R2_OCC['test']:.2f} in the thesis"
+        )
+        if occ_wp
+        else "no U_occ model"
+    )
     smallest = min(r2_rows(world), key=lambda r: num(r["n_test"]), default=None)
-    small_note = (f"The smallest test set here is {smallest['group']} U_{smallest['set']} with {smallest['n_test']} cuboids "
-                  f"(test R² {fmt(smallest['r2_test'])}).") if smallest else ""
+    small_note = (
+        (
+            f"The smallest test set here is {smallest['group']} U_{smallest['set']} with {smallest['n_test']} cuboids "
+            f"(test R² {fmt(smallest['r2_test'])})."
+        )
+        if smallest
+        else ""
+    )
     report = read_json(wp / "report.json")
     hp = report["reports"][0].get("hyperparameters", {}) if report.get("reports") else {}
 
     cfg = read_json(runs_out / "config.json")
-    n_wp_runs = sum(1 for ln in (runs_out / "pairs_waypoints.txt").read_text().splitlines() if ln.strip() and not ln.startswith("#"))
-    runs_txt = (f"WAYPOINTS in {' and '.join(t.upper() for t in cfg['assets'].split())} ({len(cfg['world_seeds'].split())} world(s) each, "
-                f"{cfg['world_size']:g} m) × noise {'/'.join(cfg['noise_levels'].split())}: {n_wp_runs} runs; `out/all` adds RANDOM, FRONT, LAT")
+    n_wp_runs = sum(
+        1
+        for ln in (runs_out / "pairs_waypoints.txt").read_text().splitlines()
+        if ln.strip() and not ln.startswith("#")
+    )
+    runs_txt = (
+        f"WAYPOINTS in {' and '.join(t.upper() for t in cfg['assets'].split())} ({len(cfg['world_seeds'].split())} world(s) each, "
+        f"{cfg['world_size']:g} m) × noise {'/'.join(cfg['noise_levels'].split())}: {n_wp_runs} runs; `out/all` adds RANDOM, FRONT, LAT"
+    )
     text = f"""# Predicting map quality from viewpoint statistics — thesis Fig. 5.4–5.7
 
 Reproduced with `mapqual train-predictor` by `run.sh` on the simulated runs of

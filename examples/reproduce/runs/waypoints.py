@@ -13,6 +13,7 @@ Standard library only, so it runs with any python3.
 
     waypoints.py --size 30 --length 24 --seed 0 -o tour.txt WORLD/placements.csv [WORLD2/placements.csv ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -114,10 +115,15 @@ def main(argv: list[str] | None = None) -> int:
             if s > best_score:
                 best, best_score = wps, s
     if best is None:
-        print(f"waypoints.py: no drivable tour of {args.length} m in {args.placements}; try a shorter --length", file=sys.stderr)
+        print(
+            f"waypoints.py: no drivable tour of {args.length} m in {args.placements}; try a shorter --length",
+            file=sys.stderr,
+        )
         return 1
     with open(args.output, "w") as f:
-        f.write(f"# waypoint tour of {args.length:g} m passing {best_score:.0f} assets within 4 m (waypoints.py seed {args.seed})\n")
+        f.write(
+            f"# waypoint tour of {args.length:g} m passing {best_score:.0f} assets within 4 m (waypoints.py seed {args.seed})\n"
+        )
         for x, y in best:
             f.write(f"{x:.3f} {y:.3f}\n")
     return 0
