@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.mapqual-installed
 DEMO   ?= demo_out
 
-.PHONY: setup demo test bench clean-venv
+.PHONY: setup demo lint test bench clean-venv
 
 setup: $(STAMP)
 
@@ -25,6 +25,13 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(VENV)/bin/mapqual demo -o $(DEMO)
+
+# ruff (rules and format in pyproject.toml [tool.ruff]) and mypy ([tool.mypy], via .ci/typecheck,
+# which lays out the installed package names the folders do not carry).
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	PY=$(PY) .ci/typecheck
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile tests

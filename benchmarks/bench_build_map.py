@@ -127,7 +127,8 @@ def main() -> None:
     scans, t_scene, _ = timed(lambda: os1_16_scans(tree_scene(rng), args.scans, rng))
     npts = sum(len(p) for _, p in scans)
     print(
-        f"scene: {len(scans)} scans, {npts:,} points ({npts / len(scans):.0f}/scan), ray-cast in {t_scene:.1f} s"
+        f"scene: {len(scans)} scans, {npts:,} points ({npts / len(scans):.0f}/scan), "
+        f"ray-cast in {t_scene:.1f} s"
     )
 
     def build(scan_list, threads):
@@ -146,9 +147,10 @@ def main() -> None:
     cpu_native = statistics.median(r[2] for r in runs)
     counts = m.counts()
     print(
-        f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, {cpu_native:.2f} s CPU), "
-        f"{npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; map structure {m.memory_bytes() / 2**20:.0f} MiB "
-        f"({m.store.num_blocks:,} blocks of 8³), peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})"
+        f"native ({args.threads} threads): median {t_native:.2f} s wall (best {min(walls):.2f}, "
+        f"{cpu_native:.2f} s CPU), {npts / t_native:,.0f} points/s; {counts['known']:,} voxels known; "
+        f"map structure {m.memory_bytes() / 2**20:.0f} MiB ({m.store.num_blocks:,} blocks of 8³), "
+        f"peak RSS {rss_mb():.0f} MiB (+{rss_mb() - rss0:.0f})"
     )
     one, t_one, cpu_one = timed(lambda: build(scans, 1))
     print(f"native (1 thread): {t_one:.2f} s wall ({cpu_one:.2f} s CPU), {npts / t_one:,.0f} points/s")
@@ -174,12 +176,14 @@ def main() -> None:
     r_cpu = (npts / cpu_native) / (peer_pts / cpu_peer)
     print(
         f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
-        f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; per CPU-second {r_cpu:.1f}x "
-        f"({args.threads} threads), {(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)"
+        f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; "
+        f"per CPU-second {r_cpu:.1f}x ({args.threads} threads), "
+        f"{(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)"
     )
     print(
-        f"machine load during the run: {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())} (1/5/15 min) on "
-        f"{__import__('os').cpu_count()} CPUs — wall-clock ratios need an otherwise idle machine"
+        f"machine load during the run: {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())} "
+        f"(1/5/15 min) on {__import__('os').cpu_count()} CPUs — wall-clock ratios need an otherwise "
+        "idle machine"
     )
 
     ref = m if n_peer == len(scans) else build(scans[:n_peer], args.threads)
@@ -226,9 +230,9 @@ def main() -> None:
     )
     print(f".ot read: mapqual {t_r:.2f} s, pyoctomap {t_rp:.2f} s (RATIO {t_rp / t_r:.1f}x)")
     print(
-        f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans vs OctoMap tree "
-        f"{tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; a dense float32 grid of the same box "
-        f"{g.values.nbytes / 2**20:.0f} MiB"
+        f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans "
+        f"vs OctoMap tree {tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; "
+        f"a dense float32 grid of the same box {g.values.nbytes / 2**20:.0f} MiB"
     )
 
 

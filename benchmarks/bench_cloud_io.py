@@ -53,8 +53,8 @@ def main(n: int = 1_000_000) -> None:
             f = Path(tmp) / name
             o3d.io.write_point_cloud(str(f), pc, **kw)
             read_cloud(f)  # warm-up (numba compilation, caches)
-            ours = best_of(lambda: read_cloud(f), 1 if "ascii" in label else 3)
-            peer = best_of(lambda: o3d.io.read_point_cloud(str(f)), 1 if "ascii" in label else 3)
+            ours = best_of(lambda f=f: read_cloud(f), 1 if "ascii" in label else 3)
+            peer = best_of(lambda f=f: o3d.io.read_point_cloud(str(f)), 1 if "ascii" in label else 3)
             rows.append((f"read {label} ({n} pts)", ours, "open3d", peer))
 
     m = min(n, 200_000)

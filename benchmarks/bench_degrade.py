@@ -127,17 +127,20 @@ def main() -> None:
     )
     from mapqual.core.degradation.study import sample_cuboids
     from mapqual.core.runner import run_tasks
+    from mapqual.formats.products.study_folder import StudyFolder
 
     t0 = time.perf_counter()
     refs = world_cuboids(args.seed, args.ground_offset)
     picked = sample_cuboids(refs, 4 * args.per_world, args.seed)
     print(
-        f"references: {', '.join(f'{r.world} {len(r.cuboids)} U_occ cuboids' for r in refs)} ({time.perf_counter() - t0:.1f} s)"
+        f"references: {', '.join(f'{r.world} {len(r.cuboids)} U_occ cuboids' for r in refs)} "
+        f"({time.perf_counter() - t0:.1f} s)"
     )
     ngt = (picked.cuboids.reshape(len(picked), -1) > 0.5).sum(1)
     flat = int(np.sum([np.all(c[:, :, 0] > 0.5) and c.sum() == 100 for c in picked.cuboids]))
     print(
-        f"subset: {len(picked)} cuboids ({flat} are bare ground planes), n_gt median {np.median(ngt):.0f} (10–90 %: {np.percentile(ngt, 10):.0f}–{np.percentile(ngt, 90):.0f})"
+        f"subset: {len(picked)} cuboids ({flat} are bare ground planes), n_gt median {np.median(ngt):.0f} "
+        f"(10–90 %: {np.percentile(ngt, 10):.0f}–{np.percentile(ngt, 90):.0f})"
     )
     opts = {"res": 0.1, "occ_thresholds": (0.8,), "reg_dists": (0.05,), "metrics": METRICS}
     tasks = make_degradation_tasks(
@@ -146,9 +149,9 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         # warm-up: numba compiles (or loads its cache) once per worker process
-        run_tasks(tasks[: args.workers], timed_task, Path(tmp) / "warm", workers=args.workers)
+        run_tasks(tasks[: args.workers], timed_task, StudyFolder(Path(tmp) / "warm"), workers=args.workers)
         w0 = time.perf_counter()
-        res = run_tasks(tasks, timed_task, Path(tmp) / "study", workers=args.workers)
+        res = run_tasks(tasks, timed_task, StudyFolder(Path(tmp) / "study"), workers=args.workers)
         wall = time.perf_counter() - w0
     cpu = {m: [] for m in MODELS}
     for t in tasks:
@@ -160,10 +163,12 @@ def main() -> None:
     print(f"\nmapqual: {len(tasks)} tasks in {wall:.1f} s wall on {args.workers} workers")
     for m, v in cpu.items():
         print(
-            f"  {m:8s} {1e3 * np.mean(v):8.1f} ms CPU per (cuboid, model) task of 201 states (max {1e3 * np.max(v):.0f})"
+            f"  {m:8s} {1e3 * np.mean(v):8.1f} ms CPU per (cuboid, model) task of 201 states "
+            f"(max {1e3 * np.max(v):.0f})"
         )
     print(
-        f"  per cuboid (6 models): {per_cuboid_cpu:.2f} CPU-s = {1e3 * per_cuboid_cpu / (6 * 201):.2f} ms per state, all 6 metrics"
+        f"  per cuboid (6 models): {per_cuboid_cpu:.2f} CPU-s = {1e3 * per_cuboid_cpu / (6 * 201):.2f} ms "
+        "per state, all 6 metrics"
     )
 
     # the peers, on states of the first cuboids
@@ -194,11 +199,13 @@ def main() -> None:
     print(f"  thesis reference:  {thesis_state * states_total / 3600:8.1f} CPU-h")
     print(f"  POT/SciPy peer:    {peer_state * states_total / 3600:8.1f} CPU-h (projected)")
     print(
-        f"  mapqual:           {full_cpu / 3600:8.2f} CPU-h = {full_wall_cpu / 60:.1f} min on {args.workers} workers "
-        f"(from CPU time; from the measured wall time: {full_wall_meas / 60:.1f} min)"
+        f"  mapqual:           {full_cpu / 3600:8.2f} CPU-h = {full_wall_cpu / 60:.1f} min "
+        f"on {args.workers} workers (from CPU time; "
+        f"from the measured wall time: {full_wall_meas / 60:.1f} min)"
     )
     print(
-        f"  ratio thesis / mapqual: {thesis_state * states_total / full_cpu:.0f}x;  peer / mapqual: {peer_state * states_total / full_cpu:.0f}x"
+        f"  ratio thesis / mapqual: {thesis_state * states_total / full_cpu:.0f}x;  "
+        f"peer / mapqual: {peer_state * states_total / full_cpu:.0f}x"
     )
     verdict = "meets" if full_wall_cpu <= 15 * 60 else "MISSES"
     print(f"  target 15 min on 2 cores: {verdict} ({full_wall_cpu / 60:.1f} min projected)")

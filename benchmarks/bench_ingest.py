@@ -80,8 +80,8 @@ def floor(path: Path) -> tuple[float, int, int]:
 
 
 def mapqual_ingest(path: Path, out: Path) -> tuple[float, int, int]:
+    from mapqual.formats.sources.ingest import ingest_to_scanlog
     from mapqual.formats.sources.registry import IngestOptions
-    from mapqual_cli.commands.ingest import ingest_to_scanlog
 
     if out.exists():
         out.unlink()
@@ -103,7 +103,8 @@ def main() -> None:
         make_bag(bag, args.scans)
         size = bag.stat().st_size / 1e6
         print(
-            f"bag: {args.scans} scans of {H}x{W}, {size:.0f} MB, generated in {time.perf_counter() - t0:.1f} s"
+            f"bag: {args.scans} scans of {H}x{W}, {size:.0f} MB, "
+            f"generated in {time.perf_counter() - t0:.1f} s"
         )
         mapqual_ingest(bag, tmp / "warm.mcap")  # numba/rosbags code generation, page cache
         floor(bag)
@@ -115,10 +116,12 @@ def main() -> None:
         assert nf == nm and pf == pm, (nf, nm, pf, pm)
         read = args.scans * H * W
         print(
-            f"floor   (rosbags + numpy xyz): {best_f:6.2f} s  {nf / best_f:8.1f} scans/s  {read / best_f / 1e6:6.2f} M points/s"
+            f"floor   (rosbags + numpy xyz): {best_f:6.2f} s  {nf / best_f:8.1f} scans/s  "
+            f"{read / best_f / 1e6:6.2f} M points/s"
         )
         print(
-            f"mapqual ingest -> scan log   : {best_m:6.2f} s  {nm / best_m:8.1f} scans/s  {read / best_m / 1e6:6.2f} M points/s"
+            f"mapqual ingest -> scan log   : {best_m:6.2f} s  {nm / best_m:8.1f} scans/s  "
+            f"{read / best_m / 1e6:6.2f} M points/s"
         )
         print(f"kept points {pm} of {read}; scan log {(tmp / 'log.mcap').stat().st_size / 1e6:.0f} MB")
         print(f"ratio mapqual / floor: {best_m / best_f:.2f}  (target <= 2)")

@@ -46,7 +46,8 @@ def tree_reference(size=60.0, height=6.0, res=0.1, seed=0):
             bbox=(-size / 2, -size / 2, 0.0, size / 2, size / 2, height),
         )
         print(
-            f"reference: simulator tree world (100 trees), voxelised in {time.perf_counter() - t:.1f} s, grid {g.shape}"
+            f"reference: simulator tree world (100 trees), voxelised in {time.perf_counter() - t:.1f} s, "
+            f"grid {g.shape}"
         )
         return g
     except Exception as err:  # pragma: no cover - fallback when the simulator is absent
@@ -126,8 +127,8 @@ def main() -> None:
     rows = rng.choice(pool, min(args.cuboids, len(pool)), replace=False)
     gt, rec = cs.gt[rows], cs.rec[rows]
     print(
-        f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids above the ground, "
-        f"n_gt median {int(np.median(cs.n_gt[rows]))}"
+        f"{len(cs)} cuboids, {int(cs.occ.sum())} in U_occ; sample of {len(rows)} U_occ cuboids "
+        f"above the ground, n_gt median {int(np.median(cs.n_gt[rows]))}"
     )
     M.compute_metrics(gt[:4], rec[:4], 0.1, metrics="all")  # compile / load the kernels
     Mc = cost_matrix(10)
@@ -155,13 +156,16 @@ def main() -> None:
         per = t_wd / len(rows)
         print("\n== WD_occ, cold (exact POT iteration)")
         print(
-            f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, mean {state.iterations.mean():.0f} iterations); "
-            f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); max rel. diff {rel:.1e}"
+            f"mapqual {per * 1e3:.3f} ms/cuboid (batch of {len(rows)}, "
+            f"mean {state.iterations.mean():.0f} iterations); "
+            f"POT sinkhorn2 {t_pot * 1e3:.1f} ms/cuboid; ratio {t_pot / per:.1f}x (target >= 30x); "
+            f"max rel. diff {rel:.1e}"
         )
         print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
         capped = state.iterations >= 1000
         print(
-            f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} of these cuboids: "
+            f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} "
+            "of these cuboids: "
             f"{state.iterations[capped].sum() / state.iterations.sum():.0%} of the iterations"
         )
         fast, t_fast = timed(
@@ -170,10 +174,11 @@ def main() -> None:
         d = np.abs(fast["wd_occ"] - vals) / vals
         off = d > 1e-6
         print(
-            f"--wd-accelerate (WD_occ and WD_free: {t_fast / len(rows) * 1e3:.3f} ms/cuboid): max rel. diff to POT's "
-            f"iteration {d[~capped].max():.1e} where POT converges; {int(off.sum())} cuboids differ by > 1e-6, "
-            f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped and the accelerated "
-            f"solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT"
+            f"--wd-accelerate (WD_occ and WD_free: {t_fast / len(rows) * 1e3:.3f} ms/cuboid): "
+            f"max rel. diff to POT's iteration {d[~capped].max():.1e} where POT converges; "
+            f"{int(off.sum())} cuboids differ by > 1e-6, "
+            f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped "
+            f"and the accelerated solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT"
         )
 
     # 2. warm-started chains ----------------------------------------------------
@@ -219,11 +224,13 @@ def main() -> None:
         relc = np.max(np.abs(chain_vals[0][::10] - pot_chain) / pot_chain)
         print("\n== WD_occ on consecutive one-voxel-different states (degradation study)")
         print(
-            f"{len(states)} chains x 41 states: chained warm starts + over-relaxation {t_chain / n_states * 1e3:.3f} ms/state "
-            f"({it_chain / n_states:.0f} iterations), cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)"
+            f"{len(states)} chains x 41 states: chained warm starts + over-relaxation "
+            f"{t_chain / n_states * 1e3:.3f} ms/state ({it_chain / n_states:.0f} iterations), "
+            f"cold batch {t_plain / n_states * 1e3:.3f} ms/state ({it_plain / n_states:.0f} iterations)"
         )
         print(
-            f"POT cold {t_pot_state * 1e3:.1f} ms/state; ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
+            f"POT cold {t_pot_state * 1e3:.1f} ms/state; "
+            f"ratio warm {t_pot_state / (t_chain / n_states):.0f}x (target >= 100x), "
             f"cold {t_pot_state / (t_plain / n_states):.0f}x; max rel. diff warm vs POT {relc:.1e}"
         )
 
@@ -235,7 +242,8 @@ def main() -> None:
             "(one metric per call, input check included;",
         )
         print(
-            "   best of 25 rounds, each round timing every metric on 1 and on all threads: the machine's speed"
+            "   best of 25 rounds, each round timing every metric on 1 and on all threads: "
+            "the machine's speed"
         )
         print("   drifts by up to 2x within minutes, interleaving keeps the comparisons fair)")
         threads = numba.get_num_threads()
@@ -252,8 +260,8 @@ def main() -> None:
         for name in names:
             per = {th: best[name, th] / len(rows) * 1e6 for th in (1, threads)}
             print(
-                f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); thesis "
-                f"{THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
+                f"{name.upper():4s} {per[1]:8.2f} us/cuboid on 1 thread ({per[threads]:.2f} on {threads}); "
+                f"thesis {THESIS_US[name]:4.0f} us; ratio {THESIS_US[name] / per[1]:6.1f}x on 1 thread, "
                 f"{THESIS_US[name] / per[threads]:6.1f}x on {threads} (target >= 10x)"
             )
         # in-run peers on the same cuboids, one thread: DKL's formula in vectorised numpy (SciPy's
@@ -300,14 +308,17 @@ def main() -> None:
             v_pe, dt_pe = timed(peer, repeat=rep)
             col = {"dkl": "dkl", "kap": "kap@0.8", "ahd": "ahd@0.8"}[name]
             v_mq, dt_mq = timed(
-                lambda: M.compute_metrics(gt[sel], rec[sel], 0.1, metrics=(name,), observed=True)[col],
+                lambda sel=sel, name=name, col=col: M.compute_metrics(
+                    gt[sel], rec[sel], 0.1, metrics=(name,), observed=True
+                )[col],
                 repeat=25,
             )
             ok = np.isfinite(v_pe)
             diff = np.max(np.abs(v_mq[ok] - v_pe[ok]) / np.maximum(np.abs(v_pe[ok]), 1e-300))
             label = {"dkl": "numpy/SciPy rel_entr", "kap": "numpy counts", "ahd": "scipy cKDTree"}[name]
             print(
-                f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
+                f"{name.upper()} vs {label}: {dt_pe / len(v_pe) * 1e6:.2f} us/cuboid; "
+                f"mapqual {dt_mq / len(v_mq) * 1e6:.2f} on 1 thread, "
                 f"ratio {dt_pe / dt_mq * len(v_mq) / len(v_pe):.1f}x; max rel. diff {diff:.1e}"
             )
         numba.set_num_threads(threads)
@@ -319,7 +330,8 @@ def main() -> None:
         )
         print(
             f"all non-WD metrics in one compute_metrics call: {dt / len(rows) * 1e6:.1f} us/cuboid "
-            f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us for these five)"
+            f"(thesis: {sum(THESIS_US[k] for k in ('dkl', 'cov', 'acc', 'ahd', 'kap')):.0f} us "
+            "for these five)"
         )
 
     # 4. the whole map ------------------------------------------------------------
@@ -330,7 +342,8 @@ def main() -> None:
         t_ext = time.perf_counter() - t
         _, t_rest = timed(M.evaluate_cuboids, cs_all, metrics=("cov", "acc", "ahd", "kap", "dkl", "l1"))
         print(
-            f"of which: cuboid extraction {t_ext:.1f} s, every metric but WD {t_rest:.1f} s (the rest is the Sinkhorn solves)"
+            f"of which: cuboid extraction {t_ext:.1f} s, every metric but WD {t_rest:.1f} s "
+            "(the rest is the Sinkhorn solves)"
         )
         for accel in (False, True):
             t, c = time.perf_counter(), time.process_time()
@@ -339,17 +352,19 @@ def main() -> None:
             t_map, c_map = time.perf_counter() - t, time.process_time() - c
             label = "--wd-accelerate" if accel else "exact POT iteration"
             print(
-                f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, {c_map:.1f} s CPU "
-                f"(target < 30 s wall; ratio {30.0 / t_map:.2f}x); median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
+                f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, "
+                f"{c_map:.1f} s CPU (target < 30 s wall; ratio {30.0 / t_map:.2f}x); "
+                f"median AHD {np.nanmedian(table['ahd@0.8']):.3f} m, "
                 f"median WD_occ {np.nanmedian(table['wd_occ']):.3f}"
             )
             sel = cs_all.occ & cs_all.observed
             for kind in ("occ", "free"):
                 it = table[f"wd_{kind}_iter"][sel]
                 print(
-                    f"   WD_{kind}: {it.mean():.0f} Sinkhorn iterations per observed U_occ cuboid, {int(it.sum())} in all; "
-                    f"{int((it >= M.WD_MAX_ITER).sum())} of {int(sel.sum())} cuboids ({(it >= M.WD_MAX_ITER).mean():.0%}) "
-                    f"at the {M.WD_MAX_ITER}-iteration cap ({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)"
+                    f"   WD_{kind}: {it.mean():.0f} Sinkhorn iterations per observed U_occ cuboid, "
+                    f"{int(it.sum())} in all; {int((it >= M.WD_MAX_ITER).sum())} of {int(sel.sum())} cuboids "
+                    f"({(it >= M.WD_MAX_ITER).mean():.0%}) at the {M.WD_MAX_ITER}-iteration cap "
+                    f"({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)"
                 )
 
 

@@ -105,7 +105,7 @@ def main() -> None:
     goal = results["nobs"][1].goal
     Tg = make_pose([goal[0], goal[1], 0.0], euler_to_quat(0, 0, goal[2]))
     sims, upd = [], []
-    for r in range(args.repeats):
+    for _ in range(args.repeats):
         sim._last = None  # no cached cast: every sweep pays its ray casting
         t = time.perf_counter()
         s = sim.simulate_scan(Tg, noise=noise, rng=rng)
@@ -138,7 +138,8 @@ def main() -> None:
     tb = res.table
     n = len(tb["stop"]) - 1
     print(
-        f"goals {n}, stop: {res.stop_reason}; final discovered {tb['discovered'][-1]:.3f}, Q {tb['Q'][-1]:.4f}"
+        f"goals {n}, stop: {res.stop_reason}; final discovered {tb['discovered'][-1]:.3f}, "
+        f"Q {tb['Q'][-1]:.4f}"
     )
     print(
         f"wall {wall:.1f} s: scanning+mapping {np.sum(tb['scan_seconds']):.1f} s, planning "

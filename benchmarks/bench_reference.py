@@ -64,7 +64,8 @@ def main() -> None:
     world = generate_world("trees", args.count, seed=args.seed)
     V, F = world.mesh.vertices, world.mesh.triangles.astype(np.int64)
     print(
-        f"world: {args.count} trees, {len(F):,} triangles, generated in {time.perf_counter() - t:.1f} s; res {args.res} m"
+        f"world: {args.count} trees, {len(F):,} triangles, generated in {time.perf_counter() - t:.1f} s; "
+        f"res {args.res} m"
     )
     voxelize_mesh(V[:3], np.array([[0, 1, 2]]), args.res)  # JIT warm-up (cached after the first run)
     voxelize_mesh(V[:3], np.array([[0, 1, 2]]), args.res, method="slices")
@@ -89,7 +90,8 @@ def main() -> None:
     mine = keyset(np.argwhere(g.values > 0.5) + g.origin_key - KEY_OFFSET)
     theirs = keyset(o3_idx)
     print(
-        f"  agreement: both {len(mine & theirs):,}, only mapqual {len(mine - theirs):,}, only open3d {len(theirs - mine):,}"
+        f"  agreement: both {len(mine & theirs):,}, only mapqual {len(mine - theirs):,}, "
+        f"only open3d {len(theirs - mine):,}"
     )
     print(f"  ratio open3d/mapqual exact: wall {w_o3 / w_ex:.2f}x, cpu {c_o3 / c_ex:.2f}x")
 

@@ -40,7 +40,7 @@ def main() -> None:
     from mapqual.core.sim.lidar import LidarSimulator
     from mapqual.core.sim.noise import RangeNoise
     from mapqual.core.sim.world import generate_world
-    from mapqual_cli.commands.sim import write_simulation_bag
+    from mapqual.formats.recordings.sim_bag import write_simulation_bag
 
     t0 = time.perf_counter()
     world = generate_world("trees", args.count, seed=args.seed)
@@ -87,11 +87,13 @@ def main() -> None:
         sim.scan(T, noise, rng)
     t_sim = time.perf_counter() - t0
     print(
-        f"bare RaycastingScene, one call per sweep: {n_rays / t_bare / 1e6:6.2f} M rays/s  ({args.scans / t_bare:7.1f} sweeps/s)"
+        f"bare RaycastingScene, one call per sweep: {n_rays / t_bare / 1e6:6.2f} M rays/s  "
+        f"({args.scans / t_bare:7.1f} sweeps/s)"
     )
     print(f"bare RaycastingScene, one batch:          {n_rays / t_big / 1e6:6.2f} M rays/s")
     print(
-        f"mapqual LidarSimulator.scan (with noise): {n_rays / t_sim / 1e6:6.2f} M rays/s  ({args.scans / t_sim:7.1f} sweeps/s)"
+        f"mapqual LidarSimulator.scan (with noise): {n_rays / t_sim / 1e6:6.2f} M rays/s  "
+        f"({args.scans / t_sim:7.1f} sweeps/s)"
     )
     print(f"ratio mapqual / floor (per-sweep calls):  {t_bare / t_sim:.2f}")
     print(f"ratio mapqual / floor (one batch):        {t_big / t_sim:.2f}")

@@ -2,9 +2,9 @@
 
 Measures, on the same scans (16 × 512 rays, realistic ranges in a 60 m tree world with
 walls): the rays/s of `ViewpointStats.update` (1 m cells, 32 sectors, 20 m max range) on
-one core (CPU time of the process, best of ``--repeat``), as a multiple of the sensor's real-time rate (82 k points/s; target ≥ 20×), and
-its ratio to the map update (`OccupancyMapper`, 0.1 m voxels, same max range) on one
-thread and on all threads.
+one core (CPU time of the process, best of ``--repeat``), as a multiple of the sensor's
+real-time rate (82 k points/s; target ≥ 20×), and its ratio to the map update
+(`OccupancyMapper`, 0.1 m voxels, same max range) on one thread and on all threads.
 
     python benchmarks/bench_stats.py [--scans 60] [--asset trees] [--count 50]
 """
@@ -106,11 +106,13 @@ def main() -> None:
 
     rs = rays / t_stats
     print(
-        f"stats update (1 core):          {rs / 1e6:6.2f} M rays/s = {rs / REALTIME_POINTS_PER_S:5.1f}x real time "
+        f"stats update (1 core):          {rs / 1e6:6.2f} M rays/s = "
+        f"{rs / REALTIME_POINTS_PER_S:5.1f}x real time "
         f"({t_stats / len(scans) * 1e3:.2f} ms/scan; target >= 20x)"
     )
     print(
-        f"map update, 1 thread:           {rays / t_map1 / 1e6:6.2f} M rays/s = {rays / t_map1 / REALTIME_POINTS_PER_S:5.1f}x real time"
+        f"map update, 1 thread:           {rays / t_map1 / 1e6:6.2f} M rays/s = "
+        f"{rays / t_map1 / REALTIME_POINTS_PER_S:5.1f}x real time"
     )
     print(
         f"map update, {numba.config.NUMBA_NUM_THREADS} threads:          {rays / t_mapn / 1e6:6.2f} M rays/s"

@@ -35,7 +35,10 @@ def _llvm_cpu() -> str:
 def describe() -> str:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return f"machine: {_cpu_model()} ({_llvm_cpu()}), {cores} cores usable, Python {platform.python_version()}, {now}"
+    return (
+        f"machine: {_cpu_model()} ({_llvm_cpu()}), {cores} cores usable, "
+        f"Python {platform.python_version()}, {now}"
+    )
 
 
 def print_machine() -> None:

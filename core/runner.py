@@ -8,18 +8,21 @@ numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_t
   single-threaded worker process per core; ``scheduler="tcp://HOST:PORT"`` submits to an
   existing cluster (its workers must have mapqual installed); a `distributed.Client`
   may be passed too; ``serial=True`` runs in this process without Dask (tests, debugging);
-* writes each result as soon as it arrives, atomically, to ``out_dir/tasks/<id>.npz``
-  (the client writes, so remote workers need no shared file system);
-* records the study in ``out_dir/study.json`` (parameters + a digest of every task spec)
-  and refuses, with a `StudyError`, to resume a folder that holds a different study;
+* hands each result, as soon as it arrives, to the study's `TaskStore` (the client
+  saves, so remote workers need no shared file system);
+* records the study in the store's manifest (parameters + a digest of every task spec)
+  and refuses, with a `StudyError`, to resume a store that holds a different study;
   nothing is written before that check and before the scheduler is connected, and a new
-  study that fails before its first task is saved is removed again (the folder if this
-  run created it, else the ``study.json`` and ``tasks/`` it added), so a corrected rerun
-  into the same folder starts afresh. Callers should still check their parameters before
-  calling `run_tasks` (see `degrade_study.check_degradation_tasks`,
-  `nbv_study.check_policy_tasks`): a bad parameter is then one plain error line;
-* on a rerun skips every task whose file exists: finished work is never recomputed nor
+  study that fails before its first task is saved is removed again (`TaskStore.undo`), so
+  a corrected rerun into the same place starts afresh. Callers should still check their
+  parameters before calling `run_tasks` (see `degradation.study.check_degradation_tasks`,
+  `nbv.study.check_policy_tasks`): a bad parameter is then one plain error line;
+* on a rerun skips every task the store holds: finished work is never recomputed nor
   lost, whichever way the previous run ended (exception, Ctrl-C, killed worker or client).
+
+The store is an argument, so this module reads and writes no file itself: the commands
+pass the study folder of the formats layer, ``StudyFolder(out)`` (``OUT/study.json`` and
+one ``OUT/tasks/<id>.npz`` per task, written atomically).
 
 Determinism: a task must depend only on its spec. Draw randomness from seeds derived with
 `task_seed(study_seed, *key)` (a `numpy.random.SeedSequence` keyed by the study seed and
@@ -27,9 +30,6 @@ the task's own key, not by its position or its worker), so results are identical
 the number of workers, the completion order or the resume history. (Numba compiles for
 the CPU it runs on: on a cluster mixing CPU types, fastmath kernels may differ in the last
 bits between machines.)
-
-Task file layout (plain numpy): ``col:<name>`` arrays and ``__meta__`` (a JSON string with
-the task id, its metadata and the study digest).
 """
 
 from __future__ import annotations
@@ -43,16 +43,14 @@ import time
 import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from mapqual.core.base.errors import MapqualError, StudyError
+from mapqual.core.base.jsonsafe import json_safe
 from mapqual.core.base.provenance import provenance
-from mapqual.formats.files.atomic import atomic_path, write_json
 
-MANIFEST_NAME = "study.json"
 MANIFEST_FORMAT = "mapqual-study"
 MANIFEST_VERSION = 1
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,150}$")
@@ -152,16 +150,53 @@ def tasks_digest(tasks: Sequence[TaskSpec]) -> str:
 
 
 def _normalised(parameters: Mapping) -> dict:
-    """The parameters as `study.json` stores them (`write_json`: NaN/inf as null), so that a
-    resume compares like with like."""
-    from mapqual.formats.files.atomic import json_safe
-
+    """The parameters as a manifest file stores them (`json_safe`: NaN/inf as null), so that
+    a resume compares like with like."""
     return json.loads(json.dumps(json_safe(dict(parameters)), sort_keys=True))
 
 
-# -------------------------------------------------------------------------- task files
-def task_path(out_dir: str | os.PathLike, task_id: str) -> Path:
-    return Path(out_dir) / "tasks" / f"{task_id}.npz"
+# ------------------------------------------------------------------------------ storage
+class TaskStore(Protocol):
+    """Where a study keeps its manifest and its task results (`run_tasks` writes nothing
+    itself). The study folder of the formats layer, ``StudyFolder(out)``, is the one the
+    commands use; any object with these members will do (a database, memory in tests).
+
+    A run calls `check` first, then `read_manifest` and `saved`; once the scheduler is
+    connected, `start` (with the manifest to record if the study is new), `save` for every
+    result as it arrives, `load` to read the results back, and `undo` if a new study fails
+    before its first result is saved."""
+
+    name: str  # how messages name the store (a folder's path)
+
+    def check(self) -> None:
+        """Refuse (`StudyError`) a place that cannot hold a study; writes nothing. A run
+        begins here: `undo` restores the store as it is now."""
+        ...
+
+    def read_manifest(self) -> dict | None:
+        """The manifest recorded by `start` (None if there is none); a `StudyError` if it is
+        unreadable or not a study manifest (its ``format``). Writes nothing."""
+        ...
+
+    def saved(self, task_ids: Iterable[str]) -> set[str]:
+        """The ids among ``task_ids`` whose result the store holds."""
+        ...
+
+    def start(self, manifest: dict | None) -> None:
+        """Get ready to save results; record ``manifest`` first if given (a new study)."""
+        ...
+
+    def save(self, task_id: str, output: TaskOutput, digest: str) -> None:
+        """Keep one result, atomically (all of it or nothing), with the study digest."""
+        ...
+
+    def load(self, task_id: str) -> TaskOutput:
+        """One saved result; a `StudyError` if it is missing or damaged."""
+        ...
+
+    def undo(self) -> None:
+        """Remove what this run added since `check`; keeps every saved result."""
+        ...
 
 
 def _as_output(task_id: str, result) -> TaskOutput:
@@ -171,7 +206,8 @@ def _as_output(task_id: str, result) -> TaskOutput:
         out = TaskOutput(dict(result))
     else:
         raise StudyError(
-            f"task {task_id}: the task function returned {type(result).__name__}; expected a dict of columns or TaskOutput"
+            f"task {task_id}: the task function returned {type(result).__name__}; expected a dict of columns "
+            "or TaskOutput"
         )
     lengths = set()
     for name, col in out.table.items():
@@ -188,33 +224,6 @@ def _as_output(task_id: str, result) -> TaskOutput:
     return out
 
 
-def save_task(out_dir: str | os.PathLike, task_id: str, output: TaskOutput, digest: str = "") -> Path:
-    path = task_path(out_dir, task_id)
-    arrays = {f"col:{k}": np.asarray(v) for k, v in output.table.items()}
-    meta = {"task_id": task_id, "study_digest": digest, "meta": output.meta}
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, __meta__=np.array(json.dumps(meta, default=str)), **arrays)
-    return path
-
-
-def load_task(out_dir: str | os.PathLike, task_id: str) -> TaskOutput:
-    path = task_path(out_dir, task_id)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["__meta__"]))
-            table = {k[4:]: z[k] for k in z.files if k.startswith("col:")}
-    except FileNotFoundError:
-        raise StudyError(f"{path}: task result missing") from None
-    except Exception as err:  # zip/EOF/JSON/key errors: a damaged file
-        raise StudyError(
-            f"{path}: unreadable task result ({err}); delete it and rerun to recompute it"
-        ) from err
-    if meta.get("task_id") != task_id:
-        raise StudyError(f"{path}: holds task {meta.get('task_id')!r}; expected {task_id!r}")
-    return TaskOutput(table, meta.get("meta", {}))
-
-
 def concat_tables(tables: Iterable[Table]) -> Table:
     """Concatenate tables column-wise (all must have the same columns)."""
     tables = list(tables)
@@ -228,74 +237,58 @@ def concat_tables(tables: Iterable[Table]) -> Table:
 
 
 # ---------------------------------------------------------------------------- manifest
-def _read_manifest(out_dir: Path, parameters: dict, digest: str) -> dict | None:
-    """The manifest of the study already in ``out_dir`` (None if there is none); a
-    `StudyError` if it is not this study. Writes nothing."""
-    path = out_dir / MANIFEST_NAME
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
-            raise StudyError(f"{path}: unreadable study manifest ({err})") from err
-        if old.get("format") != MANIFEST_FORMAT:
-            raise StudyError(f"{path}: not a mapqual study manifest (format={old.get('format')!r})")
-        old_par = old.get("parameters", {})
-        if old_par != parameters:
-            keys = sorted(set(old_par) | set(parameters))
-            diff = [
-                f"{k}: {old_par.get(k)!r} != {parameters.get(k)!r}"
-                for k in keys
-                if old_par.get(k) != parameters.get(k)
-            ]
-            raise StudyError(
-                f"{out_dir}: holds a study run with different parameters ({'; '.join(diff[:5])}); "
-                "use another output folder or delete this one"
-            )
-        if old.get("tasks_digest") != digest:
-            raise StudyError(
-                f"{out_dir}: holds a study with the same parameters but different tasks "
-                f"(digest {str(old.get('tasks_digest'))[:12]} != {digest[:12]}; inputs changed?); "
-                "use another output folder or delete this one"
-            )
-        return old
-    return None
-
-
-def _check_study_folder(out: Path) -> None:
-    """A study goes into a new or empty folder, or one holding a study (its manifest): any
-    other folder — a result of another command, an input's folder, the user's files — is
-    refused before anything is written."""
-    if not out.is_dir():
-        return
-    entries = sorted(p.name for p in out.iterdir())
-    if entries and MANIFEST_NAME not in entries:
-        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+def _check_manifest(store: TaskStore, old: dict | None, parameters: dict, digest: str) -> dict | None:
+    """``old`` (the store's manifest, None if it has none) if it records this study; a
+    `StudyError` if it records another."""
+    if old is None:
+        return None
+    old_par = old.get("parameters", {})
+    if old_par != parameters:
+        keys = sorted(set(old_par) | set(parameters))
+        diff = [
+            f"{k}: {old_par.get(k)!r} != {parameters.get(k)!r}"
+            for k in keys
+            if old_par.get(k) != parameters.get(k)
+        ]
         raise StudyError(
-            f"{out}: exists and holds no study (it holds {shown}); a study needs a new or empty folder, "
-            "or its own folder to resume: choose another -o"
+            f"{store.name}: holds a study run with different parameters ({'; '.join(diff[:5])}); "
+            "use another output folder or delete this one"
         )
+    if old.get("tasks_digest") != digest:
+        raise StudyError(
+            f"{store.name}: holds a study with the same parameters but different tasks "
+            f"(digest {str(old.get('tasks_digest'))[:12]} != {digest[:12]}; inputs changed?); "
+            "use another output folder or delete this one"
+        )
+    return old
+
+
+def _as_store(store) -> TaskStore:
+    if isinstance(store, (str, os.PathLike)):
+        raise TypeError(f"expected a TaskStore (the study folder: StudyFolder({str(store)!r})), not a path")
+    return store
 
 
 def unsaved_tasks(
-    tasks: Sequence[TaskSpec], out_dir: str | os.PathLike, parameters: Mapping | None = None
+    tasks: Sequence[TaskSpec], store: TaskStore, parameters: Mapping | None = None
 ) -> list[TaskSpec]:
-    """The tasks of ``tasks`` that `run_tasks` would still compute in ``out_dir``: all of
-    them for a new folder, those without a task file when the folder holds this study; a
+    """The tasks of ``tasks`` that `run_tasks` would still compute in ``store``: all of
+    them for a new store, those it holds no result of when it holds this study; a
     `StudyError` (as `run_tasks` gives) when it holds another. Writes nothing. Callers
     check only these before a resume, so a finished part is not re-checked (its inputs,
     such as a world, need not even be readable any more)."""
     tasks = list(tasks)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"{out}: exists and is not a directory")
-    _check_study_folder(out)
-    if _read_manifest(out, _normalised(parameters or {}), tasks_digest(tasks)) is None:
+    store = _as_store(store)
+    store.check()
+    old = _check_manifest(store, store.read_manifest(), _normalised(parameters or {}), tasks_digest(tasks))
+    if old is None:
         return tasks
-    return [t for t in tasks if not task_path(out, t.task_id).exists()]
+    saved = store.saved(t.task_id for t in tasks)
+    return [t for t in tasks if t.task_id not in saved]
 
 
-def _write_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) -> dict:
-    manifest = {
+def _new_manifest(parameters: dict, digest: str, n_tasks: int) -> dict:
+    return {
         "format": MANIFEST_FORMAT,
         "format_version": MANIFEST_VERSION,
         "parameters": parameters,
@@ -303,41 +296,6 @@ def _write_manifest(out_dir: Path, parameters: dict, digest: str, n_tasks: int) 
         "n_tasks": n_tasks,
         "provenance": provenance(parameters),
     }
-    write_json(out_dir / MANIFEST_NAME, manifest)
-    return manifest
-
-
-class _Written:
-    """What this run adds to the output folder, so that a run that fails before saving
-    any task leaves the folder as it found it (a corrected rerun then starts afresh
-    instead of being refused as "a study run with different parameters")."""
-
-    def __init__(self, out: Path) -> None:
-        self.out = out
-        # the output folder and the parents it needs, outermost first, if they are new
-        self.new_dirs = [d for d in reversed((out, *out.parents)) if not d.exists()]
-        self.new_tasks_dir = not (out / "tasks").exists()
-        self.manifest = False  # set once this run wrote study.json
-
-    def undo(self) -> None:
-        """Remove what this run created; only call it when no task result was saved."""
-        import shutil
-
-        tasks = self.out / "tasks"
-        if tasks.is_dir() and any(tasks.glob("*.npz")):  # never lose a result
-            return
-        if self.new_dirs:  # the folder is this run's: all of it goes, then its new (empty) parents
-            shutil.rmtree(self.out, ignore_errors=True)
-            for d in reversed(self.new_dirs[:-1]):
-                try:
-                    d.rmdir()
-                except OSError:
-                    break
-            return
-        if self.manifest:
-            (self.out / MANIFEST_NAME).unlink(missing_ok=True)
-        if self.new_tasks_dir and tasks.is_dir():
-            shutil.rmtree(tasks, ignore_errors=True)
 
 
 # ------------------------------------------------------------------------------ runner
@@ -348,11 +306,11 @@ def _saved_note(n_done: int, n_total: int, discarded: bool) -> str:
 
 
 def _task_failed(
-    out_dir: Path, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False
+    where: str, task_id: str, err: BaseException, n_done: int, n_total: int, discarded: bool = False
 ):
     if isinstance(err, MapqualError):
         raise StudyError(
-            f"{out_dir}: task {task_id} failed: {err} ({_saved_note(n_done, n_total, discarded)})"
+            f"{where}: task {task_id} failed: {err} ({_saved_note(n_done, n_total, discarded)})"
         ) from err
     raise err
 
@@ -360,7 +318,7 @@ def _task_failed(
 def run_tasks(
     tasks: Sequence[TaskSpec],
     fn: Callable[[TaskSpec], Table | TaskOutput],
-    out_dir: str | os.PathLike,
+    store: TaskStore,
     *,
     parameters: Mapping | None = None,
     scheduler=None,
@@ -375,15 +333,20 @@ def run_tasks(
     cores), a ``"tcp://HOST:PORT"`` address, or a `distributed.Client`. ``progress(done,
     total)`` is called once at the start (tasks already on disk) and after every task.
     ``load=False`` skips reading the tables back (``tables``/``meta`` stay empty).
+    ``fn`` must be picklable (a module-level function, or a `functools.partial` of one) for
+    Dask; it gets the spec only, so whatever it reads from files travels in the spec or in
+    a loader bound by the caller.
 
-    Nothing is written before the folder's manifest is known to match and the scheduler
-    is connected (or the local cluster started). A new study whose run fails before any
-    task is saved leaves nothing behind: what this run created (the folder, or
-    ``study.json`` and ``tasks/`` in a folder that existed) is removed again, so a rerun
-    with corrected parameters into the same folder is not refused.
+    ``store`` (a `TaskStore`, e.g. ``StudyFolder(out)``) holds the manifest and the results.
+    Nothing is written before its manifest is known to match and the scheduler is
+    connected (or the local cluster started). A new study whose run fails before any task
+    is saved leaves nothing behind (`TaskStore.undo`: for a folder, the folder, or the
+    ``study.json`` and ``tasks/`` it added to one that existed), so a rerun with corrected
+    parameters into the same place is not refused.
     """
     t0 = time.perf_counter()
-    out = Path(out_dir)
+    store = _as_store(store)
+    where = store.name
     tasks = list(tasks)
     ids = [t.task_id for t in tasks]
     for t in tasks:
@@ -398,40 +361,38 @@ def run_tasks(
         raise StudyError(f"--workers must be a positive integer; got {workers!r}")
     if not tasks:
         raise StudyError("the study has no task (an empty list of policies, noise levels, samples...?)")
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"{out}: exists and is not a directory")
-    _check_study_folder(out)
+    store.check()
 
     digest = tasks_digest(tasks)
     params = _normalised(parameters or {})
-    manifest = _read_manifest(out, params, digest)  # refuses a foreign study; writes nothing
-    done = {i for i in ids if task_path(out, i).exists()}
+    manifest = _check_manifest(store, store.read_manifest(), params, digest)  # a foreign study: refused
+    done = store.saved(ids)
     todo = [t for t in tasks if t.task_id not in done]
     reused = [i for i in ids if i in done]
     n_total = len(tasks)
     n_done = len(done)
-    written = _Written(out)
     fresh = manifest is None and not reused  # a new study: undone if it fails before its first task
     computed: list[str] = []
 
     def finished(task_id: str, result) -> None:
         nonlocal n_done
-        save_task(out, task_id, _as_output(task_id, result), digest)
+        store.save(task_id, _as_output(task_id, result), digest)
         computed.append(task_id)
         n_done += 1
         if progress:
             progress(n_done, n_total)
 
     def failed(task_id: str, err: BaseException):
-        _task_failed(out, task_id, err, n_done, n_total, discarded=fresh and not computed)
+        _task_failed(where, task_id, err, n_done, n_total, discarded=fresh and not computed)
 
     try:
         with contextlib.ExitStack() as stack:
             client = _open_client(scheduler, workers, stack) if todo and not serial else None
-            if manifest is None:
-                manifest = _write_manifest(out, params, digest, n_total)
-                written.manifest = True
-            (out / "tasks").mkdir(parents=True, exist_ok=True)
+            if manifest is None:  # a new study: its manifest is recorded now
+                manifest = _new_manifest(params, digest, n_total)
+                store.start(manifest)
+            else:
+                store.start(None)
             if progress:
                 progress(n_done, n_total)
             if todo:
@@ -446,7 +407,7 @@ def run_tasks(
                     _run_dask(
                         todo,
                         fn,
-                        out,
+                        where,
                         digest,
                         client,
                         finished,
@@ -457,15 +418,16 @@ def run_tasks(
                     )
     except BaseException:
         if fresh and not computed:
-            written.undo()
+            store.undo()
         raise
 
     tables: dict[str, Table] = {}
     meta: dict[str, dict] = {}
     if load:
         for i in ids:
-            o = load_task(out, i)
+            o = store.load(i)
             tables[i], meta[i] = o.table, o.meta
+    assert manifest is not None  # read or recorded above
     return StudyResults(tables, meta, computed, reused, manifest, time.perf_counter() - t0)
 
 
@@ -506,7 +468,7 @@ def _open_client(scheduler, workers, stack: contextlib.ExitStack):
 
 
 def _run_dask(
-    todo, fn, out, digest, client, finished, failed, n_done, n_total, discarded=lambda: False
+    todo, fn, where, digest, client, finished, failed, n_done, n_total, discarded=lambda: False
 ) -> None:
     from distributed import as_completed
 
@@ -524,7 +486,7 @@ def _run_dask(
                 client.cancel(futures)
                 if type(err).__name__ == "KilledWorker":
                     raise StudyError(
-                        f"{out}: task {task_id} killed its worker repeatedly ({err}); "
+                        f"{where}: task {task_id} killed its worker repeatedly ({err}); "
                         f"{_saved_note(n_done(), n_total, discarded())}"
                     ) from err
                 failed(task_id, err)

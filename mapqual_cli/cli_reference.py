@@ -1,8 +1,9 @@
-"""The README's command reference, generated from the CLI itself.
+"""The command reference (docs/commands.md), generated from the CLI itself.
 
-``python -m mapqual_cli.cli_reference --write README.md`` rewrites the block between the
-``<!-- cli-reference:start -->`` and ``<!-- cli-reference:end -->`` markers; a test checks
-that the README matches, so the reference never drifts from the code.
+``python -m mapqual_cli.cli_reference --write docs/commands.md`` rewrites the block between
+the ``<!-- cli-reference:start -->`` and ``<!-- cli-reference:end -->`` markers of that file;
+tests/cli/test_readme_reference.py checks that docs/commands.md matches, so the reference
+never drifts from the code. Without ``--write`` the block is printed.
 """
 
 from __future__ import annotations
@@ -37,9 +38,10 @@ def render_reference() -> str:
     return "\n".join(parts)
 
 
-def replace_block(text: str, block: str) -> str:
+def replace_block(text: str, block: str, name: str = "docs/commands.md") -> str:
+    """``text`` with its marked block replaced by ``block`` (``name`` only names the file in errors)."""
     if START not in text or END not in text:
-        raise click.ClickException(f"README has no {START} ... {END} block")
+        raise click.ClickException(f"{name} has no {START} ... {END} block")
     head, rest = text.split(START, 1)
     _, tail = rest.split(END, 1)
     return head + block + tail
@@ -49,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) == 2 and args[0] == "--write":
         path = Path(args[1])
-        path.write_text(replace_block(path.read_text(), render_reference()))
+        path.write_text(replace_block(path.read_text(), render_reference(), str(path)))
         return 0
     print(render_reference())
     return 0

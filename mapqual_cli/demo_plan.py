@@ -339,7 +339,8 @@ def plan_demo(cfg: DemoConfig, available: set[str]) -> list[DemoStep]:
 
 
 def best_cuboid(table: Path, cuboid: float) -> tuple[float, float, float]:
-    """Centre of the observed U_occ cuboid with the most occupied map voxels (most reference voxels if none)."""
+    """Centre of the observed U_occ cuboid with the most occupied map voxels (most reference
+    voxels if none)."""
     from mapqual.formats.products.stats_file import read_table
 
     cols, _ = read_table(table)
@@ -355,7 +356,8 @@ def best_cuboid(table: Path, cuboid: float) -> tuple[float, float, float]:
         else np.where(occ, np.asarray(cols["n_gt"], float), -1.0)
     )
     i = int(np.argmax(score))
-    return tuple(round(float(cols[k][i]) + 0.5 * cuboid, 3) for k in ("x", "y", "z"))
+    x, y, z = (round(float(cols[k][i]) + 0.5 * cuboid, 3) for k in ("x", "y", "z"))
+    return x, y, z
 
 
 def last_pose(path: Path) -> tuple[float, float, float]:

@@ -44,12 +44,16 @@ COMMANDS: dict[str, str] = {
 
 
 class LazyGroup(click.Group):
+    """A click group whose subcommands (``lazy_commands``: name -> "module:attribute") load on use."""
+
+    lazy_commands: dict[str, str] = COMMANDS
+
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
+        return sorted(set(super().list_commands(ctx)) | set(self.lazy_commands))
 
     def get_command(self, ctx: click.Context, name: str):
-        if name in COMMANDS:
-            module, attr = COMMANDS[name].split(":")
+        if name in self.lazy_commands:
+            module, attr = self.lazy_commands[name].split(":")
             return getattr(importlib.import_module(module), attr)
         return super().get_command(ctx, name)
 

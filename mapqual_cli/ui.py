@@ -155,6 +155,59 @@ def progress_bar(description: str, total: int | None):
             raise
 
 
+@contextlib.contextmanager
+def api_progress():
+    """Context manager yielding a ``progress(stage, done, total)`` callback for the `mapqual`
+    API: one bar per stage, as `track` draws it (a stage's repeated last report, or a new
+    stage, closes the bar; an error while a bar runs removes it)."""
+    if quiet():
+        yield lambda stage, done, total: None
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    cur: dict = {}
+
+    def close() -> None:
+        if cur:
+            cur.pop("bar").stop()
+            cur.clear()
+
+    def progress(stage: str, done: int, total: int | None) -> None:
+        if cur.get("stage") == stage and done == cur["done"]:  # the stage's end
+            close()
+            return
+        if cur.get("stage") != stage:
+            close()
+            bar = Progress(
+                TextColumn("[progress.description]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=console(),
+            )
+            bar.start()
+            cur.update(stage=stage, bar=bar, task=bar.add_task(stage, total=total), done=0)
+        cur["bar"].advance(cur["task"], done - cur["done"])
+        cur["done"] = done
+
+    try:
+        yield progress
+    except BaseException:
+        if cur:
+            _drop(cur["bar"])
+            cur.clear()
+        raise
+    close()
+
+
 def check_picture_path(path, option: str) -> None:
     """ConfigError unless ``path`` names a picture format matplotlib writes and a folder that
     exists or can be made (made now). Commands call it before their work so a picture
@@ -191,7 +244,7 @@ def _read_by_folder_input(folder, target) -> bool:
     files, a cloud file in a folder of clouds."""
     from pathlib import Path
 
-    from mapqual.core.sim.world import WORLD_FILES
+    from mapqual.formats.products.world_folder import WORLD_FILES
     from mapqual.formats.sources.folder_source import CLOUD_FILE_SUFFIXES
 
     folder, target = Path(folder), Path(target)
@@ -207,9 +260,10 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
     and is writable, and ``path`` is not a folder: checked before a command's work, so a long
     build does not end in "cannot write". Also refused: an output that is one of the run's
     ``inputs`` (or holds one, or lies inside an input folder where that input would read it:
-    `_read_by_folder_input`), and an output inside another command's result folder (it would be lost when that folder is replaced, and would spoil
-    it). ``shown``: the name the messages give (default ``path``), e.g. a bag whose folder is
-    checked through a file written beside it."""
+    `_read_by_folder_input`), and an output inside another command's result folder (it would be
+    lost when that folder is replaced, and would spoil it). ``shown``: the name the messages
+    give (default ``path``), e.g. a bag whose folder is checked through a file written beside
+    it."""
     import json
     import os
     from pathlib import Path
@@ -251,8 +305,10 @@ def check_output_place(path, option: str, shown=None, inputs=()) -> None:
 
 
 def span(lo, hi) -> str:
-    """``"x y z a..b c..d e..f m"``: a box's extent for messages (metres, one decimal)."""
-    return "x y z " + " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(lo, hi)) + " m"
+    """``"x y z a..b c..d e..f m"``: a box's extent for messages (`mapqual.inputs.span`)."""
+    from mapqual.inputs import span as box_span
+
+    return box_span(lo, hi)
 
 
 def warn(text: str) -> None:

@@ -1,8 +1,9 @@
 """The example scripts stay in sync with the CLI.
 
 * every shell script of examples/ parses (`bash -n`), every Python file compiles;
-* every `mapqual CMD --option` written in a script or in examples/README.md names a
-  registered command and an option that `mapqual CMD --help` lists;
+* every `mapqual CMD --option` written in a script, in examples/README.md, in README.md,
+  CONTRIBUTING.md or docs/*.md (the generated docs/commands.md aside) names a registered
+  command and an option that `mapqual CMD --help` lists;
 * the waypoint helper writes a tour that really keeps clear of the assets (checked here
   with an independent distance computation), and the results helpers read mapqual's
   commented CSV tables.
@@ -149,10 +150,55 @@ def test_every_command_and_option_exists():
     assert not problems, "\n".join(problems)
 
 
+DOC_PAGES = [ROOT / "README.md", ROOT / "CONTRIBUTING.md"] + sorted(
+    p for p in (ROOT / "docs").glob("*.md") if p.name != "commands.md"
+)
+
+
+def indented_code(text: str) -> str:
+    """The indented (4-space) code blocks of a markdown text (after a blank line or a heading);
+    list continuations are not code."""
+    out, in_block, prev_blank = [], False, True
+    for line in text.splitlines():
+        if line.startswith("    ") and (in_block or prev_blank):
+            out.append(line[4:])
+            in_block = True
+        elif line.strip():
+            in_block = False
+        prev_blank = not line.strip() or line.startswith("#")
+    return "\n".join(out)
+
+
+def test_docs_commands_and_options_exist():
+    from mapqual_cli.main import COMMANDS
+
+    problems, seen = [], 0
+    for page in DOC_PAGES:
+        text = page.read_text()
+        for cmd, opts in mapqual_invocations(markdown_code(text) + "\n" + indented_code(text)):
+            seen += 1
+            where = page.relative_to(ROOT).as_posix()
+            if cmd not in COMMANDS:
+                problems.append(f"{where}: mapqual {cmd}: no such command")
+                continue
+            listed = help_text(cmd)
+            problems += [
+                f"{where}: mapqual {cmd} {o}: not in --help" for o in opts if not option_listed(o, listed)
+            ]
+    assert seen >= 30, f"only {seen} mapqual command lines found in the docs"
+    assert not problems, "\n".join(problems)
+
+
+def test_indented_code_skips_list_continuations():
+    md = "Text\n\n    mapqual stats a -o s.npz\n\n- item\n    mapqual not-code --x\n"
+    assert mapqual_invocations(indented_code(md)) == [("stats", ["-o"])]
+
+
 def test_parser_sees_multiline_options_and_catches_unknown_ones():
     script = (
-        'step out/x \\\n    mapqual build-map a.mcap --res 0.1 "${T[@]}" \\\n        --no-such-flag -o out/x.npz  # --comment\n'
-        'echo mapqual stats is not a command line; mapqual -q stats b.mcap --cuboid=1 -o s.npz | tee log\n'
+        'step out/x \\\n    mapqual build-map a.mcap --res 0.1 "${T[@]}" \\\n        --no-such-flag -o '
+        'out/x.npz  # --comment\necho mapqual stats is not a command line; mapqual -q stats b.mcap '
+        '--cuboid=1 -o s.npz | tee log\n'
     )
     inv = mapqual_invocations(script)
     assert inv[0] == ("build-map", ["--res", "--no-such-flag", "-o"])
@@ -163,7 +209,10 @@ def test_parser_sees_multiline_options_and_catches_unknown_ones():
 
 
 def test_markdown_code_only_reads_code():
-    md = "Use mapqual installed here.\n\n```bash\nmapqual stats a --cuboid 1 -o s.npz\n```\nthen `mapqual eval-metrics --bogus` once\n"
+    md = (
+        "Use mapqual installed here.\n\n```bash\nmapqual stats a --cuboid 1 -o s.npz\n```\n"
+        "then `mapqual eval-metrics --bogus` once\n"
+    )
     inv = mapqual_invocations(markdown_code(md))
     assert inv == [("stats", ["--cuboid", "-o"]), ("eval-metrics", ["--bogus"])]
 

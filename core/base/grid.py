@@ -1,6 +1,6 @@
 """`VoxelGrid`: a dense block of voxels on OctoMap's key lattice, with its metadata.
 
-Keys follow OctoMap (SPEC §2): ``key = floor(c * (1/res)) + 32768`` per axis — note the
+Keys follow OctoMap: ``key = floor(c * (1/res)) + 32768`` per axis — note the
 multiplication by the reciprocal, exactly as OctoMap's ``coordToKey`` does, which differs
 from ``floor(c / res)`` for coordinates on voxel boundaries — and the voxel centre is
 ``(key - 32768 + 0.5) * res``.

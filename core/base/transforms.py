@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from mapqual.core.base.errors import TransformError
 
 
-def quat_normalize(q: np.ndarray) -> np.ndarray:
+def quat_normalize(q: npt.ArrayLike) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if not np.all(np.isfinite(q)) or np.any(n == 0):
@@ -49,9 +50,9 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     else:
         s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
         q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
+    quat = np.array(q)
+    quat /= np.linalg.norm(quat)
+    return quat if quat[3] >= 0 else -quat
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Analysis of a degradation study (thesis §4.2.2–4.3.3, SPEC §7): curves, precision–recall,
+"""Analysis of a degradation study (thesis §4.2.2–4.3.3): curves, precision–recall,
 and the sensitivity table (Table 4.5).
 
 Input: the study table, one row per (cuboid ``sample``, ``model``, state ``n``) with one
@@ -10,8 +10,9 @@ Curves
     metric value at each state ``n`` (thesis Fig. 4.2 / A.1). Non-finite values are ignored.
 
 Precision–recall (thesis Table 4.2, eq. 4.13–4.14)
-    a state is *good* when ``n ≤ n̂``; a distance metric (DKL, AHD, WD, L1) says good when
-    ``θ ≤ θ̂``, a score metric (COV, ACC, KAP) when ``θ > θ̂``. Every state of every cuboid
+    a state is *good* when ``n ≤ n̂``; a distance metric (DKL, AHD, WD, L1, ...: lower is
+    better in the metric registry) says good when ``θ ≤ θ̂``, a score metric (COV, ACC,
+    KAP, F-score) when ``θ > θ̂``. Every state of every cuboid
     of the group is one sample. ``θ̂`` takes ``count`` (10) evenly spaced values from the
     metric's minimum to its maximum over the whole study (all models and worlds, so a
     threshold means the same in every panel). precision = TP/(TP+FP) and recall =
@@ -41,9 +42,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapqual.core.base.errors import StudyError
+from mapqual.core.quality.registry import METRICS, metric_of_column
 
-SCORE_BASES = ("cov", "acc", "kap", "fscore", "f")
-DISTANCE_BASES = ("dkl", "ahd", "wd", "l1", "combined", "uot")
 NON_METRIC = (
     "sample",
     "model",
@@ -72,20 +72,15 @@ _THESIS_MODELS = ("occ", "free", "unknown", "random", "shift", "flip")
 QUANTILES = (0.1, 0.5, 0.9)
 
 
-def metric_base(column: str) -> str:
-    return column.split("@")[0].split("_")[0].lower()
-
-
 def metric_kind(column: str) -> str:
-    """``"score"`` (higher is better) or ``"distance"`` (lower is better)."""
-    base = metric_base(column)
-    if base in SCORE_BASES:
-        return "score"
-    if base in DISTANCE_BASES:
-        return "distance"
-    raise StudyError(
-        f"metric column {column!r}: unknown metric; expected one of {SCORE_BASES + DISTANCE_BASES}"
-    )
+    """``"score"`` (higher is better) or ``"distance"`` (lower is better), from the metric
+    registry (`mapqual.core.quality.registry.MetricSpec.higher_is_better`)."""
+    spec = metric_of_column(column)
+    if spec is None:
+        raise StudyError(
+            f"metric column {column!r}: unknown metric; expected a column of {', '.join(METRICS)}"
+        )
+    return "score" if spec.higher_is_better else "distance"
 
 
 def metric_columns(table: dict) -> list[str]:
@@ -100,6 +95,19 @@ def metric_columns(table: dict) -> list[str]:
             continue
         out.append(c)
     return out
+
+
+def metric_order(requested, present) -> list[str]:
+    """The metric columns ``present`` in the order of the ``requested`` names: a column by
+    its own name (``wd_occ``) or by its metric's (``wd`` → ``wd_occ``, ``wd_free``; ``uwd`` →
+    ``uwd_occ``, ``uwd_free``; ``cov`` → every ``cov@p̂@d_r``)."""
+    order: list[str] = []
+    for req in requested:
+        for c in present:
+            spec = metric_of_column(c)
+            if c not in order and (c == req or (spec is not None and spec.name == req)):
+                order.append(c)
+    return order
 
 
 def highlight_indices(count: int) -> tuple[int, int, int]:
@@ -214,7 +222,7 @@ class DegradeAnalysis:
         return [[m] + [self.sensitivity[(m, d, world)][0] for d in self.models] for m in self.metrics]
 
     def curve_records(self) -> dict:
-        cols = {k: [] for k in ("metric", "model", "world", "n", "q10", "median", "q90")}
+        cols: dict[str, list] = {k: [] for k in ("metric", "model", "world", "n", "q10", "median", "q90")}
         for (m, d, w), q in self.curves.items():
             s = len(self.n)
             cols["metric"] += [m] * s
@@ -239,7 +247,7 @@ class DegradeAnalysis:
             "precision",
             "recall",
         )
-        cols = {k: [] for k in names}
+        cols: dict[str, list] = {k: [] for k in names}
         for (m, d, w), res in self.pr.items():
             th = self.thresholds[m]
             for j in range(len(th)):
@@ -259,7 +267,7 @@ class DegradeAnalysis:
 
     def sensitivity_records(self) -> dict:
         names = ("metric", "model", "world", "symbol", "spearman", "median_change", "band_change")
-        cols = {k: [] for k in names}
+        cols: dict[str, list] = {k: [] for k in names}
         for (m, d, w), (sym, num) in self.sensitivity.items():
             for k, v in zip(names, (m, d, w, sym, num["spearman"], num["median_change"], num["band_change"])):
                 cols[k].append(v)
@@ -333,8 +341,9 @@ def sensitivity_markdown(analysis: DegradeAnalysis, labels: dict | None = None, 
     out = [
         "# Metric sensitivity to the degradation models",
         "",
-        f"X: sensitive (median moves by ≥ {r['sensitive_change']:.0%} of the metric's range, |Spearman ρ(n, median)| ≥ "
-        f"{r['min_spearman']}); -: not sensitive (median and 10–90 % band move by < {r['flat_change']:.0%}); ?: inconclusive.",
+        f"X: sensitive (median moves by ≥ {r['sensitive_change']:.0%} of the metric's range, |Spearman ρ(n, "
+        f"median)| ≥ {r['min_spearman']}); -: not sensitive (median and 10–90 % band move by < "
+        f"{r['flat_change']:.0%}); ?: inconclusive.",
         "",
     ]
     for w in ["all"] + [x for x in analysis.worlds if x != "all"]:

@@ -1,4 +1,4 @@
-"""Controlled degradation of reference cuboids (thesis §4.2.2, SPEC §7).
+"""Controlled degradation of reference cuboids (thesis §4.2.2).
 
 Start from ``C_rec = C_gt`` and edit one voxel per iteration. Each cuboid gets ONE random
 permutation of its ``N = n³`` voxels (flat index ``i·n² + j·n + k``), shared by all the
@@ -78,10 +78,12 @@ def iterations_for(n_voxels: int, iterations: int | None = None, max_fraction: f
         if not (0.0 < f <= 1.0):
             raise StudyError(f"--max-fraction must be in (0, 1]; got {max_fraction!r}")
         iterations = max(1, int(math.floor(f * n_voxels + 1e-9)))
+    assert iterations is not None  # exactly one of the two was given
     it = int(iterations)
     if it != iterations or not (1 <= it <= n_voxels):
         raise StudyError(
-            f"--iterations must be an integer in [1, N={n_voxels}] (each voxel is edited at most once); got {iterations!r}"
+            f"--iterations must be an integer in [1, N={n_voxels}] (each voxel is edited at most once); got "
+            f"{iterations!r}"
         )
     return it
 
@@ -132,6 +134,7 @@ def degradation_states(
     cur = gt.reshape(-1).copy()
     states[0] = cur
     if model == "shift":
+        assert rng is not None  # checked above
         choice = rng.integers(0, len(NEIGHBOUR_OFFSETS), size=iterations)
         ijk = np.stack(np.unravel_index(idx, (n, n, n)), axis=1)
         nb = np.clip(ijk + NEIGHBOUR_OFFSETS[choice], 0, n - 1)
@@ -142,6 +145,7 @@ def degradation_states(
             states[it + 1] = cur
         return states.reshape(iterations + 1, n, n, n)
     if model == "random":
+        assert rng is not None  # checked above
         draws = rng.random(iterations).astype(np.float32)
     for it in range(iterations):
         v = idx[it]
@@ -216,6 +220,7 @@ def degradation_task(spec: TaskSpec) -> dict:
 
 
 WD_NAMES = {"wd": ("occ", "free"), "wd_occ": ("occ",), "wd_free": ("free",)}
+STUDY_METRICS = ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")  # the default selection (the thesis' study)
 
 
 def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -224,7 +229,7 @@ def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
     ``wd`` means both WD_occ and WD_free (as in `compute_metrics`); ``wd_occ`` / ``wd_free``
     select one (the thesis' study uses WD_occ only, which halves the dominant cost).
     """
-    from mapqual.core.quality.metrics import check_metrics
+    from mapqual.core.quality.registry import METRICS, check_metrics
 
     items = [
         m.strip() for m in (metrics.split(",") if isinstance(metrics, str) else metrics) if str(m).strip()
@@ -236,10 +241,11 @@ def split_metrics(metrics) -> tuple[tuple[str, ...], tuple[str, ...]]:
             kinds += [k for k in WD_NAMES[m] if k not in kinds]
         else:
             rest.append(m)
-    if "l1" in rest:
-        raise StudyError(
-            "--metrics: l1 is the U_empty metric; the degradation study samples U_occ cuboids only"
-        )
+    for m in rest:
+        if m in METRICS and METRICS[m].cuboid_set == "empty":
+            raise StudyError(
+                f"--metrics: {m} is the U_empty metric; the degradation study samples U_occ cuboids only"
+            )
     if not rest and not kinds:
         raise StudyError(f"--metrics {metrics!r}: no metric selected")
     try:
@@ -279,7 +285,7 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     )
 
     k = states.shape[0]
-    names, wd_kinds = split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
+    names, wd_kinds = split_metrics(options.get("metrics", STUDY_METRICS))
     flat = states.reshape(k, -1)
     out: dict[str, np.ndarray] = {}
     if names:

@@ -23,11 +23,16 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mapqual.core.base.errors import StudyError
 from mapqual.core.runner import task_seed
+
+if TYPE_CHECKING:
+    from mapqual.core.base.grid import VoxelGrid
+    from mapqual.core.quality.cuboids import CuboidSet
 
 ASSET_NAMES = (
     ("helicoid", "helicoid"),
@@ -184,10 +189,10 @@ def check_metric_options(options) -> None:
     names (``degradation.split_metrics``: ``--metrics``) and p̂ / d_r
     (``metrics._check_thresholds``: ``--occ-threshold`` / ``--reg-dist``)."""
     from mapqual.core.base.errors import ConfigError, MetricsError
-    from mapqual.core.degradation.degrade import split_metrics
+    from mapqual.core.degradation.degrade import STUDY_METRICS, split_metrics
     from mapqual.core.quality.metrics import _check_thresholds
 
-    split_metrics(options.get("metrics", ("dkl", "wd_occ", "cov", "acc", "ahd", "kap")))
+    split_metrics(options.get("metrics", STUDY_METRICS))
     occ, reg = options.get("occ_thresholds", (0.8,)), options.get("reg_dists", (0.05,))
     for name, args in (("--occ-threshold", (occ, 0.0)), ("--reg-dist", (0.5, reg))):
         try:
@@ -225,37 +230,32 @@ def check_degradation_tasks(tasks) -> None:
 
 
 # ------------------------------------------------------------------------- references
-def load_reference_cuboids(path: str | Path, cuboid: float = 1.0, z_offset: float = 0.0) -> ReferenceCuboids:
-    """``U_occ`` cuboids of a reference grid (``.npz`` from build-reference, tiled with
-    ``cuboid``/``z_offset``) or of a cuboids file (``.npz`` from extract-cuboids; its own
-    tiling is kept and only its reference side is used)."""
-    from mapqual.core.base.errors import ConfigError, FormatError
-    from mapqual.core.quality.cuboids import (
-        _z_offset_voxels,
-        extract_reference_cuboids,
-        is_cuboids_file,
-        load_cuboids,
-    )
-    from mapqual.formats.products.grid_npz import load_grid_npz
+def reference_cuboids_of(
+    path: str | Path, data: CuboidSet | VoxelGrid, cuboid: float = 1.0, z_offset: float = 0.0
+) -> ReferenceCuboids:
+    """``U_occ`` cuboids of one reference, read from ``path`` (which names it and gives its
+    world type, `world_type_of`): a reference grid (``data`` a `VoxelGrid` of kind
+    ``binary``, from build-reference, tiled with ``cuboid``/``z_offset``) or a cuboids file
+    (``data`` a `CuboidSet`, from extract-cuboids; its own tiling is kept and only its
+    reference side is used). Reading the file is the caller's part (the formats layer's
+    ``load_reference_cuboids``)."""
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.core.quality.cuboids import CuboidSet, _z_offset_voxels, extract_reference_cuboids
 
     path = Path(path)
-    if not path.is_file():
-        raise StudyError(f"{path}: no such reference file")
-    if is_cuboids_file(path):
-        cs = load_cuboids(path)
+    if isinstance(data, CuboidSet):
+        cs = data
         meta = dict(cs.metadata)
-        ref = meta.get("reference") if isinstance(meta.get("reference"), dict) else {}
+        ref = meta["reference"] if isinstance(meta.get("reference"), dict) else {}
         meta.setdefault("source", ref.get("source"))
         cs = cs.subset(np.flatnonzero(cs.occ))
         kind = "cuboids"
     else:
-        try:
-            grid = load_grid_npz(path)
-        except FormatError as err:
-            raise StudyError(f"{path}: neither a reference grid nor a cuboids file ({err})") from err
+        grid = data
         if grid.kind != "binary":
             raise StudyError(
-                f"{path}: a {grid.kind} grid (a map?); expected a reference grid (kind 'binary', from build-reference)"
+                f"{path}: a {grid.kind} grid (a map?); expected a reference grid (kind 'binary', from "
+                "build-reference)"
             )
         try:
             _z_offset_voxels(

@@ -422,6 +422,7 @@ def _grown_capacity(cap: int, need: int, partitions: int) -> int:
     for c in (max(need, 2 * cap), max(need, cap + cap // 4), need):
         if avail is None or partitions * c * BLOCK_BYTES <= avail:
             return c
+    assert avail is not None  # with nothing known the first size is taken
     nbytes = partitions * need * BLOCK_BYTES
     raise MemoryError(
         f"the map would grow to {partitions * need:,} blocks of 8x8x8 voxels, {nbytes / 2**30:.1f} GiB, "
@@ -454,7 +455,7 @@ class BlockStore:
         self._stamp = 0
         self._queue: list = []  # (origin, points, window lo, window dim)
         self._queued_points = 0
-        self._params = None
+        self._params: tuple | None = None  # (res, max_range, hit, miss, cmin, cmax) of the queued scans
         self.replays = 0  # times a partition stopped on a full pool and resumed (diagnostics)
         self._new_blocks = 1024  # blocks the last batch added (reservation estimate)
         self.prereserve = True  # reserve blocks before each batch (tests turn it off to exercise recovery)
@@ -565,6 +566,7 @@ class BlockStore:
             self._wstamp = np.zeros((self.partitions, size), np.int64)
         stamps = np.arange(self._stamp + 1, self._stamp + 1 + K, dtype=np.int64)
         self._stamp += K
+        assert self._params is not None  # set with the first queued scan
         res, mr, hit, miss, cmin, cmax = self._params
         before = int(self._nblk.sum())
         if self.prereserve:
@@ -600,7 +602,9 @@ class BlockStore:
                 first[0] = _run_partition(0, 1, first[0], *args[1:])
             else:
                 threads_before = numba.get_num_threads()
-                numba.set_num_threads(min(self.partitions, int(numba.config.NUMBA_NUM_THREADS)))
+                # numba.config sets NUMBA_NUM_THREADS from the environment at import; undeclared
+                n_threads = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+                numba.set_num_threads(min(self.partitions, n_threads))
                 try:
                     _run_batch(self.partitions, *args)
                 finally:

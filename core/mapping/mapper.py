@@ -1,4 +1,4 @@
-"""Occupancy mapping with OctoMap's exact semantics, sparse and parallel (thesis §3.1.1, SPEC §3).
+"""Occupancy mapping with OctoMap's exact semantics, sparse and parallel (thesis §3.1.1).
 
 `OccupancyMapper` reproduces OctoMap's ``insertPointCloud(cloud, origin, maxrange,
 lazy_eval=true, discretize=false)`` voxel for voxel, log-odds bit for bit:
@@ -24,8 +24,8 @@ voxels it owns: one writer per voxel, no locks, no barrier per scan, and the sam
 any T. Queued scans are applied before any read-out (or by `flush`). OctoMap's tree (depth 16) limits
 coordinates to ±32768·res (±3276.8 m at 0.1 m); rays leaving it are skipped, as OctoMap.
 
-`make_mapper(engine=...)` gives this mapper (``native``) or
-`mapqual.core.mapping.octomap_engine.OctoMapLibraryMapper` (``octomap``, the real library).
+`mapqual.formats.octomap.engines.make_mapper(engine=...)` gives this mapper (``native``) or
+the real library behind the same interface (``octomap``).
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def check_max_range(max_range) -> float | None:
 def check_threads(threads) -> int:
     import numba
 
-    avail = int(numba.config.NUMBA_NUM_THREADS)
+    avail = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]  # set from the environment at import
     t = avail if threads is None else int(threads)
     if t < 1:
         raise MappingError(f"--threads must be >= 1; got {threads!r}")
@@ -296,14 +296,3 @@ class OccupancyMapper:
     def to_octree_nodes(self) -> tuple[np.ndarray, np.ndarray]:
         """Known voxels as depth-16 OctoMap leaves: keys (M, 3) int64 and log-odds (M,) float32."""
         return self.store.leaves()
-
-
-def make_mapper(engine: str = "native", **kwargs):
-    """`OccupancyMapper` (``native``) or the real OctoMap (``octomap``), same interface."""
-    if engine == "native":
-        return OccupancyMapper(**kwargs)
-    if engine == "octomap":
-        from mapqual.core.mapping.octomap_engine import OctoMapLibraryMapper
-
-        return OctoMapLibraryMapper(**kwargs)
-    raise MappingError(f"--engine {engine!r}; expected 'native' or 'octomap'")

@@ -1,4 +1,4 @@
-"""The closed exploration loop of the thesis' NBV experiments (TELEPORT, §6.3.1, SPEC §10).
+"""The closed exploration loop of the thesis' NBV experiments (TELEPORT, §6.3.1).
 
 `run_exploration(world, config)`: from a start pose (given, or a seeded random free pose),
 repeat — ``scans_per_stop`` sweeps of the in-process simulator at the current pose
@@ -36,13 +36,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.mapping.mapper import OccupancyMapper
-from mapqual.core.nbv.grids import DEFAULT_HEIGHT_BAND, discovered_ratio, ground_grid
+from mapqual.core.nbv.grids import DEFAULT_HEIGHT_BAND, check_bbox, discovered_ratio, ground_grid
 from mapqual.core.nbv.map_quality import MapQuality
 from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
 from mapqual.core.nbv.visibility import SensorGeometry
@@ -144,13 +145,7 @@ def exploration_box(world, bbox=None) -> np.ndarray:
     if bbox is None:
         h = world.half
         return np.array([-h, -h, 0.0, h, h, float(world.wall_height)])
-    b = np.asarray(bbox, dtype=np.float64).reshape(-1)
-    if b.size == 4:
-        b = np.r_[b[:2], 0.0, b[2:], float(world.wall_height)]
-    if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
-        raise ConfigError(
-            f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}"
-        )
+    b = check_bbox(bbox, (0.0, float(world.wall_height)))
     h = float(world.half)
     if b[3] <= -h or b[0] >= h or b[4] <= -h or b[1] >= h:
         raise ConfigError(f"--bbox {b.tolist()} does not overlap the world (x and y from {-h:g} to {h:g} m)")
@@ -170,8 +165,8 @@ def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
         step_cost=cfg.step_cost,
         robot_radius=cfg.robot_radius,
         bbox=tuple(box),
-        height_band=tuple(cfg.height_band),
-        sensor=SensorGeometry(cfg.sensor_range, tuple(vfov), cfg.mount_height, 0.0),
+        height_band=(cfg.height_band[0], cfg.height_band[1]),
+        sensor=SensorGeometry(cfg.sensor_range, (vfov[0], vfov[1]), cfg.mount_height, 0.0),
     )
     if cfg.alpha is not None:
         pconf.alpha = float(cfg.alpha)
@@ -222,14 +217,15 @@ def run_exploration(
     noise = RangeNoise() if cfg.range_noise else None
     if cfg.start is None:
         xy = world.random_free_positions(1, start_rng, cfg.robot_radius, wall_margin=pconf.margin + 0.5)[0]
-        pose = (float(xy[0]), float(xy[1]), float(start_rng.uniform(-math.pi, math.pi)))
+        pose: tuple[float, ...] = (float(xy[0]), float(xy[1]), float(start_rng.uniform(-math.pi, math.pi)))
     else:
         pose = tuple(float(v) for v in cfg.start)
         if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
             raise ConfigError(f"--start must be three finite numbers x y yaw; got {cfg.start!r}")
         if not world.is_free(np.array(pose[:2]), cfg.robot_radius)[0]:
             raise ConfigError(
-                f"--start ({pose[0]:g}, {pose[1]:g}) is not free for a {cfg.robot_radius} m robot in {world.name}"
+                f"--start ({pose[0]:g}, {pose[1]:g}) is not free for a {cfg.robot_radius} m robot in "
+                f"{world.name}"
             )
     period = model_l.period_ns
     start_ns = 1_000_000_000
@@ -266,6 +262,7 @@ def run_exploration(
             missed[p_flat[p_in & ~seen]] = True
         grid = view.refresh()
         ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, pconf.height_band, 0.0)
+        assert ground.masks is not None  # ground_grid keeps the fine masks
         disc = discovered_ratio(ground.masks, box[[0, 1, 3, 4]])
         done = disc >= cfg.discovered or goals >= cfg.max_goals
         row = {
@@ -286,7 +283,7 @@ def run_exploration(
         if stop % cfg.q_stride == 0 or done:
             q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
             row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
-        decision = {
+        decision: dict[str, Any] = {
             "goal_x": math.nan,
             "goal_y": math.nan,
             "goal_yaw": math.nan,

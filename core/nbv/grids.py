@@ -1,4 +1,4 @@
-"""2D ground grids for next-best-view planning (thesis §6.2.1, SPEC §10): states, costmap, frontiers.
+"""2D ground grids for next-best-view planning (thesis §6.2.1): states, costmap, frontiers.
 
 From a 3D occupancy map (`VoxelGrid`) the planner works on the ground plane:
 
@@ -44,15 +44,33 @@ DEFAULT_HEIGHT_BAND = (0.2, 1.0)  # m above the ground: what a ground robot can 
 _NEIGHBOURS = np.array([(1, 0), (0, 1), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)], np.int64)
 
 
+def _bad_bbox(bbox) -> ConfigError:
+    return ConfigError(
+        f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {np.ravel(bbox).tolist()!r}"
+    )
+
+
+def check_bbox(bbox, z_range: tuple[float, float]) -> np.ndarray:
+    """The one reading of an exploration box (``--bbox``, `PlannerConfig.bbox`):
+    (xmin, ymin, zmin, xmax, ymax, zmax) as floats, max > min on every axis. Four numbers
+    XMIN YMIN XMAX YMAX take z from ``z_range`` (the caller's default: ground to map top,
+    or to the wall height)."""
+    b = np.asarray(bbox, dtype=np.float64).reshape(-1)
+    if b.size == 4:
+        b = np.r_[b[:2], z_range[0], b[2:], z_range[1]]
+    if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
+        raise _bad_bbox(bbox)
+    return b
+
+
 def check_bbox_xy(bbox) -> np.ndarray:
-    """(xmin, ymin, xmax, ymax) as floats, max > min."""
+    """(xmin, ymin, xmax, ymax) of a box given as 4 or 6 numbers (`check_bbox`), max > min;
+    z is not looked at (the ground grids are 2D)."""
     b = np.asarray(bbox, dtype=np.float64).reshape(-1)
     if b.size == 6:
         b = b[[0, 1, 3, 4]]
     if b.size != 4 or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
-        raise ConfigError(
-            f"--bbox must be XMIN YMIN XMAX YMAX (or with ZMIN/ZMAX), max > min; got {np.ravel(bbox).tolist()!r}"
-        )
+        raise _bad_bbox(bbox)
     return b
 
 
@@ -118,7 +136,8 @@ def ground_masks_pixels(
 
 @njit(cache=True)
 def _column_masks(values, s0, s1, d0, col, band, thr, known, obstacle):
-    """known[d] = any known voxel in the column's ``col`` layers; obstacle[d] = any voxel > thr in ``band``."""
+    """known[d] = any known voxel in the column's ``col`` layers; obstacle[d] = any voxel > thr
+    in ``band``."""
     nz = values.shape[2]
     for i in range(s0[0], s1[0]):
         for j in range(s0[1], s1[1]):

@@ -1,8 +1,8 @@
-"""Global map quality Q during exploration (thesis eq. 6.5, SPEC §10), cheap enough to log every goal.
+"""Global map quality Q during exploration (thesis eq. 6.5), cheap enough to log every goal.
 
 Cuboids are the ``RES`` cells of a fixed box (aligned with the statistics grid G, z tiling
 from ``z_offset``); ``C_gt`` comes from a binary reference grid, ``C_rec`` from the
-current log-odds map over the same voxels. Per cuboid (SPEC §5–§6):
+current log-odds map over the same voxels. Per cuboid (thesis §4.2.1):
 
 * ``U_occ`` — the reference has at least one occupied voxel in it; else ``U_empty``;
 * observed — some map voxel has ``p ≤ 0.4`` or ``p ≥ 0.6``; unobserved cuboids get the
@@ -26,12 +26,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import EllipsisType
 
 import numpy as np
 from numba import njit, prange
 
 from mapqual.core.base.errors import ConfigError, MetricsError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.quality.registry import METRICS
 
 Q_METRICS = ("cov", "ahd")
 LOGIT_04 = np.float32(math.log(0.4 / 0.6))
@@ -147,10 +149,10 @@ class MapQuality:
         _reduce(rec, self.gt, self.n, occ_thr, LOGIT_04, LOGIT_06, psum, hits, gtc, observed, nrec)
         if len(self._offsets) > 1:
             hits = self._hits_dilated(rec > occ_thr)
-        N = self.n**3
         occ = gtc > 0
-        cov = np.where(occ & observed, hits / np.maximum(gtc, 1), 0.0)
-        l1 = np.where(observed, psum, 0.5 * N)
+        worst = {m: METRICS[m].worst(self.n, self.res) for m in ("cov", "l1")}  # unobserved (the registry)
+        cov = np.where(occ & observed, hits / np.maximum(gtc, 1), worst["cov"])
+        l1 = np.where(observed, psum, worst["l1"])
         out = {
             "psum": psum,
             "hits": hits,
@@ -200,14 +202,17 @@ class MapQuality:
         R = self._blocks(rec_occ)
         near = np.zeros_like(R)
         n = self.n
+        src: tuple[slice | EllipsisType, ...]
+        dst: tuple[slice | EllipsisType, ...]
         for o in self._offsets:
-            src = [slice(max(0, -d), n - max(0, d)) for d in o]
-            dst = [slice(max(0, d), n - max(0, -d)) for d in o]
-            near[(Ellipsis, *dst)] |= R[(Ellipsis, *src)]
+            src = (Ellipsis, *[slice(max(0, -d), n - max(0, d)) for d in o])
+            dst = (Ellipsis, *[slice(max(0, d), n - max(0, -d)) for d in o])
+            near[dst] |= R[src]
         return (near & self._blocks(self.gt)).sum(axis=(3, 4, 5))
 
     def _ahd(self, rec: np.ndarray, where: np.ndarray) -> np.ndarray:
-        """AHD of the cuboids in ``where`` through eval-metrics (`mapqual.core.quality.metrics.ahd`); diagonal elsewhere."""
+        """AHD of the cuboids in ``where`` through eval-metrics (`mapqual.core.quality.metrics.ahd`);
+        diagonal elsewhere."""
         from mapqual.core.quality.metrics import ahd
 
         out = np.full(self.shape_cells, self.cuboid * math.sqrt(3.0))

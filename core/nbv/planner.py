@@ -1,4 +1,4 @@
-"""Next-best-view selection from viewpoint statistics (thesis §6.2, SPEC §10).
+"""Next-best-view selection from viewpoint statistics (thesis §6.2).
 
 `NBVPlanner.plan(grid, stats, pose)` makes one decision — or ``steps`` greedy decisions,
 each assuming the expected observations of the previous goals:
@@ -19,17 +19,19 @@ each assuming the expected observations of the previous goals:
    5 % of each other (``max − min ≤ 0.05·max``, all-zero included) a random candidate
    is chosen instead (seeded), as the reference code does.
 
-Policies: ``nobs``, ``rmin``, ``nomega``, ``sigma`` (one statistic each), ``quality``
+Policies (one class each in `mapqual.core.nbv.policies`, looked up in its `POLICIES`; the
+planner asks it for the goal kind, the gains and the choice): ``nobs``, ``rmin``, ``nomega``,
+``sigma`` (one statistic each), ``quality``
 (gain = predicted improvement of normalised quality from a trained `QualityPredictor`
 bundle using its features; unobserved cuboids count as the worst quality 1; a cuboid
 uses the ``occ`` model when the current map holds an occupied voxel in it, else
 ``empty``), and the baselines ``random-frontier`` (uniform over reachable frontier
 cells), ``closest-frontier`` (smallest PATH cost; ties by Euclidean distance, then cell
 order) — frontiers of unknown regions smaller than ``min_unknown_area`` (6 m²) are ignored,
-they are the inside of solid assets that no view reveals — and ``random-free`` (uniform over the candidates of step 2). Frontier goals obey
-the margin but not the search range. When a policy has no goal of its own kind, the
-decision falls back to a random candidate (``reason`` says so); no candidate at all is a
-`PlanningError`.
+they are the inside of solid assets that no view reveals — and ``random-free`` (uniform over
+the candidates of step 2). Frontier goals obey the margin but not the search range. When a
+policy has no goal of its own kind, the decision falls back to a random candidate (``reason``
+says so); no candidate at all is a `PlanningError`.
 """
 
 from __future__ import annotations
@@ -46,10 +48,22 @@ from mapqual.core.nbv.grids import (
     DEFAULT_HEIGHT_BAND,
     GroundGrid,
     all_neighbours_free,
+    check_bbox,
     costmap_bfs,
     frontier_cells,
     ground_grid,
     inside_margin,
+)
+from mapqual.core.nbv.policies import (  # noqa: F401 (S0_FLOOR, surprisal_gain, ...: re-exported)
+    BASELINES,
+    POLICIES,
+    S0_FLOOR,
+    STAT_POLICIES,
+    UNIFORM_TOLERANCE,
+    Decision,
+    ScoreContext,
+    Visible,
+    surprisal_gain,
 )
 from mapqual.core.nbv.visibility import (
     VISIBILITY_THRESHOLD,
@@ -66,11 +80,6 @@ from mapqual.core.stats.grid import (
     swept_sector_mask,
 )
 
-STAT_POLICIES = {"nobs": "n_obs", "rmin": "r_min", "nomega": "n_omega", "sigma": "sigma_theta"}
-BASELINES = ("random-frontier", "closest-frontier", "random-free")
-POLICIES = tuple(STAT_POLICIES) + ("quality",) + BASELINES
-S0_FLOOR = 1e-3  # s0 of unobserved (and zero-valued) n_obs, n_Omega, sigma_theta (reference code's clamp)
-UNIFORM_TOLERANCE = 0.05
 # From `mapqual compare-policies --alpha-sweep 0,0.1,0.5,1` (two 60 m worlds, trees and rect, 50
 # assets): the mean AUC of the four statistics policies was highest at alpha = 0 both with and
 # without --skip-missed (0.353 / 0.331 / 0.319 / 0.290; with it 0.3813 / 0.3811 / 0.3785 /
@@ -110,31 +119,6 @@ class PlannerConfig:
         d = {k: v for k, v in self.__dict__.items() if k != "sensor"}
         d["sensor"] = dict(self.sensor.__dict__)
         return d
-
-
-def surprisal_gain(
-    stat: str, s0: np.ndarray, s_hat: np.ndarray, observed: np.ndarray, sensor_range: float
-) -> np.ndarray:
-    """Eq. 6.1 per cuboid: ``log ŝ − log s₀`` where ŝ > s₀ (``|log ŝ − log s₀|`` where ŝ < s₀ for r_min).
-
-    Unobserved cuboids use ``s₀ = 1e−3`` (``n_obs, n_omega, sigma_theta``, also the floor of
-    any zero value) or ``s₀ = sensor_range`` (``r_min``).
-    """
-    s0 = np.asarray(s0, dtype=np.float64)
-    s_hat = np.asarray(s_hat, dtype=np.float64)
-    observed = np.asarray(observed, dtype=bool)
-    if stat == "r_min":
-        base = np.where(observed, s0, float(sensor_range))
-        sh = np.maximum(s_hat, S0_FLOOR)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = np.abs(np.log(sh) - np.log(base))
-        return np.where(sh < base, g, 0.0)
-    if stat not in ("n_obs", "n_omega", "sigma_theta"):
-        raise ConfigError(f"no surprisal gain for statistic {stat!r}")
-    base = np.maximum(np.where(observed, s0, S0_FLOOR), S0_FLOOR)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g = np.log(np.maximum(s_hat, S0_FLOOR)) - np.log(base)
-    return np.where(s_hat > base, g, 0.0)
 
 
 @dataclass
@@ -192,20 +176,20 @@ class NBVPlanner:
         self.config = config or PlannerConfig()
         self.config.check()
         self.model = model
-        if self.config.policy == "quality" and model is None:
-            raise ConfigError("--policy quality needs --model (a model file from train-predictor)")
+        if self.policy.needs_predictor and model is None:
+            raise ConfigError(
+                f"--policy {self.policy.name} needs --model (a model file from train-predictor)"
+            )
+
+    @property
+    def policy(self):
+        """The config's policy (`mapqual.core.nbv.policies.POLICIES`)."""
+        return POLICIES[self.config.policy]
 
     # ------------------------------------------------------------------ geometry
     def _box(self, grid: VoxelGrid, stats: StatsGrid) -> np.ndarray:
         if self.config.bbox is not None:
-            b = np.asarray(self.config.bbox, dtype=np.float64).reshape(-1)
-            if b.size == 4:
-                b = np.r_[b[:2], stats.z_offset, b[2:], grid.bbox_max[2]]
-            if b.size != 6 or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
-                raise ConfigError(
-                    f"--bbox must be XMIN YMIN [ZMIN] XMAX YMAX [ZMAX] with max > min; got {b.tolist()!r}"
-                )
-            return b
+            return check_bbox(self.config.bbox, (stats.z_offset, float(grid.bbox_max[2])))
         return np.r_[grid.bbox_min[:2], max(stats.z_offset, grid.bbox_min[2]), grid.bbox_max]
 
     def plan(
@@ -249,7 +233,8 @@ class NBVPlanner:
             iz_lo,
             iz_hi,
         ]
-        needs_gain = cfg.policy in STAT_POLICIES or cfg.policy == "quality"
+        policy = self.policy
+        needs_gain = policy.needs_stats
         G = None
         blocking = stencil = occ_cuboids = None
         if needs_gain:
@@ -263,7 +248,7 @@ class NBVPlanner:
                 self._excluded[flat[inside]] = True
             blocking = blocking_mask(grid, cfg.visibility_threshold)
             stencil = offset_stencil(geom, C, stats.z_offset, (iz_lo, iz_hi))
-            if cfg.policy == "quality":
+            if policy.needs_occupied:
                 occ_cuboids = _occupied_cuboids(grid, G)
         margin_ok = inside_margin(ground, box[[0, 1, 3, 4]], cfg.margin)
         base_cand = all_neighbours_free(ground.state) & margin_ok
@@ -282,20 +267,16 @@ class NBVPlanner:
             not_robot = np.ones(ground.shape, bool)
             not_robot[start[0], start[1]] = False
             cand_mask = base_cand & reach & (dist <= cfg.search_range) & not_robot
-            if cfg.policy in ("random-frontier", "closest-frontier"):
-                pool = frontier & reach & not_robot
-            else:
-                pool = cand_mask
+            pool = frontier & reach & not_robot if policy.goals == "frontier" else cand_mask
             reason = None
             if not pool.any():
-                reason = (
-                    f"no {'frontier' if cfg.policy.endswith('frontier') else 'candidate'}: random candidate"
-                )
+                reason = f"no {policy.goals}: random candidate"
                 pool = cand_mask
                 if not pool.any():
                     raise PlanningError(
-                        f"no NBV candidate around ({x:.2f}, {y:.2f}): no reachable free cell within --search-range "
-                        f"{cfg.search_range:g} m with all 8 neighbours free, {cfg.margin:g} m inside the box"
+                        f"no NBV candidate around ({x:.2f}, {y:.2f}): no reachable free cell within "
+                        f"--search-range {cfg.search_range:g} m with all 8 neighbours free, {cfg.margin:g} m "
+                        "inside the box"
                     )
             ij = np.argwhere(pool)
             pc = cm.cost[ij[:, 0], ij[:, 1]]
@@ -305,25 +286,17 @@ class NBVPlanner:
             nvis = np.zeros(len(ij), np.int64)
             vis_sets = None
             if needs_gain and reason is None:
+                assert G is not None and blocking is not None  # set above when a gain is needed
                 _, vis = visible_cuboids(
                     blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil
                 )
                 gain, nvis, vis_sets = self._gains(G, cells, vis, stencil, (x, y), occ_cuboids)
             util = gain - cfg.alpha * cost
-            random_choice = False
-            if reason is not None or cfg.policy in ("random-free", "random-frontier"):
-                pick = int(rng.integers(len(ij)))
-                random_choice = True
-                reason = reason or "random"
-            elif cfg.policy == "closest-frontier":
-                order = np.lexsort((np.arange(len(ij)), dist[ij[:, 0], ij[:, 1]], pc))
-                pick, reason = int(order[0]), "closest by path cost"
+            decision = Decision(gain, util, pc, dist[ij[:, 0], ij[:, 1]], rng)
+            if reason is not None:  # no goal of the policy's kind
+                pick, random_choice, reason = decision.random(reason)
             else:
-                gmax, gmin = float(np.max(gain)), float(np.min(gain))
-                if gmax - gmin <= UNIFORM_TOLERANCE * abs(gmax):
-                    pick, random_choice, reason = int(rng.integers(len(ij))), True, "gains within 5 %: random"
-                else:
-                    pick, reason = int(np.argmax(util)), "argmax utility"
+                pick, random_choice, reason = policy.choose(decision)
             gx, gy = ground.centre(ij[pick])
             heading = math.atan2(gy - y, gx - x) if (gx, gy) != (x, y) else yaw
             chosen = np.zeros(len(ij), bool)
@@ -371,16 +344,13 @@ class NBVPlanner:
 
     # ------------------------------------------------------------------ gains
     def _gains(self, G: StatsGrid, cells, vis, stencil, robot_xy, occ_cuboids):
+        """The policy's gain per candidate (`Policy.score`) from each candidate's visible
+        cuboids (less the excluded ones) and their predicted statistics; also the counts and sets."""
         cfg = self.config
         geom = cfg.sensor
-        rec = G.acc.reshape(-1, RECORD)
-        n_obs_all = rec[:, 0]
-        sig_all = G.sigma_theta.reshape(-1) if cfg.policy in ("sigma", "quality") else None
-        nom_all = G.n_omega.reshape(-1).astype(np.float64) if cfg.policy in ("nomega", "quality") else None
-        gains = np.zeros(len(cells))
+        n_obs_all = G.acc.reshape(-1, RECORD)[:, 0]
         nvis = np.zeros(len(cells), np.int64)
-        sets = []
-        batch = []  # quality: per-candidate pieces, predicted in one call per set
+        sets, visible = [], []
         for k in range(len(cells)):
             target = np.column_stack([cells[k] + stencil[vis[k], :2], stencil[vis[k], 2]])
             if self._excluded.any():
@@ -392,67 +362,13 @@ class NBVPlanner:
                 continue
             origin = np.array([(cells[k, 0] + 0.5) * G.cuboid, (cells[k, 1] + 0.5) * G.cuboid, geom.sensor_z])
             extra = None
-            if cfg.policy in ("nomega", "quality"):
+            if self.policy.swept_sectors:
                 extra = swept_sector_mask(G.centre(target), robot_xy, origin[:2], G.sectors)
             pred = predicted_statistics(G, target, origin, extra)
             flat, inside = G.local(target)
-            observed = inside & (n_obs_all[flat] > 0)
-            if cfg.policy == "quality":
-                batch.append((k, target, flat, observed, pred))
-                continue
-            stat = STAT_POLICIES[cfg.policy]
-            if stat == "n_obs":
-                s0 = n_obs_all[flat]
-            elif stat == "r_min":
-                s0 = rec[flat, 1]
-            elif stat == "n_omega":
-                s0 = nom_all[flat]
-            else:
-                s0 = sig_all[flat]
-            gains[k] = float(np.mean(surprisal_gain(stat, s0, pred[stat], observed, geom.sensor_range)))
-        if batch:
-            self._quality_gains(G, batch, occ_cuboids, rec, sig_all, nom_all, gains)
-        return gains, nvis, sets
-
-    def _quality_gains(self, G, batch, occ_cuboids, rec, sig_all, nom_all, gains) -> None:
-        """gains[k] = mean over k's visible cuboids of (normalised quality now − predicted after the view)."""
-        owner = np.concatenate([np.full(len(b[2]), b[0]) for b in batch])
-        flat = np.concatenate([b[2] for b in batch])
-        observed = np.concatenate([b[3] for b in batch])
-        z = np.concatenate([G.min_corner(b[1])[:, 2] for b in batch])
-        feats_new = {
-            f: np.concatenate([b[4][f] for b in batch]) for f in ("n_obs", "r_min", "n_omega", "sigma_theta")
-        }
-        feats_new["z"] = z
-        feats_now = {
-            "n_obs": rec[flat, 0],
-            "r_min": rec[flat, 1],
-            "n_omega": nom_all[flat],
-            "sigma_theta": sig_all[flat],
-            "z": z,
-        }
-        is_occ = occ_cuboids[flat] if occ_cuboids is not None else np.zeros(len(flat), bool)
-        delta = np.zeros(len(flat))
-        for set_name, sel in (("occ", is_occ), ("empty", ~is_occ)):
-            if not sel.any():
-                continue
-            model = self.model.predictor(self.config.model_group, set_name)
-            try:
-                X1 = np.column_stack([feats_new[f][sel] for f in model.features])
-                X0 = np.column_stack([feats_now[f][sel] for f in model.features])
-            except KeyError as err:
-                raise ConfigError(
-                    f"the quality model uses feature {err.args[0]!r}; the planner knows {sorted(feats_new)}"
-                ) from None
-            q0 = np.ones(int(sel.sum()))  # unobserved: the worst normalised quality
-            obs = observed[sel]
-            if obs.any():
-                q0[obs] = model.predict_normalized(X0[obs])
-            delta[sel] = q0 - model.predict_normalized(X1)
-        sums = np.bincount(owner, weights=delta, minlength=len(gains))
-        counts = np.bincount(owner, minlength=len(gains))
-        ks = np.unique(owner)
-        gains[ks] = sums[ks] / counts[ks]
+            visible.append(Visible(k, target, flat, inside & (n_obs_all[flat] > 0), pred))
+        ctx = ScoreContext(G, geom.sensor_range, occ_cuboids, self.model, cfg.model_group)
+        return self.policy.score(visible, len(cells), ctx), nvis, sets
 
     def _apply_expected(self, G: StatsGrid, target: np.ndarray, goal_xy, robot_xy) -> None:
         """The predicted state: one observation of ``target`` from the goal, plus the swept sectors."""

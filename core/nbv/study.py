@@ -5,7 +5,11 @@ varies for the statistics policies (``--alpha-sweep``; the baselines ignore it) 
 `exploration_task` runs one exploration and returns its per-stop table
 (`mapqual.core.nbv.exploration`). Generated worlds travel as their generation parameters
 (`sim_world.generate_world` is deterministic), so remote workers need no shared files;
-given world folders travel as paths (they must be readable by the workers). Seeds come
+given world folders travel as paths (they must be readable by the workers), and so does
+the quality model file. This module reads neither: the tasks and checks read them with the
+``load_world`` / ``load_model`` functions their caller binds (the formats layer's
+``study_inputs.exploration_task`` and ``study_inputs.check_policy_tasks`` bind the world
+folder and predictor file readers). Seeds come
 from `study_runner.task_seed(seed, world, noise, run)`: every policy of one (world,
 noise, run) starts from the same pose with the same noise streams. `policy_tasks` ends with
 `check_policy_tasks`: every world is loaded and every parameter goes through the checks
@@ -29,12 +33,14 @@ Summaries:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mapqual.core.base.errors import StudyError
-from mapqual.core.nbv.planner import POLICIES, STAT_POLICIES
+from mapqual.core.nbv.policies import ALPHA_POLICIES, POLICIES
 from mapqual.core.runner import TaskOutput, TaskSpec, task_seed
 
 D_GRID = np.round(np.arange(0.0, 1.0001, 0.01), 2)
@@ -56,12 +62,16 @@ def policy_tasks(
     explore: dict,
     seed: int = 0,
     check: bool = True,
+    load_world: Callable | None = None,
+    load_model: Callable | None = None,
 ) -> list[TaskSpec]:
-    """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}`` or ``{"name", "type", "path"}``.
+    """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}``
+    or ``{"name", "type", "path"}``.
 
-    ``check`` (default): `check_policy_tasks` on the result — every world is loaded and
-    every parameter checked as the tasks would, so a bad one fails here, before a study
-    folder is written, and not inside the first task."""
+    ``check`` (default): `check_policy_tasks` on the result (with ``load_world`` and
+    ``load_model``) — every world is loaded and every parameter checked as the tasks
+    would, so a bad one fails here, before a study folder is written, and not inside the
+    first task."""
     if not list(policies):
         raise StudyError(f"--policies: give at least one of {', '.join(POLICIES)}")
     if not list(noise_levels):
@@ -87,7 +97,7 @@ def policy_tasks(
                 ss = task_seed(int(seed), w["name"], int(lvl), r)
                 run_seed = int(ss.generate_state(1)[0])
                 for p in policies:
-                    for a in alphas if p in STAT_POLICIES else [None]:
+                    for a in alphas if p in ALPHA_POLICIES else [None]:
                         tid = f"{w['name']}-n{lvl}-r{r}-{p}" + ("" if a is None else f"-a{_alpha_tag(a)}")
                         params = {
                             "world": w,
@@ -100,19 +110,30 @@ def policy_tasks(
                         }
                         tasks.append(TaskSpec(tid, params))
     if check:
-        check_policy_tasks(tasks)
+        check_policy_tasks(tasks, load_world, load_model)
     return tasks
 
 
-def _world_of(spec: dict):
-    from mapqual.core.sim.world import generate_world, load_world
+def _world_of(spec: dict, load_world: Callable | None):
+    """The world of a task: generated from its parameters, or read by ``load_world``."""
+    from mapqual.core.sim.world import generate_world
 
     if "generate" in spec:
         return generate_world(**spec["generate"])
-    return load_world(spec["path"])
+    return _read(load_world, "load_world", spec["path"], "a world folder or mesh")
 
 
-def _task_config(p: dict):
+def _read(loader: Callable | None, name: str, path, what: str):
+    """``loader(path)``; a `StudyError` if the caller bound no loader."""
+    if loader is None:
+        raise StudyError(
+            f"{path}: {what} to read: pass {name} (a function reading it; the study commands bind "
+            "the file readers)"
+        )
+    return loader(path)
+
+
+def _task_config(p: Mapping[str, Any]):
     """(`ExploreConfig`, model file or None) of a task's parameters, as `exploration_task` uses them."""
     from mapqual.core.nbv.exploration import ExploreConfig
 
@@ -131,23 +152,23 @@ def _task_config(p: dict):
         )
     except TypeError as err:  # an option ExploreConfig does not know
         raise StudyError(f"exploration parameters: {err}") from err
-    return cfg, (model_path if model_path and p["policy"] == "quality" else None)
+    policy = POLICIES.get(p["policy"])
+    return cfg, (model_path if model_path and policy is not None and policy.needs_predictor else None)
 
 
-def _load_model(path):
-    from mapqual.formats.products.predictor_file import load_predictor
-
-    return load_predictor(path)
-
-
-def exploration_task(task: TaskSpec) -> TaskOutput:
-    """One exploration run of a study (top-level so Dask workers can import it)."""
+def exploration_task(
+    task: TaskSpec, load_world: Callable | None = None, load_model: Callable | None = None
+) -> TaskOutput:
+    """One exploration run of a study (top-level so Dask workers can import it). A given
+    world folder is read with ``load_world``, the quality policy's model file with
+    ``load_model`` (bind them with `functools.partial`, or use the formats layer's
+    ``study_inputs.exploration_task``)."""
     from mapqual.core.nbv.exploration import run_exploration
 
     p = task.params
-    world = _world_of(p["world"])
+    world = _world_of(p["world"], load_world)
     cfg, model_path = _task_config(p)
-    model = _load_model(model_path) if model_path else None
+    model = _read(load_model, "load_model", model_path, "a quality model file") if model_path else None
     res = run_exploration(world, cfg, model=model)
     t = res.table
     table = {k: np.asarray(v) for k, v in t.items() if k != "reason"}
@@ -208,9 +229,12 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     costmap_bfs(ground, (0, 0), pconf.step_cost)
 
 
-def check_policy_tasks(tasks: list[TaskSpec]) -> None:
-    """Before a study folder is written: load every world of ``tasks`` (a missing or
-    truncated mesh fails here), load the quality model if a task uses it, and run
+def check_policy_tasks(
+    tasks: list[TaskSpec], load_world: Callable | None = None, load_model: Callable | None = None
+) -> None:
+    """Before a study folder is written: load every world of ``tasks`` (``load_world``: a
+    missing or truncated mesh fails here), load the quality model (``load_model``) if a
+    task uses it, and run
     `check_exploration_setup` for every distinct (world, policy, α, noise level), with
     the configuration each task builds (`_task_config`)."""
     world_key, world = None, None
@@ -223,10 +247,10 @@ def check_policy_tasks(tasks: list[TaskSpec]) -> None:
             continue
         seen.add(key)
         if world_key != p["world"]["name"]:  # the tasks come world by world: one in memory
-            world_key, world = p["world"]["name"], _world_of(p["world"])
+            world_key, world = p["world"]["name"], _world_of(p["world"], load_world)
         cfg, model_path = _task_config(p)
         if model_path and model_path not in models:
-            models[model_path] = _load_model(model_path)
+            models[model_path] = _read(load_model, "load_model", model_path, "a quality model file")
         check_exploration_setup(world, cfg, models.get(model_path))
 
 
@@ -301,7 +325,7 @@ def curve_bands(rows: list[dict], default_alpha: float) -> dict:
     out: dict = {}
     groups: dict = {}
     for r in rows:
-        if r["policy"] in STAT_POLICIES and not math.isclose(r["alpha"], default_alpha):
+        if r["policy"] in ALPHA_POLICIES and not math.isclose(r["alpha"], default_alpha):
             continue
         groups.setdefault((r["type"], r["policy"]), []).append(r["curve"])
     for key, curves in sorted(groups.items()):
@@ -324,7 +348,7 @@ def policy_summary(rows: list[dict], by_type: bool = True) -> list[dict]:
     """Aggregate rows per (type or 'all', policy, α): means of Q@levels, AUC, goals, path length."""
     groups: dict = {}
     for r in rows:
-        a = r["alpha"] if r["policy"] in STAT_POLICIES else math.nan
+        a = r["alpha"] if r["policy"] in ALPHA_POLICIES else math.nan
         for t in (r["type"], "all") if by_type else ("all",):
             groups.setdefault((t, r["policy"], a), []).append(r)
     out = []
@@ -355,7 +379,7 @@ def best_alpha(summary: list[dict]) -> tuple[float | None, dict]:
     """The α with the highest mean AUC over the statistics policies (type 'all'), and the means per α."""
     per: dict = {}
     for r in summary:
-        if r["type"] == "all" and r["policy"] in STAT_POLICIES and np.isfinite(r["auc"]):
+        if r["type"] == "all" and r["policy"] in ALPHA_POLICIES and np.isfinite(r["auc"]):
             per.setdefault(r["alpha"], []).append(r["auc"])
     means = {a: float(np.mean(v)) for a, v in per.items()}
     if not means:
@@ -367,7 +391,7 @@ def world_entries(world_paths, suite: str | None, count: int, size: float, seed:
     """World specs for `policy_tasks`: given folders/meshes, or a generated suite."""
     from mapqual.core.sim.world import ASSETS, DISTRIBUTIONS
 
-    out = []
+    out: list[dict] = []
     for p in world_paths or []:
         p = Path(p)
         if not p.exists():
@@ -375,13 +399,15 @@ def world_entries(world_paths, suite: str | None, count: int, size: float, seed:
         kind = _world_type(p)
         out.append({"name": p.name if p.is_dir() else p.stem, "type": kind, "path": str(p.resolve())})
     if suite:
+        dists: tuple[str, ...]
         if suite == "thesis":
             dists, assets = DISTRIBUTIONS, [a for a in ASSETS if a != "mixed"]
         elif suite == "small":
             dists, assets = DISTRIBUTIONS[:1], [a for a in ASSETS if a != "mixed"]
         else:
             raise StudyError(
-                f"--suite {suite!r}; expected 'thesis' (3 distributions x 4 assets) or 'small' (poisson-cluster x 4 assets)"
+                f"--suite {suite!r}; expected 'thesis' (3 distributions x 4 assets) or 'small' "
+                "(poisson-cluster x 4 assets)"
             )
         for d in dists:
             for a in assets:

@@ -1,4 +1,4 @@
-"""Which cuboids a sensor would see from each NBV candidate (SPEC §10, thesis §6.2.2).
+"""Which cuboids a sensor would see from each NBV candidate (thesis §6.2.2).
 
 A cuboid (a cell of the statistics grid G, edge ``RES``, z tiling from ``z_offset``) is
 visible from a candidate ``T`` — the lidar at ``mount_height`` above the ground at the
@@ -159,7 +159,8 @@ def visible_cuboids(
     zv = z_offset / res
     if abs(n - round(n)) > 1e-6 or round(n) < 1 or abs(zv - round(zv)) > 1e-6:
         raise ConfigError(
-            f"the cuboid edge ({cuboid} m) and z offset ({z_offset} m) must be multiples of the map resolution {res} m"
+            f"the cuboid edge ({cuboid} m) and z offset ({z_offset} m) must be multiples of the map "
+            f"resolution {res} m"
         )
     box = np.asarray(cell_box, dtype=np.int64).reshape(6)
     if stencil is None:

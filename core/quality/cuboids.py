@@ -1,7 +1,7 @@
-"""Cuboids (thesis §3.1.2, Algorithm 1; SPEC §5): aligned ``n×n×n`` blocks of a map and a reference.
+"""Cuboids (thesis §3.1.2, Algorithm 1): aligned ``n×n×n`` blocks of a map and a reference.
 
-Cuboid-index convention (shared with the viewpoint statistics grid G, SPEC §8)
-------------------------------------------------------------------------------
+Cuboid-index convention (shared with the viewpoint statistics grid G, thesis §5.2.1)
+------------------------------------------------------------------------------------
 A cuboid is a cell of the grid of edge ``RES`` aligned on multiples of ``RES`` in the
 reference frame; the vertical tiling may start at ``z_offset`` (a multiple of ``res``)::
 
@@ -22,14 +22,13 @@ Inside a cuboid, arrays are ``[i, j, k]`` = local ``(x, y, z)`` voxel indices, f
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from mapqual.core.base.errors import ConfigError, GridError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 
-OBSERVED_LOW = 0.4  # a voxel with p <= 0.4 or p >= 0.6 makes its cuboid "observed" (SPEC §5)
+OBSERVED_LOW = 0.4  # a voxel with p <= 0.4 or p >= 0.6 makes its cuboid "observed" (thesis §4.2.1)
 OBSERVED_HIGH = 0.6
 _OBS_TOL = 1e-6  # float32 probabilities of exactly 0.4 / 0.6 count as observed
 OBSERVED_BOUNDS = (OBSERVED_LOW + _OBS_TOL, OBSERVED_HIGH - _OBS_TOL)  # observed: p <= lo or p >= hi
@@ -48,7 +47,8 @@ def voxels_per_cuboid(cuboid: float, res: float) -> int:
     n = int(round(ratio))
     if abs(ratio - n) > 1e-6 * max(1.0, ratio):
         raise ConfigError(
-            f"cuboid edge RES={cuboid!r} m is not a whole number of voxels of res={res!r} m (RES/res={ratio:.6g}); expected an integer >= 2"
+            f"cuboid edge RES={cuboid!r} m is not a whole number of voxels of res={res!r} m "
+            f"(RES/res={ratio:.6g}); expected an integer >= 2"
         )
     if n < 2:
         raise ConfigError(f"cuboid edge RES={cuboid!r} m gives RES/res={n}; expected an integer >= 2")
@@ -120,10 +120,10 @@ class CuboidSet:
     """Aligned cuboid pairs ``gt``/``rec`` (K, n, n, n), one row per cuboid.
 
     ``gt`` is uint8 0/1 (anything else is binarised at ``> 0.5``; one byte per voxel keeps
-    the metric kernels' memory traffic low); ``rec`` float32 is the occupancy probability with unknown = 0.5, or ``None``
-    for reference-only sets (degradation studies start from ``gt``). ``index`` (K, 3)
-    int64 cuboid indices, ``min_corner`` (K, 3) metres, ``occ`` (K,) True for U_occ,
-    ``observed`` (K,) the SPEC §5 test (all True for reference-only sets).
+    the metric kernels' memory traffic low); ``rec`` float32 is the occupancy probability with
+    unknown = 0.5, or ``None`` for reference-only sets (degradation studies start from ``gt``).
+    ``index`` (K, 3) int64 cuboid indices, ``min_corner`` (K, 3) metres, ``occ`` (K,) True for
+    U_occ, ``observed`` (K,) the thesis §4.2.1 test (all True for reference-only sets).
     """
 
     gt: np.ndarray
@@ -133,8 +133,9 @@ class CuboidSet:
     cuboid: float
     z_offset: float = 0.0
     frame_id: str = "map"
-    occ: np.ndarray | None = None
-    observed: np.ndarray | None = None
+    # None: derived in __post_init__ (from gt, from rec); arrays from then on
+    occ: np.ndarray = None  # type: ignore[assignment]
+    observed: np.ndarray = None  # type: ignore[assignment]
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -152,9 +153,8 @@ class CuboidSet:
                 )
         k = self.gt.shape[0]
         self.index = np.asarray(self.index, dtype=np.int64).reshape(k, 3)
-        if self.occ is None:
-            self.occ = (self.gt.reshape(k, -1) > 0.5).any(axis=1)
-        self.occ = np.asarray(self.occ, dtype=bool).reshape(k)
+        occ = (self.gt.reshape(k, -1) > 0.5).any(axis=1) if self.occ is None else self.occ
+        self.occ = np.asarray(occ, dtype=bool).reshape(k)
         if self.observed is None:
             self.observed = observed_mask(self.rec) if self.rec is not None else np.ones(k, bool)
         self.observed = np.asarray(self.observed, dtype=bool).reshape(k)
@@ -211,7 +211,8 @@ class CuboidSet:
         hit = np.flatnonzero((self.index == want).all(axis=1))
         if not len(hit):
             raise GridError(
-                f"no cuboid contains {tuple(float(c) for c in np.ravel(xyz))} (cuboid index {tuple(want.tolist())})"
+                f"no cuboid contains {tuple(float(c) for c in np.ravel(xyz))} (cuboid index "
+                f"{tuple(want.tolist())})"
             )
         return int(hit[0])
 
@@ -272,7 +273,8 @@ def _tile(
             else "empty"
         )
         raise GridError(
-            f"{what} overlap by less than one whole {cuboid} m cuboid (overlap x/y/z: {ext}); nothing to compare"
+            f"{what} overlap by less than one whole {cuboid} m cuboid (overlap x/y/z: {ext}); nothing to "
+            "compare"
         )
     return n, q_lo, counts, np.array([0, 0, zoff], dtype=np.int64)
 
@@ -287,7 +289,8 @@ def extract_cuboids(
     """Algorithm 1: whole RES-aligned cuboids of the bounding-box intersection of map and reference."""
     if not np.isclose(map_grid.res, ref_grid.res, rtol=RES_RTOL, atol=0.0):
         raise GridError(
-            f"map and reference resolutions differ: map res={map_grid.res!r} m, reference res={ref_grid.res!r} m; rebuild one at the other's resolution"
+            f"map and reference resolutions differ: map res={map_grid.res!r} m, reference "
+            f"res={ref_grid.res!r} m; rebuild one at the other's resolution"
         )
     n, q_lo, counts, off = _tile([map_grid, ref_grid], cuboid, z_offset, crop)
     start_vox = q_lo * n + off
@@ -364,155 +367,7 @@ def attach_map(cset: CuboidSet, map_grid: VoxelGrid) -> CuboidSet:
         "map": map_grid.describe() | {"source": map_grid.metadata.get("source")},
         "reference_only": False,
     }
+    obs = observed_mask(rec)  # what CuboidSet derives from rec when given None
     return CuboidSet(
-        cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, None, meta
+        cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, obs, meta
     )
-
-
-# ------------------------------------------------------------------------- the file
-CUBOIDS_FORMAT = "mapqual-cuboids"
-CUBOIDS_FORMAT_VERSION = 1
-
-
-def save_cuboids(cset: CuboidSet, path, parameters: dict | None = None) -> Path:
-    """Write a cuboid set as ``.npz`` (atomically), with provenance.
-
-    Arrays (plain numpy, ``np.load(path)``): ``gt`` uint8 (K, n, n, n) 0/1; ``rec`` float32
-    (K, n, n, n) probabilities, unknown = 0.5 (absent for reference-only sets); ``index``
-    int64 (K, 3); ``cuboid_id`` int64 (K,); ``min_corner`` float64 (K, 3) metres; ``occ``
-    bool (K,) (U_occ); ``observed`` bool (K,); ``res``, ``cuboid``, ``z_offset`` scalars;
-    ``meta`` a JSON string (format, frame_id, sources, provenance).
-    """
-    import json
-
-    from mapqual.core.base.provenance import provenance
-    from mapqual.formats.files.atomic import atomic_path
-
-    path = Path(path)
-    meta = {
-        "format": CUBOIDS_FORMAT,
-        "format_version": CUBOIDS_FORMAT_VERSION,
-        "frame_id": cset.frame_id,
-        "n": cset.n,
-        "count": len(cset),
-        "reference_only": cset.rec is None,
-        "metadata": cset.metadata,
-        "provenance": provenance(parameters or {}),
-    }
-    arrays = {
-        "gt": (cset.gt > 0.5).astype(np.uint8),
-        "index": cset.index,
-        "cuboid_id": cset.ids,
-        "min_corner": cset.min_corner,
-        "occ": cset.occ,
-        "observed": cset.observed,
-        "res": np.float64(cset.res),
-        "cuboid": np.float64(cset.cuboid),
-        "z_offset": np.float64(cset.z_offset),
-        "meta": np.array(json.dumps(meta, default=str)),
-    }
-    if cset.rec is not None:
-        arrays["rec"] = cset.rec.astype(np.float32)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-    return path
-
-
-def is_cuboids_file(path) -> bool:
-    """True if ``path`` is an ``.npz`` written by `save_cuboids` (cheap: reads ``meta`` only)."""
-    from mapqual.formats.files.text_file import npz_format
-
-    return npz_format(path) == CUBOIDS_FORMAT
-
-
-def load_cuboids(path) -> CuboidSet:
-    """Read a file written by `save_cuboids`; FormatError if it is not one or is damaged."""
-    import zipfile
-
-    from mapqual.core.base.errors import FormatError
-    from mapqual.formats.files.text_file import npz_positive_length, parse_npz_meta
-
-    path = Path(path)
-    need = {"gt", "index", "occ", "observed", "res", "cuboid", "z_offset", "meta"}
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = need - set(z.files)
-            if missing:
-                raise FormatError(f"{path}: not a mapqual cuboids file (missing {sorted(missing)})")
-            meta = parse_npz_meta(path, z["meta"], "cuboids file")
-            if meta.get("format") != CUBOIDS_FORMAT:
-                raise FormatError(f"{path}: not a mapqual cuboids file (format={meta.get('format')!r})")
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise FormatError(f"{path}: file not found") from None
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as err:
-        raise FormatError(f"{path}: corrupt or truncated cuboids file ({err})") from err
-    gt = data["gt"]
-    rec = data.get("rec")
-    if gt.ndim != 4 or (rec is not None and rec.shape != gt.shape) or data["index"].shape != (len(gt), 3):
-        raise FormatError(f"{path}: inconsistent cuboid arrays (gt {gt.shape}, index {data['index'].shape})")
-    if rec is not None and rec.size:
-        r = np.asarray(rec, dtype=np.float32)
-        bad = ~((r >= 0) & (r <= 1))  # NaN too: unknown is stored as 0.5 in cuboids files
-        if bad.any():
-            c = int(np.argwhere(bad)[0][0])
-            raise FormatError(
-                f"{path}: {int(bad.sum())} rec value(s) NaN or outside [0, 1] (first in cuboid {c}); "
-                "rec holds occupancy probabilities, unknown = 0.5"
-            )
-    md = meta.get("metadata") or {}
-    if not isinstance(md, dict):
-        raise FormatError(
-            f"{path}: cuboids file 'meta' field 'metadata' must be a JSON object; got a {type(md).__name__}"
-        )
-    md = {**md, "loaded_from": str(path)}
-    md["provenance"] = meta.get("provenance")
-    try:
-        cs = CuboidSet(
-            gt,
-            rec,
-            data["index"],
-            npz_positive_length(path, data["res"], "res", "the voxel size res"),
-            npz_positive_length(path, data["cuboid"], "cuboid", "the cuboid edge"),
-            float(data["z_offset"]),
-            meta.get("frame_id", "map"),
-            data["occ"],
-            data["observed"],
-            md,
-        )
-    except (GridError, ConfigError, ValueError, TypeError) as err:  # CuboidSet's checks; misshaped arrays
-        raise FormatError(f"{path}: {err}") from err
-    _check_consistent(path, cs, data.get("min_corner"))
-    return cs
-
-
-def _check_consistent(path: Path, cs: CuboidSet, min_corner) -> None:
-    """The flags and corners a cuboids file stores are what its arrays say (FormatError
-    otherwise: an edited or damaged file would give wrong metrics without a word)."""
-    from mapqual.core.base.errors import FormatError
-
-    if len(np.unique(cs.ids)) != len(cs):
-        raise FormatError(f"{path}: the same cuboid index appears more than once")
-    k = len(cs)
-    checks = [
-        ("occ", cs.occ, (cs.gt.reshape(k, -1) > 0).any(axis=1), "its gt arrays (U_occ: some occupied voxel)")
-    ]
-    if cs.rec is not None:
-        checks.append(("observed", cs.observed, observed_mask(cs.rec), "its rec arrays (the observed test)"))
-    for name, stored, derived, what in checks:
-        off = np.flatnonzero(stored != derived)
-        if off.size:
-            raise FormatError(
-                f"{path}: the '{name}' flags of {off.size} cuboid(s) (first {int(off[0])}) disagree with "
-                f"{what}; edited or damaged file"
-            )
-    if min_corner is not None:
-        mc = np.asarray(min_corner, dtype=np.float64)
-        if mc.shape != (k, 3) or not np.allclose(
-            mc, cs.min_corner, rtol=0.0, atol=1e-6 * max(1.0, cs.cuboid)
-        ):
-            raise FormatError(
-                f"{path}: 'min_corner' disagrees with 'index' × cuboid {cs.cuboid:g} m (+ z offset "
-                f"{cs.z_offset:g} m); edited or damaged file"
-            )

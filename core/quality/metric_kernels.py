@@ -1,7 +1,7 @@
 """Compiled kernels behind `mapqual.core.quality.metrics`, batched over (K, n³) float32 cuboids.
 
 - `screen`: one pass per cuboid for the input check (NaN / outside [0, 1]), the observed
-  test (SPEC §5) and the confusion counts (TP, n_rec per threshold, n_gt) behind KAP and,
+  test (thesis §4.2.1) and the confusion counts (TP, n_rec per threshold, n_gt) behind KAP and,
   for ``d_r < res``, COV/ACC. For uint8 references and cuboids of a multiple of 8 voxels
   (n even) the pass is explicit 8-wide vector code (`_count8`, `_keys8`: numba intrinsics
   emitting LLVM IR); otherwise, and to count invalid entries, numba's loop.
@@ -114,7 +114,8 @@ def _count8(typingctx, g, r, t, lo, hi, out):
             isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and (dt is None or a.dtype == dt)
         ):
             raise TypingError(
-                f"_count8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got {a}"
+                f"_count8: {name} must be a 1-D C-contiguous array{'' if dt is None else f' of {dt}'}, got "
+                f"{a}"
             )
     for name, x in (("t", t), ("lo", lo), ("hi", hi)):
         if x != types.float32:
@@ -383,13 +384,13 @@ def _screen_kernel(
         kc = np.zeros(2 * D + 1, np.int64)
         for c in range(bi * block, min(nb, (bi + 1) * block)):
             if fast and want_dkl and D > 0 and not check_bin:  # uint8 gt (float32: `_keys8` declines)
-                _keys8(gv[c], rbits[c], keys, kc)
+                _keys8(gv[c], rbits[c], keys, kc)  # type: ignore[call-arg]  # numba stubs: typingctx
                 if kc[2 * D] == 0:  # every voxel holds a dictionary value: all counts follow from the keys'
                     _from_key_counts(kc, D, key_f, thr, lo, hi, want_obs, c, tp, nrec, ngt, nbad, nobs)
                     dkl[c] = _dkl_counted(kc, D, N, np.float32(ngt[c]), key_p, key_h, logs)
                     continue
             if fast:
-                _count8(gv[c], rv[c], thr[0], lo, hi, cnt)
+                _count8(gv[c], rv[c], thr[0], lo, hi, cnt)  # type: ignore[call-arg]  # numba stubs: typingctx
                 if cnt[3] == 0:  # every entry in [+0, 1]; else the exact loop below counts them
                     ngt[c] = cnt[0]
                     nrec[c, 0] = cnt[1]
@@ -467,7 +468,7 @@ def refuse_invalid(scr: Screen) -> Screen:
 
 class Screen:
     """What `screen` found: ``tp``/``n_rec`` (K, P) per threshold, ``n_gt``, ``n_bad``
-    (entries NaN or outside [0, 1]), ``observed`` (SPEC §5) and, if asked, ``dkl`` per cuboid."""
+    (entries NaN or outside [0, 1]), ``observed`` (thesis §4.2.1) and, if asked, ``dkl`` per cuboid."""
 
     __slots__ = ("tp", "n_rec", "n_gt", "n_bad", "observed", "dkl")
 
@@ -509,9 +510,12 @@ def screen(
     want = dkl_saturation is not None
     dkl = np.zeros(k if want else 0)
     if k:
-        keys, key_p, key_h = _dictionary(r2, dkl_saturation, dkl_keys) if want else _NO_KEYS
-        m = float(dkl_saturation) if want else 0.5
-        _screen_kernel(
+        keys, key_p, key_h = (
+            _dictionary(r2, dkl_saturation, dkl_keys) if dkl_saturation is not None else _NO_KEYS
+        )
+        m = float(dkl_saturation) if dkl_saturation is not None else 0.5
+        # numba's stubs type the dispatcher's call from a signature that miscounts the arguments
+        _screen_kernel(  # type: ignore[call-arg]
             g2,
             r2,
             _gbits(g2, r2),

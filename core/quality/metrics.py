@@ -1,4 +1,4 @@
-"""The per-cuboid metrics of SPEC §6 (thesis §4.2.1), batched over ``(K, n, n, n)`` arrays.
+"""The per-cuboid metrics of thesis §4.2.1 (eq. 4.1–4.12), batched over ``(K, n, n, n)`` arrays.
 
 ``gt``: 0/1 reference cuboids (``> 0.5`` is occupied); ``rec``: occupancy probabilities,
 unknown = 0.5. ``p̂`` is strict (``p > p̂``) and compared in float64; ``U_rec``/``U_gt`` are
@@ -22,8 +22,8 @@ Beyond the thesis (its §7.2): ``fscore`` = Tanks-and-Temples F-score at ``d_r``
 the unnormalised masses ``max(2V−1, 0) + 1e-6`` (resp. free), reg 1, marginal KL penalty
 ``reg_m`` 1, linear cost ``⟨γ, M⟩``, as ``ot.unbalanced.sinkhorn_unbalanced2``.
 
-Worst-case values (SPEC §6.8) replace every metric of an unobserved cuboid and any metric
-undefined on a cuboid: COV/ACC/F-score 0 (no U_gt resp. no U_rec), AHD ``RES·√3`` (U_rec
+Worst-case values (thesis Algorithm 1 "maxMetrics") replace every metric of an unobserved cuboid and
+any metric undefined on a cuboid: COV/ACC/F-score 0 (no U_gt resp. no U_rec), AHD ``RES·√3`` (U_rec
 or U_gt empty), KAP −1, DKL and UWD their value for an all-0.5 cuboid, WD ``3(n−1)²``,
 L1 ``0.5·N``. KAP is 1 when ``N = f_c``. ``n_rec``, ``n_gt`` are always the true counts.
 """
@@ -36,70 +36,45 @@ import numpy as np
 
 from mapqual.core.base.errors import MetricsError
 from mapqual.core.quality.cuboids import OBSERVED_BOUNDS
+from mapqual.core.quality.metric_inputs import (
+    SATURATION,
+    MetricInputs,
+    ahd_from,
+    dkl_observed,
+    dkl_unknown,
+    surface_counts,
+)
 from mapqual.core.quality.metric_kernels import (
     Screen,
     as_gt,
-    dkl_sums,
     kappa_from_counts,
     nearest_counts,
     refuse_invalid,
     screen,
 )
+from mapqual.core.quality.registry import (  # noqa: F401 (re-exported: the metrics API)
+    ALL_METRICS,
+    DEFAULT_METRICS,
+    EXTRA_METRICS,
+    METRICS,
+    check_metrics,
+    column_name,
+    fmt,
+    metric_columns,
+    metric_of_column,
+    ordered_specs,
+    worst_case,
+)
 from mapqual.core.quality.sinkhorn import (
     POT_MAX_ITER,
     SinkhornState,
-    redo_unconverged_as_pot,
     sinkhorn_cuboids,
     sinkhorn_unbalanced_cuboids,
     transport_histograms,
 )
 
-DEFAULT_METRICS = ("cov", "acc", "ahd", "kap", "dkl", "wd", "l1")
-EXTRA_METRICS = ("fscore", "ahd_dkl", "uwd")
-ALL_METRICS = DEFAULT_METRICS + EXTRA_METRICS
-SATURATION = 1e-12  # DKL saturation m (reference code)
-WD_MAX_ITER = POT_MAX_ITER  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
-WD_ITER_COLUMNS = ("wd_occ_iter", "wd_free_iter")
-
-
-def fmt(x: float) -> str:
-    return f"{float(x):g}"
-
-
-def metric_columns(metrics=DEFAULT_METRICS, occ_thresholds=(0.8,), reg_dists=(0.05,)) -> list[str]:
-    """The output column names for a metric selection, in table order."""
-    m = set(check_metrics(metrics))
-    cols: list[str] = []
-    for p in occ_thresholds:
-        for d in reg_dists:
-            cols += [f"{k}@{fmt(p)}@{fmt(d)}" for k in ("cov", "acc", "fscore") if k in m]
-        cols += [f"{k}@{fmt(p)}" for k in ("ahd", "kap", "ahd_dkl") if k in m]
-    cols += [
-        c
-        for k, cs in (
-            ("dkl", ["dkl"]),
-            ("wd", ["wd_occ", "wd_free"]),
-            ("uwd", ["uwd_occ", "uwd_free"]),
-            ("l1", ["l1"]),
-        )
-        if k in m
-        for c in cs
-    ]
-    return cols
-
-
-def check_metrics(metrics) -> tuple[str, ...]:
-    if isinstance(metrics, str):
-        metrics = [s.strip() for s in metrics.split(",") if s.strip()]
-    metrics = tuple(metrics)
-    if metrics == ("all",):
-        return ALL_METRICS
-    bad = [m for m in metrics if m not in ALL_METRICS]
-    if bad or not metrics:
-        raise MetricsError(
-            f"unknown metric(s) {bad or metrics!r}; expected a subset of {', '.join(ALL_METRICS)} (or 'all')"
-        )
-    return metrics
+WD_MAX_ITER = POT_MAX_ITER  # POT's sinkhorn2 default iteration cap
+WD_ITER_COLUMNS = METRICS["wd"].diagnostics
 
 
 def _floats(x) -> tuple[float, ...]:
@@ -143,6 +118,7 @@ def _prepare(
     the observed test (unless ``observed`` is given), the confusion counts at each
     threshold and, with ``dkl``, DKL."""
     g2, r2, n = _flatten(gt, rec)
+    assert r2 is not None  # rec is required here
     lo, hi = OBSERVED_BOUNDS if observed is None else (None, None)
     scr = refuse_invalid(screen(g2, r2, thresholds, lo, hi, SATURATION if dkl else None))
     return g2, r2, n, scr
@@ -160,41 +136,12 @@ def _observed(observed, scr: Screen) -> np.ndarray:
     return obs
 
 
-def _within(d_vox2: float) -> bool:
-    """True when ``d_r`` registers only a voxel on itself (``d_r < res``)."""
-    return d_vox2 * (1.0 + 1e-9) < 1.0
-
-
-def worst_case(n: int, res: float) -> dict[str, float]:
-    """Worst-case values of SPEC §6.8 that do not depend on the cuboid's content."""
-    return {
-        "cov": 0.0,
-        "acc": 0.0,
-        "fscore": 0.0,
-        "kap": -1.0,
-        "ahd": n * float(res) * math.sqrt(3.0),
-        "wd_occ": 3.0 * (n - 1) ** 2,
-        "wd_free": 3.0 * (n - 1) ** 2,
-        "l1": 0.5 * n**3,
-    }
-
-
 # ------------------------------------------------------------------------- single metrics
-def _surface_counts(g2, r2, scr: Screen, i: int, p: float, n: int, vox2, want_dist: bool):
-    """(cnt_sp, cnt_ps, d_sp, d_ps) at threshold ``p`` (column ``i`` of the screen): from the
-    confusion counts when every ``d_r < res`` and no distances are needed, else searched."""
-    if not want_dist and all(_within(v) for v in vox2):
-        tp = np.repeat(scr.tp[:, i : i + 1], len(vox2), axis=1)
-        z = np.zeros(len(g2))
-        return tp, tp, z, z
-    return nearest_counts(g2, r2, p, n, vox2, want_dist)
-
-
 def cov_acc(gt, rec, res, occ_threshold=0.8, reg_dist=0.05, observed=None) -> tuple[np.ndarray, np.ndarray]:
     """COV and ACC (K,) at one ``p̂`` and ``d_r``; worst case (0) when undefined or unobserved."""
     (p,), (d,) = _check_thresholds(occ_threshold, reg_dist)
     g2, r2, n, scr = _prepare(gt, rec, (p,), observed=observed)
-    k_cov, k_acc, _, _ = _surface_counts(g2, r2, scr, 0, p, n, [(d / float(res)) ** 2], False)
+    k_cov, k_acc, _, _ = surface_counts(g2, r2, scr, 0, p, n, [(d / float(res)) ** 2], False)
     obs = _observed(observed, scr)
     n_gt, n_rec = scr.n_gt, scr.n_rec[:, 0]
     cov = np.where((n_gt > 0) & obs, k_cov[:, 0] / np.maximum(n_gt, 1), 0.0)
@@ -207,13 +154,7 @@ def ahd(gt, rec, res, occ_threshold=0.8, observed=None) -> np.ndarray:
     (p,), _ = _check_thresholds(occ_threshold, 0.0)
     g2, r2, n, scr = _prepare(gt, rec, (p,), observed=observed)
     _, _, d_sp, d_ps = nearest_counts(g2, r2, p, n, [0.0], True)
-    return _ahd_from(d_ps, scr.n_rec[:, 0], d_sp, scr.n_gt, _observed(observed, scr), n, res)
-
-
-def _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res):
-    ok = (n_rec > 0) & (n_gt > 0) & obs
-    val = np.maximum(d_ps / np.maximum(n_rec, 1), d_sp / np.maximum(n_gt, 1)) * float(res)
-    return np.where(ok, val, worst_case(n, res)["ahd"])
+    return ahd_from(d_ps, scr.n_rec[:, 0], d_sp, scr.n_gt, _observed(observed, scr), n, res)
 
 
 def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
@@ -224,26 +165,14 @@ def kappa(gt, rec, occ_threshold=0.8, observed=None) -> np.ndarray:
 
 
 def dkl_worst(gt) -> np.ndarray:
-    """DKL of an all-unknown (0.5) cuboid against each ``gt`` (the SPEC §6.8 worst case)."""
-    return _dkl_unknown(_flatten(gt)[0])
-
-
-def _dkl_unknown(g2: np.ndarray) -> np.ndarray:
-    return dkl_sums(g2, np.full(g2.shape, 0.5, np.float32), SATURATION)
+    """DKL of an all-unknown (0.5) cuboid against each ``gt`` (its worst case, thesis Algorithm 1)."""
+    return dkl_unknown(_flatten(gt)[0])
 
 
 def dkl(gt, rec, observed=None) -> np.ndarray:
     """Σ_k KL(Bernoulli(p_k) ‖ Bernoulli(g_k)), both saturated to [1e-12, 1 − 1e-12]."""
     g2, r2, _, scr = _prepare(gt, rec, dkl=True, observed=observed)
-    return _dkl_observed(g2, scr, _observed(observed, scr))
-
-
-def _dkl_observed(g2, scr: Screen, obs) -> np.ndarray:
-    """The screen's DKL, with the all-0.5 worst case where a cuboid is not observed."""
-    val = scr.dkl
-    if not obs.all():
-        val[~obs] = _dkl_unknown(g2[~obs])
-    return val
+    return dkl_observed(g2, scr, _observed(observed, scr))
 
 
 def l1(rec, observed=None) -> np.ndarray:
@@ -319,9 +248,10 @@ def compute_metrics(
     wd_chain: bool | int = False,
     wd_accelerate: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Every requested metric for a batch of cuboids; columns as `metric_columns` plus
-    ``n_gt``, ``n_rec@p`` and, with WD, ``wd_occ_iter``/``wd_free_iter``. ``observed``:
-    None = SPEC §5 test on ``rec``, True = all, or a (K,) mask. ``wd_state``: a `WarmStart`
+    """Every requested metric for a batch of cuboids; columns as `metric_columns` (per p̂
+    the distance-pass metrics first) plus ``n_gt``, ``n_rec@p`` and the specs' diagnostics
+    (with WD ``wd_occ_iter``/``wd_free_iter``). ``observed``:
+    None = thesis §4.2.1 test on ``rec``, True = all, or a (K,) mask. ``wd_state``: a `WarmStart`
     reused across calls on one batch.
     ``wd_chain``: the rows are consecutive states of one sequence (degradation study):
     each Wasserstein solve starts from the previous row's, over-relaxed (see
@@ -331,88 +261,38 @@ def compute_metrics(
     abandoned once its error, extrapolated, cannot reach 1e-9 in time) is solved again as
     POT, so the only values that differ from POT's are converged ones where POT stops at
     1000 iterations unconverged. Chains and ``wd_state`` solves are accelerated too."""
-    ms = set(check_metrics(metrics))
+    specs = ordered_specs(metrics)
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
-    g2, r2, n, scr = _prepare(gt, rec, ps, dkl=bool(ms & {"dkl", "ahd_dkl"}), observed=observed)
+    needs = set().union(*(s.needs for s in specs))
+    g2, r2, n, scr = _prepare(gt, rec, ps, dkl="dkl" in needs, observed=observed)
+    params = {
+        "wd_state": wd_state,
+        "wd_reg": wd_reg,
+        "uwd_reg_m": uwd_reg_m,
+        "wd_chain": wd_chain,
+        "wd_accelerate": wd_accelerate,
+    }
     obs = _observed(observed, scr)
-    N = n**3
+    inp = MetricInputs(g2, r2, n, float(res), scr, obs, ps, ds, "distances" in needs, params)
     out: dict[str, np.ndarray] = {}
-    vox2 = [(d / float(res)) ** 2 for d in ds]
-    need_dist = bool(ms & {"ahd", "ahd_dkl"})
-    need_sp = need_dist or bool(ms & {"cov", "fscore"})  # from U_gt to U_rec
-    need_ps = need_dist or bool(ms & {"acc", "fscore"})  # from U_rec to U_gt
-    dk = None
-    if ms & {"dkl", "ahd_dkl"}:
-        dk = _dkl_observed(g2, scr, obs)
-    dkl_scale = N * math.log((1.0 - SATURATION) / SATURATION)
-    diag = worst_case(n, res)["ahd"]
+
+    def emit(spec, i, j):  # the spec's columns at p̂ ps[i], d_r ds[j] (None: not per p̂ / d_r)
+        p, d = (ps[i] if i is not None else None), (ds[j] if j is not None else None)
+        for template, value in spec.compute(inp, i, j).items():
+            out[column_name(template, p, d)] = value
+
     for i, p in enumerate(ps):
-        n_gt, n_rec = scr.n_gt, scr.n_rec[:, i]
-        out["n_gt"] = n_gt
-        out[f"n_rec@{fmt(p)}"] = n_rec
-        if need_sp or need_ps:
-            k_cov, k_acc, d_sp, d_ps = _surface_counts(g2, r2, scr, i, p, n, vox2, need_dist)
-            for j, d in enumerate(ds):
-                cov = np.where((n_gt > 0) & obs, k_cov[:, j] / np.maximum(n_gt, 1), 0.0)
-                acc = np.where((n_rec > 0) & obs, k_acc[:, j] / np.maximum(n_rec, 1), 0.0)
-                tag = f"@{fmt(p)}@{fmt(d)}"
-                if "cov" in ms:
-                    out["cov" + tag] = cov
-                if "acc" in ms:
-                    out["acc" + tag] = acc
-                if "fscore" in ms:
-                    s = cov + acc
-                    out["fscore" + tag] = np.where(s > 0, 2.0 * cov * acc / np.where(s > 0, s, 1.0), 0.0)
-            if need_dist:
-                a = _ahd_from(d_ps, n_rec, d_sp, n_gt, obs, n, res)
-                if "ahd" in ms:
-                    out[f"ahd@{fmt(p)}"] = a
-                if "ahd_dkl" in ms:
-                    out[f"ahd_dkl@{fmt(p)}"] = 0.5 * a / diag + 0.5 * dk / dkl_scale
-        if "kap" in ms:
-            out[f"kap@{fmt(p)}"] = kappa_from_counts(scr.tp[:, i], n_rec, n_gt, N, obs)
-    if "dkl" in ms:
-        out["dkl"] = dk
-    if "wd" in ms:
-        for kind in ("occ", "free"):
-            key = f"wd_{kind}"
-            warm = wd_state.states.get(key) if wd_state is not None else None
-            if warm is not None and warm.u.shape != (len(g2), N):
-                warm = None
-            a = transport_histograms(r2, kind)
-            b = transport_histograms(g2, kind)
-            fast = bool(wd_accelerate) or bool(wd_chain) or (wd_state is not None and wd_state.accelerate)
-            val, st = sinkhorn_cuboids(
-                a,
-                b,
-                reg=wd_reg,
-                max_iter=WD_MAX_ITER,
-                warm=warm,
-                active=obs,
-                accelerate=fast,
-                chain=wd_chain,
-                give_up=fast,
-            )
-            if fast:
-                redo_unconverged_as_pot(a, b, val, st, wd_reg, active=obs)
-            out[key] = np.where(obs, val, 3.0 * (n - 1) ** 2)
-            out[key + "_iter"] = np.where(obs, st.iterations, 0).astype(np.int64)
-            if wd_state is not None:
-                wd_state.states[key] = st
-    if "uwd" in ms:
-        r_use = np.where(obs[:, None], r2, np.float32(0.5))
-        for kind in ("occ", "free"):
-            key = f"uwd_{kind}"
-            warm = wd_state.states.get(key) if wd_state is not None else None
-            if warm is not None and warm.u.shape != (len(g2), N):
-                warm = None
-            a = transport_histograms(r_use, kind, normalise=False)
-            b = transport_histograms(g2, kind, normalise=False)
-            out[key], st = sinkhorn_unbalanced_cuboids(a, b, reg=wd_reg, reg_m=uwd_reg_m, warm=warm)
-            if wd_state is not None:
-                wd_state.states[key] = st
-    if "l1" in ms:
-        out["l1"] = np.where(obs, r2.sum(axis=1, dtype=np.float64), 0.5 * N)
+        out["n_gt"] = scr.n_gt
+        out[f"n_rec@{fmt(p)}"] = scr.n_rec[:, i]
+        for j in range(len(ds)):
+            for spec in (s for s in specs if s.scope == "pd"):
+                emit(spec, i, j)
+        # the per-p̂ columns of the metrics on the distance pass first (AHD, AHD+DKL, then KAP):
+        # the column order of the study tables written so far, which a resumed study must match
+        for spec in sorted((s for s in specs if s.scope == "p"), key=lambda s: "distances" not in s.needs):
+            emit(spec, i, None)
+    for spec in (s for s in specs if s.scope == ""):
+        emit(spec, None, None)
     return out
 
 
@@ -425,9 +305,10 @@ def evaluate_cuboids(
     progress=None,
     **options,
 ) -> dict[str, np.ndarray]:
-    """Algorithm 1 on a `CuboidSet`: the metrics on U_occ, L1 on U_empty, worst case when
-    unobserved. Columns not applicable to a cuboid's set are NaN. ``progress(k)`` is
-    called with the number of cuboids finished after each chunk."""
+    """Algorithm 1 on a `CuboidSet`: each metric on its cuboid set (`MetricSpec.cuboid_set`:
+    U_occ, or U_empty for L1), worst case when unobserved. Columns not applicable to a
+    cuboid's set are NaN. ``progress(k)`` is called with the number of cuboids finished
+    after each chunk."""
     if cset.rec is None:
         raise MetricsError("the cuboid set has no reconstruction (reference-only); give a map to evaluate")
     ms = check_metrics(metrics)
@@ -436,11 +317,12 @@ def evaluate_cuboids(
     cols = metric_columns(ms, ps, ds)
     table = {c: np.full(k, np.nan) for c in cols}
     table["n_gt"] = cset.n_gt
-    if "wd" in ms:
-        table.update({c: np.zeros(k, np.int64) for c in WD_ITER_COLUMNS})
+    for m in ms:
+        table.update({c: np.zeros(k, np.int64) for c in METRICS[m].diagnostics})
     n_rec = {p: f"n_rec@{fmt(p)}" for p in ps}
     table.update({c: np.zeros(k, np.int64) for c in n_rec.values()})
-    occ_metrics = tuple(m for m in ms if m != "l1")
+    occ_metrics = tuple(m for m in ms if METRICS[m].cuboid_set == "occ")
+    empty_metrics = tuple(m for m in ms if METRICS[m].cuboid_set == "empty")
     rows = np.flatnonzero(cset.occ)
     for s in range(0, len(rows), chunk):  # U_occ: the metrics (their screen also counts n_rec)
         r = rows[s : s + chunk]
@@ -458,23 +340,30 @@ def evaluate_cuboids(
         if progress is not None:
             progress(len(r))
     empty = np.flatnonzero(~cset.occ)
-    for s in range(0, len(empty), 8 * chunk):  # U_empty: L1 (and n_rec from its input check)
+    for s in range(0, len(empty), 8 * chunk):  # U_empty: its metrics (and n_rec from the input check)
         r = empty[s : s + 8 * chunk]
-        val, scr = _l1_screen(cset.rec[r], cset.observed[r], ps)
-        if "l1" in ms:
-            table["l1"][r] = val
-        for i, p in enumerate(ps):
-            table[n_rec[p]][r] = scr.n_rec[:, i]
+        if empty_metrics:
+            res = compute_metrics(
+                cset.gt[r], cset.rec[r], cset.res, ps, ds, empty_metrics, cset.observed[r], **options
+            )
+            for c, v in res.items():
+                if c in table and c != "n_gt":
+                    table[c][r] = v
+        else:
+            _, scr = _l1_screen(cset.rec[r], cset.observed[r], ps)
+            for i, p in enumerate(ps):
+                table[n_rec[p]][r] = scr.n_rec[:, i]
         if progress is not None:
             progress(len(r))
     return table
 
 
 def summarize(table: dict[str, np.ndarray], occ: np.ndarray, observed: np.ndarray) -> dict[str, dict]:
-    """Statistics per column: over observed U_occ cuboids (L1: observed U_empty)."""
-    out = {}
+    """Statistics per column: over observed cuboids of the column's set (U_occ; L1: U_empty)."""
+    out: dict[str, dict] = {}
     for c, v in table.items():
-        sel = (~occ if c == "l1" else occ) & observed
+        spec = metric_of_column(c)
+        sel = (~occ if spec is not None and spec.cuboid_set == "empty" else occ) & observed
         x = np.asarray(v, dtype=np.float64)[sel]
         x = x[np.isfinite(x)]
         if not len(x):

@@ -1,4 +1,4 @@
-"""Entropic optimal transport between cuboids (WD_occ, WD_free; SPEC §6.6), batched.
+"""Entropic optimal transport between cuboids (WD_occ, WD_free; thesis §4.2.1, eq. 4.11), batched.
 
 The cuboids' histograms live on an ``n×n×n`` voxel grid flattened as ``i·n² + j·n + k``
 and the cost is the squared distance between voxel indices, so the Gibbs kernel
@@ -26,7 +26,7 @@ starts from those scalings, as POT's ``warmstart=(log u, log v)``.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -38,8 +38,8 @@ from numba.extending import intrinsic
 
 from mapqual.core.base.errors import MetricsError
 
-MASS_EPS = 1e-6  # added to every histogram element (reference code, SPEC §6.6)
-POT_MAX_ITER = 1000  # POT's sinkhorn2 default iteration cap (SPEC §6.6)
+MASS_EPS = 1e-6  # added to every histogram element (reference code)
+POT_MAX_ITER = 1000  # POT's sinkhorn2 default iteration cap
 _TUNE_AT = 30  # accelerate: plain iterations before the contraction rate is measured
 _GIVE_UP_AT = 150  # give_up: earliest iteration at which a stagnating solve is abandoned
 
@@ -51,8 +51,8 @@ class SinkhornState:
     u: np.ndarray
     v: np.ndarray
     iterations: np.ndarray
-    numerical_error: np.ndarray = field(default=None)  # (K,) bool: stopped on NaN/inf
-    stalled: np.ndarray = field(default=None)  # (K,) bool: given up, projected not to converge
+    numerical_error: np.ndarray | None = None  # (K,) bool: stopped on NaN/inf
+    stalled: np.ndarray | None = None  # (K,) bool: given up, projected not to converge
 
     def __len__(self) -> int:
         return int(self.u.shape[0])
@@ -229,8 +229,8 @@ def _scale_pass10(typingctx, num, den, x, out, p):
 @njit(cache=True)
 def _apply3(x, out, p0, p1, p2, t1, t2, acc, n):
     """out = (p0 ⊗ p1 ⊗ p2) x for x flattened i·n²+j·n+k (three rotating passes)."""
-    if n == 10:
-        _pass10(x, t1, p0)
+    if n == 10:  # the ignores: numba's stubs keep an intrinsic's typingctx parameter in its call
+        _pass10(x, t1, p0)  # type: ignore[call-arg]
         _pass10(t1, t2, p1)
         _pass10(t2, out, p2)
     else:
@@ -322,10 +322,10 @@ def _scale_apply(num, den, x_prev, x, out, k1, t1, t2, acc, n, alpha):
     too) — one subtraction instead of two operations per entry. (A finite ``x`` so large
     that ``K x`` overflows would count as not finite as well: POT's next step fails there.)"""
     if n == 10:
-        if alpha == 0.0:
-            _scale_pass10(num, den, x, t1, k1)
+        if alpha == 0.0:  # the ignores: numba's stubs keep an intrinsic's typingctx parameter in its call
+            _scale_pass10(num, den, x, t1, k1)  # type: ignore[call-arg]
         else:
-            _relaxed_scale_pass10(num, den, x_prev, x, t1, k1, alpha)
+            _relaxed_scale_pass10(num, den, x_prev, x, t1, k1, alpha)  # type: ignore[call-arg]
         _pass10(t1, t2, k1)
         _pass10(t2, out, k1)
         f = out[0]
@@ -363,9 +363,10 @@ def _solve_one(
     u_io, v_io, a, b, k1, d1, n, max_iter, stop_thr, accelerate, omega_max, alpha_init=0.0, give_up=False
 ):
     """One cuboid from scalings (u_io, v_io), which receive the result. Double-buffered: a
-    failed step keeps the last good iterate, as POT's revert. A zero of Kᵀu (POT's other stop) makes b/Kᵀu infinite,
-    so the finiteness check covers it (b > 0). ``alpha_init`` > 0 (accelerate only): start
-    over-relaxed with α = ω − 1 as tuned on the previous state of a chain (no re-tuning).
+    failed step keeps the last good iterate, as POT's revert. A zero of Kᵀu (POT's other stop)
+    makes b/Kᵀu infinite, so the finiteness check covers it (b > 0). ``alpha_init`` > 0
+    (accelerate only): start over-relaxed with α = ω − 1 as tuned on the previous state of a
+    chain (no re-tuning).
 
     Accelerated, the stop test runs after every iteration (it costs 1/60 of one) and the
     relaxation is re-checked every 10. ``give_up`` (accelerate only): from iteration
@@ -740,6 +741,7 @@ def redo_unconverged_as_pot(
     a failed step, or abandoned as stagnating) solved again as POT does (cold start, plain
     iteration), ``values`` and ``state`` updated in place, so an unconverged value is always
     POT's. ``active``: only these rows (default all). Returns the rows solved again."""
+    assert state.numerical_error is not None and state.stalled is not None  # an accelerated solve's
     bad = (state.iterations >= POT_MAX_ITER) | state.numerical_error | state.stalled
     if active is not None:
         bad &= np.asarray(active, bool)

@@ -22,12 +22,14 @@ every vertex / point lies in the voxel pyoctomap's ``coordToKey`` gives it.
 The grid box is the key-lattice bounding box of the mesh / points (the voxel of the max
 vertex included), intersected with ``crop`` — the voxels meeting the box
 ``[xmin, xmax) × [ymin, ymax) × [zmin, zmax)`` — and padded by ``pad`` voxels.
+
+This module takes arrays (vertices and triangles, station points and poses); reading mesh,
+world-folder and cloud files into them is the formats layer's job (``formats/clouds/reference_sources.py``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -85,7 +87,8 @@ def grid_box(
         lo_m, hi_m = lo * res, (hi + 1) * res
         raise ReferenceError_(
             f"the reference spans {lo_m.tolist()} .. {hi_m.tolist()} m, beyond OctoMap's key range "
-            f"(±{KEY_OFFSET * res:g} m at res {res} m); move the data near the origin (--frame-transform) or crop it"
+            f"(±{KEY_OFFSET * res:g} m at res {res} m); move the data near the origin (--frame-transform) or "
+            "crop it"
         )
     n = int(np.prod(hi - lo + 1))
     if n > MAX_VOXELS:
@@ -276,7 +279,7 @@ def reference_from_clouds(
     rel = idx - lo
     lin = (rel[:, 0] * shape[1] + rel[:, 1]) * shape[2] + rel[:, 2]
     cells, counts = np.unique(lin, return_counts=True)
-    occ = np.zeros(int(np.prod(shape)), dtype=np.uint8)
+    occ: np.ndarray = np.zeros(int(np.prod(shape)), dtype=np.uint8)
     occ[cells[counts >= min_points]] = 1
     if min_points > 1 and not occ.any():
         raise ReferenceError_(
@@ -302,128 +305,3 @@ def reference_from_clouds(
         "pad": pad,
     }
     return _grid(occ, lo, res, frame_id, info, params)
-
-
-# --------------------------------------------------------------------------- from files
-MESH_SUFFIXES = (".stl", ".obj", ".off", ".ply")
-
-
-def _ply_has_faces(path: Path) -> bool:
-    """Whether a PLY file declares a non-empty ``face`` element (a mesh, not a cloud)."""
-    with open(path, "rb") as fh:
-        head = fh.read(65536)
-    end = head.find(b"end_header")
-    for line in head[: end if end >= 0 else len(head)].decode("ascii", errors="replace").splitlines():
-        words = line.split()
-        if len(words) >= 3 and words[0] == "element" and words[1] == "face":
-            return words[2].isdigit() and int(words[2]) > 0
-    return False
-
-
-def source_kind(path: str | Path) -> str:
-    """``"world"`` (folder), ``"mesh"`` or ``"cloud"`` for a build-reference source."""
-    from mapqual.core.base.errors import FormatError
-
-    path = Path(path)
-    if not path.exists():
-        raise FormatError(f"{path}: no such file or folder")
-    if path.is_dir() or path.name == "world.json":
-        return "world"
-    suffix = path.suffix.lower()
-    if suffix == ".ply":
-        return "mesh" if _ply_has_faces(path) else "cloud"
-    if suffix in MESH_SUFFIXES:
-        return "mesh"
-    from mapqual.formats.clouds.reader import CLOUD_SUFFIXES
-
-    if suffix in CLOUD_SUFFIXES:
-        return "cloud"
-    raise FormatError(
-        f"{path}: unknown reference source type {suffix!r}; expected a mesh ({', '.join(MESH_SUFFIXES)}), "
-        f"a world folder, or a point cloud ({', '.join(CLOUD_SUFFIXES)})"
-    )
-
-
-def reference_from_path(
-    path,
-    res: float,
-    method: str = "exact",
-    transforms: Sequence[np.ndarray] | None = None,
-    frame_transform: np.ndarray | None = None,
-    min_points: int = 1,
-    crop=None,
-    outlier_removal: tuple[int, float] | None = None,
-    pad: int = 0,
-    frame_id: str = "map",
-    progress: Progress | None = None,
-) -> VoxelGrid:
-    """Reference grid of a mesh file, a world folder, or one or several cloud files.
-
-    ``path`` is one path or a list. Meshes (and world folders, resolved to their mesh) are
-    voxelised with ``method``; several meshes are merged. Clouds are read station by
-    station (PTX/E57 carry one pose per station, points arrive in the file's common
-    frame); ``transforms`` — one 4x4 per station, in file order — replace those poses.
-    ``frame_transform`` (e.g. from ``mapqual align``) then moves everything into the
-    reference frame. Sources of both kinds cannot be mixed.
-    """
-    from mapqual.core.base.transforms import check_transform, transform_points
-
-    paths = [Path(p) for p in ([path] if isinstance(path, (str, Path)) else path)]
-    if not paths:
-        raise ConfigError("build-reference needs at least one SOURCE")
-    kinds = [source_kind(p) for p in paths]
-    is_mesh = [k in ("mesh", "world") for k in kinds]
-    if any(is_mesh) and not all(is_mesh):
-        raise ConfigError(
-            f"cannot mix meshes/worlds and point clouds in one reference: {[str(p) for p in paths]}"
-        )
-    F_T = None if frame_transform is None else check_transform(frame_transform, "--frame-transform")
-    source = ", ".join(str(p) for p in paths)
-    if all(is_mesh):
-        from mapqual.formats.clouds.meshes import read_mesh, resolve_world_mesh
-
-        if transforms is not None and len(transforms) not in (0, len(paths)):
-            raise ConfigError(
-                f"{len(transforms)} --transform given for {len(paths)} mesh sources; give one per mesh or none"
-            )
-        verts, tris, offset = [], [], 0
-        for i, (p, kind) in enumerate(zip(paths, kinds)):
-            mesh = read_mesh(resolve_world_mesh(p) if kind == "world" else p)
-            V = np.asarray(mesh.vertices, dtype=np.float64)
-            if transforms:
-                V = transform_points(check_transform(transforms[i], f"--transform #{i + 1}"), V)
-            verts.append(V)
-            tris.append(np.asarray(mesh.triangles, dtype=np.int64) + offset)
-            offset += V.shape[0]
-        V = np.concatenate(verts)
-        if F_T is not None:
-            V = transform_points(F_T, V)
-        return voxelize_mesh(V, np.concatenate(tris), res, method, crop, pad, frame_id, source, progress)
-    from mapqual.formats.clouds.reader import read_cloud
-
-    stations, names = [], []
-    for p in paths:
-        for s in read_cloud(p):
-            stations.append(s)
-            names.append(f"{p.name}:{s.name}" if s.name else f"{p.name}#{len(names)}")
-    if transforms:
-        if len(transforms) != len(stations):
-            raise ConfigError(
-                f"{len(transforms)} --transform given for {len(stations)} stations ({', '.join(names)}); "
-                "give one per station, in file order, or none"
-            )
-    pairs = []
-    for i, s in enumerate(stations):
-        if transforms:
-            # points arrive in the file's common frame: undo the header pose, apply the given one
-            from mapqual.core.base.transforms import invert_pose
-
-            T = check_transform(transforms[i], f"--transform #{i + 1}") @ invert_pose(
-                check_transform(s.transform, names[i])
-            )
-        else:
-            T = np.eye(4)
-        if F_T is not None:
-            T = F_T @ T
-        pairs.append((s.points, T))
-    return reference_from_clouds(pairs, res, min_points, crop, outlier_removal, pad, frame_id, source, names)

@@ -200,7 +200,7 @@ def _crown_attractors(rng: np.random.Generator, params: TreeParams):
     h = rng.uniform(2.5, 4.5)
     rc = rng.uniform(1.3, MAX_ASSET_EXTENT - 0.3)
     shape = rng.integers(3)  # 0 ellipsoid, 1 cone narrowing up, 2 cone widening up
-    pts = []
+    pts: list[np.ndarray] = []
     while sum(len(p) for p in pts) < params.n_attractors:
         c = rng.uniform([-rc, -rc, 0.0], [rc, rc, h], size=(4 * params.n_attractors, 3))
         u = c[:, 2] / h

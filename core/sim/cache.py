@@ -18,10 +18,12 @@ in one ``.npz`` per parameter set:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -79,17 +81,31 @@ def _load(path: Path, key: str) -> list[tuple[np.ndarray, np.ndarray]] | None:
 
 
 def _store(path: Path, key: str, meshes: list[tuple[np.ndarray, np.ndarray]]) -> None:
-    from mapqual.formats.files.atomic import atomic_path
-
-    arrays = {"key": np.array(key), "count": np.array(len(meshes))}
+    """Write one entry: a temporary sibling renamed into place, so a reader never sees half
+    an entry. The cache's own few lines rather than the file layer's atomic writer (core
+    imports no file formats); an entry that cannot be written is skipped."""
+    arrays: dict = {"key": np.array(key), "count": np.array(len(meshes))}
     for i, (v, t) in enumerate(meshes):
         arrays[f"v{i}"], arrays[f"t{i}"] = v, t
     try:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-    except OSError as err:  # read-only or full disk: caching is an optimisation only
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
+    except OSError as err:  # read-only home: caching is an optimisation only
         log.debug("cannot write cache entry %s (%s)", path, err)
+        return
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # as open() would have made it (mkstemp's is private)
+        os.replace(tmp, path)
+    except BaseException as err:  # nothing half-written stays behind
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if not isinstance(err, OSError):
+            raise
+        log.debug("cannot write cache entry %s (%s)", path, err)  # full disk: skipped
 
 
 def cached_meshes(

@@ -12,7 +12,7 @@
   ``scans_per_stop`` sweeps each (the NBV planner writes such files).
 
 `Experiment` is iterable (len = number of sweeps) and yields `SimFrame`: the stamp, the true
-base pose, the noisy mapping pose (SPEC §3 levels, per sweep) and the organized sweep.
+base pose, the noisy mapping pose (thesis Table 3.2 levels, per sweep) and the organized sweep.
 Seeds: the trajectory, the range noise and the pose noise draw from separate streams, so
 switching one noise off leaves the rest identical.
 """
@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.base.errors import SimulationError
+from mapqual.core.base.textio import read_text_file
 from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler
 from mapqual.core.sim.lidar import LidarScan, LidarSimulator
 from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
@@ -71,8 +72,6 @@ def _read_rows(path: Path) -> list[tuple[int, list[float]]]:
     if not Path(path).exists():
         raise SimulationError(f"{path}: no such file")
     rows = []
-    from mapqual.formats.files.text_file import read_text_file
-
     for i, line in enumerate(
         read_text_file(path, "waypoint/stops file", SimulationError).splitlines(), start=1
     ):
@@ -100,7 +99,8 @@ def _check_free(world: World, xy: np.ndarray, radius: float, what: str) -> None:
     if out.any():
         p = xy[np.argmax(out)]
         raise SimulationError(
-            f"{what}: ({p[0]:.3f}, {p[1]:.3f}) is outside the world (|x|, |y| <= {lim:g} m for a {radius} m robot)"
+            f"{what}: ({p[0]:.3f}, {p[1]:.3f}) is outside the world (|x|, |y| <= {lim:g} m for a {radius} m "
+            "robot)"
         )
     free = world.is_free(xy, radius)
     if not free.all():
@@ -211,8 +211,8 @@ def straight_line(world: World, cfg: ExperimentConfig) -> tuple[np.ndarray, np.n
         ):
             return front if cfg.kind == "front" else lat
     raise SimulationError(
-        f"{world.name}: no free straight line of {L} m toward/alongside asset {idx} at ({c[idx, 0]:.1f}, {c[idx, 1]:.1f}); "
-        "try another --target, a shorter line or a sparser world"
+        f"{world.name}: no free straight line of {L} m toward/alongside asset {idx} at ({c[idx, 0]:.1f}, "
+        f"{c[idx, 1]:.1f}); try another --target, a shorter line or a sparser world"
     )
 
 
@@ -249,7 +249,8 @@ def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list
             if not world.is_free(pts, cfg.robot_radius).all():
                 p = pts[np.argmin(world.is_free(pts, cfg.robot_radius))]
                 raise SimulationError(
-                    f"{cfg.file}: the straight path from waypoint {i + 1} to {i + 2} hits an asset near ({p[0]:.2f}, {p[1]:.2f})"
+                    f"{cfg.file}: the straight path from waypoint {i + 1} to {i + 2} hits an asset near "
+                    f"({p[0]:.2f}, {p[1]:.2f})"
                 )
         return _drive(_waypoint_keys(wps, cfg.speed, cfg.yaw_rate), rate_hz)
     a, b = straight_line(world, cfg)

@@ -31,6 +31,7 @@ import numpy as np
 
 from mapqual.core.base.errors import SimulationError
 from mapqual.core.base.scan import Scan
+from mapqual.core.base.textio import read_yaml_file
 from mapqual.core.base.transforms import matrix_to_quat
 from mapqual.core.sim.noise import RangeNoise, apply_range_noise
 
@@ -119,7 +120,8 @@ def sensor_from_dict(spec: dict, where: str = "sensor") -> LidarModel:
             el = np.radians(np.asarray(spec["elevations_deg"], dtype=np.float64).reshape(-1))
         elif "channels" not in spec:
             raise SimulationError(
-                f"{where}: sensor description lacks the field 'elevations_deg' (or 'channels' + 'vertical_fov_deg')"
+                f"{where}: sensor description lacks the field 'elevations_deg' (or 'channels' + "
+                "'vertical_fov_deg')"
             )
         elif "vertical_fov_deg" not in spec:
             raise SimulationError(
@@ -147,7 +149,8 @@ def _check(m: LidarModel, where: str) -> None:
     problems = []
     if m.channels < 1 or not np.all(np.abs(m.elevations) <= np.pi / 2):
         problems.append(
-            f"elevations must be 1 or more angles within ±90°; got {np.degrees(m.elevations).round(3).tolist()}"
+            "elevations must be 1 or more angles within ±90°; got "
+            f"{np.degrees(m.elevations).round(3).tolist()}"
         )
     if m.columns < 1:
         problems.append(f"columns must be >= 1; got {m.columns}")
@@ -169,8 +172,6 @@ def load_sensor(spec: str | Path) -> LidarModel:
         raise SimulationError(
             f"unknown sensor {str(spec)!r}; expected one of {', '.join(PRESETS)} or an existing .yaml file"
         )
-    from mapqual.formats.files.text_file import read_yaml_file
-
     return sensor_from_dict(read_yaml_file(path, "sensor YAML", SimulationError), str(path))
 
 
@@ -183,9 +184,9 @@ class RaycastScene:
 
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)),
+        self.scene.add_triangles(  # the ignores: open3d's stubs make Tensor's dtype and device required
+            o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),  # type: ignore[call-overload]
+            o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)),  # type: ignore[call-overload]
         )
 
     @classmethod
@@ -240,7 +241,7 @@ class LidarSimulator:
         self.scene = mesh if isinstance(mesh, RaycastScene) else RaycastScene.from_mesh(mesh)
         self._dirs = self.sensor.directions().reshape(-1, 3)
         self.rays_cast = 0
-        self._last = None
+        self._last: tuple | None = None  # (pose bytes, directions, ranges, normals) of the last sweep
 
     def lidar_pose(self, base_pose: np.ndarray) -> np.ndarray:
         return np.asarray(base_pose, dtype=np.float64) @ self.mount

@@ -7,7 +7,7 @@ Range noise, per point with perfect range ``r0`` and sensor minimum range ``r_mi
 * 0.1 %:  ``r ~ U(r_min, r0 + 0.03)``       (spurious returns anywhere on the ray)
 * afterwards points with ``r <= r_min`` are dropped (NaN).
 
-Localisation noise (SPEC §3): white Gaussian per scan on the mapping pose, position σ on
+Localisation noise (thesis §3.2.1, Table 3.2): white Gaussian per scan on the mapping pose, position σ on
 each axis and orientation σ on yaw (default, as the reference code) or on roll, pitch, yaw.
 All draws come from a caller-supplied ``numpy.random.Generator`` in a fixed order, so a
 seed reproduces the noise exactly.

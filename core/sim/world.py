@@ -5,7 +5,7 @@ yaws and scales from a seed and assembles one triangle mesh. The positions, yaws
 depend only on (seed, distribution, count, size), not on the asset kind, so the four asset
 worlds of one spatial distribution share it, as in the thesis.
 
-Choices where the thesis is silent (documented in the README):
+Choices where the thesis is silent (documented in docs/simulation.md):
 
 * the square of side ``size`` is centred on the origin; the ground is the square itself
   and four vertical walls of ``wall_height`` (6 m) stand on its border, faces inward;
@@ -20,7 +20,6 @@ Choices where the thesis is silent (documented in the README):
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,7 +131,9 @@ def _mesh_clearance(scene, xy: np.ndarray, radius: float) -> np.ndarray:
     if heights.size == 0:
         heights = np.array([ROBOT_HEIGHT])
     q = np.concatenate([np.column_stack([xy, np.full(len(xy), h)]) for h in heights]).astype(np.float32)
-    d = scene.scene.compute_distance(o3d.core.Tensor(q)).numpy().reshape(len(heights), len(xy))
+    # open3d's stubs make Tensor's dtype and device required
+    tq = o3d.core.Tensor(q)  # type: ignore[call-overload]
+    d = scene.scene.compute_distance(tq).numpy().reshape(len(heights), len(xy))
     return np.all(d > radius, axis=0)
 
 
@@ -151,21 +152,23 @@ def sample_positions(count: int, size: float, distribution: str, rng: np.random.
         return np.empty((0, 2))
     if lim <= 0:
         raise SimulationError(
-            f"world too small: --size {size} m leaves no room for assets ({margin:.2f} m wall margin on each side)"
+            f"world too small: --size {size} m leaves no room for assets ({margin:.2f} m wall margin on each "
+            "side)"
         )
     # random sequential packing jams near 55 % coverage; refuse clearly impossible requests
     if count * np.pi * EXCLUSION_RADIUS**2 > 0.5 * (2 * lim) ** 2 and distribution != "grid":
         raise SimulationError(
-            f"world too small for the count: {count} assets need about {count * np.pi * EXCLUSION_RADIUS**2 / 0.5:.0f} m² "
-            f"but a {size} m world offers {(2 * lim) ** 2:.0f} m² of placement area; use a larger --size or a smaller --count"
+            f"world too small for the count: {count} assets need about "
+            f"{count * np.pi * EXCLUSION_RADIUS**2 / 0.5:.0f} m² but a {size} m world offers "
+            f"{(2 * lim) ** 2:.0f} m² of placement area; use a larger --size or a smaller --count"
         )
     if distribution == "grid":
         k = int(np.ceil(np.sqrt(count)))
         step = 2 * lim / k
         if step < gap:
             raise SimulationError(
-                f"world too small for the count: a {k}x{k} grid in a {size} m world spaces assets {step:.2f} m apart; "
-                f"at least {gap:.2f} m needed"
+                f"world too small for the count: a {k}x{k} grid in a {size} m world spaces assets {step:.2f} "
+                f"m apart; at least {gap:.2f} m needed"
             )
         centres = -lim + step * (np.arange(k) + 0.5)
         gx, gy = np.meshgrid(centres, centres, indexing="ij")
@@ -201,8 +204,8 @@ def sample_positions(count: int, size: float, distribution: str, rng: np.random.
         if n == count:
             return pts
     raise SimulationError(
-        f"world too small for the count: placed only {n} of {count} assets ({distribution}) at least {gap:.1f} m "
-        f"apart in a {size} m world; use a larger --size or a smaller --count"
+        f"world too small for the count: placed only {n} of {count} assets ({distribution}) at least "
+        f"{gap:.1f} m apart in a {size} m world; use a larger --size or a smaller --count"
     )
 
 
@@ -311,68 +314,9 @@ def thesis_suite(seed: int = 0, size: float = 60.0, counts=None, progress=None) 
 
 
 # files ----------------------------------------------------------------------------------
-WORLD_FILES = ("world.json", "world.ply", "placements.csv")
-
-
-def _check_world_folder(folder: Path) -> None:
-    """A world folder is replaced only when it holds nothing but what a previous `save_world`
-    wrote there (``world.json`` lists it); any other non-empty folder is refused."""
-    if not folder.exists():
-        return
-    if not folder.is_dir() or (any(folder.iterdir()) and not (folder / "world.json").exists()):
-        raise SimulationError(
-            f"{folder}: exists and is not a world folder; refusing to replace it (choose a new -o)"
-        )
-    try:
-        listed = json.loads((folder / "world.json").read_text()).get("files")
-    except (OSError, ValueError, AttributeError):
-        listed = None
-    own = set(listed) if isinstance(listed, list) else set(WORLD_FILES)
-    extra = sorted(p.name for p in folder.iterdir() if p.name not in own and p.name != "world.json")
-    if extra:
-        shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
-        raise SimulationError(
-            f"{folder}: holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} the previous "
-            f"world did not write ({shown}); refusing to replace the folder: move them or choose a new -o"
-        )
-
-
-def save_world(world: World, folder: str | Path, provenance: dict | None = None, extra_files=()) -> Path:
-    """Write ``world.ply``, ``placements.csv`` and ``world.json`` into ``folder`` atomically.
-
-    An existing world folder is replaced as a whole if it holds only a previous world's
-    files; any other non-empty folder is refused. ``extra_files``: names the caller writes
-    into the folder afterwards (a preview), listed in ``world.json`` as the world's own."""
-    from mapqual.core.base.provenance import provenance as make_provenance
-    from mapqual.formats.clouds.meshes import Mesh, write_mesh
-    from mapqual.formats.files.atomic import atomic_dir
-
-    folder = Path(folder)
-    _check_world_folder(folder)
-    prov = provenance or make_provenance(parameters=world.parameters)
-    with atomic_dir(folder, result=False) as tmp:  # its own rule above: world folders only
-        write_mesh(
-            tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters
-        )
-        with open(tmp / "placements.csv", "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(PLACEMENT_COLUMNS)
-            for p in world.placements:
-                w.writerow([p.asset, p.model] + [repr(float(getattr(p, c))) for c in PLACEMENT_COLUMNS[2:]])
-        desc = {
-            "name": world.name,
-            "mesh": "world.ply",
-            "placements": "placements.csv",
-            "size": world.size,
-            "wall_height": world.wall_height,
-            "n_triangles": world.mesh.n_triangles,
-            "parameters": world.parameters,
-            "seed": world.seed,
-            "provenance": prov,
-            "files": sorted({*WORLD_FILES, *map(str, extra_files)}),
-        }
-        (tmp / "world.json").write_text(json.dumps(desc, indent=2) + "\n")
-    return folder
+# Writing and reading world folders (world.ply, placements.csv, world.json) is the file
+# layer's job (formats/products/world_folder.py: save_world, load_world); core only reads
+# the world type a folder's world.json names.
 
 
 def world_asset(path: str | Path) -> str | None:
@@ -389,62 +333,3 @@ def world_asset(path: str | Path) -> str | None:
         return None
     asset = (meta.get("parameters") or {}).get("asset") or meta.get("world_type")
     return str(asset) if asset else None
-
-
-def load_world(path: str | Path) -> World:
-    """A world folder written by `save_world`, or a bare mesh file (PLY/STL/OBJ/OFF)."""
-    from mapqual.core.base.errors import FormatError
-    from mapqual.formats.clouds.meshes import read_mesh
-
-    path = Path(path)
-    if not path.exists():
-        raise SimulationError(f"{path}: no such world folder or mesh file")
-    try:
-        raw = read_mesh(path)
-    except FormatError as err:
-        raise SimulationError(str(err)) from err
-    mesh = TriMesh(raw.vertices, raw.triangles)
-    if path.is_dir():
-        meta_path = path / "world.json"
-        try:
-            meta = json.loads(meta_path.read_text())
-            size, wall = float(meta["size"]), float(meta["wall_height"])
-        except (ValueError, KeyError, TypeError) as err:
-            raise SimulationError(f"{meta_path}: unreadable world description ({err})") from err
-        placements = _read_placements(path / meta.get("placements", "placements.csv"))
-        return World(
-            mesh,
-            placements,
-            size,
-            wall,
-            meta.get("parameters", {}),
-            meta.get("seed"),
-            meta.get("name", path.name),
-            path,
-        )
-    lo, hi = mesh.bounds()
-    size = float(2 * max(np.abs(lo[:2]).max(), np.abs(hi[:2]).max()))
-    return World(mesh, [], size, float(hi[2] - lo[2]), {"bare_mesh": str(path)}, None, path.stem, path)
-
-
-def _read_placements(path: Path) -> list[Placement]:
-    if not path.exists():
-        return []
-    out = []
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in PLACEMENT_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise SimulationError(
-                f"{path}: placement table lacks columns {missing}; expected {list(PLACEMENT_COLUMNS)}"
-            )
-        for i, row in enumerate(reader, start=2):
-            try:
-                out.append(
-                    Placement(
-                        row["asset"], int(row["model"]), *(float(row[c]) for c in PLACEMENT_COLUMNS[2:])
-                    )
-                )
-            except ValueError as err:
-                raise SimulationError(f"{path}:{i}: bad placement row {row!r} ({err})") from err
-    return out

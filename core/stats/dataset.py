@@ -5,7 +5,7 @@ stats per-cell table and eval-metrics' ``cuboids.csv`` are joined on the global 
 indices ``(ix, iy, iz)`` (both grids are aligned on multiples of RES; when a table lacks
 ``ix, iy, iz`` they are decoded from the flat ``cuboid_id`` of `mapqual.core.quality.cuboids`, or
 recovered from the min corners ``x, y, z``). The
-quality target is AHD for ``U_occ`` and L1 for ``U_empty`` (SPEC §9).
+quality target is AHD for ``U_occ`` and L1 for ``U_empty`` (thesis §5.2.2).
 
 Kept rows: cuboids whose metrics say ``observed`` (thesis: quality is measured only on
 sufficiently observed cuboids) and that G observed at least once (``n_obs ≥ 1``); the
@@ -20,6 +20,7 @@ import numpy as np
 
 from mapqual.core.base.errors import StatsError
 from mapqual.core.quality.cuboids import cuboid_flat_id
+from mapqual.core.quality.registry import error_metric_names, metric_of_column
 from mapqual.core.stats.grid import STAT_NAMES
 
 SET_ALIASES = {
@@ -37,9 +38,6 @@ def normalise_sets(values: np.ndarray) -> np.ndarray:
     return np.array([SET_ALIASES.get(str(v).strip().lower(), str(v)) for v in values], dtype=object).astype(
         str
     )
-
-
-SCORE_METRICS = frozenset({"cov", "acc", "kap", "fscore"})  # higher is better: not a quality error
 
 
 def pick_metric(columns: dict, wanted: str, where: str) -> str:
@@ -95,11 +93,11 @@ def join_experiment(
     occ_col = pick_metric(metrics, occ_metric, metrics_name)
     empty_col = pick_metric(metrics, empty_metric, metrics_name)
     for option, col in (("--occ-metric", occ_col), ("--empty-metric", empty_col)):
-        if col.split("@")[0].lower() in SCORE_METRICS:
+        spec = metric_of_column(col)
+        if spec is not None and spec.higher_is_better:
             raise StatsError(
                 f"{option} {col}: a score (higher is better); the indicator tests and the predictors "
-                "take an error metric, lower is better (ahd, dkl, wd_occ, wd_free, uwd_*, ahd_dkl; l1 "
-                "for U_empty)"
+                f"take an error metric, lower is better ({error_metric_names()})"
             )
     sets = normalise_sets(metrics["set"])
     m_cells = _cells(metrics, cuboid, z_offset, metrics_name)
@@ -112,7 +110,7 @@ def join_experiment(
         np.asarray(metrics[empty_col], dtype=np.float64),
     )
     rows_m, rows_s = [], []
-    counts = {
+    counts: dict = {  # numbers, and the two metric column names
         "cuboids": int(len(sets)),
         "unobserved_by_map": 0,
         "unobserved_by_stats": 0,

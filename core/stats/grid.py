@@ -1,4 +1,4 @@
-"""`StatsGrid`: the grid G of viewpoint statistics (SPEC §8, thesis §5.2.1) and its kernels.
+"""`StatsGrid`: the grid G of viewpoint statistics (thesis §5.2.1) and its kernels.
 
 G has cells of edge ``cuboid`` (RES) aligned with the cuboid grid, so a cell of G *is* a
 cuboid of ``eval-metrics``. Each observation of a cell's centre ``C`` from a sensor
@@ -69,10 +69,10 @@ def _apply_cells(cells, lo, shape, cuboid, z_offset, origin, stamp, scan_id, acc
     for k in range(cells.shape[0]):
         i = cells[k, 0] - lo[0]
         j = cells[k, 1] - lo[1]
-        l = cells[k, 2] - lo[2]
-        if i < 0 or j < 0 or l < 0 or i >= shape[0] or j >= ny or l >= nz:
+        iz = cells[k, 2] - lo[2]
+        if i < 0 or j < 0 or iz < 0 or i >= shape[0] or j >= ny or iz >= nz:
             continue
-        f = (i * ny + j) * nz + l
+        f = (i * ny + j) * nz + iz
         if stamp[f] == scan_id:
             continue
         stamp[f] = scan_id
@@ -129,7 +129,8 @@ class StatsGrid:
         self.n_hits = np.ascontiguousarray(self.n_hits, dtype=np.int32)
         if self.acc.ndim != 4 or self.acc.shape[3] != RECORD or self.acc.shape[:3] != self.n_hits.shape:
             raise StatsError(
-                f"stats arrays must be (nx, ny, nz, {RECORD}) and (nx, ny, nz); got {self.acc.shape} and {self.n_hits.shape}"
+                f"stats arrays must be (nx, ny, nz, {RECORD}) and (nx, ny, nz); got {self.acc.shape} and "
+                f"{self.n_hits.shape}"
             )
 
     @classmethod
@@ -268,12 +269,12 @@ class StatsGrid:
         hi = np.minimum(new.origin_cell + np.array(new.shape), self.origin_cell + np.array(self.shape))
         if np.all(hi > lo):
             a = tuple(
-                slice(int(l - self.origin_cell[d]), int(h - self.origin_cell[d]))
-                for d, (l, h) in enumerate(zip(lo, hi))
+                slice(int(a0 - self.origin_cell[d]), int(a1 - self.origin_cell[d]))
+                for d, (a0, a1) in enumerate(zip(lo, hi))
             )
             b = tuple(
-                slice(int(l - new.origin_cell[d]), int(h - new.origin_cell[d]))
-                for d, (l, h) in enumerate(zip(lo, hi))
+                slice(int(a0 - new.origin_cell[d]), int(a1 - new.origin_cell[d]))
+                for d, (a0, a1) in enumerate(zip(lo, hi))
             )
             new.acc[b] = self.acc[a]
             new.n_hits[b] = self.n_hits[a]

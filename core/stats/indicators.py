@@ -1,4 +1,4 @@
-"""Viewpoint statistics as indicators of map quality: one-sided Mann–Whitney U tests (SPEC §9).
+"""Viewpoint statistics as indicators of map quality: one-sided Mann–Whitney U tests (thesis §5.2.2).
 
 Per experiment, per set (``occ`` = U_occ judged by AHD, ``empty`` = U_empty judged by L1;
 both distances, lower is better) and per statistic ``s``, the cuboids are split at the
@@ -75,7 +75,7 @@ def indicator_test(
     set_name: str = "occ",
     experiment: str = "",
 ) -> IndicatorTest:
-    """The one-sided test of SPEC §9 for one statistic on one population of cuboids."""
+    """The one-sided test of thesis Table 5.1 for one statistic on one population of cuboids."""
     from scipy.stats import mannwhitneyu
 
     s = np.asarray(statistic_values, dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Quality predictors: random forests from viewpoint statistics to cuboid quality (SPEC §9).
+"""Quality predictors: random forests from viewpoint statistics to cuboid quality (thesis §5.2.3, §5.3.4).
 
 `QualityPredictor` is a scikit-learn-style regressor for ONE set of cuboids (``occ`` →
 AHD, ``empty`` → L1): hyper-parameters in ``__init__`` (thesis defaults
@@ -44,7 +44,7 @@ THESIS_HYPERPARAMETERS = {
     "min_samples_leaf": 1,
     "min_samples_split": 2,
 }
-DEFAULT_PARAM_GRID = {
+DEFAULT_PARAM_GRID: dict[str, list] = {
     "n_estimators": [100, 200],
     "max_depth": [None, 10, 20],
     "max_features": [2, 3],
@@ -119,8 +119,8 @@ class QualityPredictor:
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != len(self.features):
             raise PredictorError(
-                f"feature matrix must have shape (n, {len(self.features)}) for features {list(self.features)}; "
-                f"got {X.shape}"
+                f"feature matrix must have shape (n, {len(self.features)}) for features "
+                f"{list(self.features)}; got {X.shape}"
             )
         if not np.all(np.isfinite(X)):
             bad = sorted({self.features[j] for j in np.where(~np.isfinite(X))[1]})
@@ -139,7 +139,8 @@ class QualityPredictor:
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if y.shape[0] != X.shape[0] or not np.all(np.isfinite(y)):
             raise PredictorError(
-                f"target must be {X.shape[0]} finite values; got {y.shape[0]} (finite: {np.isfinite(y).sum()})"
+                f"target must be {X.shape[0]} finite values; got {y.shape[0]} (finite: "
+                f"{np.isfinite(y).sum()})"
             )
         if X.shape[0] < 2:
             raise PredictorError(f"cannot train a predictor on {X.shape[0]} sample(s); need at least 2")
@@ -176,7 +177,8 @@ class QualityPredictor:
                 n_groups = len(set(groups.tolist()))
                 if n_groups < 2:
                     raise PredictorError(
-                        f"a grouped grid search needs at least 2 groups in the training part; it has {n_groups}"
+                        "a grouped grid search needs at least 2 groups in the training part; it has "
+                        f"{n_groups}"
                     )
                 folds, self.cv_folds_ = GroupKFold(n_splits=min(self.cv, n_groups)), "GroupKFold"
             search = GridSearchCV(forest, grid, cv=folds, scoring="r2", n_jobs=self.n_jobs)
@@ -259,8 +261,8 @@ class SetReport:
     confusion: list[list[int]]
     hyperparameters: dict
     grid_search: dict | None = None  # folds and best mean cross-validated R² (with --grid-search)
-    train_index: np.ndarray = field(repr=False, default=None)
-    test_index: np.ndarray = field(repr=False, default=None)
+    train_index: np.ndarray | None = field(repr=False, default=None)
+    test_index: np.ndarray | None = field(repr=False, default=None)
 
     def as_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k not in ("train_index", "test_index")}

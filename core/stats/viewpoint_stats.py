@@ -1,4 +1,4 @@
-"""`ViewpointStats`: the incremental builder of the viewpoint-statistics grid G (SPEC §8).
+"""`ViewpointStats`: the incremental builder of the viewpoint-statistics grid G (thesis §5.2.1, eq. 5.1–5.5).
 
 For every scan, every ray ``[O, P]`` — non-finite points dropped, rays longer than
 ``max_range`` cut at ``O + max_range·(P − O)/‖P − O‖`` exactly like the map's rays — is

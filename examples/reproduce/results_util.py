@@ -83,8 +83,9 @@ def timing_section(out: str | Path, extra_note: str = "") -> str:
     for s, _, cmd in log:
         per.setdefault(command_name(cmd), []).append(s)
     load = (
-        f"; 1-min load average on the {read_json(out / 'timing.json').get('cores', '?') if (out / 'timing.json').is_file() else '?'} cores "
-        f"during the steps: mean {sum(loads) / len(loads):.1f}, max {max(loads):.1f}"
+        "; 1-min load average on the "
+        f"{read_json(out / 'timing.json').get('cores', '?') if (out / 'timing.json').is_file() else '?'}"
+        f" cores during the steps: mean {sum(loads) / len(loads):.1f}, max {max(loads):.1f}"
         if loads
         else ""
     )

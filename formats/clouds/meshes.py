@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.base.errors import FormatError
+from mapqual.formats.clouds.cloud_formats import MESH_SUFFIXES
 from mapqual.formats.files.atomic import atomic_path
-
-MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off")
 
 
 @dataclass
@@ -60,7 +59,7 @@ def resolve_world_mesh(path: str | Path) -> Path:
 
 
 def _polygons_to_triangles(faces: list, path: Path, n_vertices: int) -> np.ndarray:
-    tris = []
+    tris: list[tuple] = []
     for i, f in enumerate(faces):
         f = np.asarray(f, dtype=np.int64)
         if f.size < 3:
@@ -78,7 +77,8 @@ def _check(mesh: Mesh, path: Path) -> Mesh:
     if bad.any():
         t = int(np.nonzero(bad.any(axis=1))[0][0])
         raise FormatError(
-            f"{path}: triangle {t} refers to vertex {mesh.triangles[t].tolist()}; the mesh has {len(mesh.vertices)} vertices"
+            f"{path}: triangle {t} refers to vertex {mesh.triangles[t].tolist()}; the mesh has "
+            f"{len(mesh.vertices)} vertices"
         )
     return mesh
 
@@ -100,7 +100,8 @@ def _read_stl(path: Path) -> Mesh:
     text = raw.decode("ascii", errors="replace")
     if not text.lstrip().lower().startswith("solid"):
         raise FormatError(
-            f"{path}: not an STL file (binary size {len(raw)} does not match its triangle count, and no 'solid' header)"
+            f"{path}: not an STL file (binary size {len(raw)} does not match its triangle count, and no "
+            "'solid' header)"
         )
     corners = []
     for line_no, line in enumerate(text.splitlines(), 1):
@@ -210,7 +211,8 @@ def read_mesh(path: str | Path) -> Mesh:
     suffix = path.suffix.lower()
     if suffix not in _READERS:
         raise FormatError(
-            f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)} or a world folder"
+            f"{path}: unknown mesh file type {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)} or a "
+            "world folder"
         )
     if not path.is_file():
         raise FormatError(f"{path}: no such file")
@@ -226,7 +228,7 @@ def write_mesh(
     ascii; PLY: binary_little_endian (default), binary_big_endian or ascii. Provenance goes in
     a comment (OBJ, OFF, PLY) or, for STL, a sidecar ``<file>.json``."""
     from mapqual.core.base.provenance import provenance
-    from mapqual.formats.clouds.reader import provenance_line
+    from mapqual.formats.clouds.station import provenance_line
 
     path = Path(path)
     suffix = path.suffix.lower()

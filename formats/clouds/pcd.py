@@ -19,7 +19,7 @@ import numpy as np
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat
 from mapqual.formats.clouds.lzf import lzf_compress, lzf_decompress
-from mapqual.formats.clouds.reader import (
+from mapqual.formats.clouds.station import (
     Station,
     lossless_float_dtype,
     make_station,
@@ -134,7 +134,8 @@ def read_pcd(path: Path) -> list[Station]:
             raise FormatError(f"{path}: PCD ascii data is malformed: {err}") from err
         if table.shape[0] != n or (n and table.shape[1] != width):
             raise FormatError(
-                f"{path}: PCD ascii data has {table.shape[0]} rows of {table.shape[1]} values; header announces {n} points of {width}"
+                f"{path}: PCD ascii data has {table.shape[0]} rows of {table.shape[1]} values; header "
+                f"announces {n} points of {width}"
             )
         col = 0
         for name, dt, c in zip(names, dtypes, counts):
@@ -147,7 +148,8 @@ def read_pcd(path: Path) -> list[Station]:
         need = n * rec.itemsize
         if len(body) < need:
             raise FormatError(
-                f"{path}: PCD binary data is truncated: {len(body)} bytes for {n} points of {rec.itemsize} bytes ({need} expected)"
+                f"{path}: PCD binary data is truncated: {len(body)} bytes for {n} points of {rec.itemsize} "
+                f"bytes ({need} expected)"
             )
         arr = np.frombuffer(body, dtype=rec, count=n)
         for i, (name, c) in enumerate(zip(names, counts)):
@@ -162,11 +164,13 @@ def read_pcd(path: Path) -> list[Station]:
         point_size = sum(dt.itemsize * c for dt, c in zip(dtypes, counts))
         if raw_size != n * point_size:
             raise FormatError(
-                f"{path}: PCD binary_compressed uncompressed size {raw_size} does not match {n} points of {point_size} bytes ({n * point_size} expected)"
+                f"{path}: PCD binary_compressed uncompressed size {raw_size} does not match {n} points of "
+                f"{point_size} bytes ({n * point_size} expected)"
             )
         if len(body) - 8 < comp_size:
             raise FormatError(
-                f"{path}: PCD binary_compressed data is truncated: {len(body) - 8} of {comp_size} compressed bytes present"
+                f"{path}: PCD binary_compressed data is truncated: {len(body) - 8} of {comp_size} compressed "
+                "bytes present"
             )
         data = (
             lzf_decompress(body[8 : 8 + comp_size], raw_size, where=f"{path}: PCD binary_compressed")

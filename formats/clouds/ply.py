@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mapqual.core.base.errors import FormatError
-from mapqual.formats.clouds.reader import (
+from mapqual.formats.clouds.station import (
     Station,
     lossless_float_dtype,
     make_station,
@@ -63,7 +63,9 @@ def _parse_header(raw: bytes, path: Path):
         raise FormatError(f"{path}: PLY header has no end_header line (file truncated?)")
     nl = raw.find(b"\n", end)
     start = len(raw) if nl < 0 else nl + 1
-    encoding, elements, comments = None, [], []
+    encoding: str | None = None
+    elements: list[tuple[str, int, list]] = []
+    comments: list[str] = []
     for line_no, line in enumerate(raw[:end].decode("ascii", errors="replace").splitlines()[1:], start=2):
         words = line.split()
         if not words:
@@ -84,6 +86,7 @@ def _parse_header(raw: bytes, path: Path):
             if not elements:
                 raise FormatError(f"{path}: line {line_no}: PLY property before any element")
             try:
+                prop: tuple[str, str, str | None]
                 if words[1] == "list":
                     prop = (words[4], _TYPES[words[2]], _TYPES[words[3]])
                 else:
@@ -115,7 +118,8 @@ def _read_ascii(body: bytes, elements, path: Path) -> dict:
                 raise FormatError(f"{path}: PLY element {name!r} has a non-numeric value: {err}") from err
             if table.size != count * len(props):
                 raise FormatError(
-                    f"{path}: PLY element {name!r} has {table.size} values; expected {count} rows of {len(props)}"
+                    f"{path}: PLY element {name!r} has {table.size} values; expected {count} rows of "
+                    f"{len(props)}"
                 )
             table = table.reshape(count, len(props))
             out[name] = {p[0]: table[:, i].astype(p[1]) for i, p in enumerate(props)}
@@ -125,7 +129,7 @@ def _read_ascii(body: bytes, elements, path: Path) -> dict:
             vals = text.split()
             k = 0
             try:
-                for pname, ptype, itype in props:
+                for pname, _ptype, itype in props:
                     if itype is None:
                         cols[pname].append(float(vals[k]))
                         k += 1
@@ -154,6 +158,7 @@ def _pack(values, prop):
 
 def _read_binary(body: bytes, elements, order: str, path: Path) -> dict:
     out, pos = {}, 0
+    arr: np.ndarray | None
     for name, count, props in elements:
         if all(p[2] is None for p in props):
             dt = np.dtype([(p[0], order + p[1]) for p in props])
@@ -197,7 +202,8 @@ def _read_binary(body: bytes, elements, order: str, path: Path) -> dict:
 
 def _fixed_list_rows(body: bytes, pos: int, count: int, props, order: str):
     """Read a list element in one go when every list has the length of the first row's."""
-    fields, off = [], pos
+    fields: list[tuple] = []
+    off = pos
     for pname, ptype, itype in props:
         if itype is None:
             fields.append((pname, order + ptype))
@@ -213,7 +219,7 @@ def _fixed_list_rows(body: bytes, pos: int, count: int, props, order: str):
     if len(body) - pos < count * dt.itemsize:
         return None
     arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
-    for pname, ptype, itype in props:
+    for pname, _ptype, itype in props:
         if itype is not None and not np.all(arr[f"__n_{pname}"] == dt[pname].shape[0]):
             return None
     return arr
@@ -227,7 +233,9 @@ def read_ply(path: str | Path) -> tuple[dict, list[str]]:
     body = raw[start:]
     if encoding == "ascii":
         return _read_ascii(body, elements, path), comments
-    return _read_binary(body, elements, _ENCODINGS[encoding], path), comments
+    order = _ENCODINGS[encoding]
+    assert order is not None  # a binary encoding
+    return _read_binary(body, elements, order, path), comments
 
 
 def read_ply_cloud(path: Path) -> list[Station]:
@@ -278,19 +286,21 @@ def write_ply(path: str | Path, elements: dict, encoding: str | None = None, com
             if encoding != "ascii":
                 fh.write(arr.tobytes())
                 continue
-            if all(arr.dtype[n].shape == () for n in arr.dtype.names):
+            names = arr.dtype.names
+            assert names is not None  # a structured array, made above
+            if all(arr.dtype[n].shape == () for n in names):
                 fmts = [
                     "%.9g" if arr.dtype[n] == np.float32 else "%.17g" if arr.dtype[n].kind == "f" else "%d"
-                    for n in arr.dtype.names
+                    for n in names
                 ]
-                table = np.stack([arr[n].astype(np.float64) for n in arr.dtype.names], axis=1)
+                table = np.stack([arr[n].astype(np.float64) for n in names], axis=1)
                 buf = io.StringIO()
                 np.savetxt(buf, table.reshape(len(arr), -1), fmt=fmts, delimiter=" ")
                 fh.write(buf.getvalue().encode("ascii"))
                 continue
             lines = []
             cols = []
-            for name in arr.dtype.names:
+            for name in names:
                 col = arr[name]
                 fmt = (
                     "%.9g"

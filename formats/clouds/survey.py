@@ -21,7 +21,7 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat, transform_points
-from mapqual.formats.clouds.reader import Station, make_station, merge_stations, provenance_line
+from mapqual.formats.clouds.station import Station, make_station, merge_stations, provenance_line
 from mapqual.formats.files.atomic import atomic_path
 
 _LAS_SKIP = {"X", "Y", "Z", "x", "y", "z"}
@@ -73,7 +73,8 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
         val = np.asarray(st.fields[name])
         if val.ndim != 1 or val.dtype.kind not in "fiub":
             raise FormatError(
-                f"{path}: field {name!r} ({val.dtype}, {val.ndim}-D) cannot be stored as a LAS extra dimension"
+                f"{path}: field {name!r} ({val.dtype}, {val.ndim}-D) cannot be stored as a LAS extra "
+                "dimension"
             )
         header.add_extra_dim(
             laspy.ExtraBytesParams(name=name, type=val.dtype if val.dtype != bool else np.uint8)
@@ -151,7 +152,8 @@ def read_e57(path: Path) -> list[Station]:
                 invalid = raw.get("sphericalInvalidState")
             else:
                 raise FormatError(
-                    f"{path}: scan {i} ({name!r}) has neither cartesian nor spherical coordinates; fields {sorted(raw)}"
+                    f"{path}: scan {i} ({name!r}) has neither cartesian nor spherical coordinates; fields "
+                    f"{sorted(raw)}"
                 )
             fields = {_E57_FIELDS[k]: v for k, v in raw.items() if k in _E57_FIELDS}
             dropped = {}

@@ -25,7 +25,7 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError, TransformError
 from mapqual.core.base.transforms import check_transform, invert_pose, transform_points
-from mapqual.formats.clouds.reader import (
+from mapqual.formats.clouds.station import (
     Station,
     make_station,
     merge_stations,
@@ -94,7 +94,8 @@ def _station(table: np.ndarray, names: list[str], transform, name: str, dropped=
 
 def read_pts(path: Path) -> list[Station]:
     lines = Path(path).read_text(errors="replace").splitlines()
-    stations, i = [], 0
+    stations: list[Station] = []
+    i = 0
     while i < len(lines):
         words = lines[i].split()
         if not words:
@@ -135,14 +136,16 @@ def _ptx_numbers(line: str, n: int, what: str, path: Path, line_no: int, integer
         vals = None
     if vals is None or len(words) != n or not np.all(np.isfinite(vals)):
         raise FormatError(
-            f"{path}: line {line_no}: PTX header expects {what} ({n} {'integer' if integer else 'number'}{'s' if n > 1 else ''}); got {line.strip()!r}"
+            f"{path}: line {line_no}: PTX header expects {what} ({n} "
+            f"{'integer' if integer else 'number'}{'s' if n > 1 else ''}); got {line.strip()!r}"
         )
     return vals
 
 
 def read_ptx(path: Path) -> list[Station]:
     lines = Path(path).read_text(errors="replace").splitlines()
-    stations, i = [], 0
+    stations: list[Station] = []
+    i = 0
     while i < len(lines):
         if not lines[i].strip():
             i += 1
@@ -176,12 +179,14 @@ def read_ptx(path: Path) -> list[Station]:
         chunk = lines[start : start + n]
         if len(chunk) < n:
             raise FormatError(
-                f"{path}: line {start + 1}: PTX scan announces {cols} x {rows} = {n} points but the file ends after {len(chunk)}"
+                f"{path}: line {start + 1}: PTX scan announces {cols} x {rows} = {n} points but the file "
+                f"ends after {len(chunk)}"
             )
         table = _table(chunk, path, start + 1)
         if table.shape[1] not in (4, 7):
             raise FormatError(
-                f"{path}: line {start + 1}: PTX point lines are 'x y z intensity [r g b]'; got {table.shape[1]} values"
+                f"{path}: line {start + 1}: PTX point lines are 'x y z intensity [r g b]'; got "
+                f"{table.shape[1]} values"
             )
         missing = np.all(table[:, :3] == 0.0, axis=1)
         dropped = {}
@@ -245,7 +250,8 @@ def read_xyz(path: Path) -> list[Station]:
         )
     if names is not None and len(names) != table.shape[1]:
         raise FormatError(
-            f"{path}: the header names {len(names)} columns ({' '.join(names)}) but the point lines have {table.shape[1]}"
+            f"{path}: the header names {len(names)} columns ({' '.join(names)}) but the point lines have "
+            f"{table.shape[1]}"
         )
     return [_station(table, names or _default_names(table.shape[1]), None, Path(path).stem)]
 

@@ -15,6 +15,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from mapqual.core.base.errors import FormatError
+from mapqual.core.base.jsonsafe import json_safe  # re-exported: the writers' JSON rule
 
 
 def _umask() -> int:
@@ -254,29 +255,3 @@ def write_json(path: str | os.PathLike, data: dict) -> None:
     ±inf become ``null``: the file is standard JSON that every parser reads."""
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n")
-
-
-def json_safe(o):
-    """``o`` with numpy arrays and scalars as Python lists and numbers, paths as strings and
-    non-finite floats as None (JSON has no NaN)."""
-    import math
-
-    if isinstance(o, dict):
-        return {(k if isinstance(k, str) else str(k)): json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [json_safe(v) for v in o]
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, (str, int, bool)) or o is None:
-        return o
-    if hasattr(o, "tolist"):  # numpy arrays and scalars
-        return json_safe(o.tolist())
-    return json_safe(_default(o))
-
-
-def _default(o):
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -4,6 +4,8 @@ missing, a folder, binary, not valid JSON or a field is malformed.
 
 ``error`` lets a caller raise its own `MapqualError` subclass (``SimulationError`` for a
 waypoint file, ``ConfigError`` for a ``--pairs`` list); the default is `FormatError`.
+`read_text_file` and `read_yaml_file` live in `mapqual.core.base.textio` (core reads
+sensor and waypoint files itself) and are re-exported here.
 """
 
 from __future__ import annotations
@@ -12,39 +14,17 @@ import json
 from pathlib import Path
 
 from mapqual.core.base.errors import FormatError, MapqualError
+from mapqual.core.base.textio import read_text_file, read_yaml_file
 
-
-def read_text_file(path: str | Path, what: str = "text file", error: type[MapqualError] = FormatError) -> str:
-    """The whole file as text (UTF-8, a leading BOM dropped)."""
-    path = Path(path)
-    try:
-        return path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise error(f"{path}: {what} not found") from None
-    except IsADirectoryError:
-        raise error(f"{path}: is a folder; expected a {what}") from None
-    except UnicodeDecodeError as err:
-        raise error(f"{path}: not a UTF-8 text file; expected a {what}") from err
-    except OSError as err:
-        raise error(f"{path}: cannot read {what} ({err.strerror or err})") from err
-
-
-def read_yaml_file(
-    path: str | Path, what: str = "YAML file", error: type[MapqualError] = FormatError, hint: str = ""
-):
-    """The parsed YAML document of a file (any type; None if empty). Bad YAML is ``error``
-    naming the line and column, then ``hint`` (e.g. ``"; the bag's metadata is damaged"``)."""
-    import yaml
-
-    path = Path(path)
-    text = read_text_file(path, what, error)
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise error(f"{path}: not valid YAML{where}: {problem}{hint}") from err
+__all__ = [
+    "read_text_file",
+    "read_yaml_file",
+    "read_json_file",
+    "parse_json_object",
+    "parse_npz_meta",
+    "npz_positive_length",
+    "npz_format",
+]
 
 
 def read_json_file(

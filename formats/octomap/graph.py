@@ -36,7 +36,7 @@ from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
 from mapqual.formats.files.atomic import atomic_path
 from mapqual.formats.octomap.pose import Pose6D, graph2tree_scan
-from mapqual.formats.sources.registry import IngestOptions, IngestSummary, register_source
+from mapqual.formats.sources.base import IngestOptions, IngestSummary
 
 NOMINAL_PERIOD_NS = 100_000_000  # scan graphs have no stamps: 10 Hz nominal
 _POINT = np.dtype([("n", "<i4"), ("xyz", "<f8", (3,))])
@@ -73,7 +73,8 @@ class ScanGraph:
 def _need(raw: bytes, pos: int, n: int, path: Path, what: str) -> None:
     if pos + n > len(raw):
         raise FormatError(
-            f"{path}: scan graph is truncated while reading {what} (byte {pos}, {n} bytes needed, {len(raw) - pos} left)"
+            f"{path}: scan graph is truncated while reading {what} (byte {pos}, {n} bytes needed, "
+            f"{len(raw) - pos} left)"
         )
 
 
@@ -121,7 +122,8 @@ def read_graph_binary(path: Path) -> ScanGraph:
         pos += _EDGE_HEAD.size
         if first not in ids or second not in ids:
             raise FormatError(
-                f"{path}: edge {i} links nodes {first} -> {second}, but the graph has no node {first if first not in ids else second}"
+                f"{path}: edge {i} links nodes {first} -> {second}, but the graph has no node "
+                f"{first if first not in ids else second}"
             )
         constraint, pos = _read_pose(raw, pos, path, f"edge {i} constraint")
         _need(raw, pos, 8, path, f"edge {i} weight")
@@ -148,9 +150,10 @@ def _parse_floats(words: list[str], n: int, path: Path, line_no: int, what: str)
 def read_graph_log(path: Path) -> ScanGraph:
     graph = ScanGraph(format="log")
     points: list[list[float]] = []
-    pose = None
+    pose: Pose6D | None = None
 
     def close_node() -> None:
+        assert pose is not None  # called after a NODE line
         pts = np.array(points, dtype=np.float32).reshape(-1, 3)
         node = GraphNode(len(graph.nodes), pose, pts)
         if graph.nodes:
@@ -304,7 +307,7 @@ class GraphSource:
 
         opts = self.options
         self.summary = IngestSummary()
-        self.notes: dict[str, str] = {}
+        self.notes = {}
         pipe = ScanPipeline(opts, self.summary, self.frame_id)
         for i, node in enumerate(self.graph.nodes):
             stamp = i * NOMINAL_PERIOD_NS
@@ -341,9 +344,6 @@ def open_graph_source(path: Path, options: IngestOptions) -> GraphSource:
     return GraphSource(path, options)
 
 
-register_source("graph", open_graph_source)
-
-
 def describe_graph(path: str | Path) -> dict:
     """Nodes, edges, points, bounding box of the map-frame points and trajectory length."""
     path = Path(path)
@@ -371,6 +371,8 @@ def describe_graph(path: str | Path) -> dict:
         "points_per_node": {"min": min(counts), "mean": float(np.mean(counts)), "max": max(counts)}
         if counts
         else None,
-        "bbox": None if lo is None else {"min": lo.astype(float).tolist(), "max": hi.astype(float).tolist()},
+        "bbox": None
+        if lo is None or hi is None
+        else {"min": lo.astype(float).tolist(), "max": hi.astype(float).tolist()},
         "trajectory_length": length,
     }

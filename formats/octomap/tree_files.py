@@ -193,7 +193,8 @@ def _parse_header(data: bytes, name: str) -> dict:
         }
     else:
         raise FormatError(
-            f"{name}: not an OctoMap file (first line {first[:40]!r}; expected {OT_HEADER!r} or {BT_HEADER!r})"
+            f"{name}: not an OctoMap file (first line {first[:40]!r}; expected {OT_HEADER!r} or "
+            f"{BT_HEADER!r})"
         )
     pos = nl + 1
     n = len(data)
@@ -359,8 +360,9 @@ def read_octree(path: str | Path, bbox: tuple | None = None, frame_id: str = "ma
     kmin, kmax = (None, None) if bbox is None else metric_box_keys(bbox, lv.res)
     g = lv.to_grid(kmin, kmax, frame_id=frame_id, name=str(path))
     g.metadata["source"] = str(path)
-    if getattr(lv, "_trailing", 0):
-        g.metadata["trailing_bytes"] = int(lv._trailing)  # after the tree: ignored, as OctoMap does
+    trailing = int(getattr(lv, "_trailing", 0))  # set by read_octree_leaves
+    if trailing:
+        g.metadata["trailing_bytes"] = trailing  # after the tree: ignored, as OctoMap does
     return g
 
 

@@ -106,7 +106,8 @@ def _check_origin_key(path: Path, origin_key: np.ndarray, shape: tuple) -> np.nd
     if np.any(key < 0) or np.any(hi > 2 * KEY_OFFSET):
         raise FormatError(
             f"{path}: voxel keys outside OctoMap's key range: origin_key {key.tolist()} + shape "
-            f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the origin)"
+            f"{list(shape)} must lie within keys 0..{2 * KEY_OFFSET - 1} (±{KEY_OFFSET} voxels around the "
+            "origin)"
         )
     return key
 
@@ -123,8 +124,8 @@ def _check_unit_range(path: Path, kind: str, values: np.ndarray) -> None:
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise FormatError(
-            f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first {float(v[idx])!r} "
-            f"at index {idx}); values must be probabilities (NaN = unknown)"
+            f"{path}: {int(bad.sum())} voxel value(s) outside [0, 1] in a {kind} grid (first "
+            f"{float(v[idx])!r} at index {idx}); values must be probabilities (NaN = unknown)"
         )
     if kind == "binary":
         frac = (v != 0) & (v != 1) & ~np.isnan(v)

@@ -74,7 +74,8 @@ class PredictorBundle:
             )
         if set_name not in self.groups[group]:
             raise PredictorError(
-                f"{self.path}: group {group!r} has no {set_name!r} predictor; has {sorted(self.groups[group])}"
+                f"{self.path}: group {group!r} has no {set_name!r} predictor; has "
+                f"{sorted(self.groups[group])}"
             )
         return self.groups[group][set_name]
 
@@ -130,7 +131,8 @@ def load_predictor(path: str | Path) -> PredictorBundle:
         raise PredictorError(f"{path}: not a mapqual quality-predictor file (format={fmt!r})")
     if int(obj.get("format_version", 0)) > FORMAT_VERSION:
         raise PredictorError(
-            f"{path}: format version {obj['format_version']} is newer than this mapqual reads ({FORMAT_VERSION})"
+            f"{path}: format version {obj['format_version']} is newer than this mapqual reads "
+            f"({FORMAT_VERSION})"
         )
     stored = dict(obj.get("versions", {}))
     now = _versions()

@@ -75,7 +75,7 @@ def save_stats_npz(grid: StatsGrid, path: str | Path, provenance: dict | None = 
         "metadata": grid.metadata,
         "provenance": provenance or {},
     }
-    arrays = {name: np.ascontiguousarray(getattr(grid, name)) for name in _ARRAYS}
+    arrays: dict = {name: np.ascontiguousarray(getattr(grid, name)) for name in _ARRAYS}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(
@@ -145,7 +145,8 @@ def load_stats_npz(path: str | Path) -> StatsGrid:
     scans = _int_field(path, "scans", scans, 0, None)
     if not np.isfinite(max_range) or max_range <= 0:
         raise FormatError(
-            f"{path}: stats metadata 'max_range' must be a positive finite length in metres; got {max_range!r}"
+            f"{path}: stats metadata 'max_range' must be a positive finite length in metres; got "
+            f"{max_range!r}"
         )
     if not np.isfinite(z_offset):
         raise FormatError(f"{path}: stats metadata 'z_offset' must be finite; got {z_offset!r}")

@@ -124,7 +124,8 @@ def read_table_csv(path: str | Path) -> tuple[dict[str, list[str]], dict]:
     skipped = 1 if first.startswith("#") else 0
     try:
         reader = csv.reader(io.StringIO(text[len(first) :] if skipped else text, newline=""))
-        rows, line_of = [], []
+        rows: list[list[str]] = []
+        line_of: list[int] = []
         start = 1 + skipped  # file line number where the next row begins
         for row in reader:
             if row or not rows:  # blank lines below the header are skipped

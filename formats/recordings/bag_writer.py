@@ -28,6 +28,7 @@ import shutil
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any, Literal
 
 from mapqual.core.base.errors import BagError
 from mapqual.formats.recordings import ros_types as rt
@@ -59,7 +60,7 @@ class BagWriter:
     """Streaming bag writer: ``open()``, any number of ``write*()``, ``close()`` (or ``with``)."""
 
     def __init__(
-        self, path: str | os.PathLike, format: str = "ros2", storage: str = "mcap", version: int = 9
+        self, path: str | os.PathLike, format: str = "ros2", storage: str = "mcap", version: Literal[8, 9] = 9
     ) -> None:
         self.path = Path(path)
         if format not in FORMATS:
@@ -74,7 +75,7 @@ class BagWriter:
         self.bare_mcap = format == "ros2" and storage == "mcap" and self.path.suffix == ".mcap"
         self.storage = storage
         self.version = version
-        self._writer = None
+        self._writer: Any = None  # rosbags' rosbag1 or rosbag2 Writer, by self.format
         self._tmpdir: Path | None = None
         self._inner: Path | None = None
         self._connections: dict[tuple[str, str], object] = {}
@@ -115,7 +116,8 @@ class BagWriter:
         p = self.path
         if p.is_dir() and not (p / "metadata.yaml").exists() and any(p.iterdir()):
             raise BagError(
-                f"{p}: exists and is a folder that is not a ROS 2 bag; refusing to replace it (choose another path)"
+                f"{p}: exists and is a folder that is not a ROS 2 bag; refusing to replace it (choose "
+                "another path)"
             )
 
     def close(self) -> Path:
@@ -128,6 +130,7 @@ class BagWriter:
         if self._writer is None:
             raise BagError(f"{self.path}: writer is not open")
         writer, self._writer = self._writer, None
+        assert self._inner is not None and self._tmpdir is not None  # set by open()
         try:
             writer.close()
             src = self._inner
@@ -164,7 +167,7 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self.open()
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is None:
             self.close()
         else:

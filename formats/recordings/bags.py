@@ -16,9 +16,14 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 from mapqual.core.base.errors import BagError
 from mapqual.formats.recordings import ros_types as rt
+
+if TYPE_CHECKING:
+    from mcap.reader import McapReader
+    from rosbags.highlevel import AnyReader
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 TF_TOPICS = ("/tf", "/tf_static")
@@ -37,16 +42,17 @@ def _read_errors():
     from rosbags.rosbag2 import ReaderError as R2
     from rosbags.serde import SerdeError
 
+    mcap_error: type[Exception]
     try:
-        from mcap.exceptions import McapError
+        from mcap.exceptions import McapError as mcap_error
     except ImportError:  # pragma: no cover
-        McapError = ValueError
+        mcap_error = ValueError
     return (
         AnyReaderError,
         R1,
         R2,
         SerdeError,
-        McapError,
+        mcap_error,
         struct.error,
         EOFError,
         sqlite3.DatabaseError,
@@ -93,8 +99,8 @@ class Bag:
         if not self.path.exists():
             raise BagError(f"{self.path}: no such file or folder")
         self._errors = _read_errors()
-        self._mcap = None
-        self._reader = None
+        self._mcap: McapReader | None = None
+        self._reader: AnyReader | None = None
         try:
             self._open()
         except BagError:
@@ -113,7 +119,8 @@ class Bag:
             info = meta.get("rosbag2_bagfile_information")
             if not isinstance(info, dict):
                 raise BagError(
-                    f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' mapping)"
+                    f"{p / 'metadata.yaml'}: not ROS 2 bag metadata (no 'rosbag2_bagfile_information' "
+                    "mapping)"
                 )
             self.storage = f"rosbag2 ({info.get('storage_identifier', '?')})"
             self.ros_version = 2
@@ -144,7 +151,7 @@ class Bag:
         default = rt.ros1_typestore() if self.ros_version == 1 else rt.ros2_typestore()
         self._reader = AnyReader([self.path], default_typestore=default)
         self._reader.open()
-        self._conns = {}
+        self._conns: dict[str, list] = {}
         topics: dict[str, TopicInfo] = {}
         for c in self._reader.connections:
             self._conns.setdefault(c.topic, []).append(c)
@@ -173,7 +180,8 @@ class Bag:
         unsupported = encodings - {"ros1", "cdr"}
         if unsupported:
             raise BagError(
-                f"{self.path}: MCAP message encoding(s) {sorted(unsupported)} are not ROS (expected ros1 or cdr)"
+                f"{self.path}: MCAP message encoding(s) {sorted(unsupported)} are not ROS (expected ros1 or "
+                "cdr)"
             )
         self.ros_version = 1 if encodings == {"ros1"} else 2
         self.storage = f"mcap ({profile or 'no profile'}, {'/'.join(sorted(encodings))})"
@@ -229,7 +237,8 @@ class Bag:
             raise BagError(f"{self.path}: no topic {topic!r} for the {role}; available topics: {listing}")
         if msgtypes and info.msgtype not in msgtypes:
             raise BagError(
-                f"{self.path}: {role} topic {topic!r} has type {info.msgtype}; expected {' or '.join(msgtypes)}"
+                f"{self.path}: {role} topic {topic!r} has type {info.msgtype}; expected "
+                f"{' or '.join(msgtypes)}"
             )
         return info.msgtype
 
@@ -246,6 +255,7 @@ class Bag:
             if not conns:
                 return
             stop = None if end_ns is None else int(end_ns) + 1
+            assert self._reader is not None  # a rosbags bag
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop):
                 yield conn.topic, t, conn.msgtype, raw
         except BagError:
@@ -254,7 +264,8 @@ class Bag:
             raise BagError(f"{self.path}: cannot read messages: {err} (truncated or corrupt bag?)") from err
 
     def _mcap_messages(self, topics, start_ns, end_ns):
-        kw = {}
+        assert self._mcap is not None  # an MCAP file
+        kw: dict = {}  # starting_at / ending_at
         if start_ns is not None:
             kw["starting_at"] = int(start_ns)
         if end_ns is not None:
@@ -292,7 +303,7 @@ class Bag:
     def __enter__(self) -> Bag:
         return self
 
-    def __exit__(self, *exc) -> bool:
+    def __exit__(self, *exc) -> Literal[False]:
         self.close()
         return False
 

@@ -54,7 +54,8 @@ class McapStreamWriter:
         self.chunk_indexes: list[bytes] = []
         self.counts: dict[int, int] = {}
         self.n_messages = 0
-        self.t_min, self.t_max = None, None
+        self.t_min: int | None = None
+        self.t_max: int | None = None
         self._reset_chunk()
 
     def _tell(self) -> int:
@@ -64,7 +65,8 @@ class McapStreamWriter:
         self._parts: list = []
         self._size = 0
         self._index: dict[int, list[tuple[int, int]]] = {}
-        self._c_min, self._c_max = None, None
+        self._c_min: int | None = None
+        self._c_max: int | None = None
 
     def start(self, profile: str, library: str) -> None:
         self.f.write(MAGIC)
@@ -104,7 +106,8 @@ class McapStreamWriter:
         sequence: int = 0,
         publish_time: int | None = None,
     ) -> None:
-        """One message whose data is the concatenation of ``parts`` (bytes / memoryviews, kept by reference)."""
+        """One message whose data is the concatenation of ``parts`` (bytes / memoryviews, kept by
+        reference)."""
         size = sum(len(p) if not isinstance(p, memoryview) else p.nbytes for p in parts)
         t = int(log_time)
         head = _MSG.pack(

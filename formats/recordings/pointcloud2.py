@@ -14,6 +14,8 @@ padding, e.g. `OUSTER_DTYPE`, the ouster_ros ``PointOS`` layout).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from numba import njit
 
@@ -21,7 +23,7 @@ from mapqual.core.base.errors import PointCloudError
 
 # sensor_msgs/PointField datatypes
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
-DATATYPE_TO_NUMPY = {
+DATATYPE_TO_NUMPY: dict[int, np.dtype] = {
     INT8: np.dtype("i1"),
     UINT8: np.dtype("u1"),
     INT16: np.dtype("i2"),
@@ -100,7 +102,8 @@ def _fields(msg, step: int, where: str) -> dict[str, tuple[int, np.dtype, int]]:
         count = max(count, 1)
         if off < 0 or off + dt.itemsize * count > step:
             raise PointCloudError(
-                f"{where}: field {name!r} (offset {off}, {count} x {dt.name}) does not fit in point_step {step}"
+                f"{where}: field {name!r} (offset {off}, {count} x {dt.name}) does not fit in point_step "
+                f"{step}"
             )
         if name in out:
             raise PointCloudError(f"{where}: field {name!r} appears twice")
@@ -228,7 +231,7 @@ def decode_pointcloud2(msg, where: str = "PointCloud2") -> tuple[np.ndarray, dic
     points = np.ascontiguousarray(pts, dtype=np.float32) if all_kept else _compact(pts)
     extras: dict[str, np.ndarray] = {}
     if extra_names:
-        order = ">" if big else "<"
+        order: Literal["<", ">"] = ">" if big else "<"
         dt = np.dtype(
             {
                 "names": extra_names,
@@ -273,6 +276,7 @@ def _datatype_of(name: str, dt: np.dtype) -> tuple[int, int]:
 
 
 def _packed_dtype(extra: dict[str, np.ndarray], n: int) -> np.dtype:
+    formats: list[str | np.dtype | tuple]
     names, formats, offsets = ["x", "y", "z"], ["<f4"] * 3, [0, 4, 8]
     off, align = 12, 4
     for k, v in extra.items():
@@ -308,7 +312,7 @@ def make_structured(xyz: np.ndarray, dtype: np.dtype = OUSTER_DTYPE, **fields) -
     for k, c in enumerate("xyz"):
         out[c] = xyz[..., k]
     for name, values in fields.items():
-        if name not in dtype.names:
+        if name not in (dtype.names or ()):
             raise PointCloudError(f"field {name!r} is not in the layout {dtype.names}")
         out[name] = np.asarray(values).reshape(out[name].shape)
     return out
@@ -356,8 +360,8 @@ def encode_pointcloud2(
             extra[k] = v
         dtype = _packed_dtype(extra, arr.shape[0])
         rec = np.zeros(arr.shape[0], dtype=dtype)
-        for k, c in enumerate("xyz"):
-            rec[c] = arr[:, k]
+        for i, c in enumerate("xyz"):
+            rec[c] = arr[:, i]
         for k, v in extra.items():
             rec[k] = v
     else:
@@ -367,7 +371,7 @@ def encode_pointcloud2(
             shape = shape or arr.shape
         rec = arr.reshape(-1)
         for c in "xyz":
-            if c not in rec.dtype.names:
+            if c not in (rec.dtype.names or ()):
                 raise PointCloudError(f"structured points need x, y, z fields; got {rec.dtype.names}")
     n = rec.shape[0]
     h, w = (1, n) if shape is None else (int(shape[0]), int(shape[1]))

@@ -101,7 +101,8 @@ def _convert(value, store1):
         return [_convert(v, store1) for v in value]
     if isinstance(value, np.ndarray) or not dataclasses.is_dataclass(value):
         return value
-    typename = type(value).__msgtype__
+    # a rosbags message class (its __msgtype__); is_dataclass narrowed it to DataclassInstance
+    typename = type(value).__msgtype__  # type: ignore[union-attr]
     cls = store1.types.get(typename)
     if cls is None:
         return value

@@ -24,13 +24,17 @@ import struct
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
 from mapqual.formats.recordings import ros_types as rt
-from mapqual.formats.sources.registry import IngestOptions, IngestSummary, register_source
+from mapqual.formats.sources.base import IngestOptions, IngestSummary
+
+if TYPE_CHECKING:
+    from mapqual.formats.recordings.mcap_stream import McapStreamWriter
 
 FORMAT_NAME = "mapqual-scanlog"
 FORMAT_VERSION = 1
@@ -71,7 +75,8 @@ def xyz_cloud_cdr_parts(stamp_ns: int, frame_cdr: bytes, pts: np.ndarray) -> lis
     head = b"\x00\x01\x00\x00" + _stamp(stamp_ns) + frame_cdr
     head += _pad(len(head) - 4, 4) + struct.pack("<II", 1, n) + _XYZ_FIELDS + b"\x00"
     head += _pad(len(head) - 4, 4) + struct.pack("<III", 12, 12 * n, 12 * n)
-    return [head, memoryview(pts.reshape(-1).view(np.uint8)) if n else b"", b"\x01"]
+    # numpy's stubs declare ndarray a Buffer only for Python >= 3.12 (__buffer__)
+    return [head, memoryview(pts.reshape(-1).view(np.uint8)) if n else b"", b"\x01"]  # type: ignore[arg-type]
 
 
 def pose_stamped_cdr(stamp_ns: int, frame_cdr: bytes, pose: np.ndarray) -> bytes:
@@ -95,7 +100,7 @@ class ScanLogWriter:
         self.fixed_frame = fixed_frame
         self.provenance = provenance
         self.chunk_size = chunk_size
-        self._writer = None
+        self._writer: McapStreamWriter | None = None
         self.scans = 0
         self.points = 0
 
@@ -192,7 +197,7 @@ class ScanLogWriter:
     def __enter__(self) -> ScanLogWriter:
         return self.open()
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is None:
             if self._writer is not None:
                 self.close()
@@ -220,7 +225,7 @@ def read_scanlog_meta(path: str | Path) -> dict:
         raise FormatError(
             f"{path}: not a mapqual scan log (no '{META_NAME}' metadata record of format {FORMAT_NAME})"
         )
-    meta = dict(recs[-1].metadata)
+    meta: dict = dict(recs[-1].metadata)  # str values, parsed here
     for k in ("provenance", "ingest_summary", "notes"):
         if k in meta:
             try:
@@ -232,7 +237,8 @@ def read_scanlog_meta(path: str | Path) -> dict:
             meta[k] = int(meta[k])
     if meta.get("format_version", 0) > FORMAT_VERSION:
         raise FormatError(
-            f"{path}: scan log format version {meta['format_version']} is newer than this mapqual ({FORMAT_VERSION})"
+            f"{path}: scan log format version {meta['format_version']} is newer than this mapqual "
+            f"({FORMAT_VERSION})"
         )
     meta["_channels"] = sorted(ch.topic for ch in summary.channels.values()) if summary else []
     if summary and summary.statistics:
@@ -379,13 +385,14 @@ class ScanLog:
                 pipe.drop(DROP_EMPTY, 0)
                 continue
             T = make_pose(p, q) if needs_pose else None
-            if needs_pose and not pipe.accept_pose(t, T, n):
+            if T is not None and not pipe.accept_pose(t, T, n):  # T: needs_pose
                 continue
             if plain:
                 self.summary.scans_kept += 1
                 self.summary.points_kept += n
                 yield Scan(t, p, q, pts, self.frame_id)
             else:
+                assert T is not None  # not plain: needs_pose
                 yield pipe.finish(t, T, pts, points_in_fixed=True, inplace=True)
         note = outside_window_note(len(self), self.summary.scans_read, self.options)
         if note:
@@ -393,7 +400,13 @@ class ScanLog:
 
 
 def open_scanlog(path: str | Path, options: IngestOptions | None = None) -> ScanLog:
+    """The ``scanlog`` scan source (named in `mapqual.formats.kinds`)."""
     return ScanLog(path, options)
+
+
+def describe_scanlog(path: str | Path) -> dict:
+    """Frame, counts, time span, topics and ingest summary of a scan log (``mapqual info``)."""
+    return ScanLog(path).describe()
 
 
 def write_scanlog(path: str | Path, scans, fixed_frame: str = "map", summary=None, provenance=None) -> Path:
@@ -402,6 +415,3 @@ def write_scanlog(path: str | Path, scans, fixed_frame: str = "map", summary=Non
         for s in scans:
             w.write(s)
         return w.close(summary)
-
-
-register_source("scanlog", lambda path, options: ScanLog(path, options))

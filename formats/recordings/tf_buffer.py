@@ -77,7 +77,7 @@ class _Edge:
         self.stamps: list[int] = []
         self.trans: list[tuple] = []
         self.quats: list[tuple] = []
-        self._static_matrix = None
+        self._static_matrix: np.ndarray | None = None
 
     def add(self, stamp_ns: int, t: tuple, q: tuple) -> None:
         st = self.stamps
@@ -182,6 +182,7 @@ class TfBuffer:
 
     def _edge_at(self, edge: _Edge, t_ns: int) -> np.ndarray:
         if edge.static:
+            assert edge._static_matrix is not None  # set with static
             return edge._static_matrix
         st = edge.stamps
         link = f"{edge.parent!r}->{edge.child!r}"
@@ -191,15 +192,15 @@ class TfBuffer:
         if i == 0 or i == len(st):
             side, ref = ("before the first", st[0]) if i == 0 else ("after the last", st[-1])
             raise TransformError(
-                f"{self.source}: no {link} transform at {_fmt_t(t_ns)}: that is {abs(t_ns - ref) * 1e-9:.3f} s "
-                f"{side} sample ({_fmt_t(int(ref))}); mapqual does not extrapolate"
+                f"{self.source}: no {link} transform at {_fmt_t(t_ns)}: that is {abs(t_ns - ref) * 1e-9:.3f} "
+                f"s {side} sample ({_fmt_t(int(ref))}); mapqual does not extrapolate"
             )
         t0, t1 = st[i - 1], st[i]
         gap = (t1 - t0) * 1e-9
         if gap > self.max_pose_gap:
             raise TransformError(
-                f"{self.source}: nearest {link} samples at {_fmt_t(t0)} and {_fmt_t(t1)} are {gap:.3g} s apart "
-                f"> --max-pose-gap {self.max_pose_gap:g} (lookup at {_fmt_t(t_ns)})"
+                f"{self.source}: nearest {link} samples at {_fmt_t(t0)} and {_fmt_t(t1)} are {gap:.3g} s "
+                f"apart > --max-pose-gap {self.max_pose_gap:g} (lookup at {_fmt_t(t_ns)})"
             )
         a = (t_ns - t0) / (t1 - t0)
         p0, p1 = edge.trans[i - 1], edge.trans[i]
@@ -251,7 +252,7 @@ class TfBuffer:
 
     def frames(self) -> list[dict]:
         """The tree for `mapqual info`: one row per frame (roots have parent None)."""
-        rows = []
+        rows: list[dict] = []
         for name in self.frame_names:
             e = self._edges.get(name)
             if e is None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,7 @@ from mapqual.core.base.errors import BagError, IngestError, TransformError
 from mapqual.core.base.scan import Scan
 from mapqual.formats.recordings import ros_types as rt
 from mapqual.formats.recordings.bags import TF_TOPICS, TF_TYPES, Bag
-from mapqual.formats.sources.registry import IngestOptions, IngestSummary, register_source
+from mapqual.formats.sources.base import IngestOptions, IngestSummary
 
 log = logging.getLogger("mapqual.ingest")
 
@@ -59,7 +59,7 @@ class BagScanSource:
         self.summary = IngestSummary()
         self.notes: dict[str, str] = {}
         self.frame_id = self.options.fixed_frame
-        self._bag = Bag(self.path)  # kept open for the first iteration
+        self._bag: Bag | None = Bag(self.path)  # kept open for the first iteration
         try:
             self.cloud_topic = self._pick_cloud_topic(self._bag)
         except BaseException:
@@ -113,7 +113,7 @@ class BagScanSource:
         tf = TfBuffer(max_pose_gap=o.max_pose_gap, source=str(self.path))
         self.tf = tf
         tf_topics = [t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES]
-        feeders = {
+        feeders: dict[str, Callable] = {
             t: (lambda m, _t, static=(t == "/tf_static"): tf.add_tf_message(m, static=static))
             for t in tf_topics
         }
@@ -128,16 +128,18 @@ class BagScanSource:
             if edge is not None and edge.static:
                 if "pose frame" not in self.notes:
                     self.notes["pose frame"] = (
-                        f"--pose {spec} taken as the pose of {edge.parent!r}, the static TF parent of {frame!r}"
+                        f"--pose {spec} taken as the pose of {edge.parent!r}, the static TF parent of "
+                        f"{frame!r}"
                     )
+                assert edge._static_matrix is not None  # a static edge's
                 return edge._static_matrix
             return np.eye(4)
 
         if kind == "tf" and not arg:
             if not tf_topics:
                 raise BagError(
-                    f"{self.path}: no /tf or /tf_static topic for --pose tf; use --pose odom:TOPIC, pose:TOPIC, "
-                    "tum:FILE or kitti:FILE"
+                    f"{self.path}: no /tf or /tf_static topic for --pose tf; use --pose odom:TOPIC, "
+                    "pose:TOPIC, tum:FILE or kitti:FILE"
                 )
             if extr is None:
                 return (lambda t, frame, i: tf.lookup(fixed, frame, t)), False, feeders
@@ -174,8 +176,8 @@ class BagScanSource:
                 if parent != fixed:
                     if not tf_topics:
                         raise TransformError(
-                            f"{self.path}: poses on {arg} are in frame {parent!r}, not the fixed frame {fixed!r}, "
-                            f"and the bag has no /tf to relate them; pass --fixed-frame {parent}"
+                            f"{self.path}: poses on {arg} are in frame {parent!r}, not the fixed frame "
+                            f"{fixed!r}, and the bag has no /tf to relate them; pass --fixed-frame {parent}"
                         )
                     T = tf.lookup(fixed, parent, t) @ T
                 if extr is not None:
@@ -186,8 +188,8 @@ class BagScanSource:
                     return T
                 if not tf_topics:
                     raise TransformError(
-                        f"{self.path}: no transform from cloud frame {frame!r} to odometry child frame {child!r} "
-                        "(the bag has no /tf); give --extrinsics"
+                        f"{self.path}: no transform from cloud frame {frame!r} to odometry child frame "
+                        f"{child!r} (the bag has no /tf); give --extrinsics"
                     )
                 return T @ tf.lookup(child, frame, t)
 
@@ -313,6 +315,3 @@ class BagScanSource:
 
 def open_bag_source(path: Path, options: IngestOptions) -> BagScanSource:
     return BagScanSource(path, options)
-
-
-register_source("bag", open_bag_source)

@@ -30,7 +30,7 @@ import numpy as np
 
 from mapqual.core.base.errors import ConfigError, FormatError
 from mapqual.core.base.scan import Scan
-from mapqual.formats.sources.registry import IngestOptions, IngestSummary, register_source
+from mapqual.formats.sources.base import IngestOptions, IngestSummary
 
 CLOUD_FILE_SUFFIXES = (".pcd", ".ply", ".bin")
 NOMINAL_PERIOD_NS = 100_000_000
@@ -71,12 +71,13 @@ def find_trajectory(folder: Path, pose: str | None) -> str:
     ]
     if not candidates:
         raise FormatError(
-            f"{folder}: no trajectory found for this folder of clouds; add poses.txt (KITTI or TUM) or a .tum file, "
-            "or give --pose tum:FILE / kitti:FILE"
+            f"{folder}: no trajectory found for this folder of clouds; add poses.txt (KITTI or TUM) or a "
+            ".tum file, or give --pose tum:FILE / kitti:FILE"
         )
     if len(candidates) > 1:
         raise FormatError(
-            f"{folder}: several trajectory files ({', '.join(p.name for p in candidates)}); choose one with --pose tum:FILE or kitti:FILE"
+            f"{folder}: several trajectory files ({', '.join(p.name for p in candidates)}); choose one with "
+            "--pose tum:FILE or kitti:FILE"
         )
     path = candidates[0]
     if path.suffix == ".tum":
@@ -175,7 +176,7 @@ class FolderSource:
 
         opts = self.options
         self.summary = IngestSummary()
-        self.notes: dict[str, str] = {}
+        self.notes = {}
         pipe = ScanPipeline(opts, self.summary, self.frame_id)
         t0 = int(self.stamps_ns[0])
         for i, path in enumerate(self.files):
@@ -204,9 +205,6 @@ class FolderSource:
 
 def open_folder_source(path: Path, options: IngestOptions) -> FolderSource:
     return FolderSource(path, options)
-
-
-register_source("folder", open_folder_source)
 
 
 def describe_folder(path: str | Path) -> dict:

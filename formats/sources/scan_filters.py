@@ -1,4 +1,4 @@
-"""Scan selection and corruption shared by every scan source (SPEC §3).
+"""Scan selection and corruption shared by every scan source (thesis §3.1.1, §3.2.2, Table 3.2).
 
 `ScanPipeline` applies, in this order, to each scan a source reads:
 

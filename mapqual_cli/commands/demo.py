@@ -24,14 +24,16 @@ from mapqual_cli import CONTEXT_SETTINGS, ui
 STATUS_STYLE = {"done": "green", "failed": "bold red", "skipped": "yellow", "writing": "cyan"}
 
 
-def available_commands() -> set[str]:
-    """Subcommands of this installation whose module can be imported."""
+def available_commands(group: click.Group) -> set[str]:
+    """Subcommands of GROUP (the `mapqual` group the demo runs in) whose module can be imported.
+
+    Lazy commands (`LazyGroup.lazy_commands`, "module:attribute") are looked up without being
+    imported; the group's eager commands are available as they are.
+    """
     import importlib.util
 
-    from mapqual_cli.main import COMMANDS
-
-    out = set()
-    for name, target in COMMANDS.items():
+    out = set(group.commands)
+    for name, target in getattr(group, "lazy_commands", {}).items():
         try:
             if importlib.util.find_spec(target.split(":")[0]) is not None:
                 out.add(name)
@@ -62,8 +64,9 @@ def check_output_folder(out: Path, force: bool) -> str:
         if extra:
             shown = ", ".join(extra[:3]) + (", ..." if len(extra) > 3 else "")
             raise ConfigError(
-                f"-o {out}: a previous demo, but it holds {len(extra)} entr{'y' if len(extra) == 1 else 'ies'} "
-                f"the demo did not write ({shown}); move them, choose a new folder or add --force"
+                f"-o {out}: a previous demo, but it holds {len(extra)} "
+                f"entr{'y' if len(extra) == 1 else 'ies'} the demo did not write ({shown}); move them, "
+                "choose a new folder or add --force"
             )
         return "previous demo"
     if force:
@@ -83,12 +86,11 @@ def _set_aside(dest: Path) -> Path:
     return backup
 
 
-def run_cli(argv: list[str]) -> None:
-    """Run one mapqual subcommand in this process, as ``mapqual ARGV...`` would."""
+def run_cli(group: click.Group, argv: list[str]) -> None:
+    """Run one subcommand of GROUP in this process, as ``mapqual ARGV...`` would."""
     from mapqual.core.base import provenance as prov_mod
-    from mapqual_cli.main import cli
 
-    cmd = cli.get_command(click.Context(cli), argv[0])
+    cmd = group.get_command(click.Context(group), argv[0])
     previous = prov_mod._CURRENT_COMMAND
     prov_mod.set_command(["mapqual", *argv])
     try:
@@ -100,7 +102,7 @@ def run_cli(argv: list[str]) -> None:
         prov_mod._CURRENT_COMMAND = previous
 
 
-def _run_step(step, folder: Path, records: dict, available: set[str]) -> dict:
+def _run_step(group: click.Group, step, folder: Path, records: dict, available: set[str]) -> dict:
     import logging
     import traceback
 
@@ -128,7 +130,7 @@ def _run_step(step, folder: Path, records: dict, available: set[str]) -> dict:
         rec["command"] = shlex.join(["mapqual", *argv])
         if not ui.quiet():
             ui.console().print(f"[dim]$ {rec['command']}[/]")
-        run_cli(argv)
+        run_cli(group, argv)
         absent = [o for o in step.outputs if not (folder / o).exists()]
         rec["status"] = "failed" if absent else "done"
         if absent:
@@ -203,10 +205,13 @@ def demo(output, quick, size, trees, stops, seed, force):
     from mapqual.core.base.errors import MapqualError
     from mapqual_cli.demo_plan import plan_demo, quick_config
 
+    group = click.get_current_context().find_root().command
+    if not isinstance(group, click.Group):
+        raise MapqualError("the demo runs its steps through the mapqual command group: run `mapqual demo`")
     cfg = quick_config(quick, size=size, trees=trees, stops=stops, seed=seed)
     state = check_output_folder(output, force)
     dest = output.resolve()
-    available = available_commands()
+    available = available_commands(group)
     steps = plan_demo(cfg, available)
     records: dict[str, dict] = {}
     t0 = time.perf_counter()
@@ -228,7 +233,7 @@ def demo(output, quick, size, trees, stops, seed, force):
                     "note": "this page",
                 }
                 _write_manifest(dest, cfg, list(records.values()), t0, str(output))
-            records[step.name] = _run_step(step, dest, records, available)
+            records[step.name] = _run_step(group, step, dest, records, available)
         _write_manifest(dest, cfg, list(records.values()), t0, str(output))
     except BaseException:  # interrupted (or a bug in the demo itself): leave what was there before
         os.chdir(cwd)

@@ -1,10 +1,9 @@
 """``mapqual info PATH [--json]``: what a file is and what it holds.
 
-Dispatch by kind: bags and MCAP recordings (`describe_bag`), scan logs, point clouds
-(`formats.clouds.describe_cloud`), meshes (`formats.meshes.describe_mesh`), OctoMap
-``.bt``/``.ot`` (`formats.octomap_io.describe_octree`), dense grids ``.npz``
-(`VoxelGrid.describe`) and OctoMap scan graphs (`formats.graph.describe_graph`).
-Readers of other modules are imported lazily; a missing one is a clear `FormatError`.
+What a path is, and which reader describes it, is the kinds table's business
+(`mapqual.formats.kinds`: bags and MCAP recordings, scan logs, point clouds, meshes,
+OctoMap ``.bt``/``.ot``, mapqual's ``.npz`` files, scan graphs, folders of scans); this
+module only renders the description (rich tables, or ``--json``).
 """
 
 from __future__ import annotations
@@ -13,131 +12,13 @@ import click
 
 from mapqual_cli import CONTEXT_SETTINGS
 
-CLOUD_SUFFIXES = (".pcd", ".las", ".laz", ".e57", ".pts", ".ptx", ".xyz", ".txt", ".bin", ".csv")
-MESH_SUFFIXES = (".stl", ".obj", ".off")
-
-
-def _ply_has_faces(path) -> bool:
-    """Read the PLY header: a mesh when it declares a non-empty face element."""
-    with open(path, "rb") as fh:
-        head = fh.read(64 * 1024)
-    end = head.find(b"end_header")
-    for line in head[: end if end >= 0 else len(head)].decode("ascii", "replace").splitlines():
-        parts = line.split()
-        if len(parts) == 3 and parts[0] == "element" and parts[1] == "face":
-            return parts[2].isdigit() and int(parts[2]) > 0
-    return False
-
-
-def _call(module: str, func: str, path, what: str):
-    import importlib
-
-    from mapqual.core.base.errors import FormatError
-
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as err:
-        if err.name == module:
-            raise FormatError(
-                f"{path}: describing {what} needs {module}, which is not available in this installation"
-            ) from err
-        raise
-    fn = getattr(mod, func, None)
-    if fn is None:
-        raise FormatError(f"{path}: {module} has no {func}(); cannot describe {what}")
-    return fn(path)
-
-
-def _tag(kind: str, path, desc: dict) -> dict:
-    """``path`` and ``kind`` first; a reader's own different ``kind`` is kept as ``<kind>_kind``."""
-    desc = dict(desc)
-    own = desc.pop("kind", kind)
-    desc.pop("path", None)
-    out = {"path": str(path), "kind": kind}
-    if own != kind:
-        out[f"{kind}_kind"] = own
-    out.update(desc)
-    return out
-
 
 def describe_path(path) -> dict:
-    """A JSON-serialisable description of any file mapqual reads."""
-    from pathlib import Path
+    """A JSON-serialisable description of any file mapqual reads (the kinds table decides
+    what it is: `mapqual.formats.kinds.describe_file`)."""
+    from mapqual.formats.kinds import describe_file
 
-    from mapqual.core.base.errors import FormatError
-
-    p = Path(path)
-    if not p.exists():
-        raise FormatError(f"{p}: no such file or folder")
-    suffix = p.suffix.lower()
-    if p.is_dir():
-        if (p / "metadata.yaml").exists():
-            from mapqual.formats.recordings.bags import describe_bag
-
-            return describe_bag(p)
-        return _tag(
-            "folder",
-            p,
-            _call("mapqual.formats.sources.folder_source", "describe_folder", p, "a folder of scans"),
-        )
-    if suffix == ".mcap":
-        from mapqual.formats.recordings.scanlog import ScanLog, is_scanlog
-
-        if is_scanlog(p):
-            return ScanLog(p).describe()
-        from mapqual.formats.recordings.bags import describe_bag
-
-        return describe_bag(p)
-    if suffix in (".bag", ".db3"):
-        from mapqual.formats.recordings.bags import describe_bag
-
-        return describe_bag(p)
-    if suffix == ".npz":
-        from mapqual.core.quality.cuboids import CUBOIDS_FORMAT
-        from mapqual.formats.files.text_file import npz_format
-        from mapqual.formats.products.grid_npz import load_grid_npz
-        from mapqual.formats.products.stats_file import FORMAT_NAME as STATS_FORMAT
-
-        fmt = npz_format(p)
-        if fmt == STATS_FORMAT:
-            from mapqual.formats.products.stats_file import load_stats_npz
-
-            g = load_stats_npz(p)
-            return {"path": str(p), "kind": "stats grid", **g.describe(), "metadata": g.metadata}
-        if fmt == CUBOIDS_FORMAT:
-            from mapqual.core.quality.cuboids import load_cuboids
-
-            cs = load_cuboids(p)
-            return {
-                "path": str(p),
-                "kind": "cuboids",
-                "cuboids": len(cs),
-                "n": int(cs.gt.shape[1]),
-                "res": cs.res,
-                "cuboid": cs.cuboid,
-                "with_reconstruction": cs.rec is not None,
-                "u_occ": int(cs.occ.sum()),
-                "observed": int(cs.observed.sum()),
-                "metadata": cs.metadata,
-            }
-        grid = load_grid_npz(p)
-        desc = grid.describe()
-        desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
-        return {"path": str(p), "kind": "grid", **desc, "metadata": grid.metadata}
-    if suffix in (".bt", ".ot"):
-        return _tag(
-            "octomap", p, _call("mapqual.formats.octomap.tree_files", "describe_octree", p, "OctoMap files")
-        )
-    if suffix in (".graph", ".log"):
-        return _tag("graph", p, _call("mapqual.formats.octomap.graph", "describe_graph", p, "scan graphs"))
-    if suffix in MESH_SUFFIXES or (suffix == ".ply" and _ply_has_faces(p)):
-        return _tag("mesh", p, _call("mapqual.formats.clouds.meshes", "describe_mesh", p, "meshes"))
-    if suffix in CLOUD_SUFFIXES or suffix == ".ply":
-        return _tag("cloud", p, _call("mapqual.formats.clouds.reader", "describe_cloud", p, "point clouds"))
-    raise FormatError(
-        f"{p}: unknown file type {suffix!r}; mapqual describes bags (.bag/.mcap/.db3/ROS 2 folders), scan logs, "
-        "clouds, meshes, OctoMap .bt/.ot, grids .npz and scan graphs .graph/.log"
-    )
+    return describe_file(path)
 
 
 _DT = {1: "i8", 2: "u8", 3: "i16", 4: "u16", 5: "i32", 6: "u32", 7: "f32", 8: "f64"}
@@ -190,7 +71,8 @@ def _fmt(v, row: dict | None = None) -> str:
         return "-"
     if isinstance(v, list) and all(isinstance(x, dict) and "name" in x and "datatype" in x for x in v):
         return " ".join(
-            f"{x['name']}:{_DT.get(x['datatype'], x['datatype'])}{'x' + str(x['count']) if x.get('count', 1) > 1 else ''}@{x.get('offset')}"
+            f"{x['name']}:{_DT.get(x['datatype'], x['datatype'])}"
+            f"{'x' + str(x['count']) if x.get('count', 1) > 1 else ''}@{x.get('offset')}"
             for x in v
         )
     if isinstance(v, (int, float)):
@@ -239,7 +121,7 @@ def render(desc: dict, console) -> None:
     kv = Table(title=title, show_header=False)
     kv.add_column("key", style="bold")
     kv.add_column("value")
-    sections = []
+    sections: list[tuple[str, list | None]] = []
     for k, v in desc.items():
         if k in ("path", "kind"):
             continue

@@ -32,7 +32,7 @@ INGEST_KEYS = (
 
 
 def ingest_options(fn):
-    """Click decorator adding the ingest options (SPEC §3, issue 2) to a command."""
+    """Click decorator adding the ingest options (thesis §3.1.1, §3.2.2, Table 3.2; issue 2) to a command."""
     opts = [
         click.option(
             "--cloud-topic",
@@ -160,58 +160,15 @@ def summary_rows(summary, notes: dict | None = None) -> list[tuple]:
 
 
 def check_output(source_path, output) -> None:
+    """`check_scanlog_output` with the CLI's output-folder check (`ui.check_output_place`)."""
     from pathlib import Path
 
-    from mapqual.core.base.errors import ConfigError
-
-    src_p, out_p = Path(source_path), Path(output)
-    if out_p.exists() and src_p.exists() and out_p.resolve() == src_p.resolve():
-        raise ConfigError(f"-o {output}: the output would overwrite the source")
-    if out_p.suffix.lower() != ".mcap":
-        raise ConfigError(f"-o {output}: a scan log is an MCAP file; name it *.mcap")
+    from mapqual.formats.sources.ingest import check_scanlog_output
     from mapqual_cli import ui
 
-    ui.check_output_place(out_p, "-o", inputs=[src_p])  # before reading the recording, not after
-    from mapqual.formats.files.ownership import check_replaceable
-
-    check_replaceable(out_p, "-o", "mapqual-scanlog")  # never someone's recording
-
-
-def write_source_to_scanlog(src, output, options, progress=None):
-    """Stream an opened scan source into a scan log (atomic; nothing written on error)."""
-    from dataclasses import asdict
-    from pathlib import Path
-
-    from mapqual.core.base.errors import IngestError
-    from mapqual.core.base.provenance import provenance
-    from mapqual.formats.recordings.scanlog import ScanLogWriter
-
-    prov = provenance(parameters=asdict(options), source=str(src.path))
-    writer = ScanLogWriter(Path(output), fixed_frame=src.frame_id, provenance=prov).open()
-    try:
-        last = 0
-        for scan in src:
-            writer.write(scan)
-            if progress is not None:
-                progress(src.summary.scans_read - last)
-                last = src.summary.scans_read
-        if src.summary.scans_kept == 0:
-            raise IngestError(f"{src.path}: no scan kept{src.summary.why_none()}; nothing written")
-        if progress is not None:  # the rest: scans outside --start/--end complete the bar
-            progress(max(src.summary.scans_read, len(src)) - last)
-        return writer.close(src.summary, source=str(src.path), notes=getattr(src, "notes", {}))
-    except BaseException:
-        writer.abort()
-        raise
-
-
-def ingest_to_scanlog(source_path, output, options, progress=None):
-    """Library-level ingest (no terminal output): returns ``(scan log path, source)``."""
-    from mapqual.formats.sources.registry import open_scan_source
-
-    check_output(source_path, output)
-    src = open_scan_source(source_path, options)
-    return write_source_to_scanlog(src, output, options, progress), src
+    check_scanlog_output(
+        source_path, output, lambda out: ui.check_output_place(out, "-o", inputs=[Path(source_path)])
+    )
 
 
 @click.command(context_settings=CONTEXT_SETTINGS)
@@ -226,6 +183,7 @@ def ingest(source: str, output: str, **kwargs) -> None:
     The scan log is an MCAP file with, per scan, the points in the fixed frame
     (/mapqual/cloud, PointCloud2) and the sensor pose (/mapqual/sensor_pose, PoseStamped).
     """
+    from mapqual.formats.sources.ingest import write_source_to_scanlog
     from mapqual.formats.sources.registry import open_scan_source
     from mapqual_cli import ui
 

@@ -1,4 +1,4 @@
-"""``mapqual build-map SOURCE -o MAP`` and ``mapqual convert IN OUT`` (thesis §3.1.1, SPEC §3).
+"""``mapqual build-map SOURCE -o MAP`` and ``mapqual convert IN OUT`` (thesis §3.1.1).
 
 build-map reads any scan source (scan log, ROS1/ROS2 bag or MCAP ingested on the fly with
 the ingest options, OctoMap ``.graph``), inserts every scan with OctoMap's exact semantics
@@ -11,25 +11,22 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
 
-MAP_SUFFIXES = (".ot", ".bt", ".npz")
+if TYPE_CHECKING:
+    from mapqual.core.base.grid import VoxelGrid
+    from mapqual.formats.octomap.tree_files import OctreeLeaves
 
 
 def _check_map_path(path: Path, flag: str) -> str:
-    from mapqual.core.base.errors import ConfigError
+    from mapqual.formats.products.maps import map_suffix
 
-    suffix = path.suffix.lower()
-    if suffix not in MAP_SUFFIXES:
-        raise ConfigError(
-            f"{flag} {path}: unknown map format {suffix!r}; expected .ot (OctoMap log-odds), "
-            ".bt (OctoMap binary) or .npz (dense grid)"
-        )
-    return suffix
+    return map_suffix(path, flag)
 
 
 @click.command("build-map", context_settings=CONTEXT_SETTINGS)
@@ -109,12 +106,9 @@ def build_map(
     Per scan: each voxel updated once, occupied wins over free, rays beyond --max-range
     clear space up to it; log-odds as OctoMap (float32, same constants, same clamping).
     """
-    from mapqual.core.base.errors import ConfigError, MappingError
-    from mapqual.core.base.grid import KEY_OFFSET
-    from mapqual.core.base.provenance import provenance
-    from mapqual.core.mapping.mapper import make_mapper
+    import mapqual
+    from mapqual.core.base.errors import ConfigError
     from mapqual.formats.files.atomic import atomic_set
-    from mapqual.formats.sources.registry import open_scan_source
     from mapqual_cli import ui
 
     suffix = _check_map_path(output, "-o")
@@ -127,55 +121,23 @@ def build_map(
     if Path(source).exists() and output.exists() and output.resolve() == Path(source).resolve():
         raise ConfigError(f"-o {output}: the output would overwrite the source")
     options = options_from_kwargs(kwargs)
-    src = open_scan_source(source, options)
-    mapper = make_mapper(
-        engine,
-        res=res,
-        max_range=max_range,
-        prob_hit=prob_hit,
-        prob_miss=prob_miss,
-        clamp_min=clamp_min,
-        clamp_max=clamp_max,
-        z_range=z_range or None,
-        threads=threads,
-        frame_id=getattr(src, "frame_id", None) or options.fixed_frame,
-    )  # a scan log keeps its frame
-    t0 = time.perf_counter()
-    for scan in ui.track(src, f"mapping ({engine})", len(src)):
-        mapper.insert_scan(scan)
-    mapper.flush()
-    elapsed = time.perf_counter() - t0
-    st = mapper.stats
-    if st.scans == 0:
-        raise MappingError(
-            f"{source}: no scan to map (empty source or every scan filtered out{src.summary.why_none()}); "
-            "nothing written"
+    with ui.api_progress() as progress:
+        built = mapqual.build_map(
+            source,
+            res=res,
+            max_range=max_range,
+            z_range=z_range,
+            prob_hit=prob_hit,
+            prob_miss=prob_miss,
+            clamp_min=clamp_min,
+            clamp_max=clamp_max,
+            engine=engine,
+            threads=threads,
+            ingest=options,
+            progress=progress,
+            on_warning=ui.warn,
         )
-    if st.points_inserted == 0:
-        raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
-    if st.points_outside_keys:
-        span = KEY_OFFSET * mapper.res
-        what = (
-            f"{source}: {st.points_outside_keys:,} of {st.points_inserted:,} points lie beyond OctoMap's key range "
-            f"at --res {mapper.res:g} m (coordinates within ±{span:g} m of the frame's origin); their rays are "
-            "skipped, as OctoMap does"
-        )
-        if 2 * st.points_outside_keys > st.points_inserted:
-            raise MappingError(
-                f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written"
-            )
-        ui.warn(what)
-    if mapper.max_range is not None and st.rays_truncated > 0.9 * st.points_inserted:
-        ui.warn(
-            f"{source}: {st.rays_truncated / st.points_inserted:.0%} of the rays are longer than --max-range "
-            f"{mapper.max_range:g} m and mark no occupied voxel: points in millimetres, or --max-range too short?"
-        )
-    prov = provenance(
-        parameters={**mapper.parameters, "ingest": options.__dict__},
-        source=str(source),
-        ingest=src.summary.as_dict(),
-        mapping=st.as_dict(),
-    )
+    mapper, src, st, prov, elapsed = built.mapper, built.source, built.stats, built.provenance, built.seconds
     preview_grid = (
         mapper.to_grid() if preview is not None else None
     )  # before .bt turns OctoMap's tree max-likelihood
@@ -191,8 +153,8 @@ def build_map(
                 preview_grid, stage(preview), f"{Path(source).name} — {engine}, res {res:g} m", prov
             )
             written.append(str(preview))
-    if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
-        ui.warn(f"{source}: {src.summary.loss_note()}")
+    if built.loss_note:  # shown with --quiet too: the output misses these scans
+        ui.warn(f"{source}: {built.loss_note}")
     rows = summary_rows(src.summary, getattr(src, "notes", {})) + [
         ("engine", f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})"),
         ("scans mapped", st.scans),
@@ -276,6 +238,7 @@ def convert(input_path, output, bbox):
     if output.exists() and input_path.exists() and output.resolve() == input_path.resolve():
         raise ConfigError(f"OUT {output}: the output would overwrite the input")
     t0 = time.perf_counter()
+    src: VoxelGrid | OctreeLeaves
     if s_in == ".npz":
         src = load_grid_npz(input_path)
         if bbox:
@@ -296,18 +259,18 @@ def convert(input_path, output, bbox):
         "nothing written"
     )
     if s_out == ".npz":
-        if s_in == ".npz":
-            grid = src
+        if isinstance(src, octomap_io.OctreeLeaves):  # read from .ot/.bt
+            kmin, kmax = octomap_io.metric_box_keys(bbox, res) if bbox else (None, None)
+            grid = src.to_grid(kmin, kmax, name=str(input_path))
         else:
-            box = octomap_io.metric_box_keys(bbox, res) if bbox else (None, None)
-            grid = src.to_grid(*box, name=str(input_path))
+            grid = src
         grid.metadata = {**grid.metadata, "provenance": prov}
         counts = grid.counts()
         if bbox and counts["known"] == 0:
             raise empty_crop
         save_grid_npz(grid, output)
     else:
-        if s_in != ".npz" and bbox:
+        if isinstance(src, octomap_io.OctreeLeaves) and bbox:  # read from .ot/.bt
             box = octomap_io.metric_box_keys(bbox, res)
             src = octomap_io.OctreeLeaves.from_grid(src.to_grid(*box, name=str(input_path)))
         if bbox and (
@@ -330,7 +293,7 @@ def convert(input_path, output, bbox):
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 
 
-def _crop(grid, bbox):
+def _crop(grid: VoxelGrid, bbox) -> VoxelGrid:
     from mapqual.formats.octomap.tree_files import metric_box_keys
 
     kmin, kmax = metric_box_keys(bbox, grid.res)

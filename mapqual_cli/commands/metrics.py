@@ -1,4 +1,4 @@
-"""``mapqual eval-metrics``, ``mapqual extract-cuboids``, ``mapqual show-cuboid`` (thesis ch. 4, SPEC §5–6).
+"""``mapqual eval-metrics``, ``mapqual extract-cuboids``, ``mapqual show-cuboid`` (thesis ch. 4).
 
 eval-metrics compares a map with a reference cuboid by cuboid (Algorithm 1) and writes a
 result folder; extract-cuboids writes the aligned cuboid arrays for other tools;
@@ -12,186 +12,44 @@ from pathlib import Path
 
 import click
 
+from mapqual.core.quality.registry import DEFAULT_METRICS, EXTRA_METRICS  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS
 
 RESULT_FILES = ("cuboids.csv", "cuboids.parquet", "summary.json")
 
 
 # --------------------------------------------------------------------------- loading
-def load_map(path) -> VoxelGrid:  # noqa: F821
-    """A map: ``.npz`` dense grid, or OctoMap ``.ot``/``.bt``."""
-    from mapqual.core.base.errors import ConfigError, FormatError
-
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix == ".npz":
-        from mapqual.core.quality.cuboids import is_cuboids_file
-        from mapqual.formats.products.grid_npz import load_grid_npz
-
-        if is_cuboids_file(p):
-            raise ConfigError(f"--map {p}: is a cuboids file; pass it as --reference instead")
-        return load_grid_npz(p)
-    if suffix in (".ot", ".bt"):
-        try:
-            from mapqual.formats.octomap.tree_files import read_octree
-        except ImportError as err:  # pragma: no cover - depends on the tree
-            raise FormatError(
-                f"--map {p}: reading OctoMap files needs mapqual.formats.octomap.tree_files ({err})"
-            ) from err
-        grid = read_octree(p)
-        if grid.metadata.get("trailing_bytes"):
-            from mapqual_cli import ui
-
-            ui.warn(
-                f"--map {p}: {grid.metadata['trailing_bytes']} bytes after the OctoMap tree ignored "
-                "(a damaged file, or several trees in one file?)"
-            )
-        return grid
-    raise ConfigError(
-        f"--map {p}: unknown map format {suffix!r}; expected .npz (dense grid), .ot or .bt (OctoMap)"
-    )
-
-
+# The readers live in the API (`mapqual.inputs`); these print its warnings.
 def load_reference(path, res: float | None, method: str = "exact", min_points: int = 1, bbox=None):
-    """A reference grid (``.npz``), a cuboids file (returns a CuboidSet), or a mesh / world
-    folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box)."""
-    from mapqual.core.base.errors import ConfigError
+    """`mapqual.inputs.load_reference`, its warnings printed."""
+    from mapqual.inputs import load_reference as read_reference
+    from mapqual_cli import ui
 
-    p = Path(path)
-    if p.suffix.lower() == ".npz":
-        from mapqual.core.quality.cuboids import is_cuboids_file, load_cuboids
-        from mapqual.formats.products.grid_npz import load_grid_npz
-
-        return load_cuboids(p) if is_cuboids_file(p) else load_grid_npz(p)
-    if res is None:
-        raise ConfigError(
-            f"--reference {p}: building a reference on the fly needs the map's resolution; give --map"
-        )
-    try:
-        from mapqual.core.reference.reference_grid import reference_from_path
-    except ImportError as err:  # pragma: no cover - depends on the tree
-        raise ConfigError(
-            f"--reference {p}: on-the-fly references need mapqual.core.reference.reference_grid ({err}); "
-            "run `mapqual build-reference` first"
-        ) from err
-    from mapqual.core.base.errors import ReferenceError_
-    from mapqual.core.reference.reference_grid import source_kind
-
-    try:
-        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
-    except ReferenceError_ as err:
-        if bbox is None or not str(err).startswith("--crop "):
-            raise
-        from mapqual_cli.ui import span
-
-        raise ReferenceError_(
-            f"--reference {p}: nothing of it lies in the map's box ({span(bbox[:3], bbox[3:])}): "
-            "not the same frame, or not the same units (metres)?"
-        ) from None
-    if bbox is not None:
-        _warn_on_scale(p, ref.metadata.get("reference", {}).get("source_bbox"), bbox)
-    if bbox is not None and source_kind(p) in ("mesh", "world"):
-        ref = _pad_to_box(ref, bbox)  # a mesh describes all space: off the surface is empty
-    return ref
-
-
-UNITS_RATIO = 100.0  # a source this many times larger (or smaller) than the map: mm vs m?
-
-
-def _warn_on_scale(path, source_bbox, bbox) -> None:
-    """Warn when an on-the-fly reference source and the map differ in size by more than
-    `UNITS_RATIO` (largest extent): most likely different units (mm, cm, ft vs m)."""
-    import numpy as np
-
-    if not source_bbox:
-        return
-    src = float(np.max(np.subtract(source_bbox[1], source_bbox[0])))
-    box = np.asarray(bbox, dtype=np.float64)
-    mp = float(np.max(box[3:] - box[:3]))
-    if src > 0 and mp > 0 and not (1.0 / UNITS_RATIO <= src / mp <= UNITS_RATIO):
-        from mapqual_cli import ui
-
-        ui.warn(
-            f"--reference {path} spans {src:.4g} m, the map {mp:.4g} m ({src / mp:.3g}x): different units "
-            "(mm, cm, ft vs m)? Only the part inside the map's box is compared"
-        )
-
-
-def _pad_to_box(grid, bbox):
-    """The grid enlarged with empty (0) voxels to cover ``bbox`` (voxel boundaries)."""
-    import numpy as np
-
-    from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
-
-    lo = np.minimum(np.round(np.asarray(bbox[:3]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key)
-    hi = np.maximum(
-        np.round(np.asarray(bbox[3:]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key + grid.shape
-    )
-    v = np.zeros(tuple(hi - lo), np.float32)
-    o = grid.origin_key - lo
-    v[o[0] : o[0] + grid.shape[0], o[1] : o[1] + grid.shape[1], o[2] : o[2] + grid.shape[2]] = np.nan_to_num(
-        grid.values
-    )
-    return VoxelGrid(
-        v, grid.res, lo, "binary", grid.frame_id, dict(grid.metadata) | {"padded_to": list(map(float, bbox))}
-    )
+    return read_reference(path, res, method, min_points, bbox, ui.warn)
 
 
 def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1):
-    """The CuboidSet for (MAP, REF) as eval-metrics and extract-cuboids understand them."""
-    from mapqual.core.base.errors import ConfigError, GridError
-    from mapqual.core.quality.cuboids import CuboidSet, attach_map, extract_cuboids, extract_reference_cuboids
+    """`mapqual.inputs.make_cuboids`, its warnings printed, a cuboids file's tiling checked
+    against the flags given (`_check_cuboids_file_options`)."""
+    from mapqual.inputs import make_cuboids as cuboids_of
+    from mapqual_cli import ui
 
-    grid = load_map(map_path) if map_path else None
-    box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
-    ref = load_reference(ref_path, grid.res if grid is not None else None, method, min_points, box)
-    if isinstance(ref, CuboidSet):
-        _check_cuboids_file_options(ref_path, ref, cuboid, z_offset)
-        if not len(ref):
-            raise ConfigError(f"--reference {ref_path}: the cuboids file holds no cuboid")
-        if grid is None:
-            return ref
-        try:
-            return attach_map(ref, grid)
-        except GridError as err:  # name the files and their extents
-            from mapqual_cli.ui import span
+    return cuboids_of(
+        map_path,
+        ref_path,
+        cuboid,
+        z_offset,
+        crop,
+        method,
+        min_points,
+        warn=ui.warn,
+        check_cuboids_file=cuboids_file_check(cuboid, z_offset),
+    )
 
-            lo = ref.min_corner.min(axis=0)
-            hi = ref.min_corner.max(axis=0) + ref.cuboid
-            raise GridError(
-                f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
-                f"({span(lo, hi)}): {err}"
-            ) from None
-    if ref.kind in ("probability", "logodds"):
-        from mapqual_cli import ui
 
-        ui.warn(
-            f"--reference {ref_path} is an occupancy map (kind {ref.kind!r}), not a reference grid (binary, from "
-            "build-reference): its voxels above 0.5 count as the reference's occupied ones"
-            + ("" if grid is None else "; --map and --reference swapped?")
-        )
-    if grid is None:
-        return extract_reference_cuboids(ref, cuboid, z_offset, crop)
-    if getattr(ref, "frame_id", None) and grid.frame_id != ref.frame_id:
-        from mapqual_cli import ui
-
-        ui.warn(
-            f"--map {map_path} is in frame {grid.frame_id!r}, --reference {ref_path} in {ref.frame_id!r}; "
-            "compared as if they were the same frame"
-        )
-    try:
-        cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
-    except GridError as err:  # name the files and their extents (non-overlap, resolution)
-        from mapqual_cli.ui import span
-
-        raise GridError(
-            f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
-            f"({span(ref.bbox_min, ref.bbox_max)}): {err}"
-        ) from None
-    cs.metadata["inputs"] = {"map": str(Path(map_path).resolve()), "reference": str(Path(ref_path).resolve())}
-    if cs.rec is None:  # pragma: no cover
-        raise ConfigError("no reconstruction")
-    return cs
+def cuboids_file_check(cuboid: float, z_offset: float):
+    """The ``check_cuboids_file`` hook of `mapqual.inputs.make_cuboids` for this command."""
+    return lambda ref_path, ref: _check_cuboids_file_options(ref_path, ref, cuboid, z_offset)
 
 
 def _check_cuboids_file_options(ref_path, ref, cuboid: float, z_offset: float) -> None:
@@ -234,16 +92,6 @@ def _check_cuboids_file_options(ref_path, ref, cuboid: float, z_offset: float) -
         )
 
 
-def input_fingerprint(path) -> dict | None:
-    """Size and modification time of an input file (None for a folder or a missing path):
-    recorded in summary.json so show-cuboid can tell when a file changed since."""
-    p = Path(path)
-    if not p.is_file():
-        return None
-    st = p.stat()
-    return {"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
-
-
 def _floats(values, what: str) -> tuple[float, ...]:
     from mapqual.core.base.errors import ConfigError
 
@@ -256,40 +104,6 @@ def _floats(values, what: str) -> tuple[float, ...]:
                 except ValueError:
                     raise ConfigError(f"{what} {t!r}: expected a number") from None
     return tuple(out)
-
-
-def _set_workers(workers: int | None) -> None:
-    if workers is None:
-        return
-    import numba
-
-    from mapqual.core.base.errors import ConfigError
-
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1; got {workers}")
-    numba.set_num_threads(min(int(workers), numba.config.NUMBA_NUM_THREADS))
-
-
-def cuboid_table(cset, metrics: dict) -> dict:
-    """The cuboids.csv columns: identification, set, observed, counts, then the metrics."""
-    import numpy as np
-
-    corner = cset.min_corner
-    t = {
-        "cuboid_id": cset.ids,
-        "ix": cset.index[:, 0],
-        "iy": cset.index[:, 1],
-        "iz": cset.index[:, 2],
-        "x": corner[:, 0],
-        "y": corner[:, 1],
-        "z": corner[:, 2],
-        "set": cset.set_labels,
-        "observed": cset.observed.astype(bool),
-        "n_gt": np.asarray(metrics["n_gt"]),
-    }
-    t.update({k: v for k, v in metrics.items() if k.startswith("n_rec@")})
-    t.update({k: v for k, v in metrics.items() if k != "n_gt" and not k.startswith("n_rec@")})
-    return t
 
 
 # --------------------------------------------------------------------------- eval-metrics
@@ -375,9 +189,9 @@ def _tiling_options(f):
 @click.option(
     "--metrics",
     "metric_names",
-    default="cov,acc,ahd,kap,dkl,wd,l1",
+    default=",".join(DEFAULT_METRICS),
     show_default=True,
-    help="Comma list of cov,acc,ahd,kap,dkl,wd,l1 and extras fscore,ahd_dkl,uwd; or 'all'.",
+    help=f"Comma list of {','.join(DEFAULT_METRICS)} and extras {','.join(EXTRA_METRICS)}; or 'all'.",
 )
 @click.option(
     "--uwd-reg-m",
@@ -433,79 +247,47 @@ def eval_metrics(
     check_result_dir(output, "eval-metrics", [map_path, ref_path])  # before any work: never lose a file
     import numpy as np
 
+    import mapqual
     from mapqual.core.base.errors import ConfigError
-    from mapqual.core.base.provenance import provenance
     from mapqual.core.quality import metrics as M
-    from mapqual.core.quality.cuboids import save_cuboids as write_cuboids_file  # not the flag's name
     from mapqual.formats.files.atomic import atomic_dir, write_json
+    from mapqual.formats.products.cuboid_file import save_cuboids as write_cuboids_file  # not the flag's name
     from mapqual.formats.products.study_table import parquet_available, write_table_csv, write_table_parquet
+    from mapqual.quality import set_workers
     from mapqual_cli import ui
 
     t0 = time.perf_counter()
-    _set_workers(workers)
+    set_workers(workers)  # checked first, as always; evaluate sets it again (the same)
     ps, ds = _floats(occ, "--occ-threshold"), _floats(reg, "--reg-dist")
     ms = M.check_metrics(metric_names)
     columns = M.metric_columns(ms, ps, ds)
     if ply_metric is not None and ply_metric not in columns:
         raise ConfigError(f"--ply-metric {ply_metric!r}: no such column; expected one of {columns}")
-    if map_path is None and not ref_path.lower().endswith(".npz"):
-        raise ConfigError(
-            "eval-metrics needs --map (or a cuboids file with the reconstruction as --reference)"
+    with ui.api_progress() as progress:
+        result = mapqual.evaluate(
+            map_path,
+            ref_path,
+            cuboid=cuboid,
+            z_offset=z_offset,
+            crop=crop,
+            ref_method=ref_method,
+            min_points=min_points,
+            occ_thresholds=ps,
+            reg_dists=ds,
+            metrics=metric_names,
+            uwd_reg_m=uwd_reg_m,
+            wd_accelerate=wd_accelerate,
+            workers=workers,
+            progress=progress,
+            on_warning=ui.warn,
+            check_cuboids_file=cuboids_file_check(cuboid, z_offset),
         )
-    cset = make_cuboids(map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points)
-    if cset.rec is None:
-        raise ConfigError(
-            f"--reference {ref_path}: reference-only cuboids; give the map to compare with --map"
-        )
-    params = {
-        "map": map_path,
-        "reference": ref_path,
-        "cuboid": cset.cuboid,
-        "z_offset": cset.z_offset,
-        "crop": crop,
-        "occ_thresholds": ps,
-        "reg_dists": ds,
-        "metrics": ms,
-        "uwd_reg_m": uwd_reg_m,
-        "wd_accelerate": wd_accelerate,
-        "res": cset.res,
-        "n": cset.n,
-        "ref_method": ref_method,
-        "min_points": min_points,
-        "workers": workers,
-    }
-    with ui.progress_bar("metrics per cuboid", len(cset)) as advance:
-        table = M.evaluate_cuboids(
-            cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate
-        )
-    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
-    rows = cuboid_table(cset, table)
-    prov = provenance(params)
+    cset, rows, table = result.cuboids, result.table, result.table
+    params, prov, counts, capped = result.parameters, result.provenance, result.counts, result.capped
+    stats, inputs = result.statistics, result.inputs
     producer = f"mapqual {prov['versions'].get('mapqual', '')} eval-metrics"
     occ_obs = cset.occ & cset.observed
     first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
-    counts = {
-        "cuboids": len(cset),
-        "u_occ": int(cset.occ.sum()),
-        "u_empty": int((~cset.occ).sum()),
-        "observed_u_occ": int(occ_obs.sum()),
-        "observed_u_empty": int((~cset.occ & cset.observed).sum()),
-        "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
-        "n": cset.n,
-    }
-    capped = {
-        c: int((occ_obs & (np.asarray(table[c]) >= M.WD_MAX_ITER)).sum())
-        for c in M.WD_ITER_COLUMNS
-        if c in table
-    }
-    counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
-    inputs = {
-        "map": str(Path(map_path).resolve()) if map_path else None,
-        "reference": str(Path(ref_path).resolve()),
-        "fingerprints": {
-            k: input_fingerprint(v) for k, v in (("map", map_path), ("reference", ref_path)) if v
-        },
-    }
     output = Path(output)
     files = []
     with atomic_dir(output, command="eval-metrics", inputs=[map_path, ref_path], parameters=params) as tmp:
@@ -527,7 +309,7 @@ def eval_metrics(
                 for c in columns
                 if "@" not in c or c.endswith(tag2) or c.endswith(tag) and c.count("@") == 1
             ]
-            occ_cols = [c for c in primary if c != "l1"]
+            occ_cols = [c for c in primary if getattr(M.metric_of_column(c), "cuboid_set", None) == "occ"]
             files += [
                 p.name
                 for p in P.heatmaps(table, cset.index, primary, tmp, producer, cset.cuboid, cset.z_offset)
@@ -555,7 +337,7 @@ def eval_metrics(
             "parameters": params,
             "counts": counts,
             "statistics": stats,
-            "statistics_scope": "observed U_occ cuboids (l1: observed U_empty)",
+            "statistics_scope": result.summary["statistics_scope"],
             "correlation": corr,
             "grids": cset.metadata,
             "files": files + ["summary.json"],
@@ -615,7 +397,8 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
     """Write the aligned cuboid pairs (C_gt, C_rec as (K, n, n, n) arrays) with indices,
     corners, set and observed flags; with --reference alone, the U_occ reference cuboids."""
     from mapqual.core.base.errors import ConfigError
-    from mapqual.core.quality.cuboids import extract_reference_cuboids, is_cuboids_file, save_cuboids
+    from mapqual.core.quality.cuboids import extract_reference_cuboids
+    from mapqual.formats.products.cuboid_file import is_cuboids_file, save_cuboids
     from mapqual_cli import ui
 
     if output.suffix.lower() != ".npz":
@@ -702,7 +485,9 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
 
     from mapqual.core.base.errors import ConfigError, FormatError
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.quality.cuboids import cuboid_cell_index, is_cuboids_file, load_cuboids
+    from mapqual.core.quality.cuboids import cuboid_cell_index
+    from mapqual.formats.products.cuboid_file import is_cuboids_file, load_cuboids
+    from mapqual.inputs import input_fingerprint
     from mapqual_cli import ui
     from mapqual_cli.plots import metrics as P
 
@@ -757,7 +542,7 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
                 raise ConfigError(
                     f"{result}: summary.json does not name the map and reference; give --map and --reference"
                 )
-            prints = inputs.get("fingerprints") if isinstance(inputs.get("fingerprints"), dict) else {}
+            prints = inputs["fingerprints"] if isinstance(inputs.get("fingerprints"), dict) else {}
             for key, given, path in (("map", map_path, mp), ("reference", ref_path, rp)):
                 if not given and path and not Path(path).exists():
                     raise ConfigError(
@@ -784,7 +569,10 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
     r = cset.find(at)
     p_hat = float(occ_threshold if occ_threshold is not None else ps[0])
     corner = cset.min_corner[r]
-    title = f"cuboid ({', '.join(str(int(i)) for i in cset.index[r])}) min corner ({', '.join(f'{c:g}' for c in corner)}) m, {cset.set_labels[r]}"
+    title = (
+        f"cuboid ({', '.join(str(int(i)) for i in cset.index[r])}) "
+        f"min corner ({', '.join(f'{c:g}' for c in corner)}) m, {cset.set_labels[r]}"
+    )
     if row:
         keys = [k for k in row if "@" in k or k in ("dkl", "wd_occ", "l1")]
         title += "\n" + "  ".join(f"{k}={float(row[k]):.3g}" for k in keys[:8] if row[k] != "")

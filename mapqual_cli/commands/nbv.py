@@ -1,4 +1,5 @@
-"""`mapqual plan-nbv`, `mapqual explore`, `mapqual compare-policies`: next-best-view exploration (thesis ch. 6)."""
+"""`mapqual plan-nbv`, `mapqual explore`, `mapqual compare-policies`: next-best-view exploration
+(thesis ch. 6)."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ from pathlib import Path
 
 import click
 
+from mapqual.core.nbv.policies import ALPHA_POLICIES, POLICIES  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS, ui
 
-POLICY_HELP = "nobs | rmin | nomega | sigma | quality | random-frontier | closest-frontier | random-free."
+POLICY_HELP = " | ".join(POLICIES) + "."  # the policy registry, in its order
 GOAL_TOPIC = "/nbv/goal"
 
 
@@ -31,7 +33,8 @@ def planner_options(fn, with_policy: bool = True):
             "--alpha",
             type=float,
             default=None,
-            help="Weight of the normalised path cost in E[I] - alpha*cost [default: 0, from the alpha sweep].",
+            help="Weight of the normalised path cost in E[I] - alpha*cost "
+            "[default: 0, from the alpha sweep].",
         ),
         click.option(
             "--search-range",
@@ -98,23 +101,6 @@ def _load_model(path):
     from mapqual.formats.products.predictor_file import load_predictor
 
     return load_predictor(path)
-
-
-def _load_map(path: Path):
-    from mapqual.core.base.errors import FormatError
-
-    suffix = path.suffix.lower()
-    if suffix in (".ot", ".bt"):
-        from mapqual.formats.octomap.tree_files import read_octree
-
-        return read_octree(path)
-    if suffix == ".npz":
-        from mapqual.formats.products.grid_npz import load_grid_npz
-
-        return load_grid_npz(path)
-    raise FormatError(
-        f"{path}: --map must be an OctoMap .ot/.bt file or a mapqual .npz grid; got suffix {suffix!r}"
-    )
 
 
 def write_goals(
@@ -232,88 +218,33 @@ def plan_nbv(
     from mapqual.formats.files.atomic import check_result_dir
 
     check_result_dir(output, "plan-nbv", [map_path, stats_path, model])  # before any work: never lose a file
-    import numpy as np
-
-    from mapqual.core.base.provenance import provenance
-    from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
-    from mapqual.core.nbv.visibility import SensorGeometry
+    import mapqual
     from mapqual.formats.files.atomic import atomic_dir
-    from mapqual.formats.products.stats_file import load_stats_npz
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli.plots.nbv import plot_decision
 
-    grid = _load_map(map_path)
-    stats = load_stats_npz(stats_path)
-    from mapqual_cli import ui
-
-    if grid.kind == "binary":
-        ui.warn(
-            f"--map {map_path} is a binary reference grid (build-reference), not an occupancy map: its 0 voxels "
-            "count as observed free space"
-        )
-
-    def _source(meta: dict) -> str:  # the recording (build-map, stats) or world (explore) a file came from
-        prov = meta.get("provenance") if isinstance(meta.get("provenance"), dict) else {}
-        par = prov.get("parameters") if isinstance(prov.get("parameters"), dict) else {}
-        src = prov.get("source") or par.get("world_source") or ""
-        return src if isinstance(src, str) else ""
-
-    src_map, src_stats = _source(grid.metadata), _source(stats.metadata)
-    if src_map and src_stats and Path(src_map).resolve() != Path(src_stats).resolve():
-        ui.warn(
-            f"--map {map_path} was built from {src_map}, --stats {stats_path} from {src_stats}: the same run?"
-        )
-    s_lo = stats.min_corner(stats.origin_cell)
-    s_hi = stats.min_corner(stats.origin_cell + np.array(stats.shape))
-    if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
-        from mapqual.core.base.errors import GridError
-        from mapqual_cli.ui import span
-
-        raise GridError(
-            f"--stats {stats_path} ({span(s_lo, s_hi)}) does not overlap --map {map_path} "
-            f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?"
-        )
-    if bbox:  # named here: the planner would only see a robot off its ground grid
-        from mapqual.core.base.errors import ConfigError
-        from mapqual.core.nbv.grids import check_bbox_xy
-
-        x0, y0, x1, y1 = check_bbox_xy(bbox)
-        where = f"x {x0:g}..{x1:g} y {y0:g}..{y1:g} m"
-        if (
-            grid.bbox_max[0] <= x0
-            or grid.bbox_min[0] >= x1
-            or grid.bbox_max[1] <= y0
-            or grid.bbox_min[1] >= y1
-        ):
-            raise ConfigError(
-                f"--bbox ({where}) does not overlap --map {map_path} "
-                f"(x {grid.bbox_min[0]:g}..{grid.bbox_max[0]:g} y {grid.bbox_min[1]:g}..{grid.bbox_max[1]:g} m)"
-            )
-        if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
-            raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
-    cfg = PlannerConfig(
+    res = mapqual.plan_nbv(
+        map_path,
+        stats_path,
+        tuple(pose),
         policy=policy,
-        search_range=search_range,
-        step_cost=step_cost,
-        robot_radius=robot_radius,
-        height_band=tuple(height_band),
-        bbox=tuple(bbox) if bbox else None,
+        model=model,
         model_group=model_group,
-        sensor=SensorGeometry(sensor_range, tuple(vfov), mount_height, ground_z),
+        alpha=alpha,
+        search_range=search_range,
+        sensor_range=sensor_range,
+        robot_radius=robot_radius,
+        step_cost=step_cost,
+        height_band=tuple(height_band),
+        mount_height=mount_height,
+        seed=seed,
+        steps=steps,
+        vfov=tuple(vfov),
+        bbox=bbox,
+        ground_z=ground_z,
+        on_warning=ui.warn,
     )
-    if alpha is not None:
-        cfg.alpha = alpha
-    planner = NBVPlanner(cfg, _load_model(model))
-    plan = planner.plan(grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed))
-    params = {
-        "map": str(map_path),
-        "stats": str(stats_path),
-        "pose": list(pose),
-        "seed": seed,
-        "model": model,
-        **plan.parameters,
-    }
-    prov = provenance(parameters=params)
+    grid, plan, params, prov = res.map, res.plan, res.parameters, res.provenance
     with atomic_dir(
         output, command="plan-nbv", inputs=[map_path, stats_path, model], parameters=params
     ) as tmp:
@@ -397,7 +328,8 @@ def explore_options(fn):
             "--skip-missed/--no-skip-missed",
             default=False,
             show_default=True,
-            help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them did not observe (sky).",
+            help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them "
+            "did not observe (sky).",
         ),
     ]
     for opt in reversed(opts):
@@ -428,7 +360,7 @@ def explore_options(fn):
     type=click.IntRange(0, 2),
     default=0,
     show_default=True,
-    help="Localisation noise level (SPEC §3).",
+    help="Localisation noise level (thesis Table 3.2).",
 )
 @click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
 @click.option(
@@ -449,7 +381,7 @@ def explore(world_path, output, start, bag, **kw):
 
     check_result_dir(output, "explore", [world_path, kw.get("model")])  # before any work: never lose a file
     from mapqual.core.nbv.exploration import ExploreConfig, run_exploration
-    from mapqual.core.sim.world import load_world
+    from mapqual.formats.products.world_folder import load_world
 
     world = load_world(world_path)
     model = _load_model(kw.pop("model"))
@@ -552,7 +484,7 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
             )
         if bag:
             from mapqual.core.sim.lidar import LidarSimulator
-            from mapqual_cli.commands.sim import write_simulation_bag
+            from mapqual.formats.recordings.sim_bag import write_simulation_bag
 
             sim = LidarSimulator(
                 world.mesh, res.parameters["explore"]["sensor"], res.parameters["explore"]["mount_height"]
@@ -661,14 +593,17 @@ def compare_policies(
     """
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.nbv.planner import DEFAULT_ALPHA
-    from mapqual.core.nbv.study import check_policy_tasks, exploration_task, policy_tasks, world_entries
+    from mapqual.core.nbv.study import policy_tasks, world_entries
     from mapqual.core.runner import run_tasks, unsaved_tasks
+    from mapqual.formats.products.study_folder import StudyFolder
+    from mapqual.formats.products.study_inputs import check_policy_tasks, exploration_task
 
     pols = [p.strip() for p in policies.split(",") if p.strip()]
     model = kw.pop("model")
     kw.pop("model_group")
-    if "quality" in pols and model is None:
-        raise ConfigError("--policies includes 'quality': give --model")
+    needing = [p for p in pols if p in POLICIES and POLICIES[p].needs_predictor]
+    if needing and model is None:
+        raise ConfigError(f"--policies includes {needing[0]!r}: give --model")
     alpha = kw.pop("alpha")
     default_alpha = DEFAULT_ALPHA if alpha is None else alpha
     levels = [int(v) if float(v).is_integer() else v for v in _floats(noise_levels, "--noise-levels")]
@@ -690,7 +625,7 @@ def compare_policies(
         "seed": seed,
     }
     check_policy_tasks(
-        unsaved_tasks(tasks, output, params)
+        unsaved_tasks(tasks, StudyFolder(output), params)
     )  # a resume checks (and loads the worlds of) what is left
     with ui.progress_bar(f"compare-policies: {len(tasks)} runs", len(tasks)) as advance:
         state = {"done": None}
@@ -705,7 +640,7 @@ def compare_policies(
         results = run_tasks(
             tasks,
             exploration_task,
-            output,
+            StudyFolder(output),
             parameters=params,
             scheduler=scheduler,
             workers=workers,
@@ -737,16 +672,12 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
     }
     write_table_csv(curves, output / "curves.csv", {"provenance": prov})
     summary = policy_summary(rows)
-    main = [
-        r
-        for r in summary
-        if r["policy"] not in ("nobs", "rmin", "nomega", "sigma") or np.isclose(r["alpha"], default_alpha)
-    ]
+    main = [r for r in summary if r["policy"] not in ALPHA_POLICIES or np.isclose(r["alpha"], default_alpha)]
     cols = list(summary[0])
     write_table_csv(
         {k: np.array([r[k] for r in main]) for k in cols}, output / "policy_table.csv", {"provenance": prov}
     )
-    sweep = [r for r in summary if r["policy"] in ("nobs", "rmin", "nomega", "sigma")]
+    sweep = [r for r in summary if r["policy"] in ALPHA_POLICIES]
     if sweep:
         write_table_csv(
             {k: np.array([r[k] for r in sweep]) for k in cols},

@@ -1,4 +1,4 @@
-"""``mapqual train-predictor`` and ``mapqual predict-quality`` (thesis §5.3.4; SPEC §9).
+"""``mapqual train-predictor`` and ``mapqual predict-quality`` (thesis §5.3.4).
 
 ``train-predictor`` writes into MODEL_DIR: ``model.skops`` (the forests, feature names,
 normalisation bounds, provenance, library versions), ``report.json`` (everything below
@@ -19,13 +19,7 @@ from pathlib import Path
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS
-from mapqual_cli.commands.stats import (
-    _experiment_options,
-    _filter_layer,
-    check_same_settings,
-    load_experiments,
-    stats_table_settings,
-)
+from mapqual_cli.commands.stats import experiment_options
 
 _PREDICTED = {"occ": "predicted_ahd", "empty": "predicted_l1"}  # models whose target is not a metric column
 
@@ -37,7 +31,7 @@ def _predicted_column(predictor, set_name: str) -> str:
 
 
 @click.command("train-predictor", context_settings=CONTEXT_SETTINGS)
-@_experiment_options
+@experiment_options
 @click.option(
     "-o",
     "--output",
@@ -139,7 +133,8 @@ def train_predictor(
     jobs,
     plots,
 ):
-    """Learn cuboid quality from viewpoint statistics: one random forest per set (U_occ → AHD, U_empty → L1)."""
+    """Learn cuboid quality from viewpoint statistics: one random forest per set
+    (U_occ → AHD, U_empty → L1)."""
     from mapqual.formats.files.atomic import check_result_dir
 
     inputs = [*stats_paths, *metrics_paths, pairs]
@@ -153,12 +148,13 @@ def train_predictor(
     from mapqual.core.base.provenance import provenance
     from mapqual.core.stats.predictor import FEATURES, train_quality_models
     from mapqual.formats.files.atomic import atomic_dir, write_json
+    from mapqual.formats.products.experiments import filter_layer, load_experiments
     from mapqual.formats.products.predictor_file import save_predictor
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli import ui
 
     data, info = load_experiments(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric)
-    data = _filter_layer(data, z_layer)
+    data = filter_layer(data, z_layer)
     features = (*FEATURES, "z") if with_z else FEATURES
     hyper = {
         "n_estimators": n_estimators,
@@ -238,6 +234,9 @@ def train_predictor(
             tmp / "r2.csv",
             prov,
         )
+        long: dict[str, list]  # columns of the three tables
+        sp: dict[str, list]
+        cm: dict[str, list]
         long = {"group": [], "set": [], "feature": [], "importance_mean": [], "importance_std": []}
         sp = {"group": [], "set": [], "feature": [], **{f: [] for f in features}}
         cm = {"group": [], "set": [], "true_class": [], **{f"pred_{i}": [] for i in range(10)}}
@@ -251,11 +250,15 @@ def train_predictor(
                     ("importance_std", r.importance_std[j]),
                 ):
                     long[k].append(v)
-                sp["group"].append(r.group), sp["set"].append(r.set), sp["feature"].append(f)
+                sp["group"].append(r.group)
+                sp["set"].append(r.set)
+                sp["feature"].append(f)
                 for i, g in enumerate(r.features):
                     sp[g].append(r.spearman[j][i])
             for c, row in enumerate(r.confusion):
-                cm["group"].append(r.group), cm["set"].append(r.set), cm["true_class"].append(c)
+                cm["group"].append(r.group)
+                cm["set"].append(r.set)
+                cm["true_class"].append(c)
                 for i, v in enumerate(row):
                     cm[f"pred_{i}"].append(v)
         write_table_csv(long, tmp / "importance.csv", prov)
@@ -278,7 +281,7 @@ def train_predictor(
             r.n_test,
             f"{r.r2_train:.2f}",
             f"{r.r2_test:.2f}",
-            *((f"{r.grid_search['cv_r2']:.2f}",) if grid_search else ()),
+            *((f"{r.grid_search['cv_r2']:.2f}",) if grid_search and r.grid_search else ()),
             r.features[int(np.argmax(r.importance_mean))],
         )
         for r in reports
@@ -335,6 +338,7 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
     from mapqual.core.base.errors import PredictorError, StatsError
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.files.atomic import atomic_dir, write_json
+    from mapqual.formats.products.experiments import check_same_settings, stats_table_settings
     from mapqual.formats.products.predictor_file import load_predictor
     from mapqual.formats.products.study_table import parquet_available, write_table_csv, write_table_parquet
     from mapqual_cli import ui
@@ -433,19 +437,10 @@ def _sets_from_map(map_path: Path, cols: dict, cuboid: float, z_offset: float):
     """'occ' for cells holding at least one occupied map voxel (p > 0.5), else 'empty'."""
     import numpy as np
 
-    from mapqual.core.base.errors import FormatError, GridError
+    from mapqual.core.base.errors import GridError
+    from mapqual.formats.products.maps import read_map
 
-    suffix = map_path.suffix.lower()
-    if suffix == ".npz":
-        from mapqual.formats.products.grid_npz import load_grid_npz
-
-        grid = load_grid_npz(map_path)
-    elif suffix in (".ot", ".bt"):
-        from mapqual.formats.octomap.tree_files import read_octree
-
-        grid = read_octree(map_path)
-    else:
-        raise FormatError(f"{map_path}: unknown map type {suffix!r}; expected .npz, .ot or .bt")
+    grid = read_map(map_path, option="--map")
     n = cuboid / grid.res
     if abs(n - round(n)) > 1e-6 or round(n) < 1:
         raise GridError(f"{map_path}: voxel size {grid.res} m does not divide the stats cell {cuboid} m")

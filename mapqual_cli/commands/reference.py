@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS
+from mapqual_cli.plots.previews import save_preview
 
 GRID_SUFFIXES = (".npz", ".ot", ".bt")
 
@@ -24,35 +25,6 @@ def _save_grid(grid, out: Path) -> None:
     from mapqual.formats.octomap.tree_files import write_bt, write_ot
 
     (write_ot if suffix == ".ot" else write_bt)(out, grid, provenance=grid.metadata.get("provenance"))
-
-
-def save_preview(grid, path: Path, title: str) -> None:
-    """Top-down PNG: height of the highest occupied voxel of every column (blank: none)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from mapqual_cli import ui
-
-    occ = grid.values > 0.5
-    nz = occ.shape[2]
-    top = np.where(occ.any(axis=2), nz - 1 - np.argmax(occ[:, :, ::-1], axis=2), -1)
-    z = np.where(top >= 0, grid.bbox_min[2] + (top + 0.5) * grid.res, np.nan)
-    lo, hi = grid.bbox_min, grid.bbox_max
-    fig, ax = plt.subplots(figsize=(7, 6))
-    im = ax.imshow(
-        z.T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="viridis", interpolation="nearest"
-    )
-    fig.colorbar(im, ax=ax, label="centre height of the highest occupied voxel (m)")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title, fontsize=9)
-    fig.text(0.01, 0.01, "mapqual build-reference", fontsize=7, color="grey")
-    fig.tight_layout()
-    ui.save_picture(fig, path, "mapqual build-reference", dpi=120)
-    plt.close(fig)
 
 
 @click.command("build-reference", context_settings=CONTEXT_SETTINGS)
@@ -131,7 +103,7 @@ def build_reference(
     Voxels follow OctoMap's keys, so the grid lines up with `mapqual build-map` maps.
     """
     from mapqual.core.base.errors import ConfigError, ReferenceError_
-    from mapqual.core.reference.reference_grid import reference_from_path
+    from mapqual.formats.clouds.reference_sources import reference_from_path
     from mapqual.formats.products.transform_file import read_transform
     from mapqual_cli import ui
 
@@ -149,7 +121,7 @@ def build_reference(
     F_T = read_transform(frame_transform) if frame_transform else None
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
-        state = {"advance": None, "done": 0}
+        state: dict = {"advance": None, "done": 0}  # the bar's advance callback, voxels done
 
         def progress(done, total):  # the bar opens once voxelising starts (after all checks)
             if state["advance"] is None:

@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import click
 
 from mapqual_cli import CONTEXT_SETTINGS, ui
-
-BASE_FRAME = "base_link"
-MAP_FRAME = "map"
-GROUND_TRUTH_TOPIC = "/ground_truth/pose"
-PROVENANCE_TOPIC = "/mapqual/provenance"
-DEFAULT_TOPICS = {
-    "os1-16": "/ouster/points",
-    "os1-64": "/ouster/points",
-    "vlp-16": "/velodyne_points",
-    "bpearl": "/rslidar_points",
-}
+from mapqual_cli.plots.previews import render_preview
 
 
 # gen-world --------------------------------------------------------------------------------
@@ -67,8 +56,9 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     from mapqual.core.base.errors import SimulationError
     from mapqual.core.base.provenance import provenance
     from mapqual.core.sim import world as sim_world
-    from mapqual.core.sim.world import generate_world, save_world, thesis_suite
+    from mapqual.core.sim.world import generate_world, thesis_suite
     from mapqual.formats.files.atomic import write_json
+    from mapqual.formats.products.world_folder import save_world
     from mapqual_cli import ui
 
     out = Path(output)
@@ -81,7 +71,7 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
         given = [
             f"--{n.replace('_', '-')}"
             for n in ("asset", "count", "distribution", "wall_height")
-            if ctx.get_parameter_source(n) is not None and ctx.get_parameter_source(n).name == "COMMANDLINE"
+            if ctx.get_parameter_source(n) == click.core.ParameterSource.COMMANDLINE
         ]
         if given:
             raise SimulationError(
@@ -126,61 +116,6 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
     )
 
 
-def height_map(world, res: float = 0.1):
-    """Top-down height image of the world without its walls (vertical rays from above)."""
-    import numpy as np
-
-    from mapqual.core.sim.assets import TriMesh
-    from mapqual.core.sim.lidar import RaycastScene
-
-    m = world.mesh
-    corners = m.vertices[m.triangles]
-    vertical = np.abs(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])[:, 2]) < 1e-9
-    on_border = np.all(np.isclose(np.abs(corners[:, :, :2]).max(axis=2), world.half), axis=1)
-    keep = ~(vertical & on_border)  # the walls would hide everything near the border
-    scene = RaycastScene.from_mesh(TriMesh(m.vertices, m.triangles[keep]))
-    n = max(int(round(world.size / res)), 1)
-    c = -world.half + res * (np.arange(n) + 0.5)
-    gx, gy = np.meshgrid(c, c, indexing="xy")
-    top = float(m.vertices[:, 2].max()) + 1.0
-    o = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, top)])
-    d = np.tile([0.0, 0.0, -1.0], (gx.size, 1))
-    t, _ = scene.cast(o, d)
-    return (top - t).reshape(n, n)
-
-
-def render_preview(world, path: Path) -> None:
-    """Top-down PNG: height of the tallest surface, asset indices, the walls."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    h = height_map(world)
-    h = np.ma.masked_where(~(h > 0.02), h)  # the ground (and holes) in a plain colour
-    cmap = plt.get_cmap("viridis").with_extremes(bad="#efe9dc")
-    fig, ax = plt.subplots(figsize=(7, 6.2))
-    im = ax.imshow(
-        h,
-        origin="lower",
-        extent=(-world.half, world.half, -world.half, world.half),
-        cmap=cmap,
-        vmin=0,
-        interpolation="nearest",
-    )
-    fig.colorbar(im, ax=ax, label="height (m)")
-    for i, p in enumerate(world.placements):
-        ax.annotate(str(i), (p.x, p.y), color="black", fontsize=6, ha="center", va="center")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"{world.name}: {len(world.placements)} assets, seed {world.seed}", fontsize=9)
-    fig.text(0.01, 0.01, "mapqual gen-world", fontsize=6, color="gray")
-    ui.save_picture(fig, path, "mapqual gen-world", dpi=120)
-    plt.close(fig)
-
-
-# simulate ---------------------------------------------------------------------------------
 def _parse_experiment(experiment: str, file: str | None):
     from mapqual.core.base.errors import SimulationError
 
@@ -193,72 +128,6 @@ def _parse_experiment(experiment: str, file: str | None):
     if kind not in ("waypoints", "stops") and path:
         raise SimulationError(f"--experiment {kind} takes no FILE; got {path!r}")
     return kind, (Path(path) if path else None)
-
-
-def write_simulation_bag(
-    path,
-    experiment,
-    fmt: str = "ros2",
-    cloud_topic: str | None = None,
-    record: dict | None = None,
-    progress=None,
-) -> dict:
-    """Run ``experiment`` (a `sim_experiments.Experiment`) into a bag; returns counts.
-
-    Topics: the organized PointCloud2 (Ouster point layout, lidar frame, NaN = no return),
-    ``/tf`` map -> base_link (mapping pose), ``/tf_static`` base_link -> lidar frame,
-    ``/ground_truth/pose`` (PoseStamped, true base pose in map), ``/mapqual/provenance``.
-    """
-    import numpy as np
-
-    from mapqual.core.base.transforms import matrix_to_quat
-    from mapqual.formats.recordings.bag_writer import BagWriter
-    from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
-    from mapqual.formats.recordings.ros_types import ros2_typestore
-
-    sensor = experiment.simulator.sensor
-    topic = cloud_topic or DEFAULT_TOPICS.get(sensor.name, "/points")
-    mount = experiment.simulator.mount
-    rows = np.broadcast_to(
-        np.arange(sensor.channels, dtype=np.uint16)[:, None], (sensor.channels, sensor.columns)
-    )
-    n_points = n_scans = 0
-    first = True
-    with BagWriter(path, format=fmt) as bag:
-        for frame in experiment:
-            stamp = frame.stamp_ns
-            if first:
-                bag.write_tf(
-                    stamp,
-                    [(BASE_FRAME, sensor.frame_id, mount[:3, 3], matrix_to_quat(mount[:3, :3]))],
-                    static=True,
-                )
-                if record is not None:
-                    msg = ros2_typestore().types["std_msgs/msg/String"](
-                        data=json.dumps(record, sort_keys=True)
-                    )
-                    bag.write(PROVENANCE_TOPIC, stamp, msg)
-                first = False
-            Tm, Tt = frame.mapping_pose, frame.true_pose
-            bag.write_tf(stamp, [(MAP_FRAME, BASE_FRAME, Tm[:3, 3], matrix_to_quat(Tm[:3, :3]))])
-            bag.write_pose(GROUND_TRUTH_TOPIC, stamp, MAP_FRAME, Tt[:3, 3], matrix_to_quat(Tt[:3, :3]))
-            sw = frame.sweep
-            valid = np.isfinite(sw.ranges)
-            cosi = np.where(valid, sw.cos_incidence, 0.0)
-            cloud = make_structured(
-                sw.points,
-                OUSTER_DTYPE,
-                intensity=(1000.0 * cosi).astype(np.float32),
-                reflectivity=np.round(255 * cosi).astype(np.uint16),
-                ring=rows,
-                range=np.where(valid, np.round(np.nan_to_num(sw.ranges) * 1000.0), 0).astype(np.uint32),
-            )
-            bag.write_cloud(topic, stamp, cloud, sensor.frame_id)
-            n_points += int(valid.sum())
-            n_scans += 1
-            if progress:
-                progress(1)
-    return {"scans": n_scans, "points": n_points, "cloud_topic": topic, "topics": dict(bag.counts)}
 
 
 def _world_copy_path(bag: Path) -> Path:
@@ -330,7 +199,7 @@ def _world_copy_path(bag: Path) -> Path:
     default=0,
     show_default=True,
     type=int,
-    help="Localisation noise level 0, 1 or 2 (SPEC §3).",
+    help="Localisation noise level 0, 1 or 2 (thesis Table 3.2).",
 )
 @click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
 @click.option(
@@ -391,15 +260,17 @@ def simulate(
     from mapqual.core.base.provenance import library_versions, provenance
     from mapqual.core.sim.experiments import Experiment, ExperimentConfig
     from mapqual.core.sim.lidar import LidarSimulator, load_sensor
-    from mapqual.core.sim.world import load_world, save_world
     from mapqual.formats.files.atomic import atomic_set, write_json
+    from mapqual.formats.products.world_folder import load_world, save_world
+    from mapqual.formats.recordings.sim_bag import write_simulation_bag
 
     out = Path(output)
     if fmt == "ros1" and out.suffix != ".bag":
         raise SimulationError(f"-o {out}: --format ros1 writes a ROS 1 bag, which must be named *.bag")
     if fmt == "ros2" and out.suffix == ".bag":
         raise SimulationError(
-            f"-o {out}: *.bag means a ROS 1 bag; add --format ros1, or name the ROS 2 bag NAME.mcap or NAME (a folder)"
+            f"-o {out}: *.bag means a ROS 1 bag; add --format ros1, or name the ROS 2 bag NAME.mcap or NAME "
+            "(a folder)"
         )
     if out.is_dir() and any(out.iterdir()) and not (out / "metadata.yaml").exists():
         raise SimulationError(

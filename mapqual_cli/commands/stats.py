@@ -14,7 +14,6 @@ of a ``--pairs`` file.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import click
@@ -83,12 +82,10 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     Every ray, cut at --max-range, is walked through a grid of --cuboid cells aligned with
     the cuboids of eval-metrics; each cell crossed is updated once per scan.
     """
-    from mapqual.core.base.errors import ConfigError, StatsError
-    from mapqual.core.base.provenance import provenance
-    from mapqual.core.stats.viewpoint_stats import ViewpointStats
+    import mapqual
+    from mapqual.core.base.errors import ConfigError
     from mapqual.formats.files.atomic import atomic_set
     from mapqual.formats.products.stats_file import save_stats_npz, write_stats_table
-    from mapqual.formats.sources.registry import open_scan_source
     from mapqual_cli import ui
 
     if output.suffix.lower() != ".npz":
@@ -112,36 +109,20 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     for side, kind in sides:
         check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
-    vs = ViewpointStats(
-        cuboid=cuboid,
-        sectors=sectors,
-        max_range=max_range,
-        extent=extent or None,
-        z_offset=z_offset,
-        z_range=z_range or None,
-    )  # the parameters, checked before the source is read
-    src = open_scan_source(source, options)
-    vs.grid.frame_id = getattr(src, "frame_id", None) or options.fixed_frame  # a scan log keeps its frame
-    t0 = time.perf_counter()
-    for scan in ui.track(src, "viewpoint statistics", len(src)):
-        vs.update(scan)
-    elapsed = time.perf_counter() - t0
-    if vs.grid.scans == 0:
-        raise StatsError(f"{source}: no scan kept{src.summary.why_none()}; nothing written")
-    if 0 in vs.grid.shape or not (vs.grid.statistic("n_obs") > 0).any():
-        where = f" inside --extent {' '.join(f'{v:g}' for v in extent)}" if extent else ""
-        raise StatsError(f"{source}: no cell{where} was observed ({vs.grid.scans} scans); nothing written")
-    params = {
-        "cuboid": cuboid,
-        "sectors": sectors,
-        "max_range": max_range,
-        "z_offset": z_offset,
-        "z_range": list(z_range) if z_range else None,
-        "extent": list(extent) if extent else None,
-        "ingest": options.__dict__,
-    }
-    prov = provenance(parameters=params, source=str(source), ingest=src.summary.as_dict())
-    grid = vs.result()
+    with ui.api_progress() as progress:
+        res = mapqual.viewpoint_stats(
+            source,
+            cuboid=cuboid,
+            sectors=sectors,
+            max_range=max_range,
+            z_offset=z_offset,
+            z_range=z_range,
+            extent=extent,
+            ingest=options,
+            progress=progress,
+            on_warning=ui.warn,
+        )
+    grid, src, prov, elapsed = res.grid, res.source, res.provenance, res.seconds
     figures = []
     with atomic_set() as stage:  # grid, table and plots: all published, or none
         staged = stage(output)
@@ -171,15 +152,15 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
         if old not in made and old.is_file():
             old.unlink()  # checked above: a mapqual picture, or a plot beside the previous stats grid
     d = grid.describe()
-    if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
-        ui.warn(f"{source}: {src.summary.loss_note()}")
+    if res.loss_note:  # shown with --quiet too: the output misses these scans
+        ui.warn(f"{source}: {res.loss_note}")
     rows = summary_rows(src.summary) + [
-        ("rays walked", vs.rays),
+        ("rays walked", res.rays),
         ("cells observed", d["observed_cells"]),
         ("max n_obs", d["max_n_obs"]),
         ("grid (cells)", " × ".join(map(str, d["shape"]))),
         ("time", f"{elapsed:.1f} s"),
-        ("rays/s (with reading)", f"{vs.rays / max(elapsed, 1e-9):,.0f}"),
+        ("rays/s (with reading)", f"{res.rays / max(elapsed, 1e-9):,.0f}"),
         ("written", ", ".join(str(p) for p in [output, *tables])),
         ("plots", f"{len(figures)} PNG beside the grid" if figures else "none"),
     ]
@@ -187,7 +168,9 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
 
 
 # --------------------------------------------------------------------------- experiments
-def _experiment_options(fn):
+def experiment_options(fn):
+    """Click decorator: the experiments (``--stats``/``--metrics``/``--pairs``/``--world``) and
+    the quality columns, shared by test-indicators, train-predictor and predict-quality."""
     opts = [
         click.option(
             "--stats",
@@ -201,7 +184,8 @@ def _experiment_options(fn):
             "metrics_paths",
             multiple=True,
             type=click.Path(path_type=Path),
-            help="eval-metrics result folder (or its cuboids.csv) of the same experiment; repeat, same order.",
+            help="eval-metrics result folder (or its cuboids.csv) of the same experiment; "
+            "repeat, same order.",
         ),
         click.option(
             "--pairs",
@@ -226,176 +210,9 @@ def _experiment_options(fn):
     return fn
 
 
-def _pairs(stats_paths, metrics_paths, pairs_file, worlds) -> list[tuple[Path, Path, str]]:
-    from mapqual.core.base.errors import ConfigError
-
-    if len(stats_paths) != len(metrics_paths):
-        raise ConfigError(
-            f"--stats given {len(stats_paths)} times but --metrics {len(metrics_paths)} times; "
-            "give one --metrics per --stats, in the same order"
-        )
-    if worlds and len(worlds) != len(stats_paths):
-        raise ConfigError(f"--world given {len(worlds)} times for {len(stats_paths)} experiments")
-    out = [
-        (Path(s), Path(m), worlds[i] if worlds else "all")
-        for i, (s, m) in enumerate(zip(stats_paths, metrics_paths))
-    ]
-    if pairs_file:
-        from mapqual.formats.files.text_file import read_text_file
-
-        for n, line in enumerate(read_text_file(pairs_file, "--pairs list", ConfigError).splitlines(), 1):
-            parts = line.split("#")[0].split()
-            if not parts:
-                continue
-            if len(parts) not in (2, 3):
-                raise ConfigError(f"{pairs_file}:{n}: expected 'STATS METRICS [WORLD]'; got {line.strip()!r}")
-            base = Path(pairs_file).parent
-            out.append((base / parts[0], base / parts[1], parts[2] if len(parts) == 3 else "all"))
-    if not out:
-        raise ConfigError("no experiment given: use --stats S --metrics M (repeat) or --pairs FILE")
-    return out
-
-
-def _stats_table(path: Path):
-    cols, settings = stats_table_settings(path)
-    return cols, settings["cuboid"], settings["z_offset"]
-
-
-SETTING_NAMES = ("cuboid", "sectors", "max_range", "z_offset")  # what makes two stats grids comparable
-
-
-def stats_table_settings(path: Path) -> tuple[dict, dict]:
-    """(columns, settings) of a stats grid (.npz) or table (.csv/.parquet); settings holds
-    `SETTING_NAMES` (a table written before max_range was recorded has None there)."""
-    from mapqual.core.base.errors import StatsError
-    from mapqual.formats.products.stats_file import load_stats_npz, read_table
-
-    if path.suffix.lower() == ".npz":
-        g = load_stats_npz(path)
-        return g.to_table(), {
-            "cuboid": float(g.cuboid),
-            "sectors": int(g.sectors),
-            "max_range": float(g.max_range),
-            "z_offset": float(g.z_offset),
-        }
-    cols, meta = read_table(path)
-    if "cuboid" not in meta:
-        raise StatsError(f"{path}: not a mapqual stats table (no cuboid size in its metadata)")
-    from mapqual.formats.products.stats_file import check_stat_columns
-
-    check_stat_columns(path, cols)
-    try:
-        return cols, {
-            "cuboid": float(meta["cuboid"]),
-            "sectors": None if meta.get("sectors") is None else int(meta["sectors"]),
-            "max_range": None if meta.get("max_range") is None else float(meta["max_range"]),
-            "z_offset": float(meta.get("z_offset", 0.0)),
-        }
-    except (TypeError, ValueError):
-        raise StatsError(
-            f"{path}: damaged stats table metadata (cuboid, sectors, max_range, z_offset)"
-        ) from None
-
-
-def check_same_settings(a: dict, b: dict, what_a: str, what_b: str) -> None:
-    """StatsError when two stats settings differ (None: unknown, not compared)."""
-    import math
-
-    from mapqual.core.base.errors import StatsError
-
-    off = [
-        k
-        for k in SETTING_NAMES
-        if a.get(k) is not None
-        and b.get(k) is not None
-        and not math.isclose(float(a[k]), float(b[k]), rel_tol=1e-9, abs_tol=1e-9)
-    ]
-    if off:
-        diff = ", ".join(f"{k} {a[k]:g} vs {b[k]:g}" for k in off)
-        raise StatsError(
-            f"{what_a} and {what_b} have different viewpoint-statistics settings ({diff}); "
-            "the statistics are not comparable: recompute one with the other's --cuboid / --sectors / "
-            "--max-range / --z-offset"
-        )
-
-
-def _metrics_param(meta: dict, keys=("cuboid", "RES", "cuboid_size")) -> float | None:
-    """A number the metrics table's metadata records (its own, its parameters, its provenance's)."""
-    prov = meta.get("provenance") if isinstance(meta.get("provenance"), dict) else {}
-    for d in (meta, meta.get("parameters", {}), prov.get("parameters", {})):
-        if isinstance(d, dict):
-            for k in keys:
-                if isinstance(d.get(k), (int, float)) and not isinstance(d.get(k), bool):
-                    return float(d[k])
-    return None
-
-
-def _unique_name(s_path: Path, names: set) -> str:
-    """The experiment's name: the stats file's stem, else with its folder, else numbered."""
-    for cand in (s_path.stem, f"{s_path.parent.name}/{s_path.stem}"):
-        if cand not in names:
-            return cand
-    k = 2
-    while f"{s_path.parent.name}/{s_path.stem}#{k}" in names:
-        k += 1
-    return f"{s_path.parent.name}/{s_path.stem}#{k}"
-
-
-def load_experiments(stats_paths, metrics_paths, pairs_file, worlds, occ_metric, empty_metric):
-    """Join every experiment; returns (dataset columns, per-experiment info rows)."""
-    from mapqual.core.base.errors import StatsError
-    from mapqual.core.stats.dataset import concat, join_experiment, metrics_table_path
-    from mapqual.formats.products.stats_file import read_table
-
-    tables, info, names = [], [], set()
-    first = None
-    for s_path, m_path, world in _pairs(stats_paths, metrics_paths, pairs_file, worlds):
-        stats_cols, settings = stats_table_settings(s_path)
-        cuboid, z_off = settings["cuboid"], settings["z_offset"]
-        if first is None:
-            first = (s_path, settings)
-        else:
-            check_same_settings(first[1], settings, str(first[0]), str(s_path))
-        m_file = metrics_table_path(m_path)
-        m_cols, m_meta = read_table(m_file)
-        mc = _metrics_param(m_meta)
-        if mc is not None and abs(mc - cuboid) > 1e-9:
-            raise StatsError(
-                f"{m_file}: cuboids of {mc} m but {s_path} has cells of {cuboid} m; use the same --cuboid"
-            )
-        mz = _metrics_param(m_meta, ("z_offset",))
-        if mz is not None and abs(mz - z_off) > 1e-9:
-            raise StatsError(
-                f"{m_file}: cuboids tiled from z = {mz:g} m but {s_path} has cells from z = {z_off:g} m; "
-                "use the same --z-offset for stats and eval-metrics"
-            )
-        name = _unique_name(s_path, names)
-        names.add(name)
-        t, counts = join_experiment(
-            stats_cols, m_cols, cuboid, z_off, name, world, occ_metric, empty_metric, str(m_file)
-        )
-        if counts["kept"] == 0:
-            raise StatsError(
-                f"{s_path} + {m_file}: no cuboid is both observed by the map and by the stats; "
-                "are they from the same run and frame?"
-            )
-        tables.append(t)
-        info.append(
-            {
-                "experiment": name,
-                "world": world,
-                "stats": str(s_path),
-                "metrics": str(m_file),
-                "stats_settings": settings,
-                **counts,
-            }
-        )
-    return concat(tables), info
-
-
 # --------------------------------------------------------------------------- test-indicators
 @click.command("test-indicators", context_settings=CONTEXT_SETTINGS)
-@_experiment_options
+@experiment_options
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder."
 )
@@ -424,12 +241,13 @@ def test_indicators(
     from mapqual.core.base.provenance import provenance
     from mapqual.core.stats.indicators import STATISTICS, experiment_tests, ratio_table, ratio_table_markdown
     from mapqual.formats.files.atomic import atomic_dir, write_json
+    from mapqual.formats.products.experiments import filter_layer, load_experiments
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli import ui
 
     ratio_table([], alpha)  # validates alpha before any work
     data, info = load_experiments(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric)
-    data = _filter_layer(data, z_layer)
+    data = filter_layer(data, z_layer)
     tests = []
     for exp in ui.track(list(dict.fromkeys(data["experiment"].tolist())), "indicator tests"):
         sel = data["experiment"] == exp
@@ -441,7 +259,14 @@ def test_indicators(
         cols = {k: np.array([t.as_dict()[k] for t in tests]) for k in tests[0].as_dict()}
         cols["significant"] = np.array([t.significant(alpha) for t in tests])
         write_table_csv(cols, tmp / "tests.csv", prov)
-        flat = {"statistic": [], "set": [], "ratio": [], "significant": [], "defined": [], "experiments": []}
+        flat: dict[str, list] = {
+            "statistic": [],
+            "set": [],
+            "ratio": [],
+            "significant": [],
+            "defined": [],
+            "experiments": [],
+        }
         for stat, row in table.items():
             for set_name, c in row.items():
                 for k, v in (("statistic", stat), ("set", set_name), *c.items()):
@@ -479,18 +304,3 @@ def test_indicators(
         rows,
         ("statistic", "U_occ", "U_empty"),
     )
-
-
-def _filter_layer(data: dict, z_layer: float | None) -> dict:
-    import numpy as np
-
-    from mapqual.core.base.errors import StatsError
-
-    if z_layer is None:
-        return data
-    keep = np.isclose(data["z"], z_layer, atol=1e-6)
-    if not keep.any():
-        raise StatsError(
-            f"--z-layer {z_layer!r}: no cuboid at that height; layers: {sorted(set(np.round(data['z'], 6).tolist()))}"
-        )
-    return {k: v[keep] for k, v in data.items()}

@@ -1,7 +1,7 @@
 """`mapqual degrade-study`: the thesis' controlled-degradation evaluation of the metrics (§4.2.2).
 
-Thin: parse, load the references, hand the tasks to the study runner, analyse, save, plot,
-print. The science lives in mapqual.core.degradation.degrade / degrade_study / degrade_analysis.
+Thin: parse, call `mapqual.degrade_study` (load the references, run the tasks on the study
+runner, analyse), save, plot, print. The science lives in mapqual.core.degradation.
 """
 
 from __future__ import annotations
@@ -10,22 +10,8 @@ import time
 
 import click
 
+from mapqual.degradation import DEFAULT_METRICS, DEFAULT_MODELS  # the API's defaults
 from mapqual_cli import CONTEXT_SETTINGS
-
-DEFAULT_MODELS = "occ,free,unknown,random,shift,flip"
-DEFAULT_METRICS = "dkl,wd_occ,cov,acc,ahd,kap"
-
-
-def _floats(text: str, what: str) -> tuple[float, ...]:
-    from mapqual.core.base.errors import ConfigError
-
-    try:
-        vals = tuple(float(t) for t in str(text).split(",") if t.strip())
-    except ValueError:
-        raise ConfigError(f"{what} {text!r}: expected a comma list of numbers") from None
-    if not vals:
-        raise ConfigError(f"{what} {text!r}: expected at least one number")
-    return vals
 
 
 @click.command("degrade-study", context_settings=CONTEXT_SETTINGS)
@@ -70,7 +56,7 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
     type=click.Choice(["iterations", "voxels"]),
     default="iterations",
     show_default=True,
-    help="n̂ = good-fraction × iterations, or × N voxels (SPEC's literal reading).",
+    help="n̂ = good-fraction × iterations, or × N voxels (the literal reading of thesis §4.2.2's 20 %).",
 )
 @click.option(
     "--thresholds", default=10, show_default=True, type=int, help="θ̂ values per metric for precision–recall."
@@ -135,115 +121,47 @@ def degrade_study(
     """
     from pathlib import Path
 
-    from mapqual.core.base.errors import ConfigError, StudyError
-    from mapqual.core.degradation.degrade import (
-        MODEL_LABELS,
-        iterations_for,
-        make_degradation_tasks,
-        parse_models,
-    )
-    from mapqual.core.degradation.study import (
-        check_degradation_tasks,
-        check_metric_options,
-        load_reference_cuboids,
-        sample_cuboids,
-    )
-    from mapqual.core.runner import run_tasks
+    import mapqual
+    from mapqual.core.degradation.degrade import MODEL_LABELS
     from mapqual_cli import ui
 
     t0 = time.perf_counter()
-    refs_in = list(
-        dict.fromkeys(str(Path(p).resolve()) for p in (*references, *more_references))
-    )  # each file once
-    if not refs_in:
-        raise ConfigError("degrade-study needs at least one --reference REF")
-    if serial and scheduler:
-        raise ConfigError("--serial and --scheduler exclude each other")
-    if not (0.0 < good_fraction < 1.0):
-        raise ConfigError(f"--good-fraction must be in (0, 1); got {good_fraction!r}")
-    if thresholds < 2:
-        raise ConfigError(f"--thresholds must be >= 2; got {thresholds!r}")
-    if seed < 0:
-        raise ConfigError(f"--seed must be >= 0; got {seed!r}")
-    model_list = parse_models(models)
-    occ_t = _floats(occ_threshold, "--occ-threshold")
-    reg_d = _floats(reg_dist, "--reg-dist")
-    metric_list = tuple(m.strip() for m in metric_names.split(",") if m.strip())
-    # every parameter is checked before the study folder is written (run_tasks creates it):
-    # a bad one is one error line and a corrected rerun into the same folder just works
-    check_metric_options({"occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metric_names})
-    if iterations is None and max_fraction is None:
-        iterations = 200
-
-    refs = [load_reference_cuboids(p, cuboid, ground_offset) for p in ui.track(refs_in, "reading references")]
-    picked = sample_cuboids(refs, samples, seed)
-    n = picked.cuboids.shape[1]
-    n_iter = iterations_for(n**3, iterations, max_fraction)
-    basis = n_iter if good_basis == "iterations" else n**3
-    n_hat = int(good_fraction * basis + 1e-9)
-    if n_hat >= n_iter:
-        raise StudyError(
-            f"n̂ = {n_hat} (= {good_fraction} × {basis}) is not below the last state n = {n_iter}: every state would be "
-            "'good'; use --good-basis iterations, a smaller --good-fraction or more --iterations"
-        )
-    metric_options = {"res": picked.res, "occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metric_list}
-    tasks = make_degradation_tasks(
-        picked.cuboids, model_list, iterations=n_iter, seed=seed, metric_options=metric_options
-    )
-    check_degradation_tasks(tasks)
-    study_params = {
-        "study": "degrade-study",
-        "references": sorted(refs_in),  # order does not matter
-        "samples": samples,
-        "iterations": n_iter,
-        "models": list(model_list),
-        "seed": seed,
-        "cuboid": cuboid,
-        "ground_offset": ground_offset,
-        "res": picked.res,
-        "occ_thresholds": list(occ_t),
-        "reg_dists": list(reg_d),
-        "metrics": list(metric_list),
-    }
-    from mapqual.core.degradation.degrade import degradation_task
-
-    with ui.progress_bar(
-        f"degradation tasks ({len(picked)} cuboids × {len(model_list)} models)", len(tasks)
-    ) as advance:
-        last = [0]
-
-        def progress(done, total):
-            advance(done - last[0])
-            last[0] = done
-
-        results = run_tasks(
-            tasks,
-            degradation_task,
+    with ui.api_progress() as progress:
+        study = mapqual.degrade_study(
+            (*references, *more_references),
             output,
-            parameters=study_params,
+            samples=samples,
+            iterations=iterations,
+            max_fraction=max_fraction,
+            models=models,
+            good_fraction=good_fraction,
+            good_basis=good_basis,
+            thresholds=thresholds,
+            seed=seed,
+            cuboid=cuboid,
+            ground_offset=ground_offset,
+            occ_thresholds=occ_threshold,
+            reg_dists=reg_dist,
+            metrics=metric_names,
             scheduler=scheduler,
             workers=workers,
             serial=serial,
             progress=progress,
+            on_warning=ui.warn,
         )
-    t_tasks = time.perf_counter() - t0
-
+    picked, results, analysis = study.picked, study.results, study.analysis
+    n_iter, n_hat = study.n_iterations, study.n_hat
     summary = write_degrade_outputs(
         Path(output),
-        results,
-        picked,
-        study_params,
-        analysis_params={
-            "good_fraction": good_fraction,
-            "good_basis": good_basis,
-            "n_hat": n_hat,
-            "thresholds": thresholds,
-        },
+        study,
         write_csv=write_csv,
         plots=plots,
-        timing={"tasks_s": t_tasks, "computed": len(results.computed), "reused": len(results.reused)},
+        timing={
+            "tasks_s": study.tasks_seconds,
+            "computed": len(results.computed),
+            "reused": len(results.reused),
+        },
     )
-    analysis = summary.pop("_analysis")
     labels = [MODEL_LABELS.get(m, m) for m in analysis.models]
     from mapqual_cli.plots.degradation import metric_label
 
@@ -252,15 +170,15 @@ def degrade_study(
         [[metric_label(r[0])] + r[1:] for r in analysis.sensitivity_rows("all")],
         headers=("metric", *labels),
     )
+    per_world = ", ".join(
+        f"{w}: {int((picked.world == w).sum())}" for w in sorted(set(picked.world.tolist()))
+    )
     ui.summary_table(
         f"degrade-study → {output}",
         [
-            (
-                "cuboids",
-                f"{len(picked)} ({', '.join(f'{w}: {int((picked.world == w).sum())}' for w in sorted(set(picked.world.tolist())))})",
-            ),
+            ("cuboids", f"{len(picked)} ({per_world})"),
             ("states per cuboid", f"{n_iter + 1} (n̂ = {n_hat})"),
-            ("tasks", f"{len(tasks)} ({len(results.computed)} computed, {len(results.reused)} resumed)"),
+            ("tasks", f"{study.tasks} ({len(results.computed)} computed, {len(results.reused)} resumed)"),
             (
                 "same as thesis Table 4.5",
                 "{equal}/{cells} cells".format(**summary["thesis_table_4_5_agreement"]),
@@ -276,25 +194,19 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "world"
 
 
-def write_degrade_outputs(
-    out, results, picked, study_params, analysis_params, write_csv=False, plots=True, timing=None
-) -> dict:
-    """Table, analysis CSV/Markdown, figures and summary.json of a finished study."""
+def write_degrade_outputs(out, study, write_csv=False, plots=True, timing=None) -> dict:
+    """Table, analysis CSV/Markdown, figures and summary.json of a finished study
+    (a `mapqual.degrade_study` result)."""
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.degradation.analysis import (
-        analyse_degradation,
-        metric_kind,
-        sensitivity_markdown,
-        thesis_agreement,
-    )
+    from mapqual.core.degradation.analysis import metric_kind, sensitivity_markdown, thesis_agreement
     from mapqual.core.degradation.degrade import MODEL_LABELS
-    from mapqual.core.degradation.study import study_table
     from mapqual.formats.files.atomic import atomic_path, write_json
     from mapqual.formats.products.study_table import parquet_available, write_table_csv, write_table_parquet
     from mapqual_cli.plots.degradation import metric_label, plot_curves, plot_precision_recall
 
+    study_params, analysis_params, picked = study.parameters, study.analysis_parameters, study.picked
     prov = provenance(study_params, analysis=analysis_params)
-    table = study_table(results.concat(), picked)
+    table, analysis = study.table, study.analysis
     files = []
     if parquet_available():
         files.append(
@@ -305,28 +217,10 @@ def write_degrade_outputs(
     if write_csv or not parquet_available():
         files.append(write_table_csv(table, out / "metrics.csv", prov))
 
-    from mapqual.core.degradation.analysis import metric_columns
-
-    present = metric_columns(table)
-    order = []
-    for req in study_params["metrics"]:
-        order += [
-            c
-            for c in present
-            if c not in order
-            and (c == req or c.split("@")[0] == req or (req == "wd" and c.startswith("wd_")))
-        ]
-    analysis = analyse_degradation(
-        table,
-        analysis_params["n_hat"],
-        metrics=order or None,
-        models=study_params["models"],
-        thresholds=analysis_params["thresholds"],
-    )
     files.append(write_table_csv(analysis.curve_records(), out / "curves.csv", prov))
     files.append(write_table_csv(analysis.pr_records(), out / "precision_recall.csv", prov))
     files.append(write_table_csv(analysis.sensitivity_records(), out / "sensitivity_rule.csv", prov))
-    wide = {"world": [], "metric": [], **{m: [] for m in analysis.models}}
+    wide: dict[str, list] = {"world": [], "metric": [], **{m: [] for m in analysis.models}}
     for w in analysis.worlds:
         for row in analysis.sensitivity_rows(w):
             wide["world"].append(w)
@@ -397,5 +291,4 @@ def write_degrade_outputs(
         "files": [p.name for p in files] + ["tasks/", "study.json"],
     }
     write_json(out / "summary.json", summary)
-    summary["_analysis"] = analysis
     return summary

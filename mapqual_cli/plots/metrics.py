@@ -218,7 +218,8 @@ def write_metric_ply(path: Path, centers: np.ndarray, values: np.ndarray, metric
         "value": v.astype(np.float32),
     }
     comments = [
-        f"mapqual cuboid centres coloured by {metric} (viridis, min {v.min() if v.size else 0:g} max {v.max() if v.size else 0:g})",
+        f"mapqual cuboid centres coloured by {metric} (viridis, min {v.min() if v.size else 0:g} max "
+        f"{v.max() if v.size else 0:g})",
         "mapqual " + provenance_line(prov),
     ]
     write_ply(path, {"vertex": vertex}, comments=comments)

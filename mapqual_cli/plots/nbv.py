@@ -130,11 +130,11 @@ def plot_policy_bands(path, bands: dict, grid, producer: str = "mapqual compare-
 
 
 def plot_alpha_sweep(path, summary: list[dict], producer: str = "mapqual compare-policies") -> None:
-    from mapqual.core.nbv.planner import STAT_POLICIES
+    from mapqual.core.nbv.policies import ALPHA_POLICIES
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.6, 4.0))
-    for p in STAT_POLICIES:
+    for p in ALPHA_POLICIES:
         rs = sorted((r for r in summary if r["type"] == "all" and r["policy"] == p), key=lambda r: r["alpha"])
         if rs:
             ax.plot([r["alpha"] for r in rs], [r["auc"] for r in rs], "-o", label=p)

@@ -140,8 +140,8 @@ def plot_quality_by_height(data: dict, path: Path, footer: str) -> Path:
         q = np.asarray(data["quality"], float)[sel]
         layers = np.unique(z)
         a = axes[r, 0]
-        bp = a.boxplot([q[z == l] for l in layers], showfliers=False, patch_artist=True)
-        a.set_xticks(range(1, len(layers) + 1), [f"{l:g}" for l in layers])
+        bp = a.boxplot([q[z == zl] for zl in layers], showfliers=False, patch_artist=True)
+        a.set_xticks(range(1, len(layers) + 1), [f"{zl:g}" for zl in layers])
         for patch in bp["boxes"]:
             patch.set_facecolor(SET_COLOURS[set_name])
             patch.set_alpha(0.5)

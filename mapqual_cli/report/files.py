@@ -56,7 +56,8 @@ def png_description(path: Path) -> dict | None:
 
 
 def find_provenance(record) -> dict | None:
-    """The outermost mapqual provenance record (a dict with ``producer`` and ``command``) inside ``record``."""
+    """The outermost mapqual provenance record (a dict with ``producer`` and ``command``) inside
+    ``record``."""
     queue = [record]
     while queue:
         item = queue.pop(0)
@@ -95,7 +96,8 @@ def read_csv_columns(
             header = next(reader, None)
             if not header:
                 return None
-            rows, total = [], 0
+            rows: list[list[str]] = []
+            total = 0
             for row in reader:
                 if not row:
                     continue
@@ -224,7 +226,7 @@ def markdown_tables(text: str) -> tuple[list[tuple[str, list[str], list[list[str
     return tables, prose
 
 
-def human_size(n: int) -> str:
+def human_size(n: float) -> str:
     for unit in ("B", "kB", "MB", "GB"):
         if n < 1024 or unit == "GB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"

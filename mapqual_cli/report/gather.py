@@ -22,226 +22,32 @@ in the order they ran.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapqual.core.base.errors import ReportError
 from mapqual_cli.report import files as rf
-
-KIND_ORDER = (
-    "demo",
-    "world",
-    "recording",
-    "explore",
-    "map",
-    "reference",
-    "metrics",
-    "stats",
-    "indicators",
-    "predictor",
-    "prediction",
-    "nbv",
-    "policies",
-    "degrade",
-    "study",
-    "other",
+from mapqual_cli.report import sections as report_sections
+from mapqual_cli.report.model import (  # noqa: F401  (re-exported: the report's data types)
+    BAG_SUFFIXES,
+    COMMAND_KINDS,
+    FOLDER_COMMANDS,
+    KIND_ORDER,
+    KIND_TITLES,
+    MAP_FILE_SUFFIXES,
+    MAX_FILES,
+    SIGNATURES,
+    SKIP_DIRS,
+    Figure,
+    Record,
+    RunReport,
+    Section,
+    Step,
+    Table,
+    file_record,
+    record_of,
 )
-KIND_TITLES = {
-    "demo": "Demo run",
-    "world": "Simulated world",
-    "recording": "Recording",
-    "explore": "Exploration run",
-    "map": "Occupancy map",
-    "reference": "Reference grid",
-    "metrics": "Map quality per cuboid",
-    "stats": "Viewpoint statistics",
-    "indicators": "Indicator tests",
-    "predictor": "Quality predictor",
-    "prediction": "Predicted quality",
-    "nbv": "Next-best-view decision",
-    "degrade": "Degradation study",
-    "policies": "Policy comparison",
-    "study": "Study",
-    "other": "Other outputs",
-}
-# the command recorded in a folder's provenance -> the section kind
-COMMAND_KINDS = {
-    "demo": "demo",
-    "gen-world": "world",
-    "simulate": "recording",
-    "ingest": "recording",
-    "explore": "explore",
-    "build-map": "map",
-    "convert": "map",
-    "build-reference": "reference",
-    "eval-metrics": "metrics",
-    "extract-cuboids": "metrics",
-    "stats": "stats",
-    "test-indicators": "indicators",
-    "train-predictor": "predictor",
-    "predict-quality": "prediction",
-    "plan-nbv": "nbv",
-    "degrade-study": "degrade",
-    "compare-policies": "policies",
-}
-# commands whose output is a folder (the others write files, with sidecars that must not claim their folder)
-FOLDER_COMMANDS = {
-    "explore",
-    "eval-metrics",
-    "test-indicators",
-    "train-predictor",
-    "predict-quality",
-    "plan-nbv",
-    "degrade-study",
-    "compare-policies",
-}
-SIGNATURES = (
-    ("demo.json", "demo"),
-    ("world.json", "world"),
-    ("metadata.yaml", "recording"),
-    ("study.json", "study"),
-    ("cuboids.csv", "metrics"),
-    ("model.skops", "predictor"),
-    ("predicted.csv", "prediction"),
-    ("ratios.csv", "indicators"),
-)
-SKIP_DIRS = {"tasks", "__pycache__", ".git"}
-BAG_SUFFIXES = (".mcap", ".bag", ".db3")
-MAX_FILES = 20000
 
 
-@dataclass
-class Figure:
-    caption: str
-    path: Path | None = None
-    data: bytes | None = None  # a figure drawn by the report itself
-    mime: str = "image/png"
-
-
-@dataclass
-class Table:
-    title: str
-    headers: list[str]
-    rows: list[list[str]]
-    note: str = ""
-    source: str = ""  # the file the table was read from (so it is not shown twice)
-
-
-@dataclass
-class Record:
-    """One provenance record: what produced a file."""
-
-    command: str
-    created: str
-    file: Path
-    parameters: dict = field(default_factory=dict)
-    versions: dict = field(default_factory=dict)
-    mtime_ns: int = 0  # orders records created within the same second
-
-    @property
-    def subcommand(self) -> str:
-        parts = self.command.split()
-        words = [p for p in parts[1:] if not p.startswith("-")]
-        return words[0] if words else ""
-
-
-@dataclass
-class Section:
-    kind: str
-    path: Path
-    root: Path
-    files: list[Path] = field(default_factory=list)
-    facts: list[tuple[str, str]] = field(default_factory=list)
-    figures: list[Figure] = field(default_factory=list)
-    tables: list[Table] = field(default_factory=list)
-    records: list[Record] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    title: str = ""
-    run_index: int = 0
-
-    @property
-    def where(self) -> str:
-        """The section's path relative to its run folder (or its name)."""
-        try:
-            rel = self.path.relative_to(self.root)
-            return str(rel) if str(rel) != "." else self.root.name or str(self.root)
-        except ValueError:
-            return str(self.path)
-
-
-@dataclass
-class Step:
-    """One step of a demo run, as demo.json records it."""
-
-    name: str
-    title: str
-    command: str
-    status: str
-    seconds: float | None = None
-    outputs: list[str] = field(default_factory=list)
-    note: str = ""
-
-
-@dataclass
-class RunReport:
-    title: str
-    runs: list[Path]
-    sections: list[Section]
-    steps: list[Step] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    workdir: str | None = None  # where the demo's command lines run (demo.json "folder")
-
-    def commands(self) -> list[Record]:
-        """Distinct command lines of all sections, oldest first (the order they ran)."""
-        seen, out = set(), []
-        for rec in sorted(
-            (r for s in self.sections for r in s.records), key=lambda r: (r.created, r.mtime_ns, r.command)
-        ):
-            if rec.command not in seen:
-                seen.add(rec.command)
-                out.append(rec)
-        return out
-
-    def versions(self) -> dict:
-        for rec in sorted(
-            (r for s in self.sections for r in s.records), key=lambda r: r.created, reverse=True
-        ):
-            if rec.versions:
-                return rec.versions
-        return {}
-
-
-# ----------------------------------------------------------------------------- records
-def record_of(data, file: Path) -> Record | None:
-    prov = rf.find_provenance(data)
-    if prov is None:
-        return None
-    params = prov.get("parameters") if isinstance(prov.get("parameters"), dict) else {}
-    versions = prov.get("versions") if isinstance(prov.get("versions"), dict) else {}
-    try:
-        mtime = Path(file).stat().st_mtime_ns
-    except OSError:
-        mtime = 0
-    return Record(str(prov["command"]), str(prov.get("created", "")), file, params, versions, mtime)
-
-
-def file_record(path: Path) -> Record | None:
-    """The provenance carried by a JSON file, a CSV's first line or an npz ``meta`` member."""
-    suffix = path.suffix.lower()
-    if suffix == ".json":
-        data = rf.read_json(path)
-    elif suffix == ".csv":
-        data = rf.csv_meta(path)
-    elif suffix == ".npz":
-        data = rf.npz_meta(path)
-    elif suffix == ".png":  # mapqual's pictures: the command that drew them (show-cuboid, previews, plots)
-        data = rf.png_description(path)
-    else:
-        return None
-    return record_of(data, path) if data else None
-
-
-# ----------------------------------------------------------------------------- discovery
 def _folder_kind(folder: Path, names: set[str]) -> str | None:
     for sig, kind in SIGNATURES:
         if sig in names:
@@ -272,7 +78,7 @@ def _file_kind(path: Path) -> str | None:
         if fmt == "mapqual-stats":
             return "stats"
         return "other" if meta else None
-    if suffix in (".ot", ".bt"):
+    if suffix in MAP_FILE_SUFFIXES:
         return "map"
     if suffix in BAG_SUFFIXES:
         return "recording"
@@ -308,8 +114,6 @@ def _walk(root: Path):
 
 def collect_run(root: Path) -> list[Section]:
     """The sections of one run folder (or one output file)."""
-    from mapqual_cli.report import sections as report_sections
-
     root = Path(root)
     if not root.exists():
         raise ReportError(f"{root}: no such file or folder")
@@ -358,8 +162,6 @@ def collect_run(root: Path) -> list[Section]:
 
 def collect_report(runs: list[Path], title: str | None = None) -> RunReport:
     """Every section of every RUN, ordered along the pipeline; raises when nothing is found."""
-    from mapqual_cli.report import sections as report_sections
-
     if not runs:
         raise ReportError("no RUN given: name one or several run or study folders")
     sections: list[Section] = []

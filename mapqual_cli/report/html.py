@@ -135,15 +135,19 @@ def _commands(report) -> str:
         out.append("<table><tr><th>#</th><th>step</th><th>status</th><th>time</th><th>note</th></tr>")
         for r in rows:
             out.append(
-                f'<tr><td class="num">{_e(r[0])}</td><td>{_e(r[1])}</td><td class="status-{_e(r[2].split()[0])}">{_e(r[2])}</td>'
-                f'<td class="num">{_e(r[3])}</td><td>{_e(r[4])}</td></tr>'
+                f'<tr><td class="num">{_e(r[0])}</td><td>{_e(r[1])}</td><td '
+                f'class="status-{_e(r[2].split()[0])}">{_e(r[2])}</td><td '
+                f'class="num">{_e(r[3])}</td><td>{_e(r[4])}</td></tr>'
             )
         out.append("</table>")
         lines = [st.command for st in report.steps if st.command]
         intro = "Run these in the demo folder to redo each step by hand:"
     else:
         lines = [r.command for r in report.commands()]
-        intro = "The command lines recorded in the outputs' provenance, in the order they ran (paths relative to where they ran):"
+        intro = (
+            "The command lines recorded in the outputs' provenance, in the order they ran "
+            "(paths relative to where they ran):"
+        )
     if lines:
         prefix = [f"cd {report.workdir}"] if report.steps and report.workdir else []
         out.append(f"<p>{_e(intro)}</p><pre>" + _e("\n".join(prefix + lines)) + "</pre>")
@@ -155,7 +159,8 @@ def _commands(report) -> str:
 
 def _section(i: int, s) -> str:
     out = [
-        f'<section class="card kind-{_e(s.kind)}" id="s{i}"><h2>{_e(s.title)}<span class="where">{_e(s.where)}</span></h2>'
+        f'<section class="card kind-{_e(s.kind)}" id="s{i}"><h2>{_e(s.title)}<span '
+        f'class="where">{_e(s.where)}</span></h2>'
     ]
     if s.facts:
         out.append(_table([], [[k, v] for k, v in s.facts], "facts"))
@@ -172,7 +177,8 @@ def _section(i: int, s) -> str:
         out.append("<details><summary>commands and parameters</summary>")
         for r in s.records:
             out.append(
-                f"<p><code>{_e(r.command)}</code> <span class=\"note\">({_e(r.file.name)}, {_e(r.created)})</span></p>"
+                f"<p><code>{_e(r.command)}</code> <span class=\"note\">({_e(r.file.name)}, "
+                f"{_e(r.created)})</span></p>"
             )
             if r.parameters:
                 out.append("<pre>" + _e(json.dumps(r.parameters, indent=1, default=str)[:6000]) + "</pre>")
@@ -201,10 +207,12 @@ def render_report_html(report, provenance: dict) -> str:
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        f'<meta name="generator" content="mapqual report {_e(provenance.get("versions", {}).get("mapqual", ""))}">',
+        '<meta name="generator" content="mapqual report '
+        f'{_e(provenance.get("versions", {}).get("mapqual", ""))}">',
         f"<title>{_e(report.title)}</title><style>{CSS}</style></head><body>",
-        f"<header><h1>{_e(report.title)}</h1><p>{len(report.sections)} sections from {_e(runs)} · "
-        f"written {_e(provenance.get('created', ''))} by <code>{_e(provenance.get('command', 'mapqual report'))}</code></p></header>",
+        f"<header><h1>{_e(report.title)}</h1><p>{len(report.sections)} sections from {_e(runs)} · written "
+        f"{_e(provenance.get('created', ''))} by "
+        f"<code>{_e(provenance.get('command', 'mapqual report'))}</code></p></header>",
         "<nav>" + " ".join(nav) + "</nav>",
         "<main>",
         _commands(report),

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from mapqual.core.quality.registry import metric_of_column
 from mapqual_cli.report import files as rf
-from mapqual_cli.report.gather import Figure, Section, Table
-from mapqual_cli.report.sections import INDEX_COLUMNS, fmt_value, parse_number
+from mapqual_cli.report.model import INDEX_COLUMNS, Figure, Section, Table, fmt_value, parse_number
 
 SINKHORN_CAP = 1000  # `sinkhorn.POT_MAX_ITER`, not imported here (it loads numba); a test keeps them equal
 
@@ -35,7 +35,9 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
             continue
         if name.lower() in INDEX_COLUMNS or name.lower().startswith(("n_rec", "n_gt", "cuboid")):
             continue
-        sel = (empty if name.lower().startswith("l1") else occ) & obs & np.isfinite(v)
+        spec = metric_of_column(name)
+        on_empty = spec is not None and spec.cuboid_set == "empty"  # L1 (the metric registry)
+        sel = (empty if on_empty else occ) & obs & np.isfinite(v)
         if not sel.any():
             continue
         x = v[sel]
@@ -43,7 +45,7 @@ def metric_rows(head: list[str], rows: list[list[str]]) -> tuple[list[list[str]]
         out.append(
             [
                 name,
-                "U_empty" if name.lower().startswith("l1") else "U_occ",
+                "U_empty" if on_empty else "U_occ",
                 f"{sel.sum():,}",
                 fmt_value(np.median(x)),
                 fmt_value(np.percentile(x, 10)),
@@ -149,7 +151,8 @@ def describe_prediction(s: Section) -> None:
                 s.facts.append(
                     (
                         name.replace("_", " "),
-                        f"median {fmt_value(np.median(x))}, 10–90 % {fmt_value(np.percentile(x, 10))}–{fmt_value(np.percentile(x, 90))}",
+                        f"median {fmt_value(np.median(x))}, 10–90 % "
+                        f"{fmt_value(np.percentile(x, 10))}–{fmt_value(np.percentile(x, 90))}",
                     )
                 )
 

@@ -15,25 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from mapqual_cli.report import files as rf
-from mapqual_cli.report.gather import KIND_TITLES, Figure, Section, Step, Table, file_record
+from mapqual_cli.report import results as report_results
+from mapqual_cli.report.model import (
+    KIND_TITLES,
+    Figure,
+    Section,
+    Step,
+    Table,
+    file_record,
+    fmt_value,
+    parse_number,
+    record_of,
+)
 
-INDEX_COLUMNS = {
-    "index",
-    "cuboid",
-    "ix",
-    "iy",
-    "iz",
-    "x",
-    "y",
-    "z",
-    "n_gt",
-    "n_rec",
-    "observed",
-    "set",
-    "i",
-    "j",
-    "k",
-}
 SUMMARY_JSON = (
     "summary.json",
     "report.json",
@@ -55,21 +49,7 @@ SKIP_TABLES = {
 }
 
 
-def fmt_value(v) -> str:
-    if isinstance(v, bool) or v is None:
-        return str(v)
-    if isinstance(v, (int, np.integer)):
-        return f"{int(v):,}"
-    if isinstance(v, (float, np.floating)):
-        return "nan" if not np.isfinite(v) else f"{float(v):.4g}"
-    if isinstance(v, (list, tuple)):
-        return ", ".join(fmt_value(x) for x in v)
-    return str(v)
-
-
 def _handler(kind: str):
-    from mapqual_cli.report import results as report_results
-
     return globals().get(f"_describe_{kind}") or getattr(report_results, f"describe_{kind}", None)
 
 
@@ -142,14 +122,6 @@ def _small_tables(s: Section) -> None:
             head, rows = head[:MAX_TABLE_COLUMNS], [r[:MAX_TABLE_COLUMNS] for r in rows]
         rows = [[fmt_value(parse_number(c)) for c in r] for r in rows]
         s.tables.append(Table(f.name, head, rows, "; ".join(notes), f.name))
-
-
-def parse_number(text: str):
-    try:
-        v = float(text)
-    except ValueError:
-        return text
-    return int(v) if v.is_integer() and "." not in text and "e" not in text.lower() else v
 
 
 def _summary_facts(s: Section) -> None:
@@ -272,7 +244,6 @@ def _describe_recording(s: Section) -> None:
         for k in ("fixed_frame", "scans", "points"):
             if k in meta:
                 s.facts.append((k.replace("_", " "), fmt_value(parse_number(str(meta[k])))))
-        from mapqual_cli.report.gather import record_of
 
         rec = record_of(meta, main)
         if rec is not None:

@@ -123,15 +123,11 @@ def test_usage_error_exit_code_2(capsys):
 def test_every_registered_command_loads_and_help_stays_light():
     """`mapqual --help` imports every command module; none may pull heavy libraries."""
     code = (
-        "import sys\n"
-        "from click.testing import CliRunner\n"
-        "from mapqual_cli.main import cli, COMMANDS\n"
-        "r = CliRunner().invoke(cli, ['--help'])\n"
-        "assert r.exit_code == 0, r.output\n"
-        "missing = [c for c in COMMANDS if c not in r.output]\n"
-        "assert not missing, missing\n"
-        "heavy = [m for m in ('open3d', 'numba', 'scipy', 'sklearn', 'matplotlib', 'dask', 'rosbags', 'pyoctomap', 'ot') if m in sys.modules]\n"
-        "print(','.join(heavy))\n"
+        "import sys\nfrom click.testing import CliRunner\nfrom mapqual_cli.main import cli, COMMANDS\nr = "
+        "CliRunner().invoke(cli, ['--help'])\nassert r.exit_code == 0, r.output\nmissing = [c for c in "
+        "COMMANDS if c not in r.output]\nassert not missing, missing\nheavy = [m for m in ('open3d', "
+        "'numba', 'scipy', 'sklearn', 'matplotlib', 'dask', 'rosbags', 'pyoctomap', 'ot') if m in "
+        "sys.modules]\nprint(','.join(heavy))\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr

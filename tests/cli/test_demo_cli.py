@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapqual_cli import main as cli_main
 from mapqual_cli.commands.demo import available_commands, check_output_folder
 from mapqual_cli.demo_plan import DemoConfig, DemoStep, plan_demo
 from mapqual_cli.main import main
@@ -43,7 +44,7 @@ def quick_demo(tmp_path_factory):
 
 def test_quick_demo_runs_every_available_step(quick_demo):
     out, manifest, steps = quick_demo
-    available = available_commands()
+    available = available_commands(cli_main.cli)
     plan = plan_demo(DemoConfig(**manifest["parameters"]), available)
     assert [s.name for s in plan] == list(steps)
     done = set()

@@ -192,7 +192,8 @@ def test_extract_then_eval_and_show(grids):
     )
     b = read_table(out3 / "cuboids.csv")[0]
     rows = {tuple(v): i for i, v in enumerate(zip(a["ix"], a["iy"], a["iz"]))}
-    # as with the grids: only the cuboids wholly inside the map's x range [0.5, 3) m, i.e. the U_occ ones of `a`
+    # as with the grids: only the cuboids wholly inside the map's x range [0.5, 3) m, i.e. the
+    # U_occ ones of `a`
     assert (b["ix"] >= 1).all() and sorted(zip(b["ix"], b["iy"], b["iz"])) == sorted(
         t for t, s_ in zip(zip(a["ix"], a["iy"], a["iz"]), a["set"]) if s_ == "occ"
     )
@@ -425,7 +426,7 @@ def test_mesh_reference_is_voxelised_on_the_fly(grids):
         ]
     )
     assert r.exit_code == 0, r.output
-    from mapqual.core.quality.cuboids import load_cuboids
+    from mapqual.formats.products.cuboid_file import load_cuboids
 
     cs = load_cuboids(c)
     face = cs.gt[cs.find((1.3, 0.8, 0.8))]  # cuboid [1.0, 1.5) x [0.5, 1.0) x [0.5, 1.0)
@@ -609,7 +610,8 @@ def test_cuboids_files_and_tiling_options_give_one_line(grids, capsys):
         capsys, ["eval-metrics", "--map", str(far), "--reference", str(refonly), "-o", str(tmp / "bad2")]
     )
     assert "far_map.npz" in line and "covers none of the" in line and not (tmp / "bad2").exists()
-    # swapped arguments: the map as reference is named in a warning; a "binary" grid of probabilities is refused
+    # swapped arguments: the map as reference is named in a warning; a "binary" grid of
+    # probabilities is refused
     from cli_helpers import run_cli
 
     code, _, err = run_cli(

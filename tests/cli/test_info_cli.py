@@ -132,8 +132,9 @@ def test_info_scanlog_and_grid(tmp_path):
     )
     assert d["bbox_max"] == pytest.approx([0.4, 0.3, 0.2])
     # mapqual's other .npz files: a stats grid and a cuboids file
-    from mapqual.core.quality.cuboids import extract_cuboids, save_cuboids
+    from mapqual.core.quality.cuboids import extract_cuboids
     from mapqual.core.stats.viewpoint_stats import ViewpointStats
+    from mapqual.formats.products.cuboid_file import save_cuboids
     from mapqual.formats.products.stats_file import save_stats_npz
 
     vs = ViewpointStats(cuboid=1.0, sectors=8, max_range=10.0)

@@ -1,4 +1,5 @@
-"""`mapqual explore`, `plan-nbv`, `compare-policies` end to end on a tiny world: files, readers, resuming, bad input."""
+"""`mapqual explore`, `plan-nbv`, `compare-policies` end to end on a tiny world: files, readers,
+resuming, bad input."""
 
 from __future__ import annotations
 
@@ -18,14 +19,15 @@ def _read_bag(path: Path):
 
     msgs: dict[str, list] = {}
     with AnyReader([path]) as reader:
-        for conn, stamp, raw in reader.messages():
+        for conn, _stamp, raw in reader.messages():
             msgs.setdefault(conn.topic, []).append((conn.msgtype, reader.deserialize(raw, conn.msgtype)))
     return msgs
 
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
-    from mapqual.core.sim.world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world
+    from mapqual.formats.products.world_folder import save_world
 
     return save_world(
         generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("nbvw") / "rects"
@@ -96,8 +98,8 @@ def test_explore_writes_a_complete_run(run_dir):
     ot, npz = read_octree(run_dir / "map.ot"), load_grid_npz(run_dir / "map.npz")
     lo = np.maximum(ot.origin_key, npz.origin_key)
     hi = np.minimum(ot.origin_key + ot.shape, npz.origin_key + npz.shape)
-    a = ot.values[tuple(slice(int(l - o), int(h - o)) for l, h, o in zip(lo, hi, ot.origin_key))]
-    b = npz.values[tuple(slice(int(l - o), int(h - o)) for l, h, o in zip(lo, hi, npz.origin_key))]
+    a = ot.values[tuple(slice(int(s - o), int(e - o)) for s, e, o in zip(lo, hi, ot.origin_key))]
+    b = npz.values[tuple(slice(int(s - o), int(e - o)) for s, e, o in zip(lo, hi, npz.origin_key))]
     np.testing.assert_array_equal(a, b)
     assert load_stats_npz(run_dir / "stats.npz").scans == 6
     msgs = _read_bag(run_dir / "run.mcap")
@@ -107,8 +109,8 @@ def test_explore_writes_a_complete_run(run_dir):
 
 def test_plan_nbv_outputs_and_stops_file_for_simulate(run_dir, world_dir, tmp_path, capsys):
     from mapqual.core.sim.experiments import read_stops
-    from mapqual.core.sim.world import load_world
     from mapqual.formats.products.stats_file import read_table
+    from mapqual.formats.products.world_folder import load_world
 
     table, _ = read_table(run_dir / "steps.csv")
     x, y = table["x"][-1], table["y"][-1]
@@ -247,7 +249,7 @@ def test_plan_nbv_bad_files_are_one_line(run_dir, tmp_path, capsys):
         ],
         capsys,
     )
-    assert code == 1 and "--map must be an OctoMap" in _error_line(err)
+    assert code == 1 and "unknown map format" in _error_line(err)
     code, err = _run(
         [
             "plan-nbv",

@@ -142,7 +142,7 @@ def test_world_folder_with_slices_and_crop(tmp_path, capsys):
 
 
 def test_world_type_travels_with_the_grid(tmp_path, capsys, monkeypatch):
-    from mapqual.core.degradation.study import load_reference_cuboids
+    from mapqual.formats.products.study_inputs import load_reference_cuboids
 
     world = tmp_path / "w"
     world.mkdir()

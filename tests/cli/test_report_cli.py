@@ -233,8 +233,8 @@ def test_report_facts_match_the_files(report_run):
     assert "<td>wd_occ_iter</td>" not in text
     sel = (t["set"] == "empty") & t["observed"]
     assert (
-        f"<td>l1</td><td>U_empty</td><td class=\"num\">{int(sel.sum()):,}</td><td class=\"num\">{np.median(t['l1'][sel]):.4g}</td>"
-        in text
+        f"<td>l1</td><td>U_empty</td><td class=\"num\">{int(sel.sum()):,}</td><td "
+        f"class=\"num\">{np.median(t['l1'][sel]):.4g}</td>" in text
     )
     rep = json.loads((run / "predictor" / "report.json").read_text())["reports"]
     for r in rep:
@@ -324,7 +324,8 @@ def test_report_survives_damaged_outputs(tmp_path, capsys):
     assert "Exploration run" in text and "Q against discovered space (drawn by the report" in text
     assert text.count("<img") == 1
     # a world whose mesh was cut short is not shown as healthy
-    from mapqual.core.sim.world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world
+    from mapqual.formats.products.world_folder import save_world
 
     world = save_world(generate_world("rect", 2, 20.0, "uniform", 1), run / "world")
     mesh = world / "world.ply"

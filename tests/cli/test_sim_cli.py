@@ -215,7 +215,7 @@ def test_round_trip_simulate_then_ingest(world_dir, tmp_path, capsys, fmt, name)
 
     from mapqual.core.sim.experiments import Experiment, ExperimentConfig
     from mapqual.core.sim.lidar import LidarSimulator
-    from mapqual.core.sim.world import load_world
+    from mapqual.formats.products.world_folder import load_world
     from mapqual.formats.sources.registry import open_scan_source
 
     bag = tmp_path / name
@@ -318,7 +318,8 @@ def test_pose_noise_level_2_perturbs_tf_not_ground_truth(world_dir, tmp_path, ca
 def _tiny_sensor(tmp_path: Path) -> Path:
     f = tmp_path / "tiny.yaml"
     f.write_text(
-        "name: tiny\nchannels: 2\nvertical_fov_deg: [-10, 0]\ncolumns: 16\nrate_hz: 10\nmin_range: 0.3\nmax_range: 50\n"
+        "name: tiny\nchannels: 2\nvertical_fov_deg: [-10, 0]\ncolumns: 16\nrate_hz: 10\nmin_range: "
+        "0.3\nmax_range: 50\n"
     )
     return f
 

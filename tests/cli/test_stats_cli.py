@@ -434,8 +434,8 @@ def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(
     real = predictor.train_quality_models
 
     def noisy(*a, **k):
-        warnings.warn("a set with few cuboids", UserWarning)
-        warnings.warn("overflow in a feature", RuntimeWarning)
+        warnings.warn("a set with few cuboids", UserWarning, stacklevel=2)
+        warnings.warn("overflow in a feature", RuntimeWarning, stacklevel=2)
         return real(*a, **k)
 
     monkeypatch.setattr(predictor, "train_quality_models", noisy)
@@ -462,7 +462,7 @@ def test_train_predictor_shows_user_warnings_as_lines_and_keeps_the_others(
 
 
 def test_experiments_that_do_not_match_are_refused(tmp_path, rng, capsys):
-    from mapqual_cli.commands.stats import load_experiments
+    from mapqual.formats.products.experiments import load_experiments
 
     s, m, table, g = _experiment(tmp_path, "a", rng)
     # metrics tiled from another height than the statistics' cells

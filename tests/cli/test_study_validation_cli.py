@@ -63,7 +63,8 @@ def reference(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def world_dir(tmp_path_factory):
-    from mapqual.core.sim.world import generate_world, save_world
+    from mapqual.core.sim.world import generate_world
+    from mapqual.formats.products.world_folder import save_world
 
     return save_world(generate_world("rect", 3, 16.0, "uniform", 5), tmp_path_factory.mktemp("w") / "rects")
 

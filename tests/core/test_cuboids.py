@@ -13,11 +13,9 @@ from mapqual.core.quality.cuboids import (
     cuboid_index_from_id,
     extract_cuboids,
     extract_reference_cuboids,
-    is_cuboids_file,
-    load_cuboids,
     observed_mask,
-    save_cuboids,
 )
+from mapqual.formats.products.cuboid_file import is_cuboids_file, load_cuboids, save_cuboids
 from mapqual.formats.products.grid_npz import save_grid_npz
 
 RES = 0.1

@@ -353,9 +353,10 @@ def test_metric_selection():
 
 def test_reference_grid_and_cuboids_file_give_the_same_cuboids(tmp_path):
     from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
-    from mapqual.core.degradation.study import load_reference_cuboids
-    from mapqual.core.quality.cuboids import extract_reference_cuboids, save_cuboids
+    from mapqual.core.quality.cuboids import extract_reference_cuboids
+    from mapqual.formats.products.cuboid_file import save_cuboids
     from mapqual.formats.products.grid_npz import save_grid_npz
+    from mapqual.formats.products.study_inputs import load_reference_cuboids
 
     v = np.zeros((8, 8, 4), np.float32)
     v[1, 2, 3] = v[6, 6, 0] = v[5, 1, 1] = 1  # three occupied voxels in three 4×4×4 cuboids

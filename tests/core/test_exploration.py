@@ -1,4 +1,5 @@
-"""Exploration loop and its map quality Q: closed-loop runs on a tiny world, Q against brute-force references."""
+"""Exploration loop and its map quality Q: closed-loop runs on a tiny world, Q against
+brute-force references."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def tiny_world():
 
 # ------------------------------------------------------------------------------ Q
 def _brute_force_q(rec_lo, gt, n, res, p_hat, d_r, metric):
-    """Per-cuboid metrics by loops and k-d trees (SPEC §5-6), then eq. 6.5 with fixed bounds."""
+    """Per-cuboid metrics by loops and k-d trees (thesis §4.2.1), then eq. 6.5 with fixed bounds."""
     NX, NY, NZ = (s // n for s in gt.shape)
     p = np.where(np.isnan(rec_lo), 0.5, 1.0 / (1.0 + np.exp(-rec_lo.astype(np.float64))))
     terms = []

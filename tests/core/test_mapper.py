@@ -7,7 +7,8 @@ from mapqual.core.base.errors import MappingError
 from mapqual.core.base.grid import coord_to_key
 from mapqual.core.base.scan import Scan
 from mapqual.core.mapping.block_store import BlockStore
-from mapqual.core.mapping.mapper import OccupancyMapper, make_mapper, octomap_logodds
+from mapqual.core.mapping.mapper import OccupancyMapper, octomap_logodds
+from mapqual.formats.octomap.engines import make_mapper
 
 pyoctomap = pytest.importorskip("pyoctomap")
 

@@ -24,7 +24,7 @@ from mapqual.core.nbv.grids import (
     ground_masks,
 )
 
-F, O, U = FREE, OBSTACLE, UNKNOWN
+F, X, U = FREE, OBSTACLE, UNKNOWN
 
 
 def _ground(state) -> GroundGrid:
@@ -54,7 +54,7 @@ def _scipy_hops(state, start):
 
 def test_bfs_costs_match_scipy_and_codes(rng):
     state = np.full((12, 9), F, np.uint8)
-    state[rng.random(state.shape) < 0.25] = O
+    state[rng.random(state.shape) < 0.25] = X
     state[rng.random(state.shape) < 0.1] = U
     start = (3, 4)
     state[start] = F
@@ -62,7 +62,7 @@ def test_bfs_costs_match_scipy_and_codes(rng):
     ref = _scipy_hops(state, start)
     reach = np.isfinite(ref)
     np.testing.assert_allclose(cm.cost[reach], 2.5 * ref[reach])
-    assert (state == O).any() and np.all(cm.cost[state == O] == COST_LETHAL)
+    assert (state == X).any() and np.all(cm.cost[state == X] == COST_LETHAL)
     assert (state == U).any() and np.all(cm.cost[state == U] == COST_UNKNOWN)
     unreached_free = (state == F) & ~reach
     assert np.all(np.isnan(cm.cost[unreached_free]))
@@ -72,9 +72,9 @@ def test_bfs_costs_match_scipy_and_codes(rng):
 def test_bfs_detour_around_wall_hand_computed():
     #   y ->
     # x 0: F F F F F
-    #   1: F O O O F
+    #   1: F X X X F
     #   2: F F R F F      R = robot at (2, 2)
-    state = np.array([[F] * 5, [F, O, O, O, F], [F] * 5], np.uint8)
+    state = np.array([[F] * 5, [F, X, X, X, F], [F] * 5], np.uint8)
     cm = costmap_bfs(_ground(state), (2, 2))
     # (0, 2) is 2 rows away but the wall forces (2,2)->(2,3)->(1,4)->(0,3)->(0,2): 4 moves
     assert cm.cost[0, 2] == 4.0
@@ -98,9 +98,9 @@ def test_frontier_cells_known_grid():
     state = np.array(
         [
             [F, F, F, U],
-            [F, O, F, U],
+            [F, X, F, U],
             [F, F, F, F],
-            [U, F, O, F],
+            [U, F, X, F],
         ],
         np.uint8,
     )
@@ -118,7 +118,7 @@ def test_frontier_cells_known_grid():
 
 def test_all_neighbours_free():
     state = np.full((5, 6), F, np.uint8)
-    state[1, 4] = O
+    state[1, 4] = X
     state[3, 1] = U
     got = all_neighbours_free(state)
     exp = np.zeros_like(got)
@@ -146,7 +146,7 @@ def test_ground_grid_states_from_voxels():
     assert gg.shape == (4, 3)
     # the obstacle at (0.55, 2.55) inflated by 0.5 m covers the centre (0.5, 2.5) of cell (0, 2)
     # and not the centre (1.5, 2.5) of cell (1, 2) (1 m away)
-    exp = np.array([[F, F, O], [F, F, F], [U, U, U], [U, U, U]], np.uint8)
+    exp = np.array([[F, F, X], [F, F, F], [U, U, U], [U, U, U]], np.uint8)
     np.testing.assert_array_equal(gg.state, exp)
     np.testing.assert_allclose(gg.known_fraction[:2], 1.0)
     np.testing.assert_allclose(gg.known_fraction[2:], 0.0)

@@ -72,7 +72,7 @@ def _same(a, b):
 @pytest.mark.parametrize("res", [0.1, 0.05, 0.25, 1.0])
 def test_random_rays_equal_octomap(res, rng):
     ref = OctoMapRays(res)
-    for i in range(1500):
+    for _ in range(1500):
         o = rng.uniform(-8, 8, 3).astype(np.float32)
         e = (o + rng.normal(0, 5, 3)).astype(np.float32)
         assert _same(rt.octomap_ray_keys(o, e, res), ref(o, e)), (o, e)

@@ -1,7 +1,6 @@
 """Simulation assets and worlds: closed meshes with hand-computed volumes, placement rules,
-determinism, free-space queries, files read back by an independent reader (open3d)."""
+determinism, free-space queries (world folders on disk: tests/formats/test_world_folder.py)."""
 
-import json
 from collections import Counter
 
 import numpy as np
@@ -162,37 +161,6 @@ def test_free_space_queries():
     r = np.array([p.footprint for p in w.placements])
     assert np.all(d > r + 0.5)
     assert np.all(r == pytest.approx(np.sqrt(2) * np.array([p.sx for p in w.placements])))  # rect corner
-
-
-def test_save_load_round_trip_and_independent_reader(tmp_path):
-    import open3d as o3d
-
-    w = W.generate_world("mixed", 8, size=40, seed=5)
-    folder = W.save_world(w, tmp_path / "w")
-    meta = json.loads((folder / "world.json").read_text())
-    assert meta["mesh"] == "world.ply" and meta["seed"] == 5 and "provenance" in meta
-    assert meta["parameters"]["asset"] == "mixed"
-    header = (folder / "world.ply").read_bytes()[:2000]
-    assert b"comment mapqual provenance" in header
-    back = W.load_world(folder)
-    np.testing.assert_array_equal(back.mesh.vertices, w.mesh.vertices)
-    np.testing.assert_array_equal(back.mesh.triangles, w.mesh.triangles)
-    assert back.placements == w.placements and back.size == 40
-    m = o3d.io.read_triangle_mesh(str(folder / "world.ply"))
-    np.testing.assert_allclose(np.asarray(m.vertices), w.mesh.vertices, atol=1e-6)
-    assert len(m.triangles) == w.mesh.n_triangles
-    # a bare mesh is a world too (no placements: free space from the mesh itself)
-    W.save_world(w, folder)  # a world folder may be replaced ...
-    other = tmp_path / "data"
-    other.mkdir()
-    (other / "precious.txt").write_text("keep me")
-    with pytest.raises(SimulationError, match="not a world folder; refusing"):
-        W.save_world(w, other)  # ... any other folder is left alone
-    assert (other / "precious.txt").read_text() == "keep me"
-    bare = W.load_world(folder / "world.ply")
-    p = w.placements[0]
-    assert not bare.is_free([[p.x + 0.8 * p.footprint, p.y]]).any()
-    assert bare.size == pytest.approx(40)
 
 
 def test_thesis_suite_layout():

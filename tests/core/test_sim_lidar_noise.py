@@ -106,14 +106,15 @@ def test_simulate_scan_gives_world_points_at_the_mapping_pose():
 def test_sensor_yaml_and_missing_fields(tmp_path):
     good = tmp_path / "lidar.yaml"
     good.write_text(
-        "name: toy\nchannels: 4\nvertical_fov_deg: [-10, 10]\ncolumns: 90\nrate_hz: 5\nmin_range: 0.2\nmax_range: 40\n"
+        "name: toy\nchannels: 4\nvertical_fov_deg: [-10, 10]\ncolumns: 90\nrate_hz: 5\nmin_range: "
+        "0.2\nmax_range: 40\n"
     )
     m = load_sensor(good)
     assert (m.name, m.channels, m.columns, m.period_ns) == ("toy", 4, 90, 200_000_000)
     np.testing.assert_allclose(np.degrees(m.elevations), [10, 10 / 3, -10 / 3, -10])
     for missing in ("columns", "rate_hz", "min_range", "max_range"):
         bad = tmp_path / f"no_{missing}.yaml"
-        lines = [l for l in good.read_text().splitlines() if not l.startswith(missing)]
+        lines = [line for line in good.read_text().splitlines() if not line.startswith(missing)]
         bad.write_text("\n".join(lines) + "\n")
         with pytest.raises(SimulationError, match=f"{bad}.*'{missing}'"):
             load_sensor(bad)

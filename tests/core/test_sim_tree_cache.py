@@ -86,3 +86,24 @@ def test_key_depends_on_parameters_and_code(tmp_path):
     assert k1 != C.cache_key("trees", {"count": 3}, [src])
     src.write_text("a = 2\n")
     assert k1 != C.cache_key("trees", {"count": 2}, [src])
+
+
+def test_unwritable_cache_is_skipped_and_no_temporary_is_left(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv(C.CACHE_ENV, str(blocker / "cache"))  # cannot be created
+    _assert_equal_to_fresh_growth(A.tree_library(1, SEED))
+    A.tree_library.cache_clear()
+    monkeypatch.setenv(C.CACHE_ENV, str(tmp_path / "ok"))
+    A.tree_library(1, SEED)
+    assert [p.name.startswith("trees-") and p.suffix == ".npz" for p in (tmp_path / "ok").iterdir()] == [True]
+    A.tree_library.cache_clear()
+
+    def disk_full(fh, **arrays):
+        fh.write(b"PK")  # half an entry, then the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setenv(C.CACHE_ENV, str(tmp_path / "full"))
+    monkeypatch.setattr(C.np, "savez", disk_full)
+    _assert_equal_to_fresh_growth(A.tree_library(1, SEED))
+    assert list((tmp_path / "full").iterdir()) == []  # the temporary is removed, nothing published

@@ -37,7 +37,8 @@ def _run(world, sim, kind):
 
 
 def _ahd(map_grid, gt_centres, lo):
-    """SPEC §6.3 on one 1 m cuboid: max of the two mean directed distances; diagonal if empty."""
+    """AHD (thesis eq. 4.5–4.7) on one 1 m cuboid: max of the two mean directed distances;
+    diagonal if empty."""
     occ = map_grid.centers(np.argwhere(map_grid.occupied(0.8)))
     rec = occ[np.all((occ >= lo) & (occ < lo + 1.0), axis=1)]
     gt = gt_centres[np.all((gt_centres >= lo) & (gt_centres < lo + 1.0), axis=1)]

@@ -16,12 +16,11 @@ from mapqual.core.runner import (
     TaskOutput,
     TaskSpec,
     concat_tables,
-    load_task,
     run_tasks,
-    task_path,
     task_seed,
     tasks_digest,
 )
+from mapqual.formats.products.study_folder import StudyFolder, load_task, task_path
 
 
 # --------------------------------------------------------------------- task functions
@@ -104,8 +103,8 @@ def test_task_seed_is_keyed_not_positional():
 
 def test_serial_results_independent_of_task_order(tmp_path):
     tasks = make_tasks()
-    r1 = run_tasks(tasks, random_walk_task, tmp_path / "a", serial=True)
-    r2 = run_tasks(list(reversed(tasks)), random_walk_task, tmp_path / "b", serial=True)
+    r1 = run_tasks(tasks, random_walk_task, StudyFolder(tmp_path / "a"), serial=True)
+    r2 = run_tasks(list(reversed(tasks)), random_walk_task, StudyFolder(tmp_path / "b"), serial=True)
     for t in tasks:
         np.testing.assert_array_equal(r1.tables[t.task_id]["x"], r2.tables[t.task_id]["x"])
     # the walk is what numpy gives for that seed, computed here independently
@@ -123,11 +122,11 @@ def test_serial_results_independent_of_task_order(tmp_path):
 def test_serial_and_distributed_tables_identical(tmp_path, dask_client):
     tasks = make_tasks(n=16)
     seen = []
-    serial = run_tasks(tasks, random_walk_task, tmp_path / "serial", serial=True)
+    serial = run_tasks(tasks, random_walk_task, StudyFolder(tmp_path / "serial"), serial=True)
     dist = run_tasks(
         tasks,
         random_walk_task,
-        tmp_path / "dist",
+        StudyFolder(tmp_path / "dist"),
         scheduler=dask_client,
         progress=lambda d, t: seen.append((d, t)),
     )
@@ -145,8 +144,8 @@ def test_serial_and_distributed_tables_identical(tmp_path, dask_client):
 def test_scheduler_address_submits_to_an_existing_cluster(tmp_path, dask_client):
     address = dask_client.scheduler.address  # "tcp://127.0.0.1:PORT", as --scheduler
     assert address.startswith("tcp://")
-    res = run_tasks(make_tasks(n=6), random_walk_task, tmp_path / "remote", scheduler=address)
-    ref = run_tasks(make_tasks(n=6), random_walk_task, tmp_path / "ref", serial=True)
+    res = run_tasks(make_tasks(n=6), random_walk_task, StudyFolder(tmp_path / "remote"), scheduler=address)
+    ref = run_tasks(make_tasks(n=6), random_walk_task, StudyFolder(tmp_path / "ref"), serial=True)
     np.testing.assert_array_equal(res.concat()["x"], ref.concat()["x"])
     assert dask_client.status == "running"  # the runner closed only its own client
 
@@ -159,22 +158,24 @@ def test_resume_after_failure_serial_no_recomputation(tmp_path):
     tasks = make_tasks(n=10, log=str(log), fail_flag=str(flag), fail_at=6)
     out = tmp_path / "study"
     with pytest.raises(StudyError, match="walk-006 failed.*6/10 tasks are saved"):
-        run_tasks(tasks, random_walk_task, out, parameters={"seed": 7}, serial=True)
+        run_tasks(tasks, random_walk_task, StudyFolder(out), parameters={"seed": 7}, serial=True)
     assert calls(log) == list(range(7))  # 0..5 done, 6 raised
     assert sorted(p.stem for p in (out / "tasks").iterdir()) == [f"walk-{i:03d}" for i in range(6)]
     flag.unlink()
     for p in log.iterdir():
         p.unlink()
-    res = run_tasks(tasks, random_walk_task, out, parameters={"seed": 7}, serial=True)
+    res = run_tasks(tasks, random_walk_task, StudyFolder(out), parameters={"seed": 7}, serial=True)
     assert calls(log) == [6, 7, 8, 9]  # finished tasks were not recomputed
     assert res.reused == [f"walk-{i:03d}" for i in range(6)]
-    fresh = run_tasks(tasks, random_walk_task, tmp_path / "fresh", parameters={"seed": 7}, serial=True)
+    fresh = run_tasks(
+        tasks, random_walk_task, StudyFolder(tmp_path / "fresh"), parameters={"seed": 7}, serial=True
+    )
     for k, v in fresh.concat().items():
         np.testing.assert_array_equal(res.concat()[k], v)
     # a third run computes nothing
     for p in log.iterdir():
         p.unlink()
-    again = run_tasks(tasks, random_walk_task, out, parameters={"seed": 7}, serial=True)
+    again = run_tasks(tasks, random_walk_task, StudyFolder(out), parameters={"seed": 7}, serial=True)
     assert calls(log) == [] and again.computed == []
 
 
@@ -185,17 +186,17 @@ def test_resume_after_failure_distributed(tmp_path, dask_client):
     tasks = make_tasks(n=12, log=str(log), fail_flag=str(flag), fail_at=9)
     out = tmp_path / "study"
     with pytest.raises(StudyError, match="walk-009 failed"):
-        run_tasks(tasks, random_walk_task, out, scheduler=dask_client)
+        run_tasks(tasks, random_walk_task, StudyFolder(out), scheduler=dask_client)
     saved = {p.stem for p in (out / "tasks").iterdir()}
     assert "walk-009" not in saved
     flag.unlink()
     for p in log.iterdir():
         p.unlink()
-    res = run_tasks(tasks, random_walk_task, out, scheduler=dask_client)
+    res = run_tasks(tasks, random_walk_task, StudyFolder(out), scheduler=dask_client)
     recomputed = {f"walk-{i:03d}" for i in calls(log)}
     assert not (recomputed & saved)
     assert set(res.computed) | saved == {t.task_id for t in tasks}
-    ref = run_tasks(make_tasks(n=12), random_walk_task, tmp_path / "ref", serial=True).concat()
+    ref = run_tasks(make_tasks(n=12), random_walk_task, StudyFolder(tmp_path / "ref"), serial=True).concat()
     got = res.concat()
     for k in ("i", "t", "x"):
         np.testing.assert_array_equal(got[k], ref[k])
@@ -205,9 +206,9 @@ def test_killed_worker_is_recovered(tmp_path, dask_client):
     kill = tmp_path / "kill.flag"
     kill.touch()
     tasks = make_tasks(n=8, kill_flag=str(kill), kill_at=3)
-    res = run_tasks(tasks, random_walk_task, tmp_path / "study", scheduler=dask_client)
+    res = run_tasks(tasks, random_walk_task, StudyFolder(tmp_path / "study"), scheduler=dask_client)
     assert not kill.exists()  # the worker really died once
-    ref = run_tasks(make_tasks(n=8), random_walk_task, tmp_path / "ref", serial=True).concat()
+    ref = run_tasks(make_tasks(n=8), random_walk_task, StudyFolder(tmp_path / "ref"), serial=True).concat()
     for k in ("i", "t", "x"):
         np.testing.assert_array_equal(res.concat()[k], ref[k])
 
@@ -215,11 +216,17 @@ def test_killed_worker_is_recovered(tmp_path, dask_client):
 # ----------------------------------------------------------------------- refusals etc.
 def test_resume_with_other_parameters_is_refused(tmp_path):
     out = tmp_path / "study"
-    run_tasks(make_tasks(n=3), random_walk_task, out, parameters={"samples": 3}, serial=True)
+    run_tasks(make_tasks(n=3), random_walk_task, StudyFolder(out), parameters={"samples": 3}, serial=True)
     with pytest.raises(StudyError, match=r"different parameters \(samples: 3 != 4\)"):
-        run_tasks(make_tasks(n=3), random_walk_task, out, parameters={"samples": 4}, serial=True)
+        run_tasks(make_tasks(n=3), random_walk_task, StudyFolder(out), parameters={"samples": 4}, serial=True)
     with pytest.raises(StudyError, match="different tasks"):
-        run_tasks(make_tasks(n=3, seed=8), random_walk_task, out, parameters={"samples": 3}, serial=True)
+        run_tasks(
+            make_tasks(n=3, seed=8),
+            random_walk_task,
+            StudyFolder(out),
+            parameters={"samples": 3},
+            serial=True,
+        )
     manifest = json.loads((out / "study.json").read_text())
     assert manifest["format"] == "mapqual-study" and manifest["provenance"]["producer"] == "mapqual"
     assert manifest["tasks_digest"] == tasks_digest(make_tasks(n=3))
@@ -234,31 +241,36 @@ def test_digest_sees_array_contents():
 
 def test_bad_inputs(tmp_path):
     with pytest.raises(StudyError, match="bad task id"):
-        run_tasks([TaskSpec("a/b")], random_walk_task, tmp_path / "x", serial=True)
+        run_tasks([TaskSpec("a/b")], random_walk_task, StudyFolder(tmp_path / "x"), serial=True)
     with pytest.raises(StudyError, match="duplicate"):
-        run_tasks([TaskSpec("a"), TaskSpec("a")], random_walk_task, tmp_path / "x", serial=True)
+        run_tasks([TaskSpec("a"), TaskSpec("a")], random_walk_task, StudyFolder(tmp_path / "x"), serial=True)
     with pytest.raises(StudyError, match="workers"):
-        run_tasks(make_tasks(2), random_walk_task, tmp_path / "x", workers=0)
+        run_tasks(make_tasks(2), random_walk_task, StudyFolder(tmp_path / "x"), workers=0)
     with pytest.raises(StudyError, match="scheduler"):
-        run_tasks(make_tasks(2), random_walk_task, tmp_path / "y", scheduler="localhost:1")
+        run_tasks(make_tasks(2), random_walk_task, StudyFolder(tmp_path / "y"), scheduler="localhost:1")
     with pytest.raises(StudyError, match="expected 1D"):
-        run_tasks([TaskSpec("a")], lambda s: {"x": np.zeros((2, 2))}, tmp_path / "z", serial=True)
+        run_tasks(
+            [TaskSpec("a")], lambda s: {"x": np.zeros((2, 2))}, StudyFolder(tmp_path / "z"), serial=True
+        )
     with pytest.raises(StudyError, match="different lengths"):
         run_tasks(
-            [TaskSpec("a")], lambda s: {"x": np.zeros(2), "y": np.zeros(3)}, tmp_path / "w", serial=True
+            [TaskSpec("a")],
+            lambda s: {"x": np.zeros(2), "y": np.zeros(3)},
+            StudyFolder(tmp_path / "w"),
+            serial=True,
         )
     # a non-mapqual exception is a bug: it keeps its type and traceback
     with pytest.raises(ZeroDivisionError):
-        run_tasks([TaskSpec("a")], lambda s: 1 / 0, tmp_path / "v", serial=True)
+        run_tasks([TaskSpec("a")], lambda s: 1 / 0, StudyFolder(tmp_path / "v"), serial=True)
     assert issubclass(StudyError, MapqualError)
 
 
 def test_damaged_task_file_is_reported(tmp_path):
     out = tmp_path / "study"
-    run_tasks(make_tasks(n=2), random_walk_task, out, serial=True)
+    run_tasks(make_tasks(n=2), random_walk_task, StudyFolder(out), serial=True)
     task_path(out, "walk-001").write_bytes(b"not a zip")
     with pytest.raises(StudyError, match="walk-001.npz: unreadable task result"):
-        run_tasks(make_tasks(n=2), random_walk_task, out, serial=True)
+        run_tasks(make_tasks(n=2), random_walk_task, StudyFolder(out), serial=True)
     with pytest.raises(StudyError, match="missing"):
         load_task(out, "walk-999")
 

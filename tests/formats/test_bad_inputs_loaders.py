@@ -14,7 +14,10 @@ from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
 from mapqual.formats.products.stats_file import load_stats_npz, read_table, save_stats_npz
 from mapqual.formats.products.study_table import read_table_csv, write_table_csv
 
-PNG = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x02\x00\x00\x00\x90wS\xde\xff\xfe"
+PNG = (
+    b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x02\x00\x00\x00"
+    b"\x90wS\xde\xff\xfe"
+)
 
 
 def _npz_dict(path):

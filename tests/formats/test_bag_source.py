@@ -159,7 +159,8 @@ def test_partial_tf_drops_and_counts(tmp_path):
     assert src.summary.dropped == {"no transform": 1}
     assert src.summary.points_dropped == {"no transform": 4}
     assert "does not extrapolate" in src.notes["no transform"]
-    # 1 of 5 scans lost to a problem of the recording: over 10 %, named in a warning (ingest, build-map, stats)
+    # 1 of 5 scans lost to a problem of the recording: over 10 %, named in a warning
+    # (ingest, build-map, stats)
     assert src.summary.loss_note() == "1 of 5 scans dropped (no transform: 1); the output holds 4"
     assert src.summary.loss_note(share=0.25) is None
 

@@ -246,7 +246,8 @@ def test_unknown_and_wrong_type_topics(tmp_path):
     src = open_scan_source(p, IngestOptions(pose="odom:/points"))
     with pytest.raises(
         BagError,
-        match=r"--pose odom topic '/points' has type sensor_msgs/msg/PointCloud2; expected nav_msgs/msg/Odometry",
+        match=r"--pose odom topic '/points' has type sensor_msgs/msg/PointCloud2; "
+        r"expected nav_msgs/msg/Odometry",
     ):
         list(src)
 

@@ -242,8 +242,9 @@ def test_ply_big_endian_hand_built_with_faces(tmp_path):
     faces = [(0, 1, 2), (0, 1, 3), (0, 2, 3, 1)]  # lists of varying length
     body = v.tobytes() + b"".join(struct.pack(">B", len(f)) + struct.pack(f">{len(f)}i", *f) for f in faces)
     head = (
-        "ply\nformat binary_big_endian 1.0\ncomment hand made\nelement vertex 4\nproperty float x\nproperty float y\n"
-        "property float z\nproperty short c\nelement face 3\nproperty list uchar int vertex_indices\nend_header\n"
+        "ply\nformat binary_big_endian 1.0\ncomment hand made\nelement vertex 4\nproperty float x\nproperty "
+        "float y\nproperty float z\nproperty short c\nelement face 3\nproperty list uchar int "
+        "vertex_indices\nend_header\n"
     )
     f = tmp_path / "be.ply"
     f.write_bytes(head.encode() + body)
@@ -258,13 +259,14 @@ def test_ply_big_endian_hand_built_with_faces(tmp_path):
 def test_ply_errors(tmp_path):
     f = tmp_path / "t.ply"
     f.write_text(
-        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n"
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float "
+        "z\nend_header\n1 2 3\n4 5 6\n"
     )
     with pytest.raises(FormatError, match="announces 3 rows but the file ends after 2"):
         read_cloud(f)
     f.write_bytes(
-        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
-        + b"\0" * 20
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float "
+        b"y\nproperty float z\nend_header\n" + b"\0" * 20
     )
     with pytest.raises(FormatError, match="truncated: 20 of 36 bytes"):
         read_cloud(f)

@@ -137,7 +137,8 @@ def test_source_options_every_start_end(tmp_path, rng):
 def test_log_parsing_rules_and_errors(tmp_path):
     f = tmp_path / "a.log"
     f.write_text(
-        "# comment\n\nNODE 0 0 0 0 0 0\n1 2 3\n skipped because it starts with a space\nNODE 1 0 0 0 0 1.5707963\n1 0 0\n4 5 6"
+        "# comment\n\nNODE 0 0 0 0 0 0\n1 2 3\n skipped because it starts with a space\nNODE 1 0 0 0 0 "
+        "1.5707963\n1 0 0\n4 5 6"
     )
     g = read_graph(f)
     assert [len(n.points) for n in g.nodes] == [1, 2] and len(g.edges) == 1

@@ -132,7 +132,8 @@ def test_mesh_errors(tmp_path):
         read_mesh(e)
     c = tmp_path / "cloud.ply"
     c.write_text(
-        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float "
+        "z\nend_header\n1 2 3\n"
     )
     with pytest.raises(FormatError, match="no face element"):
         read_mesh(c)

@@ -99,7 +99,8 @@ def test_gap_and_extrapolation_errors():
     buf.add_transform("odom", "base_link", 13_100_000_000, [1, 0, 0], [0, 0, 0, 1])
     with pytest.raises(
         TransformError,
-        match=r"nearest 'odom'->'base_link' samples at 12.300 s and 13.100 s are 0.8 s apart > --max-pose-gap 0.1",
+        match=r"nearest 'odom'->'base_link' samples at 12.300 s and 13.100 s are 0.8 s apart "
+        r"> --max-pose-gap 0.1",
     ):
         buf.lookup("odom", "base_link", 12_500_000_000)
     with pytest.raises(TransformError, match=r"0.200 s after the last sample"):

@@ -35,7 +35,8 @@ def test_seconds_parse_exactly():
 def test_tum_read_hand_written(tmp_path):
     f = tmp_path / "gt.tum"
     f.write_text(
-        "# timestamp tx ty tz qx qy qz qw\n\n1700000000.100000000 1 2 3 0 0 0 2\n1700000000.2 4 5 6 0 0 0.7071067811865476 0.7071067811865476\n"
+        "# timestamp tx ty tz qx qy qz qw\n\n1700000000.100000000 1 2 3 0 0 0 2\n1700000000.2 4 5 6 0 0 "
+        "0.7071067811865476 0.7071067811865476\n"
     )
     tr = read_tum(f)
     assert tr.stamps_ns.tolist() == [1_700_000_000_100_000_000, 1_700_000_000_200_000_000]

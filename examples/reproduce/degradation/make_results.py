@@ -13,7 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import (
+from results_util import (  # noqa: E402 (results_util lives one folder up, on the path just inserted)
     commands_section,
     copy_figure,
     fmt,
@@ -180,7 +180,8 @@ from the files in `out/`; rerun `./run.sh` to regenerate it).
 | | this run | thesis |
 |---|---|---|
 | cuboids | {n_cuboids} ({', '.join(f'{k}: {v}' for k, v in sorted(cub.get('sampled', {}).items()))}) | 1500 |
-| worlds | {len(worlds)} ({', '.join(worlds)}), poisson-cluster, one per asset type | 12 (3 distributions × 4 assets) |
+| worlds | {len(worlds)} ({', '.join(worlds)}), poisson-cluster, one per asset type \
+| 12 (3 distributions × 4 assets) |
 | iterations (states n = 0..I) | {params['iterations']} | 200 |
 | models | {', '.join(params['models'])} | the same six |
 | p̂ / d_r | {params['occ_thresholds']} / {params['reg_dists']} m | 0.8 / 0.05 m (bold values of §4.3.2) |
@@ -216,7 +217,8 @@ Widest band: ACC → {widest.get('acc')}, AHD → {widest.get('ahd')}.
 
 ## Precision–recall (thesis Fig. 4.3; no numbers in the thesis text)
 
-Best F1 over the {summary['provenance'].get('analysis', {}).get('thresholds', 10)} thresholds θ̂ per metric and model, all worlds: F1 (precision/recall).
+Best F1 over the {summary['provenance'].get('analysis', {}).get('thresholds', 10)} thresholds θ̂ \
+per metric and model, all worlds: F1 (precision/recall).
 
 {md_table(["metric"] + [MODEL_LABEL[d] for d in MODELS], f1_rows)}
 

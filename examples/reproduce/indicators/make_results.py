@@ -13,7 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import (
+from results_util import (  # noqa: E402 (results_util lives one folder up, on the path just inserted)
     commands_section,
     copy_figure,
     fmt,
@@ -128,7 +128,7 @@ def main() -> int:
         occ = [a for a, _ in pops[w]]
         emp = [b for _, b in pops[w]]
         mean = lambda v: sum(v) / len(v)
-        sd = lambda v: (sum((x - mean(v)) ** 2 for x in v) / max(len(v) - 1, 1)) ** 0.5
+        sd = lambda v, mean=mean: (sum((x - mean(v)) ** 2 for x in v) / max(len(v) - 1, 1)) ** 0.5
         th = THESIS_TABLE_5_2.get(w, {})
         pop_rows.append(
             [
@@ -213,6 +213,10 @@ def main() -> int:
         f"RANDOM ({cfg['random_stops']} stops), FRONT, LAT ({cfg['line_length']:g} m lines), noise 0, "
         f"in every world: {n_all} runs in all"
     )
+    ratio_header = ["statistic", "U_occ ours (WAYPOINTS)", "U_occ ours (all)", "U_occ thesis"]
+    ratio_header += ["U_empty ours (WAYPOINTS)", "U_empty ours (all)", "U_empty thesis"]
+    exp_header = ["experiment"] + [f"{LABEL[s]} occ" for s in STATS] + [f"{LABEL[s]} empty" for s in STATS]
+    ablation_header = ["experiment", "cuboid tiling", "U_occ cuboids"] + [f"{LABEL[s]} occ" for s in STATS]
     text = f"""# Viewpoint statistics as quality indicators — thesis Table 5.3
 
 Reproduced with `mapqual test-indicators` by `run.sh` on the simulated runs of
@@ -233,13 +237,13 @@ so the ground voxel layer is in no cuboid; see the ablation below.
 
 ## Table 5.3 side by side: ratio of experiments with p < 0.05 (significant/defined)
 
-{md_table(["statistic", "U_occ ours (WAYPOINTS)", "U_occ ours (all)", "U_occ thesis", "U_empty ours (WAYPOINTS)", "U_empty ours (all)", "U_empty thesis"], rows)}
+{md_table(ratio_header, rows)}
 
 Mean absolute difference to the thesis over the 8 cells (WAYPOINTS runs): {mean_abs:.2f}.
 
 ## Per experiment: p-values (bold: p < 0.05)
 
-{md_table(["experiment"] + [f"{LABEL[s]} occ" for s in STATS] + [f"{LABEL[s]} empty" for s in STATS], exp_rows)}
+{md_table(exp_header, exp_rows)}
 
 Non-significant U_occ tests (p ≥ 0.05), {n_fail} of {4 * len(by_exp)}, by world and experiment: {fail_text}.
 The thesis found no trend in its non-significant tests across asset types and noise levels.
@@ -252,11 +256,12 @@ or higher than on the other side.
 
 ## Ablation: the ground voxel layer inside the cuboids
 
-The WAYPOINTS recordings of the first world of each type (noise 0) evaluated with the cuboid tiling from z = 0, so the
+The WAYPOINTS recordings of the first world of each type (noise 0) evaluated with the cuboid \
+tiling from z = 0, so the
 first layer holds the ground voxels [0, 0.1) m and every ground cuboid is in U_occ. U_occ
 p-values (bold: p < 0.05) and the number of observed U_occ cuboids:
 
-{md_table(["experiment", "cuboid tiling", "U_occ cuboids"] + [f"{LABEL[s]} occ" for s in STATS], ablation_rows) if ablation_rows else '(not run)'}
+{md_table(ablation_header, ablation_rows) if ablation_rows else '(not run)'}
 
 ## Cuboid populations (cf. thesis Table 5.2, 60 m × 60 m worlds)
 
@@ -270,7 +275,8 @@ p-values (bold: p < 0.05) and the number of observed U_occ cuboids:
 
 - Reproduced: the test design of Table 5.3 (per-run median split, one-sided Mann–Whitney U,
   AHD/L1, ratio of runs with p < 0.05) on {n_wp} WAYPOINTS runs instead of 18, in
-  {len(seeds)} world(s) per type instead of three, {cfg['world_size']:g} m worlds instead of 60 m, a {cfg['tour_length']:g} m tour.
+  {len(seeds)} world(s) per type instead of three, {cfg['world_size']:g} m worlds instead of 60 m, \
+a {cfg['tour_length']:g} m tour.
 - With so few runs a ratio moves in steps of 1/{n_wp}; it is an estimate with a wide margin.
 - Not reproduced: the thesis' exact waypoints and Gazebo worlds.
 - Thesis scale: `WORLD_SIZE=60 WORLD_COUNT=50 WORLD_SEEDS="1 2 3" TOUR_LENGTH=120 ./run.sh`.

@@ -13,7 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import (
+from results_util import (  # noqa: E402 (results_util lives one folder up, on the path just inserted)
     commands_section,
     copy_figure,
     fmt,
@@ -148,9 +148,9 @@ def main() -> int:
             spreads += [max(v) - min(v) for v in by_d.values() if len(v) == len(tasks)]
     gap_abs = [abs(g) for g in gaps.values() if not math.isnan(g)]
     spread_txt = (
-        f"the min–max band between the runs of one policy is {mean(spreads):.4f} wide on average, larger than "
-        f"{sum(g < mean(spreads) for g in gap_abs)} of the {len(gap_abs)} mean gaps S − B above: with so few runs "
-        f"these gaps are not evidence either way."
+        f"the min–max band between the runs of one policy is {mean(spreads):.4f} wide on average, "
+        f"larger than {sum(g < mean(spreads) for g in gap_abs)} of the {len(gap_abs)} mean gaps S − B above: "
+        f"with so few runs these gaps are not evidence either way."
         if spreads
         else "with one run per policy there is no band and no estimate of the run-to-run spread, so a small "
         "difference between policies is not evidence."
@@ -163,12 +163,17 @@ def main() -> int:
     got = copy_figure(study / "q_vs_discovered.png", HERE / "fig_q_vs_discovered.png")
     if got:
         figures.append(
-            f"![Q against discovered space]({got})\n\n*Q against the discovered ratio, mean and min–max band per policy (cf. thesis Fig. 6.2)*"
+            f"![Q against discovered space]({got})\n\n"
+            "*Q against the discovered ratio, mean and min–max band per policy (cf. thesis Fig. 6.2)*"
         )
 
     s = read_json(study / "summary.json")
     params = s["provenance"]["parameters"]
     ex = params["explore"]
+    verdict_header = ["world", "d range", "mean S(d) − B(d)", "d where S > B", "statistics policies higher"]
+    verdict_header.append("only the d every run reached: range, mean S − B")
+    policy_header = ["world", "policy", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path (m)"]
+    policy_header += ["final discovered", "decision (s)"]
     text = f"""# Next-best-view policies: map quality against discovered space — thesis Fig. 6.2
 
 Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
@@ -178,9 +183,11 @@ Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
 
 | | this run | thesis |
 |---|---|---|
-| worlds | {', '.join(types)}: {len(types)} generated worlds, poisson-cluster, 60 m, 50 assets (see run.sh) | 4 worlds of one distribution in Fig. 6.2 (12 in the study) |
+| worlds | {', '.join(types)}: {len(types)} generated worlds, poisson-cluster, 60 m, 50 assets (see run.sh) \
+| 4 worlds of one distribution in Fig. 6.2 (12 in the study) |
 | policies | {', '.join(params['policies'])} | the same seven |
-| noise levels × runs | {params['noise_levels']} × {params['runs']} | Fig. 6.2: perfect localisation × 3 runs |
+| noise levels × runs | {params['noise_levels']} × {params['runs']} \
+| Fig. 6.2: perfect localisation × 3 runs |
 | stop | discovered ≥ {ex['discovered']} or {ex['max_goals']} goals | 70 % or 100 goals |
 | α (cost weight) | {params['default_alpha']} | not stated |
 | Q | eq. 6.5 with {ex['q_metric'].upper()} for U_occ, fixed bounds | eq. 6.5 (COV) |
@@ -195,10 +202,13 @@ baselines. Mean Q of each policy over those d (a policy counts only where it has
 
 ## The thesis' claims, checked on these numbers
 
-{md_table(["world", "d range", "mean S(d) − B(d)", "d where S > B", "statistics policies higher", "only the d every run reached: range, mean S − B"], verdict_rows)}
+{md_table(verdict_header, verdict_rows)}
 
-1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} (criterion: mean S(d) − B(d) > 0 in every world).
-2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} (criterion: mean S(d) − B(d) increases from each world to the next harder one; here {', '.join(f'{t} {gaps[t]:+.5f}' for t in types)}, in the thesis' order of difficulty).
+1. {THESIS_CLAIMS[0]}: {'holds here' if claim1 else 'does **not** hold here'} \
+(criterion: mean S(d) − B(d) > 0 in every world).
+2. {THESIS_CLAIMS[1]}: {'holds here' if claim2 else 'does **not** hold here'} \
+(criterion: mean S(d) − B(d) increases from each world to the next harder one; \
+here {', '.join(f'{t} {gaps[t]:+.5f}' for t in types)}, in the thesis' order of difficulty).
 
 The differences are in the third decimal: Q averages over every cuboid of the world box,
 most of them empty and far from any goal, so a few goals move it little.
@@ -209,7 +219,7 @@ Q@x: Q when the run first reached x of the ground plane discovered (its first st
 that stop was already beyond x; — if no run ever reached x); AUC: mean Q over 30–70 %
 discovered, the part a run never reached counting 0.
 
-{md_table(["world", "policy", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path (m)", "final discovered", "decision (s)"], pol_rows)}
+{md_table(policy_header, pol_rows)}
 
 Why each run stopped:
 
@@ -223,7 +233,8 @@ Why each run stopped:
 
 - Reproduced: TELEPORT explorations with the four viewpoint-statistics policies and the
   three baselines, Q (eq. 6.5) against the discovered ratio, mean and min–max band.
-- Reduced: {len(types)} world(s) (thesis Fig. 6.2: 4, its study: 12), {params['runs']} run(s) instead of 3, at most
+- Reduced: {len(types)} world(s) (thesis Fig. 6.2: 4, its study: 12), {params['runs']} run(s) \
+instead of 3, at most
   {ex['max_goals']} goals instead of 100, so the slow statistics policies often stop before 70 %;
   {spread_txt}
 - Not reproduced: the noise levels 1 and 2 (the thesis shows they do not change the trend).

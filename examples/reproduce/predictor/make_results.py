@@ -13,7 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from results_util import (
+from results_util import (  # noqa: E402 (results_util lives one folder up, on the path just inserted)
     commands_section,
     copy_figure,
     fmt,
@@ -107,7 +107,8 @@ def main() -> int:
     if ("rect", "occ") in imp:
         top = max(imp[("rect", "occ")], key=imp[("rect", "occ")].get)
         claims.append(
-            f"- Fig. 5.5, U_occ RECT: \"n_obs is by far the most important\" — most important here: {LABEL[top]}: {holds(top == 'n_obs')}."
+            "- Fig. 5.5, U_occ RECT: \"n_obs is by far the most important\" — "
+            f"most important here: {LABEL[top]}: {holds(top == 'n_obs')}."
         )
     if ("trees", "occ") in imp:
         v = imp[("trees", "occ")]
@@ -120,7 +121,8 @@ def main() -> int:
         if (w, "empty") in imp:
             top = max(imp[(w, "empty")], key=imp[(w, "empty")].get)
             claims.append(
-                f"- Fig. 5.5, U_empty {w.upper()}: \"r_min remains the most important\" — most important here: {LABEL[top]}: {holds(top == 'r_min')}."
+                f"- Fig. 5.5, U_empty {w.upper()}: \"r_min remains the most important\" — "
+                f"most important here: {LABEL[top]}: {holds(top == 'r_min')}."
             )
     # --- Fig. 5.6 claim: n_Ω and σ_θ positively correlated with n_obs, r_min negatively with the others
     sp = spearman(wp)
@@ -132,7 +134,8 @@ def main() -> int:
         neg = all(m[("r_min", f)] < 0 for f in ("n_obs", "n_omega", "sigma_theta"))
         r_min_rho = ", ".join(f"{m[('r_min', f)]:.2f}" for f in ("n_obs", "n_omega", "sigma_theta"))
         claims.append(
-            f"- Fig. 5.6, U_{st}: \"n_Ω and σ_θ positively correlated with n_obs, r_min negatively with the others\" — "
+            f"- Fig. 5.6, U_{st}: \"n_Ω and σ_θ positively correlated with n_obs, "
+            "r_min negatively with the others\" — "
             f"ρ(n_Ω, n_obs) {m[('n_omega', 'n_obs')]:.2f}, ρ(σ_θ, n_obs) {m[('sigma_theta', 'n_obs')]:.2f}, "
             f"ρ(r_min, n_obs / n_Ω / σ_θ) {r_min_rho}: {holds(pos and neg)}."
         )
@@ -216,8 +219,8 @@ def main() -> int:
     smallest = min(r2_rows(world), key=lambda r: num(r["n_test"]), default=None)
     small_note = (
         (
-            f"The smallest test set here is {smallest['group']} U_{smallest['set']} with {smallest['n_test']} cuboids "
-            f"(test R² {fmt(smallest['r2_test'])})."
+            f"The smallest test set here is {smallest['group']} U_{smallest['set']} "
+            f"with {smallest['n_test']} cuboids (test R² {fmt(smallest['r2_test'])})."
         )
         if smallest
         else ""
@@ -232,8 +235,10 @@ def main() -> int:
         if ln.strip() and not ln.startswith("#")
     )
     runs_txt = (
-        f"WAYPOINTS in {' and '.join(t.upper() for t in cfg['assets'].split())} ({len(cfg['world_seeds'].split())} world(s) each, "
-        f"{cfg['world_size']:g} m) × noise {'/'.join(cfg['noise_levels'].split())}: {n_wp_runs} runs; `out/all` adds RANDOM, FRONT, LAT"
+        f"WAYPOINTS in {' and '.join(t.upper() for t in cfg['assets'].split())} "
+        f"({len(cfg['world_seeds'].split())} world(s) each, {cfg['world_size']:g} m) "
+        f"× noise {'/'.join(cfg['noise_levels'].split())}: {n_wp_runs} runs; "
+        "`out/all` adds RANDOM, FRONT, LAT"
     )
     text = f"""# Predicting map quality from viewpoint statistics — thesis Fig. 5.4–5.7
 
@@ -247,8 +252,10 @@ Reproduced with `mapqual train-predictor` by `run.sh` on the simulated runs of
 | | this run | thesis |
 |---|---|---|
 | runs | {runs_txt} | 18 WAYPOINTS runs |
-| cuboids | the layer at the lidar's height (min corner z = 0.1 m, lidar at 0.6 m) | the z = 0 layer: D_occ {THESIS_DATASET['occ']}, D_empty {THESIS_DATASET['empty']} examples |
-| model | random forest {', '.join(f'{k}={v}' for k, v in hp.items())} | n_estimators=200, max_depth=None, max_features=3, min_samples_leaf=1, min_samples_split=2 |
+| cuboids | the layer at the lidar's height (min corner z = 0.1 m, lidar at 0.6 m) \
+| the z = 0 layer: D_occ {THESIS_DATASET['occ']}, D_empty {THESIS_DATASET['empty']} examples |
+| model | random forest {', '.join(f'{k}={v}' for k, v in hp.items())} \
+| n_estimators=200, max_depth=None, max_features=3, min_samples_leaf=1, min_samples_split=2 |
 | split | 90/10 random, min–max normalisation fitted on the training set | the same |
 
 ## R² (thesis §5.3.4 and Fig. 5.4)

@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with open(args.output, "w") as f:
         f.write(
-            f"# waypoint tour of {args.length:g} m passing {best_score:.0f} assets within 4 m (waypoints.py seed {args.seed})\n"
+            f"# waypoint tour of {args.length:g} m passing {best_score:.0f} assets within 4 m "
+            f"(waypoints.py seed {args.seed})\n"
         )
         for x, y in best:
             f.write(f"{x:.3f} {y:.3f}\n")

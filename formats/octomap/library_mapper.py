@@ -1,4 +1,9 @@
-"""The real OctoMap (pyoctomap) behind the mapper interface: ``mapqual build-map --engine octomap``."""
+"""The real OctoMap (pyoctomap) behind the mapper interface: ``mapqual build-map --engine octomap``.
+
+It lives in `formats` because what it hands back is OctoMap's own byte stream (``OcTree.write``),
+read by this package's codec (`mapqual.formats.octomap.tree_files`); the science it wraps is
+the library's, the filtering before it is `mapqual.core.mapping.mapper`'s.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from mapqual.core.mapping.mapper import (
     check_z_range,
     prepare_points,
 )
+from mapqual.formats.octomap.tree_files import parse_octree_bytes
 
 
 class OctoMapLibraryMapper:
@@ -119,8 +125,6 @@ class OctoMapLibraryMapper:
         return bytes(data)
 
     def _leaves(self):
-        from mapqual.formats.octomap.tree_files import parse_octree_bytes
-
         return parse_octree_bytes(self.ot_bytes(), "pyoctomap tree")
 
     def memory_bytes(self) -> int:

@@ -1,0 +1,119 @@
+"""Reference sources on disk: meshes, world folders and total-station / TLS cloud files.
+
+`source_kind` says what a ``build-reference`` source is (the kinds table decides files:
+`mapqual.formats.kinds`); `reference_from_path` reads the sources and hands the arrays to
+`mapqual.core.reference.reference_grid` (`voxelize_mesh`, `reference_from_clouds`), which
+never touches files itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core.base.errors import ConfigError, FormatError
+from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.base.transforms import check_transform, invert_pose, transform_points
+from mapqual.core.reference.reference_grid import Progress, reference_from_clouds, voxelize_mesh
+from mapqual.formats.clouds.meshes import read_mesh, resolve_world_mesh
+from mapqual.formats.clouds.reader import read_cloud
+from mapqual.formats.kinds import CLOUD_SUFFIXES, MESH_SUFFIXES, detect
+
+REFERENCE_KINDS = ("mesh", "cloud")  # file kinds a reference is built from (plus world folders)
+
+
+def source_kind(path: str | Path) -> str:
+    """``"world"`` (folder), ``"mesh"`` or ``"cloud"`` for a build-reference source."""
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: no such file or folder")
+    if path.is_dir() or path.name == "world.json":
+        return "world"
+    kind = detect(path, REFERENCE_KINDS)
+    if kind is None:
+        raise FormatError(
+            f"{path}: unknown reference source type {path.suffix.lower()!r}; expected a mesh "
+            f"({', '.join(MESH_SUFFIXES)}), a world folder, or a point cloud ({', '.join(CLOUD_SUFFIXES)})"
+        )
+    return kind
+
+
+def reference_from_path(
+    path,
+    res: float,
+    method: str = "exact",
+    transforms: Sequence[np.ndarray] | None = None,
+    frame_transform: np.ndarray | None = None,
+    min_points: int = 1,
+    crop=None,
+    outlier_removal: tuple[int, float] | None = None,
+    pad: int = 0,
+    frame_id: str = "map",
+    progress: Progress | None = None,
+) -> VoxelGrid:
+    """Reference grid of a mesh file, a world folder, or one or several cloud files.
+
+    ``path`` is one path or a list. Meshes (and world folders, resolved to their mesh) are
+    voxelised with ``method``; several meshes are merged. Clouds are read station by
+    station (PTX/E57 carry one pose per station, points arrive in the file's common
+    frame); ``transforms`` — one 4x4 per station, in file order — replace those poses.
+    ``frame_transform`` (e.g. from ``mapqual align``) then moves everything into the
+    reference frame. Sources of both kinds cannot be mixed.
+    """
+    paths = [Path(p) for p in ([path] if isinstance(path, (str, Path)) else path)]
+    if not paths:
+        raise ConfigError("build-reference needs at least one SOURCE")
+    kinds = [source_kind(p) for p in paths]
+    is_mesh = [k in ("mesh", "world") for k in kinds]
+    if any(is_mesh) and not all(is_mesh):
+        raise ConfigError(
+            f"cannot mix meshes/worlds and point clouds in one reference: {[str(p) for p in paths]}"
+        )
+    F_T = None if frame_transform is None else check_transform(frame_transform, "--frame-transform")
+    source = ", ".join(str(p) for p in paths)
+    if all(is_mesh):
+        if transforms is not None and len(transforms) not in (0, len(paths)):
+            raise ConfigError(
+                f"{len(transforms)} --transform given for {len(paths)} mesh sources; "
+                "give one per mesh or none"
+            )
+        verts, tris, offset = [], [], 0
+        for i, (p, kind) in enumerate(zip(paths, kinds, strict=True)):
+            mesh = read_mesh(resolve_world_mesh(p) if kind == "world" else p)
+            V = np.asarray(mesh.vertices, dtype=np.float64)
+            if transforms:
+                V = transform_points(check_transform(transforms[i], f"--transform #{i + 1}"), V)
+            verts.append(V)
+            tris.append(np.asarray(mesh.triangles, dtype=np.int64) + offset)
+            offset += V.shape[0]
+        V = np.concatenate(verts)
+        if F_T is not None:
+            V = transform_points(F_T, V)
+        return voxelize_mesh(V, np.concatenate(tris), res, method, crop, pad, frame_id, source, progress)
+    stations: list = []  # Station
+    names: list[str] = []
+    for p in paths:
+        for s in read_cloud(p):
+            stations.append(s)
+            names.append(f"{p.name}:{s.name}" if s.name else f"{p.name}#{len(names)}")
+    if transforms:
+        if len(transforms) != len(stations):
+            raise ConfigError(
+                f"{len(transforms)} --transform given for {len(stations)} stations ({', '.join(names)}); "
+                "give one per station, in file order, or none"
+            )
+    pairs = []
+    for i, s in enumerate(stations):
+        if transforms:
+            # points arrive in the file's common frame: undo the header pose, apply the given one
+            T = check_transform(transforms[i], f"--transform #{i + 1}") @ invert_pose(
+                check_transform(s.transform, names[i])
+            )
+        else:
+            T = np.eye(4)
+        if F_T is not None:
+            T = F_T @ T
+        pairs.append((s.points, T))
+    return reference_from_clouds(pairs, res, min_points, crop, outlier_removal, pad, frame_id, source, names)

@@ -1,0 +1,201 @@
+"""Maps, references and their cuboids as eval-metrics, extract-cuboids and show-cuboid read them.
+
+A map is a ``.npz`` dense grid or an OctoMap ``.ot``/``.bt`` (or a `VoxelGrid` already in
+memory); a reference is a reference grid ``.npz``, a cuboids file (a `CuboidSet`), or a
+mesh / world folder / point cloud voxelised on the fly at the map's resolution. Messages
+name the command-line flags (``--map``, ``--reference``) as the CLI always has; warnings
+go to the caller's ``warn`` (nothing is printed here).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from mapqual.core.base.errors import ConfigError, GridError, ReferenceError_
+from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.quality.cuboids import CuboidSet
+
+UNITS_RATIO = 100.0  # a source this many times larger (or smaller) than the map: mm vs m?
+
+WarnFn = Callable[[str], None]
+
+
+def _no_warn(text: str) -> None:
+    pass
+
+
+def span(lo, hi) -> str:
+    """``"x y z a..b c..d e..f m"``: a box's extent for messages (metres, one decimal)."""
+    return "x y z " + " ".join(f"{a:.1f}..{b:.1f}" for a, b in zip(lo, hi, strict=False)) + " m"
+
+
+def load_map(path, warn: WarnFn = _no_warn) -> VoxelGrid:
+    """A map: ``.npz`` dense grid, or OctoMap ``.ot``/``.bt`` (`formats.products.maps.read_map`)."""
+    from mapqual.formats.products.maps import read_map
+
+    return read_map(path, option="--map", warn=warn)
+
+
+def load_reference(
+    path,
+    res: float | None,
+    method: str = "exact",
+    min_points: int = 1,
+    bbox=None,
+    warn: WarnFn = _no_warn,
+):
+    """A reference grid (``.npz``), a cuboids file (returns a CuboidSet), or a mesh / world
+    folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box)."""
+    p = Path(path)
+    if p.suffix.lower() == ".npz":
+        from mapqual.formats.products.cuboid_file import is_cuboids_file, load_cuboids
+        from mapqual.formats.products.grid_npz import load_grid_npz
+
+        return load_cuboids(p) if is_cuboids_file(p) else load_grid_npz(p)
+    if res is None:
+        raise ConfigError(
+            f"--reference {p}: building a reference on the fly needs the map's resolution; give --map"
+        )
+    from mapqual.formats.clouds.reference_sources import reference_from_path, source_kind
+
+    try:
+        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
+    except ReferenceError_ as err:
+        if bbox is None or not str(err).startswith("--crop "):
+            raise
+        raise ReferenceError_(
+            f"--reference {p}: nothing of it lies in the map's box ({span(bbox[:3], bbox[3:])}): "
+            "not the same frame, or not the same units (metres)?"
+        ) from None
+    if bbox is not None:
+        _warn_on_scale(p, ref.metadata.get("reference", {}).get("source_bbox"), bbox, warn)
+    if bbox is not None and source_kind(p) in ("mesh", "world"):
+        ref = _pad_to_box(ref, bbox)  # a mesh describes all space: off the surface is empty
+    return ref
+
+
+def _warn_on_scale(path, source_bbox, bbox, warn: WarnFn) -> None:
+    """Warn when an on-the-fly reference source and the map differ in size by more than
+    `UNITS_RATIO` (largest extent): most likely different units (mm, cm, ft vs m)."""
+    if not source_bbox:
+        return
+    src = float(np.max(np.subtract(source_bbox[1], source_bbox[0])))
+    box = np.asarray(bbox, dtype=np.float64)
+    mp = float(np.max(box[3:] - box[:3]))
+    if src > 0 and mp > 0 and not (1.0 / UNITS_RATIO <= src / mp <= UNITS_RATIO):
+        warn(
+            f"--reference {path} spans {src:.4g} m, the map {mp:.4g} m ({src / mp:.3g}x): different units "
+            "(mm, cm, ft vs m)? Only the part inside the map's box is compared"
+        )
+
+
+def _pad_to_box(grid: VoxelGrid, bbox) -> VoxelGrid:
+    """The grid enlarged with empty (0) voxels to cover ``bbox`` (voxel boundaries)."""
+    lo = np.minimum(np.round(np.asarray(bbox[:3]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key)
+    hi = np.maximum(
+        np.round(np.asarray(bbox[3:]) / grid.res).astype(np.int64) + KEY_OFFSET, grid.origin_key + grid.shape
+    )
+    v = np.zeros(tuple(hi - lo), np.float32)
+    o = grid.origin_key - lo
+    v[o[0] : o[0] + grid.shape[0], o[1] : o[1] + grid.shape[1], o[2] : o[2] + grid.shape[2]] = np.nan_to_num(
+        grid.values
+    )
+    return VoxelGrid(
+        v, grid.res, lo, "binary", grid.frame_id, dict(grid.metadata) | {"padded_to": list(map(float, bbox))}
+    )
+
+
+def _name(obj, default: str) -> str:
+    """How messages name an input: its path, or ``default`` for an object in memory."""
+    return str(obj) if isinstance(obj, (str, Path)) else default
+
+
+def make_cuboids(
+    map_in,
+    ref_in,
+    cuboid: float,
+    z_offset: float,
+    crop,
+    method: str = "exact",
+    min_points: int = 1,
+    *,
+    warn: WarnFn = _no_warn,
+    check_cuboids_file: Callable[[object, CuboidSet], None] | None = None,
+) -> CuboidSet:
+    """The CuboidSet for (MAP, REF) as eval-metrics and extract-cuboids understand them.
+
+    ``map_in``: a path, a `VoxelGrid` or None (reference only); ``ref_in``: a path, a
+    `VoxelGrid` or a `CuboidSet`. ``check_cuboids_file(ref_in, cset)`` is called when the
+    reference is a cuboids file (which keeps its own tiling): the CLI refuses flags given
+    that would change it.
+    """
+    if map_in is None or isinstance(map_in, VoxelGrid):
+        grid = map_in
+    else:
+        grid = load_map(map_in, warn)
+    map_path, ref_path = _name(map_in, "<map>"), _name(ref_in, "<reference>")
+    box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
+    if isinstance(ref_in, (VoxelGrid, CuboidSet)):
+        ref = ref_in
+    else:
+        ref = load_reference(ref_in, grid.res if grid is not None else None, method, min_points, box, warn)
+    if isinstance(ref, CuboidSet):
+        if check_cuboids_file is not None:
+            check_cuboids_file(ref_in, ref)
+        if not len(ref):
+            raise ConfigError(f"--reference {ref_path}: the cuboids file holds no cuboid")
+        if grid is None:
+            return ref
+        from mapqual.core.quality.cuboids import attach_map
+
+        try:
+            return attach_map(ref, grid)
+        except GridError as err:  # name the files and their extents
+            lo = ref.min_corner.min(axis=0)
+            hi = ref.min_corner.max(axis=0) + ref.cuboid
+            raise GridError(
+                f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
+                f"({span(lo, hi)}): {err}"
+            ) from None
+    if ref.kind in ("probability", "logodds"):
+        warn(
+            f"--reference {ref_path} is an occupancy map (kind {ref.kind!r}), not a reference grid "
+            "(binary, from build-reference): its voxels above 0.5 count as the reference's occupied ones"
+            + ("" if grid is None else "; --map and --reference swapped?")
+        )
+    from mapqual.core.quality.cuboids import extract_cuboids, extract_reference_cuboids
+
+    if grid is None:
+        return extract_reference_cuboids(ref, cuboid, z_offset, crop)
+    if getattr(ref, "frame_id", None) and grid.frame_id != ref.frame_id:
+        warn(
+            f"--map {map_path} is in frame {grid.frame_id!r}, --reference {ref_path} in {ref.frame_id!r}; "
+            "compared as if they were the same frame"
+        )
+    try:
+        cs = extract_cuboids(grid, ref, cuboid, z_offset, crop)
+    except GridError as err:  # name the files and their extents (non-overlap, resolution)
+        raise GridError(
+            f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
+            f"({span(ref.bbox_min, ref.bbox_max)}): {err}"
+        ) from None
+    cs.metadata["inputs"] = {
+        "map": str(Path(map_path).resolve()) if isinstance(map_in, (str, Path)) else None,
+        "reference": str(Path(ref_path).resolve()) if isinstance(ref_in, (str, Path)) else None,
+    }
+    if cs.rec is None:  # pragma: no cover
+        raise ConfigError("no reconstruction")
+    return cs
+
+
+def input_fingerprint(path) -> dict | None:
+    """Size and modification time of an input file (None for a folder or a missing path):
+    recorded in summary.json so show-cuboid can tell when a file changed since."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    st = p.stat()
+    return {"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}

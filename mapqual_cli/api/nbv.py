@@ -1,0 +1,164 @@
+"""``mapqual.plan_nbv``: the next best view(s) from a map and its viewpoint statistics (thesis ch. 6).
+
+What ``mapqual plan-nbv`` computes before it writes: the map and the statistics grid are
+checked against each other (same run, overlapping boxes, the pose inside ``bbox``), the
+planner (`mapqual.core.nbv.planner.NBVPlanner`) chooses ``steps`` goals greedily. The CLI
+then writes goals.json / goals.mcap / stops.txt, the candidate tables and the figures.
+The keyword defaults are `PlannerConfig`'s and `SensorGeometry`'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapqual.core.nbv.planner import PlannerConfig
+from mapqual.core.nbv.visibility import SensorGeometry
+from mapqual.progress import Reporter, WarnFn
+
+
+@dataclass
+class PlanResult:
+    """A plan with what it was made from: ``plan.steps`` (goal, gain, cost, utility and the
+    candidate table per step), ``plan.ground`` (the ground grid), the map and statistics
+    grids, ``parameters`` and ``provenance`` for the files the CLI writes."""
+
+    plan: Any  # `mapqual.core.nbv.planner.Plan`
+    map: Any  # `VoxelGrid`
+    stats: Any  # `StatsGrid`
+    parameters: dict
+    provenance: dict
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def steps(self) -> list:
+        return self.plan.steps
+
+    def goals(self) -> list[dict]:
+        """One row per step (goal x y yaw, scores, candidates, why it was chosen)."""
+        return [s.row() for s in self.plan.steps]
+
+
+def _source(meta: dict) -> str:
+    """The recording (build-map, stats) or world (explore) a file came from, if it says."""
+    prov = meta["provenance"] if isinstance(meta.get("provenance"), dict) else {}
+    par = prov["parameters"] if isinstance(prov.get("parameters"), dict) else {}
+    src = prov.get("source") or par.get("world_source") or ""
+    return src if isinstance(src, str) else ""
+
+
+def plan_nbv(
+    map,
+    stats,
+    pose: tuple[float, float, float],
+    *,
+    policy: str = PlannerConfig.policy,
+    model=None,
+    model_group: str | None = PlannerConfig.model_group,
+    alpha: float | None = None,
+    search_range: float = PlannerConfig.search_range,
+    sensor_range: float = SensorGeometry.sensor_range,
+    robot_radius: float = PlannerConfig.robot_radius,
+    step_cost: float = PlannerConfig.step_cost,
+    height_band: tuple[float, float] = PlannerConfig.height_band,
+    mount_height: float = SensorGeometry.mount_height,
+    seed: int = 0,
+    steps: int = 1,
+    vfov: tuple[float, float] = SensorGeometry.vfov,
+    bbox: tuple[float, ...] | None = PlannerConfig.bbox,
+    ground_z: float = SensorGeometry.ground_z,
+    on_warning: WarnFn | None = None,
+) -> PlanResult:
+    """Plan ``steps`` next best views from ``pose`` (x, y, yaw); nothing is written or printed.
+
+    ``map``: an OctoMap ``.ot``/``.bt``, a ``.npz`` grid or a `VoxelGrid`; ``stats``: a
+    stats grid ``.npz`` (``mapqual stats``) or a `StatsGrid`; ``model``: a model file from
+    train-predictor or a loaded predictor (policy ``quality``). ``alpha`` None keeps the
+    planner's default weight of the path cost.
+    """
+    from mapqual.core.base.errors import ConfigError, GridError
+    from mapqual.core.base.grid import VoxelGrid
+    from mapqual.core.base.provenance import provenance
+    from mapqual.core.nbv.grids import check_bbox_xy
+    from mapqual.core.nbv.planner import NBVPlanner
+    from mapqual.inputs import span
+
+    rep = Reporter(None, on_warning)
+    map_path = Path(map) if isinstance(map, (str, Path)) else None
+    stats_path = Path(stats) if isinstance(stats, (str, Path)) else None
+    if map_path is not None:
+        from mapqual.formats.products.maps import read_map
+
+        grid = read_map(map_path, option="--map")
+    else:
+        grid = map
+    if stats_path is not None:
+        from mapqual.formats.products.stats_file import load_stats_npz
+
+        stats = load_stats_npz(stats_path)
+    map_name = map_path if map_path is not None else "<map>"
+    stats_name = stats_path if stats_path is not None else "<stats>"
+    if isinstance(grid, VoxelGrid) and grid.kind == "binary":
+        rep.warn(
+            f"--map {map_name} is a binary reference grid (build-reference), not an occupancy map: its 0 "
+            "voxels count as observed free space"
+        )
+    src_map, src_stats = _source(grid.metadata), _source(stats.metadata)
+    if src_map and src_stats and Path(src_map).resolve() != Path(src_stats).resolve():
+        rep.warn(
+            f"--map {map_name} was built from {src_map}, --stats {stats_name} from {src_stats}: the same run?"
+        )
+    s_lo = stats.min_corner(stats.origin_cell)
+    s_hi = stats.min_corner(stats.origin_cell + np.array(stats.shape))
+    if np.any(grid.bbox_max <= s_lo) or np.any(grid.bbox_min >= s_hi):
+        raise GridError(
+            f"--stats {stats_name} ({span(s_lo, s_hi)}) does not overlap --map {map_name} "
+            f"({span(grid.bbox_min, grid.bbox_max)}); statistics of another run or frame?"
+        )
+    if bbox:  # named here: the planner would only see a robot off its ground grid
+        x0, y0, x1, y1 = check_bbox_xy(bbox)
+        where = f"x {x0:g}..{x1:g} y {y0:g}..{y1:g} m"
+        if (
+            grid.bbox_max[0] <= x0
+            or grid.bbox_min[0] >= x1
+            or grid.bbox_max[1] <= y0
+            or grid.bbox_min[1] >= y1
+        ):
+            raise ConfigError(
+                f"--bbox ({where}) does not overlap --map {map_name} "
+                f"(x {grid.bbox_min[0]:g}..{grid.bbox_max[0]:g} "
+                f"y {grid.bbox_min[1]:g}..{grid.bbox_max[1]:g} m)"
+            )
+        if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
+            raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
+    cfg = PlannerConfig(
+        policy=policy,
+        search_range=search_range,
+        step_cost=step_cost,
+        robot_radius=robot_radius,
+        height_band=(float(height_band[0]), float(height_band[1])),
+        bbox=tuple(bbox) if bbox else None,
+        model_group=model_group,
+        sensor=SensorGeometry(sensor_range, (float(vfov[0]), float(vfov[1])), mount_height, ground_z),
+    )
+    if alpha is not None:
+        cfg.alpha = alpha
+    model_path = model if isinstance(model, (str, Path)) else None
+    if model_path is not None:
+        from mapqual.formats.products.predictor_file import load_predictor
+
+        model = load_predictor(model_path)
+    planner = NBVPlanner(cfg, model)
+    plan = planner.plan(grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed))
+    params = {
+        "map": str(map_path) if map_path is not None else None,
+        "stats": str(stats_path) if stats_path is not None else None,
+        "pose": list(pose),
+        "seed": seed,
+        "model": model_path,
+        **plan.parameters,
+    }
+    return PlanResult(plan, grid, stats, params, provenance(parameters=params), rep.warnings)

@@ -1,0 +1,238 @@
+"""``mapqual.evaluate``: local map quality, every metric per cuboid (thesis Algorithm 1).
+
+The eval-metrics command is this function plus files: it parses its flags, calls
+`evaluate`, then writes ``QualityResult.table`` as cuboids.csv/.parquet, the summary as
+summary.json and draws the figures. In a notebook::
+
+    res = mapqual.evaluate("map.ot", "world/", cuboid=1.0)
+    res.to_pandas().groupby("set")["ahd@0.8"].median()
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapqual.progress import ProgressFn, Reporter, WarnFn
+
+
+@dataclass
+class QualityResult:
+    """What eval-metrics computes, before anything is written.
+
+    ``table``: the cuboids.csv columns, one 1-D numpy array each (identification, set,
+    observed, counts, then the metric columns ``columns``); ``summary``: ``counts``,
+    ``statistics`` (per metric column: count, mean, median, p10, p90 over observed U_occ
+    cuboids, L1 over observed U_empty) and ``statistics_scope``; ``cuboids``: the
+    `CuboidSet` compared; ``capped``: per Sinkhorn iteration column, the observed U_occ
+    cuboids that stopped at the iteration cap.
+    """
+
+    table: dict[str, np.ndarray]
+    columns: list[str]
+    summary: dict
+    parameters: dict
+    inputs: dict
+    provenance: dict
+    cuboids: Any = None  # the `CuboidSet` compared
+    capped: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def statistics(self) -> dict[str, dict]:
+        return self.summary["statistics"]
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self.summary["counts"]
+
+    def medians(self) -> dict[str, float]:
+        """Median of every metric column over its scope (NaN when no cuboid counts)."""
+        return {c: float(s.get("median", np.nan)) for c, s in self.statistics.items()}
+
+    def to_records(self) -> np.ndarray:
+        """The table as a numpy record array, one record per cuboid (``pandas.DataFrame`` reads it)."""
+        cols = {k: np.asarray(v) for k, v in self.table.items()}
+        return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
+
+    def to_pandas(self):
+        """The table as a `pandas.DataFrame` (needs pandas, which mapqual does not depend on)."""
+        try:
+            import pandas as pd
+        except ImportError as err:
+            raise ImportError("QualityResult.to_pandas needs pandas; use .table or .to_records()") from err
+        return pd.DataFrame({k: np.asarray(v) for k, v in self.table.items()})
+
+
+def set_workers(workers: int | None) -> None:
+    """Threads of the metric kernels (numba's, for this process); None keeps all cores."""
+    if workers is None:
+        return
+    import numba
+
+    from mapqual.core.base.errors import ConfigError
+
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1; got {workers}")
+    # numba.config sets NUMBA_NUM_THREADS from the environment at import; the attribute is undeclared
+    numba.set_num_threads(min(int(workers), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
+
+
+def cuboid_table(cset, metrics: dict) -> dict:
+    """The cuboids.csv columns: identification, set, observed, counts, then the metrics."""
+    corner = cset.min_corner
+    t = {
+        "cuboid_id": cset.ids,
+        "ix": cset.index[:, 0],
+        "iy": cset.index[:, 1],
+        "iz": cset.index[:, 2],
+        "x": corner[:, 0],
+        "y": corner[:, 1],
+        "z": corner[:, 2],
+        "set": cset.set_labels,
+        "observed": cset.observed.astype(bool),
+        "n_gt": np.asarray(metrics["n_gt"]),
+    }
+    t.update({k: v for k, v in metrics.items() if k.startswith("n_rec@")})
+    t.update({k: v for k, v in metrics.items() if k != "n_gt" and not k.startswith("n_rec@")})
+    return t
+
+
+def _path_or_none(x) -> str | None:
+    return str(x) if isinstance(x, (str, Path)) else None
+
+
+def evaluate(
+    map,
+    reference,
+    *,
+    cuboid: float = 1.0,
+    z_offset: float = 0.0,
+    crop: Sequence[float] | None = None,
+    ref_method: str = "exact",
+    min_points: int = 1,
+    occ_thresholds: Sequence[float] = (0.8,),
+    reg_dists: Sequence[float] = (0.05,),
+    metrics: str | Sequence[str] | None = None,
+    uwd_reg_m: float = 1.0,
+    wd_accelerate: bool = False,
+    workers: int | None = None,
+    progress: ProgressFn | None = None,
+    on_warning: WarnFn | None = None,
+    check_cuboids_file: Callable[[object, object], None] | None = None,
+) -> QualityResult:
+    """Compare ``map`` with ``reference`` cuboid by cuboid; nothing is written or printed.
+
+    ``map``: a ``.npz`` grid, an OctoMap ``.ot``/``.bt`` or a `VoxelGrid` (None when the
+    reference is a cuboids file holding the reconstruction); ``reference``: a reference
+    grid or cuboids ``.npz``, a mesh / world folder / TLS cloud (voxelised at the map's
+    resolution inside its box), a `VoxelGrid` or a `CuboidSet`. The keyword arguments are
+    eval-metrics' options (``occ_thresholds`` = ``--occ-threshold``, ``reg_dists`` =
+    ``--reg-dist``, ``metrics`` a comma list or names, 'all' for every metric, None for
+    `mapqual.core.quality.metrics.DEFAULT_METRICS`).
+    ``progress("metrics per cuboid", done, total)`` follows the cuboids; warnings go to
+    ``on_warning`` and into the result.
+    """
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.core.base.provenance import provenance
+    from mapqual.core.quality import metrics as M
+    from mapqual.inputs import input_fingerprint, make_cuboids
+
+    t0 = time.perf_counter()
+    rep = Reporter(progress, on_warning)
+    set_workers(workers)
+    ps, ds = tuple(float(p) for p in occ_thresholds), tuple(float(d) for d in reg_dists)
+    if metrics is None:
+        metrics = M.DEFAULT_METRICS
+    ms = M.check_metrics(metrics if isinstance(metrics, str) else ",".join(metrics))
+    columns = M.metric_columns(ms, ps, ds)
+    map_path, ref_path = _path_or_none(map), _path_or_none(reference)
+    if map is None and not (ref_path or "").lower().endswith(".npz") and not hasattr(reference, "rec"):
+        raise ConfigError(
+            "eval-metrics needs --map (or a cuboids file with the reconstruction as --reference)"
+        )
+    cset = make_cuboids(
+        map,
+        reference,
+        cuboid,
+        z_offset,
+        crop,
+        ref_method,
+        min_points,
+        warn=rep.warn,
+        check_cuboids_file=check_cuboids_file,
+    )
+    if cset.rec is None:
+        raise ConfigError(
+            f"--reference {ref_path or '<reference>'}: reference-only cuboids; "
+            "give the map to compare with --map"
+        )
+    params = {
+        "map": map_path,
+        "reference": ref_path,
+        "cuboid": cset.cuboid,
+        "z_offset": cset.z_offset,
+        "crop": crop,
+        "occ_thresholds": ps,
+        "reg_dists": ds,
+        "metrics": ms,
+        "uwd_reg_m": uwd_reg_m,
+        "wd_accelerate": wd_accelerate,
+        "res": cset.res,
+        "n": cset.n,
+        "ref_method": ref_method,
+        "min_points": min_points,
+        "workers": workers,
+    }
+    advance = rep.stage("metrics per cuboid", len(cset))
+    table = M.evaluate_cuboids(
+        cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate
+    )
+    rep.end("metrics per cuboid", advance, len(cset))
+    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
+    occ_obs = cset.occ & cset.observed
+    first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
+    counts = {
+        "cuboids": len(cset),
+        "u_occ": int(cset.occ.sum()),
+        "u_empty": int((~cset.occ).sum()),
+        "observed_u_occ": int(occ_obs.sum()),
+        "observed_u_empty": int((~cset.occ & cset.observed).sum()),
+        "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
+        "n": cset.n,
+    }
+    capped = {
+        c: int((occ_obs & (np.asarray(table[c]) >= M.WD_MAX_ITER)).sum())
+        for c in M.WD_ITER_COLUMNS
+        if c in table
+    }
+    counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
+    inputs = {
+        "map": str(Path(map_path).resolve()) if map_path else None,
+        "reference": str(Path(ref_path).resolve()) if ref_path else None,
+        "fingerprints": {
+            k: input_fingerprint(v) for k, v in (("map", map_path), ("reference", ref_path)) if v
+        },
+    }
+    return QualityResult(
+        table=cuboid_table(cset, table),
+        columns=list(columns),
+        summary={
+            "counts": counts,
+            "statistics": stats,
+            "statistics_scope": "observed U_occ cuboids (l1: observed U_empty)",
+        },
+        parameters=params,
+        inputs=inputs,
+        provenance=provenance(params),
+        cuboids=cset,
+        capped=capped,
+        warnings=rep.warnings,
+        seconds=time.perf_counter() - t0,
+    )
