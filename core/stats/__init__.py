@@ -1,1 +1,49 @@
-"""TODO"""
+"""Viewpoint statistics (thesis ch. 5): the grid G and its builder, the Mann-Whitney
+indicator tests, the joined datasets and the quality predictors.
+
+Public names load lazily from their modules (PEP 562), so importing the package is cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "FEATURES": "predictor",
+    "QualityPredictor": "predictor",
+    "RECORD": "grid",
+    "SET_TITLES": "indicators",
+    "STATISTICS": "indicators",
+    "STAT_NAMES": "grid",
+    "SYMBOLS": "indicators",
+    "StatsGrid": "grid",
+    "ViewpointStats": "viewpoint_stats",
+    "add_observation": "grid",
+    "cell_index": "grid",
+    "concat": "dataset",
+    "experiment_tests": "indicators",
+    "grouped_split_indices": "predictor",
+    "indicator_test": "indicators",
+    "join_experiment": "dataset",
+    "metrics_table_path": "dataset",
+    "predicted_statistics": "grid",
+    "quality_classes": "predictor",
+    "ratio_table": "indicators",
+    "ratio_table_markdown": "indicators",
+    "sector_index": "grid",
+    "split_groups": "predictor",
+    "split_indices": "predictor",
+    "swept_sector_mask": "grid",
+    "train_quality_models": "predictor",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,1 +1,37 @@
-"""TODO"""
+"""OctoMap's files and library: ``.ot``/``.bt`` trees (codec byte-compatible with
+OctoMap), scan graphs, octomath poses, and the mapping engines by name.
+
+Public names load lazily from their modules (PEP 562), so importing the package is cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "GraphSource": "graph",
+    "OctreeLeaves": "tree_files",
+    "PROVENANCE_TAG": "tree_files",
+    "Pose6D": "pose",
+    "describe_graph": "graph",
+    "graph2tree_scan": "pose",
+    "make_mapper": "engines",
+    "metric_box_keys": "tree_files",
+    "parse_octree_bytes": "tree_files",
+    "read_graph": "graph",
+    "read_octree": "tree_files",
+    "write_bt": "tree_files",
+    "write_graph": "graph",
+    "write_ot": "tree_files",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,1 +1,49 @@
-"""TODO"""
+"""`mapqual report`: what run folders produced (gather, sections, results), drawn as
+one self-contained HTML page (html).
+
+Public names load lazily from their modules (PEP 562), so importing the package is cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "BAG_SUFFIXES": "model",
+    "COMMAND_KINDS": "model",
+    "FOLDER_COMMANDS": "model",
+    "Figure": "model",
+    "INDEX_COLUMNS": "model",
+    "KIND_ORDER": "model",
+    "KIND_TITLES": "model",
+    "MAP_FILE_SUFFIXES": "model",
+    "MAX_FILES": "model",
+    "Record": "model",
+    "RunReport": "model",
+    "SIGNATURES": "model",
+    "SINKHORN_CAP": "results",
+    "SKIP_DIRS": "model",
+    "Section": "model",
+    "Step": "model",
+    "Table": "model",
+    "collect_report": "gather",
+    "file_record": "model",
+    "fmt_value": "model",
+    "metric_histograms": "figures",
+    "parse_number": "model",
+    "q_curve": "figures",
+    "read_json": "files",
+    "record_of": "model",
+    "write_report_html": "html",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
