@@ -12,13 +12,21 @@ numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_t
   saves, so remote workers need no shared file system);
 * records the study in the store's manifest (parameters + a digest of every task spec)
   and refuses, with a `StudyError`, to resume a store that holds a different study;
-  nothing is written before that check and before the scheduler is connected, and a new
-  study that fails before its first task is saved is removed again (`TaskStore.undo`), so
-  a corrected rerun into the same place starts afresh. Callers should still check their
-  parameters before calling `run_tasks` (see `degradation.study.check_degradation_tasks`,
-  `nbv.study.check_policy_tasks`): a bad parameter is then one plain error line;
-* on a rerun skips every task the store holds: finished work is never recomputed nor
-  lost, whichever way the previous run ended (exception, Ctrl-C, killed worker or client).
+  nothing is written (but the store's lock) before that check and before the scheduler
+  is connected, and a new study that fails before its first task is saved is removed
+  again (`TaskStore.undo`), so a corrected rerun into the same place starts afresh.
+  Callers should still check their parameters before calling `run_tasks` (see
+  `degradation.study.check_degradation_tasks`, `nbv.study.check_policy_tasks`): a bad
+  parameter is then one plain error line;
+* on a rerun skips every task the store holds for this study: finished work is never
+  recomputed nor lost, whichever way the previous run ended (exception, Ctrl-C, killed
+  worker or client); a held result recording another study's digest or another task id
+  (copied from another study) is recomputed, replaced and counted (`StudyResults.replaced`);
+* holds the store for the whole run (`TaskStore.check` to `TaskStore.finish`: the study
+  folder's lock), so two runs into one store cannot mix their studies.
+
+The local cluster listens on 127.0.0.1 only (scheduler, workers, nannies) and runs no
+dashboard unless ``dashboard`` asks for one (then on 127.0.0.1 too, its address reported).
 
 The store is an argument, so this module reads and writes no file itself: the commands
 pass the study folder of the formats layer, ``StudyFolder(out)`` (``OUT/study.json`` and
@@ -36,6 +44,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.util
 import json
 import os
 import re
@@ -85,6 +94,7 @@ class StudyResults:
     reused: list[str]  # ids found on disk
     manifest: dict
     seconds: float = 0.0
+    replaced: list[str] = field(default_factory=list)  # ids whose held result was another study's
 
     def concat(self, ids: Sequence[str] | None = None) -> Table:
         return concat_tables(self.tables[i] for i in (ids or list(self.tables)))
@@ -164,7 +174,8 @@ class TaskStore(Protocol):
     A run calls `check` first, then `read_manifest` and `saved`; once the scheduler is
     connected, `start` (with the manifest to record if the study is new), `save` for every
     result as it arrives, `load` to read the results back, and `undo` if a new study fails
-    before its first result is saved."""
+    before its first result is saved; `finish` ends every run that called `check`, however
+    it ended (a store that locks itself against a second run releases the lock there)."""
 
     name: str  # how messages name the store (a folder's path)
 
@@ -178,8 +189,10 @@ class TaskStore(Protocol):
         unreadable or not a study manifest (its ``format``). Writes nothing."""
         ...
 
-    def saved(self, task_ids: Iterable[str]) -> set[str]:
-        """The ids among ``task_ids`` whose result the store holds."""
+    def saved(self, task_ids: Iterable[str], digest: str) -> dict[str, bool]:
+        """For every id among ``task_ids`` whose result the store holds: True if that result
+        is this study's (it was saved with ``digest`` under that id), False if it is another
+        study's (it is then recomputed and replaced)."""
         ...
 
     def start(self, manifest: dict | None) -> None:
@@ -196,6 +209,10 @@ class TaskStore(Protocol):
 
     def undo(self) -> None:
         """Remove what this run added since `check`; keeps every saved result."""
+        ...
+
+    def finish(self) -> None:
+        """The run that began with `check` ended (after `undo`, if any)."""
         ...
 
 
@@ -279,12 +296,16 @@ def unsaved_tasks(
     such as a world, need not even be readable any more)."""
     tasks = list(tasks)
     store = _as_store(store)
+    digest = tasks_digest(tasks)
     store.check()
-    old = _check_manifest(store, store.read_manifest(), _normalised(parameters or {}), tasks_digest(tasks))
-    if old is None:
-        return tasks
-    saved = store.saved(t.task_id for t in tasks)
-    return [t for t in tasks if t.task_id not in saved]
+    try:
+        old = _check_manifest(store, store.read_manifest(), _normalised(parameters or {}), digest)
+        if old is None:
+            return tasks
+        held = store.saved((t.task_id for t in tasks), digest)
+    finally:
+        store.finish()
+    return [t for t in tasks if not held.get(t.task_id, False)]
 
 
 def _new_manifest(parameters: dict, digest: str, n_tasks: int) -> dict:
@@ -326,6 +347,7 @@ def run_tasks(
     serial: bool = False,
     progress: ProgressFn | None = None,
     load: bool = True,
+    dashboard: Callable[[str], None] | None = None,
 ) -> StudyResults:
     """Run (or resume) a study; see the module docstring. Returns the results in task order.
 
@@ -333,20 +355,22 @@ def run_tasks(
     cores), a ``"tcp://HOST:PORT"`` address, or a `distributed.Client`. ``progress(done,
     total)`` is called once at the start (tasks already on disk) and after every task.
     ``load=False`` skips reading the tables back (``tables``/``meta`` stay empty).
+    ``dashboard``: None (the local cluster runs no dashboard), or a function called with
+    one line saying where the Dask dashboard is (the local cluster's, on 127.0.0.1; with
+    ``scheduler``, that cluster's own, if it runs one).
     ``fn`` must be picklable (a module-level function, or a `functools.partial` of one) for
     Dask; it gets the spec only, so whatever it reads from files travels in the spec or in
     a loader bound by the caller.
 
     ``store`` (a `TaskStore`, e.g. ``StudyFolder(out)``) holds the manifest and the results.
     Nothing is written before its manifest is known to match and the scheduler is
-    connected (or the local cluster started). A new study whose run fails before any task
-    is saved leaves nothing behind (`TaskStore.undo`: for a folder, the folder, or the
-    ``study.json`` and ``tasks/`` it added to one that existed), so a rerun with corrected
-    parameters into the same place is not refused.
+    connected (or the local cluster started), but an existing folder's lock file. A new
+    study whose run fails before any task is saved leaves nothing behind (`TaskStore.undo`:
+    for a folder, the folder, or the ``study.json`` and ``tasks/`` it added to one that
+    existed), so a rerun with corrected parameters into the same place is not refused.
     """
     t0 = time.perf_counter()
     store = _as_store(store)
-    where = store.name
     tasks = list(tasks)
     ids = [t.task_id for t in tasks]
     for t in tasks:
@@ -361,12 +385,36 @@ def run_tasks(
         raise StudyError(f"--workers must be a positive integer; got {workers!r}")
     if not tasks:
         raise StudyError("the study has no task (an empty list of policies, noise levels, samples...?)")
-    store.check()
+    store.check()  # from here on the store is this run's (a folder: locked) until `finish`
+    try:
+        return _run_checked(
+            tasks, fn, store, parameters, scheduler, workers, serial, progress, load, dashboard, t0
+        )
+    finally:
+        store.finish()
 
+
+def _run_checked(
+    tasks: list[TaskSpec],
+    fn,
+    store: TaskStore,
+    parameters,
+    scheduler,
+    workers,
+    serial: bool,
+    progress: ProgressFn | None,
+    load: bool,
+    dashboard: Callable[[str], None] | None,
+    t0: float,
+) -> StudyResults:
+    where = store.name
+    ids = [t.task_id for t in tasks]
     digest = tasks_digest(tasks)
     params = _normalised(parameters or {})
     manifest = _check_manifest(store, store.read_manifest(), params, digest)  # a foreign study: refused
-    done = store.saved(ids)
+    held = store.saved(ids, digest)
+    done = {i for i, ours in held.items() if ours}
+    replaced = [i for i in ids if i in held and not held[i]]  # another study's files: recomputed
     todo = [t for t in tasks if t.task_id not in done]
     reused = [i for i in ids if i in done]
     n_total = len(tasks)
@@ -387,7 +435,7 @@ def run_tasks(
 
     try:
         with contextlib.ExitStack() as stack:
-            client = _open_client(scheduler, workers, stack) if todo and not serial else None
+            client = _open_client(scheduler, workers, stack, dashboard) if todo and not serial else None
             if manifest is None:  # a new study: its manifest is recorded now
                 manifest = _new_manifest(params, digest, n_total)
                 store.start(manifest)
@@ -428,10 +476,15 @@ def run_tasks(
             o = store.load(i)
             tables[i], meta[i] = o.table, o.meta
     assert manifest is not None  # read or recorded above
-    return StudyResults(tables, meta, computed, reused, manifest, time.perf_counter() - t0)
+    return StudyResults(tables, meta, computed, reused, manifest, time.perf_counter() - t0, replaced)
 
 
-def _open_client(scheduler, workers, stack: contextlib.ExitStack):
+LOCAL_HOST = "127.0.0.1"  # the local cluster listens here only: nobody else on the network reaches it
+
+
+def _open_client(
+    scheduler, workers, stack: contextlib.ExitStack, dashboard: Callable[[str], None] | None = None
+):
     """The Dask client the tasks go to; what this opens is closed when ``stack`` exits."""
     try:
         from distributed import Client, LocalCluster
@@ -439,21 +492,35 @@ def _open_client(scheduler, workers, stack: contextlib.ExitStack):
         raise StudyError(f"dask.distributed is not available ({err}); use serial mode") from err
 
     if scheduler is None:
+        if dashboard is not None and importlib.util.find_spec("bokeh") is None:
+            raise StudyError("--dashboard needs the bokeh package (pip install bokeh); or drop --dashboard")
+        import dask
+
         n = int(workers or os.cpu_count() or 1)
         # one single-threaded process per core: numba kernels inside tasks stay on one
-        # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1); no dashboard
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            scheduler_kwargs={"dashboard": False},
-            silence_logs=40,
-            env={"NUMBA_NUM_THREADS": "1"},
-        )
+        # thread too (dask already sets OMP/MKL/OPENBLAS threads to 1). Scheduler, nannies
+        # and workers listen on 127.0.0.1. The scheduler always runs an HTTP server: with
+        # the dashboard (which shows tasks, logs and call stacks to whoever reaches it)
+        # only if asked, else with its health check only, on 127.0.0.1 either way
+        http = ["distributed.http.health"]
+        routes = {} if dashboard is not None else {"distributed.scheduler.http.routes": http}
+        with dask.config.set(routes):  # read when the scheduler starts, in this process
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                host=LOCAL_HOST,
+                dashboard_address=f"{LOCAL_HOST}:0",
+                worker_dashboard_address=None,
+                scheduler_kwargs={"dashboard": dashboard is not None},
+                silence_logs=40,
+                env={"NUMBA_NUM_THREADS": "1"},
+            )
         stack.callback(cluster.close)
         client = Client(cluster)
         stack.callback(client.close)  # closed before the cluster
+        if dashboard is not None:
+            dashboard(f"Dask dashboard: {client.dashboard_link} (this machine only)")
         return client
     if isinstance(scheduler, str):
         if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://", scheduler):
@@ -463,8 +530,16 @@ def _open_client(scheduler, workers, stack: contextlib.ExitStack):
         except (OSError, TimeoutError) as err:
             raise StudyError(f"--scheduler {scheduler}: cannot connect ({err})") from err
         stack.callback(client.close)  # only the runner's own client; the cluster stays up
-        return client
-    return scheduler
+    else:
+        client = scheduler
+    if dashboard is not None:
+        services = client.scheduler_info().get("services", {})
+        dashboard(
+            f"Dask dashboard: {client.dashboard_link}"
+            if "dashboard" in services
+            else f"Dask dashboard: none (the scheduler {client.scheduler.address} runs none)"
+        )
+    return client
 
 
 def _run_dask(

@@ -57,6 +57,35 @@ class LazyGroup(click.Group):
             return getattr(importlib.import_module(module), attr)
         return super().get_command(ctx, name)
 
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except Exception as err:
+            if getattr(err, "parameter", None) is not None and ctx.invoked_subcommand:
+                # the subcommand's context is gone when the error reaches `main`: keep its options
+                command = self.get_command(ctx, ctx.invoked_subcommand)
+                setattr(err, "cli_params", list(getattr(command, "params", [])))  # noqa: B010 (a new attribute)
+            raise
+
+
+def flag_message(err) -> str:
+    """The message of a `ConfigError` naming its ``parameter`` by the invoked command's flag.
+
+    Library code names parameters ("discovered must be ..."); on the command line the same
+    message names the option ("--discovered must be ..."): the option whose name, or whose
+    config field (`mapqual_cli.options.ConfigOption`), is the error's parameter. Without a
+    matching option (a planner parameter reached through another command's flag) the
+    parameter is written as a flag all the same: ``--`` and its name with dashes.
+    """
+    parameter = getattr(err, "parameter", None)
+    if parameter is None or not hasattr(err, "naming"):
+        return str(err)
+    for param in getattr(err, "cli_params", []):
+        if isinstance(param, click.Option) and parameter in (param.name, getattr(param, "field", None)):
+            flag = next((o for o in param.opts if o.startswith("--")), param.opts[0])
+            return err.naming(flag)
+    return err.naming("--" + parameter.replace("_", "-"))
+
 
 def _version() -> str:
     from mapqual.core._version import __version__
@@ -135,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     except MapqualError as err:
         if verbose:
             logging.getLogger("mapqual").exception("error")
-        click.secho(f"mapqual: error: {err}", fg="red", err=True)
+        click.secho(f"mapqual: error: {flag_message(err)}", fg="red", err=True)
         sys.exit(1)
     except Terminated:
         click.secho("mapqual: terminated (SIGTERM); nothing half-written is left", fg="red", err=True)

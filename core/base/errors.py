@@ -12,7 +12,27 @@ class MapqualError(Exception):
 
 
 class ConfigError(MapqualError):
-    """Impossible or inconsistent parameters (res <= 0, RES/res not an integer, ...)."""
+    """Impossible or inconsistent parameters (res <= 0, RES/res not an integer, ...).
+
+    With ``parameter`` (a config field or keyword name), ``message`` may say ``{parameter}``
+    where the parameter is named: ``str(err)`` names the parameter itself ("discovered must
+    be ...", what the Python API shows), ``err.naming(flag)`` a command-line flag instead
+    ("--discovered must be ...", what the CLI's error handler shows).
+    """
+
+    def __init__(self, message: str, parameter: str | None = None) -> None:
+        self.template = message
+        self.parameter = parameter
+        super().__init__(self.naming(parameter))
+
+    def naming(self, name: str | None) -> str:
+        """The message with ``{parameter}`` written as ``name`` (the parameter's own name if None)."""
+        if self.parameter is None:
+            return self.template
+        return self.template.replace("{parameter}", name or self.parameter)
+
+    def __reduce__(self):  # pickled across processes (Dask workers): keep the template and parameter
+        return (type(self), (self.template, self.parameter))
 
 
 class FormatError(MapqualError):
@@ -61,6 +81,10 @@ class StatsError(MapqualError):
 
 class PredictorError(MapqualError):
     """A predictor cannot be trained, loaded or applied."""
+
+
+class PredictorFileError(PredictorError, FormatError):
+    """A model file is missing, damaged, crafted or not what train-predictor writes."""
 
 
 class PlanningError(MapqualError):

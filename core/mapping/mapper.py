@@ -48,6 +48,30 @@ def octomap_logodds(p: float) -> np.float32:
     return np.float32(math.log(p / (1.0 - p)))
 
 
+def hits_to_exceed(p_hat: float, prob_hit: float = 0.7, clamp_max: float = 0.971) -> int | None:
+    """Hits an unknown voxel needs, with no miss in between, before its probability exceeds ``p_hat``.
+
+    OctoMap's update rule as `OccupancyMapper` applies it: the first hit creates the voxel at
+    ``0 + logodds(prob_hit)``, each further hit adds ``logodds(prob_hit)`` in float32 and
+    clamps at ``logodds(clamp_max)``; the probability ``1 / (1 + exp(-v))`` is compared
+    strictly (``p > p_hat``) as the metrics do. Without the clamp this is
+    ``ceil(logit(p_hat) / logit(prob_hit))`` hits (one more when the ratio is a whole
+    number); None when the clamp keeps ``p`` at or below ``p_hat`` for ever.
+    """
+    hit, cmax = octomap_logodds(prob_hit), octomap_logodds(clamp_max)
+    if not hit > 0:
+        return None
+    v, k = np.float32(0.0), 0
+    while True:
+        k += 1
+        v = np.float32(min(np.float32(v + hit), cmax))
+        p = float(np.float32(1.0 / (1.0 + math.exp(-float(v)))))
+        if p > float(p_hat):
+            return k
+        if v >= cmax:
+            return None
+
+
 def _check_prob(name: str, p: float, lo: float = 0.0, hi: float = 1.0) -> float:
     p = float(p)
     if not math.isfinite(p) or not lo < p < hi:

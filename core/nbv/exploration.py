@@ -18,7 +18,12 @@ choices use streams 10 and 11 of the same seed.
 One row per stop (the table of `ExplorationResult.table`): the stop and the pose scanned,
 the discovered ratio and Q after its scans, then the decision taken there — goal, gain,
 cost, utility, path length (BFS path, m), number of candidates, whether it was a random
-choice and why, decision time — and the travelled distance so far.
+choice and why, decision time — and the travelled distance so far. Q's columns: ``Q``,
+``Q_occ``, ``Q_empty``, ``Q_observed`` (over the observed cuboids only), ``observed_fraction``,
+``observed_cuboids`` and the raw terms of `map_quality.TERM_COLUMNS`; Q's cuboids tile from
+``z_offset`` (default one voxel above the ground; the statistics grid keeps z = 0), and with
+``q_norm="thesis"`` Q is min–max normalised over the run's steps once the run ends
+(`map_quality.normalise_table`; a study renormalises over all its runs).
 
 The map is read through a fixed dense view of the exploration box that is refilled from
 the mapper's blocks (known voxels never become unknown, so no clearing is needed), and Q
@@ -43,8 +48,9 @@ import numpy as np
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.mapping.mapper import OccupancyMapper
-from mapqual.core.nbv.grids import DEFAULT_HEIGHT_BAND, check_bbox, discovered_ratio, ground_grid
-from mapqual.core.nbv.map_quality import MapQuality
+from mapqual.core.nbv.config import ExploreConfig
+from mapqual.core.nbv.grids import check_bbox, discovered_ratio, ground_grid
+from mapqual.core.nbv.map_quality import MapQuality, normalise_table, quality_cells, term_columns
 from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
 from mapqual.core.nbv.visibility import SensorGeometry
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
@@ -55,57 +61,6 @@ GROUND_PAD_VOXELS = 2  # map voxel layers kept below the first cuboid layer (gro
 def sim_stream(seed: int, stream: int) -> np.random.Generator:
     """The simulator's random streams (`mapqual.core.sim.experiments`): 1 range noise, 2 pose noise."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), 31337, int(stream)]))
-
-
-@dataclass
-class ExploreConfig:
-    policy: str = "nobs"
-    start: tuple[float, float, float] | None = None
-    scans_per_stop: int = 1
-    discovered: float = 0.7
-    max_goals: int = 100
-    pose_noise_level: int = 0
-    noise_all_axes: bool = False
-    range_noise: bool = True
-    seed: int = 0
-    sensor: str = "os1-16"
-    mount_height: float = 0.6
-    res: float = 0.1
-    cuboid: float = 1.0
-    max_range: float = 20.0
-    sectors: int = 32
-    bbox: tuple[float, ...] | None = (
-        None  # xmin ymin zmin xmax ymax zmax; default: the world square, z 0..wall height
-    )
-    q_stride: int = 1
-    q_metric: str = "cov"
-    p_hat: float = 0.8
-    d_r: float = 0.05
-    alpha: float | None = None
-    search_range: float = 10.0
-    sensor_range: float = 10.0
-    vfov: tuple[float, float] | None = None  # default: the sensor's beams
-    step_cost: float = 1.0
-    robot_radius: float = 0.5
-    height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
-    threads: int | None = 1
-    keep_frames: bool = False  # keep every sweep (to write the run as a bag)
-    skip_missed: bool = (
-        False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
-    )
-
-    def check(self) -> None:
-        if not 0.0 < self.discovered <= 1.0:
-            raise ConfigError(f"--discovered must be a ratio in (0, 1]; got {self.discovered!r}")
-        if int(self.max_goals) != self.max_goals or self.max_goals < 0:
-            raise ConfigError(f"--max-goals must be a non-negative integer; got {self.max_goals!r}")
-        if int(self.scans_per_stop) != self.scans_per_stop or self.scans_per_stop < 1:
-            raise ConfigError(f"--scans-per-stop must be a positive integer; got {self.scans_per_stop!r}")
-        if int(self.q_stride) != self.q_stride or self.q_stride < 1:
-            raise ConfigError(f"--q-stride must be a positive integer; got {self.q_stride!r}")
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 @dataclass
@@ -139,6 +94,20 @@ class MapView:
         return VoxelGrid(
             self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id
         )
+
+
+def _q_columns(q) -> dict:
+    """The per-stop columns of one `MapQuality.evaluate` (fixed bounds; `normalise_table` redoes
+    Q, Q_occ, Q_empty and Q_observed for the thesis' bounds from the raw terms)."""
+    return {
+        "Q": q.Q,
+        "Q_occ": q.Q_occ,
+        "Q_empty": q.Q_empty,
+        "Q_observed": q.Q_observed,
+        "observed_fraction": q.observed_fraction,
+        "observed_cuboids": q.observed,
+        **term_columns(q),
+    }
 
 
 def exploration_box(world, bbox=None) -> np.ndarray:
@@ -192,15 +161,19 @@ def run_exploration(
     box = exploration_box(world, cfg.bbox)
     C = float(cfg.cuboid)
     cells = np.r_[np.floor(box[:3] / C + 1e-9), np.ceil(box[3:] / C - 1e-9)].astype(np.int64)
+    zo = cfg.q_z_offset
+    q_cells = quality_cells(box, C, zo)  # Q's cuboids: z tiled from z_offset (map_quality)
+    z_lo = min(cells[2] * C, q_cells[2] * C + zo)
+    z_hi = max(cells[5] * C, q_cells[5] * C + zo)
     if reference is None:
         reference = voxelize_mesh(
             world.mesh.vertices,
             world.mesh.triangles,
             cfg.res,
-            bbox=tuple(np.r_[cells[:3] * C, cells[3:] * C]),
+            bbox=(cells[0] * C, cells[1] * C, z_lo, cells[3] * C, cells[4] * C, z_hi),
             source=world.name,
         )
-    quality = MapQuality(reference, cells, C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
+    quality = MapQuality(reference, q_cells, C, zo, cfg.p_hat, cfg.d_r, cfg.q_metric)
     mapper = OccupancyMapper(res=cfg.res, max_range=cfg.max_range, threads=cfg.threads)
     stats = ViewpointStats(
         cuboid=C,
@@ -208,8 +181,14 @@ def run_exploration(
         max_range=cfg.max_range,
         extent=tuple(np.r_[cells[:3] * C, cells[3:] * C]),
     )
-    key_lo = quality.voxel_lo - np.array([0, 0, GROUND_PAD_VOXELS])
-    view = MapView(mapper, key_lo, np.array(quality.voxel_shape) + np.array([0, 0, GROUND_PAD_VOXELS]))
+    # the map view: the statistics box and Q's box (z from the lower floor, GROUND_PAD_VOXELS below it)
+    key_lo = quality.voxel_lo.copy()
+    key_lo[2] = quality.voxel_lo[2] + int(round((z_lo - (q_cells[2] * C + zo)) / cfg.res)) - GROUND_PAD_VOXELS
+    key_hi = quality.voxel_lo + np.array(quality.voxel_shape)
+    key_hi[2] = max(key_hi[2], quality.voxel_lo[2] + int(round((z_hi - (q_cells[2] * C + zo)) / cfg.res)))
+    view = MapView(mapper, key_lo, key_hi - key_lo)
+    dz = int(quality.voxel_lo[2] - key_lo[2])  # Q's box inside the view
+    q_window = np.s_[:, :, dz : dz + quality.voxel_shape[2]]
     pconf = planner_config(cfg, model_l, box)
     planner = NBVPlanner(pconf, model)
     range_rng, pose_rng = sim_stream(cfg.seed, 1), sim_stream(cfg.seed, 2)
@@ -275,14 +254,17 @@ def run_exploration(
             "Q": math.nan,
             "Q_occ": math.nan,
             "Q_empty": math.nan,
+            "Q_observed": math.nan,
+            "observed_fraction": math.nan,
             "observed_cuboids": -1,
+            **term_columns(None),
             "travelled": travelled,
             "missed_cuboids": int(missed.sum()),
             "scan_seconds": scan_s,
         }
         if stop % cfg.q_stride == 0 or done:
-            q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
-            row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
+            q = quality.evaluate(view.values[q_window])
+            row.update(_q_columns(q))
         decision: dict[str, Any] = {
             "goal_x": math.nan,
             "goal_y": math.nan,
@@ -309,8 +291,8 @@ def run_exploration(
                 last_plan = planner.plan(grid, stats.grid, pose, rng=plan_rng, ground=ground, exclude=exclude)
             except PlanningError as err:
                 stop_reason = f"no goal: {err}"
-                q = quality.evaluate(view.values[:, :, GROUND_PAD_VOXELS:])
-                row.update(Q=q.Q, Q_occ=q.Q_occ, Q_empty=q.Q_empty, observed_cuboids=q.observed)
+                q = quality.evaluate(view.values[q_window])
+                row.update(_q_columns(q))
             else:
                 st = last_plan.steps[0]
                 predicted = st.visible_cells
@@ -339,6 +321,10 @@ def run_exploration(
         goals += 1
         stop += 1
     table = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    table = normalise_table(table, cfg.q_norm)  # thesis: min-max over this run's steps
+    if q is not None and cfg.q_norm == "thesis":  # the last Q as the table has it
+        for k in ("Q", "Q_occ", "Q_empty", "Q_observed"):
+            setattr(q, k, float(table[k][-1]))
     params = {
         "explore": cfg.as_dict(),
         "planner": pconf.as_dict(),

@@ -36,11 +36,11 @@ from numba import njit
 
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.nbv.config import DEFAULT_HEIGHT_BAND
 
 FREE, OBSTACLE, UNKNOWN = 0, 1, 2
 COST_LETHAL = np.inf
 COST_UNKNOWN = -1.0
-DEFAULT_HEIGHT_BAND = (0.2, 1.0)  # m above the ground: what a ground robot can hit (sim_world.ROBOT_HEIGHT)
 _NEIGHBOURS = np.array([(1, 0), (0, 1), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)], np.int64)
 
 

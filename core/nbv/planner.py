@@ -38,14 +38,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from mapqual.core.base.errors import ConfigError, PlanningError
 from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.nbv.config import DEFAULT_ALPHA, PlannerConfig  # noqa: F401 (DEFAULT_ALPHA: re-exported)
 from mapqual.core.nbv.grids import (
-    DEFAULT_HEIGHT_BAND,
     GroundGrid,
     all_neighbours_free,
     check_bbox,
@@ -66,8 +66,6 @@ from mapqual.core.nbv.policies import (  # noqa: F401 (S0_FLOOR, surprisal_gain,
     surprisal_gain,
 )
 from mapqual.core.nbv.visibility import (
-    VISIBILITY_THRESHOLD,
-    SensorGeometry,
     blocking_mask,
     offset_stencil,
     visible_cuboids,
@@ -79,46 +77,6 @@ from mapqual.core.stats.grid import (
     predicted_statistics,
     swept_sector_mask,
 )
-
-# From `mapqual compare-policies --alpha-sweep 0,0.1,0.5,1` (two 60 m worlds, trees and rect, 50
-# assets): the mean AUC of the four statistics policies was highest at alpha = 0 both with and
-# without --skip-missed (0.353 / 0.331 / 0.319 / 0.290; with it 0.3813 / 0.3811 / 0.3785 /
-# 0.3685); alpha >= 0.5 keeps the robot next to its position. The reference code's sum over
-# cuboids made the cost term irrelevant too.
-DEFAULT_ALPHA = 0.0
-
-
-@dataclass
-class PlannerConfig:
-    policy: str = "nobs"
-    alpha: float = DEFAULT_ALPHA
-    search_range: float = 10.0
-    step_cost: float = 1.0
-    margin: float = 1.0
-    robot_radius: float = 0.5
-    height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
-    sensor: SensorGeometry = field(default_factory=SensorGeometry)
-    bbox: tuple[float, ...] | None = None  # xmin ymin zmin xmax ymax zmax (None: the map's box)
-    visibility_threshold: float = VISIBILITY_THRESHOLD
-    model_group: str | None = None
-    min_unknown_area: float = 6.0  # m²: smaller unknown pockets make no frontier (inside solid assets)
-
-    def check(self) -> None:
-        if self.policy not in POLICIES:
-            raise ConfigError(f"--policy {self.policy!r}; expected one of {', '.join(POLICIES)}")
-        if not (math.isfinite(self.alpha) and self.alpha >= 0):
-            raise ConfigError(f"--alpha must be a finite number >= 0; got {self.alpha!r}")
-        if not (math.isfinite(self.search_range) and self.search_range > 0):
-            raise ConfigError(
-                f"--search-range must be a positive distance in metres; got {self.search_range!r}"
-            )
-        if not (math.isfinite(self.margin) and self.margin >= 0):
-            raise ConfigError(f"bbox margin must be >= 0 m; got {self.margin!r}")
-
-    def as_dict(self) -> dict:
-        d = {k: v for k, v in self.__dict__.items() if k != "sensor"}
-        d["sensor"] = dict(self.sensor.__dict__)
-        return d
 
 
 @dataclass
@@ -188,9 +146,18 @@ class NBVPlanner:
 
     # ------------------------------------------------------------------ geometry
     def _box(self, grid: VoxelGrid, stats: StatsGrid) -> np.ndarray:
+        """The exploration box: ``bbox`` (four numbers: z from the ground to the map's top), by
+        default the map's box from the ground plane (``ground_z``, not z = 0: a sensor-origin
+        frame such as KITTI's has its ground at -1.73 m) up."""
+        ground_z, top = float(self.config.sensor.ground_z), float(grid.bbox_max[2])
         if self.config.bbox is not None:
-            return check_bbox(self.config.bbox, (stats.z_offset, float(grid.bbox_max[2])))
-        return np.r_[grid.bbox_min[:2], max(stats.z_offset, grid.bbox_min[2]), grid.bbox_max]
+            return check_bbox(self.config.bbox, (ground_z, top))
+        if top <= ground_z:
+            raise ConfigError(
+                f"--ground-z {ground_z:g} m is at or above the map's top (z {float(grid.bbox_min[2]):g}.."
+                f"{top:g} m): give the ground height of the map's frame"
+            )
+        return np.r_[grid.bbox_min[:2], ground_z, grid.bbox_max]
 
     def plan(
         self,
@@ -211,10 +178,12 @@ class NBVPlanner:
         t0 = time.perf_counter()
         cfg = self.config
         if int(steps) != steps or steps < 1:
-            raise ConfigError(f"--steps must be a positive integer; got {steps!r}")
+            raise ConfigError(f"{{parameter}} must be a positive integer; got {steps!r}", parameter="steps")
         pose = tuple(float(v) for v in pose)
         if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
-            raise ConfigError(f"--pose must be three finite numbers x y yaw; got {pose!r}")
+            raise ConfigError(
+                f"{{parameter}} must be three finite numbers x y yaw; got {pose!r}", parameter="pose"
+            )
         rng = rng if rng is not None else np.random.default_rng(0)
         box = self._box(grid, stats)
         C = stats.cuboid

@@ -15,7 +15,8 @@ noise, run) starts from the same pose with the same noise streams. `policy_tasks
 `check_policy_tasks`: every world is loaded and every parameter goes through the checks
 a task makes before exploring, so a bad one fails before the study folder is written.
 
-Summaries:
+Summaries (Q in the study's ``q_norm``: with ``thesis`` every run's table is renormalised by
+`study_tables` with eq. 6.5's min and max over all cuboids of all runs and steps of the study):
 
 * `resample_curve`: Q as a function of the discovered ratio on a common grid — at ``d``
   the Q of the first stop whose discovered ratio reached ``d`` (NaN beyond the run's
@@ -196,7 +197,8 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     (--discovered, --max-goals, --scans-per-stop, --q-stride), the pose noise level, the
     sensor (``load_sensor``), the exploration box (--bbox), the mapper (--res,
     --max-range), the viewpoint statistics (--cuboid, --max-range), Q (`MapQuality`:
-    --cuboid as a multiple of --res, --q-metric, p̂, d_r), the planner (`NBVPlanner`:
+    --cuboid as a multiple of --res, --z-offset as a multiple of --res, --q-metric, --q-norm,
+    p̂, d_r), the planner (`NBVPlanner`:
     policy, --alpha, --search-range, --sensor-range, --mount-height, the quality model),
     the ground grid (--robot-radius, --height-band) and the costmap (--step-cost)."""
     from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
@@ -219,7 +221,7 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     ).cuboid  # a positive number
     one_cell = (0.0, 0.0, 0.0, C, C, C)
     stand_in = VoxelGrid(np.zeros((1, 1, 1), np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="binary")
-    MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, 0.0, cfg.p_hat, cfg.d_r, cfg.q_metric)
+    MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, cfg.q_z_offset, cfg.p_hat, cfg.d_r, cfg.q_metric)
     pconf = planner_config(cfg, model_l, box)
     NBVPlanner(pconf, model)
     empty_map = VoxelGrid(
@@ -295,10 +297,27 @@ def _auc(
     return float(np.trapezoid(np.nan_to_num(c[sel], nan=0.0), grid[sel]) / (hi - lo))
 
 
-def run_rows(results) -> list[dict]:
-    """One summary record per run from a `StudyResults` (tables + meta)."""
+def study_tables(results, q_norm: str = "thesis") -> tuple[dict, dict | None]:
+    """The runs' tables with Q in ``q_norm`` (`map_quality.normalise_table`): ``thesis`` takes
+    eq. 6.5's min and max of each term over all cuboids of all runs and steps of the study
+    (`map_quality.q_bounds`), so that the curves compare; ``fixed`` keeps the tables' Q. Also
+    the bounds (None for ``fixed`` or tables without the raw terms)."""
+    from mapqual.core.nbv.map_quality import check_q_norm, has_terms, normalise_table, q_bounds
+
+    check_q_norm(q_norm)
+    with_terms = [t for t in results.tables.values() if has_terms(t)]
+    if q_norm == "fixed" or not with_terms:
+        return dict(results.tables), None
+    bounds = q_bounds(with_terms)
+    return {tid: normalise_table(t, q_norm, bounds) for tid, t in results.tables.items()}, bounds
+
+
+def run_rows(results, q_norm: str = "thesis") -> list[dict]:
+    """One summary record per run from a `StudyResults` (tables + meta), Q in ``q_norm``
+    (`study_tables`)."""
     rows = []
-    for tid, table in results.tables.items():
+    tables, _ = study_tables(results, q_norm)
+    for tid, table in tables.items():
         m = results.meta[tid]
         curve = resample_curve(table["discovered"], table["Q"])
         reached = reached_curve(curve)
@@ -307,6 +326,10 @@ def run_rows(results) -> list[dict]:
             **{k: m[k] for k in ("world", "type", "policy", "alpha", "noise", "run", "goals", "stop_reason")},
             "final_discovered": float(np.max(table["discovered"])),
             "final_Q": float(table["Q"][-1]),
+            **{
+                f"final_{k}": float(table[k][-1]) if k in table else math.nan
+                for k in ("Q_occ", "Q_empty", "Q_observed", "observed_fraction")
+            },
             "path_length": float(table["travelled"][-1]),
             "auc": _auc(reached),
             "curve": curve,

@@ -22,7 +22,6 @@ inside the cuboid box ``cell_box``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
@@ -30,37 +29,7 @@ from numba import njit, prange
 from mapqual.core.base.errors import ConfigError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.core.base.raytrace import cell_ray_into
-
-VISIBILITY_THRESHOLD = 0.8  # p of a voxel that blocks the line of sight (reference code)
-
-
-@dataclass(frozen=True)
-class SensorGeometry:
-    """The lidar of the planner: range, vertical field of view (deg), mounting height (m)."""
-
-    sensor_range: float = 10.0
-    vfov: tuple[float, float] = (-22.5, 22.5)
-    mount_height: float = 0.6
-    ground_z: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.sensor_range) and self.sensor_range > 0):
-            raise ConfigError(
-                f"--sensor-range must be a positive distance in metres; got {self.sensor_range!r}"
-            )
-        lo, hi = (float(v) for v in self.vfov)
-        if not (-90.0 <= lo < hi <= 90.0):
-            raise ConfigError(
-                f"--vfov must be LOW HIGH degrees with -90 <= LOW < HIGH <= 90; got {tuple(self.vfov)!r}"
-            )
-        if not math.isfinite(self.mount_height):
-            raise ConfigError(f"--mount-height must be finite; got {self.mount_height!r}")
-        if not math.isfinite(float(self.ground_z)):
-            raise ConfigError(f"--ground-z must be a finite height in metres; got {self.ground_z!r}")
-
-    @property
-    def sensor_z(self) -> float:
-        return float(self.ground_z + self.mount_height)
+from mapqual.core.nbv.config import VISIBILITY_THRESHOLD, SensorGeometry
 
 
 def offset_stencil(geom: SensorGeometry, cuboid: float, z_offset: float, z_layers) -> np.ndarray:

@@ -28,30 +28,10 @@ import numpy as np
 from mapqual.core.base.errors import SimulationError
 from mapqual.core.base.textio import read_text_file
 from mapqual.core.base.transforms import euler_to_quat, make_pose, quat_to_euler
+from mapqual.core.sim.config import EXPERIMENTS, ExperimentConfig
 from mapqual.core.sim.lidar import LidarScan, LidarSimulator
 from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
 from mapqual.core.sim.world import World
-
-EXPERIMENTS = ("random", "waypoints", "front", "lat", "stops")
-
-
-@dataclass
-class ExperimentConfig:
-    kind: str = "random"
-    file: Path | None = None  # waypoints / stops file
-    stops: int = 100
-    scans_per_stop: int = 1
-    speed: float = 0.5  # m/s
-    yaw_rate: float = 1.0  # rad/s, turning in place at waypoints
-    line_length: float = 10.0  # m, front / lat
-    clearance: float = 1.5  # m from the asset footprint at the closest approach (front / lat)
-    target: int | None = None  # placement index for front / lat (default: nearest the centre)
-    robot_radius: float = 0.5
-    pose_noise_level: int = 0
-    noise_all_axes: bool = False
-    range_noise: bool = True
-    seed: int = 0
-    start_ns: int = 1_000_000_000  # first stamp (ROS time 0 means "unset" to many tools)
 
 
 @dataclass

@@ -114,6 +114,25 @@ def _columns_to_station(columns: dict, viewpoint: np.ndarray, name: str) -> Stat
     return make_station(xyz, columns, viewpoint, name)
 
 
+def _ascii_column(values: np.ndarray, dt: np.dtype, path: Path, name: str) -> np.ndarray:
+    """An ascii column (parsed as float64) in its field's type, without numpy's cast warnings:
+    a float too large for a ``SIZE 4`` field (1e39) keeps its float64 value (the cloud's real
+    extent, not inf), an integer field refuses values outside its type."""
+    if not values.size:
+        return values.astype(dt)
+    if dt.kind == "f":
+        finite = np.abs(values[np.isfinite(values)])
+        return values if finite.size and finite.max() > np.finfo(dt).max else values.astype(dt)
+    info = np.iinfo(dt)
+    if not np.isfinite(values).all() or values.min() < info.min or values.max() > info.max:
+        bad = values[~np.isfinite(values) | (values < info.min) | (values > info.max)]
+        raise FormatError(
+            f"{path}: PCD ascii field {name!r} is {dt.name} ({info.min}..{info.max}) but holds "
+            f"{bad.flat[0]:g}"
+        )
+    return values.astype(dt)
+
+
 def read_pcd(path: Path) -> list[Station]:
     raw = Path(path).read_bytes()
     header, start = _parse_header(raw, path)
@@ -142,7 +161,7 @@ def read_pcd(path: Path) -> list[Station]:
             block = table[:, col : col + c]
             col += c
             if name != "_":
-                columns[name] = (block[:, 0] if c == 1 else block).astype(dt)
+                columns[name] = _ascii_column(block[:, 0] if c == 1 else block, dt, path, name)
     elif encoding == "binary":
         rec = np.dtype([(f"f{i}", dt, (c,)) for i, (dt, c) in enumerate(zip(dtypes, counts))])
         need = n * rec.itemsize

@@ -102,12 +102,14 @@ def write_stations(
     format: str | None = None,
     encoding: str | None = None,
     parameters: dict | None = None,
+    extra_provenance: dict | None = None,
 ) -> Path:
     """Write stations atomically. Single-station formats get the stations merged.
 
     ``encoding``: PCD ``ascii|binary|binary_compressed`` (default binary), PLY
     ``ascii|binary_little_endian|binary_big_endian`` (default little endian), LAS/LAZ from
-    the suffix. Provenance (with ``parameters``) is embedded in the file or a sidecar.
+    the suffix. Provenance (with ``parameters``, and ``extra_provenance``'s keys such as
+    ``source``) is embedded in the file or a sidecar.
     """
     from mapqual.core.base.provenance import provenance
 
@@ -115,7 +117,7 @@ def write_stations(
     fmt = cloud_format(path, format)
     if not stations:
         raise FormatError(f"{path}: nothing to write (no station)")
-    prov = provenance(parameters=parameters or {}, format=fmt)
+    prov = provenance(parameters=parameters or {}, format=fmt, **(extra_provenance or {}))
     _function(fmt, 1)(path, list(stations), encoding, prov)
     return path
 
@@ -128,13 +130,14 @@ def write_cloud(
     encoding: str | None = None,
     transform=None,
     parameters: dict | None = None,
+    extra_provenance: dict | None = None,
 ) -> Path:
     """Write one cloud (points (N, 3) + optional per-point fields) atomically."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise FormatError(f"{path}: points must have shape (N, 3); got {pts.shape!r}")
     station = Station(pts, dict(fields or {}), np.eye(4) if transform is None else transform, Path(path).stem)
-    return write_stations(path, [station], format, encoding, parameters)
+    return write_stations(path, [station], format, encoding, parameters, extra_provenance)
 
 
 def describe_cloud(path: str | Path, format: str | None = None) -> dict:

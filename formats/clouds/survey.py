@@ -21,7 +21,9 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat, transform_points
+from mapqual.formats.clouds.las_header import check_las_header
 from mapqual.formats.clouds.station import Station, make_station, merge_stations, provenance_line
+from mapqual.formats.error_detail import error_detail
 from mapqual.formats.files.atomic import atomic_path
 
 _LAS_SKIP = {"X", "Y", "Z", "x", "y", "z"}
@@ -38,10 +40,16 @@ _E57_FIELDS = {
 def read_las(path: Path) -> list[Station]:
     import laspy
 
+    check_las_header(path)  # before laspy, which believes the header's counts (las_header.py)
+    what = "the header and variable length records"
     try:
-        las = laspy.read(str(path))
-    except Exception as err:  # laspy raises several unrelated types for corrupt files
-        raise FormatError(f"{path}: cannot read LAS/LAZ file: {err}") from err
+        with laspy.open(str(path)) as reader:
+            what = f"the {reader.header.point_count} point records"
+            las = reader.read()
+    except BaseException as err:  # laspy raises several unrelated types, lazrs a Rust PanicException
+        if not isinstance(err, Exception) and type(err).__name__ != "PanicException":
+            raise  # Ctrl-C, exit
+        raise FormatError(f"{path}: cannot read LAS/LAZ file: {error_detail(err)} (reading {what})") from err
     xyz = np.stack(
         [
             np.asarray(las.x, dtype=np.float64),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
+    "FolderLock": "folder_lock",
     "PICTURE_SUFFIXES": "pictures",
     "RESULT_MANIFEST": "atomic",
     "atomic_dir": "atomic",

@@ -15,6 +15,9 @@ preview does not replace a photograph). The kinds are read cheaply from the file
 * ``.csv``/``.parquet`` tables: the ``# mapqual:`` first line / footer metadata
   (``mapqual-table``);
 * pictures: ``mapqual`` in their metadata (``mapqual-picture``);
+* point clouds (``.ply``, ``.pcd``, ``.las``, ``.laz``; convert's occupied-voxel export):
+  ``mapqual`` in the header (the PLY/PCD provenance comment, LAS's generating software)
+  (``mapqual-cloud``);
 * reports (``.html``): the ``mapqual-provenance`` block (``mapqual-report``).
 """
 
@@ -107,6 +110,8 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return "mapqual-table" if _head(p)[:11] == b"# mapqual: " else None
     if sfx == ".parquet":
         return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
+    if sfx in CLOUD_OUTPUT_SUFFIXES:  # PLY/PCD provenance comment, LAS generating software: in the header
+        return "mapqual-cloud" if b"mapqual" in _head(p)[:4096] else None
     from mapqual.formats.files.pictures import PICTURE_SUFFIXES
 
     if sfx in PICTURE_SUFFIXES:
@@ -133,6 +138,7 @@ def check_replaceable(path: str | os.PathLike, option: str, kinds: str | tuple[s
 
 
 MAP_KINDS = {".npz": "mapqual-grid", ".ot": "mapqual-octomap", ".bt": "mapqual-octomap"}
+CLOUD_OUTPUT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")  # the clouds mapqual writes (convert's export)
 
 
 def check_replaceable_map(path: str | os.PathLike, option: str) -> None:

@@ -6,6 +6,10 @@ mapqual's dense ``.npz`` grid. Every command that takes a map (``eval-metrics``,
 ``extract-cuboids``, ``plan-nbv``, ``predict-quality``) reads it here, so they accept the
 same files and word a wrong one the same way; ``option`` (``"--map"``) names the flag in
 messages. The suffixes come from the kinds table (`mapqual.formats.kinds.MAP_SUFFIXES`).
+
+``export_occupied_cloud(map, cloud)`` goes the other way for CloudCompare / PDAL users: the
+centres of the voxels above an occupancy threshold as a ``.ply``/``.pcd``/``.las``/``.laz``
+cloud with the probability per point (``mapqual convert MAP cloud.ply``).
 """
 
 from __future__ import annotations
@@ -13,8 +17,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from mapqual.core.base.errors import ConfigError, FormatError
-from mapqual.core.base.grid import VoxelGrid
+from mapqual.core.base.grid import VoxelGrid, key_to_coord
 from mapqual.formats.kinds import MAP_SUFFIXES
 
 
@@ -66,3 +72,105 @@ def read_map(
             "(a damaged file, or several trees in one file?)"
         )
     return grid
+
+
+# ------------------------------------------------------------------ occupied voxels as a cloud
+CLOUD_EXPORT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")  # formats that keep a named float field
+
+
+def is_cloud_export(path: str | Path) -> bool:
+    """Whether ``path`` names a point cloud that `export_occupied_cloud` writes."""
+    return Path(path).suffix.lower() in CLOUD_EXPORT_SUFFIXES
+
+
+def _probability(logodds) -> np.ndarray:
+    """Occupancy probability (float32) of log-odds, as `VoxelGrid.probability` computes it."""
+    with np.errstate(over="ignore"):
+        return (1.0 / (1.0 + np.exp(-np.asarray(logodds, np.float64)))).astype(np.float32)
+
+
+def occupied_voxels(
+    path: str | Path, threshold: float = 0.5, bbox=None, option: str | None = None
+) -> tuple[np.ndarray, np.ndarray, float, dict | None]:
+    """The voxels of a map file with probability ``p > threshold``: keys (M, 3) int64 in key
+    order, ``p`` (M,) float32, the resolution and the map's own provenance.
+
+    ``.ot``/``.bt`` trees are read sparsely (a pruned leaf above the threshold gives each of
+    its voxels); ``bbox`` (XMIN YMIN ZMIN XMAX YMAX ZMAX, m) keeps the voxels it touches.
+    """
+    from mapqual.formats.octomap import tree_files
+
+    p = Path(path)
+    thr = np.float64(threshold)
+    if map_suffix(p, option) == ".npz":
+        grid = read_map(p, option)
+        prob = grid.probability()
+        with np.errstate(invalid="ignore"):
+            idx = np.argwhere(prob > thr)  # unknown (NaN) is never above
+        keys, vals = idx + grid.origin_key, prob[tuple(idx.T)]
+        res, prov = grid.res, grid.metadata.get("provenance")
+    else:
+        lv = tree_files.read_octree_leaves(p)
+        leaf_p = _probability(lv.values)
+        sel = leaf_p > thr
+        sub = tree_files.OctreeLeaves(lv.keys[sel], lv.depth[sel], lv.values[sel], lv.res).expanded()
+        keys, vals = sub.keys, _probability(sub.values)
+        res, prov = lv.res, lv.provenance
+    if bbox is not None:
+        kmin, kmax = tree_files.metric_box_keys(bbox, res)
+        inside = np.all((keys >= kmin) & (keys < kmax), axis=1)
+        keys, vals = keys[inside], vals[inside]
+    order = np.lexsort(keys.T[::-1])
+    return keys[order], vals[order], float(res), prov
+
+
+def export_occupied_cloud(
+    map_path: str | Path,
+    out: str | Path,
+    threshold: float = 0.5,
+    bbox=None,
+    option: str | None = None,
+    parameters: dict | None = None,
+) -> dict:
+    """Write the centres of the voxels with ``p > threshold`` as a point cloud, atomically.
+
+    ``out``: ``.ply``, ``.pcd``, ``.las`` or ``.laz`` (`mapqual.formats.clouds.reader.write_cloud`);
+    each point carries its voxel's probability as the float32 field ``probability`` (a PLY
+    vertex property, a PCD field, a LAS extra dimension; not intensity), the provenance
+    names the map and keeps its own. LAS stores coordinates to 1 mm (`write_las`'s scale), so
+    centres are exact for resolutions that are multiples of 2 mm. Raises `ConfigError`, and
+    writes nothing, when no voxel passes. Returns the counts for the command's summary.
+    """
+    from mapqual.formats.clouds.reader import write_cloud
+
+    if not 0.0 <= float(threshold) < 1.0:
+        raise ConfigError(f"--occ-threshold must be a probability in [0, 1); got {threshold!r}")
+    q = Path(out)
+    if not is_cloud_export(q):
+        raise FormatError(
+            f"{q}: convert exports occupied voxels as {', '.join(CLOUD_EXPORT_SUFFIXES)}; "
+            f"got {q.suffix or 'no suffix'!r}"
+        )
+    keys, prob, res, source_prov = occupied_voxels(map_path, threshold, bbox, option)
+    if not len(keys):
+        raise ConfigError(
+            f"{_where(Path(map_path), option)}: no voxel has p > {float(threshold):g}"
+            + (" inside --bbox" if bbox is not None else "")
+            + "; nothing written (lower --occ-threshold)"
+        )
+    params = {"input": str(map_path), "occ_threshold": float(threshold), "res": res}
+    params["bbox"] = [float(v) for v in np.ravel(bbox)] if bbox is not None else None
+    write_cloud(
+        q,
+        key_to_coord(keys, res),
+        {"probability": prob},
+        parameters=params | (parameters or {}),
+        extra_provenance={"source": str(map_path), "source_provenance": source_prov},
+    )
+    return {
+        "points": int(len(keys)),
+        "res": res,
+        "occ_threshold": float(threshold),
+        "probability_min": float(prob.min()),
+        "probability_max": float(prob.max()),
+    }

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from mapqual.core.base.errors import BagError
+from mapqual.formats.error_detail import error_detail
 from mapqual.formats.recordings import ros_types as rt
 
 if TYPE_CHECKING:
@@ -47,7 +48,16 @@ def _read_errors():
         from mcap.exceptions import McapError as mcap_error
     except ImportError:  # pragma: no cover
         mcap_error = ValueError
+    sqlite_error: type[Exception]
+    try:  # rosbags reads sqlite3 storage through apsw when it is installed
+        from apsw import Error as sqlite_error
+    except ImportError:  # pragma: no cover
+        sqlite_error = sqlite3.DatabaseError
     return (
+        sqlite_error,
+        TypeError,  # rosbags' MCAP reader on a file cut inside its magic (ord() of b"")
+        OverflowError,  # and on a record length beyond any index
+        MemoryError,  # a crafted record length read as one allocation
         AnyReaderError,
         R1,
         R2,
@@ -107,7 +117,10 @@ class Bag:
             raise
         except self._errors as err:
             self.close()
-            raise BagError(f"{self.path}: cannot read bag: {err} (truncated or corrupt?)") from err
+            raise BagError(
+                f"{self.path}: cannot read bag: {error_detail(err)} (reading its header and index; truncated "
+                "or corrupt?)"
+            ) from err
 
     # opening ---------------------------------------------------------------------------
     def _open(self) -> None:
@@ -261,7 +274,9 @@ class Bag:
         except BagError:
             raise
         except self._errors as err:
-            raise BagError(f"{self.path}: cannot read messages: {err} (truncated or corrupt bag?)") from err
+            raise BagError(
+                f"{self.path}: cannot read messages: {error_detail(err)} (truncated or corrupt bag?)"
+            ) from err
 
     def _mcap_messages(self, topics, start_ns, end_ns):
         assert self._mcap is not None  # an MCAP file

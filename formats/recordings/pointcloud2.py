@@ -99,7 +99,11 @@ def _fields(msg, step: int, where: str) -> dict[str, tuple[int, np.dtype, int]]:
                 "expected 1..8 (INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64)"
             )
         dt = DATATYPE_TO_NUMPY[dtc]
-        count = max(count, 1)
+        if count < 1:  # once read as 1; a field of no values has nothing to decode
+            raise PointCloudError(
+                f"{where}: field {name!r} has PointField count {count}; expected at least 1 value per "
+                "point (a corrupt or hand-built message?)"
+            )
         if off < 0 or off + dt.itemsize * count > step:
             raise PointCloudError(
                 f"{where}: field {name!r} (offset {off}, {count} x {dt.name}) does not fit in point_step "

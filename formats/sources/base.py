@@ -11,9 +11,10 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-from mapqual.core.base.scan import Scan
+if TYPE_CHECKING:  # numpy stays unloaded: the CLI reads IngestOptions' defaults at start
+    from mapqual.core.base.scan import Scan
 
 
 @dataclass

@@ -10,7 +10,7 @@ finished (cuboid, model) task, so a rerun resumes where it stopped.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from mapqual.progress import ProgressFn, Reporter, WarnFn
@@ -84,6 +84,7 @@ def degrade_study(
     serial: bool = False,
     progress: ProgressFn | None = None,
     on_warning: WarnFn | None = None,
+    dashboard: Callable[[str], None] | None = None,
 ) -> DegradeStudy:
     """Run (or resume) the degradation study of ``references`` in ``study_dir``; analyse it.
 
@@ -91,7 +92,9 @@ def degrade_study(
     ``occ_thresholds``/``reg_dists``: numbers, or comma lists as the CLI's flags.
     Every parameter is checked before ``study_dir`` is written. Only the task files and
     ``study.json`` are written here; the tables and figures are the CLI's.
-    ``progress`` follows "reading references" and the degradation tasks.
+    ``progress`` follows "reading references" and the degradation tasks. ``dashboard``:
+    None (the local Dask cluster runs no dashboard) or a function told where it is
+    (127.0.0.1 only; `mapqual.core.runner.run_tasks`).
     """
     from pathlib import Path
 
@@ -120,6 +123,8 @@ def degrade_study(
         raise ConfigError("degrade-study needs at least one --reference REF")
     if serial and scheduler:
         raise ConfigError("--serial and --scheduler exclude each other")
+    if serial and dashboard is not None:
+        raise ConfigError("--serial runs without Dask, so it has no dashboard: drop --dashboard or --serial")
     if not (0.0 < good_fraction < 1.0):
         raise ConfigError(f"--good-fraction must be in (0, 1); got {good_fraction!r}")
     if thresholds < 2:
@@ -186,8 +191,13 @@ def degrade_study(
         workers=workers,
         serial=serial,
         progress=task_progress,
+        dashboard=dashboard,
     )
     rep.end(stage, advance, len(tasks))
+    if results.replaced:
+        rep.warn(
+            f"{len(results.replaced)} task files in {study_dir} belonged to another study and were recomputed"
+        )
     t_tasks = time.perf_counter() - t0
     analysis_params = {
         "good_fraction": good_fraction,

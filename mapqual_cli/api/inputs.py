@@ -113,6 +113,28 @@ def _name(obj, default: str) -> str:
     return str(obj) if isinstance(obj, (str, Path)) else default
 
 
+def map_sensor_model(grid: VoxelGrid) -> dict:
+    """The sensor model a map was built with, from its metadata (build-map's ``.npz`` keeps
+    ``parameters``, its ``.ot``/``.bt`` the provenance's): ``prob_hit``, ``clamp_max``,
+    ``scans`` (None when unrecorded) and ``recorded`` (False: OctoMap's defaults 0.7 / 0.971)."""
+    meta = grid.metadata or {}
+    prov = meta.get("source_provenance") or meta.get("provenance") or {}
+    params = meta.get("parameters") or prov.get("parameters") or {}
+    stats = meta.get("stats") or prov.get("mapping") or {}
+    try:
+        hit, cmax = float(params["prob_hit"]), float(params["clamp_max"])
+        recorded = True
+    except (KeyError, TypeError, ValueError):
+        hit, cmax, recorded = 0.7, 0.971, False
+    scans = stats.get("scans") if isinstance(stats, dict) else None
+    return {
+        "prob_hit": hit,
+        "clamp_max": cmax,
+        "scans": int(scans) if isinstance(scans, (int, float)) else None,
+        "recorded": recorded,
+    }
+
+
 def make_cuboids(
     map_in,
     ref_in,
@@ -152,7 +174,7 @@ def make_cuboids(
         from mapqual.core.quality.cuboids import attach_map
 
         try:
-            return attach_map(ref, grid)
+            cs = attach_map(ref, grid)
         except GridError as err:  # name the files and their extents
             lo = ref.min_corner.min(axis=0)
             hi = ref.min_corner.max(axis=0) + ref.cuboid
@@ -160,6 +182,8 @@ def make_cuboids(
                 f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
                 f"({span(lo, hi)}): {err}"
             ) from None
+        cs.metadata["map_sensor_model"] = map_sensor_model(grid)
+        return cs
     if ref.kind in ("probability", "logodds"):
         warn(
             f"--reference {ref_path} is an occupancy map (kind {ref.kind!r}), not a reference grid "
@@ -182,6 +206,7 @@ def make_cuboids(
             f"--map {map_path} ({span(grid.bbox_min, grid.bbox_max)}) vs --reference {ref_path} "
             f"({span(ref.bbox_min, ref.bbox_max)}): {err}"
         ) from None
+    cs.metadata["map_sensor_model"] = map_sensor_model(grid)
     cs.metadata["inputs"] = {
         "map": str(Path(map_path).resolve()) if isinstance(map_in, (str, Path)) else None,
         "reference": str(Path(ref_path).resolve()) if isinstance(ref_in, (str, Path)) else None,

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from mapqual.core.base.grid import VoxelGrid
 from mapqual.progress import ProgressFn, Reporter, WarnFn
+
+if TYPE_CHECKING:  # numpy stays unloaded until a map is built (the CLI reads the defaults at start)
+    from mapqual.core.base.grid import VoxelGrid
 
 
 @dataclass

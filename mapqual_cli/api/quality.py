@@ -28,7 +28,8 @@ class QualityResult:
     ``table``: the cuboids.csv columns, one 1-D numpy array each (identification, set,
     observed, counts, then the metric columns ``columns``); ``summary``: ``counts``,
     ``statistics`` (per metric column: count, mean, median, p10, p90 over observed U_occ
-    cuboids, L1 over observed U_empty) and ``statistics_scope``; ``cuboids``: the
+    cuboids, L1 over observed U_empty), ``statistics_scope`` and ``occ_threshold_check``
+    (per ``--occ-threshold``: the map voxels above it, `occupancy_check`); ``cuboids``: the
     `CuboidSet` compared; ``capped``: per Sinkhorn iteration column, the observed U_occ
     cuboids that stopped at the iteration cap.
     """
@@ -102,6 +103,74 @@ def cuboid_table(cset, metrics: dict) -> dict:
     t.update({k: v for k, v in metrics.items() if k.startswith("n_rec@")})
     t.update({k: v for k, v in metrics.items() if k != "n_gt" and not k.startswith("n_rec@")})
     return t
+
+
+FEW_ABOVE_THRESHOLD = 0.01  # of the occupied map voxels: fewer above --occ-threshold warns
+
+
+def occupancy_check(cset, thresholds: Sequence[float]) -> tuple[list[dict], list[str]]:
+    """How many map voxels of the compared cuboids pass each ``--occ-threshold`` (``p > p̂``).
+
+    Per threshold: the voxels above it, the occupied ones (``p > 0.5``), the map's highest
+    probability there, and the hits an unknown voxel needs to exceed it with the map's
+    sensor model (`mapqual.core.mapping.mapper.hits_to_exceed`; the model from the map's
+    metadata, `mapqual.inputs.map_sensor_model`). ``warning`` is True when no voxel, or fewer
+    than 1 % of the occupied ones, pass: the metrics then score an almost empty
+    reconstruction (a map from one or two scans holds p = prob_hit = 0.7 at best). Returns
+    the rows (summary.json's ``occ_threshold_check``) and the warnings.
+    """
+    from mapqual.core.mapping.mapper import hits_to_exceed
+    from mapqual.core.quality.metrics import fmt
+
+    model = cset.metadata.get("map_sensor_model") or {}
+    hit, cmax = float(model.get("prob_hit", 0.7)), float(model.get("clamp_max", 0.971))
+    rec = np.asarray(cset.rec)  # float32, compared in float64 as the metrics do
+    occupied = int((rec > np.float64(0.5)).sum())
+    top = float(rec.max()) if rec.size else float("nan")
+    rows, texts = [], []
+    for p in thresholds:
+        above = int((rec > np.float64(p)).sum())
+        need = hits_to_exceed(float(p), hit, cmax)
+        warn = float(p) > 0.5 and (above == 0 or above < FEW_ABOVE_THRESHOLD * occupied)
+        rows.append(
+            {
+                "occ_threshold": float(p),
+                "voxels_above": above,
+                "voxels_occupied": occupied,
+                "max_probability": top,
+                "hits_needed": need,
+                "prob_hit": hit,
+                "clamp_max": cmax,
+                "sensor_model_recorded": bool(model.get("recorded", False)),
+                "scans": model.get("scans"),
+                "warning": bool(warn),
+            }
+        )
+        if not warn:
+            continue
+        pt = fmt(p)
+        if above == 0:
+            what = f"no map voxel of the compared cuboids has p > {pt} ({occupied} have p > 0.5)"
+        else:
+            what = (
+                f"only {above} of the {occupied} occupied map voxels (p > 0.5) of the compared cuboids "
+                f"have p > {pt} ({100.0 * above / occupied:.2g} %)"
+            )
+        source = "the map's" if model.get("recorded") else "OctoMap's default (the map records none)"
+        hits = (
+            f"a voxel needs {need} hit{'s' if need != 1 else ''} without a miss to exceed {pt}"
+            if need is not None
+            else f"no number of hits exceeds {pt} (the clamp holds p at {cmax:g})"
+        )
+        scans = model.get("scans")
+        held = f"; the map holds {scans} scan{'s' if scans != 1 else ''}" if scans else ""
+        texts.append(
+            f"--occ-threshold {pt}: {what}; the highest probability is {top:.4g} and with {source} "
+            f"sensor model (prob_hit {hit:g}, clamp_max {cmax:g}) {hits}{held}. The metrics at {pt} "
+            "score an (almost) empty reconstruction; for a map from one or two scans use "
+            "--occ-threshold 0.5"
+        )
+    return rows, texts
 
 
 def _path_or_none(x) -> str | None:
@@ -195,6 +264,9 @@ def evaluate(
         cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate
     )
     rep.end("metrics per cuboid", advance, len(cset))
+    occ_check, occ_warnings = occupancy_check(cset, ps)
+    for text in occ_warnings:
+        rep.warn(text)
     stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
     occ_obs = cset.occ & cset.observed
     first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
@@ -227,6 +299,7 @@ def evaluate(
             "counts": counts,
             "statistics": stats,
             "statistics_scope": "observed U_occ cuboids (l1: observed U_empty)",
+            "occ_threshold_check": occ_check,
         },
         parameters=params,
         inputs=inputs,

@@ -91,6 +91,7 @@ def run_cli(group: click.Group, argv: list[str]) -> None:
     from mapqual.core.base import provenance as prov_mod
 
     cmd = group.get_command(click.Context(group), argv[0])
+    assert cmd is not None, argv[0]  # the demo runs the group's own subcommands
     previous = prov_mod._CURRENT_COMMAND
     prov_mod.set_command(["mapqual", *argv])
     try:

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import click
 
+from mapqual.formats.sources.base import IngestOptions
 from mapqual_cli import CONTEXT_SETTINGS
+from mapqual_cli.options import apply_options, config_option, field_default
 
 INGEST_KEYS = (
     "cloud_topic",
@@ -29,122 +31,115 @@ INGEST_KEYS = (
     "seed",
     "transform",
 )
+NOISE_AXES = {False: "yaw", True: "rpy"}  # --noise-axes value of IngestOptions.noise_all_axes
 
 
 def ingest_options(fn):
     """Click decorator adding the ingest options (thesis §3.1.1, §3.2.2, Table 3.2; issue 2) to a command."""
     opts = [
-        click.option(
+        config_option(
+            IngestOptions,
+            "cloud_topic",
             "--cloud-topic",
-            default=None,
             metavar="TOPIC",
             help="PointCloud2 topic (default: the bag's only PointCloud2 topic).",
         ),
-        click.option(
-            "--fixed-frame", default="map", show_default=True, help="Frame the scans are expressed in."
+        config_option(
+            IngestOptions, "fixed_frame", "--fixed-frame", help="Frame the scans are expressed in."
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "pose",
             "--pose",
-            default="tf",
-            show_default=True,
             metavar="SOURCE",
             help="Sensor pose source: tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE[,TIMES].",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "extrinsics",
             "--extrinsics",
-            default=None,
             metavar="T",
             help="Sensor->base override: a transform file, 'x y z qx qy qz qw' or 'x y z roll pitch yaw'.",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "start",
             "--start",
-            type=float,
-            default=None,
             metavar="S",
             help="Skip scans before S seconds from the first message.",
         ),
-        click.option(
-            "--end",
-            type=float,
-            default=None,
-            metavar="S",
-            help="Stop after S seconds from the first message.",
+        config_option(
+            IngestOptions, "end", "--end", metavar="S", help="Stop after S seconds from the first message."
         ),
-        click.option("--every", type=int, default=1, show_default=True, help="Keep one scan in N."),
-        click.option(
+        config_option(IngestOptions, "every", "--every", help="Keep one scan in N."),
+        config_option(
+            IngestOptions,
+            "max_pose_gap",
             "--max-pose-gap",
-            type=float,
-            default=0.1,
-            show_default=True,
             metavar="S",
             help="Largest gap between the two poses a scan's pose is interpolated from.",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "motion_filter",
             "--motion-filter/--no-motion-filter",
-            default=False,
-            show_default=True,
             help="Keep a scan only if the sensor moved or turned enough since the last kept one.",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "min_translation",
             "--min-translation",
-            type=float,
-            default=0.005,
-            show_default=True,
             metavar="M",
             help="Motion filter: minimum translation (m).",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "min_rotation",
             "--min-rotation",
-            type=float,
-            default=0.0043,
-            show_default=True,
             metavar="RAD",
             help="Motion filter: minimum rotation (rad).",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "max_yaw_rate",
             "--max-yaw-rate",
-            type=float,
-            default=None,
             metavar="RAD/S",
             help="Turning filter: drop scans whose yaw rate exceeds this.",
         ),
-        click.option(
+        config_option(
+            IngestOptions,
+            "pose_noise_level",
             "--pose-noise-level",
             type=click.IntRange(0, 2),
-            default=0,
-            show_default=True,
             help="Localisation noise (thesis Table 3.2): 0 none, 1 = 5 mm/0.005 rad, 2 = 5 cm/0.01 rad.",
         ),
-        click.option(
+        # noise_all_axes as a choice: its default follows the field (False -> yaw)
+        config_option(
+            IngestOptions,
+            "noise_all_axes",
             "--noise-axes",
-            type=click.Choice(["yaw", "rpy"]),
-            default="yaw",
-            show_default=True,
+            default=NOISE_AXES[field_default(IngestOptions, "noise_all_axes")],
+            type=click.Choice(list(NOISE_AXES.values())),
             help="Orientation noise on yaw only (reference code) or roll, pitch and yaw.",
         ),
-        click.option(
-            "--seed", type=int, default=0, show_default=True, help="Seed of the localisation noise."
-        ),
-        click.option(
+        config_option(IngestOptions, "seed", "--seed", help="Seed of the localisation noise."),
+        config_option(
+            IngestOptions,
+            "transform",
             "--transform",
             type=click.Path(dir_okay=False),
-            default=None,
             metavar="FILE",
             help="Rigid transform (4x4 text or JSON, e.g. from mapqual align) applied to poses and points.",
         ),
     ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
+    return apply_options(fn, opts)
 
 
 def options_from_kwargs(kwargs: dict):
     """Pop the ingest options out of a command's ``kwargs`` and return an `IngestOptions`."""
-    from mapqual.formats.sources.registry import IngestOptions
-
     vals = {k: kwargs.pop(k) for k in INGEST_KEYS if k in kwargs}
-    axes = vals.pop("noise_axes", "yaw")
-    return IngestOptions(noise_all_axes=(axes == "rpy"), **vals)
+    axes = vals.pop("noise_axes", NOISE_AXES[field_default(IngestOptions, "noise_all_axes")])
+    return IngestOptions(noise_all_axes=(axes == NOISE_AXES[True]), **vals)
 
 
 def summary_rows(summary, notes: dict | None = None) -> list[tuple]:

@@ -15,8 +15,10 @@ from typing import TYPE_CHECKING
 
 import click
 
+import mapqual.maps as api
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
+from mapqual_cli.options import api_option, bbox_option
 
 if TYPE_CHECKING:
     from mapqual.core.base.grid import VoxelGrid
@@ -38,44 +40,39 @@ def _check_map_path(path: Path, flag: str) -> str:
     type=click.Path(dir_okay=False, path_type=Path),
     help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid).",
 )
-@click.option("--res", type=float, default=0.1, show_default=True, help="Voxel edge (m).")
-@click.option(
+@api_option(api.build_map, "res", "--res", help="Voxel edge (m).")
+@api_option(
+    api.build_map,
+    "max_range",
     "--max-range",
-    type=float,
-    default=20.0,
-    show_default=True,
     help="Rays longer than this only clear space up to it (m); 20 in simulation, 10 on the real robot.",
 )
-@click.option(
+@api_option(
+    api.build_map,
+    "z_range",
     "--z-range",
     nargs=2,
     type=float,
-    default=None,
     metavar="ZMIN ZMAX",
     help="Drop points (with their rays) whose z in the fixed frame is outside [ZMIN, ZMAX], "
     "as octomap_server's pointcloud_min_z/max_z.",
 )
-@click.option(
-    "--prob-hit", type=float, default=0.7, show_default=True, help="Sensor model: P(occupied | hit)."
-)
-@click.option(
-    "--prob-miss", type=float, default=0.4, show_default=True, help="Sensor model: P(occupied | miss)."
-)
-@click.option(
-    "--clamp-min", type=float, default=0.1192, show_default=True, help="Lower clamping probability."
-)
-@click.option("--clamp-max", type=float, default=0.971, show_default=True, help="Upper clamping probability.")
-@click.option(
+@api_option(api.build_map, "prob_hit", "--prob-hit", help="Sensor model: P(occupied | hit).")
+@api_option(api.build_map, "prob_miss", "--prob-miss", help="Sensor model: P(occupied | miss).")
+@api_option(api.build_map, "clamp_min", "--clamp-min", help="Lower clamping probability.")
+@api_option(api.build_map, "clamp_max", "--clamp-max", help="Upper clamping probability.")
+@api_option(
+    api.build_map,
+    "engine",
     "--engine",
     type=click.Choice(["native", "octomap"]),
-    default="native",
-    show_default=True,
     help="native: mapqual's parallel mapper; octomap: the real OctoMap library (pyoctomap), same result.",
 )
-@click.option(
+@api_option(
+    api.build_map,
+    "threads",
     "--threads",
     type=int,
-    default=None,
     help="Threads of the native engine (default: all; used in powers of two). OctoMap runs on one.",
 )
 @click.option(
@@ -209,26 +206,43 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
 @click.command("convert", context_settings=CONTEXT_SETTINGS)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
 @click.argument("output", metavar="OUT", type=click.Path(dir_okay=False, path_type=Path))
+@bbox_option("Keep only voxels inside this box (m); needed for dense grids of huge pruned trees.")
 @click.option(
-    "--bbox",
-    nargs=6,
+    "--occ-threshold",
     type=float,
     default=None,
-    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-    help="Keep only voxels inside this box (m); needed for dense grids of huge pruned trees.",
+    help="Cloud OUT only: export the voxels with p above this [default: 0.5, the occupied test].",
 )
-def convert(input_path, output, bbox):
-    """Convert a map between .ot, .bt and .npz (also OctoMap files from octomap_server).
+def convert(input_path, output, bbox, occ_threshold):
+    """Convert a map between .ot, .bt and .npz (also OctoMap files from octomap_server), or
+    export its occupied voxels as a point cloud (OUT .ply, .pcd, .las, .laz).
 
     .ot keeps log-odds; .bt keeps occupied/free only (OctoMap's max-likelihood, pruned);
     reading a .bt gives occupied voxels the upper and free ones the lower clamping log-odds.
+    A cloud holds the centres of the voxels with p > --occ-threshold, each with its
+    probability as the float field `probability` (for CloudCompare, PDAL).
     """
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.octomap import tree_files as octomap_io
     from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
+    from mapqual.formats.products.maps import is_cloud_export
     from mapqual_cli import ui
 
+    if is_cloud_export(output):
+        return _export_cloud(input_path, output, bbox, 0.5 if occ_threshold is None else occ_threshold)
+    from mapqual.core.base.errors import FormatError
+    from mapqual.formats.kinds import MAP_SUFFIXES
+
+    if output.suffix.lower() not in MAP_SUFFIXES:
+        raise FormatError(
+            f"OUT {output}: unknown output type {output.suffix.lower() or 'no suffix'!r}; expected a map "
+            "(.ot, .bt, .npz) or a cloud of its occupied voxels (.ply, .pcd, .las, .laz)"
+        )
+    if occ_threshold is not None:
+        raise ConfigError(
+            f"--occ-threshold applies to a cloud OUT (.ply, .pcd, .las, .laz); OUT {output} is a map"
+        )
     s_in = _check_map_path(input_path, "IN")
     s_out = _check_map_path(output, "OUT")
     ui.check_output_place(output, "OUT", inputs=[input_path])
@@ -288,6 +302,31 @@ def convert(input_path, output, bbox):
         ("voxels known", f"{counts['known']:,}"),
         ("voxels occupied", f"{counts['occupied']:,}"),
         ("voxels free", f"{counts['free']:,}"),
+        ("time", f"{time.perf_counter() - t0:.2f} s"),
+    ]
+    ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
+
+
+def _export_cloud(input_path: Path, output: Path, bbox, threshold: float) -> None:
+    """convert MAP CLOUD: the occupied voxel centres with their probability (`export_occupied_cloud`)."""
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.formats.files.ownership import check_replaceable
+    from mapqual.formats.products.maps import export_occupied_cloud
+    from mapqual_cli import ui
+
+    _check_map_path(input_path, "IN")
+    ui.check_output_place(output, "OUT", inputs=[input_path])
+    check_replaceable(output, "OUT", "mapqual-cloud")
+    if not input_path.exists():
+        raise ConfigError(f"IN {input_path}: no such file")
+    t0 = time.perf_counter()
+    out = export_occupied_cloud(input_path, output, threshold, bbox, option="IN")
+    rows = [
+        ("input", str(input_path)),
+        ("output", str(output)),
+        ("resolution", f"{out['res']:g} m"),
+        (f"points (voxels with p > {threshold:g})", f"{out['points']:,}"),
+        ("probability", f"{out['probability_min']:.4g}..{out['probability_max']:.4g} (field 'probability')"),
         ("time", f"{time.perf_counter() - t0:.2f} s"),
     ]
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))

@@ -338,6 +338,8 @@ def eval_metrics(
             "counts": counts,
             "statistics": stats,
             "statistics_scope": result.summary["statistics_scope"],
+            "occ_threshold_check": result.summary["occ_threshold_check"],
+            "warnings": list(result.warnings),
             "correlation": corr,
             "grids": cset.metadata,
             "files": files + ["summary.json"],

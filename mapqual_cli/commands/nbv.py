@@ -8,15 +8,22 @@ from pathlib import Path
 
 import click
 
+import mapqual.nbv as api
+from mapqual.core.nbv.config import ExploreConfig, PlannerConfig, SensorGeometry  # light: no numpy
 from mapqual.core.nbv.policies import ALPHA_POLICIES, POLICIES  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS, ui
+from mapqual_cli.options import api_option, apply_options, bbox_option, config_option
 
 POLICY_HELP = " | ".join(POLICIES) + "."  # the policy registry, in its order
 GOAL_TOPIC = "/nbv/goal"
 
 
 def planner_options(fn, with_policy: bool = True):
-    """Options shared by plan-nbv, explore and compare-policies (the planner's parameters)."""
+    """Options shared by plan-nbv, explore and compare-policies (the planner's parameters).
+
+    Defaults: `PlannerConfig` and `SensorGeometry` (what plan-nbv builds); `ExploreConfig`
+    holds the same values (tests/cli/test_options.py checks that they agree).
+    """
     opts = [
         click.option(
             "--model",
@@ -29,66 +36,44 @@ def planner_options(fn, with_policy: bool = True):
             default=None,
             help="quality policy: group of the model file to use (if it has several).",
         ),
-        click.option(
+        # default None, not PlannerConfig.alpha: a run records alpha null ("the planner's weight")
+        config_option(
+            PlannerConfig,
+            "alpha",
             "--alpha",
-            type=float,
             default=None,
+            show_default=False,
             help="Weight of the normalised path cost in E[I] - alpha*cost "
-            "[default: 0, from the alpha sweep].",
+            f"[default: {PlannerConfig.alpha:g}, from the alpha sweep].",
         ),
-        click.option(
+        config_option(
+            PlannerConfig,
+            "search_range",
             "--search-range",
-            type=float,
-            default=10.0,
-            show_default=True,
             help="Candidates within this distance of the robot (m).",
         ),
-        click.option(
-            "--sensor-range",
-            type=float,
-            default=10.0,
-            show_default=True,
-            help="Cuboids visible up to this distance (m).",
+        config_option(
+            SensorGeometry, "sensor_range", "--sensor-range", help="Cuboids visible up to this distance (m)."
         ),
-        click.option(
-            "--robot-radius", type=float, default=0.5, show_default=True, help="Obstacle inflation (m)."
+        config_option(PlannerConfig, "robot_radius", "--robot-radius", help="Obstacle inflation (m)."),
+        config_option(
+            PlannerConfig, "step_cost", "--step-cost", help="BFS cost of one move to a neighbour cell."
         ),
-        click.option(
-            "--step-cost",
-            type=float,
-            default=1.0,
-            show_default=True,
-            help="BFS cost of one move to a neighbour cell.",
-        ),
-        click.option(
+        config_option(
+            PlannerConfig,
+            "height_band",
             "--height-band",
-            nargs=2,
-            type=float,
-            default=(0.2, 1.0),
-            show_default=True,
             metavar="LOW HIGH",
             help="Heights above the ground where occupied voxels are obstacles (m).",
         ),
-        click.option(
-            "--mount-height",
-            type=float,
-            default=0.6,
-            show_default=True,
-            help="Lidar height above the ground (m).",
+        config_option(
+            SensorGeometry, "mount_height", "--mount-height", help="Lidar height above the ground (m)."
         ),
-        click.option(
-            "--seed",
-            type=int,
-            default=0,
-            show_default=True,
-            help="Seed of the random choices (and of the run).",
-        ),
+        config_option(ExploreConfig, "seed", "--seed", help="Seed of the random choices (and of the run)."),
     ]
     if with_policy:
-        opts.insert(0, click.option("--policy", default="nobs", show_default=True, help=POLICY_HELP))
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
+        opts.insert(0, config_option(PlannerConfig, "policy", "--policy", help=POLICY_HELP))
+    return apply_options(fn, opts)
 
 
 def study_planner_options(fn):
@@ -150,41 +135,28 @@ def write_goals(
 @click.option(
     "--stats",
     "stats_path",
-    required=True,
+    default=None,
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Viewpoint-statistics grid (.npz from mapqual stats).",
+    help="Viewpoint-statistics grid (.npz from mapqual stats); not needed by "
+    + ", ".join(n for n, p in POLICIES.items() if not p.needs_stats)
+    + " (their ground grid then has 1 m cells).",
 )
 @click.option(
     "--pose", nargs=3, type=float, required=True, metavar="X Y YAW", help="Robot pose in the map frame."
 )
 @planner_options
-@click.option(
-    "--steps",
-    type=int,
-    default=1,
-    show_default=True,
-    help="Plan K goals greedily (each assumes the previous ones observed).",
+@api_option(
+    api.plan_nbv, "steps", "--steps", help="Plan K goals greedily (each assumes the previous ones observed)."
 )
-@click.option(
+@config_option(
+    SensorGeometry,
+    "vfov",
     "--vfov",
-    nargs=2,
-    type=float,
-    default=(-22.5, 22.5),
-    show_default=True,
     metavar="LOW HIGH",
     help="Vertical field of view of the lidar (degrees).",
 )
-@click.option(
-    "--bbox",
-    nargs=6,
-    type=float,
-    default=None,
-    metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-    help="Exploration box (default: the map's box; goals stay 1 m inside).",
-)
-@click.option(
-    "--ground-z", type=float, default=0.0, show_default=True, help="Height of the ground plane (m)."
-)
+@bbox_option("Exploration box (default: the map's box from --ground-z up; goals stay 1 m inside).")
+@config_option(SensorGeometry, "ground_z", "--ground-z", help="Height of the ground plane (m).")
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="PLAN folder."
 )
@@ -276,65 +248,56 @@ def plan_nbv(
 
 # ------------------------------------------------------------------------------- explore
 def explore_options(fn):
+    """Options of explore and compare-policies that feed `ExploreConfig` (beyond the planner's)."""
     opts = [
-        click.option("--scans-per-stop", type=int, default=1, show_default=True, help="Sweeps at each stop."),
-        click.option(
+        config_option(ExploreConfig, "scans_per_stop", "--scans-per-stop", help="Sweeps at each stop."),
+        config_option(
+            ExploreConfig,
+            "discovered",
             "--discovered",
-            type=float,
-            default=0.7,
-            show_default=True,
             help="Stop when this ratio of the ground plane is known.",
         ),
-        click.option(
-            "--max-goals", type=int, default=100, show_default=True, help="Stop after this many goals."
-        ),
-        click.option(
-            "--sensor", default="os1-16", show_default=True, help="Lidar preset or YAML file (as simulate)."
-        ),
-        click.option("--res", type=float, default=0.1, show_default=True, help="Map voxel edge (m)."),
-        click.option(
-            "--cuboid",
-            type=float,
-            default=1.0,
-            show_default=True,
-            help="Cuboid / statistics cell edge RES (m).",
-        ),
-        click.option(
-            "--max-range", type=float, default=20.0, show_default=True, help="Mapping max range (m)."
-        ),
-        click.option(
+        config_option(ExploreConfig, "max_goals", "--max-goals", help="Stop after this many goals."),
+        config_option(ExploreConfig, "sensor", "--sensor", help="Lidar preset or YAML file (as simulate)."),
+        config_option(ExploreConfig, "res", "--res", help="Map voxel edge (m)."),
+        config_option(ExploreConfig, "cuboid", "--cuboid", help="Cuboid / statistics cell edge RES (m)."),
+        config_option(ExploreConfig, "max_range", "--max-range", help="Mapping max range (m)."),
+        config_option(
+            ExploreConfig,
+            "q_metric",
             "--q-metric",
             type=click.Choice(["cov", "ahd"]),
-            default="cov",
-            show_default=True,
             help="Occupied-cuboid term of Q: COV (thesis) or 1 - AHD/diagonal.",
         ),
-        click.option(
-            "--q-stride",
-            type=int,
-            default=1,
-            show_default=True,
-            help="Evaluate Q every N stops (and at the last).",
+        config_option(
+            ExploreConfig, "q_stride", "--q-stride", help="Evaluate Q every N stops (and at the last)."
         ),
-        click.option(
-            "--bbox",
-            nargs=6,
-            type=float,
-            default=None,
-            metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
-            help="Exploration box (default: the world square, z from 0 to the wall height).",
+        config_option(
+            ExploreConfig,
+            "q_norm",
+            "--q-norm",
+            type=click.Choice(["thesis", "fixed"]),
+            help="Bounds of Q's terms (eq. 6.5): thesis = min-max over all cuboids of the run "
+            "(compare-policies: of the study); fixed = COV in [0, 1], L1 in [clamp_min*N, 0.5*N].",
         ),
-        click.option(
+        config_option(
+            ExploreConfig,
+            "z_offset",
+            "--z-offset",
+            show_default="one voxel, --res",
+            help="Height where Q's cuboid z tiling starts (m, a multiple of --res; eval-metrics' "
+            "--z-offset): above the ground layer.",
+        ),
+        bbox_option("Exploration box (default: the world square, z from 0 to the wall height)."),
+        config_option(
+            ExploreConfig,
+            "skip_missed",
             "--skip-missed/--no-skip-missed",
-            default=False,
-            show_default=True,
             help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them "
             "did not observe (sky).",
         ),
     ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
+    return apply_options(fn, opts)
 
 
 @click.command("explore", context_settings=CONTEXT_SETTINGS)
@@ -347,24 +310,31 @@ def explore_options(fn):
 )
 @planner_options
 @explore_options
-@click.option(
+@config_option(
+    ExploreConfig,
+    "start",
     "--start",
     nargs=3,
     type=float,
-    default=None,
     metavar="X Y YAW",
     help="Start pose (default: a seeded random free pose).",
 )
-@click.option(
+@config_option(
+    ExploreConfig,
+    "pose_noise_level",
     "--pose-noise-level",
     type=click.IntRange(0, 2),
-    default=0,
-    show_default=True,
     help="Localisation noise level (thesis Table 3.2).",
 )
-@click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
-@click.option(
-    "--range-noise/--no-range-noise", default=True, show_default=True, help="Thesis Table 3.1 range noise."
+@config_option(
+    ExploreConfig,
+    "noise_all_axes",
+    "--noise-all-axes",
+    is_flag=True,
+    help="Perturb roll and pitch too (default: yaw only).",
+)
+@config_option(
+    ExploreConfig, "range_noise", "--range-noise/--no-range-noise", help="Thesis Table 3.1 range noise."
 )
 @click.option("--bag", is_flag=True, help="Also write the whole run as a ROS 2 bag (RUN/run.mcap).")
 @click.option(
@@ -404,7 +374,9 @@ def explore(world_path, output, start, bag, **kw):
             ("stop reason", res.stop_reason),
             ("goals", len(t["stop"]) - 1),
             ("discovered", f"{t['discovered'][-1]:.3f}"),
-            ("Q", f"{t['Q'][-1]:.4f}"),
+            (f"Q ({cfg.q_norm})", f"{t['Q'][-1]:.4f}"),
+            ("Q_occ / Q_empty", f"{t['Q_occ'][-1]:.4f} / {t['Q_empty'][-1]:.4f}"),
+            ("Q observed only", f"{t['Q_observed'][-1]:.4f} ({t['observed_fraction'][-1]:.1%} observed)"),
             ("path length", f"{t['travelled'][-1]:.1f} m"),
             ("mean decision", f"{_nanmean(t['decision_seconds']):.3f} s"),
             ("wall time", f"{res.seconds:.1f} s"),
@@ -564,6 +536,11 @@ def _floats(text: str, what: str) -> list[float]:
 )
 @click.option("--serial", is_flag=True, help="Run in this process, without Dask.")
 @click.option(
+    "--dashboard",
+    is_flag=True,
+    help="Run the local cluster's Dask dashboard (on 127.0.0.1 only) and print its address.",
+)
+@click.option(
     "-o",
     "--output",
     required=True,
@@ -583,6 +560,7 @@ def compare_policies(
     scheduler,
     workers,
     serial,
+    dashboard,
     output,
     **kw,
 ):
@@ -598,6 +576,8 @@ def compare_policies(
     from mapqual.formats.products.study_folder import StudyFolder
     from mapqual.formats.products.study_inputs import check_policy_tasks, exploration_task
 
+    if serial and dashboard:
+        raise ConfigError("--serial runs without Dask, so it has no dashboard: drop --dashboard or --serial")
     pols = [p.strip() for p in policies.split(",") if p.strip()]
     model = kw.pop("model")
     kw.pop("model_group")
@@ -646,6 +626,11 @@ def compare_policies(
             workers=workers,
             serial=serial,
             progress=progress,
+            dashboard=ui.note if dashboard else None,
+        )
+    if results.replaced:
+        ui.warn(
+            f"{len(results.replaced)} task files in {output} belonged to another study and were recomputed"
         )
     write_study_outputs(output, results, default_alpha, params)
 
@@ -654,13 +639,15 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
     import numpy as np
 
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.nbv.study import D_GRID, best_alpha, curve_bands, policy_summary, run_rows
+    from mapqual.core.nbv.study import D_GRID, best_alpha, curve_bands, policy_summary, run_rows, study_tables
     from mapqual.formats.files.atomic import write_json
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli.plots.nbv import plot_alpha_sweep, plot_policy_bands
 
     prov = provenance(parameters=params)
-    rows = run_rows(results)
+    q_norm = params.get("explore", {}).get("q_norm", "thesis")
+    rows = run_rows(results, q_norm)
+    _, q_bounds = study_tables(results, q_norm)
     scalar = [k for k in rows[0] if k != "curve"]
     write_table_csv(
         {k: np.array([r[k] for r in rows]) for k in scalar}, output / "runs.csv", {"provenance": prov}
@@ -692,11 +679,14 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
         output / "summary.json",
         {
             "runs": len(rows),
+            "q_norm": q_norm,
+            "q_bounds": q_bounds,  # thesis: eq. 6.5's min and max of each term over the study
             "default_alpha": default_alpha,
             "best_alpha": best,
             "mean_auc_per_alpha": {f"{a:g}": v for a, v in sorted(per_alpha.items())},
             "computed": len(results.computed),
             "reused": len(results.reused),
+            "replaced": len(results.replaced),  # task files of another study, recomputed
             "table": main,
             "provenance": prov,
         },

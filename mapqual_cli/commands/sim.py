@@ -7,7 +7,9 @@ from pathlib import Path
 
 import click
 
+from mapqual.core.sim.config import ExperimentConfig  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS, ui
+from mapqual_cli.options import config_option
 from mapqual_cli.plots.previews import render_preview
 
 
@@ -153,64 +155,55 @@ def _world_copy_path(bag: Path) -> Path:
     type=float,
     help="Lidar height above the base frame (m).",
 )
-@click.option(
-    "--experiment",
-    default="random",
-    show_default=True,
-    help="random | waypoints FILE | front | lat | stops FILE.",
+@config_option(
+    ExperimentConfig, "kind", "--experiment", help="random | waypoints FILE | front | lat | stops FILE."
 )
 @click.argument("experiment_file", required=False)
-@click.option("--stops", default=100, show_default=True, type=int, help="random: number of teleport stops.")
-@click.option(
-    "--scans-per-stop", default=1, show_default=True, type=int, help="random/stops: sweeps at each stop."
+@config_option(ExperimentConfig, "stops", "--stops", help="random: number of teleport stops.")
+@config_option(
+    ExperimentConfig, "scans_per_stop", "--scans-per-stop", help="random/stops: sweeps at each stop."
 )
-@click.option(
-    "--speed", default=0.5, show_default=True, type=float, help="waypoints/front/lat: driving speed (m/s)."
+@config_option(ExperimentConfig, "speed", "--speed", help="waypoints/front/lat: driving speed (m/s).")
+@config_option(ExperimentConfig, "yaw_rate", "--yaw-rate", help="waypoints: turning rate in place (rad/s).")
+@config_option(
+    ExperimentConfig, "line_length", "--line-length", help="front/lat: length of the straight line (m)."
 )
-@click.option(
-    "--yaw-rate", default=1.0, show_default=True, type=float, help="waypoints: turning rate in place (rad/s)."
-)
-@click.option(
-    "--line-length",
-    default=10.0,
-    show_default=True,
-    type=float,
-    help="front/lat: length of the straight line (m).",
-)
-@click.option(
+@config_option(
+    ExperimentConfig,
+    "clearance",
     "--clearance",
-    default=1.5,
-    show_default=True,
-    type=float,
     help="front/lat: closest distance to the asset footprint (m).",
 )
-@click.option(
-    "--target", default=None, type=int, help="front/lat: asset index (default: the one nearest the centre)."
-)
-@click.option(
-    "--robot-radius",
-    default=0.5,
-    show_default=True,
-    type=float,
-    help="Robot radius for free-space checks (m).",
-)
-@click.option(
-    "--pose-noise-level",
-    default=0,
-    show_default=True,
+@config_option(
+    ExperimentConfig,
+    "target",
+    "--target",
     type=int,
+    help="front/lat: asset index (default: the one nearest the centre).",
+)
+@config_option(
+    ExperimentConfig, "robot_radius", "--robot-radius", help="Robot radius for free-space checks (m)."
+)
+@config_option(
+    ExperimentConfig,
+    "pose_noise_level",
+    "--pose-noise-level",
     help="Localisation noise level 0, 1 or 2 (thesis Table 3.2).",
 )
-@click.option("--noise-all-axes", is_flag=True, help="Perturb roll and pitch too (default: yaw only).")
-@click.option(
+@config_option(
+    ExperimentConfig,
+    "noise_all_axes",
+    "--noise-all-axes",
+    is_flag=True,
+    help="Perturb roll and pitch too (default: yaw only).",
+)
+@config_option(
+    ExperimentConfig,
+    "range_noise",
     "--range-noise/--no-range-noise",
-    default=True,
-    show_default=True,
     help="Thesis Table 3.1 range-noise mixture.",
 )
-@click.option(
-    "--seed", default=0, show_default=True, type=int, help="Random seed (same seed = byte-identical bag)."
-)
+@config_option(ExperimentConfig, "seed", "--seed", help="Random seed (same seed = byte-identical bag).")
 @click.option(
     "--format",
     "fmt",

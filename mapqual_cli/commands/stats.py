@@ -18,8 +18,10 @@ from pathlib import Path
 
 import click
 
+import mapqual.stats as api
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
+from mapqual_cli.options import api_option
 
 STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r_max")
 
@@ -34,43 +36,34 @@ STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r
     type=click.Path(dir_okay=False, path_type=Path),
     help="Stats grid to write (.npz); the per-cell table and the plots are written beside it.",
 )
-@click.option(
-    "--cuboid",
-    type=float,
-    default=1.0,
-    show_default=True,
-    help="Cell edge RES of G (m), as eval-metrics' --cuboid.",
+@api_option(
+    api.viewpoint_stats, "cuboid", "--cuboid", help="Cell edge RES of G (m), as eval-metrics' --cuboid."
 )
-@click.option(
-    "--sectors", type=int, default=32, show_default=True, help="Azimuth sectors m of n_Ω (at most 64)."
+@api_option(api.viewpoint_stats, "sectors", "--sectors", help="Azimuth sectors m of n_Ω (at most 64).")
+@api_option(
+    api.viewpoint_stats, "max_range", "--max-range", help="Rays are cut at this range, as the map's (m)."
 )
-@click.option(
-    "--max-range",
-    type=float,
-    default=20.0,
-    show_default=True,
-    help="Rays are cut at this range, as the map's (m).",
-)
-@click.option(
+@api_option(
+    api.viewpoint_stats,
+    "z_offset",
     "--z-offset",
-    type=float,
-    default=0.0,
-    show_default=True,
     help="Height where the z tiling starts (eval-metrics' --z-offset).",
 )
-@click.option(
+@api_option(
+    api.viewpoint_stats,
+    "z_range",
     "--z-range",
     nargs=2,
     type=float,
-    default=None,
     metavar="ZMIN ZMAX",
     help="Drop points (with their rays) outside this height band, as build-map's --z-range.",
 )
-@click.option(
+@api_option(
+    api.viewpoint_stats,
+    "extent",
     "--extent",
     nargs=6,
     type=float,
-    default=None,
     metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
     help="Record statistics only inside this box (default: wherever rays go).",
 )

@@ -86,6 +86,11 @@ from mapqual_cli import CONTEXT_SETTINGS
     "--workers", type=int, default=None, help="Worker processes of the local cluster [default: cores]."
 )
 @click.option("--serial", is_flag=True, help="Run in this process without Dask (same results).")
+@click.option(
+    "--dashboard",
+    is_flag=True,
+    help="Run the local cluster's Dask dashboard (on 127.0.0.1 only) and print its address.",
+)
 @click.option("--csv", "write_csv", is_flag=True, help="Also write the per-state table as CSV (large).")
 @click.option(
     "--plots/--no-plots", default=True, show_default=True, help="Draw the curve and precision–recall figures."
@@ -110,6 +115,7 @@ def degrade_study(
     scheduler,
     workers,
     serial,
+    dashboard,
     write_csv,
     plots,
 ):
@@ -148,6 +154,7 @@ def degrade_study(
             serial=serial,
             progress=progress,
             on_warning=ui.warn,
+            dashboard=ui.note if dashboard else None,
         )
     picked, results, analysis = study.picked, study.results, study.analysis
     n_iter, n_hat = study.n_iterations, study.n_hat
@@ -160,6 +167,7 @@ def degrade_study(
             "tasks_s": study.tasks_seconds,
             "computed": len(results.computed),
             "reused": len(results.reused),
+            "replaced": len(results.replaced),
         },
     )
     labels = [MODEL_LABELS.get(m, m) for m in analysis.models]
@@ -178,7 +186,7 @@ def degrade_study(
         [
             ("cuboids", f"{len(picked)} ({per_world})"),
             ("states per cuboid", f"{n_iter + 1} (n̂ = {n_hat})"),
-            ("tasks", f"{study.tasks} ({len(results.computed)} computed, {len(results.reused)} resumed)"),
+            ("tasks", _tasks_row(study.tasks, results)),
             (
                 "same as thesis Table 4.5",
                 "{equal}/{cells} cells".format(**summary["thesis_table_4_5_agreement"]),
@@ -186,6 +194,13 @@ def degrade_study(
             ("time", f"{time.perf_counter() - t0:.1f} s"),
         ],
     )
+
+
+def _tasks_row(n: int, results) -> str:
+    text = f"{n} ({len(results.computed)} computed, {len(results.reused)} resumed"
+    if results.replaced:
+        text += f"; {len(results.replaced)} task files belonged to another study and were recomputed"
+    return text + ")"
 
 
 def _safe(name: str) -> str:

@@ -94,9 +94,18 @@ def plot_q_vs_discovered(path, table: dict, title: str = "", producer: str = "ma
     q = np.asarray(table["Q"], dtype=float)
     ok = np.isfinite(q)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    ax.plot(d[ok], q[ok], "-o", ms=3)
+    ax.plot(d[ok], q[ok], "-o", ms=3, label="Q (all cuboids)")
+    for key, style, label in (
+        ("Q_occ", ":", "Q_occ"),
+        ("Q_empty", "-.", "Q_empty"),
+        ("Q_observed", "--", "Q over observed cuboids"),
+    ):
+        if key in table:
+            v = np.asarray(table[key], dtype=float)
+            ax.plot(d[ok], v[ok], style, lw=1.2, label=label)
     ax.set_xlabel("discovered ratio of the ground plane")
     ax.set_ylabel("map quality Q")
+    ax.legend(fontsize=7, loc="best")
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     _save(fig, Path(path), producer)

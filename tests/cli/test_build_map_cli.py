@@ -291,8 +291,8 @@ def test_convert_round_trips(tmp_path, rng, capsys):
     assert np.all(gc.bbox_min >= -1.0 - 1e-9) and np.all(gc.bbox_max <= 1.1 + 1e-9)
     code, _, err = run(["convert", src, tmp_path / "far.npz", "--bbox", 500, 500, 0, 501, 501, 1], capsys)
     assert code == 1 and "holds no known voxel" in err and not (tmp_path / "far.npz").exists()
-    code, _, err = run(["convert", src, tmp_path / "x.ply"], capsys)
-    assert code == 1 and "unknown map format" in err
+    code, _, err = run(["convert", src, tmp_path / "x.txt"], capsys)  # .ply: a cloud of the occupied voxels
+    assert code == 1 and "unknown output type '.txt'; expected a map (.ot, .bt, .npz) or a cloud" in err
 
 
 def test_a_scan_log_keeps_its_frame(tmp_path, rng, capsys):

@@ -86,6 +86,8 @@ def test_explore_writes_a_complete_run(run_dir):
     } <= names
     table, meta = read_table(run_dir / "steps.csv")
     assert len(table["stop"]) == 3 and "explore" in meta["provenance"]["command"]
+    # Q per step (eq. 6.5, thesis bounds by default), its parts and the raw terms behind them
+    assert {"Q", "Q_occ", "Q_empty", "Q_observed", "observed_fraction", "occ_min", "l1_max"} <= set(table)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert (
         summary["stop_reason"] == "max goals 2 reached" and summary["goals"] == 2 and summary["sweeps"] == 6

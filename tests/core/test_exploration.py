@@ -24,7 +24,8 @@ def tiny_world():
 
 # ------------------------------------------------------------------------------ Q
 def _brute_force_q(rec_lo, gt, n, res, p_hat, d_r, metric):
-    """Per-cuboid metrics by loops and k-d trees (thesis §4.2.1), then eq. 6.5 with fixed bounds."""
+    """Per-cuboid metrics by loops and k-d trees (thesis §4.2.1), then eq. 6.5 with fixed bounds
+    (COV in [0, 1], L1/N in [OctoMap's clamp 0.1192, 0.5], each term clipped to [0, 1])."""
     NX, NY, NZ = (s // n for s in gt.shape)
     p = np.where(np.isnan(rec_lo), 0.5, 1.0 / (1.0 + np.exp(-rec_lo.astype(np.float64))))
     terms = []
@@ -56,7 +57,7 @@ def _brute_force_q(rec_lo, gt, n, res, p_hat, d_r, metric):
                         terms.append(max(0.0, 1.0 - ahd / (n * res * math.sqrt(3))))
                 else:
                     l1 = c_p.sum() if observed else 0.5 * n**3
-                    terms.append(1.0 - l1 / n**3)
+                    terms.append(min(1.0, max(0.0, 1.0 - (l1 / n**3 - 0.1192) / (0.5 - 0.1192))))
     return float(np.mean(terms))
 
 
@@ -76,7 +77,8 @@ def test_map_quality_matches_brute_force(rng, d_r, metric):
     q = MapQuality(ref, (0, 0, 0, 3, 2, 2), cuboid=n * res, p_hat=0.8, d_r=d_r, metric=metric)
     got = q.evaluate(rec)
     assert got.n_occ + got.n_empty == 12
-    assert got.Q == pytest.approx(_brute_force_q(rec, gt, n, res, 0.8, d_r, metric), rel=1e-9)
+    # rel 1e-8: the kernel's per-voxel sigmoid runs in float32, scaled by 1/(0.5 - clamp) here
+    assert got.Q == pytest.approx(_brute_force_q(rec, gt, n, res, 0.8, d_r, metric), rel=1e-8)
     t = q.last_cuboids
     assert not t["observed"][1, 0, 1] and t["l1"][1, 0, 1] == 0.5 * n**3
     assert not t["observed"][0, 1, 0] and t["cov"][0, 1, 0] == 0.0
@@ -116,6 +118,27 @@ def test_closed_loop_stops_at_the_discovered_ratio(tiny_world):
     d = res.table["discovered"]
     assert res.stop_reason.startswith("discovered") and d[-1] >= 0.85 and np.all(d[:-1] < 0.85)
     assert len(d) - 1 < 30
+
+
+def test_closed_loop_q_columns_norms_and_z_offset(tiny_world):
+    from mapqual.core.nbv.map_quality import TERM_COLUMNS, normalise_table
+
+    cfg = dict(policy="closest-frontier", max_goals=3, discovered=0.99, seed=1)
+    th = run_exploration(tiny_world, ExploreConfig(**cfg)).table  # defaults: thesis, z from res
+    fx = run_exploration(tiny_world, ExploreConfig(**cfg, q_norm="fixed")).table
+    z0 = run_exploration(tiny_world, ExploreConfig(**cfg, q_norm="fixed", z_offset=0.0)).table
+    for t in (fx, z0):  # Q's options do not change the run
+        np.testing.assert_array_equal(t["x"], th["x"])
+    for k in TERM_COLUMNS:
+        np.testing.assert_array_equal(th[k], fx[k])
+    np.testing.assert_allclose(th["Q"], normalise_table(fx, "thesis")["Q"])  # min-max over the run
+    assert np.all((th["Q"] >= 0) & (th["Q"] <= 1)) and not np.allclose(th["Q"], fx["Q"])
+    # 16 x 16 x 6 cuboids; fixed bounds: an unobserved cuboid's term is 0, so Q = fraction * Q_observed
+    assert np.all(fx["n_occ"] + fx["n_empty"] == 16 * 16 * 6)
+    np.testing.assert_allclose(fx["Q"], fx["observed_fraction"] * fx["Q_observed"])
+    assert np.all(np.diff(fx["observed_fraction"]) >= 0)
+    # from z = 0 the ground puts the whole bottom layer (256 cuboids) in U_occ
+    assert z0["n_occ"][0] >= 256 > fx["n_occ"][0]
 
 
 def test_exploration_noise_streams_match_the_simulator(tiny_world, tmp_path):
@@ -162,8 +185,9 @@ def test_map_view_equals_the_mapper_grid(tiny_world):
 
 
 def test_explore_config_errors(tiny_world):
-    with pytest.raises(ConfigError, match="--discovered"):
+    with pytest.raises(ConfigError, match=r"^discovered must be a ratio") as exc:  # the CLI: --discovered
         run_exploration(tiny_world, ExploreConfig(discovered=1.5))
+    assert exc.value.parameter == "discovered"
     with pytest.raises(ConfigError, match="not free"):
         run_exploration(tiny_world, ExploreConfig(start=(4.6, -0.6, 0.0)))  # on an asset
 

@@ -285,8 +285,9 @@ def test_rmin_gain_uses_distances():
 
 def test_planner_errors():
     ground, grid, stats, cfg = _open_scene()
-    with pytest.raises(ConfigError, match="--policy"):
+    with pytest.raises(ConfigError, match=r"^policy 'bogus'; expected one of nobs") as exc:  # CLI: --policy
         NBVPlanner(PlannerConfig(policy="bogus"))
+    assert exc.value.parameter == "policy"
     with pytest.raises(ConfigError, match="needs --model"):
         NBVPlanner(PlannerConfig(policy="quality"))
     blocked = _ground_from(["#" * 8] * 12)

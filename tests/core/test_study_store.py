@@ -19,9 +19,11 @@ class MemoryStore:
         self.results: dict[str, tuple[TaskOutput, str]] = {}
         self.calls: list[str] = []
         self._before: tuple | None = None
+        self.open_runs = 0  # check() without finish()
 
     def check(self) -> None:
         self.calls.append("check")
+        self.open_runs += 1
         self._before = (self.manifest, dict(self.results))
 
     def read_manifest(self):
@@ -30,8 +32,8 @@ class MemoryStore:
             raise StudyError("memory: not a study manifest")
         return self.manifest
 
-    def saved(self, task_ids):
-        return {i for i in task_ids if i in self.results}
+    def saved(self, task_ids, digest):
+        return {i: self.results[i][1] == digest for i in task_ids if i in self.results}
 
     def start(self, manifest):
         self.calls.append("start" if manifest is None else "start+manifest")
@@ -47,6 +49,9 @@ class MemoryStore:
     def undo(self):
         self.calls.append("undo")
         self.manifest, self.results = self._before
+
+    def finish(self):
+        self.open_runs -= 1
 
 
 def square(spec: TaskSpec):
@@ -79,6 +84,17 @@ def test_a_memory_store_runs_and_resumes(tmp_path, monkeypatch):
         StudyError, match=r"memory: holds a study run with different parameters \(n: 4 != 5\)"
     ):
         run_tasks(tasks(), square, store, parameters={"n": 5, "bad": None}, serial=True)
+    assert store.open_runs == 0  # every run that began with check() ended with finish(), refused ones too
+
+
+def test_a_result_saved_by_another_study_is_recomputed():
+    store = MemoryStore()
+    run_tasks(tasks(), square, store, serial=True)
+    store.results["t2"] = (TaskOutput({"x": np.full(3, -1.0)}), "another study's digest")
+    again = run_tasks(tasks(), square, store, serial=True)
+    assert again.replaced == ["t2"] and again.computed == ["t2"] and again.reused == ["t0", "t1", "t3"]
+    np.testing.assert_array_equal(again.tables["t2"]["x"], [0.0, 4.0, 16.0])
+    assert [t.task_id for t in unsaved_tasks(tasks(), store)] == []
 
 
 def test_a_new_study_failing_before_its_first_result_is_undone():

@@ -183,7 +183,9 @@ def test_pcd_multi_count_and_integer_fields_round_trip(tmp_path, rng, encoding):
     stamp = rng.integers(0, 2**40, 64).astype(np.uint64)
     f = tmp_path / "m.pcd"
     write_cloud(f, pts, {"normal": normals, "label": label, "stamp": stamp}, encoding=encoding)
-    head = f.read_bytes()[:1000].decode("ascii", "replace")
+    # the header ends at DATA; the first comment line holds the (possibly long) command line
+    raw = f.read_bytes()
+    head = raw[: raw.index(b"\nDATA ") + 1].decode("ascii", "replace")
     assert (
         "FIELDS x y z normal label stamp" in head
         and "COUNT 1 1 1 3 1 1" in head

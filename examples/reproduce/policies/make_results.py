@@ -190,7 +190,8 @@ Reproduced with `mapqual compare-policies` by `run.sh` (this file is written by
 | Fig. 6.2: perfect localisation × 3 runs |
 | stop | discovered ≥ {ex['discovered']} or {ex['max_goals']} goals | 70 % or 100 goals |
 | α (cost weight) | {params['default_alpha']} | not stated |
-| Q | eq. 6.5 with {ex['q_metric'].upper()} for U_occ, fixed bounds | eq. 6.5 (COV) |
+| Q | eq. 6.5 with {ex['q_metric'].upper()} for U_occ, {ex.get('q_norm', 'fixed')} bounds, cuboids from \
+z = {"one voxel" if ex.get("z_offset", 0.0) is None else ex.get("z_offset", 0.0)} | eq. 6.5 (COV), min–max |
 
 ## Q at equal discovered space
 
