@@ -180,6 +180,19 @@ def main() -> None:
             f"{int((off & capped & (fast['wd_occ_iter'] < 1000)).sum())} of them where POT is capped "
             f"and the accelerated solve converged; {int((fast['wd_occ_iter'] >= 1000).sum())} redone as POT"
         )
+        conv, t_conv = timed(
+            M.compute_metrics, gt, rec, 0.1, metrics=("wd",), observed=True, wd_solver="converged"
+        )
+        pot, t_pot_all = timed(M.compute_metrics, gt, rec, 0.1, metrics=("wd",), observed=True)
+        dc = np.abs(conv["wd_occ"] - pot["wd_occ"]) / pot["wd_occ"]
+        print(
+            f"--wd-solver converged (WD_occ and WD_free: {t_conv / len(rows) * 1e3:.3f} ms/cuboid) vs pot "
+            f"({t_pot_all / len(rows) * 1e3:.3f} ms/cuboid): ratio {t_conv / t_pot_all:.1f}x the time; "
+            f"mean {conv['wd_occ_iter'].mean():.0f} vs {pot['wd_occ_iter'].mean():.0f} iterations (WD_occ), "
+            f"max {conv['wd_occ_iter'].max()}; max rel. diff {dc[pot['wd_occ_iter'] < 1000].max():.1e} "
+            f"where POT converges, {dc[pot['wd_occ_iter'] >= 1000].max(initial=0):.1e} where it is capped; "
+            f"{int((conv['wd_occ_iter'] >= M.WD_SAFETY_MAX_ITER).sum())} at the safety cap"
+        )
 
     # 2. warm-started chains ----------------------------------------------------
     if "2" in args.parts:

@@ -533,6 +533,7 @@ def _open_client(
     else:
         client = scheduler
     if dashboard is not None:
+        assert client.scheduler is not None  # a connected client has its scheduler's address
         services = client.scheduler_info().get("services", {})
         dashboard(
             f"Dask dashboard: {client.dashboard_link}"

@@ -21,7 +21,9 @@ the kind without a sniff being the fallback):
 * ``.ply``: a mesh when the header declares a non-empty ``face`` element, else a cloud.
 
 Folders: a ROS 2 bag folder holds ``metadata.yaml``; any other folder is a folder of
-per-scan clouds (a world folder, for the reference builder, is decided there).
+clouds: per-scan clouds placed by a trajectory when it holds one (or ``--pose tum:|kitti:``
+is given), else cloud files with their own poses (`mapqual.formats.sources.cloud_source`
+decides; a world folder, for the reference builder, is decided there).
 """
 
 from __future__ import annotations
@@ -88,8 +90,8 @@ _KINDS = (
         "folder",
         (),
         "a folder of scans",
-        describer="mapqual.formats.sources.folder_source:describe_folder",
-        opener="mapqual.formats.sources.folder_source:open_folder_source",
+        describer="mapqual.formats.sources.cloud_source:describe_folder",
+        opener="mapqual.formats.sources.cloud_source:open_folder",
         folder=True,
     ),
     FileKind(
@@ -121,11 +123,12 @@ _KINDS = (
         "point clouds",
         reader="mapqual.formats.clouds.reader:read_cloud",
         describer="mapqual.formats.clouds.reader:describe_cloud",
+        opener="mapqual.formats.sources.cloud_source:open_cloud_source",
     ),
 )
 KINDS: dict[str, FileKind] = {k.name: k for k in _KINDS}
 
-SCAN_SOURCE_KINDS = tuple(k.name for k in _KINDS if k.opener)  # scanlog, bag, graph, folder
+SCAN_SOURCE_KINDS = tuple(k.name for k in _KINDS if k.opener)  # scanlog, bag, graph, folder, cloud
 MAP_KINDS = ("octomap", "grid")  # what `read_map` reads
 MAP_SUFFIXES = (".ot", ".bt", ".npz")  # the order messages and --help name them in
 

@@ -158,8 +158,10 @@ def progress_bar(description: str, total: int | None):
 @contextlib.contextmanager
 def api_progress():
     """Context manager yielding a ``progress(stage, done, total)`` callback for the `mapqual`
-    API: one bar per stage, as `track` draws it (a stage's repeated last report, or a new
-    stage, closes the bar; an error while a bar runs removes it)."""
+    API: one bar per stage, as `track` draws it (a stage's repeated last report ends the bar,
+    which is printed when a new stage starts or the block ends; an error in the block removes
+    the last bar, ended or not, so no bar stands above the error line: a check after a loop,
+    such as build-map's points beyond the key range, fails without a full bar before it)."""
     if quiet():
         yield lambda stage, done, total: None
         return
@@ -180,10 +182,12 @@ def api_progress():
             cur.clear()
 
     def progress(stage: str, done: int, total: int | None) -> None:
-        if cur.get("stage") == stage and done == cur["done"]:  # the stage's end
-            close()
+        if cur.get("stage") == stage and done == cur["done"]:  # the stage's end: printed later
+            if not cur.get("ended"):
+                cur["bar"].stop_task(cur["task"])  # its elapsed time stops
+            cur["ended"] = True
             return
-        if cur.get("stage") != stage:
+        if cur.get("stage") != stage or cur.get("ended"):
             close()
             bar = Progress(
                 TextColumn("[progress.description]{task.description}"),

@@ -36,8 +36,8 @@ RES = 0.1
 
 def read_csv_table(path) -> dict[str, list[str]]:
     with open(path, newline="") as fh:
-        assert fh.readline().startswith("# mapqual: ")
-        rows = list(csv.reader(fh))
+        rows = list(csv.reader(fh))  # the header row first; the provenance in NAME.csv.json
+    assert json.loads(Path(str(path) + ".json").read_text())["columns"] == rows[0]
     return {h: [r[i] for r in rows[1:]] for i, h in enumerate(rows[0])}
 
 

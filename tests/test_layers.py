@@ -41,7 +41,9 @@ def shipped_modules() -> dict[str, Path]:
         for path in folder.rglob("*.py"):
             rel = path.relative_to(folder).with_suffix("").parts
             # a sub-folder mapped to another package is that package's, not this one's
-            if any(path.is_relative_to(d) and d != folder and d.is_relative_to(folder) for d in dirs.values()):
+            if any(
+                path.is_relative_to(d) and d != folder and d.is_relative_to(folder) for d in dirs.values()
+            ):
                 continue
             parts = rel[:-1] if rel[-1] == "__init__" else rel
             modules[".".join((name, *parts))] = path

@@ -274,6 +274,8 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
     (exhausts the 1000 iterations, or is abandoned once its error, extrapolated, cannot
     reach the threshold in time) is solved again from a cold start with POT's plain
     iteration, so non-converged values are POT's too. All states count as observed.
+    ``options["wd_solver"] == "converged"``: every distinct state solved cold by
+    `sinkhorn_converged_cuboids` instead (to the tolerance, no 1000-iteration cap).
     """
     from mapqual.core.quality.metrics import compute_metrics
     from mapqual.core.quality.sinkhorn import (
@@ -312,6 +314,11 @@ def evaluate_states(gt: np.ndarray, states: np.ndarray, options: Mapping) -> dic
         a = hist[rows]
         b = np.ascontiguousarray(np.broadcast_to(transport_histograms(gt[None], kind), a.shape))
         reg = float(options.get("wd_reg", 1.0))
+        if options.get("wd_solver", "pot") == "converged":
+            from mapqual.core.quality.sinkhorn_converged import sinkhorn_converged_cuboids
+
+            out[f"wd_{kind}"] = sinkhorn_converged_cuboids(a, b, reg=reg)[0][owner].astype(np.float32)
+            continue
         # the undegraded state exactly as POT (cold start, plain steps) ...
         val = np.empty(len(rows))
         val[:1], first = sinkhorn_cuboids(a[:1], b[:1], reg=reg, max_iter=POT_MAX_ITER)

@@ -6,38 +6,42 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "ALPHA_POLICIES": "policies",
     "BASELINES": "policies",
     "COST_LETHAL": "grids",
     "COST_UNKNOWN": "grids",
-    "DEFAULT_ALPHA": "planner",
-    "DEFAULT_HEIGHT_BAND": "grids",
+    "DEFAULT_ALPHA": "config",
+    "DEFAULT_HEIGHT_BAND": "config",
     "D_GRID": "study",
     "Decision": "policies",
-    "ExploreConfig": "exploration",
+    "ExploreConfig": "config",
     "GroundGrid": "grids",
     "MapQuality": "map_quality",
     "MapView": "exploration",
     "NBVPlanner": "planner",
+    "OCTOMAP_CLAMP_MIN": "map_quality",
     "POLICIES": "policies",
-    "PlannerConfig": "planner",
+    "PlannerConfig": "config",
     "Policy": "policies",
     "S0_FLOOR": "policies",
     "STAT_POLICIES": "policies",
     "ScoreContext": "policies",
-    "SensorGeometry": "visibility",
+    "SensorGeometry": "config",
+    "TERM_COLUMNS": "map_quality",
     "UNIFORM_TOLERANCE": "policies",
-    "VISIBILITY_THRESHOLD": "visibility",
+    "VISIBILITY_THRESHOLD": "config",
     "Visible": "policies",
     "all_neighbours_free": "grids",
     "best_alpha": "study",
     "blocking_mask": "visibility",
     "check_bbox": "grids",
     "check_bbox_xy": "grids",
+    "check_dense_grids": "exploration",
     "check_exploration_setup": "study",
+    "check_q_norm": "map_quality",
     "costmap_bfs": "grids",
     "curve_bands": "study",
     "discovered_ratio": "grids",
@@ -45,27 +49,24 @@ _EXPORTS = {
     "frontier_cells": "grids",
     "ground_grid": "grids",
     "ground_masks": "grids",
+    "has_terms": "map_quality",
     "inside_margin": "grids",
+    "normalise_table": "map_quality",
     "offset_stencil": "visibility",
     "planner_config": "exploration",
     "policy_summary": "study",
     "policy_tasks": "study",
+    "q_bounds": "map_quality",
+    "quality_cells": "map_quality",
     "reached_curve": "study",
     "resample_curve": "study",
     "run_exploration": "exploration",
     "run_rows": "study",
+    "study_tables": "study",
     "surprisal_gain": "policies",
+    "term_columns": "map_quality",
     "visible_cuboids": "visibility",
     "world_entries": "study",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -152,9 +152,9 @@ class ExploreConfig:
             raise ConfigError(
                 f"{{parameter}} must be a ratio in (0, 1]; got {self.discovered!r}", parameter="discovered"
             )
-        if int(self.max_goals) != self.max_goals or self.max_goals < 0:
+        if int(self.max_goals) != self.max_goals or self.max_goals < 1:  # 0 goals: no exploration at all
             raise ConfigError(
-                f"{{parameter}} must be a non-negative integer; got {self.max_goals!r}", parameter="max_goals"
+                f"{{parameter}} must be a positive integer; got {self.max_goals!r}", parameter="max_goals"
             )
         if int(self.scans_per_stop) != self.scans_per_stop or self.scans_per_stop < 1:
             raise ConfigError(

@@ -34,6 +34,12 @@ cuboids the planner predicted visible from it but that received no observation �
 above the crowns returns no echo, so no ray ever crosses it — are left out of later
 visible sets; without it the statistics policies keep chasing such unobservable cuboids
 (a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain).
+
+Before anything is allocated, `check_dense_grids` refuses a ``res`` too fine for the box: the
+reference, Q's ground truth and the map view are dense over the exploration box (with a
+cuboid of margin), at least `DENSE_BYTES_PER_VOXEL` bytes per voxel, which must fit in the
+memory left (``/proc/meminfo`` and a cgroup limit, as the mapper's block pools), and the box
+must lie within OctoMap's keys (±32768 voxels of ``res`` around the origin).
 """
 
 from __future__ import annotations
@@ -56,6 +62,41 @@ from mapqual.core.nbv.visibility import SensorGeometry
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
 
 GROUND_PAD_VOXELS = 2  # map voxel layers kept below the first cuboid layer (ground returns)
+# dense bytes per voxel of the exploration box: the reference (uint8), Q's ground truth (bool),
+# the map view (float32) and the float32 copy Q reads from it
+DENSE_BYTES_PER_VOXEL = 10
+
+
+def check_dense_grids(box, res: float, cuboid: float) -> None:
+    """Refuse a ``res`` whose dense grids over the exploration ``box`` (module docstring)
+    would not fit in the memory left or beyond OctoMap's key range, before allocating them
+    (numpy would raise ``array is too big`` or the kernel kill the process). Invalid ``res``
+    or ``cuboid`` values are left to the checks that name them."""
+    from mapqual.core.base.grid import KEY_OFFSET
+    from mapqual.core.mapping.block_store import _available_bytes
+
+    res, C = float(res), float(cuboid)
+    if not (math.isfinite(res) and res > 0 and math.isfinite(C) and C > 0):
+        return
+    b = np.asarray(box, dtype=np.float64)
+    lo, hi = (np.floor(b[:3] / C) - 1) * C, (np.ceil(b[3:] / C) + 1) * C  # a cuboid of margin
+    voxels = float(np.prod(np.ceil((hi - lo) / res)))
+    need = voxels * DENSE_BYTES_PER_VOXEL
+    avail = _available_bytes()
+    if avail is not None and need > avail:
+        raise ConfigError(
+            f"{{parameter}} {res:g} m is too fine for the {'x'.join(f'{v:g}' for v in b[3:] - b[:3])} m "
+            f"exploration box: {voxels:,.3g} voxels, about {need / 2**30:,.3g} GiB of dense grids, and "
+            f"the machine has {avail / 2**30:.1f} GiB available; use a coarser --res (or a smaller --bbox)",
+            parameter="res",
+        )
+    reach = float(np.max(np.abs(np.r_[lo, hi])))
+    if reach / res >= KEY_OFFSET:
+        raise ConfigError(
+            f"{{parameter}} {res:g} m: OctoMap's keys reach ±{KEY_OFFSET * res:g} m at this resolution and "
+            f"the exploration box reaches {reach:g} m; use a coarser --res",
+            parameter="res",
+        )
 
 
 def sim_stream(seed: int, stream: int) -> np.random.Generator:
@@ -159,6 +200,7 @@ def run_exploration(
     model_l = load_sensor(cfg.sensor)
     sim = LidarSimulator(world.mesh, model_l, cfg.mount_height)
     box = exploration_box(world, cfg.bbox)
+    check_dense_grids(box, cfg.res, cfg.cuboid)
     C = float(cfg.cuboid)
     cells = np.r_[np.floor(box[:3] / C + 1e-9), np.ceil(box[3:] / C - 1e-9)].astype(np.int64)
     zo = cfg.q_z_offset

@@ -196,14 +196,15 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     constructors, on a one-cuboid stand-in where they need a map — ``ExploreConfig.check``
     (--discovered, --max-goals, --scans-per-stop, --q-stride), the pose noise level, the
     sensor (``load_sensor``), the exploration box (--bbox), the mapper (--res,
-    --max-range), the viewpoint statistics (--cuboid, --max-range), Q (`MapQuality`:
+    --max-range), the viewpoint statistics (--cuboid, --max-range), the dense grids' size
+    (--res: `check_dense_grids`), Q (`MapQuality`:
     --cuboid as a multiple of --res, --z-offset as a multiple of --res, --q-metric, --q-norm,
     p̂, d_r), the planner (`NBVPlanner`:
     policy, --alpha, --search-range, --sensor-range, --mount-height, the quality model),
     the ground grid (--robot-radius, --height-band) and the costmap (--step-cost)."""
     from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
     from mapqual.core.mapping.mapper import OccupancyMapper
-    from mapqual.core.nbv.exploration import exploration_box, planner_config
+    from mapqual.core.nbv.exploration import check_dense_grids, exploration_box, planner_config
     from mapqual.core.nbv.grids import costmap_bfs, ground_grid
     from mapqual.core.nbv.map_quality import MapQuality
     from mapqual.core.nbv.planner import NBVPlanner
@@ -219,6 +220,7 @@ def check_exploration_setup(world, cfg, model=None) -> None:
     C = ViewpointStats(
         cuboid=cfg.cuboid, sectors=cfg.sectors, max_range=cfg.max_range
     ).cuboid  # a positive number
+    check_dense_grids(box, cfg.res, C)  # before Q's stand-in: a --res far too fine allocates nothing
     one_cell = (0.0, 0.0, 0.0, C, C, C)
     stand_in = VoxelGrid(np.zeros((1, 1, 1), np.float32), cfg.res, np.full(3, KEY_OFFSET), kind="binary")
     MapQuality(stand_in, (0, 0, 0, 1, 1, 1), C, cfg.q_z_offset, cfg.p_hat, cfg.d_r, cfg.q_metric)

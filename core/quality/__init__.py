@@ -6,7 +6,7 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "ALL_METRICS": "registry",
@@ -18,9 +18,11 @@ _EXPORTS = {
     "MetricSpec": "registry",
     "OBSERVED_BOUNDS": "cuboids",
     "POT_MAX_ITER": "sinkhorn",
+    "SAFETY_MAX_ITER": "sinkhorn_converged",
     "SATURATION": "registry",
     "Screen": "metric_kernels",
     "SinkhornState": "sinkhorn",
+    "WD_SOLVERS": "registry",
     "ahd": "metrics",
     "ahd_from": "metric_inputs",
     "as_gt": "metric_kernels",
@@ -50,6 +52,7 @@ _EXPORTS = {
     "redo_unconverged_as_pot": "sinkhorn",
     "refuse_invalid": "metric_kernels",
     "screen": "metric_kernels",
+    "sinkhorn_converged_cuboids": "sinkhorn_converged",
     "sinkhorn_cuboids": "sinkhorn",
     "sinkhorn_unbalanced_cuboids": "sinkhorn",
     "surface_counts": "metric_inputs",
@@ -57,13 +60,4 @@ _EXPORTS = {
     "worst_case": "registry",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -13,7 +13,8 @@ Columns (``p`` = each occupancy threshold, ``d`` = each registration distance, `
 ``dkl``, ``wd_occ``, ``wd_free``, ``uwd_occ``, ``uwd_free``, ``l1``, ``n_gt``; with WD also
 ``wd_occ_iter``, ``wd_free_iter``: the iterations of the Sinkhorn solve that gave the value
 (POT's ``log['niter']`` + 1; `WD_MAX_ITER` = POT's cap reached, the value is its unconverged
-iterate's; 0 when unobserved).
+iterate's; 0 when unobserved). With ``wd_solver="converged"`` the iterations of
+`sinkhorn_converged_cuboids` (no 1000 cap; `WD_SAFETY_MAX_ITER` = its safety cap reached).
 
 Beyond the thesis (its §7.2): ``fscore`` = Tanks-and-Temples F-score at ``d_r``,
 ``2·COV·ACC/(COV+ACC)`` (0 when both are 0); ``ahd_dkl`` = ``½·AHD/(RES√3) +
@@ -34,7 +35,7 @@ import math
 
 import numpy as np
 
-from mapqual.core.base.errors import MetricsError
+from mapqual.core.base.errors import ConfigError, MetricsError
 from mapqual.core.quality.cuboids import OBSERVED_BOUNDS
 from mapqual.core.quality.metric_inputs import (
     SATURATION,
@@ -57,6 +58,7 @@ from mapqual.core.quality.registry import (  # noqa: F401 (re-exported: the metr
     DEFAULT_METRICS,
     EXTRA_METRICS,
     METRICS,
+    WD_SOLVERS,
     check_metrics,
     column_name,
     fmt,
@@ -72,8 +74,10 @@ from mapqual.core.quality.sinkhorn import (
     sinkhorn_unbalanced_cuboids,
     transport_histograms,
 )
+from mapqual.core.quality.sinkhorn_converged import SAFETY_MAX_ITER
 
 WD_MAX_ITER = POT_MAX_ITER  # POT's sinkhorn2 default iteration cap
+WD_SAFETY_MAX_ITER = SAFETY_MAX_ITER  # the converged solver's safety cap (never reached in practice)
 WD_ITER_COLUMNS = METRICS["wd"].diagnostics
 
 
@@ -247,6 +251,7 @@ def compute_metrics(
     uwd_reg_m: float = 1.0,
     wd_chain: bool | int = False,
     wd_accelerate: bool = False,
+    wd_solver: str = WD_SOLVERS[0],
 ) -> dict[str, np.ndarray]:
     """Every requested metric for a batch of cuboids; columns as `metric_columns` (per p̂
     the distance-pass metrics first) plus ``n_gt``, ``n_rec@p`` and the specs' diagnostics
@@ -260,7 +265,15 @@ def compute_metrics(
     to ~1e-7 where POT converges). A solve that does not converge (1000 iterations, or
     abandoned once its error, extrapolated, cannot reach 1e-9 in time) is solved again as
     POT, so the only values that differ from POT's are converged ones where POT stops at
-    1000 iterations unconverged. Chains and ``wd_state`` solves are accelerated too."""
+    1000 iterations unconverged. Chains and ``wd_state`` solves are accelerated too.
+    ``wd_solver``: ``"pot"`` (default: POT's iteration and its 1000-iteration cap, as above) or
+    ``"converged"`` (`sinkhorn_converged_cuboids`: log-domain, run to `CONVERGED_TOL` with
+    only the safety cap `SAFETY_MAX_ITER`; cold starts, ``wd_state``/``wd_chain``/``wd_accelerate``
+    do not apply)."""
+    if wd_solver not in WD_SOLVERS:
+        raise ConfigError(
+            f"{{parameter}} must be one of {', '.join(WD_SOLVERS)}; got {wd_solver!r}", parameter="wd_solver"
+        )
     specs = ordered_specs(metrics)
     ps, ds = _check_thresholds(occ_thresholds, reg_dists)
     needs = set().union(*(s.needs for s in specs))
@@ -271,6 +284,7 @@ def compute_metrics(
         "uwd_reg_m": uwd_reg_m,
         "wd_chain": wd_chain,
         "wd_accelerate": wd_accelerate,
+        "wd_solver": wd_solver,
     }
     obs = _observed(observed, scr)
     inp = MetricInputs(g2, r2, n, float(res), scr, obs, ps, ds, "distances" in needs, params)

@@ -38,6 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 SATURATION = 1e-12  # DKL saturation m (reference code)
 
+WD_SOLVERS = ("pot", "converged")  # compute_metrics(wd_solver=...): POT's capped iteration (default), ...
 NEEDS = ("surface", "distances", "dkl", "sinkhorn", "wd_reg", "uwd_reg_m")  # vocabulary of MetricSpec.needs
 CUBOID_SETS = ("occ", "empty")
 
@@ -123,6 +124,16 @@ def _wd(inp: MetricInputs, i, j) -> dict:
     g2, r2, obs, par = inp.g2, inp.r2, inp.obs, inp.params
     wd_state, reg, chain = par.get("wd_state"), par.get("wd_reg", 1.0), par.get("wd_chain", False)
     out = {}
+    if par.get("wd_solver", "pot") == "converged":  # log-domain, to the tolerance (sinkhorn_converged)
+        from mapqual.core.quality.sinkhorn_converged import sinkhorn_converged_cuboids
+
+        for kind in ("occ", "free"):
+            key = f"wd_{kind}"
+            a, b = transport_histograms(r2, kind), transport_histograms(g2, kind)
+            val, iters, _ = sinkhorn_converged_cuboids(a, b, reg=reg, active=obs)
+            out[key] = np.where(obs, val, _wd_worst(inp.n, inp.res))
+            out[key + "_iter"] = np.where(obs, iters, 0).astype(np.int64)
+        return out
     for kind in ("occ", "free"):
         key = f"wd_{kind}"
         warm = wd_state.states.get(key) if wd_state is not None else None

@@ -15,7 +15,10 @@ Choices where the thesis is silent (documented in docs/simulation.md):
   row rejected) the cluster radius grows by 20 % so dense worlds stay feasible;
 * no overlap: asset centres are at least ``2·EXCLUSION_RADIUS`` apart (the circumscribed
   radius of the largest shape at scale 1.3); tree crowns may interleave above the trunks;
-* assets stay inside the walls: centres at least ``MAX_ASSET_EXTENT·1.3`` from a wall.
+* assets stay inside the walls: centres at least ``MAX_ASSET_EXTENT·1.3`` from a wall;
+* a world's side is at most ``MAX_WORLD_SIZE`` = 6553.6 m: OctoMap's 16-bit keys span
+  ±32768 voxels, ±3276.8 m at the thesis' 0.1 m resolution, so a larger world could not be
+  mapped at 0.1 m (and its float32 mesh would lose sub-millimetre precision further out).
 """
 
 from __future__ import annotations
@@ -45,6 +48,18 @@ EXCLUSION_RADIUS = 1.9  # m, > sqrt(2) * 1.3 (a rect's corner at the largest sca
 ROBOT_HEIGHT = 1.0  # m, the band a ground robot can collide with
 PLACEMENT_COLUMNS = ("asset", "model", "x", "y", "z", "yaw", "sx", "sy", "sz", "footprint")
 THESIS_COUNTS = (50, 100)
+MAX_WORLD_SIZE = 2 * 32768 * 0.1  # m: OctoMap's key range (±32768 voxels) at the thesis' 0.1 m
+
+
+def check_world_size(size: float) -> None:
+    """Refuse a world side that is not a positive length of at most `MAX_WORLD_SIZE` m."""
+    if not np.isfinite(size) or size <= 0:
+        raise SimulationError(f"--size must be a positive length in metres; got {size!r}")
+    if size > MAX_WORLD_SIZE:
+        raise SimulationError(
+            f"--size must be at most {MAX_WORLD_SIZE:g} m (OctoMap's keys span ±{MAX_WORLD_SIZE / 2:g} m at "
+            f"0.1 m resolution); got {size:g}"
+        )
 
 
 @dataclass
@@ -229,8 +244,7 @@ def generate_world(
     if isinstance(count, bool) or int(count) != count or count < 0:
         raise SimulationError(f"--count must be a non-negative integer; got {count!r}")
     count = int(count)
-    if not np.isfinite(size) or size <= 0:
-        raise SimulationError(f"--size must be a positive length in metres; got {size!r}")
+    check_world_size(size)
     if not np.isfinite(wall_height) or wall_height <= 0:
         raise SimulationError(f"--wall-height must be a positive height in metres; got {wall_height!r}")
     pos_rng, model_rng = _streams(seed, distribution, count, size)
@@ -303,6 +317,7 @@ def thesis_suite(seed: int = 0, size: float = 60.0, counts=None, progress=None) 
     """The thesis' 24 worlds: 3 distributions x 4 assets x 2 sparsity levels (`THESIS_COUNTS`).
 
     The four asset worlds of one (distribution, count) share positions, yaws and scales."""
+    check_world_size(size)
     worlds = []
     for dist in DISTRIBUTIONS:
         for count in THESIS_COUNTS if counts is None else counts:

@@ -6,7 +6,7 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "FEATURES": "predictor",
@@ -17,9 +17,11 @@ _EXPORTS = {
     "STAT_NAMES": "grid",
     "SYMBOLS": "indicators",
     "StatsGrid": "grid",
+    "THESIS_HYPERPARAMETERS": "predictor",
     "ViewpointStats": "viewpoint_stats",
     "add_observation": "grid",
     "cell_index": "grid",
+    "check_hyperparameters": "predictor",
     "concat": "dataset",
     "experiment_tests": "indicators",
     "grouped_split_indices": "predictor",
@@ -37,13 +39,4 @@ _EXPORTS = {
     "train_quality_models": "predictor",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mapqual.core.base.errors import PredictorError
+from mapqual.core.base.errors import ConfigError, PredictorError
 
 FEATURES = ("n_obs", "r_min", "n_omega", "sigma_theta")
 TARGETS = {"occ": "AHD", "empty": "L1"}
@@ -52,6 +52,23 @@ DEFAULT_PARAM_GRID: dict[str, list] = {
     "min_samples_split": [2, 4],
 }
 N_CLASSES = 10
+# The largest forest `QualityPredictor` trains: 50x the thesis' 200 trees. Beyond it a forest
+# of these datasets gains nothing measurable, takes gigabytes (each tree holds ~one node per
+# training cuboid) and scikit-learn builds every estimator object before the first tree.
+MAX_ESTIMATORS = 10_000
+
+
+def check_hyperparameters(n_estimators: int = 200, **_ignored) -> None:
+    """Refuse a forest size outside 1..`MAX_ESTIMATORS` (before any data is read or fitted)."""
+    if isinstance(n_estimators, bool) or int(n_estimators) != n_estimators or n_estimators < 1:
+        raise ConfigError(
+            f"{{parameter}} must be a positive integer; got {n_estimators!r}", parameter="n_estimators"
+        )
+    if n_estimators > MAX_ESTIMATORS:
+        raise ConfigError(
+            f"{{parameter}} must be at most {MAX_ESTIMATORS:,} trees; got {n_estimators:,}",
+            parameter="n_estimators",
+        )
 
 
 def _bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,6 +152,7 @@ class QualityPredictor:
         scoring part of a fold); without it the folds are ``KFold``'s contiguous chunks."""
         from sklearn.ensemble import RandomForestRegressor
 
+        check_hyperparameters(self.n_estimators)
         X = self._check_X(X)
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if y.shape[0] != X.shape[0] or not np.all(np.isfinite(y)):
@@ -161,6 +179,8 @@ class QualityPredictor:
             from sklearn.model_selection import GridSearchCV
 
             grid = dict(self.param_grid or DEFAULT_PARAM_GRID)
+            for n in grid.get("n_estimators", ()):
+                check_hyperparameters(n)
             if "max_features" in grid:
                 grid["max_features"] = sorted(
                     {min(int(v), X.shape[1]) if isinstance(v, int) else v for v in grid["max_features"]},

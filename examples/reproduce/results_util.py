@@ -1,8 +1,8 @@
 """Helpers of the reproduction scripts' ``make_results.py`` (standard library only).
 
 Every RESULTS.md is written from the files the experiment produced: these helpers read
-mapqual's CSV tables (skipping the ``# mapqual: {provenance}`` header lines), the JSON
-summaries and the experiment's command log, and format markdown tables.
+mapqual's CSV tables (header row first; the ``# mapqual:`` comment line of older tables is
+skipped), the JSON summaries and the experiment's command log, and format markdown tables.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 def read_csv(path: str | Path) -> list[dict]:
-    """Rows of a mapqual CSV table (provenance comment lines skipped)."""
+    """Rows of a mapqual CSV table (an older table's provenance comment line skipped)."""
     with open(path, newline="") as f:
         return list(csv.DictReader(line for line in f if not line.startswith("#")))
 

@@ -6,17 +6,22 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "CLOUD_FORMATS": "cloud_formats",
     "CLOUD_SUFFIXES": "cloud_formats",
     "CLOUD_SUFFIX_FORMATS": "cloud_formats",
     "CloudFormat": "cloud_formats",
+    "CoordinateSteps": "precision",
     "MESH_SUFFIXES": "cloud_formats",
     "Mesh": "meshes",
     "Station": "station",
+    "check_las_header": "las_header",
+    "cloud_format": "reader",
+    "coordinate_dtype": "precision",
     "describe_cloud": "reader",
+    "describe_las": "survey",
     "describe_mesh": "meshes",
     "e57_provenance": "survey",
     "lossless_float_dtype": "station",
@@ -24,7 +29,9 @@ _EXPORTS = {
     "lzf_decompress": "lzf",
     "make_station": "station",
     "merge_stations": "station",
+    "parse_classes": "survey",
     "provenance_line": "station",
+    "quantisation_warning": "precision",
     "read_cloud": "reader",
     "read_kitti_bin": "station",
     "read_mesh": "meshes",
@@ -41,13 +48,4 @@ _EXPORTS = {
     "write_stations": "reader",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -24,6 +24,9 @@ class CloudFormat:
     suffixes: tuple[str, ...]
     reader: str  # "module:function"(path) -> list[Station]
     writer: str | None = None  # "module:function"(path, stations, encoding, prov); None: read only
+    # "module:function"(path) -> the 4x4 pose the file states, or None, without reading its points
+    # (as a scan source, a file without one needs --origin); None: the format never states a pose
+    pose: str | None = None
 
 
 # the module strings are spelled out: tests/test_layers.py follows them as imports
@@ -35,6 +38,7 @@ CLOUD_FORMATS: dict[str, CloudFormat] = {
             (".pcd",),
             "mapqual.formats.clouds.pcd:read_pcd",
             "mapqual.formats.clouds.pcd:write_pcd",
+            "mapqual.formats.clouds.pcd:read_pcd_viewpoint",
         ),
         CloudFormat(
             "ply",
@@ -53,6 +57,7 @@ CLOUD_FORMATS: dict[str, CloudFormat] = {
             (".e57",),
             "mapqual.formats.clouds.survey:read_e57",
             "mapqual.formats.clouds.survey:write_e57",
+            "mapqual.formats.clouds.station:station_poses",
         ),
         CloudFormat(
             "pts",
@@ -65,6 +70,7 @@ CLOUD_FORMATS: dict[str, CloudFormat] = {
             (".ptx",),
             "mapqual.formats.clouds.text:read_ptx",
             "mapqual.formats.clouds.text:write_ptx",
+            "mapqual.formats.clouds.station:station_poses",
         ),
         CloudFormat(
             "xyz",

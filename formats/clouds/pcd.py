@@ -91,9 +91,10 @@ def _layout(header: dict, path: Path) -> tuple[list[str], list[np.dtype], list[i
     return names, dtypes, counts, points
 
 
-def _viewpoint(header: dict, path: Path) -> np.ndarray:
+def _viewpoint(header: dict, path: Path) -> np.ndarray | None:
+    """The VIEWPOINT as a 4x4 pose; None when the header has none (the station then has no pose)."""
     if "VIEWPOINT" not in header:
-        return np.eye(4)
+        return None
     try:
         tx, ty, tz, qw, qx, qy, qz = (float(v) for v in header["VIEWPOINT"])
     except ValueError as err:
@@ -103,7 +104,7 @@ def _viewpoint(header: dict, path: Path) -> np.ndarray:
     return make_pose([tx, ty, tz], [qx, qy, qz, qw])
 
 
-def _columns_to_station(columns: dict, viewpoint: np.ndarray, name: str) -> Station:
+def _columns_to_station(columns: dict, viewpoint: np.ndarray | None, name: str) -> Station:
     xyz = np.stack([columns.pop(a).astype(np.float64) for a in "xyz"], axis=1)
     for packed in ("rgb", "rgba"):
         if packed in columns and columns[packed].ndim == 1 and columns[packed].dtype.itemsize == 4:
@@ -206,6 +207,14 @@ def read_pcd(path: Path) -> list[Station]:
     else:
         raise FormatError(f"{path}: unknown PCD DATA encoding {encoding!r}; expected one of {_ENCODINGS}")
     return [_columns_to_station(columns, _viewpoint(header, path), Path(path).stem)]
+
+
+def read_pcd_viewpoint(path: Path) -> np.ndarray | None:
+    """The VIEWPOINT of a PCD file as a 4x4 pose, reading only its header (None without one)."""
+    with open(path, "rb") as fh:
+        raw = fh.read(1 << 20)  # a header is a few hundred bytes; 1 MiB is far more than any
+    header, _ = _parse_header(raw, Path(path))
+    return _viewpoint(header, Path(path))
 
 
 def _pcd_type(dt: np.dtype) -> tuple[str, int]:

@@ -22,8 +22,9 @@ Field names are normalised across formats: ``intensity``, ``red``, ``green``, ``
 (uint8 or uint16 as stored), other names as the file spells them.
 
 Writers (``write_cloud`` / ``write_stations``) are atomic and embed provenance: a PCD/PLY
-comment, a LAS VLR, an E57 extension string, a ``#`` comment line in XYZ, and a sidecar
-``<file>.json`` for PTS, PTX and KITTI ``.bin`` (those formats have no comment syntax).
+comment, a LAS VLR, an E57 extension string, a ``#`` comment line in XYZ/TXT, and a sidecar
+``<file>.json`` for PTS, PTX and KITTI ``.bin`` (those formats have no comment syntax) and for
+CSV (which starts with its header row, so other tools read it as it is).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapqual.core.base.errors import FormatError
+from mapqual.core.base.errors import ConfigError, FormatError
 from mapqual.formats.clouds.cloud_formats import CLOUD_FORMATS, CLOUD_SUFFIX_FORMATS, CLOUD_SUFFIXES
 from mapqual.formats.clouds.station import (  # noqa: F401  (re-exported: the readers' shared types)
     Station,
@@ -77,15 +78,31 @@ def _function(fmt: str, which: int):
     return getattr(importlib.import_module(module), name)
 
 
-def read_cloud(path: str | Path, format: str | None = None) -> list[Station]:
-    """Read every station of a point-cloud file (points in the file's common frame)."""
+def read_cloud(
+    path: str | Path, format: str | None = None, classes=None, returns: str = "all"
+) -> list[Station]:
+    """Read every station of a point-cloud file (points in the file's common frame).
+
+    ``classes`` (LAS class numbers) and ``returns`` (``all|first|last``) filter LAS/LAZ
+    points (`mapqual.formats.clouds.survey.read_las`); given for another format they are an
+    error.
+    """
     path = Path(path)
     fmt = cloud_format(path, format)
     if not path.is_file():
         raise FormatError(f"{path}: no such file")
     if path.stat().st_size == 0:
         raise FormatError(f"{path}: file is empty")
-    stations = _function(fmt, 0)(path)
+    options = {}
+    if classes is not None or returns != "all":
+        if fmt != "las":
+            raise ConfigError(
+                f"{path}: {{parameter}} filters LAS/LAZ points by their class and return fields; this is "
+                f"a {fmt} file",
+                parameter="classes" if classes is not None else "returns",
+            )
+        options = {"classes": classes, "returns": returns}
+    stations = _function(fmt, 0)(path, **options)
     if not stations:
         raise FormatError(f"{path}: the file holds no scan")
     return stations
@@ -156,7 +173,7 @@ def describe_cloud(path: str | Path, format: str | None = None) -> dict:
             fields.setdefault(
                 k, str(np.asarray(v).dtype) + ("" if np.ndim(v) == 1 else f"[{np.shape(v)[1]}]")
             )
-    return {
+    desc = {
         "path": str(path),
         "kind": "cloud",
         "format": fmt,
@@ -165,7 +182,18 @@ def describe_cloud(path: str | Path, format: str | None = None) -> dict:
         "bbox": bbox,
         "dropped": merged.dropped,
         "stations": [
-            {"name": s.name, "points": len(s), "origin": s.origin.tolist(), "transform": s.transform.tolist()}
+            {
+                "name": s.name,
+                "points": len(s),
+                "origin": s.origin.tolist(),
+                "transform": s.transform.tolist(),
+                "pose_in_file": s.has_pose,  # False: the identity, the file states none (needs --origin)
+            }
             for s in stations
         ],
     }
+    if fmt == "las":  # point format, version, scale/offset, CRS, class histogram, return counts
+        from mapqual.formats.clouds.survey import describe_las
+
+        desc.update(describe_las(path, merged))
+    return desc

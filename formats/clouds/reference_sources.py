@@ -8,7 +8,7 @@ never touches files itself.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,8 @@ from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.base.transforms import check_transform, invert_pose, transform_points
 from mapqual.core.reference.reference_grid import Progress, reference_from_clouds, voxelize_mesh
 from mapqual.formats.clouds.meshes import read_mesh, resolve_world_mesh
-from mapqual.formats.clouds.reader import read_cloud
+from mapqual.formats.clouds.precision import coordinate_dtype, quantisation_warning
+from mapqual.formats.clouds.reader import cloud_format, read_cloud
 from mapqual.formats.kinds import CLOUD_SUFFIXES, MESH_SUFFIXES, detect
 
 REFERENCE_KINDS = ("mesh", "cloud")  # file kinds a reference is built from (plus world folders)
@@ -52,6 +53,9 @@ def reference_from_path(
     pad: int = 0,
     frame_id: str = "map",
     progress: Progress | None = None,
+    classes: Sequence[int] | None = None,
+    returns: str = "all",
+    warn: Callable[[str], None] | None = None,
 ) -> VoxelGrid:
     """Reference grid of a mesh file, a world folder, or one or several cloud files.
 
@@ -61,6 +65,12 @@ def reference_from_path(
     frame); ``transforms`` — one 4x4 per station, in file order — replace those poses.
     ``frame_transform`` (e.g. from ``mapqual align``) then moves everything into the
     reference frame. Sources of both kinds cannot be mixed.
+
+    ``classes`` and ``returns`` filter the LAS/LAZ sources (`read_cloud`; other cloud formats
+    are read whole, a filter without any LAS source is an error); the points each kept are in
+    the grid's ``metadata["reference"]["las_filters"]``. A float32 cloud whose coordinate step
+    exceeds ``res / 4`` is reported through ``warn`` (`mapqual.formats.clouds.precision`) and in
+    ``metadata["reference"]["warnings"]``.
     """
     paths = [Path(p) for p in ([path] if isinstance(path, (str, Path)) else path)]
     if not paths:
@@ -94,10 +104,38 @@ def reference_from_path(
         return voxelize_mesh(V, np.concatenate(tris), res, method, crop, pad, frame_id, source, progress)
     stations: list = []  # Station
     names: list[str] = []
-    for p in paths:
-        for s in read_cloud(p):
+    filtering = classes is not None or returns != "all"
+    fmts = [cloud_format(p) for p in paths]
+    if filtering and "las" not in fmts:
+        raise ConfigError(
+            "{parameter} filters LAS/LAZ points by their class and return fields; none of the sources "
+            f"is a LAS/LAZ file: {source}",
+            parameter="classes" if classes is not None else "returns",
+        )
+    filtered, warnings = [], []
+    for p, fmt in zip(paths, fmts, strict=True):
+        options: dict = {"classes": classes, "returns": returns} if filtering and fmt == "las" else {}
+        file_stations = read_cloud(p, **options)
+        step_type = coordinate_dtype(p, fmt)
+        for s in file_stations:
             stations.append(s)
             names.append(f"{p.name}:{s.name}" if s.name else f"{p.name}#{len(names)}")
+            text = quantisation_warning(str(p), s.points, step_type, res)
+            if text is not None:
+                warnings.append(text)
+                if warn is not None:
+                    warn(text)
+            if options:
+                total = len(s) + sum(s.dropped.values())
+                after_classes = total - s.dropped.get("classes", 0)
+                filtered.append(
+                    {
+                        "file": names[-1],
+                        "points": total,
+                        "kept_by_classes": after_classes if classes is not None else None,
+                        "kept_by_returns": len(s) if returns != "all" else None,
+                    }
+                )
     if transforms:
         if len(transforms) != len(stations):
             raise ConfigError(
@@ -116,4 +154,14 @@ def reference_from_path(
         if F_T is not None:
             T = F_T @ T
         pairs.append((s.points, T))
-    return reference_from_clouds(pairs, res, min_points, crop, outlier_removal, pad, frame_id, source, names)
+    grid = reference_from_clouds(pairs, res, min_points, crop, outlier_removal, pad, frame_id, source, names)
+    info = grid.metadata.setdefault("reference", {})
+    if filtering:
+        info["las_filters"] = {
+            "classes": None if classes is None else [int(c) for c in classes],
+            "returns": returns,
+            "files": filtered,
+        }
+    if warnings:
+        info["warnings"] = warnings
+    return grid

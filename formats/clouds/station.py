@@ -28,6 +28,7 @@ class Station:
     transform: np.ndarray = field(default_factory=lambda: np.eye(4))  # station pose in the common frame
     name: str = ""
     dropped: dict = field(default_factory=dict)  # reason -> points dropped while reading
+    has_pose: bool = False  # the file gives the pose (PCD VIEWPOINT, E57/PTX station); else identity
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
@@ -48,7 +49,8 @@ class Station:
 
 
 def make_station(points, fields=None, transform=None, name="", dropped=None) -> Station:
-    """A `Station` keeping only points with finite x, y, z (the others are counted)."""
+    """A `Station` keeping only points with finite x, y, z (the others are counted); a
+    ``transform`` given is the file's own pose (``has_pose``), None the identity of a file without one."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     fields = dict(fields or {})
     dropped = dict(dropped or {})
@@ -58,7 +60,14 @@ def make_station(points, fields=None, transform=None, name="", dropped=None) -> 
         pts = pts[ok]
         fields = {k: np.asarray(v)[ok] for k, v in fields.items()}
         dropped["non_finite"] = dropped.get("non_finite", 0) + n_bad
-    return Station(pts, fields, np.eye(4) if transform is None else transform, name, dropped)
+    has_pose = transform is not None
+    return Station(pts, fields, np.eye(4) if transform is None else transform, name, dropped, has_pose)
+
+
+def station_poses(path: Path) -> np.ndarray:
+    """The ``pose`` check of formats whose every station carries its pose (E57, PTX): the
+    identity as a placeholder, the stations bring their own when read."""
+    return np.eye(4)
 
 
 def merge_stations(stations: list[Station]) -> Station:

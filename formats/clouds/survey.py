@@ -4,7 +4,21 @@ LAS stores integer coordinates; laspy's ``x, y, z`` apply ``scale`` and ``offset
 points come out in metres. Every other dimension becomes a field (``intensity``,
 ``classification``, ``gps_time``, ``red``/``green``/``blue``, extra bytes...). Writing uses
 LAS 1.4 point format 6 (7 with colour), millimetre scale and an offset at the floor of the
-minimum, and stores provenance in a ``mapqual`` VLR.
+minimum, and stores provenance in a ``mapqual`` VLR. A float ``intensity`` field (PCD, KITTI,
+PLY clouds) is stored exactly in an extra dimension ``intensity_float`` (its description marks
+it as mapqual's) and, for other LAS tools, scaled into the standard uint16 ``intensity``
+(``round(v * intensity_scale)``, the largest value at 65535, the scale in the provenance VLR);
+reading such a file returns the float values as ``intensity`` again. Integer intensity stays in
+the standard field.
+
+Filters (``read_las(path, classes=..., returns=...)``): ``classes`` keeps the points whose
+``classification`` is listed, ``returns`` keeps ``first`` (``return_number`` 1), ``last``
+(``return_number == number_of_returns``) or ``all`` returns. laspy's dimension names are the
+same for point formats 0-5 (5-bit class, 3-bit return fields) and 6-10 (8-bit class, 4-bit
+return fields). Writers that leave both return fields 0 make every point a single return
+(first and last). The points each filter removes are counted in ``Station.dropped``
+(``classes``, ``returns``; classes first); a filter that keeps no point is a `ConfigError`
+naming the classes (or return numbers) the file holds.
 
 E57 holds several scans, each with a pose (rotation quaternion w x y z + translation) that
 maps its local coordinates into the file's common frame. Each scan becomes a `Station`
@@ -15,11 +29,12 @@ float32 (E57 single precision), so written local coordinates are rounded to floa
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
-from mapqual.core.base.errors import FormatError
+from mapqual.core.base.errors import ConfigError, FormatError
 from mapqual.core.base.transforms import make_pose, matrix_to_quat, transform_points
 from mapqual.formats.clouds.las_header import check_las_header
 from mapqual.formats.clouds.station import Station, make_station, merge_stations, provenance_line
@@ -37,7 +52,83 @@ _E57_FIELDS = {
 }
 
 
-def read_las(path: Path) -> list[Station]:
+RETURNS = ("all", "first", "last")  # --returns
+_FLOAT_INTENSITY = "intensity_float"  # extra dimension holding a float intensity exactly
+_FLOAT_INTENSITY_NOTE = "mapqual float intensity"  # its description: written by write_las
+
+
+def parse_classes(text: str | None) -> tuple[int, ...] | None:
+    """``"2,3,4,5"`` -> (2, 3, 4, 5); None or ``""`` -> None (every class)."""
+    if text is None or not str(text).strip():
+        return None
+    try:
+        values = tuple(int(v) for v in str(text).replace(" ", "").split(",") if v != "")
+    except ValueError:
+        raise ConfigError(
+            f"{{parameter}} needs LAS class numbers separated by commas (e.g. 2,3,4,5); got {text!r}",
+            parameter="classes",
+        ) from None
+    bad = [v for v in values if not 0 <= v <= 255]
+    if bad or not values:
+        raise ConfigError(f"{{parameter}} classes must be 0..255; got {text!r}", parameter="classes")
+    return values
+
+
+def _histogram(values: np.ndarray) -> dict[str, int]:
+    keys, counts = np.unique(np.asarray(values), return_counts=True)
+    return {str(int(k)): int(c) for k, c in zip(keys, counts)}
+
+
+def _present(hist: dict[str, int]) -> str:
+    return ", ".join(f"{k} ({v})" for k, v in hist.items()) or "none"
+
+
+def _filter_mask(las, path: Path, classes, returns: str, dropped: dict) -> np.ndarray | None:
+    """The points ``classes`` and ``returns`` keep (None: every point), the removed ones counted."""
+    if returns not in RETURNS:
+        raise ConfigError(
+            f"{{parameter}} must be one of {', '.join(RETURNS)}; got {returns!r}", parameter="returns"
+        )
+    if classes is None and returns == "all":
+        return None
+    n = len(las.points)
+    keep = np.ones(n, dtype=bool)
+    if classes is not None:
+        cls = np.asarray(las.classification, dtype=np.int64)
+        keep = np.isin(cls, np.asarray(list(classes), dtype=np.int64))
+        dropped["classes"] = int(n - np.count_nonzero(keep))
+        if not keep.any():
+            raise ConfigError(
+                f"{path}: {{parameter}} {','.join(map(str, classes))} keeps none of the {n} points; "
+                f"the classes present (points): {_present(_histogram(cls))}",
+                parameter="classes",
+            )
+    if returns != "all":
+        rn = np.asarray(las.return_number, dtype=np.int64)
+        if returns == "first":
+            sel = rn <= 1
+        else:
+            sel = rn >= np.asarray(las.number_of_returns, dtype=np.int64)
+        passed = keep.copy()  # what the class filter kept
+        before = int(np.count_nonzero(passed))
+        keep &= sel
+        dropped["returns"] = before - int(np.count_nonzero(keep))
+        if not keep.any():
+            of = "" if classes is None else " of the classes kept"
+            raise ConfigError(
+                f"{path}: {{parameter}} {returns} keeps none of the {before} points{of}; the return "
+                f"numbers present (points): {_present(_histogram(rn[passed]))}",
+                parameter="returns",
+            )
+    return keep
+
+
+def read_las(path: Path, classes=None, returns: str = "all") -> list[Station]:
+    """The LAS/LAZ file's points in metres and every dimension as a field.
+
+    ``classes`` (class numbers) and ``returns`` (``all|first|last``) filter the points (see
+    the module docstring); the removed points are counted in the station's ``dropped``.
+    """
     import laspy
 
     check_las_header(path)  # before laspy, which believes the header's counts (las_header.py)
@@ -50,6 +141,8 @@ def read_las(path: Path) -> list[Station]:
         if not isinstance(err, Exception) and type(err).__name__ != "PanicException":
             raise  # Ctrl-C, exit
         raise FormatError(f"{path}: cannot read LAS/LAZ file: {error_detail(err)} (reading {what})") from err
+    dropped: dict = {}
+    keep = _filter_mask(las, Path(path), classes, returns, dropped)
     xyz = np.stack(
         [
             np.asarray(las.x, dtype=np.float64),
@@ -63,29 +156,132 @@ def read_las(path: Path) -> list[Station]:
         if name in _LAS_SKIP:
             continue
         fields[name] = np.asarray(las[name])
-    return [make_station(xyz, fields, None, Path(path).stem)]
+    if _FLOAT_INTENSITY in fields and _is_float_intensity(las.point_format):
+        fields["intensity"] = fields.pop(_FLOAT_INTENSITY)  # the exact values; the uint16 copy is derived
+    if keep is not None:
+        xyz = xyz[keep]
+        fields = {k: v[keep] for k, v in fields.items()}
+    return [make_station(xyz, fields, None, Path(path).stem, dropped)]
+
+
+def _is_float_intensity(point_format) -> bool:
+    try:
+        dim = point_format.dimension_by_name(_FLOAT_INTENSITY)
+    except (ValueError, KeyError):
+        return False
+    return (dim.description or "").rstrip("\0") == _FLOAT_INTENSITY_NOTE
+
+
+def _crs(header) -> dict | None:
+    """The CRS the file declares: pyproj's reading when installed, else the WKT / GeoTIFF keys."""
+    wkt = header.vlrs.get("WktCoordinateSystemVlr")
+    geokeys = header.vlrs.get("GeoKeyDirectoryVlr")
+    if not wkt and not geokeys:
+        return None
+    out: dict = {}
+    if wkt:
+        text = wkt[0].string
+        out["vlr"] = "OGC WKT"
+        out["wkt"] = text
+        found = re.search(r'(?:AUTHORITY|ID)\[\s*"EPSG"\s*,\s*"?(\d+)"?\s*\]\s*\]\s*$', text.strip())
+        if found:
+            out["epsg"] = int(found.group(1))
+    else:
+        out["vlr"] = "GeoTIFF keys"
+        keys = {int(k.id): int(k.value_offset) for k in geokeys[0].geo_keys if int(k.tiff_tag_location) == 0}
+        out["geokeys"] = {str(k): v for k, v in sorted(keys.items())}
+        for key in (3072, 2048):  # ProjectedCSTypeGeoKey, GeographicTypeGeoKey: EPSG codes 1024..32766
+            if 1024 <= keys.get(key, 0) <= 32766:
+                out["epsg"] = keys[key]
+                break
+        if 1024 <= keys.get(4096, 0) <= 32766:  # VerticalCSTypeGeoKey
+            out["vertical_epsg"] = keys[4096]
+    try:
+        crs = header.parse_crs()
+    except ImportError:  # pyproj is not installed: the above is all
+        out["pyproj"] = False
+        return out
+    except Exception as err:  # a CRS pyproj cannot parse: show the raw record anyway
+        out["error"] = error_detail(err)
+        return out
+    if crs is not None:
+        out["name"] = crs.name
+        out["epsg"] = crs.to_epsg() or out.get("epsg")
+    return out
+
+
+def describe_las(path: Path, station: Station) -> dict:
+    """LAS/LAZ specifics for ``mapqual info`` (top-level keys of its description): point format,
+    version, scale/offset, CRS, and the class histogram (``classes``: class -> points) and
+    return counts (``returns``: first/last; ``return_numbers``, ``numbers_of_returns``:
+    value -> points) of ``station`` (the file's points, read unfiltered)."""
+    import laspy
+
+    with laspy.open(str(path)) as reader:
+        header = reader.header
+        out: dict = {
+            "point_format": int(header.point_format.id),
+            "las_version": f"{header.version.major}.{header.version.minor}",
+            "scale": [float(v) for v in header.scales],
+            "offset": [float(v) for v in header.offsets],
+            "header_points": int(header.point_count),
+            "generating_software": header.generating_software.rstrip("\0"),
+            "extra_dimensions": [d.name for d in header.point_format.extra_dimensions],
+            "crs": _crs(header),
+        }
+    f = station.fields
+    if "classification" in f:
+        out["classes"] = _histogram(f["classification"])
+    if "return_number" in f and "number_of_returns" in f:
+        rn = np.asarray(f["return_number"], dtype=np.int64)
+        out["returns"] = {
+            "first": int(np.count_nonzero(rn <= 1)),
+            "last": int(np.count_nonzero(rn >= np.asarray(f["number_of_returns"], dtype=np.int64))),
+        }
+        out["return_numbers"] = _histogram(rn)
+        out["numbers_of_returns"] = _histogram(f["number_of_returns"])
+    return out
 
 
 def write_las(path: Path, stations: list[Station], encoding: str | None, prov: dict) -> None:
     import laspy
 
     st = merge_stations(stations)
-    colour = all(c in st.fields for c in ("red", "green", "blue"))
+    fields = dict(st.fields)
+    intensity = np.asarray(fields["intensity"]) if "intensity" in fields else None
+    float_intensity = intensity is not None and intensity.dtype.kind == "f"
+    if float_intensity:  # exact in an extra dimension, a scaled uint16 copy in the standard one
+        assert intensity is not None
+        if _FLOAT_INTENSITY in fields:
+            raise FormatError(
+                f"{path}: both a float 'intensity' and an {_FLOAT_INTENSITY!r} field; rename one to write LAS"
+            )
+        exact = intensity.astype(np.float32) if intensity.dtype.itemsize <= 4 else intensity
+        finite = np.where(np.isfinite(intensity), intensity, 0.0)
+        top = float(finite.max()) if finite.size else 0.0
+        scale = 65535.0 / top if top > 0 else 1.0
+        fields["intensity"] = np.round(np.clip(finite, 0.0, None) * scale).astype(np.uint16)
+        fields[_FLOAT_INTENSITY] = exact
+        prov = {**prov, "intensity_scale": scale}
+    colour = all(c in fields for c in ("red", "green", "blue"))
     header = laspy.LasHeader(point_format=7 if colour else 6, version="1.4")
     header.scales = np.array([0.001, 0.001, 0.001])
     header.offsets = np.floor(st.points.min(axis=0)) if len(st) else np.zeros(3)
     header.generating_software = "mapqual"
     standard = set(header.point_format.dimension_names)
-    extra = [name for name in st.fields if name not in standard]
+    extra = [name for name in fields if name not in standard]
     for name in extra:
-        val = np.asarray(st.fields[name])
+        val = np.asarray(fields[name])
         if val.ndim != 1 or val.dtype.kind not in "fiub":
             raise FormatError(
                 f"{path}: field {name!r} ({val.dtype}, {val.ndim}-D) cannot be stored as a LAS extra "
                 "dimension"
             )
+        note = _FLOAT_INTENSITY_NOTE if name == _FLOAT_INTENSITY and float_intensity else ""
         header.add_extra_dim(
-            laspy.ExtraBytesParams(name=name, type=val.dtype if val.dtype != bool else np.uint8)
+            laspy.ExtraBytesParams(
+                name=name, type=val.dtype if val.dtype != bool else np.uint8, description=note
+            )
         )
     header.vlrs.append(
         laspy.VLR(
@@ -98,7 +294,7 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
     las = laspy.LasData(header)
     try:
         las.x, las.y, las.z = st.points[:, 0], st.points[:, 1], st.points[:, 2]
-        for name, val in st.fields.items():
+        for name, val in fields.items():
             las[name] = np.asarray(val)
     except (ValueError, TypeError, OverflowError) as err:
         raise FormatError(f"{path}: cannot store the cloud in LAS ({err})") from err

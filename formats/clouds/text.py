@@ -32,7 +32,7 @@ from mapqual.formats.clouds.station import (
     provenance_line,
     write_sidecar,
 )
-from mapqual.formats.files.atomic import atomic_path
+from mapqual.formats.files.atomic import atomic_path, atomic_set
 
 _ALIASES = {
     "r": "red",
@@ -308,12 +308,23 @@ def write_ptx(path: Path, stations: list[Station], encoding: str | None, prov: d
 
 
 def write_xyz(path: Path, stations: list[Station], encoding: str | None, prov: dict) -> None:
-    """Columns ``x y z`` + every scalar field; ``encoding='csv'`` separates with commas."""
+    """Columns ``x y z`` + every scalar field; ``encoding='csv'`` separates with commas. A CSV
+    starts with its header row (spreadsheets and pandas read it as it is) and keeps the
+    provenance in ``NAME.csv.json``, published with it; other text files carry it and the
+    column names in ``#`` comment lines."""
     st = merge_stations(stations)
     delimiter = (
         "," if (encoding == "csv" or (encoding is None and Path(path).suffix.lower() == ".csv")) else " "
     )
     table, names, fmts = _columns(st, list(st.fields))
+    if delimiter == ",":
+        with atomic_set() as stage:
+            staged = stage(path)
+            with open(staged, "w") as fh:
+                fh.write(",".join(names) + "\n")
+                fh.write(_savetxt(table, fmts, delimiter))
+            write_sidecar(staged, prov)
+        return
     with atomic_path(path) as tmp, open(tmp, "w") as fh:
         fh.write(f"# mapqual provenance {provenance_line(prov)}\n")
         fh.write(f"# columns: {' '.join(names)}\n")

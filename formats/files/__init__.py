@@ -6,10 +6,11 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "FolderLock": "folder_lock",
+    "LOCK_NAME": "folder_lock",
     "PICTURE_SUFFIXES": "pictures",
     "RESULT_MANIFEST": "atomic",
     "atomic_dir": "atomic",
@@ -18,7 +19,12 @@ _EXPORTS = {
     "check_replaceable": "ownership",
     "check_replaceable_map": "ownership",
     "check_result_dir": "atomic",
+    "describe_holder": "folder_lock",
     "file_kind": "ownership",
+    "full_disk_named": "atomic",
+    "make_temp_dir": "atomic",
+    "make_temp_file": "atomic",
+    "naming_full_disk": "atomic",
     "npz_format": "text_file",
     "npz_positive_length": "text_file",
     "parse_json_object": "text_file",
@@ -28,13 +34,4 @@ _EXPORTS = {
     "write_json": "atomic",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -103,14 +103,20 @@ class FolderLock:
     """The exclusive lock of one output folder (which must exist when `acquire` is called).
 
     ``error`` is the `MapqualError` subclass raised when the folder is in use (the caller's
-    kind of error, e.g. ``StudyError``); ``option`` the flag that chooses another folder.
-    Usable as a context manager."""
+    kind of error, e.g. ``StudyError``); ``option`` the flag that chooses another folder;
+    ``lock_file`` another place for the lock file (beside a folder the command replaces as a
+    whole, e.g. the demo's). Usable as a context manager."""
 
     def __init__(
-        self, folder: str | os.PathLike, *, error: type[MapqualError] = ConfigError, option: str = "-o"
+        self,
+        folder: str | os.PathLike,
+        *,
+        error: type[MapqualError] = ConfigError,
+        option: str = "-o",
+        lock_file: str | os.PathLike | None = None,
     ) -> None:
         self.folder = Path(folder)
-        self.path = self.folder / LOCK_NAME
+        self.path = self.folder / LOCK_NAME if lock_file is None else Path(lock_file)
         self._error = error
         self._option = option
         self._fd: int | None = None

@@ -12,8 +12,9 @@ preview does not replace a photograph). The kinds are read cheaply from the file
 * ``.mcap``: a scan log's MCAP header (``mapqual-scanlog``); a simulated bag (``.mcap``,
   ``.bag`` or a ROS 2 bag folder) by the provenance in its ``BAG.json`` sidecar
   (``mapqual-bag``);
-* ``.csv``/``.parquet`` tables: the ``# mapqual:`` first line / footer metadata
-  (``mapqual-table``);
+* ``.csv``/``.parquet`` tables: the ``NAME.csv.json`` sidecar naming the CSV's header row
+  (or an older CSV's ``# mapqual:`` first line) / the footer metadata (``mapqual-table``);
+  a table output also replaces a sidecar only when it is a mapqual table's;
 * pictures: ``mapqual`` in their metadata (``mapqual-picture``);
 * point clouds (``.ply``, ``.pcd``, ``.las``, ``.laz``; convert's occupied-voxel export):
   ``mapqual`` in the header (the PLY/PCD provenance comment, LAS's generating software)
@@ -107,7 +108,9 @@ def file_kind(path: str | os.PathLike) -> str | None:
     if sfx == ".bag":
         return _bag_sidecar(p)
     if sfx == ".csv":
-        return "mapqual-table" if _head(p)[:11] == b"# mapqual: " else None
+        from mapqual.formats.products.study_table import is_table_csv
+
+        return "mapqual-table" if is_table_csv(p) else None
     if sfx == ".parquet":
         return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
     if sfx in CLOUD_OUTPUT_SUFFIXES:  # PLY/PCD provenance comment, LAS generating software: in the header
@@ -124,9 +127,11 @@ def file_kind(path: str | os.PathLike) -> str | None:
 def check_replaceable(path: str | os.PathLike, option: str, kinds: str | tuple[str, ...]) -> None:
     """ConfigError unless nothing is at ``path`` or mapqual wrote it as one of ``kinds``."""
     p = Path(path)
+    kinds = (kinds,) if isinstance(kinds, str) else tuple(kinds)
+    if "mapqual-table" in kinds and p.suffix.lower() == ".csv":
+        _check_table_sidecar(p, option)
     if not p.exists() and not p.is_symlink():
         return
-    kinds = (kinds,) if isinstance(kinds, str) else tuple(kinds)
     found = file_kind(p)
     if found in kinds:
         return
@@ -135,6 +140,26 @@ def check_replaceable(path: str | os.PathLike, option: str, kinds: str | tuple[s
         f"{option} {p}: exists and {what}; refusing to replace it with a {kinds[0]} file "
         "(delete it first or choose another name)"
     )
+
+
+def _check_table_sidecar(path: Path, option: str) -> None:
+    """A CSV table output writes ``NAME.csv.json`` too: refuse when one is there that is not
+    a mapqual table's sidecar."""
+    from mapqual.core.base.errors import FormatError
+    from mapqual.formats.products.study_table import read_table_sidecar, table_sidecar
+
+    side = table_sidecar(path)
+    if not side.exists() and not side.is_symlink():
+        return
+    try:
+        ok = side.is_file() and read_table_sidecar(path) is not None
+    except FormatError:
+        ok = False
+    if not ok:
+        raise ConfigError(
+            f"{option} {path}: its sidecar {side} exists and was not written by mapqual for a table; "
+            "refusing to replace it (delete it first or choose another name)"
+        )
 
 
 MAP_KINDS = {".npz": "mapqual-grid", ".ot": "mapqual-octomap", ".bt": "mapqual-octomap"}

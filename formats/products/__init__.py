@@ -6,7 +6,7 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "CUBOIDS_FORMAT": "cuboid_file",
@@ -18,8 +18,11 @@ _EXPORTS = {
     "check_same_settings": "experiments",
     "check_stat_columns": "stats_file",
     "exploration_task": "study_inputs",
+    "export_occupied_cloud": "maps",
     "filter_layer": "experiments",
+    "is_cloud_export": "maps",
     "is_cuboids_file": "cuboid_file",
+    "is_table_csv": "study_table",
     "load_cuboids": "cuboid_file",
     "load_experiments": "experiments",
     "load_grid_npz": "grid_npz",
@@ -38,6 +41,7 @@ _EXPORTS = {
     "read_table": "stats_file",
     "read_table_csv": "study_table",
     "read_table_parquet": "study_table",
+    "read_table_sidecar": "study_table",
     "read_trajectory": "trajectory",
     "read_transform": "transform_file",
     "read_transform_file": "transform_file",
@@ -48,6 +52,8 @@ _EXPORTS = {
     "save_stats_npz": "stats_file",
     "save_world": "world_folder",
     "stats_table_settings": "experiments",
+    "table_sidecar": "study_table",
+    "task_key": "study_folder",
     "task_path": "study_folder",
     "write_control_points": "control_points",
     "write_kitti": "trajectory",
@@ -58,13 +64,4 @@ _EXPORTS = {
     "write_tum": "trajectory",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -7,11 +7,12 @@ Grid file (numpy ``savez_compressed``, readable with plain numpy):
 "mapqual-stats", version, sectors, max_range, z_offset, frame_id, scans, provenance). The
 raw accumulators are stored so a grid can be reloaded and updated further.
 
-Per-cell table (one row per observed cell; `formats.study_table` layout, the CSV's first
-line a ``# mapqual: {json}`` provenance comment): ``cuboid_id`` (the flat cuboid id of
-`mapqual.core.quality.cuboids.cuboid_flat_id`), ``ix, iy, iz`` (global cell indices, the cuboid
-grid's), ``x, y, z`` (min corner, m), ``n_obs, r_min, n_omega, sigma_theta, n_hits, r_mean,
-r_max``. It joins with eval-metrics' ``cuboids.csv`` on ``cuboid_id`` (or ``ix, iy, iz``).
+Per-cell table (one row per observed cell; `formats.study_table` layout: the CSV starts
+with its header row, the settings and provenance in ``STATS.csv.json``): ``cuboid_id`` (the
+flat cuboid id of `mapqual.core.quality.cuboids.cuboid_flat_id`), ``ix, iy, iz`` (global cell
+indices, the cuboid grid's), ``x, y, z`` (min corner, m), ``n_obs, r_min, n_omega,
+sigma_theta, n_hits, r_mean, r_max``. It joins with eval-metrics' ``cuboids.csv`` on
+``cuboid_id`` (or ``ix, iy, iz``).
 """
 
 from __future__ import annotations

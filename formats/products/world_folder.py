@@ -1,6 +1,7 @@
-"""Simulator world folders: ``world.ply`` (the mesh), ``placements.csv`` (one row per asset)
-and ``world.json`` (size, wall height, parameters, seed, provenance and the folder's own
-files), as ``gen-world`` writes them; `load_world` also takes a bare mesh file.
+"""Simulator world folders: ``world.ply`` (the mesh), ``placements.csv`` (one row per asset,
+header row first; its provenance in the table sidecar ``placements.csv.json``) and
+``world.json`` (size, wall height, parameters, seed, provenance and the folder's own files),
+as ``gen-world`` writes them; `load_world` also takes a bare mesh file.
 
 The worlds themselves (`mapqual.core.sim.world.World`, `generate_world`) are pure arrays
 and dataclasses in core; this module is their file form. Errors are `SimulationError`
@@ -21,8 +22,9 @@ from mapqual.core.sim.assets import TriMesh
 from mapqual.core.sim.world import PLACEMENT_COLUMNS, Placement, World
 from mapqual.formats.clouds.meshes import Mesh, read_mesh, write_mesh
 from mapqual.formats.files.atomic import atomic_dir
+from mapqual.formats.products.study_table import write_table_csv
 
-WORLD_FILES = ("world.json", "world.ply", "placements.csv")
+WORLD_FILES = ("world.json", "world.ply", "placements.csv", "placements.csv.json")
 
 
 def _check_world_folder(folder: Path) -> None:
@@ -61,11 +63,15 @@ def save_world(world: World, folder: str | Path, provenance: dict | None = None,
         write_mesh(
             tmp / "world.ply", Mesh(world.mesh.vertices, world.mesh.triangles), parameters=world.parameters
         )
-        with open(tmp / "placements.csv", "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(PLACEMENT_COLUMNS)
-            for p in world.placements:
-                w.writerow([p.asset, p.model] + [repr(float(getattr(p, c))) for c in PLACEMENT_COLUMNS[2:]])
+        table = {
+            "asset": np.array([p.asset for p in world.placements], dtype=str),
+            "model": np.array([int(p.model) for p in world.placements], dtype=np.int64),
+            **{
+                c: np.array([float(getattr(p, c)) for p in world.placements], dtype=np.float64)
+                for c in PLACEMENT_COLUMNS[2:]
+            },
+        }
+        write_table_csv(table, tmp / "placements.csv", {"provenance": prov})
         desc = {
             "name": world.name,
             "mesh": "world.ply",

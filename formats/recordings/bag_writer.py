@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
 
 from mapqual.core.base.errors import BagError
+from mapqual.formats.files.atomic import _swap_in, full_disk_named, make_temp_dir, naming_full_disk
 from mapqual.formats.recordings import ros_types as rt
 
 FORMATS = ("ros2", "ros1")
@@ -87,9 +87,7 @@ class BagWriter:
             raise BagError(f"{self.path}: writer already open")
         self._check_destination()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmpdir = Path(
-            tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        )
+        self._tmpdir = make_temp_dir(self.path, ".part")  # after removing a killed run's
         try:
             if self.format == "ros1":
                 from rosbags.rosbag1 import Writer as Writer1
@@ -140,15 +138,14 @@ class BagWriter:
             _publish(src)
             dest = self.path
             if dest.exists() and (dest.is_dir() or src.is_dir()):
-                backup = self._tmpdir / ".previous"
-                os.replace(dest, backup)
-                try:
-                    os.replace(src, dest)
-                except BaseException:
-                    os.replace(backup, dest)
-                    raise
+                _swap_in(src, dest)  # the old one moved aside under a name a rerun recognises
             else:
                 os.replace(src, dest)  # a file replaces a file atomically
+        except BaseException as err:
+            named = full_disk_named(err, self.path, self._tmpdir, inside=False)
+            if named is not err:
+                raise named from err
+            raise
         finally:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
         return self.path
@@ -206,7 +203,8 @@ class BagWriter:
             data = rt.ros1_typestore().serialize_ros1(rt.to_ros1(msg), msgtype)
         else:
             data = rt.ros2_typestore().serialize_cdr(msg, msgtype)
-        self._writer.write(conn, int(stamp_ns if log_time_ns is None else log_time_ns), data)
+        with naming_full_disk(self.path, self._tmpdir, inside=False):  # a full disk names the bag
+            self._writer.write(conn, int(stamp_ns if log_time_ns is None else log_time_ns), data)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_cloud(

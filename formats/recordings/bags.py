@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sqlite3
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -257,7 +257,7 @@ class Bag:
 
     def messages(
         self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
-    ) -> Iterator[tuple[str, int, str, bytes]]:
+    ) -> Generator[tuple[str, int, str, bytes], None, None]:
         """Stream ``(topic, log_time_ns, msgtype, raw)`` in log-time order, ``start <= t <= end``."""
         topics = list(self.topics) if topics is None else list(topics)
         try:
@@ -338,29 +338,214 @@ def load_tf(bag: Bag, max_pose_gap: float = 0.1):
     return buf
 
 
+CLOCK_MISMATCH_RUNS = 10  # two time ranges further apart than this many of their lengths: two clocks
+
+
+def _header_parser(ros1: bool, with_child: bool):
+    """``parse(raw) -> (stamp_ns, frame_id, child_frame_id | None)`` of a message whose first
+    field is a std_msgs/Header (and, with ``with_child``, whose second is a string, as
+    nav_msgs/Odometry's ``child_frame_id``), read from the serialised bytes without
+    deserialising the rest (a PointCloud2's data). ROS 1: seq, secs, nsecs, frame_id;
+    CDR: 4-byte encapsulation, sec, nanosec, frame_id with its NUL, 4-byte alignment."""
+
+    def text(raw, at: int, n: int) -> str:
+        return bytes(raw[at : at + n]).decode("utf-8", "replace")
+
+    def parse(raw):
+        if ros1:
+            _seq, sec, nsec, n = struct.unpack_from("<IIII", raw, 0)
+            frame, pos = text(raw, 16, n), 16 + n
+            child = None
+            if with_child:
+                (m,) = struct.unpack_from("<I", raw, pos)
+                child = text(raw, pos + 4, m)
+            return sec * 1_000_000_000 + nsec, frame, child
+        e = "<" if raw[1] & 1 else ">"
+        sec, nsec, n = struct.unpack_from(e + "iII", raw, 4)
+        frame, pos = text(raw, 16, max(n - 1, 0)), 16 + n
+        child = None
+        if with_child:
+            pos = 4 + ((pos - 4 + 3) & ~3)
+            (m,) = struct.unpack_from(e + "I", raw, pos)
+            child = text(raw, pos + 4, max(m - 1, 0))
+        return sec * 1_000_000_000 + nsec, frame, child
+
+    return parse
+
+
+class _TopicTimes:
+    """Frame ids and time ranges of one topic's messages (`describe_bag`)."""
+
+    def __init__(self) -> None:
+        self.log: list[int] = []  # [first, last]
+        self.header: list[int] = []  # [first, last] of the non-zero header stamps
+        self.zero_stamps = 0
+        self.frames: set[str] = set()
+        self.children: set[str] | None = None
+        # raw -> (stamp, frame, child); "full": deserialise; "tf": a TF message; None: no header
+        self.parse: Callable | str | None = None
+
+    @staticmethod
+    def _widen(lo_hi: list[int], t: int) -> None:
+        if not lo_hi:
+            lo_hi.extend((t, t))
+        elif t < lo_hi[0]:
+            lo_hi[0] = t
+        elif t > lo_hi[1]:
+            lo_hi[1] = t
+
+    def add_log(self, t: int) -> None:
+        self._widen(self.log, int(t))
+
+    def add_header(self, stamp: int, frame: str, child: str | None = None) -> None:
+        if stamp:
+            self._widen(self.header, int(stamp))
+        else:
+            self.zero_stamps += 1
+        self.frames.add(frame)
+        if child is not None:
+            if self.children is None:
+                self.children = set()
+            self.children.add(child)
+
+    def as_dict(self) -> dict:
+        out: dict = {}
+        if self.parse is not None or self.frames:
+            out["frame_ids"] = sorted(self.frames)
+            if self.children is not None:
+                out["child_frame_ids"] = sorted(self.children)
+            out["header_stamps_s"] = [t * 1e-9 for t in self.header] or None
+            if self.zero_stamps:
+                out["zero_stamps"] = self.zero_stamps
+        out["log_times_s"] = [t * 1e-9 for t in self.log] or None
+        return out
+
+
+def _first_header_kind(msg, raw, ros1: bool):
+    """The raw header parser for a topic whose first message is ``msg`` (checked against the
+    deserialised header), "full" when the bytes do not read back the same, None without a header."""
+    import dataclasses
+
+    fields = dataclasses.fields(msg) if dataclasses.is_dataclass(msg) else ()
+    if not fields or fields[0].name != "header" or not hasattr(msg.header, "frame_id"):
+        return None
+    with_child = len(fields) > 1 and fields[1].name == "child_frame_id"
+    parse = _header_parser(ros1, with_child)
+    want: tuple = (rt.stamp_to_ns(msg.header.stamp), str(msg.header.frame_id))
+    want += (str(msg.child_frame_id) if with_child else None,)
+    try:
+        return parse if parse(raw) == want else "full"
+    except (struct.error, IndexError):
+        return "full"
+
+
+def _far_apart(a: list[int], b: list[int]) -> float | None:
+    """Seconds between two [first, last] ranges when more than `CLOCK_MISMATCH_RUNS` times
+    their longest span (at least 1 s) apart, else None."""
+    if not a or not b:
+        return None
+    gap = max(a[0] - b[1], b[0] - a[1], 0)
+    run = max(a[1] - a[0], b[1] - b[0], 1_000_000_000)
+    return gap * 1e-9 if gap > CLOCK_MISMATCH_RUNS * run else None
+
+
+def _span(lo_hi: list[int]) -> str:
+    return f"{lo_hi[0] * 1e-9:.3f} .. {lo_hi[1] * 1e-9:.3f} s"
+
+
+def _apart(seconds: float) -> str:
+    return f"{seconds:.4g} s" if seconds < 86400 else f"{seconds / 86400:.4g} days"
+
+
+def _clock_notes(times: dict[str, _TopicTimes], clouds: list[str]) -> list[str]:
+    """Sentences for the clock mismatches a mapping run would stumble on: a cloud topic whose
+    header stamps are far from its log times, or from the stamps of a pose topic (/tf, odometry)."""
+    notes = []
+    for c in clouds:
+        tc = times[c]
+        gap = _far_apart(tc.header, tc.log)
+        if gap is not None:
+            notes.append(
+                f"{c}: header stamps {_span(tc.header)} are {_apart(gap)} from its log times "
+                f"{_span(tc.log)}: two clocks; scans take the header stamp unless --stamp log"
+            )
+        for name, tp in times.items():
+            if name == c or name == "/tf_static" or name in clouds:
+                continue
+            for mode, rng in (("header", tc.header), ("log", tc.log)):
+                gap = _far_apart(rng, tp.header)
+                if gap is None:
+                    continue
+                fix = _far_apart(tc.log if mode == "header" else tc.header, tp.header)
+                hint = f"; its {'log times' if mode == 'header' else 'header stamps'} match (--stamp "
+                hint = (hint + ("log)" if mode == "header" else "header)")) if fix is None else ""
+                notes.append(
+                    f"{c}: {'header stamps' if mode == 'header' else 'log times'} {_span(rng)} are "
+                    f"{_apart(gap)} from the stamps on {name} ({_span(tp.header)}){hint}"
+                )
+                break
+    return notes
+
+
 def describe_bag(path: str | Path) -> dict:
-    """What `mapqual info` prints for a recording: storage, times, topics, clouds, TF tree."""
+    """What `mapqual info` prints for a recording: storage, times, topics (with their frame ids,
+    header-stamp and log-time ranges), clouds, TF tree, and the clock mismatches it shows.
+
+    One pass over the bag: headers are read from the serialised bytes (a cloud's points are
+    not decoded), TF messages are deserialised into a `TfBuffer`."""
+    from mapqual.core.base.errors import TransformError
     from mapqual.formats.recordings.pointcloud2 import cloud_fields
+    from mapqual.formats.recordings.tf_buffer import TfBuffer
 
     with open_bag(path) as bag:
+        ros1 = bag.ros_version == 1
         clouds = {}
-        for topic in bag.topics_of_type(rt.POINTCLOUD2):
-            for _t, _ts, msg in bag.read([topic]):
-                clouds[topic] = {
-                    "frame_id": str(msg.header.frame_id),
-                    "height": int(msg.height),
-                    "width": int(msg.width),
-                    "point_step": int(msg.point_step),
-                    "is_bigendian": bool(msg.is_bigendian),
-                    "fields": cloud_fields(msg),
-                }
-                break
-        from mapqual.core.base.errors import TransformError
-
-        try:
-            tf_tree, tf_problem = load_tf(bag).frames(), None
-        except TransformError as err:  # described, not fatal: info says what ingest would refuse
-            tf_tree, tf_problem = None, str(err)
+        tf_topics = {t for t in TF_TOPICS if t in bag.topics and bag.topics[t].msgtype in TF_TYPES}
+        buf: TfBuffer | None = TfBuffer(source=str(bag.path))
+        tf_problem = None
+        times = {name: _TopicTimes() for name in bag.topics}
+        seen: set[str] = set()
+        for topic, log_t, msgtype, raw in bag.messages():
+            tt = times[topic]
+            tt.add_log(log_t)
+            if topic in tf_topics:
+                msg = bag.deserialize(raw, msgtype, topic)
+                tt.parse = "tf"
+                for ts in msg.transforms:
+                    tt.add_header(
+                        rt.stamp_to_ns(ts.header.stamp), str(ts.header.frame_id), str(ts.child_frame_id)
+                    )
+                if buf is not None:
+                    try:
+                        buf.add_tf_message(msg, static=topic == "/tf_static")
+                    except TransformError as err:  # described, not fatal: info says what ingest would refuse
+                        buf, tf_problem = None, str(err)
+                continue
+            if topic not in seen:
+                seen.add(topic)
+                msg = bag.deserialize(raw, msgtype, topic)
+                tt.parse = _first_header_kind(msg, raw, ros1)
+                if msgtype == rt.POINTCLOUD2:
+                    clouds[topic] = {
+                        "frame_id": str(msg.header.frame_id),
+                        "height": int(msg.height),
+                        "width": int(msg.width),
+                        "point_step": int(msg.point_step),
+                        "is_bigendian": bool(msg.is_bigendian),
+                        "fields": cloud_fields(msg),
+                    }
+            if tt.parse is None:
+                continue
+            if tt.parse == "full":
+                msg = bag.deserialize(raw, msgtype, topic)
+                child = getattr(msg, "child_frame_id", None)
+                tt.add_header(rt.stamp_to_ns(msg.header.stamp), str(msg.header.frame_id), child)
+                continue
+            assert callable(tt.parse)  # a raw header parser
+            try:
+                tt.add_header(*tt.parse(raw))
+            except (struct.error, IndexError) as err:
+                raise BagError(f"{bag.path}: a message on {topic} has a damaged header ({err})") from err
         dur = bag.duration_s
         return {
             "path": str(bag.path),
@@ -377,10 +562,12 @@ def describe_bag(path: str | Path) -> dict:
                     "type": t.msgtype,
                     "count": t.count,
                     "rate_hz": round((t.count - 1) / dur, 3) if dur > 0 and t.count > 1 else None,
+                    **times[t.name].as_dict(),
                 }
                 for t in bag.topics.values()
             ],
             "clouds": clouds,
-            "tf_tree": tf_tree,
+            "tf_tree": buf.frames() if buf is not None else None,
             **({"tf_problem": tf_problem} if tf_problem else {}),
+            **({"clock_notes": notes} if (notes := _clock_notes(times, list(clouds))) else {}),
         }

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -30,6 +29,7 @@ import numpy as np
 
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
+from mapqual.formats.files.atomic import full_disk_named, make_temp_file, naming_full_disk
 from mapqual.formats.recordings import ros_types as rt
 from mapqual.formats.sources.base import IngestOptions, IngestSummary
 
@@ -109,8 +109,7 @@ class ScanLogWriter:
         from mapqual.formats.recordings.mcap_stream import McapStreamWriter
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part.mcap", dir=self.path.parent)
-        self._tmp = Path(tmp)
+        fd, self._tmp = make_temp_file(self.path, self.path.stem, ".part.mcap")  # a killed run's removed
         self._fh = os.fdopen(fd, "wb")
         self._writer = McapStreamWriter(self._fh, chunk_size=self.chunk_size)
         self._writer.start("ros2", f"{FORMAT_NAME} {FORMAT_VERSION} (mapqual {__version__})")
@@ -148,12 +147,13 @@ class ScanLogWriter:
         t = int(scan.stamp_ns)
         pts = np.ascontiguousarray(scan.points, dtype=np.float32)
         pose = np.concatenate([np.asarray(scan.origin, np.float64), np.asarray(scan.orientation, np.float64)])
-        self._writer.add_message(
-            self._chan[POSE_TOPIC], t, [pose_stamped_cdr(t, self._frame_cdr, pose)], sequence=self.scans
-        )
-        self._writer.add_message(
-            self._chan[CLOUD_TOPIC], t, xyz_cloud_cdr_parts(t, self._frame_cdr, pts), sequence=self.scans
-        )
+        with naming_full_disk(self.path, self._tmp):  # a full disk names the scan log
+            self._writer.add_message(
+                self._chan[POSE_TOPIC], t, [pose_stamped_cdr(t, self._frame_cdr, pose)], sequence=self.scans
+            )
+            self._writer.add_message(
+                self._chan[CLOUD_TOPIC], t, xyz_cloud_cdr_parts(t, self._frame_cdr, pts), sequence=self.scans
+            )
         self.scans += 1
         self.points += int(pts.shape[0])
 
@@ -177,8 +177,11 @@ class ScanLogWriter:
             os.umask(mask)
             os.chmod(self._tmp, 0o666 & ~mask)  # mkstemp made it private (0600)
             os.replace(self._tmp, self.path)
-        except BaseException:
+        except BaseException as err:
             self.abort()
+            named = full_disk_named(err, self.path, self._tmp)
+            if named is not err:
+                raise named from err
             raise
         self._writer = None
         return self.path
@@ -291,6 +294,7 @@ class ScanLog:
                 ("--pose", o.pose not in ("tf", "")),
                 ("--extrinsics", o.extrinsics),
                 ("--max-pose-gap", o.max_pose_gap != 0.1),
+                ("--stamp", getattr(o, "stamp", "header") != "header"),
                 ("--fixed-frame", o.fixed_frame not in (self.frame_id, "map")),
             )
             if on

@@ -6,7 +6,7 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "CLOUD_FILE_SUFFIXES": "folder_source",
@@ -17,9 +17,11 @@ _EXPORTS = {
     "FolderSource": "folder_source",
     "IngestOptions": "base",
     "IngestSummary": "base",
+    "NOMINAL_PERIOD_NS": "folder_source",
     "NOTE_WINDOW": "scan_filters",
     "OPENERS": "registry",
     "POINTS_NO_RETURN": "scan_filters",
+    "STAMPS": "base",
     "ScanPipeline": "scan_filters",
     "ScanSource": "base",
     "check_scanlog_output": "ingest",
@@ -33,13 +35,4 @@ _EXPORTS = {
     "write_source_to_scanlog": "ingest",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

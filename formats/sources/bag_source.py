@@ -4,17 +4,23 @@ Per cloud message (streamed, see below):
 
 * the cloud topic is ``--cloud-topic`` or, when the bag has exactly one PointCloud2 topic,
   that one;
-* the scan time is the cloud's header stamp (its log time if the stamp is zero);
+* the scan time is the cloud's header stamp (its log time if the stamp is zero), or with
+  ``--stamp log`` its log time (pose messages keep their own header stamps);
 * the sensor pose ``T_fixed_sensor`` comes from ``--pose``:
-  ``tf`` — the TF chain ``fixed_frame <- cloud frame_id`` at the scan time;
+  ``tf`` — the TF chain ``fixed_frame <- cloud frame_id`` at the scan time (identity when the
+  cloud frame is the fixed frame: a bag without TF whose clouds are already in the map frame);
+  ``static[:x y z qx qy qz qw]`` — one pose for every scan (identity when bare; also
+  ``x y z roll pitch yaw`` or a transform file): a sensor that did not move;
   ``odom:TOPIC`` — nav_msgs/Odometry poses of ``child_frame_id`` in ``header.frame_id``;
   ``pose:TOPIC`` — PoseStamped / PoseWithCovarianceStamped;
   ``tum:FILE`` / ``kitti:FILE[,TIMES]`` — trajectory files (KITTI without times: by index);
-  poses are interpolated (linear + slerp) within ``--max-pose-gap``;
+  poses are interpolated (linear + slerp) within ``--max-pose-gap``; when no scan finds a
+  pose because the scan and pose times lie on different clocks (simulation time against
+  epoch, a log time days away), the error gives both ranges and names ``--stamp``;
 * ``--extrinsics`` (sensor -> base, a file or ``"x y z qx qy qz qw"``) overrides the sensor
   mounting: with ``tf`` the chain ends at the base frame (the JSON ``parent`` field, else the
   cloud frame's TF parent, else ``base_link``); with odom it replaces the TF lookup
-  ``child_frame_id <- cloud frame``; pose/tum/kitti poses are of a body whose frame they do
+  ``child_frame_id <- cloud frame``; pose/tum/kitti/static poses are of a body whose frame they do
   not name: sensor pose = body pose x ``--extrinsics``, else x the cloud frame's *static*
   TF link to its parent (base_link -> os_sensor), else the poses are the sensor's own;
 * then `ScanPipeline` (every, turning and motion filters, noise, --transform).
@@ -45,6 +51,23 @@ log = logging.getLogger("mapqual.ingest")
 
 POSE_TYPES = (rt.POSE_STAMPED, rt.POSE_COV_STAMPED)
 TF_LOOKAHEAD_S = 1.0  # how late (log time) a transform may arrive after the cloud needing it
+CLOCK_MISMATCH_RUNS = 10  # scan and pose times further apart than this many run lengths: two clocks
+POSE_SOURCES = "tf, static[:x y z qx qy qz qw], odom:TOPIC, pose:TOPIC, tum:FILE or kitti:FILE"
+NO_CHILD_FRAME = "(empty child_frame_id)"  # the body of odometry without child_frame_id
+POSE_BODY = "(pose body)"  # the body PoseStamped messages give the pose of (they name no frame)
+
+
+def frame_label(frame: str) -> str:
+    """A frame id for a message: quoted, or ``(empty frame_id)``."""
+    return repr(frame) if frame else "(empty frame_id)"
+
+
+def _span(lo_hi) -> str:
+    return f"{lo_hi[0] * 1e-9:.3f} .. {lo_hi[1] * 1e-9:.3f} s"
+
+
+def _apart(seconds: float) -> str:
+    return f"{seconds:.4g} s" if seconds < 86400 else f"{seconds / 86400:.4g} days"
 
 
 class BagScanSource:
@@ -67,6 +90,9 @@ class BagScanSource:
             raise
         self._count = self._bag.topics[self.cloud_topic].count
         self.bag_start_ns = self._bag.start_ns
+        self._pose_clock: Callable[[], tuple[str, tuple[int, int]] | None] | None = None
+        # --stamp choice -> (first, last) scan time (ns) of the clouds read under it
+        self.scan_times: dict[str, tuple[int, int]] = {}
         self._extr = None
         if self.options.extrinsics:
             from mapqual.formats.products.transform_file import parse_rigid_transform
@@ -108,7 +134,7 @@ class BagScanSource:
         o = self.options
         spec = o.pose.strip()
         kind, _, arg = spec.partition(":")
-        fixed = o.fixed_frame
+        fixed = o.fixed_frame.lstrip("/")
         extr = self._extr
         tf = TfBuffer(max_pose_gap=o.max_pose_gap, source=str(self.path))
         self.tf = tf
@@ -135,25 +161,55 @@ class BagScanSource:
                 return edge._static_matrix
             return np.eye(4)
 
+        self._pose_clock = lambda: self._tf_clock(tf)
         if kind == "tf" and not arg:
-            if not tf_topics:
+            if not tf_topics and (extr is not None or self._first_cloud_frame(bag) != fixed):
+                frame = self._first_cloud_frame(bag)
+                other = f", not the fixed frame {fixed!r}" if extr is None else ""
+                same = f", --fixed-frame {frame} (clouds already in the map frame)" if frame else ""
                 raise BagError(
-                    f"{self.path}: no /tf or /tf_static topic for --pose tf; use --pose odom:TOPIC, "
-                    "pose:TOPIC, tum:FILE or kitti:FILE"
+                    f"{self.path}: no /tf or /tf_static topic for --pose tf, and the clouds on "
+                    f"{self.cloud_topic} are in frame {frame_label(frame)}{other}; use --pose static "
+                    f"(a sensor that did not move){same}, or --pose odom:TOPIC, pose:TOPIC, tum:FILE or "
+                    "kitti:FILE"
                 )
             if extr is None:
-                return (lambda t, frame, i: tf.lookup(fixed, frame, t)), False, feeders
+
+                def via_tf(t, frame, i):
+                    if frame == fixed:  # already in the fixed frame: identity, with or without TF
+                        return np.eye(4)
+                    if not frame:
+                        raise TransformError(
+                            f"{self.path}: a cloud on {self.cloud_topic} has an empty frame_id, so TF "
+                            "cannot place it; use --pose static or another --pose source"
+                        )
+                    if not tf_topics:
+                        raise TransformError(
+                            f"{self.path}: a cloud on {self.cloud_topic} is in frame {frame_label(frame)}, "
+                            f"not the fixed frame {fixed!r}, and the bag has no /tf"
+                        )
+                    return tf.lookup(fixed, frame, t)
+
+                return via_tf, False, feeders
 
             def via_base(t, frame, i):
                 base = extr.parent or tf.parent_of(frame) or "base_link"
                 return tf.lookup(fixed, base, t) @ extr.matrix
 
             return via_base, False, feeders
+        if kind == "static":
+            P = np.eye(4)
+            if arg.strip():
+                from mapqual.formats.products.transform_file import parse_rigid_transform
+
+                P = parse_rigid_transform(arg, "--pose static:").matrix
+            self._pose_clock = lambda: None  # timeless
+            return (lambda t, frame, i: P @ mount(frame)), False, feeders
         if kind in ("odom", "pose") and arg:
             bag.require_topic(arg, (rt.ODOMETRY,) if kind == "odom" else POSE_TYPES, f"--pose {kind}")
             poses = TfBuffer(max_pose_gap=o.max_pose_gap, source=f"{self.path} {arg}")
             frames: list[str] = []
-            label = f"<{arg}>"
+            label = NO_CHILD_FRAME if kind == "odom" else POSE_BODY
 
             def feed_pose(msg, log_t):
                 pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
@@ -167,6 +223,7 @@ class BagScanSource:
                 poses.add_transform(parent, child, rt.stamp_to_ns(msg.header.stamp) or int(log_t), p, q)
 
             feeders[arg] = feed_pose
+            self._pose_clock = lambda: self._tf_clock(poses, f"poses on {arg}") or self._tf_clock(tf)
 
             def from_topic(t, frame, i):
                 if not frames:
@@ -188,8 +245,8 @@ class BagScanSource:
                     return T
                 if not tf_topics:
                     raise TransformError(
-                        f"{self.path}: no transform from cloud frame {frame!r} to odometry child frame "
-                        f"{child!r} (the bag has no /tf); give --extrinsics"
+                        f"{self.path}: no transform from cloud frame {frame_label(frame)} to odometry child "
+                        f"frame {child!r} (the bag has no /tf); give --extrinsics"
                     )
                 return T @ tf.lookup(child, frame, t)
 
@@ -198,6 +255,11 @@ class BagScanSource:
             from mapqual.formats.products.trajectory import read_trajectory
 
             traj = read_trajectory(spec)
+            self._pose_clock = lambda: (
+                None
+                if traj.stamps_ns is None or not len(traj)
+                else (f"trajectory {traj.source}", (int(traj.stamps_ns[0]), int(traj.stamps_ns[-1])))
+            )
             if traj.stamps_ns is None:
 
                 def by_index(t, frame, i):
@@ -209,7 +271,60 @@ class BagScanSource:
 
                 return by_index, True, feeders
             return (lambda t, frame, i: traj.interpolate(t, o.max_pose_gap) @ mount(frame)), False, feeders
-        raise BagError(f"--pose {spec!r}; expected tf, odom:TOPIC, pose:TOPIC, tum:FILE or kitti:FILE")
+        raise BagError(f"--pose {spec!r}; expected {POSE_SOURCES}")
+
+    def _first_cloud_frame(self, bag: Bag) -> str:
+        """The frame_id of the first cloud on the cloud topic ('' if none or empty)."""
+        if not hasattr(self, "_first_frame"):
+            self._first_frame = ""
+            it = bag.messages([self.cloud_topic])
+            try:
+                for topic, _t, msgtype, raw in it:
+                    self._first_frame = str(bag.deserialize(raw, msgtype, topic).header.frame_id).lstrip("/")
+                    break
+            finally:
+                it.close()
+        return self._first_frame
+
+    @staticmethod
+    def _tf_clock(buf, label: str = "/tf") -> tuple[str, tuple[int, int]] | None:
+        """``(label, (first, last))`` stamps (ns) of the dynamic transforms of ``buf``; None if none."""
+        stamps = [(e.stamps[0], e.stamps[-1]) for e in buf._edges.values() if not e.static and e.stamps]
+        if not stamps:
+            return None
+        return label, (min(a for a, _ in stamps), max(b for _, b in stamps))
+
+    def clock_problem(self) -> str | None:
+        """A sentence when the scan times and the pose times lie on different clocks: their
+        ranges more than `CLOCK_MISMATCH_RUNS` run lengths apart (simulation time against
+        epoch, a log time days away); None otherwise or before the bag was read."""
+        pose = self._pose_clock() if self._pose_clock is not None else None
+        scans = self.scan_times.get(self.options.stamp)
+        if pose is None or scans is None:
+            return None
+        label, (lo, hi) = pose
+
+        def gap(r) -> int:
+            return max(lo - r[1], r[0] - hi, 0)
+
+        run = max(scans[1] - scans[0], hi - lo, 1_000_000_000)
+        if gap(scans) <= CLOCK_MISMATCH_RUNS * run:
+            return None
+        which = {"header": "header stamps", "log": "log times"}
+        mine, other = self.options.stamp, "log" if self.options.stamp == "header" else "header"
+        text = (
+            f"scan times ({which[mine]} of {self.cloud_topic}) {_span(scans)} and pose times ({label}) "
+            f"{_span((lo, hi))} are {_apart(gap(scans) * 1e-9)} apart, far more than the run's "
+            f"{run * 1e-9:.3g} s: two different clocks (simulation time against epoch?)"
+        )
+        alt = self.scan_times.get(other)
+        if alt is not None and gap(alt) <= CLOCK_MISMATCH_RUNS * run:
+            return text + f"; the clouds' {which[other]} ({_span(alt)}) match: use --stamp {other}"
+        alt_text = f" ({_span(alt)})" if alt is not None else ""
+        return (
+            text + f"; the clouds' {which[other]}{alt_text} do not match either (--stamp {other}): "
+            "give poses on the scans' clock or --pose static"
+        )
 
     # iteration -------------------------------------------------------------------------
     def _note(self, reason: str, message: str) -> None:
@@ -222,7 +337,11 @@ class BagScanSource:
         from mapqual.formats.recordings.pointcloud2 import decode_xyz_fast
         from mapqual.formats.sources.scan_filters import DROP_EMPTY, DROP_NO_TRANSFORM, POINTS_NO_RETURN
 
-        stamp = rt.stamp_to_ns(msg.header.stamp) or int(log_t)
+        by = {"header": rt.stamp_to_ns(msg.header.stamp) or int(log_t), "log": int(log_t)}
+        stamp = by[self.options.stamp]
+        for key, t in by.items():
+            lo_hi = self.scan_times.get(key)
+            self.scan_times[key] = (t, t) if lo_hi is None else (min(lo_hi[0], t), max(lo_hi[1], t))
         where = f"{self.path} {self.cloud_topic} at {stamp * 1e-9:.3f} s"
         pts, n_noret = decode_xyz_fast(msg, where)
         self.summary.drop_points(POINTS_NO_RETURN, n_noret)
@@ -242,6 +361,7 @@ class BagScanSource:
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.formats.sources.scan_filters import (
+            DROP_NO_TRANSFORM,
             DROP_UNREADABLE,
             NOTE_WINDOW,
             ScanPipeline,
@@ -251,6 +371,7 @@ class BagScanSource:
         o = self.options
         self.summary = IngestSummary()
         self.notes = {}
+        self.scan_times = {}
         pipe = ScanPipeline(o, self.summary)
         bag, self._bag = (self._bag or Bag(self.path)), None
         try:
@@ -306,6 +427,9 @@ class BagScanSource:
         finally:
             bag.close()
         if self.summary.scans_kept == 0 and self.summary.scans_read > 0:
+            clock = self.clock_problem() if DROP_NO_TRANSFORM in self.summary.dropped else None
+            if clock:
+                raise IngestError(f"{self.path}: no scan kept out of {self.summary.scans_read} read: {clock}")
             why = "; ".join(f"{k}: {v}" for k, v in self.notes.items())
             raise IngestError(
                 f"{self.path}: no scan kept out of {self.summary.scans_read} read"

@@ -1,7 +1,8 @@
 """The shared types of scan sources: options, the summary a source fills, the protocol.
 
 Every scan source (`mapqual.formats.recordings.scanlog`, `mapqual.formats.sources.bag_source`,
-`mapqual.formats.octomap.graph`, `mapqual.formats.sources.folder_source`) imports these from
+`mapqual.formats.octomap.graph`, `mapqual.formats.sources.folder_source`,
+`mapqual.formats.sources.cloud_source`) imports these from
 here, never from `mapqual.formats.sources.registry`: the registry names the sources' openers
 (through `mapqual.formats.kinds`), so a source importing the registry back would close a cycle.
 """
@@ -17,18 +18,22 @@ if TYPE_CHECKING:  # numpy stays unloaded: the CLI reads IngestOptions' defaults
     from mapqual.core.base.scan import Scan
 
 
+STAMPS = ("header", "log")  # IngestOptions.stamp: a scan's time is its header stamp or its log time
+
+
 @dataclass
 class IngestOptions:
     """Options shared by `mapqual ingest` and every command that ingests on the fly."""
 
     cloud_topic: str | None = None
     fixed_frame: str = "map"
-    pose: str = "tf"  # tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE
+    pose: str = "tf"  # tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE | static[:x y z qx qy qz qw]
     extrinsics: str | None = None  # file or "x y z qx qy qz qw" override of sensor->base
     start: float | None = None  # seconds from the first message
     end: float | None = None
     every: int = 1
     max_pose_gap: float = 0.1  # seconds
+    stamp: str = "header"  # scan time: the cloud's header stamp (log time if zero) | its log time
     motion_filter: bool = False  # keep scan only if moved > min_translation or turned > min_rotation
     min_translation: float = 0.005
     min_rotation: float = 0.0043
@@ -37,6 +42,9 @@ class IngestOptions:
     noise_all_axes: bool = False  # perturb roll/pitch/yaw (default yaw only, as the reference code)
     seed: int = 0
     transform: str | None = None  # rigid transform file applied to poses and points (mapqual align)
+    origin: tuple[float, float, float] | None = None  # sensor origin of a cloud file's scans (fixed frame)
+    classes: tuple[int, ...] | None = None  # LAS/LAZ cloud files: classification codes kept (None: all)
+    returns: str = "all"  # LAS/LAZ cloud files: all | first | last returns
 
 
 @dataclass

@@ -1,5 +1,8 @@
 """A folder of per-scan clouds plus a trajectory, as odometry datasets ship (kind ``folder``).
 
+A folder without a trajectory file (and without ``--pose tum:|kitti:``) is a folder of cloud
+files with their own poses instead (`mapqual.formats.sources.cloud_source.is_cloud_folder`).
+
 Clouds: every ``.pcd``, ``.ply`` and KITTI ``.bin`` file of the folder, in the sensor frame,
 sorted by name in natural order (``2.pcd`` before ``10.pcd``; zero-padded names sort the
 same either way). The i-th cloud gets the i-th pose: the counts must be equal.

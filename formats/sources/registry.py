@@ -6,7 +6,9 @@ that also fills an `IngestSummary` as it goes (scans/points read, kept, dropped 
 
 Kinds (``detect_kind``): ``scanlog`` (mapqual's MCAP scan log), ``bag`` (ROS1 .bag, ROS2
 bag folder, bare .mcap), ``graph`` (OctoMap .graph / .log scan graph), ``folder`` (a
-folder of per-scan clouds plus a trajectory file). Each kind's opener is named in
+folder of per-scan clouds plus a trajectory file, or of cloud files with their own poses),
+``cloud`` (one PCD/PLY/LAS/LAZ/E57/PTS/PTX/XYZ/KITTI file, a scan per station:
+`mapqual.formats.sources.cloud_source`). Each kind's opener is named in
 `mapqual.formats.kinds` (``FileKind.opener``) and imported only when a source of that kind
 is opened; the shared types live in `mapqual.formats.sources.base` (re-exported here), so
 no source module imports this registry back.
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mapqual.core.base.errors import FormatError
+from mapqual.core.base.errors import ConfigError, FormatError
 from mapqual.formats.kinds import KINDS, SCAN_SOURCE_KINDS, detect, load
 from mapqual.formats.sources.base import IngestOptions, IngestSummary, Opener, ScanSource
 
@@ -39,11 +41,17 @@ def detect_kind(path: Path) -> str:
     path = Path(path)
     if not path.exists():
         raise FormatError(f"{path}: no such file or folder")
-    kind = detect(path, SCAN_SOURCE_KINDS)
+    kind = detect(path, (*SCAN_SOURCE_KINDS, "mesh"))
+    if kind == "mesh":
+        raise FormatError(
+            f"{path}: is a mesh (it declares faces), not a scan; build-reference and eval-metrics "
+            "--reference take meshes"
+        )
     if kind is None:
         raise FormatError(
             f"{path}: unknown scan source type {path.suffix.lower()!r}; expected a scan log or bag (.mcap), "
-            "a ROS1 .bag, a ROS2 bag folder, an OctoMap .graph/.log, or a folder of clouds"
+            "a ROS1 .bag, a ROS2 bag folder, an OctoMap .graph/.log, a point-cloud file "
+            "(.pcd/.ply/.las/.laz/.e57/.ptx/.xyz/.bin ...) or a folder of clouds"
         )
     return kind
 
@@ -52,7 +60,13 @@ def open_scan_source(path: str | Path, options: IngestOptions | None = None) -> 
     """Open any scan source; raises `FormatError` naming the file when it cannot."""
     path = Path(path)
     kind = detect_kind(path)
+    options = options or IngestOptions()
+    if options.origin is not None and kind not in ("cloud", "folder"):
+        raise ConfigError(
+            f"{path}: --origin applies to point-cloud files and folders; a {kind} brings its sensor poses "
+            "(choose them with --pose)"
+        )
     opener = load(OPENERS[kind])
     if opener is None:
         raise FormatError(f"{path}: no reader available for scan sources of kind {kind!r}")
-    return opener(path, options or IngestOptions())
+    return opener(path, options)

@@ -28,6 +28,7 @@ from numba import njit
 from mapqual.core.base.errors import ConfigError
 from mapqual.core.base.scan import Scan
 from mapqual.core.base.transforms import euler_to_quat, quat_to_matrix
+from mapqual.formats.sources.base import STAMPS
 
 NOISE_LEVELS = {0: (0.0, 0.0), 1: (0.005, 0.005), 2: (0.05, 0.01)}  # level -> (sigma m, sigma rad)
 
@@ -64,6 +65,10 @@ def validate_options(options) -> None:
         not np.isfinite(options.max_yaw_rate) or options.max_yaw_rate <= 0
     ):
         raise ConfigError(f"--max-yaw-rate must be a positive number (rad/s); got {options.max_yaw_rate!r}")
+    if getattr(options, "stamp", "header") not in STAMPS:
+        raise ConfigError(
+            "{parameter} must be one of " + ", ".join(STAMPS) + f"; got {options.stamp!r}", parameter="stamp"
+        )
     if options.start is not None and options.end is not None and options.end < options.start:
         raise ConfigError(f"--end {options.end} is before --start {options.start}")
 

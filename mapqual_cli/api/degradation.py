@@ -79,6 +79,7 @@ def degrade_study(
     occ_thresholds: str | Sequence[float] = (0.8,),
     reg_dists: str | Sequence[float] = (0.05,),
     metrics: str = DEFAULT_METRICS,
+    wd_solver: str = "pot",
     scheduler=None,
     workers: int | None = None,
     serial: bool = False,
@@ -90,6 +91,8 @@ def degrade_study(
 
     ``references``: reference grids or cuboids files (``.npz``); each file counts once.
     ``occ_thresholds``/``reg_dists``: numbers, or comma lists as the CLI's flags.
+    ``wd_solver``: ``"pot"`` (POT's capped iteration, warm-started chains) or ``"converged"``
+    (every state solved to the tolerance; docs/quality.md), as `mapqual.evaluate`.
     Every parameter is checked before ``study_dir`` is written. Only the task files and
     ``study.json`` are written here; the tables and figures are the CLI's.
     ``progress`` follows "reading references" and the degradation tasks. ``dashboard``:
@@ -140,6 +143,12 @@ def degrade_study(
     check_metric_options({"occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metrics})
     if iterations is None and max_fraction is None:
         iterations = 200
+    from mapqual.core.quality.registry import WD_SOLVERS
+
+    if wd_solver not in WD_SOLVERS:
+        raise ConfigError(
+            f"{{parameter}} must be one of {', '.join(WD_SOLVERS)}; got {wd_solver!r}", parameter="wd_solver"
+        )
 
     refs = [
         load_reference_cuboids(p, cuboid, ground_offset) for p in rep.track(refs_in, "reading references")
@@ -156,6 +165,8 @@ def degrade_study(
             "--iterations"
         )
     metric_options = {"res": picked.res, "occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metric_list}
+    solver = {} if wd_solver == "pot" else {"wd_solver": wd_solver}  # pot: the task files of earlier versions
+    metric_options.update(solver)
     tasks = make_degradation_tasks(
         picked.cuboids, model_list, iterations=n_iter, seed=seed, metric_options=metric_options
     )
@@ -173,6 +184,7 @@ def degrade_study(
         "occ_thresholds": list(occ_t),
         "reg_dists": list(reg_d),
         "metrics": list(metric_list),
+        **solver,
     }
     stage = f"degradation tasks ({len(picked)} cuboids × {len(model_list)} models)"
     advance = rep.stage(stage, len(tasks))

@@ -1,8 +1,11 @@
 """Maps, references and their cuboids as eval-metrics, extract-cuboids and show-cuboid read them.
 
 A map is a ``.npz`` dense grid or an OctoMap ``.ot``/``.bt`` (or a `VoxelGrid` already in
-memory); a reference is a reference grid ``.npz``, a cuboids file (a `CuboidSet`), or a
-mesh / world folder / point cloud voxelised on the fly at the map's resolution. Messages
+memory), or a point cloud voxelised like build-reference at the reference's resolution
+(values 0/1, with a warning); a reference is a reference grid ``.npz`` / ``.ot`` / ``.bt``
+(build-reference's trees read back as 0/1), a cuboids file (a `CuboidSet`), or a mesh /
+world folder / point cloud voxelised on the fly at the map's resolution. A binary grid as
+the map, or an occupancy map as the reference, is warned about as a likely swap. Messages
 name the command-line flags (``--map``, ``--reference``) as the CLI always has; warnings
 go to the caller's ``warn`` (nothing is printed here).
 """
@@ -33,10 +36,63 @@ def span(lo, hi) -> str:
 
 
 def load_map(path, warn: WarnFn = _no_warn) -> VoxelGrid:
-    """A map: ``.npz`` dense grid, or OctoMap ``.ot``/``.bt`` (`formats.products.maps.read_map`)."""
+    """A map: ``.npz`` dense grid, or OctoMap ``.ot``/``.bt`` (`formats.products.maps.read_map`);
+    a reference grid (binary, or a tree build-reference wrote) is read but warned about."""
     from mapqual.formats.products.maps import read_map
 
-    return read_map(path, option="--map", warn=warn)
+    grid = read_map(path, option="--map", warn=warn)
+    if grid.kind == "binary" or is_reference_tree(grid):
+        warn(
+            f"--map {path} is a reference grid (0/1, from build-reference), not an occupancy map: "
+            "--map and --reference swapped?"
+        )
+    return grid
+
+
+def is_map_cloud(path) -> bool:
+    """Whether a ``--map`` path is a point cloud (voxelised at the reference's resolution)."""
+    from mapqual.formats.kinds import detect
+
+    p = Path(path)
+    return p.is_file() and detect(p, ("mesh", "cloud")) == "cloud"
+
+
+def map_from_cloud(path, res: float, min_points: int = 1, bbox=None, warn: WarnFn = _no_warn) -> VoxelGrid:
+    """A point cloud as a map: voxelised like build-reference at ``res`` (occupied 1, empty 0
+    inside the cloud's box, cropped to ``bbox``), with the warning that the probability
+    metrics then compare binary grids."""
+    from mapqual.formats.clouds.reference_sources import reference_from_path
+
+    try:
+        grid = reference_from_path(Path(path), res, min_points=min_points, crop=bbox, warn=warn)
+    except ReferenceError_ as err:
+        if bbox is None or not str(err).startswith("--crop "):
+            raise
+        raise ReferenceError_(
+            f"--map {path}: none of its points lies in the reference's box ({span(bbox[:3], bbox[3:])}): "
+            "not the same frame, or not the same units (metres)?"
+        ) from None
+    grid.metadata["map_from_cloud"] = {"source": str(path), "res": float(res), "min_points": int(min_points)}
+    warn(
+        f"--map {path} is a point cloud, voxelised at the reference's {res:g} m like build-reference "
+        "(values 0/1): DKL, L1 and WD then compare binary grids, not occupancy probabilities"
+    )
+    return grid
+
+
+def is_reference_tree(grid: VoxelGrid) -> bool:
+    """Whether an OctoMap tree was written by build-reference (its provenance says so)."""
+    prov = (grid.metadata or {}).get("source_provenance") or {}
+    params = prov.get("parameters") or {}
+    return "build-reference" in str(prov.get("command", "")) or {"sources", "min_points"} <= set(params)
+
+
+def _reference_tree(grid: VoxelGrid) -> VoxelGrid:
+    """A build-reference ``.ot``/``.bt`` back as the binary grid it was written from
+    (log-odds >= 0 occupied = 1, below = 0, unknown stays NaN)."""
+    v = grid.values
+    out = np.where(np.isnan(v), np.float32(np.nan), (v >= 0).astype(np.float32)).astype(np.float32)
+    return VoxelGrid(out, grid.res, grid.origin_key, "binary", grid.frame_id, dict(grid.metadata))
 
 
 def load_reference(
@@ -47,7 +103,8 @@ def load_reference(
     bbox=None,
     warn: WarnFn = _no_warn,
 ):
-    """A reference grid (``.npz``), a cuboids file (returns a CuboidSet), or a mesh / world
+    """A reference grid (``.npz``, or build-reference's ``.ot``/``.bt`` read back as 0/1; any
+    other tree stays an occupancy map), a cuboids file (returns a CuboidSet), or a mesh / world
     folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box)."""
     p = Path(path)
     if p.suffix.lower() == ".npz":
@@ -55,6 +112,11 @@ def load_reference(
         from mapqual.formats.products.grid_npz import load_grid_npz
 
         return load_cuboids(p) if is_cuboids_file(p) else load_grid_npz(p)
+    if p.suffix.lower() in (".ot", ".bt"):  # build-reference's trees; an occupancy map is warned about
+        from mapqual.formats.products.maps import read_map
+
+        tree = read_map(p, option="--reference", warn=warn)
+        return _reference_tree(tree) if is_reference_tree(tree) else tree
     if res is None:
         raise ConfigError(
             f"--reference {p}: building a reference on the fly needs the map's resolution; give --map"
@@ -62,7 +124,7 @@ def load_reference(
     from mapqual.formats.clouds.reference_sources import reference_from_path, source_kind
 
     try:
-        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox)
+        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox, warn=warn)
     except ReferenceError_ as err:
         if bbox is None or not str(err).startswith("--crop "):
             raise
@@ -154,15 +216,24 @@ def make_cuboids(
     reference is a cuboids file (which keeps its own tiling): the CLI refuses flags given
     that would change it.
     """
+    map_path, ref_path = _name(map_in, "<map>"), _name(ref_in, "<reference>")
+    ref = ref_in if isinstance(ref_in, (VoxelGrid, CuboidSet)) else None
     if map_in is None or isinstance(map_in, VoxelGrid):
         grid = map_in
+    elif is_map_cloud(map_in):  # voxelised at the reference's resolution: the reference comes first
+        if ref is None and Path(ref_in).suffix.lower() not in (".npz", ".ot", ".bt"):
+            raise ConfigError(
+                f"--map {map_path} is a point cloud, voxelised at the reference's resolution: --reference "
+                "must then be a grid (.npz, .ot or .bt from build-reference)"
+            )
+        if ref is None:
+            ref = load_reference(ref_in, None, method, min_points, None, warn)
+        ref_box = (*ref.bbox_min, *ref.bbox_max) if isinstance(ref, VoxelGrid) else None
+        grid = map_from_cloud(map_in, ref.res, min_points, ref_box, warn)
     else:
         grid = load_map(map_in, warn)
-    map_path, ref_path = _name(map_in, "<map>"), _name(ref_in, "<reference>")
     box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
-    if isinstance(ref_in, (VoxelGrid, CuboidSet)):
-        ref = ref_in
-    else:
+    if ref is None:
         ref = load_reference(ref_in, grid.res if grid is not None else None, method, min_points, box, warn)
     if isinstance(ref, CuboidSet):
         if check_cuboids_file is not None:

@@ -1,7 +1,7 @@
 """``mapqual.build_map``: an occupancy map from every scan of a source (thesis §3.1.1).
 
 What ``mapqual build-map`` does before it writes: open the source (scan log, ROS 1/2 bag,
-MCAP, OctoMap ``.graph``, cloud folder; ingested on the fly with `IngestOptions`), insert
+MCAP, OctoMap ``.graph``, cloud file or folder; ingested on the fly with `IngestOptions`), insert
 every scan with OctoMap's semantics, check what came out. The CLI then writes the map
 (``.ot``/``.bt``/``.npz``) and its preview from the returned `BuiltMap`.
 """
@@ -139,6 +139,10 @@ def build_map(
             f"--max-range {mapper.max_range:g} m and mark no occupied voxel: points in millimetres, "
             "or --max-range too short?"
         )
+    steps = getattr(src, "coordinate_steps", None)  # cloud files: float32 coarser than res/4?
+    coarse = steps.warning(mapper.res) if steps is not None else None
+    if coarse:
+        rep.warn(coarse)
     prov = provenance(
         parameters={**mapper.parameters, "ingest": options.__dict__},
         source=str(source),

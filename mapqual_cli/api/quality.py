@@ -191,6 +191,7 @@ def evaluate(
     metrics: str | Sequence[str] | None = None,
     uwd_reg_m: float = 1.0,
     wd_accelerate: bool = False,
+    wd_solver: str = "pot",
     workers: int | None = None,
     progress: ProgressFn | None = None,
     on_warning: WarnFn | None = None,
@@ -198,13 +199,16 @@ def evaluate(
 ) -> QualityResult:
     """Compare ``map`` with ``reference`` cuboid by cuboid; nothing is written or printed.
 
-    ``map``: a ``.npz`` grid, an OctoMap ``.ot``/``.bt`` or a `VoxelGrid` (None when the
-    reference is a cuboids file holding the reconstruction); ``reference``: a reference
-    grid or cuboids ``.npz``, a mesh / world folder / TLS cloud (voxelised at the map's
+    ``map``: a ``.npz`` grid, an OctoMap ``.ot``/``.bt``, a `VoxelGrid`, or a point cloud
+    voxelised 0/1 at the reference's resolution (None when the reference is a cuboids file
+    holding the reconstruction); ``reference``: a reference grid (``.npz``, build-reference's
+    ``.ot``/``.bt``) or cuboids ``.npz``, a mesh / world folder / TLS cloud (voxelised at the map's
     resolution inside its box), a `VoxelGrid` or a `CuboidSet`. The keyword arguments are
     eval-metrics' options (``occ_thresholds`` = ``--occ-threshold``, ``reg_dists`` =
     ``--reg-dist``, ``metrics`` a comma list or names, 'all' for every metric, None for
-    `mapqual.core.quality.metrics.DEFAULT_METRICS`).
+    `mapqual.core.quality.metrics.DEFAULT_METRICS`). ``wd_solver``: ``"pot"`` (POT's
+    iteration with its 1000-iteration cap, the thesis' numbers) or ``"converged"``
+    (log-domain Sinkhorn to the tolerance; docs/quality.md).
     ``progress("metrics per cuboid", done, total)`` follows the cuboids; warnings go to
     ``on_warning`` and into the result.
     """
@@ -220,6 +224,11 @@ def evaluate(
     if metrics is None:
         metrics = M.DEFAULT_METRICS
     ms = M.check_metrics(metrics if isinstance(metrics, str) else ",".join(metrics))
+    if wd_solver not in M.WD_SOLVERS:
+        raise ConfigError(
+            f"{{parameter}} must be one of {', '.join(M.WD_SOLVERS)}; got {wd_solver!r}",
+            parameter="wd_solver",
+        )
     columns = M.metric_columns(ms, ps, ds)
     map_path, ref_path = _path_or_none(map), _path_or_none(reference)
     if map is None and not (ref_path or "").lower().endswith(".npz") and not hasattr(reference, "rec"):
@@ -253,6 +262,7 @@ def evaluate(
         "metrics": ms,
         "uwd_reg_m": uwd_reg_m,
         "wd_accelerate": wd_accelerate,
+        "wd_solver": wd_solver,
         "res": cset.res,
         "n": cset.n,
         "ref_method": ref_method,
@@ -261,7 +271,14 @@ def evaluate(
     }
     advance = rep.stage("metrics per cuboid", len(cset))
     table = M.evaluate_cuboids(
-        cset, ps, ds, ms, progress=advance, uwd_reg_m=uwd_reg_m, wd_accelerate=wd_accelerate
+        cset,
+        ps,
+        ds,
+        ms,
+        progress=advance,
+        uwd_reg_m=uwd_reg_m,
+        wd_accelerate=wd_accelerate,
+        wd_solver=wd_solver,
     )
     rep.end("metrics per cuboid", advance, len(cset))
     occ_check, occ_warnings = occupancy_check(cset, ps)
@@ -279,12 +296,25 @@ def evaluate(
         "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
         "n": cset.n,
     }
+    cap = M.WD_SAFETY_MAX_ITER if wd_solver == "converged" else M.WD_MAX_ITER
     capped = {
-        c: int((occ_obs & (np.asarray(table[c]) >= M.WD_MAX_ITER)).sum())
-        for c in M.WD_ITER_COLUMNS
-        if c in table
+        c: int((occ_obs & (np.asarray(table[c]) >= cap)).sum()) for c in M.WD_ITER_COLUMNS if c in table
     }
     counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
+    for c, v in capped.items():
+        if not v:
+            continue
+        if wd_solver == "converged":
+            rep.warn(
+                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids reached the converged "
+                f"solver's safety cap of {cap} iterations (unconverged); column {c} in cuboids.csv"
+            )
+        else:
+            rep.warn(
+                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids stopped unconverged at "
+                f"POT's {cap}-iteration Sinkhorn cap (as ot.sinkhorn2; column {c} in cuboids.csv); "
+                "--wd-solver converged solves them to the tolerance"
+            )
     inputs = {
         "map": str(Path(map_path).resolve()) if map_path else None,
         "reference": str(Path(ref_path).resolve()) if ref_path else None,

@@ -4,13 +4,16 @@ Every step runs through the CLI's own command (in this process, in DIR, paths re
 it), so each intermediate file is an ordinary mapqual input (written atomically by its
 command) and DIR/demo.json, the report and the final table give the exact command lines
 to redo any step by hand (``cd DIR`` first). DIR may be new, empty or a previous demo
-(set aside while the new one runs, deleted at the end, put back if the run is
-interrupted); anything else needs ``--force``. A failed step is recorded (the steps that
-need it are skipped), the report is still written, and the command exits with 1.
+(set aside as ``.DIR.previous`` while the new one runs, deleted at the end, put back if the
+run is interrupted — Ctrl-C or SIGTERM stop the demo at once — and put back by the next run
+if this one is killed outright, `recover_previous`); anything else needs ``--force``. One
+demo at a time per folder (``.DIR.lock`` beside it). A failed step is recorded (the steps
+that need it are skipped), the report is still written, and the command exits with 1.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import shutil
@@ -77,13 +80,85 @@ def check_output_folder(out: Path, force: bool) -> str:
     )
 
 
+def _backup_of(dest: Path) -> Path:
+    return dest.with_name(f".{dest.name}.previous")
+
+
 def _set_aside(dest: Path) -> Path:
-    """Move a previous demo (or a --force'd folder) beside DEST; deleted once the new demo is done."""
-    backup = dest.with_name(f".{dest.name}.previous")
-    if backup.exists():
-        shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
+    """Move a previous demo (or a --force'd folder) beside DEST; deleted once the new demo is done.
+    A ``.DEST.previous`` still there (not a folder `recover_previous` could handle) is never
+    overwritten."""
+    from mapqual.core.base.errors import ConfigError
+
+    backup = _backup_of(dest)
+    if backup.exists() or backup.is_symlink():
+        raise ConfigError(f"-o {dest}: {backup} is in the way of setting the previous demo aside; move it")
     os.replace(dest, backup)
     return backup
+
+
+def is_complete_demo(folder: Path) -> bool:
+    """FOLDER holds the demo.json of a finished demo (one written mid-run marks its report step
+    'writing')."""
+    from mapqual_cli.report.files import read_json
+
+    manifest = read_json(folder / "demo.json") or {}
+    steps = manifest.get("steps") or []
+    return manifest.get("format") == "mapqual-demo" and not any(
+        isinstance(r, dict) and r.get("status") == "writing" for r in steps
+    )
+
+
+@contextlib.contextmanager
+def _uninterrupted():
+    """Ctrl-C and SIGTERM wait while the previous demo is put back (main thread only)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def _put_back(dest: Path, backup: Path | None, empty: bool) -> None:
+    """Replace the half-written DEST by BACKUP (the previous demo), or by nothing / an empty
+    folder: the half-written folder is first moved into a marked temporary (removed by the
+    next run if this one is killed now), so DEST is never missing a previous demo."""
+    from mapqual.formats.files.atomic import make_temp_dir
+
+    with _uninterrupted():
+        trash = None
+        if dest.exists() or dest.is_symlink():
+            trash = make_temp_dir(dest, ".part")
+            os.replace(dest, trash / "half-written")
+        if backup is not None:
+            os.replace(backup, dest)
+        elif empty:
+            dest.mkdir(parents=True, exist_ok=True)
+        if trash is not None:
+            shutil.rmtree(trash / "half-written", ignore_errors=True)
+            shutil.rmtree(trash, ignore_errors=True)
+
+
+def recover_previous(dest: Path) -> str | None:
+    """Deal with a ``.DEST.previous`` that a killed demo left (call with the demo's lock held,
+    so no live run owns it): put it back when DEST is missing or half-written (no finished
+    demo.json), remove it when DEST is a finished demo (the run was killed while deleting it).
+    Returns what was done, for the log; None when there was nothing to recover."""
+    backup = _backup_of(dest)
+    if backup.is_symlink() or not backup.is_dir():
+        return None
+    if dest.is_dir() and not dest.is_symlink() and is_complete_demo(dest):
+        shutil.rmtree(backup, ignore_errors=True)
+        return f"removed {backup.name}, the previous demo a finished run had not yet deleted"
+    _put_back(dest, backup, empty=False)
+    return f"put back the previous demo from {backup.name} (an interrupted run had set it aside)"
 
 
 def run_cli(group: click.Group, argv: list[str]) -> None:
@@ -136,6 +211,8 @@ def _run_step(group: click.Group, step, folder: Path, records: dict, available: 
         rec["status"] = "failed" if absent else "done"
         if absent:
             rec["note"] = f"did not write {', '.join(absent)}"
+    except click.exceptions.Abort:  # Ctrl-C or SIGTERM in the step (click's form of it): the demo stops
+        raise
     except MapqualError as err:
         rec.update(status="failed", note=f"{type(err).__name__}: {err}", error_type=type(err).__name__)
     except click.ClickException as err:
@@ -204,14 +281,31 @@ def demo(output, quick, size, trees, stops, seed, force):
     end, in OUTPUT/demo.json and in OUTPUT/report.html); rerun any of them by hand in OUTPUT.
     """
     from mapqual.core.base.errors import MapqualError
-    from mapqual_cli.demo_plan import plan_demo, quick_config
+    from mapqual_cli.demo_plan import quick_config
 
     group = click.get_current_context().find_root().command
     if not isinstance(group, click.Group):
         raise MapqualError("the demo runs its steps through the mapqual command group: run `mapqual demo`")
     cfg = quick_config(quick, size=size, trees=trees, stops=stops, seed=seed)
-    state = check_output_folder(output, force)
+    from mapqual.formats.files.folder_lock import FolderLock
+
     dest = output.resolve()
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    # one demo at a time into a folder; the lock file sits beside it (the folder itself is replaced)
+    with FolderLock(dest, lock_file=dest.parent / f".{dest.name}.lock"):
+        recovered = recover_previous(dest)  # before anything else: --force must not delete a hidden demo
+        if recovered:
+            import logging
+
+            logging.getLogger("mapqual").warning("-o %s: %s", output, recovered)
+        _demo(group, output, dest, cfg, force)
+
+
+def _demo(group, output, dest, cfg, force):
+    from mapqual.core.base.errors import MapqualError
+    from mapqual_cli.demo_plan import plan_demo
+
+    state = check_output_folder(output, force)
     available = available_commands(group)
     steps = plan_demo(cfg, available)
     records: dict[str, dict] = {}
@@ -238,11 +332,7 @@ def demo(output, quick, size, trees, stops, seed, force):
         _write_manifest(dest, cfg, list(records.values()), t0, str(output))
     except BaseException:  # interrupted (or a bug in the demo itself): leave what was there before
         os.chdir(cwd)
-        shutil.rmtree(dest, ignore_errors=True)
-        if backup is not None:
-            os.replace(backup, dest)
-        elif state == "empty":
-            dest.mkdir(parents=True, exist_ok=True)
+        _put_back(dest, backup, empty=state == "empty")
         raise
     finally:
         os.chdir(cwd)

@@ -113,10 +113,50 @@ def _summary_rows(summary: dict) -> list[tuple[str, str]]:
     return [(k, _fmt(v)) for k, v in rows]
 
 
+def _frames_text(ids, empty: str) -> str:
+    """Frame ids for a table cell, an empty one as ``(empty frame_id)`` (never blank)."""
+    return ", ".join(x or empty for x in ids)
+
+
+def _range_text(lo_hi) -> str:
+    return "-" if not lo_hi else f"{_num(float(lo_hi[0]))} .. {_num(float(lo_hi[1]))}"
+
+
+def _bag_view(desc: dict) -> tuple[dict, list[str]]:
+    """A bag's description for the tables: per topic its frame ids in the topics table, its
+    header-stamp and log-time ranges in a "topic times" table; the clock notes apart (printed
+    whole after the tables)."""
+    view = dict(desc)
+    notes = list(view.pop("clock_notes", None) or [])
+    topics, times = [], []
+    for t in desc.get("topics") or []:
+        row = {k: t.get(k) for k in ("name", "type", "count", "rate_hz")}
+        if "frame_ids" in t:
+            frames = _frames_text(t["frame_ids"], "(empty frame_id)")
+            if "child_frame_ids" in t:
+                frames += " -> " + _frames_text(t["child_frame_ids"], "(empty child_frame_id)")
+            row["frame ids"] = frames
+        topics.append(row)
+        header = _range_text(t.get("header_stamps_s")) if "frame_ids" in t else "(no header)"
+        if t.get("zero_stamps"):
+            header += f" ({t['zero_stamps']} zero stamps)"
+        log_times = _range_text(t.get("log_times_s"))
+        times.append({"name": t.get("name"), "header stamps (s)": header, "log times (s)": log_times})
+    out: dict = {}
+    for k, v in view.items():
+        out[k] = topics if k == "topics" else v
+        if k == "topics" and times:
+            out["topic_times"] = times
+    return out, notes
+
+
 def render(desc: dict, console) -> None:
     """Rich tables: one key/value table for scalars, one table per list of records."""
     from rich.table import Table
 
+    notes: list[str] = []
+    if desc.get("kind") == "bag":
+        desc, notes = _bag_view(desc)
     title = f"{desc.get('kind', 'file')}: {desc.get('path', '')}"
     kv = Table(title=title, show_header=False)
     kv.add_column("key", style="bold")
@@ -152,6 +192,8 @@ def render(desc: dict, console) -> None:
         for r in rows:
             t.add_row(*[_fmt(r.get(c), r) for c in cols])
         console.print(t)
+    for note in notes:
+        console.print(f"note: {note}", markup=False, highlight=False)
 
 
 @click.command(context_settings=CONTEXT_SETTINGS)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from mapqual.formats.sources.base import IngestOptions
+from mapqual.formats.sources.base import STAMPS, IngestOptions
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.options import apply_options, config_option, field_default
 
@@ -22,6 +22,7 @@ INGEST_KEYS = (
     "end",
     "every",
     "max_pose_gap",
+    "stamp",
     "motion_filter",
     "min_translation",
     "min_rotation",
@@ -30,6 +31,9 @@ INGEST_KEYS = (
     "noise_axes",
     "seed",
     "transform",
+    "origin",
+    "classes",
+    "returns",
 )
 NOISE_AXES = {False: "yaw", True: "rpy"}  # --noise-axes value of IngestOptions.noise_all_axes
 
@@ -45,14 +49,18 @@ def ingest_options(fn):
             help="PointCloud2 topic (default: the bag's only PointCloud2 topic).",
         ),
         config_option(
-            IngestOptions, "fixed_frame", "--fixed-frame", help="Frame the scans are expressed in."
+            IngestOptions,
+            "fixed_frame",
+            "--fixed-frame",
+            help="Frame the scans are expressed in; the clouds' own frame needs no TF (identity pose).",
         ),
         config_option(
             IngestOptions,
             "pose",
             "--pose",
             metavar="SOURCE",
-            help="Sensor pose source: tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE[,TIMES].",
+            help="Sensor pose source: tf | odom:TOPIC | pose:TOPIC | tum:FILE | kitti:FILE[,TIMES] | "
+            "static[:'x y z qx qy qz qw'] (one pose for every scan, identity when bare).",
         ),
         config_option(
             IngestOptions,
@@ -78,6 +86,13 @@ def ingest_options(fn):
             "--max-pose-gap",
             metavar="S",
             help="Largest gap between the two poses a scan's pose is interpolated from.",
+        ),
+        config_option(
+            IngestOptions,
+            "stamp",
+            "--stamp",
+            type=click.Choice(list(STAMPS)),
+            help="Scan time: the cloud's header stamp (its log time when zero) or the bag's log time.",
         ),
         config_option(
             IngestOptions,
@@ -131,6 +146,30 @@ def ingest_options(fn):
             metavar="FILE",
             help="Rigid transform (4x4 text or JSON, e.g. from mapqual align) applied to poses and points.",
         ),
+        config_option(
+            IngestOptions,
+            "origin",
+            "--origin",
+            nargs=3,
+            type=float,
+            metavar="X Y Z",
+            help="Cloud files: sensor origin of every scan; points as stored, the file's own pose ignored.",
+        ),
+        config_option(
+            IngestOptions,
+            "classes",
+            "--classes",
+            type=str,
+            metavar="C1,C2,...",
+            help="LAS/LAZ cloud files: keep only these classification codes (e.g. 2,3,4,5).",
+        ),
+        config_option(
+            IngestOptions,
+            "returns",
+            "--returns",
+            type=click.Choice(["all", "first", "last"]),  # mapqual.formats.clouds.survey.RETURNS
+            help="LAS/LAZ cloud files: keep every return, only first or only last returns.",
+        ),
     ]
     return apply_options(fn, opts)
 
@@ -138,6 +177,10 @@ def ingest_options(fn):
 def options_from_kwargs(kwargs: dict):
     """Pop the ingest options out of a command's ``kwargs`` and return an `IngestOptions`."""
     vals = {k: kwargs.pop(k) for k in INGEST_KEYS if k in kwargs}
+    if isinstance(vals.get("classes"), str):  # "2,3,4,5" -> (2, 3, 4, 5)
+        from mapqual.formats.clouds.survey import parse_classes
+
+        vals["classes"] = parse_classes(vals["classes"])
     axes = vals.pop("noise_axes", NOISE_AXES[field_default(IngestOptions, "noise_all_axes")])
     return IngestOptions(noise_all_axes=(axes == NOISE_AXES[True]), **vals)
 
@@ -173,7 +216,7 @@ def check_output(source_path, output) -> None:
 )
 @ingest_options
 def ingest(source: str, output: str, **kwargs) -> None:
-    """Turn a recording (ROS1/ROS2 bag, MCAP, scan graph, cloud folder) into a scan log.
+    """Turn a recording (ROS1/ROS2 bag, MCAP, scan graph, cloud file or folder) into a scan log.
 
     The scan log is an MCAP file with, per scan, the points in the fixed frame
     (/mapqual/cloud, PointCloud2) and the sensor pose (/mapqual/sensor_pose, PoseStamped).

@@ -102,6 +102,8 @@ def build_map(
 
     Per scan: each voxel updated once, occupied wins over free, rays beyond --max-range
     clear space up to it; log-odds as OctoMap (float32, same constants, same clamping).
+    SOURCE may be one point cloud (PCD/PLY/LAS/LAZ/E57/PTX/XYZ/.bin, a scan per station) or
+    a folder of them: the origin is the file's (PCD VIEWPOINT, E57/PTX station), --origin, or --pose.
     """
     import mapqual
     from mapqual.core.base.errors import ConfigError

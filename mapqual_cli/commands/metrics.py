@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from mapqual.core.quality.registry import DEFAULT_METRICS, EXTRA_METRICS  # light: no numpy
+from mapqual.core.quality.registry import DEFAULT_METRICS, EXTRA_METRICS, WD_SOLVERS  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS
 
 RESULT_FILES = ("cuboids.csv", "cuboids.parquet", "summary.json")
@@ -157,14 +157,16 @@ def _tiling_options(f):
     "map_path",
     type=click.Path(dir_okay=False),
     default=None,
-    help="Map: .npz dense grid or OctoMap .ot/.bt (optional when REF is a cuboids file with rec).",
+    help="Map: .npz dense grid or OctoMap .ot/.bt, or a point cloud voxelised 0/1 at the reference's res "
+    "(optional when REF is a cuboids file with rec).",
 )
 @click.option(
     "--reference",
     "ref_path",
     required=True,
     type=click.Path(),
-    help="Reference grid .npz, cuboids .npz (extract-cuboids), or a mesh / world folder / TLS cloud.",
+    help="Reference grid .npz/.ot/.bt (build-reference), cuboids .npz (extract-cuboids), or a mesh / world "
+    "folder / TLS cloud.",
 )
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder."
@@ -209,6 +211,16 @@ def _tiling_options(f):
     "1000 iterations and the accelerated solve converged.",
 )
 @click.option(
+    "--wd-solver",
+    type=click.Choice(WD_SOLVERS),
+    default=WD_SOLVERS[0],  # mapqual.evaluate's wd_solver default (the registry's first solver)
+    show_default=True,
+    help="Wasserstein solver: 'pot' = POT's sinkhorn2 iteration with its 1000-iteration cap (the "
+    "thesis' numbers; summary.json counts the capped solves); 'converged' = log-domain Sinkhorn run "
+    "to POT's tolerance (marginal error 1e-9) without the cap (slower; iterations in wd_*_iter). "
+    "See docs/quality.md.",
+)
+@click.option(
     "--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores]."
 )
 @click.option(
@@ -232,6 +244,7 @@ def eval_metrics(
     metric_names,
     uwd_reg_m,
     wd_accelerate,
+    wd_solver,
     workers,
     ply_metric,
     save_cuboids,
@@ -277,13 +290,14 @@ def eval_metrics(
             metrics=metric_names,
             uwd_reg_m=uwd_reg_m,
             wd_accelerate=wd_accelerate,
+            wd_solver=wd_solver,
             workers=workers,
             progress=progress,
             on_warning=ui.warn,
             check_cuboids_file=cuboids_file_check(cuboid, z_offset),
         )
     cset, rows, table = result.cuboids, result.table, result.table
-    params, prov, counts, capped = result.parameters, result.provenance, result.counts, result.capped
+    params, prov, counts = result.parameters, result.provenance, result.counts
     stats, inputs = result.statistics, result.inputs
     producer = f"mapqual {prov['versions'].get('mapqual', '')} eval-metrics"
     occ_obs = cset.occ & cset.observed
@@ -292,7 +306,7 @@ def eval_metrics(
     files = []
     with atomic_dir(output, command="eval-metrics", inputs=[map_path, ref_path], parameters=params) as tmp:
         write_table_csv(rows, tmp / "cuboids.csv", prov)
-        files.append("cuboids.csv")
+        files += ["cuboids.csv", "cuboids.csv.json"]  # the table and its provenance sidecar
         if parquet_available():
             write_table_parquet(rows, tmp / "cuboids.parquet", prov, categorical=("set",))
             files.append("cuboids.parquet")
@@ -360,12 +374,6 @@ def eval_metrics(
         ],
         ("metric", "cuboids", "mean", "median", "p10", "p90"),
     )
-    for c, v in capped.items():
-        if v:
-            ui.note(
-                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids stopped at Sinkhorn's "
-                f"{M.WD_MAX_ITER}-iteration cap (unconverged, as POT's sinkhorn2); column {c} in cuboids.csv"
-            )
 
 
 # --------------------------------------------------------------------------- extract-cuboids

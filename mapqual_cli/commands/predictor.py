@@ -146,16 +146,13 @@ def train_predictor(
     import numpy as np
 
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.stats.predictor import FEATURES, train_quality_models
+    from mapqual.core.stats.predictor import FEATURES, check_hyperparameters, train_quality_models
     from mapqual.formats.files.atomic import atomic_dir, write_json
     from mapqual.formats.products.experiments import filter_layer, load_experiments
     from mapqual.formats.products.predictor_file import save_predictor
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli import ui
 
-    data, info = load_experiments(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric)
-    data = filter_layer(data, z_layer)
-    features = (*FEATURES, "z") if with_z else FEATURES
     hyper = {
         "n_estimators": n_estimators,
         "max_depth": max_depth,
@@ -163,6 +160,10 @@ def train_predictor(
         "min_samples_leaf": min_samples_leaf,
         "min_samples_split": min_samples_split,
     }
+    check_hyperparameters(**hyper)  # --n-estimators at most MAX_ESTIMATORS, before reading anything
+    data, info = load_experiments(stats_paths, metrics_paths, pairs, worlds, occ_metric, empty_metric)
+    data = filter_layer(data, z_layer)
+    features = (*FEATURES, "z") if with_z else FEATURES
     params = {
         **hyper,
         "features": list(features),

@@ -75,6 +75,19 @@ def _save_grid(grid, out: Path) -> None:
     metavar="K STD",
     help="Clouds: drop points whose mean distance to K neighbours exceeds mean + STD*std.",
 )
+@click.option(
+    "--classes",
+    default=None,
+    metavar="C1,C2,...",
+    help="LAS/LAZ sources: keep only these classification codes (e.g. 2,3,4,5: ground and vegetation).",
+)
+@click.option(
+    "--returns",
+    type=click.Choice(["all", "first", "last"]),  # mapqual.formats.clouds.survey.RETURNS
+    default="all",
+    show_default=True,
+    help="LAS/LAZ sources: keep every return, only first returns or only last returns.",
+)
 @click.option("--pad", type=int, default=0, show_default=True, help="Empty voxels added around the grid box.")
 @click.option(
     "--frame-id", default="map", show_default=True, help="Name of the reference frame stored in the grid."
@@ -92,6 +105,8 @@ def build_reference(
     min_points,
     crop,
     outlier_removal,
+    classes,
+    returns,
     pad,
     frame_id,
     preview,
@@ -117,6 +132,9 @@ def build_reference(
     check_replaceable_map(output, "-o")
     if preview:
         ui.check_picture_path(preview, "--preview")
+    from mapqual.formats.clouds.survey import parse_classes
+
+    class_list = parse_classes(classes)
     Ts = [read_transform(p) for p in transforms]
     F_T = read_transform(frame_transform) if frame_transform else None
     t0 = time.perf_counter()
@@ -142,6 +160,9 @@ def build_reference(
                 pad=pad,
                 frame_id=frame_id,
                 progress=progress,
+                classes=class_list,
+                returns=returns,
+                warn=ui.warn,
             )
         except ReferenceError_ as err:  # name the source(s) when the message does not
             names = ", ".join(str(s) for s in sources)
@@ -158,6 +179,8 @@ def build_reference(
         sources=[str(s) for s in sources],
         transforms=[str(p) for p in transforms],
         frame_transform=None if frame_transform is None else str(frame_transform),
+        classes=None if class_list is None else list(class_list),
+        returns=returns,
     )
     from mapqual.formats.files.atomic import atomic_set
 
@@ -188,6 +211,13 @@ def build_reference(
             ("points used", f"{info['points_used']:,}"),
             ("points cropped / outliers", f"{info['points_cropped']:,} / {info['points_outliers']:,}"),
         ]
+        for f in info.get("las_filters", {}).get("files", []):  # what --classes / --returns kept, per file
+            kept = [f"{f['points']:,} read"]
+            if f["kept_by_classes"] is not None:
+                kept.append(f"--classes {classes} kept {f['kept_by_classes']:,}")
+            if f["kept_by_returns"] is not None:
+                kept.append(f"--returns {returns} kept {f['kept_by_returns']:,}")
+            rows.append((f"LAS filters ({f['file']})", ", ".join(kept)))
     rows += [("time (s)", f"{elapsed:.2f}"), ("output", str(output))]
     if preview:
         rows.append(("preview", str(preview)))

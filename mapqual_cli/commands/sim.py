@@ -80,6 +80,7 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
                 f"--suite thesis sets the assets, counts and distributions itself; {', '.join(given)} "
                 "cannot apply: leave " + ("it" if len(given) == 1 else "them") + " out"
             )
+        sim_world.check_world_size(size)  # before the bar: no bar is drawn above an error line
         total = len(sim_world.DISTRIBUTIONS) * len(sim_world.THESIS_COUNTS) * len(sim_world.ASSET_KINDS)
         with ui.progress_bar("generating the thesis worlds", total) as advance:
             worlds = thesis_suite(seed=seed, size=size, progress=advance)

@@ -73,7 +73,8 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     """Viewpoint statistics (n_obs, r_min, n_Ω, σ_θ, n_hits, r_mean, r_max) of every scan of SOURCE.
 
     Every ray, cut at --max-range, is walked through a grid of --cuboid cells aligned with
-    the cuboids of eval-metrics; each cell crossed is updated once per scan.
+    the cuboids of eval-metrics; each cell crossed is updated once per scan. SOURCE is any
+    scan source build-map reads, point-cloud files and folders of them included.
     """
     import mapqual
     from mapqual.core.base.errors import ConfigError
@@ -86,6 +87,7 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     ui.check_output_place(output, "-o", inputs=[source])
     for side in (
         output.with_suffix(".csv"),
+        output.with_suffix(".csv.json"),  # the table's provenance sidecar
         output.with_suffix(".parquet"),  # -o itself: check_output_place
         *(output.with_name(f"{output.stem}.{n}.png") for n in STAT_PLOTS),
     ):

@@ -10,6 +10,7 @@ import time
 
 import click
 
+from mapqual.core.quality.registry import WD_SOLVERS  # light: no numpy
 from mapqual.degradation import DEFAULT_METRICS, DEFAULT_MODELS  # the API's defaults
 from mapqual_cli import CONTEXT_SETTINGS
 
@@ -80,6 +81,14 @@ from mapqual_cli import CONTEXT_SETTINGS
     "--metrics", "metric_names", default=DEFAULT_METRICS, show_default=True, help="Metrics, comma list."
 )
 @click.option(
+    "--wd-solver",
+    type=click.Choice(WD_SOLVERS),
+    default=WD_SOLVERS[0],  # mapqual.degrade_study's wd_solver default (the registry's first solver)
+    show_default=True,
+    help="Wasserstein solver, as eval-metrics': 'pot' (POT's capped iteration) or 'converged' (every "
+    "state solved to the tolerance, slower). See docs/quality.md.",
+)
+@click.option(
     "--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (default: a local cluster)."
 )
 @click.option(
@@ -112,6 +121,7 @@ def degrade_study(
     occ_threshold,
     reg_dist,
     metric_names,
+    wd_solver,
     scheduler,
     workers,
     serial,
@@ -149,6 +159,7 @@ def degrade_study(
             occ_thresholds=occ_threshold,
             reg_dists=reg_dist,
             metrics=metric_names,
+            wd_solver=wd_solver,
             scheduler=scheduler,
             workers=workers,
             serial=serial,

@@ -6,7 +6,7 @@ Public names load lazily from their modules (PEP 562), so importing the package 
 
 from __future__ import annotations
 
-import importlib
+from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "metric_label": "degradation",
@@ -24,13 +24,4 @@ _EXPORTS = {
     "write_preview": "map_preview",
 }
 __all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

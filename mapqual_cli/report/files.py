@@ -1,6 +1,6 @@
 """Light readers for `mapqual report`: peek at what a mapqual output file says about itself.
 
-Nothing here loads a whole study: JSON records, the first line of CSV tables, the ``meta``
+Nothing here loads a whole study: JSON records, the sidecars of CSV tables, the ``meta``
 member of ``.npz`` files and the first rows of small tables. Every reader is tolerant (a
 file it cannot read yields ``None`` and a note, never an exception), because a report must
 be written from folders that contain only some outputs, or outputs of other versions.
@@ -71,7 +71,11 @@ def find_provenance(record) -> dict | None:
 
 
 def csv_meta(path: Path) -> dict:
-    """The ``# mapqual: {json}`` first-line record of a mapqual CSV table ({} if none)."""
+    """The record of a mapqual CSV table: its sidecar ``NAME.csv.json``'s ``meta`` (plus
+    ``table_rows``) or, in an older table, the ``# mapqual: {json}`` first line ({} if none)."""
+    side = read_json(Path(str(path) + ".json"))
+    if side is not None and side.get("format") == "mapqual-table" and isinstance(side.get("meta"), dict):
+        return {**side["meta"], "table_rows": side.get("table_rows")}
     try:
         with open(path, newline="", errors="replace") as fh:
             first = fh.readline(1 << 20)

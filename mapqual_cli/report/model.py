@@ -213,8 +213,12 @@ def record_of(data, file: Path) -> Record | None:
 
 
 def file_record(path: Path) -> Record | None:
-    """The provenance carried by a JSON file, a CSV's first line or an npz ``meta`` member."""
+    """The provenance carried by a JSON file, a CSV's sidecar (or older first line) or an npz
+    ``meta`` member. A table's sidecar ``NAME.csv.json`` beside its CSV gives none of its own:
+    its record is the CSV's."""
     suffix = path.suffix.lower()
+    if suffix == ".json" and path.name.lower().endswith(".csv.json") and path.with_suffix("").is_file():
+        return None
     if suffix == ".json":
         data = rf.read_json(path)
     elif suffix == ".csv":

@@ -132,7 +132,7 @@ def test_precision_recall_output_matches_sklearn(tmp_path, refs):
     ):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     t = table(out)
-    rows = [ln.split(",") for ln in (out / "precision_recall.csv").read_text().splitlines()[1:]]
+    rows = [ln.split(",") for ln in (out / "precision_recall.csv").read_text().splitlines()]  # header first
     head, rows = rows[0], rows[1:]
     col = {h: i for i, h in enumerate(head)}
     sel = [

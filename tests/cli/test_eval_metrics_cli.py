@@ -15,13 +15,15 @@ RES = 0.1
 
 
 def read_table(path):
-    """cuboids.csv as typed columns, and the provenance of its '# mapqual: {...}' first line."""
+    """cuboids.csv as typed columns (the header row first), and the provenance its sidecar
+    cuboids.csv.json records."""
     import csv
 
     with open(path, newline="") as fh:
-        first = fh.readline()
-        assert first.startswith("# mapqual: ")
         rows = list(csv.reader(fh))
+    side = json.loads(open(str(path) + ".json").read())
+    assert side["format"] == "mapqual-table" and side["columns"] == rows[0]
+    assert side["table_rows"] == len(rows) - 1
     cols = {}
     for i, h in enumerate(rows[0]):
         vals = [r[i] for r in rows[1:]]
@@ -32,7 +34,7 @@ def read_table(path):
                 cols[h] = np.array([float(v) if v else np.nan for v in vals])
             except ValueError:
                 cols[h] = np.array(vals)
-    return cols, json.loads(first[len("# mapqual: ") :])
+    return cols, {**side["meta"], "table_rows": side["table_rows"]}
 
 
 @pytest.fixture
@@ -473,9 +475,8 @@ def test_an_octomap_with_bytes_after_its_tree_is_named_in_a_warning(grids, capsy
         fh.write(b"garbage!")
     code, _, err = run_cli([*args, "-o", tmp / "r2"], capsys)
     assert code == 0 and "map.ot: 8 bytes after the OctoMap tree ignored" in err
-    assert (tmp / "r1" / "cuboids.csv").read_text().splitlines()[1:] == (
-        tmp / "r2" / "cuboids.csv"
-    ).read_text().splitlines()[1:]
+    # the same table (the provenance, which differs, is in the sidecar)
+    assert (tmp / "r1" / "cuboids.csv").read_text() == (tmp / "r2" / "cuboids.csv").read_text()
 
 
 def test_a_reference_in_millimetres_is_named_in_a_warning(grids, capsys):

@@ -127,8 +127,8 @@ def test_api_messages_name_the_parameter():
         PlannerConfig(alpha=-1).check()
     with pytest.raises(ConfigError, match=r"^ground_z must be a finite height in metres; got nan$"):
         SensorGeometry(ground_z=math.nan)
-    with pytest.raises(ConfigError, match=r"^max_goals must be a non-negative integer; got -1$"):
-        ExploreConfig(max_goals=-1).check()
+    with pytest.raises(ConfigError, match=r"^max_goals must be a positive integer; got 0$"):
+        ExploreConfig(max_goals=0).check()
 
 
 def test_config_error_keeps_its_parameter_across_processes():
@@ -183,7 +183,7 @@ def world_dir(tmp_path_factory):
     "extra, message",
     [
         (["--discovered", "2"], "--discovered must be a ratio in (0, 1]; got 2.0"),
-        (["--max-goals", "-1"], "--max-goals must be a non-negative integer; got -1"),
+        (["--max-goals", "0"], "--max-goals must be a positive integer; got 0"),
         (["--q-stride", "0"], "--q-stride must be a positive integer; got 0"),
         (["--search-range", "0"], "--search-range must be a positive distance in metres; got 0.0"),
         (["--policy", "bogus"], "--policy 'bogus'; expected one of"),

@@ -288,9 +288,11 @@ def test_an_existing_file_is_replaced_only_by_its_own_kind(tmp_path, scanlog, ca
     assert (
         run(["stats", scanlog, "-o", out, "--sectors", "16", "--no-plots"], capsys)[0] == 0
     )  # beside its grid: its own
-    assert sorted(p.name for p in out.parent.iterdir()) == ["stats.csv", "stats.npz"] or sorted(
-        p.name for p in out.parent.iterdir()
-    ) == ["stats.csv", "stats.npz", "stats.parquet"]
+    # the table's provenance sits in its sidecar; Parquet where pyarrow is installed
+    assert sorted(p.name for p in out.parent.iterdir()) in (
+        ["stats.csv", "stats.csv.json", "stats.npz"],
+        ["stats.csv", "stats.csv.json", "stats.npz", "stats.parquet"],
+    )
 
 
 def test_sigterm_leaves_no_staging_behind(tmp_path, world_dir):

@@ -62,7 +62,8 @@ def test_gen_world_writes_a_world_folder(tmp_path, capsys):
         capsys,
     )
     assert code == 0, err
-    assert {p.name for p in out.iterdir()} == {"world.ply", "placements.csv", "world.json"}
+    names = {p.name for p in out.iterdir()}
+    assert names == {"world.ply", "placements.csv", "placements.csv.json", "world.json"}
     meta = json.loads((out / "world.json").read_text())
     assert meta["mesh"] == "world.ply" and meta["seed"] == 1 and meta["parameters"]["count"] == 5
     assert "gen-world" in meta["provenance"]["command"]
@@ -75,6 +76,7 @@ def test_gen_world_writes_a_world_folder(tmp_path, capsys):
     assert code == 0, err
     assert json.loads((out / "world.json").read_text())["files"] == [
         "placements.csv",
+        "placements.csv.json",
         "preview.png",
         "world.json",
         "world.ply",

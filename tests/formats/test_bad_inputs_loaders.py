@@ -199,14 +199,14 @@ def _table(tmp_path, n=50):
 def test_csv_cut_mid_line_names_file_and_line(tmp_path):
     path = _table(tmp_path)
     lines = path.read_bytes().splitlines(keepends=True)
-    # keep the comment, the header and 10 rows, then the start of the 11th row (file line 13)
-    assert lines[12].startswith(b"10,")
-    path.write_bytes(b"".join(lines[:12]) + lines[12][:1])
+    # keep the header and 10 rows, then the start of the 11th row (file line 12)
+    assert lines[11].startswith(b"10,")
+    path.write_bytes(b"".join(lines[:11]) + lines[11][:1])
     with pytest.raises(
-        FormatError, match=r"cuboids\.csv: line 13 has 1 fields, the header has 3 \(truncated file\?\)"
+        FormatError, match=r"cuboids\.csv: line 12 has 1 fields, the header has 3 \(truncated file\?\)"
     ):
         read_table_csv(path)
-    with pytest.raises(FormatError, match=r"cuboids\.csv: line 13 has 1 fields"):
+    with pytest.raises(FormatError, match=r"cuboids\.csv: line 12 has 1 fields"):
         read_table(path)  # the typed reader used by test-indicators / train-predictor
 
 
@@ -215,7 +215,7 @@ def test_csv_cut_inside_the_last_field_is_caught_by_the_missing_newline(tmp_path
     raw = path.read_bytes()
     path.write_bytes(raw[: raw.rindex(b"c49") + 2])  # "...,c4" - right field count, wrong value
     with pytest.raises(
-        FormatError, match=r"cuboids\.csv: line 52 does not end with a newline.*truncated file"
+        FormatError, match=r"cuboids\.csv: line 51 does not end with a newline.*truncated file"
     ):
         read_table_csv(path)
 
@@ -329,13 +329,19 @@ def test_world_folder_with_a_json_list(tmp_path):
 
 def test_csv_cut_at_a_line_end_is_caught_by_its_row_count(tmp_path):
     """A table cut exactly after a row still has whole rows and a final newline; the row
-    count in the `# mapqual:` header tells it apart."""
+    count in its sidecar (or an older table's `# mapqual:` first line) tells it apart."""
     path = write_table_csv(
         {"a": np.arange(10.0), "b": np.arange(10)}, tmp_path / "t.csv", {"producer": "test"}
     )
     cols, meta = read_table_csv(path)
     assert len(cols["a"]) == 10 and meta["table_rows"] == 10 and meta["producer"] == "test"
     lines = path.read_text().splitlines(keepends=True)
-    (tmp_path / "cut.csv").write_text("".join(lines[:7]))  # header line, column names, 5 rows
-    with pytest.raises(FormatError, match=r"cut.csv: 5 rows, the header announces 10 \(truncated file\?\)"):
-        read_table_csv(tmp_path / "cut.csv")
+    path.write_text("".join(lines[:6]))  # column names, 5 rows; the sidecar still says 10
+    with pytest.raises(
+        FormatError, match=r"t\.csv: 5 rows, its sidecar t\.csv\.json announces 10 \(truncated file\?\)"
+    ):
+        read_table_csv(path)
+    old = tmp_path / "old.csv"  # an older mapqual table: the record on a comment first line
+    old.write_text('# mapqual: {"producer": "test", "table_rows": 10}\n' + "".join(lines[:6]))
+    with pytest.raises(FormatError, match=r"old\.csv: 5 rows, the header announces 10 \(truncated file\?\)"):
+        read_table_csv(old)

@@ -141,7 +141,15 @@ def test_bag_written_by_plain_rosbags(tmp_path):
     d = describe_bag(p)
     assert d["storage"] == "rosbag2 (sqlite3)"
     assert d["topics"] == [
-        {"name": "/velodyne_points", "type": "sensor_msgs/msg/PointCloud2", "count": 1, "rate_hz": None}
+        {
+            "name": "/velodyne_points",
+            "type": "sensor_msgs/msg/PointCloud2",
+            "count": 1,
+            "rate_hz": None,
+            "frame_ids": ["velodyne"],  # read from the header bytes rosbags itself wrote
+            "header_stamps_s": [5.0, 5.0],
+            "log_times_s": [5.0, 5.0],
+        }
     ]
     with open_bag(p) as bag:
         ((_, _, m),) = list(bag.read())

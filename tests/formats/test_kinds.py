@@ -27,6 +27,7 @@ def test_cloud_reader_suffixes_are_the_tables():
     assert ".asc" in KINDS["cloud"].suffixes
     for fmt in kinds.CLOUD_FORMATS.values():  # each row names functions that exist
         assert callable(kinds.load(fmt.reader)) and callable(kinds.load(fmt.writer)), fmt.name
+        assert fmt.pose is None or callable(kinds.load(fmt.pose)), fmt.name
         assert reader.cloud_format("x", format=fmt.name) == fmt.name
 
 
@@ -65,7 +66,7 @@ def test_every_named_function_exists():
                 assert callable(kinds.load(spec)), spec
     from mapqual.formats.sources.registry import OPENERS
 
-    assert set(OPENERS) == {"scanlog", "bag", "graph", "folder"}
+    assert set(OPENERS) == {"scanlog", "bag", "graph", "folder", "cloud"}
     assert kinds.load("mapqual.formats.no_such_module:f") is None
 
 
