@@ -6,9 +6,11 @@ is declared with `config_option(Config, "field", "--flag", help=...)`, which rea
 default from the dataclass (its ``default`` or ``default_factory``), shows it in
 ``--help`` and, unless given, derives the click type (and ``nargs`` for tuples) from it.
 Options that end up in a keyword of a Python API function instead (``mapqual.build_map``,
-``viewpoint_stats``, ``plan_nbv``) use `api_option(func, "keyword", "--flag", ...)`, which
-reads the function's signature. Changing a library default therefore changes the CLI's
-default and its help text too; tests/cli/test_options.py checks every such option.
+``viewpoint_stats``, ``plan_nbv``, ``evaluate``, ``degrade_study``) use
+`api_option(func, "keyword", "--flag", ...)`, which reads the function's signature
+(``build_map``'s own defaults are the mapper's, `mapqual.core.mapping.config`). Changing a
+library default therefore changes the CLI's default and its help text too;
+tests/cli/test_options.py checks every such option.
 
 Where the CLI deliberately differs from the library (``--alpha`` stays unset so the run
 records ``alpha: null`` and the planner keeps its own weight), pass ``default=`` explicitly;
@@ -109,15 +111,17 @@ def signature_default(func, name: str) -> Any:
     return param.default
 
 
-def api_option(func, name: str, *param_decls: str, **kwargs):
+def api_option(func, name: str, *param_decls: str, default: Any = _UNSET, **kwargs):
     """`config_option` for a keyword of a Python API function (``mapqual.plan_nbv(steps=1)``):
-    the option's default is the function's, the error handler maps ``parameter=name``."""
+    the option's default is the function's (``default=`` overrides it: a documented CLI
+    difference, listed in tests/cli/test_options.py), the error handler maps ``parameter=name``."""
     import inspect
 
-    default = signature_default(func, name)
+    library = signature_default(func, name)
+    default = library if default is _UNSET else default
     annotation = inspect.signature(func).parameters[name].annotation
     if not kwargs.get("is_flag") and "type" not in kwargs:
-        kind = _number_type(annotation, default)
+        kind = _number_type(annotation, library)
         if kind is not None:
             kwargs["type"] = kind
     kwargs.setdefault("show_default", True)

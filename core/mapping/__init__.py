@@ -10,8 +10,14 @@ from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "BlockStore": "block_store",
+    "CLAMP_MAX": "config",
+    "CLAMP_MIN": "config",
+    "MAX_RANGE": "config",
     "MapperStats": "mapper",
     "OccupancyMapper": "mapper",
+    "PROB_HIT": "config",
+    "PROB_MISS": "config",
+    "RES": "config",
     "check_max_range": "mapper",
     "check_res": "mapper",
     "check_sensor_model": "mapper",

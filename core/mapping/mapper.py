@@ -41,6 +41,7 @@ from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
 from mapqual.core.base.raytrace import count_end_outside_keys, count_truncated
 from mapqual.core.base.scan import Scan
 from mapqual.core.mapping.block_store import BlockStore
+from mapqual.core.mapping.config import CLAMP_MAX, CLAMP_MIN, MAX_RANGE, PROB_HIT, PROB_MISS, RES
 
 
 def octomap_logodds(p: float) -> np.float32:
@@ -48,7 +49,7 @@ def octomap_logodds(p: float) -> np.float32:
     return np.float32(math.log(p / (1.0 - p)))
 
 
-def hits_to_exceed(p_hat: float, prob_hit: float = 0.7, clamp_max: float = 0.971) -> int | None:
+def hits_to_exceed(p_hat: float, prob_hit: float = PROB_HIT, clamp_max: float = CLAMP_MAX) -> int | None:
     """Hits an unknown voxel needs, with no miss in between, before its probability exceeds ``p_hat``.
 
     OctoMap's update rule as `OccupancyMapper` applies it: the first hit creates the voxel at
@@ -210,12 +211,12 @@ class OccupancyMapper:
 
     def __init__(
         self,
-        res: float = 0.1,
-        max_range: float | None = 20.0,
-        prob_hit: float = 0.7,
-        prob_miss: float = 0.4,
-        clamp_min: float = 0.1192,
-        clamp_max: float = 0.971,
+        res: float = RES,
+        max_range: float | None = MAX_RANGE,
+        prob_hit: float = PROB_HIT,
+        prob_miss: float = PROB_MISS,
+        clamp_min: float = CLAMP_MIN,
+        clamp_max: float = CLAMP_MAX,
         z_range: tuple[float, float] | None = None,
         threads: int | None = None,
         frame_id: str = "map",

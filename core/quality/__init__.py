@@ -10,6 +10,7 @@ from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "ALL_METRICS": "registry",
+    "CONVERGED_TOL": "sinkhorn_converged",
     "CuboidSet": "cuboids",
     "DEFAULT_METRICS": "registry",
     "EXTRA_METRICS": "registry",

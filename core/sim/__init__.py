@@ -18,6 +18,7 @@ _EXPORTS = {
     "LidarScan": "lidar",
     "LidarSimulator": "lidar",
     "MAX_ASSET_EXTENT": "assets",
+    "MAX_WORLD_SIZE": "world",
     "N_TREE_MODELS": "assets",
     "PLACEMENT_COLUMNS": "world",
     "POSE_NOISE_LEVELS": "noise",

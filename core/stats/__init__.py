@@ -10,6 +10,7 @@ from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "FEATURES": "predictor",
+    "MAX_ESTIMATORS": "predictor",
     "QualityPredictor": "predictor",
     "RECORD": "grid",
     "SET_TITLES": "indicators",

@@ -13,6 +13,7 @@ _EXPORTS = {
     "LOCK_NAME": "folder_lock",
     "PICTURE_SUFFIXES": "pictures",
     "RESULT_MANIFEST": "atomic",
+    "TEMP_MARKER": "atomic",
     "atomic_dir": "atomic",
     "atomic_path": "atomic",
     "atomic_set": "atomic",

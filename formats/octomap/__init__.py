@@ -10,6 +10,7 @@ from mapqual.core._lazy import lazy_exports
 
 _EXPORTS = {
     "GraphSource": "graph",
+    "OctoMapLibraryMapper": "library_mapper",
     "OctreeLeaves": "tree_files",
     "PROVENANCE_TAG": "tree_files",
     "Pose6D": "pose",

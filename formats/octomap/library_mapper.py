@@ -14,6 +14,7 @@ import numpy as np
 from mapqual.core.base.errors import MappingError
 from mapqual.core.base.grid import VoxelGrid
 from mapqual.core.base.scan import Scan
+from mapqual.core.mapping.config import CLAMP_MAX, CLAMP_MIN, MAX_RANGE, PROB_HIT, PROB_MISS, RES
 from mapqual.core.mapping.mapper import (
     MapperStats,
     check_max_range,
@@ -37,12 +38,12 @@ class OctoMapLibraryMapper:
 
     def __init__(
         self,
-        res=0.1,
-        max_range=20.0,
-        prob_hit=0.7,
-        prob_miss=0.4,
-        clamp_min=0.1192,
-        clamp_max=0.971,
+        res=RES,
+        max_range=MAX_RANGE,
+        prob_hit=PROB_HIT,
+        prob_miss=PROB_MISS,
+        clamp_min=CLAMP_MIN,
+        clamp_max=CLAMP_MAX,
         z_range=None,
         threads=None,
         frame_id="map",

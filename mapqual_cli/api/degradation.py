@@ -17,6 +17,7 @@ from mapqual.progress import ProgressFn, Reporter, WarnFn
 
 DEFAULT_MODELS = "occ,free,unknown,random,shift,flip"
 DEFAULT_METRICS = "dkl,wd_occ,cov,acc,ahd,kap"
+DEFAULT_ITERATIONS = 200  # voxel edits per cuboid when neither iterations nor max_fraction is given
 
 
 @dataclass
@@ -142,7 +143,7 @@ def degrade_study(
     # a bad one is one error line and a corrected rerun into the same folder just works
     check_metric_options({"occ_thresholds": occ_t, "reg_dists": reg_d, "metrics": metrics})
     if iterations is None and max_fraction is None:
-        iterations = 200
+        iterations = DEFAULT_ITERATIONS
     from mapqual.core.quality.registry import WD_SOLVERS
 
     if wd_solver not in WD_SOLVERS:

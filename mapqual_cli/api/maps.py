@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from mapqual.core.mapping.config import CLAMP_MAX, CLAMP_MIN, MAX_RANGE, PROB_HIT, PROB_MISS, RES
 from mapqual.progress import ProgressFn, Reporter, WarnFn
 
 if TYPE_CHECKING:  # numpy stays unloaded until a map is built (the CLI reads the defaults at start)
@@ -67,13 +68,13 @@ class BuiltMap:
 def build_map(
     source,
     *,
-    res: float = 0.1,
-    max_range: float | None = 20.0,
+    res: float = RES,
+    max_range: float | None = MAX_RANGE,
     z_range: tuple[float, float] | None = None,
-    prob_hit: float = 0.7,
-    prob_miss: float = 0.4,
-    clamp_min: float = 0.1192,
-    clamp_max: float = 0.971,
+    prob_hit: float = PROB_HIT,
+    prob_miss: float = PROB_MISS,
+    clamp_min: float = CLAMP_MIN,
+    clamp_max: float = CLAMP_MAX,
     engine: str = "native",
     threads: int | None = None,
     ingest=None,

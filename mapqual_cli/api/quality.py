@@ -14,11 +14,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from mapqual.progress import ProgressFn, Reporter, WarnFn
+
+if TYPE_CHECKING:  # numpy loads on use: the CLI reads evaluate's defaults at start (--help stays light)
+    import numpy as np
 
 
 @dataclass
@@ -55,15 +56,21 @@ class QualityResult:
 
     def medians(self) -> dict[str, float]:
         """Median of every metric column over its scope (NaN when no cuboid counts)."""
+        import numpy as np
+
         return {c: float(s.get("median", np.nan)) for c, s in self.statistics.items()}
 
     def to_records(self) -> np.ndarray:
         """The table as a numpy record array, one record per cuboid (``pandas.DataFrame`` reads it)."""
+        import numpy as np
+
         cols = {k: np.asarray(v) for k, v in self.table.items()}
         return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
 
     def to_pandas(self):
         """The table as a `pandas.DataFrame` (needs pandas, which mapqual does not depend on)."""
+        import numpy as np
+
         try:
             import pandas as pd
         except ImportError as err:
@@ -87,6 +94,8 @@ def set_workers(workers: int | None) -> None:
 
 def cuboid_table(cset, metrics: dict) -> dict:
     """The cuboids.csv columns: identification, set, observed, counts, then the metrics."""
+    import numpy as np
+
     corner = cset.min_corner
     t = {
         "cuboid_id": cset.ids,
@@ -119,11 +128,14 @@ def occupancy_check(cset, thresholds: Sequence[float]) -> tuple[list[dict], list
     reconstruction (a map from one or two scans holds p = prob_hit = 0.7 at best). Returns
     the rows (summary.json's ``occ_threshold_check``) and the warnings.
     """
+    import numpy as np
+
+    from mapqual.core.mapping.config import CLAMP_MAX, PROB_HIT
     from mapqual.core.mapping.mapper import hits_to_exceed
     from mapqual.core.quality.metrics import fmt
 
     model = cset.metadata.get("map_sensor_model") or {}
-    hit, cmax = float(model.get("prob_hit", 0.7)), float(model.get("clamp_max", 0.971))
+    hit, cmax = float(model.get("prob_hit", PROB_HIT)), float(model.get("clamp_max", CLAMP_MAX))
     rec = np.asarray(cset.rec)  # float32, compared in float64 as the metrics do
     occupied = int((rec > np.float64(0.5)).sum())
     top = float(rec.max()) if rec.size else float("nan")
@@ -212,6 +224,8 @@ def evaluate(
     ``progress("metrics per cuboid", done, total)`` follows the cuboids; warnings go to
     ``on_warning`` and into the result.
     """
+    import numpy as np
+
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.base.provenance import provenance
     from mapqual.core.quality import metrics as M

@@ -13,7 +13,9 @@ from pathlib import Path
 import click
 
 from mapqual.core.quality.registry import DEFAULT_METRICS, EXTRA_METRICS, WD_SOLVERS  # light: no numpy
+from mapqual.quality import evaluate  # light: numpy loads when it runs
 from mapqual_cli import CONTEXT_SETTINGS
+from mapqual_cli.options import api_option
 
 RESULT_FILES = ("cuboids.csv", "cuboids.parquet", "summary.json")
 
@@ -107,12 +109,15 @@ def _floats(values, what: str) -> tuple[float, ...]:
 
 
 # --------------------------------------------------------------------------- eval-metrics
+# Options that are keywords of `mapqual.evaluate` take their defaults from its signature
+# (`api_option`); extract-cuboids shares the tiling options, so its cuboids are eval-metrics'.
 def _crop_option(f):
-    return click.option(
+    return api_option(
+        evaluate,
+        "crop",
         "--crop",
         nargs=6,
         type=float,
-        default=None,
         metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
         help="Keep only whole cuboids inside this box (m).",
     )(f)
@@ -120,33 +125,24 @@ def _crop_option(f):
 
 def _tiling_options(f):
     f = _crop_option(f)
-    f = click.option(
+    f = api_option(
+        evaluate,
+        "z_offset",
         "--z-offset",
-        type=float,
-        default=0.0,
-        show_default=True,
         help="Height where the cuboid z tiling starts (m, a multiple of res).",
     )(f)
-    f = click.option(
-        "--cuboid",
-        type=float,
-        default=1.0,
-        show_default=True,
-        help="Cuboid edge RES (m); RES/res must be an integer >= 2.",
+    f = api_option(
+        evaluate, "cuboid", "--cuboid", help="Cuboid edge RES (m); RES/res must be an integer >= 2."
     )(f)
-    f = click.option(
+    f = api_option(
+        evaluate,
+        "ref_method",
         "--ref-method",
         type=click.Choice(["exact", "slices"]),
-        default="exact",
-        show_default=True,
         help="Mesh voxelisation when REF is a mesh or world folder.",
     )(f)
-    f = click.option(
-        "--min-points",
-        type=int,
-        default=1,
-        show_default=True,
-        help="Points per occupied voxel when REF is a cloud.",
+    f = api_option(
+        evaluate, "min_points", "--min-points", help="Points per occupied voxel when REF is a cloud."
     )(f)
     return f
 
@@ -172,37 +168,36 @@ def _tiling_options(f):
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="Result folder."
 )
 @_tiling_options
-@click.option(
+@api_option(
+    evaluate,
+    "occ_thresholds",
     "--occ-threshold",
     "occ",
     multiple=True,
-    default=("0.8",),
-    show_default=True,
+    type=str,  # each value may be a comma list (`_floats`)
     help="p̂ (strict >); repeat or comma list.",
 )
-@click.option(
+@api_option(
+    evaluate,
+    "reg_dists",
     "--reg-dist",
     "reg",
     multiple=True,
-    default=("0.05",),
-    show_default=True,
+    type=str,
     help="d_r in metres; repeat or comma list.",
 )
-@click.option(
+@api_option(
+    evaluate,
+    "metrics",
     "--metrics",
     "metric_names",
-    default=",".join(DEFAULT_METRICS),
-    show_default=True,
+    default=",".join(DEFAULT_METRICS),  # evaluate's None = these, named in --help and the run's record
     help=f"Comma list of {','.join(DEFAULT_METRICS)} and extras {','.join(EXTRA_METRICS)}; or 'all'.",
 )
-@click.option(
-    "--uwd-reg-m",
-    type=float,
-    default=1.0,
-    show_default=True,
-    help="Marginal KL penalty of the unbalanced WD.",
-)
-@click.option(
+@api_option(evaluate, "uwd_reg_m", "--uwd-reg-m", help="Marginal KL penalty of the unbalanced WD.")
+@api_option(
+    evaluate,
+    "wd_accelerate",
     "--wd-accelerate",
     is_flag=True,
     help="Over-relaxed Sinkhorn: fewer iterations where the plain one converges slowly but steadily "
@@ -210,19 +205,17 @@ def _tiling_options(f):
     "are redone as POT; values differ from POT's sinkhorn2 only where POT stops unconverged after "
     "1000 iterations and the accelerated solve converged.",
 )
-@click.option(
+@api_option(
+    evaluate,
+    "wd_solver",
     "--wd-solver",
     type=click.Choice(WD_SOLVERS),
-    default=WD_SOLVERS[0],  # mapqual.evaluate's wd_solver default (the registry's first solver)
-    show_default=True,
     help="Wasserstein solver: 'pot' = POT's sinkhorn2 iteration with its 1000-iteration cap (the "
     "thesis' numbers; summary.json counts the capped solves); 'converged' = log-domain Sinkhorn run "
     "to POT's tolerance (marginal error 1e-9) without the cap (slower; iterations in wd_*_iter). "
     "See docs/quality.md.",
 )
-@click.option(
-    "--workers", type=int, default=None, help="Threads for the metric kernels [default: all cores]."
-)
+@api_option(evaluate, "workers", "--workers", help="Threads for the metric kernels [default: all cores].")
 @click.option(
     "--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂]."
 )

@@ -11,8 +11,15 @@ import time
 import click
 
 from mapqual.core.quality.registry import WD_SOLVERS  # light: no numpy
-from mapqual.degradation import DEFAULT_METRICS, DEFAULT_MODELS  # the API's defaults
+from mapqual.degradation import DEFAULT_ITERATIONS
+from mapqual.degradation import degrade_study as study_api  # light: the defaults of every option below
 from mapqual_cli import CONTEXT_SETTINGS
+from mapqual_cli.options import api_option, signature_default
+
+
+def _comma_list(name: str) -> str:
+    """The API's default numbers of keyword ``name`` as the flag's comma list ("0.8")."""
+    return ",".join(f"{v:g}" for v in signature_default(study_api, name))
 
 
 @click.command("degrade-study", context_settings=CONTEXT_SETTINGS)
@@ -29,72 +36,62 @@ from mapqual_cli import CONTEXT_SETTINGS
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False), help="Study folder (resumable)."
 )
-@click.option(
-    "--samples",
-    default=1500,
-    show_default=True,
-    type=int,
-    help="Cuboids drawn from U_occ, stratified by world type.",
-)
-@click.option(
+@api_option(study_api, "samples", "--samples", help="Cuboids drawn from U_occ, stratified by world type.")
+@api_option(
+    study_api,
+    "iterations",
     "--iterations",
-    type=int,
-    default=None,
-    help="Voxel edits per cuboid (states n = 0..ITERATIONS).  [default: 200]",
+    help=f"Voxel edits per cuboid (states n = 0..ITERATIONS).  [default: {DEFAULT_ITERATIONS}]",
 )
-@click.option(
+@api_option(
+    study_api,
+    "max_fraction",
     "--max-fraction",
-    type=float,
-    default=None,
     help="Instead of --iterations: edit this fraction of the N voxels.",
 )
-@click.option("--models", default=DEFAULT_MODELS, show_default=True, help="Degradation models, comma list.")
-@click.option(
-    "--good-fraction", default=0.2, show_default=True, type=float, help="n̂ as a fraction (see --good-basis)."
-)
-@click.option(
+@api_option(study_api, "models", "--models", help="Degradation models, comma list.")
+@api_option(study_api, "good_fraction", "--good-fraction", help="n̂ as a fraction (see --good-basis).")
+@api_option(
+    study_api,
+    "good_basis",
     "--good-basis",
     type=click.Choice(["iterations", "voxels"]),
-    default="iterations",
-    show_default=True,
     help="n̂ = good-fraction × iterations, or × N voxels (the literal reading of thesis §4.2.2's 20 %).",
 )
-@click.option(
-    "--thresholds", default=10, show_default=True, type=int, help="θ̂ values per metric for precision–recall."
+@api_option(study_api, "thresholds", "--thresholds", help="θ̂ values per metric for precision–recall.")
+@api_option(study_api, "seed", "--seed", help="Study seed (sampling, permutations, model draws).")
+@api_option(study_api, "cuboid", "--cuboid", help="Cuboid edge RES in metres (grids only).")
+@api_option(study_api, "ground_offset", "--ground-offset", help="z where cuboid tiling starts (grids only).")
+# the API's tuples of numbers, written as the comma lists the flags take
+@api_option(
+    study_api,
+    "occ_thresholds",
+    "--occ-threshold",
+    default=_comma_list("occ_thresholds"),
+    help="p̂, comma list.",
 )
-@click.option(
-    "--seed", default=0, show_default=True, type=int, help="Study seed (sampling, permutations, model draws)."
+@api_option(
+    study_api, "reg_dists", "--reg-dist", default=_comma_list("reg_dists"), help="d_r in metres, comma list."
 )
-@click.option(
-    "--cuboid", default=1.0, show_default=True, type=float, help="Cuboid edge RES in metres (grids only)."
-)
-@click.option(
-    "--ground-offset",
-    default=0.0,
-    show_default=True,
-    type=float,
-    help="z where cuboid tiling starts (grids only).",
-)
-@click.option("--occ-threshold", default="0.8", show_default=True, help="p̂, comma list.")
-@click.option("--reg-dist", default="0.05", show_default=True, help="d_r in metres, comma list.")
-@click.option(
-    "--metrics", "metric_names", default=DEFAULT_METRICS, show_default=True, help="Metrics, comma list."
-)
-@click.option(
+@api_option(study_api, "metrics", "--metrics", "metric_names", help="Metrics, comma list.")
+@api_option(
+    study_api,
+    "wd_solver",
     "--wd-solver",
     type=click.Choice(WD_SOLVERS),
-    default=WD_SOLVERS[0],  # mapqual.degrade_study's wd_solver default (the registry's first solver)
-    show_default=True,
     help="Wasserstein solver, as eval-metrics': 'pot' (POT's capped iteration) or 'converged' (every "
     "state solved to the tolerance, slower). See docs/quality.md.",
 )
-@click.option(
-    "--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (default: a local cluster)."
+@api_option(
+    study_api,
+    "scheduler",
+    "--scheduler",
+    help="Dask scheduler address tcp://HOST:PORT (default: a local cluster).",
 )
-@click.option(
-    "--workers", type=int, default=None, help="Worker processes of the local cluster [default: cores]."
+@api_option(study_api, "workers", "--workers", help="Worker processes of the local cluster [default: cores].")
+@api_option(
+    study_api, "serial", "--serial", is_flag=True, help="Run in this process without Dask (same results)."
 )
-@click.option("--serial", is_flag=True, help="Run in this process without Dask (same results).")
 @click.option(
     "--dashboard",
     is_flag=True,

@@ -27,6 +27,7 @@ _EXPORTS = {
     "Step": "model",
     "Table": "model",
     "collect_report": "gather",
+    "csv_meta": "files",
     "file_record": "model",
     "fmt_value": "model",
     "metric_histograms": "figures",

@@ -16,6 +16,7 @@ from cli_helpers import error_line, run_quiet
 
 from mapqual.core.base.errors import ConfigError
 from mapqual.core.nbv.config import ExploreConfig, PlannerConfig, SensorGeometry
+from mapqual.core.quality.registry import DEFAULT_METRICS
 from mapqual_cli import main as cli_main
 from mapqual_cli.options import ConfigOption, config_option, field_default, signature_default
 
@@ -25,7 +26,11 @@ OVERRIDES = {
     ("plan-nbv", "alpha"): None,  # unset: the planner's DEFAULT_ALPHA, recorded as null
     ("explore", "alpha"): None,
     ("compare-policies", "alpha"): None,
+    # mapqual.evaluate's metrics=None means DEFAULT_METRICS; the CLI names them in --help
+    ("eval-metrics", "metric_names"): ",".join(DEFAULT_METRICS),
 }
+# degrade-study's --occ-threshold / --reg-dist take a comma list; the API's default is a tuple
+COMMA_LISTS = {("degrade-study", "occ_threshold"), ("degrade-study", "reg_dist")}
 
 
 def _config_options():
@@ -58,9 +63,44 @@ def _shown(param: click.Option, value) -> str:
 
 def test_commands_use_config_options():
     used = {name for name, _, _ in CONFIG_OPTIONS}
-    for name in ("plan-nbv", "explore", "compare-policies", "simulate", "ingest", "build-map", "stats"):
+    for name in (
+        "plan-nbv",
+        "explore",
+        "compare-policies",
+        "simulate",
+        "ingest",
+        "build-map",
+        "stats",
+        "eval-metrics",
+        "extract-cuboids",
+        "degrade-study",
+    ):
         assert name in used, name
-    assert len(CONFIG_OPTIONS) > 60
+    assert len(CONFIG_OPTIONS) > 90
+
+
+# keywords of an API function that no flag sets (callbacks, or a flag that is not the keyword:
+# degrade-study's --dashboard is a switch, the API's ``dashboard`` a function told the address)
+NOT_FLAGS = {"progress", "on_warning", "check_cuboids_file", "dashboard"}
+
+
+@pytest.mark.parametrize(
+    "name, func",
+    [("eval-metrics", "mapqual.quality:evaluate"), ("degrade-study", "mapqual.degradation:degrade_study")],
+)
+def test_every_api_keyword_is_bound_to_its_option(name, func):
+    """Each keyword of the API function with a default has its option, built by `api_option`."""
+    import importlib
+    import inspect
+
+    module, attr = func.split(":")
+    api = getattr(importlib.import_module(module), attr)
+    keywords = {
+        k for k, v in inspect.signature(api).parameters.items() if v.default is not inspect.Parameter.empty
+    }
+    bound = {p.field for n, _, p in CONFIG_OPTIONS if n == name}
+    assert all(p.config is api for n, _, p in CONFIG_OPTIONS if n == name)
+    assert bound == keywords - NOT_FLAGS
 
 
 @pytest.mark.parametrize(
@@ -71,6 +111,9 @@ def test_option_default_is_the_library_default_and_help_shows_it(name, cmd, para
     if (name, param.name) in OVERRIDES:
         assert param.default == OVERRIDES[name, param.name]
         return
+    if (name, param.name) in COMMA_LISTS:
+        assert isinstance(library, tuple) and len(library) >= 1
+        library = ",".join(f"{v:g}" for v in library)  # (0.8,) -> "0.8", as the flag is written
     if param.name == "noise_axes":  # IngestOptions.noise_all_axes as a choice
         assert param.default == ("rpy" if library else "yaw")
         library = param.default
@@ -80,12 +123,48 @@ def test_option_default_is_the_library_default_and_help_shows_it(name, cmd, para
     if isinstance(param.show_default, str):  # a default the library computes, described in words
         assert f"[default: ({param.show_default})]" in text, text
     elif library is None or (param.is_bool_flag and not param.secondary_opts and not library):
-        assert "[default:" not in text  # nothing to show: None, or an unset flag
+        # nothing to show (None, or an unset flag) but what the help text writes itself
+        assert "[default:" not in text.replace(param.help or "", ""), text
     else:
         shown = f"[default: {_shown(param, library)}"  # then "]", or "; 0<=x<=2]" for a range
         assert f"{shown}]" in text or f"{shown};" in text, text
     full = cmd.get_help(click.Context(cmd, info_name=name))
     assert param.opts[0] in full
+
+
+def test_evaluate_metrics_none_is_the_default_list():
+    """eval-metrics' --metrics default (OVERRIDES) is what `mapqual.evaluate(metrics=None)` runs."""
+    from mapqual.core.quality import metrics as M
+    from mapqual.quality import evaluate
+
+    assert signature_default(evaluate, "metrics") is None
+    assert M.check_metrics(",".join(M.DEFAULT_METRICS)) == M.check_metrics(",".join(DEFAULT_METRICS))
+
+
+MAPPER_KEYWORDS = ("res", "max_range", "prob_hit", "prob_miss", "clamp_min", "clamp_max")
+
+
+def test_build_map_defaults_are_the_mappers():
+    """`mapqual.build_map`, both engines' mappers and build-map's options share one set of
+    defaults (`mapqual.core.mapping.config`); OctoMap's own sensor model and clamping."""
+    from mapqual.core.mapping import config
+    from mapqual.core.mapping.mapper import OccupancyMapper
+    from mapqual.formats.octomap.library_mapper import OctoMapLibraryMapper
+    from mapqual.maps import build_map
+
+    octomap = {"prob_hit": 0.7, "prob_miss": 0.4, "clamp_min": 0.1192, "clamp_max": 0.971}
+    cmd = cli_main.cli.get_command(click.Context(cli_main.cli), "build-map")
+    options = {p.field: p for p in cmd.params if isinstance(p, ConfigOption)}
+    for key in MAPPER_KEYWORDS:
+        value = getattr(config, key.upper())
+        assert signature_default(build_map, key) == value, key
+        assert signature_default(OccupancyMapper.__init__, key) == value, key
+        assert signature_default(OctoMapLibraryMapper.__init__, key) == value, key
+        assert options[key].default == value, key
+        if key in octomap:
+            assert value == octomap[key], key
+    mapper = OccupancyMapper()
+    assert (mapper.res, mapper.max_range, mapper.prob_hit, mapper.clamp_max) == (0.1, 20.0, 0.7, 0.971)
 
 
 def test_alpha_help_names_the_planner_default():
@@ -203,6 +282,7 @@ def test_the_defaults_load_without_numpy():
         "import sys\n"
         "import mapqual_cli.commands.nbv, mapqual_cli.commands.sim, mapqual_cli.commands.ingest\n"
         "import mapqual_cli.commands.maps, mapqual_cli.commands.stats\n"
+        "import mapqual_cli.commands.metrics, mapqual_cli.commands.study\n"
         "print(','.join(m for m in ('numpy', 'numba', 'scipy', 'open3d') if m in sys.modules))\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
