@@ -21,6 +21,7 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]"
+	$(VENV)/bin/mapqual warmup  # compile the numba kernels once (docs/benchmarks.md, "First run")
 	@touch $@
 
 demo: $(STAMP)

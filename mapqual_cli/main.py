@@ -40,6 +40,7 @@ COMMANDS: dict[str, str] = {
     "explore": "mapqual_cli.commands.nbv:explore",
     "compare-policies": "mapqual_cli.commands.nbv:compare_policies",
     "degrade-study": "mapqual_cli.commands.study:degrade_study",
+    "warmup": "mapqual_cli.commands.warmup:warmup",
 }
 
 

@@ -112,7 +112,9 @@ class ExploreConfig:
 
     policy: str = "nobs"
     start: tuple[float, float, float] | None = None
-    scans_per_stop: int = 1
+    # sweeps at each stop (TELEPORT, thesis §3.2.1, §6.3.1: no number given): one hit gives p = 0.7 < p̂ = 0.8,
+    # so with 1 no voxel is reconstructed after a stop and Q_occ stays 0 (docs/thesis-differences.md)
+    scans_per_stop: int = 3
     discovered: float = 0.7
     max_goals: int = 100
     pose_noise_level: int = 0
@@ -135,6 +137,7 @@ class ExploreConfig:
     p_hat: float = 0.8
     d_r: float = 0.05
     alpha: float | None = None
+    model_group: str | None = None  # the quality policy's group of the model file (PlannerConfig)
     search_range: float = 10.0
     sensor_range: float = 10.0
     vfov: tuple[float, float] | None = None  # default: the sensor's beams

@@ -177,6 +177,7 @@ def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
         bbox=tuple(box),
         height_band=(cfg.height_band[0], cfg.height_band[1]),
         sensor=SensorGeometry(cfg.sensor_range, (vfov[0], vfov[1]), cfg.mount_height, 0.0),
+        model_group=cfg.model_group,
     )
     if cfg.alpha is not None:
         pconf.alpha = float(cfg.alpha)

@@ -138,6 +138,22 @@ class NBVPlanner:
             raise ConfigError(
                 f"--policy {self.policy.name} needs --model (a model file from train-predictor)"
             )
+        groups = getattr(model, "groups", None)  # a loaded model file (formats: PredictorBundle)
+        if self.policy.needs_predictor and isinstance(groups, dict):
+            # here, not at the first quality step: the model file's own message names
+            # predict-quality's --group, and a study would fail after it started
+            group = self.config.model_group
+            where = f"--model {getattr(model, 'path', '<model>')}"
+            if group is None and len(groups) != 1:
+                raise ConfigError(
+                    f"{where}: the model has groups {sorted(groups)}; choose one with {{parameter}}",
+                    parameter="model_group",
+                )
+            if group is not None and group not in groups:
+                raise ConfigError(
+                    f"{where}: no group {group!r} in the model for {{parameter}}; groups: {sorted(groups)}",
+                    parameter="model_group",
+                )
 
     @property
     def policy(self):

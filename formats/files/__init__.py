@@ -23,6 +23,7 @@ _EXPORTS = {
     "describe_holder": "folder_lock",
     "file_kind": "ownership",
     "full_disk_named": "atomic",
+    "lock_beside": "folder_lock",
     "make_temp_dir": "atomic",
     "make_temp_file": "atomic",
     "naming_full_disk": "atomic",

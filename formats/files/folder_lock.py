@@ -231,3 +231,21 @@ class FolderLock:
                     self.path.unlink()
         finally:
             os.close(fd)  # releases the flock
+
+
+def lock_beside(
+    output: str | os.PathLike, *, error: type[MapqualError] = ConfigError, option: str = "-o"
+) -> FolderLock:
+    """The lock of an output a command replaces as a whole (a result folder written by
+    `mapqual.formats.files.atomic.atomic_dir`, a bag): ``.NAME.lock`` beside ``NAME``, so it
+    works before the output exists and survives its replacement. Creates the output's parent
+    folders (where the output goes anyway); not yet acquired."""
+    dest = Path(output).resolve()
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise error(
+            f"{dest.parent}: cannot create the output's folder ({err.strerror or err}); "
+            f"choose another {option}"
+        ) from None
+    return FolderLock(output, error=error, option=option, lock_file=dest.parent / f".{dest.name}.lock")

@@ -4,6 +4,12 @@ Layout (numpy ``savez_compressed``): ``values`` float32 (nx, ny, nz), NaN = unkn
 ``origin_key`` int64 (3,); ``res`` float64 scalar; ``meta`` a JSON string with ``kind``,
 ``frame_id``, ``format`` ("mapqual-grid", version) and the producer's provenance.
 Readable with plain numpy: ``np.load(path)["values"]``.
+
+The sparse layout (``build-map --sparse``) stores only the known voxels: ``keys`` int32
+(M, 3) OctoMap keys sorted by (x, y, z), ``values`` float32 (M,) as the dense form stores
+them, ``res`` and the same ``meta`` record with ``"layout": "sparse"``. `load_grid_npz` reads
+either; a sparse file becomes a dense grid over its keys' box, refused with one line when that
+box would not fit in the memory left (docs/formats.md).
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ def save_grid_npz(grid: VoxelGrid, path: str | Path) -> Path:
         with open(tmp, "wb") as fh:
             np.savez_compressed(
                 fh,
-                values=grid.values.astype(np.float32),
+                values=grid.values.astype(np.float32, copy=False),
                 origin_key=grid.origin_key.astype(np.int64),
                 res=np.float64(grid.res),
                 meta=np.array(json.dumps(meta, default=str)),
@@ -46,16 +52,104 @@ def save_grid_npz(grid: VoxelGrid, path: str | Path) -> Path:
     return path
 
 
+def save_sparse_grid_npz(
+    keys: np.ndarray,
+    values: np.ndarray,
+    res: float,
+    path: str | Path,
+    kind: str = "logodds",
+    frame_id: str = "map",
+    metadata: dict | None = None,
+) -> Path:
+    """Write known voxels (``keys`` (M, 3) OctoMap keys, ``values`` (M,)) as a sparse grid file,
+    atomically; ``metadata`` (e.g. the provenance) goes into the ``meta`` record."""
+    path = Path(path)
+    keys = np.asarray(keys, np.int64).reshape(-1, 3)
+    values = np.asarray(values, np.float32).reshape(-1)
+    # sorted by (x, y, z) and stored column by column: runs of equal x and y, steps of 1 in z,
+    # compress to less than the dense grid's NaN runs (a third of the unsorted size)
+    order = np.argsort((keys[:, 0] << 32) | (keys[:, 1] << 16) | keys[:, 2])
+    keys, values = np.asfortranarray(keys[order].astype(np.int32)), values[order]
+    meta = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "layout": "sparse",
+        "kind": kind,
+        "frame_id": frame_id,
+        "res": float(res),
+        **(metadata or {}),
+    }
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh,
+                keys=keys,
+                values=values,
+                res=np.float64(res),
+                meta=np.array(json.dumps(meta, default=str)),
+            )
+    return path
+
+
+def is_sparse_grid(path: str | Path) -> bool:
+    """Whether ``path`` is a grid file in the sparse layout (``keys`` + ``values``)."""
+    try:
+        with np.load(Path(path), allow_pickle=False) as z:
+            return "keys" in z.files and "origin_key" not in z.files
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError):
+        return False
+
+
+def dense_bytes(key_min, key_max) -> int:
+    """Bytes of the float32 dense grid over keys [key_min, key_max)."""
+    shape = np.maximum(np.asarray(key_max, np.int64) - np.asarray(key_min, np.int64), 0)
+    return int(np.prod(shape, dtype=np.float64)) * 4
+
+
+def _densify(path: Path, keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A sparse file's voxels as (dense values NaN = unknown, origin key)."""
+    from mapqual.core.mapping.block_store import _available_bytes
+
+    if keys.ndim != 2 or keys.shape[1:] != (3,) or keys.dtype.kind not in "iu":
+        raise FormatError(
+            f"{path}: sparse grid 'keys' must be (M, 3) integers; got {keys.dtype} {keys.shape}"
+        )
+    if values.shape != (keys.shape[0],) or values.dtype.kind != "f":
+        raise FormatError(
+            f"{path}: sparse grid 'values' must be {keys.shape[0]} floats, one per key; got "
+            f"{values.dtype} {values.shape}"
+        )
+    k = keys.astype(np.int64)
+    if not len(k):
+        return np.full((0, 0, 0), np.nan, np.float32), np.full(3, KEY_OFFSET, np.int64)
+    if np.any(k < 0) or np.any(k >= 2 * KEY_OFFSET):
+        raise FormatError(f"{path}: sparse grid keys outside OctoMap's key range 0..{2 * KEY_OFFSET - 1}")
+    lo, hi = k.min(axis=0), k.max(axis=0) + 1
+    need, avail = dense_bytes(lo, hi), _available_bytes()
+    if avail is not None and need > avail:
+        raise FormatError(
+            f"{path}: the sparse map's dense grid over its keys' box {(hi - lo).tolist()} needs "
+            f"{need / 1e9:.1f} GB and {avail / 1e9:.1f} GB are available; crop it first "
+            "(mapqual convert IN OUT.ot --bbox ...) or use a coarser --res"
+        )
+    out = np.full(tuple(int(v) for v in hi - lo), np.nan, np.float32)
+    idx = k - lo
+    out[idx[:, 0], idx[:, 1], idx[:, 2]] = values
+    return out, lo
+
+
 def load_grid_npz(path: str | Path) -> VoxelGrid:
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
-            missing = {"values", "origin_key", "res", "meta"} - set(z.files)
+            sparse = "keys" in z.files and "origin_key" not in z.files
+            need = {"keys", "values", "res", "meta"} if sparse else {"values", "origin_key", "res", "meta"}
+            missing = need - set(z.files)
             if missing:
                 raise FormatError(f"{path}: not a mapqual grid file (missing {sorted(missing)})")
             meta_text = z["meta"]
             values = z["values"]
-            origin_key = z["origin_key"]
+            origin_key = z["keys"] if sparse else z["origin_key"]
             res = z["res"]
     except FileNotFoundError:
         raise FormatError(f"{path}: file not found") from None
@@ -68,12 +162,16 @@ def load_grid_npz(path: str | Path) -> VoxelGrid:
     frame = meta.pop("frame_id", "map")
     if not isinstance(kind, str):
         raise FormatError(f"{path}: grid kind must be a string; got {kind!r}")
+    if sparse != (meta.get("layout") == "sparse"):
+        raise FormatError(f"{path}: grid arrays do not match its layout {meta.get('layout', 'dense')!r}")
+    if sparse:
+        values, origin_key = _densify(path, origin_key, values)
     values = _check_values(path, values)
     origin_key = _check_origin_key(path, origin_key, values.shape)
     res = npz_positive_length(path, res, "grid 'res'", "grid resolution")
     if kind in ("probability", "binary"):
         _check_unit_range(path, kind, values)
-    for k in ("format", "format_version", "res", "origin_key"):
+    for k in ("format", "format_version", "res", "origin_key", "layout"):
         meta.pop(k, None)
     try:
         return VoxelGrid(values, res, origin_key, kind=kind, frame_id=str(frame), metadata=meta)

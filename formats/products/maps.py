@@ -2,7 +2,8 @@
 
 ``read_map(path)`` returns the map as a dense `VoxelGrid` whatever the file: an OctoMap
 ``.ot`` (log-odds tree) or ``.bt`` (max-likelihood tree, read as the clamping log-odds), or
-mapqual's dense ``.npz`` grid. Every command that takes a map (``eval-metrics``,
+mapqual's ``.npz`` grid, dense or sparse (``build-map --sparse``; densified over its keys'
+box). Every command that takes a map (``eval-metrics``,
 ``extract-cuboids``, ``plan-nbv``, ``predict-quality``) reads it here, so they accept the
 same files and word a wrong one the same way; ``option`` (``"--map"``) names the flag in
 messages. The suffixes come from the kinds table (`mapqual.formats.kinds.MAP_SUFFIXES`).

@@ -2,7 +2,7 @@
 
 An ``.npz`` mapqual wrote names its ``format`` in its ``meta`` record: a stats grid
 (`mapqual.formats.products.stats_file`), a cuboids file (`mapqual.formats.products.cuboid_file`)
-or, for anything else, a dense grid (`mapqual.formats.products.grid_npz`, whose loader reports
+or, for anything else, a grid, dense or sparse (`mapqual.formats.products.grid_npz`, whose loader reports
 a file that is none of them). `describe_npz` is the ``grid`` kind's describer in the kinds
 table (`mapqual.formats.kinds`).
 """
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from mapqual.formats.files.text_file import npz_format
 from mapqual.formats.products.cuboid_file import CUBOIDS_FORMAT, load_cuboids
-from mapqual.formats.products.grid_npz import load_grid_npz
+from mapqual.formats.products.grid_npz import is_sparse_grid, load_grid_npz
 from mapqual.formats.products.stats_file import FORMAT_NAME as STATS_FORMAT
 from mapqual.formats.products.stats_file import load_stats_npz
 
@@ -42,4 +42,5 @@ def describe_npz(path: str | Path) -> dict:
     grid = load_grid_npz(p)
     desc = grid.describe()
     desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
+    desc["layout"] = "sparse" if is_sparse_grid(p) else "dense"
     return {"path": str(p), "kind": "grid", **desc, "metadata": grid.metadata}

@@ -28,6 +28,8 @@ if TYPE_CHECKING:
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 TF_TOPICS = ("/tf", "/tf_static")
+# the types whose fields mapqual reads: their embedded definitions are checked (`Bag.deserialize`)
+_CHECKED_TYPES = (rt.POINTCLOUD2, rt.POSE_STAMPED, rt.POSE_COV_STAMPED, rt.ODOMETRY, *TF_TYPES)
 
 
 @dataclass
@@ -111,6 +113,7 @@ class Bag:
         self._errors = _read_errors()
         self._mcap: McapReader | None = None
         self._reader: AnyReader | None = None
+        self._defs_checked: set[tuple[str, str]] = set()  # (topic, type) whose definition is checked
         try:
             self._open()
         except BagError:
@@ -175,6 +178,7 @@ class Bag:
         self.message_count = int(n)
         self.start_ns = int(self._reader.start_time) if n else 0
         self.end_ns = int(self._reader.end_time) - 1 if n else 0
+        self._store = self._reader.typestore
         if self.ros_version == 1:
             self._deser = self._reader.typestore.deserialize_ros1
         else:
@@ -288,8 +292,41 @@ class Bag:
         for _schema, ch, m in self._mcap.iter_messages(topics=topics, **kw):
             yield ch.topic, m.log_time, self._chan_type[ch.id][0], m.data
 
+    def _check_definition(self, msgtype: str, topic: str) -> None:
+        """A `BagError` naming the file, the topic and the field if the definition of ``msgtype``
+        (one mapqual reads, `_CHECKED_TYPES`) the bag embeds, or one it uses, lacks a field of
+        the standard definition of that name (a damaged or hand-edited schema), instead of an
+        AttributeError where the field is read. Checked once per topic and type."""
+        checked = self._defs_checked
+        if (topic, msgtype) in checked or msgtype not in _CHECKED_TYPES:
+            return
+        ours = getattr(self, "_store", None)
+        ref = rt.ros1_typestore() if self.ros_version == 1 else rt.ros2_typestore()
+        todo, seen = [msgtype], set()
+        while ours is not None and todo:
+            name = todo.pop()
+            if name in seen or name not in ref.fielddefs or name not in ours.fielddefs:
+                continue
+            seen.add(name)
+            have = {f[0] for f in ours.fielddefs[name][1]}
+            for field, desc in ref.fielddefs[name][1]:
+                if field not in have:
+                    part = "" if name == msgtype else f" (in its {name})"
+                    raise BagError(
+                        f"{self.path}: topic {topic or '?'}: the {msgtype} definition stored in the bag has "
+                        f"no field {field!r}{part}; the recording's message definition is damaged or not the "
+                        "standard one: rewrite the bag with the standard definition"
+                    )
+                kind, sub = desc
+                while getattr(kind, "name", "") in ("SEQUENCE", "ARRAY"):  # element type of a list
+                    kind, sub = sub[0]
+                if getattr(kind, "name", "") == "NAME":
+                    todo.append(sub)
+        checked.add((topic, msgtype))
+
     def deserialize(self, raw: bytes, msgtype: str, topic: str = ""):
         """A message object; arrays (e.g. PointCloud2 ``data``) are read-only views into ``raw``."""
+        self._check_definition(msgtype, topic)
         try:
             return self._deser(memoryview(raw), msgtype)
         except self._errors as err:

@@ -16,6 +16,7 @@ _EXPORTS = {
     "experiment_options": "stats",
     "ingest_options": "ingest",
     "options_from_kwargs": "ingest",
+    "run_cli": "demo",
     "summary_rows": "ingest",
 }
 __all__ = sorted(_EXPORTS)

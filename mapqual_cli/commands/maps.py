@@ -3,8 +3,9 @@
 build-map reads any scan source (scan log, ROS1/ROS2 bag or MCAP ingested on the fly with
 the ingest options, OctoMap ``.graph``), inserts every scan with OctoMap's exact semantics
 (``--engine native``, mapqual's parallel mapper, or ``--engine octomap``, the real library)
-and writes ``.ot`` (log-odds tree), ``.bt`` (max-likelihood tree) or ``.npz`` (dense grid),
-chosen by the output's suffix. convert turns any of the three into another.
+and writes ``.ot`` (log-odds tree), ``.bt`` (max-likelihood tree) or ``.npz`` (dense grid, or
+with ``--sparse`` the known voxels only), chosen by the output's suffix. convert turns any of
+the three into another.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ def _check_map_path(path: Path, flag: str) -> str:
     "--output",
     required=True,
     type=click.Path(dir_okay=False, path_type=Path),
-    help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid).",
+    help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid; "
+    "with --sparse the known voxels only).",
 )
 @api_option(api.build_map, "res", "--res", help="Voxel edge (m).")
 @api_option(
@@ -82,6 +84,20 @@ def _check_map_path(path: Path, flag: str) -> str:
     metavar="PNG",
     help="Also write a top-down picture of the map.",
 )
+@click.option(
+    "--sparse",
+    is_flag=True,
+    help="With -o MAP.npz: store only the known voxels (keys + log-odds) instead of the dense grid "
+    "over their box; every command reads both.",
+)
+@click.option(
+    "--max-dense-gb",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    metavar="GB",
+    help="Refuse a dense -o MAP.npz larger than this (estimated from the map's box before it is built) "
+    "[default: a quarter of the available memory].",
+)
 @ingest_options
 def build_map(
     source,
@@ -96,6 +112,8 @@ def build_map(
     engine,
     threads,
     preview,
+    sparse,
+    max_dense_gb,
     **kwargs,
 ):
     """Build an occupancy map from every scan of SOURCE, exactly as OctoMap's insertPointCloud.
@@ -111,6 +129,8 @@ def build_map(
     from mapqual_cli import ui
 
     suffix = _check_map_path(output, "-o")
+    if sparse and suffix != ".npz":
+        raise ConfigError(f"-o {output}: --sparse applies to .npz maps; .ot and .bt are sparse already")
     ui.check_output_place(output, "-o", inputs=[source])
     from mapqual.formats.files.ownership import check_replaceable_map
 
@@ -142,7 +162,7 @@ def build_map(
     )  # before .bt turns OctoMap's tree max-likelihood
     t1 = time.perf_counter()
     with atomic_set() as stage:  # the map and its preview: both published, or neither
-        counts = write_map(mapper, stage(output), suffix, prov)
+        counts = write_map(mapper, stage(output), suffix, prov, sparse=sparse, max_dense_gb=max_dense_gb)
         t_write = time.perf_counter() - t1
         written = [str(output)]
         if preview is not None:
@@ -175,13 +195,29 @@ def build_map(
     ui.summary_table(f"build-map {source} -> {output}", rows, ("", ""))
 
 
-def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
-    """Write the mapper's map by suffix; returns its voxel counts."""
+def write_map(
+    mapper, output: Path, suffix: str, prov: dict, sparse: bool = False, max_dense_gb: float | None = None
+) -> dict:
+    """Write the mapper's map by suffix (``.npz``: dense, or ``sparse``); returns its voxel counts.
+
+    A dense ``.npz`` is refused before it is built when the grid over the map's key box would
+    exceed ``max_dense_gb`` (default: a quarter of the available memory)."""
     from mapqual.formats.files.atomic import atomic_path
     from mapqual.formats.octomap import tree_files as octomap_io
-    from mapqual.formats.products.grid_npz import save_grid_npz
+    from mapqual.formats.products.grid_npz import save_grid_npz, save_sparse_grid_npz
 
+    if suffix == ".npz" and sparse:
+        keys, values = mapper.to_octree_nodes()
+        meta = {
+            "engine": "octomap" if hasattr(mapper, "tree") else "native",  # as to_grid() records it
+            "parameters": mapper.parameters,
+            "stats": mapper.stats.as_dict(),
+            "provenance": prov,
+        }
+        save_sparse_grid_npz(keys, values, mapper.res, output, "logodds", mapper.frame_id, meta)
+        return mapper.counts()
     if suffix == ".npz":
+        _check_dense_size(mapper, output, max_dense_gb)
         try:
             grid = mapper.to_grid(metadata={"provenance": prov})
         except MemoryError as err:
@@ -192,7 +228,8 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
                 ".bt (sparse) instead, or use a coarser --res or a --z-range"
             ) from None
         save_grid_npz(grid, output)
-        return grid.counts()
+        del grid
+        return mapper.counts()  # not grid.counts(): its float64 probabilities take 4x the grid again
     if hasattr(mapper, "tree"):  # --engine octomap: OctoMap's own serialisers
         counts = mapper.counts()
         data = mapper.ot_bytes() if suffix == ".ot" else mapper.bt_bytes()
@@ -203,6 +240,36 @@ def write_map(mapper, output: Path, suffix: str, prov: dict) -> dict:
     writer = octomap_io.write_ot if suffix == ".ot" else octomap_io.write_bt
     writer(output, leaves, res=mapper.res, provenance=prov)
     return mapper.counts()
+
+
+def _check_dense_size(mapper, output: Path, max_dense_gb: float | None) -> None:
+    """Refuse a dense grid above ``--max-dense-gb`` (default a quarter of the available memory)."""
+    from mapqual.core.base.errors import MappingError
+    from mapqual.core.mapping.block_store import _available_bytes
+    from mapqual.formats.products.grid_npz import dense_bytes
+
+    if hasattr(mapper, "key_bbox"):
+        box = mapper.key_bbox()
+    else:  # --engine octomap: the tree's leaves
+        keys, _ = mapper.to_octree_nodes()
+        box = (keys.min(axis=0), keys.max(axis=0) + 1) if len(keys) else None
+    if box is None:
+        return
+    need = dense_bytes(*box)
+    if max_dense_gb is not None:
+        limit, what = max_dense_gb * 1e9, f"--max-dense-gb {max_dense_gb:g}"
+    else:
+        avail = _available_bytes()
+        if avail is None:
+            return
+        limit, what = avail / 4, f"a quarter of the available memory ({avail / 4e9:.1f} GB; --max-dense-gb)"
+    if need > limit:
+        shape = [int(h) - int(lo) for lo, h in zip(*box, strict=True)]
+        raise MappingError(
+            f"-o {output.name}: the dense .npz grid over the map's box {shape} would take "
+            f"{need / 1e9:.3g} GB, above {what}; write .ot (-o MAP.ot) or the sparse .npz (--sparse), "
+            "or raise --max-dense-gb"
+        )
 
 
 @click.command("convert", context_settings=CONTEXT_SETTINGS)

@@ -190,6 +190,9 @@ def plan_nbv(
     from mapqual.formats.files.atomic import check_result_dir
 
     check_result_dir(output, "plan-nbv", [map_path, stats_path, model])  # before any work: never lose a file
+    from mapqual.formats.files.folder_lock import lock_beside
+
+    click.get_current_context().with_resource(lock_beside(output))  # one run into -o at a time, until the end
     import mapqual
     from mapqual.formats.files.atomic import atomic_dir
     from mapqual.formats.products.study_table import write_table_csv
@@ -350,12 +353,14 @@ def explore(world_path, output, start, bag, **kw):
     from mapqual.formats.files.atomic import check_result_dir
 
     check_result_dir(output, "explore", [world_path, kw.get("model")])  # before any work: never lose a file
+    from mapqual.formats.files.folder_lock import lock_beside
+
+    click.get_current_context().with_resource(lock_beside(output))  # one run into -o at a time, until the end
     from mapqual.core.nbv.exploration import ExploreConfig, run_exploration
     from mapqual.formats.products.world_folder import load_world
 
     world = load_world(world_path)
     model = _load_model(kw.pop("model"))
-    kw.pop("model_group")
     cfg = ExploreConfig(start=tuple(start) if start else None, keep_frames=bag, **kw)
     from mapqual.core.nbv.study import check_exploration_setup
 
@@ -580,7 +585,7 @@ def compare_policies(
         raise ConfigError("--serial runs without Dask, so it has no dashboard: drop --dashboard or --serial")
     pols = [p.strip() for p in policies.split(",") if p.strip()]
     model = kw.pop("model")
-    kw.pop("model_group")
+    model_group = kw.pop("model_group")
     needing = [p for p in pols if p in POLICIES and POLICIES[p].needs_predictor]
     if needing and model is None:
         raise ConfigError(f"--policies includes {needing[0]!r}: give --model")
@@ -592,6 +597,8 @@ def compare_policies(
     explore = {k: (list(v) if isinstance(v, tuple) else v) for k, v in kw.items()}
     if model is not None:
         explore["model"] = str(Path(model).resolve())
+    if model_group is not None:  # only when given: the digests of studies without it stay as they were
+        explore["model_group"] = model_group
     entries = world_entries(worlds, suite, count, size, world_seed)
     tasks = policy_tasks(entries, pols, levels, runs, alphas, default_alpha, explore, seed, check=False)
     params = {

@@ -288,6 +288,9 @@ def simulate(
     from mapqual.formats.files.ownership import check_replaceable
 
     check_replaceable(out, "-o", "mapqual-bag")  # never someone's recording
+    from mapqual.formats.files.folder_lock import lock_beside
+
+    click.get_current_context().with_resource(lock_beside(out))  # one run into -o at a time, until the end
     kind, file = _parse_experiment(experiment, experiment_file)
     world = load_world(world_path)
     model = load_sensor(sensor)

@@ -310,3 +310,62 @@ def test_a_scan_log_keeps_its_frame(tmp_path, rng, capsys):
     )
     code, _, err = run(["stats", path, "-o", tmp_path / "s.npz", "--no-plots"], capsys)
     assert code == 0 and load_stats_npz(tmp_path / "s.npz").frame_id == "odom"
+
+
+def test_sparse_npz_reads_back_as_the_dense_npz(tmp_path, scanlog, capsys):
+    from mapqual.formats.products.grid_npz import is_sparse_grid
+    from mapqual.formats.products.maps import read_map
+
+    path, scans = scanlog
+    dense, sparse = tmp_path / "dense.npz", tmp_path / "sparse.npz"
+    for out, extra in ((dense, []), (sparse, ["--sparse"])):
+        code, _, err = run(["build-map", path, "-o", out, "--max-range", 4.0, *extra], capsys)
+        assert code == 0, err
+    assert is_sparse_grid(sparse) and not is_sparse_grid(dense)
+    with np.load(sparse) as z:  # the stored voxels are OctoMap's leaves on the same scans
+        assert z["keys"].dtype == np.int32 and z["values"].dtype == np.float32
+        o = np.lexsort(z["keys"].T[::-1])
+        k2, v2 = leaves_of_tree(octomap_of(scans, 4.0))
+        assert np.array_equal(z["keys"][o], k2) and np.array_equal(z["values"][o], v2)
+        assert json.loads(str(z["meta"]))["layout"] == "sparse"
+    a, b = read_map(dense), read_map(sparse)
+    assert a.shape == b.shape and np.array_equal(a.origin_key, b.origin_key)
+    assert np.array_equal(a.values.view(np.uint32), b.values.view(np.uint32))  # NaN = unknown alike
+    assert (a.kind, a.res, a.frame_id) == (b.kind, b.res, b.frame_id)
+    assert b.metadata["provenance"]["parameters"]["max_range"] == 4.0 and "layout" not in b.metadata
+    code, _, err = run(["convert", sparse, tmp_path / "back.ot"], capsys)  # other commands read it too
+    assert code == 0, err
+    k1, v1 = read_back_with_octomap(tmp_path / "back.ot")
+    assert np.array_equal(k1, k2) and np.array_equal(v1, v2)
+
+
+def test_max_dense_gb_refuses_a_dense_npz_and_writes_nothing(tmp_path, scanlog, capsys):
+    path, _ = scanlog
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m.npz", "--max-dense-gb", 0.000001], capsys)
+    assert code == 1
+    (line,) = [ln for ln in err.splitlines() if "error:" in ln]  # one line, after the progress
+    assert "--max-dense-gb" in line and ".ot" in line and "--sparse" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m.ot", "--sparse"], capsys)
+    assert code == 1 and "--sparse applies to .npz" in err
+    code, _, err = run(["build-map", path, "-o", tmp_path / "m.npz", "--max-dense-gb", 1], capsys)
+    assert code == 0, err
+
+
+def test_default_dense_limit_is_a_quarter_of_the_available_memory(monkeypatch, tmp_path):
+    from mapqual.core.base.errors import MappingError
+    from mapqual.core.mapping import block_store
+    from mapqual_cli.commands.maps import _check_dense_size
+
+    class Box:  # 1000 x 1000 x 1000 voxels: 4.0 GB of float32
+        def key_bbox(self):
+            return np.zeros(3, np.int64), np.full(3, 1000, np.int64)
+
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: 16 * 10**9 + 4)  # quarter: 4 GB + 1 B
+    _check_dense_size(Box(), tmp_path / "m.npz", None)
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: 16 * 10**9 - 4)  # quarter: 1 B short
+    with pytest.raises(MappingError, match="quarter of the available memory"):
+        _check_dense_size(Box(), tmp_path / "m.npz", None)
+    _check_dense_size(Box(), tmp_path / "m.npz", 4.0)  # the option wins: exactly 4 GB fits
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: None)  # unknown memory: no check
+    _check_dense_size(Box(), tmp_path / "m.npz", None)

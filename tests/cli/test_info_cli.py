@@ -209,3 +209,24 @@ def test_info_errors(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         main(["info", str(tmp_path / "broken.bag")])
     assert e.value.code == 1 and "broken.bag: cannot read bag" in capsys.readouterr().err
+
+
+def test_info_and_read_map_of_a_sparse_grid(tmp_path, monkeypatch):
+    from mapqual.core.base.errors import FormatError
+    from mapqual.core.mapping import block_store
+    from mapqual.formats.products.grid_npz import save_sparse_grid_npz
+    from mapqual.formats.products.maps import read_map
+
+    keys = np.array([[32770, 32768, 32769], [32768, 32771, 32768], [32769, 32768, 32768]])
+    path = save_sparse_grid_npz(keys, [2.0, -1.0, 0.5], 0.1, tmp_path / "s.npz", "logodds", "odom", {"a": 1})
+    d = info_json(path)
+    assert d["kind"] == "grid" and d["layout"] == "sparse" and d["grid_kind"] == "logodds"
+    assert d["shape"] == [3, 4, 2] and d["origin_key"] == [32768, 32768, 32768]
+    assert (d["known"], d["occupied"], d["free"]) == (3, 2, 1) and d["metadata"] == {"a": 1}
+    g = read_map(path)
+    assert g.frame_id == "odom" and g.res == 0.1
+    assert g.values[2, 0, 1] == 2.0 and g.values[0, 3, 0] == -1.0 and g.values[1, 0, 0] == 0.5
+    assert int(np.isnan(g.values).sum()) == 3 * 4 * 2 - 3
+    monkeypatch.setattr(block_store, "_available_bytes", lambda: 3 * 4 * 2 * 4 - 1)  # 1 B short
+    with pytest.raises(FormatError, match=r"s\.npz: the sparse map's dense grid .* crop it first"):
+        read_map(path)

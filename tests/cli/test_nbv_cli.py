@@ -417,3 +417,69 @@ def test_plan_nbv_names_a_map_and_stats_of_different_runs(run_dir, tmp_path, cap
         capsys,
     )
     assert "other_run.mcap" in err and "the same run?" in err
+
+
+def _grouped_model(path: Path) -> Path:
+    """A model file with groups RECT and TREES, trained by the project's trainer (tiny forests)."""
+    from mapqual.core.stats.predictor import train_quality_models
+    from mapqual.formats.products.predictor_file import save_predictor
+
+    rng = np.random.default_rng(0)
+    n = 120
+    d = {
+        "set": np.where(np.arange(n) % 2 == 0, "occ", "empty"),
+        "quality": rng.uniform(0, 1, n),
+        "n_obs": rng.integers(1, 60, n).astype(float),
+        "r_min": rng.uniform(0.5, 20, n),
+        "n_omega": rng.integers(1, 33, n).astype(float),
+        "sigma_theta": rng.uniform(0, 0.6, n),
+        "z": np.zeros(n),
+        "world": np.array(["RECT", "TREES"])[np.arange(n) // 2 % 2],  # both sets in both groups
+    }
+    models, _ = train_quality_models(d, seed=0, group_by="world", n_estimators=5, n_repeats=1)
+    assert set(models) == {"RECT", "TREES"}
+    return save_predictor(models, path, {})
+
+
+def test_compare_policies_and_explore_pass_the_model_group(world_dir, tmp_path, capsys):
+    model = _grouped_model(tmp_path / "model.skops")
+    out = tmp_path / "study"
+    args = [
+        "compare-policies",
+        "--world",
+        str(world_dir),
+        "--policies",
+        "quality",
+        "--noise-levels",
+        "0",
+        "--runs",
+        "1",
+        "--max-goals",
+        "1",
+        "--discovered",
+        "0.99",
+        "--scans-per-stop",
+        "1",
+        "--model",
+        str(model),
+        "--serial",
+        "-o",
+        str(out),
+    ]
+    code, err = _run(args, capsys)
+    line = _error_line(err)
+    assert code == 1 and line.endswith(
+        "the model has groups ['RECT', 'TREES']; choose one with --model-group"
+    )
+    assert not out.exists()  # checked up front: no study folder
+    code, err = _run([*args[:-2], "--model-group", "WOODS", "-o", str(out)], capsys)
+    assert code == 1 and "no group 'WOODS' in the model for --model-group" in _error_line(err)
+    code, err = _run([*args[:-2], "--model-group", "TREES", "-o", str(out)], capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["runs"] == 1
+    study = json.loads((out / "study.json").read_text())
+    assert study["parameters"]["explore"]["model_group"] == "TREES"
+    run = tmp_path / "run"
+    explore = ["explore", "--world", str(world_dir), "--policy", "quality", "--model", str(model)]
+    code, err = _run([*explore, "-o", str(run)], capsys)
+    assert code == 1 and _error_line(err).endswith("choose one with --model-group") and not run.exists()

@@ -202,3 +202,19 @@ def test_skip_missed_remembers_cuboids_a_scan_did_not_observe(tiny_world):
     assert np.all(off.table["missed_cuboids"] == 0)
     # the same seed and start: the runs agree until the first decision that sees a missed cuboid
     assert res.table["x"][0] == off.table["x"][0] and res.table["goal_x"][0] == off.table["goal_x"][0]
+
+
+def test_default_scans_per_stop_reconstructs_voxels_at_the_first_stop():
+    """A voxel hit by one sweep has p = 0.7 < p̂ = 0.8 (OctoMap's hit log-odds 0.85), so one sweep
+    per stop leaves Q_occ = 0 after the first stop; the default (3 sweeps) passes p̂ and Q_occ > 0."""
+    from mapqual.core.sim.world import generate_world
+
+    world = generate_world("trees", 2, 16.0, "uniform", 3)
+    cfg = dict(policy="closest-frontier", max_goals=1, discovered=0.99, seed=1, q_norm="fixed")
+    assert ExploreConfig().scans_per_stop == 3
+    one = run_exploration(world, ExploreConfig(**cfg, scans_per_stop=1))
+    default = run_exploration(world, ExploreConfig(**cfg))
+    assert one.table["Q_occ"][0] == 0.0 and default.table["Q_occ"][0] > 0.0
+    # the second stop's map: with one sweep per stop only voxels both stops hit pass p̂
+    hit_twice = math.log(0.7 / 0.3) * 2
+    assert np.nanmax(one.map_grid.values) <= hit_twice + 1e-6
