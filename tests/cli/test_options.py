@@ -35,7 +35,7 @@ COMMA_LISTS = {("degrade-study", "occ_threshold"), ("degrade-study", "reg_dist")
 
 def _config_options():
     group = cli_main.cli
-    ctx = click.Context(group)
+    ctx = click.Context(group, **group.context_settings)
     for name in sorted(cli_main.COMMANDS):
         cmd = group.get_command(ctx, name)
         for param in cmd.params:
@@ -119,7 +119,7 @@ def test_option_default_is_the_library_default_and_help_shows_it(name, cmd, para
         library = param.default
     else:
         assert param.default == library, (name, param.name)
-    _, text = param.get_help_record(click.Context(cmd))
+    _, text = param.get_help_record(click.Context(cmd, **cmd.context_settings))
     if isinstance(param.show_default, str):  # a default the library computes, described in words
         assert f"[default: ({param.show_default})]" in text, text
     elif library is None or (param.is_bool_flag and not param.secondary_opts and not library):
@@ -128,7 +128,7 @@ def test_option_default_is_the_library_default_and_help_shows_it(name, cmd, para
     else:
         shown = f"[default: {_shown(param, library)}"  # then "]", or "; 0<=x<=2]" for a range
         assert f"{shown}]" in text or f"{shown};" in text, text
-    full = cmd.get_help(click.Context(cmd, info_name=name))
+    full = cmd.get_help(click.Context(cmd, info_name=name, **cmd.context_settings))
     assert param.opts[0] in full
 
 
@@ -153,7 +153,7 @@ def test_build_map_defaults_are_the_mappers():
     from mapqual.maps import build_map
 
     octomap = {"prob_hit": 0.7, "prob_miss": 0.4, "clamp_min": 0.1192, "clamp_max": 0.971}
-    cmd = cli_main.cli.get_command(click.Context(cli_main.cli), "build-map")
+    cmd = cli_main.cli.get_command(click.Context(cli_main.cli, **cli_main.cli.context_settings), "build-map")
     options = {p.field: p for p in cmd.params if isinstance(p, ConfigOption)}
     for key in MAPPER_KEYWORDS:
         value = getattr(config, key.upper())
@@ -168,9 +168,9 @@ def test_build_map_defaults_are_the_mappers():
 
 
 def test_alpha_help_names_the_planner_default():
-    cmd = cli_main.cli.get_command(click.Context(cli_main.cli), "plan-nbv")
+    cmd = cli_main.cli.get_command(click.Context(cli_main.cli, **cli_main.cli.context_settings), "plan-nbv")
     alpha = next(p for p in cmd.params if p.name == "alpha")
-    _, text = alpha.get_help_record(click.Context(cmd))
+    _, text = alpha.get_help_record(click.Context(cmd, **cmd.context_settings))
     assert f"[default: {PlannerConfig.alpha:g}, from the alpha sweep]" in text
 
 
