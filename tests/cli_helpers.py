@@ -35,3 +35,21 @@ def error_line(err: str, prefix: bool = True, ignore: tuple[str, ...] = ()) -> s
     if prefix:
         assert lines[0].startswith(ERROR_PREFIX), err
     return lines[0]
+
+
+def write_small_reference(path) -> str:
+    """A small binary reference grid (8³ voxels at 0.1 m: a ground layer and 4 % random
+    voxels, seed 1) saved as ``path``; the studies' CLI tests degrade its cuboids."""
+    import numpy as np
+
+    from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+    from mapqual.formats.products.grid_npz import save_grid_npz
+
+    rng = np.random.default_rng(1)
+    v = np.zeros((8, 8, 8), np.float32)
+    v[:, :, 0] = 1
+    v[rng.random(v.shape) < 0.04] = 1
+    save_grid_npz(
+        VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"source": str(path)}), path
+    )
+    return str(path)

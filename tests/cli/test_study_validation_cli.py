@@ -6,12 +6,8 @@ from __future__ import annotations
 import json
 
 import cli_helpers
-import numpy as np
 import pytest
 from cli_helpers import run_quiet as run
-
-from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
-from mapqual.formats.products.grid_npz import save_grid_npz
 
 DEGRADE = [
     "--samples",
@@ -50,15 +46,7 @@ def error_line(err: str) -> str:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    path = tmp_path_factory.mktemp("ref") / "rect_a.npz"
-    rng = np.random.default_rng(1)
-    v = np.zeros((8, 8, 8), np.float32)
-    v[:, :, 0] = 1
-    v[rng.random(v.shape) < 0.04] = 1
-    save_grid_npz(
-        VoxelGrid(v, 0.1, np.full(3, KEY_OFFSET), kind="binary", metadata={"source": str(path)}), path
-    )
-    return str(path)
+    return cli_helpers.write_small_reference(tmp_path_factory.mktemp("ref") / "rect_a.npz")
 
 
 @pytest.fixture(scope="module")
