@@ -7,7 +7,15 @@ over −22.5..+22.5°, 512 columns, 0.3 m min range, 8 mm range noise) 0.6 m abo
 scans; the maps are compared voxel by voxel (keys and log-odds bits). Also: dense-grid
 export, ``.ot`` write/read times of mapqual vs pyoctomap, and memory.
 
+Then the whole command as a user runs it: the first ``--whole-scans`` (60) scans written as a
+scan log, ``mapqual build-map LOG -o MAP.ot`` run as its own process with ``--engine native``
+and ``--engine octomap`` in turn, ``--whole-repeat`` (3) pairs; process start to exit, medians,
+the phases the command prints (reading, mapping, writing; start-up = the rest) and the trees
+compared byte for byte. The figures go to ``benchmarks/results/bench_build_map.json``
+(``benchmarks/perf_table.py`` puts them in the README).
+
     python benchmarks/bench_build_map.py [--scans 500] [--threads 2] [--peer-scans N] [--repeat 3]
+                                         [--whole-scans 60] [--whole-repeat 3]
 
 The native engine runs ``--repeat`` times (median reported, best shown); OctoMap runs once
 on the first ``--peer-scans`` scans (default all): its points/s is per point, so a subset
@@ -18,14 +26,17 @@ printed beside wall seconds because a shared machine's load distorts wall time.
 from __future__ import annotations
 
 import argparse
+import re
 import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 
 def tree_scene(rng, size=60.0, trees=60, wall=4.0):
@@ -105,6 +116,95 @@ def timed(fn):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
+def run_command(line: list[str]) -> dict:
+    """One ``mapqual`` process: wall and CPU seconds (start to exit), the phases it printed."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-m", "mapqual_cli.main", *line], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if res.returncode:
+        raise SystemExit(f"mapqual {' '.join(line)}: exit {res.returncode}\n{res.stderr}")
+    out = {"wall": wall, "cpu": after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime}
+    for key, label in (("map", "mapping"), ("map_read", "with reading"), ("write", "writing")):
+        m = re.search(rf"time \({label}\)\D*?([\d.]+) s", res.stdout + res.stderr)  # the summary: stderr
+        out[key] = float(m.group(1)) if m else float("nan")
+    out["read"] = out["map_read"] - out["map"]
+    out["rest"] = wall - out["map_read"] - out["write"]  # start-up (imports, numba) and the summary
+    return out
+
+
+def tree_data(path: Path) -> bytes:
+    """The tree of an ``.ot`` file (after the header's ``data`` line; the provenance differs)."""
+    data = path.read_bytes()
+    return data[data.index(b"\ndata\n") + 6 :]
+
+
+def whole_command(scans, args) -> dict:
+    """build-map as a user runs it, native against --engine octomap, on a scan log of the scans."""
+    from mapqual.core.base.scan import Scan
+    from mapqual.formats.recordings.scanlog import ScanLogWriter
+
+    npts = sum(len(p) for _, p in scans)
+    with tempfile.TemporaryDirectory() as td:
+        log = Path(td) / "sweeps.mcap"
+        with ScanLogWriter(log) as w:
+            for i, (o, p) in enumerate(scans):
+                w.write(Scan(1_000_000_000 + i * 100_000_000, o, np.array([0.0, 0.0, 0.0, 1.0]), p))
+        common = ["--res", f"{args.res:g}", "--max-range", f"{args.max_range:g}"]
+        common += ["--threads", str(args.threads)]
+        runs: dict[str, list[dict]] = {"native": [], "octomap": []}
+        for _ in range(max(1, args.whole_repeat)):  # pairs, so both see the same machine load
+            for engine in runs:
+                line = ["build-map", str(log), "-o", str(Path(td) / f"{engine}.ot"), "--engine", engine]
+                runs[engine].append(run_command(line + common))
+        same = tree_data(Path(td) / "native.ot") == tree_data(Path(td) / "octomap.ot")
+        tiny = Path(td) / "one.mcap"  # the floor: one scan of 10 points, what every run pays to start
+        with ScanLogWriter(tiny) as w:
+            w.write(Scan(1_000_000_000, scans[0][0], np.array([0.0, 0.0, 0.0, 1.0]), scans[0][1][:10]))
+        floor = [
+            run_command(["build-map", str(tiny), "-o", str(Path(td) / "one.ot")] + common)
+            for _ in range(max(1, args.whole_repeat))
+        ]
+    med = {e: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for e, rs in runs.items()}
+    ratios = [o["wall"] / n["wall"] for n, o in zip(runs["native"], runs["octomap"], strict=True)]
+    map_ratios = [o["map"] / n["map"] for n, o in zip(runs["native"], runs["octomap"], strict=True)]
+    print(f"\n== whole command: mapqual build-map LOG -o MAP.ot, {len(scans)} scans, {npts:,} points")
+    for e, m in med.items():
+        print(
+            f"{e:>8}: median {m['wall']:.2f} s wall ({m['cpu']:.2f} s CPU) of {len(runs[e])}: "
+            f"start-up and rest {m['rest']:.2f} s, reading {m['read']:.2f} s, mapping {m['map']:.2f} s, "
+            f"writing {m['write']:.2f} s"
+        )
+    f_wall = statistics.median(r["wall"] for r in floor)
+    f_cpu = statistics.median(r["cpu"] for r in floor)
+    print(
+        f"   floor: one scan of 10 points, median {f_wall:.2f} s wall ({f_cpu:.2f} s CPU): start-up "
+        f"(Python, numpy, numba's first kernel call) — the ratio cannot exceed "
+        f"{med['octomap']['wall'] / f_wall:.1f}x wall, {med['octomap']['cpu'] / f_cpu:.1f}x per CPU-second"
+    )
+    print(
+        f"RATIO whole build-map command octomap/native: median {statistics.median(ratios):.1f}x "
+        f"(runs {', '.join(f'{r:.1f}' for r in ratios)}; target >= 15x); mapping phase "
+        f"{statistics.median(map_ratios):.1f}x; per CPU-second "
+        f"{med['octomap']['cpu'] / med['native']['cpu']:.1f}x; trees byte-identical: {same}"
+    )
+    return {
+        "whole_scans": len(scans),
+        "whole_points": npts,
+        "whole_threads": args.threads,
+        "whole_ratio": statistics.median(ratios),
+        "whole_ratios": ratios,
+        "whole_map_ratio": statistics.median(map_ratios),
+        "whole_cpu_ratio": med["octomap"]["cpu"] / med["native"]["cpu"],
+        "whole_native": med["native"],
+        "whole_octomap": med["octomap"],
+        "whole_identical": same,
+        "whole_floor_wall": f_wall,
+        "whole_floor_cpu": f_cpu,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scans", type=int, default=500)
@@ -114,6 +214,8 @@ def main() -> None:
     ap.add_argument("--res", type=float, default=0.1)
     ap.add_argument("--max-range", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--whole-scans", type=int, default=60, help="scans of the whole command (0: skip it)")
+    ap.add_argument("--whole-repeat", type=int, default=3, help="native/octomap command pairs (medians)")
     args = ap.parse_args()
     print_machine()
 
@@ -176,7 +278,7 @@ def main() -> None:
     r_cpu = (npts / cpu_native) / (peer_pts / cpu_peer)
     print(
         f"RATIO build-map points/s native({args.threads} threads)/pyoctomap: {r_wall:.1f}x wall-clock "
-        f"(target >= 15x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; "
+        f"(target >= 30x), {(npts / t_one) / (peer_pts / t_peer):.1f}x on 1 thread; "
         f"per CPU-second {r_cpu:.1f}x ({args.threads} threads), "
         f"{(npts / cpu_one) / (peer_pts / cpu_peer):.1f}x (1 thread)"
     )
@@ -229,11 +331,29 @@ def main() -> None:
         f"(RATIO {t_wp / t_w:.1f}x); files byte-identical: {identical}"
     )
     print(f".ot read: mapqual {t_r:.2f} s, pyoctomap {t_rp:.2f} s (RATIO {t_rp / t_r:.1f}x)")
+    figures = {
+        "scans": len(scans),
+        "peer_scans": n_peer,
+        "points": npts,
+        "threads": args.threads,
+        "map_ratio": r_wall,
+        "map_ratio_1thread": (npts / t_one) / (peer_pts / t_peer),
+        "map_ratio_cpu": r_cpu,
+        "native_points_per_s": npts / t_native,
+        "identical": bool(same),
+        "ot_write_ratio": t_wp / t_w,
+        "ot_read_ratio": t_rp / t_r,
+        "ot_byte_identical": bool(identical),
+    }
     print(
         f"memory: native map structure {m.memory_bytes() / 2**20:.0f} MiB for {len(scans)} scans "
         f"vs OctoMap tree {tree.memoryUsage() / 2**20:.0f} MiB for {n_peer} scans; "
         f"a dense float32 grid of the same box {g.values.nbytes / 2**20:.0f} MiB"
     )
+    if args.whole_scans > 0:
+        figures.update(whole_command(scans[: args.whole_scans], args))
+    figures["load"] = __import__("os").getloadavg()[0]  # a shared machine's wall times are not its own
+    print(f"figures written to {record('bench_build_map', figures)}")
 
 
 if __name__ == "__main__":

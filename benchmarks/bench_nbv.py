@@ -6,12 +6,16 @@
    this world). The planner's decision time (one core: numba threads = 1) is measured
    for every policy — target under 1 s — and put in ratio to the time of simulating the
    scan it plans for (one OS1-16 sweep at the goal: ray casting + range noise), and to
-   that sweep plus its map and statistics update.
+   that sweep plus its map and statistics update. The statistics policies are timed with
+   both gains: ``point`` (the goal's view, thesis eq. 6.1-6.2) and ``path`` (every sweep
+   along the costmap path at 1 m/s and 10 Hz too, `mapqual.core.nbv.paths`) — target
+   under 1 s for both.
 2. One `run_exploration` of 100 goals (the discovered-ratio rule switched off) with the
    nobs policy — target under 3 minutes here — with its time split into scanning and
    mapping, planning and Q.
 
-Run: ``.venv/bin/python benchmarks/bench_nbv.py [--goals 100] [--repeats 5]``.
+Run: ``.venv/bin/python benchmarks/bench_nbv.py [--goals 100] [--repeats 5]`` (``--goals 0``:
+the decision times only).
 """
 
 from __future__ import annotations
@@ -79,26 +83,39 @@ def main() -> None:
     print(f"map: {len(ring)} scans around ({pose[0]:.1f}, {pose[1]:.1f}); dense view {grid.shape}")
 
     print("\n1) decision time (one core), median of", args.repeats)
-    print(f"{'policy':18s} {'candidates':>10s} {'wall s':>8s} {'cpu s':>8s}")
-    results = {}
+    print(f"{'policy':18s} {'gain':6s} {'candidates':>10s} {'wall s':>8s} {'cpu s':>8s} {'cpu/point':>9s}")
+    results, path_cpu = {}, {}
     for policy in ("nobs", "rmin", "nomega", "sigma", "random-frontier", "closest-frontier", "random-free"):
-        cfg = PlannerConfig(
-            policy=policy,
-            bbox=box,
-            search_range=args.search_range,
-            sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6),
-        )
-        planner = NBVPlanner(cfg)
-        planner.plan(grid, stats.grid, pose)  # warm-up (JIT cache load)
-        times, cpu = [], []
-        for r in range(args.repeats):
-            t, c = time.perf_counter(), time.process_time()
-            plan = planner.plan(grid, stats.grid, pose, rng=np.random.default_rng(r))
-            times.append(time.perf_counter() - t)
-            cpu.append(time.process_time() - c)
-        st = plan.steps[0]
-        results[policy] = (float(np.median(times)), st)
-        print(f"{policy:18s} {len(st.candidates['x']):10d} {np.median(times):8.3f} {np.median(cpu):8.3f}")
+        for gain in ("point", "path") if policy in ("nobs", "rmin", "nomega", "sigma") else ("point",):
+            cfg = PlannerConfig(
+                policy=policy,
+                bbox=box,
+                search_range=args.search_range,
+                sensor=SensorGeometry(10.0, (-22.5, 22.5), 0.6),
+                gain=gain,
+                speed=1.0,
+                sweep_period=0.1,
+            )
+            planner = NBVPlanner(cfg)
+            planner.plan(grid, stats.grid, pose)  # warm-up (JIT cache load)
+            times, cpu = [], []
+            for r in range(args.repeats):
+                t, c = time.perf_counter(), time.process_time()
+                plan = planner.plan(grid, stats.grid, pose, rng=np.random.default_rng(r))
+                times.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
+            st = plan.steps[0]
+            if gain == "point":
+                results[policy] = (float(np.median(times)), st)
+                point_cpu = float(np.median(cpu))
+                ratio = ""
+            else:
+                path_cpu[policy] = float(np.median(cpu))
+                ratio = f"{np.median(cpu) / point_cpu:9.2f}"
+            print(
+                f"{policy:18s} {gain:6s} {len(st.candidates['x']):10d} {np.median(times):8.3f} "
+                f"{np.median(cpu):8.3f} {ratio}"
+            )
 
     print("(wall time on a shared machine; cpu = process time, one numba thread)")
     # the scan the decision plans for: one sweep at the nobs goal
@@ -128,7 +145,14 @@ def main() -> None:
         f"target: decision < 1 s with ~300 candidates -> {'met' if d < 1.0 else 'NOT met'} "
         f"({len(results['nobs'][1].candidates['x'])} candidates, {d:.3f} s)"
     )
+    worst = max(path_cpu.values())
+    print(
+        f"target: path-gain decision < 1 s CPU -> {'met' if worst < 1.0 else 'NOT met'} "
+        f"(slowest {max(path_cpu, key=path_cpu.get)}: {worst:.3f} s)"
+    )
 
+    if args.goals < 1:  # --goals 0: the decision times only
+        return
     print(f"\n2) one {args.goals}-goal exploration run (nobs, discovered rule off)")
     t = time.perf_counter()
     res = run_exploration(

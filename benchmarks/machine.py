@@ -8,8 +8,12 @@ better. Printing the processor with every run ties each figure to its machine.
 from __future__ import annotations
 
 import datetime
+import json
 import os
 import platform
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"  # NAME.json per script; perf_table.py reads them
 
 
 def _cpu_model() -> str:
@@ -43,3 +47,17 @@ def describe() -> str:
 
 def print_machine() -> None:
     print(describe(), flush=True)
+
+
+def record(name: str, figures: dict) -> Path:
+    """Write a script's headline figures to ``benchmarks/results/NAME.json`` (with the machine
+    line and the date) for ``benchmarks/perf_table.py``, which regenerates the README's table."""
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    data = {
+        "machine": describe(),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
+        **figures,
+    }
+    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    return path

@@ -10,6 +10,13 @@ numpy columns (or a `TaskOutput` with a table and a small JSON ``meta``). `run_t
   may be passed too; ``serial=True`` runs in this process without Dask (tests, debugging);
 * hands each result, as soon as it arrives, to the study's `TaskStore` (the client
   saves, so remote workers need no shared file system);
+* sends what the tasks read besides their specs (``inputs``: loaded worlds, models) once
+  to every worker (``client.scatter(..., broadcast=True)``) and passes it to the task
+  function, so no task reads a path that may exist on the client only;
+* checks that every worker runs this client's mapqual (`check_worker_versions`; workers
+  joining later too) and refuses other versions with one `StudyError`; reports a worker
+  that leaves or is lost (its running tasks are re-run elsewhere: Dask does that) through
+  ``on_warning`` instead of leaving the progress bar frozen;
 * records the study in the store's manifest (parameters + a digest of every task spec)
   and refuses, with a `StudyError`, to resume a store that holds a different study;
   nothing is written (but the store's lock) before that check and before the scheduler
@@ -348,6 +355,8 @@ def run_tasks(
     progress: ProgressFn | None = None,
     load: bool = True,
     dashboard: Callable[[str], None] | None = None,
+    inputs: Any = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> StudyResults:
     """Run (or resume) a study; see the module docstring. Returns the results in task order.
 
@@ -360,7 +369,12 @@ def run_tasks(
     ``scheduler``, that cluster's own, if it runs one).
     ``fn`` must be picklable (a module-level function, or a `functools.partial` of one) for
     Dask; it gets the spec only, so whatever it reads from files travels in the spec or in
-    a loader bound by the caller.
+    ``inputs``: any picklable object (not part of the digest), then passed as
+    ``fn(spec, inputs=inputs)`` — serially as it is, on Dask sent once to every worker
+    (`client.scatter` with ``broadcast=True``), so the workers need none of the client's
+    files. ``on_warning`` (default: ignored) is told, one line each, of a worker that left
+    or was lost (its tasks are re-run) and of workers whose libraries other than mapqual
+    differ from the client's (results may then differ in the last bits).
 
     ``store`` (a `TaskStore`, e.g. ``StudyFolder(out)``) holds the manifest and the results.
     Nothing is written before its manifest is known to match and the scheduler is
@@ -388,7 +402,19 @@ def run_tasks(
     store.check()  # from here on the store is this run's (a folder: locked) until `finish`
     try:
         return _run_checked(
-            tasks, fn, store, parameters, scheduler, workers, serial, progress, load, dashboard, t0
+            tasks,
+            fn,
+            store,
+            parameters,
+            scheduler,
+            workers,
+            serial,
+            progress,
+            load,
+            dashboard,
+            t0,
+            inputs,
+            on_warning or (lambda line: None),
         )
     finally:
         store.finish()
@@ -406,6 +432,8 @@ def _run_checked(
     load: bool,
     dashboard: Callable[[str], None] | None,
     t0: float,
+    inputs: Any = None,
+    warn: Callable[[str], None] = lambda line: None,
 ) -> StudyResults:
     where = store.name
     ids = [t.task_id for t in tasks]
@@ -435,7 +463,7 @@ def _run_checked(
 
     try:
         with contextlib.ExitStack() as stack:
-            client = _open_client(scheduler, workers, stack, dashboard) if todo and not serial else None
+            client = _open_client(scheduler, workers, stack, dashboard, warn) if todo and not serial else None
             if manifest is None:  # a new study: its manifest is recorded now
                 manifest = _new_manifest(params, digest, n_total)
                 store.start(manifest)
@@ -447,7 +475,7 @@ def _run_checked(
                 if serial:
                     for t in todo:
                         try:
-                            result = fn(t)
+                            result = fn(t) if inputs is None else fn(t, inputs=inputs)
                         except Exception as err:
                             failed(t.task_id, err)
                         finished(t.task_id, result)
@@ -463,6 +491,8 @@ def _run_checked(
                         lambda: n_done,
                         n_total,
                         discarded=lambda: fresh and not computed,
+                        inputs=inputs,
+                        warn=warn,
                     )
     except BaseException:
         if fresh and not computed:
@@ -483,9 +513,14 @@ LOCAL_HOST = "127.0.0.1"  # the local cluster listens here only: nobody else on 
 
 
 def _open_client(
-    scheduler, workers, stack: contextlib.ExitStack, dashboard: Callable[[str], None] | None = None
+    scheduler,
+    workers,
+    stack: contextlib.ExitStack,
+    dashboard: Callable[[str], None] | None = None,
+    warn: Callable[[str], None] = lambda line: None,
 ):
-    """The Dask client the tasks go to; what this opens is closed when ``stack`` exits."""
+    """The Dask client the tasks go to, its workers checked (`check_worker_versions`); what
+    this opens is closed when ``stack`` exits."""
     try:
         from distributed import Client, LocalCluster
     except ImportError as err:  # pragma: no cover - dask[distributed] is a dependency
@@ -521,6 +556,7 @@ def _open_client(
         stack.callback(client.close)  # closed before the cluster
         if dashboard is not None:
             dashboard(f"Dask dashboard: {client.dashboard_link} (this machine only)")
+        check_worker_versions(client, warn=warn)
         return client
     if isinstance(scheduler, str):
         if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://", scheduler):
@@ -540,34 +576,172 @@ def _open_client(
             if "dashboard" in services
             else f"Dask dashboard: none (the scheduler {client.scheduler.address} runs none)"
         )
+    check_worker_versions(client, warn=warn)
     return client
 
 
+# ------------------------------------------------------------------- the cluster's workers
+VERSION_LIBS = ("python", "numpy", "numba", "scipy", "pot", "scikit-learn", "open3d")  # they shape results
+
+
+def _worker_versions() -> dict[str, str]:
+    """Run on a worker (`check_worker_versions`): the mapqual and library versions it runs."""
+    from mapqual.core.base.provenance import library_versions
+
+    return library_versions()
+
+
+def _worker_name(addr: str, info: Mapping | None = None) -> str:
+    name = (info or {}).get("name")
+    return f"{addr} ({name})" if name is not None and str(name) != addr else addr
+
+
+def check_worker_versions(client, workers: Sequence[str] | None = None, warn=lambda line: None) -> None:
+    """Refuse (`StudyError`, one line) a cluster with a worker that cannot import mapqual or
+    runs another mapqual version than this client: its results could differ, and a study
+    folder records one version. ``workers``: these addresses only (a worker that joined);
+    default all. Other libraries that shape results (`VERSION_LIBS`) differing from the
+    client's are one ``warn`` line (results may differ in the last bits)."""
+    from mapqual.core.base.provenance import library_versions
+
+    mine = library_versions()
+    try:
+        got = client.run(_worker_versions, workers=list(workers) if workers else None, on_error="return")
+    except Exception as err:  # the scheduler went away, a worker left meanwhile...
+        if workers:  # workers that joined and left again: the next poll reports them
+            return
+        raise StudyError(f"cannot ask the Dask workers for their mapqual version ({err})") from err
+    fix = f"install mapqual {mine['mapqual']} (the client's) on every worker, or use workers that run it"
+    others = []
+    for addr, v in sorted(got.items()):
+        if isinstance(v, (OSError, TimeoutError)):  # the worker went away meanwhile (CommClosedError)
+            continue
+        if isinstance(v, BaseException) or not isinstance(v, Mapping):
+            raise StudyError(f"Dask worker {addr} cannot run mapqual tasks ({type(v).__name__}: {v}); {fix}")
+        if v.get("mapqual") != mine["mapqual"]:
+            raise StudyError(
+                f"Dask worker {addr} runs mapqual {v.get('mapqual')}, this client {mine['mapqual']}: {fix}"
+            )
+        diff = [f"{k} {v.get(k)} (here {mine.get(k)})" for k in VERSION_LIBS if v.get(k) != mine.get(k)]
+        if diff:
+            others.append(f"{addr}: {', '.join(diff)}")
+    if others:
+        warn(
+            f"Dask workers run other library versions than this client ({'; '.join(others[:3])}"
+            f"{'; ...' if len(others) > 3 else ''}); results may differ in the last bits"
+        )
+
+
+class _WorkerWatch:
+    """Follows the cluster's workers during a run, polling the scheduler every `WATCH_SECONDS`
+    (`Client.processing`, which names every worker): a worker that is gone is one warning
+    line (Dask re-runs its tasks elsewhere), a worker that joined (a restarted one too) is
+    version-checked (`check_worker_versions`). (Polling, not the scheduler's event topic
+    ``all``: its ``replicate`` events, which a broadcast scatter makes, cannot be sent to a
+    client in distributed 2026.11.)"""
+
+    def __init__(self, client, warn) -> None:
+        self.client, self.warn = client, warn
+        self.names = self._names()
+        self.workers = self._workers()
+        self.last = time.monotonic()
+
+    def _names(self) -> dict:
+        try:
+            info = self.client.scheduler_info(n_workers=-1).get("workers", {})
+        except TypeError:  # pragma: no cover - older distributed: every worker by default
+            info = self.client.scheduler_info().get("workers", {})
+        return {a: w.get("name") for a, w in info.items()}
+
+    def _workers(self) -> set[str]:
+        return {str(a) for a in self.client.processing()}
+
+    def poll(self, force: bool = False) -> None:
+        """Compare the workers with the last poll's (at most every `WATCH_SECONDS`, unless ``force``)."""
+        if not force and time.monotonic() - self.last < WATCH_SECONDS:
+            return
+        self.last = time.monotonic()
+        try:
+            now = self._workers()
+        except Exception:  # the scheduler is away for a moment: the next poll sees it
+            return
+        for addr in sorted(self.workers - now):
+            line = f"Dask worker {_worker_name(addr, {'name': self.names.get(addr)})} lost; " + (
+                "its tasks are re-run on the other workers"
+                if now
+                else "no worker is left: the study waits for one (Ctrl-C stops it; saved tasks are kept)"
+            )
+            self.warn(line)
+        joined = sorted(now - self.workers)
+        if joined:
+            check_worker_versions(self.client, joined, self.warn)
+            with contextlib.suppress(Exception):
+                self.names.update(self._names())
+        self.workers = now
+
+
+WATCH_SECONDS = 1.0  # how often a run looks at the cluster's workers
+WAIT_SECONDS = 0.05  # the result loop's sleep while no task finishes (worker events are read then)
+
+
 def _run_dask(
-    todo, fn, where, digest, client, finished, failed, n_done, n_total, discarded=lambda: False
+    todo,
+    fn,
+    where,
+    digest,
+    client,
+    finished,
+    failed,
+    n_done,
+    n_total,
+    discarded=lambda: False,
+    inputs=None,
+    warn=lambda line: None,
 ) -> None:
     from distributed import as_completed
 
     futures = []
+    # keys unique per run: a scheduler remembers erred/cancelled keys of earlier runs
+    run = uuid.uuid4().hex[:8]
+    prefix = f"mapqual-{digest[:8]}-{run}-"
+    watch = _WorkerWatch(client, warn)
     try:
-        # keys unique per run: a scheduler remembers erred/cancelled keys of earlier runs
-        run = uuid.uuid4().hex[:8]
-        keys = [f"mapqual-{digest[:8]}-{run}-{t.task_id}" for t in todo]
-        futures = client.map(fn, todo, key=keys, pure=False)
+        extra: dict[str, Any] = {}
+        if inputs is not None:  # once to every worker, not once per task nor read from a path there
+            if not watch.workers:  # a scatter needs a worker; tasks would wait for one too
+                warn("the Dask scheduler has no worker yet: the study waits for one (Ctrl-C stops it)")
+                client.wait_for_workers(1)
+                watch.poll(force=True)  # the new workers' versions are checked first
+            [extra["inputs"]] = client.scatter([inputs], broadcast=True, hash=False)
+        keys = [prefix + t.task_id for t in todo]
+        futures = client.map(fn, todo, key=keys, pure=False, **extra)
         by_key = {f.key: t.task_id for f, t in zip(futures, todo)}
-        for fut, result in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
-            task_id = by_key[fut.key]
-            if fut.status != "finished":
-                err = fut.exception() if fut.status == "error" else StudyError(f"task {task_id} {fut.status}")
-                client.cancel(futures)
-                if type(err).__name__ == "KilledWorker":
-                    raise StudyError(
-                        f"{where}: task {task_id} killed its worker repeatedly ({err}); "
-                        f"{_saved_note(n_done(), n_total, discarded())}"
-                    ) from err
-                failed(task_id, err)
-            finished(task_id, result)
-            fut.release()
+        done = as_completed(futures, loop=client.loop, with_results=True, raise_errors=False)
+        while not done.is_empty():
+            batch = done.next_batch(block=False)
+            # before results are saved: a worker that joined is checked before its first result
+            watch.poll(force=bool(batch))
+            if not batch:
+                time.sleep(WAIT_SECONDS)
+                continue
+            for fut, result in batch:
+                task_id = by_key[fut.key]
+                if fut.status != "finished":
+                    err = (
+                        fut.exception()
+                        if fut.status == "error"
+                        else StudyError(f"task {task_id} {fut.status}")
+                    )
+                    client.cancel(futures)
+                    if type(err).__name__ == "KilledWorker":
+                        raise StudyError(
+                            f"{where}: task {task_id} killed its worker repeatedly ({err}); "
+                            f"{_saved_note(n_done(), n_total, discarded())}"
+                        ) from err
+                    failed(task_id, err)
+                finished(task_id, result)
+                fut.release()
+        watch.poll(force=True)  # a worker lost while the last tasks ran: still reported
     except BaseException:
         if futures:
             try:

@@ -20,7 +20,8 @@ the kind without a sniff being the fallback):
 * ``.mcap``: a mapqual scan log (its MCAP header names ``mapqual-scanlog``) or else a bag;
 * ``.ply``: a mesh when the header declares a non-empty ``face`` element, else a cloud.
 
-Folders: a ROS 2 bag folder holds ``metadata.yaml``; any other folder is a folder of
+Folders: a ROS 2 bag folder holds ``metadata.yaml``, a tiled map (``build-map --tile``)
+``index.json`` (for scan sources that folder is not a candidate); any other folder is a folder of
 clouds: per-scan clouds placed by a trajectory when it holds one (or ``--pose tum:|kitti:``
 is given), else cloud files with their own poses (`mapqual.formats.sources.cloud_source`
 decides; a world folder, for the reference builder, is decided there).
@@ -87,6 +88,16 @@ _KINDS = (
         opener="mapqual.formats.octomap.graph:open_graph_source",
     ),
     FileKind(
+        "tiled-map",  # build-map --tile: index.json + one .ot per tile (mapqual.formats.products.tiled_map)
+        (),
+        "tiled maps",
+        reader="mapqual.formats.products.tiled_map:read_tiled_map",
+        describer="mapqual.formats.products.tiled_map:describe_tiled_map",
+        folder=True,
+        marker="index.json",
+        tagged=False,
+    ),
+    FileKind(
         "folder",
         (),
         "a folder of scans",
@@ -129,7 +140,7 @@ _KINDS = (
 KINDS: dict[str, FileKind] = {k.name: k for k in _KINDS}
 
 SCAN_SOURCE_KINDS = tuple(k.name for k in _KINDS if k.opener)  # scanlog, bag, graph, folder, cloud
-MAP_KINDS = ("octomap", "grid")  # what `read_map` reads
+MAP_KINDS = ("octomap", "grid", "tiled-map")  # what `read_map` reads
 MAP_SUFFIXES = (".ot", ".bt", ".npz")  # the order messages and --help name them in
 
 

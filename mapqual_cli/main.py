@@ -55,7 +55,7 @@ class LazyGroup(click.Group):
     def get_command(self, ctx: click.Context, name: str):
         if name in self.lazy_commands:
             module, attr = self.lazy_commands[name].split(":")
-            return getattr(importlib.import_module(module), attr)
+            return with_json_option(getattr(importlib.import_module(module), attr))
         return super().get_command(ctx, name)
 
     def invoke(self, ctx: click.Context):
@@ -67,6 +67,44 @@ class LazyGroup(click.Group):
                 command = self.get_command(ctx, ctx.invoked_subcommand)
                 setattr(err, "cli_params", list(getattr(command, "params", [])))  # noqa: B010 (a new attribute)
             raise
+
+
+JSON_HELP = (
+    "Print the command's summary as one JSON object on stdout instead of the table (command, "
+    "mapqual_version, outputs and the table's rows; nothing else goes to stdout)."
+)
+_JSON_META = "mapqual.json"
+
+
+def _json_flag(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    if value:
+        ctx.meta[_JSON_META] = True
+
+
+def with_json_option(command: click.Command) -> click.Command:
+    """Give ``command`` the ``--json`` option every mapqual command has (once; the group adds
+    it as it loads the command): its run collects the summary its tables show
+    (`mapqual_cli.ui.command_summary`) and, with ``--json`` here or before the command name
+    (``mapqual --json CMD``), prints it as JSON on stdout instead of drawing the tables."""
+    if getattr(command, "_mapqual_json", False):
+        return command
+    command.params.append(
+        click.Option(
+            ["--json", "json_output"], is_flag=True, expose_value=False, callback=_json_flag, help=JSON_HELP
+        )
+    )
+    invoke = command.invoke
+
+    def invoke_with_summary(ctx: click.Context):
+        from mapqual_cli import ui
+
+        as_json = bool(ctx.meta.get(_JSON_META))
+        with ui.command_summary(command.name or "", as_json, [ctx.params.get("output")]):
+            return invoke(ctx)
+
+    command.invoke = invoke_with_summary  # type: ignore[method-assign]
+    command._mapqual_json = True  # type: ignore[attr-defined]
+    return command
 
 
 def flag_message(err) -> str:
@@ -88,6 +126,13 @@ def flag_message(err) -> str:
     return err.naming("--" + parameter.replace("_", "-"))
 
 
+def _error_line(text: str) -> None:
+    """One red line on stderr, plain with NO_COLOR (`mapqual_cli.ui.secho`)."""
+    from mapqual_cli import ui
+
+    ui.secho(text, "red")
+
+
 def _version() -> str:
     from mapqual.core._version import __version__
 
@@ -101,6 +146,14 @@ def _version() -> str:
 @click.option("-v", "--verbose", count=True, help="More log output (-vv for debug); full tracebacks.")
 @click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors; no progress bars.")
 @click.option("--log-file", type=click.Path(dir_okay=False), help="Also write the log to this file.")
+@click.option(
+    "--json",
+    "json_output",
+    is_flag=True,
+    expose_value=False,
+    callback=_json_flag,
+    help="Same as the command's --json.",
+)
 @click.pass_context
 def cli(ctx: click.Context, verbose: int, quiet: bool, log_file: str | None) -> None:
     """mapqual — 3D-lidar map quality and quality-driven exploration in natural environments.
@@ -138,6 +191,69 @@ def _terminate_as_interrupt() -> None:
         pass
 
 
+def _record_ctrl_c():
+    """While a command runs, Ctrl-C raises KeyboardInterrupt as always and is also recorded
+    (`mapqual.core.base.interrupt`), and the report ctypes prints of one it swallowed
+    ("Exception ignored on calling ctypes callback function" and a traceback) is left out.
+    Returns the function that puts both back: nothing changes outside the main thread or when
+    SIGINT is ignored or handled by an embedding program."""
+    import signal
+    import threading
+
+    from mapqual.core.base import interrupt
+
+    def on_sigint(signum, frame):
+        interrupt.request()
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler:
+        return lambda: None
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info) -> None:
+        if not (isinstance(info.exc_value, KeyboardInterrupt) and interrupt.requested()):
+            previous_hook(info)  # (a swallowed Ctrl-C stops the command at its next step)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    sys.unraisablehook = unraisable
+
+    def restore() -> None:
+        signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
+
+    return restore
+
+
+def _run_command(args: list[str]):
+    """``cli.main`` without click's own error handling; a command that fails (error,
+    interrupt) also removes the output folders it made that are still empty. An error after a
+    Ctrl-C is the interrupt (`mapqual.core.base.interrupt`: exit 130)."""
+    from mapqual.core.base import interrupt
+    from mapqual.formats.files.folder_lock import forget_made_folders, remove_made_folders
+
+    interrupt.clear()
+    restore = _record_ctrl_c()
+    try:
+        rv = cli.main(args=args, prog_name="mapqual", standalone_mode=False)
+    except BaseException as err:
+        remove_made_folders()
+        if interrupt.requested() and not isinstance(err, (KeyboardInterrupt, click.exceptions.Abort)):
+            # a Ctrl-C that native code swallowed (numba's compiler) and the error it led to
+            raise KeyboardInterrupt from err
+        raise
+    else:
+        if interrupt.requested():  # swallowed after the last step: the outputs are complete, but stop
+            raise KeyboardInterrupt
+    finally:
+        restore()
+        interrupt.clear()
+    forget_made_folders()
+    return rv
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
     from mapqual.core.base.errors import MapqualError
@@ -150,12 +266,12 @@ def main(argv: list[str] | None = None) -> None:
     verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)
     _terminate_as_interrupt()
     try:
-        rv = cli.main(args=args, prog_name="mapqual", standalone_mode=False)
+        rv = _run_command(args)
     except click.exceptions.Abort as err:  # click turns KeyboardInterrupt (and our Terminated) into Abort
         if isinstance(err.__cause__, Terminated) or isinstance(err.__context__, Terminated):
-            click.secho("mapqual: terminated (SIGTERM); nothing half-written is left", fg="red", err=True)
+            _error_line("mapqual: terminated (SIGTERM); nothing half-written is left")
             sys.exit(143)
-        click.secho("mapqual: aborted", fg="red", err=True)
+        _error_line("mapqual: aborted")
         sys.exit(130)
     except click.ClickException as err:
         err.show()
@@ -165,13 +281,13 @@ def main(argv: list[str] | None = None) -> None:
     except MapqualError as err:
         if verbose:
             logging.getLogger("mapqual").exception("error")
-        click.secho(f"mapqual: error: {flag_message(err)}", fg="red", err=True)
+        _error_line(f"mapqual: error: {flag_message(err)}")
         sys.exit(1)
     except Terminated:
-        click.secho("mapqual: terminated (SIGTERM); nothing half-written is left", fg="red", err=True)
+        _error_line("mapqual: terminated (SIGTERM); nothing half-written is left")
         sys.exit(143)
     except KeyboardInterrupt:
-        click.secho("mapqual: interrupted", fg="red", err=True)
+        _error_line("mapqual: interrupted")
         sys.exit(130)
     except OSError as err:  # the environment, not mapqual: an unwritable or missing path, a full disk
         if err.filename is None and err.errno != errno.ENOSPC:
@@ -179,17 +295,15 @@ def main(argv: list[str] | None = None) -> None:
         if verbose:
             logging.getLogger("mapqual").exception("error")
         where = f"{err.filename}: " if err.filename is not None else ""
-        click.secho(f"mapqual: error: {where}{err.strerror or err}", fg="red", err=True)
+        _error_line(f"mapqual: error: {where}{err.strerror or err}")
         sys.exit(1)
     except MemoryError as err:
         if verbose:
             logging.getLogger("mapqual").exception("error")
         detail = f" ({err})" if str(err) else ""
-        click.secho(
+        _error_line(
             f"mapqual: error: not enough memory{detail}; is the resolution or cell size too fine for the "
-            "extent?",
-            fg="red",
-            err=True,
+            "extent?"
         )
         sys.exit(1)
     # standalone_mode=False returns the exit code of --help/--version, or the command's value

@@ -138,3 +138,163 @@ def apply_options(fn, opts: list):
     for opt in reversed(opts):
         fn = opt(fn)
     return fn
+
+
+def rosbag2_version_option(what: str):
+    """``--rosbag2-version 8|9`` for a command writing a ROS 2 bag (``what``: which one); the
+    default and the versions are the bag writer's (`mapqual.formats.recordings.bag_versions`)."""
+    from mapqual.formats.recordings.bag_versions import DEFAULT_ROSBAG2_VERSION, ROSBAG2_VERSIONS
+
+    return click.option(
+        "--rosbag2-version",
+        "rosbag2_version",
+        type=click.Choice([str(v) for v in ROSBAG2_VERSIONS]),
+        default=str(DEFAULT_ROSBAG2_VERSION),
+        show_default=True,
+        callback=lambda ctx, param, value: int(value),
+        help=f"rosbag2 format version of {what}: 8 is what ROS 2 Humble reads (Jazzy and later read "
+        "it too); 9 is Jazzy's own, which Humble cannot read.",
+    )
+
+
+# ----------------------------------------------------------------------------- --config FILE
+CONFIG_FILE = "config.yaml"  # the resolved configuration, written in the result folder
+_NOT_CONFIG = ("config_file", "json_output")  # options that are not part of a run's configuration
+
+
+def _config_key(param: click.Parameter) -> str:
+    """A parameter's key in a config file: its long flag with underscores (``--max-goals`` ->
+    ``max_goals``, ``--world`` -> ``world``), an argument's name."""
+    long = next((o for o in getattr(param, "opts", []) if o.startswith("--")), None)
+    return long[2:].replace("-", "_") if long and isinstance(param, click.Option) else str(param.name)
+
+
+def _config_params(command: click.Command) -> dict[str, click.Parameter]:
+    """Key -> parameter, by flag (`_config_key`) and by the parameter's own name."""
+    out: dict[str, click.Parameter] = {}
+    for p in command.params:
+        if p.name in _NOT_CONFIG or p.name is None or getattr(p, "is_eager", False):
+            continue
+        out.setdefault(_config_key(p), p)
+        out.setdefault(p.name, p)
+    return out
+
+
+def _negated(command: click.Command) -> dict[str, click.Parameter]:
+    """Key -> boolean flag, by the flag's off switch (``--no-plots`` -> ``no_plots``)."""
+    return {
+        o[2:].replace("-", "_"): p
+        for p in command.params
+        if isinstance(p, click.Option) and p.name not in _NOT_CONFIG
+        for o in p.secondary_opts
+        if o.startswith("--")
+    }
+
+
+def _load_config_file(ctx: click.Context, param: click.Parameter, value) -> None:
+    """``--config FILE``: its keys become the command's defaults (``ctx.default_map``), so
+    flags given on the command line still win."""
+    if value is None:
+        return
+    from pathlib import Path
+
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.core.base.textio import read_yaml_file
+
+    data = read_yaml_file(value, "--config file", ConfigError)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"--config {value}: expected a mapping of option names to values, got {type(data).__name__}"
+        )
+    params, negated = _config_params(ctx.command), _negated(ctx.command)
+    defaults: dict[str, Any] = {}
+    for key, v in data.items():
+        p = params.get(str(key).replace("-", "_"))
+        if p is None and str(key).replace("-", "_") in negated and isinstance(v, bool):
+            p, v = negated[str(key).replace("-", "_")], not v  # no_plots: true == plots: false
+        if p is None:
+            known = ", ".join(sorted({_config_key(q) for q in params.values()}))
+            raise ConfigError(f"--config {value}: unknown key {key!r}; mapqual {ctx.info_name} takes {known}")
+        if (getattr(p, "multiple", False) or p.nargs == -1) and isinstance(v, (str, int, float)):
+            v = [v]  # one value for a repeatable option
+        defaults[str(p.name)] = v
+    ctx.meta["mapqual.config_file"] = str(Path(value))
+    ctx.default_map = {**(ctx.default_map or {}), **defaults}
+
+
+def resolved_config(ctx: click.Context | None = None) -> dict:
+    """The run's configuration: every option of the command after its default, the --config
+    file and the flags, keyed as a config file takes them (`_config_key`)."""
+    import os
+
+    ctx = ctx or click.get_current_context()
+
+    def plain(v):
+        if isinstance(v, os.PathLike):
+            return os.fspath(v)
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        return v
+
+    return {
+        _config_key(p): plain(ctx.params.get(p.name))
+        for p in ctx.command.params
+        if p.name not in _NOT_CONFIG and p.name in ctx.params and not getattr(p, "is_eager", False)
+    }
+
+
+def config_text(ctx: click.Context | None = None) -> str:
+    """`resolved_config` as the YAML text of ``config.yaml`` (a file ``--config`` reads back)."""
+    import yaml
+
+    ctx = ctx or click.get_current_context()
+    out = ctx.params.get("output")
+    head = (
+        f"# mapqual {ctx.info_name}: the resolved configuration of this run (defaults, then "
+        f"--config {ctx.meta.get('mapqual.config_file', '(none)')},\n# then the flags); paths as given, "
+        f"from the folder it ran in. Again: mapqual {ctx.info_name} --config {out}/{CONFIG_FILE}\n"
+    )
+    return head + yaml.safe_dump(resolved_config(ctx), sort_keys=False, allow_unicode=True)
+
+
+def write_config(folder, ctx: click.Context | None = None) -> None:
+    """Write `config_text` as ``folder/config.yaml`` (atomically)."""
+    from pathlib import Path
+
+    from mapqual.formats.files.atomic import atomic_path
+
+    with atomic_path(Path(folder) / CONFIG_FILE) as tmp:
+        tmp.write_text(config_text(ctx))
+
+
+def config_file_option(written_by_command: bool = False):
+    """``--config FILE.yaml`` for a long study command: the file's keys are the command's
+    option names (dashes or underscores), its values as on the command line; flags override
+    the file; an unknown key is one error naming the file and the key. After the run the
+    resolved configuration is written as OUTPUT/config.yaml (`write_config`), unless the
+    command writes it into its result folder itself (``written_by_command``: explore, whose
+    folder is published in one go). Put it below ``@click.command``."""
+    import functools
+
+    def decorate(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            rv = fn(*args, **kwargs)
+            if not written_by_command:
+                write_config(kwargs["output"])
+            return rv
+
+        return click.option(
+            "--config",
+            "config_file",
+            type=click.Path(exists=True, dir_okay=False),
+            is_eager=True,
+            expose_value=False,
+            callback=_load_config_file,
+            help=f"YAML file of option values (keys: the option names); flags override it. The resolved "
+            f"configuration is written as OUTPUT/{CONFIG_FILE}.",
+        )(run)
+
+    return decorate

@@ -46,6 +46,8 @@ EXPECTED = {
     ("degrade", "sensitivity_rule.csv"),
     ("policies", "runs.csv"),
     ("policies", "curves.csv"),
+    ("policies", "path_curves.csv"),
+    ("policies", "tests.csv"),
     ("policies", "policy_table.csv"),
     ("policies", "alpha_sweep.csv"),
 }

@@ -7,6 +7,7 @@ metadata records, npz ``meta`` entries) so a file always says where it came from
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import platform
 import sys
@@ -26,6 +27,14 @@ def set_command(argv: list[str]) -> None:
 
 
 def library_versions() -> dict[str, str]:
+    """Versions of mapqual, Python and the libraries that shape results (a fresh copy)."""
+    return dict(_library_versions())
+
+
+@functools.cache
+def _library_versions() -> dict[str, str]:
+    # read once per process: each lookup scans site-packages (~50 ms for all), and every
+    # output (each figure of a command) records them
     out = {"mapqual": __version__, "python": platform.python_version()}
     for name in _LIBS:
         try:

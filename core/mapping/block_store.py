@@ -14,11 +14,16 @@ region per batch, each partition's thread applies every scan of the batch, in or
 its own voxels — the hits (end voxels of points within range) first, then the misses
 along every ray, walked with the shared OctoMap DDA
 (`mapqual.core.base.raytrace.octomap_ray_start`/`octomap_ray_next`); the mask makes each voxel
-change at most once per scan, hits before misses (occupied wins). Every voxel has one
+change at most once per scan, hits before misses (occupied wins). Each thread walks every ray
+(the DDA is a quarter of the time per key; walking each ray once into a buffer of keys that
+the partitions then apply measured 5-15 % more CPU: the buffer's traffic cost what the shared
+walk saved; docs/benchmarks.md). Every voxel has one
 writer, there are no locks and no barrier per scan, so the map is identical for any thread
 count and threads drift freely across the batch (robust on a busy machine). When a pool
 runs out, that partition stops at its scan, the pools grow and it resumes there
 (already-updated voxels of that scan are skipped, so the resume is idempotent).
+`BlockStore.restrict_columns` limits the updates to an x–y box of blocks (a tile of a tiled map,
+`mapqual.core.mapping.tiles`): the same walk, keys outside the box skipped.
 """
 
 from __future__ import annotations
@@ -111,6 +116,7 @@ def _apply_scan(
     wstamp,
     touched,
     ntouched,
+    cols,
 ):
     """Scan s on partition p: hits, then misses, on the voxels p owns. 0 done, 1 pool full.
 
@@ -123,6 +129,8 @@ def _apply_scan(
     rf = 1.0 / res
     for phase in range(2):
         upd = hit if phase == 0 else miss
+        upd_pos = upd >= 0
+        upd_neg = upd <= 0
         for i in range(pts.shape[0]):
             e0, e1, e2, is_hit = octomap_point_end(
                 o[0], o[1], o[2], pts[i, 0], pts[i, 1], pts[i, 2], max_range
@@ -144,7 +152,8 @@ def _apply_scan(
                 bx = kx >> SHIFT
                 by = ky >> SHIFT
                 bz = kz >> SHIFT
-                if ((bx + by + bz) & pm) == p:
+                own = ((bx + by + bz) & pm) == p  # this partition's block, inside the column box
+                if own and cols[0] <= bx < cols[1] and cols[2] <= by < cols[3]:
                     code = bx | (by << 13) | (bz << 26)
                     if code != last:  # block slot: window, else hash table
                         ix = bx - wlo[s, 0]
@@ -170,20 +179,16 @@ def _apply_scan(
                     w = li >> 6
                     bit = np.uint64(1) << np.uint64(li & 63)
                     m = masks[p, slot, w]
-                    if not (m & bit):  # first update of this voxel in this scan
-                        masks[p, slot, w] = m | bit
-                        v = vals[p, slot, li]
-                        if v != v:  # unknown: OctoMap creates the leaf with log-odds 0
-                            nv = np.float32(0.0) + upd
-                        elif (upd >= 0 and v >= cmax) or (upd <= 0 and v <= cmin):
-                            nv = v  # updateNode's early return at the clamping bounds
-                        else:
-                            nv = v + upd  # updateNodeLogOdds: add, then clamp
-                        if nv < cmin:
-                            nv = cmin
-                        elif nv > cmax:
-                            nv = cmax
-                        vals[p, slot, li] = nv
+                    masks[p, slot, w] = m | bit
+                    v = vals[p, slot, li]
+                    # OctoMap's update without branches (selects; 10-15 % faster than ifs): an
+                    # unknown voxel starts at 0; updateNodeLogOdds adds, then clamps; skipped when
+                    # already updated in this scan or at the clamp (updateNode's early return)
+                    nv = (v if v == v else np.float32(0.0)) + upd
+                    nv = cmin if nv < cmin else nv
+                    nv = cmax if nv > cmax else nv
+                    keep = ((m & bit) != 0) | (upd_pos & (v >= cmax)) | (upd_neg & (v <= cmin))
+                    vals[p, slot, li] = v if keep else nv
                 if phase == 0:
                     more = False
                 else:
@@ -231,6 +236,7 @@ def _run_partition(
     wstamp,
     touched,
     ntouched,
+    cols,
 ):
     """Scans first..K-1 of the batch on partition p; returns the scan it stopped at (K when done)."""
     K = origins.shape[0]
@@ -260,6 +266,7 @@ def _run_partition(
             wstamp,
             touched,
             ntouched,
+            cols,
         ):
             return s
         _reset_masks(p, masks, nblk, touched, ntouched)
@@ -292,6 +299,7 @@ def _run_batch(
     wstamp,
     touched,
     ntouched,
+    cols,
 ):
     for p in prange(P):
         first[p] = _run_partition(
@@ -320,6 +328,7 @@ def _run_batch(
             wstamp,
             touched,
             ntouched,
+            cols,
         )
 
 
@@ -459,6 +468,7 @@ class BlockStore:
         self.replays = 0  # times a partition stopped on a full pool and resumed (diagnostics)
         self._new_blocks = 1024  # blocks the last batch added (reservation estimate)
         self.prereserve = True  # reserve blocks before each batch (tests turn it off to exercise recovery)
+        self._columns = np.array([0, 1 << 13, 0, 1 << 13], np.int64)  # x, y block box updated: all
 
     # ---------------------------------------------------------------- storage
     @property
@@ -597,6 +607,7 @@ class BlockStore:
                 self._wstamp,
                 self._touched,
                 self._ntouched,
+                self._columns,
             )
             if self.partitions == 1:
                 first[0] = _run_partition(0, 1, first[0], *args[1:])
@@ -660,4 +671,26 @@ class BlockStore:
         keys = np.empty((total, 3), np.int64)
         values = np.empty(total, np.float32)
         m = _gather(self._vals, self._bcoord, self._blocks(morton=True), keys, values)
+        return keys[:m], values[:m]
+
+    def restrict_columns(self, key_lo, key_hi) -> None:
+        """Update only the voxels of the x–y key box [key_lo, key_hi) (bounds multiples of the
+        block edge: a tile of `mapqual.core.mapping.tiles`); rays are walked as before, keys
+        outside are skipped, so the store holds the box's blocks only."""
+        self.flush()
+        lo, hi = np.asarray(key_lo, np.int64) >> SHIFT, np.asarray(key_hi, np.int64) >> SHIFT
+        self._columns = np.array([lo[0], hi[0], lo[1], hi[1]], np.int64)
+
+    def leaves_in_columns(self, key_lo, key_hi) -> tuple[np.ndarray, np.ndarray]:
+        """`leaves` of the blocks inside the x–y key box [key_lo, key_hi) (bounds multiples of
+        the block edge: a tile of `mapqual.core.mapping.tiles`), in the same order."""
+        self.flush()
+        blo, bhi = np.asarray(key_lo, np.int64) >> SHIFT, np.asarray(key_hi, np.int64) >> SHIFT
+        blocks = self._blocks(morton=True)
+        bc = self._bcoord[blocks[:, 0], blocks[:, 1]]
+        blocks = np.ascontiguousarray(blocks[np.all((bc[:, :2] >= blo) & (bc[:, :2] < bhi), axis=1)])
+        total = int(np.count_nonzero(~np.isnan(self._vals[blocks[:, 0], blocks[:, 1]])))
+        keys = np.empty((total, 3), np.int64)
+        values = np.empty(total, np.float32)
+        m = _gather(self._vals, self._bcoord, blocks, keys, values)
         return keys[:m], values[:m]

@@ -29,6 +29,18 @@ VISIBILITY_THRESHOLD = 0.8  # p of a voxel that blocks the line of sight (refere
 DEFAULT_ALPHA = 0.0
 
 
+GAINS = ("point", "path")
+MOTIONS = ("teleport", "drive")
+
+
+def check_gain(gain: str, speed: float) -> None:
+    """``gain`` one of `GAINS`, ``speed`` a positive finite speed (m/s)."""
+    if gain not in GAINS:
+        raise ConfigError(f"{{parameter}} {gain!r}; expected one of {', '.join(GAINS)}", parameter="gain")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"{{parameter}} must be a positive speed in m/s; got {speed!r}", parameter="speed")
+
+
 @dataclass(frozen=True)
 class SensorGeometry:
     """The lidar of the planner: range, vertical field of view (deg), mounting height (m)."""
@@ -82,8 +94,19 @@ class PlannerConfig:
     visibility_threshold: float = VISIBILITY_THRESHOLD
     model_group: str | None = None
     min_unknown_area: float = 6.0  # m²: smaller unknown pockets make no frontier (inside solid assets)
+    # the gain: "point" (the goal's view, thesis eq. 6.1-6.2) or "path" (every sweep along the
+    # costmap path too, `mapqual.core.nbv.paths`), its sweeps every speed * sweep_period metres
+    gain: str = "point"
+    speed: float = 1.0  # m/s along the path
+    sweep_period: float = 0.1  # s between the sweeps counted along a path (a 10 Hz lidar)
 
     def check(self) -> None:
+        check_gain(self.gain, self.speed)
+        if not (math.isfinite(self.sweep_period) and self.sweep_period > 0):
+            raise ConfigError(
+                f"{{parameter}} must be a positive time in seconds; got {self.sweep_period!r}",
+                parameter="sweep_period",
+            )
         if self.policy not in POLICIES:
             raise ConfigError(
                 f"{{parameter}} {self.policy!r}; expected one of {', '.join(POLICIES)}", parameter="policy"
@@ -149,8 +172,23 @@ class ExploreConfig:
     skip_missed: bool = (
         False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
     )
+    # navigation runs (thesis NAVIGATION): "teleport" (TELEPORT, §6.3.1) or "drive" (the costmap
+    # path to each goal at `speed`, a sweep every `sweep_every` sensor periods on the way)
+    motion: str = "teleport"
+    gain: str = "point"  # PlannerConfig.gain
+    speed: float = 1.0  # m/s (drive, and the path gain's sweep spacing)
+    sweep_every: int = 1  # along a driven path, one sweep every N sensor periods (1: every sweep)
 
     def check(self) -> None:
+        if self.motion not in MOTIONS:
+            raise ConfigError(
+                f"{{parameter}} {self.motion!r}; expected one of {', '.join(MOTIONS)}", parameter="motion"
+            )
+        check_gain(self.gain, self.speed)
+        if int(self.sweep_every) != self.sweep_every or self.sweep_every < 1:
+            raise ConfigError(
+                f"{{parameter}} must be a positive integer; got {self.sweep_every!r}", parameter="sweep_every"
+            )
         if not 0.0 < self.discovered <= 1.0:
             raise ConfigError(
                 f"{{parameter}} must be a ratio in (0, 1]; got {self.discovered!r}", parameter="discovered"

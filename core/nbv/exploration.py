@@ -9,21 +9,30 @@ and Q against the world's reference grid (`mapqual.core.nbv.map_quality`), choos
 next goal (`NBVPlanner`) and teleport there — until the discovered ratio reaches
 ``discovered`` (0.7) or ``max_goals`` (100) goals were reached, or no goal is left.
 
+``motion="drive"`` (the thesis' NAVIGATION experiments) drives instead: along the decision's
+BFS path (`mapqual.core.nbv.paths.path_waypoints`) at ``speed``, one sweep every
+``sweep_every`` sensor periods on the way (`paths.sample_along`, at rest during each sweep,
+heading along the segment), each inserted in the map and the statistics like a stop's; the
+stop's sweeps start at the first sensor tick after the arrival. Every sweep's stamp lies on
+the sensor clock (``start + tick · period``); in a teleport run the ticks are the sweeps.
+
 Seeds follow the simulator: the range noise and the localisation noise come from the same
 streams as `mapqual simulate` (``SeedSequence([seed, 31337, 1|2])``, one draw per sweep
-in order), so replaying the visited poses with ``mapqual simulate --experiment stops
-goals.txt --seed S`` reproduces the same scans; the start pose and the planner's random
-choices use streams 10 and 11 of the same seed.
+in order), so replaying the visited poses of a teleport run with ``mapqual simulate
+--experiment stops goals.txt --seed S`` reproduces the same scans; the start pose and the
+planner's random choices use streams 10 and 11 of the same seed.
 
 One row per stop (the table of `ExplorationResult.table`): the stop and the pose scanned,
 the discovered ratio and Q after its scans, then the decision taken there — goal, gain,
 cost, utility, path length (BFS path, m), number of candidates, whether it was a random
-choice and why, decision time — and the travelled distance so far. Q's columns: ``Q``,
-``Q_occ``, ``Q_empty``, ``Q_observed`` (over the observed cuboids only), ``observed_fraction``,
-``observed_cuboids`` and the raw terms of `map_quality.TERM_COLUMNS`; Q's cuboids tile from
-``z_offset`` (default one voxel above the ground; the statistics grid keeps z = 0), and with
-``q_norm="thesis"`` Q is min–max normalised over the run's steps once the run ends
-(`map_quality.normalise_table`; a study renormalises over all its runs).
+choice and why, decision time — the travelled distance so far (drive: the driven length),
+``path_sweeps`` (sweeps on the way to the stop) and ``time`` (s on the sensor clock at the
+stop's first sweep). Q's columns: ``Q``, ``Q_occ``, ``Q_empty``, ``Q_observed`` (over the
+observed cuboids only), ``observed_fraction``, ``observed_cuboids`` and the raw terms of
+`map_quality.TERM_COLUMNS`; Q's cuboids tile from ``z_offset`` (default one voxel above the
+ground; the statistics grid keeps z = 0), and with ``q_norm="thesis"`` Q is min–max
+normalised over the run's steps once the run ends (`map_quality.normalise_table`; a study
+renormalises over all its runs).
 
 The map is read through a fixed dense view of the exploration box that is refilled from
 the mapper's blocks (known voxels never become unknown, so no clearing is needed), and Q
@@ -57,6 +66,7 @@ from mapqual.core.mapping.mapper import OccupancyMapper
 from mapqual.core.nbv.config import ExploreConfig
 from mapqual.core.nbv.grids import check_bbox, discovered_ratio, ground_grid
 from mapqual.core.nbv.map_quality import MapQuality, normalise_table, quality_cells, term_columns
+from mapqual.core.nbv.paths import path_length, path_waypoints, sample_along
 from mapqual.core.nbv.planner import NBVPlanner, PlannerConfig
 from mapqual.core.nbv.visibility import SensorGeometry
 from mapqual.core.stats.viewpoint_stats import ViewpointStats
@@ -178,6 +188,9 @@ def planner_config(cfg: ExploreConfig, model_l, box) -> PlannerConfig:
         height_band=(cfg.height_band[0], cfg.height_band[1]),
         sensor=SensorGeometry(cfg.sensor_range, (vfov[0], vfov[1]), cfg.mount_height, 0.0),
         model_group=cfg.model_group,
+        gain=cfg.gain,
+        speed=cfg.speed,
+        sweep_period=model_l.period_ns * 1e-9 * int(cfg.sweep_every),  # the sweeps a drive takes
     )
     if cfg.alpha is not None:
         pconf.alpha = float(cfg.alpha)
@@ -250,34 +263,57 @@ def run_exploration(
                 f"{world.name}"
             )
     period = model_l.period_ns
+    period_s = period * 1e-9
     start_ns = 1_000_000_000
     rows: list[dict] = []
     true_poses, mapping_poses, stamps, frames = [], [], [], []
     travelled, sweep, goals = 0.0, 0, 0
+    tick = 0  # the sensor clock: sweep periods since the start (teleport: one per sweep)
     stop_reason, last_plan, q = "", None, None
     stop = 0
     missed = np.zeros(int(np.prod(stats.grid.shape)), bool)  # over the fixed statistics block
     predicted, n_before = None, None
+    route = None  # drive: the waypoints to the next stop (`paths.path_waypoints`)
+
+    def take_sweep(T, at_tick: int) -> None:
+        nonlocal sweep
+        sw = sim.scan(T, noise, range_rng)
+        Tm = perturb_pose(T, cfg.pose_noise_level, pose_rng, cfg.noise_all_axes)
+        L = sim.lidar_pose(Tm)
+        pts = (sw.valid_points().astype(np.float64) @ L[:3, :3].T + L[:3, 3]).astype(np.float32)
+        stamp = start_ns + at_tick * period
+        mapper.insert_points(pts, L[:3, 3])
+        stats.update_points(L[:3, 3], pts)
+        true_poses.append(T)
+        mapping_poses.append(Tm)
+        stamps.append(stamp)
+        if cfg.keep_frames:
+            frames.append(SimFrame(sweep, stamp, stop, T, Tm, sw))
+        sweep += 1
+
     while True:
         ts = time.perf_counter()
         if predicted is not None:
             p_flat, p_in = stats.grid.local(predicted)
             n_before = stats.grid.acc.reshape(-1, 8)[p_flat, 0].copy()
+        path_sweeps, driven = 0, 0.0
+        if route is not None:  # drive: a sweep every sweep_every periods along the path, at rest each
+            e = int(cfg.sweep_every)
+            pos, heading = sample_along(route, cfg.speed * period_s * e)
+            depart = tick - 1  # the last sweep of the previous stop
+            for k in range(len(pos)):
+                Tk = make_pose([pos[k, 0], pos[k, 1], 0.0], euler_to_quat(0.0, 0.0, float(heading[k])))
+                take_sweep(Tk, depart + (k + 1) * e)
+            path_sweeps, driven = len(pos), path_length(route)
+            arrive = depart + int(math.ceil(driven / (cfg.speed * period_s) - 1e-9))
+            tick = max(arrive, depart + len(pos) * e + 1)  # the first sensor tick at the goal
+            route = None
+        stop_time = tick * period_s
         T = make_pose([pose[0], pose[1], 0.0], euler_to_quat(0.0, 0.0, pose[2]))
         for _ in range(cfg.scans_per_stop):
-            sw = sim.scan(T, noise, range_rng)
-            Tm = perturb_pose(T, cfg.pose_noise_level, pose_rng, cfg.noise_all_axes)
-            L = sim.lidar_pose(Tm)
-            pts = (sw.valid_points().astype(np.float64) @ L[:3, :3].T + L[:3, 3]).astype(np.float32)
-            stamp = start_ns + sweep * period
-            mapper.insert_points(pts, L[:3, 3])
-            stats.update_points(L[:3, 3], pts)
-            true_poses.append(T)
-            mapping_poses.append(Tm)
-            stamps.append(stamp)
-            if cfg.keep_frames:
-                frames.append(SimFrame(sweep, stamp, stop, T, Tm, sw))
-            sweep += 1
+            take_sweep(T, tick)
+            tick += 1
+        travelled += driven
         scan_s = time.perf_counter() - ts
         if predicted is not None and cfg.skip_missed:
             seen = stats.grid.acc.reshape(-1, 8)[p_flat, 0] > n_before
@@ -293,6 +329,8 @@ def run_exploration(
             "y": pose[1],
             "yaw": pose[2],
             "sweeps": sweep,
+            "path_sweeps": path_sweeps,
+            "time": stop_time,
             "discovered": disc,
             "Q": math.nan,
             "Q_occ": math.nan,
@@ -338,7 +376,14 @@ def run_exploration(
                 row.update(_q_columns(q))
             else:
                 st = last_plan.steps[0]
-                predicted = st.visible_cells
+                drive = cfg.motion == "drive"
+                # the cuboids the scans to come are predicted to see: with a teleport only the goal's
+                predicted = (
+                    st.visible_cells if drive or st.goal_visible_cells is None else st.goal_visible_cells
+                )
+                if drive:
+                    goal_ij = np.array(st.goal_cell) - last_plan.ground.origin
+                    route = path_waypoints(last_plan.ground, st.costmap, goal_ij, pose[:2])
                 decision.update(
                     goal_x=st.goal[0],
                     goal_y=st.goal[1],
@@ -359,7 +404,8 @@ def run_exploration(
             progress(stop, disc)
         if stop_reason:
             break
-        travelled += decision["path_length"]
+        if cfg.motion == "teleport":
+            travelled += decision["path_length"]
         pose = (decision["goal_x"], decision["goal_y"], decision["goal_yaw"])
         goals += 1
         stop += 1

@@ -99,9 +99,11 @@ def ground_masks(
 
 
 def ground_masks_pixels(
-    grid: VoxelGrid, lo, hi, ground_z: float = 0.0, height_band=DEFAULT_HEIGHT_BAND
+    grid: VoxelGrid, lo, hi, ground_z: float | np.ndarray = 0.0, height_band=DEFAULT_HEIGHT_BAND
 ) -> GroundMasks:
-    """`ground_masks` over the global pixel columns ``[lo, hi)`` (int (2,) each)."""
+    """`ground_masks` over the global pixel columns ``[lo, hi)`` (int (2,) each). ``ground_z``
+    may be an array of shape ``hi - lo``: each pixel column's own ground height (``--ground-z
+    auto``, `mapqual.core.nbv.ground_height`)."""
     lo_b, hi_b = float(height_band[0]), float(height_band[1])
     if not (math.isfinite(lo_b) and math.isfinite(hi_b)) or hi_b <= lo_b:
         raise ConfigError(
@@ -114,6 +116,27 @@ def ground_masks_pixels(
     obstacle = np.zeros_like(known)
     g_lo = grid.origin_key - KEY_OFFSET
     zc = (g_lo[2] + np.arange(grid.shape[2]) + 0.5) * res
+    if np.ndim(ground_z):  # a ground height per pixel column
+        gz = np.asarray(ground_z, dtype=np.float64)
+        a0 = np.maximum(lo, g_lo[:2])
+        a1 = np.minimum(hi, g_lo[:2] + np.array(grid.shape[:2]))
+        if np.all(a1 > a0):
+            thr = 0.0 if grid.kind == "logodds" else 0.5
+            _column_masks_local(
+                grid.values,
+                (a0 - g_lo[:2]).astype(np.int64),
+                (a1 - g_lo[:2]).astype(np.int64),
+                (a0 - lo).astype(np.int64),
+                np.ascontiguousarray(zc),
+                np.ascontiguousarray(gz),
+                res,
+                lo_b,
+                hi_b,
+                np.float32(thr),
+                known,
+                obstacle,
+            )
+        return GroundMasks(res, lo, known, obstacle)
     col = (zc >= ground_z - res) & (zc <= ground_z + hi_b)
     band = (zc >= ground_z + lo_b) & (zc <= ground_z + hi_b)
     a0 = np.maximum(lo, g_lo[:2])
@@ -152,6 +175,30 @@ def _column_masks(values, s0, s1, d0, col, band, thr, known, obstacle):
                 if col[k]:
                     kn = True
                 if band[k] and v > thr:
+                    ob = True
+            known[a, b] = kn
+            obstacle[a, b] = ob
+
+
+@njit(cache=True)
+def _column_masks_local(values, s0, s1, d0, zc, gz, res, lo_b, hi_b, thr, known, obstacle):
+    """`_column_masks` with the layers of each column from its own ground height ``gz[d]``."""
+    nz = values.shape[2]
+    for i in range(s0[0], s1[0]):
+        for j in range(s0[1], s1[1]):
+            a = i - s0[0] + d0[0]
+            b = j - s0[1] + d0[1]
+            g = gz[a, b]
+            kn = False
+            ob = False
+            for k in range(nz):
+                v = values[i, j, k]
+                if v != v:
+                    continue
+                z = zc[k]
+                if z >= g - res and z <= g + hi_b:
+                    kn = True
+                if z >= g + lo_b and z <= g + hi_b and v > thr:
                     ob = True
             known[a, b] = kn
             obstacle[a, b] = ob
@@ -214,10 +261,11 @@ def ground_grid(
     cell: float = 1.0,
     robot_radius: float = 0.5,
     height_band=DEFAULT_HEIGHT_BAND,
-    ground_z: float = 0.0,
+    ground_z=0.0,
     known_fraction: float = 0.5,
 ) -> GroundGrid:
-    """The ground grid at ``cell`` over the RES-aligned cover of ``bbox_xy`` (module docstring)."""
+    """The ground grid at ``cell`` over the RES-aligned cover of ``bbox_xy`` (module docstring);
+    ``ground_z`` one plane's height, or a `GroundHeights` (a height per cell, ``--ground-z auto``)."""
     b = check_bbox_xy(bbox_xy)
     cell = float(cell)
     n = cell / grid.res
@@ -231,7 +279,9 @@ def ground_grid(
     c_lo = np.floor(b[:2] / cell + 1e-9).astype(np.int64)
     c_hi = np.ceil(b[2:] / cell - 1e-9).astype(np.int64)
     shape = tuple(int(s) for s in c_hi - c_lo)
-    masks = ground_masks_pixels(grid, c_lo * n, c_hi * n, ground_z, height_band)
+    heights = ground_z if hasattr(ground_z, "pixels") else None  # a GroundHeights
+    gz = heights.pixels(c_lo, shape, n) if heights is not None else ground_z
+    masks = ground_masks_pixels(grid, c_lo * n, c_hi * n, gz, height_band)
     disk = np.argwhere(_disk(robot_radius / grid.res)) - int(math.floor(robot_radius / grid.res))
     kn = masks.known[: shape[0] * n, : shape[1] * n].reshape(shape[0], n, shape[1], n)
     frac = kn.mean(axis=(1, 3)).astype(np.float32)
@@ -245,7 +295,7 @@ def ground_grid(
         "cell": cell,
         "robot_radius": float(robot_radius),
         "height_band": [float(h) for h in height_band],
-        "ground_z": float(ground_z),
+        "ground_z": "auto" if heights is not None else float(ground_z),
         "known_fraction": float(known_fraction),
     }
     return GroundGrid(cell, c_lo, state, frac, masks, params)

@@ -14,7 +14,9 @@ each assuming the expected observations of the previous goals:
    (`mapqual.core.stats.grid.predicted_statistics`), for ``n_Ω`` also every sector swept
    by the move R → T as seen from the cuboid (shorter arc, `swept_sector_mask`);
 5. gain per cuboid, the surprisal of eq. 6.1 (`surprisal_gain`), ``E[I]`` = MEAN over the
-   visible cuboids (eq. 6.2; 0 when none is visible);
+   visible cuboids (eq. 6.2; 0 when none is visible); with ``gain="path"`` (beyond the
+   thesis, `mapqual.core.nbv.paths`) steps 3–5 take every sweep along the candidate's BFS path
+   too: the union of their visible cuboids, each counted once, with all their observations in Ĝ;
 6. utility ``E[I] − α·cost`` and NBV = argmax (eq. 6.3–6.4); when all gains lie within
    5 % of each other (``max − min ≤ 0.05·max``, all-zero included) a random candidate
    is chosen instead (seeded), as the reference code does.
@@ -54,6 +56,7 @@ from mapqual.core.nbv.grids import (
     ground_grid,
     inside_margin,
 )
+from mapqual.core.nbv.paths import merge_path_views, path_viewpoints, popcount
 from mapqual.core.nbv.policies import (  # noqa: F401 (S0_FLOOR, surprisal_gain, ...: re-exported)
     BASELINES,
     POLICIES,
@@ -71,7 +74,12 @@ from mapqual.core.nbv.visibility import (
     visible_cuboids,
 )
 from mapqual.core.stats.grid import (
+    MASK,
+    N_OBS,
+    R_MIN,
     RECORD,
+    UX,
+    UZ,
     StatsGrid,
     add_observation,
     predicted_statistics,
@@ -98,10 +106,13 @@ class PlanStep:
     candidates: dict  # columns x, y, ix, iy, path_cost, cost, gain, utility, n_visible, chosen
     costmap: object
     seconds: float = 0.0
-    visible_cells: np.ndarray | None = None  # (M, 3) global cuboids the goal is predicted to see
+    visible_cells: np.ndarray | None = None  # (M, 3) global cuboids the gain counted (path gain: the union)
+    goal_visible_cells: np.ndarray | None = None  # path gain: those the goal alone is predicted to see
+    ground_z: float | None = None  # the ground height at the goal (``--ground-z auto``; else the plane's)
 
     def row(self) -> dict:
-        return {
+        extra = {} if self.ground_z is None else {"ground_z": self.ground_z}
+        return extra | {
             "step": self.step,
             "x": self.goal[0],
             "y": self.goal[1],
@@ -161,11 +172,14 @@ class NBVPlanner:
         return POLICIES[self.config.policy]
 
     # ------------------------------------------------------------------ geometry
-    def _box(self, grid: VoxelGrid, stats: StatsGrid) -> np.ndarray:
+    def _box(self, grid: VoxelGrid, stats: StatsGrid, heights=None) -> np.ndarray:
         """The exploration box: ``bbox`` (four numbers: z from the ground to the map's top), by
         default the map's box from the ground plane (``ground_z``, not z = 0: a sensor-origin
-        frame such as KITTI's has its ground at -1.73 m) up."""
+        frame such as KITTI's has its ground at -1.73 m) up; with ``heights`` (a ground height
+        per cell) from the lowest of them."""
         ground_z, top = float(self.config.sensor.ground_z), float(grid.bbox_max[2])
+        if heights is not None:
+            ground_z = float(np.min(heights.z))
         if self.config.bbox is not None:
             return check_bbox(self.config.bbox, (ground_z, top))
         if top <= ground_z:
@@ -184,12 +198,16 @@ class NBVPlanner:
         rng: np.random.Generator | None = None,
         ground: GroundGrid | None = None,
         exclude: np.ndarray | None = None,
+        heights=None,
     ) -> Plan:
         """``steps`` greedy decisions from ``pose`` = (x, y, yaw); ``stats`` is not modified.
 
         ``exclude`` (optional, (K, 3) global cuboid cells) are left out of every visible set —
         the exploration loop passes the cuboids that a scan from a viewpoint predicted to
-        see them did not observe (``--skip-missed``).
+        see them did not observe (``--skip-missed``). ``heights`` (a
+        `mapqual.core.nbv.ground_height.GroundHeights`, ``--ground-z auto``): the ground height
+        per cell instead of the plane ``sensor.ground_z``, for the default box's bottom, the
+        ground grid's height band and each candidate's lidar height (ground + mount height).
         """
         t0 = time.perf_counter()
         cfg = self.config
@@ -201,12 +219,11 @@ class NBVPlanner:
                 f"{{parameter}} must be three finite numbers x y yaw; got {pose!r}", parameter="pose"
             )
         rng = rng if rng is not None else np.random.default_rng(0)
-        box = self._box(grid, stats)
+        box = self._box(grid, stats, heights)
         C = stats.cuboid
         if ground is None:
-            ground = ground_grid(
-                grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, cfg.height_band, cfg.sensor.ground_z
-            )
+            gz = heights if heights is not None else cfg.sensor.ground_z
+            ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, cfg.height_band, gz)
         geom = cfg.sensor
         iz_lo = int(math.floor((box[2] - stats.z_offset) / C + 1e-9))
         iz_hi = int(math.ceil((box[5] - stats.z_offset) / C - 1e-9)) - 1
@@ -235,6 +252,7 @@ class NBVPlanner:
             stencil = offset_stencil(geom, C, stats.z_offset, (iz_lo, iz_hi))
             if policy.needs_occupied:
                 occ_cuboids = _occupied_cuboids(grid, G)
+        stencils: dict = {}  # lidar height -> its stencil (``heights``)
         margin_ok = inside_margin(ground, box[[0, 1, 3, 4]], cfg.margin)
         base_cand = all_neighbours_free(ground.state) & margin_ok
         frontier = (
@@ -270,12 +288,26 @@ class NBVPlanner:
             gain = np.full(len(ij), np.nan)
             nvis = np.zeros(len(ij), np.int64)
             vis_sets = None
-            if needs_gain and reason is None:
+            lidar_z = None if heights is None else heights.at(cells) + geom.mount_height
+            path_state = None
+            if needs_gain and reason is None and cfg.gain == "path":
                 assert G is not None and blocking is not None  # set above when a gain is needed
-                _, vis = visible_cuboids(
-                    blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil
-                )
-                gain, nvis, vis_sets = self._gains(G, cells, vis, stencil, (x, y), occ_cuboids)
+                gain, nvis, vis_sets, path_state = self._path_gains(
+                    G, ground, cm, ij, cells, (x, y), blocking, grid.res, cell_box, stencil, occ_cuboids,
+                    heights, stencils,
+                )  # fmt: skip
+            elif needs_gain and reason is None:
+                assert G is not None and blocking is not None  # set above when a gain is needed
+                if heights is None:
+                    _, vis = visible_cuboids(
+                        blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, stencil
+                    )
+                    step_stencil = stencil
+                else:  # each candidate's lidar at its own ground + mount height
+                    step_stencil, vis = _visible_at_heights(
+                        blocking, grid.res, cells, geom, C, stats.z_offset, cell_box, lidar_z, stencils
+                    )
+                gain, nvis, vis_sets = self._gains(G, cells, vis, step_stencil, (x, y), occ_cuboids, lidar_z)
             util = gain - cfg.alpha * cost
             decision = Decision(gain, util, pc, dist[ij[:, 0], ij[:, 1]], rng)
             if reason is not None:  # no goal of the policy's kind
@@ -298,6 +330,8 @@ class NBVPlanner:
                 "n_visible": nvis,
                 "chosen": chosen,
             }
+            if lidar_z is not None:
+                table["ground_z"] = lidar_z - geom.mount_height
             step = PlanStep(
                 k,
                 (x, y, yaw),
@@ -314,23 +348,27 @@ class NBVPlanner:
                 table,
                 cm,
                 visible_cells=None if vis_sets is None else vis_sets[pick],
+                ground_z=None if lidar_z is None else float(lidar_z[pick] - geom.mount_height),
+                goal_visible_cells=None if path_state is None else path_state.goal_sets[pick],
             )
-            if G is not None and k + 1 < steps and vis_sets is not None:
-                self._apply_expected(G, vis_sets[pick], (gx, gy), (x, y))
+            if path_state is not None and k + 1 < steps:
+                path_state.apply(G, pick)
+            elif G is not None and k + 1 < steps and vis_sets is not None:
+                goal_z = None if lidar_z is None else float(lidar_z[pick])
+                self._apply_expected(G, vis_sets[pick], (gx, gy), (x, y), goal_z)
             step.seconds = time.perf_counter() - ts
             out.append(step)
             x, y, yaw = float(gx), float(gy), float(heading)
-        return Plan(
-            out,
-            ground,
-            {"planner": cfg.as_dict(), "bbox": box.tolist(), "steps": int(steps)},
-            time.perf_counter() - t0,
-        )
+        params = {"planner": cfg.as_dict(), "bbox": box.tolist(), "steps": int(steps)}
+        if heights is not None:
+            params["ground"] = heights.summary()
+        return Plan(out, ground, params, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ gains
-    def _gains(self, G: StatsGrid, cells, vis, stencil, robot_xy, occ_cuboids):
+    def _gains(self, G: StatsGrid, cells, vis, stencil, robot_xy, occ_cuboids, lidar_z=None):
         """The policy's gain per candidate (`Policy.score`) from each candidate's visible
-        cuboids (less the excluded ones) and their predicted statistics; also the counts and sets."""
+        cuboids (less the excluded ones) and their predicted statistics; also the counts and sets.
+        ``lidar_z``: each candidate's lidar height (default: the plane's ``sensor_z``)."""
         cfg = self.config
         geom = cfg.sensor
         n_obs_all = G.acc.reshape(-1, RECORD)[:, 0]
@@ -345,7 +383,8 @@ class NBVPlanner:
             nvis[k] = len(target)
             if not len(target):
                 continue
-            origin = np.array([(cells[k, 0] + 0.5) * G.cuboid, (cells[k, 1] + 0.5) * G.cuboid, geom.sensor_z])
+            sz = geom.sensor_z if lidar_z is None else float(lidar_z[k])
+            origin = np.array([(cells[k, 0] + 0.5) * G.cuboid, (cells[k, 1] + 0.5) * G.cuboid, sz])
             extra = None
             if self.policy.swept_sectors:
                 extra = swept_sector_mask(G.centre(target), robot_xy, origin[:2], G.sectors)
@@ -355,16 +394,131 @@ class NBVPlanner:
         ctx = ScoreContext(G, geom.sensor_range, occ_cuboids, self.model, cfg.model_group)
         return self.policy.score(visible, len(cells), ctx), nvis, sets
 
-    def _apply_expected(self, G: StatsGrid, target: np.ndarray, goal_xy, robot_xy) -> None:
-        """The predicted state: one observation of ``target`` from the goal, plus the swept sectors."""
+    def _path_gains(
+        self, G, ground, cm, ij, cells, robot_xy, blocking, res, cell_box, stencil, occ, heights, stencils
+    ):  # fmt: skip
+        """The path gain per candidate (``gain="path"``, `mapqual.core.nbv.paths`): its cuboids
+        are the union over the sweeps along its costmap path and at the goal, their predicted
+        statistics add every one of those observations. Returns ``(gains, counts, union sets,
+        _PathState)``."""
+        cfg = self.config
+        geom = cfg.sensor
+        C = G.cuboid
+        spacing = cfg.speed * cfg.sweep_period
+        vp_cells, ptr, vp, mult, goal = path_viewpoints(ground, cm, ij, robot_xy, spacing)
+        if heights is None:
+            st = stencil
+            _, vis = visible_cuboids(blocking, res, vp_cells, geom, C, G.z_offset, cell_box, st)
+            vp_z = np.full(len(vp_cells), geom.sensor_z)
+        else:  # each viewpoint's lidar at its own ground + mount height
+            vp_z = heights.at(vp_cells) + geom.mount_height
+            st, vis = _visible_at_heights(
+                blocking, res, vp_cells, geom, C, G.z_offset, cell_box, vp_z, stencils
+            )
+        m = merge_path_views(vis, st, vp_cells, vp_z, ptr, vp, mult, goal, cell_box, G, self._excluded)
+        rec = G.acc.reshape(-1, RECORD)
+        f = m["flat"]
+        n_now = rec[f, N_OBS]
+        n_hat = n_now + m["n_add"]
+        mask = rec.view(np.uint64)[f, MASK] | m["mask"]
+        if self.policy.swept_sectors and m["goal"].any():  # the move R -> T, as the point gain
+            g = m["goal"]
+            end = (cells[m["owner"][g]] + 0.5) * C
+            mask[g] |= swept_sector_mask(G.centre(m["cells"][g]), robot_xy, (end[:, 0], end[:, 1]), G.sectors)
+        su = rec[f, UX : UZ + 1] + m["su"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sig = np.where(n_hat > 1, 1.0 - np.linalg.norm(su, axis=1) / n_hat, 0.0)
+        pred_all = {
+            "n_obs": n_hat,
+            "r_min": np.minimum(rec[f, R_MIN], m["r_min"]),
+            "n_omega": popcount(mask),
+            "sigma_theta": np.clip(sig, 0.0, 1.0),
+            "inside": np.ones(len(f), bool),
+        }
+        observed = n_now > 0
+        bounds = np.r_[0, np.cumsum(m["counts"])]
+        visible, sets, goal_sets = [], [], []
+        for k in range(len(cells)):
+            a, b = int(bounds[k]), int(bounds[k + 1])
+            target = m["cells"][a:b]
+            sets.append(target)
+            goal_sets.append(target[m["goal"][a:b]])
+            if b > a:
+                pred = {name: v[a:b] for name, v in pred_all.items()}
+                visible.append(Visible(k, target, f[a:b], observed[a:b], pred))
+        ctx = ScoreContext(G, geom.sensor_range, occ, self.model, cfg.model_group)
+        gains = self.policy.score(visible, len(cells), ctx)
+        state = _PathState(bounds, f, pred_all, su, mask, goal_sets)
+        return gains, m["counts"].copy(), sets, state
+
+    def _apply_expected(self, G: StatsGrid, target: np.ndarray, goal_xy, robot_xy, goal_z=None) -> None:
+        """The predicted state: one observation of ``target`` from the goal (its lidar at
+        ``goal_z``, default the plane's), plus the swept sectors."""
         if not len(target):
             return
-        origin = np.array([goal_xy[0], goal_xy[1], self.config.sensor.sensor_z])
+        z = self.config.sensor.sensor_z if goal_z is None else goal_z
+        origin = np.array([goal_xy[0], goal_xy[1], z])
         add_observation(G, target, origin)
         flat, inside = G.local(target)
         swept = swept_sector_mask(G.centre(target), robot_xy, goal_xy, G.sectors)
         bits = G.acc.reshape(-1, RECORD).view(np.uint64)
         bits[flat[inside], 7] |= swept[inside]
+
+
+@dataclass
+class _PathState:
+    """The path gain's predicted statistics of every (candidate, cuboid) pair, to make the chosen
+    candidate's the predicted state of the next greedy step."""
+
+    bounds: np.ndarray
+    flat: np.ndarray
+    pred: dict
+    su: np.ndarray  # the predicted Σu (N, 3)
+    mask: np.ndarray
+    goal_sets: list
+
+    def apply(self, G: StatsGrid, k: int) -> None:
+        """Candidate ``k``'s path observed: its cuboids take their predicted n_obs, r_min, Σu
+        and sectors (r_sum and r_max, which no gain reads, keep their values)."""
+        a, b = int(self.bounds[k]), int(self.bounds[k + 1])
+        f = self.flat[a:b]
+        rec = G.acc.reshape(-1, RECORD)
+        rec[f, N_OBS] = self.pred["n_obs"][a:b]
+        rec[f, R_MIN] = self.pred["r_min"][a:b]
+        rec[f, UX : UZ + 1] = self.su[a:b]
+        rec.view(np.uint64)[f, MASK] = self.mask[a:b]
+
+
+def _visible_at_heights(blocking, res, cells, geom, cuboid, z_offset, cell_box, lidar_z, stencils):
+    """`visible_cuboids` for candidates whose lidars sit at their own heights ``lidar_z``: one
+    call per distinct height (its stencil cached in ``stencils``), the results on the union of
+    the stencils. Returns ``(union stencil (M, 3), visible (K, M) bool)``."""
+    from dataclasses import replace
+
+    key = np.round(np.asarray(lidar_z, dtype=np.float64), 9)
+    groups = {}
+    for h in np.unique(key):
+        g = replace(geom, ground_z=float(h) - geom.mount_height)
+        if h not in stencils:
+            stencils[h] = offset_stencil(g, cuboid, z_offset, (cell_box[4], cell_box[5]))
+        groups[h] = g
+    union = np.unique(np.concatenate([stencils[h] for h in groups] + [np.zeros((0, 3), np.int64)]), axis=0)
+    vis = np.zeros((len(cells), len(union)), bool)
+    for h, g in groups.items():
+        rows = np.flatnonzero(key == h)
+        st = stencils[h]
+        if not len(st):
+            continue
+        _, v = visible_cuboids(blocking, res, cells[rows], g, cuboid, z_offset, cell_box, st)
+        cols = _rows_in(union, st)
+        vis[np.ix_(rows, cols)] = v
+    return union, vis
+
+
+def _rows_in(union: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Index in ``union`` (unique rows) of each row of ``rows``."""
+    where = {tuple(r): i for i, r in enumerate(union.tolist())}
+    return np.array([where[tuple(r)] for r in rows.tolist()], dtype=np.int64)
 
 
 def _occupied_cuboids(grid: VoxelGrid, G: StatsGrid) -> np.ndarray:

@@ -5,11 +5,12 @@ varies for the statistics policies (``--alpha-sweep``; the baselines ignore it) 
 `exploration_task` runs one exploration and returns its per-stop table
 (`mapqual.core.nbv.exploration`). Generated worlds travel as their generation parameters
 (`sim_world.generate_world` is deterministic), so remote workers need no shared files;
-given world folders travel as paths (they must be readable by the workers), and so does
-the quality model file. This module reads neither: the tasks and checks read them with the
-``load_world`` / ``load_model`` functions their caller binds (the formats layer's
-``study_inputs.exploration_task`` and ``study_inputs.check_policy_tasks`` bind the world
-folder and predictor file readers). Seeds come
+given world folders are named in the specs by their paths, and so is the quality model
+file. This module reads neither: the tasks and checks get them from the ``load_world`` /
+``load_model`` functions their caller binds (the formats layer's
+``study_inputs.exploration_task`` and ``study_inputs.check_policy_tasks`` take them from
+the objects ``study_inputs.policy_inputs`` read on the client, which the runner sends to
+every worker, else from the files). Seeds come
 from `study_runner.task_seed(seed, world, noise, run)`: every policy of one (world,
 noise, run) starts from the same pose with the same noise streams. `policy_tasks` ends with
 `check_policy_tasks`: every world is loaded and every parameter goes through the checks
@@ -21,7 +22,12 @@ Summaries (Q in the study's ``q_norm``: with ``thesis`` every run's table is ren
 * `resample_curve`: Q as a function of the discovered ratio on a common grid — at ``d``
   the Q of the first stop whose discovered ratio reached ``d`` (NaN beyond the run's
   last stop);
-* `curve_bands`: per (world type, policy) the mean, min and max over runs (Fig. 6.2);
+* `path_curve`: Q as a function of the travelled path length on a common grid (`path_grid`)
+  — at ℓ the Q of the last stop reached within ℓ metres (NaN beyond the run's path);
+* `curve_bands`: per (world type, policy) the mean, min and max over runs (Fig. 6.2, and
+  the same against path length); a path-gain run's policy is ``POLICY+path``;
+* the paired tests of each policy against each baseline (STUDY/tests.csv) are in
+  `mapqual.core.nbv.significance`;
 * `policy_summary`: per (world type or ``all``, policy, α) the mean Q at 30/50/70 %
   discovered (a run's Q at a ratio is that of its first stop that reached it — for ratios
   below its first stop, the first stop's; runs that never reach a ratio are left out of
@@ -65,9 +71,14 @@ def policy_tasks(
     check: bool = True,
     load_world: Callable | None = None,
     load_model: Callable | None = None,
+    gains=("point",),
 ) -> list[TaskSpec]:
     """Tasks for every combination; ``worlds`` items are ``{"name", "type", "generate": {...}}``
-    or ``{"name", "type", "path"}``.
+    or ``{"name", "type", "path"}``. ``runs``: the seeds (``--seeds``) per (world, noise level,
+    policy). ``gains``: the gains the gain policies (statistics, quality) run with — each gain
+    other than ``point`` adds a run per policy and α, with ``gain`` set in its exploration
+    parameters and ``-GAIN`` ending its id (a point-gain task keeps the parameters and id it
+    had before gains were a study dimension, so older study folders resume).
 
     ``check`` (default): `check_policy_tasks` on the result (with ``load_world`` and
     ``load_model``) — every world is loaded and every parameter checked as the tasks
@@ -89,7 +100,13 @@ def policy_tasks(
                 f"{sorted(POSE_NOISE_LEVELS)}"
             )
     if int(runs) != runs or runs < 1:
-        raise StudyError(f"--runs must be a positive integer; got {runs!r}")
+        raise StudyError(f"--seeds must be a positive integer; got {runs!r}")
+    from mapqual.core.nbv.config import GAINS
+
+    gains = list(dict.fromkeys(gains)) or ["point"]
+    for g in gains:
+        if g not in GAINS:
+            raise StudyError(f"--gains: unknown gain {g!r}; expected some of {', '.join(GAINS)}")
     alphas = sorted({float(a) for a in alphas} | {float(default_alpha)})
     tasks = []
     for w in worlds:
@@ -98,18 +115,23 @@ def policy_tasks(
                 ss = task_seed(int(seed), w["name"], int(lvl), r)
                 run_seed = int(ss.generate_state(1)[0])
                 for p in policies:
-                    for a in alphas if p in ALPHA_POLICIES else [None]:
-                        tid = f"{w['name']}-n{lvl}-r{r}-{p}" + ("" if a is None else f"-a{_alpha_tag(a)}")
-                        params = {
-                            "world": w,
-                            "noise": int(lvl),
-                            "run": r,
-                            "policy": p,
-                            "alpha": default_alpha if a is None else a,
-                            "seed": run_seed,
-                            "explore": dict(explore),
-                        }
-                        tasks.append(TaskSpec(tid, params))
+                    for g in gains if POLICIES[p].needs_stats else ["point"]:
+                        for a in alphas if p in ALPHA_POLICIES else [None]:
+                            tid = f"{w['name']}-n{lvl}-r{r}-{p}" + ("" if a is None else f"-a{_alpha_tag(a)}")
+                            ex = dict(explore)
+                            if g != "point":
+                                tid += f"-{g}"
+                                ex["gain"] = g
+                            params = {
+                                "world": w,
+                                "noise": int(lvl),
+                                "run": r,
+                                "policy": p,
+                                "alpha": default_alpha if a is None else a,
+                                "seed": run_seed,
+                                "explore": ex,
+                            }
+                            tasks.append(TaskSpec(tid, params))
     if check:
         check_policy_tasks(tasks, load_world, load_model)
     return tasks
@@ -185,6 +207,7 @@ def exploration_task(
         "stop_reason": res.stop_reason,
         "seconds": res.seconds,
         "goals": int(len(t["stop"]) - 1),
+        "gain": str(p["explore"].get("gain", "point")),
     }
     return TaskOutput(table, meta)
 
@@ -246,7 +269,7 @@ def check_policy_tasks(
     seen: set = set()
     for t in tasks:
         p = t.params
-        key = (p["world"]["name"], p["policy"], p["alpha"], p["noise"])
+        key = (p["world"]["name"], p["policy"], p["alpha"], p["noise"], p["explore"].get("gain"))
         if key in seen:
             continue
         seen.add(key)
@@ -314,11 +337,36 @@ def study_tables(results, q_norm: str = "thesis") -> tuple[dict, dict | None]:
     return {tid: normalise_table(t, q_norm, bounds) for tid, t in results.tables.items()}, bounds
 
 
-def run_rows(results, q_norm: str = "thesis") -> list[dict]:
+def path_grid(tables, points: int = 101) -> np.ndarray:
+    """A common path-length grid (m) for the Q-against-path curves: 0 to the longest run's path."""
+    longest = max((float(np.nanmax(t["travelled"])) for t in tables if len(t["travelled"])), default=0.0)
+    return np.linspace(0.0, max(longest, 1e-9), int(points))
+
+
+def path_curve(travelled: np.ndarray, q: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Q at each path length of ``grid``: Q of the last stop (with a Q) reached within that many
+    metres — the map held after driving so far; NaN beyond the run's path."""
+    t = np.maximum.accumulate(np.asarray(travelled, dtype=np.float64))
+    q = np.asarray(q, dtype=np.float64)
+    ok = np.isfinite(q)
+    t, q = t[ok], q[ok]
+    out = np.full(len(grid), np.nan)
+    if not len(t):
+        return out
+    idx = np.maximum(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0)
+    out[:] = q[idx]
+    out[grid > t[-1] + 1e-9] = np.nan
+    return out
+
+
+def run_rows(results, q_norm: str = "thesis", grid_by_path: np.ndarray | None = None) -> list[dict]:
     """One summary record per run from a `StudyResults` (tables + meta), Q in ``q_norm``
-    (`study_tables`)."""
+    (`study_tables`); ``curve`` on `D_GRID`, ``path_curve`` on ``grid_by_path`` (default:
+    `path_grid` of the study)."""
     rows = []
     tables, _ = study_tables(results, q_norm)
+    if grid_by_path is None:
+        grid_by_path = path_grid(tables.values())
     for tid, table in tables.items():
         m = results.meta[tid]
         curve = resample_curve(table["discovered"], table["Q"])
@@ -326,6 +374,7 @@ def run_rows(results, q_norm: str = "thesis") -> list[dict]:
         rec = {
             "task": tid,
             **{k: m[k] for k in ("world", "type", "policy", "alpha", "noise", "run", "goals", "stop_reason")},
+            "gain": m.get("gain", "point"),
             "final_discovered": float(np.max(table["discovered"])),
             "final_Q": float(table["Q"][-1]),
             **{
@@ -333,8 +382,10 @@ def run_rows(results, q_norm: str = "thesis") -> list[dict]:
                 for k in ("Q_occ", "Q_empty", "Q_observed", "observed_fraction")
             },
             "path_length": float(table["travelled"][-1]),
+            "seconds": float(m.get("seconds", math.nan)),  # the run's wall time (one core)
             "auc": _auc(reached),
             "curve": curve,
+            "path_curve": path_curve(table["travelled"], table["Q"], grid_by_path),
             "decision_seconds": float(np.nanmean(table["decision_seconds"]))
             if np.isfinite(table["decision_seconds"]).any()
             else math.nan,
@@ -345,14 +396,18 @@ def run_rows(results, q_norm: str = "thesis") -> list[dict]:
     return rows
 
 
-def curve_bands(rows: list[dict], default_alpha: float) -> dict:
-    """{(type, policy): (mean, min, max)} over runs at the default α (baselines: all their runs)."""
+def curve_bands(rows: list[dict], default_alpha: float, key: str = "curve") -> dict:
+    """{(type, policy): (mean, min, max, runs)} of the rows' ``key`` curves (``curve``: Q against
+    discovered, ``path_curve``: against path length) over runs at the default α (baselines:
+    all their runs); a path-gain run's policy is named ``POLICY+path``."""
+    from mapqual.core.nbv.significance import policy_label
+
     out: dict = {}
     groups: dict = {}
     for r in rows:
         if r["policy"] in ALPHA_POLICIES and not math.isclose(r["alpha"], default_alpha):
             continue
-        groups.setdefault((r["type"], r["policy"]), []).append(r["curve"])
+        groups.setdefault((r["type"], policy_label(r)), []).append(r[key])
     for key, curves in sorted(groups.items()):
         c = np.array(curves)
         with np.errstate(all="ignore"):
@@ -370,12 +425,15 @@ def _mean(v) -> float:
 
 
 def policy_summary(rows: list[dict], by_type: bool = True) -> list[dict]:
-    """Aggregate rows per (type or 'all', policy, α): means of Q@levels, AUC, goals, path length."""
+    """Aggregate rows per (type or 'all', policy, α): means of Q@levels, AUC, goals, path length.
+    A path-gain run's policy is ``POLICY+path`` (`significance.policy_label`)."""
+    from mapqual.core.nbv.significance import policy_label
+
     groups: dict = {}
     for r in rows:
         a = r["alpha"] if r["policy"] in ALPHA_POLICIES else math.nan
         for t in (r["type"], "all") if by_type else ("all",):
-            groups.setdefault((t, r["policy"], a), []).append(r)
+            groups.setdefault((t, policy_label(r), a), []).append(r)
     out = []
     order = {p: i for i, p in enumerate(POLICIES)}
     for (t, p, a), rs in sorted(
@@ -383,7 +441,8 @@ def policy_summary(rows: list[dict], by_type: bool = True) -> list[dict]:
         key=lambda kv: (
             kv[0][0] == "all",
             kv[0][0],
-            order[kv[0][1]],
+            order[kv[0][1].split("+")[0]],
+            kv[0][1],
             -1 if math.isnan(kv[0][2]) else kv[0][2],
         ),
     ):

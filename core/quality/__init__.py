@@ -41,6 +41,7 @@ _EXPORTS = {
     "dkl_unknown": "metric_inputs",
     "error_metric_names": "registry",
     "evaluate_cuboids": "metrics",
+    "extract_common_cuboids": "cuboids",
     "extract_cuboids": "cuboids",
     "extract_reference_cuboids": "cuboids",
     "fmt": "registry",

@@ -371,3 +371,98 @@ def attach_map(cset: CuboidSet, map_grid: VoxelGrid) -> CuboidSet:
     return CuboidSet(
         cset.gt, rec, cset.index, cset.res, cset.cuboid, cset.z_offset, cset.frame_id, cset.occ, obs, meta
     )
+
+
+def _map_blocks(map_grid: VoxelGrid, index: np.ndarray, n: int, zoff: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K, n, n, n) float32 map probabilities of the cuboids ``index`` (unknown = 0.5, also
+    outside the map's grid) and (K,) bool: the cuboid lies wholly inside the grid."""
+    k = len(index)
+    rec = np.full((k, n, n, n), np.float32(0.5), dtype=np.float32)
+    if not k:
+        return rec, np.zeros(0, bool)
+    p = map_grid.probability(unknown=0.5)
+    start = index * n + np.array([0, 0, zoff]) - (map_grid.origin_key - KEY_OFFSET)  # (K, 3) array index
+    shape = np.array(p.shape)
+    inside = np.all((start >= 0) & (start + n <= shape), axis=1)
+    lo, hi = np.clip(start, 0, shape), np.clip(start + n, 0, shape)
+    for r in np.flatnonzero(np.all(hi > lo, axis=1)):
+        (a0, a1, a2), (b0, b1, b2) = lo[r], hi[r]
+        o = lo[r] - start[r]
+        rec[r, o[0] : o[0] + b0 - a0, o[1] : o[1] + b1 - a1, o[2] : o[2] + b2 - a2] = p[a0:b0, a1:b1, a2:b2]
+    return rec, inside
+
+
+def extract_common_cuboids(
+    map_grids: list[VoxelGrid],
+    ref: VoxelGrid | CuboidSet,
+    cuboid: float = 1.0,
+    z_offset: float = 0.0,
+    crop=None,
+) -> tuple[list[CuboidSet], list[int]]:
+    """Algorithm 1 for several maps against one reference, on ONE cuboid set for all.
+
+    The set is the reference's whole RES-aligned cuboids (a cuboids file's own, for a
+    `CuboidSet`) inside the ``crop`` box when one is given, otherwise those lying wholly
+    inside at least one map's grid (the union of the maps' space). A cuboid a map's grid does
+    not wholly cover stays in that map's set: its voxels outside the grid are unknown
+    (p = 0.5), as unobserved voxels inside a map are, so the cuboid is unobserved unless the
+    map observed its part. For one map without ``crop`` this is `extract_cuboids`' set.
+    Returns one `CuboidSet` per map (same ``index``, ``gt`` and ``occ``; ``rec`` and
+    ``observed`` the map's) and, per map, how many cuboids its grid does not wholly cover.
+    """
+    if not map_grids:
+        raise ConfigError("no map to compare")
+    res = ref.res
+    for g in map_grids:
+        if not np.isclose(g.res, res, rtol=RES_RTOL, atol=0.0):
+            raise GridError(
+                f"map and reference resolutions differ: map res={g.res!r} m, reference res={res!r} m; "
+                "rebuild one at the other's resolution"
+            )
+    n = voxels_per_cuboid(cuboid, res)
+    if isinstance(ref, CuboidSet):
+        zoff = _z_offset_voxels(ref.z_offset, res)
+        cuboid, z_offset = ref.cuboid, ref.z_offset
+        base = ref.subset(np.arange(len(ref)))
+        if crop is not None:
+            c_lo, c_hi = _crop_voxels(crop, res)
+            s = base.index * n + np.array([0, 0, zoff])
+            base = base.subset(np.flatnonzero(np.all((s >= c_lo) & (s + n <= c_hi), axis=1)))
+        ref_meta = dict(ref.metadata)
+        frame = ref.frame_id
+    else:
+        zoff = _z_offset_voxels(z_offset, res)
+        box = crop
+        if box is None:  # the maps' hull (voxel boundaries); the union is kept below
+            lo = np.min([g.origin_key - KEY_OFFSET for g in map_grids], axis=0)
+            hi = np.max([g.origin_key - KEY_OFFSET + np.array(g.shape) for g in map_grids], axis=0)
+            box = (*(lo * res), *(hi * res))
+        base = extract_reference_cuboids(ref, cuboid, z_offset, box, occupied_only=False)
+        ref_meta = {"reference": base.metadata["reference"]}
+        frame = ref.frame_id
+    blocks = [_map_blocks(g, base.index, n, zoff) for g in map_grids]
+    if crop is None:  # the union of the maps' grids
+        keep = np.flatnonzero(np.any([inside for _, inside in blocks], axis=0))
+        if not keep.size:
+            raise GridError(
+                f"no whole {cuboid:g} m cuboid of the reference lies inside any of the {len(map_grids)} "
+                "maps' grids; nothing to compare"
+            )
+        base = base.subset(keep)
+        blocks = [(rec[keep], inside[keep]) for rec, inside in blocks]
+    out, outside = [], []
+    for g, (rec, inside) in zip(map_grids, blocks, strict=True):
+        meta = ref_meta | {
+            "map": g.describe() | {"source": g.metadata.get("source")},
+            "reference_only": False,
+            "common_cuboids": {"maps": len(map_grids), "outside_this_map": int((~inside).sum())},
+        }
+        if g.frame_id != frame:
+            meta["frame_warning"] = f"map frame {g.frame_id!r} differs from reference frame {frame!r}"
+        out.append(
+            CuboidSet(
+                base.gt, rec, base.index, res, float(cuboid), float(z_offset), frame, base.occ, None, meta
+            )
+        )
+        outside.append(int((~inside).sum()))
+    return out, outside

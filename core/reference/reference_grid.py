@@ -65,6 +65,14 @@ def _scaled(coords: np.ndarray, res: float) -> np.ndarray:
     return c32.astype(np.float64) * (1.0 / res)
 
 
+def _beyond_key_range(lo_m, hi_m, res: float) -> ReferenceError_:
+    return ReferenceError_(
+        f"the reference spans {np.asarray(lo_m).tolist()} .. {np.asarray(hi_m).tolist()} m, beyond OctoMap's "
+        f"key range (±{KEY_OFFSET * res:g} m at res {res} m); move the data near the origin (--recentre auto "
+        "or 'X Y Z', --frame-transform) or crop it"
+    )
+
+
 def grid_box(
     lo_idx: np.ndarray, hi_idx: np.ndarray, res: float, crop=None, pad: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -84,12 +92,7 @@ def grid_box(
         raise ConfigError(f"--pad must be >= 0 voxels; got {pad!r}")
     lo, hi = lo - pad, hi + pad
     if np.any(lo < -KEY_OFFSET) or np.any(hi >= KEY_OFFSET):
-        lo_m, hi_m = lo * res, (hi + 1) * res
-        raise ReferenceError_(
-            f"the reference spans {lo_m.tolist()} .. {hi_m.tolist()} m, beyond OctoMap's key range "
-            f"(±{KEY_OFFSET * res:g} m at res {res} m); move the data near the origin (--frame-transform) or "
-            "crop it"
-        )
+        raise _beyond_key_range(lo * res, (hi + 1) * res, res)
     n = int(np.prod(hi - lo + 1))
     if n > MAX_VOXELS:
         raise ReferenceError_(
@@ -257,17 +260,19 @@ def reference_from_clouds(
     scaled = _scaled(pts, res)
     if not np.all(np.isfinite(scaled)):
         raise ReferenceError_("point coordinates exceed the float32 range OctoMap keys with")
-    idx = np.floor(scaled).astype(np.int64)
     n_in = pts.shape[0]
     source_bbox = [pts.min(axis=0).tolist(), pts.max(axis=0).tolist()]  # before any crop
     c = _check_crop(crop)
-    if c is not None:
+    if c is not None:  # in voxel units before the keys are made (floor(s) >= lo iff s >= lo)
         clo = np.floor(c[:3] * inv).astype(np.int64)
         chi = np.ceil(c[3:] * inv).astype(np.int64) - 1
-        keep = np.all((idx >= clo) & (idx <= chi), axis=1)
-        pts, idx = pts[keep], idx[keep]
+        keep = np.all((scaled >= clo) & (scaled < chi + 1), axis=1)
+        pts, scaled = pts[keep], scaled[keep]
         if pts.shape[0] == 0:
             raise ReferenceError_(f"--crop {c.tolist()} keeps none of the {n_in} points")
+    if np.any(scaled < -KEY_OFFSET) or np.any(scaled >= KEY_OFFSET):  # the real extent, before int64 keys
+        raise _beyond_key_range(pts.min(axis=0), pts.max(axis=0), res)
+    idx = np.floor(scaled).astype(np.int64)
     n_outliers = 0
     if outlier_removal is not None:
         k, ratio = outlier_removal

@@ -32,3 +32,4 @@ class ExperimentConfig:
     range_noise: bool = True
     seed: int = 0
     start_ns: int = 1_000_000_000  # first stamp (ROS time 0 means "unset" to many tools)
+    motion_during_sweep: bool = False  # drives: each column from the pose at its firing time (skewed)

@@ -13,6 +13,11 @@
 
 `Experiment` is iterable (len = number of sweeps) and yields `SimFrame`: the stamp, the true
 base pose, the noisy mapping pose (thesis Table 3.2 levels, per sweep) and the organized sweep.
+A sweep is taken from its stamp's pose, as if the robot stood still while the lidar turned,
+unless ``motion_during_sweep`` (drives only: waypoints, front, lat): then every column is
+cast from the pose at its own firing time on the driven path (`LidarModel.column_times_ns`),
+so the sweep is skewed as a real spinning lidar's is, and `SimFrame.sweep_poses` holds the
+true poses during the sweep (what the bag's ``/tf`` then records, `SWEEP_POSE_SAMPLES` of them).
 Seeds: the trajectory, the range noise and the pose noise draw from separate streams, so
 switching one noise off leaves the rest identical.
 """
@@ -33,6 +38,8 @@ from mapqual.core.sim.lidar import LidarScan, LidarSimulator
 from mapqual.core.sim.noise import RangeNoise, perturb_pose, pose_noise_sigmas
 from mapqual.core.sim.world import World
 
+SWEEP_POSE_SAMPLES = 11  # true poses recorded per sweep moving during the sweep (every ~10 ms at 10 Hz)
+
 
 @dataclass
 class SimFrame:
@@ -42,6 +49,8 @@ class SimFrame:
     true_pose: np.ndarray  # 4x4 base pose in the world
     mapping_pose: np.ndarray  # 4x4, true pose + localisation noise
     sweep: LidarScan
+    # [(ns after stamp_ns, 4x4 true base pose)] while the sweep is taken; None: at rest (true_pose)
+    sweep_poses: list | None = None
 
 
 def _rng(seed: int, stream: int) -> np.random.Generator:
@@ -125,21 +134,49 @@ def _base_pose(x: float, y: float, yaw: float) -> np.ndarray:
     return make_pose([x, y, 0.0], euler_to_quat(0.0, 0.0, yaw))
 
 
-def _drive(
-    keys: list[tuple[float, float, float, float]], rate_hz: float
-) -> list[tuple[int, np.ndarray, int]]:
-    """Sample keyframes (t, x, y, yaw) at the sensor rate: [(k, pose, segment index)]."""
-    t = np.array([k[0] for k in keys])
-    xyz = np.array([k[1:] for k in keys])
-    yaw = np.unwrap(xyz[:, 2])
+class DrivenPath:
+    """A drive through keyframes ``(t s, x, y, yaw)``, linear in x, y and yaw between them;
+    ``pose(t)`` is the base pose at any time (the last keyframe's after the end)."""
+
+    def __init__(self, keys: list[tuple[float, float, float, float]]) -> None:
+        self.t = np.array([k[0] for k in keys])
+        xyz = np.array([k[1:] for k in keys])
+        self.xyyaw = np.c_[xyz[:, :2], np.unwrap(xyz[:, 2])]
+
+    def segment(self, tk: float) -> tuple[int, float]:
+        t = self.t
+        seg = int(min(np.searchsorted(t, tk, side="right") - 1, len(t) - 2))
+        a = 0.0 if t[seg + 1] == t[seg] else min((tk - t[seg]) / (t[seg + 1] - t[seg]), 1.0)
+        return seg, a
+
+    def pose(self, tk: float) -> np.ndarray:
+        seg, a = self.segment(tk)
+        x, y, th = (1 - a) * self.xyyaw[seg] + a * self.xyyaw[seg + 1]
+        return _base_pose(x, y, th)
+
+    def poses(self, ts: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) base poses at the times ``ts`` (s), vectorised `pose`."""
+        t = self.t
+        ts = np.asarray(ts, dtype=np.float64)
+        seg = np.minimum(np.searchsorted(t, ts, side="right") - 1, len(t) - 2)
+        span = t[seg + 1] - t[seg]
+        a = np.where(span == 0, 0.0, np.minimum((ts - t[seg]) / np.where(span == 0, 1.0, span), 1.0))[:, None]
+        x, y, th = ((1 - a) * self.xyyaw[seg] + a * self.xyyaw[seg + 1]).T
+        out = np.zeros((len(ts), 4, 4))
+        c, s = np.cos(th), np.sin(th)
+        out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = c, -s, s, c
+        out[:, 2, 2] = out[:, 3, 3] = 1.0
+        out[:, 0, 3], out[:, 1, 3] = x, y
+        return out
+
+
+def _drive(path: DrivenPath, rate_hz: float) -> list[tuple[int, np.ndarray, int]]:
+    """Sample a driven path at the sensor rate: [(k, pose, segment index)]."""
     out = []
-    n = int(np.floor(t[-1] * rate_hz + 1e-9)) + 1
+    n = int(np.floor(path.t[-1] * rate_hz + 1e-9)) + 1
     for k in range(n):
         tk = k / rate_hz
-        seg = int(min(np.searchsorted(t, tk, side="right") - 1, len(t) - 2))
-        a = 0.0 if t[seg + 1] == t[seg] else (tk - t[seg]) / (t[seg + 1] - t[seg])
-        x, y, th = (1 - a) * np.r_[xyz[seg, :2], yaw[seg]] + a * np.r_[xyz[seg + 1, :2], yaw[seg + 1]]
-        out.append((k, _base_pose(x, y, th), seg))
+        out.append((k, path.pose(tk), path.segment(tk)[0]))
     return out
 
 
@@ -198,6 +235,13 @@ def straight_line(world: World, cfg: ExperimentConfig) -> tuple[np.ndarray, np.n
 
 def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list[tuple[int, np.ndarray, int]]:
     """[(sweep index, true base pose 4x4, stop/segment index)] of an experiment."""
+    return plan_path(world, cfg, rate_hz)[0]
+
+
+def plan_path(
+    world: World, cfg: ExperimentConfig, rate_hz: float
+) -> tuple[list[tuple[int, np.ndarray, int]], DrivenPath | None]:
+    """`plan_trajectory` and the driven path (None for random / stops: the robot scans at rest)."""
     if cfg.kind not in EXPERIMENTS:
         raise SimulationError(f"unknown experiment {cfg.kind!r}; expected one of {', '.join(EXPERIMENTS)}")
     for name in ("speed", "yaw_rate", "line_length"):
@@ -219,7 +263,7 @@ def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list
             poses = read_stops(cfg.file, world, cfg.robot_radius)
         return [
             (i * cfg.scans_per_stop + j, T, i) for i, T in enumerate(poses) for j in range(cfg.scans_per_stop)
-        ]
+        ], None
     if cfg.kind == "waypoints":
         if cfg.file is None:
             raise SimulationError("the waypoints experiment needs a waypoints FILE")
@@ -232,11 +276,13 @@ def plan_trajectory(world: World, cfg: ExperimentConfig, rate_hz: float) -> list
                     f"{cfg.file}: the straight path from waypoint {i + 1} to {i + 2} hits an asset near "
                     f"({p[0]:.2f}, {p[1]:.2f})"
                 )
-        return _drive(_waypoint_keys(wps, cfg.speed, cfg.yaw_rate), rate_hz)
+        path = DrivenPath(_waypoint_keys(wps, cfg.speed, cfg.yaw_rate))
+        return _drive(path, rate_hz), path
     a, b = straight_line(world, cfg)
     heading = float(np.arctan2(b[1] - a[1], b[0] - a[0]))
     T = float(np.linalg.norm(b - a)) / cfg.speed
-    return _drive([(0.0, a[0], a[1], heading), (T, b[0], b[1], heading)], rate_hz)
+    path = DrivenPath([(0.0, a[0], a[1], heading), (T, b[0], b[1], heading)])
+    return _drive(path, rate_hz), path
 
 
 class Experiment:
@@ -252,7 +298,7 @@ class Experiment:
         pose_noise_sigmas(config.pose_noise_level)  # validate early
         self.world, self.simulator, self.config = world, simulator, config
         self.noise = (noise or RangeNoise()) if config.range_noise else None
-        self.plan = plan_trajectory(world, config, simulator.sensor.rate_hz)
+        self.plan, self.path = plan_path(world, config, simulator.sensor.rate_hz)
 
     def __len__(self) -> int:
         return len(self.plan)
@@ -260,11 +306,21 @@ class Experiment:
     def __iter__(self) -> Iterator[SimFrame]:
         cfg = self.config
         range_rng, pose_rng = _rng(cfg.seed, 1), _rng(cfg.seed, 2)
-        period = self.simulator.sensor.period_ns
+        sensor = self.simulator.sensor
+        period = sensor.period_ns
+        moving = bool(cfg.motion_during_sweep) and self.path is not None
+        col_t = sensor.column_times_ns().astype(np.int64)
+        offsets = np.rint(np.linspace(0, col_t[-1], SWEEP_POSE_SAMPLES)).astype(np.int64)
         for k, T, stop in self.plan:
-            sweep = self.simulator.scan(T, self.noise, range_rng)
+            cols = samples = None
+            if moving:
+                assert self.path is not None
+                t0 = k / sensor.rate_hz  # the plan's time of sweep k (`_drive`)
+                cols = self.path.poses(t0 + col_t * 1e-9)
+                samples = list(zip(offsets.tolist(), self.path.poses(t0 + offsets * 1e-9)))
+            sweep = self.simulator.scan(T, self.noise, range_rng, column_poses=cols)
             noisy = perturb_pose(T, cfg.pose_noise_level, pose_rng, cfg.noise_all_axes)
-            yield SimFrame(k, int(cfg.start_ns + k * period), stop, T, noisy, sweep)
+            yield SimFrame(k, int(cfg.start_ns + k * period), stop, T, noisy, sweep, samples)
 
 
 def pose_xyyaw(T: np.ndarray) -> tuple[float, float, float]:

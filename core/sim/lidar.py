@@ -13,8 +13,12 @@ bpearl     32        0 .. 90° (dome)   1800     10 Hz   0.1 m      30 m
 
 Organisation follows the Ouster driver: row 0 is the highest beam (the VLP-16 keeps the
 Velodyne ring order, ring 0 lowest), column ``j`` looks at azimuth ``-2πj/W`` (the sensor
-spins clockwise seen from above, column 0 along +x of the lidar frame). A sweep is
-instantaneous (no motion distortion). A ray returns when it hits the mesh with
+spins clockwise seen from above, column 0 along +x of the lidar frame). Column ``j`` fires
+at ``j / (columns x rate)`` s after the sweep's start (`LidarModel.column_times_ns`, the
+Ouster driver's per-point ``t``); a sweep is taken from one pose (no motion distortion)
+unless `LidarSimulator.scan` is given one pose per column (``column_poses``: the sensor
+moving during the sweep, every column measured in its own frame, as a real spinning lidar
+does). A ray returns when it hits the mesh with
 ``min_range < r0 <= max_range``; range noise (`sim_noise`) then applies.
 
 Custom sensors come from YAML: ``columns``, ``rate_hz``, ``min_range``, ``max_range`` and
@@ -56,6 +60,10 @@ class LidarModel:
     @property
     def period_ns(self) -> int:
         return int(round(1e9 / self.rate_hz))
+
+    def column_times_ns(self) -> np.ndarray:
+        """(columns,) uint32 firing time of each column, ns after the sweep's first one."""
+        return np.rint(np.arange(self.columns) * (self.period_ns / self.columns)).astype(np.uint32)
 
     def azimuths(self) -> np.ndarray:
         return -2.0 * np.pi * np.arange(self.columns) / self.columns
@@ -247,17 +255,36 @@ class LidarSimulator:
         return np.asarray(base_pose, dtype=np.float64) @ self.mount
 
     def scan(
-        self, base_pose: np.ndarray, noise: RangeNoise | None = None, rng: np.random.Generator | None = None
+        self,
+        base_pose: np.ndarray,
+        noise: RangeNoise | None = None,
+        rng: np.random.Generator | None = None,
+        column_poses: np.ndarray | None = None,
     ) -> LidarScan:
-        """Sweep at the true base pose (4x4 in the world frame); ``noise`` needs ``rng``."""
+        """Sweep at the true base pose (4x4 in the world frame); ``noise`` needs ``rng``.
+
+        ``column_poses`` (columns, 4, 4): the true base pose at each column's firing time
+        (a sensor moving during the sweep); each column is cast from, and measured in, its
+        own lidar pose, so the sweep is skewed like a real one. ``base_pose`` is then unused.
+        """
         T = self.lidar_pose(base_pose)
         s = self.sensor
-        key = T.tobytes()
+        L = None
+        if column_poses is not None:
+            L = np.asarray(column_poses, dtype=np.float64).reshape(s.columns, 4, 4) @ self.mount
+        key = T.tobytes() if L is None else L.tobytes()
         if self._last is not None and self._last[0] == key:  # repeated scans at one stop
             _, world_dirs, t, normals = self._last
-        else:
+        elif L is None:
             world_dirs = self._dirs @ T[:3, :3].T
             t, normals = self.scene.cast(np.broadcast_to(T[:3, 3], world_dirs.shape), world_dirs)
+            self.rays_cast += len(t)
+            self._last = (key, world_dirs, t, normals)
+        else:  # ray (row i, column j) from the lidar pose of column j
+            d = self._dirs.reshape(s.channels, s.columns, 3)
+            world_dirs = np.einsum("jkl,ijl->ijk", L[:, :3, :3], d).reshape(-1, 3)
+            origins = np.broadcast_to(L[None, :, :3, 3], (s.channels, s.columns, 3)).reshape(-1, 3)
+            t, normals = self.scene.cast(origins, world_dirs)
             self.rays_cast += len(t)
             self._last = (key, world_dirs, t, normals)
         r0 = t.astype(np.float64)

@@ -87,6 +87,10 @@ def _layout(header: dict, path: Path) -> tuple[list[str], list[np.dtype], list[i
     for axis in "xyz":
         if axis not in names:
             raise FormatError(f"{path}: PCD file has no {axis!r} field; FIELDS are {names!r}")
+    for name, count in zip(names, counts):
+        if count < 1 or (name in ("x", "y", "z") and count != 1):
+            rule = "x, y and z hold one value each" if name in ("x", "y", "z") else "a field holds >= 1 value"
+            raise FormatError(f"{path}: PCD field {name!r} has COUNT {count}; {rule}")
     dtypes = [_numpy_type(t.upper(), s, path, n) for n, t, s in zip(names, types, sizes)]
     return names, dtypes, counts, points
 

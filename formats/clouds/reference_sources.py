@@ -56,6 +56,7 @@ def reference_from_path(
     classes: Sequence[int] | None = None,
     returns: str = "all",
     warn: Callable[[str], None] | None = None,
+    recentre=None,
 ) -> VoxelGrid:
     """Reference grid of a mesh file, a world folder, or one or several cloud files.
 
@@ -71,6 +72,12 @@ def reference_from_path(
     the grid's ``metadata["reference"]["las_filters"]``. A float32 cloud whose coordinate step
     exceeds ``res / 4`` is reported through ``warn`` (`mapqual.formats.clouds.precision`) and in
     ``metadata["reference"]["warnings"]``.
+
+    ``recentre`` (``--recentre``: auto | none | ``"X Y Z"`` | a file with a stored shift, or a
+    `Recentring`; `mapqual.formats.clouds.georef`) subtracts a shift from everything after
+    ``frame_transform``, before ``crop`` (so ``crop`` is in the recentred frame); the shift and
+    the sources' CRS are ``metadata["georef"]`` (also in the provenance). A grid beyond
+    OctoMap's key range is refused, naming ``--recentre``.
     """
     paths = [Path(p) for p in ([path] if isinstance(path, (str, Path)) else path)]
     if not paths:
@@ -101,7 +108,12 @@ def reference_from_path(
         V = np.concatenate(verts)
         if F_T is not None:
             V = transform_points(F_T, V)
-        return voxelize_mesh(V, np.concatenate(tris), res, method, crop, pad, frame_id, source, progress)
+        rc = _recentring(recentre, res, paths, plain=not transforms and F_T is None)
+        rc.decide_points(V)
+        if rc.shifting:
+            V = V - rc.delta
+        grid = voxelize_mesh(V, np.concatenate(tris), res, method, crop, pad, frame_id, source, progress)
+        return _with_georef(grid, rc, source)
     stations: list = []  # Station
     names: list[str] = []
     filtering = classes is not None or returns != "all"
@@ -154,7 +166,16 @@ def reference_from_path(
         if F_T is not None:
             T = F_T @ T
         pairs.append((s.points, T))
+    rc = _recentring(recentre, res, paths, plain=not transforms and F_T is None)
+    if rc.pending:  # auto without a LAS header to decide from: the sources' box (reference frame)
+        boxes = [transform_points(T, p).min(axis=0) for p, T in pairs if len(p)]
+        boxes += [transform_points(T, p).max(axis=0) for p, T in pairs if len(p)]
+        if boxes:
+            rc.decide(np.min(boxes, axis=0), np.max(boxes, axis=0))
+    if rc.shifting:
+        pairs = [(p, rc.matrix() @ T) for p, T in pairs]
     grid = reference_from_clouds(pairs, res, min_points, crop, outlier_removal, pad, frame_id, source, names)
+    grid = _with_georef(grid, rc, source)
     info = grid.metadata.setdefault("reference", {})
     if filtering:
         info["las_filters"] = {
@@ -164,4 +185,26 @@ def reference_from_path(
         }
     if warnings:
         info["warnings"] = warnings
+    return grid
+
+
+def _recentring(recentre, res: float, paths: list[Path], plain: bool):
+    """The `Recentring` of a reference: the first LAS header's offset and box decide ``auto``
+    when no transform moves the points (else their box does); the CRS from the files."""
+    from mapqual.formats.clouds.georef import Recentring, source_hint
+
+    if isinstance(recentre, Recentring):
+        return recentre
+    hint = source_hint(paths)
+    if not plain:
+        hint = {"crs": hint["crs"]} if "crs" in hint else {}
+    return Recentring(recentre, res=res, hint=hint, name=", ".join(str(p) for p in paths))
+
+
+def _with_georef(grid: VoxelGrid, rc, source: str) -> VoxelGrid:
+    """The grid with its georef record (``metadata["georef"]`` and in the provenance)."""
+    record = rc.record()
+    grid.metadata["georef"] = record
+    if isinstance(grid.metadata.get("provenance"), dict):
+        grid.metadata["provenance"]["georef"] = record
     return grid

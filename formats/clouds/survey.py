@@ -418,4 +418,59 @@ def e57_provenance(path: Path) -> str | None:
         e57.close()
 
 
-__all__ = ["read_las", "write_las", "read_e57", "write_e57", "e57_provenance", "provenance_line"]
+def las_georef(path: Path) -> dict:
+    """What a LAS/LAZ header says about its coordinates, without reading points: ``offset``,
+    ``min``, ``max`` (metres, per axis) and ``crs`` (`_crs`, None when the file declares none);
+    what ``--recentre auto`` decides from (`mapqual.formats.clouds.georef`)."""
+    import laspy
+
+    check_las_header(path)
+    try:
+        with laspy.open(str(path)) as reader:
+            h = reader.header
+            return {
+                "offset": [float(v) for v in h.offsets],
+                "min": [float(v) for v in h.mins],
+                "max": [float(v) for v in h.maxs],
+                "crs": _crs(h),
+            }
+    except BaseException as err:  # as read_las: laspy's several error types, lazrs' PanicException
+        if not isinstance(err, Exception) and type(err).__name__ != "PanicException":
+            raise
+        raise FormatError(f"{path}: cannot read the LAS/LAZ header: {error_detail(err)}") from err
+
+
+def e57_crs(path: Path) -> dict | None:
+    """The E57 root's ``coordinateMetadata`` (WKT or an EPSG string, as the file states it), or None."""
+    import pye57
+
+    try:
+        e57 = pye57.E57(str(path))
+    except Exception as err:
+        raise FormatError(f"{path}: cannot open E57 file: {_first_line(err)}") from err
+    try:
+        root = e57.root
+        if not root.isDefined("coordinateMetadata"):
+            return None
+        text = str(root["coordinateMetadata"].value()).strip()
+    finally:
+        e57.close()
+    if not text:
+        return None
+    out: dict = {"vlr": "E57 coordinateMetadata", "wkt": text}
+    found = re.findall(r'EPSG"?\s*[,:]\s*"?(\d{4,5})', text)  # WKT names the whole CRS's code last
+    if found:
+        out["epsg"] = int(found[-1])
+    return out
+
+
+__all__ = [
+    "read_las",
+    "write_las",
+    "read_e57",
+    "write_e57",
+    "e57_provenance",
+    "provenance_line",
+    "las_georef",
+    "e57_crs",
+]

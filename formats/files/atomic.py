@@ -29,9 +29,10 @@ import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from mapqual.core.base import interrupt
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.jsonsafe import json_safe  # re-exported: the writers' JSON rule
-from mapqual.formats.files.folder_lock import _pid_alive
+from mapqual.formats.files.folder_lock import _pid_alive, make_output_folder
 
 _log = logging.getLogger("mapqual.files")
 
@@ -290,7 +291,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     choose a format from the name (open3d, numpy) behave the same.
     """
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    make_output_folder(dest.parent)
     sfx = dest.suffix if suffix is None else suffix
     fd, tmp = make_temp_file(dest, dest.stem, f".part{sfx}")  # after removing what a killed run left
     os.close(fd)
@@ -298,6 +299,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        interrupt.check()  # a Ctrl-C swallowed while this was written: publish nothing
         if tmp_path.exists():
             _publish_mode(tmp_path)
         if tmp_path.is_dir() and dest.exists():
@@ -400,10 +402,11 @@ def atomic_dir(
     inputs = list(inputs)
     if result:
         check_result_dir(dest, command, inputs)
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    make_output_folder(dest.parent)
     tmp = make_temp_dir(dest, ".part")
     try:
         yield tmp
+        interrupt.check()  # a Ctrl-C swallowed while this was written: publish nothing
         _drop_marker(tmp)  # complete: no longer a temporary
         if result:
             check_result_dir(
@@ -439,7 +442,7 @@ class Staging:
 
     def __call__(self, path: str | os.PathLike) -> Path:
         dest = Path(path)
-        dest.parent.mkdir(parents=True, exist_ok=True)
+        make_output_folder(dest.parent)
         key = dest.parent.resolve()
         if key not in self.dirs:
             self.dirs[key] = (dest.parent, make_temp_dir(dest, ".set"))
@@ -480,6 +483,7 @@ def atomic_set() -> Iterator[Staging]:
     st = Staging()
     try:
         yield st
+        interrupt.check()  # a Ctrl-C swallowed while these were written: publish nothing
         st.publish()
     except OSError as err:  # a full disk names the staged file (the last one asked for, if no name)
         named = err

@@ -233,6 +233,40 @@ class FolderLock:
             os.close(fd)  # releases the flock
 
 
+_made_folders: list[Path] = []  # the folders `make_output_folder` made in this process, in order
+
+
+def make_output_folder(folder: str | os.PathLike) -> None:
+    """``folder.mkdir(parents=True, exist_ok=True)`` for an output, remembering the folders it
+    made: when the command then fails, `remove_made_folders` removes those still empty, so a
+    refused run leaves nothing behind, not even its output's folder."""
+    folder = Path(folder)
+    missing = []
+    p = folder.absolute()
+    while not os.path.lexists(p) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    _made_folders.extend(reversed(missing))
+
+
+def remove_made_folders() -> list[Path]:
+    """Remove the folders `make_output_folder` made that are still empty (deepest first), and
+    forget them all; the command-line entry point calls it when a command fails."""
+    removed = []
+    for p in reversed(_made_folders):
+        with contextlib.suppress(OSError):  # not empty (an output, a file of another run), or gone
+            p.rmdir()
+            removed.append(p)
+    _made_folders.clear()
+    return removed
+
+
+def forget_made_folders() -> None:
+    """Forget the folders made so far (the command succeeded: they hold its outputs)."""
+    _made_folders.clear()
+
+
 def lock_beside(
     output: str | os.PathLike, *, error: type[MapqualError] = ConfigError, option: str = "-o"
 ) -> FolderLock:
@@ -242,7 +276,7 @@ def lock_beside(
     folders (where the output goes anyway); not yet acquired."""
     dest = Path(output).resolve()
     try:
-        dest.parent.mkdir(parents=True, exist_ok=True)
+        make_output_folder(dest.parent)
     except OSError as err:
         raise error(
             f"{dest.parent}: cannot create the output's folder ({err.strerror or err}); "

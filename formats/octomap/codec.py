@@ -64,10 +64,15 @@ def _digit(code, depth):
 def _shared_depth(a, b, da, db):
     """Number of leading child digits two leaves share (= depth of their deepest common node)."""
     m = min(da, db)
-    s = 0
-    while s < m and _digit(a, s) == _digit(b, s):
-        s += 1
-    return s
+    x = a ^ b  # the leading digits whose three bits of the xor are zero are shared
+    if x == 0:
+        return m
+    top = 0  # the highest set bit of x, by halving
+    for w in (32, 16, 8, 4, 2, 1):
+        if x >> np.uint64(w):
+            x >>= np.uint64(w)
+            top += w
+    return min(m, DEPTH - 1 - top // 3)
 
 
 @njit(cache=True)
@@ -83,41 +88,65 @@ def count_nodes(codes, depth):
 
 
 @njit(cache=True)
-def encode_ot(codes, depth, values, out_values, out_masks):
-    """Pre-order node values and child masks of the tree (sorted leaves); returns node count."""
+def sorted_morton_codes(keys):
+    """`morton_codes` of (M, 3) keys and whether they are strictly increasing (tree order)."""
+    codes = morton_codes(keys)
+    for i in range(1, codes.shape[0]):
+        if codes[i] <= codes[i - 1]:
+            return codes, False
+    return codes, True
+
+
+@njit(cache=True)
+def encode_ot(codes, depth, values, out, start):
+    """The ``.ot`` node records of the tree (sorted leaves) into the bytes ``out[start:]``: per node
+    in pre-order its float32 log-odds (little-endian, inner nodes the max of their children) and
+    its child bit-mask byte, 5 bytes a node. Returns the node count (`count_nodes`)."""
     n = codes.shape[0]
     if n == 0:
         return 0
-    st_pos = np.empty(DEPTH + 1, np.int64)  # output slot of the open node at each depth
+    st_pos = np.empty(DEPTH + 1, np.int64)  # byte offset of the open node at each depth
     st_max = np.empty(DEPTH + 1, np.float32)
-    pos = 0
+    fv = np.empty(1, np.float32)
+    fb = fv.view(np.uint8)
+    pos = start
     top = -1  # depth of the deepest open node
     for i in range(n):
         d = depth[i]
         s = 0 if i == 0 else _shared_depth(codes[i - 1], codes[i], depth[i - 1], d)
         # close open nodes deeper than s
         while top > s:
-            out_values[st_pos[top]] = st_max[top]
+            fv[0] = st_max[top]  # its bytes (fb views fv), written inline: a call taking arrays costs
+            at = st_pos[top]  # reference counting per node
+            out[at] = fb[0]
+            out[at + 1] = fb[1]
+            out[at + 2] = fb[2]
+            out[at + 3] = fb[3]
             if st_max[top] > st_max[top - 1]:
                 st_max[top - 1] = st_max[top]
             top -= 1
         # open nodes s+1 .. d (or the root for the first leaf)
-        start = 0 if i == 0 else s + 1
-        for L in range(start, d + 1):
+        first = 0 if i == 0 else s + 1
+        for L in range(first, d + 1):
             if L > 0:
-                out_masks[st_pos[L - 1]] |= np.uint8(1 << _digit(codes[i], L - 1))
+                out[st_pos[L - 1] + 4] |= np.uint8(1 << _digit(codes[i], L - 1))
             st_pos[L] = pos
-            out_masks[pos] = 0
+            out[pos + 4] = 0
             st_max[L] = -np.float32(3.4028234663852886e38)
-            pos += 1
+            pos += 5
         top = d
         st_max[d] = values[i]
     while top >= 0:
-        out_values[st_pos[top]] = st_max[top]
+        fv[0] = st_max[top]
+        at = st_pos[top]
+        out[at] = fb[0]
+        out[at + 1] = fb[1]
+        out[at + 2] = fb[2]
+        out[at + 3] = fb[3]
         if top > 0 and st_max[top] > st_max[top - 1]:
             st_max[top - 1] = st_max[top]
         top -= 1
-    return pos
+    return (pos - start) // 5
 
 
 @njit(cache=True)

@@ -308,7 +308,7 @@ class GraphSource:
         opts = self.options
         self.summary = IngestSummary()
         self.notes = {}
-        pipe = ScanPipeline(opts, self.summary, self.frame_id)
+        pipe = ScanPipeline(opts, self.summary, self.frame_id, recentring=getattr(self, "recentring", None))
         for i, node in enumerate(self.graph.nodes):
             stamp = i * NOMINAL_PERIOD_NS
             if (opts.start is not None and stamp * 1e-9 < opts.start) or (

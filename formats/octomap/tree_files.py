@@ -383,9 +383,9 @@ def _sorted(lv: OctreeLeaves):
     keys = lv.keys
     if len(keys) and (keys.min() < 0 or keys.max() >= 2 * KEY_OFFSET):
         raise FormatError("voxel keys outside OctoMap's key range (±32768 voxels around the origin)")
-    codes = codec.morton_codes(np.ascontiguousarray(keys, np.int64))
-    if len(codes) > 1 and np.all(codes[1:] > codes[:-1]):  # already in tree order (e.g. the mapper's)
-        return codes, lv.depth.astype(np.int64), lv.values.astype(np.float32)
+    codes, in_order = codec.sorted_morton_codes(np.ascontiguousarray(keys, np.int64))
+    if in_order:  # already in tree order (e.g. the mapper's)
+        return codes, np.ascontiguousarray(lv.depth, np.int64), np.ascontiguousarray(lv.values, np.float32)
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
     if len(codes) > 1 and np.any(codes[1:] == codes[:-1]):
@@ -401,18 +401,25 @@ def _header(first: str, tree_type: str, nodes: int, res: float, provenance: dict
     return h.encode("utf-8")
 
 
-def ot_bytes(source, res: float | None = None, provenance: dict | None = None) -> bytes:
-    """OctoMap ``.ot`` bytes of leaves / a grid (tree as OctoMap writes it, inner = max child)."""
+def _ot_buffer(source, res: float | None, provenance: dict | None) -> np.ndarray:
+    """The ``.ot`` file as one uint8 array: the header, then the node records written in place."""
     lv = _as_leaves(source, res)
     codes, depth, vals = _sorted(lv)
     nodes = int(codec.count_nodes(codes, depth))
-    rec = np.zeros(nodes, dtype=[("v", "<f4"), ("m", "u1")])
-    v = np.empty(nodes, np.float32)
-    m = np.empty(nodes, np.uint8)
-    got = codec.encode_ot(codes, depth, vals, v, m)
+    head = _header(OT_HEADER, "OcTree", nodes, lv.res, provenance)
+    out = np.empty(len(head) + 5 * nodes, np.uint8)
+    out[: len(head)] = np.frombuffer(head, np.uint8)
+    got = codec.encode_ot(codes, depth, vals, out, len(head))
     assert got == nodes
-    rec["v"], rec["m"] = v, m
-    return _header(OT_HEADER, "OcTree", nodes, lv.res, provenance) + rec.tobytes()
+    if np.dtype("<f4") != np.float32:  # big-endian machine: the records were written natively
+        recs = out[len(head) :].reshape(-1, 5)
+        recs[:, :4] = recs[:, :4].copy().view(np.float32).byteswap().view(np.uint8)
+    return out
+
+
+def ot_bytes(source, res: float | None = None, provenance: dict | None = None) -> bytes:
+    """OctoMap ``.ot`` bytes of leaves / a grid (tree as OctoMap writes it, inner = max child)."""
+    return _ot_buffer(source, res, provenance).tobytes()
 
 
 def bt_bytes(source, res: float | None = None, provenance: dict | None = None) -> bytes:
@@ -435,7 +442,7 @@ def add_provenance(data: bytes, provenance: dict) -> bytes:
     return data[:nl] + line.encode("utf-8") + data[nl:]
 
 
-def _write(path: str | Path, data: bytes) -> Path:
+def _write(path: str | Path, data: bytes | memoryview) -> Path:
     path = Path(path)
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
@@ -443,7 +450,7 @@ def _write(path: str | Path, data: bytes) -> Path:
 
 
 def write_ot(path: str | Path, source, res: float | None = None, provenance: dict | None = None) -> Path:
-    return _write(path, ot_bytes(source, res, provenance))
+    return _write(path, _ot_buffer(source, res, provenance).data)  # no copy into a bytes object
 
 
 def write_bt(path: str | Path, source, res: float | None = None, provenance: dict | None = None) -> Path:
@@ -471,4 +478,7 @@ def describe_octree(path: str | Path) -> dict:
         d["bbox_max"] = ((box[1] - KEY_OFFSET) * lv.res).tolist()
     if lv.provenance:
         d["provenance"] = lv.provenance
+        georef = lv.provenance.get("georef")
+        if isinstance(georef, dict):  # --recentre: the shift its coordinates carry (formats/clouds/georef.py)
+            d["recentred_by"] = georef.get("shift")
     return d

@@ -37,6 +37,7 @@ _EXPORTS = {
     "parquet_available": "study_table",
     "parse_rigid_transform": "transform_file",
     "parse_seconds_ns": "trajectory",
+    "policy_inputs": "study_inputs",
     "read_control_points": "control_points",
     "read_kitti": "trajectory",
     "read_map": "maps",

@@ -3,7 +3,8 @@
 ``read_map(path)`` returns the map as a dense `VoxelGrid` whatever the file: an OctoMap
 ``.ot`` (log-odds tree) or ``.bt`` (max-likelihood tree, read as the clamping log-odds), or
 mapqual's ``.npz`` grid, dense or sparse (``build-map --sparse``; densified over its keys'
-box). Every command that takes a map (``eval-metrics``,
+box), or a tiled map folder (``build-map --tile``; its tiles merged,
+`mapqual.formats.products.tiled_map`). Every command that takes a map (``eval-metrics``,
 ``extract-cuboids``, ``plan-nbv``, ``predict-quality``) reads it here, so they accept the
 same files and word a wrong one the same way; ``option`` (``"--map"``) names the flag in
 messages. The suffixes come from the kinds table (`mapqual.formats.kinds.MAP_SUFFIXES`).
@@ -53,6 +54,10 @@ def read_map(
     warning printer) is told about bytes after an OctoMap tree, which are ignored.
     """
     p = Path(path)
+    if p.is_dir():  # build-map --tile's folder: the tiles merged (the whole map must fit in memory)
+        from mapqual.formats.products.tiled_map import read_tiled_map
+
+        return read_tiled_map(p, option)
     suffix = map_suffix(p, option)
     if suffix == ".npz":
         from mapqual.formats.products.cuboid_file import is_cuboids_file

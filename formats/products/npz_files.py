@@ -43,4 +43,7 @@ def describe_npz(path: str | Path) -> dict:
     desc = grid.describe()
     desc["grid_kind"] = desc.pop("kind")  # logodds | probability | binary
     desc["layout"] = "sparse" if is_sparse_grid(p) else "dense"
+    georef = grid.metadata.get("georef") or (grid.metadata.get("provenance") or {}).get("georef")
+    if isinstance(georef, dict):  # --recentre: the shift its coordinates carry (formats/clouds/georef.py)
+        desc["recentred_by"] = georef.get("shift")
     return {"path": str(p), "kind": "grid", **desc, "metadata": grid.metadata}

@@ -132,14 +132,14 @@ def load_predictor(path: str | Path) -> PredictorBundle:
     """Read a model file, refusing any object type outside `TRUSTED_TYPES`, a zip that would
     inflate far beyond its size, and content that is not what `save_predictor` writes (every
     tree is checked before anything predicts). Errors are `PredictorFileError`."""
-    import skops.io as sio
-
     path = Path(path)
     if path.is_dir():
         path = path / "model.skops"
     if not path.is_file():
         raise PredictorFileError(f"{path}: model file not found")
     _check_zip(path)
+    import skops.io as sio  # after the zip checks: importing it takes seconds (all of scikit-learn)
+
     try:
         untrusted = set(sio.get_untrusted_types(file=path))
     except (zipfile.BadZipFile, KeyError, ValueError, json.JSONDecodeError, OSError, EOFError) as err:

@@ -9,16 +9,23 @@ Core reads no file, so its study pieces take what they need already read, or a r
   check with the world-folder and predictor-file readers bound. The task is a
   module-level function, so Dask ships it by reference (workers import mapqual); its spec
   is unchanged — the world folder and model travel as paths — so task ids, digests and
-  the results of existing study folders stay the same and a resume reuses them.
+  the results of existing study folders stay the same and a resume reuses them;
+* `policy_inputs` reads, on the client, the world folders and model files the tasks name;
+  compare-policies hands them to `mapqual.core.runner.run_tasks` as its ``inputs``, which
+  sends them once to every Dask worker, and `exploration_task` takes them from there: a
+  worker reads no path (it may not see the client's files). A path missing from
+  ``inputs`` is read from its file, as without them.
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from mapqual.core.base.errors import FormatError, StudyError
 from mapqual.core.degradation.study import ReferenceCuboids, reference_cuboids_of
 from mapqual.core.nbv import study as nbv_study
+from mapqual.core.nbv.policies import POLICIES
 from mapqual.core.runner import TaskOutput, TaskSpec
 
 
@@ -53,12 +60,47 @@ def _load_model(path):
     return load_predictor(path)
 
 
-def exploration_task(task: TaskSpec) -> TaskOutput:
-    """`mapqual.core.nbv.study.exploration_task` reading its world folder and quality model
-    from their files (the task compare-policies runs)."""
-    return nbv_study.exploration_task(task, load_world=_load_world, load_model=_load_model)
+def policy_inputs(tasks: list[TaskSpec]) -> dict:
+    """The world folders and quality model files ``tasks`` name, read once each:
+    ``{"worlds": {path: World}, "models": {path: model}}`` (generated worlds travel as their
+    parameters and are not in it). Errors are those of the readers, naming the file."""
+    import dataclasses
+
+    worlds: dict = {}
+    models: dict = {}
+    for t in tasks:
+        w = t.params["world"]
+        if "path" in w and w["path"] not in worlds:
+            # without its ray-casting scene (built on demand, native: not picklable)
+            worlds[w["path"]] = dataclasses.replace(_load_world(w["path"]), _scene=None)
+        policy = POLICIES.get(t.params["policy"])
+        model_path = (
+            t.params["explore"].get("model") if policy is not None and policy.needs_predictor else None
+        )
+        if model_path and model_path not in models:
+            models[model_path] = _load_model(model_path)
+    return {"worlds": worlds, "models": models}
 
 
-def check_policy_tasks(tasks: list[TaskSpec]) -> None:
-    """`mapqual.core.nbv.study.check_policy_tasks` with the same file readers as the tasks."""
-    nbv_study.check_policy_tasks(tasks, load_world=_load_world, load_model=_load_model)
+def _from(inputs: dict | None, kind: str, read, path):
+    got = (inputs or {}).get(kind, {})
+    return got[path] if path in got else read(path)
+
+
+def _readers(inputs: dict | None) -> dict:
+    return {
+        "load_world": functools.partial(_from, inputs, "worlds", _load_world),
+        "load_model": functools.partial(_from, inputs, "models", _load_model),
+    }
+
+
+def exploration_task(task: TaskSpec, inputs: dict | None = None) -> TaskOutput:
+    """`mapqual.core.nbv.study.exploration_task` taking its world and quality model from
+    ``inputs`` (`policy_inputs`, sent by the runner), or else from their files (the task
+    compare-policies runs)."""
+    return nbv_study.exploration_task(task, **_readers(inputs))
+
+
+def check_policy_tasks(tasks: list[TaskSpec], inputs: dict | None = None) -> None:
+    """`mapqual.core.nbv.study.check_policy_tasks` with the same readers as the tasks."""
+    nbv_study.check_policy_tasks(tasks, **_readers(inputs))

@@ -31,7 +31,9 @@ from typing import Any, Literal
 
 from mapqual.core.base.errors import BagError
 from mapqual.formats.files.atomic import _swap_in, full_disk_named, make_temp_dir, naming_full_disk
+from mapqual.formats.files.folder_lock import make_output_folder
 from mapqual.formats.recordings import ros_types as rt
+from mapqual.formats.recordings.bag_versions import DEFAULT_ROSBAG2_VERSION, ROSBAG2_VERSIONS
 
 FORMATS = ("ros2", "ros1")
 STORAGES = ("mcap", "sqlite3")
@@ -60,11 +62,22 @@ class BagWriter:
     """Streaming bag writer: ``open()``, any number of ``write*()``, ``close()`` (or ``with``)."""
 
     def __init__(
-        self, path: str | os.PathLike, format: str = "ros2", storage: str = "mcap", version: Literal[8, 9] = 9
+        self,
+        path: str | os.PathLike,
+        format: str = "ros2",
+        storage: str = "mcap",
+        version: Literal[8, 9] = DEFAULT_ROSBAG2_VERSION,
     ) -> None:
         self.path = Path(path)
         if format not in FORMATS:
             raise BagError(f"{self.path}: bag format {format!r}; expected one of {FORMATS}")
+        if version not in ROSBAG2_VERSIONS:
+            from mapqual.core.base.errors import ConfigError
+
+            raise ConfigError(
+                f"rosbag2_version must be one of {', '.join(map(str, ROSBAG2_VERSIONS))}, got {version!r}",
+                parameter="rosbag2_version",
+            )
         if storage not in STORAGES:
             raise BagError(f"{self.path}: bag storage {storage!r}; expected one of {STORAGES}")
         if format == "ros1" and self.path.suffix != ".bag":
@@ -86,7 +99,7 @@ class BagWriter:
         if self._writer is not None:
             raise BagError(f"{self.path}: writer already open")
         self._check_destination()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_output_folder(self.path.parent)
         self._tmpdir = make_temp_dir(self.path, ".part")  # after removing a killed run's
         try:
             if self.format == "ros1":
@@ -256,9 +269,10 @@ def write_scan_bag(
     messages: Iterable[tuple[str, int, object]],
     format: str = "ros2",
     storage: str = "mcap",
+    version: Literal[8, 9] = DEFAULT_ROSBAG2_VERSION,
 ) -> Path:
     """Write ``(topic, stamp_ns, ros2_message)`` tuples to a bag in one call; returns the path."""
-    writer = BagWriter(path, format=format, storage=storage)
+    writer = BagWriter(path, format=format, storage=storage, version=version)
     with writer:
         for topic, stamp_ns, msg in messages:
             writer.write(topic, stamp_ns, msg)

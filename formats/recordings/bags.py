@@ -531,6 +531,7 @@ def describe_bag(path: str | Path) -> dict:
     One pass over the bag: headers are read from the serialised bytes (a cloud's points are
     not decoded), TF messages are deserialised into a `TfBuffer`."""
     from mapqual.core.base.errors import TransformError
+    from mapqual.formats.recordings.point_time import time_fields
     from mapqual.formats.recordings.pointcloud2 import cloud_fields
     from mapqual.formats.recordings.tf_buffer import TfBuffer
 
@@ -570,6 +571,8 @@ def describe_bag(path: str | Path) -> dict:
                         "point_step": int(msg.point_step),
                         "is_bigendian": bool(msg.is_bigendian),
                         "fields": cloud_fields(msg),
+                        # the per-point time deskewing would use (--point-time names another)
+                        "point_time": time_fields(msg, None, topic)[2] or None,
                     }
             if tt.parse is None:
                 continue

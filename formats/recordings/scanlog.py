@@ -30,6 +30,7 @@ import numpy as np
 from mapqual.core.base.errors import FormatError
 from mapqual.core.base.scan import Scan
 from mapqual.formats.files.atomic import full_disk_named, make_temp_file, naming_full_disk
+from mapqual.formats.files.folder_lock import make_output_folder
 from mapqual.formats.recordings import ros_types as rt
 from mapqual.formats.sources.base import IngestOptions, IngestSummary
 
@@ -86,6 +87,88 @@ def pose_stamped_cdr(stamp_ns: int, frame_cdr: bytes, pose: np.ndarray) -> bytes
     return head + struct.pack("<7d", *(float(v) for v in pose))
 
 
+class _Cdr:
+    """Little-endian CDR reader for the two messages of a scan log (alignment relative to the
+    payload after the 4-byte encapsulation header); None from `pose`/`cloud` when the bytes are
+    not what `ScanLogWriter` writes, and the caller decodes them with rosbags instead. Reading
+    without rosbags spares its type store's import (~0.1 s of every command that reads a log)."""
+
+    def __init__(self, data) -> None:
+        self.b = bytes(data) if not isinstance(data, (bytes, memoryview)) else data
+        self.pos = 4
+
+    def _at(self, k: int) -> int:
+        self.pos += (-(self.pos - 4)) % k
+        return self.pos
+
+    def u32(self) -> int:
+        (v,) = struct.unpack_from("<I", self.b, self._at(4))
+        self.pos += 4
+        return v
+
+    def u8(self) -> int:
+        v = self.b[self.pos]
+        self.pos += 1
+        return int(v)
+
+    def string(self) -> str:
+        n = self.u32()
+        raw = bytes(self.b[self.pos : self.pos + n])
+        if n == 0 or len(raw) != n or raw[-1:] != b"\0":
+            raise ValueError("bad CDR string")
+        self.pos += n
+        return raw[:-1].decode("utf-8")
+
+    def header(self) -> None:
+        if bytes(self.b[:2]) != b"\x00\x01":  # CDR little-endian
+            raise ValueError("not little-endian CDR")
+        self.u32()
+        self.u32()
+        self.string()
+
+    @classmethod
+    def pose(cls, data) -> tuple[np.ndarray, np.ndarray] | None:
+        try:
+            r = cls(data)
+            r.header()
+            v = struct.unpack_from("<7d", r.b, r._at(8))
+        except (ValueError, struct.error, IndexError, UnicodeDecodeError):
+            return None
+        return np.array(v[:3], np.float64), np.array(v[3:], np.float64)
+
+    @classmethod
+    def cloud(cls, data):
+        from types import SimpleNamespace as NS
+
+        try:
+            r = cls(data)
+            r.header()
+            height, width = r.u32(), r.u32()
+            fields = []
+            for _ in range(r.u32()):
+                name = r.string()
+                offset = r.u32()
+                datatype = r.u8()
+                fields.append(NS(name=name, offset=offset, datatype=datatype, count=r.u32()))
+            big = r.u8()
+            point_step, row_step = r.u32(), r.u32()
+            n = r.u32()
+            if r.pos + n + 1 > len(r.b):  # the data, then is_dense
+                raise ValueError("truncated data")
+            data = memoryview(r.b)[r.pos : r.pos + n]
+        except (ValueError, struct.error, IndexError, UnicodeDecodeError):
+            return None
+        return NS(
+            height=height,
+            width=width,
+            fields=fields,
+            is_bigendian=bool(big),
+            point_step=point_step,
+            row_step=row_step,
+            data=data,
+        )
+
+
 class ScanLogWriter:
     """Streaming writer: ``open()``, ``write(scan)`` per scan, ``close(summary)`` (or ``with``)."""
 
@@ -108,7 +191,7 @@ class ScanLogWriter:
         from mapqual.core._version import __version__
         from mapqual.formats.recordings.mcap_stream import McapStreamWriter
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_output_folder(self.path.parent)
         fd, self._tmp = make_temp_file(self.path, self.path.stem, ".part.mcap")  # a killed run's removed
         self._fh = os.fdopen(fd, "wb")
         self._writer = McapStreamWriter(self._fh, chunk_size=self.chunk_size)
@@ -295,6 +378,7 @@ class ScanLog:
                 ("--extrinsics", o.extrinsics),
                 ("--max-pose-gap", o.max_pose_gap != 0.1),
                 ("--stamp", getattr(o, "stamp", "header") != "header"),
+                ("--point-time", getattr(o, "point_time", None)),
                 ("--fixed-frame", o.fixed_frame not in (self.frame_id, "map")),
             )
             if on
@@ -334,7 +418,7 @@ class ScanLog:
 
         from mapqual.formats.recordings.pointcloud2 import decode_xyz_fast
 
-        store = rt.ros2_typestore()
+        store = None  # rosbags' type store, only for messages `_Cdr` does not read
         o = self.options
         t0 = self.meta.get("_start_ns", 0)
         kw = {}
@@ -348,12 +432,17 @@ class ScanLog:
             with open(self.path, "rb") as fh:
                 for _s, ch, m in make_reader(fh).iter_messages(topics=[CLOUD_TOPIC, POSE_TOPIC], **kw):
                     t = int(m.log_time)
+                    fast = _Cdr.pose(m.data) if ch.topic == POSE_TOPIC else _Cdr.cloud(m.data)
+                    if fast is None:
+                        store = store or rt.ros2_typestore()
                     if ch.topic == POSE_TOPIC:
-                        msg = store.deserialize_cdr(memoryview(m.data), rt.POSE_STAMPED)
-                        poses[t] = rt.pose_of(msg.pose)
+                        if fast is None:
+                            fast = rt.pose_of(store.deserialize_cdr(memoryview(m.data), rt.POSE_STAMPED).pose)
+                        poses[t] = fast
                     else:
-                        msg = store.deserialize_cdr(memoryview(m.data), rt.POINTCLOUD2)
-                        clouds[t] = decode_xyz_fast(msg, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
+                        if fast is None:
+                            fast = store.deserialize_cdr(memoryview(m.data), rt.POINTCLOUD2)
+                        clouds[t] = decode_xyz_fast(fast, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
                     if t in poses and t in clouds:
                         p, q = poses.pop(t)
                         yield t, p, q, clouds.pop(t)
@@ -377,10 +466,15 @@ class ScanLog:
 
         self.summary = IngestSummary()
         self.notes = {}
-        pipe = ScanPipeline(self.options, self.summary, fixed_frame=self.frame_id)
+        rc = getattr(self, "recentring", None)  # --recentre (open_scan_source); decided on the first scan
+        pipe = ScanPipeline(self.options, self.summary, fixed_frame=self.frame_id, recentring=rc)
         plain = pipe.align is None and pipe.sigma_pos == 0 and pipe.sigma_rot == 0
         needs_pose = self.options.motion_filter or self.options.max_yaw_rate is not None or not plain
         for t, p, q, pts in self._raw_scans():
+            if rc is not None and rc.pending and plain:
+                rc.decide_points(pts, None, p)
+            if rc is not None and rc.shifting:
+                plain, needs_pose = False, True
             n = int(pts.shape[0])
             pipe.read(n)
             if not pipe.take_every(n):

@@ -2,7 +2,11 @@
 
 `write_simulation_bag` runs a `mapqual.core.sim.experiments.Experiment` frame by frame into
 a ROS 1 or ROS 2 bag: the organized PointCloud2 in the lidar frame (Ouster point layout,
-NaN = no return), ``/tf`` map -> base_link (the mapping pose, noise included),
+NaN = no return, per-point ``t`` = the column's firing time in ns after the header stamp,
+as the Ouster driver writes it), ``/tf`` map -> base_link (the mapping pose, noise
+included: one TFMessage per sweep holding the pose at the sweep's first and last column —
+the same pose for a sweep taken at rest, so deskewing leaves it alone — or
+`SWEEP_POSE_SAMPLES` poses along a sweep taken while moving),
 ``/tf_static`` base_link -> lidar, ``/ground_truth/pose`` (the true base pose) and one
 ``/mapqual/provenance`` record. Also used by ``explore --bag`` for its recorded sweeps.
 """
@@ -30,8 +34,11 @@ def write_simulation_bag(
     cloud_topic: str | None = None,
     record: dict | None = None,
     progress=None,
+    rosbag2_version: int | None = None,
 ) -> dict:
     """Run ``experiment`` (a `sim_experiments.Experiment`) into a bag; returns counts.
+    ``rosbag2_version``: the ROS 2 bag's metadata version (`bag_versions.ROSBAG2_VERSIONS`;
+    default `bag_versions.DEFAULT_ROSBAG2_VERSION`, which ROS 2 Humble reads).
 
     Topics: the organized PointCloud2 (Ouster point layout, lidar frame, NaN = no return),
     ``/tf`` map -> base_link (mapping pose), ``/tf_static`` base_link -> lidar frame,
@@ -39,8 +46,9 @@ def write_simulation_bag(
     """
     import numpy as np
 
-    from mapqual.core.base.transforms import matrix_to_quat
-    from mapqual.formats.recordings.bag_writer import BagWriter
+    from mapqual.core.base.transforms import invert_pose, matrix_to_quat
+    from mapqual.formats.recordings import ros_types as rt
+    from mapqual.formats.recordings.bag_writer import DEFAULT_ROSBAG2_VERSION, BagWriter
     from mapqual.formats.recordings.pointcloud2 import OUSTER_DTYPE, make_structured
     from mapqual.formats.recordings.ros_types import ros2_typestore
 
@@ -50,9 +58,12 @@ def write_simulation_bag(
     rows = np.broadcast_to(
         np.arange(sensor.channels, dtype=np.uint16)[:, None], (sensor.channels, sensor.columns)
     )
+    col_t = sensor.column_times_ns()
+    times = np.broadcast_to(col_t[None, :], (sensor.channels, sensor.columns))
     n_points = n_scans = 0
     first = True
-    with BagWriter(path, format=fmt) as bag:
+    version = DEFAULT_ROSBAG2_VERSION if rosbag2_version is None else rosbag2_version
+    with BagWriter(path, format=fmt, version=version) as bag:  # type: ignore[arg-type]  # checked there
         for frame in experiment:
             stamp = frame.stamp_ns
             if first:
@@ -68,7 +79,17 @@ def write_simulation_bag(
                     bag.write(PROVENANCE_TOPIC, stamp, msg)
                 first = False
             Tm, Tt = frame.mapping_pose, frame.true_pose
-            bag.write_tf(stamp, [(MAP_FRAME, BASE_FRAME, Tm[:3, 3], matrix_to_quat(Tm[:3, :3]))])
+            during = getattr(frame, "sweep_poses", None)
+            noise = None if np.array_equal(Tm, Tt) else Tm @ invert_pose(Tt)  # the same along the sweep
+            items = []
+            for off, P in during or [(0, Tt), (int(col_t[-1]), Tt)]:
+                M = Tm if during is None else (P if noise is None else noise @ P)
+                items.append(
+                    rt.make_transform_stamped(
+                        stamp + int(off), MAP_FRAME, BASE_FRAME, M[:3, 3], matrix_to_quat(M[:3, :3])
+                    )
+                )
+            bag.write("/tf", stamp, rt.make_tf_message(items))
             bag.write_pose(GROUND_TRUTH_TOPIC, stamp, MAP_FRAME, Tt[:3, 3], matrix_to_quat(Tt[:3, :3]))
             sw = frame.sweep
             valid = np.isfinite(sw.ranges)
@@ -80,6 +101,7 @@ def write_simulation_bag(
                 reflectivity=np.round(255 * cosi).astype(np.uint16),
                 ring=rows,
                 range=np.where(valid, np.round(np.nan_to_num(sw.ranges) * 1000.0), 0).astype(np.uint32),
+                t=times,
             )
             bag.write_cloud(topic, stamp, cloud, sensor.frame_id)
             n_points += int(valid.sum())

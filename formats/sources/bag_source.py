@@ -23,6 +23,11 @@ Per cloud message (streamed, see below):
   ``child_frame_id <- cloud frame``; pose/tum/kitti/static poses are of a body whose frame they do
   not name: sensor pose = body pose x ``--extrinsics``, else x the cloud frame's *static*
   TF link to its parent (base_link -> os_sensor), else the poses are the sensor's own;
+* ``--deskew auto|on|off`` (motion compensation): a cloud's per-point times (the drivers'
+  fields or ``--point-time``, `mapqual.formats.recordings.point_time`) and the pose source
+  looked up every 2 ms across the sweep move each point by the pose at its own time into
+  the sensor frame at the scan time (`mapqual.core.base.deskew`); ``auto`` only when the pose
+  moves during the sweep; the scan's origin stays the pose at the scan time;
 * then `ScanPipeline` (every, turning and motion filters, noise, --transform).
 
 One pass over the bag: pose messages (/tf, /tf_static, the odometry or pose topic) are read
@@ -93,6 +98,10 @@ class BagScanSource:
         self._pose_clock: Callable[[], tuple[str, tuple[int, int]] | None] | None = None
         # --stamp choice -> (first, last) scan time (ns) of the clouds read under it
         self.scan_times: dict[str, tuple[int, int]] = {}
+        self._by_index = False  # poses matched to scans by index (no times: no deskewing)
+        from mapqual.formats.recordings.point_time import parse_point_time
+
+        self._time_spec = parse_point_time(self.options.point_time)
         self._extr = None
         if self.options.extrinsics:
             from mapqual.formats.products.transform_file import parse_rigid_transform
@@ -343,21 +352,74 @@ class BagScanSource:
             lo_hi = self.scan_times.get(key)
             self.scan_times[key] = (t, t) if lo_hi is None else (min(lo_hi[0], t), max(lo_hi[1], t))
         where = f"{self.path} {self.cloud_topic} at {stamp * 1e-9:.3f} s"
-        pts, n_noret = decode_xyz_fast(msg, where)
+        times = None
+        if self.options.deskew != "off" and not self._by_index:
+            from mapqual.formats.recordings.point_time import decode_with_times
+
+            pts, times, label, n_noret = decode_with_times(msg, by["header"], stamp, self._time_spec, where)
+            if times is None and self.options.deskew == "on":
+                from mapqual.formats.recordings.point_time import KNOWN
+
+                names = ", ".join(str(f.name) for f in msg.fields)
+                raise IngestError(
+                    f"{self.path}: --deskew on, but the clouds on {self.cloud_topic} carry no per-point time "
+                    f"(fields: {names}; the drivers' time fields are {KNOWN}); name the field with "
+                    "--point-time FIELD[:s|ms|us|ns], or use --deskew off"
+                )
+            self.summary.point_time = self.summary.point_time or label
+        else:
+            pts, n_noret = decode_xyz_fast(msg, where)
         self.summary.drop_points(POINTS_NO_RETURN, n_noret)
         if pts.shape[0] == 0:
             pipe.drop(DROP_EMPTY, 0)
             self._note(DROP_EMPTY, f"{where}: no valid point")
             return None
+        frame = str(msg.header.frame_id).lstrip("/")
         try:
-            T = pose_at(stamp, str(msg.header.frame_id).lstrip("/"), index)
+            T = pose_at(stamp, frame, index)
         except TransformError as err:
             pipe.drop(DROP_NO_TRANSFORM, pts.shape[0])
             self._note(DROP_NO_TRANSFORM, str(err))
             return None
         if not pipe.accept_pose(stamp, T, pts.shape[0]):
             return None
+        if times is not None and times.size:
+            pts = self._deskew(pipe, pose_at, frame, index, T, pts, times, where)
+            if pts is None:
+                return None
         return pipe.finish(stamp, T, pts, inplace=True)
+
+    def _deskew(self, pipe, pose_at, frame: str, index: int, T, pts, times, where: str):
+        """The sweep's points moved by the pose at each point's time into the sensor frame at
+        the scan time (`mapqual.core.base.deskew`); ``pts`` unchanged when the pose does not
+        move during the sweep (``auto``); None when ``--deskew on`` finds no pose over the sweep."""
+        from mapqual.core.base import deskew as dk
+        from mapqual.formats.sources.scan_filters import DROP_NO_TRANSFORM
+
+        lo, hi = int(times.min()), int(times.max())
+        if hi == lo:
+            return pts
+        knots = dk.knot_times(lo, hi)
+        try:
+            poses = np.stack([pose_at(int(t), frame, index) for t in knots])
+        except TransformError as err:
+            span = f"{lo * 1e-9:.3f} .. {hi * 1e-9:.3f} s"
+            if self.options.deskew == "on":
+                pipe.drop(DROP_NO_TRANSFORM, pts.shape[0])
+                self._note(
+                    DROP_NO_TRANSFORM, f"{err} (--deskew on needs the pose over the whole sweep, {span})"
+                )
+                return None
+            self._note(
+                "not deskewed", f"{where}: no pose over the whole sweep ({span}), mapped with one pose: {err}"
+            )
+            return pts
+        if self.options.deskew == "auto" and not dk.moves(poses):
+            return pts
+        out, correction = dk.deskew_points(pts, times, knots, poses, T)
+        self.summary.sweeps_deskewed += 1
+        self.summary.deskew_max_correction = max(self.summary.deskew_max_correction, correction)
+        return out
 
     def __iter__(self) -> Iterator[Scan]:
         from mapqual.formats.sources.scan_filters import (
@@ -372,10 +434,16 @@ class BagScanSource:
         self.summary = IngestSummary()
         self.notes = {}
         self.scan_times = {}
-        pipe = ScanPipeline(o, self.summary)
+        pipe = ScanPipeline(o, self.summary, recentring=getattr(self, "recentring", None))
         bag, self._bag = (self._bag or Bag(self.path)), None
         try:
             pose_at, by_index, feeders = self._pose_setup(bag)
+            self._by_index = by_index
+            if by_index and o.deskew == "on":
+                raise IngestError(
+                    f"{self.path}: --deskew on needs poses with times; --pose {o.pose} matches poses to "
+                    "scans by index (give the KITTI file its times: kitti:FILE,TIMES), or use --deskew off"
+                )
             t0 = bag.start_ns
             start = None if o.start is None else t0 + int(round(o.start * 1e9))
             end = None if o.end is None else t0 + int(round(o.end * 1e9))

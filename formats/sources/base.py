@@ -19,6 +19,7 @@ if TYPE_CHECKING:  # numpy stays unloaded: the CLI reads IngestOptions' defaults
 
 
 STAMPS = ("header", "log")  # IngestOptions.stamp: a scan's time is its header stamp or its log time
+DESKEW = ("auto", "on", "off")  # IngestOptions.deskew (mapqual.core.base.deskew)
 
 
 @dataclass
@@ -45,6 +46,9 @@ class IngestOptions:
     origin: tuple[float, float, float] | None = None  # sensor origin of a cloud file's scans (fixed frame)
     classes: tuple[int, ...] | None = None  # LAS/LAZ cloud files: classification codes kept (None: all)
     returns: str = "all"  # LAS/LAZ cloud files: all | first | last returns
+    deskew: str = "auto"  # bags: auto (per-point time and a pose moving in the sweep) | on | off
+    point_time: str | None = None  # bags: "FIELD[:unit]" per-point time (default: the drivers' fields)
+    recentre: str = "auto"  # auto | none | "X Y Z" | a file with a stored shift (formats/clouds/georef.py)
 
 
 @dataclass
@@ -57,6 +61,9 @@ class IngestSummary:
     points_kept: int = 0
     dropped: dict = field(default_factory=dict)  # reason -> scans dropped
     points_dropped: dict = field(default_factory=dict)  # reason -> points dropped
+    point_time: str = ""  # the per-point time field found (label), '' when none
+    sweeps_deskewed: int = 0
+    deskew_max_correction: float = 0.0  # m, the largest point correction of any deskewed sweep
 
     def drop_scan(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
@@ -91,7 +98,7 @@ class IngestSummary:
         return f" (of {self.scans_read} read" + (f"; dropped: {reasons}" if reasons else "") + ")"
 
     def as_dict(self) -> dict:
-        return {
+        out = {
             "scans_read": self.scans_read,
             "scans_kept": self.scans_kept,
             "points_read": self.points_read,
@@ -99,6 +106,13 @@ class IngestSummary:
             "scans_dropped": dict(self.dropped),
             "points_dropped": dict(self.points_dropped),
         }
+        if self.point_time:  # the deskewing counts, for sources whose clouds carry per-point times
+            out.update(
+                point_time=self.point_time,
+                sweeps_deskewed=self.sweeps_deskewed,
+                deskew_max_correction_m=self.deskew_max_correction,
+            )
+        return out
 
 
 class ScanSource(Protocol):

@@ -131,6 +131,7 @@ class CloudSource:
                 raise FormatError(f"{self.path}: not a point-cloud file")
             self.files = [self.path]
         self.coordinate_steps = CoordinateSteps()  # float32 files: build-map warns when coarser than res/4
+        self.filtered_out: dict = {}  # folder files left empty by --classes/--returns -> the error
         o = self.options
         if (o.classes is not None or o.returns != "all") and not any(
             CLOUD_SUFFIX_FORMATS[f.suffix.lower()] == "las" for f in self.files
@@ -221,13 +222,29 @@ class CloudSource:
                 )
 
     def _read(self, path: Path) -> list:
-        """The file's stations; LAS/LAZ files filtered by ``classes`` / ``returns``."""
+        """The file's stations; LAS/LAZ files filtered by ``classes`` / ``returns``. In a folder
+        (survey tiles), a file the filters leave empty gives empty stations (its points counted as
+        dropped, the scan as empty); the filter's error is raised only when every file is empty."""
+        from dataclasses import replace
+
         from mapqual.formats.clouds.reader import read_cloud
 
         fmt = CLOUD_SUFFIX_FORMATS[path.suffix.lower()]
         o = self.options
         if fmt == "las" and (o.classes is not None or o.returns != "all"):
-            stations = read_cloud(path, classes=o.classes, returns=o.returns)
+            try:
+                stations = read_cloud(path, classes=o.classes, returns=o.returns)
+            except ConfigError as err:
+                if not self.folder or err.parameter not in LAS_FILTER_DROPS:
+                    raise
+                self.filtered_out[path] = err
+                if len(self.filtered_out) == len(self.files):  # no file keeps a point
+                    raise
+                empty = np.empty((0, 3))
+                stations = [
+                    replace(s, points=empty, fields={}, dropped=s.dropped | {err.parameter: len(s)})
+                    for s in read_cloud(path)
+                ]
         else:
             stations = read_cloud(path)
         for st in stations:
@@ -257,7 +274,7 @@ class CloudSource:
         opts = self.options
         self.summary = IngestSummary()
         self.notes = {}
-        pipe = ScanPipeline(opts, self.summary, self.frame_id)
+        pipe = ScanPipeline(opts, self.summary, self.frame_id, recentring=getattr(self, "recentring", None))
         stamps = None if self.trajectory is None else self.trajectory.stamps_ns
         t0 = int(stamps[0]) if stamps is not None else 0
         total = 0

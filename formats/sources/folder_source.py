@@ -180,7 +180,7 @@ class FolderSource:
         opts = self.options
         self.summary = IngestSummary()
         self.notes = {}
-        pipe = ScanPipeline(opts, self.summary, self.frame_id)
+        pipe = ScanPipeline(opts, self.summary, self.frame_id, recentring=getattr(self, "recentring", None))
         t0 = int(self.stamps_ns[0])
         for i, path in enumerate(self.files):
             stamp = int(self.stamps_ns[i])

@@ -51,6 +51,9 @@ def write_source_to_scanlog(
             raise IngestError(f"{src.path}: no scan kept{src.summary.why_none()}; nothing written")
         if progress is not None:  # the rest: scans outside --start/--end complete the bar
             progress(max(src.summary.scans_read, len(src)) - last)
+        rc = getattr(src, "recentring", None)
+        if rc is not None:  # the shift the logged scans carry (--recentre), read back by build-map
+            writer.provenance["georef"] = rc.record()
         return writer.close(src.summary, source=str(src.path), notes=getattr(src, "notes", {}))
     except BaseException:
         writer.abort()

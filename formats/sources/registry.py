@@ -56,8 +56,14 @@ def detect_kind(path: Path) -> str:
     return kind
 
 
-def open_scan_source(path: str | Path, options: IngestOptions | None = None) -> ScanSource:
-    """Open any scan source; raises `FormatError` naming the file when it cannot."""
+def open_scan_source(
+    path: str | Path, options: IngestOptions | None = None, res: float | None = None
+) -> ScanSource:
+    """Open any scan source; raises `FormatError` naming the file when it cannot.
+
+    The source gets its ``recentring`` (``--recentre``, `mapqual.formats.clouds.georef`;
+    ``res``: the map's resolution, for auto's key-range rule), applied by its `ScanPipeline`;
+    ``src.recentring.record()`` is the ``georef`` record of what it yielded."""
     path = Path(path)
     kind = detect_kind(path)
     options = options or IngestOptions()
@@ -66,7 +72,30 @@ def open_scan_source(path: str | Path, options: IngestOptions | None = None) -> 
             f"{path}: --origin applies to point-cloud files and folders; a {kind} brings its sensor poses "
             "(choose them with --pose)"
         )
+    if options.deskew == "on" and kind != "bag":
+        raise ConfigError(
+            f"{path}: --deskew on applies to bags (clouds with per-point times and a moving pose); a {kind} "
+            "holds sweeps already placed or taken at rest: use --deskew auto or off"
+        )
     opener = load(OPENERS[kind])
     if opener is None:
         raise FormatError(f"{path}: no reader available for scan sources of kind {kind!r}")
-    return opener(path, options)
+    src = opener(path, options)
+    src.recentring = _recentring(src, kind, options, res, path)  # type: ignore[attr-defined]
+    return src
+
+
+def _recentring(src, kind: str, options: IngestOptions, res: float | None, path: Path):
+    """The source's `Recentring`: what its files' headers say (LAS offset and box, CRS) and
+    the shift a scan log already carries."""
+    from mapqual.formats.clouds.georef import Recentring, source_hint, stored_georef
+
+    hint: dict = {}
+    files = getattr(src, "files", None)
+    if kind in ("cloud", "folder") and files:
+        hint = source_hint(files)
+        if options.transform or str(options.pose or "tf") not in ("tf", "static"):
+            hint = {"crs": hint["crs"]} if "crs" in hint else {}  # the header box is not the map frame
+    if kind == "scanlog":
+        hint["stored"] = stored_georef(getattr(src, "meta", None))
+    return Recentring(getattr(options, "recentre", "auto"), res=res, hint=hint, name=str(path))

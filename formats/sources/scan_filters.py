@@ -12,7 +12,10 @@
    the fixed frame's z axis (yaw only, the reference code) or x, y and z (``--noise-axes
    rpy``) through the sensor origin — seeded, reproducible: the i-th kept scan always gets
    the i-th draw;
-5. ``--transform FILE``: a rigid transform applied to the (noisy) pose and the points.
+5. ``--transform FILE``: a rigid transform applied to the (noisy) pose and the points;
+6. ``--recentre``: the source's `Recentring` (`mapqual.formats.clouds.georef`, attached by
+   `open_scan_source`) subtracts its shift from the pose and the points; ``auto`` decides it
+   on the first scan (float64 points: the shift is applied before the float32 cast).
 
 Points are then moved into the fixed frame (float64 arithmetic, float32 result). Every drop
 is recorded in the source's `IngestSummary` with its reason.
@@ -28,7 +31,7 @@ from numba import njit
 from mapqual.core.base.errors import ConfigError
 from mapqual.core.base.scan import Scan
 from mapqual.core.base.transforms import euler_to_quat, quat_to_matrix
-from mapqual.formats.sources.base import STAMPS
+from mapqual.formats.sources.base import DESKEW, STAMPS
 
 NOISE_LEVELS = {0: (0.0, 0.0), 1: (0.005, 0.005), 2: (0.05, 0.01)}  # level -> (sigma m, sigma rad)
 
@@ -69,6 +72,15 @@ def validate_options(options) -> None:
         raise ConfigError(
             "{parameter} must be one of " + ", ".join(STAMPS) + f"; got {options.stamp!r}", parameter="stamp"
         )
+    if getattr(options, "deskew", "auto") not in DESKEW:
+        raise ConfigError(
+            "{parameter} must be one of " + ", ".join(DESKEW) + f"; got {options.deskew!r}",
+            parameter="deskew",
+        )
+    if getattr(options, "point_time", None):
+        from mapqual.formats.recordings.point_time import parse_point_time
+
+        parse_point_time(options.point_time)
     if options.start is not None and options.end is not None and options.end < options.start:
         raise ConfigError(f"--end {options.end} is before --start {options.start}")
 
@@ -85,8 +97,9 @@ def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
 class ScanPipeline:
     """Selection, noise and alignment of one source's scans; fills ``summary``."""
 
-    def __init__(self, options, summary, fixed_frame: str | None = None) -> None:
+    def __init__(self, options, summary, fixed_frame: str | None = None, recentring=None) -> None:
         validate_options(options)
+        self.recentring = recentring  # a georef.Recentring, or None (coordinates as read)
         self.options = options
         self.summary = summary
         self.fixed_frame = fixed_frame or options.fixed_frame
@@ -168,9 +181,18 @@ class ScanPipeline:
         Tm = self.perturb(T)
         if self.align is not None:
             Tm = self.align @ Tm
+        rc = self.recentring
+        if rc is not None and rc.pending:  # --recentre auto: decided on the first scan's coordinates
+            rc.decide_points(points, Tm if not points_in_fixed else Tm @ _inv(T), Tm[:3, 3])
+        shifting = rc is not None and rc.shifting
+        if shifting:
+            Tm = rc.matrix() @ Tm
         M = Tm if not points_in_fixed else (Tm @ _inv(T) if Tm is not T else None)
         if M is None or points.shape[0] == 0:
             pts = np.asarray(points, dtype=np.float32)
+        elif shifting and np.asarray(points).dtype == np.float64:  # survey coordinates: shift before float32
+            p64 = np.asarray(points)
+            pts = (p64 @ M[:3, :3].T + M[:3, 3]).astype(np.float32)
         else:
             pts = transform_points_f32(points, M, inplace=inplace)
         self.summary.scans_kept += 1

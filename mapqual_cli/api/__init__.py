@@ -17,6 +17,7 @@ _EXPORTS = {
     "BuiltMap": "mapqual.maps",
     "evaluate": "mapqual.quality",
     "QualityResult": "mapqual.quality",
+    "MapComparison": "mapqual.quality",
     "viewpoint_stats": "mapqual.stats",
     "StatsResult": "mapqual.stats",
     "plan_nbv": "mapqual.nbv",

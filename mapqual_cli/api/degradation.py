@@ -205,6 +205,7 @@ def degrade_study(
         serial=serial,
         progress=task_progress,
         dashboard=dashboard,
+        on_warning=rep.warn,  # a lost worker, other library versions on the workers
     )
     rep.end(stage, advance, len(tasks))
     if results.replaced:

@@ -49,6 +49,51 @@ def load_map(path, warn: WarnFn = _no_warn) -> VoxelGrid:
     return grid
 
 
+def is_las(path) -> bool:
+    """Whether a path is a LAS/LAZ file (the inputs ``--classes`` / ``--returns`` filter)."""
+    from mapqual.formats.clouds.reader import cloud_format
+
+    p = Path(path)
+    try:
+        return p.is_file() and cloud_format(p) == "las"
+    except Exception:  # not a cloud suffix at all
+        return False
+
+
+def las_filter_keywords(inputs, classes, returns: str = "all") -> dict:
+    """``{"classes": (...), "returns": ...}`` when filtering (``classes`` a comma list or
+    numbers, parsed), {} otherwise; a filter when none of ``inputs`` (paths; other objects
+    skipped) is a LAS/LAZ file is a `ConfigError` naming the parameter."""
+    from mapqual.formats.clouds.survey import RETURNS, parse_classes
+
+    if isinstance(classes, str):
+        classes = parse_classes(classes)
+    elif classes is not None:
+        classes = parse_classes(",".join(str(int(c)) for c in classes))
+    if returns not in RETURNS:
+        raise ConfigError(
+            f"{{parameter}} must be one of {', '.join(RETURNS)}; got {returns!r}", parameter="returns"
+        )
+    if classes is None and returns == "all":
+        return {}
+    files = [str(x) for x in inputs if isinstance(x, (str, Path))]
+    if not any(is_las(x) for x in files):
+        raise ConfigError(
+            "{parameter} filters LAS/LAZ points by their class and return fields; neither the map nor the "
+            f"reference is a LAS/LAZ file: {', '.join(files)}",
+            parameter="classes" if classes is not None else "returns",
+        )
+    return {"classes": classes, "returns": returns}
+
+
+def _las_filters(path, classes, returns) -> dict:
+    """The ``classes`` / ``returns`` keywords of `reference_from_path` for ``path``: the
+    filters for a LAS/LAZ file, none for any other source (read whole)."""
+    if (classes is None and returns == "all") or not is_las(path):
+        return {}
+    return {"classes": classes, "returns": returns}
+
+
 def is_map_cloud(path) -> bool:
     """Whether a ``--map`` path is a point cloud (voxelised at the reference's resolution)."""
     from mapqual.formats.kinds import detect
@@ -57,14 +102,26 @@ def is_map_cloud(path) -> bool:
     return p.is_file() and detect(p, ("mesh", "cloud")) == "cloud"
 
 
-def map_from_cloud(path, res: float, min_points: int = 1, bbox=None, warn: WarnFn = _no_warn) -> VoxelGrid:
+def map_from_cloud(
+    path,
+    res: float,
+    min_points: int = 1,
+    bbox=None,
+    warn: WarnFn = _no_warn,
+    recentre=None,
+    classes=None,
+    returns: str = "all",
+) -> VoxelGrid:
     """A point cloud as a map: voxelised like build-reference at ``res`` (occupied 1, empty 0
     inside the cloud's box, cropped to ``bbox``), with the warning that the probability
-    metrics then compare binary grids."""
+    metrics then compare binary grids. A LAS/LAZ cloud is filtered by ``classes`` / ``returns``."""
     from mapqual.formats.clouds.reference_sources import reference_from_path
 
+    filters = _las_filters(path, classes, returns)
     try:
-        grid = reference_from_path(Path(path), res, min_points=min_points, crop=bbox, warn=warn)
+        grid = reference_from_path(
+            Path(path), res, min_points=min_points, crop=bbox, warn=warn, recentre=recentre, **filters
+        )
     except ReferenceError_ as err:
         if bbox is None or not str(err).startswith("--crop "):
             raise
@@ -102,10 +159,14 @@ def load_reference(
     min_points: int = 1,
     bbox=None,
     warn: WarnFn = _no_warn,
+    recentre=None,
+    classes=None,
+    returns: str = "all",
 ):
     """A reference grid (``.npz``, or build-reference's ``.ot``/``.bt`` read back as 0/1; any
     other tree stays an occupancy map), a cuboids file (returns a CuboidSet), or a mesh / world
-    folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box)."""
+    folder / point cloud voxelised on the fly at ``res`` (cropped to ``bbox``, the map's box; a
+    LAS/LAZ cloud filtered by ``classes`` / ``returns``)."""
     p = Path(path)
     if p.suffix.lower() == ".npz":
         from mapqual.formats.products.cuboid_file import is_cuboids_file, load_cuboids
@@ -124,7 +185,10 @@ def load_reference(
     from mapqual.formats.clouds.reference_sources import reference_from_path, source_kind
 
     try:
-        ref = reference_from_path(p, res, method=method, min_points=min_points, crop=bbox, warn=warn)
+        filters = _las_filters(p, classes, returns)
+        ref = reference_from_path(
+            p, res, method=method, min_points=min_points, crop=bbox, warn=warn, recentre=recentre, **filters
+        )
     except ReferenceError_ as err:
         if bbox is None or not str(err).startswith("--crop "):
             raise
@@ -208,18 +272,29 @@ def make_cuboids(
     *,
     warn: WarnFn = _no_warn,
     check_cuboids_file: Callable[[object, CuboidSet], None] | None = None,
+    recentre=None,
+    classes=None,
+    returns: str = "all",
 ) -> CuboidSet:
     """The CuboidSet for (MAP, REF) as eval-metrics and extract-cuboids understand them.
 
     ``map_in``: a path, a `VoxelGrid` or None (reference only); ``ref_in``: a path, a
     `VoxelGrid` or a `CuboidSet`. ``check_cuboids_file(ref_in, cset)`` is called when the
     reference is a cuboids file (which keeps its own tiling): the CLI refuses flags given
-    that would change it.
+    that would change it. ``recentre`` (eval-metrics' ``--recentre``, a
+    `mapqual.formats.clouds.georef.ComparisonFrame`): auto = grids with different stored
+    shifts (or CRSs) are refused, clouds take the grids' shift; ``X Y Z`` or a FILE = every
+    input moved into that shift's frame; none = as stored. The frame is ``metadata["georef"]``.
+    ``classes`` / ``returns`` filter the LAS/LAZ clouds among the inputs (other inputs are read whole).
     """
+    from mapqual.formats.clouds.georef import ComparisonFrame
+
+    las = {"classes": classes, "returns": returns}
+    frame = ComparisonFrame(recentre)
     map_path, ref_path = _name(map_in, "<map>"), _name(ref_in, "<reference>")
     ref = ref_in if isinstance(ref_in, (VoxelGrid, CuboidSet)) else None
     if map_in is None or isinstance(map_in, VoxelGrid):
-        grid = map_in
+        grid = map_in if map_in is None else frame.take(map_in, f"--map {map_path}")
     elif is_map_cloud(map_in):  # voxelised at the reference's resolution: the reference comes first
         if ref is None and Path(ref_in).suffix.lower() not in (".npz", ".ot", ".bt"):
             raise ConfigError(
@@ -228,13 +303,16 @@ def make_cuboids(
             )
         if ref is None:
             ref = load_reference(ref_in, None, method, min_points, None, warn)
+        ref = frame.take(ref, f"--reference {ref_path}")
         ref_box = (*ref.bbox_min, *ref.bbox_max) if isinstance(ref, VoxelGrid) else None
-        grid = map_from_cloud(map_in, ref.res, min_points, ref_box, warn)
+        grid = map_from_cloud(map_in, ref.res, min_points, ref_box, warn, recentre=frame.cloud_spec(), **las)
     else:
-        grid = load_map(map_in, warn)
+        grid = frame.take(load_map(map_in, warn), f"--map {map_path}")
     box = None if grid is None else (*grid.bbox_min, *grid.bbox_max)
     if ref is None:
-        ref = load_reference(ref_in, grid.res if grid is not None else None, method, min_points, box, warn)
+        res = grid.res if grid is not None else None
+        ref = load_reference(ref_in, res, method, min_points, box, warn, recentre=frame.cloud_spec(), **las)
+    ref = frame.take(ref, f"--reference {ref_path}")  # a grid file: its stored shift checked (or moved)
     if isinstance(ref, CuboidSet):
         if check_cuboids_file is not None:
             check_cuboids_file(ref_in, ref)
@@ -254,6 +332,7 @@ def make_cuboids(
                 f"({span(lo, hi)}): {err}"
             ) from None
         cs.metadata["map_sensor_model"] = map_sensor_model(grid)
+        cs.metadata["georef"] = frame.result_record()
         return cs
     if ref.kind in ("probability", "logodds"):
         warn(
@@ -278,6 +357,7 @@ def make_cuboids(
             f"({span(ref.bbox_min, ref.bbox_max)}): {err}"
         ) from None
     cs.metadata["map_sensor_model"] = map_sensor_model(grid)
+    cs.metadata["georef"] = frame.result_record()
     cs.metadata["inputs"] = {
         "map": str(Path(map_path).resolve()) if isinstance(map_in, (str, Path)) else None,
         "reference": str(Path(ref_path).resolve()) if isinstance(ref_in, (str, Path)) else None,
@@ -295,3 +375,140 @@ def input_fingerprint(path) -> dict | None:
         return None
     st = p.stat()
     return {"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
+
+
+def map_names(maps) -> list[str]:
+    """How tables name several maps: each file's name, or for equal names the shortest
+    distinguishing tail of its path (``run1/map.ot``, ``run2/map.ot``; ``#2``... for the same
+    path twice); ``map1``, ``map2``... for grids in memory."""
+    paths = [Path(m) if isinstance(m, (str, Path)) else None for m in maps]
+    names = [p.name if p is not None else f"map{i + 1}" for i, p in enumerate(paths)]
+    for depth in range(2, 64):
+        dup = {n for n in names if names.count(n) > 1}
+        if not dup:
+            break
+        for i, p in enumerate(paths):
+            if names[i] in dup and p is not None and len(p.parts) >= depth:
+                names[i] = "/".join(p.parts[-depth:])
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        seen[n] = seen.get(n, 0) + 1
+        if seen[n] > 1 or names.count(n) > 1:
+            names[i] = f"{n}#{seen[n]}"
+    return names
+
+
+def make_common_cuboids(
+    maps,
+    ref_in,
+    cuboid: float,
+    z_offset: float,
+    crop,
+    method: str = "exact",
+    min_points: int = 1,
+    *,
+    names: list[str] | None = None,
+    warn: WarnFn = _no_warn,
+    check_cuboids_file: Callable[[object, CuboidSet], None] | None = None,
+    recentre=None,
+    classes=None,
+    returns: str = "all",
+) -> list[CuboidSet]:
+    """One `CuboidSet` per map, all on the same cuboids (`extract_common_cuboids`): the
+    reference's cuboids inside ``crop`` when given, otherwise those wholly inside at least
+    one map's grid. Inputs are read as `make_cuboids` reads them (a point-cloud map is
+    voxelised at the reference grid's resolution); a warning per map says how many common
+    cuboids its grid does not wholly cover (kept, their voxels outside it unknown).
+    ``recentre``, ``classes`` and ``returns`` as in `make_cuboids`, for every input."""
+    from mapqual.core.quality.cuboids import extract_common_cuboids
+    from mapqual.formats.clouds.georef import ComparisonFrame
+
+    names = names or map_names(maps)
+    las = {"classes": classes, "returns": returns}
+    frame = ComparisonFrame(recentre)
+    ref_path = _name(ref_in, "<reference>")
+    ref = ref_in if isinstance(ref_in, (VoxelGrid, CuboidSet)) else None
+    clouds = [not isinstance(m, VoxelGrid) and is_map_cloud(m) for m in maps]
+    if any(clouds) and ref is None:
+        if Path(ref_in).suffix.lower() not in (".npz", ".ot", ".bt"):
+            first = next(m for m, c in zip(maps, clouds, strict=True) if c)
+            raise ConfigError(
+                f"--map {first} is a point cloud, voxelised at the reference's resolution: --reference "
+                "must then be a grid (.npz, .ot or .bt from build-reference)"
+            )
+        ref = load_reference(ref_in, None, method, min_points, None, warn)
+        ref = frame.take(ref, f"--reference {ref_path}")
+    grids = []
+    for n, m, cloud in zip(names, maps, clouds, strict=True):
+        if isinstance(m, VoxelGrid):
+            grids.append(frame.take(m, f"--map {n}"))
+        elif cloud:
+            if isinstance(ref, CuboidSet):
+                raise ConfigError(
+                    f"--map {m} is a point cloud: --reference must be a grid (.npz, .ot or .bt from "
+                    "build-reference), not a cuboids file"
+                )
+            assert isinstance(ref, VoxelGrid)
+            box = (*ref.bbox_min, *ref.bbox_max)
+            spec = frame.cloud_spec()
+            grids.append(map_from_cloud(m, ref.res, min_points, box, warn, recentre=spec, **las))
+        else:
+            grids.append(frame.take(load_map(m, warn), f"--map {m}"))
+    res = {float(g.res) for g in grids}
+    if len(res) > 1:
+        raise GridError(
+            "--map: the maps differ in resolution ("
+            + ", ".join(f"{n} {g.res:g} m" for n, g in zip(names, grids, strict=True))
+            + "); rebuild them at one resolution to compare them on one cuboid set"
+        )
+    if ref is None:
+        lo = np.min([g.bbox_min for g in grids], axis=0)
+        hi = np.max([g.bbox_max for g in grids], axis=0)
+        box = tuple(crop) if crop is not None else (*lo, *hi)
+        ref = load_reference(
+            ref_in, grids[0].res, method, min_points, box, warn, recentre=frame.cloud_spec(), **las
+        )
+    ref = frame.take(ref, f"--reference {ref_path}")  # a grid file: its stored shift checked (or moved)
+    if isinstance(ref, CuboidSet):
+        if check_cuboids_file is not None:
+            check_cuboids_file(ref_in, ref)
+        if not len(ref):
+            raise ConfigError(f"--reference {ref_path}: the cuboids file holds no cuboid")
+    elif ref.kind in ("probability", "logodds"):
+        warn(
+            f"--reference {ref_path} is an occupancy map (kind {ref.kind!r}), not a reference grid "
+            "(binary, from build-reference): its voxels above 0.5 count as the reference's occupied ones; "
+            "--map and --reference swapped?"
+        )
+    ref_frame = getattr(ref, "frame_id", None)
+    for n, g in zip(names, grids, strict=True):
+        if ref_frame and g.frame_id != ref_frame:
+            warn(
+                f"--map {n} is in frame {g.frame_id!r}, --reference {ref_path} in {ref_frame!r}; "
+                "compared as if they were the same frame"
+            )
+    try:
+        sets, outside = extract_common_cuboids(grids, ref, cuboid, z_offset, crop)
+    except GridError as err:  # name the files and their extents
+        lo = np.min([g.bbox_min for g in grids], axis=0)
+        hi = np.max([g.bbox_max for g in grids], axis=0)
+        raise GridError(
+            f"--map ({len(grids)} maps, {span(lo, hi)}) vs --reference {ref_path}: {err}"
+        ) from None
+    k = len(sets[0])
+    where = "the --crop box" if crop is not None else "at least one map's grid"
+    for n, m, g, out, cs in zip(names, maps, grids, outside, sets, strict=True):
+        cs.metadata["map_sensor_model"] = map_sensor_model(g)
+        cs.metadata["georef"] = frame.result_record()
+        cs.metadata["inputs"] = {
+            "map": str(Path(m).resolve()) if isinstance(m, (str, Path)) else None,
+            "reference": str(Path(ref_path).resolve()) if isinstance(ref_in, (str, Path)) else None,
+        }
+        if out:
+            warn(
+                f"--map {n}: {out} of the {k} common cuboids (the reference's inside {where}) are not wholly "
+                f"inside its grid ({span(g.bbox_min, g.bbox_max)}); kept for it with the voxels outside its "
+                f"grid unknown (p 0.5), so they count as unobserved unless it observed their part; alone, "
+                f"with the same options, it would be scored on {k - out} of them"
+            )
+    return sets

@@ -88,15 +88,13 @@ def build_map(
     could be mapped, or when most points lie beyond OctoMap's key range.
     ``progress("mapping (ENGINE)", done, total)`` follows the scans.
     """
-    from mapqual.core.base.errors import MappingError
-    from mapqual.core.base.grid import KEY_OFFSET
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.octomap.engines import make_mapper
     from mapqual.formats.sources.registry import IngestOptions, open_scan_source
 
     rep = Reporter(progress, on_warning)
     options = ingest if ingest is not None else IngestOptions()
-    src = open_scan_source(source, options)
+    src = open_scan_source(source, options, res=res)  # res: --recentre auto's key-range rule
     mapper = make_mapper(
         engine,
         res=res,
@@ -115,6 +113,27 @@ def build_map(
     mapper.flush()
     elapsed = time.perf_counter() - t0
     st = mapper.stats
+    check_mapped(source, st, mapper.res, mapper.max_range, src, rep)
+    prov = provenance(
+        parameters={**mapper.parameters, "ingest": options.__dict__},
+        source=str(source),
+        ingest=src.summary.as_dict(),
+        mapping=st.as_dict(),
+        georef=src.recentring.record() if getattr(src, "recentring", None) is not None else None,
+    )
+    if src.summary.loss_note():  # kept, not passed on: the CLI shows it after its output
+        rep.warnings.append(f"{source}: {src.summary.loss_note()}")
+    return BuiltMap(mapper, src, engine, prov, elapsed, rep.warnings)
+
+
+def check_mapped(source, st, res: float, max_range: float | None, src, rep: Reporter) -> None:
+    """What build-map (and its tiled form, `mapqual.tiled_maps`) checks once the run is counted:
+    a MappingError when no scan or no point was mapped, or most points lie beyond OctoMap's key
+    range; warnings for some points beyond it, rays mostly cut at ``max_range``, and cloud files
+    whose float32 coordinates are coarser than ``res``. ``st``: the run's `MapperStats`."""
+    from mapqual.core.base.errors import MappingError
+    from mapqual.core.base.grid import KEY_OFFSET
+
     if st.scans == 0:
         raise MappingError(
             f"{source}: no scan to map (empty source or every scan filtered out{src.summary.why_none()}); "
@@ -123,33 +142,27 @@ def build_map(
     if st.points_inserted == 0:
         raise MappingError(f"{source}: {st.scans} scans but no point left to insert; nothing written")
     if st.points_outside_keys:
-        span = KEY_OFFSET * mapper.res
+        span = KEY_OFFSET * res
         what = (
             f"{source}: {st.points_outside_keys:,} of {st.points_inserted:,} points lie beyond OctoMap's "
-            f"key range at --res {mapper.res:g} m (coordinates within ±{span:g} m of the frame's origin); "
+            f"key range at --res {res:g} m (coordinates within ±{span:g} m of the frame's origin); "
             "their rays are skipped, as OctoMap does"
         )
         if 2 * st.points_outside_keys > st.points_inserted:
+            rc = getattr(src, "recentring", None)
+            shift = "" if rc is None else f", recentred by {rc.record()['shift']} ({rc.how})"
             raise MappingError(
-                f"{what}. A frame far from its origin (UTM?) or a resolution too fine; nothing written"
+                f"{what}{shift}. A frame far from its origin (UTM?): --recentre auto, or a shift "
+                "--recentre 'X Y Z', moves it near the origin; or a resolution too fine; nothing written"
             )
         rep.warn(what)
-    if mapper.max_range is not None and st.rays_truncated > 0.9 * st.points_inserted:
+    if max_range is not None and st.rays_truncated > 0.9 * st.points_inserted:
         rep.warn(
             f"{source}: {st.rays_truncated / st.points_inserted:.0%} of the rays are longer than "
-            f"--max-range {mapper.max_range:g} m and mark no occupied voxel: points in millimetres, "
+            f"--max-range {max_range:g} m and mark no occupied voxel: points in millimetres, "
             "or --max-range too short?"
         )
     steps = getattr(src, "coordinate_steps", None)  # cloud files: float32 coarser than res/4?
-    coarse = steps.warning(mapper.res) if steps is not None else None
+    coarse = steps.warning(res) if steps is not None else None
     if coarse:
         rep.warn(coarse)
-    prov = provenance(
-        parameters={**mapper.parameters, "ingest": options.__dict__},
-        source=str(source),
-        ingest=src.summary.as_dict(),
-        mapping=st.as_dict(),
-    )
-    if src.summary.loss_note():  # kept, not passed on: the CLI shows it after its output
-        rep.warnings.append(f"{source}: {src.summary.loss_note()}")
-    return BuiltMap(mapper, src, engine, prov, elapsed, rep.warnings)

@@ -69,7 +69,10 @@ def plan_nbv(
     steps: int = 1,
     vfov: tuple[float, float] = SensorGeometry.vfov,
     bbox: tuple[float, ...] | None = PlannerConfig.bbox,
-    ground_z: float = SensorGeometry.ground_z,
+    ground_z: float | str = SensorGeometry.ground_z,
+    gain: str = PlannerConfig.gain,
+    speed: float = PlannerConfig.speed,
+    sweep_period: float = PlannerConfig.sweep_period,
     on_warning: WarnFn | None = None,
 ) -> PlanResult:
     """Plan ``steps`` next best views from ``pose`` (x, y, yaw); nothing is written or printed.
@@ -81,6 +84,12 @@ def plan_nbv(
     predictor (policy ``quality``). ``alpha`` None keeps the planner's default weight of the
     path cost. The default box starts at ``ground_z``; a step at which no candidate sees any
     cuboid is warned about (the ground height or mounting height of another frame?).
+    ``ground_z="auto"``: a ground height per ground cell estimated from the map (its lowest
+    occupied voxels, `mapqual.core.nbv.ground_height`) instead of one plane: the default
+    box starts at the lowest, each candidate's lidar sits at its cell's ground + ``mount_height``
+    (docs/nbv.md). ``gain="path"``: a candidate is scored by the sweeps along its costmap path
+    too (every ``speed · sweep_period`` m) and at the goal, each cuboid counted once
+    (`mapqual.core.nbv.paths`).
     """
     import numpy as np
 
@@ -165,6 +174,21 @@ def plan_nbv(
             )
         if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
             raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
+    auto = isinstance(ground_z, str)
+    if auto and str(ground_z).strip().lower() != "auto":
+        try:
+            ground_z, auto = float(ground_z), False
+        except ValueError:
+            raise ConfigError(
+                f"{{parameter}} must be a height in metres or 'auto'; got {ground_z!r}", parameter="ground_z"
+            ) from None
+    heights = None
+    if auto:
+        from mapqual.core.nbv.ground_height import estimate_ground
+
+        xy = check_bbox_xy(bbox) if bbox else np.r_[grid.bbox_min[:2], grid.bbox_max[:2]]
+        heights = estimate_ground(grid, xy, cell)
+        ground_z = float(np.min(heights.z))  # the plane's fields: the lowest ground (recorded, not used)
     cfg = PlannerConfig(
         policy=policy,
         search_range=search_range,
@@ -174,6 +198,9 @@ def plan_nbv(
         bbox=tuple(bbox) if bbox else None,
         model_group=model_group,
         sensor=SensorGeometry(sensor_range, (float(vfov[0]), float(vfov[1])), mount_height, ground_z),
+        gain=gain,
+        speed=speed,
+        sweep_period=sweep_period,
     )
     if alpha is not None:
         cfg.alpha = alpha
@@ -190,7 +217,9 @@ def plan_nbv(
                 "choose one with --model-group"
             )
     planner = NBVPlanner(cfg, model)
-    plan = planner.plan(grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed))
+    plan = planner.plan(
+        grid, stats, tuple(pose), steps=steps, rng=np.random.default_rng(seed), heights=heights
+    )
     if planner.policy.needs_stats:
         _warn_on_blind_steps(plan, grid, cfg, rep.warn)
     params = {
@@ -218,6 +247,15 @@ def _warn_on_blind_steps(plan, grid, cfg: PlannerConfig, warn: WarnFn) -> None:
         if s.reason is not None and s.reason.startswith("no "):  # no goal of the policy's kind: no gains
             continue
         if n and not np.asarray(s.candidates["n_visible"]).any():
+            if "ground" in plan.parameters:  # --ground-z auto
+                g = plan.parameters["ground"]
+                warn(
+                    f"plan-nbv step {s.step}: none of the {n} candidates sees a cuboid (box z "
+                    f"{box[2]:g}..{box[5]:g} m, lidars at the estimated ground {g['min']:g}..{g['max']:g} m "
+                    f"+ --mount-height {geom.mount_height:g}, --vfov {geom.vfov[0]:g} {geom.vfov[1]:g}, "
+                    f"--sensor-range {geom.sensor_range:g} m): the goal is a random choice"
+                )
+                continue
             warn(
                 f"plan-nbv step {s.step}: none of the {n} candidates sees a cuboid (box z "
                 f"{box[2]:g}..{box[5]:g} m, lidar at z {geom.sensor_z:g} m = --ground-z {geom.ground_z:g} "

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
+from mapqual.core.base import interrupt
+
 T = TypeVar("T")
 
 ProgressFn = Callable[[str, int, "int | None"], None]
@@ -39,6 +41,7 @@ class Reporter:
             self.progress(description, 0, total)
 
         def advance(n: int = 1) -> None:
+            interrupt.check()  # a Ctrl-C that native code swallowed stops here
             if n and self.progress is not None:
                 done[0] += int(n)
                 self.progress(description, done[0], total)

@@ -189,6 +189,74 @@ def _path_or_none(x) -> str | None:
     return str(x) if isinstance(x, (str, Path)) else None
 
 
+def _las_filters(map_in, reference, classes, returns) -> dict:
+    """`mapqual.inputs.las_filter_keywords` for the map(s) and the reference."""
+    from mapqual.inputs import las_filter_keywords
+
+    if isinstance(map_in, dict):
+        map_in = list(map_in.values())
+    maps = list(map_in) if isinstance(map_in, (list, tuple)) else [map_in]
+    return las_filter_keywords([*maps, reference], classes, returns)
+
+
+def _score(cset, ps, ds, ms, columns, uwd_reg_m, wd_accelerate, wd_solver, rep, label: str = ""):
+    """The metrics of one map's cuboids, their statistics, counts, capped solves and the
+    ``--occ-threshold`` check (warnings prefixed ``label``, the map's name when comparing)."""
+    import numpy as np
+
+    from mapqual.core.quality import metrics as M
+
+    stage = "metrics per cuboid" + (f" ({label})" if label else "")
+    warn = rep.warn if not label else (lambda text: rep.warn(f"--map {label}: {text}"))
+    advance = rep.stage(stage, len(cset))
+    table = M.evaluate_cuboids(
+        cset,
+        ps,
+        ds,
+        ms,
+        progress=advance,
+        uwd_reg_m=uwd_reg_m,
+        wd_accelerate=wd_accelerate,
+        wd_solver=wd_solver,
+    )
+    rep.end(stage, advance, len(cset))
+    occ_check, occ_warnings = occupancy_check(cset, ps)
+    for text in occ_warnings:
+        warn(text)
+    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
+    occ_obs = cset.occ & cset.observed
+    first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
+    counts = {
+        "cuboids": len(cset),
+        "u_occ": int(cset.occ.sum()),
+        "u_empty": int((~cset.occ).sum()),
+        "observed_u_occ": int(occ_obs.sum()),
+        "observed_u_empty": int((~cset.occ & cset.observed).sum()),
+        "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
+        "n": cset.n,
+    }
+    cap = M.WD_SAFETY_MAX_ITER if wd_solver == "converged" else M.WD_MAX_ITER
+    capped = {
+        c: int((occ_obs & (np.asarray(table[c]) >= cap)).sum()) for c in M.WD_ITER_COLUMNS if c in table
+    }
+    counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
+    for c, v in capped.items():
+        if not v:
+            continue
+        if wd_solver == "converged":
+            warn(
+                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids reached the converged "
+                f"solver's safety cap of {cap} iterations (unconverged); column {c} in cuboids.csv"
+            )
+        else:
+            warn(
+                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids stopped unconverged at "
+                f"POT's {cap}-iteration Sinkhorn cap (as ot.sinkhorn2; column {c} in cuboids.csv); "
+                "--wd-solver converged solves them to the tolerance"
+            )
+    return table, stats, counts, capped, occ_check
+
+
 def evaluate(
     map,
     reference,
@@ -205,10 +273,13 @@ def evaluate(
     wd_accelerate: bool = False,
     wd_solver: str = "pot",
     workers: int | None = None,
+    recentre: str = "auto",
+    classes: str | Sequence[int] | None = None,
+    returns: str = "all",
     progress: ProgressFn | None = None,
     on_warning: WarnFn | None = None,
     check_cuboids_file: Callable[[object, object], None] | None = None,
-) -> QualityResult:
+) -> QualityResult | MapComparison:
     """Compare ``map`` with ``reference`` cuboid by cuboid; nothing is written or printed.
 
     ``map``: a ``.npz`` grid, an OctoMap ``.ot``/``.bt``, a `VoxelGrid`, or a point cloud
@@ -221,11 +292,16 @@ def evaluate(
     `mapqual.core.quality.metrics.DEFAULT_METRICS`). ``wd_solver``: ``"pot"`` (POT's
     iteration with its 1000-iteration cap, the thesis' numbers) or ``"converged"``
     (log-domain Sinkhorn to the tolerance; docs/quality.md).
+    ``recentre``: ``"auto"`` (grids must carry the same stored shift and CRS; a cloud takes the
+    grid's), ``"none"``, ``"X Y Z"`` or a file whose stored shift every input is moved to
+    (`mapqual.formats.clouds.georef.ComparisonFrame`; docs/real-data.md).
+    ``classes`` (class numbers, or a comma list ``"2,3"``) and ``returns`` (``all|first|last``)
+    filter the points of a LAS/LAZ ``map`` or ``reference`` (an error when neither is one).
+    ``map`` a list (or a name -> map dict) of maps: all scored on one cuboid set, returned as a
+    `MapComparison` (docs/quality.md, "Several maps").
     ``progress("metrics per cuboid", done, total)`` follows the cuboids; warnings go to
     ``on_warning`` and into the result.
     """
-    import numpy as np
-
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.base.provenance import provenance
     from mapqual.core.quality import metrics as M
@@ -244,6 +320,12 @@ def evaluate(
             parameter="wd_solver",
         )
     columns = M.metric_columns(ms, ps, ds)
+    las = _las_filters(map, reference, classes, returns)
+    if isinstance(map, (list, tuple, dict)):  # several maps: one common cuboid set
+        opts = {"cuboid": cuboid, "z_offset": z_offset, "crop": crop, "ref_method": ref_method}
+        opts |= {"min_points": min_points, "uwd_reg_m": uwd_reg_m, "wd_accelerate": wd_accelerate}
+        opts |= {"wd_solver": wd_solver, "workers": workers, "recentre": recentre, "las": las}
+        return _evaluate_maps(map, reference, rep, t0, ps, ds, ms, columns, opts, check_cuboids_file)
     map_path, ref_path = _path_or_none(map), _path_or_none(reference)
     if map is None and not (ref_path or "").lower().endswith(".npz") and not hasattr(reference, "rec"):
         raise ConfigError(
@@ -259,6 +341,8 @@ def evaluate(
         min_points,
         warn=rep.warn,
         check_cuboids_file=check_cuboids_file,
+        recentre=recentre,
+        **las,
     )
     if cset.rec is None:
         raise ConfigError(
@@ -282,53 +366,11 @@ def evaluate(
         "ref_method": ref_method,
         "min_points": min_points,
         "workers": workers,
+        **las,  # only when filtering (a run without --classes/--returns records what it always did)
     }
-    advance = rep.stage("metrics per cuboid", len(cset))
-    table = M.evaluate_cuboids(
-        cset,
-        ps,
-        ds,
-        ms,
-        progress=advance,
-        uwd_reg_m=uwd_reg_m,
-        wd_accelerate=wd_accelerate,
-        wd_solver=wd_solver,
+    table, stats, counts, capped, occ_check = _score(
+        cset, ps, ds, ms, columns, uwd_reg_m, wd_accelerate, wd_solver, rep
     )
-    rep.end("metrics per cuboid", advance, len(cset))
-    occ_check, occ_warnings = occupancy_check(cset, ps)
-    for text in occ_warnings:
-        rep.warn(text)
-    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
-    occ_obs = cset.occ & cset.observed
-    first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
-    counts = {
-        "cuboids": len(cset),
-        "u_occ": int(cset.occ.sum()),
-        "u_empty": int((~cset.occ).sum()),
-        "observed_u_occ": int(occ_obs.sum()),
-        "observed_u_empty": int((~cset.occ & cset.observed).sum()),
-        "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
-        "n": cset.n,
-    }
-    cap = M.WD_SAFETY_MAX_ITER if wd_solver == "converged" else M.WD_MAX_ITER
-    capped = {
-        c: int((occ_obs & (np.asarray(table[c]) >= cap)).sum()) for c in M.WD_ITER_COLUMNS if c in table
-    }
-    counts.update({f"observed_u_occ_{c[:-5]}_at_iteration_cap": v for c, v in capped.items()})
-    for c, v in capped.items():
-        if not v:
-            continue
-        if wd_solver == "converged":
-            rep.warn(
-                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids reached the converged "
-                f"solver's safety cap of {cap} iterations (unconverged); column {c} in cuboids.csv"
-            )
-        else:
-            rep.warn(
-                f"{c[:-5]}: {v} of {counts['observed_u_occ']} observed U_occ cuboids stopped unconverged at "
-                f"POT's {cap}-iteration Sinkhorn cap (as ot.sinkhorn2; column {c} in cuboids.csv); "
-                "--wd-solver converged solves them to the tolerance"
-            )
     inputs = {
         "map": str(Path(map_path).resolve()) if map_path else None,
         "reference": str(Path(ref_path).resolve()) if ref_path else None,
@@ -347,9 +389,203 @@ def evaluate(
         },
         parameters=params,
         inputs=inputs,
-        provenance=provenance(params),
+        provenance=provenance(params, recentre=recentre, georef=cset.metadata.get("georef")),
         cuboids=cset,
         capped=capped,
+        warnings=rep.warnings,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _concat_tables(tables: dict[str, dict]) -> dict:
+    """Per-map cuboid tables as one, a ``map`` column first."""
+    import numpy as np
+
+    names = list(tables)
+    first = tables[names[0]]
+    out = {"map": np.concatenate([np.full(len(tables[n]["cuboid_id"]), n) for n in names])}
+    out.update({k: np.concatenate([np.asarray(tables[n][k]) for n in names]) for k in first})
+    return out
+
+
+@dataclass
+class MapComparison:
+    """Several maps scored on ONE cuboid set (``evaluate`` given a list or dict of maps).
+
+    ``names``: the maps' names (file names, made distinct; the dict's keys); ``results``:
+    per name the `QualityResult` of that map on the common set (same ``cuboid_id`` rows in
+    the same order for every map); ``table``: all of them stacked, a ``map`` column first;
+    ``medians()``: per metric column, per map, the median over that map's observed cuboids of
+    the column's scope; ``outside``: per map, the common cuboids its grid does not wholly
+    cover (kept, their voxels outside it unknown).
+    """
+
+    names: list[str]
+    results: dict[str, QualityResult]
+    parameters: dict
+    inputs: dict
+    provenance: dict
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def columns(self) -> list[str]:
+        return self.results[self.names[0]].columns
+
+    @property
+    def cuboids(self):
+        """The common cuboid set, as compared with the first map (``results[name].cuboids`` per map)."""
+        return self.results[self.names[0]].cuboids
+
+    @property
+    def outside(self) -> dict[str, int]:
+        return {n: int(r.counts.get("outside_map_grid", 0)) for n, r in self.results.items()}
+
+    @property
+    def table(self) -> dict:
+        return _concat_tables({n: r.table for n, r in self.results.items()})
+
+    def medians(self) -> dict[str, dict[str, float]]:
+        """``{column: {map: median}}``, side by side (NaN where no cuboid of the map counts)."""
+        per = {n: r.medians() for n, r in self.results.items()}
+        return {c: {n: per[n][c] for n in self.names} for c in self.columns}
+
+    @property
+    def summary(self) -> dict:
+        return {
+            "maps": list(self.names),
+            "common_cuboids": len(self.cuboids),
+            "outside_map_grid": self.outside,
+            "medians": self.medians(),
+            "counts": {n: r.counts for n, r in self.results.items()},
+            "statistics": {n: r.statistics for n, r in self.results.items()},
+            "statistics_scope": "per map: its observed U_occ cuboids (l1: observed U_empty)",
+            "occ_threshold_check": {n: r.summary["occ_threshold_check"] for n, r in self.results.items()},
+        }
+
+    def to_records(self) -> np.ndarray:
+        """The stacked table as a numpy record array."""
+        import numpy as np
+
+        cols = {k: np.asarray(v) for k, v in self.table.items()}
+        return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
+
+    def to_pandas(self):
+        """The stacked table as a `pandas.DataFrame` (needs pandas)."""
+        import numpy as np
+
+        try:
+            import pandas as pd
+        except ImportError as err:
+            raise ImportError("MapComparison.to_pandas needs pandas; use .table or .to_records()") from err
+        return pd.DataFrame({k: np.asarray(v) for k, v in self.table.items()})
+
+
+def _evaluate_maps(maps, reference, rep, t0, ps, ds, ms, columns, opts, check_cuboids_file) -> MapComparison:
+    """`evaluate` for a list (or a name -> map dict) of maps: `make_common_cuboids`, then
+    every map's metrics on that set."""
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.core.base.provenance import provenance
+    from mapqual.inputs import input_fingerprint, make_common_cuboids, map_names
+
+    if isinstance(maps, dict):
+        names, maps = [str(k) for k in maps], list(maps.values())
+    else:
+        maps = list(maps)
+        names = map_names(maps)
+    if not maps or any(m is None for m in maps):
+        raise ConfigError(
+            "{parameter}: every map to compare must be given (a path or a grid)", parameter="map"
+        )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{{parameter}}: map names must differ; got {names}", parameter="map")
+    ref_path = _path_or_none(reference)
+    sets = make_common_cuboids(
+        maps,
+        reference,
+        opts["cuboid"],
+        opts["z_offset"],
+        opts["crop"],
+        opts["ref_method"],
+        opts["min_points"],
+        names=names,
+        warn=rep.warn,
+        check_cuboids_file=check_cuboids_file,
+        recentre=opts["recentre"],
+        **opts["las"],
+    )
+    shared = len(rep.warnings)  # the warnings about reading and tiling concern every map
+    first = sets[0]
+    paths = [_path_or_none(m) for m in maps]
+    params = {
+        "map": None,
+        "maps": paths,
+        "map_names": names,
+        "reference": ref_path,
+        "cuboid": first.cuboid,
+        "z_offset": first.z_offset,
+        "crop": opts["crop"],
+        "occ_thresholds": ps,
+        "reg_dists": ds,
+        "metrics": ms,
+        "uwd_reg_m": opts["uwd_reg_m"],
+        "wd_accelerate": opts["wd_accelerate"],
+        "wd_solver": opts["wd_solver"],
+        "res": first.res,
+        "n": first.n,
+        "ref_method": opts["ref_method"],
+        "min_points": opts["min_points"],
+        "workers": opts["workers"],
+        **opts["las"],
+        "common_cuboids": "crop box" if opts["crop"] is not None else "union of the maps' grids",
+    }
+    georef = {"recentre": opts["recentre"], "georef": first.metadata.get("georef")}
+    ref_abs = str(Path(ref_path).resolve()) if ref_path else None
+    results = {}
+    for name, path, cset in zip(names, paths, sets, strict=True):
+        w0 = len(rep.warnings)
+        table, stats, counts, capped, occ_check = _score(
+            cset, ps, ds, ms, columns, opts["uwd_reg_m"], opts["wd_accelerate"], opts["wd_solver"], rep, name
+        )
+        counts["outside_map_grid"] = int(cset.metadata["common_cuboids"]["outside_this_map"])
+        p_map = params | {"map": path}
+        results[name] = QualityResult(
+            table=cuboid_table(cset, table),
+            columns=list(columns),
+            summary={
+                "counts": counts,
+                "statistics": stats,
+                "statistics_scope": "observed U_occ cuboids (l1: observed U_empty)",
+                "occ_threshold_check": occ_check,
+            },
+            parameters=p_map,
+            inputs={
+                "map": str(Path(path).resolve()) if path else None,
+                "reference": ref_abs,
+                "fingerprints": {
+                    k: input_fingerprint(v) for k, v in (("map", path), ("reference", ref_path)) if v
+                },
+            },
+            provenance=provenance(p_map, **georef),
+            cuboids=cset,
+            capped=capped,
+            warnings=rep.warnings[:shared] + rep.warnings[w0:],
+        )
+    inputs = {
+        "map": None,
+        "maps": {n: (str(Path(p).resolve()) if p else None) for n, p in zip(names, paths, strict=True)},
+        "reference": ref_abs,
+        "fingerprints": {
+            "maps": {n: input_fingerprint(p) for n, p in zip(names, paths, strict=True) if p},
+            "reference": input_fingerprint(ref_path) if ref_path else None,
+        },
+    }
+    return MapComparison(
+        names=names,
+        results=results,
+        parameters=params,
+        inputs=inputs,
+        provenance=provenance(params, **georef),
         warnings=rep.warnings,
         seconds=time.perf_counter() - t0,
     )

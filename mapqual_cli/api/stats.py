@@ -96,7 +96,13 @@ def viewpoint_stats(
         "extent": list(extent) if extent else None,
         "ingest": options.__dict__,
     }
-    prov = provenance(parameters=params, source=str(source), ingest=src.summary.as_dict())
+    rc = getattr(src, "recentring", None)  # --recentre: the shift the cells are in
+    prov = provenance(
+        parameters=params,
+        source=str(source),
+        ingest=src.summary.as_dict(),
+        georef=rc.record() if rc is not None else None,
+    )
     if src.summary.loss_note():  # kept, not passed on: the CLI shows it after its output
         rep.warnings.append(f"{source}: {src.summary.loss_note()}")
     return StatsResult(vs.result(), src, params, prov, vs.rays, elapsed, rep.warnings)

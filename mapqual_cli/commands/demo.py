@@ -161,16 +161,22 @@ def recover_previous(dest: Path) -> str | None:
     return f"put back the previous demo from {backup.name} (an interrupted run had set it aside)"
 
 
-def run_cli(group: click.Group, argv: list[str]) -> None:
-    """Run one subcommand of GROUP in this process, as ``mapqual ARGV...`` would."""
+def run_cli(group: click.Group, argv: list[str]) -> dict | None:
+    """Run one subcommand of GROUP in this process, as ``mapqual ARGV...`` would. In a command
+    run with ``--json``, the subcommand runs with ``--json`` too and its summary is returned
+    (not printed)."""
     from mapqual.core.base import provenance as prov_mod
 
     cmd = group.get_command(click.Context(group), argv[0])
     assert cmd is not None, argv[0]  # the demo runs the group's own subcommands
     previous = prov_mod._CURRENT_COMMAND
     prov_mod.set_command(["mapqual", *argv])
+    as_json = ui.json_mode()
+    args = [*argv[1:], *(["--json"] if as_json else [])]
     try:
-        cmd.main(args=list(argv[1:]), prog_name=f"mapqual {argv[0]}", standalone_mode=False)
+        with ui.capture_summaries() as got:
+            cmd.main(args=args, prog_name=f"mapqual {argv[0]}", standalone_mode=False)
+        return got[-1] if as_json and got else None
     except click.exceptions.Exit as err:
         if err.exit_code:
             raise
@@ -206,7 +212,7 @@ def _run_step(group: click.Group, step, folder: Path, records: dict, available: 
         rec["command"] = shlex.join(["mapqual", *argv])
         if not ui.quiet():
             ui.console().print(f"[dim]$ {rec['command']}[/]")
-        run_cli(group, argv)
+        rec["summary"] = run_cli(group, argv)  # with --json (only: not in demo.json, see _demo)
         absent = [o for o in step.outputs if not (folder / o).exists()]
         rec["status"] = "failed" if absent else "done"
         if absent:
@@ -309,6 +315,7 @@ def _demo(group, output, dest, cfg, force):
     available = available_commands(group)
     steps = plan_demo(cfg, available)
     records: dict[str, dict] = {}
+    summaries: dict[str, dict | None] = {}  # each step's --json summary, with --json
     t0 = time.perf_counter()
     cwd = os.getcwd()
     backup = _set_aside(dest) if state in ("previous demo", "forced") else None
@@ -317,7 +324,7 @@ def _demo(group, output, dest, cfg, force):
         os.chdir(dest)
         for i, step in enumerate(steps, 1):
             if not ui.quiet():
-                ui.console().rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
+                ui.rule(f"[bold]demo {i}/{len(steps)} · {step.title}")
             if step.name == "report":
                 records[step.name] = {
                     "name": "report",
@@ -329,6 +336,7 @@ def _demo(group, output, dest, cfg, force):
                 }
                 _write_manifest(dest, cfg, list(records.values()), t0, str(output))
             records[step.name] = _run_step(group, step, dest, records, available)
+            summaries[step.name] = records[step.name].pop("summary", None)
         _write_manifest(dest, cfg, list(records.values()), t0, str(output))
     except BaseException:  # interrupted (or a bug in the demo itself): leave what was there before
         os.chdir(cwd)
@@ -346,15 +354,20 @@ def _demo(group, output, dest, cfg, force):
         rows.append(
             (
                 r["name"],
-                f"[{style}]{r['status']}[/]" if style else r["status"],
-                "" if r["seconds"] is None else f"{r['seconds']:.1f} s",
-                where,
+                ui.Value(r["status"], f"[{style}]{r['status']}[/]" if style else r["status"]),
+                ui.Value(r["seconds"], "" if r["seconds"] is None else f"{r['seconds']:.1f} s"),
+                ui.Value(r["outputs"] if r["status"] == "done" else r["note"], where),
             )
         )
+    report = output / "report.html"
+    commands = [r["command"] for r in records.values() if r["command"]]
+    ui.result(seconds=elapsed, state_before=state, report=report, commands=commands, step_summaries=summaries)
     ui.summary_table(
-        f"mapqual demo in {output} ({elapsed:.0f} s; state before: {state}) — open {output / 'report.html'}",
+        f"mapqual demo in {output} ({elapsed:.0f} s; state before: {state}) — open {report}",
         rows,
         ("step", "status", "time", "outputs (in the demo folder)"),
+        key="steps",
+        outputs=[report],
     )
     failed = [r for r in records.values() if r["status"] == "failed"]
     if failed:

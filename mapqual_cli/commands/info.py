@@ -198,16 +198,19 @@ def render(desc: dict, console) -> None:
 
 @click.command(context_settings=CONTEXT_SETTINGS)
 @click.argument("path", type=click.Path())
-@click.option("--json", "as_json", is_flag=True, help="Print the description as JSON on stdout.")
-def info(path: str, as_json: bool) -> None:
-    """Describe a bag/MCAP, scan log, cloud, mesh, OctoMap file, grid or scan graph."""
-    import json
+def info(path: str) -> None:
+    """Describe a bag/MCAP, scan log, cloud, mesh, OctoMap file, grid or scan graph.
+
+    The description goes to stdout (with --json: all of it, as one JSON object)."""
     import sys
 
+    from mapqual_cli import ui
+
     desc = describe_path(path)
-    if as_json:
-        click.echo(json.dumps(desc, indent=2, default=str))
+    if ui.json_mode():
+        ui.result(**desc)
         return
     from rich.console import Console
 
-    render(desc, Console(file=sys.stdout, width=120))
+    out = Console(file=sys.stdout, width=120)
+    render(desc, out if out.is_terminal else Console(file=sys.stdout, width=ui.WIDE))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from mapqual.formats.sources.base import STAMPS, IngestOptions
+from mapqual.formats.sources.base import DESKEW, STAMPS, IngestOptions
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.options import apply_options, config_option, field_default
 
@@ -34,6 +34,9 @@ INGEST_KEYS = (
     "origin",
     "classes",
     "returns",
+    "recentre",
+    "deskew",
+    "point_time",
 )
 NOISE_AXES = {False: "yaw", True: "rpy"}  # --noise-axes value of IngestOptions.noise_all_axes
 
@@ -170,6 +173,31 @@ def ingest_options(fn):
             type=click.Choice(["all", "first", "last"]),  # mapqual.formats.clouds.survey.RETURNS
             help="LAS/LAZ cloud files: keep every return, only first or only last returns.",
         ),
+        config_option(
+            IngestOptions,
+            "recentre",
+            "--recentre",
+            metavar="auto|none|'X Y Z'|FILE",
+            help="Subtract a shift from every point and pose (UTM surveys): auto = the LAS offset or the "
+            "bounding-box minimum rounded to 1 m, only beyond 10 km or half the key range; FILE = the shift "
+            "stored in a grid or scan log of the same survey (docs/real-data.md).",
+        ),
+        config_option(
+            IngestOptions,
+            "deskew",
+            "--deskew",
+            type=click.Choice(list(DESKEW)),
+            help="Bags: move each point by the pose at its own time (motion compensation); auto = when the "
+            "clouds carry per-point times and the pose moves during a sweep (docs/real-data.md).",
+        ),
+        config_option(
+            IngestOptions,
+            "point_time",
+            "--point-time",
+            metavar="FIELD[:UNIT]",
+            help="Bags: the per-point time field (unit s|ms|us|ns); default: the drivers' fields t, time, "
+            "timestamp, offset_time, time_sec/time_nsec.",
+        ),
     ]
     return apply_options(fn, opts)
 
@@ -185,15 +213,31 @@ def options_from_kwargs(kwargs: dict):
     return IngestOptions(noise_all_axes=(axes == NOISE_AXES[True]), **vals)
 
 
-def summary_rows(summary, notes: dict | None = None) -> list[tuple]:
-    """Rows of the ingest summary table (used by every command that ingests)."""
+def summary_rows(summary, notes: dict | None = None, recentring=None) -> list[tuple]:
+    """Rows of the ingest summary table (used by every command that ingests); ``recentring``
+    (the source's, `mapqual.formats.clouds.georef.Recentring`) adds the shift when there is one."""
+    from mapqual_cli.ui import Value, num
+
     s = summary
     rows = [("scans read", s.scans_read), ("scans kept", s.scans_kept)]
+    if recentring is not None and (recentring.shifting or recentring.spec.mode != "auto"):
+        from mapqual.formats.clouds.georef import crs_name, shift_text
+
+        rec = recentring.record()
+        rows.append(("recentred by (m)", Value(rec["shift"], f"{shift_text(rec['shift'])}: {rec['how']}")))
+        if rec.get("crs"):
+            rows.append(("CRS", crs_name(rec["crs"])))
     rows += [(f"  scans dropped: {k}", v) for k, v in sorted(s.dropped.items())]
     rows += [("points read", s.points_read), ("points kept", s.points_kept)]
     rows += [(f"  points dropped: {k}", v) for k, v in sorted(s.points_dropped.items())]
+    if getattr(s, "point_time", ""):  # clouds with per-point times: what deskewing did
+        rows += [
+            ("sweeps deskewed", Value(s.sweeps_deskewed, f"{s.sweeps_deskewed} of {s.scans_kept}")),
+            ("  per-point time", s.point_time),
+            ("  largest correction", num(s.deskew_max_correction, ".3f", "m", key="deskew_max_correction_m")),
+        ]
     for k, v in (notes or {}).items():
-        rows.append((f"note ({k})", v if len(v) < 300 else v[:297] + "..."))
+        rows.append((f"note ({k})", v if len(v) < 300 else Value(v, v[:297] + "...")))  # --json: all of it
     return rows
 
 
@@ -233,5 +277,7 @@ def ingest(source: str, output: str, **kwargs) -> None:
     if src.summary.loss_note():  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {src.summary.loss_note()}")
     ui.summary_table(
-        f"ingest {source} -> {out}", summary_rows(src.summary, getattr(src, "notes", {})), ("", "")
+        f"ingest {source} -> {out}",
+        summary_rows(src.summary, getattr(src, "notes", {}), getattr(src, "recentring", None)),
+        ("", ""),
     )

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import click
 
 import mapqual.maps as api
+import mapqual.tiled_maps as tiled_api
 from mapqual_cli import CONTEXT_SETTINGS
 from mapqual_cli.commands.ingest import ingest_options, options_from_kwargs, summary_rows
 from mapqual_cli.options import api_option, bbox_option
@@ -38,9 +39,9 @@ def _check_map_path(path: Path, flag: str) -> str:
     "-o",
     "--output",
     required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=click.Path(path_type=Path),
     help="Map to write: .ot (OctoMap, log-odds), .bt (OctoMap, max-likelihood) or .npz (dense grid; "
-    "with --sparse the known voxels only).",
+    "with --sparse the known voxels only); with --tile a folder (MAP.tiles/).",
 )
 @api_option(api.build_map, "res", "--res", help="Voxel edge (m).")
 @api_option(
@@ -98,6 +99,26 @@ def _check_map_path(path: Path, flag: str) -> str:
     help="Refuse a dense -o MAP.npz larger than this (estimated from the map's box before it is built) "
     "[default: a quarter of the available memory].",
 )
+@click.option(
+    "--tile",
+    type=float,
+    default=None,
+    metavar="M",
+    help="Map in square tiles of M metres (a multiple of 8 voxels) on Dask, one task per tile, into the "
+    "folder -o MAP.tiles/ (index.json and one .ot per tile); the same map, bit for bit. See docs/maps.md.",
+)
+@api_option(
+    tiled_api.build_tiled_map,
+    "workers",
+    "--workers",
+    help="With --tile: local worker processes [default: cores].",
+)
+@api_option(
+    tiled_api.build_tiled_map,
+    "scheduler",
+    "--scheduler",
+    help="With --tile: Dask scheduler address tcp://HOST:PORT (default: a local cluster).",
+)
 @ingest_options
 def build_map(
     source,
@@ -114,6 +135,9 @@ def build_map(
     preview,
     sparse,
     max_dense_gb,
+    tile,
+    workers,
+    scheduler,
     **kwargs,
 ):
     """Build an occupancy map from every scan of SOURCE, exactly as OctoMap's insertPointCloud.
@@ -128,6 +152,14 @@ def build_map(
     from mapqual.formats.files.atomic import atomic_set
     from mapqual_cli import ui
 
+    if tile is not None or workers is not None or scheduler is not None:  # tiled on Dask: its own module
+        from mapqual_cli.commands.tiled_maps import build_tiled
+
+        mapper = {"res": res, "max_range": max_range, "z_range": z_range, "prob_hit": prob_hit}
+        mapper.update(prob_miss=prob_miss, clamp_min=clamp_min, clamp_max=clamp_max)
+        refused = {"--engine octomap": engine != "native", "--threads": threads is not None}
+        refused.update({"--preview": preview is not None, "--sparse": sparse, "--max-dense-gb": max_dense_gb})
+        return build_tiled(source, output, tile, workers, scheduler, mapper, refused, kwargs)
     suffix = _check_map_path(output, "-o")
     if sparse and suffix != ".npz":
         raise ConfigError(f"-o {output}: --sparse applies to .npz maps; .ot and .bt are sparse already")
@@ -174,25 +206,27 @@ def build_map(
             written.append(str(preview))
     if built.loss_note:  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {built.loss_note}")
-    rows = summary_rows(src.summary, getattr(src, "notes", {})) + [
-        ("engine", f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})"),
+    num, Value = ui.num, ui.Value  # cells: shown formatted, numbers in --json
+    rows = summary_rows(src.summary, getattr(src, "notes", {}), getattr(src, "recentring", None)) + [
+        ("engine", Value(engine, f"{engine} ({mapper.threads} thread{'s' if mapper.threads > 1 else ''})")),
+        ("threads", mapper.threads),
         ("scans mapped", st.scans),
-        ("points inserted", f"{st.points_inserted:,}"),
+        ("points inserted", num(st.points_inserted, ",")),
         ("  dropped: not finite", st.points_nonfinite),
         ("  dropped: outside --z-range", st.points_outside_z),
         ("  skipped: beyond the key range", st.points_outside_keys),
-        ("  rays cut at --max-range", f"{st.rays_truncated:,}"),
-        ("voxels known", f"{counts['known']:,}"),
-        ("voxels occupied (p > 0.5)", f"{counts['occupied']:,}"),
-        ("voxels free", f"{counts['free']:,}"),
-        ("map memory", f"{mapper.memory_bytes() / 2**20:.1f} MiB"),
-        ("time (mapping)", f"{st.seconds:.2f} s"),
-        ("time (with reading)", f"{elapsed:.2f} s"),
-        ("time (writing)", f"{t_write:.2f} s"),
-        ("points/s (mapping)", f"{st.points_inserted / max(st.seconds, 1e-9):,.0f}"),
-        ("written", ", ".join(written)),
+        ("  rays cut at --max-range", num(st.rays_truncated, ",")),
+        ("voxels known", num(counts["known"], ",")),
+        ("voxels occupied (p > 0.5)", num(counts["occupied"], ",", key="voxels_occupied")),
+        ("voxels free", num(counts["free"], ",")),
+        ("map memory", num(mapper.memory_bytes() / 2**20, ".1f", "MiB")),
+        ("time (mapping)", num(st.seconds, ".2f", "s")),
+        ("time (with reading)", num(elapsed, ".2f", "s")),
+        ("time (writing)", num(t_write, ".2f", "s")),
+        ("points/s (mapping)", num(st.points_inserted / max(st.seconds, 1e-9), ",.0f", key="points_per_s")),
+        ("written", Value(written, ", ".join(written))),
     ]
-    ui.summary_table(f"build-map {source} -> {output}", rows, ("", ""))
+    ui.summary_table(f"build-map {source} -> {output}", rows, ("", ""), outputs=written)
 
 
 def write_map(
@@ -284,7 +318,8 @@ def _check_dense_size(mapper, output: Path, max_dense_gb: float | None) -> None:
 )
 def convert(input_path, output, bbox, occ_threshold):
     """Convert a map between .ot, .bt and .npz (also OctoMap files from octomap_server), or
-    export its occupied voxels as a point cloud (OUT .ply, .pcd, .las, .laz).
+    export its occupied voxels as a point cloud (OUT .ply, .pcd, .las, .laz). IN may be a
+    tiled map folder (build-map --tile): its tiles are merged into one map.
 
     .ot keeps log-odds; .bt keeps occupied/free only (OctoMap's max-likelihood, pruned);
     reading a .bt gives occupied voxels the upper and free ones the lower clamping log-odds.
@@ -312,7 +347,8 @@ def convert(input_path, output, bbox, occ_threshold):
         raise ConfigError(
             f"--occ-threshold applies to a cloud OUT (.ply, .pcd, .las, .laz); OUT {output} is a map"
         )
-    s_in = _check_map_path(input_path, "IN")
+    tiled = input_path.is_dir()  # build-map --tile's folder: its tiles merged into one tree
+    s_in = ".ot" if tiled else _check_map_path(input_path, "IN")
     s_out = _check_map_path(output, "OUT")
     ui.check_output_place(output, "OUT", inputs=[input_path])
     from mapqual.formats.files.ownership import check_replaceable_map
@@ -329,7 +365,12 @@ def convert(input_path, output, bbox, occ_threshold):
         source_prov = src.metadata.get("provenance")
         res = src.res
     else:
-        src = octomap_io.read_octree_leaves(input_path)
+        if tiled:
+            from mapqual.formats.products.tiled_map import read_tiled_leaves
+
+            src = read_tiled_leaves(input_path, "IN")
+        else:
+            src = octomap_io.read_octree_leaves(input_path)
         source_prov = src.provenance
         res = src.res
     prov = provenance(
@@ -367,11 +408,11 @@ def convert(input_path, output, bbox, occ_threshold):
     rows = [
         ("input", str(input_path)),
         ("output", str(output)),
-        ("resolution", f"{res:g} m"),
-        ("voxels known", f"{counts['known']:,}"),
-        ("voxels occupied", f"{counts['occupied']:,}"),
-        ("voxels free", f"{counts['free']:,}"),
-        ("time", f"{time.perf_counter() - t0:.2f} s"),
+        ("resolution", ui.num(res, "g", "m")),
+        ("voxels known", ui.num(counts["known"], ",")),
+        ("voxels occupied", ui.num(counts["occupied"], ",")),
+        ("voxels free", ui.num(counts["free"], ",")),
+        ("time", ui.num(time.perf_counter() - t0, ".2f", "s")),
     ]
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 
@@ -390,13 +431,15 @@ def _export_cloud(input_path: Path, output: Path, bbox, threshold: float) -> Non
         raise ConfigError(f"IN {input_path}: no such file")
     t0 = time.perf_counter()
     out = export_occupied_cloud(input_path, output, threshold, bbox, option="IN")
+    probability = [out["probability_min"], out["probability_max"]]
     rows = [
         ("input", str(input_path)),
         ("output", str(output)),
-        ("resolution", f"{out['res']:g} m"),
-        (f"points (voxels with p > {threshold:g})", f"{out['points']:,}"),
-        ("probability", f"{out['probability_min']:.4g}..{out['probability_max']:.4g} (field 'probability')"),
-        ("time", f"{time.perf_counter() - t0:.2f} s"),
+        ("resolution", ui.num(out["res"], "g", "m")),
+        (f"points (voxels with p > {threshold:g})", ui.num(out["points"], ",", key="points")),
+        ("threshold", threshold),
+        ("probability", ui.Value(probability, "{:.4g}..{:.4g} (field 'probability')".format(*probability))),
+        ("time", ui.num(time.perf_counter() - t0, ".2f", "s")),
     ]
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 

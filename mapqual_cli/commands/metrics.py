@@ -30,9 +30,12 @@ def load_reference(path, res: float | None, method: str = "exact", min_points: i
     return read_reference(path, res, method, min_points, bbox, ui.warn)
 
 
-def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1):
+def make_cuboids(
+    map_path, ref_path, cuboid: float, z_offset: float, crop, method="exact", min_points=1, **read
+):
     """`mapqual.inputs.make_cuboids`, its warnings printed, a cuboids file's tiling checked
-    against the flags given (`_check_cuboids_file_options`)."""
+    against the flags given (`_check_cuboids_file_options`); ``read``: its reading keywords
+    (``classes``, ``returns``)."""
     from mapqual.inputs import make_cuboids as cuboids_of
     from mapqual_cli import ui
 
@@ -46,6 +49,7 @@ def make_cuboids(map_path, ref_path, cuboid: float, z_offset: float, crop, metho
         min_points,
         warn=ui.warn,
         check_cuboids_file=cuboids_file_check(cuboid, z_offset),
+        **read,
     )
 
 
@@ -123,6 +127,25 @@ def _crop_option(f):
     )(f)
 
 
+def _las_filter_options(f):
+    """--classes / --returns (as build-reference's) for a LAS/LAZ --map or --reference."""
+    f = api_option(
+        evaluate,
+        "returns",
+        "--returns",
+        type=click.Choice(["all", "first", "last"]),  # mapqual.formats.clouds.survey.RETURNS
+        help="LAS/LAZ --map or --reference: keep every return, only first or only last returns.",
+    )(f)
+    return api_option(
+        evaluate,
+        "classes",
+        "--classes",
+        type=str,
+        metavar="C1,C2,...",
+        help="LAS/LAZ --map or --reference: keep only these classification codes (e.g. 2,3,4,5).",
+    )(f)
+
+
 def _tiling_options(f):
     f = _crop_option(f)
     f = api_option(
@@ -151,10 +174,11 @@ def _tiling_options(f):
 @click.option(
     "--map",
     "map_path",
-    type=click.Path(dir_okay=False),
-    default=None,
+    type=click.Path(),  # a folder: a tiled map (build-map --tile), its tiles merged
+    multiple=True,
     help="Map: .npz dense grid or OctoMap .ot/.bt, or a point cloud voxelised 0/1 at the reference's res "
-    "(optional when REF is a cuboids file with rec).",
+    "(optional when REF is a cuboids file with rec). Repeat to score several maps on one common cuboid "
+    "set (one table with a 'map' column; docs/quality.md).",
 )
 @click.option(
     "--reference",
@@ -216,6 +240,16 @@ def _tiling_options(f):
     "See docs/quality.md.",
 )
 @api_option(evaluate, "workers", "--workers", help="Threads for the metric kernels [default: all cores].")
+@api_option(
+    evaluate,
+    "recentre",
+    "--recentre",
+    metavar="auto|none|'X Y Z'|FILE",
+    help="Geo-referenced inputs: auto = map and reference must carry the same stored shift and CRS (a "
+    "cloud takes the grid's); 'X Y Z' or FILE (its stored shift) = every input moved into that frame by "
+    "whole voxels; none = compare as stored (docs/real-data.md).",
+)
+@_las_filter_options
 @click.option(
     "--ply-metric", default=None, help="Colour the cuboid-centre PLY by this column [default: ahd@first p̂]."
 )
@@ -239,6 +273,9 @@ def eval_metrics(
     wd_accelerate,
     wd_solver,
     workers,
+    recentre,
+    classes,
+    returns,
     ply_metric,
     save_cuboids,
     no_plots,
@@ -246,11 +283,14 @@ def eval_metrics(
     """Local map quality: every metric per cuboid, map against reference (thesis Algorithm 1).
 
     Writes OUTPUT/cuboids.csv (+ .parquet), summary.json, cuboids_<metric>.ply and, for the
-    first p̂ / d_r pair, heatmap_<metric>.png, distributions.png and correlation.png.
+    first p̂ / d_r pair, heatmap_<metric>.png, distributions.png and correlation.png. With
+    several --map, one table for all (a 'map' column), comparison.png and a PLY per map.
     """
     from mapqual.formats.files.atomic import check_result_dir
 
-    check_result_dir(output, "eval-metrics", [map_path, ref_path])  # before any work: never lose a file
+    maps = tuple(map_path)  # several --map: one common cuboid set (`mapqual.evaluate` given a list)
+    map_path = maps[0] if len(maps) == 1 else None
+    check_result_dir(output, "eval-metrics", [*maps, ref_path])  # before any work: never lose a file
     import numpy as np
 
     import mapqual
@@ -271,7 +311,7 @@ def eval_metrics(
         raise ConfigError(f"--ply-metric {ply_metric!r}: no such column; expected one of {columns}")
     with ui.api_progress() as progress:
         result = mapqual.evaluate(
-            map_path,
+            map_path if len(maps) < 2 else list(maps),
             ref_path,
             cuboid=cuboid,
             z_offset=z_offset,
@@ -285,10 +325,16 @@ def eval_metrics(
             wd_accelerate=wd_accelerate,
             wd_solver=wd_solver,
             workers=workers,
+            recentre=recentre,
+            classes=classes,
+            returns=returns,
             progress=progress,
             on_warning=ui.warn,
             check_cuboids_file=cuboids_file_check(cuboid, z_offset),
         )
+    if len(maps) > 1:
+        args = (columns, ps, ds, ply_metric, save_cuboids, no_plots, t0)
+        return _write_comparison(result, output, ref_path, *args)
     cset, rows, table = result.cuboids, result.table, result.table
     params, prov, counts = result.parameters, result.provenance, result.counts
     stats, inputs = result.statistics, result.inputs
@@ -354,6 +400,7 @@ def eval_metrics(
             "provenance": prov,
         }
         write_json(tmp / "summary.json", summary)
+    ui.result(counts=counts, statistics=stats, warnings=list(result.warnings), seconds=summary["seconds"])
     ui.summary_table(
         f"eval-metrics: {counts['cuboids']} cuboids ({counts['observed_u_occ']}/{counts['u_occ']} U_occ and "
         f"{counts['observed_u_empty']}/{counts['u_empty']} U_empty observed) → {output}",
@@ -366,6 +413,98 @@ def eval_metrics(
             for c, s in stats.items()
         ],
         ("metric", "cuboids", "mean", "median", "p10", "p90"),
+        key="metrics",  # --json: the statistics at full precision are in "statistics"
+    )
+
+
+def _write_comparison(result, output, ref_path, columns, ps, ds, ply_metric, save_cuboids, no_plots, t0):
+    """eval-metrics with several --map (a `mapqual.MapComparison`): one cuboids.csv/.parquet
+    for all (a ``map`` column first, the maps' rows in --map order, the same cuboids each),
+    summary.json with per-map counts and statistics and the side-by-side medians,
+    comparison.png, and per map a PLY (and with --save-cuboids a cuboids file)."""
+    import re
+
+    import numpy as np
+
+    from mapqual.core.quality import metrics as M
+    from mapqual.formats.files.atomic import atomic_dir, write_json
+    from mapqual.formats.products.cuboid_file import save_cuboids as write_cuboids_file
+    from mapqual.formats.products.study_table import parquet_available, write_table_csv, write_table_parquet
+    from mapqual_cli import ui
+
+    names, params, prov = result.names, result.parameters, result.provenance
+    producer = f"mapqual {prov['versions'].get('mapqual', '')} eval-metrics"
+    safe = {n: re.sub(r"[^A-Za-z0-9._-]+", "_", n) for n in names}
+    files: list[str] = []
+    inputs = [*(p for p in params["maps"] if p), ref_path]
+    with atomic_dir(output, command="eval-metrics", inputs=inputs, parameters=params) as tmp:
+        rows = result.table
+        write_table_csv(rows, tmp / "cuboids.csv", prov)
+        files += ["cuboids.csv", "cuboids.csv.json"]
+        if parquet_available():
+            write_table_parquet(rows, tmp / "cuboids.parquet", prov, categorical=("map", "set"))
+            files.append("cuboids.parquet")
+        for n in names if save_cuboids else ():
+            cs = result.results[n].cuboids
+            write_cuboids_file(cs, tmp / f"cuboids_{safe[n]}.npz", params | {"map_name": n})
+            files.append(f"cuboids_{safe[n]}.npz")
+        if not no_plots and len(result.cuboids):
+            from mapqual_cli.plots import metrics as P
+
+            tag, tag2 = f"@{M.fmt(ps[0])}", f"@{M.fmt(ps[0])}@{M.fmt(ds[0])}"
+            primary = [
+                c
+                for c in columns
+                if "@" not in c or c.endswith(tag2) or c.endswith(tag) and c.count("@") == 1
+            ]
+            tables = {n: result.results[n].table for n in names}
+            sel = {}
+            for n in names:
+                cs = result.results[n].cuboids
+                on = {"occ": cs.occ & cs.observed, "empty": ~cs.occ & cs.observed}
+                sel[n] = {
+                    c: on.get(getattr(M.metric_of_column(c), "cuboid_set", ""), on["occ"]) for c in primary
+                }
+            P.comparison(tables, sel, primary, tmp / "comparison.png", producer)
+            files.append("comparison.png")
+            metric = ply_metric or next((c for c in columns if c.startswith("ahd@")), columns[0])
+            for n in names:
+                cs = result.results[n].cuboids
+                name = f"cuboids_{metric.replace('@', '_at_')}_{safe[n]}.ply"
+                P.write_metric_ply(tmp / name, cs.centers, tables[n][metric], metric, prov)
+                files.append(name)
+        summary = {
+            "inputs": result.inputs,
+            "parameters": params,
+            **result.summary,
+            "warnings": list(result.warnings),
+            "grids": {n: result.results[n].cuboids.metadata for n in names},
+            "files": files + ["summary.json"],
+            "seconds": round(time.perf_counter() - t0, 3),
+            "provenance": prov,
+        }
+        write_json(tmp / "summary.json", summary)
+    med = result.medians()
+    counts = {n: result.results[n].counts for n in names}
+    ui.result(
+        maps=names,
+        common_cuboids=len(result.cuboids),
+        outside_map_grid=result.outside,
+        counts=counts,
+        medians=med,
+        warnings=list(result.warnings),
+        seconds=summary["seconds"],
+    )
+    ui.summary_table(
+        f"eval-metrics: {len(names)} maps on {len(result.cuboids)} common cuboids → {output}; medians over "
+        "each map's observed cuboids",
+        [
+            ("observed U_occ", *(counts[n]["observed_u_occ"] for n in names)),
+            ("outside the map's grid", *(result.outside[n] for n in names)),
+            *((c, *(f"{med[c][n]:.4g}" if np.isfinite(med[c][n]) else "-" for n in names)) for c in columns),
+        ],
+        ("metric", *names),
+        key="medians_table",  # --json: the medians at full precision are in "medians"
     )
 
 
@@ -374,7 +513,7 @@ def eval_metrics(
 @click.option(
     "--map",
     "map_path",
-    type=click.Path(dir_okay=False),
+    type=click.Path(),  # a folder: a tiled map (build-map --tile), its tiles merged
     default=None,
     help="Map (.npz, .ot, .bt); omit for reference-only cuboids.",
 )
@@ -396,7 +535,29 @@ def eval_metrics(
 @click.option(
     "--all", "keep_all", is_flag=True, help="Reference-only: keep U_empty cuboids too (default: U_occ only)."
 )
-def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_method, min_points, keep_all):
+@api_option(
+    evaluate,
+    "recentre",
+    "--recentre",
+    metavar="auto|none|'X Y Z'|FILE",
+    help="Geo-referenced inputs, as eval-metrics: auto = map and reference must carry the same stored "
+    "shift; 'X Y Z' or FILE = both moved into that frame; none = as stored.",
+)
+@_las_filter_options
+def extract_cuboids(
+    map_path,
+    ref_path,
+    output,
+    cuboid,
+    z_offset,
+    crop,
+    ref_method,
+    min_points,
+    keep_all,
+    recentre,
+    classes,
+    returns,
+):
     """Write the aligned cuboid pairs (C_gt, C_rec as (K, n, n, n) arrays) with indices,
     corners, set and observed flags; with --reference alone, the U_occ reference cuboids."""
     from mapqual.core.base.errors import ConfigError
@@ -414,11 +575,16 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
         raise ConfigError(
             f"--reference {ref_path}: already a cuboids file (give --map to pair it with a map)"
         )
+    from mapqual.inputs import las_filter_keywords
+
+    las = las_filter_keywords([map_path, ref_path], classes, returns)
     if map_path is None and keep_all:
         ref = load_reference(ref_path, None)
         cset = extract_reference_cuboids(ref, cuboid, z_offset, crop, occupied_only=False)
     else:
-        cset = make_cuboids(map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points)
+        cset = make_cuboids(
+            map_path, ref_path, cuboid, z_offset, crop, ref_method, min_points, recentre=recentre, **las
+        )
     if not len(cset):
         raise ConfigError(
             f"--reference {ref_path}: no U_occ cuboid (no occupied reference voxel) in "
@@ -434,6 +600,7 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
         "all": keep_all,
         "ref_method": ref_method,
         "min_points": min_points,
+        **las,
     }
     save_cuboids(cset, output, params)
     ui.summary_table(
@@ -443,9 +610,35 @@ def extract_cuboids(map_path, ref_path, output, cuboid, z_offset, crop, ref_meth
             ("n (voxels per edge)", cset.n),
             ("U_occ", int(cset.occ.sum())),
             ("U_empty", int((~cset.occ).sum())),
-            ("observed", int(cset.observed.sum()) if cset.rec is not None else "-"),
-            ("reconstruction", "yes" if cset.rec is not None else "no (reference only)"),
+            ("observed", int(cset.observed.sum()) if cset.rec is not None else ui.Value(None, "-")),
+            (
+                "reconstruction",
+                ui.Value(cset.rec is not None, "yes" if cset.rec is not None else "no (reference only)"),
+            ),
         ],
+    )
+
+
+def _compared_map(summary: dict, result: Path, map_path):
+    """For a result of several --map: (the map's name, its path), the map given as --map by its
+    name in the result's ``map`` column or by its file; (None, --map) for a result of one map."""
+    from mapqual.core.base.errors import ConfigError
+
+    names = summary.get("maps")
+    if not isinstance(names, list):
+        return None, map_path
+    inputs = summary.get("inputs") if isinstance(summary.get("inputs"), dict) else {}
+    paths = inputs.get("maps") if isinstance(inputs.get("maps"), dict) else {}
+    if map_path is not None and str(map_path) in names:
+        return str(map_path), paths.get(str(map_path)) or map_path
+    if map_path is not None:
+        given = Path(map_path).resolve()
+        for n in names:
+            if (paths.get(n) and Path(paths[n]).resolve() == given) or given.as_posix().endswith("/" + n):
+                return n, map_path
+    raise ConfigError(
+        f"{result} compares {len(names)} maps ({', '.join(names)}); choose the one to draw with --map (its "
+        "name or its file)"
     )
 
 
@@ -523,10 +716,12 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
         idx = cuboid_cell_index(np.array(at), cuboid, z_off)
         from mapqual.formats.products.study_table import read_table_csv
 
+        name, map_path = _compared_map(summary, result, map_path)  # several --map: the one to draw
         if (result / "cuboids.csv").is_file():
             cols, _ = read_table_csv(result / "cuboids.csv")
             ix = np.array([cols[k] for k in ("ix", "iy", "iz")], dtype=np.int64).T.reshape(-1, 3)
-            hit = np.flatnonzero((ix == idx).all(axis=1))
+            mine = (np.asarray(cols["map"]) == name) if name is not None and "map" in cols else True
+            hit = np.flatnonzero((ix == idx).all(axis=1) & mine)
             if not hit.size:
                 lo_m = ix.min(axis=0) * cuboid + np.array([0.0, 0.0, z_off])
                 hi_m = (ix.max(axis=0) + 1) * cuboid + np.array([0.0, 0.0, z_off])
@@ -560,7 +755,8 @@ def show_cuboid(result, at, output, map_path, ref_path, occ_threshold):
             lo = idx * cuboid + np.array([0.0, 0.0, z_off])
             method = par.get("ref_method") if par.get("ref_method") in ("exact", "slices") else "exact"
             min_pts = par.get("min_points") if isinstance(par.get("min_points"), int) else 1
-            cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)), method, min_pts)
+            read = {k: par[k] for k in ("classes", "returns") if par.get(k)}  # the LAS filters it ran with
+            cset = make_cuboids(mp, rp, cuboid, z_off, (*lo, *(lo + cuboid)), method, min_pts, **read)
         ps = par.get("occ_thresholds") or [0.8]
     elif is_cuboids_file(result):
         cset = load_cuboids(result)

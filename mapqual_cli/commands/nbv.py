@@ -9,12 +9,29 @@ from pathlib import Path
 import click
 
 import mapqual.nbv as api
-from mapqual.core.nbv.config import ExploreConfig, PlannerConfig, SensorGeometry  # light: no numpy
+from mapqual.core.nbv.config import (  # light: no numpy
+    GAINS,
+    MOTIONS,
+    ExploreConfig,
+    PlannerConfig,
+    SensorGeometry,
+)
 from mapqual.core.nbv.policies import ALPHA_POLICIES, POLICIES  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS, ui
-from mapqual_cli.options import api_option, apply_options, bbox_option, config_option
+from mapqual_cli.options import (
+    api_option,
+    apply_options,
+    bbox_option,
+    config_file_option,
+    config_option,
+    field_default,
+    rosbag2_version_option,
+    write_config,
+)
 
 POLICY_HELP = " | ".join(POLICIES) + "."  # the policy registry, in its order
+# compare-policies' default: the thesis' seven (statistics policies and baselines; quality needs --model)
+THESIS_POLICIES = tuple(n for n, p in POLICIES.items() if not p.needs_predictor)
 GOAL_TOPIC = "/nbv/goal"
 
 
@@ -70,6 +87,20 @@ def planner_options(fn, with_policy: bool = True):
             SensorGeometry, "mount_height", "--mount-height", help="Lidar height above the ground (m)."
         ),
         config_option(ExploreConfig, "seed", "--seed", help="Seed of the random choices (and of the run)."),
+        config_option(
+            PlannerConfig,
+            "gain",
+            "--gain",
+            type=click.Choice(GAINS),
+            help="point = the goal's view (thesis eq. 6.1-6.2); path = also every sweep along the costmap "
+            "path to it, each cuboid counted once (docs/nbv.md). The baselines have no gain.",
+        ),
+        config_option(
+            PlannerConfig,
+            "speed",
+            "--speed",
+            help="Robot speed along a path (m/s): the path gain's sweep spacing, and explore --motion drive.",
+        ),
     ]
     if with_policy:
         opts.insert(0, config_option(PlannerConfig, "policy", "--policy", help=POLICY_HELP))
@@ -89,27 +120,34 @@ def _load_model(path):
 
 
 def write_goals(
-    folder: Path, steps, frame_id: str, ground_z: float, prov: dict, extra: dict | None = None
+    folder: Path,
+    steps,
+    frame_id: str,
+    ground_z,
+    prov: dict,
+    extra: dict | None = None,
+    rosbag2_version: int | None = None,
 ) -> None:
     """goals.json, goals.mcap (PoseStamped on /nbv/goal) and stops.txt (for simulate --experiment stops)."""
     import math
 
     from mapqual.core.base.transforms import euler_to_quat
     from mapqual.formats.files.atomic import atomic_path, write_json
-    from mapqual.formats.recordings.bag_writer import BagWriter
+    from mapqual.formats.recordings.bag_writer import DEFAULT_ROSBAG2_VERSION, BagWriter
 
     rows = [s.row() for s in steps]
     write_json(
         folder / "goals.json", {"goals": rows, "frame_id": frame_id, **(extra or {}), "provenance": prov}
     )
-    writer = BagWriter(folder / "goals.mcap", format="ros2")
+    version = DEFAULT_ROSBAG2_VERSION if rosbag2_version is None else rosbag2_version
+    writer = BagWriter(folder / "goals.mcap", format="ros2", version=version)  # type: ignore[arg-type]
     with writer:
         for i, s in enumerate(steps):
             writer.write_pose(
                 GOAL_TOPIC,
                 1_000_000_000 * (i + 1),
                 frame_id,
-                [s.goal[0], s.goal[1], ground_z],
+                [s.goal[0], s.goal[1], ground_z if s.ground_z is None else s.ground_z],
                 euler_to_quat(0.0, 0.0, s.goal[2]),
             )
     with atomic_path(folder / "stops.txt") as tmp:
@@ -124,12 +162,31 @@ def write_goals(
 
 
 # ------------------------------------------------------------------------------ plan-nbv
+class _GroundZ(click.ParamType):
+    """``--ground-z``: a height in metres, or ``auto`` (a height per cell from the map)."""
+
+    name = "ground_z"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (int, float)):
+            return float(value)
+        if str(value).strip().lower() == "auto":
+            return "auto"
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a height in metres nor 'auto'", param, ctx)
+
+
+GROUND_Z = _GroundZ()
+
+
 @click.command("plan-nbv", context_settings=CONTEXT_SETTINGS)
 @click.option(
     "--map",
     "map_path",
     required=True,
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=click.Path(exists=True, path_type=Path),  # a folder: a tiled map (build-map --tile), merged
     help="Occupancy map: OctoMap .ot/.bt or mapqual .npz grid.",
 )
 @click.option(
@@ -155,8 +212,25 @@ def write_goals(
     metavar="LOW HIGH",
     help="Vertical field of view of the lidar (degrees).",
 )
+@config_option(
+    PlannerConfig,
+    "sweep_period",
+    "--sweep-period",
+    help="--gain path: seconds between the sweeps counted along a path (the lidar's period).",
+)
 @bbox_option("Exploration box (default: the map's box from --ground-z up; goals stay 1 m inside).")
-@config_option(SensorGeometry, "ground_z", "--ground-z", help="Height of the ground plane (m).")
+@config_option(
+    SensorGeometry,
+    "ground_z",
+    "--ground-z",
+    "--ground",
+    "ground_z",
+    type=GROUND_Z,
+    metavar="Z|auto",
+    help="Height of the ground plane (m); auto = a ground height per cell from the map's lowest occupied "
+    "voxels, for uneven ground (docs/nbv.md).",
+)
+@rosbag2_version_option("PLAN/goals.mcap")
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="PLAN folder."
 )
@@ -175,10 +249,14 @@ def plan_nbv(
     height_band,
     mount_height,
     seed,
+    gain,
+    speed,
     steps,
     vfov,
+    sweep_period,
     bbox,
     ground_z,
+    rosbag2_version,
     output,
 ):
     """Choose the next best view(s) from a map and its viewpoint statistics.
@@ -217,35 +295,42 @@ def plan_nbv(
         vfov=tuple(vfov),
         bbox=bbox,
         ground_z=ground_z,
+        gain=gain,
+        speed=speed,
+        sweep_period=sweep_period,
         on_warning=ui.warn,
     )
     grid, plan, params, prov = res.map, res.plan, res.parameters, res.provenance
     with atomic_dir(
         output, command="plan-nbv", inputs=[map_path, stats_path, model], parameters=params
     ) as tmp:
-        write_goals(tmp, plan.steps, grid.frame_id, ground_z, prov, {"decision_seconds": plan.seconds})
+        extra = {"decision_seconds": plan.seconds}
+        write_goals(tmp, plan.steps, grid.frame_id, ground_z, prov, extra, rosbag2_version)
         for s in plan.steps:
             write_table_csv(
                 s.candidates, tmp / f"candidates_step{s.step}.csv", {"step": s.step, "provenance": prov}
             )
             plot_decision(tmp / f"nbv_step{s.step}.png", plan.ground, s, f"{policy}: {map_path.name}")
+    V = ui.Value  # cells: shown formatted, numbers in --json
     rows = [
         (
             s.step,
-            f"({s.goal[0]:.1f}, {s.goal[1]:.1f})",
-            f"{s.gain:.4g}",
-            f"{s.cost:.3g}",
-            f"{s.utility:.4g}",
-            f"{s.path_length:.1f}",
+            V(list(s.goal), f"({s.goal[0]:.1f}, {s.goal[1]:.1f})"),
+            V(s.gain, f"{s.gain:.4g}"),
+            V(s.cost, f"{s.cost:.3g}"),
+            V(s.utility, f"{s.utility:.4g}"),
+            V(s.path_length, f"{s.path_length:.1f}"),
             len(s.candidates["x"]),
             s.reason,
         )
         for s in plan.steps
     ]
+    ui.result(policy=policy, decision_seconds=plan.seconds, rosbag2_version=rosbag2_version)
     ui.summary_table(
         f"plan-nbv {policy} -> {output} ({plan.seconds:.2f} s)",
         rows,
         ("step", "goal", "gain", "cost", "utility", "path m", "candidates", "choice"),
+        key="steps",
     )
 
 
@@ -294,6 +379,21 @@ def explore_options(fn):
         bbox_option("Exploration box (default: the world square, z from 0 to the wall height)."),
         config_option(
             ExploreConfig,
+            "motion",
+            "--motion",
+            type=click.Choice(MOTIONS),
+            help="teleport = jump to each goal (thesis TELEPORT); drive = follow the costmap path at "
+            "--speed, sweeping on the way (NAVIGATION).",
+        ),
+        config_option(
+            ExploreConfig,
+            "sweep_every",
+            "--sweep-every",
+            help="--motion drive: one sweep every N sensor periods along the path (1 = every sweep); "
+            "also the path gain's spacing.",
+        ),
+        config_option(
+            ExploreConfig,
             "skip_missed",
             "--skip-missed/--no-skip-missed",
             help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them "
@@ -304,6 +404,7 @@ def explore_options(fn):
 
 
 @click.command("explore", context_settings=CONTEXT_SETTINGS)
+@config_file_option(written_by_command=True)
 @click.option(
     "--world",
     "world_path",
@@ -340,10 +441,11 @@ def explore_options(fn):
     ExploreConfig, "range_noise", "--range-noise/--no-range-noise", help="Thesis Table 3.1 range noise."
 )
 @click.option("--bag", is_flag=True, help="Also write the whole run as a ROS 2 bag (RUN/run.mcap).")
+@rosbag2_version_option("RUN/run.mcap (--bag)")
 @click.option(
     "-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path), help="RUN folder."
 )
-def explore(world_path, output, start, bag, **kw):
+def explore(world_path, output, start, bag, rosbag2_version, **kw):
     """Explore a simulated world in a closed loop: scan, map, plan, teleport (thesis TELEPORT).
 
     Writes RUN/map.ot, map.npz, stats.npz, trajectory.tum (true base poses),
@@ -371,20 +473,45 @@ def explore(world_path, output, start, bag, **kw):
     with ui.progress_bar(f"exploring {world.name} ({cfg.policy})", total) as advance:
         res = run_exploration(world, cfg, model=model, progress=lambda stop, d: advance(1))
         advance(total - len(res.table["stop"]))  # stopped early: the bar ends full
-    save_run(output, world, res, str(world_path), bag)
+    save_run(output, world, res, str(world_path), bag, rosbag2_version, config=True)
+    if bag:
+        ui.result(rosbag2_version=rosbag2_version)
     t = res.table
     ui.summary_table(
         f"explore {cfg.policy} in {world.name} -> {output}",
         [
             ("stop reason", res.stop_reason),
             ("goals", len(t["stop"]) - 1),
-            ("discovered", f"{t['discovered'][-1]:.3f}"),
-            (f"Q ({cfg.q_norm})", f"{t['Q'][-1]:.4f}"),
-            ("Q_occ / Q_empty", f"{t['Q_occ'][-1]:.4f} / {t['Q_empty'][-1]:.4f}"),
-            ("Q observed only", f"{t['Q_observed'][-1]:.4f} ({t['observed_fraction'][-1]:.1%} observed)"),
-            ("path length", f"{t['travelled'][-1]:.1f} m"),
-            ("mean decision", f"{_nanmean(t['decision_seconds']):.3f} s"),
-            ("wall time", f"{res.seconds:.1f} s"),
+            ("discovered", ui.Value(t["discovered"][-1], f"{t['discovered'][-1]:.3f}")),
+            (f"Q ({cfg.q_norm})", ui.Value(t["Q"][-1], f"{t['Q'][-1]:.4f}", key="Q")),
+            (
+                "Q_occ / Q_empty",
+                ui.Value(
+                    {"Q_occ": t["Q_occ"][-1], "Q_empty": t["Q_empty"][-1]},
+                    f"{t['Q_occ'][-1]:.4f} / {t['Q_empty'][-1]:.4f}",
+                    key="Q_sets",
+                ),
+            ),
+            (
+                "Q observed only",
+                ui.Value(
+                    t["Q_observed"][-1],
+                    f"{t['Q_observed'][-1]:.4f} ({t['observed_fraction'][-1]:.1%} observed)",
+                    key="Q_observed",
+                ),
+            ),
+            ("observed fraction", t["observed_fraction"][-1]),
+            ("path length", ui.num(t["travelled"][-1], ".1f", "m")),
+            (
+                "sweeps",
+                ui.Value(
+                    int(t["sweeps"][-1]),
+                    f"{int(t['sweeps'][-1])} ({int(t['path_sweeps'].sum())} on the way, {cfg.motion})",
+                    key="sweeps",
+                ),
+            ),
+            ("mean decision", ui.num(_nanmean(t["decision_seconds"]), ".3f", "s")),
+            ("wall time", ui.num(res.seconds, ".1f", "s")),
         ],
     )
 
@@ -396,8 +523,17 @@ def _nanmean(v) -> float:
     return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
 
 
-def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> None:
-    """Everything `explore` writes, into ``output`` atomically."""
+def save_run(
+    output: Path,
+    world,
+    res,
+    world_source: str,
+    bag: bool = False,
+    rosbag2_version: int | None = None,
+    config: bool = False,
+) -> None:
+    """Everything `explore` writes, into ``output`` atomically (with ``config``: the running
+    command's resolved configuration too, `mapqual_cli.options.write_config`)."""
     import numpy as np
 
     from mapqual.core.base.provenance import provenance
@@ -415,6 +551,8 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
     with atomic_dir(
         output, command="explore", inputs=[world_source, res.parameters.get("model")], parameters=params
     ) as tmp:
+        if config:
+            write_config(tmp)
         grid = res.map_grid
         grid.metadata["provenance"] = prov
         save_grid_npz(grid, tmp / "map.npz")
@@ -468,7 +606,12 @@ def save_run(output: Path, world, res, world_source: str, bag: bool = False) -> 
             )
             run = _RecordedRun(sim, res.frames)
             write_simulation_bag(
-                tmp / "run.mcap", run, "ros2", None, {"producer": "mapqual explore", "provenance": prov}
+                tmp / "run.mcap",
+                run,
+                "ros2",
+                None,
+                {"producer": "mapqual explore", "provenance": prov},
+                rosbag2_version=rosbag2_version,
             )
 
 
@@ -496,6 +639,7 @@ def _floats(text: str, what: str) -> list[float]:
 
 
 @click.command("compare-policies", context_settings=CONTEXT_SETTINGS)
+@config_file_option()
 @click.option(
     "--world",
     "worlds",
@@ -519,12 +663,26 @@ def _floats(text: str, what: str) -> list[float]:
 @click.option("--world-seed", type=int, default=0, show_default=True, help="Suite: world generation seed.")
 @click.option(
     "--policies",
-    default="nobs,rmin,nomega,sigma,random-frontier,closest-frontier,random-free",
-    show_default=True,
-    help="Comma-separated policies (add 'quality' with --model).",
+    default=None,
+    help="Comma-separated policies [default: the thesis' seven, " + ",".join(THESIS_POLICIES) + ", and "
+    "quality with --model].",
+)
+@click.option(
+    "--gains",
+    default=None,
+    help="Comma-separated gains the gain policies run with, point and/or path: each gain is a "
+    "policy variant (POLICY+path in the tables) [default: --gain's].",
 )
 @click.option("--noise-levels", default="0,1,2", show_default=True, help="Localisation noise levels.")
-@click.option("--runs", type=int, default=3, show_default=True, help="Runs per (world, noise level, policy).")
+@click.option(
+    "--seeds",
+    "--runs",
+    "runs",
+    type=int,
+    default=3,
+    show_default=True,
+    help="Runs (start pose and noise seeds) per (world, noise level, policy); tests.csv pairs them.",
+)
 @click.option(
     "--alpha-sweep",
     default="0,0.1,0.5,1",
@@ -559,6 +717,7 @@ def compare_policies(
     size,
     world_seed,
     policies,
+    gains,
     noise_levels,
     runs,
     alpha_sweep,
@@ -572,20 +731,27 @@ def compare_policies(
     """Compare exploration policies: Q against discovered space (thesis Fig. 6.2), resumable.
 
     Writes STUDY/study.json and tasks/ (the runner), runs.csv, curves.csv,
-    policy_table.csv, alpha_sweep.csv, q_vs_discovered.png, alpha_sweep.png, summary.json.
+    path_curves.csv, policy_table.csv, tests.csv (each policy against each baseline, paired
+    over seeds, worlds and noise levels: AUC differences, bootstrap interval, p-value),
+    alpha_sweep.csv, q_vs_discovered.png, q_vs_path.png, alpha_sweep.png, summary.json.
     """
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.nbv.planner import DEFAULT_ALPHA
     from mapqual.core.nbv.study import policy_tasks, world_entries
     from mapqual.core.runner import run_tasks, unsaved_tasks
     from mapqual.formats.products.study_folder import StudyFolder
-    from mapqual.formats.products.study_inputs import check_policy_tasks, exploration_task
+    from mapqual.formats.products.study_inputs import check_policy_tasks, exploration_task, policy_inputs
 
     if serial and dashboard:
         raise ConfigError("--serial runs without Dask, so it has no dashboard: drop --dashboard or --serial")
-    pols = [p.strip() for p in policies.split(",") if p.strip()]
     model = kw.pop("model")
     model_group = kw.pop("model_group")
+    if policies is None:
+        pols = list(THESIS_POLICIES) + [n for n, p in POLICIES.items() if p.needs_predictor and model]
+    else:
+        pols = [p.strip() for p in policies.split(",") if p.strip()]
+    gain = kw.pop("gain", "point")  # --gain (explore's option): the study's gain unless --gains
+    gain_list = [g.strip() for g in gains.split(",") if g.strip()] if gains is not None else [gain]
     needing = [p for p in pols if p in POLICIES and POLICIES[p].needs_predictor]
     if needing and model is None:
         raise ConfigError(f"--policies includes {needing[0]!r}: give --model")
@@ -595,15 +761,21 @@ def compare_policies(
     alphas = _floats(alpha_sweep, "--alpha-sweep") if alpha_sweep.strip() else []
     seed = kw.pop("seed")
     explore = {k: (list(v) if isinstance(v, tuple) else v) for k, v in kw.items()}
+    for k in ("motion", "gain", "speed", "sweep_every"):  # at their defaults: the digests of studies
+        if explore.get(k) == field_default(ExploreConfig, k):  # made before these options stay
+            del explore[k]
     if model is not None:
         explore["model"] = str(Path(model).resolve())
     if model_group is not None:  # only when given: the digests of studies without it stay as they were
         explore["model_group"] = model_group
     entries = world_entries(worlds, suite, count, size, world_seed)
-    tasks = policy_tasks(entries, pols, levels, runs, alphas, default_alpha, explore, seed, check=False)
+    tasks = policy_tasks(
+        entries, pols, levels, runs, alphas, default_alpha, explore, seed, check=False, gains=gain_list
+    )
     params = {
         "worlds": entries,
         "policies": pols,
+        **({"gains": gain_list} if gain_list != ["point"] else {}),  # absent: the digests of older studies
         "noise_levels": levels,
         "runs": runs,
         "alphas": alphas,
@@ -611,9 +783,9 @@ def compare_policies(
         "explore": explore,
         "seed": seed,
     }
-    check_policy_tasks(
-        unsaved_tasks(tasks, StudyFolder(output), params)
-    )  # a resume checks (and loads the worlds of) what is left
+    todo = unsaved_tasks(tasks, StudyFolder(output), params)  # a resume reads and checks what is left
+    inputs = policy_inputs(todo)  # the world folders and model, read here: sent to the workers
+    check_policy_tasks(todo, inputs)
     with ui.progress_bar(f"compare-policies: {len(tasks)} runs", len(tasks)) as advance:
         state = {"done": None}
 
@@ -634,6 +806,8 @@ def compare_policies(
             serial=serial,
             progress=progress,
             dashboard=ui.note if dashboard else None,
+            inputs=inputs,
+            on_warning=ui.warn,
         )
     if results.replaced:
         ui.warn(
@@ -646,16 +820,26 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
     import numpy as np
 
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.nbv.study import D_GRID, best_alpha, curve_bands, policy_summary, run_rows, study_tables
+    from mapqual.core.nbv.significance import paired_tests
+    from mapqual.core.nbv.study import (
+        D_GRID,
+        best_alpha,
+        curve_bands,
+        path_grid,
+        policy_summary,
+        run_rows,
+        study_tables,
+    )
     from mapqual.formats.files.atomic import write_json
     from mapqual.formats.products.study_table import write_table_csv
     from mapqual_cli.plots.nbv import plot_alpha_sweep, plot_policy_bands
 
     prov = provenance(parameters=params)
     q_norm = params.get("explore", {}).get("q_norm", "thesis")
-    rows = run_rows(results, q_norm)
-    _, q_bounds = study_tables(results, q_norm)
-    scalar = [k for k in rows[0] if k != "curve"]
+    tables, q_bounds = study_tables(results, q_norm)
+    by_path = path_grid(tables.values())
+    rows = run_rows(results, q_norm, by_path)
+    scalar = [k for k in rows[0] if k not in ("curve", "path_curve")]
     write_table_csv(
         {k: np.array([r[k] for r in rows]) for k in scalar}, output / "runs.csv", {"provenance": prov}
     )
@@ -665,13 +849,28 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
         "Q": np.concatenate([r["curve"] for r in rows]),
     }
     write_table_csv(curves, output / "curves.csv", {"provenance": prov})
+    path_curves = {
+        "task": np.repeat([r["task"] for r in rows], len(by_path)),
+        "path_length": np.tile(by_path, len(rows)),
+        "Q": np.concatenate([r["path_curve"] for r in rows]),
+    }
+    write_table_csv(path_curves, output / "path_curves.csv", {"provenance": prov})
+    tests = paired_tests(tables, results.meta, default_alpha)
+    if tests:  # no row without a baseline and another policy in the study
+        write_table_csv(
+            {k: np.array([r[k] for r in tests]) for k in tests[0]}, output / "tests.csv", {"provenance": prov}
+        )
     summary = policy_summary(rows)
-    main = [r for r in summary if r["policy"] not in ALPHA_POLICIES or np.isclose(r["alpha"], default_alpha)]
+
+    def swept(r) -> bool:  # a statistics policy (any gain), whose alpha compare-policies sweeps
+        return r["policy"].split("+")[0] in ALPHA_POLICIES
+
+    main = [r for r in summary if not swept(r) or np.isclose(r["alpha"], default_alpha)]
     cols = list(summary[0])
     write_table_csv(
         {k: np.array([r[k] for r in main]) for k in cols}, output / "policy_table.csv", {"provenance": prov}
     )
-    sweep = [r for r in summary if r["policy"] in ALPHA_POLICIES]
+    sweep = [r for r in summary if swept(r)]
     if sweep:
         write_table_csv(
             {k: np.array([r[k] for r in sweep]) for k in cols},
@@ -681,6 +880,8 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
         plot_alpha_sweep(output / "alpha_sweep.png", summary)
     bands = curve_bands(rows, default_alpha)
     plot_policy_bands(output / "q_vs_discovered.png", bands, D_GRID)
+    path_bands = curve_bands(rows, default_alpha, key="path_curve")
+    plot_policy_bands(output / "q_vs_path.png", path_bands, by_path, xlabel="travelled path length (m)")
     best, per_alpha = best_alpha(summary)
     write_json(
         output / "summary.json",
@@ -695,9 +896,11 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
             "reused": len(results.reused),
             "replaced": len(results.replaced),  # task files of another study, recomputed
             "table": main,
+            "tests": tests,  # tests.csv's rows
             "provenance": prov,
         },
     )
+    ui.result(best_alpha=best, policy_table=main)
     ui.summary_table(
         f"compare-policies -> {output} (best alpha {best})",
         [
@@ -714,4 +917,26 @@ def write_study_outputs(output: Path, results, default_alpha: float, params: dic
             if r["type"] == "all"
         ],
         ("type", "policy", "alpha", "runs", "Q@30", "Q@50", "Q@70", "AUC", "goals", "path m"),
+        key="policies",  # --json: all of policy_table.csv's rows are in "policy_table"
     )
+    if tests:
+        top = "all" if any(r["world_type"] == "all" for r in tests) else None
+        ui.summary_table(
+            f"{output}/tests.csv: paired AUC differences (p: exact sign-flip up to 16 pairs, else Wilcoxon)",
+            [
+                (
+                    r["world_type"],
+                    r["policy"],
+                    r["baseline"],
+                    r["n_pairs"],
+                    ui.Value(r["auc_diff"], f"{r['auc_diff']:+.4f}"),
+                    ui.Value(r["p_value"], f"{r['p_value']:.3g}"),
+                    ui.Value(r["auc_by_path_diff"], f"{r['auc_by_path_diff']:+.4f}"),
+                    ui.Value(r["auc_by_path_p_value"], f"{r['auc_by_path_p_value']:.3g}"),
+                )
+                for r in tests
+                if top is None or r["world_type"] == top
+            ],
+            ("type", "policy", "baseline", "pairs", "AUC diff", "p", "AUC diff by path", "p by path"),
+            key="tests",
+        )

@@ -280,9 +280,13 @@ def train_predictor(
             r.target,
             r.n_train,
             r.n_test,
-            f"{r.r2_train:.2f}",
-            f"{r.r2_test:.2f}",
-            *((f"{r.grid_search['cv_r2']:.2f}",) if grid_search and r.grid_search else ()),
+            ui.Value(r.r2_train, f"{r.r2_train:.2f}"),
+            ui.Value(r.r2_test, f"{r.r2_test:.2f}"),
+            *(
+                (ui.Value(r.grid_search["cv_r2"], f"{r.grid_search['cv_r2']:.2f}"),)
+                if grid_search and r.grid_search
+                else ()
+            ),
             r.features[int(np.argmax(r.importance_mean))],
         )
         for r in reports
@@ -301,6 +305,7 @@ def train_predictor(
             *(("R² CV",) if grid_search else ()),
             "most important",
         ),
+        key="models",
     )
 
 
@@ -322,7 +327,7 @@ def train_predictor(
 @click.option(
     "--map",
     "map_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=click.Path(exists=True, path_type=Path),  # a folder: a tiled map (build-map --tile), merged
     default=None,
     help="Occupancy map (.ot, .bt or .npz) deciding per cell which set's prediction applies.",
 )
@@ -396,41 +401,33 @@ def predict_quality(model, stats_path, output, group, map_path, plots):
             write_table_parquet(out, tmp / "predicted.parquet", prov)
         write_json(tmp / "report.json", {"provenance": prov, "cells": int(obs.sum()), "sets": sets})
         if plots:
+            from mapqual.core.stats.indicators import SET_TITLES
             from mapqual_cli.plots.stats import plot_layers
 
+            # one figure per target in its own unit (AHD in m, L1 in voxels); with --map each
+            # shows its own set's cells only: never the two units on one colour scale
             for s in sets:
                 name = names[s]
+                own = out[name] if map_path is None else np.where(out["map_set"] == s, out[name], np.nan)
+                where = "" if map_path is None else f", the map's {SET_TITLES[s]} cells"
                 plot_layers(
                     out,
-                    out[name],
+                    own,
                     name.replace("_", " "),
                     tmp / f"{name}.png",
                     cuboid,
                     "mapqual predict-quality",
-                    f"{name} from {Path(stats_path).name} (lower is better)",
+                    f"{name} from {Path(stats_path).name}{where} (lower is better)",
                     cmap="viridis_r",
                 )
-            if map_path is not None:
-                plot_layers(
-                    out,
-                    out["predicted_quality"],
-                    "predicted quality",
-                    tmp / "predicted_quality.png",
-                    cuboid,
-                    "mapqual predict-quality",
-                    f"predicted {' (U_occ) / '.join(names[s][10:] for s in sets)}"
-                    f"{' (U_empty)' if len(sets) > 1 else ''} per the map",
-                    cmap="viridis_r",
-                )
-    rows = [("cells predicted", int(obs.sum())), ("features", ", ".join(bundle.features))]
+    rows = [
+        ("cells predicted", int(obs.sum())),
+        ("features", ui.Value(list(bundle.features), ", ".join(bundle.features))),
+    ]
     for s in sets:
         v = out[names[s]]
-        rows.append(
-            (
-                names[s],
-                f"median {np.median(v):.3g}, 10–90% {np.percentile(v, 10):.3g}–{np.percentile(v, 90):.3g}",
-            )
-        )
+        q = {k: float(np.percentile(v, pc)) for k, pc in (("median", 50), ("p10", 10), ("p90", 90))}
+        rows.append((names[s], ui.Value(q, "median {median:.3g}, 10–90% {p10:.3g}–{p90:.3g}".format(**q))))
     ui.summary_table(f"predict-quality {stats_path} -> {output}", rows, ("", ""))
 
 

@@ -88,6 +88,15 @@ def _save_grid(grid, out: Path) -> None:
     show_default=True,
     help="LAS/LAZ sources: keep every return, only first returns or only last returns.",
 )
+@click.option(
+    "--recentre",
+    default="auto",
+    show_default=True,
+    metavar="auto|none|'X Y Z'|FILE",
+    help="Subtract a shift after --frame-transform (UTM surveys): auto = the LAS offset or the "
+    "bounding-box minimum rounded to 1 m, only beyond 10 km or half the key range; FILE = the shift "
+    "stored in a grid of the same survey. Stored in the grid with the CRS (docs/real-data.md).",
+)
 @click.option("--pad", type=int, default=0, show_default=True, help="Empty voxels added around the grid box.")
 @click.option(
     "--frame-id", default="map", show_default=True, help="Name of the reference frame stored in the grid."
@@ -107,6 +116,7 @@ def build_reference(
     outlier_removal,
     classes,
     returns,
+    recentre,
     pad,
     frame_id,
     preview,
@@ -163,6 +173,7 @@ def build_reference(
                 classes=class_list,
                 returns=returns,
                 warn=ui.warn,
+                recentre=recentre,
             )
         except ReferenceError_ as err:  # name the source(s) when the message does not
             names = ", ".join(str(s) for s in sources)
@@ -181,6 +192,7 @@ def build_reference(
         frame_transform=None if frame_transform is None else str(frame_transform),
         classes=None if class_list is None else list(class_list),
         returns=returns,
+        recentre=recentre,
     )
     from mapqual.formats.files.atomic import atomic_set
 
@@ -190,26 +202,34 @@ def build_reference(
             save_preview(
                 grid,
                 stage(preview),
-                f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res} m",
+                f"reference {output.name} — {grid.metadata['reference']['kind']}, res {res:g} m",
             )
     info = grid.metadata["reference"]
     d = grid.describe()
+    Value = ui.Value  # cells: shown formatted, numbers in --json
     rows = [
-        ("sources", ", ".join(str(s) for s in sources)),
-        ("kind", info["kind"] + (f" ({info['method']})" if info["kind"] == "mesh" else "")),
-        ("res (m)", f"{res:g}"),
-        ("grid (voxels)", " x ".join(map(str, d["shape"])) + f" = {d['voxels']:,}"),
-        ("box min (m)", " ".join(f"{v:.3f}" for v in d["bbox_min"])),
-        ("box max (m)", " ".join(f"{v:.3f}" for v in d["bbox_max"])),
-        ("occupied voxels", f"{d['occupied']:,} ({100.0 * d['occupied'] / max(d['voxels'], 1):.2f} %)"),
+        ("sources", Value([str(s) for s in sources], ", ".join(str(s) for s in sources))),
+        ("kind", info["kind"]),
+        ("method", info.get("method") if info["kind"] == "mesh" else None),
+        ("res (m)", Value(res, f"{res:g}")),
+        ("grid (voxels)", Value(list(d["shape"]), " x ".join(map(str, d["shape"])) + f" = {d['voxels']:,}")),
+        ("voxels", d["voxels"]),
+        ("box min (m)", Value(d["bbox_min"], " ".join(f"{v:.3f}" for v in d["bbox_min"]))),
+        ("box max (m)", Value(d["bbox_max"], " ".join(f"{v:.3f}" for v in d["bbox_max"]))),
+        (
+            "occupied voxels",
+            Value(d["occupied"], f"{d['occupied']:,} ({100.0 * d['occupied'] / max(d['voxels'], 1):.2f} %)"),
+        ),
     ]
+    rows = [r for r in rows if r[1] is not None]
     if info["kind"] == "mesh":
-        rows.append(("triangles", f"{info['triangles']:,}"))
+        rows.append(("triangles", ui.num(info["triangles"], ",")))
     else:
         rows += [
-            ("stations", str(len(info["stations"]))),
-            ("points used", f"{info['points_used']:,}"),
-            ("points cropped / outliers", f"{info['points_cropped']:,} / {info['points_outliers']:,}"),
+            ("stations", len(info["stations"])),
+            ("points used", ui.num(info["points_used"], ",")),
+            ("points cropped", ui.num(info["points_cropped"], ",")),
+            ("points outliers", ui.num(info["points_outliers"], ",")),
         ]
         for f in info.get("las_filters", {}).get("files", []):  # what --classes / --returns kept, per file
             kept = [f"{f['points']:,} read"]
@@ -218,10 +238,16 @@ def build_reference(
             if f["kept_by_returns"] is not None:
                 kept.append(f"--returns {returns} kept {f['kept_by_returns']:,}")
             rows.append((f"LAS filters ({f['file']})", ", ".join(kept)))
-    rows += [("time (s)", f"{elapsed:.2f}"), ("output", str(output))]
+    geo = grid.metadata.get("georef") or {}
+    if geo:  # --recentre: the shift subtracted and the CRS, as stored in the grid
+        from mapqual.formats.clouds.georef import crs_name, shift_text
+
+        rows.append(("recentred by (m)", Value(geo["shift"], f"{shift_text(geo['shift'])}: {geo['how']}")))
+        rows.append(("CRS", crs_name(geo.get("crs"))))
+    rows += [("time (s)", Value(elapsed, f"{elapsed:.2f}")), ("output", str(output))]
     if preview:
         rows.append(("preview", str(preview)))
-    ui.summary_table("build-reference", rows, ("", ""))
+    ui.summary_table("build-reference", rows, ("", ""), outputs=[preview])
 
 
 @click.command("align", context_settings=CONTEXT_SETTINGS)
@@ -269,7 +295,17 @@ def align(control, output, parent, child):
         rms=al.rms,
         control_points=al.names,
     )
-    if ui.quiet():
+    roll, pitch, yaw = quat_to_euler(matrix_to_quat(al.transform[:3, :3]))
+    t = al.transform[:3, 3]
+    rpy = [float(np.degrees(v)) for v in (roll, pitch, yaw)]
+    ui.result(
+        transform=al.transform,
+        control_points=[
+            {"name": n, "src": src[i], "dst": dst[i], "residual_m": al.residuals[i]}
+            for i, n in enumerate(al.names)
+        ],
+    )
+    if ui.quiet() and not ui.json_mode():
         return
     table = Table(title=f"align {control.name}: residual per control point")
     for h in ("name", "src x y z", "dst x y z", "residual (m)"):
@@ -284,16 +320,15 @@ def align(control, output, parent, child):
             f"[bold red]{r}[/]" if i == worst and len(names) > 3 else r,
         )
     table.add_row("[bold]RMS[/]", "", "", f"[bold]{al.rms:.4f}[/]")
-    ui.console().print(table)
-    roll, pitch, yaw = quat_to_euler(matrix_to_quat(al.transform[:3, :3]))
-    t = al.transform[:3, 3]
+    if not ui.json_mode():
+        ui.console().print(table)
     ui.summary_table(
         "transform",
         [
-            ("translation (m)", " ".join(f"{v:.4f}" for v in t)),
-            ("roll pitch yaw (deg)", " ".join(f"{np.degrees(v):.4f}" for v in (roll, pitch, yaw))),
-            ("pairs", str(len(names))),
-            ("RMS (m)", f"{al.rms:.4f}"),
+            ("translation (m)", ui.Value(t, " ".join(f"{v:.4f}" for v in t))),
+            ("roll pitch yaw (deg)", ui.Value(rpy, " ".join(f"{v:.4f}" for v in rpy))),
+            ("pairs", len(names)),
+            ("RMS (m)", ui.Value(al.rms, f"{al.rms:.4f}")),
             ("output", str(output)),
         ],
         ("", ""),

@@ -51,15 +51,15 @@ def report(runs, output, title):
         counts[s.kind] = counts.get(s.kind, 0) + 1
     figures = sum(len(s.figures) for s in rep.sections)
     rows = [
-        ("runs", ", ".join(str(r) for r in runs)),
+        ("runs", ui.Value([str(r) for r in runs], ", ".join(str(r) for r in runs))),
         ("sections", len(rep.sections)),
-        ("kinds", ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items())),
+        ("kinds", ui.Value(counts, ", ".join(f"{k} ×{n}" if n > 1 else k for k, n in counts.items()))),
         ("figures", figures),
         ("commands", len(rep.steps) or len(rep.commands())),
-        ("size", f"{output.stat().st_size / 1e6:.1f} MB"),
+        ("size", ui.num(output.stat().st_size / 1e6, ".1f", "MB")),
         ("written", str(output)),
     ]
     notes = [n for s in rep.sections for n in s.notes]
     if notes:
-        rows.append(("notes", "; ".join(notes[:5]) + (" ..." if len(notes) > 5 else "")))
+        rows.append(("notes", ui.Value(notes, "; ".join(notes[:5]) + (" ..." if len(notes) > 5 else ""))))
     ui.summary_table(f"report -> {output}", rows, ("", ""))

@@ -9,7 +9,7 @@ import click
 
 from mapqual.core.sim.config import ExperimentConfig  # light: no numpy
 from mapqual_cli import CONTEXT_SETTINGS, ui
-from mapqual_cli.options import config_option
+from mapqual_cli.options import config_option, rosbag2_version_option
 from mapqual_cli.plots.previews import render_preview
 
 
@@ -100,7 +100,7 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
                 "provenance": provenance(parameters={"seed": seed, "size": size}),
             },
         )
-        ui.summary_table(f"thesis suite in {out}", rows, ("world", "assets", "triangles"))
+        ui.summary_table(f"thesis suite in {out}", rows, ("world", "assets", "triangles"), key="worlds")
         return
     world = generate_world(asset, count, size, distribution, seed, wall_height)
     inside = bool(preview) and Path(preview).resolve().parent == out.resolve()
@@ -113,9 +113,10 @@ def gen_world(asset, count, size, distribution, seed, wall_height, suite, previe
             ("folder", out),
             ("assets", len(world.placements)),
             ("triangles", world.mesh.n_triangles),
-            ("size", f"{size:g} m"),
-            ("preview", preview or "-"),
+            ("size", ui.num(size, "g", "m")),
+            ("preview", ui.Value(preview, preview or "-")),
         ],
+        outputs=[preview],
     )
 
 
@@ -204,6 +205,14 @@ def _world_copy_path(bag: Path) -> Path:
     "--range-noise/--no-range-noise",
     help="Thesis Table 3.1 range-noise mixture.",
 )
+@config_option(
+    ExperimentConfig,
+    "motion_during_sweep",
+    "--motion-during-sweep",
+    is_flag=True,
+    help="Drives: the robot moves while the lidar turns, each column from its own pose (a skewed sweep, "
+    "as a real lidar's; /tf records the poses along the sweep).",
+)
 @config_option(ExperimentConfig, "seed", "--seed", help="Random seed (same seed = byte-identical bag).")
 @click.option(
     "--format",
@@ -216,6 +225,7 @@ def _world_copy_path(bag: Path) -> Path:
 @click.option(
     "--cloud-topic", default=None, help="PointCloud2 topic (default per sensor, e.g. /ouster/points)."
 )
+@rosbag2_version_option("the bag (--format ros2)")
 @click.option(
     "-o",
     "--output",
@@ -240,9 +250,11 @@ def simulate(
     pose_noise_level,
     noise_all_axes,
     range_noise,
+    motion_during_sweep,
     seed,
     fmt,
     cloud_topic,
+    rosbag2_version,
     output,
 ):
     """Simulate a lidar experiment in a world and write it as a real ROS bag.
@@ -308,6 +320,7 @@ def simulate(
         pose_noise_level=pose_noise_level,
         noise_all_axes=noise_all_axes,
         range_noise=range_noise,
+        motion_during_sweep=motion_during_sweep,
         seed=seed,
     )
     params = {
@@ -318,13 +331,16 @@ def simulate(
         "experiment": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
         "format": fmt,
         "cloud_topic": cloud_topic,
+        **({"rosbag2_version": rosbag2_version} if fmt == "ros2" else {}),
     }
     exp = Experiment(world, LidarSimulator(world.mesh, model, mount_height), cfg)
     record = {"producer": "mapqual simulate", "parameters": params, "versions": library_versions()}
     t0 = time.perf_counter()
     with atomic_set() as stage:  # bag, world copy and sidecar: all published, or none
         with ui.progress_bar(f"simulating {kind} ({model.name})", len(exp)) as advance:
-            counts = write_simulation_bag(stage(out), exp, fmt, cloud_topic, record, advance)
+            counts = write_simulation_bag(
+                stage(out), exp, fmt, cloud_topic, record, advance, rosbag2_version=rosbag2_version
+            )
         wall = time.perf_counter() - t0
         prov = provenance(parameters=params)
         save_world(world, stage(copy), prov)
@@ -333,16 +349,20 @@ def simulate(
             {"bag": out.name, "world": copy.name, **counts, "provenance": prov},
         )
     world_copy = copy
+    if fmt == "ros2":
+        ui.result(rosbag2_version=rosbag2_version)
     ui.summary_table(
         f"simulated {kind} in {world.name}",
         [
             ("bag", out),
-            ("format", fmt),
+            ("format", ui.Value(fmt, f"{fmt} (rosbag2 version {rosbag2_version})" if fmt == "ros2" else fmt)),
             ("scans", counts["scans"]),
             ("points", counts["points"]),
             ("cloud topic", counts["cloud_topic"]),
-            ("sim duration", f"{len(exp) / model.rate_hz:.1f} s"),
-            ("wall time", f"{wall:.1f} s ({counts['scans'] / max(wall, 1e-9):.0f} scans/s)"),
+            ("sim duration", ui.num(len(exp) / model.rate_hz, ".1f", "s")),
+            ("wall time", ui.num(wall, ".1f", "s")),
+            ("scans/s", ui.num(counts["scans"] / max(wall, 1e-9), ".0f", key="scans_per_s")),
             ("world copy", world_copy),
         ],
+        outputs=[out, world_copy, Path(str(out) + ".json")],
     )

@@ -149,17 +149,18 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     d = grid.describe()
     if res.loss_note:  # shown with --quiet too: the output misses these scans
         ui.warn(f"{source}: {res.loss_note}")
-    rows = summary_rows(src.summary) + [
+    written = [str(p) for p in [output, *tables]]
+    rows = summary_rows(src.summary, recentring=getattr(src, "recentring", None)) + [
         ("rays walked", res.rays),
         ("cells observed", d["observed_cells"]),
         ("max n_obs", d["max_n_obs"]),
-        ("grid (cells)", " × ".join(map(str, d["shape"]))),
-        ("time", f"{elapsed:.1f} s"),
-        ("rays/s (with reading)", f"{res.rays / max(elapsed, 1e-9):,.0f}"),
-        ("written", ", ".join(str(p) for p in [output, *tables])),
-        ("plots", f"{len(figures)} PNG beside the grid" if figures else "none"),
+        ("grid (cells)", ui.Value(list(d["shape"]), " × ".join(map(str, d["shape"])))),
+        ("time", ui.num(elapsed, ".1f", "s")),
+        ("rays/s (with reading)", ui.num(res.rays / max(elapsed, 1e-9), ",.0f", key="rays_per_s")),
+        ("written", ui.Value(written, ", ".join(written))),
+        ("plots", ui.Value(figures, f"{len(figures)} PNG beside the grid" if figures else "none")),
     ]
-    ui.summary_table(f"stats {source} -> {output}", rows, ("", ""))
+    ui.summary_table(f"stats {source} -> {output}", rows, ("", ""), outputs=[*tables, *figures])
 
 
 # --------------------------------------------------------------------------- experiments
@@ -280,8 +281,13 @@ def test_indicators(
         if plots:
             from mapqual_cli.plots.stats import plot_quality_by_height, plot_quality_vs_statistic
 
-            plot_quality_vs_statistic(data, tmp / "quality_vs_statistic.png", "mapqual test-indicators")
-            plot_quality_by_height(data, tmp / "quality_by_height.png", "mapqual test-indicators")
+            names = {"occ": occ_metric, "empty": empty_metric}  # the axes name the metrics and units
+            plot_quality_vs_statistic(
+                data, tmp / "quality_vs_statistic.png", "mapqual test-indicators", metric_names=names
+            )
+            plot_quality_by_height(
+                data, tmp / "quality_by_height.png", "mapqual test-indicators", metric_names=names
+            )
     rows = [
         (
             s,
@@ -294,8 +300,10 @@ def test_indicators(
         )
         for s in STATISTICS
     ]
+    ui.result(alpha=alpha, experiments=len(info), ratios=table)
     ui.summary_table(
         f"ratio of experiments with p < {alpha:g} ({len(info)} experiments) -> {output}",
         rows,
         ("statistic", "U_occ", "U_empty"),
+        key="ratio_table",  # --json: the numbers are in "ratios"
     )

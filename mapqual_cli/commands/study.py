@@ -14,7 +14,7 @@ from mapqual.core.quality.registry import WD_SOLVERS  # light: no numpy
 from mapqual.degradation import DEFAULT_ITERATIONS
 from mapqual.degradation import degrade_study as study_api  # light: the defaults of every option below
 from mapqual_cli import CONTEXT_SETTINGS
-from mapqual_cli.options import api_option, signature_default
+from mapqual_cli.options import api_option, config_file_option, signature_default
 
 
 def _comma_list(name: str) -> str:
@@ -23,6 +23,7 @@ def _comma_list(name: str) -> str:
 
 
 @click.command("degrade-study", context_settings=CONTEXT_SETTINGS)
+@config_file_option()
 @click.argument("more_references", nargs=-1, type=click.Path(dir_okay=False), metavar="[REF]...")
 @click.option(
     "-r",
@@ -183,23 +184,30 @@ def degrade_study(
 
     ui.summary_table(
         "Metric sensitivity (X sensitive, - not sensitive, ? inconclusive) — all world types",
-        [[metric_label(r[0])] + r[1:] for r in analysis.sensitivity_rows("all")],
+        [[ui.Value(r[0], metric_label(r[0]))] + r[1:] for r in analysis.sensitivity_rows("all")],
         headers=("metric", *labels),
+        key="sensitivity",
     )
     per_world = ", ".join(
         f"{w}: {int((picked.world == w).sum())}" for w in sorted(set(picked.world.tolist()))
     )
+    worlds = sorted(set(picked.world.tolist()))
+    ui.result(n_hat=n_hat, cuboids_per_world={w: int((picked.world == w).sum()) for w in worlds})
     ui.summary_table(
         f"degrade-study → {output}",
         [
-            ("cuboids", f"{len(picked)} ({per_world})"),
-            ("states per cuboid", f"{n_iter + 1} (n̂ = {n_hat})"),
-            ("tasks", _tasks_row(study.tasks, results)),
+            ("cuboids", ui.Value(len(picked), f"{len(picked)} ({per_world})")),
+            ("states per cuboid", ui.Value(n_iter + 1, f"{n_iter + 1} (n̂ = {n_hat})")),
+            ("tasks", ui.Value(study.tasks, _tasks_row(study.tasks, results))),
             (
                 "same as thesis Table 4.5",
-                "{equal}/{cells} cells".format(**summary["thesis_table_4_5_agreement"]),
+                ui.Value(
+                    summary["thesis_table_4_5_agreement"],
+                    "{equal}/{cells} cells".format(**summary["thesis_table_4_5_agreement"]),
+                    key="thesis_table_4_5_agreement",
+                ),
             ),
-            ("time", f"{time.perf_counter() - t0:.1f} s"),
+            ("time", ui.num(time.perf_counter() - t0, ".1f", "s")),
         ],
     )
 

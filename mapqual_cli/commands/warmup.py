@@ -4,7 +4,8 @@ A fresh install compiles the kernels (``cache=True``) on first use: about 75 s s
 first build-map, eval-metrics and degrade-study. Warm-up runs the real commands, in this
 process, on a tiny generated world in a temporary folder (gen-world, simulate, build-map,
 convert to .ot and .bt, build-reference, eval-metrics with every metric and with the converged
-Wasserstein solver, stats, plan-nbv, explore, degrade-study, an LZF round trip), so the
+Wasserstein solver, stats, plan-nbv, explore teleporting and driving with the path gain,
+degrade-study, an LZF round trip), so the
 kernels are compiled for the argument types of real runs (a kernel compiled for other types
 would not help). The cache is NUMBA_CACHE_DIR when set, else the
 ``__pycache__`` folders beside the kernel modules. See docs/benchmarks.md ("First run").
@@ -45,6 +46,9 @@ def warmup_steps(work: Path) -> list[tuple[str, list[str] | Callable[[], None]]]
                      f"-o {w}/nbv"),
         ("explore", f"explore --world {w}/world --policy nobs --max-goals 1 --scans-per-stop 1 --seed 1 "
                     f"-o {w}/explore"),
+        ("explore (drive, path gain)", f"explore --world {w}/world --policy nobs --max-goals 1 "
+                                       f"--scans-per-stop 1 --seed 1 --discovered 1 --motion drive "
+                                       f"--gain path --sweep-every 10 -o {w}/explore_drive"),
         ("degrade-study", f"degrade-study -r {w}/ref.npz --samples 2 --iterations 3 --serial --no-plots "
                           f"-o {w}/study"),
     ]  # fmt: skip
@@ -81,6 +85,7 @@ def warmup():
     cli = click.get_current_context().find_root().command  # the `mapqual` group (as the demo)
     assert isinstance(cli, click.Group)
     start = time.perf_counter()
+    done: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="mapqual-warmup-") as tmp:
         steps = warmup_steps(Path(tmp))
         previous_quiet = ui._STATE["quiet"]
@@ -96,9 +101,11 @@ def warmup():
                     run()
             finally:
                 ui._STATE["quiet"] = previous_quiet
-            say(f"[{i}/{len(steps)}] {label}: {time.perf_counter() - t0:.1f} s")
+            done.append({"step": label, "seconds": time.perf_counter() - t0})
+            say(f"[{i}/{len(steps)}] {label}: {done[-1]['seconds']:.1f} s")
     say(f"numba cache: {cache_location()}")
     say(f"warm-up took {time.perf_counter() - start:.1f} s")
+    ui.result(steps=done, numba_cache=cache_location(), seconds=time.perf_counter() - start)
 
 
 def say(text: str) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 from mapqual.core.degradation.analysis import HIGHLIGHT_MARKERS, DegradeAnalysis, highlight_indices
 from mapqual.core.degradation.degrade import MODEL_LABELS
 from mapqual.formats.files.pictures import save_figure
+from mapqual_cli.plots._style import unit_of
 
 
 def metric_label(column: str) -> str:
@@ -25,7 +26,7 @@ def metric_label(column: str) -> str:
     return name
 
 
-def _figure(analysis: DegradeAnalysis, xlim, ylims):
+def _figure(analysis: DegradeAnalysis, xlim, ylims, y_of=None):
     """Grid of panels with the given limits (no shared axes: sharing 36 panels is slow),
     tick labels on the left column and the bottom row only."""
     import matplotlib
@@ -35,21 +36,35 @@ def _figure(analysis: DegradeAnalysis, xlim, ylims):
     from matplotlib.ticker import MaxNLocator
 
     rows, cols = len(analysis.metrics), len(analysis.models)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 0.9, 1.9 * rows + 0.9), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.4 * cols + 1.0, 1.9 * rows + 1.8), squeeze=False)
     for i in range(rows):
         for j in range(cols):
             ax = axes[i, j]
             ax.set_xlim(*xlim)
             ax.set_ylim(*ylims[i])
             ax.set_autoscale_on(False)
-            ax.yaxis.set_major_locator(MaxNLocator(4))
-            ax.xaxis.set_major_locator(MaxNLocator(4))
-            ax.tick_params(labelsize=7, labelleft=(j == 0), labelbottom=(i == rows - 1))
+            # ticks on the outer panels only: the panels of a row (column) share their limits,
+            # and tick artists are most of the drawing time of 36 panels
+            if j == 0:
+                ax.yaxis.set_major_locator(MaxNLocator(4))
+            else:
+                ax.set_yticks([])
+            if i == rows - 1:
+                ax.xaxis.set_major_locator(MaxNLocator(4))
+            else:
+                ax.set_xticks([])
+            ax.tick_params(labelsize=9)
     for j, d in enumerate(analysis.models):
-        axes[0, j].set_title(MODEL_LABELS.get(d, d), fontsize=10)
+        axes[0, j].set_title(MODEL_LABELS.get(d, d), fontsize=11)
     for i, m in enumerate(analysis.metrics):
-        axes[i, 0].set_ylabel(metric_label(m), fontsize=9)
+        axes[i, 0].set_ylabel(y_of(m) if y_of else metric_label(m), fontsize=10)
     return fig, axes, plt
+
+
+def _metric_axis(column: str) -> str:
+    """``AHD p̂=0.8`` over ``(m)``: the metric and its unit on two lines (rows are short)."""
+    unit = unit_of(column)
+    return metric_label(column) + (f"\n({unit})" if unit else "")
 
 
 def _padded(lo: float, hi: float) -> tuple[float, float]:
@@ -67,13 +82,14 @@ def _colours(worlds):
 
 
 def _save(fig, plt, path: Path, footer: str) -> Path:
-    fig.text(0.005, 0.003, footer, fontsize=6, color="0.4", ha="left", va="bottom")
+    fig.text(0.005, 0.003, footer, fontsize=8, color="0.4", ha="left", va="bottom")
     # fixed margins: tight_layout costs seconds on 36 panels
     w, h = fig.get_size_inches()
     fig.subplots_adjust(
-        left=0.9 / w, right=1 - 0.15 / w, bottom=0.75 / h, top=1 - 0.6 / h, wspace=0.1, hspace=0.15
+        left=1.0 / w, right=1 - 0.15 / w, bottom=1.05 / h, top=1 - 0.75 / h, wspace=0.1, hspace=0.15
     )
-    save_figure(fig, path, "mapqual degrade-study", dpi=90)
+    png = {"pil_kwargs": {"compress_level": 3}} if Path(path).suffix.lower() == ".png" else {}
+    save_figure(fig, path, "mapqual degrade-study", dpi=90, **png)
     plt.close(fig)
     return Path(path)
 
@@ -88,7 +104,7 @@ def plot_curves(
         qs = np.array([analysis.curves[(m, d, w)] for d in analysis.models for w in worlds])
         with np.errstate(all="ignore"):
             ylims.append(_padded(float(np.nanmin(qs)), float(np.nanmax(qs))))
-    fig, axes, plt = _figure(analysis, (float(n.min()), float(n.max())), ylims)
+    fig, axes, plt = _figure(analysis, (float(n.min()), float(n.max())), ylims, _metric_axis)
     colours = _colours(worlds)
     for i, m in enumerate(analysis.metrics):
         for j, d in enumerate(analysis.models):
@@ -101,10 +117,10 @@ def plot_curves(
             sym = analysis.sensitivity[(m, d, "all" if len(worlds) > 1 else worlds[0])][0]
             ax.text(0.97, 0.93, sym, transform=ax.transAxes, ha="right", va="top", fontsize=9, color="0.3")
             if i == len(analysis.metrics) - 1:
-                ax.set_xlabel("n (edited voxels)", fontsize=8)
+                ax.set_xlabel("n (edited voxels)", fontsize=9)
             ax.axvline(analysis.n_hat, color="0.6", linewidth=0.6, linestyle=":")
     if len(worlds) > 1:
-        axes[0, -1].legend(fontsize=7, loc="lower right")
+        axes[0, -1].legend(fontsize=9, loc="lower right")
     fig.suptitle(title, fontsize=11)
     return _save(fig, plt, Path(path), footer)
 
@@ -114,7 +130,12 @@ def plot_precision_recall(
 ) -> Path:
     """Precision vs recall over the θ̂ grid; circle/diamond/star mark three thresholds; undefined
     points (division by zero) are drawn as grey crosses at (0, 0)."""
-    fig, axes, plt = _figure(analysis, (-0.03, 1.03), [(-0.03, 1.05)] * len(analysis.metrics))
+    fig, axes, plt = _figure(
+        analysis,
+        (-0.03, 1.03),
+        [(-0.03, 1.05)] * len(analysis.metrics),
+        lambda m: f"{metric_label(m)}\nprecision",
+    )
     colours = _colours(worlds)
     hl = highlight_indices(len(next(iter(analysis.thresholds.values()))))
     for i, m in enumerate(analysis.metrics):
@@ -140,9 +161,9 @@ def plot_precision_recall(
                 if (~ok).any():
                     ax.plot([0.0], [0.0], marker="x", color="0.5", markersize=5, linestyle="none")
             if i == len(analysis.metrics) - 1:
-                ax.set_xlabel("recall", fontsize=8)
+                ax.set_xlabel("recall", fontsize=9)
     if len(worlds) > 1:
-        axes[0, -1].legend(fontsize=7, loc="lower left")
+        axes[0, -1].legend(fontsize=9, loc="lower left")
     th = analysis.thresholds
     parts = [
         f"{metric_label(m)}: " + ", ".join(f"{mk} {th[m][k]:.3g}" for k, mk in zip(hl, HIGHLIGHT_MARKERS))

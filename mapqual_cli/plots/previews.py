@@ -7,33 +7,26 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def save_preview(grid, path: Path, title: str) -> None:
-    """Top-down PNG: height of the highest occupied voxel of every column (blank: none)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def save_preview(grid, path: Path, title: str, ground_z: float | None = None) -> None:
+    """Top-down PNG: height above the ground of the highest occupied voxel of every column
+    above the ground band (`mapqual_cli.plots.map_preview`; grey: nothing above the ground)."""
     import numpy as np
 
-    from mapqual_cli import ui
+    from mapqual_cli.plots.map_preview import _top_view
 
     occ = grid.values > 0.5
-    nz = occ.shape[2]
-    top = np.where(occ.any(axis=2), nz - 1 - np.argmax(occ[:, :, ::-1], axis=2), -1)
-    z = np.where(top >= 0, grid.bbox_min[2] + (top + 0.5) * grid.res, np.nan)
-    lo, hi = grid.bbox_min, grid.bbox_max
-    fig, ax = plt.subplots(figsize=(7, 6))
-    im = ax.imshow(
-        z.T, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="viridis", interpolation="nearest"
+    _top_view(
+        occ,
+        np.ones(occ.shape[:2], bool),
+        grid.bbox_min,
+        grid.bbox_max,
+        grid.res,
+        Path(path),
+        title,
+        "mapqual build-reference",
+        None,
+        ground_z,
     )
-    fig.colorbar(im, ax=ax, label="centre height of the highest occupied voxel (m)")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title, fontsize=9)
-    fig.text(0.01, 0.01, "mapqual build-reference", fontsize=7, color="grey")
-    fig.tight_layout()
-    ui.save_picture(fig, path, "mapqual build-reference", dpi=120)
-    plt.close(fig)
 
 
 def height_map(world, res: float = 0.1):
@@ -61,18 +54,17 @@ def height_map(world, res: float = 0.1):
 
 def render_preview(world, path: Path) -> None:
     """Top-down PNG: height of the tallest surface, asset indices, the walls."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
-    from mapqual_cli import ui
+    from mapqual_cli.plots import _style
 
+    plt = _style.pyplot()
     h = height_map(world)
     h = np.ma.masked_where(~(h > 0.02), h)  # the ground (and holes) in a plain colour
     cmap = plt.get_cmap("viridis").with_extremes(bad="#efe9dc")
-    fig, ax = plt.subplots(figsize=(7, 6.2))
+    fig = plt.figure(figsize=(11.5, 10.2), dpi=_style.DPI)
+    ax = fig.add_axes((1.0 / 11.5, 0.8 / 10.2, 8.6 / 11.5, 8.6 / 10.2))
+    cax = fig.add_axes((9.9 / 11.5, 0.8 / 10.2, 0.25 / 11.5, 8.6 / 10.2))
     im = ax.imshow(
         h,
         origin="lower",
@@ -81,15 +73,13 @@ def render_preview(world, path: Path) -> None:
         vmin=0,
         interpolation="nearest",
     )
-    fig.colorbar(im, ax=ax, label="height (m)")
+    fig.colorbar(im, cax=cax, label="height above ground (m)")
     for i, p in enumerate(world.placements):
-        ax.annotate(str(i), (p.x, p.y), color="black", fontsize=6, ha="center", va="center")
+        ax.annotate(str(i), (p.x, p.y), color="black", fontsize=8, ha="center", va="center")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{world.name}: {len(world.placements)} assets, seed {world.seed}", fontsize=9)
-    fig.text(0.01, 0.01, "mapqual gen-world", fontsize=6, color="gray")
-    ui.save_picture(fig, path, "mapqual gen-world", dpi=120)
-    plt.close(fig)
+    ax.set_title(f"{world.name}: {len(world.placements)} assets (numbered), seed {world.seed}; beige: ground")
+    _style.save(fig, path, "mapqual gen-world", footer="mapqual gen-world")
 
 
 # simulate ---------------------------------------------------------------------------------

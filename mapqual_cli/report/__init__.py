@@ -1,5 +1,6 @@
-"""`mapqual report`: what run folders produced (gather, sections, results), drawn as
-one self-contained HTML page (html).
+"""`mapqual report`: what run folders produced (gather, sections, results), summarised
+(headline: "What this shows") and drawn as one self-contained HTML page (html, from the
+jinja2 template of templates; Markdown files through markdown).
 
 Public names load lazily from their modules (PEP 562), so importing the package is cheap.
 """
@@ -13,6 +14,8 @@ _EXPORTS = {
     "COMMAND_KINDS": "model",
     "FOLDER_COMMANDS": "model",
     "Figure": "model",
+    "Finding": "headline",
+    "LOW_R2": "headline",
     "INDEX_COLUMNS": "model",
     "KIND_ORDER": "model",
     "KIND_TITLES": "model",
@@ -30,11 +33,14 @@ _EXPORTS = {
     "csv_meta": "files",
     "file_record": "model",
     "fmt_value": "model",
+    "findings": "headline",
     "metric_histograms": "figures",
     "parse_number": "model",
     "q_curve": "figures",
     "read_json": "files",
     "record_of": "model",
+    "render_markdown": "markdown",
+    "render_report_html": "html",
     "write_report_html": "html",
 }
 __all__ = sorted(_EXPORTS)

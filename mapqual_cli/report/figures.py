@@ -28,21 +28,28 @@ def _png(fig, plt) -> bytes:
     return buf.getvalue()
 
 
-def metric_histograms(series: dict[str, np.ndarray], max_panels: int = 12) -> bytes:
-    """One histogram per metric column (values over the cuboids the caller selected)."""
+def metric_histograms(
+    series: dict[str, np.ndarray], max_panels: int = 12, units: dict | None = None
+) -> bytes:
+    """One histogram per metric column (values over the cuboids the caller selected), three
+    panels a row, so that the figure stays readable at the page's full width."""
     plt = _plt()
+    units = units or {}
     names = list(series)[:max_panels]
-    cols = min(4, max(len(names), 1))
+    cols = min(3, max(len(names), 1))
     rows = max(1, -(-len(names) // cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.8 * cols, 2.9 * rows), squeeze=False)
     for ax in axes.ravel()[len(names) :]:
         ax.axis("off")
     for ax, name in zip(axes.ravel(), names):
         v = np.asarray(series[name], dtype=float)
         v = v[np.isfinite(v)]
         ax.hist(v, bins=30, color="#3b6ea8")
-        ax.set_title(f"{name} (n={v.size})", fontsize=8)
-        ax.tick_params(labelsize=7)
+        unit = units.get(name, "")
+        ax.set_title(f"{name} (n = {v.size})", fontsize=10)
+        ax.set_xlabel(name + (f" ({unit})" if unit else ""), fontsize=9)
+        ax.set_ylabel("cuboids", fontsize=9)
+        ax.tick_params(labelsize=8.5)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     return _png(fig, plt)
 

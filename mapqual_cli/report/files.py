@@ -210,26 +210,6 @@ def image_ok(path: Path) -> bool:
     return False
 
 
-def markdown_tables(text: str) -> tuple[list[tuple[str, list[str], list[list[str]]]], list[str]]:
-    """Pipe tables of a markdown text as ``[(heading above it, header, rows)]`` (separator lines
-    dropped), and the text lines that are neither tables nor headings."""
-    tables, block, prose, heading = [], [], [], ""
-    for line in [*text.splitlines(), ""]:
-        s = line.strip()
-        if s.startswith("|") and s.endswith("|") and len(s) > 1:
-            block.append([c.strip() for c in s[1:-1].split("|")])
-            continue
-        if len(block) >= 2:
-            body = [r for r in block[1:] if not all(set(c) <= set(":- ") for c in r)]
-            tables.append((heading, block[0], body))
-        block = []
-        if s.startswith("#"):
-            heading = s.lstrip("#").strip()
-        elif s:
-            prose.append(s)
-    return tables, prose
-
-
 def human_size(n: float) -> str:
     for unit in ("B", "kB", "MB", "GB"):
         if n < 1024 or unit == "GB":

@@ -145,13 +145,16 @@ class Section:
     notes: list[str] = field(default_factory=list)
     title: str = ""
     run_index: int = 0
+    markdown: list[tuple[str, str]] = field(default_factory=list)  # (file name, rendered HTML)
+    # what the headline ("What this shows") needs, as numbers: filled by the describe_* functions
+    data: dict = field(default_factory=dict)
 
     @property
     def where(self) -> str:
         """The section's path relative to its run folder (or its name)."""
         try:
             rel = self.path.relative_to(self.root)
-            return str(rel) if str(rel) != "." else self.root.name or str(self.root)
+            return str(rel) if str(rel) != "." else self.root.resolve().name or str(self.root)
         except ValueError:
             return str(self.path)
 
@@ -227,6 +230,14 @@ def file_record(path: Path) -> Record | None:
         data = rf.npz_meta(path)
     elif suffix == ".png":  # mapqual's pictures: the command that drew them (show-cuboid, previews, plots)
         data = rf.png_description(path)
+    elif suffix == ".md":  # ratios.md and the like: a ``<!-- mapqual: {json} -->`` comment
+        from mapqual_cli.report.markdown import split_comments
+
+        try:
+            found = split_comments(path.read_text(errors="replace"))[1]
+        except OSError:
+            return None
+        data = found[-1] if found else None
     else:
         return None
     return record_of(data, path) if data else None
@@ -254,9 +265,16 @@ INDEX_COLUMNS = {
 }
 
 
+def as_dict(v) -> dict:
+    """``v`` when it is a dict, else an empty one (JSON of unknown shape)."""
+    return v if isinstance(v, dict) else {}
+
+
 def fmt_value(v) -> str:
-    if isinstance(v, bool) or v is None:
-        return str(v)
+    if isinstance(v, (bool, np.bool_)):  # never Python's True/False on the page
+        return "yes" if v else "no"
+    if v is None:
+        return "–"
     if isinstance(v, (int, np.integer)):
         return f"{int(v):,}"
     if isinstance(v, (float, np.floating)):
@@ -267,6 +285,8 @@ def fmt_value(v) -> str:
 
 
 def parse_number(text: str):
+    if text in ("True", "False", "true", "false"):  # a CSV's boolean column: shown as yes / no
+        return text in ("True", "true")
     try:
         v = float(text)
     except ValueError:

@@ -93,22 +93,24 @@ def _caption(f: Path, owner: str = "") -> str:
 
 
 def _markdown(s: Section) -> None:
+    """Each ``.md`` file rendered by markdown-it (its ``<!-- mapqual: ... -->`` provenance
+    comment is read as a record by `file_record`, never shown)."""
+    from mapqual_cli.report.markdown import render_markdown
+
     for f in s.files:
         if f.suffix.lower() == ".md":
             try:
                 text = f.read_text(errors="replace")
             except OSError:
                 continue
-            tables, prose = rf.markdown_tables(text)
-            for i, (heading, head, rows) in enumerate(tables):
-                note = " ".join(prose)[:600] if i == 0 else ""
-                s.tables.append(
-                    Table(f"{f.name} — {heading}" if heading else f.name, head, rows, note, f.name)
-                )
+            doc = render_markdown(text)
+            if doc.html.strip():
+                s.markdown.append((f.name, doc.html))
 
 
 def _small_tables(s: Section) -> None:
     shown = {t.source for t in s.tables} | SKIP_TABLES.get(s.kind, set())
+    shown |= {f.stem + ".csv" for f in s.files if f.suffix.lower() == ".md"}  # ratios.md shows ratios.csv
     for f in s.files:
         if f.suffix.lower() != ".csv" or f.name in shown:
             continue
@@ -132,9 +134,12 @@ def _summary_facts(s: Section) -> None:
     for f in s.files:
         if f.name in SUMMARY_JSON:
             data = rf.read_json(f) or {}
+            warnings = data.get("warnings")
+            if isinstance(warnings, list) and all(isinstance(w, str) for w in warnings):
+                s.data["warnings"] = warnings  # shown as flags in "What this shows"
             for k, v in data.items():
                 if (
-                    k in ("provenance", "parameters", "versions", "producer")
+                    k in ("provenance", "parameters", "versions", "producer", "warnings")
                     or k.replace("_", " ") in known
                     or len(s.facts) >= 20
                 ):
@@ -195,6 +200,7 @@ def _describe_world(s: Section) -> None:
             s.facts.append((label, fmt_value(p[key])))
     if "size" in w:
         s.facts.append(("size", f"{w['size']:g} × {w['size']:g} m"))
+    s.data["world"] = {"name": w.get("name", s.path.name), "size": w.get("size"), **p}
     if "n_triangles" in w:
         s.facts.append(("triangles", fmt_value(w["n_triangles"])))
     mesh = s.path / str(w.get("mesh", "world.ply"))
@@ -285,6 +291,14 @@ def _grid_facts(s: Section) -> None:
     if values is not None:
         known = np.isfinite(values)
         occ = known & (values > 0.5) if meta.get("kind") != "logodds" else known & (values > 0.0)
+        s.data["grid"] = {
+            "name": f.name,
+            "res": res,
+            "shape": list(values.shape),
+            "voxels": int(values.size),
+            "known": int(known.sum()),
+            "occupied": int(occ.sum()),
+        }
         s.facts += [
             ("grid (voxels)", " × ".join(map(str, values.shape))),
             (
@@ -297,6 +311,7 @@ def _grid_facts(s: Section) -> None:
         if key is not None and res > 0:
             lo = (np.asarray(key, dtype=np.int64) - 32768) * res
             hi = lo + np.array(values.shape) * res
+            s.data["grid"]["extent"] = [float(x) for x in hi - lo]
             s.facts.append(
                 (
                     "box (m)",
@@ -323,6 +338,12 @@ def _describe_stats(s: Section) -> None:
         if k in meta:
             s.facts.append((label, fmt_value(meta[k])))
     if n_obs is not None:
+        s.data["stats"] = {
+            "scans": meta.get("scans"),
+            "cells": int(n_obs.size),
+            "observed": int((n_obs > 0).sum()),
+            "cuboid": meta.get("cuboid"),
+        }
         s.facts += [
             ("grid (cells)", " × ".join(map(str, n_obs.shape))),
             ("observed cells", f"{int((n_obs > 0).sum()):,}"),

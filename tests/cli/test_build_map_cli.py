@@ -108,10 +108,13 @@ def test_points_beyond_octomaps_key_range_are_counted_and_refused_when_most(tmp_
         for s in scans
     ]
     bad = tmp_path / "utm.ot"
-    code, _, err = run(["build-map", write_scanlog(tmp_path / "utm.mcap", utm), "-o", bad], capsys)
+    code, _, err = run(
+        ["build-map", write_scanlog(tmp_path / "utm.mcap", utm), "-o", bad, "--recentre", "none"], capsys
+    )  # --recentre auto (the default) would move them near the origin
     assert code == 1 and not bad.exists()
     assert (
         "beyond OctoMap's key range at --res 0.1 m (coordinates within ±3276.8 m" in err
+        and "--recentre auto" in err
         and "nothing written" in err
     )
 

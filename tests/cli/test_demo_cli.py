@@ -5,7 +5,10 @@ with plain numpy, the demo's own command lines re-run by hand in the demo folder
 rebuild the same map), and Chromium loading every picture of the demo's report.
 """
 
+import contextlib
+import csv
 import importlib.util
+import io
 import json
 import shlex
 from pathlib import Path
@@ -35,11 +38,38 @@ def mapqual(args, capsys):
 @pytest.fixture(scope="module")
 def quick_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "demo"
-    with pytest.raises(SystemExit) as e:
-        main(["-q", "demo", "--quick", "-o", str(out)])
+    stdout = io.StringIO()  # --json: the demo's summary, with each step's (test_quick_demo_json_summary)
+    with pytest.raises(SystemExit) as e, contextlib.redirect_stdout(stdout):
+        main(["-q", "demo", "--quick", "--json", "-o", str(out)])
     assert e.value.code == 0
+    (out.parent / "stdout.json").write_text(stdout.getvalue())
     manifest = json.loads((out / "demo.json").read_text())
     return out, manifest, {s["name"]: s for s in manifest["steps"]}
+
+
+def test_quick_demo_json_summary(quick_demo):
+    """``demo --json``: one JSON object on stdout; every step ran with --json and its summary
+    names the step's command, its outputs (files the step wrote) and numbers as numbers."""
+    out, manifest, steps = quick_demo
+    summary = json.loads((out.parent / "stdout.json").read_text())
+    assert summary["command"] == "demo" and summary["outputs"] == [str(out), str(out / "report.html")]
+    assert [s["step"] for s in summary["steps"]] == list(steps)
+    assert all(s["status"] == steps[s["step"]]["status"] for s in summary["steps"])
+    subs = summary["step_summaries"]
+    for name, rec in steps.items():
+        if rec["status"] != "done":
+            continue
+        sub = subs[name]
+        assert rec["command"].startswith(f"mapqual {sub['command']} "), (name, sub)
+        assert sub["outputs"] and all((out / o).exists() for o in sub["outputs"]), sub
+    by_command = {s["command"]: s for s in subs.values() if s}
+    assert isinstance(by_command["build-map"]["voxels_occupied"], int)
+    assert isinstance(by_command["build-map"]["time_mapping_s"], float)
+    with np.load(out / "map" / "map.npz") as z:  # log-odds: occupied (p > 0.5) is > 0, NaN unknown
+        assert by_command["build-map"]["voxels_occupied"] == int((z["values"] > 0).sum())
+    with open(out / "metrics" / "cuboids.csv", newline="") as fh:
+        rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
+    assert by_command["eval-metrics"]["counts"]["cuboids"] == len(rows)
 
 
 def test_quick_demo_runs_every_available_step(quick_demo):

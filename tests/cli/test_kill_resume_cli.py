@@ -1,4 +1,4 @@
-"""Kill and rerun: build-map, simulate, degrade-study and demo started in a subprocess on small
+"""Kill and rerun: build-map, simulate, degrade-study, explore and demo started in a subprocess on small
 inputs, SIGKILLed (or interrupted) at a few points, then rerun. The rerun's result must equal
 an uninterrupted run's (map bytes, bag bytes, study table), and no temporary of the killed run
 may be left (`mapqual.formats.files.atomic.remove_stale_temporaries` removes them)."""
@@ -270,3 +270,68 @@ def test_demo_killed_then_recovered_even_with_force(tmp_path, capsys, monkeypatc
     code, err = run(["demo", "--quick", "-o", dest], capsys)
     assert code == 0 and "removed .demo.previous" in err, err
     assert snapshot(dest) == before and sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
+
+
+# ------------------------------------------------------------------------------------ explore
+EXPLORE_FILES = ("steps.csv", "stops.txt", "trajectory.tum", "trajectory_mapping.tum", "map.ot", "stats.npz")
+
+
+def explore_result(folder: Path) -> dict:
+    """What an explore run decided and mapped: its tables without the timing columns (wall
+    seconds differ run to run), the map without its provenance comment, the statistics arrays."""
+    from mapqual.formats.products.study_table import read_table_csv
+
+    steps, _ = read_table_csv(folder / "steps.csv")
+    out: dict = {"steps": {k: list(v) for k, v in steps.items() if not k.endswith("_seconds")}}
+    out["map.ot"] = tree_bytes(folder / "map.ot")
+    with np.load(folder / "stats.npz") as z:
+        out["stats"] = {k: z[k].tobytes() for k in z.files if k != "meta"}
+    for name in ("stops.txt", "trajectory.tum", "trajectory_mapping.tum"):
+        out[name] = [ln for ln in (folder / name).read_text().splitlines() if not ln.startswith("#")]
+    return out
+
+
+def test_explore_killed_then_rerun(tmp_path, world_dir, capsys, caplog):
+    """explore keeps its whole run in memory and publishes its folder at the end (atomic_dir):
+    it does not resume, so a rerun starts over; it must equal an uninterrupted run and remove
+    what the killed one left (its lock file, its staging folder)."""
+    args = ["explore", "--world", world_dir, "--seed", "2", "--res", "0.2", "--scans-per-stop", "1"]
+    args += ["--max-goals", "2", "--discovered", "0.99", "--sensor", "vlp-16"]
+    ref = tmp_path / "ref" / "run"
+    assert run([*args, "-o", ref], capsys)[0] == 0
+    expected = explore_result(ref)
+    assert len(expected["steps"]["stop"]) == 3  # two goals: the planner ran, the map grew
+    out = tmp_path / "out" / "run"
+    out.parent.mkdir()
+    lock = out.parent / ".run.lock"
+
+    def exploring():  # the lock is taken when the work starts; the loop takes seconds after it
+        started: list[float] = []
+
+        def ready() -> bool:
+            if not started and lock.exists():
+                started.append(time.monotonic())
+            return bool(started) and time.monotonic() - started[0] > 0.5
+
+        return ready
+
+    def staging_holds(name):
+        return lambda: any((p / name).exists() for p in out.parent.glob(".run.mq*") if p.is_dir())
+
+    kills, staged = 0, 0
+    for point in (exploring(), staging_holds("map.ot")):  # planning and scanning; writing its folder
+        proc = start([*args, "-o", out])
+        left: list[str] = []
+        if kill_when(proc, point):
+            kills += 1
+            assert proc.returncode == -signal.SIGKILL and not out.exists()
+            left = [t for t in temporaries(out.parent) if ".mq" in t]
+            staged += bool(left)
+        code, err = run([*args, "-o", out], capsys)
+        assert code == 0, err
+        if left:
+            assert "removed 1 stale temporary of an interrupted run" in logged(caplog), err
+        assert explore_result(out) == expected
+        assert temporaries(out.parent) == [], temporaries(out.parent)
+        shutil.rmtree(out)
+    assert kills == 2 and staged, (kills, staged)

@@ -176,7 +176,7 @@ def test_alpha_help_names_the_planner_default():
 
 def test_explore_and_planner_defaults_agree():
     """explore's planner options are declared once, with PlannerConfig's / SensorGeometry's defaults."""
-    for field in ("policy", "search_range", "step_cost", "robot_radius", "height_band"):
+    for field in ("policy", "search_range", "step_cost", "robot_radius", "height_band", "gain", "speed"):
         assert field_default(ExploreConfig, field) == field_default(PlannerConfig, field), field
     for field in ("sensor_range", "mount_height"):
         assert field_default(ExploreConfig, field) == field_default(SensorGeometry, field), field

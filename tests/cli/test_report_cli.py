@@ -118,6 +118,7 @@ def _study_folder(folder: Path) -> None:
     plt.close(fig)
     (folder / "sensitivity.md").write_text(
         "# Table 4.5\n\n| metric | occ | free |\n|---|---|---|\n| AHD | X | - |\n| KAP | ? | X |\n"
+        "\n<!-- produced by mapqual: mapqual degrade-study --samples 12 -o study -->\n"
     )
     (folder / "summary.json").write_text(
         json.dumps(
@@ -197,10 +198,12 @@ def test_report_is_self_contained_and_embeds_the_files(report_run):
     assert srcs and all(s.startswith("data:image/") for s in srcs)
     assert all(a["href"].startswith("#") for t, a in p.tags if t == "a")
     assert "url(" not in text and "@import" not in text
+    assert "<!--" not in text  # the Markdown files' provenance comments are read, never shown
     for png in _images_on_disk(run):
         assert base64.b64encode(png.read_bytes()).decode() in text, png
     bad = (run / "broken.png").read_bytes()
-    assert base64.b64encode(bad).decode() not in text
+    # the whole data URI: a truncated file's base64 is a prefix of the good one's (length a multiple of 3)
+    assert f"base64,{base64.b64encode(bad).decode()}\"" not in text
     assert "broken.png: not a readable image; left out" in text
     prov = json.loads(re.search(r'id="mapqual-provenance">(.*?)</script>', text, re.S).group(1))
     assert prov["producer"] == "mapqual" and prov["command"].startswith("mapqual -q report")
@@ -239,7 +242,8 @@ def test_report_facts_match_the_files(report_run):
     rep = json.loads((run / "predictor" / "report.json").read_text())["reports"]
     for r in rep:
         assert f"<td class=\"num\">{r['r2_test']:.4g}</td>" in text
-    assert "<td>AHD</td><td>X</td><td>-</td>" in text  # the study's markdown table
+    # the study's markdown table, rendered by markdown-it (one cell per line)
+    assert "<td>AHD</td><td>X</td><td>-</td>" in re.sub(r">\s+<", "><", text)
     assert "Degradation study" in text and "Quality predictor" in text and "Map quality per cuboid" in text
 
 

@@ -101,3 +101,20 @@ def test_without_fcntl_an_exclusive_lock_file_with_a_stale_pid_check(tmp_path, m
     lock.acquire()
     assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
     lock.release()
+
+
+def test_a_failed_run_removes_only_the_empty_folders_it_made(tmp_path):
+    from mapqual.formats.files.folder_lock import forget_made_folders, make_output_folder, remove_made_folders
+
+    (tmp_path / "had").mkdir()
+    make_output_folder(tmp_path / "had" / "a" / "b")  # makes a and a/b, not had
+    make_output_folder(tmp_path / "c")
+    make_output_folder(tmp_path / "d")
+    (tmp_path / "d" / "result.csv").write_text("x")  # an output written before the failure
+    assert remove_made_folders() == [tmp_path / "c", tmp_path / "had" / "a" / "b", tmp_path / "had" / "a"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "had"]
+    assert not any((tmp_path / "had").iterdir())
+    assert remove_made_folders() == []  # forgotten once removed
+    make_output_folder(tmp_path / "e")
+    forget_made_folders()  # the run succeeded: its folders stay
+    assert remove_made_folders() == [] and (tmp_path / "e").is_dir()

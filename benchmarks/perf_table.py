@@ -1,0 +1,155 @@
+"""Write the README's performance table from the benchmarks' results (one script writes it).
+
+Each benchmark that records its headline figures writes ``benchmarks/results/NAME.json``
+(`machine.record`: the machine line, the date, the figures). This script renders the table of
+``ROWS`` from them and writes it between the markers ``<!-- perf-table:start -->`` and
+``<!-- perf-table:end -->`` in README.md and in docs/benchmarks.md (the README quotes that page;
+tests/cli/test_readme_reference.py checks it). A row whose script has no results file keeps
+the text it has in the README's table.
+
+    python benchmarks/perf_table.py            # rewrite both tables
+    python benchmarks/perf_table.py --check    # exit 1 when a table differs from the results
+    python benchmarks/perf_table.py --run      # run the recording benchmarks first, then write
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+PAGES = (ROOT / "README.md", ROOT / "docs" / "benchmarks.md")
+START, END = "<!-- perf-table:start -->", "<!-- perf-table:end -->"
+
+
+def _range(values, fmt="{:.1f}") -> str:
+    lo, hi = min(values), max(values)
+    a, b = fmt.format(lo), fmt.format(hi)
+    return a if a == b else f"{a}–{b}"
+
+
+def _map_row(r: dict) -> str:
+    same = "identical maps" if r["identical"] else "MAPS DIFFER"
+    cpu = f", {r['map_ratio_cpu']:.1f}× per CPU-second" if "map_ratio_cpu" in r else ""
+    peer = f", OctoMap on {r['peer_scans']}" if r.get("peer_scans", r["scans"]) != r["scans"] else ""
+    return (
+        f"{r['map_ratio']:.1f}× on {r['threads']} threads{cpu}, {r['map_ratio_1thread']:.1f}× on 1, {same} "
+        f"({r['scans']} scans{peer})"
+    )
+
+
+def _whole_row(r: dict) -> str:
+    n, o = r["whole_native"], r["whole_octomap"]
+    same = "byte-identical trees" if r["whole_identical"] else "TREES DIFFER"
+    cpu = f", {r['whole_cpu_ratio']:.1f}× per CPU-second" if "whole_cpu_ratio" in r else ""
+    if "whole_floor_wall" in r:  # what a run of one scan costs: start-up, paid by both engines
+        cpu += f"; a one-scan run takes {r['whole_floor_wall']:.2f} s ({r['whole_floor_cpu']:.2f} s CPU)"
+    return (
+        f"{_range(r['whole_ratios'])}× (median {r['whole_ratio']:.1f}×; {n['wall']:.2f} s against "
+        f"{o['wall']:.2f} s; start-up {n['rest']:.2f} s, reading {n['read']:.2f} s, mapping "
+        f"{n['map']:.2f} s, writing {n['write']:.2f} s){cpu}, {same}"
+    )
+
+
+# (what, script, target, results file or None, formatter) in table order
+ROWS: list[tuple[str, str, str, str | None, Callable[[dict], str] | None]] = [
+    ("ingest, 1,000 Ouster-like scans", "bench_ingest.py", "≤ 2× the rosbags + numpy floor", None, None),
+    ("map building, OS1-16 scans", "bench_build_map.py", "≥ 30× pyoctomap", "bench_build_map", _map_row),
+    (
+        "build-map, whole command, 60 sweeps",
+        "bench_build_map.py",
+        "≥ 15× `--engine octomap`",
+        "bench_build_map",
+        _whole_row,
+    ),
+    ("viewpoint-statistics update", "bench_stats.py", "≥ 20× OS1-16 real time", None, None),
+    ("WD_occ per cuboid (n = 10)", "bench_metrics.py", "≥ 30× POT `ot.sinkhorn2`", None, None),
+    ("whole 60×60×6 m map, all default metrics", "bench_metrics.py", "< 30 s", None, None),
+    ("degradation study at thesis scale", "bench_degrade.py", "15 min", None, None),
+    ("NBV decision, ~300 candidates", "bench_nbv.py", "< 1 s", None, None),
+]
+RECORDING = ("bench_build_map.py",)  # the scripts that write results/NAME.json (run by --run)
+
+
+def _block(text: str) -> str | None:
+    if START not in text or END not in text:
+        return None
+    return text.split(START, 1)[1].split(END, 1)[0]
+
+
+def _kept_cells(readme: str) -> dict[str, str]:
+    """The result cell of each row now in the README's table, by its first cell."""
+    block = _block(readme) or readme
+    cells = {}
+    for line in block.splitlines():
+        if re.match(r"\| .* \| `bench_\w+\.py` \|", line):
+            parts = [c.strip() for c in line.strip().strip("|").split("|")]
+            cells[parts[0]] = parts[-1]
+    return cells
+
+
+def render(readme: str) -> str:
+    """The table block (between the markers) from the results files and the README's kept rows."""
+    kept = _kept_cells(readme)
+    results = {}
+    for path in sorted(RESULTS.glob("*.json")):
+        results[path.stem] = json.loads(path.read_text(encoding="utf-8"))
+    lines, machines = [], {}
+    for what, script, target, name, fmt in ROWS:
+        if name in results and fmt is not None:
+            r = results[name]
+            load = f", load {r['load']:.1f}" if "load" in r else ""
+            cell = f"{fmt(r)} ({r['date']}{load})"
+            machines[r["machine"]] = script
+        else:
+            cell = kept.get(what, "not measured yet")
+        lines.append(f"| {what} | `{script}` | {target} | {cell} |")
+    head = [
+        "",
+        "Written by `benchmarks/perf_table.py` from `benchmarks/results/*.json`; rows without a results "
+        "file keep their earlier figures (2026-12-20, 2-core AMD EPYC, Zen 5).",
+        *(f"`{s}` ran on: {m}" for m, s in machines.items()),
+        "",
+        "| what | script (`benchmarks/`) | target | result |",
+        "|---|---|---|---|",
+    ]
+    return "\n".join(head + lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 when a table is not what the results give")
+    ap.add_argument("--run", action="store_true", help="run the recording benchmarks first")
+    args = ap.parse_args()
+    if args.run:
+        for script in RECORDING:
+            subprocess.run([sys.executable, str(HERE / script)], check=True)
+    block = render(PAGES[0].read_text(encoding="utf-8"))
+    stale = []
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        if _block(text) is None:
+            raise SystemExit(f"{page}: no {START} ... {END} markers")
+        if _block(text) == block:
+            continue
+        stale.append(page)
+        if not args.check:
+            head, rest = text.split(START, 1)
+            page.write_text(head + START + block + END + rest.split(END, 1)[1], encoding="utf-8")
+    if args.check and stale:
+        raise SystemExit(
+            f"stale performance table in {', '.join(map(str, stale))}: run benchmarks/perf_table.py"
+        )
+    for page in stale:
+        print(f"wrote the performance table of {page.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
