@@ -39,6 +39,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	$(PY) benchmarks/perf_table.py
 
 clean-venv:
 	rm -rf $(VENV)

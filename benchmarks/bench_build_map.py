@@ -15,7 +15,7 @@ compared byte for byte. The figures go to ``benchmarks/results/bench_build_map.j
 (``benchmarks/perf_table.py`` puts them in the README).
 
     python benchmarks/bench_build_map.py [--scans 500] [--threads 2] [--peer-scans N] [--repeat 3]
-                                         [--whole-scans 60] [--whole-repeat 3]
+                                         [--whole-scans 60] [--whole-repeat 3] [--quick]
 
 The native engine runs ``--repeat`` times (median reported, best shown); OctoMap runs once
 on the first ``--peer-scans`` scans (default all): its points/s is per point, so a subset
@@ -26,6 +26,7 @@ printed beside wall seconds because a shared machine's load distorts wall time.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import resource
 import statistics
@@ -116,11 +117,15 @@ def timed(fn):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
-def run_command(line: list[str]) -> dict:
+FULL_START = {**os.environ, "MAPQUAL_FULL_START": "1"}  # start-up as before mapqual_cli/fast_start.py
+
+
+def run_command(line: list[str], env: dict | None = None) -> dict:
     """One ``mapqual`` process: wall and CPU seconds (start to exit), the phases it printed."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, "-m", "mapqual_cli.main", *line], capture_output=True, text=True)
+    cmd = [sys.executable, "-m", "mapqual_cli.main", *line]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode:
@@ -153,19 +158,22 @@ def whole_command(scans, args) -> dict:
                 w.write(Scan(1_000_000_000 + i * 100_000_000, o, np.array([0.0, 0.0, 0.0, 1.0]), p))
         common = ["--res", f"{args.res:g}", "--max-range", f"{args.max_range:g}"]
         common += ["--threads", str(args.threads)]
-        runs: dict[str, list[dict]] = {"native": [], "octomap": []}
+        runs: dict[str, list[dict]] = {"native": [], "octomap": [], "native_full_start": []}
         for _ in range(max(1, args.whole_repeat)):  # pairs, so both see the same machine load
             for engine in runs:
-                line = ["build-map", str(log), "-o", str(Path(td) / f"{engine}.ot"), "--engine", engine]
-                runs[engine].append(run_command(line + common))
+                line = ["build-map", str(log), "-o", str(Path(td) / f"{engine}.ot")]
+                line += ["--engine", engine.split("_")[0]]
+                runs[engine].append(run_command(line + common, FULL_START if "full" in engine else None))
         same = tree_data(Path(td) / "native.ot") == tree_data(Path(td) / "octomap.ot")
         tiny = Path(td) / "one.mcap"  # the floor: one scan of 10 points, what every run pays to start
         with ScanLogWriter(tiny) as w:
             w.write(Scan(1_000_000_000, scans[0][0], np.array([0.0, 0.0, 0.0, 1.0]), scans[0][1][:10]))
-        floor = [
-            run_command(["build-map", str(tiny), "-o", str(Path(td) / "one.ot")] + common)
-            for _ in range(max(1, args.whole_repeat))
-        ]
+        floor, floor_full = [], []  # interleaved: the start-up now and as before fast_start
+        for _ in range(max(3, args.whole_repeat)):
+            floor.append(run_command(["build-map", str(tiny), "-o", str(Path(td) / "one.ot")] + common))
+            floor_full.append(
+                run_command(["build-map", str(tiny), "-o", str(Path(td) / "f.ot")] + common, FULL_START)
+            )
     med = {e: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for e, rs in runs.items()}
     ratios = [o["wall"] / n["wall"] for n, o in zip(runs["native"], runs["octomap"], strict=True)]
     map_ratios = [o["map"] / n["map"] for n, o in zip(runs["native"], runs["octomap"], strict=True)]
@@ -178,10 +186,22 @@ def whole_command(scans, args) -> dict:
         )
     f_wall = statistics.median(r["wall"] for r in floor)
     f_cpu = statistics.median(r["cpu"] for r in floor)
+    ff_wall = statistics.median(r["wall"] for r in floor_full)
+    ff_cpu = statistics.median(r["cpu"] for r in floor_full)
+    full = med["native_full_start"]
+    full_ratios = [
+        o["wall"] / n["wall"] for n, o in zip(runs["native_full_start"], runs["octomap"], strict=True)
+    ]
     print(
         f"   floor: one scan of 10 points, median {f_wall:.2f} s wall ({f_cpu:.2f} s CPU): start-up "
         f"(Python, numpy, numba's first kernel call) — the ratio cannot exceed "
         f"{med['octomap']['wall'] / f_wall:.1f}x wall, {med['octomap']['cpu'] / f_cpu:.1f}x per CPU-second"
+    )
+    print(
+        f"   with MAPQUAL_FULL_START=1 (numba's BLAS probe imports scipy.linalg, as before): floor "
+        f"{ff_wall:.2f} s wall ({ff_cpu:.2f} s CPU); whole command {full['wall']:.2f} s "
+        f"({full['cpu']:.2f} s CPU), ratio {statistics.median(full_ratios):.1f}x, per CPU-second "
+        f"{med['octomap']['cpu'] / full['cpu']:.1f}x"
     )
     print(
         f"RATIO whole build-map command octomap/native: median {statistics.median(ratios):.1f}x "
@@ -202,6 +222,10 @@ def whole_command(scans, args) -> dict:
         "whole_identical": same,
         "whole_floor_wall": f_wall,
         "whole_floor_cpu": f_cpu,
+        "whole_floor_full_start_wall": ff_wall,
+        "whole_floor_full_start_cpu": ff_cpu,
+        "whole_ratio_full_start": statistics.median(full_ratios),
+        "whole_cpu_ratio_full_start": med["octomap"]["cpu"] / full["cpu"],
     }
 
 
@@ -216,7 +240,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--whole-scans", type=int, default=60, help="scans of the whole command (0: skip it)")
     ap.add_argument("--whole-repeat", type=int, default=3, help="native/octomap command pairs (medians)")
+    ap.add_argument("--quick", action="store_true", help="200 scans, OctoMap on 100, 2 native runs")
     args = ap.parse_args()
+    if args.quick:
+        args.scans, args.peer_scans, args.repeat = 200, 100, 2
     print_machine()
 
     import pyoctomap
@@ -352,7 +379,8 @@ def main() -> None:
     )
     if args.whole_scans > 0:
         figures.update(whole_command(scans[: args.whole_scans], args))
-    figures["load"] = __import__("os").getloadavg()[0]  # a shared machine's wall times are not its own
+    figures["quick"] = bool(args.quick)
+    figures["load"] = os.getloadavg()[0]  # a shared machine's wall times are not its own
     print(f"figures written to {record('bench_build_map', figures)}")
 
 

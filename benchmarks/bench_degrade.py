@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 THESIS_MS = {"dkl": 0.012, "wd_occ": 137.0, "cov": 0.230, "acc": 0.011, "ahd": 0.241, "kap": 0.005}
 FULL = {"cuboids": 1500, "models": 6, "states": 201}
@@ -209,6 +209,9 @@ def main() -> None:
     )
     verdict = "meets" if full_wall_cpu <= 15 * 60 else "MISSES"
     print(f"  target 15 min on 2 cores: {verdict} ({full_wall_cpu / 60:.1f} min projected)")
+    figures = {"workers": args.workers, "tasks": len(tasks), "full_min_cpu": full_wall_cpu / 60}
+    figures.update(full_min_wall=full_wall_meas / 60, peer_ratio=peer_state * states_total / full_cpu)
+    print(f"figures written to {record('bench_degrade', figures)}")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 SETUP = [
     "gen-world --asset trees --count 4 --size 20 --seed 3 -o world",
@@ -76,6 +76,15 @@ def main() -> None:
     after = sum(t["after"] for t in times.values())
     print(f"{'total':<15}{cold:9.1f}{warm:9.1f}{after:16.1f}{cold / warm:11.2f}{after / warm:12.2f}")
     print(f"mapqual warmup: {warmup_s:.1f} s (saves {cold - after:.1f} s over these five first runs)")
+    worst = max(times, key=lambda k: times[k]["after"] / times[k]["warm"])
+    figures = {
+        "commands": {k: {tag: round(v, 3) for tag, v in t.items()} for k, t in times.items()},
+        "warmup_s": round(warmup_s, 3),
+        "total": {"cold": round(cold, 3), "warm": round(warm, 3), "after": round(after, 3)},
+        "worst_after_ratio": round(times[worst]["after"] / times[worst]["warm"], 3),
+        "worst_command": worst,
+    }
+    print(f"figures written to {record('bench_first_run', figures)}")
 
 
 if __name__ == "__main__":

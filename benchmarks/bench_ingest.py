@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 H, W = 16, 512
 S = 1_000_000_000
@@ -125,6 +125,8 @@ def main() -> None:
         )
         print(f"kept points {pm} of {read}; scan log {(tmp / 'log.mcap').stat().st_size / 1e6:.0f} MB")
         print(f"ratio mapqual / floor: {best_m / best_f:.2f}  (target <= 2)")
+        figures = {"scans": args.scans, "floor_s": best_f, "mapqual_s": best_m, "ratio": best_m / best_f}
+        print(f"figures written to {record('bench_ingest', figures)}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -25,7 +25,7 @@ import time
 import warnings
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 THESIS_US = {"dkl": 12.0, "cov": 230.0, "acc": 11.0, "ahd": 241.0, "kap": 5.0, "wd_occ": 137_000.0}
 
@@ -107,6 +107,7 @@ def main() -> None:
     print_machine()
     if args.quick:
         args.cuboids, args.pot_subset, args.chains = 200, 4, 5
+    fig: dict = {"quick": bool(args.quick)}  # recorded for benchmarks/perf_table.py
 
     import numba
     import ot
@@ -163,6 +164,8 @@ def main() -> None:
         )
         print(f"vs thesis Table 4.7 (137 ms): {THESIS_US['wd_occ'] * 1e-6 / per:.0f}x")
         capped = state.iterations >= 1000
+        fig["wd"] = {"cuboids": len(rows), "ms": per * 1e3, "pot_ms": t_pot * 1e3, "ratio": t_pot / per}
+        fig["wd"].update(max_rel_diff=float(rel), pot_capped_share=float(capped.mean()))
         print(
             f"POT's iteration runs to its 1000-iteration cap (unconverged) on {capped.mean():.0%} "
             "of these cuboids: "
@@ -193,6 +196,15 @@ def main() -> None:
             f"where POT converges, {dc[pot['wd_occ_iter'] >= 1000].max(initial=0):.1e} where it is capped; "
             f"{int((conv['wd_occ_iter'] >= M.WD_SAFETY_MAX_ITER).sum())} at the safety cap"
         )
+        fig["wd_converged"] = {
+            "time_ratio": t_conv / t_pot_all,
+            "iter_mean": float(conv["wd_occ_iter"].mean()),
+            "pot_iter_mean": float(pot["wd_occ_iter"].mean()),
+            "iter_max": int(conv["wd_occ_iter"].max()),
+            "max_rel_diff_converged": float(dc[pot["wd_occ_iter"] < 1000].max()),
+            "pot_capped_share": float((pot["wd_occ_iter"] >= 1000).mean()),
+            "at_safety_cap": int((conv["wd_occ_iter"] >= M.WD_SAFETY_MAX_ITER).sum()),
+        }
 
     # 2. warm-started chains ----------------------------------------------------
     if "2" in args.parts:
@@ -364,6 +376,8 @@ def main() -> None:
             table = M.evaluate_cuboids(cs_all, wd_accelerate=accel)
             t_map, c_map = time.perf_counter() - t, time.process_time() - c
             label = "--wd-accelerate" if accel else "exact POT iteration"
+            if not accel:
+                fig["whole_map"] = {"wall": t_map, "cpu": c_map, "cuboids": len(cs_all)}
             print(
                 f"{len(cs_all)} cuboids ({int(cs_all.occ.sum())} U_occ), {label}: {t_map:.1f} s wall, "
                 f"{c_map:.1f} s CPU (target < 30 s wall; ratio {30.0 / t_map:.2f}x); "
@@ -379,6 +393,10 @@ def main() -> None:
                     f"({(it >= M.WD_MAX_ITER).mean():.0%}) at the {M.WD_MAX_ITER}-iteration cap "
                     f"({it[it >= M.WD_MAX_ITER].sum() / max(it.sum(), 1):.0%} of the iterations)"
                 )
+                if not accel and kind == "occ":
+                    fig["whole_map"]["occ_capped_share"] = float((it >= M.WD_MAX_ITER).mean())
+    if len(fig) > 1:  # parts not run keep their figures from the last run
+        print(f"figures written to {record('bench_metrics', fig, merge=True)}")
 
 
 if __name__ == "__main__":

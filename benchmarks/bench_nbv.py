@@ -24,7 +24,7 @@ import argparse
 import time
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 
 def main() -> None:
@@ -146,6 +146,8 @@ def main() -> None:
         f"({len(results['nobs'][1].candidates['x'])} candidates, {d:.3f} s)"
     )
     worst = max(path_cpu.values())
+    fig = {"decision_s": d, "candidates": len(results["nobs"][1].candidates["x"]), "path_worst_cpu_s": worst}
+    record("bench_nbv", fig)
     print(
         f"target: path-gain decision < 1 s CPU -> {'met' if worst < 1.0 else 'NOT met'} "
         f"(slowest {max(path_cpu, key=path_cpu.get)}: {worst:.3f} s)"
@@ -172,6 +174,7 @@ def main() -> None:
         f"{wall - np.sum(tb['scan_seconds']) - np.nansum(tb['decision_seconds']):.1f} s"
     )
     print(f"target: {args.goals} goals < 180 s -> {'met' if wall < 180 else 'NOT met'}")
+    print(f"figures written to {record('bench_nbv', {**fig, 'goals': n, 'explore_wall_s': wall})}")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import argparse
 import time
 
 import numpy as np
-from machine import print_machine  # benchmarks/machine.py
+from machine import print_machine, record  # benchmarks/machine.py
 
 REALTIME_POINTS_PER_S = 82_000  # Ouster OS1-16: 16 x 512 x 10 Hz
 
@@ -119,6 +119,8 @@ def main() -> None:
     )
     print(f"ratio stats / map (1 thread):   {t_map1 / t_stats:6.1f}x faster")
     print(f"ratio stats / map (all threads): {t_mapn / t_stats:5.1f}x faster")
+    figures = {"scans": len(scans), "rays_per_s": rs, "realtime_ratio": rs / REALTIME_POINTS_PER_S}
+    print(f"figures written to {record('bench_stats', {**figures, 'over_map_1thread': t_map1 / t_stats})}")
 
 
 if __name__ == "__main__":

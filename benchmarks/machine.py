@@ -49,12 +49,15 @@ def print_machine() -> None:
     print(describe(), flush=True)
 
 
-def record(name: str, figures: dict) -> Path:
+def record(name: str, figures: dict, merge: bool = False) -> Path:
     """Write a script's headline figures to ``benchmarks/results/NAME.json`` (with the machine
-    line and the date) for ``benchmarks/perf_table.py``, which regenerates the README's table."""
+    line and the date) for ``benchmarks/perf_table.py``, which regenerates the README's table.
+    ``merge``: keep the figures of the last run that this one does not give (a run of some parts)."""
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
+    old = json.loads(path.read_text(encoding="utf-8")) if merge and path.is_file() else {}
     data = {
+        **old,
         "machine": describe(),
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
         **figures,

@@ -549,7 +549,7 @@ def _open_client(
                 worker_dashboard_address=None,
                 scheduler_kwargs={"dashboard": dashboard is not None},
                 silence_logs=40,
-                env={"NUMBA_NUM_THREADS": "1"},
+                env={"NUMBA_NUM_THREADS": "1", "PYTHONWARNINGS": _worker_warnings()},
             )
         stack.callback(cluster.close)
         client = Client(cluster)
@@ -582,6 +582,17 @@ def _open_client(
 
 # ------------------------------------------------------------------- the cluster's workers
 VERSION_LIBS = ("python", "numpy", "numba", "scipy", "pot", "scikit-learn", "open3d")  # they shape results
+
+
+def _worker_warnings() -> str:
+    """PYTHONWARNINGS for local workers: the user's, plus silence for numba's TBB probe.
+
+    numba probes TBB when open3d has loaded an older libtbb and falls back to OpenMP by itself
+    (the CLI filters the same warning in its own process); unfiltered, every worker prints it.
+    """
+    own = "ignore:The TBB threading layer requires TBB version"
+    user = os.environ.get("PYTHONWARNINGS", "")
+    return f"{user},{own}" if user else own
 
 
 def _worker_versions() -> dict[str, str]:

@@ -258,9 +258,11 @@ def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
     from mapqual.core.base.errors import MapqualError
     from mapqual.core.base.provenance import set_command
+    from mapqual_cli import fast_start
 
     args = list(sys.argv[1:] if argv is None else argv)
     set_command(["mapqual", *args])
+    fast_start.install()  # numba's first kernel call without importing scipy.linalg (~0.2 s CPU)
     # numba probes TBB when open3d has loaded an older libtbb; it falls back to OpenMP by itself
     warnings.filterwarnings("ignore", message=r"The TBB threading layer requires TBB version")
     verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args)

@@ -302,7 +302,12 @@ def progress_bar(description: str, total: int | None):
         ok = False
         try:
             step = lines.advance
-            yield lambda n=1: (interrupt.check(), step(n))
+
+            def advance_lines(n=1) -> None:
+                interrupt.check()
+                step(n)
+
+            yield advance_lines
             ok = True
         finally:
             lines.close(ok)

@@ -11,9 +11,8 @@ import functools
 import json
 import platform
 import sys
-from importlib import metadata
 
-from mapqual.core._version import __version__
+from mapqual.core._version import __version__, distribution_version
 
 _LIBS = ("numpy", "scipy", "numba", "open3d", "pot", "rosbags", "mcap", "scikit-learn", "pyoctomap")
 
@@ -33,14 +32,13 @@ def library_versions() -> dict[str, str]:
 
 @functools.cache
 def _library_versions() -> dict[str, str]:
-    # read once per process: each lookup scans site-packages (~50 ms for all), and every
-    # output (each figure of a command) records them
+    # read once per process, and without importlib.metadata (core/_version.py: ~70 ms of a
+    # command's start-up); every output (each figure of a command) records them
     out = {"mapqual": __version__, "python": platform.python_version()}
     for name in _LIBS:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
+        version = distribution_version(name)
+        if version is not None:
+            out[name] = version
     return out
 
 

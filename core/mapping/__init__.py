@@ -1,5 +1,6 @@
 """Occupancy mapping with OctoMap's exact semantics (thesis §3.1.1): the sparse,
-parallel `OccupancyMapper` and its block store.
+parallel `OccupancyMapper`, its block store, and the exact tiled mapping of
+`mapqual.core.mapping.tiles` (a map cut into tiles, each mapped on its own).
 
 Public names load lazily from their modules (PEP 562), so importing the package is cheap.
 """
@@ -18,11 +19,14 @@ _EXPORTS = {
     "PROB_HIT": "config",
     "PROB_MISS": "config",
     "RES": "config",
+    "TileGrid": "tiles",
     "check_max_range": "mapper",
     "check_res": "mapper",
     "check_sensor_model": "mapper",
     "check_z_range": "mapper",
     "hits_to_exceed": "mapper",
+    "index_scans": "tiles",
+    "map_tile": "tiles",
     "octomap_logodds": "mapper",
     "prepare_points": "mapper",
 }

@@ -169,9 +169,10 @@ class ExploreConfig:
     height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND
     threads: int | None = 1
     keep_frames: bool = False  # keep every sweep (to write the run as a bag)
-    skip_missed: bool = (
-        False  # leave out cuboids a scan from a viewpoint predicted to see them did not observe
-    )
+    # leave out cuboids a scan from a viewpoint predicted to see them did not observe (sky: no
+    # echo, so no ray ever crosses them); False = the thesis' literal gain, which can livelock
+    # (docs/nbv.md "Unobservable cuboids")
+    skip_missed: bool = True
     # navigation runs (thesis NAVIGATION): "teleport" (TELEPORT, §6.3.1) or "drive" (the costmap
     # path to each goal at `speed`, a sweep every `sweep_every` sensor periods on the way)
     motion: str = "teleport"

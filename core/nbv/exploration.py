@@ -38,11 +38,15 @@ The map is read through a fixed dense view of the exploration box that is refill
 the mapper's blocks (known voxels never become unknown, so no clearing is needed), and Q
 can be evaluated every ``q_stride`` stops (always at the last one).
 
-``skip_missed`` (beyond the thesis, off by default): after the scans at a goal, the
-cuboids the planner predicted visible from it but that received no observation — sky
-above the crowns returns no echo, so no ray ever crosses it — are left out of later
-visible sets; without it the statistics policies keep chasing such unobservable cuboids
-(a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain).
+``skip_missed`` (on by default; beyond the thesis' text): after the scans at a goal, the
+cuboids the planner predicted visible from it but that received no observation while their
+line of sight stays clear in the updated map (`hidden_after_scan`) — sky above the crowns
+returns no echo, so no ray ever crosses it — are left out of later visible sets (with a
+drive, those predicted only from the path are left out without that check); without it
+(``False``, the thesis' literal gain) the statistics policies keep chasing such unobservable
+cuboids (a cuboid never observed weighs log(1/1e−3) ≈ 6.9 in the mean gain, each candidate
+sees about the same ring of them) and can oscillate between two neighbouring goals for ever
+(docs/nbv.md).
 
 Before anything is allocated, `check_dense_grids` refuses a ``res`` too fine for the box: the
 reference, Q's ground truth and the map view are dense over the exploration box (with a
@@ -145,6 +149,35 @@ class MapView:
         return VoxelGrid(
             self.values, self.mapper.res, self.key_lo, kind="logodds", frame_id=self.mapper.frame_id
         )
+
+
+def hidden_after_scan(
+    grid: VoxelGrid, cells, goal_cell, geom: SensorGeometry, cuboid: float, z_offset: float
+):
+    """For cuboids ``cells`` (K, 3) predicted visible from ground cell ``goal_cell`` and not observed
+    by its scans: True where the line of sight from the goal's lidar is blocked in ``grid``, the
+    map after those scans (an occluder they revealed, `mapqual.core.nbv.visibility`'s test); False
+    where it is still clear — the lidar looked through known-free or unknown space and got no echo
+    (sky): ``skip_missed`` drops only those."""
+    from mapqual.core.nbv.visibility import blocking_mask, visible_cuboids
+
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+    if not len(cells):
+        return np.zeros(0, bool)
+    gc = np.asarray(goal_cell, dtype=np.int64).reshape(1, 2)
+    offsets = np.ascontiguousarray(np.column_stack([cells[:, :2] - gc, cells[:, 2]]))
+    big = np.iinfo(np.int32).max
+    box = np.array([-big, big, -big, big, -big, big], dtype=np.int64)
+    _, vis = visible_cuboids(blocking_mask(grid), grid.res, gc, geom, cuboid, z_offset, box, offsets)
+    return ~vis[0]
+
+
+def _rows_in(rows, subset) -> np.ndarray:
+    """Mask over ``rows`` (N, 3) int of the rows that also occur in ``subset`` (M, 3)."""
+    rows = np.ascontiguousarray(np.asarray(rows, dtype=np.int64).reshape(-1, 3))
+    subset = np.ascontiguousarray(np.asarray(subset, dtype=np.int64).reshape(-1, 3))
+    v = np.dtype((np.void, 24))
+    return np.isin(rows.view(v).ravel(), subset.view(v).ravel())
 
 
 def _q_columns(q) -> dict:
@@ -273,6 +306,7 @@ def run_exploration(
     stop = 0
     missed = np.zeros(int(np.prod(stats.grid.shape)), bool)  # over the fixed statistics block
     predicted, n_before = None, None
+    goal_mask, goal_cell = None, None  # which of ``predicted`` the goal's lidar is predicted to see
     route = None  # drive: the waypoints to the next stop (`paths.path_waypoints`)
 
     def take_sweep(T, at_tick: int) -> None:
@@ -315,10 +349,16 @@ def run_exploration(
             tick += 1
         travelled += driven
         scan_s = time.perf_counter() - ts
+        grid = view.refresh()
         if predicted is not None and cfg.skip_missed:
             seen = stats.grid.acc.reshape(-1, 8)[p_flat, 0] > n_before
-            missed[p_flat[p_in & ~seen]] = True
-        grid = view.refresh()
+            new = p_in & ~seen
+            check = new & goal_mask  # hidden by geometry this scan revealed: still a target elsewhere
+            if check.any():
+                new[check] = ~hidden_after_scan(
+                    grid, predicted[check], goal_cell, pconf.sensor, C, stats.grid.z_offset
+                )
+            missed[p_flat[new]] = True
         ground = ground_grid(grid, box[[0, 1, 3, 4]], C, cfg.robot_radius, pconf.height_band, 0.0)
         assert ground.masks is not None  # ground_grid keeps the fine masks
         disc = discovered_ratio(ground.masks, box[[0, 1, 3, 4]])
@@ -381,6 +421,9 @@ def run_exploration(
                 predicted = (
                     st.visible_cells if drive or st.goal_visible_cells is None else st.goal_visible_cells
                 )
+                goal_set = st.visible_cells if st.goal_visible_cells is None else st.goal_visible_cells
+                goal_mask = None if predicted is None else _rows_in(predicted, goal_set)  # baselines: None
+                goal_cell = np.array(st.goal_cell, dtype=np.int64)
                 if drive:
                     goal_ij = np.array(st.goal_cell) - last_plan.ground.origin
                     route = path_waypoints(last_plan.ground, st.costmap, goal_ij, pose[:2])
@@ -412,8 +455,8 @@ def run_exploration(
     table = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     table = normalise_table(table, cfg.q_norm)  # thesis: min-max over this run's steps
     if q is not None and cfg.q_norm == "thesis":  # the last Q as the table has it
-        for k in ("Q", "Q_occ", "Q_empty", "Q_observed"):
-            setattr(q, k, float(table[k][-1]))
+        for name in ("Q", "Q_occ", "Q_empty", "Q_observed"):
+            setattr(q, name, float(table[name][-1]))
     params = {
         "explore": cfg.as_dict(),
         "planner": pconf.as_dict(),

@@ -461,7 +461,7 @@ def extract_common_cuboids(
             meta["frame_warning"] = f"map frame {g.frame_id!r} differs from reference frame {frame!r}"
         out.append(
             CuboidSet(
-                base.gt, rec, base.index, res, float(cuboid), float(z_offset), frame, base.occ, None, meta
+                base.gt, rec, base.index, res, float(cuboid), float(z_offset), frame, base.occ, metadata=meta
             )
         )
         outside.append(int((~inside).sum()))

@@ -1,5 +1,5 @@
 """Viewpoint statistics (thesis ch. 5): the grid G and its builder, the Mann-Whitney
-indicator tests, the joined datasets and the quality predictors.
+indicator tests, the joined datasets and the quality predictors; `tiled`: G per tile (``stats --tile``).
 
 Public names load lazily from their modules (PEP 562), so importing the package is cheap.
 """
@@ -26,8 +26,10 @@ _EXPORTS = {
     "concat": "dataset",
     "experiment_tests": "indicators",
     "grouped_split_indices": "predictor",
+    "index_stats_scans": "tiled",
     "indicator_test": "indicators",
     "join_experiment": "dataset",
+    "merge_tile_stats": "tiled",
     "metrics_table_path": "dataset",
     "predicted_statistics": "grid",
     "quality_classes": "predictor",
@@ -37,6 +39,7 @@ _EXPORTS = {
     "split_groups": "predictor",
     "split_indices": "predictor",
     "swept_sector_mask": "grid",
+    "tile_stats": "tiled",
     "train_quality_models": "predictor",
 }
 __all__ = sorted(_EXPORTS)

@@ -386,6 +386,22 @@ class ComparisonFrame:
             pairs = [(what, shift), (self.first, target)]
             refs = [w for w, _ in pairs if w.startswith("--reference ")]
             frame_of = (refs[0] if refs else self.first).split(" ", 1)[-1]  # move into the reference's
+            res = getattr(grid, "res", None)
+            # farther apart than the whole key range: no voxel of one can land on a voxel of the other
+            if res and np.any(np.abs(shift - target) >= 2 * KEY_OFFSET * float(res)):
+                local = [w.split(" ", 1)[-1] for w, s in pairs if not np.any(s)]
+                survey = [w.split(" ", 1)[-1] for w, s in pairs if np.any(s)]
+                fix = (
+                    f"rebuild {local[0]} from poses in the survey's coordinates (--pose 'static:X Y Z ...', "
+                    f"--transform) with --recentre {survey[0]}"
+                    if local and survey
+                    else f"rebuild one with the other's shift (--recentre {frame_of})"
+                )
+                raise ConfigError(
+                    f"{pairs[1][0]} is recentred by {shift_text(target)} m, {what} by {shift_text(shift)} m: "
+                    f"not one frame, and too far apart to move one onto the other (beyond OctoMap's key "
+                    f"range at {float(res):g} m); {fix}",
+                )
             raise ConfigError(
                 f"{pairs[1][0]} is recentred by {shift_text(target)} m, {what} by {shift_text(shift)} m: "
                 f"not one frame; {{parameter}} {frame_of} moves the other into its frame (whole voxels), "
@@ -399,6 +415,15 @@ class ComparisonFrame:
                 parameter="recentre",
             )
         steps = (shift - target) / float(grid.res)
+        moved = np.asarray(grid.origin_key) + np.round(steps)
+        if np.any(moved < 0) or np.any(moved + np.asarray(grid.values.shape) > 2 * KEY_OFFSET):
+            raise ConfigError(
+                f"{what}: moving it from shift {shift_text(shift)} to {shift_text(target)} m puts it beyond "
+                f"OctoMap's key range at {grid.res:g} m: the files were not mapped in one frame; rebuild the "
+                "map whose poses are not in the survey's coordinates from poses in them (--pose "
+                "'static:X Y Z ...', --transform) with the other's shift (build-map --recentre FILE)",
+                parameter="recentre",
+            )
         keys = np.round(steps)
         if not np.allclose(steps, keys, rtol=0, atol=1e-6):
             raise ConfigError(

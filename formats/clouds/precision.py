@@ -71,7 +71,8 @@ def quantisation_warning(
         f"{step * 100:.3g} cm apart, coarser than res/4 = {res / 4 * 100:.3g} cm: the points were snapped "
         "to that lattice when the file was written, and shifting them after reading cannot restore the "
         "digits. Re-export the cloud recentred (relative to a local origin) or as float64 / LAS, and give "
-        "the shift as a transform (build-reference --frame-transform, build-map --transform)"
+        "the origin back as a translation (build-reference --frame-transform, build-map --transform; "
+        "float64) with --recentre auto or the reference's FILE, so the grid records the survey's shift"
     )
 
 

@@ -4,7 +4,9 @@ LAS stores integer coordinates; laspy's ``x, y, z`` apply ``scale`` and ``offset
 points come out in metres. Every other dimension becomes a field (``intensity``,
 ``classification``, ``gps_time``, ``red``/``green``/``blue``, extra bytes...). Writing uses
 LAS 1.4 point format 6 (7 with colour), millimetre scale and an offset at the floor of the
-minimum, and stores provenance in a ``mapqual`` VLR. A float ``intensity`` field (PCD, KITTI,
+minimum (the shift ``convert`` added back, when it did), and stores provenance in a ``mapqual``
+VLR (and the CRS VLR when the provenance's ``georef`` record says the coordinates are as
+surveyed, `_add_crs`). A float ``intensity`` field (PCD, KITTI,
 PLY clouds) is stored exactly in an extra dimension ``intensity_float`` (its description marks
 it as mapqual's) and, for other LAS tools, scaled into the standard uint16 ``intensity``
 (``round(v * intensity_scale)``, the largest value at 65535, the scale in the provenance VLR);
@@ -243,6 +245,41 @@ def describe_las(path: Path, station: Station) -> dict:
     return out
 
 
+def _add_crs(header, prov: dict) -> None:
+    """The CRS VLR of a cloud whose coordinates are as surveyed (a ``georef`` record in ``prov``
+    with shift 0 and a CRS, `convert --recentre restore`): the stored WKT as the OGC WKT VLR
+    (global-encoding WKT bit set, as LAS 1.4 point format 6/7 asks), else the stored GeoTIFF
+    keys as a GeoKeyDirectory VLR (short values only, as `_crs` keeps them; laspy reads it,
+    although LAS 1.4 asks for WKT with point formats 6-10 and some readers look for WKT only)."""
+    from laspy.vlrs.known import GeoKeyDirectoryVlr, GeoKeyEntryStruct, WktCoordinateSystemVlr
+
+    geo = prov.get("georef")
+    crs = geo.get("crs") if isinstance(geo, dict) else None
+    if (
+        not isinstance(geo, dict)
+        or not isinstance(crs, dict)
+        or any(float(v) != 0 for v in geo.get("shift") or (0, 0, 0))
+    ):
+        return  # no CRS, or coordinates still shifted: declaring the CRS would misplace them
+    if crs.get("wkt"):
+        header.vlrs.append(WktCoordinateSystemVlr(str(crs["wkt"])))
+        header.global_encoding.wkt = True
+    elif crs.get("geokeys"):
+        vlr = GeoKeyDirectoryVlr()
+        keys = sorted((int(k), int(v)) for k, v in crs["geokeys"].items())
+        vlr.geo_keys_header.key_directory_version = 1
+        vlr.geo_keys_header.key_revision = 1
+        vlr.geo_keys_header.minor_revision = 0
+        vlr.geo_keys_header.number_of_keys = len(keys)
+        entries = []
+        for key, value in keys:
+            entry = GeoKeyEntryStruct()
+            entry.id, entry.tiff_tag_location, entry.count, entry.value_offset = key, 0, 1, value
+            entries.append(entry)
+        vlr.geo_keys = entries
+        header.vlrs.append(vlr)
+
+
 def write_las(path: Path, stations: list[Station], encoding: str | None, prov: dict) -> None:
     import laspy
 
@@ -267,6 +304,11 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
     header = laspy.LasHeader(point_format=7 if colour else 6, version="1.4")
     header.scales = np.array([0.001, 0.001, 0.001])
     header.offsets = np.floor(st.points.min(axis=0)) if len(st) else np.zeros(3)
+    restored = (prov.get("georef") or {}).get("restored_shift")
+    if restored is not None and len(st):  # convert --recentre restore: the offset is the shift added
+        offset = np.asarray(restored, dtype=np.float64)  # back, so --recentre auto on it takes it again
+        if np.all(np.abs(st.points - offset).max(axis=0) < 2.0e6):  # 1 mm steps in int32: ±2147 km
+            header.offsets = offset
     header.generating_software = "mapqual"
     standard = set(header.point_format.dimension_names)
     extra = [name for name in fields if name not in standard]
@@ -283,6 +325,7 @@ def write_las(path: Path, stations: list[Station], encoding: str | None, prov: d
                 name=name, type=val.dtype if val.dtype != bool else np.uint8, description=note
             )
         )
+    _add_crs(header, prov)
     header.vlrs.append(
         laspy.VLR(
             user_id="mapqual",

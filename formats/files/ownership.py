@@ -113,7 +113,7 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return "mapqual-table" if is_table_csv(p) else None
     if sfx == ".parquet":
         return "mapqual-table" if b"mapqual" in _parquet_footer(p) else None
-    if sfx in CLOUD_OUTPUT_SUFFIXES:  # PLY/PCD provenance comment, LAS generating software: in the header
+    if sfx in CLOUD_OUTPUT_SUFFIXES:  # PLY/PCD/XYZ provenance comment, LAS software: in the header
         return "mapqual-cloud" if b"mapqual" in _head(p)[:4096] else None
     from mapqual.formats.files.pictures import PICTURE_SUFFIXES
 
@@ -163,7 +163,7 @@ def _check_table_sidecar(path: Path, option: str) -> None:
 
 
 MAP_KINDS = {".npz": "mapqual-grid", ".ot": "mapqual-octomap", ".bt": "mapqual-octomap"}
-CLOUD_OUTPUT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")  # the clouds mapqual writes (convert's export)
+CLOUD_OUTPUT_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".xyz")  # the clouds convert exports
 
 
 def check_replaceable_map(path: str | os.PathLike, option: str) -> None:

@@ -10,8 +10,11 @@ same files and word a wrong one the same way; ``option`` (``"--map"``) names the
 messages. The suffixes come from the kinds table (`mapqual.formats.kinds.MAP_SUFFIXES`).
 
 ``export_occupied_cloud(map, cloud)`` goes the other way for CloudCompare / PDAL users: the
-centres of the voxels above an occupancy threshold as a ``.ply``/``.pcd``/``.las``/``.laz``
-cloud with the probability per point (``mapqual convert MAP cloud.ply``).
+centres of the voxels above an occupancy threshold as a ``.ply``/``.pcd``/``.las``/``.laz``/``.xyz``
+cloud with the probability per point (``mapqual convert MAP cloud.ply``). A map recentred from
+survey coordinates (``--recentre``, `mapqual.formats.clouds.georef`) is written back in them
+(``recentre="restore"``: the stored shift added in float64; LAS keeps 1 mm with its offset
+near the points and gets the stored CRS) or as mapped (``"keep"``: the shift in the provenance).
 """
 
 from __future__ import annotations
@@ -81,7 +84,8 @@ def read_map(
 
 
 # ------------------------------------------------------------------ occupied voxels as a cloud
-CLOUD_EXPORT_SUFFIXES = (".ply", ".pcd", ".las", ".laz")  # formats that keep a named float field
+CLOUD_EXPORT_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".xyz")  # formats that keep a named float field
+CLOUD_RECENTRE = ("restore", "keep")  # convert --recentre of a cloud OUT; the first is the default
 
 
 def is_cloud_export(path: str | Path) -> bool:
@@ -137,20 +141,34 @@ def export_occupied_cloud(
     bbox=None,
     option: str | None = None,
     parameters: dict | None = None,
+    recentre: str = CLOUD_RECENTRE[0],
 ) -> dict:
     """Write the centres of the voxels with ``p > threshold`` as a point cloud, atomically.
 
-    ``out``: ``.ply``, ``.pcd``, ``.las`` or ``.laz`` (`mapqual.formats.clouds.reader.write_cloud`);
+    ``out``: ``.ply``, ``.pcd``, ``.las``, ``.laz`` or ``.xyz`` (`mapqual.formats.clouds.reader.write_cloud`);
     each point carries its voxel's probability as the float32 field ``probability`` (a PLY
-    vertex property, a PCD field, a LAS extra dimension; not intensity), the provenance
+    vertex property, a PCD field, a LAS extra dimension, an XYZ column; not intensity), the provenance
     names the map and keeps its own. LAS stores coordinates to 1 mm (`write_las`'s scale), so
     centres are exact for resolutions that are multiples of 2 mm. Raises `ConfigError`, and
     writes nothing, when no voxel passes. Returns the counts for the command's summary.
+
+    A map recentred by a shift ``s`` (its georef record): ``recentre="restore"`` writes
+    ``centre + s`` (the survey's coordinates: float64 in PLY/PCD where float32 would round
+    them, 17 digits in XYZ, 1 mm in LAS from an offset at ``s``) and records shift 0 with
+    the map's CRS, which a LAS file also declares in its CRS VLR (`write_las`); ``"keep"``
+    writes the map's coordinates and keeps the map's record (shift and CRS) in the provenance
+    only. ``--bbox`` is in the map's frame either way. A map without a shift is written as it is.
     """
+    from mapqual.formats.clouds.georef import georef_shift, shift_text, stored_georef
     from mapqual.formats.clouds.reader import write_cloud
 
     if not 0.0 <= float(threshold) < 1.0:
         raise ConfigError(f"--occ-threshold must be a probability in [0, 1); got {threshold!r}")
+    if recentre not in CLOUD_RECENTRE:
+        raise ConfigError(
+            f"{{parameter}} of a cloud export must be one of {', '.join(CLOUD_RECENTRE)}; got {recentre!r}",
+            parameter="recentre",
+        )
     q = Path(out)
     if not is_cloud_export(q):
         raise FormatError(
@@ -164,14 +182,25 @@ def export_occupied_cloud(
             + (" inside --bbox" if bbox is not None else "")
             + "; nothing written (lower --occ-threshold)"
         )
-    params = {"input": str(map_path), "occ_threshold": float(threshold), "res": res}
+    params = {"input": str(map_path), "occ_threshold": float(threshold), "res": res, "recentre": recentre}
     params["bbox"] = [float(v) for v in np.ravel(bbox)] if bbox is not None else None
+    georef = stored_georef({"provenance": source_prov})
+    shift = georef_shift(georef)
+    points = key_to_coord(keys, res)
+    extra: dict = {"source": str(map_path), "source_provenance": source_prov}
+    restored = georef is not None and recentre == "restore" and bool(np.any(shift != 0))
+    if restored:
+        points = points + shift  # float64: the survey's coordinates
+        extra["georef"] = {
+            "shift": [0.0, 0.0, 0.0],
+            "crs": (georef or {}).get("crs"),
+            "how": f"convert --recentre restore: the map's shift {shift_text(shift)} m added back",
+            "restored_shift": [float(v) for v in shift],
+        }
+    elif georef is not None:
+        extra["georef"] = dict(georef)  # keep: coordinates as mapped, the shift stays on record
     write_cloud(
-        q,
-        key_to_coord(keys, res),
-        {"probability": prob},
-        parameters=params | (parameters or {}),
-        extra_provenance={"source": str(map_path), "source_provenance": source_prov},
+        q, points, {"probability": prob}, parameters=params | (parameters or {}), extra_provenance=extra
     )
     return {
         "points": int(len(keys)),
@@ -179,4 +208,7 @@ def export_occupied_cloud(
         "occ_threshold": float(threshold),
         "probability_min": float(prob.min()),
         "probability_max": float(prob.max()),
+        "shift": [float(v) for v in shift],
+        "restored": restored,
+        "crs": (georef or {}).get("crs"),
     }

@@ -7,5 +7,21 @@ layout that Humble's parser rejects ("yaml-cpp: ... bad conversion"). Jazzy and 
 See docs/recordings.md.
 """
 
-ROSBAG2_VERSIONS = (8, 9)  # what rosbags' rosbag2 Writer writes
-DEFAULT_ROSBAG2_VERSION = 8
+from typing import Literal
+
+Rosbag2Version = Literal[8, 9]
+ROSBAG2_VERSIONS: tuple[Rosbag2Version, ...] = (8, 9)  # what rosbags' rosbag2 Writer writes
+DEFAULT_ROSBAG2_VERSION: Rosbag2Version = 8
+
+
+def checked_rosbag2_version(version: int) -> Rosbag2Version:
+    """``version`` as one of `ROSBAG2_VERSIONS`; `ConfigError` (``rosbag2_version``) otherwise."""
+    for known in ROSBAG2_VERSIONS:
+        if version == known:
+            return known
+    from mapqual.core.base.errors import ConfigError
+
+    raise ConfigError(
+        f"rosbag2_version must be one of {', '.join(map(str, ROSBAG2_VERSIONS))}, got {version!r}",
+        parameter="rosbag2_version",
+    )

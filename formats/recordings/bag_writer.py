@@ -33,7 +33,7 @@ from mapqual.core.base.errors import BagError
 from mapqual.formats.files.atomic import _swap_in, full_disk_named, make_temp_dir, naming_full_disk
 from mapqual.formats.files.folder_lock import make_output_folder
 from mapqual.formats.recordings import ros_types as rt
-from mapqual.formats.recordings.bag_versions import DEFAULT_ROSBAG2_VERSION, ROSBAG2_VERSIONS
+from mapqual.formats.recordings.bag_versions import DEFAULT_ROSBAG2_VERSION, checked_rosbag2_version
 
 FORMATS = ("ros2", "ros1")
 STORAGES = ("mcap", "sqlite3")
@@ -66,18 +66,12 @@ class BagWriter:
         path: str | os.PathLike,
         format: str = "ros2",
         storage: str = "mcap",
-        version: Literal[8, 9] = DEFAULT_ROSBAG2_VERSION,
+        version: int = DEFAULT_ROSBAG2_VERSION,
     ) -> None:
         self.path = Path(path)
         if format not in FORMATS:
             raise BagError(f"{self.path}: bag format {format!r}; expected one of {FORMATS}")
-        if version not in ROSBAG2_VERSIONS:
-            from mapqual.core.base.errors import ConfigError
-
-            raise ConfigError(
-                f"rosbag2_version must be one of {', '.join(map(str, ROSBAG2_VERSIONS))}, got {version!r}",
-                parameter="rosbag2_version",
-            )
+        checked_version = checked_rosbag2_version(version)
         if storage not in STORAGES:
             raise BagError(f"{self.path}: bag storage {storage!r}; expected one of {STORAGES}")
         if format == "ros1" and self.path.suffix != ".bag":
@@ -87,7 +81,7 @@ class BagWriter:
         self.format = format
         self.bare_mcap = format == "ros2" and storage == "mcap" and self.path.suffix == ".mcap"
         self.storage = storage
-        self.version = version
+        self.version = checked_version
         self._writer: Any = None  # rosbags' rosbag1 or rosbag2 Writer, by self.format
         self._tmpdir: Path | None = None
         self._inner: Path | None = None
@@ -269,7 +263,7 @@ def write_scan_bag(
     messages: Iterable[tuple[str, int, object]],
     format: str = "ros2",
     storage: str = "mcap",
-    version: Literal[8, 9] = DEFAULT_ROSBAG2_VERSION,
+    version: int = DEFAULT_ROSBAG2_VERSION,
 ) -> Path:
     """Write ``(topic, stamp_ns, ros2_message)`` tuples to a bag in one call; returns the path."""
     writer = BagWriter(path, format=format, storage=storage, version=version)

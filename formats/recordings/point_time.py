@@ -46,8 +46,8 @@ def parse_point_time(text: str | None) -> tuple[str, str | None] | None:
     """``"FIELD[:unit]"`` -> ``(field, unit or None)``; None for None or ''."""
     if text is None or not str(text).strip():
         return None
-    field, _, unit = str(text).strip().partition(":")
-    unit = unit.strip().lower() or None
+    field, _, unit_text = str(text).strip().partition(":")
+    unit = unit_text.strip().lower() or None
     if not field.strip():
         raise ConfigError("{parameter} needs a field name: FIELD or FIELD:UNIT", parameter="point_time")
     if unit is not None and unit not in UNITS_NS:

@@ -179,9 +179,11 @@ class ScanLogWriter:
         provenance: dict | None = None,
         chunk_size: int = 4 * 1024 * 1024,
     ) -> None:
+        from mapqual.core.base.provenance import provenance as make_prov
+
         self.path = Path(path)
         self.fixed_frame = fixed_frame
-        self.provenance = provenance
+        self.provenance: dict = make_prov() if provenance is None else provenance
         self.chunk_size = chunk_size
         self._writer: McapStreamWriter | None = None
         self.scans = 0
@@ -212,10 +214,6 @@ class ScanLogWriter:
     def _meta(self) -> dict:
         """The metadata record; written at open (so a truncated log still says what it is) and,
         complete with counts and the ingest summary, at close (readers use the last one)."""
-        from mapqual.core.base.provenance import provenance as make_prov
-
-        if self.provenance is None:
-            self.provenance = make_prov()
         return {
             "format": FORMAT_NAME,
             "format_version": str(FORMAT_VERSION),
@@ -432,17 +430,18 @@ class ScanLog:
             with open(self.path, "rb") as fh:
                 for _s, ch, m in make_reader(fh).iter_messages(topics=[CLOUD_TOPIC, POSE_TOPIC], **kw):
                     t = int(m.log_time)
-                    fast = _Cdr.pose(m.data) if ch.topic == POSE_TOPIC else _Cdr.cloud(m.data)
-                    if fast is None:
-                        store = store or rt.ros2_typestore()
                     if ch.topic == POSE_TOPIC:
-                        if fast is None:
-                            fast = rt.pose_of(store.deserialize_cdr(memoryview(m.data), rt.POSE_STAMPED).pose)
-                        poses[t] = fast
+                        pose = _Cdr.pose(m.data)
+                        if pose is None:
+                            store = store or rt.ros2_typestore()
+                            pose = rt.pose_of(store.deserialize_cdr(memoryview(m.data), rt.POSE_STAMPED).pose)
+                        poses[t] = pose
                     else:
-                        if fast is None:
-                            fast = store.deserialize_cdr(memoryview(m.data), rt.POINTCLOUD2)
-                        clouds[t] = decode_xyz_fast(fast, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
+                        cloud = _Cdr.cloud(m.data)
+                        if cloud is None:
+                            store = store or rt.ros2_typestore()
+                            cloud = store.deserialize_cdr(memoryview(m.data), rt.POINTCLOUD2)
+                        clouds[t] = decode_xyz_fast(cloud, f"{self.path} {CLOUD_TOPIC} at {t}")[0]
                     if t in poses and t in clouds:
                         p, q = poses.pop(t)
                         yield t, p, q, clouds.pop(t)

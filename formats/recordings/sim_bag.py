@@ -63,7 +63,7 @@ def write_simulation_bag(
     n_points = n_scans = 0
     first = True
     version = DEFAULT_ROSBAG2_VERSION if rosbag2_version is None else rosbag2_version
-    with BagWriter(path, format=fmt, version=version) as bag:  # type: ignore[arg-type]  # checked there
+    with BagWriter(path, format=fmt, version=version) as bag:
         for frame in experiment:
             stamp = frame.stamp_ns
             if first:

@@ -81,7 +81,7 @@ def open_scan_source(
     if opener is None:
         raise FormatError(f"{path}: no reader available for scan sources of kind {kind!r}")
     src = opener(path, options)
-    src.recentring = _recentring(src, kind, options, res, path)  # type: ignore[attr-defined]
+    src.recentring = _recentring(src, kind, options, res, path)
     return src
 
 

@@ -1,7 +1,10 @@
 """mapqual: the Python API, one function per stage, as the CLI's commands call them.
 
-``build_map``, ``evaluate`` (-> `QualityResult`), ``viewpoint_stats``, ``plan_nbv`` and
-``degrade_study`` compute and return; they never print nor write the command's files.
+``build_map``, ``build_tiled_map`` (a tiled map on Dask), ``evaluate`` (-> `QualityResult`;
+``evaluate_tiled`` per tile of a tiled map), ``viewpoint_stats`` (``viewpoint_stats_tiled``
+per tile), ``plan_nbv`` and ``degrade_study`` compute and return; they never print nor
+write the command's files (but ``build_tiled_map``, which writes its tiles folder a tile at
+a time).
 Names load on first use (PEP 562), so ``import mapqual.core...`` stays light.
 """
 
@@ -15,6 +18,10 @@ if __name__ != "mapqual":  # installed from mapqual_cli/api/ as `mapqual` only
 _EXPORTS = {
     "build_map": "mapqual.maps",
     "BuiltMap": "mapqual.maps",
+    "build_tiled_map": "mapqual.tiled_maps",
+    "TiledMap": "mapqual.tiled_maps",
+    "evaluate_tiled": "mapqual.tiled_maps",
+    "viewpoint_stats_tiled": "mapqual.tiled_maps",
     "evaluate": "mapqual.quality",
     "QualityResult": "mapqual.quality",
     "MapComparison": "mapqual.quality",

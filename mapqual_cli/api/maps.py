@@ -114,12 +114,13 @@ def build_map(
     elapsed = time.perf_counter() - t0
     st = mapper.stats
     check_mapped(source, st, mapper.res, mapper.max_range, src, rep)
+    rc = getattr(src, "recentring", None)  # a georef.Recentring (open_scan_source), or None
     prov = provenance(
         parameters={**mapper.parameters, "ingest": options.__dict__},
         source=str(source),
         ingest=src.summary.as_dict(),
         mapping=st.as_dict(),
-        georef=src.recentring.record() if getattr(src, "recentring", None) is not None else None,
+        georef=rc.record() if rc is not None else None,
     )
     if src.summary.loss_note():  # kept, not passed on: the CLI shows it after its output
         rep.warnings.append(f"{source}: {src.summary.loss_note()}")

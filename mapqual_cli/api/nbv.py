@@ -174,21 +174,20 @@ def plan_nbv(
             )
         if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
             raise ConfigError(f"--pose {pose[0]:g} {pose[1]:g}: outside --bbox ({where})")
-    auto = isinstance(ground_z, str)
-    if auto and str(ground_z).strip().lower() != "auto":
-        try:
-            ground_z, auto = float(ground_z), False
-        except ValueError:
-            raise ConfigError(
-                f"{{parameter}} must be a height in metres or 'auto'; got {ground_z!r}", parameter="ground_z"
-            ) from None
     heights = None
-    if auto:
+    if isinstance(ground_z, str) and ground_z.strip().lower() == "auto":
         from mapqual.core.nbv.ground_height import estimate_ground
 
         xy = check_bbox_xy(bbox) if bbox else np.r_[grid.bbox_min[:2], grid.bbox_max[:2]]
         heights = estimate_ground(grid, xy, cell)
         ground_z = float(np.min(heights.z))  # the plane's fields: the lowest ground (recorded, not used)
+    elif isinstance(ground_z, str):
+        try:
+            ground_z = float(ground_z)
+        except ValueError:
+            raise ConfigError(
+                f"{{parameter}} must be a height in metres or 'auto'; got {ground_z!r}", parameter="ground_z"
+            ) from None
     cfg = PlannerConfig(
         policy=policy,
         search_range=search_range,

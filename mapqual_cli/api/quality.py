@@ -128,20 +128,34 @@ def occupancy_check(cset, thresholds: Sequence[float]) -> tuple[list[dict], list
     reconstruction (a map from one or two scans holds p = prob_hit = 0.7 at best). Returns
     the rows (summary.json's ``occ_threshold_check``) and the warnings.
     """
+    model = cset.metadata.get("map_sensor_model") or {}
+    return occupancy_rows(occupancy_counts(cset.rec, thresholds), model, thresholds)
+
+
+def occupancy_counts(rec, thresholds: Sequence[float]) -> dict:
+    """What `occupancy_check` needs of the cuboids' map probabilities ``rec``: the voxels above
+    0.5 (``occupied``) and above each threshold (``above``, a list), the highest probability
+    (``top``, NaN for none); counts of disjoint parts add up (a tiled map's tiles)."""
     import numpy as np
 
+    rec = np.asarray(rec)  # float32, compared in float64 as the metrics do
+    return {
+        "occupied": int((rec > np.float64(0.5)).sum()),
+        "above": [int((rec > np.float64(p)).sum()) for p in thresholds],
+        "top": float(rec.max()) if rec.size else float("nan"),
+    }
+
+
+def occupancy_rows(counts: dict, model: dict, thresholds: Sequence[float]) -> tuple[list[dict], list[str]]:
+    """`occupancy_check` from `occupancy_counts` and the map's sensor model (`map_sensor_model`)."""
     from mapqual.core.mapping.config import CLAMP_MAX, PROB_HIT
     from mapqual.core.mapping.mapper import hits_to_exceed
     from mapqual.core.quality.metrics import fmt
 
-    model = cset.metadata.get("map_sensor_model") or {}
     hit, cmax = float(model.get("prob_hit", PROB_HIT)), float(model.get("clamp_max", CLAMP_MAX))
-    rec = np.asarray(cset.rec)  # float32, compared in float64 as the metrics do
-    occupied = int((rec > np.float64(0.5)).sum())
-    top = float(rec.max()) if rec.size else float("nan")
+    occupied, top = int(counts["occupied"]), float(counts["top"])
     rows, texts = [], []
-    for p in thresholds:
-        above = int((rec > np.float64(p)).sum())
+    for p, above in zip(thresholds, counts["above"], strict=True):
         need = hits_to_exceed(float(p), hit, cmax)
         warn = float(p) > 0.5 and (above == 0 or above < FEW_ABOVE_THRESHOLD * occupied)
         rows.append(
@@ -202,8 +216,6 @@ def _las_filters(map_in, reference, classes, returns) -> dict:
 def _score(cset, ps, ds, ms, columns, uwd_reg_m, wd_accelerate, wd_solver, rep, label: str = ""):
     """The metrics of one map's cuboids, their statistics, counts, capped solves and the
     ``--occ-threshold`` check (warnings prefixed ``label``, the map's name when comparing)."""
-    import numpy as np
-
     from mapqual.core.quality import metrics as M
 
     stage = "metrics per cuboid" + (f" ({label})" if label else "")
@@ -223,17 +235,31 @@ def _score(cset, ps, ds, ms, columns, uwd_reg_m, wd_accelerate, wd_solver, rep, 
     occ_check, occ_warnings = occupancy_check(cset, ps)
     for text in occ_warnings:
         warn(text)
-    stats = M.summarize({c: table[c] for c in columns}, cset.occ, cset.observed)
-    occ_obs = cset.occ & cset.observed
+    stats, counts, capped = summarize_table(
+        table, cset.occ, cset.observed, cset.n, ps, columns, wd_solver, warn
+    )
+    return table, stats, counts, capped, occ_check
+
+
+def summarize_table(table: dict, occ, observed, n: int, ps, columns, wd_solver: str, warn):
+    """The statistics, counts and capped Sinkhorn solves of a metric table (one row per cuboid,
+    ``occ``/``observed`` its masks, ``n`` voxels per cuboid edge); warns of capped solves."""
+    import numpy as np
+
+    from mapqual.core.quality import metrics as M
+
+    occ, observed = np.asarray(occ, bool), np.asarray(observed, bool)
+    stats = M.summarize({c: table[c] for c in columns}, occ, observed)
+    occ_obs = occ & observed
     first_nrec = np.asarray(table[f"n_rec@{M.fmt(ps[0])}"])
     counts = {
-        "cuboids": len(cset),
-        "u_occ": int(cset.occ.sum()),
-        "u_empty": int((~cset.occ).sum()),
+        "cuboids": len(occ),
+        "u_occ": int(occ.sum()),
+        "u_empty": int((~occ).sum()),
         "observed_u_occ": int(occ_obs.sum()),
-        "observed_u_empty": int((~cset.occ & cset.observed).sum()),
+        "observed_u_empty": int((~occ & observed).sum()),
         "observed_u_occ_n_rec_0": int((occ_obs & (first_nrec == 0)).sum()),
-        "n": cset.n,
+        "n": int(n),
     }
     cap = M.WD_SAFETY_MAX_ITER if wd_solver == "converged" else M.WD_MAX_ITER
     capped = {
@@ -254,7 +280,7 @@ def _score(cset, ps, ds, ms, columns, uwd_reg_m, wd_accelerate, wd_solver, rep, 
                 f"POT's {cap}-iteration Sinkhorn cap (as ot.sinkhorn2; column {c} in cuboids.csv); "
                 "--wd-solver converged solves them to the tolerance"
             )
-    return table, stats, counts, capped, occ_check
+    return stats, counts, capped
 
 
 def evaluate(
@@ -322,8 +348,9 @@ def evaluate(
     columns = M.metric_columns(ms, ps, ds)
     las = _las_filters(map, reference, classes, returns)
     if isinstance(map, (list, tuple, dict)):  # several maps: one common cuboid set
-        opts = {"cuboid": cuboid, "z_offset": z_offset, "crop": crop, "ref_method": ref_method}
-        opts |= {"min_points": min_points, "uwd_reg_m": uwd_reg_m, "wd_accelerate": wd_accelerate}
+        opts: dict[str, object] = {"cuboid": cuboid, "z_offset": z_offset, "crop": crop}
+        opts |= {"ref_method": ref_method, "min_points": min_points, "uwd_reg_m": uwd_reg_m}
+        opts |= {"wd_accelerate": wd_accelerate}
         opts |= {"wd_solver": wd_solver, "workers": workers, "recentre": recentre, "las": las}
         return _evaluate_maps(map, reference, rep, t0, ps, ds, ms, columns, opts, check_cuboids_file)
     map_path, ref_path = _path_or_none(map), _path_or_none(reference)

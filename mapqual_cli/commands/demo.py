@@ -175,13 +175,14 @@ def run_cli(group: click.Group, argv: list[str]) -> dict | None:
     args = [*argv[1:], *(["--json"] if as_json else [])]
     try:
         with ui.capture_summaries() as got:
-            cmd.main(args=args, prog_name=f"mapqual {argv[0]}", standalone_mode=False)
-        return got[-1] if as_json and got else None
-    except click.exceptions.Exit as err:
-        if err.exit_code:
-            raise
+            rv = cmd.main(args=args, prog_name=f"mapqual {argv[0]}", standalone_mode=False)
     finally:
         prov_mod._CURRENT_COMMAND = previous
+    # standalone_mode=False: click returns the code of a ctx.exit(CODE) (and the command's value)
+    # instead of raising Exit; a nonzero code fails the step as it fails `mapqual ...` (main.py)
+    if isinstance(rv, int) and rv:
+        raise click.exceptions.Exit(rv)
+    return got[-1] if as_json and got else None
 
 
 def _run_step(group: click.Group, step, folder: Path, records: dict, available: set[str]) -> dict:
@@ -223,6 +224,8 @@ def _run_step(group: click.Group, step, folder: Path, records: dict, available: 
         rec.update(status="failed", note=f"{type(err).__name__}: {err}", error_type=type(err).__name__)
     except click.ClickException as err:
         rec.update(status="failed", note=f"usage: {err.format_message()}")
+    except click.exceptions.Exit as err:  # a nonzero exit code (run_cli)
+        rec.update(status="failed", note=f"exited with code {err.exit_code}")
     except Exception as err:  # a bug in a step must not lose the other steps' results
         logging.getLogger("mapqual").debug("demo step %s", step.name, exc_info=True)
         rec.update(

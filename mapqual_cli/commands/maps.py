@@ -316,36 +316,49 @@ def _check_dense_size(mapper, output: Path, max_dense_gb: float | None) -> None:
     default=None,
     help="Cloud OUT only: export the voxels with p above this [default: 0.5, the occupied test].",
 )
-def convert(input_path, output, bbox, occ_threshold):
+@click.option(
+    "--recentre",
+    type=click.Choice(["restore", "keep"]),  # mapqual.formats.products.maps.CLOUD_RECENTRE
+    default=None,
+    help="Cloud OUT of a recentred map (build-map/build-reference --recentre): restore = add the stored "
+    "shift back (survey coordinates: float64 PLY/PCD, LAS at 1 mm with the CRS VLR); keep = map "
+    "coordinates, the shift in the provenance [default: restore] (docs/real-data.md).",
+)
+def convert(input_path, output, bbox, occ_threshold, recentre):
     """Convert a map between .ot, .bt and .npz (also OctoMap files from octomap_server), or
-    export its occupied voxels as a point cloud (OUT .ply, .pcd, .las, .laz). IN may be a
+    export its occupied voxels as a point cloud (OUT .ply, .pcd, .las, .laz, .xyz). IN may be a
     tiled map folder (build-map --tile): its tiles are merged into one map.
 
     .ot keeps log-odds; .bt keeps occupied/free only (OctoMap's max-likelihood, pruned);
     reading a .bt gives occupied voxels the upper and free ones the lower clamping log-odds.
     A cloud holds the centres of the voxels with p > --occ-threshold, each with its
-    probability as the float field `probability` (for CloudCompare, PDAL).
+    probability as the float field `probability` (for CloudCompare, PDAL), in the survey's
+    coordinates when the map was recentred (--recentre).
     """
     from mapqual.core.base.errors import ConfigError
     from mapqual.core.base.provenance import provenance
     from mapqual.formats.octomap import tree_files as octomap_io
     from mapqual.formats.products.grid_npz import load_grid_npz, save_grid_npz
-    from mapqual.formats.products.maps import is_cloud_export
+    from mapqual.formats.products.maps import CLOUD_EXPORT_SUFFIXES, is_cloud_export
     from mapqual_cli import ui
 
     if is_cloud_export(output):
-        return _export_cloud(input_path, output, bbox, 0.5 if occ_threshold is None else occ_threshold)
+        return _export_cloud(
+            input_path, output, bbox, 0.5 if occ_threshold is None else occ_threshold, recentre or "restore"
+        )
     from mapqual.core.base.errors import FormatError
     from mapqual.formats.kinds import MAP_SUFFIXES
 
     if output.suffix.lower() not in MAP_SUFFIXES:
         raise FormatError(
             f"OUT {output}: unknown output type {output.suffix.lower() or 'no suffix'!r}; expected a map "
-            "(.ot, .bt, .npz) or a cloud of its occupied voxels (.ply, .pcd, .las, .laz)"
+            f"(.ot, .bt, .npz) or a cloud of its occupied voxels ({', '.join(CLOUD_EXPORT_SUFFIXES)})"
         )
-    if occ_threshold is not None:
+    if occ_threshold is not None or recentre is not None:
+        flag = "--occ-threshold" if occ_threshold is not None else "--recentre"
         raise ConfigError(
-            f"--occ-threshold applies to a cloud OUT (.ply, .pcd, .las, .laz); OUT {output} is a map"
+            f"{flag} applies to a cloud OUT ({', '.join(CLOUD_EXPORT_SUFFIXES)}); OUT {output} is a map"
+            + (" (a converted map keeps its stored shift)" if flag == "--recentre" else "")
         )
     tiled = input_path.is_dir()  # build-map --tile's folder: its tiles merged into one tree
     s_in = ".ot" if tiled else _check_map_path(input_path, "IN")
@@ -365,14 +378,16 @@ def convert(input_path, output, bbox, occ_threshold):
         source_prov = src.metadata.get("provenance")
         res = src.res
     else:
+        leaves: octomap_io.OctreeLeaves
         if tiled:
             from mapqual.formats.products.tiled_map import read_tiled_leaves
 
-            src = read_tiled_leaves(input_path, "IN")
+            leaves = read_tiled_leaves(input_path, "IN")
         else:
-            src = octomap_io.read_octree_leaves(input_path)
-        source_prov = src.provenance
-        res = src.res
+            leaves = octomap_io.read_octree_leaves(input_path)
+        source_prov = leaves.provenance
+        res = leaves.res
+        src = leaves
     prov = provenance(
         parameters={"input": str(input_path), "bbox": list(bbox) if bbox else None},
         source=str(input_path),
@@ -417,7 +432,7 @@ def convert(input_path, output, bbox, occ_threshold):
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 
 
-def _export_cloud(input_path: Path, output: Path, bbox, threshold: float) -> None:
+def _export_cloud(input_path: Path, output: Path, bbox, threshold: float, recentre: str) -> None:
     """convert MAP CLOUD: the occupied voxel centres with their probability (`export_occupied_cloud`)."""
     from mapqual.core.base.errors import ConfigError
     from mapqual.formats.files.ownership import check_replaceable
@@ -430,7 +445,7 @@ def _export_cloud(input_path: Path, output: Path, bbox, threshold: float) -> Non
     if not input_path.exists():
         raise ConfigError(f"IN {input_path}: no such file")
     t0 = time.perf_counter()
-    out = export_occupied_cloud(input_path, output, threshold, bbox, option="IN")
+    out = export_occupied_cloud(input_path, output, threshold, bbox, option="IN", recentre=recentre)
     probability = [out["probability_min"], out["probability_max"]]
     rows = [
         ("input", str(input_path)),
@@ -439,8 +454,15 @@ def _export_cloud(input_path: Path, output: Path, bbox, threshold: float) -> Non
         (f"points (voxels with p > {threshold:g})", ui.num(out["points"], ",", key="points")),
         ("threshold", threshold),
         ("probability", ui.Value(probability, "{:.4g}..{:.4g} (field 'probability')".format(*probability))),
-        ("time", ui.num(time.perf_counter() - t0, ".2f", "s")),
     ]
+    if any(out["shift"]):  # a recentred map: say which coordinates the cloud holds
+        from mapqual.formats.clouds.georef import crs_name, shift_text
+
+        how = "added back (survey coordinates)" if out["restored"] else "kept (map coordinates)"
+        rows.append(("recentring shift (m)", ui.Value(out["shift"], f"{shift_text(out['shift'])} {how}")))
+        if out["restored"]:
+            rows.append(("CRS", crs_name(out["crs"])))
+    rows.append(("time", ui.num(time.perf_counter() - t0, ".2f", "s")))
     ui.summary_table(f"convert {input_path} -> {output}", rows, ("", ""))
 
 

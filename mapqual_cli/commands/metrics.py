@@ -8,6 +8,7 @@ show-cuboid draws one cuboid of a result (or of a cuboids file).
 from __future__ import annotations
 
 import time
+from functools import partial
 from pathlib import Path
 
 import click
@@ -239,7 +240,19 @@ def _tiling_options(f):
     "to POT's tolerance (marginal error 1e-9) without the cap (slower; iterations in wd_*_iter). "
     "See docs/quality.md.",
 )
-@api_option(evaluate, "workers", "--workers", help="Threads for the metric kernels [default: all cores].")
+@api_option(
+    evaluate,
+    "workers",
+    "--workers",
+    help="Threads for the metric kernels [default: all cores]; with a tiled --map (build-map --tile): "
+    "local Dask workers of one thread, one task per tile (docs/quality.md, \"Tiled maps\").",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    help="With a tiled --map: Dask scheduler address tcp://HOST:PORT, one task per tile (default: a "
+    "local cluster of --workers).",
+)
 @api_option(
     evaluate,
     "recentre",
@@ -273,6 +286,7 @@ def eval_metrics(
     wd_accelerate,
     wd_solver,
     workers,
+    scheduler,
     recentre,
     classes,
     returns,
@@ -309,8 +323,10 @@ def eval_metrics(
     columns = M.metric_columns(ms, ps, ds)
     if ply_metric is not None and ply_metric not in columns:
         raise ConfigError(f"--ply-metric {ply_metric!r}: no such column; expected one of {columns}")
+    tiled = _tiled_run(maps, workers, scheduler, save_cuboids, classes, returns)
+    evaluate_fn = partial(_evaluate_tiled, scheduler=scheduler) if tiled else mapqual.evaluate
     with ui.api_progress() as progress:
-        result = mapqual.evaluate(
+        result = evaluate_fn(
             map_path if len(maps) < 2 else list(maps),
             ref_path,
             cuboid=cuboid,
@@ -393,6 +409,7 @@ def eval_metrics(
             "statistics_scope": result.summary["statistics_scope"],
             "occ_threshold_check": result.summary["occ_threshold_check"],
             "warnings": list(result.warnings),
+            **({"tiled": result.summary["tiled"]} if "tiled" in result.summary else {}),  # per tile
             "correlation": corr,
             "grids": cset.metadata,
             "files": files + ["summary.json"],
@@ -415,6 +432,38 @@ def eval_metrics(
         ("metric", "cuboids", "mean", "median", "p10", "p90"),
         key="metrics",  # --json: the statistics at full precision are in "statistics"
     )
+
+
+def _tiled_run(maps, workers, scheduler, save_cuboids, classes, returns) -> bool:
+    """Whether eval-metrics runs per tile on Dask: one tiled --map (build-map --tile) with
+    --workers or --scheduler (without them the tiles are merged into one grid, as before)."""
+    from mapqual.core.base.errors import ConfigError
+    from mapqual.formats.products.tiled_map import is_tiled_map
+
+    tiled = len(maps) == 1 and is_tiled_map(maps[0])
+    if scheduler is not None and not tiled:
+        raise ConfigError("--scheduler applies to one tiled --map (build-map --tile); drop it")
+    if not tiled or (workers is None and scheduler is None):
+        return False
+    if workers is not None and scheduler is not None:
+        raise ConfigError("--workers and --scheduler exclude each other (a scheduler has its own workers)")
+    bad = [f for f, on in (("--save-cuboids", save_cuboids), ("--classes", classes is not None)) if on]
+    bad += ["--returns"] if returns != "all" else []
+    if bad:
+        raise ConfigError(
+            f"{', '.join(bad)}: not with a tiled --map run per tile; drop it, or drop --workers/--scheduler "
+            "(the tiles are then merged into one grid)"
+        )
+    return True
+
+
+def _evaluate_tiled(map_in, reference, *, scheduler, classes, returns, check_cuboids_file, **kwargs):
+    """`mapqual.tiled_maps.evaluate_tiled` called as `mapqual.evaluate` is (the LAS filters and
+    the cuboids-file check do not apply: `_tiled_run` refused them, evaluate_tiled refuses a
+    cuboids file)."""
+    import mapqual.tiled_maps as tiled_api
+
+    return tiled_api.evaluate_tiled(map_in, reference, scheduler=scheduler, **kwargs)
 
 
 def _write_comparison(result, output, ref_path, columns, ps, ds, ply_metric, save_cuboids, no_plots, t0):
@@ -627,8 +676,9 @@ def _compared_map(summary: dict, result: Path, map_path):
     names = summary.get("maps")
     if not isinstance(names, list):
         return None, map_path
-    inputs = summary.get("inputs") if isinstance(summary.get("inputs"), dict) else {}
-    paths = inputs.get("maps") if isinstance(inputs.get("maps"), dict) else {}
+    inputs = summary.get("inputs")
+    maps = inputs.get("maps") if isinstance(inputs, dict) else None
+    paths: dict = maps if isinstance(maps, dict) else {}
     if map_path is not None and str(map_path) in names:
         return str(map_path), paths.get(str(map_path)) or map_path
     if map_path is not None:

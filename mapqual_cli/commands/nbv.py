@@ -140,7 +140,7 @@ def write_goals(
         folder / "goals.json", {"goals": rows, "frame_id": frame_id, **(extra or {}), "provenance": prov}
     )
     version = DEFAULT_ROSBAG2_VERSION if rosbag2_version is None else rosbag2_version
-    writer = BagWriter(folder / "goals.mcap", format="ros2", version=version)  # type: ignore[arg-type]
+    writer = BagWriter(folder / "goals.mcap", format="ros2", version=version)
     with writer:
         for i, s in enumerate(steps):
             writer.write_pose(
@@ -396,8 +396,9 @@ def explore_options(fn):
             ExploreConfig,
             "skip_missed",
             "--skip-missed/--no-skip-missed",
-            help="Beyond the thesis: forget cuboids a scan from a viewpoint predicted to see them "
-            "did not observe (sky).",
+            help="Forget cuboids a scan from a viewpoint predicted to see them did not observe through "
+            "a clear line of sight (sky: no echo); --no-skip-missed = the thesis' gain, which can "
+            "oscillate between two goals (docs/nbv.md).",
         ),
     ]
     return apply_options(fn, opts)

@@ -14,6 +14,7 @@ of a ``--pairs`` file.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import click
@@ -67,9 +68,34 @@ STAT_PLOTS = ("n_obs", "r_min", "n_omega", "sigma_theta", "n_hits", "r_mean", "r
     metavar="XMIN YMIN ZMIN XMAX YMAX ZMAX",
     help="Record statistics only inside this box (default: wherever rays go).",
 )
+@click.option(
+    "--tile",
+    type=float,
+    default=None,
+    help="Compute the grid in square tiles of this edge (m, a whole multiple of --cuboid), one Dask task "
+    "each; the same grid, bit for bit (docs/statistics.md, \"Tiled statistics\").",
+)
+@click.option("--workers", type=int, default=None, help="With --tile: local Dask workers of one thread.")
+@click.option(
+    "--scheduler", default=None, help="With --tile: Dask scheduler address tcp://HOST:PORT (default: local)."
+)
 @click.option("--plots/--no-plots", default=True, show_default=True, help="Write the top-down maps.")
 @ingest_options
-def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent, plots, **kwargs):
+def stats(
+    source,
+    output,
+    cuboid,
+    sectors,
+    max_range,
+    z_offset,
+    z_range,
+    extent,
+    tile,
+    workers,
+    scheduler,
+    plots,
+    **kwargs,
+):
     """Viewpoint statistics (n_obs, r_min, n_Ω, σ_θ, n_hits, r_mean, r_max) of every scan of SOURCE.
 
     Every ray, cut at --max-range, is walked through a grid of --cuboid cells aligned with
@@ -104,8 +130,17 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
     for side, kind in sides:
         check_replaceable(side, "-o", kind)  # the side files a run writes beside the grid
     options = options_from_kwargs(kwargs)
+    if tile is None and (workers is not None or scheduler is not None):
+        raise ConfigError("--workers and --scheduler apply to tiled statistics: add --tile M")
+    if workers is not None and scheduler is not None:
+        raise ConfigError("--workers and --scheduler exclude each other (a scheduler has its own workers)")
+    compute = mapqual.viewpoint_stats
+    if tile is not None:  # per tile on Dask: the same grid
+        import mapqual.tiled_maps as tiled_api
+
+        compute = partial(tiled_api.viewpoint_stats_tiled, tile=tile, workers=workers, scheduler=scheduler)
     with ui.api_progress() as progress:
-        res = mapqual.viewpoint_stats(
+        res = compute(
             source,
             cuboid=cuboid,
             sectors=sectors,
@@ -157,10 +192,28 @@ def stats(source, output, cuboid, sectors, max_range, z_offset, z_range, extent,
         ("grid (cells)", ui.Value(list(d["shape"]), " × ".join(map(str, d["shape"])))),
         ("time", ui.num(elapsed, ".1f", "s")),
         ("rays/s (with reading)", ui.num(res.rays / max(elapsed, 1e-9), ",.0f", key="rays_per_s")),
+        *_tiled_rows(res.parameters.get("tiled")),
         ("written", ui.Value(written, ", ".join(written))),
         ("plots", ui.Value(figures, f"{len(figures)} PNG beside the grid" if figures else "none")),
     ]
     ui.summary_table(f"stats {source} -> {output}", rows, ("", ""), outputs=[*tables, *figures])
+
+
+def _tiled_rows(tiled: dict | None) -> list:
+    """The summary rows of a tiled run (``--tile``): tiles, workers, the busiest worker's peak RSS."""
+    from mapqual_cli import ui
+
+    if not tiled:
+        return []
+    return [
+        ("tile", ui.num(tiled["tile_m"], "g", "m", key="tile_m")),
+        ("tiles computed", tiled["tiles"]),
+        ("workers", tiled["workers"]),
+        (
+            "peak RSS per worker (max)",
+            ui.num(tiled["peak_rss_per_worker_bytes"] / 2**20, ".0f", "MiB", key="peak_rss_per_worker_mib"),
+        ),
+    ]
 
 
 # --------------------------------------------------------------------------- experiments

@@ -59,8 +59,9 @@ def pyplot():
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.style
 
-    matplotlib.rcParams.update(_RC)
+    matplotlib.style.use(_RC)  # rcParams.update, typed for a plain dict of settings
     return plt
 
 

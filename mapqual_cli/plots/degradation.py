@@ -88,8 +88,10 @@ def _save(fig, plt, path: Path, footer: str) -> Path:
     fig.subplots_adjust(
         left=1.0 / w, right=1 - 0.15 / w, bottom=1.05 / h, top=1 - 0.75 / h, wspace=0.1, hspace=0.15
     )
-    png = {"pil_kwargs": {"compress_level": 3}} if Path(path).suffix.lower() == ".png" else {}
-    save_figure(fig, path, "mapqual degrade-study", dpi=90, **png)
+    if Path(path).suffix.lower() == ".png":
+        save_figure(fig, path, "mapqual degrade-study", dpi=90, pil_kwargs={"compress_level": 3})
+    else:
+        save_figure(fig, path, "mapqual degrade-study", dpi=90)
     plt.close(fig)
     return Path(path)
 

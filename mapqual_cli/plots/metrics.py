@@ -100,8 +100,8 @@ def heatmaps(
     cbar = fig.colorbar(images[0], cax=cax)
     title = fig.suptitle("", y=1 - 0.25 / fig.get_figheight(), va="top")
     fig.text(0.995, 0.004, producer, ha="right", va="bottom", fontsize=8, color="0.4")
-    for c in columns:
-        v = np.asarray(table[c], dtype=np.float64)
+    for column in columns:
+        v = np.asarray(table[column], dtype=np.float64)
         fin = v[np.isfinite(v)]
         if not fin.size:
             continue
@@ -113,9 +113,11 @@ def heatmaps(
             img[index[sel, 1] - lo[1], index[sel, 0] - lo[0]] = v[sel]
             im.set_data(img)
             im.set_clim(vmin, vmax)
-        cbar.set_label(_style.with_unit(_style.metric_label(c), c))
-        title.set_text(f"{_style.metric_label(c)} per cuboid, one panel per height (grey: not applicable)")
-        safe = c.replace("@", "_at_")
+        cbar.set_label(_style.with_unit(_style.metric_label(column), column))
+        title.set_text(
+            f"{_style.metric_label(column)} per cuboid, one panel per height (grey: not applicable)"
+        )
+        safe = column.replace("@", "_at_")
         out.append(_style.save(fig, folder / f"heatmap_{safe}.png", producer, close=False))
     plt.close(fig)
     return out

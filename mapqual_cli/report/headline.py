@@ -90,6 +90,12 @@ def _explore(s: Section, f: Finding) -> None:
         text += f", {_g(100 * float(d['final_discovered']), '.1f')} % of the ground plane discovered"
     if "final_Q" in d:
         text += f", final map quality Q = {_g(d['final_Q'])}"
+        q = as_dict(d.get("quality"))
+        if "Q_occ" in q and "Q_empty" in q:  # eq. 6.5 against the world's reference grid
+            norm = as_dict(params.get("explore")).get("q_norm")
+            text += f" (Q_occ {_g(q['Q_occ'])}, Q_empty {_g(q['Q_empty'])}; eq. 6.5" + (
+                f", {norm} bounds)" if norm else ")"
+            )
     if "path_length" in d:
         text += f", path {_g(d['path_length'], '.1f')} m"
     f.sentences.append(text + (f" (stopped: {d['stop_reason']})." if d.get("stop_reason") else "."))

@@ -124,7 +124,9 @@ def test_build_map_killed_then_rerun(tmp_path, scanlog, capsys, caplog):
             assert proc.returncode == -signal.SIGKILL
             left = temporaries(out.parent)
             killed_in_staging += bool(left)
-            assert not out.exists()  # nothing published by a killed run
+            # nothing published by a killed run, unless the kill landed after its atomic publish
+            # (a fast machine can finish mapping within the first point): then it is complete
+            assert not out.exists() or tree_bytes(out) == tree_bytes(ref)
         code, err = run([*args, "-o", out], capsys)
         assert code == 0, err
         if left:

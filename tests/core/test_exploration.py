@@ -198,7 +198,9 @@ def test_skip_missed_remembers_cuboids_a_scan_did_not_observe(tiny_world):
     )
     m = res.table["missed_cuboids"]
     assert m[0] == 0 and np.all(np.diff(m) >= 0) and m[-1] > 0  # sky above the 6 m walls never echoes
-    off = run_exploration(tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2))
+    off = run_exploration(
+        tiny_world, ExploreConfig(policy="nobs", max_goals=3, discovered=0.99, seed=2, skip_missed=False)
+    )
     assert np.all(off.table["missed_cuboids"] == 0)
     # the same seed and start: the runs agree until the first decision that sees a missed cuboid
     assert res.table["x"][0] == off.table["x"][0] and res.table["goal_x"][0] == off.table["goal_x"][0]

@@ -17,9 +17,9 @@
 # per-policy table and tests.csv; make_results.py writes RESULTS.md. The study runs on the
 # Dask runner and resumes where it stopped (the same command again).
 #
-# SKIP_MISSED=1 adds --skip-missed (beyond the thesis, docs/nbv.md): without it the point-gain
+# SKIP_MISSED=0 adds --no-skip-missed (the thesis' literal gain, docs/nbv.md): with it the point-gain
 # statistics policies can oscillate between two goals next to sky cuboids they never observe
-# (a 60 m tree world: nobs stuck at 62 % discovered from goal 15 to 100).
+# (a 60 m tree world: nobs stuck at 62 % discovered from goal 10 to 100).
 #
 # Smaller (a pipeline check): ASSETS=rect POLICIES=nobs,random-free SEEDS=2 NOISE_LEVELS=0 MAX_GOALS=5 ./run.sh
 source "$(dirname "$0")/../common.sh"
@@ -34,7 +34,7 @@ MAX_GOALS=${MAX_GOALS:-100}
 GAINS=${GAINS:-point,path}
 POLICIES=${POLICIES:-}  # empty: compare-policies' default (the thesis' seven, and quality with --model)
 MODEL=${MODEL:-../predictor/out/waypoints/model.skops}
-SKIP_MISSED=${SKIP_MISSED:-0}
+SKIP_MISSED=${SKIP_MISSED:-1}
 WORKERS=${WORKERS:-2}
 
 WORLDS=()
@@ -52,7 +52,7 @@ if [ -f "$MODEL" ]; then
 else
     echo "policies: no model file $MODEL (run ../predictor/run.sh first): the study runs without the quality policy" >&2
 fi
-if [ "$SKIP_MISSED" = "1" ]; then EXTRA+=(--skip-missed); fi
+if [ "$SKIP_MISSED" = "0" ]; then EXTRA+=(--no-skip-missed); fi
 
 # the statistics policies at the default alpha only (--alpha-sweep '' : no sweep)
 step out/study/summary.json \
