@@ -22,6 +22,25 @@ if TYPE_CHECKING:  # numpy loads on use: the CLI reads evaluate's defaults at st
     import numpy as np
 
 
+def table_records(table: dict) -> np.ndarray:
+    """A column table (name -> values) as a numpy record array, one record per row."""
+    import numpy as np
+
+    cols = {k: np.asarray(v) for k, v in table.items()}
+    return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
+
+
+def table_frame(table: dict, owner: str):
+    """A column table as a `pandas.DataFrame`; pandas is optional (mapqual does not depend on it)."""
+    import numpy as np
+
+    try:
+        import pandas as pd
+    except ImportError as err:
+        raise ImportError(f"{owner}.to_pandas needs pandas; use .table or .to_records()") from err
+    return pd.DataFrame({k: np.asarray(v) for k, v in table.items()})
+
+
 @dataclass
 class QualityResult:
     """What eval-metrics computes, before anything is written.
@@ -62,20 +81,11 @@ class QualityResult:
 
     def to_records(self) -> np.ndarray:
         """The table as a numpy record array, one record per cuboid (``pandas.DataFrame`` reads it)."""
-        import numpy as np
-
-        cols = {k: np.asarray(v) for k, v in self.table.items()}
-        return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
+        return table_records(self.table)
 
     def to_pandas(self):
         """The table as a `pandas.DataFrame` (needs pandas, which mapqual does not depend on)."""
-        import numpy as np
-
-        try:
-            import pandas as pd
-        except ImportError as err:
-            raise ImportError("QualityResult.to_pandas needs pandas; use .table or .to_records()") from err
-        return pd.DataFrame({k: np.asarray(v) for k, v in self.table.items()})
+        return table_frame(self.table, "QualityResult")
 
 
 def set_workers(workers: int | None) -> None:
@@ -492,20 +502,11 @@ class MapComparison:
 
     def to_records(self) -> np.ndarray:
         """The stacked table as a numpy record array."""
-        import numpy as np
-
-        cols = {k: np.asarray(v) for k, v in self.table.items()}
-        return np.rec.fromarrays(list(cols.values()), dtype=[(k, v.dtype) for k, v in cols.items()])
+        return table_records(self.table)
 
     def to_pandas(self):
         """The stacked table as a `pandas.DataFrame` (needs pandas)."""
-        import numpy as np
-
-        try:
-            import pandas as pd
-        except ImportError as err:
-            raise ImportError("MapComparison.to_pandas needs pandas; use .table or .to_records()") from err
-        return pd.DataFrame({k: np.asarray(v) for k, v in self.table.items()})
+        return table_frame(self.table, "MapComparison")
 
 
 def _evaluate_maps(maps, reference, rep, t0, ps, ds, ms, columns, opts, check_cuboids_file) -> MapComparison:
