@@ -8,7 +8,9 @@ one ``/tf`` (odom -> base_link) per scan, static map -> odom and base_link -> os
 * mapqual: the full ``mapqual ingest`` path — TF lookup (chain of 3 links, interpolated),
   no-return removal, transform into ``map``, scan log written (MCAP, PointCloud2 + pose).
 
-Prints scans/s, points/s and the ratio mapqual / floor time (target: <= 2).
+Prints scans/s, points/s and the ratio mapqual / floor time (target: <= 2), mapqual with
+``--deskew off`` as the floor does no deskewing; the time with the default ``--deskew auto``
+(this bag has per-point time and a moving pose) is printed beside it.
 Usage: python benchmarks/bench_ingest.py [--scans 1000]
 """
 
@@ -79,14 +81,14 @@ def floor(path: Path) -> tuple[float, int, int]:
     return time.perf_counter() - t0, n, pts
 
 
-def mapqual_ingest(path: Path, out: Path) -> tuple[float, int, int]:
+def mapqual_ingest(path: Path, out: Path, deskew: str = "off") -> tuple[float, int, int]:
     from mapqual.formats.sources.ingest import ingest_to_scanlog
     from mapqual.formats.sources.registry import IngestOptions
 
     if out.exists():
         out.unlink()
     t0 = time.perf_counter()
-    _, src = ingest_to_scanlog(path, out, IngestOptions())
+    _, src = ingest_to_scanlog(path, out, IngestOptions(deskew=deskew))
     return time.perf_counter() - t0, src.summary.scans_kept, src.summary.points_kept
 
 
@@ -108,11 +110,12 @@ def main() -> None:
         )
         mapqual_ingest(bag, tmp / "warm.mcap")  # numba/rosbags code generation, page cache
         floor(bag)
-        best_f = best_m = float("inf")
+        best_f = best_m = best_d = float("inf")
         for _ in range(args.repeat):
             tf, nf, pf = floor(bag)
             tm, nm, pm = mapqual_ingest(bag, tmp / "log.mcap")
-            best_f, best_m = min(best_f, tf), min(best_m, tm)
+            td, _, _ = mapqual_ingest(bag, tmp / "deskewed.mcap", deskew="auto")
+            best_f, best_m, best_d = min(best_f, tf), min(best_m, tm), min(best_d, td)
         assert nf == nm and pf == pm, (nf, nm, pf, pm)
         read = args.scans * H * W
         print(
@@ -124,8 +127,19 @@ def main() -> None:
             f"{read / best_m / 1e6:6.2f} M points/s"
         )
         print(f"kept points {pm} of {read}; scan log {(tmp / 'log.mcap').stat().st_size / 1e6:.0f} MB")
-        print(f"ratio mapqual / floor: {best_m / best_f:.2f}  (target <= 2)")
-        figures = {"scans": args.scans, "floor_s": best_f, "mapqual_s": best_m, "ratio": best_m / best_f}
+        print(
+            f"with --deskew auto (the default; this bag has Ouster t and moves): {best_d:6.2f} s, "
+            f"{best_d / best_m:.2f}x the time without"
+        )
+        print(f"ratio mapqual (--deskew off, as the floor) / floor: {best_m / best_f:.2f}  (target <= 2)")
+        figures = {
+            "scans": args.scans,
+            "floor_s": best_f,
+            "mapqual_s": best_m,
+            "ratio": best_m / best_f,
+            "deskew_s": best_d,
+            "deskew_ratio": best_d / best_f,
+        }
         print(f"figures written to {record('bench_ingest', figures)}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

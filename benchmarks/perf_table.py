@@ -65,10 +65,13 @@ def _whole_row(r: dict) -> str:
 
 
 def _ingest_row(r: dict) -> str:
-    return (
+    row = (
         f"{r['ratio']:.2f}× the floor ({r['mapqual_s']:.2f} s against {r['floor_s']:.2f} s, "
-        f"{r['scans']} scans)"
+        f"{r['scans']} scans, `--deskew off` as the floor)"
     )
+    if "deskew_s" in r:  # results of before 2026-12-22 15:00 have no deskewing figure
+        row += f"; deskewed (`--deskew auto`) {r['deskew_ratio']:.2f}× the floor"
+    return row
 
 
 def _stats_row(r: dict) -> str:

@@ -67,7 +67,14 @@ def test_every_recording_benchmark_has_rows_and_records(tmp_path, monkeypatch):
     pt = _perf_table()
     machine = "machine: Test CPU (x), 2 cores usable, Python 3.11, 2026-01-02 03:04 UTC"
     files = {
-        "bench_ingest": {"scans": 1000, "floor_s": 2.0, "mapqual_s": 3.0, "ratio": 1.5},
+        "bench_ingest": {
+            "scans": 1000,
+            "floor_s": 2.0,
+            "mapqual_s": 3.0,
+            "ratio": 1.5,
+            "deskew_s": 30.0,
+            "deskew_ratio": 15.0,
+        },
         "bench_stats": {"scans": 60, "rays_per_s": 5.0e6, "realtime_ratio": 61.0, "over_map_1thread": 3.0},
         "bench_metrics": {
             "quick": True,
@@ -113,8 +120,8 @@ def test_every_recording_benchmark_has_rows_and_records(tmp_path, monkeypatch):
     assert set(files) <= {name for *_, name, _ in pt.ROWS}
     assert set(pt.RECORDING) == {script for _, script, _, name, _ in pt.ROWS if name}  # what --run runs
     assert (
-        "1.50× the floor (3.00 s against 2.00 s, 1000 scans) (2026-01-02)"
-        in rows["ingest, 1,000 Ouster-like scans"]
+        "1.50× the floor (3.00 s against 2.00 s, 1000 scans, `--deskew off` as the floor); "
+        "deskewed (`--deskew auto`) 15.00× the floor (2026-01-02)" in rows["ingest, 1,000 Ouster-like scans"]
     )
     assert "61.0× real time (5.00 M rays/s" in rows["viewpoint-statistics update"]
     assert "250× (0.050 ms against 12.5 ms per cuboid" in rows["WD_occ per cuboid (n = 10)"]
