@@ -27,6 +27,7 @@ import numpy as np
 
 from mapqual.core.base.errors import ConfigError, GridError
 from mapqual.core.base.grid import KEY_OFFSET, VoxelGrid
+from mapqual.core.quality.placement import CuboidPlacement
 
 OBSERVED_LOW = 0.4  # a voxel with p <= 0.4 or p >= 0.6 makes its cuboid "observed" (thesis §4.2.1)
 OBSERVED_HIGH = 0.6
@@ -116,7 +117,7 @@ def observed_mask(rec: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------- the set
 @dataclass
-class CuboidSet:
+class CuboidSet(CuboidPlacement):
     """Aligned cuboid pairs ``gt``/``rec`` (K, n, n, n), one row per cuboid.
 
     ``gt`` is uint8 0/1 (anything else is binarised at ``> 0.5``; one byte per voxel keeps
@@ -173,18 +174,6 @@ class CuboidSet:
     @property
     def ids(self) -> np.ndarray:
         return cuboid_flat_id(self.index)
-
-    @property
-    def min_corner(self) -> np.ndarray:
-        return self.index.astype(np.float64) * self.cuboid + np.array([0.0, 0.0, self.z_offset])
-
-    @property
-    def centers(self) -> np.ndarray:
-        return self.min_corner + 0.5 * self.cuboid
-
-    @property
-    def set_labels(self) -> np.ndarray:
-        return np.where(self.occ, "occ", "empty")
 
     @property
     def n_gt(self) -> np.ndarray:

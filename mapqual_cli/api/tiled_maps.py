@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mapqual.core.mapping.config import CLAMP_MAX, CLAMP_MIN, MAX_RANGE, PROB_HIT, PROB_MISS, RES
+from mapqual.core.quality.placement import CuboidPlacement
 from mapqual.progress import ProgressFn, Reporter, WarnFn
 
 if TYPE_CHECKING:  # numpy loads on use: the CLI reads the defaults at start
@@ -216,7 +217,7 @@ def build_tiled_map(
 
 
 @dataclass
-class TiledCuboids:
+class TiledCuboids(CuboidPlacement):
     """The cuboids of a tiled ``eval-metrics`` run without their voxels (each tile's task held
     those): what `QualityResult.cuboids` offers the writers (`mapqual.core.quality.cuboids.CuboidSet`
     less ``gt``/``rec``)."""
@@ -243,21 +244,23 @@ class TiledCuboids:
 
         return cuboid_flat_id(self.index)
 
-    @property
-    def min_corner(self) -> np.ndarray:
-        import numpy as np
 
-        return self.index.astype(np.float64) * self.cuboid + np.array([0.0, 0.0, self.z_offset])
+def _run_tile_tasks(rep, stage: str, tasks, fn, label: str, scheduler, workers) -> list:
+    """Run one task per tile on the studies' runner, results kept in memory in task order,
+    with the stage's progress (`mapqual.core.runner.run_tasks`)."""
+    from mapqual.core.runner import run_tasks
 
-    @property
-    def centers(self) -> np.ndarray:
-        return self.min_corner + 0.5 * self.cuboid
+    store = _MemoryStore(label)
+    advance = rep.stage(stage, len(tasks))
+    last = [0]
 
-    @property
-    def set_labels(self) -> np.ndarray:
-        import numpy as np
+    def task_progress(done: int, total: int) -> None:
+        advance(done - last[0])
+        last[0] = done
 
-        return np.where(self.occ, "occ", "empty")
+    run_tasks(tasks, fn, store, scheduler=scheduler, workers=workers, progress=task_progress, load=False)
+    rep.end(stage, advance, len(tasks))
+    return [store.outputs[t.task_id] for t in tasks]
 
 
 class _MemoryStore:
@@ -333,7 +336,7 @@ def evaluate_tiled(
     from mapqual.core.base.provenance import provenance
     from mapqual.core.quality import metrics as M
     from mapqual.core.quality.cuboids import CuboidSet, reference_occupancy, voxels_per_cuboid
-    from mapqual.core.runner import TaskSpec, run_tasks
+    from mapqual.core.runner import TaskSpec
     from mapqual.formats.clouds.georef import ComparisonFrame
     from mapqual.formats.products.tiled_map import read_tiled_index, tile_name
     from mapqual.formats.products.tiled_task import metrics_tile_task
@@ -448,25 +451,9 @@ def evaluate_tiled(
     if not tasks:
         raise GridError(f"--map {map_dir}: no tile of the map meets the common box with the reference")
     del occ_ref
-    store = _MemoryStore(f"eval-metrics --map {map_dir}")
-    advance = rep.stage("metrics per tile", len(tasks))
-    last = [0]
-
-    def task_progress(done: int, total: int) -> None:
-        advance(done - last[0])
-        last[0] = done
-
-    run_tasks(
-        tasks,
-        metrics_tile_task,
-        store,
-        scheduler=scheduler,
-        workers=workers,
-        progress=task_progress,
-        load=False,
+    outs = _run_tile_tasks(
+        rep, "metrics per tile", tasks, metrics_tile_task, f"eval-metrics --map {map_dir}", scheduler, workers
     )
-    rep.end("metrics per tile", advance, len(tasks))
-    outs = [store.outputs[t.task_id] for t in tasks]
     cols = list(outs[0].table)
     merged = {c: np.concatenate([np.asarray(o.table[c]) for o in outs]) for c in cols}
     order = np.lexsort((merged["iz"], merged["iy"], merged["ix"]))  # the untiled run's order
@@ -581,7 +568,7 @@ def viewpoint_stats_tiled(
 
     from mapqual.core.base.errors import StatsError
     from mapqual.core.base.provenance import provenance
-    from mapqual.core.runner import TaskSpec, run_tasks
+    from mapqual.core.runner import TaskSpec
     from mapqual.core.stats.tiled import (
         extent_cells,
         index_stats_scans,
@@ -639,25 +626,9 @@ def viewpoint_stats_tiled(
     if not tasks:
         where = f" inside --extent {' '.join(f'{v:g}' for v in extent)}" if extent else ""
         raise StatsError(f"{source}: no cell{where} was reached ({index.scans} scans); nothing written")
-    store = _MemoryStore(f"stats {source}")
-    advance = rep.stage("statistics per tile", len(tasks))
-    last = [0]
-
-    def task_progress(done: int, total: int) -> None:
-        advance(done - last[0])
-        last[0] = done
-
-    run_tasks(
-        tasks,
-        stats_tile_task,
-        store,
-        scheduler=scheduler,
-        workers=workers,
-        progress=task_progress,
-        load=False,
+    outs = _run_tile_tasks(
+        rep, "statistics per tile", tasks, stats_tile_task, f"stats {source}", scheduler, workers
     )
-    rep.end("statistics per tile", advance, len(tasks))
-    outs = [store.outputs[t.task_id] for t in tasks]
     grid = merge_tile_stats(
         [o.table for o in outs],
         vs.cuboid,
